@@ -1,0 +1,1 @@
+"""Eelume vehicle-manipulator model: Pinocchio rigid-body dynamics, hydrodynamics, simulator."""

@@ -1,0 +1,51 @@
+"""Exception hierarchy of the toolkit.
+
+Every error names the quantity, what was expected, and where it came from (file, element,
+task or level name). All derive from :class:`EelumeError`, so ``except EelumeError`` catches
+anything the toolkit raises on purpose.
+"""
+
+from __future__ import annotations
+
+
+class EelumeError(Exception):
+    """Base class of every error raised on purpose by the toolkit."""
+
+
+class ModelFileError(EelumeError):
+    """A robot description or parameter file is missing or malformed.
+
+    The message names the file and, where it applies, the element or key.
+    """
+
+
+class ParameterError(EelumeError, ValueError):
+    """A physical parameter is out of range (non-positive density, volume, limit, ...)."""
+
+
+class ShapeError(EelumeError, ValueError):
+    """An array has the wrong shape; the message states the expected shape."""
+
+
+class StateError(EelumeError, ValueError):
+    """A state (q, v, tau) is not admissible: non-finite entries, non-unit quaternion, ..."""
+
+
+class TaskError(EelumeError, ValueError):
+    """A task or task stack is ill-defined (unknown frame, wrong size, constant expression)."""
+
+
+class ControllerError(EelumeError, ValueError):
+    """Invalid controller gains, references or configuration."""
+
+
+class SingularityError(EelumeError, ArithmeticError):
+    """The extended Jacobian lost rank (paper Assumption 4); the message names the level."""
+
+
+class ResultFileError(EelumeError):
+    """A saved simulation result is missing or corrupt."""
+
+
+class ScenarioError(EelumeError, ValueError):
+    """A scenario file is malformed; the message names the key."""
