@@ -1,0 +1,114 @@
+"""Abstract task: x_i = f_i(q) in R^{m_i} (paper eq. (4)), with units and a physical error.
+
+A :class:`Task` only describes the map q -> x as a CasADi expression of a
+:class:`~tasks.kinematics.SymbolicKinematics`; Jacobians (eq. (5)), their time derivatives
+(eq. (6)) and the compiled evaluation are done once for a whole priority list by
+:class:`tasks.stack.TaskStack`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from eelume.errors import ShapeError, TaskError
+from tasks.kinematics import SymbolicKinematics
+
+__all__ = ["Task", "check_expression"]
+
+
+def _check_name(name: object, kind: str) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise TaskError(f"{kind}: task name must be a non-empty string, got {name!r}")
+    return name
+
+
+class Task(abc.ABC):
+    """A task of dimension ``dim`` (m_i) with a unit string per component (e.g. ``("m",) * 3``).
+
+    Subclasses implement :meth:`_expression`; the public :meth:`expression` checks the shape
+    (m_i x 1) and that the expression depends on q.
+    """
+
+    def __init__(self, name: str, dim: int, units: Sequence[str]) -> None:
+        kind = type(self).__name__
+        self.name = _check_name(name, kind)
+        if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1:
+            raise TaskError(f"{kind} {name!r}: dim must be a positive integer, got {dim!r}")
+        self.dim = int(dim)
+        units = tuple(units) if not isinstance(units, str) else (units,) * self.dim
+        if len(units) != self.dim or not all(isinstance(u, str) for u in units):
+            raise TaskError(
+                f"{kind} {name!r}: units must be {self.dim} strings (one per component), "
+                f"got {units!r}"
+            )
+        self.units: tuple[str, ...] = units
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, dim={self.dim})"
+
+    @abc.abstractmethod
+    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """x_i = f_i(kin.q) as an SX column (m_i x 1)."""
+
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """The checked task expression x_i(q) (SX, m_i x 1; units :attr:`units`)."""
+        x = self._expression(kin)
+        return check_expression(x, kin, self.dim, self.name)
+
+    def error(self, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+        """Task error x~ = x - x_d in physical units (:attr:`units`), shape (m_i,)."""
+        x = self._vector(x, "x")
+        x_d = self._vector(x_d, "x_d")
+        return x - x_d
+
+    def _vector(self, value: object, what: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (self.dim,):
+            raise ShapeError(
+                f"task {self.name!r}: {what} must have shape ({self.dim},), got {arr.shape}"
+            )
+        return arr
+
+
+def check_expression(x: object, kin: SymbolicKinematics, dim: int, name: str) -> ca.SX:
+    """Check that ``x`` is an SX of shape (dim, 1) (a row or 1-D column is transposed/accepted)
+    that depends on ``kin.q`` and on nothing else; return it as a dense column."""
+    if isinstance(x, (ca.MX, ca.DM)) or not isinstance(x, ca.SX):
+        if isinstance(x, ca.MX):
+            raise TaskError(f"task {name!r}: expression must be a casadi.SX, got casadi.MX")
+        try:
+            x = ca.SX(x)
+        except (NotImplementedError, TypeError, RuntimeError) as exc:
+            raise TaskError(
+                f"task {name!r}: expression must be a casadi.SX, got {type(x).__name__}"
+            ) from exc
+    if x.shape == (1, dim) and dim > 1:
+        x = x.T
+    if x.shape != (dim, 1):
+        raise TaskError(
+            f"task {name!r}: expression has shape {x.shape}, expected ({dim}, 1) "
+            f"(task dimension m_i = {dim})"
+        )
+    q_elems = [kin.q[k] for k in range(kin.q.shape[0])]
+    foreign = sorted(
+        {s.name() for s in ca.symvar(x) if not any(ca.is_equal(s, qk) for qk in q_elems)}
+    )
+    if foreign:
+        raise TaskError(
+            f"task {name!r}: expression depends on symbols other than q: {', '.join(foreign)}"
+        )
+    if not ca.depends_on(x, kin.q):
+        raise TaskError(
+            f"task {name!r}: expression does not depend on q (constant task; its Jacobian is zero)"
+        )
+    constant_rows = [k for k in range(dim) if not ca.depends_on(x[k], kin.q)]
+    if constant_rows:
+        raise TaskError(
+            f"task {name!r}: component(s) {constant_rows} of the expression do not depend on q "
+            f"(their Jacobian rows are zero, the task can never have full rank)"
+        )
+    return ca.densify(x)

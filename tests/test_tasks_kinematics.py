@@ -1,0 +1,98 @@
+"""CasADi forward kinematics (tasks.kinematics) against Pinocchio, to <= 1e-12."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from eelume.errors import TaskError
+from tasks.kinematics import SUPPORTED_JOINT_TYPES, SymbolicKinematics
+from tasks.testing import (
+    fd_jacobian,
+    load_test_models,
+    pin_random_configurations,
+    random_configurations,
+)
+
+N_CONFIGS = 50
+FK_TOL = 1e-12
+
+
+@pytest.fixture(scope="module")
+def models() -> dict[str, pin.Model]:
+    return load_test_models()
+
+
+def _fk_function(kin: SymbolicKinematics) -> ca.Function:
+    """q -> [vec(R_f); p_f for every frame; com; vec(R_i); p_i for every joint]."""
+    parts = [ca.vertcat(ca.vec(P.R), P.p) for P in kin.oMf]
+    parts += [kin.com]
+    parts += [ca.vertcat(ca.vec(P.R), P.p) for P in kin.oMi]
+    return ca.Function("fk", [kin.q], [ca.densify(ca.vertcat(*parts))])
+
+
+def _pin_fk(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    pin.framesForwardKinematics(model, data, q)
+    parts = [np.concatenate([M.rotation.ravel("F"), M.translation]) for M in data.oMf]
+    parts += [pin.centerOfMass(model, data, q)]
+    parts += [np.concatenate([M.rotation.ravel("F"), M.translation]) for M in data.oMi]
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("robot", ["eelume", "panda", "bluevolta", "synthetic"])
+def test_forward_kinematics_and_com_match_pinocchio(robot, models):
+    model = models[robot]
+    data = model.createData()
+    kin = SymbolicKinematics(model)
+    fk = _fk_function(kin)
+    configs = [
+        *random_configurations(model, N_CONFIGS, seed=1),
+        *pin_random_configurations(model, N_CONFIGS, seed=2),
+    ]
+    worst = 0.0
+    for q in configs:
+        ours = np.asarray(fk(q)).ravel()
+        worst = max(worst, float(np.max(np.abs(ours - _pin_fk(model, data, q)))))
+    assert worst <= FK_TOL, f"{robot}: max |FK - pinocchio| = {worst:.3g}"
+
+
+@pytest.mark.parametrize("robot", ["eelume", "bluevolta", "synthetic"])
+def test_velocity_map_is_derivative_of_integrate(robot, models):
+    """Q(q) = d/dv integrate(q, v) at v = 0 (central differences, h = 1e-6)."""
+    model = models[robot]
+    kin = SymbolicKinematics(model)
+    Qf = ca.Function("Q", [kin.q], [ca.densify(kin.Q)])
+    for q in random_configurations(model, 10, seed=3):
+        fd = fd_jacobian(lambda qq, q=q: qq - q, model, q)
+        np.testing.assert_allclose(np.asarray(Qf(q)), fd, atol=1e-8)
+
+
+def test_synthetic_model_covers_every_supported_joint_type(models):
+    kinds = {
+        models["synthetic"].joints[j].shortname() for j in range(1, models["synthetic"].njoints)
+    }
+    assert kinds == set(SUPPORTED_JOINT_TYPES)
+
+
+@pytest.mark.parametrize(
+    "joint",
+    [
+        pin.JointModelSpherical(),
+        pin.JointModelPlanar(),
+        pin.JointModelRevoluteUnboundedUnaligned(),
+        pin.JointModelTranslation(),
+    ],
+)
+def test_unsupported_joint_type_is_named(joint):
+    model = pin.Model()
+    jid = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "fine_joint")
+    model.addJoint(jid, joint, pin.SE3.Random(), "odd_joint")
+    with pytest.raises(TaskError, match=r"'odd_joint'.*" + joint.shortname()):
+        SymbolicKinematics(model)
+
+
+def test_model_must_be_a_pinocchio_model():
+    with pytest.raises(TaskError, match=r"pinocchio\.Model"):
+        SymbolicKinematics("eelume")
