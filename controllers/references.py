@@ -1,0 +1,339 @@
+"""Task references: the desired x_{i,d}(t), xdot_{i,d}(t), xddot_{i,d}(t) of one task (paper (10)).
+
+Every reference has a dimension ``dim`` and ``evaluate(t) -> ReferenceSample(x, xdot, xddot)``
+(also available as ``ref(t)``), each a float array of shape ``(dim,)`` in the task's units
+(m, rad, ...; per second, per second squared). Time t is in seconds.
+
+- :class:`ConstantReference` -- a set point (zero velocity and acceleration).
+- :class:`QuinticReference` -- smooth point-to-point move x0 -> x1 over [t0, t1] with zero velocity
+  and acceleration at both ends (minimum-jerk polynomial 10 s^3 - 15 s^4 + 6 s^5), held outside.
+- :class:`PiecewiseQuinticReference` -- a sequence of such moves through knots; equal consecutive
+  knots are holds. ``PiecewiseQuinticReference.from_moves(x0, [(duration, target), ...])``.
+- :class:`SampledReference` -- samples (t_k, x_k[, xdot_k[, xddot_k]]): a cubic spline through x,
+  a cubic Hermite spline if xdot is given, a quintic Hermite spline if xdot and xddot are given.
+- :class:`CallableReference` -- any ``f(t) -> (x, xdot, xddot)``.
+
+:func:`as_reference` turns an array (constant), a callable or a :class:`Reference` into one, and
+checks its dimension. Invalid input raises :class:`~eelume.errors.ControllerError` naming the task.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from typing import Literal, NamedTuple
+
+import numpy as np
+from scipy.interpolate import CubicHermiteSpline, CubicSpline
+
+from eelume.errors import ControllerError
+
+__all__ = [
+    "CallableReference",
+    "ConstantReference",
+    "PiecewiseQuinticReference",
+    "QuinticReference",
+    "Reference",
+    "ReferenceSample",
+    "SampledReference",
+    "as_reference",
+    "quintic_coefficients",
+]
+
+
+class ReferenceSample(NamedTuple):
+    """Desired position x_d, velocity xdot_d and acceleration xddot_d at one time, each (dim,)."""
+
+    x: np.ndarray
+    xdot: np.ndarray
+    xddot: np.ndarray
+
+
+def _vector(value, what: str, dim: int | None = None) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ControllerError(f"{what} must be an array of numbers, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1 or arr.size == 0:
+        raise ControllerError(f"{what} must be a non-empty 1-D array, got shape {arr.shape}")
+    if dim is not None and arr.shape != (dim,):
+        raise ControllerError(f"{what} must have shape ({dim},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ControllerError(f"{what} must be finite, got {arr}")
+    return arr
+
+
+def _time(t, what: str = "time t") -> float:
+    try:
+        tf = float(t)
+    except (TypeError, ValueError) as exc:
+        raise ControllerError(f"{what} must be a real number, got {t!r}") from exc
+    if not math.isfinite(tf):
+        raise ControllerError(f"{what} must be finite, got {t!r}")
+    return tf
+
+
+def _times(times, what: str) -> np.ndarray:
+    ts = _vector(times, what)
+    if ts.size < 2:
+        raise ControllerError(f"{what} needs at least two time points, got {ts.size}")
+    if np.any(np.diff(ts) <= 0):
+        raise ControllerError(f"{what} must be strictly increasing, got {ts}")
+    return ts
+
+
+def _samples(values, what: str, count: int, dim: int | None) -> np.ndarray:
+    try:
+        arr = np.array(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ControllerError(f"{what} must be an array of numbers") from exc
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    expected = f"({count}, {dim if dim is not None else 'dim'})"
+    if arr.ndim != 2 or arr.shape[0] != count or (dim is not None and arr.shape[1] != dim):
+        raise ControllerError(f"{what} must have shape {expected}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ControllerError(f"{what} must be finite")
+    return arr
+
+
+def quintic_coefficients(
+    T: float,
+    x0: np.ndarray,
+    v0: np.ndarray,
+    a0: np.ndarray,
+    x1: np.ndarray,
+    v1: np.ndarray,
+    a1: np.ndarray,
+) -> np.ndarray:
+    """Coefficients c (6, dim) of x(tau) = sum_k c_k tau^k on [0, T] matching x, xdot, xddot at
+    both ends (quintic Hermite interpolation). Rest-to-rest (v = a = 0 at both ends) gives the
+    minimum-jerk profile x0 + (x1 - x0)(10 s^3 - 15 s^4 + 6 s^5), s = tau / T."""
+    dx = x1 - x0
+    c0, c1, c2 = x0, v0, 0.5 * a0
+    c3 = (20 * dx - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+    c4 = (-30 * dx + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+    c5 = (12 * dx - 6 * (v1 + v0) * T - (a0 - a1) * T**2) / (2 * T**5)
+    return np.array([c0, c1, c2, c3, c4, c5])
+
+
+def _eval_quintic(c: np.ndarray, tau: float) -> ReferenceSample:
+    powers = tau ** np.arange(6)
+    x = powers @ c
+    xdot = (np.arange(1, 6) * powers[:5]) @ c[1:]
+    xddot = (np.array([2.0, 6.0, 12.0, 20.0]) * powers[:4]) @ c[2:]
+    return ReferenceSample(x, xdot, xddot)
+
+
+class Reference(ABC):
+    """A desired trajectory of one task: ``evaluate(t) -> ReferenceSample``, each entry (dim,)."""
+
+    dim: int
+
+    @abstractmethod
+    def _evaluate(self, t: float) -> ReferenceSample: ...
+
+    def evaluate(self, t: float) -> ReferenceSample:
+        """(x_d, xdot_d, xddot_d) at time ``t`` [s]; raises ControllerError for a non-finite t."""
+        return self._evaluate(_time(t))
+
+    def __call__(self, t: float) -> ReferenceSample:
+        return self.evaluate(t)
+
+
+class ConstantReference(Reference):
+    """x_d(t) = x (a set point), xdot_d = xddot_d = 0."""
+
+    def __init__(self, x, *, dim: int | None = None) -> None:
+        self.x = _vector(x, "constant reference x", dim)
+        self.dim = self.x.size
+        self._zero = np.zeros(self.dim)
+
+    def _evaluate(self, t: float) -> ReferenceSample:
+        return ReferenceSample(self.x.copy(), self._zero.copy(), self._zero.copy())
+
+
+class PiecewiseQuinticReference(Reference):
+    """Rest-to-rest quintic moves through knots (times t_k, points x_k).
+
+    On [t_k, t_{k+1}] the reference moves from x_k to x_{k+1} along the minimum-jerk quintic (zero
+    velocity and acceleration at both knots), so it is C^2 everywhere; equal consecutive points are
+    holds. Before t_0 it holds x_0, after the last knot the last point.
+    """
+
+    def __init__(self, times, points, *, dim: int | None = None) -> None:
+        self.times = _times(times, "knot times")
+        self.points = _samples(points, "knot points", self.times.size, dim)
+        self.dim = self.points.shape[1]
+        zero = np.zeros(self.dim)
+        self._coeffs = [
+            quintic_coefficients(t1 - t0, x0, zero, zero, x1, zero, zero)
+            for t0, t1, x0, x1 in zip(
+                self.times[:-1], self.times[1:], self.points[:-1], self.points[1:], strict=True
+            )
+        ]
+
+    @classmethod
+    def from_moves(
+        cls,
+        x0,
+        moves: Sequence[tuple[float, Sequence[float] | np.ndarray]],
+        *,
+        t0: float = 0.0,
+        dim: int | None = None,
+    ) -> PiecewiseQuinticReference:
+        """Start at ``x0`` at time ``t0`` and perform each ``(duration, target)`` in turn; a move
+        whose target equals the current point is a hold. Durations must be positive."""
+        x0 = _vector(x0, "initial point x0", dim)
+        times, points = [_time(t0, "start time t0")], [x0]
+        for k, move in enumerate(moves):
+            try:
+                duration, target = move
+            except (TypeError, ValueError) as exc:
+                raise ControllerError(f"move {k} must be a (duration, target) pair") from exc
+            duration = _time(duration, f"move {k} duration")
+            if duration <= 0:
+                raise ControllerError(f"move {k} duration must be positive, got {duration}")
+            times.append(times[-1] + duration)
+            points.append(_vector(target, f"move {k} target", x0.size))
+        if len(moves) == 0:
+            raise ControllerError("from_moves needs at least one (duration, target) move")
+        return cls(times, points)
+
+    def _evaluate(self, t: float) -> ReferenceSample:
+        zero = np.zeros(self.dim)
+        if t <= self.times[0]:
+            return ReferenceSample(self.points[0].copy(), zero, zero.copy())
+        if t >= self.times[-1]:
+            return ReferenceSample(self.points[-1].copy(), zero, zero.copy())
+        k = int(np.searchsorted(self.times, t, side="right")) - 1
+        return _eval_quintic(self._coeffs[k], t - self.times[k])
+
+
+class QuinticReference(PiecewiseQuinticReference):
+    """One smooth point-to-point move: x0 until t0, minimum-jerk quintic to x1 over [t0, t1]
+    (zero velocity and acceleration at both ends), x1 afterwards."""
+
+    def __init__(self, x0, x1, t0: float, t1: float, *, dim: int | None = None) -> None:
+        x0 = _vector(x0, "start point x0", dim)
+        x1 = _vector(x1, "end point x1", x0.size)
+        t0, t1 = _time(t0, "start time t0"), _time(t1, "end time t1")
+        if not t1 > t0:
+            raise ControllerError(f"end time t1 = {t1} must be after start time t0 = {t0}")
+        super().__init__([t0, t1], [x0, x1])
+
+
+class SampledReference(Reference):
+    """A reference interpolated from samples at strictly increasing times.
+
+    - only ``x``: a C^2 cubic spline (not-a-knot), derivatives from the spline;
+    - ``x`` and ``xdot``: a cubic Hermite spline (matches x, xdot at the samples);
+    - ``x``, ``xdot`` and ``xddot``: a quintic Hermite spline (matches all three).
+
+    ``x`` (and ``xdot``, ``xddot``) have shape (K, dim) (or (K,) for dim 1). Outside
+    [times[0], times[-1]], ``extrapolate="hold"`` returns the end sample's x with zero velocity
+    and acceleration; ``extrapolate="error"`` raises ControllerError.
+    """
+
+    def __init__(
+        self,
+        times,
+        x,
+        xdot=None,
+        xddot=None,
+        *,
+        dim: int | None = None,
+        extrapolate: Literal["hold", "error"] = "hold",
+    ) -> None:
+        if extrapolate not in ("hold", "error"):
+            raise ControllerError(f"extrapolate must be 'hold' or 'error', got {extrapolate!r}")
+        self.extrapolate = extrapolate
+        self.times = _times(times, "sample times")
+        K = self.times.size
+        self.x = _samples(x, "sampled x", K, dim)
+        self.dim = self.x.shape[1]
+        if xddot is not None and xdot is None:
+            raise ControllerError("sampled xddot given without xdot")
+        self.xdot = None if xdot is None else _samples(xdot, "sampled xdot", K, self.dim)
+        self.xddot = None if xddot is None else _samples(xddot, "sampled xddot", K, self.dim)
+        if self.xddot is not None:
+            self._coeffs = [
+                quintic_coefficients(
+                    self.times[k + 1] - self.times[k],
+                    self.x[k],
+                    self.xdot[k],
+                    self.xddot[k],
+                    self.x[k + 1],
+                    self.xdot[k + 1],
+                    self.xddot[k + 1],
+                )
+                for k in range(K - 1)
+            ]
+            self._spline = None
+        elif self.xdot is not None:
+            self._spline = CubicHermiteSpline(self.times, self.x, self.xdot, axis=0)
+        else:
+            self._spline = CubicSpline(self.times, self.x, axis=0, bc_type="not-a-knot")
+
+    def _evaluate(self, t: float) -> ReferenceSample:
+        if t < self.times[0] or t > self.times[-1]:
+            if self.extrapolate == "error":
+                raise ControllerError(
+                    f"time t = {t} is outside the sampled reference's range "
+                    f"[{self.times[0]}, {self.times[-1]}]"
+                )
+            end = 0 if t < self.times[0] else -1
+            zero = np.zeros(self.dim)
+            return ReferenceSample(self.x[end].copy(), zero, zero.copy())
+        if self._spline is None:
+            k = min(int(np.searchsorted(self.times, t, side="right")) - 1, self.times.size - 2)
+            return _eval_quintic(self._coeffs[k], t - self.times[k])
+        s = self._spline
+        return ReferenceSample(s(t), s(t, 1), s(t, 2))
+
+
+class CallableReference(Reference):
+    """Any ``f(t) -> (x_d, xdot_d, xddot_d)``; the result is checked (shape (dim,), finite) at
+    every call and a bad result raises ControllerError."""
+
+    def __init__(self, f: Callable[[float], Sequence], dim: int, *, name: str = "callable") -> None:
+        if not callable(f):
+            raise ControllerError(f"reference {name!r} is not callable")
+        if not (isinstance(dim, (int, np.integer)) and dim > 0):
+            raise ControllerError(f"reference {name!r}: dim must be a positive integer, got {dim}")
+        self.f, self.dim, self.name = f, int(dim), name
+
+    def _evaluate(self, t: float) -> ReferenceSample:
+        out = self.f(t)
+        if not (isinstance(out, (tuple, list)) and len(out) == 3):
+            raise ControllerError(
+                f"reference {self.name!r} must return a tuple (x_d, xdot_d, xddot_d), got {out!r}"
+            )
+        x, xdot, xddot = (
+            _vector(val, f"reference {self.name!r} {what} at t = {t}", self.dim)
+            for val, what in zip(out, ("x_d", "xdot_d", "xddot_d"), strict=True)
+        )
+        return ReferenceSample(x, xdot, xddot)
+
+
+def as_reference(obj, dim: int, *, name: str = "task") -> Reference:
+    """Coerce ``obj`` into a :class:`Reference` of dimension ``dim`` for task ``name``:
+    a Reference is checked, a callable wrapped in :class:`CallableReference`, anything else taken
+    as a constant set point. A dimension mismatch raises ControllerError naming the task."""
+    if isinstance(obj, Reference):
+        ref = obj
+    elif callable(obj):
+        ref = CallableReference(obj, dim, name=name)
+    else:
+        try:
+            ref = ConstantReference(obj)
+        except ControllerError as exc:
+            raise ControllerError(f"task {name!r}: invalid constant reference: {exc}") from exc
+    if ref.dim != dim:
+        raise ControllerError(
+            f"task {name!r}: reference has dimension {ref.dim}, the task has dimension {dim}"
+        )
+    return ref
