@@ -103,7 +103,9 @@ def eelume_like(n_joints: int) -> SnakeSpec:
     seven, on links 3, 5 and 7 (so ``n_joints >= 6``).
     """
     if n_joints < 6:
-        raise ValueError(f"eelume_like: n_joints must be >= 6 (thrusters on link 7), got {n_joints}")
+        raise ValueError(
+            f"eelume_like: n_joints must be >= 6 (thrusters on link 7), got {n_joints}"
+        )
     pattern = (0.59, 0.10, 0.80, 0.10)
     lengths = [0.62, 0.10] + [pattern[i % 4] for i in range(n_joints - 2)] + [0.37]
     axes = tuple("z" if j % 2 == 0 else "y" for j in range(n_joints))
@@ -162,7 +164,8 @@ def urdf_xml(spec: SnakeSpec) -> str:
             "    <inertial>",
             f'      <origin xyz="{_vec((length / 2, 0, 0))}" rpy="0 0 0"/>',
             f'      <mass value="{_f(m)}"/>',
-            f'      <inertia ixx="{_f(ixx)}" ixy="0" ixz="0" iyy="{_f(iyy)}" iyz="0" izz="{_f(iyy)}"/>',
+            f'      <inertia ixx="{_f(ixx)}" ixy="0" ixz="0" iyy="{_f(iyy)}" iyz="0" '
+            f'izz="{_f(iyy)}"/>',
             "    </inertial>",
         ]
         for tag in ("visual", "collision"):
@@ -173,7 +176,9 @@ def urdf_xml(spec: SnakeSpec) -> str:
             ]
             if tag == "visual":
                 shade = "0.95 0.75 0.1 1" if k % 2 else "0.2 0.2 0.2 1"
-                out.append(f'      <material name="shade_{k % 2}"><color rgba="{shade}"/></material>')
+                out.append(
+                    f'      <material name="shade_{k % 2}"><color rgba="{shade}"/></material>'
+                )
             out.append(f"    </{tag}>")
         out.append("  </link>")
     for j, axis in enumerate(spec.joint_axes, start=1):
@@ -194,7 +199,8 @@ def urdf_xml(spec: SnakeSpec) -> str:
             f'  <joint name="thruster_{t}_joint" type="fixed">',
             f'    <parent link="link_{th.link}"/>',
             f'    <child link="thruster_{t}"/>',
-            f'    <origin xyz="{_vec(th.position)}" rpy="{_vec(_rpy_from_x_to(np.array(th.direction)))}"/>',
+            f'    <origin xyz="{_vec(th.position)}" '
+            f'rpy="{_vec(_rpy_from_x_to(np.array(th.direction)))}"/>',
             "  </joint>",
         ]
     n = len(spec.lengths)
@@ -232,7 +238,9 @@ def hydro_toml(spec: SnakeSpec) -> str:
         f"thrust_limit = {_f(spec.thrust_limit)}  # N, |thrust| of every thruster",
         "# frame names; a thruster pushes along its frame's +x axis. Joint torque limits are the",
         "# URDF <limit effort=...> of the joints.",
-        "thrusters = [" + ", ".join(f'"thruster_{t}"' for t in range(1, len(spec.thrusters) + 1)) + "]",
+        "thrusters = ["
+        + ", ".join(f'"thruster_{t}"' for t in range(1, len(spec.thrusters) + 1))
+        + "]",
         "",
     ]
     for k, length in enumerate(spec.lengths, start=1):

@@ -1,0 +1,85 @@
+"""Thruster and joint-motor allocation with saturation.
+
+The actuator matrix B(q) (nv x n_u, from :meth:`eelume.model.VehicleModel.compute`) maps the
+actuator commands u = [thrusts (N); joint torques (N m)] to the generalized force tau = B u.
+A thruster k on link j pushing along its frame's x axis d contributes the column
+J_t^T e_1 = J_j^T [d; p x d] (J_t: LOCAL Jacobian of the thruster frame).
+
+Allocation is the (optionally weighted) least-squares solution u = W^-1/2 (B W^-1/2)^+ tau,
+i.e. the minimum-norm u (in the W metric) that reproduces tau exactly when tau is in the range
+of B. Saturation clips each command at its limit; the applied force is tau = B u_sat and the
+result says which actuators saturated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eelume.errors import ParameterError, ShapeError
+
+__all__ = ["Allocation", "Allocator"]
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """One allocation: commands before and after saturation, and what was applied."""
+
+    u: np.ndarray  # unsaturated commands (n_u,) [N | N m]
+    u_sat: np.ndarray  # commands within the limits (n_u,)
+    tau_applied: np.ndarray  # B u_sat (nv,)
+    saturated: np.ndarray  # bool (n_u,): |u| > limit
+    residual: float  # ||B u - tau|| : > 0 when tau is not in the range of B
+
+    @property
+    def any_saturated(self) -> bool:
+        return bool(self.saturated.any())
+
+
+class Allocator:
+    """Least-squares allocation u = B^+ tau with per-actuator weights and limits.
+
+    ``limits``: |u_k| <= limits[k] (N or N m; ``inf`` for none). ``weights``: positive, the
+    cost sum w_k u_k^2 (default 1: plain minimum norm).
+    """
+
+    def __init__(
+        self, limits: np.ndarray, weights: np.ndarray | None = None, names: tuple[str, ...] = ()
+    ) -> None:
+        limits = np.asarray(limits, dtype=float)
+        if limits.ndim != 1 or np.any(~(limits > 0)):
+            raise ParameterError(f"actuator limits must be positive (n_u,), got {limits}")
+        self.limits = limits
+        self.n_u = limits.size
+        w = np.ones(self.n_u) if weights is None else np.asarray(weights, dtype=float)
+        if w.shape != (self.n_u,) or np.any(~(w > 0)) or not np.all(np.isfinite(w)):
+            raise ParameterError(
+                f"allocation weights must be {self.n_u} positive finite numbers, got {w}"
+            )
+        self._w_inv_sqrt = 1.0 / np.sqrt(w)
+        self.names = names
+
+    def solve(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The weighted least-squares commands u (n_u,) for tau (nv,)."""
+        if B.ndim != 2 or B.shape[1] != self.n_u or tau.shape != (B.shape[0],):
+            raise ShapeError(
+                f"allocation: B must be (nv, {self.n_u}) and tau (nv,), got {B.shape} and "
+                f"{tau.shape}"
+            )
+        Bw = B * self._w_inv_sqrt
+        y, *_ = np.linalg.lstsq(Bw, tau, rcond=None)
+        return self._w_inv_sqrt * y
+
+    def allocate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
+        """Allocate, saturate at the limits, and report what was applied."""
+        u = self.solve(B, tau)
+        u_sat = np.clip(u, -self.limits, self.limits)
+        saturated = np.abs(u) > self.limits
+        return Allocation(
+            u=u,
+            u_sat=u_sat,
+            tau_applied=B @ u_sat,
+            saturated=saturated,
+            residual=float(np.linalg.norm(B @ u - tau)),
+        )

@@ -1,0 +1,347 @@
+"""Hydrodynamic and actuator parameters of a vehicle-manipulator system (the URDF's sidecar).
+
+A sidecar TOML file next to the URDF (``urdf/eelume.hydro.toml``) is the single source of
+truth for everything Pinocchio's URDF cannot hold: fluid, buoyancy, added mass, damping,
+thrusters. Format ``eelume-hydro/1``::
+
+    format = "eelume-hydro/1"
+    [fluid]      density [kg/m^3] > 0, gravity [m/s^2] > 0, current [m/s] (world frame, 3)
+    [actuators]  thrust_limit [N] > 0, thrusters = [frame names] (thrust along frame +x)
+    [links.NAME] model = "slender_cylinder" | "matrices", volume [m^3] >= 0,
+                 center_of_buoyancy [m] (3, link frame)
+      slender_cylinder: length, radius [m] > 0; added_mass_coefficient, surge_added_mass_ratio,
+                 drag_surge, drag_roll, drag_cross, linear_drag, linear_surge_ratio,
+                 linear_roll_ratio (dimensionless, >= 0)  -- the formulas of shared/MODEL.md
+      matrices:  added_mass (6x6, symmetric PSD, [kg, kg m, kg m^2]), linear_damping (6x6,
+                 symmetric PSD), quadratic_damping (6, >= 0): force = -diag(d) |nu| nu
+
+All 6-vectors and matrices are about the link frame origin, ordered [u v w p q r] (LOCAL).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eelume.errors import ModelFileError, ParameterError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "FORMAT",
+    "FluidParameters",
+    "HydroParameters",
+    "LinkHydrodynamics",
+    "MatrixDrag",
+    "SlenderCylinder",
+    "load_hydro_parameters",
+]
+
+FORMAT = "eelume-hydro/1"
+
+
+@dataclass(frozen=True)
+class FluidParameters:
+    """Fluid properties: density rho [kg/m^3], gravity g [m/s^2], world-frame current [m/s]."""
+
+    density: float = 1000.0
+    gravity: float = 9.81
+    current: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _require(self.density > 0, f"fluid density must be > 0 kg/m^3, got {self.density}")
+        _require(self.gravity > 0, f"gravity must be > 0 m/s^2, got {self.gravity}")
+        _require(
+            len(self.current) == 3 and all(math.isfinite(c) for c in self.current),
+            f"ocean current must be 3 finite numbers [m/s], got {self.current}",
+        )
+
+
+@dataclass(frozen=True)
+class SlenderCylinder:
+    """Strip-theory slender cylinder of shared/MODEL.md (link frame at the proximal end)."""
+
+    length: float
+    radius: float
+    added_mass_coefficient: float = 1.0
+    surge_added_mass_ratio: float = 0.2
+    drag_surge: float = 0.2
+    drag_roll: float = 0.1
+    drag_cross: float = 0.5
+    linear_drag: float = 0.1
+    linear_surge_ratio: float = 0.1
+    linear_roll_ratio: float = 0.1
+
+    def __post_init__(self) -> None:
+        _require(self.length > 0, f"cylinder length must be > 0 m, got {self.length}")
+        _require(self.radius > 0, f"cylinder radius must be > 0 m, got {self.radius}")
+        for name in (
+            "added_mass_coefficient",
+            "surge_added_mass_ratio",
+            "drag_surge",
+            "drag_roll",
+            "drag_cross",
+            "linear_drag",
+            "linear_surge_ratio",
+            "linear_roll_ratio",
+        ):
+            value = getattr(self, name)
+            _require(value >= 0 and math.isfinite(value), f"{name} must be >= 0, got {value}")
+
+    def added_mass(self, rho: float) -> np.ndarray:
+        """M_A [kg, kg m, kg m^2] about the proximal end (MODEL.md, strip theory)."""
+        l, ca = self.length, self.added_mass_coefficient
+        c = rho * math.pi * self.radius**2 * ca
+        m = np.zeros((6, 6))
+        m[0, 0] = self.surge_added_mass_ratio * l
+        m[1, 1] = m[2, 2] = l
+        m[1, 5] = m[5, 1] = l**2 / 2
+        m[2, 4] = m[4, 2] = -(l**2) / 2
+        m[4, 4] = m[5, 5] = l**3 / 3
+        return c * m
+
+    def linear_damping(self, rho: float) -> np.ndarray:
+        """D_L [N s/m, N s, N m s] about the proximal end; k = rho r l Cd_lin (1 m/s)."""
+        l, r = self.length, self.radius
+        k = rho * r * l * self.linear_drag
+        d = np.zeros((6, 6))
+        d[0, 0] = self.linear_surge_ratio
+        d[1, 1] = d[2, 2] = 1.0
+        d[3, 3] = self.linear_roll_ratio * r**2
+        d[1, 5] = d[5, 1] = l / 2
+        d[2, 4] = d[4, 2] = -l / 2
+        d[4, 4] = d[5, 5] = l**2 / 3
+        return k * d
+
+
+@dataclass(frozen=True)
+class MatrixDrag:
+    """Explicit hydrodynamic matrices for a link of any shape (about the link origin)."""
+
+    added_mass: np.ndarray
+    linear_damping: np.ndarray
+    quadratic_damping: np.ndarray
+
+
+@dataclass(frozen=True)
+class LinkHydrodynamics:
+    """Hydrodynamic parameters of one link (Pinocchio frame ``name``), LOCAL frame [u v w p q r].
+
+    ``volume`` [m^3] and ``center_of_buoyancy`` [m] give the buoyancy rho g V; ``added_mass``
+    and ``linear_damping`` are 6x6 about the link origin; ``shape`` holds what the nonlinear
+    drag d_N needs (a :class:`SlenderCylinder` or a :class:`MatrixDrag`).
+    """
+
+    name: str
+    volume: float
+    center_of_buoyancy: np.ndarray
+    added_mass: np.ndarray
+    linear_damping: np.ndarray
+    shape: SlenderCylinder | MatrixDrag
+
+    def __post_init__(self) -> None:
+        where = f"link {self.name!r}"
+        _require(self.volume >= 0, f"{where}: volume must be >= 0 m^3, got {self.volume}")
+        _check_vector(self.center_of_buoyancy, 3, f"{where}: center_of_buoyancy [m]")
+        for label, mat in (
+            ("added_mass", self.added_mass),
+            ("linear_damping", self.linear_damping),
+        ):
+            _check_symmetric_psd(mat, f"{where}: {label}")
+
+
+@dataclass(frozen=True)
+class HydroParameters:
+    """Everything of the sidecar file: fluid, per-link hydrodynamics, thrusters."""
+
+    fluid: FluidParameters
+    links: dict[str, LinkHydrodynamics]
+    thrusters: tuple[str, ...] = ()
+    thrust_limit: float = math.inf
+    source: str = "<python>"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _require(self.thrust_limit > 0, f"thrust_limit must be > 0 N, got {self.thrust_limit}")
+
+    def with_fluid(self, **changes: Any) -> HydroParameters:
+        """A copy with fluid properties changed (e.g. ``current=(0.2, 0, 0)``)."""
+        fluid = FluidParameters(**{**self.fluid.__dict__, **changes})
+        return HydroParameters(
+            fluid, self.links, self.thrusters, self.thrust_limit, self.source, self.extra
+        )
+
+
+def link_from_cylinder(
+    name: str,
+    cylinder: SlenderCylinder,
+    rho: float,
+    *,
+    volume: float | None = None,
+    center_of_buoyancy: np.ndarray | None = None,
+) -> LinkHydrodynamics:
+    """Per-link parameters of a slender cylinder: V = pi r^2 l, CoB at l/2 unless given."""
+    vol = math.pi * cylinder.radius**2 * cylinder.length if volume is None else volume
+    cob = (
+        np.array([cylinder.length / 2, 0.0, 0.0])
+        if center_of_buoyancy is None
+        else np.asarray(center_of_buoyancy, dtype=float)
+    )
+    return LinkHydrodynamics(
+        name, vol, cob, cylinder.added_mass(rho), cylinder.linear_damping(rho), cylinder
+    )
+
+
+def load_hydro_parameters(path: str | Path) -> HydroParameters:
+    """Read and validate a sidecar file; every error names the file and the key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"hydrodynamic parameter file not found: {path}")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelFileError(f"{path}: not valid TOML: {exc}") from exc
+    reader = _Reader(path)
+    fmt = reader.get(doc, "format", str)
+    if fmt != FORMAT:
+        raise ModelFileError(f"{path}: key 'format' must be {FORMAT!r}, got {fmt!r}")
+    fl = reader.table(doc, "fluid")
+    try:
+        fluid = FluidParameters(
+            density=reader.get(fl, "density", float, "fluid.density"),
+            gravity=reader.get(fl, "gravity", float, "fluid.gravity"),
+            current=tuple(reader.vector(fl, "current", 3, "fluid.current")),
+        )
+    except ParameterError as exc:
+        raise ModelFileError(f"{path}: [fluid]: {exc}") from exc
+    act = reader.table(doc, "actuators")
+    thrusters = reader.get(act, "thrusters", list, "actuators.thrusters")
+    if not all(isinstance(t, str) for t in thrusters):
+        raise ModelFileError(f"{path}: key 'actuators.thrusters' must be a list of frame names")
+    thrust_limit = reader.get(act, "thrust_limit", float, "actuators.thrust_limit")
+    if not thrust_limit > 0:
+        raise ModelFileError(f"{path}: key 'actuators.thrust_limit' must be > 0 N")
+    links_doc = reader.table(doc, "links")
+    links = {}
+    for name, tbl in links_doc.items():
+        key = f"links.{name}"
+        if not isinstance(tbl, dict):
+            raise ModelFileError(f"{path}: [{key}] must be a table")
+        try:
+            links[name] = _link(reader, name, tbl, fluid.density, key)
+        except ParameterError as exc:
+            raise ModelFileError(f"{path}: [{key}]: {exc}") from exc
+    return HydroParameters(fluid, links, tuple(thrusters), thrust_limit, str(path))
+
+
+def _link(r: _Reader, name: str, tbl: dict, rho: float, key: str) -> LinkHydrodynamics:
+    model = r.get(tbl, "model", str, f"{key}.model")
+    volume = r.get(tbl, "volume", float, f"{key}.volume")
+    cob = np.array(r.vector(tbl, "center_of_buoyancy", 3, f"{key}.center_of_buoyancy"))
+    if model == "slender_cylinder":
+        names = [f for f in SlenderCylinder.__dataclass_fields__]
+        known = {"model", "volume", "center_of_buoyancy", *names}
+        r.no_unknown(tbl, known, key)
+        cyl = SlenderCylinder(**{n: r.get(tbl, n, float, f"{key}.{n}") for n in names})
+        return link_from_cylinder(name, cyl, rho, volume=volume, center_of_buoyancy=cob)
+    if model == "matrices":
+        r.no_unknown(
+            tbl,
+            {
+                "model",
+                "volume",
+                "center_of_buoyancy",
+                "added_mass",
+                "linear_damping",
+                "quadratic_damping",
+            },
+            key,
+        )
+        ma = r.matrix(tbl, "added_mass", f"{key}.added_mass")
+        dl = r.matrix(tbl, "linear_damping", f"{key}.linear_damping")
+        dq = np.array(r.vector(tbl, "quadratic_damping", 6, f"{key}.quadratic_damping"))
+        if np.any(dq < 0):
+            raise ParameterError(f"quadratic_damping must be >= 0, got {dq.tolist()}")
+        return LinkHydrodynamics(name, volume, cob, ma, dl, MatrixDrag(ma, dl, dq))
+    raise ModelFileError(
+        f"{r.path}: key '{key}.model' must be 'slender_cylinder' or 'matrices', got {model!r}"
+    )
+
+
+class _Reader:
+    """Typed access to TOML tables with errors naming the file and the key."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def table(self, doc: dict, key: str) -> dict:
+        tbl = doc.get(key)
+        if not isinstance(tbl, dict):
+            raise ModelFileError(f"{self.path}: missing table [{key}]")
+        return tbl
+
+    def get(self, tbl: dict, key: str, kind: type, full: str | None = None) -> Any:
+        full = full or key
+        if key not in tbl:
+            raise ModelFileError(f"{self.path}: missing key '{full}'")
+        value = tbl[key]
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ModelFileError(f"{self.path}: key '{full}' must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ModelFileError(f"{self.path}: key '{full}' must be finite, got {value!r}")
+            return float(value)
+        if not isinstance(value, kind):
+            raise ModelFileError(
+                f"{self.path}: key '{full}' must be a {kind.__name__}, got {value!r}"
+            )
+        return value
+
+    def vector(self, tbl: dict, key: str, n: int, full: str) -> list[float]:
+        value = self.get(tbl, key, list, full)
+        if len(value) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
+        ):
+            raise ModelFileError(f"{self.path}: key '{full}' must be {n} numbers, got {value!r}")
+        return [float(x) for x in value]
+
+    def matrix(self, tbl: dict, key: str, full: str) -> np.ndarray:
+        rows = self.get(tbl, key, list, full)
+        if len(rows) != 6 or not all(isinstance(row, list) and len(row) == 6 for row in rows):
+            raise ModelFileError(f"{self.path}: key '{full}' must be a 6x6 list of lists")
+        return np.array(rows, dtype=float)
+
+    def no_unknown(self, tbl: dict, known: set[str], key: str) -> None:
+        unknown = sorted(set(tbl) - known)
+        if unknown:
+            raise ModelFileError(
+                f"{self.path}: unknown key(s) {unknown} in [{key}]; expected {sorted(known)}"
+            )
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ParameterError(message)
+
+
+def _check_vector(value: np.ndarray, n: int, what: str) -> None:
+    arr = np.asarray(value)
+    _require(arr.shape == (n,) and np.all(np.isfinite(arr)), f"{what} must be {n} finite numbers")
+
+
+def _check_symmetric_psd(mat: np.ndarray, what: str) -> None:
+    arr = np.asarray(mat)
+    _require(arr.shape == (6, 6), f"{what} must be 6x6, got shape {arr.shape}")
+    _require(bool(np.all(np.isfinite(arr))), f"{what} has non-finite entries")
+    scale = max(1.0, float(np.abs(arr).max()))
+    _require(bool(np.allclose(arr, arr.T, atol=1e-12 * scale)), f"{what} must be symmetric")
+    eig = np.linalg.eigvalsh((arr + arr.T) / 2)
+    _require(eig.min() >= -1e-12 * scale, f"{what} must be positive semidefinite")

@@ -1,0 +1,440 @@
+"""The vehicle-manipulator model, paper eq. (1), for any URDF system with hydrodynamics.
+
+    M(q) zeta_dot + C(q, zeta) zeta + D_L(q) zeta + d_N(q, zeta) + g(q)
+        = tau + tau_ext + tau_current(q, zeta)
+
+* rigid body from Pinocchio: M_RB (CRBA), C_RB (``computeCoriolisMatrix``), gravity;
+* hydrodynamics per link k (J_k: LOCAL frame Jacobian of link k, nu_k = J_k zeta = [v; w]):
+  M_A = sum J_k^T M_A,k J_k; C_A = sum J_k^T (M_A,k Jdot_k + C_A,k(nu_k) J_k) with Fossen's
+  skew-symmetric C_A,k; D_L = sum J_k^T D_L,k J_k; d_N = -sum J_k^T f_N,k(nu_r,k);
+  buoyancy rho g V_k at each centre of buoyancy, added to g;
+* a constant ocean current v_c (world frame) makes every link move relative to the water,
+  nu_r,k = nu_k - [R_k^T v_c; 0]: d_N uses nu_r, and ``tau_current`` collects what the
+  current changes in the added-mass and linear-damping forces (zero without current), so that
+  M, C and D_L keep their current-free form and properties (Mdot - 2C skew-symmetric);
+* M = M_RB + M_A and C = C_RB + C_A, both scaled by ``inertia_scale`` (model error of the
+  paper's study; gravity and buoyancy are not scaled).
+
+Units: SI. zeta = Pinocchio's v (body-fixed base twist, then joint rates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import cho_factor, cho_solve
+
+from eelume.errors import ModelFileError, ParameterError, ShapeError, StateError
+from eelume.hydro_params import (
+    HydroParameters,
+    LinkHydrodynamics,
+    MatrixDrag,
+    SlenderCylinder,
+    load_hydro_parameters,
+)
+from eelume.hydrodynamics import (
+    coriolis_6,
+    crossflow_gauss_points,
+    cylinder_nonlinear_drag,
+    quadratic_drag,
+)
+from eelume.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
+
+__all__ = ["DynamicsTerms", "VehicleModel"]
+
+QUATERNION_TOLERANCE = 1e-6
+"""Largest accepted | ||quaternion|| - 1 | (and of the (cos, sin) pair of continuous joints)."""
+
+CROSSFLOW_POINTS = 16
+"""Gauss-Legendre points on each smooth piece of the crossflow integral (see hydrodynamics).
+Measured worst relative error over random twists against adaptive quadrature: 7e-7 with 10
+points, 3e-8 with 16, 4e-10 with 24 (it concentrates where the crossflow nearly vanishes
+inside the link)."""
+
+
+@dataclass(frozen=True)
+class DynamicsTerms:
+    """All terms of eq. (1) at one state (q, v), computed in one pass by
+    :meth:`VehicleModel.compute`. Shapes: nv x nv matrices, nv vectors; ``B`` is
+    nv x n_u (thrusters, then joint motors)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    M: np.ndarray
+    C: np.ndarray
+    D_L: np.ndarray
+    d_N: np.ndarray
+    g: np.ndarray
+    tau_current: np.ndarray
+    B: np.ndarray
+    M_RB: np.ndarray
+    C_RB: np.ndarray
+    link_twists: np.ndarray  # (K, 6) LOCAL twists of the hydrodynamic links
+
+    @property
+    def bias(self) -> np.ndarray:
+        """h = C v + D_L v + d_N + g - tau_current, so that M zeta_dot + h = tau + tau_ext."""
+        return self.C @ self.v + self.D_L @ self.v + self.d_N + self.g - self.tau_current
+
+    def kinetic_energy(self) -> float:
+        """1/2 zeta^T M zeta [J] (rigid body + added mass)."""
+        return 0.5 * float(self.v @ self.M @ self.v)
+
+
+class VehicleModel:
+    """A vehicle-manipulator system: a Pinocchio model plus a hydrodynamic layer.
+
+    Parameters
+    ----------
+    model:
+        Pinocchio model (free-flyer root for a floating vehicle, or fixed base).
+    hydro:
+        Per-link hydrodynamics, fluid and thrusters; ``None`` for a dry system (no
+        hydrodynamics, joint motors only).
+    inertia_scale:
+        Factor on M and C (rigid body and added mass): the study's model error (1.1).
+    hydrodynamics, linear_damping, nonlinear_drag:
+        Switch the whole hydrodynamic layer, D_L, or d_N off (ablation / controller models).
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        hydro: HydroParameters | None = None,
+        *,
+        inertia_scale: float = 1.0,
+        hydrodynamics: bool = True,
+        linear_damping: bool = True,
+        nonlinear_drag: bool = True,
+        name: str | None = None,
+    ) -> None:
+        if not (np.isfinite(inertia_scale) and inertia_scale > 0):
+            raise ParameterError(f"inertia_scale must be a positive number, got {inertia_scale}")
+        self.model = model
+        self.data = model.createData()
+        self.hydro = hydro
+        self.inertia_scale = float(inertia_scale)
+        self.hydrodynamics = bool(hydrodynamics) and hydro is not None
+        self.linear_damping = bool(linear_damping)
+        self.nonlinear_drag = bool(nonlinear_drag)
+        self.name = name or model.name
+        self.nq, self.nv = model.nq, model.nv
+        if hydro is not None:
+            model.gravity = pin.Motion(np.array([0, 0, -hydro.fluid.gravity, 0, 0, 0.0]))
+        self._unit_norm_slices = _unit_norm_slices(model)
+        self._setup_links(hydro)
+        self._setup_actuators(hydro)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf: str | Path,
+        hydro: str | Path | HydroParameters | None = None,
+        *,
+        floating: bool = True,
+        **options,
+    ) -> VehicleModel:
+        """Load a URDF (free-flyer root when ``floating``) and its hydrodynamic sidecar."""
+        model = load_urdf_model(urdf, floating=floating)
+        if isinstance(hydro, (str, Path)):
+            hydro = load_hydro_parameters(hydro)
+        return cls(model, hydro, **options)
+
+    @classmethod
+    def eelume(cls, **options) -> VehicleModel:
+        """The Eelume AIAUV of shared/MODEL.md (``urdf/eelume.urdf`` + sidecar)."""
+        return cls.from_urdf(EELUME_URDF, EELUME_HYDRO, floating=True, **options)
+
+    def replace(self, **changes) -> VehicleModel:
+        """A copy with options changed, e.g. ``replace(inertia_scale=1.1, nonlinear_drag=False)``
+        (the controller model of the paper's study). ``hydro=`` swaps the parameters."""
+        options = {
+            "hydro": self.hydro,
+            "inertia_scale": self.inertia_scale,
+            "hydrodynamics": self.hydrodynamics,
+            "linear_damping": self.linear_damping,
+            "nonlinear_drag": self.nonlinear_drag,
+            "name": self.name,
+        }
+        unknown = set(changes) - set(options)
+        if unknown:
+            raise ParameterError(f"VehicleModel.replace: unknown option(s) {sorted(unknown)}")
+        options.update(changes)
+        return VehicleModel(self.model.copy(), options.pop("hydro"), **options)
+
+    def _setup_links(self, hydro: HydroParameters | None) -> None:
+        model = self.model
+        links: list[LinkHydrodynamics] = list(hydro.links.values()) if hydro else []
+        frame_names = [f.name for f in model.frames]
+        self.link_names = tuple(link.name for link in links)
+        self.link_frame_ids = []
+        for link in links:
+            if not model.existFrame(link.name):
+                raise ModelFileError(
+                    f"{hydro.source}: [links.{link.name}] names no frame of model "
+                    f"{model.name!r}; body frames: "
+                    f"{[f.name for f in model.frames if f.type == pin.FrameType.BODY]}"
+                )
+            self.link_frame_ids.append(model.getFrameId(link.name))
+        if hydro is not None:
+            covered = {model.frames[f].parentJoint for f in self.link_frame_ids}
+            for j in range(1, model.njoints):
+                if model.inertias[j].mass > 0 and j not in covered:
+                    attached = [
+                        f.name
+                        for f in model.frames
+                        if f.parentJoint == j and f.type == pin.FrameType.BODY
+                    ]
+                    raise ModelFileError(
+                        f"{hydro.source}: the body moved by joint {model.names[j]!r} "
+                        f"(links {attached}, mass {model.inertias[j].mass:.4g} kg) has no "
+                        f"hydrodynamic parameters; add a [links.NAME] table for one of "
+                        f"{attached} (all frames: {len(frame_names)})"
+                    )
+        k = len(links)
+        self._MA = np.array([link.added_mass for link in links]).reshape(k, 6, 6)
+        self._DL = np.array([link.linear_damping for link in links]).reshape(k, 6, 6)
+        self._volume = np.array([link.volume for link in links])
+        self._cob = np.array([link.center_of_buoyancy for link in links]).reshape(k, 3)
+        cyl = [i for i, link in enumerate(links) if isinstance(link.shape, SlenderCylinder)]
+        mat = [i for i, link in enumerate(links) if isinstance(link.shape, MatrixDrag)]
+        self._cyl_index = np.array(cyl, dtype=int)
+        self._cyl = {
+            name: np.array([getattr(links[i].shape, name) for i in cyl])
+            for name in ("length", "radius", "drag_surge", "drag_roll", "drag_cross")
+        }
+        self._mat_index = np.array(mat, dtype=int)
+        self._mat_quad = np.array([links[i].shape.quadratic_damping for i in mat]).reshape(-1, 6)
+        self._gl_nodes, self._gl_weights = crossflow_gauss_points(CROSSFLOW_POINTS)
+
+    def _setup_actuators(self, hydro: HydroParameters | None) -> None:
+        model = self.model
+        self.thruster_names = tuple(hydro.thrusters) if hydro else ()
+        self.thruster_frame_ids = []
+        for name in self.thruster_names:
+            if not model.existFrame(name):
+                raise ModelFileError(
+                    f"{hydro.source}: actuators.thrusters names {name!r}, which is no frame of "
+                    f"model {model.name!r}"
+                )
+            self.thruster_frame_ids.append(model.getFrameId(name))
+        floating = _is_free_flyer(model)
+        joints = range(2 if floating else 1, model.njoints)
+        self.joint_actuator_names = tuple(model.names[j] for j in joints)
+        self.joint_actuator_v = np.array(
+            [model.joints[j].idx_v for j in joints if model.joints[j].nv == 1], dtype=int
+        )
+        if len(self.joint_actuator_v) != len(self.joint_actuator_names):
+            raise ModelFileError(
+                f"model {model.name!r}: every actuated joint must have one velocity "
+                "(revolute or prismatic)"
+            )
+        thrust = hydro.thrust_limit if hydro else np.inf
+        self.actuator_limits = np.concatenate(
+            [np.full(len(self.thruster_names), thrust), model.effortLimit[self.joint_actuator_v]]
+        )
+        self.actuator_names = self.thruster_names + self.joint_actuator_names
+        self.n_u = len(self.actuator_names)
+        self.floating = floating
+
+    # ------------------------------------------------------------------ validation
+    def check_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (q, v) as float arrays, or raise ShapeError / StateError."""
+        q = _vector(q, self.nq, "q", "configuration (nq)")
+        v = _vector(v, self.nv, "v", "velocity zeta (nv)")
+        for joint, sl in self._unit_norm_slices:
+            norm = float(np.linalg.norm(q[sl]))
+            if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+                raise StateError(
+                    f"q[{sl.start}:{sl.stop}] of joint {joint!r} must have unit norm "
+                    f"(|norm - 1| <= {QUATERNION_TOLERANCE}), got norm {norm:.9g}"
+                )
+        return q, v
+
+    def check_tau(self, tau: np.ndarray, what: str = "tau") -> np.ndarray:
+        """Return tau as a float (nv,) array, or raise ShapeError / StateError."""
+        return _vector(tau, self.nv, what, "generalized force (nv)")
+
+    # ------------------------------------------------------------------ dynamics
+    def compute(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
+        """Every term of eq. (1) at (q, v), sharing one kinematic pass; see the module doc."""
+        q, v = self.check_state(q, v)
+        model, data = self.model, self.data
+        M_rb = pin.crba(model, data, q)
+        M_rb = np.triu(M_rb) + np.triu(M_rb, 1).T
+        C_rb = pin.computeCoriolisMatrix(model, data, q, v).copy()
+        g = pin.computeGeneralizedGravity(model, data, q).copy()
+        pin.computeJointJacobiansTimeVariation(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        nv = self.nv
+        M_a = np.zeros((nv, nv))
+        C_a = np.zeros((nv, nv))
+        D_l = np.zeros((nv, nv))
+        d_n = np.zeros(nv)
+        tau_c = np.zeros(nv)
+        k = len(self.link_frame_ids)
+        nu = np.zeros((k, 6))
+        if k:
+            ids = self.link_frame_ids
+            J = np.array([pin.getFrameJacobian(model, data, f, pin.LOCAL) for f in ids])
+            J_flat_T = J.reshape(6 * k, nv).T  # [J_1^T ... J_K^T]: J_flat_T @ X = sum J_k^T X_k
+            R = np.array([data.oMf[f].rotation for f in ids])
+            nu = J @ v
+            fluid = self.hydro.fluid
+            # buoyancy: rho g V upwards at the centre of buoyancy, in link coordinates
+            f_b = (fluid.density * fluid.gravity * self._volume)[:, None] * R[:, 2, :]
+            w_b = np.concatenate([f_b, np.cross(self._cob, f_b)], axis=1)
+            g -= J_flat_T @ w_b.ravel()
+            if self.hydrodynamics:
+                dJ = np.array(
+                    [pin.getFrameJacobianTimeVariation(model, data, f, pin.LOCAL) for f in ids]
+                )
+                M_a = J_flat_T @ (self._MA @ J).reshape(6 * k, nv)
+                M_a = 0.5 * (M_a + M_a.T)  # exact symmetry despite rounding
+                C_a = J_flat_T @ (self._MA @ dJ + coriolis_6(self._MA, nu) @ J).reshape(6 * k, nv)
+                current = np.asarray(fluid.current)
+                v_c = np.zeros((k, 6))
+                if np.any(current):
+                    v_c[:, :3] = np.einsum("kji,j->ki", R, current)  # R_k^T v_c
+                nu_r = nu - v_c
+                if self.linear_damping:
+                    D_l = J_flat_T @ (self._DL @ J).reshape(6 * k, nv)
+                    D_l = 0.5 * (D_l + D_l.T)
+                    tau_c += J_flat_T @ np.einsum("kab,kb->ka", self._DL, v_c).ravel()
+                if self.nonlinear_drag:
+                    d_n = -J_flat_T @ self._nonlinear_drag(nu_r).ravel()
+                if np.any(current):
+                    # M_A nudot_r = M_A (nudot + [w x v_c^b; 0]) and C_A(nu_r) nu_r, minus what
+                    # M and C already hold
+                    acc = np.zeros((k, 6))
+                    acc[:, :3] = np.cross(nu[:, 3:], v_c[:, :3])
+                    ca_r = np.einsum("kab,kb->ka", coriolis_6(self._MA, nu_r), nu_r)
+                    ca = np.einsum("kab,kb->ka", coriolis_6(self._MA, nu), nu)
+                    added = np.einsum("kab,kb->ka", self._MA, acc) + ca_r - ca
+                    tau_c -= self.inertia_scale * (J_flat_T @ added.ravel())
+        B = np.zeros((nv, self.n_u))
+        for col, f in enumerate(self.thruster_frame_ids):
+            B[:, col] = pin.getFrameJacobian(model, data, f, pin.LOCAL)[0]
+        B[
+            self.joint_actuator_v,
+            len(self.thruster_frame_ids) + np.arange(len(self.joint_actuator_v)),
+        ] = 1.0
+        s = self.inertia_scale
+        return DynamicsTerms(
+            q=q,
+            v=v,
+            M=s * (M_rb + M_a),
+            C=s * (C_rb + C_a),
+            D_L=D_l,
+            d_N=d_n,
+            g=g,
+            tau_current=tau_c,
+            B=B,
+            M_RB=s * M_rb,
+            C_RB=s * C_rb,
+            link_twists=nu,
+        )
+
+    def _nonlinear_drag(self, nu_r: np.ndarray) -> np.ndarray:
+        """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6)."""
+        f = np.zeros_like(nu_r)
+        if self._cyl_index.size:
+            c = self._cyl
+            f[self._cyl_index] = cylinder_nonlinear_drag(
+                nu_r[self._cyl_index],
+                c["length"],
+                c["radius"],
+                c["drag_surge"],
+                c["drag_roll"],
+                c["drag_cross"],
+                self.hydro.fluid.density,
+                self._gl_nodes,
+                self._gl_weights,
+            )
+        if self._mat_index.size:
+            f[self._mat_index] = quadratic_drag(self._mat_quad, nu_r[self._mat_index])
+        return f
+
+    def forward_dynamics(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        tau: np.ndarray,
+        tau_ext: np.ndarray | None = None,
+        terms: DynamicsTerms | None = None,
+    ) -> np.ndarray:
+        """zeta_dot = M^-1 (tau + tau_ext - h) by a Cholesky solve of M (eq. 1)."""
+        terms = terms if terms is not None else self.compute(q, v)
+        rhs = self.check_tau(tau) - terms.bias
+        if tau_ext is not None:
+            rhs = rhs + self.check_tau(tau_ext, "tau_ext")
+        return cho_solve(cho_factor(terms.M), rhs)
+
+    def inverse_dynamics(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        a: np.ndarray,
+        tau_ext: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """tau = M zeta_dot + h - tau_ext (eq. 1 solved for tau)."""
+        terms = self.compute(q, v)
+        a = _vector(a, self.nv, "a", "acceleration zeta_dot (nv)")
+        tau = terms.M @ a + terms.bias
+        if tau_ext is not None:
+            tau = tau - self.check_tau(tau_ext, "tau_ext")
+        return tau
+
+    def link_wrench_generalized(self, frame: str, wrench: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """J^T w for a wrench [f; m] (N, N m) in the LOCAL frame of ``frame`` at configuration q."""
+        if not self.model.existFrame(frame):
+            raise ModelFileError(f"model {self.model.name!r} has no frame {frame!r}")
+        q, _ = self.check_state(q, np.zeros(self.nv))
+        w = _vector(wrench, 6, "wrench", "[f; m] in the LOCAL frame")
+        fid = self.model.getFrameId(frame)
+        J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL)
+        return J.T @ w
+
+    def neutral(self) -> np.ndarray:
+        """The neutral configuration (base at the origin, identity attitude, joints at 0)."""
+        return pin.neutral(self.model)
+
+    def __repr__(self) -> str:
+        return (
+            f"VehicleModel({self.name!r}, nq={self.nq}, nv={self.nv}, "
+            f"links={len(self.link_names)}, thrusters={len(self.thruster_names)}, "
+            f"inertia_scale={self.inertia_scale})"
+        )
+
+
+def _is_free_flyer(model: pin.Model) -> bool:
+    return model.njoints > 1 and model.joints[1].shortname() == "JointModelFreeFlyer"
+
+
+def _unit_norm_slices(model: pin.Model) -> list[tuple[str, slice]]:
+    """Configuration entries that must have unit norm: quaternions and (cos, sin) pairs."""
+    out = []
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        kind = joint.shortname()
+        if kind == "JointModelFreeFlyer":
+            out.append((model.names[j], slice(joint.idx_q + 3, joint.idx_q + 7)))
+        elif kind == "JointModelSpherical":
+            out.append((model.names[j], slice(joint.idx_q, joint.idx_q + 4)))
+        elif kind.startswith("JointModelRUB"):
+            out.append((model.names[j], slice(joint.idx_q, joint.idx_q + 2)))
+    return out
+
+
+def _vector(x: np.ndarray, n: int, name: str, what: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (n,):
+        raise ShapeError(f"{name}: expected {what} of shape ({n},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr)).tolist()
+        raise StateError(f"{name}: non-finite entries at indices {bad}")
+    return arr

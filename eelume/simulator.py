@@ -1,0 +1,250 @@
+"""Fixed-step RK4 simulation of eq. (1) on the configuration manifold.
+
+The integrator is Runge-Kutta-Munthe-Kaas of order 4: every stage configuration is
+q_s = integrate(q_k, theta_s) with a tangent increment theta in R^nv, and the stage velocity
+(body-fixed, Pinocchio's v) is mapped to theta_dot = dIntegrate_dv(q_k, theta)^-1 v, so the
+scheme is fourth order for the free-flyer's SE(3) part as well (no frozen-frame error).
+
+Control, chosen per simulation:
+
+* ``control_period = n * dt`` (default ``dt``): the controller is sampled at t_k and its
+  actuator commands u are held (zero-order hold) over the period, as on a real vehicle; the
+  generalized force of each stage is B(q_s) u;
+* ``continuous=True``: the controller is evaluated at every integrator stage (the
+  continuous-time control of the paper's analysis; strict-priority tests need it).
+
+Actuation: ``"allocate"`` (default when the plant has actuators) maps the controller's tau to
+thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
+(ideal actuators, no limits).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import pinocchio as pin
+
+from eelume.actuators import Allocation, Allocator
+from eelume.errors import ParameterError, ShapeError, StateError
+from eelume.model import VehicleModel
+from eelume.progress import Progress
+from eelume.result import SimulationResult
+
+__all__ = ["Controller", "Simulator"]
+
+ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the simulator needs of a controller: tau (nv,) [N, N m] at (t, q, v).
+
+    A controller may also offer ``diagnostics() -> dict[str, np.ndarray]`` describing its
+    last ``compute``; the simulator logs it at every sample.
+    """
+
+    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+
+
+class Simulator:
+    """Simulate ``plant`` under ``controller`` with a fixed step ``dt`` [s] (see module doc)."""
+
+    def __init__(
+        self,
+        plant: VehicleModel,
+        controller: Controller | None = None,
+        *,
+        dt: float = 1e-3,
+        control_period: float | None = None,
+        continuous: bool = False,
+        actuation: str | None = None,
+        allocator: Allocator | None = None,
+        tau_ext: ExternalForce | None = None,
+    ) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
+        period = dt if control_period is None else float(control_period)
+        n_hold = round(period / dt)
+        if n_hold < 1 or abs(n_hold * dt - period) > 1e-9 * period:
+            raise ParameterError(
+                f"control_period ({period} s) must be a positive integer multiple of dt ({dt} s)"
+            )
+        if continuous and n_hold != 1:
+            raise ParameterError("continuous control evaluates every stage: no control_period")
+        if actuation is None:
+            actuation = "allocate" if plant.n_u else "direct"
+        if actuation not in ("allocate", "direct"):
+            raise ParameterError(f"actuation must be 'allocate' or 'direct', got {actuation!r}")
+        if actuation == "allocate" and plant.n_u == 0:
+            raise ParameterError(f"plant {plant.name!r} has no actuators to allocate to")
+        self.plant = plant
+        self.controller = controller
+        self.dt = float(dt)
+        self.n_hold = n_hold
+        self.continuous = bool(continuous)
+        self.actuation = actuation
+        self.allocator = allocator or (
+            Allocator(plant.actuator_limits, names=plant.actuator_names) if plant.n_u else None
+        )
+        self.tau_ext = tau_ext
+
+    # ---------------------------------------------------------------- actuation
+    def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if self.controller is None:
+            return np.zeros(self.plant.nv)
+        tau = np.asarray(self.controller.compute(t, q, v), dtype=float)
+        if tau.shape != (self.plant.nv,):
+            raise ShapeError(
+                f"controller returned tau of shape {tau.shape}, expected ({self.plant.nv},)"
+            )
+        if not np.all(np.isfinite(tau)):
+            raise StateError(f"controller returned non-finite tau at t = {t:.6f} s: {tau}")
+        return tau
+
+    def _actuate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
+        if self.actuation == "direct":
+            n_u = B.shape[1]
+            return Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)
+        return self.allocator.allocate(B, tau)
+
+    def _external(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        if self.tau_ext is None:
+            return None
+        return self.plant.check_tau(np.asarray(self.tau_ext(t, q, v), dtype=float), "tau_ext")
+
+    def _acceleration(
+        self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None
+    ) -> tuple[np.ndarray, np.ndarray, Allocation]:
+        """zeta_dot at one stage; returns it with the commanded tau and the allocation used."""
+        terms = self.plant.compute(q, v)
+        if held is None:  # evaluate the controller at this stage
+            tau_cmd = self._command(t, q, v)
+            alloc = self._actuate(terms.B, tau_cmd)
+        else:
+            tau_cmd = None
+            alloc = held
+        if self.actuation == "allocate":
+            tau = terms.B @ alloc.u_sat
+        else:
+            tau = alloc.tau_applied
+        a = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+        return a, tau_cmd, alloc
+
+    # ---------------------------------------------------------------- integration
+    def _tangent_rate(self, q0: np.ndarray, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """theta_dot with q(t) = integrate(q0, theta(t)) moving at body velocity v."""
+        J = pin.dIntegrate(self.plant.model, q0, theta, pin.ARG1)
+        return np.linalg.solve(J, v)
+
+    def step(
+        self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None, a1: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One RKMK4 step of length dt from (q, v) at time t.
+
+        ``held``: the zero-order-hold commands, or None to evaluate the controller at every
+        stage; ``a1``: zeta_dot at (t, q, v), which the caller has already computed.
+        """
+        dt, model = self.dt, self.plant.model
+        th2 = 0.5 * dt * v
+        v2 = v + 0.5 * dt * a1
+        a2, *_ = self._acceleration(t + 0.5 * dt, pin.integrate(model, q, th2), v2, held)
+        r2 = self._tangent_rate(q, th2, v2)
+        th3 = 0.5 * dt * r2
+        v3 = v + 0.5 * dt * a2
+        a3, *_ = self._acceleration(t + 0.5 * dt, pin.integrate(model, q, th3), v3, held)
+        r3 = self._tangent_rate(q, th3, v3)
+        th4 = dt * r3
+        v4 = v + dt * a3
+        a4, *_ = self._acceleration(t + dt, pin.integrate(model, q, th4), v4, held)
+        r4 = self._tangent_rate(q, th4, v4)
+        theta = dt / 6.0 * (v + 2 * r2 + 2 * r3 + r4)
+        q_new = pin.integrate(model, q, theta)
+        v_new = v + dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        return q_new, v_new
+
+    def run(
+        self,
+        q0: np.ndarray,
+        v0: np.ndarray,
+        duration: float,
+        *,
+        progress: bool | None = None,
+        label: str = "simulate",
+    ) -> SimulationResult:
+        """Simulate from (q0, v0) for ``duration`` seconds; log every step (t_0 .. t_N)."""
+        q, v = self.plant.check_state(q0, v0)
+        if not (math.isfinite(duration) and duration > 0):
+            raise ParameterError(f"duration must be a positive number of seconds, got {duration}")
+        n_steps = round(duration / self.dt)
+        if n_steps < 1:
+            raise ParameterError(f"duration {duration} s is shorter than one step dt = {self.dt}")
+        nv, n_u = self.plant.nv, self.plant.n_u if self.actuation == "allocate" else self.plant.nv
+        log_t = np.arange(n_steps + 1) * self.dt
+        log_q = np.empty((n_steps + 1, self.plant.nq))
+        log_v = np.empty((n_steps + 1, nv))
+        log_cmd = np.empty((n_steps + 1, nv))
+        log_tau = np.empty((n_steps + 1, nv))
+        log_u = np.empty((n_steps + 1, n_u))
+        log_sat = np.zeros((n_steps + 1, n_u), dtype=bool)
+        diags: dict[str, list[np.ndarray]] = {}
+        bar = Progress(n_steps * self.dt, label, enabled=progress)
+        wall = time.perf_counter()
+        held: Allocation | None = None
+        tau_cmd = np.zeros(nv)
+        for k in range(n_steps + 1):
+            t = k * self.dt
+            terms = self.plant.compute(q, v)
+            if k % self.n_hold == 0 or self.continuous:
+                tau_cmd = self._command(t, q, v)
+                held = self._actuate(terms.B, tau_cmd)
+                diag = self._diagnostics()
+            if self.actuation == "allocate":
+                tau = terms.B @ held.u_sat
+                log_u[k], log_sat[k] = held.u_sat, held.saturated
+            else:
+                tau = log_u[k] = held.tau_applied
+            log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
+            for name, value in diag.items():
+                diags.setdefault(name, []).append(np.asarray(value))
+            if k == n_steps:
+                break
+            a1 = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+            q, v = self.step(t, q, v, None if self.continuous else held, a1)
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                raise StateError(
+                    f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
+                    f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
+                )
+            bar.update((k + 1) * self.dt)
+        bar.close()
+        wall = time.perf_counter() - wall
+        metadata = {
+            "model": self.plant.name,
+            "dt": self.dt,
+            "control_period": self.n_hold * self.dt,
+            "continuous": self.continuous,
+            "actuation": self.actuation,
+            "actuator_names": list(self.plant.actuator_names)
+            if self.actuation == "allocate"
+            else [],
+            "wall_time_s": wall,
+        }
+        return SimulationResult(
+            t=log_t,
+            q=log_q,
+            v=log_v,
+            tau_cmd=log_cmd,
+            tau_applied=log_tau,
+            u=log_u,
+            saturated=log_sat,
+            diagnostics={k: np.array(v) for k, v in diags.items()},
+            metadata=metadata,
+        )
+
+    def _diagnostics(self) -> dict[str, np.ndarray]:
+        get = getattr(self.controller, "diagnostics", None)
+        return dict(get()) if callable(get) else {}

@@ -1,0 +1,66 @@
+"""Test helpers: random states and test hydrodynamics for example-robot-data's floating UVMS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from eelume.hydro_params import (
+    FluidParameters,
+    HydroParameters,
+    LinkHydrodynamics,
+    MatrixDrag,
+)
+
+
+def random_state(
+    model: pin.Model, rng: np.random.Generator, speed: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random configuration and a random velocity of scale ``speed``.
+
+    Free flyer: position within +-2 m, uniformly random attitude; 1-DoF joints uniform within
+    their limits (+-pi where unlimited); continuous joints at a uniform angle."""
+    q = pin.neutral(model)
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        i, kind = joint.idx_q, joint.shortname()
+        if kind == "JointModelFreeFlyer":
+            q[i : i + 3] = rng.uniform(-2.0, 2.0, 3)
+            quat = rng.standard_normal(4)
+            q[i + 3 : i + 7] = quat / np.linalg.norm(quat)
+        elif kind.startswith("JointModelRUB"):
+            angle = rng.uniform(-np.pi, np.pi)
+            q[i : i + 2] = np.cos(angle), np.sin(angle)
+        elif joint.nq == 1:
+            lo = max(model.lowerPositionLimit[i], -np.pi)
+            hi = min(model.upperPositionLimit[i], np.pi)
+            q[i] = rng.uniform(lo, hi)
+        else:
+            raise NotImplementedError(f"random_state: joint type {kind}")
+    v = speed * rng.standard_normal(model.nv)
+    return q, v
+
+
+def bluevolta_hydro(model: pin.Model, seed: int = 7) -> HydroParameters:
+    """Test hydrodynamics for example-robot-data's bluevolta_bravo7_gripper: one link per
+    moving body, random SPD added mass and damping, neutral-ish buoyancy. The two gripper
+    fingers have no mass in the URDF; their added mass (0.05 kg scale) makes M definite."""
+    rng = np.random.default_rng(seed)
+    links = {}
+    for j in range(1, model.njoints):
+        mass = model.inertias[j].mass or 0.05
+        frame = next(f for f in model.frames if f.parentJoint == j and f.type == pin.FrameType.BODY)
+        a = rng.standard_normal((6, 6))
+        added = 0.3 * mass * (a @ a.T / 6 + 0.1 * np.eye(6))
+        b = rng.standard_normal((6, 6))
+        damping = 2.0 * (b @ b.T / 6 + 0.1 * np.eye(6))
+        quad = rng.uniform(0.5, 5.0, 6)
+        links[frame.name] = LinkHydrodynamics(
+            frame.name,
+            volume=0.95 * mass / 1000.0,
+            center_of_buoyancy=0.02 * rng.standard_normal(3),
+            added_mass=added,
+            linear_damping=damping,
+            shape=MatrixDrag(added, damping, quad),
+        )
+    return HydroParameters(FluidParameters(), links, source="<bluevolta test parameters>")
