@@ -56,7 +56,8 @@ def log3_sx(R: ca.SX) -> ca.SX:
 
 def as_rotation(R: object, what: str, task: str) -> np.ndarray:
     """Validate a numeric rotation matrix (3x3, finite, orthonormal, det +1 within
-    :data:`ROTATION_TOL`) and return it projected exactly onto SO(3) (polar decomposition)."""
+    :data:`ROTATION_TOL`) and return it, projected onto SO(3) (polar decomposition) if it is
+    off by more than 1e-12."""
     try:
         arr = np.asarray(R, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -72,6 +73,8 @@ def as_rotation(R: object, what: str, task: str) -> np.ndarray:
             f"task {task!r}: {what} is not a rotation matrix (need R^T R = I and det R = +1 "
             f"within {ROTATION_TOL:g}; got max|R^T R - I| = {ortho:.3g}, det R = {det:.6g})"
         )
+    if ortho <= 1e-12:
+        return arr.copy()  # already a rotation to round-off: keep it bit-identical
     U, _, Vt = np.linalg.svd(arr)
     return U @ Vt
 

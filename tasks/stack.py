@@ -231,10 +231,10 @@ class TaskStack:
             raise ShapeError(f"TaskStack.evaluate: {what} must be a float array ({n},)") from exc
         if arr.shape != (n,):
             raise ShapeError(f"TaskStack.evaluate: {what} must have shape ({n},), got {arr.shape}")
-        if not math.isfinite(float(arr @ arr)):  # one dot product; exact check on failure
-            bad = np.flatnonzero(~np.isfinite(arr)).tolist()
-            if bad:
-                raise StateError(f"TaskStack.evaluate: {what} has non-finite entries at {bad}")
+        finite = np.isfinite(arr)
+        if not finite.all():
+            bad = np.flatnonzero(~finite).tolist()
+            raise StateError(f"TaskStack.evaluate: {what} has non-finite entries at {bad}")
         return arr
 
 
