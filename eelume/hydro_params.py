@@ -21,7 +21,6 @@ All 6-vectors and matrices are about the link frame origin, ordered [u v w p q r
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,11 +28,7 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ModelFileError, ParameterError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from eelume.toml_reader import TomlReader
 
 __all__ = [
     "FORMAT",
@@ -202,17 +197,11 @@ def link_from_cylinder(
 
 def load_hydro_parameters(path: str | Path) -> HydroParameters:
     """Read and validate a sidecar file; every error names the file and the key."""
-    path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"hydrodynamic parameter file not found: {path}")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelFileError(f"{path}: not valid TOML: {exc}") from exc
-    reader = _Reader(path)
+    reader = TomlReader(Path(path), ModelFileError, "hydrodynamic parameter file")
+    doc = reader.doc
     fmt = reader.get(doc, "format", str)
     if fmt != FORMAT:
-        raise ModelFileError(f"{path}: key 'format' must be {FORMAT!r}, got {fmt!r}")
+        raise reader.fail(f"key 'format' must be {FORMAT!r}, got {fmt!r}")
     fl = reader.table(doc, "fluid")
     try:
         fluid = FluidParameters(
@@ -221,110 +210,47 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
             current=tuple(reader.vector(fl, "current", 3, "fluid.current")),
         )
     except ParameterError as exc:
-        raise ModelFileError(f"{path}: [fluid]: {exc}") from exc
+        raise reader.fail(f"[fluid]: {exc}") from exc
     act = reader.table(doc, "actuators")
     thrusters = reader.get(act, "thrusters", list, "actuators.thrusters")
     if not all(isinstance(t, str) for t in thrusters):
-        raise ModelFileError(f"{path}: key 'actuators.thrusters' must be a list of frame names")
+        raise reader.fail("key 'actuators.thrusters' must be a list of frame names")
     thrust_limit = reader.get(act, "thrust_limit", float, "actuators.thrust_limit")
     if not thrust_limit > 0:
-        raise ModelFileError(f"{path}: key 'actuators.thrust_limit' must be > 0 N")
-    links_doc = reader.table(doc, "links")
+        raise reader.fail("key 'actuators.thrust_limit' must be > 0 N")
     links = {}
-    for name, tbl in links_doc.items():
+    for name, tbl in reader.table(doc, "links").items():
         key = f"links.{name}"
         if not isinstance(tbl, dict):
-            raise ModelFileError(f"{path}: [{key}] must be a table")
+            raise reader.fail(f"[{key}] must be a table")
         try:
             links[name] = _link(reader, name, tbl, fluid.density, key)
         except ParameterError as exc:
-            raise ModelFileError(f"{path}: [{key}]: {exc}") from exc
-    return HydroParameters(fluid, links, tuple(thrusters), thrust_limit, str(path))
+            raise reader.fail(f"[{key}]: {exc}") from exc
+    return HydroParameters(fluid, links, tuple(thrusters), thrust_limit, str(reader.path))
 
 
-def _link(r: _Reader, name: str, tbl: dict, rho: float, key: str) -> LinkHydrodynamics:
+_COMMON = {"model", "volume", "center_of_buoyancy"}
+
+
+def _link(r: TomlReader, name: str, tbl: dict, rho: float, key: str) -> LinkHydrodynamics:
     model = r.get(tbl, "model", str, f"{key}.model")
     volume = r.get(tbl, "volume", float, f"{key}.volume")
-    cob = np.array(r.vector(tbl, "center_of_buoyancy", 3, f"{key}.center_of_buoyancy"))
+    cob = r.vector(tbl, "center_of_buoyancy", 3, f"{key}.center_of_buoyancy")
     if model == "slender_cylinder":
-        names = [f for f in SlenderCylinder.__dataclass_fields__]
-        known = {"model", "volume", "center_of_buoyancy", *names}
-        r.no_unknown(tbl, known, key)
+        names = list(SlenderCylinder.__dataclass_fields__)
+        r.no_unknown(tbl, _COMMON | set(names), key)
         cyl = SlenderCylinder(**{n: r.get(tbl, n, float, f"{key}.{n}") for n in names})
         return link_from_cylinder(name, cyl, rho, volume=volume, center_of_buoyancy=cob)
     if model == "matrices":
-        r.no_unknown(
-            tbl,
-            {
-                "model",
-                "volume",
-                "center_of_buoyancy",
-                "added_mass",
-                "linear_damping",
-                "quadratic_damping",
-            },
-            key,
-        )
-        ma = r.matrix(tbl, "added_mass", f"{key}.added_mass")
-        dl = r.matrix(tbl, "linear_damping", f"{key}.linear_damping")
-        dq = np.array(r.vector(tbl, "quadratic_damping", 6, f"{key}.quadratic_damping"))
+        r.no_unknown(tbl, _COMMON | {"added_mass", "linear_damping", "quadratic_damping"}, key)
+        ma = r.matrix(tbl, "added_mass", 6, f"{key}.added_mass")
+        dl = r.matrix(tbl, "linear_damping", 6, f"{key}.linear_damping")
+        dq = r.vector(tbl, "quadratic_damping", 6, f"{key}.quadratic_damping")
         if np.any(dq < 0):
             raise ParameterError(f"quadratic_damping must be >= 0, got {dq.tolist()}")
         return LinkHydrodynamics(name, volume, cob, ma, dl, MatrixDrag(ma, dl, dq))
-    raise ModelFileError(
-        f"{r.path}: key '{key}.model' must be 'slender_cylinder' or 'matrices', got {model!r}"
-    )
-
-
-class _Reader:
-    """Typed access to TOML tables with errors naming the file and the key."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def table(self, doc: dict, key: str) -> dict:
-        tbl = doc.get(key)
-        if not isinstance(tbl, dict):
-            raise ModelFileError(f"{self.path}: missing table [{key}]")
-        return tbl
-
-    def get(self, tbl: dict, key: str, kind: type, full: str | None = None) -> Any:
-        full = full or key
-        if key not in tbl:
-            raise ModelFileError(f"{self.path}: missing key '{full}'")
-        value = tbl[key]
-        if kind is float:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ModelFileError(f"{self.path}: key '{full}' must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ModelFileError(f"{self.path}: key '{full}' must be finite, got {value!r}")
-            return float(value)
-        if not isinstance(value, kind):
-            raise ModelFileError(
-                f"{self.path}: key '{full}' must be a {kind.__name__}, got {value!r}"
-            )
-        return value
-
-    def vector(self, tbl: dict, key: str, n: int, full: str) -> list[float]:
-        value = self.get(tbl, key, list, full)
-        if len(value) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
-        ):
-            raise ModelFileError(f"{self.path}: key '{full}' must be {n} numbers, got {value!r}")
-        return [float(x) for x in value]
-
-    def matrix(self, tbl: dict, key: str, full: str) -> np.ndarray:
-        rows = self.get(tbl, key, list, full)
-        if len(rows) != 6 or not all(isinstance(row, list) and len(row) == 6 for row in rows):
-            raise ModelFileError(f"{self.path}: key '{full}' must be a 6x6 list of lists")
-        return np.array(rows, dtype=float)
-
-    def no_unknown(self, tbl: dict, known: set[str], key: str) -> None:
-        unknown = sorted(set(tbl) - known)
-        if unknown:
-            raise ModelFileError(
-                f"{self.path}: unknown key(s) {unknown} in [{key}]; expected {sorted(known)}"
-            )
+    raise r.fail(f"key '{key}.model' must be 'slender_cylinder' or 'matrices', got {model!r}")
 
 
 def _require(condition: bool, message: str) -> None:

@@ -15,9 +15,33 @@ import pinocchio as pin
 
 from eelume.errors import ModelFileError
 
-__all__ = ["EELUME_HYDRO", "EELUME_URDF", "load_eelume_model", "load_urdf_model"]
+__all__ = [
+    "DESCRIPTION_DIR",
+    "EELUME_HYDRO",
+    "EELUME_URDF",
+    "load_eelume_model",
+    "load_urdf_model",
+]
 
-from eelume.urdf import EELUME_HYDRO, EELUME_URDF
+
+def _description_dir() -> Path:
+    """Where the robot descriptions live: the installed package ``eelume.urdf`` (the repo's
+    top-level ``urdf/``), or ``urdf/`` beside ``eelume/`` when imported from a checkout."""
+    try:
+        from eelume import urdf as installed
+    except ImportError:
+        source = Path(__file__).resolve().parent.parent / "urdf"
+        if (source / "eelume.urdf").is_file():
+            return source
+        raise ModelFileError(
+            f"robot descriptions not found: neither the package 'eelume.urdf' nor {source}"
+        ) from None
+    return Path(installed.__file__).resolve().parent
+
+
+DESCRIPTION_DIR = _description_dir()
+EELUME_URDF = DESCRIPTION_DIR / "eelume.urdf"
+EELUME_HYDRO = DESCRIPTION_DIR / "eelume.hydro.toml"
 
 
 def load_urdf_model(path: str | Path, *, floating: bool = True) -> pin.Model:

@@ -1,0 +1,140 @@
+"""The RKMK4 simulator: energy conservation and dissipation, determinism, control modes,
+external forces, results on disk."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from support import random_state
+
+from eelume.model import VehicleModel
+from eelume.result import SimulationResult
+from eelume.simulator import Simulator
+
+
+def _energy(model: VehicleModel, result: SimulationResult) -> np.ndarray:
+    return np.array(
+        [model.compute(q, v).kinetic_energy() for q, v in zip(result.q, result.v, strict=True)]
+    )
+
+
+def test_free_motion_conserves_kinetic_energy(eelume: VehicleModel) -> None:
+    """Damping off, neutral buoyancy, no actuation: 1/2 zeta^T M zeta (rigid body + added
+    mass) is a constant of motion. RK4 with dt = 5 ms over 10 s keeps it to <= 1e-6
+    relative (measured ~1e-9); a wrong C or a frozen-frame integrator would not."""
+    plant = eelume.replace(linear_damping=False, nonlinear_drag=False)
+    q0, v0 = random_state(plant.model, np.random.default_rng(0), speed=0.5)
+    result = Simulator(plant, dt=5e-3, actuation="direct").run(q0, v0, 10.0)
+    energy = _energy(plant, result)
+    assert np.abs(energy / energy[0] - 1).max() <= 1e-6
+    assert np.abs(result.v[-1] - v0).max() > 1e-2  # the motion is not trivial
+
+
+def test_damped_motion_loses_energy_monotonically(eelume: VehicleModel) -> None:
+    q0, v0 = random_state(eelume.model, np.random.default_rng(1), speed=0.5)
+    result = Simulator(eelume, dt=5e-3, actuation="direct").run(q0, v0, 5.0)
+    energy = _energy(eelume, result)
+    assert np.all(np.diff(energy) < 0)
+    assert energy[-1] < 0.5 * energy[0]
+
+
+def test_rkmk4_is_fourth_order(eelume: VehicleModel) -> None:
+    """Halving dt divides the end-point error by ~16 (RKMK4 on SE(3) x R^8)."""
+    plant = eelume.replace(linear_damping=False, nonlinear_drag=False)
+    q0, v0 = random_state(plant.model, np.random.default_rng(2), speed=1.0)
+    v0[3:6] = [1.5, -1.0, 2.0]  # fast base rotation: the Lie-group part matters
+
+    def end(dt: float) -> tuple[np.ndarray, np.ndarray]:
+        r = Simulator(plant, dt=dt, actuation="direct").run(q0, v0, 0.4)
+        return r.q[-1], r.v[-1]
+
+    q_ref, v_ref = end(2.5e-3)
+    errors = []
+    for dt in (4e-2, 2e-2):
+        q, v = end(dt)
+        errors.append(
+            np.linalg.norm(pin.difference(plant.model, q_ref, q)) + np.linalg.norm(v - v_ref)
+        )
+    assert 11 < errors[0] / errors[1] < 22
+
+
+def test_simulation_is_deterministic(eelume: VehicleModel) -> None:
+    q0, v0 = random_state(eelume.model, np.random.default_rng(3), speed=0.3)
+
+    class Pd:
+        def compute(self, t, q, v):
+            return -20.0 * v
+
+    runs = [Simulator(eelume, Pd(), dt=2e-3).run(q0, v0, 0.2) for _ in range(2)]
+    for name in ("q", "v", "tau_cmd", "tau_applied", "u", "saturated"):
+        assert np.array_equal(getattr(runs[0], name), getattr(runs[1], name))
+
+
+def test_zero_order_hold_holds_commands(eelume: VehicleModel) -> None:
+    calls = []
+
+    class Recorder:
+        def compute(self, t, q, v):
+            calls.append(t)
+            return np.zeros(eelume.nv)
+
+    q0 = eelume.neutral()
+    Simulator(eelume, Recorder(), dt=1e-3, control_period=5e-3).run(q0, np.zeros(14), 0.02)
+    assert np.allclose(calls, [0.0, 0.005, 0.01, 0.015, 0.02])
+    calls.clear()
+    Simulator(eelume, Recorder(), dt=1e-3, continuous=True).run(q0, np.zeros(14), 0.002)
+    # continuous: at every logged time t_0, t_1, t_2 (= stage 1 of the next step) and at
+    # stages 2, 3, 4 of each of the two steps
+    assert len(calls) == 3 + 2 * 3
+    assert calls[0] == 0.0
+
+
+def test_constant_external_force_changes_momentum(eelume: VehicleModel) -> None:
+    """A constant world force F on the straight vehicle at rest, no damping: after T the base
+    moves at F T / (m + surge added mass) along its body axis (all links aligned)."""
+    plant = eelume.replace(linear_damping=False, nonlinear_drag=False)
+    force = 10.0
+
+    def push(t, q, v):
+        return plant.link_wrench_generalized("link_1", np.array([force, 0, 0, 0, 0, 0]), q)
+
+    r = Simulator(plant, dt=1e-2, actuation="direct", tau_ext=push).run(
+        plant.neutral(), np.zeros(14), 1.0
+    )
+    mass = sum(i.mass for i in plant.model.inertias)
+    added = sum(link.added_mass[0, 0] for link in plant.hydro.links.values())
+    assert r.v[-1, 0] == pytest.approx(force * 1.0 / (mass + added), rel=1e-9)
+    assert np.abs(r.v[-1, 1:]).max() < 1e-9
+
+
+def test_result_round_trip(tmp_path, eelume: VehicleModel) -> None:
+    class Pd:
+        def compute(self, t, q, v):
+            return -5.0 * v
+
+        def diagnostics(self):
+            return {"gain": np.array([5.0]), "level_error": np.ones(3)}
+
+    q0, v0 = random_state(eelume.model, np.random.default_rng(4), speed=0.2)
+    result = Simulator(eelume, Pd(), dt=5e-3).run(q0, v0, 0.05)
+    path = result.save(tmp_path / "run.npz")
+    back = SimulationResult.load(path)
+    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "u", "saturated"):
+        assert np.array_equal(getattr(back, name), getattr(result, name))
+    assert back.diagnostics["level_error"].shape == (11, 3)
+    assert back.metadata["dt"] == 5e-3
+    assert back.metadata["actuator_names"][0] == "thruster_1"
+
+
+def test_saturation_is_logged(eelume: VehicleModel) -> None:
+    class Huge:
+        def compute(self, t, q, v):
+            tau = np.zeros(eelume.nv)
+            tau[0] = 1e4  # far beyond seven 60 N thrusters
+            return tau
+
+    r = Simulator(eelume, Huge(), dt=1e-2).run(eelume.neutral(), np.zeros(14), 0.05)
+    assert r.saturated.any(axis=1).all()
+    assert r.saturated_fraction == 1.0
+    assert np.abs(r.u).max() <= 60.0
