@@ -89,7 +89,7 @@ class SingularityPolicy:
         if self.action == "raise":
             raise SingularityError(message)
         if self.action == "warn":
-            warnings.warn(message, SingularityWarning, stacklevel=3)
+            warnings.warn(message, SingularityWarning, stacklevel=4)
 
 
 def _level_label(k: int, names: Sequence[str] | None) -> str:
@@ -311,9 +311,11 @@ class ProjectorChain:
         try:
             S_factor = sla.cho_factor(S, lower=True, check_finite=False)
         except np.linalg.LinAlgError as exc:
+            weakest = int(np.argmin(self.sigma_min[:k]))
             raise SingularityError(
-                f"Assumption 4 violated above {self._label(k)}: the augmented Jacobian "
-                f"J^aug_{k} of levels 1..{k} is rank deficient"
+                f"Assumption 4 violated at {self._label(weakest)}: the augmented Jacobian "
+                f"J^aug_{k} of levels 1..{k} is rank deficient (smallest singular value of "
+                f"Jbar_{weakest + 1}: {self.sigma_min[weakest]:.3e})"
             ) from exc
         L = sla.cho_solve(S_factor, np.eye(S.shape[0]), check_finite=False)
         L = 0.5 * (L + L.T)

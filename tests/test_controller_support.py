@@ -17,6 +17,7 @@ it is only used where the math does not need x to be consistent with J), joint s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 from types import SimpleNamespace
 
 import example_robot_data as erd
@@ -140,6 +141,7 @@ def _three_level_stack(m: pin.Model, frame: str, joint_ids: list[int]) -> PinSta
     )
 
 
+@cache
 def eelume_case() -> Case:
     m = load_eelume_model()
     q0 = pin.neutral(m)
@@ -150,6 +152,7 @@ def eelume_case() -> Case:
     return Case("eelume", m, PinModel(m), stack, q0)
 
 
+@cache
 def panda_case() -> Case:
     full = erd.load("panda").model
     lock = [full.getJointId("panda_finger_joint1"), full.getJointId("panda_finger_joint2")]
@@ -159,6 +162,7 @@ def panda_case() -> Case:
     return Case("panda", m, PinModel(m), stack, q0)
 
 
+@cache
 def bluevolta_case() -> Case:
     m = erd.load("bluevolta_bravo7_gripper").model
     # The two gripper fingers are massless in the description (M singular): give their joints a
@@ -174,3 +178,14 @@ def bluevolta_case() -> Case:
 
 
 CASES = {"eelume": eelume_case, "panda": panda_case, "bluevolta": bluevolta_case}
+
+
+def chain_at(case: Case, q: np.ndarray, v: np.ndarray, **kwargs):
+    """The ProjectorChain of ``case`` at (q, v)."""
+    from controllers.projectors import ProjectorChain
+
+    terms = case.model.compute(q, v)
+    state = case.stack.evaluate(q, v)
+    return ProjectorChain(
+        terms.M, terms.C, terms.D_L, state.J, state.Jdot, v, names=case.stack.names, **kwargs
+    )
