@@ -13,8 +13,22 @@ Backends (the ``backend`` option of :class:`tasks.stack.TaskStack`):
 * ``"auto"``     -- ``"codegen"`` if a compiler is found and the build succeeds, else
   ``"function"``; the fallback is logged (logger ``tasks.compile``) with its reason.
 
-Measured on the Eelume 3-task stack (see ``python -m tasks.benchmark``): codegen is the
-fastest per evaluation, see the module :mod:`tasks.benchmark` for the numbers.
+Measured on the Eelume study stack (3 + 3 + 8 = 14 rows, 5329 SX instructions; 2-core shared
+machine, gcc 12, ``python -m tasks.benchmark``), per call:
+
+=====================  =========  ==============  ====================
+backend                build (s)  raw call (µs)   TaskStack.evaluate
+=====================  =========  ==============  ====================
+function (SX VM)       0.03       21-23           32-42 µs
+codegen, empty cache   0.74-0.81  0.6-1.2         12-17 µs
+codegen, warm cache    0.03-0.05  0.7-1.2         12-17 µs
+jit (shell, gcc)       0.59-0.70  0.7-1.2         12-17 µs
+=====================  =========  ==============  ====================
+
+(The naive ``f(q, v)`` call through DM conversion costs 58-98 µs; all backends above go through
+preallocated ``Function.buffer()`` memory.) Compiled code is ~20-30x faster per raw call; what
+remains of ``evaluate`` is Python input validation and building the StackState. Codegen and JIT
+run equally fast, but only codegen can be cached across processes, so ``"auto"`` = codegen.
 """
 
 from __future__ import annotations

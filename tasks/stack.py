@@ -66,6 +66,11 @@ class TaskStack:
         task's name and size otherwise.
     backend : "auto" (default: generated C code if a compiler works, else plain function, logged),
         "function", "codegen" or "jit"; see :mod:`tasks.compile`.
+    flags : C compiler flags of the codegen/jit backends.
+    unit_norm_tol : tolerance of :meth:`evaluate` on the norm of quaternions and (cos, sin) pairs.
+
+    :meth:`evaluate` reuses preallocated input/output buffers: a stack is not re-entrant (use
+    one stack per thread).
     """
 
     def __init__(
@@ -76,6 +81,7 @@ class TaskStack:
         *,
         backend: str = "auto",
         flags: tuple[str, ...] = DEFAULT_FLAGS,
+        unit_norm_tol: float = UNIT_NORM_TOL,
     ) -> None:
         if not isinstance(model, pin.Model):
             raise TaskError(
@@ -100,6 +106,9 @@ class TaskStack:
                 f"TaskStack: the task dimensions sum to {sum(dims)} but the model has nv = "
                 f"{model.nv} (paper Assumption 2 needs sum m_i = nv); tasks: {listing}"
             )
+        if not unit_norm_tol > 0:
+            raise TaskError(f"TaskStack: unit_norm_tol must be > 0, got {unit_norm_tol!r}")
+        self.unit_norm_tol = float(unit_norm_tol)
         self.model = model
         self.tasks: list[Task] = tasks
         self.names: list[str] = names
@@ -186,7 +195,7 @@ class TaskStack:
         """x, J, Jdot and Jdot zeta of every task at configuration q (nq,) and velocity v (nv,).
 
         ShapeError for wrong shapes; StateError for non-finite entries or a quaternion /
-        (cos, sin) pair whose norm is off 1 by more than :data:`UNIT_NORM_TOL`. The returned
+        (cos, sin) pair whose norm is off 1 by more than ``unit_norm_tol``. The returned
         arrays are fresh (read-only) copies, later calls do not overwrite them.
         """
         q = self._check_vector(q, self.nq, "q")
@@ -194,10 +203,11 @@ class TaskStack:
         for lo, hi, jname in self._unit_blocks:
             block = q[lo:hi]
             norm = math.sqrt(float(block @ block))
-            if abs(norm - 1.0) > UNIT_NORM_TOL:
+            if abs(norm - 1.0) > self.unit_norm_tol:
                 raise StateError(
                     f"TaskStack.evaluate: q[{lo}:{hi}] of joint {jname!r} must have unit norm "
-                    f"(tolerance {UNIT_NORM_TOL:g}), got {norm:.12g}; normalise q (pin.normalize)"
+                    f"(tolerance {self.unit_norm_tol:g}), got {norm:.12g}; normalise q "
+                    f"(pin.normalize)"
                 )
         flat = self._raw(q, v)
         flat.flags.writeable = False

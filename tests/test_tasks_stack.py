@@ -136,6 +136,10 @@ def test_evaluate_validates_inputs(stack, eelume):
     unnormalised[6] = 1.01
     with pytest.raises(StateError, match=r"q\[3:7\] of joint 'root_joint' must have unit norm"):
         stack.evaluate(unnormalised, v)
+    lenient = TaskStack(eelume, study_tasks(), backend="function", unit_norm_tol=0.1)
+    assert np.all(np.isfinite(lenient.evaluate(unnormalised, v).J_all))
+    with pytest.raises(TaskError, match="unit_norm_tol must be > 0"):
+        TaskStack(eelume, study_tasks(), backend="function", unit_norm_tol=0.0)
 
 
 def test_continuous_joint_unit_norm_checked():
