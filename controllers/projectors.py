@@ -333,7 +333,9 @@ class ProjectorChain:
         self.Jbardot = np.vstack(self.Jbardot_levels)
         # Jbar^-1 = [M^-1 Jbar_1^T Mbar_1, ..., M^-1 Jbar_r^T Mbar_r]   (CONTROL.md, cheap)
         self.Jbar_inv = np.hstack(self.Jbar_inv_blocks)
-        self.Mbar = sla.block_diag(*self.Mbar_blocks)
+        self.Mbar = np.zeros((self.n, self.n))  # blockdiag(Mbar_1, ..., Mbar_r)
+        for sl, Mbar_k in zip(self.slices, self.Mbar_blocks, strict=True):
+            self.Mbar[sl, sl] = Mbar_k
 
         sig = np.linalg.svd(self.Jbar, compute_uv=False)
         self.cond = float(sig[0] / sig[-1]) if sig[-1] > 0 else float("inf")

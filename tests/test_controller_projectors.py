@@ -1,8 +1,8 @@
 """The projector chain (paper (11)-(18), (23)-(24)) on seeded random states of three robots.
 
-Eelume (free flyer, nv 14: position 3 + angular 3 + joints 8), Panda (fixed base, fingers locked,
-nv 7: 3 + 3 + joint 3) and bluevolta_bravo7 (free flyer, nv 14: 3 + 3 + 8 joints). M, C, g from
-Pinocchio, D_L a random SPD sum_k J_k^T D_k J_k (tests/test_controller_support.py).
+Eelume (free flyer, nv 14: position 3 + angular 3 + joints 8), Panda (fixed base, fingers
+locked, nv 7: 3 + 3 + panda_joint3) and bluevolta_bravo7 (free flyer, nv 14: 3 + 3 + 8 joints).
+M, C, g from Pinocchio, D_L a random SPD sum_k J_k^T D_k J_k (tests/test_controller_support.py).
 
 Tolerances (eps = 2.2e-16; observed values in brackets, seeds 0-5 of every robot):
 - identities without inversions (block-diagonality of Mbar, dynamic consistency, projector
@@ -12,7 +12,7 @@ Tolerances (eps = 2.2e-16; observed values in brackets, seeds 0-5 of every robot
   next to 1e-3 kg m^2 finger rotors), so 100 eps cond(M) relative [observed <= 29 eps cond(M)];
 - time derivatives against central differences with h = 1e-5 (truncation ~h^2, round-off
   ~eps cond / h): 1e-6 relative to the largest entry [observed 6e-11 .. 1.5e-7, the worst being
-  Mbar_dot on bluevolta, whose Mbar spans 1e-3 .. 1e3].
+  Mbar_dot on bluevolta, whose Mbar has eigenvalues 1e-3 .. 3e2].
 """
 
 from __future__ import annotations
