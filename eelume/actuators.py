@@ -7,8 +7,16 @@ J_t^T e_1 = J_j^T [d; p x d] (J_t: LOCAL Jacobian of the thruster frame).
 
 Allocation is the (optionally weighted) least-squares solution u = W^-1/2 (B W^-1/2)^+ tau,
 i.e. the minimum-norm u (in the W metric) that reproduces tau exactly when tau is in the range
-of B. Saturation clips each command at its limit; the applied force is tau = B u_sat and the
-result says which actuators saturated.
+of B. Saturation, chosen per allocator:
+
+* ``"clip"``: each command is clipped at its own limit. Cheap, but where B is ill-conditioned
+  (the Eelume's base-thruster block has sigma_min = 0.025 in the study's start pose) clipping a
+  few thrusters turns the applied tau far away from the commanded one;
+* ``"scale"``: the whole command vector is scaled by the largest alpha <= 1 that respects every
+  limit, so tau_applied = alpha tau keeps the direction of the command (and so the strict task
+  priorities); only its magnitude is lost while saturated.
+
+The applied force is tau = B u_sat and the result says which actuators saturated.
 """
 
 from __future__ import annotations
@@ -19,7 +27,9 @@ import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
 
-__all__ = ["Allocation", "Allocator"]
+__all__ = ["SATURATION_MODES", "Allocation", "Allocator"]
+
+SATURATION_MODES = ("clip", "scale")
 
 
 @dataclass(frozen=True)
@@ -41,12 +51,23 @@ class Allocator:
     """Least-squares allocation u = B^+ tau with per-actuator weights and limits.
 
     ``limits``: |u_k| <= limits[k] (N or N m; ``inf`` for none). ``weights``: positive, the
-    cost sum w_k u_k^2 (default 1: plain minimum norm).
+    cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"`` or
+    ``"scale"`` (module doc).
     """
 
     def __init__(
-        self, limits: np.ndarray, weights: np.ndarray | None = None, names: tuple[str, ...] = ()
+        self,
+        limits: np.ndarray,
+        weights: np.ndarray | None = None,
+        names: tuple[str, ...] = (),
+        *,
+        saturation: str = "clip",
     ) -> None:
+        if saturation not in SATURATION_MODES:
+            raise ParameterError(
+                f"saturation must be one of {SATURATION_MODES}, got {saturation!r}"
+            )
+        self.saturation = saturation
         limits = np.asarray(limits, dtype=float)
         if limits.ndim != 1 or np.any(~(limits > 0)):
             raise ParameterError(f"actuator limits must be positive (n_u,), got {limits}")
@@ -74,8 +95,13 @@ class Allocator:
     def allocate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
         """Allocate, saturate at the limits, and report what was applied."""
         u = self.solve(B, tau)
-        u_sat = np.clip(u, -self.limits, self.limits)
         saturated = np.abs(u) > self.limits
+        if self.saturation == "clip":
+            u_sat = np.clip(u, -self.limits, self.limits)
+        elif saturated.any():
+            u_sat = u * float(np.min(self.limits[saturated] / np.abs(u[saturated])))
+        else:
+            u_sat = u
         return Allocation(
             u=u,
             u_sat=u_sat,

@@ -1,9 +1,10 @@
 """Simulation results: the logged time series, saved to and loaded from NPZ files.
 
 Arrays have one row per logged time t_k (k = 0..N): ``q`` (N+1, nq), ``v`` (N+1, nv),
-``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u`` (N+1, n_u) actuator commands after
-saturation [N | N m], ``saturated`` (N+1, n_u) bool, and any controller diagnostics under
-``diag/NAME``. ``metadata`` is a JSON-serialisable dict (model, dt, options, wall time).
+``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u_cmd`` (N+1, n_u) the allocated actuator
+commands before saturation and ``u`` after it [N | N m], ``saturated`` (N+1, n_u) bool, and
+any controller diagnostics under ``diag/NAME``. ``metadata`` is a JSON-serialisable dict (model,
+dt, options, wall time).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from eelume.errors import ResultFileError
 
 __all__ = ["SimulationResult"]
 
-_ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u", "saturated")
+_ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
 _FORMAT = "eelume-result/1"
 
 
@@ -33,6 +34,7 @@ class SimulationResult:
     v: np.ndarray
     tau_cmd: np.ndarray
     tau_applied: np.ndarray
+    u_cmd: np.ndarray
     u: np.ndarray
     saturated: np.ndarray
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)

@@ -189,6 +189,7 @@ class Simulator:
         log_cmd = np.empty((n_steps + 1, nv))
         log_tau = np.empty((n_steps + 1, nv))
         log_u = np.empty((n_steps + 1, n_u))
+        log_u_cmd = np.empty((n_steps + 1, n_u))
         log_sat = np.zeros((n_steps + 1, n_u), dtype=bool)
         diags: dict[str, list[np.ndarray]] = {}
         bar = Progress(n_steps * self.dt, label, enabled=progress)
@@ -204,9 +205,9 @@ class Simulator:
                 diag = self._diagnostics()
             if self.actuation == "allocate":
                 tau = terms.B @ held.u_sat
-                log_u[k], log_sat[k] = held.u_sat, held.saturated
+                log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
             else:
-                tau = log_u[k] = held.tau_applied
+                tau = log_u[k] = log_u_cmd[k] = held.tau_applied
             log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
             for name, value in diag.items():
                 diags.setdefault(name, []).append(np.asarray(value))
@@ -239,6 +240,7 @@ class Simulator:
             v=log_v,
             tau_cmd=log_cmd,
             tau_applied=log_tau,
+            u_cmd=log_u_cmd,
             u=log_u,
             saturated=log_sat,
             diagnostics={k: np.array(v) for k, v in diags.items()},

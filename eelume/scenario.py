@@ -1,0 +1,284 @@
+"""Scenario files (TOML, format ``eelume-scenario/1``): every number of a simulation study.
+
+The paper's study (Section VI, shared/CONTROL.md) ships as ``eelume/scenarios/paper.toml`` and is
+the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are in the
+key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in the
+wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
+file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from eelume.actuators import SATURATION_MODES
+from eelume.errors import ScenarioError
+from eelume.toml_reader import TomlReader
+
+__all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario"]
+
+FORMAT = "eelume-scenario/1"
+DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
+LAWS = ("impedance", "sliding", "sliding_mode")
+TASKS = ("ee_position", "ee_orientation", "joints")
+
+
+@dataclass(frozen=True)
+class LevelGainsSpec:
+    """Gains of one level as written in the file (diagonals; lambda scalar)."""
+
+    K: np.ndarray
+    D: np.ndarray
+    lam: float
+    K_S: np.ndarray
+
+    def as_mapping(self) -> dict[str, object]:
+        return {"K": self.K, "D": self.D, "lambda": self.lam, "K_S": self.K_S}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed, validated scenario. Angles here are in radians, times in seconds."""
+
+    source: str
+    name: str
+    description: str
+    robot: str  # "eelume" or a URDF path
+    duration: float
+    dt: float
+    control_period: float
+    continuous: bool
+    motion_start: float
+    base_position: np.ndarray
+    base_rpy: np.ndarray
+    joints: np.ndarray
+    base_position_offset: np.ndarray
+    joint_offset: float
+    hold: float
+    forward: float
+    back: float
+    ee_displacement: np.ndarray
+    c_shape_joints: np.ndarray
+    task_order: tuple[str, ...]
+    end_effector_frame: str
+    laws: tuple[str, ...]
+    sign_epsilon: float
+    feedforward: str
+    inertia_scale: float
+    controller_nonlinear_drag: bool
+    gains: dict[str, LevelGainsSpec]
+    thrust_limit: float
+    joint_torque_limit: float
+    saturation: str
+
+    def with_overrides(
+        self,
+        *,
+        duration: float | None = None,
+        dt: float | None = None,
+        laws: tuple[str, ...] | None = None,
+        continuous: bool | None = None,
+    ) -> Scenario:
+        """A copy with command-line overrides applied and validated."""
+        changes: dict[str, object] = {}
+        if duration is not None:
+            if not (math.isfinite(duration) and duration > 0):
+                raise ScenarioError(f"--duration must be a positive number of seconds: {duration}")
+            changes["duration"] = duration
+        if dt is not None:
+            if not (math.isfinite(dt) and 0 < dt <= 0.1):
+                raise ScenarioError(f"--dt must be in (0, 0.1] s, got {dt}")
+            changes["dt"] = dt
+            if self.control_period < dt or not _multiple(self.control_period, dt):
+                changes["control_period"] = dt
+        if laws is not None:
+            bad = [law for law in laws if law not in LAWS]
+            if bad or not laws:
+                raise ScenarioError(f"--laws: unknown law(s) {bad}; choose from {list(LAWS)}")
+            changes["laws"] = tuple(laws)
+        if continuous is not None:
+            changes["continuous"] = continuous
+        return replace(self, **changes)
+
+
+def _multiple(period: float, dt: float) -> bool:
+    n = round(period / dt)
+    return n >= 1 and abs(n * dt - period) <= 1e-9 * period
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Read and validate a scenario file (default: the paper's study)."""
+    r = TomlReader(Path(path) if path is not None else DEFAULT_SCENARIO, ScenarioError, "scenario")
+    doc = r.doc
+    r.no_unknown(
+        doc,
+        {
+            "format",
+            "name",
+            "description",
+            "robot",
+            "simulation",
+            "reference_configuration",
+            "initial_state",
+            "trajectory",
+            "tasks",
+            "controller",
+            "controller_model",
+            "gains",
+            "actuators",
+        },
+        "top level",
+    )
+    if r.get(doc, "format", str) != FORMAT:
+        raise r.fail(f"key 'format' must be {FORMAT!r}")
+
+    robot_t = r.table(doc, "robot")
+    r.no_unknown(robot_t, {"urdf"}, "robot")
+    robot = r.get(robot_t, "urdf", str, "robot.urdf")
+    if robot != "eelume":
+        urdf = (r.path.parent / robot).resolve()
+        if not urdf.is_file():
+            raise r.fail(f"key 'robot.urdf': no URDF file at {urdf}")
+        robot = str(urdf)
+
+    sim = r.table(doc, "simulation")
+    r.no_unknown(
+        sim,
+        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
+        "simulation",
+    )
+    duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
+    dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
+    period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
+    if not _multiple(period, dt):
+        raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
+    continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
+    motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+
+    ref = r.table(doc, "reference_configuration")
+    r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
+    base_position = r.vector(ref, "base_position_m", 3, "reference_configuration.base_position_m")
+    base_rpy = _degrees(r, ref, "base_rpy_deg", 3, "reference_configuration.base_rpy_deg", 180)
+    joints_raw = r.get(ref, "joints_deg", list, "reference_configuration.joints_deg")
+    n_joints = len(joints_raw)
+    joints = _degrees(r, ref, "joints_deg", n_joints, "reference_configuration.joints_deg", 180)
+
+    init = r.table(doc, "initial_state")
+    r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
+    offset = r.vector(init, "base_position_offset_m", 3, "initial_state.base_position_offset_m")
+    joint_offset = math.radians(
+        r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
+    )
+
+    traj = r.table(doc, "trajectory")
+    r.no_unknown(
+        traj,
+        {"hold_s", "forward_s", "back_s", "ee_displacement_m", "c_shape_joints_deg"},
+        "trajectory",
+    )
+    hold = r.number(traj, "hold_s", "trajectory.hold_s", low=0, high=1e5)
+    forward = r.number(traj, "forward_s", "trajectory.forward_s", low=1e-3, high=1e5)
+    back = r.number(traj, "back_s", "trajectory.back_s", low=1e-3, high=1e5)
+    displacement = r.vector(traj, "ee_displacement_m", 3, "trajectory.ee_displacement_m")
+    c_shape = _degrees(
+        r, traj, "c_shape_joints_deg", n_joints, "trajectory.c_shape_joints_deg", 180
+    )
+
+    tasks_t = r.table(doc, "tasks")
+    r.no_unknown(tasks_t, {"order", "end_effector_frame"}, "tasks")
+    order = tuple(r.get(tasks_t, "order", list, "tasks.order"))
+    if sorted(order) != sorted(TASKS):
+        raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
+    ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
+
+    ctrl = r.table(doc, "controller")
+    r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
+    laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
+    if not laws or any(law not in LAWS for law in laws):
+        raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
+    eps = r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10)
+    feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
+    if feedforward not in ("desired", "off"):
+        raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
+
+    cm = r.table(doc, "controller_model")
+    r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
+    inertia_scale = r.number(
+        cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
+    )
+    cm_drag = r.get(cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag")
+
+    gains_t = r.table(doc, "gains")
+    r.no_unknown(gains_t, set(TASKS), "gains")
+    dims = {"ee_position": 3, "ee_orientation": 3, "joints": n_joints}
+    gains = {}
+    for task in TASKS:
+        g = r.table(gains_t, task, f"gains.{task}")
+        r.no_unknown(g, {"K", "D", "lambda", "K_S"}, f"gains.{task}")
+        n = dims[task]
+        gains[task] = LevelGainsSpec(
+            K=_positive(r, g, "K", n, f"gains.{task}.K"),
+            D=_positive(r, g, "D", n, f"gains.{task}.D"),
+            lam=r.number(g, "lambda", f"gains.{task}.lambda", low=1e-9, high=1e6),
+            K_S=_positive(r, g, "K_S", n, f"gains.{task}.K_S"),
+        )
+
+    act = r.table(doc, "actuators")
+    r.no_unknown(act, {"thrust_limit_N", "joint_torque_limit_Nm", "saturation"}, "actuators")
+    saturation = r.get(act, "saturation", str, "actuators.saturation")
+    if saturation not in SATURATION_MODES:
+        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
+    thrust = r.number(act, "thrust_limit_N", "actuators.thrust_limit_N", low=1e-6, high=1e6)
+    torque = r.number(
+        act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
+    )
+    return Scenario(
+        source=str(r.path),
+        name=r.get(doc, "name", str),
+        description=r.get(doc, "description", str),
+        robot=robot,
+        duration=duration,
+        dt=dt,
+        control_period=period,
+        continuous=continuous,
+        motion_start=motion_start,
+        base_position=base_position,
+        base_rpy=base_rpy,
+        joints=joints,
+        base_position_offset=offset,
+        joint_offset=joint_offset,
+        hold=hold,
+        forward=forward,
+        back=back,
+        ee_displacement=displacement,
+        c_shape_joints=c_shape,
+        task_order=order,
+        end_effector_frame=ee_frame,
+        laws=laws,
+        sign_epsilon=eps,
+        feedforward=feedforward,
+        inertia_scale=inertia_scale,
+        controller_nonlinear_drag=cm_drag,
+        gains=gains,
+        thrust_limit=thrust,
+        joint_torque_limit=torque,
+        saturation=saturation,
+    )
+
+
+def _degrees(r: TomlReader, tbl: dict, key: str, n: int, full: str, bound: float) -> np.ndarray:
+    values = r.vector(tbl, key, n, full)
+    if np.any(np.abs(values) > bound):
+        raise r.fail(f"key '{full}' is in degrees and must lie within +-{bound}, got {values}")
+    return np.radians(values)
+
+
+def _positive(r: TomlReader, tbl: dict, key: str, n: int, full: str) -> np.ndarray:
+    values = r.vector(tbl, key, n, full)
+    if np.any(values <= 0):
+        raise r.fail(f"key '{full}' must be {n} positive numbers (a diagonal), got {values}")
+    return values
