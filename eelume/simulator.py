@@ -174,8 +174,13 @@ class Simulator:
         *,
         progress: bool | None = None,
         label: str = "simulate",
+        callback: Callable[[float], None] | None = None,
     ) -> SimulationResult:
-        """Simulate from (q0, v0) for ``duration`` seconds; log every step (t_0 .. t_N)."""
+        """Simulate from (q0, v0) for ``duration`` seconds; log every step (t_0 .. t_N).
+
+        ``progress``: show a bar (None: only on a terminal); ``callback(t)`` is called every
+        100 steps with the simulated time (e.g. to report progress from a worker process).
+        """
         q, v = self.plant.check_state(q0, v0)
         if not (math.isfinite(duration) and duration > 0):
             raise ParameterError(f"duration must be a positive number of seconds, got {duration}")
@@ -221,6 +226,8 @@ class Simulator:
                     f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
                 )
             bar.update((k + 1) * self.dt)
+            if callback is not None and (k + 1) % 100 == 0:
+                callback((k + 1) * self.dt)
         bar.close()
         wall = time.perf_counter() - wall
         metadata = {

@@ -15,6 +15,7 @@ result to the numbers of ``metrics.json``.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -153,7 +154,11 @@ def build_setup(sc: Scenario) -> StudySetup:
 
 
 def run_law(
-    setup: StudySetup, law: str, *, progress: bool | None = None
+    setup: StudySetup,
+    law: str,
+    *,
+    progress: bool | None = None,
+    callback: Callable[[float], None] | None = None,
 ) -> tuple[SimulationResult, float]:
     """Simulate the scenario under ``law``; returns the result and the wall time [s]."""
     sc = setup.scenario
@@ -170,7 +175,9 @@ def run_law(
         ),
     )
     start = time.perf_counter()
-    result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}")
+    result = sim.run(
+        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
+    )
     wall = time.perf_counter() - start
     result.metadata.update({"law": law, "scenario": sc.name, "tasks": list(sc.task_order)})
     return result, wall
@@ -184,6 +191,28 @@ def task_errors(result: SimulationResult, task_order: tuple[str, ...]) -> dict[s
     }
 
 
+def _local_maxima(x: np.ndarray, floor: float) -> int:
+    """Number of interior local maxima of x above ``floor`` (oscillations of an error norm)."""
+    if x.size < 3:
+        return 0
+    peaks = (x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]) & (x[1:-1] > floor)
+    return int(peaks.sum())
+
+
+def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
+    """Per level, the fastest rate [1/s] of the smoothed sliding-mode term at the start:
+    max_j K_S,ij / (eps lambda_min(Mbar_i)), the slope of K_S s/(|s| + eps) at s = 0 over
+    the level's smallest task-space inertia. A sampled loop is stable only if rate * dt < 2."""
+    sc = setup.scenario
+    controller = setup.controller("sliding_mode")
+    controller.compute(0.0, setup.q0, setup.v0)
+    rates = []
+    for name, Mbar in zip(sc.task_order, controller.chain.Mbar_blocks, strict=True):
+        lam_min = float(np.linalg.eigvalsh(Mbar).min())
+        rates.append(float(sc.gains[name].K_S.max() / (sc.sign_epsilon * lam_min)))
+    return rates
+
+
 def law_metrics(
     result: SimulationResult, sc: Scenario, n_thrusters: int, wall_time: float
 ) -> dict[str, object]:
@@ -195,10 +224,15 @@ def law_metrics(
     tasks = {}
     for name, err in errors.items():
         tail = err[after]
+        head = err[~after] if (~after).any() else err[:1]
         tasks[name] = {
             "rms_after_transient": float(np.sqrt(np.mean(tail**2))),
             "max_after_transient": float(tail.max()),
             "final": float(err[-1]),
+            # beyond the issue's schema: the transient itself
+            "max_transient": float(head.max()),
+            "at_motion_start": float(err[np.argmax(after)]),
+            "local_maxima_transient": _local_maxima(head, floor=1e-3),
         }
     return {
         "tasks": tasks,

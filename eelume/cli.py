@@ -1,0 +1,121 @@
+"""The ``eelume`` command line.
+
+* ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
+* ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
+* ``eelume info``: a summary of the Eelume model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from eelume.errors import EelumeError
+
+__all__ = ["main"]
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from eelume.paper import run_paper
+    from eelume.scenario import load_scenario
+
+    sc = load_scenario(args.scenario).with_overrides(
+        duration=args.duration,
+        dt=args.dt,
+        laws=tuple(args.laws.split(",")) if args.laws else None,
+        continuous=True if args.continuous else None,
+    )
+    out = Path(args.out)
+    print(
+        f"eelume paper: scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at dt = "
+        f"{1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
+        file=sys.stderr,
+    )
+    metrics = run_paper(sc, out, processes=args.processes)
+    for law, m in metrics["laws"].items():
+        t = m["tasks"]
+        print(
+            f"{law:>13}: after the transient max |x~1| = "
+            f"{1e3 * t['ee_position']['max_after_transient']:.2f} mm, RMS |x~2| = "
+            f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
+            f"{1e3 * t['joints']['rms_after_transient']:.2f} mrad; max thrust "
+            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"({m['wall_time_s']:.0f} s)"
+        )
+    print(f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz")
+    if args.meshcat:
+        from eelume.visualize import replay
+
+        for law in sc.laws:
+            replay(out / f"{law}.npz", html=out / f"{law}.html")
+            print(f"wrote {out}/{law}.html (meshcat replay, works offline)")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from eelume.visualize import replay
+
+    path = replay(Path(args.result), html=Path(args.html) if args.html else None)
+    if path is not None:
+        print(f"wrote {path}")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from eelume.model import VehicleModel
+
+    m = VehicleModel.eelume()
+    print(m)
+    print("links:", ", ".join(m.link_names))
+    print(
+        "actuators:",
+        ", ".join(
+            f"{n} (|u| <= {lim:g})"
+            for n, lim in zip(m.actuator_names, m.actuator_limits, strict=True)
+        ),
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
+    p.add_argument("--scenario", help="scenario TOML file (default: the paper's study)")
+    p.add_argument("--duration", type=float, help="simulated time [s]")
+    p.add_argument("--dt", type=float, help="RK4 step [s]")
+    p.add_argument("--out", default="results/paper", help="output directory")
+    p.add_argument("--laws", help="comma-separated: impedance,sliding,sliding_mode")
+    p.add_argument(
+        "--continuous",
+        action="store_true",
+        help="evaluate the controller at every RK4 stage (no zero-order hold)",
+    )
+    p.add_argument("--processes", type=int, help="worker processes (default: min(laws, cores))")
+    p.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="after the run, export a meshcat replay (HTML) of every law",
+    )
+    p.set_defaults(func=_paper)
+    r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
+    r.add_argument("result", help="a result file (.npz) written by a simulation")
+    r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
+    r.set_defaults(func=_replay)
+    i = sub.add_parser("info", help="summary of the Eelume model")
+    i.set_defaults(func=_info)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except EelumeError as exc:
+        print(f"eelume {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

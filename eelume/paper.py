@@ -1,0 +1,118 @@
+"""``eelume paper``: run the study for each law (in parallel processes), then write the
+results, ``metrics.json``, the figures and ``report.md`` into one directory."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eelume.result import SimulationResult
+from eelume.scenario import Scenario
+from eelume.study import build_setup, law_metrics, run_law, sliding_mode_stiffness
+
+__all__ = ["compute_metrics", "run_paper"]
+
+
+def _worker(args: tuple[Scenario, str, str, Any]) -> tuple[str, str, float]:
+    sc, law, out, queue = args
+    setup = build_setup(sc)
+
+    def report(t: float) -> None:
+        if queue is not None:
+            queue.put((law, t))
+
+    result, wall = run_law(setup, law, progress=False, callback=report)
+    path = result.save(Path(out) / f"{law}.npz")
+    return law, str(path), wall
+
+
+def _parallel(sc: Scenario, out: Path, processes: int, show: bool) -> dict[str, float]:
+    walls: dict[str, float] = {}
+    ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+    manager = ctx.Manager() if show else None
+    queue = manager.Queue() if manager else None
+    done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
+    with ctx.Pool(processes) as pool:
+        pending = pool.map_async(_worker, [(sc, law, str(out), queue) for law in sc.laws])
+        while not pending.ready():
+            pending.wait(0.5)
+            if queue is not None:
+                while not queue.empty():
+                    law, t = queue.get()
+                    done[law] = t
+                status = "  ".join(
+                    f"{law} {100 * t / sc.duration:5.1f}%" for law, t in done.items()
+                )
+                sys.stderr.write(f"\r{status}")
+                sys.stderr.flush()
+        for law, _path, wall in pending.get():
+            walls[law] = wall
+    if show:
+        sys.stderr.write("\n")
+        manager.shutdown()
+    return walls
+
+
+def compute_metrics(
+    sc: Scenario, results: dict[str, SimulationResult], walls: dict[str, float]
+) -> dict[str, Any]:
+    """``metrics.json``: the issue's schema plus the transient, limits and numerics."""
+    setup = build_setup(sc)
+    n_t = len(setup.plant.thruster_names)
+    B0 = setup.plant.compute(setup.q0, setup.v0).B
+    return {
+        "scenario": sc.name,
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "control": "evaluated at every RK4 stage (continuous)"
+        if sc.continuous
+        else f"sampled every {1e3 * sc.control_period:g} ms, zero-order hold",
+        "motion_start_s": sc.motion_start,
+        "saturation": sc.saturation,
+        "limits": {"thrust_N": sc.thrust_limit, "joint_torque_Nm": sc.joint_torque_limit},
+        "laws": {law: law_metrics(results[law], sc, n_t, walls[law]) for law in results},
+        "numerics": {
+            "sigma_min_B_base": float(np.linalg.svd(B0[:6, :n_t], compute_uv=False).min()),
+            "sliding_mode_rate_per_s": sliding_mode_stiffness(setup),
+        },
+    }
+
+
+def run_paper(
+    sc: Scenario,
+    out: Path,
+    *,
+    processes: int | None = None,
+    progress: bool | None = None,
+) -> dict[str, Any]:
+    """Run every law of ``sc``, write all outputs into ``out``; returns the metrics."""
+    from eelume.figures import write_figures
+    from eelume.report import render_report
+
+    out.mkdir(parents=True, exist_ok=True)
+    show = sys.stderr.isatty() if progress is None else progress
+    n = processes or min(len(sc.laws), os.cpu_count() or 1)
+    start = time.perf_counter()
+    if n > 1:
+        walls = _parallel(sc, out, n, show)
+    else:
+        walls = {}
+        setup = build_setup(sc)
+        for law in sc.laws:
+            result, walls[law] = run_law(setup, law, progress=show)
+            result.save(out / f"{law}.npz")
+    results = {law: SimulationResult.load(out / f"{law}.npz") for law in sc.laws}
+    metrics = compute_metrics(sc, results, walls)
+    setup = build_setup(sc)
+    write_figures(results, sc, setup.ee_position_ref, len(setup.plant.thruster_names), out)
+    metrics["total_wall_time_s"] = time.perf_counter() - start
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "report.md").write_text(render_report(metrics))
+    return metrics

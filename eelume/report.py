@@ -1,0 +1,217 @@
+"""``report.md``: the paper's four claims about its study (CONTROL.md) against what we measure.
+
+Each claim is split into checks with an explicit, numeric criterion; a claim holds when all of
+its checks hold. Where a check fails the report says why, from the measured numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["Check", "evaluate_claims", "render_report"]
+
+MM_ORDER = 0.01  # m: "errors of the order of millimetres" means below 1 cm after the transient
+MUCH_BETTER = 2.0  # "much better": at least a factor of 2
+
+
+@dataclass(frozen=True)
+class Check:
+    claim: int
+    text: str
+    measured: str
+    holds: bool
+    why: str = ""
+
+
+def _t(m: dict, law: str, task: str, key: str) -> float:
+    return m["laws"][law]["tasks"][task][key]
+
+
+def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
+    """The checks of the four claims, from ``metrics.json`` (all three laws needed)."""
+    laws = metrics["laws"]
+    if set(laws) != {"impedance", "sliding", "sliding_mode"}:
+        return []
+    numerics = metrics.get("numerics", {})
+    imp, sli, smc = "impedance", "sliding", "sliding_mode"
+    checks: list[Check] = []
+
+    # Claim 1: main task tracked to millimetres after the transient; 1 and 2 oscillate first.
+    worst = {law: _t(metrics, law, "ee_position", "max_after_transient") for law in laws}
+    checks.append(
+        Check(
+            1,
+            "all three laws track the end-effector position to millimetres after the transient",
+            ", ".join(f"{law}: max {1e3 * v:.2f} mm" for law, v in worst.items()),
+            all(v < MM_ORDER for v in worst.values()),
+        )
+    )
+    peaks = {law: _t(metrics, law, "ee_position", "local_maxima_transient") for law in laws}
+    checks.append(
+        Check(
+            1,
+            "alternatives 1 and 2 oscillate before settling (more local maxima of the task-1 "
+            "error in the transient than alternative 3)",
+            ", ".join(f"{law}: {n}" for law, n in peaks.items()),
+            peaks[imp] > peaks[smc] and peaks[sli] > peaks[smc],
+        )
+    )
+
+    # Claim 2: task 2.
+    start = {law: _t(metrics, law, "ee_orientation", "at_motion_start") for law in laws}
+    rms2 = {law: _t(metrics, law, "ee_orientation", "rms_after_transient") for law in laws}
+    checks.append(
+        Check(
+            2,
+            "alternative 1 has not removed the initial task-2 error when the motion starts",
+            ", ".join(f"{law}: {1e3 * v:.2f} mrad at t0" for law, v in start.items()),
+            start[imp] > start[sli] and start[imp] > start[smc],
+        )
+    )
+    checks.append(
+        Check(
+            2,
+            "alternative 1 keeps fairly large task-2 errors throughout (largest RMS after the "
+            "transient)",
+            ", ".join(f"{law}: RMS {1e3 * v:.2f} mrad" for law, v in rms2.items()),
+            rms2[imp] > rms2[sli] and rms2[imp] > rms2[smc],
+        )
+    )
+    checks.append(
+        Check(
+            2,
+            "alternative 2 performs better than alternative 3 on task 2 (lower RMS after the "
+            "transient)",
+            f"sliding {1e3 * rms2[sli]:.2f} mrad vs sliding_mode {1e3 * rms2[smc]:.2f} mrad",
+            rms2[sli] < rms2[smc],
+        )
+    )
+
+    # Claim 3: task 3.
+    tr3 = {law: _t(metrics, law, "joints", "max_transient") for law in laws}
+    rms3 = {law: _t(metrics, law, "joints", "rms_after_transient") for law in laws}
+    checks.append(
+        Check(
+            3,
+            f"alternative 3 is much better (>= {MUCH_BETTER:g}x) than 1 and 2 in the task-3 "
+            "transient",
+            ", ".join(f"{law}: max {1e3 * v:.1f} mrad" for law, v in tr3.items()),
+            tr3[imp] >= MUCH_BETTER * tr3[smc] and tr3[sli] >= MUCH_BETTER * tr3[smc],
+        )
+    )
+    checks.append(
+        Check(
+            3,
+            "alternative 3 is slightly better throughout (lowest task-3 RMS after the transient)",
+            ", ".join(f"{law}: RMS {1e3 * v:.2f} mrad" for law, v in rms3.items()),
+            rms3[smc] <= rms3[imp] and rms3[smc] <= rms3[sli],
+        )
+    )
+
+    # Claim 4: forces.
+    thrust = {law: laws[law]["max_thrust_after_transient_N"] for law in laws}
+    checks.append(
+        Check(
+            4,
+            "after the initial spike alternative 1 applies notably higher forces than 2 and 3",
+            ", ".join(f"{law}: max {v:.1f} N" for law, v in thrust.items()),
+            thrust[imp] > thrust[sli] and thrust[imp] > thrust[smc],
+        )
+    )
+    limits = metrics.get("limits", {"thrust_N": 60.0, "joint_torque_Nm": 16.0})
+    within = {law: (laws[law]["max_thrust_N"], laws[law]["max_joint_torque_Nm"]) for law in laws}
+    ok = all(
+        f <= limits["thrust_N"] + 1e-9 and m <= limits["joint_torque_Nm"] + 1e-9
+        for f, m in within.values()
+    )
+    why = ""
+    if not ok:
+        sat = ", ".join(f"{law} {100 * laws[law]['saturated_fraction']:.1f} %" for law in laws)
+        why = (
+            "The commanded (allocated, unsaturated) actuator forces exceed the limits in the "
+            "initial spike; the allocator saturates them (fraction of saturated samples: "
+            f"{sat}). The start pose's thruster matrix is ill-conditioned "
+            "(smallest singular value of its base block "
+            f"{numerics.get('sigma_min_B_base', 0):.3f}), so the base wrench asked by the "
+            "0.25 m offset needs large thrusts."
+        )
+        rates = numerics.get("sliding_mode_rate_per_s")
+        if rates:
+            why += (
+                " For alternative 3 the smoothed sign term is also stiff: its slope "
+                "K_S/(eps lambda_min(Mbar_i)) is "
+                + ", ".join(f"{r:.0f}" for r in rates)
+                + f" 1/s per level against 2/dt = {2 / metrics['dt_s']:.0f} 1/s of the "
+                "sampled loop, so the sampled sliding-mode term chatters."
+            )
+    checks.append(
+        Check(
+            4,
+            f"all three stay within the actuator limits ({limits['thrust_N']:g} N, "
+            f"{limits['joint_torque_Nm']:g} N m), commanded forces",
+            ", ".join(f"{law}: {f:.1f} N / {m:.1f} N m" for law, (f, m) in within.items()),
+            ok,
+            why,
+        )
+    )
+    return checks
+
+
+def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> str:
+    """Markdown: run parameters, per-law metrics, and the claims table."""
+    lines = [
+        f"# Paper study: {metrics['scenario']}",
+        "",
+        f"Duration {metrics['duration_s']:g} s, RK4 step {1e3 * metrics['dt_s']:g} ms, "
+        f"control {metrics.get('control', 'sampled every step, zero-order hold')}.",
+        "",
+        "## Metrics (errors: Euclidean norm of the task error; after the transient = t >= "
+        f"{metrics.get('motion_start_s', 0):g} s)",
+        "",
+        "| law | task | RMS after | max after | final | max in transient |",
+        "|---|---|---|---|---|---|",
+    ]
+    for law, m in metrics["laws"].items():
+        for task, t in m["tasks"].items():
+            unit, scale = ("mm", 1e3) if task == "ee_position" else ("mrad", 1e3)
+            lines.append(
+                f"| {law} | {task} | {scale * t['rms_after_transient']:.3f} {unit} | "
+                f"{scale * t['max_after_transient']:.3f} {unit} | {scale * t['final']:.3f} {unit}"
+                f" | {scale * t.get('max_transient', float('nan')):.1f} {unit} |"
+            )
+    lines += [
+        "",
+        "| law | max thrust (commanded) | max joint torque (commanded) | after transient | "
+        "saturated samples | wall time |",
+        "|---|---|---|---|---|---|",
+    ]
+    for law, m in metrics["laws"].items():
+        lines.append(
+            f"| {law} | {m['max_thrust_N']:.1f} N | {m['max_joint_torque_Nm']:.1f} N m | "
+            f"{m['max_thrust_after_transient_N']:.1f} N / "
+            f"{m['max_joint_torque_after_transient_Nm']:.1f} N m | "
+            f"{100 * m['saturated_fraction']:.1f} % | {m['wall_time_s']:.0f} s |"
+        )
+    checks = evaluate_claims(metrics)
+    if checks:
+        lines += [
+            "",
+            "## The paper's claims (CONTROL.md, 'What the paper reports')",
+            "",
+            "| claim | check | measured | holds here |",
+            "|---|---|---|---|",
+        ]
+        for c in checks:
+            verdict = "yes" if c.holds else "**no**"
+            lines.append(f"| {c.claim} | {c.text} | {c.measured} | {verdict} |")
+        failed = [c for c in checks if not c.holds]
+        if failed:
+            lines += ["", "### Where a check does not hold", ""]
+            for c in failed:
+                lines.append(
+                    f"- Claim {c.claim}, '{c.text}': {c.why or 'see the measured values.'}"
+                )
+    for note in notes or []:
+        lines += ["", note]
+    return "\n".join(lines) + "\n"

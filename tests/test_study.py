@@ -1,0 +1,157 @@
+"""The paper study through the CLI (shortened), its outputs and schema, the scenario loader's
+errors, and a regression against committed metrics of a medium-length run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from eelume.cli import main
+from eelume.errors import ScenarioError
+from eelume.scenario import DEFAULT_SCENARIO, LAWS, load_scenario
+
+DATA = Path(__file__).parent / "data"
+TASKS = ("ee_position", "ee_orientation", "joints")
+LAW_KEYS = {"max_thrust_N", "max_joint_torque_Nm", "saturated_fraction", "wall_time_s"}
+TASK_KEYS = {"rms_after_transient", "max_after_transient", "final"}
+
+
+def _check_schema(metrics: dict, laws: tuple[str, ...]) -> None:
+    assert isinstance(metrics["scenario"], str)
+    assert isinstance(metrics["duration_s"], float) and isinstance(metrics["dt_s"], float)
+    assert tuple(metrics["laws"]) == laws
+    for law in laws:
+        m = metrics["laws"][law]
+        assert LAW_KEYS <= set(m)
+        assert all(isinstance(m[k], float) for k in LAW_KEYS)
+        assert set(m["tasks"]) == set(TASKS)
+        for task in TASKS:
+            assert TASK_KEYS <= set(m["tasks"][task])
+            assert all(isinstance(m["tasks"][task][k], float) for k in TASK_KEYS)
+
+
+def test_cli_short_study_writes_every_file(tmp_path) -> None:
+    out = tmp_path / "paper"
+    assert main(["paper", "--duration", "0.3", "--out", str(out)]) == 0
+    for name in ("fig2", "fig3", "fig4"):
+        for ext in ("png", "svg"):
+            path = out / f"{name}.{ext}"
+            assert path.stat().st_size > 5000, path
+    metrics = json.loads((out / "metrics.json").read_text())
+    _check_schema(metrics, LAWS)
+    assert metrics["duration_s"] == 0.3
+    report = (out / "report.md").read_text()
+    assert "| claim | check | measured | holds here |" in report
+    from eelume.result import SimulationResult
+
+    for law in LAWS:
+        result = SimulationResult.load(out / f"{law}.npz")
+        assert len(result) == 301
+        assert result.metadata["law"] == law
+
+
+def test_cli_reports_bad_arguments(tmp_path, capsys) -> None:
+    assert main(["paper", "--laws", "pid", "--out", str(tmp_path)]) == 2
+    assert "unknown law(s) ['pid']" in capsys.readouterr().err
+
+
+def _scenario_with(tmp_path: Path, old: str, new: str) -> Path:
+    text = DEFAULT_SCENARIO.read_text()
+    assert old in text, old
+    path = tmp_path / "scenario.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("duration_s = 60.0\n", "", "missing key 'simulation.duration_s'"),
+        ("dt_s = 0.001", "dt_s = 1.0", r"key 'simulation.dt_s' = 1.0 is outside \[1e-06, 0.1\]"),
+        ("dt_s = 0.001", 'dt_s = "1 ms"', "key 'simulation.dt_s' must be a number"),
+        (
+            "joint_offset_deg = 1.0",
+            "joint_offset_rad = 0.017",
+            r"unknown key\(s\) \['joint_offset_rad'\]",
+        ),
+        (
+            "base_rpy_deg = [0.0, 0.0, 0.0]",
+            "base_rpy_deg = [0.0, 0.0]",
+            "key 'reference_configuration.base_rpy_deg' must be 3 finite numbers",
+        ),
+        (
+            "c_shape_joints_deg = [30.0, 45.0, 30.0, 45.0, 30.0, 45.0, 30.0, 45.0]",
+            "c_shape_joints_deg = [30.0, 45.0]",
+            "key 'trajectory.c_shape_joints_deg' must be 8 finite numbers",
+        ),
+        (
+            "joints_deg = [0.0, 45.0, 0.0, 45.0, 0.0, 45.0, 0.0, 45.0]",
+            "joints_deg = [0.0, 0.785, 0.0, 0.785, 0.0, 0.785, 0.0, 400.0]",
+            "is in degrees and must lie within",
+        ),
+        (
+            "K = [40.0, 30.0, 30.0]",
+            "K = [40.0, -30.0, 30.0]",
+            "key 'gains.ee_position.K' must be 3 positive",
+        ),
+        (
+            'laws = ["impedance", "sliding", "sliding_mode"]',
+            'laws = ["pid"]',
+            "key 'controller.laws'",
+        ),
+        ('saturation = "scale"', 'saturation = "ignore"', "key 'actuators.saturation'"),
+        ("[controller_model]", "[controller_modell]", "unknown key"),
+    ],
+)
+def test_scenario_loader_rejects_malformed_files(
+    tmp_path, old: str, new: str, message: str
+) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(_scenario_with(tmp_path, old, new))
+
+
+def test_scenario_limits_must_match_the_robot(tmp_path) -> None:
+    from eelume.study import build_setup
+
+    sc = load_scenario(_scenario_with(tmp_path, "thrust_limit_N = 60.0", "thrust_limit_N = 80.0"))
+    with pytest.raises(ScenarioError, match="disagree with the robot description"):
+        build_setup(sc)
+
+
+def test_default_scenario_holds_the_papers_numbers() -> None:
+    sc = load_scenario()
+    assert sc.gains["ee_position"].K.tolist() == [40, 30, 30]
+    assert sc.gains["ee_orientation"].D.tolist() == [40, 40, 60]
+    assert sc.gains["joints"].K.tolist() == [10] * 8
+    assert all(g.lam == 0.4 and set(g.K_S) == {20.0} for g in sc.gains.values())
+    assert (sc.inertia_scale, sc.sign_epsilon, sc.duration, sc.dt) == (1.1, 0.01, 60.0, 0.001)
+
+
+REGRESSION = DATA / "paper_3s_metrics.json"
+"""Metrics of `eelume paper --duration 3` (committed). The run is deterministic; across
+machines only BLAS rounding differs, which the sampled sliding-mode chattering can amplify,
+hence 1e-3 relative on the error metrics and 1e-2 on the force maxima."""
+
+
+def test_medium_run_matches_committed_metrics(tmp_path) -> None:
+    from eelume.paper import run_paper
+
+    reference = json.loads(REGRESSION.read_text())
+    sc = load_scenario().with_overrides(duration=reference["duration_s"])
+    metrics = run_paper(sc, tmp_path, progress=False)
+    _check_schema(metrics, LAWS)
+    for law in LAWS:
+        got, ref = metrics["laws"][law], reference["laws"][law]
+        for task in TASKS:
+            for key in TASK_KEYS:
+                assert got["tasks"][task][key] == pytest.approx(
+                    ref["tasks"][task][key], rel=1e-3
+                ), (
+                    law,
+                    task,
+                    key,
+                )
+        for key in ("max_thrust_N", "max_joint_torque_Nm", "saturated_fraction"):
+            assert got[key] == pytest.approx(ref[key], rel=1e-2, abs=1e-3), (law, key)

@@ -1,0 +1,17 @@
+"""The code base is ruff-clean (the lint rules of pyproject.toml)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGETS = ["eelume", "tasks", "controllers", "urdf", "tests"]
+
+
+def test_ruff_check() -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", *TARGETS], cwd=ROOT, capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
