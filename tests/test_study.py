@@ -155,3 +155,29 @@ def test_medium_run_matches_committed_metrics(tmp_path) -> None:
                 )
         for key in ("max_thrust_N", "max_joint_torque_Nm", "saturated_fraction"):
             assert got[key] == pytest.approx(ref[key], rel=1e-2, abs=1e-3), (law, key)
+
+
+@pytest.mark.parametrize("law", ["impedance", "sliding"])
+def test_sampling_and_step_do_not_change_the_metrics(law: str) -> None:
+    """The default discretization (1 ms RK4, controller sampled every step, zero-order hold)
+    against continuous-time control with a 0.5 ms step, over the first 2 s (the transient,
+    where the errors and forces are largest): task errors and force maxima agree within 3 %.
+    (Not so for "sliding_mode" with the paper's eps = 0.01: its smoothed sign term is too stiff
+    for a 1 kHz sampled loop and chatters; see docs/results/report.md.)"""
+    from eelume.study import build_setup, law_metrics, run_law
+
+    base = load_scenario().with_overrides(duration=2.0, laws=(law,))
+    fine = base.with_overrides(dt=5e-4, continuous=True)
+    metrics = []
+    for sc in (base, fine):
+        result, wall = run_law(build_setup(sc), law)
+        metrics.append(law_metrics(result, sc, 7, wall))
+    coarse, ref = metrics
+    for task in TASKS:
+        for key in ("max_transient", "final"):
+            assert coarse["tasks"][task][key] == pytest.approx(ref["tasks"][task][key], rel=0.03), (
+                task,
+                key,
+            )
+    for key in ("max_thrust_N", "max_joint_torque_Nm"):
+        assert coarse[key] == pytest.approx(ref[key], rel=0.03), key
