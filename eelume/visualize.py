@@ -1,0 +1,888 @@
+"""Meshcat browser visualisation on Pinocchio's ``MeshcatVisualizer`` and the URDF's own geometry.
+
+What it shows (the Eelume's URDF has cylinders only: no mesh files, no network):
+
+* a configuration q (:meth:`RobotViewer.display`);
+* a saved :class:`~eelume.result.SimulationResult` played back as a meshcat animation whose key
+  frames sit at the result's own time stamps (scrubbable with the viewer's "Animations" controls,
+  :meth:`RobotViewer.play`);
+* each thruster's force as an arrow along the thruster frame's x axis (the thrust direction),
+  of length ``arrow_scale * u_j`` metres (signed: a negative thrust points backwards);
+* the end-effector's desired path (the ``x_d`` the controller logged for the position level) and
+  actual path, a marker on the desired point, and axis triads on the task frames;
+* optionally a running simulation, live (:class:`LiveView`).
+
+Offline first: a :class:`RobotViewer` records every meshcat command in memory
+(:class:`SceneRecorder`), so a scene or a replay is exported as ONE self-contained HTML file
+(meshcat's viewer JavaScript embedded, the scene decoded synchronously in the page) without any
+server (:meth:`RobotViewer.save_html`). :meth:`RobotViewer.connect` additionally mirrors the scene
+to a meshcat server (a local one it starts, or ``zmq_url``) for a live browser tab.
+
+:func:`replay` is what ``eelume replay RESULT [--html OUT]`` runs.
+"""
+
+from __future__ import annotations
+
+import base64
+import html as html_lib
+import json
+import math
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import meshcat
+import meshcat.geometry as mg
+import numpy as np
+import pinocchio as pin
+import umsgpack
+from meshcat.animation import Animation, AnimationClip, AnimationTrack
+from meshcat.servers.tree import SceneTree, find_node, walk
+from pinocchio.visualize import MeshcatVisualizer
+
+from eelume.errors import EelumeError, ResultFileError, ShapeError, StateError
+from eelume.model import VehicleModel
+from eelume.result import SimulationResult
+from eelume.robot import EELUME_URDF
+
+__all__ = [
+    "ARROW_SCALE",
+    "DEFAULT_FPS",
+    "LiveView",
+    "RobotViewer",
+    "SceneRecorder",
+    "VisualizationError",
+    "open_viewer",
+    "playback_indices",
+    "replay",
+    "skeleton_geometry",
+    "task_frames",
+]
+
+ARROW_SCALE = 0.01
+"""Default thrust-arrow length per newton [m/N]: the Eelume's 60 N limit draws a 0.6 m arrow."""
+
+DEFAULT_FPS = 30.0
+"""Default key-frame rate of a replay [1/s] (the result is sampled at about this rate; every key
+frame keeps the exact time stamp of the sample it shows)."""
+
+VIEWER_JS = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
+
+THRUST_COLOR = 0xE8400C
+DESIRED_COLOR = 0x18B040
+ACTUAL_COLOR = 0x1060E0
+MIN_ARROW = 1e-6  # |length| of a zero-thrust arrow [m]: keeps the transform invertible
+ARROW_FULL_WIDTH = 0.15  # arrows shorter than this [m] are drawn thinner
+
+
+class VisualizationError(EelumeError, ValueError):
+    """The visualisation cannot show what it was given (model without geometry, wrong sizes)."""
+
+
+# ----------------------------------------------------------------------------- offline window
+class SceneRecorder:
+    """A meshcat "window" that keeps the scene tree in memory instead of talking to a server.
+
+    It implements the ``send(command)`` interface of ``meshcat.visualizer.ViewerWindow`` and stores
+    the commands exactly like meshcat's own server does (last object / transform / animation per
+    node, properties in order), so :meth:`static_html` reproduces what a browser connected to a
+    server would show. ``tee``: another window (a live server connection) to forward to.
+    """
+
+    def __init__(self, tee: Any = None) -> None:
+        self.tree = SceneTree()
+        self.animation: dict | None = None  # the last set_animation command, lowered
+        self.tee = tee
+        self.n_commands = 0
+
+    # the attributes meshcat.Visualizer and pinocchio read from a window
+    @property
+    def web_url(self) -> str | None:
+        return getattr(self.tee, "web_url", None)
+
+    def send(self, command: Any) -> None:
+        data = command.lower()
+        kind = data["type"]
+        packed = umsgpack.packb(data)
+        path = [p for p in str(data.get("path", "")).split("/") if p]
+        if kind == "set_animation":
+            path = []
+        node = find_node(self.tree, path)
+        if kind == "set_object":
+            node.object = packed
+            node.properties = []
+        elif kind == "set_transform":
+            node.transform = packed
+        elif kind == "set_property":
+            node.properties.append(packed)
+        elif kind == "set_animation":
+            node.animation = packed
+            self.animation = data
+        elif kind == "delete":
+            if path:
+                find_node(self.tree, path[:-1]).pop(path[-1], None)
+            else:
+                self.tree = SceneTree()
+        self.n_commands += 1
+        if self.tee is not None:
+            self.tee.send(command)
+
+    def get_scene(self) -> str:  # meshcat.Visualizer.static_html() asks the window for this
+        return self.static_html()
+
+    def get_image(self):  # pinocchio checks that the window can capture images
+        if self.tee is None:
+            raise VisualizationError("an offline scene cannot capture images; export HTML")
+        return self.tee.get_image()
+
+    def blobs(self) -> list[bytes]:
+        """The scene as msgpack command blobs, in the order a server replays them."""
+        out: list[bytes] = []
+        for node in walk(self.tree):
+            if node.object is not None:
+                out.append(node.object)
+            out.extend(node.properties)
+            if node.transform is not None:
+                out.append(node.transform)
+            if node.animation is not None:
+                out.append(node.animation)
+        return out
+
+    def static_html(self, title: str = "eelume") -> str:
+        """One self-contained HTML page: meshcat's viewer JS and the scene, no network needed."""
+        js = VIEWER_JS.read_text(encoding="utf-8")
+        blobs = [base64.b64encode(b).decode("ascii") for b in self.blobs()]
+        return _PAGE.format(
+            title=html_lib.escape(title),
+            viewer_js=js.replace("</script", "<\\/script"),
+            commands=json.dumps(blobs),
+        )
+
+
+_PAGE = """<!DOCTYPE html>
+<html>
+<head>
+<meta charset="utf-8">
+<title>{title}</title>
+<style>
+body {{ margin: 0; }}
+#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+</style>
+</head>
+<body>
+<div id="meshcat-pane"></div>
+<script>
+{viewer_js}
+</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+(function () {{
+  var commands = {commands};
+  for (var k = 0; k < commands.length; k++) {{
+    var raw = atob(commands[k]);
+    var bytes = new Uint8Array(raw.length);
+    for (var i = 0; i < raw.length; i++) bytes[i] = raw.charCodeAt(i);
+    viewer.handle_command_bytearray(bytes);
+  }}
+}})();
+</script>
+</body>
+</html>
+"""
+
+
+# ----------------------------------------------------------------------------- geometry
+def skeleton_geometry(model: pin.Model, radius: float = 0.03) -> pin.GeometryModel:
+    """A light stick figure of any model: a cylinder from every joint to its parent joint and
+    a sphere on every joint (no mesh files; for robots whose meshes are too heavy to embed)."""
+    import coal
+
+    geom = pin.GeometryModel()
+    for j in range(1, model.njoints):
+        parent = model.parents[j]
+        offset = np.asarray(model.jointPlacements[j].translation)
+        sphere = pin.GeometryObject(
+            f"joint_{model.names[j]}", j, pin.SE3.Identity(), coal.Sphere(1.4 * radius)
+        )
+        sphere.meshColor = np.array([0.25, 0.25, 0.3, 1.0])
+        geom.addGeometryObject(sphere)
+        length = float(np.linalg.norm(offset))
+        if length < 1e-6:
+            continue
+        axis = offset / length
+        R = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), axis).toRotationMatrix()
+        stick = pin.GeometryObject(
+            f"link_{model.names[j]}",
+            parent,
+            pin.SE3(R, 0.5 * offset),
+            coal.Cylinder(radius, length),
+        )
+        stick.meshColor = np.array([0.95, 0.75, 0.1, 1.0])
+        geom.addGeometryObject(stick)
+    return geom
+
+
+def _visual_model(model: pin.Model, visual: Any) -> pin.GeometryModel:
+    if isinstance(visual, pin.GeometryModel):
+        return visual
+    if isinstance(visual, str) and visual == "skeleton":
+        return skeleton_geometry(model)
+    if visual is None:
+        if model.name != "eelume":
+            raise VisualizationError(
+                f"no visual geometry for model {model.name!r}: pass visual_model= (a "
+                "pinocchio.GeometryModel, a URDF path, or 'skeleton')"
+            )
+        visual = EELUME_URDF
+    urdf = Path(visual)
+    if not urdf.is_file():
+        raise VisualizationError(f"visual_model: URDF file not found: {urdf}")
+    try:
+        return pin.buildGeomFromUrdf(
+            model, str(urdf), pin.GeometryType.VISUAL, package_dirs=[str(urdf.parent)]
+        )
+    except (RuntimeError, ValueError) as exc:
+        raise VisualizationError(f"visual_model: cannot build geometry from {urdf}: {exc}") from exc
+
+
+def task_frames(stack: Any) -> list[str]:
+    """Names of the frames a task stack refers to (frame position / orientation tasks)."""
+    names: list[str] = []
+    for task in getattr(stack, "tasks", ()):
+        frame = getattr(task, "frame", None)
+        if isinstance(frame, str) and frame not in names:
+            names.append(frame)
+    return names
+
+
+def playback_indices(t: np.ndarray, fps: float | None) -> np.ndarray:
+    """Indices of the samples a replay at ``fps`` key frames per second shows: the sample nearest
+    to every multiple of 1/fps after t[0], the first and the last; all samples when
+    ``fps`` is None or the result is coarser than that."""
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    if n == 0:
+        raise VisualizationError("the result has no samples")
+    if fps is None or n == 1:
+        return np.arange(n)
+    if not (math.isfinite(fps) and fps > 0):
+        raise VisualizationError(f"fps must be a positive number, got {fps}")
+    span = t[-1] - t[0]
+    grid = t[0] + np.arange(math.floor(span * fps + 1e-9) + 1) / fps
+    right = np.clip(np.searchsorted(t, grid), 1, n - 1)
+    left = right - 1
+    nearest = np.where(np.abs(t[left] - grid) <= np.abs(t[right] - grid), left, right)
+    return np.unique(np.concatenate([[0], nearest, [n - 1]]))
+
+
+def _quat(R: np.ndarray) -> list[float]:
+    """three.js quaternion [x, y, z, w] of a rotation matrix."""
+    return [float(c) for c in pin.Quaternion(np.asarray(R)).coeffs()]
+
+
+def _arrow_scale(u: float, scale: float) -> list[float]:
+    """Scale [x, y, z] of a unit arrow for thrust u: x the signed length ``scale * u`` [m];
+    arrows shorter than ARROW_FULL_WIDTH get proportionally thinner (a zero thrust vanishes)."""
+    length = scale * float(u)
+    if abs(length) < MIN_ARROW:
+        length = MIN_ARROW if length >= 0 else -MIN_ARROW
+    width = min(1.0, abs(length) / ARROW_FULL_WIDTH)
+    return [length, width, width]
+
+
+# ----------------------------------------------------------------------------- the viewer
+class RobotViewer:
+    """A meshcat scene of one robot with thrust arrows, paths and task frames.
+
+    Parameters
+    ----------
+    model:
+        a :class:`~eelume.model.VehicleModel` (its thrusters get arrows) or a ``pinocchio.Model``.
+    visual_model:
+        ``pinocchio.GeometryModel``, a URDF path, or ``"skeleton"`` (:func:`skeleton_geometry`);
+        default: the Eelume URDF for the model named ``eelume``.
+    frames:
+        frames to draw axis triads on: names, or a task stack (:func:`task_frames`); default the
+        ``end_effector`` frame if the model has one.
+    arrow_scale:
+        thrust-arrow length per newton [m/N].
+    window:
+        a meshcat window to mirror the scene to (see :meth:`connect`); None: offline only.
+    """
+
+    def __init__(
+        self,
+        model: VehicleModel | pin.Model,
+        visual_model: Any = None,
+        *,
+        frames: Iterable[str] | Any = None,
+        arrow_scale: float = ARROW_SCALE,
+        name: str | None = None,
+        window: Any = None,
+        frame_size: float = 0.25,
+    ) -> None:
+        if isinstance(model, VehicleModel):
+            self.vehicle: VehicleModel | None = model
+            pmodel = model.model
+        elif isinstance(model, pin.Model):
+            self.vehicle = None
+            pmodel = model
+        else:
+            raise VisualizationError(
+                f"RobotViewer: model must be a VehicleModel or pinocchio.Model, got "
+                f"{type(model).__name__}"
+            )
+        if not (math.isfinite(arrow_scale) and arrow_scale > 0):
+            raise VisualizationError(f"arrow_scale must be a positive number, got {arrow_scale}")
+        self.model = pmodel
+        self.data = pmodel.createData()
+        self.visual_model = _visual_model(pmodel, visual_model)
+        self.visual_data = self.visual_model.createData()
+        self.arrow_scale = float(arrow_scale)
+        self.name = name or pmodel.name or "robot"
+        self.recorder = SceneRecorder(tee=window)
+        self.window = window
+        self.vis = meshcat.Visualizer(window=self.recorder)
+        self.viz = MeshcatVisualizer(
+            pmodel, None, self.visual_model, data=self.data, visual_data=self.visual_data
+        )
+        self.viz.initViewer(viewer=self.vis)
+        self.viz.loadViewerModel(rootNodeName=self.name)
+        self.visual_nodes = [
+            self.viz.getViewerNodeName(g, pin.GeometryType.VISUAL)
+            for g in self.visual_model.geometryObjects
+        ]
+
+        if self.vehicle is not None:
+            self.thruster_names = tuple(self.vehicle.thruster_names)
+            self.thruster_ids = list(self.vehicle.thruster_frame_ids)
+        else:
+            self.thruster_names, self.thruster_ids = (), []
+        self.arrow_nodes = [f"{self.name}/thrusters/{n}" for n in self.thruster_names]
+        for node in self.arrow_nodes:
+            self._make_arrow(node)
+
+        if frames is None:
+            frames = ["end_effector"] if pmodel.existFrame("end_effector") else []
+        elif isinstance(frames, str):
+            frames = [frames]
+        elif hasattr(frames, "tasks"):
+            frames = task_frames(frames)
+        self.frame_names = list(frames)
+        for f in self.frame_names:
+            if not pmodel.existFrame(f):
+                raise VisualizationError(f"frames: {f!r} is no frame of model {pmodel.name!r}")
+        self.frame_ids = [pmodel.getFrameId(f) for f in self.frame_names]
+        # not under NAME/frames: pinocchio hides that group
+        self.frame_nodes = [f"{self.name}/task_frames/{f}" for f in self.frame_names]
+        for node in self.frame_nodes:
+            self.vis[node].set_object(mg.triad(frame_size))
+        self.q: np.ndarray | None = None
+        self.u: np.ndarray | None = None
+        self.animation: Animation | None = None
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def connect(
+        cls,
+        model: VehicleModel | pin.Model,
+        *,
+        zmq_url: str | None = None,
+        open: bool = False,
+        **kw,
+    ) -> RobotViewer:
+        """A viewer mirrored to a meshcat server for a live browser tab: ``zmq_url`` of a running
+        ``meshcat-server``, or None to start a local one (127.0.0.1, killed by :meth:`close` or at
+        exit). ``open``: open the page in the default browser. The scene stays exportable."""
+        window = meshcat.visualizer.ViewerWindow(
+            zmq_url=zmq_url, start_server=zmq_url is None, server_args=[]
+        )
+        viewer = cls(model, window=window, **kw)
+        if open:
+            window.open()
+        return viewer
+
+    @property
+    def url(self) -> str | None:
+        """The web URL of the live server (None for an offline viewer)."""
+        return getattr(self.window, "web_url", None)
+
+    def close(self) -> None:
+        """Disconnect from the server and stop it if this viewer started it."""
+        window, self.window, self.recorder.tee = self.window, None, None
+        if window is None:
+            return
+        socket = getattr(window, "zmq_socket", None)
+        if socket is not None:
+            socket.close(linger=0)
+        proc = getattr(window, "server_proc", None)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+    def __enter__(self) -> RobotViewer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def serve_forever(self, poll: float = 0.5) -> None:
+        """Keep a live viewer's server up until Ctrl-C (for command-line use), then close."""
+        if self.window is None:
+            raise VisualizationError("serve_forever: this viewer is offline (use connect())")
+        print(f"meshcat viewer at {self.url} (Ctrl-C to quit)", flush=True)
+        try:
+            while True:
+                time.sleep(poll)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.close()
+
+    # ------------------------------------------------------------------ scene objects
+    def _make_arrow(self, node: str) -> None:
+        """A unit arrow along +x of its node (shaft 0.75, head 0.25); the node's x scale is
+        the signed arrow length."""
+        material = mg.MeshPhongMaterial(color=THRUST_COLOR)
+        to_x = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # three's y -> x
+        for part, geometry, centre in (
+            ("shaft", mg.Cylinder(0.75, radius=0.018), 0.375),
+            ("head", mg.Cylinder(0.25, radiusTop=0.0, radiusBottom=0.045), 0.875),
+        ):
+            T = np.eye(4)
+            T[:3, :3] = to_x
+            T[0, 3] = centre
+            self.vis[f"{node}/{part}"].set_object(geometry, material)
+            self.vis[f"{node}/{part}"].set_transform(T)
+
+    def add_path(self, name: str, points: np.ndarray, color: int = ACTUAL_COLOR) -> None:
+        """A polyline through ``points`` (N, 3) [m, world], shown as ``paths/name``."""
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+            raise ShapeError(f"add_path {name!r}: points must be (N >= 2, 3), got {pts.shape}")
+        self.vis[f"{self.name}/paths/{name}"].set_object(
+            mg.Line(
+                mg.PointsGeometry(pts.T.astype(np.float32)),
+                mg.LineBasicMaterial(color=color, linewidth=2),
+            )
+        )
+
+    def add_marker(self, name: str, position: np.ndarray, color: int = DESIRED_COLOR) -> str:
+        """A small sphere at ``position`` [m]; returns its node (animated by :meth:`play`)."""
+        node = f"{self.name}/markers/{name}"
+        self.vis[node].set_object(mg.Sphere(0.045), mg.MeshPhongMaterial(color=color))
+        T = np.eye(4)
+        T[:3, 3] = np.asarray(position, dtype=float)
+        self.vis[node].set_transform(T)
+        return node
+
+    def set_camera(self, target: Sequence[float], eye: Sequence[float]) -> None:
+        """Look at ``target`` from ``eye`` (world coordinates, z up) [m].
+
+        meshcat 0.3's orbit camera always looks at the origin of the three.js scene, so the
+        scene content (``/meshcat``, the grid and the world axes, alike) is shifted by -target;
+        the picture is that of a camera aimed at ``target``."""
+        target = np.asarray(target, dtype=float)
+        offset = np.asarray(eye, dtype=float) - target
+        T = np.eye(4)
+        T[:3, 3] = -target
+        for node in ("/meshcat", "/Grid", "/Axes"):
+            self.vis[node].set_transform(T)
+        # the camera lives in meshcat's y-up "rotated" frame: (x, z, -y)
+        self.vis["/Cameras/default/rotated/<object>"].set_property(
+            "position", [float(offset[0]), float(offset[2]), float(-offset[1])]
+        )
+
+    def fit_camera(
+        self, points: np.ndarray, direction: Sequence[float] = (0.35, -0.75, 0.9)
+    ) -> None:
+        """Frame the points (N, 3) [m]: look at their bounding-box centre from ``direction``."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre = 0.5 * (lo + hi)
+        radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.3)
+        d = np.asarray(direction, dtype=float)
+        d = d / np.linalg.norm(d)
+        # meshcat's camera: 75 deg vertical field of view; a little margin
+        self.set_camera(centre, centre + d * radius / math.sin(math.radians(37.5)) * 1.05)
+
+    # ------------------------------------------------------------------ kinematics
+    def _check_q(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.model.nq,):
+            raise ShapeError(f"q must have shape ({self.model.nq},), got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise StateError("q has non-finite entries")
+        return q
+
+    def _check_u(self, u: np.ndarray | None) -> np.ndarray | None:
+        if u is None:
+            return None
+        u = np.asarray(u, dtype=float).ravel()
+        n = len(self.thruster_names)
+        if self.vehicle is not None and u.size == self.vehicle.n_u:
+            u = u[:n]
+        if u.shape != (n,):
+            raise ShapeError(
+                f"thrusts must have {n} entries (one per thruster {list(self.thruster_names)}) "
+                f"or {getattr(self.vehicle, 'n_u', n)} (all actuators), got {u.size}"
+            )
+        return u
+
+    def _kinematics(self, q: np.ndarray) -> None:
+        pin.forwardKinematics(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        pin.updateGeometryPlacements(self.model, self.data, self.visual_model, self.visual_data)
+
+    def geometry_points(self) -> np.ndarray:
+        """World positions of the visual geometries and tracked frames at the last kinematics,
+        with the cylinder ends (for camera fitting)."""
+        pts = []
+        for g, M in zip(self.visual_model.geometryObjects, self.visual_data.oMg, strict=True):
+            geom = g.geometry
+            half = getattr(geom, "halfLength", 0.0)
+            pts.append(M.translation)
+            if half:
+                pts.append(M.translation + half * M.rotation[:, 2])
+                pts.append(M.translation - half * M.rotation[:, 2])
+        pts.extend(self.data.oMf[f].translation for f in self.frame_ids)
+        return np.array(pts)
+
+    def arrow_lengths(self, u: np.ndarray) -> np.ndarray:
+        """Signed arrow lengths [m] of thrusts ``u`` [N]: ``arrow_scale * u``."""
+        return self.arrow_scale * np.asarray(u, dtype=float)
+
+    # ------------------------------------------------------------------ display
+    def display(self, q: np.ndarray, u: np.ndarray | None = None, *, fit: bool = True) -> None:
+        """Show configuration q; ``u`` thrusts [N] (or all actuator commands) draw the arrows;
+        ``fit`` points the camera at the robot."""
+        q = self._check_q(q)
+        u = self._check_u(u)
+        self._kinematics(q)
+        self.viz.display(q)
+        for node, f in zip(self.frame_nodes, self.frame_ids, strict=True):
+            self.vis[node].set_transform(self.data.oMf[f].homogeneous)
+        thrust = np.zeros(len(self.thruster_ids)) if u is None else u
+        for node, f, value in zip(self.arrow_nodes, self.thruster_ids, thrust, strict=True):
+            T = self.data.oMf[f].homogeneous.copy()
+            T[:3, :3] = T[:3, :3] * np.array(_arrow_scale(value, self.arrow_scale))
+            self.vis[node].set_transform(T)
+        self.q, self.u = q, u
+        if fit:
+            self.fit_camera(self.geometry_points())
+
+    # ------------------------------------------------------------------ replay
+    def play(
+        self,
+        result: SimulationResult,
+        *,
+        fps: float | None = DEFAULT_FPS,
+        desired: np.ndarray | str | None = "auto",
+        actual_frame: str | None = "auto",
+        autoplay: bool = True,
+        repetitions: int = 1,
+    ) -> Animation:
+        """Load ``result`` as a meshcat animation (scrubbable; key frames at the result's own
+        time stamps t_k - t_0, sampled at about ``fps``; None: every sample).
+
+        ``desired``: (N, 3) desired end-effector positions, ``"auto"`` (the ``x_d`` logged for the
+        level whose task name contains "position", if 3-D) or None. ``actual_frame``: the frame
+        whose path is drawn (``"auto"``: ``end_effector`` if present). Thrust arrows follow
+        the applied commands ``result.u``. Returns the meshcat Animation (also ``.animation``).
+        """
+        q_all = np.asarray(result.q, dtype=float)
+        t = np.asarray(result.t, dtype=float)
+        if q_all.ndim != 2 or q_all.shape[1] != self.model.nq:
+            raise ShapeError(
+                f"result q has shape {q_all.shape}, model {self.model.name!r} needs (N, "
+                f"{self.model.nq})"
+            )
+        if len(t) != len(q_all):
+            raise ShapeError(f"result has {len(t)} time stamps and {len(q_all)} configurations")
+        if not np.all(np.isfinite(q_all)) or not np.all(np.isfinite(t)):
+            raise StateError("result has non-finite time stamps or configurations")
+        idx = playback_indices(t, fps)
+        rate = float(fps) if fps is not None else _median_rate(t)
+        keys = [float(k) for k in (t[idx] - t[0]) * rate]
+        thrust = self._result_thrusts(result)
+        desired = self._desired_path(result, desired)
+        frame = self._actual_frame(actual_frame)
+
+        anim = Animation(default_framerate=rate)
+        tracks: dict[str, dict[str, tuple[str, list]]] = {}
+
+        def key(node: str, prop: str, jstype: str, value: list[float]) -> None:
+            tracks.setdefault(node, {}).setdefault(prop, (jstype, []))[1].append(value)
+
+        actual, points = [], []
+        for k in idx:
+            self._kinematics(q_all[k])
+            for node, M in zip(self.visual_nodes, self.visual_data.oMg, strict=True):
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+            for node, f in zip(self.frame_nodes, self.frame_ids, strict=True):
+                M = self.data.oMf[f]
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+            for j, (node, f) in enumerate(zip(self.arrow_nodes, self.thruster_ids, strict=True)):
+                M = self.data.oMf[f]
+                value = 0.0 if thrust is None else thrust[k, j]
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+                key(node, "scale", "vector3", _arrow_scale(value, self.arrow_scale))
+            if frame is not None:
+                actual.append(self.data.oMf[frame].translation.copy())
+            points.append(self.geometry_points())
+
+        if desired is not None:
+            node = self.add_marker("desired", desired[idx[0]])
+            for k in idx:
+                key(node, "position", "vector3", [float(x) for x in desired[k]])
+            self.add_path("desired", desired[idx], DESIRED_COLOR)
+        if frame is not None and len(actual) > 1:
+            self.add_path("actual", np.array(actual), ACTUAL_COLOR)
+        for node, props in tracks.items():
+            clip = AnimationClip(fps=rate)
+            for prop, (jstype, values) in props.items():
+                clip.tracks[prop] = AnimationTrack(prop, jstype, list(keys), values)
+            anim.clips[self.vis[node].path] = clip
+
+        self.display(q_all[idx[0]], None if thrust is None else thrust[idx[0]], fit=False)
+        self.fit_camera(np.concatenate(points))
+        self.vis.set_animation(anim, play=autoplay, repetitions=repetitions)
+        self.animation = anim
+        self.played_indices = idx
+        return anim
+
+    def _result_thrusts(self, result: SimulationResult) -> np.ndarray | None:
+        if not self.thruster_names:
+            return None
+        u = np.asarray(result.u, dtype=float)
+        names = list(result.metadata.get("actuator_names") or [])
+        if names:
+            missing = [n for n in self.thruster_names if n not in names]
+            if missing:
+                return None  # "direct" actuation: no thrust commands were logged
+            cols = [names.index(n) for n in self.thruster_names]
+        elif self.vehicle is not None and u.ndim == 2 and u.shape[1] == self.vehicle.n_u:
+            cols = list(range(len(self.thruster_names)))
+        else:
+            return None
+        if u.ndim != 2 or u.shape[0] != len(result.t) or u.shape[1] <= max(cols):
+            raise ShapeError(f"result u has shape {u.shape}; cannot read thrust columns {cols}")
+        return u[:, cols]
+
+    def _desired_path(self, result: SimulationResult, desired: Any) -> np.ndarray | None:
+        if desired is None:
+            return None
+        if isinstance(desired, str):
+            if desired != "auto":
+                raise VisualizationError(f"desired must be 'auto', None or (N, 3), got {desired!r}")
+            names = list(result.metadata.get("tasks") or [])
+            for i, name in enumerate(names):
+                x_d = result.diagnostics.get(f"x_d_{i + 1}")
+                if "position" in str(name) and x_d is not None and np.ndim(x_d) == 2:
+                    if x_d.shape == (len(result.t), 3):
+                        return np.asarray(x_d, dtype=float)
+            return None
+        arr = np.asarray(desired, dtype=float)
+        if arr.shape != (len(result.t), 3):
+            raise ShapeError(f"desired path must be ({len(result.t)}, 3), got {arr.shape}")
+        return arr
+
+    def _actual_frame(self, frame: str | None) -> int | None:
+        if frame is None:
+            return None
+        if frame == "auto":
+            return (
+                self.model.getFrameId("end_effector")
+                if self.model.existFrame("end_effector")
+                else None
+            )
+        if not self.model.existFrame(frame):
+            raise VisualizationError(f"actual_frame {frame!r} is no frame of {self.model.name!r}")
+        return self.model.getFrameId(frame)
+
+    # ------------------------------------------------------------------ export
+    def html(self, title: str | None = None) -> str:
+        """The current scene (and animation) as one self-contained HTML page."""
+        return self.recorder.static_html(title or self.name)
+
+    def save_html(self, path: str | Path, title: str | None = None) -> Path:
+        """Write :meth:`html` to ``path`` (parents created); returns the path."""
+        path = Path(path)
+        if path.is_dir():
+            raise VisualizationError(f"HTML output {path} is a directory; give a file name")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.html(title), encoding="utf-8")
+        return path
+
+    def show(self, height: int = 420):
+        """Inline display in Jupyter: the static page in an iframe (works without a server)."""
+        from IPython.display import HTML
+
+        doc = html_lib.escape(self.html(), quote=True)
+        return HTML(
+            f'<iframe srcdoc="{doc}" style="width: 100%; height: {int(height)}px; border: none">'
+            "</iframe>"
+        )
+
+
+def _median_rate(t: np.ndarray) -> float:
+    if len(t) < 2:
+        return DEFAULT_FPS
+    return float(1.0 / np.median(np.diff(t)))
+
+
+# ----------------------------------------------------------------------------- live
+class LiveView:
+    """Follow a running simulation in a (live) viewer: wrap its controller.
+
+    ``sim = Simulator(plant, LiveView(viewer).wrap(controller), ...)``: every ``period`` seconds
+    of simulated time the wrapper shows the state the controller is called with. ``allocator``
+    (e.g. ``sim.allocator``) also draws the thrusts it allocates for the controller's tau;
+    ``realtime``: slow the simulation down to ``realtime`` x wall-clock speed (None: as fast as
+    it runs).
+    """
+
+    def __init__(
+        self,
+        viewer: RobotViewer,
+        *,
+        period: float = 0.04,
+        realtime: float | None = None,
+        allocator: Any = None,
+    ) -> None:
+        if not (math.isfinite(period) and period > 0):
+            raise VisualizationError(f"period must be a positive number of seconds, got {period}")
+        self.viewer = viewer
+        self.period = float(period)
+        self.realtime = realtime
+        self.allocator = allocator
+        self.frames = 0
+        self._next = -math.inf
+        self._wall0: float | None = None
+        self._t0 = 0.0
+
+    def update(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None) -> bool:
+        """Show (q, thrusts of tau) if ``period`` has elapsed since the last frame; returns
+        whether it drew."""
+        if t + 1e-9 < self._next:
+            return False
+        self._next = t + self.period
+        u = None
+        vehicle = self.viewer.vehicle
+        if self.allocator is not None and tau is not None and vehicle is not None:
+            u = self.allocator.allocate(vehicle.compute(q, v).B, np.asarray(tau)).u_sat
+        self.viewer.display(q, u, fit=self.frames == 0)
+        self.frames += 1
+        if self.realtime:
+            now = time.perf_counter()
+            if self._wall0 is None:
+                self._wall0, self._t0 = now, t
+            ahead = (t - self._t0) / self.realtime - (now - self._wall0)
+            if ahead > 0:
+                time.sleep(ahead)
+        return True
+
+    def wrap(self, controller: Any) -> _LiveController:
+        """The controller, drawing the states it is evaluated at (diagnostics passed through)."""
+        return _LiveController(controller, self)
+
+
+class _LiveController:
+    def __init__(self, controller: Any, live: LiveView) -> None:
+        self.controller = controller
+        self.live = live
+
+    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        tau = self.controller.compute(t, q, v)
+        self.live.update(t, q, v, tau)
+        return tau
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        get = getattr(self.controller, "diagnostics", None)
+        return dict(get()) if callable(get) else {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.controller, name)
+
+
+def open_viewer(
+    model: VehicleModel | pin.Model | None = None,
+    *,
+    zmq_url: str | None = None,
+    open: bool = False,
+    **kw,
+) -> RobotViewer:
+    """A live viewer of ``model`` (default: the Eelume) on a meshcat server; see
+    :meth:`RobotViewer.connect`."""
+    return RobotViewer.connect(
+        model if model is not None else VehicleModel.eelume(), zmq_url=zmq_url, open=open, **kw
+    )
+
+
+# ----------------------------------------------------------------------------- replay
+def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel | pin.Model:
+    if model is not None:
+        return model
+    name = result.metadata.get("model")
+    if name != "eelume":
+        raise ResultFileError(
+            f"{path}: the result is of model {name!r}; replay knows the built-in 'eelume' only "
+            "(pass model= and visual_model= from Python)"
+        )
+    return VehicleModel.eelume()
+
+
+def replay(
+    result_path: str | Path,
+    *,
+    html: str | Path | None = None,
+    zmq_url: str | None = None,
+    open: bool = False,
+    fps: float | None = DEFAULT_FPS,
+    model: VehicleModel | pin.Model | None = None,
+    visual_model: Any = None,
+    arrow_scale: float = ARROW_SCALE,
+) -> Path | RobotViewer:
+    """Play back a saved simulation result (``eelume replay RESULT [--html OUT]``).
+
+    ``html``: write a self-contained offline HTML file there and return its path (no server is
+    started). Otherwise the replay goes to a meshcat server (``zmq_url``, or a local one that is
+    started) and the live :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep
+    the server up (``open``: also open the page in the browser), or ``close()``.
+
+    A missing or corrupt file, or a result that does not fit the model, raises
+    :class:`~eelume.errors.ResultFileError` naming the file.
+    """
+    path = Path(result_path)
+    result = SimulationResult.load(path)  # ResultFileError: missing / unreadable / inconsistent
+    robot = _model_for(result, path, model)
+    nq = robot.nq
+    q = np.asarray(result.q)
+    if q.ndim != 2 or q.shape[1] != nq:
+        raise ResultFileError(
+            f"{path}: configurations q have shape {q.shape}, model "
+            f"{result.metadata.get('model')!r} has nq = {nq}"
+        )
+    if not np.all(np.isfinite(q)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
+        raise ResultFileError(
+            f"{path}: non-finite configuration at sample {bad} (t = {result.t[bad]})"
+        )
+    kw = dict(visual_model=visual_model, arrow_scale=arrow_scale)
+    if html is not None:
+        viewer = RobotViewer(robot, **kw)
+    else:
+        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, **kw)
+    try:
+        viewer.play(result, fps=fps)
+    except (ShapeError, StateError) as exc:
+        viewer.close()
+        raise ResultFileError(f"{path}: {exc}") from exc
+    if html is None:
+        return viewer
+    title = f"{path.name} ({result.metadata.get('law', result.metadata.get('model', ''))})"
+    return viewer.save_html(html, title=title)
