@@ -11,6 +11,7 @@ from typing import Any
 
 __all__ = ["Check", "evaluate_claims", "render_report"]
 
+CHATTER = 1.0  # N per sample: above this a law's applied thrusts chatter
 MM_ORDER = 0.01  # m: "errors of the order of millimetres" means below 1 cm after the transient
 MUCH_BETTER = 2.0  # "much better": at least a factor of 2
 
@@ -155,7 +156,39 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             why,
         )
     )
+    chatter = _chattering_explanation(metrics)
+    if chatter:
+        checks = [
+            c if c.holds or c.why or "sliding_mode" not in c.measured else _with_why(c, chatter)
+            for c in checks
+        ]
     return checks
+
+
+def _with_why(c: Check, why: str) -> Check:
+    return Check(c.claim, c.text, c.measured, c.holds, why)
+
+
+def _chattering_explanation(metrics: dict[str, Any]) -> str:
+    """Why alternative 3 misbehaves in a sampled loop, from the measured numbers (or "")."""
+    laws = metrics["laws"]
+    smc = laws.get("sliding_mode", {})
+    if smc.get("chattering_N_per_step", 0.0) <= CHATTER:
+        return ""
+    others = ", ".join(
+        f"{law} {m.get('chattering_N_per_step', 0.0):.3f} N" for law, m in laws.items()
+    )
+    rates = metrics.get("numerics", {}).get("sliding_mode_rate_per_s", [])
+    return (
+        "alternative 3 chatters in this sampled loop: after the transient its applied thrusts "
+        f"change by {smc['chattering_N_per_step']:.1f} N per sample on average ({others}). "
+        "The slope of the smoothed sign term, K_S/(eps lambda_min(Mbar_i)) = "
+        + ", ".join(f"{r:.0f}" for r in rates)
+        + f" 1/s per level, exceeds the 2/dt = {2 / metrics['dt_s']:.0f} 1/s that a loop "
+        f"sampled every {1e3 * metrics['dt_s']:g} ms can follow; the paper's analysis is in "
+        "continuous time. With continuous control and a 0.1 ms step the chattering is gone "
+        "(see the README, 'The study')."
+    )
 
 
 def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> str:

@@ -244,5 +244,12 @@ def law_metrics(
             np.abs(result.u_cmd[after, n_thrusters:]).max()
         ),
         "saturated_fraction": result.saturated_fraction,
+        # mean over the samples after the transient of the largest change of an applied
+        # thrust from one sample to the next [N]: ~0 for a smooth law, large when it chatters
+        "chattering_N_per_step": float(
+            np.abs(np.diff(result.u[after, :n_thrusters], axis=0)).max(axis=1).mean()
+        )
+        if after.sum() > 1
+        else 0.0,
         "wall_time_s": wall_time,
     }
