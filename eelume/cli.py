@@ -56,9 +56,17 @@ def _paper(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from eelume.visualize import replay
 
-    path = replay(Path(args.result), html=Path(args.html) if args.html else None)
-    if path is not None:
-        print(f"wrote {path}")
+    if args.html:
+        print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
+        return 0
+    viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open)
+    print(f"meshcat replay of {args.result} at {viewer.url()}; Ctrl-C to stop", file=sys.stderr)
+    try:
+        viewer.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
     return 0
 
 
@@ -102,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
     r.add_argument("result", help="a result file (.npz) written by a simulation")
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
+    r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
+    r.add_argument("--open", action="store_true", help="open the replay in the web browser")
     r.set_defaults(func=_replay)
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
