@@ -194,32 +194,46 @@ var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
 
 # ----------------------------------------------------------------------------- geometry
 def skeleton_geometry(model: pin.Model, radius: float = 0.03) -> pin.GeometryModel:
-    """A light stick figure of any model: a cylinder from every joint to its parent joint and
-    a sphere on every joint (no mesh files; for robots whose meshes are too heavy to embed)."""
+    """A light stick figure of any model: a cylinder from every joint to its parent joint, a
+    sphere on every joint, and a stick from every leaf joint to the farthest frame it carries
+    (e.g. a hand). No mesh files: for robots whose meshes are too heavy to embed."""
     import coal
 
     geom = pin.GeometryModel()
+
+    def stick(name: str, joint: int, offset: np.ndarray) -> None:
+        length = float(np.linalg.norm(offset))
+        if length < 1e-6:
+            return
+        z_to = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), offset / length)
+        obj = pin.GeometryObject(
+            name,
+            joint,
+            pin.SE3(z_to.toRotationMatrix(), 0.5 * offset),
+            coal.Cylinder(radius, length),
+        )
+        obj.meshColor = np.array([0.95, 0.75, 0.1, 1.0])
+        geom.addGeometryObject(obj)
+
+    has_child = {model.parents[j] for j in range(1, model.njoints)}
     for j in range(1, model.njoints):
-        parent = model.parents[j]
-        offset = np.asarray(model.jointPlacements[j].translation)
         sphere = pin.GeometryObject(
-            f"joint_{model.names[j]}", j, pin.SE3.Identity(), coal.Sphere(1.4 * radius)
+            f"joint_{model.names[j]}", j, pin.SE3.Identity(), coal.Sphere(1.2 * radius)
         )
         sphere.meshColor = np.array([0.25, 0.25, 0.3, 1.0])
         geom.addGeometryObject(sphere)
-        length = float(np.linalg.norm(offset))
-        if length < 1e-6:
-            continue
-        axis = offset / length
-        R = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), axis).toRotationMatrix()
-        stick = pin.GeometryObject(
+        stick(
             f"link_{model.names[j]}",
-            parent,
-            pin.SE3(R, 0.5 * offset),
-            coal.Cylinder(radius, length),
+            model.parents[j],
+            np.asarray(model.jointPlacements[j].translation),
         )
-        stick.meshColor = np.array([0.95, 0.75, 0.1, 1.0])
-        geom.addGeometryObject(stick)
+        if j not in has_child:
+            carried = [
+                np.asarray(f.placement.translation) for f in model.frames if f.parentJoint == j
+            ]
+            if carried:
+                tip = max(carried, key=lambda p: float(np.linalg.norm(p)))
+                stick(f"tip_{model.names[j]}", j, tip)
     return geom
 
 
@@ -309,6 +323,10 @@ class RobotViewer:
         thrust-arrow length per newton [m/N].
     window:
         a meshcat window to mirror the scene to (see :meth:`connect`); None: offline only.
+    frame_size:
+        length of the task frames' axes [m].
+    view_direction:
+        from where the automatic camera looks at the robot (world vector, z up).
     """
 
     def __init__(
@@ -321,6 +339,7 @@ class RobotViewer:
         name: str | None = None,
         window: Any = None,
         frame_size: float = 0.25,
+        view_direction: Sequence[float] = (0.35, -0.75, 0.9),
     ) -> None:
         if isinstance(model, VehicleModel):
             self.vehicle: VehicleModel | None = model
@@ -340,6 +359,7 @@ class RobotViewer:
         self.visual_model = _visual_model(pmodel, visual_model)
         self.visual_data = self.visual_model.createData()
         self.arrow_scale = float(arrow_scale)
+        self.view_direction = tuple(float(c) for c in view_direction)
         self.name = name or pmodel.name or "robot"
         self.recorder = SceneRecorder(tee=window)
         self.window = window
@@ -403,9 +423,9 @@ class RobotViewer:
             window.open()
         return viewer
 
-    @property
     def url(self) -> str | None:
-        """The web URL of the live server (None for an offline viewer)."""
+        """The web URL of the live server (None for an offline viewer), as meshcat's
+        ``Visualizer.url()``."""
         return getattr(self.window, "web_url", None)
 
     def close(self) -> None:
@@ -431,7 +451,7 @@ class RobotViewer:
         """Keep a live viewer's server up until Ctrl-C (for command-line use), then close."""
         if self.window is None:
             raise VisualizationError("serve_forever: this viewer is offline (use connect())")
-        print(f"meshcat viewer at {self.url} (Ctrl-C to quit)", flush=True)
+        print(f"meshcat viewer at {self.url()} (Ctrl-C to quit)", flush=True)
         try:
             while True:
                 time.sleep(poll)
@@ -494,10 +514,11 @@ class RobotViewer:
             "position", [float(offset[0]), float(offset[2]), float(-offset[1])]
         )
 
-    def fit_camera(
-        self, points: np.ndarray, direction: Sequence[float] = (0.35, -0.75, 0.9)
-    ) -> None:
-        """Frame the points (N, 3) [m]: look at their bounding-box centre from ``direction``."""
+    def fit_camera(self, points: np.ndarray, direction: Sequence[float] | None = None) -> None:
+        """Frame the points (N, 3) [m]: look at their bounding-box centre from ``direction``
+        (default: the viewer's ``view_direction``)."""
+        if direction is None:
+            direction = self.view_direction
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         centre = 0.5 * (lo + hi)
@@ -724,8 +745,9 @@ class RobotViewer:
 
         doc = html_lib.escape(self.html(), quote=True)
         return HTML(
-            f'<iframe srcdoc="{doc}" style="width: 100%; height: {int(height)}px; border: none">'
-            "</iframe>"
+            f'<div style="height: {int(height)}px; width: 100%; resize: vertical; '
+            f'overflow: hidden"><iframe srcdoc="{doc}" style="width: 100%; height: 100%; '
+            'border: none"></iframe></div>'
         )
 
 

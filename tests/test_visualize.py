@@ -355,13 +355,17 @@ def test_live_view_follows_a_simulation_without_changing_it(model):
     np.testing.assert_allclose(viewer.u, followed.u[-1, :7], atol=1e-9)
 
 
-def test_connect_starts_and_stops_a_local_server(model):
-    viewer = RobotViewer.connect(model)
+def test_live_replay_starts_and_stops_a_local_server(model, tmp_path):
+    """replay() without html: a local meshcat server (127.0.0.1) gets the scene and the
+    animation; close() stops it."""
+    path = synthetic_result(model, np.linspace(0.0, 1.0, 31)).save(tmp_path / "run.npz")
+    viewer = replay(path)
     try:
-        assert viewer.url.startswith("http://127.0.0.1:")
-        viewer.display(model.neutral())
+        assert isinstance(viewer, RobotViewer)
+        assert viewer.url().startswith("http://127.0.0.1:")
+        assert RobotViewer(model).url() is None
         page = viewer.window.get_scene()  # the server's own export: the scene went there
-        assert page.count("handle_command_bytearray") >= 9 + 2 * 7
+        assert page.count("handle_command_bytearray") >= 9 + 2 * 7 + 1
         assert viewer.vis.static_html() == viewer.html()  # the offline copy
         proc = viewer.window.server_proc
     finally:

@@ -1,0 +1,69 @@
+"""Every notebook in notebooks/ executes top to bottom (nbclient, a fresh python3 kernel) inside
+its time budget, with EELUME_NOTEBOOK_QUICK=1 (the notebooks shorten their simulations).
+
+Budget: NOTEBOOK_BUDGET_S per notebook (wall clock, kernel start included; the cell timeout is
+the same). Measured on the 2-core shared machine with QUICK=1: quickstart 6 s, custom_tasks
+5 s, fixed_base_arm 6 s (full length: 8 s, 13 s, 14 s). The committed notebooks carry no outputs
+and no execution counts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+NOTEBOOK_BUDGET_S = 60.0
+REQUIRED = ("quickstart", "custom_tasks", "fixed_base_arm")
+
+
+def test_the_notebooks_exist():
+    names = {p.stem for p in NOTEBOOKS}
+    assert set(REQUIRED) <= names, sorted(names)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_committed_without_outputs(path):
+    nb = nbformat.read(path, as_version=4)
+    assert nb.cells[0].cell_type == "markdown", "a notebook starts by saying what it does"
+    for k, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            assert not cell.outputs, f"cell {k} has outputs"
+            assert cell.execution_count is None, f"cell {k} has an execution count"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_executes_within_budget(path, monkeypatch):
+    monkeypatch.setenv("EELUME_NOTEBOOK_QUICK", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    before = sorted(os.listdir(path.parent))
+    nb = nbformat.read(path, as_version=4)
+    client = nbclient.NotebookClient(
+        nb,
+        timeout=int(NOTEBOOK_BUDGET_S),
+        kernel_name="python3",
+        resources={"metadata": {"path": str(path.parent)}},
+    )
+    start = time.perf_counter()
+    try:
+        client.execute()
+    except nbclient.exceptions.CellExecutionError as exc:
+        pytest.fail(f"{path.name} failed:\n{exc}", pytrace=False)
+    wall = time.perf_counter() - start
+    assert wall < NOTEBOOK_BUDGET_S, f"{path.name} took {wall:.1f} s > {NOTEBOOK_BUDGET_S} s"
+    errors = [
+        out
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.outputs
+        if out.output_type == "error"
+    ]
+    assert not errors
+    assert sorted(os.listdir(path.parent)) == before, "the notebook left files in notebooks/"
