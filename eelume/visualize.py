@@ -418,7 +418,11 @@ class RobotViewer:
         window = meshcat.visualizer.ViewerWindow(
             zmq_url=zmq_url, start_server=zmq_url is None, server_args=[]
         )
-        viewer = cls(model, window=window, **kw)
+        try:
+            viewer = cls(model, window=window, **kw)
+        except BaseException:
+            _close_window(window)
+            raise
         if open:
             window.open()
         return viewer
@@ -431,15 +435,8 @@ class RobotViewer:
     def close(self) -> None:
         """Disconnect from the server and stop it if this viewer started it."""
         window, self.window, self.recorder.tee = self.window, None, None
-        if window is None:
-            return
-        socket = getattr(window, "zmq_socket", None)
-        if socket is not None:
-            socket.close(linger=0)
-        proc = getattr(window, "server_proc", None)
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if window is not None:
+            _close_window(window)
 
     def __enter__(self) -> RobotViewer:
         return self
@@ -749,6 +746,17 @@ class RobotViewer:
             f'overflow: hidden"><iframe srcdoc="{doc}" style="width: 100%; height: 100%; '
             'border: none"></iframe></div>'
         )
+
+
+def _close_window(window: Any) -> None:
+    """Close a meshcat ViewerWindow's socket and kill the server it started (if any)."""
+    socket = getattr(window, "zmq_socket", None)
+    if socket is not None:
+        socket.close(linger=0)
+    proc = getattr(window, "server_proc", None)
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
 
 
 def _median_rate(t: np.ndarray) -> float:
