@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TARGETS = ["eelume", "tasks", "controllers", "urdf", "tests"]
+TARGETS = ["eelume", "tasks", "controllers", "urdf", "tests", "notebooks"]
 
 
 def test_ruff_check() -> None:
