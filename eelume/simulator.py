@@ -16,6 +16,11 @@ Control, chosen per simulation:
 Actuation: ``"allocate"`` (default when the plant has actuators) maps the controller's tau to
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
 (ideal actuators, no limits).
+
+``fast=True`` (or a prebuilt :class:`eelume.fast_plant.FastPlant`) integrates with the compiled
+plant: with zero-order hold and no ``tau_ext`` every step is ONE compiled RKMK4 call that also
+returns B(q_{k+1}) for the next allocation; otherwise the loop below runs with the compiled
+dynamics terms. Same results to rounding (tests/test_fast_plant.py).
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ class Simulator:
         actuation: str | None = None,
         allocator: Allocator | None = None,
         tau_ext: ExternalForce | None = None,
+        fast: bool | object = False,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
@@ -91,6 +97,12 @@ class Simulator:
             Allocator(plant.actuator_limits, names=plant.actuator_names) if plant.n_u else None
         )
         self.tau_ext = tau_ext
+        if fast is True:
+            from eelume.fast_plant import FastPlant
+
+            fast = FastPlant(plant)
+        self.fast_plant = fast or None
+        self._dyn = self.fast_plant if self.fast_plant is not None else plant
 
     # ---------------------------------------------------------------- actuation
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -120,7 +132,7 @@ class Simulator:
         self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None
     ) -> tuple[np.ndarray, np.ndarray, Allocation]:
         """zeta_dot at one stage; returns it with the commanded tau and the allocation used."""
-        terms = self.plant.compute(q, v)
+        terms = self._dyn.compute(q, v)
         if held is None:  # evaluate the controller at this stage
             tau_cmd = self._command(t, q, v)
             alloc = self._actuate(terms.B, tau_cmd)
@@ -131,7 +143,7 @@ class Simulator:
             tau = terms.B @ alloc.u_sat
         else:
             tau = alloc.tau_applied
-        a = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+        a = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
         return a, tau_cmd, alloc
 
     # ---------------------------------------------------------------- integration
@@ -201,9 +213,39 @@ class Simulator:
         wall = time.perf_counter()
         held: Allocation | None = None
         tau_cmd = np.zeros(nv)
+        fast_loop = self.fast_plant is not None and not self.continuous and self.tau_ext is None
+        B = self.fast_plant.actuator_matrix(q) if fast_loop else None
         for k in range(n_steps + 1):
             t = k * self.dt
-            terms = self.plant.compute(q, v)
+            if fast_loop:
+                if k % self.n_hold == 0:
+                    tau_cmd = self._command(t, q, v)
+                    held = self._actuate(B, tau_cmd)
+                    diag = self._diagnostics()
+                if self.actuation == "allocate":
+                    tau = B @ held.u_sat
+                    log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
+                else:
+                    tau = log_u[k] = log_u_cmd[k] = held.tau_applied
+                log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
+                for name, value in diag.items():
+                    diags.setdefault(name, []).append(np.asarray(value))
+                if k == n_steps:
+                    break
+                if self.actuation == "allocate":
+                    q, v, B = self.fast_plant.step(q, v, held.u_sat, self.dt)
+                else:
+                    q, v = self.fast_plant.step_tau(q, v, held.tau_applied, self.dt)
+                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                    raise StateError(
+                        f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
+                        f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
+                    )
+                bar.update((k + 1) * self.dt)
+                if callback is not None and (k + 1) % 100 == 0:
+                    callback((k + 1) * self.dt)
+                continue
+            terms = self._dyn.compute(q, v)
             if k % self.n_hold == 0 or self.continuous:
                 tau_cmd = self._command(t, q, v)
                 held = self._actuate(terms.B, tau_cmd)
@@ -218,7 +260,7 @@ class Simulator:
                 diags.setdefault(name, []).append(np.asarray(value))
             if k == n_steps:
                 break
-            a1 = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+            a1 = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
             q, v = self.step(t, q, v, None if self.continuous else held, a1)
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 raise StateError(
@@ -240,6 +282,7 @@ class Simulator:
             if self.actuation == "allocate"
             else [],
             "wall_time_s": wall,
+            "fast_plant": self.fast_plant is not None,
         }
         return SimulationResult(
             t=log_t,
