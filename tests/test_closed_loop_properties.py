@@ -464,6 +464,39 @@ def test_task1_closed_loop(name, law, lower):
         assert _amax(residual) < 0.2 * delta_term
 
 
+@pytest.mark.parametrize("law", ["impedance", "sliding"])
+@pytest.mark.parametrize("name", ROBOTS)
+def test_level2_closed_loop_while_task1_moves(name, law):
+    """(c) for level 2, and what (d) rests on: in the "priority" runs task 1 tracks its move with
+    zero error, so the top-down term -gamma_2(x~1', x~1'') left by the feedforward gamma_2 of the
+    DESIRED task-1 motion (23)-(24) vanishes and level 2 obeys its own closed loop (38)/(40) while
+    task 1 moves (the move excites gamma_2 by up to its max below). Same check as for task 1."""
+    run = checked(simulate(name, "priority", law, "overdamped"))
+    g = run.gains[1]
+    z = run.diag["x_tilde_dot_2" if law == "impedance" else "s_2"]
+    n = slice(3, -3)
+    Mbar, mu, delta = run.block("Mbar", 2)[n], run.block("mu", 2)[n], run.block("delta", 2)[n]
+    inertia = _mv(Mbar, ddt7(z, run.dt))
+    damping = _mv(mu + delta + g.D, z[n])
+    stiffness = run.x_tilde(2)[n] @ g.K.T
+    residual = inertia + damping + stiffness
+    scale = max(_amax(inertia), _amax(damping), _amax(stiffness))
+    ratio = _amax(residual) / scale
+    feedforward = _amax(run.diag["gamma_d_2"])
+    # during the move, after the first 0.1 s (where the FD error (i) of the fast modes sits)
+    moving = (run.t[n] >= 0.1) & (run.t[n] <= 0.5 * T_PRIORITY)
+    during = _amax(residual[moving])
+    print(
+        f"\n{name} {law}: level 2 max|residual| {_amax(residual):.2e}; / max term ({scale:.1f}) = "
+        f"{ratio:.1e}; during the move after 0.1 s {during:.1e}, max|gamma_d_2| {feedforward:.2f}"
+    )
+    # measured 2e-5 .. 8e-4 (Panda: FD of its stiff orientation modes in the first 20 ms)
+    assert ratio < 2e-3
+    # measured 2e-4 (Eelume), 1e-5 (Panda) against gamma_d_2 of 11 and 0.8: a wrong or missing
+    # feedforward would leave a residual of the order of gamma_d_2
+    assert during < 1e-3 * feedforward
+
+
 # ------------------------------------------------------ (18) decoupled dynamics along the motion
 @pytest.mark.parametrize("lower", LOWER_SETS)
 @pytest.mark.parametrize("name", ROBOTS)
@@ -506,7 +539,8 @@ def _level_loop(run: Run, level: int) -> tuple[float, float]:
     the K_S sgn term of sliding_mode only adds to -dV/dt)."""
     rb, g = run.robot, run.gains[level - 1]
     ch = _chain(rb.plant, rb.stack, run.q[-1], run.v[-1])
-    Mbar, delta = ch.Mbar_blocks[level - 1], ch.delta_block(level - 1, level - 1)
+    sl = rb.stack.slices[level - 1]
+    Mbar, delta = ch.Mbar_blocks[level - 1], ch.delta[sl, sl]
     m = Mbar.shape[0]
     Z, eye = np.zeros((m, m)), np.eye(m)
     Minv = np.linalg.inv(Mbar)
@@ -583,7 +617,7 @@ def test_compliance(name, law):
     exactly F and the other levels as 0) displaces task 1 at steady state by K1^-1 F for
     "impedance" (38), by (K1 + (D1 + delta11) Lambda1)^-1 F for "sliding" (40), and for
     "sliding_mode" by the solution x of K1 x + (D1 + delta11) Lambda1 x + K_S sgn_eps(Lambda1 x) = F
-    (its smoothed sign adds stiffness). delta11 at the final state."""
+    (its smoothed sign adds stiffness). delta11 at the final state, from the plant's D_L."""
     run = checked(simulate(name, "compliance", law))
     rb, g = run.robot, run.gains[0]
     ch = _chain(rb.plant, rb.stack, run.q[-1], run.v[-1])
@@ -592,7 +626,11 @@ def test_compliance(name, law):
     F_levels = ch.Jbar_inv.T @ end_effector_force(rb, F)(0.0, run.q[-1], run.v[-1])
     assert np.allclose(F_levels[:3], F, rtol=0, atol=1e-10 * np.abs(F).max())
     assert np.abs(F_levels[3:]).max() < 1e-10 * np.abs(F).max()
-    H = g.D + ch.delta_block(0, 0)
+    # delta11 = (Jbar^-1)_1^T D_L (Jbar^-1)_1 (17), from the plant's D_L, and the chain's agrees
+    J1inv = ch.Jbar_inv_blocks[0]
+    delta11 = J1inv.T @ rb.plant.compute(run.q[-1], run.v[-1]).D_L @ J1inv
+    assert np.allclose(ch.delta_block(0, 0), delta11, rtol=0, atol=1e-12 * max(1.0, _amax(delta11)))
+    H = g.D + delta11
     predicted = {
         "impedance": np.linalg.solve(g.K, F),
         "sliding": np.linalg.solve(g.K + H * g.Lambda, F),
