@@ -1,0 +1,582 @@
+"""``eelume bench``: benchmarks of the controller step, the plant step, the study and the scaling.
+
+Method (benchmarks/README.md): fixed scenes (seeded states), a warm-up, then >= 2000 timed calls
+(``--quick``: 300) each timed alone with ``time.perf_counter_ns``; median / p95 / p99 in us. The
+fast path and the NumPy reference are timed in the same run, interleaved in blocks of 50 calls
+so that both see the same machine load. Per-phase numbers are each phase timed in isolation on
+the same states; the phase ``glue`` is the rest of the measured total, so the phases sum to it.
+
+Scenes:
+
+* ``eelume``: the paper study (scenario file), each law: controller step = ``compute`` of the
+  controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
+  to the plant's actuators (B(q) of the plant, as the simulator passes it);
+* ``plant``: one RKMK4 step of the Eelume with full hydrodynamics, commands held;
+* ``panda``: the Panda arm (7 DoF, dry) with EE position > EE orientation > joint 3;
+* ``scaling``: Eelume-like snakes with n = 8, 16, 32, 64 joints (EE position + orientation +
+  joints, law ``sliding``) with the fast ``numpy`` backend (compiled model terms and tasks, the
+  reorganised chain in NumPy) and the reference;
+* ``study``: the three laws over the full duration in parallel processes (fast plant and
+  controller), results saved and metrics computed: wall time.
+
+JSON (``--json FILE``): ``controller_step_us`` {law: {median, p95, p99}}, ``reference_step_us``,
+``speedup`` {law: reference / fast median}, ``plant_step_us``, ``reference_plant_step_us``,
+``phases_us`` {"fast" | "reference": {law: {phase: us}}, "plant": ...}, ``panda``,
+``study_wall_s``, ``study_realtime_factor`` (simulated seconds of one law / wall seconds, the
+laws running side by side), ``scaling`` [{dof, n_joints, controller_step_us, reference_step_us,
+backend}], ``meta``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = ["compare", "main", "run_benchmarks", "stats"]
+
+LAWS = ("impedance", "sliding", "sliding_mode")
+
+
+# --------------------------------------------------------------------------- timing
+def stats(samples_us: np.ndarray) -> dict[str, float]:
+    """median / p95 / p99 / mean [us] and the number of samples."""
+    s = np.asarray(samples_us, dtype=float)
+    return {
+        "median": float(np.median(s)),
+        "p95": float(np.percentile(s, 95)),
+        "p99": float(np.percentile(s, 99)),
+        "mean": float(s.mean()),
+        "n": int(s.size),
+    }
+
+
+def time_calls(fns: dict[str, Callable[[int], object]], n: int, warmup: int, block: int = 50):
+    """Per-call times [us] of each fn(i), i = 0..n-1, interleaved in blocks (A/B fairness)."""
+    for fn in fns.values():
+        for i in range(warmup):
+            fn(i)
+    out = {k: np.empty(n) for k in fns}
+    clock = time.perf_counter_ns
+    for start in range(0, n, block):
+        for name, fn in fns.items():
+            arr = out[name]
+            for i in range(start, min(n, start + block)):
+                t0 = clock()
+                fn(i)
+                arr[i] = clock() - t0
+    return {k: v / 1e3 for k, v in out.items()}
+
+
+# --------------------------------------------------------------------------- scenes
+def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: float):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        dq = 0.05 * rng.normal(size=model.nv)
+        q = pin.integrate(model, q0, dq)
+        v = 0.1 * rng.normal(size=model.nv)
+        out.append((float(rng.uniform(0, t_max)), q, v))
+    return out
+
+
+def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True):
+    """Time fast and reference controller steps (compute + allocation) on ``states``."""
+    Bs = [plant.compute(q, v).B for _, q, v in states]
+    k = len(states)
+
+    def step(c):
+        def f(i):
+            t, q, v = states[i % k]
+            return allocator.allocate(Bs[i % k], c.compute(t, q, v))
+
+        return f
+
+    times = time_calls({"fast": step(fast), "reference": step(ctrl_ref)}, n, warmup)
+    result = {name: stats(arr) for name, arr in times.items()}
+    if not phases:
+        return result, {}
+    return result, _phases(plant, ctrl_ref, fast, allocator, states, Bs, n, warmup, result)
+
+
+def _phases(plant, ref, fast, allocator, states, Bs, n, warmup, totals):
+    """Per-phase medians [us] of both paths, each phase timed alone (module doc)."""
+    from controllers.projectors import ProjectorChain
+    from eelume.fast_compile import BufferedFunction, compile_casadi
+    from eelume.symbolic_dynamics import SymbolicDynamics
+
+    k = len(states)
+    m = max(n // 2, 200)
+    model, stack = ref.model, ref.stack
+    terms = [model.compute(q, v) for _, q, v in states]
+    evals = [stack.evaluate(q, v) for _, q, v in states]
+    taus = [ref.compute(t, q, v) for t, q, v in states]
+
+    def chain(i):
+        T, S = terms[i % k], evals[i % k]
+        return ProjectorChain(T.M, T.C, T.D_L, S.J, S.Jdot, states[i % k][2], policy=ref.policy)
+
+    # compiled model terms of the controller model alone, to split the fused compiled call
+    t = SymbolicDynamics(model).terms
+    import casadi as ca
+
+    f_terms = ca.Function(
+        "bench_terms", [t.q, t.v], [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)]
+    )
+    (cf,), _ = compile_casadi([f_terms])
+    bt = BufferedFunction(cf)
+    fcall = fast._fn
+
+    def fill_terms(i):
+        _, q, v = states[i % k]
+        bt.args[0][:] = q
+        bt.args[1][:] = v
+        bt()
+
+    def fill_tasks(i):
+        _, q, v = states[i % k]
+        stack._q_in[:] = q
+        stack._v_in[:] = v
+        stack._call()
+
+    def fused(i):
+        t_, q, v = states[i % k]
+        xd, xdd, xddd = fast._samples(t_)
+        a = fcall.args
+        a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = q, v, xd, xdd, xddd
+        fcall()
+
+    def samples(i):
+        fast._samples(states[i % k][0])
+
+    fns = {
+        "ref_dynamics_terms": lambda i: model.compute(states[i % k][1], states[i % k][2]),
+        "ref_tasks": lambda i: stack.evaluate(states[i % k][1], states[i % k][2]),
+        "ref_projector_chain": chain,
+        "allocation": lambda i: allocator.allocate(Bs[i % k], taus[i % k]),
+        "fast_references": samples,
+        "fast_dynamics_terms": fill_terms,
+        "fast_tasks": fill_tasks,
+        "fast_fused_call_with_references": fused,
+    }
+    med = {name: float(np.median(arr)) for name, arr in time_calls(fns, m, warmup // 2).items()}
+    fused_call = med["fast_fused_call_with_references"] - med["fast_references"]
+    fast_ph = {
+        "dynamics_terms": med["fast_dynamics_terms"],
+        "tasks": med["fast_tasks"],
+        "projector_chain_and_law": max(
+            fused_call - med["fast_dynamics_terms"] - med["fast_tasks"], 0.0
+        ),
+        "references": med["fast_references"],
+        "allocation": med["allocation"],
+    }
+    fast_ph["glue"] = totals["fast"]["median"] - sum(fast_ph.values())
+    fast_ph["total"] = totals["fast"]["median"]
+    ref_ph = {
+        "dynamics_terms": med["ref_dynamics_terms"],
+        "tasks": med["ref_tasks"],
+        "projector_chain": med["ref_projector_chain"],
+        "allocation": med["allocation"],
+    }
+    ref_ph["law_and_glue"] = totals["reference"]["median"] - sum(ref_ph.values())
+    ref_ph["total"] = totals["reference"]["median"]
+    return {"fast": fast_ph, "reference": ref_ph}
+
+
+def _eelume_controllers(n: int, warmup: int, log) -> dict:
+    from controllers.fast import FastTaskPriorityController
+    from eelume.actuators import Allocator
+    from eelume.scenario import load_scenario
+    from eelume.study import build_setup
+
+    sc = load_scenario()
+    setup = build_setup(sc)
+    states = _states(setup.plant.model, setup.q0, 256, 0, sc.duration)
+    allocator = Allocator(
+        setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
+    )
+    out = {"controller": {}, "reference": {}, "phases": {"fast": {}, "reference": {}}}
+    for law in LAWS:
+        ref = setup.controller(law)
+        t0 = time.perf_counter()
+        fast = FastTaskPriorityController.from_controller(ref)
+        log(f"  {law}: fast controller built in {time.perf_counter() - t0:.1f} s")
+        res, ph = _controller_scene(setup.plant, ref, fast, allocator, states, n, warmup)
+        out["controller"][law] = res["fast"]
+        out["reference"][law] = res["reference"]
+        out["phases"]["fast"][law] = ph["fast"]
+        out["phases"]["reference"][law] = ph["reference"]
+        log(
+            f"  {law}: fast {res['fast']['median']:.0f} us, reference "
+            f"{res['reference']['median']:.0f} us"
+        )
+    return out
+
+
+def _plant(n: int, warmup: int, log) -> dict:
+    from eelume.actuators import Allocation
+    from eelume.fast_plant import FastPlant
+    from eelume.model import VehicleModel
+    from eelume.simulator import Simulator
+
+    plant = VehicleModel.eelume()
+    fp = FastPlant(plant)
+    sim = Simulator(plant, None)
+    q0 = plant.neutral()
+    q0[7:] = np.radians([0, 45, 0, 45, 0, 45, 0, 45])
+    states = _states(plant.model, q0, 64, 1, 1.0)
+    rng = np.random.default_rng(2)
+    us = [rng.uniform(-20, 20, plant.n_u) for _ in states]
+    k, dt = len(states), 1e-3
+
+    def fast_step(i):
+        _, q, v = states[i % k]
+        return fp.step(q, v, us[i % k], dt)
+
+    def ref_step(i):  # what one step of the reference loop costs the plant
+        _, q, v = states[i % k]
+        terms = plant.compute(q, v)
+        tau = terms.B @ us[i % k]
+        held = Allocation(us[i % k], us[i % k], tau, np.zeros(plant.n_u, dtype=bool), 0.0)
+        a1 = plant.forward_dynamics(q, v, tau, terms=terms)
+        return sim.step(0.0, q, v, held, a1)
+
+    m = max(n // 2, 200)
+    times = time_calls({"fast": fast_step, "reference": ref_step}, m, warmup // 2)
+    res = {name: stats(arr) for name, arr in times.items()}
+    log(f"  plant: fast {res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f}")
+    return res
+
+
+def _panda(n: int, warmup: int, log) -> dict:
+    import example_robot_data as erd
+
+    from controllers import TaskPriorityController
+    from controllers.fast import FastTaskPriorityController
+    from eelume.actuators import Allocator
+    from eelume.model import VehicleModel
+    from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
+
+    full = erd.load("panda").model
+    lock = [full.getJointId("panda_finger_joint1"), full.getJointId("panda_finger_joint2")]
+    m = pin.buildReducedModel(full, lock, pin.neutral(full))
+    vm = VehicleModel(m, None, name="panda")
+    q0 = np.array([0.0, -0.4, 0.0, -2.0, 0.0, 1.6, 0.8])
+    data = m.createData()
+    pin.framesForwardKinematics(m, data, q0)
+    tip = data.oMf[m.getFrameId("panda_hand_tcp")]
+    stack = TaskStack(
+        m,
+        [
+            FramePositionTask("panda_hand_tcp", name="ee_position"),
+            FrameOrientationRPYTask("panda_hand_tcp", R_ref=tip.rotation, name="ee_orientation"),
+            JointTask(["panda_joint3"], name="joints"),
+        ],
+    )
+    gains = [
+        {"K": np.full(3, 40.0), "D": np.full(3, 20.0), "lambda": 0.4, "K_S": np.full(3, 20.0)},
+        {"K": np.full(3, 10.0), "D": np.full(3, 10.0), "lambda": 0.4, "K_S": np.full(3, 20.0)},
+        {"K": [10.0], "D": [5.0], "lambda": 0.4, "K_S": [20.0]},
+    ]
+    refs = [tip.translation.copy(), np.zeros(3), q0[2:3]]
+    ref = TaskPriorityController(vm, stack, gains, refs, law="sliding")
+    fast = FastTaskPriorityController.from_controller(ref)
+    allocator = Allocator(np.full(vm.n_u, 1e6), names=vm.actuator_names)
+    states = _states(m, q0, 128, 3, 10.0)
+    res, _ = _controller_scene(vm, ref, fast, allocator, states, n, warmup, phases=False)
+    log(f"  panda: fast {res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f}")
+    return {"fast": res["fast"], "reference": res["reference"], "dof": m.nv, "law": "sliding"}
+
+
+def snake_setup(n_joints: int, directory: Path):
+    """(plant, reference controller, q0) of an Eelume-like snake with ``n_joints`` joints."""
+    from controllers import TaskPriorityController
+    from eelume.model import VehicleModel
+    from eelume.snake import eelume_like, write
+    from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
+
+    urdf, hydro = write(eelume_like(n_joints), directory)
+    plant = VehicleModel.from_urdf(urdf, hydro)
+    model = plant.replace(inertia_scale=1.1, nonlinear_drag=False)
+    m = plant.model
+    q0 = plant.neutral()
+    q0[7:] = np.where(np.arange(n_joints) % 2 == 1, np.radians(20.0), 0.0)
+    data = m.createData()
+    pin.framesForwardKinematics(m, data, q0)
+    tip = data.oMf[m.getFrameId("end_effector")]
+    joints = [m.names[j] for j in range(2, m.njoints)]
+    stack = TaskStack(
+        m,
+        [
+            FramePositionTask("end_effector", name="ee_position"),
+            FrameOrientationRPYTask("end_effector", R_ref=tip.rotation, name="ee_orientation"),
+            JointTask(joints, name="joints"),
+        ],
+    )
+    gains = [
+        {"K": np.full(3, 40.0), "D": np.full(3, 20.0), "lambda": 0.4},
+        {"K": np.full(3, 10.0), "D": np.full(3, 40.0), "lambda": 0.4},
+        {"K": np.full(n_joints, 10.0), "D": np.full(n_joints, 5.0), "lambda": 0.4},
+    ]
+    refs = [tip.translation.copy(), np.zeros(3), q0[7:].copy()]
+    ctrl = TaskPriorityController(model, stack, gains, refs, law="sliding")
+    return plant, ctrl, q0
+
+
+def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
+    from controllers.fast import FastTaskPriorityController
+    from eelume.actuators import Allocator
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n_joints in sizes:
+            t0 = time.perf_counter()
+            plant, ref, q0 = snake_setup(n_joints, Path(tmp))
+            fast = FastTaskPriorityController.from_controller(ref, backend="numpy")
+            build = time.perf_counter() - t0
+            allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
+            states = _states(plant.model, q0, 64, 4, 10.0)
+            m = n if n_joints <= 16 else max(n // 4, 200)
+            res, _ = _controller_scene(
+                plant, ref, fast, allocator, states, m, warmup // 2, phases=False
+            )
+            rows.append(
+                {
+                    "dof": plant.nv,
+                    "n_joints": n_joints,
+                    "controller_step_us": res["fast"]["median"],
+                    "controller_step_p95_us": res["fast"]["p95"],
+                    "reference_step_us": res["reference"]["median"],
+                    "backend": "numpy",
+                    "samples": m,
+                    "build_s": build,
+                }
+            )
+            log(
+                f"  snake n={n_joints} (nv {plant.nv}): fast {res['fast']['median']:.0f} us, "
+                f"reference {res['reference']['median']:.0f} us (built in {build:.0f} s)"
+            )
+    return rows
+
+
+# --------------------------------------------------------------------------- study
+def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
+    law, duration, out = args
+    from controllers.fast import FastTaskPriorityController
+    from eelume.actuators import Allocator
+    from eelume.fast_plant import FastPlant
+    from eelume.scenario import load_scenario
+    from eelume.simulator import Simulator
+    from eelume.study import build_setup, law_metrics
+
+    start = time.perf_counter()
+    sc = load_scenario()
+    setup = build_setup(sc)
+    ctrl = FastTaskPriorityController.from_controller(setup.controller(law))
+    sim = Simulator(
+        setup.plant,
+        ctrl,
+        dt=sc.dt,
+        control_period=None if sc.continuous else sc.control_period,
+        continuous=sc.continuous,
+        allocator=Allocator(
+            setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
+        ),
+        fast=FastPlant(setup.plant),
+    )
+    t0 = time.perf_counter()
+    result = sim.run(setup.q0, setup.v0, duration, progress=False)
+    sim_wall = time.perf_counter() - t0
+    result.metadata.update({"law": law, "scenario": sc.name})
+    result.save(Path(out) / f"{law}.npz")
+    metrics = law_metrics(result, sc, len(setup.plant.thruster_names), sim_wall)
+    (Path(out) / f"{law}.json").write_text(json.dumps(metrics))
+    return law, sim_wall, time.perf_counter() - start
+
+
+def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
+    """Wall time of the three laws run side by side (one process each), outputs written."""
+    from eelume.scenario import load_scenario
+
+    sc = load_scenario()
+    duration = sc.duration if duration is None else duration
+    with tempfile.TemporaryDirectory() as tmp:
+        target = str(out or tmp)
+        ctx = mp.get_context("fork" if sys.platform != "darwin" else "spawn")
+        start = time.perf_counter()
+        with ctx.Pool(len(LAWS)) as pool:
+            rows = pool.map(_study_worker, [(law, duration, target) for law in LAWS])
+        wall = time.perf_counter() - start
+    return {
+        "study_wall_s": wall,
+        "study_duration_s": duration,
+        "study_realtime_factor": duration / wall,
+        "study_per_law": {law: {"simulate_s": s, "total_s": t} for law, s, t in rows},
+    }
+
+
+# --------------------------------------------------------------------------- driver
+def _meta() -> dict:
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    return {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "commit": commit,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_start": list(os.getloadavg()),
+    }
+
+
+def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> dict:
+    """Every benchmark of the module doc; returns the JSON dictionary."""
+    n, warmup = (300, 50) if quick else (2000, 200)
+    sizes = (8, 16) if quick else (8, 16, 32, 64)
+    meta = _meta()
+    meta.update({"quick": quick, "timed_steps": n, "warmup": warmup})
+    log("Eelume study stack, controller step (compute + allocation):")
+    eel = _eelume_controllers(n, warmup, log)
+    log("Plant RK4 step:")
+    plant = _plant(n, warmup, log)
+    log("Panda:")
+    panda = _panda(n, warmup, log)
+    log("Scaling:")
+    scaling = _scaling(sizes, n, warmup, log)
+    log("Study (three laws side by side):")
+    study = study_wall(1.0 if quick else None)
+    log(f"  {study['study_wall_s']:.1f} s wall for {study['study_duration_s']:.0f} s per law")
+    meta["load_average_end"] = list(os.getloadavg())
+    speedup = {
+        law: eel["reference"][law]["median"] / eel["controller"][law]["median"] for law in LAWS
+    }
+    return {
+        "controller_step_us": eel["controller"],
+        "reference_step_us": eel["reference"],
+        "speedup": speedup,
+        "plant_step_us": plant["fast"],
+        "reference_plant_step_us": plant["reference"],
+        "phases_us": {
+            "fast": eel["phases"]["fast"],
+            "reference": eel["phases"]["reference"],
+            "plant": {"fast": plant["fast"]["median"], "reference": plant["reference"]["median"]},
+        },
+        "panda": panda,
+        **study,
+        "scaling": scaling,
+        "meta": meta,
+    }
+
+
+def table(res: dict) -> str:
+    """The human-readable summary of a result dictionary."""
+    lines = [
+        f"{'scene':34s} {'median':>9s} {'p95':>9s} {'p99':>9s}   (us)",
+    ]
+
+    def row(name, s):
+        lines.append(f"{name:34s} {s['median']:9.1f} {s['p95']:9.1f} {s['p99']:9.1f}")
+
+    for law in res["controller_step_us"]:
+        row(f"eelume {law} fast", res["controller_step_us"][law])
+        row(f"eelume {law} reference", res["reference_step_us"][law])
+        lines.append(f"{'':34s} speedup x{res['speedup'][law]:.1f}")
+    row("plant RK4 step fast", res["plant_step_us"])
+    row("plant RK4 step reference", res["reference_plant_step_us"])
+    p = res["panda"]
+    row(f"panda ({p['dof']} DoF) fast", p["fast"])
+    row(f"panda ({p['dof']} DoF) reference", p["reference"])
+    lines.append("")
+    lines.append("phases (median us), fast path:")
+    for law, ph in res["phases_us"]["fast"].items():
+        lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
+    lines.append("phases (median us), reference:")
+    for law, ph in res["phases_us"]["reference"].items():
+        lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
+    lines.append("")
+    lines.append("scaling (law sliding, fast = numpy backend):")
+    lines.append(f"  {'n_joints':>8s} {'dof':>4s} {'fast us':>9s} {'reference us':>13s}")
+    for r in res["scaling"]:
+        lines.append(
+            f"  {r['n_joints']:8d} {r['dof']:4d} {r['controller_step_us']:9.1f} "
+            f"{r['reference_step_us']:13.1f}"
+        )
+    lines.append("")
+    lines.append(
+        f"study: {res['study_wall_s']:.1f} s wall, {res['study_duration_s']:.0f} s simulated per "
+        f"law (realtime factor {res['study_realtime_factor']:.2f})"
+    )
+    return "\n".join(lines)
+
+
+def compare(a: dict, b: dict) -> str:
+    """A/B table of the medians of two saved runs (B / A ratios)."""
+
+    def flat(res: dict) -> dict[str, float]:
+        out = {}
+        for law, s in res.get("controller_step_us", {}).items():
+            out[f"controller {law}"] = s["median"]
+        for law, s in res.get("reference_step_us", {}).items():
+            out[f"reference {law}"] = s["median"]
+        if "plant_step_us" in res:
+            out["plant step"] = res["plant_step_us"]["median"]
+        if "reference_plant_step_us" in res:
+            out["reference plant step"] = res["reference_plant_step_us"]["median"]
+        for r in res.get("scaling", []):
+            out[f"scaling n={r['n_joints']}"] = r["controller_step_us"]
+        if "study_wall_s" in res:
+            out["study wall [s]"] = res["study_wall_s"]
+        return out
+
+    fa, fb = flat(a), flat(b)
+    lines = [f"{'quantity':28s} {'A':>10s} {'B':>10s} {'B/A':>7s}"]
+    for key in fa:
+        if key in fb:
+            ratio = fb[key] / fa[key] if fa[key] else float("nan")
+            lines.append(f"{key:28s} {fa[key]:10.1f} {fb[key]:10.1f} {ratio:7.2f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``eelume bench [--json FILE] [--quick] [--compare A.json B.json]``."""
+    parser = argparse.ArgumentParser(prog="eelume bench", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", type=Path, help="write the results to this JSON file")
+    parser.add_argument("--quick", action="store_true", help="fewer steps, small snakes, 1 s study")
+    parser.add_argument(
+        "--compare", nargs=2, type=Path, metavar=("A", "B"), help="compare two saved runs"
+    )
+    args = parser.parse_args(argv)
+    if args.compare:
+        a, b = (json.loads(p.read_text()) for p in args.compare)
+        print(compare(a, b))
+        return 0
+    res = run_benchmarks(quick=args.quick, log=lambda s: print(s, file=sys.stderr, flush=True))
+    print(table(res))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=2))
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
