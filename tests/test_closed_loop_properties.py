@@ -79,7 +79,7 @@ LOWER = {
     "underdamped": ((10.0, 100.0, 4.0), (8.0, 64.0, 4.0)),
 }
 
-RESOLVED = 2.0  # max closed-loop rate * dt (RK4 is stable to 2.78), see _assert_resolved
+RESOLVED = 1.5  # max closed-loop rate * dt (RK4 is stable to 2.78), see _assert_resolved
 DT = 0.005  # [s] RK4 step of "priority" and "transient" (see _assert_resolved)
 DT_COMPLIANCE = 0.01  # [s] the compliance runs move slowly (|v| < 0.3)
 T_PRIORITY = 2.0  # [s]; task 1 moves during the first half
@@ -333,10 +333,10 @@ def _assert_regular(run: Run) -> None:
 
 def _assert_resolved(run: Run) -> None:
     """The step resolves every closed-loop mode along the motion: the fastest rate
-    max eig(Mbar_i^-1 (D_i + delta_ii [+ K_S,i / eps])) times dt stays below RESOLVED = 2 (RK4
-    is stable to 2.78). Such a mode is a heavily damped one: at the limit RK4 still damps it by
-    0.33 per step (exact: 0.14). The gains are shaped at q_ref; far from it they are stiffer
-    (measured: up to 300 1/s in "priority", i.e. 1.5 at dt = 5 ms)."""
+    max eig(Mbar_i^-1 (D_i + delta_ii [+ K_S,i / eps])) times dt stays below RESOLVED = 1.5
+    (RK4 is stable to 2.78). Such a mode is a heavily damped one: at 1.5 RK4 damps it by 0.27 per
+    step (exact: 0.22). The gains are shaped at q_ref; far from it they are stiffer (measured:
+    up to 254 1/s, i.e. 1.27 at dt = 5 ms, Panda "priority"; 0.33-0.87 in "transient")."""
     worst = 0.0
     for i, g in enumerate(run.gains, start=1):
         Mbar, delta = run.block("Mbar", i), run.block("delta", i)
@@ -379,8 +379,8 @@ def test_strict_priority(name, law, lower):
         f"wall {run.wall:.1f} s"
     )
     assert e1.max() < 1e-6
-    # the lower levels converge: at least 20x below their initial errors after 2 s (measured:
-    # overdamped 1e-7 .. 1e-2, underdamped 2e-5 .. 2.5e-2)
+    # the lower levels converge: at least 20x below their initial errors after 2 s (measured
+    # final / initial: 3e-8 .. 2.5e-2, the largest for Eelume impedance underdamped, level 3)
     assert e2[-1] < 0.05 * e2[0] and e3[-1] < 0.05 * e3[0]
     # while task 1 was moving, not holding still
     assert np.allclose(run.diag["x_d_1"][-1] - run.diag["x_d_1"][0], run.robot.move, atol=1e-12)
@@ -426,7 +426,7 @@ def test_sliding_lyapunov(name, lower):
         f"\n{name} {lower}: V_1 {V[0]:.2e} -> {V[-1]:.1e}, max dV {increase.max():.1e}; "
         f"|dV/dt - (43)| / max|(43)| = {mismatch:.1e} (delta11 term: {delta_part:.1e})"
     )
-    # measured 1.5e-4 .. 7e-4, all of it in the first ~30 ms (FD of the fast initial transient)
+    # measured 2.5e-4 (Eelume), 7e-4 (Panda), in the first ~30 ms (FD of the fast transient)
     assert mismatch < 2e-3
 
 
@@ -521,7 +521,7 @@ def test_decoupled_dynamics_along_motion(name, lower):
         f"({_amax(rhs):.0f}) = {ratio:.1e}; max|(mu+delta) v| {_amax(coupling):.0f}, "
         f"max|delta v| {delta_part:.1f}"
     )
-    # measured 4e-5 .. 4e-4, at t < 30 ms (FD of the initial transient)
+    # measured 6e-5 .. 4.3e-4, at t < 30 ms (FD of the initial transient)
     assert ratio < 2e-3
     # resolution: far below the velocity terms (Eelume: also below the damping part delta v alone)
     assert _amax(residual) < 0.02 * _amax(coupling)
