@@ -287,7 +287,7 @@ class FastTaskPriorityController:
             the reference, which decides exactly and raises / warns with its own message.
             ``"exact"``: sigma_min of every Jbar_i and cond(Jbar) by SVD as the reference
             (~40-60 us per step), also logged as the ``sigma_min*`` / ``cond_Jbar``
-            diagnostics (numpy backend: always exact). ``"off"``: no check.
+            diagnostics. ``"off"``: no check.
         diagnostics: ``False`` keeps only ``t`` and ``tau`` in :meth:`diagnostics`.
 
     The model must be a :class:`~eelume.model.VehicleModel` (its symbolic twin is built from
@@ -332,8 +332,6 @@ class FastTaskPriorityController:
         if checks not in ("fast", "exact", "off"):
             raise ControllerError(f"checks must be 'fast', 'exact' or 'off', got {checks!r}")
         self.checks = "off" if self.policy.action == "ignore" else checks
-        if backend == "numpy" and self.checks == "fast":
-            self.checks = "exact"
         self.keep_diagnostics = bool(diagnostics)
         self._eps = float(getattr(ref.law, "eps", eps))
         self._gains = list(ref.law.gains)
@@ -525,7 +523,11 @@ class FastTaskPriorityController:
             return self._fallback(t, q, v)
         tau = out["tau"]
         Jbar = np.vstack(out["Jbar"])
-        if not np.all(np.isfinite(tau)) or (self.checks != "off" and self._assumption4(Jbar)):
+        if not np.all(np.isfinite(tau)):
+            return self._fallback(t, q, v)
+        if self.checks == "exact" and self._assumption4(Jbar):
+            return self._fallback(t, q, v)
+        if self.checks == "fast" and not self._numpy_checks(Jbar):
             return self._fallback(t, q, v)
         if self.keep_diagnostics:
             cat = np.concatenate
@@ -545,6 +547,19 @@ class FastTaskPriorityController:
             self._diag = {"t": np.array(t), "tau": tau.copy()}
         return tau
 
+    def _numpy_checks(self, Jbar: np.ndarray) -> bool:
+        """The conservative test of ``checks="fast"`` by Cholesky factorisations."""
+        lim, kappa = self.policy.min_singular_value, self.policy.max_condition
+        try:
+            for sl in self._slices:
+                G = Jbar[sl] @ Jbar[sl].T
+                np.linalg.cholesky(G - lim**2 * np.eye(G.shape[0]))
+            G = Jbar @ Jbar.T
+            np.linalg.cholesky(G - np.trace(G) / kappa**2 * np.eye(self.nv))
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
     def _assumption4(self, Jbar: np.ndarray) -> bool:
         """sigma_min per level and cond(Jbar) as the reference; True if the policy is hit
         (the reference then redoes the step and raises or warns with its own message)."""
@@ -563,30 +578,42 @@ class FastTaskPriorityController:
         with warnings.catch_warnings():
             warnings.simplefilter("always", SingularityWarning)
             tau = self.reference.compute(t, q, v)
-        self._diag = self.reference._diagnostics
+        diag = self.reference._diagnostics
+        if self.checks != "exact":  # keep the keys of the fast steps
+            diag = {k: v for k, v in diag.items() if not k.startswith(("sigma_min", "cond"))}
+        self._diag = diag if self.keep_diagnostics else {"t": diag["t"], "tau": diag["tau"]}
         return tau
 
     def _store(self, t, tau, xd, x_t, x_td, s, F, gam, V, Jbar) -> None:
+        # one fresh read-only block per step; the diagnostics are views into it
+        n, r = self.nv, self.r
+        flat = np.concatenate([xd, x_t, x_td, s, F, gam, np.asarray(V, dtype=float), tau])
+        flat.flags.writeable = False
+        blocks = [flat[i * n : (i + 1) * n] for i in range(6)]
+        V = flat[6 * n : 6 * n + r]
         diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        names = ("x_d", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d")
+        exact = self.checks == "exact"
         for k, sl in enumerate(self._slices):
-            n = k + 1
-            diag[f"x_d_{n}"] = xd[sl].copy()
-            diag[f"x_tilde_{n}"] = x_t[sl].copy()
-            diag[f"x_tilde_dot_{n}"] = x_td[sl].copy()
-            diag[f"s_{n}"] = s[sl].copy()
-            diag[f"V_{n}"] = np.array(V[k])
-            diag[f"F_{n}"] = F[sl].copy()
-            diag[f"gamma_d_{n}"] = gam[sl].copy()
-            if self.checks == "exact":
-                diag[f"sigma_min_{n}"] = np.array(self._sigma_min[k])
-        diag["V"] = np.array(V, dtype=float)
-        if self.checks == "exact":
+            i = k + 1
+            for name, block in zip(names[:4], blocks[:4], strict=True):
+                diag[f"{name}_{i}"] = block[sl]
+            diag[f"V_{i}"] = V[k]
+            diag[f"F_{i}"] = blocks[4][sl]
+            diag[f"gamma_d_{i}"] = blocks[5][sl]
+            if exact:
+                diag[f"sigma_min_{i}"] = np.array(self._sigma_min[k])
+        diag["V"] = V
+        if exact:
             diag["sigma_min"] = self._sigma_min.copy()
             diag["cond_Jbar"] = np.array(self._cond)
-        diag["tau"] = tau.copy()
+        diag["tau"] = flat[6 * n + r :]
         self._diag = diag
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """As :meth:`TaskPriorityController.diagnostics` (without ``sigma_min*`` / ``cond_Jbar``
-        when ``checks=False``, only ``t`` and ``tau`` when ``diagnostics=False``)."""
-        return {key: np.array(val, copy=True) for key, val in self._diag.items()}
+        unless ``checks="exact"``, only ``t`` and ``tau`` when ``diagnostics=False``).
+
+        The arrays are read-only views of a block allocated fresh at every step (later steps
+        never change them), so no copy is made."""
+        return dict(self._diag)

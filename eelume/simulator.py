@@ -20,7 +20,9 @@ thrusts and joint torques by least squares and saturates them; ``"direct"`` appl
 ``fast=True`` (or a prebuilt :class:`eelume.fast_plant.FastPlant`) integrates with the compiled
 plant: with zero-order hold and no ``tau_ext`` every step is ONE compiled RKMK4 call that also
 returns B(q_{k+1}) for the next allocation; otherwise the loop below runs with the compiled
-dynamics terms. Same results to rounding (tests/test_fast_plant.py).
+dynamics terms; a plain :class:`~eelume.actuators.Allocator` is replaced by its compiled twin
+:class:`eelume.fast_allocation.FastAllocator`. Same results to rounding
+(tests/test_fast_plant.py).
 """
 
 from __future__ import annotations
@@ -103,6 +105,10 @@ class Simulator:
             fast = FastPlant(plant)
         self.fast_plant = fast or None
         self._dyn = self.fast_plant if self.fast_plant is not None else plant
+        if self.fast_plant is not None and type(self.allocator) is Allocator:
+            from eelume.fast_allocation import FastAllocator
+
+            self.allocator = FastAllocator.like(self.allocator)
 
     # ---------------------------------------------------------------- actuation
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
