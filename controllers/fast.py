@@ -272,6 +272,43 @@ def _sx_task_error(task, x: ca.SX, xd: ca.SX) -> ca.SX:
     )
 
 
+# --------------------------------------------------------------------------- references in SX
+def _sx_reference(ref, t: ca.SX) -> list[ca.SX] | None:
+    """(x_d, xdot_d, xddot_d) of a constant or piecewise-quintic reference as SX of t, exactly
+    as their ``evaluate`` (None for any other reference: it is sampled in Python)."""
+    from controllers.references import ConstantReference, PiecewiseQuinticReference
+
+    kind = type(ref)
+    if kind is ConstantReference:
+        z = ca.DM.zeros(ref.dim)
+        return [ca.SX(ca.DM(ref.x)), ca.SX(z), ca.SX(z)]
+    if not (
+        isinstance(ref, PiecewiseQuinticReference)
+        and kind._evaluate is PiecewiseQuinticReference._evaluate
+    ):
+        return None
+    times, points = ref.times, ref.points
+    zero = ca.SX.zeros(ref.dim)
+    x, xd, xdd = ca.SX(ca.DM(points[-1])), zero, zero
+    for k in reversed(range(len(ref._coeffs))):
+        c = np.asarray(ref._coeffs[k])
+        tau = t - float(times[k])
+        pw = [tau**i for i in range(6)]
+        xk = sum(pw[i] * ca.DM(c[i]) for i in range(6))
+        xdk = sum(i * pw[i - 1] * ca.DM(c[i]) for i in range(1, 6))
+        xddk = sum(i * (i - 1) * pw[i - 2] * ca.DM(c[i]) for i in range(2, 6))
+        inside = t < float(times[k + 1])
+        x = ca.if_else(inside, xk, x)
+        xd = ca.if_else(inside, xdk, xd)
+        xdd = ca.if_else(inside, xddk, xdd)
+    before = t <= float(times[0])
+    return [
+        ca.if_else(before, ca.DM(points[0]), x),
+        ca.if_else(before, zero, xd),
+        ca.if_else(before, zero, xdd),
+    ]
+
+
 # --------------------------------------------------------------------------- the controller
 class FastTaskPriorityController:
     """Drop-in for :class:`~controllers.controller.TaskPriorityController` (same arguments and
@@ -390,13 +427,25 @@ class FastTaskPriorityController:
                 [d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)],
             )
         else:
-            xd, xdd, xddd = (ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d"))
+            # references: compiled where their type is known, else sampled in Python (inputs)
+            tt = ca.SX.sym("t")
+            ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
+            parts: list[list[ca.SX]] = [[], [], []]
+            self._py_refs = []
+            for ref, s_ in zip(self.references, self._slices, strict=True):
+                sym = _sx_reference(ref, tt)
+                if sym is None:
+                    self._py_refs.append((s_, ref))
+                    sym = [e[s_] for e in ext]
+                for part, expr in zip(parts, sym, strict=True):
+                    part.append(expr)
+            xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
             sl = self._slices
-            J = [J_all[s, :] for s in sl]
-            Jd = [Jd_all[s, :] for s in sl]
+            J = [J_all[s_, :] for s_ in sl]
+            Jd = [Jd_all[s_, :] for s_ in sl]
             x_tilde = [
-                _sx_task_error(task, x[s], xd[s])
-                for task, s in zip(self.stack.tasks, sl, strict=True)
+                _sx_task_error(task, x[s_], xd[s_])
+                for task, s_ in zip(self.stack.tasks, sl, strict=True)
             ]
             out = chain_step(
                 _SXOps,
@@ -408,30 +457,35 @@ class FastTaskPriorityController:
                 Jd,
                 v,
                 x_tilde,
-                [xdd[s] for s in sl],
-                [xddd[s] for s in sl],
+                [xdd[s_] for s_ in sl],
+                [xddd[s_] for s_ in sl],
                 self._gains,
                 self.law_name,
                 self.feedforward,
                 self._eps,
             )
+            diag = ca.vertcat(
+                xd,
+                *x_tilde,
+                *out["x_tilde_dot"],
+                *out["s"],
+                *out["F"],
+                *out["gamma_d"],
+                *out["V"],
+                out["tau"],
+            )
             outputs = [
                 out["tau"],
-                ca.vertcat(*x_tilde),
-                ca.vertcat(*out["x_tilde_dot"]),
-                ca.vertcat(*out["s"]),
-                ca.vertcat(*out["F"]),
-                ca.vertcat(*out["gamma_d"]),
-                ca.vertcat(*out["V"]),
+                diag,
                 ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
                 self._sx_checks(out["Jbar"]),
             ]
             f = ca.Function(
                 f"tpic_{self.law_name}",
-                [q, v, xd, xdd, xddd],
+                [q, v, tt, *ext],
                 [d(o) for o in outputs],
-                ["q", "v", "x_d", "xdot_d", "xddot_d"],
-                ["tau", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d", "V", "Jbar_T", "pivots"],
+                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"],
+                ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
         self.symbolic = f
         (cf,), self.compile_backend = compile_casadi([f], compile_backend)
@@ -461,33 +515,30 @@ class FastTaskPriorityController:
     def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """tau (nv,) of (19) at time t [s] and state (q, v); see the class doc."""
         t, q, v = self._check_state(t, q, v)
-        xd, xdd, xddd = self._samples(t)
         if self.backend == "numpy":
-            return self._compute_numpy(t, q, v, xd, xdd, xddd)
+            return self._compute_numpy(t, q, v, *self._samples(t))
         f = self._fn
         a = f.args
         a[0][:] = q
         a[1][:] = v
-        a[2][:] = xd
-        a[3][:] = xdd
-        a[4][:] = xddd
+        a[2][0] = t
+        for sl, ref in self._py_refs:
+            sample = ref.evaluate(t)
+            a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
         f()
-        tau, x_t, x_td, s, F, gam, V, JbT, piv = f.res
+        tau, diag, JbT, piv = f.res
         if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(piv))):
             return self._fallback(t, q, v)
-        n = self.nv
-        Jbar = JbT.reshape(n, n)
         if self.checks == "exact":
-            if self._assumption4(Jbar):
+            if self._assumption4(JbT.reshape(self.nv, self.nv)):
                 return self._fallback(t, q, v)
-        elif self.checks == "fast" and np.any(piv <= 0.0):
+        elif self.checks == "fast" and piv.min() <= 0.0:
             return self._fallback(t, q, v)
-        tau = tau.copy()
         if self.keep_diagnostics:
-            self._store(t, tau, xd, x_t, x_td, s, F, gam, V, Jbar)
+            self._views(t, diag.copy())
         else:
             self._diag = {"t": np.array(t), "tau": tau.copy()}
-        return tau
+        return tau.copy()
 
     def _compute_numpy(self, t, q, v, xd, xdd, xddd) -> np.ndarray:
         f = self._fn
@@ -585,29 +636,39 @@ class FastTaskPriorityController:
         return tau
 
     def _store(self, t, tau, xd, x_t, x_td, s, F, gam, V, Jbar) -> None:
-        # one fresh read-only block per step; the diagnostics are views into it
-        n, r = self.nv, self.r
         flat = np.concatenate([xd, x_t, x_td, s, F, gam, np.asarray(V, dtype=float), tau])
-        flat.flags.writeable = False
-        blocks = [flat[i * n : (i + 1) * n] for i in range(6)]
-        V = flat[6 * n : 6 * n + r]
-        diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        self._views(t, flat)
+
+    def _layout(self) -> list[tuple[str, int, int, tuple]]:
+        """(key, start, stop, shape) of every diagnostic in the flat block of :meth:`_views`."""
+        n, r = self.nv, self.r
+        out = []
         names = ("x_d", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d")
-        exact = self.checks == "exact"
         for k, sl in enumerate(self._slices):
-            i = k + 1
-            for name, block in zip(names[:4], blocks[:4], strict=True):
-                diag[f"{name}_{i}"] = block[sl]
-            diag[f"V_{i}"] = V[k]
-            diag[f"F_{i}"] = blocks[4][sl]
-            diag[f"gamma_d_{i}"] = blocks[5][sl]
-            if exact:
-                diag[f"sigma_min_{i}"] = np.array(self._sigma_min[k])
-        diag["V"] = V
-        if exact:
+            for b, name in enumerate(names[:4]):
+                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+            out.append((f"V_{k + 1}", 6 * n + k, 6 * n + k + 1, ()))
+            for b, name in enumerate(names[4:], start=4):
+                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+        out.append(("V", 6 * n, 6 * n + r, None))
+        out.append(("tau", 6 * n + r, 7 * n + r, None))
+        return out
+
+    def _views(self, t: float, flat: np.ndarray) -> None:
+        """Diagnostics as read-only views of one fresh block [x_d | x~ | x~dot | s | F |
+        gamma_d | V | tau] (the compiled function's ``diagnostics`` output)."""
+        flat.flags.writeable = False
+        layout = self.__dict__.get("_layout_cache")
+        if layout is None:
+            layout = self._layout_cache = self._layout()
+        diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        for key, a, b, shape in layout:
+            diag[key] = flat[a:b] if shape is None else flat[a:b].reshape(shape)
+        if self.checks == "exact":
+            for k in range(self.r):
+                diag[f"sigma_min_{k + 1}"] = np.array(self._sigma_min[k])
             diag["sigma_min"] = self._sigma_min.copy()
             diag["cond_Jbar"] = np.array(self._cond)
-        diag["tau"] = flat[6 * n + r :]
         self._diag = diag
 
     def diagnostics(self) -> dict[str, np.ndarray]:

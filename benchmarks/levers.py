@@ -1,0 +1,160 @@
+"""Each speed lever measured on its own, A/B in the same run (Eelume study, law sliding_mode):
+``python benchmarks/levers.py [--n 2000] [--json FILE]``.
+
+Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
+
+1. model terms: ``VehicleModel.compute`` -> compiled SX terms (eelume.symbolic_dynamics);
+2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
+   (controllers.fast.chain_step) -> inside the whole compiled step;
+3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
+   ``backend="casadi"`` (one compiled call incl. references and checks);
+4. allocation: ``Allocator`` (lstsq) -> ``FastAllocator`` (compiled);
+5. plant step: reference RKMK4 (Pinocchio + NumPy terms) -> same loop with compiled terms ->
+   one compiled RKMK4 call;
+6. simulation step (controller + allocation + plant + logging): reference -> fast plant only ->
+   fast plant and fast controller (0.5 s simulations, wall time per step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from eelume.bench import _states, stats, time_calls
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--n", type=int, default=2000)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    n, warmup = args.n, 200
+
+    from controllers.fast import FastTaskPriorityController, _NumpyOps, chain_step
+    from controllers.projectors import ProjectorChain
+    from eelume.actuators import Allocation, Allocator
+    from eelume.fast_allocation import FastAllocator
+    from eelume.fast_plant import FastPlant
+    from eelume.scenario import load_scenario
+    from eelume.simulator import Simulator
+    from eelume.study import build_setup
+
+    sc = load_scenario()
+    setup = build_setup(sc)
+    law = "sliding_mode"
+    ref = setup.controller(law)
+    fast = FastTaskPriorityController.from_controller(ref)
+    fast_np = FastTaskPriorityController.from_controller(ref, backend="numpy")
+    states = _states(setup.plant.model, setup.q0, 128, 0, sc.duration)
+    k = len(states)
+    cm = setup.controller_model
+    fp_ctrl = FastPlant(cm)  # compiled terms of the controller model
+    terms = [cm.compute(q, v) for _, q, v in states]
+    evals = [setup.stack.evaluate(q, v) for _, q, v in states]
+    gains = list(ref.law.gains)
+    zeros = [np.zeros(m) for m in ref.dims]
+    rows: dict[str, dict] = {}
+
+    def ab(label: str, fns: dict) -> None:
+        res = {name: stats(a) for name, a in time_calls(fns, n, warmup).items()}
+        rows[label] = res
+        print(f"{label}:")
+        for name, s in res.items():
+            print(f"  {name:38s} median {s['median']:8.1f}  p95 {s['p95']:8.1f}")
+
+    def S(i):
+        return states[i % k]
+
+    ab(
+        "1 model terms (controller model)",
+        {
+            "VehicleModel.compute": lambda i: cm.compute(S(i)[1], S(i)[2]),
+            "compiled SX terms": lambda i: fp_ctrl.compute(S(i)[1], S(i)[2]),
+        },
+    )
+
+    def literal(i):
+        T, E = terms[i % k], evals[i % k]
+        return ProjectorChain(T.M, T.C, T.D_L, E.J, E.Jdot, S(i)[2])
+
+    def reorganised(i):
+        T, E = terms[i % k], evals[i % k]
+        return chain_step(
+            _NumpyOps, T.M, T.C, T.D_L, T.g, E.J, E.Jdot, S(i)[2], zeros, zeros, zeros,
+            gains, law, "desired", 0.01,
+        )  # fmt: skip
+
+    ab(
+        "2 projector chain (+ law for the reorganised one)",
+        {"ProjectorChain (literal)": literal, "chain_step NumPy (reorganised)": reorganised},
+    )
+    ab(
+        "3 controller step (compute only)",
+        {
+            "reference": lambda i: ref.compute(*S(i)),
+            "fast backend=numpy": lambda i: fast_np.compute(*S(i)),
+            "fast backend=casadi": lambda i: fast.compute(*S(i)),
+        },
+    )
+    alloc = Allocator(
+        setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
+    )
+    falloc = FastAllocator.like(alloc)
+    Bs = [setup.plant.compute(q, v).B for _, q, v in states]
+    taus = [ref.compute(*s) for s in states]
+    ab(
+        "4 allocation",
+        {
+            "Allocator (lstsq)": lambda i: alloc.allocate(Bs[i % k], taus[i % k]),
+            "FastAllocator (compiled)": lambda i: falloc.allocate(Bs[i % k], taus[i % k]),
+        },
+    )
+    plant = setup.plant
+    fp = FastPlant(plant)
+    sim_ref = Simulator(plant, None)
+    sim_terms = Simulator(plant, None, fast=fp)
+    us = [alloc.allocate(B, t).u_sat for B, t in zip(Bs, taus, strict=True)]
+
+    def plant_step(sim, dyn):
+        def f(i):
+            _, q, v = S(i)
+            T = dyn.compute(q, v)
+            tau = T.B @ us[i % k]
+            held = Allocation(us[i % k], us[i % k], tau, np.zeros(plant.n_u, bool), 0.0)
+            a1 = dyn.forward_dynamics(q, v, tau, terms=T)
+            return sim.step(0.0, q, v, held, a1)
+
+        return f
+
+    ab(
+        "5 plant RKMK4 step",
+        {
+            "reference (Pinocchio + NumPy)": plant_step(sim_ref, plant),
+            "same loop, compiled terms": plant_step(sim_terms, fp),
+            "one compiled RKMK4 call": lambda i: fp.step(S(i)[1], S(i)[2], us[i % k], 1e-3),
+        },
+    )
+    sim_rows = {}
+    for label, fast_plant, ctrl in (
+        ("reference", False, ref),
+        ("fast plant", fp, ref),
+        ("fast plant + fast controller", fp, fast),
+    ):
+        sim = Simulator(plant, ctrl, dt=sc.dt, allocator=alloc, fast=fast_plant)
+        t0 = time.perf_counter()
+        sim.run(setup.q0, setup.v0, 0.5, progress=False)
+        sim_rows[label] = (time.perf_counter() - t0) / 500 * 1e6
+    rows["6 simulation step (wall per step, 0.5 s runs)"] = sim_rows
+    print("6 simulation step (wall per step, 0.5 s runs):")
+    for name, us_ in sim_rows.items():
+        print(f"  {name:38s} {us_:8.1f}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""The benchmark harness (eelume.bench, benchmarks/): statistics, JSON, A/B compare, scenes.
+No timing assertions: benchmarks are not timed tests."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from eelume import bench
+
+
+def _row(d: int, scale: float) -> dict:
+    return {
+        "dof": d,
+        "n_joints": d - 6,
+        "controller_step_us": d**2 * scale,
+        "reference_step_us": 10.0 * d**2,
+    }
+
+
+def _result(scale: float = 1.0) -> dict:
+    s = {"median": 100.0 * scale, "p95": 120.0 * scale, "p99": 150.0 * scale}
+    return {
+        "controller_step_us": {law: dict(s) for law in bench.LAWS},
+        "reference_step_us": {law: {k: 10 * v for k, v in s.items()} for law in bench.LAWS},
+        "speedup": dict.fromkeys(bench.LAWS, 10.0),
+        "plant_step_us": dict(s),
+        "reference_plant_step_us": dict(s),
+        "phases_us": {
+            "fast": {law: {"dynamics_terms": 10.0, "total": 100.0} for law in bench.LAWS},
+            "reference": {law: {"dynamics_terms": 200.0, "total": 1000.0} for law in bench.LAWS},
+            "plant": {"fast": 50.0, "reference": 900.0},
+        },
+        "panda": {"fast": dict(s), "reference": dict(s), "dof": 7, "law": "sliding"},
+        "study_wall_s": 60.0 * scale,
+        "study_duration_s": 60.0,
+        "study_realtime_factor": 1.0 / scale,
+        "scaling": [_row(d, scale) for d in (14, 22, 38, 70)],
+    }
+
+
+def test_stats_and_interleaved_timing():
+    s = bench.stats(np.arange(1, 101, dtype=float))
+    assert s["median"] == 50.5 and s["n"] == 100
+    assert s["median"] <= s["p95"] <= s["p99"]
+    calls = []
+    out = bench.time_calls({"a": calls.append, "b": lambda i: None}, 120, 3, block=50)
+    assert set(out) == {"a", "b"} and out["a"].shape == (120,) and np.all(out["a"] >= 0)
+    assert calls[:3] == [0, 1, 2] and len(calls) == 123  # warm-up, then every index once
+
+
+def test_table_compare_and_cli(tmp_path, capsys):
+    a, b = _result(1.0), _result(0.5)
+    text = bench.table(a)
+    assert "eelume sliding_mode fast" in text and "scaling" in text and "study" in text
+    pa, pb = tmp_path / "a.json", tmp_path / "b.json"
+    pa.write_text(json.dumps(a))
+    pb.write_text(json.dumps(b))
+    assert bench.main(["--compare", str(pa), str(pb)]) == 0
+    out = capsys.readouterr().out
+    assert "controller sliding" in out and "0.50" in out
+
+
+def test_scaling_plot(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "plot_scaling.py"
+    spec = importlib.util.spec_from_file_location("plot_scaling", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.plot(_result(), tmp_path / "scaling.png")
+    assert out.stat().st_size > 1000
+
+
+def test_controller_scene_on_a_small_snake(tmp_path):
+    from controllers.fast import FastTaskPriorityController
+    from eelume.actuators import Allocator
+
+    plant, ref, q0 = bench.snake_setup(6, tmp_path)
+    assert plant.nv == 12 and ref.dims == (3, 3, 6)
+    fast = FastTaskPriorityController.from_controller(
+        ref, backend="numpy", compile_backend="function"
+    )
+    states = bench._states(plant.model, q0, 4, 0, 1.0)
+    allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
+    res, phases = bench._controller_scene(plant, ref, fast, allocator, states, 20, 2, phases=False)
+    assert set(res) == {"fast", "reference"} and phases == {}
+    assert {"median", "p95", "p99"} <= set(res["fast"])
+    t, q, v = states[0]
+    assert np.allclose(fast.compute(t, q, v), ref.compute(t, q, v), atol=1e-8)
