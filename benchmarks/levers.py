@@ -12,7 +12,7 @@ Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 5. plant step: reference RKMK4 (Pinocchio + NumPy terms) -> same loop with compiled terms ->
    one compiled RKMK4 call;
 6. simulation step (controller + allocation + plant + logging): reference -> fast plant only ->
-   fast plant and fast controller (0.5 s simulations, wall time per step).
+   fast plant and fast controller (1 s simulations after a warm-up, wall time per step).
 """
 
 from __future__ import annotations
@@ -145,11 +145,12 @@ def main() -> None:
         ("fast plant + fast controller", fp, fast),
     ):
         sim = Simulator(plant, ctrl, dt=sc.dt, allocator=alloc, fast=fast_plant)
+        sim.run(setup.q0, setup.v0, 0.02, progress=False)  # warm-up (lazy builds)
         t0 = time.perf_counter()
-        sim.run(setup.q0, setup.v0, 0.5, progress=False)
-        sim_rows[label] = (time.perf_counter() - t0) / 500 * 1e6
-    rows["6 simulation step (wall per step, 0.5 s runs)"] = sim_rows
-    print("6 simulation step (wall per step, 0.5 s runs):")
+        sim.run(setup.q0, setup.v0, 1.0, progress=False)
+        sim_rows[label] = (time.perf_counter() - t0) / 1000 * 1e6
+    rows["6 simulation step (wall per step, 1 s runs)"] = sim_rows
+    print("6 simulation step (wall per step, 1 s runs):")
     for name, us_ in sim_rows.items():
         print(f"  {name:38s} {us_:8.1f}")
     if args.json:

@@ -41,7 +41,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from controllers.controller import TaskPriorityController
 from controllers.projectors import SingularityWarning
@@ -54,10 +53,9 @@ __all__ = ["FastTaskPriorityController", "chain_step"]
 class _NumpyOps:
     @staticmethod
     def inv_spd(A):
-        A = 0.5 * (A + A.T)
-        f = sla.cho_factor(A, lower=True, check_finite=False)
-        X = sla.cho_solve(f, np.eye(A.shape[0]), check_finite=False)
-        return 0.5 * (X + X.T)
+        """(L L^T)^-1 = L^-T L^-1; LinAlgError if A is not positive definite."""
+        Li = np.linalg.inv(np.linalg.cholesky(0.5 * (A + A.T)))
+        return Li.T @ Li
 
     vcat = staticmethod(lambda xs: np.concatenate(xs))
     vstack = staticmethod(lambda xs: np.vstack(xs))
