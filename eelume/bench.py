@@ -4,7 +4,12 @@ Method (benchmarks/README.md): fixed scenes (seeded states), a warm-up, then >= 
 (``--quick``: 300) each timed alone with ``time.perf_counter_ns``; median / p95 / p99 in us. The
 fast path and the NumPy reference are timed in the same run, interleaved in blocks of 50 calls
 so that both see the same machine load. Per-phase numbers are each phase timed in isolation on
-the same states; the phase ``glue`` is the rest of the measured total, so the phases sum to it.
+the same states; the phase ``glue`` (fast path: Python around the compiled calls -- input
+checks, buffer copies, finiteness and Assumption-4 pivot tests, the diagnostics views) or
+``law_and_glue`` (reference) is the rest of the measured total, so the phases sum to it. In the
+fast path the model terms and the tasks are also compiled alone to split the fused call:
+``chain_law_references_checks`` = fused call - terms - tasks (the fused code shares some work,
+so this is an estimate of the projector chain + law + compiled references + pivot tests).
 
 Scenes:
 
@@ -92,25 +97,31 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 
 
 def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True):
-    """Time fast and reference controller steps (compute + allocation) on ``states``."""
+    """Time fast and reference controller steps (compute + allocation) on ``states``; the
+    fast step allocates with the compiled twin of ``allocator`` (as ``Simulator(fast=...)``)."""
+    from eelume.fast_allocation import FastAllocator
+
     Bs = [plant.compute(q, v).B for _, q, v in states]
     k = len(states)
+    fast_allocator = FastAllocator.like(allocator)
 
-    def step(c):
+    def step(c, alloc):
         def f(i):
             t, q, v = states[i % k]
-            return allocator.allocate(Bs[i % k], c.compute(t, q, v))
+            return alloc.allocate(Bs[i % k], c.compute(t, q, v))
 
         return f
 
-    times = time_calls({"fast": step(fast), "reference": step(ctrl_ref)}, n, warmup)
+    fns = {"fast": step(fast, fast_allocator), "reference": step(ctrl_ref, allocator)}
+    times = time_calls(fns, n, warmup)
     result = {name: stats(arr) for name, arr in times.items()}
     if not phases:
         return result, {}
-    return result, _phases(plant, ctrl_ref, fast, allocator, states, Bs, n, warmup, result)
+    ph = _phases(plant, ctrl_ref, fast, allocator, fast_allocator, states, Bs, n, warmup, result)
+    return result, ph
 
 
-def _phases(plant, ref, fast, allocator, states, Bs, n, warmup, totals):
+def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, totals):
     """Per-phase medians [us] of both paths, each phase timed alone (module doc)."""
     from controllers.projectors import ProjectorChain
     from eelume.fast_compile import BufferedFunction, compile_casadi
@@ -150,36 +161,31 @@ def _phases(plant, ref, fast, allocator, states, Bs, n, warmup, totals):
         stack._v_in[:] = v
         stack._call()
 
-    def fused(i):
+    def fused(i):  # the compiled call alone (references are compiled in for this stack)
         t_, q, v = states[i % k]
-        xd, xdd, xddd = fast._samples(t_)
         a = fcall.args
-        a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = q, v, xd, xdd, xddd
+        a[0][:], a[1][:] = q, v
+        a[2][0] = t_
         fcall()
-
-    def samples(i):
-        fast._samples(states[i % k][0])
 
     fns = {
         "ref_dynamics_terms": lambda i: model.compute(states[i % k][1], states[i % k][2]),
         "ref_tasks": lambda i: stack.evaluate(states[i % k][1], states[i % k][2]),
         "ref_projector_chain": chain,
         "allocation": lambda i: allocator.allocate(Bs[i % k], taus[i % k]),
-        "fast_references": samples,
+        "fast_allocation": lambda i: fast_allocator.allocate(Bs[i % k], taus[i % k]),
         "fast_dynamics_terms": fill_terms,
         "fast_tasks": fill_tasks,
-        "fast_fused_call_with_references": fused,
+        "fast_fused_call": fused,
     }
     med = {name: float(np.median(arr)) for name, arr in time_calls(fns, m, warmup // 2).items()}
-    fused_call = med["fast_fused_call_with_references"] - med["fast_references"]
     fast_ph = {
         "dynamics_terms": med["fast_dynamics_terms"],
         "tasks": med["fast_tasks"],
-        "projector_chain_and_law": max(
-            fused_call - med["fast_dynamics_terms"] - med["fast_tasks"], 0.0
+        "chain_law_references_checks": max(
+            med["fast_fused_call"] - med["fast_dynamics_terms"] - med["fast_tasks"], 0.0
         ),
-        "references": med["fast_references"],
-        "allocation": med["allocation"],
+        "allocation": med["fast_allocation"],
     }
     fast_ph["glue"] = totals["fast"]["median"] - sum(fast_ph.values())
     fast_ph["total"] = totals["fast"]["median"]
