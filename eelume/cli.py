@@ -25,6 +25,7 @@ def _paper(args: argparse.Namespace) -> int:
         dt=args.dt,
         laws=tuple(args.laws.split(",")) if args.laws else None,
         continuous=True if args.continuous else None,
+        control_period=args.control_period,
     )
     out = Path(args.out)
     print(
@@ -32,7 +33,7 @@ def _paper(args: argparse.Namespace) -> int:
         f"{1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
         file=sys.stderr,
     )
-    metrics = run_paper(sc, out, processes=args.processes)
+    metrics = run_paper(sc, out, processes=args.processes, fast=not args.reference)
     for law, m in metrics["laws"].items():
         t = m["tasks"]
         print(
@@ -93,6 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario TOML file (default: the paper's study)")
     p.add_argument("--duration", type=float, help="simulated time [s]")
     p.add_argument("--dt", type=float, help="RK4 step [s]")
+    p.add_argument(
+        "--control-period",
+        type=float,
+        help="controller sampling period [s], a multiple of the step",
+    )
     p.add_argument("--out", default="results/paper", help="output directory")
     p.add_argument("--laws", help="comma-separated: impedance,sliding,sliding_mode")
     p.add_argument(
@@ -101,6 +107,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluate the controller at every RK4 stage (no zero-order hold)",
     )
     p.add_argument("--processes", type=int, help="worker processes (default: min(laws, cores))")
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="use the readable NumPy controller and plant instead of the compiled ones",
+    )
     p.add_argument(
         "--meshcat",
         action="store_true",

@@ -20,27 +20,27 @@ from eelume.study import build_setup, law_metrics, run_law, sliding_mode_stiffne
 __all__ = ["compute_metrics", "run_paper"]
 
 
-def _worker(args: tuple[Scenario, str, str, Any]) -> tuple[str, str, float]:
-    sc, law, out, queue = args
+def _worker(args: tuple[Scenario, str, str, Any, bool]) -> tuple[str, str, float]:
+    sc, law, out, queue, fast = args
     setup = build_setup(sc)
 
     def report(t: float) -> None:
         if queue is not None:
             queue.put((law, t))
 
-    result, wall = run_law(setup, law, progress=False, callback=report)
+    result, wall = run_law(setup, law, progress=False, callback=report, fast=fast)
     path = result.save(Path(out) / f"{law}.npz")
     return law, str(path), wall
 
 
-def _parallel(sc: Scenario, out: Path, processes: int, show: bool) -> dict[str, float]:
+def _parallel(sc: Scenario, out: Path, processes: int, show: bool, fast: bool) -> dict[str, float]:
     walls: dict[str, float] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
     done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
     with ctx.Pool(processes) as pool:
-        pending = pool.map_async(_worker, [(sc, law, str(out), queue) for law in sc.laws])
+        pending = pool.map_async(_worker, [(sc, law, str(out), queue, fast) for law in sc.laws])
         while not pending.ready():
             pending.wait(0.5)
             if queue is not None:
@@ -75,6 +75,9 @@ def compute_metrics(
         if sc.continuous
         else f"sampled every {1e3 * sc.control_period:g} ms, zero-order hold",
         "motion_start_s": sc.motion_start,
+        "implementation": "compiled (controllers.fast, eelume.fast_plant)"
+        if all(r.metadata.get("fast") for r in results.values())
+        else "NumPy reference",
         "saturation": sc.saturation,
         "limits": {"thrust_N": sc.thrust_limit, "joint_torque_Nm": sc.joint_torque_limit},
         "laws": {law: law_metrics(results[law], sc, n_t, walls[law]) for law in results},
@@ -91,8 +94,11 @@ def run_paper(
     *,
     processes: int | None = None,
     progress: bool | None = None,
+    fast: bool = True,
 ) -> dict[str, Any]:
-    """Run every law of ``sc``, write all outputs into ``out``; returns the metrics."""
+    """Run every law of ``sc``, write all outputs into ``out``; returns the metrics.
+
+    ``fast``: compiled controller and plant (default); False: the NumPy reference."""
     from eelume.figures import write_figures
     from eelume.report import render_report
 
@@ -101,12 +107,12 @@ def run_paper(
     n = processes or min(len(sc.laws), os.cpu_count() or 1)
     start = time.perf_counter()
     if n > 1:
-        walls = _parallel(sc, out, n, show)
+        walls = _parallel(sc, out, n, show, fast)
     else:
         walls = {}
         setup = build_setup(sc)
         for law in sc.laws:
-            result, walls[law] = run_law(setup, law, progress=show)
+            result, walls[law] = run_law(setup, law, progress=show, fast=fast)
             result.save(out / f"{law}.npz")
     results = {law: SimulationResult.load(out / f"{law}.npz") for law in sc.laws}
     metrics = compute_metrics(sc, results, walls)

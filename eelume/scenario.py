@@ -82,8 +82,10 @@ class Scenario:
         dt: float | None = None,
         laws: tuple[str, ...] | None = None,
         continuous: bool | None = None,
+        control_period: float | None = None,
     ) -> Scenario:
-        """A copy with command-line overrides applied and validated."""
+        """A copy with command-line overrides applied and validated. A new ``dt`` keeps the
+        control period if it is a multiple of it, else the controller runs every step."""
         changes: dict[str, object] = {}
         if duration is not None:
             if not (math.isfinite(duration) and duration > 0):
@@ -95,6 +97,14 @@ class Scenario:
             changes["dt"] = dt
             if self.control_period < dt or not _multiple(self.control_period, dt):
                 changes["control_period"] = dt
+        if control_period is not None:
+            step = changes.get("dt", self.dt)
+            if not (math.isfinite(control_period) and _multiple(control_period, step)):
+                raise ScenarioError(
+                    f"--control-period must be an integer multiple of dt = {step} s, "
+                    f"got {control_period}"
+                )
+            changes["control_period"] = control_period
         if laws is not None:
             bad = [law for law in laws if law not in LAWS]
             if bad or not laws:

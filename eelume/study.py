@@ -50,9 +50,14 @@ class StudySetup:
     ee_position_ref: np.ndarray
     R_ref: np.ndarray
 
-    def controller(self, law: str) -> TaskPriorityController:
+    def controller(self, law: str, *, fast: bool = False) -> TaskPriorityController:
+        """The controller of ``law``: the readable NumPy reference, or (``fast``) the compiled
+        :class:`~controllers.fast.FastTaskPriorityController` (same tau to 1e-8, ~10x faster)."""
         sc = self.scenario
-        return TaskPriorityController(
+        cls = TaskPriorityController
+        if fast:
+            from controllers.fast import FastTaskPriorityController as cls
+        return cls(
             self.controller_model,
             self.stack,
             {name: sc.gains[name].as_mapping() for name in sc.task_order},
@@ -159,12 +164,17 @@ def run_law(
     *,
     progress: bool | None = None,
     callback: Callable[[float], None] | None = None,
+    fast: bool = True,
 ) -> tuple[SimulationResult, float]:
-    """Simulate the scenario under ``law``; returns the result and the wall time [s]."""
+    """Simulate the scenario under ``law``; returns the result and the wall time [s].
+
+    ``fast`` (default): compiled controller and plant (:mod:`controllers.fast`,
+    :mod:`eelume.fast_plant`); ``fast=False``: the NumPy reference implementations."""
     sc = setup.scenario
     sim = Simulator(
         setup.plant,
-        setup.controller(law),
+        setup.controller(law, fast=fast),
+        fast=fast,
         dt=sc.dt,
         control_period=None if sc.continuous else sc.control_period,
         continuous=sc.continuous,
@@ -179,7 +189,9 @@ def run_law(
         setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
     )
     wall = time.perf_counter() - start
-    result.metadata.update({"law": law, "scenario": sc.name, "tasks": list(sc.task_order)})
+    result.metadata.update(
+        {"law": law, "scenario": sc.name, "tasks": list(sc.task_order), "fast": fast}
+    )
     return result, wall
 
 

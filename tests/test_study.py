@@ -130,9 +130,12 @@ def test_default_scenario_holds_the_papers_numbers() -> None:
 
 
 REGRESSION = DATA / "paper_3s_metrics.json"
-"""Metrics of `eelume paper --duration 3` (committed). The run is deterministic; across
-machines only BLAS rounding differs, which the sampled sliding-mode chattering can amplify,
-hence 1e-3 relative on the error metrics and 1e-2 on the force maxima."""
+"""Metrics of `eelume paper --duration 3` (committed, compiled implementation). The run is
+deterministic. Rounding differences (another BLAS, the NumPy reference instead of the compiled
+path) stay at 1e-13 relative for the smooth laws over 3 s, but the sampled sliding-mode law
+chatters and amplifies them: the reference and the compiled path differ by 5e-3 relative
+there. Hence 1e-6 for impedance and sliding, 2e-2 for sliding_mode."""
+RTOL = {"impedance": 1e-6, "sliding": 1e-6, "sliding_mode": 2e-2}
 
 
 def test_medium_run_matches_committed_metrics(tmp_path) -> None:
@@ -154,7 +157,10 @@ def test_medium_run_matches_committed_metrics(tmp_path) -> None:
                     key,
                 )
         for key in ("max_thrust_N", "max_joint_torque_Nm", "saturated_fraction"):
-            assert got[key] == pytest.approx(ref[key], rel=1e-2, abs=1e-3), (law, key)
+            assert got[key] == pytest.approx(ref[key], rel=max(RTOL[law], 1e-6), abs=1e-9), (
+                law,
+                key,
+            )
 
 
 @pytest.mark.parametrize("law", ["impedance", "sliding"])
