@@ -154,9 +154,21 @@ class Simulator:
 
     # ---------------------------------------------------------------- integration
     def _tangent_rate(self, q0: np.ndarray, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """theta_dot with q(t) = integrate(q0, theta(t)) moving at body velocity v."""
+        """theta_dot with q(t) = integrate(q0, theta(t)) moving at body velocity v.
+
+        dIntegrate is singular only for a rotation increment of 2 pi within one step: the
+        simulation has diverged (or dt is far too large), which is reported as such."""
         J = pin.dIntegrate(self.plant.model, q0, theta, pin.ARG1)
-        return np.linalg.solve(J, v)
+        try:
+            rate = np.linalg.solve(J, v)
+        except np.linalg.LinAlgError:
+            rate = np.full_like(v, np.nan)
+        if not np.all(np.isfinite(rate)):
+            raise StateError(
+                f"simulation diverged: the step's rotation increment |theta| = "
+                f"{np.linalg.norm(theta):.3g} makes dIntegrate singular (dt = {self.dt} s)"
+            )
+        return rate
 
     def step(
         self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None, a1: np.ndarray

@@ -186,3 +186,13 @@ def test_controller_returning_nan_is_reported(eelume: VehicleModel) -> None:
 
     with pytest.raises(StateError, match=r"controller returned non-finite tau at t = 0.000000 s"):
         Simulator(eelume, Broken()).run(eelume.neutral(), np.zeros(14), 0.01)
+
+
+def test_diverging_step_is_reported(eelume: VehicleModel) -> None:
+    """A rotation increment of 2 pi in one step (a huge body rate) makes dIntegrate singular:
+    reported as a diverged simulation, not as a bare LinAlgError."""
+    sim = Simulator(eelume, dt=1.0, actuation="direct")
+    theta = np.zeros(14)
+    theta[3] = 2 * np.pi
+    with pytest.raises(StateError, match="simulation diverged: the step's rotation increment"):
+        sim._tangent_rate(eelume.neutral(), theta, np.ones(14))
