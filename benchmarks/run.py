@@ -1,7 +1,7 @@
 """Run the benchmark suite and save it: ``python benchmarks/run.py [--quick] [--json FILE]``.
 
 Thin wrapper of ``eelume bench`` (eelume/bench.py); the default JSON file is
-``benchmarks/results/<date>-<host>.json``.
+``benchmarks/runs/<date>-<host>.json``.
 """
 
 from __future__ import annotations
@@ -17,5 +17,5 @@ if __name__ == "__main__":
     argv = sys.argv[1:]
     if "--json" not in argv and "--compare" not in argv:
         name = f"{time.strftime('%Y%m%d-%H%M')}-{platform.node() or 'host'}.json"
-        argv += ["--json", str(Path(__file__).parent / "results" / name)]
+        argv += ["--json", str(Path(__file__).parent / "runs" / name)]
     raise SystemExit(main(argv))
