@@ -379,32 +379,18 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
 # --------------------------------------------------------------------------- study
 def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
     law, duration, out = args
-    from controllers.fast import FastTaskPriorityController
-    from eelume.actuators import Allocator
-    from eelume.fast_plant import FastPlant
+    import dataclasses
+
+    from eelume.fast_study import run_law_fast
     from eelume.scenario import load_scenario
-    from eelume.simulator import Simulator
     from eelume.study import build_setup, law_metrics
 
     start = time.perf_counter()
     sc = load_scenario()
+    if duration != sc.duration:
+        sc = dataclasses.replace(sc, duration=duration)
     setup = build_setup(sc)
-    ctrl = FastTaskPriorityController.from_controller(setup.controller(law))
-    sim = Simulator(
-        setup.plant,
-        ctrl,
-        dt=sc.dt,
-        control_period=None if sc.continuous else sc.control_period,
-        continuous=sc.continuous,
-        allocator=Allocator(
-            setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
-        ),
-        fast=FastPlant(setup.plant),
-    )
-    t0 = time.perf_counter()
-    result = sim.run(setup.q0, setup.v0, duration, progress=False)
-    sim_wall = time.perf_counter() - t0
-    result.metadata.update({"law": law, "scenario": sc.name})
+    result, sim_wall = run_law_fast(setup, law, progress=False)
     result.save(Path(out) / f"{law}.npz")
     metrics = law_metrics(result, sc, len(setup.plant.thruster_names), sim_wall)
     (Path(out) / f"{law}.json").write_text(json.dumps(metrics))
@@ -413,10 +399,13 @@ def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
 
 def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
     """Wall time of the three laws run side by side (one process each), outputs written."""
+    from eelume.fast_study import warm_cache
     from eelume.scenario import load_scenario
+    from eelume.study import build_setup
 
     sc = load_scenario()
     duration = sc.duration if duration is None else duration
+    warm = warm_cache(build_setup(sc))  # compile once (a no-op on a warm cache), not timed
     with tempfile.TemporaryDirectory() as tmp:
         target = str(out or tmp)
         ctx = mp.get_context("fork" if sys.platform != "darwin" else "spawn")
@@ -429,6 +418,7 @@ def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
         "study_duration_s": duration,
         "study_realtime_factor": duration / wall,
         "study_per_law": {law: {"simulate_s": s, "total_s": t} for law, s, t in rows},
+        "study_warm_cache_s": warm,
     }
 
 

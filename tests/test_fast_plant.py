@@ -130,3 +130,26 @@ def test_fast_simulator_falls_back_with_external_force(eelume, fast_eelume):
     )
     assert np.abs(fast.q - ref.q).max() < 1e-12
     assert np.abs(fast.v - ref.v).max() < 1e-10
+
+
+def test_run_law_fast_is_run_law(tmp_path):
+    """eelume.fast_study.run_law_fast: the study's run_law on the fast paths (short run)."""
+    import dataclasses
+
+    from eelume.fast_study import run_law_fast
+    from eelume.scenario import load_scenario
+    from eelume.study import build_setup, run_law
+
+    sc = dataclasses.replace(load_scenario(), duration=0.05)
+    setup = build_setup(sc)
+    plant = FastPlant(setup.plant, backend="function")
+    fast, wall = run_law_fast(
+        setup, "sliding", progress=False, plant=plant, compile_backend="function"
+    )
+    ref, _ = run_law(setup, "sliding", progress=False)
+    assert wall > 0 and fast.metadata["fast"] and fast.metadata["law"] == "sliding"
+    assert fast.q.shape == ref.q.shape
+    assert np.abs(fast.q - ref.q).max() < 1e-10
+    assert np.abs(fast.u - ref.u).max() < 1e-6
+    path = fast.save(tmp_path / "sliding.npz")
+    assert path.exists()

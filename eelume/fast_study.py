@@ -1,0 +1,82 @@
+"""The paper's study on the fast paths: what :func:`eelume.study.run_law` does, with the compiled
+plant (:class:`eelume.fast_plant.FastPlant`), the compiled controller
+(:class:`controllers.fast.FastTaskPriorityController`) and the compiled allocation.
+
+``run_law_fast(setup, law)`` returns ``(result, wall_s)`` like ``run_law`` (same logs, same
+metadata plus ``"fast": True``); a 60 s law takes ~25-35 s instead of ~3 min on the 2-core
+machine. :func:`warm_cache` builds (and, on a cold cache, compiles) every library once, e.g. in
+the parent process before the per-law workers are forked, so that the workers do not compile
+the same code side by side.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+__all__ = ["fast_controller", "fast_simulator", "run_law_fast", "warm_cache"]
+
+
+def fast_controller(setup, law: str, **options):
+    """The compiled twin of ``setup.controller(law)`` (options: see FastTaskPriorityController)."""
+    from controllers.fast import FastTaskPriorityController
+
+    return FastTaskPriorityController.from_controller(setup.controller(law), **options)
+
+
+def fast_simulator(setup, law: str, *, plant=None, **controller_options):
+    """A :class:`~eelume.simulator.Simulator` of the study for ``law`` on the fast paths;
+    ``plant``: a prebuilt FastPlant of ``setup.plant`` (built if None)."""
+    from eelume.fast_allocation import FastAllocator
+    from eelume.fast_plant import FastPlant
+    from eelume.simulator import Simulator
+
+    sc = setup.scenario
+    return Simulator(
+        setup.plant,
+        fast_controller(setup, law, **controller_options),
+        dt=sc.dt,
+        control_period=None if sc.continuous else sc.control_period,
+        continuous=sc.continuous,
+        allocator=FastAllocator(
+            setup.plant.actuator_limits,
+            names=setup.plant.actuator_names,
+            saturation=sc.saturation,
+        ),
+        fast=plant if plant is not None else FastPlant(setup.plant),
+    )
+
+
+def run_law_fast(
+    setup,
+    law: str,
+    *,
+    progress: bool | None = None,
+    callback: Callable[[float], None] | None = None,
+    plant=None,
+    **controller_options,
+):
+    """As :func:`eelume.study.run_law` on the fast paths; returns (result, wall time [s])."""
+    sc = setup.scenario
+    sim = fast_simulator(setup, law, plant=plant, **controller_options)
+    start = time.perf_counter()
+    result = sim.run(
+        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
+    )
+    wall = time.perf_counter() - start
+    result.metadata.update(
+        {"law": law, "scenario": sc.name, "tasks": list(sc.task_order), "fast": True}
+    )
+    return result, wall
+
+
+def warm_cache(setup, laws=None) -> float:
+    """Build the fast plant and every law's fast controller once (compiling on a cold cache);
+    returns the seconds it took."""
+    from eelume.fast_plant import FastPlant
+
+    start = time.perf_counter()
+    FastPlant(setup.plant)
+    for law in laws or setup.scenario.laws:
+        fast_controller(setup, law)
+    return time.perf_counter() - start
