@@ -498,7 +498,7 @@ class FastTaskPriorityController:
             raise ShapeError(
                 f"q must have shape ({self.nq},) and v ({self.nv},), got {q.shape}, {v.shape}"
             )
-        if not (math.isfinite(t) and np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if not (math.isfinite(t) and np.isfinite(q).all() and np.isfinite(v).all()):
             raise StateError("t, q and v must be finite")
         return t, q, v
 
@@ -525,7 +525,7 @@ class FastTaskPriorityController:
             a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
         f()
         tau, diag, JbT, piv = f.res
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(piv))):
+        if not math.isfinite(float(tau.sum()) + float(piv.sum())):  # NaN / inf anywhere
             return self._fallback(t, q, v)
         if self.checks == "exact":
             if self._assumption4(JbT.reshape(self.nv, self.nv)):
