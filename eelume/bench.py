@@ -128,7 +128,7 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     from eelume.symbolic_dynamics import SymbolicDynamics
 
     k = len(states)
-    m = max(n // 2, 200)
+    m = n
     model, stack = ref.model, ref.stack
     terms = [model.compute(q, v) for _, q, v in states]
     evals = [stack.evaluate(q, v) for _, q, v in states]
@@ -258,7 +258,7 @@ def _plant(n: int, warmup: int, log) -> dict:
         a1 = plant.forward_dynamics(q, v, tau, terms=terms)
         return sim.step(0.0, q, v, held, a1)
 
-    m = max(n // 2, 200)
+    m = n
     times = time_calls({"fast": fast_step, "reference": ref_step}, m, warmup // 2)
     res = {name: stats(arr) for name, arr in times.items()}
     log(f"  plant: fast {res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f}")
@@ -353,7 +353,7 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
             build = time.perf_counter() - t0
             allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
             states = _states(plant.model, q0, 64, 4, 10.0)
-            m = n if n_joints <= 16 else max(n // 4, 200)
+            m = n
             res, _ = _controller_scene(
                 plant, ref, fast, allocator, states, m, warmup // 2, phases=False
             )

@@ -101,7 +101,10 @@ def test_panda_compiled_c(tmp_path, monkeypatch):
 
     from eelume.model import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
+    from tasks.compile import find_compiler
 
+    if find_compiler() is None:
+        pytest.skip("no C compiler")
     monkeypatch.setenv("EELUME_TPIC_CACHE", str(tmp_path))
     full = erd.load("panda").model
     lock = [full.getJointId("panda_finger_joint1"), full.getJointId("panda_finger_joint2")]
