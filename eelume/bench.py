@@ -11,6 +11,8 @@ fast path the model terms and the tasks are also compiled alone to split the fus
 ``chain_law_references_checks`` = fused call - terms - tasks (the fused code shares some work,
 so this is an estimate of the projector chain + law + compiled references + pivot tests).
 
+BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``; :func:`main` re-runs itself with it).
+
 Scenes:
 
 * ``eelume``: the paper study (scenario file), each law: controller step = ``compute`` of the
@@ -441,6 +443,7 @@ def _meta() -> dict:
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
         "load_average_start": list(os.getloadavg()),
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
     }
 
 
@@ -565,6 +568,13 @@ def main(argv: list[str] | None = None) -> int:
         a, b = (json.loads(p.read_text()) for p in args.compare)
         print(compare(a, b))
         return 0
+    if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
+        # One BLAS thread, as the controller runs: on this shared 2-core machine a threaded
+        # OpenBLAS spin-waits under load (the 38 x 38 products of the nv = 38 reference took
+        # 20x longer in one measured run). The variable must be set before NumPy loads: re-run.
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        cmd = [sys.executable, "-m", "eelume.bench", *(sys.argv[1:] if argv is None else argv)]
+        return subprocess.run(cmd, env=env, check=False).returncode
     res = run_benchmarks(quick=args.quick, log=lambda s: print(s, file=sys.stderr, flush=True))
     print(table(res))
     if args.json:
