@@ -17,6 +17,12 @@ Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
 from __future__ import annotations
 
+import os
+
+# one BLAS thread, as eelume bench (must be set before NumPy loads)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
 import time
