@@ -14,6 +14,7 @@ __all__ = ["Check", "evaluate_claims", "render_report"]
 CHATTER = 1.0  # N per sample: above this a law's applied thrusts chatter
 MM_ORDER = 0.01  # m: "errors of the order of millimetres" means below 1 cm after the transient
 MUCH_BETTER = 2.0  # "much better": at least a factor of 2
+NOTABLY = 1.2  # "notably higher": at least 20 % higher
 
 
 @dataclass(frozen=True)
@@ -111,13 +112,21 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
     )
 
     # Claim 4: forces.
-    thrust = {law: laws[law]["max_thrust_after_transient_N"] for law in laws}
+    rms = {law: laws[law]["rms_thrust_after_transient_N"] for law in laws}
+    notably = rms[imp] >= NOTABLY * rms[sli] and rms[imp] >= NOTABLY * rms[smc]
+    spread = max(rms.values()) / min(rms.values()) - 1
     checks.append(
         Check(
             4,
-            "after the initial spike alternative 1 applies notably higher forces than 2 and 3",
-            ", ".join(f"{law}: max {v:.1f} N" for law, v in thrust.items()),
-            thrust[imp] > thrust[sli] and thrust[imp] > thrust[smc],
+            f"after the initial spike alternative 1 applies notably (>= {NOTABLY:g}x) higher "
+            "forces than 2 and 3 (RMS thrust after the transient)",
+            ", ".join(f"{law}: RMS {v:.2f} N" for law, v in rms.items()),
+            notably,
+            ""
+            if notably or spread > NOTABLY - 1
+            else "after the transient the thrusts are set by the motion itself (drag and "
+            "inertia of the 1 m move and the C-shape), which the three laws track alike: their "
+            f"RMS thrusts differ by {100 * spread:.0f} % only.",
         )
     )
     limits = metrics.get("limits", {"thrust_N": 60.0, "joint_torque_Nm": 16.0})
@@ -138,7 +147,7 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             "0.25 m offset needs large thrusts."
         )
         rates = numerics.get("sliding_mode_rate_per_s")
-        if rates:
+        if rates and max(rates) * metrics["dt_s"] > 2:
             why += (
                 " For alternative 3 the smoothed sign term is also stiff: its slope "
                 "K_S/(eps lambda_min(Mbar_i)) is "
@@ -173,12 +182,12 @@ def _chattering_explanation(metrics: dict[str, Any]) -> str:
     """Why alternative 3 misbehaves in a sampled loop, from the measured numbers (or "")."""
     laws = metrics["laws"]
     smc = laws.get("sliding_mode", {})
-    if smc.get("chattering_N_per_step", 0.0) <= CHATTER:
+    rates = metrics.get("numerics", {}).get("sliding_mode_rate_per_s", [])
+    if smc.get("chattering_N_per_step", 0.0) <= CHATTER or not rates:
         return ""
     others = ", ".join(
         f"{law} {m.get('chattering_N_per_step', 0.0):.3f} N" for law, m in laws.items()
     )
-    rates = metrics.get("numerics", {}).get("sliding_mode_rate_per_s", [])
     return (
         "alternative 3 chatters in this sampled loop: after the transient its applied thrusts "
         f"change by {smc['chattering_N_per_step']:.1f} N per sample on average ({others}). "
@@ -186,8 +195,8 @@ def _chattering_explanation(metrics: dict[str, Any]) -> str:
         + ", ".join(f"{r:.0f}" for r in rates)
         + f" 1/s per level, exceeds the 2/dt = {2 / metrics['dt_s']:.0f} 1/s that a loop "
         f"sampled every {1e3 * metrics['dt_s']:g} ms can follow; the paper's analysis is in "
-        "continuous time. With continuous control and a 0.1 ms step the chattering is gone "
-        "(see the README, 'The study')."
+        "continuous time. Sampled every 0.1 ms the chattering is gone "
+        "(docs/results/fine/report.md)."
     )
 
 

@@ -252,6 +252,13 @@ def law_metrics(
         "max_thrust_N": float(np.abs(result.u_cmd[:, :n_thrusters]).max()),
         "max_joint_torque_Nm": float(np.abs(result.u_cmd[:, n_thrusters:]).max()),
         "max_thrust_after_transient_N": float(np.abs(result.u_cmd[after, :n_thrusters]).max()),
+        # RMS over time of the Euclidean norm of the applied thrusts / joint torques
+        "rms_thrust_after_transient_N": float(
+            np.sqrt(np.mean(np.sum(result.u[after, :n_thrusters] ** 2, axis=1)))
+        ),
+        "rms_joint_torque_after_transient_Nm": float(
+            np.sqrt(np.mean(np.sum(result.u[after, n_thrusters:] ** 2, axis=1)))
+        ),
         "max_joint_torque_after_transient_Nm": float(
             np.abs(result.u_cmd[after, n_thrusters:]).max()
         ),
