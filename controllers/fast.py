@@ -422,7 +422,7 @@ class FastTaskPriorityController:
             f = ca.Function(
                 "tpic_terms",
                 [q, v],
-                [d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)],
+                ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
         else:
             # references: compiled where their type is known, else sampled in Python (inputs)
@@ -481,7 +481,7 @@ class FastTaskPriorityController:
             f = ca.Function(
                 f"tpic_{self.law_name}",
                 [q, v, tt, *ext],
-                [d(o) for o in outputs],
+                ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
                 ["q", "v", "t", "x_d", "xdot_d", "xddot_d"],
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )

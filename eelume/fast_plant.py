@@ -159,7 +159,7 @@ class FastPlant:
         core = ca.Function(
             "plant_terms",
             [t.q, t.v],
-            [d(t.M), d(t.C), d(t.D_L), d(t.d_N), d(t.g), d(t.tau_current), d(B.T), d(t.bias)],
+            ca.cse([d(x) for x in (t.M, t.C, t.D_L, t.d_N, t.g, t.tau_current, B.T, t.bias)]),
             ["q", "v"],
             ["M", "C", "D_L", "d_N", "g", "tau_current", "B_T", "h"],
         )
