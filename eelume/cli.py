@@ -2,6 +2,7 @@
 
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
+* ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model.
 """
 
@@ -124,12 +125,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
     r.set_defaults(func=_replay)
+    # `eelume bench ...` is handed to eelume.bench.main whole (see main below)
+    sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:
+        from eelume.bench import main as bench_main
+
+        return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
