@@ -16,10 +16,12 @@ generator builds the longer snakes of the scaling benchmarks. All numbers are SI
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+
+from eelume.hydro_params import SlenderCylinder
 
 __all__ = ["EELUME", "SnakeSpec", "Thruster", "eelume_like", "hydro_toml", "urdf_xml"]
 
@@ -48,15 +50,8 @@ class SnakeSpec:
     joint_effort: float = 16.0
     joint_velocity: float = 2.0  # URDF requires one; not used by the controller
     thrust_limit: float = 60.0
-    # strip-theory and drag coefficients (MODEL.md)
-    added_mass_coefficient: float = 1.0
-    surge_added_mass_ratio: float = 0.2
-    drag_surge: float = 0.2
-    drag_roll: float = 0.1
-    drag_cross: float = 0.5
-    linear_drag: float = 0.1
-    linear_surge_ratio: float = 0.1
-    linear_roll_ratio: float = 0.1
+    # strip-theory and drag coefficients of every link (MODEL.md); defaults: SlenderCylinder's
+    coefficients: dict[str, float] = field(default_factory=lambda: _default_coefficients())
     sources: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -72,6 +67,23 @@ class SnakeSpec:
     def mass(self, k: int) -> float:
         """Mass of link k (1-based) [kg]: rho * pi * r^2 * l_k."""
         return self.density * math.pi * self.radius**2 * self.lengths[k - 1]
+
+
+COEFFICIENT_NOTES = {
+    "added_mass_coefficient": "Ca, 2-D inviscid",
+    "surge_added_mass_ratio": "alpha",
+    "drag_surge": "Cd, quadratic surge",
+    "drag_roll": "Cd, quadratic roll",
+    "drag_cross": "Cd, crossflow",
+    "linear_drag": "Cd_lin, times 1 m/s",
+    "linear_surge_ratio": "beta",
+    "linear_roll_ratio": "gamma",
+}
+"""The dimensionless coefficients of a slender-cylinder link, with the sidecar's comments."""
+
+
+def _default_coefficients() -> dict[str, float]:
+    return {f.name: f.default for f in fields(SlenderCylinder) if f.name in COEFFICIENT_NOTES}
 
 
 EELUME = SnakeSpec(
@@ -252,14 +264,10 @@ def hydro_toml(spec: SnakeSpec) -> str:
             f"radius = {_f(r)}  # m",
             f"volume = {_f(volume)}  # m^3, pi r^2 l",
             f"center_of_buoyancy = [{_f(length / 2)}, 0.0, 0.0]  # m, link frame",
-            f"added_mass_coefficient = {_f(spec.added_mass_coefficient)}  # Ca, 2-D inviscid",
-            f"surge_added_mass_ratio = {_f(spec.surge_added_mass_ratio)}  # alpha",
-            f"drag_surge = {_f(spec.drag_surge)}  # Cd, quadratic surge",
-            f"drag_roll = {_f(spec.drag_roll)}  # Cd, quadratic roll",
-            f"drag_cross = {_f(spec.drag_cross)}  # Cd, crossflow",
-            f"linear_drag = {_f(spec.linear_drag)}  # Cd_lin, times 1 m/s",
-            f"linear_surge_ratio = {_f(spec.linear_surge_ratio)}  # beta",
-            f"linear_roll_ratio = {_f(spec.linear_roll_ratio)}  # gamma",
+            *(
+                f"{name} = {_f(spec.coefficients[name])}  # {note}"
+                for name, note in COEFFICIENT_NOTES.items()
+            ),
             "",
         ]
     return "\n".join(out)
