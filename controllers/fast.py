@@ -348,6 +348,13 @@ class FastTaskPriorityController:
     ) -> None:
         if backend not in ("casadi", "numpy"):
             raise ControllerError(f"backend must be 'casadi' or 'numpy', got {backend!r}")
+        for attr, owner in (("model", "model"), ("link_names", "model"), ("symbolic", "stack")):
+            if not hasattr(model if owner == "model" else stack, attr):
+                raise ControllerError(
+                    "the fast controller builds its CasADi twin from an eelume VehicleModel and a "
+                    f"tasks.TaskStack; the {owner} given has no attribute {attr!r} (use "
+                    "TaskPriorityController for other models and stacks)"
+                )
         self.reference = TaskPriorityController(
             model,
             stack,

@@ -156,3 +156,7 @@ def test_invalid_options(setup):
         FastTaskPriorityController.from_controller(ref, backend="jax")
     with pytest.raises(ControllerError, match="checks"):
         FastTaskPriorityController.from_controller(ref, checks="sometimes")
+    with pytest.raises(ControllerError, match="VehicleModel"):
+        FastTaskPriorityController(
+            object(), setup.stack, [], [], law="sliding", compile_backend="function"
+        )
