@@ -56,18 +56,12 @@ def run_law_fast(
     plant=None,
     **controller_options,
 ):
-    """As :func:`eelume.study.run_law` on the fast paths; returns (result, wall time [s])."""
-    sc = setup.scenario
+    """As :func:`eelume.study.run_law` on the fast paths; returns (result, wall time [s]).
+    ``plant``: a prebuilt FastPlant to share between runs."""
+    from eelume.study import run_law
+
     sim = fast_simulator(setup, law, plant=plant, **controller_options)
-    start = time.perf_counter()
-    result = sim.run(
-        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
-    )
-    wall = time.perf_counter() - start
-    result.metadata.update(
-        {"law": law, "scenario": sc.name, "tasks": list(sc.task_order), "fast": True}
-    )
-    return result, wall
+    return run_law(setup, law, progress=progress, callback=callback, simulator=sim)
 
 
 def warm_cache(setup, laws=None) -> float:

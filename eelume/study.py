@@ -165,13 +165,15 @@ def run_law(
     progress: bool | None = None,
     callback: Callable[[float], None] | None = None,
     fast: bool = True,
+    simulator: Simulator | None = None,
 ) -> tuple[SimulationResult, float]:
     """Simulate the scenario under ``law``; returns the result and the wall time [s].
 
     ``fast`` (default): compiled controller and plant (:mod:`controllers.fast`,
-    :mod:`eelume.fast_plant`); ``fast=False``: the NumPy reference implementations."""
+    :mod:`eelume.fast_plant`); ``fast=False``: the NumPy reference implementations.
+    ``simulator``: a prebuilt one (e.g. :func:`eelume.fast_study.fast_simulator`)."""
     sc = setup.scenario
-    sim = Simulator(
+    sim = simulator or Simulator(
         setup.plant,
         setup.controller(law, fast=fast),
         fast=fast,
@@ -184,6 +186,7 @@ def run_law(
             saturation=sc.saturation,
         ),
     )
+    fast = sim.fast_plant is not None
     start = time.perf_counter()
     result = sim.run(
         setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback

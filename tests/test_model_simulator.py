@@ -67,7 +67,7 @@ def test_simulation_is_deterministic(eelume: VehicleModel) -> None:
             return -20.0 * v
 
     runs = [Simulator(eelume, Pd(), dt=2e-3).run(q0, v0, 0.2) for _ in range(2)]
-    for name in ("q", "v", "tau_cmd", "tau_applied", "u", "saturated"):
+    for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated"):
         assert np.array_equal(getattr(runs[0], name), getattr(runs[1], name))
 
 
@@ -120,7 +120,7 @@ def test_result_round_trip(tmp_path, eelume: VehicleModel) -> None:
     result = Simulator(eelume, Pd(), dt=5e-3).run(q0, v0, 0.05)
     path = result.save(tmp_path / "run.npz")
     back = SimulationResult.load(path)
-    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "u", "saturated"):
+    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated"):
         assert np.array_equal(getattr(back, name), getattr(result, name))
     assert back.diagnostics["level_error"].shape == (11, 3)
     assert back.metadata["dt"] == 5e-3
@@ -138,3 +138,4 @@ def test_saturation_is_logged(eelume: VehicleModel) -> None:
     assert r.saturated.any(axis=1).all()
     assert r.saturated_fraction == 1.0
     assert np.abs(r.u).max() <= 60.0
+    assert np.abs(r.u_cmd).max() > 60.0
