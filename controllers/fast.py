@@ -68,19 +68,10 @@ class _NumpyOps:
 def _sx_inv_spd(A: ca.SX) -> ca.SX:
     """Inverse of a symmetric positive definite SX matrix by Cholesky, symmetric by
     construction (X = L^-T L^-1 with L^-1 written out)."""
+    from eelume.symbolic_dynamics import cholesky_lower
+
     n = A.shape[0]
-    A = 0.5 * (A + A.T)
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        L[j][j] = ca.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s / L[j][j]
+    L = cholesky_lower(0.5 * (A + A.T))
     # Linv lower triangular
     Li = [[0] * n for _ in range(n)]
     for j in range(n):

@@ -89,9 +89,9 @@ def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
     return ca.mtimes([Xi.T, ca.SX(ca.DM(A)), Xi])
 
 
-def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
-    """A^-1 b for a symmetric positive definite SX matrix A by an unpivoted Cholesky A = L L^T
-    written out (as a Cholesky solve with SciPy, up to rounding)."""
+def cholesky_lower(A: ca.SX) -> list[list]:
+    """The unpivoted Cholesky factor L (A = L L^T) of a symmetric positive definite SX matrix,
+    written out entry by entry (lower triangle of a list of lists; None above it)."""
     n = A.shape[0]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -104,6 +104,14 @@ def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
             for k in range(j):
                 s = s - L[i][k] * L[j][k]
             L[i][j] = s / L[j][j]
+    return L
+
+
+def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a symmetric positive definite SX matrix A by an unpivoted Cholesky A = L L^T
+    written out (as a Cholesky solve with SciPy, up to rounding)."""
+    n = A.shape[0]
+    L = cholesky_lower(A)
     cols = []
     for c in range(b.shape[1]):
         y = [None] * n
