@@ -235,41 +235,15 @@ class Simulator:
         B = self.fast_plant.actuator_matrix(q) if fast_loop else None
         for k in range(n_steps + 1):
             t = k * self.dt
-            if fast_loop:
-                if k % self.n_hold == 0:
-                    tau_cmd = self._command(t, q, v)
-                    held = self._actuate(B, tau_cmd)
-                    diag = self._diagnostics()
-                if self.actuation == "allocate":
-                    tau = B @ held.u_sat
-                    log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
-                else:
-                    tau = log_u[k] = log_u_cmd[k] = held.tau_applied
-                log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
-                for name, value in diag.items():
-                    diags.setdefault(name, []).append(np.asarray(value))
-                if k == n_steps:
-                    break
-                if self.actuation == "allocate":
-                    q, v, B = self.fast_plant.step(q, v, held.u_sat, self.dt)
-                else:
-                    q, v = self.fast_plant.step_tau(q, v, held.tau_applied, self.dt)
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-                    raise StateError(
-                        f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
-                        f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
-                    )
-                bar.update((k + 1) * self.dt)
-                if callback is not None and (k + 1) % 100 == 0:
-                    callback((k + 1) * self.dt)
-                continue
-            terms = self._dyn.compute(q, v)
+            if not fast_loop:  # the fast loop's step returns B at the new state
+                terms = self._dyn.compute(q, v)
+                B = terms.B
             if k % self.n_hold == 0 or self.continuous:
                 tau_cmd = self._command(t, q, v)
-                held = self._actuate(terms.B, tau_cmd)
+                held = self._actuate(B, tau_cmd)
                 diag = self._diagnostics()
             if self.actuation == "allocate":
-                tau = terms.B @ held.u_sat
+                tau = B @ held.u_sat
                 log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
             else:
                 tau = log_u[k] = log_u_cmd[k] = held.tau_applied
@@ -278,8 +252,13 @@ class Simulator:
                 diags.setdefault(name, []).append(np.asarray(value))
             if k == n_steps:
                 break
-            a1 = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
-            q, v = self.step(t, q, v, None if self.continuous else held, a1)
+            if fast_loop and self.actuation == "allocate":
+                q, v, B = self.fast_plant.step(q, v, held.u_sat, self.dt)
+            elif fast_loop:
+                q, v = self.fast_plant.step_tau(q, v, held.tau_applied, self.dt)
+            else:
+                a1 = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+                q, v = self.step(t, q, v, None if self.continuous else held, a1)
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 raise StateError(
                     f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
