@@ -11,17 +11,15 @@ arrays: one call costs ~1-3 us of Python overhead plus the compiled code.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
-import subprocess
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from tasks.compile import DEFAULT_FLAGS, cache_dir, find_compiler
+from tasks.compile import DEFAULT_FLAGS, cached_library, find_compiler
 
 __all__ = ["BufferedFunction", "compile_casadi"]
 
@@ -61,24 +59,7 @@ def compile_casadi(
     reason = "no C compiler found"
     if compiler is not None:
         try:
-            probe = _source(functions, "tpic_probe")
-            digest = hashlib.sha256(
-                "\0".join([probe, " ".join(flags), ca.__version__]).encode()
-            ).hexdigest()[:20]
-            prefix = f"tpic_{digest}"
-            directory = cache_dir()
-            lib = directory / f"{prefix}.so"
-            if not lib.is_file():
-                directory.mkdir(parents=True, exist_ok=True)
-                with tempfile.TemporaryDirectory(dir=directory) as tmp:
-                    c_file = Path(tmp) / f"{prefix}.c"
-                    c_file.write_text(_source(functions, prefix))
-                    tmp_lib = Path(tmp) / f"{prefix}.so"
-                    cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
-                    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-                    if proc.returncode != 0:
-                        raise RuntimeError(proc.stderr.strip()[:2000])
-                    os.replace(tmp_lib, lib)
+            lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags)
             return [ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions], "codegen"
         except Exception as exc:  # build or load failure: fall back (auto) or raise
             reason = f"codegen failed: {exc}"

@@ -39,6 +39,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -83,6 +84,37 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "eelume_tpic" / "casadi"
 
 
+def cached_library(
+    source: Callable[[str], str], compiler: str, flags: tuple[str, ...]
+) -> tuple[Path, str]:
+    """Build (once) the shared library of the C code ``source(prefix)`` in :func:`cache_dir`.
+
+    The prefix, and so the file name, is a SHA-256 of the generated source, the flags and the
+    CasADi version; the build is atomic, so concurrent builders agree. Returns (library path,
+    prefix). RuntimeError (with the compiler's message) if the build fails.
+    """
+    digest = hashlib.sha256(
+        "\0".join([source("tpic_probe"), " ".join(flags), ca.__version__]).encode()
+    ).hexdigest()[:20]
+    prefix = f"tpic_{digest}"
+    directory = cache_dir()
+    lib = directory / f"{prefix}.so"
+    if not lib.is_file():
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=directory) as tmp:
+            c_file = Path(tmp) / f"{prefix}.c"
+            c_file.write_text(source(prefix))
+            tmp_lib = Path(tmp) / f"{prefix}.so"
+            cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if proc.returncode != 0:
+                raise RuntimeError(
+                    f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
+                )
+            os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
+    return lib, prefix
+
+
 def _codegen(f: ca.Function, compiler: str, flags: tuple[str, ...]) -> ca.Function:
     def source(name: str) -> str:
         with tempfile.TemporaryDirectory() as tmp:
@@ -91,26 +123,7 @@ def _codegen(f: ca.Function, compiler: str, flags: tuple[str, ...]) -> ca.Functi
             cg.generate(tmp + os.sep)
             return (Path(tmp) / f"{name}.c").read_text()
 
-    probe = source("tpic_probe")
-    digest = hashlib.sha256(
-        "\0".join([probe, " ".join(flags), ca.__version__]).encode()
-    ).hexdigest()[:20]
-    name = f"tpic_{digest}"
-    directory = cache_dir()
-    lib = directory / f"{name}.so"
-    if not lib.is_file():
-        directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            c_file = Path(tmp) / f"{name}.c"
-            c_file.write_text(source(name))
-            tmp_lib = Path(tmp) / f"{name}.so"
-            cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
-            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if proc.returncode != 0:
-                raise RuntimeError(
-                    f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
-                )
-            os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
+    lib, name = cached_library(source, compiler, flags)
     return ca.external(name, str(lib))
 
 
