@@ -3,7 +3,7 @@
 
 Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
-1. model terms: ``VehicleModel.compute`` -> compiled SX terms (eelume.symbolic_dynamics);
+1. model terms: ``VehicleModel.compute`` -> compiled SX terms (eelume.model._compiled);
 2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
    (controllers.fast.chain_step) -> inside the whole compiled step;
 3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
@@ -30,7 +30,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from eelume.bench import _states, stats, time_calls  # noqa: E402
+from eelume.bench.harness import _states, stats, time_calls  # noqa: E402
 
 
 def main() -> None:
@@ -42,12 +42,12 @@ def main() -> None:
 
     from controllers.fast import FastTaskPriorityController, _NumpyOps, chain_step
     from controllers.projectors import ProjectorChain
-    from eelume.actuators import Allocation, Allocator
-    from eelume.fast_allocation import FastAllocator
-    from eelume.fast_plant import FastPlant
-    from eelume.scenario import load_scenario
-    from eelume.simulator import Simulator
-    from eelume.study import build_setup
+    from eelume.model._compiled_allocation import FastAllocator
+    from eelume.model.actuators import Allocation, Allocator
+    from eelume.sim._compiled import FastPlant
+    from eelume.sim.simulator import Simulator
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
 
     sc = load_scenario()
     setup = build_setup(sc)

@@ -5,7 +5,7 @@
 with one of two backends:
 
 * ``"casadi"`` (default): the WHOLE step -- the controller model's M, C, D_L, g
-  (:mod:`eelume.symbolic_dynamics`), the task stack's x, J, Jdot (:class:`tasks.TaskStack`'s
+  (:mod:`eelume.model._compiled`), the task stack's x, J, Jdot (:class:`tasks.TaskStack`'s
   symbolic function), the projector chain, the law, tau -- is ONE CasADi SX function of
   (q, zeta, x_d, xdot_d, xddot_d) compiled to C. Python only samples the references and copies
   buffers.
@@ -68,7 +68,7 @@ class _NumpyOps:
 def _sx_inv_spd(A: ca.SX) -> ca.SX:
     """Inverse of a symmetric positive definite SX matrix by Cholesky, symmetric by
     construction (X = L^-T L^-1 with L^-1 written out)."""
-    from eelume.symbolic_dynamics import cholesky_lower
+    from eelume.model._compiled import cholesky_lower
 
     n = A.shape[0]
     L = cholesky_lower(0.5 * (A + A.T))
@@ -316,7 +316,7 @@ class FastTaskPriorityController:
             diagnostics. ``"off"``: no check.
         diagnostics: ``False`` keeps only ``t`` and ``tau`` in :meth:`diagnostics`.
 
-    The model must be a :class:`~eelume.model.VehicleModel` (its symbolic twin is built from
+    The model must be a :class:`~eelume.model.vehicle.VehicleModel` (its symbolic twin is built from
     it) and the stack a :class:`tasks.TaskStack`. ``reference`` is the NumPy controller with the
     same configuration (the oracle, also used when a step's result is not finite).
     """
@@ -406,8 +406,8 @@ class FastTaskPriorityController:
         return ca.vertcat(*piv)
 
     def _build(self, compile_backend: str) -> None:
-        from eelume.fast_compile import BufferedFunction, compile_casadi
-        from eelume.symbolic_dynamics import SymbolicDynamics
+        from eelume.codegen import BufferedFunction, compile_functions
+        from eelume.model._compiled import SymbolicDynamics
 
         sd = SymbolicDynamics(self.model)
         t = sd.terms
@@ -484,7 +484,8 @@ class FastTaskPriorityController:
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
         self.symbolic = f
-        (cf,), self.compile_backend = compile_casadi([f], compile_backend)
+        built = compile_functions([f], compile_backend, what="controller")
+        (cf,), self.compile_backend = built.functions, built.build
         self._fn = BufferedFunction(cf)
 
     # ------------------------------------------------------------------ evaluation

@@ -18,8 +18,8 @@ __all__ = ["main"]
 
 
 def _paper(args: argparse.Namespace) -> int:
-    from eelume.paper import run_paper
-    from eelume.scenario import load_scenario
+    from eelume.study.paper import run_paper
+    from eelume.study.scenario import load_scenario
 
     sc = load_scenario(args.scenario).with_overrides(
         duration=args.duration,
@@ -47,7 +47,7 @@ def _paper(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz")
     if args.meshcat:
-        from eelume.visualize import replay
+        from eelume.viz.viewer import replay
 
         for law in sc.laws:
             replay(out / f"{law}.npz", html=out / f"{law}.html")
@@ -56,7 +56,7 @@ def _paper(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from eelume.visualize import replay
+    from eelume.viz.viewer import replay
 
     if args.html:
         print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
@@ -73,7 +73,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from eelume.model import VehicleModel
+    from eelume.model.vehicle import VehicleModel
 
     m = VehicleModel.eelume()
     print(m)
@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
     r.set_defaults(func=_replay)
-    # `eelume bench ...` is handed to eelume.bench.main whole (see main below)
+    # `eelume bench ...` is handed to eelume.bench.harness.main whole (see main below)
     sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bench"]:
-        from eelume.bench import main as bench_main
+        from eelume.bench.harness import main as bench_main
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)

@@ -43,6 +43,15 @@ class SingularityError(EelumeError, ArithmeticError):
     """The extended Jacobian lost rank (paper Assumption 4); the message names the level."""
 
 
+class CodegenError(EelumeError, RuntimeError):
+    """A CasADi function cannot be generated, compiled or loaded as asked (names the build)."""
+
+
+class BackendError(EelumeError, ValueError):
+    """The compiled backend cannot take an extension (a law, task error or reference that
+    cannot be traced symbolically); the message names it and says what to do."""
+
+
 class ResultFileError(EelumeError):
     """A saved simulation result is missing or corrupt."""
 

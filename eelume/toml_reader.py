@@ -1,7 +1,7 @@
 """Typed access to TOML documents with errors naming the file and the full key.
 
-Used by the hydrodynamic sidecar (:mod:`eelume.hydro_params`, errors: ModelFileError) and the
-scenario files (:mod:`eelume.scenario`, errors: ScenarioError).
+Used by the hydrodynamic sidecar (:mod:`eelume.model.hydro_params`, errors: ModelFileError) and the
+scenario files (:mod:`eelume.study.scenario`, errors: ScenarioError).
 """
 
 from __future__ import annotations

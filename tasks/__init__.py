@@ -2,7 +2,6 @@
 and task stacks with automatic J_i, Jdot_i and Jdot_i zeta."""
 
 from tasks.base import Task
-from tasks.compile import BACKENDS, find_compiler
 from tasks.derivatives import TaskDerivatives, task_derivatives
 from tasks.frame_tasks import (
     BaseOrientationTask,
@@ -17,7 +16,6 @@ from tasks.model_tasks import CenterOfMassTask, CustomTask
 from tasks.stack import StackState, TaskStack
 
 __all__ = [
-    "BACKENDS",
     "BaseOrientationTask",
     "BasePositionTask",
     "CenterOfMassTask",
@@ -32,6 +30,5 @@ __all__ = [
     "Task",
     "TaskDerivatives",
     "TaskStack",
-    "find_compiler",
     "task_derivatives",
 ]

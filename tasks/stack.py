@@ -22,9 +22,9 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
+from eelume.codegen import DEFAULT_FLAGS, Compiled, compile_functions
 from eelume.errors import ShapeError, StateError, TaskError
 from tasks.base import Task
-from tasks.compile import DEFAULT_FLAGS, CompiledFunction, compile_function
 from tasks.derivatives import task_derivatives
 from tasks.kinematics import SymbolicKinematics
 
@@ -64,9 +64,9 @@ class TaskStack:
     tasks : the tasks in priority order; names must be unique.
     require_full_rank_dims : check sum m_i == nv (paper Assumption 2); TaskError listing every
         task's name and size otherwise.
-    backend : "auto" (default: generated C code if a compiler works, else plain function, logged),
-        "function", "codegen" or "jit"; see :mod:`tasks.compile`.
-    flags : C compiler flags of the codegen/jit backends.
+    build : "auto" (default: generated C code if a compiler works, else plain function, logged),
+        "function", "codegen" or "jit"; see :mod:`eelume.codegen`.
+    flags : C compiler flags of the codegen/jit builds.
     unit_norm_tol : tolerance of :meth:`evaluate` on the norm of quaternions and (cos, sin) pairs.
 
     :meth:`evaluate` reuses preallocated input/output buffers: a stack is not re-entrant (use
@@ -79,7 +79,7 @@ class TaskStack:
         tasks: Sequence[Task],
         require_full_rank_dims: bool = True,
         *,
-        backend: str = "auto",
+        build: str = "auto",
         flags: tuple[str, ...] = DEFAULT_FLAGS,
         unit_norm_tol: float = UNIT_NORM_TOL,
     ) -> None:
@@ -133,15 +133,15 @@ class TaskStack:
             ["q", "v"],
             ["x", "J_T", "Jdot_T", "Jdot_v"],
         )
-        self._compiled: CompiledFunction = compile_function(self.symbolic, backend, flags)
+        self._compiled: Compiled = compile_functions(self.symbolic, build, flags, what="TaskStack")
         self._unit_blocks = _unit_norm_blocks(model)
         self._setup_buffer()
 
     # ------------------------------------------------------------------ info
     @property
-    def backend(self) -> str:
-        """The backend in use ("function", "codegen" or "jit")."""
-        return self._compiled.backend
+    def build(self) -> str:
+        """The build in use ("function", "codegen" or "jit"), see :mod:`eelume.codegen`."""
+        return self._compiled.build
 
     @property
     def fallback_reason(self) -> str:
@@ -155,7 +155,7 @@ class TaskStack:
 
     def __repr__(self) -> str:
         listing = ", ".join(f"{n} ({d})" for n, d in zip(self.names, self.dims, strict=True))
-        return f"TaskStack([{listing}], nv={self.nv}, backend={self.backend!r})"
+        return f"TaskStack([{listing}], nv={self.nv}, build={self.build!r})"
 
     # ------------------------------------------------------------------ evaluation
     def _setup_buffer(self) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from support import bluevolta_hydro
 
-from eelume.model import VehicleModel
+from eelume.model.vehicle import VehicleModel
 
 
 @pytest.fixture(scope="session")

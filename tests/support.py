@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pinocchio as pin
 
-from eelume.hydro_params import (
+from eelume.model.hydro_params import (
     FluidParameters,
     HydroParameters,
     LinkHydrodynamics,
@@ -64,3 +66,20 @@ def bluevolta_hydro(model: pin.Model, seed: int = 7) -> HydroParameters:
             shape=MatrixDrag(added, damping, quad),
         )
     return HydroParameters(FluidParameters(), links, source="<bluevolta test parameters>")
+
+
+@functools.lru_cache(maxsize=1)
+def load_test_models() -> dict[str, pin.Model]:
+    """The robots of the task tests: Eelume, panda (fixed base), bluevolta_bravo7_gripper
+    (floating UVMS) and :func:`synthetic_model`. Cached; do not modify the models."""
+    import example_robot_data as erd
+
+    from eelume.model.robot import load_eelume_model
+    from tasks.finite_differences import synthetic_model
+
+    return {
+        "eelume": load_eelume_model(),
+        "panda": erd.load("panda").model,
+        "bluevolta": erd.load("bluevolta_bravo7_gripper").model,
+        "synthetic": synthetic_model(),
+    }

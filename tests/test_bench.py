@@ -1,4 +1,4 @@
-"""The benchmark harness (eelume.bench, benchmarks/): statistics, JSON, A/B compare, scenes.
+"""The benchmark harness (eelume.bench.harness, benchmarks/): statistics, JSON, A/B compare, scenes.
 No timing assertions: benchmarks are not timed tests."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from eelume import bench
+from eelume.bench import harness as bench
 
 
 def _row(d: int, scale: float) -> dict:
@@ -76,7 +76,7 @@ def test_scaling_plot(tmp_path):
 
 def test_controller_scene_on_a_small_snake(tmp_path):
     from controllers.fast import FastTaskPriorityController
-    from eelume.actuators import Allocator
+    from eelume.model.actuators import Allocator
 
     plant, ref, q0 = bench.snake_setup(6, tmp_path)
     assert plant.nv == 12 and ref.dims == (3, 3, 6)

@@ -57,8 +57,8 @@ from controllers import (
     QuinticReference,
     TaskPriorityController,
 )
-from eelume.model import VehicleModel
-from eelume.simulator import Simulator
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.simulator import Simulator
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
 LAWS = ("impedance", "sliding", "sliding_mode")
@@ -111,7 +111,7 @@ def _stack(model: pin.Model, frame: str, R_ref: np.ndarray, joints: JointTask) -
             FrameOrientationRPYTask(frame, R_ref=R_ref, name="orientation"),
             joints,
         ],
-        backend="function",
+        build="function",
     )
 
 

@@ -12,11 +12,11 @@ import pinocchio as pin
 import pytest
 
 from controllers.references import ConstantReference
-from eelume.contact import PlaneContact
 from eelume.errors import ModelFileError, ParameterError
-from eelume.scenario import load_scenario
-from eelume.simulator import Simulator
-from eelume.study import build_setup
+from eelume.sim.contact import PlaneContact
+from eelume.sim.simulator import Simulator
+from eelume.study.scenario import load_scenario
+from eelume.study.setup import build_setup
 
 
 @pytest.mark.parametrize("stiffness", [200.0, 2000.0])

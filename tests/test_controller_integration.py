@@ -19,7 +19,7 @@ from controllers import (
     TaskPriorityController,
 )
 
-model_mod = pytest.importorskip("eelume.model")
+model_mod = pytest.importorskip("eelume.model.vehicle")
 tasks_mod = pytest.importorskip("tasks")
 
 H = 1e-5
@@ -44,7 +44,7 @@ def study():
             tasks_mod.FrameOrientationRPYTask("end_effector", tip.rotation.copy()),
             tasks_mod.JointTask.all_joints(m),
         ],
-        backend="function",
+        build="function",
     )
     gains = [
         LevelGains(K=[40, 30, 30], D=[20, 30, 30], Lambda=0.4, K_S=20.0),

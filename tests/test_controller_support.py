@@ -24,7 +24,7 @@ import example_robot_data as erd
 import numpy as np
 import pinocchio as pin
 
-from eelume.robot import load_eelume_model
+from eelume.model.robot import load_eelume_model
 
 
 class PinModel:

@@ -15,8 +15,8 @@ LAWS = ("impedance", "sliding", "sliding_mode")
 
 @pytest.fixture(scope="module")
 def setup():
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
 
     return build_setup(load_scenario())
 
@@ -99,9 +99,9 @@ def test_panda_compiled_c(tmp_path, monkeypatch):
     """Fixed-base dry arm, generated C code (codegen backend, a private cache)."""
     import example_robot_data as erd
 
-    from eelume.model import VehicleModel
+    from eelume.codegen import find_compiler
+    from eelume.model.vehicle import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
-    from tasks.compile import find_compiler
 
     if find_compiler() is None:
         pytest.skip("no C compiler")

@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from eelume.symbolic_dynamics import SymbolicDynamics
+from eelume.model._compiled import SymbolicDynamics
 
 NAMES = ("M", "C", "D_L", "d_N", "g", "tau_current", "B")
 
@@ -57,7 +57,7 @@ def test_bluevolta_general_added_mass_buoyancy_and_frames(bluevolta):
 def test_dry_model_with_armature():
     import example_robot_data as erd
 
-    from eelume.model import VehicleModel
+    from eelume.model.vehicle import VehicleModel
 
     m = erd.load("panda").model
     m.armature[:] = 0.1

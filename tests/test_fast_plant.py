@@ -1,4 +1,4 @@
-"""The compiled plant (eelume.fast_plant) equals the NumPy model and the reference integrator."""
+"""The compiled plant (eelume.sim._compiled) equals the NumPy model and the reference integrator."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from eelume.actuators import Allocation, Allocator
-from eelume.fast_plant import FastPlant
-from eelume.simulator import Simulator
+from eelume.model.actuators import Allocation, Allocator
+from eelume.sim._compiled import FastPlant
+from eelume.sim.simulator import Simulator
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +86,8 @@ def test_short_closed_loop_simulation_matches_reference():
     """0.3 s of the study (sliding mode) with the fast plant and fast controller against the
     NumPy plant and controller: same trajectory to rounding."""
     from controllers.fast import FastTaskPriorityController
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
 
     sc = load_scenario()
     setup = build_setup(sc)
@@ -133,12 +133,12 @@ def test_fast_simulator_falls_back_with_external_force(eelume, fast_eelume):
 
 
 def test_run_law_fast_is_run_law(tmp_path):
-    """eelume.fast_study.run_law_fast: the study's run_law on the fast paths (short run)."""
+    """eelume.study._fast.run_law_fast: the study's run_law on the fast paths (short run)."""
     import dataclasses
 
-    from eelume.fast_study import run_law_fast
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup, run_law
+    from eelume.study._fast import run_law_fast
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup, run_law
 
     sc = dataclasses.replace(load_scenario(), duration=0.05)
     setup = build_setup(sc)

@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 from support import random_state
 
-from eelume.actuators import Allocator
-from eelume.model import VehicleModel
+from eelume.model.actuators import Allocator
+from eelume.model.vehicle import VehicleModel
 
 
 def test_thruster_columns_equal_virtual_work(eelume: VehicleModel) -> None:

@@ -9,9 +9,9 @@ import pinocchio as pin
 import pytest
 import yourdfpy
 
-from eelume import snake
-from eelume.hydro_params import load_hydro_parameters
-from eelume.robot import EELUME_HYDRO, EELUME_URDF, load_eelume_model
+from eelume.model import snake
+from eelume.model.hydro_params import load_hydro_parameters
+from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_eelume_model
 
 LENGTHS = [0.62, 0.10, 0.59, 0.10, 0.80, 0.10, 0.59, 0.10, 0.37]
 MASSES = [15.777, 2.545, 15.014, 2.545, 20.358, 2.545, 15.014, 2.545, 9.415]  # MODEL.md

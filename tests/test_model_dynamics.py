@@ -8,8 +8,8 @@ import pinocchio as pin
 import pytest
 from support import random_state
 
-from eelume.hydrodynamics import skew
-from eelume.model import VehicleModel
+from eelume.model.hydrodynamics import skew
+from eelume.model.vehicle import VehicleModel
 
 N_STATES = 50
 

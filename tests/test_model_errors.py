@@ -7,12 +7,12 @@ import re
 import numpy as np
 import pytest
 
-from eelume.actuators import Allocator
 from eelume.errors import ModelFileError, ParameterError, ShapeError, StateError
-from eelume.hydro_params import FluidParameters, load_hydro_parameters
-from eelume.model import VehicleModel
-from eelume.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
-from eelume.simulator import Simulator
+from eelume.model.actuators import Allocator
+from eelume.model.hydro_params import FluidParameters, load_hydro_parameters
+from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.simulator import Simulator
 
 
 def _hydro_with(tmp_path, old: str, new: str):

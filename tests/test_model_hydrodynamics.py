@@ -9,9 +9,9 @@ import pinocchio as pin
 import pytest
 from scipy.integrate import quad
 
-from eelume.hydro_params import SlenderCylinder, link_from_cylinder
-from eelume.hydrodynamics import coriolis_6, crossflow_gauss_points, cylinder_nonlinear_drag
-from eelume.model import CROSSFLOW_POINTS, VehicleModel
+from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
+from eelume.model.hydrodynamics import coriolis_6, crossflow_gauss_points, cylinder_nonlinear_drag
+from eelume.model.vehicle import CROSSFLOW_POINTS, VehicleModel
 
 RHO = 1000.0
 LINK5 = SlenderCylinder(length=0.80, radius=0.09)
@@ -80,7 +80,7 @@ def test_surge_and_roll_quadratic_drag() -> None:
 def test_crossflow_against_adaptive_quadrature() -> None:
     """Random twists, including rotation about a point inside the link (kink of s(x)):
     Gauss-Legendre on the split integral agrees with scipy's adaptive quad to 1e-7 relative
-    (measured worst case 3e-8 with 16 points, see eelume.model.CROSSFLOW_POINTS)."""
+    (measured worst case 3e-8 with 16 points, see eelume.model.vehicle.CROSSFLOW_POINTS)."""
     rng = np.random.default_rng(0)
     c = RHO * 0.09 * 0.5
     l = 0.8

@@ -8,9 +8,9 @@ import pinocchio as pin
 import pytest
 from support import random_state
 
-from eelume.model import VehicleModel
-from eelume.result import SimulationResult
-from eelume.simulator import Simulator
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
 
 
 def _energy(model: VehicleModel, result: SimulationResult) -> np.ndarray:

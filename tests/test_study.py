@@ -10,7 +10,7 @@ import pytest
 
 from eelume.cli import main
 from eelume.errors import ScenarioError
-from eelume.scenario import DEFAULT_SCENARIO, LAWS, load_scenario
+from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, load_scenario
 
 DATA = Path(__file__).parent / "data"
 TASKS = ("ee_position", "ee_orientation", "joints")
@@ -44,7 +44,7 @@ def test_cli_short_study_writes_every_file(tmp_path) -> None:
     assert metrics["duration_s"] == 0.3
     report = (out / "report.md").read_text()
     assert "| claim | check | measured | holds here |" in report
-    from eelume.result import SimulationResult
+    from eelume.sim.result import SimulationResult
 
     for law in LAWS:
         result = SimulationResult.load(out / f"{law}.npz")
@@ -113,7 +113,7 @@ def test_scenario_loader_rejects_malformed_files(
 
 
 def test_scenario_limits_must_match_the_robot(tmp_path) -> None:
-    from eelume.study import build_setup
+    from eelume.study.setup import build_setup
 
     sc = load_scenario(_scenario_with(tmp_path, "thrust_limit_N = 60.0", "thrust_limit_N = 80.0"))
     with pytest.raises(ScenarioError, match="disagree with the robot description"):
@@ -139,7 +139,7 @@ RTOL = {"impedance": 1e-6, "sliding": 1e-6, "sliding_mode": 2e-2}
 
 
 def test_medium_run_matches_committed_metrics(tmp_path) -> None:
-    from eelume.paper import run_paper
+    from eelume.study.paper import run_paper
 
     reference = json.loads(REGRESSION.read_text())
     sc = load_scenario().with_overrides(duration=reference["duration_s"])
@@ -170,7 +170,7 @@ def test_sampling_and_step_do_not_change_the_metrics(law: str) -> None:
     where the errors and forces are largest): task errors and force maxima agree within 3 %.
     (Not so for "sliding_mode" with the paper's eps = 0.01: its smoothed sign term is too stiff
     for a 1 kHz sampled loop and chatters; see docs/results/report.md.)"""
-    from eelume.study import build_setup, law_metrics, run_law
+    from eelume.study.setup import build_setup, law_metrics, run_law
 
     base = load_scenario().with_overrides(duration=2.0, laws=(law,))
     fine = base.with_overrides(dt=5e-4, continuous=True)

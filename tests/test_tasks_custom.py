@@ -6,10 +6,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from support import load_test_models
 
 from eelume.errors import TaskError
 from tasks import CustomTask, FramePositionTask, TaskStack
-from tasks.testing import fd_jacobian, fd_time_derivative, load_test_models, random_configurations
+from tasks.finite_differences import fd_jacobian, fd_time_derivative, random_configurations
 
 N_CONFIGS = 50
 POINT = np.array([1.5, -0.4, 0.7])  # world, m
@@ -30,9 +31,7 @@ def test_custom_distance_task_derivatives(robot, frame):
     model = load_test_models()[robot]
     data = model.createData()
     fid = model.getFrameId(frame)
-    stack = TaskStack(
-        model, [distance_task(frame)], require_full_rank_dims=False, backend="function"
-    )
+    stack = TaskStack(model, [distance_task(frame)], require_full_rank_dims=False, build="function")
     assert stack.tasks[0].units == ("m",)
     rng = np.random.default_rng(5)
     zero = np.zeros(model.nv)
@@ -65,7 +64,7 @@ def test_custom_task_equivalent_to_library_task():
         FramePositionTask("panda_hand", name="lib"),
         CustomTask("row", lambda kin: kin.frame_position("panda_hand").T, 3, ("m", "m", "m")),
     ]
-    stack = TaskStack(model, tasks, require_full_rank_dims=False, backend="function")
+    stack = TaskStack(model, tasks, require_full_rank_dims=False, build="function")
     for q in random_configurations(model, 5, seed=8):
         s = stack.evaluate(q, np.ones(model.nv))
         np.testing.assert_array_equal(s.x[0], s.x[1])
@@ -75,7 +74,7 @@ def test_custom_task_equivalent_to_library_task():
 
 def _compile(task):
     return TaskStack(
-        load_test_models()["eelume"], [task], require_full_rank_dims=False, backend="function"
+        load_test_models()["eelume"], [task], require_full_rank_dims=False, build="function"
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from support import load_test_models
 
 from eelume.errors import ShapeError, TaskError
 from tasks import (
@@ -18,7 +19,6 @@ from tasks import (
     SymbolicKinematics,
     TaskStack,
 )
-from tasks.testing import load_test_models
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def eelume() -> pin.Model:
 
 
 def _compile(model, *tasks):
-    return TaskStack(model, list(tasks), require_full_rank_dims=False, backend="function")
+    return TaskStack(model, list(tasks), require_full_rank_dims=False, build="function")
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 import pytest
+from support import load_test_models
 
 from tasks import (
     BaseOrientationTask,
@@ -24,7 +25,7 @@ from tasks import (
     JointTask,
     TaskStack,
 )
-from tasks.testing import fd_jacobian, fd_time_derivative, load_test_models, random_configurations
+from tasks.finite_differences import fd_jacobian, fd_time_derivative, random_configurations
 
 N_CONFIGS = 50
 VALUE_TOL = 1e-12
@@ -98,7 +99,7 @@ def _make_case(robot: str, seed: int) -> Case:
     ]
     if floating:
         tasks += [BasePositionTask(), BaseOrientationTask(R_ref=R_base)]
-    stack = TaskStack(model, tasks, require_full_rank_dims=False, backend="function")
+    stack = TaskStack(model, tasks, require_full_rank_dims=False, build="function")
     case = Case(model, stack, model.getFrameId(frame), R_rpy, R_log, R_base, floating, [])
     for q in random_configurations(model, 4 * N_CONFIGS, seed=seed + 1):
         if _acceptable(case, q):
@@ -233,7 +234,7 @@ def test_log_task_is_smooth_at_identity():
                 model,
                 [FrameOrientationLogTask("end_effector", R_ref=R_ref, name="log")],
                 require_full_rank_dims=False,
-                backend="function",
+                build="function",
             )
             s = st.evaluate(q, np.zeros(model.nv))
             Rrel = R_ref.T @ R

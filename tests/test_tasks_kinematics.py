@@ -6,15 +6,15 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from support import load_test_models
 
 from eelume.errors import TaskError
-from tasks.kinematics import SUPPORTED_JOINT_TYPES, SymbolicKinematics
-from tasks.testing import (
+from tasks.finite_differences import (
     fd_jacobian,
-    load_test_models,
     pin_random_configurations,
     random_configurations,
 )
+from tasks.kinematics import SUPPORTED_JOINT_TYPES, SymbolicKinematics
 
 N_CONFIGS = 50
 FK_TOL = 1e-12

@@ -7,9 +7,10 @@ import logging
 import numpy as np
 import pinocchio as pin
 import pytest
+from support import load_test_models
 
-import tasks.compile
-from eelume.errors import ShapeError, StateError, TaskError
+import eelume.codegen as codegen
+from eelume.errors import CodegenError, ShapeError, StateError, TaskError
 from tasks import (
     CenterOfMassTask,
     FrameOrientationRPYTask,
@@ -18,7 +19,7 @@ from tasks import (
     StackState,
     TaskStack,
 )
-from tasks.testing import load_test_models, random_configurations
+from tasks.finite_differences import random_configurations
 
 EELUME_JOINTS = [f"joint_{k}" for k in range(1, 9)]
 
@@ -39,7 +40,7 @@ def eelume() -> pin.Model:
 
 @pytest.fixture(scope="module")
 def stack(eelume) -> TaskStack:
-    return TaskStack(eelume, study_tasks(), backend="function")
+    return TaskStack(eelume, study_tasks(), build="function")
 
 
 @pytest.fixture
@@ -86,7 +87,7 @@ def test_reference_orientation_gives_zero_at_reference_configuration(eelume):
     data = eelume.createData()
     pin.framesForwardKinematics(eelume, data, q_ref)
     R_ref = data.oMf[eelume.getFrameId("end_effector")].rotation
-    s = TaskStack(eelume, study_tasks(R_ref), backend="function").evaluate(q_ref, np.zeros(14))
+    s = TaskStack(eelume, study_tasks(R_ref), build="function").evaluate(q_ref, np.zeros(14))
     np.testing.assert_allclose(s.x[1], 0.0, atol=1e-14)
     assert np.linalg.matrix_rank(s.J_all) == 14
 
@@ -94,14 +95,14 @@ def test_reference_orientation_gives_zero_at_reference_configuration(eelume):
 def test_dimension_check_lists_every_task(eelume):
     tasks_ = [*study_tasks()[:2], JointTask(EELUME_JOINTS[:7], name="seven_joints")]
     with pytest.raises(TaskError) as info:
-        TaskStack(eelume, tasks_, backend="function")
+        TaskStack(eelume, tasks_, build="function")
     msg = str(info.value)
     assert "sum to 13" in msg and "nv = 14" in msg and "Assumption 2" in msg
     assert "ee_position (3), ee_orientation (3), seven_joints (7)" in msg
     too_many = [*study_tasks(), CenterOfMassTask()]
     with pytest.raises(TaskError, match=r"sum to 17 .* com \(3\)"):
-        TaskStack(eelume, too_many, backend="function")
-    s = TaskStack(eelume, tasks_, require_full_rank_dims=False, backend="function")
+        TaskStack(eelume, too_many, build="function")
+    s = TaskStack(eelume, tasks_, require_full_rank_dims=False, build="function")
     assert s.dims == [3, 3, 7]
 
 
@@ -114,8 +115,8 @@ def test_stack_construction_errors(eelume):
         TaskStack(eelume, [FramePositionTask("end_effector", name="a")] * 2, False)
     with pytest.raises(TaskError, match="pinocchio.Model, got str"):
         TaskStack("eelume", study_tasks())
-    with pytest.raises(TaskError, match="backend must be one of auto, function, codegen, jit"):
-        TaskStack(eelume, study_tasks(), backend="llvm")
+    with pytest.raises(CodegenError, match="build must be one of auto, function, codegen, jit"):
+        TaskStack(eelume, study_tasks(), build="llvm")
 
 
 def test_evaluate_validates_inputs(stack, eelume):
@@ -136,15 +137,15 @@ def test_evaluate_validates_inputs(stack, eelume):
     unnormalised[6] = 1.01
     with pytest.raises(StateError, match=r"q\[3:7\] of joint 'root_joint' must have unit norm"):
         stack.evaluate(unnormalised, v)
-    lenient = TaskStack(eelume, study_tasks(), backend="function", unit_norm_tol=0.1)
+    lenient = TaskStack(eelume, study_tasks(), build="function", unit_norm_tol=0.1)
     assert np.all(np.isfinite(lenient.evaluate(unnormalised, v).J_all))
     with pytest.raises(TaskError, match="unit_norm_tol must be > 0"):
-        TaskStack(eelume, study_tasks(), backend="function", unit_norm_tol=0.0)
+        TaskStack(eelume, study_tasks(), build="function", unit_norm_tol=0.0)
 
 
 def test_continuous_joint_unit_norm_checked():
     blue = load_test_models()["bluevolta"]
-    st = TaskStack(blue, [JointTask(["joint1"])], require_full_rank_dims=False, backend="function")
+    st = TaskStack(blue, [JointTask(["joint1"])], require_full_rank_dims=False, build="function")
     q = pin.neutral(blue)
     q[7:9] = [0.5, 0.5]
     with pytest.raises(StateError, match=r"q\[7:9\] of joint 'joint1' must have unit norm"):
@@ -171,37 +172,39 @@ def _compare_backends(model, reference: TaskStack, other: TaskStack) -> None:
 
 
 def test_codegen_backend_matches_and_is_cached(eelume, stack, private_cache):
-    compiled = TaskStack(eelume, study_tasks(), backend="codegen")
-    assert compiled.backend == "codegen" and compiled.fallback_reason == ""
+    compiled = TaskStack(eelume, study_tasks(), build="codegen")
+    assert compiled.build == "codegen" and compiled.fallback_reason == ""
     _compare_backends(eelume, stack, compiled)
     libs = sorted(private_cache.glob("*.so"))
     assert len(libs) == 1
     mtime = libs[0].stat().st_mtime_ns
-    again = TaskStack(eelume, study_tasks(), backend="auto")
-    assert again.backend == "codegen"
+    again = TaskStack(eelume, study_tasks(), build="auto")
+    assert again.build == "codegen"
     assert sorted(private_cache.glob("*.so")) == libs and libs[0].stat().st_mtime_ns == mtime
 
 
 def test_jit_backend_matches(eelume, stack):
-    _compare_backends(eelume, stack, TaskStack(eelume, study_tasks(), backend="jit"))
+    _compare_backends(eelume, stack, TaskStack(eelume, study_tasks(), build="jit"))
 
 
 def test_auto_falls_back_without_compiler(eelume, monkeypatch, caplog, private_cache):
-    monkeypatch.setattr(tasks.compile, "find_compiler", lambda: None)
-    with caplog.at_level(logging.WARNING, logger="tasks.compile"):
+    monkeypatch.setattr(codegen, "find_compiler", lambda: None)
+    with caplog.at_level(logging.WARNING, logger="eelume.codegen"):
         st = TaskStack(eelume, study_tasks())
-    assert st.backend == "function" and "no C compiler found" in st.fallback_reason
-    assert "falling back to the plain casadi.Function backend: no C compiler" in caplog.text
-    with pytest.raises(TaskError, match="backend 'codegen' unavailable: no C compiler"):
-        TaskStack(eelume, study_tasks(), backend="codegen")
+    assert st.build == "function" and "no C compiler found" in st.fallback_reason
+    assert (
+        "falling back to the plain casadi.Function (virtual machine): no C compiler" in caplog.text
+    )
+    with pytest.raises(CodegenError, match="build 'codegen' unavailable: no C compiler"):
+        TaskStack(eelume, study_tasks(), build="codegen")
 
 
 def test_auto_falls_back_when_compiler_fails(eelume, monkeypatch, caplog, private_cache):
     monkeypatch.setenv("CC", "false")
-    with caplog.at_level(logging.WARNING, logger="tasks.compile"):
+    with caplog.at_level(logging.WARNING, logger="eelume.codegen"):
         st = TaskStack(eelume, study_tasks())
-    assert st.backend == "function" and "codegen build failed" in st.fallback_reason
+    assert st.build == "function" and "codegen build failed" in st.fallback_reason
     assert "codegen build failed" in caplog.text
     assert not list(private_cache.glob("*.so"))
-    with pytest.raises(TaskError, match="backend 'codegen' unavailable: codegen build failed"):
-        TaskStack(eelume, study_tasks(), backend="codegen")
+    with pytest.raises(CodegenError, match="build 'codegen' unavailable: codegen build failed"):
+        TaskStack(eelume, study_tasks(), build="codegen")

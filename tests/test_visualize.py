@@ -16,10 +16,10 @@ import pytest
 import umsgpack
 
 from eelume.errors import ResultFileError, ShapeError, StateError
-from eelume.model import VehicleModel
-from eelume.result import SimulationResult
-from eelume.simulator import Simulator
-from eelume.visualize import (
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
+from eelume.viz.viewer import (
     ARROW_SCALE,
     LiveView,
     RobotViewer,
@@ -32,8 +32,8 @@ from eelume.visualize import (
 @functools.lru_cache(maxsize=4)
 def short_study_result(duration: float = 0.3, dt: float = 0.01) -> SimulationResult:
     """The paper's study (sliding law) for a fraction of a second at a coarse step."""
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup, run_law
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup, run_law
 
     setup = build_setup(load_scenario().with_overrides(duration=duration, dt=dt))
     result, _ = run_law(setup, "sliding", progress=False)
@@ -258,7 +258,7 @@ def test_static_html_is_self_contained(model, tmp_path):
 def test_skeleton_geometry_for_a_fixed_base_arm():
     import example_robot_data as erd
 
-    from eelume.visualize import skeleton_geometry
+    from eelume.viz.viewer import skeleton_geometry
 
     panda = erd.load("panda").model
     geom = skeleton_geometry(panda)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from test_visualize import short_study_result
 
-from eelume.model import VehicleModel
-from eelume.visualize import RobotViewer, replay
-from eelume.visualize_browser import find_chromium, foreground_mask, screenshot
+from eelume.model.vehicle import VehicleModel
+from eelume.viz.browser import find_chromium, foreground_mask, screenshot
+from eelume.viz.viewer import RobotViewer, replay
 
 if find_chromium() is None:
     if os.environ.get("EELUME_REQUIRE_BROWSER") == "1":

@@ -1,5 +1,6 @@
-"""The paper's study on the fast paths: what :func:`eelume.study.run_law` does, with the compiled
-plant (:class:`eelume.fast_plant.FastPlant`), the compiled controller
+"""The paper's study on the fast paths: what :func:`eelume.study.setup.run_law` does, with the
+compiled
+plant (:class:`eelume.sim._compiled.FastPlant`), the compiled controller
 (:class:`controllers.fast.FastTaskPriorityController`) and the compiled allocation.
 
 ``run_law_fast(setup, law)`` returns ``(result, wall_s)`` like ``run_law`` (same logs, same
@@ -25,11 +26,11 @@ def fast_controller(setup, law: str, **options):
 
 
 def fast_simulator(setup, law: str, *, plant=None, **controller_options):
-    """A :class:`~eelume.simulator.Simulator` of the study for ``law`` on the fast paths;
+    """A :class:`~eelume.sim.simulator.Simulator` of the study for ``law`` on the fast paths;
     ``plant``: a prebuilt FastPlant of ``setup.plant`` (built if None)."""
-    from eelume.fast_allocation import FastAllocator
-    from eelume.fast_plant import FastPlant
-    from eelume.simulator import Simulator
+    from eelume.model._compiled_allocation import FastAllocator
+    from eelume.sim._compiled import FastPlant
+    from eelume.sim.simulator import Simulator
 
     sc = setup.scenario
     return Simulator(
@@ -56,9 +57,9 @@ def run_law_fast(
     plant=None,
     **controller_options,
 ):
-    """As :func:`eelume.study.run_law` on the fast paths; returns (result, wall time [s]).
+    """As :func:`eelume.study.setup.run_law` on the fast paths; returns (result, wall time [s]).
     ``plant``: a prebuilt FastPlant to share between runs."""
-    from eelume.study import run_law
+    from eelume.study.setup import run_law
 
     sim = fast_simulator(setup, law, plant=plant, **controller_options)
     return run_law(setup, law, progress=progress, callback=callback, simulator=sim)
@@ -67,7 +68,7 @@ def run_law_fast(
 def warm_cache(setup, laws=None) -> float:
     """Build the fast plant and every law's fast controller once (compiling on a cold cache);
     returns the seconds it took."""
-    from eelume.fast_plant import FastPlant
+    from eelume.sim._compiled import FastPlant
 
     start = time.perf_counter()
     FastPlant(setup.plant)

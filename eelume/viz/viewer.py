@@ -3,7 +3,7 @@
 What it shows (the Eelume's URDF has cylinders only: no mesh files, no network):
 
 * a configuration q (:meth:`RobotViewer.display`);
-* a saved :class:`~eelume.result.SimulationResult` played back as a meshcat animation whose key
+* a saved :class:`~eelume.sim.result.SimulationResult` played back as a meshcat animation whose key
   frames sit at the result's own time stamps (scrubbable with the viewer's "Animations" controls,
   :meth:`RobotViewer.play`);
 * each thruster's force as an arrow along the thruster frame's x axis (the thrust direction),
@@ -42,9 +42,9 @@ from meshcat.servers.tree import SceneTree, find_node, walk
 from pinocchio.visualize import MeshcatVisualizer
 
 from eelume.errors import EelumeError, ResultFileError, ShapeError, StateError
-from eelume.model import VehicleModel
-from eelume.result import SimulationResult
-from eelume.robot import EELUME_URDF
+from eelume.model.robot import EELUME_URDF
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
 
 __all__ = [
     "ARROW_SCALE",

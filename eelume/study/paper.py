@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from eelume.result import SimulationResult
-from eelume.scenario import Scenario
-from eelume.study import build_setup, law_metrics, run_law, sliding_mode_stiffness
+from eelume.sim.result import SimulationResult
+from eelume.study.scenario import Scenario
+from eelume.study.setup import build_setup, law_metrics, run_law, sliding_mode_stiffness
 
 __all__ = ["compute_metrics", "run_paper"]
 
@@ -75,7 +75,7 @@ def compute_metrics(
         if sc.continuous
         else f"sampled every {1e3 * sc.control_period:g} ms, zero-order hold",
         "motion_start_s": sc.motion_start,
-        "implementation": "compiled (controllers.fast, eelume.fast_plant)"
+        "implementation": "compiled (controllers.fast, eelume.sim._compiled)"
         if all(r.metadata.get("fast") for r in results.values())
         else "NumPy reference",
         "saturation": sc.saturation,
@@ -99,8 +99,8 @@ def run_paper(
     """Run every law of ``sc``, write all outputs into ``out``; returns the metrics.
 
     ``fast``: compiled controller and plant (default); False: the NumPy reference."""
-    from eelume.figures import write_figures
-    from eelume.report import render_report
+    from eelume.study.figures import write_figures
+    from eelume.study.report import render_report
 
     out.mkdir(parents=True, exist_ok=True)
     show = sys.stderr.isatty() if progress is None else progress

@@ -1,4 +1,4 @@
-"""The paper's simulation study (Section VI) built from a :class:`~eelume.scenario.Scenario`.
+"""The paper's simulation study (Section VI) built from a :class:`~eelume.study.scenario.Scenario`.
 
 * plant: the Eelume model with full hydrodynamics (nonlinear drag included);
 * controller model: the same with M and C scaled by ``inertia_scale`` (1.1) and no d_N;
@@ -24,12 +24,12 @@ import pinocchio as pin
 
 from controllers import TaskPriorityController
 from controllers.references import ConstantReference, PiecewiseQuinticReference, Reference
-from eelume.actuators import Allocator
 from eelume.errors import ScenarioError
-from eelume.model import VehicleModel
-from eelume.result import SimulationResult
-from eelume.scenario import Scenario
-from eelume.simulator import Simulator
+from eelume.model.actuators import Allocator
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
+from eelume.study.scenario import Scenario
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
 __all__ = ["StudySetup", "build_setup", "law_metrics", "run_law", "task_errors"]
@@ -170,8 +170,8 @@ def run_law(
     """Simulate the scenario under ``law``; returns the result and the wall time [s].
 
     ``fast`` (default): compiled controller and plant (:mod:`controllers.fast`,
-    :mod:`eelume.fast_plant`); ``fast=False``: the NumPy reference implementations.
-    ``simulator``: a prebuilt one (e.g. :func:`eelume.fast_study.fast_simulator`)."""
+    :mod:`eelume.sim._compiled`); ``fast=False``: the NumPy reference implementations.
+    ``simulator``: a prebuilt one (e.g. :func:`eelume.study._fast.fast_simulator`)."""
     sc = setup.scenario
     sim = simulator or Simulator(
         setup.plant,

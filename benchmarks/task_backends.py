@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from eelume.robot import load_eelume_model
+from eelume.model.robot import load_eelume_model
 from tasks.frame_tasks import FrameOrientationRPYTask, FramePositionTask
 from tasks.joint_tasks import JointTask
 from tasks.stack import TaskStack
@@ -57,13 +57,13 @@ def run(backends: tuple[str, ...] = ("function", "codegen", "jit")) -> list[dict
                 labels = [backend, f"{backend} (warm cache)"] if backend == "codegen" else [backend]
                 for label in labels:
                     t0 = time.perf_counter()
-                    stack = TaskStack(model, tasks(), backend=backend)
+                    stack = TaskStack(model, tasks(), build=backend)
                     build = time.perf_counter() - t0
                     raw = _per_call_us(stack._call) if stack._call is not None else float("nan")
                     rows.append(
                         dict(
                             backend=label,
-                            used=stack.backend,
+                            used=stack.build,
                             build_s=build,
                             raw_us=raw,
                             evaluate_us=_per_call_us(lambda st=stack: st.evaluate(q, v)),

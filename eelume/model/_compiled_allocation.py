@@ -1,4 +1,4 @@
-"""A compiled allocator with the API and results of :class:`eelume.actuators.Allocator`.
+"""A compiled allocator with the API and results of :class:`eelume.model.actuators.Allocator`.
 
 ``Allocator.allocate`` costs ~30-45 us per call for the Eelume (``numpy.linalg.lstsq``, an SVD,
 plus a dozen small NumPy calls). When B W^-1/2 has full row rank (nv <= n_u, the usual case:
@@ -15,7 +15,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from eelume.actuators import Allocation, Allocator
+from eelume.model.actuators import Allocation, Allocator
 
 __all__ = ["FastAllocator"]
 
@@ -23,7 +23,7 @@ _MIN_PIVOT_RATIO = 1e-12
 
 
 class FastAllocator(Allocator):
-    """:class:`~eelume.actuators.Allocator` with a compiled minimum-norm solve (module doc)."""
+    """:class:`~eelume.model.Allocator` with a compiled minimum-norm solve (module doc)."""
 
     @classmethod
     def like(cls, allocator: Allocator) -> FastAllocator:
@@ -36,8 +36,8 @@ class FastAllocator(Allocator):
         if cache is None:
             cache = self._functions = {}
         if nv not in cache:
-            from eelume.fast_compile import BufferedFunction, compile_casadi
-            from eelume.symbolic_dynamics import cholesky_solve
+            from eelume.codegen import BufferedFunction, compile_functions
+            from eelume.model._compiled import cholesky_solve
 
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
@@ -62,7 +62,7 @@ class FastAllocator(Allocator):
             sat = ca.fabs(u) > lim
             out = [u, u_sat, ca.mtimes(B, u_sat), sat, ca.norm_2(ca.mtimes(B, u) - tau), piv]
             f = ca.Function("fast_allocate", [BT, tau], [ca.densify(o) for o in out])
-            (cf,), _ = compile_casadi([f])
+            (cf,) = compile_functions([f]).functions
             cache[nv] = BufferedFunction(cf)
         return cache[nv]
 

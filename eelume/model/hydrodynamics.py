@@ -3,7 +3,7 @@
 Every function works on K links at once: body twists ``nu`` of shape (K, 6), ordered
 [u v w p q r] in each link's LOCAL frame about its origin (m/s, rad/s). Forces are wrenches
 [f; m] in the same frame (N, N m). The generalized forces follow by J_k^T (J_k: the LOCAL frame
-Jacobian of link k), which :mod:`eelume.model` assembles.
+Jacobian of link k), which :mod:`eelume.model.vehicle` assembles.
 """
 
 from __future__ import annotations

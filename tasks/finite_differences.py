@@ -1,4 +1,4 @@
-"""Helpers for checking task derivatives numerically (used by tests/test_tasks_*.py).
+"""Finite differences on the configuration manifold, to check task derivatives numerically.
 
 Finite differences are taken on the configuration manifold with ``pin.integrate``, so they are
 w.r.t. zeta (Pinocchio's v, LOCAL twist for a free-flyer), like the task Jacobians.
@@ -6,7 +6,6 @@ w.r.t. zeta (Pinocchio's v, LOCAL twist for a free-flyer), like the task Jacobia
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -15,7 +14,6 @@ import pinocchio as pin
 __all__ = [
     "fd_jacobian",
     "fd_time_derivative",
-    "load_test_models",
     "pin_random_configurations",
     "random_configurations",
     "synthetic_model",
@@ -113,19 +111,3 @@ def synthetic_model(seed: int = 0) -> pin.Model:
             pin.Frame(f"{model.names[jid]}_tool", jid, fid, placement(), pin.FrameType.OP_FRAME)
         )
     return model
-
-
-@functools.lru_cache(maxsize=1)
-def load_test_models() -> dict[str, pin.Model]:
-    """The robots of the task tests: Eelume, panda (fixed base), bluevolta_bravo7_gripper
-    (floating UVMS) and :func:`synthetic_model`. Cached; do not modify the models."""
-    import example_robot_data as erd
-
-    from eelume.robot import load_eelume_model
-
-    return {
-        "eelume": load_eelume_model(),
-        "panda": erd.load("panda").model,
-        "bluevolta": erd.load("bluevolta_bravo7_gripper").model,
-        "synthetic": synthetic_model(),
-    }

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eelume.actuators import SATURATION_MODES
 from eelume.errors import ScenarioError
+from eelume.model.actuators import SATURATION_MODES
 from eelume.toml_reader import TomlReader
 
 __all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario"]

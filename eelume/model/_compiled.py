@@ -32,8 +32,8 @@ import casadi as ca
 import numpy as np
 
 from eelume.errors import ModelFileError
-from eelume.hydro_params import MatrixDrag, SlenderCylinder
-from eelume.hydrodynamics import crossflow_gauss_points
+from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
+from eelume.model.hydrodynamics import crossflow_gauss_points
 from tasks.kinematics import Placement, SymbolicKinematics
 
 __all__ = ["SymbolicDynamics", "SymbolicTerms", "cholesky_solve", "motion_cross"]
@@ -132,7 +132,7 @@ def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
 
 @dataclass(frozen=True)
 class SymbolicTerms:
-    """SX expressions of eq. (1) in (q, v): as :class:`eelume.model.DynamicsTerms`."""
+    """SX expressions of eq. (1) in (q, v): as :class:`eelume.model.vehicle.DynamicsTerms`."""
 
     q: ca.SX
     v: ca.SX
@@ -382,13 +382,13 @@ class SymbolicDynamics:
 
 
 def _crossflow_points() -> int:
-    from eelume.model import CROSSFLOW_POINTS
+    from eelume.model.vehicle import CROSSFLOW_POINTS
 
     return CROSSFLOW_POINTS
 
 
 def _drag_wrench(link, nu: ca.SX, rho: float, nodes: np.ndarray, weights: np.ndarray) -> ca.SX:
-    """Nonlinear drag wrench ON one link at relative LOCAL twist nu (as eelume.hydrodynamics)."""
+    """Nonlinear drag wrench ON one link at relative LOCAL twist nu (eelume.model.hydrodynamics)."""
     shape = link.shape
     if isinstance(shape, MatrixDrag):
         d = np.asarray(shape.quadratic_damping, dtype=float)

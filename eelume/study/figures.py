@@ -17,9 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from eelume.result import SimulationResult
-from eelume.scenario import Scenario
-from eelume.study import task_errors
+from eelume.sim.result import SimulationResult
+from eelume.study.scenario import Scenario
+from eelume.study.setup import task_errors
 
 __all__ = ["LAW_LABELS", "write_figures"]
 

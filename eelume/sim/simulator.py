@@ -17,11 +17,11 @@ Actuation: ``"allocate"`` (default when the plant has actuators) maps the contro
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
 (ideal actuators, no limits).
 
-``fast=True`` (or a prebuilt :class:`eelume.fast_plant.FastPlant`) integrates with the compiled
+``fast=True`` (or a prebuilt :class:`eelume.sim._compiled.FastPlant`) integrates with the compiled
 plant: with zero-order hold and no ``tau_ext`` every step is ONE compiled RKMK4 call that also
 returns B(q_{k+1}) for the next allocation; otherwise the loop below runs with the compiled
-dynamics terms; a plain :class:`~eelume.actuators.Allocator` is replaced by its compiled twin
-:class:`eelume.fast_allocation.FastAllocator`. Same results to rounding
+dynamics terms; a plain :class:`~eelume.model.actuators.Allocator` is replaced by its compiled twin
+:class:`eelume.model._compiled_allocation.FastAllocator`. Same results to rounding
 (tests/test_fast_plant.py).
 """
 
@@ -35,11 +35,11 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import pinocchio as pin
 
-from eelume.actuators import Allocation, Allocator
 from eelume.errors import ParameterError, ShapeError, StateError
-from eelume.model import VehicleModel
-from eelume.progress import Progress
-from eelume.result import SimulationResult
+from eelume.model.actuators import Allocation, Allocator
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.progress import Progress
+from eelume.sim.result import SimulationResult
 
 __all__ = ["Controller", "Simulator"]
 
@@ -100,13 +100,13 @@ class Simulator:
         )
         self.tau_ext = tau_ext
         if fast is True:
-            from eelume.fast_plant import FastPlant
+            from eelume.sim._compiled import FastPlant
 
             fast = FastPlant(plant)
         self.fast_plant = fast or None
         self._dyn = self.fast_plant if self.fast_plant is not None else plant
         if self.fast_plant is not None and type(self.allocator) is Allocator:
-            from eelume.fast_allocation import FastAllocator
+            from eelume.model._compiled_allocation import FastAllocator
 
             self.allocator = FastAllocator.like(self.allocator)
 

@@ -101,7 +101,7 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True):
     """Time fast and reference controller steps (compute + allocation) on ``states``; the
     fast step allocates with the compiled twin of ``allocator`` (as ``Simulator(fast=...)``)."""
-    from eelume.fast_allocation import FastAllocator
+    from eelume.model._compiled_allocation import FastAllocator
 
     Bs = [plant.compute(q, v).B for _, q, v in states]
     k = len(states)
@@ -126,8 +126,8 @@ def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, ph
 def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, totals):
     """Per-phase medians [us] of both paths, each phase timed alone (module doc)."""
     from controllers.projectors import ProjectorChain
-    from eelume.fast_compile import BufferedFunction, compile_casadi
-    from eelume.symbolic_dynamics import SymbolicDynamics
+    from eelume.codegen import BufferedFunction, compile_functions
+    from eelume.model._compiled import SymbolicDynamics
 
     k = len(states)
     m = n
@@ -147,7 +147,7 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     f_terms = ca.Function(
         "bench_terms", [t.q, t.v], [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)]
     )
-    (cf,), _ = compile_casadi([f_terms])
+    (cf,) = compile_functions([f_terms]).functions
     bt = BufferedFunction(cf)
     fcall = fast._fn
 
@@ -204,9 +204,9 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
 
 def _eelume_controllers(n: int, warmup: int, log) -> dict:
     from controllers.fast import FastTaskPriorityController
-    from eelume.actuators import Allocator
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup
+    from eelume.model.actuators import Allocator
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
 
     sc = load_scenario()
     setup = build_setup(sc)
@@ -233,10 +233,10 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
 
 
 def _plant(n: int, warmup: int, log) -> dict:
-    from eelume.actuators import Allocation
-    from eelume.fast_plant import FastPlant
-    from eelume.model import VehicleModel
-    from eelume.simulator import Simulator
+    from eelume.model.actuators import Allocation
+    from eelume.model.vehicle import VehicleModel
+    from eelume.sim._compiled import FastPlant
+    from eelume.sim.simulator import Simulator
 
     plant = VehicleModel.eelume()
     fp = FastPlant(plant)
@@ -272,8 +272,8 @@ def _panda(n: int, warmup: int, log) -> dict:
 
     from controllers import TaskPriorityController
     from controllers.fast import FastTaskPriorityController
-    from eelume.actuators import Allocator
-    from eelume.model import VehicleModel
+    from eelume.model.actuators import Allocator
+    from eelume.model.vehicle import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
     full = erd.load("panda").model
@@ -310,8 +310,8 @@ def _panda(n: int, warmup: int, log) -> dict:
 def snake_setup(n_joints: int, directory: Path):
     """(plant, reference controller, q0) of an Eelume-like snake with ``n_joints`` joints."""
     from controllers import TaskPriorityController
-    from eelume.model import VehicleModel
-    from eelume.snake import eelume_like, write
+    from eelume.model.snake import eelume_like, write
+    from eelume.model.vehicle import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
     urdf, hydro = write(eelume_like(n_joints), directory)
@@ -344,7 +344,7 @@ def snake_setup(n_joints: int, directory: Path):
 
 def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
     from controllers.fast import FastTaskPriorityController
-    from eelume.actuators import Allocator
+    from eelume.model.actuators import Allocator
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -383,9 +383,9 @@ def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
     law, duration, out = args
     import dataclasses
 
-    from eelume.fast_study import run_law_fast
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup, law_metrics
+    from eelume.study._fast import run_law_fast
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup, law_metrics
 
     start = time.perf_counter()
     sc = load_scenario()
@@ -401,9 +401,9 @@ def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
 
 def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
     """Wall time of the three laws run side by side (one process each), outputs written."""
-    from eelume.fast_study import warm_cache
-    from eelume.scenario import load_scenario
-    from eelume.study import build_setup
+    from eelume.study._fast import warm_cache
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
 
     sc = load_scenario()
     duration = sc.duration if duration is None else duration
@@ -573,7 +573,12 @@ def main(argv: list[str] | None = None) -> int:
         # OpenBLAS spin-waits under load (the 38 x 38 products of the nv = 38 reference took
         # 20x longer in one measured run). The variable must be set before NumPy loads: re-run.
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        cmd = [sys.executable, "-m", "eelume.bench", *(sys.argv[1:] if argv is None else argv)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "eelume.bench.harness",
+            *(sys.argv[1:] if argv is None else argv),
+        ]
         return subprocess.run(cmd, env=env, check=False).returncode
     res = run_benchmarks(quick=args.quick, log=lambda s: print(s, file=sys.stderr, flush=True))
     print(table(res))

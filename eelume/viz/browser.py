@@ -1,7 +1,7 @@
 """Screenshots of exported meshcat pages in headless Chromium (WebGL through SwiftShader).
 
 Used by the browser tests and handy for pictures in reports: ``screenshot(html, png)`` renders
-a self-contained page written by :meth:`eelume.visualize.RobotViewer.save_html` with the
+a self-contained page written by :meth:`eelume.viz.viewer.RobotViewer.save_html` with the
 network blocked (any host resolves to nothing), in a fresh profile, and returns the page's
 console messages. Debian's ``chromium`` package (``.ci/browser.sh`` installs it) is looked up
 as ``chromium``, ``chromium-browser`` or ``google-chrome`` unless ``$EELUME_CHROMIUM`` names the

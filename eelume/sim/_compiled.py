@@ -1,12 +1,12 @@
 """The compiled plant: zeta_dot(q, v, u) and a whole RKMK4 step as generated C code.
 
 :class:`FastPlant` wraps a :class:`~eelume.model.VehicleModel` (the readable NumPy model stays
-the oracle) and compiles, from :class:`eelume.symbolic_dynamics.SymbolicDynamics`:
+the oracle) and compiles, from :class:`eelume.model._compiled.SymbolicDynamics`:
 
 * ``terms(q, v)``: M, C, D_L, d_N, g, tau_current, B (drop-in :meth:`compute`);
 * ``zeta_dot(q, v, u)`` = M^-1 (B u - h) with the Cholesky solve written out in CasADi;
 * ``step(q, v, u, dt)``: one Runge-Kutta-Munthe-Kaas step of order 4 exactly as
-  :meth:`eelume.simulator.Simulator.step` (stage configurations integrate(q_k, theta), tangent
+  :meth:`eelume.sim.simulator.Simulator.step` (stage configurations integrate(q_k, theta), tangent
   rates dIntegrate_dv(q_k, theta)^-1 v) with the commands u held over the step (zero-order
   hold), returning (q_{k+1}, v_{k+1}, B(q_{k+1})) so that the next allocation needs no other
   call. ``step_tau`` is the same with a held generalized force (``actuation="direct"``).
@@ -23,10 +23,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import ModelFileError
-from eelume.fast_compile import BufferedFunction, compile_casadi
-from eelume.model import DynamicsTerms, VehicleModel
-from eelume.symbolic_dynamics import SymbolicDynamics, cholesky_solve
+from eelume.model._compiled import SymbolicDynamics, cholesky_solve
+from eelume.model.vehicle import DynamicsTerms, VehicleModel
 from tasks.kinematics import _quat_to_rotation
 
 __all__ = ["FastPlant", "symbolic_integrate", "symbolic_tangent_rate"]
@@ -195,7 +195,8 @@ class FastPlant:
         self.symbolic["step_u"] = self._step_function("rkmk4_u", dyn_u, b_next, n_w)
         self.symbolic["step_tau"] = self._step_function("rkmk4_tau", dyn_tau, None, nv)
         names = ["terms", "zeta_dot_u", "zeta_dot_tau", "step_u", "step_tau"]
-        compiled, self.backend = compile_casadi([self.symbolic[k] for k in names], backend)
+        built = compile_functions([self.symbolic[k] for k in names], backend, what="plant")
+        compiled, self.backend = built.functions, built.build
         self._f = {k: BufferedFunction(f) for k, f in zip(names, compiled, strict=True)}
 
     def _step_function(self, name, dyn, B_fun, n_w) -> ca.Function:

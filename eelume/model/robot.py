@@ -30,7 +30,7 @@ def _description_dir() -> Path:
     try:
         from eelume import urdf as installed
     except ImportError:
-        source = Path(__file__).resolve().parent.parent / "urdf"
+        source = Path(__file__).resolve().parents[2] / "urdf"
         if (source / "eelume.urdf").is_file():
             return source
         raise ModelFileError(

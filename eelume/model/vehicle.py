@@ -28,20 +28,20 @@ import pinocchio as pin
 from scipy.linalg import cho_factor, cho_solve
 
 from eelume.errors import ModelFileError, ParameterError, ShapeError, StateError
-from eelume.hydro_params import (
+from eelume.model.hydro_params import (
     HydroParameters,
     LinkHydrodynamics,
     MatrixDrag,
     SlenderCylinder,
     load_hydro_parameters,
 )
-from eelume.hydrodynamics import (
+from eelume.model.hydrodynamics import (
     coriolis_6,
     crossflow_gauss_points,
     cylinder_nonlinear_drag,
     quadratic_drag,
 )
-from eelume.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
+from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
 
 __all__ = ["DynamicsTerms", "VehicleModel"]
 

@@ -1,0 +1,243 @@
+"""The one code-generation layer: CasADi functions built into the fastest evaluator available.
+
+Every compiled path of the toolkit (task stacks, model terms, the controller step, allocation,
+the plant step) goes through :func:`compile_functions`. ``build`` chooses how:
+
+* ``"function"`` -- the plain ``casadi.Function`` (CasADi's virtual machine); always works.
+* ``"codegen"``  -- ``casadi.CodeGenerator`` C source compiled with a C compiler (``$CC`` or
+  ``gcc``/``cc``) into ONE shared library holding every function given (shared sub-functions
+  written once), loaded with ``casadi.external``. The library is cached on disk, keyed by the
+  SHA-256 of the generated source, the flags and the CasADi version, under
+  ``$EELUME_TPIC_CACHE`` (default ``~/.cache/eelume_tpic/casadi``); the build writes to a
+  temporary name and renames, so concurrent builders agree and no half-written library is ever
+  loaded.
+* ``"jit"``      -- CasADi's own JIT (``jit=True``, ``compiler="shell"``); compiles on every
+  construction (no cache). SX functions only.
+* ``"auto"``     -- ``"codegen"`` if a compiler is found and the build succeeds, else
+  ``"function"``; the fallback is logged (logger ``eelume.codegen``) with its reason and kept
+  in :attr:`Compiled.fallback_reason`.
+
+An explicit ``"codegen"`` / ``"jit"`` that cannot be built raises :class:`CodegenError`.
+
+Measured on the Eelume study task stack (3 + 3 + 8 = 14 rows, 5329 SX instructions; 2-core
+machine, gcc 12, ``python benchmarks/task_backends.py``), per call:
+
+=====================  =========  ==============  ====================
+build                  build (s)  raw call (us)   TaskStack.evaluate
+=====================  =========  ==============  ====================
+function (SX VM)       0.03       21-23           32-42 us
+codegen, empty cache   0.74-0.81  0.6-1.2         12-17 us
+codegen, warm cache    0.03-0.05  0.7-1.2         12-17 us
+jit (shell, gcc)       0.59-0.70  0.7-1.2         12-17 us
+=====================  =========  ==============  ====================
+
+:class:`BufferedFunction` calls a function through ``Function.buffer()`` on preallocated NumPy
+arrays: ~1-3 us of Python per call plus the compiled code (the naive ``f(q, v)`` call through DM
+conversion costs 58-98 us).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from eelume.errors import CodegenError
+
+__all__ = [
+    "BUILDS",
+    "DEFAULT_FLAGS",
+    "BufferedFunction",
+    "Compiled",
+    "cache_dir",
+    "cached_library",
+    "compile_functions",
+    "find_compiler",
+]
+
+log = logging.getLogger("eelume.codegen")
+
+BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
+#: Optimisation flags of the generated C code (-O1: nearly the speed of -O2/-O3 for this
+#: straight-line code at a fraction of the compile time, see benchmarks/task_backends.py).
+DEFAULT_FLAGS: tuple[str, ...] = ("-O1", "-fPIC", "-shared")
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """The evaluators of :func:`compile_functions`, the build actually used and, if ``"auto"``
+    fell back to the virtual machine, why."""
+
+    functions: tuple[ca.Function, ...]
+    build: str
+    fallback_reason: str = ""
+
+    @property
+    def function(self) -> ca.Function:
+        """The single function (when one was compiled)."""
+        if len(self.functions) != 1:
+            raise CodegenError(f"{len(self.functions)} functions were compiled, not one")
+        return self.functions[0]
+
+
+def find_compiler() -> str | None:
+    """Path of the C compiler ($CC, else gcc, else cc), or None."""
+    for cand in (os.environ.get("CC"), "gcc", "cc"):
+        if cand:
+            path = shutil.which(cand)
+            if path:
+                return path
+    return None
+
+
+def cache_dir() -> Path:
+    """Directory of the compiled libraries ($EELUME_TPIC_CACHE or ~/.cache/eelume_tpic/casadi)."""
+    root = os.environ.get("EELUME_TPIC_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "eelume_tpic" / "casadi"
+
+
+def cached_library(
+    source: Callable[[str], str], compiler: str, flags: tuple[str, ...]
+) -> tuple[Path, str]:
+    """Build (once) the shared library of the C code ``source(prefix)`` in :func:`cache_dir`.
+
+    The prefix, and so the file name, is a SHA-256 of the generated source, the flags and the
+    CasADi version; the build is atomic (temporary name, then rename). Returns (library path,
+    prefix). RuntimeError (with the compiler's message) if the build fails.
+    """
+    digest = hashlib.sha256(
+        "\0".join([source("tpic_probe"), " ".join(flags), ca.__version__]).encode()
+    ).hexdigest()[:20]
+    prefix = f"tpic_{digest}"
+    directory = cache_dir()
+    lib = directory / f"{prefix}.so"
+    if not lib.is_file():
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=directory) as tmp:
+            c_file = Path(tmp) / f"{prefix}.c"
+            c_file.write_text(source(prefix))
+            tmp_lib = Path(tmp) / f"{prefix}.so"
+            cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if proc.returncode != 0:
+                raise RuntimeError(
+                    f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
+                )
+            os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
+    return lib, prefix
+
+
+def _renamed(f: ca.Function, name: str, options: dict | None = None) -> ca.Function:
+    if f.is_a("SXFunction"):
+        args = [f.sx_in(i) for i in range(f.n_in())]
+    else:
+        args = [f.mx_in(i) for i in range(f.n_in())]
+    return ca.Function(name, args, f.call(args), f.name_in(), f.name_out(), options or {})
+
+
+def _source(functions: Sequence[ca.Function], prefix: str) -> str:
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
+        for f in functions:
+            cg.add(_renamed(f, f"{prefix}_{f.name()}"))
+        cg.generate(tmp + os.sep)
+        return (Path(tmp) / f"{prefix}.c").read_text()
+
+
+def _codegen(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...]):
+    lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags)
+    return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
+
+
+def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...]):
+    opts = {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {"compiler": compiler, "flags": [fl for fl in flags if fl.startswith("-O")]},
+    }
+    return tuple(_renamed(f, f.name() + "_jit", opts) for f in functions)
+
+
+def compile_functions(
+    functions: ca.Function | Sequence[ca.Function],
+    build: str = "auto",
+    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    *,
+    what: str = "",
+) -> Compiled:
+    """Compile ``functions`` (SX or MX, unique names) with ``build`` (module docstring).
+
+    ``what`` names the caller in the fallback warning (e.g. ``"TaskStack"``).
+    CodegenError for an unknown build, or an explicit "codegen"/"jit" that cannot be built.
+    """
+    if build not in BUILDS:
+        raise CodegenError(f"build must be one of {', '.join(BUILDS)}, got {build!r}")
+    functions = (functions,) if isinstance(functions, ca.Function) else tuple(functions)
+    names = [f.name() for f in functions]
+    if len(set(names)) != len(names):
+        raise CodegenError(f"function names must be unique, got {names}")
+    if build == "function":
+        return Compiled(functions, "function")
+    wanted = "codegen" if build == "auto" else build
+    compiler = find_compiler()
+    if compiler is None:
+        reason = "no C compiler found ($CC, gcc, cc not on PATH)"
+    else:
+        try:
+            maker = _codegen if wanted == "codegen" else _jit
+            return Compiled(maker(functions, compiler, flags), wanted)
+        except Exception as exc:  # any build/load failure -> explicit fallback or error
+            reason = f"{wanted} build failed: {exc}"
+    if build != "auto":
+        raise CodegenError(f"build {build!r} unavailable: {reason}")
+    label = f"{what}: " if what else ""
+    log.warning("%sfalling back to the plain casadi.Function (virtual machine): %s", label, reason)
+    return Compiled(functions, "function", reason)
+
+
+class BufferedFunction:
+    """Call a casadi.Function on preallocated float arrays (inputs ``args``, outputs ``res``).
+
+    ``args[i]`` / ``res[i]`` are flat NumPy arrays (column-major for matrices, as CasADi);
+    write the inputs in place, call :meth:`__call__`, read the outputs. Not re-entrant.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.function = f
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i in range(f.n_in()):
+            if not f.sparsity_in(i).is_dense():
+                raise CodegenError(f"{f.name()}: input {f.name_in(i)} must be dense")
+        for i in range(f.n_out()):
+            if not f.sparsity_out(i).is_dense():
+                raise CodegenError(
+                    f"{f.name()}: output {f.name_out(i)} must be dense (use ca.densify)"
+                )
+        try:
+            buf, call = f.buffer()
+            for i, a in enumerate(self.args):
+                buf.set_arg(i, memoryview(a))
+            for i, r in enumerate(self.res):
+                buf.set_res(i, memoryview(r))
+            self._buf, self._call = buf, call
+        except (AttributeError, NotImplementedError, RuntimeError, TypeError):
+            self._buf, self._call = None, None
+
+    def __call__(self) -> None:
+        if self._call is not None:
+            self._call()
+            return
+        out = self.function(*self.args)
+        out = out if isinstance(out, (list, tuple)) else [out]
+        for r, o in zip(self.res, out, strict=True):
+            r[:] = np.asarray(o, dtype=float).ravel(order="F")

@@ -1,0 +1,1 @@
+"""Visualisation: meshcat viewer, replays, offline HTML pages and the headless-browser check."""
