@@ -45,6 +45,7 @@ import numpy as np
 from controllers.controller import TaskPriorityController
 from controllers.projectors import SingularityWarning
 from eelume.errors import ControllerError, ShapeError, StateError
+from eelume.symbolic_linalg import inv_spd, min_pivot
 
 __all__ = ["FastTaskPriorityController", "chain_step"]
 
@@ -65,62 +66,14 @@ class _NumpyOps:
     scalar = staticmethod(float)
 
 
-def _sx_inv_spd(A: ca.SX) -> ca.SX:
-    """Inverse of a symmetric positive definite SX matrix by Cholesky, symmetric by
-    construction (X = L^-T L^-1 with L^-1 written out)."""
-    from eelume.model._compiled import cholesky_lower
-
-    n = A.shape[0]
-    L = cholesky_lower(0.5 * (A + A.T))
-    # Linv lower triangular
-    Li = [[0] * n for _ in range(n)]
-    for j in range(n):
-        Li[j][j] = 1 / L[j][j]
-        for i in range(j + 1, n):
-            s = 0
-            for k in range(j, i):
-                s = s - L[i][k] * Li[k][j]
-            Li[i][j] = s / L[i][i]
-    X = ca.SX.zeros(n, n)
-    for i in range(n):
-        for j in range(i + 1):
-            s = 0
-            for k in range(i, n):
-                s = s + Li[k][i] * Li[k][j]
-            X[i, j] = s
-            X[j, i] = s
-    return X
-
-
 class _SXOps:
-    inv_spd = staticmethod(_sx_inv_spd)
+    inv_spd = staticmethod(inv_spd)
     vcat = staticmethod(lambda xs: ca.vertcat(*xs))
     vstack = staticmethod(lambda xs: ca.vertcat(*xs))
     hstack = staticmethod(lambda xs: ca.horzcat(*xs))
     abs = staticmethod(ca.fabs)
     const = staticmethod(lambda a: ca.DM(np.asarray(a, dtype=float)))
     scalar = staticmethod(lambda x: x)
-
-
-def _min_pivot(A: ca.SX) -> ca.SX:
-    """Smallest pivot of the LDL^T factorisation of a symmetric SX matrix (> 0 iff A is PD)."""
-    n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
-    d = [None] * n
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k] * d[k]
-        d[j] = s
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * d[k]
-            L[i][j] = s / d[j]
-    out = d[0]
-    for x in d[1:]:
-        out = ca.fmin(out, x)
-    return out
 
 
 # --------------------------------------------------------------------------- the chain + law
@@ -398,11 +351,11 @@ class FastTaskPriorityController:
         piv = []
         for Jk in Jbar:
             G = ca.mtimes(Jk, Jk.T)
-            piv.append(_min_pivot(G - lim**2 * ca.SX.eye(G.shape[0])))
+            piv.append(min_pivot(G - lim**2 * ca.SX.eye(G.shape[0])))
         Jb = ca.vertcat(*Jbar)
         G = ca.mtimes(Jb, Jb.T)
         frob2 = ca.sum1(ca.diag(G))
-        piv.append(_min_pivot(G - frob2 / self.policy.max_condition**2 * ca.SX.eye(self.nv)))
+        piv.append(min_pivot(G - frob2 / self.policy.max_condition**2 * ca.SX.eye(self.nv)))
         return ca.vertcat(*piv)
 
     def _build(self, compile_backend: str) -> None:

@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from eelume.errors import TaskError
+from eelume.symbolic_linalg import quat_to_rotation
 
 __all__ = ["SUPPORTED_JOINT_TYPES", "Placement", "SymbolicKinematics"]
 
@@ -99,15 +100,6 @@ def _axis_rotation(axis: np.ndarray, c: ca.SX, s: ca.SX) -> ca.SX:
         R[k, j] = sign * s
         return R
     return c * eye + s * K + (1 - c) * outer
-
-
-def _quat_to_rotation(x: ca.SX, y: ca.SX, z: ca.SX, w: ca.SX) -> ca.SX:
-    """Rotation matrix of the unit quaternion (x, y, z, w), Eigen's formula (as Pinocchio)."""
-    return ca.vertcat(
-        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
-        ca.horzcat(2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
-        ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
-    )
 
 
 def _joint_kind(joint: pin.JointModel) -> str:
@@ -206,7 +198,7 @@ class SymbolicKinematics:
         q = self.q
         zero3 = ca.SX.zeros(3, 1)
         if kind == "JointModelFreeFlyer":
-            R = _quat_to_rotation(q[iq + 3], q[iq + 4], q[iq + 5], q[iq + 6])
+            R = quat_to_rotation(q[iq + 3], q[iq + 4], q[iq + 5], q[iq + 6])
             return Placement(R, q[iq : iq + 3])
         if kind in ("JointModelRX", "JointModelRY", "JointModelRZ"):
             axis = np.array(_AXES[kind[-1]])
@@ -245,7 +237,7 @@ class SymbolicKinematics:
             iq, iv = joint.idx_q, joint.idx_v
             if kind == "JointModelFreeFlyer":
                 x, y, z, w = q[iq + 3], q[iq + 4], q[iq + 5], q[iq + 6]
-                R = _quat_to_rotation(x, y, z, w)
+                R = quat_to_rotation(x, y, z, w)
                 Q[iq : iq + 3, iv : iv + 3] = R  # p_dot = R v_LOCAL
                 # quat_dot = 1/2 quat (x) (omega_LOCAL, 0); layout (x, y, z, w)
                 G = 0.5 * ca.vertcat(

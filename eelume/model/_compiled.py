@@ -34,31 +34,24 @@ import numpy as np
 from eelume.errors import ModelFileError
 from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
 from eelume.model.hydrodynamics import crossflow_gauss_points
+from eelume.symbolic_linalg import cholesky_solve, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
-__all__ = ["SymbolicDynamics", "SymbolicTerms", "cholesky_solve", "motion_cross"]
+__all__ = ["SymbolicDynamics", "SymbolicTerms", "motion_cross"]
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
-def _skew(a: ca.SX) -> ca.SX:
-    return ca.vertcat(
-        ca.horzcat(0, -a[2], a[1]),
-        ca.horzcat(a[2], 0, -a[0]),
-        ca.horzcat(-a[1], a[0], 0),
-    )
-
-
 def motion_cross(v: ca.SX) -> ca.SX:
     """6x6 matrix of m -> v x m for a motion v = [lin; ang]."""
-    Sw, Sl = _skew(v[3:6]), _skew(v[0:3])
+    Sw, Sl = skew(v[3:6]), skew(v[0:3])
     Z = ca.SX.zeros(3, 3)
     return ca.vertcat(ca.horzcat(Sw, Sl), ca.horzcat(Z, Sw))
 
 
 def _force_bar(f: ca.SX) -> ca.SX:
     """6x6 matrix of v -> v x* f (Fossen's C(nu) with a = f)."""
-    Sl, Sa = _skew(f[0:3]), _skew(f[3:6])
+    Sl, Sa = skew(f[0:3]), skew(f[3:6])
     Z = ca.SX.zeros(3, 3)
     return ca.vertcat(ca.horzcat(Z, -Sl), ca.horzcat(-Sl, -Sa))
 
@@ -67,14 +60,14 @@ def _motion_world(P: Placement) -> ca.SX:
     """oX (6x6): local motion [v; w] -> world [R v + p x R w; R w]."""
     R, p = P.R, P.p
     Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(R, ca.mtimes(_skew(p), R)), ca.horzcat(Z, R))
+    return ca.vertcat(ca.horzcat(R, ca.mtimes(skew(p), R)), ca.horzcat(Z, R))
 
 
 def _inv_motion_world(P: Placement) -> ca.SX:
     """oX^-1 (6x6): world motion -> local [R^T (v - p x w); R^T w]."""
     Rt, p = P.R.T, P.p
     Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, _skew(p))), ca.horzcat(Z, Rt))
+    return ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, skew(p))), ca.horzcat(Z, Rt))
 
 
 def _local_to_world_wrench(P: Placement, w: ca.SX) -> ca.SX:
@@ -87,47 +80,6 @@ def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
     """X^-T A X^-1: a local 6x6 force-per-motion matrix (inertia, damping) in world coordinates."""
     Xi = _inv_motion_world(P)
     return ca.mtimes([Xi.T, ca.SX(ca.DM(A)), Xi])
-
-
-def cholesky_lower(A: ca.SX) -> list[list]:
-    """The unpivoted Cholesky factor L (A = L L^T) of a symmetric positive definite SX matrix,
-    written out entry by entry (lower triangle of a list of lists; None above it)."""
-    n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        L[j][j] = ca.sqrt(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s / L[j][j]
-    return L
-
-
-def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
-    """A^-1 b for a symmetric positive definite SX matrix A by an unpivoted Cholesky A = L L^T
-    written out (as a Cholesky solve with SciPy, up to rounding)."""
-    n = A.shape[0]
-    L = cholesky_lower(A)
-    cols = []
-    for c in range(b.shape[1]):
-        y = [None] * n
-        for i in range(n):
-            s = b[i, c]
-            for k in range(i):
-                s = s - L[i][k] * y[k]
-            y[i] = s / L[i][i]
-        x = [None] * n
-        for i in reversed(range(n)):
-            s = y[i]
-            for k in range(i + 1, n):
-                s = s - L[k][i] * x[k]
-            x[i] = s / L[i][i]
-        cols.append(ca.vertcat(*x))
-    return ca.horzcat(*cols)
 
 
 @dataclass(frozen=True)

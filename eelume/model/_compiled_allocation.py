@@ -37,7 +37,7 @@ class FastAllocator(Allocator):
             cache = self._functions = {}
         if nv not in cache:
             from eelume.codegen import BufferedFunction, compile_functions
-            from eelume.model._compiled import cholesky_solve
+            from eelume.symbolic_linalg import cholesky_solve, ldl_pivots
 
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
@@ -50,7 +50,7 @@ class FastAllocator(Allocator):
             u = wis * ca.mtimes(Bw.T, y)
             lim = ca.DM(self.limits)
             # pivots of G's Cholesky: their squares are the diagonal of L
-            piv = _pivots(G)
+            piv = ldl_pivots(G)
             if self.saturation == "clip":
                 u_sat = ca.fmin(ca.fmax(u, -lim), lim)
             else:
@@ -84,21 +84,3 @@ class FastAllocator(Allocator):
             saturated=sat > 0.5,
             residual=float(res[0]),
         )
-
-
-def _pivots(G: ca.SX) -> ca.SX:
-    """Cholesky pivots d_j (G = L D L^T) of a symmetric SX matrix."""
-    n = G.shape[0]
-    L = [[None] * n for _ in range(n)]
-    d = []
-    for j in range(n):
-        s = G[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k] * d[k]
-        d.append(s)
-        for i in range(j + 1, n):
-            s = G[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * d[k]
-            L[i][j] = s / d[j]
-    return ca.vertcat(*d)

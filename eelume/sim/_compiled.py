@@ -25,48 +25,11 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import ModelFileError
-from eelume.model._compiled import SymbolicDynamics, cholesky_solve
+from eelume.model._compiled import SymbolicDynamics
 from eelume.model.vehicle import DynamicsTerms, VehicleModel
-from tasks.kinematics import _quat_to_rotation
+from eelume.symbolic_linalg import cholesky_solve, exp6, quat_mul, quat_to_rotation, solve3
 
 __all__ = ["FastPlant", "symbolic_integrate", "symbolic_tangent_rate"]
-
-_SMALL = 1e-4  # theta^2 below which the exp-map coefficients use their Taylor series
-
-
-def _quat_mul(a: ca.SX, b: ca.SX) -> ca.SX:
-    """Hamilton product of quaternions stored (x, y, z, w)."""
-    ax, ay, az, aw = a[0], a[1], a[2], a[3]
-    bx, by, bz, bw = b[0], b[1], b[2], b[3]
-    return ca.vertcat(
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    )
-
-
-def _exp_coefficients(w: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-    """sin(t/2)/t, cos(t/2), (1 - cos t)/t^2, (t - sin t)/t^3 for t = |w|, series near 0
-    (the exact branch never sees t = 0, so derivatives stay finite)."""
-    t2 = ca.dot(w, w)
-    small = t2 < _SMALL
-    t2s = ca.if_else(small, 1.0, t2)
-    t = ca.sqrt(t2s)
-    sh = ca.if_else(small, 0.5 - t2 / 48 + t2 * t2 / 3840, ca.sin(t / 2) / t)
-    ch = ca.if_else(small, 1 - t2 / 8 + t2 * t2 / 384, ca.cos(t / 2))
-    a = ca.if_else(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - ca.cos(t)) / t2s)
-    b = ca.if_else(small, 1.0 / 6 - t2 / 120 + t2 * t2 / 5040, (t - ca.sin(t)) / (t2s * t))
-    return sh, ch, a, b
-
-
-def _exp6(theta: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """(translation (3), quaternion (4)) of exp6([rho; w])."""
-    rho, w = theta[0:3], theta[3:6]
-    sh, ch, a, b = _exp_coefficients(w)
-    wxr = ca.cross(w, rho)
-    t = rho + a * wxr + b * ca.cross(w, wxr)
-    return t, ca.vertcat(sh * w, ch)
 
 
 def _free_flyer_joints(model) -> list[tuple[int, int, str]]:
@@ -91,9 +54,9 @@ def symbolic_integrate(model, q0: ca.SX, theta: ca.SX) -> ca.SX:
     for iq, iv, kind in _free_flyer_joints(model):
         if kind == "ff":
             p0, quat0 = q0[iq : iq + 3], q0[iq + 3 : iq + 7]
-            t, dq = _exp6(theta[iv : iv + 6])
-            R0 = _quat_to_rotation(quat0[0], quat0[1], quat0[2], quat0[3])
-            quat = _quat_mul(quat0, dq)
+            t, dq = exp6(theta[iv : iv + 6])
+            R0 = quat_to_rotation(quat0[0], quat0[1], quat0[2], quat0[3])
+            quat = quat_mul(quat0, dq)
             quat = ca.if_else(ca.dot(quat, quat0) < 0, -quat, quat)
             quat = quat * (3 - ca.dot(quat, quat)) / 2
             parts += [(iq, p0 + ca.mtimes(R0, t)), (iq + 3, quat)]
@@ -109,14 +72,6 @@ def symbolic_integrate(model, q0: ca.SX, theta: ca.SX) -> ca.SX:
     return q
 
 
-def _solve3(A: ca.SX, b: ca.SX) -> ca.SX:
-    """A^-1 b for a 3x3 SX matrix by the adjugate (A is near the identity here)."""
-    c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
-    r0, r1, r2 = ca.cross(c1, c2), ca.cross(c2, c0), ca.cross(c0, c1)
-    det = ca.dot(c0, r0)
-    return ca.vertcat(ca.dot(r0, b), ca.dot(r1, b), ca.dot(r2, b)) / det
-
-
 def symbolic_tangent_rate(model, theta: ca.SX, v: ca.SX) -> ca.SX:
     """dIntegrate_dv(q0, theta)^-1 v (the simulator's _tangent_rate) as SX."""
     out = ca.SX(v)
@@ -124,17 +79,17 @@ def symbolic_tangent_rate(model, theta: ca.SX, v: ca.SX) -> ca.SX:
         if kind != "ff":
             continue
         th = ca.SX.sym("th", 6)
-        t, quat = _exp6(th)
-        R = _quat_to_rotation(quat[0], quat[1], quat[2], quat[3])
+        t, quat = exp6(th)
+        R = quat_to_rotation(quat[0], quat[1], quat[2], quat[3])
         conj = ca.vertcat(-quat[0], -quat[1], -quat[2], quat[3])
         dq = ca.jacobian(quat, th[3:6])  # 4 x 3
-        A3 = ca.horzcat(*[2 * _quat_mul(conj, dq[:, k])[0:3] for k in range(3)])
+        A3 = ca.horzcat(*[2 * quat_mul(conj, dq[:, k])[0:3] for k in range(3)])
         top = ca.mtimes(R.T, ca.jacobian(t, th))  # 3 x 6
         f = ca.Function("jr", [th], [top[:, 0:3], top[:, 3:6], A3])
         A, Q, A3e = f(theta[iv : iv + 6])
         vl, vw = v[iv : iv + 3], v[iv + 3 : iv + 6]
-        rw = _solve3(A3e, vw)
-        rl = _solve3(A, vl - ca.mtimes(Q, rw))
+        rw = solve3(A3e, vw)
+        rl = solve3(A, vl - ca.mtimes(Q, rw))
         out[iv : iv + 3] = rl
         out[iv + 3 : iv + 6] = rw
     return out

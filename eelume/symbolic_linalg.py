@@ -1,0 +1,188 @@
+"""The one module of symbolic (CasADi SX) linear algebra and Lie-group maps of the compiled paths.
+
+Everything is written out entry by entry, so that generated C code is straight-line (no
+LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay exact:
+
+* :func:`cholesky_lower`, :func:`cholesky_solve`, :func:`inv_spd` -- unpivoted Cholesky
+  A = L L^T of a symmetric positive definite matrix, solves and the (symmetric) inverse;
+* :func:`ldl_pivots`, :func:`min_pivot` -- the pivots d_j of A = L D L^T (all > 0 iff A is
+  positive definite): the cheap definiteness test of the compiled Assumption-4 and allocation
+  checks;
+* :func:`solve3` -- a 3x3 solve by the adjugate;
+* :func:`skew`, :func:`quat_mul`, :func:`quat_to_rotation`, :func:`exp6` -- the SO(3)/SE(3)
+  maps of Pinocchio's conventions: quaternions stored (x, y, z, w), motions [v; w].
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+__all__ = [
+    "cholesky_lower",
+    "cholesky_solve",
+    "exp6",
+    "exp_coefficients",
+    "inv_spd",
+    "ldl_pivots",
+    "min_pivot",
+    "quat_mul",
+    "quat_to_rotation",
+    "skew",
+    "solve3",
+]
+
+#: theta^2 below which the exp-map coefficients use their Taylor series.
+EXP_SERIES_THRESHOLD = 1e-4
+
+
+def skew(a: ca.SX) -> ca.SX:
+    """3x3 cross-product matrix S(a), S(a) b = a x b."""
+    return ca.vertcat(
+        ca.horzcat(0, -a[2], a[1]),
+        ca.horzcat(a[2], 0, -a[0]),
+        ca.horzcat(-a[1], a[0], 0),
+    )
+
+
+def cholesky_lower(A: ca.SX) -> list[list]:
+    """The unpivoted Cholesky factor L (A = L L^T) of a symmetric positive definite SX matrix,
+    written out entry by entry (lower triangle of a list of lists; None above it)."""
+    n = A.shape[0]
+    L: list[list] = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        L[j][j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = s / L[j][j]
+    return L
+
+
+def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a symmetric positive definite SX matrix A by an unpivoted Cholesky A = L L^T
+    written out (as a Cholesky solve with SciPy, up to rounding)."""
+    n = A.shape[0]
+    L = cholesky_lower(A)
+    cols = []
+    for c in range(b.shape[1]):
+        y: list = [None] * n
+        for i in range(n):
+            s = b[i, c]
+            for k in range(i):
+                s = s - L[i][k] * y[k]
+            y[i] = s / L[i][i]
+        x: list = [None] * n
+        for i in reversed(range(n)):
+            s = y[i]
+            for k in range(i + 1, n):
+                s = s - L[k][i] * x[k]
+            x[i] = s / L[i][i]
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
+
+
+def inv_spd(A: ca.SX) -> ca.SX:
+    """Inverse of a symmetric positive definite SX matrix by Cholesky, symmetric by
+    construction (X = L^-T L^-1 with L^-1 written out; A is symmetrised first)."""
+    n = A.shape[0]
+    L = cholesky_lower(0.5 * (A + A.T))
+    Li: list[list] = [[0] * n for _ in range(n)]
+    for j in range(n):
+        Li[j][j] = 1 / L[j][j]
+        for i in range(j + 1, n):
+            s = 0
+            for k in range(j, i):
+                s = s - L[i][k] * Li[k][j]
+            Li[i][j] = s / L[i][i]
+    X = ca.SX.zeros(n, n)
+    for i in range(n):
+        for j in range(i + 1):
+            s = 0
+            for k in range(i, n):
+                s = s + Li[k][i] * Li[k][j]
+            X[i, j] = s
+            X[j, i] = s
+    return X
+
+
+def ldl_pivots(A: ca.SX) -> ca.SX:
+    """The pivots d_j of A = L D L^T (column, n x 1) of a symmetric SX matrix."""
+    n = A.shape[0]
+    L: list[list] = [[None] * n for _ in range(n)]
+    d: list = []
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k] * d[k]
+        d.append(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * d[k]
+            L[i][j] = s / d[j]
+    return ca.vertcat(*d)
+
+
+def min_pivot(A: ca.SX) -> ca.SX:
+    """Smallest pivot of the L D L^T factorisation of a symmetric SX matrix (> 0 iff A is PD)."""
+    d = ldl_pivots(A)
+    out = d[0]
+    for j in range(1, d.shape[0]):
+        out = ca.fmin(out, d[j])
+    return out
+
+
+def solve3(A: ca.SX, b: ca.SX) -> ca.SX:
+    """A^-1 b for a 3x3 SX matrix by the adjugate (for A near the identity)."""
+    c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
+    r0, r1, r2 = ca.cross(c1, c2), ca.cross(c2, c0), ca.cross(c0, c1)
+    det = ca.dot(c0, r0)
+    return ca.vertcat(ca.dot(r0, b), ca.dot(r1, b), ca.dot(r2, b)) / det
+
+
+def quat_mul(a: ca.SX, b: ca.SX) -> ca.SX:
+    """Hamilton product of quaternions stored (x, y, z, w)."""
+    ax, ay, az, aw = a[0], a[1], a[2], a[3]
+    bx, by, bz, bw = b[0], b[1], b[2], b[3]
+    return ca.vertcat(
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def quat_to_rotation(x: ca.SX, y: ca.SX, z: ca.SX, w: ca.SX) -> ca.SX:
+    """Rotation matrix of the unit quaternion (x, y, z, w), Eigen's formula (as Pinocchio)."""
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        ca.horzcat(2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def exp_coefficients(w: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """sin(t/2)/t, cos(t/2), (1 - cos t)/t^2, (t - sin t)/t^3 for t = |w|, series near 0
+    (the exact branch never sees t = 0, so derivatives stay finite)."""
+    t2 = ca.dot(w, w)
+    small = t2 < EXP_SERIES_THRESHOLD
+    t2s = ca.if_else(small, 1.0, t2)
+    t = ca.sqrt(t2s)
+    sh = ca.if_else(small, 0.5 - t2 / 48 + t2 * t2 / 3840, ca.sin(t / 2) / t)
+    ch = ca.if_else(small, 1 - t2 / 8 + t2 * t2 / 384, ca.cos(t / 2))
+    a = ca.if_else(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - ca.cos(t)) / t2s)
+    b = ca.if_else(small, 1.0 / 6 - t2 / 120 + t2 * t2 / 5040, (t - ca.sin(t)) / (t2s * t))
+    return sh, ch, a, b
+
+
+def exp6(theta: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(translation (3), quaternion (4)) of the SE(3) exponential of the motion [rho; w]."""
+    rho, w = theta[0:3], theta[3:6]
+    sh, ch, a, b = exp_coefficients(w)
+    wxr = ca.cross(w, rho)
+    t = rho + a * wxr + b * ca.cross(w, wxr)
+    return t, ca.vertcat(sh * w, ch)
