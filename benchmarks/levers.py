@@ -3,7 +3,7 @@
 
 Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
-1. model terms: ``VehicleModel.compute`` -> compiled SX terms (eelume.model._compiled);
+1. model terms: ``VehicleModel.terms`` -> compiled SX terms (eelume.model._compiled);
 2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
    (controllers.fast.chain_step) -> inside the whole compiled step;
 3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
@@ -59,7 +59,7 @@ def main() -> None:
     k = len(states)
     cm = setup.controller_model
     fp_ctrl = FastPlant(cm)  # compiled terms of the controller model
-    terms = [cm.compute(q, v) for _, q, v in states]
+    terms = [cm.terms(q, v) for _, q, v in states]
     evals = [setup.stack.evaluate(q, v) for _, q, v in states]
     gains = list(ref.law.gains)
     zeros = [np.zeros(m) for m in ref.dims]
@@ -78,8 +78,8 @@ def main() -> None:
     ab(
         "1 model terms (controller model)",
         {
-            "VehicleModel.compute": lambda i: cm.compute(S(i)[1], S(i)[2]),
-            "compiled SX terms": lambda i: fp_ctrl.compute(S(i)[1], S(i)[2]),
+            "VehicleModel.terms": lambda i: cm.terms(S(i)[1], S(i)[2]),
+            "compiled SX terms": lambda i: fp_ctrl.terms(S(i)[1], S(i)[2]),
         },
     )
 
@@ -101,17 +101,17 @@ def main() -> None:
     ab(
         "3 controller step (compute only)",
         {
-            "reference": lambda i: ref.compute(*S(i)),
-            "fast backend=numpy": lambda i: fast_np.compute(*S(i)),
-            "fast backend=casadi": lambda i: fast.compute(*S(i)),
+            "reference": lambda i: ref.command(*S(i)),
+            "fast backend=numpy": lambda i: fast_np.command(*S(i)),
+            "fast backend=casadi": lambda i: fast.command(*S(i)),
         },
     )
     alloc = Allocator(
         setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
     )
     falloc = FastAllocator.like(alloc)
-    Bs = [setup.plant.compute(q, v).B for _, q, v in states]
-    taus = [ref.compute(*s) for s in states]
+    Bs = [setup.plant.terms(q, v).B for _, q, v in states]
+    taus = [ref.command(*s) for s in states]
     ab(
         "4 allocation",
         {
@@ -128,7 +128,7 @@ def main() -> None:
     def plant_step(sim, dyn):
         def f(i):
             _, q, v = S(i)
-            T = dyn.compute(q, v)
+            T = dyn.terms(q, v)
             tau = T.B @ us[i % k]
             held = Allocation(us[i % k], us[i % k], tau, np.zeros(plant.n_u, bool), 0.0)
             a1 = dyn.forward_dynamics(q, v, tau, terms=T)

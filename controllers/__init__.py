@@ -17,7 +17,7 @@ Equation index (paper numbering; CONTROL.md restates each one):
 (16)       ``ProjectorChain.Mbar_blocks``         Mbar_i = (Jbar_i M^-1 Jbar_i^T)^-1
 (17)       ``ProjectorChain.mu``, ``.delta``      transformed Coriolis and linear damping
 (23)-(24)  ``ProjectorChain.Gamma``, ``.Psi``     top-down coupling gamma_i = Gamma_i a + Psi_i b
-(19)-(20)  ``TaskPriorityController.compute``     tau = g + tau_mu + tau_delta + sum Jbar_i^T F_i
+(19)-(20)  ``TaskPriorityController.command``     tau = g + tau_mu + tau_delta + sum Jbar_i^T F_i
 (26)       ``laws.ImpedanceLaw``                  impedance / compliance force
 (28)-(31)  ``laws.SlidingLaw``                    sliding-variable force, s_i, xdot_{i,r}
 (33)       ``laws.SlidingModeLaw``                sliding mode, sgn(s) ~ s / (|s| + eps)

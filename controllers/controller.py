@@ -6,7 +6,7 @@
 
 with F_i from one of the laws of :mod:`controllers.laws` ((26), (28), (33)). The controller uses
 ITS OWN model (which may differ from the plant's: +10 % inertia, no d_N in the study): every
-quantity above comes from ``model.compute(q, v)`` and ``stack.evaluate(q, v)``.
+quantity above comes from ``model.terms(q, v)`` and ``stack.evaluate(q, v)``.
 
 Top-down feedforward (CONTROL.md, option ``feedforward``):
 - ``"desired"`` (default): every F_i contains gamma_i(xdot^aug_{i-1,d}, xddot^aug_{i-1,d}) of
@@ -41,7 +41,7 @@ class TaskPriorityController:
     """Robust task-priority impedance controller (paper Section IV).
 
     Args:
-        model: the controller's model: ``compute(q, v)`` returning ``M``, ``C``, ``D_L``
+        model: the controller's model: ``terms(q, v)`` returning ``M``, ``C``, ``D_L``
             (nv x nv) and ``g`` (nv,); attributes ``nq``, ``nv``.
         stack: the task stack: ``evaluate(q, v)`` returning lists ``x``, ``J``, ``Jdot``;
             ``tasks`` (``name``, ``dim``, ``error(x, x_d)``), ``dims``, ``names``; priority order.
@@ -70,7 +70,7 @@ class TaskPriorityController:
         eps: float = 0.01,
         singularity: SingularityPolicy | None = None,
     ) -> None:
-        for attr in ("compute", "nv", "nq"):
+        for attr in ("terms", "nv", "nq"):
             if not hasattr(model, attr):
                 raise ControllerError(f"the controller model has no attribute {attr!r}")
         for attr in ("evaluate", "tasks", "dims", "names"):
@@ -148,13 +148,13 @@ class TaskPriorityController:
             raise StateError("q and v must be finite")
         return t, q, v
 
-    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Generalized control force tau (nv,) of (19) at time t [s] and state (q, v = zeta).
 
         Deterministic (no internal state besides the stored diagnostics of the last call).
         """
         t, q, v = self._check_state(t, q, v)
-        terms = self.model.compute(q, v)
+        terms = self.model.terms(q, v)
         state = self.stack.evaluate(q, v)
         chain = ProjectorChain(
             terms.M,

@@ -462,7 +462,7 @@ class FastTaskPriorityController:
             np.concatenate([s.xddot for s in samples]),
         )
 
-    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """tau (nv,) of (19) at time t [s] and state (q, v); see the class doc."""
         t, q, v = self._check_state(t, q, v)
         if self.backend == "numpy":
@@ -578,7 +578,7 @@ class FastTaskPriorityController:
         self.fallbacks += 1
         with warnings.catch_warnings():
             warnings.simplefilter("always", SingularityWarning)
-            tau = self.reference.compute(t, q, v)
+            tau = self.reference.command(t, q, v)
         diag = self.reference._diagnostics
         if self.checks != "exact":  # keep the keys of the fast steps
             diag = {k: v for k, v in diag.items() if not k.startswith(("sigma_min", "cond"))}

@@ -89,4 +89,4 @@ def test_controller_scene_on_a_small_snake(tmp_path):
     assert set(res) == {"fast", "reference"} and phases == {}
     assert {"median", "p95", "p99"} <= set(res["fast"])
     t, q, v = states[0]
-    assert np.allclose(fast.compute(t, q, v), ref.compute(t, q, v), atol=1e-8)
+    assert np.allclose(fast.command(t, q, v), ref.command(t, q, v), atol=1e-8)

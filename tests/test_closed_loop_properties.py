@@ -117,7 +117,7 @@ def _stack(model: pin.Model, frame: str, R_ref: np.ndarray, joints: JointTask) -
 
 def _chain(plant, stack, q, v=None) -> ProjectorChain:
     v = np.zeros(plant.nv) if v is None else v
-    terms, state = plant.compute(q, v), stack.evaluate(q, v)
+    terms, state = plant.terms(q, v), stack.evaluate(q, v)
     return ProjectorChain(terms.M, terms.C, terms.D_L, state.J, state.Jdot, v)
 
 
@@ -506,7 +506,7 @@ def test_decoupled_dynamics_along_motion(name, lower):
     the logged v = Jbar zeta, tau the applied torques and g the plant's at the logged states."""
     run = checked(simulate(name, "transient", "sliding", lower))
     plant = run.robot.plant
-    g = np.array([plant.compute(q, v).g for q, v in zip(run.q, run.v, strict=True)])
+    g = np.array([plant.terms(q, v).g for q, v in zip(run.q, run.v, strict=True)])
     n = slice(3, -3)
     d = run.diag
     vbar = d["chain_v"]
@@ -628,7 +628,7 @@ def test_compliance(name, law):
     assert np.abs(F_levels[3:]).max() < 1e-10 * np.abs(F).max()
     # delta11 = (Jbar^-1)_1^T D_L (Jbar^-1)_1 (17), from the plant's D_L, and the chain's agrees
     J1inv = ch.Jbar_inv_blocks[0]
-    delta11 = J1inv.T @ rb.plant.compute(run.q[-1], run.v[-1]).D_L @ J1inv
+    delta11 = J1inv.T @ rb.plant.terms(run.q[-1], run.v[-1]).D_L @ J1inv
     assert np.allclose(ch.delta_block(0, 0), delta11, rtol=0, atol=1e-12 * max(1.0, _amax(delta11)))
     H = g.D + delta11
     predicted = {

@@ -70,7 +70,7 @@ def _state(plant, q_ref, seed):
 
 
 def _chain(plant, stack, q, v):
-    terms, state = plant.compute(q, v), stack.evaluate(q, v)
+    terms, state = plant.terms(q, v), stack.evaluate(q, v)
     return ProjectorChain(terms.M, terms.C, terms.D_L, state.J, state.Jdot, v)
 
 
@@ -101,8 +101,8 @@ def test_one_step_level_dynamics_with_project_model(study, law):
     q_init[:3] += 0.25
     q_init[7:] += np.deg2rad(1.0)
     for t, (q, v) in ((0.0, (q_init, np.zeros(plant.nv))), (17.0, _state(plant, q_ref, 1)[:2])):
-        tau = ctl.compute(t, q, v)
-        terms = plant.compute(q, v)
+        tau = ctl.command(t, q, v)
+        terms = plant.terms(q, v)
         a = np.linalg.solve(terms.M, tau - terms.bias)
         ch, diag = ctl.chain, ctl.diagnostics()
         vdot = ch.Jbardot @ v + ch.Jbar @ a

@@ -169,7 +169,7 @@ def test_gamma_matrices(setup):
 def _panda_parts(seed=0):
     case = CASES["panda"]()
     q, v, _ = case.random_state(seed)
-    terms = case.model.compute(q, v)
+    terms = case.model.terms(q, v)
     state = case.stack.evaluate(q, v)
     return terms, list(state.J), list(state.Jdot), v
 

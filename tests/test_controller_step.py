@@ -62,8 +62,8 @@ def test_one_step_closed_loop(robot, law, feedforward):
     ctl = _controller(case, law, feedforward)
     t = 0.7
     q, v, _ = case.random_state(3)
-    tau = ctl.compute(t, q, v)
-    terms = case.model.compute(q, v)
+    tau = ctl.command(t, q, v)
+    terms = case.model.terms(q, v)
     a = np.linalg.solve(terms.M, tau - terms.C @ v - terms.D_L @ v - terms.g)
 
     ch, diag = ctl.chain, ctl.diagnostics()
@@ -115,9 +115,9 @@ def test_tau_matrix_form_and_diagnostics():
     ctl = _controller(case, "sliding_mode", "desired")
     q, v, _ = case.random_state(4)
     q0, v0 = q.copy(), v.copy()
-    tau = ctl.compute(1.3, q, v)
+    tau = ctl.command(1.3, q, v)
     assert np.array_equal(q, q0) and np.array_equal(v, v0)
-    assert np.array_equal(ctl.compute(1.3, q, v), tau)  # bitwise deterministic
+    assert np.array_equal(ctl.command(1.3, q, v), tau)  # bitwise deterministic
 
     ch, diag = ctl.chain, ctl.diagnostics()
     H = ch.mu + ch.delta
@@ -126,7 +126,7 @@ def test_tau_matrix_form_and_diagnostics():
          for i, si in enumerate(ch.slices)]
     )  # fmt: skip
     F = np.concatenate([diag[f"F_{k + 1}"] for k in range(ch.r)])
-    expected = case.model.compute(q, v).g + ch.Jbar.T @ (F + off @ ch.v)
+    expected = case.model.terms(q, v).g + ch.Jbar.T @ (F + off @ ch.v)
     assert np.allclose(tau, expected, rtol=1e-12, atol=1e-12 * np.abs(tau).max())
     assert np.array_equal(diag["tau"], tau)
 
@@ -152,7 +152,7 @@ def test_impedance_sliding_variable_without_lambda():
         case.model, case.stack, gains, [x + 0.1 for x in rest.x], law="impedance"
     )
     q, v, _ = case.random_state(0)
-    ctl.compute(0.0, q, v)
+    ctl.command(0.0, q, v)
     d = ctl.diagnostics()
     for k in range(3):
         assert np.array_equal(d[f"s_{k + 1}"], d[f"x_tilde_dot_{k + 1}"])

@@ -2,7 +2,7 @@
 
 The controller codes against two interfaces written elsewhere in the project:
 
-- a model with ``compute(q, v) -> terms`` (``terms.M, .C, .D_L, .g``), ``nq``, ``nv``;
+- a model with ``terms(q, v) -> terms`` (``terms.M, .C, .D_L, .g``), ``nq``, ``nv``;
 - a task stack with ``evaluate(q, v) -> state`` (``state.x, .J, .Jdot, .Jdot_v``), ``tasks``
   (``.name, .dim, .error(x, x_d)``), ``dims``, ``names``.
 
@@ -42,7 +42,7 @@ class PinModel:
                 A = rng.normal(size=(6, 6))
                 self._D.append(A @ A.T + 0.5 * np.eye(6))
 
-    def compute(self, q: np.ndarray, v: np.ndarray) -> SimpleNamespace:
+    def terms(self, q: np.ndarray, v: np.ndarray) -> SimpleNamespace:
         m, d = self.model, self.data
         M = pin.crba(m, d, q)
         M = np.triu(M) + np.triu(M, 1).T
@@ -184,7 +184,7 @@ def chain_at(case: Case, q: np.ndarray, v: np.ndarray, **kwargs):
     """The ProjectorChain of ``case`` at (q, v)."""
     from controllers.projectors import ProjectorChain
 
-    terms = case.model.compute(q, v)
+    terms = case.model.terms(q, v)
     state = case.stack.evaluate(q, v)
     return ProjectorChain(
         terms.M, terms.C, terms.D_L, state.J, state.Jdot, v, names=case.stack.names, **kwargs

@@ -139,7 +139,7 @@ def test_invalid_references_and_collaborators(panda):
         )
     with pytest.raises(ControllerError, match="sequence"):
         TaskPriorityController(case.model, case.stack, gains, "zeros")
-    with pytest.raises(ControllerError, match="model has no attribute 'compute'"):
+    with pytest.raises(ControllerError, match="model has no attribute 'terms'"):
         TaskPriorityController(object(), case.stack, gains, refs)
     with pytest.raises(ControllerError, match="stack has no attribute 'evaluate'"):
         TaskPriorityController(case.model, object(), gains, refs)
@@ -158,15 +158,15 @@ def test_invalid_state(panda):
     q, v, _ = case.random_state(0)
     assert ctl.diagnostics() == {}
     with pytest.raises(ShapeError, match=r"q must have shape \(7,\)"):
-        ctl.compute(0.0, q[:6], v)
+        ctl.command(0.0, q[:6], v)
     with pytest.raises(ShapeError, match=r"v must have shape \(7,\)"):
-        ctl.compute(0.0, q, np.zeros(8))
+        ctl.command(0.0, q, np.zeros(8))
     with pytest.raises(StateError, match="finite"):
-        ctl.compute(0.0, q, np.full(7, np.inf))
+        ctl.command(0.0, q, np.full(7, np.inf))
     with pytest.raises(StateError, match="time t must be finite"):
-        ctl.compute(np.nan, q, v)
+        ctl.command(np.nan, q, v)
     with pytest.raises(StateError, match="real number"):
-        ctl.compute("soon", q, v)
+        ctl.command("soon", q, v)
 
 
 def test_singularity_policy_through_controller(panda):
@@ -176,7 +176,7 @@ def test_singularity_policy_through_controller(panda):
     )
     q, v, _ = case.random_state(0)
     with pytest.raises(SingularityError, match=r"level \d \('"):
-        ctl.compute(0.0, q, v)
+        ctl.command(0.0, q, v)
 
 
 def test_model_output_checked(panda):
@@ -185,11 +185,11 @@ def test_model_output_checked(panda):
     class BadG:
         nq, nv = 7, 7
 
-        def compute(self, q, v):
-            t = case.model.compute(q, v)
+        def terms(self, q, v):
+            t = case.model.terms(q, v)
             return SimpleNamespace(M=t.M, C=t.C, D_L=t.D_L, g=np.zeros(6))
 
     ctl = TaskPriorityController(BadG(), case.stack, gains, refs)
     q, v, _ = case.random_state(0)
     with pytest.raises(ShapeError, match=r"model g must have shape \(7,\)"):
-        ctl.compute(0.0, q, v)
+        ctl.command(0.0, q, v)

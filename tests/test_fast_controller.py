@@ -30,8 +30,8 @@ def _random_states(model, q0, count, seed):
 
 def _assert_same(ref, fast, states, tol=1e-8):
     for t, q, v in states:
-        a = ref.compute(t, q, v)
-        b = fast.compute(t, q, v)
+        a = ref.command(t, q, v)
+        b = fast.command(t, q, v)
         scale = max(1.0, float(np.abs(a).max()))
         assert np.abs(a - b).max() <= tol * scale, f"tau differs by {np.abs(a - b).max():.3e}"
         da, db = ref.diagnostics(), fast.diagnostics()
@@ -83,16 +83,16 @@ def test_singularity_policy_is_the_references(setup):
     fast.policy = fast.reference.policy = strict
     fast._build("function")  # thresholds are compiled in
     with pytest.raises(SingularityError, match="Assumption 4"):
-        fast.compute(0.0, setup.q0, setup.v0)
+        fast.command(0.0, setup.q0, setup.v0)
     warn = SingularityPolicy(action="warn", min_singular_value=1e3)
     fast.policy = fast.reference.policy = warn
     fast._build("function")
     with pytest.warns(SingularityWarning):
-        tau = fast.compute(0.0, setup.q0, setup.v0)
+        tau = fast.command(0.0, setup.q0, setup.v0)
     assert fast.fallbacks == 2
     with pytest.warns(SingularityWarning):
         ref.policy = warn
-        assert np.allclose(tau, ref.compute(0.0, setup.q0, setup.v0), rtol=0, atol=1e-12)
+        assert np.allclose(tau, ref.command(0.0, setup.q0, setup.v0), rtol=0, atol=1e-12)
 
 
 def test_panda_compiled_c(tmp_path, monkeypatch):
@@ -137,7 +137,7 @@ def test_chain_step_numpy_matches_projector_chain(setup):
 
     ctrl = setup.controller("sliding")
     q, v = setup.q0, 0.2 * np.ones(setup.plant.nv)
-    T = setup.controller_model.compute(q, v)
+    T = setup.controller_model.terms(q, v)
     S = setup.stack.evaluate(q, v)
     chain = ProjectorChain(T.M, T.C, T.D_L, S.J, S.Jdot, v)
     zeros = [np.zeros(m) for m in ctrl.dims]

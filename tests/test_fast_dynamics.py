@@ -22,7 +22,7 @@ def _check(vm, seed: int, count: int = 4, tol: float = 1e-10) -> None:
     for _ in range(count):
         q = pin.integrate(vm.model, pin.neutral(vm.model), rng.uniform(-1.5, 1.5, vm.nv))
         v = rng.uniform(-1, 1, vm.nv)
-        ref = vm.compute(q, v)
+        ref = vm.terms(q, v)
         for name, value in zip(NAMES, f(q, v), strict=True):
             expected = np.asarray(getattr(ref, name)).reshape(np.asarray(value).shape)
             scale = max(1.0, float(np.abs(expected).max()))

@@ -27,8 +27,8 @@ def _states(vm, seed, count=3):
 
 def test_terms_and_zeta_dot(eelume, fast_eelume):
     for q, v, u in _states(eelume, 0):
-        ref = eelume.compute(q, v)
-        fast = fast_eelume.compute(q, v)
+        ref = eelume.terms(q, v)
+        fast = fast_eelume.terms(q, v)
         for name in ("M", "C", "D_L", "d_N", "g", "tau_current", "B"):
             a, b = getattr(fast, name), getattr(ref, name)
             assert np.abs(a - b).max() <= 1e-10 * max(1.0, np.abs(b).max()), name
@@ -47,7 +47,7 @@ def test_rkmk4_step_matches_simulator_step(eelume, fast_eelume):
     sim = Simulator(eelume, None, dt=dt)
     direct = Simulator(eelume, None, dt=dt, actuation="direct")
     for q, v, u in _states(eelume, 1):
-        terms = eelume.compute(q, v)
+        terms = eelume.terms(q, v)
         tau = terms.B @ u
         held = Allocation(u, u, tau, np.zeros(eelume.n_u, dtype=bool), 0.0)
         a1 = eelume.forward_dynamics(q, v, tau, terms=terms)
@@ -55,7 +55,7 @@ def test_rkmk4_step_matches_simulator_step(eelume, fast_eelume):
         q_new, v_new, B_new = fast_eelume.step(q, v, u, dt)
         assert np.abs(q_new - q_ref).max() < 1e-12
         assert np.abs(v_new - v_ref).max() < 1e-10
-        assert np.abs(B_new - eelume.compute(q_ref, v_ref).B).max() < 1e-12
+        assert np.abs(B_new - eelume.terms(q_ref, v_ref).B).max() < 1e-12
         held_tau = Allocation(tau, np.zeros(eelume.n_u), tau, np.zeros(eelume.n_u, bool), 0.0)
         q_ref, v_ref = direct.step(0.0, q, v, held_tau, a1)
         q_new, v_new = fast_eelume.step_tau(q, v, tau, dt)

@@ -19,7 +19,7 @@ def test_thruster_columns_equal_virtual_work(eelume: VehicleModel) -> None:
     h = 1e-6
     for _ in range(10):
         q, v = random_state(model, rng)
-        B = eelume.compute(q, v).B
+        B = eelume.terms(q, v).B
         for col, fid in enumerate(eelume.thruster_frame_ids):
             pin.framesForwardKinematics(model, data, q)
             d_world = data.oMf[fid].rotation[:, 0].copy()
@@ -36,7 +36,7 @@ def test_thruster_columns_equal_virtual_work(eelume: VehicleModel) -> None:
 
 
 def test_joint_motor_columns_are_selectors(eelume: VehicleModel) -> None:
-    B = eelume.compute(eelume.neutral(), np.zeros(eelume.nv)).B
+    B = eelume.terms(eelume.neutral(), np.zeros(eelume.nv)).B
     assert B.shape == (14, 15)
     assert np.array_equal(B[:, 7:], np.vstack([np.zeros((6, 8)), np.eye(8)]))
     assert np.array_equal(eelume.actuator_limits, [60.0] * 7 + [16.0] * 8)
@@ -47,7 +47,7 @@ def test_allocation_reproduces_feasible_tau(eelume: VehicleModel) -> None:
     alloc = Allocator(eelume.actuator_limits)
     for _ in range(20):
         q, v = random_state(eelume.model, rng)
-        B = eelume.compute(q, v).B
+        B = eelume.terms(q, v).B
         assert np.linalg.matrix_rank(B) == 14  # 7 thrusters span the base wrench here
         tau = B @ rng.uniform(-5, 5, eelume.n_u)
         out = alloc.allocate(B, tau)
@@ -58,7 +58,7 @@ def test_allocation_reproduces_feasible_tau(eelume: VehicleModel) -> None:
 
 def test_weighted_allocation_prefers_cheap_actuators(eelume: VehicleModel) -> None:
     q = eelume.neutral()
-    B = eelume.compute(q, np.zeros(eelume.nv)).B
+    B = eelume.terms(q, np.zeros(eelume.nv)).B
     tau = B @ np.ones(eelume.n_u)
     plain = Allocator(eelume.actuator_limits).solve(B, tau)
     w = np.ones(eelume.n_u)
@@ -71,7 +71,7 @@ def test_weighted_allocation_prefers_cheap_actuators(eelume: VehicleModel) -> No
 def test_saturation_is_reported(eelume: VehicleModel) -> None:
     rng = np.random.default_rng(2)
     q, v = random_state(eelume.model, rng)
-    B = eelume.compute(q, v).B
+    B = eelume.terms(q, v).B
     tau = B @ (200 * rng.uniform(-1, 1, eelume.n_u))
     out = Allocator(eelume.actuator_limits).allocate(B, tau)
     assert out.any_saturated

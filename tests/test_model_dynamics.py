@@ -21,7 +21,7 @@ def _states(model: VehicleModel, seed: int, n: int = N_STATES, speed: float = 1.
 
 def test_inertia_matrix_symmetric_positive_definite(vehicle: VehicleModel) -> None:
     for q, v in _states(vehicle, 1):
-        M = vehicle.compute(q, v).M
+        M = vehicle.terms(q, v).M
         assert np.array_equal(M, M.T)
         # relative to the largest eigenvalue: the smallest must be clearly positive
         eig = np.linalg.eigvalsh(M)
@@ -33,9 +33,9 @@ def test_mdot_minus_2c_is_skew_symmetric(vehicle: VehicleModel) -> None:
     with S = Mdot - 2C (FD truncation error ~h^2 = 1e-10 relative, rounding ~1e-10/h)."""
     h = 1e-5
     for q, v in _states(vehicle, 2, n=20):
-        terms = vehicle.compute(q, v)
-        Mp = vehicle.compute(pin.integrate(vehicle.model, q, h * v), v).M
-        Mm = vehicle.compute(pin.integrate(vehicle.model, q, -h * v), v).M
+        terms = vehicle.terms(q, v)
+        Mp = vehicle.terms(pin.integrate(vehicle.model, q, h * v), v).M
+        Mm = vehicle.terms(pin.integrate(vehicle.model, q, -h * v), v).M
         Mdot = (Mp - Mm) / (2 * h)
         S = Mdot - 2 * terms.C
         assert np.linalg.norm(S + S.T) <= 1e-6 * np.linalg.norm(Mdot)
@@ -87,7 +87,7 @@ def model_data(vehicle: VehicleModel) -> pin.Data:
 def test_coriolis_equals_independent_recursion(vehicle: VehicleModel) -> None:
     """Relative 1e-10: both sides are exact expressions in double precision."""
     for q, v in _states(vehicle, 3):
-        terms = vehicle.compute(q, v)
+        terms = vehicle.terms(q, v)
         ref = _recursive_coriolis(vehicle, q, v)
         assert np.linalg.norm(terms.C @ v - ref) <= 1e-10 * max(1.0, np.linalg.norm(ref))
 
@@ -95,7 +95,7 @@ def test_coriolis_equals_independent_recursion(vehicle: VehicleModel) -> None:
 def test_rigid_part_equals_rnea(vehicle: VehicleModel) -> None:
     data = vehicle.model.createData()
     for q, v in _states(vehicle, 4):
-        terms = vehicle.compute(q, v)
+        terms = vehicle.terms(q, v)
         rnea = pin.rnea(vehicle.model, data, q, v, np.zeros(vehicle.nv))
         grav = pin.computeGeneralizedGravity(vehicle.model, data, q)
         assert np.allclose(terms.C_RB @ v, rnea - grav, rtol=0, atol=1e-10 * np.abs(rnea).max())
@@ -106,7 +106,7 @@ def test_rigid_part_equals_rnea(vehicle: VehicleModel) -> None:
 
 def test_damping_is_dissipative(vehicle: VehicleModel) -> None:
     for q, v in _states(vehicle, 5):
-        terms = vehicle.compute(q, v)
+        terms = vehicle.terms(q, v)
         assert v @ terms.D_L @ v > 0
         assert v @ terms.d_N >= 0
         eig = np.linalg.eigvalsh(terms.D_L)
@@ -116,7 +116,7 @@ def test_damping_is_dissipative(vehicle: VehicleModel) -> None:
 def test_eelume_is_neutrally_buoyant(eelume: VehicleModel) -> None:
     for q, v in _states(eelume, 6):
         # weight and buoyancy of every link cancel: |g| at rounding level of m g ~ 1e3 N
-        assert np.abs(eelume.compute(q, v).g).max() < 1e-10
+        assert np.abs(eelume.terms(q, v).g).max() < 1e-10
 
 
 def test_forward_and_inverse_dynamics_are_inverse(vehicle: VehicleModel) -> None:
@@ -132,7 +132,7 @@ def test_forward_and_inverse_dynamics_are_inverse(vehicle: VehicleModel) -> None
 def test_inertia_scale_scales_m_and_c_only(eelume: VehicleModel) -> None:
     wrong = eelume.replace(inertia_scale=1.1, nonlinear_drag=False)
     for q, v in _states(eelume, 9, n=5):
-        a, b = eelume.compute(q, v), wrong.compute(q, v)
+        a, b = eelume.terms(q, v), wrong.terms(q, v)
         assert np.allclose(b.M, 1.1 * a.M, rtol=1e-14, atol=0)
         assert np.allclose(b.C, 1.1 * a.C, rtol=1e-14, atol=1e-14)
         assert np.array_equal(b.g, a.g)
@@ -144,7 +144,7 @@ def test_added_mass_assembly_matches_frame_sum(eelume: VehicleModel) -> None:
     """M_A = sum J_k^T M_A,k J_k, with J_k from computeFrameJacobian (LOCAL)."""
     model, data = eelume.model, eelume.model.createData()
     for q, v in _states(eelume, 10, n=5):
-        terms = eelume.compute(q, v)
+        terms = eelume.terms(q, v)
         ref = np.zeros((eelume.nv, eelume.nv))
         for name, link in eelume.hydro.links.items():
             J = pin.computeFrameJacobian(model, data, q, model.getFrameId(name), pin.LOCAL)
@@ -163,7 +163,7 @@ def test_current_is_relative_velocity(eelume: VehicleModel, speed: float) -> Non
     R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
     v = np.zeros(eelume.nv)
     v[:3] = R.T @ current  # body-fixed velocity equal to the current
-    terms = drifting.compute(q, v)
+    terms = drifting.terms(q, v)
     assert np.abs(terms.d_N).max() < 1e-12
     # with zero relative velocity there is no added-mass force beyond M_A nudot either:
     residual = terms.D_L @ v + terms.d_N - terms.tau_current + (terms.C - terms.C_RB) @ v

@@ -136,9 +136,9 @@ def test_unknown_thruster_frame(tmp_path) -> None:
 def test_state_shapes(eelume: VehicleModel) -> None:
     q, v = eelume.neutral(), np.zeros(14)
     with pytest.raises(ShapeError, match=r"q: expected configuration \(nq\) of shape \(15,\)"):
-        eelume.compute(q[:14], v)
+        eelume.terms(q[:14], v)
     with pytest.raises(ShapeError, match=r"v: expected velocity zeta \(nv\) of shape \(14,\)"):
-        eelume.compute(q, np.zeros(15))
+        eelume.terms(q, np.zeros(15))
     with pytest.raises(ShapeError, match=r"tau: expected generalized force \(nv\) of shape"):
         eelume.forward_dynamics(q, v, np.zeros(3))
 
@@ -147,16 +147,16 @@ def test_non_unit_quaternion(eelume: VehicleModel) -> None:
     q = eelume.neutral()
     q[6] = 1.01
     with pytest.raises(StateError, match=r"q\[3:7\] of joint 'root_joint' must have unit norm"):
-        eelume.compute(q, np.zeros(14))
+        eelume.terms(q, np.zeros(14))
     q[6] = 1 + 1e-9  # within tolerance: accepted
-    eelume.compute(q, np.zeros(14))
+    eelume.terms(q, np.zeros(14))
 
 
 def test_non_finite_state(eelume: VehicleModel) -> None:
     v = np.zeros(14)
     v[9] = np.nan
     with pytest.raises(StateError, match=r"v: non-finite entries at indices \[9\]"):
-        eelume.compute(eelume.neutral(), v)
+        eelume.terms(eelume.neutral(), v)
 
 
 def test_fluid_and_options_validated(eelume: VehicleModel) -> None:
@@ -181,7 +181,7 @@ def test_simulator_options_validated(eelume: VehicleModel) -> None:
 
 def test_controller_returning_nan_is_reported(eelume: VehicleModel) -> None:
     class Broken:
-        def compute(self, t, q, v):
+        def command(self, t, q, v):
             return np.full(14, np.nan)
 
     with pytest.raises(StateError, match=r"controller returned non-finite tau at t = 0.000000 s"):

@@ -149,7 +149,7 @@ def test_restoring_moment_with_cog_below_cob(eelume: VehicleModel, roll: float) 
     model = _variant(eelume, cob_dz=0.02)
     q = model.neutral()
     q[3:7] = pin.Quaternion(pin.utils.rpyToMatrix(roll, 0, 0)).coeffs()
-    g = model.compute(q, np.zeros(model.nv)).g
+    g = model.terms(q, np.zeros(model.nv)).g
     weight = sum(i.mass for i in model.model.inertias) * 9.81
     expected = np.zeros(model.nv)
     expected[3] = weight * 0.02 * math.sin(roll)  # g is on the left of eq. (1)
@@ -159,7 +159,7 @@ def test_restoring_moment_with_cog_below_cob(eelume: VehicleModel, roll: float) 
 def test_positive_buoyancy_lifts(eelume: VehicleModel) -> None:
     """5 % more volume than weight: net upward force 0.05 W, g = -0.05 W e_z (body = world)."""
     model = _variant(eelume, volume_factor=1.05)
-    g = model.compute(model.neutral(), np.zeros(model.nv)).g
+    g = model.terms(model.neutral(), np.zeros(model.nv)).g
     weight = sum(i.mass for i in model.model.inertias) * 9.81
     assert g[2] == pytest.approx(-0.05 * weight, rel=1e-12)
     assert np.abs(g[[0, 1]]).max() < 1e-10

@@ -15,7 +15,7 @@ from eelume.sim.simulator import Simulator
 
 def _energy(model: VehicleModel, result: SimulationResult) -> np.ndarray:
     return np.array(
-        [model.compute(q, v).kinetic_energy() for q, v in zip(result.q, result.v, strict=True)]
+        [model.terms(q, v).kinetic_energy() for q, v in zip(result.q, result.v, strict=True)]
     )
 
 
@@ -63,7 +63,7 @@ def test_simulation_is_deterministic(eelume: VehicleModel) -> None:
     q0, v0 = random_state(eelume.model, np.random.default_rng(3), speed=0.3)
 
     class Pd:
-        def compute(self, t, q, v):
+        def command(self, t, q, v):
             return -20.0 * v
 
     runs = [Simulator(eelume, Pd(), dt=2e-3).run(q0, v0, 0.2) for _ in range(2)]
@@ -75,7 +75,7 @@ def test_zero_order_hold_holds_commands(eelume: VehicleModel) -> None:
     calls = []
 
     class Recorder:
-        def compute(self, t, q, v):
+        def command(self, t, q, v):
             calls.append(t)
             return np.zeros(eelume.nv)
 
@@ -110,7 +110,7 @@ def test_constant_external_force_changes_momentum(eelume: VehicleModel) -> None:
 
 def test_result_round_trip(tmp_path, eelume: VehicleModel) -> None:
     class Pd:
-        def compute(self, t, q, v):
+        def command(self, t, q, v):
             return -5.0 * v
 
         def diagnostics(self):
@@ -129,7 +129,7 @@ def test_result_round_trip(tmp_path, eelume: VehicleModel) -> None:
 
 def test_saturation_is_logged(eelume: VehicleModel) -> None:
     class Huge:
-        def compute(self, t, q, v):
+        def command(self, t, q, v):
             tau = np.zeros(eelume.nv)
             tau[0] = 1e4  # far beyond seven 60 N thrusters
             return tau

@@ -333,7 +333,7 @@ class _Hold:
         self.tau[6:] = 2.0
         self.calls = 0
 
-    def compute(self, t, q, v):
+    def command(self, t, q, v):
         self.calls += 1
         return self.tau
 

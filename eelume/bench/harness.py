@@ -103,14 +103,14 @@ def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, ph
     fast step allocates with the compiled twin of ``allocator`` (as ``Simulator(fast=...)``)."""
     from eelume.model._compiled_allocation import FastAllocator
 
-    Bs = [plant.compute(q, v).B for _, q, v in states]
+    Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
     fast_allocator = FastAllocator.like(allocator)
 
     def step(c, alloc):
         def f(i):
             t, q, v = states[i % k]
-            return alloc.allocate(Bs[i % k], c.compute(t, q, v))
+            return alloc.allocate(Bs[i % k], c.command(t, q, v))
 
         return f
 
@@ -132,9 +132,9 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     k = len(states)
     m = n
     model, stack = ref.model, ref.stack
-    terms = [model.compute(q, v) for _, q, v in states]
+    terms = [model.terms(q, v) for _, q, v in states]
     evals = [stack.evaluate(q, v) for _, q, v in states]
-    taus = [ref.compute(t, q, v) for t, q, v in states]
+    taus = [ref.command(t, q, v) for t, q, v in states]
 
     def chain(i):
         T, S = terms[i % k], evals[i % k]
@@ -171,7 +171,7 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
         fcall()
 
     fns = {
-        "ref_dynamics_terms": lambda i: model.compute(states[i % k][1], states[i % k][2]),
+        "ref_dynamics_terms": lambda i: model.terms(states[i % k][1], states[i % k][2]),
         "ref_tasks": lambda i: stack.evaluate(states[i % k][1], states[i % k][2]),
         "ref_projector_chain": chain,
         "allocation": lambda i: allocator.allocate(Bs[i % k], taus[i % k]),
@@ -254,7 +254,7 @@ def _plant(n: int, warmup: int, log) -> dict:
 
     def ref_step(i):  # what one step of the reference loop costs the plant
         _, q, v = states[i % k]
-        terms = plant.compute(q, v)
+        terms = plant.terms(q, v)
         tau = terms.B @ us[i % k]
         held = Allocation(us[i % k], us[i % k], tau, np.zeros(plant.n_u, dtype=bool), 0.0)
         a1 = plant.forward_dynamics(q, v, tau, terms=terms)

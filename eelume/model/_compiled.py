@@ -1,7 +1,7 @@
 """Symbolic (CasADi SX) dynamics of a :class:`~eelume.model.VehicleModel`, for compiled C code.
 
 The ``pin`` wheel has no ``pinocchio.casadi``, so this module rebuilds every term of
-:meth:`VehicleModel.compute` from the Pinocchio model (``jointPlacements``, ``inertias``,
+:meth:`VehicleModel.terms` from the Pinocchio model (``jointPlacements``, ``inertias``,
 ``parents``, joint types, ``armature``) and the hydrodynamic parameters, with the world
 placements of :class:`tasks.kinematics.SymbolicKinematics`. The result equals the NumPy model to
 rounding (tests/test_fast_dynamics.py: ~1e-12 relative).
@@ -104,7 +104,7 @@ class SymbolicTerms:
 
 
 class SymbolicDynamics:
-    """Every term of :meth:`VehicleModel.compute` as CasADi SX of symbolic (q, v).
+    """Every term of :meth:`VehicleModel.terms` as CasADi SX of symbolic (q, v).
 
     ``SymbolicDynamics(vehicle_model)``; attributes ``kin`` (the symbolic kinematics, whose
     ``q``, ``v`` are the inputs) and ``terms`` (:class:`SymbolicTerms`). Honours the model's

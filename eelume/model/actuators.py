@@ -1,6 +1,6 @@
 """Thruster and joint-motor allocation with saturation.
 
-The actuator matrix B(q) (nv x n_u, from :meth:`eelume.model.vehicle.VehicleModel.compute`) maps the
+The actuator matrix B(q) (nv x n_u, from :meth:`eelume.model.vehicle.VehicleModel.terms`) maps the
 actuator commands u = [thrusts (N); joint torques (N m)] to the generalized force tau = B u.
 A thruster k on link j pushing along its frame's x axis d contributes the column
 J_t^T e_1 = J_j^T [d; p x d] (J_t: LOCAL Jacobian of the thruster frame).

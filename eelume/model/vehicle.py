@@ -58,7 +58,7 @@ inside the link)."""
 @dataclass(frozen=True)
 class DynamicsTerms:
     """All terms of eq. (1) at one state (q, v), computed in one pass by
-    :meth:`VehicleModel.compute`. Shapes: nv x nv matrices, nv vectors; ``B`` is
+    :meth:`VehicleModel.terms`. Shapes: nv x nv matrices, nv vectors; ``B`` is
     nv x n_u (thrusters, then joint motors)."""
 
     q: np.ndarray
@@ -260,7 +260,7 @@ class VehicleModel:
         return _vector(tau, self.nv, what, "generalized force (nv)")
 
     # ------------------------------------------------------------------ dynamics
-    def compute(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
+    def terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
         """Every term of eq. (1) at (q, v), sharing one kinematic pass; see the module doc."""
         q, v = self.check_state(q, v)
         model, data = self.model, self.data
@@ -368,7 +368,7 @@ class VehicleModel:
         terms: DynamicsTerms | None = None,
     ) -> np.ndarray:
         """zeta_dot = M^-1 (tau + tau_ext - h) by a Cholesky solve of M (eq. 1)."""
-        terms = terms if terms is not None else self.compute(q, v)
+        terms = terms if terms is not None else self.terms(q, v)
         rhs = self.check_tau(tau) - terms.bias
         if tau_ext is not None:
             rhs = rhs + self.check_tau(tau_ext, "tau_ext")
@@ -382,7 +382,7 @@ class VehicleModel:
         tau_ext: np.ndarray | None = None,
     ) -> np.ndarray:
         """tau = M zeta_dot + h - tau_ext (eq. 1 solved for tau)."""
-        terms = self.compute(q, v)
+        terms = self.terms(q, v)
         a = _vector(a, self.nv, "a", "acceleration zeta_dot (nv)")
         tau = terms.M @ a + terms.bias
         if tau_ext is not None:

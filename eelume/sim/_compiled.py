@@ -185,7 +185,7 @@ class FastPlant:
         return ca.Function(name, [q, v, w, dt], outs, ["q", "v", "w", "dt"], names)
 
     # ---------------------------------------------------------------- evaluation
-    def compute(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
+    def terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
         """The terms of eq. (1), compiled (``M_RB``, ``C_RB``, ``link_twists`` are None)."""
         q, v = self.model.check_state(q, v)
         f = self._f["terms"]
@@ -250,4 +250,4 @@ class FastPlant:
 
     def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
         """B(q) (nv, n_u)."""
-        return self.compute(q, np.zeros(self.nv)).B
+        return self.terms(q, np.zeros(self.nv)).B

@@ -54,7 +54,7 @@ class Controller(Protocol):
     last ``compute``; the simulator logs it at every sample.
     """
 
-    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
 
 class Simulator:
@@ -114,7 +114,7 @@ class Simulator:
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         if self.controller is None:
             return np.zeros(self.plant.nv)
-        tau = np.asarray(self.controller.compute(t, q, v), dtype=float)
+        tau = np.asarray(self.controller.command(t, q, v), dtype=float)
         if tau.shape != (self.plant.nv,):
             raise ShapeError(
                 f"controller returned tau of shape {tau.shape}, expected ({self.plant.nv},)"
@@ -138,7 +138,7 @@ class Simulator:
         self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None
     ) -> tuple[np.ndarray, np.ndarray, Allocation]:
         """zeta_dot at one stage; returns it with the commanded tau and the allocation used."""
-        terms = self._dyn.compute(q, v)
+        terms = self._dyn.terms(q, v)
         if held is None:  # evaluate the controller at this stage
             tau_cmd = self._command(t, q, v)
             alloc = self._actuate(terms.B, tau_cmd)
@@ -236,7 +236,7 @@ class Simulator:
         for k in range(n_steps + 1):
             t = k * self.dt
             if not fast_loop:  # the fast loop's step returns B at the new state
-                terms = self._dyn.compute(q, v)
+                terms = self._dyn.terms(q, v)
                 B = terms.B
             if k % self.n_hold == 0 or self.continuous:
                 tau_cmd = self._command(t, q, v)

@@ -66,7 +66,7 @@ def compute_metrics(
     """``metrics.json``: the issue's schema plus the transient, limits and numerics."""
     setup = build_setup(sc)
     n_t = len(setup.plant.thruster_names)
-    B0 = setup.plant.compute(setup.q0, setup.v0).B
+    B0 = setup.plant.terms(setup.q0, setup.v0).B
     return {
         "scenario": sc.name,
         "duration_s": sc.duration,

@@ -220,7 +220,7 @@ def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
     the level's smallest task-space inertia. A sampled loop is stable only if rate * dt < 2."""
     sc = setup.scenario
     controller = setup.controller("sliding_mode")
-    controller.compute(0.0, setup.q0, setup.v0)
+    controller.command(0.0, setup.q0, setup.v0)
     rates = []
     for name, Mbar in zip(sc.task_order, controller.chain.Mbar_blocks, strict=True):
         lam_min = float(np.linalg.eigvalsh(Mbar).min())

@@ -804,7 +804,7 @@ class LiveView:
         u = None
         vehicle = self.viewer.vehicle
         if self.allocator is not None and tau is not None and vehicle is not None:
-            u = self.allocator.allocate(vehicle.compute(q, v).B, np.asarray(tau)).u_sat
+            u = self.allocator.allocate(vehicle.terms(q, v).B, np.asarray(tau)).u_sat
         self.viewer.display(q, u, fit=self.frames == 0)
         self.frames += 1
         if self.realtime:
@@ -826,8 +826,8 @@ class _LiveController:
         self.controller = controller
         self.live = live
 
-    def compute(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        tau = self.controller.compute(t, q, v)
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        tau = self.controller.command(t, q, v)
         self.live.update(t, q, v, tau)
         return tau
 
