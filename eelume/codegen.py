@@ -47,6 +47,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -70,6 +71,7 @@ BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
 #: Optimisation flags of the generated C code (-O1: nearly the speed of -O2/-O3 for this
 #: straight-line code at a fraction of the compile time, see benchmarks/task_backends.py).
 DEFAULT_FLAGS: tuple[str, ...] = ("-O1", "-fPIC", "-shared")
+_CASADI_VERSION: str = ca.__version__  # type: ignore[attr-defined]  # not in casadi's stubs
 
 
 @dataclass(frozen=True)
@@ -115,7 +117,7 @@ def cached_library(
     prefix). RuntimeError (with the compiler's message) if the build fails.
     """
     digest = hashlib.sha256(
-        "\0".join([source("tpic_probe"), " ".join(flags), ca.__version__]).encode()
+        "\0".join([source("tpic_probe"), " ".join(flags), _CASADI_VERSION]).encode()
     ).hexdigest()[:20]
     prefix = f"tpic_{digest}"
     directory = cache_dir()
@@ -137,6 +139,7 @@ def cached_library(
 
 
 def _renamed(f: ca.Function, name: str, options: dict | None = None) -> ca.Function:
+    args: list[Any]
     if f.is_a("SXFunction"):
         args = [f.sx_in(i) for i in range(f.n_in())]
     else:
@@ -223,12 +226,14 @@ class BufferedFunction:
                 raise CodegenError(
                     f"{f.name()}: output {f.name_out(i)} must be dense (use ca.densify)"
                 )
+        self._buf: Any = None  # casadi.FunctionBuffer (its stubs want a size argument)
+        self._call: Callable[[], None] | None = None
         try:
-            buf, call = f.buffer()
+            buf, call = cast(Any, f.buffer())
             for i, a in enumerate(self.args):
-                buf.set_arg(i, memoryview(a))
+                buf.set_arg(i, a.data)
             for i, r in enumerate(self.res):
-                buf.set_res(i, memoryview(r))
+                buf.set_res(i, r.data)
             self._buf, self._call = buf, call
         except (AttributeError, NotImplementedError, RuntimeError, TypeError):
             self._buf, self._call = None, None
@@ -237,7 +242,7 @@ class BufferedFunction:
         if self._call is not None:
             self._call()
             return
-        out = self.function(*self.args)
-        out = out if isinstance(out, (list, tuple)) else [out]
-        for r, o in zip(self.res, out, strict=True):
+        value = self.function(*self.args)
+        outs = value if isinstance(value, (list, tuple)) else [value]
+        for r, o in zip(self.res, outs, strict=True):
             r[:] = np.asarray(o, dtype=float).ravel(order="F")

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -165,12 +166,14 @@ class TaskStack:
         # one flat output block [x | J | Jdot | Jdot_v] so that a state costs a single copy
         self._flat = np.zeros(2 * M + 2 * M * nv)
         self._out = self._views(self._flat)
+        self._buffer: Any = None  # casadi.FunctionBuffer (its stubs want a size argument)
+        self._call: Callable[[], None] | None = None
         try:
-            buf, call = self.function.buffer()
-            buf.set_arg(0, memoryview(self._q_in))
-            buf.set_arg(1, memoryview(self._v_in))
+            buf, call = cast(Any, self.function.buffer())
+            buf.set_arg(0, self._q_in.data)
+            buf.set_arg(1, self._v_in.data)
             for k, arr in enumerate(self._out):
-                buf.set_res(k, memoryview(arr))
+                buf.set_res(k, arr.data)
             self._buffer, self._call = buf, call
         except (AttributeError, NotImplementedError, RuntimeError, TypeError):
             self._buffer, self._call = None, None

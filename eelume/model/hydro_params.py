@@ -260,7 +260,9 @@ def _require(condition: bool, message: str) -> None:
 
 def _check_vector(value: np.ndarray, n: int, what: str) -> None:
     arr = np.asarray(value)
-    _require(arr.shape == (n,) and np.all(np.isfinite(arr)), f"{what} must be {n} finite numbers")
+    _require(
+        arr.shape == (n,) and bool(np.all(np.isfinite(arr))), f"{what} must be {n} finite numbers"
+    )
 
 
 def _check_symmetric_psd(mat: np.ndarray, what: str) -> None:

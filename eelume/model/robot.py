@@ -28,7 +28,8 @@ def _description_dir() -> Path:
     """Where the robot descriptions live: the installed package ``eelume.urdf`` (the repo's
     top-level ``urdf/``), or ``urdf/`` beside ``eelume/`` when imported from a checkout."""
     try:
-        from eelume import urdf as installed
+        # package-dir maps urdf/ to eelume.urdf: mypy, reading the source tree, cannot see it
+        from eelume import urdf as installed  # type: ignore[attr-defined]
     except ImportError:
         source = Path(__file__).resolve().parents[2] / "urdf"
         if (source / "eelume.urdf").is_file():

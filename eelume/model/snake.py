@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -83,7 +84,11 @@ COEFFICIENT_NOTES = {
 
 
 def _default_coefficients() -> dict[str, float]:
-    return {f.name: f.default for f in fields(SlenderCylinder) if f.name in COEFFICIENT_NOTES}
+    return {
+        f.name: cast(float, f.default)
+        for f in fields(SlenderCylinder)
+        if f.name in COEFFICIENT_NOTES
+    }
 
 
 EELUME = SnakeSpec(

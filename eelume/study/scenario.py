@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +87,7 @@ class Scenario:
     ) -> Scenario:
         """A copy with command-line overrides applied and validated. A new ``dt`` keeps the
         control period if it is a multiple of it, else the controller runs every step."""
-        changes: dict[str, object] = {}
+        changes: dict[str, Any] = {}
         if duration is not None:
             if not (math.isfinite(duration) and duration > 0):
                 raise ScenarioError(f"--duration must be a positive number of seconds: {duration}")

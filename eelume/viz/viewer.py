@@ -30,7 +30,7 @@ import math
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import meshcat
 import meshcat.geometry as mg
@@ -500,10 +500,10 @@ class RobotViewer:
         meshcat 0.3's orbit camera always looks at the origin of the three.js scene, so the
         scene content (``/meshcat``, the grid and the world axes, alike) is shifted by -target;
         the picture is that of a camera aimed at ``target``."""
-        target = np.asarray(target, dtype=float)
-        offset = np.asarray(eye, dtype=float) - target
+        target_w = np.asarray(target, dtype=float)
+        offset = np.asarray(eye, dtype=float) - target_w
         T = np.eye(4)
-        T[:3, 3] = -target
+        T[:3, 3] = -target_w
         for node in ("/meshcat", "/Grid", "/Axes"):
             self.vis[node].set_transform(T)
         # the camera lives in meshcat's y-up "rotated" frame: (x, z, -y)
@@ -864,6 +864,34 @@ def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel
             "(pass model= and visual_model= from Python)"
         )
     return VehicleModel.eelume()
+
+
+@overload
+def replay(
+    result_path: str | Path,
+    *,
+    html: str | Path,
+    zmq_url: str | None = ...,
+    open: bool = ...,
+    fps: float | None = ...,
+    model: VehicleModel | pin.Model | None = ...,
+    visual_model: Any = ...,
+    arrow_scale: float = ...,
+) -> Path: ...
+
+
+@overload
+def replay(
+    result_path: str | Path,
+    *,
+    html: None = ...,
+    zmq_url: str | None = ...,
+    open: bool = ...,
+    fps: float | None = ...,
+    model: VehicleModel | pin.Model | None = ...,
+    visual_model: Any = ...,
+    arrow_scale: float = ...,
+) -> RobotViewer: ...
 
 
 def replay(

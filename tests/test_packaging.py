@@ -1,0 +1,252 @@
+"""Packaging as the ecosystem expects: the version comes from the installed metadata, the typed
+packages carry py.typed, and every third-party module the code imports is declared in
+pyproject.toml (runtime packages against ``dependencies``; tests, benchmarks and notebooks
+against ``dependencies`` + the ``test`` extra)."""
+
+from __future__ import annotations
+
+import ast
+import importlib.metadata as metadata
+import json
+import re
+import runpy
+import sys
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import pytest
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+import eelume
+
+ROOT = Path(__file__).resolve().parent.parent
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+RUNTIME_PACKAGES = ("eelume", "tasks", "controllers")
+FIRST_PARTY = {*RUNTIME_PACKAGES, "urdf"}
+TYPED_PACKAGES = RUNTIME_PACKAGES
+
+# Import name -> the distribution(s) that provide it (any one declared is enough). Import names
+# and distribution names differ often enough that this is written out; a third-party import
+# missing here fails test_runtime_imports_are_declared with the name to add.
+MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
+    "numpy": ("numpy",),
+    "scipy": ("scipy",),
+    "casadi": ("casadi",),
+    "pinocchio": ("pin",),
+    "example_robot_data": ("example-robot-data-loaders",),
+    "yourdfpy": ("yourdfpy",),
+    "meshcat": ("meshcat",),
+    "umsgpack": ("u-msgpack-python",),
+    "matplotlib": ("matplotlib",),
+    "IPython": ("ipython",),
+    "PIL": ("pillow",),
+    "tomli": ("tomli",),
+    # tests, benchmarks, notebooks
+    "pytest": ("pytest",),
+    "hypothesis": ("hypothesis",),
+    "nbclient": ("nbclient",),
+    "nbformat": ("nbformat",),
+}
+
+# Imported modules that come with a declared distribution under a name that depends on its
+# version (declaring either name would install a second copy): module -> declared distribution.
+# Pinocchio's wheels require coal as "coal-library" (pin 3) or "coal" (pin 4).
+PROVIDED_BY_DEPENDENCY: dict[str, str] = {"coal": "pin"}
+
+# The packages of the user's design card: they stay declared whatever the code imports today.
+DESIGN_CARD = ("pin", "example-robot-data", "yourdfpy", "numpy", "casadi", "meshcat")
+
+
+def normalize(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def requirement_name(requirement: str) -> str:
+    match = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", requirement)
+    assert match, f"unparsable requirement {requirement!r}"
+    return normalize(match.group(1))
+
+
+def declared(*extras: str) -> set[str]:
+    project = PYPROJECT["project"]
+    names = {requirement_name(r) for r in project["dependencies"]}
+    for extra in extras:
+        names |= {requirement_name(r) for r in project["optional-dependencies"][extra]}
+    return names
+
+
+# ----------------------------------------------------------------------------- imports
+def imported_modules(source: str, filename: str) -> Iterator[tuple[str, int]]:
+    """(top-level module, line) of every absolute import in ``source`` (anywhere in the file),
+    and of ``pytest.importorskip("name")``."""
+    for node in ast.walk(ast.parse(source, filename)):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name.split(".")[0], node.lineno
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module.split(".")[0], node.lineno
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "importorskip"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
+            yield node.args[0].value.split(".")[0], node.lineno
+
+
+def python_sources(directories: Iterable[str]) -> Iterator[tuple[str, str]]:
+    """(display name, source) of every .py file and every notebook code cell."""
+    for directory in directories:
+        for path in sorted((ROOT / directory).rglob("*.py")):
+            yield str(path.relative_to(ROOT)), path.read_text(encoding="utf-8")
+        for path in sorted((ROOT / directory).rglob("*.ipynb")):
+            cells = json.loads(path.read_text(encoding="utf-8"))["cells"]
+            for k, cell in enumerate(cells):
+                if cell["cell_type"] == "code":
+                    yield f"{path.relative_to(ROOT)}[cell {k}]", "".join(cell["source"])
+
+
+def local_modules(directories: Iterable[str]) -> set[str]:
+    """Modules importable by their bare name from these directories (tests/support.py, ...)."""
+    return {p.stem for d in directories for p in (ROOT / d).glob("*.py")}
+
+
+def undeclared(directories: Iterable[str], allowed: set[str]) -> list[str]:
+    """Third-party imports of the sources in ``directories`` not covered by ``allowed``."""
+    directories = list(directories)
+    local = FIRST_PARTY | local_modules(directories)
+    problems = []
+    for name, source in python_sources(directories):
+        for module, line in imported_modules(source, name):
+            if module in sys.stdlib_module_names or module in local or module == "__future__":
+                continue
+            if module in PROVIDED_BY_DEPENDENCY:
+                if normalize(PROVIDED_BY_DEPENDENCY[module]) not in allowed:
+                    problems.append(
+                        f"{name}:{line}: imports {module!r}; declare "
+                        f"{PROVIDED_BY_DEPENDENCY[module]}"
+                    )
+            elif module not in MODULE_TO_DISTRIBUTIONS:
+                problems.append(
+                    f"{name}:{line}: imports {module!r}, unknown to MODULE_TO_DISTRIBUTIONS "
+                    "(add its distribution there and to pyproject.toml)"
+                )
+            elif not {normalize(d) for d in MODULE_TO_DISTRIBUTIONS[module]} & allowed:
+                wanted = " or ".join(MODULE_TO_DISTRIBUTIONS[module])
+                problems.append(f"{name}:{line}: imports {module!r}; declare {wanted}")
+    return problems
+
+
+def test_imports_are_parsed() -> None:
+    source = "import a.b\nfrom c.d import e\nfrom . import f\ndef g():\n    import h\n"
+    source += "x = pytest.importorskip('i.j')\n"
+    assert [m for m, _ in imported_modules(source, "<test>")] == ["a", "c", "h", "i"]
+
+
+def test_runtime_imports_are_declared() -> None:
+    problems = undeclared(RUNTIME_PACKAGES, declared())
+    assert not problems, "\n".join(problems)
+
+
+def test_test_imports_are_declared() -> None:
+    problems = undeclared(["tests", "benchmarks", "notebooks"], declared("test"))
+    assert not problems, "\n".join(problems)
+
+
+def test_mapping_names_the_installed_provider() -> None:
+    """Each mapped distribution, where installed, really ships the module (catches a wrong
+    entry such as ``msgpack`` for ``umsgpack``)."""
+    wrong = []
+    for module, distributions in MODULE_TO_DISTRIBUTIONS.items():
+        installed = {}
+        for dist in distributions:
+            try:
+                installed[dist] = top_level_names(metadata.distribution(dist))
+            except metadata.PackageNotFoundError:
+                continue
+        if installed and not any(module in names for names in installed.values()):
+            wrong.append(f"{module}: {installed}")
+    assert not wrong, "mapped distributions do not ship the module:\n" + "\n".join(wrong)
+
+
+def test_modules_provided_by_a_dependency() -> None:
+    """The declared distribution of PROVIDED_BY_DEPENDENCY requires one that ships the module."""
+    for module, parent in PROVIDED_BY_DEPENDENCY.items():
+        assert normalize(parent) in declared(), parent
+        try:
+            requires = metadata.requires(parent) or []
+        except metadata.PackageNotFoundError:
+            pytest.skip(f"{parent} not installed")
+        providers = []
+        for requirement in requires:
+            if "extra ==" in requirement:
+                continue
+            try:
+                dist = metadata.distribution(requirement_name(requirement))
+            except metadata.PackageNotFoundError:
+                continue
+            if module in top_level_names(dist):
+                providers.append(dist.metadata["Name"])
+        assert providers, f"no requirement of {parent} ships {module!r}: {requires}"
+
+
+def top_level_names(dist: metadata.Distribution) -> set[str]:
+    """Top-level importable names among a distribution's files (also below a nested
+    site-packages, as in cmeel's wheels for Pinocchio)."""
+    names = set()
+    for file in dist.files or []:
+        parts = file.parts
+        if "site-packages" in parts:
+            parts = parts[parts.index("site-packages") + 1 :]
+        if parts and not parts[0].startswith(".."):
+            names.add(parts[0].removesuffix(".py"))
+    return names
+
+
+def test_design_card_packages_kept() -> None:
+    runtime = declared()
+    missing = [d for d in DESIGN_CARD if normalize(d) not in runtime]
+    assert not missing, f"design-card packages missing from dependencies: {missing}"
+    assert "pytest" in declared("test") - runtime
+
+
+def test_extras() -> None:
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    test = {requirement_name(r) for r in extras["test"]}
+    assert {"pytest", "hypothesis", "ruff", "mypy", "nbclient", "ipykernel"} <= test
+    dev = extras["dev"]
+    assert any(requirement_name(r) == "eelume-tpic" and "[test]" in r for r in dev), dev
+
+
+# ----------------------------------------------------------------------------- metadata
+def test_py_typed_markers_shipped() -> None:
+    package_data = PYPROJECT["tool"]["setuptools"]["package-data"]
+    for package in TYPED_PACKAGES:
+        assert (ROOT / package / "py.typed").is_file(), package
+        assert "py.typed" in package_data.get(package, []), package
+
+
+def test_version_from_installed_metadata() -> None:
+    try:
+        installed = metadata.version("eelume-tpic")
+    except metadata.PackageNotFoundError:
+        assert eelume.__version__ == "0+unknown"
+        return
+    assert eelume.__version__ == installed
+    # the installed metadata is that of this tree (a stale install would report another number)
+    assert installed == PYPROJECT["project"]["version"], "reinstall: pip install -e ."
+
+
+def test_version_fallback_outside_an_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    def not_installed(name: str) -> str:
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", not_installed)
+    namespace = runpy.run_path(str(ROOT / "eelume" / "__init__.py"))
+    assert namespace["__version__"] == "0+unknown"
