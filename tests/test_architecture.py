@@ -2,11 +2,15 @@
 a lower layer never imports a higher one.
 
 The import graph is read from the source with :mod:`ast` (nothing is imported): every ``import``
-statement anywhere in a module (module level, in functions, under ``if TYPE_CHECKING``) is an
-edge to the most specific first-party module it names; ``from x import y`` is an edge to ``x.y``
-when ``x.y`` is a module, else to ``x``. Importing ``a.b.c`` also runs ``a/__init__`` and
-``a/b/__init__``; those implicit edges are not counted (as in import-linter and pydeps), otherwise
-every package that re-exports its modules would be "in a cycle" with them.
+statement anywhere in a module (module level and in functions) is an edge to the most specific
+first-party module it names; ``from x import y`` is an edge to ``x.y`` when ``x.y`` is a module,
+else to ``x``. Importing ``a.b.c`` also runs ``a/__init__`` and ``a/b/__init__``; those implicit
+edges are not counted (as in import-linter and pydeps), otherwise every package that re-exports
+its modules would be "in a cycle" with them.
+
+Imports under ``if TYPE_CHECKING:`` never run, so they cannot form an import cycle and the cycle
+test leaves them out; the layer tests count them (naming a higher layer's type is depending on
+that layer: a Protocol in the lower layer is the way out).
 """
 
 from __future__ import annotations
@@ -89,14 +93,40 @@ def first_party(name: str) -> str | None:
     return None
 
 
-def imports_of(module: str) -> Iterator[tuple[str, int]]:
-    """(imported module name as written/resolved, line) for every import in ``module``."""
+def is_type_checking(test: ast.expr) -> bool:
+    """``if TYPE_CHECKING:`` or ``if typing.TYPE_CHECKING:``."""
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def import_nodes(
+    node: ast.AST, type_only: bool = False
+) -> Iterator[tuple[ast.Import | ast.ImportFrom, bool]]:
+    """Every import statement below ``node``, with whether it sits under ``if TYPE_CHECKING``."""
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, (ast.Import, ast.ImportFrom)):
+            yield child, type_only
+        elif isinstance(child, ast.If) and is_type_checking(child.test):
+            for stmt in child.body:
+                yield from import_nodes(ast.Module(body=[stmt], type_ignores=[]), True)
+            for stmt in child.orelse:
+                yield from import_nodes(ast.Module(body=[stmt], type_ignores=[]), type_only)
+        else:
+            yield from import_nodes(child, type_only)
+
+
+def imports_of(module: str, runtime_only: bool = False) -> Iterator[tuple[str, int]]:
+    """(imported module name as written/resolved, line) for every import in ``module``
+    (``runtime_only``: without those under ``if TYPE_CHECKING``)."""
     tree = ast.parse(MODULES[module].read_text(encoding="utf-8"), str(MODULES[module]))
-    for node in ast.walk(tree):
+    for node, type_only in import_nodes(tree):
+        if runtime_only and type_only:
+            continue
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, node.lineno
-        elif isinstance(node, ast.ImportFrom):
+        else:
             base = resolve_relative(module, node.level, node.module) if node.level else node.module
             assert base is not None
             for alias in node.names:
@@ -104,12 +134,12 @@ def imports_of(module: str) -> Iterator[tuple[str, int]]:
                 yield (candidate if candidate in MODULES else base), node.lineno
 
 
-def import_graph() -> dict[str, dict[str, int]]:
+def import_graph(runtime_only: bool = False) -> dict[str, dict[str, int]]:
     """module -> {first-party module it imports: first line}; self-edges dropped."""
     graph: dict[str, dict[str, int]] = {}
     for module in MODULES:
         edges: dict[str, int] = {}
-        for name, line in imports_of(module):
+        for name, line in imports_of(module, runtime_only):
             target = first_party(name)
             if target is not None and target != module:
                 edges.setdefault(target, line)
@@ -117,7 +147,8 @@ def import_graph() -> dict[str, dict[str, int]]:
     return graph
 
 
-GRAPH = import_graph()
+GRAPH = import_graph()  # every import: the layer tests
+RUNTIME_GRAPH = import_graph(runtime_only=True)  # without TYPE_CHECKING imports: the cycle test
 
 
 def find_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
@@ -214,7 +245,7 @@ def test_graph_is_read() -> None:
 
 
 def test_no_import_cycle() -> None:
-    cycles = find_cycles(GRAPH)
+    cycles = find_cycles(RUNTIME_GRAPH)
     report = []
     for cycle in cycles:
         steps = "\n    ".join(where(a, b) for a, b in itertools.pairwise(cycle))
@@ -273,3 +304,17 @@ def test_cycle_finder_reports_a_cycle() -> None:
     graph = {"a": {"b": 1}, "b": {"c": 1}, "c": {"a": 1, "d": 1}, "d": {}}
     assert find_cycles(graph) == [["a", "b", "c", "a"]]
     assert find_cycles({"a": {"b": 1}, "b": {}}) == []
+
+
+def test_type_checking_imports_are_recognised() -> None:
+    source = (
+        "from typing import TYPE_CHECKING\nimport a\nif TYPE_CHECKING:\n    import b\n"
+        "else:\n    import c\ndef f():\n    if typing.TYPE_CHECKING:\n        import d\n"
+        "    import e\n"
+    )
+    found = [
+        (node.names[0].name, type_only)
+        for node, type_only in import_nodes(ast.parse(source))
+        if isinstance(node, ast.Import)
+    ]
+    assert found == [("a", False), ("b", True), ("c", False), ("d", True), ("e", False)]
