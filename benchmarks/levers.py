@@ -5,7 +5,7 @@ Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
 1. model terms: ``VehicleModel.terms`` -> compiled SX terms (eelume.model._compiled);
 2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
-   (controllers.fast.chain_step) -> inside the whole compiled step;
+   (controllers._compiled.chain_step) -> inside the whole compiled step;
 3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
    ``backend="casadi"`` (one compiled call incl. references and checks);
 4. allocation: ``Allocator`` (lstsq) -> ``FastAllocator`` (compiled);
@@ -40,10 +40,11 @@ def main() -> None:
     args = parser.parse_args()
     n, warmup = args.n, 200
 
-    from controllers.fast import FastTaskPriorityController, _NumpyOps, chain_step
+    from controllers._compiled import chain_step
     from controllers.projectors import ProjectorChain
     from eelume.model._compiled_allocation import FastAllocator
     from eelume.model.actuators import Allocation, Allocator
+    from eelume.ops import NUMPY
     from eelume.sim._compiled import FastPlant
     from eelume.sim.simulator import Simulator
     from eelume.study.scenario import load_scenario
@@ -52,16 +53,15 @@ def main() -> None:
     sc = load_scenario()
     setup = build_setup(sc)
     law = "sliding_mode"
-    ref = setup.controller(law)
-    fast = FastTaskPriorityController.from_controller(ref)
-    fast_np = FastTaskPriorityController.from_controller(ref, backend="numpy")
+    ref = setup.controller(law, backend="numpy")
+    fast = ref.replace(backend="compiled")
+    fast_np = ref.replace(backend="compiled", whole_step=False)
     states = _states(setup.plant.model, setup.q0, 128, 0, sc.duration)
     k = len(states)
     cm = setup.controller_model
     fp_ctrl = FastPlant(cm)  # compiled terms of the controller model
     terms = [cm.terms(q, v) for _, q, v in states]
     evals = [setup.stack.evaluate(q, v) for _, q, v in states]
-    gains = list(ref.law.gains)
     zeros = [np.zeros(m) for m in ref.dims]
     rows: dict[str, dict] = {}
 
@@ -90,8 +90,8 @@ def main() -> None:
     def reorganised(i):
         T, E = terms[i % k], evals[i % k]
         return chain_step(
-            _NumpyOps, T.M, T.C, T.D_L, T.g, E.J, E.Jdot, S(i)[2], zeros, zeros, zeros,
-            gains, law, "desired", 0.01,
+            NUMPY, T.M, T.C, T.D_L, T.g, E.J, E.Jdot, S(i)[2], zeros, zeros, zeros,
+            ref.law, "desired",
         )  # fmt: skip
 
     ab(
@@ -102,8 +102,8 @@ def main() -> None:
         "3 controller step (compute only)",
         {
             "reference": lambda i: ref.command(*S(i)),
-            "fast backend=numpy": lambda i: fast_np.command(*S(i)),
-            "fast backend=casadi": lambda i: fast.command(*S(i)),
+            "compiled, whole_step=False": lambda i: fast_np.command(*S(i)),
+            "compiled": lambda i: fast.command(*S(i)),
         },
     )
     alloc = Allocator(

@@ -4,7 +4,9 @@
     tau_mu    = sum_i Jbar_i^T sum_{j != i} mu_ij v_j       (20)   (actual v_j = Jbar_j zeta)
     tau_delta = sum_i Jbar_i^T sum_{j != i} delta_ij v_j    (20)
 
-with F_i from one of the laws of :mod:`controllers.laws` ((26), (28), (33)). The controller uses
+with F_i from one of the laws of :mod:`controllers.laws` ((26), (28), (33)), computed by one of
+two backends (``backend="compiled" | "numpy"``, see :class:`TaskPriorityController`). The
+controller uses
 ITS OWN model (which may differ from the plant's: +10 % inertia, no d_N in the study): every
 quantity above comes from ``model.terms(q, v)`` and ``stack.evaluate(q, v)``.
 
@@ -29,12 +31,24 @@ from typing import Any, Literal
 
 import numpy as np
 
-from controllers.laws import LevelTerms, make_law
+from controllers._compiled import CompiledStep
+from controllers._numpy import NumpyStep
+from controllers.laws import make_law
 from controllers.projectors import ProjectorChain, SingularityPolicy
+from controllers.protocols import (
+    ControllerModel,
+    SymbolicModel,
+    SymbolicTaskStack,
+    TaskStackLike,
+    missing,
+)
 from controllers.references import Reference, as_reference
-from eelume.errors import ControllerError, ShapeError, StateError
+from eelume.errors import BackendError, ControllerError, ShapeError, StateError
 
-__all__ = ["TaskPriorityController"]
+__all__ = ["BACKENDS", "TaskPriorityController"]
+
+#: The implementations of the controller step (the ``backend`` argument).
+BACKENDS: tuple[str, ...] = ("compiled", "numpy")
 
 
 class TaskPriorityController:
@@ -53,9 +67,29 @@ class TaskPriorityController:
         feedforward: ``"desired"`` or ``"off"`` (see the module docstring).
         eps: smoothing of sgn(s) ~ s / (|s| + eps) for ``"sliding_mode"`` (default 0.01).
         singularity: :class:`~controllers.projectors.SingularityPolicy` for Assumption 4.
+        backend: how the step is computed, resolved once here. ``"compiled"`` (default): the
+            whole step as ONE CasADi function built into C (:mod:`controllers._compiled`; the
+            model must offer ``symbolic()`` and the stack ``symbolic``, see
+            :mod:`controllers.protocols`). ``"numpy"``: the readable NumPy step
+            (:mod:`controllers._numpy`), the oracle of the tests. Both evaluate the SAME law,
+            task errors and references (written once, :mod:`eelume.ops`); they agree to 1e-8.
+        build: ``"auto"`` / ``"codegen"`` / ``"jit"`` / ``"function"``: how the compiled
+            backend's CasADi function is built (:mod:`eelume.codegen`; ``"auto"`` falls back to
+            CasADi's virtual machine, logged, without a C compiler).
+        checks: Assumption 4 on the compiled backend: ``"fast"`` (a conservative test inside
+            the compiled call; a flagged step is redone by the NumPy backend, which decides
+            exactly and raises / warns), ``"exact"`` (SVD per step, as the NumPy backend, also
+            logged as ``sigma_min*`` / ``cond_Jbar``) or ``"off"``. The NumPy backend always
+            checks exactly.
+        diagnostics: ``False``: the compiled backend keeps only ``t`` and ``tau``.
+        whole_step: compiled backend only; ``False`` compiles the model terms and the tasks
+            and runs the same chain and law in NumPy (for large n, where the generated code of
+            the whole step is too big to compile).
 
-    Raises ControllerError at construction for Assumption 2 (sum m_i != nv), an unknown law or
-    feedforward, invalid gains (naming level and gain) or references (naming the task).
+    Raises ControllerError at construction for Assumption 2 (sum m_i != nv), an unknown law,
+    feedforward, backend or option, invalid gains (naming level and gain) or references
+    (naming the task); BackendError if the compiled backend cannot take the model, the stack
+    or an extension (a law, task error or reference it cannot trace), naming it.
     """
 
     def __init__(
@@ -69,13 +103,20 @@ class TaskPriorityController:
         feedforward: Literal["desired", "off"] = "desired",
         eps: float = 0.01,
         singularity: SingularityPolicy | None = None,
+        backend: Literal["compiled", "numpy"] = "compiled",
+        build: str = "auto",
+        checks: Literal["fast", "exact", "off"] = "fast",
+        diagnostics: bool = True,
+        whole_step: bool = True,
     ) -> None:
-        for attr in ("terms", "nv", "nq"):
-            if not hasattr(model, attr):
-                raise ControllerError(f"the controller model has no attribute {attr!r}")
-        for attr in ("evaluate", "tasks", "dims", "names"):
-            if not hasattr(stack, attr):
-                raise ControllerError(f"the task stack has no attribute {attr!r}")
+        for attr in missing(model, ControllerModel):
+            raise ControllerError(f"the controller model has no attribute {attr!r}")
+        for attr in missing(stack, TaskStackLike):
+            raise ControllerError(f"the task stack has no attribute {attr!r}")
+        if backend not in BACKENDS:
+            raise ControllerError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if checks not in ("fast", "exact", "off"):
+            raise ControllerError(f"checks must be 'fast', 'exact' or 'off', got {checks!r}")
         self.model, self.stack = model, stack
         self.nq, self.nv = int(model.nq), int(model.nv)
         self.dims = tuple(int(m) for m in stack.dims)
@@ -104,8 +145,53 @@ class TaskPriorityController:
         self.law = make_law(law, gains, self.dims, self.names, eps=eps)
         self.law_name = law
         self.references = self._coerce_references(references)
-        self.chain: ProjectorChain | None = None
-        self._diagnostics: dict[str, np.ndarray] = {}
+        self.backend = backend
+        self._arguments = {
+            "model": model,
+            "stack": stack,
+            "gains": list(self.law.gains),
+            "references": list(self.references),
+            "law": law,
+            "feedforward": feedforward,
+            "eps": eps,
+            "singularity": self.policy,
+            "backend": backend,
+            "build": build,
+            "checks": checks,
+            "diagnostics": diagnostics,
+            "whole_step": whole_step,
+        }
+        self._oracle = NumpyStep(self)
+        self._step: NumpyStep | CompiledStep = self._oracle
+        if backend == "compiled":
+            lacks = missing(model, SymbolicModel) + [
+                f"stack.{a}" for a in missing(stack, SymbolicTaskStack)
+            ]
+            if lacks:
+                raise BackendError(
+                    f"the compiled backend builds its CasADi twin from a model with symbolic() "
+                    f"(eelume.model.VehicleModel) and a stack with symbolic (tasks.TaskStack); "
+                    f"missing: {', '.join(lacks)}. Use backend='numpy' for other models."
+                )
+            self._step = CompiledStep(
+                self, build=build, checks=checks, diagnostics=diagnostics, whole_step=whole_step
+            )
+            self._oracle = self._step.oracle
+
+    def replace(self, **changes: Any) -> TaskPriorityController:
+        """A new controller with the same arguments except ``changes`` (e.g.
+        ``ctl.replace(backend="numpy")`` for the oracle of the same configuration)."""
+        unknown = sorted(set(changes) - set(self._arguments))
+        if unknown:
+            raise ControllerError(
+                f"replace: unknown argument(s) {unknown}; valid: {sorted(self._arguments)}"
+            )
+        return TaskPriorityController(**{**self._arguments, **changes})
+
+    @property
+    def build(self) -> str | None:
+        """How the compiled step was built ("codegen", "jit", "function"); None for numpy."""
+        return self._step.build if isinstance(self._step, CompiledStep) else None
 
     def _coerce_references(self, references) -> list[Reference]:
         if isinstance(references, Mapping):
@@ -149,91 +235,33 @@ class TaskPriorityController:
         return t, q, v
 
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Generalized control force tau (nv,) of (19) at time t [s] and state (q, v = zeta).
+        """Generalized control force tau (nv,) [N, N m] of (19) at time t [s], state (q, v = zeta).
 
-        Deterministic (no internal state besides the stored diagnostics of the last call).
-        """
+        Deterministic (no internal state besides the diagnostics of the last call). ShapeError /
+        StateError for a wrong shape or a non-finite input, on both backends."""
         t, q, v = self._check_state(t, q, v)
-        terms = self.model.terms(q, v)
-        state = self.stack.evaluate(q, v)
-        chain = ProjectorChain(
-            terms.M,
-            terms.C,
-            terms.D_L,
-            state.J,
-            state.Jdot,
-            v,
-            policy=self.policy,
-            names=self.names,
-        )
-        g = np.asarray(terms.g, dtype=float)
-        if g.shape != (self.nv,):
-            raise ShapeError(f"model g must have shape ({self.nv},), got {g.shape}")
+        return self._step.command(t, q, v)
 
-        samples = [ref.evaluate(t) for ref in self.references]
-        diag: dict[str, np.ndarray] = {"t": np.array(t)}
-        tau = g.copy()
-        V, forces = [], []
-        for k in range(self.r):
-            task = self.stack.tasks[k]
-            x = np.asarray(state.x[k], dtype=float)
-            ref = samples[k]
-            x_tilde = np.asarray(task.error(x, ref.x), dtype=float)  # (10)
-            x_tilde_dot = chain.xdot[k] - ref.xdot
-            if self.feedforward == "desired" and k > 0:
-                # gamma_i(xdot^aug_{i-1,d}, xddot^aug_{i-1,d}) of (23)-(24)
-                xd_dot_aug = np.concatenate([s.xdot for s in samples[:k]])
-                xd_ddot_aug = np.concatenate([s.xddot for s in samples[:k]])
-                gamma_d = chain.gamma(k, xd_dot_aug, xd_ddot_aug)
-            else:
-                gamma_d = np.zeros(self.dims[k])
-            Mbar_k = chain.Mbar_blocks[k]
-            level = LevelTerms(
-                Mbar=Mbar_k,
-                h=chain.mu_block(k, k) + chain.delta_block(k, k),
-                x_tilde=x_tilde,
-                x_tilde_dot=x_tilde_dot,
-                xd_dot=ref.xdot,
-                xd_ddot=ref.xddot,
-                gamma_d=gamma_d,
-            )
-            F_k = self.law.force(k, level)
-            s_k = self.law.sliding_variable(k, x_tilde, x_tilde_dot)
-            V_k = self.law.lyapunov(k, s_k, Mbar_k, x_tilde)
+    @property
+    def chain(self) -> ProjectorChain | None:
+        """The :class:`ProjectorChain` of the last step evaluated by the NumPy backend (every
+        step of ``backend="numpy"``; the fallback steps of ``"compiled"``), None before."""
+        return self._oracle.chain
 
-            # (20): off-diagonal coupling of level k with every other level j, actual v_j
-            coupling = np.zeros(self.dims[k])
-            for j in range(self.r):
-                if j != k:
-                    coupling += (chain.mu_block(k, j) + chain.delta_block(k, j)) @ chain.v_levels[j]
-            # (19): tau += Jbar_i^T (F_i + [tau_mu + tau_delta]_i)
-            tau += chain.Jbar_levels[k].T @ (F_k + coupling)
-
-            forces.append(F_k)
-            V.append(V_k)
-            n = k + 1  # paper's level number
-            diag[f"x_d_{n}"] = ref.x
-            diag[f"x_tilde_{n}"] = x_tilde
-            diag[f"x_tilde_dot_{n}"] = x_tilde_dot
-            diag[f"s_{n}"] = s_k
-            diag[f"V_{n}"] = np.array(V_k)
-            diag[f"F_{n}"] = F_k
-            diag[f"gamma_d_{n}"] = gamma_d
-            diag[f"sigma_min_{n}"] = np.array(chain.sigma_min[k])
-        diag["V"] = np.array(V)
-        diag["sigma_min"] = chain.singular_values_min.copy()
-        diag["cond_Jbar"] = np.array(chain.cond)
-        diag["tau"] = tau.copy()
-        self.chain = chain
-        self._diagnostics = diag
-        return tau
+    @property
+    def fallbacks(self) -> int:
+        """Steps the compiled backend handed to the NumPy backend (flagged by the Assumption-4
+        checks, or not finite); 0 for ``backend="numpy"``."""
+        return self._step.fallbacks if isinstance(self._step, CompiledStep) else 0
 
     def diagnostics(self) -> dict[str, np.ndarray]:
-        """Quantities of the last :meth:`compute` (copies), levels numbered 1..r as in the paper:
+        """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper:
 
         ``x_d_i``, ``x_tilde_i`` (10), ``x_tilde_dot_i``, ``s_i`` (29), ``V_i`` (41), ``F_i``,
         ``gamma_d_i`` (the feedforward gamma), ``sigma_min_i`` (smallest singular value of
         Jbar_i); ``V`` (r,), ``sigma_min`` (r,), ``cond_Jbar``, ``tau`` (nv,), ``t``.
-        Empty before the first call.
+        The compiled backend gives ``sigma_min*`` / ``cond_Jbar`` only with ``checks="exact"``
+        and only ``t`` and ``tau`` with ``diagnostics=False``. Empty before the first call.
+        The arrays are never changed by later steps (copies, or views of a per-step block).
         """
-        return {key: np.array(val, copy=True) for key, val in self._diagnostics.items()}
+        return self._step.diagnostics()

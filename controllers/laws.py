@@ -17,6 +17,17 @@ the desired higher-level motion (or zero when the feedforward is off):
 Lyapunov function (41): V_i = 1/2 s_i^T Mbar_i s_i + 1/2 x~_i^T K_i x~_i. For ``"impedance"``,
 which has no sliding variable, s_i = x~dot_i + lambda_i x~_i if a Lambda was given and
 s_i = x~dot_i otherwise (then V_i is the energy of the closed loop (38)).
+
+Extension point, written once for both controller backends: a law is a :class:`ControlLaw`
+subclass registered in :data:`LAWS`; its :meth:`~ControlLaw.force` receives a
+:class:`LevelTerms` whose arrays are NumPy arrays (m_i,) on the ``"numpy"`` backend and CasADi
+columns (m_i, 1) that the ``"compiled"`` backend traces ONCE at construction. Write it with the
+operations both share (``+ - * @ .T``) and, for elementwise functions, ``terms.ops``
+(:mod:`eelume.ops`: ``ops.abs``, ``ops.tanh``, ``ops.where``, ...). A law that cannot be traced
+(it calls SciPy, converts an input to float, branches on values) makes the compiled backend
+raise :class:`~eelume.errors.BackendError` naming the law; the compiled backend also checks,
+at construction, that the traced law equals the NumPy evaluation on random inputs, so the two
+backends never silently differ.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ import numpy as np
 
 from controllers.gains import LevelGains, validate_gains
 from eelume.errors import ControllerError
+from eelume.ops import NUMPY, ArrayOps, ops_for
 
 __all__ = [
     "LAWS",
@@ -50,21 +62,23 @@ class LevelTerms:
 
     Mbar: Mbar_i (16); h: mu_ii + delta_ii (17); x_tilde: x~_i = x_i - x_{i,d} (10);
     x_tilde_dot: xdot_i - xdot_{i,d}; xd_dot, xd_ddot: the desired velocity/acceleration;
-    gamma_d: gamma_i of (23)-(24) evaluated on the desired higher-level motion (zeros if off).
+    gamma_d: gamma_i of (23)-(24) evaluated on the desired higher-level motion (zeros if off);
+    ops: the array namespace of these arrays (:data:`eelume.ops.NUMPY` or ``CASADI``).
     """
 
-    Mbar: np.ndarray
-    h: np.ndarray
-    x_tilde: np.ndarray
-    x_tilde_dot: np.ndarray
-    xd_dot: np.ndarray
-    xd_ddot: np.ndarray
-    gamma_d: np.ndarray
+    Mbar: Any
+    h: Any
+    x_tilde: Any
+    x_tilde_dot: Any
+    xd_dot: Any
+    xd_ddot: Any
+    gamma_d: Any
+    ops: ArrayOps = NUMPY
 
 
-def smooth_sign(s: np.ndarray, eps: float) -> np.ndarray:
-    """sgn(s) ~ s / (|s| + eps), element-wise (paper Section VI)."""
-    return s / (np.abs(s) + eps)
+def smooth_sign(s: Any, eps: float) -> Any:
+    """sgn(s) ~ s / (|s| + eps), element-wise (paper Section VI); NumPy or CasADi."""
+    return s / (ops_for(s).abs(s) + eps)
 
 
 class ControlLaw(ABC):
@@ -91,18 +105,20 @@ class ControlLaw(ABC):
             need_sliding_gain=self.needs_sliding_gain,
         )
 
-    def sliding_variable(self, k: int, x_tilde: np.ndarray, x_tilde_dot: np.ndarray) -> np.ndarray:
+    def sliding_variable(self, k: int, x_tilde: Any, x_tilde_dot: Any) -> Any:
         """s_i = x~dot_i + lambda_i x~_i (29); s_i = x~dot_i when no Lambda is set (impedance)."""
         lam = self.gains[k].Lambda
         return x_tilde_dot if lam is None else x_tilde_dot + lam * x_tilde
 
-    def lyapunov(self, k: int, s: np.ndarray, Mbar: np.ndarray, x_tilde: np.ndarray) -> float:
-        """V_i = 1/2 s^T Mbar_i s + 1/2 x~^T K_i x~  (41)."""
-        return float(0.5 * s @ Mbar @ s + 0.5 * x_tilde @ self.gains[k].K @ x_tilde)
+    def lyapunov(self, k: int, s: Any, Mbar: Any, x_tilde: Any) -> Any:
+        """V_i = 1/2 s^T Mbar_i s + 1/2 x~^T K_i x~  (41) (a float for NumPy inputs)."""
+        V = 0.5 * (s.T @ (Mbar @ s)) + 0.5 * (x_tilde.T @ (self.gains[k].K @ x_tilde))
+        return V if ops_for(V).symbolic else float(V)
 
     @abstractmethod
-    def force(self, k: int, terms: LevelTerms) -> np.ndarray:
-        """F_i for 0-based level ``k``."""
+    def force(self, k: int, terms: LevelTerms) -> Any:
+        """F_i (11)-(19) for 0-based level ``k`` [task force units], from ``terms`` only
+        (NumPy or CasADi arrays: see the module docstring)."""
 
 
 class ImpedanceLaw(ControlLaw):

@@ -4,6 +4,16 @@ Every reference has a dimension ``dim`` and ``evaluate(t) -> ReferenceSample(x, 
 (also available as ``ref(t)``), each a float array of shape ``(dim,)`` in the task's units
 (m, rad, ...; per second, per second squared). Time t is in seconds.
 
+Extension point: a subclass implements :meth:`Reference.sample`, written once for both
+controller backends. ``evaluate`` checks t and calls ``sample`` with a float; the compiled
+controller backend traces ``sample`` ONCE with a CasADi symbol t (so the whole step, reference
+included, is one compiled call) when the class says ``traceable = True`` (constants and
+quintics here; write such a sample with :mod:`eelume.ops`: ``ops.where`` instead of ``if``).
+Classes with ``traceable = False`` (SciPy splines, Python callables) are sampled in Python at
+every step and their values passed to the compiled call: the same code gives the same values on
+both backends. A ``traceable`` reference that fails to trace raises
+:class:`~eelume.errors.BackendError` naming the task.
+
 - :class:`ConstantReference` -- a set point (zero velocity and acceleration).
 - :class:`QuinticReference` -- smooth point-to-point move x0 -> x1 over [t0, t1] with zero velocity
   and acceleration at both ends (minimum-jerk polynomial 10 s^3 - 15 s^4 + 6 s^5), held outside.
@@ -22,12 +32,13 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
-from typing import Literal, NamedTuple
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from eelume.errors import ControllerError
+from eelume.ops import ArrayOps, ops_for
 
 __all__ = [
     "CallableReference",
@@ -43,11 +54,12 @@ __all__ = [
 
 
 class ReferenceSample(NamedTuple):
-    """Desired position x_d, velocity xdot_d and acceleration xddot_d at one time, each (dim,)."""
+    """Desired position x_d, velocity xdot_d and acceleration xddot_d at one time, each (dim,)
+    (CasADi columns (dim, 1) when traced)."""
 
-    x: np.ndarray
-    xdot: np.ndarray
-    xddot: np.ndarray
+    x: Any
+    xdot: Any
+    xddot: Any
 
 
 def _vector(value, what: str, dim: int | None = None) -> np.ndarray:
@@ -120,25 +132,34 @@ def quintic_coefficients(
     return np.array([c0, c1, c2, c3, c4, c5])
 
 
-def _eval_quintic(c: np.ndarray, tau: float) -> ReferenceSample:
-    powers = tau ** np.arange(6)
-    x = powers @ c
-    xdot = (np.arange(1, 6) * powers[:5]) @ c[1:]
-    xddot = (np.array([2.0, 6.0, 12.0, 20.0]) * powers[:4]) @ c[2:]
+def _eval_quintic(c: np.ndarray, tau: Any, ops: ArrayOps) -> ReferenceSample:
+    """x, xdot, xddot of sum_k c_k tau^k (c: (6, dim)); NumPy or CasADi tau."""
+    cs = [ops.constant(ck) for ck in c]
+    pw = [1.0, tau, tau**2, tau**3, tau**4, tau**5]
+    x = sum(pw[k] * cs[k] for k in range(6))
+    xdot = sum(k * pw[k - 1] * cs[k] for k in range(1, 6))
+    xddot = sum(k * (k - 1) * pw[k - 2] * cs[k] for k in range(2, 6))
     return ReferenceSample(x, xdot, xddot)
 
 
 class Reference(ABC):
-    """A desired trajectory of one task: ``evaluate(t) -> ReferenceSample``, each entry (dim,)."""
+    """A desired trajectory of one task: ``evaluate(t) -> ReferenceSample``, each entry (dim,).
+
+    Subclasses implement :meth:`sample`; ``traceable`` says whether the compiled controller
+    backend may trace it with a symbolic t (module docstring)."""
 
     dim: int
+    #: True if :meth:`sample` is written with operations CasADi can trace (eelume.ops).
+    traceable: ClassVar[bool] = True
 
     @abstractmethod
-    def _evaluate(self, t: float) -> ReferenceSample: ...
+    def sample(self, t: Any) -> ReferenceSample:
+        """(x_d, xdot_d, xddot_d) at time t [s]: a float (NumPy arrays out) or, when traced, a
+        CasADi symbol (CasADi columns out)."""
 
     def evaluate(self, t: float) -> ReferenceSample:
         """(x_d, xdot_d, xddot_d) at time ``t`` [s]; raises ControllerError for a non-finite t."""
-        return self._evaluate(_time(t))
+        return self.sample(_time(t))
 
     def __call__(self, t: float) -> ReferenceSample:
         return self.evaluate(t)
@@ -150,10 +171,10 @@ class ConstantReference(Reference):
     def __init__(self, x, *, dim: int | None = None) -> None:
         self.x = _vector(x, "constant reference x", dim)
         self.dim = self.x.size
-        self._zero = np.zeros(self.dim)
 
-    def _evaluate(self, t: float) -> ReferenceSample:
-        return ReferenceSample(self.x.copy(), self._zero.copy(), self._zero.copy())
+    def sample(self, t: Any) -> ReferenceSample:
+        ops = ops_for(t)
+        return ReferenceSample(ops.constant(self.x), ops.zeros(self.dim), ops.zeros(self.dim))
 
 
 class PiecewiseQuinticReference(Reference):
@@ -203,14 +224,25 @@ class PiecewiseQuinticReference(Reference):
             raise ControllerError("from_moves needs at least one (duration, target) move")
         return cls(times, points)
 
-    def _evaluate(self, t: float) -> ReferenceSample:
-        zero = np.zeros(self.dim)
-        if t <= self.times[0]:
-            return ReferenceSample(self.points[0].copy(), zero, zero.copy())
-        if t >= self.times[-1]:
-            return ReferenceSample(self.points[-1].copy(), zero, zero.copy())
-        k = int(np.searchsorted(self.times, t, side="right")) - 1
-        return _eval_quintic(self._coeffs[k], t - self.times[k])
+    def sample(self, t: Any) -> ReferenceSample:
+        """Segment k on [t_k, t_{k+1}), x_0 up to t_0, the last point from the last knot on;
+        written with ``ops.where`` so that the compiled backend traces it."""
+        ops = ops_for(t)
+        times = self.times
+        x, xdot, xddot = ops.constant(self.points[-1]), ops.zeros(self.dim), ops.zeros(self.dim)
+        for k in reversed(range(len(self._coeffs))):
+            seg = _eval_quintic(self._coeffs[k], t - float(times[k]), ops)
+            inside = t < float(times[k + 1])
+            x = ops.where(inside, seg.x, x)
+            xdot = ops.where(inside, seg.xdot, xdot)
+            xddot = ops.where(inside, seg.xddot, xddot)
+        before = t <= float(times[0])
+        zero = ops.zeros(self.dim)
+        return ReferenceSample(
+            ops.where(before, ops.constant(self.points[0]), x),
+            ops.where(before, zero, xdot),
+            ops.where(before, zero, xddot),
+        )
 
 
 class QuinticReference(PiecewiseQuinticReference):
@@ -235,8 +267,11 @@ class SampledReference(Reference):
 
     ``x`` (and ``xdot``, ``xddot``) have shape (K, dim) (or (K,) for dim 1). Outside
     [times[0], times[-1]], ``extrapolate="hold"`` returns the end sample's x with zero velocity
-    and acceleration; ``extrapolate="error"`` raises ControllerError.
+    and acceleration; ``extrapolate="error"`` raises ControllerError. Not traceable (SciPy
+    splines): the compiled controller samples it in Python.
     """
+
+    traceable = False
 
     def __init__(
         self,
@@ -278,7 +313,7 @@ class SampledReference(Reference):
         else:
             self._spline = CubicSpline(self.times, self.x, axis=0, bc_type="not-a-knot")
 
-    def _evaluate(self, t: float) -> ReferenceSample:
+    def sample(self, t: Any) -> ReferenceSample:
         if t < self.times[0] or t > self.times[-1]:
             if self.extrapolate == "error":
                 raise ControllerError(
@@ -290,14 +325,17 @@ class SampledReference(Reference):
             return ReferenceSample(self.x[end].copy(), zero, zero.copy())
         if self._spline is None:
             k = min(int(np.searchsorted(self.times, t, side="right")) - 1, self.times.size - 2)
-            return _eval_quintic(self._coeffs[k], t - self.times[k])
+            return _eval_quintic(self._coeffs[k], t - self.times[k], ops_for(t))
         s = self._spline
         return ReferenceSample(s(t), s(t, 1), s(t, 2))
 
 
 class CallableReference(Reference):
     """Any ``f(t) -> (x_d, xdot_d, xddot_d)``; the result is checked (shape (dim,), finite) at
-    every call and a bad result raises ControllerError."""
+    every call and a bad result raises ControllerError. Not traceable (any Python): the compiled
+    controller samples it in Python."""
+
+    traceable = False
 
     def __init__(self, f: Callable[[float], Sequence], dim: int, *, name: str = "callable") -> None:
         if not callable(f):
@@ -306,7 +344,7 @@ class CallableReference(Reference):
             raise ControllerError(f"reference {name!r}: dim must be a positive integer, got {dim}")
         self.f, self.dim, self.name = f, int(dim), name
 
-    def _evaluate(self, t: float) -> ReferenceSample:
+    def sample(self, t: Any) -> ReferenceSample:
         out = self.f(t)
         if not (isinstance(out, (tuple, list)) and len(out) == 3):
             raise ControllerError(

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from eelume.errors import ShapeError, TaskError
+from eelume.ops import is_symbolic
 from tasks.kinematics import SymbolicKinematics
 
 __all__ = ["Task", "check_expression"]
@@ -59,10 +61,20 @@ class Task(abc.ABC):
         x = self._expression(kin)
         return check_expression(x, kin, self.dim, self.name)
 
-    def error(self, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
-        """Task error x~ = x - x_d in physical units (:attr:`units`), shape (m_i,)."""
-        x = self._vector(x, "x")
-        x_d = self._vector(x_d, "x_d")
+    def error(self, x: Any, x_d: Any) -> Any:
+        """Task error x~ = x - x_d (10) in physical units (:attr:`units`).
+
+        The extension point of a task's error, written ONCE for both controller backends: the
+        NumPy backend calls it with float arrays (m_i,) (shapes checked here), the compiled
+        backend traces it once with CasADi columns (m_i, 1). Override it with operations that
+        both support (arithmetic, ``@``, and the functions of ``eelume.ops.ops_for(x)``, e.g.
+        ``ops.where``, ``ops.atan2``; see :mod:`eelume.ops`) and call ``super().error`` for the
+        shape checks. An override that cannot be traced (SciPy calls, branches on values) makes
+        the compiled backend raise :class:`~eelume.errors.BackendError` naming the task.
+        """
+        if not is_symbolic(x, x_d):
+            x = self._vector(x, "x")
+            x_d = self._vector(x_d, "x_d")
         return x - x_d
 
     def _vector(self, value: object, what: str) -> np.ndarray:

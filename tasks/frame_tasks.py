@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -92,7 +94,7 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
     def _expression(self, kin: SymbolicKinematics) -> ca.SX:
         return rpy_sx(self._relative(self._placement(kin)))
 
-    def error(self, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    def error(self, x: Any, x_d: Any) -> Any:
         return wrap_angle(super().error(x, x_d))
 
 
@@ -153,6 +155,6 @@ class BaseOrientationTask(_OrientationMixin, Task):
         R = self._relative(_root_placement(kin, self.name))
         return rpy_sx(R) if self.representation == "rpy" else log3_sx(R)
 
-    def error(self, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    def error(self, x: Any, x_d: Any) -> Any:
         e = super().error(x, x_d)
         return wrap_angle(e) if self.representation == "rpy" else e

@@ -8,12 +8,14 @@ to (-pi, pi]. The Jacobian is the joint selector (rows of the identity in v coor
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 
 from eelume.errors import TaskError
+from eelume.ops import ops_for
 from tasks.base import Task
 from tasks.kinematics import SymbolicKinematics
 from tasks.rotations import wrap_angle
@@ -85,6 +87,9 @@ class JointTask(Task):
         self.units = tuple(units)
         return ca.vertcat(*rows)
 
-    def error(self, x: np.ndarray, x_d: np.ndarray) -> np.ndarray:
+    def error(self, x: Any, x_d: Any) -> Any:
+        """x - x_d, wrapped to (-pi, pi] for continuous joints (both backends, eelume.ops)."""
         e = super().error(x, x_d)
-        return np.where(self._continuous, wrap_angle(e), e)
+        if not self._continuous.any():
+            return e
+        return ops_for(e).where(self._continuous, wrap_angle(e), e)

@@ -10,10 +10,13 @@ Conventions (as Pinocchio's ``pin.rpy`` and ``pin.log3``):
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
 from eelume.errors import ShapeError, TaskError
+from eelume.ops import is_symbolic, ops_for
 
 __all__ = ["as_rotation", "log3_sx", "rpy_sx", "wrap_angle"]
 
@@ -79,6 +82,11 @@ def as_rotation(R: object, what: str, task: str) -> np.ndarray:
     return U @ Vt
 
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles (rad) to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
+def wrap_angle(a: Any) -> Any:
+    """Wrap angles (rad) to (-pi, pi]: pi - mod(pi - a, 2 pi), elementwise.
+
+    Written once for both backends: ``a`` is a float array or a CasADi column
+    (:mod:`eelume.ops`)."""
+    if not is_symbolic(a):
+        a = np.asarray(a, dtype=float)
+    return np.pi - ops_for(a).mod(np.pi - a, 2 * np.pi)

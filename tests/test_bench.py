@@ -75,14 +75,11 @@ def test_scaling_plot(tmp_path):
 
 
 def test_controller_scene_on_a_small_snake(tmp_path):
-    from controllers.fast import FastTaskPriorityController
     from eelume.model.actuators import Allocator
 
     plant, ref, q0 = bench.snake_setup(6, tmp_path)
     assert plant.nv == 12 and ref.dims == (3, 3, 6)
-    fast = FastTaskPriorityController.from_controller(
-        ref, backend="numpy", compile_backend="function"
-    )
+    fast = ref.replace(backend="compiled", whole_step=False, build="function")
     states = bench._states(plant.model, q0, 4, 0, 1.0)
     allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
     res, phases = bench._controller_scene(plant, ref, fast, allocator, states, 20, 2, phases=False)

@@ -296,7 +296,9 @@ def simulate(
         raise ValueError(scenario)
     if scenario == "priority" and step != DT:
         duration = 1.0  # only the integration-error check runs at another dt
-    ctl = LoggingController(rb.plant, rb.stack, gains(rb, lower), refs, law=law, eps=EPS)
+    ctl = LoggingController(
+        rb.plant, rb.stack, gains(rb, lower), refs, law=law, eps=EPS, backend="numpy"
+    )
     sim = Simulator(rb.plant, ctl, dt=step, continuous=True, actuation="direct", tau_ext=tau_ext)
     start = time.perf_counter()
     res = sim.run(q0, np.zeros(rb.plant.nv), duration)
@@ -606,7 +608,10 @@ def _sliding_mode_displacement(K, H, lam, K_S, F, guess):
         return K @ x + H @ s + K_S * s / (np.abs(s) + EPS) - F
 
     x, _, ok, msg = so.fsolve(f, guess, xtol=1e-14, full_output=True)
-    assert ok == 1, msg
+    # 1: converged to xtol; 3: "no further improvement" = at machine precision -- accepted only
+    # with a residual at rounding level
+    assert ok in (1, 3), msg
+    assert np.abs(f(x)).max() <= 1e-12 * max(1.0, np.abs(F).max()), msg
     return x
 
 

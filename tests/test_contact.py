@@ -40,7 +40,7 @@ def test_impedance_contact_force_is_the_series_spring(stiffness: float) -> None:
         stiffness,
         damping=20.0,
     )
-    controller = setup.controller("impedance", fast=True)
+    controller = setup.controller("impedance")
     sim = Simulator(plant, controller, dt=4e-3, continuous=True, actuation="direct", tau_ext=wall)
     result = sim.run(setup.q_ref, np.zeros(plant.nv), 15.0)
     F, _ = wall.force(result.q[-1], result.v[-1])

@@ -96,7 +96,7 @@ def test_chain_derivatives_with_project_model(study):
 def test_one_step_level_dynamics_with_project_model(study, law):
     """(22) with the study's gains at the study's initial state and at a random state."""
     plant, stack, gains, refs, q_ref = study
-    ctl = TaskPriorityController(plant, stack, gains, refs, law=law)
+    ctl = TaskPriorityController(plant, stack, gains, refs, law=law, backend="numpy")
     q_init = q_ref.copy()
     q_init[:3] += 0.25
     q_init[7:] += np.deg2rad(1.0)

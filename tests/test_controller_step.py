@@ -50,7 +50,13 @@ def _controller(case, law, feedforward):
     # every task moves (x, xdot, xddot all non-zero at t = 0.7): exercises gamma_d fully
     refs = [QuinticReference(x - 0.05, x + 0.1, 0.0, 2.0) for x in rest.x]
     return TaskPriorityController(
-        case.model, case.stack, _gains(case.stack.dims), refs, law=law, feedforward=feedforward
+        case.model,
+        case.stack,
+        _gains(case.stack.dims),
+        refs,
+        law=law,
+        feedforward=feedforward,
+        backend="numpy",
     )
 
 
@@ -149,7 +155,12 @@ def test_impedance_sliding_variable_without_lambda():
     gains = [{"K": 10.0, "D": 5.0} for _ in dims]
     rest = case.stack.evaluate(case.q0, np.zeros(7))
     ctl = TaskPriorityController(
-        case.model, case.stack, gains, [x + 0.1 for x in rest.x], law="impedance"
+        case.model,
+        case.stack,
+        gains,
+        [x + 0.1 for x in rest.x],
+        law="impedance",
+        backend="numpy",
     )
     q, v, _ = case.random_state(0)
     ctl.command(0.0, q, v)

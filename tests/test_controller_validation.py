@@ -109,7 +109,7 @@ def test_assumption2_at_construction(panda):
     case, gains, refs = panda
     short = PinStack(case.pin_model, case.stack.tasks[:2])
     with pytest.raises(ControllerError, match=r"Assumption 2.*sum to 6.*nv = 7"):
-        TaskPriorityController(case.model, short, gains[:2], refs[:2])
+        TaskPriorityController(case.model, short, gains[:2], refs[:2], backend="numpy")
 
 
 @pytest.mark.parametrize(
@@ -124,37 +124,44 @@ def test_assumption2_at_construction(panda):
 def test_invalid_options(panda, kwargs, match):
     case, gains, refs = panda
     with pytest.raises(ControllerError, match=match):
-        TaskPriorityController(case.model, case.stack, gains, refs, **kwargs)
+        TaskPriorityController(case.model, case.stack, gains, refs, **kwargs, backend="numpy")
 
 
 def test_invalid_references_and_collaborators(panda):
     case, gains, refs = panda
     with pytest.raises(ControllerError, match="got 2 references"):
-        TaskPriorityController(case.model, case.stack, gains, refs[:2])
+        TaskPriorityController(case.model, case.stack, gains, refs[:2], backend="numpy")
     with pytest.raises(ControllerError, match=r"task 'joints': reference has dimension 2"):
-        TaskPriorityController(case.model, case.stack, gains, [*refs[:2], np.zeros(2)])
+        TaskPriorityController(
+            case.model, case.stack, gains, [*refs[:2], np.zeros(2)], backend="numpy"
+        )
     with pytest.raises(ControllerError, match=r"missing \['joints'\]"):
         TaskPriorityController(
-            case.model, case.stack, gains, dict(zip(NAMES[:2], refs[:2], strict=True))
+            case.model,
+            case.stack,
+            gains,
+            dict(zip(NAMES[:2], refs[:2], strict=True)),
+            backend="numpy",
         )
     with pytest.raises(ControllerError, match="sequence"):
-        TaskPriorityController(case.model, case.stack, gains, "zeros")
+        TaskPriorityController(case.model, case.stack, gains, "zeros", backend="numpy")
     with pytest.raises(ControllerError, match="model has no attribute 'terms'"):
-        TaskPriorityController(object(), case.stack, gains, refs)
+        TaskPriorityController(object(), case.stack, gains, refs, backend="numpy")
     with pytest.raises(ControllerError, match="stack has no attribute 'evaluate'"):
-        TaskPriorityController(case.model, object(), gains, refs)
+        TaskPriorityController(case.model, object(), gains, refs, backend="numpy")
     by_name = TaskPriorityController(
         case.model,
         case.stack,
         dict(zip(NAMES, gains, strict=True)),
         dict(zip(NAMES, refs, strict=True)),
+        backend="numpy",
     )
     assert [r.dim for r in by_name.references] == [3, 3, 1]
 
 
 def test_invalid_state(panda):
     case, gains, refs = panda
-    ctl = TaskPriorityController(case.model, case.stack, gains, refs)
+    ctl = TaskPriorityController(case.model, case.stack, gains, refs, backend="numpy")
     q, v, _ = case.random_state(0)
     assert ctl.diagnostics() == {}
     with pytest.raises(ShapeError, match=r"q must have shape \(7,\)"):
@@ -172,7 +179,12 @@ def test_invalid_state(panda):
 def test_singularity_policy_through_controller(panda):
     case, gains, refs = panda
     ctl = TaskPriorityController(
-        case.model, case.stack, gains, refs, singularity=SingularityPolicy(min_singular_value=10.0)
+        case.model,
+        case.stack,
+        gains,
+        refs,
+        singularity=SingularityPolicy(min_singular_value=10.0),
+        backend="numpy",
     )
     q, v, _ = case.random_state(0)
     with pytest.raises(SingularityError, match=r"level \d \('"):
@@ -189,7 +201,7 @@ def test_model_output_checked(panda):
             t = case.model.terms(q, v)
             return SimpleNamespace(M=t.M, C=t.C, D_L=t.D_L, g=np.zeros(6))
 
-    ctl = TaskPriorityController(BadG(), case.stack, gains, refs)
+    ctl = TaskPriorityController(BadG(), case.stack, gains, refs, backend="numpy")
     q, v, _ = case.random_state(0)
     with pytest.raises(ShapeError, match=r"model g must have shape \(7,\)"):
         ctl.command(0.0, q, v)

@@ -21,8 +21,8 @@ Scenes:
 * ``plant``: one RKMK4 step of the Eelume with full hydrodynamics, commands held;
 * ``panda``: the Panda arm (7 DoF, dry) with EE position > EE orientation > joint 3;
 * ``scaling``: Eelume-like snakes with n = 8, 16, 32, 64 joints (EE position + orientation +
-  joints, law ``sliding``) with the fast ``numpy`` backend (compiled model terms and tasks, the
-  reorganised chain in NumPy) and the reference;
+  joints, law ``sliding``) with the compiled backend, ``whole_step=False`` (compiled model
+  terms and tasks, the reorganised chain in NumPy) and the reference;
 * ``study``: the three laws over the full duration in parallel processes (fast plant and
   controller), results saved and metrics computed: wall time.
 
@@ -203,7 +203,6 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
 
 
 def _eelume_controllers(n: int, warmup: int, log) -> dict:
-    from controllers.fast import FastTaskPriorityController
     from eelume.model.actuators import Allocator
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
@@ -216,9 +215,9 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
     )
     out = {"controller": {}, "reference": {}, "phases": {"fast": {}, "reference": {}}}
     for law in LAWS:
-        ref = setup.controller(law)
+        ref = setup.controller(law, backend="numpy")
         t0 = time.perf_counter()
-        fast = FastTaskPriorityController.from_controller(ref)
+        fast = ref.replace(backend="compiled")
         log(f"  {law}: fast controller built in {time.perf_counter() - t0:.1f} s")
         res, ph = _controller_scene(setup.plant, ref, fast, allocator, states, n, warmup)
         out["controller"][law] = res["fast"]
@@ -271,7 +270,6 @@ def _panda(n: int, warmup: int, log) -> dict:
     import example_robot_data as erd
 
     from controllers import TaskPriorityController
-    from controllers.fast import FastTaskPriorityController
     from eelume.model.actuators import Allocator
     from eelume.model.vehicle import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
@@ -298,8 +296,8 @@ def _panda(n: int, warmup: int, log) -> dict:
         {"K": [10.0], "D": [5.0], "lambda": 0.4, "K_S": [20.0]},
     ]
     refs = [tip.translation.copy(), np.zeros(3), q0[2:3]]
-    ref = TaskPriorityController(vm, stack, gains, refs, law="sliding")
-    fast = FastTaskPriorityController.from_controller(ref)
+    ref = TaskPriorityController(vm, stack, gains, refs, law="sliding", backend="numpy")
+    fast = ref.replace(backend="compiled")
     allocator = Allocator(np.full(vm.n_u, 1e6), names=vm.actuator_names)
     states = _states(m, q0, 128, 3, 10.0)
     res, _ = _controller_scene(vm, ref, fast, allocator, states, n, warmup, phases=False)
@@ -338,12 +336,11 @@ def snake_setup(n_joints: int, directory: Path):
         {"K": np.full(n_joints, 10.0), "D": np.full(n_joints, 5.0), "lambda": 0.4},
     ]
     refs = [tip.translation.copy(), np.zeros(3), q0[7:].copy()]
-    ctrl = TaskPriorityController(model, stack, gains, refs, law="sliding")
+    ctrl = TaskPriorityController(model, stack, gains, refs, law="sliding", backend="numpy")
     return plant, ctrl, q0
 
 
 def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
-    from controllers.fast import FastTaskPriorityController
     from eelume.model.actuators import Allocator
 
     rows = []
@@ -351,7 +348,7 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
         for n_joints in sizes:
             t0 = time.perf_counter()
             plant, ref, q0 = snake_setup(n_joints, Path(tmp))
-            fast = FastTaskPriorityController.from_controller(ref, backend="numpy")
+            fast = ref.replace(backend="compiled", whole_step=False)
             build = time.perf_counter() - t0
             allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
             states = _states(plant.model, q0, 64, 4, 10.0)
@@ -366,7 +363,7 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
                     "controller_step_us": res["fast"]["median"],
                     "controller_step_p95_us": res["fast"]["p95"],
                     "reference_step_us": res["reference"]["median"],
-                    "backend": "numpy",
+                    "backend": "compiled, whole_step=False",
                     "samples": m,
                     "build_s": build,
                 }
@@ -512,7 +509,7 @@ def table(res: dict) -> str:
     for law, ph in res["phases_us"]["reference"].items():
         lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
     lines.append("")
-    lines.append("scaling (law sliding, fast = numpy backend):")
+    lines.append("scaling (law sliding, fast = compiled backend, whole_step=False):")
     lines.append(f"  {'n_joints':>8s} {'dof':>4s} {'fast us':>9s} {'reference us':>13s}")
     for r in res["scaling"]:
         lines.append(

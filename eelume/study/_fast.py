@@ -1,7 +1,7 @@
 """The paper's study on the fast paths: what :func:`eelume.study.setup.run_law` does, with the
 compiled
 plant (:class:`eelume.sim._compiled.FastPlant`), the compiled controller
-(:class:`controllers.fast.FastTaskPriorityController`) and the compiled allocation.
+(:class:`controllers.TaskPriorityController`, compiled backend) and the compiled allocation.
 
 ``run_law_fast(setup, law)`` returns ``(result, wall_s)`` like ``run_law`` (same logs, same
 metadata plus ``"fast": True``); a 60 s law takes ~25-35 s instead of ~3 min on the 2-core
@@ -19,10 +19,8 @@ __all__ = ["fast_controller", "fast_simulator", "run_law_fast", "warm_cache"]
 
 
 def fast_controller(setup, law: str, **options):
-    """The compiled twin of ``setup.controller(law)`` (options: see FastTaskPriorityController)."""
-    from controllers.fast import FastTaskPriorityController
-
-    return FastTaskPriorityController.from_controller(setup.controller(law), **options)
+    """``setup.controller(law)`` on the compiled backend (options: see TaskPriorityController)."""
+    return setup.controller(law, backend="compiled", **options)
 
 
 def fast_simulator(setup, law: str, *, plant=None, **controller_options):

@@ -1,0 +1,592 @@
+"""The ``"compiled"`` backend of :class:`~controllers.controller.TaskPriorityController`.
+
+The WHOLE step -- the controller model's M, C, D_L, g (``model.symbolic()``, CasADi SX built
+from the Pinocchio model), the task stack's x, J, Jdot (``stack.symbolic``), the references
+(traced where their class is ``traceable``), the task errors (``task.error`` traced), the
+projector chain, the law (``law.force`` traced), tau -- is ONE CasADi SX function of
+(q, zeta, t, x_d, xdot_d, xddot_d) built into C by :mod:`eelume.codegen`. Python only writes
+the inputs, samples the non-traceable references and reads the outputs.
+
+The extension points are the SAME objects the ``"numpy"`` backend evaluates: the law's
+``force``, ``sliding_variable`` and ``lyapunov``, every task's ``error`` and every reference's
+``sample`` are called once with CasADi symbols at construction. Whatever cannot be traced raises
+:class:`~eelume.errors.BackendError` naming it; what can is checked at construction against
+its NumPy evaluation on random inputs (relative 1e-9), so the two backends never silently
+differ.
+
+``whole_step=False`` keeps only the model terms and the tasks in the compiled call and runs the
+chain below in NumPy on the same equations (for large n, where the generated code of the whole
+step is too big to compile).
+
+The projector chain is reorganised so that no n x n projector is formed (the equations of
+:mod:`controllers.projectors`, only associativity changes):
+
+* M^-1 once (Cholesky inverse); per level, with A = J^aug_{i-1}:
+  J^{M+} = M^-1 A^T L, L = (A M^-1 A^T)^-1 and its derivative (Mdot = C + C^T);
+* B_i = J_i J^{M+}, Bdot_i = Jdot_i J^{M+} + J_i d/dt J^{M+}                           (13)
+* Jbar_i = J_i N_i^T = J_i - B_i A, Jbardot_i = Jdot_i - Bdot_i A - B_i Adot            (12)
+* Mbar_i = (Jbar_i M^-1 Jbar_i^T)^-1, Jbar^-1 column block M^-1 Jbar_i^T Mbar_i          (16)
+* only what (19)-(20) uses of mu and delta (17): with y = Jbar^-1 v (= zeta),
+  (mu v)_i = Jbar^-1_i^T C y - Mbar_i (Jbardot y)_i, (delta v)_i = Jbar^-1_i^T D_L y,
+  mu_ii = Jbar^-1_i^T C Jbar^-1_i - Mbar_i Jbardot_i Jbar^-1_i (Jbar^-T M Jbar^-1 = Mbar),
+  so sum_{j != i} (mu_ij + delta_ij) v_j = (mu v + delta v)_i - (mu_ii + delta_ii) v_i;
+* gamma_i(a, b) = -Mbar_i (Bdot_i a + B_i b) - (mu_ii + delta_ii) B_i a.              (23)-(24)
+
+O(n^2 r) per level plus one O(n^3) inverse, against ~30 dense n x n products of the literal
+chain. Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
+and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
+positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
+as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the
+NumPy backend, which decides exactly and raises / warns with its own message.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from controllers._numpy import NumpyStep
+from controllers.laws import LevelTerms
+from controllers.projectors import SingularityWarning
+from eelume.codegen import BufferedFunction, compile_functions
+from eelume.errors import BackendError
+from eelume.ops import CASADI, NUMPY, ArrayOps
+from eelume.symbolic_linalg import inv_spd, min_pivot
+
+if TYPE_CHECKING:
+    from controllers.controller import TaskPriorityController
+
+__all__ = ["CompiledStep", "chain_step"]
+
+#: Relative tolerance of the construction-time check traced extension == NumPy evaluation.
+TRACE_CHECK_RTOL = 1e-9
+
+
+# --------------------------------------------------------------------------- linear algebra
+def _np_inv_spd(A: np.ndarray) -> np.ndarray:
+    """(L L^T)^-1 = L^-T L^-1; LinAlgError if A is not positive definite."""
+    Li = np.linalg.inv(np.linalg.cholesky(0.5 * (A + A.T)))
+    return Li.T @ Li
+
+
+class _Linalg:
+    """What the chain needs beyond :mod:`eelume.ops`, per backend."""
+
+    def __init__(self, ops: ArrayOps) -> None:
+        self.ops = ops
+        if ops.symbolic:
+            self.inv_spd = inv_spd
+            self.vstack = lambda xs: ca.vertcat(*xs)
+            self.hstack = lambda xs: ca.horzcat(*xs)
+        else:
+            self.inv_spd = _np_inv_spd
+            self.vstack = np.vstack
+            self.hstack = np.hstack
+
+
+# --------------------------------------------------------------------------- the chain + law
+def chain_step(
+    ops: ArrayOps,
+    M: Any,
+    C: Any,
+    D: Any,
+    g: Any,
+    J: list,
+    Jd: list,
+    zeta: Any,
+    x_tilde: list,
+    xd_dot: list,
+    xd_ddot: list,
+    law: Any,
+    feedforward: str,
+) -> dict[str, Any]:
+    """tau of (19)-(20) with the reorganised chain (module doc), for NumPy arrays or SX.
+
+    ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
+    ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
+    arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
+    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar``.
+    """
+    la = _Linalg(ops)
+    r = len(J)
+    dims = [Jk.shape[0] for Jk in J]
+    Minv = la.inv_spd(M)
+    Mdot = C + C.T
+    Jbar, Jbard, Ji, Mbar, Bs, Bds = [], [], [], [], [], []
+    A = Ad = None
+    for k in range(r):
+        Jk, Jdk = J[k], Jd[k]
+        if k == 0:
+            Jbar_k, Jbard_k = Jk, Jdk
+            Bk = Bdk = None
+        else:
+            W_AT = Minv @ A.T
+            L = la.inv_spd(A @ W_AT)
+            Jp = W_AT @ L
+            Wdot_AT = -(Minv @ (Mdot @ W_AT))
+            W_ATdot = Minv @ Ad.T
+            S_dot = Ad @ W_AT + A @ Wdot_AT + A @ W_ATdot
+            L_dot = -(L @ S_dot @ L)
+            Jp_dot = (Wdot_AT + W_ATdot) @ L + W_AT @ L_dot
+            Bk = Jk @ Jp
+            Bdk = Jdk @ Jp + Jk @ Jp_dot
+            Jbar_k = Jk - Bk @ A
+            Jbard_k = Jdk - Bdk @ A - Bk @ Ad
+        Minv_JbarT = Minv @ Jbar_k.T
+        Mbar_k = la.inv_spd(Jbar_k @ Minv_JbarT)
+        Jbar.append(Jbar_k)
+        Jbard.append(Jbard_k)
+        Ji.append(Minv_JbarT @ Mbar_k)
+        Mbar.append(Mbar_k)
+        Bs.append(Bk)
+        Bds.append(Bdk)
+        A = Jk if k == 0 else la.vstack([A, Jk])
+        Ad = Jdk if k == 0 else la.vstack([Ad, Jdk])
+    Jbar_all = la.vstack(Jbar)
+    Ji_all = la.hstack(Ji)
+    vlev = Jbar_all @ zeta
+    y = Ji_all @ vlev
+    Cy, Dy = C @ y, D @ y
+    Jbd_y = la.vstack(Jbard) @ y
+    off = np.cumsum([0, *dims])
+    tau = g
+    out: dict[str, Any] = {"F": [], "s": [], "V": [], "gamma_d": [], "x_tilde_dot": []}
+    for k in range(r):
+        sl = slice(int(off[k]), int(off[k + 1]))
+        Jik, Mb = Ji[k], Mbar[k]
+        v_k = vlev[sl]
+        h_kk = Jik.T @ (C @ Jik) - Mb @ (Jbard[k] @ Jik) + Jik.T @ (D @ Jik)
+        coupling = Jik.T @ (Cy + Dy) - Mb @ Jbd_y[sl] - h_kk @ v_k
+        xt = x_tilde[k]
+        xtd = J[k] @ zeta - xd_dot[k]
+        if feedforward == "desired" and k > 0:
+            a = ops.concat(xd_dot[:k])
+            b = ops.concat(xd_ddot[:k])
+            gamma = -(Mb @ (Bds[k] @ a + Bs[k] @ b)) - h_kk @ (Bs[k] @ a)
+        else:
+            gamma = 0 * xt
+        level = LevelTerms(
+            Mbar=Mb,
+            h=h_kk,
+            x_tilde=xt,
+            x_tilde_dot=xtd,
+            xd_dot=xd_dot[k],
+            xd_ddot=xd_ddot[k],
+            gamma_d=gamma,
+            ops=ops,
+        )
+        F = law.force(k, level)
+        s = law.sliding_variable(k, xt, xtd)
+        V = law.lyapunov(k, s, Mb, xt)
+        tau = tau + Jbar[k].T @ (F + coupling)
+        out["F"].append(F)
+        out["s"].append(s)
+        out["V"].append(V)
+        out["gamma_d"].append(gamma)
+        out["x_tilde_dot"].append(xtd)
+    out["tau"] = tau
+    out["Jbar"] = Jbar
+    return out
+
+
+# --------------------------------------------------------------------------- tracing helpers
+def _traced(what: str, hint: str, fn, *args):
+    """fn(*args) with CasADi symbols; any failure -> BackendError naming ``what``."""
+    try:
+        with warnings.catch_warnings():
+            # CasADi's notice when a NumPy function is applied to a CasADi value: the trace
+            # is checked numerically against the NumPy evaluation right after.
+            warnings.simplefilter("ignore", FutureWarning)
+            return fn(*args)
+    except BackendError:
+        raise
+    except Exception as exc:
+        raise BackendError(
+            f"the compiled backend cannot trace {what}: {type(exc).__name__}: {exc}. {hint}"
+        ) from exc
+
+
+def _column(value: Any, dim: int, what: str) -> ca.SX:
+    """``value`` as an SX column of ``dim`` rows, or BackendError naming ``what``."""
+    if isinstance(value, np.ndarray) and value.dtype != object:
+        value = ca.DM(value.reshape(-1, 1) if value.ndim == 1 else value)
+    try:
+        col = ca.SX(value)
+    except Exception as exc:
+        raise BackendError(
+            f"{what} returned {type(value).__name__}, not a CasADi expression: it cannot be "
+            "traced by the compiled backend (use the operations of eelume.ops)"
+        ) from exc
+    if col.shape == (1, dim) and dim > 1:
+        col = col.T
+    if col.shape != (dim, 1):
+        raise BackendError(f"{what} has shape {col.shape} when traced, expected ({dim}, 1)")
+    return col
+
+
+def _check_close(what: str, traced: np.ndarray, reference: np.ndarray) -> None:
+    traced, reference = np.ravel(traced), np.ravel(np.asarray(reference, dtype=float))
+    if traced.shape != reference.shape:
+        raise BackendError(
+            f"{what}: the traced result has {traced.size} entries, the NumPy result "
+            f"{reference.size}; the compiled backend would differ from the numpy backend"
+        )
+    scale = max(1.0, float(np.abs(reference).max(initial=0.0)))
+    err = float(np.abs(traced - reference).max(initial=0.0))
+    if not err <= TRACE_CHECK_RTOL * scale:
+        raise BackendError(
+            f"{what}: the traced expression differs from the NumPy evaluation by {err:.3g} "
+            f"(relative tolerance {TRACE_CHECK_RTOL:g}); it uses an operation that NumPy and "
+            "CasADi evaluate differently (write it with eelume.ops), or use backend='numpy'"
+        )
+
+
+def _spd(rng: np.random.Generator, m: int) -> np.ndarray:
+    X = rng.standard_normal((m, m))
+    return X @ X.T + m * np.eye(m)
+
+
+# --------------------------------------------------------------------------- the backend
+class CompiledStep:
+    """The compiled step of a :class:`~controllers.controller.TaskPriorityController`."""
+
+    def __init__(
+        self,
+        ctl: TaskPriorityController,
+        *,
+        build: str,
+        checks: str,
+        diagnostics: bool,
+        whole_step: bool,
+    ) -> None:
+        self.ctl = ctl
+        self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
+        self.checks = "off" if ctl.policy.action == "ignore" else checks
+        self.keep_diagnostics = bool(diagnostics)
+        self.whole_step = bool(whole_step)
+        self.fallbacks = 0
+        self._diag: dict[str, np.ndarray] = {}
+        self._sigma_min = np.zeros(ctl.r)
+        self._cond = float("nan")
+        ends = np.cumsum([0, *ctl.dims])
+        self.slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(ctl.r)]
+        self._check_extensions()
+        self._build(build)
+
+    # ------------------------------------------------------------------ trace checks
+    def _check_extensions(self) -> None:
+        """Trace every law level and task error once and compare with NumPy (module doc)."""
+        ctl, law = self.ctl, self.ctl.law
+        rng = np.random.default_rng(20261215)
+        hint_law = (
+            "Write force() with operations NumPy and CasADi share and terms.ops "
+            "(eelume.ops), or use backend='numpy'."
+        )
+        for k, (m, name) in enumerate(zip(ctl.dims, ctl.names, strict=True)):
+            sym = {
+                "Mbar": ca.SX.sym("Mbar", m, m),
+                "h": ca.SX.sym("h", m, m),
+                **{key: ca.SX.sym(key, m) for key in _VECTORS},
+            }
+            what = f"law {ctl.law_name!r} ({type(law).__name__}.force) at level {k + 1} ({name!r})"
+            F = _traced(what, hint_law, law.force, k, LevelTerms(**sym, ops=CASADI))
+            F = _column(F, m, what)
+            try:
+                f = ca.Function("law_check", list(sym.values()), [F])
+            except RuntimeError as exc:
+                raise BackendError(f"{what}: {exc} (does it create its own symbols?)") from exc
+            num = {"Mbar": _spd(rng, m), "h": rng.standard_normal((m, m))}
+            num.update({key: rng.standard_normal(m) for key in _VECTORS})
+            _check_close(what, np.asarray(f(*num.values())), law.force(k, LevelTerms(**num)))
+        for task, m in zip(ctl.stack.tasks, ctl.dims, strict=True):
+            what = f"task {task.name!r} ({type(task).__name__}.error)"
+            hint = (
+                "Write error() with operations NumPy and CasADi share and eelume.ops.ops_for(x), "
+                "or use backend='numpy'."
+            )
+            x, xd = ca.SX.sym("x", m), ca.SX.sym("x_d", m)
+            e = _column(_traced(what, hint, task.error, x, xd), m, what)
+            f = ca.Function("error_check", [x, xd], [e])
+            for _ in range(3):
+                a, b = rng.uniform(-3, 3, m), rng.uniform(-3, 3, m)
+                _check_close(what, np.asarray(f(a, b)), task.error(a, b))
+
+    def _trace_reference(self, ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
+        """(x_d, xdot_d, xddot_d) of a traceable reference as SX of t, checked against
+        ``evaluate`` at its knots and random times; None if it is sampled in Python."""
+        if not getattr(ref, "traceable", False):
+            return None
+        what = f"the reference of task {name!r} ({type(ref).__name__}.sample)"
+        hint = "Write sample() with eelume.ops (ops.where, not if), or set traceable = False."
+        out = _traced(what, hint, ref.sample, t)
+        cols = [_column(part, ref.dim, what) for part in out]
+        f = ca.Function("reference_check", [t], cols)
+        knots = np.asarray(getattr(ref, "times", [0.0]), dtype=float)
+        span = max(1.0, float(knots[-1] - knots[0]))
+        rng = np.random.default_rng(7)
+        times = np.concatenate([knots, knots[0] + span * rng.uniform(-0.2, 1.2, 8)])
+        for tk in times:
+            sample = ref.evaluate(float(tk))
+            for traced, num in zip(f(float(tk)), sample, strict=True):
+                _check_close(what, np.asarray(traced), num)
+        return cols
+
+    # ------------------------------------------------------------------ construction
+    def _sx_checks(self, Jbar: list) -> ca.SX:
+        """Pivots that are all > 0 when Assumption 4 holds with margin (module doc)."""
+        policy = self.ctl.policy
+        lim = policy.min_singular_value
+        piv = []
+        for Jk in Jbar:
+            G = ca.mtimes(Jk, Jk.T)
+            piv.append(min_pivot(G - lim**2 * ca.SX.eye(G.shape[0])))
+        Jb = ca.vertcat(*Jbar)
+        G = ca.mtimes(Jb, Jb.T)
+        frob2 = ca.sum1(ca.diag(G))
+        piv.append(min_pivot(G - frob2 / policy.max_condition**2 * ca.SX.eye(self.ctl.nv)))
+        return ca.vertcat(*piv)
+
+    def _build(self, build: str) -> None:
+        ctl = self.ctl
+        sd = ctl.model.symbolic()
+        t = sd.terms
+        q, v = t.q, t.v
+        x, JT, JdT, _ = ctl.stack.symbolic.call([q, v])
+        J_all, Jd_all = JT.T, JdT.T
+        n = ctl.nv
+        d = ca.densify
+        self._py_refs: list[tuple[slice, Any]] = []
+        if not self.whole_step:
+            f = ca.Function(
+                "tpic_terms",
+                [q, v],
+                ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
+            )
+        else:
+            tt = ca.SX.sym("t")
+            ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
+            parts: list[list[ca.SX]] = [[], [], []]
+            for ref, s_, name in zip(ctl.references, self.slices, ctl.names, strict=True):
+                sym = self._trace_reference(ref, tt, name)
+                if sym is None:
+                    self._py_refs.append((s_, ref))
+                    sym = [e[s_] for e in ext]
+                for part, expr in zip(parts, sym, strict=True):
+                    part.append(expr)
+            xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
+            sl = self.slices
+            x_tilde = [
+                _column(task.error(x[s_], xd[s_]), task.dim, task.name)
+                for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
+            ]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FutureWarning)  # checked in _check_extensions
+                out = chain_step(
+                    CASADI,
+                    t.M,
+                    t.C,
+                    t.D_L,
+                    t.g,
+                    [J_all[s_, :] for s_ in sl],
+                    [Jd_all[s_, :] for s_ in sl],
+                    v,
+                    x_tilde,
+                    [xdd[s_] for s_ in sl],
+                    [xddd[s_] for s_ in sl],
+                    ctl.law,
+                    ctl.feedforward,
+                )
+            diag = ca.vertcat(
+                xd,
+                *x_tilde,
+                *out["x_tilde_dot"],
+                *out["s"],
+                *out["F"],
+                *out["gamma_d"],
+                *out["V"],
+                out["tau"],
+            )
+            outputs = [
+                out["tau"],
+                diag,
+                ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
+                self._sx_checks(out["Jbar"]),
+            ]
+            f = ca.Function(
+                f"tpic_{ctl.law_name}",
+                [q, v, tt, *ext],
+                ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
+                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"],
+                ["tau", "diagnostics", "Jbar_T", "pivots"],
+            )
+        self.symbolic = f
+        built = compile_functions([f], build, what="controller")
+        self.build = built.build
+        self._fn = BufferedFunction(built.function)
+
+    # ------------------------------------------------------------------ evaluation
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if not self.whole_step:
+            return self._command_numpy_chain(t, q, v)
+        f = self._fn
+        a = f.args
+        a[0][:] = q
+        a[1][:] = v
+        a[2][0] = t
+        for sl, ref in self._py_refs:
+            sample = ref.evaluate(t)
+            a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
+        f()
+        tau, diag, JbT, piv = f.res
+        if not math.isfinite(float(tau.sum()) + float(piv.sum())):  # NaN / inf anywhere
+            return self._fallback(t, q, v)
+        if self.checks == "exact":
+            if self._assumption4(JbT.reshape(self.ctl.nv, self.ctl.nv)):
+                return self._fallback(t, q, v)
+        elif self.checks == "fast" and piv.min() <= 0.0:
+            return self._fallback(t, q, v)
+        if self.keep_diagnostics:
+            self._views(t, diag.copy())
+        else:
+            self._diag = {"t": np.array(t), "tau": tau.copy()}
+        return tau.copy()
+
+    def _samples(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        samples = [ref.evaluate(t) for ref in self.ctl.references]
+        return (
+            np.concatenate([s.x for s in samples]),
+            np.concatenate([s.xdot for s in samples]),
+            np.concatenate([s.xddot for s in samples]),
+        )
+
+    def _command_numpy_chain(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        ctl = self.ctl
+        xd, xdd, xddd = self._samples(t)
+        f = self._fn
+        f.args[0][:] = q
+        f.args[1][:] = v
+        f()
+        n, sl = ctl.nv, self.slices
+        M, C, D, g, x, JT, JdT = f.res
+        M, C, D = M.reshape(n, n).T, C.reshape(n, n).T, D.reshape(n, n).T
+        J_all, Jd_all = JT.reshape(n, n), JdT.reshape(n, n)
+        x_t = np.concatenate(
+            [task.error(x[s], xd[s]) for task, s in zip(ctl.stack.tasks, sl, strict=True)]
+        )
+        try:
+            out = chain_step(
+                NUMPY,
+                M,
+                C,
+                D,
+                g.copy(),
+                [J_all[s] for s in sl],
+                [Jd_all[s] for s in sl],
+                v,
+                [x_t[s] for s in sl],
+                [xdd[s] for s in sl],
+                [xddd[s] for s in sl],
+                ctl.law,
+                ctl.feedforward,
+            )
+        except np.linalg.LinAlgError:
+            return self._fallback(t, q, v)
+        tau = out["tau"]
+        Jbar = np.vstack(out["Jbar"])
+        if not np.all(np.isfinite(tau)):
+            return self._fallback(t, q, v)
+        if self.checks == "exact" and self._assumption4(Jbar):
+            return self._fallback(t, q, v)
+        if self.checks == "fast" and not self._numpy_checks(Jbar):
+            return self._fallback(t, q, v)
+        if self.keep_diagnostics:
+            cat = np.concatenate
+            V = np.array(out["V"], dtype=float)
+            flat = cat([xd, x_t, *(cat(out[key]) for key in _DIAG_BLOCKS), V, tau])
+            self._views(t, flat)
+        else:
+            self._diag = {"t": np.array(t), "tau": tau.copy()}
+        return tau
+
+    def _numpy_checks(self, Jbar: np.ndarray) -> bool:
+        """The conservative test of ``checks="fast"`` by Cholesky factorisations."""
+        policy = self.ctl.policy
+        lim, kappa = policy.min_singular_value, policy.max_condition
+        try:
+            for sl in self.slices:
+                G = Jbar[sl] @ Jbar[sl].T
+                np.linalg.cholesky(G - lim**2 * np.eye(G.shape[0]))
+            G = Jbar @ Jbar.T
+            np.linalg.cholesky(G - np.trace(G) / kappa**2 * np.eye(self.ctl.nv))
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    def _assumption4(self, Jbar: np.ndarray) -> bool:
+        """sigma_min per level and cond(Jbar) as the NumPy backend; True if the policy is hit
+        (the NumPy backend then redoes the step and raises or warns with its own message)."""
+        policy = self.ctl.policy
+        sig = [np.linalg.svd(Jbar[s], compute_uv=False) for s in self.slices]
+        self._sigma_min = np.array([float(x[-1]) for x in sig])
+        full = np.linalg.svd(Jbar, compute_uv=False)
+        self._cond = float(full[0] / full[-1]) if full[-1] > 0 else float("inf")
+        return bool(
+            np.any(self._sigma_min < policy.min_singular_value) or self._cond > policy.max_condition
+        )
+
+    def _fallback(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Redo the step with the NumPy backend (raises or warns as it does)."""
+        self.fallbacks += 1
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", SingularityWarning)
+            tau = self.oracle.command(t, q, v)
+        diag = self.oracle.last
+        if self.checks != "exact":  # keep the keys of the compiled steps
+            diag = {k: v for k, v in diag.items() if not k.startswith(("sigma_min", "cond"))}
+        self._diag = diag if self.keep_diagnostics else {"t": diag["t"], "tau": diag["tau"]}
+        return tau
+
+    def _layout(self) -> list[tuple[str, int, int, tuple | None]]:
+        """(key, start, stop, shape) of every diagnostic in the flat block of :meth:`_views`."""
+        n, r = self.ctl.nv, self.ctl.r
+        out: list[tuple[str, int, int, tuple | None]] = []
+        names = ("x_d", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d")
+        for k, sl in enumerate(self.slices):
+            for b, name in enumerate(names[:4]):
+                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+            out.append((f"V_{k + 1}", 6 * n + k, 6 * n + k + 1, ()))
+            for b, name in enumerate(names[4:], start=4):
+                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+        out.append(("V", 6 * n, 6 * n + r, None))
+        out.append(("tau", 6 * n + r, 7 * n + r, None))
+        return out
+
+    def _views(self, t: float, flat: np.ndarray) -> None:
+        """Diagnostics as read-only views of one fresh block [x_d | x~ | x~dot | s | F |
+        gamma_d | V | tau] (the compiled function's ``diagnostics`` output)."""
+        flat.flags.writeable = False
+        layout = self.__dict__.get("_layout_cache")
+        if layout is None:
+            layout = self._layout_cache = self._layout()
+        diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        for key, a, b, shape in layout:
+            diag[key] = flat[a:b] if shape is None else flat[a:b].reshape(shape)
+        if self.checks == "exact":
+            for k in range(self.ctl.r):
+                diag[f"sigma_min_{k + 1}"] = np.array(self._sigma_min[k])
+            diag["sigma_min"] = self._sigma_min.copy()
+            diag["cond_Jbar"] = np.array(self._cond)
+        self._diag = diag
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """Read-only views of a block allocated fresh at every step (later steps never change
+        them), so no copy is made."""
+        return dict(self._diag)
+
+
+_VECTORS = ("x_tilde", "x_tilde_dot", "xd_dot", "xd_ddot", "gamma_d")
+_DIAG_BLOCKS = ("x_tilde_dot", "s", "F", "gamma_d")

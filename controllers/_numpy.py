@@ -1,0 +1,117 @@
+"""The ``"numpy"`` backend of :class:`~controllers.controller.TaskPriorityController`: the
+readable step, the oracle of every test.
+
+One step = the controller model's terms (one pass), the task stack's x, J, Jdot (one call),
+the literal projector chain of :mod:`controllers.projectors` (11)-(18), (23)-(24), then per level
+the law's F_i (26)/(28)/(33) and the coupling of (20), summed into tau of (19).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from controllers.laws import LevelTerms
+from controllers.projectors import ProjectorChain
+from eelume.errors import ShapeError
+from eelume.ops import NUMPY
+
+if TYPE_CHECKING:
+    from controllers.controller import TaskPriorityController
+
+__all__ = ["NumpyStep"]
+
+
+class NumpyStep:
+    """tau of (19)-(20) at (t, q, v) with NumPy + the model's and the stack's own evaluation."""
+
+    def __init__(self, ctl: TaskPriorityController) -> None:
+        self.ctl = ctl
+        self.chain: ProjectorChain | None = None
+        self.last: dict[str, np.ndarray] = {}
+
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        ctl = self.ctl
+        terms = ctl.model.terms(q, v)
+        state = ctl.stack.evaluate(q, v)
+        chain = ProjectorChain(
+            terms.M,
+            terms.C,
+            terms.D_L,
+            state.J,
+            state.Jdot,
+            v,
+            policy=ctl.policy,
+            names=ctl.names,
+        )
+        g = np.asarray(terms.g, dtype=float)
+        if g.shape != (ctl.nv,):
+            raise ShapeError(f"model g must have shape ({ctl.nv},), got {g.shape}")
+
+        samples = [ref.evaluate(t) for ref in ctl.references]
+        diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        tau = g.copy()
+        V, forces = [], []
+        for k in range(ctl.r):
+            task = ctl.stack.tasks[k]
+            x = np.asarray(state.x[k], dtype=float)
+            ref = samples[k]
+            x_tilde = np.asarray(task.error(x, ref.x), dtype=float)  # (10)
+            x_tilde_dot = chain.xdot[k] - ref.xdot
+            if ctl.feedforward == "desired" and k > 0:
+                # gamma_i(xdot^aug_{i-1,d}, xddot^aug_{i-1,d}) of (23)-(24)
+                xd_dot_aug = np.concatenate([s.xdot for s in samples[:k]])
+                xd_ddot_aug = np.concatenate([s.xddot for s in samples[:k]])
+                gamma_d = chain.gamma(k, xd_dot_aug, xd_ddot_aug)
+            else:
+                gamma_d = np.zeros(ctl.dims[k])
+            Mbar_k = chain.Mbar_blocks[k]
+            level = LevelTerms(
+                Mbar=Mbar_k,
+                h=chain.mu_block(k, k) + chain.delta_block(k, k),
+                x_tilde=x_tilde,
+                x_tilde_dot=x_tilde_dot,
+                xd_dot=ref.xdot,
+                xd_ddot=ref.xddot,
+                gamma_d=gamma_d,
+                ops=NUMPY,
+            )
+            F_k = np.asarray(ctl.law.force(k, level), dtype=float)
+            if F_k.shape != (ctl.dims[k],):
+                raise ShapeError(
+                    f"law {ctl.law_name!r}: force of level {k + 1} ({ctl.names[k]!r}) has shape "
+                    f"{F_k.shape}, expected ({ctl.dims[k]},)"
+                )
+            s_k = ctl.law.sliding_variable(k, x_tilde, x_tilde_dot)
+            V_k = ctl.law.lyapunov(k, s_k, Mbar_k, x_tilde)
+
+            # (20): off-diagonal coupling of level k with every other level j, actual v_j
+            coupling = np.zeros(ctl.dims[k])
+            for j in range(ctl.r):
+                if j != k:
+                    coupling += (chain.mu_block(k, j) + chain.delta_block(k, j)) @ chain.v_levels[j]
+            # (19): tau += Jbar_i^T (F_i + [tau_mu + tau_delta]_i)
+            tau += chain.Jbar_levels[k].T @ (F_k + coupling)
+
+            forces.append(F_k)
+            V.append(V_k)
+            n = k + 1  # paper's level number
+            diag[f"x_d_{n}"] = ref.x
+            diag[f"x_tilde_{n}"] = x_tilde
+            diag[f"x_tilde_dot_{n}"] = x_tilde_dot
+            diag[f"s_{n}"] = s_k
+            diag[f"V_{n}"] = np.array(V_k)
+            diag[f"F_{n}"] = F_k
+            diag[f"gamma_d_{n}"] = gamma_d
+            diag[f"sigma_min_{n}"] = np.array(chain.sigma_min[k])
+        diag["V"] = np.array(V)
+        diag["sigma_min"] = chain.singular_values_min.copy()
+        diag["cond_Jbar"] = np.array(chain.cond)
+        diag["tau"] = tau.copy()
+        self.chain = chain
+        self.last = diag
+        return tau
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return {key: np.array(val, copy=True) for key, val in self.last.items()}

@@ -1,0 +1,67 @@
+"""The seams of the controller, as Protocols: what it needs of its model and its task stack.
+
+* :class:`ControllerModel` -- the NumPy backend: ``nq``, ``nv`` and ``terms(q, v)`` with ``M``,
+  ``C``, ``D_L`` (nv x nv) and ``g`` (nv,) of eq. (1) (e.g. :class:`eelume.model.VehicleModel`).
+* :class:`SymbolicModel` -- the compiled backend in addition: ``symbolic()`` returning an object
+  whose ``terms`` has CasADi SX ``q``, ``v``, ``M``, ``C``, ``D_L``, ``g``.
+* :class:`TaskStackLike` -- ``evaluate(q, v)`` (lists ``x``, ``J``, ``Jdot``), ``tasks``,
+  ``dims``, ``names`` in priority order (e.g. :class:`tasks.TaskStack`).
+* :class:`SymbolicTaskStack` -- the compiled backend in addition: ``symbolic``, the CasADi
+  function (q, v) -> (x, J^T, Jdot^T, Jdot v).
+
+:func:`missing` lists what an object lacks of a Protocol, for error messages.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "ControllerModel",
+    "SymbolicModel",
+    "SymbolicTaskStack",
+    "TaskStackLike",
+    "missing",
+]
+
+
+@runtime_checkable
+class ControllerModel(Protocol):
+    nq: int
+    nv: int
+
+    def terms(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+
+
+@runtime_checkable
+class SymbolicModel(ControllerModel, Protocol):
+    def symbolic(self) -> Any: ...
+
+
+@runtime_checkable
+class TaskStackLike(Protocol):
+    tasks: Any
+    dims: Any
+    names: Any
+
+    def evaluate(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+
+
+@runtime_checkable
+class SymbolicTaskStack(TaskStackLike, Protocol):
+    symbolic: Any
+
+
+_MEMBERS = {
+    ControllerModel: ("terms", "nv", "nq"),
+    SymbolicModel: ("terms", "nv", "nq", "symbolic"),
+    TaskStackLike: ("evaluate", "tasks", "dims", "names"),
+    SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic"),
+}
+
+
+def missing(obj: object, protocol: type) -> list[str]:
+    """The members of ``protocol`` that ``obj`` does not have (empty if it satisfies it)."""
+    return [name for name in _MEMBERS[protocol] if not hasattr(obj, name)]
