@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -93,7 +93,7 @@ def check_expression(x: object, kin: SymbolicKinematics, dim: int, name: str) ->
         if isinstance(x, ca.MX):
             raise TaskError(f"task {name!r}: expression must be a casadi.SX, got casadi.MX")
         try:
-            x = ca.SX(x)
+            x = ca.SX(cast(Any, x))
         except (NotImplementedError, TypeError, RuntimeError) as exc:
             raise TaskError(
                 f"task {name!r}: expression must be a casadi.SX, got {type(x).__name__}"
