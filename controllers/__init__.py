@@ -6,7 +6,7 @@
 - :mod:`controllers.laws` -- the task forces F_i: impedance (26), sliding (28), sliding mode (33).
 - :mod:`controllers.controller` -- :class:`TaskPriorityController`, the control law (19)-(20).
 
-Equation index (paper numbering; CONTROL.md restates each one):
+Equation index (paper numbering; docs/control.md restates each one):
 
 =========  ==========================================================================
 (7)        ``ProjectorChain.J_aug``               augmented Jacobians J^aug_i

@@ -1,4 +1,4 @@
-"""The three task-level control forces F_i of the paper, Section IV (CONTROL.md "Control law").
+"""The three task-level control forces F_i of the paper, Section IV (docs/control.md "Control law").
 
 Each law maps the level-i quantities (:class:`LevelTerms`) to F_i (task force units: N for
 position rows, N m for angle rows). With h_i = mu_ii + delta_ii and gamma_d = gamma_i built from

@@ -2,11 +2,11 @@
 
 Everything the task-priority control law (19) needs at one state (q, zeta) is computed here, once,
 from the controller model's M, C, D_L and the task stack's J_i, Jdot_i. The implementation mirrors
-``shared/CONTROL.md`` line by line and favours clarity over speed: it is the oracle of any faster
+``docs/control.md`` line by line and favours clarity over speed: it is the oracle of any faster
 path.
 
-Notation (CONTROL.md; paper levels are numbered 1..r, Python lists are indexed 0..r-1, so list entry
-``k`` belongs to paper level ``k + 1``):
+Notation (docs/control.md; paper levels are numbered 1..r, Python lists are indexed 0..r-1, so list
+entry ``k`` belongs to paper level ``k + 1``):
 
 - ``n = nv``; zeta = Pinocchio's ``v`` (body-fixed for a free flyer) [m/s, rad/s, rad/s].
 - J^aug_i = [J_1; ...; J_i]                                                   (7)
@@ -22,7 +22,8 @@ Notation (CONTROL.md; paper levels are numbered 1..r, Python lists are indexed 0
   Gamma_i = -[Mbar_i Bdot_i + (mu_ii + delta_ii) B_i],  Psi_i = -Mbar_i B_i              (23)-(24)
 
 (The paper's (24b) prints Gamma_ij, Psi_ij with a plus sign and the OCR lost the overall sign;
-CONTROL.md fixes it: with these signs Mbar_i xddot_i + (mu_ii + delta_ii) xdot_i + gamma_i = F_i.)
+docs/control.md fixes it: with these signs Mbar_i xddot_i + (mu_ii + delta_ii) xdot_i + gamma_i
+= F_i.)
 
 Time derivatives use Mdot = C + C^T (valid for any model with Mdot - 2C skew-symmetric):
 Wdot = d/dt M^-1 = -M^-1 Mdot M^-1, Ldot = -L Sdot L for L = S^-1, S = J M^-1 J^T, and the product
@@ -161,7 +162,7 @@ class ProjectorChain:
         ends = np.cumsum(self.dims)
         self.slices = [slice(int(e - m), int(e)) for e, m in zip(ends, self.dims, strict=True)]
 
-        # Mdot = C + C^T  (Mdot - 2C skew-symmetric, CONTROL.md "Model (1)")
+        # Mdot = C + C^T  (Mdot - 2C skew-symmetric, docs/control.md "Model (1)")
         self.Mdot = self.C + self.C.T
         try:
             self._M_factor = sla.cho_factor(self.M, lower=True, check_finite=False)
@@ -300,7 +301,7 @@ class ProjectorChain:
     def _dyn_consistent_pinv(
         self, A: np.ndarray, A_dot: np.ndarray, k: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """A^{M+} = M^-1 A^T L with L = (A M^-1 A^T)^-1, and its time derivative (CONTROL.md).
+        """A^{M+} = M^-1 A^T L with L = (A M^-1 A^T)^-1, and its time derivative (docs/control.md).
 
         d/dt A^{M+} = Wdot A^T L + W Adot^T L + W A^T Ldot,  W = M^-1, Wdot = -W Mdot W,
         Ldot = -L (Adot W A^T + A Wdot A^T + A W Adot^T) L.
@@ -331,7 +332,7 @@ class ProjectorChain:
     def _build_whole_chain(self) -> None:
         self.Jbar = np.vstack(self.Jbar_levels)
         self.Jbardot = np.vstack(self.Jbardot_levels)
-        # Jbar^-1 = [M^-1 Jbar_1^T Mbar_1, ..., M^-1 Jbar_r^T Mbar_r]   (CONTROL.md, cheap)
+        # Jbar^-1 = [M^-1 Jbar_1^T Mbar_1, ..., M^-1 Jbar_r^T Mbar_r]   (docs/control.md, cheap)
         self.Jbar_inv = np.hstack(self.Jbar_inv_blocks)
         self.Mbar = np.zeros((self.n, self.n))  # blockdiag(Mbar_1, ..., Mbar_r)
         for sl, Mbar_k in zip(self.slices, self.Mbar_blocks, strict=True):

@@ -6,7 +6,7 @@
   Its Jacobian is E_W(x)^-1 R_ref^T J_ang, with J_ang the angular part of the
   LOCAL_WORLD_ALIGNED (= WORLD) frame Jacobian and E_W = pin.rpy.computeRpyJacobian(x, WORLD).
   With R_ref = the tip orientation of the reference configuration x_d = 0 and the task
-  stays away from wrap-around and gimbal lock (CONTROL.md, "Orientation task").
+  stays away from wrap-around and gimbal lock (docs/control.md, "Orientation task").
 * :class:`FrameOrientationLogTask` x = log3(R_ref^T R(q)) (angle-axis, rad), valid for
   rotation angles below pi.
 * :class:`BasePositionTask`, :class:`BaseOrientationTask`: the same on the root joint

@@ -1,6 +1,6 @@
 """The controller on the project's own Eelume model (eelume.model.VehicleModel: rigid body + added
 mass + linear damping) and task stack (tasks.TaskStack: position, RPY orientation of R_ref^T R,
-joints), i.e. the study's setup of CONTROL.md with the gains of Tables I-II.
+joints), i.e. the study's setup of docs/control.md with the gains of Tables I-II.
 
 Tolerances as in test_controller_projectors.py (FD, h = 1e-5: 1e-6 relative; observed ~2e-9) and
 test_controller_step.py (one-step closed loop: 1e-8 relative; observed ~1e-13).

@@ -115,7 +115,7 @@ def test_decoupled_velocity_identity(setup):
 
 
 def test_time_derivatives_match_finite_differences(setup):
-    """Jbardot, Bdot_i (analytic, CONTROL.md), Mbar_dot = mu + mu^T (17) and
+    """Jbardot, Bdot_i (analytic, docs/control.md), Mbar_dot = mu + mu^T (17) and
     vdot = Jbardot zeta + Jbar a (14), against central differences along
     q(t) = integrate(q, t v), v(t) = v + t a, with the chain recomputed at t = +-h."""
     case, q, v, a, ch = setup

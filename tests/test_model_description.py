@@ -1,4 +1,4 @@
-"""The Eelume description (urdf/eelume.urdf + sidecar) against shared/MODEL.md."""
+"""The Eelume description (urdf/eelume.urdf + sidecar) against docs/model.md."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_eelume_model
 
 LENGTHS = [0.62, 0.10, 0.59, 0.10, 0.80, 0.10, 0.59, 0.10, 0.37]
-MASSES = [15.777, 2.545, 15.014, 2.545, 20.358, 2.545, 15.014, 2.545, 9.415]  # MODEL.md
+MASSES = [15.777, 2.545, 15.014, 2.545, 20.358, 2.545, 15.014, 2.545, 9.415]  # docs/model.md
 JOINT_X = [0.62, 0.72, 1.31, 1.41, 2.21, 2.31, 2.90, 3.00]
-THRUSTERS = [  # link, position in link frame, direction (MODEL.md table)
+THRUSTERS = [  # link, position in link frame, direction (docs/model.md table)
     (3, (0.24, 0, 0), (0, 0, 1)),
     (3, (0.35, 0, 0), (0, 1, 0)),
     (5, (0.24, 0, 0), (0, 0, 1)),
@@ -47,7 +47,7 @@ def test_pinocchio_model_dimensions_and_frames() -> None:
 def test_mass_and_inertia_follow_model_md() -> None:
     model = load_eelume_model()
     masses = [model.inertias[j].mass for j in range(1, model.njoints)]
-    assert masses == pytest.approx(MASSES, abs=5e-4)  # MODEL.md rounds to 1 g
+    assert masses == pytest.approx(MASSES, abs=5e-4)  # docs/model.md rounds to 1 g
     assert sum(masses) == pytest.approx(85.76, abs=5e-3)
     r = 0.09
     for j, (l, m) in enumerate(zip(LENGTHS, masses, strict=True), start=1):

@@ -78,7 +78,8 @@ def test_interface(stack, eelume):
 
 
 def test_reference_orientation_gives_zero_at_reference_configuration(eelume):
-    """CONTROL.md 'Orientation task': R_ref = tip orientation of the reference configuration."""
+    """docs/control.md 'Orientation task': R_ref = the tip orientation of the reference
+    configuration."""
     q_ref = pin.neutral(eelume)
     for name in EELUME_JOINTS:  # the four y-joints at 45 deg, the z-joints at 0
         joint = eelume.joints[eelume.getJointId(name)]

@@ -11,7 +11,7 @@ thrusters. Format ``eelume-hydro/1``::
                  center_of_buoyancy [m] (3, link frame)
       slender_cylinder: length, radius [m] > 0; added_mass_coefficient, surge_added_mass_ratio,
                  drag_surge, drag_roll, drag_cross, linear_drag, linear_surge_ratio,
-                 linear_roll_ratio (dimensionless, >= 0)  -- the formulas of shared/MODEL.md
+                 linear_roll_ratio (dimensionless, >= 0)  -- the formulas of docs/model.md
       matrices:  added_mass (6x6, symmetric PSD, [kg, kg m, kg m^2]), linear_damping (6x6,
                  symmetric PSD), quadratic_damping (6, >= 0): force = -diag(d) |nu| nu
 
@@ -62,7 +62,7 @@ class FluidParameters:
 
 @dataclass(frozen=True)
 class SlenderCylinder:
-    """Strip-theory slender cylinder of shared/MODEL.md (link frame at the proximal end)."""
+    """Strip-theory slender cylinder of docs/model.md (link frame at the proximal end)."""
 
     length: float
     radius: float
@@ -92,7 +92,7 @@ class SlenderCylinder:
             _require(value >= 0 and math.isfinite(value), f"{name} must be >= 0, got {value}")
 
     def added_mass(self, rho: float) -> np.ndarray:
-        """M_A [kg, kg m, kg m^2] about the proximal end (MODEL.md, strip theory)."""
+        """M_A [kg, kg m, kg m^2] about the proximal end (docs/model.md, strip theory)."""
         l, ca = self.length, self.added_mass_coefficient
         c = rho * math.pi * self.radius**2 * ca
         m = np.zeros((6, 6))

@@ -1,4 +1,4 @@
-"""Per-link hydrodynamic forces, batched over links (shared/MODEL.md).
+"""Per-link hydrodynamic forces, batched over links (docs/model.md).
 
 Every function works on K links at once: body twists ``nu`` of shape (K, 6), ordered
 [u v w p q r] in each link's LOCAL frame about its origin (m/s, rad/s). Forces are wrenches
@@ -61,7 +61,7 @@ def cylinder_nonlinear_drag(
     nodes: np.ndarray,
     weights: np.ndarray,
 ) -> np.ndarray:
-    """Nonlinear drag wrench ON K slender cylinders (MODEL.md, "Nonlinear part"), (K, 6).
+    """Nonlinear drag wrench ON K slender cylinders (docs/model.md, "Nonlinear part"), (K, 6).
 
     surge X = -1/2 rho pi r^2 Cd_surge |u| u; roll K = -1/2 rho pi l r^4 Cd_roll |p| p;
     crossflow with s(x) = sqrt((v + x r)^2 + (w - x q)^2), x in [0, l] from the proximal end:

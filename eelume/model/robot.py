@@ -93,5 +93,5 @@ def _positive_attr(path: Path, where: str, element: ET.Element, attr: str) -> fl
 
 
 def load_eelume_model() -> pin.Model:
-    """The Eelume AIAUV of shared/MODEL.md with a free-flyer root (nq = 15, nv = 14)."""
+    """The Eelume AIAUV of docs/model.md with a free-flyer root (nq = 15, nv = 14)."""
     return load_urdf_model(EELUME_URDF, floating=True)

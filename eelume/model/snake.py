@@ -3,7 +3,7 @@
 The committed ``urdf/eelume.urdf`` and ``urdf/eelume.hydro.toml`` are the output of
 ``python -m eelume.model.snake`` for :data:`EELUME` (a test checks they have not drifted). The same
 generator builds the longer snakes of the scaling benchmarks. All numbers are SI and follow
-``shared/MODEL.md``:
+``docs/model.md``:
 
 * link k is a solid cylinder of length l_k and radius r, frame origin at its proximal end and
   x along the body; mass = rho * pi * r^2 * l (neutrally buoyant), CoG = CoB = (l/2, 0, 0);
@@ -47,11 +47,11 @@ class SnakeSpec:
     radius: float = 0.09
     density: float = 1000.0
     gravity: float = 9.81
-    joint_limit: float = math.pi / 2  # assumption, MODEL.md gives none
+    joint_limit: float = math.pi / 2  # assumption, docs/model.md gives none
     joint_effort: float = 16.0
     joint_velocity: float = 2.0  # URDF requires one; not used by the controller
     thrust_limit: float = 60.0
-    # strip-theory and drag coefficients of every link (MODEL.md); defaults: SlenderCylinder's
+    # strip-theory and drag coefficients of every link (docs/model.md); defaults: SlenderCylinder's
     coefficients: dict[str, float] = field(default_factory=lambda: _default_coefficients())
     sources: tuple[str, ...] = field(default_factory=tuple)
 
@@ -105,7 +105,7 @@ EELUME = SnakeSpec(
         Thruster(7, (0.35, 0.10, 0.0), (0.0, 0.0, 1.0)),
     ),
     sources=(
-        "Parameters: shared/MODEL.md (public NTNU AIAUV simulator configuration, 9 links, "
+        "Parameters: docs/model.md (public NTNU AIAUV simulator configuration, 9 links, "
         "8 joints, 7 thrusters), converted to parallel link frames.",
         "Thrust limit 60 N and joint torque limit 16 N m: the paper, Section VI.",
         "Joint position limits +-pi/2: an assumption (the source gives none).",

@@ -1,4 +1,4 @@
-"""``report.md``: the paper's four claims about its study (CONTROL.md) against what we measure.
+"""``report.md``: the paper's four claims about its study (docs/control.md) against what we measure.
 
 Each claim is split into checks with an explicit, numeric criterion; a claim holds when all of
 its checks hold. Where a check fails the report says why, from the measured numbers.
@@ -239,7 +239,7 @@ def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> st
     if checks:
         lines += [
             "",
-            "## The paper's claims (CONTROL.md, 'What the paper reports')",
+            "## The paper's claims (docs/control.md, 'What the paper reports')",
             "",
             "| claim | check | measured | holds here |",
             "|---|---|---|---|",

@@ -1,6 +1,6 @@
 """Scenario files (TOML, format ``eelume-scenario/1``): every number of a simulation study.
 
-The paper's study (Section VI, shared/CONTROL.md) ships as ``eelume/scenarios/paper.toml`` and is
+The paper's study (Section VI, docs/control.md) ships as ``eelume/scenarios/paper.toml`` and is
 the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are in the
 key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in the
 wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
