@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+import pytest
 from support import random_state
 
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
+
+
+@pytest.fixture(scope="module")
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """These tests check the physics on the NumPy backend, the readable oracle."""
+    return eelume.replace(backend="numpy")
 
 
 def test_thruster_columns_equal_virtual_work(eelume: VehicleModel) -> None:
@@ -44,7 +51,7 @@ def test_joint_motor_columns_are_selectors(eelume: VehicleModel) -> None:
 
 def test_allocation_reproduces_feasible_tau(eelume: VehicleModel) -> None:
     rng = np.random.default_rng(1)
-    alloc = Allocator(eelume.actuator_limits)
+    alloc = Allocator(eelume.actuator_limits, backend="numpy")
     for _ in range(20):
         q, v = random_state(eelume.model, rng)
         B = eelume.terms(q, v).B
@@ -60,10 +67,10 @@ def test_weighted_allocation_prefers_cheap_actuators(eelume: VehicleModel) -> No
     q = eelume.neutral()
     B = eelume.terms(q, np.zeros(eelume.nv)).B
     tau = B @ np.ones(eelume.n_u)
-    plain = Allocator(eelume.actuator_limits).solve(B, tau)
+    plain = Allocator(eelume.actuator_limits, backend="numpy").solve(B, tau)
     w = np.ones(eelume.n_u)
     w[3] = 100.0  # make surge thruster 4 expensive
-    weighted = Allocator(eelume.actuator_limits, w).solve(B, tau)
+    weighted = Allocator(eelume.actuator_limits, w, backend="numpy").solve(B, tau)
     assert np.allclose(B @ weighted, tau, atol=1e-10)
     assert abs(weighted[3]) < abs(plain[3])
 
@@ -73,7 +80,7 @@ def test_saturation_is_reported(eelume: VehicleModel) -> None:
     q, v = random_state(eelume.model, rng)
     B = eelume.terms(q, v).B
     tau = B @ (200 * rng.uniform(-1, 1, eelume.n_u))
-    out = Allocator(eelume.actuator_limits).allocate(B, tau)
+    out = Allocator(eelume.actuator_limits, backend="numpy").allocate(B, tau)
     assert out.any_saturated
     assert np.all(np.abs(out.u_sat) <= eelume.actuator_limits)
     assert np.array_equal(out.saturated, np.abs(out.u) > eelume.actuator_limits)

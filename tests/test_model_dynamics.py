@@ -11,6 +11,18 @@ from support import random_state
 from eelume.model.hydrodynamics import skew
 from eelume.model.vehicle import VehicleModel
 
+
+@pytest.fixture(scope="module")
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """These tests check the physics on the NumPy backend, the readable oracle."""
+    return eelume.replace(backend="numpy")
+
+
+@pytest.fixture(scope="module")
+def bluevolta(bluevolta: VehicleModel) -> VehicleModel:
+    return bluevolta.replace(backend="numpy")
+
+
 N_STATES = 50
 
 

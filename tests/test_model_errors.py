@@ -15,6 +15,12 @@ from eelume.model.vehicle import VehicleModel
 from eelume.sim.simulator import Simulator
 
 
+@pytest.fixture(scope="module")
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """These tests check the physics on the NumPy backend, the readable oracle."""
+    return eelume.replace(backend="numpy")
+
+
 def _hydro_with(tmp_path, old: str, new: str):
     text = EELUME_HYDRO.read_text()
     assert old in text
@@ -195,4 +201,4 @@ def test_diverging_step_is_reported(eelume: VehicleModel) -> None:
     theta = np.zeros(14)
     theta[3] = 2 * np.pi
     with pytest.raises(StateError, match="simulation diverged: the step's rotation increment"):
-        sim._tangent_rate(eelume.neutral(), theta, np.ones(14))
+        sim.integrator.lie_group.tangent_rate(eelume.neutral(), theta, np.ones(14))

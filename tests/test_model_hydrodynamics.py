@@ -13,6 +13,13 @@ from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
 from eelume.model.hydrodynamics import coriolis_6, crossflow_gauss_points, cylinder_nonlinear_drag
 from eelume.model.vehicle import CROSSFLOW_POINTS, VehicleModel
 
+
+@pytest.fixture(scope="module")
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """These tests check the physics on the NumPy backend, the readable oracle."""
+    return eelume.replace(backend="numpy")
+
+
 RHO = 1000.0
 LINK5 = SlenderCylinder(length=0.80, radius=0.09)
 

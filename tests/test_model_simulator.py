@@ -13,6 +13,12 @@ from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
 
 
+@pytest.fixture(scope="module")
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """These tests check the physics on the NumPy backend, the readable oracle."""
+    return eelume.replace(backend="numpy")
+
+
 def _energy(model: VehicleModel, result: SimulationResult) -> np.ndarray:
     return np.array(
         [model.terms(q, v).kinetic_energy() for q, v in zip(result.q, result.v, strict=True)]

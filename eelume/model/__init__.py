@@ -1,7 +1,10 @@
 """The vehicle-manipulator model of eq. (1): robot loading, hydrodynamic parameters and forces,
-actuators, and :class:`VehicleModel` (its terms from Pinocchio + NumPy, or compiled)."""
+actuators, and :class:`VehicleModel` (its terms from Pinocchio + NumPy, or compiled).
+
+``VehicleModel`` and ``Allocator`` each take ``backend="compiled"`` (default: generated C code,
+:mod:`eelume.model._compiled`) or ``backend="numpy"`` (the readable oracle); see their modules."""
 
 from eelume.model.actuators import Allocation, Allocator
-from eelume.model.vehicle import DynamicsTerms, VehicleModel
+from eelume.model.vehicle import BACKENDS, DynamicsTerms, VehicleModel
 
-__all__ = ["Allocation", "Allocator", "DynamicsTerms", "VehicleModel"]
+__all__ = ["BACKENDS", "Allocation", "Allocator", "DynamicsTerms", "VehicleModel"]

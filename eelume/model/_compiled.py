@@ -1,10 +1,21 @@
-"""Symbolic (CasADi SX) dynamics of a :class:`~eelume.model.VehicleModel`, for compiled C code.
+"""The compiled backend of :class:`~eelume.model.VehicleModel` and :class:`~eelume.model.Allocator`.
 
-The ``pin`` wheel has no ``pinocchio.casadi``, so this module rebuilds every term of
+What only the compiled backend needs lives here (the NumPy backend, the readable oracle, is in
+:mod:`eelume.model.vehicle` and :mod:`eelume.model.actuators`):
+
+* :class:`SymbolicDynamics` -- every term of eq. (1) as CasADi SX of symbolic (q, v)
+  (``VehicleModel.symbolic()`` returns it; the compiled controller and the compiled RKMK4 step of
+  :mod:`eelume.sim._compiled` trace it);
+* :class:`CompiledDynamics` -- ``VehicleModel(backend="compiled")``: the terms, zeta_dot and the
+  forward dynamics of eq. (1) as generated C code (:mod:`eelume.codegen`);
+* :class:`CompiledAllocation` -- ``Allocator(backend="compiled")``: the minimum-norm solve, the
+  saturation and the residual in one compiled call.
+
+The ``pin`` wheel has no ``pinocchio.casadi``, so :class:`SymbolicDynamics` rebuilds every term of
 :meth:`VehicleModel.terms` from the Pinocchio model (``jointPlacements``, ``inertias``,
 ``parents``, joint types, ``armature``) and the hydrodynamic parameters, with the world
 placements of :class:`tasks.kinematics.SymbolicKinematics`. The result equals the NumPy model to
-rounding (tests/test_fast_dynamics.py: ~1e-12 relative).
+rounding (tests/test_model_backends.py: ~1e-12 relative).
 
 Method: composite-body recursions in the WORLD frame (the world-frame Jacobian column c_j of
 joint j is the same for every body it moves), so that every term costs O(n^2) SX operations on
@@ -27,17 +38,24 @@ w x m_w]; (v x*) = -(v x)^T; (f xbar) v = v x* f.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import ModelFileError
-from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
-from eelume.model.hydrodynamics import crossflow_gauss_points
-from eelume.symbolic_linalg import cholesky_solve, skew
+from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag, SlenderCylinder
+from eelume.symbolic_linalg import cholesky_solve, ldl_pivots, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
-__all__ = ["SymbolicDynamics", "SymbolicTerms", "motion_cross"]
+__all__ = [
+    "CompiledAllocation",
+    "CompiledDynamics",
+    "SymbolicDynamics",
+    "SymbolicTerms",
+    "motion_cross",
+]
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
@@ -106,17 +124,21 @@ class SymbolicTerms:
 class SymbolicDynamics:
     """Every term of :meth:`VehicleModel.terms` as CasADi SX of symbolic (q, v).
 
-    ``SymbolicDynamics(vehicle_model)``; attributes ``kin`` (the symbolic kinematics, whose
-    ``q``, ``v`` are the inputs) and ``terms`` (:class:`SymbolicTerms`). Honours the model's
+    ``SymbolicDynamics(vehicle_model)`` (usually through ``vehicle_model.symbolic()``, which
+    caches it); attributes ``kin`` (the symbolic kinematics, whose ``q``, ``v`` are the inputs)
+    and ``terms`` (:class:`SymbolicTerms`); :meth:`rigid_body` and :meth:`link_twists` give the
+    remaining fields of :class:`~eelume.model.DynamicsTerms`. Honours the model's
     ``inertia_scale``, ``hydrodynamics``, ``linear_damping``, ``nonlinear_drag``, the fluid
     current and the armature of the Pinocchio model.
     """
 
-    def __init__(self, vm, kin: SymbolicKinematics | None = None) -> None:
-        self.vm = vm
+    def __init__(self, vm: Any, kin: SymbolicKinematics | None = None) -> None:
+        self.vm = vm  # a VehicleModel (not imported: the model imports this module)
         model = vm.model
         self.kin = kin if kin is not None else SymbolicKinematics(model)
         self.nv = vm.nv
+        self._rigid: tuple[ca.SX, ca.SX] | None = None
+        self._functions: dict[str, ca.Function] | None = None
         self._joints()
         self._bodies()
         self.terms = self._assemble()
@@ -190,12 +212,13 @@ class SymbolicDynamics:
             cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever))))
             f = ca.SX(ca.DM(m * a0))
             self.w_g[j] = ca.vertcat(f, ca.cross(cw, f))
+        self.I_rb, self.B_rb = list(self.I), list(self.Bm)  # the rigid-body parts alone
         if vm.hydro is None:
             return
         fluid = vm.hydro.fluid
         current = np.asarray(fluid.current, dtype=float)
         has_current = bool(np.any(current))
-        nodes, weights = crossflow_gauss_points(_crossflow_points())
+        nodes, weights = vm._gl_nodes, vm._gl_weights  # the NumPy model's crossflow points
         for idx, (name, fid) in enumerate(zip(vm.link_names, vm.link_frame_ids, strict=True)):
             link = vm.hydro.links[name]
             frame = model.frames[fid]
@@ -261,12 +284,12 @@ class SymbolicDynamics:
             parts[jm.idx_v : jm.idx_v + jm.nv] = ca.mtimes(self.cols[j].T, W[j])
         return parts
 
-    def _assemble(self) -> SymbolicTerms:
-        vm, model, kin = self.vm, self.vm.model, self.kin
-        nv = self.nv
-        Ic = self._composite(self.I)
-        Bc = self._composite(self.Bm)
-        Dc = self._composite(self.D)
+    def _mass_coriolis(self, I: list, Bm: list, D: list) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """(M, C, D_L) from per-body world inertias, Coriolis operators and dampings."""
+        model, nv = self.vm.model, self.nv
+        Ic = self._composite(I)
+        Bc = self._composite(Bm)
+        Dc = self._composite(D)
         M = ca.SX.zeros(nv, nv)
         C = ca.SX.zeros(nv, nv)
         D = ca.SX.zeros(nv, nv)
@@ -292,9 +315,20 @@ class SymbolicDynamics:
                     C[sj, si] = ca.mtimes(F.T, dci) + ca.mtimes(H.T, ci)
                     if FD is not None:
                         D[sj, si] = ca.mtimes(FD.T, ci)
-        arm = np.asarray(model.armature, dtype=float)
+        return M, C, D
+
+    def _armature(self, M: ca.SX) -> ca.SX:
+        """M plus the (scaled) joint armature of the Pinocchio model, as Pinocchio's CRBA."""
+        arm = np.asarray(self.vm.model.armature, dtype=float)
         if np.any(arm):
-            M = M + vm.inertia_scale * ca.SX(ca.DM(np.diag(arm)))
+            M = M + self.vm.inertia_scale * ca.SX(ca.DM(np.diag(arm)))
+        return M
+
+    def _assemble(self) -> SymbolicTerms:
+        vm, model, kin = self.vm, self.vm.model, self.kin
+        nv = self.nv
+        M, C, D = self._mass_coriolis(self.I, self.Bm, self.D)
+        M = self._armature(M)
         g = self._generalized(self.w_g)
         d_N = -self._generalized(self.w_n) if any(w is not None for w in self.w_n) else None
         tau_c = self._generalized(self.w_c) if any(w is not None for w in self.w_c) else None
@@ -323,7 +357,74 @@ class SymbolicDynamics:
             B=B,
         )
 
+    def rigid_body(self) -> tuple[ca.SX, ca.SX]:
+        """(M_RB, C_RB): the rigid-body parts of M and C (armature in M_RB, both scaled by
+        ``inertia_scale``), as ``DynamicsTerms.M_RB`` / ``C_RB``. Built on first call."""
+        if self._rigid is None:
+            M, C, _ = self._mass_coriolis(self.I_rb, self.B_rb, [None] * self.vm.model.njoints)
+            self._rigid = (self._armature(M), C)
+        return self._rigid
+
+    def link_twists(self) -> ca.SX:
+        """(K, 6) LOCAL twists nu_k = J_k zeta = [v; w] of the hydrodynamic links, as
+        ``DynamicsTerms.link_twists``."""
+        model, kin = self.vm.model, self.kin
+        rows = [
+            ca.mtimes(_inv_motion_world(kin.oMf[f]), self.ov[model.frames[f].parentJoint]).T
+            for f in self.vm.link_frame_ids
+        ]
+        return ca.vertcat(*rows) if rows else ca.SX(0, 6)
+
     # ------------------------------------------------------------------ functions
+    def functions(self) -> dict[str, ca.Function]:
+        """The SX building blocks of the compiled backends (built once, then cached):
+
+        * ``terms(q, v) -> (M, C, D_L, d_N, g, tau_current, B_T, h)``;
+        * ``rigid_body_and_twists(q, v) -> (M_RB, C_RB, link_twists^T)``;
+        * ``chol_solve(M, rhs) -> M^-1 rhs`` (symbolic Cholesky);
+        * ``actuator_matrix(q) -> B_T``.
+
+        ``B_T`` (n_u x nv; one zero column when the model has no actuators) and the twists
+        (6 x K) are transposed: their column-major buffers are the row-major B and (K, 6).
+        Larger graphs call these blocks (MX), so that their generated code holds them once.
+        """
+        if self._functions is None:
+            t, nv = self.terms, self.nv
+            B = t.B if self.vm.n_u else ca.SX.zeros(nv, 1)
+            d = ca.densify
+            M_RB, C_RB = self.rigid_body()
+            Ms, rhs = ca.SX.sym("M", nv, nv), ca.SX.sym("rhs", nv)
+            self._functions = {
+                "terms": ca.Function(
+                    "plant_terms",
+                    [t.q, t.v],
+                    ca.cse(
+                        [d(x) for x in (t.M, t.C, t.D_L, t.d_N, t.g, t.tau_current, B.T, t.bias)]
+                    ),
+                    ["q", "v"],
+                    ["M", "C", "D_L", "d_N", "g", "tau_current", "B_T", "h"],
+                ),
+                "rigid_body_and_twists": ca.Function(
+                    "plant_rigid_body_and_twists",
+                    [t.q, t.v],
+                    ca.cse([d(M_RB), d(C_RB), d(self.link_twists().T)]),
+                    ["q", "v"],
+                    ["M_RB", "C_RB", "link_twists_T"],
+                ),
+                "chol_solve": ca.Function("chol_solve", [Ms, rhs], [cholesky_solve(Ms, rhs)]),
+                "actuator_matrix": ca.Function(
+                    "plant_actuator_matrix", [t.q], [d(B.T)], ["q"], ["B_T"]
+                ),
+            }
+        return self._functions
+
+    def call_zeta_dot(self, q: Any, v: Any, u: Any, tau: Any) -> Any:
+        """M^-1 (B u + tau - h) (eq. 1) at symbolic (MX or SX) arguments through the blocks of
+        :meth:`functions` (``u``: max(n_u, 1) entries, ``tau``: nv)."""
+        blocks = self.functions()
+        out = blocks["terms"](q, v)
+        return blocks["chol_solve"](out[0], ca.mtimes(out[6].T, u) - out[7] + tau)
+
     def zeta_dot(self, u: ca.SX, tau_ext: ca.SX | None = None) -> ca.SX:
         """M^-1 (B u + tau_ext - h) (eq. 1) by a symbolic Cholesky solve."""
         t = self.terms
@@ -333,13 +434,149 @@ class SymbolicDynamics:
         return cholesky_solve(t.M, rhs)
 
 
-def _crossflow_points() -> int:
-    from eelume.model.vehicle import CROSSFLOW_POINTS
+class CompiledDynamics:
+    """The compiled backend of :class:`~eelume.model.VehicleModel` (module doc).
 
-    return CROSSFLOW_POINTS
+    One library (built once, cached on disk by :mod:`eelume.codegen`) from the SX blocks of
+    :meth:`SymbolicDynamics.functions`, holding the dynamics once: ``vehicle_terms(q, v)`` (every
+    field of ``DynamicsTerms``), ``vehicle_zeta_dot(q, v, u, tau)`` = M^-1 (B u + tau - h)
+    (eq. 1, symbolic Cholesky solve) and ``vehicle_actuator_matrix(q)`` = B(q). ``build``: see
+    :func:`eelume.codegen.compile_functions`; the build actually used is :attr:`build`. Inputs
+    are not validated here (the model does it). Not re-entrant (preallocated buffers): one model
+    per thread.
+    """
+
+    def __init__(self, sd: SymbolicDynamics, build: str = "auto") -> None:
+        nv, n_u = sd.vm.nv, sd.vm.n_u
+        self.nv, self.n_u = nv, n_u
+        blocks = sd.functions()
+        self.n_links = len(sd.vm.link_frame_ids)
+        q, v = ca.MX.sym("q", sd.vm.nq), ca.MX.sym("v", nv)
+        u, tau = ca.MX.sym("u", max(n_u, 1)), ca.MX.sym("tau", nv)
+        core = blocks["terms"](q, v)
+        extras = blocks["rigid_body_and_twists"](q, v)
+        terms = ca.Function("vehicle_terms", [q, v], [*core[:7], *extras])
+        zeta = ca.Function("vehicle_zeta_dot", [q, v, u, tau], [sd.call_zeta_dot(q, v, u, tau)])
+        built = compile_functions(
+            [terms, zeta, blocks["actuator_matrix"]], build, what="VehicleModel"
+        )
+        self.build = built.build
+        self._terms, self._zeta, self._B = (BufferedFunction(f) for f in built.functions)
+
+    def terms(self, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+        """The fields of ``DynamicsTerms`` at (q, v) as fresh arrays (``q``, ``v`` excepted)."""
+        f = self._terms
+        f.args[0][:] = q
+        f.args[1][:] = v
+        f()
+        nv, res = self.nv, f.res
+        out = {
+            name: res[i].reshape(nv, nv).T.copy()  # column-major buffers
+            for i, name in ((0, "M"), (1, "C"), (2, "D_L"), (7, "M_RB"), (8, "C_RB"))
+        }
+        out |= {"d_N": res[3].copy(), "g": res[4].copy(), "tau_current": res[5].copy()}
+        out["B"] = res[6].reshape(nv, -1)[:, : self.n_u].copy()
+        out["link_twists"] = res[9].reshape(-1, 6).copy()
+        return out
+
+    def zeta_dot(
+        self, q: np.ndarray, v: np.ndarray, u: np.ndarray | None, tau: np.ndarray | None
+    ) -> np.ndarray:
+        """M^-1 (B u + tau - h) (eq. 1) in one call; None for u or tau: zero."""
+        f = self._zeta
+        f.args[0][:] = q
+        f.args[1][:] = v
+        f.args[2][:] = 0.0
+        if u is not None:
+            f.args[2][: self.n_u] = u
+        f.args[3][:] = 0.0 if tau is None else tau
+        f()
+        return f.res[0].copy()
+
+    def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
+        """B(q) (nv, n_u)."""
+        f = self._B
+        f.args[0][:] = q
+        f()
+        return f.res[0].reshape(self.nv, -1)[:, : self.n_u].copy()
 
 
-def _drag_wrench(link, nu: ca.SX, rho: float, nodes: np.ndarray, weights: np.ndarray) -> ca.SX:
+#: Smallest accepted ratio of the Gram matrix's smallest to largest Cholesky pivot; below it the
+#: compiled allocation leaves the solve to ``numpy.linalg.lstsq`` (rank deficient or badly
+#: conditioned B).
+MIN_PIVOT_RATIO = 1e-12
+
+
+class CompiledAllocation:
+    """The compiled backend of :class:`~eelume.model.Allocator` (module doc of
+    :mod:`eelume.model.actuators`).
+
+    When B W^-1/2 has full row rank (nv <= n_u, the usual case: the minimum-norm solution is then
+    unique) u follows from the normal equations of the minimum-norm problem,
+    u = W^-1/2 Bw^T (Bw Bw^T)^-1 tau, Bw = B W^-1/2; one compiled call per allocation evaluates
+    that solve, the saturation (``"clip"`` | ``"scale"``) and the residual. :meth:`allocate`
+    returns None where the Cholesky factorisation is not safe (nv > n_u, or smallest pivot below
+    :data:`MIN_PIVOT_RATIO` of the largest), and the allocator falls back to ``lstsq``. One
+    function per nv, built on first use.
+    """
+
+    def __init__(
+        self, w_inv_sqrt: np.ndarray, limits: np.ndarray, saturation: str, build: str = "auto"
+    ) -> None:
+        self.w_inv_sqrt = np.asarray(w_inv_sqrt, dtype=float)
+        self.limits = np.asarray(limits, dtype=float)
+        self.saturation = saturation
+        self.build_option = build
+        self.n_u = self.limits.size
+        self._functions: dict[int, BufferedFunction] = {}
+
+    def _function(self, nv: int) -> BufferedFunction:
+        if nv not in self._functions:
+            n_u = self.n_u
+            BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
+            tau = ca.SX.sym("tau", nv)
+            B = BT.T
+            wis = ca.DM(self.w_inv_sqrt)
+            Bw = B * ca.repmat(wis.T, nv, 1)
+            G = ca.mtimes(Bw, Bw.T)
+            u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau))
+            lim = ca.DM(self.limits)
+            if self.saturation == "clip":
+                u_sat = ca.fmin(ca.fmax(u, -lim), lim)
+            else:
+                ratio = lim / ca.fabs(u)
+                alpha = 1.0
+                for i in range(n_u):
+                    alpha = ca.fmin(alpha, ratio[i])
+                u_sat = u * alpha
+            sat = ca.fabs(u) > lim
+            residual = ca.norm_2(ca.mtimes(B, u) - tau)
+            out = [u, u_sat, ca.mtimes(B, u_sat), sat, residual, ldl_pivots(G)]
+            f = ca.Function(f"allocate_{nv}", [BT, tau], [ca.densify(o) for o in out])
+            (cf,) = compile_functions([f], self.build_option, what="Allocator").functions
+            self._functions[nv] = BufferedFunction(cf)
+        return self._functions[nv]
+
+    def allocate(
+        self, B: np.ndarray, tau: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
+        """(u, u_sat, B u_sat, saturated, residual), or None where the solve is left to lstsq."""
+        nv, n_u = B.shape
+        if nv > n_u:
+            return None
+        f = self._function(nv)
+        f.args[0][:] = B.ravel()
+        f.args[1][:] = tau
+        f()
+        u, u_sat, applied, sat, res, piv = f.res
+        if not (np.all(np.isfinite(u)) and piv.min() > MIN_PIVOT_RATIO * piv.max()):
+            return None
+        return u.copy(), u_sat.copy(), applied.copy(), sat > 0.5, float(res[0])
+
+
+def _drag_wrench(
+    link: LinkHydrodynamics, nu: ca.SX, rho: float, nodes: np.ndarray, weights: np.ndarray
+) -> ca.SX:
     """Nonlinear drag wrench ON one link at relative LOCAL twist nu (eelume.model.hydrodynamics)."""
     shape = link.shape
     if isinstance(shape, MatrixDrag):

@@ -17,15 +17,32 @@ of B. Saturation, chosen per allocator:
   priorities); only its magnitude is lost while saturated.
 
 The applied force is tau = B u_sat and the result says which actuators saturated.
+
+Backends (``Allocator(..., backend=...)``; the same :class:`Allocation` to ~1e-10 relative,
+tests/test_model_backends.py):
+
+* ``"numpy"``: ``numpy.linalg.lstsq`` (an SVD) and the saturation in NumPy, ~30-45 us per call
+  for the Eelume -- the readable oracle;
+* ``"compiled"`` (default): where B W^-1/2 has full row rank (nv <= n_u, the usual case) the same
+  u follows from the normal equations, u = W^-1/2 Bw^T (Bw Bw^T)^-1 tau, evaluated with the
+  saturation and the residual in ONE compiled call (~10 us,
+  :class:`eelume.model._compiled.CompiledAllocation`, built on first use for each nv). Where the
+  Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
+  the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
+from eelume.model.vehicle import check_backend, check_build
+
+if TYPE_CHECKING:
+    from eelume.model._compiled import CompiledAllocation
 
 __all__ = ["SATURATION_MODES", "Allocation", "Allocator"]
 
@@ -52,7 +69,9 @@ class Allocator:
 
     ``limits``: |u_k| <= limits[k] (N or N m; ``inf`` for none). ``weights``: positive, the
     cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"`` or
-    ``"scale"`` (module doc).
+    ``"scale"``. ``backend``: ``"compiled"`` (default) or ``"numpy"``; ``build``: how the
+    compiled backend builds (:func:`eelume.codegen.compile_functions`). See the module doc.
+    The compiled backend is not re-entrant (preallocated buffers): one allocator per thread.
     """
 
     def __init__(
@@ -62,7 +81,11 @@ class Allocator:
         names: tuple[str, ...] = (),
         *,
         saturation: str = "clip",
+        backend: str = "compiled",
+        build: str = "auto",
     ) -> None:
+        self.backend = check_backend(backend, "Allocator")
+        self.build = check_build(build, "Allocator")
         if saturation not in SATURATION_MODES:
             raise ParameterError(
                 f"saturation must be one of {SATURATION_MODES}, got {saturation!r}"
@@ -78,23 +101,71 @@ class Allocator:
             raise ParameterError(
                 f"allocation weights must be {self.n_u} positive finite numbers, got {w}"
             )
+        self.weights = w
         self._w_inv_sqrt = 1.0 / np.sqrt(w)
         self.names = names
+        self._compiled: CompiledAllocation | None = None
 
-    def solve(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """The weighted least-squares commands u (n_u,) for tau (nv,)."""
+    def replace(self, **changes: Any) -> Allocator:
+        """A copy with options changed, e.g. ``replace(backend="numpy")``."""
+        options = {
+            "limits": self.limits,
+            "weights": self.weights,
+            "names": self.names,
+            "saturation": self.saturation,
+            "backend": self.backend,
+            "build": self.build,
+        }
+        unknown = set(changes) - set(options)
+        if unknown:
+            raise ParameterError(f"Allocator.replace: unknown option(s) {sorted(unknown)}")
+        options.update(changes)
+        return Allocator(**options)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the compiled functions (rebuilt on first use)."""
+        state = self.__dict__.copy()
+        state["_compiled"] = None
+        return state
+
+    def _check(self, B: np.ndarray, tau: np.ndarray) -> None:
         if B.ndim != 2 or B.shape[1] != self.n_u or tau.shape != (B.shape[0],):
             raise ShapeError(
                 f"allocation: B must be (nv, {self.n_u}) and tau (nv,), got {B.shape} and "
                 f"{tau.shape}"
             )
+
+    def solve(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The weighted least-squares commands u (n_u,) for tau (nv,), by the backend."""
+        if self.backend == "compiled":
+            return self.allocate(B, tau).u
+        self._check(B, tau)
+        return self._solve_lstsq(B, tau)
+
+    def _solve_lstsq(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
         Bw = B * self._w_inv_sqrt
         y, *_ = np.linalg.lstsq(Bw, tau, rcond=None)
         return self._w_inv_sqrt * y
 
     def allocate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
-        """Allocate, saturate at the limits, and report what was applied."""
-        u = self.solve(B, tau)
+        """Allocate, saturate at the limits, and report what was applied (module doc)."""
+        self._check(B, tau)
+        if self.backend == "compiled":
+            if self._compiled is None:
+                from eelume.model._compiled import CompiledAllocation
+
+                self._compiled = CompiledAllocation(
+                    self._w_inv_sqrt, self.limits, self.saturation, self.build
+                )
+            out = self._compiled.allocate(B, tau)
+            if out is not None:
+                u, u_sat, applied, saturated, residual = out
+                return Allocation(u, u_sat, applied, saturated, residual)
+        return self._allocate_lstsq(B, tau)
+
+    def _allocate_lstsq(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
+        """The NumPy backend of :meth:`allocate` (and the compiled backend's fallback)."""
+        u = self._solve_lstsq(B, tau)
         saturated = np.abs(u) > self.limits
         if self.saturation == "clip":
             u_sat = np.clip(u, -self.limits, self.limits)

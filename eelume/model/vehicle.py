@@ -16,18 +16,34 @@
   paper's study; gravity and buoyancy are not scaled).
 
 Units: SI. zeta = Pinocchio's v (body-fixed base twist, then joint rates).
+
+Backends (``VehicleModel(..., backend=...)``, resolved once at construction; results equal to
+rounding, tests/test_model_backends.py):
+
+* ``"numpy"``: this module, Pinocchio's algorithms (CRBA, ``computeCoriolisMatrix``, frame
+  Jacobians and their time variation) and NumPy for the hydrodynamic layer -- the readable
+  oracle the tests check the physics on;
+* ``"compiled"`` (default): the same terms rebuilt symbolically
+  (:class:`eelume.model._compiled.SymbolicDynamics`, also returned by :meth:`VehicleModel.symbolic`)
+  and evaluated as generated C code (:class:`eelume.model._compiled.CompiledDynamics`:
+  ``terms``, ``zeta_dot`` and ``forward_dynamics`` are one compiled call each). The library is
+  built on first use (~10 s on a cold cache, then loaded from :func:`eelume.codegen.cache_dir`);
+  without a C compiler ``build="auto"`` falls back to CasADi's virtual machine, with a logged
+  reason.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 from scipy.linalg import cho_factor, cho_solve
 
-from eelume.errors import ModelFileError, ParameterError, ShapeError, StateError
+from eelume.codegen import BUILDS
+from eelume.errors import CodegenError, ModelFileError, ParameterError, ShapeError, StateError
 from eelume.model.hydro_params import (
     HydroParameters,
     LinkHydrodynamics,
@@ -43,7 +59,14 @@ from eelume.model.hydrodynamics import (
 )
 from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
 
-__all__ = ["DynamicsTerms", "VehicleModel"]
+if TYPE_CHECKING:
+    from eelume.model._compiled import CompiledDynamics, SymbolicDynamics
+
+__all__ = ["BACKENDS", "DynamicsTerms", "VehicleModel", "check_backend", "check_build"]
+
+BACKENDS: tuple[str, ...] = ("compiled", "numpy")
+"""How a concept computes: one compiled CasADi function (``"compiled"``, the default) or the
+readable NumPy + Pinocchio code (``"numpy"``)."""
 
 QUATERNION_TOLERANCE = 1e-6
 """Largest accepted | ||quaternion|| - 1 | (and of the (cos, sin) pair of continuous joints)."""
@@ -98,6 +121,13 @@ class VehicleModel:
         Factor on M and C (rigid body and added mass): the study's model error (1.1).
     hydrodynamics, linear_damping, nonlinear_drag:
         Switch the whole hydrodynamic layer, D_L, or d_N off (ablation / controller models).
+    backend:
+        ``"compiled"`` (default: generated C code, built on first use) or ``"numpy"`` (Pinocchio
+        + NumPy, the readable oracle); see the module doc. Same results to rounding.
+    build:
+        How the compiled backend builds its functions: ``"auto"`` (generated C if a compiler
+        works, else CasADi's virtual machine, logged), ``"codegen"``, ``"jit"`` or ``"function"``
+        (:func:`eelume.codegen.compile_functions`). Ignored by the NumPy backend.
     """
 
     def __init__(
@@ -110,9 +140,15 @@ class VehicleModel:
         linear_damping: bool = True,
         nonlinear_drag: bool = True,
         name: str | None = None,
+        backend: str = "compiled",
+        build: str = "auto",
     ) -> None:
         if not (np.isfinite(inertia_scale) and inertia_scale > 0):
             raise ParameterError(f"inertia_scale must be a positive number, got {inertia_scale}")
+        self.backend = check_backend(backend, "VehicleModel")
+        self.build = check_build(build, "VehicleModel")
+        self._symbolic: SymbolicDynamics | None = None
+        self._compiled: CompiledDynamics | None = None
         self.model = model
         self.data = model.createData()
         self.hydro = hydro
@@ -136,22 +172,25 @@ class VehicleModel:
         hydro: str | Path | HydroParameters | None = None,
         *,
         floating: bool = True,
-        **options,
+        **options: Any,
     ) -> VehicleModel:
-        """Load a URDF (free-flyer root when ``floating``) and its hydrodynamic sidecar."""
+        """Load a URDF (free-flyer root when ``floating``) and its hydrodynamic sidecar;
+        ``options``: those of the constructor (``backend=``, ``inertia_scale=``, ...)."""
         model = load_urdf_model(urdf, floating=floating)
         if isinstance(hydro, (str, Path)):
             hydro = load_hydro_parameters(hydro)
         return cls(model, hydro, **options)
 
     @classmethod
-    def eelume(cls, **options) -> VehicleModel:
-        """The Eelume AIAUV of shared/MODEL.md (``urdf/eelume.urdf`` + sidecar)."""
+    def eelume(cls, **options: Any) -> VehicleModel:
+        """The Eelume AIAUV of shared/MODEL.md (``urdf/eelume.urdf`` + sidecar); ``options``:
+        those of the constructor (``backend=``, ``inertia_scale=``, ...)."""
         return cls.from_urdf(EELUME_URDF, EELUME_HYDRO, floating=True, **options)
 
-    def replace(self, **changes) -> VehicleModel:
+    def replace(self, **changes: Any) -> VehicleModel:
         """A copy with options changed, e.g. ``replace(inertia_scale=1.1, nonlinear_drag=False)``
-        (the controller model of the paper's study). ``hydro=`` swaps the parameters."""
+        (the controller model of the paper's study) or ``replace(backend="numpy")``. ``hydro=``
+        swaps the parameters."""
         options = {
             "hydro": self.hydro,
             "inertia_scale": self.inertia_scale,
@@ -159,6 +198,8 @@ class VehicleModel:
             "linear_damping": self.linear_damping,
             "nonlinear_drag": self.nonlinear_drag,
             "name": self.name,
+            "backend": self.backend,
+            "build": self.build,
         }
         unknown = set(changes) - set(options)
         if unknown:
@@ -259,10 +300,43 @@ class VehicleModel:
         """Return tau as a float (nv,) array, or raise ShapeError / StateError."""
         return _vector(tau, self.nv, what, "generalized force (nv)")
 
+    # ------------------------------------------------------------------ backends
+    def symbolic(self) -> SymbolicDynamics:
+        """Every term of eq. (1) as CasADi SX of symbolic (q, v) (built once, then cached):
+        :class:`eelume.model._compiled.SymbolicDynamics`, whose ``terms`` has the inputs ``q``,
+        ``v`` and ``M``, ``C``, ``D_L``, ``d_N``, ``g``, ``tau_current``, ``B``, ``bias``. For
+        either backend; the compiled backends (model, controller, RKMK4 step) trace it."""
+        if self._symbolic is None:
+            from eelume.model._compiled import SymbolicDynamics
+
+            self._symbolic = SymbolicDynamics(self)
+        return self._symbolic
+
+    def _compiled_backend(self) -> CompiledDynamics:
+        """The compiled functions (built on first use; see the module doc)."""
+        if self._compiled is None:
+            from eelume.model._compiled import CompiledDynamics
+
+            self._compiled = CompiledDynamics(self.symbolic(), self.build)
+        return self._compiled
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the symbolic and compiled caches (rebuilt on first use)."""
+        state = self.__dict__.copy()
+        state["_symbolic"] = state["_compiled"] = None
+        return state
+
     # ------------------------------------------------------------------ dynamics
     def terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
-        """Every term of eq. (1) at (q, v), sharing one kinematic pass; see the module doc."""
+        """Every term of eq. (1) at (q, v) (see the module doc), by the model's backend."""
         q, v = self.check_state(q, v)
+        if self.backend == "compiled":
+            return DynamicsTerms(q=q, v=v, **self._compiled_backend().terms(q, v))
+        return self._numpy_terms(q, v)
+
+    def _numpy_terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
+        """The NumPy backend of :meth:`terms`: Pinocchio's algorithms sharing one kinematic
+        pass, the hydrodynamic layer summed over the links."""
         model, data = self.model, self.data
         M_rb = pin.crba(model, data, q)
         M_rb = np.triu(M_rb) + np.triu(M_rb, 1).T
@@ -316,13 +390,7 @@ class VehicleModel:
                     ca = np.einsum("kab,kb->ka", coriolis_6(self._MA, nu), nu)
                     added = np.einsum("kab,kb->ka", self._MA, acc) + ca_r - ca
                     tau_c -= self.inertia_scale * (J_flat_T @ added.ravel())
-        B = np.zeros((nv, self.n_u))
-        for col, f in enumerate(self.thruster_frame_ids):
-            B[:, col] = pin.getFrameJacobian(model, data, f, pin.LOCAL)[0]
-        B[
-            self.joint_actuator_v,
-            len(self.thruster_frame_ids) + np.arange(len(self.joint_actuator_v)),
-        ] = 1.0
+        B = self._numpy_actuator_matrix()
         s = self.inertia_scale
         return DynamicsTerms(
             q=q,
@@ -338,6 +406,29 @@ class VehicleModel:
             C_RB=s * C_rb,
             link_twists=nu,
         )
+
+    def _numpy_actuator_matrix(self) -> np.ndarray:
+        """B from the frame Jacobians already in ``self.data``: a thruster pushing along the x
+        axis of its frame adds the column J_t^T e_1; a joint motor selects its velocity."""
+        model, data = self.model, self.data
+        B = np.zeros((self.nv, self.n_u))
+        for col, f in enumerate(self.thruster_frame_ids):
+            B[:, col] = pin.getFrameJacobian(model, data, f, pin.LOCAL)[0]
+        B[
+            self.joint_actuator_v,
+            len(self.thruster_frame_ids) + np.arange(len(self.joint_actuator_v)),
+        ] = 1.0
+        return B
+
+    def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
+        """B(q) (nv, n_u): tau = B u for the actuator commands u = [thrusts; joint torques]
+        (the ``B`` of :meth:`terms`, which depends on q only), by the model's backend."""
+        q, _ = self.check_state(q, np.zeros(self.nv))
+        if self.backend == "compiled":
+            return self._compiled_backend().actuator_matrix(q)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return self._numpy_actuator_matrix()
 
     def _nonlinear_drag(self, nu_r: np.ndarray) -> np.ndarray:
         """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6)."""
@@ -367,12 +458,38 @@ class VehicleModel:
         tau_ext: np.ndarray | None = None,
         terms: DynamicsTerms | None = None,
     ) -> np.ndarray:
-        """zeta_dot = M^-1 (tau + tau_ext - h) by a Cholesky solve of M (eq. 1)."""
+        """zeta_dot = M^-1 (tau + tau_ext - h) (eq. 1).
+
+        ``terms``: the terms at (q, v) if already computed; then M is Cholesky-solved with SciPy
+        (either backend). Otherwise the NumPy backend computes the terms and does the same, the
+        compiled backend evaluates the whole expression in one call."""
+        tau = self.check_tau(tau)
+        ext = None if tau_ext is None else self.check_tau(tau_ext, "tau_ext")
+        if terms is None and self.backend == "compiled":
+            q, v = self.check_state(q, v)
+            return self._compiled_backend().zeta_dot(q, v, None, tau if ext is None else tau + ext)
         terms = terms if terms is not None else self.terms(q, v)
-        rhs = self.check_tau(tau) - terms.bias
-        if tau_ext is not None:
-            rhs = rhs + self.check_tau(tau_ext, "tau_ext")
+        rhs = tau - terms.bias
+        if ext is not None:
+            rhs = rhs + ext
         return cho_solve(cho_factor(terms.M), rhs)
+
+    def zeta_dot(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray,
+        tau_ext: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """zeta_dot = M^-1 (B u + tau_ext - h) for actuator commands u (n_u,) (eq. 1 with
+        tau = B(q) u); the compiled backend evaluates it in one call."""
+        u = _vector(u, self.n_u, "u", "actuator commands (n_u)")
+        ext = None if tau_ext is None else self.check_tau(tau_ext, "tau_ext")
+        if self.backend == "compiled":
+            q, v = self.check_state(q, v)
+            return self._compiled_backend().zeta_dot(q, v, u, ext)
+        terms = self.terms(q, v)
+        return self.forward_dynamics(q, v, terms.B @ u, ext, terms=terms)
 
     def inverse_dynamics(
         self,
@@ -407,8 +524,26 @@ class VehicleModel:
         return (
             f"VehicleModel({self.name!r}, nq={self.nq}, nv={self.nv}, "
             f"links={len(self.link_names)}, thrusters={len(self.thruster_names)}, "
-            f"inertia_scale={self.inertia_scale})"
+            f"inertia_scale={self.inertia_scale}, backend={self.backend!r})"
         )
+
+
+def check_backend(backend: object, owner: str) -> str:
+    """``backend`` if it is one of :data:`BACKENDS`, else a ParameterError naming ``owner``'s
+    argument."""
+    if not isinstance(backend, str) or backend not in BACKENDS:
+        raise ParameterError(
+            f"{owner}: backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}"
+        )
+    return backend
+
+
+def check_build(build: object, owner: str) -> str:
+    """``build`` if it is one of :data:`eelume.codegen.BUILDS`, else a CodegenError (as
+    :func:`eelume.codegen.compile_functions` raises) naming ``owner``'s argument."""
+    if not isinstance(build, str) or build not in BUILDS:
+        raise CodegenError(f"{owner}: build must be one of {', '.join(BUILDS)}, got {build!r}")
+    return build
 
 
 def _is_free_flyer(model: pin.Model) -> bool:

@@ -1,38 +1,46 @@
-"""The compiled plant: zeta_dot(q, v, u) and a whole RKMK4 step as generated C code.
+"""The compiled backend of :class:`eelume.sim.integrator.RKMK4`: a whole RKMK4 step as ONE call.
 
-:class:`FastPlant` wraps a :class:`~eelume.model.VehicleModel` (the readable NumPy model stays
-the oracle) and compiles, from :class:`eelume.model._compiled.SymbolicDynamics`:
-
-* ``terms(q, v)``: M, C, D_L, d_N, g, tau_current, B (drop-in :meth:`compute`);
-* ``zeta_dot(q, v, u)`` = M^-1 (B u - h) with the Cholesky solve written out in CasADi;
-* ``step(q, v, u, dt)``: one Runge-Kutta-Munthe-Kaas step of order 4 exactly as
-  :meth:`eelume.sim.simulator.Simulator.step` (stage configurations integrate(q_k, theta), tangent
-  rates dIntegrate_dv(q_k, theta)^-1 v) with the commands u held over the step (zero-order
-  hold), returning (q_{k+1}, v_{k+1}, B(q_{k+1})) so that the next allocation needs no other
-  call. ``step_tau`` is the same with a held generalized force (``actuation="direct"``).
+:class:`CompiledStep` traces the scheme it is given -- the integrator's one
+:func:`eelume.sim.integrator.rkmk4_step` (passed in, so that this module does not import the
+integrator that imports it) -- with CasADi MX: the stage configurations are
+:func:`symbolic_integrate` (q_k, theta), the tangent rates :func:`symbolic_tangent_rate`
+(theta, v) and the accelerations the model's symbolic zeta_dot = M^-1 (B u + tau - h) of
+eq. (1) (``SymbolicDynamics.call_zeta_dot``), with the actuator commands u and the generalized
+force tau held over the step (zero-order hold).
+The one compiled function returns (q_{k+1}, v_{k+1}, B(q_{k+1})) so that the next allocation
+needs no other call. The step is one MX function calling the SX dynamics four times, so the
+generated C code holds the dynamics once.
 
 The Lie-group parts are symbolic too: the free-flyer's integrate is q_0 exp6(theta) (position
 p_0 + R_0 V(w) rho, quaternion q_0 (x) exp(w / 2), first-order renormalised as Pinocchio does)
-and its dIntegrate_dv is the right Jacobian of exp6, obtained by differentiating that map.
-Revolute / prismatic joints add theta. The step is one MX function calling the SX dynamics four
-times, so the generated C code holds the dynamics once.
+and its dIntegrate_dv is the right Jacobian of exp6, obtained by differentiating that map
+(:func:`eelume.symbolic_linalg.exp6`). Revolute / prismatic joints add theta.
 """
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Callable
+from typing import Any
+
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import ModelFileError
-from eelume.model._compiled import SymbolicDynamics
-from eelume.model.vehicle import DynamicsTerms, VehicleModel
-from eelume.symbolic_linalg import cholesky_solve, exp6, quat_mul, quat_to_rotation, solve3
+from eelume.model.vehicle import VehicleModel
+from eelume.symbolic_linalg import exp6, quat_mul, quat_to_rotation, solve3
 
-__all__ = ["FastPlant", "symbolic_integrate", "symbolic_tangent_rate"]
+__all__ = ["CompiledStep", "compiled_step", "symbolic_integrate", "symbolic_tangent_rate"]
+
+Scheme = Callable[..., tuple[Any, Any]]
+"""``scheme(integrate, tangent_rate, acceleration, q, v, dt) -> (q_next, v_next)``."""
 
 
-def _free_flyer_joints(model) -> list[tuple[int, int, str]]:
+def _joint_kinds(model: pin.Model) -> list[tuple[int, int, str]]:
+    """(idx_q, idx_v, "ff" | "rub" | "add") per joint: free flyer, unbounded revolute
+    ((cos, sin) pair), or a joint whose configuration adds theta."""
     out = []
     for j in range(1, model.njoints):
         jm = model.joints[j]
@@ -44,14 +52,16 @@ def _free_flyer_joints(model) -> list[tuple[int, int, str]]:
         elif kind.startswith(("JointModelR", "JointModelP")):
             out.append((jm.idx_q, jm.idx_v, "add"))
         else:
-            raise ModelFileError(f"fast plant: joint type {kind} is not supported")
+            raise ModelFileError(
+                f"compiled RKMK4 step: joint {model.names[j]!r} has the unsupported type {kind}"
+            )
     return out
 
 
-def symbolic_integrate(model, q0: ca.SX, theta: ca.SX) -> ca.SX:
+def symbolic_integrate(model: pin.Model, q0: ca.SX, theta: ca.SX) -> ca.SX:
     """pin.integrate(model, q0, theta) as SX."""
     parts = []
-    for iq, iv, kind in _free_flyer_joints(model):
+    for iq, iv, kind in _joint_kinds(model):
         if kind == "ff":
             p0, quat0 = q0[iq : iq + 3], q0[iq + 3 : iq + 7]
             t, dq = exp6(theta[iv : iv + 6])
@@ -72,10 +82,11 @@ def symbolic_integrate(model, q0: ca.SX, theta: ca.SX) -> ca.SX:
     return q
 
 
-def symbolic_tangent_rate(model, theta: ca.SX, v: ca.SX) -> ca.SX:
-    """dIntegrate_dv(q0, theta)^-1 v (the simulator's _tangent_rate) as SX."""
+def symbolic_tangent_rate(model: pin.Model, theta: ca.SX, v: ca.SX) -> ca.SX:
+    """dIntegrate_dv(q0, theta)^-1 v as SX (:meth:`PinocchioLieGroup.tangent_rate
+    <eelume.sim.integrator.PinocchioLieGroup.tangent_rate>`; independent of q0)."""
     out = ca.SX(v)
-    for _iq, iv, kind in _free_flyer_joints(model):
+    for _iq, iv, kind in _joint_kinds(model):
         if kind != "ff":
             continue
         th = ca.SX.sym("th", 6)
@@ -95,159 +106,84 @@ def symbolic_tangent_rate(model, theta: ca.SX, v: ca.SX) -> ca.SX:
     return out
 
 
-class FastPlant:
-    """Compiled dynamics and RKMK4 step of ``model`` (see the module doc).
+class CompiledStep:
+    """The RKMK4 step of a compiled-backend ``plant`` as one compiled call (module doc).
 
-    ``backend``: "auto" (generated C, cached on disk; CasADi's VM if no compiler), "codegen" or
-    "function". Functions are not re-entrant (preallocated buffers): one FastPlant per thread.
+    ``step(q, v, u, tau, dt) -> (q_next, v_next, B(q_next))`` with u (n_u,) and tau (nv,) held
+    (None: zero); ``actuator_matrix(q)``. ``scheme``: the integrator's
+    :func:`~eelume.sim.integrator.rkmk4_step`, traced once. Built with the plant's ``build``;
+    the build used is :attr:`build`. Obtain it with :func:`compiled_step` (one per plant
+    object). Not re-entrant.
     """
 
-    def __init__(self, model: VehicleModel, *, backend: str = "auto") -> None:
-        self.model = model
-        self.nq, self.nv, self.n_u = model.nq, model.nv, model.n_u
+    def __init__(self, plant: VehicleModel, scheme: Scheme) -> None:
+        self.nq, self.nv, self.n_u = plant.nq, plant.nv, plant.n_u
         nq, nv, n_w = self.nq, self.nv, max(self.n_u, 1)
-        pm = model.model
-        t = SymbolicDynamics(model).terms
-        d = ca.densify
-        B = t.B if self.n_u else ca.SX.zeros(nv, 1)
-        # one SX core with every term (B transposed: its column-major buffer is row-major B)
-        core = ca.Function(
-            "plant_terms",
-            [t.q, t.v],
-            ca.cse([d(x) for x in (t.M, t.C, t.D_L, t.d_N, t.g, t.tau_current, B.T, t.bias)]),
-            ["q", "v"],
-            ["M", "C", "D_L", "d_N", "g", "tau_current", "B_T", "h"],
-        )
-        Ms, rs = ca.SX.sym("M", nv, nv), ca.SX.sym("rhs", nv)
-        chol = ca.Function("chol_solve", [Ms, rs], [cholesky_solve(Ms, rs)])
+        pm = plant.model
+        sd = plant.symbolic()
         q0s, ths, vs = ca.SX.sym("q0", nq), ca.SX.sym("th", nv), ca.SX.sym("v", nv)
         integ = ca.Function("integrate", [q0s, ths], [symbolic_integrate(pm, q0s, ths)])
         rate = ca.Function("tangent_rate", [ths, vs], [symbolic_tangent_rate(pm, ths, vs)])
-
-        def dyn_u(q, v, u):
-            out = core(q, v)
-            return chol(out[0], ca.mtimes(out[6].T, u) - out[7])
-
-        def dyn_tau(q, v, tau):
-            out = core(q, v)
-            return chol(out[0], tau - out[7])
-
+        self.symbolic = {"integrate": integ, "tangent_rate": rate}
         q, v = ca.MX.sym("q", nq), ca.MX.sym("v", nv)
-        u, tau, tau_ext = ca.MX.sym("u", n_w), ca.MX.sym("tau", nv), ca.MX.sym("tau_ext", nv)
-        zeta_dot_u = ca.Function("zeta_dot_u", [q, v, u], [dyn_u(q, v, u)])
-        zeta_dot_tau = ca.Function(
-            "zeta_dot_tau", [q, v, tau, tau_ext], [dyn_tau(q, v, tau + tau_ext)]
+        u, tau, dt = ca.MX.sym("u", n_w), ca.MX.sym("tau", nv), ca.MX.sym("dt")
+        q_next, v_next = scheme(
+            lambda q0, theta: integ(q0, theta),
+            lambda q0, theta, vel: rate(theta, vel),
+            lambda s, qs, vs_: sd.call_zeta_dot(qs, vs_, u, tau),
+            q,
+            v,
+            dt,
         )
-        b_next = lambda qn: core(qn, ca.MX.zeros(nv))[6]  # noqa: E731
-        self.symbolic = {
-            "terms": core,
-            "chol_solve": chol,
-            "integrate": integ,
-            "tangent_rate": rate,
-            "zeta_dot_u": zeta_dot_u,
-            "zeta_dot_tau": zeta_dot_tau,
-        }
-        self.symbolic["step_u"] = self._step_function("rkmk4_u", dyn_u, b_next, n_w)
-        self.symbolic["step_tau"] = self._step_function("rkmk4_tau", dyn_tau, None, nv)
-        names = ["terms", "zeta_dot_u", "zeta_dot_tau", "step_u", "step_tau"]
-        built = compile_functions([self.symbolic[k] for k in names], backend, what="plant")
-        compiled, self.backend = built.functions, built.build
-        self._f = {k: BufferedFunction(f) for k, f in zip(names, compiled, strict=True)}
-
-    def _step_function(self, name, dyn, B_fun, n_w) -> ca.Function:
-        nq, nv = self.nq, self.nv
-        integ, rate = self.symbolic["integrate"], self.symbolic["tangent_rate"]
-        q = ca.MX.sym("q", nq)
-        v = ca.MX.sym("v", nv)
-        w = ca.MX.sym("w", n_w)
-        dt = ca.MX.sym("dt")
-        a1 = dyn(q, v, w)
-        th2 = 0.5 * dt * v
-        v2 = v + 0.5 * dt * a1
-        a2 = dyn(integ(q, th2), v2, w)
-        r2 = rate(th2, v2)
-        th3 = 0.5 * dt * r2
-        v3 = v + 0.5 * dt * a2
-        a3 = dyn(integ(q, th3), v3, w)
-        r3 = rate(th3, v3)
-        th4 = dt * r3
-        v4 = v + dt * a3
-        a4 = dyn(integ(q, th4), v4, w)
-        r4 = rate(th4, v4)
-        theta = dt / 6.0 * (v + 2 * r2 + 2 * r3 + r4)
-        q_new = integ(q, theta)
-        v_new = v + dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-        outs = [q_new, v_new]
-        names = ["q_next", "v_next"]
-        if B_fun is not None:
-            outs.append(B_fun(q_new))
-            names.append("B_T_next")
-        return ca.Function(name, [q, v, w, dt], outs, ["q", "v", "w", "dt"], names)
-
-    # ---------------------------------------------------------------- evaluation
-    def terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
-        """The terms of eq. (1), compiled (``M_RB``, ``C_RB``, ``link_twists`` are None)."""
-        q, v = self.model.check_state(q, v)
-        f = self._f["terms"]
-        f.args[0][:] = q
-        f.args[1][:] = v
-        f()
-        nv = self.nv
-        M, C, D, dN, g, tc, BT, _h = (r.copy() for r in f.res)
-        return DynamicsTerms(
-            q=q,
-            v=v,
-            M=M.reshape(nv, nv).T,
-            C=C.reshape(nv, nv).T,
-            D_L=D.reshape(nv, nv).T,
-            d_N=dN,
-            g=g,
-            tau_current=tc,
-            B=BT.reshape(nv, -1)[:, : self.n_u],
-            M_RB=None,
-            C_RB=None,
-            link_twists=None,
+        B_fun = sd.functions()["actuator_matrix"]
+        step = ca.Function(
+            "rkmk4_step",
+            [q, v, u, tau, dt],
+            [q_next, v_next, B_fun(q_next)],
+            ["q", "v", "u", "tau", "dt"],
+            ["q_next", "v_next", "B_T_next"],
         )
+        built = compile_functions([step, B_fun], plant.build, what="RKMK4")
+        self.build = built.build
+        self._step, self._B = (BufferedFunction(f) for f in built.functions)
 
-    def forward_dynamics(self, q, v, tau, tau_ext=None, terms=None) -> np.ndarray:
-        """zeta_dot for a generalized force tau (and tau_ext), compiled."""
-        f = self._f["zeta_dot_tau"]
-        f.args[0][:] = q
-        f.args[1][:] = v
-        f.args[2][:] = tau
-        f.args[3][:] = 0.0 if tau_ext is None else tau_ext
+    def step(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        u: np.ndarray | None,
+        tau: np.ndarray | None,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One RKMK4 step with u and tau held: (q_next, v_next, B(q_next)) as fresh arrays."""
+        f = self._step
+        a = f.args
+        a[0][:] = q
+        a[1][:] = v
+        a[2][:] = 0.0
+        if u is not None:
+            a[2][: self.n_u] = u
+        a[3][:] = 0.0 if tau is None else tau
+        a[4][0] = dt
         f()
-        return f.res[0].copy()
-
-    def zeta_dot(self, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """zeta_dot with actuator commands u (tau = B(q) u)."""
-        f = self._f["zeta_dot_u"]
-        f.args[0][:] = q
-        f.args[1][:] = v
-        f.args[2][:] = u
-        f()
-        return f.res[0].copy()
-
-    def step(self, q, v, u, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One RKMK4 step with u held: (q_next, v_next, B(q_next)) as fresh arrays."""
-        f = self._f["step_u"]
-        f.args[0][:] = q
-        f.args[1][:] = v
-        f.args[2][:] = u
-        f.args[3][0] = dt
-        f()
-        return f.res[0].copy(), f.res[1].copy(), f.res[2].reshape(self.nv, -1)[:, : self.n_u].copy()
-
-    def step_tau(self, q, v, tau, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """One RKMK4 step with the generalized force tau held: (q_next, v_next)."""
-        f = self._f["step_tau"]
-        f.args[0][:] = q
-        f.args[1][:] = v
-        f.args[2][:] = tau
-        f.args[3][0] = dt
-        f()
-        return f.res[0].copy(), f.res[1].copy()
+        B = f.res[2].reshape(self.nv, -1)[:, : self.n_u].copy()
+        return f.res[0].copy(), f.res[1].copy(), B
 
     def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
         """B(q) (nv, n_u)."""
-        return self.terms(q, np.zeros(self.nv)).B
+        f = self._B
+        f.args[0][:] = q
+        f()
+        return f.res[0].reshape(self.nv, -1)[:, : self.n_u].copy()
+
+
+_STEPS: weakref.WeakKeyDictionary[VehicleModel, CompiledStep] = weakref.WeakKeyDictionary()
+
+
+def compiled_step(plant: VehicleModel, scheme: Scheme) -> CompiledStep:
+    """The :class:`CompiledStep` of ``plant`` and ``scheme``, built once per plant object (then
+    shared by every integrator and simulator of it)."""
+    step = _STEPS.get(plant)
+    if step is None:
+        step = _STEPS[plant] = CompiledStep(plant, scheme)
+    return step

@@ -1,9 +1,7 @@
-"""Fixed-step RK4 simulation of eq. (1) on the configuration manifold.
+"""Fixed-step simulation of eq. (1) on the configuration manifold, closed by a controller.
 
-The integrator is Runge-Kutta-Munthe-Kaas of order 4: every stage configuration is
-q_s = integrate(q_k, theta_s) with a tangent increment theta in R^nv, and the stage velocity
-(body-fixed, Pinocchio's v) is mapped to theta_dot = dIntegrate_dv(q_k, theta)^-1 v, so the
-scheme is fourth order for the free-flyer's SE(3) part as well (no frozen-frame error).
+The integrator is the one Runge-Kutta-Munthe-Kaas scheme of order 4 of
+:mod:`eelume.sim.integrator` (fourth order for the free-flyer's SE(3) part as well).
 
 Control, chosen per simulation:
 
@@ -17,12 +15,13 @@ Actuation: ``"allocate"`` (default when the plant has actuators) maps the contro
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
 (ideal actuators, no limits).
 
-``fast=True`` (or a prebuilt :class:`eelume.sim._compiled.FastPlant`) integrates with the compiled
-plant: with zero-order hold and no ``tau_ext`` every step is ONE compiled RKMK4 call that also
-returns B(q_{k+1}) for the next allocation; otherwise the loop below runs with the compiled
-dynamics terms; a plain :class:`~eelume.model.actuators.Allocator` is replaced by its compiled twin
-:class:`eelume.model._compiled_allocation.FastAllocator`. Same results to rounding
-(tests/test_fast_plant.py).
+The plant computes by its own backend (``VehicleModel(..., backend=...)``): with zero-order hold
+and no ``tau_ext`` every step is one :meth:`RKMK4.step <eelume.sim.integrator.RKMK4.step>` with
+the commands held, which returns B(q_{k+1}) for the next allocation (for the compiled backend ONE
+compiled call); otherwise (continuous control, or an external force that is a callback of the
+state) the stages run here, with the same scheme and the model's terms and dynamics. The default
+allocator follows the plant's backend. Both backends give the same results to rounding
+(tests/test_sim_backends.py).
 """
 
 from __future__ import annotations
@@ -33,11 +32,11 @@ from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-import pinocchio as pin
 
 from eelume.errors import ParameterError, ShapeError, StateError
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
+from eelume.sim.integrator import RKMK4
 from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
 
@@ -51,14 +50,21 @@ class Controller(Protocol):
     """What the simulator needs of a controller: tau (nv,) [N, N m] at (t, q, v).
 
     A controller may also offer ``diagnostics() -> dict[str, np.ndarray]`` describing its
-    last ``compute``; the simulator logs it at every sample.
+    last ``command``; the simulator logs it at every sample.
     """
 
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
 
 class Simulator:
-    """Simulate ``plant`` under ``controller`` with a fixed step ``dt`` [s] (see module doc)."""
+    """Simulate ``plant`` under ``controller`` with a fixed step ``dt`` [s] (see module doc).
+
+    ``control_period``: the zero-order-hold period (a multiple of dt; default dt);
+    ``continuous``: evaluate the controller at every stage instead; ``actuation``:
+    ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
+    names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
+    generalized force (nv,).
+    """
 
     def __init__(
         self,
@@ -71,7 +77,6 @@ class Simulator:
         actuation: str | None = None,
         allocator: Allocator | None = None,
         tau_ext: ExternalForce | None = None,
-        fast: bool | object = False,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
@@ -96,19 +101,14 @@ class Simulator:
         self.continuous = bool(continuous)
         self.actuation = actuation
         self.allocator = allocator or (
-            Allocator(plant.actuator_limits, names=plant.actuator_names) if plant.n_u else None
+            Allocator(plant.actuator_limits, names=plant.actuator_names, backend=plant.backend)
+            if plant.n_u
+            else None
         )
         self.tau_ext = tau_ext
-        if fast is True:
-            from eelume.sim._compiled import FastPlant
-
-            fast = FastPlant(plant)
-        self.fast_plant = fast or None
-        self._dyn = self.fast_plant if self.fast_plant is not None else plant
-        if self.fast_plant is not None and type(self.allocator) is Allocator:
-            from eelume.model._compiled_allocation import FastAllocator
-
-            self.allocator = FastAllocator.like(self.allocator)
+        self.integrator = RKMK4(plant)
+        # zero-order hold without a state-dependent external force: one held-input step each
+        self._held_steps = not self.continuous and tau_ext is None
 
     # ---------------------------------------------------------------- actuation
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -136,65 +136,33 @@ class Simulator:
 
     def _acceleration(
         self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None
-    ) -> tuple[np.ndarray, np.ndarray, Allocation]:
-        """zeta_dot at one stage; returns it with the commanded tau and the allocation used."""
-        terms = self._dyn.terms(q, v)
-        if held is None:  # evaluate the controller at this stage
-            tau_cmd = self._command(t, q, v)
-            alloc = self._actuate(terms.B, tau_cmd)
-        else:
-            tau_cmd = None
-            alloc = held
-        if self.actuation == "allocate":
-            tau = terms.B @ alloc.u_sat
-        else:
-            tau = alloc.tau_applied
-        a = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
-        return a, tau_cmd, alloc
+    ) -> np.ndarray:
+        """zeta_dot at one stage (eq. 1): with the ``held`` commands, or (None) with the
+        controller evaluated at this stage."""
+        plant = self.plant
+        if held is not None:
+            ext = self._external(t, q, v)
+            if self.actuation == "allocate":
+                return plant.zeta_dot(q, v, held.u_sat, ext)
+            return plant.forward_dynamics(q, v, held.tau_applied, ext)
+        terms = plant.terms(q, v)
+        alloc = self._actuate(terms.B, self._command(t, q, v))
+        tau = terms.B @ alloc.u_sat if self.actuation == "allocate" else alloc.tau_applied
+        return plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
 
     # ---------------------------------------------------------------- integration
-    def _tangent_rate(self, q0: np.ndarray, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """theta_dot with q(t) = integrate(q0, theta(t)) moving at body velocity v.
-
-        dIntegrate is singular only for a rotation increment of 2 pi within one step: the
-        simulation has diverged (or dt is far too large), which is reported as such."""
-        J = pin.dIntegrate(self.plant.model, q0, theta, pin.ARG1)
-        try:
-            rate = np.linalg.solve(J, v)
-        except np.linalg.LinAlgError:
-            rate = np.full_like(v, np.nan)
-        if not np.all(np.isfinite(rate)):
-            raise StateError(
-                f"simulation diverged: the step's rotation increment |theta| = "
-                f"{np.linalg.norm(theta):.3g} makes dIntegrate singular (dt = {self.dt} s)"
-            )
-        return rate
-
     def step(
         self, t: float, q: np.ndarray, v: np.ndarray, held: Allocation | None, a1: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RKMK4 step of length dt from (q, v) at time t.
+        """One RKMK4 step of length dt from (q, v) at time t, the stages evaluated here
+        (:meth:`RKMK4.stages <eelume.sim.integrator.RKMK4.stages>`).
 
         ``held``: the zero-order-hold commands, or None to evaluate the controller at every
         stage; ``a1``: zeta_dot at (t, q, v), which the caller has already computed.
         """
-        dt, model = self.dt, self.plant.model
-        th2 = 0.5 * dt * v
-        v2 = v + 0.5 * dt * a1
-        a2, *_ = self._acceleration(t + 0.5 * dt, pin.integrate(model, q, th2), v2, held)
-        r2 = self._tangent_rate(q, th2, v2)
-        th3 = 0.5 * dt * r2
-        v3 = v + 0.5 * dt * a2
-        a3, *_ = self._acceleration(t + 0.5 * dt, pin.integrate(model, q, th3), v3, held)
-        r3 = self._tangent_rate(q, th3, v3)
-        th4 = dt * r3
-        v4 = v + dt * a3
-        a4, *_ = self._acceleration(t + dt, pin.integrate(model, q, th4), v4, held)
-        r4 = self._tangent_rate(q, th4, v4)
-        theta = dt / 6.0 * (v + 2 * r2 + 2 * r3 + r4)
-        q_new = pin.integrate(model, q, theta)
-        v_new = v + dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-        return q_new, v_new
+        return self.integrator.stages(
+            q, v, self.dt, lambda s, qs, vs: self._acceleration(t + s, qs, vs, held), a1
+        )
 
     def run(
         self,
@@ -231,12 +199,12 @@ class Simulator:
         wall = time.perf_counter()
         held: Allocation | None = None
         tau_cmd = np.zeros(nv)
-        fast_loop = self.fast_plant is not None and not self.continuous and self.tau_ext is None
-        B = self.fast_plant.actuator_matrix(q) if fast_loop else None
+        held_steps, integrator = self._held_steps, self.integrator
+        B = integrator.actuator_matrix(q) if held_steps else None
         for k in range(n_steps + 1):
             t = k * self.dt
-            if not fast_loop:  # the fast loop's step returns B at the new state
-                terms = self._dyn.terms(q, v)
+            if not held_steps:  # a held-input step returns B at the new state
+                terms = self.plant.terms(q, v)
                 B = terms.B
             if k % self.n_hold == 0 or self.continuous:
                 tau_cmd = self._command(t, q, v)
@@ -252,12 +220,12 @@ class Simulator:
                 diags.setdefault(name, []).append(np.asarray(value))
             if k == n_steps:
                 break
-            if fast_loop and self.actuation == "allocate":
-                q, v, B = self.fast_plant.step(q, v, held.u_sat, self.dt)
-            elif fast_loop:
-                q, v = self.fast_plant.step_tau(q, v, held.tau_applied, self.dt)
+            if held_steps and self.actuation == "allocate":
+                q, v, B = integrator.step(q, v, held.u_sat, self.dt)
+            elif held_steps:
+                q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
             else:
-                a1 = self._dyn.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
+                a1 = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
                 q, v = self.step(t, q, v, None if self.continuous else held, a1)
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 raise StateError(
@@ -279,7 +247,7 @@ class Simulator:
             if self.actuation == "allocate"
             else [],
             "wall_time_s": wall,
-            "fast_plant": self.fast_plant is not None,
+            "plant_backend": self.plant.backend,
         }
         return SimulationResult(
             t=log_t,
