@@ -3,12 +3,12 @@
 
 Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
-1. model terms: ``VehicleModel.terms`` -> compiled SX terms (eelume.model._compiled);
+1. model terms: ``VehicleModel(backend="numpy").terms`` -> ``backend="compiled"``;
 2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
    (controllers._compiled.chain_step) -> inside the whole compiled step;
 3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
    ``backend="casadi"`` (one compiled call incl. references and checks);
-4. allocation: ``Allocator`` (lstsq) -> ``FastAllocator`` (compiled);
+4. allocation: ``Allocator(backend="numpy")`` (lstsq) -> ``backend="compiled"``;
 5. plant step: reference RKMK4 (Pinocchio + NumPy terms) -> same loop with compiled terms ->
    one compiled RKMK4 call;
 6. simulation step (controller + allocation + plant + logging): reference -> fast plant only ->
@@ -42,10 +42,9 @@ def main() -> None:
 
     from controllers._compiled import chain_step
     from controllers.projectors import ProjectorChain
-    from eelume.model._compiled_allocation import FastAllocator
     from eelume.model.actuators import Allocation, Allocator
     from eelume.ops import NUMPY
-    from eelume.sim._compiled import FastPlant
+    from eelume.sim.integrator import RKMK4
     from eelume.sim.simulator import Simulator
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
@@ -58,8 +57,8 @@ def main() -> None:
     fast_np = ref.replace(backend="compiled", whole_step=False)
     states = _states(setup.plant.model, setup.q0, 128, 0, sc.duration)
     k = len(states)
-    cm = setup.controller_model
-    fp_ctrl = FastPlant(cm)  # compiled terms of the controller model
+    cm = setup.controller_model.replace(backend="numpy")
+    cm_compiled = cm.replace(backend="compiled")  # compiled terms of the controller model
     terms = [cm.terms(q, v) for _, q, v in states]
     evals = [setup.stack.evaluate(q, v) for _, q, v in states]
     zeros = [np.zeros(m) for m in ref.dims]
@@ -79,7 +78,7 @@ def main() -> None:
         "1 model terms (controller model)",
         {
             "VehicleModel.terms": lambda i: cm.terms(S(i)[1], S(i)[2]),
-            "compiled SX terms": lambda i: fp_ctrl.terms(S(i)[1], S(i)[2]),
+            "compiled SX terms": lambda i: cm_compiled.terms(S(i)[1], S(i)[2]),
         },
     )
 
@@ -107,22 +106,26 @@ def main() -> None:
         },
     )
     alloc = Allocator(
-        setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
+        setup.plant.actuator_limits,
+        names=setup.plant.actuator_names,
+        saturation=sc.saturation,
+        backend="numpy",
     )
-    falloc = FastAllocator.like(alloc)
+    falloc = alloc.replace(backend="compiled")
     Bs = [setup.plant.terms(q, v).B for _, q, v in states]
     taus = [ref.command(*s) for s in states]
     ab(
         "4 allocation",
         {
             "Allocator (lstsq)": lambda i: alloc.allocate(Bs[i % k], taus[i % k]),
-            "FastAllocator (compiled)": lambda i: falloc.allocate(Bs[i % k], taus[i % k]),
+            "Allocator (compiled)": lambda i: falloc.allocate(Bs[i % k], taus[i % k]),
         },
     )
-    plant = setup.plant
-    fp = FastPlant(plant)
+    plant = setup.plant.replace(backend="numpy")
+    fp = setup.plant.replace(backend="compiled")
+    integrator = RKMK4(fp)
     sim_ref = Simulator(plant, None)
-    sim_terms = Simulator(plant, None, fast=fp)
+    sim_terms = Simulator(fp, None)
     us = [alloc.allocate(B, t).u_sat for B, t in zip(Bs, taus, strict=True)]
 
     def plant_step(sim, dyn):
@@ -141,16 +144,16 @@ def main() -> None:
         {
             "reference (Pinocchio + NumPy)": plant_step(sim_ref, plant),
             "same loop, compiled terms": plant_step(sim_terms, fp),
-            "one compiled RKMK4 call": lambda i: fp.step(S(i)[1], S(i)[2], us[i % k], 1e-3),
+            "one compiled RKMK4 call": lambda i: integrator.step(S(i)[1], S(i)[2], us[i % k], 1e-3),
         },
     )
     sim_rows = {}
-    for label, fast_plant, ctrl in (
-        ("reference", False, ref),
-        ("fast plant", fp, ref),
-        ("fast plant + fast controller", fp, fast),
+    for label, sim_plant, sim_alloc, ctrl in (
+        ("reference", plant, alloc, ref),
+        ("fast plant", fp, falloc, ref),
+        ("fast plant + fast controller", fp, falloc, fast),
     ):
-        sim = Simulator(plant, ctrl, dt=sc.dt, allocator=alloc, fast=fast_plant)
+        sim = Simulator(sim_plant, ctrl, dt=sc.dt, allocator=sim_alloc)
         sim.run(setup.q0, setup.v0, 0.02, progress=False)  # warm-up (lazy builds)
         t0 = time.perf_counter()
         sim.run(setup.q0, setup.v0, 1.0, progress=False)

@@ -100,12 +100,10 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 
 def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True):
     """Time fast and reference controller steps (compute + allocation) on ``states``; the
-    fast step allocates with the compiled twin of ``allocator`` (as ``Simulator(fast=...)``)."""
-    from eelume.model._compiled_allocation import FastAllocator
-
+    fast step allocates with ``allocator`` on the compiled backend."""
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
-    fast_allocator = FastAllocator.like(allocator)
+    fast_allocator = allocator.replace(backend="compiled")
 
     def step(c, alloc):
         def f(i):
@@ -127,7 +125,6 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     """Per-phase medians [us] of both paths, each phase timed alone (module doc)."""
     from controllers.projectors import ProjectorChain
     from eelume.codegen import BufferedFunction, compile_functions
-    from eelume.model._compiled import SymbolicDynamics
 
     k = len(states)
     m = n
@@ -141,7 +138,7 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
         return ProjectorChain(T.M, T.C, T.D_L, S.J, S.Jdot, states[i % k][2], policy=ref.policy)
 
     # compiled model terms of the controller model alone, to split the fused compiled call
-    t = SymbolicDynamics(model).terms
+    t = model.symbolic().terms
     import casadi as ca
 
     f_terms = ca.Function(
@@ -211,7 +208,10 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
     setup = build_setup(sc)
     states = _states(setup.plant.model, setup.q0, 256, 0, sc.duration)
     allocator = Allocator(
-        setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation=sc.saturation
+        setup.plant.actuator_limits,
+        names=setup.plant.actuator_names,
+        saturation=sc.saturation,
+        backend="numpy",
     )
     out = {"controller": {}, "reference": {}, "phases": {"fast": {}, "reference": {}}}
     for law in LAWS:
@@ -234,11 +234,11 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
 def _plant(n: int, warmup: int, log) -> dict:
     from eelume.model.actuators import Allocation
     from eelume.model.vehicle import VehicleModel
-    from eelume.sim._compiled import FastPlant
+    from eelume.sim.integrator import RKMK4
     from eelume.sim.simulator import Simulator
 
-    plant = VehicleModel.eelume()
-    fp = FastPlant(plant)
+    plant = VehicleModel.eelume(backend="numpy")
+    integrator = RKMK4(plant.replace(backend="compiled"))
     sim = Simulator(plant, None)
     q0 = plant.neutral()
     q0[7:] = np.radians([0, 45, 0, 45, 0, 45, 0, 45])
@@ -249,7 +249,7 @@ def _plant(n: int, warmup: int, log) -> dict:
 
     def fast_step(i):
         _, q, v = states[i % k]
-        return fp.step(q, v, us[i % k], dt)
+        return integrator.step(q, v, us[i % k], dt)
 
     def ref_step(i):  # what one step of the reference loop costs the plant
         _, q, v = states[i % k]
@@ -298,7 +298,7 @@ def _panda(n: int, warmup: int, log) -> dict:
     refs = [tip.translation.copy(), np.zeros(3), q0[2:3]]
     ref = TaskPriorityController(vm, stack, gains, refs, law="sliding", backend="numpy")
     fast = ref.replace(backend="compiled")
-    allocator = Allocator(np.full(vm.n_u, 1e6), names=vm.actuator_names)
+    allocator = Allocator(np.full(vm.n_u, 1e6), names=vm.actuator_names, backend="numpy")
     states = _states(m, q0, 128, 3, 10.0)
     res, _ = _controller_scene(vm, ref, fast, allocator, states, n, warmup, phases=False)
     log(f"  panda: fast {res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f}")
@@ -350,7 +350,9 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
             plant, ref, q0 = snake_setup(n_joints, Path(tmp))
             fast = ref.replace(backend="compiled", whole_step=False)
             build = time.perf_counter() - t0
-            allocator = Allocator(plant.actuator_limits, names=plant.actuator_names)
+            allocator = Allocator(
+                plant.actuator_limits, names=plant.actuator_names, backend="numpy"
+            )
             states = _states(plant.model, q0, 64, 4, 10.0)
             m = n
             res, _ = _controller_scene(

@@ -1,6 +1,6 @@
 """The paper's study on the fast paths: what :func:`eelume.study.setup.run_law` does, with the
-compiled
-plant (:class:`eelume.sim._compiled.FastPlant`), the compiled controller
+compiled plant (``VehicleModel(backend="compiled")``: one compiled RKMK4 call per step), the
+compiled controller
 (:class:`controllers.TaskPriorityController`, compiled backend) and the compiled allocation.
 
 ``run_law_fast(setup, law)`` returns ``(result, wall_s)`` like ``run_law`` (same logs, same
@@ -25,24 +25,24 @@ def fast_controller(setup, law: str, **options):
 
 def fast_simulator(setup, law: str, *, plant=None, **controller_options):
     """A :class:`~eelume.sim.simulator.Simulator` of the study for ``law`` on the fast paths;
-    ``plant``: a prebuilt FastPlant of ``setup.plant`` (built if None)."""
-    from eelume.model._compiled_allocation import FastAllocator
-    from eelume.sim._compiled import FastPlant
+    ``plant``: a compiled-backend plant to share between runs (default ``setup.plant``)."""
+    from eelume.model.actuators import Allocator
     from eelume.sim.simulator import Simulator
 
     sc = setup.scenario
+    plant = plant if plant is not None else setup.plant
     return Simulator(
-        setup.plant,
+        plant,
         fast_controller(setup, law, **controller_options),
         dt=sc.dt,
         control_period=None if sc.continuous else sc.control_period,
         continuous=sc.continuous,
-        allocator=FastAllocator(
-            setup.plant.actuator_limits,
-            names=setup.plant.actuator_names,
+        allocator=Allocator(
+            plant.actuator_limits,
+            names=plant.actuator_names,
             saturation=sc.saturation,
+            backend=plant.backend,
         ),
-        fast=plant if plant is not None else FastPlant(setup.plant),
     )
 
 
@@ -56,7 +56,7 @@ def run_law_fast(
     **controller_options,
 ):
     """As :func:`eelume.study.setup.run_law` on the fast paths; returns (result, wall time [s]).
-    ``plant``: a prebuilt FastPlant to share between runs."""
+    ``plant``: a compiled-backend plant to share between runs (default ``setup.plant``)."""
     from eelume.study.setup import run_law
 
     sim = fast_simulator(setup, law, plant=plant, **controller_options)
@@ -66,10 +66,10 @@ def run_law_fast(
 def warm_cache(setup, laws=None) -> float:
     """Build the fast plant and every law's fast controller once (compiling on a cold cache);
     returns the seconds it took."""
-    from eelume.sim._compiled import FastPlant
+    from eelume.sim.integrator import RKMK4
 
     start = time.perf_counter()
-    FastPlant(setup.plant)
+    RKMK4(setup.plant).actuator_matrix(setup.q0)  # builds the plant's compiled RKMK4 step
     for law in laws or setup.scenario.laws:
         fast_controller(setup, law)
     return time.perf_counter() - start

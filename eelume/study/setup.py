@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -50,14 +51,14 @@ class StudySetup:
     ee_position_ref: np.ndarray
     R_ref: np.ndarray
 
-    def controller(self, law: str, *, fast: bool = False) -> TaskPriorityController:
-        """The controller of ``law``: the readable NumPy reference, or (``fast``) the compiled
-        :class:`~controllers.fast.FastTaskPriorityController` (same tau to 1e-8, ~10x faster)."""
+    def controller(
+        self, law: str, *, backend: str = "compiled", **options: Any
+    ) -> TaskPriorityController:
+        """The controller of ``law`` on the scenario's gains, references, feedforward and eps;
+        ``backend`` and ``options`` (build, checks, diagnostics, whole_step) as
+        :class:`~controllers.TaskPriorityController`."""
         sc = self.scenario
-        cls = TaskPriorityController
-        if fast:
-            from controllers.fast import FastTaskPriorityController as cls
-        return cls(
+        return TaskPriorityController(
             self.controller_model,
             self.stack,
             {name: sc.gains[name].as_mapping() for name in sc.task_order},
@@ -65,6 +66,8 @@ class StudySetup:
             law=law,
             feedforward=sc.feedforward,
             eps=sc.sign_epsilon,
+            backend=backend,
+            **options,
         )
 
 
@@ -169,24 +172,25 @@ def run_law(
 ) -> tuple[SimulationResult, float]:
     """Simulate the scenario under ``law``; returns the result and the wall time [s].
 
-    ``fast`` (default): compiled controller and plant (:mod:`controllers.fast`,
-    :mod:`eelume.sim._compiled`); ``fast=False``: the NumPy reference implementations.
+    ``fast`` (default): compiled controller, plant and allocation; ``fast=False``: the NumPy
+    backends (the readable reference implementations).
     ``simulator``: a prebuilt one (e.g. :func:`eelume.study._fast.fast_simulator`)."""
     sc = setup.scenario
+    plant = setup.plant if fast else setup.plant.replace(backend="numpy")
     sim = simulator or Simulator(
-        setup.plant,
-        setup.controller(law, fast=fast),
-        fast=fast,
+        plant,
+        setup.controller(law, backend="compiled" if fast else "numpy"),
         dt=sc.dt,
         control_period=None if sc.continuous else sc.control_period,
         continuous=sc.continuous,
         allocator=Allocator(
-            setup.plant.actuator_limits,
-            names=setup.plant.actuator_names,
+            plant.actuator_limits,
+            names=plant.actuator_names,
             saturation=sc.saturation,
+            backend=plant.backend,
         ),
     )
-    fast = sim.fast_plant is not None
+    fast = sim.plant.backend == "compiled"
     start = time.perf_counter()
     result = sim.run(
         setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
@@ -219,7 +223,7 @@ def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
     max_j K_S,ij / (eps lambda_min(Mbar_i)), the slope of K_S s/(|s| + eps) at s = 0 over
     the level's smallest task-space inertia. A sampled loop is stable only if rate * dt < 2."""
     sc = setup.scenario
-    controller = setup.controller("sliding_mode")
+    controller = setup.controller("sliding_mode", backend="numpy")  # its chain is read
     controller.command(0.0, setup.q0, setup.v0)
     rates = []
     for name, Mbar in zip(sc.task_order, controller.chain.Mbar_blocks, strict=True):

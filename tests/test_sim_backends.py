@@ -1,20 +1,31 @@
-"""The compiled plant (eelume.sim._compiled) equals the NumPy model and the reference integrator."""
+"""The plant's two backends in simulation: the compiled RKMK4 step (eelume.sim._compiled, the
+integrator's one scheme traced with CasADi) equals the NumPy integrator and the simulator's stage
+loop; closed-loop runs on both backends agree."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from eelume.model.actuators import Allocation, Allocator
-from eelume.sim._compiled import FastPlant
+from eelume.model.vehicle import VehicleModel
+from eelume.sim._compiled import symbolic_integrate, symbolic_tangent_rate
+from eelume.sim.integrator import RKMK4, PinocchioLieGroup, rkmk4_step
 from eelume.sim.simulator import Simulator
 
 
 @pytest.fixture(scope="module")
-def fast_eelume(eelume):
+def eelume(eelume: VehicleModel) -> VehicleModel:
+    """The NumPy oracle."""
+    return eelume.replace(backend="numpy")
+
+
+@pytest.fixture(scope="module")
+def fast_eelume(eelume: VehicleModel) -> VehicleModel:
     # the CasADi virtual machine runs the same expression graph as the generated C code
-    return FastPlant(eelume, backend="function")
+    return eelume.replace(backend="compiled", build="function")
 
 
 def _states(vm, seed, count=3):
@@ -40,34 +51,64 @@ def test_terms_and_zeta_dot(eelume, fast_eelume):
         assert np.abs(fast_eelume.forward_dynamics(q, v, ref.B @ u, tau_ext) - a_ext).max() <= (
             1e-10 * scale
         )
+        assert np.abs(fast_eelume.zeta_dot(q, v, u, tau_ext) - a_ext).max() <= 1e-10 * scale
 
 
 def test_rkmk4_step_matches_simulator_step(eelume, fast_eelume):
+    """The compiled step (one call) and the NumPy integrator against the simulator's stages."""
     dt = 1e-3
     sim = Simulator(eelume, None, dt=dt)
     direct = Simulator(eelume, None, dt=dt, actuation="direct")
+    compiled, numeric = RKMK4(fast_eelume), RKMK4(eelume)
     for q, v, u in _states(eelume, 1):
         terms = eelume.terms(q, v)
         tau = terms.B @ u
         held = Allocation(u, u, tau, np.zeros(eelume.n_u, dtype=bool), 0.0)
         a1 = eelume.forward_dynamics(q, v, tau, terms=terms)
         q_ref, v_ref = sim.step(0.0, q, v, held, a1)
-        q_new, v_new, B_new = fast_eelume.step(q, v, u, dt)
+        q_new, v_new, B_new = compiled.step(q, v, u, dt)
         assert np.abs(q_new - q_ref).max() < 1e-12
         assert np.abs(v_new - v_ref).max() < 1e-10
         assert np.abs(B_new - eelume.terms(q_ref, v_ref).B).max() < 1e-12
+        q_np, v_np, B_np = numeric.step(q, v, u, dt)  # the same scheme, the same numbers
+        assert np.array_equal(q_np, q_ref) and np.array_equal(v_np, v_ref)
+        assert np.array_equal(B_np, eelume.terms(q_ref, v_ref).B)
         held_tau = Allocation(tau, np.zeros(eelume.n_u), tau, np.zeros(eelume.n_u, bool), 0.0)
         q_ref, v_ref = direct.step(0.0, q, v, held_tau, a1)
-        q_new, v_new = fast_eelume.step_tau(q, v, tau, dt)
+        q_new, v_new = compiled.step_tau(q, v, tau, dt)
         assert np.abs(q_new - q_ref).max() < 1e-12
         assert np.abs(v_new - v_ref).max() < 1e-10
+        q_np, v_np = numeric.step_tau(q, v, tau, dt)
+        assert np.array_equal(q_np, q_ref) and np.array_equal(v_np, v_ref)
+        # the simulator's stage loop on the compiled plant (what tau_ext / continuous use)
+        q_st, v_st = Simulator(fast_eelume, None, dt=dt).step(0.0, q, v, held, a1)
+        q_ref, v_ref = sim.step(0.0, q, v, held, a1)
+        assert np.abs(q_st - q_ref).max() < 1e-12
+        assert np.abs(v_st - v_ref).max() < 1e-10
+
+
+def test_one_scheme_for_numbers_and_symbols(eelume):
+    """rkmk4_step is one function: evaluated on NumPy arrays and traced with CasADi MX it gives
+    the same step (here on the linear test problem q' = v, v' = -q of a revolute joint)."""
+    lin = lambda q0, th: q0 + th  # noqa: E731
+    rate = lambda q0, th, v: v  # noqa: E731
+    acc = lambda s, q, v: -q  # noqa: E731
+    q, v, dt = np.array([0.3]), np.array([-0.2]), 0.1
+    qn, vn = rkmk4_step(lin, rate, acc, q, v, dt)
+    qs, vs, ds = ca.MX.sym("q"), ca.MX.sym("v"), ca.MX.sym("dt")
+    f = ca.Function("step", [qs, vs, ds], list(rkmk4_step(lin, rate, acc, qs, vs, ds)))
+    qc, vc = (float(x) for x in f(q, v, dt))
+    assert abs(qc - qn[0]) < 1e-15 and abs(vc - vn[0]) < 1e-15
+    exact = np.array([0.3 * np.cos(dt) - 0.2 * np.sin(dt), -0.3 * np.sin(dt) - 0.2 * np.cos(dt)])
+    assert np.abs(np.array([qn[0], vn[0]]) - exact).max() < 1e-6  # fourth order: ~dt^5
 
 
 def test_lie_group_parts_match_pinocchio(eelume, fast_eelume):
-    import casadi as ca
-
-    integ = fast_eelume.symbolic["integrate"]
-    rate = fast_eelume.symbolic["tangent_rate"]
+    model = eelume.model
+    q0s, ths, vs = ca.SX.sym("q0", model.nq), ca.SX.sym("th", model.nv), ca.SX.sym("v", model.nv)
+    integ = ca.Function("integrate", [q0s, ths], [symbolic_integrate(model, q0s, ths)])
+    rate = ca.Function("rate", [ths, vs], [symbolic_tangent_rate(model, ths, vs)])
+    numeric = PinocchioLieGroup(model)
     rng = np.random.default_rng(2)
     for scale in (0.0, 1e-9, 1e-3, 0.3, 2.0):  # both sides of the series threshold
         q0 = pin.integrate(eelume.model, pin.neutral(eelume.model), rng.uniform(-2, 2, eelume.nv))
@@ -77,6 +118,8 @@ def test_lie_group_parts_match_pinocchio(eelume, fast_eelume):
         assert np.abs(np.asarray(integ(q0, theta)).ravel() - q_ref).max() < 1e-13
         J = pin.dIntegrate(eelume.model, q0, theta, pin.ARG1)
         r_ref = np.linalg.solve(J, v)
+        assert np.array_equal(numeric.integrate(q0, theta), q_ref)
+        assert np.array_equal(numeric.tangent_rate(q0, theta, v), r_ref)
         # Pinocchio's series of Jexp6 is good to ~1e-10 around |theta| ~ 1e-3 (ours to ~1e-13,
         # checked against an extended-precision right Jacobian); elsewhere both agree to 1e-12
         assert np.abs(np.asarray(rate(ca.DM(theta), ca.DM(v))).ravel() - r_ref).max() < 5e-10
@@ -85,31 +128,37 @@ def test_lie_group_parts_match_pinocchio(eelume, fast_eelume):
 def test_short_closed_loop_simulation_matches_reference():
     """0.3 s of the study (sliding mode) with the fast plant and fast controller against the
     NumPy plant and controller: same trajectory to rounding."""
-    from controllers.fast import FastTaskPriorityController
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 
     sc = load_scenario()
     setup = build_setup(sc)
-    plant = FastPlant(setup.plant, backend="function")
+    plants = {
+        True: setup.plant.replace(backend="compiled", build="function"),
+        False: setup.plant.replace(backend="numpy"),
+    }
 
     def run(fast: bool):
-        ctrl = setup.controller("sliding_mode")
+        ctrl = setup.controller("sliding_mode", backend="numpy")
         if fast:
-            ctrl = FastTaskPriorityController.from_controller(ctrl, compile_backend="function")
+            ctrl = ctrl.replace(backend="compiled", build="function")
+        plant = plants[fast]
         sim = Simulator(
-            setup.plant,
+            plant,
             ctrl,
             dt=sc.dt,
             allocator=Allocator(
-                setup.plant.actuator_limits, names=setup.plant.actuator_names, saturation="scale"
+                plant.actuator_limits,
+                names=plant.actuator_names,
+                saturation="scale",
+                backend=plant.backend,
+                build="function",
             ),
-            fast=plant if fast else False,
         )
         return sim.run(setup.q0, setup.v0, 0.3, progress=False)
 
     ref, fast = run(False), run(True)
-    assert fast.metadata["fast_plant"] and not ref.metadata["fast_plant"]
+    assert fast.metadata["plant_backend"] == "compiled" and ref.metadata["plant_backend"] == "numpy"
     assert np.abs(fast.q - ref.q).max() < 1e-9
     assert np.abs(fast.v - ref.v).max() < 1e-8
     assert np.abs(fast.tau_applied - ref.tau_applied).max() < 1e-6 * np.abs(ref.tau_applied).max()
@@ -117,7 +166,7 @@ def test_short_closed_loop_simulation_matches_reference():
         assert np.abs(fast.diagnostics[key] - ref.diagnostics[key]).max() < 1e-8, key
 
 
-def test_fast_simulator_falls_back_with_external_force(eelume, fast_eelume):
+def test_compiled_plant_with_external_force_runs_the_stage_loop(eelume, fast_eelume):
     """tau_ext (a callback of the state) runs the stage loop with the compiled terms."""
     q0 = eelume.neutral()
 
@@ -125,11 +174,38 @@ def test_fast_simulator_falls_back_with_external_force(eelume, fast_eelume):
         return np.full(eelume.nv, 0.5)
 
     ref = Simulator(eelume, None, dt=1e-3, tau_ext=push).run(q0, np.zeros(eelume.nv), 0.01)
-    fast = Simulator(eelume, None, dt=1e-3, tau_ext=push, fast=fast_eelume).run(
-        q0, np.zeros(eelume.nv), 0.01
-    )
+    fast = Simulator(fast_eelume, None, dt=1e-3, tau_ext=push).run(q0, np.zeros(eelume.nv), 0.01)
     assert np.abs(fast.q - ref.q).max() < 1e-12
     assert np.abs(fast.v - ref.v).max() < 1e-10
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"actuation": "direct"}, {"continuous": True}, {"control_period": 5e-3}],
+    ids=["allocate", "direct", "continuous", "zoh-5ms"],
+)
+def test_both_backends_simulate_alike(eelume, fast_eelume, options):
+    """Closed loop (a damping controller), every control mode: same trajectory to rounding;
+    the default allocator follows the plant's backend."""
+
+    class Damping:
+        def command(self, t, q, v):
+            return -20.0 * v
+
+    rng = np.random.default_rng(3)
+    q0, v0 = eelume.neutral(), rng.uniform(-0.5, 0.5, eelume.nv)
+    sims = [Simulator(p, Damping(), dt=1e-3, **options) for p in (eelume, fast_eelume)]
+    assert sims[0].allocator.backend == "numpy" and sims[1].allocator.backend == "compiled"
+    ref, fast = (sim.run(q0, v0, 0.03, progress=False) for sim in sims)
+    assert np.abs(fast.q - ref.q).max() < 1e-12
+    assert np.abs(fast.v - ref.v).max() < 1e-10
+    assert np.abs(fast.u - ref.u).max() < 1e-9
+
+
+def test_simulator_takes_no_backend_switch(eelume):
+    """The backend is the plant's: no ``fast=`` argument."""
+    with pytest.raises(TypeError):
+        Simulator(eelume, None, fast=True)  # type: ignore[call-arg]
 
 
 def test_run_law_fast_is_run_law(tmp_path):
@@ -142,10 +218,8 @@ def test_run_law_fast_is_run_law(tmp_path):
 
     sc = dataclasses.replace(load_scenario(), duration=0.05)
     setup = build_setup(sc)
-    plant = FastPlant(setup.plant, backend="function")
-    fast, wall = run_law_fast(
-        setup, "sliding", progress=False, plant=plant, compile_backend="function"
-    )
+    plant = setup.plant.replace(backend="compiled", build="function")
+    fast, wall = run_law_fast(setup, "sliding", progress=False, plant=plant, build="function")
     ref, _ = run_law(setup, "sliding", progress=False)
     assert wall > 0 and fast.metadata["fast"] and fast.metadata["law"] == "sliding"
     assert fast.q.shape == ref.q.shape
