@@ -4,7 +4,7 @@
 Rows (median / p95 us; "before" and "after" interleaved in blocks of 50 calls):
 
 1. model terms: ``VehicleModel(backend="numpy").terms`` -> ``backend="compiled"``;
-2. projector chain: ``ProjectorChain`` (literal CONTROL.md) -> the reorganised chain in NumPy
+2. projector chain: ``ProjectorChain`` (literal docs/control.md) -> the reorganised chain in NumPy
    (controllers._compiled.chain_step) -> inside the whole compiled step;
 3. controller step: reference -> ``backend="numpy"`` (compiled terms + tasks, NumPy chain) ->
    ``backend="casadi"`` (one compiled call incl. references and checks);

@@ -1,4 +1,4 @@
-"""Per-link hydrodynamics against shared/MODEL.md's closed forms, and restoring forces."""
+"""Per-link hydrodynamics against docs/model.md's closed forms, and restoring forces."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def _drag(cyl: SlenderCylinder, nu: np.ndarray) -> np.ndarray:
 
 
 def test_added_mass_of_the_0_80_m_link() -> None:
-    """MODEL.md: Y_vdot = Z_wdot = 20.36 kg, N_rdot = M_qdot = 4.34 kg m^2 (rounded there)."""
+    """docs/model.md: Y_vdot = Z_wdot = 20.36 kg, N_rdot = M_qdot = 4.34 kg m^2 (rounded there)."""
     ma = LINK5.added_mass(RHO)
     c = RHO * math.pi * 0.09**2
     assert ma[1, 1] == pytest.approx(20.36, abs=5e-3)
@@ -56,7 +56,7 @@ def test_added_mass_of_the_0_80_m_link() -> None:
 
 
 def test_linear_damping_of_the_0_80_m_link() -> None:
-    """MODEL.md: k = rho r l Cd_lin = 7.2 N s/m for the 0.80 m link."""
+    """docs/model.md: k = rho r l Cd_lin = 7.2 N s/m for the 0.80 m link."""
     d = LINK5.linear_damping(RHO)
     k = 7.2
     assert d[1, 1] == pytest.approx(k, rel=1e-14)
@@ -78,7 +78,7 @@ def test_crossflow_in_pure_translation(v: float) -> None:
 
 
 def test_surge_and_roll_quadratic_drag() -> None:
-    """MODEL.md: 1/2 rho pi r^2 Cd_surge = 2.545 N/(m/s)^2; roll 1/2 rho pi l r^4 Cd_roll."""
+    """docs/model.md: 1/2 rho pi r^2 Cd_surge = 2.545 N/(m/s)^2; roll 1/2 rho pi l r^4 Cd_roll."""
     f = _drag(LINK5, np.array([1.5, 0, 0, -2.0, 0, 0.0]))
     assert f[0] == pytest.approx(-2.5447 * 1.5**2, rel=1e-4)
     assert f[3] == pytest.approx(0.5 * RHO * math.pi * 0.8 * 0.09**4 * 0.1 * 4.0, rel=1e-13)
@@ -103,7 +103,7 @@ def test_crossflow_against_adaptive_quadrature() -> None:
 
 
 def _integrand(nu: np.ndarray, kind: str):
-    """Crossflow integrands of MODEL.md (Y, Z, M, N), as functions of x along the link."""
+    """Crossflow integrands of docs/model.md (Y, Z, M, N), as functions of x along the link."""
     _, v, w, _, q, r = nu
 
     def f(x: float) -> float:

@@ -250,3 +250,44 @@ def test_version_fallback_outside_an_install(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(metadata, "version", not_installed)
     namespace = runpy.run_path(str(ROOT / "eelume" / "__init__.py"))
     assert namespace["__version__"] == "0+unknown"
+
+
+# ----------------------------------------------------------------------------- cited documents
+CITING = ["eelume", "tasks", "controllers", "urdf", "tests", "notebooks", "benchmarks", "docs"]
+OUTSIDE = re.compile(r"\b(?:shared/)?(?:CONTROL|MODEL|ARCHITECTURE)\.md\b|\bpaper\.txt\b")
+DOC_PATH = re.compile(r"\bdocs/[\w./-]*\w")
+MD_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+
+
+def citing_files() -> Iterator[Path]:
+    yield ROOT / "README.md"
+    for directory in CITING:
+        for path in sorted((ROOT / directory).rglob("*")):
+            if path.suffix in {".py", ".md", ".ipynb", ".toml", ".urdf"} and path.is_file():
+                yield path
+
+
+def test_cited_documents_are_in_the_repo() -> None:
+    """Docstrings, comments, notebooks and docs cite documents of the repo (docs/), never files
+    outside it (the shared notes the project started from), and every cited docs/ path and
+    relative Markdown link exists."""
+    problems = []
+    for path in citing_files():
+        if path == Path(__file__).resolve():
+            continue
+        text = path.read_text(encoding="utf-8")
+        where = path.relative_to(ROOT)
+        problems += [
+            f"{where}: cites {m.group(0)!r} (outside the repo)" for m in OUTSIDE.finditer(text)
+        ]
+        for match in DOC_PATH.finditer(text):
+            cited = match.group(0).rstrip(".")
+            if not (ROOT / cited).exists() and not any(ch in cited for ch in "*<{"):
+                problems.append(f"{where}: cites {cited}, which does not exist")
+        if path.suffix == ".md":
+            for link in MD_LINK.findall(text):
+                if "://" in link or link.startswith("mailto:"):
+                    continue
+                if not (path.parent / link).exists():
+                    problems.append(f"{where}: links to {link}, which does not exist")
+    assert not problems, "\n".join(problems)

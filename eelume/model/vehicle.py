@@ -183,7 +183,7 @@ class VehicleModel:
 
     @classmethod
     def eelume(cls, **options: Any) -> VehicleModel:
-        """The Eelume AIAUV of shared/MODEL.md (``urdf/eelume.urdf`` + sidecar); ``options``:
+        """The Eelume AIAUV of docs/model.md (``urdf/eelume.urdf`` + sidecar); ``options``:
         those of the constructor (``backend=``, ``inertia_scale=``, ...)."""
         return cls.from_urdf(EELUME_URDF, EELUME_HYDRO, floating=True, **options)
 
@@ -191,7 +191,7 @@ class VehicleModel:
         """A copy with options changed, e.g. ``replace(inertia_scale=1.1, nonlinear_drag=False)``
         (the controller model of the paper's study) or ``replace(backend="numpy")``. ``hydro=``
         swaps the parameters."""
-        options = {
+        options: dict[str, Any] = {
             "hydro": self.hydro,
             "inertia_scale": self.inertia_scale,
             "hydrodynamics": self.hydrodynamics,

@@ -4,7 +4,7 @@
 * controller model: the same with M and C scaled by ``inertia_scale`` (1.1) and no d_N;
 * tasks in priority order: end-effector position (3, world frame, m), end-effector orientation
   (3, roll-pitch-yaw of R_ref^T R with R_ref the tip orientation of the reference configuration,
-  rad; CONTROL.md "Orientation task"), the joint angles (8, rad);
+  rad; docs/control.md "Orientation task"), the joint angles (8, rad);
 * references: quintic moves of the end-effector along x and of the z-joints to the C-shape;
 * initial state: reference configuration + base offset and joint offset, at rest.
 
