@@ -148,8 +148,8 @@ class SymbolicDynamics:
         model, kin = self.vm.model, self.kin
         v = kin.v
         nj = model.njoints
-        self.cols: list[ca.SX | None] = [None] * nj
-        self.dcols: list[ca.SX | None] = [None] * nj
+        self.cols: list[Any] = [None] * nj  # SX per joint (None for the universe)
+        self.dcols: list[Any] = [None] * nj
         self.ov: list[ca.SX] = [ca.SX.zeros(6, 1)] * nj
         self.ancestors: list[list[int]] = [[] for _ in range(nj)]
         for j in range(1, nj):
@@ -189,12 +189,12 @@ class SymbolicDynamics:
         nj = model.njoints
         s = vm.inertia_scale
         zero6 = ca.SX.zeros(6, 6)
-        self.I = [zero6] * nj  # s (I_RB + M_A) per body (world)
-        self.Bm = [zero6] * nj  # s (B_RB + B_A)
-        self.D = [None] * nj  # linear damping (world) or None
-        self.w_g = [ca.SX.zeros(6, 1)] * nj  # gravity - buoyancy wrench (world)
-        self.w_n = [None] * nj  # -d_N contribution: drag wrench (world)
-        self.w_c = [None] * nj  # tau_current contribution (world)
+        self.I: list[Any] = [zero6] * nj  # s (I_RB + M_A) per body (world)
+        self.Bm: list[Any] = [zero6] * nj  # s (B_RB + B_A)
+        self.D: list[Any] = [None] * nj  # linear damping (world) or None
+        self.w_g: list[Any] = [ca.SX.zeros(6, 1)] * nj  # gravity - buoyancy wrench (world)
+        self.w_n: list[Any] = [None] * nj  # -d_N contribution: drag wrench (world)
+        self.w_c: list[Any] = [None] * nj  # tau_current contribution (world)
         a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
         for j in range(1, nj):
             inertia = model.inertias[j]
@@ -262,7 +262,7 @@ class SymbolicDynamics:
                 self.w_c[j] = wc if self.w_c[j] is None else self.w_c[j] + wc
 
     # ------------------------------------------------------------------ assembly
-    def _composite(self, items: list) -> list:
+    def _composite(self, items: list[Any]) -> list[Any]:
         """Subtree sums of per-body SX (None = zero), children before parents."""
         model = self.vm.model
         out = list(items)
@@ -272,7 +272,7 @@ class SymbolicDynamics:
                 out[p] = out[j] if out[p] is None else out[p] + out[j]
         return out
 
-    def _generalized(self, wrenches: list) -> ca.SX:
+    def _generalized(self, wrenches: list[Any]) -> ca.SX:
         """sum_k J_k^T w_k (world wrenches per body) -> (nv,)."""
         model = self.vm.model
         W = self._composite(wrenches)
@@ -284,12 +284,14 @@ class SymbolicDynamics:
             parts[jm.idx_v : jm.idx_v + jm.nv] = ca.mtimes(self.cols[j].T, W[j])
         return parts
 
-    def _mass_coriolis(self, I: list, Bm: list, D: list) -> tuple[ca.SX, ca.SX, ca.SX]:
+    def _mass_coriolis(
+        self, I: list[Any], Bm: list[Any], damping: list[Any]
+    ) -> tuple[ca.SX, ca.SX, ca.SX]:
         """(M, C, D_L) from per-body world inertias, Coriolis operators and dampings."""
         model, nv = self.vm.model, self.nv
         Ic = self._composite(I)
         Bc = self._composite(Bm)
-        Dc = self._composite(D)
+        Dc = self._composite(damping)
         M = ca.SX.zeros(nv, nv)
         C = ca.SX.zeros(nv, nv)
         D = ca.SX.zeros(nv, nv)
@@ -545,7 +547,7 @@ class CompiledAllocation:
                 u_sat = ca.fmin(ca.fmax(u, -lim), lim)
             else:
                 ratio = lim / ca.fabs(u)
-                alpha = 1.0
+                alpha: Any = 1.0
                 for i in range(n_u):
                     alpha = ca.fmin(alpha, ratio[i])
                 u_sat = u * alpha
@@ -591,7 +593,10 @@ def _drag_wrench(
     a2 = r * r + q * q
     x_min = ca.if_else(a2 > 0, -(v * r - w * q) / ca.if_else(a2 > 0, a2, 1.0), 0.0)
     x_split = ca.fmin(ca.fmax(x_min, 0.0), length)
-    fy = fz = fm = fn = 0
+    fy: Any = 0
+    fz: Any = 0
+    fm: Any = 0
+    fn: Any = 0
     for lo, span in ((0.0, x_split), (x_split, length - x_split)):
         for xn, wn in zip(nodes, weights, strict=True):
             x = lo + span * float(xn)

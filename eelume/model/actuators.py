@@ -108,7 +108,7 @@ class Allocator:
 
     def replace(self, **changes: Any) -> Allocator:
         """A copy with options changed, e.g. ``replace(backend="numpy")``."""
-        options = {
+        options: dict[str, Any] = {
             "limits": self.limits,
             "weights": self.weights,
             "names": self.names,

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -210,13 +210,14 @@ class VehicleModel:
     def _setup_links(self, hydro: HydroParameters | None) -> None:
         model = self.model
         links: list[LinkHydrodynamics] = list(hydro.links.values()) if hydro else []
+        source = hydro.source if hydro else "no hydrodynamic parameters"
         frame_names = [f.name for f in model.frames]
         self.link_names = tuple(link.name for link in links)
         self.link_frame_ids = []
         for link in links:
             if not model.existFrame(link.name):
                 raise ModelFileError(
-                    f"{hydro.source}: [links.{link.name}] names no frame of model "
+                    f"{source}: [links.{link.name}] names no frame of model "
                     f"{model.name!r}; body frames: "
                     f"{[f.name for f in model.frames if f.type == pin.FrameType.BODY]}"
                 )
@@ -249,17 +250,20 @@ class VehicleModel:
             for name in ("length", "radius", "drag_surge", "drag_roll", "drag_cross")
         }
         self._mat_index = np.array(mat, dtype=int)
-        self._mat_quad = np.array([links[i].shape.quadratic_damping for i in mat]).reshape(-1, 6)
+        self._mat_quad = np.array(
+            [cast(MatrixDrag, links[i].shape).quadratic_damping for i in mat]
+        ).reshape(-1, 6)
         self._gl_nodes, self._gl_weights = crossflow_gauss_points(CROSSFLOW_POINTS)
 
     def _setup_actuators(self, hydro: HydroParameters | None) -> None:
         model = self.model
         self.thruster_names = tuple(hydro.thrusters) if hydro else ()
+        source = hydro.source if hydro else "no hydrodynamic parameters"
         self.thruster_frame_ids = []
         for name in self.thruster_names:
             if not model.existFrame(name):
                 raise ModelFileError(
-                    f"{hydro.source}: actuators.thrusters names {name!r}, which is no frame of "
+                    f"{source}: actuators.thrusters names {name!r}, which is no frame of "
                     f"model {model.name!r}"
                 )
             self.thruster_frame_ids.append(model.getFrameId(name))
@@ -358,6 +362,7 @@ class VehicleModel:
             J_flat_T = J.reshape(6 * k, nv).T  # [J_1^T ... J_K^T]: J_flat_T @ X = sum J_k^T X_k
             R = np.array([data.oMf[f].rotation for f in ids])
             nu = J @ v
+            assert self.hydro is not None  # the links come from it
             fluid = self.hydro.fluid
             # buoyancy: rho g V upwards at the centre of buoyancy, in link coordinates
             f_b = (fluid.density * fluid.gravity * self._volume)[:, None] * R[:, 2, :]
@@ -434,6 +439,7 @@ class VehicleModel:
         """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6)."""
         f = np.zeros_like(nu_r)
         if self._cyl_index.size:
+            assert self.hydro is not None  # the links come from it
             c = self._cyl
             f[self._cyl_index] = cylinder_nonlinear_drag(
                 nu_r[self._cyl_index],

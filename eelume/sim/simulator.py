@@ -127,6 +127,7 @@ class Simulator:
         if self.actuation == "direct":
             n_u = B.shape[1]
             return Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)
+        assert self.allocator is not None  # "allocate" was checked to have actuators
         return self.allocator.allocate(B, tau)
 
     def _external(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
@@ -197,10 +198,11 @@ class Simulator:
         diags: dict[str, list[np.ndarray]] = {}
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
-        held: Allocation | None = None
+        held: Allocation  # sampled at k = 0
         tau_cmd = np.zeros(nv)
         held_steps, integrator = self._held_steps, self.integrator
-        B = integrator.actuator_matrix(q) if held_steps else None
+        # B at the current state: from the held-input step, else from the terms in the loop
+        B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
         for k in range(n_steps + 1):
             t = k * self.dt
             if not held_steps:  # a held-input step returns B at the new state
