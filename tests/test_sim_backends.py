@@ -87,6 +87,32 @@ def test_rkmk4_step_matches_simulator_step(eelume, fast_eelume):
         assert np.abs(v_st - v_ref).max() < 1e-10
 
 
+def test_numpy_integrator_reuses_the_terms_of_its_last_state_safely(eelume):
+    """The NumPy integrator keeps the terms at the state it returned (the next step's a_1 and
+    B): consecutive steps equal the simulator's stages exactly, also after the caller changed
+    the returned arrays in place."""
+    dt = 1e-3
+    sim, integrator = Simulator(eelume, None, dt=dt), RKMK4(eelume)
+    (q, v, u), *_ = _states(eelume, 4, count=1)
+    v = np.full(eelume.nv, 0.2)
+
+    def reference(q, v):
+        terms = eelume.terms(q, v)
+        held = Allocation(u, u, terms.B @ u, np.zeros(eelume.n_u, dtype=bool), 0.0)
+        a1 = eelume.forward_dynamics(q, v, terms.B @ u, terms=terms)
+        return sim.step(0.0, q, v, held, a1)
+
+    q1, v1, _ = integrator.step(q, v, u, dt)
+    q2_ref, v2_ref = reference(q1, v1)
+    q2, v2, B2 = integrator.step(q1, v1, u, dt)  # from the kept terms
+    assert np.array_equal(q2, q2_ref) and np.array_equal(v2, v2_ref)
+    assert np.array_equal(B2, eelume.terms(q2, v2).B)
+    v2[0] += 0.1  # changed in place by the caller: the kept terms no longer apply
+    q3_ref, v3_ref = reference(q2, v2)
+    q3, v3, _ = integrator.step(q2, v2, u, dt)
+    assert np.array_equal(q3, q3_ref) and np.array_equal(v3, v3_ref)
+
+
 def test_one_scheme_for_numbers_and_symbols(eelume):
     """rkmk4_step is one function: evaluated on NumPy arrays and traced with CasADi MX it gives
     the same step (here on the linear test problem q' = v, v' = -q of a revolute joint)."""

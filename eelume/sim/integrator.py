@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 
 from eelume.errors import StateError
-from eelume.model.vehicle import VehicleModel
+from eelume.model.vehicle import DynamicsTerms, VehicleModel
 
 if TYPE_CHECKING:
     from eelume.sim._compiled import CompiledStep  # the compiled backend (it imports nothing here)
@@ -137,11 +137,17 @@ class RKMK4:
     def __init__(self, plant: VehicleModel) -> None:
         self.plant = plant
         self.lie_group = PinocchioLieGroup(plant.model)
+        self._compiled_step: CompiledStep | None = None
+        # NumPy backend: the terms at the state the last step returned, so that the next step
+        # from that state starts without recomputing them (its a_1 and B come from them)
+        self._last: tuple[np.ndarray, np.ndarray, DynamicsTerms] | None = None
 
     def _compiled(self) -> CompiledStep:
-        from eelume.sim._compiled import compiled_step
+        if self._compiled_step is None:
+            from eelume.sim._compiled import compiled_step
 
-        return compiled_step(self.plant, rkmk4_step)
+            self._compiled_step = compiled_step(self.plant, rkmk4_step)
+        return self._compiled_step
 
     def stages(
         self,
@@ -162,8 +168,21 @@ class RKMK4:
         if self.plant.backend == "compiled":
             return self._compiled().step(q, v, u, None, dt)
         plant = self.plant
-        q_new, v_new = self.stages(q, v, dt, lambda s, qs, vs: plant.zeta_dot(qs, vs, u))
-        return q_new, v_new, plant.actuator_matrix(q_new)
+        u = np.asarray(u, dtype=float)
+
+        def acceleration(s: float, qs: np.ndarray, vs: np.ndarray) -> np.ndarray:
+            terms = plant.terms(qs, vs)  # zeta_dot with tau = B(q_s) u, as plant.zeta_dot
+            return plant.forward_dynamics(qs, vs, terms.B @ u, terms=terms)
+
+        a1 = None
+        if self._last is not None and np.array_equal(self._last[0], q):
+            if np.array_equal(self._last[1], v):
+                terms = self._last[2]
+                a1 = plant.forward_dynamics(q, v, terms.B @ u, terms=terms)
+        q_new, v_new = self.stages(q, v, dt, acceleration, a1)
+        terms = plant.terms(q_new, v_new)
+        self._last = (q_new.copy(), v_new.copy(), terms)
+        return q_new, v_new, terms.B
 
     def step_tau(
         self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float
