@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -75,6 +76,10 @@ def _np_inv_spd(A: np.ndarray) -> np.ndarray:
 
 class _Linalg:
     """What the chain needs beyond :mod:`eelume.ops`, per backend."""
+
+    inv_spd: Callable[[Any], Any]
+    vstack: Callable[[Sequence[Any]], Any]
+    hstack: Callable[[Sequence[Any]], Any]
 
     def __init__(self, ops: ArrayOps) -> None:
         self.ops = ops
@@ -116,8 +121,14 @@ def chain_step(
     dims = [Jk.shape[0] for Jk in J]
     Minv = la.inv_spd(M)
     Mdot = C + C.T
-    Jbar, Jbard, Ji, Mbar, Bs, Bds = [], [], [], [], [], []
-    A = Ad = None
+    Jbar: list[Any] = []
+    Jbard: list[Any] = []
+    Ji: list[Any] = []
+    Mbar: list[Any] = []
+    Bs: list[Any] = []
+    Bds: list[Any] = []
+    A: Any = None
+    Ad: Any = None
     for k in range(r):
         Jk, Jdk = J[k], Jd[k]
         if k == 0:
@@ -299,7 +310,7 @@ class CompiledStep:
                 f = ca.Function("law_check", list(sym.values()), [F])
             except RuntimeError as exc:
                 raise BackendError(f"{what}: {exc} (does it create its own symbols?)") from exc
-            num = {"Mbar": _spd(rng, m), "h": rng.standard_normal((m, m))}
+            num: dict[str, Any] = {"Mbar": _spd(rng, m), "h": rng.standard_normal((m, m))}
             num.update({key: rng.standard_normal(m) for key in _VECTORS})
             _check_close(what, np.asarray(f(*num.values())), law.force(k, LevelTerms(**num)))
         for task, m in zip(ctl.stack.tasks, ctl.dims, strict=True):

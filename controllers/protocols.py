@@ -54,7 +54,7 @@ class SymbolicTaskStack(TaskStackLike, Protocol):
     symbolic: Any
 
 
-_MEMBERS = {
+_MEMBERS: dict[Any, tuple[str, ...]] = {
     ControllerModel: ("terms", "nv", "nq"),
     SymbolicModel: ("terms", "nv", "nq", "symbolic"),
     TaskStackLike: ("evaluate", "tasks", "dims", "names"),
@@ -62,6 +62,6 @@ _MEMBERS = {
 }
 
 
-def missing(obj: object, protocol: type) -> list[str]:
+def missing(obj: object, protocol: Any) -> list[str]:
     """The members of ``protocol`` that ``obj`` does not have (empty if it satisfies it)."""
     return [name for name in _MEMBERS[protocol] if not hasattr(obj, name)]

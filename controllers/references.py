@@ -294,7 +294,7 @@ class SampledReference(Reference):
             raise ControllerError("sampled xddot given without xdot")
         self.xdot = None if xdot is None else _samples(xdot, "sampled xdot", K, self.dim)
         self.xddot = None if xddot is None else _samples(xddot, "sampled xddot", K, self.dim)
-        if self.xddot is not None:
+        if self.xdot is not None and self.xddot is not None:
             self._coeffs = [
                 quintic_coefficients(
                     self.times[k + 1] - self.times[k],

@@ -22,7 +22,7 @@ instead of a branch).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import casadi as ca
@@ -36,13 +36,34 @@ _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 class ArrayOps:
     """The elementwise functions and constructors where NumPy and CasADi differ.
 
-    ``name`` is ``"numpy"`` or ``"casadi"``; ``symbolic`` is True for CasADi. Functions:
-    ``abs, sqrt, sin, cos, tan, tanh, exp, log, atan2, floor, sign, fmin, fmax, mod,
-    where(cond, a, b), concat(parts)`` (stack vectors), ``zeros(n)``, ``constant(a)``.
+    ``name`` is ``"numpy"`` or ``"casadi"``; ``symbolic`` is True for CasADi. Every function
+    takes and returns arrays of the backend (NumPy arrays, or CasADi SX/MX/DM).
     """
 
     name: str = ""
     symbolic: bool = False
+    abs: Callable[[Any], Any]
+    sqrt: Callable[[Any], Any]
+    sin: Callable[[Any], Any]
+    cos: Callable[[Any], Any]
+    tan: Callable[[Any], Any]
+    tanh: Callable[[Any], Any]
+    exp: Callable[[Any], Any]
+    log: Callable[[Any], Any]
+    floor: Callable[[Any], Any]
+    sign: Callable[[Any], Any]
+    atan2: Callable[[Any, Any], Any]
+    fmin: Callable[[Any, Any], Any]
+    fmax: Callable[[Any, Any], Any]
+    mod: Callable[[Any, Any], Any]
+    #: ``where(cond, a, b)``: a where cond else b, elementwise (cond may be a constant mask)
+    where: Callable[[Any, Any, Any], Any]
+    #: ``concat(parts)``: one vector of the vectors ``parts``
+    concat: Callable[[Sequence[Any]], Any]
+    #: ``zeros(n)``: a zero vector of n entries
+    zeros: Callable[[int], Any]
+    #: ``constant(a)``: a fresh constant of the backend holding the numbers ``a``
+    constant: Callable[[Any], Any]
 
     def __repr__(self) -> str:
         return f"<ArrayOps {self.name}>"

@@ -92,5 +92,4 @@ class JointTask(Task):
         e = super().error(x, x_d)
         if not self._continuous.any():
             return e
-        ops: Any = ops_for(e)  # ArrayOps does not declare its functions to mypy (eelume/ops.py)
-        return ops.where(self._continuous, wrap_angle(e), e)
+        return ops_for(e).where(self._continuous, wrap_angle(e), e)

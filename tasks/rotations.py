@@ -89,5 +89,4 @@ def wrap_angle(a: Any) -> Any:
     (:mod:`eelume.ops`)."""
     if not is_symbolic(a):
         a = np.asarray(a, dtype=float)
-    ops: Any = ops_for(a)  # ArrayOps does not declare its functions to mypy (eelume/ops.py)
-    return np.pi - ops.mod(np.pi - a, 2 * np.pi)
+    return np.pi - ops_for(a).mod(np.pi - a, 2 * np.pi)
