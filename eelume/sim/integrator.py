@@ -129,9 +129,10 @@ class RKMK4:
     * :meth:`step_tau` ``(q, v, tau, dt) -> (q_next, v_next)``: a generalized force held;
     * :meth:`stages`: the scheme with any acceleration callback (numeric, either backend).
 
-    The compiled step is built on first use (~10 s on a cold cache, then loaded from the disk
+    The compiled step is built on first use (~5-10 s on a cold cache, then loaded from the disk
     cache) and shared by every integrator of the same plant object; not re-entrant: one plant
-    per thread.
+    per thread. The NumPy backend keeps the terms at the state a step returned, so that the next
+    step from that (unchanged) state starts from them: four evaluations of the terms per step.
     """
 
     def __init__(self, plant: VehicleModel) -> None:
