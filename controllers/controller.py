@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -100,12 +100,12 @@ class TaskPriorityController:
         references: Sequence[Any] | Mapping[str, Any],
         *,
         law: str = "sliding",
-        feedforward: Literal["desired", "off"] = "desired",
+        feedforward: str = "desired",
         eps: float = 0.01,
         singularity: SingularityPolicy | None = None,
-        backend: Literal["compiled", "numpy"] = "compiled",
+        backend: str = "compiled",
         build: str = "auto",
-        checks: Literal["fast", "exact", "off"] = "fast",
+        checks: str = "fast",
         diagnostics: bool = True,
         whole_step: bool = True,
     ) -> None:

@@ -34,7 +34,8 @@ def _paper(args: argparse.Namespace) -> int:
         f"{1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
         file=sys.stderr,
     )
-    metrics = run_paper(sc, out, processes=args.processes, fast=not args.reference)
+    backend = "numpy" if args.reference else "compiled"
+    metrics = run_paper(sc, out, processes=args.processes, backend=backend)
     for law, m in metrics["laws"].items():
         t = m["tasks"]
         print(

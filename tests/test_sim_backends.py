@@ -234,20 +234,23 @@ def test_simulator_takes_no_backend_switch(eelume):
         Simulator(eelume, None, fast=True)  # type: ignore[call-arg]
 
 
-def test_run_law_fast_is_run_law(tmp_path):
-    """eelume.study._fast.run_law_fast: the study's run_law on the fast paths (short run)."""
+def test_run_law_is_one_runner_for_both_backends(tmp_path):
+    """eelume.study.runner.run_law: the compiled and the numpy backends (short run)."""
     import dataclasses
 
-    from eelume.study._fast import run_law_fast
+    from eelume.study.runner import run_law, simulator
     from eelume.study.scenario import load_scenario
-    from eelume.study.setup import build_setup, run_law
+    from eelume.study.setup import build_setup
 
     sc = dataclasses.replace(load_scenario(), duration=0.05)
     setup = build_setup(sc)
     plant = setup.plant.replace(backend="compiled", build="function")
-    fast, wall = run_law_fast(setup, "sliding", progress=False, plant=plant, build="function")
-    ref, _ = run_law(setup, "sliding", progress=False)
-    assert wall > 0 and fast.metadata["fast"] and fast.metadata["law"] == "sliding"
+    sim = simulator(setup, "sliding", plant=plant, build="function")
+    fast, wall = run_law(setup, "sliding", progress=False, sim=sim)
+    ref, _ = run_law(setup, "sliding", backend="numpy", progress=False)
+    assert wall > 0 and fast.metadata["law"] == "sliding"
+    assert fast.metadata["backend"] == {"controller": "compiled", "plant": "compiled"}
+    assert ref.metadata["backend"] == {"controller": "numpy", "plant": "numpy"}
     assert fast.q.shape == ref.q.shape
     assert np.abs(fast.q - ref.q).max() < 1e-10
     assert np.abs(fast.u - ref.u).max() < 1e-6

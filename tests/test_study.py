@@ -170,7 +170,9 @@ def test_sampling_and_step_do_not_change_the_metrics(law: str) -> None:
     where the errors and forces are largest): task errors and force maxima agree within 3 %.
     (Not so for "sliding_mode" with the paper's eps = 0.01: its smoothed sign term is too stiff
     for a 1 kHz sampled loop and chatters; see docs/results/report.md.)"""
-    from eelume.study.setup import build_setup, law_metrics, run_law
+    from eelume.study.metrics import law_metrics
+    from eelume.study.runner import run_law
+    from eelume.study.setup import build_setup
 
     base = load_scenario().with_overrides(duration=2.0, laws=(law,))
     fine = base.with_overrides(dt=5e-4, continuous=True)

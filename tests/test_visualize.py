@@ -32,8 +32,9 @@ from eelume.viz.viewer import (
 @functools.lru_cache(maxsize=4)
 def short_study_result(duration: float = 0.3, dt: float = 0.01) -> SimulationResult:
     """The paper's study (sliding law) for a fraction of a second at a coarse step."""
+    from eelume.study.runner import run_law
     from eelume.study.scenario import load_scenario
-    from eelume.study.setup import build_setup, run_law
+    from eelume.study.setup import build_setup
 
     setup = build_setup(load_scenario().with_overrides(duration=duration, dt=dt))
     result, _ = run_law(setup, "sliding", progress=False)

@@ -47,6 +47,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -213,7 +214,11 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
         saturation=sc.saturation,
         backend="numpy",
     )
-    out = {"controller": {}, "reference": {}, "phases": {"fast": {}, "reference": {}}}
+    out: dict[str, Any] = {
+        "controller": {},
+        "reference": {},
+        "phases": {"fast": {}, "reference": {}},
+    }
     for law in LAWS:
         ref = setup.controller(law, backend="numpy")
         t0 = time.perf_counter()
@@ -382,16 +387,17 @@ def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
     law, duration, out = args
     import dataclasses
 
-    from eelume.study._fast import run_law_fast
+    from eelume.study.metrics import law_metrics
+    from eelume.study.runner import run_law
     from eelume.study.scenario import load_scenario
-    from eelume.study.setup import build_setup, law_metrics
+    from eelume.study.setup import build_setup
 
     start = time.perf_counter()
     sc = load_scenario()
     if duration != sc.duration:
         sc = dataclasses.replace(sc, duration=duration)
     setup = build_setup(sc)
-    result, sim_wall = run_law_fast(setup, law, progress=False)
+    result, sim_wall = run_law(setup, law, backend="compiled", progress=False)
     result.save(Path(out) / f"{law}.npz")
     metrics = law_metrics(result, sc, len(setup.plant.thruster_names), sim_wall)
     (Path(out) / f"{law}.json").write_text(json.dumps(metrics))
@@ -400,7 +406,7 @@ def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
 
 def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
     """Wall time of the three laws run side by side (one process each), outputs written."""
-    from eelume.study._fast import warm_cache
+    from eelume.study.runner import warm_cache
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 

@@ -18,8 +18,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from eelume.sim.result import SimulationResult
+from eelume.study.metrics import task_errors
 from eelume.study.scenario import Scenario
-from eelume.study.setup import task_errors
 
 __all__ = ["LAW_LABELS", "write_figures"]
 

@@ -14,33 +14,37 @@ from typing import Any
 import numpy as np
 
 from eelume.sim.result import SimulationResult
+from eelume.study.metrics import law_metrics, sliding_mode_stiffness
+from eelume.study.runner import run_law
 from eelume.study.scenario import Scenario
-from eelume.study.setup import build_setup, law_metrics, run_law, sliding_mode_stiffness
+from eelume.study.setup import build_setup
 
 __all__ = ["compute_metrics", "run_paper"]
 
 
-def _worker(args: tuple[Scenario, str, str, Any, bool]) -> tuple[str, str, float]:
-    sc, law, out, queue, fast = args
+def _worker(args: tuple[Scenario, str, str, Any, str]) -> tuple[str, str, float]:
+    sc, law, out, queue, backend = args
     setup = build_setup(sc)
 
     def report(t: float) -> None:
         if queue is not None:
             queue.put((law, t))
 
-    result, wall = run_law(setup, law, progress=False, callback=report, fast=fast)
+    result, wall = run_law(setup, law, backend=backend, progress=False, callback=report)
     path = result.save(Path(out) / f"{law}.npz")
     return law, str(path), wall
 
 
-def _parallel(sc: Scenario, out: Path, processes: int, show: bool, fast: bool) -> dict[str, float]:
+def _parallel(
+    sc: Scenario, out: Path, processes: int, show: bool, backend: str
+) -> dict[str, float]:
     walls: dict[str, float] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
     done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
     with ctx.Pool(processes) as pool:
-        pending = pool.map_async(_worker, [(sc, law, str(out), queue, fast) for law in sc.laws])
+        pending = pool.map_async(_worker, [(sc, law, str(out), queue, backend) for law in sc.laws])
         while not pending.ready():
             pending.wait(0.5)
             if queue is not None:
@@ -56,6 +60,7 @@ def _parallel(sc: Scenario, out: Path, processes: int, show: bool, fast: bool) -
             walls[law] = wall
     if show:
         sys.stderr.write("\n")
+    if manager is not None:
         manager.shutdown()
     return walls
 
@@ -75,9 +80,7 @@ def compute_metrics(
         if sc.continuous
         else f"sampled every {1e3 * sc.control_period:g} ms, zero-order hold",
         "motion_start_s": sc.motion_start,
-        "implementation": "compiled (controllers.fast, eelume.sim._compiled)"
-        if all(r.metadata.get("fast") for r in results.values())
-        else "NumPy reference",
+        "implementation": _implementation(results),
         "saturation": sc.saturation,
         "limits": {"thrust_N": sc.thrust_limit, "joint_torque_Nm": sc.joint_torque_limit},
         "laws": {law: law_metrics(results[law], sc, n_t, walls[law]) for law in results},
@@ -88,17 +91,30 @@ def compute_metrics(
     }
 
 
+def _implementation(results: dict[str, SimulationResult]) -> str:
+    """The backends that produced ``results`` (controller, plant), e.g. "compiled"."""
+    used = {
+        (str(b.get("controller")), str(b.get("plant")))
+        for b in (r.metadata.get("backend", {}) for r in results.values())
+    }
+    if len(used) == 1:
+        controller, plant = used.pop()
+        return controller if controller == plant else f"controller {controller}, plant {plant}"
+    return "mixed: " + ", ".join(sorted(f"{c}/{p}" for c, p in used))
+
+
 def run_paper(
     sc: Scenario,
     out: Path,
     *,
     processes: int | None = None,
     progress: bool | None = None,
-    fast: bool = True,
+    backend: str = "compiled",
 ) -> dict[str, Any]:
     """Run every law of ``sc``, write all outputs into ``out``; returns the metrics.
 
-    ``fast``: compiled controller and plant (default); False: the NumPy reference."""
+    ``backend``: "compiled" (default) or "numpy" (the readable implementations) for the
+    controller, the plant and the allocation (:mod:`eelume.study.runner`)."""
     from eelume.study.figures import write_figures
     from eelume.study.report import render_report
 
@@ -107,12 +123,12 @@ def run_paper(
     n = processes or min(len(sc.laws), os.cpu_count() or 1)
     start = time.perf_counter()
     if n > 1:
-        walls = _parallel(sc, out, n, show, fast)
+        walls = _parallel(sc, out, n, show, backend)
     else:
         walls = {}
         setup = build_setup(sc)
         for law in sc.laws:
-            result, walls[law] = run_law(setup, law, progress=show, fast=fast)
+            result, walls[law] = run_law(setup, law, backend=backend, progress=show)
             result.save(out / f"{law}.npz")
     results = {law: SimulationResult.load(out / f"{law}.npz") for law in sc.laws}
     metrics = compute_metrics(sc, results, walls)

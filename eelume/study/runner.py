@@ -1,0 +1,105 @@
+"""Run the study: one law of a :class:`~eelume.study.setup.StudySetup` through the simulator.
+
+One runner for both backends: ``backend="compiled"`` (default) uses the compiled controller,
+plant (one compiled RKMK4 call per step) and allocation; ``backend="numpy"`` the readable NumPy
+implementations of the same three concepts. The results agree to rounding (smooth laws 1e-13,
+the chattering sliding mode 5e-3 after 3 s: tests/test_study.py).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from eelume.errors import ParameterError
+from eelume.model.actuators import Allocator
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
+from eelume.study.setup import StudySetup
+
+__all__ = ["BACKENDS", "run_law", "simulator", "warm_cache"]
+
+BACKENDS: tuple[str, ...] = ("compiled", "numpy")
+
+
+def _plant(setup: StudySetup, backend: str) -> VehicleModel:
+    if backend not in BACKENDS:
+        raise ParameterError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    plant = setup.plant
+    return plant if plant.backend == backend else plant.replace(backend=backend)
+
+
+def simulator(
+    setup: StudySetup,
+    law: str,
+    *,
+    backend: str = "compiled",
+    plant: VehicleModel | None = None,
+    **controller_options: Any,
+) -> Simulator:
+    """The study's :class:`~eelume.sim.simulator.Simulator` for ``law``: the scenario's plant,
+    controller, allocator (saturation mode) and time stepping, all on ``backend``.
+
+    ``plant``: a prebuilt plant to share between runs (its backend is used);
+    ``controller_options``: build, checks, diagnostics, whole_step of the controller."""
+    sc = setup.scenario
+    plant = plant if plant is not None else _plant(setup, backend)
+    return Simulator(
+        plant,
+        setup.controller(law, backend=backend, **controller_options),
+        dt=sc.dt,
+        control_period=None if sc.continuous else sc.control_period,
+        continuous=sc.continuous,
+        allocator=Allocator(
+            plant.actuator_limits,
+            names=plant.actuator_names,
+            saturation=sc.saturation,
+            backend=plant.backend,
+        ),
+    )
+
+
+def run_law(
+    setup: StudySetup,
+    law: str,
+    *,
+    backend: str = "compiled",
+    progress: bool | None = None,
+    callback: Callable[[float], None] | None = None,
+    sim: Simulator | None = None,
+    **simulator_options: Any,
+) -> tuple[SimulationResult, float]:
+    """Simulate the scenario under ``law``; returns the result and the wall time [s].
+
+    ``sim``: a prebuilt simulator (default :func:`simulator` with ``backend`` and
+    ``simulator_options``). The result's metadata records the law, the scenario, the task
+    order and the backends of the controller and the plant."""
+    sc = setup.scenario
+    sim = sim if sim is not None else simulator(setup, law, backend=backend, **simulator_options)
+    start = time.perf_counter()
+    result = sim.run(
+        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
+    )
+    wall = time.perf_counter() - start
+    controller_backend = getattr(sim.controller, "backend", "external")
+    result.metadata.update(
+        {
+            "law": law,
+            "scenario": sc.name,
+            "tasks": list(sc.task_order),
+            "backend": {"controller": controller_backend, "plant": sim.plant.backend},
+        }
+    )
+    return result, wall
+
+
+def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:
+    """Build the compiled plant step and every law's compiled controller once (compiling on a
+    cold cache, e.g. in the parent process before per-law workers fork); returns the seconds."""
+    start = time.perf_counter()
+    for law in laws or setup.scenario.laws:
+        sim = simulator(setup, law)  # builds the law's compiled controller
+        sim.integrator.actuator_matrix(setup.q0)  # builds the plant's compiled RKMK4 step
+    return time.perf_counter() - start
