@@ -160,9 +160,7 @@ class CompiledStep:
         a = f.args
         a[0][:] = q
         a[1][:] = v
-        a[2][:] = 0.0
-        if u is not None:
-            a[2][: self.n_u] = u
+        a[2][:] = 0.0 if u is None or not self.n_u else u  # (one zero entry without actuators)
         a[3][:] = 0.0 if tau is None else tau
         a[4][0] = dt
         f()
