@@ -147,7 +147,7 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     )
     (cf,) = compile_functions([f_terms]).functions
     bt = BufferedFunction(cf)
-    fcall = fast._fn
+    fcall = fast._step._fn  # the compiled backend's one buffered call (timed alone)
 
     def fill_terms(i):
         _, q, v = states[i % k]

@@ -46,7 +46,7 @@ def simulator(
     ``controller_options``: build, checks, diagnostics, whole_step of the controller."""
     sc = setup.scenario
     plant = plant if plant is not None else _plant(setup, backend)
-    return Simulator(
+    sim = Simulator(
         plant,
         setup.controller(law, backend=backend, **controller_options),
         dt=sc.dt,
@@ -59,6 +59,8 @@ def simulator(
             backend=plant.backend,
         ),
     )
+    sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
+    return sim
 
 
 def run_law(
@@ -100,6 +102,5 @@ def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:
     cold cache, e.g. in the parent process before per-law workers fork); returns the seconds."""
     start = time.perf_counter()
     for law in laws or setup.scenario.laws:
-        sim = simulator(setup, law)  # builds the law's compiled controller
-        sim.integrator.actuator_matrix(setup.q0)  # builds the plant's compiled RKMK4 step
+        simulator(setup, law)  # builds the law's compiled controller and the plant's step
     return time.perf_counter() - start
