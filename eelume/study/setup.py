@@ -51,10 +51,14 @@ class StudySetup:
     ) -> TaskPriorityController:
         """The controller of ``law`` on the scenario's gains, references, feedforward and eps;
         ``backend`` and ``options`` (build, checks, diagnostics, whole_step) as
-        :class:`~controllers.TaskPriorityController`."""
+        :class:`~controllers.TaskPriorityController`. Its model computes on the same backend
+        (so ``backend="numpy"`` is the readable implementation end to end)."""
         sc = self.scenario
+        model = self.controller_model
+        if model.backend != backend:
+            model = model.replace(backend=backend)
         return TaskPriorityController(
-            self.controller_model,
+            model,
             self.stack,
             {name: sc.gains[name].as_mapping() for name in sc.task_order},
             self.references,
