@@ -147,6 +147,49 @@ def test_user_task_error_on_both_backends(setup):
     assert "x_tilde_3" in d
 
 
+def _other_stacks(setup):
+    """Stacks of every task type of the library (sum m_i = 14 on the Eelume)."""
+    from tasks import (
+        BaseOrientationTask,
+        BasePositionTask,
+        CenterOfMassTask,
+        CustomTask,
+        FrameOrientationLogTask,
+    )
+
+    frame = setup.scenario.end_effector_frame
+    joints = list(setup.stack.tasks[2].joints)
+    return {
+        "base rpy": [BasePositionTask(), BaseOrientationTask(), JointTask(joints)],
+        "base log, com": [
+            CenterOfMassTask(),
+            BaseOrientationTask(representation="log", name="base_log"),
+            JointTask(joints),
+        ],
+        "frame log, custom": [
+            CustomTask("tip_height", lambda kin: kin.frame_position(frame)[2], 1),
+            FrameOrientationLogTask(frame, R_ref=setup.R_ref),
+            BasePositionTask(),
+            JointTask(joints[1:]),
+        ],
+    }
+
+
+@pytest.mark.parametrize("which", ["base rpy", "base log, com", "frame log, custom"])
+def test_every_task_type_same_tau_on_both_backends(setup, which):
+    tasks = _other_stacks(setup)[which]
+    model = setup.controller_model.replace(backend="numpy")
+    stack = TaskStack(model.model, tasks, build="function")
+    x0 = stack.evaluate(setup.q0, setup.v0).x
+    rng = np.random.default_rng(len(which))
+    refs = [x + rng.uniform(-0.05, 0.05, x.size) for x in x0]
+    gains = [{"K": 10.0, "D": 5.0, "lambda": 0.4, "K_S": 2.0} for _ in tasks]
+    for law in ("impedance", "sliding_mode"):
+        ref = TaskPriorityController(model, stack, gains, refs, law=law, backend="numpy")
+        compiled = ref.replace(backend="compiled", build="function")
+        _assert_same(ref, compiled, _random_states(setup.plant.model, setup.q0, 5, seed=4))
+
+
 class ExpitLaw(TanhImpedanceLaw):
     name = "expit"
 
