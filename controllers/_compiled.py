@@ -441,6 +441,7 @@ class CompiledStep:
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        q, v = self.ctl.stack.check_state(q, v)  # the checks stack.evaluate makes (numpy)
         if not self.whole_step:
             return self._command_numpy_chain(t, q, v)
         f = self._fn

@@ -7,7 +7,8 @@
 * :class:`TaskStackLike` -- ``evaluate(q, v)`` (lists ``x``, ``J``, ``Jdot``), ``tasks``,
   ``dims``, ``names`` in priority order (e.g. :class:`tasks.TaskStack`).
 * :class:`SymbolicTaskStack` -- the compiled backend in addition: ``symbolic``, the CasADi
-  function (q, v) -> (x, J^T, Jdot^T, Jdot v).
+  function (q, v) -> (x, J^T, Jdot^T, Jdot v), and ``check_state(q, v)``, the state checks
+  of ``evaluate`` (unit quaternions, ...), so that both backends refuse the same states.
 
 :func:`missing` lists what an object lacks of a Protocol, for error messages.
 """
@@ -53,12 +54,14 @@ class TaskStackLike(Protocol):
 class SymbolicTaskStack(TaskStackLike, Protocol):
     symbolic: Any
 
+    def check_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
 
 _MEMBERS: dict[Any, tuple[str, ...]] = {
     ControllerModel: ("terms", "nv", "nq"),
     SymbolicModel: ("terms", "nv", "nq", "symbolic"),
     TaskStackLike: ("evaluate", "tasks", "dims", "names"),
-    SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic"),
+    SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic", "check_state"),
 }
 
 

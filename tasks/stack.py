@@ -201,17 +201,7 @@ class TaskStack:
         (cos, sin) pair whose norm is off 1 by more than ``unit_norm_tol``. The returned
         arrays are fresh (read-only) copies, later calls do not overwrite them.
         """
-        q = self._check_vector(q, self.nq, "q")
-        v = self._check_vector(v, self.nv, "v")
-        for lo, hi, jname in self._unit_blocks:
-            block = q[lo:hi]
-            norm = math.sqrt(float(block @ block))
-            if abs(norm - 1.0) > self.unit_norm_tol:
-                raise StateError(
-                    f"TaskStack.evaluate: q[{lo}:{hi}] of joint {jname!r} must have unit norm "
-                    f"(tolerance {self.unit_norm_tol:g}), got {norm:.12g}; normalise q "
-                    f"(pin.normalize)"
-                )
+        q, v = self.check_state(q, v)
         flat = self._raw(q, v)
         flat.flags.writeable = False
         x_all, J_all, Jdot_all, Jdot_v_all = self._views(flat)
@@ -226,6 +216,23 @@ class TaskStack:
             Jdot_all=Jdot_all,
             Jdot_v_all=Jdot_v_all,
         )
+
+    def check_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) as float arrays, checked as :meth:`evaluate` checks them: ShapeError for wrong
+        shapes; StateError for non-finite entries or a quaternion / (cos, sin) pair whose norm
+        is off 1 by more than ``unit_norm_tol``. Every backend of the controller calls it."""
+        q = self._check_vector(q, self.nq, "q")
+        v = self._check_vector(v, self.nv, "v")
+        for lo, hi, jname in self._unit_blocks:
+            block = q[lo:hi]
+            norm = math.sqrt(float(block @ block))
+            if abs(norm - 1.0) > self.unit_norm_tol:
+                raise StateError(
+                    f"TaskStack.evaluate: q[{lo}:{hi}] of joint {jname!r} must have unit norm "
+                    f"(tolerance {self.unit_norm_tol:g}), got {norm:.12g}; normalise q "
+                    f"(pin.normalize)"
+                )
+        return q, v
 
     def errors(self, x: Sequence[np.ndarray], x_d: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Per-task errors x~_i = task_i.error(x_i, x_d_i) in physical units."""

@@ -19,7 +19,7 @@ from controllers import (
 )
 from controllers._compiled import chain_step
 from controllers.laws import ControlLaw, LevelTerms
-from eelume.errors import BackendError, ControllerError, SingularityError
+from eelume.errors import BackendError, ControllerError, ShapeError, SingularityError, StateError
 from eelume.ops import NUMPY, ops_for
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
@@ -351,6 +351,28 @@ def test_chain_step_numpy_matches_projector_chain(setup):
     for k in range(ctrl.r):
         assert np.allclose(out["Jbar"][k], chain.Jbar_levels[k], atol=1e-10)
         assert np.allclose(out["x_tilde_dot"][k], chain.xdot[k], atol=1e-10)
+
+
+def test_both_backends_refuse_the_same_states(setup):
+    """One set of state checks for both backends (shape, finiteness, time, unit quaternion)."""
+    ref = setup.controller("sliding", backend="numpy")
+    compiled = ref.replace(backend="compiled", build="function")
+    q, v = setup.q0, setup.v0
+    long_quat = q.copy()
+    long_quat[3:7] *= 1.1  # a quaternion of norm 1.1: tau would be wrong by ~28 %
+    bad = [
+        ((0.0, q[:-1], v), ShapeError),
+        ((0.0, q, v[:-1]), ShapeError),
+        ((0.0, q, np.full_like(v, np.nan)), StateError),
+        ((float("inf"), q, v), StateError),
+        (("abc", q, v), StateError),
+        ((0.0, long_quat, v), StateError),
+    ]
+    for args, error in bad:
+        for ctl in (ref, compiled):
+            with pytest.raises(error):
+                ctl.command(*args)
+    assert compiled.fallbacks == 0
 
 
 def test_invalid_options(setup):
