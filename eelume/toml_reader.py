@@ -31,7 +31,20 @@ class TomlReader:
         if not self.path.is_file():
             raise error(f"{what} not found: {self.path}")
         try:
-            self.doc = tomllib.loads(self.path.read_text())
+            data = self.path.read_bytes()
+        except OSError as exc:
+            raise error(f"{what} {self.path} cannot be read: {exc.strerror or exc}") from exc
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data.count(b"\n", 0, exc.start) + 1
+            column = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
+            raise error(
+                f"{self.path}: not valid TOML: not UTF-8 text (byte 0x{data[exc.start]:02x} at "
+                f"line {line}, column {column}); TOML files must be UTF-8"
+            ) from None
+        try:
+            self.doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise error(f"{self.path}: not valid TOML: {exc}") from exc
 
@@ -40,6 +53,8 @@ class TomlReader:
 
     def table(self, parent: dict, key: str, full: str | None = None) -> dict:
         tbl = parent.get(key)
+        if key in parent and not isinstance(tbl, dict):
+            raise self.fail(f"key '{full or key}' must be a table [{full or key}], got {tbl!r}")
         if not isinstance(tbl, dict):
             raise self.fail(f"missing table [{full or key}]")
         return tbl
@@ -52,7 +67,7 @@ class TomlReader:
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise self.fail(f"key '{full}' must be a number, got {value!r}")
-            if not math.isfinite(value):
+            if not _is_finite_number(value):
                 raise self.fail(f"key '{full}' must be finite, got {value!r}")
             return float(value)
         if not isinstance(value, kind):
@@ -68,10 +83,7 @@ class TomlReader:
 
     def vector(self, tbl: dict, key: str, n: int, full: str) -> np.ndarray:
         value = self.get(tbl, key, list, full)
-        if len(value) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            for x in value
-        ):
+        if len(value) != n or not all(_is_finite_number(x) for x in value):
             raise self.fail(f"key '{full}' must be {n} finite numbers, got {value!r}")
         return np.array(value, dtype=float)
 
@@ -79,9 +91,26 @@ class TomlReader:
         rows = self.get(tbl, key, list, full)
         if len(rows) != n or not all(isinstance(row, list) and len(row) == n for row in rows):
             raise self.fail(f"key '{full}' must be a {n}x{n} list of lists")
+        for i, row in enumerate(rows):
+            for j, x in enumerate(row):
+                if not _is_finite_number(x):
+                    raise self.fail(
+                        f"key '{full}' row {i + 1}, column {j + 1} must be a finite number, "
+                        f"got {x!r}"
+                    )
         return np.array(rows, dtype=float)
 
     def no_unknown(self, tbl: dict, known: set[str], where: str) -> None:
         unknown = sorted(set(tbl) - known)
         if unknown:
             raise self.fail(f"unknown key(s) {unknown} in [{where}]; expected {sorted(known)}")
+
+
+def _is_finite_number(x: object) -> bool:
+    """An int or float (not a bool, not a string) that is finite as a float."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:  # an integer beyond the float range
+        return False

@@ -199,10 +199,14 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
     """Read and validate a sidecar file; every error names the file and the key."""
     reader = TomlReader(Path(path), ModelFileError, "hydrodynamic parameter file")
     doc = reader.doc
+    reader.no_unknown(doc, _TOP_LEVEL, "top level")
     fmt = reader.get(doc, "format", str)
     if fmt != FORMAT:
         raise reader.fail(f"key 'format' must be {FORMAT!r}, got {fmt!r}")
+    if "urdf" in doc:
+        reader.get(doc, "urdf", str)  # the URDF this file belongs to (documentation only)
     fl = reader.table(doc, "fluid")
+    reader.no_unknown(fl, _FLUID, "fluid")
     try:
         fluid = FluidParameters(
             density=reader.get(fl, "density", float, "fluid.density"),
@@ -212,9 +216,13 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
     except ParameterError as exc:
         raise reader.fail(f"[fluid]: {exc}") from exc
     act = reader.table(doc, "actuators")
+    reader.no_unknown(act, _ACTUATORS, "actuators")
     thrusters = reader.get(act, "thrusters", list, "actuators.thrusters")
     if not all(isinstance(t, str) for t in thrusters):
         raise reader.fail("key 'actuators.thrusters' must be a list of frame names")
+    repeated = sorted({t for t in thrusters if thrusters.count(t) > 1})
+    if repeated:
+        raise reader.fail(f"key 'actuators.thrusters' lists {repeated} more than once")
     thrust_limit = reader.get(act, "thrust_limit", float, "actuators.thrust_limit")
     if not thrust_limit > 0:
         raise reader.fail("key 'actuators.thrust_limit' must be > 0 N")
@@ -227,9 +235,14 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
             links[name] = _link(reader, name, tbl, fluid.density, key)
         except ParameterError as exc:
             raise reader.fail(f"[{key}]: {exc}") from exc
+        except OverflowError as exc:  # e.g. radius**2 of a radius of 1e200 m
+            raise reader.fail(f"[{key}]: numbers out of range ({exc})") from exc
     return HydroParameters(fluid, links, tuple(thrusters), thrust_limit, str(reader.path))
 
 
+_TOP_LEVEL = {"format", "urdf", "fluid", "actuators", "links"}
+_FLUID = set(FluidParameters.__dataclass_fields__)
+_ACTUATORS = {"thrust_limit", "thrusters"}
 _COMMON = {"model", "volume", "center_of_buoyancy"}
 
 
