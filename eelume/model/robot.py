@@ -50,6 +50,13 @@ _MIN_AXIS_NORM = 1e-9
 # a number as urdfdom reads one (no 'inf', 'nan', '1_0', hex floats or surrounding text)
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+# the shapes of urdfdom and their scalar attributes (box: size, mesh: filename and scale)
+_GEOMETRY: dict[str, tuple[str, ...]] = {
+    "box": (),
+    "cylinder": ("radius", "length"),
+    "sphere": ("radius",),
+    "mesh": (),
+}
 
 
 def _description_dir() -> Path:
@@ -197,8 +204,44 @@ class _UrdfChecker:
             for attr in ("xyz", "rpy"):
                 self.vector(origin, attr, f"{where}<origin>", required=False)
 
+    def geometry(self, parent: ET.Element, where: str) -> None:
+        """The shape urdfdom reads (the first child of ``<geometry>``); it drops a whole
+        visual or collision it cannot read."""
+        geometry = parent.find("geometry")
+        shapes = list(geometry) if geometry is not None else []
+        if not shapes or shapes[0].tag not in _GEOMETRY:
+            found = f"<{shapes[0].tag}>" if shapes else "nothing"
+            raise self.fail(
+                f"{where}<geometry>",
+                f"must hold one of {['<' + g + '>' for g in _GEOMETRY]}, found {found}",
+            )
+        el = shapes[0]
+        sw = f"{where}<geometry><{el.tag}>"
+        for attr in _GEOMETRY[el.tag]:
+            if self.number(el, attr, sw, default=None) < 0:
+                raise self.bad(sw, attr, el.get(attr), "must be >= 0")
+        if el.tag == "box" and np.any(self.vector(el, "size", sw, required=True) < 0):
+            raise self.bad(sw, "size", el.get("size"), "must be >= 0")
+        if el.tag == "mesh":
+            if not el.get("filename"):
+                raise self.bad(sw, "filename", el.get("filename"), "a mesh needs a file name")
+            self.vector(el, "scale", sw, required=False)
+
+    def material(self, material: ET.Element, where: str) -> None:
+        color = material.find("color")
+        if color is None:
+            return
+        raw = color.get("rgba")
+        pieces = [p for p in (raw or "").split(" ") if p]
+        if len(pieces) != 4 or not all(_NUMBER.fullmatch(p) and 0 <= float(p) <= 1 for p in pieces):
+            raise self.bad(f"{where}<color>", "rgba", raw, "must be 4 numbers in [0, 1]")
+
     # -- the document
     def check(self, root: ET.Element) -> None:
+        if not root.get("name"):
+            raise self.bad("<robot>", "name", root.get("name"), "the robot needs a name")
+        for material in root.findall("material"):
+            self.material(material, f"<material name={material.get('name')!r}>")
         links: dict[str, ET.Element] = {}
         for link in root.findall("link"):
             name = link.get("name")
@@ -264,7 +307,9 @@ class _UrdfChecker:
         if len(seen) != len(links):
             loose = sorted(set(links) - seen)
             raise self.fail(
-                "<robot>", f"links {loose} are not connected to the root {roots[0]!r} (a loop?)"
+                "<robot>",
+                f"links {loose} are not connected to the root link {roots[0]!r}: their joints "
+                "form a loop",
             )
 
     def link(self, name: str, link: ET.Element) -> None:
@@ -272,6 +317,10 @@ class _UrdfChecker:
         for tag in ("visual", "collision"):
             for el in link.findall(tag):
                 self.origin(el, f"{where}<{tag}>")
+                self.geometry(el, f"{where}<{tag}>")
+                material = el.find("material")
+                if tag == "visual" and material is not None:
+                    self.material(material, f"{where}<visual><material>")
         inertials = link.findall("inertial")
         if len(inertials) > 1:
             raise self.fail(f"link {name!r}", "has more than one <inertial> element")
