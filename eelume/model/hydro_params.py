@@ -16,6 +16,10 @@ thrusters. Format ``eelume-hydro/1``::
                  symmetric PSD), quadratic_damping (6, >= 0): force = -diag(d) |nu| nu
 
 All 6-vectors and matrices are about the link frame origin, ordered [u v w p q r] (LOCAL).
+The top level may also name the URDF it belongs to (``urdf = "eelume.urdf"``, documentation).
+Unknown keys are rejected at every level, with the valid ones listed; every error (missing
+file, non-UTF-8 text, TOML syntax with its line and column, wrong type, out of range) is a
+:class:`~eelume.errors.ModelFileError` naming the file and the key.
 """
 
 from __future__ import annotations

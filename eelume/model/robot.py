@@ -32,6 +32,7 @@ __all__ = [
     "DESCRIPTION_DIR",
     "EELUME_HYDRO",
     "EELUME_URDF",
+    "INERTIA_TOLERANCE",
     "SUPPORTED_URDF_JOINT_TYPES",
     "check_urdf",
     "load_eelume_model",
@@ -133,8 +134,10 @@ def check_urdf(path: str | Path) -> ET.Element:
     finite, positive-definite inertia tensor satisfying the triangle inequality (a massless
     frame: no ``<inertial>``, or mass 0 with zero inertia); non-zero finite joint axes;
     revolute and prismatic joints with a ``<limit>`` of lower <= upper and finite effort and
-    velocity >= 0; finite ``<dynamics>`` damping and friction >= 0. Raises
-    :class:`ModelFileError` naming the file, the element and the attribute.
+    velocity >= 0 (a continuous joint ignores lower and upper); finite ``<dynamics>`` damping
+    and friction >= 0; visual and collision shapes urdfdom can read (box, cylinder, sphere,
+    mesh, sizes >= 0) and colours of 4 numbers in [0, 1]. Raises :class:`ModelFileError`
+    naming the file, the element and the attribute.
     """
     path = Path(path)
     if not path.is_file():
