@@ -256,3 +256,25 @@ def test_run_law_is_one_runner_for_both_backends(tmp_path):
     assert np.abs(fast.u - ref.u).max() < 1e-6
     path = fast.save(tmp_path / "sliding.npz")
     assert path.exists()
+
+
+def test_both_backends_refuse_the_same_states():
+    """The RKMK4 step checks the state on both backends (a quaternion of norm 1.1, NaN, shape)."""
+    from eelume.errors import ShapeError, StateError
+    from eelume.model import VehicleModel
+    from eelume.sim.integrator import RKMK4
+
+    for backend in ("numpy", "compiled"):
+        plant = VehicleModel.eelume(backend=backend)
+        step = RKMK4(plant)
+        q, v, u = plant.neutral(), np.zeros(plant.nv), np.zeros(plant.n_u)
+        long_quat = q.copy()
+        long_quat[3:7] *= 1.1
+        with pytest.raises(StateError, match="unit norm"):
+            step.step(long_quat, v, u, 1e-3)
+        with pytest.raises(StateError):
+            step.step(q, np.full(plant.nv, np.nan), u, 1e-3)
+        with pytest.raises(ShapeError):
+            step.step(q[:-1], v, u, 1e-3)
+        with pytest.raises(StateError, match="unit norm"):
+            step.step_tau(long_quat, v, np.zeros(plant.nv), 1e-3)

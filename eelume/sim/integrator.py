@@ -165,7 +165,10 @@ class RKMK4:
     def step(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One step with the actuator commands u (n_u,) held: (q_next, v_next, B(q_next))."""
+        """One step with the actuator commands u (n_u,) held: (q_next, v_next, B(q_next)).
+
+        ShapeError / StateError for a bad state (the plant's ``check_state``, both backends)."""
+        q, v = self.plant.check_state(q, v)
         if self.plant.backend == "compiled":
             return self._compiled().step(q, v, u, None, dt)
         plant = self.plant
@@ -189,6 +192,8 @@ class RKMK4:
         self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """One step with the generalized force tau (nv,) held: (q_next, v_next)."""
+        q, v = self.plant.check_state(q, v)
+        tau = self.plant.check_tau(tau)
         if self.plant.backend == "compiled":
             q_new, v_new, _ = self._compiled().step(q, v, None, tau, dt)
             return q_new, v_new
