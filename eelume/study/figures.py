@@ -4,24 +4,39 @@
 * fig3: absolute errors ||x~_i|| of the three tasks, one panel per task, laws overlaid, log scale;
 * fig4: applied thruster forces [N] and joint torques [N m] per law, limits dashed.
 
-Each is written as PNG and SVG.
+Each is written as PNG and SVG. Every time series is drawn through :func:`envelope`: a signal
+longer than :data:`BINS` samples is drawn as the min and the max sample of each bin (in the order
+they occur), so an oscillation faster than the drawn resolution shows as the band it covers
+(a period-2 limit cycle +-A every sample is a solid band from -A to +A, not a constant); a
+shorter signal is drawn sample by sample.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from eelume.sim.result import SimulationResult
 from eelume.study.metrics import task_errors
 from eelume.study.scenario import Scenario
 
-__all__ = ["LAW_LABELS", "write_figures"]
+__all__ = [
+    "BINS",
+    "LAW_LABELS",
+    "draw_fig2",
+    "draw_fig3",
+    "draw_fig4",
+    "envelope",
+    "write_figures",
+]
 
 LAW_LABELS = {
     "impedance": "Alt. 1: impedance (26)",
@@ -36,15 +51,45 @@ TASK_TITLES = {
 }
 
 
-MAX_POINTS = 6000
-"""Samples drawn per line at most (every k-th sample): a 60 s run at 0.1 ms has 600 001."""
+BINS = 3000
+"""Bins per drawn line (at most 2 * BINS vertices): a 60 s run at 1 ms has 60 001 samples,
+20 per bin; a panel is about 700 pixels wide, so a bin is narrower than a pixel."""
 
 
-def _every(n: int) -> slice:
-    return slice(None, None, max(1, n // MAX_POINTS))
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices (t', y') of a line that covers every oscillation of the samples y(t).
+
+    ``t`` (N,) [s], ``y`` (N,) in any unit. With N <= ``bins`` the samples themselves. Otherwise
+    the samples are split into consecutive bins of k = ceil(N / bins) samples (the last one
+    shorter) and each bin contributes two vertices: its smallest and its largest sample, in the
+    order they occur, at their own time stamps. Every vertex is a sample; the line through
+    them spans [min, max] of every bin (the classic min/max decimation), so nothing that varies
+    faster than a bin is hidden. NaN samples stay NaN (a gap in the line)."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    if y.ndim != 1 or t.shape != y.shape:
+        raise ValueError(f"envelope needs t and y of one shape (N,), got {t.shape}, {y.shape}")
+    if bins < 1:
+        raise ValueError(f"bins must be positive, got {bins}")
+    n = len(y)
+    if n <= bins:
+        return t, y
+    k = -(-n // bins)  # samples per bin
+    n_bins = -(-n // k)
+    padded = np.concatenate([y, np.repeat(y[-1:], n_bins * k - n)]).reshape(n_bins, k)
+    i_min, i_max = padded.argmin(axis=1), padded.argmax(axis=1)
+    start = np.arange(n_bins) * k
+    pairs = np.stack([start + np.minimum(i_min, i_max), start + np.maximum(i_min, i_max)], 1)
+    idx = np.minimum(pairs.ravel(), n - 1)  # a padded position holds the last sample
+    return t[idx], y[idx]
 
 
-def _save(fig: plt.Figure, out: Path, name: str) -> list[Path]:
+def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
+    """Draw y(t) through :func:`envelope` (``ax.plot`` keywords)."""
+    ax.plot(*envelope(t, y), **kw)
+
+
+def _save(fig: Figure, out: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
         path = out / f"{name}.{ext}"
@@ -54,47 +99,56 @@ def _save(fig: plt.Figure, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarray, out: Path):
-    """Desired trajectories, from the controller's logged x_d of every level."""
-    sl = _every(len(result.t))
-    t = result.t[sl]
+def draw_fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarray) -> Figure:
+    """Desired trajectories, from the controller's logged x_d of every level: end-effector
+    displacement from ``ee_position_ref`` (3,) [m], orientation [rad], joints [deg]."""
+    t = result.t
     level = {name: i + 1 for i, name in enumerate(sc.task_order)}
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), constrained_layout=True)
-    disp = result.diagnostics[f"x_d_{level['ee_position']}"][sl] - ee_position_ref
+    disp = result.diagnostics[f"x_d_{level['ee_position']}"] - ee_position_ref
     for k, axis in enumerate("xyz"):
-        axes[0].plot(t, disp[:, k], label=f"${axis}_d - {axis}_{{ref}}$")
+        _plot(axes[0], t, disp[:, k], label=f"${axis}_d - {axis}_{{ref}}$")
     axes[0].set(title="End-effector position", xlabel="t [s]", ylabel="m")
-    ori = result.diagnostics[f"x_d_{level['ee_orientation']}"][sl]
+    ori = result.diagnostics[f"x_d_{level['ee_orientation']}"]
     for k, angle in enumerate(("roll", "pitch", "yaw")):
-        axes[1].plot(t, ori[:, k], label=angle)
+        _plot(axes[1], t, ori[:, k], label=angle)
     axes[1].set(
         title="End-effector orientation (RPY of $R_{ref}^T R$)", xlabel="t [s]", ylabel="rad"
     )
-    joints = np.degrees(result.diagnostics[f"x_d_{level['joints']}"][sl])
+    joints = np.degrees(result.diagnostics[f"x_d_{level['joints']}"])
     for k in range(joints.shape[1]):
-        axes[2].plot(t, joints[:, k], label=f"joint {k + 1}")
+        _plot(axes[2], t, joints[:, k], label=f"joint {k + 1}")
     axes[2].set(title="Joint angles", xlabel="t [s]", ylabel="deg")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2, loc="upper right")
     fig.suptitle("Fig. 2: desired task trajectories")
-    return _save(fig, out, "fig2")
+    return fig
 
 
-def fig3(results: dict[str, SimulationResult], sc: Scenario, out: Path):
-    """Absolute task errors, laws overlaid, log scale; the motion start is marked."""
-    fig, axes = plt.subplots(len(sc.task_order), 1, figsize=(9, 8), sharex=True)
+def fig2(
+    result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarray, out: Path
+) -> list[Path]:
+    """Write :func:`draw_fig2` as ``out``/fig2.png and .svg; returns the paths."""
+    return _save(draw_fig2(result, sc, ee_position_ref), out, "fig2")
+
+
+def draw_fig3(results: dict[str, SimulationResult], sc: Scenario) -> Figure:
+    """Absolute task errors [m | rad], laws overlaid, log scale; the motion start is marked."""
+    fig, axes = plt.subplots(len(sc.task_order), 1, figsize=(9, 8), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     for law, result in results.items():
         errors = task_errors(result, sc.task_order)
-        sl = _every(len(result.t))
         for ax, name in zip(axes, sc.task_order, strict=True):
-            ax.semilogy(
-                result.t[sl],
-                np.maximum(errors[name][sl], 1e-12),
-                color=LAW_COLORS[law],
-                label=LAW_LABELS[law],
+            _plot(
+                ax,
+                result.t,
+                np.maximum(errors[name], 1e-12),
+                color=LAW_COLORS.get(law),
+                label=LAW_LABELS.get(law, law),
                 lw=1,
             )
+            ax.set_yscale("log")
     for ax, name in zip(axes, sc.task_order, strict=True):
         title, unit = TASK_TITLES[name]
         ax.axvline(sc.motion_start, color="k", ls=":", lw=0.8)
@@ -104,37 +158,49 @@ def fig3(results: dict[str, SimulationResult], sc: Scenario, out: Path):
     axes[-1].set_xlabel("t [s]  (dotted: start of the motion)")
     fig.suptitle("Fig. 3: absolute errors of the tasks")
     fig.tight_layout()
-    return _save(fig, out, "fig3")
+    return fig
 
 
-def fig4(results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int, out: Path):
-    """Applied thruster forces and joint torques per law, with the actuator limits."""
+def fig3(results: dict[str, SimulationResult], sc: Scenario, out: Path) -> list[Path]:
+    """Write :func:`draw_fig3` as ``out``/fig3.png and .svg; returns the paths."""
+    return _save(draw_fig3(results, sc), out, "fig3")
+
+
+def draw_fig4(results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int) -> Figure:
+    """Applied thruster forces [N] (the first ``n_thrusters`` columns of u) and joint torques
+    [N m] per law, with the actuator limits dashed."""
     laws = list(results)
     fig, axes = plt.subplots(
         len(laws), 2, figsize=(12, 2.8 * len(laws)), sharex=True, squeeze=False
     )
     for row, law in enumerate(laws):
         r = results[law]
-        sl = _every(len(r.t))
         ax_t, ax_j = axes[row]
         for k in range(n_thrusters):
-            ax_t.plot(r.t[sl], r.u[sl, k], lw=0.8, label=f"T{k + 1}")
+            _plot(ax_t, r.t, r.u[:, k], lw=0.8, label=f"T{k + 1}")
         for k in range(r.u.shape[1] - n_thrusters):
-            ax_j.plot(r.t[sl], r.u[sl, n_thrusters + k], lw=0.8, label=f"joint {k + 1}")
+            _plot(ax_j, r.t, r.u[:, n_thrusters + k], lw=0.8, label=f"joint {k + 1}")
         for ax, limit, unit in ((ax_t, sc.thrust_limit, "N"), (ax_j, sc.joint_torque_limit, "N m")):
             ax.axhline(limit, color="k", ls="--", lw=0.8)
             ax.axhline(-limit, color="k", ls="--", lw=0.8)
             ax.set_ylabel(unit)
             ax.grid(alpha=0.3)
-        ax_t.set_title(f"{LAW_LABELS[law]}: thruster forces")
-        ax_j.set_title(f"{LAW_LABELS[law]}: joint torques")
+        ax_t.set_title(f"{LAW_LABELS.get(law, law)}: thruster forces")
+        ax_j.set_title(f"{LAW_LABELS.get(law, law)}: joint torques")
     axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
     axes[0, 1].legend(fontsize=7, ncol=4, loc="upper right")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle("Fig. 4: applied thruster forces and joint torques (dashed: limits)")
     fig.tight_layout()
-    return _save(fig, out, "fig4")
+    return fig
+
+
+def fig4(
+    results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int, out: Path
+) -> list[Path]:
+    """Write :func:`draw_fig4` as ``out``/fig4.png and .svg; returns the paths."""
+    return _save(draw_fig4(results, sc, n_thrusters), out, "fig4")
 
 
 def write_figures(

@@ -1,0 +1,151 @@
+"""The study's figures draw every time series through min/max envelopes: a period-2 limit cycle
+(+-A every sample) shows as the band it covers, a slow signal is drawn exactly, and the figure
+functions run on a small synthetic result."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from eelume.sim.result import SimulationResult
+from eelume.study.figures import BINS, draw_fig2, draw_fig3, draw_fig4, envelope, write_figures
+from eelume.study.scenario import load_scenario
+
+N_THRUSTERS, N_JOINTS = 7, 8
+A = 43.0  # amplitude of the period-2 limit cycle [N]
+
+
+def synthetic(n: int, *, chatter: bool) -> SimulationResult:
+    """A made-up study result with ``n`` samples at 1 ms: slow sines everywhere, and with
+    ``chatter`` the thrusts, joint torques and task errors alternating every sample."""
+    t = np.arange(n) * 1e-3
+    slow = np.sin(2 * np.pi * t / max(t[-1], 1e-3) * 3)  # three periods over the run
+    alt = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)  # +1, -1, +1, ... every sample
+    n_u = N_THRUSTERS + N_JOINTS
+    u = (A * alt if chatter else A * slow)[:, None] * np.ones(n_u)
+    err = (1.0 + 0.9 * alt) if chatter else (1.5 + slow)  # > 0: a norm
+    diag = {}
+    for i, dim in enumerate((3, 3, 8)):
+        diag[f"x_d_{i + 1}"] = 0.1 * slow[:, None] * np.arange(1, dim + 1)
+        diag[f"x_tilde_{i + 1}"] = err[:, None] * np.eye(dim)[0]
+    return SimulationResult(
+        t=t,
+        q=np.zeros((n, 15)),
+        v=np.zeros((n, 14)),
+        tau_cmd=np.zeros((n, 14)),
+        tau_applied=np.zeros((n, 14)),
+        u_cmd=u,
+        u=u,
+        saturated=np.zeros((n, n_u), dtype=bool),
+        diagnostics=diag,
+        metadata={"model": "eelume"},
+    )
+
+
+def lines(fig: Figure) -> list[np.ndarray]:
+    """The (x, y) vertices of every data line of ``fig`` (not the limit / marker lines)."""
+    out = []
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            xy = np.asarray(line.get_xydata(), dtype=float)
+            if len(xy) > 2:  # axhline / axvline have 2 vertices
+                out.append(xy)
+    return out
+
+
+def covers_band(xy: np.ndarray, lo: float, hi: float, t_end: float, windows: int = 10) -> None:
+    """In every one of ``windows`` equal parts of [0, t_end] the line reaches lo and hi."""
+    edges = np.linspace(0.0, t_end, windows + 1)
+    for a, b in itertools.pairwise(edges):
+        y = xy[(xy[:, 0] >= a) & (xy[:, 0] <= b), 1]
+        assert len(y) > 0, (a, b)
+        assert y.max() == pytest.approx(hi, rel=1e-12), (a, b, y.max())
+        assert y.min() == pytest.approx(lo, rel=1e-12), (a, b, y.min())
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+# ----------------------------------------------------------------------------- envelope
+def test_period_two_signal_is_drawn_as_its_band(scenario) -> None:
+    """+-A every sample for 60 000 samples: every thrust and joint-torque line of fig4 reaches
+    +A and -A in each tenth of the run (decimation by every k-th sample, k even, drew a
+    constant +A), and so does the task-error line of fig3 (between 0.1 and 1.9)."""
+    result = synthetic(60_000, chatter=True)
+    t_end = float(result.t[-1])
+    fig = draw_fig4({"sliding_mode": result}, scenario, N_THRUSTERS)
+    drawn = lines(fig)
+    assert len(drawn) == N_THRUSTERS + N_JOINTS
+    for xy in drawn:
+        assert len(xy) <= 2 * BINS
+        covers_band(xy, -A, A, t_end)
+    fig = draw_fig3({"sliding_mode": result, "impedance": result}, scenario)
+    drawn = lines(fig)
+    assert len(drawn) == 2 * len(scenario.task_order)
+    for xy in drawn:
+        covers_band(xy, 0.1, 1.9, t_end)
+
+
+def test_envelope_of_a_slow_sine_is_its_per_bin_min_and_max() -> None:
+    """60 001 samples of a sine (3 periods) into 3000 bins of 21 samples: each bin is drawn as
+    its min and max sample, in time order, at their own time stamps (exact samples: the sine's
+    per-bin extremes to 1e-12)."""
+    n, bins = 60_001, 3000
+    t = np.linspace(0.0, 60.0, n)
+    y = np.sin(2 * np.pi * t / 20.0)
+    tx, yx = envelope(t, y, bins)
+    k = -(-n // bins)
+    n_bins = -(-n // k)
+    assert len(tx) == len(yx) == 2 * n_bins
+    for b in range(n_bins):
+        seg = slice(b * k, min((b + 1) * k, n))
+        pair = yx[2 * b : 2 * b + 2]
+        assert pair.min() == pytest.approx(y[seg].min(), abs=1e-12)
+        assert pair.max() == pytest.approx(y[seg].max(), abs=1e-12)
+        assert t[seg][0] <= tx[2 * b] <= tx[2 * b + 1] <= t[seg][-1]
+    np.testing.assert_allclose(yx, np.sin(2 * np.pi * tx / 20.0), atol=1e-12)  # on the sine
+
+
+def test_signals_shorter_than_the_bins_are_drawn_sample_by_sample(scenario) -> None:
+    """Fewer samples than bins: envelope returns the samples, and the figures draw them."""
+    t = np.linspace(0.0, 1.0, 500)
+    y = np.cos(7 * t)
+    tx, yx = envelope(t, y, 1000)
+    assert np.array_equal(tx, t) and np.array_equal(yx, y)
+    result = synthetic(800, chatter=False)
+    drawn = lines(draw_fig4({"impedance": result}, scenario, N_THRUSTERS))
+    assert len(drawn) == N_THRUSTERS + N_JOINTS
+    for k, xy in enumerate(drawn):
+        assert np.array_equal(xy[:, 0], result.t)
+        assert np.array_equal(xy[:, 1], result.u[:, k])
+    (ee, *_rest) = lines(draw_fig2(result, scenario, np.zeros(3)))
+    assert np.array_equal(ee[:, 1], result.diagnostics["x_d_1"][:, 0])
+
+
+def test_envelope_keeps_nan_and_rejects_bad_input() -> None:
+    y = np.arange(100.0)
+    y[37] = np.nan
+    _, yx = envelope(np.arange(100.0), y, 10)
+    assert np.isnan(yx).sum() >= 1  # a gap in the line, not a made-up value
+    with pytest.raises(ValueError, match="one shape"):
+        envelope(np.arange(3.0), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="bins"):
+        envelope(np.arange(3.0), np.zeros(3), 0)
+
+
+# ----------------------------------------------------------------------------- the figures
+def test_study_figures_from_a_small_synthetic_result(tmp_path, scenario) -> None:
+    results = {law: synthetic(2500, chatter=law == "sliding_mode") for law in scenario.laws}
+    paths = write_figures(results, scenario, np.zeros(3), N_THRUSTERS, tmp_path)
+    assert sorted(p.name for p in paths) == sorted(
+        f"fig{k}.{ext}" for k in (2, 3, 4) for ext in ("png", "svg")
+    )
+    assert all(p.stat().st_size > 5000 for p in paths)
+    fig = draw_fig4(results, scenario, N_THRUSTERS)
+    assert len(fig.axes) == 2 * len(scenario.laws)
+    assert len(lines(fig)) == len(scenario.laws) * (N_THRUSTERS + N_JOINTS)
