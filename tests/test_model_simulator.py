@@ -127,7 +127,10 @@ def test_result_round_trip(tmp_path, eelume: VehicleModel) -> None:
     path = result.save(tmp_path / "run.npz")
     back = SimulationResult.load(path)
     for name in ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated"):
-        assert np.array_equal(getattr(back, name), getattr(result, name))
+        logged = getattr(result, name)  # equal to the stored precision (tests/test_result.py)
+        stored = logged.astype(SimulationResult.stored_dtype(name, logged))
+        assert getattr(back, name).dtype == stored.dtype
+        assert np.array_equal(getattr(back, name), stored)
     assert back.diagnostics["level_error"].shape == (11, 3)
     assert back.metadata["dt"] == 5e-3
     assert back.metadata["actuator_names"][0] == "thruster_1"

@@ -1,33 +1,245 @@
-"""Simulation results: the logged time series, saved to and loaded from NPZ files.
+"""Simulation results: the logged time series, saved to and loaded from compact NPZ files.
 
-Arrays have one row per logged time t_k (k = 0..N): ``q`` (N+1, nq), ``v`` (N+1, nv),
-``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u_cmd`` (N+1, n_u) the allocated actuator
-commands before saturation and ``u`` after it [N | N m], ``saturated`` (N+1, n_u) bool, and
-any controller diagnostics under ``diag/NAME``. ``metadata`` is a JSON-serialisable dict (model,
-dt, options, wall time).
+Arrays have one row per logged time t_k (k = 0..N): ``t`` (N+1,) [s], ``q`` (N+1, nq),
+``v`` (N+1, nv), ``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u_cmd`` (N+1, n_u) the
+allocated actuator commands before saturation and ``u`` after it [N | N m], ``saturated``
+(N+1, n_u) bool, and any controller diagnostics under ``diag/NAME``. ``metadata`` is a
+JSON-serialisable dict (model, dt, options, wall time).
+
+Stored precision (:meth:`SimulationResult.save`, recorded per array in the file's metadata
+under ``"storage"``; :meth:`SimulationResult.load` returns exactly the stored values, in the
+stored dtype):
+
+=====================================  =========  ==========================================
+array                                  stored as  why
+=====================================  =========  ==========================================
+``t`` [s], ``q``, ``v``, ``diag/t``    float64    the state and the time axis: a replay or a
+                                                  restart from a logged state is exact
+``tau_cmd``, ``tau_applied``,          float32    relative resolution 6e-8: far below any
+``u_cmd``, ``u`` [N | N m]                        actuator's precision and below what the
+                                                  study's metrics resolve (rel. 1e-6)
+other float64 ``diag/NAME``            float32    the same
+``saturated``, non-float diagnostics   as logged  (bool, integers: exact)
+=====================================  =========  ==========================================
+
+``save(path, precision="full")`` keeps every float array at its logged dtype (float64). A
+float32 array holds ``x.astype(np.float32)``: round to nearest, a magnitude beyond 3.4e38
+becomes +-inf. Computed from a reloaded 60 s study, every metric of ``metrics.json`` stays
+within 1e-7 relative of the one computed from the float64 arrays (counts identical).
+
+Encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed (as
+:func:`numpy.savez_compressed`), one member per array under the array's name plus ``metadata``
+(JSON text). Float arrays are coded losslessly before deflate ("predictive"), which is what
+makes a 60 s study at 1 ms fit in a few MB per law: each column's values are mapped to integers
+that increase with the float value (the IEEE bits, the sign-magnitude folded over), replaced by
+their residual after a predictor (differences of order 0..5 at lag 1, or 1..4 at lag 2 for a
+signal alternating every sample, or the difference to the same column of an earlier array of
+the same shape and precision, e.g. ``u`` to ``u_cmd``: identical where nothing saturates),
+zigzag-mapped to unsigned, and split into byte planes (most significant byte of every sample
+first), so deflate sees long runs of zero bytes. The member then holds the uint8 byte planes
+(columns, bytes per value, rows); :func:`decode_array` inverts it exactly. The predictor of
+every column is chosen at save time (the smallest estimated code length) and recorded in the
+metadata. ``encoding="plain"`` writes the arrays as they are (readable by ``numpy.load`` alone).
+
+Writing is atomic: the file is written under a temporary name in the target directory and
+renamed, so a half-written file never exists under the final name. Files of format
+``eelume-result/1`` (uncompressed or compressed float64 arrays, the earlier writer) load
+unchanged.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import uuid
 import zipfile
+import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from eelume.errors import ResultFileError
+from eelume.errors import ParameterError, ResultFileError
 
-__all__ = ["SimulationResult"]
+__all__ = ["PRECISION", "SimulationResult", "decode_array", "encode_array"]
 
 _ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
-_FORMAT = "eelume-result/1"
+_FORMAT = "eelume-result/2"
+_OLD_FORMATS = ("eelume-result/1",)
+_RESERVED = ("format", "storage")
+
+PRECISION: dict[str, str] = {
+    "t": "float64",
+    "q": "float64",
+    "v": "float64",
+    "diag/t": "float64",
+    "tau_cmd": "float32",
+    "tau_applied": "float32",
+    "u_cmd": "float32",
+    "u": "float32",
+}
+"""Stored float dtype per array name (see the module doc); any other float64 array (the
+diagnostics ``diag/NAME``) is stored as float32."""
+
+_DEFAULT_FLOAT = "float32"
+_FLOATS: dict[str, np.dtype[Any]] = {"float32": np.dtype("<f4"), "float64": np.dtype("<f8")}
+_SIGNED: dict[int, np.dtype[Any]] = {4: np.dtype("<i4"), 8: np.dtype("<i8")}
+_UNSIGNED: dict[int, np.dtype[Any]] = {4: np.dtype("<u4"), 8: np.dtype("<u8")}
+_PREDICTORS: tuple[tuple[int, ...], ...] = (
+    (),
+    *((1,) * order for order in range(1, 6)),
+    *((2,) * order for order in range(1, 5)),
+)
+"""Candidate predictors of a column: lags of successive differences (e.g. (1, 1): second
+difference; (2,): x_k - x_{k-2}, which removes a period-2 alternation)."""
 
 
+# ----------------------------------------------------------------------------- the codec
+def _keys(values: np.ndarray) -> np.ndarray:
+    """Signed integers that increase with the float values (little-endian IEEE bits with the
+    magnitude bits of negative numbers inverted); the map is its own inverse on the bits."""
+    width = values.dtype.itemsize
+    bits = values.view(_SIGNED[width])
+    return bits ^ ((bits >> (8 * width - 1)) & np.iinfo(_SIGNED[width]).max)
+
+
+def _floats(keys: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """Inverse of :func:`_keys`."""
+    return _keys(keys.view(dtype)).view(dtype)
+
+
+def _difference(x: np.ndarray, lag: int) -> np.ndarray:
+    """y_k = x_k - x_{k-lag} along axis 0 (the first ``lag`` rows kept), wrapping integers."""
+    y = x.copy()
+    y[lag:] -= x[:-lag]
+    return y
+
+
+def _undifference(y: np.ndarray, lag: int) -> np.ndarray:
+    """Inverse of :func:`_difference`: cumulative sums of every lag-th row, wrapping."""
+    x = np.empty_like(y)
+    for phase in range(lag):
+        np.cumsum(y[phase::lag], axis=0, dtype=y.dtype, out=x[phase::lag])
+    return x
+
+
+def _zigzag(r: np.ndarray) -> np.ndarray:
+    """Signed -> unsigned with small magnitudes small: 0, -1, 1, -2, ... -> 0, 1, 2, 3, ..."""
+    width = r.dtype.itemsize
+    return ((r << 1) ^ (r >> (8 * width - 1))).view(_UNSIGNED[width])
+
+
+def _unzigzag(z: np.ndarray) -> np.ndarray:
+    width = z.dtype.itemsize
+    return (z >> 1).view(_SIGNED[width]) ^ -((z & 1).view(_SIGNED[width]))
+
+
+def _code_length(z: np.ndarray) -> np.ndarray:
+    """Estimated bits per column of unsigned residuals ``z`` (N, m): sum of log2(1 + z)."""
+    return np.log2(z.astype(np.float32) + np.float32(1.0)).sum(axis=0, dtype=np.float64)
+
+
+def _byte_planes(z: np.ndarray) -> np.ndarray:
+    """(N, m) unsigned little-endian -> uint8 (m, bytes per value, N), least significant first."""
+    n, m = z.shape
+    width = z.dtype.itemsize
+    raw = np.ascontiguousarray(z.T).view(np.uint8).reshape(m, n, width)
+    return np.ascontiguousarray(raw.transpose(0, 2, 1))
+
+
+def _from_byte_planes(planes: np.ndarray, width: int) -> np.ndarray:
+    m, _, n = planes.shape
+    raw = np.ascontiguousarray(planes.transpose(0, 2, 1))
+    return raw.view(_UNSIGNED[width]).reshape(m, n).T
+
+
+def _predictor_name(lags: tuple[int, ...]) -> str:
+    return "d" + "".join(str(lag) for lag in lags) if lags else "raw"
+
+
+def _lags(name: str) -> tuple[int, ...]:
+    if name == "raw":
+        return ()
+    if name.startswith("d") and len(name) > 1 and set(name[1:]) <= {"1", "2"}:
+        return tuple(int(c) for c in name[1:])
+    raise ValueError(f"unknown predictor {name!r}")
+
+
+def encode_array(
+    values: np.ndarray, references: dict[str, np.ndarray] | None = None
+) -> tuple[np.ndarray, list[str]]:
+    """Losslessly code a float32/float64 array (N, ...) for deflate (see the module doc).
+
+    ``references``: earlier arrays (name -> array of the same shape and dtype) a column may be
+    coded against. Returns the uint8 byte planes (m, bytes per value, N) and, per column of
+    ``values.reshape(N, -1)``, its predictor: "raw", "d1", "d11", ..., "d2", "d22", ..., or
+    "ref:NAME"."""
+    dtype = _FLOATS[values.dtype.name]
+    n = len(values)
+    flat = np.ascontiguousarray(values.reshape(n, -1), dtype=dtype)
+    with np.errstate(over="ignore"):
+        keys = _keys(flat)
+        candidates: list[tuple[str, np.ndarray]] = []
+        for lags in _PREDICTORS:
+            r = keys
+            for lag in lags:
+                r = _difference(r, lag)
+            candidates.append((_predictor_name(lags), _zigzag(r)))
+        for name, ref in (references or {}).items():
+            ref_keys = _keys(np.ascontiguousarray(ref.reshape(n, -1), dtype=dtype))
+            candidates.append((f"ref:{name}", _zigzag(keys - ref_keys)))
+    costs = np.stack([_code_length(z) for _, z in candidates])  # (candidates, m)
+    best = costs.argmin(axis=0)
+    z = np.empty(flat.shape, _UNSIGNED[dtype.itemsize])
+    for j, c in enumerate(best):
+        z[:, j] = candidates[c][1][:, j]
+    return _byte_planes(z), [candidates[c][0] for c in best]
+
+
+def decode_array(
+    planes: np.ndarray,
+    dtype: str,
+    shape: Sequence[int],
+    predictors: Sequence[str],
+    references: dict[str, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Inverse of :func:`encode_array`: the array of ``dtype`` ("float32" | "float64") and
+    ``shape``, bit for bit. Raises ValueError if the pieces do not fit together."""
+    if dtype not in _FLOATS:
+        raise ValueError(f"unknown float dtype {dtype!r}")
+    ftype = _FLOATS[dtype]
+    width = ftype.itemsize
+    n = int(shape[0])
+    m = int(np.prod(shape[1:], dtype=np.int64))
+    if planes.dtype != np.uint8 or planes.shape != (m, width, n) or len(predictors) != m:
+        raise ValueError(
+            f"coded array {planes.dtype} {planes.shape} with {len(predictors)} predictors does "
+            f"not fit shape {tuple(shape)} of {dtype}"
+        )
+    with np.errstate(over="ignore"):
+        r = _unzigzag(_from_byte_planes(planes, width))
+        keys = np.empty((n, m), _SIGNED[width])
+        for j, name in enumerate(predictors):
+            if name.startswith("ref:"):
+                ref = (references or {}).get(name[4:])
+                if ref is None or ref.dtype != ftype or ref.shape != tuple(shape):
+                    raise ValueError(f"column {j} refers to a missing or unlike array {name!r}")
+                ref_keys = _keys(np.ascontiguousarray(ref.reshape(n, -1), dtype=ftype))
+                keys[:, j] = r[:, j] + ref_keys[:, j]
+                continue
+            col = r[:, j]
+            for lag in reversed(_lags(name)):
+                col = _undifference(col, lag)
+            keys[:, j] = col
+    return _floats(keys, ftype).reshape(tuple(shape)).astype(np.dtype(dtype))
+
+
+# ----------------------------------------------------------------------------- the result
 @dataclass
 class SimulationResult:
-    """Time series of one simulation (see the module doc for shapes and units)."""
+    """Time series of one simulation (see the module doc for shapes, units and precision)."""
 
     t: np.ndarray
     q: np.ndarray
@@ -48,40 +260,106 @@ class SimulationResult:
         """Fraction of logged samples in which at least one actuator saturated."""
         return float(self.saturated.any(axis=1).mean()) if len(self.saturated) else 0.0
 
-    def save(self, path: str | Path) -> Path:
-        """Write the result as a compressed NPZ file; returns the path."""
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every logged array by its stored name (``t``, ..., ``saturated``, ``diag/NAME``)."""
+        out = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        out.update({f"diag/{k}": np.asarray(v) for k, v in self.diagnostics.items()})
+        return out
+
+    @staticmethod
+    def stored_dtype(name: str, values: np.ndarray, precision: str = "compact") -> np.dtype:
+        """The dtype array ``name`` is stored at by :meth:`save` (see the module doc)."""
+        if values.dtype.kind != "f" or values.dtype.itemsize not in (4, 8):
+            return values.dtype
+        if precision == "full" or values.dtype.itemsize == 4:
+            return np.dtype(values.dtype.name)
+        return np.dtype(PRECISION.get(name, _DEFAULT_FLOAT))
+
+    def save(
+        self, path: str | Path, *, precision: str = "compact", encoding: str = "predictive"
+    ) -> Path:
+        """Write the result as a compressed NPZ file, atomically; returns the path.
+
+        ``precision``: "compact" (the module doc's table: state and time float64, the rest
+        float32) or "full" (every array at its logged dtype). ``encoding``: "predictive" (the
+        lossless coding of the module doc, several times smaller) or "plain" (arrays as they
+        are, for ``numpy.load``). The stored dtype, shape and coding of every array are
+        recorded in the metadata under ``"storage"``."""
+        if precision not in ("compact", "full"):
+            raise ParameterError(f"precision must be 'compact' or 'full', got {precision!r}")
+        if encoding not in ("predictive", "plain"):
+            raise ParameterError(f"encoding must be 'predictive' or 'plain', got {encoding!r}")
+        clash = [k for k in _RESERVED if k in self.metadata]
+        if clash:
+            raise ParameterError(f"metadata keys {clash} are reserved for the file format")
         path = Path(path)
+        members: dict[str, Any] = {}  # name -> the array written
+        storage: list[dict[str, Any]] = []
+        stored: dict[str, np.ndarray] = {}
+        for name, values in self.arrays().items():
+            with np.errstate(over="ignore"):  # beyond float32's range: +-inf, as astype
+                values = values.astype(self.stored_dtype(name, values, precision), copy=False)
+            entry: dict[str, Any] = {
+                "name": name,
+                "dtype": values.dtype.name,
+                "shape": list(values.shape),
+            }
+            if encoding == "predictive" and values.dtype.name in _FLOATS and values.size:
+                refs = {k: a for k, a in stored.items() if _alike(a, values.shape, values.dtype)}
+                members[name], entry["predictors"] = encode_array(values, refs)
+                entry["encoding"] = "predictive"
+            else:
+                members[name] = values
+                entry["encoding"] = "plain"
+            stored[name] = values
+            storage.append(entry)
+        meta = {**self.metadata, "format": _FORMAT, "storage": storage}
+        members["metadata"] = np.array(json.dumps(meta))
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
-        arrays.update({f"diag/{k}": v for k, v in self.diagnostics.items()})
-        meta = {"format": _FORMAT, **self.metadata}
-        arrays["metadata"] = np.array(json.dumps(meta))
-        with path.open("wb") as fh:
-            np.savez_compressed(fh, **arrays)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+        try:
+            with tmp.open("xb") as fh:
+                np.savez_compressed(fh, **members)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a file written by :meth:`save`; raises ResultFileError if missing or corrupt."""
+        """Read a file written by :meth:`save` (or by the format-1 writer); every array comes
+        back exactly as stored, in its stored dtype. Raises ResultFileError if the file is
+        missing, corrupt or of an unknown format."""
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(f"simulation result file not found: {path}")
         try:
             with np.load(path, allow_pickle=False) as npz:
                 data = {k: npz[k] for k in npz.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
             raise ResultFileError(f"{path}: not a readable result file (NPZ): {exc}") from exc
-        missing = [k for k in (*_ARRAYS, "metadata") if k not in data]
-        if missing:
-            raise ResultFileError(f"{path}: result file lacks the array(s) {missing}")
+        if "metadata" not in data:
+            raise ResultFileError(f"{path}: result file lacks the array(s) ['metadata']")
         try:
             meta = json.loads(str(data.pop("metadata")))
         except json.JSONDecodeError as exc:
             raise ResultFileError(f"{path}: corrupt metadata: {exc}") from exc
-        if meta.get("format") != _FORMAT:
+        fmt = meta.pop("format", None) if isinstance(meta, dict) else None
+        if fmt == _FORMAT:
+            data = _decode_members(path, data, meta.pop("storage", None))
+        elif fmt not in _OLD_FORMATS:
             raise ResultFileError(
-                f"{path}: metadata format must be {_FORMAT!r}, got {meta.get('format')!r}"
+                f"{path}: metadata format must be {_FORMAT!r} (or the older "
+                f"{', '.join(map(repr, _OLD_FORMATS))}), got {fmt!r}"
             )
+        odd = [k for k, a in data.items() if not isinstance(a, np.ndarray)]
+        if odd:
+            raise ResultFileError(f"{path}: member(s) {odd} are not arrays (.npy)")
+        missing = [k for k in _ARRAYS if k not in data]
+        if missing:
+            raise ResultFileError(f"{path}: result file lacks the array(s) {missing}")
         n = len(data["t"])
         for k in _ARRAYS:
             if len(data[k]) != n:
@@ -89,5 +367,44 @@ class SimulationResult:
         if n > 1 and not np.all(np.diff(data["t"]) > 0):
             raise ResultFileError(f"{path}: time stamps 't' are not strictly increasing")
         diags = {k[5:]: data.pop(k) for k in list(data) if k.startswith("diag/")}
-        meta.pop("format")
         return cls(**{k: data[k] for k in _ARRAYS}, diagnostics=diags, metadata=meta)
+
+
+def _alike(a: np.ndarray, shape: tuple[int, ...], dtype: np.dtype) -> bool:
+    """Whether ``a`` can be a reference array of a coded array of ``shape`` and ``dtype``."""
+    return a.shape == tuple(shape) and a.dtype == dtype
+
+
+def _decode_members(path: Path, data: dict[str, np.ndarray], storage: Any) -> dict[str, np.ndarray]:
+    """The arrays of a format-2 file from its members and its ``storage`` list."""
+    if not isinstance(storage, list):
+        raise ResultFileError(f"{path}: metadata lacks the 'storage' list of format {_FORMAT!r}")
+    out: dict[str, np.ndarray] = {}
+    for entry in storage:
+        try:
+            name, dtype, shape = entry["name"], entry["dtype"], tuple(entry["shape"])
+            coding = entry["encoding"]
+        except (KeyError, TypeError) as exc:
+            raise ResultFileError(f"{path}: malformed storage entry {entry!r}") from exc
+        if name not in data:
+            raise ResultFileError(f"{path}: result file lacks the array(s) [{name!r}]")
+        member = data[name]
+        if not isinstance(member, np.ndarray):
+            raise ResultFileError(f"{path}: member {name!r} is not an array (.npy)")
+        try:
+            if coding == "predictive":
+                refs = {k: a for k, a in out.items() if _alike(a, shape, np.dtype(dtype))}
+                values = decode_array(member, dtype, shape, entry["predictors"], refs)
+            elif coding == "plain":
+                values = member
+            else:
+                raise ValueError(f"unknown encoding {coding!r}")
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ResultFileError(f"{path}: array {name!r} cannot be decoded: {exc}") from exc
+        if values.shape != shape or values.dtype.name != dtype:
+            raise ResultFileError(
+                f"{path}: array {name!r} is {values.dtype} {values.shape}, its storage entry "
+                f"says {dtype} {shape}"
+            )
+        out[name] = values
+    return out
