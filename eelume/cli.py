@@ -35,7 +35,7 @@ def _paper(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     backend = "numpy" if args.reference else "compiled"
-    metrics = run_paper(sc, out, processes=args.processes, backend=backend)
+    metrics = run_paper(sc, out, processes=args.processes, backend=backend, meshcat=args.meshcat)
     for law, m in metrics["laws"].items():
         t = m["tasks"]
         print(
@@ -46,19 +46,24 @@ def _paper(args: argparse.Namespace) -> int:
             f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
             f"({m['wall_time_s']:.0f} s)"
         )
-    print(f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz")
-    if args.meshcat:
-        from eelume.viz.viewer import replay
-
-        for law in sc.laws:
-            replay(out / f"{law}.npz", html=out / f"{law}.html")
-            print(f"wrote {out}/{law}.html (meshcat replay, works offline)")
+    html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
+    print(
+        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{html}, manifest.json"
+    )
     return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from eelume.errors import OutputError
+    from eelume.study.rundir import MANIFEST, verify
     from eelume.viz.viewer import replay
 
+    result = Path(args.result)
+    if args.html and Path(args.html).resolve() == result.resolve():
+        raise OutputError(f"--html {args.html}: is the result file itself; choose another path")
+    if (result.parent / MANIFEST).is_file() or (result.parent / "metrics.json").is_file():
+        for problem in verify(result.parent):  # a run directory of eelume paper
+            print(f"eelume replay: warning: {problem}", file=sys.stderr)
     if args.html:
         print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
         return 0

@@ -52,6 +52,11 @@ class BackendError(EelumeError, ValueError):
     cannot be traced symbolically); the message names it and says what to do."""
 
 
+class OutputError(EelumeError, OSError):
+    """An output directory or file cannot be written as asked (not a directory, not writable,
+    locked by another run, equal to an input); the message names the path."""
+
+
 class ResultFileError(EelumeError):
     """A saved simulation result is missing or corrupt."""
 

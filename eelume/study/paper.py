@@ -1,5 +1,9 @@
 """``eelume paper``: run the study for each law (in parallel processes), then write the
-results, ``metrics.json``, the figures and ``report.md`` into one directory."""
+results, ``metrics.json``, the figures and ``report.md`` into one directory.
+
+The directory is written as a whole (:class:`eelume.study.rundir.RunDirectory`): checked and
+locked before anything is simulated, every file staged beside it, a ``manifest.json`` written
+last, then swapped in; an interrupted run leaves the previous complete run untouched."""
 
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ import numpy as np
 
 from eelume.sim.result import SimulationResult
 from eelume.study.metrics import law_metrics, sliding_mode_stiffness
+from eelume.study.rundir import RunDirectory, kill_point
 from eelume.study.runner import run_law
 from eelume.study.scenario import Scenario
 from eelume.study.setup import build_setup
@@ -110,31 +115,52 @@ def run_paper(
     processes: int | None = None,
     progress: bool | None = None,
     backend: str = "compiled",
+    meshcat: bool = False,
 ) -> dict[str, Any]:
     """Run every law of ``sc``, write all outputs into ``out``; returns the metrics.
 
     ``backend``: "compiled" (default) or "numpy" (the readable implementations) for the
-    controller, the plant and the allocation (:mod:`eelume.study.runner`)."""
+    controller, the plant and the allocation (:mod:`eelume.study.runner`). ``meshcat``: also a
+    self-contained HTML replay per law. OutputError (before simulating) if ``out`` cannot be
+    written (module docstring)."""
     from eelume.study.figures import write_figures
     from eelume.study.report import render_report
 
-    out.mkdir(parents=True, exist_ok=True)
-    show = sys.stderr.isatty() if progress is None else progress
-    n = processes or min(len(sc.laws), os.cpu_count() or 1)
-    start = time.perf_counter()
-    if n > 1:
-        walls = _parallel(sc, out, n, show, backend)
-    else:
-        walls = {}
+    inputs = {
+        "scenario": str(sc.source),
+        "scenario_name": sc.name,
+        "laws": list(sc.laws),
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "backend": backend,
+    }
+    with RunDirectory(out, inputs=inputs) as run:
+        show = sys.stderr.isatty() if progress is None else progress
+        n = processes or min(len(sc.laws), os.cpu_count() or 1)
+        start = time.perf_counter()
+        if n > 1:
+            walls = _parallel(sc, run.staging, n, show, backend)
+        else:
+            walls = {}
+            setup = build_setup(sc)
+            for law in sc.laws:
+                result, walls[law] = run_law(setup, law, backend=backend, progress=show)
+                result.save(run.path(f"{law}.npz"))
+        kill_point("results")
+        results = {law: SimulationResult.load(run.path(f"{law}.npz")) for law in sc.laws}
+        metrics = compute_metrics(sc, results, walls)
         setup = build_setup(sc)
-        for law in sc.laws:
-            result, walls[law] = run_law(setup, law, backend=backend, progress=show)
-            result.save(out / f"{law}.npz")
-    results = {law: SimulationResult.load(out / f"{law}.npz") for law in sc.laws}
-    metrics = compute_metrics(sc, results, walls)
-    setup = build_setup(sc)
-    write_figures(results, sc, setup.ee_position_ref, len(setup.plant.thruster_names), out)
-    metrics["total_wall_time_s"] = time.perf_counter() - start
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    (out / "report.md").write_text(render_report(metrics))
+        n_thrusters = len(setup.plant.thruster_names)
+        write_figures(results, sc, setup.ee_position_ref, n_thrusters, run.staging)
+        kill_point("figures")
+        metrics["total_wall_time_s"] = time.perf_counter() - start
+        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        kill_point("report")
+        run.path("report.md").write_text(render_report(metrics))
+        if meshcat:
+            from eelume.viz.viewer import replay
+
+            for law in sc.laws:
+                replay(run.path(f"{law}.npz"), html=run.path(f"{law}.html"))
+        run.commit()
     return metrics

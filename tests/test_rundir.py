@@ -1,0 +1,142 @@
+"""A run directory is never half-written or mixed with an older run (eelume.study.rundir):
+staged beside ``out``, a manifest written last, swapped in; interrupted runs (a real child process
+killed at a chosen moment of writing) leave the previous complete run intact."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from eelume.cli import main
+from eelume.errors import OutputError
+from eelume.study.rundir import KILL_POINT_VARIABLE, MANIFEST, RunDirectory, verify
+
+SHORT = ["--duration", "0.05", "--processes", "1"]
+
+
+def _manifest(out: Path) -> dict:
+    return json.loads((out / MANIFEST).read_text())
+
+
+@pytest.fixture(scope="module")
+def complete_run(tmp_path_factory) -> Path:
+    """One complete short run of two laws (copied by each test that needs it)."""
+    out = tmp_path_factory.mktemp("runs") / "paper"
+    assert main(["paper", *SHORT, "--laws", "impedance,sliding", "--out", str(out)]) == 0
+    return out
+
+
+def _copy(run: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "paper"
+    shutil.copytree(run, out)
+    return out
+
+
+def test_a_run_is_complete_and_listed(complete_run):
+    assert verify(complete_run) == []
+    m = _manifest(complete_run)
+    assert m["complete"] is True and m["format"] == "eelume-run/1"
+    names = set(m["files"])
+    assert {"impedance.npz", "sliding.npz", "metrics.json", "report.md", "fig3.png"} <= names
+    assert m["inputs"]["laws"] == ["impedance", "sliding"]
+    assert {"eelume-tpic", "pin", "casadi", "numpy", "python"} <= set(m["versions"])
+    assert not list(complete_run.parent.glob(".paper.*"))  # no staging, lock or old run left
+
+
+def test_a_later_run_replaces_the_whole_directory(complete_run, tmp_path):
+    out = _copy(complete_run, tmp_path)
+    assert main(["paper", *SHORT, "--laws", "impedance", "--out", str(out)]) == 0
+    assert not (out / "sliding.npz").exists()  # the older run's file is not mixed in
+    assert verify(out) == []
+    assert list(_manifest(out)["inputs"]["laws"]) == ["impedance"]
+
+
+def test_verify_reports_a_changed_or_foreign_file(complete_run, tmp_path):
+    out = _copy(complete_run, tmp_path)
+    (out / "report.md").write_text("edited")
+    (out / "notes.txt").write_text("mine")
+    problems = "\n".join(verify(out))
+    assert "report.md: differs from the manifest" in problems
+    assert "notes.txt: not part of the run" in problems
+    assert "no manifest.json" in verify(tmp_path)[0]
+
+
+@pytest.mark.parametrize("point", ["results", "figures", "report", "commit"])
+def test_an_interrupted_run_leaves_the_previous_run_intact(complete_run, tmp_path, point):
+    """A real `eelume paper` child process SIGKILLs itself at ``point`` while writing."""
+    out = _copy(complete_run, tmp_path)
+    before = _manifest(out)
+    env = dict(os.environ, **{KILL_POINT_VARIABLE: point})
+    cmd = [sys.executable, "-m", "eelume.cli", "paper", *SHORT, "--laws", "impedance"]
+    proc = subprocess.run([*cmd, "--out", str(out)], env=env, capture_output=True, check=False)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
+    assert verify(out) == []  # the previous complete run, exactly
+    assert _manifest(out) == before
+    assert list(tmp_path.glob(".paper.partial-*"))  # what the killed run left beside it
+    # the next run cleans up after the killed one and completes
+    assert main(["paper", *SHORT, "--laws", "sliding", "--out", str(out)]) == 0
+    assert verify(out) == [] and not list(tmp_path.glob(".paper.*"))
+
+
+def test_bad_output_paths_fail_before_simulating(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    start = time.perf_counter()
+    assert main(["paper", *SHORT, "--out", str(a_file)]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+    assert main(["paper", *SHORT, "--out", str(a_file / "sub")]) == 2
+    assert "cannot create" in capsys.readouterr().err
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("x")
+    assert main(["paper", *SHORT, "--out", str(foreign)]) == 2
+    assert "is no run directory of eelume paper" in capsys.readouterr().err
+    assert (foreign / "thesis.tex").read_text() == "x"
+    assert time.perf_counter() - start < 5.0  # nothing was simulated
+
+
+def test_a_second_run_into_the_same_directory_is_refused(tmp_path):
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (tmp_path / ".paper.lock").write_text(f"{other.pid}\n")
+        with pytest.raises(OutputError, match=rf"another run \(pid {other.pid}\)"):
+            RunDirectory(tmp_path / "paper").__enter__()
+    finally:
+        other.kill()
+        other.wait()
+    with RunDirectory(tmp_path / "paper") as run:  # the lock of a dead process is taken over
+        run.path("a.txt").write_text("a")
+        run.commit()
+    assert verify(tmp_path / "paper") == []
+    with pytest.raises(OutputError, match="plain file name"):
+        RunDirectory(tmp_path / "x").path("../escape")
+
+
+def test_replay_refuses_to_overwrite_its_input(complete_run, tmp_path, capsys):
+    out = _copy(complete_run, tmp_path)
+    npz = out / "impedance.npz"
+    size = npz.stat().st_size
+    assert main(["replay", str(npz), "--html", str(npz)]) == 2
+    assert "is the result file itself" in capsys.readouterr().err
+    assert npz.stat().st_size == size
+
+
+def test_a_run_killed_between_the_two_renames_is_recovered(complete_run, tmp_path):
+    """Killed after ``out`` was renamed aside and before the new run was renamed in: the next
+    run puts the previous one back before it starts."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    shutil.copytree(complete_run, tmp_path / f".paper.previous-{dead.pid}")
+    before = _manifest(tmp_path / f".paper.previous-{dead.pid}")
+    run = RunDirectory(tmp_path / "paper")
+    with run:
+        assert _manifest(tmp_path / "paper") == before  # restored at once
+    assert verify(tmp_path / "paper") == [] and not list(tmp_path.glob(".paper.*"))
