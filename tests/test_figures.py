@@ -1,6 +1,7 @@
 """The study's figures draw every time series through min/max envelopes: a period-2 limit cycle
 (+-A every sample) shows as the band it covers, a slow signal is drawn exactly, and the figure
-functions run on a small synthetic result."""
+functions run on a small synthetic result. The meshcat replay, which shows one sample per key
+frame, says on its page that it is decimated and how much the thrusts varied in between."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
+from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
 from eelume.study.figures import BINS, draw_fig2, draw_fig3, draw_fig4, envelope, write_figures
 from eelume.study.scenario import load_scenario
@@ -149,3 +151,33 @@ def test_study_figures_from_a_small_synthetic_result(tmp_path, scenario) -> None
     fig = draw_fig4(results, scenario, N_THRUSTERS)
     assert len(fig.axes) == 2 * len(scenario.laws)
     assert len(lines(fig)) == len(scenario.laws) * (N_THRUSTERS + N_JOINTS)
+
+
+# ----------------------------------------------------------------------------- meshcat replay
+def test_a_decimated_replay_says_so_on_its_page(tmp_path) -> None:
+    """2 s at 1 ms replayed at 30 key frames per second: the page states the decimation and
+    that the thrusts (chattering +-A every sample) varied by 2A = 86 N between key frames,
+    which the arrows, showing each key frame's sample (a slow +A, -A, -A pattern), do not
+    show. A replay of every sample carries no such note."""
+    from eelume.viz.viewer import RobotViewer, decimation_note, replay
+
+    model = VehicleModel.eelume()
+    result = synthetic(2001, chatter=True)
+    result.q[:] = model.neutral()
+    result.metadata["actuator_names"] = list(model.actuator_names)
+    viewer = RobotViewer(model)
+    viewer.play(result)
+    assert set(np.abs(result.u[viewer.played_indices, 0])) == {A}  # each arrow one sample
+    note = viewer.replay_note
+    assert note is not None and note.startswith("Decimated replay: 61 key frames of 2001")
+    assert "varied by up to 86 N" in note
+    assert 'id="eelume-note"' in viewer.html() and "varied by up to 86 N" in viewer.html()
+    page = replay(result.save(tmp_path / "run.npz"), html=tmp_path / "run.html")
+    assert "Decimated replay" in page.read_text()
+
+    every = RobotViewer(model)
+    every.play(result, fps=None)
+    assert every.replay_note is None and 'id="eelume-note"' not in every.html()
+    t = np.linspace(0.0, 1.0, 5)
+    assert decimation_note(t, np.arange(5)) is None
+    assert "varied" not in str(decimation_note(t, np.array([0, 4])))

@@ -10,6 +10,9 @@ What it shows (the Eelume's URDF has cylinders only: no mesh files, no network):
   of length ``arrow_scale * u_j`` metres (signed: a negative thrust points backwards);
 * the end-effector's desired path (the ``x_d`` the controller logged for the position level) and
   actual path, a marker on the desired point, and axis triads on the task frames;
+* a replay is decimated to about ``fps`` key frames per second; its page then says so, and by
+  how much the thrusts varied between key frames, which the arrows (the thrust of the sample
+  shown) cannot show (:func:`decimation_note`);
 * optionally a running simulation, live (:class:`LiveView`).
 
 Offline first: a :class:`RobotViewer` records every meshcat command in memory
@@ -26,6 +29,7 @@ from __future__ import annotations
 import base64
 import html as html_lib
 import json
+import logging
 import math
 import time
 from collections.abc import Iterable, Sequence
@@ -53,6 +57,7 @@ __all__ = [
     "RobotViewer",
     "SceneRecorder",
     "VisualizationError",
+    "decimation_note",
     "open_viewer",
     "playback_indices",
     "replay",
@@ -74,6 +79,8 @@ DESIRED_COLOR = 0x18B040
 ACTUAL_COLOR = 0x1060E0
 MIN_ARROW = 1e-6  # |length| of a zero-thrust arrow [m]: keeps the transform invertible
 ARROW_FULL_WIDTH = 0.15  # arrows shorter than this [m] are drawn thinner
+
+_log = logging.getLogger(__name__)
 
 
 class VisualizationError(EelumeError, ValueError):
@@ -149,12 +156,14 @@ class SceneRecorder:
                 out.append(node.animation)
         return out
 
-    def static_html(self, title: str = "eelume") -> str:
-        """One self-contained HTML page: meshcat's viewer JS and the scene, no network needed."""
+    def static_html(self, title: str = "eelume", note: str | None = None) -> str:
+        """One self-contained HTML page: meshcat's viewer JS and the scene, no network needed;
+        ``note``: a line of text shown over the scene (bottom left)."""
         js = VIEWER_JS.read_text(encoding="utf-8")
         blobs = [base64.b64encode(b).decode("ascii") for b in self.blobs()]
         return _PAGE.format(
             title=html_lib.escape(title),
+            note=f'<div id="eelume-note">{html_lib.escape(note)}</div>' if note else "",
             viewer_js=js.replace("</script", "<\\/script"),
             commands=json.dumps(blobs),
         )
@@ -168,10 +177,13 @@ _PAGE = """<!DOCTYPE html>
 <style>
 body {{ margin: 0; }}
 #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+#eelume-note {{ position: absolute; left: 8px; bottom: 8px; max-width: 60vw; padding: 4px 8px;
+  font: 13px sans-serif; background: rgba(255, 255, 255, 0.85); border-radius: 4px; }}
 </style>
 </head>
 <body>
 <div id="meshcat-pane"></div>
+{note}
 <script>
 {viewer_js}
 </script>
@@ -290,6 +302,33 @@ def playback_indices(t: np.ndarray, fps: float | None) -> np.ndarray:
     return np.unique(np.concatenate([[0], nearest, [n - 1]]))
 
 
+def decimation_note(t: np.ndarray, idx: np.ndarray, thrust: np.ndarray | None = None) -> str | None:
+    """What a replay showing only the samples ``idx`` of time stamps ``t`` [s] leaves out, in one
+    sentence for its page, or None if every sample is shown. ``thrust`` (N, n) [N]: the arrows'
+    thrusts; the sentence gives the largest range (max - min) of one thruster over the samples
+    from one key frame to the next, which the arrows (the thrust of the key frame's sample)
+    do not show: a thrust chattering faster than the key frames is not seen in the arrows."""
+    n = len(t)
+    if len(idx) >= n:
+        return None
+    span = float(t[-1] - t[0])
+    rate = (len(idx) - 1) / span if span > 0 else float("nan")
+    note = (
+        f"Decimated replay: {len(idx)} key frames of {n} samples (about {rate:.3g} per second, "
+        f"1 in {n / len(idx):.0f} samples shown)."
+    )
+    if thrust is not None and thrust.size and len(idx) > 1:
+        starts = idx[:-1]
+        hi = np.maximum.reduceat(thrust, starts, axis=0)
+        lo = np.minimum.reduceat(thrust, starts, axis=0)
+        worst = float(np.max(hi - lo))
+        note += (
+            " The thrust arrows show the thrust of each key frame's sample; between two key "
+            f"frames a thrust varied by up to {worst:.3g} N, which the arrows do not show."
+        )
+    return note
+
+
 def _quat(R: np.ndarray) -> list[float]:
     """three.js quaternion [x, y, z, w] of a rotation matrix."""
     return [float(c) for c in pin.Quaternion(np.asarray(R)).coeffs()]
@@ -401,6 +440,7 @@ class RobotViewer:
         self.q: np.ndarray | None = None
         self.u: np.ndarray | None = None
         self.animation: Animation | None = None
+        self.replay_note: str | None = None  # set by play(): what a decimated replay hides
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -671,6 +711,9 @@ class RobotViewer:
         self.vis.set_animation(anim, play=autoplay, repetitions=repetitions)
         self.animation = anim
         self.played_indices = idx
+        self.replay_note = decimation_note(t, idx, thrust)
+        if self.replay_note:
+            _log.info("%s", self.replay_note)
         return anim
 
     def _result_thrusts(self, result: SimulationResult) -> np.ndarray | None:
@@ -724,8 +767,9 @@ class RobotViewer:
 
     # ------------------------------------------------------------------ export
     def html(self, title: str | None = None) -> str:
-        """The current scene (and animation) as one self-contained HTML page."""
-        return self.recorder.static_html(title or self.name)
+        """The current scene (and animation) as one self-contained HTML page; a decimated
+        replay's page says so (:func:`decimation_note`)."""
+        return self.recorder.static_html(title or self.name, note=self.replay_note)
 
     def save_html(self, path: str | Path, title: str | None = None) -> Path:
         """Write :meth:`html` to ``path`` (parents created); returns the path."""
