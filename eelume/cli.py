@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from eelume.errors import EelumeError
+from eelume.errors import EelumeError, ParameterError
 
 __all__ = ["main"]
 
@@ -24,10 +24,12 @@ def _paper(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario).with_overrides(
         duration=args.duration,
         dt=args.dt,
-        laws=tuple(args.laws.split(",")) if args.laws else None,
+        laws=None if args.laws is None else tuple(args.laws.split(",")),
         continuous=True if args.continuous else None,
         control_period=args.control_period,
     )
+    if args.processes is not None and args.processes < 1:
+        raise ParameterError(f"--processes must be a positive integer, got {args.processes}")
     out = Path(args.out)
     print(
         f"eelume paper: scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at dt = "
@@ -96,6 +98,9 @@ def _info(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of an unexpected error"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
     p.add_argument("--scenario", help="scenario TOML file (default: the paper's study)")
@@ -149,6 +154,18 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except EelumeError as exc:
         print(f"eelume {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"eelume {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug or an unforeseen failure: one line, traceback on --debug
+        if args.debug:
+            raise
+        print(
+            f"eelume {args.command}: unexpected error: {type(exc).__name__}: {exc} "
+            "(run `eelume --debug ...` for the traceback)",
+            file=sys.stderr,
+        )
         return 2
 
 

@@ -52,6 +52,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from eelume.errors import EelumeError, OutputError, ParameterError
+
 __all__ = ["compare", "main", "run_benchmarks", "stats"]
 
 LAWS = ("impedance", "sliding", "sliding_mode")
@@ -569,10 +571,19 @@ def main(argv: list[str] | None = None) -> int:
         "--compare", nargs=2, type=Path, metavar=("A", "B"), help="compare two saved runs"
     )
     args = parser.parse_args(argv)
-    if args.compare:
-        a, b = (json.loads(p.read_text()) for p in args.compare)
-        print(compare(a, b))
-        return 0
+    try:
+        if args.compare:
+            a, b = (_load_run(p) for p in args.compare)
+            try:
+                print(compare(a, b))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ParameterError(f"--compare: not a run of eelume bench ({exc!r})") from exc
+            return 0
+        if args.json:
+            _check_writable(args.json)  # before minutes of benchmarks, not after
+    except EelumeError as exc:
+        print(f"eelume bench: error: {exc}", file=sys.stderr)
+        return 2
     if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
         # One BLAS thread, as the controller runs: on this shared 2-core machine a threaded
         # OpenBLAS spin-waits under load (the 38 x 38 products of the nv = 38 reference took
@@ -588,10 +599,37 @@ def main(argv: list[str] | None = None) -> int:
     res = run_benchmarks(quick=args.quick, log=lambda s: print(s, file=sys.stderr, flush=True))
     print(table(res))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=2))
+        tmp = args.json.with_name(f".{args.json.name}.tmp")
+        tmp.write_text(json.dumps(res, indent=2))
+        os.replace(tmp, args.json)  # atomic: never a half-written file under the name
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+def _load_run(path: Path) -> dict:
+    """A saved ``--json`` run, or ParameterError naming the file."""
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ParameterError(f"--compare {path}: cannot read it ({exc.strerror})") from exc
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ParameterError(f"--compare {path}: not a JSON file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ParameterError(f"--compare {path}: not a run of eelume bench (not an object)")
+    return data
+
+
+def _check_writable(path: Path) -> None:
+    """OutputError unless ``path`` can be written (its directory created if need be)."""
+    if path.is_dir():
+        raise OutputError(f"--json {path}: is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = path.with_name(f".{path.name}.probe")
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"--json {path}: cannot be written ({exc})") from exc
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -110,10 +110,36 @@ class Scenario:
             bad = [law for law in laws if law not in LAWS]
             if bad or not laws:
                 raise ScenarioError(f"--laws: unknown law(s) {bad}; choose from {list(LAWS)}")
+            twice = sorted({law for law in laws if laws.count(law) > 1})
+            if twice:
+                raise ScenarioError(f"--laws: law(s) {twice} given more than once")
             changes["laws"] = tuple(laws)
         if continuous is not None:
+            if continuous and control_period is not None:
+                raise ScenarioError(
+                    "--continuous evaluates the controller at every RK4 stage: it takes no "
+                    "--control-period"
+                )
             changes["continuous"] = continuous
-        return replace(self, **changes)
+        out = replace(self, **changes)
+        steps = out.duration / out.dt
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+            raise ScenarioError(
+                f"duration {out.duration} s is not a whole number of steps dt = {out.dt} s "
+                f"({steps:.6g} steps); the run would simulate "
+                f"{math.ceil(steps) * out.dt:g} s"
+            )
+        if steps > MAX_STEPS:
+            raise ScenarioError(
+                f"duration {out.duration} s at dt = {out.dt} s is {steps:.3g} steps, above the "
+                f"limit of {MAX_STEPS:.0e} (the logs of one law take ~0.1 MB per 100 steps)"
+            )
+        return out
+
+
+#: The most RK4 steps a run may take (1e8 steps = 28 h simulated at 1 ms; its logs would take
+#: ~100 GB): a larger duration is refused before anything is allocated.
+MAX_STEPS = 1e8
 
 
 def _multiple(period: float, dt: float) -> bool:

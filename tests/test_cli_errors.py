@@ -1,0 +1,55 @@
+"""Every CLI error path prints one clear line and exits 2, before anything is simulated."""
+
+from __future__ import annotations
+
+import pytest
+
+from eelume.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["paper", "--laws", ""], "unknown law(s) ['']"),
+        (["paper", "--laws", "sliding,sliding"], "given more than once"),
+        (["paper", "--continuous", "--control-period", "0.002"], "takes no --control-period"),
+        (["paper", "--duration", "1e9"], "above the limit of 1e+08"),
+        (["paper", "--duration", "0.0015"], "the run would simulate 0.002 s"),
+        (["paper", "--processes", "0"], "--processes must be a positive integer"),
+        (["paper", "--processes", "-1"], "--processes must be a positive integer"),
+        (["bench", "--compare", "/nonexistent/a.json", "/nonexistent/b.json"], "cannot read it"),
+    ],
+)
+def test_bad_arguments_give_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "o")] if argv[0] == "paper" else argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_bench_checks_its_outputs_first(tmp_path, capsys):
+    bad = tmp_path / "not-json.json"
+    bad.write_bytes(b"\xff\xfe")
+    assert main(["bench", "--compare", str(bad), str(bad)]) == 2
+    assert "not a JSON file" in capsys.readouterr().err
+    (tmp_path / "list.json").write_text("[1, 2]")
+    assert main(["bench", "--compare", str(tmp_path / "list.json"), str(bad)]) == 2
+    assert "not an object" in capsys.readouterr().err
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    assert main(["bench", "--json", str(a_file / "run.json")]) == 2
+    assert "cannot be written" in capsys.readouterr().err
+
+
+def test_an_unexpected_error_is_one_line_unless_debug(monkeypatch, capsys):
+    import eelume.cli as cli
+
+    def boom(args):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(cli, "_info", boom)  # the parser binds it when main() builds it
+    assert main(["info"]) == 2
+    err = capsys.readouterr().err
+    assert "unexpected error: ZeroDivisionError: boom" in err and "Traceback" not in err
+    with pytest.raises(ZeroDivisionError):
+        main(["--debug", "info"])
