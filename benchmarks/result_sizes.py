@@ -1,0 +1,131 @@
+"""File sizes of the default study's results (issue 16 item 2):
+``python benchmarks/result_sizes.py [--duration 60] [--laws impedance sliding] [--json FILE]``.
+
+Runs every law of the default scenario (1 ms RK4, sampled control) for ``--duration`` simulated
+seconds, writes each result
+
+* the way format 1 did (``numpy.savez_compressed`` of the float64 arrays: the old writer),
+* with ``SimulationResult.save`` as ``precision="full"`` (float64, predictive coding),
+* as ``encoding="plain"`` (the default precision, float32 + deflate only),
+* with the default ``SimulationResult.save`` (float32 where it suffices + predictive coding),
+
+and prints bytes per simulated second and the size projected to the scenario's 60 s (a short
+run projects its start, the transient; the chattering of the sliding-mode law grows later, so
+run the full 60 s for the real numbers). It also checks that the default file loads back to the
+stored precision, and times saving and loading.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from eelume.sim.result import SimulationResult
+from eelume.study.runner import run_law
+from eelume.study.scenario import load_scenario
+from eelume.study.setup import build_setup
+
+TARGET_MB = 40.0
+"""Issue 16: the default study's three files together at most this size [MB] for 60 s."""
+
+VARIANTS = ("format-1", "full", "plain", "default")
+
+
+def _old_writer(result: SimulationResult, path: Path) -> Path:
+    """What format 1 wrote: every array as logged (float64), compressed, metadata JSON."""
+    arrays = dict(result.arrays())
+    arrays["metadata"] = np.array(json.dumps({"format": "eelume-result/1", **result.metadata}))
+    with path.open("wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    return path
+
+
+def _write(result: SimulationResult, variant: str, path: Path) -> Path:
+    if variant == "format-1":
+        return _old_writer(result, path)
+    if variant == "full":
+        return result.save(path, precision="full")
+    if variant == "plain":
+        return result.save(path, encoding="plain")
+    return result.save(path)
+
+
+def _check_round_trip(result: SimulationResult, path: Path) -> float:
+    """Load ``path`` (the default file) and compare it to ``result`` at the stored precision;
+    returns the load time [s]."""
+    start = time.perf_counter()
+    back = SimulationResult.load(path)
+    wall = time.perf_counter() - start
+    for name, logged in result.arrays().items():
+        with np.errstate(over="ignore"):
+            stored = logged.astype(SimulationResult.stored_dtype(name, logged))
+        got = back.arrays()[name]
+        if got.dtype != stored.dtype or not np.array_equal(got, stored, equal_nan=True):
+            raise AssertionError(f"{path}: {name} does not load back to its stored precision")
+    return wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds per law")
+    parser.add_argument("--laws", nargs="*", help="laws (default: the scenario's)")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
+    args = parser.parse_args()
+
+    base = load_scenario()
+    sc = base.with_overrides(duration=args.duration)
+    laws = tuple(args.laws) if args.laws else sc.laws
+    setup = build_setup(sc)
+    scale = base.duration / sc.duration
+    rows: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for law in laws:
+            result, wall = run_law(setup, law, progress=False)
+            row: dict[str, float] = {"samples": float(len(result)), "simulate_s": wall}
+            for variant in VARIANTS:
+                start = time.perf_counter()
+                path = _write(result, variant, Path(tmp) / f"{law}-{variant}.npz")
+                row[f"{variant}_save_s"] = time.perf_counter() - start
+                row[f"{variant}_bytes"] = float(path.stat().st_size)
+            row["default_load_s"] = _check_round_trip(result, Path(tmp) / f"{law}-default.npz")
+            rows[law] = row
+
+    print(
+        f"default scenario, dt = {sc.dt * 1e3:g} ms, {sc.duration:g} s simulated per law; "
+        f"sizes projected to {base.duration:g} s (x {scale:g}) [MB]"
+    )
+    head = f"{'law':<14}" + "".join(f"{v:>12}" for v in VARIANTS) + f"{'kB/sim s':>11}"
+    head += f"{'save s':>8}{'load s':>8}"
+    print(head)
+    totals = dict.fromkeys(VARIANTS, 0.0)
+    for law, row in rows.items():
+        line = f"{law:<14}"
+        for variant in VARIANTS:
+            mb = row[f"{variant}_bytes"] * scale / 1e6
+            totals[variant] += mb
+            line += f"{mb:>12.2f}"
+        line += f"{row['default_bytes'] / sc.duration / 1e3:>11.1f}"
+        line += f"{row['default_save_s']:>8.2f}{row['default_load_s']:>8.2f}"
+        print(line)
+    print(f"{'total':<14}" + "".join(f"{totals[v]:>12.2f}" for v in VARIANTS))
+    verdict = "meets" if totals["default"] <= TARGET_MB else "MISSES"
+    total = totals["default"]
+    print(f"default files together: {total:.1f} MB, {verdict} the {TARGET_MB:g} MB target")
+    if args.json:
+        out = {
+            "duration_s": sc.duration,
+            "dt_s": sc.dt,
+            "projected_to_s": base.duration,
+            "laws": rows,
+            "projected_total_MB": totals,
+        }
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
