@@ -43,6 +43,18 @@ class SingularityError(EelumeError, ArithmeticError):
     """The extended Jacobian lost rank (paper Assumption 4); the message names the level."""
 
 
+class DivergenceError(StateError):
+    """A simulation left the admissible states (non-finite, singular, ...). ``result`` holds the
+    :class:`~eelume.sim.result.SimulationResult` up to the last finite step (or None)."""
+
+    def __init__(self, message: str, result: object = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+    def __reduce__(self) -> tuple:  # picklable with its result (multiprocessing workers)
+        return (type(self), (str(self), self.result))
+
+
 class CodegenError(EelumeError, RuntimeError):
     """A CasADi function cannot be generated, compiled or loaded as asked (names the build)."""
 

@@ -148,3 +148,30 @@ def test_saturation_is_logged(eelume: VehicleModel) -> None:
     assert r.saturated_fraction == 1.0
     assert np.abs(r.u).max() <= 60.0
     assert np.abs(r.u_cmd).max() > 60.0
+
+
+def test_divergence_carries_the_partial_result() -> None:
+    """A run that fails mid-way raises DivergenceError (a StateError) with the result up to the
+    last finite sample; the error pickles with it (multiprocessing workers)."""
+    import pickle
+
+    from eelume.errors import DivergenceError, StateError
+    from eelume.model import VehicleModel
+    from eelume.sim.simulator import Simulator
+
+    plant = VehicleModel.eelume(backend="numpy")
+
+    class Exploding:
+        def command(self, t, q, v):
+            return np.full(plant.nv, np.inf if t >= 0.0105 else 0.0)
+
+    sim = Simulator(plant, Exploding(), dt=1e-3, actuation="direct")
+    with pytest.raises(DivergenceError, match="non-finite tau at t = 0.011") as info:
+        sim.run(plant.neutral(), np.zeros(plant.nv), 0.05)
+    assert isinstance(info.value, StateError)
+    partial = info.value.result
+    assert len(partial) == 11 and partial.t[-1] == pytest.approx(0.010)
+    assert np.all(np.isfinite(partial.q)) and np.all(np.isfinite(partial.v))
+    again = pickle.loads(pickle.dumps(info.value))
+    assert type(again) is DivergenceError and len(again.result) == 11
+    assert str(again) == str(info.value)

@@ -140,3 +140,36 @@ def test_a_run_killed_between_the_two_renames_is_recovered(complete_run, tmp_pat
     with run:
         assert _manifest(tmp_path / "paper") == before  # restored at once
     assert verify(tmp_path / "paper") == [] and not list(tmp_path.glob(".paper.*"))
+
+
+def test_a_diverging_law_keeps_its_partial_result(tmp_path, monkeypatch, capsys):
+    """The CLI reports a diverged law in one line and saves its partial result beside --out;
+    the output directory itself is not written (no half run)."""
+    import numpy as np
+
+    from eelume.sim.result import SimulationResult
+    from eelume.study import paper
+    from eelume.study.runner import simulator
+
+    real = paper.run_law
+
+    def diverging(setup, law, **kw):
+        sim = simulator(setup, law, backend=kw.pop("backend"))
+        real_command = sim.controller.command
+
+        def command(t, q, v):
+            tau = real_command(t, q, v)
+            return tau * np.inf if t > 0.02 else tau
+
+        sim.controller.command = command
+        return real(setup, law, sim=sim, **kw)
+
+    monkeypatch.setattr(paper, "run_law", diverging)
+    out = tmp_path / "paper"
+    assert main(["paper", *SHORT, "--laws", "impedance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "law 'impedance'" in err and "non-finite tau" in err and "diverged.npz" in err
+    saved = SimulationResult.load(paper.diverged_path(out, "impedance"))
+    assert 20 <= len(saved) <= 22 and np.all(np.isfinite(saved.q))
+    assert saved.metadata["law"] == "impedance"
+    assert not out.exists() and not list(tmp_path.glob(".paper.*"))

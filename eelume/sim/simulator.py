@@ -33,7 +33,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from eelume.errors import ParameterError, ShapeError, StateError
+from eelume.errors import (
+    DivergenceError,
+    ParameterError,
+    ShapeError,
+    SingularityError,
+    StateError,
+)
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.integrator import RKMK4
@@ -195,6 +201,16 @@ class Simulator:
         log_u = np.empty((n_steps + 1, n_u))
         log_u_cmd = np.empty((n_steps + 1, n_u))
         log_sat = np.zeros((n_steps + 1, n_u), dtype=bool)
+        logs = {
+            "t": log_t,
+            "q": log_q,
+            "v": log_v,
+            "tau_cmd": log_cmd,
+            "tau_applied": log_tau,
+            "u_cmd": log_u_cmd,
+            "u": log_u,
+            "saturated": log_sat,
+        }
         diags: dict[str, list[np.ndarray]] = {}
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
@@ -203,42 +219,63 @@ class Simulator:
         held_steps, integrator = self._held_steps, self.integrator
         # B at the current state: from the held-input step, else from the terms in the loop
         B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
-        for k in range(n_steps + 1):
-            t = k * self.dt
-            if not held_steps:  # a held-input step returns B at the new state
-                terms = self.plant.terms(q, v)
-                B = terms.B
-            if k % self.n_hold == 0 or self.continuous:
-                tau_cmd = self._command(t, q, v)
-                held = self._actuate(B, tau_cmd)
-                diag = self._diagnostics()
-            if self.actuation == "allocate":
-                tau = B @ held.u_sat
-                log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
-            else:
-                tau = log_u[k] = log_u_cmd[k] = held.tau_applied
-            log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
-            for name, value in diag.items():
-                diags.setdefault(name, []).append(np.asarray(value))
-            if k == n_steps:
-                break
-            if held_steps and self.actuation == "allocate":
-                q, v, B = integrator.step(q, v, held.u_sat, self.dt)
-            elif held_steps:
-                q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
-            else:
-                a1 = self.plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
-                q, v = self.step(t, q, v, None if self.continuous else held, a1)
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-                raise StateError(
-                    f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
-                    f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
-                )
-            bar.update((k + 1) * self.dt)
-            if callback is not None and (k + 1) % 100 == 0:
-                callback((k + 1) * self.dt)
+        k = rows = 0  # rows: samples logged so far (all finite)
+        try:
+            for k in range(n_steps + 1):
+                t = k * self.dt
+                if not held_steps:  # a held-input step returns B at the new state
+                    terms = self.plant.terms(q, v)
+                    B = terms.B
+                if k % self.n_hold == 0 or self.continuous:
+                    tau_cmd = self._command(t, q, v)
+                    held = self._actuate(B, tau_cmd)
+                    diag = self._diagnostics()
+                if self.actuation == "allocate":
+                    tau = B @ held.u_sat
+                    log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
+                else:
+                    tau = log_u[k] = log_u_cmd[k] = held.tau_applied
+                log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
+                for name, value in diag.items():
+                    diags.setdefault(name, []).append(np.asarray(value))
+                rows = k + 1
+                if k == n_steps:
+                    break
+                if held_steps and self.actuation == "allocate":
+                    q, v, B = integrator.step(q, v, held.u_sat, self.dt)
+                elif held_steps:
+                    q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
+                else:
+                    ext = self._external(t, q, v)
+                    a1 = self.plant.forward_dynamics(q, v, tau, ext, terms=terms)
+                    q, v = self.step(t, q, v, None if self.continuous else held, a1)
+                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                    raise StateError(
+                        f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
+                        f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
+                    )
+                bar.update((k + 1) * self.dt)
+                if callback is not None and (k + 1) % 100 == 0:
+                    callback((k + 1) * self.dt)
+        except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
+            bar.close()
+            partial = self._result(logs, diags, rows, time.perf_counter() - wall)
+            last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
+            raise DivergenceError(
+                f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
+                partial,
+            ) from exc
         bar.close()
-        wall = time.perf_counter() - wall
+        return self._result(logs, diags, n_steps + 1, time.perf_counter() - wall)
+
+    def _result(
+        self,
+        logs: dict[str, np.ndarray],
+        diags: dict[str, list[np.ndarray]],
+        rows: int,
+        wall: float,
+    ) -> SimulationResult:
+        """The first ``rows`` logged samples as a result."""
         metadata = {
             "model": self.plant.name,
             "dt": self.dt,
@@ -252,15 +289,8 @@ class Simulator:
             "plant_backend": self.plant.backend,
         }
         return SimulationResult(
-            t=log_t,
-            q=log_q,
-            v=log_v,
-            tau_cmd=log_cmd,
-            tau_applied=log_tau,
-            u_cmd=log_u_cmd,
-            u=log_u,
-            saturated=log_sat,
-            diagnostics={k: np.array(v) for k, v in diags.items()},
+            **{name: log[:rows].copy() for name, log in logs.items()},
+            diagnostics={k: np.array(v[:rows]) for k, v in diags.items()},
             metadata=metadata,
         )
 

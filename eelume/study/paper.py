@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from eelume.errors import DivergenceError
 from eelume.sim.result import SimulationResult
 from eelume.study.metrics import law_metrics, sliding_mode_stiffness
 from eelume.study.rundir import RunDirectory, kill_point
@@ -27,21 +28,40 @@ from eelume.study.setup import build_setup
 __all__ = ["compute_metrics", "run_paper"]
 
 
-def _worker(args: tuple[Scenario, str, str, Any, str]) -> tuple[str, str, float]:
-    sc, law, out, queue, backend = args
+def diverged_path(out: Path, law: str) -> Path:
+    """Where the partial result of a diverged law is kept: beside the run directory ``out``."""
+    return out.parent / f"{out.name}-{law}-diverged.npz"
+
+
+def _run_one(setup: Any, law: str, backend: str, final_out: Path, **options: Any) -> Any:
+    """run_law; a DivergenceError's partial result is saved beside ``final_out`` and the error
+    says where."""
+    try:
+        return run_law(setup, law, backend=backend, **options)
+    except DivergenceError as exc:
+        partial = exc.result
+        if not isinstance(partial, SimulationResult) or not len(partial):
+            raise
+        partial.metadata.update({"law": law, "diverged": str(exc)})
+        path = partial.save(diverged_path(final_out, law))
+        raise DivergenceError(f"law {law!r}: {exc}; saved to {path}", exc.result) from exc
+
+
+def _worker(args: tuple[Scenario, str, str, Any, str, str]) -> tuple[str, str, float]:
+    sc, law, out, queue, backend, final_out = args
     setup = build_setup(sc)
 
     def report(t: float) -> None:
         if queue is not None:
             queue.put((law, t))
 
-    result, wall = run_law(setup, law, backend=backend, progress=False, callback=report)
+    result, wall = _run_one(setup, law, backend, Path(final_out), progress=False, callback=report)
     path = result.save(Path(out) / f"{law}.npz")
     return law, str(path), wall
 
 
 def _parallel(
-    sc: Scenario, out: Path, processes: int, show: bool, backend: str
+    sc: Scenario, out: Path, processes: int, show: bool, backend: str, final_out: Path
 ) -> dict[str, float]:
     walls: dict[str, float] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
@@ -49,7 +69,8 @@ def _parallel(
     queue = manager.Queue() if manager else None
     done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
     with ctx.Pool(processes) as pool:
-        pending = pool.map_async(_worker, [(sc, law, str(out), queue, backend) for law in sc.laws])
+        jobs = [(sc, law, str(out), queue, backend, str(final_out)) for law in sc.laws]
+        pending = pool.map_async(_worker, jobs)
         while not pending.ready():
             pending.wait(0.5)
             if queue is not None:
@@ -139,12 +160,12 @@ def run_paper(
         n = processes or min(len(sc.laws), os.cpu_count() or 1)
         start = time.perf_counter()
         if n > 1:
-            walls = _parallel(sc, run.staging, n, show, backend)
+            walls = _parallel(sc, run.staging, n, show, backend, run.out)
         else:
             walls = {}
             setup = build_setup(sc)
             for law in sc.laws:
-                result, walls[law] = run_law(setup, law, backend=backend, progress=show)
+                result, walls[law] = _run_one(setup, law, backend, run.out, progress=show)
                 result.save(run.path(f"{law}.npz"))
         kill_point("results")
         results = {law: SimulationResult.load(run.path(f"{law}.npz")) for law in sc.laws}
