@@ -30,16 +30,18 @@ within 1e-7 relative of the one computed from the float64 arrays (counts identic
 Encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed (as
 :func:`numpy.savez_compressed`), one member per array under the array's name plus ``metadata``
 (JSON text). Float arrays are coded losslessly before deflate ("predictive"), which is what
-makes a 60 s study at 1 ms fit in a few MB per law: each column's values are mapped to integers
-that increase with the float value (the IEEE bits, the sign-magnitude folded over), replaced by
-their residual after a predictor (differences of order 0..5 at lag 1, or 1..4 at lag 2 for a
-signal alternating every sample, or the difference to the same column of an earlier array of
-the same shape and precision, e.g. ``u`` to ``u_cmd``: identical where nothing saturates),
-zigzag-mapped to unsigned, and split into byte planes (most significant byte of every sample
-first), so deflate sees long runs of zero bytes. The member then holds the uint8 byte planes
-(columns, bytes per value, rows); :func:`decode_array` inverts it exactly. The predictor of
-every column is chosen at save time (the smallest estimated code length) and recorded in the
-metadata. ``encoding="plain"`` writes the arrays as they are (readable by ``numpy.load`` alone).
+makes a 60 s study at 1 ms fit in 3.2, 3.4 and 13.8 MB for impedance, sliding and sliding mode
+(format 1: 75, 75 and 71 MB; ``benchmarks/result_sizes.py``): each column's values are mapped to
+integers that increase with the float value (the IEEE bits, the sign-magnitude folded over),
+replaced by their residual after a predictor (differences of order 0..5 at lag 1, or 1..4 at lag
+2 for a signal alternating every sample, or the difference to the same column of an earlier
+array of the same shape and precision, e.g. ``u`` to ``u_cmd``: identical where nothing
+saturates), zigzag-mapped to unsigned, and split into byte planes (byte k of every sample of a
+column together), so deflate sees long runs of zero bytes in the high planes. The member then
+holds the uint8 byte planes (columns, bytes per value, rows); :func:`decode_array` inverts it
+exactly. The predictor of every column is chosen at save time (the smallest estimated code
+length) and recorded in the metadata. ``encoding="plain"`` writes the arrays as they are
+(readable by ``numpy.load`` alone).
 
 Writing is atomic: the file is written under a temporary name in the target directory and
 renamed, so a half-written file never exists under the final name. Files of format
