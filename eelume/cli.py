@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from eelume.errors import EelumeError, ParameterError
@@ -143,6 +144,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate_cleanly() -> Callable[[], None]:
+    """SIGTERM ends the command like Ctrl-C: the with-blocks and finally clauses run, so that
+    worker processes are terminated, a staged run directory is removed and a meshcat server is
+    closed (the default action would kill this process alone). Main thread only; returns the
+    function that restores the previous handler."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+
+    def restore() -> None:
+        signal.signal(signal.SIGTERM, previous)
+
+    return restore
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bench"]:
@@ -150,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
+    restore = _terminate_cleanly()
     try:
         return args.func(args)
     except EelumeError as exc:
@@ -167,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    finally:
+        restore()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -173,3 +173,30 @@ def test_a_diverging_law_keeps_its_partial_result(tmp_path, monkeypatch, capsys)
     assert 20 <= len(saved) <= 22 and np.all(np.isfinite(saved.q))
     assert saved.metadata["law"] == "impedance"
     assert not out.exists() and not list(tmp_path.glob(".paper.*"))
+
+
+def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
+    """SIGTERM to a running `eelume paper` with two worker processes: the workers end with it,
+    its staging directory and lock are removed, --out is not created; exit status 130."""
+    import psutil
+
+    out = tmp_path / "paper"
+    cmd = [sys.executable, "-m", "eelume.cli", "paper", "--duration", "20", "--processes", "2"]
+    proc = subprocess.Popen([*cmd, "--laws", "impedance,sliding", "--out", str(out)])
+    try:
+        deadline = time.monotonic() + 120
+        children: list = []
+        while time.monotonic() < deadline and len(children) < 2:
+            time.sleep(0.2)
+            children = [
+                c for c in psutil.Process(proc.pid).children(recursive=True) if c.is_running()
+            ]
+        assert len(children) >= 2, "the workers did not start"
+        assert list(tmp_path.glob(".paper.partial-*"))
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        proc.kill()
+    _, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, f"worker processes left running: {alive}"
+    assert not out.exists() and not list(tmp_path.glob(".paper.*"))

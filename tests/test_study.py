@@ -189,3 +189,26 @@ def test_sampling_and_step_do_not_change_the_metrics(law: str) -> None:
             )
     for key in ("max_thrust_N", "max_joint_torque_Nm"):
         assert coarse[key] == pytest.approx(ref[key], rel=0.03), key
+
+
+def test_configuration_sets_continuous_joints(tmp_path) -> None:
+    """The study's configuration() on a model with a continuous joint: its angle as (cos, sin),
+    the other joints after it at their own q entries (it crashed with a broadcasting error)."""
+    import numpy as np
+
+    from eelume.model import VehicleModel
+    from eelume.model.robot import EELUME_HYDRO, EELUME_URDF
+    from eelume.study.setup import configuration
+
+    urdf = tmp_path / "eelume.urdf"
+    text = EELUME_URDF.read_text()
+    old = '<joint name="joint_3" type="revolute">'
+    assert old in text
+    urdf.write_text(text.replace(old, '<joint name="joint_3" type="continuous">'))
+    vehicle = VehicleModel.from_urdf(urdf, EELUME_HYDRO, backend="numpy")
+    angles = np.linspace(0.1, 0.8, 8)
+    q = configuration(vehicle, np.zeros(3), np.zeros(3), angles)
+    assert q.shape == (vehicle.nq,) == (16,)
+    # joint_3 (the third 1-DoF joint) is continuous: q[9:11] = (cos, sin)
+    assert np.allclose(q[9:11], [np.cos(angles[2]), np.sin(angles[2])])
+    assert np.allclose(np.r_[q[7:9], q[11:]], np.r_[angles[:2], angles[3:]])

@@ -60,6 +60,14 @@ def _worker(args: tuple[Scenario, str, str, Any, str, str]) -> tuple[str, str, f
     return law, str(path), wall
 
 
+def _worker_signals() -> None:
+    """In a worker: SIGTERM kills it at once (the pool's terminate), Ctrl-C is the parent's."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _parallel(
     sc: Scenario, out: Path, processes: int, show: bool, backend: str, final_out: Path
 ) -> dict[str, float]:
@@ -68,7 +76,7 @@ def _parallel(
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
     done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
-    with ctx.Pool(processes) as pool:
+    with ctx.Pool(processes, initializer=_worker_signals) as pool:
         jobs = [(sc, law, str(out), queue, backend, str(final_out)) for law in sc.laws]
         pending = pool.map_async(_worker, jobs)
         while not pending.ready():

@@ -81,16 +81,29 @@ def _plant(sc: Scenario) -> VehicleModel:
 def configuration(
     model: VehicleModel, position: np.ndarray, rpy: np.ndarray, joints: np.ndarray
 ) -> np.ndarray:
-    """q from base position [m], base roll-pitch-yaw [rad] and joint angles [rad]."""
+    """q from base position [m], base roll-pitch-yaw [rad] and joint angles [rad], one angle
+    per 1-DoF joint in model order (a continuous joint stores its angle as (cos, sin))."""
     if joints.shape != (model.nv - 6,):
         raise ScenarioError(
             f"the scenario gives {joints.size} joint angles, model {model.name!r} has "
             f"{model.nv - 6} joints"
         )
+    pm = model.model
     q = model.neutral()
     q[:3] = position
     q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(*rpy)).coeffs()
-    q[7:] = joints
+    for j in range(2, pm.njoints):  # joint 1 is the free flyer
+        joint = pm.joints[j]
+        angle = float(joints[joint.idx_v - 6])
+        if joint.nq == 2 and joint.nv == 1:  # continuous (RUB*): (cos, sin)
+            q[joint.idx_q : joint.idx_q + 2] = np.cos(angle), np.sin(angle)
+        elif joint.nq == 1 and joint.nv == 1:
+            q[joint.idx_q] = angle
+        else:
+            raise ScenarioError(
+                f"joint {pm.names[j]!r} of model {model.name!r} ({joint.shortname()}) is not a "
+                "1-DoF joint: the scenario can set only 1-DoF joints"
+            )
     return q
 
 
