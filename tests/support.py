@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import functools
+import re
 
 import numpy as np
 import pinocchio as pin
+from hypothesis import strategies as st
 
 from eelume.model.hydro_params import (
     FluidParameters,
@@ -83,3 +85,46 @@ def load_test_models() -> dict[str, pin.Model]:
         "bluevolta": erd.load("bluevolta_bravo7_gripper").model,
         "synthetic": synthetic_model(),
     }
+
+
+# ------------------------------------------------------------------- fuzzing of input files
+#: Hostile replacements for a number of an input file.
+TOKENS = st.one_of(
+    st.sampled_from(
+        [
+            *("nan", "inf", "-inf", "-1", "0", "-0", "1e999", "1e-300", "1e300", "abc", "", "1_0"),
+            *("0x10", "true", '"7"', "[1, 2]", "1 2", "  ", "+.5", "5.", "1" + "0" * 400),
+        ]
+    ),
+    st.text(max_size=6),
+)
+NUMBER = re.compile(r"(?<![\w.])[+-]?\d+(?:\.\d*)?(?:[eE][+-]?\d+)?")
+
+
+@st.composite
+def text_mutations(draw: st.DrawFn, text: str, *, xml: bool = False) -> str:
+    """``text`` after 1-3 random mutations: drop a line, replace a number by a hostile token,
+    duplicate a line (TOML: a key twice) or, for XML, an attribute."""
+    for _ in range(draw(st.integers(1, 3))):
+        lines = text.splitlines(keepends=True)
+        kind = draw(st.sampled_from(["drop", "number", "number", "duplicate"]))
+        if kind == "drop":
+            i = draw(st.integers(0, len(lines) - 1))
+            text = "".join(lines[:i] + lines[i + 1 :])
+        elif kind == "number":
+            spans = [m.span() for m in NUMBER.finditer(text)]
+            if not spans:
+                continue
+            a, b = spans[draw(st.integers(0, len(spans) - 1))]
+            text = text[:a] + draw(TOKENS) + text[b:]
+        else:
+            i = draw(st.integers(0, len(lines) - 1))
+            line = lines[i]
+            attrs = list(re.finditer(r' \w+="[^"]*"', line))
+            if xml and attrs:
+                m = attrs[draw(st.integers(0, len(attrs) - 1))]
+                lines[i] = line[: m.end()] + m.group() + line[m.end() :]
+            else:
+                lines.insert(i, line)
+            text = "".join(lines)
+    return text

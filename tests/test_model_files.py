@@ -19,7 +19,7 @@ import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from support import bluevolta_hydro
+from support import bluevolta_hydro, text_mutations
 
 from eelume.errors import EelumeError, ModelFileError
 from eelume.model import robot
@@ -459,45 +459,11 @@ def test_sidecar_unreadable(tmp_path) -> None:
 
 
 # ---------------------------------------------------------------------------- fuzz
-TOKENS = st.one_of(
-    st.sampled_from(
-        [
-            *("nan", "inf", "-inf", "-1", "0", "-0", "1e999", "1e-300", "1e300", "abc", "", "1_0"),
-            *("0x10", "true", '"7"', "[1, 2]", "1 2", "  ", "+.5", "5.", "1" + "0" * 400),
-        ]
-    ),
-    st.text(max_size=6),
-)
-NUMBER = re.compile(r"(?<![\w.])[+-]?\d+(?:\.\d*)?(?:[eE][+-]?\d+)?")
-
-
 @st.composite
 def mutations(draw: st.DrawFn) -> tuple[str, str]:
     """(which file, its mutated text): drop a line, change a number, duplicate a line/attribute."""
     which = draw(st.sampled_from(["urdf", "hydro"]))
-    text = URDF if which == "urdf" else HYDRO
-    for _ in range(draw(st.integers(1, 3))):
-        lines = text.splitlines(keepends=True)
-        kind = draw(st.sampled_from(["drop", "number", "number", "duplicate"]))
-        if kind == "drop":
-            i = draw(st.integers(0, len(lines) - 1))
-            text = "".join(lines[:i] + lines[i + 1 :])
-        elif kind == "number":
-            spans = [m.span() for m in NUMBER.finditer(text)]
-            a, b = spans[draw(st.integers(0, len(spans) - 1))]
-            text = text[:a] + draw(TOKENS) + text[b:]
-        else:  # a TOML key line twice, or an XML attribute twice
-            i = draw(st.integers(0, len(lines) - 1))
-            line = lines[i]
-            attrs = list(re.finditer(r' \w+="[^"]*"', line))
-            if which == "urdf" and attrs:
-                m = attrs[draw(st.integers(0, len(attrs) - 1))]
-                line = line[: m.end()] + m.group() + line[m.end() :]
-                lines[i] = line
-            else:
-                lines.insert(i, line)
-            text = "".join(lines)
-    return which, text
+    return which, draw(text_mutations(URDF if which == "urdf" else HYDRO, xml=which == "urdf"))
 
 
 @settings(max_examples=60, deadline=None)
