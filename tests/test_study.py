@@ -44,6 +44,9 @@ def test_cli_short_study_writes_every_file(tmp_path) -> None:
     assert metrics["duration_s"] == 0.3
     report = (out / "report.md").read_text()
     assert "| claim | check | measured | holds here |" in report
+    # 0.3 s ends long before the motion starts (10 s): flagged in the metrics and the report
+    assert all(m["transient_over"] is False for m in metrics["laws"].values())
+    assert "The run ends before the transient is over" in report
     from eelume.sim.result import SimulationResult
 
     for law in LAWS:

@@ -50,7 +50,8 @@ def law_metrics(
 ) -> dict[str, object]:
     """The per-law block of ``metrics.json`` (see issue 5 / README)."""
     after = result.t >= sc.motion_start - 1e-12
-    if not after.any():  # run shorter than the transient: report the last sample
+    reached = bool(after.any())
+    if not reached:  # run shorter than the transient: the last sample (flagged, and reported)
         after[-1] = True
     errors = task_errors(result, sc.task_order)
     tasks = {}
@@ -68,6 +69,8 @@ def law_metrics(
         }
     return {
         "tasks": tasks,
+        # False: the run ended before the motion started; "after the transient" = last sample
+        "transient_over": reached,
         # commanded (allocated, before saturation): what the law asks of the actuators
         "max_thrust_N": float(np.abs(result.u_cmd[:, :n_thrusters]).max()),
         "max_joint_torque_Nm": float(np.abs(result.u_cmd[:, n_thrusters:]).max()),

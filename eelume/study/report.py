@@ -211,6 +211,16 @@ def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> st
         "## Metrics (errors: Euclidean norm of the task error; after the transient = t >= "
         f"{metrics.get('motion_start_s', 0):g} s)",
         "",
+        *(
+            [
+                f"**The run ends before the transient is over (t = "
+                f"{metrics.get('motion_start_s', 0):g} s): every 'after' value below is that of "
+                "the last sample.**",
+                "",
+            ]
+            if not all(m.get("transient_over", True) for m in metrics["laws"].values())
+            else []
+        ),
         "| law | task | RMS after | max after | final | max in transient |",
         "|---|---|---|---|---|---|",
     ]
