@@ -50,6 +50,7 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "hypothesis": ("hypothesis",),
     "nbclient": ("nbclient",),
     "nbformat": ("nbformat",),
+    "psutil": ("psutil",),
 }
 
 # Imported modules that come with a declared distribution under a name that depends on its
