@@ -175,3 +175,31 @@ def test_divergence_carries_the_partial_result() -> None:
     again = pickle.loads(pickle.dumps(info.value))
     assert type(again) is DivergenceError and len(again.result) == 11
     assert str(again) == str(info.value)
+
+
+def test_a_run_whose_logs_do_not_fit_is_refused_before_allocating() -> None:
+    import time
+
+    from eelume.errors import ParameterError
+    from eelume.model import VehicleModel
+    from eelume.sim.simulator import Simulator
+
+    plant = VehicleModel.eelume(backend="numpy")
+    sim = Simulator(plant, None, dt=1e-3, actuation="direct")
+    start = time.perf_counter()
+    with pytest.raises(ParameterError, match=r"would need 6\.54e\+05 GiB .*max_log_bytes"):
+        sim.run(plant.neutral(), np.zeros(plant.nv), 1e9)  # 1e12 steps
+    assert time.perf_counter() - start < 1.0
+
+    class Chatty:  # 80 kB of diagnostics per sample
+        def command(self, t, q, v):
+            return np.zeros(plant.nv)
+
+        def diagnostics(self):
+            return {"big": np.zeros(10_000)}
+
+    sim = Simulator(plant, Chatty(), dt=1e-3, actuation="direct")
+    sim.max_log_bytes = 10 * 2**20  # the state logs of 1 s fit, the diagnostics do not
+    with pytest.raises(ParameterError, match=r"GiB for the logs \(limit"):
+        sim.run(plant.neutral(), np.zeros(plant.nv), 1.0)
+    sim.run(plant.neutral(), np.zeros(plant.nv), 0.05)  # 4 MB: runs

@@ -70,7 +70,12 @@ class Simulator:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
     generalized force (nv,).
+
+    ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
+    refused before anything is allocated.
     """
+
+    max_log_bytes: int = 8 * 2**30
 
     def __init__(
         self,
@@ -193,6 +198,8 @@ class Simulator:
         if n_steps < 1:
             raise ParameterError(f"duration {duration} s is shorter than one step dt = {self.dt}")
         nv, n_u = self.plant.nv, self.plant.n_u if self.actuation == "allocate" else self.plant.nv
+        per_sample = 8 * (1 + self.plant.nq + 3 * nv + 2 * n_u) + n_u
+        self._check_log_size(n_steps, per_sample, "the state and actuator logs")
         log_t = np.arange(n_steps + 1) * self.dt
         log_q = np.empty((n_steps + 1, self.plant.nq))
         log_v = np.empty((n_steps + 1, nv))
@@ -230,6 +237,9 @@ class Simulator:
                     tau_cmd = self._command(t, q, v)
                     held = self._actuate(B, tau_cmd)
                     diag = self._diagnostics()
+                    if k == 0:  # the controller's diagnostics are logged every sample too
+                        size = sum(np.asarray(x).nbytes for x in diag.values())
+                        self._check_log_size(n_steps, per_sample + size, "the logs")
                 if self.actuation == "allocate":
                     tau = B @ held.u_sat
                     log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
@@ -293,6 +303,17 @@ class Simulator:
             diagnostics={k: np.array(v[:rows]) for k, v in diags.items()},
             metadata=metadata,
         )
+
+    def _check_log_size(self, n_steps: int, per_sample: int, what: str) -> None:
+        """ParameterError, before anything is allocated, if the run's logs would exceed
+        :attr:`max_log_bytes`."""
+        need = (n_steps + 1) * per_sample
+        if need > self.max_log_bytes:
+            raise ParameterError(
+                f"{n_steps} steps would need {need / 2**30:.3g} GiB for {what} (limit "
+                f"{self.max_log_bytes / 2**30:.3g} GiB, Simulator.max_log_bytes): shorten the "
+                "duration or enlarge dt"
+            )
 
     def _diagnostics(self) -> dict[str, np.ndarray]:
         get = getattr(self.controller, "diagnostics", None)
