@@ -200,3 +200,28 @@ def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
     _, alive = psutil.wait_procs(children, timeout=10)
     assert not alive, f"worker processes left running: {alive}"
     assert not out.exists() and not list(tmp_path.glob(".paper.*"))
+
+
+def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_path):
+    """`eelume replay R.npz` serves a live viewer from a meshcat server it started (loopback
+    only); SIGTERM closes the viewer, which stops that server: no process is left behind."""
+    import psutil
+
+    npz = _copy(complete_run, tmp_path) / "impedance.npz"
+    cmd = [sys.executable, "-m", "eelume.cli", "replay", str(npz)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        servers: list = []
+        while time.monotonic() < deadline and not servers:
+            time.sleep(0.3)
+            assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+            servers = psutil.Process(proc.pid).children(recursive=True)
+        assert servers, "no meshcat server was started"
+        time.sleep(1.0)  # let the replay reach serve_forever
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) in (0, 130)
+    finally:
+        proc.kill()
+    _, alive = psutil.wait_procs(servers, timeout=10)
+    assert not alive, f"meshcat server left running: {alive}"
