@@ -53,3 +53,28 @@ def test_an_unexpected_error_is_one_line_unless_debug(monkeypatch, capsys):
     assert "unexpected error: ZeroDivisionError: boom" in err and "Traceback" not in err
     with pytest.raises(ZeroDivisionError):
         main(["--debug", "info"])
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"\x00\x01\x02\xff" * 50, "not UTF-8"),
+        ("name = 'caf\xe9'\n".encode("latin-1"), "not UTF-8"),
+    ],
+)
+def test_binary_and_latin1_scenarios_are_one_line(tmp_path, capsys, content, message):
+    path = tmp_path / "scenario.toml"
+    path.write_bytes(content)
+    assert main(["paper", "--scenario", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and str(path) in err and len(err.splitlines()) == 1
+
+
+def test_result_metadata_that_is_no_object_is_a_result_file_error(tmp_path, capsys):
+    import numpy as np
+
+    path = tmp_path / "r.npz"
+    np.savez(path, metadata=np.array("[1, 2]"), t=np.zeros(3))
+    assert main(["replay", str(path), "--html", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert "metadata" in err and str(path) in err and "Traceback" not in err

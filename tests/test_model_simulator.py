@@ -203,3 +203,29 @@ def test_a_run_whose_logs_do_not_fit_is_refused_before_allocating() -> None:
     with pytest.raises(ParameterError, match=r"GiB for the logs \(limit"):
         sim.run(plant.neutral(), np.zeros(plant.nv), 1.0)
     sim.run(plant.neutral(), np.zeros(plant.nv), 0.05)  # 4 MB: runs
+
+
+def test_a_singular_model_on_the_numpy_path_is_a_divergence() -> None:
+    """The NumPy model's Cholesky (SciPy) fails on a mass matrix that is not positive definite:
+    reported as a DivergenceError with the partial result, not a raw SciPy LinAlgError."""
+    from eelume.errors import DivergenceError
+    from eelume.model import VehicleModel
+    from eelume.sim.simulator import Simulator
+
+    plant = VehicleModel.eelume(backend="numpy")
+    real_terms = plant.terms
+    calls = {"n": 0}
+
+    def terms(q, v):
+        t = real_terms(q, v)
+        calls["n"] += 1
+        if calls["n"] > 20:  # the model turns singular after a few steps
+            t.M[:] = 0.0
+        return t
+
+    plant.terms = terms  # type: ignore[method-assign]
+    sim = Simulator(plant, None, dt=1e-3, actuation="direct", continuous=True)
+    with pytest.raises(DivergenceError) as info:
+        sim.run(plant.neutral(), np.zeros(plant.nv), 0.1)
+    assert isinstance(info.value.__cause__, np.linalg.LinAlgError)
+    assert 1 <= len(info.value.result) <= 10
