@@ -26,6 +26,7 @@ allocator follows the plant's backend. Both backends give the same results to ro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -45,6 +46,7 @@ from eelume.model.vehicle import VehicleModel
 from eelume.sim.integrator import RKMK4
 from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
+from eelume.sim.sensing import Sensing, Sensor
 
 __all__ = ["Controller", "Simulator"]
 
@@ -69,7 +71,9 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,).
+    generalized force (nv,); ``sensing``: what the controller sees
+    (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
+    are always the true state).
 
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
@@ -88,6 +92,7 @@ class Simulator:
         actuation: str | None = None,
         allocator: Allocator | None = None,
         tau_ext: ExternalForce | None = None,
+        sensing: Sensing | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
@@ -99,6 +104,13 @@ class Simulator:
             )
         if continuous and n_hold != 1:
             raise ParameterError("continuous control evaluates every stage: no control_period")
+        if sensing is not None and not isinstance(sensing, Sensing):
+            raise ParameterError(f"sensing must be an eelume.sim.sensing.Sensing, got {sensing!r}")
+        if sensing is not None and sensing.delay_samples and continuous:
+            raise ParameterError(
+                "a sensing delay counts control samples: it needs a sampled controller, not "
+                "continuous=True"
+            )
         if actuation is None:
             actuation = "allocate" if plant.n_u else "direct"
         if actuation not in ("allocate", "direct"):
@@ -117,6 +129,8 @@ class Simulator:
             else None
         )
         self.tau_ext = tau_ext
+        self.sensing = sensing if sensing is not None else Sensing()
+        self._sensor: Sensor | None = None  # one per run (seeded), made by run()
         self.integrator = RKMK4(plant)
         # zero-order hold without a state-dependent external force: one held-input step each
         self._held_steps = not self.continuous and tau_ext is None
@@ -125,6 +139,8 @@ class Simulator:
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         if self.controller is None:
             return np.zeros(self.plant.nv)
+        if self._sensor is not None:  # the controller sees the measured state
+            q, v = self._sensor.measure(q, v)
         tau = np.asarray(self.controller.command(t, q, v), dtype=float)
         if tau.shape != (self.plant.nv,):
             raise ShapeError(
@@ -192,6 +208,7 @@ class Simulator:
         100 steps with the simulated time (e.g. to report progress from a worker process).
         """
         q, v = self.plant.check_state(q0, v0)
+        self._sensor = None if self.sensing.ideal else self.sensing.sensor(self.plant.model)
         if not (math.isfinite(duration) and duration > 0):
             raise ParameterError(f"duration must be a positive number of seconds, got {duration}")
         n_steps = round(duration / self.dt)
@@ -297,6 +314,7 @@ class Simulator:
             else [],
             "wall_time_s": wall,
             "plant_backend": self.plant.backend,
+            "sensing": dataclasses.asdict(self.sensing),
         }
         return SimulationResult(
             **{name: log[:rows].copy() for name, log in logs.items()},
