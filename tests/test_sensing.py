@@ -3,6 +3,8 @@ and a delay of k control samples; the simulator logs the true state."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -110,3 +112,40 @@ def test_invalid_sensing(plant):
         Simulator(plant, None, continuous=True, sensing=Sensing(delay_samples=1))
     with pytest.raises(ParameterError, match="sensing must be"):
         Simulator(plant, None, sensing={"delay_samples": 1})  # type: ignore[arg-type]
+
+
+def _scenario(tmp_path, table: str):
+    from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(DEFAULT_SCENARIO.read_text() + "\n" + table)
+    return load_scenario(path)
+
+
+def test_a_scenario_sets_the_sensing(tmp_path):
+    from eelume.errors import ScenarioError
+    from eelume.study.runner import run_law
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
+
+    assert load_scenario().sensing == Sensing()  # the paper's study: the true state
+    table = (
+        "[sensing]\nposition_std_m = 0.002\norientation_std_rad = 0.001\n"
+        "joint_std_rad = 0.0005\nvelocity_std = 0.001\ndelay_samples = 2\nseed = 7\n"
+    )
+    sc = _scenario(tmp_path, table).with_overrides(duration=0.05, laws=("sliding",))
+    assert sc.sensing == Sensing(0.002, 0.001, 0.0005, 0.001, 2, 7)
+    result, _ = run_law(build_setup(sc), "sliding", progress=False)
+    assert result.metadata["sensing"]["delay_samples"] == 2
+    again, _ = run_law(build_setup(sc.with_overrides()), "sliding", progress=False)
+    assert np.array_equal(again.q, result.q)  # seeded, and with_overrides keeps the sensing
+    ideal_sc = dataclasses.replace(sc, sensing=Sensing())
+    ideal, _ = run_law(build_setup(ideal_sc), "sliding", progress=False)
+    assert np.abs(ideal.q - result.q).max() > 1e-9  # the sensors change the closed loop
+    for bad, message in (
+        ("[sensing]\ndelay = 2\n", r"unknown key\(s\) \['delay'\]"),
+        ("[sensing]\ndelay_samples = -1\n", "must be an integer in"),
+        ("[sensing]\nposition_std_m = -0.1\n", "sensing.position_std_m"),
+    ):
+        with pytest.raises(ScenarioError, match=message):
+            _scenario(tmp_path, bad)

@@ -58,6 +58,7 @@ def simulator(
             saturation=sc.saturation,
             backend=plant.backend,
         ),
+        sensing=sc.sensing,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     return sim

@@ -10,7 +10,7 @@ file and the key.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ import numpy as np
 
 from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
+from eelume.sim.sensing import Sensing
 from eelume.toml_reader import TomlReader
 
 __all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario"]
@@ -75,6 +76,8 @@ class Scenario:
     thrust_limit: float
     joint_torque_limit: float
     saturation: str
+    #: what the controller sees (optional table [sensing]; default: the true state)
+    sensing: Sensing = field(default_factory=Sensing)
 
     def with_overrides(
         self,
@@ -167,6 +170,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
             "controller_model",
             "gains",
             "actuators",
+            "sensing",
         },
         "top level",
     )
@@ -273,6 +277,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     torque = r.number(
         act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
     )
+    sensing = _sensing(r, doc)
     return Scenario(
         source=str(r.path),
         name=r.get(doc, "name", str),
@@ -304,7 +309,41 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         thrust_limit=thrust,
         joint_torque_limit=torque,
         saturation=saturation,
+        sensing=sensing,
     )
+
+
+#: Keys of the optional [sensing] table -> field of eelume.sim.sensing.Sensing (units in names).
+_SENSING_KEYS = {
+    "position_std_m": "position_std",
+    "orientation_std_rad": "orientation_std",
+    "joint_std_rad": "joint_std",
+    "velocity_std": "velocity_std",
+    "delay_samples": "delay_samples",
+    "seed": "seed",
+}
+
+
+def _sensing(r: TomlReader, doc: dict) -> Sensing:
+    """The optional [sensing] table: noise standard deviations [m, rad, m/s or rad/s] and a
+    delay of whole control samples (eelume.sim.sensing)."""
+    if "sensing" not in doc:
+        return Sensing()
+    tbl = r.table(doc, "sensing")
+    r.no_unknown(tbl, set(_SENSING_KEYS), "sensing")
+    values: dict[str, Any] = {}
+    for key, name in _SENSING_KEYS.items():
+        if key not in tbl:
+            continue
+        full = f"sensing.{key}"
+        if name in ("delay_samples", "seed"):
+            value = r.get(tbl, key, int, full)
+            if isinstance(value, bool) or value < 0 or (name == "delay_samples" and value > 1000):
+                raise r.fail(f"key '{full}' must be an integer in [0, 1000], got {value!r}")
+            values[name] = value
+        else:
+            values[name] = r.number(tbl, key, full, low=0.0, high=10.0)
+    return Sensing(**values)
 
 
 def _degrees(r: TomlReader, tbl: dict, key: str, n: int, full: str, bound: float) -> np.ndarray:
