@@ -114,7 +114,8 @@ def chain_step(
     ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
     ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
     arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
-    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar``.
+    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
+    coupling_i), tau = g + sum_i tau_level_i).
     """
     la = _Linalg(ops)
     r = len(J)
@@ -165,7 +166,14 @@ def chain_step(
     Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
     tau = g
-    out: dict[str, Any] = {"F": [], "s": [], "V": [], "gamma_d": [], "x_tilde_dot": []}
+    out: dict[str, Any] = {
+        "F": [],
+        "s": [],
+        "V": [],
+        "gamma_d": [],
+        "x_tilde_dot": [],
+        "tau_level": [],
+    }
     for k in range(r):
         sl = slice(int(off[k]), int(off[k + 1]))
         Jik, Mb = Ji[k], Mbar[k]
@@ -193,7 +201,9 @@ def chain_step(
         F = law.force(k, level)
         s = law.sliding_variable(k, xt, xtd)
         V = law.lyapunov(k, s, Mb, xt)
-        tau = tau + Jbar[k].T @ (F + coupling)
+        tau_level = Jbar[k].T @ (F + coupling)
+        tau = tau + tau_level
+        out["tau_level"].append(tau_level)
         out["F"].append(F)
         out["s"].append(s)
         out["V"].append(V)
@@ -420,6 +430,8 @@ class CompiledStep:
                 *out["gamma_d"],
                 *out["V"],
                 out["tau"],
+                t.g,
+                *out["tau_level"],
             )
             outputs = [
                 out["tau"],
@@ -518,7 +530,8 @@ class CompiledStep:
         if self.keep_diagnostics:
             cat = np.concatenate
             V = np.array(out["V"], dtype=float)
-            flat = cat([xd, x_t, *(cat(out[key]) for key in _DIAG_BLOCKS), V, tau])
+            blocks = [cat(out[key]) for key in _DIAG_BLOCKS]
+            flat = cat([xd, x_t, *blocks, V, tau, g, *out["tau_level"]])
             self._views(t, flat)
         else:
             self._diag = {"t": np.array(t), "tau": tau.copy()}
@@ -575,11 +588,15 @@ class CompiledStep:
                 out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
         out.append(("V", 6 * n, 6 * n + r, None))
         out.append(("tau", 6 * n + r, 7 * n + r, None))
+        out.append(("tau_g", 7 * n + r, 8 * n + r, None))
+        for k in range(r):
+            out.append((f"tau_level_{k + 1}", (8 + k) * n + r, (9 + k) * n + r, None))
         return out
 
     def _views(self, t: float, flat: np.ndarray) -> None:
         """Diagnostics as read-only views of one fresh block [x_d | x~ | x~dot | s | F |
-        gamma_d | V | tau] (the compiled function's ``diagnostics`` output)."""
+        gamma_d | V | tau | tau_g | tau_level_1 .. tau_level_r] (the compiled function's
+        ``diagnostics`` output)."""
         flat.flags.writeable = False
         layout = self.__dict__.get("_layout_cache")
         if layout is None:

@@ -3,7 +3,9 @@ readable step, the oracle of every test.
 
 One step = the controller model's terms (one pass), the task stack's x, J, Jdot (one call),
 the literal projector chain of :mod:`controllers.projectors` (11)-(18), (23)-(24), then per level
-the law's F_i (26)/(28)/(33) and the coupling of (20), summed into tau of (19).
+the law's F_i (26)/(28)/(33) and the coupling of (20), summed into tau of (19); the diagnostics
+``tau_g`` (= g) and ``tau_level_i`` (= Jbar_i^T (F_i + coupling_i)) are its terms, tau = tau_g +
+sum_i tau_level_i (the levels of ``Allocator(saturation="priority")``).
 """
 
 from __future__ import annotations
@@ -92,7 +94,8 @@ class NumpyStep:
                 if j != k:
                     coupling += (chain.mu_block(k, j) + chain.delta_block(k, j)) @ chain.v_levels[j]
             # (19): tau += Jbar_i^T (F_i + [tau_mu + tau_delta]_i)
-            tau += chain.Jbar_levels[k].T @ (F_k + coupling)
+            tau_level = chain.Jbar_levels[k].T @ (F_k + coupling)
+            tau += tau_level
 
             forces.append(F_k)
             V.append(V_k)
@@ -105,10 +108,12 @@ class NumpyStep:
             diag[f"F_{n}"] = F_k
             diag[f"gamma_d_{n}"] = gamma_d
             diag[f"sigma_min_{n}"] = np.array(chain.sigma_min[k])
+            diag[f"tau_level_{n}"] = tau_level
         diag["V"] = np.array(V)
         diag["sigma_min"] = chain.singular_values_min.copy()
         diag["cond_Jbar"] = np.array(chain.cond)
         diag["tau"] = tau.copy()
+        diag["tau_g"] = g.copy()  # tau = tau_g + sum_i tau_level_i
         self.chain = chain
         self.last = diag
         return tau

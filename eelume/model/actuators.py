@@ -14,7 +14,12 @@ of B. Saturation, chosen per allocator:
   few thrusters turns the applied tau far away from the commanded one;
 * ``"scale"``: the whole command vector is scaled by the largest alpha <= 1 that respects every
   limit, so tau_applied = alpha tau keeps the direction of the command (and so the strict task
-  priorities); only its magnitude is lost while saturated.
+  priorities); only its magnitude is lost while saturated;
+* ``"priority"``: keep as much of the higher priority levels as the limits allow and give up the
+  lowest levels first. Needs the levels of the command, ``allocate(B, tau, levels=[tau_g,
+  tau_1, ..., tau_r])`` with tau = tau_g + sum_i tau_i (the controller's diagnostics ``tau_g``,
+  ``tau_level_i``: tau_i = Jbar_i^T (F_i + coupling_i) of (19)-(20)); see
+  :func:`priority_scales`. A feasible command is returned unchanged, as by every mode.
 
 The applied force is tau = B u_sat and the result says which actuators saturated.
 
@@ -33,6 +38,7 @@ tests/test_model_backends.py):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -44,9 +50,60 @@ from eelume.model.vehicle import check_backend, check_build
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledAllocation
 
-__all__ = ["SATURATION_MODES", "Allocation", "Allocator"]
+__all__ = ["SATURATION_MODES", "Allocation", "Allocator", "priority_scales"]
 
-SATURATION_MODES = ("clip", "scale")
+SATURATION_MODES = ("clip", "scale", "priority")
+
+
+def _largest_scale(base: np.ndarray, step: np.ndarray, limits: np.ndarray) -> float | None:
+    """The largest alpha in [0, 1] with |base + alpha step| <= limits elementwise, or None.
+
+    Per actuator the feasible alphas are one interval (linear in alpha); their intersection
+    with [0, 1] is an interval whose upper end is the answer when it is not empty."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (-limits - base) / step
+        b = (limits - base) / step
+    neg = step < 0
+    zero = step == 0
+    if np.any(zero & (np.abs(base) > limits)):
+        return None
+    lo = np.where(zero, -np.inf, np.where(neg, b, a))
+    hi = np.where(zero, np.inf, np.where(neg, a, b))
+    alpha_hi = min(1.0, float(hi.min()))
+    alpha_lo = max(0.0, float(lo.max()))
+    return alpha_hi if alpha_hi >= alpha_lo else None
+
+
+def priority_scales(u_levels: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Per-level scales of priority-preserving saturation (``saturation="priority"``).
+
+    ``u_levels`` (L, n_u): the minimum-norm commands P tau_l of the levels l = 0 (g), 1 .. r
+    (priority order, level r the lowest); ``limits`` (n_u,). Returns (scales (L,), fallback).
+
+    Level r is scaled first: u(alpha_r) = sum_{l<r} u_l + alpha_r u_r with the largest alpha_r
+    in [0, 1] such that |u_j| <= lim_j for every actuator j (closed form:
+    :func:`_largest_scale`); if no alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is
+    scaled the same way, and so on up to level 1. The levels above the scaled one are kept
+    WHOLE (scale 1), the levels below it are dropped (scale 0). If even u_0 (gravity alone) is
+    infeasible, every level 1..r is dropped and u_0 is scaled as by ``"scale"``: scales =
+    [beta, 0, ..., 0] and ``fallback`` = True.
+
+    NOT done: the issue's null-space refinement (u + N_B z, pulling actuators away from their
+    limits before scaling anything); the scales are those of the minimum-norm commands.
+    """
+    L = u_levels.shape[0]
+    scales = np.ones(L)
+    cumulative = np.cumsum(u_levels, axis=0)  # cumulative[l] = sum_{i<=l} u_i
+    for level in range(L - 1, 0, -1):
+        alpha = _largest_scale(cumulative[level - 1], u_levels[level], limits)
+        if alpha is not None:
+            scales[level] = alpha
+            return scales, False
+        scales[level] = 0.0
+    u0 = np.abs(u_levels[0])
+    over = u0 > limits
+    scales[0] = float(np.min(limits[over] / u0[over])) if over.any() else 1.0
+    return scales, bool(over.any())
 
 
 @dataclass(frozen=True)
@@ -58,6 +115,11 @@ class Allocation:
     tau_applied: np.ndarray  # B u_sat (nv,)
     saturated: np.ndarray  # bool (n_u,): |u| > limit
     residual: float  # ||B u - tau|| : > 0 when tau is not in the range of B
+    # "priority" only: the scale of each level [tau_g, tau_1, .., tau_r] (1.0 = kept whole),
+    # u_sat = sum_l level_scale[l] P tau_l; None for the other modes
+    level_scale: np.ndarray | None = None
+    # "priority" only: True when even tau_g alone was infeasible and was scaled as by "scale"
+    priority_fallback: bool = False
 
     @property
     def any_saturated(self) -> bool:
@@ -68,9 +130,10 @@ class Allocator:
     """Least-squares allocation u = B^+ tau with per-actuator weights and limits.
 
     ``limits``: |u_k| <= limits[k] (N or N m; ``inf`` for none). ``weights``: positive, the
-    cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"`` or
-    ``"scale"``. ``backend``: ``"compiled"`` (default) or ``"numpy"``; ``build``: how the
-    compiled backend builds (:func:`eelume.codegen.compile_functions`). See the module doc.
+    cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"``,
+    ``"scale"`` or ``"priority"`` (:meth:`allocate` then needs ``levels``).
+    ``backend``: ``"compiled"`` (default) or ``"numpy"``; ``build``: how the compiled backend
+    builds (:func:`eelume.codegen.compile_functions`). See the module doc.
     The compiled backend is not re-entrant (preallocated buffers): one allocator per thread.
     """
 
@@ -137,31 +200,109 @@ class Allocator:
 
     def solve(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """The weighted least-squares commands u (n_u,) for tau (nv,), by the backend."""
-        if self.backend == "compiled":
-            return self.allocate(B, tau).u
         self._check(B, tau)
+        if self.backend == "compiled":
+            return self._allocate_unsaturated(B, tau).u
         return self._solve_lstsq(B, tau)
 
     def _solve_lstsq(self, B: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """u for tau (nv,), or the columns u_l for the columns tau_l of tau (nv, L)."""
         Bw = B * self._w_inv_sqrt
         y, *_ = np.linalg.lstsq(Bw, tau, rcond=None)
-        return self._w_inv_sqrt * y
+        return self._w_inv_sqrt * y if y.ndim == 1 else self._w_inv_sqrt[:, None] * y
 
-    def allocate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
-        """Allocate, saturate at the limits, and report what was applied (module doc)."""
+    def allocate(
+        self,
+        B: np.ndarray,
+        tau: np.ndarray,
+        levels: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...] | None = None,
+    ) -> Allocation:
+        """Allocate, saturate at the limits, and report what was applied (module doc).
+
+        ``levels``: the priority levels [tau_g, tau_1, ..., tau_r] of tau (each (nv,), summing
+        to tau), needed by ``saturation="priority"`` (:func:`priority_scales`) and ignored by
+        the other modes."""
         self._check(B, tau)
+        if self.saturation == "priority":
+            return self._allocate_priority(B, tau, levels)
+        return self._allocate_unsaturated(B, tau)
+
+    def _allocate_unsaturated(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
+        """The allocation by the backend (for ``"priority"`` its ``u_sat`` is the ``"scale"``
+        one, replaced by :meth:`_allocate_priority` when saturated)."""
         if self.backend == "compiled":
             if self._compiled is None:
                 from eelume.model._compiled import CompiledAllocation
 
-                self._compiled = CompiledAllocation(
-                    self._w_inv_sqrt, self.limits, self.saturation, self.build
-                )
+                mode = "scale" if self.saturation == "priority" else self.saturation
+                self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
             out = self._compiled.allocate(B, tau)
             if out is not None:
                 u, u_sat, applied, saturated, residual = out
                 return Allocation(u, u_sat, applied, saturated, residual)
         return self._allocate_lstsq(B, tau)
+
+    def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
+        if levels is None:
+            raise ParameterError(
+                'saturation="priority" needs the priority levels of the command: '
+                "allocate(B, tau, levels=[tau_g, tau_level_1, ..., tau_level_r]) (the "
+                "controller's diagnostics tau_g, tau_level_i); levels is missing"
+            )
+        try:
+            T = np.array([np.asarray(x, dtype=float) for x in levels], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(f"priority levels must be arrays of shape ({B.shape[0]},)") from exc
+        if T.ndim != 2 or T.shape[0] < 1 or T.shape[1] != B.shape[0]:
+            raise ShapeError(
+                f"priority levels must be L >= 1 arrays of shape ({B.shape[0]},), got an array "
+                f"of shape {T.shape}"
+            )
+        if not np.all(np.isfinite(T)):
+            raise ParameterError("priority levels must be finite")
+        scale = max(1.0, float(np.abs(T).max()))
+        gap = float(np.abs(T.sum(axis=0) - tau).max())
+        if gap > 1e-8 * scale:
+            raise ParameterError(
+                f"priority levels must sum to tau: they differ from it by {gap:.3e} (levels of "
+                "another command?)"
+            )
+        return T
+
+    def _solve_levels(self, B: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u)."""
+        if self.backend == "compiled":
+            assert self._compiled is not None  # built by _allocate_unsaturated
+            rows = []
+            for tau_l in T:
+                out = self._compiled.allocate(B, tau_l)
+                if out is None:
+                    break
+                rows.append(out[0])
+            else:
+                return np.array(rows)
+        return self._solve_lstsq(B, T.T).T
+
+    def _allocate_priority(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> Allocation:
+        """``"priority"``: :func:`priority_scales` of the levels' commands (both backends; the
+        backend only solves u_l = P tau_l)."""
+        T = self._check_levels(B, tau, levels)
+        base = self._allocate_unsaturated(B, tau)
+        if not base.any_saturated:  # feasible: unchanged, as by every mode
+            return dataclasses.replace(base, level_scale=np.ones(T.shape[0]))
+        u_levels = self._solve_levels(B, T)
+        scales, fallback = priority_scales(u_levels, self.limits)
+        # clip: a rounding guard only (the scales keep |u_sat| <= limits up to rounding)
+        u_sat = np.clip(scales @ u_levels, -self.limits, self.limits)
+        return Allocation(
+            u=base.u,
+            u_sat=u_sat,
+            tau_applied=B @ u_sat,
+            saturated=base.saturated,
+            residual=base.residual,
+            level_scale=scales,
+            priority_fallback=fallback,
+        )
 
     def _allocate_lstsq(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
         """The NumPy backend of :meth:`allocate` (and the compiled backend's fallback)."""
@@ -169,7 +310,7 @@ class Allocator:
         saturated = np.abs(u) > self.limits
         if self.saturation == "clip":
             u_sat = np.clip(u, -self.limits, self.limits)
-        elif saturated.any():
+        elif saturated.any():  # "scale" (and the base of "priority")
             u_sat = u * float(np.min(self.limits[saturated] / np.abs(u[saturated])))
         else:
             u_sat = u

@@ -13,7 +13,9 @@ Control, chosen per simulation:
 
 Actuation: ``"allocate"`` (default when the plant has actuators) maps the controller's tau to
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
-(ideal actuators, no limits).
+(ideal actuators, no limits). With ``Allocator(saturation="priority")`` the levels of the
+command are the controller's diagnostics ``tau_g``, ``tau_level_1..r`` and the per-level scales
+are logged as the diagnostic ``level_scale`` (r + 1,) (1.0 = kept whole).
 
 The plant computes by its own backend (``VehicleModel(..., backend=...)``): with zero-order hold
 and no ``tau_ext`` every step is one :meth:`RKMK4.step <eelume.sim.integrator.RKMK4.step>` with
@@ -155,7 +157,30 @@ class Simulator:
             n_u = B.shape[1]
             return Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)
         assert self.allocator is not None  # "allocate" was checked to have actuators
+        if self.allocator.saturation == "priority":
+            return self.allocator.allocate(B, tau, levels=self._levels(tau))
         return self.allocator.allocate(B, tau)
+
+    def _levels(self, tau: np.ndarray) -> list[np.ndarray]:
+        """[tau_g, tau_level_1, ..., tau_level_r] of the controller's last command (its
+        diagnostics), for ``Allocator(saturation="priority")``; [tau] without a controller."""
+        if self.controller is None:
+            return [tau]
+        get = getattr(self.controller, "diagnostics", None)
+        diag = dict(get()) if callable(get) else {}
+        r = 0
+        while f"tau_level_{r + 1}" in diag:
+            r += 1
+        lacking = [key for key in ("tau_g", "tau_level_1") if key not in diag]
+        if lacking:
+            raise ParameterError(
+                'saturation="priority" needs the priority levels of the command in the '
+                f"controller's diagnostics(): missing {lacking} (tau = tau_g + sum_i tau_level_i; "
+                "a TaskPriorityController gives them, except with diagnostics=False)"
+            )
+        return [np.asarray(diag["tau_g"], dtype=float)] + [
+            np.asarray(diag[f"tau_level_{i + 1}"], dtype=float) for i in range(r)
+        ]
 
     def _external(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         if self.tau_ext is None:
@@ -254,6 +279,8 @@ class Simulator:
                     tau_cmd = self._command(t, q, v)
                     held = self._actuate(B, tau_cmd)
                     diag = self._diagnostics()
+                    if held.level_scale is not None:  # "priority": which levels were scaled
+                        diag["level_scale"] = held.level_scale
                     if k == 0:  # the controller's diagnostics are logged every sample too
                         size = sum(np.asarray(x).nbytes for x in diag.values())
                         self._check_log_size(n_steps, per_sample + size, "the logs")
