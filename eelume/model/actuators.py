@@ -38,7 +38,6 @@ tests/test_model_backends.py):
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -55,23 +54,22 @@ __all__ = ["SATURATION_MODES", "Allocation", "Allocator", "priority_scales"]
 SATURATION_MODES = ("clip", "scale", "priority")
 
 
-def _largest_scale(base: np.ndarray, step: np.ndarray, limits: np.ndarray) -> float | None:
-    """The largest alpha in [0, 1] with |base + alpha step| <= limits elementwise, or None.
+def _largest_scales(base: np.ndarray, step: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """Per row l, the largest alpha in [0, 1] with |base_l + alpha step_l| <= limits
+    elementwise, or NaN where no alpha in [0, 1] is feasible (rows: (L, n_u)).
 
     Per actuator the feasible alphas are one interval (linear in alpha); their intersection
     with [0, 1] is an interval whose upper end is the answer when it is not empty."""
     with np.errstate(divide="ignore", invalid="ignore"):
         a = (-limits - base) / step
         b = (limits - base) / step
-    neg = step < 0
-    zero = step == 0
-    if np.any(zero & (np.abs(base) > limits)):
-        return None
-    lo = np.where(zero, -np.inf, np.where(neg, b, a))
-    hi = np.where(zero, np.inf, np.where(neg, a, b))
-    alpha_hi = min(1.0, float(hi.min()))
-    alpha_lo = max(0.0, float(lo.max()))
-    return alpha_hi if alpha_hi >= alpha_lo else None
+    zero = step == 0  # feasible for every alpha or for none
+    inside = np.abs(base) <= limits
+    lo = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(a, b))
+    hi = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(a, b))
+    alpha_hi = np.minimum(1.0, hi.min(axis=1))
+    alpha_lo = np.maximum(0.0, lo.max(axis=1))
+    return np.where(alpha_hi >= alpha_lo, alpha_hi, np.nan)
 
 
 def priority_scales(u_levels: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -82,7 +80,7 @@ def priority_scales(u_levels: np.ndarray, limits: np.ndarray) -> tuple[np.ndarra
 
     Level r is scaled first: u(alpha_r) = sum_{l<r} u_l + alpha_r u_r with the largest alpha_r
     in [0, 1] such that |u_j| <= lim_j for every actuator j (closed form:
-    :func:`_largest_scale`); if no alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is
+    :func:`_largest_scales`); if no alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is
     scaled the same way, and so on up to level 1. The levels above the scaled one are kept
     WHOLE (scale 1), the levels below it are dropped (scale 0). If even u_0 (gravity alone) is
     infeasible, every level 1..r is dropped and u_0 is scaled as by ``"scale"``: scales =
@@ -94,12 +92,14 @@ def priority_scales(u_levels: np.ndarray, limits: np.ndarray) -> tuple[np.ndarra
     L = u_levels.shape[0]
     scales = np.ones(L)
     cumulative = np.cumsum(u_levels, axis=0)  # cumulative[l] = sum_{i<=l} u_i
-    for level in range(L - 1, 0, -1):
-        alpha = _largest_scale(cumulative[level - 1], u_levels[level], limits)
-        if alpha is not None:
-            scales[level] = alpha
-            return scales, False
-        scales[level] = 0.0
+    alphas = _largest_scales(cumulative[:-1], u_levels[1:], limits)  # alphas[l-1]: level l
+    feasible = np.flatnonzero(~np.isnan(alphas))
+    if feasible.size:
+        level = int(feasible[-1]) + 1  # the lowest level that can be kept in part
+        scales[level] = alphas[level - 1]
+        scales[level + 1 :] = 0.0
+        return scales, False
+    scales[1:] = 0.0
     u0 = np.abs(u_levels[0])
     over = u0 > limits
     scales[0] = float(np.min(limits[over] / u0[over])) if over.any() else 1.0
@@ -230,6 +230,10 @@ class Allocator:
     def _allocate_unsaturated(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
         """The allocation by the backend (for ``"priority"`` its ``u_sat`` is the ``"scale"``
         one, replaced by :meth:`_allocate_priority` when saturated)."""
+        return self._allocate_by_backend(B, tau)[0]
+
+    def _allocate_by_backend(self, B: np.ndarray, tau: np.ndarray) -> tuple[Allocation, bool]:
+        """(allocation, True if by the compiled normal equations / False if by lstsq)."""
         if self.backend == "compiled":
             if self._compiled is None:
                 from eelume.model._compiled import CompiledAllocation
@@ -239,8 +243,8 @@ class Allocator:
             out = self._compiled.allocate(B, tau)
             if out is not None:
                 u, u_sat, applied, saturated, residual = out
-                return Allocation(u, u_sat, applied, saturated, residual)
-        return self._allocate_lstsq(B, tau)
+                return Allocation(u, u_sat, applied, saturated, residual), True
+        return self._allocate_lstsq(B, tau), False
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:
@@ -250,7 +254,7 @@ class Allocator:
                 "controller's diagnostics tau_g, tau_level_i); levels is missing"
             )
         try:
-            T = np.array([np.asarray(x, dtype=float) for x in levels], dtype=float)
+            T = np.asarray(levels, dtype=float)
         except (TypeError, ValueError) as exc:
             raise ShapeError(f"priority levels must be arrays of shape ({B.shape[0]},)") from exc
         if T.ndim != 2 or T.shape[0] < 1 or T.shape[1] != B.shape[0]:
@@ -258,39 +262,35 @@ class Allocator:
                 f"priority levels must be L >= 1 arrays of shape ({B.shape[0]},), got an array "
                 f"of shape {T.shape}"
             )
-        if not np.all(np.isfinite(T)):
-            raise ParameterError("priority levels must be finite")
-        scale = max(1.0, float(np.abs(T).max()))
         gap = float(np.abs(T.sum(axis=0) - tau).max())
-        if gap > 1e-8 * scale:
+        if not gap <= 1e-8 * max(1.0, float(np.abs(T).max())):  # also NaN / inf
             raise ParameterError(
-                f"priority levels must sum to tau: they differ from it by {gap:.3e} (levels of "
-                "another command?)"
+                f"priority levels must be finite and sum to tau: they differ from it by "
+                f"{gap:.3e} (levels of another command?)"
             )
         return T
 
-    def _solve_levels(self, B: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u)."""
-        if self.backend == "compiled":
-            assert self._compiled is not None  # built by _allocate_unsaturated
-            rows = []
-            for tau_l in T:
-                out = self._compiled.allocate(B, tau_l)
-                if out is None:
-                    break
-                rows.append(out[0])
-            else:
-                return np.array(rows)
+    def _solve_levels(self, B: np.ndarray, T: np.ndarray, normal: bool) -> np.ndarray:
+        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u), by the
+        normal equations where the compiled backend could use them (``normal``; the same
+        solve as its compiled function, here for several right-hand sides), else lstsq."""
+        if normal:
+            wis = self._w_inv_sqrt
+            Bw = B * wis
+            X = np.linalg.solve(Bw @ Bw.T, T.T)
+            return (wis[:, None] * (Bw.T @ X)).T
         return self._solve_lstsq(B, T.T).T
 
     def _allocate_priority(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> Allocation:
         """``"priority"``: :func:`priority_scales` of the levels' commands (both backends; the
         backend only solves u_l = P tau_l)."""
         T = self._check_levels(B, tau, levels)
-        base = self._allocate_unsaturated(B, tau)
+        base, normal = self._allocate_by_backend(B, tau)
         if not base.any_saturated:  # feasible: unchanged, as by every mode
-            return dataclasses.replace(base, level_scale=np.ones(T.shape[0]))
-        u_levels = self._solve_levels(B, T)
+            return Allocation(
+                base.u, base.u_sat, base.tau_applied, base.saturated, base.residual, np.ones(len(T))
+            )
+        u_levels = self._solve_levels(B, T, normal)
         scales, fallback = priority_scales(u_levels, self.limits)
         # clip: a rounding guard only (the scales keep |u_sat| <= limits up to rounding)
         u_sat = np.clip(scales @ u_levels, -self.limits, self.limits)
