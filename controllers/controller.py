@@ -262,8 +262,9 @@ class TaskPriorityController:
         Jbar_i); ``V`` (r,), ``sigma_min`` (r,), ``cond_Jbar``, ``tau`` (nv,), ``t``;
         ``tau_g`` (= g) and ``tau_level_i`` = Jbar_i^T (F_i + coupling_i) (nv,), the terms of
         (19) per level, tau = tau_g + sum_i tau_level_i (priority-preserving saturation uses
-        them). The compiled backend gives ``sigma_min*`` / ``cond_Jbar`` only with ``checks="exact"``
-        and only ``t`` and ``tau`` with ``diagnostics=False``. Empty before the first call.
+        them). The compiled backend gives ``sigma_min*`` / ``cond_Jbar`` only with
+        ``checks="exact"`` and only ``t`` and ``tau`` with ``diagnostics=False``. Empty before
+        the first call.
         The arrays are never changed by later steps (copies, or views of a per-step block).
         """
         return self._step.diagnostics()
