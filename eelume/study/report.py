@@ -138,10 +138,19 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
     why = ""
     if not ok:
         sat = ", ".join(f"{law} {100 * laws[law]['saturated_fraction']:.1f} %" for law in laws)
+        chattering = [
+            law for law, m in laws.items() if m.get("chattering_N_per_step", 0.0) > CHATTER
+        ]
+        sustained = (
+            f" (for {', '.join(chattering)} not a spike: its thrusts chatter after the "
+            "transient, so it stays saturated)"
+            if chattering
+            else ""
+        )
         why = (
             "The commanded (allocated, unsaturated) actuator forces exceed the limits in the "
-            "initial spike; the allocator saturates them (fraction of saturated samples: "
-            f"{sat}). The start pose's thruster matrix is ill-conditioned "
+            f"initial spike{sustained}; the allocator saturates them (fraction of saturated "
+            f"samples: {sat}). The start pose's thruster matrix is ill-conditioned "
             "(smallest singular value of its base block "
             f"{numerics.get('sigma_min_B_base', 0):.3f}), so the base wrench asked by the "
             "0.25 m offset needs large thrusts."
