@@ -41,8 +41,9 @@ def _paper(args: argparse.Namespace) -> int:
     metrics = run_paper(sc, out, processes=args.processes, backend=backend, meshcat=args.meshcat)
     for law, m in metrics["laws"].items():
         t = m["tasks"]
+        when = "after the transient" if m.get("transient_over", True) else "at the last sample"
         print(
-            f"{law:>13}: after the transient max |x~1| = "
+            f"{law:>13}: {when} max |x~1| = "
             f"{1e3 * t['ee_position']['max_after_transient']:.2f} mm, RMS |x~2| = "
             f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
             f"{1e3 * t['joints']['rms_after_transient']:.2f} mrad; max thrust "

@@ -78,3 +78,13 @@ def test_result_metadata_that_is_no_object_is_a_result_file_error(tmp_path, caps
     assert main(["replay", str(path), "--html", str(tmp_path / "r.html")]) == 2
     err = capsys.readouterr().err
     assert "metadata" in err and str(path) in err and "Traceback" not in err
+
+
+def test_a_short_run_prints_last_sample_values_as_such(tmp_path, capsys):
+    """A run that ends before the transient is over does not call its numbers 'after the
+    transient' on the command line either."""
+    out = tmp_path / "paper"
+    assert main(["paper", "--duration", "0.05", "--laws", "impedance", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "impedance: at the last sample max |x~1|" in printed
+    assert "after the transient" not in printed
