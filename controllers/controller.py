@@ -161,9 +161,11 @@ class TaskPriorityController:
             "diagnostics": diagnostics,
             "whole_step": whole_step,
         }
-        self._oracle = NumpyStep(self)
-        self._step: NumpyStep | CompiledStep = self._oracle
-        if backend == "compiled":
+        self._step: NumpyStep | CompiledStep
+        self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
+        if backend == "numpy":
+            self._step = self._oracle = NumpyStep(self)
+        else:
             lacks = missing(model, SymbolicModel) + [
                 f"stack.{a}" for a in missing(stack, SymbolicTaskStack)
             ]
