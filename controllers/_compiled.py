@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -61,7 +62,7 @@ from eelume.symbolic_linalg import inv_spd, min_pivot
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
-__all__ = ["CompiledStep", "chain_step"]
+__all__ = ["CompiledStep", "StepFusion", "chain_step"]
 
 #: Relative tolerance of the construction-time check traced extension == NumPy evaluation.
 TRACE_CHECK_RTOL = 1e-9
@@ -272,6 +273,23 @@ def _spd(rng: np.random.Generator, m: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the backend
+@dataclass(frozen=True)
+class StepFusion:
+    """What a compiled closed loop (:mod:`eelume.sim._fused`) needs to evaluate this controller's
+    step inside its own generated code, or why it cannot (``function`` None, ``reason``).
+
+    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d) -> (tau, diagnostics, Jbar_T,
+    pivots), the same function this backend compiles; ``layout``: (key, start, stop, shape) of
+    every logged diagnostic in its ``diagnostics`` output (``tau`` always); ``check_pivots``:
+    a step whose pivots are not all > 0 must be redone by :meth:`CompiledStep.command` (which
+    hands it to the NumPy backend, ``checks="fast"``)."""
+
+    function: ca.Function | None
+    layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
+    check_pivots: bool = False
+    reason: str = ""
+
+
 class CompiledStep:
     """The compiled step of a :class:`~controllers.controller.TaskPriorityController`."""
 
@@ -290,7 +308,8 @@ class CompiledStep:
         self.keep_diagnostics = bool(diagnostics)
         self.whole_step = bool(whole_step)
         self.fallbacks = 0
-        self._diag: dict[str, np.ndarray] = {}
+        self._diag: dict[str, np.ndarray] | None = {}
+        self._pending: tuple[float, np.ndarray, tuple[np.ndarray, float] | None]
         self._sigma_min = np.zeros(ctl.r)
         self._cond = float("nan")
         ends = np.cumsum([0, *ctl.dims])
@@ -451,9 +470,25 @@ class CompiledStep:
         self.build = built.build
         self._fn = BufferedFunction(built.function)
 
+    def fusion(self) -> StepFusion:
+        """This step for a compiled closed loop (:class:`StepFusion`)."""
+        reasons = []
+        if not self.whole_step:
+            reasons.append("whole_step=False (the chain runs in NumPy)")
+        if self._py_refs:
+            names = [self.ctl.names[self.slices.index(sl)] for sl, _ in self._py_refs]
+            reasons.append(f"the references of {names} are sampled in Python (not traceable)")
+        if self.checks == "exact":
+            reasons.append('checks="exact" (an SVD per step in NumPy)')
+        if reasons:
+            return StepFusion(None, reason="; ".join(reasons))
+        n, r = self.ctl.nv, self.ctl.r
+        layout = self._layout() if self.keep_diagnostics else [("tau", 6 * n + r, 7 * n + r, None)]
+        return StepFusion(self.symbolic, tuple(layout), self.checks == "fast")
+
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        q, v = self.ctl.stack.check_state(q, v)  # the checks stack.evaluate makes (numpy)
+        self.ctl.stack.check_unit_norms(q)  # as stack.evaluate (numpy); the rest: ctl.command
         if not self.whole_step:
             return self._command_numpy_chain(t, q, v)
         f = self._fn
@@ -598,22 +633,31 @@ class CompiledStep:
         gamma_d | V | tau | tau_g | tau_level_1 .. tau_level_r] (the compiled function's
         ``diagnostics`` output)."""
         flat.flags.writeable = False
+        exact = (self._sigma_min.copy(), self._cond) if self.checks == "exact" else None
+        self._pending = (t, flat, exact)  # the dictionary is made when asked for
+        self._diag = None
+
+    def _view_dict(self) -> dict[str, np.ndarray]:
+        t, flat, exact = self._pending
         layout = self.__dict__.get("_layout_cache")
         if layout is None:
             layout = self._layout_cache = self._layout()
         diag: dict[str, np.ndarray] = {"t": np.array(t)}
         for key, a, b, shape in layout:
             diag[key] = flat[a:b] if shape is None else flat[a:b].reshape(shape)
-        if self.checks == "exact":
+        if exact is not None:
+            sigma_min, cond = exact
             for k in range(self.ctl.r):
-                diag[f"sigma_min_{k + 1}"] = np.array(self._sigma_min[k])
-            diag["sigma_min"] = self._sigma_min.copy()
-            diag["cond_Jbar"] = np.array(self._cond)
-        self._diag = diag
+                diag[f"sigma_min_{k + 1}"] = np.array(sigma_min[k])
+            diag["sigma_min"] = sigma_min
+            diag["cond_Jbar"] = np.array(cond)
+        return diag
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """Read-only views of a block allocated fresh at every step (later steps never change
-        them), so no copy is made."""
+        them), so no copy is made; the dictionary is built on the first call after a step."""
+        if self._diag is None:
+            self._diag = self._view_dict()
         return dict(self._diag)
 
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers._compiled import CompiledStep
+from controllers._compiled import CompiledStep, StepFusion
 from controllers._numpy import NumpyStep
 from controllers.laws import make_law
 from controllers.projectors import ProjectorChain, SingularityPolicy
@@ -243,6 +243,15 @@ class TaskPriorityController:
         StateError for a wrong shape or a non-finite input, on both backends."""
         t, q, v = self._check_state(t, q, v)
         return self._step.command(t, q, v)
+
+    def fusion(self) -> StepFusion:
+        """This controller's step for a compiled closed loop (``eelume.sim``'s fused loop): the
+        compiled backend's SX step with its diagnostics layout, or (``function`` None) why it
+        cannot be fused -- the NumPy backend, Python-sampled references, ``checks="exact"``,
+        ``whole_step=False``."""
+        if isinstance(self._step, CompiledStep):
+            return self._step.fusion()
+        return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
 
     @property
     def chain(self) -> ProjectorChain | None:

@@ -7,8 +7,9 @@
 * :class:`TaskStackLike` -- ``evaluate(q, v)`` (lists ``x``, ``J``, ``Jdot``), ``tasks``,
   ``dims``, ``names`` in priority order (e.g. :class:`tasks.TaskStack`).
 * :class:`SymbolicTaskStack` -- the compiled backend in addition: ``symbolic``, the CasADi
-  function (q, v) -> (x, J^T, Jdot^T, Jdot v), and ``check_state(q, v)``, the state checks
-  of ``evaluate`` (unit quaternions, ...), so that both backends refuse the same states.
+  function (q, v) -> (x, J^T, Jdot^T, Jdot v), and ``check_unit_norms(q)``, the check of
+  ``evaluate`` beyond shapes and finiteness (unit quaternions, (cos, sin) pairs), so that both
+  backends refuse the same states (the controller checks shapes and finiteness itself).
 
 :func:`missing` lists what an object lacks of a Protocol, for error messages.
 """
@@ -54,14 +55,14 @@ class TaskStackLike(Protocol):
 class SymbolicTaskStack(TaskStackLike, Protocol):
     symbolic: Any
 
-    def check_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def check_unit_norms(self, q: np.ndarray) -> None: ...
 
 
 _MEMBERS: dict[Any, tuple[str, ...]] = {
     ControllerModel: ("terms", "nv", "nq"),
     SymbolicModel: ("terms", "nv", "nq", "symbolic"),
     TaskStackLike: ("evaluate", "tasks", "dims", "names"),
-    SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic", "check_state"),
+    SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic", "check_unit_norms"),
 }
 
 

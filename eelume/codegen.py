@@ -31,6 +31,15 @@ codegen, warm cache    0.03-0.05  0.7-1.2         12-17 us
 jit (shell, gcc)       0.59-0.70  0.7-1.2         12-17 us
 =====================  =========  ==============  ====================
 
+Compiler flags: ``-O1 -march=native -fPIC -shared`` by default (:func:`default_flags`;
+``-march=native`` only where the compiler accepts it, and the CPU it resolves to is part of the
+cache key). ``$EELUME_TPIC_CFLAGS`` replaces the optimisation part, e.g. ``"-O2 -march=native"``:
+on the Eelume's closed-loop step (controller + allocation + plant RKMK4 step, one library) that
+is ~30 % faster than -O1 but takes ~5x as long to compile (40-90 s instead of 8-14 s on this
+2-core machine), so it pays for long studies and sweeps, not for the test suite. No flag that
+changes floating-point semantics (-ffast-math) is ever used: the NaN checks of the compiled
+paths rely on IEEE arithmetic.
+
 :class:`BufferedFunction` calls a function through ``Function.buffer()`` on preallocated NumPy
 arrays: ~1-3 us of Python per call plus the compiled code (the naive ``f(q, v)`` call through DM
 conversion costs 58-98 us).
@@ -38,6 +47,7 @@ conversion costs 58-98 us).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -57,20 +67,28 @@ from eelume.errors import CodegenError
 __all__ = [
     "BUILDS",
     "DEFAULT_FLAGS",
+    "LINK_FLAGS",
+    "OPT_FLAGS",
     "BufferedFunction",
     "Compiled",
     "cache_dir",
     "cached_library",
     "compile_functions",
+    "default_flags",
     "find_compiler",
 ]
 
 log = logging.getLogger("eelume.codegen")
 
 BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
-#: Optimisation flags of the generated C code (-O1: nearly the speed of -O2/-O3 for this
-#: straight-line code at a fraction of the compile time, see benchmarks/task_backends.py).
-DEFAULT_FLAGS: tuple[str, ...] = ("-O1", "-fPIC", "-shared")
+#: Optimisation of the generated C code unless ``$EELUME_TPIC_CFLAGS`` says otherwise (module
+#: doc, "Compiler flags"): -O1 compiles this straight-line code in seconds; -march=native (dropped
+#: where the compiler refuses it) lets it use the CPU's vector and FMA instructions.
+OPT_FLAGS: tuple[str, ...] = ("-O1", "-march=native")
+#: What every build needs: position-independent code in a shared library.
+LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
+#: ``None``: :func:`default_flags` at build time (the environment read then).
+DEFAULT_FLAGS: tuple[str, ...] | None = None
 _CASADI_VERSION: str = ca.__version__  # type: ignore[attr-defined]  # not in casadi's stubs
 
 
@@ -101,6 +119,42 @@ def find_compiler() -> str | None:
     return None
 
 
+@functools.cache
+def _native_arch(compiler: str) -> str | None:
+    """What ``-march=native`` resolves to for ``compiler`` on this CPU (e.g. "skylake-avx512"),
+    or None if the compiler does not accept it. Part of the cache key of a native build, so a
+    cache directory shared between different CPUs never loads a library built for another."""
+    try:
+        proc = subprocess.run(
+            [compiler, "-march=native", "-Q", "--help=target"],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if proc.returncode != 0:
+        return None
+    for line in proc.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[0] == "-march=":
+            return parts[1]
+    return None
+
+
+def default_flags(compiler: str | None = None) -> tuple[str, ...]:
+    """The flags of a build: ``$EELUME_TPIC_CFLAGS`` (split on spaces, e.g. ``"-O2
+    -march=native"``) or :data:`OPT_FLAGS`, then :data:`LINK_FLAGS`; ``-march=native`` is
+    dropped where ``compiler`` does not accept it."""
+    env = os.environ.get("EELUME_TPIC_CFLAGS", "").split()
+    opt = tuple(env) if env else OPT_FLAGS
+    compiler = compiler or find_compiler()
+    if "-march=native" in opt and (compiler is None or _native_arch(compiler) is None):
+        opt = tuple(f for f in opt if f != "-march=native")
+    return opt + tuple(f for f in LINK_FLAGS if f not in opt)
+
+
 def cache_dir() -> Path:
     """Directory of the compiled libraries ($EELUME_TPIC_CACHE or ~/.cache/eelume_tpic/casadi)."""
     root = os.environ.get("EELUME_TPIC_CACHE")
@@ -116,8 +170,9 @@ def cached_library(
     CasADi version; the build is atomic (temporary name, then rename). Returns (library path,
     prefix). RuntimeError (with the compiler's message) if the build fails.
     """
+    arch = (_native_arch(compiler) or "") if "-march=native" in flags else ""
     digest = hashlib.sha256(
-        "\0".join([source("tpic_probe"), " ".join(flags), _CASADI_VERSION]).encode()
+        "\0".join([source("tpic_probe"), " ".join(flags), _CASADI_VERSION, arch]).encode()
     ).hexdigest()[:20]
     prefix = f"tpic_{digest}"
     directory = cache_dir()
@@ -173,7 +228,7 @@ def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...]
 def compile_functions(
     functions: ca.Function | Sequence[ca.Function],
     build: str = "auto",
-    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    flags: tuple[str, ...] | None = DEFAULT_FLAGS,
     *,
     what: str = "",
 ) -> Compiled:
@@ -197,7 +252,8 @@ def compile_functions(
     else:
         try:
             maker = _codegen if wanted == "codegen" else _jit
-            return Compiled(maker(functions, compiler, flags), wanted)
+            used = default_flags(compiler) if flags is None else flags
+            return Compiled(maker(functions, compiler, used), wanted)
         except Exception as exc:  # any build/load failure -> explicit fallback or error
             reason = f"{wanted} build failed: {exc}"
     if build != "auto":

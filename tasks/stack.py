@@ -67,7 +67,7 @@ class TaskStack:
         task's name and size otherwise.
     build : "auto" (default: generated C code if a compiler works, else plain function, logged),
         "function", "codegen" or "jit"; see :mod:`eelume.codegen`.
-    flags : C compiler flags of the codegen/jit builds.
+    flags : C compiler flags of the codegen/jit builds (None: :func:`eelume.codegen.default_flags`).
     unit_norm_tol : tolerance of :meth:`evaluate` on the norm of quaternions and (cos, sin) pairs.
 
     :meth:`evaluate` reuses preallocated input/output buffers: a stack is not re-entrant (use
@@ -81,7 +81,7 @@ class TaskStack:
         require_full_rank_dims: bool = True,
         *,
         build: str = "auto",
-        flags: tuple[str, ...] = DEFAULT_FLAGS,
+        flags: tuple[str, ...] | None = DEFAULT_FLAGS,
         unit_norm_tol: float = UNIT_NORM_TOL,
     ) -> None:
         if not isinstance(model, pin.Model):
@@ -223,6 +223,13 @@ class TaskStack:
         is off 1 by more than ``unit_norm_tol``. Every backend of the controller calls it."""
         q = self._check_vector(q, self.nq, "q")
         v = self._check_vector(v, self.nv, "v")
+        self.check_unit_norms(q)
+        return q, v
+
+    def check_unit_norms(self, q: np.ndarray) -> None:
+        """StateError if a quaternion / (cos, sin) pair of q (a float array of shape (nq,))
+        has a norm off 1 by more than ``unit_norm_tol`` (the last check of
+        :meth:`check_state`, for callers that have checked shape and finiteness)."""
         for lo, hi, jname in self._unit_blocks:
             block = q[lo:hi]
             norm = math.sqrt(float(block @ block))
@@ -232,7 +239,6 @@ class TaskStack:
                     f"(tolerance {self.unit_norm_tol:g}), got {norm:.12g}; normalise q "
                     f"(pin.normalize)"
                 )
-        return q, v
 
     def errors(self, x: Sequence[np.ndarray], x_d: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Per-task errors x~_i = task_i.error(x_i, x_d_i) in physical units."""

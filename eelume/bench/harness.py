@@ -19,6 +19,8 @@ Scenes:
   controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
   to the plant's actuators (B(q) of the plant, as the simulator passes it);
 * ``plant``: one RKMK4 step of the Eelume with full hydrodynamics, commands held;
+* ``closed loop``: the study's simulator, whole runs, fused (:mod:`eelume.sim._fused`) and step
+  by step, interleaved;
 * ``panda``: the Panda arm (7 DoF, dry) with EE position > EE orientation > joint 3;
 * ``scaling``: Eelume-like snakes with n = 8, 16, 32, 64 joints (EE position + orientation +
   joints, law ``sliding``) with the compiled backend, ``whole_step=False`` (compiled model
@@ -29,7 +31,9 @@ Scenes:
 JSON (``--json FILE``): ``controller_step_us`` {law: {median, p95, p99}}, ``reference_step_us``,
 ``speedup`` {law: reference / fast median}, ``plant_step_us``, ``reference_plant_step_us``,
 ``phases_us`` {"fast" | "reference": {law: {phase: us}}, "plant": ...}, ``panda``,
-``study_wall_s``, ``study_realtime_factor`` (simulated seconds of one law / wall seconds, the
+``closed_loop_step_us`` {law: {"fused" | "stepwise": {median, min}}} (one step of the study's
+simulator, logging included: wall time of whole runs / steps), ``study_wall_s``,
+``study_realtime_factor`` (simulated seconds of one law / wall seconds, the
 laws running side by side), ``scaling`` [{dof, n_joints, controller_step_us, reference_step_us,
 backend}], ``meta``.
 """
@@ -385,6 +389,36 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
 
 
 # --------------------------------------------------------------------------- study
+def _closed_loop(duration: float, repeats: int, log) -> dict:
+    """us per closed-loop step (controller + allocation + RKMK4 plant step + logging) of the
+    study's simulator, fused and step by step, runs of ``duration`` s interleaved ``repeats``
+    times per law; median and min over the repeats of (wall / steps)."""
+    from eelume.study.runner import simulator
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
+
+    setup = build_setup(load_scenario())
+    out: dict[str, Any] = {}
+    for law in LAWS:
+        sims = {loop: simulator(setup, law, loop=loop) for loop in ("fused", "stepwise")}
+        sims["fused"].prepare()  # builds the fused library
+        per: dict[str, list[float]] = {loop: [] for loop in sims}
+        for _ in range(repeats):
+            for loop, sim in sims.items():
+                start = time.perf_counter()
+                res = sim.run(setup.q0, setup.v0, duration, progress=False)
+                per[loop].append((time.perf_counter() - start) / len(res.t) * 1e6)
+        out[law] = {
+            loop: {"median": float(np.median(x)), "min": float(np.min(x))}
+            for loop, x in per.items()
+        }
+        log(
+            f"  {law}: fused {out[law]['fused']['median']:.0f} us/step, step by step "
+            f"{out[law]['stepwise']['median']:.0f} us/step"
+        )
+    return out
+
+
 def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
     law, duration, out = args
     import dataclasses
@@ -464,6 +498,8 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     eel = _eelume_controllers(n, warmup, log)
     log("Plant RK4 step:")
     plant = _plant(n, warmup, log)
+    log("Closed-loop step of the study's simulator (fused vs step by step):")
+    closed = _closed_loop(0.3 if quick else 2.0, 2 if quick else 3, log)
     log("Panda:")
     panda = _panda(n, warmup, log)
     log("Scaling:")
@@ -486,6 +522,7 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
             "reference": eel["phases"]["reference"],
             "plant": {"fast": plant["fast"]["median"], "reference": plant["reference"]["median"]},
         },
+        "closed_loop_step_us": closed,
         "panda": panda,
         **study,
         "scaling": scaling,

@@ -531,9 +531,20 @@ class CompiledAllocation:
         self.build_option = build
         self.n_u = self.limits.size
         self._functions: dict[int, BufferedFunction] = {}
+        self._symbolic: dict[int, ca.Function] = {}
 
     def _function(self, nv: int) -> BufferedFunction:
         if nv not in self._functions:
+            f = self.symbolic(nv)
+            (cf,) = compile_functions([f], self.build_option, what="Allocator").functions
+            self._functions[nv] = BufferedFunction(cf)
+        return self._functions[nv]
+
+    def symbolic(self, nv: int) -> ca.Function:
+        """The SX allocation for nv: (B_T (n_u x nv), tau) -> (u, u_sat, B u_sat, saturated,
+        residual, LDL^T pivots of the Gram matrix); :meth:`allocate` accepts a result only if
+        u is finite and the smallest pivot exceeds :data:`MIN_PIVOT_RATIO` of the largest."""
+        if nv not in self._symbolic:
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
             tau = ca.SX.sym("tau", nv)
@@ -554,10 +565,10 @@ class CompiledAllocation:
             sat = ca.fabs(u) > lim
             residual = ca.norm_2(ca.mtimes(B, u) - tau)
             out = [u, u_sat, ca.mtimes(B, u_sat), sat, residual, ldl_pivots(G)]
-            f = ca.Function(f"allocate_{nv}", [BT, tau], [ca.densify(o) for o in out])
-            (cf,) = compile_functions([f], self.build_option, what="Allocator").functions
-            self._functions[nv] = BufferedFunction(cf)
-        return self._functions[nv]
+            self._symbolic[nv] = ca.Function(
+                f"allocate_{nv}", [BT, tau], [ca.densify(o) for o in out]
+            )
+        return self._symbolic[nv]
 
     def allocate(
         self, B: np.ndarray, tau: np.ndarray

@@ -235,16 +235,32 @@ class Allocator:
     def _allocate_by_backend(self, B: np.ndarray, tau: np.ndarray) -> tuple[Allocation, bool]:
         """(allocation, True if by the compiled normal equations / False if by lstsq)."""
         if self.backend == "compiled":
-            if self._compiled is None:
-                from eelume.model._compiled import CompiledAllocation
-
-                mode = "scale" if self.saturation == "priority" else self.saturation
-                self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
-            out = self._compiled.allocate(B, tau)
+            out = self._compiled_allocation().allocate(B, tau)
             if out is not None:
                 u, u_sat, applied, saturated, residual = out
                 return Allocation(u, u_sat, applied, saturated, residual), True
         return self._allocate_lstsq(B, tau), False
+
+    def _compiled_allocation(self) -> CompiledAllocation:
+        if self._compiled is None:
+            from eelume.model._compiled import CompiledAllocation
+
+            mode = "scale" if self.saturation == "priority" else self.saturation
+            self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
+        return self._compiled
+
+    def symbolic(self, nv: int):
+        """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau)
+        -> (u, u_sat, B u_sat, saturated, residual, pivots), for a compiled closed loop; a
+        result is the allocator's only where u is finite and the smallest pivot exceeds
+        ``MIN_PIVOT_RATIO`` of the largest (else :meth:`allocate` solves by lstsq).
+        ParameterError for ``saturation="priority"`` (levels scaled in NumPy)."""
+        if self.saturation == "priority":
+            raise ParameterError(
+                'saturation="priority" is not a single compiled function (its level scales '
+                "are computed in NumPy); use allocate()"
+            )
+        return self._compiled_allocation().symbolic(nv)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:

@@ -143,6 +143,7 @@ class CompiledStep:
             ["q", "v", "u", "tau", "dt"],
             ["q_next", "v_next", "B_T_next"],
         )
+        self.symbolic["step"] = step
         built = compile_functions([step, B_fun], plant.build, what="RKMK4")
         self.build = built.build
         self._step, self._B = (BufferedFunction(f) for f in built.functions)

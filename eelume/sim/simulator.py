@@ -24,6 +24,13 @@ compiled call); otherwise (continuous control, or an external force that is a ca
 state) the stages run here, with the same scheme and the model's terms and dynamics. The default
 allocator follows the plant's backend. Both backends give the same results to rounding
 (tests/test_sim_backends.py).
+
+Loop: where the plant, the controller (``fusion()``) and the allocator all run compiled and
+nothing in the loop is Python (zero-order hold, no ``tau_ext``, ideal sensing, saturation
+``"clip"`` or ``"scale"``), ``loop="auto"`` runs the closed loop as ONE compiled call per 100
+control periods (:mod:`eelume.sim._fused`: the same three compiled functions, the same checks;
+a flagged period is redone step by step here). Same results as the step-by-step loop to rounding
+(tests/test_sim_fused.py); ``result.metadata["loop"]`` says which ran.
 """
 
 from __future__ import annotations
@@ -45,12 +52,17 @@ from eelume.errors import (
 )
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
+from eelume.sim._fused import FusedLoop, unfusable
 from eelume.sim.integrator import RKMK4
+from eelume.sim.logs import DiagnosticsLog
 from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
 
-__all__ = ["Controller", "Simulator"]
+__all__ = ["LOOPS", "Controller", "Simulator"]
+
+#: How :meth:`Simulator.run` advances (module doc, "Loop").
+LOOPS: tuple[str, ...] = ("auto", "fused", "stepwise")
 
 ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -77,6 +89,10 @@ class Simulator:
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
     are always the true state).
 
+    ``loop``: ``"auto"`` (default: the fused compiled loop where :func:`~eelume.sim._fused.
+    unfusable` finds nothing against it, else step by step; :attr:`unfused_reason` says why
+    not), ``"fused"`` (ParameterError with the reason if it cannot) or ``"stepwise"``.
+
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
     """
@@ -95,6 +111,7 @@ class Simulator:
         allocator: Allocator | None = None,
         tau_ext: ExternalForce | None = None,
         sensing: Sensing | None = None,
+        loop: str = "auto",
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
@@ -136,6 +153,17 @@ class Simulator:
         self.integrator = RKMK4(plant)
         # zero-order hold without a state-dependent external force: one held-input step each
         self._held_steps = not self.continuous and tau_ext is None
+        if loop not in LOOPS:
+            raise ParameterError(f"loop must be one of {LOOPS}, got {loop!r}")
+        self.loop = loop
+        #: why this simulator runs step by step ("" if it runs as a fused loop)
+        self.unfused_reason = "loop='stepwise'" if loop == "stepwise" else unfusable(self)
+        if loop == "fused" and self.unfused_reason:
+            raise ParameterError(
+                f"loop='fused' cannot compile this closed loop: {self.unfused_reason} "
+                "(loop='auto' runs it step by step)"
+            )
+        self._fused: FusedLoop | None = None  # built on the first run that uses it
 
     # ---------------------------------------------------------------- actuation
     def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -260,18 +288,35 @@ class Simulator:
             "u": log_u,
             "saturated": log_sat,
         }
-        diags: dict[str, list[np.ndarray]] = {}
+        diag_log = DiagnosticsLog(
+            n_steps + 1, lambda size: self._check_log_size(n_steps, per_sample + size, "the logs")
+        )
+        fused = self._fused_loop()
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
         held: Allocation  # sampled at k = 0
         tau_cmd = np.zeros(nv)
         held_steps, integrator = self._held_steps, self.integrator
+        rows_called = 0  # callback: the last multiple of 100 steps reported
         # B at the current state: from the held-input step, else from the terms in the loop
         B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
         k = rows = 0  # rows: samples logged so far (all finite)
         try:
-            for k in range(n_steps + 1):
+            while k <= n_steps:
                 t = k * self.dt
+                periods = (n_steps - k) // self.n_hold  # whole periods before the last sample
+                if fused is not None and k % self.n_hold == 0 and periods > 0:
+                    block = fused.advance(t, q, v, B, periods)
+                    if block.periods:  # else: the flagged period runs step by step below
+                        k_new = k + block.periods * self.n_hold
+                        self._log_block(k, k_new, block, logs, diag_log)
+                        q, v, B = block.q_next, block.v_next, block.B_next
+                        rows = k = k_new
+                        bar.update(k * self.dt)
+                        if callback is not None and k // 100 > rows_called:
+                            rows_called = k // 100
+                            callback(k * self.dt)
+                        continue
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B
@@ -281,17 +326,13 @@ class Simulator:
                     diag = self._diagnostics()
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale
-                    if k == 0:  # the controller's diagnostics are logged every sample too
-                        size = sum(np.asarray(x).nbytes for x in diag.values())
-                        self._check_log_size(n_steps, per_sample + size, "the logs")
                 if self.actuation == "allocate":
                     tau = B @ held.u_sat
                     log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
                 else:
                     tau = log_u[k] = log_u_cmd[k] = held.tau_applied
                 log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
-                for name, value in diag.items():
-                    diags.setdefault(name, []).append(np.asarray(value))
+                diag_log.write(k, diag, t)  # the controller's diagnostics, every sample
                 rows = k + 1
                 if k == n_steps:
                     break
@@ -310,22 +351,49 @@ class Simulator:
                     )
                 bar.update((k + 1) * self.dt)
                 if callback is not None and (k + 1) % 100 == 0:
+                    rows_called = (k + 1) // 100
                     callback((k + 1) * self.dt)
+                k += 1
         except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
             bar.close()
-            partial = self._result(logs, diags, rows, time.perf_counter() - wall)
+            partial = self._result(logs, diag_log, rows, time.perf_counter() - wall)
             last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
             raise DivergenceError(
                 f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
                 partial,
             ) from exc
         bar.close()
-        return self._result(logs, diags, n_steps + 1, time.perf_counter() - wall)
+        return self._result(logs, diag_log, n_steps + 1, time.perf_counter() - wall)
+
+    def prepare(self) -> Simulator:
+        """Build now what :meth:`run` would build on first use (the fused loop's library:
+        seconds on a cold cache), e.g. before worker processes fork; returns self."""
+        self._fused_loop()
+        return self
+
+    def _fused_loop(self) -> FusedLoop | None:
+        """The fused loop of this simulator (built on first use), or None (step by step)."""
+        if self.unfused_reason:
+            return None
+        if self._fused is None:
+            self._fused = FusedLoop(self)
+        return self._fused
+
+    @staticmethod
+    def _log_block(
+        k0: int, k1: int, block, logs: dict[str, np.ndarray], diag_log: DiagnosticsLog
+    ) -> None:
+        """Rows k0 .. k1 - 1 of the logs from a fused block."""
+        for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated"):
+            logs[name][k0:k1] = getattr(block, name)
+        diags = block.diagnostics
+        diag_log.allocate({name: (a.shape[1:], a.dtype) for name, a in diags.items()})
+        diag_log.write_block(k0, diags, float(logs["t"][k0]))
 
     def _result(
         self,
         logs: dict[str, np.ndarray],
-        diags: dict[str, list[np.ndarray]],
+        diag_log: DiagnosticsLog,
         rows: int,
         wall: float,
     ) -> SimulationResult:
@@ -341,11 +409,13 @@ class Simulator:
             else [],
             "wall_time_s": wall,
             "plant_backend": self.plant.backend,
+            "loop": "stepwise" if self.unfused_reason else "fused",
+            "loop_reason": self.unfused_reason,
             "sensing": dataclasses.asdict(self.sensing),
         }
         return SimulationResult(
             **{name: log[:rows].copy() for name, log in logs.items()},
-            diagnostics={k: np.array(v[:rows]) for k, v in diags.items()},
+            diagnostics=diag_log.rows(rows),
             metadata=metadata,
         )
 

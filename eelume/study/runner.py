@@ -37,12 +37,14 @@ def simulator(
     *,
     backend: str = "compiled",
     plant: VehicleModel | None = None,
+    loop: str = "auto",
     **controller_options: Any,
 ) -> Simulator:
     """The study's :class:`~eelume.sim.simulator.Simulator` for ``law``: the scenario's plant,
     controller, allocator (saturation mode) and time stepping, all on ``backend``.
 
-    ``plant``: a prebuilt plant to share between runs (its backend is used);
+    ``plant``: a prebuilt plant to share between runs (its backend is used); ``loop``: the
+    simulator's loop (``"auto"``: fused where possible, :class:`~eelume.sim.simulator.Simulator`);
     ``controller_options``: build, checks, diagnostics, whole_step of the controller."""
     sc = setup.scenario
     plant = plant if plant is not None else _plant(setup, backend)
@@ -59,6 +61,7 @@ def simulator(
             backend=plant.backend,
         ),
         sensing=sc.sensing,
+        loop=loop,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     return sim
@@ -103,5 +106,6 @@ def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:
     cold cache, e.g. in the parent process before per-law workers fork); returns the seconds."""
     start = time.perf_counter()
     for law in laws or setup.scenario.laws:
-        simulator(setup, law)  # builds the law's compiled controller and the plant's step
+        # the law's compiled controller, the plant's step and the fused closed loop
+        simulator(setup, law).prepare()
     return time.perf_counter() - start

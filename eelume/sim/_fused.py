@@ -1,0 +1,244 @@
+"""The compiled closed loop of :class:`eelume.sim.simulator.Simulator`: many periods per call.
+
+A control period of the zero-order-hold loop is, in the step-by-step loop of the simulator,
+
+    tau = controller.command(t_k, q_k, v_k)                       (19), the compiled SX step
+    u, u_sat = allocator.allocate(B(q_k), tau)                   normal equations + saturation
+    (q, v, B) <- RKMK4 step(q, v, u_sat, dt)   n_hold times      the plant's compiled step
+
+with Python around each call. :class:`FusedLoop` writes exactly these three functions -- the SAME
+CasADi functions the controller, the allocator and the plant compile for themselves
+(``controller.fusion()``, ``Allocator.symbolic``, the plant's ``CompiledStep.symbolic["step"]``)
+-- into one function of a control period, maps it over ``chunk`` periods with
+``Function.mapaccum`` (the state and B(q) carried from period to period, the sample times an
+input) and builds both into ONE shared library (:func:`eelume.codegen.compile_functions`, the
+plant's ``build``). A call advances ``chunk`` periods and returns every logged quantity of every
+step: q, v, the applied tau, the commands, the saturation flags and the controller's diagnostics.
+
+Same checks as the step-by-step loop, after every call, on the returned blocks: a period whose
+controller pivots are not all > 0 (``checks="fast"``), whose tau is not finite, or whose
+allocation the allocator would have handed to ``lstsq`` (Cholesky pivot ratio below
+``MIN_PIVOT_RATIO``, or u not finite) is NOT accepted: the simulator runs that period step by step
+(where the controller's NumPy fallback decides and raises or warns exactly as without fusion)
+and the fused loop resumes after it. A non-finite state ends the run as in the step-by-step loop.
+
+What cannot be fused -- continuous control, an external force, sensing noise or delay, the NumPy
+backend of plant, controller or allocator, Python-sampled references, ``checks="exact"``,
+``saturation="priority"`` -- is reported by :func:`unfusable` (the simulator then runs step by
+step, or raises for ``loop="fused"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import casadi as ca
+import numpy as np
+
+from eelume.codegen import BufferedFunction, compile_functions
+from eelume.model._compiled import MIN_PIVOT_RATIO
+
+__all__ = ["FusedLoop", "unfusable"]
+
+#: Control periods per compiled call: long enough that Python's share is negligible (<1 us per
+#: period), short enough that a flagged period costs little to redo.
+CHUNK = 100
+
+
+class _Fusion(Protocol):
+    """What ``controller.fusion()`` returns (:class:`controllers._compiled.StepFusion`)."""
+
+    function: ca.Function | None
+    layout: tuple[tuple[str, int, int, tuple | None], ...]
+    check_pivots: bool
+    reason: str
+
+
+@dataclass
+class Block:
+    """The logs of ``periods`` accepted control periods (``n_hold`` steps each)."""
+
+    periods: int
+    q: np.ndarray  # (steps, nq): the state at each step, before it is advanced
+    v: np.ndarray  # (steps, nv)
+    tau_applied: np.ndarray  # (steps, nv)
+    tau_cmd: np.ndarray  # (steps, nv)
+    u_cmd: np.ndarray  # (steps, n_u)
+    u: np.ndarray  # (steps, n_u)
+    saturated: np.ndarray  # (steps, n_u) bool
+    diagnostics: dict[str, np.ndarray]  # (steps, *shape)
+    q_next: np.ndarray  # the state after the last accepted period
+    v_next: np.ndarray
+    B_next: np.ndarray  # B(q_next) (nv, n_u)
+
+
+def unfusable(sim: Any) -> str:
+    """Why the simulator ``sim`` cannot run as a fused loop ("" if it can)."""
+    reasons = []
+    plant, ctl = sim.plant, sim.controller
+    if plant.backend != "compiled":
+        reasons.append(f"the plant's backend is {plant.backend!r}")
+    if sim.continuous:
+        reasons.append("continuous control")
+    if sim.tau_ext is not None:
+        reasons.append("an external force tau_ext")
+    if not sim.sensing.ideal:
+        reasons.append("sensing noise or delay")
+    if ctl is None:
+        reasons.append("no controller")
+    elif not callable(getattr(ctl, "fusion", None)):
+        reasons.append(f"the controller ({type(ctl).__name__}) offers no fusion()")
+    else:
+        spec = ctl.fusion()
+        if spec.function is None:
+            reasons.append(f"the controller: {spec.reason}")
+    if sim.actuation == "allocate":
+        alloc = sim.allocator
+        if alloc.backend != "compiled":
+            reasons.append(f"the allocator's backend is {alloc.backend!r}")
+        if alloc.saturation == "priority":
+            reasons.append('saturation="priority" (level scales in NumPy)')
+    return "; ".join(reasons)
+
+
+class FusedLoop:
+    """The compiled closed loop of a simulator that :func:`unfusable` accepts (module doc)."""
+
+    def __init__(self, sim: Any, chunk: int = CHUNK) -> None:
+        from eelume.sim._compiled import compiled_step
+        from eelume.sim.integrator import rkmk4_step
+
+        plant = sim.plant
+        spec: _Fusion = sim.controller.fusion()
+        if spec.function is None:  # pragma: no cover - unfusable() is asked first
+            raise ValueError(spec.reason)
+        self.nq, self.nv = plant.nq, plant.nv
+        self.allocate = sim.actuation == "allocate"
+        self.n_u = plant.n_u if self.allocate else plant.nv
+        self.n_hold, self.dt, self.chunk = sim.n_hold, sim.dt, chunk
+        self.layout = spec.layout
+        self.check_pivots = spec.check_pivots
+        nq, nv, n_hold = self.nq, self.nv, self.n_hold
+        n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
+        plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
+
+        q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
+        B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
+        zero = ca.MX.zeros(nv)
+        tau, diag, _, pivots = spec.function(q, v, t, zero, zero, zero)
+        if self.allocate:
+            f_alloc = sim.allocator.symbolic(nv)
+            u, u_sat, _, sat, _, a_piv = f_alloc(ca.reshape(B_T, n_w, nv), tau)
+            u_in, tau_in = u_sat, zero
+        else:
+            u = u_sat = tau
+            sat, a_piv = ca.MX.zeros(nv), ca.MX.ones(1)
+            u_in, tau_in = ca.MX.zeros(n_w), tau
+        steps = []
+        qj, vj, Bj = q, v, B_T
+        for _ in range(n_hold):
+            applied = ca.mtimes(ca.reshape(Bj, n_w, nv).T, u_sat) if self.allocate else tau
+            steps += [qj, vj, applied]
+            qj, vj, Bj = plant_step(qj, vj, u_in, tau_in, self.dt)
+            Bj = ca.reshape(Bj, -1, 1)
+        per_period = ca.vertcat(tau, u, u_sat, sat, diag, pivots, a_piv)
+        period = ca.Function(
+            "fused_period",
+            [q, v, B_T, t],
+            [qj, vj, Bj, ca.vertcat(*steps), per_period],
+            ["q", "v", "B_T", "t"],
+            ["q_next", "v_next", "B_T_next", "steps", "period"],
+        )
+        roll = period.mapaccum("fused_chunk", chunk, [0, 1, 2], [0, 1, 2])
+        built = compile_functions([roll, period], plant.build, what="fused closed loop")
+        self.build = built.build
+        self._roll, self._one = (BufferedFunction(f) for f in built.functions)
+        self.n_diag = int(diag.shape[0])
+        self.n_piv = int(pivots.shape[0])
+        self.n_apiv = int(a_piv.shape[0])
+
+    # ------------------------------------------------------------------ evaluation
+    def advance(
+        self, t0: float, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int
+    ) -> Block:
+        """Up to ``periods`` control periods from (q, v) at time t0 [s] with B = B(q) (nv, n_u):
+        the accepted ones (module doc: every period before the first flagged one)."""
+        f = self._roll if periods >= self.chunk else self._one
+        m = self.chunk if f is self._roll else 1
+        nq, nv, n_u, n_hold = self.nq, self.nv, self.n_u, self.n_hold
+        a = f.args
+        a[0][:] = q
+        a[1][:] = v
+        a[2][:] = B.ravel() if self.allocate else 0.0  # row-major B = column-major B_T
+        period_s = n_hold * self.dt
+        times = t0 + period_s * np.arange(m)
+        a[3][:] = times
+        f()
+        q_out, v_out, B_out, steps_flat, per_flat = f.res
+        per = per_flat.reshape(m, -1)
+        steps = steps_flat.reshape(m, n_hold, nq + 2 * nv)
+        ok = self._accepted(per, steps, q_out.reshape(m, nq), v_out.reshape(m, nv))
+        p = int(np.argmin(ok)) if not ok.all() else m  # periods accepted
+        o = 0
+        tau_cmd = per[:p, o : o + nv]
+        o += nv
+        u_cmd = per[:p, o : o + n_u]
+        o += n_u
+        u_sat = per[:p, o : o + n_u]
+        o += n_u
+        sat = per[:p, o : o + n_u] > 0.5
+        o += n_u
+        diag_flat = per[:p, o : o + self.n_diag]
+        st = steps[:p].reshape(p * n_hold, nq + 2 * nv)
+
+        def held(x: np.ndarray) -> np.ndarray:
+            return np.repeat(x, n_hold, axis=0)
+
+        diagnostics = {"t": held(times[:p])}
+        for key, lo, hi, shape in self.layout:
+            col = diag_flat[:, lo:hi]
+            diagnostics[key] = held(col if shape is None else col.reshape(p, *shape))
+        if p:
+            q_next = q_out.reshape(m, nq)[p - 1].copy()
+            v_next = v_out.reshape(m, nv)[p - 1].copy()
+            B_flat = B_out.reshape(m, -1)[p - 1]
+            B_next = B_flat.reshape(nv, -1)[:, :n_u].copy() if self.allocate else B
+        else:
+            q_next, v_next, B_next = q, v, B
+        return Block(
+            periods=p,
+            q=st[:, :nq],
+            v=st[:, nq : nq + nv],
+            tau_applied=st[:, nq + nv :],
+            tau_cmd=held(tau_cmd),
+            u_cmd=held(u_cmd) if self.allocate else held(tau_cmd),
+            u=held(u_sat) if self.allocate else held(tau_cmd),
+            saturated=held(sat) if self.allocate else np.zeros((p * n_hold, n_u), dtype=bool),
+            diagnostics=diagnostics,
+            q_next=q_next,
+            v_next=v_next,
+            B_next=B_next,
+        )
+
+    def _accepted(
+        self, per: np.ndarray, steps: np.ndarray, q_out: np.ndarray, v_out: np.ndarray
+    ) -> np.ndarray:
+        """Per period: True if the step-by-step loop would have taken the same path (module
+        doc); the first False and everything after it are redone step by step."""
+        nv, n_u = self.nv, self.n_u
+        tau = per[:, :nv]
+        u = per[:, nv : nv + n_u]
+        o = nv + 3 * n_u + self.n_diag
+        piv = per[:, o : o + self.n_piv]
+        a_piv = per[:, o + self.n_piv :]
+        ok = np.isfinite(tau).all(axis=1)
+        if self.check_pivots:
+            ok &= piv.min(axis=1) > 0.0
+        if self.allocate:
+            ok &= np.isfinite(u).all(axis=1)
+            ok &= a_piv.min(axis=1) > MIN_PIVOT_RATIO * a_piv.max(axis=1)
+        ok &= np.isfinite(steps).all(axis=(1, 2))
+        ok &= np.isfinite(q_out).all(axis=1) & np.isfinite(v_out).all(axis=1)
+        # a period is accepted only if every period before it is
+        return np.logical_and.accumulate(ok)
