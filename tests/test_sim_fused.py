@@ -68,8 +68,9 @@ def _assert_same(fused, step):
         ("sliding_mode", {}),  # the study's loop: 1 ms, scale saturation, saturated at start
         ("sliding", {"control_period": 2e-3, "saturation": "clip"}),  # zero-order hold of 2 dt
         ("impedance", {"actuation": "direct"}),  # tau applied as is
+        ("sliding_mode", {"continuous": True}),  # the controller at every RKMK4 stage
     ],
-    ids=["sliding_mode-scale", "sliding-2ms-clip", "impedance-direct"],
+    ids=["sliding_mode-scale", "sliding-2ms-clip", "impedance-direct", "continuous"],
 )
 def test_fused_loop_equals_stepwise(setup, law, options):
     duration = 0.35  # 350 steps: three full compiled chunks, then the tail period by period
@@ -113,7 +114,7 @@ def test_accepted_periods_stop_at_the_first_flag(setup):
     period before it pass every check."""
     loop = FusedLoop.__new__(FusedLoop)  # only the rule, no compiled function needed
     loop.nv, loop.n_u, loop.n_diag, loop.n_piv = 2, 3, 1, 2
-    loop.check_pivots, loop.allocate = True, True
+    loop.check_pivots, loop.allocate, loop.n_stages = True, True, 1
     m = 5
     per = np.ones((m, 2 + 3 * 3 + 1 + 2 + 2))
     steps, q_out, v_out = np.ones((m, 1, 4)), np.ones((m, 3)), np.ones((m, 2))
@@ -137,7 +138,7 @@ def test_accepted_periods_stop_at_the_first_flag(setup):
 def test_fused_loop_is_refused_with_the_reason(setup):
     """loop="fused" raises, naming every reason; loop="auto" runs step by step and says why."""
     cases = {
-        "sensing noise or delay": {"sensing": Sensing(delay_samples=1)},
+        "sensing noise or delay": {"sensing": Sensing(velocity_std=0.01)},
         "backend='numpy'": {"controller": setup.controller("sliding", backend="numpy")},
         'saturation="priority"': {"saturation": "priority"},
         "an external force tau_ext": {"tau_ext": lambda t, q, v: np.zeros(setup.plant.nv)},
@@ -156,7 +157,13 @@ def test_diagnostics_log_refuses_changing_quantities():
     log.write(1, {"a": np.ones(2), "b": np.array(2.0)}, 0.001)
     with pytest.raises(ParameterError, match=r"new \['c'\], missing \['b'\]"):
         log.write(2, {"a": np.ones(2), "c": np.array(2.0)}, 0.002)
+    with pytest.raises(ParameterError, match=r"'a' changed its shape at t = 0.002000 s"):
+        log.write(2, {"a": np.ones(3), "b": np.array(2.0)}, 0.002)
     assert log.rows(2)["a"].tolist() == [[0.0, 0.0], [1.0, 1.0]]
+    ints = DiagnosticsLog(2, lambda size: None)
+    ints.write(0, {"mode": np.array(1)}, 0.0)
+    ints.write(1, {"mode": np.array(0.5)}, 0.001)  # an integer first: logged as a float
+    assert ints.rows(2)["mode"].tolist() == [1.0, 0.5]
     reserved = []
     DiagnosticsLog(10, reserved.append).allocate({"x": ((4,), np.dtype(float))})
     assert reserved == [32]

@@ -22,7 +22,10 @@ allocation the allocator would have handed to ``lstsq`` (Cholesky pivot ratio be
 (where the controller's NumPy fallback decides and raises or warns exactly as without fusion)
 and the fused loop resumes after it. A non-finite state ends the run as in the step-by-step loop.
 
-What cannot be fused -- continuous control, an external force, sensing noise or delay, the NumPy
+With ``continuous=True`` the period is one RKMK4 step whose four stages each evaluate the
+controller and the allocation (the scheme traced with that acceleration), all four checked.
+
+What cannot be fused -- an external force, sensing noise or delay, the NumPy
 backend of plant, controller or allocator, Python-sampled references, ``checks="exact"``,
 ``saturation="priority"`` -- is reported by :func:`unfusable` (the simulator then runs step by
 step, or raises for ``loop="fused"``).
@@ -79,8 +82,6 @@ def unfusable(sim: Any) -> str:
     plant, ctl = sim.plant, sim.controller
     if plant.backend != "compiled":
         reasons.append(f"the plant's backend is {plant.backend!r}")
-    if sim.continuous:
-        reasons.append("continuous control")
     if sim.tau_ext is not None:
         reasons.append("an external force tau_ext")
     if not sim.sensing.ideal:
@@ -117,6 +118,7 @@ class FusedLoop:
         self.allocate = sim.actuation == "allocate"
         self.n_u = plant.n_u if self.allocate else plant.nv
         self.n_hold, self.dt, self.chunk = sim.n_hold, sim.dt, chunk
+        self.continuous = bool(sim.continuous)
         self.layout = spec.layout
         self.check_pivots = spec.check_pivots
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
@@ -126,27 +128,87 @@ class FusedLoop:
         q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
         B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
         zero = ca.MX.zeros(nv)
-        tau, diag, _, pivots = spec.function(q, v, t, zero, zero, zero)
-        if self.allocate:
-            f_alloc = sim.allocator.symbolic(nv)
-            u, u_sat, _, sat, _, a_piv = f_alloc(ca.reshape(B_T, n_w, nv), tau)
-            u_in, tau_in = u_sat, zero
+        f_alloc = sim.allocator.symbolic(nv) if self.allocate else None
+
+        def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
+            """The controller and the allocation at one sample (or stage)."""
+            tau, diag, _, pivots = spec.function(qs, vs, ts, zero, zero, zero)
+            if f_alloc is None:
+                return {
+                    "tau": tau,
+                    "diag": diag,
+                    "piv": pivots,
+                    "u": tau,
+                    "u_sat": tau,
+                    "sat": ca.MX.zeros(nv),
+                    "a_piv": ca.MX.ones(1),
+                    "applied": tau,
+                }
+            u, u_sat, applied, sat, _, a_piv = f_alloc(ca.reshape(B_Ts, n_w, nv), tau)
+            return {
+                "tau": tau,
+                "diag": diag,
+                "piv": pivots,
+                "u": u,
+                "u_sat": u_sat,
+                "sat": sat,
+                "a_piv": a_piv,
+                "applied": applied,
+            }
+
+        def inputs(c: dict[str, Any]) -> tuple[Any, Any]:
+            """(u, tau) of the plant: the saturated commands, or tau applied directly."""
+            return (c["u_sat"], zero) if self.allocate else (ca.MX.zeros(n_w), c["tau"])
+
+        if sim.continuous:  # the controller at every stage of the one scheme (n_hold = 1)
+            sd = plant.symbolic()
+            B_fun = sd.functions()["actuator_matrix"]
+            step_fns = compiled_step(plant, rkmk4_step).symbolic
+            stages: list[dict[str, Any]] = []
+
+            def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
+                c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
+                stages.append(c)
+                return sd.call_zeta_dot(qs, vs, *inputs(c))
+
+            q_next, v_next = rkmk4_step(
+                lambda q0, th: step_fns["integrate"](q0, th),
+                lambda q0, th, vel: step_fns["tangent_rate"](th, vel),
+                acceleration,
+                q,
+                v,
+                self.dt,
+            )
+            first = stages[0]
+            steps = [q, v, first["applied"]]
+            B_next = B_T  # unused: B comes with every stage
+            piv = ca.vertcat(*[c["piv"] for c in stages])
+            a_piv = ca.vertcat(*[c["a_piv"] for c in stages])
+            self.n_stages = len(stages)
         else:
-            u = u_sat = tau
-            sat, a_piv = ca.MX.zeros(nv), ca.MX.ones(1)
-            u_in, tau_in = ca.MX.zeros(n_w), tau
-        steps = []
-        qj, vj, Bj = q, v, B_T
-        for _ in range(n_hold):
-            applied = ca.mtimes(ca.reshape(Bj, n_w, nv).T, u_sat) if self.allocate else tau
-            steps += [qj, vj, applied]
-            qj, vj, Bj = plant_step(qj, vj, u_in, tau_in, self.dt)
-            Bj = ca.reshape(Bj, -1, 1)
-        per_period = ca.vertcat(tau, u, u_sat, sat, diag, pivots, a_piv)
+            first = control(t, q, v, B_T)
+            steps = []
+            qj, vj, Bj = q, v, B_T
+            for _ in range(n_hold):
+                applied = (
+                    ca.mtimes(ca.reshape(Bj, n_w, nv).T, first["u_sat"])
+                    if self.allocate
+                    else first["tau"]
+                )
+                steps += [qj, vj, applied]
+                qj, vj, Bj = plant_step(qj, vj, *inputs(first), self.dt)
+                Bj = ca.reshape(Bj, -1, 1)
+            q_next, v_next, B_next = qj, vj, Bj
+            piv, a_piv = first["piv"], first["a_piv"]
+            self.n_stages = 1
+        diag = first["diag"]
+        per_period = ca.vertcat(
+            first["tau"], first["u"], first["u_sat"], first["sat"], diag, piv, a_piv
+        )
         period = ca.Function(
             "fused_period",
             [q, v, B_T, t],
-            [qj, vj, Bj, ca.vertcat(*steps), per_period],
+            [q_next, v_next, B_next, ca.vertcat(*steps), per_period],
             ["q", "v", "B_T", "t"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
@@ -155,7 +217,7 @@ class FusedLoop:
         self.build = built.build
         self._roll, self._one = (BufferedFunction(f) for f in built.functions)
         self.n_diag = int(diag.shape[0])
-        self.n_piv = int(pivots.shape[0])
+        self.n_piv = int(piv.shape[0])  # all stages
         self.n_apiv = int(a_piv.shape[0])
 
     # ------------------------------------------------------------------ evaluation
@@ -170,7 +232,10 @@ class FusedLoop:
         a = f.args
         a[0][:] = q
         a[1][:] = v
-        a[2][:] = B.ravel() if self.allocate else 0.0  # row-major B = column-major B_T
+        if self.allocate and not self.continuous:  # (continuous: B comes with every stage)
+            a[2][:] = B.ravel()  # row-major B = column-major B_T
+        else:
+            a[2][:] = 0.0
         period_s = n_hold * self.dt
         times = t0 + period_s * np.arange(m)
         a[3][:] = times
@@ -203,7 +268,8 @@ class FusedLoop:
             q_next = q_out.reshape(m, nq)[p - 1].copy()
             v_next = v_out.reshape(m, nv)[p - 1].copy()
             B_flat = B_out.reshape(m, -1)[p - 1]
-            B_next = B_flat.reshape(nv, -1)[:, :n_u].copy() if self.allocate else B
+            keep = self.continuous or not self.allocate
+            B_next = B if keep else B_flat.reshape(nv, -1)[:, :n_u].copy()
         else:
             q_next, v_next, B_next = q, v, B
         return Block(
@@ -235,9 +301,10 @@ class FusedLoop:
         ok = np.isfinite(tau).all(axis=1)
         if self.check_pivots:
             ok &= piv.min(axis=1) > 0.0
-        if self.allocate:
+        if self.allocate:  # per stage: the allocator's own test of each allocation
             ok &= np.isfinite(u).all(axis=1)
-            ok &= a_piv.min(axis=1) > MIN_PIVOT_RATIO * a_piv.max(axis=1)
+            stage = a_piv.reshape(len(a_piv), self.n_stages, -1)
+            ok &= (stage.min(axis=2) > MIN_PIVOT_RATIO * stage.max(axis=2)).all(axis=1)
         ok &= np.isfinite(steps).all(axis=(1, 2))
         ok &= np.isfinite(q_out).all(axis=1) & np.isfinite(v_out).all(axis=1)
         # a period is accepted only if every period before it is

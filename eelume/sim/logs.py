@@ -43,11 +43,23 @@ class DiagnosticsLog:
     def write(self, k: int, diag: Mapping[str, np.ndarray], t: float) -> None:
         """The diagnostics of sample ``k`` (at time t [s], for the error message)."""
         values = {name: np.asarray(value) for name, value in diag.items()}
-        self.allocate({name: (a.shape, a.dtype) for name, a in values.items()})
+        # integers are logged as floats: a later sample may carry a fraction
+        self.allocate(
+            {
+                name: (a.shape, np.dtype(float) if a.dtype.kind in "iu" else a.dtype)
+                for name, a in values.items()
+            }
+        )
         if values.keys() != self.columns.keys():
             self._mismatch(set(values), t)
         for name, a in values.items():
-            self.columns[name][k] = a
+            column = self.columns[name]
+            if a.shape != column.shape[1:]:
+                raise ParameterError(
+                    f"the controller's diagnostic {name!r} changed its shape at t = {t:.6f} s: "
+                    f"{a.shape}, the first sample's {column.shape[1:]}"
+                )
+            column[k] = a
 
     def write_block(self, k0: int, block: Mapping[str, np.ndarray], t: float) -> None:
         """Rows k0 .. k0 + len - 1 of every quantity (``block[name]``: (rows, *shape))."""
