@@ -288,6 +288,9 @@ class StepFusion:
     layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
     check_pivots: bool = False
     reason: str = ""
+    #: ``adopt(t, diagnostics)``: make the ``diagnostics`` output of the step at t the
+    #: controller's last diagnostics (what a call of ``command`` at t would have left)
+    adopt: Callable[[float, np.ndarray], None] | None = None
 
 
 class CompiledStep:
@@ -484,7 +487,17 @@ class CompiledStep:
             return StepFusion(None, reason="; ".join(reasons))
         n, r = self.ctl.nv, self.ctl.r
         layout = self._layout() if self.keep_diagnostics else [("tau", 6 * n + r, 7 * n + r, None)]
-        return StepFusion(self.symbolic, tuple(layout), self.checks == "fast")
+        return StepFusion(self.symbolic, tuple(layout), self.checks == "fast", adopt=self.adopt)
+
+    def adopt(self, t: float, flat: np.ndarray) -> None:
+        """The diagnostics of a step evaluated elsewhere (the fused closed loop) at time t [s]:
+        ``flat`` is that step's ``diagnostics`` output; afterwards :meth:`diagnostics` is what
+        :meth:`command` at t would have left."""
+        if self.keep_diagnostics:
+            self._views(t, np.array(flat, dtype=float))
+        else:
+            n, r = self.ctl.nv, self.ctl.r
+            self._diag = {"t": np.array(t), "tau": np.array(flat[6 * n + r : 7 * n + r])}
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:

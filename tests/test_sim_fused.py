@@ -76,12 +76,30 @@ def test_fused_loop_equals_stepwise(setup, law, options):
     duration = 0.35  # 350 steps: three full compiled chunks, then the tail period by period
     fused_sim = _sim(setup, law, loop="fused", **options)
     fused = fused_sim.run(setup.q0, setup.v0, duration, progress=False)
-    step = _sim(setup, law, loop="stepwise", **options).run(
-        setup.q0, setup.v0, duration, progress=False
-    )
+    step_sim = _sim(setup, law, loop="stepwise", **options)
+    step = step_sim.run(setup.q0, setup.v0, duration, progress=False)
     _assert_same(fused, step)
     if options.get("actuation") != "direct":
         assert fused.saturated.any()  # the start of the study saturates: that path is covered
+    # the controllers are left with the same last command (the last sample's, step by step)
+    last_fused, last_step = fused_sim.controller.diagnostics(), step_sim.controller.diagnostics()
+    assert last_fused.keys() == last_step.keys()
+    for key, b in last_step.items():
+        assert np.abs(last_fused[key] - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), key
+
+
+def test_callbacks_see_the_last_fused_command(setup):
+    """A run callback (every 100 steps) reads the controller's diagnostics: with the fused
+    loop they are those of the last command before the callback, as step by step."""
+    seen: dict[str, list[float]] = {"fused": [], "stepwise": []}
+    for loop, times in seen.items():
+        sim = _sim(setup, "sliding", loop=loop)
+
+        def record(t, sim=sim, times=times):
+            times.append(float(sim.controller.diagnostics()["t"]))
+
+        sim.run(setup.q0, setup.v0, 0.3, progress=False, callback=record)
+    assert seen["fused"] == seen["stepwise"] == pytest.approx([0.099, 0.199, 0.299])
 
 
 def test_flagged_periods_run_step_by_step(setup):

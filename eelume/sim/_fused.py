@@ -56,6 +56,7 @@ class _Fusion(Protocol):
     layout: tuple[tuple[str, int, int, tuple | None], ...]
     check_pivots: bool
     reason: str
+    adopt: Any
 
 
 @dataclass
@@ -121,6 +122,7 @@ class FusedLoop:
         self.continuous = bool(sim.continuous)
         self.layout = spec.layout
         self.check_pivots = spec.check_pivots
+        self.adopt = spec.adopt  # the controller's last diagnostics = the last fused command
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
         plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
@@ -221,11 +223,10 @@ class FusedLoop:
         self.n_apiv = int(a_piv.shape[0])
 
     # ------------------------------------------------------------------ evaluation
-    def advance(
-        self, t0: float, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int
-    ) -> Block:
-        """Up to ``periods`` control periods from (q, v) at time t0 [s] with B = B(q) (nv, n_u):
-        the accepted ones (module doc: every period before the first flagged one)."""
+    def advance(self, k0: int, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int) -> Block:
+        """Up to ``periods`` control periods from (q, v) at step k0 (time k0 dt, as the
+        step-by-step loop computes it) with B = B(q) (nv, n_u): the accepted ones (module doc:
+        every period before the first flagged one)."""
         f = self._roll if periods >= self.chunk else self._one
         m = self.chunk if f is self._roll else 1
         nq, nv, n_u, n_hold = self.nq, self.nv, self.n_u, self.n_hold
@@ -236,8 +237,7 @@ class FusedLoop:
             a[2][:] = B.ravel()  # row-major B = column-major B_T
         else:
             a[2][:] = 0.0
-        period_s = n_hold * self.dt
-        times = t0 + period_s * np.arange(m)
+        times = (k0 + n_hold * np.arange(m)) * self.dt  # t_k = k dt, bit for bit as step by step
         a[3][:] = times
         f()
         q_out, v_out, B_out, steps_flat, per_flat = f.res
@@ -265,6 +265,8 @@ class FusedLoop:
             col = diag_flat[:, lo:hi]
             diagnostics[key] = held(col if shape is None else col.reshape(p, *shape))
         if p:
+            if self.adopt is not None:  # as if the controller had computed the last command
+                self.adopt(float(times[p - 1]), diag_flat[p - 1])
             q_next = q_out.reshape(m, nq)[p - 1].copy()
             v_next = v_out.reshape(m, nv)[p - 1].copy()
             B_flat = B_out.reshape(m, -1)[p - 1]

@@ -306,7 +306,7 @@ class Simulator:
                 t = k * self.dt
                 periods = (n_steps - k) // self.n_hold  # whole periods before the last sample
                 if fused is not None and k % self.n_hold == 0 and periods > 0:
-                    block = fused.advance(t, q, v, B, periods)
+                    block = fused.advance(k, q, v, B, periods)
                     if block.periods:  # else: the flagged period runs step by step below
                         k_new = k + block.periods * self.n_hold
                         self._log_block(k, k_new, block, logs, diag_log)
