@@ -113,7 +113,8 @@ class FusedLoop:
 
         plant = sim.plant
         spec: _Fusion = sim.controller.fusion()
-        if spec.function is None:  # pragma: no cover - unfusable() is asked first
+        step_fn = spec.function
+        if step_fn is None:  # pragma: no cover - unfusable() is asked first
             raise ValueError(spec.reason)
         self.nq, self.nv = plant.nq, plant.nv
         self.allocate = sim.actuation == "allocate"
@@ -134,7 +135,7 @@ class FusedLoop:
 
         def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
             """The controller and the allocation at one sample (or stage)."""
-            tau, diag, _, pivots = spec.function(qs, vs, ts, zero, zero, zero)
+            tau, diag, _, pivots = step_fn(qs, vs, ts, zero, zero, zero)
             if f_alloc is None:
                 return {
                     "tau": tau,
