@@ -359,6 +359,29 @@ class SymbolicDynamics:
             B=B,
         )
 
+    def recursive_bias(self) -> ca.SX:
+        """h = C v + D_L v + d_N + g - tau_current (eq. 1) by one pass over the bodies, O(n):
+        with the world-frame body velocities ov_b = sum_{k in anc(b)} c_k v_k and velocity-product
+        accelerations a_b = sum_{k in anc(b)} cdot_k v_k, C v + D_L v = sum over joints j of
+        c_j^T sum_{b in sub(j)} (I_b a_b + B_b ov_b + D_b ov_b) -- the same sums as the nv x nv
+        C and D_L of :meth:`_mass_coriolis` times v, regrouped (no matrix is formed). The
+        forward dynamics needs only this vector; the controller needs the matrices."""
+        model, v = self.vm.model, self.kin.v
+        nj = model.njoints
+        acc: list[Any] = [ca.SX.zeros(6, 1)] * nj
+        wrenches: list[Any] = [None] * nj
+        for j in range(1, nj):
+            jm = model.joints[j]
+            acc[j] = acc[model.parents[j]] + ca.mtimes(
+                self.dcols[j], v[jm.idx_v : jm.idx_v + jm.nv]
+            )
+            w = ca.mtimes(self.I[j], acc[j]) + ca.mtimes(self.Bm[j], self.ov[j])
+            if self.D[j] is not None:
+                w = w + ca.mtimes(self.D[j], self.ov[j])
+            wrenches[j] = w
+        t = self.terms
+        return self._generalized(wrenches) + t.d_N + t.g - t.tau_current
+
     def rigid_body(self) -> tuple[ca.SX, ca.SX]:
         """(M_RB, C_RB): the rigid-body parts of M and C (armature in M_RB, both scaled by
         ``inertia_scale``), as ``DynamicsTerms.M_RB`` / ``C_RB``. Built on first call."""
@@ -384,7 +407,9 @@ class SymbolicDynamics:
         * ``terms(q, v) -> (M, C, D_L, d_N, g, tau_current, B_T, h)``;
         * ``rigid_body_and_twists(q, v) -> (M_RB, C_RB, link_twists^T)``;
         * ``chol_solve(M, rhs) -> M^-1 rhs`` (symbolic Cholesky);
-        * ``actuator_matrix(q) -> B_T``.
+        * ``actuator_matrix(q) -> B_T``;
+        * ``forward_terms(q, v) -> (M, B_T, h)``: only what the forward dynamics needs, h by
+          :meth:`recursive_bias` (no C or D_L matrix: ~40 % fewer instructions than ``terms``).
 
         ``B_T`` (n_u x nv; one zero column when the model has no actuators) and the twists
         (6 x K) are transposed: their column-major buffers are the row-major B and (K, 6).
@@ -417,6 +442,13 @@ class SymbolicDynamics:
                 "actuator_matrix": ca.Function(
                     "plant_actuator_matrix", [t.q], [d(B.T)], ["q"], ["B_T"]
                 ),
+                "forward_terms": ca.Function(
+                    "plant_forward_terms",
+                    [t.q, t.v],
+                    ca.cse([d(t.M), d(B.T), d(self.recursive_bias())]),
+                    ["q", "v"],
+                    ["M", "B_T", "h"],
+                ),
             }
         return self._functions
 
@@ -424,13 +456,13 @@ class SymbolicDynamics:
         """M^-1 (B u + tau - h) (eq. 1) at symbolic (MX or SX) arguments through the blocks of
         :meth:`functions` (``u``: max(n_u, 1) entries, ``tau``: nv)."""
         blocks = self.functions()
-        out = blocks["terms"](q, v)
-        return blocks["chol_solve"](out[0], ca.mtimes(out[6].T, u) - out[7] + tau)
+        M, B_T, h = blocks["forward_terms"](q, v)
+        return blocks["chol_solve"](M, ca.mtimes(B_T.T, u) - h + tau)
 
     def zeta_dot(self, u: ca.SX, tau_ext: ca.SX | None = None) -> ca.SX:
         """M^-1 (B u + tau_ext - h) (eq. 1) by a symbolic Cholesky solve."""
         t = self.terms
-        rhs = ca.mtimes(t.B, u) - t.bias
+        rhs = ca.mtimes(t.B, u) - self.recursive_bias()
         if tau_ext is not None:
             rhs = rhs + tau_ext
         return cholesky_solve(t.M, rhs)
