@@ -3,7 +3,8 @@
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
-* ``eelume info``: a summary of the Eelume model.
+* ``eelume info``: a summary of the Eelume model;
+* ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails).
 """
 
 from __future__ import annotations
@@ -98,6 +99,35 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check(args: argparse.Namespace) -> int:
+    import math
+
+    from eelume.model.doctor import check_model
+
+    pose = None
+    if args.pose is not None:
+        try:
+            pose = [math.radians(float(x)) for x in args.pose.split(",") if x.strip()]
+        except ValueError as exc:
+            raise ParameterError(
+                f"--pose must be comma-separated joint angles in degrees: {exc}"
+            ) from exc
+    if args.samples < 1:
+        raise ParameterError(f"--samples must be a positive integer, got {args.samples}")
+    report = check_model(
+        args.robot,
+        args.sidecar,
+        pose=pose,
+        samples=args.samples,
+        seed=args.seed,
+        buoyancy_tolerance=args.buoyancy_tolerance,
+    )
+    print(report.table())
+    for failure in report.failures:
+        print(f"eelume check: FAIL {failure.name}: {failure.reason}", file=sys.stderr)
+    return 0 if report.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -142,6 +172,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
+    c = sub.add_parser("check", help="the model doctor: is a robot description sane?")
+    c.add_argument("robot", help="a URDF file or a named robot (eelume, bluevolta_bravo7_gripper)")
+    c.add_argument(
+        "sidecar",
+        nargs="?",
+        help="hydrodynamic sidecar (default: the shipped one or <stem>.hydro.toml beside the URDF)",
+    )
+    c.add_argument(
+        "--pose", help="joint angles [deg], comma-separated: a second pose for the thruster check"
+    )
+    c.add_argument("--samples", type=int, default=5, help="random states for M and Mdot - 2C")
+    c.add_argument("--seed", type=int, default=0, help="seed of the random states")
+    c.add_argument(
+        "--buoyancy-tolerance",
+        type=float,
+        default=0.05,
+        help="largest accepted |B/W - 1| (default 0.05)",
+    )
+    c.set_defaults(func=_check)
     return parser
 
 
