@@ -220,7 +220,8 @@ def _coverage(report: DoctorReport, model: pin.Model, hydro: HydroParameters) ->
     covered = {
         model.frames[model.getFrameId(n)].parentJoint for n in hydro.links if n not in unknown
     }
-    missing, massless = [], []
+    missing: list[str] = []
+    massless: list[str] = []
     for j in range(1, model.njoints):
         bodies = [
             f.name for f in model.frames if f.parentJoint == j and f.type == pin.FrameType.BODY
