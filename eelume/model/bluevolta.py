@@ -57,8 +57,9 @@ import pinocchio as pin
 from eelume.model.hydro_params import SlenderCylinder
 from eelume.model.robot import load_urdf_model
 from eelume.model.robots import example_robot_data_urdf
+from eelume.model.sidecar_writer import MatrixLink, sidecar_toml, vector
 
-__all__ = ["ARM_CYLINDERS", "REFERENCE", "LinkSpec", "arm_link", "hydro_toml", "vehicle_link"]
+__all__ = ["ARM_CYLINDERS", "REFERENCE", "arm_link", "hydro_toml", "vehicle_link"]
 
 NAME = "bluevolta_bravo7_gripper"
 DENSITY = 1025.0  # kg/m^3, seawater
@@ -106,18 +107,6 @@ ARM_CYLINDERS: tuple[tuple[str, str, float], ...] = (
 )
 
 
-@dataclass(frozen=True)
-class LinkSpec:
-    """Volume [m^3], CoB [m] and matrices (link frame, about its origin) of one link."""
-
-    volume: float
-    cob: np.ndarray
-    added_mass: np.ndarray
-    linear_damping: np.ndarray
-    quadratic_damping: np.ndarray
-    note: str
-
-
 def _cylinder_axes(axis: np.ndarray) -> np.ndarray:
     """A rotation whose first column is ``axis`` (the cylinder's x)."""
     a = axis / np.linalg.norm(axis)
@@ -127,7 +116,7 @@ def _cylinder_axes(axis: np.ndarray) -> np.ndarray:
     return np.column_stack([a, b, np.cross(a, b)])
 
 
-def arm_link(model: pin.Model, data: pin.Data, frame: str, end: str, radius: float) -> LinkSpec:
+def arm_link(model: pin.Model, data: pin.Data, frame: str, end: str, radius: float) -> MatrixLink:
     """The slender cylinder of one arm link, in its link frame (module doc); ``data`` holds
     the frame placements of the neutral pose."""
     placement = data.oMf[model.getFrameId(frame)]
@@ -147,17 +136,17 @@ def arm_link(model: pin.Model, data: pin.Data, frame: str, end: str, radius: flo
     turn = rho * r * cyl.drag_cross * l**4 / 4  # crossflow moment about the proximal end
     c_rot = np.array([0.5 * rho * math.pi * l * r**4 * cyl.drag_roll, turn, turn])
     axis = np.round(R[:, 0], 4) + 0.0
-    return LinkSpec(
+    return MatrixLink(
         volume=math.pi * r**2 * l,
         cob=_clean(tip / 2),
         added_mass=_clean(0.5 * (added + added.T)),
         linear_damping=_clean(0.5 * (damping + damping.T)),
         quadratic_damping=np.concatenate([(R**2) @ c_trans, (R**2) @ c_rot]),
-        note=f"slender cylinder l = {l:.4f} m, r = {r} m from the origin along {_vec(axis)}",
+        note=f"slender cylinder l = {l:.4f} m, r = {r} m from the origin along {vector(axis)}",
     )
 
 
-def vehicle_link(arm_volume: float, total_mass: float) -> tuple[LinkSpec, float]:
+def vehicle_link(arm_volume: float, total_mass: float) -> tuple[MatrixLink, float]:
     """The vehicle's parameters in the base frame and lambda (module doc)."""
     ref = REFERENCE
     volume = (1 + BUOYANCY_MARGIN) * total_mass / DENSITY - arm_volume
@@ -171,7 +160,7 @@ def vehicle_link(arm_volume: float, total_mass: float) -> tuple[LinkSpec, float]
             [ratio * values[_AXES[i]] * lam ** (e_trans if i < 3 else e_rot) for i in range(6)]
         )
 
-    spec = LinkSpec(
+    spec = MatrixLink(
         volume=volume,
         cob=np.array([0.0, 0.0, lam * ref.cob_above_cog]),
         added_mass=np.diag(scaled("added_mass")),
@@ -179,8 +168,8 @@ def vehicle_link(arm_volume: float, total_mass: float) -> tuple[LinkSpec, float]
         quadratic_damping=scaled("quadratic_damping"),
         note=(
             "x starboard, y forward, z up; diagonal = BlueROV2 Heavy [Y, X, Z, M, K, N] * "
-            "rho/1000 * lambda^k,\n# k = 3 | 5 (added mass), 2.5 | 4.5 (linear), 2 | 5 "
-            "(quadratic); volume 1.005 m_total / rho - V_arm;\n# CoB lambda * 0.01 m above "
+            "rho/1000 * lambda^k,\nk = 3 | 5 (added mass), 2.5 | 4.5 (linear), 2 | 5 "
+            "(quadratic); volume 1.005 m_total / rho - V_arm;\nCoB lambda * 0.01 m above "
             "the CoG"
         ),
     )
@@ -190,32 +179,6 @@ def vehicle_link(arm_volume: float, total_mass: float) -> tuple[LinkSpec, float]
 def _clean(m: np.ndarray) -> np.ndarray:
     """Rounding residue of the rotation (below 1e-14 of the largest entry) set to zero."""
     return np.where(np.abs(m) > 1e-14 * np.abs(m).max(), m, 0.0)
-
-
-def _f(x: float) -> str:
-    return repr(float(x) + 0.0)
-
-
-def _vec(v: np.ndarray) -> str:
-    return "[" + ", ".join(_f(x) for x in v) + "]"
-
-
-def _link_toml(frame: str, p: LinkSpec) -> list[str]:
-    return [
-        f"[links.{frame}]",
-        f"# {p.note}",
-        'model = "matrices"',
-        f"volume = {_f(p.volume)}  # m^3",
-        f"center_of_buoyancy = {_vec(p.cob)}  # m, link frame",
-        "added_mass = [",
-        *("  " + _vec(row) + "," for row in p.added_mass),
-        "]",
-        "linear_damping = [",
-        *("  " + _vec(row) + "," for row in p.linear_damping),
-        "]",
-        f"quadratic_damping = {_vec(p.quadratic_damping)}",
-        "",
-    ]
 
 
 def hydro_toml(urdf: Path | None = None) -> str:
@@ -233,34 +196,28 @@ def hydro_toml(urdf: Path | None = None) -> str:
         for f in model.frames
         if f.name.startswith("Thruster_") and f.type == pin.FrameType.BODY
     )
-    out = [
-        f"# Hydrodynamic and actuator parameters of example-robot-data's {NAME}.urdf;",
-        "# generated by `python -m eelume.model.bluevolta` (sources, formulas and assumptions:",
-        "# that module's docstring and docs/model.md, 'BlueVolta + Bravo 7'). Units: SI.",
-        "# Vehicle: the BlueROV2 Heavy identification of Wu (2018) / von Benzon et al. (2022,",
-        "# J. Mar. Sci. Eng. 10, 1898, Table 1) scaled by geometric (Froude) similarity,",
-        f"# lambda = (V / 0.0134 m^3)^(1/3) = {lam:.4f}; arm links: slender cylinders.",
-        f"# Total mass {total_mass:.3f} kg (URDF); 0.5 % positively buoyant at rest.",
-        "# Thrust limit: an assumption (the URDF has no thruster data).",
-        'format = "eelume-hydro/1"',
-        f'urdf = "{NAME}.urdf"',
-        "",
-        "[fluid]",
-        f"density = {_f(DENSITY)}  # kg/m^3 (seawater)",
-        f"gravity = {_f(GRAVITY)}  # m/s^2, along -z of the world",
-        "current = [0.0, 0.0, 0.0]  # m/s, constant ocean current in the world frame",
-        "",
-        "[actuators]",
-        f"thrust_limit = {_f(THRUST_LIMIT)}  # N, |thrust| of every thruster (assumption)",
-        "# the URDF's thruster links; each pushes along its frame's +x axis. Joint torque limits",
-        "# are the URDF <limit effort=...> (none for the continuous joints 1, 4, 6).",
-        "thrusters = [" + ", ".join(f'"{t}"' for t in thrusters) + "]",
-        "",
-        *_link_toml(VEHICLE_FRAME, vehicle),
-    ]
-    for frame, p in arm.items():
-        out += _link_toml(frame, p)
-    return "\n".join(out)
+    links = {VEHICLE_FRAME: vehicle, **arm}
+    return sidecar_toml(
+        header=[
+            f"Hydrodynamic and actuator parameters of example-robot-data's {NAME}.urdf;",
+            "generated by `python -m eelume.model.bluevolta` (sources, formulas and assumptions:",
+            "that module's docstring and docs/model.md, 'BlueVolta + Bravo 7'). Units: SI.",
+            "Vehicle: the BlueROV2 Heavy identification of Wu (2018) / von Benzon et al. (2022,",
+            "J. Mar. Sci. Eng. 10, 1898, Table 1) scaled by geometric (Froude) similarity,",
+            f"lambda = (V / 0.0134 m^3)^(1/3) = {lam:.4f}; arm links: slender cylinders.",
+            f"Total mass {total_mass:.3f} kg (URDF); 0.5 % positively buoyant at rest.",
+            "Thrusters: the URDF's thruster links. Thrust limit: an assumption (the URDF has no",
+            "thruster data). The continuous joints 1, 4, 6 have no effort limit in the URDF.",
+        ],
+        urdf=f"{NAME}.urdf",
+        density=DENSITY,
+        gravity=GRAVITY,
+        thrust_limit=THRUST_LIMIT,
+        thrusters=thrusters,
+        links=links,
+        density_note="(seawater)",
+        thrust_note="assumption",
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover - developer tool

@@ -1,0 +1,95 @@
+"""Writing sidecar files (format ``eelume-hydro/1`` of :mod:`eelume.model.hydro_params`) with
+``model = "matrices"`` links: one writer for the generated BlueVolta sidecar
+(:mod:`eelume.model.bluevolta`) and the uuv_simulator importer (:mod:`eelume.model.uuv_import`).
+
+Numbers are written with ``repr`` (shortest round-trip text), so the file reads back to the
+same floats bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MatrixLink", "link_toml", "number", "sidecar_toml", "vector"]
+
+
+@dataclass(frozen=True)
+class MatrixLink:
+    """One ``[links.NAME]`` table: volume [m^3], CoB [m] (link frame), 6x6 added mass and
+    linear damping and 6 quadratic coefficients about the link origin (LOCAL, [u v w p q r]);
+    ``note``: comment lines written above the numbers."""
+
+    volume: float
+    cob: np.ndarray
+    added_mass: np.ndarray
+    linear_damping: np.ndarray
+    quadratic_damping: np.ndarray
+    note: str = ""
+
+
+def number(x: float) -> str:
+    """A TOML float that reads back to ``x`` exactly (``-0.0`` written as ``0.0``)."""
+    return repr(float(x) + 0.0)
+
+
+def vector(v: Sequence[float] | np.ndarray) -> str:
+    return "[" + ", ".join(number(x) for x in v) + "]"
+
+
+def link_toml(name: str, link: MatrixLink) -> list[str]:
+    """The lines of one ``[links.NAME]`` table (``model = "matrices"``)."""
+    notes = [f"# {line}" for line in link.note.splitlines()] if link.note else []
+    return [
+        f"[links.{name}]",
+        *notes,
+        'model = "matrices"',
+        f"volume = {number(link.volume)}  # m^3",
+        f"center_of_buoyancy = {vector(link.cob)}  # m, link frame",
+        "added_mass = [",
+        *("  " + vector(row) + "," for row in link.added_mass),
+        "]",
+        "linear_damping = [",
+        *("  " + vector(row) + "," for row in link.linear_damping),
+        "]",
+        f"quadratic_damping = {vector(link.quadratic_damping)}",
+        "",
+    ]
+
+
+def sidecar_toml(
+    *,
+    header: Sequence[str],
+    urdf: str,
+    density: float,
+    gravity: float,
+    thrust_limit: float,
+    thrusters: Sequence[str],
+    links: dict[str, MatrixLink],
+    density_note: str = "",
+    thrust_note: str = "",
+) -> str:
+    """A whole sidecar: ``header`` comment lines, fluid, actuators, the links in order."""
+    out = [f"# {line}" if line else "#" for line in header]
+    out += [
+        'format = "eelume-hydro/1"',
+        f'urdf = "{urdf}"',
+        "",
+        "[fluid]",
+        f"density = {number(density)}  # kg/m^3{' ' + density_note if density_note else ''}",
+        f"gravity = {number(gravity)}  # m/s^2, along -z of the world",
+        "current = [0.0, 0.0, 0.0]  # m/s, constant ocean current in the world frame",
+        "",
+        "[actuators]",
+        f"thrust_limit = {number(thrust_limit)}  # N, |thrust| of every thruster"
+        + (f" ({thrust_note})" if thrust_note else ""),
+        "# each thruster pushes along its frame's +x axis. Joint torque limits are the URDF",
+        "# <limit effort=...> of the joints.",
+        "thrusters = [" + ", ".join(f'"{t}"' for t in thrusters) + "]",
+        "",
+    ]
+    for name, link in links.items():
+        out += link_toml(name, link)
+    return "\n".join(out)
