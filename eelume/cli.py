@@ -4,7 +4,8 @@
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model;
-* ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails).
+* ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
+* ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar.
 """
 
 from __future__ import annotations
@@ -128,6 +129,19 @@ def _check(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def _import_uuv(args: argparse.Namespace) -> int:
+    from eelume.model.uuv_import import import_uuv
+
+    result = import_uuv(args.file, args.out)
+    for note in result.notes:
+        print(f"eelume import-uuv: note: {note}", file=sys.stderr)
+    print(
+        f"wrote {args.out}: {len(result.links)} links, {len(result.thrusters)} thrusters "
+        f"(check it: eelume check {args.file} {args.out})"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -191,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="largest accepted |B/W - 1| (default 0.05)",
     )
     c.set_defaults(func=_check)
+    u = sub.add_parser(
+        "import-uuv", help="uuv_simulator / DAVE hydrodynamic and thruster plugins -> sidecar"
+    )
+    u.add_argument("file", help="an expanded URDF or SDF file with the Gazebo plugin blocks")
+    u.add_argument("-o", "--out", required=True, help="the sidecar to write (.hydro.toml)")
+    u.set_defaults(func=_import_uuv)
     return parser
 
 

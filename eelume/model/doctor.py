@@ -369,8 +369,13 @@ def _limits(report: DoctorReport, vehicle: VehicleModel, hydro: HydroParameters)
     report.add(
         "actuator limits",
         "warn" if unlimited else "ok",
-        f"thrust {hydro.thrust_limit:g} N; joint efforts "
-        + ", ".join("inf" if not math.isfinite(e) else f"{e:g}" for e in efforts)
-        + " N m",
+        f"thrust {hydro.thrust_limit:g} N; "
+        + (
+            "joint efforts "
+            + ", ".join("inf" if not math.isfinite(e) else f"{e:g}" for e in efforts)
+            + " N m"
+            if efforts
+            else "no joint motors"
+        ),
         f"joints without an effort limit (URDF <limit effort>): {unlimited}" if unlimited else "",
     )

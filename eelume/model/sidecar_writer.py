@@ -8,12 +8,13 @@ same floats bit for bit.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MatrixLink", "link_toml", "number", "sidecar_toml", "vector"]
+__all__ = ["MatrixLink", "key", "link_toml", "number", "sidecar_toml", "vector"]
 
 
 @dataclass(frozen=True)
@@ -39,11 +40,22 @@ def vector(v: Sequence[float] | np.ndarray) -> str:
     return "[" + ", ".join(number(x) for x in v) + "]"
 
 
+def key(name: str) -> str:
+    """``name`` as a TOML key: bare if it can be, else quoted (e.g. ``"rexrov/base_link"``)."""
+    if re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        return name
+    return _string(name)
+
+
+def _string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def link_toml(name: str, link: MatrixLink) -> list[str]:
     """The lines of one ``[links.NAME]`` table (``model = "matrices"``)."""
     notes = [f"# {line}" for line in link.note.splitlines()] if link.note else []
     return [
-        f"[links.{name}]",
+        f"[links.{key(name)}]",
         *notes,
         'model = "matrices"',
         f"volume = {number(link.volume)}  # m^3",
@@ -87,7 +99,7 @@ def sidecar_toml(
         + (f" ({thrust_note})" if thrust_note else ""),
         "# each thruster pushes along its frame's +x axis. Joint torque limits are the URDF",
         "# <limit effort=...> of the joints.",
-        "thrusters = [" + ", ".join(f'"{t}"' for t in thrusters) + "]",
+        "thrusters = [" + ", ".join(_string(t) for t in thrusters) + "]",
         "",
     ]
     for name, link in links.items():

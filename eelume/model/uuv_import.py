@@ -1,0 +1,452 @@
+"""uuv_simulator / DAVE hydrodynamics in: ``eelume import-uuv FILE -o SIDECAR``.
+
+Reads the Gazebo plugin blocks of an (expanded, xacro-free) URDF or SDF file and writes the
+sidecar of :mod:`eelume.model.hydro_params` (``model = "matrices"`` links):
+
+* the underwater-object plugin (``filename`` containing ``underwater_object``, uuv_simulator's
+  ``libuuv_underwater_object_ros_plugin.so``, also used by DAVE): ``<fluid_density>`` and per
+  ``<link name=...>``: ``<volume>``, ``<center_of_buoyancy>``, ``<neutrally_buoyant>`` and
+  ``<hydrodynamic_model>`` of ``<type>`` ``fossen`` (``<added_mass>`` 36 numbers,
+  ``<linear_damping>`` and ``<quadratic_damping>`` 6 or 36), ``sphere`` (``<radius>``),
+  ``cylinder`` (``<radius>``, ``<length>``, ``<axis>`` i | j | k) or ``box`` (``<length>``,
+  ``<width>``, ``<height>``, ``<cd>``), each with uuv_simulator's own formulas
+  (``HydrodynamicModel.cc``: the shape models start from the fossen elements and overwrite
+  their diagonal entries);
+* the thruster plugins (``filename`` containing ``thruster``): ``<linkName>``,
+  ``<jointName>`` (its ``<axis>`` is the thrust direction in the thruster link's frame),
+  ``<thrustMin>`` / ``<thrustMax>``, ``<gain>``.
+
+Frame and sign conventions. uuv_simulator (>= 0.6) evaluates the model in the link frame with
+y and z flipped ("NED convention": ``ToNEDConvention`` negates y, z of the linear and the
+angular velocity, and the forces are flipped back), with SNAME-signed damping: the force is
+-D nu with D = -DLin - diag(DNonLin_ii |nu_i|). The sidecar works in the URDF link frame
+(x, y, z of the link) with positive damping. With T = diag(1, -1, -1, 1, -1, -1):
+
+    M_A = T Ma T,   D_L = -T DLin T,   d_i = -DNonLin_ii,   CoB and volume unchanged
+
+(the CoB is a point of the link frame in both). Diagonal entries keep their values; a coupling
+entry (i, j) changes sign when exactly one of i, j is in {v, w, q, r}. uuv_simulator uses only
+the diagonal of a 36-number quadratic damping, and so does the sidecar (noted in its comments).
+Published matrices are often not exactly symmetric in their last digit (RexROV's added mass:
+10.774 vs 10.775); asymmetry up to ``symmetry_tolerance`` of the largest entry is removed,
+(A + A^T) / 2, and noted; more is an error (the sidecar holds symmetric matrices).
+
+Not representable, hence errors: a nonzero ``<linear_damping_forward_speed>``, a thruster axis
+other than the link's +x (the sidecar's thrusters push along their frame's +x), a negative
+thruster gain. uuv_simulator evaluates the velocity at the link origin and applies the force at
+the link's centre of mass (Gazebo's ``AddRelativeForce``); the sidecar applies both at the link
+origin: where a link's ``<inertial>`` origin is not its frame origin the importer says so.
+The shape models' formulas are uuv_simulator's; uuv_simulator >= 0.6 writes the sphere's and
+the box's drag into a vector its damping matrix no longer reads (``quadDampCoef`` vs
+``DNonLin``), so it simulates them without that drag: the importer keeps the drag uuv's code
+computes (0.5 rho Cd A). A ``neutrally_buoyant`` link gets V = m / rho with the CoB at its
+centre of mass (uuv's ``SetNeutrallyBuoyant``: buoyancy cancels gravity). The thrust limit is
+the smallest min(thrustMax, -thrustMin) of the thrusters (the sidecar has one symmetric
+limit); thruster dynamics (``<dynamics>``) are not modelled and are noted.
+
+Every error is a :class:`~eelume.errors.ModelFileError` naming the file and the element.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eelume.errors import ModelFileError, ParameterError
+from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag
+from eelume.model.sidecar_writer import MatrixLink, sidecar_toml
+
+__all__ = ["NED_FLIP", "UuvImport", "import_uuv", "read_uuv"]
+
+NED_FLIP = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
+"""T of the module doc: uuv_simulator's ``ToNEDConvention`` on a twist or a wrench."""
+
+SYMMETRY_TOLERANCE = 1e-3
+
+
+@dataclass
+class UuvImport:
+    """What :func:`read_uuv` found: the sidecar's contents and the notes about the conversion."""
+
+    source: Path
+    density: float
+    links: dict[str, MatrixLink]
+    thrusters: list[str]
+    thrust_limit: float
+    notes: list[str] = field(default_factory=list)
+
+    def toml(self) -> str:
+        """The sidecar text."""
+        header = [
+            f"Hydrodynamic and actuator parameters imported from {self.source.name} by",
+            "`eelume import-uuv` (uuv_simulator / DAVE plugin blocks; conventions:",
+            "eelume/model/uuv_import.py): M_A = T Ma T, D_L = -T DLin T, d = -diag(DNonLin),",
+            "T = diag(1, -1, -1, 1, -1, -1). Units: SI.",
+            *self.notes,
+        ]
+        return sidecar_toml(
+            header=header,
+            urdf=self.source.name,
+            density=self.density,
+            gravity=9.81,
+            thrust_limit=self.thrust_limit,
+            thrusters=self.thrusters,
+            links=self.links,
+            density_note="(<fluid_density>)",
+            thrust_note="min over the thrusters of min(thrustMax, -thrustMin)",
+        )
+
+
+class _Reader:
+    """Parsing helpers whose errors name the file and the element."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def fail(self, where: str, message: str) -> ModelFileError:
+        return ModelFileError(f"{self.path}: {where}: {message}")
+
+    def numbers(self, el: ET.Element, where: str, sizes: tuple[int, ...]) -> np.ndarray:
+        text = (el.text or "").split()
+        try:
+            values = np.array([float(x) for x in text])
+        except ValueError as exc:
+            raise self.fail(where, f"must hold numbers separated by spaces ({exc})") from exc
+        if values.size not in sizes or not np.all(np.isfinite(values)):
+            raise self.fail(
+                where,
+                f"expected {' or '.join(map(str, sizes))} finite numbers, got {values.size}: "
+                f"{' '.join(text)[:80]!r}",
+            )
+        return values
+
+    def scalar(self, parent: ET.Element, tag: str, where: str, default: float | None) -> float:
+        el = parent.find(tag)
+        if el is None:
+            if default is None:
+                raise self.fail(where, f"<{tag}> is missing")
+            return default
+        return float(self.numbers(el, f"{where} <{tag}>", (1,))[0])
+
+
+def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE) -> UuvImport:
+    """Parse the plugin blocks of ``path`` (module doc) into a :class:`UuvImport`."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"uuv_simulator description not found: {path}")
+    text = path.read_text(encoding="utf-8", errors="replace")
+    if "xmlns:xacro" in text or "<xacro:" in text or "${" in text:
+        raise ModelFileError(
+            f"{path}: is a xacro file; expand it first (`xacro {path.name} > robot.urdf`)"
+        )
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelFileError(f"{path} is not well-formed XML: {exc}") from exc
+    r = _Reader(path)
+    inertials = _inertials(root)
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    hydro_plugins, thruster_plugins = [], []
+    for plugin in root.iter("plugin"):
+        filename = plugin.get("filename", "")
+        if "underwater_object" in filename:
+            hydro_plugins.append(plugin)
+        elif "thruster" in filename:
+            thruster_plugins.append(plugin)
+    if not hydro_plugins:
+        raise ModelFileError(
+            f"{path}: no underwater-object plugin (<plugin filename='..underwater_object..'>)"
+        )
+    notes: list[str] = []
+    links: dict[str, MatrixLink] = {}
+    density = math.nan
+    for plugin in hydro_plugins:
+        where = f"<plugin name={plugin.get('name')!r}>"
+        density = r.scalar(plugin, "fluid_density", where, None)
+        if not density > 0:
+            raise r.fail(f"{where} <fluid_density>", f"must be > 0 kg/m^3, got {density}")
+        for link_el in plugin.findall("link"):
+            name = link_el.get("name")
+            lw = f"{where} <link name={name!r}>"
+            if not name:
+                raise r.fail(f"{where} <link>", "a link needs a name attribute")
+            if name in links:
+                raise r.fail(lw, "given twice")
+            links[name] = _link(r, link_el, lw, name, density, inertials, symmetry_tolerance, notes)
+    thrusters, limits = [], []
+    for plugin in thruster_plugins:
+        name, limit = _thruster(r, plugin, joints, notes)
+        thrusters.append(name)
+        limits.append(limit)
+    if len(set(thrusters)) != len(thrusters):
+        raise ModelFileError(f"{path}: a thruster link is named by two thruster plugins")
+    lagged = [
+        p.findtext("linkName", "").strip()
+        for p in thruster_plugins
+        if p.find("dynamics") is not None
+    ]
+    if lagged:
+        notes.append(f"Thruster <dynamics> not modelled (thrust = command): {', '.join(lagged)}.")
+    thrust_limit = min(limits) if limits else math.inf
+    if not thrusters:
+        notes.append("No thruster plugin found: no thrusters.")
+    return UuvImport(path, density, links, thrusters, thrust_limit, notes)
+
+
+def import_uuv(path: str | Path, out: str | Path, **options: float) -> UuvImport:
+    """:func:`read_uuv` and write the sidecar to ``out`` (written whole: a temporary file
+    renamed); returns what was imported."""
+    result = read_uuv(path, **options)
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(result.toml())
+    tmp.replace(out)
+    return result
+
+
+def _inertials(root: ET.Element) -> dict[str, tuple[float, np.ndarray]]:
+    """link name -> (mass, CoG in the link frame) from URDF ``<inertial>`` (``<mass
+    value>``, ``<origin xyz>``) or SDF (``<mass>``, ``<pose>``)."""
+    out = {}
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        name = link.get("name")
+        if inertial is None or not name:
+            continue
+        mass_el = inertial.find("mass")
+        if mass_el is None:
+            continue
+        try:
+            mass = float(mass_el.get("value", mass_el.text or "nan"))
+            origin = inertial.find("origin")
+            pose = inertial.find("pose")
+            if origin is not None:
+                cog = np.array([float(x) for x in origin.get("xyz", "0 0 0").split()])
+            elif pose is not None:
+                cog = np.array([float(x) for x in (pose.text or "0 0 0").split()[:3]])
+            else:
+                cog = np.zeros(3)
+        except ValueError:
+            continue  # a malformed inertial is the URDF checker's business
+        out[name] = (mass, cog)
+    return out
+
+
+def _matrix(
+    r: _Reader, values: np.ndarray, where: str, tolerance: float, notes: list[str], name: str
+) -> np.ndarray:
+    m = values.reshape(6, 6) if values.size == 36 else np.diag(values)
+    gap = float(np.abs(m - m.T).max())
+    scale = max(float(np.abs(m).max()), 1e-300)
+    if gap > tolerance * scale:
+        raise r.fail(
+            where,
+            f"not symmetric (max |A - A^T| = {gap:.4g}, above {tolerance:g} of its largest "
+            "entry); the sidecar holds symmetric matrices",
+        )
+    if gap > 0:
+        notes.append(f"{name}: {where.split()[-1]} symmetrized, max |A - A^T| = {gap:.4g}.")
+    return 0.5 * (m + m.T)
+
+
+def _link(
+    r: _Reader,
+    el: ET.Element,
+    where: str,
+    name: str,
+    rho: float,
+    inertials: dict[str, tuple[float, np.ndarray]],
+    tolerance: float,
+    notes: list[str],
+) -> MatrixLink:
+    model = el.find("hydrodynamic_model")
+    if model is None:
+        raise r.fail(where, "<hydrodynamic_model> is missing")
+    mw = f"{where} <hydrodynamic_model>"
+    type_el = model.find("type")
+    kind = (type_el.text or "").strip() if type_el is not None else ""
+    if kind not in ("fossen", "sphere", "cylinder", "box"):
+        raise r.fail(
+            f"{mw} <type>", f"must be fossen, sphere, cylinder or box, got {kind or 'nothing'!r}"
+        )
+    # the fossen elements (every shape model starts from them)
+    Ma = np.zeros((6, 6))
+    DLin = np.zeros((6, 6))
+    DNonLin = np.zeros(6)
+    for tag, sizes in (("added_mass", (36,)), ("linear_damping", (6, 36))):
+        found = model.find(tag)
+        if found is not None:
+            tw = f"{mw} <{tag}>"
+            m = _matrix(r, r.numbers(found, tw, sizes), tw, tolerance, notes, name)
+            if tag == "added_mass":
+                Ma = m
+            else:
+                DLin = m
+    quad_el = model.find("quadratic_damping")
+    if quad_el is not None:
+        values = r.numbers(quad_el, f"{mw} <quadratic_damping>", (6, 36))
+        if values.size == 36:
+            full = values.reshape(6, 6)
+            DNonLin = np.diag(full).copy()
+            if np.any(full - np.diag(DNonLin)):
+                notes.append(
+                    f"{name}: off-diagonal quadratic damping dropped (uuv_simulator uses only "
+                    "the diagonal)."
+                )
+        else:
+            DNonLin = values
+    forward = model.find("linear_damping_forward_speed")
+    if forward is not None:
+        tag = f"{mw} <linear_damping_forward_speed>"
+        if np.any(r.numbers(forward, tag, (6, 36))):
+            raise r.fail(tag, "speed-dependent linear damping has no place in the sidecar")
+    if kind == "sphere":
+        radius = _positive(r, model, "radius", mw)
+        Ma[[0, 1, 2], [0, 1, 2]] = 2.0 / 3.0 * rho * math.pi * radius**3
+        DNonLin[:3] = -0.5 * rho * 0.5 * math.pi * radius**2  # Cd = 0.5 (subcritical)
+    elif kind == "cylinder":
+        _cylinder(r, model, mw, rho, Ma, DNonLin)
+    elif kind == "box":
+        length = _positive(r, model, "length", mw)
+        width = _positive(r, model, "width", mw)
+        height = _positive(r, model, "height", mw)
+        cd = r.scalar(model, "cd", mw, 1.0)
+        DNonLin[:3] = -0.5 * cd * rho * np.array([width * height, length * height, width * length])
+    mass, cog = inertials.get(name, (math.nan, np.zeros(3)))
+    neutral_el = el.find("neutrally_buoyant")
+    neutral = neutral_el is not None and (neutral_el.text or "").strip().lower() in ("1", "true")
+    if neutral:
+        if not mass > 0:
+            raise r.fail(f"{where} <neutrally_buoyant>", f"needs the mass of link {name!r}")
+        volume, cob = mass / rho, cog
+        notes.append(f"{name}: neutrally buoyant, V = m / rho = {volume:.6g} m^3, CoB = CoG.")
+    else:
+        volume = r.scalar(el, "volume", where, None)
+        cob_el = el.find("center_of_buoyancy")
+        cob = (
+            r.numbers(cob_el, f"{where} <center_of_buoyancy>", (3,))
+            if cob_el is not None
+            else np.zeros(3)
+        )
+        if not volume >= 0:
+            raise r.fail(f"{where} <volume>", f"must be >= 0 m^3, got {volume}")
+    if np.any(cog):
+        notes.append(
+            f"{name}: CoG {cog.tolist()} m is not the link origin; uuv applies the force at the "
+            "CoG, the sidecar at the origin."
+        )
+    T = NED_FLIP
+    added = T @ Ma @ T
+    linear = -(T @ DLin @ T)
+    quad = -DNonLin
+    try:
+        LinkHydrodynamics(
+            name,
+            volume,
+            np.asarray(cob, dtype=float),
+            added,
+            linear,
+            MatrixDrag(added, linear, quad),
+        )
+    except ParameterError as exc:
+        raise r.fail(mw, f"after conversion: {exc}") from exc
+    if np.any(quad < 0):
+        raise r.fail(f"{mw} <quadratic_damping>", "SNAME-signed coefficients must be <= 0")
+    return MatrixLink(
+        volume=float(volume),
+        cob=np.asarray(cob, dtype=float),
+        added_mass=added,
+        linear_damping=linear,
+        quadratic_damping=quad,
+        note=f"uuv_simulator {kind} model of link {name!r}",
+    )
+
+
+def _positive(r: _Reader, model: ET.Element, tag: str, where: str) -> float:
+    value = r.scalar(model, tag, where, None)
+    if not value > 0:
+        raise r.fail(f"{where} <{tag}>", f"must be > 0 m, got {value}")
+    return value
+
+
+def _cylinder(
+    r: _Reader, model: ET.Element, where: str, rho: float, Ma: np.ndarray, DNonLin: np.ndarray
+) -> None:
+    """uuv_simulator's HMCylinder (its formulas, including the axial added mass rho pi r^2)."""
+    radius = _positive(r, model, "radius", where)
+    length = _positive(r, model, "length", where)
+    axis_el = model.find("axis")
+    axis = (axis_el.text or "").strip() if axis_el is not None else ""
+    if axis not in ("i", "j", "k"):
+        raise r.fail(f"{where} <axis>", f"must be i, j or k, got {axis or 'nothing'!r}")
+    ratio = length / (2 * radius)
+    cd_circ = 0.91 if ratio <= 1 else 0.85 if ratio <= 2 else 0.87 if ratio <= 4 else 0.99
+    cd_length = (
+        0.63
+        if ratio <= 1
+        else 0.68
+        if ratio <= 2
+        else 0.74
+        if ratio <= 5
+        else 0.82
+        if ratio <= 10
+        else 0.98
+    )
+    ma_length = rho * math.pi * radius**2 * length
+    ma_circ = rho * math.pi * radius**2
+    ma_torque = rho * math.pi * radius**2 * length**3 / 12
+    d_circ = -0.5 * cd_circ * math.pi * radius**2 * rho
+    d_length = -0.5 * cd_length * radius * length * rho
+    a = "ijk".index(axis)
+    for i in range(3):
+        Ma[i, i] = ma_circ if i == a else ma_length
+        DNonLin[i] = d_circ if i == a else d_length
+        if i != a:
+            Ma[3 + i, 3 + i] = ma_torque
+
+
+def _thruster(
+    r: _Reader, plugin: ET.Element, joints: dict[str | None, ET.Element], notes: list[str]
+) -> tuple[str, float]:
+    where = f"<plugin name={plugin.get('name')!r}>"
+    link_el = plugin.find("linkName")
+    link = (link_el.text or "").strip() if link_el is not None else ""
+    if not link:
+        raise r.fail(f"{where} <linkName>", "missing: the thruster link")
+    gain = r.scalar(plugin, "gain", where, 1.0)
+    if not gain > 0:
+        raise r.fail(
+            f"{where} <gain>", f"must be > 0 (a reversed thruster: flip its frame), got {gain}"
+        )
+    lo = r.scalar(plugin, "thrustMin", where, None)
+    hi = r.scalar(plugin, "thrustMax", where, None)
+    if not (lo < 0 < hi):
+        raise r.fail(where, f"needs thrustMin < 0 < thrustMax, got {lo}, {hi}")
+    joint_el = plugin.find("jointName")
+    joint_name = (joint_el.text or "").strip() if joint_el is not None else ""
+    if joint_name:
+        joint = joints.get(joint_name)
+        if joint is None:
+            raise r.fail(f"{where} <jointName>", f"no joint {joint_name!r} in the file")
+        axis_el = joint.find("axis")
+        raw = axis_el.get("xyz") if axis_el is not None else None
+        if raw is None and axis_el is not None:  # SDF: <axis><xyz>..</xyz></axis>
+            xyz = axis_el.find("xyz")
+            raw = xyz.text if xyz is not None else None
+        axis = np.array([float(x) for x in (raw or "1 0 0").split()])
+        if axis.shape != (3,) or not np.allclose(axis / np.linalg.norm(axis), [1, 0, 0], atol=1e-9):
+            raise r.fail(
+                f"<joint name={joint_name!r}> <axis>",
+                f"thrust axis {axis.tolist()}: the sidecar's thrusters push along their frame's "
+                "+x; rotate the thruster link so that its x is the thrust axis",
+            )
+        if joint.get("type") not in (None, "fixed"):
+            notes.append(
+                f"{link}: joint {joint_name!r} is {joint.get('type')}; the toolkit models a "
+                "thruster as a fixed frame: make it fixed in the URDF."
+            )
+    return link, min(hi, -lo)
