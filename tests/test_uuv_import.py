@@ -1,0 +1,221 @@
+"""eelume import-uuv: uuv_simulator / DAVE plugin blocks to a sidecar, against hand-computed
+matrices (tests/data/rexrov_uuv.urdf: the RexROV numbers published with uuv_simulator / DAVE),
+malformed blocks named by file and element, and the round trip through eelume check."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eelume.cli import main
+from eelume.errors import ModelFileError
+from eelume.model.doctor import check_model
+from eelume.model.hydro_params import load_hydro_parameters
+from eelume.model.uuv_import import import_uuv, read_uuv
+
+DATA = Path(__file__).parent / "data"
+REXROV = DATA / "rexrov_uuv.urdf"
+BASE = "rexrov/base_link"
+
+# T Ma T by hand: entry (i, j) changes sign when exactly one of i, j is in {v, w, q, r}; the
+# published (2, 5) / (5, 2) entries 10.774 / 10.775 are averaged.
+EXPECTED_ADDED_MASS = np.array(
+    [
+        [779.79, 6.8773, 103.32, 8.5426, 165.54, 7.8033],
+        [6.8773, 1222.0, 51.29, -409.44, -5.8488, 62.726],
+        [103.32, 51.29, 3659.9, -6.1112, -386.42, 10.7745],
+        [8.5426, -409.44, -6.1112, 534.9, 10.027, -21.019],
+        [165.54, -5.8488, -386.42, 10.027, 842.69, -1.1162],
+        [7.8033, 62.726, 10.7745, -21.019, -1.1162, 224.32],
+    ]
+)
+EXPECTED_LINEAR = np.diag([74.82, 69.48, 728.4, 268.8, 309.77, 105.0])
+EXPECTED_QUADRATIC = np.array([748.22, 992.53, 1821.01, 672.0, 774.44, 523.27])
+
+
+def test_rexrov_matrices_after_frame_conversion(tmp_path: Path) -> None:
+    out = tmp_path / "rexrov.hydro.toml"
+    result = import_uuv(REXROV, out)
+    hydro = load_hydro_parameters(out)
+    link = hydro.links[BASE]
+    np.testing.assert_allclose(link.added_mass, EXPECTED_ADDED_MASS, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(link.linear_damping, EXPECTED_LINEAR, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        link.shape.quadratic_damping,  # type: ignore[union-attr]
+        EXPECTED_QUADRATIC,
+        rtol=0,
+        atol=1e-12,
+    )
+    assert link.volume == 1.83826
+    assert link.center_of_buoyancy.tolist() == [0.0, 0.0, 0.3]
+    assert hydro.fluid.density == 1028.0
+    assert hydro.thrusters == tuple(f"rexrov/thruster_{k}" for k in range(8))
+    assert hydro.thrust_limit == 240.0  # thruster 0 allows 300 N forward, all 240 N reverse
+    assert any("symmetrized" in n for n in result.notes)
+    assert any("<dynamics> not modelled" in n for n in result.notes)
+
+
+def test_round_trip_through_the_model_doctor(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "rexrov.hydro.toml"
+    assert main(["import-uuv", str(REXROV), "-o", str(out)]) == 0
+    assert "1 links, 8 thrusters" in capsys.readouterr().out
+    report = check_model(REXROV, out)
+    assert report.ok, report.table()
+    assert "B/W = 1.0144" in report.row("weight vs buoyancy").value
+    assert "rank 6" in report.row("thrusters (neutral)").value
+    assert main(["check", str(REXROV), str(out)]) == 0
+
+
+def _block(body: str, thrusters: str = "") -> str:
+    return f"""<robot name="t">
+  <link name="b"><inertial><mass value="10"/><origin xyz="0 0 0"/>
+    <inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial></link>
+  <link name="t0"/>
+  <joint name="t0_joint" type="fixed"><parent link="b"/><child link="t0"/>
+    <axis xyz="1 0 0"/></joint>
+  <gazebo><plugin name="uuv_plugin" filename="libuuv_underwater_object_ros_plugin.so">
+    {body}
+  </plugin></gazebo>
+  {thrusters}
+</robot>
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "robot.urdf"
+    path.write_text(text)
+    return path
+
+
+def test_sphere_and_cylinder_models_use_uuv_formulas(tmp_path: Path) -> None:
+    rho, r, l = 1028.0, 0.1, 0.8
+    body = f"""<fluid_density>{rho}</fluid_density>
+    <link name="b"><volume>0.01</volume><hydrodynamic_model><type>sphere</type>
+      <radius>{r}</radius></hydrodynamic_model></link>"""
+    link = read_uuv(_write(tmp_path, _block(body))).links["b"]
+    ma = 2 / 3 * rho * math.pi * r**3
+    assert np.allclose(np.diag(link.added_mass), [ma, ma, ma, 0, 0, 0], rtol=1e-15, atol=0)
+    assert np.allclose(link.quadratic_damping[:3], 0.25 * rho * math.pi * r**2, rtol=1e-15)
+    body = f"""<fluid_density>{rho}</fluid_density>
+    <link name="b"><volume>0.01</volume><hydrodynamic_model><type>cylinder</type>
+      <radius>{r}</radius><length>{l}</length><axis>k</axis></hydrodynamic_model></link>"""
+    link = read_uuv(_write(tmp_path, _block(body))).links["b"]
+    side = rho * math.pi * r**2 * l
+    turn = rho * math.pi * r**2 * l**3 / 12
+    expected = [side, side, rho * math.pi * r**2, turn, turn, 0.0]  # uuv: axial rho pi r^2
+    assert np.allclose(np.diag(link.added_mass), expected, rtol=1e-15, atol=0)
+    # l / 2r = 4: Cd 0.87 on the circle, 0.74 along the length
+    cd = [0.74 * r * l, 0.74 * r * l, 0.87 * math.pi * r**2]
+    assert np.allclose(link.quadratic_damping[:3], 0.5 * rho * np.array(cd), rtol=1e-15)
+
+
+GOOD = """<fluid_density>1000</fluid_density>
+    <link name="b"><volume>0.01</volume><hydrodynamic_model><type>fossen</type>
+      <added_mass>{am}</added_mass>
+      <linear_damping>-1 -1 -1 -1 -1 -1</linear_damping>
+      <quadratic_damping>-2 -2 -2 -2 -2 -2</quadratic_damping></hydrodynamic_model></link>"""
+DIAG = " ".join("1" if i % 7 == 0 else "0" for i in range(36))
+THRUSTER = """<gazebo><plugin name="t0_model" filename="libuuv_thruster_ros_plugin.so">
+    <linkName>t0</linkName><jointName>t0_joint</jointName><gain>{gain}</gain>
+    <thrustMin>-50</thrustMin><thrustMax>50</thrustMax></plugin></gazebo>"""
+
+
+@pytest.mark.parametrize(
+    ("body", "thrusters", "element", "message"),
+    [
+        (
+            GOOD.format(am=DIAG[:-2]),
+            "",
+            "<link name='b'> <hydrodynamic_model> <added_mass>",
+            "expected 36 finite numbers, got 35",
+        ),
+        (
+            GOOD.format(am=DIAG.replace("1", "x", 1)),
+            "",
+            "<added_mass>",
+            "must hold numbers separated by spaces",
+        ),
+        (
+            GOOD.format(am=DIAG).replace("<fluid_density>1000</fluid_density>", ""),
+            "",
+            "<plugin name='uuv_plugin'>",
+            "<fluid_density> is missing",
+        ),
+        (
+            GOOD.format(am=DIAG).replace("fossen", "spheroid"),
+            "",
+            "<type>",
+            "must be fossen, sphere, cylinder or box, got 'spheroid'",
+        ),
+        (GOOD.format(am=DIAG.replace("0", "0.5", 1)), "", "<added_mass>", "not symmetric"),
+        (
+            GOOD.format(am=DIAG.replace("1", "-1", 1)),
+            "",
+            "after conversion",
+            "positive semidefinite",
+        ),
+        (
+            GOOD.format(am=DIAG).replace("<volume>0.01</volume>", ""),
+            "",
+            "<link name='b'>",
+            "<volume> is missing",
+        ),
+        (
+            GOOD.format(am=DIAG),
+            THRUSTER.format(gain=-1),
+            "<plugin name='t0_model'> <gain>",
+            "must be > 0",
+        ),
+        (
+            GOOD.format(am=DIAG),
+            THRUSTER.format(gain=1).replace("<thrustMax>50</thrustMax>", ""),
+            "<plugin name='t0_model'>",
+            "<thrustMax> is missing",
+        ),
+        (
+            GOOD.format(am=DIAG),
+            THRUSTER.format(gain=1).replace("t0_joint<", "nope<"),
+            "<plugin name='t0_model'> <jointName>",
+            "no joint 'nope'",
+        ),
+    ],
+)
+def test_malformed_blocks_name_the_file_and_the_element(
+    tmp_path: Path, body: str, thrusters: str, element: str, message: str
+) -> None:
+    path = _write(tmp_path, _block(body, thrusters))
+    with pytest.raises(ModelFileError) as info:
+        read_uuv(path)
+    text = str(info.value)
+    assert str(path) in text and element in text and message in text
+
+
+def test_a_thruster_axis_other_than_x_is_refused(tmp_path: Path) -> None:
+    text = _block(GOOD.format(am=DIAG), THRUSTER.format(gain=1)).replace(
+        '<axis xyz="1 0 0"/>', '<axis xyz="0 1 0"/>'
+    )
+    with pytest.raises(ModelFileError, match=r"<joint name='t0_joint'> <axis>: thrust axis"):
+        read_uuv(_write(tmp_path, text))
+
+
+def test_xacro_and_missing_plugin_are_refused(tmp_path: Path) -> None:
+    xacro = _write(tmp_path, '<robot xmlns:xacro="http://www.ros.org/wiki/xacro"/>')
+    with pytest.raises(ModelFileError, match="is a xacro file; expand it first"):
+        read_uuv(xacro)
+    bare = _write(tmp_path, "<robot name='r'><link name='b'/></robot>")
+    with pytest.raises(ModelFileError, match="no underwater-object plugin"):
+        read_uuv(bare)
+    assert main(["import-uuv", str(bare), "-o", str(tmp_path / "o.toml")]) == 2
+    assert not (tmp_path / "o.toml").exists()
+
+
+def test_neutrally_buoyant_link_takes_its_mass_over_rho(tmp_path: Path) -> None:
+    body = GOOD.format(am=DIAG).replace(
+        "<volume>0.01</volume>", "<neutrally_buoyant>1</neutrally_buoyant>"
+    )
+    link = read_uuv(_write(tmp_path, _block(body))).links["b"]
+    assert link.volume == 10 / 1000
+    assert np.allclose(link.quadratic_damping, 2.0) and np.allclose(link.linear_damping, np.eye(6))
