@@ -5,12 +5,15 @@
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
-* ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar.
+* ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
+* ``eelume run SCENARIO``: any scenario; a paper-format file runs as ``eelume paper``, a file
+  with a ``[stack]`` table runs its own robot and task stack (eelume.study.general).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -142,6 +145,44 @@ def _import_uuv(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run(args: argparse.Namespace) -> int:
+    from eelume.study.general import is_stack_scenario, load_stack_scenario, run_stack
+
+    path = Path(args.file)
+    if not is_stack_scenario(path):  # the paper's format: exactly `eelume paper --scenario`
+        args.scenario = str(path)
+        return _paper(args)
+    spec = load_stack_scenario(path)
+    sc = spec.scenario.with_overrides(
+        duration=args.duration,
+        dt=args.dt,
+        laws=None if args.laws is None else tuple(args.laws.split(",")),
+        continuous=True if args.continuous else None,
+        control_period=args.control_period,
+    )
+    spec = dataclasses.replace(spec, scenario=sc)
+    out = Path(args.out)
+    print(
+        f"eelume run: scenario {sc.name!r} ({sc.source}), robot {spec.robot}, {sc.duration:g} s "
+        f"at dt = {1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
+        file=sys.stderr,
+    )
+    backend = "numpy" if args.reference else "compiled"
+    metrics = run_stack(spec, out, backend=backend)
+    for law, m in metrics["laws"].items():
+        when = "after the transient" if m.get("transient_over", True) else "at the last sample"
+        errors = ", ".join(
+            f"{name} {t['max_after_transient']:.3g}" for name, t in m["tasks"].items()
+        )
+        print(
+            f"{law:>13}: {when} max |x~| = {errors} (m | rad); max thrust "
+            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"({m['wall_time_s']:.0f} s)"
+        )
+    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -211,6 +252,20 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("file", help="an expanded URDF or SDF file with the Gazebo plugin blocks")
     u.add_argument("-o", "--out", required=True, help="the sidecar to write (.hydro.toml)")
     u.set_defaults(func=_import_uuv)
+    g = sub.add_parser("run", help="run a scenario file (any robot, any task stack)")
+    g.add_argument("file", help="scenario TOML file (eelume/study/scenarios/*.toml or yours)")
+    g.add_argument("--duration", type=float, help="simulated time [s]")
+    g.add_argument("--dt", type=float, help="RK4 step [s]")
+    g.add_argument("--control-period", type=float, help="controller sampling period [s]")
+    g.add_argument("--out", default="results/run", help="output directory")
+    g.add_argument(
+        "--laws", "--law", dest="laws", help="comma-separated laws (default: the file's)"
+    )
+    g.add_argument("--continuous", action="store_true", help="controller at every RK4 stage")
+    g.add_argument("--processes", type=int, help="worker processes (paper-format files)")
+    g.add_argument("--reference", action="store_true", help="the NumPy controller and plant")
+    g.add_argument("--meshcat", action="store_true", help="HTML replays (paper-format files)")
+    g.set_defaults(func=_run)
     return parser
 
 

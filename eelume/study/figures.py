@@ -150,7 +150,7 @@ def draw_fig3(results: dict[str, SimulationResult], sc: Scenario) -> Figure:
             )
             ax.set_yscale("log")
     for ax, name in zip(axes, sc.task_order, strict=True):
-        title, unit = TASK_TITLES[name]
+        title, unit = TASK_TITLES.get(name, (name, "m | rad"))
         ax.axvline(sc.motion_start, color="k", ls=":", lw=0.8)
         ax.set(title=title, ylabel=f"$\\|\\tilde x\\|$ [{unit}]")
         ax.grid(alpha=0.3, which="both")

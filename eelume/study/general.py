@@ -1,0 +1,502 @@
+"""``eelume run SCENARIO``: the general runner -- any robot, any task stack declared in the file.
+
+A scenario file without a ``[stack]`` table is a paper-format file (:mod:`eelume.study.scenario`)
+and runs exactly as ``eelume paper`` (:func:`eelume.study.paper.run_paper`). A file with one is a
+*stack scenario* (same ``format = "eelume-scenario/1"``), which holds these tables:
+
+* ``[robot]``: ``urdf`` = a named robot (:data:`eelume.model.robots.NAMED_ROBOTS`) or a URDF path
+  (relative to the file), optional ``sidecar`` (default: the shipped one or
+  ``<stem>.hydro.toml`` beside the URDF);
+* ``[simulation]``, ``[reference_configuration]``, ``[initial_state]``, ``[controller]``,
+  ``[controller_model]``, optional ``[sensing]``: the keys of the paper format;
+* ``[actuators]``: ``saturation`` only (the limits are the robot description's);
+* ``[[stack.task]]``, one per priority level, highest first: ``name``; ``type`` one of
+  :data:`TASK_TYPES`; ``frame`` (frame tasks) or ``joints`` (joint names; default every 1-DoF
+  joint); the gains ``K``, ``D`` (diagonals), ``lambda``, ``K_S`` (docs/control.md, Tables
+  I-II); the reference: the task's value at the reference configuration, held, unless
+  ``times_s`` and ``offsets_m`` (position, CoM: m) or ``offsets_deg`` (orientation: RPY of
+  R_ref^T R, joints) give quintic rest-to-rest moves through the reference value plus each
+  offset. Orientation tasks are RPY of R_ref^T R (R_ref: the reference configuration's), so
+  their reference value is 0.
+
+The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (the paper-only fields
+hold neutral values: they are not read by a stack run) and a
+:class:`~eelume.study.setup.StudySetup`, so the simulation, the laws, the allocator and the
+per-law metrics are those of the study (:mod:`eelume.study.runner`,
+:func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
+``fig3`` (task errors), ``fig4`` (actuators) and ``report.md`` into one run directory
+(:class:`eelume.study.rundir.RunDirectory`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from controllers.references import ConstantReference, PiecewiseQuinticReference, Reference
+from eelume.errors import EelumeError, ScenarioError
+from eelume.model.actuators import SATURATION_MODES
+from eelume.model.robots import NAMED_ROBOTS, load_vehicle
+from eelume.model.vehicle import VehicleModel
+from eelume.sim.result import SimulationResult
+from eelume.study.metrics import law_metrics
+from eelume.study.rundir import RunDirectory
+from eelume.study.runner import run_law
+from eelume.study.scenario import (
+    FORMAT,
+    LAWS,
+    LevelGainsSpec,
+    Scenario,
+    _degrees,
+    _multiple,
+    _positive,
+    _sensing,
+)
+from eelume.study.setup import StudySetup, configuration
+from eelume.toml_reader import TomlReader
+from tasks import (
+    BaseOrientationTask,
+    BasePositionTask,
+    CenterOfMassTask,
+    FrameOrientationRPYTask,
+    FramePositionTask,
+    JointTask,
+    Task,
+    TaskStack,
+)
+
+__all__ = [
+    "TASK_TYPES",
+    "StackScenario",
+    "TaskSpec",
+    "build_stack_setup",
+    "is_stack_scenario",
+    "load_stack_scenario",
+    "run_stack",
+]
+
+TASK_TYPES = (
+    "frame_position",
+    "frame_orientation",
+    "joints",
+    "com",
+    "base_position",
+    "base_orientation",
+)
+_ANGULAR = ("frame_orientation", "base_orientation", "joints")
+_TOP = {
+    "format",
+    "name",
+    "description",
+    "robot",
+    "simulation",
+    "reference_configuration",
+    "initial_state",
+    "controller",
+    "controller_model",
+    "actuators",
+    "sensing",
+    "stack",
+}
+_TASK_KEYS = {"name", "type", "frame", "joints", "K", "D", "lambda", "K_S", "times_s"}
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One ``[[stack.task]]``: what it controls, its gains, its reference moves (offsets in
+    the task's units, m or rad, one row per time of ``times``)."""
+
+    name: str
+    type: str
+    frame: str
+    joints: tuple[str, ...]
+    gains: LevelGainsSpec
+    times: tuple[float, ...]
+    offsets: np.ndarray
+
+
+@dataclass(frozen=True)
+class StackScenario:
+    """A parsed stack scenario: the study's :class:`Scenario` fields, the robot, the stack."""
+
+    scenario: Scenario
+    robot: str
+    sidecar: str | None
+    tasks: tuple[TaskSpec, ...]
+
+
+def is_stack_scenario(path: str | Path) -> bool:
+    """True if the scenario file has a ``[stack]`` table (else it is paper-format)."""
+    r = TomlReader(Path(path), ScenarioError, "scenario")
+    return "stack" in r.doc
+
+
+def load_stack_scenario(path: str | Path) -> StackScenario:
+    """Read and validate a stack scenario (module doc); errors name the file and the key."""
+    r = TomlReader(Path(path), ScenarioError, "scenario")
+    doc = r.doc
+    r.no_unknown(doc, _TOP, "top level")
+    if r.get(doc, "format", str) != FORMAT:
+        raise r.fail(f"key 'format' must be {FORMAT!r}")
+    robot_t = r.table(doc, "robot")
+    r.no_unknown(robot_t, {"urdf", "sidecar"}, "robot")
+    robot = r.get(robot_t, "urdf", str, "robot.urdf")
+    if robot not in NAMED_ROBOTS:
+        robot = str((r.path.parent / robot).resolve())
+    sidecar = None
+    if "sidecar" in robot_t:
+        sidecar = str((r.path.parent / r.get(robot_t, "sidecar", str, "robot.sidecar")).resolve())
+
+    sim = r.table(doc, "simulation")
+    r.no_unknown(
+        sim,
+        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
+        "simulation",
+    )
+    duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
+    dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
+    period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
+    if not _multiple(period, dt):
+        raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
+    continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
+    motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+
+    ref = r.table(doc, "reference_configuration")
+    r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
+    base_position = r.vector(ref, "base_position_m", 3, "reference_configuration.base_position_m")
+    base_rpy = _degrees(r, ref, "base_rpy_deg", 3, "reference_configuration.base_rpy_deg", 180)
+    n_joints = len(r.get(ref, "joints_deg", list, "reference_configuration.joints_deg"))
+    joints = _degrees(r, ref, "joints_deg", n_joints, "reference_configuration.joints_deg", 360)
+
+    init = r.table(doc, "initial_state")
+    r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
+    offset = r.vector(init, "base_position_offset_m", 3, "initial_state.base_position_offset_m")
+    joint_offset = math.radians(
+        r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
+    )
+
+    ctrl = r.table(doc, "controller")
+    r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
+    laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
+    if not laws or any(law not in LAWS for law in laws):
+        raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
+    eps = r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10)
+    feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
+    if feedforward not in ("desired", "off"):
+        raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
+    cm = r.table(doc, "controller_model")
+    r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
+    inertia_scale = r.number(
+        cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
+    )
+    cm_drag = r.get(cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag")
+    act = r.table(doc, "actuators")
+    r.no_unknown(act, {"saturation"}, "actuators")
+    saturation = r.get(act, "saturation", str, "actuators.saturation")
+    if saturation not in SATURATION_MODES:
+        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
+
+    tasks = load_stack(r, doc)
+    sc = Scenario(
+        source=str(r.path),
+        name=r.get(doc, "name", str),
+        description=r.get(doc, "description", str),
+        robot=robot,
+        duration=duration,
+        dt=dt,
+        control_period=period,
+        continuous=continuous,
+        motion_start=motion_start,
+        base_position=base_position,
+        base_rpy=base_rpy,
+        joints=joints,
+        base_position_offset=offset,
+        joint_offset=joint_offset,
+        # paper-only fields: not read by a stack run
+        hold=0.0,
+        forward=1.0,
+        back=1.0,
+        ee_displacement=np.zeros(3),
+        c_shape_joints=joints,
+        task_order=tuple(t.name for t in tasks),
+        end_effector_frame="",
+        laws=laws,
+        sign_epsilon=eps,
+        feedforward=feedforward,
+        inertia_scale=inertia_scale,
+        controller_nonlinear_drag=cm_drag,
+        gains={t.name: t.gains for t in tasks},
+        thrust_limit=math.nan,
+        joint_torque_limit=math.nan,
+        saturation=saturation,
+        sensing=_sensing(r, doc),
+    )
+    return StackScenario(sc, robot, sidecar, tasks)
+
+
+def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
+    """The ``[[stack.task]]`` array (module doc); dimensions of the gains are checked against
+    the task type here (frame and joint names: when the stack is built on the robot)."""
+    stack = r.table(doc, "stack")
+    r.no_unknown(stack, {"task"}, "stack")
+    entries = r.get(stack, "task", list, "stack.task")
+    if not entries or not all(isinstance(e, dict) for e in entries):
+        raise r.fail("key 'stack.task' must be an array of tables ([[stack.task]]), one per level")
+    out: list[TaskSpec] = []
+    for i, e in enumerate(entries, start=1):
+        where = f"stack.task[{i}]"
+        kind = r.get(e, "type", str, f"{where}.type")
+        if kind not in TASK_TYPES:
+            raise r.fail(f"key '{where}.type' must be one of {list(TASK_TYPES)}, got {kind!r}")
+        unit = "offsets_deg" if kind in _ANGULAR else "offsets_m"
+        r.no_unknown(e, _TASK_KEYS | {unit}, where)
+        name = r.get(e, "name", str, f"{where}.name")
+        if name in {t.name for t in out}:
+            raise r.fail(f"key '{where}.name': task name {name!r} is used twice")
+        frame = ""
+        if kind.startswith("frame_"):
+            frame = r.get(e, "frame", str, f"{where}.frame")
+        elif "frame" in e:
+            raise r.fail(f"key '{where}.frame': a {kind} task has no frame")
+        joints: tuple[str, ...] = ()
+        if "joints" in e:
+            if kind != "joints":
+                raise r.fail(f"key '{where}.joints': only a joints task names joints")
+            joints = tuple(r.get(e, "joints", list, f"{where}.joints"))
+            if not joints or not all(isinstance(j, str) for j in joints):
+                raise r.fail(f"key '{where}.joints' must be a non-empty list of joint names")
+        dim = len(joints) if kind == "joints" and joints else (3 if kind != "joints" else None)
+        K_raw = r.get(e, "K", list, f"{where}.K")
+        n = dim if dim is not None else len(K_raw)
+        gains = LevelGainsSpec(
+            K=_positive(r, e, "K", n, f"{where}.K"),
+            D=_positive(r, e, "D", n, f"{where}.D"),
+            lam=r.number(e, "lambda", f"{where}.lambda", low=1e-9, high=1e6),
+            K_S=_positive(r, e, "K_S", n, f"{where}.K_S"),
+        )
+        times: tuple[float, ...] = ()
+        offsets = np.zeros((0, n))
+        if ("times_s" in e) != (unit in e):
+            raise r.fail(f"{where}: give both 'times_s' and '{unit}' (or neither: hold)")
+        if "times_s" in e:
+            times = tuple(r.vector(e, "times_s", len(e["times_s"]), f"{where}.times_s"))
+            rows = r.get(e, unit, list, f"{where}.{unit}")
+            if len(rows) != len(times):
+                raise r.fail(f"key '{where}.{unit}' needs one row per time ({len(times)})")
+            offsets = _rows(r, rows, n, f"{where}.{unit}")
+            if unit == "offsets_deg":
+                offsets = np.radians(offsets)
+            if np.any(np.diff(times) <= 0) or times[0] < 0:
+                raise r.fail(f"key '{where}.times_s' must increase from >= 0 s")
+        out.append(TaskSpec(name, kind, frame, joints, gains, times, offsets))
+    return tuple(out)
+
+
+def _rows(r: TomlReader, rows: list, n: int, key: str) -> np.ndarray:
+    try:
+        arr = np.array(rows, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise r.fail(f"key '{key}' must be rows of {n} numbers ({exc})") from exc
+    if arr.ndim != 2 or arr.shape[1] != n or not np.all(np.isfinite(arr)):
+        raise r.fail(f"key '{key}' must be rows of {n} finite numbers, got shape {arr.shape}")
+    return arr
+
+
+def _task(spec: TaskSpec, model: pin.Model, data: pin.Data, q_ref: np.ndarray) -> Task:
+    if spec.type == "frame_position":
+        return FramePositionTask(spec.frame, name=spec.name)
+    if spec.type == "frame_orientation":
+        R = data.oMf[model.getFrameId(spec.frame)].rotation.copy()
+        return FrameOrientationRPYTask(spec.frame, R_ref=R, name=spec.name)
+    if spec.type == "joints":
+        if spec.joints:
+            return JointTask(spec.joints, name=spec.name)
+        return JointTask.all_joints(model, name=spec.name)
+    if spec.type == "com":
+        return CenterOfMassTask(name=spec.name)
+    if spec.type == "base_position":
+        return BasePositionTask(name=spec.name)
+    R_base = pin.Quaternion(q_ref[3:7]).toRotationMatrix()
+    return BaseOrientationTask(R_ref=R_base, name=spec.name)
+
+
+def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) -> StudySetup:
+    """Plant, controller model, task stack, references and initial state of a stack scenario."""
+    sc = spec.scenario
+    plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
+    if not plant.floating:
+        raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
+    q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
+    model = plant.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_ref)
+    for t in spec.tasks:
+        if t.frame and not model.existFrame(t.frame):
+            raise ScenarioError(
+                f"{sc.source}: task {t.name!r}: no frame {t.frame!r} in {plant.name!r}"
+            )
+    try:
+        tasks = [_task(t, model, data, q_ref) for t in spec.tasks]
+        stack = TaskStack(model, tasks)
+    except EelumeError as exc:
+        raise ScenarioError(f"{sc.source}: [stack]: {exc}") from exc
+    dims = [task.dim for task in stack.tasks]
+    if sum(dims) != plant.nv:
+        raise ScenarioError(
+            f"{sc.source}: [stack] dimensions {dict(zip(sc.task_order, dims, strict=True))} sum "
+            f"to {sum(dims)}, the robot has nv = {plant.nv} (Assumption 2: sum m_i = n)"
+        )
+    x_ref = stack.evaluate(q_ref, np.zeros(plant.nv)).x
+    references: dict[str, Reference] = {}
+    for t, task, x0 in zip(spec.tasks, stack.tasks, x_ref, strict=True):
+        if t.gains.K.size != task.dim:
+            raise ScenarioError(
+                f"{sc.source}: task {t.name!r} has dimension {task.dim}, its gains {t.gains.K.size}"
+            )
+        x0 = np.array(x0, dtype=float)
+        if t.times:
+            points = [x0] + [x0 + row for row in t.offsets]
+            references[t.name] = PiecewiseQuinticReference([0.0, *t.times], points)
+        else:
+            references[t.name] = ConstantReference(x0)
+    controller_model = plant.replace(
+        inertia_scale=sc.inertia_scale, nonlinear_drag=sc.controller_nonlinear_drag
+    )
+    q0 = configuration(
+        plant, sc.base_position + sc.base_position_offset, sc.base_rpy, sc.joints + sc.joint_offset
+    )
+    first_frame = next((t.frame for t in spec.tasks if t.frame), "")
+    p_ref = data.oMf[model.getFrameId(first_frame)].translation.copy() if first_frame else q_ref[:3]
+    R_ref = data.oMf[model.getFrameId(first_frame)].rotation.copy() if first_frame else np.eye(3)
+    return StudySetup(
+        scenario=sc,
+        plant=plant,
+        controller_model=controller_model,
+        stack=stack,
+        references=references,
+        q_ref=q_ref,
+        q0=q0,
+        v0=np.zeros(plant.nv),
+        ee_position_ref=p_ref,
+        R_ref=R_ref,
+    )
+
+
+def run_stack(
+    spec: StackScenario, out: Path, *, backend: str = "compiled", progress: bool | None = None
+) -> dict[str, Any]:
+    """Run every law of a stack scenario, write the results, metrics, figures and report into
+    ``out`` (a :class:`RunDirectory`); returns the metrics."""
+    from eelume.study.figures import fig3, fig4
+
+    sc = spec.scenario
+    inputs = {
+        "scenario": sc.source,
+        "scenario_name": sc.name,
+        "robot": spec.robot,
+        "laws": list(sc.laws),
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "backend": backend,
+    }
+    with RunDirectory(out, inputs=inputs) as run:
+        setup = build_stack_setup(spec)
+        plant = setup.plant
+        n_t = len(plant.thruster_names)
+        start = time.perf_counter()
+        results: dict[str, SimulationResult] = {}
+        laws: dict[str, Any] = {}
+        for law in sc.laws:
+            result, wall = run_law(setup, law, backend=backend, progress=progress)
+            result.save(run.path(f"{law}.npz"))
+            results[law] = result
+            laws[law] = law_metrics(result, sc, n_t, wall)
+        B0 = plant.actuator_matrix(setup.q0)
+        limits = plant.actuator_limits
+        joint_limits = limits[n_t:]
+        finite = joint_limits[np.isfinite(joint_limits)]
+        metrics = {
+            "scenario": sc.name,
+            "robot": plant.name,
+            "duration_s": sc.duration,
+            "dt_s": sc.dt,
+            "motion_start_s": sc.motion_start,
+            "saturation": sc.saturation,
+            "tasks": [
+                {"name": t.name, "type": t.type, "dim": int(t.gains.K.size)} for t in spec.tasks
+            ],
+            "limits": {
+                "thrust_N": float(limits[:n_t].max()) if n_t else None,
+                "joint_torque_Nm": [
+                    None if not math.isfinite(x) else float(x) for x in joint_limits
+                ],
+            },
+            "laws": laws,
+            "numerics": {
+                "sigma_min_B_base": float(np.linalg.svd(B0[:6, :n_t], compute_uv=False).min())
+                if n_t
+                else 0.0,
+            },
+            "total_wall_time_s": time.perf_counter() - start,
+        }
+        plot_sc = _with_limits(sc, float(limits[:n_t].max()) if n_t else 1.0, finite)
+        fig3(results, plot_sc, run.staging)
+        fig4(results, plot_sc, n_t, run.staging)
+        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        run.path("report.md").write_text(render_stack_report(metrics))
+        run.commit()
+    return metrics
+
+
+def _with_limits(sc: Scenario, thrust: float, joint: np.ndarray) -> Scenario:
+    """The scenario with the limits fig4 draws (the largest finite joint limit)."""
+    from dataclasses import replace
+
+    return replace(
+        sc, thrust_limit=thrust, joint_torque_limit=float(joint.max()) if joint.size else 1.0
+    )
+
+
+def render_stack_report(metrics: dict[str, Any]) -> str:
+    """``report.md`` of a stack run: per law and task, the errors after the transient."""
+    lines = [
+        f"# {metrics['scenario']} ({metrics['robot']})",
+        "",
+        f"{metrics['duration_s']:g} s at dt = {1e3 * metrics['dt_s']:g} ms; the transient ends "
+        f"at {metrics['motion_start_s']:g} s; saturation {metrics['saturation']!r}; "
+        f"sigma_min of the base thruster block at the start: "
+        f"{metrics['numerics']['sigma_min_B_base']:.3g}.",
+        "",
+        "Task stack (priority order): "
+        + ", ".join(f"{t['name']} ({t['type']}, {t['dim']})" for t in metrics["tasks"])
+        + ".",
+        "",
+        "| law | task | max after transient | RMS after transient | final |",
+        "|---|---|---|---|---|",
+    ]
+    for law, m in metrics["laws"].items():
+        when = "" if m["transient_over"] else " (run shorter than the transient: last sample)"
+        for name, t in m["tasks"].items():
+            lines.append(
+                f"| {law}{when} | {name} | {t['max_after_transient']:.4g} | "
+                f"{t['rms_after_transient']:.4g} | {t['final']:.4g} |"
+            )
+    lines += [
+        "",
+        "| law | max thrust [N] | max joint torque [N m] | saturated |",
+        "|---|---|---|---|",
+    ]
+    for law, m in metrics["laws"].items():
+        lines.append(
+            f"| {law} | {m['max_thrust_N']:.1f} | {m['max_joint_torque_Nm']:.2f} | "
+            f"{100 * m['saturated_fraction']:.1f} % |"
+        )
+    lines += ["", "Units: m for positions, rad for orientations and joints.", ""]
+    return "\n".join(lines)
