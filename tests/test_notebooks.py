@@ -3,8 +3,8 @@ its time budget, with EELUME_NOTEBOOK_QUICK=1 (the notebooks shorten their simul
 
 Budget: NOTEBOOK_BUDGET_S per notebook (wall clock, kernel start included; the cell timeout is
 the same). Measured on the 2-core shared machine with QUICK=1: quickstart 6 s, custom_tasks
-5 s, fixed_base_arm 6 s (full length: 8 s, 13 s, 14 s). The committed notebooks carry no outputs
-and no execution counts.
+5 s, fixed_base_arm 6 s, your_vehicle 14 s (full length: 8 s, 13 s, 14 s, ~40 s). The
+committed notebooks carry no outputs and no execution counts.
 """
 
 from __future__ import annotations
