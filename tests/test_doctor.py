@@ -6,6 +6,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eelume.cli import main
@@ -117,3 +118,21 @@ def test_cli_check_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main(["check", str(tmp_path / "missing.urdf")]) == 1
     assert "neither a named robot" in capsys.readouterr().err
     assert main(["check", NAME, "--pose", "a,b"]) == 2
+
+
+def test_an_inconsistent_coriolis_matrix_fails_the_skew_check(monkeypatch) -> None:
+    """A model whose C is not the Christoffel-consistent one (here: C + 0.1 I) is caught."""
+    import dataclasses
+
+    from eelume.model import doctor
+    from eelume.model.vehicle import VehicleModel
+
+    class BrokenC(VehicleModel):
+        def terms(self, q, v):
+            t = super().terms(q, v)
+            return dataclasses.replace(t, C=t.C + 0.1 * np.eye(self.nv))
+
+    monkeypatch.setattr(doctor, "VehicleModel", BrokenC)
+    report = check_model(NAME)
+    row = report.row("Mdot - 2C skew")
+    assert row.status == "FAIL" and "C is not consistent with M" in row.reason

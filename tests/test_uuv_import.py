@@ -5,10 +5,13 @@ malformed blocks named by file and element, and the round trip through eelume ch
 from __future__ import annotations
 
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from support import text_mutations
 
 from eelume.cli import main
 from eelume.errors import ModelFileError
@@ -219,3 +222,41 @@ def test_neutrally_buoyant_link_takes_its_mass_over_rho(tmp_path: Path) -> None:
     link = read_uuv(_write(tmp_path, _block(body))).links["b"]
     assert link.volume == 10 / 1000
     assert np.allclose(link.quadratic_damping, 2.0) and np.allclose(link.linear_damping, np.eye(6))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(text_mutations(REXROV.read_text(), xml=True))
+def test_fuzz_mutated_descriptions_import_or_raise_model_file_errors(text: str) -> None:
+    """A mutated RexROV description either imports (and the sidecar reads back to the same
+    numbers) or raises ModelFileError; never another exception."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rexrov.urdf"
+        path.write_text(text)
+        try:
+            result = import_uuv(path, Path(tmp) / "out.hydro.toml")
+        except ModelFileError:
+            return
+        hydro = load_hydro_parameters(Path(tmp) / "out.hydro.toml")
+        for name, link in result.links.items():
+            assert np.array_equal(hydro.links[name].added_mass, link.added_mass)
+
+
+def test_sdf_plugin_blocks_are_read(tmp_path: Path) -> None:
+    neutral = GOOD.format(am=DIAG).replace(
+        "<volume>0.01</volume>", "<neutrally_buoyant>1</neutrally_buoyant>"
+    )
+    sdf = f"""<sdf version="1.6"><model name="m">
+  <link name="b"><inertial><mass>10</mass><pose>0 0 0.1 0 0 0</pose></inertial></link>
+  <link name="t0"/>
+  <joint name="t0_joint" type="fixed"><parent>b</parent><child>t0</child>
+    <axis><xyz>1 0 0</xyz></axis></joint>
+  <plugin name="uuv_plugin" filename="libuuv_underwater_object_ros_plugin.so">
+    {neutral}
+  </plugin>
+  {THRUSTER.format(gain=1).replace("<gazebo>", "").replace("</gazebo>", "")}
+</model></sdf>"""
+    result = read_uuv(_write(tmp_path, sdf))
+    link = result.links["b"]
+    assert link.volume == 0.01 and link.cob.tolist() == [0.0, 0.0, 0.1]  # CoB = CoG
+    assert any("not the link origin" in n for n in result.notes)
+    assert result.thrusters == ["t0"] and result.thrust_limit == 50.0
