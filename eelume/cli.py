@@ -152,6 +152,11 @@ def _run(args: argparse.Namespace) -> int:
     if not is_stack_scenario(path):  # the paper's format: exactly `eelume paper --scenario`
         args.scenario = str(path)
         return _paper(args)
+    if args.processes is not None or args.meshcat:
+        raise ParameterError(
+            "--processes and --meshcat apply to paper-format scenarios; a [stack] scenario runs "
+            "its laws one after the other and writes no replays"
+        )
     spec = load_stack_scenario(path)
     sc = spec.scenario.with_overrides(
         duration=args.duration,

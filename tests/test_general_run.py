@@ -111,3 +111,9 @@ def test_bad_stack_declarations_name_the_file_and_the_key(tmp_path, old, new, me
     assert message in str(info.value)
     if "named robot" not in message:  # a robot that cannot be found is a ModelFileError
         assert isinstance(info.value, ScenarioError) and str(path) in str(info.value)
+
+
+def test_paper_only_options_are_refused_for_a_stack_scenario(tmp_path: Path, capsys) -> None:
+    assert main(["run", str(BLUEVOLTA), "--processes", "2", "--out", str(tmp_path / "o")]) == 2
+    assert "apply to paper-format scenarios" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
