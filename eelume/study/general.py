@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -457,8 +457,6 @@ def run_stack(
 
 def _with_limits(sc: Scenario, thrust: float, joint: np.ndarray) -> Scenario:
     """The scenario with the limits fig4 draws (the largest finite joint limit)."""
-    from dataclasses import replace
-
     return replace(
         sc, thrust_limit=thrust, joint_torque_limit=float(joint.max()) if joint.size else 1.0
     )
