@@ -169,6 +169,24 @@ def test_fused_loop_is_refused_with_the_reason(setup):
         _sim(setup, "sliding", loop="compiled")
 
 
+def test_auto_fuses_long_runs_or_after_prepare(setup, monkeypatch):
+    """loop="auto": a short run goes step by step (building the library would cost more than
+    it saves) and says so; after prepare() the same simulator runs fused."""
+    import eelume.sim.simulator as simulator_module
+
+    sim = _sim(setup, "sliding", loop="auto")
+    short = sim.run(setup.q0, setup.v0, 0.05, progress=False)
+    assert short.metadata["loop"] == "stepwise"
+    assert "FUSE_MIN_STEPS" in short.metadata["loop_reason"]
+    monkeypatch.setattr(simulator_module, "FUSE_MIN_STEPS", 40)  # "long" without a long run
+    long = _sim(setup, "sliding", loop="auto").run(setup.q0, setup.v0, 0.05, progress=False)
+    assert long.metadata["loop"] == "fused" and long.metadata["loop_reason"] == ""
+    monkeypatch.setattr(simulator_module, "FUSE_MIN_STEPS", 10_000)
+    prepared = sim.prepare().run(setup.q0, setup.v0, 0.05, progress=False)
+    assert prepared.metadata["loop"] == "fused"
+    assert np.abs(prepared.q - short.q).max() <= 1e-12
+
+
 def test_diagnostics_log_refuses_changing_quantities():
     log = DiagnosticsLog(3, lambda size: None)
     log.write(0, {"a": np.zeros(2), "b": np.array(1.0)}, 0.0)

@@ -437,7 +437,12 @@ def _thruster(
         if raw is None and axis_el is not None:  # SDF: <axis><xyz>..</xyz></axis>
             xyz = axis_el.find("xyz")
             raw = xyz.text if xyz is not None else None
-        axis = np.array([float(x) for x in (raw or "1 0 0").split()])
+        try:
+            axis = np.array([float(x) for x in (raw or "1 0 0").split()])
+        except ValueError as exc:
+            raise r.fail(
+                f"<joint name={joint_name!r}> <axis>", f"xyz must be 3 numbers, got {raw!r}"
+            ) from exc
         if axis.shape != (3,) or not np.allclose(axis / np.linalg.norm(axis), [1, 0, 0], atol=1e-9):
             raise r.fail(
                 f"<joint name={joint_name!r}> <axis>",

@@ -26,11 +26,12 @@ allocator follows the plant's backend. Both backends give the same results to ro
 (tests/test_sim_backends.py).
 
 Loop: where the plant, the controller (``fusion()``) and the allocator all run compiled and
-nothing in the loop is Python (zero-order hold, no ``tau_ext``, ideal sensing, saturation
-``"clip"`` or ``"scale"``), ``loop="auto"`` runs the closed loop as ONE compiled call per 100
-control periods (:mod:`eelume.sim._fused`: the same three compiled functions, the same checks;
-a flagged period is redone step by step here). Same results as the step-by-step loop to rounding
-(tests/test_sim_fused.py); ``result.metadata["loop"]`` says which ran.
+nothing in the loop is Python (no ``tau_ext``, ideal sensing, saturation ``"clip"`` or
+``"scale"``), ``loop="auto"`` runs a long enough run (:data:`FUSE_MIN_STEPS`, or any after
+:meth:`Simulator.prepare`) as ONE compiled call per 100 control periods
+(:mod:`eelume.sim._fused`: the same three compiled functions, the same checks; a flagged period
+is redone step by step here). Same results as the step-by-step loop to rounding
+(tests/test_sim_fused.py); ``result.metadata["loop"]`` and ``["loop_reason"]`` say which ran.
 """
 
 from __future__ import annotations
@@ -59,10 +60,14 @@ from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
 
-__all__ = ["LOOPS", "Controller", "Simulator"]
+__all__ = ["FUSE_MIN_STEPS", "LOOPS", "Controller", "Simulator"]
 
 #: How :meth:`Simulator.run` advances (module doc, "Loop").
 LOOPS: tuple[str, ...] = ("auto", "fused", "stepwise")
+#: ``loop="auto"`` fuses a run of at least this many steps (or any run after ``prepare()``):
+#: building the fused library takes ~10-20 s on a cold cache (then it is loaded from the disk
+#: cache in ~1 s), saving ~80 us of Python per step of the Eelume study.
+FUSE_MIN_STEPS = 10_000
 
 ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -90,8 +95,10 @@ class Simulator:
     are always the true state).
 
     ``loop``: ``"auto"`` (default: the fused compiled loop where :func:`~eelume.sim._fused.
-    unfusable` finds nothing against it, else step by step; :attr:`unfused_reason` says why
-    not), ``"fused"`` (ParameterError with the reason if it cannot) or ``"stepwise"``.
+    unfusable` finds nothing against it and the run pays for building it -- at least
+    :data:`FUSE_MIN_STEPS` steps, or after :meth:`prepare` -- else step by step; the result's
+    ``metadata["loop_reason"]`` says why not), ``"fused"`` (ParameterError with the reason if
+    it cannot) or ``"stepwise"``.
 
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
@@ -291,7 +298,14 @@ class Simulator:
         diag_log = DiagnosticsLog(
             n_steps + 1, lambda size: self._check_log_size(n_steps, per_sample + size, "the logs")
         )
-        fused = self._fused_loop()
+        loop_reason = self.unfused_reason
+        if not loop_reason and self.loop == "auto" and self._fused is None:
+            if n_steps < FUSE_MIN_STEPS:
+                loop_reason = (
+                    f"loop='auto': {n_steps} steps < FUSE_MIN_STEPS = {FUSE_MIN_STEPS} and not "
+                    "prepare()d (building the fused library would cost more than it saves)"
+                )
+        fused = None if loop_reason else self._fused_loop()
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
         held: Allocation  # sampled at k = 0
@@ -356,14 +370,14 @@ class Simulator:
                 k += 1
         except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
             bar.close()
-            partial = self._result(logs, diag_log, rows, time.perf_counter() - wall)
+            partial = self._result(logs, diag_log, rows, time.perf_counter() - wall, loop_reason)
             last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
             raise DivergenceError(
                 f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
                 partial,
             ) from exc
         bar.close()
-        return self._result(logs, diag_log, n_steps + 1, time.perf_counter() - wall)
+        return self._result(logs, diag_log, n_steps + 1, time.perf_counter() - wall, loop_reason)
 
     def prepare(self) -> Simulator:
         """Build now what :meth:`run` would build on first use (the fused loop's library:
@@ -396,6 +410,7 @@ class Simulator:
         diag_log: DiagnosticsLog,
         rows: int,
         wall: float,
+        loop_reason: str,
     ) -> SimulationResult:
         """The first ``rows`` logged samples as a result."""
         metadata = {
@@ -409,8 +424,8 @@ class Simulator:
             else [],
             "wall_time_s": wall,
             "plant_backend": self.plant.backend,
-            "loop": "stepwise" if self.unfused_reason else "fused",
-            "loop_reason": self.unfused_reason,
+            "loop": "stepwise" if loop_reason else "fused",
+            "loop_reason": loop_reason,
             "sensing": dataclasses.asdict(self.sensing),
         }
         return SimulationResult(
