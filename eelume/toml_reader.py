@@ -28,6 +28,7 @@ class TomlReader:
 
     def __init__(self, path: Path, error: type[EelumeError], what: str) -> None:
         self.path, self.error = Path(path), error
+        self.label: str | None = None  # names the source in errors (default: the path)
         if not self.path.is_file():
             raise error(f"{what} not found: {self.path}")
         try:
@@ -48,8 +49,20 @@ class TomlReader:
         except tomllib.TOMLDecodeError as exc:
             raise error(f"{self.path}: not valid TOML: {exc}") from exc
 
+    @classmethod
+    def from_document(
+        cls, doc: dict, path: Path, error: type[EelumeError], label: str | None = None
+    ) -> TomlReader:
+        """A reader of an already parsed (e.g. modified) document that belongs to the file
+        ``path`` (relative paths in it resolve against it); errors name ``label`` (default
+        the path) as the source."""
+        self = cls.__new__(cls)
+        self.path, self.error, self.doc = Path(path), error, doc
+        self.label = label
+        return self
+
     def fail(self, message: str) -> EelumeError:
-        return self.error(f"{self.path}: {message}")
+        return self.error(f"{self.label or self.path}: {message}")
 
     def table(self, parent: dict, key: str, full: str | None = None) -> dict:
         tbl = parent.get(key)

@@ -25,7 +25,7 @@ file, non-UTF-8 text, TOML syntax with its line and column, wrong type, out of r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,7 @@ __all__ = [
     "MatrixDrag",
     "SlenderCylinder",
     "load_hydro_parameters",
+    "scale_hydrodynamics",
 ]
 
 FORMAT = "eelume-hydro/1"
@@ -177,6 +178,53 @@ class HydroParameters:
         return HydroParameters(
             fluid, self.links, self.thrusters, self.thrust_limit, self.source, self.extra
         )
+
+
+def scale_hydrodynamics(
+    hydro: HydroParameters,
+    *,
+    added_mass: float = 1.0,
+    linear_damping: float = 1.0,
+    nonlinear_drag: float = 1.0,
+) -> HydroParameters:
+    """A copy with every link's added mass M_A,k, linear damping D_L,k and nonlinear drag
+    coefficients (slender cylinder: Cd_surge, Cd_roll, Cd_cross; matrices: the quadratic
+    damping d) multiplied by the given factors (>= 0, dimensionless): model errors of a
+    controller's model, or a plant whose drag differs from its description."""
+    for name, factor in (
+        ("added_mass", added_mass),
+        ("linear_damping", linear_damping),
+        ("nonlinear_drag", nonlinear_drag),
+    ):
+        _require(
+            math.isfinite(factor) and factor >= 0,
+            f"scale_hydrodynamics: {name} must be a finite factor >= 0, got {factor}",
+        )
+    links = {}
+    for name, link in hydro.links.items():
+        shape: SlenderCylinder | MatrixDrag
+        if isinstance(link.shape, SlenderCylinder):
+            shape = replace(
+                link.shape,
+                drag_surge=link.shape.drag_surge * nonlinear_drag,
+                drag_roll=link.shape.drag_roll * nonlinear_drag,
+                drag_cross=link.shape.drag_cross * nonlinear_drag,
+            )
+        else:
+            shape = MatrixDrag(
+                link.shape.added_mass * added_mass,
+                link.shape.linear_damping * linear_damping,
+                link.shape.quadratic_damping * nonlinear_drag,
+            )
+        links[name] = replace(
+            link,
+            added_mass=link.added_mass * added_mass,
+            linear_damping=link.linear_damping * linear_damping,
+            shape=shape,
+        )
+    return HydroParameters(
+        hydro.fluid, links, hydro.thrusters, hydro.thrust_limit, hydro.source, hydro.extra
+    )
 
 
 def link_from_cylinder(

@@ -19,9 +19,17 @@ import numpy as np
 from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.sim.sensing import Sensing
+from eelume.study.variations import (
+    Disturbance,
+    ModelErrors,
+    PlantVariation,
+    parse_disturbance,
+    parse_model_errors,
+    parse_plant,
+)
 from eelume.toml_reader import TomlReader
 
-__all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario"]
+__all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario", "parse_scenario"]
 
 FORMAT = "eelume-scenario/1"
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
@@ -78,6 +86,12 @@ class Scenario:
     saturation: str
     #: what the controller sees (optional table [sensing]; default: the true state)
     sensing: Sensing = field(default_factory=Sensing)
+    #: the true plant's drag error and ocean current (optional table [plant], issue 13)
+    plant: PlantVariation = field(default_factory=PlantVariation)
+    #: per-term errors of the controller's model (optional table [model_errors], issue 13)
+    model_errors: ModelErrors = field(default_factory=ModelErrors)
+    #: a generalized force added in the plant (optional table [disturbance], issue 13)
+    disturbance: Disturbance | None = None
 
     def with_overrides(
         self,
@@ -153,6 +167,12 @@ def _multiple(period: float, dt: float) -> bool:
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Read and validate a scenario file (default: the paper's study)."""
     r = TomlReader(Path(path) if path is not None else DEFAULT_SCENARIO, ScenarioError, "scenario")
+    return parse_scenario(r)
+
+
+def parse_scenario(r: TomlReader) -> Scenario:
+    """Validate the scenario document of ``r`` (a file, or a document derived from one, as a
+    sweep's samples: :meth:`TomlReader.from_document`)."""
     doc = r.doc
     r.no_unknown(
         doc,
@@ -171,6 +191,9 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
             "gains",
             "actuators",
             "sensing",
+            "plant",
+            "model_errors",
+            "disturbance",
         },
         "top level",
     )
@@ -310,6 +333,9 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         joint_torque_limit=torque,
         saturation=saturation,
         sensing=sensing,
+        plant=parse_plant(r, doc),
+        model_errors=parse_model_errors(r, doc),
+        disturbance=parse_disturbance(r, doc, 6 + n_joints),
     )
 
 

@@ -26,6 +26,8 @@ from controllers.references import ConstantReference, PiecewiseQuinticReference,
 from eelume.errors import ScenarioError
 from eelume.model.vehicle import VehicleModel
 from eelume.study.scenario import Scenario
+from eelume.study.variations import controller_model as _controller_model
+from eelume.study.variations import plant_model
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
 __all__ = ["StudySetup", "build_setup", "configuration"]
@@ -109,7 +111,8 @@ def configuration(
 
 def build_setup(sc: Scenario) -> StudySetup:
     """Plant, controller model, task stack, references and initial state of the study."""
-    plant = _plant(sc)
+    nominal = _plant(sc)
+    plant = plant_model(nominal, sc.plant)  # [plant]: drag error, ocean current
     if not plant.floating:
         raise ScenarioError(f"the study needs a floating-base vehicle; {plant.name!r} is fixed")
     limits = plant.actuator_limits
@@ -122,8 +125,8 @@ def build_setup(sc: Scenario) -> StudySetup:
             f"{sc.source}: [actuators] limits ({sc.thrust_limit} N, {sc.joint_torque_limit} N m) "
             f"disagree with the robot description ({limits.tolist()})"
         )
-    controller_model = plant.replace(
-        inertia_scale=sc.inertia_scale, nonlinear_drag=sc.controller_nonlinear_drag
+    controller_model = _controller_model(  # of the nominal robot: no current, nominal drag
+        nominal, sc.inertia_scale, sc.controller_nonlinear_drag, sc.model_errors
     )
     q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
     model, data = plant.model, plant.model.createData()
