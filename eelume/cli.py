@@ -3,6 +3,8 @@
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
+* ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N]``: a Monte-Carlo
+  sweep on Dask (exit code 1 when some samples failed or diverged);
 * ``eelume info``: a summary of the Eelume model.
 """
 
@@ -82,6 +84,26 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from eelume.study.sweep import run_sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(args.spec)
+    out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
+    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
+    print(
+        f"eelume sweep: {out}: {s.ok} ok, {s.diverged} diverged, {s.failed} failed of "
+        f"{s.total} runs ({s.computed} computed now, {s.skipped} already there) in "
+        f"{s.wall_time_s:.0f} s"
+    )
+    if s.complete:
+        from eelume.study.robustness import write_maps
+
+        for path in write_maps(spec, out):
+            print(f"wrote {path}")
+    return 0 if s.ok == s.total else 1
+
+
 def _info(args: argparse.Namespace) -> int:
     from eelume.model.vehicle import VehicleModel
 
@@ -140,6 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_replay)
     # `eelume bench ...` is handed to eelume.bench.harness.main whole (see main below)
     sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
+    w = sub.add_parser("sweep", help="a Monte-Carlo sweep of the study on Dask")
+    w.add_argument("spec", help="sweep spec TOML file (e.g. eelume/sweeps/robustness.toml)")
+    w.add_argument("--out", help="output directory (default results/sweeps/<name>)")
+    w.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://host:8786)")
+    w.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    w.set_defaults(func=_sweep)
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
     return parser

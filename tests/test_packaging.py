@@ -45,6 +45,9 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "IPython": ("ipython",),
     "PIL": ("pillow",),
     "tomli": ("tomli",),
+    "dask": ("dask",),
+    "distributed": ("distributed",),
+    "pyarrow": ("pyarrow",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),

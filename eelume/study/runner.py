@@ -16,7 +16,7 @@ from eelume.errors import ParameterError
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
-from eelume.sim.simulator import Simulator
+from eelume.sim.simulator import Controller, Simulator
 from eelume.study.setup import StudySetup
 
 __all__ = ["BACKENDS", "run_law", "simulator", "warm_cache"]
@@ -37,18 +37,23 @@ def simulator(
     *,
     backend: str = "compiled",
     plant: VehicleModel | None = None,
+    controller: Controller | None = None,
     **controller_options: Any,
 ) -> Simulator:
     """The study's :class:`~eelume.sim.simulator.Simulator` for ``law``: the scenario's plant,
     controller, allocator (saturation mode) and time stepping, all on ``backend``.
 
-    ``plant``: a prebuilt plant to share between runs (its backend is used);
-    ``controller_options``: build, checks, diagnostics, whole_step of the controller."""
+    ``plant``: a prebuilt plant to share between runs (its backend is used); ``controller``: a
+    prebuilt controller of ``law`` to share between runs (e.g. a sweep's samples that differ
+    only in what the controller does not see); ``controller_options``: build, checks,
+    diagnostics, whole_step of the controller."""
     sc = setup.scenario
     plant = plant if plant is not None else _plant(setup, backend)
     sim = Simulator(
         plant,
-        setup.controller(law, backend=backend, **controller_options),
+        controller
+        if controller is not None
+        else setup.controller(law, backend=backend, **controller_options),
         dt=sc.dt,
         control_period=None if sc.continuous else sc.control_period,
         continuous=sc.continuous,

@@ -1,0 +1,473 @@
+"""Monte-Carlo sweeps of the study on Dask (``eelume sweep SPEC.toml``, issue 13 items 2-3).
+
+Each (sample, law) of a :class:`~eelume.study.sweep_spec.SweepSpec` is one closed-loop
+simulation on the compiled backend (:func:`run_sample`), reduced to one row of parameters and
+metrics (:data:`METRICS`, the study's metrics plus ``status`` ok | diverged | failed, the
+``error`` message, ``success``). The rows are computed as ``dask.distributed`` tasks: on a
+``LocalCluster`` of one single-threaded worker process per core (default), or on an existing
+cluster (``scheduler=`` address, started with ``dask scheduler`` and ``dask worker``).
+
+Nothing is lost (the output directory, :func:`run_sweep`):
+
+* ``sweep.json`` -- the spec's hash and text, written first; a directory of another spec (or
+  another version of it) is refused, so results of two specs never mix;
+* ``parts/<sample>-<law>.parquet`` -- one file per finished row, written atomically (temporary
+  file, then rename) by the driver as soon as its task finishes: a crash or Ctrl-C keeps every
+  finished row, never a half-written one; together they are the results table
+  (:func:`read_results`);
+* ``results.parquet`` -- the whole table sorted by (sample, law), written when the sweep is
+  complete;
+* ``timeseries/<sample>-<law>.npz`` -- the full time series of the spec's ``timeseries``
+  samples (:class:`~eelume.sim.result.SimulationResult`; written by the worker, so the workers
+  of a remote cluster need the directory on a shared file system).
+
+Re-running the same command resumes: a row whose key (spec hash, sample index, law) is present
+is not recomputed. A sample that raises or diverges is a row with its message, never dropped.
+A worker that is lost takes its running task with it; the scheduler gives it to another worker
+(Dask's ``allowed-failures``). Deterministic: a row depends only on the spec, the sample index
+and the law (the scenario's seeds; no shared state), so 1 worker, 2 workers and an in-process
+:func:`run_sample` give bit-identical metrics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from eelume.errors import DivergenceError, OutputError, ScenarioError
+from eelume.study.metrics import law_metrics
+from eelume.study.runner import run_law, simulator
+from eelume.study.scenario import TASKS
+from eelume.study.setup import build_setup
+from eelume.study.sweep_spec import SweepSpec
+
+__all__ = [
+    "KEY",
+    "METRICS",
+    "SweepSummary",
+    "read_results",
+    "run_sample",
+    "run_sweep",
+]
+
+MANIFEST = "sweep.json"
+PARTS = "parts"
+RESULTS = "results.parquet"
+TIMESERIES = "timeseries"
+KEY = ("spec_hash", "sample", "law")
+_TASK_METRICS = ("rms_after_transient", "max_after_transient", "final", "max_transient")
+#: The float metrics of a row (NaN for a sample that failed or diverged); the error norms of
+#: every task [m or rad], then the actuators [N, N m] (commanded, before saturation), the share
+#: of saturated samples and the chattering measure of :func:`eelume.study.metrics.law_metrics`.
+METRICS: tuple[str, ...] = (
+    *(f"{task}.{name}" for task in TASKS for name in _TASK_METRICS),
+    "max_thrust_N",
+    "max_joint_torque_Nm",
+    "max_thrust_after_transient_N",
+    "rms_thrust_after_transient_N",
+    "saturated_fraction",
+    "chattering_N_per_step",
+)
+_FLAGS = ("transient_over", "diverged", "success")
+_STATUS = ("ok", "diverged", "failed")
+
+
+def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) -> dict[str, Any]:
+    """The row of sample ``index`` under ``law``: its key, parameter values, metrics, status
+    and error message (never raises for a failing simulation). ``out``: the sweep directory,
+    where the time series of the spec's ``timeseries`` samples are saved."""
+    values = spec.values(index)
+    row: dict[str, Any] = {"spec_hash": spec.hash, "sample": index, "law": law, **values}
+    row |= {name: math.nan for name in METRICS}
+    row |= {"transient_over": False, "diverged": False, "success": False}
+    row |= {"status": "ok", "error": "", "simulated_s": 0.0, "wall_time_s": 0.0}
+    start = time.perf_counter()
+    try:
+        sc = spec.scenario(index)
+        setup = build_setup(sc)
+        result, wall = run_law(setup, law, progress=False, sim=_simulator(setup, law))
+        row["simulated_s"] = float(result.t[-1])
+        if out is not None and index in spec.timeseries:
+            result.save(Path(out) / TIMESERIES / f"{index:06d}-{law}.npz")
+        m: dict[str, Any] = law_metrics(result, sc, len(setup.plant.thruster_names), wall)
+        for task, block in m["tasks"].items():
+            for name in _TASK_METRICS:
+                row[f"{task}.{name}"] = float(block[name])
+        for name in METRICS[len(TASKS) * len(_TASK_METRICS) :]:
+            row[name] = float(m[name])
+        row["transient_over"] = bool(m["transient_over"])
+        row["success"] = bool(row["ee_position.max_after_transient"] < spec.tolerance)
+    except DivergenceError as exc:
+        row |= {"status": "diverged", "diverged": True, "error": str(exc)}
+        partial: Any = exc.result
+        if partial is not None and len(partial):
+            row["simulated_s"] = float(partial.t[-1])
+    except Exception as exc:  # recorded, never dropped: the row says what went wrong
+        row |= {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    row["wall_time_s"] = time.perf_counter() - start
+    return row
+
+
+#: Scenario fields the compiled controller does not depend on, and those the plant does not
+#: depend on: samples that differ only in these share one built controller / plant in a worker
+#: process (a field not listed, e.g. one added later, is part of the key: never a false share).
+_NOT_CONTROLLER = frozenset(
+    {
+        "source",
+        "name",
+        "description",
+        "duration",
+        "dt",
+        "control_period",
+        "continuous",
+        "motion_start",
+        "base_position_offset",
+        "joint_offset",
+        "laws",
+        "thrust_limit",
+        "joint_torque_limit",
+        "saturation",
+        "sensing",
+        "plant",
+        "disturbance",
+    }
+)
+_NOT_PLANT = frozenset(
+    {
+        "source",
+        "name",
+        "description",
+        "duration",
+        "dt",
+        "control_period",
+        "continuous",
+        "motion_start",
+        "base_position_offset",
+        "joint_offset",
+        "laws",
+        "sign_epsilon",
+        "feedforward",
+        "gains",
+        "inertia_scale",
+        "controller_nonlinear_drag",
+        "model_errors",
+        "sensing",
+        "disturbance",
+        "saturation",
+        "task_order",
+        "end_effector_frame",
+        "hold",
+        "forward",
+        "back",
+        "ee_displacement",
+        "c_shape_joints",
+        "base_position",
+        "base_rpy",
+        "joints",
+    }
+)
+_CACHE_SIZE = 4
+_plants: dict[Any, Any] = {}
+_controllers: dict[Any, Any] = {}
+
+
+def _freeze(x: Any) -> Any:
+    """A hashable, exact image of a scenario value (arrays by their bytes)."""
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        return (x.dtype.str, x.shape, x.tobytes())
+    if isinstance(x, dict):
+        return tuple(sorted((k, _freeze(v)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return tuple(_freeze(v) for v in x)
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return (type(x).__name__, *(_freeze(getattr(x, f.name)) for f in dataclasses.fields(x)))
+    return x
+
+
+def _key(sc: Any, exclude: frozenset[str]) -> Any:
+    return tuple(
+        (f.name, _freeze(getattr(sc, f.name)))
+        for f in dataclasses.fields(sc)
+        if f.name not in exclude
+    )
+
+
+def _cached(cache: dict[Any, Any], key: Any, build: Callable[[], Any]) -> Any:
+    if key not in cache:
+        if len(cache) >= _CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+        cache[key] = build()
+    return cache[key]
+
+
+def _simulator(setup: Any, law: str) -> Any:
+    """The study's simulator of ``law``, its compiled plant and controller shared with earlier
+    samples of this process that differ only in what they do not depend on."""
+    sc = setup.scenario
+    plant = _cached(_plants, _key(sc, _NOT_PLANT), lambda: setup.plant)
+    controller = _cached(
+        _controllers, (law, _key(sc, _NOT_CONTROLLER)), lambda: setup.controller(law)
+    )
+    return simulator(setup, law, plant=plant, controller=controller)
+
+
+def _schema(spec: SweepSpec) -> Any:
+    import pyarrow as pa
+
+    fields = [
+        pa.field("spec_hash", pa.string()),
+        pa.field("sample", pa.int64()),
+        pa.field("law", pa.string()),
+        *(pa.field(p.path, pa.float64()) for p in spec.parameters),
+        *(pa.field(name, pa.float64()) for name in METRICS),
+        *(pa.field(name, pa.bool_()) for name in _FLAGS),
+        pa.field("status", pa.string()),
+        pa.field("error", pa.string()),
+        pa.field("simulated_s", pa.float64()),
+        pa.field("wall_time_s", pa.float64()),
+    ]
+    return pa.schema(fields, metadata={"eelume_sweep": spec.name, "spec_hash": spec.hash})
+
+
+def _part(out: Path, index: int, law: str) -> Path:
+    return out / PARTS / f"{index:06d}-{law}.parquet"
+
+
+def _write_atomic(table: Any, path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        pq.write_table(table, tmp)
+        with tmp.open("rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_row(spec: SweepSpec, out: Path, row: dict[str, Any]) -> None:
+    import pyarrow as pa
+
+    _write_atomic(
+        pa.Table.from_pylist([row], schema=_schema(spec)), _part(out, row["sample"], row["law"])
+    )
+
+
+def read_results(out: str | Path) -> Any:
+    """The results table of a sweep directory (every finished row, sorted by sample and law)
+    as a ``pyarrow.Table``; complete or not."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    files = sorted((out / PARTS).glob("*.parquet"))
+    if not files:
+        raise OutputError(f"{out}: no finished sample (no {PARTS}/*.parquet)")
+    table = pa.concat_tables([pq.read_table(f) for f in files])
+    return table.sort_by([("sample", "ascending"), ("law", "ascending")])
+
+
+def _prepare(spec: SweepSpec, out: Path) -> set[tuple[int, str]]:
+    """Create or check the directory; the (sample, law) rows already finished."""
+    manifest = out / MANIFEST
+    if manifest.is_file():
+        try:
+            old = json.loads(manifest.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise OutputError(f"{manifest}: unreadable ({exc}); choose another --out") from exc
+        if old.get("spec_hash") != spec.hash:
+            raise OutputError(
+                f"{out} holds the results of another sweep spec (hash "
+                f"{str(old.get('spec_hash'))[:12]}, this one {spec.hash[:12]}): choose another "
+                "--out, or delete it"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise OutputError(
+            f"{out} exists and is no sweep directory (no {MANIFEST}); choose another --out"
+        )
+    (out / PARTS).mkdir(parents=True, exist_ok=True)
+    if not manifest.is_file():
+        text = json.dumps(
+            {
+                "format": "eelume-sweep-results/1",
+                "spec_hash": spec.hash,
+                "spec": spec.source,
+                "spec_text": Path(spec.source).read_text(encoding="utf-8"),
+                "samples": spec.samples,
+                "laws": list(spec.laws),
+            },
+            indent=1,
+        )
+        tmp = manifest.with_name(f".{MANIFEST}.{os.getpid()}.tmp")
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, manifest)
+    for stale in (out / PARTS).glob(".*.tmp"):  # of a writer that was killed (never renamed)
+        stale.unlink(missing_ok=True)
+    done = set()
+    for f in (out / PARTS).glob("*.parquet"):
+        index, _, law = f.stem.partition("-")
+        if index.isdigit() and law in spec.laws and int(index) < spec.samples:
+            done.add((int(index), law))
+    return done
+
+
+@dataclass
+class SweepSummary:
+    """What :func:`run_sweep` did: rows in the table by status, rows computed by this call."""
+
+    total: int
+    computed: int
+    skipped: int
+    ok: int
+    diverged: int
+    failed: int
+    wall_time_s: float
+
+    @property
+    def complete(self) -> bool:
+        return self.ok + self.diverged + self.failed == self.total
+
+
+class _Bar:
+    """One line of progress on stderr ("[####  ] 12/36 ..."), a line per row when not a tty."""
+
+    def __init__(self, total: int, done: int, enabled: bool) -> None:
+        self.total, self.done, self.enabled = total, done, enabled
+        self.tty = sys.stderr.isatty()
+
+    def update(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        width = 30
+        fill = round(width * self.done / max(self.total, 1))
+        what = f"sample {row['sample']} {row['law']}: {row['status']} ({row['wall_time_s']:.1f} s)"
+        line = f"[{'#' * fill}{' ' * (width - fill)}] {self.done}/{self.total} {what}"
+        print(
+            ("\r" + line.ljust(100)) if self.tty else line,
+            end="" if self.tty else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> SweepSummary:
+    """Run every unfinished (sample, law) of ``spec`` on Dask, appending each finished row to
+    ``out`` (module doc). ``scheduler``: the address of an existing cluster (default: a
+    ``LocalCluster`` of ``workers`` single-threaded processes, default one per core)."""
+    say = log or (lambda text: print(text, file=sys.stderr))
+    out = Path(out)
+    start = time.perf_counter()
+    if workers is not None and workers < 1:
+        raise ScenarioError(f"--workers must be a positive integer, got {workers}")
+    if scheduler is not None and workers is not None:
+        raise ScenarioError("--workers starts a local cluster: it takes no --scheduler")
+    done = _prepare(spec, out)
+    todo = [(i, law) for i in range(spec.samples) for law in spec.laws if (i, law) not in done]
+    total = spec.samples * len(spec.laws)
+    say(
+        f"eelume sweep: {spec.name!r} ({spec.hash[:12]}), {spec.samples} samples x "
+        f"{len(spec.laws)} laws = {total} runs; {len(done)} finished before, {len(todo)} to run"
+    )
+    if todo:
+        _compute(spec, out, todo, scheduler, workers, _Bar(total, len(done), progress), say)
+    table = read_results(out)
+    status = table.column("status").to_pylist()
+    summary = SweepSummary(
+        total=total,
+        computed=len(todo),
+        skipped=len(done),
+        ok=status.count("ok"),
+        diverged=status.count("diverged"),
+        failed=status.count("failed"),
+        wall_time_s=time.perf_counter() - start,
+    )
+    keys = list(
+        zip(table.column("sample").to_pylist(), table.column("law").to_pylist(), strict=True)
+    )
+    if len(set(keys)) != len(keys) or set(table.column("spec_hash").to_pylist()) != {spec.hash}:
+        raise OutputError(f"{out}/{PARTS}: duplicate rows or rows of another spec")
+    if summary.complete:
+        _write_atomic(table, out / RESULTS)
+    return summary
+
+
+def _compute(
+    spec: SweepSpec,
+    out: Path,
+    todo: list[tuple[int, str]],
+    scheduler: str | None,
+    workers: int | None,
+    bar: _Bar,
+    say: Callable[[str], None],
+) -> None:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        n = workers or os.cpu_count() or 1
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0"
+        )
+        client = Client(cluster)
+        say(f"eelume sweep: local cluster of {n} worker processes")
+    else:
+        client = Client(scheduler)
+        say(f"eelume sweep: cluster at {scheduler}")
+    try:
+        link = (
+            client.dashboard_link
+            if "dashboard" in client.scheduler_info().get("services", {})
+            else None
+        )
+        say(
+            f"eelume sweep: Dask dashboard {link}"
+            if link
+            else "eelume sweep: no Dask dashboard (pip install bokeh)"
+        )
+        futures = [
+            client.submit(
+                run_sample,
+                spec,
+                i,
+                law,
+                str(out.resolve()),
+                key=f"eelume-sweep-{spec.hash[:12]}-{i}-{law}",
+                pure=False,
+            )
+            for i, law in todo
+        ]
+        for future in as_completed(futures):
+            row = future.result()
+            _write_row(spec, out, row)
+            bar.update(row)
+            future.release()
+    finally:
+        bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,311 @@
+"""Sweep specifications (TOML, format ``eelume-sweep/1``): which scenario, which parameters, how
+many samples (issue 13, item 2). :mod:`eelume.study.sweep` runs them.
+
+::
+
+    format = "eelume-sweep/1"
+    name = "robustness"
+    scenario = "paper"          # the built-in paper scenario, or a path (relative to this file)
+    laws = ["impedance", "sliding", "sliding_mode"]   # optional: default the scenario's laws
+    samples = 24                # optional with grids only (default: the grid's size)
+    seed = 1                    # of the random distributions
+    tolerance_m = 0.01          # success: max end-effector error after the transient below it
+    timeseries = [0]            # optional: samples whose full time series are saved
+
+    [set]                       # scenario keys set in every sample
+    "simulation.duration_s" = 20.0
+
+    [parameters."controller_model.inertia_scale"]
+    grid = [0.5, 1.0, 2.0]
+    [parameters."plant.current_speed_m_s"]
+    distribution = "uniform"    # or "normal" (mean, std), "log_uniform" (low, high > 0)
+    low = 0.0
+    high = 0.3
+
+A parameter (and a ``[set]`` key) is a scenario key written as its dotted path,
+``table.key``; ``table.key[i]`` sets entry i of a list, ``table.key[:]`` every entry (e.g.
+``gains.ee_position.K_S[:]``). Optional tables (``[plant]``, ``[model_errors]``,
+``[disturbance]``, ``[sensing]``) are created when a path names them.
+
+Sampling, deterministic and independent of the order in which samples run: sample i takes grid
+point i mod G of the Cartesian product of the grids (G points, the first parameter varying
+slowest) and draws every random parameter from ``numpy.random.default_rng([seed, i])``, in the
+order the parameters are written. Every sample's scenario is built and validated when the spec
+is loaded, so a bad value fails before anything runs, with an error naming the spec's key.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eelume.errors import ScenarioError
+from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, Scenario, parse_scenario
+from eelume.toml_reader import TomlReader
+
+__all__ = ["FORMAT", "Parameter", "SweepSpec", "load_sweep_spec"]
+
+FORMAT = "eelume-sweep/1"
+DISTRIBUTIONS: dict[str, tuple[str, str]] = {
+    "uniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "log_uniform": ("low", "high"),
+}
+MAX_SAMPLES = 1_000_000
+_PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\[(\d+|:)\])?$")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One swept scenario key: a grid of values or a random distribution."""
+
+    path: str
+    grid: tuple[float, ...] | None = None
+    distribution: str | None = None
+    arguments: tuple[float, float] = (0.0, 0.0)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        a, b = self.arguments
+        if self.distribution == "uniform":
+            return float(rng.uniform(a, b))
+        if self.distribution == "normal":
+            return float(rng.normal(a, b))
+        return float(math.exp(rng.uniform(math.log(a), math.log(b))))  # log_uniform
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed, validated sweep specification (module doc)."""
+
+    source: str
+    name: str
+    scenario_path: Path
+    scenario_text: str
+    laws: tuple[str, ...]
+    samples: int
+    seed: int
+    tolerance: float
+    timeseries: tuple[int, ...]
+    fixed: dict[str, Any]
+    parameters: tuple[Parameter, ...]
+    base_doc: dict = field(repr=False, compare=False, default_factory=dict)
+
+    @property
+    def hash(self) -> str:
+        """SHA-256 of everything that decides the results: the parsed spec and the base
+        scenario's text (not the code version)."""
+        payload = {
+            "name": self.name,
+            "scenario": self.scenario_text,
+            "laws": self.laws,
+            "samples": self.samples,
+            "seed": self.seed,
+            "tolerance": self.tolerance,
+            "fixed": self.fixed,
+            "parameters": [p.__dict__ for p in self.parameters],
+        }
+        text = json.dumps(payload, sort_keys=True, default=list)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @property
+    def grid_points(self) -> list[tuple[float, ...]]:
+        grids = [p.grid for p in self.parameters if p.grid is not None]
+        return list(itertools.product(*grids)) if grids else [()]
+
+    def values(self, index: int) -> dict[str, float]:
+        """The parameter values of sample ``index`` (module doc: deterministic)."""
+        if not 0 <= index < self.samples:
+            raise ScenarioError(f"{self.source}: sample {index} outside [0, {self.samples})")
+        point = iter(self.grid_points[index % len(self.grid_points)])
+        rng = np.random.default_rng([self.seed, index])
+        out = {}
+        for p in self.parameters:
+            out[p.path] = float(next(point)) if p.grid is not None else p.draw(rng)
+        return out
+
+    def scenario(self, index: int) -> Scenario:
+        """The validated scenario of sample ``index``, restricted to the spec's laws."""
+        doc = copy.deepcopy(self.base_doc)
+        for path, value in self.fixed.items():
+            _assign(doc, path, value, self.source, "set")
+        values = self.values(index)
+        for path, value in values.items():
+            _assign(doc, path, value, self.source, f'parameters."{path}"')
+        doc.setdefault("controller", {})["laws"] = list(self.laws)
+        label = (
+            f"{self.source}: sample {index} ({_describe(values)}) of scenario {self.scenario_path}"
+        )
+        reader = TomlReader.from_document(doc, self.scenario_path, ScenarioError, label)
+        return parse_scenario(reader)
+
+
+def _describe(values: dict[str, float]) -> str:
+    return ", ".join(f"{k} = {v:.6g}" for k, v in values.items()) or "no parameters"
+
+
+def _assign(doc: dict, path: str, value: Any, source: str, where: str) -> None:
+    """Set the scenario key ``path`` (module doc: ``a.b``, ``a.b[i]``, ``a.b[:]``) in ``doc``."""
+    match = _PATH.match(path)
+    if match is None:
+        raise ScenarioError(
+            f"{source}: [{where}]: {path!r} is no scenario key path (table.key, table.key[i] or "
+            "table.key[:])"
+        )
+    keys, index = match.group(1).split("."), match.group(2)
+    tbl = doc
+    for k, key in enumerate(keys[:-1]):
+        nxt = tbl.setdefault(key, {})
+        if not isinstance(nxt, dict):
+            raise ScenarioError(
+                f"{source}: [{where}]: {'.'.join(keys[: k + 1])!r} is a value, not a table"
+            )
+        tbl = nxt
+    last = keys[-1]
+    if index is None:
+        tbl[last] = value
+        return
+    current = tbl.get(last)
+    if not isinstance(current, list):
+        raise ScenarioError(
+            f"{source}: [{where}]: {match.group(1)!r} is not a list in the scenario, so "
+            f"{path!r} cannot index it"
+        )
+    if index == ":":
+        tbl[last] = [value] * len(current)
+        return
+    i = int(index)
+    if i >= len(current):
+        raise ScenarioError(
+            f"{source}: [{where}]: index {i} outside the {len(current)} entries of "
+            f"{match.group(1)!r}"
+        )
+    tbl[last] = [*current[:i], value, *current[i + 1 :]]
+
+
+def _parameter(r: TomlReader, path: str, tbl: Any) -> Parameter:
+    where = f'parameters."{path}"'
+    if not isinstance(tbl, dict):
+        raise r.fail(f"[{where}] must be a table with 'grid' or 'distribution', got {tbl!r}")
+    if "grid" in tbl:
+        r.no_unknown(tbl, {"grid"}, where)
+        grid = r.get(tbl, "grid", list, f"{where}.grid")
+        if not grid:
+            raise r.fail(f"key '{where}.grid' is empty: give at least one value")
+        values = r.vector(tbl, "grid", len(grid), f"{where}.grid")
+        return Parameter(path, grid=tuple(float(x) for x in values))
+    if "distribution" not in tbl:
+        raise r.fail(f"[{where}] needs 'grid' or 'distribution' ({sorted(DISTRIBUTIONS)})")
+    dist = r.get(tbl, "distribution", str, f"{where}.distribution")
+    if dist not in DISTRIBUTIONS:
+        raise r.fail(
+            f"key '{where}.distribution' must be one of {sorted(DISTRIBUTIONS)}, got {dist!r}"
+        )
+    names = DISTRIBUTIONS[dist]
+    r.no_unknown(tbl, {"distribution", *names}, where)
+    a, b = (r.get(tbl, n, float, f"{where}.{n}") for n in names)
+    if dist == "normal" and not b > 0:
+        raise r.fail(f"key '{where}.std' must be > 0, got {b}")
+    if dist != "normal" and not a < b:
+        raise r.fail(f"[{where}]: an empty range: low = {a} must be below high = {b}")
+    if dist == "log_uniform" and not a > 0:
+        raise r.fail(f"key '{where}.low' of a log-uniform distribution must be > 0, got {a}")
+    return Parameter(path, distribution=dist, arguments=(a, b))
+
+
+def load_sweep_spec(path: str | Path) -> SweepSpec:
+    """Read a sweep spec, and build and validate the scenario of every sample (module doc)."""
+    r = TomlReader(Path(path), ScenarioError, "sweep spec")
+    doc = r.doc
+    r.no_unknown(
+        doc,
+        {
+            "format",
+            "name",
+            "description",
+            "scenario",
+            "laws",
+            "samples",
+            "seed",
+            "tolerance_m",
+            "timeseries",
+            "set",
+            "parameters",
+        },
+        "top level",
+    )
+    if r.get(doc, "format", str) != FORMAT:
+        raise r.fail(f"key 'format' must be {FORMAT!r}")
+    name = r.get(doc, "name", str)
+    if "description" in doc:
+        r.get(doc, "description", str)
+    scenario = r.get(doc, "scenario", str) if "scenario" in doc else "paper"
+    scenario_path = (
+        DEFAULT_SCENARIO if scenario == "paper" else (r.path.parent / scenario).resolve()
+    )
+    if not scenario_path.is_file():
+        raise r.fail(f"key 'scenario': no scenario file at {scenario_path}")
+    laws: tuple[str, ...] | None = None
+    if "laws" in doc:
+        laws = tuple(r.get(doc, "laws", list))
+        if not laws or any(law not in LAWS for law in laws) or len(set(laws)) != len(laws):
+            raise r.fail(f"key 'laws' must list distinct laws from {list(LAWS)}, got {list(laws)}")
+    seed = r.get(doc, "seed", int) if "seed" in doc else 0
+    if isinstance(seed, bool) or seed < 0:
+        raise r.fail(f"key 'seed' must be an integer >= 0, got {seed!r}")
+    tolerance = (
+        r.number(doc, "tolerance_m", "tolerance_m", low=1e-9, high=100.0)
+        if "tolerance_m" in doc
+        else 0.01
+    )
+    fixed = r.table(doc, "set") if "set" in doc else {}
+    params_t = r.table(doc, "parameters") if "parameters" in doc else {}
+    parameters = tuple(_parameter(r, p, tbl) for p, tbl in params_t.items())
+    for p in parameters:
+        if p.path in fixed:
+            raise r.fail(f"{p.path!r} is both in [set] and in [parameters]")
+    n_grid = math.prod(len(p.grid) for p in parameters if p.grid is not None)
+    random = any(p.distribution is not None for p in parameters)
+    if "samples" in doc:
+        samples = r.get(doc, "samples", int)
+        if isinstance(samples, bool) or not 1 <= samples <= MAX_SAMPLES:
+            raise r.fail(f"key 'samples' must be an integer in [1, {MAX_SAMPLES}], got {samples!r}")
+    elif random:
+        raise r.fail("key 'samples' is required when a parameter has a random distribution")
+    else:
+        samples = n_grid
+    timeseries = tuple(r.get(doc, "timeseries", list)) if "timeseries" in doc else ()
+    bad = [
+        i
+        for i in timeseries
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < samples
+    ]
+    if bad:
+        raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
+    base = TomlReader(scenario_path, ScenarioError, "scenario")
+    base_laws = laws if laws is not None else parse_scenario(base).laws
+    spec = SweepSpec(
+        source=str(r.path),
+        name=name,
+        scenario_path=scenario_path,
+        scenario_text=scenario_path.read_text(encoding="utf-8"),
+        laws=base_laws,
+        samples=samples,
+        seed=seed,
+        tolerance=tolerance,
+        timeseries=timeseries,
+        fixed=dict(fixed),
+        parameters=parameters,
+        base_doc=base.doc,
+    )
+    for i in range(samples):  # every sample's scenario is valid before anything runs
+        spec.scenario(i)
+    return spec

@@ -1,0 +1,238 @@
+"""``eelume sweep`` on dask.distributed (issue 13, items 2-3): a sweep on a LocalCluster of 2
+worker processes equals the same samples run one by one in-process, bit for bit; a worker
+killed mid-sweep loses nothing; an interrupted sweep resumes without recomputing or
+duplicating; a failing sample is a row with its error and the exit code says so; bad specs
+name the key. Short runs (0.5-1 s simulated, one law) on the shared compile cache."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed")
+pytest.importorskip("pyarrow")
+psutil = pytest.importorskip("psutil")
+
+from eelume.cli import main  # noqa: E402
+from eelume.errors import OutputError, ScenarioError  # noqa: E402
+from eelume.study import sweep  # noqa: E402
+from eelume.study.sweep_spec import load_sweep_spec  # noqa: E402
+
+SPEC = """format = "eelume-sweep/1"
+name = "tiny"
+laws = ["sliding"]
+seed = 3
+samples = {samples}
+[set]
+"simulation.duration_s" = {duration}
+[parameters."simulation.control_period_s"]
+grid = [0.001, 0.002]
+[parameters."initial_state.base_position_offset_m[0]"]
+distribution = "uniform"
+low = 0.0
+high = 0.3
+[parameters."initial_state.joint_offset_deg"]
+distribution = "normal"
+mean = 1.0
+std = 0.5
+"""
+
+# Run the CLI in a child whose Ctrl-C is Python's KeyboardInterrupt even if this process
+# ignores SIGINT (as background jobs do).
+CHILD = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from eelume.cli import main; sys.exit(main(sys.argv[1:]))"
+)
+
+
+def _spec(tmp_path: Path, samples: int = 6, duration: float = 0.5, text: str = SPEC) -> Path:
+    path = tmp_path / "spec.toml"
+    path.write_text(text.format(samples=samples, duration=duration), encoding="utf-8")
+    return path
+
+
+def _same(a: object, b: object) -> bool:
+    return a == b or (
+        isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    )
+
+
+def _rows(out: Path) -> list[dict]:
+    return sweep.read_results(out).to_pylist()
+
+
+def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> None:
+    spec = load_sweep_spec(_spec(tmp_path))
+    out = tmp_path / "out"
+    summary = sweep.run_sweep(spec, out, workers=2, progress=False)
+    assert (summary.total, summary.computed, summary.ok) == (6, 6, 6)
+    assert (out / sweep.RESULTS).is_file()
+    rows = _rows(out)
+    assert [(r["sample"], r["law"]) for r in rows] == [(i, "sliding") for i in range(6)]
+    # the grid (slowest: first parameter) and the seeded draws are in the rows
+    assert [r["simulation.control_period_s"] for r in rows] == [0.001, 0.002] * 3
+    assert len({r["initial_state.base_position_offset_m[0]"] for r in rows}) == 6
+    for r in rows:
+        sweep._plants.clear()  # each in-process sample built from scratch
+        sweep._controllers.clear()
+        ref = sweep.run_sample(spec, r["sample"], r["law"])
+        for name in (*sweep.METRICS, "status", "error", "success", "simulated_s"):
+            assert _same(r[name], ref[name]), (r["sample"], name, r[name], ref[name])
+        assert r["status"] == "ok" and r["simulated_s"] == 0.5
+    # the samples differ (the offsets are drawn): the metrics do too
+    assert len({r["ee_position.max_transient"] for r in rows}) == 6
+    # running again computes nothing
+    again = sweep.run_sweep(spec, out, workers=2, progress=False)
+    assert (again.computed, again.skipped) == (0, 6)
+    # another spec is refused in this directory
+    other = load_sweep_spec(_spec(tmp_path, samples=5))
+    with pytest.raises(OutputError, match="another sweep spec"):
+        sweep.run_sweep(other, out, progress=False)
+
+
+def _start(tmp_path: Path, spec: Path, out: Path) -> tuple[subprocess.Popen, Path]:
+    log = tmp_path / f"{out.name}.log"
+    with log.open("w") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", CHILD, "sweep", str(spec), "--out", str(out), "--workers", "2"],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+        )
+    return proc, log
+
+
+def _wait_for_parts(proc: subprocess.Popen, out: Path, n: int, log: Path) -> None:
+    deadline = time.monotonic() + 180
+    while len(list((out / sweep.PARTS).glob("*.parquet"))) < n:
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, log.read_text()
+        time.sleep(0.05)
+
+
+def test_killed_worker_loses_no_sample(tmp_path: Path) -> None:
+    spec = _spec(tmp_path, samples=8, duration=1.0)
+    out = tmp_path / "killed"
+    proc, log = _start(tmp_path, spec, out)
+    try:
+        _wait_for_parts(proc, out, 1, log)
+        workers = [
+            p
+            for p in psutil.Process(proc.pid).children(recursive=True)
+            if "spawn_main" in " ".join(p.cmdline())
+        ]
+        assert len(workers) == 2, [p.cmdline() for p in workers]
+        os.kill(workers[0].pid, signal.SIGKILL)
+        rc = proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = log.read_text()
+    assert rc == 0, text
+    rows = _rows(out)
+    assert sorted(r["sample"] for r in rows) == list(range(8))
+    assert all(r["status"] == "ok" for r in rows)
+
+
+def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path) -> None:
+    spec_path = _spec(tmp_path, samples=6, duration=1.0)
+    out = tmp_path / "interrupted"
+    proc, log = _start(tmp_path, spec_path, out)
+    try:
+        _wait_for_parts(proc, out, 2, log)
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 130, log.read_text()
+    parts = {p.name: p.stat() for p in (out / sweep.PARTS).iterdir()}
+    assert 2 <= len(parts) < 6, sorted(parts)  # interrupted, no temporary file left
+    assert not (out / sweep.RESULTS).exists()
+    summary = sweep.run_sweep(load_sweep_spec(spec_path), out, workers=1, progress=False)
+    assert (summary.skipped, summary.computed) == (len(parts), 6 - len(parts))
+    for name, st in parts.items():  # finished rows untouched
+        now = (out / sweep.PARTS / name).stat()
+        assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
+    rows = _rows(out)
+    assert [r["sample"] for r in rows] == list(range(6))  # complete, no duplicate
+    assert len(sweep.read_results(out)) == 6
+
+
+FAILING = """format = "eelume-sweep/1"
+name = "failing"
+laws = ["impedance"]
+[set]
+"simulation.duration_s" = 0.2
+"disturbance.generalized_force" = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1.0]
+[parameters."disturbance.scale"]
+grid = [0.0, 1e6]
+"""
+
+
+def test_failing_sample_is_a_row_and_the_exit_code_says_so(tmp_path: Path, capsys) -> None:
+    """A 1e6 N m torque on the last joint: the controller's model breaks down (a raise)."""
+    spec = tmp_path / "failing.toml"
+    spec.write_text(FAILING, encoding="utf-8")
+    out = tmp_path / "failing"
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1"]) == 1
+    rows = _rows(out)
+    assert rows[0]["status"] == "ok"
+    bad = rows[1]
+    assert bad["status"] in ("failed", "diverged") and not bad["success"]
+    assert bad["error"] and math.isnan(bad["ee_position.max_after_transient"])
+    assert "1 ok" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        (
+            '[parameters."initial_state.joint_offset_deg"]',
+            '[parameters."plant.current_sped_m_s"]',
+            "unknown key(s) ['current_sped_m_s'] in [plant]",
+        ),
+        (
+            '[parameters."initial_state.joint_offset_deg"]',
+            '[parameters."foo.bar"]',
+            "unknown key(s) ['foo'] in [top level]",
+        ),
+        ("low = 0.0\nhigh = 0.3", "low = 0.3\nhigh = 0.3", "an empty range: low = 0.3"),
+        ("samples = {samples}", "samples = -2", "key 'samples' must be an integer in [1,"),
+        ("mean = 1.0\nstd = 0.5", "low = 1.0\nhigh = 2.0", "unknown key(s) ['high', 'low']"),
+        ("mean = 1.0\nstd = 0.5", "mean = 1.0\nstd = -1.0", "joint_offset_deg\".std' must be > 0"),
+        ('distribution = "normal"', 'distribution = "gauss"', "must be one of"),
+        ("grid = [0.001, 0.002]", "grid = []", "grid' is empty"),
+        (
+            "grid = [0.001, 0.002]",
+            "grid = [0.0015]",
+            "control_period_s' must be an integer multiple",
+        ),
+        (
+            '"initial_state.base_position_offset_m[0]"',
+            '"initial_state.base_position_offset_m[7]"',
+            "index 7 outside the 3 entries",
+        ),
+        ("mean = 1.0", "mean = 500.0", "'initial_state.joint_offset_deg' = 4"),
+    ],
+)
+def test_bad_specs_name_the_key(tmp_path: Path, old: str, new: str, needle: str) -> None:
+    assert old in SPEC
+    path = _spec(tmp_path, text=SPEC.replace(old, new))
+    with pytest.raises(ScenarioError) as err:
+        load_sweep_spec(path)
+    assert needle in str(err.value)
+    assert str(path) in str(err.value)
+
+
+def test_cli_reports_a_bad_spec(tmp_path: Path, capsys) -> None:
+    path = _spec(tmp_path, text=SPEC.replace("samples = {samples}", "samples = 0"))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "x")]) == 2
+    assert "key 'samples'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
