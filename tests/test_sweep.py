@@ -88,6 +88,14 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
         assert r["status"] == "ok" and r["simulated_s"] == 0.5
     # the samples differ (the offsets are drawn): the metrics do too
     assert len({r["ee_position.max_transient"] for r in rows}) == 6
+    # the robustness maps and the report of the complete sweep
+    from eelume.study.robustness import write_maps
+
+    written = {p.name for p in write_maps(spec, out)}
+    assert {"success.png", "metrics.png", "report.md"} <= written
+    assert any(name.startswith("map_") for name in written)  # the pairs' 2-D maps
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "6 samples x 1 laws = 6 closed-loop runs" in report
     # running again computes nothing
     again = sweep.run_sweep(spec, out, workers=2, progress=False)
     assert (again.computed, again.skipped) == (0, 6)

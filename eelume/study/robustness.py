@@ -1,11 +1,374 @@
-"""Robustness maps of a sweep (placeholder until the maps land)."""
+"""Robustness maps of a finished sweep (issue 13, item 4): figures and ``report.md``.
+
+From the results table (:func:`eelume.study.sweep.read_results`), per law:
+
+* ``success.png`` -- the success rate (no failure or divergence, and the end-effector's largest
+  error after the transient below the spec's ``tolerance_m``) against each swept parameter
+  (grid parameters: per grid value; random ones: per quantile bin), one panel per parameter;
+* ``metrics.png`` -- every sample's largest end-effector error after the transient (log scale,
+  the tolerance dashed; a failed sample drawn as a cross at the top) and its saturated share
+  against each parameter: every row is drawn, nothing is averaged away;
+* ``map_<a>__<b>.png`` -- for each pair of parameters, one panel per law: every sample at
+  (a, b), coloured by its end-effector error (log), a ring around the samples that fail;
+* ``report.md`` -- the sweep's size and cost, the success rates, the largest tolerated value of
+  each parameter per law (every sample at or below it succeeds), the ordering of the laws per
+  sample, and the failures with their messages.
+
+All of it is written atomically (temporary file, then rename).
+"""
 
 from __future__ import annotations
 
+import math
+import os
+import re
+import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import LogNorm
+
+from eelume.study.figures import LAW_COLORS, LAW_LABELS
 from eelume.study.sweep_spec import SweepSpec
 
+__all__ = ["REPORT", "success_rates", "tolerated", "write_maps"]
 
-def write_maps(spec: SweepSpec, out: Path) -> list[Path]:
-    return []
+REPORT = "report.md"
+ERROR = "ee_position.max_after_transient"
+_BINS = 6
+
+
+def _columns(table: Any) -> dict[str, np.ndarray]:
+    return {name: np.array(table.column(name).to_pylist()) for name in table.column_names}
+
+
+def _write(path: Path, writer: Callable[[Path], None]) -> Path:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}{path.suffix}")
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _groups(values: np.ndarray, grid: bool) -> list[tuple[float, np.ndarray]]:
+    """(representative value, mask) per grid value, or per quantile bin of random values."""
+    if grid:
+        return [(float(v), values == v) for v in np.unique(values)]
+    edges = np.unique(np.quantile(values, np.linspace(0, 1, _BINS + 1)))
+    out = []
+    for k in range(len(edges) - 1):
+        last = k == len(edges) - 2
+        mask = (values >= edges[k]) & (
+            (values <= edges[k + 1]) if last else (values < edges[k + 1])
+        )
+        if mask.any():
+            out.append((float(np.median(values[mask])), mask))
+    return out
+
+
+def success_rates(
+    cols: dict[str, np.ndarray], law: str, parameter: str, grid: bool
+) -> list[tuple[float, float, int]]:
+    """(parameter value, success rate, samples) of ``law`` per grid value / quantile bin."""
+    mine = cols["law"] == law
+    groups = _groups(cols[parameter][mine], grid)
+    ok = cols["success"][mine]
+    return [(v, float(ok[m].mean()), int(m.sum())) for v, m in groups]
+
+
+def tolerated(
+    cols: dict[str, np.ndarray], law: str, parameter: str, nominal: float
+) -> tuple[float, float]:
+    """The interval [lo, hi] around ``nominal`` of the values of ``parameter`` within which every
+    sample of ``law`` succeeds (the nearest failing values bound it; nan: none succeeds)."""
+    mine = cols["law"] == law
+    x, ok = cols[parameter][mine], cols["success"][mine]
+    good = x[ok]
+    if not good.size:
+        return math.nan, math.nan
+    bad = x[~ok]
+    below, above = bad[bad <= nominal], bad[bad >= nominal]
+    lo_bound = below.max() if below.size else -math.inf
+    hi_bound = above.min() if above.size else math.inf
+    inside = good[(good > lo_bound) & (good < hi_bound)]
+    if not inside.size:
+        return math.nan, math.nan
+    return float(inside.min()), float(inside.max())
+
+
+def _label(path: str) -> str:
+    return path.split(".", 1)[1] if "." in path else path
+
+
+def _slug(path: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", path).strip("_")
+
+
+def _success_figure(spec: SweepSpec, cols: dict[str, np.ndarray], path: Path) -> None:
+    params = spec.parameters
+    fig, axes = plt.subplots(1, len(params), figsize=(4.2 * len(params), 3.4), squeeze=False)
+    for ax, p in zip(axes[0], params, strict=True):
+        for law in spec.laws:
+            rows = success_rates(cols, law, p.path, p.grid is not None)
+            ax.plot(
+                [r[0] for r in rows],
+                [r[1] for r in rows],
+                "o-",
+                color=LAW_COLORS[law],
+                label=LAW_LABELS[law],
+            )
+        ax.set_xlabel(_label(p.path))
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"success rate (|x~1| < {1e3 * spec.tolerance:g} mm)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"sweep {spec.name!r}: success rate per parameter value", fontsize=10)
+    fig.tight_layout()
+    _write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _metrics_figure(spec: SweepSpec, cols: dict[str, np.ndarray], path: Path) -> None:
+    params = spec.parameters
+    fig, axes = plt.subplots(2, len(params), figsize=(4.2 * len(params), 6.0), squeeze=False)
+    err = cols[ERROR]
+    finite = err[np.isfinite(err)]
+    top = 10 * max(float(finite.max()) if finite.size else 1.0, spec.tolerance)
+    offsets = {law: (k - (len(spec.laws) - 1) / 2) for k, law in enumerate(spec.laws)}
+    for j, p in enumerate(params):
+        x_all = cols[p.path]
+        span = float(np.ptp(x_all)) or 1.0
+        for law in spec.laws:
+            m = cols["law"] == law
+            x = x_all[m] + 0.012 * span * offsets[law]  # laws side by side at a grid value
+            e = err[m]
+            bad = ~np.isfinite(e)
+            c = LAW_COLORS[law]
+            axes[0][j].scatter(x[~bad], e[~bad], s=14, color=c, label=LAW_LABELS[law])
+            axes[0][j].scatter(x[bad], np.full(bad.sum(), top), marker="x", color=c)
+            sat = cols["saturated_fraction"][m]
+            axes[1][j].scatter(x[~bad], 100 * sat[~bad], s=14, color=c)
+        axes[0][j].axhline(spec.tolerance, color="k", ls="--", lw=0.8)
+        axes[0][j].set_yscale("log")
+        axes[1][j].set_xlabel(_label(p.path))
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("max |x~1| after transient [m]\n(x: failed / diverged)")
+    axes[1][0].set_ylabel("saturated samples [%]")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"sweep {spec.name!r}: every sample", fontsize=10)
+    fig.tight_layout()
+    _write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _pair_figure(spec: SweepSpec, cols: dict[str, np.ndarray], a: str, b: str, path: Path) -> None:
+    laws = spec.laws
+    fig, axes = plt.subplots(1, len(laws), figsize=(4.0 * len(laws), 3.6), squeeze=False)
+    err = cols[ERROR]
+    finite = err[np.isfinite(err)]
+    lo = max(float(finite.min()) if finite.size else 1e-4, 1e-6)
+    hi = max(float(finite.max()) if finite.size else 1.0, lo * 10)
+    norm = LogNorm(vmin=lo, vmax=hi)
+    sc = None
+    for ax, law in zip(axes[0], laws, strict=True):
+        m = cols["law"] == law
+        e = err[m]
+        ok = cols["success"][m]
+        shown = np.where(np.isfinite(e), e, hi)
+        sc = ax.scatter(
+            cols[a][m], cols[b][m], c=shown, norm=norm, cmap="viridis", s=90, marker="s"
+        )
+        ax.scatter(
+            cols[a][m][~ok],
+            cols[b][m][~ok],
+            s=170,
+            facecolors="none",
+            edgecolors="red",
+            linewidths=1.2,
+        )
+        ax.set_title(LAW_LABELS[law], fontsize=9)
+        ax.set_xlabel(_label(a))
+        ax.set_ylabel(_label(b))
+    if sc is not None:
+        fig.colorbar(sc, ax=list(axes[0]), label="max |x~1| after transient [m]")
+    fig.suptitle(f"red ring: fails (|x~1| >= {1e3 * spec.tolerance:g} mm or diverged)", fontsize=9)
+    _write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _nominal(spec: SweepSpec, path: str) -> float:
+    """The parameter's value in the spec's base scenario (plus [set]), for :func:`tolerated`."""
+    defaults = {
+        "plant.current_speed_m_s": 0.0,
+        "plant.drag_scale": 1.0,
+        "model_errors.rigid_body_inertia_scale": 1.0,
+        "model_errors.added_mass_scale": 1.0,
+        "model_errors.linear_damping_scale": 1.0,
+        "disturbance.scale": 0.0,
+    }
+    if path in defaults:
+        return defaults[path]
+    tbl: Any = spec.base_doc
+    key = path.split("[")[0]
+    for part in key.split("."):
+        tbl = tbl.get(part) if isinstance(tbl, dict) else None
+    if isinstance(tbl, list):
+        index = path[path.index("[") + 1 : -1] if "[" in path else "0"
+        tbl = tbl[0 if index == ":" else int(index)]
+    return float(tbl) if isinstance(tbl, (int, float)) else math.nan
+
+
+def _fmt(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.4g}"
+
+
+def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) -> str:
+    laws, params = spec.laws, spec.parameters
+    n = len(cols["law"])
+    wall = cols["wall_time_s"]
+    simulated = cols["simulated_s"]
+    lines = [
+        f"# Robustness sweep `{spec.name}`",
+        "",
+        f"Spec `{Path(spec.source).name}` (hash `{spec.hash[:12]}`), base scenario "
+        f"`{spec.scenario_path.name}`; {spec.samples} samples x {len(laws)} laws = {n} closed-loop "
+        f"runs, {float(np.nanmax(simulated)):g} s simulated each; {float(wall.sum()) / 60:.1f} "
+        f"worker-minutes in all ({float(np.median(wall)):.1f} s median per run, compile and model "
+        "build included). Success: no failure or divergence and the largest end-effector error "
+        f"after the transient below {1e3 * spec.tolerance:g} mm.",
+        "",
+        "Swept: "
+        + "; ".join(
+            f"`{p.path}` "
+            + (
+                f"grid {list(p.grid)}"
+                if p.grid is not None
+                else f"{p.distribution}{tuple(p.arguments)}"
+            )
+            for p in params
+        )
+        + (
+            f"; fixed: {', '.join(f'`{k}` = {v}' for k, v in spec.fixed.items())}"
+            if spec.fixed
+            else ""
+        ),
+        "",
+        "## Success rate",
+        "",
+        "| law | success | failed / diverged | median max abs(x~1) [mm] | median saturated [%] |",
+        "|---|---|---|---|---|",
+    ]
+    for law in laws:
+        m = cols["law"] == law
+        e, sat = cols[ERROR][m], cols["saturated_fraction"][m]
+        ran = np.isfinite(e)
+        med_e = 1e3 * float(np.median(e[ran])) if ran.any() else math.nan
+        med_sat = 100 * float(np.median(sat[ran])) if ran.any() else math.nan
+        lines.append(
+            f"| {law} | {int(cols['success'][m].sum())} / {int(m.sum())} | "
+            f"{int((cols['status'][m] != 'ok').sum())} | {_fmt(med_e)} | {_fmt(med_sat)} |"
+        )
+    lines += ["", "## What each law tolerates", ""]
+    lines.append(
+        "The interval of each parameter around its nominal value within which every sample of "
+        "the law succeeds (over all values of the other parameters); '-' where none does."
+    )
+    lines += [
+        "",
+        "| parameter (nominal) | " + " | ".join(laws) + " |",
+        "|---|" + "---|" * len(laws),
+    ]
+    for p in params:
+        nominal = _nominal(spec, p.path)
+        cells = []
+        for law in laws:
+            lo, hi = tolerated(cols, law, p.path, nominal)
+            cells.append(f"[{_fmt(lo)}, {_fmt(hi)}]" if math.isfinite(lo) else "-")
+        lines.append(f"| `{p.path}` ({_fmt(nominal)}) | " + " | ".join(cells) + " |")
+    for p in params:
+        lines += ["", f"Success rate against `{p.path}`:", ""]
+        rates = {law: success_rates(cols, law, p.path, p.grid is not None) for law in laws}
+        lines.append("| value | " + " | ".join(laws) + " |")
+        lines.append("|---|" + "---|" * len(laws))
+        for k, (v, _, count) in enumerate(rates[laws[0]]):
+            lines.append(
+                f"| {v:.4g} | "
+                + " | ".join(f"{rates[law][k][1]:.0%} of {count}" for law in laws)
+                + " |"
+            )
+    lines += ["", "## Ordering of the laws", ""]
+    if len(laws) == 1:
+        lines.append("One law only.")
+    else:
+        best = {law: 0 for law in laws}
+        rankings: dict[tuple[str, ...], int] = {}
+        samples = np.unique(cols["sample"])
+        for i in samples:
+            m = cols["sample"] == i
+            e = {law: float(cols[ERROR][m & (cols["law"] == law)][0]) for law in laws}
+            order = tuple(
+                sorted(laws, key=lambda law: e[law] if math.isfinite(e[law]) else math.inf)
+            )
+            rankings[order] = rankings.get(order, 0) + 1
+            best[order[0]] += 1
+        lines.append(
+            "Ranked by the largest end-effector error after the transient (smallest first), per "
+            "sample:"
+        )
+        lines += ["", "| ordering | samples |", "|---|---|"]
+        for order, count in sorted(rankings.items(), key=lambda kv: -kv[1]):
+            lines.append(f"| {' < '.join(order)} | {count} of {len(samples)} |")
+        every = sum(bool(cols["success"][(cols["sample"] == i)].all()) for i in samples)
+        lines += [
+            "",
+            f"Every law succeeds in {every} of {len(samples)} samples (the paper's claim 1: all "
+            "three track the end-effector position to millimetres after the transient). The law "
+            "with the smallest error: "
+            + ", ".join(f"{law} in {best[law]}" for law in laws)
+            + f" of {len(samples)} samples.",
+        ]
+    failures = [k for k in range(n) if cols["status"][k] != "ok"]
+    lines += ["", "## Failures", ""]
+    if not failures:
+        lines.append("None: every run finished.")
+    for k in failures[:20]:
+        lines.append(
+            f"- sample {cols['sample'][k]} {cols['law'][k]} ({cols['status'][k]}): "
+            f"{str(cols['error'][k])[:300]}"
+        )
+    if len(failures) > 20:
+        lines.append(f"- ... and {len(failures) - 20} more (column `error` of the table)")
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    return "\n".join(lines)
+
+
+def write_maps(spec: SweepSpec, out: str | Path) -> list[Path]:
+    """The figures and ``report.md`` of the finished sweep in ``out`` (module doc)."""
+    from eelume.study.sweep import read_results
+
+    out = Path(out)
+    cols = _columns(read_results(out))
+    written = []
+    if spec.parameters:
+        _success_figure(spec, cols, out / "success.png")
+        written.append(out / "success.png")
+        _metrics_figure(spec, cols, out / "metrics.png")
+        written.append(out / "metrics.png")
+        paths = [p.path for p in spec.parameters]
+        for i, a in enumerate(paths):
+            for b in paths[i + 1 :]:
+                target = out / f"map_{_slug(_label(a))}__{_slug(_label(b))}.png"
+                _pair_figure(spec, cols, a, b, target)
+                written.append(target)
+    text = _report(spec, cols, [p.name for p in written])
+    written.append(_write(out / REPORT, lambda tmp: tmp.write_text(text, encoding="utf-8")))
+    return written

@@ -175,7 +175,7 @@ _NOT_PLANT = frozenset(
         "joints",
     }
 )
-_CACHE_SIZE = 4
+_CACHE_SIZE = 8
 _plants: dict[Any, Any] = {}
 _controllers: dict[Any, Any] = {}
 
