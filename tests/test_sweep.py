@@ -30,6 +30,7 @@ name = "tiny"
 laws = ["sliding"]
 seed = 3
 samples = {samples}
+timeseries = [1]
 [set]
 "simulation.duration_s" = {duration}
 [parameters."simulation.control_period_s"]
@@ -88,6 +89,13 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
         assert r["status"] == "ok" and r["simulated_s"] == 0.5
     # the samples differ (the offsets are drawn): the metrics do too
     assert len({r["ee_position.max_transient"] for r in rows}) == 6
+    # the full time series of the sample asked for, and of no other
+    from eelume.sim.result import SimulationResult
+
+    saved = sorted(p.name for p in (out / sweep.TIMESERIES).iterdir())
+    assert saved == ["000001-sliding.npz"]
+    series = SimulationResult.load(out / sweep.TIMESERIES / saved[0])
+    assert len(series) == 501 and series.metadata["law"] == "sliding"
     # the robustness maps and the report of the complete sweep
     from eelume.study.robustness import write_maps
 

@@ -10,9 +10,10 @@ From the results table (:func:`eelume.study.sweep.read_results`), per law:
   against each parameter: every row is drawn, nothing is averaged away;
 * ``map_<a>__<b>.png`` -- for each pair of parameters, one panel per law: every sample at
   (a, b), coloured by its end-effector error (log), a ring around the samples that fail;
-* ``report.md`` -- the sweep's size and cost, the success rates, the largest tolerated value of
-  each parameter per law (every sample at or below it succeeds), the ordering of the laws per
-  sample, and the failures with their messages.
+* ``report.md`` -- the sweep's size and cost, the success rates, the interval of each
+  parameter around its nominal value that each law tolerates (every sample inside it succeeds,
+  whatever the other parameters), the ordering of the laws per sample, and the failures with
+  their messages.
 
 All of it is written atomically (temporary file, then rename).
 """

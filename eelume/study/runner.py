@@ -64,7 +64,7 @@ def simulator(
             backend=plant.backend,
         ),
         sensing=sc.sensing,
-        tau_ext=sc.disturbance.callback() if sc.disturbance is not None else None,
+        tau_ext=sc.disturbance.callback() if sc.disturbance and sc.disturbance.active else None,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     return sim

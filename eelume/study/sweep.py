@@ -81,15 +81,21 @@ _FLAGS = ("transient_over", "diverged", "success")
 _STATUS = ("ok", "diverged", "failed")
 
 
+def _row(spec: SweepSpec, index: int, law: str, error: str = "") -> dict[str, Any]:
+    """A row without metrics (status "failed" if ``error`` is given, else "ok")."""
+    row: dict[str, Any] = {"spec_hash": spec.hash, "sample": index, "law": law}
+    row |= spec.values(index)
+    row |= {name: math.nan for name in METRICS}
+    row |= {"transient_over": False, "diverged": False, "success": False}
+    row |= {"status": "failed" if error else "ok", "error": error}
+    return row | {"simulated_s": 0.0, "wall_time_s": 0.0}
+
+
 def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) -> dict[str, Any]:
     """The row of sample ``index`` under ``law``: its key, parameter values, metrics, status
     and error message (never raises for a failing simulation). ``out``: the sweep directory,
     where the time series of the spec's ``timeseries`` samples are saved."""
-    values = spec.values(index)
-    row: dict[str, Any] = {"spec_hash": spec.hash, "sample": index, "law": law, **values}
-    row |= {name: math.nan for name in METRICS}
-    row |= {"transient_over": False, "diverged": False, "success": False}
-    row |= {"status": "ok", "error": "", "simulated_s": 0.0, "wall_time_s": 0.0}
+    row = _row(spec, index, law)
     start = time.perf_counter()
     try:
         sc = spec.scenario(index)
@@ -449,7 +455,7 @@ def _compute(
             if link
             else "eelume sweep: no Dask dashboard (pip install bokeh)"
         )
-        futures = [
+        futures = {
             client.submit(
                 run_sample,
                 spec,
@@ -458,11 +464,15 @@ def _compute(
                 str(out.resolve()),
                 key=f"eelume-sweep-{spec.hash[:12]}-{i}-{law}",
                 pure=False,
-            )
+            ): (i, law)
             for i, law in todo
-        ]
+        }
         for future in as_completed(futures):
-            row = future.result()
+            try:
+                row = future.result()
+            except Exception as exc:  # the task itself was lost, e.g. it crashed its workers
+                i, law = futures[future]  # more often than Dask's allowed-failures: a row too
+                row = _row(spec, i, law, f"{type(exc).__name__}: {exc}")
             _write_row(spec, out, row)
             bar.update(row)
             future.release()

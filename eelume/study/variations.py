@@ -109,6 +109,7 @@ class Disturbance:
 
     @property
     def active(self) -> bool:
+        """False if tau_d is zero at all times (then the plant gets no external force)."""
         return bool(self.scale != 0.0 and (np.any(self.force) or np.any(self.amplitude)))
 
 
