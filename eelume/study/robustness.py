@@ -86,11 +86,18 @@ def success_rates(
 
 
 def tolerated(
-    cols: dict[str, np.ndarray], law: str, parameter: str, nominal: float
+    cols: dict[str, np.ndarray],
+    law: str,
+    parameter: str,
+    nominal: float,
+    where: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """The interval [lo, hi] around ``nominal`` of the values of ``parameter`` within which every
-    sample of ``law`` succeeds (the nearest failing values bound it; nan: none succeeds)."""
+    sample of ``law`` (among the rows ``where``, default all) succeeds: the nearest failing
+    values bound it; nan: none around the nominal succeeds."""
     mine = cols["law"] == law
+    if where is not None:
+        mine = mine & where
     x, ok = cols[parameter][mine], cols["success"][mine]
     good = x[ok]
     if not good.size:
@@ -173,7 +180,9 @@ def _metrics_figure(spec: SweepSpec, cols: dict[str, np.ndarray], path: Path) ->
 
 def _pair_figure(spec: SweepSpec, cols: dict[str, np.ndarray], a: str, b: str, path: Path) -> None:
     laws = spec.laws
-    fig, axes = plt.subplots(1, len(laws), figsize=(4.0 * len(laws), 3.6), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(laws), figsize=(4.0 * len(laws) + 1.2, 3.8), squeeze=False, layout="constrained"
+    )
     err = cols[ERROR]
     finite = err[np.isfinite(err)]
     lo = max(float(finite.min()) if finite.size else 1e-4, 1e-6)
@@ -198,7 +207,7 @@ def _pair_figure(spec: SweepSpec, cols: dict[str, np.ndarray], a: str, b: str, p
         )
         ax.set_title(LAW_LABELS[law], fontsize=9)
         ax.set_xlabel(_label(a))
-        ax.set_ylabel(_label(b))
+    axes[0][0].set_ylabel(_label(b))
     if sc is not None:
         fig.colorbar(sc, ax=list(axes[0]), label="max |x~1| after transient [m]")
     fig.suptitle(f"red ring: fails (|x~1| >= {1e3 * spec.tolerance:g} mm or diverged)", fontsize=9)
@@ -273,7 +282,7 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
         e, sat = cols[ERROR][m], cols["saturated_fraction"][m]
         ran = np.isfinite(e)
         med_e = 1e3 * float(np.median(e[ran])) if ran.any() else math.nan
-        med_sat = 100 * float(np.median(sat[ran])) if ran.any() else math.nan
+        med_sat = round(100 * float(np.median(sat[ran])), 1) if ran.any() else math.nan
         lines.append(
             f"| {law} | {int(cols['success'][m].sum())} / {int(m.sum())} | "
             f"{int((cols['status'][m] != 'ok').sum())} | {_fmt(med_e)} | {_fmt(med_sat)} |"
@@ -281,18 +290,24 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
     lines += ["", "## What each law tolerates", ""]
     lines.append(
         "The interval of each parameter around its nominal value within which every sample of "
-        "the law succeeds (over all values of the other parameters); '-' where none does."
+        "the law succeeds, the other grid parameters at their nominal values (where their grid "
+        "holds it; else over all their values); '-' where none does."
     )
     lines += [
         "",
         "| parameter (nominal) | " + " | ".join(laws) + " |",
         "|---|" + "---|" * len(laws),
     ]
+    nominals = {p.path: _nominal(spec, p.path) for p in params}
     for p in params:
-        nominal = _nominal(spec, p.path)
+        nominal = nominals[p.path]
+        where = np.ones(len(cols["law"]), dtype=bool)
+        for other in params:
+            if other is not p and other.grid is not None and nominals[other.path] in other.grid:
+                where &= cols[other.path] == nominals[other.path]
         cells = []
         for law in laws:
-            lo, hi = tolerated(cols, law, p.path, nominal)
+            lo, hi = tolerated(cols, law, p.path, nominal, where)
             cells.append(f"[{_fmt(lo)}, {_fmt(hi)}]" if math.isfinite(lo) else "-")
         lines.append(f"| `{p.path}` ({_fmt(nominal)}) | " + " | ".join(cells) + " |")
     for p in params:

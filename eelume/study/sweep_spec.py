@@ -203,7 +203,10 @@ def _parameter(r: TomlReader, path: str, tbl: Any) -> Parameter:
         values = r.vector(tbl, "grid", len(grid), f"{where}.grid")
         return Parameter(path, grid=tuple(float(x) for x in values))
     if "distribution" not in tbl:
-        raise r.fail(f"[{where}] needs 'grid' or 'distribution' ({sorted(DISTRIBUTIONS)})")
+        raise r.fail(
+            f"[{where}] needs 'grid' or 'distribution' ({sorted(DISTRIBUTIONS)}); a scenario "
+            'key is written quoted, [parameters."table.key"]'
+        )
     dist = r.get(tbl, "distribution", str, f"{where}.distribution")
     if dist not in DISTRIBUTIONS:
         raise r.fail(
