@@ -386,5 +386,9 @@ def write_maps(spec: SweepSpec, out: str | Path) -> list[Path]:
                 _pair_figure(spec, cols, a, b, target)
                 written.append(target)
     text = _report(spec, cols, [p.name for p in written])
-    written.append(_write(out / REPORT, lambda tmp: tmp.write_text(text, encoding="utf-8")))
+
+    def report(tmp: Path) -> None:
+        tmp.write_text(text, encoding="utf-8")
+
+    written.append(_write(out / REPORT, report))
     return written
