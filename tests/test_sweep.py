@@ -247,6 +247,37 @@ def test_bad_specs_name_the_key(tmp_path: Path, old: str, new: str, needle: str)
     assert str(path) in str(err.value)
 
 
+def test_gains_saturation_and_sensing_are_sweepable(tmp_path: Path) -> None:
+    """Existing scenario keys through the same paths: a gain on every entry, the saturation
+    mode, a sensing delay (an integer key) and noise."""
+    text = """format = "eelume-sweep/1"
+name = "keys"
+samples = 2
+[set]
+"gains.ee_position.K_S[:]" = 30.0
+"gains.joints.K[2]" = 12.5
+"actuators.saturation" = "priority"
+[parameters."sensing.delay_samples"]
+grid = [0, 2]
+[parameters."sensing.position_std_m"]
+distribution = "log_uniform"
+low = 1e-4
+high = 1e-2
+"""
+    path = tmp_path / "keys.toml"
+    path.write_text(text, encoding="utf-8")
+    spec = load_sweep_spec(path)
+    assert spec.samples == 2 and spec.laws == ("impedance", "sliding", "sliding_mode")
+    sc = spec.scenario(1)
+    assert sc.gains["ee_position"].K_S.tolist() == [30.0] * 3
+    assert sc.gains["joints"].K[2] == 12.5 and sc.gains["joints"].K[1] == 10.0
+    assert sc.saturation == "priority"
+    assert sc.sensing.delay_samples == 2
+    assert 1e-4 <= sc.sensing.position_std <= 1e-2
+    assert sc.sensing.position_std == spec.values(1)["sensing.position_std_m"]
+    assert spec.scenario(0).sensing.delay_samples == 0
+
+
 def test_cli_reports_a_bad_spec(tmp_path: Path, capsys) -> None:
     path = _spec(tmp_path, text=SPEC.replace("samples = {samples}", "samples = 0"))
     assert main(["sweep", str(path), "--out", str(tmp_path / "x")]) == 2

@@ -160,6 +160,8 @@ def _assign(doc: dict, path: str, value: Any, source: str, where: str) -> None:
             f"{source}: [{where}]: {path!r} is no scenario key path (table.key, table.key[i] or "
             "table.key[:])"
         )
+    if isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
+        value = int(value)  # a whole number reaches integer keys (e.g. sensing.delay_samples)
     keys, index = match.group(1).split("."), match.group(2)
     tbl = doc
     for k, key in enumerate(keys[:-1]):
