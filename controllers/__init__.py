@@ -28,6 +28,7 @@ Ass. 4     ``projectors.SingularityPolicy``       sigma_min(Jbar_i), cond(Jbar)
 """
 
 from controllers.controller import TaskPriorityController
+from controllers.force_feedback import ExternalForceFeedback
 from controllers.gains import LevelGains
 from controllers.laws import LAWS, smooth_sign
 from controllers.projectors import ProjectorChain, SingularityPolicy, SingularityWarning
@@ -46,6 +47,7 @@ __all__ = [
     "LAWS",
     "CallableReference",
     "ConstantReference",
+    "ExternalForceFeedback",
     "LevelGains",
     "PiecewiseQuinticReference",
     "ProjectorChain",

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from controllers.force_feedback import decoupled_forces, level_acceleration
 from controllers.laws import LevelTerms
 from controllers.projectors import ProjectorChain
 from eelume.errors import ShapeError
@@ -55,6 +56,16 @@ class NumpyStep:
         diag: dict[str, np.ndarray] = {"t": np.array(t)}
         tau = g.copy()
         V, forces = [], []
+        # Remark 4 (controllers.force_feedback): measured tau^_ext decoupled per level (25)
+        fb = ctl.force_feedback
+        f_hat = (
+            decoupled_forces(chain.Jbar_inv_blocks, fb.measure(t, q, v, ctl.nv))
+            if fb is not None
+            else None
+        )
+        # feedforward "actual": the higher levels' actual xdot_j and predicted xddot_j, top down
+        xdot_act: list[np.ndarray] = []
+        xddot_act: list[np.ndarray] = []
         for k in range(ctl.r):
             task = ctl.stack.tasks[k]
             x = np.asarray(state.x[k], dtype=float)
@@ -66,6 +77,9 @@ class NumpyStep:
                 xd_dot_aug = np.concatenate([s.xdot for s in samples[:k]])
                 xd_ddot_aug = np.concatenate([s.xddot for s in samples[:k]])
                 gamma_d = chain.gamma(k, xd_dot_aug, xd_ddot_aug)
+            elif ctl.feedforward == "actual" and k > 0:
+                # gamma_i(xdot^aug_{i-1}, xddot^aug_{i-1}) of the ACTUAL higher-level motion
+                gamma_d = chain.gamma(k, np.concatenate(xdot_act), np.concatenate(xddot_act))
             else:
                 gamma_d = np.zeros(ctl.dims[k])
             Mbar_k = chain.Mbar_blocks[k]
@@ -94,8 +108,27 @@ class NumpyStep:
                 if j != k:
                     coupling += (chain.mu_block(k, j) + chain.delta_block(k, j)) @ chain.v_levels[j]
             # (19): tau += Jbar_i^T (F_i + [tau_mu + tau_delta]_i)
-            tau_level = chain.Jbar_levels[k].T @ (F_k + coupling)
+            feedback = np.zeros(ctl.dims[k])
+            if f_hat is not None and not ctl.compliant[k]:
+                feedback = -f_hat[k]  # Remark 4 (a): no external force on a non-compliant level
+            tau_level = chain.Jbar_levels[k].T @ (F_k + coupling + feedback)
             tau += tau_level
+            if ctl.feedforward == "actual":  # this level's acceleration by its loop (22)
+                acting = F_k + (f_hat[k] if f_hat is not None and ctl.compliant[k] else 0.0)
+                prev_dot = np.concatenate(xdot_act) if k else np.zeros(0)
+                prev_ddot = np.concatenate(xddot_act) if k else np.zeros(0)
+                xddot_k = level_acceleration(
+                    Mbar_k,
+                    level.h,
+                    chain.v_levels[k],
+                    acting,
+                    chain.B[k],
+                    chain.Bdot[k],
+                    prev_dot,
+                    prev_ddot,
+                )
+                xdot_act.append(chain.xdot[k])
+                xddot_act.append(xddot_k)
 
             forces.append(F_k)
             V.append(V_k)
@@ -109,6 +142,8 @@ class NumpyStep:
             diag[f"gamma_d_{n}"] = gamma_d
             diag[f"sigma_min_{n}"] = np.array(chain.sigma_min[k])
             diag[f"tau_level_{n}"] = tau_level
+            if f_hat is not None:
+                diag[f"f_ext_hat_{n}"] = f_hat[k]
         diag["V"] = np.array(V)
         diag["sigma_min"] = chain.singular_values_min.copy()
         diag["cond_Jbar"] = np.array(chain.cond)

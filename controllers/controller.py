@@ -18,6 +18,15 @@ Top-down feedforward (docs/control.md, option ``feedforward``):
   levels' tracking errors, and vanishes once they have converged.
 - ``"off"``: no gamma term; the closed loop of level i is disturbed by
   -gamma_i(xdot^aug_{i-1}, xddot^aug_{i-1}).
+- ``"actual"`` (Remark 4 (b), :mod:`controllers.force_feedback`): gamma_i of the ACTUAL
+  higher-level motion, xdot_j = J_j zeta and xddot_j predicted by the higher levels' closed loops
+  (22) with the measured external force of ``force_feedback`` (zero without it); with an exact
+  model and sensor the top-down disturbance vanishes even while a higher level is pushed off
+  its reference (in contact). NumPy backend only.
+
+External-force feedback (Remark 4 (a), option ``force_feedback``): with the measured tau^_ext
+decoupled per level, f^_ext,i = (Jbar^-T tau^_ext)_i, tau gains -sum_{i not in C} Jbar_i^T
+f^_ext,i: the external force acts only on the compliant levels C (docs/control.md section 10).
 
 Result: with an exact model and no external force, level i obeys
 Mbar_i vdot_i + (mu_ii + delta_ii) v_i = F_i  (18)/(22).
@@ -33,6 +42,7 @@ import numpy as np
 
 from controllers._compiled import CompiledStep
 from controllers._numpy import NumpyStep
+from controllers.force_feedback import ExternalForceFeedback
 from controllers.laws import make_law
 from controllers.projectors import ProjectorChain, SingularityPolicy
 from controllers.protocols import (
@@ -64,7 +74,11 @@ class TaskPriorityController:
         references: per task, a :class:`~controllers.references.Reference`, a callable
             ``t -> (x_d, xdot_d, xddot_d)`` or a constant array; sequence or mapping by name.
         law: ``"impedance"`` (26), ``"sliding"`` (28) or ``"sliding_mode"`` (33).
-        feedforward: ``"desired"`` or ``"off"`` (see the module docstring).
+        feedforward: ``"desired"``, ``"off"`` or ``"actual"`` (see the module docstring).
+        force_feedback: an :class:`~controllers.force_feedback.ExternalForceFeedback` (Remark 4:
+            the measured external force removed from the non-compliant levels), or None.
+            ``"actual"`` and ``force_feedback`` are computed by the NumPy backend only (the
+            compiled backend raises BackendError).
         eps: smoothing of sgn(s) ~ s / (|s| + eps) for ``"sliding_mode"`` (default 0.01).
         singularity: :class:`~controllers.projectors.SingularityPolicy` for Assumption 4.
         backend: how the step is computed, resolved once here. ``"compiled"`` (default): the
@@ -108,6 +122,7 @@ class TaskPriorityController:
         checks: str = "fast",
         diagnostics: bool = True,
         whole_step: bool = True,
+        force_feedback: ExternalForceFeedback | None = None,
     ) -> None:
         for attr in missing(model, ControllerModel):
             raise ControllerError(f"the controller model has no attribute {attr!r}")
@@ -134,8 +149,21 @@ class TaskPriorityController:
                 f"Assumption 2: the task dimensions {dict(zip(self.names, self.dims, strict=True))}"
                 f" sum to {sum(self.dims)}, the model has nv = {self.nv} degrees of freedom"
             )
-        if feedforward not in ("desired", "off"):
-            raise ControllerError(f"feedforward must be 'desired' or 'off', got {feedforward!r}")
+        if feedforward not in ("desired", "off", "actual"):
+            raise ControllerError(
+                f"feedforward must be 'desired', 'off' or 'actual', got {feedforward!r}"
+            )
+        if force_feedback is not None and not isinstance(force_feedback, ExternalForceFeedback):
+            raise ControllerError(
+                "force_feedback must be a controllers.ExternalForceFeedback, got "
+                f"{force_feedback!r}"
+            )
+        self.force_feedback = force_feedback
+        self.compliant = (
+            force_feedback.compliant_levels(self.names)
+            if force_feedback is not None
+            else (True,) * self.r
+        )
         if not (isinstance(eps, (int, float)) and math.isfinite(eps) and eps > 0):
             raise ControllerError(f"eps of sgn(s) ~ s/(|s|+eps) must be > 0, got {eps!r}")
         if singularity is not None and not isinstance(singularity, SingularityPolicy):
@@ -160,11 +188,17 @@ class TaskPriorityController:
             "checks": checks,
             "diagnostics": diagnostics,
             "whole_step": whole_step,
+            "force_feedback": force_feedback,
         }
         self._step: NumpyStep | CompiledStep
         self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
         if backend == "numpy":
             self._step = self._oracle = NumpyStep(self)
+        elif force_feedback is not None or feedforward == "actual":
+            raise BackendError(
+                "external-force feedback (force_feedback=...) and feedforward='actual' "
+                "(Remark 4) are computed by the NumPy backend only; use backend='numpy'"
+            )
         else:
             lacks = missing(model, SymbolicModel) + [
                 f"stack.{a}" for a in missing(stack, SymbolicTaskStack)

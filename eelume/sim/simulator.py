@@ -56,6 +56,20 @@ ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
 @runtime_checkable
+class RecordedExternalForce(Protocol):
+    """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
+    ``reset()`` at the start of a run; ``record(t, q, v)`` once per logged sample, with the
+    true state, before the controller is sampled there; it advances the force's state (friction
+    anchors, sensor filters) and returns arrays logged in the result's diagnostics."""
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+    def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]: ...
+
+
+@runtime_checkable
 class Controller(Protocol):
     """What the simulator needs of a controller: tau (nv,) [N, N m] at (t, q, v).
 
@@ -269,9 +283,15 @@ class Simulator:
         # B at the current state: from the held-input step, else from the terms in the loop
         B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
         k = rows = 0  # rows: samples logged so far (all finite)
+        recorder = self.tau_ext if isinstance(self.tau_ext, RecordedExternalForce) else None
+        if recorder is not None:
+            recorder.reset()
         try:
             for k in range(n_steps + 1):
                 t = k * self.dt
+                if recorder is not None:  # contacts' state, sensors: at the accepted state
+                    for name, value in recorder.record(t, q, v).items():
+                        diags.setdefault(name, []).append(np.asarray(value))
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B

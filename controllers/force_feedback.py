@@ -1,0 +1,118 @@
+"""External-force feedback, the paper's Remark 4 (derivation: docs/control.md section 10).
+
+With a measured external generalized force tau^_ext (e.g. a wrist force/torque sensor,
+tau^_ext = J_S^T W_meas) the controller can
+
+(a) decouple it level by level, f^_ext,i = (Jbar^-T tau^_ext)_i = (Jbar^-1)_i^T tau^_ext
+    (so tau^_ext = sum_i Jbar_i^T f^_ext,i, (25)), and add
+
+        tau_ff = - sum_{i not in C} Jbar_i^T f^_ext,i                                   (19 + ff)
+
+    to (19): the external force then acts only on the levels of the chosen compliant set C
+    (default: the top level), where the specified compliance (38)/(40) is wanted;
+
+(b) compensate the top-down disturbance with the ACTUAL motion of the higher levels
+    (``feedforward="actual"`` of the controller): gamma_i(xdot^aug_{i-1}, xddot^aug_{i-1}) of
+    (23)-(24) with the measured task velocities xdot_j = J_j zeta and the accelerations the closed
+    loop (22) gives them,
+
+        vdot_j = Mbar_j^-1 (F_j + [j in C] f^_ext,j - h_j v_j),
+        xddot_j = vdot_j + B_j xddot^aug_{j-1} + Bdot_j xdot^aug_{j-1}    (d/dt of (13)),
+
+    computed from the top: F_j of level j needs only the levels above it (no algebraic loop).
+
+:class:`ExternalForceFeedback` is the controller option (``TaskPriorityController(...,
+force_feedback=...)``); :func:`decoupled_forces` and :func:`level_acceleration` are the two
+formulas above, used by the controller step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from eelume.errors import ControllerError, ShapeError, StateError
+
+__all__ = ["ExternalForceFeedback", "decoupled_forces", "level_acceleration"]
+
+ExternalForceSource = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ExternalForceFeedback:
+    """Remark 4's external-force feedback (module docstring).
+
+    ``source(t, q, v) -> tau^_ext`` (nv,) [N, N m]: the measured external generalized force
+    (``eelume.sim.force_sensor.ForceTorqueSensor.generalized_force``, or for exact sensing the
+    simulator's own ``tau_ext``); ``compliant``: the names of the compliant levels C (default:
+    the top level only); every other level gets -Jbar_i^T f^_ext,i.
+    """
+
+    source: ExternalForceSource
+    compliant: Sequence[str] | None = None
+
+    def __post_init__(self) -> None:
+        if not callable(self.source):
+            raise ControllerError(
+                f"ExternalForceFeedback: source must be a callable (t, q, v) -> tau_ext, got "
+                f"{self.source!r}"
+            )
+        if self.compliant is not None and (
+            isinstance(self.compliant, str) or not isinstance(self.compliant, Sequence)
+        ):
+            raise ControllerError(
+                "ExternalForceFeedback: compliant must be a sequence of task names, got "
+                f"{self.compliant!r}"
+            )
+
+    def compliant_levels(self, names: Sequence[str]) -> tuple[bool, ...]:
+        """Per level (priority order): is it compliant? ControllerError if the set is empty or
+        names a task that is not in the stack."""
+        if self.compliant is None:
+            return tuple(k == 0 for k in range(len(names)))
+        chosen = list(self.compliant)
+        unknown = [c for c in chosen if c not in names]
+        if unknown or not chosen:
+            raise ControllerError(
+                f"ExternalForceFeedback: the compliant levels {chosen} must name at least one "
+                f"task of the stack {list(names)}" + (f"; unknown: {unknown}" if unknown else "")
+            )
+        return tuple(name in chosen for name in names)
+
+    def measure(self, t: float, q: np.ndarray, v: np.ndarray, nv: int) -> np.ndarray:
+        """tau^_ext (nv,) from the source, checked."""
+        tau = np.asarray(self.source(t, q, v), dtype=float)
+        if tau.shape != (nv,):
+            raise ShapeError(
+                f"ExternalForceFeedback: the source returned tau_ext of shape {tau.shape}, "
+                f"expected ({nv},)"
+            )
+        if not np.all(np.isfinite(tau)):
+            raise StateError(f"ExternalForceFeedback: non-finite tau_ext at t = {t:.6f} s")
+        return tau
+
+
+def decoupled_forces(
+    Jbar_inv_blocks: Sequence[np.ndarray], tau_ext: np.ndarray
+) -> list[np.ndarray]:
+    """f^_ext,i = (Jbar^-1)_i^T tau_ext per level (25); ``Jbar_inv_blocks[k]`` (n, m_k)."""
+    return [block.T @ tau_ext for block in Jbar_inv_blocks]
+
+
+def level_acceleration(
+    Mbar: np.ndarray,
+    h: np.ndarray,
+    v_level: np.ndarray,
+    force: np.ndarray,
+    B: np.ndarray,
+    Bdot: np.ndarray,
+    xdot_aug_prev: np.ndarray,
+    xddot_aug_prev: np.ndarray,
+) -> np.ndarray:
+    """xddot_i of level i from its decoupled closed loop (22) with the total force ``force``
+    (F_i plus the external force left on it): vdot_i = Mbar_i^-1 (force - h_i v_i), then
+    xddot_i = vdot_i + B_i xddot^aug_{i-1} + Bdot_i xdot^aug_{i-1} (13)."""
+    vdot = np.linalg.solve(Mbar, force - h @ v_level)
+    return vdot + B @ xddot_aug_prev + Bdot @ xdot_aug_prev
