@@ -18,9 +18,10 @@ the controller's external-force feedback (Remark 4, docs/control.md section 10).
 Measurement model, per component, seeded (``seed``):
 
     W_meas = y + bias + n,   n ~ N(0, std^2)   (``force_std`` [N], ``torque_std`` [N m])
-    y: first-order low-pass of the true wrench, time constant T = 1 / (2 pi ``bandwidth``) [s],
-       discretised exactly for a sampled input: y_k = y_{k-1} + (1 - exp(-(t_k - t_{k-1}) / T))
-       (W_k - y_{k-1}); the sensor is at steady state before its first sample (y_0 = W_0).
+    y: first-order low-pass T ydot = W - y of the true wrench, time constant
+       T = 1 / (2 pi ``bandwidth``) [s], discretised exactly for the input held between samples
+       (zero-order hold): y_k = y_{k-1} + (1 - exp(-(t_k - t_{k-1}) / T)) (W_{k-1} - y_{k-1});
+       the sensor is at steady state before its first sample (y_0 = W_0).
 
 An ideal sensor (no noise, no bandwidth) is evaluated at the state it is asked about, so a
 controller evaluated at every integrator stage sees the exact wrench (plus ``bias``). Otherwise
@@ -119,6 +120,7 @@ class ForceTorqueSensor:
         """A fresh run: the generator re-seeded, the filter and the last sample forgotten."""
         self.rng = np.random.default_rng(self.seed)
         self._y: np.ndarray | None = None
+        self._w: np.ndarray | None = None
         self._t: float | None = None
         self.last: np.ndarray | None = None
 
@@ -139,13 +141,13 @@ class ForceTorqueSensor:
         """Take one sample at the true state (t, q, v): filter, bias, noise; stored as
         :attr:`last` and returned (6,). Called once per simulation step."""
         w = self.true_wrench(t, q, v)
-        if self._y is None or self.time_constant is None:
+        if self._y is None or self._w is None or self.time_constant is None:
             y = w
-        else:
+        else:  # the input held over [t_{k-1}, t_k) is the previous sample's wrench
             elapsed = max(t - (t if self._t is None else self._t), 0.0)
             alpha = 1.0 - math.exp(-elapsed / self.time_constant)
-            y = self._y + alpha * (w - self._y)
-        self._y, self._t = y, float(t)
+            y = self._y + alpha * (self._w - self._y)
+        self._y, self._w, self._t = y, w, float(t)
         noise = self.rng.standard_normal(6) * self.std if self.std.any() else np.zeros(6)
         self.last = y + self.bias + noise
         return self.last.copy()
