@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from controllers import TaskPriorityController
 from controllers.references import CallableReference, ConstantReference
 from eelume.sim.contact import Interaction
 from eelume.sim.result import SimulationResult
@@ -50,15 +51,30 @@ class Scene:
     ):
         """The study's controller of ``law`` with the end-effector position following
         ``ee_reference(t) -> (x_d, xdot_d, xddot_d)``, the other tasks held at their set points."""
-        self.setup.references = dict(self.setup.references)
-        self.setup.references["ee_position"] = CallableReference(ee_reference, 3)
-        self.setup.references["joints"] = ConstantReference(self.setup.scenario.joints)
-        return self.setup.controller(law, backend=backend, **options)
+        setup, sc = self.setup, self.setup.scenario
+        references = dict(setup.references)
+        references["ee_position"] = CallableReference(ee_reference, 3)
+        references["joints"] = ConstantReference(sc.joints)
+        model = setup.controller_model.replace(backend=backend)
+        options = {"feedforward": sc.feedforward, "eps": sc.sign_epsilon, **options}
+        gains = {name: sc.gains[name].as_mapping() for name in sc.task_order}
+        return TaskPriorityController(
+            model, setup.stack, gains, references, law=law, backend=backend, **options
+        )
 
-    def run(self, controller, env: Interaction, duration: float, **kw: Any) -> SimulationResult:
+    def run(
+        self,
+        controller,
+        env: Interaction,
+        duration: float,
+        v0: np.ndarray | None = None,
+        **kw: Any,
+    ) -> SimulationResult:
+        """Simulate from the reference configuration (at rest, or with velocity ``v0``)."""
         options = {"dt": DT, "continuous": True, "actuation": "direct", **kw}
         sim = Simulator(self.plant, controller, tau_ext=env, **options)
-        return sim.run(self.setup.q_ref, np.zeros(self.plant.nv), duration, progress=False)
+        v = np.zeros(self.plant.nv) if v0 is None else v0
+        return sim.run(self.setup.q_ref, v, duration, progress=False)
 
     def tip(self, result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
         """(positions (N, 3), LOCAL_WORLD_ALIGNED linear velocities (N, 3)) of the end-effector."""

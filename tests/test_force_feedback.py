@@ -1,0 +1,244 @@
+"""External-force feedback, the paper's Remark 4 (issue 15, item 3; docs/control.md section 10).
+
+The Eelume of the study (exact model, continuous control, ideal actuators; the BlueVolta is on
+another branch) in contact, its end-effector measured by a wrist force/torque sensor. At states
+along the simulated contact, with the plant's TRUE acceleration zeta_dot (forward dynamics with
+the applied tau and the contact's tau_ext), each level's closed loop is evaluated:
+
+    (38) impedance: Mbar_i x~ddot_i + (h_i + D_i) x~dot_i + K_i x~_i = [i in C] F_ext,i
+    (40) sliding:   Mbar_i s_dot_i + (h_i + D_i) s_i + K_i x~_i   = [i in C] F_ext,i
+
+(h_i = mu_ii + delta_ii, F_ext,i = (Jbar^-T tau_ext)_i (25)) and its residual is compared with the
+largest of its terms over the contact. With the feedback, every level below the compliant set C
+obeys its UNDISTURBED loop; without it the top-down disturbance (and, for a wrench, the force on
+the lower levels) leaves an O(1) residual; the top level obeys its compliant loop either way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from contact_scenes import scene
+
+from controllers import ExternalForceFeedback
+from controllers.references import PiecewiseQuinticReference
+from eelume.errors import BackendError, ControllerError
+from eelume.sim.contact import DockingContact, Interaction, PlaneContact
+from eelume.sim.force_sensor import ForceTorqueSensor
+
+TASKS = ("ee_position", "ee_orientation", "joints")
+
+
+def _push(p: np.ndarray):
+    """The end-effector reference: 10 cm forward along a quintic in 2 s (the wall is 1 cm ahead)."""
+    move = PiecewiseQuinticReference([0.0, 2.0], [p, p + np.array([0.1, 0, 0])])
+
+    def f(t: float) -> tuple:
+        s = move.evaluate(t)
+        return s.x, s.xdot, s.xddot
+
+    return f
+
+
+def _loop_residuals(sc, ctl, env, result, law, compliant, every=5):
+    """Per level: max |residual| / max |term| of (38)/(40) over the samples in contact."""
+    stack, plant = sc.setup.stack, sc.plant
+    residual, scale = np.zeros(3), np.zeros(3)
+    (name,) = [n for n in result.diagnostics if n.startswith("contact_")]
+    samples = 0
+    for k in range(0, len(result.t), every):
+        if not np.abs(result.diagnostics[name][k]).max() > 0:
+            continue
+        samples += 1
+        t, q, v = result.t[k], result.q[k], result.v[k]
+        tau = ctl.command(t, q, v)
+        diag, chain = ctl.diagnostics(), ctl.chain
+        tau_ext = env(t, q, v)
+        zeta_dot = plant.forward_dynamics(q, v, tau, tau_ext)
+        state = stack.evaluate(q, v)
+        for i, task in enumerate(TASKS):
+            g = sc.gains(task)
+            xddot = state.J[i] @ zeta_dot + state.Jdot[i] @ v
+            x_tilde_ddot = xddot - ctl.references[i].evaluate(t).xddot
+            xt, xtd = diag[f"x_tilde_{i + 1}"], diag[f"x_tilde_dot_{i + 1}"]
+            H = chain.mu_block(i, i) + chain.delta_block(i, i) + np.diag(g.D)
+            if law == "impedance":
+                z, z_dot = xtd, x_tilde_ddot
+            else:
+                z, z_dot = xtd + g.lam * xt, x_tilde_ddot + g.lam * xtd
+            terms = [chain.Mbar_blocks[i] @ z_dot, H @ z, g.K * xt]
+            F_ext = chain.Jbar_inv_blocks[i].T @ tau_ext if compliant[i] else 0.0
+            r = sum(terms) - F_ext
+            residual[i] = max(residual[i], np.abs(r).max())
+            scale[i] = max(scale[i], *(np.abs(x).max() for x in terms))
+    assert samples > 20
+    return residual / scale
+
+
+@pytest.mark.parametrize(
+    ("law", "feedback"),
+    [("impedance", True), ("sliding", True), ("impedance", False)],
+)
+def test_lower_levels_undisturbed_in_contact(law: str, feedback: bool) -> None:
+    """Wall push (frictionless plane, k = 2000 N/m; the robot starts with a random velocity so
+    that every level's loop is excited). With the exact wrist sensor and Remark 4 (a) + (b)
+    (``force_feedback``, ``feedforward="actual"``) levels 2 and 3 obey their undisturbed loops to
+    1e-3 of their largest term (issue; measured 6e-12: the exact model makes it an identity up
+    to rounding, asserted at 1e-8); without the feedback (the study's feedforward of the DESIRED
+    motion) the residual is O(1) (measured 1.0 and 1.45): the top level is pushed off its
+    reference by the wall, and gamma_i of its desired motion is wrong. The top level obeys its
+    compliant loop with F_ext,1 in both cases (measured 2e-14: strict priority unchanged)."""
+    sc = scene()
+    p = sc.p_ref
+    wall = PlaneContact(
+        sc.model, "end_effector", p + np.array([0.01, 0, 0]), [-1, 0, 0], 2e3, 200.0
+    )
+    sensor = ForceTorqueSensor(sc.model, "end_effector", [wall], name="wrist")
+    env = Interaction([wall], [sensor])
+    options = (
+        {"feedforward": "actual", "force_feedback": ExternalForceFeedback(sensor.generalized_force)}
+        if feedback
+        else {}
+    )
+    ctl = sc.controller(law, _push(p), backend="numpy", **options)
+    v0 = 0.05 * np.random.default_rng(0).standard_normal(sc.plant.nv)
+    result = sc.run(ctl, env, 2.5, v0=v0)
+    ratio = _loop_residuals(sc, ctl, env, result, law, (True, False, False))
+    print(f"\n{law}, feedback {feedback}: residual / largest term per level {ratio}")
+    assert ratio[0] < 1e-10
+    if feedback:
+        assert ratio[1:].max() < 1e-8
+    else:
+        assert ratio[1:].min() > 0.3
+
+
+def _last(result):
+    return result.q[-1], result.v[-1]
+
+
+@pytest.mark.parametrize("compliant", [("ee_position",), ("ee_position", "ee_orientation"), None])
+def test_wrench_acts_only_on_the_compliant_levels(compliant: tuple[str, ...] | None) -> None:
+    """Remark 4 (a): docked to a handle (6-D spring, k = 500 N/m, k_r = 20 N m/rad, the handle 2 cm
+    and 0.1 rad off the reference pose) the wrench enters level 1 AND level 2 (F_ext,2 != 0).
+    With the feedback only the levels of C feel it: the levels outside C obey their undisturbed
+    loops (1e-7; measured <= 2.5e-9), the levels in C their compliant loops with F_ext,i.
+    ``None``: feedforward "actual" without (a): the torque disturbs level 2 (O(1))."""
+    sc = scene()
+    p = sc.p_ref
+    handle = pin.SE3(
+        sc.setup.R_ref @ pin.exp3(np.array([0.0, 0.1, 0.05])), p + np.array([0.02, 0.01, 0])
+    )
+    dock = DockingContact(sc.model, "end_effector", handle, 500.0, 100.0, 20.0, 5.0)
+    env = Interaction([dock])
+    feedback = None if compliant is None else ExternalForceFeedback(env, compliant=compliant)
+    ctl = sc.controller(
+        "impedance",
+        lambda t: (p, np.zeros(3), np.zeros(3)),
+        backend="numpy",
+        feedforward="actual",
+        force_feedback=feedback,
+    )
+    v0 = 0.05 * np.random.default_rng(1).standard_normal(sc.plant.nv)  # excite every level
+    result = sc.run(ctl, env, 1.5, v0=v0)
+    in_C = tuple(name in (compliant or ("ee_position",)) for name in TASKS)
+    chain = ctl.chain
+    assert chain is not None
+    F2 = chain.Jbar_inv_blocks[1].T @ env(result.t[-1], *_last(result))
+    assert np.abs(F2).max() > 0.1  # the wrench does load level 2
+    ratio = _loop_residuals(sc, ctl, env, result, "impedance", in_C)
+    print(f"\ncompliant {compliant}: residual / largest term per level {ratio}")
+    if compliant is None:
+        assert ratio[1] > 0.1
+    else:
+        assert ratio.max() < 1e-7
+
+
+def test_noisy_band_limited_sensor_stays_stable() -> None:
+    """The same push with a realistic wrist sensor (0.5 N / 0.05 N m noise, 20 Hz bandwidth,
+    sampled every 4 ms) and a sampled controller (zero-order hold): the contact stays stable (no
+    divergence, the contact force settles to the exact-sensing value within 5 %); the price is a
+    lower-level error, reported. Measured over 3 s: max |x~_3| 0.105 rad (exact sensing 4e-3),
+    max |x~_2| 5e-3 rad (exact 1e-4); over 12 s |x~_3| stays below 0.17 rad. A sensor BIAS is
+    worse: (b) turns it into a permanent error of the predicted accelerations (0.2 N: |x~_3|
+    2.4 rad after 11 s), so the sensor must be tared (docs/control.md section 10)."""
+    sc = scene()
+    p = sc.p_ref
+    runs = {}
+    for kind in ("exact", "noisy"):
+        wall = PlaneContact(
+            sc.model, "end_effector", p + np.array([0.01, 0, 0]), [-1, 0, 0], 2e3, 200.0
+        )
+        kw = (
+            {"force_std": 0.5, "torque_std": 0.05, "bandwidth": 20.0, "seed": 1}
+            if kind == "noisy"
+            else {}
+        )
+        sensor = ForceTorqueSensor(sc.model, "end_effector", [wall], **kw)
+        ctl = sc.controller(
+            "impedance",
+            _push(p),
+            backend="numpy",
+            feedforward="actual",
+            force_feedback=ExternalForceFeedback(sensor.generalized_force),
+        )
+        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 3.0, continuous=False)
+    F = {k: -r.diagnostics["contact_plane"][-1, 0] for k, r in runs.items()}
+    e3 = {k: np.abs(r.diagnostics["x_tilde_3"][r.t > 0.5]).max() for k, r in runs.items()}
+    e2 = {k: np.abs(r.diagnostics["x_tilde_2"][r.t > 0.5]).max() for k, r in runs.items()}
+    print(
+        f"\nnoisy sensor: contact force {F['noisy']:.3f} N (exact {F['exact']:.3f} N); after 0.5 s "
+        f"max|x~_2| {e2['noisy']:.2e} rad (exact {e2['exact']:.2e}), max|x~_3| {e3['noisy']:.2e} "
+        f"rad (exact {e3['exact']:.2e})"
+    )
+    assert F["exact"] > 1.0
+    assert F["noisy"] == pytest.approx(F["exact"], rel=0.05)
+    assert e3["noisy"] < 0.2 and e2["noisy"] < 0.02  # stable: bounded lower-level errors
+    assert e3["exact"] < 1e-2
+
+
+def test_force_feedback_validation() -> None:
+    sc = scene()
+    p = sc.p_ref
+    wall = PlaneContact(sc.model, "end_effector", p, [-1, 0, 0], 100.0)
+
+    def hold(t: float) -> tuple:
+        return p, np.zeros(3), np.zeros(3)
+
+    with pytest.raises(
+        ControllerError, match=r"must name at least one task .* unknown: \['gripper'\]"
+    ):
+        sc.controller(
+            "impedance",
+            hold,
+            backend="numpy",
+            force_feedback=ExternalForceFeedback(wall, compliant=["gripper"]),
+        )
+    with pytest.raises(ControllerError, match="must name at least one task"):
+        sc.controller(
+            "impedance",
+            hold,
+            backend="numpy",
+            force_feedback=ExternalForceFeedback(wall, compliant=[]),
+        )
+    with pytest.raises(ControllerError, match="compliant must be a sequence of task names"):
+        ExternalForceFeedback(wall, compliant="ee_position")
+    with pytest.raises(ControllerError, match="source must be a callable"):
+        ExternalForceFeedback(np.zeros(14))  # type: ignore[arg-type]
+    with pytest.raises(ControllerError, match="force_feedback must be a controllers.Ext"):
+        sc.controller("impedance", hold, backend="numpy", force_feedback=wall)
+    with pytest.raises(ControllerError, match="feedforward must be 'desired', 'off' or 'actual'"):
+        sc.controller("impedance", hold, backend="numpy", feedforward="measured")
+    # the compiled backend does not compute Remark 4: a clear error, never a silent difference
+    with pytest.raises(BackendError, match="NumPy backend only; use backend='numpy'"):
+        sc.controller("impedance", hold, force_feedback=ExternalForceFeedback(wall))
+    with pytest.raises(BackendError, match="NumPy backend only"):
+        sc.controller("impedance", hold, feedforward="actual")
+    bad = sc.controller(
+        "impedance",
+        hold,
+        backend="numpy",
+        force_feedback=ExternalForceFeedback(lambda t, q, v: np.zeros(3)),
+    )
+    with pytest.raises(Exception, match=r"tau_ext of shape \(3,\), expected \(14,\)"):
+        bad.command(0.0, sc.setup.q_ref, np.zeros(14))
