@@ -116,7 +116,7 @@ def test_assumption2_at_construction(panda):
     ("kwargs", "match"),
     [
         ({"law": "pid"}, "unknown control law"),
-        ({"feedforward": "actual"}, "feedforward must be 'desired' or 'off'"),
+        ({"feedforward": "measured"}, "feedforward must be 'desired', 'off' or 'actual'"),
         ({"eps": -1.0}, "eps"),
         ({"singularity": "raise"}, "SingularityPolicy"),
     ],

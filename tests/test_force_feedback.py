@@ -158,7 +158,7 @@ def test_noisy_band_limited_sensor_stays_stable() -> None:
     """The same push with a realistic wrist sensor (0.5 N / 0.05 N m noise, 20 Hz bandwidth,
     sampled every 4 ms) and a sampled controller (zero-order hold): the contact stays stable (no
     divergence, the contact force settles to the exact-sensing value within 5 %); the price is a
-    lower-level error, reported. Measured over 3 s: max |x~_3| 0.105 rad (exact sensing 4e-3),
+    lower-level error, reported. Measured over 4 s: max |x~_3| 0.12 rad (exact sensing 2e-3),
     max |x~_2| 5e-3 rad (exact 1e-4); over 12 s |x~_3| stays below 0.17 rad. A sensor BIAS is
     worse: (b) turns it into a permanent error of the predicted accelerations (0.2 N: |x~_3|
     2.4 rad after 11 s), so the sensor must be tared (docs/control.md section 10)."""
@@ -182,7 +182,7 @@ def test_noisy_band_limited_sensor_stays_stable() -> None:
             feedforward="actual",
             force_feedback=ExternalForceFeedback(sensor.generalized_force),
         )
-        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 3.0, continuous=False)
+        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 4.0, continuous=False)
     F = {k: -r.diagnostics["contact_plane"][-1, 0] for k, r in runs.items()}
     e3 = {k: np.abs(r.diagnostics["x_tilde_3"][r.t > 0.5]).max() for k, r in runs.items()}
     e2 = {k: np.abs(r.diagnostics["x_tilde_2"][r.t > 0.5]).max() for k, r in runs.items()}
