@@ -12,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from eelume.errors import EelumeError, ParameterError
 
@@ -32,6 +33,8 @@ def _paper(args: argparse.Namespace) -> int:
     if args.processes is not None and args.processes < 1:
         raise ParameterError(f"--processes must be a positive integer, got {args.processes}")
     out = Path(args.out)
+    if args.scenario is not None and _interaction(sc, out):
+        return 0
     print(
         f"eelume paper: scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at dt = "
         f"{1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
@@ -55,6 +58,34 @@ def _paper(args: argparse.Namespace) -> int:
         f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{html}, manifest.json"
     )
     return 0
+
+
+def _interaction(sc: Any, out: Path) -> bool:
+    """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
+    (eelume.study.interaction) and return True; False for any other scenario."""
+    from eelume.study.interaction import load_interaction, run_interaction
+
+    spec = load_interaction(sc.source)
+    if spec is None:
+        return False
+    print(
+        f"eelume paper: interaction scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
+        f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
+        file=sys.stderr,
+    )
+    metrics = run_interaction(sc, spec, out)
+    for variant, m in metrics["variants"].items():
+        print(
+            f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
+            f"{m['push_force_predicted_N']:.3f} N), contact losses "
+            f"{m['contact_losses_before_retract']}, max |x~3| in contact "
+            f"{m['lower_task_errors']['joints']['max_in_contact']:.2e} rad"
+        )
+    print(
+        f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
+        "<variant>.npz, manifest.json"
+    )
+    return True
 
 
 def _replay(args: argparse.Namespace) -> int:

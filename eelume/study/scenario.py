@@ -171,6 +171,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
             "gains",
             "actuators",
             "sensing",
+            "interaction",  # the interaction study's table, read by eelume.study.interaction
         },
         "top level",
     )

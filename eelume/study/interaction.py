@@ -1,0 +1,446 @@
+"""The interaction study (issue 15, item 4): the end-effector approaches a wall, pushes into it
+along a quintic, slides along it, retracts; each variant (law, with or without Remark 4's
+external-force feedback) is one simulation.
+
+A scenario file (``eelume-scenario/1``) becomes an interaction study by its optional
+``[interaction]`` table (read here, by :func:`load_interaction`; ``eelume paper --scenario``
+dispatches to :func:`run_interaction` when it is present)::
+
+    [interaction]
+    variants = ["impedance", "impedance+feedback", "sliding", "sliding+feedback"]
+    [interaction.wall]     # a plane, relative to the reference end-effector position
+    offset_m = [0.02, 0.0, 0.0]      # a point of the wall
+    normal = [-1.0, 0.0, 0.0]        # outward (towards the robot)
+    stiffness_N_per_m = 2000.0
+    damping_Ns_per_m = 200.0
+    friction = 0.4                   # Coulomb coefficient mu
+    [interaction.motion]   # the end-effector reference, quintic rest-to-rest pieces
+    approach_s = 3.0                 # to the wall point
+    push_m = 0.1                     # then push_m behind the wall, along -normal
+    push_s = 3.0
+    hold_s = 2.0                     # hold (the quasi-static force)
+    slide_m = [0.0, 0.1, 0.0]        # then slide along the wall (tangential)
+    slide_s = 4.0
+    retract_s = 3.0                  # back to the start, and hold to the end
+    [interaction.sensor]   # the wrist F/T sensor of the feedback variants (optional)
+    force_std_N = 0.0
+    torque_std_Nm = 0.0
+    bandwidth_Hz = 0.0               # 0: unfiltered
+    seed = 0
+
+Every variant's controller runs on the NumPy backend (the one that computes Remark 4), with
+the scenario's plant, controller model, time stepping and allocation. Outputs (one run directory,
+:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
+``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers import ExternalForceFeedback, TaskPriorityController
+from controllers.references import PiecewiseQuinticReference
+from eelume.errors import ScenarioError
+from eelume.model.actuators import Allocator
+from eelume.sim.contact import Interaction, PlaneContact
+from eelume.sim.force_sensor import ForceTorqueSensor
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
+from eelume.study.rundir import RunDirectory
+from eelume.study.scenario import LAWS, Scenario
+from eelume.study.setup import StudySetup, build_setup
+from eelume.toml_reader import TomlReader
+
+__all__ = ["InteractionSpec", "load_interaction", "run_interaction"]
+
+_MOTION_KEYS = {"approach_s", "push_m", "push_s", "hold_s", "slide_m", "slide_s", "retract_s"}
+_WALL_KEYS = {"offset_m", "normal", "stiffness_N_per_m", "damping_Ns_per_m", "friction"}
+_SENSOR_KEYS = {"force_std_N", "torque_std_Nm", "bandwidth_Hz", "seed"}
+
+
+@dataclass(frozen=True)
+class InteractionSpec:
+    """The ``[interaction]`` table, validated (SI units)."""
+
+    variants: tuple[str, ...]
+    wall_offset: np.ndarray
+    normal: np.ndarray
+    stiffness: float
+    damping: float
+    friction: float
+    approach: float
+    push: float
+    push_time: float
+    hold: float
+    slide: np.ndarray
+    slide_time: float
+    retract: float
+    force_std: float = 0.0
+    torque_std: float = 0.0
+    bandwidth: float | None = None
+    seed: int = 0
+
+    @property
+    def phases(self) -> dict[str, tuple[float, float]]:
+        """(start, end) [s] of approach, push, hold, slide, retract."""
+        edges = np.cumsum(
+            [0.0, self.approach, self.push_time, self.hold, self.slide_time, self.retract]
+        )
+        names = ("approach", "push", "hold", "slide", "retract")
+        return {n: (float(edges[k]), float(edges[k + 1])) for k, n in enumerate(names)}
+
+
+def _variant(r: TomlReader, name: Any) -> str:
+    if not isinstance(name, str):
+        raise r.fail(f"key 'interaction.variants' entries must be strings, got {name!r}")
+    law, _, extra = name.partition("+")
+    if law not in LAWS or extra not in ("", "feedback"):
+        raise r.fail(
+            f"key 'interaction.variants': {name!r} is not '<law>' or '<law>+feedback' with a "
+            f"law of {list(LAWS)}"
+        )
+    return name
+
+
+def load_interaction(path: str | Path) -> InteractionSpec | None:
+    """The ``[interaction]`` table of the scenario file ``path``, or None if it has none.
+    ScenarioError naming the file and the key for a bad value."""
+    r = TomlReader(Path(path), ScenarioError, "scenario")
+    if "interaction" not in r.doc:
+        return None
+    tbl = r.table(r.doc, "interaction")
+    r.no_unknown(tbl, {"variants", "wall", "motion", "sensor"}, "interaction")
+    raw = r.get(tbl, "variants", list, "interaction.variants")
+    variants = tuple(_variant(r, v) for v in raw)
+    if not variants or len(set(variants)) != len(variants):
+        raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
+    wall = r.table(tbl, "wall", "interaction.wall")
+    r.no_unknown(wall, _WALL_KEYS, "interaction.wall")
+    normal = r.vector(wall, "normal", 3, "interaction.wall.normal")
+    if not np.linalg.norm(normal) > 0:
+        raise r.fail("key 'interaction.wall.normal' must be a non-zero 3-vector")
+    motion = r.table(tbl, "motion", "interaction.motion")
+    r.no_unknown(motion, _MOTION_KEYS, "interaction.motion")
+
+    def seconds(key: str) -> float:
+        return r.number(motion, key, f"interaction.motion.{key}", low=1e-3, high=1e4)
+
+    sensor = tbl.get("sensor", {})
+    if not isinstance(sensor, dict):
+        raise r.fail("key 'interaction.sensor' must be a table")
+    r.no_unknown(sensor, _SENSOR_KEYS, "interaction.sensor")
+
+    def opt(key: str, high: float) -> float:
+        if key not in sensor:
+            return 0.0
+        return r.number(sensor, key, f"interaction.sensor.{key}", low=0.0, high=high)
+
+    seed = sensor.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise r.fail(f"key 'interaction.sensor.seed' must be an integer >= 0, got {seed!r}")
+    bandwidth = opt("bandwidth_Hz", 1e6)
+    slide = r.vector(motion, "slide_m", 3, "interaction.motion.slide_m")
+    if abs(float(slide @ normal)) > 1e-9 * max(1.0, float(np.linalg.norm(slide))):
+        raise r.fail("key 'interaction.motion.slide_m' must be tangential (orthogonal to normal)")
+    return InteractionSpec(
+        variants=variants,
+        wall_offset=r.vector(wall, "offset_m", 3, "interaction.wall.offset_m"),
+        normal=normal / np.linalg.norm(normal),
+        stiffness=r.number(
+            wall, "stiffness_N_per_m", "interaction.wall.stiffness_N_per_m", low=1e-6, high=1e9
+        ),
+        damping=r.number(
+            wall, "damping_Ns_per_m", "interaction.wall.damping_Ns_per_m", low=0.0, high=1e9
+        ),
+        friction=r.number(wall, "friction", "interaction.wall.friction", low=0.0, high=10.0),
+        approach=seconds("approach_s"),
+        push=r.number(motion, "push_m", "interaction.motion.push_m", low=0.0, high=10.0),
+        push_time=seconds("push_s"),
+        hold=seconds("hold_s"),
+        slide=slide,
+        slide_time=seconds("slide_s"),
+        retract=seconds("retract_s"),
+        force_std=opt("force_std_N", 1e6),
+        torque_std=opt("torque_std_Nm", 1e6),
+        bandwidth=bandwidth if bandwidth > 0 else None,
+        seed=seed,
+    )
+
+
+def ee_reference(spec: InteractionSpec, p_ref: np.ndarray) -> PiecewiseQuinticReference:
+    """The end-effector reference: approach, push, hold, slide, retract (quintic pieces)."""
+    wall = p_ref + spec.wall_offset
+    # the wall point closest to the start along the normal, then behind it, then slid
+    touch = p_ref + float(spec.normal @ (wall - p_ref)) * spec.normal
+    pushed = touch - spec.push * spec.normal
+    slid = pushed + spec.slide
+    ph = spec.phases
+    times = [0.0, ph["approach"][1], ph["push"][1], ph["hold"][1], ph["slide"][1], ph["retract"][1]]
+    return PiecewiseQuinticReference(times, [p_ref, touch, pushed, pushed, slid, p_ref])
+
+
+def _parts(setup: StudySetup, spec: InteractionSpec, variant: str):
+    """(simulator, interaction, controller) of one variant, built fresh."""
+    sc = setup.scenario
+    law, _, extra = variant.partition("+")
+    plant = setup.plant
+    wall = PlaneContact(
+        plant.model,
+        sc.end_effector_frame,
+        setup.ee_position_ref + spec.wall_offset,
+        spec.normal,
+        spec.stiffness,
+        spec.damping,
+        friction=spec.friction,
+        name="wall",
+    )
+    sensor = ForceTorqueSensor(
+        plant.model,
+        sc.end_effector_frame,
+        [wall],
+        force_std=spec.force_std,
+        torque_std=spec.torque_std,
+        bandwidth=spec.bandwidth,
+        seed=spec.seed,
+        name="wrist",
+    )
+    env = Interaction([wall], [sensor])
+    references = dict(setup.references)
+    references["ee_position"] = ee_reference(spec, setup.ee_position_ref)
+    options: dict[str, Any] = {"feedforward": sc.feedforward}
+    if extra == "feedback":
+        options = {
+            "feedforward": "actual",
+            "force_feedback": ExternalForceFeedback(sensor.generalized_force),
+        }
+    controller = TaskPriorityController(
+        setup.controller_model.replace(backend="numpy"),
+        setup.stack,
+        {name: sc.gains[name].as_mapping() for name in sc.task_order},
+        references,
+        law=law,
+        eps=sc.sign_epsilon,
+        backend="numpy",
+        **options,
+    )
+    sim = Simulator(
+        plant,
+        controller,
+        dt=sc.dt,
+        control_period=None if sc.continuous else sc.control_period,
+        continuous=sc.continuous,
+        allocator=Allocator(
+            plant.actuator_limits,
+            names=plant.actuator_names,
+            saturation=sc.saturation,
+            backend=plant.backend,
+        ),
+        tau_ext=env,
+        sensing=sc.sensing,
+    )
+    return sim, env, controller
+
+
+def variant_metrics(
+    result: SimulationResult, setup: StudySetup, spec: InteractionSpec, variant: str
+) -> dict[str, Any]:
+    """Contact force vs the predicted compliance, friction, contact losses, lower-task errors."""
+    sc = setup.scenario
+    law = variant.partition("+")[0]
+    n = spec.normal
+    W = result.diagnostics["contact_wall"]
+    F_n = W[:, :3] @ n
+    F_t = np.linalg.norm(W[:, :3] - np.outer(F_n, n), axis=1)
+    t = result.t
+    ph = spec.phases
+    contact = F_n > 0
+    # quasi-static push: the last 20 % of the hold; predicted series spring k A_n d / (k + A_n)
+    h0, h1 = ph["hold"]
+    hold = (t >= h1 - 0.2 * (h1 - h0)) & (t <= h1)
+    k_hold = int(np.flatnonzero(hold)[-1])
+    oracle_ctl = _parts(setup, spec, law)[2]
+    oracle_ctl.command(t[k_hold], result.q[k_hold], result.v[k_hold])
+    chain = oracle_ctl.chain
+    g = sc.gains["ee_position"]
+    K, D = np.diag(g.K), np.diag(g.D)
+    if law == "impedance":
+        A = K
+    else:
+        assert chain is not None  # the NumPy step sets it
+        A = K + (D + chain.delta_block(0, 0)) * g.lam
+    A_n = 1.0 / float(n @ np.linalg.solve(A, n))
+    k = spec.stiffness
+    predicted = k * A_n * spec.push / (k + A_n)
+    measured = float(F_n[hold].mean())
+    s0, s1 = ph["slide"]
+    sliding = (t >= s0 + 0.25 * (s1 - s0)) & (t <= s0 + 0.75 * (s1 - s0)) & contact
+    first = int(np.argmax(contact)) if contact.any() else len(t)
+    during = (t >= t[min(first, len(t) - 1)]) & (t < ph["retract"][0])
+    losses = int(np.count_nonzero(np.diff(contact[during].astype(int)) < 0))
+    errors = {}
+    for i, task in enumerate(sc.task_order[1:], start=2):
+        x = np.linalg.norm(result.diagnostics[f"x_tilde_{i}"], axis=1)
+        errors[task] = {
+            "max_in_contact": float(x[contact].max()) if contact.any() else 0.0,
+            "rms_in_contact": float(np.sqrt(np.mean(x[contact] ** 2))) if contact.any() else 0.0,
+        }
+    return {
+        "law": law,
+        "feedback": variant.endswith("+feedback"),
+        "push_force_N": measured,
+        "push_force_predicted_N": predicted,
+        "push_force_relative_error": abs(measured - predicted) / predicted,
+        "apparent_stiffness_N_per_m": A_n,
+        "friction_ratio_sliding": float(np.mean(F_t[sliding] / F_n[sliding]))
+        if sliding.any()
+        else None,
+        "max_normal_force_N": float(F_n.max()),
+        "contact_losses_before_retract": losses,
+        "contact_fraction": float(contact.mean()),
+        "lower_task_errors": errors,
+        "saturated_fraction": float(result.saturated.any(axis=1).mean())
+        if result.saturated.size
+        else 0.0,
+        "wall_time_s": float(result.metadata.get("wall_time_s", 0.0)),
+    }
+
+
+def _figures(
+    results: dict[str, SimulationResult], spec: InteractionSpec, metrics: dict[str, Any], out: Path
+) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = []
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for v, r in results.items():
+        W = r.diagnostics["contact_wall"][:, :3]
+        F_n = W @ spec.normal
+        ax[0].plot(r.t, F_n, label=v, lw=0.8)
+        ax[1].plot(r.t, np.linalg.norm(W - np.outer(F_n, spec.normal), axis=1), label=v, lw=0.8)
+    for m in metrics.values():
+        ax[0].axhline(m["push_force_predicted_N"], ls=":", lw=0.8, color="k")
+    ax[0].set_ylabel("normal force F_n [N]")
+    ax[1].set_ylabel("tangential force |F_t| [N]")
+    ax[1].set_xlabel("t [s]")
+    for a in ax:
+        for t0, _ in spec.phases.values():
+            a.axvline(t0, color="0.8", lw=0.5)
+        a.legend(fontsize=7)
+    ax[0].set_title("contact force (dotted: predicted quasi-static push force)")
+    for ext in ("png", "svg"):
+        fig.savefig(out / f"contact_force.{ext}", dpi=120)
+        names.append(f"contact_force.{ext}")
+    plt.close(fig)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for v, r in results.items():
+        for a, i in zip(ax, (2, 3), strict=True):
+            a.semilogy(
+                r.t, np.linalg.norm(r.diagnostics[f"x_tilde_{i}"], axis=1) + 1e-12, label=v, lw=0.8
+            )
+    ax[0].set_ylabel("|x~_2| orientation [rad]")
+    ax[1].set_ylabel("|x~_3| joints [rad]")
+    ax[1].set_xlabel("t [s]")
+    for a in ax:
+        a.legend(fontsize=7)
+    ax[0].set_title("lower-task errors (the top-down disturbance of contact)")
+    for ext in ("png", "svg"):
+        fig.savefig(out / f"lower_tasks.{ext}", dpi=120)
+        names.append(f"lower_tasks.{ext}")
+    plt.close(fig)
+    return names
+
+
+def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) -> str:
+    """``report.md`` of the interaction study, from its metrics."""
+    lines = [
+        f"# Interaction study: {sc.name}",
+        "",
+        f"{sc.description}. Robot: the Eelume (the BlueVolta + Bravo 7 is on another branch). "
+        f"Wall: k = {spec.stiffness:g} N/m, c = {spec.damping:g} N s/m, mu = {spec.friction:g}; "
+        f"push {1e3 * spec.push:g} mm behind it, slide {1e3 * np.linalg.norm(spec.slide):g} mm. "
+        f"{sc.duration:g} s at dt = {1e3 * sc.dt:g} ms, controller "
+        + (
+            "at every RK4 stage"
+            if sc.continuous
+            else f"sampled every {1e3 * sc.control_period:g} ms"
+        )
+        + f"; controller model inertia x {sc.inertia_scale:g}; NumPy controller backend.",
+        "",
+        "Phases [s]: " + ", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in spec.phases.items()) + ".",
+        "",
+        "| variant | push force [N] | predicted [N] | rel. error | mu_eff sliding | contact "
+        "losses | max F_n [N] | max \\|x~_2\\| in contact [rad] "
+        "| max \\|x~_3\\| in contact [rad] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for v, m in metrics["variants"].items():
+        e = m["lower_task_errors"]
+        mu = m["friction_ratio_sliding"]
+        lines.append(
+            f"| {v} | {m['push_force_N']:.3f} | {m['push_force_predicted_N']:.3f} | "
+            f"{m['push_force_relative_error']:.1e} | {'-' if mu is None else f'{mu:.3f}'} | "
+            f"{m['contact_losses_before_retract']} | {m['max_normal_force_N']:.2f} | "
+            f"{e['ee_orientation']['max_in_contact']:.2e} | {e['joints']['max_in_contact']:.2e} |"
+        )
+    lines += [
+        "",
+        "Predicted push force: the series spring k A_n d / (k + A_n) of the wall and the "
+        "stiffness the law shows the environment at rest, A_n = K_1 (impedance, (38)) or "
+        "K_1 + (D_1 + delta_11) Lambda_1 (sliding, (40)), reduced to the wall normal "
+        "(docs/control.md section 10). mu_eff: |F_t| / F_n in the middle of the slide. "
+        "Contact losses: the times F_n drops to zero between the first touch and the retraction "
+        "(bouncing / chattering). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor.",
+        "",
+        "![contact force](contact_force.png)",
+        "",
+        "![lower-task errors](lower_tasks.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run_interaction(
+    sc: Scenario, spec: InteractionSpec, out: Path, *, progress: bool | None = None
+) -> dict[str, Any]:
+    """Run every variant of ``spec`` on scenario ``sc``; write all outputs into ``out``."""
+    setup = build_setup(sc)
+    inputs = {
+        "scenario": str(sc.source),
+        "scenario_name": sc.name,
+        "variants": list(spec.variants),
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+    }
+    start = time.perf_counter()
+    with RunDirectory(out, inputs=inputs) as run:
+        results: dict[str, SimulationResult] = {}
+        for variant in spec.variants:
+            sim, _, _ = _parts(setup, spec, variant)
+            result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
+            result.metadata.update(
+                {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
+            )
+            result.save(run.path(f"{variant}.npz"))
+            results[variant] = result
+        metrics: dict[str, Any] = {
+            "scenario": sc.name,
+            "duration_s": sc.duration,
+            "dt_s": sc.dt,
+            "phases_s": spec.phases,
+            "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
+        }
+        _figures(results, spec, metrics["variants"], run.staging)
+        metrics["total_wall_time_s"] = time.perf_counter() - start
+        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        run.path("report.md").write_text(render_report(sc, spec, metrics))
+        run.commit()
+    return metrics
