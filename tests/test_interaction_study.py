@@ -1,0 +1,94 @@
+"""The interaction study (issue 15, item 4): eelume/study/scenarios/wall_contact.toml, its
+``[interaction]`` table, and a shortened run through ``eelume paper --scenario``'s code path."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eelume.errors import ScenarioError
+from eelume.study.interaction import ee_reference, load_interaction, run_interaction
+from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+from eelume.study.setup import build_setup
+
+WALL = DEFAULT_SCENARIO.parent / "wall_contact.toml"
+
+
+def test_the_shipped_scenario_parses() -> None:
+    sc = load_scenario(WALL)
+    spec = load_interaction(WALL)
+    assert spec is not None and load_interaction(DEFAULT_SCENARIO) is None
+    assert spec.variants == ("impedance", "impedance+feedback", "sliding", "sliding+feedback")
+    assert spec.stiffness == 2000.0 and spec.friction == 0.4 and spec.bandwidth is None
+    assert spec.phases["retract"][1] <= sc.duration
+    # the reference: at the wall at the end of the approach, push_m behind it after the push,
+    # slid along it, back at the start
+    p = build_setup(sc).ee_position_ref
+    ref = ee_reference(spec, p)
+    wall = p + spec.wall_offset
+    ph = spec.phases
+    assert np.allclose(ref.evaluate(ph["approach"][1]).x, p + np.array([0.02, 0, 0]))
+    pushed = ref.evaluate(ph["hold"][1]).x
+    assert float(spec.normal @ (pushed - wall)) == pytest.approx(-0.1)
+    assert np.allclose(ref.evaluate(ph["slide"][1]).x - pushed, spec.slide)
+    assert np.allclose(ref.evaluate(sc.duration).x, p)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (('"sliding+feedback"]', '"sliding+feedforward"]'), r"'sliding\+feedforward' is not"),
+        (("friction = 0.4", "friction = -0.4"), r"interaction.wall.friction' = -0.4 is outside"),
+        (("stiffness_N_per_m = 2000.0", "stiffness_N_per_m = -1.0"), "stiffness_N_per_m"),
+        (("slide_m = [0.0, 0.1, 0.0]", "slide_m = [0.1, 0.0, 0.0]"), "must be tangential"),
+        (("push_s = 3.0", "push_s = 3.0\nspeed = 1"), r"unknown key\(s\) \['speed'\]"),
+        (("seed = 0", "seed = -2"), "seed' must be an integer >= 0"),
+    ],
+)
+def test_bad_interaction_tables_are_named(tmp_path: Path, edit, match) -> None:
+    text = WALL.read_text()
+    assert edit[0] in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(edit[0], edit[1]))
+    with pytest.raises(ScenarioError, match=match) as info:
+        load_interaction(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
+    """Approach, push, hold, slide, retract in 4.5 s (impedance with and without feedback):
+    every output is written, the metrics are finite, the wall was touched and pushed, and with the
+    feedback the joints' error in contact is smaller than without it."""
+    spec = load_interaction(WALL)
+    assert spec is not None
+    spec = dataclasses.replace(
+        spec,
+        variants=("impedance", "impedance+feedback"),
+        approach=1.0,
+        push_time=1.0,
+        hold=1.0,
+        slide_time=0.5,
+        retract=0.5,
+    )
+    sc = load_scenario(WALL).with_overrides(duration=4.5, dt=4e-3, control_period=4e-3)
+    out = tmp_path / "interaction"
+    metrics = run_interaction(sc, spec, out, progress=False)
+    names = {p.name for p in out.iterdir()}
+    expected = {"impedance.npz", "impedance+feedback.npz", "metrics.json", "report.md"}
+    expected |= {f"{f}.{e}" for f in ("contact_force", "lower_tasks") for e in ("png", "svg")}
+    assert expected | {"manifest.json"} <= names
+    assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
+    report = (out / "report.md").read_text()
+    assert "| impedance+feedback |" in report and "![contact force](contact_force.png)" in report
+    m, f = metrics["variants"]["impedance"], metrics["variants"]["impedance+feedback"]
+    for v in (m, f):
+        assert v["max_normal_force_N"] > 1.0 and 0 < v["contact_fraction"] < 1
+        assert v["push_force_N"] == pytest.approx(v["push_force_predicted_N"], rel=0.3)
+    assert (
+        f["lower_task_errors"]["joints"]["max_in_contact"]
+        < m["lower_task_errors"]["joints"]["max_in_contact"]
+    )
