@@ -283,13 +283,20 @@ def variant_metrics(
     first = int(np.argmax(contact)) if contact.any() else len(t)
     during = (t >= t[min(first, len(t) - 1)]) & (t < ph["retract"][0])
     losses = int(np.count_nonzero(np.diff(contact[during].astype(int)) < 0))
+    after = t >= ph["retract"][0]
+    retouch = int(np.count_nonzero(np.diff(contact[after].astype(int)) > 0))
+    before = contact & (t < ph["retract"][0])
     errors = {}
     for i, task in enumerate(sc.task_order[1:], start=2):
         x = np.linalg.norm(result.diagnostics[f"x_tilde_{i}"], axis=1)
         errors[task] = {
             "max_in_contact": float(x[contact].max()) if contact.any() else 0.0,
             "rms_in_contact": float(np.sqrt(np.mean(x[contact] ** 2))) if contact.any() else 0.0,
+            "max_in_contact_before_retract": float(x[before].max()) if before.any() else 0.0,
         }
+    saturated = np.zeros(len(t), dtype=bool)
+    if result.saturated.size:
+        saturated = np.asarray(result.saturated, dtype=bool).any(axis=1)
     return {
         "law": law,
         "feedback": variant.endswith("+feedback"),
@@ -302,11 +309,11 @@ def variant_metrics(
         else None,
         "max_normal_force_N": float(F_n.max()),
         "contact_losses_before_retract": losses,
+        "touches_during_retract": retouch,
+        "saturated_fraction_before_retract": float(saturated[t < ph["retract"][0]].mean()),
+        "saturated_fraction_retract": float(saturated[after].mean()),
         "contact_fraction": float(contact.mean()),
         "lower_task_errors": errors,
-        "saturated_fraction": float(result.saturated.any(axis=1).mean())
-        if result.saturated.size
-        else 0.0,
         "wall_time_s": float(result.metadata.get("wall_time_s", 0.0)),
     }
 
@@ -379,8 +386,9 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
         "",
         "| variant | push force [N] | predicted [N] | rel. error | mu_eff sliding | contact "
         "losses | max F_n [N] | max \\|x~_2\\| in contact [rad] "
-        "| max \\|x~_3\\| in contact [rad] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| max \\|x~_3\\| in contact [rad] | the same, before the retraction | touches in "
+        "the retraction | saturated (before / in the retraction) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for v, m in metrics["variants"].items():
         e = m["lower_task_errors"]
@@ -389,7 +397,10 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
             f"| {v} | {m['push_force_N']:.3f} | {m['push_force_predicted_N']:.3f} | "
             f"{m['push_force_relative_error']:.1e} | {'-' if mu is None else f'{mu:.3f}'} | "
             f"{m['contact_losses_before_retract']} | {m['max_normal_force_N']:.2f} | "
-            f"{e['ee_orientation']['max_in_contact']:.2e} | {e['joints']['max_in_contact']:.2e} |"
+            f"{e['ee_orientation']['max_in_contact']:.2e} | {e['joints']['max_in_contact']:.2e} | "
+            f"{e['joints']['max_in_contact_before_retract']:.2e} | {m['touches_during_retract']} | "
+            f"{100 * m['saturated_fraction_before_retract']:.1f} % / "
+            f"{100 * m['saturated_fraction_retract']:.1f} % |"
         )
     lines += [
         "",
@@ -398,7 +409,9 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
         "K_1 + (D_1 + delta_11) Lambda_1 (sliding, (40)), reduced to the wall normal "
         "(docs/control.md section 10). mu_eff: |F_t| / F_n in the middle of the slide. "
         "Contact losses: the times F_n drops to zero between the first touch and the retraction "
-        "(bouncing / chattering). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor.",
+        "(bouncing / chattering); touches in the retraction: new contacts after it starts. "
+        "Saturated: the fraction of samples with a thruster or joint motor at its limit "
+        "(allocation by scaling). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor.",
         "",
         "![contact force](contact_force.png)",
         "",
