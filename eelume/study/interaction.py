@@ -294,9 +294,8 @@ def variant_metrics(
             "rms_in_contact": float(np.sqrt(np.mean(x[contact] ** 2))) if contact.any() else 0.0,
             "max_in_contact_before_retract": float(x[before].max()) if before.any() else 0.0,
         }
-    saturated = np.zeros(len(t), dtype=bool)
-    if result.saturated.size:
-        saturated = np.asarray(result.saturated, dtype=bool).any(axis=1)
+    flags = np.asarray(result.saturated, dtype=bool).reshape(len(t), -1)
+    saturated: np.ndarray = np.asarray(flags.any(axis=1), dtype=bool)
     return {
         "law": law,
         "feedback": variant.endswith("+feedback"),
