@@ -151,3 +151,30 @@ def test_sensor_validation(eelume) -> None:
     wall = PlaneContact(model, "end_effector", [0, 0, 0], [1, 0, 0], 100.0)
     with pytest.raises(ParameterError, match=r"measures contact\(s\) \['wrench'\] that are not"):
         Interaction([wall], [ForceTorqueSensor(model, "end_effector", [load])])
+
+
+def test_replay_draws_the_contact_forces_as_arrows(eelume) -> None:
+    """A logged contact becomes an arrow of the meshcat replay: at its point of application,
+    its x axis along the force on the robot, CONTACT_ARROW_SCALE metres per newton."""
+    from eelume.viz.viewer import CONTACT_ARROW_SCALE, RobotViewer, contact_forces
+
+    plant, q = eelume
+    load = ConstantWrench(plant.model, "end_effector", WRENCH, start=0.05, name="load")
+    sim = Simulator(plant, None, dt=1e-2, actuation="direct", tau_ext=Interaction([load]))
+    result = sim.run(q, np.zeros(plant.nv), 0.2, progress=False)
+    (name,) = contact_forces(result)
+    assert name == "load"
+    viewer = RobotViewer(plant)
+    anim = viewer.play(result, fps=None, autoplay=False)
+    clip = anim.clips[viewer.vis[f"{viewer.name}/contacts/load"].path]
+    scale = np.array(clip.tracks["scale"].values)
+    quat = np.array(clip.tracks["quaternion"].values)
+    position = np.array(clip.tracks["position"].values)
+    on = result.t >= 0.05
+    assert np.allclose(scale[on, 0], CONTACT_ARROW_SCALE * np.linalg.norm(WRENCH[:3]))
+    assert np.abs(scale[~on, 0]).max() < 1e-5  # no force: a vanishing arrow
+    for k in np.flatnonzero(on):
+        x, y, z, w = quat[k]
+        R = pin.Quaternion(w, x, y, z).toRotationMatrix()
+        assert np.allclose(R[:, 0], WRENCH[:3] / np.linalg.norm(WRENCH[:3]))
+    assert np.allclose(position, result.diagnostics["contact_load_point"])

@@ -29,7 +29,8 @@ through the simulator's ``tau_ext`` hook (a contact is a callable ``(t, q, v) ->
 (:mod:`eelume.sim.force_sensor`); the simulator calls its :meth:`Interaction.record` once per
 logged sample with the TRUE state (friction anchors, sensor filters) and logs the returned
 arrays in the result's diagnostics: ``contact_<name>`` (6,) the wrench W of each contact,
-``ft_<name>`` (6,) each sensor's measurement.
+``contact_<name>_point`` (3,) where it acts, ``ft_<name>`` (6,) each sensor's measurement; a
+meshcat replay draws the contact forces as arrows (:mod:`eelume.viz.viewer`).
 
 With the impedance law (26) the level-1 closed loop (38) settles at K_1 x~_1 = F, so pushing a
 reference ``delta`` metres into a frictionless plane gives |F| = k K_n delta / (k + K_n),
@@ -324,12 +325,14 @@ class Interaction:
 
     def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
         """Advance every contact's and sensor's state to the accepted sample (t, q, v) and
-        return what to log: ``contact_<name>`` W (6,) world axes, ``ft_<name>`` the sensor's
-        measured wrench (6,) in its LOCAL frame."""
+        return what to log: ``contact_<name>`` W (6,) world axes, ``contact_<name>_point`` its
+        point of application (3,) [m, world], ``ft_<name>`` the sensor's measured wrench (6,) in
+        its LOCAL frame."""
         logs: dict[str, np.ndarray] = {}
         for c in self.contacts:
             c.advance(t, q, v)
             logs[f"contact_{c.name}"] = c.wrench(t, q, v)[0]
+            logs[f"contact_{c.name}_point"] = c.data.oMf[c.frame_id].translation.copy()
         for s in self.sensors:
             logs[f"ft_{s.name}"] = s.sample(t, q, v)
         return logs

@@ -8,6 +8,9 @@ What it shows (the Eelume's URDF has cylinders only: no mesh files, no network):
   :meth:`RobotViewer.play`);
 * each thruster's force as an arrow along the thruster frame's x axis (the thrust direction),
   of length ``arrow_scale * u_j`` metres (signed: a negative thrust points backwards);
+* each contact force a result logged (``contact_<name>`` and ``contact_<name>_point``, from
+  :class:`eelume.sim.contact.Interaction`) as an arrow at its point of application, along the
+  force on the robot, ``CONTACT_ARROW_SCALE`` metres per newton (:func:`contact_forces`);
 * the end-effector's desired path (the ``x_d`` the controller logged for the position level) and
   actual path, a marker on the desired point, and axis triads on the task frames;
 * a replay is decimated to about ``fps`` key frames per second; its page then says so, and by
@@ -57,6 +60,7 @@ __all__ = [
     "RobotViewer",
     "SceneRecorder",
     "VisualizationError",
+    "contact_forces",
     "decimation_note",
     "open_viewer",
     "playback_indices",
@@ -74,7 +78,11 @@ frame keeps the exact time stamp of the sample it shows)."""
 
 VIEWER_JS = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
 
+CONTACT_ARROW_SCALE = 0.05
+"""Contact-force arrow length per newton [m/N] (a 10 N push draws a 0.5 m arrow)."""
+
 THRUST_COLOR = 0xE8400C
+CONTACT_COLOR = 0xC010C0
 DESIRED_COLOR = 0x18B040
 ACTUAL_COLOR = 0x1060E0
 MIN_ARROW = 1e-6  # |length| of a zero-thrust arrow [m]: keeps the transform invertible
@@ -334,6 +342,31 @@ def _quat(R: np.ndarray) -> list[float]:
     return [float(c) for c in pin.Quaternion(np.asarray(R)).coeffs()]
 
 
+def _x_to(direction: np.ndarray) -> np.ndarray:
+    """A rotation whose x axis is ``direction`` (any unit 3-vector; identity for a zero one)."""
+    n = float(np.linalg.norm(direction))
+    if not n > 0:
+        return np.eye(3)
+    x = np.asarray(direction, dtype=float) / n
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+def contact_forces(result: SimulationResult) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The contact forces a result logged (:class:`eelume.sim.contact.Interaction`): name ->
+    (forces (N, 3) [N, world], points of application (N, 3) [m, world])."""
+    out = {}
+    for key, value in result.diagnostics.items():
+        point = f"{key}_point"
+        if key.startswith("contact_") and point in result.diagnostics:
+            W, P = np.asarray(value, dtype=float), np.asarray(result.diagnostics[point], float)
+            if W.ndim == 2 and W.shape[1] == 6 and P.shape == (len(W), 3):
+                out[key.removeprefix("contact_")] = (W[:, :3], P)
+    return out
+
+
 def _arrow_scale(u: float, scale: float) -> list[float]:
     """Scale [x, y, z] of a unit arrow for thrust u: x the signed length ``scale * u`` [m];
     arrows shorter than ARROW_FULL_WIDTH get proportionally thinner (a zero thrust vanishes)."""
@@ -498,10 +531,10 @@ class RobotViewer:
             self.close()
 
     # ------------------------------------------------------------------ scene objects
-    def _make_arrow(self, node: str) -> None:
+    def _make_arrow(self, node: str, color: int = THRUST_COLOR) -> None:
         """A unit arrow along +x of its node (shaft 0.75, head 0.25); the node's x scale is
         the signed arrow length."""
-        material = mg.MeshPhongMaterial(color=THRUST_COLOR)
+        material = mg.MeshPhongMaterial(color=color)
         to_x = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # three's y -> x
         for part, geometry, centre in (
             ("shaft", mg.Cylinder(0.75, radius=0.018), 0.375),
@@ -666,6 +699,11 @@ class RobotViewer:
         thrust = self._result_thrusts(result)
         desired = self._desired_path(result, desired)
         frame = self._actual_frame(actual_frame)
+        contacts = contact_forces(result)
+        contact_nodes = {}
+        for name in contacts:
+            node = contact_nodes[name] = f"{self.name}/contacts/{name}"
+            self._make_arrow(node, CONTACT_COLOR)
 
         anim = Animation(default_framerate=rate)
         tracks: dict[str, dict[str, tuple[str, list]]] = {}
@@ -689,6 +727,12 @@ class RobotViewer:
                 key(node, "position", "vector3", [float(x) for x in M.translation])
                 key(node, "quaternion", "quaternion", _quat(M.rotation))
                 key(node, "scale", "vector3", _arrow_scale(value, self.arrow_scale))
+            for name, (F, P) in contacts.items():  # the force on the robot, at its point
+                node = contact_nodes[name]
+                key(node, "position", "vector3", [float(x) for x in P[k]])
+                key(node, "quaternion", "quaternion", _quat(_x_to(F[k])))
+                magnitude = float(np.linalg.norm(F[k]))
+                key(node, "scale", "vector3", _arrow_scale(magnitude, CONTACT_ARROW_SCALE))
             if frame is not None:
                 actual.append(self.data.oMf[frame].translation.copy())
             points.append(self.geometry_points())
