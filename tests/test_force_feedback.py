@@ -45,7 +45,7 @@ def _loop_residuals(sc, ctl, env, result, law, compliant, every=5):
     """Per level: max |residual| / max |term| of (38)/(40) over the samples in contact."""
     stack, plant = sc.setup.stack, sc.plant
     residual, scale = np.zeros(3), np.zeros(3)
-    (name,) = [n for n in result.diagnostics if n.startswith("contact_")]
+    (name,) = [n for n in result.diagnostics if n.startswith("contact_") and "_point" not in n]
     samples = 0
     for k in range(0, len(result.t), every):
         if not np.abs(result.diagnostics[name][k]).max() > 0:
