@@ -33,7 +33,7 @@ def _paper(args: argparse.Namespace) -> int:
     if args.processes is not None and args.processes < 1:
         raise ParameterError(f"--processes must be a positive integer, got {args.processes}")
     out = Path(args.out)
-    if args.scenario is not None and _interaction(sc, out):
+    if args.scenario is not None and _interaction(sc, out, args):
         return 0
     print(
         f"eelume paper: scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at dt = "
@@ -60,7 +60,7 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def _interaction(sc: Any, out: Path) -> bool:
+def _interaction(sc: Any, out: Path, args: argparse.Namespace) -> bool:
     """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
     (eelume.study.interaction) and return True; False for any other scenario."""
     from eelume.study.interaction import load_interaction, run_interaction
@@ -68,12 +68,26 @@ def _interaction(sc: Any, out: Path) -> bool:
     spec = load_interaction(sc.source)
     if spec is None:
         return False
+    unused = [
+        flag
+        for flag, value in (
+            ("--laws", args.laws),
+            ("--processes", args.processes),
+            ("--reference", args.reference),
+        )
+        if value
+    ]
+    if unused:
+        raise ParameterError(
+            f"{sc.source} is an interaction study ([interaction]): {', '.join(unused)} do not "
+            "apply (its variants are [interaction].variants, its controller the NumPy backend)"
+        )
     print(
         f"eelume paper: interaction scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
         f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
         file=sys.stderr,
     )
-    metrics = run_interaction(sc, spec, out)
+    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat)
     for variant, m in metrics["variants"].items():
         print(
             f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "

@@ -94,3 +94,16 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
         f["lower_task_errors"]["joints"]["max_in_contact"]
         < m["lower_task_errors"]["joints"]["max_in_contact"]
     )
+
+
+def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> None:
+    """``eelume paper --scenario wall_contact.toml`` runs the interaction study; the paper
+    study's --laws / --processes / --reference do not apply to it: a one-line error, exit 2,
+    before anything is simulated or written."""
+    from eelume.cli import main
+
+    out = tmp_path / "o"
+    assert main(["paper", "--scenario", str(WALL), "--laws", "impedance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is an interaction study ([interaction]): --laws do not apply" in err
+    assert len(err.splitlines()) == 1 and not out.exists()

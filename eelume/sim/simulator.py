@@ -87,7 +87,9 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,); ``sensing``: what the controller sees
+    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v)``
+    (:class:`RecordedExternalForce`, e.g. :class:`eelume.sim.contact.Interaction`) is also
+    advanced and logged once per sample; ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
     are always the true state).
 

@@ -421,9 +421,15 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
 
 
 def run_interaction(
-    sc: Scenario, spec: InteractionSpec, out: Path, *, progress: bool | None = None
+    sc: Scenario,
+    spec: InteractionSpec,
+    out: Path,
+    *,
+    progress: bool | None = None,
+    meshcat: bool = False,
 ) -> dict[str, Any]:
-    """Run every variant of ``spec`` on scenario ``sc``; write all outputs into ``out``."""
+    """Run every variant of ``spec`` on scenario ``sc``; write all outputs into ``out``
+    (``meshcat``: also an offline HTML replay per variant, contact forces drawn as arrows)."""
     setup = build_setup(sc)
     inputs = {
         "scenario": str(sc.source),
@@ -454,5 +460,10 @@ def run_interaction(
         metrics["total_wall_time_s"] = time.perf_counter() - start
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         run.path("report.md").write_text(render_report(sc, spec, metrics))
+        if meshcat:
+            from eelume.viz.viewer import replay
+
+            for variant in spec.variants:
+                replay(run.path(f"{variant}.npz"), html=run.path(f"{variant}.html"))
         run.commit()
     return metrics
