@@ -107,3 +107,6 @@ def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> 
     err = capsys.readouterr().err.strip()
     assert "is an interaction study ([interaction]): --laws do not apply" in err
     assert len(err.splitlines()) == 1 and not out.exists()
+    assert main(["paper", "--scenario", str(WALL), "--duration", "5", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "phases end at 15 s, after the simulation (5 s" in err and not out.exists()

@@ -430,6 +430,12 @@ def run_interaction(
 ) -> dict[str, Any]:
     """Run every variant of ``spec`` on scenario ``sc``; write all outputs into ``out``
     (``meshcat``: also an offline HTML replay per variant, contact forces drawn as arrows)."""
+    end = spec.phases["retract"][1]
+    if end > sc.duration + 1e-9:
+        raise ScenarioError(
+            f"{sc.source}: the [interaction.motion] phases end at {end:g} s, after the "
+            f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
+        )
     setup = build_setup(sc)
     inputs = {
         "scenario": str(sc.source),
