@@ -95,9 +95,10 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace) -> bool:
             f"{m['contact_losses_before_retract']}, max |x~3| in contact "
             f"{m['lower_task_errors']['joints']['max_in_contact']:.2e} rad"
         )
+    html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
         f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
-        "<variant>.npz, manifest.json"
+        f"<variant>.npz{html}, manifest.json"
     )
     return True
 
