@@ -73,6 +73,20 @@ ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
 @runtime_checkable
+class RecordedExternalForce(Protocol):
+    """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
+    ``reset()`` at the start of a run; ``record(t, q, v)`` once per logged sample, with the
+    true state, before the controller is sampled there; it advances the force's state (friction
+    anchors, sensor filters) and returns arrays logged in the result's diagnostics."""
+
+    def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+    def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]: ...
+
+
+@runtime_checkable
 class Controller(Protocol):
     """What the simulator needs of a controller: tau (nv,) [N, N m] at (t, q, v).
 
@@ -90,7 +104,9 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,); ``sensing``: what the controller sees
+    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v)``
+    (:class:`RecordedExternalForce`, e.g. :class:`eelume.sim.contact.Interaction`) is also
+    advanced and logged once per sample; ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
     are always the true state).
 
@@ -315,6 +331,9 @@ class Simulator:
         # B at the current state: from the held-input step, else from the terms in the loop
         B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
         k = rows = 0  # rows: samples logged so far (all finite)
+        recorder = self.tau_ext if isinstance(self.tau_ext, RecordedExternalForce) else None
+        if recorder is not None:
+            recorder.reset()
         try:
             while k <= n_steps:
                 t = k * self.dt
@@ -331,6 +350,7 @@ class Simulator:
                             rows_called = k // 100
                             callback(k * self.dt)
                         continue
+                extra = {} if recorder is None else recorder.record(t, q, v)  # contacts, sensors
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B
@@ -346,7 +366,8 @@ class Simulator:
                 else:
                     tau = log_u[k] = log_u_cmd[k] = held.tau_applied
                 log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
-                diag_log.write(k, diag, t)  # the controller's diagnostics, every sample
+                # the controller's diagnostics (and the contacts' and sensors'), every sample
+                diag_log.write(k, {**diag, **extra} if extra else diag, t)
                 rows = k + 1
                 if k == n_steps:
                     break

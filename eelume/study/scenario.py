@@ -194,6 +194,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
             "plant",
             "model_errors",
             "disturbance",
+            "interaction",  # the interaction study's table, read by eelume.study.interaction
         },
         "top level",
     )
