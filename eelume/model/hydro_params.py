@@ -7,6 +7,9 @@ thrusters. Format ``eelume-hydro/1``::
     format = "eelume-hydro/1"
     [fluid]      density [kg/m^3] > 0, gravity [m/s^2] > 0, current [m/s] (world frame, 3)
     [actuators]  thrust_limit [N] > 0, thrusters = [frame names] (thrust along frame +x)
+    [actuators.dynamics]  (optional) thruster_time_constant [s] >= 0, thruster_rate_limit
+                 [N/s] > 0, joint_time_constant [s] >= 0, joint_rate_limit [N m/s] > 0
+                 (eelume.model.actuator_dynamics; a key left out: no lag / no rate limit)
     [links.NAME] model = "slender_cylinder" | "matrices", volume [m^3] >= 0,
                  center_of_buoyancy [m] (3, link frame)
       slender_cylinder: length, radius [m] > 0; added_mass_coefficient, surge_added_mass_ratio,
@@ -32,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ModelFileError, ParameterError
+from eelume.model.actuator_dynamics import ActuatorDynamicsParameters
 from eelume.toml_reader import TomlReader
 
 __all__ = [
@@ -167,6 +171,8 @@ class HydroParameters:
     thrust_limit: float = math.inf
     source: str = "<python>"
     extra: dict[str, Any] = field(default_factory=dict)
+    #: [actuators.dynamics]: lag and rate limits (None: the file gives none)
+    actuator_dynamics: ActuatorDynamicsParameters | None = None
 
     def __post_init__(self) -> None:
         _require(self.thrust_limit > 0, f"thrust_limit must be > 0 N, got {self.thrust_limit}")
@@ -175,7 +181,13 @@ class HydroParameters:
         """A copy with fluid properties changed (e.g. ``current=(0.2, 0, 0)``)."""
         fluid = FluidParameters(**{**self.fluid.__dict__, **changes})
         return HydroParameters(
-            fluid, self.links, self.thrusters, self.thrust_limit, self.source, self.extra
+            fluid,
+            self.links,
+            self.thrusters,
+            self.thrust_limit,
+            self.source,
+            self.extra,
+            self.actuator_dynamics,
         )
 
 
@@ -230,6 +242,7 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
     thrust_limit = reader.get(act, "thrust_limit", float, "actuators.thrust_limit")
     if not thrust_limit > 0:
         raise reader.fail("key 'actuators.thrust_limit' must be > 0 N")
+    dynamics = _actuator_dynamics(reader, act) if "dynamics" in act else None
     links = {}
     for name, tbl in reader.table(doc, "links").items():
         key = f"links.{name}"
@@ -241,12 +254,36 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
             raise reader.fail(f"[{key}]: {exc}") from exc
         except OverflowError as exc:  # e.g. radius**2 of a radius of 1e200 m
             raise reader.fail(f"[{key}]: numbers out of range ({exc})") from exc
-    return HydroParameters(fluid, links, tuple(thrusters), thrust_limit, str(reader.path))
+    return HydroParameters(
+        fluid,
+        links,
+        tuple(thrusters),
+        thrust_limit,
+        str(reader.path),
+        actuator_dynamics=dynamics,
+    )
+
+
+def _actuator_dynamics(reader: TomlReader, act: dict) -> ActuatorDynamicsParameters:
+    """The optional [actuators.dynamics] table (every key optional: no lag, no rate limit)."""
+    tbl = reader.table(act, "dynamics", "actuators.dynamics")
+    reader.no_unknown(tbl, _DYNAMICS, "actuators.dynamics")
+    values = {key: reader.get(tbl, key, float, f"actuators.dynamics.{key}") for key in tbl}
+    try:
+        return ActuatorDynamicsParameters(**values, source=str(reader.path))
+    except ParameterError as exc:
+        raise reader.fail(f"[actuators.dynamics]: {exc}") from exc
 
 
 _TOP_LEVEL = {"format", "urdf", "fluid", "actuators", "links"}
 _FLUID = set(FluidParameters.__dataclass_fields__)
-_ACTUATORS = {"thrust_limit", "thrusters"}
+_ACTUATORS = {"thrust_limit", "thrusters", "dynamics"}
+_DYNAMICS = {
+    "thruster_time_constant",
+    "thruster_rate_limit",
+    "joint_time_constant",
+    "joint_rate_limit",
+}
 _COMMON = {"model", "volume", "center_of_buoyancy"}
 
 

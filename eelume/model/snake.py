@@ -51,6 +51,10 @@ class SnakeSpec:
     joint_effort: float = 16.0
     joint_velocity: float = 2.0  # URDF requires one; not used by the controller
     thrust_limit: float = 60.0
+    # [actuators.dynamics] of the sidecar (eelume.model.actuator_dynamics), or None for none:
+    # thruster time constant [s], thruster rate limit [N/s], joint-motor time constant [s],
+    # joint-motor torque rate limit [N m/s]
+    actuator_dynamics: tuple[float, float, float, float] | None = None
     # strip-theory and drag coefficients of every link (docs/model.md); defaults: SlenderCylinder's
     coefficients: dict[str, float] = field(default_factory=lambda: _default_coefficients())
     sources: tuple[str, ...] = field(default_factory=tuple)
@@ -110,6 +114,7 @@ EELUME = SnakeSpec(
         "Thrust limit 60 N and joint torque limit 16 N m: the paper, Section VI.",
         "Joint position limits +-pi/2: an assumption (the source gives none).",
     ),
+    actuator_dynamics=(0.2, 300.0, 0.02, 200.0),
 )
 
 
@@ -261,6 +266,23 @@ def hydro_toml(spec: SnakeSpec) -> str:
         + "]",
         "",
     ]
+    if spec.actuator_dynamics is not None:
+        tt, tr, jt, jr = spec.actuator_dynamics
+        out += [
+            "[actuators.dynamics]",
+            "# First-order lag and rate limit of every actuator (eelume/model/",
+            "# actuator_dynamics.py); used only when a simulation switches them on (the paper's",
+            "# study neglects them). Sources: assumptions of the typical order, not Eelume data",
+            "# (neither the paper nor docs/model.md's source gives any): the thruster lag of ROV",
+            "# thrusters is 0.1-0.3 s (Yoerger, Cooke, Slotine, IEEE J. Oceanic Eng. 15(3), 1990;",
+            "# Healey et al., IEEE J. Oceanic Eng. 20(4), 1995); 300 N/s reverses 60 N in 0.4 s;",
+            "# the joint motors (electric, geared) are taken ten times faster.",
+            f"thruster_time_constant = {_f(tt)}  # s, first-order lag of the thrust",
+            f"thruster_rate_limit = {_f(tr)}  # N/s, |d thrust / dt|",
+            f"joint_time_constant = {_f(jt)}  # s, first-order lag of the joint torque",
+            f"joint_rate_limit = {_f(jr)}  # N m/s, |d torque / dt|",
+            "",
+        ]
     for k, length in enumerate(spec.lengths, start=1):
         volume = math.pi * r**2 * length
         out += [

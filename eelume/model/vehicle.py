@@ -44,6 +44,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 from eelume.codegen import BUILDS
 from eelume.errors import CodegenError, ModelFileError, ParameterError, ShapeError, StateError
+from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.hydro_params import (
     HydroParameters,
     LinkHydrodynamics,
@@ -284,6 +285,13 @@ class VehicleModel:
         )
         self.actuator_names = self.thruster_names + self.joint_actuator_names
         self.n_u = len(self.actuator_names)
+        params = hydro.actuator_dynamics if hydro else None
+        #: the sidecar's actuator lag and rate limits ([actuators.dynamics]) for the actuators
+        #: above, or None; used only when a simulation switches them on (Simulator's
+        #: ``actuator_dynamics=``)
+        self.actuator_dynamics: ActuatorDynamics | None = (
+            params.for_actuators(len(self.thruster_names), self.actuator_names) if params else None
+        )
         self.floating = floating
 
     # ------------------------------------------------------------------ validation

@@ -17,6 +17,16 @@ thrusts and joint torques by least squares and saturates them; ``"direct"`` appl
 command are the controller's diagnostics ``tau_g``, ``tau_level_1..r`` and the per-level scales
 are logged as the diagnostic ``level_scale`` (r + 1,) (1.0 = kept whole).
 
+Actuator dynamics (``actuator_dynamics=``,
+:class:`~eelume.model.actuator_dynamics.ActuatorDynamics`, e.g. the sidecar's
+``plant.actuator_dynamics``; default off, as in the paper): the allocated, saturated commands
+become the setpoints of first-order lags with rate limits; the actuator outputs are part of the
+simulated state (zero at t = 0: the actuators start at rest), advanced by the exact solution
+over each step, and each RKMK4 step holds their exact mean over the step. The log ``u`` is then
+the actuator output at each sample, ``tau_applied`` = B u, and the diagnostic ``u_setpoint``
+the allocated command the actuators follow. It needs allocated
+actuators and a sampled controller (not ``continuous=True``).
+
 The plant computes by its own backend (``VehicleModel(..., backend=...)``): with zero-order hold
 and no ``tau_ext`` every step is one :meth:`RKMK4.step <eelume.sim.integrator.RKMK4.step>` with
 the commands held, which returns B(q_{k+1}) for the next allocation (for the compiled backend ONE
@@ -43,6 +53,7 @@ from eelume.errors import (
     SingularityError,
     StateError,
 )
+from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.integrator import RKMK4
@@ -75,7 +86,8 @@ class Simulator:
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
     generalized force (nv,); ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
-    are always the true state).
+    are always the true state); ``actuator_dynamics``: lag and rate limits of the actuators
+    (default None: ideal actuators; see the module doc).
 
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
@@ -95,6 +107,7 @@ class Simulator:
         allocator: Allocator | None = None,
         tau_ext: ExternalForce | None = None,
         sensing: Sensing | None = None,
+        actuator_dynamics: ActuatorDynamics | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
@@ -119,6 +132,9 @@ class Simulator:
             raise ParameterError(f"actuation must be 'allocate' or 'direct', got {actuation!r}")
         if actuation == "allocate" and plant.n_u == 0:
             raise ParameterError(f"plant {plant.name!r} has no actuators to allocate to")
+        self.actuator_dynamics = _check_actuator_dynamics(
+            actuator_dynamics, plant, actuation, continuous
+        )
         self.plant = plant
         self.controller = controller
         self.dt = float(dt)
@@ -268,6 +284,8 @@ class Simulator:
         held_steps, integrator = self._held_steps, self.integrator
         # B at the current state: from the held-input step, else from the terms in the loop
         B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
+        dynamics = self.actuator_dynamics
+        u_state = np.zeros(self.plant.n_u)  # with dynamics: the actuator state (at rest at t=0)
         k = rows = 0  # rows: samples logged so far (all finite)
         try:
             for k in range(n_steps + 1):
@@ -281,12 +299,19 @@ class Simulator:
                     diag = self._diagnostics()
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale
+                    if dynamics is not None:  # what the actuators follow
+                        diag["u_setpoint"] = held.u_sat
                     if k == 0:  # the controller's diagnostics are logged every sample too
                         size = sum(np.asarray(x).nbytes for x in diag.values())
                         self._check_log_size(n_steps, per_sample + size, "the logs")
+                if dynamics is None:
+                    u_out = u_step = held.u_sat
+                else:  # the outputs now, and their mean over the coming step
+                    u_out = dynamics.output(u_state, held.u_sat)
+                    u_next, u_step = dynamics.step(u_out, held.u_sat, self.dt)
                 if self.actuation == "allocate":
-                    tau = B @ held.u_sat
-                    log_u[k], log_u_cmd[k], log_sat[k] = held.u_sat, held.u, held.saturated
+                    tau = B @ u_out
+                    log_u[k], log_u_cmd[k], log_sat[k] = u_out, held.u, held.saturated
                 else:
                     tau = log_u[k] = log_u_cmd[k] = held.tau_applied
                 log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
@@ -296,13 +321,18 @@ class Simulator:
                 if k == n_steps:
                     break
                 if held_steps and self.actuation == "allocate":
-                    q, v, B = integrator.step(q, v, held.u_sat, self.dt)
+                    q, v, B = integrator.step(q, v, u_step, self.dt)
                 elif held_steps:
                     q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
                 else:
                     ext = self._external(t, q, v)
+                    if dynamics is not None:  # the stages hold the outputs' mean over the step
+                        held = dataclasses.replace(held, u_sat=u_step)
+                        tau = terms.B @ u_step
                     a1 = self.plant.forward_dynamics(q, v, tau, ext, terms=terms)
                     q, v = self.step(t, q, v, None if self.continuous else held, a1)
+                if dynamics is not None:
+                    u_state = u_next
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                     raise StateError(
                         f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
@@ -342,6 +372,12 @@ class Simulator:
             "wall_time_s": wall,
             "plant_backend": self.plant.backend,
             "sensing": dataclasses.asdict(self.sensing),
+            "actuator_dynamics": None
+            if self.actuator_dynamics is None
+            else {
+                "time_constant_s": self.actuator_dynamics.time_constant.tolist(),
+                "rate_limit": self.actuator_dynamics.rate_limit.tolist(),
+            },
         }
         return SimulationResult(
             **{name: log[:rows].copy() for name, log in logs.items()},
@@ -363,3 +399,32 @@ class Simulator:
     def _diagnostics(self) -> dict[str, np.ndarray]:
         get = getattr(self.controller, "diagnostics", None)
         return dict(get()) if callable(get) else {}
+
+
+def _check_actuator_dynamics(
+    dynamics: ActuatorDynamics | None, plant: VehicleModel, actuation: str, continuous: bool
+) -> ActuatorDynamics | None:
+    """The simulator's actuator dynamics, validated against the plant and the control mode."""
+    if dynamics is None:
+        return None
+    if not isinstance(dynamics, ActuatorDynamics):
+        raise ParameterError(
+            "actuator_dynamics must be an eelume.model.actuator_dynamics.ActuatorDynamics (e.g. "
+            f"plant.actuator_dynamics, from the sidecar's [actuators.dynamics]), got {dynamics!r}"
+        )
+    if actuation != "allocate":
+        raise ParameterError(
+            'actuator_dynamics act on allocated actuators: it needs actuation="allocate", got '
+            f"{actuation!r}"
+        )
+    if dynamics.n_u != plant.n_u:
+        raise ShapeError(
+            f"actuator_dynamics has {dynamics.n_u} actuators, plant {plant.name!r} has "
+            f"{plant.n_u} ({list(plant.actuator_names)})"
+        )
+    if continuous:
+        raise ParameterError(
+            "actuator_dynamics are integrated per step with the held commands: they need a "
+            "sampled controller, not continuous=True"
+        )
+    return dynamics

@@ -12,14 +12,15 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from eelume.errors import ParameterError
+from eelume.errors import ParameterError, ScenarioError
+from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
 from eelume.study.setup import StudySetup
 
-__all__ = ["BACKENDS", "run_law", "simulator", "warm_cache"]
+__all__ = ["BACKENDS", "actuator_dynamics", "run_law", "simulator", "warm_cache"]
 
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
 
@@ -29,6 +30,22 @@ def _plant(setup: StudySetup, backend: str) -> VehicleModel:
         raise ParameterError(f"backend must be one of {BACKENDS}, got {backend!r}")
     plant = setup.plant
     return plant if plant.backend == backend else plant.replace(backend=backend)
+
+
+def actuator_dynamics(setup: StudySetup, plant: VehicleModel) -> ActuatorDynamics | None:
+    """The plant's actuator dynamics of the scenario: None when its [actuator_dynamics] table is
+    absent or off; else the robot sidecar's [actuators.dynamics] with the scenario's values."""
+    sc = setup.scenario
+    if sc.actuator_dynamics is None:
+        return None
+    hydro = plant.hydro
+    if hydro is None or hydro.actuator_dynamics is None:
+        raise ScenarioError(
+            f"{sc.source}: [actuator_dynamics] is enabled, but the robot's sidecar "
+            f"({hydro.source if hydro else 'none'}) has no [actuators.dynamics] table"
+        )
+    params = hydro.actuator_dynamics.replace(**sc.actuator_dynamics)
+    return params.for_actuators(len(plant.thruster_names), plant.actuator_names)
 
 
 def simulator(
@@ -59,6 +76,7 @@ def simulator(
             backend=plant.backend,
         ),
         sensing=sc.sensing,
+        actuator_dynamics=actuator_dynamics(setup, plant),
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     return sim

@@ -78,6 +78,10 @@ class Scenario:
     saturation: str
     #: what the controller sees (optional table [sensing]; default: the true state)
     sensing: Sensing = field(default_factory=Sensing)
+    #: actuator dynamics of the plant (optional table [actuator_dynamics]): None = off (the
+    #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of
+    #: eelume.model.actuator_dynamics.ActuatorDynamicsParameters; {} = the sidecar's values)
+    actuator_dynamics: dict[str, float] | None = None
 
     def with_overrides(
         self,
@@ -171,6 +175,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
             "gains",
             "actuators",
             "sensing",
+            "actuator_dynamics",
         },
         "top level",
     )
@@ -278,6 +283,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
     )
     sensing = _sensing(r, doc)
+    actuator_dynamics = _actuator_dynamics(r, doc)
     return Scenario(
         source=str(r.path),
         name=r.get(doc, "name", str),
@@ -310,6 +316,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         joint_torque_limit=torque,
         saturation=saturation,
         sensing=sensing,
+        actuator_dynamics=actuator_dynamics,
     )
 
 
@@ -344,6 +351,32 @@ def _sensing(r: TomlReader, doc: dict) -> Sensing:
         else:
             values[name] = r.number(tbl, key, full, low=0.0, high=10.0)
     return Sensing(**values)
+
+
+#: Keys of the optional [actuator_dynamics] table -> ActuatorDynamicsParameters field, range.
+_ACTUATOR_DYNAMICS_KEYS = {
+    "thruster_time_constant_s": ("thruster_time_constant", 0.0, 10.0),
+    "thruster_rate_limit_N_per_s": ("thruster_rate_limit", 1e-6, math.inf),
+    "joint_time_constant_s": ("joint_time_constant", 0.0, 10.0),
+    "joint_rate_limit_Nm_per_s": ("joint_rate_limit", 1e-6, math.inf),
+}
+
+
+def _actuator_dynamics(r: TomlReader, doc: dict) -> dict[str, float] | None:
+    """The optional [actuator_dynamics] table: ``enabled`` (required) and values replacing the
+    robot sidecar's [actuators.dynamics] (time constants [s], rate limits [N/s, N m/s];
+    eelume.model.actuator_dynamics). None: off."""
+    if "actuator_dynamics" not in doc:
+        return None
+    tbl = r.table(doc, "actuator_dynamics")
+    r.no_unknown(tbl, {"enabled", *_ACTUATOR_DYNAMICS_KEYS}, "actuator_dynamics")
+    if not r.get(tbl, "enabled", bool, "actuator_dynamics.enabled"):
+        return None
+    values = {}
+    for key, (name, low, high) in _ACTUATOR_DYNAMICS_KEYS.items():
+        if key in tbl:
+            values[name] = r.number(tbl, key, f"actuator_dynamics.{key}", low=low, high=high)
+    return values
 
 
 def _degrees(r: TomlReader, tbl: dict, key: str, n: int, full: str, bound: float) -> np.ndarray:
