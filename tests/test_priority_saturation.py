@@ -107,15 +107,42 @@ def test_backends_give_the_same_priority_allocation(start):
     assert a.priority_fallback == b.priority_fallback
 
 
+def _largest_scale_lp(base, step, null, lim):
+    """Independent oracle (SciPy's HiGHS LP): max alpha in [0, 1] such that some z keeps
+    |base + alpha step + z null| <= lim; None if infeasible."""
+    from scipy.optimize import linprog
+
+    A = np.column_stack([step, null])
+    res = linprog(
+        c=[-1.0, 0.0],
+        A_ub=np.vstack([A, -A]),
+        b_ub=np.concatenate([lim - base, lim + base]),
+        bounds=[(0.0, 1.0), (None, None)],
+        method="highs",
+    )
+    return float(res.x[0]) if res.status == 0 else None
+
+
+def _null_direction(B):
+    _, _, Vt = np.linalg.svd(B)
+    return Vt[-1]
+
+
 def test_random_infeasible_commands_keep_the_priorities(start):
     """>= 50 random infeasible level sets: limits hold, levels above the scaled one are whole,
-    the levels below it are zero, and the scale is the largest feasible one."""
+    the levels below it are zero, the scale is the largest one that any null-space shift makes
+    feasible (LP oracle), and the applied tau is the kept levels to 1e-9 (so, tau_level_i being
+    Jbar_i^T F_i, the decoupled level forces of (18) of the kept levels are those of the
+    command: B n = 0 adds nothing)."""
     setup, B, _, levels = start
     lim = setup.plant.actuator_limits
     rng = np.random.default_rng(12)
     alloc = {be: _allocator(setup, "priority", be) for be in ("numpy", "compiled")}
+    plain = _allocator(setup, "priority", "numpy").replace(null_space=False)
+    null = _null_direction(B)
+    assert np.abs(B @ null).max() < 1e-12  # 15 actuators, 14 DoF: one null direction
     seen = set()
-    n = 0
+    n = fixed_by_null = 0
     while n < 60:
         c = [1.0, rng.uniform(0.0, 0.6), rng.uniform(0.0, 20.0), rng.uniform(0.0, 20.0)]
         lv = [ci * x + (ci > 1) * rng.normal(0, 5, x.size) for ci, x in zip(c, levels, strict=True)]
@@ -125,17 +152,30 @@ def test_random_infeasible_commands_keep_the_priorities(start):
             continue
         n += 1
         b = alloc["compiled"].allocate(B, tau, levels=lv)
-        assert _rel(b.u_sat, a.u_sat) < 1e-10 and _rel(b.level_scale, a.level_scale) < 1e-10
+        assert _rel(b.u_sat, a.u_sat) < 1e-9 and _rel(b.level_scale, a.level_scale) < 1e-9
         s = a.level_scale
         assert np.all(np.abs(a.u_sat) <= lim * (1 + 1e-12))
-        k = int(np.flatnonzero(s < 1.0)[0])
-        seen.add(k)
-        assert np.all(s[:k] == 1.0) and np.all(s[k + 1 :] == 0.0)
-        assert _rel(a.tau_applied, sum(lv[:k]) + s[k] * lv[k]) < 1e-9
+        assert a.at_limit is not None and a.at_limit.any()  # something is at a limit
+        scaled = np.flatnonzero(s < 1.0)
         u_levels = np.array([np.linalg.lstsq(B, x, rcond=None)[0] for x in lv])
-        more = u_levels[:k].sum(axis=0) + min(1.0, s[k] + 1e-6) * u_levels[k]
-        assert np.any(np.abs(more) > lim)
+        if scaled.size == 0:  # the null space alone made the command feasible
+            fixed_by_null += 1
+            assert _rel(a.tau_applied, tau) < 1e-9 and abs(a.null_shift) > 0
+            continue
+        k = int(scaled[0])
+        seen.add(k)
+        assert k >= 1 and np.all(s[:k] == 1.0) and np.all(s[k + 1 :] == 0.0)
+        kept = sum(lv[:k]) + s[k] * lv[k]
+        assert _rel(a.tau_applied, kept) < 1e-9
+        # the scale is maximal WITH the null space: the LP oracle agrees, to 1e-7
+        oracle = _largest_scale_lp(u_levels[:k].sum(axis=0), u_levels[k], null, lim)
+        assert oracle is not None and abs(oracle - s[k]) < 1e-7
+        # the null space never keeps less than the minimum-norm commands alone
+        p = plain.allocate(B, tau, levels=lv).level_scale
+        j = int(np.flatnonzero(p < 1.0)[0])
+        assert (k, s[k]) >= (j, p[j] - 1e-12)
     assert seen == {1, 2, 3}  # every level was the scaled one in some commands
+    assert fixed_by_null > 0  # and the null space alone fixed some
 
 
 def test_priority_scales_closed_form():
@@ -182,6 +222,12 @@ def test_closed_loop_priority_run(start):
     assert scales.shape == (result.t.size, 4)
     assert np.any(scales < 1.0) and np.all((scales >= 0.0) & (scales <= 1.0))
     assert np.all(scales[result.saturated.any(axis=1) == 0] == 1.0)
+    at_limit = result.diagnostics["at_limit"]
+    assert at_limit.shape == result.u.shape and at_limit.dtype == bool
+    limited = np.abs(result.u) >= lim * (1 - 1e-9)
+    assert np.array_equal(at_limit, limited & result.saturated.any(axis=1)[:, None])
+    shift = result.diagnostics["null_shift"][:, 0]
+    assert np.all(shift[result.saturated.any(axis=1) == 0] == 0.0) and np.any(shift != 0.0)
 
 
 def test_priority_without_levels_is_an_error(start):

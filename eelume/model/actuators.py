@@ -19,7 +19,11 @@ of B. Saturation, chosen per allocator:
   lowest levels first. Needs the levels of the command, ``allocate(B, tau, levels=[tau_g,
   tau_1, ..., tau_r])`` with tau = tau_g + sum_i tau_i (the controller's diagnostics ``tau_g``,
   ``tau_level_i``: tau_i = Jbar_i^T (F_i + coupling_i) of (19)-(20)); see
-  :func:`priority_scales`. A feasible command is returned unchanged, as by every mode.
+  :func:`priority_allocation`. Before any level is scaled, the allocation null space (u + z n,
+  B n = 0: 15 actuators for 14 DoF on the Eelume) pulls the actuators away from their limits;
+  only what it cannot fix is scaled. A feasible command is returned unchanged, as by every
+  mode. The allocation reports the level scales, the null-space shift and the actuators at a
+  limit (``level_scale``, ``null_shift``, ``at_limit``).
 
 The applied force is tau = B u_sat and the result says which actuators saturated.
 
@@ -49,7 +53,13 @@ from eelume.model.vehicle import check_backend, check_build
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledAllocation
 
-__all__ = ["SATURATION_MODES", "Allocation", "Allocator", "priority_scales"]
+__all__ = [
+    "SATURATION_MODES",
+    "Allocation",
+    "Allocator",
+    "priority_allocation",
+    "priority_scales",
+]
 
 SATURATION_MODES = ("clip", "scale", "priority")
 
@@ -72,38 +82,98 @@ def _largest_scales(base: np.ndarray, step: np.ndarray, limits: np.ndarray) -> n
     return np.where(alpha_hi >= alpha_lo, alpha_hi, np.nan)
 
 
-def priority_scales(u_levels: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, bool]:
+def _largest_scales_null(
+    base: np.ndarray, step: np.ndarray, null: np.ndarray, limits: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per row l, the largest alpha in [0, 1] for which SOME z makes
+    |base_l + alpha step_l + z null| <= limits elementwise (NaN where none), and that z (the
+    one closest to 0); ``null`` (n_u,): a direction with B null = 0.
+
+    Closed form (Fourier-Motzkin elimination of z): actuator j bounds z to
+    [lo_j(alpha), hi_j(alpha)] = -(c_j + a_j alpha) w_j -+ lim_j |w_j| (w_j = 1 / null_j), so
+    a z exists iff lo_i <= hi_j for all pairs (i, j): alpha (p_j - p_i) <= r_i + r_j + q_i - q_j
+    with p = a w, q = c w, r = lim |w|, each a linear bound on alpha. Actuators that the null
+    direction does not move (|null_j| <= 1e-12 max |null|) bound alpha directly."""
+    moved = np.abs(null) > 1e-12 * np.abs(null).max()
+    w = 1.0 / null[moved]
+    p, q, r = step[:, moved] * w, base[:, moved] * w, limits[moved] * np.abs(w)
+    C = p[:, None, :] - p[:, :, None]  # C[l, i, j] = p_j - p_i
+    D = (r[:, None] + r[None, :])[None] + q[:, :, None] - q[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = D / C
+    upper = np.where(C > 0, bound, np.inf).min(axis=(1, 2))
+    lower = np.where(C < 0, bound, -np.inf).max(axis=(1, 2))
+    never = np.any((C == 0) & (D < 0), axis=(1, 2))
+    alpha_hi = np.minimum(1.0, upper)
+    alpha_lo = np.maximum(0.0, lower)
+    if not moved.all():  # the actuators z cannot move: their own interval
+        fixed = _largest_scales(base[:, ~moved], step[:, ~moved], limits[~moved])
+        alpha_hi = np.minimum(alpha_hi, np.where(np.isnan(fixed), -np.inf, fixed))
+    alphas = np.where((alpha_hi >= alpha_lo) & ~never, alpha_hi, np.nan)
+    a = np.where(np.isnan(alphas), 0.0, alphas)
+    centre = -(q + p * a[:, None])  # the z bounds at the chosen alpha
+    lo, hi = (centre - r).max(axis=1), (centre + r).min(axis=1)
+    z = np.where(lo <= hi, np.clip(0.0, lo, hi), 0.5 * (lo + hi))  # lo > hi: rounding only
+    return alphas, z
+
+
+def priority_scales(
+    u_levels: np.ndarray, limits: np.ndarray, null: np.ndarray | None = None
+) -> tuple[np.ndarray, bool]:
     """Per-level scales of priority-preserving saturation (``saturation="priority"``).
 
     ``u_levels`` (L, n_u): the minimum-norm commands P tau_l of the levels l = 0 (g), 1 .. r
-    (priority order, level r the lowest); ``limits`` (n_u,). Returns (scales (L,), fallback).
+    (priority order, level r the lowest); ``limits`` (n_u,); ``null``: optionally a direction of
+    the allocation null space (B null = 0). Returns (scales (L,), fallback);
+    :func:`priority_allocation` also gives the null-space shift.
+    """
+    scales, fallback, _ = priority_allocation(u_levels, limits, null)
+    return scales, fallback
 
-    Level r is scaled first: u(alpha_r) = sum_{l<r} u_l + alpha_r u_r with the largest alpha_r
-    in [0, 1] such that |u_j| <= lim_j for every actuator j (closed form:
-    :func:`_largest_scales`); if no alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is
-    scaled the same way, and so on up to level 1. The levels above the scaled one are kept
-    WHOLE (scale 1), the levels below it are dropped (scale 0). If even u_0 (gravity alone) is
-    infeasible, every level 1..r is dropped and u_0 is scaled as by ``"scale"``: scales =
-    [beta, 0, ..., 0] and ``fallback`` = True.
 
-    NOT done: the issue's null-space refinement (u + N_B z, pulling actuators away from their
-    limits before scaling anything); the scales are those of the minimum-norm commands.
+def priority_allocation(
+    u_levels: np.ndarray, limits: np.ndarray, null: np.ndarray | None = None
+) -> tuple[np.ndarray, bool, float]:
+    """(scales (L,), fallback, z) of priority-preserving saturation; the commands are
+    u_sat = sum_l scales_l u_l + z null.
+
+    Level r is scaled first: u(alpha_r) = sum_{l<r} u_l + alpha_r u_r + z null with the largest
+    alpha_r in [0, 1] for which some z keeps |u_j| <= lim_j for every actuator j (closed form:
+    :func:`_largest_scales_null`; without ``null``, z = 0: :func:`_largest_scales`); if no
+    alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is scaled the same way, and so on
+    up to level 1. The levels above the scaled one are kept WHOLE (scale 1), the levels below it
+    are dropped (scale 0). So the null space (``null``, e.g. 15 actuators for 14 DoF on the
+    Eelume) first pulls actuators away from their limits (alpha_r = 1 with z != 0: nothing is
+    scaled, B u_sat = tau), and only what it cannot fix is scaled; since B null = 0 the applied
+    force is sum_l scales_l tau_l whatever z is. z is the feasible shift closest to 0 (the least
+    change of the minimum-norm allocation). If even u_0 (gravity alone) is infeasible for every
+    z, every level 1..r is dropped and u_0 is scaled (with its own z): scales = [beta, 0, ...,
+    0] and ``fallback`` = True.
     """
     L = u_levels.shape[0]
     scales = np.ones(L)
     cumulative = np.cumsum(u_levels, axis=0)  # cumulative[l] = sum_{i<=l} u_i
-    alphas = _largest_scales(cumulative[:-1], u_levels[1:], limits)  # alphas[l-1]: level l
+    if null is None:
+        alphas = _largest_scales(cumulative[:-1], u_levels[1:], limits)  # alphas[l-1]: level l
+        shifts = np.zeros(L - 1)
+    else:
+        alphas, shifts = _largest_scales_null(cumulative[:-1], u_levels[1:], null, limits)
     feasible = np.flatnonzero(~np.isnan(alphas))
     if feasible.size:
         level = int(feasible[-1]) + 1  # the lowest level that can be kept in part
         scales[level] = alphas[level - 1]
         scales[level + 1 :] = 0.0
-        return scales, False
+        return scales, False, float(shifts[level - 1])
     scales[1:] = 0.0
+    if null is not None:
+        beta, z = _largest_scales_null(np.zeros((1, u_levels.shape[1])), u_levels[:1], null, limits)
+        if not np.isnan(beta[0]):
+            scales[0] = beta[0]
+            return scales, bool(beta[0] < 1.0), float(z[0])
     u0 = np.abs(u_levels[0])
     over = u0 > limits
     scales[0] = float(np.min(limits[over] / u0[over])) if over.any() else 1.0
-    return scales, bool(over.any())
+    return scales, bool(over.any()), 0.0
 
 
 @dataclass(frozen=True)
@@ -120,6 +190,12 @@ class Allocation:
     level_scale: np.ndarray | None = None
     # "priority" only: True when even tau_g alone was infeasible and was scaled as by "scale"
     priority_fallback: bool = False
+    # "priority" only: the shift z along the allocation null space (u_sat = sum_l level_scale[l]
+    # P tau_l + z n, B n = 0, |n| = 1), 0.0 without a null space or when feasible
+    null_shift: float = 0.0
+    # "priority" only: bool (n_u,), the applied commands at their limit (to 1e-9 relative; all
+    # False for a feasible command)
+    at_limit: np.ndarray | None = None
 
     @property
     def any_saturated(self) -> bool:
@@ -133,7 +209,9 @@ class Allocator:
     cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"``,
     ``"scale"`` or ``"priority"`` (:meth:`allocate` then needs ``levels``).
     ``backend``: ``"compiled"`` (default) or ``"numpy"``; ``build``: how the compiled backend
-    builds (:func:`eelume.codegen.compile_functions`). See the module doc.
+    builds (:func:`eelume.codegen.compile_functions`). ``null_space``: ``"priority"`` uses the
+    allocation null space (B n = 0, when n_u > nv) before it scales a level (default True;
+    False: the scales of the minimum-norm commands alone). See the module doc.
     The compiled backend is not re-entrant (preallocated buffers): one allocator per thread.
     """
 
@@ -146,6 +224,7 @@ class Allocator:
         saturation: str = "clip",
         backend: str = "compiled",
         build: str = "auto",
+        null_space: bool = True,
     ) -> None:
         self.backend = check_backend(backend, "Allocator")
         self.build = check_build(build, "Allocator")
@@ -167,6 +246,7 @@ class Allocator:
         self.weights = w
         self._w_inv_sqrt = 1.0 / np.sqrt(w)
         self.names = names
+        self.null_space = bool(null_space)
         self._compiled: CompiledAllocation | None = None
 
     def replace(self, **changes: Any) -> Allocator:
@@ -178,6 +258,7 @@ class Allocator:
             "saturation": self.saturation,
             "backend": self.backend,
             "build": self.build,
+            "null_space": self.null_space,
         }
         unknown = set(changes) - set(options)
         if unknown:
@@ -270,16 +351,37 @@ class Allocator:
             )
         return T
 
-    def _solve_levels(self, B: np.ndarray, T: np.ndarray, normal: bool) -> np.ndarray:
-        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u), by the
-        normal equations where the compiled backend could use them (``normal``; the same
-        solve as its compiled function, here for several right-hand sides), else lstsq."""
+    def _solve_levels(
+        self, B: np.ndarray, T: np.ndarray, normal: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u), and a unit
+        direction n of the allocation null space (B n = 0; None if B has none, or with
+        ``null_space=False``). By the normal equations where the compiled backend could use
+        them (``normal``; the same solve as its compiled function, here for several right-hand
+        sides, the null space from the projector I - Bw^T (Bw Bw^T)^-1 Bw), else lstsq and
+        the SVD of Bw. With a null space of more than one dimension n is one of its
+        directions (the projector's largest column, or the SVD's first)."""
+        wis = self._w_inv_sqrt
+        Bw = B * wis
+        nv, n_u, L = B.shape[0], B.shape[1], T.shape[0]
+        want_null = self.null_space and n_u > nv
         if normal:
-            wis = self._w_inv_sqrt
-            Bw = B * wis
-            X = np.linalg.solve(Bw @ Bw.T, T.T)
-            return (wis[:, None] * (Bw.T @ X)).T
-        return self._solve_lstsq(B, T.T).T
+            rhs = np.concatenate([T.T, Bw], axis=1) if want_null else T.T
+            X = np.linalg.solve(Bw @ Bw.T, rhs)
+            u_levels = (wis[:, None] * (Bw.T @ X[:, :L])).T
+            if not want_null:
+                return u_levels, None
+            projector = np.eye(n_u) - Bw.T @ X[:, L:]
+            n_y = projector[:, int(np.argmax(np.diag(projector)))]
+        else:
+            u_levels = self._solve_lstsq(B, T.T).T
+            if not want_null:
+                return u_levels, None
+            _, sv, Vt = np.linalg.svd(Bw)
+            rank = int(np.sum(sv > sv.max() * max(Bw.shape) * np.finfo(float).eps))
+            n_y = Vt[rank]
+        n = wis * n_y
+        return u_levels, n / np.linalg.norm(n)
 
     def _allocate_priority(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> Allocation:
         """``"priority"``: :func:`priority_scales` of the levels' commands (both backends; the
@@ -288,12 +390,21 @@ class Allocator:
         base, normal = self._allocate_by_backend(B, tau)
         if not base.any_saturated:  # feasible: unchanged, as by every mode
             return Allocation(
-                base.u, base.u_sat, base.tau_applied, base.saturated, base.residual, np.ones(len(T))
+                base.u,
+                base.u_sat,
+                base.tau_applied,
+                base.saturated,
+                base.residual,
+                np.ones(len(T)),
+                at_limit=base.saturated,  # all False: within the limits
             )
-        u_levels = self._solve_levels(B, T, normal)
-        scales, fallback = priority_scales(u_levels, self.limits)
+        u_levels, null = self._solve_levels(B, T, normal)
+        scales, fallback, z = priority_allocation(u_levels, self.limits, null)
+        u_sat = scales @ u_levels
+        if null is not None:
+            u_sat = u_sat + z * null
         # clip: a rounding guard only (the scales keep |u_sat| <= limits up to rounding)
-        u_sat = np.clip(scales @ u_levels, -self.limits, self.limits)
+        u_sat = np.clip(u_sat, -self.limits, self.limits)
         return Allocation(
             u=base.u,
             u_sat=u_sat,
@@ -302,6 +413,8 @@ class Allocator:
             residual=base.residual,
             level_scale=scales,
             priority_fallback=fallback,
+            null_shift=z,
+            at_limit=np.abs(u_sat) >= self.limits * (1 - 1e-9),
         )
 
     def _allocate_lstsq(self, B: np.ndarray, tau: np.ndarray) -> Allocation:

@@ -15,7 +15,8 @@ Actuation: ``"allocate"`` (default when the plant has actuators) maps the contro
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
 (ideal actuators, no limits). With ``Allocator(saturation="priority")`` the levels of the
 command are the controller's diagnostics ``tau_g``, ``tau_level_1..r`` and the per-level scales
-are logged as the diagnostic ``level_scale`` (r + 1,) (1.0 = kept whole).
+are logged as the diagnostic ``level_scale`` (r + 1,) (1.0 = kept whole), with the null-space
+shift ``null_shift`` (1,) and the actuators at a limit ``at_limit`` (n_u,).
 
 Actuator dynamics (``actuator_dynamics=``,
 :class:`~eelume.model.actuator_dynamics.ActuatorDynamics`, e.g. the sidecar's
@@ -299,6 +300,8 @@ class Simulator:
                     diag = self._diagnostics()
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale
+                        diag["null_shift"] = np.array([held.null_shift])
+                        diag["at_limit"] = held.at_limit
                     if dynamics is not None:  # what the actuators follow
                         diag["u_setpoint"] = held.u_sat
                     if k == 0:  # the controller's diagnostics are logged every sample too
