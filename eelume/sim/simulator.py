@@ -301,7 +301,8 @@ class Simulator:
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale
                         diag["null_shift"] = np.array([held.null_shift])
-                        diag["at_limit"] = held.at_limit
+                        if held.at_limit is not None:
+                            diag["at_limit"] = held.at_limit
                     if dynamics is not None:  # what the actuators follow
                         diag["u_setpoint"] = held.u_sat
                     if k == 0:  # the controller's diagnostics are logged every sample too

@@ -7,6 +7,7 @@ last, then swapped in; an interrupted run leaves the previous complete run untou
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -116,6 +117,11 @@ def compute_metrics(
         "motion_start_s": sc.motion_start,
         "implementation": _implementation(results),
         "saturation": sc.saturation,
+        # issue 12: the plant's actuator dynamics (None: ideal actuators, as in the paper; else
+        # the values replacing the sidecar's), what the controller sees, the divergence bound
+        "actuator_dynamics": sc.actuator_dynamics,
+        "sensing": dataclasses.asdict(sc.sensing),
+        "divergence_error_m": sc.divergence_error,
         "limits": {"thrust_N": sc.thrust_limit, "joint_torque_Nm": sc.joint_torque_limit},
         "laws": {law: law_metrics(results[law], sc, n_t, walls[law]) for law in results},
         "numerics": {

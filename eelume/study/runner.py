@@ -12,12 +12,15 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from eelume.errors import ParameterError, ScenarioError
+import numpy as np
+
+from eelume.errors import ParameterError, ScenarioError, StateError
 from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
+from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
 __all__ = ["BACKENDS", "actuator_dynamics", "run_law", "simulator", "warm_cache"]
@@ -101,7 +104,12 @@ def run_law(
     sim = sim if sim is not None else simulator(setup, law, backend=backend, **simulator_options)
     start = time.perf_counter()
     result = sim.run(
-        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
+        setup.q0,
+        setup.v0,
+        sc.duration,
+        progress=progress,
+        label=f"{law:>12}",
+        callback=_watch_divergence(sc, sim, callback),
     )
     wall = time.perf_counter() - start
     controller_backend = getattr(sim.controller, "backend", "external")
@@ -114,6 +122,37 @@ def run_law(
         }
     )
     return result, wall
+
+
+def _watch_divergence(
+    sc: Scenario, sim: Simulator, callback: Callable[[float], None] | None
+) -> Callable[[float], None] | None:
+    """``callback``, and with the scenario's ``divergence_error_m`` a check (every 100 steps,
+    where the simulator calls back) that the top task's error ||x~_1|| of the controller's last
+    command stays below it: else a StateError, which the simulator reports as a DivergenceError
+    with the result up to there (a loop that lost its top task, not a NaN)."""
+    bound = sc.divergence_error
+    if bound is None:
+        return callback
+    get = getattr(sim.controller, "diagnostics", None)
+    if not callable(get):
+        raise ParameterError(
+            f"{sc.source}: divergence_error_m needs a controller with diagnostics (x_tilde_1)"
+        )
+    task = sc.task_order[0]
+
+    def check(t: float) -> None:
+        if callback is not None:
+            callback(t)
+        error = float(np.linalg.norm(get()["x_tilde_1"]))
+        if not error <= bound:
+            raise StateError(
+                f"the loop lost its top task {task!r}: ||x~_1|| = {error:.3g} m at "
+                f"t = {t:.2f} s exceeds the scenario's divergence_error_m = {bound:g} m "
+                f"(saturation {sc.saturation!r})"
+            )
+
+    return check
 
 
 def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:

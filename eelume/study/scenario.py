@@ -82,6 +82,9 @@ class Scenario:
     #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of
     #: eelume.model.actuator_dynamics.ActuatorDynamicsParameters; {} = the sidecar's values)
     actuator_dynamics: dict[str, float] | None = None
+    #: optional [simulation] divergence_error_m: a run whose top-task error exceeds it [m] has
+    #: lost the top task and stops with a DivergenceError (None: no such check)
+    divergence_error: float | None = None
 
     def with_overrides(
         self,
@@ -194,7 +197,14 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     sim = r.table(doc, "simulation")
     r.no_unknown(
         sim,
-        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
+        {
+            "duration_s",
+            "dt_s",
+            "control_period_s",
+            "continuous_control",
+            "motion_start_s",
+            "divergence_error_m",
+        },
         "simulation",
     )
     duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
@@ -204,6 +214,11 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
     continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
     motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+    divergence = (
+        r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
+        if "divergence_error_m" in sim
+        else None
+    )
 
     ref = r.table(doc, "reference_configuration")
     r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
@@ -317,6 +332,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         saturation=saturation,
         sensing=sensing,
         actuator_dynamics=actuator_dynamics,
+        divergence_error=divergence,
     )
 
 

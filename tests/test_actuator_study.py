@@ -1,0 +1,110 @@
+"""The actuator study (issue 12 item 4): the scenario files eelume/study/scenarios/
+paper_actuators*.toml, and the closed-loop claims at the paper's limits (60 N / 16 N m):
+priority-preserving saturation keeps the top task better than scaling during the first 2 s,
+and per-actuator clipping loses the top task, reported as a clear error."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eelume.errors import DivergenceError, ScenarioError
+from eelume.study.metrics import task_errors
+from eelume.study.runner import run_law
+from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+from eelume.study.setup import build_setup
+
+SCENARIOS = Path(DEFAULT_SCENARIO).parent
+FILES = sorted(SCENARIOS.glob("paper_actuators*.toml"))
+
+#: what each file changes of the paper's study (every other field must be the paper's)
+EXPECTED = {
+    "paper_actuators_clip.toml": ("clip", None, 0),
+    "paper_actuators_scale.toml": ("scale", None, 0),
+    "paper_actuators_priority.toml": ("priority", None, 0),
+    "paper_actuators_lag_0.1.toml": ("priority", {"thruster_time_constant": 0.1}, 0),
+    "paper_actuators_lag_0.3.toml": ("priority", {"thruster_time_constant": 0.3}, 0),
+    "paper_actuators_sensing_delay_1.toml": ("priority", None, 1),
+    "paper_actuators_sensing_delay_2.toml": ("priority", None, 2),
+}
+VARIED = {"source", "name", "description", "saturation", "actuator_dynamics", "sensing"}
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and _same(dataclasses.asdict(a), dataclasses.asdict(b))
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
+def test_the_study_files_are_the_paper_with_only_the_stated_changes():
+    assert [p.name for p in FILES] == sorted(EXPECTED)
+    paper = load_scenario()
+    assert paper.divergence_error is None and paper.actuator_dynamics is None
+    for path in FILES:
+        sc = load_scenario(path)
+        saturation, dynamics, delay = EXPECTED[path.name]
+        assert (sc.saturation, sc.actuator_dynamics, sc.sensing.delay_samples) == (
+            saturation,
+            dynamics,
+            delay,
+        ), path.name
+        assert sc.divergence_error == 0.75
+        assert sc.sensing.noisy == (delay > 0)
+        for f in dataclasses.fields(sc):
+            if f.name in VARIED or f.name == "divergence_error":
+                continue
+            assert _same(getattr(sc, f.name), getattr(paper, f.name)), (path.name, f.name)
+
+
+def test_divergence_bound_is_validated(tmp_path):
+    text = DEFAULT_SCENARIO.read_text()
+    path = tmp_path / "x.toml"
+    path.write_text(
+        text.replace("motion_start_s = 10.0", "motion_start_s = 10.0\ndivergence_error_m = -1")
+    )
+    with pytest.raises(ScenarioError, match="divergence_error_m"):
+        load_scenario(path)
+
+
+def _first_seconds(saturation: str, law: str, duration: float = 2.0):
+    sc = dataclasses.replace(load_scenario(FILES[0]), saturation=saturation, duration=duration)
+    result, _ = run_law(build_setup(sc), law)
+    return result, task_errors(result, sc.task_order)
+
+
+@pytest.mark.parametrize("law", ["impedance", "sliding"])
+def test_priority_keeps_the_top_task_better_than_scaling_in_the_first_2_s(law):
+    prio, e_prio = _first_seconds("priority", law)
+    scale, e_scale = _first_seconds("scale", law)
+    for r in (prio, scale):  # nothing diverges, the limits hold
+        assert np.all(np.isfinite(r.q)) and r.t[-1] == pytest.approx(2.0)
+        lim = build_setup(load_scenario()).plant.actuator_limits
+        assert np.all(np.abs(r.u) <= lim * (1 + 1e-12))
+    top_p, top_s = e_prio["ee_position"], e_scale["ee_position"]
+    assert top_p[0] == top_s[0]  # the same start: the initial error (0.44 m) is the max
+    later = prio.t >= 0.2
+    # after the first 0.2 s the top task's error is lower at every sample, so is its maximum
+    assert np.all(top_p[later] < top_s[later])
+    assert top_p[later].max() < top_s[later].max()
+    assert top_p[-1] < 0.8 * top_s[-1]  # at 2 s: 0.074 vs 0.099 m (impedance)
+    # the price is paid by the lowest level (the joint posture), not by the top task
+    assert e_prio["joints"][later].max() > e_scale["joints"][later].max()
+
+
+def test_clipping_loses_the_top_task_as_a_clear_error():
+    sc = dataclasses.replace(load_scenario(SCENARIOS / "paper_actuators_clip.toml"), duration=5.0)
+    lost = r"the loop lost its top task 'ee_position'.*'clip'"
+    with pytest.raises(DivergenceError, match=lost) as info:
+        run_law(build_setup(sc), "sliding")
+    partial = info.value.result
+    assert partial is not None and 0.3 < partial.t[-1] < 5.0  # stopped when it happened
+    assert np.all(np.isfinite(partial.q))  # a clear error, not a NaN
+    err = task_errors(partial, sc.task_order)["ee_position"]
+    assert err[-1] > 0.75 - 0.2 and err.max() > 0.6
