@@ -23,8 +23,6 @@ import os
 import platform
 from pathlib import Path
 
-import numpy as np
-
 from eelume.bench.harness import stats, time_calls
 from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario

@@ -52,6 +52,7 @@ from eelume.model.vehicle import check_backend, check_build
 
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledAllocation
+    from eelume.model._compiled_priority import CompiledPriorityAllocation
 
 __all__ = [
     "SATURATION_MODES",
@@ -248,6 +249,7 @@ class Allocator:
         self.names = names
         self.null_space = bool(null_space)
         self._compiled: CompiledAllocation | None = None
+        self._compiled_priority: CompiledPriorityAllocation | None = None
 
     def replace(self, **changes: Any) -> Allocator:
         """A copy with options changed, e.g. ``replace(backend="numpy")``."""
@@ -270,6 +272,7 @@ class Allocator:
         """Pickled without the compiled functions (rebuilt on first use)."""
         state = self.__dict__.copy()
         state["_compiled"] = None
+        state["_compiled_priority"] = None
         return state
 
     def _check(self, B: np.ndarray, tau: np.ndarray) -> None:
@@ -398,6 +401,27 @@ class Allocator:
                 np.ones(len(T)),
                 at_limit=base.saturated,  # all False: within the limits
             )
+        if normal:  # the compiled backend: the whole saturated step in one call
+            if self._compiled_priority is None:
+                from eelume.model._compiled_priority import CompiledPriorityAllocation
+
+                self._compiled_priority = CompiledPriorityAllocation(
+                    self._w_inv_sqrt, self.limits, self.null_space, self.build
+                )
+            out = self._compiled_priority.allocate(B, T)
+            if out is not None:
+                u_sat, applied, scales, fallback, z, at_limit = out
+                return Allocation(
+                    u=base.u,
+                    u_sat=u_sat,
+                    tau_applied=applied,
+                    saturated=base.saturated,
+                    residual=base.residual,
+                    level_scale=scales,
+                    priority_fallback=fallback,
+                    null_shift=z,
+                    at_limit=at_limit,
+                )
         u_levels, null = self._solve_levels(B, T, normal)
         scales, fallback, z = priority_allocation(u_levels, self.limits, null)
         u_sat = scales @ u_levels
