@@ -6,12 +6,15 @@ and per-actuator clipping loses the top task, reported as a clear error."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from eelume.errors import DivergenceError, ScenarioError
+from eelume.errors import DivergenceError, ParameterError, ScenarioError
+from eelume.sim.result import SimulationResult
+from eelume.study.actuator_report import main
 from eelume.study.metrics import task_errors
 from eelume.study.runner import run_law
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
@@ -108,3 +111,41 @@ def test_clipping_loses_the_top_task_as_a_clear_error():
     assert np.all(np.isfinite(partial.q))  # a clear error, not a NaN
     err = task_errors(partial, sc.task_order)["ee_position"]
     assert err[-1] > 0.75 - 0.2 and err.max() > 0.6
+
+
+def test_the_comparison_report_is_computed_from_the_results(tmp_path):
+    paths = {}
+    for mode in ("scale", "priority"):
+        sc = dataclasses.replace(load_scenario(), saturation=mode, duration=0.4)
+        result, _ = run_law(build_setup(sc), "sliding")
+        paths[mode] = result.save(tmp_path / mode / "sliding.npz")
+    out = tmp_path / "report"
+    assert (
+        main(
+            [
+                "--run",
+                f"scale={paths['scale'].parent}",
+                "--run",
+                f"priority={paths['priority']}",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())
+    for mode, path in paths.items():
+        r = SimulationResult.load(path)
+        e1 = np.linalg.norm(r.diagnostics["x_tilde_1"], axis=1)
+        got = m["runs"][mode]["laws"]["sliding"]
+        assert got["tasks"]["ee_position"]["max_0.2_2s"] == pytest.approx(
+            e1[r.t >= 0.2].max(), rel=1e-12
+        )
+        assert got["saturated_fraction"] == pytest.approx(r.saturated.any(axis=1).mean())
+        assert got["diverged"] is None and got["tasks"]["ee_position"]["at_2s"] is None
+    assert "level_scaled_fraction" in m["runs"]["priority"]["laws"]["sliding"]
+    report = (out / "report.md").read_text()
+    assert report.count("| sliding") == 0 and report.count("Alt. 2") == 2
+    assert (out / "saturation_task1.png").is_file() and (out / "manifest.json").is_file()
+    with pytest.raises(ParameterError, match="LABEL=PATH"):
+        main(["--run", "nolabel", "--out", str(out)])

@@ -1,0 +1,243 @@
+"""The actuator study of issue 12 ("Real actuators keep the hierarchy"): a comparison of runs of
+``eelume paper --scenario eelume/study/scenarios/paper_actuators*.toml`` (saturation modes at the
+paper's limits, thruster lag, sensor noise and delay), as ``metrics.json``, ``report.md`` and
+figures::
+
+    python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \\
+        --out docs/results/actuators
+
+``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``) or one
+result file (a law's ``.npz``, e.g. the ``...-diverged.npz`` that ``eelume paper`` keeps of a
+law that lost its top task); several PATHs may share a LABEL. The output directory is written
+through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed with an older
+report). The numbers are computed here from the logged time series (the controller's
+diagnostics ``x_tilde_i``, ``level_scale``; the actuator logs), not copied.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eelume.errors import ParameterError
+from eelume.sim.result import SimulationResult
+from eelume.study.figures import LAW_LABELS, envelope
+from eelume.study.rundir import RunDirectory
+
+__all__ = ["collect", "law_metrics", "main", "metrics", "render", "write_report"]
+
+TASKS = ("ee_position", "ee_orientation", "joints")
+EARLY = (0.2, 2.0)  # s: the initial transient's window of the comparison (after the first 0.2 s)
+MOTION_START = 10.0  # s: the paper's "after the transient" (the scenario's motion_start_s)
+
+
+def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationResult]]:
+    """{label: {law: result}} from ``(label, path)`` pairs (module doc)."""
+    out: dict[str, dict[str, SimulationResult]] = {}
+    for label, path in runs:
+        files = sorted(path.glob("*.npz")) if path.is_dir() else [path]
+        if not files:
+            raise ParameterError(f"--run {label}={path}: no result files (.npz) there")
+        for f in files:
+            result = SimulationResult.load(f)
+            law = str(result.metadata.get("law", f.stem))
+            if law in out.setdefault(label, {}):
+                raise ParameterError(f"--run {label}: law {law!r} given twice ({f})")
+            out[label][law] = result
+    return out
+
+
+def _window(result: SimulationResult, lo: float, hi: float) -> np.ndarray:
+    return (result.t >= lo - 1e-12) & (result.t <= hi + 1e-12)
+
+
+def _at(result: SimulationResult, x: np.ndarray, t: float) -> float | None:
+    k = round(t / float(result.metadata.get("dt", 1e-3)))
+    return float(x[k]) if k < x.size else None
+
+
+def law_metrics(result: SimulationResult) -> dict[str, Any]:
+    """The comparison numbers of one law's run (SI units: m, rad, N; fractions in [0, 1])."""
+    err = {
+        name: np.linalg.norm(result.diagnostics[f"x_tilde_{i + 1}"], axis=1)
+        for i, name in enumerate(TASKS)
+    }
+    early = _window(result, *EARLY)
+    after = result.t >= MOTION_START - 1e-12
+    diverged = result.metadata.get("diverged")
+    match = re.search(r"at t = ([0-9.]+) s", str(diverged)) if diverged else None
+    sat = np.asarray(result.saturated.any(axis=1), dtype=bool)
+    out: dict[str, Any] = {
+        "simulated_s": float(result.t[-1]),
+        "diverged": None if not diverged else str(diverged).split(" -- ")[0],
+        "diverged_at_s": float(match.group(1)) if match else None,
+        "tasks": {},
+        "saturated_fraction": float(sat.mean()),
+        "saturated_fraction_first_2s": float(sat[_window(result, 0.0, 2.0)].mean()),
+        "max_thrust_applied_N": float(np.abs(result.u[:, :7]).max()),
+    }
+    for name, e in err.items():
+        out["tasks"][name] = {
+            "max_0.2_2s": float(e[early].max()) if early.any() else None,
+            "at_1s": _at(result, e, 1.0),
+            "at_2s": _at(result, e, 2.0),
+            "max_after_transient": float(e[after].max()) if after.any() else None,
+            "rms_after_transient": float(np.sqrt(np.mean(e[after] ** 2))) if after.any() else None,
+        }
+    scales = result.diagnostics.get("level_scale")
+    if scales is not None:  # "priority": how often each level was given up (in part)
+        out["level_scaled_fraction"] = [float(np.mean(scales[:, i] < 1.0)) for i in range(1, 4)]
+    return out
+
+
+def metrics(results: dict[str, dict[str, SimulationResult]]) -> dict[str, Any]:
+    """The ``metrics.json`` of the comparison: per label and law, :func:`law_metrics`, and
+    what each label's runs were (saturation, actuator dynamics, sensing, duration)."""
+    out: dict[str, Any] = {"window_s": list(EARLY), "motion_start_s": MOTION_START, "runs": {}}
+    for label, laws in results.items():
+        any_result = next(iter(laws.values()))
+        meta = any_result.metadata
+        out["runs"][label] = {
+            "scenario": meta.get("scenario"),
+            "actuator_dynamics": meta.get("actuator_dynamics"),
+            "sensing": meta.get("sensing"),
+            "laws": {law: law_metrics(r) for law, r in laws.items()},
+        }
+    return out
+
+
+def _mm(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{1e3 * x:.1f}"
+
+
+def _row(label: str, law: str, m: dict[str, Any]) -> str:
+    t = m["tasks"]
+    status = (
+        f"**lost at {m['diverged_at_s']:.1f} s**"
+        if m["diverged"]
+        else f"kept ({m['simulated_s']:.0f} s run)"
+    )
+    scaled = m.get("level_scaled_fraction")
+    levels = " / ".join(f"{100 * x:.1f}" for x in scaled) if scaled else "–"
+    return (
+        f"| {label} | {LAW_LABELS.get(law, law)} | {_mm(t['ee_position']['max_0.2_2s'])} | "
+        f"{_mm(t['ee_position']['at_2s'])} | {_mm(t['ee_orientation']['max_0.2_2s'])} | "
+        f"{_mm(t['joints']['max_0.2_2s'])} | {_mm(t['ee_position']['max_after_transient'])} | "
+        f"{_mm(t['ee_orientation']['rms_after_transient'])} | "
+        f"{_mm(t['joints']['rms_after_transient'])} | "
+        f"{100 * m['saturated_fraction_first_2s']:.0f} / {100 * m['saturated_fraction']:.0f} | "
+        f"{levels} | {status} |"
+    )
+
+
+HEADER = (
+    "| run | law | max x~1, 0.2-2 s [mm] | x~1 at 2 s [mm] | max x~2, 0.2-2 s [mrad] | "
+    "max x~3, 0.2-2 s [mrad] | max x~1 after 10 s [mm] | RMS x~2 after 10 s [mrad] | "
+    "RMS x~3 after 10 s [mrad] | saturated, first 2 s / all [%] | levels 1/2/3 scaled [%] | "
+    "top task |\n" + "|---" * 12 + "|"
+)
+
+
+def render(m: dict[str, Any], notes: str = "") -> str:
+    """``report.md``: the table of every run and law, then ``notes`` (the discussion)."""
+    rows = [
+        _row(label, law, lm) for label, run in m["runs"].items() for law, lm in run["laws"].items()
+    ]
+    return (
+        "# Real actuators keep the hierarchy: saturation, thruster lag, sensing (issue 12)\n\n"
+        "Generated by `python -m eelume.study.actuator_report` from the runs listed in "
+        "`metrics.json`; errors are the norms ||x~_i|| of the paper's three tasks (1: "
+        'end-effector position, 2: orientation, 3: joint angles). "after 10 s": from the start '
+        "of the motion to the end of the run (of the part before a loss of the top task); "
+        '"levels scaled": share of samples in which priority saturation gave up part of a '
+        'level; "top task": lost when ||x~1|| exceeded the scenarios\' divergence_error_m '
+        "(0.75 m), the run then stops with a DivergenceError.\n\n"
+        + HEADER
+        + "\n"
+        + "\n".join(rows)
+        + "\n\n"
+        + notes
+    )
+
+
+FIGURES = (
+    # (file stem, the runs overlaid, task (1-based), drawn up to t [s])
+    ("saturation_task1", ("clip", "scale", "priority"), 1, 3.0),
+    ("saturation_task3", ("clip", "scale", "priority"), 3, 3.0),
+    ("lag_task1", ("priority", "lag 0.1 s", "lag 0.3 s"), 1, 6.0),
+    ("sensing_task1", ("priority", "noise + delay 1", "noise + delay 2"), 1, 6.0),
+)
+
+
+def write_report(
+    results: dict[str, dict[str, SimulationResult]], out: Path, notes: str = ""
+) -> dict[str, Any]:
+    """Write metrics.json, report.md and the figures into ``out`` (atomically)."""
+    import matplotlib.pyplot as plt
+
+    m = metrics(results)
+    with RunDirectory(out, inputs={"runs": sorted(results)}) as run:
+        for stem, labels, task, t_max in FIGURES:
+            present = [x for x in labels if x in results]
+            if len(present) < 2:
+                continue
+            laws = [
+                law
+                for law in ("impedance", "sliding", "sliding_mode")
+                if any(law in results[x] for x in present)
+            ]
+            fig, axes = plt.subplots(1, len(laws), figsize=(4.2 * len(laws), 3.4), sharey=True)
+            axes = np.atleast_1d(axes)
+            for ax, law in zip(axes, laws, strict=True):
+                for label in present:
+                    r = results[label].get(law)
+                    if r is None:
+                        continue
+                    keep = r.t <= t_max + 1e-12
+                    e = np.linalg.norm(r.diagnostics[f"x_tilde_{task}"][keep], axis=1)
+                    t, y = envelope(r.t[keep], e)
+                    ax.plot(t, y, lw=1.0, label=label)
+                ax.set_title(LAW_LABELS.get(law, law))
+                ax.set_xlabel("t [s]")
+                ax.grid(alpha=0.3)
+            unit = "m" if task == 1 else "rad"
+            axes[0].set_ylabel(f"task {task} error ||x~{task}|| [{unit}]")
+            axes[-1].legend(fontsize=8)
+            fig.tight_layout()
+            for ext in ("png", "svg"):
+                fig.savefig(run.path(f"{stem}.{ext}"), dpi=110)
+            plt.close(fig)
+        run.path("metrics.json").write_text(json.dumps(m, indent=1) + "\n")
+        run.path("report.md").write_text(render(m, notes))
+        run.commit()
+    return m
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", action="append", required=True, help="LABEL=PATH (repeatable)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--notes", type=Path, help="markdown appended to report.md")
+    args = parser.parse_args(argv)
+    runs = []
+    for item in args.run:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise ParameterError(f"--run must be LABEL=PATH, got {item!r}")
+        runs.append((label, Path(path)))
+    notes = args.notes.read_text() if args.notes else ""
+    m = write_report(collect(runs), args.out, notes)
+    print(f"wrote {args.out}/metrics.json, report.md, figures ({len(m['runs'])} runs)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
