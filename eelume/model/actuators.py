@@ -268,6 +268,23 @@ class Allocator:
         options.update(changes)
         return Allocator(**options)
 
+    def prepare(self, nv: int, n_levels: int = 0) -> None:
+        """Build the compiled backend's functions for nv DoF now instead of at the first
+        allocation (and, for ``"priority"`` with ``n_levels`` levels, the saturated step's);
+        nothing for the NumPy backend."""
+        if self.backend != "compiled":
+            return
+        B = np.zeros((nv, self.n_u))
+        self._allocate_by_backend(B, np.zeros(nv))  # builds (a zero B: lstsq answers)
+        if self.saturation == "priority" and n_levels > 0 and nv <= self.n_u:
+            if self._compiled_priority is None:
+                from eelume.model._compiled_priority import CompiledPriorityAllocation
+
+                self._compiled_priority = CompiledPriorityAllocation(
+                    self._w_inv_sqrt, self.limits, self.null_space, self.build
+                )
+            self._compiled_priority._function(nv, n_levels)
+
     def __getstate__(self) -> dict[str, Any]:
         """Pickled without the compiled functions (rebuilt on first use)."""
         state = self.__dict__.copy()
@@ -401,14 +418,11 @@ class Allocator:
                 np.ones(len(T)),
                 at_limit=base.saturated,  # all False: within the limits
             )
-        if normal:  # the compiled backend: the whole saturated step in one call
-            if self._compiled_priority is None:
-                from eelume.model._compiled_priority import CompiledPriorityAllocation
-
-                self._compiled_priority = CompiledPriorityAllocation(
-                    self._w_inv_sqrt, self.limits, self.null_space, self.build
-                )
-            out = self._compiled_priority.allocate(B, T)
+        if normal and self._compiled_priority is None:  # built on first use
+            self.prepare(B.shape[0], len(T))
+        priority = self._compiled_priority if normal else None
+        if priority is not None:  # the compiled backend: the whole saturated step in one call
+            out = priority.allocate(B, T)
             if out is not None:
                 u_sat, applied, scales, fallback, z, at_limit = out
                 return Allocation(

@@ -82,6 +82,8 @@ def simulator(
         actuator_dynamics=actuator_dynamics(setup, plant),
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
+    if sim.allocator is not None and sc.saturation == "priority":  # and its saturated step
+        sim.allocator.prepare(plant.nv, len(sc.task_order) + 1)
     return sim
 
 
