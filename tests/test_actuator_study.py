@@ -138,8 +138,9 @@ def test_the_comparison_report_is_computed_from_the_results(tmp_path):
         r = SimulationResult.load(path)
         e1 = np.linalg.norm(r.diagnostics["x_tilde_1"], axis=1)
         got = m["runs"][mode]["laws"]["sliding"]
+        # the report uses the TRUE state's errors; with ideal sensing they are the controller's
         assert got["tasks"]["ee_position"]["max_0.2_2s"] == pytest.approx(
-            e1[r.t >= 0.2].max(), rel=1e-12
+            e1[r.t >= 0.2].max(), rel=1e-9
         )
         assert got["saturated_fraction"] == pytest.approx(r.saturated.any(axis=1).mean())
         assert got["diverged"] is None and got["tasks"]["ee_position"]["at_2s"] is None

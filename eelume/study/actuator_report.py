@@ -31,12 +31,14 @@ from eelume.errors import ParameterError
 from eelume.sim.result import SimulationResult
 from eelume.study.figures import LAW_LABELS, envelope
 from eelume.study.rundir import RunDirectory
+from eelume.study.scenario import load_scenario
+from eelume.study.setup import StudySetup, build_setup
 
 __all__ = ["collect", "law_metrics", "main", "metrics", "render", "write_report"]
 
 TASKS = ("ee_position", "ee_orientation", "joints")
 EARLY = (0.2, 2.0)  # s: the initial transient's window of the comparison (after the first 0.2 s)
-MOTION_START = 10.0  # s: the paper's "after the transient" (the scenario's motion_start_s)
+AFTER = (10.0, 20.0)  # s: after the transient (motion_start_s), the part every run simulates
 
 
 def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationResult]]:
@@ -55,61 +57,77 @@ def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationR
     return out
 
 
-def _window(result: SimulationResult, lo: float, hi: float) -> np.ndarray:
-    return (result.t >= lo - 1e-12) & (result.t <= hi + 1e-12)
+def _window(t: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return (t >= lo - 1e-12) & (t <= hi + 1e-12)
 
 
-def _at(result: SimulationResult, x: np.ndarray, t: float) -> float | None:
-    k = round(t / float(result.metadata.get("dt", 1e-3)))
-    return float(x[k]) if k < x.size else None
+def true_errors(result: SimulationResult, setup: StudySetup, t_max: float = AFTER[1]) -> dict:
+    """||x~_i(t)|| of the paper's tasks [m, rad] from the TRUE logged state (not the
+    controller's diagnostics, which with sensor noise and delay are what it saw), up to t_max,
+    with the study's task stack, references and task errors."""
+    n = int(np.searchsorted(result.t, t_max + 1e-9))
+    stack, refs, order = setup.stack, setup.references, setup.scenario.task_order
+    out = np.empty((n, len(order)))
+    for k in range(n):
+        state = stack.evaluate(result.q[k], result.v[k])
+        x_d = [refs[name].evaluate(float(result.t[k])).x for name in order]
+        out[k] = [np.linalg.norm(e) for e in stack.errors(state.x, x_d)]
+    return {name: out[:, i] for i, name in enumerate(order)}
 
 
-def law_metrics(result: SimulationResult) -> dict[str, Any]:
-    """The comparison numbers of one law's run (SI units: m, rad, N; fractions in [0, 1])."""
-    err = {
-        name: np.linalg.norm(result.diagnostics[f"x_tilde_{i + 1}"], axis=1)
-        for i, name in enumerate(TASKS)
-    }
-    early = _window(result, *EARLY)
-    after = result.t >= MOTION_START - 1e-12
+def law_metrics(result: SimulationResult, err: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The comparison numbers of one law's run (SI units: m, rad, N; fractions in [0, 1]),
+    with its true task errors ``err`` (:func:`true_errors`, up to 20 s)."""
+    n = next(iter(err.values())).size
+    t = result.t[:n]
+    early, after, first = _window(t, *EARLY), _window(t, *AFTER), _window(t, 0.0, AFTER[1])
     diverged = result.metadata.get("diverged")
     match = re.search(r"at t = ([0-9.]+) s", str(diverged)) if diverged else None
-    sat = np.asarray(result.saturated.any(axis=1), dtype=bool)
+    sat = np.asarray(result.saturated[:n].any(axis=1), dtype=bool)
+    dt = float(result.metadata.get("dt", 1e-3))
+
+    def at(x: np.ndarray, when: float) -> float | None:
+        k = round(when / dt)
+        return float(x[k]) if k < x.size else None
+
     out: dict[str, Any] = {
         "simulated_s": float(result.t[-1]),
         "diverged": None if not diverged else str(diverged).split(" -- ")[0],
         "diverged_at_s": float(match.group(1)) if match else None,
         "tasks": {},
-        "saturated_fraction": float(sat.mean()),
-        "saturated_fraction_first_2s": float(sat[_window(result, 0.0, 2.0)].mean()),
-        "max_thrust_applied_N": float(np.abs(result.u[:, :7]).max()),
+        "saturated_fraction": float(sat[first].mean()),
+        "saturated_fraction_first_2s": float(sat[_window(t, 0.0, 2.0)].mean()),
     }
     for name, e in err.items():
         out["tasks"][name] = {
             "max_0.2_2s": float(e[early].max()) if early.any() else None,
-            "at_1s": _at(result, e, 1.0),
-            "at_2s": _at(result, e, 2.0),
+            "at_1s": at(e, 1.0),
+            "at_2s": at(e, 2.0),
             "max_after_transient": float(e[after].max()) if after.any() else None,
             "rms_after_transient": float(np.sqrt(np.mean(e[after] ** 2))) if after.any() else None,
         }
     scales = result.diagnostics.get("level_scale")
     if scales is not None:  # "priority": how often each level was given up (in part)
-        out["level_scaled_fraction"] = [float(np.mean(scales[:, i] < 1.0)) for i in range(1, 4)]
+        out["level_scaled_fraction"] = [
+            float(np.mean(scales[:n][first, i] < 1.0)) for i in range(1, scales.shape[1])
+        ]
     return out
 
 
-def metrics(results: dict[str, dict[str, SimulationResult]]) -> dict[str, Any]:
+Errors = dict[str, dict[str, dict[str, np.ndarray]]]  # label -> law -> task -> ||x~_i(t)||
+
+
+def metrics(results: dict[str, dict[str, SimulationResult]], errors: Errors) -> dict[str, Any]:
     """The ``metrics.json`` of the comparison: per label and law, :func:`law_metrics`, and
-    what each label's runs were (saturation, actuator dynamics, sensing, duration)."""
-    out: dict[str, Any] = {"window_s": list(EARLY), "motion_start_s": MOTION_START, "runs": {}}
+    what each label's runs were (scenario, actuator dynamics, sensing)."""
+    out: dict[str, Any] = {"window_s": list(EARLY), "after_s": list(AFTER), "runs": {}}
     for label, laws in results.items():
-        any_result = next(iter(laws.values()))
-        meta = any_result.metadata
+        meta = next(iter(laws.values())).metadata
         out["runs"][label] = {
             "scenario": meta.get("scenario"),
             "actuator_dynamics": meta.get("actuator_dynamics"),
             "sensing": meta.get("sensing"),
-            "laws": {law: law_metrics(r) for law, r in laws.items()},
+            "laws": {law: law_metrics(r, errors[label][law]) for law, r in laws.items()},
         }
     return out
 
@@ -140,8 +158,8 @@ def _row(label: str, law: str, m: dict[str, Any]) -> str:
 
 HEADER = (
     "| run | law | max x~1, 0.2-2 s [mm] | x~1 at 2 s [mm] | max x~2, 0.2-2 s [mrad] | "
-    "max x~3, 0.2-2 s [mrad] | max x~1 after 10 s [mm] | RMS x~2 after 10 s [mrad] | "
-    "RMS x~3 after 10 s [mrad] | saturated, first 2 s / all [%] | levels 1/2/3 scaled [%] | "
+    "max x~3, 0.2-2 s [mrad] | max x~1, 10-20 s [mm] | RMS x~2, 10-20 s [mrad] | "
+    "RMS x~3, 10-20 s [mrad] | saturated, 0-2 s / 0-20 s [%] | levels 1/2/3 scaled, 0-20 s [%] | "
     "top task |\n" + "|---" * 12 + "|"
 )
 
@@ -155,8 +173,8 @@ def render(m: dict[str, Any], notes: str = "") -> str:
         "# Real actuators keep the hierarchy: saturation, thruster lag, sensing (issue 12)\n\n"
         "Generated by `python -m eelume.study.actuator_report` from the runs listed in "
         "`metrics.json`; errors are the norms ||x~_i|| of the paper's three tasks (1: "
-        'end-effector position, 2: orientation, 3: joint angles). "after 10 s": from the start '
-        "of the motion to the end of the run (of the part before a loss of the top task); "
+        'end-effector position, 2: orientation, 3: joint angles). "10-20 s": the first 10 s of '
+        "the motion, which every run simulates (unless it lost the top task before); "
         '"levels scaled": share of samples in which priority saturation gave up part of a '
         'level; "top task": lost when ||x~1|| exceeded the scenarios\' divergence_error_m '
         "(0.75 m), the run then stops with a DivergenceError.\n\n"
@@ -183,7 +201,12 @@ def write_report(
     """Write metrics.json, report.md and the figures into ``out`` (atomically)."""
     import matplotlib.pyplot as plt
 
-    m = metrics(results)
+    setup = build_setup(load_scenario())  # the tasks and references of every run (tested)
+    errors = {
+        label: {law: true_errors(r, setup) for law, r in laws.items()}
+        for label, laws in results.items()
+    }
+    m = metrics(results, errors)
     with RunDirectory(out, inputs={"runs": sorted(results)}) as run:
         for stem, labels, task, t_max in FIGURES:
             present = [x for x in labels if x in results]
@@ -201,9 +224,9 @@ def write_report(
                     r = results[label].get(law)
                     if r is None:
                         continue
-                    keep = r.t <= t_max + 1e-12
-                    e = np.linalg.norm(r.diagnostics[f"x_tilde_{task}"][keep], axis=1)
-                    t, y = envelope(r.t[keep], e)
+                    e = errors[label][law][TASKS[task - 1]]
+                    keep = r.t[: e.size] <= t_max + 1e-12
+                    t, y = envelope(r.t[: e.size][keep], e[keep])
                     ax.plot(t, y, lw=1.0, label=label)
                 ax.set_title(LAW_LABELS.get(law, law))
                 ax.set_xlabel("t [s]")
