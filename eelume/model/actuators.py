@@ -364,7 +364,8 @@ class Allocator:
                 f"of shape {T.shape}"
             )
         gap = float(np.abs(T.sum(axis=0) - tau).max())
-        if not gap <= 1e-8 * max(1.0, float(np.abs(T).max())):  # also NaN / inf
+        # (the bound is >= 1e-8: only a larger gap needs the levels' magnitude)
+        if not gap <= 1e-8 and not gap <= 1e-8 * max(1.0, float(np.abs(T).max())):  # NaN too
             raise ParameterError(
                 f"priority levels must be finite and sum to tau: they differ from it by "
                 f"{gap:.3e} (levels of another command?)"
