@@ -25,7 +25,7 @@ and the fused loop resumes after it. A non-finite state ends the run as in the s
 With ``continuous=True`` the period is one RKMK4 step whose four stages each evaluate the
 controller and the allocation (the scheme traced with that acceleration), all four checked.
 
-What cannot be fused -- an external force, sensing noise or delay, the NumPy
+What cannot be fused -- actuator dynamics, an external force, sensing noise or delay, the NumPy
 backend of plant, controller or allocator, Python-sampled references, ``checks="exact"``,
 ``saturation="priority"`` -- is reported by :func:`unfusable` (the simulator then runs step by
 step, or raises for ``loop="fused"``).
@@ -87,6 +87,8 @@ def unfusable(sim: Any) -> str:
         reasons.append("an external force tau_ext")
     if not sim.sensing.ideal:
         reasons.append("sensing noise or delay")
+    if getattr(sim, "actuator_dynamics", None) is not None:
+        reasons.append("actuator dynamics (their state is advanced step by step)")
     if ctl is None:
         reasons.append("no controller")
     elif not callable(getattr(ctl, "fusion", None)):

@@ -12,14 +12,18 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from eelume.errors import ParameterError
+import numpy as np
+
+from eelume.errors import ParameterError, ScenarioError, StateError
+from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Controller, Simulator
+from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
-__all__ = ["BACKENDS", "run_law", "simulator", "warm_cache"]
+__all__ = ["BACKENDS", "actuator_dynamics", "run_law", "simulator", "warm_cache"]
 
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
 
@@ -29,6 +33,22 @@ def _plant(setup: StudySetup, backend: str) -> VehicleModel:
         raise ParameterError(f"backend must be one of {BACKENDS}, got {backend!r}")
     plant = setup.plant
     return plant if plant.backend == backend else plant.replace(backend=backend)
+
+
+def actuator_dynamics(setup: StudySetup, plant: VehicleModel) -> ActuatorDynamics | None:
+    """The plant's actuator dynamics of the scenario: None when its [actuator_dynamics] table is
+    absent or off; else the robot sidecar's [actuators.dynamics] with the scenario's values."""
+    sc = setup.scenario
+    if sc.actuator_dynamics is None:
+        return None
+    hydro = plant.hydro
+    if hydro is None or hydro.actuator_dynamics is None:
+        raise ScenarioError(
+            f"{sc.source}: [actuator_dynamics] is enabled, but the robot's sidecar "
+            f"({hydro.source if hydro else 'none'}) has no [actuators.dynamics] table"
+        )
+    params = hydro.actuator_dynamics.replace(**sc.actuator_dynamics)
+    return params.for_actuators(len(plant.thruster_names), plant.actuator_names)
 
 
 def simulator(
@@ -68,8 +88,11 @@ def simulator(
         sensing=sc.sensing,
         loop=loop,
         tau_ext=sc.disturbance.callback() if sc.disturbance and sc.disturbance.active else None,
+        actuator_dynamics=actuator_dynamics(setup, plant),
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
+    if sim.allocator is not None and sc.saturation == "priority":  # and its saturated step
+        sim.allocator.prepare(plant.nv, len(sc.task_order) + 1)
     return sim
 
 
@@ -92,7 +115,12 @@ def run_law(
     sim = sim if sim is not None else simulator(setup, law, backend=backend, **simulator_options)
     start = time.perf_counter()
     result = sim.run(
-        setup.q0, setup.v0, sc.duration, progress=progress, label=f"{law:>12}", callback=callback
+        setup.q0,
+        setup.v0,
+        sc.duration,
+        progress=progress,
+        label=f"{law:>12}",
+        callback=_watch_divergence(sc, sim, callback),
     )
     wall = time.perf_counter() - start
     controller_backend = getattr(sim.controller, "backend", "external")
@@ -105,6 +133,37 @@ def run_law(
         }
     )
     return result, wall
+
+
+def _watch_divergence(
+    sc: Scenario, sim: Simulator, callback: Callable[[float], None] | None
+) -> Callable[[float], None] | None:
+    """``callback``, and with the scenario's ``divergence_error_m`` a check (every 100 steps,
+    where the simulator calls back) that the top task's error ||x~_1|| of the controller's last
+    command stays below it: else a StateError, which the simulator reports as a DivergenceError
+    with the result up to there (a loop that lost its top task, not a NaN)."""
+    bound = sc.divergence_error
+    if bound is None:
+        return callback
+    get = getattr(sim.controller, "diagnostics", None)
+    if not callable(get):
+        raise ParameterError(
+            f"{sc.source}: divergence_error_m needs a controller with diagnostics (x_tilde_1)"
+        )
+    task = sc.task_order[0]
+
+    def check(t: float) -> None:
+        if callback is not None:
+            callback(t)
+        error = float(np.linalg.norm(get()["x_tilde_1"]))
+        if not error <= bound:
+            raise StateError(
+                f"the loop lost its top task {task!r}: ||x~_1|| = {error:.3g} m at "
+                f"t = {t:.2f} s exceeds the scenario's divergence_error_m = {bound:g} m "
+                f"(saturation {sc.saturation!r})"
+            )
+
+    return check
 
 
 def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:

@@ -92,6 +92,13 @@ class Scenario:
     model_errors: ModelErrors = field(default_factory=ModelErrors)
     #: a generalized force added in the plant (optional table [disturbance], issue 13)
     disturbance: Disturbance | None = None
+    #: actuator dynamics of the plant (optional table [actuator_dynamics]): None = off (the
+    #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of
+    #: eelume.model.actuator_dynamics.ActuatorDynamicsParameters; {} = the sidecar's values)
+    actuator_dynamics: dict[str, float] | None = None
+    #: optional [simulation] divergence_error_m: a run whose top-task error exceeds it [m] has
+    #: lost the top task and stops with a DivergenceError (None: no such check)
+    divergence_error: float | None = None
 
     def with_overrides(
         self,
@@ -195,6 +202,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
             "model_errors",
             "disturbance",
             "interaction",  # the interaction study's table, read by eelume.study.interaction
+            "actuator_dynamics",
         },
         "top level",
     )
@@ -213,7 +221,14 @@ def parse_scenario(r: TomlReader) -> Scenario:
     sim = r.table(doc, "simulation")
     r.no_unknown(
         sim,
-        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
+        {
+            "duration_s",
+            "dt_s",
+            "control_period_s",
+            "continuous_control",
+            "motion_start_s",
+            "divergence_error_m",
+        },
         "simulation",
     )
     duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
@@ -223,6 +238,11 @@ def parse_scenario(r: TomlReader) -> Scenario:
         raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
     continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
     motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+    divergence = (
+        r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
+        if "divergence_error_m" in sim
+        else None
+    )
 
     ref = r.table(doc, "reference_configuration")
     r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
@@ -302,6 +322,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
         act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
     )
     sensing = _sensing(r, doc)
+    actuator_dynamics = _actuator_dynamics(r, doc)
     return Scenario(
         source=str(r.path),
         name=r.get(doc, "name", str),
@@ -337,6 +358,8 @@ def parse_scenario(r: TomlReader) -> Scenario:
         plant=parse_plant(r, doc),
         model_errors=parse_model_errors(r, doc),
         disturbance=parse_disturbance(r, doc, 6 + n_joints),
+        actuator_dynamics=actuator_dynamics,
+        divergence_error=divergence,
     )
 
 
@@ -371,6 +394,32 @@ def _sensing(r: TomlReader, doc: dict) -> Sensing:
         else:
             values[name] = r.number(tbl, key, full, low=0.0, high=10.0)
     return Sensing(**values)
+
+
+#: Keys of the optional [actuator_dynamics] table -> ActuatorDynamicsParameters field, range.
+_ACTUATOR_DYNAMICS_KEYS = {
+    "thruster_time_constant_s": ("thruster_time_constant", 0.0, 10.0),
+    "thruster_rate_limit_N_per_s": ("thruster_rate_limit", 1e-6, math.inf),
+    "joint_time_constant_s": ("joint_time_constant", 0.0, 10.0),
+    "joint_rate_limit_Nm_per_s": ("joint_rate_limit", 1e-6, math.inf),
+}
+
+
+def _actuator_dynamics(r: TomlReader, doc: dict) -> dict[str, float] | None:
+    """The optional [actuator_dynamics] table: ``enabled`` (required) and values replacing the
+    robot sidecar's [actuators.dynamics] (time constants [s], rate limits [N/s, N m/s];
+    eelume.model.actuator_dynamics). None: off."""
+    if "actuator_dynamics" not in doc:
+        return None
+    tbl = r.table(doc, "actuator_dynamics")
+    r.no_unknown(tbl, {"enabled", *_ACTUATOR_DYNAMICS_KEYS}, "actuator_dynamics")
+    if not r.get(tbl, "enabled", bool, "actuator_dynamics.enabled"):
+        return None
+    values = {}
+    for key, (name, low, high) in _ACTUATOR_DYNAMICS_KEYS.items():
+        if key in tbl:
+            values[name] = r.number(tbl, key, f"actuator_dynamics.{key}", low=low, high=high)
+    return values
 
 
 def _degrees(r: TomlReader, tbl: dict, key: str, n: int, full: str, bound: float) -> np.ndarray:
