@@ -137,7 +137,10 @@ REGRESSION = DATA / "paper_3s_metrics.json"
 deterministic. Rounding differences (another BLAS, the NumPy reference instead of the compiled
 path) stay at 1e-13 relative for the smooth laws over 3 s, but the sampled sliding-mode law
 chatters and amplifies them: the reference and the compiled path differ by 5e-3 relative
-there. Hence 1e-6 for impedance and sliding, 2e-2 for sliding_mode."""
+there, and so do the build flags (-march=native lets the compiler fuse multiply-adds, which
+rounds differently; measured 8e-3 on the final orientation error against the -O1 reference).
+Hence 1e-6 for impedance and sliding, 2e-2 for sliding_mode, on the forces and (with at
+least 1e-3) on the task errors."""
 RTOL = {"impedance": 1e-6, "sliding": 1e-6, "sliding_mode": 2e-2}
 
 
@@ -153,7 +156,7 @@ def test_medium_run_matches_committed_metrics(tmp_path) -> None:
         for task in TASKS:
             for key in TASK_KEYS:
                 assert got["tasks"][task][key] == pytest.approx(
-                    ref["tasks"][task][key], rel=1e-3
+                    ref["tasks"][task][key], rel=max(RTOL[law], 1e-3)
                 ), (
                     law,
                     task,
