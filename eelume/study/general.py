@@ -51,13 +51,13 @@ from eelume.study.rundir import RunDirectory
 from eelume.study.runner import run_law
 from eelume.study.scenario import (
     FORMAT,
-    LAWS,
     LevelGainsSpec,
     Scenario,
-    _degrees,
-    _multiple,
     _positive,
     _sensing,
+    parse_control,
+    parse_start,
+    parse_timing,
 )
 from eelume.study.setup import StudySetup, configuration
 from eelume.toml_reader import TomlReader
@@ -160,43 +160,9 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
         {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
         "simulation",
     )
-    duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
-    dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
-    period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
-    if not _multiple(period, dt):
-        raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
-    continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
-    motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
-
-    ref = r.table(doc, "reference_configuration")
-    r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
-    base_position = r.vector(ref, "base_position_m", 3, "reference_configuration.base_position_m")
-    base_rpy = _degrees(r, ref, "base_rpy_deg", 3, "reference_configuration.base_rpy_deg", 180)
-    n_joints = len(r.get(ref, "joints_deg", list, "reference_configuration.joints_deg"))
-    joints = _degrees(r, ref, "joints_deg", n_joints, "reference_configuration.joints_deg", 360)
-
-    init = r.table(doc, "initial_state")
-    r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
-    offset = r.vector(init, "base_position_offset_m", 3, "initial_state.base_position_offset_m")
-    joint_offset = math.radians(
-        r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
-    )
-
-    ctrl = r.table(doc, "controller")
-    r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
-    laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
-    if not laws or any(law not in LAWS for law in laws):
-        raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
-    eps = r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10)
-    feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
-    if feedforward not in ("desired", "off"):
-        raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
-    cm = r.table(doc, "controller_model")
-    r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
-    inertia_scale = r.number(
-        cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
-    )
-    cm_drag = r.get(cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag")
+    timing = parse_timing(r, sim)
+    start = parse_start(r, doc, joint_bound_deg=360)
+    control = parse_control(r, doc)
     act = r.table(doc, "actuators")
     r.no_unknown(act, {"saturation"}, "actuators")
     saturation = r.get(act, "saturation", str, "actuators.saturation")
@@ -209,29 +175,17 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
         name=r.get(doc, "name", str),
         description=r.get(doc, "description", str),
         robot=robot,
-        duration=duration,
-        dt=dt,
-        control_period=period,
-        continuous=continuous,
-        motion_start=motion_start,
-        base_position=base_position,
-        base_rpy=base_rpy,
-        joints=joints,
-        base_position_offset=offset,
-        joint_offset=joint_offset,
+        **timing,
+        **start,
         # paper-only fields: not read by a stack run
         hold=0.0,
         forward=1.0,
         back=1.0,
         ee_displacement=np.zeros(3),
-        c_shape_joints=joints,
+        c_shape_joints=start["joints"],
         task_order=tuple(t.name for t in tasks),
         end_effector_frame="",
-        laws=laws,
-        sign_epsilon=eps,
-        feedforward=feedforward,
-        inertia_scale=inertia_scale,
-        controller_nonlinear_drag=cm_drag,
+        **control,
         gains={t.name: t.gains for t in tasks},
         thrust_limit=math.nan,
         joint_torque_limit=math.nan,

@@ -231,33 +231,15 @@ def parse_scenario(r: TomlReader) -> Scenario:
         },
         "simulation",
     )
-    duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
-    dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
-    period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
-    if not _multiple(period, dt):
-        raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
-    continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
-    motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+    timing = parse_timing(r, sim)
     divergence = (
         r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
         if "divergence_error_m" in sim
         else None
     )
 
-    ref = r.table(doc, "reference_configuration")
-    r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
-    base_position = r.vector(ref, "base_position_m", 3, "reference_configuration.base_position_m")
-    base_rpy = _degrees(r, ref, "base_rpy_deg", 3, "reference_configuration.base_rpy_deg", 180)
-    joints_raw = r.get(ref, "joints_deg", list, "reference_configuration.joints_deg")
-    n_joints = len(joints_raw)
-    joints = _degrees(r, ref, "joints_deg", n_joints, "reference_configuration.joints_deg", 180)
-
-    init = r.table(doc, "initial_state")
-    r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
-    offset = r.vector(init, "base_position_offset_m", 3, "initial_state.base_position_offset_m")
-    joint_offset = math.radians(
-        r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
-    )
+    start = parse_start(r, doc, joint_bound_deg=180)
+    n_joints = len(start["joints"])
 
     traj = r.table(doc, "trajectory")
     r.no_unknown(
@@ -280,22 +262,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
         raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
     ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
 
-    ctrl = r.table(doc, "controller")
-    r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
-    laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
-    if not laws or any(law not in LAWS for law in laws):
-        raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
-    eps = r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10)
-    feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
-    if feedforward not in ("desired", "off"):
-        raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
-
-    cm = r.table(doc, "controller_model")
-    r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
-    inertia_scale = r.number(
-        cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
-    )
-    cm_drag = r.get(cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag")
+    control = parse_control(r, doc)
 
     gains_t = r.table(doc, "gains")
     r.no_unknown(gains_t, set(TASKS), "gains")
@@ -328,16 +295,8 @@ def parse_scenario(r: TomlReader) -> Scenario:
         name=r.get(doc, "name", str),
         description=r.get(doc, "description", str),
         robot=robot,
-        duration=duration,
-        dt=dt,
-        control_period=period,
-        continuous=continuous,
-        motion_start=motion_start,
-        base_position=base_position,
-        base_rpy=base_rpy,
-        joints=joints,
-        base_position_offset=offset,
-        joint_offset=joint_offset,
+        **timing,
+        **start,
         hold=hold,
         forward=forward,
         back=back,
@@ -345,11 +304,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
         c_shape_joints=c_shape,
         task_order=order,
         end_effector_frame=ee_frame,
-        laws=laws,
-        sign_epsilon=eps,
-        feedforward=feedforward,
-        inertia_scale=inertia_scale,
-        controller_nonlinear_drag=cm_drag,
+        **control,
         gains=gains,
         thrust_limit=thrust,
         joint_torque_limit=torque,
@@ -361,6 +316,77 @@ def parse_scenario(r: TomlReader) -> Scenario:
         actuator_dynamics=actuator_dynamics,
         divergence_error=divergence,
     )
+
+
+def parse_timing(r: TomlReader, sim: dict) -> dict[str, Any]:
+    """The [simulation] keys of every scenario format (the caller lists the allowed keys):
+    duration [s], RK4 step dt [s], control period [s] (a multiple of dt), continuous control,
+    start of the motion [s]; as :class:`Scenario` fields."""
+    duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
+    dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
+    period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
+    if not _multiple(period, dt):
+        raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
+    return {
+        "duration": duration,
+        "dt": dt,
+        "control_period": period,
+        "continuous": r.get(sim, "continuous_control", bool, "simulation.continuous_control"),
+        "motion_start": r.number(
+            sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5
+        ),
+    }
+
+
+def parse_start(r: TomlReader, doc: dict, joint_bound_deg: float) -> dict[str, Any]:
+    """[reference_configuration] and [initial_state]: base position [m] and RPY [deg -> rad],
+    joint angles [deg -> rad] (|angle| <= ``joint_bound_deg``), the initial offsets; as
+    :class:`Scenario` fields."""
+    ref = r.table(doc, "reference_configuration")
+    r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
+    n_joints = len(r.get(ref, "joints_deg", list, "reference_configuration.joints_deg"))
+    init = r.table(doc, "initial_state")
+    r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
+    where = "reference_configuration"
+    return {
+        "base_position": r.vector(ref, "base_position_m", 3, f"{where}.base_position_m"),
+        "base_rpy": _degrees(r, ref, "base_rpy_deg", 3, f"{where}.base_rpy_deg", 180),
+        "joints": _degrees(r, ref, "joints_deg", n_joints, f"{where}.joints_deg", joint_bound_deg),
+        "base_position_offset": r.vector(
+            init, "base_position_offset_m", 3, "initial_state.base_position_offset_m"
+        ),
+        "joint_offset": math.radians(
+            r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
+        ),
+    }
+
+
+def parse_control(r: TomlReader, doc: dict) -> dict[str, Any]:
+    """[controller] (laws, sgn smoothing eps, feedforward) and [controller_model] (inertia
+    scale, nonlinear drag); as :class:`Scenario` fields."""
+    ctrl = r.table(doc, "controller")
+    r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
+    laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
+    if not laws or any(law not in LAWS for law in laws):
+        raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
+    feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
+    if feedforward not in ("desired", "off"):
+        raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
+    cm = r.table(doc, "controller_model")
+    r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
+    return {
+        "laws": laws,
+        "sign_epsilon": r.number(
+            ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10
+        ),
+        "feedforward": feedforward,
+        "inertia_scale": r.number(
+            cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
+        ),
+        "controller_nonlinear_drag": r.get(
+            cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag"
+        ),
+    }
 
 
 #: Keys of the optional [sensing] table -> field of eelume.sim.sensing.Sensing (units in names).
