@@ -1,0 +1,162 @@
+"""Worker of the peer benchmark in THIS project's environment (protocol: protocol.py).
+
+Subject kinds:
+
+* ``tpic``: this project's controller step as ``eelume bench`` times it
+  (eelume/bench/harness.py ``_controller_scene``): ``controller.command(t, q, v)`` followed by
+  the allocation of tau to the thrusters and joint motors (B(q) of the plant precomputed per
+  state, as the simulator passes it). Options: ``law`` (impedance | sliding | sliding_mode),
+  ``backend`` (compiled | numpy), ``whole_step`` (compiled backend; the snakes use False as
+  ``eelume bench`` does), ``allocate`` (default true; false times ``command`` alone).
+  Scene ``eelume``: the paper study (scenario file); scene ``snake``: ``snake_setup(n)``.
+* ``floor``: the Pinocchio floor on the same URDF (rigid body, no hydrodynamics): ``crba`` +
+  ``computeCoriolisMatrix`` + ``computeJointJacobiansTimeVariation`` (which computes the joint
+  Jacobians data.J and their time variation data.dJ in one pass) + the end-effector frame's
+  ``getFrameJacobian`` and ``getFrameJacobianTimeVariation`` (LOCAL_WORLD_ALIGNED).
+
+Run by the coordinator (compare.py) as ``python worker_project.py``; not for direct use.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from protocol import serve, state_arrays  # noqa: E402
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for dist in ("eelume-tpic", "pin", "casadi", "numpy"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            out[dist] = "absent"
+    return out
+
+
+def _ee_position(model, q) -> list[float]:
+    import pinocchio as pin
+
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    return data.oMf[model.getFrameId("end_effector")].translation.tolist()
+
+
+def build_tpic(scene: dict, options: dict):
+    import numpy as np
+
+    from eelume.model.actuators import Allocator
+
+    law = options.get("law", "sliding_mode" if scene["name"] == "eelume" else "sliding")
+    backend = options.get("backend", "compiled")
+    allocate = bool(options.get("allocate", True))
+    if scene["name"] == "eelume":
+        from eelume.study.scenario import load_scenario
+        from eelume.study.setup import build_setup
+
+        sc = load_scenario()
+        setup = build_setup(sc)
+        plant = setup.plant
+        ctrl = setup.controller(law, backend="numpy")
+        saturation = sc.saturation
+        extra = {}
+    elif scene["name"] == "snake":
+        from eelume.bench.harness import snake_setup
+
+        plant, ctrl, _ = snake_setup(int(scene["n_joints"]), Path(scene["directory"]))
+        if law != ctrl.law_name:
+            ctrl = ctrl.replace(law=law)
+        saturation = None
+        extra = {"whole_step": bool(options.get("whole_step", False))}
+    else:
+        raise ValueError(f"scene {scene['name']!r}: expected 'eelume' or 'snake'")
+    if backend == "compiled":
+        if "whole_step" in options:
+            extra["whole_step"] = bool(options["whole_step"])
+        ctrl = ctrl.replace(backend="compiled", **extra)
+    elif backend != "numpy":
+        raise ValueError(f"option backend = {backend!r}: expected 'compiled' or 'numpy'")
+    kwargs = {} if saturation is None else {"saturation": saturation}
+    allocator = Allocator(
+        plant.actuator_limits, names=plant.actuator_names, backend=backend, **kwargs
+    )
+    m = plant.model
+    states = [
+        (t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, m.nq, m.nv)
+    ]
+    Bs = [plant.terms(q, v).B for _, q, v in states]
+    k = len(states)
+
+    if allocate:
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return allocator.allocate(Bs[i % k], ctrl.command(t, q, v))
+
+    else:
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return ctrl.command(t, q, v)
+
+    tau0 = np.asarray(ctrl.command(*states[0]))
+    info = {
+        "what": "controller.command + allocation" if allocate else "controller.command",
+        "law": law,
+        "backend": backend,
+        "nv": m.nv,
+        "states": k,
+        **extra,
+    }
+    probe = {
+        "ee_position": _ee_position(m, states[0][1]),
+        "tau_finite": bool(np.all(np.isfinite(tau0))),
+    }
+    return step, info, probe
+
+
+def build_floor(scene: dict, options: dict):
+    import numpy as np
+    import pinocchio as pin
+
+    from eelume.model.robot import load_urdf_model
+
+    model = load_urdf_model(scene["urdf"], floating=True)
+    data = model.createData()
+    fid = model.getFrameId(options.get("frame", "end_effector"))
+    states = [
+        (t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, model.nq, model.nv)
+    ]
+    k = len(states)
+    lwa = pin.LOCAL_WORLD_ALIGNED
+
+    def step(i: int):
+        _, q, v = states[i % k]
+        pin.crba(model, data, q)
+        pin.computeCoriolisMatrix(model, data, q, v)
+        pin.computeJointJacobiansTimeVariation(model, data, q, v)
+        J = pin.getFrameJacobian(model, data, fid, lwa)
+        dJ = pin.getFrameJacobianTimeVariation(model, data, fid, lwa)
+        return J, dJ
+
+    q0 = states[0][1]
+    M = pin.crba(model, model.createData(), q0)
+    M = np.triu(M) + np.triu(M, 1).T
+    info = {
+        "what": "crba + computeCoriolisMatrix + computeJointJacobiansTimeVariation + "
+        "getFrameJacobian + getFrameJacobianTimeVariation (LOCAL_WORLD_ALIGNED)",
+        "nv": model.nv,
+        "states": k,
+    }
+    probe = {"ee_position": _ee_position(model, q0), "mass_matrix": M.tolist()}
+    return step, info, probe
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    raise SystemExit(serve({"tpic": build_tpic, "floor": build_floor}, _versions))
