@@ -58,6 +58,14 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
 # Pinocchio's wheels require coal as "coal-library" (pin 3) or "coal" (pin 4).
 PROVIDED_BY_DEPENDENCY: dict[str, str] = {"coal": "pin"}
 
+# Modules imported only by benchmark workers that run in their OWN virtual environment (made by
+# benchmarks/peers/setup_venvs.sh, never the project's): module -> (the files allowed to import
+# it, the distribution setup_venvs.sh installs). Not project dependencies: PlaCo pins its own
+# Pinocchio (pin==3.8.0), which cannot live beside this project's pin.
+SEPARATE_ENVIRONMENT: dict[str, tuple[tuple[str, ...], str]] = {
+    "placo": (("benchmarks/peers/worker_placo.py",), "placo"),
+}
+
 # The packages of the user's design card: they stay declared whatever the code imports today.
 DESIGN_CARD = ("pin", "example-robot-data", "yourdfpy", "numpy", "casadi", "meshcat")
 
@@ -114,8 +122,9 @@ def python_sources(directories: Iterable[str]) -> Iterator[tuple[str, str]]:
 
 
 def local_modules(directories: Iterable[str]) -> set[str]:
-    """Modules importable by their bare name from these directories (tests/support.py, ...)."""
-    return {p.stem for d in directories for p in (ROOT / d).glob("*.py")}
+    """Modules importable by their bare name from these directories (tests/support.py, ...) and
+    their subfolders (scripts that put their own folder on sys.path: benchmarks/peers/)."""
+    return {p.stem for d in directories for p in (ROOT / d).rglob("*.py")}
 
 
 def undeclared(directories: Iterable[str], allowed: set[str]) -> list[str]:
@@ -126,6 +135,8 @@ def undeclared(directories: Iterable[str], allowed: set[str]) -> list[str]:
     for name, source in python_sources(directories):
         for module, line in imported_modules(source, name):
             if module in sys.stdlib_module_names or module in local or module == "__future__":
+                continue
+            if module in SEPARATE_ENVIRONMENT and name in SEPARATE_ENVIRONMENT[module][0]:
                 continue
             if module in PROVIDED_BY_DEPENDENCY:
                 if normalize(PROVIDED_BY_DEPENDENCY[module]) not in allowed:
@@ -158,6 +169,17 @@ def test_runtime_imports_are_declared() -> None:
 def test_test_imports_are_declared() -> None:
     problems = undeclared(["tests", "benchmarks", "notebooks"], declared("test"))
     assert not problems, "\n".join(problems)
+
+
+def test_separate_environment_modules_are_installed_by_the_venv_script() -> None:
+    """Each module of SEPARATE_ENVIRONMENT is installed by setup_venvs.sh (its venv exists for
+    it) and is not also a dependency of the project's own environment."""
+    script = (ROOT / "benchmarks" / "peers" / "setup_venvs.sh").read_text(encoding="utf-8")
+    for module, (files, dist) in SEPARATE_ENVIRONMENT.items():
+        assert re.search(rf"pip install[^\n]*\b{re.escape(dist)}\b", script), (module, dist)
+        assert normalize(dist) not in declared("test", "dev"), dist
+        for f in files:
+            assert (ROOT / f).is_file(), f
 
 
 def test_mapping_names_the_installed_provider() -> None:

@@ -11,8 +11,11 @@ talks to it over the worker's stdin / stdout, one JSON object per line, request 
   -> ``{"ok": true, "info": {...}, "probe": {...}}``: builds the subject; ``probe`` holds
   numbers the coordinator compares across environments (same model, same states);
 * ``{"op": "warmup", "subject": NAME, "calls": N}`` -> ``{"ok": true}``: N untimed calls;
-* ``{"op": "time", "subject": NAME, "start": I, "count": N}`` -> ``{"ok": true, "ns": [...]}``:
-  calls I .. I+N-1, each timed alone with ``time.perf_counter_ns`` (nanoseconds);
+* ``{"op": "time", "subject": NAME, "start": I, "count": N}`` ->
+  ``{"ok": true, "ns": [...], "began_ns": T0, "ended_ns": T1}``: calls I .. I+N-1, each timed
+  alone with ``time.perf_counter_ns`` (nanoseconds); T0, T1: ``time.monotonic_ns`` (one clock
+  for all processes of the machine) around the block, so the coordinator can show that the
+  blocks ran one after the other;
 * ``{"op": "quit"}`` -> ``{"ok": true}``, then the worker exits.
 
 A failure is ``{"ok": false, "error": MESSAGE, "traceback": TEXT}``; the worker stays up.
@@ -94,15 +97,22 @@ def serve(builders: dict[str, Builder], versions: Callable[[], dict[str, str]]) 
                 reply({"ok": True})
             elif op == "time":
                 step = subjects[msg["subject"]]
-                reply({"ok": True, "ns": time_block(step, int(msg["start"]), int(msg["count"]))})
+                began = time.monotonic_ns()
+                ns = time_block(step, int(msg["start"]), int(msg["count"]))
+                reply({"ok": True, "ns": ns, "began_ns": began, "ended_ns": time.monotonic_ns()})
             elif op == "quit":
                 reply({"ok": True})
                 return 0
             else:
                 raise KeyError(f"unknown op {op!r}")
         except Exception as exc:  # reported to the coordinator, which raises
-            reply({"ok": False, "error": f"{type(exc).__name__}: {exc}",
-                   "traceback": traceback.format_exc()})
+            reply(
+                {
+                    "ok": False,
+                    "error": f"{type(exc).__name__}: {exc}",
+                    "traceback": traceback.format_exc(),
+                }
+            )
     return 0
 
 

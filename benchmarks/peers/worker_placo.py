@@ -24,7 +24,7 @@ generalized force on every DoF, so that the floating base can be pushed like the
 the Eelume; ``"free"`` keeps PlaCo's default (tau of the floating base constrained to zero: a
 free-floating robot, as for a humanoid without contacts).
 
-Run by the coordinator (compare.py) with the venv's python; not for direct use.
+Run by the coordinator (coordinator.py) with the venv's python; not for direct use.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from protocol import serve, state_arrays  # noqa: E402
+from protocol import serve, state_arrays
 
 
 def _versions() -> dict[str, str]:
@@ -60,9 +60,7 @@ def build_placo(scene: dict, options: dict):
     robot = placo.RobotWrapper(scene["urdf"], placo.Flags.ignore_collisions)
     robot.set_gravity(np.zeros(3))
     model = robot.model
-    states = [
-        (t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, model.nq, model.nv)
-    ]
+    states = [(t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, model.nq, model.nv)]
     k = len(states)
     tg = scene["targets"]
     names = list(tg["joint_names"])
@@ -73,8 +71,8 @@ def build_placo(scene: dict, options: dict):
             f"(PlaCo sees {sorted(known)})"
         )
     ee = [tuple(np.array(a) for a in row) for row in tg["ee_position"]]  # (x, xdot, xddot)
-    jx = [dict(zip(names, row[0])) for row in tg["joints"]]
-    jv = [dict(zip(names, row[1])) for row in tg["joints"]]
+    jx = [dict(zip(names, row[0], strict=True)) for row in tg["joints"]]
+    jv = [dict(zip(names, row[1], strict=True)) for row in tg["joints"]]
     gains = tg["gains"]
 
     w_orientation = float(options.get("w_orientation", 1.0))
@@ -89,8 +87,11 @@ def build_placo(scene: dict, options: dict):
     orientation.configure("ee_orientation", "soft", w_orientation)
     joints = solver.add_joints_task()
     joints.configure("joints", "soft", w_joints)
-    for task, name in ((position, "ee_position"), (orientation, "ee_orientation"),
-                       (joints, "joints")):
+    for task, name in (
+        (position, "ee_position"),
+        (orientation, "ee_orientation"),
+        (joints, "joints"),
+    ):
         task.kp = float(gains[name]["kp"])
         task.kd = float(gains[name]["kd"])
     state = robot.state
@@ -116,8 +117,13 @@ def build_placo(scene: dict, options: dict):
     state.q = states[0][1]
     robot.update_kinematics()
     info = {
-        "what": "robot.update_kinematics + task targets + DynamicsSolver.solve (weighted QP, "
-        "rigid body)",
+        "what": f"PlaCo DynamicsSolver step, base {base}",
+        "detail": "robot.update_kinematics + task targets + DynamicsSolver.solve(False) "
+        "(weighted QP on rigid-body dynamics)",
+        # the hard task holds: |A qdd - b| of the end-effector position task at state 0
+        "hard_task_residual": float(
+            np.abs(np.asarray(position.A) @ np.asarray(result.qdd) - np.asarray(position.b)).max()
+        ),
         "base": base,
         "nv": model.nv,
         "states": k,

@@ -14,7 +14,7 @@ Subject kinds:
   Jacobians data.J and their time variation data.dJ in one pass) + the end-effector frame's
   ``getFrameJacobian`` and ``getFrameJacobianTimeVariation`` (LOCAL_WORLD_ALIGNED).
 
-Run by the coordinator (compare.py) as ``python worker_project.py``; not for direct use.
+Run by the coordinator (coordinator.py) as ``python worker_project.py``; not for direct use.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from protocol import serve, state_arrays  # noqa: E402
+from protocol import serve, state_arrays
 
 
 def _versions() -> dict[str, str]:
@@ -86,9 +86,7 @@ def build_tpic(scene: dict, options: dict):
         plant.actuator_limits, names=plant.actuator_names, backend=backend, **kwargs
     )
     m = plant.model
-    states = [
-        (t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, m.nq, m.nv)
-    ]
+    states = [(t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, m.nq, m.nv)]
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
 
@@ -106,7 +104,8 @@ def build_tpic(scene: dict, options: dict):
 
     tau0 = np.asarray(ctrl.command(*states[0]))
     info = {
-        "what": "controller.command + allocation" if allocate else "controller.command",
+        "what": f"this project, {law}, {backend}"
+        + (", command + allocation" if allocate else ", command only"),
         "law": law,
         "backend": backend,
         "nv": m.nv,
@@ -129,9 +128,7 @@ def build_floor(scene: dict, options: dict):
     model = load_urdf_model(scene["urdf"], floating=True)
     data = model.createData()
     fid = model.getFrameId(options.get("frame", "end_effector"))
-    states = [
-        (t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, model.nq, model.nv)
-    ]
+    states = [(t, np.array(q), np.array(v)) for t, q, v in state_arrays(scene, model.nq, model.nv)]
     k = len(states)
     lwa = pin.LOCAL_WORLD_ALIGNED
 
@@ -148,7 +145,8 @@ def build_floor(scene: dict, options: dict):
     M = pin.crba(model, model.createData(), q0)
     M = np.triu(M) + np.triu(M, 1).T
     info = {
-        "what": "crba + computeCoriolisMatrix + computeJointJacobiansTimeVariation + "
+        "what": "Pinocchio floor: M, C, J, Jdot",
+        "detail": "crba + computeCoriolisMatrix + computeJointJacobiansTimeVariation + "
         "getFrameJacobian + getFrameJacobianTimeVariation (LOCAL_WORLD_ALIGNED)",
         "nv": model.nv,
         "states": k,

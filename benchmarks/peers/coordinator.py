@@ -1,7 +1,7 @@
 """Peer comparison of the controller step, interleaved in ONE run across virtual environments.
 
     bash benchmarks/peers/setup_venvs.sh                 # once: PlaCo's own venv
-    python benchmarks/peers/compare.py --json benchmarks/runs/peers-run1.json
+    python benchmarks/peers/coordinator.py --json benchmarks/runs/peers-run1.json
 
 The coordinator (this process, in the project's environment) builds the scene -- the Eelume
 URDF, 256 seeded states around the study's start pose (eelume/bench/harness.py ``_states``,
@@ -165,10 +165,10 @@ def _state_rows(states) -> list[dict]:
 
 def _targets(ctrl, states, R_ref, joint_names) -> dict:
     """The references of the controller's tasks sampled at the states' times (for PlaCo)."""
-    refs = dict(zip(ctrl.names, ctrl.references))
+    refs = dict(zip(ctrl.names, ctrl.references, strict=True))
     gains = {
         name: {"kp": float(np.mean(g.K)), "kd": float(np.mean(g.D))}
-        for name, g in zip(ctrl.names, ctrl.law.gains)
+        for name, g in zip(ctrl.names, ctrl.law.gains, strict=True)
     }
 
     def sample(name):
@@ -309,13 +309,21 @@ def run(
             for s in w.spec.subjects:
                 t0 = time.perf_counter()
                 rep = w.request(
-                    {"op": "setup", "subject": s.name, "kind": s.kind, "scene": scene,
-                     "options": s.options}
+                    {
+                        "op": "setup",
+                        "subject": s.name,
+                        "kind": s.kind,
+                        "scene": scene,
+                        "options": s.options,
+                    }
                 )
                 build_s = time.perf_counter() - t0
                 out["subjects"][s.name] = {
-                    "environment": w.spec.name, "kind": s.kind, "options": s.options,
-                    "info": rep["info"], "build_s": build_s,
+                    "environment": w.spec.name,
+                    "kind": s.kind,
+                    "options": s.options,
+                    "info": rep["info"],
+                    "build_s": build_s,
                 }
                 probes[s.name] = rep["probe"]
                 order.append((w, s))
@@ -326,13 +334,14 @@ def run(
         for w, s in order:
             w.request({"op": "warmup", "subject": s.name, "calls": warmup})
         samples: dict[str, list[int]] = {s.name: [] for _, s in order}
+        blocks = out["blocks"] = []  # (subject, first call, began_ns, ended_ns) in run order
         for b, start in enumerate(range(0, calls, block)):
             count = min(block, calls - start)
             shift = b % len(order)  # rotate who goes first: no fixed position in the cycle
             for w, s in order[shift:] + order[:shift]:
-                samples[s.name] += w.request(
-                    {"op": "time", "subject": s.name, "start": start, "count": count}
-                )["ns"]
+                rep = w.request({"op": "time", "subject": s.name, "start": start, "count": count})
+                samples[s.name] += rep["ns"]
+                blocks.append((s.name, start, rep["began_ns"], rep["ended_ns"]))
         for name, ns in samples.items():
             out["subjects"][name]["us"] = stats(ns)
     finally:
@@ -375,8 +384,9 @@ def default_specs(placo_python_path: Path | None = None, quick: bool = False) ->
     laws = ("sliding_mode",) if quick else LAWS
     project = [Subject(f"tpic_{law}", "tpic", {"law": law}) for law in laws]
     project.append(
-        Subject("tpic_sliding_mode_command_only", "tpic", {"law": "sliding_mode",
-                                                           "allocate": False})
+        Subject(
+            "tpic_sliding_mode_command_only", "tpic", {"law": "sliding_mode", "allocate": False}
+        )
     )
     project.append(Subject("pinocchio_floor", "floor"))
     placo = [
@@ -395,7 +405,10 @@ def write_json(path: Path, data: dict) -> None:
 
 def meta() -> dict:
     commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE,
+        ["git", "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
+        cwd=HERE,
         check=False,
     ).stdout.strip()
     return {
@@ -414,8 +427,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--quick", action="store_true", help="300 calls, one law")
     p.add_argument("--placo-python", type=Path, help=f"default {placo_python()}")
-    p.add_argument("--allow-missing", action="store_true",
-                   help="exit 0 even if a peer's venv is absent (it is still reported)")
+    p.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="exit 0 even if a peer's venv is absent (it is still reported)",
+    )
     args = p.parse_args(argv)
     calls = 300 if args.quick else args.calls
     info = meta()
@@ -423,8 +439,13 @@ def main(argv: list[str] | None = None) -> int:
     print("building the scene (Eelume, study start pose, 256 seeded states)", file=sys.stderr)
     scene = eelume_scene()
     try:
-        res = run(default_specs(args.placo_python, args.quick), scene, calls=calls,
-                  block=args.block, warmup=args.warmup)
+        res = run(
+            default_specs(args.placo_python, args.quick),
+            scene,
+            calls=calls,
+            block=args.block,
+            warmup=args.warmup,
+        )
     except PeerError as exc:
         print(f"peers: error: {exc}", file=sys.stderr)
         return 2
@@ -433,14 +454,18 @@ def main(argv: list[str] | None = None) -> int:
     res["ratios"] = ratios(res, [f"tpic_{law}" for law in LAWS])
     res["scene"] = {"name": scene["name"], "urdf": scene["urdf"], "states": len(scene["states"])}
     print(markdown(res))
-    print(f"\n{info['date_utc']} UTC, load average {info['load_average_start']} -> "
-          f"{info['load_average_end']}, {calls} calls per subject in blocks of {args.block}")
+    print(
+        f"\n{info['date_utc']} UTC, load average {info['load_average_start']} -> "
+        f"{info['load_average_end']}, {calls} calls per subject in blocks of {args.block}"
+    )
     if args.json:
         write_json(args.json, res)
         print(f"wrote {args.json}", file=sys.stderr)
     if res["not_run"]:
-        print("peers NOT RUN: " + "; ".join(f"{k}: {v}" for k, v in res["not_run"].items()),
-              file=sys.stderr)
+        print(
+            "peers NOT RUN: " + "; ".join(f"{k}: {v}" for k, v in res["not_run"].items()),
+            file=sys.stderr,
+        )
         return 0 if args.allow_missing else 3
     return 0
 
