@@ -95,7 +95,13 @@ def slope(dof: np.ndarray, y: np.ndarray, last: int = 3) -> float:
     return float(np.polyfit(np.log(dof[-k:]), np.log(y[-k:]), 1)[0])
 
 
-def plot(result: dict, out: Path) -> dict[str, float]:
+EELUME_POINTS = {  # subject of a coordinator.py run -> (label, marker), drawn at nv = 14
+    "tpic_sliding_mode": ("this project on the Eelume, whole step compiled (sliding mode)", "D"),
+    "placo": ("PlaCo on the Eelume", "x"),
+}
+
+
+def plot(result: dict, out: Path, eelume: dict | None = None) -> dict[str, float]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -116,6 +122,13 @@ def plot(result: dict, out: Path) -> dict[str, float]:
         (line,) = ax.loglog(dof, med, style, label=f"{label}; slope {slopes[name]:.2f}")
         # what the data does: min .. p95 of the timed calls around the median
         ax.fill_between(dof, lo, p95, color=line.get_color(), alpha=0.15, lw=0)
+    if eelume is not None:  # the Eelume itself (nv = 14) from a coordinator.py run
+        for name, (label, marker) in EELUME_POINTS.items():
+            if name in eelume.get("subjects", {}):
+                u = eelume["subjects"][name]["us"]
+                ax.loglog(
+                    [14], [u["median"]], marker, color="k", label=f"{label}: {u['median']:.0f} us"
+                )
     ax.set_xlabel("degrees of freedom nv (Eelume-like snake, n joints: nv = n + 6)")
     ax.set_ylabel("us per step (median; band: min .. p95)")
     meta_ = result.get("meta", {})
@@ -143,6 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--block", type=int, default=50)
     p.add_argument("--warmup", type=int, default=50)
     p.add_argument("--placo-python", type=Path)
+    p.add_argument(
+        "--eelume",
+        type=Path,
+        metavar="PEERS.json",
+        help="add the Eelume points of a coordinator.py run",
+    )
     args = p.parse_args(argv)
     if args.plot:
         result = json.loads(args.plot.read_text())
@@ -163,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         info["load_average_end"] = list(os.getloadavg())
         result["meta"] = info
-    slopes = plot(result, args.out)
+    eelume = json.loads(args.eelume.read_text()) if args.eelume else None
+    slopes = plot(result, args.out, eelume)
     result["slopes_last3"] = slopes
     for r in result["rows"]:
         print(
