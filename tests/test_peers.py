@@ -110,3 +110,25 @@ def test_probes_must_agree():
     }
     with pytest.raises(co.PeerError, match="mass matrices"):
         co.check_probes(masses)
+
+
+def test_dof_plot_and_slopes(tmp_path):
+    dof_mod = _load("dof")
+    rows = []
+    for n in (8, 16, 32, 64):
+        d = n + 6.0
+        us = {
+            name: {"median": c * d**p, "p95": 2 * c * d**p, "min": 0.5 * c * d**p}
+            for name, c, p in (
+                ("fast", 1.0, 2.0),
+                ("reference", 3.0, 1.0),
+                ("pinocchio_floor", 0.1, 1.5),
+            )
+        }
+        rows.append({"n_joints": n, "dof": n + 6, "us": us})
+    eelume = {"subjects": {"tpic_sliding_mode": {"us": {"median": 55.0}}}}
+    out = tmp_path / "dof.png"
+    slopes = dof_mod.plot({"rows": rows, "meta": {"calls": 3}}, out, eelume)
+    assert out.stat().st_size > 1000
+    assert slopes["fast"] == pytest.approx(2.0) and slopes["reference"] == pytest.approx(1.0)
+    assert slopes["pinocchio_floor"] == pytest.approx(1.5) and "placo" not in slopes

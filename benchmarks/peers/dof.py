@@ -64,7 +64,10 @@ def specs(placo_python: Path | None = None):
     return [project_worker(project), placo_worker([Subject("placo", "placo")], placo_python)]
 
 
-def measure(sizes, calls: int, block: int, warmup: int, placo_python=None, log=print) -> dict:
+def measure(
+    sizes, calls: int, block: int, warmup: int, placo_python=None, log=print, partial=None
+) -> dict:
+    """One interleaved run per size; ``partial(result)`` (if given) after each size."""
     rows = []
     not_run: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -80,11 +83,13 @@ def measure(sizes, calls: int, block: int, warmup: int, placo_python=None, log=p
                 "probe_check": res["probe_check"],
             }
             rows.append(row)
+            if partial is not None:
+                partial({"rows": rows, "not_run": not_run, "complete": False})
             log(
                 f"n = {n} (nv {n + 6}): "
                 + ", ".join(f"{k} {v['median']:.0f} us" for k, v in row["us"].items())
             )
-    return {"rows": rows, "not_run": not_run}
+    return {"rows": rows, "not_run": not_run, "complete": True}
 
 
 def slope(dof: np.ndarray, y: np.ndarray, last: int = 3) -> float:
@@ -168,6 +173,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         info = meta()
         info.update({"calls": args.calls, "block": args.block, "warmup": args.warmup})
+        # the sizes done so far, under another name (a long compile may be interrupted)
+        partial_path = args.json.with_suffix(".partial.json") if args.json else None
+
+        def partial(res: dict) -> None:
+            if partial_path is not None:
+                write_json(partial_path, {**res, "meta": info})
+
         try:
             result = measure(
                 args.sizes,
@@ -176,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.warmup,
                 args.placo_python,
                 log=lambda s: print(s, file=sys.stderr, flush=True),
+                partial=partial,
             )
         except PeerError as exc:
             print(f"peers dof: error: {exc}", file=sys.stderr)
@@ -202,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     if args.json and not args.plot:
         write_json(args.json, result)
+        args.json.with_suffix(".partial.json").unlink(missing_ok=True)
         print(f"wrote {args.json} and {args.out}", file=sys.stderr)
     return 0
 
