@@ -124,7 +124,9 @@ def plot(result: dict, out: Path, eelume: dict | None = None) -> dict[str, float
         p95 = np.array([r["us"][name]["p95"] for r in rows])
         lo = np.array([r["us"][name]["min"] for r in rows])
         slopes[name] = slope(dof, med)
-        (line,) = ax.loglog(dof, med, style, label=f"{label}; slope {slopes[name]:.2f}")
+        (line,) = ax.loglog(
+            dof, med, style, label=f"{label}; log-log slope {slopes[name]:.2f} (3 largest)"
+        )
         # what the data does: min .. p95 of the timed calls around the median
         ax.fill_between(dof, lo, p95, color=line.get_color(), alpha=0.15, lw=0)
     if eelume is not None:  # the Eelume itself (nv = 14) from a coordinator.py run
