@@ -19,7 +19,6 @@ from controllers.projectors import SingularityPolicy, SingularityWarning
 from eelume.errors import ParameterError
 from eelume.model.actuators import Allocator
 from eelume.sim._fused import FusedLoop
-from eelume.sim.logs import DiagnosticsLog
 from eelume.sim.sensing import Sensing
 from eelume.sim.simulator import Simulator
 from eelume.study.scenario import load_scenario
@@ -187,19 +186,3 @@ def test_auto_fuses_long_runs_or_after_prepare(setup, monkeypatch):
     assert np.abs(prepared.q - short.q).max() <= 1e-12
 
 
-def test_diagnostics_log_refuses_changing_quantities():
-    log = DiagnosticsLog(3, lambda size: None)
-    log.write(0, {"a": np.zeros(2), "b": np.array(1.0)}, 0.0)
-    log.write(1, {"a": np.ones(2), "b": np.array(2.0)}, 0.001)
-    with pytest.raises(ParameterError, match=r"new \['c'\], missing \['b'\]"):
-        log.write(2, {"a": np.ones(2), "c": np.array(2.0)}, 0.002)
-    with pytest.raises(ParameterError, match=r"'a' changed its shape at t = 0.002000 s"):
-        log.write(2, {"a": np.ones(3), "b": np.array(2.0)}, 0.002)
-    assert log.rows(2)["a"].tolist() == [[0.0, 0.0], [1.0, 1.0]]
-    ints = DiagnosticsLog(2, lambda size: None)
-    ints.write(0, {"mode": np.array(1)}, 0.0)
-    ints.write(1, {"mode": np.array(0.5)}, 0.001)  # an integer first: logged as a float
-    assert ints.rows(2)["mode"].tolist() == [1.0, 0.5]
-    reserved = []
-    DiagnosticsLog(10, reserved.append).allocate({"x": ((4,), np.dtype(float))})
-    assert reserved == [32]

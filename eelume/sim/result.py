@@ -6,6 +6,13 @@ allocated actuator commands before saturation and ``u`` after it [N | N m], ``sa
 (N+1, n_u) bool, and any controller diagnostics under ``diag/NAME``. ``metadata`` is a
 JSON-serialisable dict (model, dt, options, wall time).
 
+A decimated log (``Simulator(log_period=m dt)``, ``metadata["log_every"]`` = m > 1) has a row
+every m steps, and ``intervals`` (stored as ``interval/KEY``) keeps, per row, the min and max of
+v and of the actuator signals over the row's m steps and the steps with a saturated actuator
+(:mod:`eelume.sim.logs`): :meth:`SimulationResult.low` / :meth:`~SimulationResult.high` give
+the band a signal covered between the rows, :attr:`~SimulationResult.saturated_fraction` stays
+exact. Interval extremes are stored as float32 (as the actuator signals).
+
 Stored precision (:meth:`SimulationResult.save`, recorded per array in the file's metadata
 under ``"storage"``; :meth:`SimulationResult.load` returns exactly the stored values, in the
 stored dtype):
@@ -253,19 +260,39 @@ class SimulationResult:
     saturated: np.ndarray
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     metadata: dict[str, Any] = field(default_factory=dict)
+    intervals: dict[str, np.ndarray] = field(default_factory=dict)
+    """Of a decimated log (:class:`eelume.sim.logs.RunLog`, ``metadata["log_every"]`` > 1):
+    per sample, over its interval of steps, ``min/NAME`` and ``max/NAME`` of v and the
+    actuator signals, ``steps`` (steps in the interval) and ``saturated_steps`` (steps with a
+    saturated actuator). Empty when every step is logged."""
 
     def __len__(self) -> int:
         return len(self.t)
 
     @property
     def saturated_fraction(self) -> float:
-        """Fraction of logged samples in which at least one actuator saturated."""
+        """Fraction of the simulated steps in which at least one actuator saturated (exact
+        for a decimated log too: its interval counts)."""
+        if "saturated_steps" in self.intervals:
+            steps = int(self.intervals["steps"].sum())
+            return float(self.intervals["saturated_steps"].sum() / steps) if steps else 0.0
         return float(self.saturated.any(axis=1).mean()) if len(self.saturated) else 0.0
 
+    def low(self, name: str) -> np.ndarray:
+        """Per sample the smallest value of array ``name`` over its interval (the samples
+        themselves when every step is logged or ``name`` has no envelope)."""
+        return self.intervals.get(f"min/{name}", getattr(self, name))
+
+    def high(self, name: str) -> np.ndarray:
+        """Per sample the largest value of array ``name`` over its interval (see :meth:`low`)."""
+        return self.intervals.get(f"max/{name}", getattr(self, name))
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """Every logged array by its stored name (``t``, ..., ``saturated``, ``diag/NAME``)."""
+        """Every logged array by its stored name (``t``, ..., ``saturated``, ``diag/NAME``,
+        ``interval/KEY``)."""
         out = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
         out.update({f"diag/{k}": np.asarray(v) for k, v in self.diagnostics.items()})
+        out.update({f"interval/{k}": np.asarray(v) for k, v in self.intervals.items()})
         return out
 
     @staticmethod
@@ -363,13 +390,19 @@ class SimulationResult:
         if missing:
             raise ResultFileError(f"{path}: result file lacks the array(s) {missing}")
         n = len(data["t"])
-        for k in _ARRAYS:
+        for k in (*_ARRAYS, *(k for k in data if k.startswith(("diag/", "interval/")))):
             if len(data[k]) != n:
                 raise ResultFileError(f"{path}: array {k!r} has {len(data[k])} rows, t has {n}")
         if n > 1 and not np.all(np.diff(data["t"]) > 0):
             raise ResultFileError(f"{path}: time stamps 't' are not strictly increasing")
         diags = {k[5:]: data.pop(k) for k in list(data) if k.startswith("diag/")}
-        return cls(**{k: data[k] for k in _ARRAYS}, diagnostics=diags, metadata=meta)
+        intervals = {k[9:]: data.pop(k) for k in list(data) if k.startswith("interval/")}
+        return cls(
+            **{k: data[k] for k in _ARRAYS},
+            diagnostics=diags,
+            metadata=meta,
+            intervals=intervals,
+        )
 
 
 def _alike(a: np.ndarray, shape: tuple[int, ...], dtype: np.dtype) -> bool:

@@ -50,7 +50,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -67,7 +67,7 @@ from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim._fused import FusedLoop, unfusable
 from eelume.sim.integrator import RKMK4
-from eelume.sim.logs import DiagnosticsLog
+from eelume.sim.logs import RunLog
 from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
@@ -129,6 +129,12 @@ class Simulator:
     ``metadata["loop_reason"]`` says why not), ``"fused"`` (ParameterError with the reason if
     it cannot) or ``"stepwise"``.
 
+    ``log_period``: the logging period [s], a multiple of dt (default dt: every step). A longer
+    period logs every m-th step and keeps, per logged interval, the min and max of v and of the
+    actuator signals and the count of saturated steps (:mod:`eelume.sim.logs`,
+    ``result.intervals``); a run's duration must then be a whole number of logging periods.
+    ``log_diagnostics``: the names of the controller's diagnostics to log (default None: all).
+
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
     """
@@ -149,15 +155,21 @@ class Simulator:
         sensing: Sensing | None = None,
         loop: str = "auto",
         actuator_dynamics: ActuatorDynamics | None = None,
+        log_period: float | None = None,
+        log_diagnostics: Collection[str] | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
-        period = dt if control_period is None else float(control_period)
-        n_hold = round(period / dt)
-        if n_hold < 1 or abs(n_hold * dt - period) > 1e-9 * period:
+        n_hold = _steps(control_period, dt, "control_period")
+        self.log_every = _steps(log_period, dt, "log_period")
+        if log_diagnostics is not None and (
+            isinstance(log_diagnostics, str)
+            or not all(isinstance(name, str) for name in log_diagnostics)
+        ):
             raise ParameterError(
-                f"control_period ({period} s) must be a positive integer multiple of dt ({dt} s)"
+                f"log_diagnostics must be a collection of diagnostic names, got {log_diagnostics!r}"
             )
+        self.log_diagnostics = None if log_diagnostics is None else tuple(log_diagnostics)
         if continuous and n_hold != 1:
             raise ParameterError("continuous control evaluates every stage: no control_period")
         if sensing is not None and not isinstance(sensing, Sensing):
@@ -308,29 +320,28 @@ class Simulator:
         if n_steps < 1:
             raise ParameterError(f"duration {duration} s is shorter than one step dt = {self.dt}")
         nv, n_u = self.plant.nv, self.plant.n_u if self.actuation == "allocate" else self.plant.nv
-        per_sample = 8 * (1 + self.plant.nq + 3 * nv + 2 * n_u) + n_u
-        self._check_log_size(n_steps, per_sample, "the state and actuator logs")
-        log_t = np.arange(n_steps + 1) * self.dt
-        log_q = np.empty((n_steps + 1, self.plant.nq))
-        log_v = np.empty((n_steps + 1, nv))
-        log_cmd = np.empty((n_steps + 1, nv))
-        log_tau = np.empty((n_steps + 1, nv))
-        log_u = np.empty((n_steps + 1, n_u))
-        log_u_cmd = np.empty((n_steps + 1, n_u))
-        log_sat = np.zeros((n_steps + 1, n_u), dtype=bool)
-        logs = {
-            "t": log_t,
-            "q": log_q,
-            "v": log_v,
-            "tau_cmd": log_cmd,
-            "tau_applied": log_tau,
-            "u_cmd": log_u_cmd,
-            "u": log_u,
-            "saturated": log_sat,
+        if n_steps % self.log_every:
+            raise ParameterError(
+                f"duration {duration} s is not a whole number of logging periods "
+                f"{self.log_every * self.dt:g} s (log_period)"
+            )
+        base = {
+            "q": ((self.plant.nq,), float),
+            "v": ((nv,), float),
+            "tau_cmd": ((nv,), float),
+            "tau_applied": ((nv,), float),
+            "u_cmd": ((n_u,), float),
+            "u": ((n_u,), float),
+            "saturated": ((n_u,), bool),
         }
-        diag_log = DiagnosticsLog(
-            n_steps + 1, lambda size: self._check_log_size(n_steps, per_sample + size, "the logs")
-        )
+        need = [0]  # bytes reserved so far
+
+        def reserve(size: int) -> None:
+            need[0] += size
+            self._check_log_size(need[0], "the logs")
+
+        log = RunLog(n_steps, self.log_every, base, reserve, self.log_diagnostics)
+        no_saturation = np.zeros(n_u, dtype=bool)  # direct actuation
         loop_reason = self.unfused_reason
         if not loop_reason and self.loop == "auto" and self._fused is None:
             if n_steps < FUSE_MIN_STEPS:
@@ -361,7 +372,7 @@ class Simulator:
                     block = fused.advance(k, q, v, B, periods)
                     if block.periods:  # else: the flagged period runs step by step below
                         k_new = k + block.periods * self.n_hold
-                        self._log_block(k, k_new, block, logs, diag_log)
+                        self._log_block(k, block, log)
                         q, v, B = block.q_next, block.v_next, block.B_next
                         rows = k = k_new
                         bar.update(k * self.dt)
@@ -391,12 +402,25 @@ class Simulator:
                     u_next, u_step = dynamics.step(u_out, held.u_sat, self.dt)
                 if self.actuation == "allocate":
                     tau = B @ u_out
-                    log_u[k], log_u_cmd[k], log_sat[k] = u_out, held.u, held.saturated
+                    u_log, u_cmd_log, sat_log = u_out, held.u, held.saturated
                 else:
-                    tau = log_u[k] = log_u_cmd[k] = held.tau_applied
-                log_q[k], log_v[k], log_cmd[k], log_tau[k] = q, v, tau_cmd, tau
-                # the controller's diagnostics (and the contacts' and sensors'), every sample
-                diag_log.write(k, {**diag, **extra} if extra else diag, t)
+                    tau = u_log = u_cmd_log = held.tau_applied
+                    sat_log = no_saturation
+                # with the controller's diagnostics (and the contacts' and sensors'), every step
+                log.write(
+                    k,
+                    {
+                        "q": q,
+                        "v": v,
+                        "tau_cmd": tau_cmd,
+                        "tau_applied": tau,
+                        "u_cmd": u_cmd_log,
+                        "u": u_log,
+                        "saturated": sat_log,
+                    },
+                    {**diag, **extra} if extra else diag,
+                    t,
+                )
                 rows = k + 1
                 if k == n_steps:
                     break
@@ -425,14 +449,14 @@ class Simulator:
                 k += 1
         except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
             bar.close()
-            partial = self._result(logs, diag_log, rows, time.perf_counter() - wall, loop_reason)
+            partial = self._result(log, time.perf_counter() - wall, loop_reason)
             last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
             raise DivergenceError(
                 f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
                 partial,
             ) from exc
         bar.close()
-        return self._result(logs, diag_log, n_steps + 1, time.perf_counter() - wall, loop_reason)
+        return self._result(log, time.perf_counter() - wall, loop_reason)
 
     def prepare(self) -> Simulator:
         """Build now what :meth:`run` would build on first use (the fused loop's library:
@@ -448,26 +472,17 @@ class Simulator:
             self._fused = FusedLoop(self)
         return self._fused
 
-    @staticmethod
-    def _log_block(
-        k0: int, k1: int, block, logs: dict[str, np.ndarray], diag_log: DiagnosticsLog
-    ) -> None:
-        """Rows k0 .. k1 - 1 of the logs from a fused block."""
-        for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated"):
-            logs[name][k0:k1] = getattr(block, name)
-        diags = block.diagnostics
-        diag_log.allocate({name: (a.shape[1:], a.dtype) for name, a in diags.items()})
-        diag_log.write_block(k0, diags, float(logs["t"][k0]))
+    def _log_block(self, k0: int, block, log: RunLog) -> None:
+        """The steps of a fused block, from step k0 on."""
+        values = {
+            name: getattr(block, name)
+            for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
+        }
+        log.write_block(k0, values, block.diagnostics, k0 * self.dt)
 
-    def _result(
-        self,
-        logs: dict[str, np.ndarray],
-        diag_log: DiagnosticsLog,
-        rows: int,
-        wall: float,
-        loop_reason: str,
-    ) -> SimulationResult:
-        """The first ``rows`` logged samples as a result."""
+    def _result(self, log: RunLog, wall: float, loop_reason: str) -> SimulationResult:
+        """The samples logged so far as a result."""
+        base, diagnostics, intervals = log.arrays()
         metadata = {
             "model": self.plant.name,
             "dt": self.dt,
@@ -478,6 +493,8 @@ class Simulator:
             if self.actuation == "allocate"
             else [],
             "wall_time_s": wall,
+            "log_every": self.log_every,
+            "log_period": self.log_every * self.dt,
             "plant_backend": self.plant.backend,
             "loop": "stepwise" if loop_reason else "fused",
             "loop_reason": loop_reason,
@@ -489,26 +506,35 @@ class Simulator:
                 "rate_limit": self.actuator_dynamics.rate_limit.tolist(),
             },
         }
+        t = np.arange(len(base["q"])) * (self.log_every * self.dt)
         return SimulationResult(
-            **{name: log[:rows].copy() for name, log in logs.items()},
-            diagnostics=diag_log.rows(rows),
-            metadata=metadata,
+            t=t, **base, diagnostics=diagnostics, metadata=metadata, intervals=intervals
         )
 
-    def _check_log_size(self, n_steps: int, per_sample: int, what: str) -> None:
-        """ParameterError, before anything is allocated, if the run's logs would exceed
-        :attr:`max_log_bytes`."""
-        need = (n_steps + 1) * per_sample
+    def _check_log_size(self, need: int, what: str) -> None:
+        """ParameterError, before anything is allocated, if the run's logs would take more
+        than :attr:`max_log_bytes` (``need`` bytes)."""
         if need > self.max_log_bytes:
             raise ParameterError(
-                f"{n_steps} steps would need {need / 2**30:.3g} GiB for {what} (limit "
+                f"the run would need {need / 2**30:.3g} GiB for {what} (limit "
                 f"{self.max_log_bytes / 2**30:.3g} GiB, Simulator.max_log_bytes): shorten the "
-                "duration or enlarge dt"
+                "duration, enlarge dt or the log_period"
             )
 
     def _diagnostics(self) -> dict[str, np.ndarray]:
         get = getattr(self.controller, "diagnostics", None)
         return dict(get()) if callable(get) else {}
+
+
+def _steps(period: float | None, dt: float, name: str) -> int:
+    """A period [s] (None: dt) as a whole number of steps dt; ParameterError otherwise."""
+    period = dt if period is None else float(period)
+    n = round(period / dt) if math.isfinite(period) else 0
+    if n < 1 or abs(n * dt - period) > 1e-9 * period:
+        raise ParameterError(
+            f"{name} ({period} s) must be a positive integer multiple of dt ({dt} s)"
+        )
+    return n
 
 
 def _check_actuator_dynamics(
