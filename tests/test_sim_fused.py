@@ -184,5 +184,3 @@ def test_auto_fuses_long_runs_or_after_prepare(setup, monkeypatch):
     prepared = sim.prepare().run(setup.q0, setup.v0, 0.05, progress=False)
     assert prepared.metadata["loop"] == "fused"
     assert np.abs(prepared.q - short.q).max() <= 1e-12
-
-
