@@ -93,6 +93,38 @@ def test_period_two_signal_is_drawn_as_its_band(scenario) -> None:
         covers_band(xy, 0.1, 1.9, t_end)
 
 
+def test_a_decimated_log_draws_the_band_between_its_rows(scenario) -> None:
+    """A period-2 thrust limit cycle (+-A every 0.25 ms step) logged every 4 steps (1 ms): each
+    logged row is a step of even index, hence +A, so the rows alone are
+    a constant; through the log's interval extremes (eelume.sim.logs, as the simulator keeps
+    them) fig4 still draws the band [-A, +A] in every tenth of the run -- with more rows than
+    bins and with fewer."""
+    from eelume.sim.logs import RunLog
+
+    for n_steps in (60_000 * 4, 1000 * 4):
+        steps = synthetic(n_steps + 1, chatter=True)  # u = +-A every step
+        base = {
+            name: (getattr(steps, name).shape[1:], getattr(steps, name).dtype)
+            for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
+        }
+        log = RunLog(n_steps, 4, base, lambda size: None)
+        log.write_block(0, {name: getattr(steps, name) for name in base}, {}, 0.0)
+        rows, _, intervals = log.arrays()
+        assert np.all(rows["u"] == A)  # the rows alone: aliased into a constant
+        result = SimulationResult(
+            t=np.arange(len(rows["u"])) * 1e-3,
+            **rows,
+            diagnostics={k: a[::4] for k, a in steps.diagnostics.items()},
+            metadata={"model": "eelume", "log_every": 4},
+            intervals=intervals,
+        )
+        drawn = lines(draw_fig4({"sliding_mode": result}, scenario, N_THRUSTERS))
+        assert len(drawn) == N_THRUSTERS + N_JOINTS
+        for xy in drawn:
+            assert len(xy) <= 2 * max(BINS, len(result.t))
+            covers_band(xy, -A, A, float(result.t[-1]))
+
+
 def test_envelope_of_a_slow_sine_is_its_per_bin_min_and_max() -> None:
     """60 001 samples of a sine (3 periods) into 3000 bins of 21 samples: each bin is drawn as
     its min and max sample, in time order, at their own time stamps (exact samples: the sine's

@@ -8,7 +8,9 @@ Each is written as PNG and SVG. Every time series is drawn through :func:`envelo
 longer than :data:`BINS` samples is drawn as the min and the max sample of each bin (in the order
 they occur), so an oscillation faster than the drawn resolution shows as the band it covers
 (a period-2 limit cycle +-A every sample is a solid band from -A to +A, not a constant); a
-shorter signal is drawn sample by sample.
+shorter signal is drawn sample by sample. The actuator signals of a decimated log (a row every
+m steps) are drawn with the min and max of each row's interval (``result.low`` / ``high``), so
+an oscillation between the logged rows shows too.
 """
 
 from __future__ import annotations
@@ -56,7 +58,13 @@ BINS = 3000
 20 per bin; a panel is about 700 pixels wide, so a bin is narrower than a pixel."""
 
 
-def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
+def envelope(
+    t: np.ndarray,
+    y: np.ndarray,
+    bins: int = BINS,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The vertices (t', y') of a line that covers every oscillation of the samples y(t).
 
     ``t`` (N,) [s], ``y`` (N,) in any unit. With N <= ``bins`` the samples themselves. Otherwise
@@ -64,29 +72,65 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray
     shorter) and each bin contributes two vertices: its smallest and its largest sample, in the
     order they occur, at their own time stamps. Every vertex is a sample; the line through
     them spans [min, max] of every bin (the classic min/max decimation), so nothing that varies
-    faster than a bin is hidden. NaN samples stay NaN (a gap in the line)."""
+    faster than a bin is hidden. NaN samples stay NaN (a gap in the line).
+
+    ``low`` / ``high`` (N,): of a decimated log (:meth:`SimulationResult.low
+    <eelume.sim.result.SimulationResult.low>`), the smallest and largest value over each
+    sample's interval of steps. The bins then span the intervals' extremes -- each bin's
+    smallest ``low`` and largest ``high``, at the time stamps of their samples -- so what
+    varied between the logged samples is drawn as well (with N <= ``bins``: bins of one
+    sample, drawn as the vertical band [low, high] at its time)."""
     t = np.asarray(t)
     y = np.asarray(y)
     if y.ndim != 1 or t.shape != y.shape:
         raise ValueError(f"envelope needs t and y of one shape (N,), got {t.shape}, {y.shape}")
     if bins < 1:
         raise ValueError(f"bins must be positive, got {bins}")
+    if (low is None) != (high is None):
+        raise ValueError("envelope needs both low and high, or neither")
+    lo = y if low is None else np.asarray(low)
+    hi = y if high is None else np.asarray(high)
+    if lo.shape != y.shape or hi.shape != y.shape:
+        raise ValueError(f"low and high must have the shape of y {y.shape}")
     n = len(y)
-    if n <= bins:
+    if n <= bins and low is None:
         return t, y
-    k = -(-n // bins)  # samples per bin
+    k = max(1, -(-n // bins))  # samples per bin
     n_bins = -(-n // k)
-    padded = np.concatenate([y, np.repeat(y[-1:], n_bins * k - n)]).reshape(n_bins, k)
-    i_min, i_max = padded.argmin(axis=1), padded.argmax(axis=1)
+
+    def binned(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x, np.repeat(x[-1:], n_bins * k - n)]).reshape(n_bins, k)
+
+    i_min, i_max = binned(lo).argmin(axis=1), binned(hi).argmax(axis=1)
     start = np.arange(n_bins) * k
-    pairs = np.stack([start + np.minimum(i_min, i_max), start + np.maximum(i_min, i_max)], 1)
-    idx = np.minimum(pairs.ravel(), n - 1)  # a padded position holds the last sample
-    return t[idx], y[idx]
+    first_min = i_min <= i_max  # vertices in time order (low first within one sample)
+    j_min = np.minimum(start + i_min, n - 1)  # a padded position holds the last sample
+    j_max = np.minimum(start + i_max, n - 1)
+    idx = np.stack([np.where(first_min, j_min, j_max), np.where(first_min, j_max, j_min)], 1)
+    vals = np.stack(
+        [np.where(first_min, lo[j_min], hi[j_max]), np.where(first_min, hi[j_max], lo[j_min])], 1
+    )
+    return t[idx.ravel()], vals.ravel()
 
 
-def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
+def _plot(
+    ax: Axes,
+    t: np.ndarray,
+    y: np.ndarray,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+    **kw: Any,
+) -> None:
     """Draw y(t) through :func:`envelope` (``ax.plot`` keywords)."""
-    ax.plot(*envelope(t, y), **kw)
+    ax.plot(*envelope(t, y, low=low, high=high), **kw)
+
+
+def _band(r: SimulationResult, name: str, column: int) -> tuple[Any, Any]:
+    """(low, high) of column ``column`` of array ``name`` over each row's interval for a
+    decimated log, else (None, None): the rows are every step."""
+    if f"min/{name}" not in r.intervals:
+        return None, None
+    return r.low(name)[:, column], r.high(name)[:, column]
 
 
 def _save(fig: Figure, out: Path, name: str) -> list[Path]:
@@ -176,10 +220,12 @@ def draw_fig4(results: dict[str, SimulationResult], sc: Scenario, n_thrusters: i
     for row, law in enumerate(laws):
         r = results[law]
         ax_t, ax_j = axes[row]
+        u = r.u
         for k in range(n_thrusters):
-            _plot(ax_t, r.t, r.u[:, k], lw=0.8, label=f"T{k + 1}")
-        for k in range(r.u.shape[1] - n_thrusters):
-            _plot(ax_j, r.t, r.u[:, n_thrusters + k], lw=0.8, label=f"joint {k + 1}")
+            _plot(ax_t, r.t, u[:, k], *_band(r, "u", k), lw=0.8, label=f"T{k + 1}")
+        for j in range(n_thrusters, u.shape[1]):
+            label = f"joint {j - n_thrusters + 1}"
+            _plot(ax_j, r.t, u[:, j], *_band(r, "u", j), lw=0.8, label=label)
         for ax, limit, unit in ((ax_t, sc.thrust_limit, "N"), (ax_j, sc.joint_torque_limit, "N m")):
             ax.axhline(limit, color="k", ls="--", lw=0.8)
             ax.axhline(-limit, color="k", ls="--", lw=0.8)
