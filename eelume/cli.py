@@ -48,8 +48,18 @@ def _paper(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     backend = "numpy" if args.reference else "compiled"
-    metrics = run_paper(sc, out, processes=args.processes, backend=backend, meshcat=args.meshcat)
-    for law, m in metrics["laws"].items():
+    metrics = run_paper(
+        sc,
+        out,
+        processes=args.processes,
+        backend=backend,
+        meshcat=args.meshcat,
+        continuous_study=not args.sampled_only,
+    )
+    studies = [("", metrics["laws"])]
+    if "continuous" in metrics:
+        studies.append((" (continuous time)", metrics["continuous"]["laws"]))
+    for label, law, m in ((label, law, m) for label, laws in studies for law, m in laws.items()):
         t = m["tasks"]
         when = "after the transient" if m.get("transient_over", True) else "at the last sample"
         print(
@@ -58,11 +68,13 @@ def _paper(args: argparse.Namespace) -> int:
             f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
             f"{1e3 * t['joints']['rms_after_transient']:.2f} mrad; max thrust "
             f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
-            f"({m['wall_time_s']:.0f} s)"
+            f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
+    cont = ", fig3/4-continuous, <law>-continuous.npz" if "continuous" in metrics else ""
     print(
-        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{html}, manifest.json"
+        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{cont}{html}, "
+        "manifest.json"
     )
     return 0
 
@@ -278,7 +290,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="evaluate the controller at every RK4 stage (no zero-order hold)",
     )
-    p.add_argument("--processes", type=int, help="worker processes (default: min(laws, cores))")
+    p.add_argument(
+        "--sampled-only",
+        action="store_true",
+        help="skip the scenario's [continuous_study] (the laws in continuous time)",
+    )
+    p.add_argument("--processes", type=int, help="worker processes (default: min(runs, cores))")
     p.add_argument(
         "--reference",
         action="store_true",
@@ -341,6 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--laws", "--law", dest="laws", help="comma-separated laws (default: the file's)"
     )
     g.add_argument("--continuous", action="store_true", help="controller at every RK4 stage")
+    g.add_argument(
+        "--sampled-only",
+        action="store_true",
+        help="skip the file's [continuous_study] (paper-format files)",
+    )
     g.add_argument("--processes", type=int, help="worker processes (paper-format files)")
     g.add_argument("--reference", action="store_true", help="the NumPy controller and plant")
     g.add_argument("--meshcat", action="store_true", help="HTML replays (paper-format files)")

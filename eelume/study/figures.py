@@ -177,8 +177,9 @@ def fig2(
     return _save(draw_fig2(result, sc, ee_position_ref), out, "fig2")
 
 
-def draw_fig3(results: dict[str, SimulationResult], sc: Scenario) -> Figure:
-    """Absolute task errors [m | rad], laws overlaid, log scale; the motion start is marked."""
+def draw_fig3(results: dict[str, SimulationResult], sc: Scenario, note: str = "") -> Figure:
+    """Absolute task errors [m | rad], laws overlaid, log scale; the motion start is marked;
+    ``note`` is added to the title."""
     fig, axes = plt.subplots(len(sc.task_order), 1, figsize=(9, 8), sharex=True, squeeze=False)
     axes = axes[:, 0]
     for law, result in results.items():
@@ -200,19 +201,23 @@ def draw_fig3(results: dict[str, SimulationResult], sc: Scenario) -> Figure:
         ax.grid(alpha=0.3, which="both")
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t [s]  (dotted: start of the motion)")
-    fig.suptitle("Fig. 3: absolute errors of the tasks")
+    fig.suptitle(f"Fig. 3: absolute errors of the tasks{note}")
     fig.tight_layout()
     return fig
 
 
-def fig3(results: dict[str, SimulationResult], sc: Scenario, out: Path) -> list[Path]:
-    """Write :func:`draw_fig3` as ``out``/fig3.png and .svg; returns the paths."""
-    return _save(draw_fig3(results, sc), out, "fig3")
+def fig3(
+    results: dict[str, SimulationResult], sc: Scenario, out: Path, suffix: str = "", note: str = ""
+) -> list[Path]:
+    """Write :func:`draw_fig3` as ``out``/fig3``suffix``.png and .svg; returns the paths."""
+    return _save(draw_fig3(results, sc, note), out, f"fig3{suffix}")
 
 
-def draw_fig4(results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int) -> Figure:
+def draw_fig4(
+    results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int, note: str = ""
+) -> Figure:
     """Applied thruster forces [N] (the first ``n_thrusters`` columns of u) and joint torques
-    [N m] per law, with the actuator limits dashed."""
+    [N m] per law, with the actuator limits dashed; ``note`` is added to the title."""
     laws = list(results)
     fig, axes = plt.subplots(
         len(laws), 2, figsize=(12, 2.8 * len(laws)), sharex=True, squeeze=False
@@ -237,16 +242,21 @@ def draw_fig4(results: dict[str, SimulationResult], sc: Scenario, n_thrusters: i
     axes[0, 1].legend(fontsize=7, ncol=4, loc="upper right")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle("Fig. 4: applied thruster forces and joint torques (dashed: limits)")
+    fig.suptitle(f"Fig. 4: applied thruster forces and joint torques (dashed: limits){note}")
     fig.tight_layout()
     return fig
 
 
 def fig4(
-    results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int, out: Path
+    results: dict[str, SimulationResult],
+    sc: Scenario,
+    n_thrusters: int,
+    out: Path,
+    suffix: str = "",
+    note: str = "",
 ) -> list[Path]:
-    """Write :func:`draw_fig4` as ``out``/fig4.png and .svg; returns the paths."""
-    return _save(draw_fig4(results, sc, n_thrusters), out, "fig4")
+    """Write :func:`draw_fig4` as ``out``/fig4``suffix``.png and .svg; returns the paths."""
+    return _save(draw_fig4(results, sc, n_thrusters, note), out, f"fig4{suffix}")
 
 
 def write_figures(
@@ -255,9 +265,19 @@ def write_figures(
     ee_position_ref: np.ndarray,
     n_thrusters: int,
     out: Path,
+    suffix: str = "",
 ) -> list[Path]:
-    """Write fig2, fig3 and fig4 (PNG and SVG) into ``out``; returns the paths."""
+    """Write fig2, fig3 and fig4 (PNG and SVG) into ``out``; returns the paths. With a
+    ``suffix`` (the continuous-time study: ``"-continuous"``) fig3 and fig4 are written as
+    fig3``suffix`` and fig4``suffix``, titled with it, and fig2 (the desired trajectories,
+    the same in every study) is not written again."""
     out.mkdir(parents=True, exist_ok=True)
+    if suffix:
+        note = f" ({suffix.strip('-').replace('-', ' ')} time)"
+        return [
+            *fig3(results, sc, out, suffix, note),
+            *fig4(results, sc, n_thrusters, out, suffix, note),
+        ]
     first = next(iter(results.values()))
     return [
         *fig2(first, sc, ee_position_ref, out),

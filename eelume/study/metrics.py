@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 
 from eelume.sim.result import SimulationResult
+from eelume.study.continuous import start_inertias
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
-__all__ = ["law_metrics", "sliding_mode_stiffness", "task_errors"]
+__all__ = ["chattering", "law_metrics", "sliding_mode_stiffness", "task_errors"]
 
 
 def task_errors(result: SimulationResult, task_order: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -33,16 +34,10 @@ def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
     max_j K_S,ij / (eps lambda_min(Mbar_i)), the slope of K_S s/(|s| + eps) at s = 0 over
     the level's smallest task-space inertia. A sampled loop is stable only if rate * dt < 2."""
     sc = setup.scenario
-    controller = setup.controller("sliding_mode", backend="numpy")  # its chain is read
-    controller.command(0.0, setup.q0, setup.v0)
-    chain = controller.chain
-    if chain is None:  # the numpy backend keeps the chain of every step
-        raise RuntimeError("the numpy controller kept no projector chain")
-    rates = []
-    for name, Mbar in zip(sc.task_order, chain.Mbar_blocks, strict=True):
-        lam_min = float(np.linalg.eigvalsh(Mbar).min())
-        rates.append(float(sc.gains[name].K_S.max() / (sc.sign_epsilon * lam_min)))
-    return rates
+    return [
+        float(sc.gains[name].K_S.max() / (sc.sign_epsilon * np.linalg.eigvalsh(Mbar).min()))
+        for name, Mbar in zip(sc.task_order, start_inertias(setup), strict=True)
+    ]
 
 
 def law_metrics(
@@ -67,31 +62,45 @@ def law_metrics(
             "at_motion_start": float(err[np.argmax(after)]),
             "local_maxima_transient": _local_maxima(head, floor=1e-3),
         }
+    # the commanded (allocated, before saturation) extremes: of every step, also between the
+    # rows of a decimated log (its intervals' min / max)
+    peak_cmd = np.maximum(np.abs(result.low("u_cmd")), np.abs(result.high("u_cmd")))
+    thrusts = slice(0, n_thrusters)
+    joints = slice(n_thrusters, None)
     return {
         "tasks": tasks,
         # False: the run ended before the motion started; "after the transient" = last sample
         "transient_over": reached,
         # commanded (allocated, before saturation): what the law asks of the actuators
-        "max_thrust_N": float(np.abs(result.u_cmd[:, :n_thrusters]).max()),
-        "max_joint_torque_Nm": float(np.abs(result.u_cmd[:, n_thrusters:]).max()),
-        "max_thrust_after_transient_N": float(np.abs(result.u_cmd[after, :n_thrusters]).max()),
+        "max_thrust_N": float(peak_cmd[:, thrusts].max()),
+        "max_joint_torque_Nm": float(peak_cmd[:, joints].max()),
+        "max_thrust_after_transient_N": float(peak_cmd[after, thrusts].max()),
         # RMS over time of the Euclidean norm of the applied thrusts / joint torques
         "rms_thrust_after_transient_N": float(
-            np.sqrt(np.mean(np.sum(result.u[after, :n_thrusters] ** 2, axis=1)))
+            np.sqrt(np.mean(np.sum(result.u[after, thrusts] ** 2, axis=1)))
         ),
         "rms_joint_torque_after_transient_Nm": float(
-            np.sqrt(np.mean(np.sum(result.u[after, n_thrusters:] ** 2, axis=1)))
+            np.sqrt(np.mean(np.sum(result.u[after, joints] ** 2, axis=1)))
         ),
-        "max_joint_torque_after_transient_Nm": float(
-            np.abs(result.u_cmd[after, n_thrusters:]).max()
-        ),
+        "max_joint_torque_after_transient_Nm": float(peak_cmd[after, joints].max()),
         "saturated_fraction": result.saturated_fraction,
-        # mean over the samples after the transient of the largest change of an applied
-        # thrust from one sample to the next [N]: ~0 for a smooth law, large when it chatters
-        "chattering_N_per_step": float(
-            np.abs(np.diff(result.u[after, :n_thrusters], axis=0)).max(axis=1).mean()
-        )
-        if after.sum() > 1
-        else 0.0,
+        "chattering_N_per_step": chattering(result, after, n_thrusters),
         "wall_time_s": wall_time,
     }
+
+
+def chattering(result: SimulationResult, after: np.ndarray, n_thrusters: int) -> float:
+    """Mean over the logged rows after the transient of the largest range [N] an applied
+    thrust covers from one row to the next: max_j (max(hi_kj, u_k+1,j) - min(lo_kj, u_k+1,j)),
+    hi / lo the row's interval extremes. With every step logged that is the largest change of
+    a thrust from one step to the next, |u_k+1 - u_k|: ~0 for a smooth law, large when it
+    chatters; for a decimated log the same over the logging period."""
+    rows = np.flatnonzero(after)
+    rows = rows[rows + 1 < len(result.t)]
+    if len(rows) < 1:
+        return 0.0
+    t = slice(0, n_thrusters)
+    nxt = result.u[rows + 1, t]
+    hi = np.maximum(result.high("u")[rows, t], nxt)
+    lo = np.minimum(result.low("u")[rows, t], nxt)
+    return float((hi - lo).max(axis=1).mean())

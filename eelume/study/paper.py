@@ -13,20 +13,22 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from eelume.errors import DivergenceError
+from eelume.errors import DivergenceError, ScenarioError
 from eelume.sim.result import SimulationResult
+from eelume.study.continuous import continuous_scenario, law_rates, start_inertias
 from eelume.study.metrics import law_metrics, sliding_mode_stiffness
 from eelume.study.rundir import RunDirectory, kill_point
 from eelume.study.runner import run_law
 from eelume.study.scenario import Scenario
 from eelume.study.setup import build_setup
 
-__all__ = ["compute_metrics", "run_paper"]
+__all__ = ["Job", "compute_metrics", "continuous_metrics", "run_paper", "study_jobs"]
 
 
 def diverged_path(out: Path, law: str) -> Path:
@@ -48,17 +50,50 @@ def _run_one(setup: Any, law: str, backend: str, final_out: Path, **options: Any
         raise DivergenceError(f"law {law!r}: {exc}; saved to {path}", exc.result) from exc
 
 
-def _worker(args: tuple[Scenario, str, str, Any, str, str]) -> tuple[str, str, float]:
-    sc, law, out, queue, backend, final_out = args
-    setup = build_setup(sc)
+@dataclass(frozen=True)
+class Job:
+    """One simulation of the run: ``law`` under scenario ``sc``, saved as ``file``."""
+
+    study: str  # "sampled" | "continuous"
+    law: str
+    sc: Scenario
+    file: str
+
+    @property
+    def cost(self) -> float:
+        """Relative cost (steps x controller evaluations per step): the longest run first."""
+        return self.sc.duration / self.sc.dt * (4 if self.sc.continuous else 1)
+
+
+def study_jobs(sc: Scenario, *, continuous_study: bool = True) -> list[Job]:
+    """The simulations of ``eelume paper`` for ``sc``: every law as written ("sampled", files
+    ``LAW.npz``) and, if ``sc`` has a ``[continuous_study]`` (and is not itself continuous),
+    every law in continuous time (:mod:`eelume.study.continuous`, ``LAW-continuous.npz``)."""
+    jobs = [Job("sampled", law, sc, f"{law}.npz") for law in sc.laws]
+    if continuous_study and sc.continuous_study is not None and not sc.continuous:
+        setup = build_setup(sc)
+        inertias = start_inertias(setup)
+        for law in sc.laws:
+            rate = max(law_rates(setup, law, inertias))
+            jobs.append(
+                Job("continuous", law, continuous_scenario(sc, rate), f"{law}-continuous.npz")
+            )
+    return jobs
+
+
+def _worker(args: tuple[Job, str, Any, str, str]) -> tuple[str, str, float]:
+    job, out, queue, backend, final_out = args
+    setup = build_setup(job.sc)
 
     def report(t: float) -> None:
         if queue is not None:
-            queue.put((law, t))
+            queue.put((job.file, t))
 
-    result, wall = _run_one(setup, law, backend, Path(final_out), progress=False, callback=report)
-    path = result.save(Path(out) / f"{law}.npz")
-    return law, str(path), wall
+    result, wall = _run_one(
+        setup, job.law, backend, Path(final_out), progress=False, callback=report
+    )
+    path = result.save(Path(out) / job.file)
+    return job.file, str(path), wall
 
 
 def _worker_signals() -> None:
@@ -70,29 +105,34 @@ def _worker_signals() -> None:
 
 
 def _parallel(
-    sc: Scenario, out: Path, processes: int, show: bool, backend: str, final_out: Path
+    jobs: list[Job], out: Path, processes: int, show: bool, backend: str, final_out: Path
 ) -> dict[str, float]:
+    """Run ``jobs`` in ``processes`` worker processes, the costliest first; the wall time of
+    each by its file name."""
     walls: dict[str, float] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
-    done: dict[str, float] = dict.fromkeys(sc.laws, 0.0)
+    done: dict[str, float] = {job.file: 0.0 for job in jobs}
+    duration = {job.file: job.sc.duration for job in jobs}
+    order = sorted(jobs, key=lambda job: -job.cost)
     with ctx.Pool(processes, initializer=_worker_signals) as pool:
-        jobs = [(sc, law, str(out), queue, backend, str(final_out)) for law in sc.laws]
-        pending = pool.map_async(_worker, jobs)
+        args = [(job, str(out), queue, backend, str(final_out)) for job in order]
+        pending = pool.map_async(_worker, args, chunksize=1)
         while not pending.ready():
             pending.wait(0.5)
             if queue is not None:
                 while not queue.empty():
-                    law, t = queue.get()
-                    done[law] = t
+                    name, t = queue.get()
+                    done[name] = t
                 status = "  ".join(
-                    f"{law} {100 * t / sc.duration:5.1f}%" for law, t in done.items()
+                    f"{name.removesuffix('.npz')} {100 * t / duration[name]:5.1f}%"
+                    for name, t in done.items()
                 )
                 sys.stderr.write(f"\r{status}")
                 sys.stderr.flush()
-        for law, _path, wall in pending.get():
-            walls[law] = wall
+        for name, _path, wall in pending.get():
+            walls[name] = wall
     if show:
         sys.stderr.write("\n")
     if manager is not None:
@@ -143,6 +183,31 @@ def _implementation(results: dict[str, SimulationResult]) -> str:
     return "mixed: " + ", ".join(sorted(f"{c}/{p}" for c, p in used))
 
 
+def continuous_metrics(
+    sc: Scenario, jobs: list[Job], results: dict[str, SimulationResult], walls: dict[str, float]
+) -> dict[str, Any]:
+    """``metrics.json``'s ``"continuous"`` block: the continuous-time study's per-law metrics
+    (as the sampled study's ``"laws"``), each law's step, and the rates that chose it."""
+    study = sc.continuous_study
+    if study is None:
+        raise ScenarioError(f"{sc.source}: the scenario has no [continuous_study] table")
+    setup = build_setup(sc)
+    inertias = start_inertias(setup)
+    n_t = len(setup.plant.thruster_names)
+    cont = {job.law: job for job in jobs if job.study == "continuous"}
+    return {
+        "control": "evaluated at every RK4 stage (continuous)",
+        "implementation": _implementation({law: results[j.file] for law, j in cont.items()}),
+        "dt_s": {law: j.sc.dt for law, j in cont.items()},
+        "max_rate_dt": study.max_rate_dt,
+        "log_period_s": study.log_period,
+        "rates_per_s": {law: law_rates(setup, law, inertias) for law in cont},
+        "laws": {
+            law: law_metrics(results[j.file], j.sc, n_t, walls[j.file]) for law, j in cont.items()
+        },
+    }
+
+
 def run_paper(
     sc: Scenario,
     out: Path,
@@ -151,16 +216,21 @@ def run_paper(
     progress: bool | None = None,
     backend: str = "compiled",
     meshcat: bool = False,
+    continuous_study: bool = True,
 ) -> dict[str, Any]:
     """Run every law of ``sc``, write all outputs into ``out``; returns the metrics.
 
     ``backend``: "compiled" (default) or "numpy" (the readable implementations) for the
     controller, the plant and the allocation (:mod:`eelume.study.runner`). ``meshcat``: also a
-    self-contained HTML replay per law. OutputError (before simulating) if ``out`` cannot be
-    written (module docstring)."""
+    self-contained HTML replay per law. ``continuous_study``: also run the scenario's
+    ``[continuous_study]`` (if it has one; :func:`study_jobs`): results ``LAW-continuous.npz``,
+    figures ``fig3-continuous`` and ``fig4-continuous``, ``metrics["continuous"]`` and its
+    column in the report. OutputError (before simulating) if ``out`` cannot be written (module
+    docstring)."""
     from eelume.study.figures import write_figures
     from eelume.study.report import render_report
 
+    jobs = study_jobs(sc, continuous_study=continuous_study)
     inputs = {
         "scenario": str(sc.source),
         "scenario_name": sc.name,
@@ -168,25 +238,36 @@ def run_paper(
         "duration_s": sc.duration,
         "dt_s": sc.dt,
         "backend": backend,
+        "continuous_study": any(job.study == "continuous" for job in jobs),
     }
     with RunDirectory(out, inputs=inputs) as run:
         show = sys.stderr.isatty() if progress is None else progress
-        n = processes or min(len(sc.laws), os.cpu_count() or 1)
+        n = processes or min(len(jobs), os.cpu_count() or 1)
         start = time.perf_counter()
         if n > 1:
-            walls = _parallel(sc, run.staging, n, show, backend, run.out)
+            walls = _parallel(jobs, run.staging, n, show, backend, run.out)
         else:
             walls = {}
-            setup = build_setup(sc)
-            for law in sc.laws:
-                result, walls[law] = _run_one(setup, law, backend, run.out, progress=show)
-                result.save(run.path(f"{law}.npz"))
+            for job in jobs:
+                result, walls[job.file] = _run_one(
+                    build_setup(job.sc), job.law, backend, run.out, progress=show
+                )
+                result.save(run.path(job.file))
         kill_point("results")
-        results = {law: SimulationResult.load(run.path(f"{law}.npz")) for law in sc.laws}
-        metrics = compute_metrics(sc, results, walls)
+        results = {job.file: SimulationResult.load(run.path(job.file)) for job in jobs}
+        sampled = {job.law: results[job.file] for job in jobs if job.study == "sampled"}
+        metrics = compute_metrics(
+            sc, sampled, {job.law: walls[job.file] for job in jobs if job.study == "sampled"}
+        )
         setup = build_setup(sc)
         n_thrusters = len(setup.plant.thruster_names)
-        write_figures(results, sc, setup.ee_position_ref, n_thrusters, run.staging)
+        write_figures(sampled, sc, setup.ee_position_ref, n_thrusters, run.staging)
+        cont = {job.law: results[job.file] for job in jobs if job.study == "continuous"}
+        if cont:
+            metrics["continuous"] = continuous_metrics(sc, jobs, results, walls)
+            write_figures(
+                cont, sc, setup.ee_position_ref, n_thrusters, run.staging, suffix="-continuous"
+            )
         kill_point("figures")
         metrics["total_wall_time_s"] = time.perf_counter() - start
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -195,7 +276,8 @@ def run_paper(
         if meshcat:
             from eelume.viz.viewer import replay
 
-            for law in sc.laws:
-                replay(run.path(f"{law}.npz"), html=run.path(f"{law}.html"))
+            for job in jobs:
+                html = job.file.removesuffix(".npz") + ".html"
+                replay(run.path(job.file), html=run.path(html))
         run.commit()
     return metrics

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Check", "evaluate_claims", "render_report"]
+__all__ = ["Check", "continuous_view", "evaluate_claims", "render_report"]
 
 CHATTER = 1.0  # N per sample: above this a law's applied thrusts chatter
 MM_ORDER = 0.01  # m: "errors of the order of millimetres" means below 1 cm after the transient
@@ -31,8 +31,10 @@ def _t(m: dict, law: str, task: str, key: str) -> float:
 
 
 def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
-    """The checks of the four claims, from ``metrics.json`` (all three laws needed)."""
+    """The checks of the four claims, from ``metrics.json`` (all three laws needed): of its
+    sampled study, or -- given :func:`continuous_view` -- of its continuous-time study."""
     laws = metrics["laws"]
+    sampled = not metrics.get("continuous_time", False)
     if set(laws) != {"impedance", "sliding", "sliding_mode"}:
         return []
     numerics = metrics.get("numerics", {})
@@ -156,7 +158,7 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             "0.25 m offset needs large thrusts."
         )
         rates = numerics.get("sliding_mode_rate_per_s")
-        if rates and max(rates) * metrics["dt_s"] > 2:
+        if sampled and rates and max(rates) * metrics["dt_s"] > 2:
             why += (
                 " For alternative 3 the smoothed sign term is also stiff: its slope "
                 "K_S/(eps lambda_min(Mbar_i)) is "
@@ -174,7 +176,7 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             why,
         )
     )
-    chatter = _chattering_explanation(metrics)
+    chatter = _chattering_explanation(metrics) if sampled else ""
     if chatter:
         checks = [
             c if c.holds or c.why or "sliding_mode" not in c.measured else _with_why(c, chatter)
@@ -204,18 +206,86 @@ def _chattering_explanation(metrics: dict[str, Any]) -> str:
         + ", ".join(f"{r:.0f}" for r in rates)
         + f" 1/s per level, exceeds the 2/dt = {2 / metrics['dt_s']:.0f} 1/s that a loop "
         f"sampled every {1e3 * metrics['dt_s']:g} ms can follow; the paper's analysis is in "
-        "continuous time. Sampled every 0.1 ms the chattering is gone "
-        "(docs/results/fine/report.md)."
+        "continuous time"
+        + (
+            " (its column: the same law with the controller at every RK4 stage)."
+            if "continuous" in metrics
+            else ". Sampled every 0.1 ms the chattering is gone (docs/results/fine/report.md)."
+        )
     )
 
 
+def continuous_view(metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` with its continuous-time study in place of the sampled one (the input of
+    :func:`evaluate_claims` for the continuous column)."""
+    cont = metrics["continuous"]
+    return {
+        **metrics,
+        "laws": cont["laws"],
+        "control": cont["control"],
+        "continuous_time": True,
+    }
+
+
+def _metric_tables(laws: dict[str, Any]) -> list[str]:
+    """The per-task error table and the actuator table of one study's laws."""
+    lines = [
+        "| law | task | RMS after | max after | final | max in transient |",
+        "|---|---|---|---|---|---|",
+    ]
+    for law, m in laws.items():
+        for task, t in m["tasks"].items():
+            unit, scale = ("mm", 1e3) if task == "ee_position" else ("mrad", 1e3)
+            lines.append(
+                f"| {law} | {task} | {scale * t['rms_after_transient']:.3f} {unit} | "
+                f"{scale * t['max_after_transient']:.3f} {unit} | {scale * t['final']:.3f} {unit}"
+                f" | {scale * t.get('max_transient', float('nan')):.1f} {unit} |"
+            )
+    lines += [
+        "",
+        "| law | max thrust (commanded) | max joint torque (commanded) | after transient | "
+        "saturated steps | thrust change per 1 ms after transient | wall time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for law, m in laws.items():
+        lines.append(
+            f"| {law} | {m['max_thrust_N']:.1f} N | {m['max_joint_torque_Nm']:.1f} N m | "
+            f"{m['max_thrust_after_transient_N']:.1f} N / "
+            f"{m['max_joint_torque_after_transient_Nm']:.1f} N m | "
+            f"{100 * m['saturated_fraction']:.1f} % | "
+            f"{m.get('chattering_N_per_step', float('nan')):.3f} N | {m['wall_time_s']:.0f} s |"
+        )
+    return lines
+
+
+def _continuous_header(metrics: dict[str, Any]) -> list[str]:
+    cont = metrics["continuous"]
+    steps = ", ".join(
+        f"{law} {1e3 * dt:g} ms (fastest rate {max(cont['rates_per_s'][law]):.0f} 1/s)"
+        for law, dt in cont["dt_s"].items()
+    )
+    return [
+        "## In continuous time (the paper's analysis)",
+        "",
+        "The same study with the controller evaluated at every stage of the RK4 scheme (no "
+        "sampling, no hold), each law's step chosen for the fastest rate of its closed loop at "
+        f"the start, rate x step <= {cont['max_rate_dt']:g} (RK4 is stable up to 2.785): "
+        f"{steps}. Logged every {1e3 * cont['log_period_s']:g} ms, with each interval's "
+        "min and max of the actuator signals (figures fig3-continuous, fig4-continuous).",
+        "",
+    ]
+
+
 def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> str:
-    """Markdown: run parameters, per-law metrics, and the claims table."""
+    """Markdown: run parameters, per-law metrics, and the claims table (with a continuous-time
+    column when ``metrics`` has the continuous-time study)."""
+    continuous = "continuous" in metrics
     lines = [
         f"# Paper study: {metrics['scenario']}",
         "",
         f"Duration {metrics['duration_s']:g} s, RK4 step {1e3 * metrics['dt_s']:g} ms, "
-        f"control {metrics.get('control', 'sampled every step, zero-order hold')}.",
+        f"control {metrics.get('control', 'sampled every step, zero-order hold')}"
+        + (", and the same in continuous time (below)." if continuous else "."),
         "",
         "## Metrics (errors: Euclidean norm of the task error; after the transient = t >= "
         f"{metrics.get('motion_start_s', 0):g} s)",
@@ -230,49 +300,40 @@ def render_report(metrics: dict[str, Any], notes: list[str] | None = None) -> st
             if not all(m.get("transient_over", True) for m in metrics["laws"].values())
             else []
         ),
-        "| law | task | RMS after | max after | final | max in transient |",
-        "|---|---|---|---|---|---|",
+        *_metric_tables(metrics["laws"]),
     ]
-    for law, m in metrics["laws"].items():
-        for task, t in m["tasks"].items():
-            unit, scale = ("mm", 1e3) if task == "ee_position" else ("mrad", 1e3)
-            lines.append(
-                f"| {law} | {task} | {scale * t['rms_after_transient']:.3f} {unit} | "
-                f"{scale * t['max_after_transient']:.3f} {unit} | {scale * t['final']:.3f} {unit}"
-                f" | {scale * t.get('max_transient', float('nan')):.1f} {unit} |"
-            )
-    lines += [
-        "",
-        "| law | max thrust (commanded) | max joint torque (commanded) | after transient | "
-        "saturated samples | wall time |",
-        "|---|---|---|---|---|---|",
-    ]
-    for law, m in metrics["laws"].items():
-        lines.append(
-            f"| {law} | {m['max_thrust_N']:.1f} N | {m['max_joint_torque_Nm']:.1f} N m | "
-            f"{m['max_thrust_after_transient_N']:.1f} N / "
-            f"{m['max_joint_torque_after_transient_Nm']:.1f} N m | "
-            f"{100 * m['saturated_fraction']:.1f} % | {m['wall_time_s']:.0f} s |"
-        )
+    if continuous:
+        lines += ["", *_continuous_header(metrics), *_metric_tables(metrics["continuous"]["laws"])]
     checks = evaluate_claims(metrics)
+    cont_checks = evaluate_claims(continuous_view(metrics)) if continuous else []
     if checks:
-        lines += [
-            "",
-            "## The paper's claims (docs/control.md, 'What the paper reports')",
-            "",
-            "| claim | check | measured | holds here |",
-            "|---|---|---|---|",
-        ]
-        for c in checks:
-            verdict = "yes" if c.holds else "**no**"
-            lines.append(f"| {c.claim} | {c.text} | {c.measured} | {verdict} |")
-        failed = [c for c in checks if not c.holds]
-        if failed:
-            lines += ["", "### Where a check does not hold", ""]
-            for c in failed:
+        lines += ["", "## The paper's claims (docs/control.md, 'What the paper reports')", ""]
+        if cont_checks:
+            lines += [
+                "| claim | check | sampled: measured | holds | continuous time: measured | holds |",
+                "|---|---|---|---|---|---|",
+            ]
+            for c, k in zip(checks, cont_checks, strict=True):
                 lines.append(
-                    f"- Claim {c.claim}, '{c.text}': {c.why or 'see the measured values.'}"
+                    f"| {c.claim} | {c.text} | {c.measured} | {_verdict(c)} | {k.measured} | "
+                    f"{_verdict(k)} |"
                 )
+        else:
+            lines += ["| claim | check | measured | holds here |", "|---|---|---|---|"]
+            for c in checks:
+                lines.append(f"| {c.claim} | {c.text} | {c.measured} | {_verdict(c)} |")
+        for label, group in (("", checks), (" in continuous time", cont_checks)):
+            failed = [c for c in group if not c.holds]
+            if failed:
+                lines += ["", f"### Where a check does not hold{label}", ""]
+                for c in failed:
+                    lines.append(
+                        f"- Claim {c.claim}, '{c.text}': {c.why or 'see the measured values.'}"
+                    )
     for note in notes or []:
         lines += ["", note]
     return "\n".join(lines) + "\n"
+
+
+def _verdict(c: Check) -> str:
+    return "yes" if c.holds else "**no**"

@@ -89,6 +89,7 @@ def simulator(
         loop=loop,
         tau_ext=sc.disturbance.callback() if sc.disturbance and sc.disturbance.active else None,
         actuator_dynamics=actuator_dynamics(setup, plant),
+        log_period=sc.log_period,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     if sim.allocator is not None and sc.saturation == "priority":  # and its saturated step

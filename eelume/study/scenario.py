@@ -29,7 +29,14 @@ from eelume.study.variations import (
 )
 from eelume.toml_reader import TomlReader
 
-__all__ = ["DEFAULT_SCENARIO", "LAWS", "Scenario", "load_scenario", "parse_scenario"]
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "LAWS",
+    "ContinuousStudy",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+]
 
 FORMAT = "eelume-scenario/1"
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
@@ -48,6 +55,24 @@ class LevelGainsSpec:
 
     def as_mapping(self) -> dict[str, object]:
         return {"K": self.K, "D": self.D, "lambda": self.lam, "K_S": self.K_S}
+
+
+@dataclass(frozen=True)
+class ContinuousStudy:
+    """The optional table ``[continuous_study]``: ``eelume paper`` also runs every law in
+    continuous time -- the controller evaluated at every RK4 stage, the time of the paper's
+    analysis -- with the step of each law chosen for its fastest closed-loop rate
+    (:mod:`eelume.study.continuous`)."""
+
+    #: the largest RK4 step [s]; a law's step is dt / n, n the smallest integer giving
+    #: rate * dt / n <= max_rate_dt
+    dt: float
+    #: bound on (the law's fastest rate [1/s]) x (its step [s]); RK4 is stable on the
+    #: negative real axis up to 2.785
+    max_rate_dt: float
+    #: logging period [s] (a multiple of every law's step: the per-interval min/max of the
+    #: actuator signals are kept, eelume.sim.logs)
+    log_period: float
 
 
 @dataclass(frozen=True)
@@ -99,6 +124,10 @@ class Scenario:
     #: optional [simulation] divergence_error_m: a run whose top-task error exceeds it [m] has
     #: lost the top task and stops with a DivergenceError (None: no such check)
     divergence_error: float | None = None
+    #: optional [simulation] log_period_s: the logging period [s] (None: every step)
+    log_period: float | None = None
+    #: optional [continuous_study]: the continuous-time study beside the sampled one (None: none)
+    continuous_study: ContinuousStudy | None = None
 
     def with_overrides(
         self,
@@ -146,6 +175,16 @@ class Scenario:
                 )
             changes["continuous"] = continuous
         out = replace(self, **changes)
+        if out.log_period is not None and not _multiple(out.log_period, out.dt):
+            raise ScenarioError(
+                f"the scenario's log_period_s = {out.log_period} s is not a multiple of "
+                f"dt = {out.dt} s"
+            )
+        if out.log_period is not None and not _multiple(out.duration, out.log_period):
+            raise ScenarioError(
+                f"duration {out.duration} s is not a whole number of logging periods "
+                f"log_period_s = {out.log_period} s"
+            )
         steps = out.duration / out.dt
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ScenarioError(
@@ -203,6 +242,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
             "disturbance",
             "interaction",  # the interaction study's table, read by eelume.study.interaction
             "actuator_dynamics",
+            "continuous_study",
         },
         "top level",
     )
@@ -228,10 +268,16 @@ def parse_scenario(r: TomlReader) -> Scenario:
             "continuous_control",
             "motion_start_s",
             "divergence_error_m",
+            "log_period_s",
         },
         "simulation",
     )
     timing = parse_timing(r, sim)
+    log_period = None
+    if "log_period_s" in sim:
+        log_period = r.number(sim, "log_period_s", "simulation.log_period_s", low=1e-6, high=10)
+        if not _multiple(log_period, timing["dt"]):
+            raise r.fail("key 'simulation.log_period_s' must be an integer multiple of dt_s")
     divergence = (
         r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
         if "divergence_error_m" in sim
@@ -315,6 +361,27 @@ def parse_scenario(r: TomlReader) -> Scenario:
         disturbance=parse_disturbance(r, doc, 6 + n_joints),
         actuator_dynamics=actuator_dynamics,
         divergence_error=divergence,
+        log_period=log_period,
+        continuous_study=_continuous_study(r, doc),
+    )
+
+
+def _continuous_study(r: TomlReader, doc: dict) -> ContinuousStudy | None:
+    """The optional [continuous_study] table (None when absent or ``enabled = false``)."""
+    if "continuous_study" not in doc:
+        return None
+    t = r.table(doc, "continuous_study")
+    r.no_unknown(t, {"enabled", "dt_s", "max_rate_dt", "log_period_s"}, "continuous_study")
+    if not r.get(t, "enabled", bool, "continuous_study.enabled"):
+        return None
+    dt = r.number(t, "dt_s", "continuous_study.dt_s", low=1e-6, high=0.1)
+    log_period = r.number(t, "log_period_s", "continuous_study.log_period_s", low=1e-6, high=10)
+    if not _multiple(log_period, dt):
+        raise r.fail("key 'continuous_study.log_period_s' must be an integer multiple of dt_s")
+    return ContinuousStudy(
+        dt=dt,
+        max_rate_dt=r.number(t, "max_rate_dt", "continuous_study.max_rate_dt", low=0.01, high=2.78),
+        log_period=log_period,
     )
 
 
