@@ -33,17 +33,27 @@ def _check_schema(metrics: dict, laws: tuple[str, ...]) -> None:
 
 
 def test_cli_short_study_writes_every_file(tmp_path) -> None:
+    """Both studies of `eelume paper`: the sampled one and the continuous-time one (the
+    paper.toml's [continuous_study]: the sliding-mode law at 0.2 ms, logged every 1 ms with
+    its intervals' envelopes), their figures, metrics and the report's two columns."""
     out = tmp_path / "paper"
     assert main(["paper", "--duration", "0.3", "--out", str(out)]) == 0
-    for name in ("fig2", "fig3", "fig4"):
+    for name in ("fig2", "fig3", "fig4", "fig3-continuous", "fig4-continuous"):
         for ext in ("png", "svg"):
             path = out / f"{name}.{ext}"
             assert path.stat().st_size > 5000, path
     metrics = json.loads((out / "metrics.json").read_text())
     _check_schema(metrics, LAWS)
     assert metrics["duration_s"] == 0.3
+    cont = metrics["continuous"]
+    _check_schema({**metrics, "laws": cont["laws"]}, LAWS)
+    assert cont["dt_s"] == {"impedance": 1e-3, "sliding": 1e-3, "sliding_mode": 2e-4}
+    assert all(max(r) * cont["dt_s"][law] <= 2.5 for law, r in cont["rates_per_s"].items())
     report = (out / "report.md").read_text()
-    assert "| claim | check | measured | holds here |" in report
+    assert "| claim | check | sampled: measured | holds | continuous time: measured | holds |" in (
+        report
+    )
+    assert "## In continuous time (the paper's analysis)" in report
     # 0.3 s ends long before the motion starts (10 s): flagged in the metrics and the report
     assert all(m["transient_over"] is False for m in metrics["laws"].values())
     assert "The run ends before the transient is over" in report
@@ -53,6 +63,14 @@ def test_cli_short_study_writes_every_file(tmp_path) -> None:
         result = SimulationResult.load(out / f"{law}.npz")
         assert len(result) == 301
         assert result.metadata["law"] == law
+        continuous = SimulationResult.load(out / f"{law}-continuous.npz")
+        assert len(continuous) == 301 and continuous.metadata["continuous"] is True
+        every = round(1e-3 / cont["dt_s"][law])
+        assert continuous.metadata["log_every"] == every
+        assert bool(continuous.intervals) == (every > 1)  # envelopes only when decimated
+    assert main(["paper", "--duration", "0.05", "--sampled-only", "--out", str(out)]) == 0
+    assert "continuous" not in json.loads((out / "metrics.json").read_text())
+    assert not (out / "sliding-continuous.npz").exists()
 
 
 def test_cli_reports_bad_arguments(tmp_path, capsys) -> None:
@@ -149,7 +167,7 @@ def test_medium_run_matches_committed_metrics(tmp_path) -> None:
 
     reference = json.loads(REGRESSION.read_text())
     sc = load_scenario().with_overrides(duration=reference["duration_s"])
-    metrics = run_paper(sc, tmp_path, progress=False)
+    metrics = run_paper(sc, tmp_path, progress=False, continuous_study=False)  # the sampled study
     _check_schema(metrics, LAWS)
     for law in LAWS:
         got, ref = metrics["laws"][law], reference["laws"][law]

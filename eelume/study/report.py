@@ -152,7 +152,7 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
         why = (
             "The commanded (allocated, unsaturated) actuator forces exceed the limits in the "
             f"initial spike{sustained}; the allocator saturates them (fraction of saturated "
-            f"samples: {sat}). The start pose's thruster matrix is ill-conditioned "
+            f"steps: {sat}). The start pose's thruster matrix is ill-conditioned "
             "(smallest singular value of its base block "
             f"{numerics.get('sigma_min_B_base', 0):.3f}), so the base wrench asked by the "
             "0.25 m offset needs large thrusts."
