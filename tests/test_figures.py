@@ -213,3 +213,24 @@ def test_a_decimated_replay_says_so_on_its_page(tmp_path) -> None:
     t = np.linspace(0.0, 1.0, 5)
     assert decimation_note(t, np.arange(5)) is None
     assert "varied" not in str(decimation_note(t, np.array([0, 4])))
+
+
+def test_a_replay_of_a_decimated_log_says_so_and_counts_the_band(tmp_path) -> None:
+    """A log with one row every 4 steps whose thrusts are +A at every row but covered +-A in
+    between (its intervals): replayed row by row the page still says the log is decimated and
+    that a thrust varied by 2A between key frames (from the intervals, not from the rows)."""
+    from eelume.viz.viewer import RobotViewer, decimation_note
+
+    model = VehicleModel.eelume()
+    result = synthetic(501, chatter=False)
+    result.q[:] = model.neutral()
+    result.u[:] = A
+    result.metadata.update({"actuator_names": list(model.actuator_names), "log_every": 4})
+    result.intervals = {"min/u": result.u - 2 * A, "max/u": result.u.copy()}
+    viewer = RobotViewer(model)
+    viewer.play(result, fps=None)  # every row a key frame
+    note = viewer.replay_note
+    assert note is not None and "one sample every 4 simulated steps" in note
+    assert "Decimated replay" not in note and "varied by up to 86 N" in note
+    t = np.linspace(0.0, 1.0, 5)
+    assert "every 3 simulated steps" in str(decimation_note(t, np.arange(5), log_every=3))

@@ -310,31 +310,48 @@ def playback_indices(t: np.ndarray, fps: float | None) -> np.ndarray:
     return np.unique(np.concatenate([[0], nearest, [n - 1]]))
 
 
-def decimation_note(t: np.ndarray, idx: np.ndarray, thrust: np.ndarray | None = None) -> str | None:
+def decimation_note(
+    t: np.ndarray,
+    idx: np.ndarray,
+    thrust: np.ndarray | None = None,
+    band: tuple[np.ndarray, np.ndarray] | None = None,
+    log_every: int = 1,
+) -> str | None:
     """What a replay showing only the samples ``idx`` of time stamps ``t`` [s] leaves out, in one
-    sentence for its page, or None if every sample is shown. ``thrust`` (N, n) [N]: the arrows'
-    thrusts; the sentence gives the largest range (max - min) of one thruster over the samples
-    from one key frame to the next, which the arrows (the thrust of the key frame's sample)
-    do not show: a thrust chattering faster than the key frames is not seen in the arrows."""
+    sentence for its page, or None if every simulated step is shown. ``thrust`` (N, n) [N]: the
+    arrows' thrusts; the sentence gives the largest range (max - min) of one thruster over the
+    samples from one key frame to the next, which the arrows (the thrust of the key frame's
+    sample) do not show: a thrust chattering faster than the key frames is not seen in the
+    arrows. A decimated log (``log_every`` = m > 1 steps per logged sample) is said so too, and
+    ``band`` = (low, high) (N, n), the thrusts' extremes over each sample's interval of steps
+    (``SimulationResult.low`` / ``high``), counts in the range."""
     n = len(t)
-    if len(idx) >= n:
+    every_step = log_every <= 1
+    if len(idx) >= n and every_step:
         return None
     span = float(t[-1] - t[0])
     rate = (len(idx) - 1) / span if span > 0 else float("nan")
-    note = (
-        f"Decimated replay: {len(idx)} key frames of {n} samples (about {rate:.3g} per second, "
-        f"1 in {n / len(idx):.0f} samples shown)."
-    )
-    if thrust is not None and thrust.size and len(idx) > 1:
-        starts = idx[:-1]
-        hi = np.maximum.reduceat(thrust, starts, axis=0)
-        lo = np.minimum.reduceat(thrust, starts, axis=0)
+    parts = []
+    if len(idx) < n:
+        parts.append(
+            f"Decimated replay: {len(idx)} key frames of {n} samples (about {rate:.3g} per "
+            f"second, 1 in {n / len(idx):.0f} samples shown)."
+        )
+    if not every_step:
+        parts.append(
+            f"The result logged one sample every {log_every} simulated steps (its log period)."
+        )
+    if thrust is not None and thrust.size and (len(idx) > 1 or not every_step):
+        lo_rows, hi_rows = band if band is not None else (thrust, thrust)
+        starts = idx[:-1] if len(idx) > 1 else idx
+        hi = np.maximum.reduceat(hi_rows, starts, axis=0)
+        lo = np.minimum.reduceat(lo_rows, starts, axis=0)
         worst = float(np.max(hi - lo))
-        note += (
-            " The thrust arrows show the thrust of each key frame's sample; between two key "
+        parts.append(
+            "The thrust arrows show the thrust of each key frame's sample; between two key "
             f"frames a thrust varied by up to {worst:.3g} N, which the arrows do not show."
         )
-    return note
+    return " ".join(parts)
 
 
 def _quat(R: np.ndarray) -> list[float]:
@@ -755,12 +772,22 @@ class RobotViewer:
         self.vis.set_animation(anim, play=autoplay, repetitions=repetitions)
         self.animation = anim
         self.played_indices = idx
-        self.replay_note = decimation_note(t, idx, thrust)
+        band = None
+        if thrust is not None and "min/u" in result.intervals:  # a decimated log
+            cols = self._thrust_columns(result)
+            band = (result.low("u")[:, cols], result.high("u")[:, cols])
+        log_every = int(result.metadata.get("log_every", 1))
+        self.replay_note = decimation_note(t, idx, thrust, band, log_every)
         if self.replay_note:
             _log.info("%s", self.replay_note)
         return anim
 
     def _result_thrusts(self, result: SimulationResult) -> np.ndarray | None:
+        cols = self._thrust_columns(result)
+        return None if cols is None else np.asarray(result.u, dtype=float)[:, cols]
+
+    def _thrust_columns(self, result: SimulationResult) -> list[int] | None:
+        """The columns of ``result.u`` holding this viewer's thrusters (None: none logged)."""
         if not self.thruster_names:
             return None
         u = np.asarray(result.u, dtype=float)
@@ -776,7 +803,7 @@ class RobotViewer:
             return None
         if u.ndim != 2 or u.shape[0] != len(result.t) or u.shape[1] <= max(cols):
             raise ShapeError(f"result u has shape {u.shape}; cannot read thrust columns {cols}")
-        return u[:, cols]
+        return cols
 
     def _desired_path(self, result: SimulationResult, desired: Any) -> np.ndarray | None:
         if desired is None:
