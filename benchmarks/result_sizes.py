@@ -13,6 +13,11 @@ and prints bytes per simulated second and the size projected to the scenario's 6
 run projects its start, the transient; the chattering of the sliding-mode law grows later, so
 run the full 60 s for the real numbers). It also checks that the default file loads back to the
 stored precision, and times saving and loading.
+
+``python benchmarks/result_sizes.py --run-dir results/paper`` instead lists the result files of
+a finished ``eelume paper`` run -- the sampled study's ``LAW.npz`` and the continuous-time
+study's ``LAW-continuous.npz`` (logged every 1 ms with interval envelopes) -- with their sizes,
+rows and log periods, and the total against the target.
 """
 
 from __future__ import annotations
@@ -70,12 +75,52 @@ def _check_round_trip(result: SimulationResult, path: Path) -> float:
     return wall
 
 
+def run_dir_sizes(run: Path) -> dict[str, dict[str, float]]:
+    """Bytes, rows and steps per row of every result file of an ``eelume paper`` run."""
+    rows: dict[str, dict[str, float]] = {}
+    for path in sorted(run.glob("*.npz")):
+        result = SimulationResult.load(path)
+        rows[path.name] = {
+            "bytes": float(path.stat().st_size),
+            "rows": float(len(result)),
+            "log_every": float(result.metadata.get("log_every", 1)),
+            "dt_s": float(result.metadata["dt"]),
+        }
+    return rows
+
+
+def _print_run_dir(run: Path, json_out: Path | None) -> None:
+    rows = run_dir_sizes(run)
+    print(f"result files of {run}")
+    print(f"{'file':<30}{'MB':>8}{'rows':>9}{'step ms':>9}{'logged every':>14}")
+    for name, row in rows.items():
+        print(
+            f"{name:<30}{row['bytes'] / 1e6:>8.2f}{row['rows']:>9.0f}{row['dt_s'] * 1e3:>9.3g}"
+            f"{row['log_every']:>11.0f} st"
+        )
+    groups = {
+        "sampled": [r for n, r in rows.items() if not n.endswith("-continuous.npz")],
+        "continuous": [r for n, r in rows.items() if n.endswith("-continuous.npz")],
+    }
+    totals = {k: sum(r["bytes"] for r in v) / 1e6 for k, v in groups.items()}
+    for k, mb in totals.items():
+        print(f"{k} study: {mb:.1f} MB")
+    verdict = "meets" if sum(totals.values()) <= TARGET_MB else "MISSES"
+    print(f"together: {sum(totals.values()):.1f} MB, {verdict} the {TARGET_MB:g} MB target")
+    if json_out:
+        json_out.write_text(json.dumps({"files": rows, "total_MB": totals}, indent=2) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--run-dir", type=Path, help="list the files of an eelume paper run")
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds per law")
     parser.add_argument("--laws", nargs="*", help="laws (default: the scenario's)")
     parser.add_argument("--json", type=Path, help="also write the numbers to this file")
     args = parser.parse_args()
+    if args.run_dir is not None:
+        _print_run_dir(args.run_dir, args.json)
+        return
 
     base = load_scenario()
     sc = base.with_overrides(duration=args.duration)
