@@ -123,7 +123,17 @@ def test_bad_parameters_and_step_shapes_are_errors():
 # ------------------------------------------------------------------ the sidecar
 def test_sidecar_gives_the_eelume_actuator_dynamics():
     params = load_hydro_parameters(EELUME_HYDRO).actuator_dynamics
-    assert params == ActuatorDynamicsParameters(0.2, 300.0, 0.02, 200.0, source=str(EELUME_HYDRO))
+    assert params == ActuatorDynamicsParameters(
+        0.2,
+        300.0,
+        0.02,
+        200.0,
+        source=str(EELUME_HYDRO),
+        propeller_thrust_coefficient=0.024,
+        propeller_dead_band=5.0,
+        propeller_speed_rate_limit=250.0,
+    )
+    assert not params.propeller_map and not params.joint_speed_limits  # off unless asked for
     plant = VehicleModel.eelume(backend="numpy")
     dyn = plant.actuator_dynamics
     assert dyn is not None and dyn.names == plant.actuator_names

@@ -10,6 +10,9 @@ thrusters. Format ``eelume-hydro/1``::
     [actuators.dynamics]  (optional) thruster_time_constant [s] >= 0, thruster_rate_limit
                  [N/s] > 0, joint_time_constant [s] >= 0, joint_rate_limit [N m/s] > 0
                  (eelume.model.actuator_dynamics; a key left out: no lag / no rate limit)
+    [actuators.dynamics.propeller]  (optional) thrust_coefficient [N/(rev/s)^2] >= 0,
+                 dead_band [rev/s] >= 0, speed_rate_limit [rev/s^2] > 0: the thrust-propeller
+                 speed map T = k_T |n| n (used when a simulation switches it on)
     [links.NAME] model = "slender_cylinder" | "matrices", volume [m^3] >= 0,
                  center_of_buoyancy [m] (3, link frame)
       slender_cylinder: length, radius [m] > 0; added_mass_coefficient, surge_added_mass_ratio,
@@ -315,8 +318,19 @@ def load_hydro_parameters(path: str | Path) -> HydroParameters:
 def _actuator_dynamics(reader: TomlReader, act: dict) -> ActuatorDynamicsParameters:
     """The optional [actuators.dynamics] table (every key optional: no lag, no rate limit)."""
     tbl = reader.table(act, "dynamics", "actuators.dynamics")
-    reader.no_unknown(tbl, _DYNAMICS, "actuators.dynamics")
-    values = {key: reader.get(tbl, key, float, f"actuators.dynamics.{key}") for key in tbl}
+    reader.no_unknown(tbl, _DYNAMICS | {"propeller"}, "actuators.dynamics")
+    values = {
+        key: reader.get(tbl, key, float, f"actuators.dynamics.{key}")
+        for key in tbl
+        if key != "propeller"
+    }
+    if "propeller" in tbl:  # the thrust-propeller speed map (used when a simulation asks)
+        prop = reader.table(tbl, "propeller", "actuators.dynamics.propeller")
+        reader.no_unknown(prop, set(_PROPELLER), "actuators.dynamics.propeller")
+        for key in prop:
+            values[_PROPELLER[key]] = reader.get(
+                prop, key, float, f"actuators.dynamics.propeller.{key}"
+            )
     try:
         return ActuatorDynamicsParameters(**values, source=str(reader.path))
     except ParameterError as exc:
@@ -331,6 +345,12 @@ _DYNAMICS = {
     "thruster_rate_limit",
     "joint_time_constant",
     "joint_rate_limit",
+}
+#: [actuators.dynamics.propeller] key -> ActuatorDynamicsParameters field
+_PROPELLER = {
+    "thrust_coefficient": "propeller_thrust_coefficient",
+    "dead_band": "propeller_dead_band",
+    "speed_rate_limit": "propeller_speed_rate_limit",
 }
 _COMMON = {"model", "volume", "center_of_buoyancy"}
 

@@ -55,6 +55,9 @@ class SnakeSpec:
     # thruster time constant [s], thruster rate limit [N/s], joint-motor time constant [s],
     # joint-motor torque rate limit [N m/s]
     actuator_dynamics: tuple[float, float, float, float] | None = None
+    # [actuators.dynamics.propeller] (written with actuator_dynamics), or None for none:
+    # thrust coefficient k_T [N/(rev/s)^2], dead band n_0 [rev/s], speed rate limit [rev/s^2]
+    propeller: tuple[float, float, float] | None = None
     # strip-theory and drag coefficients of every link (docs/model.md); defaults: SlenderCylinder's
     coefficients: dict[str, float] = field(default_factory=lambda: _default_coefficients())
     sources: tuple[str, ...] = field(default_factory=tuple)
@@ -115,6 +118,7 @@ EELUME = SnakeSpec(
         "Joint position limits +-pi/2: an assumption (the source gives none).",
     ),
     actuator_dynamics=(0.2, 300.0, 0.02, 200.0),
+    propeller=(0.024, 5.0, 250.0),
 )
 
 
@@ -281,6 +285,22 @@ def hydro_toml(spec: SnakeSpec) -> str:
             f"thruster_rate_limit = {_f(tr)}  # N/s, |d thrust / dt|",
             f"joint_time_constant = {_f(jt)}  # s, first-order lag of the joint torque",
             f"joint_rate_limit = {_f(jr)}  # N m/s, |d torque / dt|",
+            "",
+        ]
+    if spec.actuator_dynamics is not None and spec.propeller is not None:
+        k_t, n_0, r_n = spec.propeller
+        out += [
+            "[actuators.dynamics.propeller]",
+            "# Thrust-propeller speed map T = k_T |n| n with a dead-band |n| < n_0 giving no",
+            "# thrust, n in rev/s (eelume/model/actuator_dynamics.py); used only when a",
+            "# simulation switches it on (propeller_map). Not Eelume data (none is published):",
+            "# k_T = rho D^4 K_T(J = 0) (Fossen, Handbook of Marine Craft Hydrodynamics and",
+            "# Motion Control, 2011) with an assumed propeller of D = 0.1 m and bollard",
+            "# K_T = 0.24, so 60 N at 50 rev/s (3000 rpm); dead-band 10 % of that speed; the",
+            "# speed rate limit reverses -50 to 50 rev/s in 0.4 s, as 300 N/s reverses the thrust.",
+            f"thrust_coefficient = {_f(k_t)}  # N/(rev/s)^2, k_T",
+            f"dead_band = {_f(n_0)}  # rev/s, n_0 (thrust T_0 = k_T n_0^2 = 0.6 N)",
+            f"speed_rate_limit = {_f(r_n)}  # rev/s^2, |dn/dt|",
             "",
         ]
     for k, length in enumerate(spec.lengths, start=1):

@@ -44,7 +44,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 from eelume.codegen import BUILDS
 from eelume.errors import CodegenError, ModelFileError, ParameterError, ShapeError, StateError
-from eelume.model.actuator_dynamics import ActuatorDynamics
+from eelume.model.actuator_dynamics import ActuatorDynamics, ActuatorDynamicsParameters
 from eelume.model.hydro_params import (
     HydroParameters,
     LinkHydrodynamics,
@@ -290,9 +290,21 @@ class VehicleModel:
         #: above, or None; used only when a simulation switches them on (Simulator's
         #: ``actuator_dynamics=``)
         self.actuator_dynamics: ActuatorDynamics | None = (
-            params.for_actuators(len(self.thruster_names), self.actuator_names) if params else None
+            self.actuator_dynamics_of(params) if params else None
         )
         self.floating = floating
+
+    def actuator_dynamics_of(self, params: ActuatorDynamicsParameters) -> ActuatorDynamics:
+        """The actuator dynamics ``params`` for this model's actuators; the joint motors'
+        no-load speeds and stall torques (with ``params.joint_speed_limits``) are the URDF's
+        ``<limit velocity=...>`` [rad/s] and the torque limits (``<limit effort=...>``) [N m]."""
+        n_t = len(self.thruster_names)
+        return params.for_actuators(
+            n_t,
+            self.actuator_names,
+            joint_speed_limit=self.model.velocityLimit[self.joint_actuator_v],
+            joint_torque_limit=self.actuator_limits[n_t:],
+        )
 
     # ------------------------------------------------------------------ validation
     def check_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

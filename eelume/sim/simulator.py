@@ -26,7 +26,10 @@ simulated state (zero at t = 0: the actuators start at rest), advanced by the ex
 over each step, and each RKMK4 step holds their exact mean over the step. The log ``u`` is then
 the actuator output at each sample, ``tau_applied`` = B u, and the diagnostic ``u_setpoint``
 the allocated command the actuators follow. It needs allocated
-actuators and a sampled controller (not ``continuous=True``).
+actuators and a sampled controller (not ``continuous=True``). With a propeller map the
+thrusters' state is their propeller speed (diagnostic ``propeller_speed`` [rev/s]); with joint
+speed limits the torque-speed line is evaluated at each sample's actuator speeds B^T v (the
+diagnostic ``speed_limited`` (n_u,) marks the actuators it cut).
 
 The plant computes by its own backend (``VehicleModel(..., backend=...)``): with zero-order hold
 and no ``tau_ext`` every step is one :meth:`RKMK4.step <eelume.sim.integrator.RKMK4.step>` with
@@ -387,8 +390,12 @@ class Simulator:
                 if dynamics is None:
                     u_out = u_step = held.u_sat
                 else:  # the outputs now, and their mean over the coming step
-                    u_out = dynamics.output(u_state, held.u_sat)
-                    u_next, u_step = dynamics.step(u_out, held.u_sat, self.dt)
+                    # the actuator speeds B^T v (joint motor j's column selects its velocity)
+                    speed = B.T @ v if dynamics.speed_limited else None
+                    act = dynamics.sample(u_state, held.u_sat, self.dt, speed)
+                    u_out, u_next, u_step = act.u, act.state_next, act.u_mean
+                    if act.diagnostics:  # propeller speeds, torque cut by the speed limits
+                        extra = {**extra, **act.diagnostics}
                 if self.actuation == "allocate":
                     tau = B @ u_out
                     log_u[k], log_u_cmd[k], log_sat[k] = u_out, held.u, held.saturated
@@ -406,11 +413,12 @@ class Simulator:
                     q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
                 else:
                     ext = self._external(t, q, v)
-                    if dynamics is not None:  # the stages hold the outputs' mean over the step
-                        held = dataclasses.replace(held, u_sat=u_step)
+                    stage = held  # the stages hold the outputs' mean over the step (the
+                    if dynamics is not None:  # setpoint, held.u_sat, stays for the period)
+                        stage = dataclasses.replace(held, u_sat=u_step)
                         tau = terms.B @ u_step
                     a1 = self.plant.forward_dynamics(q, v, tau, ext, terms=terms)
-                    q, v = self.step(t, q, v, None if self.continuous else held, a1)
+                    q, v = self.step(t, q, v, None if self.continuous else stage, a1)
                 if dynamics is not None:
                     u_state = u_next
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
@@ -484,10 +492,7 @@ class Simulator:
             "sensing": dataclasses.asdict(self.sensing),
             "actuator_dynamics": None
             if self.actuator_dynamics is None
-            else {
-                "time_constant_s": self.actuator_dynamics.time_constant.tolist(),
-                "rate_limit": self.actuator_dynamics.rate_limit.tolist(),
-            },
+            else self.actuator_dynamics.metadata(),
         }
         return SimulationResult(
             **{name: log[:rows].copy() for name, log in logs.items()},

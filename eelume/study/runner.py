@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from eelume.errors import ParameterError, ScenarioError, StateError
+from eelume.errors import ParameterError, ScenarioError, ShapeError, StateError
 from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
@@ -47,8 +47,10 @@ def actuator_dynamics(setup: StudySetup, plant: VehicleModel) -> ActuatorDynamic
             f"{sc.source}: [actuator_dynamics] is enabled, but the robot's sidecar "
             f"({hydro.source if hydro else 'none'}) has no [actuators.dynamics] table"
         )
-    params = hydro.actuator_dynamics.replace(**sc.actuator_dynamics)
-    return params.for_actuators(len(plant.thruster_names), plant.actuator_names)
+    try:
+        return plant.actuator_dynamics_of(hydro.actuator_dynamics.replace(**sc.actuator_dynamics))
+    except (ParameterError, ShapeError) as exc:
+        raise ScenarioError(f"{sc.source}: [actuator_dynamics]: {exc}") from exc
 
 
 def simulator(

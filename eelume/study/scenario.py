@@ -95,7 +95,7 @@ class Scenario:
     #: actuator dynamics of the plant (optional table [actuator_dynamics]): None = off (the
     #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of
     #: eelume.model.actuator_dynamics.ActuatorDynamicsParameters; {} = the sidecar's values)
-    actuator_dynamics: dict[str, float] | None = None
+    actuator_dynamics: dict[str, float | bool] | None = None
     #: optional [simulation] divergence_error_m: a run whose top-task error exceeds it [m] has
     #: lost the top task and stops with a DivergenceError (None: no such check)
     divergence_error: float | None = None
@@ -428,23 +428,50 @@ _ACTUATOR_DYNAMICS_KEYS = {
     "thruster_rate_limit_N_per_s": ("thruster_rate_limit", 1e-6, math.inf),
     "joint_time_constant_s": ("joint_time_constant", 0.0, 10.0),
     "joint_rate_limit_Nm_per_s": ("joint_rate_limit", 1e-6, math.inf),
+    # the propeller map (rps: rev/s; used with propeller_map = true)
+    "propeller_thrust_coefficient_N_per_rps2": ("propeller_thrust_coefficient", 1e-9, 1e6),
+    "propeller_dead_band_rps": ("propeller_dead_band", 0.0, 1e4),
+    "propeller_speed_rate_limit_rps_per_s": ("propeller_speed_rate_limit", 1e-6, math.inf),
+}
+#: Switches of the [actuator_dynamics] table -> ActuatorDynamicsParameters field.
+_ACTUATOR_DYNAMICS_FLAGS = {
+    "propeller_map": "propeller_map",  # thrusters: lag on the propeller speed, T = k_T |n| n
+    "joint_speed_limits": "joint_speed_limits",  # joint motors: torque-speed line (URDF velocity)
 }
 
 
-def _actuator_dynamics(r: TomlReader, doc: dict) -> dict[str, float] | None:
+def _actuator_dynamics(r: TomlReader, doc: dict) -> dict[str, float | bool] | None:
     """The optional [actuator_dynamics] table: ``enabled`` (required) and values replacing the
-    robot sidecar's [actuators.dynamics] (time constants [s], rate limits [N/s, N m/s];
+    robot sidecar's [actuators.dynamics] (time constants [s], rate limits [N/s, N m/s]; the
+    propeller map's [rev/s]; switches ``propeller_map``, ``joint_speed_limits``;
     eelume.model.actuator_dynamics). None: off."""
     if "actuator_dynamics" not in doc:
         return None
     tbl = r.table(doc, "actuator_dynamics")
-    r.no_unknown(tbl, {"enabled", *_ACTUATOR_DYNAMICS_KEYS}, "actuator_dynamics")
+    keys = {"enabled", *_ACTUATOR_DYNAMICS_KEYS, *_ACTUATOR_DYNAMICS_FLAGS}
+    r.no_unknown(tbl, keys, "actuator_dynamics")
     if not r.get(tbl, "enabled", bool, "actuator_dynamics.enabled"):
         return None
-    values = {}
+    values: dict[str, float | bool] = {}
     for key, (name, low, high) in _ACTUATOR_DYNAMICS_KEYS.items():
         if key in tbl:
             values[name] = r.number(tbl, key, f"actuator_dynamics.{key}", low=low, high=high)
+    for key, name in _ACTUATOR_DYNAMICS_FLAGS.items():
+        if key in tbl:
+            values[name] = r.get(tbl, key, bool, f"actuator_dynamics.{key}")
+    propeller = sorted(k for k in tbl if k.startswith("propeller_") and k != "propeller_map")
+    if values.get("propeller_map"):
+        if "thruster_rate_limit_N_per_s" in tbl:
+            raise r.fail(
+                "key 'actuator_dynamics.thruster_rate_limit_N_per_s' limits the thrust, but "
+                "with propeller_map = true the rate limit acts on the propeller speed: give "
+                "'actuator_dynamics.propeller_speed_rate_limit_rps_per_s' instead"
+            )
+    elif propeller:
+        raise r.fail(
+            f"key(s) {['actuator_dynamics.' + k for k in propeller]} set the propeller map, "
+            "which is used only with 'actuator_dynamics.propeller_map = true'"
+        )
     return values
 
 
