@@ -207,6 +207,13 @@ class ActuatorDynamicsParameters:
                     )
             speed[n_thrusters:] = np.asarray(joint_speed_limit, dtype=float)
             stall[n_thrusters:] = np.asarray(joint_torque_limit, dtype=float)
+            for j in range(n_thrusters, len(names)):
+                for what, value in (("<limit velocity>", speed[j]), ("<limit effort>", stall[j])):
+                    if not (math.isfinite(value) and value > 0):
+                        raise ParameterError(
+                            f"joint_speed_limits: joint motor {names[j]!r} needs a finite URDF "
+                            f"{what} > 0 (no-load speed [rad/s], stall torque [N m]), got {value}"
+                        )
         mapped = self.propeller_map
         return ActuatorDynamics(
             time_constant=np.concatenate(
