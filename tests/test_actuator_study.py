@@ -30,6 +30,11 @@ EXPECTED = {
     "paper_actuators_priority.toml": ("priority", None, 0),
     "paper_actuators_lag_0.1.toml": ("priority", {"thruster_time_constant": 0.1}, 0),
     "paper_actuators_lag_0.3.toml": ("priority", {"thruster_time_constant": 0.3}, 0),
+    "paper_actuators_propeller.toml": (
+        "priority",
+        {"propeller_map": True, "thruster_time_constant": 0.1, "joint_speed_limits": True},
+        0,
+    ),
     "paper_actuators_sensing_delay_1.toml": ("priority", None, 1),
     "paper_actuators_sensing_delay_2.toml": ("priority", None, 2),
 }

@@ -106,6 +106,17 @@ def law_metrics(result: SimulationResult, err: dict[str, np.ndarray]) -> dict[st
             "max_after_transient": float(e[after].max()) if after.any() else None,
             "rms_after_transient": float(np.sqrt(np.mean(e[after] ** 2))) if after.any() else None,
         }
+    speed = result.diagnostics.get("propeller_speed")
+    if speed is not None:  # propeller map: thruster samples whose speed is in the dead-band
+        band = result.metadata.get("actuator_dynamics", {}).get("dead_band_rps")
+        n0 = np.asarray(band, dtype=float)[: speed.shape[1]] if band else np.zeros(speed.shape[1])
+        out["dead_band_fraction"] = float(np.mean(np.abs(speed[:n][first]) < n0))
+        out["max_propeller_speed_rps"] = float(np.abs(speed[:n][first]).max())
+    cut = result.diagnostics.get("speed_limited")
+    if cut is not None:  # joint speed limits: samples in which the torque-speed line cut a motor
+        out["speed_limited_fraction"] = float(np.mean(cut[:n][first].any(axis=1)))
+    # the study's Eelume is free-floating: v[6:] are its joint rates [rad/s]
+    out["max_joint_speed_rad_s"] = float(np.abs(result.v[:n][first][:, 6:]).max())
     scales = result.diagnostics.get("level_scale")
     if scales is not None:  # "priority": how often each level was given up (in part)
         out["level_scaled_fraction"] = [
@@ -192,6 +203,8 @@ FIGURES = (
     ("saturation_task3", ("clip", "scale", "priority"), 3, 3.0),
     ("lag_task1", ("priority", "lag 0.1 s", "lag 0.3 s"), 1, 6.0),
     ("sensing_task1", ("priority", "noise + delay 1", "noise + delay 2"), 1, 6.0),
+    ("propeller_task1", ("priority", "lag 0.1 s", "propeller"), 1, 6.0),
+    ("propeller_task3", ("priority", "lag 0.1 s", "propeller"), 3, 6.0),
 )
 
 
