@@ -318,3 +318,17 @@ def test_scenario_table_switches_the_dynamics_on(tmp_path):
     bare = dataclasses.replace(setup.plant.hydro, actuator_dynamics=None)
     with pytest.raises(ScenarioError, match=r"no \[actuators.dynamics\]"):
         actuator_dynamics(build_setup(sc), setup.plant.replace(hydro=bare))
+
+
+def test_held_and_staged_paths_agree_over_a_hold_period():
+    """With a control period of several steps the actuators follow the SAME setpoint over the
+    whole period on both integration paths: the held-input step (no tau_ext) and the stages run
+    here (a tau_ext callback, here zero)."""
+    plant = VehicleModel.eelume(backend="numpy")
+    dyn = plant.actuator_dynamics
+    q0, v0 = _q0(plant), np.zeros(plant.nv)
+    zero = lambda t, q, v: np.zeros(plant.nv)  # noqa: E731
+    held = _sim(plant, dyn, control_period=5 * DT).run(q0, v0, 0.05)
+    staged = _sim(plant, dyn, control_period=5 * DT, tau_ext=zero).run(q0, v0, 0.05)
+    assert np.allclose(held.u, staged.u, rtol=0, atol=1e-9)
+    assert np.allclose(held.q, staged.q, rtol=0, atol=1e-11)

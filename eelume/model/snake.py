@@ -49,7 +49,9 @@ class SnakeSpec:
     gravity: float = 9.81
     joint_limit: float = math.pi / 2  # assumption, docs/model.md gives none
     joint_effort: float = 16.0
-    joint_velocity: float = 2.0  # URDF requires one; not used by the controller
+    # URDF requires one; not used by the controller; the joint motors' no-load speed with
+    # joint_speed_limits (eelume.model.actuator_dynamics; an assumption, the source gives none)
+    joint_velocity: float = 2.0
     thrust_limit: float = 60.0
     # [actuators.dynamics] of the sidecar (eelume.model.actuator_dynamics), or None for none:
     # thruster time constant [s], thruster rate limit [N/s], joint-motor time constant [s],
