@@ -123,7 +123,17 @@ def test_bad_parameters_and_step_shapes_are_errors():
 # ------------------------------------------------------------------ the sidecar
 def test_sidecar_gives_the_eelume_actuator_dynamics():
     params = load_hydro_parameters(EELUME_HYDRO).actuator_dynamics
-    assert params == ActuatorDynamicsParameters(0.2, 300.0, 0.02, 200.0, source=str(EELUME_HYDRO))
+    assert params == ActuatorDynamicsParameters(
+        0.2,
+        300.0,
+        0.02,
+        200.0,
+        source=str(EELUME_HYDRO),
+        propeller_thrust_coefficient=0.024,
+        propeller_dead_band=5.0,
+        propeller_speed_rate_limit=250.0,
+    )
+    assert not params.propeller_map and not params.joint_speed_limits  # off unless asked for
     plant = VehicleModel.eelume(backend="numpy")
     dyn = plant.actuator_dynamics
     assert dyn is not None and dyn.names == plant.actuator_names
@@ -308,3 +318,17 @@ def test_scenario_table_switches_the_dynamics_on(tmp_path):
     bare = dataclasses.replace(setup.plant.hydro, actuator_dynamics=None)
     with pytest.raises(ScenarioError, match=r"no \[actuators.dynamics\]"):
         actuator_dynamics(build_setup(sc), setup.plant.replace(hydro=bare))
+
+
+def test_held_and_staged_paths_agree_over_a_hold_period():
+    """With a control period of several steps the actuators follow the SAME setpoint over the
+    whole period on both integration paths: the held-input step (no tau_ext) and the stages run
+    here (a tau_ext callback, here zero)."""
+    plant = VehicleModel.eelume(backend="numpy")
+    dyn = plant.actuator_dynamics
+    q0, v0 = _q0(plant), np.zeros(plant.nv)
+    zero = lambda t, q, v: np.zeros(plant.nv)  # noqa: E731
+    held = _sim(plant, dyn, control_period=5 * DT).run(q0, v0, 0.05)
+    staged = _sim(plant, dyn, control_period=5 * DT, tau_ext=zero).run(q0, v0, 0.05)
+    assert np.allclose(held.u, staged.u, rtol=0, atol=1e-9)
+    assert np.allclose(held.q, staged.q, rtol=0, atol=1e-11)
