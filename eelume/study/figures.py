@@ -15,6 +15,8 @@ an oscillation between the logged rows shows too.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +39,7 @@ __all__ = [
     "draw_fig3",
     "draw_fig4",
     "envelope",
+    "figure_jobs",
     "write_figures",
 ]
 
@@ -137,7 +140,9 @@ def _save(fig: Figure, out: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
         path = out / f"{name}.{ext}"
-        fig.savefig(path, dpi=130 if ext == "png" else None, bbox_inches="tight")
+        # the figures are laid out by their "constrained" layout engine: no second pass of
+        # bbox_inches="tight" (it draws the whole figure once more per file)
+        fig.savefig(path, dpi=130 if ext == "png" else None)
         paths.append(path)
     plt.close(fig)
     return paths
@@ -148,7 +153,7 @@ def draw_fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarra
     displacement from ``ee_position_ref`` (3,) [m], orientation [rad], joints [deg]."""
     t = result.t
     level = {name: i + 1 for i, name in enumerate(sc.task_order)}
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), layout="constrained")
     disp = result.diagnostics[f"x_d_{level['ee_position']}"] - ee_position_ref
     for k, axis in enumerate("xyz"):
         _plot(axes[0], t, disp[:, k], label=f"${axis}_d - {axis}_{{ref}}$")
@@ -180,7 +185,9 @@ def fig2(
 def draw_fig3(results: dict[str, SimulationResult], sc: Scenario, note: str = "") -> Figure:
     """Absolute task errors [m | rad], laws overlaid, log scale; the motion start is marked;
     ``note`` is added to the title."""
-    fig, axes = plt.subplots(len(sc.task_order), 1, figsize=(9, 8), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        len(sc.task_order), 1, figsize=(9, 8), sharex=True, squeeze=False, layout="constrained"
+    )
     axes = axes[:, 0]
     for law, result in results.items():
         errors = task_errors(result, sc.task_order)
@@ -202,7 +209,6 @@ def draw_fig3(results: dict[str, SimulationResult], sc: Scenario, note: str = ""
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t [s]  (dotted: start of the motion)")
     fig.suptitle(f"Fig. 3: absolute errors of the tasks{note}")
-    fig.tight_layout()
     return fig
 
 
@@ -220,7 +226,12 @@ def draw_fig4(
     [N m] per law, with the actuator limits dashed; ``note`` is added to the title."""
     laws = list(results)
     fig, axes = plt.subplots(
-        len(laws), 2, figsize=(12, 2.8 * len(laws)), sharex=True, squeeze=False
+        len(laws),
+        2,
+        figsize=(12, 2.8 * len(laws)),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
     )
     for row, law in enumerate(laws):
         r = results[law]
@@ -243,7 +254,6 @@ def draw_fig4(
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"Fig. 4: applied thruster forces and joint torques (dashed: limits){note}")
-    fig.tight_layout()
     return fig
 
 
@@ -259,6 +269,30 @@ def fig4(
     return _save(draw_fig4(results, sc, n_thrusters, note), out, f"fig4{suffix}")
 
 
+def figure_jobs(
+    results: dict[str, SimulationResult],
+    sc: Scenario,
+    ee_position_ref: np.ndarray,
+    n_thrusters: int,
+    out: Path,
+    suffix: str = "",
+) -> list[Callable[[], list[Path]]]:
+    """The figures of :func:`write_figures` as independent calls (each writes its PNG and SVG
+    and returns the paths), e.g. to draw them in parallel processes."""
+    if suffix:
+        note = f" ({suffix.strip('-').replace('-', ' ')} time)"
+        return [
+            partial(fig3, results, sc, out, suffix, note),
+            partial(fig4, results, sc, n_thrusters, out, suffix, note),
+        ]
+    first = next(iter(results.values()))
+    return [
+        partial(fig2, first, sc, ee_position_ref, out),
+        partial(fig3, results, sc, out),
+        partial(fig4, results, sc, n_thrusters, out),
+    ]
+
+
 def write_figures(
     results: dict[str, SimulationResult],
     sc: Scenario,
@@ -272,15 +306,5 @@ def write_figures(
     fig3``suffix`` and fig4``suffix``, titled with it, and fig2 (the desired trajectories,
     the same in every study) is not written again."""
     out.mkdir(parents=True, exist_ok=True)
-    if suffix:
-        note = f" ({suffix.strip('-').replace('-', ' ')} time)"
-        return [
-            *fig3(results, sc, out, suffix, note),
-            *fig4(results, sc, n_thrusters, out, suffix, note),
-        ]
-    first = next(iter(results.values()))
-    return [
-        *fig2(first, sc, ee_position_ref, out),
-        *fig3(results, sc, out),
-        *fig4(results, sc, n_thrusters, out),
-    ]
+    jobs = figure_jobs(results, sc, ee_position_ref, n_thrusters, out, suffix)
+    return [path for job in jobs for path in job()]

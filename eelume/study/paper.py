@@ -13,6 +13,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -140,13 +141,39 @@ def _parallel(
     return walls
 
 
+_FIGURES: list[Callable[[], Any]] = []  # what the forked figure workers draw (by index)
+
+
+def _draw_one(i: int) -> None:
+    _FIGURES[i]()
+
+
+def _draw(figures: list[Callable[[], Any]], processes: int) -> None:
+    """Draw every figure job, in up to ``processes`` forked processes (matplotlib's Agg
+    rendering is single-threaded and takes seconds per figure of a 60 s run); the jobs reach
+    the children by fork, not by pickling the results."""
+    if processes < 2 or len(figures) < 2 or "fork" not in mp.get_all_start_methods():
+        for job in figures:
+            job()
+        return
+    _FIGURES[:] = figures
+    try:
+        with mp.get_context("fork").Pool(
+            min(processes, len(figures)), initializer=_worker_signals
+        ) as pool:
+            pool.map(_draw_one, range(len(figures)), chunksize=1)
+    finally:
+        _FIGURES.clear()
+
+
 def compute_metrics(
     sc: Scenario, results: dict[str, SimulationResult], walls: dict[str, float]
 ) -> dict[str, Any]:
     """``metrics.json``: the issue's schema plus the transient, limits and numerics."""
     setup = build_setup(sc)
     n_t = len(setup.plant.thruster_names)
-    B0 = setup.plant.terms(setup.q0, setup.v0).B
+    # one evaluation: the NumPy model (building the compiled one would take seconds)
+    B0 = setup.plant.replace(backend="numpy").actuator_matrix(setup.q0)
     return {
         "scenario": sc.name,
         "duration_s": sc.duration,
@@ -227,7 +254,7 @@ def run_paper(
     figures ``fig3-continuous`` and ``fig4-continuous``, ``metrics["continuous"]`` and its
     column in the report. OutputError (before simulating) if ``out`` cannot be written (module
     docstring)."""
-    from eelume.study.figures import write_figures
+    from eelume.study.figures import figure_jobs
     from eelume.study.report import render_report
 
     jobs = study_jobs(sc, continuous_study=continuous_study)
@@ -261,13 +288,14 @@ def run_paper(
         )
         setup = build_setup(sc)
         n_thrusters = len(setup.plant.thruster_names)
-        write_figures(sampled, sc, setup.ee_position_ref, n_thrusters, run.staging)
+        figures = figure_jobs(sampled, sc, setup.ee_position_ref, n_thrusters, run.staging)
         cont = {job.law: results[job.file] for job in jobs if job.study == "continuous"}
         if cont:
             metrics["continuous"] = continuous_metrics(sc, jobs, results, walls)
-            write_figures(
+            figures += figure_jobs(
                 cont, sc, setup.ee_position_ref, n_thrusters, run.staging, suffix="-continuous"
             )
+        _draw(figures, n)
         kill_point("figures")
         metrics["total_wall_time_s"] = time.perf_counter() - start
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
