@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers._chain import StructuredStep, structured_support
 from controllers._compiled import CompiledStep, StepFusion
 from controllers._numpy import NumpyStep
 from controllers.force_feedback import ExternalForceFeedback
@@ -59,6 +60,10 @@ __all__ = ["BACKENDS", "TaskPriorityController"]
 
 #: The implementations of the controller step (the ``backend`` argument).
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
+#: How the NumPy backend evaluates the projector chain (the ``projectors`` argument).
+PROJECTORS: tuple[str, ...] = ("dense", "structured", "auto")
+#: ``projectors="auto"`` takes the structured chain from this many degrees of freedom on.
+STRUCTURED_MIN_NV = 20
 
 
 class TaskPriorityController:
@@ -99,6 +104,13 @@ class TaskPriorityController:
         whole_step: compiled backend only; ``False`` compiles the model terms and the tasks
             and runs the same chain and law in NumPy (for large n, where the generated code of
             the whole step is too big to compile).
+        projectors: NumPy backend only: ``"dense"`` (default) the literal chain of
+            :class:`~controllers.projectors.ProjectorChain`; ``"structured"`` the same
+            equations in O(n^2) per level for a stack whose last level is a
+            :class:`tasks.JointTask` (:mod:`controllers._chain`, long snakes; same checks, a
+            flagged step redone by the literal chain); ``"auto"``: structured when the stack
+            allows it and nv >= ``STRUCTURED_MIN_NV``, else dense. The choice is
+            ``self.projectors``.
 
     Raises ControllerError at construction for Assumption 2 (sum m_i != nv), an unknown law,
     feedforward, backend or option, invalid gains (naming level and gain) or references
@@ -123,6 +135,7 @@ class TaskPriorityController:
         diagnostics: bool = True,
         whole_step: bool = True,
         force_feedback: ExternalForceFeedback | None = None,
+        projectors: str = "dense",
     ) -> None:
         for attr in missing(model, ControllerModel):
             raise ControllerError(f"the controller model has no attribute {attr!r}")
@@ -189,10 +202,15 @@ class TaskPriorityController:
             "diagnostics": diagnostics,
             "whole_step": whole_step,
             "force_feedback": force_feedback,
+            "projectors": projectors,
         }
-        self._step: NumpyStep | CompiledStep
+        self._step: NumpyStep | CompiledStep | StructuredStep
         self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
-        if backend == "numpy":
+        self.projectors = self._resolve_projectors(projectors)
+        if self.projectors == "structured":
+            self._step = StructuredStep(self)
+            self._oracle = self._step.oracle
+        elif backend == "numpy":
             self._step = self._oracle = NumpyStep(self)
         elif force_feedback is not None or feedforward == "actual":
             raise BackendError(
@@ -213,6 +231,24 @@ class TaskPriorityController:
                 self, build=build, checks=checks, diagnostics=diagnostics, whole_step=whole_step
             )
             self._oracle = self._step.oracle
+
+    def _resolve_projectors(self, projectors: str) -> str:
+        """``"dense"`` or ``"structured"`` (the ``projectors`` argument, resolved once)."""
+        if projectors not in PROJECTORS:
+            raise ControllerError(f"projectors must be one of {PROJECTORS}, got {projectors!r}")
+        if projectors == "dense" or (projectors == "auto" and self.backend != "numpy"):
+            return "dense"
+        if self.backend != "numpy":
+            raise ControllerError(
+                "projectors='structured' is an option of backend='numpy' (the compiled backend "
+                "builds its own chain)"
+            )
+        why = structured_support(self)
+        if projectors == "structured":
+            if why is not None:
+                raise ControllerError(f"projectors='structured' cannot take this stack: {why}")
+            return "structured"
+        return "structured" if why is None and self.nv >= STRUCTURED_MIN_NV else "dense"
 
     def replace(self, **changes: Any) -> TaskPriorityController:
         """A new controller with the same arguments except ``changes`` (e.g.
@@ -295,9 +331,11 @@ class TaskPriorityController:
 
     @property
     def fallbacks(self) -> int:
-        """Steps the compiled backend handed to the NumPy backend (flagged by the Assumption-4
-        checks, or not finite); 0 for ``backend="numpy"``."""
-        return self._step.fallbacks if isinstance(self._step, CompiledStep) else 0
+        """Steps the compiled backend or the structured chain handed to the literal NumPy step
+        (flagged by the Assumption-4 checks, or not finite); 0 for the literal NumPy step."""
+        if isinstance(self._step, (CompiledStep, StructuredStep)):
+            return self._step.fallbacks
+        return 0
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper:

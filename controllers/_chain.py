@@ -1,0 +1,381 @@
+"""``projectors="structured"``: the NumPy backend's step in O(n^2) per level for stacks whose
+last level is a joint selector (long snakes, docs/control.md section 11).
+
+The SAME controller as :mod:`controllers._numpy` (same model terms, tasks, references, law,
+errors, feedforward "desired" / "off"), the projector chain evaluated with the structure of the
+stack instead of n x n projectors. Paper levels 1..r (list index k = level - 1); the last level
+r is a selector J_r = S (rows of the identity, Jdot_r = 0: a :class:`tasks.JointTask`) of the
+index set I_J (m = n - p entries); the higher levels J^aug_{r-1} = A (p x n) are arbitrary, with
+I_B the p velocity indices S does not select (the free-flyer's six for the Eelume stack).
+
+* Levels k < r (p rows in all): as the reorganised chain of :mod:`controllers._compiled`, with
+  every M^-1 X a Cholesky solve on p columns (one factorisation of M, n^3/3 flops, the only
+  cubic term; no n x n inverse):
+  J^{M+} = M^-1 A^T L, L = (A M^-1 A^T)^-1 and its derivative; B_i, Bdot_i (13);
+  Jbar_i = J_i - B_i A (12); Mbar_i = (Jbar_i M^-1 Jbar_i^T)^-1 (16); Jbar^-1_i = M^-1 Jbar_i^T
+  Mbar_i.
+* Level r: B_r = S J^{M+}, Bdot_r = S d/dt J^{M+} (rows I_J); Jbar_r = S - B_r A is never formed.
+  Its block of Jbar^-1 is Q = [-A_B^-1 A_J ; I] (rows I_B ; I_J): A Q = 0 and S Q = I, so
+  Jbar_k Q = delta_kr I. Hence (16) Mbar_r = Q^T M Q -- the Schur-complement structure of
+  (S M^-1 S^T)^-1 without any m x m inverse -- and
+  h_rr = Q^T (C + D_L) Q + (Mbar_r B_r)(Adot Q)   (17), since Jbardot_r Q = -B_r Adot Q.
+  Every product is O(n^2 p) (Q is the identity plus a rank-p block).
+* (19)-(20) as in :mod:`controllers._compiled`: with y = Jbar^-1 v = zeta,
+  coupling_i = Jbar^-1_i^T (C + D_L) zeta - Mbar_i Jbardot_i zeta - h_ii v_i,
+  tau_level_i = Jbar_i^T (F_i + coupling_i), Jbar_r^T w = S^T w - A^T (B_r^T w).
+* Assumption 4 in O(n p^2): sigma_min(Jbar_k) by SVD for k < r (m_k x n); the last level and the
+  whole Jbar are the identity plus a low-rank term,
+  Jbar_r Jbar_r^T = I + U Phi U^T, U = [B_r, A_J^T];
+  Jbar^T Jbar = I + V Psi V^T, V = [E_B, A^T, S^T B_r, Jbar_up^T],
+  so their spectra are 1 and the eigenvalues of I + R Phi R^T for U = Q_U R (thin QR). As the
+  compiled backend's ``checks="fast"``, the decision is conservative: a step whose sigma_min_i <
+  2 sigma_lim, or cond(Jbar) > cond_lim / 1e3 (the Gram matrix squares the condition number),
+  or that fails any factorisation, is redone by the literal NumPy step, which decides exactly
+  and raises / warns with its own message (``fallbacks`` counts them).
+
+Cost per step: O(n^2 p) + n^3/3 (one Cholesky of M) + the model's terms and the tasks.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.linalg as sla
+
+from controllers._numpy import NumpyStep
+from controllers.laws import LevelTerms
+from controllers.projectors import SingularityWarning
+from eelume.errors import ControllerError, ShapeError
+from eelume.ops import NUMPY
+
+if TYPE_CHECKING:
+    from controllers.controller import TaskPriorityController
+
+__all__ = ["StructuredStep", "structured_support"]
+
+#: a step is handed to the literal chain when sigma_min_i < SIGMA_MARGIN * sigma_lim ...
+SIGMA_MARGIN = 2.0
+#: ... or cond(Jbar) > cond_lim / COND_MARGIN (eigenvalues of a Gram matrix: cond squared)
+COND_MARGIN = 1e3
+
+
+def structured_support(ctl: TaskPriorityController) -> str | None:
+    """Why ``projectors="structured"`` cannot take this controller, or None if it can."""
+    from tasks import JointTask  # the selector level
+
+    if ctl.r < 2:
+        return "it needs at least two levels (higher levels above a joint selector)"
+    if ctl.feedforward == "actual":
+        return "feedforward='actual' (Remark 4 (b)) is computed by projectors='dense' only"
+    if ctl.force_feedback is not None:
+        return "force_feedback (Remark 4 (a)) is computed by projectors='dense' only"
+    last = ctl.stack.tasks[-1]
+    if not isinstance(last, JointTask):
+        return (
+            f"its last level {ctl.names[-1]!r} is a {type(last).__name__}, not a JointTask "
+            "(a selector of joint velocities)"
+        )
+    return None
+
+
+_potrf, _potrs = sla.lapack.dpotrf, sla.lapack.dpotrs  # Cholesky without SciPy's wrappers
+
+
+def _inv(A: np.ndarray) -> np.ndarray:
+    """A^-1 of a small (p x p) SPD matrix, symmetrised. A lost rank is caught before (the
+    Assumption-4 numbers) or raises LinAlgError."""
+    X = np.linalg.inv(A)
+    return 0.5 * (X + X.T)
+
+
+def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
+    """Eigenvalues of I_n + U Phi U^T (Phi symmetric) that can differ from 1, plus 1 itself
+    when U has fewer columns than rows: U = Q R, spectrum = 1 and eig(I + R Phi R^T)."""
+    n = U.shape[0]
+    R = np.linalg.qr(U, mode="r")
+    core = R @ Phi @ R.T
+    lam = 1.0 + np.linalg.eigvalsh(0.5 * (core + core.T))
+    return np.append(lam, 1.0) if R.shape[0] < n else lam
+
+
+class StructuredStep:
+    """tau of (19)-(20) at (t, q, v), the chain in O(n^2) per level (module doc)."""
+
+    def __init__(self, ctl: TaskPriorityController) -> None:
+        why = structured_support(ctl)
+        if why is not None:
+            raise ControllerError(f"projectors='structured' cannot take this stack: {why}")
+        self.ctl = ctl
+        self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
+        self.fallbacks = 0
+        self.checks = ctl.policy.action != "ignore"
+        self.chain = None  # no ProjectorChain is built (the oracle's, after a fallback)
+        self._S: np.ndarray | None = None  # the selector J_r, fixed at the first step
+        self._iJ = np.zeros(0, dtype=int)
+        self._iB = np.zeros(0, dtype=int)
+        self._last: dict[str, Any] = {}
+        self._diag: dict[str, np.ndarray] | None = {}
+
+    # ------------------------------------------------------------------ the selector
+    def _selector(self, Jr: np.ndarray, Jdr: np.ndarray) -> None:
+        """Index sets I_J (rows of J_r) and I_B (the rest) at the first step; later steps check
+        that J_r is the same selector (cheap) and Jdot_r = 0."""
+        name = self.ctl.names[-1]
+        if self._S is None:
+            rows_ok = np.all((Jr == 0.0) | (Jr == 1.0)) and np.all(Jr.sum(axis=1) == 1.0)
+            iJ = np.argmax(Jr, axis=1)
+            if not rows_ok or len(set(iJ.tolist())) != Jr.shape[0]:
+                raise ControllerError(
+                    f"projectors='structured': the last level {name!r} must have a selector "
+                    "Jacobian (distinct rows of the identity); use projectors='dense'"
+                )
+            self._iJ = iJ
+            self._iB = np.setdiff1d(np.arange(Jr.shape[1]), iJ)
+            self._S = Jr.copy()
+        elif not np.array_equal(Jr, self._S):
+            raise ControllerError(
+                f"projectors='structured': the Jacobian of the last level {name!r} changed "
+                "(no longer the selector of the first step); use projectors='dense'"
+            )
+        if np.any(Jdr):
+            raise ControllerError(
+                f"projectors='structured': the last level {name!r} has Jdot != 0 (not a "
+                "constant selector); use projectors='dense'"
+            )
+
+    # ------------------------------------------------------------------ one step
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        ctl = self.ctl
+        terms = ctl.model.terms(q, v)
+        state = ctl.stack.evaluate(q, v)
+        n, r = ctl.nv, ctl.r
+        g = np.asarray(terms.g, dtype=float)
+        if g.shape != (n,):
+            raise ShapeError(f"model g must have shape ({n},), got {g.shape}")
+        M = np.asarray(terms.M, dtype=float)
+        C = np.asarray(terms.C, dtype=float)
+        D = np.asarray(terms.D_L, dtype=float)
+        for label, X in (("M", M), ("C", C), ("D_L", D)):
+            if X.shape != (n, n):
+                raise ShapeError(f"{label} must have shape {(n, n)}, got {X.shape}")
+        J = [np.asarray(Jk, dtype=float) for Jk in state.J]
+        Jd = [np.asarray(Jk, dtype=float) for Jk in state.Jdot]
+        self._selector(J[-1], Jd[-1])
+        if not math.isfinite(float(M.sum() + C.sum() + D.sum())):
+            return self._fallback(t, q, v)  # the literal chain names the non-finite term
+        try:
+            out = self._chain(M, C, D, J, Jd, v)
+        except np.linalg.LinAlgError:  # M not PD, or Assumption 4 lost: the oracle says which
+            return self._fallback(t, q, v)
+        if self.checks and self._flagged(out["sigma_min"], out["cond"]):
+            return self._fallback(t, q, v)
+
+        samples = [ref.evaluate(t) for ref in ctl.references]
+        tau = g.copy()
+        levels = []
+        for k in range(r):
+            task, ref = ctl.stack.tasks[k], samples[k]
+            x_tilde = np.asarray(task.error(np.asarray(state.x[k], dtype=float), ref.x))  # (10)
+            x_tilde_dot = out["xdot"][k] - ref.xdot
+            Mb, h, B, Bd = out["Mbar"][k], out["h"][k], out["B"][k], out["Bdot"][k]
+            if ctl.feedforward == "desired" and k > 0:  # gamma_i of (23)-(24), desired motion
+                a = np.concatenate([s.xdot for s in samples[:k]])
+                b = np.concatenate([s.xddot for s in samples[:k]])
+                gamma_d = -(Mb @ (Bd @ a + B @ b)) - h @ (B @ a)
+            else:
+                gamma_d = np.zeros(ctl.dims[k])
+            level = LevelTerms(
+                Mbar=Mb,
+                h=h,
+                x_tilde=x_tilde,
+                x_tilde_dot=x_tilde_dot,
+                xd_dot=ref.xdot,
+                xd_ddot=ref.xddot,
+                gamma_d=gamma_d,
+                ops=NUMPY,
+            )
+            F_k = np.asarray(ctl.law.force(k, level), dtype=float)
+            if F_k.shape != (ctl.dims[k],):
+                raise ShapeError(
+                    f"law {ctl.law_name!r}: force of level {k + 1} ({ctl.names[k]!r}) has shape "
+                    f"{F_k.shape}, expected ({ctl.dims[k]},)"
+                )
+            s_k = ctl.law.sliding_variable(k, x_tilde, x_tilde_dot)
+            V_k = ctl.law.lyapunov(k, s_k, Mb, x_tilde)
+            tau_level = out["JbarT"][k](F_k + out["coupling"][k])  # (19)
+            tau += tau_level
+            levels.append((ref.x, x_tilde, x_tilde_dot, s_k, V_k, F_k, gamma_d, tau_level))
+        if not np.all(np.isfinite(tau)):
+            return self._fallback(t, q, v)
+        self._last = {
+            "t": t,
+            "levels": levels,
+            "sigma_min": out["sigma_min"],
+            "cond": out["cond"],
+            "tau": tau.copy(),
+            "g": g.copy(),
+        }
+        self._diag = None  # the dictionary is made when asked for
+        return tau
+
+    def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
+        """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
+        numbers of every level (module doc). Two Cholesky solves in all, on 2p and p columns."""
+        r = len(J)
+        dims = [Jk.shape[0] for Jk in J]
+        p = sum(dims[:-1])
+        cM, info = _potrf(M, lower=1, clean=0)  # the only O(n^3) (n^3 / 3 flops)
+        if info != 0:
+            raise np.linalg.LinAlgError("M is not positive definite")
+        Jup, Jdup = np.vstack(J[:-1]), np.vstack(Jd[:-1])  # J^aug_{r-1} and its rate (p, n)
+        Mdot = C + C.T  # Mdot - 2C skew-symmetric (docs/control.md)
+        CD = C + D
+        c = CD @ zeta
+        W_up, _ = _potrs(cM, np.hstack([Jup.T, Jdup.T]), lower=1)  # M^-1 [J^T, Jdot^T]
+        WJT, WJdT = W_up[:, :p], W_up[:, p:]
+        WdJT, _ = _potrs(cM, Mdot @ WJT, lower=1)
+        WdJT = -WdJT  # d/dt(M^-1) J^T = -M^-1 Mdot M^-1 J^T
+        out: dict[str, list[Any]] = {
+            key: [] for key in ("Mbar", "h", "B", "Bdot", "coupling", "JbarT", "xdot")
+        }
+        sig = np.empty(r)
+        Jbar_up = np.empty((p, Jup.shape[1]))
+        cond = float("inf")
+        o = 0  # rows of the levels above
+        for k in range(r):
+            Jk, Jdk = J[k], Jd[k]
+            if k > 0:  # J^aug_k's dynamically consistent pseudo-inverse and its rate
+                A, Ad = Jup[:o], Jdup[:o]
+                W_AT = WJT[:, :o]
+                L = _inv(A @ W_AT)
+                Jp = W_AT @ L
+                Wdot_AT, W_ATdot = WdJT[:, :o], WJdT[:, :o]
+                S_dot = Ad @ W_AT + A @ Wdot_AT + A @ W_ATdot
+                Jp_dot = (Wdot_AT + W_ATdot) @ L - Jp @ (S_dot @ L)
+            out["xdot"].append(Jk @ zeta)
+            if k < r - 1:
+                sl = slice(o, o + dims[k])
+                if k == 0:
+                    B = Bd = np.zeros((dims[k], 0))
+                    Jbar, Jbard, Minv_JbarT = Jk, Jdk, WJT[:, sl]
+                else:
+                    B = Jk @ Jp  # (13)
+                    Bd = Jdk @ Jp + Jk @ Jp_dot
+                    Jbar = Jk - B @ A  # (12)
+                    Jbard = Jdk - Bd @ A - B @ Ad
+                    Minv_JbarT = WJT[:, sl] - W_AT @ B.T
+                Mbar = _inv(Jbar @ Minv_JbarT)  # (16)
+                Ji = Minv_JbarT @ Mbar  # column block of Jbar^-1
+                h = Ji.T @ (CD @ Ji) - Mbar @ (Jbard @ Ji)  # mu_ii + delta_ii (17)
+                coupling = Ji.T @ c - Mbar @ (Jbard @ zeta) - h @ (Jbar @ zeta)
+                out["JbarT"].append(lambda w, JbarT=Jbar.T: JbarT @ w)
+                G = Jbar @ Jbar.T
+                sig[k] = np.sqrt(max(np.linalg.eigvalsh(0.5 * (G + G.T))[0], 0.0))
+                Jbar_up[sl] = Jbar
+                o += dims[k]
+            else:  # the selector level r: Q = [-A_B^-1 A_J ; I], never an m x m inverse
+                iJ, iB = self._iJ, self._iB
+                A, Ad = Jup, Jdup
+                B = Jp[iJ]  # S J^{M+}   (Jdot_r = 0)
+                Bd = Jp_dot[iJ]
+                A_J = A[:, iJ]
+                Rm = np.linalg.solve(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
+                MQ = M[:, iJ] - M[:, iB] @ Rm
+                Mbar = MQ[iJ] - Rm.T @ MQ[iB]  # Q^T M Q  (16)
+                Mbar = 0.5 * (Mbar + Mbar.T)
+                CDQ = CD[:, iJ] - CD[:, iB] @ Rm
+                AdQ = Ad[:, iJ] - Ad[:, iB] @ Rm
+                h = (CDQ[iJ] - Rm.T @ CDQ[iB]) + (Mbar @ B) @ AdQ  # (17)
+                Az = A @ zeta
+                v_k = zeta[iJ] - B @ Az
+                Jbard_z = -(Bd @ Az) - B @ (Ad @ zeta)
+                coupling = (c[iJ] - Rm.T @ c[iB]) - Mbar @ Jbard_z - h @ v_k
+
+                def JbarT_r(w: np.ndarray, B=B, A=A, iJ=iJ) -> np.ndarray:
+                    y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
+                    y[iJ] += w
+                    return y
+
+                out["JbarT"].append(JbarT_r)
+                sig[k], cond = self._assumption4_numbers(A, A_J, B, Jbar_up)
+            out["Mbar"].append(Mbar)
+            out["h"].append(h)
+            out["B"].append(B)
+            out["Bdot"].append(Bd)
+            out["coupling"].append(coupling)
+        return {**out, "sigma_min": sig, "cond": cond}
+
+    def _assumption4_numbers(self, A, A_J, B, Jbar_up) -> tuple[float, float]:
+        """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices."""
+        p, n = A.shape
+        m = B.shape[0]
+        # Jbar_r Jbar_r^T = I - B A_J - A_J^T B^T + B A A^T B^T = I + U Phi U^T
+        Phi = np.zeros((2 * p, 2 * p))
+        Phi[:p, :p] = A @ A.T
+        Phi[:p, p:] = Phi[p:, :p] = -np.eye(p)
+        lam_r = _identity_plus_lowrank_eigs(np.hstack([B, A_J.T]), Phi)
+        # Jbar^T Jbar = I - E_B E_B^T + Jbar_up^T Jbar_up - A^T B^T S - S^T B A + A^T B^T B A
+        V = np.zeros((n, 4 * p))
+        V[self._iB, np.arange(p)] = 1.0  # E_B
+        V[:, p : 2 * p] = A.T
+        V[self._iJ, 2 * p : 3 * p] = B  # S^T B_r
+        V[:, 3 * p :] = Jbar_up.T
+        Psi = np.zeros((4 * p, 4 * p))
+        eye = np.eye(p)
+        Psi[:p, :p] = -eye
+        Psi[p : 2 * p, p : 2 * p] = B.T @ B
+        Psi[p : 2 * p, 2 * p : 3 * p] = Psi[2 * p : 3 * p, p : 2 * p] = -eye
+        Psi[3 * p :, 3 * p :] = eye
+        lam = _identity_plus_lowrank_eigs(V, Psi)
+        sig_r = float(np.sqrt(max(lam_r.min(), 0.0))) if m else float("inf")
+        lo, hi = max(lam.min(), 0.0), lam.max()
+        cond = float(np.sqrt(hi / lo)) if lo > 0 else float("inf")
+        return sig_r, cond
+
+    def _flagged(self, sigma_min: np.ndarray, cond: float) -> bool:
+        """Conservative Assumption-4 test (module doc): True hands the step to the oracle."""
+        policy = self.ctl.policy
+        return bool(
+            np.any(sigma_min < SIGMA_MARGIN * policy.min_singular_value)
+            or cond > policy.max_condition / COND_MARGIN
+        )
+
+    def _fallback(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Redo the step with the literal chain (raises or warns as it does)."""
+        self.fallbacks += 1
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", SingularityWarning)
+            tau = self.oracle.command(t, q, v)
+        self.chain = self.oracle.chain
+        self._last = {}
+        self._diag = self.oracle.last
+        return tau
+
+    # ------------------------------------------------------------------ diagnostics
+    def _make_diag(self) -> dict[str, np.ndarray]:
+        last = self._last
+        diag: dict[str, np.ndarray] = {"t": np.array(last["t"])}
+        keys = ("x_d", "x_tilde", "x_tilde_dot", "s", "V", "F", "gamma_d", "tau_level")
+        for k, values in enumerate(last["levels"]):
+            for key, value in zip(keys, values, strict=True):
+                diag[f"{key}_{k + 1}"] = np.array(value, dtype=float)
+            diag[f"sigma_min_{k + 1}"] = np.array(last["sigma_min"][k])
+        diag["V"] = np.array([lv[4] for lv in last["levels"]], dtype=float)
+        diag["sigma_min"] = last["sigma_min"].copy()
+        diag["cond_Jbar"] = np.array(last["cond"])
+        diag["tau"] = last["tau"]
+        diag["tau_g"] = last["g"]  # tau = tau_g + sum_i tau_level_i
+        return diag
+
+    @property
+    def last(self) -> dict[str, np.ndarray]:
+        """The diagnostics of the last step (as :attr:`NumpyStep.last`)."""
+        if self._diag is None:
+            self._diag = self._make_diag()
+        return self._diag
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return {key: np.array(val, copy=True) for key, val in self.last.items()}
