@@ -40,14 +40,14 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import scipy.linalg as sla
 
 from controllers._numpy import NumpyStep
 from controllers.laws import LevelTerms
-from controllers.projectors import SingularityWarning
+from controllers.projectors import ProjectorChain, SingularityWarning
 from eelume.errors import ControllerError, ShapeError
 from eelume.ops import NUMPY
 
@@ -95,7 +95,7 @@ def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     """Eigenvalues of I_n + U Phi U^T (Phi symmetric) that can differ from 1, plus 1 itself
     when U has fewer columns than rows: U = Q R, spectrum = 1 and eig(I + R Phi R^T)."""
     n = U.shape[0]
-    R = np.linalg.qr(U, mode="r")
+    R = cast(np.ndarray, np.linalg.qr(U, mode="r"))  # economic: (min(n, k), k)
     core = R @ Phi @ R.T
     lam = 1.0 + np.linalg.eigvalsh(0.5 * (core + core.T))
     return np.append(lam, 1.0) if R.shape[0] < n else lam
@@ -112,7 +112,8 @@ class StructuredStep:
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
         self.fallbacks = 0
         self.checks = ctl.policy.action != "ignore"
-        self.chain = None  # no ProjectorChain is built (the oracle's, after a fallback)
+        # no ProjectorChain is built (the oracle's, after a fallback)
+        self.chain: ProjectorChain | None = None
         self._S: np.ndarray | None = None  # the selector J_r, fixed at the first step
         self._iJ = np.zeros(0, dtype=int)
         self._iB = np.zeros(0, dtype=int)

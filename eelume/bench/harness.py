@@ -316,15 +316,19 @@ def _panda(n: int, warmup: int, log) -> dict:
     return {"fast": res["fast"], "reference": res["reference"], "dof": m.nv, "law": "sliding"}
 
 
-def snake_setup(n_joints: int, directory: Path):
-    """(plant, reference controller, q0) of an Eelume-like snake with ``n_joints`` joints."""
+def snake_setup(
+    n_joints: int, directory: Path, *, model_backend: str = "compiled", build: str = "auto"
+):
+    """(plant, reference controller, q0) of an Eelume-like snake with ``n_joints`` joints
+    (``model_backend``: the VehicleModel backend; ``build``: how the task stack is built;
+    ``model_backend="numpy", build="function"`` compile nothing, for tests)."""
     from controllers import TaskPriorityController
     from eelume.model.snake import eelume_like, write
     from eelume.model.vehicle import VehicleModel
     from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
     urdf, hydro = write(eelume_like(n_joints), directory)
-    plant = VehicleModel.from_urdf(urdf, hydro)
+    plant = VehicleModel.from_urdf(urdf, hydro, backend=model_backend)
     model = plant.replace(inertia_scale=1.1, nonlinear_drag=False)
     m = plant.model
     q0 = plant.neutral()
@@ -340,6 +344,7 @@ def snake_setup(n_joints: int, directory: Path):
             FrameOrientationRPYTask("end_effector", R_ref=tip.rotation, name="ee_orientation"),
             JointTask(joints, name="joints"),
         ],
+        build=build,
     )
     gains = [
         {"K": np.full(3, 40.0), "D": np.full(3, 20.0), "lambda": 0.4},

@@ -1,0 +1,166 @@
+"""Long snakes: ``projectors="structured"`` (controllers._chain) is the SAME controller as the
+literal chain (controllers._numpy, ``projectors="dense"``): tau and every diagnostic to 1e-8
+(relative) on seeded states for the three laws at n = 8, 16, 32 joints; its level quantities
+(Mbar_i, mu_ii + delta_ii, B_i, Bdot_i, sigma_min_i, cond(Jbar)) equal the ProjectorChain's;
+dynamic consistency and strict priority of the levels' torques; the same Assumption-4 errors and
+warnings (a flagged step is redone by the literal chain); clear errors for what it cannot take.
+
+The scenes compile nothing (NumPy model terms, the task stack on CasADi's virtual machine).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from controllers import SingularityPolicy, SingularityWarning
+from controllers.controller import STRUCTURED_MIN_NV
+from controllers.projectors import ProjectorChain
+from eelume.bench.harness import _states, snake_setup
+from eelume.errors import ControllerError, SingularityError
+
+RTOL = 1e-8  # relative to the largest entry; both paths agree to ~1e-13 (rounding only)
+SIZES = (8, 16, 32)
+LAWS = ("impedance", "sliding", "sliding_mode")
+
+
+@pytest.fixture(scope="module", params=SIZES)
+def scene(request, tmp_path_factory):
+    n = request.param
+    plant, ref, q0 = snake_setup(
+        n, tmp_path_factory.mktemp(f"snake{n}"), model_backend="numpy", build="function"
+    )
+    states = _states(plant.model, q0, 3, 11 + n, 10.0)
+    return ref, states
+
+
+def _pair(ref, law: str, **changes):
+    if law == "sliding_mode":  # the sliding-mode gain K_S on every level
+        changes["gains"] = [
+            {"K": g.K, "D": g.D, "lambda": 0.4, "K_S": np.full(len(g.K), 2.0)}
+            for g in ref.law.gains
+        ]
+    dense = ref.replace(law=law, **changes)
+    return dense, dense.replace(projectors="structured")
+
+
+def _close(a, b) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-300))
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
+    ref, states = scene
+    dense, fast = _pair(ref, law)
+    assert (dense.projectors, fast.projectors) == ("dense", "structured")
+    for t, q, v in states:
+        tau_d = dense.command(t, q, v)
+        tau_s = fast.command(t, q, v)
+        assert _close(tau_d, tau_s) < RTOL
+        dd, ds = dense.diagnostics(), fast.diagnostics()
+        assert set(dd) == set(ds)
+        for key in dd:
+            assert _close(dd[key], ds[key]) < RTOL, key
+    assert fast.fallbacks == 0
+
+
+def test_feedforward_off_equals_the_literal_chain(scene):
+    ref, states = scene
+    dense, fast = _pair(ref, "sliding", feedforward="off")
+    for t, q, v in states:
+        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
+
+
+def test_level_quantities_equal_the_projector_chain(scene):
+    ref, states = scene
+    _, fast = _pair(ref, "sliding")
+    step = fast._step
+    for t, q, v in states[:2]:
+        fast.command(t, q, v)  # fixes the selector
+        T, S = ref.model.terms(q, v), ref.stack.evaluate(q, v)
+        chain = ProjectorChain(T.M, T.C, T.D_L, S.J, S.Jdot, v, policy=ref.policy)
+        out = step._chain(T.M, T.C, T.D_L, list(S.J), list(S.Jdot), v)
+        for k in range(ref.r):
+            h_kk = chain.mu_block(k, k) + chain.delta_block(k, k)
+            assert _close(chain.Mbar_blocks[k], out["Mbar"][k]) < RTOL
+            assert _close(h_kk, out["h"][k]) < RTOL
+            if k:
+                assert _close(chain.B[k], out["B"][k]) < RTOL
+                assert _close(chain.Bdot[k], out["Bdot"][k]) < RTOL
+        assert _close(chain.singular_values_min, out["sigma_min"]) < 1e-9
+        assert abs(chain.cond - out["cond"]) / chain.cond < 1e-9
+
+
+def test_dynamic_consistency_and_strict_priority(scene):
+    """J_j M^-1 tau_level_i = 0 for every higher level j < i: a level's torque never
+    accelerates the tasks above it (N_i^T of (11); Jbar_i M^-1 Jbar_j^T = 0)."""
+    ref, states = scene
+    _, fast = _pair(ref, "sliding_mode")
+    for t, q, v in states:
+        fast.command(t, q, v)
+        diag = fast.diagnostics()
+        T, S = ref.model.terms(q, v), ref.stack.evaluate(q, v)
+        for i in range(1, ref.r):
+            acc = np.linalg.solve(T.M, diag[f"tau_level_{i + 1}"])
+            scale = np.linalg.norm(np.linalg.solve(T.M, diag[f"tau_level_{i + 1}"]))
+            for j in range(i):
+                assert np.linalg.norm(S.J[j] @ acc) <= 1e-10 * scale * np.linalg.norm(S.J[j])
+
+
+def test_assumption4_flags_are_decided_by_the_literal_chain(scene):
+    ref, states = scene
+    t, q, v = states[0]
+    strict = SingularityPolicy(min_singular_value=5.0)  # every state violates it
+    dense, fast = _pair(ref, "sliding", singularity=strict)
+    with pytest.raises(SingularityError) as e_dense:
+        dense.command(t, q, v)
+    with pytest.raises(SingularityError) as e_fast:
+        fast.command(t, q, v)
+    assert str(e_fast.value) == str(e_dense.value)
+    warn = SingularityPolicy(action="warn", min_singular_value=5.0)
+    dense, fast = _pair(ref, "sliding", singularity=warn)
+    with pytest.warns(SingularityWarning):
+        tau_d = dense.command(t, q, v)
+    with pytest.warns(SingularityWarning):
+        tau_s = fast.command(t, q, v)
+    assert np.array_equal(tau_d, tau_s) and fast.fallbacks == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SingularityWarning)
+        ignore = SingularityPolicy(action="ignore", min_singular_value=5.0)
+        dense, fast = _pair(ref, "sliding", singularity=ignore)
+        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
+        assert fast.fallbacks == 0
+
+
+def test_clear_errors_and_auto(scene):
+    ref, _ = scene
+    with pytest.raises(ControllerError, match="projectors must be one of"):
+        ref.replace(projectors="fast")
+    with pytest.raises(ControllerError, match="feedforward='actual'"):
+        ref.replace(projectors="structured", feedforward="actual")
+    with pytest.raises(ControllerError, match="option of backend='numpy'"):
+        ref.replace(projectors="structured", backend="compiled", whole_step=False)
+    auto = ref.replace(projectors="auto")
+    assert auto.projectors == ("structured" if ref.nv >= STRUCTURED_MIN_NV else "dense")
+
+
+def test_last_level_must_be_a_joint_selector(tmp_path):
+    from tasks import FrameOrientationRPYTask, FramePositionTask, TaskStack
+
+    plant, ref, q0 = snake_setup(8, tmp_path, model_backend="numpy", build="function")
+    stack = TaskStack(
+        plant.model,
+        [
+            ref.stack.tasks[-1],  # the joints on top, the end effector below
+            FramePositionTask("end_effector", name="ee_position"),
+            FrameOrientationRPYTask("end_effector", name="ee_orientation"),
+        ],
+        build="function",
+    )
+    gains = [{"K": np.ones(m), "D": np.ones(m), "lambda": 0.4} for m in (8, 3, 3)]
+    refs = [q0[7:], np.zeros(3), np.zeros(3)]
+    with pytest.raises(ControllerError, match="not a JointTask"):
+        ref.replace(stack=stack, gains=gains, references=refs, projectors="structured")
