@@ -33,6 +33,10 @@ I_B the p velocity indices S does not select (the free-flyer's six for the Eelum
   or that fails any factorisation, is redone by the literal NumPy step, which decides exactly
   and raises / warns with its own message (``fallbacks`` counts them).
 
+Model terms: M, C, D_L, g from ``model.composite_terms(q, v)`` where the model offers it
+(:class:`~controllers.protocols.CompositeModel`; :class:`eelume.model.VehicleModel` in O(n^2),
+:mod:`eelume.model.composite`), else ``model.terms(q, v)``.
+
 Cost per step: O(n^2 p) + n^3/3 (one Cholesky of M) + the model's terms and the tasks.
 """
 
@@ -48,6 +52,7 @@ import scipy.linalg as sla
 from controllers._numpy import NumpyStep
 from controllers.laws import LevelTerms
 from controllers.projectors import ProjectorChain, SingularityWarning
+from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
 from eelume.ops import NUMPY
 
@@ -119,6 +124,8 @@ class StructuredStep:
         self._iB = np.zeros(0, dtype=int)
         self._last: dict[str, Any] = {}
         self._diag: dict[str, np.ndarray] | None = {}
+        # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
+        self._composite = not missing(ctl.model, CompositeModel)
 
     # ------------------------------------------------------------------ the selector
     def _selector(self, Jr: np.ndarray, Jdr: np.ndarray) -> None:
@@ -150,15 +157,19 @@ class StructuredStep:
     # ------------------------------------------------------------------ one step
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         ctl = self.ctl
-        terms = ctl.model.terms(q, v)
+        if self._composite:
+            M, C, D, g = ctl.model.composite_terms(q, v)
+        else:
+            terms = ctl.model.terms(q, v)
+            M, C, D, g = terms.M, terms.C, terms.D_L, terms.g
         state = ctl.stack.evaluate(q, v)
         n, r = ctl.nv, ctl.r
-        g = np.asarray(terms.g, dtype=float)
+        g = np.asarray(g, dtype=float)
         if g.shape != (n,):
             raise ShapeError(f"model g must have shape ({n},), got {g.shape}")
-        M = np.asarray(terms.M, dtype=float)
-        C = np.asarray(terms.C, dtype=float)
-        D = np.asarray(terms.D_L, dtype=float)
+        M = np.asarray(M, dtype=float)
+        C = np.asarray(C, dtype=float)
+        D = np.asarray(D, dtype=float)
         for label, X in (("M", M), ("C", C), ("D_L", D)):
             if X.shape != (n, n):
                 raise ShapeError(f"{label} must have shape {(n, n)}, got {X.shape}")

@@ -6,6 +6,9 @@
   whose ``terms`` has CasADi SX ``q``, ``v``, ``M``, ``C``, ``D_L``, ``g``.
 * :class:`TaskStackLike` -- ``evaluate(q, v)`` (lists ``x``, ``J``, ``Jdot``), ``tasks``,
   ``dims``, ``names`` in priority order (e.g. :class:`tasks.TaskStack`).
+* :class:`CompositeModel` -- optional, for ``projectors="structured"``: ``composite_terms(q, v)``
+  returning (M, C, D_L, g) in O(n^2) (e.g. :meth:`eelume.model.VehicleModel.composite_terms`);
+  without it the structured chain calls ``terms``.
 * :class:`SymbolicTaskStack` -- the compiled backend in addition: ``symbolic``, the CasADi
   function (q, v) -> (x, J^T, Jdot^T, Jdot v), and ``check_unit_norms(q)``, the check of
   ``evaluate`` beyond shapes and finiteness (unit quaternions, (cos, sin) pairs), so that both
@@ -21,6 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = [
+    "CompositeModel",
     "ControllerModel",
     "SymbolicModel",
     "SymbolicTaskStack",
@@ -43,6 +47,11 @@ class SymbolicModel(ControllerModel, Protocol):
 
 
 @runtime_checkable
+class CompositeModel(ControllerModel, Protocol):
+    def composite_terms(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+
+
+@runtime_checkable
 class TaskStackLike(Protocol):
     tasks: Any
     dims: Any
@@ -61,6 +70,7 @@ class SymbolicTaskStack(TaskStackLike, Protocol):
 _MEMBERS: dict[Any, tuple[str, ...]] = {
     ControllerModel: ("terms", "nv", "nq"),
     SymbolicModel: ("terms", "nv", "nq", "symbolic"),
+    CompositeModel: ("terms", "nv", "nq", "composite_terms"),
     TaskStackLike: ("evaluate", "tasks", "dims", "names"),
     SymbolicTaskStack: ("evaluate", "tasks", "dims", "names", "symbolic", "check_unit_norms"),
 }

@@ -63,7 +63,10 @@ def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
         dd, ds = dense.diagnostics(), fast.diagnostics()
         assert set(dd) == set(ds)
         for key in dd:
-            assert _close(dd[key], ds[key]) < RTOL, key
+            if key == "tau_g":  # g ~ 0 (neutral buoyancy): rounding, on the scale of tau
+                assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
+            else:
+                assert _close(dd[key], ds[key]) < RTOL, key
     assert fast.fallbacks == 0
 
 
@@ -164,3 +167,35 @@ def test_last_level_must_be_a_joint_selector(tmp_path):
     refs = [q0[7:], np.zeros(3), np.zeros(3)]
     with pytest.raises(ControllerError, match="not a JointTask"):
         ref.replace(stack=stack, gains=gains, references=refs, projectors="structured")
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_composite_terms_equal_the_model_terms(n, tmp_path):
+    """eelume.model.composite: M, C, D_L, g in O(n^2) == VehicleModel.terms (NumPy backend),
+    for the full plant (nonlinear drag on) and the controller model, on seeded states."""
+    plant, ref, q0 = snake_setup(n, tmp_path, model_backend="numpy", build="function")
+    for vm in (plant, ref.model):
+        for _, q, v in _states(plant.model, q0, 3, 5 + n, 10.0):
+            T = vm.terms(q, v)
+            M, C, D, g = vm.composite_terms(q, v)
+            scale = np.abs(T.M).max()  # g is ~0 (neutral buoyancy): compare on M's scale
+            for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+                assert _close(want, got) < 1e-12
+            assert np.abs(T.g - g).max() < 1e-13 * scale
+
+
+def test_composite_terms_of_the_eelume():
+    from eelume.model.vehicle import VehicleModel
+
+    vm = VehicleModel.eelume(backend="numpy")
+    rng = np.random.default_rng(3)
+    import pinocchio as pin
+
+    for _ in range(3):
+        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
+        v = rng.normal(size=vm.nv)
+        T = vm.terms(q, v)
+        M, C, D, g = vm.composite_terms(q, v)
+        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+            assert _close(want, got) < 1e-12
+        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()

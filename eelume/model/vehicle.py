@@ -336,6 +336,7 @@ class VehicleModel:
         """Pickled without the symbolic and compiled caches (rebuilt on first use)."""
         state = self.__dict__.copy()
         state["_symbolic"] = state["_compiled"] = None
+        state.pop("_composite", None)
         return state
 
     # ------------------------------------------------------------------ dynamics
@@ -345,6 +346,20 @@ class VehicleModel:
         if self.backend == "compiled":
             return DynamicsTerms(q=q, v=v, **self._compiled_backend().terms(q, v))
         return self._numpy_terms(q, v)
+
+    def composite_terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C, D_L, g) of :meth:`terms` in O(n^2) by composite 6x6 inertias
+        (:mod:`eelume.model.composite`; long chains, the structured controller chain); equal to
+        :meth:`terms` to rounding, on either backend."""
+        q, v = self.check_state(q, v)
+        composite = self.__dict__.get("_composite")
+        if composite is None:
+            from eelume.model.composite import CompositeTerms
+
+            composite = self._composite = CompositeTerms(self)
+        return composite.terms(q, v)
 
     def _numpy_terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
         """The NumPy backend of :meth:`terms`: Pinocchio's algorithms sharing one kinematic
