@@ -97,7 +97,9 @@ class CompositeTerms:
         self.I_joint, self.D_joint = I_a, D_s
         self.joints = list(range(1, nj))
 
-    def terms(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+    def terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (module doc)."""
         model, data, vm = self.model, self.data, self.vm
         s = vm.inertia_scale
