@@ -1,0 +1,200 @@
+"""Long snakes (issue 11, target 4): us per controller step vs the number of joints n for the
+structured chain (``projectors="structured"``, controllers._chain, with the model's
+``composite_terms``) and the NumPy reference (the literal chain), interleaved in one run.
+
+    python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run1.json  # + .png
+    python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run1.json  # re-plot
+
+Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector position
+> orientation > joints, law sliding, the controller model's M, C, D_L, g as ``eelume bench``
+builds it: compiled), 64 seeded states (seed 4, times in [0, 10] s). Per size: the reference
+and the structured step are timed call by call (``controller.command``, no allocation) in
+blocks of 50, after a warm-up; the structured step is split into its model terms
+(``composite_terms``), the tasks (``stack.evaluate``) and the rest (chain, law, checks), each
+timed alone on the same states. tau of both is compared on every state (``max_rel_diff``).
+The fitted log-log slope of the median over all sizes is reported against n (joints) and nv.
+
+BLAS single-threaded (OPENBLAS_NUM_THREADS=1 is set before NumPy is imported).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+SIZES = (8, 16, 24, 32, 48, 64)
+
+
+def slope(x, y) -> float:
+    """Least-squares log-log slope of y against x."""
+    return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
+
+
+def measure_size(n: int, directory: Path, calls: int, warmup: int) -> dict:
+    """One size: both steps interleaved, the structured step's phases, tau compared."""
+    from eelume.bench.harness import _states, snake_setup, stats, time_calls
+
+    t0 = time.perf_counter()
+    plant, ref, q0 = snake_setup(n, directory)
+    fast = ref.replace(projectors="structured")
+    states = _states(plant.model, q0, 64, 4, 10.0)
+    worst = 0.0
+    for t, q, v in states:  # warms both (builds the compiled terms on a cold cache)
+        a, b = ref.command(t, q, v), fast.command(t, q, v)
+        worst = max(worst, float(np.abs(a - b).max() / np.abs(a).max()))
+    build = time.perf_counter() - t0
+    k = len(states)
+
+    def step(c):
+        def f(i):
+            t, q, v = states[i % k]
+            return c.command(t, q, v)
+
+        return f
+
+    times = time_calls({"structured": step(fast), "reference": step(ref)}, calls, warmup)
+    res = {name: {**stats(arr), "min": float(arr.min())} for name, arr in times.items()}
+    vm, stack = fast.model, fast.stack
+    phases = time_calls(
+        {
+            "terms": lambda i: vm.composite_terms(states[i % k][1], states[i % k][2]),
+            "tasks": lambda i: stack.evaluate(states[i % k][1], states[i % k][2]),
+        },
+        max(calls // 4, 50),
+        warmup,
+    )
+    ph = {name: float(np.median(arr)) for name, arr in phases.items()}
+    ph["chain_law_checks"] = res["structured"]["median"] - ph["terms"] - ph["tasks"]
+    return {
+        "n_joints": n,
+        "dof": plant.nv,
+        "us": res,
+        "structured_phases_us": ph,
+        "ratio": res["reference"]["median"] / res["structured"]["median"],
+        "max_rel_diff": worst,
+        "fallbacks": fast.fallbacks,
+        "setup_s": build,
+    }
+
+
+def measure(sizes, calls: int, warmup: int, log=print) -> dict:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            row = measure_size(n, Path(tmp) / f"snake{n}", calls, warmup)
+            rows.append(row)
+            us = row["us"]
+            log(
+                f"n = {n} (nv {row['dof']}): structured {us['structured']['median']:.0f} us, "
+                f"reference {us['reference']['median']:.0f} us, ratio {row['ratio']:.1f}, "
+                f"max rel diff {row['max_rel_diff']:.1e}, phases {row['structured_phases_us']}"
+            )
+    n_j = [r["n_joints"] for r in rows]
+    nv = [r["dof"] for r in rows]
+    med = {s: [r["us"][s]["median"] for r in rows] for s in ("structured", "reference")}
+    fits = {
+        s: {"vs_n_joints": slope(n_j, y), "vs_nv": slope(nv, y)} if len(rows) > 1 else {}
+        for s, y in med.items()
+    }
+    return {"rows": rows, "slopes": fits}
+
+
+def plot(result: dict, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+
+    rows = result["rows"]
+    n = np.array([r["n_joints"] for r in rows], dtype=float)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    labels = {
+        "reference": ("NumPy reference (literal projector chain)", "s-"),
+        "structured": ('projectors="structured" (O(n^2) chain + composite terms)', "o-"),
+    }
+    for name, (label, style) in labels.items():
+        med = np.array([r["us"][name]["median"] for r in rows])
+        lo = np.array([r["us"][name]["min"] for r in rows])
+        p95 = np.array([r["us"][name]["p95"] for r in rows])
+        k = slope(n, med) if len(n) > 1 else float("nan")
+        (line,) = ax.loglog(n, med, style, label=f"{label}; log-log slope {k:.2f}")
+        ax.fill_between(n, lo, p95, color=line.get_color(), alpha=0.15, lw=0)  # min .. p95
+    y_last = rows[-1]["us"]["structured"]["median"]
+    for p, style in ((2, ":"), (3, "--")):
+        ax.loglog(n, y_last * (n / n[-1]) ** p, "k" + style, lw=0.8, label=f"O(n^{p})")
+    ratio = rows[-1]["ratio"]
+    ax.set_title(
+        f"Controller step vs joints (median; band min..p95); at n = {int(n[-1])}: "
+        f"{ratio:.1f}x the reference",
+        fontsize=9,
+    )
+    ax.set_xlabel("joints n (Eelume-like snake, nv = n + 6)")
+    ax.set_ylabel("controller.command, us per step")
+    ax.set_xticks(n, [f"{int(x)}" for x in n])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    tmp = out.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=130)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)  # never a half-written result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--json", type=Path, help="write the results to this JSON file")
+    p.add_argument("--plot", type=Path, metavar="RESULT.json", help="only re-plot a saved run")
+    p.add_argument("--out", type=Path, default=HERE / "long_snakes.png")
+    p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    p.add_argument("--calls", type=int, default=1000)
+    p.add_argument("--warmup", type=int, default=50)
+    args = p.parse_args(argv)
+    if args.plot:
+        result = json.loads(args.plot.read_text())
+    else:
+        import subprocess
+
+        started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+        result = measure(
+            args.sizes, args.calls, args.warmup, log=lambda s: print(s, file=sys.stderr)
+        )
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True
+        ).stdout.strip()
+        result["meta"] = {
+            "started": started,
+            "commit": commit,
+            "calls": args.calls,
+            "warmup": args.warmup,
+            "load_average_end": list(os.getloadavg()),
+        }
+        if args.json:
+            write_json(args.json, result)
+    print(json.dumps(result.get("slopes", {}), indent=1))
+    print(plot(result, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
