@@ -38,13 +38,35 @@ if TYPE_CHECKING:
 __all__ = ["CompositeTerms"]
 
 
-def _skew_rows(a: np.ndarray) -> np.ndarray:
-    """S(a) for a of shape (K, 3): (K, 3, 3)."""
-    s = np.zeros((a.shape[0], 3, 3))
-    s[:, 0, 1], s[:, 0, 2] = -a[:, 2], a[:, 1]
-    s[:, 1, 0], s[:, 1, 2] = a[:, 2], -a[:, 0]
-    s[:, 2, 0], s[:, 2, 1] = -a[:, 1], a[:, 0]
-    return s
+# S(a) (a x b = S(a) b) as (row, column, component of a, sign), for one-shot batched fills
+_SKEW = np.array(
+    [[0, 1, 2, -1], [0, 2, 1, 1], [1, 0, 2, 1], [1, 2, 0, -1], [2, 0, 1, -1], [2, 1, 0, 1]]
+)
+
+
+def _skew_blocks(blocks: list[tuple[int, int, int, float]]) -> tuple[np.ndarray, ...]:
+    """Index arrays filling sign * S(w[:, o:o+3]) into rows r0.., columns c0.. of a (K, 6, 6)
+    array, for every (r0, c0, o, sign) of ``blocks``: out[:, R, C] = w[:, K] * G."""
+    R, C, K, G = [], [], [], []
+    for r0, c0, o, sign in blocks:
+        R += list(r0 + _SKEW[:, 0])
+        C += list(c0 + _SKEW[:, 1])
+        K += list(o + _SKEW[:, 2])
+        G += list(sign * _SKEW[:, 3])
+    return np.array(R), np.array(C), np.array(K), np.array(G, dtype=float)
+
+
+# Fossen's C(nu) with a = M nu: [[0, -S(a1)], [-S(a1), -S(a2)]]
+_CORIOLIS = _skew_blocks([(0, 3, 0, -1.0), (3, 0, 0, -1.0), (3, 3, 3, -1.0)])
+# ad(V) of a motion V = [v; w]: [[S(w), S(v)], [0, S(w)]]
+_AD = _skew_blocks([(0, 0, 3, 1.0), (0, 3, 0, 1.0), (3, 3, 3, 1.0)])
+
+
+def _fill(spec: tuple[np.ndarray, ...], w: np.ndarray) -> np.ndarray:
+    R, C, K, G = spec
+    out = np.zeros((w.shape[0], 6, 6))
+    out[:, R, C] = w[:, K] * G
+    return out
 
 
 class CompositeTerms:
@@ -72,12 +94,14 @@ class CompositeTerms:
         supports = desc[np.ix_(col_joint, col_joint)]  # [a, b]: joint of a supports joint of b
         self.upper = supports.astype(bool)  # the joint of b is the deeper one (or the same)
         self.lower = supports.T.astype(bool) & ~self.upper  # the joint of a is deeper
+        self.serial = bool(np.all(self.upper | self.lower))  # every pair related (a chain)
+        self.triu = np.triu(np.ones((model.nv, model.nv), dtype=bool))  # crba fills a <= b
         # per joint, in its frame: added mass, symmetrised linear damping, buoyancy wrench data
         I_a = np.zeros((nj, 6, 6))
         D_s = np.zeros((nj, 6, 6))
-        self.buoy: list[tuple[int, np.ndarray]] = []  # (joint, centre of buoyancy in it) per link
-        self.buoy_force = np.zeros(0)
-        forces = []
+        # buoyancy per joint: sum of rho g V_k and of rho g V_k c_k (c_k in the joint frame)
+        F_b = np.zeros(nj)
+        Fc_b = np.zeros((nj, 3))
         if vm.hydro is not None:
             fluid = vm.hydro.fluid
             for k, f in enumerate(vm.link_frame_ids):
@@ -89,11 +113,10 @@ class CompositeTerms:
                     if vm.linear_damping:
                         DL = vm._DL[k]
                         D_s[j] += X.T @ (0.5 * (DL + DL.T)) @ X
-                self.buoy.append((j, frame.placement.act(vm._cob[k])))
-                forces.append(fluid.density * fluid.gravity * vm._volume[k])
-        self.buoy_force = np.array(forces)
-        self.buoy_joint = np.array([j for j, _ in self.buoy], dtype=int)
-        self.buoy_point = np.array([p for _, p in self.buoy]).reshape(-1, 3)
+                F = fluid.density * fluid.gravity * vm._volume[k]
+                F_b[j] += F
+                Fc_b[j] += F * frame.placement.act(vm._cob[k])
+        self.F_b, self.Fc_b = F_b, Fc_b
         self.I_joint, self.D_joint = I_a, D_s
         self.joints = list(range(1, nj))
 
@@ -104,10 +127,10 @@ class CompositeTerms:
         model, data, vm = self.model, self.data, self.vm
         s = vm.inertia_scale
         M_rb = pin.crba(model, data, q)
-        M_rb = np.triu(M_rb) + np.triu(M_rb, 1).T
+        M_rb = np.where(self.triu, M_rb, M_rb.T)
         C_rb = pin.computeCoriolisMatrix(model, data, q, v)
         g = pin.computeGeneralizedGravity(model, data, q).copy()
-        pin.computeJointJacobiansTimeVariation(model, data, q, v)  # data.J, data.dJ, data.ov
+        pin.computeJointJacobiansTimeVariation(model, data, q, v)  # data.J, data.dJ
         Jw, dJw = data.J, data.dJ
         nj = model.njoints
         # world <- joint: X_j = Ad(oMi_j^-1); world velocity V^w_j = sum of supporting columns
@@ -116,45 +139,41 @@ class CompositeTerms:
         XT = X.transpose(0, 2, 1)
         Iw = XT @ self.I_joint @ X
         Dw = XT @ self.D_joint @ X
-        # N^w = C(I^w, V^w) - I^w ad(V^w): Fossen's C(nu) = [[0, -S(a1)], [-S(a1), -S(a2)]]
+        # N^w = C(I^w, V^w) - I^w ad(V^w)
         h = (Iw @ Vw[:, :, None])[:, :, 0]
-        S1, S2 = _skew_rows(h[:, :3]), _skew_rows(h[:, 3:])
-        Nw = np.zeros((nj, 6, 6))
-        Nw[:, :3, 3:] = -S1
-        Nw[:, 3:, :3] = -S1
-        Nw[:, 3:, 3:] = -S2
-        adV = np.zeros((nj, 6, 6))
-        Sw = _skew_rows(Vw[:, 3:])
-        adV[:, :3, :3] = Sw
-        adV[:, :3, 3:] = _skew_rows(Vw[:, :3])
-        adV[:, 3:, 3:] = Sw
-        Nw -= Iw @ adV
-        # subtree sums (composite), gathered per column
-        desc, cj = self.desc, self.col_joint
-        Ic = (desc @ Iw.reshape(nj, 36)).reshape(nj, 6, 6)[cj]
-        Nc = (desc @ Nw.reshape(nj, 36)).reshape(nj, 6, 6)[cj]
-        Dc = (desc @ Dw.reshape(nj, 36)).reshape(nj, 6, 6)[cj]
+        Nw = _fill(_CORIOLIS, h) - Iw @ _fill(_AD, Vw)
+        # buoyancy: rho g V up (R_j^T e_z = X_j[:3, 2]) at the centre of buoyancy, joint frame
+        u = X[:, :3, 2]
+        f = np.concatenate([self.F_b[:, None] * u, np.cross(self.Fc_b, u)], axis=1)
+        fw = (XT @ f[:, :, None])[:, :, 0]  # world wrench at the origin
+        # subtree sums (composite) of all four at once, gathered per column
+        Z = self.desc @ np.concatenate(
+            [Iw.reshape(nj, 36), Nw.reshape(nj, 36), Dw.reshape(nj, 36), fw], axis=1
+        )
+        Z = Z[self.col_joint]
+        n = Z.shape[0]
+        Ic = Z[:, :36].reshape(n, 6, 6)
+        Nc = Z[:, 36:72].reshape(n, 6, 6)
+        Dc = Z[:, 72:108].reshape(n, 6, 6)
         JwT = Jw.T  # (n, 6)
         Jcol, dJcol = JwT[:, :, None], dJw.T[:, :, None]
-        up, lo = self.upper, self.lower
+        g -= np.einsum("ab,ab->a", JwT, Z[:, 108:])
         P = JwT @ (Ic @ Jcol)[:, :, 0].T  # [a, b] = J_a^T Ic_b J_b
-        M_a = np.where(up, P, 0.0) + np.where(lo, P.T, 0.0)
         PD = JwT @ (Dc @ Jcol)[:, :, 0].T
-        D_l = np.where(up, PD, 0.0) + np.where(lo, PD.T, 0.0)
-        F1 = (Ic @ dJcol + Nc @ Jcol)[:, :, 0].T
+        PC = JwT @ (Ic @ dJcol + Nc @ Jcol)[:, :, 0].T
         GH = np.concatenate(  # [Ic_a^T J_a, Nc_a^T J_a] (n, 12)
             [(Ic.transpose(0, 2, 1) @ Jcol)[:, :, 0], (Nc.transpose(0, 2, 1) @ Jcol)[:, :, 0]],
             axis=1,
         )
-        C_a = np.where(up, JwT @ F1, 0.0) + np.where(lo, GH @ np.vstack([dJw, Jw]), 0.0)
-        if self.buoy_force.size:  # rho g V up at the centre of buoyancy, in the joint frame
-            jb = self.buoy_joint
-            f = np.zeros((len(jb), 6))
-            f[:, :3] = self.buoy_force[:, None] * X[jb, :3, 2]  # R_j^T e_z (X_j[:3, :3] = R^T)
-            f[:, 3:] = np.cross(self.buoy_point, f[:, :3])
-            fw = (XT[jb] @ f[:, :, None])[:, :, 0]  # world wrench at the origin
-            fj = np.zeros((nj, 6))
-            np.add.at(fj, jb, fw)
-            fc = (desc @ fj)[cj]  # subtree wrench per column
-            g -= np.einsum("ab,ab->a", JwT, fc)
+        PC2 = GH @ np.vstack([dJw, Jw])
+        up = self.upper
+        if self.serial:
+            M_a = np.where(up, P, P.T)
+            D_l = np.where(up, PD, PD.T)
+            C_a = np.where(up, PC, PC2)
+        else:
+            lo = self.lower
+            M_a = np.where(up, P, 0.0) + np.where(lo, P.T, 0.0)
+            D_l = np.where(up, PD, 0.0) + np.where(lo, PD.T, 0.0)
+            C_a = np.where(up, PC, 0.0) + np.where(lo, PC2, 0.0)
         return s * (M_rb + M_a), s * (C_rb + C_a), D_l, g
