@@ -7,7 +7,7 @@ structured chain (``projectors="structured"``, controllers._chain, with the mode
 
 Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector position
 > orientation > joints, law sliding, the controller model's M, C, D_L, g as ``eelume bench``
-builds it: compiled), 64 seeded states (seed 4, times in [0, 10] s). Per size: the reference
+builds it: compiled; ``--reference-model numpy`` for the NumPy backend), 64 seeded states (seed 4, times in [0, 10] s). Per size: the reference
 and the structured step are timed call by call (``controller.command``, no allocation) in
 blocks of 50, after a warm-up; the structured step is split into its model terms
 (``composite_terms``), the tasks (``stack.evaluate``) and the rest (chain, law, checks), each
@@ -42,12 +42,12 @@ def slope(x, y) -> float:
     return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
 
 
-def measure_size(n: int, directory: Path, calls: int, warmup: int) -> dict:
+def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_model: str) -> dict:
     """One size: both steps interleaved, the structured step's phases, tau compared."""
     from eelume.bench.harness import _states, snake_setup, stats, time_calls
 
     t0 = time.perf_counter()
-    plant, ref, q0 = snake_setup(n, directory)
+    plant, ref, q0 = snake_setup(n, directory, model_backend=reference_model)
     fast = ref.replace(projectors="structured")
     states = _states(plant.model, q0, 64, 4, 10.0)
     worst = 0.0
@@ -89,11 +89,11 @@ def measure_size(n: int, directory: Path, calls: int, warmup: int) -> dict:
     }
 
 
-def measure(sizes, calls: int, warmup: int, log=print) -> dict:
+def measure(sizes, calls: int, warmup: int, reference_model: str, log=print) -> dict:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            row = measure_size(n, Path(tmp) / f"snake{n}", calls, warmup)
+            row = measure_size(n, Path(tmp) / f"snake{n}", calls, warmup, reference_model)
             rows.append(row)
             us = row["us"]
             log(
@@ -169,6 +169,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     p.add_argument("--calls", type=int, default=1000)
     p.add_argument("--warmup", type=int, default=50)
+    p.add_argument(
+        "--reference-model",
+        choices=("compiled", "numpy"),
+        default="compiled",
+        help="the controller model's backend for the reference (compiled: as eelume bench; "
+        "numpy: Pinocchio + NumPy, nothing to build)",
+    )
     args = p.parse_args(argv)
     if args.plot:
         result = json.loads(args.plot.read_text())
@@ -177,7 +184,11 @@ def main(argv: list[str] | None = None) -> int:
 
         started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
         result = measure(
-            args.sizes, args.calls, args.warmup, log=lambda s: print(s, file=sys.stderr)
+            args.sizes,
+            args.calls,
+            args.warmup,
+            args.reference_model,
+            log=lambda s: print(s, file=sys.stderr),
         )
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True
@@ -187,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             "commit": commit,
             "calls": args.calls,
             "warmup": args.warmup,
+            "reference_model": args.reference_model,
             "load_average_end": list(os.getloadavg()),
         }
         if args.json:
