@@ -5,14 +5,15 @@ structured chain (``projectors="structured"``, controllers._chain, with the mode
     python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run1.json  # + .png
     python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run1.json  # re-plot
 
-Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector position
-> orientation > joints, law sliding, the controller model's M, C, D_L, g as ``eelume bench``
-builds it: compiled; ``--reference-model numpy`` for the NumPy backend), 64 seeded states (seed 4, times in [0, 10] s). Per size: the reference
-and the structured step are timed call by call (``controller.command``, no allocation) in
-blocks of 50, after a warm-up; the structured step is split into its model terms
-(``composite_terms``), the tasks (``stack.evaluate``) and the rest (chain, law, checks), each
-timed alone on the same states. tau of both is compared on every state (``max_rel_diff``).
-The fitted log-log slope of the median over all sizes is reported against n (joints) and nv.
+Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector
+position > orientation > joints, law sliding; the controller model's M, C, D_L, g of the
+reference as ``eelume bench`` builds them: compiled, or ``--reference-model numpy``), 64 seeded
+states (seed 4, times in [0, 10] s). Per size: the reference and the structured step are timed
+call by call (``controller.command``, no allocation) in blocks of 50, after a warm-up; the
+structured step is split into its model terms (``composite_terms``), the tasks
+(``stack.evaluate``) and the rest (chain, law, checks), each timed alone on the same states. tau
+of both is compared on every state (``max_rel_diff``). The fitted log-log slope of the median
+over all sizes is reported against n (joints) and nv.
 
 BLAS single-threaded (OPENBLAS_NUM_THREADS=1 is set before NumPy is imported).
 """
