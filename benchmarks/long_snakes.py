@@ -43,6 +43,27 @@ def slope(x, y) -> float:
     return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
 
 
+def time_interleaved(fns: dict, n: int, warmup: int, block: int = 50) -> dict:
+    """Per-call wall time and CPU time of this process [us] of each fn(i), interleaved in
+    blocks (as ``eelume.bench.harness.time_calls``); CPU time is less sensitive to the other
+    processes of a loaded machine (it does not count the time spent waiting for a core)."""
+    for fn in fns.values():
+        for i in range(warmup):
+            fn(i)
+    wall = {k: np.empty(n) for k in fns}
+    cpu = {k: np.empty(n) for k in fns}
+    clock, pclock = time.perf_counter_ns, time.process_time_ns
+    for start in range(0, n, block):
+        for name, fn in fns.items():
+            w, c = wall[name], cpu[name]
+            for i in range(start, min(n, start + block)):
+                t0, c0 = clock(), pclock()
+                fn(i)
+                c[i] = pclock() - c0
+                w[i] = clock() - t0
+    return {k: (wall[k] / 1e3, cpu[k] / 1e3) for k in fns}
+
+
 def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_model: str) -> dict:
     """One size: both steps interleaved, the structured step's phases, tau compared."""
     from eelume.bench.harness import _states, snake_setup, stats, time_calls
@@ -65,8 +86,11 @@ def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_mod
 
         return f
 
-    times = time_calls({"structured": step(fast), "reference": step(ref)}, calls, warmup)
-    res = {name: {**stats(arr), "min": float(arr.min())} for name, arr in times.items()}
+    times = time_interleaved({"structured": step(fast), "reference": step(ref)}, calls, warmup)
+    res = {
+        name: {**stats(w), "min": float(w.min()), "cpu_median": float(np.median(c))}
+        for name, (w, c) in times.items()
+    }
     vm, stack = fast.model, fast.stack
     phases = time_calls(
         {
@@ -84,6 +108,7 @@ def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_mod
         "us": res,
         "structured_phases_us": ph,
         "ratio": res["reference"]["median"] / res["structured"]["median"],
+        "ratio_cpu": res["reference"]["cpu_median"] / res["structured"]["cpu_median"],
         "max_rel_diff": worst,
         "fallbacks": fast.fallbacks,
         "setup_s": build,
@@ -99,16 +124,18 @@ def measure(sizes, calls: int, warmup: int, reference_model: str, log=print) -> 
             us = row["us"]
             log(
                 f"n = {n} (nv {row['dof']}): structured {us['structured']['median']:.0f} us, "
-                f"reference {us['reference']['median']:.0f} us, ratio {row['ratio']:.1f}, "
+                f"reference {us['reference']['median']:.0f} us, ratio {row['ratio']:.1f} "
+                f"(CPU time {row['ratio_cpu']:.1f}), "
                 f"max rel diff {row['max_rel_diff']:.1e}, phases {row['structured_phases_us']}"
             )
     n_j = [r["n_joints"] for r in rows]
     nv = [r["dof"] for r in rows]
-    med = {s: [r["us"][s]["median"] for r in rows] for s in ("structured", "reference")}
-    fits = {
-        s: {"vs_n_joints": slope(n_j, y), "vs_nv": slope(nv, y)} if len(rows) > 1 else {}
-        for s, y in med.items()
-    }
+    fits = {}
+    for s in ("structured", "reference"):
+        for key in ("median", "cpu_median"):
+            y = [r["us"][s][key] for r in rows]
+            if len(rows) > 1:
+                fits[f"{s}_{key}"] = {"vs_n_joints": slope(n_j, y), "vs_nv": slope(nv, y)}
     return {"rows": rows, "slopes": fits}
 
 
@@ -133,6 +160,9 @@ def plot(result: dict, out: Path) -> Path:
         k = slope(n, med) if len(n) > 1 else float("nan")
         (line,) = ax.loglog(n, med, style, label=f"{label}; log-log slope {k:.2f}")
         ax.fill_between(n, lo, p95, color=line.get_color(), alpha=0.15, lw=0)  # min .. p95
+        if all("cpu_median" in r["us"][name] for r in rows):
+            cpu = np.array([r["us"][name]["cpu_median"] for r in rows])
+            ax.loglog(n, cpu, "--", color=line.get_color(), lw=0.9, label=f"{name}, CPU time")
     y_last = rows[-1]["us"]["structured"]["median"]
     for p, style in ((2, ":"), (3, "--")):
         ax.loglog(n, y_last * (n / n[-1]) ** p, "k" + style, lw=0.8, label=f"O(n^{p})")
