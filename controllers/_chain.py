@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -86,23 +86,48 @@ def structured_support(ctl: TaskPriorityController) -> str | None:
     return None
 
 
-_potrf, _potrs = sla.lapack.dpotrf, sla.lapack.dpotrs  # Cholesky without SciPy's wrappers
+# LAPACK without the Python layers of numpy.linalg / scipy.linalg (a step makes ~20 calls)
+_potrf, _potrs = sla.lapack.dpotrf, sla.lapack.dpotrs
+_syevd, _geqrf, _gesv = sla.lapack.dsyevd, sla.lapack.dgeqrf, sla.lapack.dgesv
+_EYE: dict[int, np.ndarray] = {}
+
+
+def _eye(k: int) -> np.ndarray:
+    """I_k, made once per size (read-only: LAPACK copies its right-hand side)."""
+    if k not in _EYE:
+        _EYE[k] = np.eye(k)
+        _EYE[k].flags.writeable = False
+    return _EYE[k]
 
 
 def _inv(A: np.ndarray) -> np.ndarray:
-    """A^-1 of a small (p x p) SPD matrix, symmetrised. A lost rank is caught before (the
-    Assumption-4 numbers) or raises LinAlgError."""
-    X = np.linalg.inv(A)
+    """A^-1 of a small (p x p) SPD matrix by Cholesky, symmetrised; LinAlgError if A is not
+    positive definite (the literal chain then decides)."""
+    c, info = _potrf(A, lower=1, clean=0)
+    if info != 0:
+        raise np.linalg.LinAlgError("not positive definite")
+    X, info = _potrs(c, _eye(A.shape[0]), lower=1)
     return 0.5 * (X + X.T)
+
+
+def _eigvalsh(A: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a symmetric matrix (ascending)."""
+    w, _, info = _syevd(A, compute_v=0, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("eigenvalues did not converge")
+    return w
 
 
 def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     """Eigenvalues of I_n + U Phi U^T (Phi symmetric) that can differ from 1, plus 1 itself
     when U has fewer columns than rows: U = Q R, spectrum = 1 and eig(I + R Phi R^T)."""
-    n = U.shape[0]
-    R = cast(np.ndarray, np.linalg.qr(U, mode="r"))  # economic: (min(n, k), k)
+    n, k = U.shape
+    qr, _, _, info = _geqrf(U)
+    if info != 0:
+        raise np.linalg.LinAlgError("QR failed")
+    R = np.triu(qr[: min(n, k)])  # economic R: (min(n, k), k)
     core = R @ Phi @ R.T
-    lam = 1.0 + np.linalg.eigvalsh(0.5 * (core + core.T))
+    lam = 1.0 + _eigvalsh(0.5 * (core + core.T))
     return np.append(lam, 1.0) if R.shape[0] < n else lam
 
 
@@ -285,7 +310,7 @@ class StructuredStep:
                 coupling = Ji.T @ c - Mbar @ (Jbard @ zeta) - h @ (Jbar @ zeta)
                 out["JbarT"].append(lambda w, JbarT=Jbar.T: JbarT @ w)
                 G = Jbar @ Jbar.T
-                sig[k] = np.sqrt(max(np.linalg.eigvalsh(0.5 * (G + G.T))[0], 0.0))
+                sig[k] = np.sqrt(max(_eigvalsh(G)[0], 0.0))
                 Jbar_up[sl] = Jbar
                 o += dims[k]
             else:  # the selector level r: Q = [-A_B^-1 A_J ; I], never an m x m inverse
@@ -294,7 +319,9 @@ class StructuredStep:
                 B = Jp[iJ]  # S J^{M+}   (Jdot_r = 0)
                 Bd = Jp_dot[iJ]
                 A_J = A[:, iJ]
-                Rm = np.linalg.solve(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
+                _, _, Rm, info = _gesv(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
+                if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
+                    raise np.linalg.LinAlgError("A_B is singular")
                 MQ = M[:, iJ] - M[:, iB] @ Rm
                 Mbar = MQ[iJ] - Rm.T @ MQ[iB]  # Q^T M Q  (16)
                 Mbar = 0.5 * (Mbar + Mbar.T)
@@ -327,7 +354,7 @@ class StructuredStep:
         # Jbar_r Jbar_r^T = I - B A_J - A_J^T B^T + B A A^T B^T = I + U Phi U^T
         Phi = np.zeros((2 * p, 2 * p))
         Phi[:p, :p] = A @ A.T
-        Phi[:p, p:] = Phi[p:, :p] = -np.eye(p)
+        Phi[:p, p:] = Phi[p:, :p] = -_eye(p)
         lam_r = _identity_plus_lowrank_eigs(np.hstack([B, A_J.T]), Phi)
         # Jbar^T Jbar = I - E_B E_B^T + Jbar_up^T Jbar_up - A^T B^T S - S^T B A + A^T B^T B A
         V = np.zeros((n, 4 * p))
@@ -336,7 +363,7 @@ class StructuredStep:
         V[self._iJ, 2 * p : 3 * p] = B  # S^T B_r
         V[:, 3 * p :] = Jbar_up.T
         Psi = np.zeros((4 * p, 4 * p))
-        eye = np.eye(p)
+        eye = _eye(p)
         Psi[:p, :p] = -eye
         Psi[p : 2 * p, p : 2 * p] = B.T @ B
         Psi[p : 2 * p, 2 * p : 3 * p] = Psi[2 * p : 3 * p, p : 2 * p] = -eye
