@@ -260,91 +260,113 @@ class StructuredStep:
 
     def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
         """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
-        numbers of every level (module doc). Two Cholesky solves in all, on 2p and p columns."""
+        numbers of every level (module doc). Two Cholesky solves in all, on 2p and p columns;
+        the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate."""
         r = len(J)
         dims = [Jk.shape[0] for Jk in J]
-        p = sum(dims[:-1])
+        ends = np.cumsum([0, *dims[:-1]])
+        p = int(ends[-1])
         cM, info = _potrf(M, lower=1, clean=0)  # the only O(n^3) (n^3 / 3 flops)
         if info != 0:
             raise np.linalg.LinAlgError("M is not positive definite")
-        Jup, Jdup = np.vstack(J[:-1]), np.vstack(Jd[:-1])  # J^aug_{r-1} and its rate (p, n)
-        Mdot = C + C.T  # Mdot - 2C skew-symmetric (docs/control.md)
+        A, Ad = np.vstack(J[:-1]), np.vstack(Jd[:-1])  # J^aug_{r-1} and its rate (p, n)
         CD = C + D
         c = CD @ zeta
-        W_up, _ = _potrs(cM, np.hstack([Jup.T, Jdup.T]), lower=1)  # M^-1 [J^T, Jdot^T]
-        WJT, WJdT = W_up[:, :p], W_up[:, p:]
-        WdJT, _ = _potrs(cM, Mdot @ WJT, lower=1)
-        WdJT = -WdJT  # d/dt(M^-1) J^T = -M^-1 Mdot M^-1 J^T
-        out: dict[str, list[Any]] = {
-            key: [] for key in ("Mbar", "h", "B", "Bdot", "coupling", "JbarT", "xdot")
-        }
+        W_up, _ = _potrs(cM, np.hstack([A.T, Ad.T]), lower=1)  # M^-1 [A^T, Adot^T]
+        WAT, WAdT = W_up[:, :p], W_up[:, p:]
+        WdAT, _ = _potrs(cM, (C + C.T) @ WAT, lower=1)  # Mdot = C + C^T (docs/control.md)
+        WdAT = -WdAT  # d/dt(M^-1) A^T = -M^-1 Mdot M^-1 A^T
+        G = A @ WAT  # A M^-1 A^T
+        G = 0.5 * (G + G.T)
+        AdWAT = Ad @ WAT
+        Gd = AdWAT + AdWAT.T + A @ WdAT  # d/dt G
+        Gd = 0.5 * (Gd + Gd.T)
+        # levels k < r: B_k = G_{k,<k} G_{<k}^-1 (13), Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k})
+        # G_{<k}^-1; T = I - [B_k] (unit lower block-triangular), Jbar_up = T A (12)
+        T = np.eye(p)
+        Td = np.zeros((p, p))
+        Bs: list[np.ndarray] = [np.zeros((dims[0], 0))]
+        Bds: list[np.ndarray] = [np.zeros((dims[0], 0))]
+        for k in range(1, r - 1):
+            a, b = int(ends[k]), int(ends[k + 1])
+            Li = _inv(G[:a, :a])
+            B = G[a:b, :a] @ Li
+            Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
+            T[a:b, :a] = -B
+            Td[a:b, :a] = -Bd
+            Bs.append(B)
+            Bds.append(Bd)
+        Jbar_up = T @ A
+        Jbard_up = T @ Ad + Td @ A
+        WJbT = WAT @ T.T  # M^-1 Jbar_up^T
+        Gbar = T @ G @ T.T  # blockdiag(Mbar_k^-1) (16)
+        Mbd = np.zeros((p, p))
+        for k in range(r - 1):
+            sl = slice(int(ends[k]), int(ends[k + 1]))
+            Mbd[sl, sl] = _inv(Gbar[sl, sl])
+        Ji = WJbT @ Mbd  # the column blocks of Jbar^-1 of the higher levels
+        H = Ji.T @ (CD @ Ji) - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
+        Hbd = np.zeros((p, p))
+        Gram = Jbar_up @ Jbar_up.T
         sig = np.empty(r)
-        Jbar_up = np.empty((p, Jup.shape[1]))
-        cond = float("inf")
-        o = 0  # rows of the levels above
-        for k in range(r):
-            Jk, Jdk = J[k], Jd[k]
-            if k > 0:  # J^aug_k's dynamically consistent pseudo-inverse and its rate
-                A, Ad = Jup[:o], Jdup[:o]
-                W_AT = WJT[:, :o]
-                L = _inv(A @ W_AT)
-                Jp = W_AT @ L
-                Wdot_AT, W_ATdot = WdJT[:, :o], WJdT[:, :o]
-                S_dot = Ad @ W_AT + A @ Wdot_AT + A @ W_ATdot
-                Jp_dot = (Wdot_AT + W_ATdot) @ L - Jp @ (S_dot @ L)
-            out["xdot"].append(Jk @ zeta)
-            if k < r - 1:
-                sl = slice(o, o + dims[k])
-                if k == 0:
-                    B = Bd = np.zeros((dims[k], 0))
-                    Jbar, Jbard, Minv_JbarT = Jk, Jdk, WJT[:, sl]
-                else:
-                    B = Jk @ Jp  # (13)
-                    Bd = Jdk @ Jp + Jk @ Jp_dot
-                    Jbar = Jk - B @ A  # (12)
-                    Jbard = Jdk - Bd @ A - B @ Ad
-                    Minv_JbarT = WJT[:, sl] - W_AT @ B.T
-                Mbar = _inv(Jbar @ Minv_JbarT)  # (16)
-                Ji = Minv_JbarT @ Mbar  # column block of Jbar^-1
-                h = Ji.T @ (CD @ Ji) - Mbar @ (Jbard @ Ji)  # mu_ii + delta_ii (17)
-                coupling = Ji.T @ c - Mbar @ (Jbard @ zeta) - h @ (Jbar @ zeta)
-                out["JbarT"].append(lambda w, JbarT=Jbar.T: JbarT @ w)
-                G = Jbar @ Jbar.T
-                sig[k] = np.sqrt(max(_eigvalsh(G)[0], 0.0))
-                Jbar_up[sl] = Jbar
-                o += dims[k]
-            else:  # the selector level r: Q = [-A_B^-1 A_J ; I], never an m x m inverse
-                iJ, iB = self._iJ, self._iB
-                A, Ad = Jup, Jdup
-                B = Jp[iJ]  # S J^{M+}   (Jdot_r = 0)
-                Bd = Jp_dot[iJ]
-                A_J = A[:, iJ]
-                _, _, Rm, info = _gesv(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
-                if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
-                    raise np.linalg.LinAlgError("A_B is singular")
-                MQ = M[:, iJ] - M[:, iB] @ Rm
-                Mbar = MQ[iJ] - Rm.T @ MQ[iB]  # Q^T M Q  (16)
-                Mbar = 0.5 * (Mbar + Mbar.T)
-                CDQ = CD[:, iJ] - CD[:, iB] @ Rm
-                AdQ = Ad[:, iJ] - Ad[:, iB] @ Rm
-                h = (CDQ[iJ] - Rm.T @ CDQ[iB]) + (Mbar @ B) @ AdQ  # (17)
-                Az = A @ zeta
-                v_k = zeta[iJ] - B @ Az
-                Jbard_z = -(Bd @ Az) - B @ (Ad @ zeta)
-                coupling = (c[iJ] - Rm.T @ c[iB]) - Mbar @ Jbard_z - h @ v_k
+        for k in range(r - 1):
+            sl = slice(int(ends[k]), int(ends[k + 1]))
+            Hbd[sl, sl] = H[sl, sl]
+            sig[k] = np.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
+        v_up = Jbar_up @ zeta
+        coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta) - Hbd @ v_up
+        out: dict[str, list[Any]] = {
+            "Mbar": [],
+            "h": [],
+            "B": Bs,
+            "Bdot": Bds,
+            "coupling": [],
+            "JbarT": [],
+            "xdot": [Jk @ zeta for Jk in J],
+        }
+        for k in range(r - 1):
+            sl = slice(int(ends[k]), int(ends[k + 1]))
+            out["Mbar"].append(Mbd[sl, sl])
+            out["h"].append(H[sl, sl])
+            out["coupling"].append(coupling_up[sl])
+            out["JbarT"].append(lambda w, JbarT=Jbar_up[sl].T: JbarT @ w)
+        # the selector level r: J^{M+} of A, Q = [-A_B^-1 A_J ; I], never an m x m inverse
+        Gi = _inv(G)
+        Jp = WAT @ Gi
+        Jp_dot = (WdAT + WAdT - Jp @ Gd) @ Gi
+        iJ, iB = self._iJ, self._iB
+        B = Jp[iJ]  # S J^{M+}   (Jdot_r = 0)
+        Bd = Jp_dot[iJ]
+        A_J = A[:, iJ]
+        _, _, Rm, info = _gesv(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
+        if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
+            raise np.linalg.LinAlgError("A_B is singular")
+        MQ = M[:, iJ] - M[:, iB] @ Rm
+        Mbar = MQ[iJ] - Rm.T @ MQ[iB]  # Q^T M Q  (16)
+        Mbar = 0.5 * (Mbar + Mbar.T)
+        CDQ = CD[:, iJ] - CD[:, iB] @ Rm
+        AdQ = Ad[:, iJ] - Ad[:, iB] @ Rm
+        h = (CDQ[iJ] - Rm.T @ CDQ[iB]) + (Mbar @ B) @ AdQ  # (17)
+        Az = A @ zeta
+        v_r = zeta[iJ] - B @ Az
+        Jbard_z = -(Bd @ Az) - B @ (Ad @ zeta)
+        coupling = (c[iJ] - Rm.T @ c[iB]) - Mbar @ Jbard_z - h @ v_r
 
-                def JbarT_r(w: np.ndarray, B=B, A=A, iJ=iJ) -> np.ndarray:
-                    y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
-                    y[iJ] += w
-                    return y
+        def JbarT_r(w: np.ndarray) -> np.ndarray:
+            y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
+            y[iJ] += w
+            return y
 
-                out["JbarT"].append(JbarT_r)
-                sig[k], cond = self._assumption4_numbers(A, A_J, B, Jbar_up)
-            out["Mbar"].append(Mbar)
-            out["h"].append(h)
-            out["B"].append(B)
-            out["Bdot"].append(Bd)
-            out["coupling"].append(coupling)
+        sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, Jbar_up)
+        for key, value in (
+            ("Mbar", Mbar),
+            ("h", h),
+            ("B", B),
+            ("Bdot", Bd),
+            ("coupling", coupling),
+            ("JbarT", JbarT_r),
+        ):
+            out[key].append(value)
         return {**out, "sigma_min": sig, "cond": cond}
 
     def _assumption4_numbers(self, A, A_J, B, Jbar_up) -> tuple[float, float]:
