@@ -148,7 +148,7 @@ def plot(result: dict, out: Path) -> Path:
 
     rows = result["rows"]
     n = np.array([r["n_joints"] for r in rows], dtype=float)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
     labels = {
         "reference": ("NumPy reference (literal projector chain)", "s-"),
         "structured": ('projectors="structured" (O(n^2) chain + composite terms)', "o-"),
@@ -166,18 +166,18 @@ def plot(result: dict, out: Path) -> Path:
     y_last = rows[-1]["us"]["structured"]["median"]
     for p, style in ((2, ":"), (3, "--")):
         ax.loglog(n, y_last * (n / n[-1]) ** p, "k" + style, lw=0.8, label=f"O(n^{p})")
-    ratio = rows[-1]["ratio"]
+    last = rows[-1]
     ax.set_title(
         f"Controller step vs joints (median; band min..p95); at n = {int(n[-1])}: "
-        f"{ratio:.1f}x the reference",
-        fontsize=9,
+        f"{last['ratio']:.1f}x the reference (CPU time {last.get('ratio_cpu', float('nan')):.1f}x)",
+        fontsize=8,
     )
     ax.set_xlabel("joints n (Eelume-like snake, nv = n + 6)")
     ax.set_ylabel("controller.command, us per step")
     ax.set_xticks(n, [f"{int(x)}" for x in n])
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.14), frameon=False)
     fig.tight_layout()
     tmp = out.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=130)
