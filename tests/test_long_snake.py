@@ -199,3 +199,45 @@ def test_composite_terms_of_the_eelume():
         for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
             assert _close(want, got) < 1e-12
         assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+
+
+def test_benchmark_script_measures_plots_and_fits(tmp_path):
+    """benchmarks/long_snakes.py: the smallest snake (6 joints) measured for real (both steps
+    agree, nothing falls back), and the plot and the fitted slopes of a synthetic run."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "long_snakes.py"
+    spec = importlib.util.spec_from_file_location("long_snakes", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    row = mod.measure_size(6, tmp_path / "snake6", calls=20, warmup=2, reference_model="numpy")
+    assert row["dof"] == 12 and row["fallbacks"] == 0 and row["max_rel_diff"] < RTOL
+    assert set(row["us"]) == {"structured", "reference"} and row["ratio"] > 0
+    rows = []
+    for n in (8, 16, 32, 64):
+        us = {
+            name: {"median": c * n**p, "p95": 2 * c * n**p, "min": 0.5 * c * n**p}
+            for name, c, p in (("structured", 1.0, 2.0), ("reference", 3.0, 3.0))
+        }
+        rows.append({"n_joints": n, "dof": n + 6, "us": us, "ratio": 3.0 * n})
+    out = tmp_path / "long.png"
+    mod.plot({"rows": rows}, out)
+    assert out.stat().st_size > 1000
+    assert mod.slope([8, 16, 32, 64], [r["us"]["structured"]["median"] for r in rows]) == (
+        pytest.approx(2.0)
+    )
+
+
+def test_composite_terms_refuse_a_model_with_branches():
+    import pinocchio as pin
+
+    from eelume.errors import ParameterError
+    from eelume.model.vehicle import VehicleModel
+
+    vm = VehicleModel(pin.buildSampleModelHumanoid(), backend="numpy")  # legs, arms: branches
+    with pytest.raises(ParameterError, match="has branches"):
+        vm.composite_terms(vm.neutral(), np.zeros(vm.nv))

@@ -10,7 +10,8 @@ n^2) = O(n^3) for a snake of K ~ n links. Here (docs/model.md, "Composite evalua
   columns of the joints supporting link k. So J_k^T M_A,k J_k = S_k J^w^T I^w_k J^w S_k with
   I^w_k = X_k^T M_A,k X_k, and entry (a, b) of the sum is J^w_a^T Ic_d J^w_b, Ic_d the sum of
   I^w_k over the subtree of d, the deeper of the joints of columns a and b (zero if neither
-  supports the other): one (n x 6)(6 x n) product and a mask;
+  supports the other; a serial chain is required, a model with branches is refused): one
+  (n x 6)(6 x n) product and a mask;
 * the links of one joint are summed once, in that joint's frame (constant); per step only the
   joints' placements oMi (one 6x6 action matrix per joint) are read;
 * C_A = sum_k J_k^T (M_A,k Jdot_k + C_A,k(nu_k) J_k) with Jdot_k = X_k Jdot^w - ad(nu_k) J_k:
@@ -31,6 +32,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+
+from eelume.errors import ParameterError
 
 if TYPE_CHECKING:
     from eelume.model.vehicle import VehicleModel
@@ -94,7 +97,12 @@ class CompositeTerms:
         supports = desc[np.ix_(col_joint, col_joint)]  # [a, b]: joint of a supports joint of b
         self.upper = supports.astype(bool)  # the joint of b is the deeper one (or the same)
         self.lower = supports.T.astype(bool) & ~self.upper  # the joint of a is deeper
-        self.serial = bool(np.all(self.upper | self.lower))  # every pair related (a chain)
+        if not np.all(self.upper | self.lower):  # a branch: some columns unrelated
+            raise ParameterError(
+                f"composite_terms: model {model.name!r} has branches (joints neither supporting "
+                "nor supported by each other); it covers serial chains (a free-flyer and one "
+                "chain of joints) -- use VehicleModel.terms"
+            )
         self.triu = np.triu(np.ones((model.nv, model.nv), dtype=bool))  # crba fills a <= b
         # per joint, in its frame: added mass, symmetrised linear damping, buoyancy wrench data
         I_a = np.zeros((nj, 6, 6))
@@ -166,14 +174,8 @@ class CompositeTerms:
             axis=1,
         )
         PC2 = GH @ np.vstack([dJw, Jw])
-        up = self.upper
-        if self.serial:
-            M_a = np.where(up, P, P.T)
-            D_l = np.where(up, PD, PD.T)
-            C_a = np.where(up, PC, PC2)
-        else:
-            lo = self.lower
-            M_a = np.where(up, P, 0.0) + np.where(lo, P.T, 0.0)
-            D_l = np.where(up, PD, 0.0) + np.where(lo, PD.T, 0.0)
-            C_a = np.where(up, PC, 0.0) + np.where(lo, PC2, 0.0)
+        up = self.upper  # serial: every other pair has the joint of a deeper
+        M_a = np.where(up, P, P.T)
+        D_l = np.where(up, PD, PD.T)
+        C_a = np.where(up, PC, PC2)
         return s * (M_rb + M_a), s * (C_rb + C_a), D_l, g
