@@ -65,8 +65,9 @@ def test_the_study_files_are_the_paper_with_only_the_stated_changes():
         ), path.name
         assert sc.divergence_error == 0.75
         assert sc.sensing.noisy == (delay > 0)
+        assert sc.continuous_study is None  # the variants are sampled studies only
         for f in dataclasses.fields(sc):
-            if f.name in VARIED or f.name == "divergence_error":
+            if f.name in VARIED or f.name in ("divergence_error", "continuous_study"):
                 continue
             assert _same(getattr(sc, f.name), getattr(paper, f.name)), (path.name, f.name)
 
