@@ -52,6 +52,7 @@ import casadi as ca
 import numpy as np
 
 from controllers._numpy import NumpyStep
+from controllers.force_feedback import Remark4Terms
 from controllers.laws import LevelTerms
 from controllers.projectors import SingularityWarning
 from eelume.codegen import BufferedFunction, compile_functions
@@ -109,6 +110,8 @@ def chain_step(
     xd_ddot: list,
     law: Any,
     feedforward: str,
+    tau_ext: Any = None,
+    compliant: Sequence[bool] | None = None,
 ) -> dict[str, Any]:
     """tau of (19)-(20) with the reorganised chain (module doc), for NumPy arrays or SX.
 
@@ -117,6 +120,10 @@ def chain_step(
     arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
     ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
     coupling_i), tau = g + sum_i tau_level_i).
+
+    Remark 4 (:class:`~controllers.force_feedback.Remark4Terms`): ``tau_ext`` the measured
+    tau^_ext (None: no external-force feedback), ``compliant`` per level (default all), and
+    ``feedforward="actual"``; then the output also has ``f_ext`` (per level f^_ext,i).
     """
     la = _Linalg(ops)
     r = len(J)
@@ -167,6 +174,11 @@ def chain_step(
     Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
     tau = g
+    r4 = (
+        Remark4Terms(ops, tau_ext, compliant or (True,) * r, feedforward == "actual")
+        if feedforward == "actual" or tau_ext is not None
+        else None
+    )
     out: dict[str, Any] = {
         "F": [],
         "s": [],
@@ -183,9 +195,14 @@ def chain_step(
         coupling = Jik.T @ (Cy + Dy) - Mb @ Jbd_y[sl] - h_kk @ v_k
         xt = x_tilde[k]
         xtd = J[k] @ zeta - xd_dot[k]
-        if feedforward == "desired" and k > 0:
-            a = ops.concat(xd_dot[:k])
-            b = ops.concat(xd_ddot[:k])
+        if r4 is not None:
+            r4.external(Jik)  # f^_ext,k (25)
+        if feedforward in ("desired", "actual") and k > 0:
+            if r4 is not None and r4.actual:  # Remark 4 (b): the actual higher-level motion
+                a, b = r4.higher_motion()
+            else:
+                a = ops.concat(xd_dot[:k])
+                b = ops.concat(xd_ddot[:k])
             gamma = -(Mb @ (Bds[k] @ a + Bs[k] @ b)) - h_kk @ (Bs[k] @ a)
         else:
             gamma = 0 * xt
@@ -202,8 +219,12 @@ def chain_step(
         F = law.force(k, level)
         s = law.sliding_variable(k, xt, xtd)
         V = law.lyapunov(k, s, Mb, xt)
-        tau_level = Jbar[k].T @ (F + coupling)
+        F_fb = F if r4 is None else r4.feedback(k, F)  # Remark 4 (a)
+        tau_level = Jbar[k].T @ (F_fb + coupling)
         tau = tau + tau_level
+        if r4 is not None and r4.actual:  # Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)
+            Mbar_inv = Jbar[k] @ (Minv @ Jbar[k].T)
+            r4.record(k, Mbar_inv, h_kk, v_k, F, Bs[k], Bds[k], J[k] @ zeta)
         out["tau_level"].append(tau_level)
         out["F"].append(F)
         out["s"].append(s)
@@ -212,6 +233,7 @@ def chain_step(
         out["x_tilde_dot"].append(xtd)
     out["tau"] = tau
     out["Jbar"] = Jbar
+    out["f_ext"] = [] if r4 is None or tau_ext is None else r4.f_ext
     return out
 
 
@@ -421,6 +443,8 @@ class CompiledStep:
                 for part, expr in zip(parts, sym, strict=True):
                     part.append(expr)
             xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
+            # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
+            tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
             sl = self.slices
             x_tilde = [
                 _column(task.error(x[s_], xd[s_]), task.dim, task.name)
@@ -442,6 +466,8 @@ class CompiledStep:
                     [xddd[s_] for s_ in sl],
                     ctl.law,
                     ctl.feedforward,
+                    tau_ext=tau_hat[0] if tau_hat else None,
+                    compliant=ctl.compliant,
                 )
             diag = ca.vertcat(
                 xd,
@@ -454,6 +480,7 @@ class CompiledStep:
                 out["tau"],
                 t.g,
                 *out["tau_level"],
+                *out["f_ext"],
             )
             outputs = [
                 out["tau"],
@@ -463,9 +490,9 @@ class CompiledStep:
             ]
             f = ca.Function(
                 f"tpic_{ctl.law_name}",
-                [q, v, tt, *ext],
+                [q, v, tt, *ext, *tau_hat],
                 ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
-                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"],
+                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"] + ["tau_ext_hat"] * len(tau_hat),
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
         self.symbolic = f
@@ -483,6 +510,8 @@ class CompiledStep:
             reasons.append(f"the references of {names} are sampled in Python (not traceable)")
         if self.checks == "exact":
             reasons.append('checks="exact" (an SVD per step in NumPy)')
+        if self.ctl.force_feedback is not None:
+            reasons.append("force_feedback (the measured tau_ext comes from Python)")
         if reasons:
             return StepFusion(None, reason="; ".join(reasons))
         n, r = self.ctl.nv, self.ctl.r
@@ -512,6 +541,8 @@ class CompiledStep:
         for sl, ref in self._py_refs:
             sample = ref.evaluate(t)
             a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
+        if self.ctl.force_feedback is not None:  # Remark 4: tau^_ext, checked
+            a[6][:] = self.ctl.force_feedback.measure(t, q, v, self.ctl.nv)
         f()
         tau, diag, JbT, piv = f.res
         if not math.isfinite(float(tau.sum()) + float(piv.sum())):  # NaN / inf anywhere
@@ -546,6 +577,8 @@ class CompiledStep:
         M, C, D, g, x, JT, JdT = f.res
         M, C, D = M.reshape(n, n).T, C.reshape(n, n).T, D.reshape(n, n).T
         J_all, Jd_all = JT.reshape(n, n), JdT.reshape(n, n)
+        fb = ctl.force_feedback
+        tau_hat = None if fb is None else fb.measure(t, q, v, n)
         x_t = np.concatenate(
             [task.error(x[s], xd[s]) for task, s in zip(ctl.stack.tasks, sl, strict=True)]
         )
@@ -564,6 +597,8 @@ class CompiledStep:
                 [xddd[s] for s in sl],
                 ctl.law,
                 ctl.feedforward,
+                tau_hat,
+                ctl.compliant,
             )
         except np.linalg.LinAlgError:
             return self._fallback(t, q, v)
@@ -579,7 +614,7 @@ class CompiledStep:
             cat = np.concatenate
             V = np.array(out["V"], dtype=float)
             blocks = [cat(out[key]) for key in _DIAG_BLOCKS]
-            flat = cat([xd, x_t, *blocks, V, tau, g, *out["tau_level"]])
+            flat = cat([xd, x_t, *blocks, V, tau, g, *out["tau_level"], *out["f_ext"]])
             self._views(t, flat)
         else:
             self._diag = {"t": np.array(t), "tau": tau.copy()}
@@ -639,12 +674,16 @@ class CompiledStep:
         out.append(("tau_g", 7 * n + r, 8 * n + r, None))
         for k in range(r):
             out.append((f"tau_level_{k + 1}", (8 + k) * n + r, (9 + k) * n + r, None))
+        if self.ctl.force_feedback is not None:  # Remark 4: f^_ext,i after tau_level_r
+            base = (8 + r) * n + r
+            for k, sl in enumerate(self.slices):
+                out.append((f"f_ext_hat_{k + 1}", base + sl.start, base + sl.stop, None))
         return out
 
     def _views(self, t: float, flat: np.ndarray) -> None:
         """Diagnostics as read-only views of one fresh block [x_d | x~ | x~dot | s | F |
-        gamma_d | V | tau | tau_g | tau_level_1 .. tau_level_r] (the compiled function's
-        ``diagnostics`` output)."""
+        gamma_d | V | tau | tau_g | tau_level_1 .. tau_level_r (| f^_ext with force feedback)]
+        (the compiled function's ``diagnostics`` output)."""
         flat.flags.writeable = False
         exact = (self._sigma_min.copy(), self._cond) if self.checks == "exact" else None
         self._pending = (t, flat, exact)  # the dictionary is made when asked for

@@ -22,7 +22,7 @@ Top-down feedforward (docs/control.md, option ``feedforward``):
   higher-level motion, xdot_j = J_j zeta and xddot_j predicted by the higher levels' closed loops
   (22) with the measured external force of ``force_feedback`` (zero without it); with an exact
   model and sensor the top-down disturbance vanishes even while a higher level is pushed off
-  its reference (in contact). NumPy backend only.
+  its reference (in contact). Both backends (the compiled step takes tau^_ext as an input).
 
 External-force feedback (Remark 4 (a), option ``force_feedback``): with the measured tau^_ext
 decoupled per level, f^_ext,i = (Jbar^-T tau^_ext)_i, tau gains -sum_{i not in C} Jbar_i^T
@@ -77,8 +77,8 @@ class TaskPriorityController:
         feedforward: ``"desired"``, ``"off"`` or ``"actual"`` (see the module docstring).
         force_feedback: an :class:`~controllers.force_feedback.ExternalForceFeedback` (Remark 4:
             the measured external force removed from the non-compliant levels), or None.
-            ``"actual"`` and ``force_feedback`` are computed by the NumPy backend only (the
-            compiled backend raises BackendError).
+            Both backends compute ``"actual"`` and ``force_feedback`` (the compiled step with
+            tau^_ext as one more input; such a step is not fused into a compiled loop).
         eps: smoothing of sgn(s) ~ s / (|s| + eps) for ``"sliding_mode"`` (default 0.01).
         singularity: :class:`~controllers.projectors.SingularityPolicy` for Assumption 4.
         backend: how the step is computed, resolved once here. ``"compiled"`` (default): the
@@ -194,11 +194,6 @@ class TaskPriorityController:
         self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
         if backend == "numpy":
             self._step = self._oracle = NumpyStep(self)
-        elif force_feedback is not None or feedforward == "actual":
-            raise BackendError(
-                "external-force feedback (force_feedback=...) and feedforward='actual' "
-                "(Remark 4) are computed by the NumPy backend only; use backend='numpy'"
-            )
         else:
             lacks = missing(model, SymbolicModel) + [
                 f"stack.{a}" for a in missing(stack, SymbolicTaskStack)

@@ -23,19 +23,24 @@ tau^_ext = J_S^T W_meas) the controller can
 
 :class:`ExternalForceFeedback` is the controller option (``TaskPriorityController(...,
 force_feedback=...)``); :func:`decoupled_forces` and :func:`level_acceleration` are the two
-formulas above, used by the controller step.
+formulas above, used by the NumPy step (:mod:`controllers._numpy`, the literal projector chain).
+:class:`Remark4Terms` is the same per-level bookkeeping written once for NumPy arrays and CasADi
+SX (:mod:`eelume.ops`), used by the reorganised chain of the compiled backend
+(:func:`controllers._compiled.chain_step`), where tau^_ext is an input of the compiled step.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from eelume.errors import ControllerError, ShapeError, StateError
+from eelume.ops import ArrayOps
 
-__all__ = ["ExternalForceFeedback", "decoupled_forces", "level_acceleration"]
+__all__ = ["ExternalForceFeedback", "Remark4Terms", "decoupled_forces", "level_acceleration"]
 
 ExternalForceSource = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -116,3 +121,58 @@ def level_acceleration(
     xddot_i = vdot_i + B_i xddot^aug_{i-1} + Bdot_i xdot^aug_{i-1} (13)."""
     vdot = np.linalg.solve(Mbar, force - h @ v_level)
     return vdot + B @ xddot_aug_prev + Bdot @ xdot_aug_prev
+
+
+@dataclass
+class Remark4Terms:
+    """Remark 4 inside one controller step, level by level from the top, for NumPy arrays or
+    CasADi SX (``ops``; vectors 1-D for NumPy, columns for SX).
+
+    ``tau_ext``: the measured tau^_ext (nv) or None (no feedback (a): then every f^_ext,i = 0);
+    ``compliant``: per level, is it in C; ``actual``: ``feedforward="actual"`` (b). Per level k
+    the chain calls :meth:`external` (f^_ext,k from the Jbar^-1 column block, (25)), then, for
+    k > 0 and (b), :meth:`higher_motion` (xdot^aug_{k-1}, xddot^aug_{k-1} of the ACTUAL motion,
+    the arguments of gamma_k (23)-(24)), :meth:`feedback` (the term -f^_ext,k added to F_k in
+    (19) when k is not in C) and :meth:`record` (xdot_k, and xddot_k by (22) with the force
+    left on level k, from Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)). The same equations as
+    :func:`decoupled_forces` and :func:`level_acceleration` (module docstring)."""
+
+    ops: ArrayOps
+    tau_ext: Any
+    compliant: Sequence[bool]
+    actual: bool
+    f_ext: list[Any] = field(default_factory=list)
+    xdot: list[Any] = field(default_factory=list)
+    xddot: list[Any] = field(default_factory=list)
+
+    def external(self, Jbar_inv_k: Any) -> Any:
+        """f^_ext,k = (Jbar^-1)_k^T tau^_ext (m_k) [task force units]; None without (a)."""
+        f = None if self.tau_ext is None else Jbar_inv_k.T @ self.tau_ext
+        self.f_ext.append(f)
+        return f
+
+    def higher_motion(self) -> tuple[Any, Any]:
+        """(xdot^aug_{k-1}, xddot^aug_{k-1}) of the levels recorded so far (actual motion)."""
+        return self.ops.concat(self.xdot), self.ops.concat(self.xddot)
+
+    def feedback(self, k: int, F: Any) -> Any:
+        """F_k plus Remark 4 (a)'s -f^_ext,k when level k is not compliant."""
+        f = self.f_ext[k]
+        return F if f is None or self.compliant[k] else F - f
+
+    def record(
+        self, k: int, Mbar_inv: Any, h: Any, v_k: Any, F: Any, B: Any, Bdot: Any, xdot_k: Any
+    ) -> None:
+        """Level k's actual xdot_k and its xddot_k by its closed loop (22) under F_k and the
+        external force left on it ([k in C] f^_ext,k): vdot_k = Mbar_k^-1 (force - h_k v_k),
+        xddot_k = vdot_k + B_k xddot^aug_{k-1} + Bdot_k xdot^aug_{k-1} (13); only for (b)."""
+        if not self.actual:
+            return
+        f = self.f_ext[k]
+        force = F + f if f is not None and self.compliant[k] else F
+        xddot = Mbar_inv @ (force - h @ v_k)
+        if k > 0:
+            a, b = self.higher_motion()
+            xddot = xddot + B @ b + Bdot @ a
+        self.xdot.append(xdot_k)
+        self.xddot.append(xddot)

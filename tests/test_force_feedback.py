@@ -16,6 +16,8 @@ the lower levels) leaves an O(1) residual; the top level obeys its compliant loo
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -23,7 +25,7 @@ from contact_scenes import scene
 
 from controllers import ExternalForceFeedback
 from controllers.references import PiecewiseQuinticReference
-from eelume.errors import BackendError, ControllerError
+from eelume.errors import ControllerError, ShapeError, StateError
 from eelume.sim.contact import DockingContact, Interaction, PlaneContact
 from eelume.sim.force_sensor import ForceTorqueSensor
 
@@ -229,16 +231,87 @@ def test_force_feedback_validation() -> None:
         sc.controller("impedance", hold, backend="numpy", force_feedback=wall)
     with pytest.raises(ControllerError, match="feedforward must be 'desired', 'off' or 'actual'"):
         sc.controller("impedance", hold, backend="numpy", feedforward="measured")
-    # the compiled backend does not compute Remark 4: a clear error, never a silent difference
-    with pytest.raises(BackendError, match="NumPy backend only; use backend='numpy'"):
-        sc.controller("impedance", hold, force_feedback=ExternalForceFeedback(wall))
-    with pytest.raises(BackendError, match="NumPy backend only"):
-        sc.controller("impedance", hold, feedforward="actual")
-    bad = sc.controller(
-        "impedance",
-        hold,
-        backend="numpy",
-        force_feedback=ExternalForceFeedback(lambda t, q, v: np.zeros(3)),
+    for backend in ("numpy", "compiled"):  # the same checks on both backends
+        bad = sc.controller(
+            "impedance",
+            hold,
+            backend=backend,
+            build="function",
+            force_feedback=ExternalForceFeedback(lambda t, q, v: np.zeros(3)),
+        )
+        with pytest.raises(ShapeError, match=r"tau_ext of shape \(3,\), expected \(14,\)"):
+            bad.command(0.0, sc.setup.q_ref, np.zeros(14))
+        nan = sc.controller(
+            "impedance",
+            hold,
+            backend=backend,
+            build="function",
+            force_feedback=ExternalForceFeedback(lambda t, q, v: np.full(14, np.nan)),
+        )
+        with pytest.raises(StateError, match="non-finite tau_ext"):
+            nan.command(0.0, sc.setup.q_ref, np.zeros(14))
+
+
+@pytest.mark.parametrize(
+    ("law", "compliant", "feedforward"),
+    [
+        ("impedance", ("ee_position",), "desired"),  # (a) alone
+        ("impedance", ("ee_position", "ee_orientation"), "actual"),  # (a) + (b), |C| = 2
+        ("impedance", "none", "actual"),  # (b) alone (no measured force: f^_ext = 0)
+        ("sliding", None, "actual"),  # (a) + (b), the default C = {top level}
+        ("sliding", ("joints",), "off"),  # a C without the top level
+    ],
+)
+def test_compiled_backend_matches_numpy(law: str, compliant: Any, feedforward: str) -> None:
+    """Remark 4 on the compiled backend: tau and every diagnostic (f^_ext,i, gamma_i of the
+    actual motion, tau_level_i) equal the NumPy step (the literal projector chain) to 1e-8
+    relative on random states, times and measured tau^_ext (N(0, 20^2) N, N m; measured
+    <= 3e-12), and the feedback changes tau by O(0.1..1) (the comparison can fail). The compiled
+    function is evaluated by CasADi's virtual machine (``build="function"``: the same SX
+    function that ``"codegen"`` compiles in ~60 s); ``whole_step=False`` (compiled terms, the
+    reorganised chain in NumPy) agrees too."""
+    sc = scene()
+    p = sc.p_ref
+    measured = {"tau": np.zeros(14)}
+    fb = (
+        None
+        if compliant == "none"
+        else ExternalForceFeedback(lambda t, q, v: measured["tau"], compliant=compliant)
     )
-    with pytest.raises(Exception, match=r"tau_ext of shape \(3,\), expected \(14,\)"):
-        bad.command(0.0, sc.setup.q_ref, np.zeros(14))
+
+    def ref(t: float) -> tuple:
+        w = np.array([0.3, 0.5, 0.7])
+        return p + 0.02 * np.sin(w * t), 0.02 * w * np.cos(w * t), -0.02 * w**2 * np.sin(w * t)
+
+    opts = {"feedforward": feedforward, "force_feedback": fb}
+    numpy = sc.controller(law, ref, backend="numpy", **opts)
+    plain = sc.controller(law, ref, backend="numpy")  # the study's default: no Remark 4
+    compiled = [
+        sc.controller(law, ref, build="function", **opts),
+        sc.controller(law, ref, build="function", whole_step=False, **opts),
+    ]
+    rng = np.random.default_rng(15)
+    worst, change = 0.0, 0.0
+    for _ in range(6):
+        q = pin.integrate(sc.model, sc.setup.q_ref, 0.3 * rng.standard_normal(14))
+        v = rng.standard_normal(14)
+        t = float(rng.uniform(0.0, 5.0))
+        measured["tau"] = 20.0 * rng.standard_normal(14)
+        tau = numpy.command(t, q, v)
+        change = max(change, np.abs(tau - plain.command(t, q, v)).max() / np.abs(tau).max())
+        expected = numpy.diagnostics()
+        for ctl in compiled:
+            worst = max(worst, np.abs(ctl.command(t, q, v) - tau).max() / np.abs(tau).max())
+            got = ctl.diagnostics()
+            for key, value in expected.items():
+                if key.startswith(("sigma_min", "cond")):
+                    continue  # checks="fast" does not log them (as without Remark 4)
+                scale = max(1.0, float(np.abs(value).max()))
+                worst = max(worst, float(np.abs(got[key] - value).max()) / scale)
+            assert ctl.fallbacks == 0
+    print(f"\n{law} C={compliant} {feedforward}: compiled vs numpy {worst:.1e}, change {change:.2f}")
+    assert worst < 1e-8
+    assert change > 0.05
+    reason = compiled[0].fusion().reason  # the measured force keeps the loop in Python
+    assert ("force_feedback" in reason) == (fb is not None)
+    assert ("f_ext_hat_1" in compiled[0].diagnostics()) == (fb is not None)
