@@ -309,7 +309,7 @@ def test_compiled_backend_matches_numpy(law: str, compliant: Any, feedforward: s
                 scale = max(1.0, float(np.abs(value).max()))
                 worst = max(worst, float(np.abs(got[key] - value).max()) / scale)
             assert ctl.fallbacks == 0
-    print(f"\n{law} C={compliant} {feedforward}: compiled vs numpy {worst:.1e}, change {change:.2f}")
+    print(f"\n{law} C={compliant} {feedforward}: compiled vs numpy {worst:.1e}, dtau {change:.2f}")
     assert worst < 1e-8
     assert change > 0.05
     reason = compiled[0].fusion().reason  # the measured force keeps the loop in Python
