@@ -67,7 +67,15 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def _interaction(sc: Any, out: Path, args: argparse.Namespace) -> bool:
+def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
+    """A stack scenario with an ``[interaction]`` table (e.g. the BlueVolta + Bravo 7's wall
+    push) is the interaction study on its stack: run it and return True; False otherwise."""
+    from eelume.study.general import build_stack_setup
+
+    return _interaction(spec.scenario, out, args, setup=build_stack_setup(spec))
+
+
+def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
     """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
     (eelume.study.interaction) and return True; False for any other scenario."""
     from eelume.study.interaction import load_interaction, run_interaction
@@ -80,27 +88,27 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace) -> bool:
         for flag, value in (
             ("--laws", args.laws),
             ("--processes", args.processes),
-            ("--reference", args.reference),
         )
         if value
     ]
     if unused:
         raise ParameterError(
             f"{sc.source} is an interaction study ([interaction]): {', '.join(unused)} do not "
-            "apply (its variants are [interaction].variants, its controller the NumPy backend)"
+            "apply (its variants are [interaction].variants)"
         )
     print(
         f"eelume paper: interaction scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
         f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
         file=sys.stderr,
     )
-    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat)
+    backend = "numpy" if args.reference else "compiled"  # --reference: the readable backend
+    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat, backend=backend, setup=setup)
     for variant, m in metrics["variants"].items():
         print(
             f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
             f"{m['push_force_predicted_N']:.3f} N), contact losses "
-            f"{m['contact_losses_before_retract']}, max |x~3| in contact "
-            f"{m['lower_task_errors']['joints']['max_in_contact']:.2e} rad"
+            f"{m['contact_losses_before_retract']}, max |x~{len(sc.task_order)}| in contact "
+            f"{m['lower_task_errors'][sc.task_order[-1]]['max_in_contact']:.2e}"
         )
     html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
@@ -235,6 +243,8 @@ def _run(args: argparse.Namespace) -> int:
     )
     spec = dataclasses.replace(spec, scenario=sc)
     out = Path(args.out)
+    if _stack_interaction(spec, out, args):
+        return 0
     print(
         f"eelume run: scenario {sc.name!r} ({sc.source}), robot {spec.robot}, {sc.duration:g} s "
         f"at dt = {1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",

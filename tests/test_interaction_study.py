@@ -76,7 +76,7 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
     )
     sc = load_scenario(WALL).with_overrides(duration=5.5, dt=4e-3, control_period=4e-3)
     out = tmp_path / "interaction"
-    metrics = run_interaction(sc, spec, out, progress=False)
+    metrics = run_interaction(sc, spec, out, progress=False, backend="numpy")  # no compile in CI
     names = {p.name for p in out.iterdir()}
     expected = {"impedance.npz", "impedance+feedback.npz", "metrics.json", "report.md"}
     expected |= {f"{f}.{e}" for f in ("contact_force", "lower_tasks") for e in ("png", "svg")}
@@ -98,7 +98,7 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
 
 def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> None:
     """``eelume paper --scenario wall_contact.toml`` runs the interaction study; the paper
-    study's --laws / --processes / --reference do not apply to it: a one-line error, exit 2,
+    study's --laws / --processes do not apply to it: a one-line error, exit 2,
     before anything is simulated or written."""
     from eelume.cli import main
 

@@ -104,6 +104,7 @@ _TOP = {
     "actuators",
     "sensing",
     "stack",
+    "interaction",  # an interaction study (eelume.study.interaction), run by `eelume run`
 }
 _TASK_KEYS = {"name", "type", "frame", "joints", "K", "D", "lambda", "K_S", "times_s"}
 

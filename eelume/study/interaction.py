@@ -28,8 +28,9 @@ dispatches to :func:`run_interaction` when it is present)::
     bandwidth_Hz = 0.0               # 0: unfiltered
     seed = 0
 
-Every variant's controller runs on the NumPy backend (the one that computes Remark 4), with
-the scenario's plant, controller model, time stepping and allocation. Outputs (one run directory,
+Every variant's controller runs on the compiled backend (``backend="numpy"``, ``eelume paper
+--reference``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
+plant, controller model, time stepping and allocation. Outputs (one run directory,
 :class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
 ``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
 """
@@ -61,7 +62,7 @@ __all__ = ["InteractionSpec", "load_interaction", "run_interaction"]
 
 _MOTION_KEYS = {"approach_s", "push_m", "push_s", "hold_s", "slide_m", "slide_s", "retract_s"}
 _WALL_KEYS = {"offset_m", "normal", "stiffness_N_per_m", "damping_Ns_per_m", "friction"}
-_SENSOR_KEYS = {"force_std_N", "torque_std_Nm", "bandwidth_Hz", "seed"}
+_SENSOR_KEYS = {"force_std_N", "torque_std_Nm", "bandwidth_Hz", "bias", "seed", "frame"}
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,8 @@ class InteractionSpec:
     torque_std: float = 0.0
     bandwidth: float | None = None
     seed: int = 0
+    sensor_frame: str | None = None  # None: the top task's frame
+    bias: np.ndarray | None = None  # (6,) [N; N m] in the sensor's axes
 
     @property
     def phases(self) -> dict[str, tuple[float, float]]:
@@ -131,20 +134,6 @@ def load_interaction(path: str | Path) -> InteractionSpec | None:
     def seconds(key: str) -> float:
         return r.number(motion, key, f"interaction.motion.{key}", low=1e-3, high=1e4)
 
-    sensor = tbl.get("sensor", {})
-    if not isinstance(sensor, dict):
-        raise r.fail("key 'interaction.sensor' must be a table")
-    r.no_unknown(sensor, _SENSOR_KEYS, "interaction.sensor")
-
-    def opt(key: str, high: float) -> float:
-        if key not in sensor:
-            return 0.0
-        return r.number(sensor, key, f"interaction.sensor.{key}", low=0.0, high=high)
-
-    seed = sensor.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise r.fail(f"key 'interaction.sensor.seed' must be an integer >= 0, got {seed!r}")
-    bandwidth = opt("bandwidth_Hz", 1e6)
     slide = r.vector(motion, "slide_m", 3, "interaction.motion.slide_m")
     if abs(float(slide @ normal)) > 1e-9 * max(1.0, float(np.linalg.norm(slide))):
         raise r.fail("key 'interaction.motion.slide_m' must be tangential (orthogonal to normal)")
@@ -166,11 +155,52 @@ def load_interaction(path: str | Path) -> InteractionSpec | None:
         slide=slide,
         slide_time=seconds("slide_s"),
         retract=seconds("retract_s"),
-        force_std=opt("force_std_N", 1e6),
-        torque_std=opt("torque_std_Nm", 1e6),
-        bandwidth=bandwidth if bandwidth > 0 else None,
-        seed=seed,
+        **sensor_options(r, tbl),
     )
+
+
+def sensor_options(r: TomlReader, tbl: dict) -> dict[str, Any]:
+    """The ``[interaction.sensor]`` table (optional) as keyword arguments of the specs:
+    ``force_std_N``, ``torque_std_Nm``, ``bandwidth_Hz`` (0: unfiltered), ``bias`` (6 numbers,
+    N and N m in the sensor's axes), ``seed``, ``frame`` (default: the top task's frame)."""
+    sensor = tbl.get("sensor", {})
+    if not isinstance(sensor, dict):
+        raise r.fail("key 'interaction.sensor' must be a table")
+    r.no_unknown(sensor, _SENSOR_KEYS, "interaction.sensor")
+
+    def opt(key: str, high: float) -> float:
+        if key not in sensor:
+            return 0.0
+        return r.number(sensor, key, f"interaction.sensor.{key}", low=0.0, high=high)
+
+    seed = sensor.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise r.fail(f"key 'interaction.sensor.seed' must be an integer >= 0, got {seed!r}")
+    frame = sensor.get("frame")
+    if frame is not None and not isinstance(frame, str):
+        raise r.fail(f"key 'interaction.sensor.frame' must be a frame name, got {frame!r}")
+    bandwidth = opt("bandwidth_Hz", 1e6)
+    bias = r.vector(sensor, "bias", 6, "interaction.sensor.bias") if "bias" in sensor else None
+    return {
+        "force_std": opt("force_std_N", 1e6),
+        "torque_std": opt("torque_std_Nm", 1e6),
+        "bandwidth": bandwidth if bandwidth > 0 else None,
+        "seed": seed,
+        "sensor_frame": frame,
+        "bias": bias,
+    }
+
+
+def top_frame(setup: StudySetup) -> str:
+    """The frame of the top task (a frame position task: the end-effector that touches)."""
+    task = setup.stack.tasks[0]
+    frame = getattr(task, "frame", None)
+    if task.dim != 3 or not isinstance(frame, str):
+        raise ScenarioError(
+            f"{setup.scenario.source}: the interaction study needs a frame position task on top "
+            f"(the end-effector that touches), got {task.name!r} ({type(task).__name__})"
+        )
+    return frame
 
 
 def ee_reference(spec: InteractionSpec, p_ref: np.ndarray) -> PiecewiseQuinticReference:
@@ -185,14 +215,16 @@ def ee_reference(spec: InteractionSpec, p_ref: np.ndarray) -> PiecewiseQuinticRe
     return PiecewiseQuinticReference(times, [p_ref, touch, pushed, pushed, slid, p_ref])
 
 
-def _parts(setup: StudySetup, spec: InteractionSpec, variant: str):
-    """(simulator, interaction, controller) of one variant, built fresh."""
+def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str = "numpy"):
+    """(simulator, interaction, controller) of one variant on the controller ``backend``,
+    built fresh."""
     sc = setup.scenario
     law, _, extra = variant.partition("+")
     plant = setup.plant
+    frame = top_frame(setup)
     wall = PlaneContact(
         plant.model,
-        sc.end_effector_frame,
+        frame,
         setup.ee_position_ref + spec.wall_offset,
         spec.normal,
         spec.stiffness,
@@ -202,8 +234,9 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str):
     )
     sensor = ForceTorqueSensor(
         plant.model,
-        sc.end_effector_frame,
+        spec.sensor_frame or frame,
         [wall],
+        bias=spec.bias,
         force_std=spec.force_std,
         torque_std=spec.torque_std,
         bandwidth=spec.bandwidth,
@@ -212,21 +245,22 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str):
     )
     env = Interaction([wall], [sensor])
     references = dict(setup.references)
-    references["ee_position"] = ee_reference(spec, setup.ee_position_ref)
+    references[sc.task_order[0]] = ee_reference(spec, setup.ee_position_ref)
     options: dict[str, Any] = {"feedforward": sc.feedforward}
     if extra == "feedback":
         options = {
             "feedforward": "actual",
             "force_feedback": ExternalForceFeedback(sensor.generalized_force),
         }
+    model = setup.controller_model
     controller = TaskPriorityController(
-        setup.controller_model.replace(backend="numpy"),
+        model if model.backend == backend else model.replace(backend=backend),
         setup.stack,
         {name: sc.gains[name].as_mapping() for name in sc.task_order},
         references,
         law=law,
         eps=sc.sign_epsilon,
-        backend="numpy",
+        backend=backend,
         **options,
     )
     sim = Simulator(
@@ -267,7 +301,7 @@ def variant_metrics(
     oracle_ctl = _parts(setup, spec, law)[2]
     oracle_ctl.command(t[k_hold], result.q[k_hold], result.v[k_hold])
     chain = oracle_ctl.chain
-    g = sc.gains["ee_position"]
+    g = sc.gains[sc.task_order[0]]
     K, D = np.diag(g.K), np.diag(g.D)
     if law == "impedance":
         A = K
@@ -318,7 +352,11 @@ def variant_metrics(
 
 
 def _figures(
-    results: dict[str, SimulationResult], spec: InteractionSpec, metrics: dict[str, Any], out: Path
+    results: dict[str, SimulationResult],
+    spec: InteractionSpec,
+    metrics: dict[str, Any],
+    out: Path,
+    tasks: tuple[str, ...],
 ) -> list[str]:
     import matplotlib
 
@@ -346,18 +384,33 @@ def _figures(
         fig.savefig(out / f"contact_force.{ext}", dpi=120)
         names.append(f"contact_force.{ext}")
     plt.close(fig)
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    return names + lower_task_figure(results, tasks, out)
+
+
+def lower_task_figure(
+    results: dict[str, SimulationResult], tasks: tuple[str, ...], out: Path
+) -> list[str]:
+    """``lower_tasks.png/svg``: |x~_i| of every level below the top (``tasks``: the priority
+    order) per variant, log scale; the file names written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lower = tasks[1:]
+    fig, axes = plt.subplots(len(lower), 1, figsize=(8, 2 + 2 * len(lower)), sharex=True)
+    ax = np.atleast_1d(axes)
     for v, r in results.items():
-        for a, i in zip(ax, (2, 3), strict=True):
+        for a, i in zip(ax, range(2, len(tasks) + 1), strict=True):
             a.semilogy(
                 r.t, np.linalg.norm(r.diagnostics[f"x_tilde_{i}"], axis=1) + 1e-12, label=v, lw=0.8
             )
-    ax[0].set_ylabel("|x~_2| orientation [rad]")
-    ax[1].set_ylabel("|x~_3| joints [rad]")
-    ax[1].set_xlabel("t [s]")
-    for a in ax:
+    for a, i, name in zip(ax, range(2, len(tasks) + 1), lower, strict=True):
+        a.set_ylabel(f"|x~_{i}| {name}")
         a.legend(fontsize=7)
+    ax[-1].set_xlabel("t [s]")
     ax[0].set_title("lower-task errors (the top-down disturbance of contact)")
+    names = []
     for ext in ("png", "svg"):
         fig.savefig(out / f"lower_tasks.{ext}", dpi=120)
         names.append(f"lower_tasks.{ext}")
@@ -370,7 +423,7 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
     lines = [
         f"# Interaction study: {sc.name}",
         "",
-        f"{sc.description}. Robot: the Eelume (the BlueVolta + Bravo 7 is on another branch). "
+        f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.task_order)}. "
         f"Wall: k = {spec.stiffness:g} N/m, c = {spec.damping:g} N s/m, mu = {spec.friction:g}; "
         f"push {1e3 * spec.push:g} mm behind it, slide {1e3 * np.linalg.norm(spec.slide):g} mm. "
         f"{sc.duration:g} s at dt = {1e3 * sc.dt:g} ms, controller "
@@ -379,15 +432,18 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
             if sc.continuous
             else f"sampled every {1e3 * sc.control_period:g} ms"
         )
-        + f"; controller model inertia x {sc.inertia_scale:g}; NumPy controller backend.",
+        + f"; controller model inertia x {sc.inertia_scale:g}; "
+        + f"{metrics.get('backend', 'numpy')} controller backend, wall time "
+        + f"{metrics.get('total_wall_time_s', 0.0):.0f} s.",
         "",
         "Phases [s]: " + ", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in spec.phases.items()) + ".",
         "",
         "| variant | push force [N] | predicted [N] | rel. error | mu_eff sliding | contact "
-        "losses | max F_n [N] | max \\|x~_2\\| in contact [rad] "
-        "| max \\|x~_3\\| in contact [rad] | the same, before the retraction | touches in "
+        "losses | max F_n [N] | "
+        + "".join(f"max \\|x~_{i}\\| in contact | " for i in range(2, len(sc.task_order) + 1))
+        + f"max \\|x~_{len(sc.task_order)}\\| before the retraction | touches in "
         "the retraction | saturated (before / in the retraction) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|" + "---|" * len(sc.task_order) + "---|---|",
     ]
     for v, m in metrics["variants"].items():
         e = m["lower_task_errors"]
@@ -396,8 +452,9 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
             f"| {v} | {m['push_force_N']:.3f} | {m['push_force_predicted_N']:.3f} | "
             f"{m['push_force_relative_error']:.1e} | {'-' if mu is None else f'{mu:.3f}'} | "
             f"{m['contact_losses_before_retract']} | {m['max_normal_force_N']:.2f} | "
-            f"{e['ee_orientation']['max_in_contact']:.2e} | {e['joints']['max_in_contact']:.2e} | "
-            f"{e['joints']['max_in_contact_before_retract']:.2e} | {m['touches_during_retract']} | "
+            + "".join(f"{e[name]['max_in_contact']:.2e} | " for name in sc.task_order[1:])
+            + f"{e[sc.task_order[-1]]['max_in_contact_before_retract']:.2e} | "
+            f"{m['touches_during_retract']} | "
             f"{100 * m['saturated_fraction_before_retract']:.1f} % / "
             f"{100 * m['saturated_fraction_retract']:.1f} % |"
         )
@@ -427,28 +484,34 @@ def run_interaction(
     *,
     progress: bool | None = None,
     meshcat: bool = False,
+    backend: str = "compiled",
+    setup: StudySetup | None = None,
 ) -> dict[str, Any]:
-    """Run every variant of ``spec`` on scenario ``sc``; write all outputs into ``out``
-    (``meshcat``: also an offline HTML replay per variant, contact forces drawn as arrows)."""
+    """Run every variant of ``spec`` on scenario ``sc`` with the controller ``backend``; write
+    all outputs into ``out`` (``meshcat``: also an offline HTML replay per variant, contact
+    forces drawn as arrows). ``setup``: the scenario's study setup (default
+    :func:`~eelume.study.setup.build_setup` of a paper-format ``sc``; a stack scenario's from
+    :func:`eelume.study.general.build_stack_setup`)."""
     end = spec.phases["retract"][1]
     if end > sc.duration + 1e-9:
         raise ScenarioError(
             f"{sc.source}: the [interaction.motion] phases end at {end:g} s, after the "
             f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
         )
-    setup = build_setup(sc)
+    setup = build_setup(sc) if setup is None else setup
     inputs = {
         "scenario": str(sc.source),
         "scenario_name": sc.name,
         "variants": list(spec.variants),
         "duration_s": sc.duration,
         "dt_s": sc.dt,
+        "backend": backend,
     }
     start = time.perf_counter()
     with RunDirectory(out, inputs=inputs) as run:
         results: dict[str, SimulationResult] = {}
         for variant in spec.variants:
-            sim, _, _ = _parts(setup, spec, variant)
+            sim, _, _ = _parts(setup, spec, variant, backend)
             result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
             result.metadata.update(
                 {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
@@ -459,10 +522,11 @@ def run_interaction(
             "scenario": sc.name,
             "duration_s": sc.duration,
             "dt_s": sc.dt,
+            "backend": backend,
             "phases_s": spec.phases,
             "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
         }
-        _figures(results, spec, metrics["variants"], run.staging)
+        _figures(results, spec, metrics["variants"], run.staging, setup.scenario.task_order)
         metrics["total_wall_time_s"] = time.perf_counter() - start
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         run.path("report.md").write_text(render_report(sc, spec, metrics))
