@@ -67,6 +67,42 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
+    """A scenario whose ``[interaction]`` has a ``dock`` table is the docking study: run it
+    (eelume.study.docking) and return True; False for any other scenario."""
+    import numpy as np
+
+    from eelume.study.docking import load_docking, run_docking
+
+    spec = load_docking(sc.source)
+    if spec is None:
+        return False
+    if args.laws or args.processes:
+        raise ParameterError(
+            f"{sc.source} is a docking study ([interaction.dock]): --laws / --processes do not "
+            "apply (its variants are [interaction].variants)"
+        )
+    print(
+        f"eelume paper: docking scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
+        f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
+        file=sys.stderr,
+    )
+    backend = "numpy" if args.reference else "compiled"
+    metrics = run_docking(sc, spec, out, backend=backend, setup=setup)
+    for variant, m in metrics["variants"].items():
+        p = m["preload"]
+        print(
+            f"{variant:>20}: preload force {np.linalg.norm(p['force_N']):.3f} N (predicted "
+            f"{np.linalg.norm(p['force_predicted_N']):.3f} N), max change in the move "
+            f"{m['move']['max_force_change_N']:.3f} N"
+        )
+    print(
+        f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
+        "<variant>.npz, manifest.json"
+    )
+    return True
+
+
 def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
     """A stack scenario with an ``[interaction]`` table (e.g. the BlueVolta + Bravo 7's wall
     push) is the interaction study on its stack: run it and return True; False otherwise."""
@@ -82,7 +118,7 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
 
     spec = load_interaction(sc.source)
     if spec is None:
-        return False
+        return _docking(sc, out, args, setup)
     unused = [
         flag
         for flag, value in (

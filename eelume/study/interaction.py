@@ -112,12 +112,15 @@ def _variant(r: TomlReader, name: Any) -> str:
 
 
 def load_interaction(path: str | Path) -> InteractionSpec | None:
-    """The ``[interaction]`` table of the scenario file ``path``, or None if it has none.
+    """The ``[interaction]`` table of the scenario file ``path``, or None if it has none (or
+    it is a docking study, :func:`eelume.study.docking.load_docking`).
     ScenarioError naming the file and the key for a bad value."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
     if "interaction" not in r.doc:
         return None
     tbl = r.table(r.doc, "interaction")
+    if "dock" in tbl:  # a docking study: eelume.study.docking
+        return None
     r.no_unknown(tbl, {"variants", "wall", "motion", "sensor"}, "interaction")
     raw = r.get(tbl, "variants", list, "interaction.variants")
     variants = tuple(_variant(r, v) for v in raw)
