@@ -25,9 +25,15 @@ from contact_scenes import scene
 
 from controllers import ExternalForceFeedback
 from controllers.references import PiecewiseQuinticReference
-from eelume.errors import ControllerError, ShapeError, StateError
+from eelume.errors import (
+    ControllerError,
+    ModelFileError,
+    ParameterError,
+    ShapeError,
+    StateError,
+)
 from eelume.sim.contact import DockingContact, Interaction, PlaneContact
-from eelume.sim.force_sensor import ForceTorqueSensor
+from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 
 TASKS = ("ee_position", "ee_orientation", "joints")
 
@@ -315,3 +321,70 @@ def test_compiled_backend_matches_numpy(law: str, compliant: Any, feedforward: s
     reason = compiled[0].fusion().reason  # the measured force keeps the loop in Python
     assert ("force_feedback" in reason) == (fb is not None)
     assert ("f_ext_hat_1" in compiled[0].diagnostics()) == (fb is not None)
+
+
+def test_bias_tare_removes_a_sensor_bias() -> None:
+    """Remark 4 (b) with a BIASED wrist sensor (0.5 N / 0.05 N m bias, 0.1 N / 0.01 N m noise,
+    sampled every 4 ms, zero-order hold): untared, the bias becomes a permanent error of the
+    predicted accelerations and the joints drift (measured max |x~_3| over the last second of
+    3 s: 1.8 rad); :class:`BiasTare` with the controller's map of the wall (free while the tip
+    is > 5 mm in front of it) estimates the bias during the approach (96 samples; error 1.6e-2
+    N, 1.6 sigma / sqrt(N) of the noise) and removes it: |x~_3| 0.028 rad, 60 times smaller,
+    within a factor 5 of the unbiased run (7e-3 rad); what is left is the estimate's noise."""
+    sc = scene()
+    p = sc.p_ref
+    bias = np.array([0.5, -0.5, 0.5, 0.05, -0.05, 0.05])
+    point = p + np.array([0.01, 0, 0])
+    runs, tares = {}, {}
+    for kind in ("unbiased", "untared", "tared"):
+        wall = PlaneContact(sc.model, "end_effector", point, [-1, 0, 0], 2e3, 200.0)
+        sensor = ForceTorqueSensor(
+            sc.model,
+            "end_effector",
+            [wall],
+            bias=None if kind == "unbiased" else bias,
+            force_std=0.1,
+            torque_std=0.01,
+            seed=3,
+        )
+        source = sensor.generalized_force
+        if kind == "tared":
+            free = free_of_plane(sc.model, "end_effector", point, [-1, 0, 0], 0.005)
+            tares[kind] = BiasTare(sensor, free)
+            source = tares[kind].generalized_force
+        ctl = sc.controller(
+            "impedance",
+            _push(p),
+            backend="numpy",
+            feedforward="actual",
+            force_feedback=ExternalForceFeedback(source),
+        )
+        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 3.0, continuous=False)
+    e3 = {k: np.abs(r.diagnostics["x_tilde_3"][r.t > 2.0]).max() for k, r in runs.items()}
+    tare = tares["tared"]
+    err = np.abs(tare.estimate - bias)
+    print(
+        f"\nbias: max|x~_3| over the last second {e3}; {tare.samples} free samples, "
+        f"estimate error {err.max():.1e}"
+    )
+    assert tare.samples > 50 and runs["tared"].diagnostics["contact_plane"][-1, 0] < -1.0
+    assert err[:3].max() < 5 * 0.1 / np.sqrt(tare.samples)  # 5 sigma of the mean
+    assert err[3:].max() < 5 * 0.01 / np.sqrt(tare.samples)
+    assert e3["untared"] > 30 * e3["tared"]
+    assert e3["tared"] < 5 * e3["unbiased"]  # what is left: the estimate's noise
+
+
+def test_bias_tare_validation() -> None:
+    sc = scene()
+    wall = PlaneContact(sc.model, "end_effector", sc.p_ref, [-1, 0, 0], 100.0)
+    with pytest.raises(ModelFileError, match="no frame 'gripper'"):
+        free_of_plane(sc.model, "gripper", sc.p_ref, [-1, 0, 0], 0.005)
+    with pytest.raises(ParameterError, match="normal non-zero"):
+        free_of_plane(sc.model, "end_effector", sc.p_ref, [0, 0, 0], 0.005)
+    with pytest.raises(ParameterError, match="margin must be >= 0 m"):
+        free_of_plane(sc.model, "end_effector", sc.p_ref, [-1, 0, 0], -1.0)
+    with pytest.raises(ParameterError, match="sensor must be a ForceTorqueSensor"):
+        BiasTare(wall, lambda t, q, v: True)  # type: ignore[arg-type]
+    sensor = ForceTorqueSensor(sc.model, "end_effector", [wall])
+    with pytest.raises(ParameterError, match="free must be a callable"):
+        BiasTare(sensor, True)  # type: ignore[arg-type]

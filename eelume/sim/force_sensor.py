@@ -33,7 +33,7 @@ the latest sample (zero-order hold).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -42,7 +42,7 @@ import pinocchio as pin
 from eelume.errors import ModelFileError, ParameterError
 from eelume.sim.contact import Contact
 
-__all__ = ["ForceTorqueSensor"]
+__all__ = ["BiasTare", "ForceTorqueSensor", "free_of_plane"]
 
 
 def _check(name: str, value: Any, unit: str, *, allow_none: bool = False) -> float | None:
@@ -168,4 +168,78 @@ class ForceTorqueSensor:
         """tau^_ext = J_S(q)^T W_meas (nv,) [N, N m], J_S the sensor frame's LOCAL Jacobian:
         the measured external generalized force, for ``controllers.ExternalForceFeedback``."""
         J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
+        return J.T @ self.measure(t, q, v)
+
+
+FreePredicate = Callable[[float, np.ndarray, np.ndarray], bool]
+
+
+def free_of_plane(
+    model: pin.Model, frame: str, point: Any, normal: Any, margin: float
+) -> FreePredicate:
+    """``free(t, q, v)``: True while the origin of ``frame`` is more than ``margin`` [m] in
+    front of the plane through ``point`` with outward ``normal`` (world): the controller's own
+    map of a wall says the tool touches nothing (for :class:`BiasTare`)."""
+    if not isinstance(frame, str) or not model.existFrame(frame):
+        raise ModelFileError(f"free_of_plane: model {model.name!r} has no frame {frame!r}")
+    p0 = np.asarray(point, dtype=float).reshape(-1)
+    n = np.asarray(normal, dtype=float).reshape(-1)
+    if p0.shape != (3,) or n.shape != (3,) or not np.linalg.norm(n) > 0:
+        raise ParameterError("free_of_plane: point and normal must be 3-vectors, normal non-zero")
+    _check("margin", margin, "m")
+    n = n / np.linalg.norm(n)
+    fid, data = model.getFrameId(frame), model.createData()
+
+    def free(t: float, q: np.ndarray, v: np.ndarray) -> bool:
+        pin.framesForwardKinematics(model, data, q)
+        return bool(n @ (data.oMf[fid].translation - p0) > margin)
+
+    return free
+
+
+class BiasTare:
+    """A sensor's constant bias estimated in free motion and removed (the bias-robust source
+    of Remark 4 (b), docs/control.md section 10).
+
+    While ``free(t, q, v)`` (the controller's belief that the tool touches nothing, e.g.
+    :func:`free_of_plane`) every new measurement (one per distinct, increasing t) enters the
+    running mean b^ of the measured wrench, so b^ -> bias (+ the mean of the noise, zero); in
+    contact b^ is frozen (an automatic tare before contact). The corrected wrench is W_meas - b^
+    (nothing subtracted before the first free sample). A time that goes back (a new run) starts
+    the estimate afresh. :meth:`generalized_force` is ``J_S^T (W_meas - b^)`` [N, N m], the
+    source for ``controllers.ExternalForceFeedback``.
+    """
+
+    def __init__(self, sensor: ForceTorqueSensor, free: FreePredicate) -> None:
+        if not isinstance(sensor, ForceTorqueSensor):
+            raise ParameterError(f"BiasTare: sensor must be a ForceTorqueSensor, got {sensor!r}")
+        if not callable(free):
+            raise ParameterError(
+                f"BiasTare: free must be a callable (t, q, v) -> bool, got {free!r}"
+            )
+        self.sensor, self.free = sensor, free
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate."""
+        self.estimate = np.zeros(6)
+        self.samples = 0
+        self._t: float | None = None
+
+    def measure(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The measured wrench minus the bias estimate (6,) [N; N m], the sensor's axes."""
+        w = self.sensor.measure(t, q, v)
+        if self._t is not None and t < self._t:
+            self.reset()
+        if (self._t is None or t > self._t) and self.free(t, q, v):
+            self.samples += 1
+            self.estimate = self.estimate + (w - self.estimate) / self.samples
+        if self._t is None or t > self._t:
+            self._t = float(t)
+        return w - self.estimate
+
+    def generalized_force(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """tau^_ext = J_S(q)^T (W_meas - b^) (nv,) [N, N m]."""
+        s = self.sensor
+        J = pin.computeFrameJacobian(s.model, s.data, q, s.frame_id, pin.LOCAL)
         return J.T @ self.measure(t, q, v)
