@@ -26,10 +26,11 @@ dispatch to :func:`run_docking`)::
 
 The robot starts at rest at the reference configuration, its end-effector latched to the handle
 (no force); the end-effector's references move by the preload (into the handle) along quintics
-and hold; the lower tasks follow the scenario's ``[trajectory]`` (the joints move to ``c_shape_joints`` between ``hold_s`` and ``hold_s +
-forward_s``). Phases: ``preload`` [0, hold_s) -- the docking force settles to its prediction;
-``move`` -- the lower tasks move (strict priority: the docking wrench should not change);
-``rest``; ``pushed`` [start_s, end] -- the vehicle is pushed.
+and hold; the lower tasks follow the scenario's ``[trajectory]`` (the joints move to
+``c_shape_joints`` between ``hold_s`` and ``hold_s + forward_s``). Phases: ``preload`` [0,
+hold_s) -- the docking force settles to its prediction; ``move`` -- the lower tasks move
+(strict priority: the docking wrench should not change); ``rest``; ``pushed`` [start_s, end]
+-- the vehicle is pushed.
 
 Prediction of the quasi-static docking force f (docs/control.md section 10): at rest the top
 level obeys A x~_1 = F_ext,1 ((38) impedance: A = K_1; (40) sliding: A = K_1 + (D_1 +
@@ -102,6 +103,7 @@ class DockingSpec:
     seed: int = 0
     sensor_frame: str | None = None
     bias: np.ndarray | None = None
+    tare_margin: None = None  # (a latched tool is never free: no tare)
 
     def phases(self, sc: Scenario) -> dict[str, tuple[float, float]]:
         """(start, end) [s] of preload, move, rest and (with a disturbance) pushed."""
@@ -154,19 +156,27 @@ def load_docking(path: str | Path) -> DockingSpec | None:
             "disturbance": np.concatenate([force, torque]),
             "disturbance_start": start,
         }
+    sensor = sensor_options(r, tbl)
+    if sensor["tare_margin"] is not None:
+        raise r.fail(
+            "key 'interaction.sensor.tare_margin_m' does not apply to a docking study (the "
+            "latched tool is never in free motion; tare the sensor before latching)"
+        )
     return DockingSpec(
         variants=variants,
         preload=r.vector(dock, "preload_m", 3, "interaction.dock.preload_m"),
-        preload_rotation=np.deg2rad(r.vector(dock, "preload_deg", 3, "interaction.dock.preload_deg"))
-        if "preload_deg" in dock
-        else np.zeros(3),
+        preload_rotation=(
+            np.deg2rad(r.vector(dock, "preload_deg", 3, "interaction.dock.preload_deg"))
+            if "preload_deg" in dock
+            else np.zeros(3)
+        ),
         preload_time=r.number(dock, "preload_s", "interaction.dock.preload_s", low=1e-3, high=1e4),
         stiffness=number("stiffness_N_per_m", 1e-6),
         damping=number("damping_Ns_per_m", 0.0),
         rotational_stiffness=number("rotational_stiffness_Nm_per_rad", 0.0),
         rotational_damping=number("rotational_damping_Nms_per_rad", 0.0),
         **options,
-        **sensor_options(r, tbl),
+        **sensor,
     )
 
 
@@ -283,7 +293,7 @@ def predicted_force(
     at sample k, the series-spring f without them) [N, world] (module docstring)."""
     sc = setup.scenario
     law = variant.partition("+")[0]
-    sim, dock, env, ctl = _parts(setup, spec, law)  # the NumPy oracle of the law
+    _, dock, env, ctl = _parts(setup, spec, law)  # the NumPy oracle of the law
     t, q, v = float(result.t[k]), result.q[k], result.v[k]
     ctl.command(t, q, v)
     chain = ctl.chain
@@ -298,9 +308,8 @@ def predicted_force(
     x_d = ctl.references[0].evaluate(t).x
     d = x_d - handle_pose(setup).translation
     S = A + spec.stiffness * np.eye(3)
-    return -spec.stiffness * np.linalg.solve(S, A @ d + (F1 - f)), -spec.stiffness * np.linalg.solve(
-        S, A @ d
-    )
+    predicted = -spec.stiffness * np.linalg.solve(S, A @ d + (F1 - f))
+    return predicted, -spec.stiffness * np.linalg.solve(S, A @ d)
 
 
 def variant_metrics(
@@ -402,7 +411,8 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
         f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.task_order)}. "
         f"Handle latched at the start pose; preload (the references' move into it in "
         f"{spec.preload_time:g} s) {1e3 * spec.preload} mm and "
-        f"{np.rad2deg(spec.preload_rotation)} deg (RPY); k = {spec.stiffness:g} N/m, c = {spec.damping:g} N s/m, k_r = "
+        f"{np.rad2deg(spec.preload_rotation)} deg (RPY); k = {spec.stiffness:g} N/m, "
+        f"c = {spec.damping:g} N s/m, k_r = "
         f"{spec.rotational_stiffness:g} N m/rad, c_r = {spec.rotational_damping:g} N m s/rad; "
         f"{dist}. {sc.duration:g} s at dt = {1e3 * sc.dt:g} ms; controller model inertia x "
         f"{sc.inertia_scale:g}; {metrics['backend']} controller backend, wall time "
@@ -421,9 +431,7 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
             if name not in m:
                 continue
             p = m[name]
-            errs = " | ".join(
-                f"{e[f'final_{name}']:.2e}" for e in m["lower_task_errors"].values()
-            )
+            errs = " | ".join(f"{e[f'final_{name}']:.2e}" for e in m["lower_task_errors"].values())
             lines.append(
                 f"| {v} | {name} | {np.linalg.norm(p['force_N']):.3f} | "
                 f"{np.linalg.norm(p['force_predicted_N']):.3f} | "

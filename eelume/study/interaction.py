@@ -50,7 +50,7 @@ from controllers.references import PiecewiseQuinticReference
 from eelume.errors import ScenarioError
 from eelume.model.actuators import Allocator
 from eelume.sim.contact import Interaction, PlaneContact
-from eelume.sim.force_sensor import ForceTorqueSensor
+from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
 from eelume.study.rundir import RunDirectory
@@ -62,7 +62,15 @@ __all__ = ["InteractionSpec", "load_interaction", "run_interaction"]
 
 _MOTION_KEYS = {"approach_s", "push_m", "push_s", "hold_s", "slide_m", "slide_s", "retract_s"}
 _WALL_KEYS = {"offset_m", "normal", "stiffness_N_per_m", "damping_Ns_per_m", "friction"}
-_SENSOR_KEYS = {"force_std_N", "torque_std_Nm", "bandwidth_Hz", "bias", "seed", "frame"}
+_SENSOR_KEYS = {
+    "force_std_N",
+    "torque_std_Nm",
+    "bandwidth_Hz",
+    "bias",
+    "seed",
+    "frame",
+    "tare_margin_m",
+}
 
 
 @dataclass(frozen=True)
@@ -88,6 +96,7 @@ class InteractionSpec:
     seed: int = 0
     sensor_frame: str | None = None  # None: the top task's frame
     bias: np.ndarray | None = None  # (6,) [N; N m] in the sensor's axes
+    tare_margin: float | None = None  # [m]: BiasTare while > this in front of the wall
 
     @property
     def phases(self) -> dict[str, tuple[float, float]]:
@@ -165,7 +174,10 @@ def load_interaction(path: str | Path) -> InteractionSpec | None:
 def sensor_options(r: TomlReader, tbl: dict) -> dict[str, Any]:
     """The ``[interaction.sensor]`` table (optional) as keyword arguments of the specs:
     ``force_std_N``, ``torque_std_Nm``, ``bandwidth_Hz`` (0: unfiltered), ``bias`` (6 numbers,
-    N and N m in the sensor's axes), ``seed``, ``frame`` (default: the top task's frame)."""
+    N and N m in the sensor's axes), ``seed``, ``frame`` (default: the top task's frame),
+    ``tare_margin_m`` (the wall study: the +feedback variants remove the bias estimated while
+    the tool is more than this in front of the wall, :class:`~eelume.sim.force_sensor.BiasTare`;
+    absent: no tare)."""
     sensor = tbl.get("sensor", {})
     if not isinstance(sensor, dict):
         raise r.fail("key 'interaction.sensor' must be a table")
@@ -184,7 +196,13 @@ def sensor_options(r: TomlReader, tbl: dict) -> dict[str, Any]:
         raise r.fail(f"key 'interaction.sensor.frame' must be a frame name, got {frame!r}")
     bandwidth = opt("bandwidth_Hz", 1e6)
     bias = r.vector(sensor, "bias", 6, "interaction.sensor.bias") if "bias" in sensor else None
+    tare = (
+        r.number(sensor, "tare_margin_m", "interaction.sensor.tare_margin_m", low=0.0, high=10.0)
+        if "tare_margin_m" in sensor
+        else None
+    )
     return {
+        "tare_margin": tare,
         "force_std": opt("force_std_N", 1e6),
         "torque_std": opt("torque_std_Nm", 1e6),
         "bandwidth": bandwidth if bandwidth > 0 else None,
@@ -251,10 +269,11 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
     references[sc.task_order[0]] = ee_reference(spec, setup.ee_position_ref)
     options: dict[str, Any] = {"feedforward": sc.feedforward}
     if extra == "feedback":
-        options = {
-            "feedforward": "actual",
-            "force_feedback": ExternalForceFeedback(sensor.generalized_force),
-        }
+        source = sensor.generalized_force
+        if spec.tare_margin is not None:  # the bias estimated in free motion, by the wall map
+            free = free_of_plane(plant.model, frame, wall.point, spec.normal, spec.tare_margin)
+            source = BiasTare(sensor, free).generalized_force
+        options = {"feedforward": "actual", "force_feedback": ExternalForceFeedback(source)}
     model = setup.controller_model
     controller = TaskPriorityController(
         model if model.backend == backend else model.replace(backend=backend),
