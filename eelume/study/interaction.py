@@ -8,6 +8,7 @@ dispatches to :func:`run_interaction` when it is present)::
 
     [interaction]
     variants = ["impedance", "impedance+feedback", "sliding", "sliding+feedback"]
+    # also "<law>+feedback+tare": the feedback with the sensor's bias estimated in free motion
     [interaction.wall]     # a plane, relative to the reference end-effector position
     offset_m = [0.02, 0.0, 0.0]      # a point of the wall
     normal = [-1.0, 0.0, 0.0]        # outward (towards the robot)
@@ -58,7 +59,11 @@ from eelume.study.scenario import LAWS, Scenario
 from eelume.study.setup import StudySetup, build_setup
 from eelume.toml_reader import TomlReader
 
-__all__ = ["InteractionSpec", "load_interaction", "run_interaction"]
+__all__ = ["TARE_MARGIN", "InteractionSpec", "load_interaction", "run_interaction"]
+
+#: [m] the ``+tare`` variants estimate the sensor bias while the tool is this far in front of
+#: the wall (``[interaction.sensor] tare_margin_m`` overrides it)
+TARE_MARGIN = 0.005
 
 _MOTION_KEYS = {"approach_s", "push_m", "push_s", "hold_s", "slide_m", "slide_s", "retract_s"}
 _WALL_KEYS = {"offset_m", "normal", "stiffness_N_per_m", "damping_Ns_per_m", "friction"}
@@ -108,14 +113,14 @@ class InteractionSpec:
         return {n: (float(edges[k]), float(edges[k + 1])) for k, n in enumerate(names)}
 
 
-def _variant(r: TomlReader, name: Any) -> str:
+def _variant(r: TomlReader, name: Any, extras: tuple[str, ...] = ("", "feedback")) -> str:
     if not isinstance(name, str):
         raise r.fail(f"key 'interaction.variants' entries must be strings, got {name!r}")
     law, _, extra = name.partition("+")
-    if law not in LAWS or extra not in ("", "feedback"):
+    if law not in LAWS or extra not in extras:
+        forms = " or ".join(f"'<law>+{e}'" if e else "'<law>'" for e in extras)
         raise r.fail(
-            f"key 'interaction.variants': {name!r} is not '<law>' or '<law>+feedback' with a "
-            f"law of {list(LAWS)}"
+            f"key 'interaction.variants': {name!r} is not {forms} with a law of {list(LAWS)}"
         )
     return name
 
@@ -132,7 +137,7 @@ def load_interaction(path: str | Path) -> InteractionSpec | None:
         return None
     r.no_unknown(tbl, {"variants", "wall", "motion", "sensor"}, "interaction")
     raw = r.get(tbl, "variants", list, "interaction.variants")
-    variants = tuple(_variant(r, v) for v in raw)
+    variants = tuple(_variant(r, v, ("", "feedback", "feedback+tare")) for v in raw)
     if not variants or len(set(variants)) != len(variants):
         raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
     wall = r.table(tbl, "wall", "interaction.wall")
@@ -175,9 +180,9 @@ def sensor_options(r: TomlReader, tbl: dict) -> dict[str, Any]:
     """The ``[interaction.sensor]`` table (optional) as keyword arguments of the specs:
     ``force_std_N``, ``torque_std_Nm``, ``bandwidth_Hz`` (0: unfiltered), ``bias`` (6 numbers,
     N and N m in the sensor's axes), ``seed``, ``frame`` (default: the top task's frame),
-    ``tare_margin_m`` (the wall study: the +feedback variants remove the bias estimated while
-    the tool is more than this in front of the wall, :class:`~eelume.sim.force_sensor.BiasTare`;
-    absent: no tare)."""
+    ``tare_margin_m`` (the wall study's ``<law>+feedback+tare`` variants remove the bias
+    estimated while the tool is more than this in front of the wall,
+    :class:`~eelume.sim.force_sensor.BiasTare`; default :data:`TARE_MARGIN`)."""
     sensor = tbl.get("sensor", {})
     if not isinstance(sensor, dict):
         raise r.fail("key 'interaction.sensor' must be a table")
@@ -268,10 +273,11 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
     references = dict(setup.references)
     references[sc.task_order[0]] = ee_reference(spec, setup.ee_position_ref)
     options: dict[str, Any] = {"feedforward": sc.feedforward}
-    if extra == "feedback":
+    if extra.startswith("feedback"):
         source = sensor.generalized_force
-        if spec.tare_margin is not None:  # the bias estimated in free motion, by the wall map
-            free = free_of_plane(plant.model, frame, wall.point, spec.normal, spec.tare_margin)
+        if extra == "feedback+tare":  # the bias estimated in free motion, by the wall map
+            margin = TARE_MARGIN if spec.tare_margin is None else spec.tare_margin
+            free = free_of_plane(plant.model, frame, wall.point, spec.normal, margin)
             source = BiasTare(sensor, free).generalized_force
         options = {"feedforward": "actual", "force_feedback": ExternalForceFeedback(source)}
     model = setup.controller_model
@@ -354,7 +360,7 @@ def variant_metrics(
     saturated: np.ndarray = np.asarray(flags.any(axis=1), dtype=bool)
     return {
         "law": law,
-        "feedback": variant.endswith("+feedback"),
+        "feedback": "+feedback" in variant,
         "push_force_N": measured,
         "push_force_predicted_N": predicted,
         "push_force_relative_error": abs(measured - predicted) / predicted,
@@ -489,7 +495,8 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
         "Contact losses: the times F_n drops to zero between the first touch and the retraction "
         "(bouncing / chattering); touches in the retraction: new contacts after it starts. "
         "Saturated: the fraction of samples with a thruster or joint motor at its limit "
-        "(allocation by scaling). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor.",
+        "(allocation by scaling). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor; "
+        "+tare: its bias estimated while the tool is in front of the wall (BiasTare).",
         "",
         "![contact force](contact_force.png)",
         "",
