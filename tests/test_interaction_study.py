@@ -110,3 +110,18 @@ def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> 
     assert main(["paper", "--scenario", str(WALL), "--duration", "5", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "phases end at 15 s, after the simulation (5 s" in err and not out.exists()
+
+
+def test_the_bias_scenario_and_the_tare_variant(tmp_path: Path) -> None:
+    """scenarios/wall_contact_bias.toml: the '+feedback+tare' variant (BiasTare with the wall
+    map) and the sensor's bias, noise and tare margin; '+tare' without the feedback is refused."""
+    path = DEFAULT_SCENARIO.parent / "wall_contact_bias.toml"
+    spec = load_interaction(path)
+    assert spec is not None
+    assert spec.variants == ("impedance+feedback", "impedance+feedback+tare")
+    assert spec.bias is not None and np.allclose(spec.bias, [0.5, -0.5, 0.5, 0.05, -0.05, 0.05])
+    assert spec.tare_margin == 0.005 and spec.force_std == 0.1
+    bad = tmp_path / "bad.toml"
+    bad.write_text(path.read_text().replace('"impedance+feedback+tare"', '"impedance+tare"'))
+    with pytest.raises(ScenarioError, match=r"'impedance\+tare' is not '<law>' or"):
+        load_interaction(bad)
