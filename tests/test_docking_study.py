@@ -117,3 +117,21 @@ def test_the_bluevolta_wall_scenario() -> None:
     sensor = ForceTorqueSensor(model, "force_torque_sensor", [load])
     tau = load(0.0, q, np.zeros(model.nv))
     assert np.abs(sensor.generalized_force(0.0, q, np.zeros(model.nv)) - tau).max() < 1e-10
+
+
+def test_cli_dispatches_the_docking_and_the_stack_interaction_studies(
+    tmp_path: Path, capsys
+) -> None:
+    """``eelume paper --scenario docking.toml`` is the docking study and ``eelume run
+    bluevolta_wall.toml`` the BlueVolta's wall study: options that do not apply are refused with
+    a one-line error (exit 2) before anything is simulated or written."""
+    from eelume.cli import main
+
+    out = tmp_path / "o"
+    assert main(["paper", "--scenario", str(DOCK), "--laws", "impedance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a docking study ([interaction.dock]): --laws / --processes do not apply" in err
+    assert main(["run", str(BLUEVOLTA), "--laws", "impedance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is an interaction study ([interaction]): --laws do not apply" in err
+    assert len(err.splitlines()) == 1 and not out.exists()
