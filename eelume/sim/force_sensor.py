@@ -45,6 +45,13 @@ from eelume.sim.contact import Contact
 __all__ = ["BiasTare", "ForceTorqueSensor", "free_of_plane"]
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs ~10x more for one pair)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _check(name: str, value: Any, unit: str, *, allow_none: bool = False) -> float | None:
     if value is None and allow_none:
         return None
@@ -133,7 +140,7 @@ class ForceTorqueSensor:
             W, _ = c.wrench(t, q, v)
             p_c = c.data.oMf[c.frame_id].translation  # the contact's kinematics at q (just run)
             f += W[:3]
-            m += W[3:] + np.cross(p_c - oMs.translation, W[:3])
+            m += W[3:] + _cross(p_c - oMs.translation, W[:3])
         R = oMs.rotation
         return np.concatenate([R.T @ f, R.T @ m])
 
