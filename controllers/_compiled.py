@@ -4,7 +4,9 @@ The WHOLE step -- the controller model's M, C, D_L, g (``model.symbolic()``, Cas
 from the Pinocchio model), the task stack's x, J, Jdot (``stack.symbolic``), the references
 (traced where their class is ``traceable``), the task errors (``task.error`` traced), the
 projector chain, the law (``law.force`` traced), tau -- is ONE CasADi SX function of
-(q, zeta, t, x_d, xdot_d, xddot_d) built into C by :mod:`eelume.codegen`. Python only writes
+(q, zeta, t, x_d, xdot_d, xddot_d) -- and the measured tau^_ext with ``force_feedback``
+(Remark 4, :class:`~controllers.force_feedback.Remark4Terms`) -- built into C by
+:mod:`eelume.codegen`. Python only writes
 the inputs, samples the non-traceable references and reads the outputs.
 
 The extension points are the SAME objects the ``"numpy"`` backend evaluates: the law's
