@@ -77,6 +77,11 @@ def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) ->
     spec = load_docking(sc.source)
     if spec is None:
         return False
+    if setup is not None:
+        raise ParameterError(
+            f"{sc.source}: the docking study ([interaction.dock]) reads its phases from the paper "
+            "format's [trajectory]; a [stack] scenario cannot be one"
+        )
     if args.laws or args.processes:
         raise ParameterError(
             f"{sc.source} is a docking study ([interaction.dock]): --laws / --processes do not "
