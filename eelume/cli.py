@@ -79,40 +79,89 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def _interaction(sc: Any, out: Path, args: argparse.Namespace) -> bool:
+def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
+    """A scenario whose ``[interaction]`` has a ``dock`` table is the docking study: run it
+    (eelume.study.docking) and return True; False for any other scenario."""
+    import numpy as np
+
+    from eelume.study.docking import load_docking, run_docking
+
+    spec = load_docking(sc.source)
+    if spec is None:
+        return False
+    if setup is not None:
+        raise ParameterError(
+            f"{sc.source}: the docking study ([interaction.dock]) reads its phases from the paper "
+            "format's [trajectory]; a [stack] scenario cannot be one"
+        )
+    if args.laws or args.processes:
+        raise ParameterError(
+            f"{sc.source} is a docking study ([interaction.dock]): --laws / --processes do not "
+            "apply (its variants are [interaction].variants)"
+        )
+    print(
+        f"eelume paper: docking scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
+        f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
+        file=sys.stderr,
+    )
+    backend = "numpy" if args.reference else "compiled"
+    metrics = run_docking(sc, spec, out, backend=backend, setup=setup)
+    for variant, m in metrics["variants"].items():
+        p = m["preload"]
+        print(
+            f"{variant:>20}: preload force {np.linalg.norm(p['force_N']):.3f} N (predicted "
+            f"{np.linalg.norm(p['force_predicted_N']):.3f} N), max change in the move "
+            f"{m['move']['max_force_change_N']:.3f} N"
+        )
+    print(
+        f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
+        "<variant>.npz, manifest.json"
+    )
+    return True
+
+
+def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
+    """A stack scenario with an ``[interaction]`` table (e.g. the BlueVolta + Bravo 7's wall
+    push) is the interaction study on its stack: run it and return True; False otherwise."""
+    from eelume.study.general import build_stack_setup
+
+    return _interaction(spec.scenario, out, args, setup=build_stack_setup(spec))
+
+
+def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
     """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
     (eelume.study.interaction) and return True; False for any other scenario."""
     from eelume.study.interaction import load_interaction, run_interaction
 
     spec = load_interaction(sc.source)
     if spec is None:
-        return False
+        return _docking(sc, out, args, setup)
     unused = [
         flag
         for flag, value in (
             ("--laws", args.laws),
             ("--processes", args.processes),
-            ("--reference", args.reference),
         )
         if value
     ]
     if unused:
         raise ParameterError(
             f"{sc.source} is an interaction study ([interaction]): {', '.join(unused)} do not "
-            "apply (its variants are [interaction].variants, its controller the NumPy backend)"
+            "apply (its variants are [interaction].variants)"
         )
     print(
         f"eelume paper: interaction scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
         f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
         file=sys.stderr,
     )
-    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat)
+    backend = "numpy" if args.reference else "compiled"  # --reference: the readable backend
+    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat, backend=backend, setup=setup)
     for variant, m in metrics["variants"].items():
         print(
             f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
             f"{m['push_force_predicted_N']:.3f} N), contact losses "
-            f"{m['contact_losses_before_retract']}, max |x~3| in contact "
-            f"{m['lower_task_errors']['joints']['max_in_contact']:.2e} rad"
+            f"{m['contact_losses_before_retract']}, max |x~{len(sc.task_order)}| in contact "
+            f"{m['lower_task_errors'][sc.task_order[-1]]['max_in_contact']:.2e}"
         )
     html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
@@ -247,6 +296,8 @@ def _run(args: argparse.Namespace) -> int:
     )
     spec = dataclasses.replace(spec, scenario=sc)
     out = Path(args.out)
+    if _stack_interaction(spec, out, args):
+        return 0
     print(
         f"eelume run: scenario {sc.name!r} ({sc.source}), robot {spec.robot}, {sc.duration:g} s "
         f"at dt = {1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",

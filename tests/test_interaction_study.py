@@ -76,7 +76,7 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
     )
     sc = load_scenario(WALL).with_overrides(duration=5.5, dt=4e-3, control_period=4e-3)
     out = tmp_path / "interaction"
-    metrics = run_interaction(sc, spec, out, progress=False)
+    metrics = run_interaction(sc, spec, out, progress=False, backend="numpy")  # no compile in CI
     names = {p.name for p in out.iterdir()}
     expected = {"impedance.npz", "impedance+feedback.npz", "metrics.json", "report.md"}
     expected |= {f"{f}.{e}" for f in ("contact_force", "lower_tasks") for e in ("png", "svg")}
@@ -98,7 +98,7 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
 
 def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> None:
     """``eelume paper --scenario wall_contact.toml`` runs the interaction study; the paper
-    study's --laws / --processes / --reference do not apply to it: a one-line error, exit 2,
+    study's --laws / --processes do not apply to it: a one-line error, exit 2,
     before anything is simulated or written."""
     from eelume.cli import main
 
@@ -110,3 +110,18 @@ def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> 
     assert main(["paper", "--scenario", str(WALL), "--duration", "5", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "phases end at 15 s, after the simulation (5 s" in err and not out.exists()
+
+
+def test_the_bias_scenario_and_the_tare_variant(tmp_path: Path) -> None:
+    """scenarios/wall_contact_bias.toml: the '+feedback+tare' variant (BiasTare with the wall
+    map) and the sensor's bias, noise and tare margin; '+tare' without the feedback is refused."""
+    path = DEFAULT_SCENARIO.parent / "wall_contact_bias.toml"
+    spec = load_interaction(path)
+    assert spec is not None
+    assert spec.variants == ("impedance+feedback", "impedance+feedback+tare")
+    assert spec.bias is not None and np.allclose(spec.bias, [0.5, -0.5, 0.5, 0.05, -0.05, 0.05])
+    assert spec.tare_margin == 0.005 and spec.force_std == 0.1
+    bad = tmp_path / "bad.toml"
+    bad.write_text(path.read_text().replace('"impedance+feedback+tare"', '"impedance+tare"'))
+    with pytest.raises(ScenarioError, match=r"'impedance\+tare' is not '<law>' or"):
+        load_interaction(bad)
