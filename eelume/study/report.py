@@ -89,6 +89,13 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             "transient)",
             f"sliding {1e3 * rms2[sli]:.2f} mrad vs sliding_mode {1e3 * rms2[smc]:.2f} mrad",
             rms2[sli] < rms2[smc],
+            ""
+            if sampled or rms2[sli] < rms2[smc]
+            else "in continuous time the smoothed sign term of alternative 3 acts as the "
+            "high-gain feedback on s_i of the analysis (slope K_S/eps per level) and does not "
+            f"chatter, and alternative 3 has the lowest task-2 error ({1e3 * rms2[smc]:.2f} "
+            f"mrad RMS against {1e3 * rms2[sli]:.2f}); the ordering the paper reports is the "
+            "one of the sampled loop, where alternative 3 chatters.",
         )
     )
 
