@@ -143,12 +143,17 @@ def _native_arch(compiler: str) -> str | None:
     return None
 
 
-def default_flags(compiler: str | None = None) -> tuple[str, ...]:
-    """The flags of a build: ``$EELUME_TPIC_CFLAGS`` (split on spaces, e.g. ``"-O2
-    -march=native"``) or :data:`OPT_FLAGS`, then :data:`LINK_FLAGS`; ``-march=native`` is
-    dropped where ``compiler`` does not accept it."""
+def default_flags(
+    compiler: str | None = None, optimisation: Sequence[str] | None = None
+) -> tuple[str, ...]:
+    """The flags of a build: ``optimisation`` if given, else ``$EELUME_TPIC_CFLAGS`` (split on
+    spaces, e.g. ``"-O2 -march=native"``) or :data:`OPT_FLAGS`, then :data:`LINK_FLAGS`;
+    ``-march=native`` is dropped where ``compiler`` does not accept it."""
     env = os.environ.get("EELUME_TPIC_CFLAGS", "").split()
-    opt = tuple(env) if env else OPT_FLAGS
+    if optimisation is not None:
+        opt = tuple(optimisation)
+    else:
+        opt = tuple(env) if env else OPT_FLAGS
     compiler = compiler or find_compiler()
     if "-march=native" in opt and (compiler is None or _native_arch(compiler) is None):
         opt = tuple(f for f in opt if f != "-march=native")

@@ -226,6 +226,12 @@ class TaskStack:
         self.check_unit_norms(q)
         return q, v
 
+    @property
+    def unit_norm_blocks(self) -> tuple[tuple[int, int, str], ...]:
+        """(start, stop, joint name) of every block of q that :meth:`check_unit_norms` checks
+        (quaternions, (cos, sin) pairs), e.g. for a compiled caller that folds the check in."""
+        return tuple(self._unit_blocks)
+
     def check_unit_norms(self, q: np.ndarray) -> None:
         """StateError if a quaternion / (cos, sin) pair of q (a float array of shape (nq,))
         has a norm off 1 by more than ``unit_norm_tol`` (the last check of

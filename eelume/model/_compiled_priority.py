@@ -24,6 +24,7 @@ NumPy path where the Cholesky factorisation is not safe (as :class:`CompiledAllo
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
@@ -180,6 +181,28 @@ class CompiledPriorityAllocation:
         f = ca.Function(f"priority_{nv}_{L}", [BT, T], [ca.densify(o) for o in out])
         (cf,) = compile_functions([f], self.build_option, what="Allocator (priority)").functions
         return BufferedFunction(cf)
+
+    def allocate_flat(
+        self, B_T: np.ndarray, T: np.ndarray, nv: int, L: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
+        """As :meth:`allocate` from flat buffers (row-major B, the L levels stacked) when the
+        caller has accepted the Cholesky pivots of the same B (its base allocation): only the
+        finiteness of u_sat is checked here."""
+        f = self._function(nv, L)
+        f.args[0][:] = B_T
+        f.args[1][:] = T
+        f()
+        u_sat, applied, scales, fallback, z, at_limit, _ = f.res
+        if not math.isfinite(float(u_sat.sum())):
+            return None
+        return (
+            u_sat.copy(),
+            applied.copy(),
+            scales.copy(),
+            bool(fallback[0] > 0.5),
+            float(z[0]),
+            at_limit > 0.5,
+        )
 
     def allocate(
         self, B: np.ndarray, T: np.ndarray

@@ -350,18 +350,40 @@ class Allocator:
             self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
         return self._compiled
 
-    def symbolic(self, nv: int):
+    def symbolic(self, nv: int, *, base: bool = False):
         """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau)
         -> (u, u_sat, B u_sat, saturated, residual, pivots), for a compiled closed loop; a
         result is the allocator's only where u is finite and the smallest pivot exceeds
         ``MIN_PIVOT_RATIO`` of the largest (else :meth:`allocate` solves by lstsq).
-        ParameterError for ``saturation="priority"`` (levels scaled in NumPy)."""
-        if self.saturation == "priority":
+        ParameterError for ``saturation="priority"`` (levels scaled in NumPy), unless ``base``:
+        then the allocation that "priority" starts from (its ``u_sat`` the ``"scale"`` one,
+        which :meth:`priority_from_buffers` replaces when a command is saturated)."""
+        if self.saturation == "priority" and not base:
             raise ParameterError(
                 'saturation="priority" is not a single compiled function (its level scales '
                 "are computed in NumPy); use allocate()"
             )
         return self._compiled_allocation().symbolic(nv)
+
+    def priority_from_buffers(
+        self, B_T: np.ndarray, levels: np.ndarray, nv: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
+        """The compiled backend's priority-preserving saturation of a command whose base
+        allocation (:meth:`symbolic` with ``base=True``) was accepted and is saturated: (u_sat,
+        B u_sat, scales, fallback, z, at_limit) from the flat buffers ``B_T`` (row-major B) and
+        ``levels`` ([tau_g, tau_1, .., tau_r] stacked, their sum checked by the caller), or None
+        where :meth:`allocate` would take the NumPy path (a result that is not finite). For a
+        fused controller step (:class:`controllers.actuation.Actuation`); what
+        :meth:`allocate` does for such a command."""
+        if self.saturation != "priority" or self.backend != "compiled":
+            raise ParameterError(
+                'priority_from_buffers: needs saturation="priority" and backend="compiled"'
+            )
+        L = levels.size // nv
+        if self._compiled_priority is None:
+            self.prepare(nv, L)
+        assert self._compiled_priority is not None  # built by prepare (nv <= n_u: the caller)
+        return self._compiled_priority.allocate_flat(B_T, levels, nv, L)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:

@@ -1,0 +1,281 @@
+"""The controller step WITH allocation and saturation: tau of (19)-(20), u = B^+ tau, u_sat.
+
+One control sample of a vehicle with actuators is
+
+    tau = controller.command(t, q, v)                      (19)-(20)
+    a = allocator.allocate(B, tau[, levels])               u = B^+ tau, saturation at the limits
+
+and :class:`Actuation` is that composition, with two ways to compute it (``fused``):
+
+* the readable one: exactly the two calls above (``levels`` = the controller's diagnostics
+  ``tau_g``, ``tau_level_1..r`` for ``saturation="priority"``), whatever the backends;
+* the fused one, where the controller runs on the compiled backend with a fusable step
+  (:meth:`~controllers.controller.TaskPriorityController.fusion`) and the allocator on the
+  compiled backend: ONE compiled call of the SAME two CasADi functions the controller and the
+  allocator compile for themselves (``fusion().function`` and ``Allocator.symbolic(nv)``, as the
+  fused closed loop of :mod:`eelume.sim._fused` composes them), whose checks are folded into one
+  flag computed inside the call: q, v, t and every output finite; the unit norms of q's
+  quaternions (conservatively: |norm - 1| <= tol (1 - 1e-9)); the Assumption-4 pivots all > 0
+  (``checks="fast"``); the allocator's Cholesky pivot ratio above ``MIN_PIVOT_RATIO``; for
+  ``"priority"`` the levels summing to tau (conservatively: within half the allocator's bound).
+  A step the flag does not accept, or an argument of another type or shape, is computed by the
+  readable composition, which decides and raises / warns / falls back exactly as without the
+  fused call; so the two never differ by more than rounding (tests/test_actuation.py: 1e-12).
+  With ``saturation="priority"`` an infeasible command adds the allocator's compiled priority
+  call (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`) on the levels of the
+  same block; a feasible one costs nothing more than ``"scale"``.
+
+Python around the fused call: the inputs written into preallocated buffers, the flag read, the
+output block copied once (so the diagnostics and the allocation of a step stay valid after later
+steps) and handed to the controller as its diagnostics (read-only views, the dictionary built
+when asked for); :meth:`allocation` builds the :class:`~eelume.model.actuators.Allocation` when
+asked for.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from eelume.codegen import BufferedFunction, compile_functions, default_flags
+from eelume.errors import ParameterError
+from eelume.model._compiled import MIN_PIVOT_RATIO
+from eelume.model.actuators import Allocation, Allocator
+
+if TYPE_CHECKING:
+    from controllers.controller import TaskPriorityController
+
+__all__ = ["FAST_FLAGS", "Actuation"]
+
+INF = float("inf")
+
+#: -O2 for the fused actuation library (``Actuation(optimisation=FAST_FLAGS)``): measured on the
+#: Eelume's controller step (one run, interleaved) 23.2 us at -O1, 17.2 us at -O2, 17.2 us at -O3.
+FAST_FLAGS: tuple[str, ...] = ("-O2", "-march=native")
+
+
+def _sum_abs(x: ca.SX) -> ca.SX:
+    """sum |x_i| (inf or NaN if any entry is not finite)."""
+    return ca.sum1(ca.fabs(ca.vec(x)))
+
+
+class Actuation:
+    """Controller step + allocation + saturation at one sample (module doc).
+
+    Args:
+        controller: a :class:`~controllers.controller.TaskPriorityController` (its own model
+            gives tau; ``B`` is the plant's, passed at every call).
+        allocator: an :class:`~eelume.model.actuators.Allocator`.
+        fused: ``None`` (default): the fused compiled call where possible, else the readable
+            composition (:attr:`reason` says why); ``True``: ParameterError with the reason if it
+            cannot be fused; ``False``: the readable composition.
+        build: how the fused call is built (:func:`eelume.codegen.compile_functions`); default
+            the controller's.
+        optimisation: the C compiler's optimisation flags for this one library, e.g.
+            :data:`FAST_FLAGS` (-O2: the call ~25 % faster than the default -O1, measured on
+            the Eelume, but ~50 s instead of ~10 s to build on a cold cache); default the
+            project's (``$EELUME_TPIC_CFLAGS`` or -O1, :mod:`eelume.codegen`).
+    """
+
+    def __init__(
+        self,
+        controller: TaskPriorityController,
+        allocator: Allocator,
+        *,
+        fused: bool | None = None,
+        build: str | None = None,
+        optimisation: tuple[str, ...] | None = None,
+    ) -> None:
+        if not isinstance(allocator, Allocator):
+            raise ParameterError(f"allocator must be an eelume.model.Allocator, got {allocator!r}")
+        self.controller, self.allocator = controller, allocator
+        self.nq, self.nv, self.n_u = controller.nq, controller.nv, allocator.n_u
+        self.priority = allocator.saturation == "priority"
+        self.n_levels = controller.r + 1  # [tau_g, tau_1, .., tau_r]
+        #: why the readable composition runs ("" when fused)
+        self.reason = "fused=False" if fused is False else self._unfusable()
+        if fused is True and self.reason:
+            raise ParameterError(f"Actuation(fused=True) cannot fuse this step: {self.reason}")
+        self.fused = not self.reason
+        self.fallbacks = 0  # fused steps the flag handed to the readable composition
+        self._allocation: Allocation | None = None
+        self._last: tuple[Any, ...] | None = None
+        if self.fused:
+            self._build(controller.build if build is None else build, optimisation)
+
+    # ------------------------------------------------------------------ construction
+    def _unfusable(self) -> str:
+        reasons = []
+        spec = self.controller.fusion()
+        if spec.function is None:
+            reasons.append(f"the controller: {spec.reason}")
+        alloc = self.allocator
+        if alloc.backend != "compiled":
+            reasons.append(f"the allocator's backend is {alloc.backend!r}")
+        if self.n_u < self.nv:
+            reasons.append(f"{self.n_u} actuators for {self.nv} DoF (the allocator uses lstsq)")
+        return "; ".join(reasons)
+
+    def _build(self, build: str, optimisation: tuple[str, ...] | None) -> None:
+        ctl, alloc = self.controller, self.allocator
+        spec = ctl.fusion()
+        nq, nv, n_u, r = self.nq, self.nv, self.n_u, ctl.r
+        q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
+        B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
+        zero = ca.SX.zeros(nv)
+        tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero)
+        f_alloc = alloc.symbolic(nv, base=True)  # "priority": the "scale" base it replaces
+        u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau)
+        # the flag: every check of the readable composition, conservatively (module doc)
+        finite = _sum_abs(q) + _sum_abs(v) + ca.fabs(t) + _sum_abs(diag) + _sum_abs(u)
+        finite = finite + _sum_abs(u_sat) + _sum_abs(applied) + _sum_abs(piv) + _sum_abs(a_piv)
+        conditions = [finite < INF, ca.mmin(a_piv) > MIN_PIVOT_RATIO * ca.mmax(a_piv)]
+        if spec.check_pivots:
+            conditions.append(ca.mmin(piv) > 0.0)
+        blocks = getattr(ctl.stack, "unit_norm_blocks", None)
+        self._python_norms = blocks is None  # a stack without them: checked in Python
+        tol = float(getattr(ctl.stack, "unit_norm_tol", 0.0))
+        for lo, hi, _name in blocks or ():
+            norm = ca.sqrt(ca.sumsqr(q[lo:hi]))
+            conditions.append(ca.fabs(norm - 1.0) <= tol * (1 - 1e-9))
+        n = nv
+        self._o_diag = o = 2 * nv + 3 * n_u + 1  # the block: [tau|u|u_sat|applied|sat|res|diag]
+        lev = slice(o + 7 * n + r, o + (8 + r) * n + r)  # diag: tau_g, tau_level_1..r
+        self._levels = lev
+        block = ca.vertcat(tau, u, u_sat, applied, sat, residual, diag)
+        if self.priority:
+            T = ca.reshape(block[lev], nv, self.n_levels)
+            gap = ca.mmax(ca.fabs(ca.sum2(T) - tau))
+            conditions.append(gap <= 0.5e-8)  # the allocator's bound is >= 1e-8
+        ok = conditions[0]
+        for c in conditions[1:]:
+            ok = ca.logic_and(ok, c)
+        flags = ca.vertcat(ok, ca.mmax(sat))
+        f = ca.Function(
+            f"actuation_{ctl.law_name}",
+            [q, v, t, B_T],
+            ca.cse([ca.densify(flags), ca.densify(block)]),
+            ["q", "v", "t", "B_T"],
+            ["flags", "block"],
+        )
+        self.symbolic = f
+        flags = None if optimisation is None else default_flags(None, optimisation)
+        built = compile_functions([f], build, flags, what="Actuation")
+        self.build = built.build
+        self._fn = BufferedFunction(built.function)
+        self._flags, self._block = self._fn.res
+        self._step: Any = ctl._step  # the compiled step (adopts the diagnostics)
+        self._shapes = ((nq,), (nv,), (nv, n_u))
+        s = np.cumsum([0, nv, n_u, n_u, nv, n_u, 1])  # tau, u, u_sat, applied, sat, residual
+        self._slices = [slice(int(s[k]), int(s[k + 1])) for k in range(6)]
+        if self.priority:
+            alloc.prepare(nv, self.n_levels)
+
+    # ------------------------------------------------------------------ evaluation
+    def command(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The saturated actuator commands u_sat (n_u,) [N | N m] for the state (q, v = zeta) at
+        time t [s] with the plant's actuator matrix B (nv, n_u); afterwards
+        ``controller.diagnostics()`` and :meth:`allocation` describe this step."""
+        if not self.fused:
+            return self._readable(t, q, v, B)
+        if (
+            type(q) is not np.ndarray
+            or type(v) is not np.ndarray
+            or type(B) is not np.ndarray
+            or (q.shape, v.shape, B.shape) != self._shapes
+        ):
+            return self._readable(t, q, v, B)  # it coerces, or raises naming the argument
+        a = self._fn.args
+        try:
+            a[2][0] = t
+        except (TypeError, ValueError):
+            return self._readable(t, q, v, B)
+        a[0][:] = q
+        a[1][:] = v
+        a[3][:] = B.ravel()
+        if self._python_norms:
+            self.controller.stack.check_unit_norms(q)
+        self._fn()
+        flags = self._flags
+        if flags[0] != 1.0:
+            self.fallbacks += 1
+            return self._readable(t, q, v, B)
+        block = self._block.copy()
+        self._step.adopt(t, block[self._o_diag :], fresh=True)
+        if self.priority and flags[1] > 0.5:
+            return self._priority(t, q, v, B, block)
+        self._last = (block, None)
+        self._allocation = None
+        return block[self._slices[2]]
+
+    def _priority(
+        self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray, block: np.ndarray
+    ) -> np.ndarray:
+        """An infeasible command: the allocator's compiled priority call on this block."""
+        alloc = self.allocator
+        out = alloc.priority_from_buffers(self._fn.args[3], block[self._levels], self.nv)
+        if out is None:  # not finite: the allocator's own path (NumPy) decides
+            tau = block[self._slices[0]]
+            self._allocation = alloc.allocate(B, tau, levels=self._level_list(block))
+            self._last = None
+            return self._allocation.u_sat
+        self._last = (block, out)
+        self._allocation = None
+        return out[0]
+
+    def _level_list(self, block: np.ndarray) -> list[np.ndarray]:
+        return list(block[self._levels].reshape(self.n_levels, self.nv))
+
+    def _readable(self, t: float, q: Any, v: Any, B: Any) -> np.ndarray:
+        """The readable composition: controller.command, then allocator.allocate."""
+        ctl = self.controller
+        tau = ctl.command(t, q, v)
+        B = np.asarray(B, dtype=float)
+        if self.priority:
+            d = ctl.diagnostics()
+            levels = [d["tau_g"]] + [d[f"tau_level_{i + 1}"] for i in range(ctl.r)]
+            a = self.allocator.allocate(B, tau, levels=levels)
+        else:
+            a = self.allocator.allocate(B, tau)
+        self._allocation, self._last = a, None
+        return a.u_sat
+
+    def allocation(self) -> Allocation:
+        """The :class:`~eelume.model.actuators.Allocation` of the last :meth:`command` (built
+        when asked for; its arrays are never changed by later steps)."""
+        if self._allocation is None:
+            if self._last is None:
+                raise ParameterError("Actuation.allocation(): no command has been computed yet")
+            block, prio = self._last
+            _, u, u_sat, applied, sat, res = (block[s] for s in self._slices)
+            saturated = sat > 0.5
+            if not self.priority:
+                self._allocation = Allocation(u, u_sat, applied, saturated, float(res[0]))
+            elif prio is None:  # feasible: unchanged, as by every mode
+                ones = np.ones(self.n_levels)
+                self._allocation = Allocation(
+                    u, u_sat, applied, saturated, float(res[0]), ones, at_limit=saturated
+                )
+            else:
+                p_sat, p_applied, scales, fallback, z, at_limit = prio
+                self._allocation = Allocation(
+                    u=u,
+                    u_sat=p_sat,
+                    tau_applied=p_applied,
+                    saturated=saturated,
+                    residual=float(res[0]),
+                    level_scale=scales,
+                    priority_fallback=fallback,
+                    null_shift=z,
+                    at_limit=at_limit,
+                )
+        return self._allocation
+
+    @property
+    def tau(self) -> np.ndarray:
+        """tau (nv,) of the last command (the controller's)."""
+        if self._last is not None:
+            return self._last[0][self._slices[0]]
+        return self.controller.diagnostics()["tau"]
