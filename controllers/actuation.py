@@ -34,6 +34,7 @@ asked for.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -161,17 +162,19 @@ class Actuation:
             ["flags", "block"],
         )
         self.symbolic = f
+        functions = [f]
+        if self.priority:  # the allocator's own priority step, in the same library
+            functions.append(alloc.symbolic_priority(nv, self.n_levels))
         flags = None if optimisation is None else default_flags(None, optimisation)
-        built = compile_functions([f], build, flags, what="Actuation")
+        built = compile_functions(functions, build, flags, what="Actuation")
         self.build = built.build
-        self._fn = BufferedFunction(built.function)
+        self._fn, *rest = (BufferedFunction(g) for g in built.functions)
+        self._prio = rest[0] if rest else None
         self._flags, self._block = self._fn.res
         self._step: Any = ctl._step  # the compiled step (adopts the diagnostics)
         self._shapes = ((nq,), (nv,), (nv, n_u))
         s = np.cumsum([0, nv, n_u, n_u, nv, n_u, 1])  # tau, u, u_sat, applied, sat, residual
         self._slices = [slice(int(s[k]), int(s[k + 1])) for k in range(6)]
-        if self.priority:
-            alloc.prepare(nv, self.n_levels)
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -214,13 +217,18 @@ class Actuation:
         self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray, block: np.ndarray
     ) -> np.ndarray:
         """An infeasible command: the allocator's compiled priority call on this block."""
-        alloc = self.allocator
-        out = alloc.priority_from_buffers(self._fn.args[3], block[self._levels], self.nv)
-        if out is None:  # not finite: the allocator's own path (NumPy) decides
+        f = self._prio
+        assert f is not None  # built with the step for "priority"
+        f.args[0][:] = self._fn.args[3]
+        f.args[1][:] = block[self._levels]
+        f()
+        u_sat, applied, scales, fallback, z, at_limit, _ = f.res
+        if not math.isfinite(float(u_sat.sum())):  # the allocator's own path (NumPy) decides
             tau = block[self._slices[0]]
-            self._allocation = alloc.allocate(B, tau, levels=self._level_list(block))
+            self._allocation = self.allocator.allocate(B, tau, levels=self._level_list(block))
             self._last = None
             return self._allocation.u_sat
+        out = (u_sat.copy(), applied.copy(), scales.copy(), fallback[0] > 0.5, z[0], at_limit > 0.5)
         self._last = (block, out)
         self._allocation = None
         return out[0]
@@ -267,8 +275,8 @@ class Actuation:
                     saturated=saturated,
                     residual=float(res[0]),
                     level_scale=scales,
-                    priority_fallback=fallback,
-                    null_shift=z,
+                    priority_fallback=bool(fallback),
+                    null_shift=float(z),
                     at_limit=at_limit,
                 )
         return self._allocation

@@ -24,7 +24,6 @@ NumPy path where the Cholesky factorisation is not safe (as :class:`CompiledAllo
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import casadi as ca
@@ -32,7 +31,7 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.model._compiled import MIN_PIVOT_RATIO
-from eelume.symbolic_linalg import cholesky_solve, ldl_pivots
+from eelume.symbolic_linalg import cholesky_lower
 
 __all__ = ["CompiledPriorityAllocation"]
 
@@ -58,7 +57,15 @@ def _largest_scale_null(
 ) -> tuple[Any, Any, Any]:
     """(feasible, alpha, z) of one level: the symbolic twin of
     ``eelume.model.actuators._largest_scales_null`` for one row (``moved``: |n_j| above the
-    threshold, as SX booleans)."""
+    threshold, as SX booleans).
+
+    Per unordered pair (i, j), with C = p_j - p_i, S = r_i + r_j, d = q_i - q_j, the two bounds
+    alpha C <= S + d and -alpha C <= S - d are alpha <= (S + d sgn C) / |C| and alpha >=
+    -(S - d sgn C) / |C| (sgn C = copysign(1, C), also for C = +-0: both signs give the same
+    pair of bounds then): for C = 0 they are +-inf by the sign of S +- d, i.e. the pair holds
+    for every alpha or for none, as the NumPy oracle decides (the same IEEE quotients: D / C
+    there, D / |C| with the sign moved here). Written without a data-dependent branch (the
+    sign by copysign), which costs the generated code mispredictions on changing inputs."""
     m = len(base)
     w = [ca.if_else(moved[j], 1.0 / n[j], 0.0) for j in range(m)]
     p = [step[j] * w[j] for j in range(m)]
@@ -68,16 +75,12 @@ def _largest_scale_null(
     for i in range(m):  # each unordered pair once: (i, j) and (j, i) bound alpha both ways
         for j in range(i + 1, m):
             C = p[j] - p[i]
-            D_ij = r[i] + r[j] + q[i] - q[j]  # alpha C <= D_ij
-            D_ji = r[i] + r[j] + q[j] - q[i]  # -alpha C <= D_ji
-            zero = C == 0  # then both hold for every alpha, or for none
-            pos = C > 0
-            inv = 1.0 / C
-            none = ca.fmin(D_ij, D_ji) < 0
-            upper = ca.if_else(pos, D_ij, -D_ji) * inv
-            lower = ca.if_else(pos, -D_ji, D_ij) * inv
-            uppers.append(ca.if_else(zero, ca.if_else(none, -INF, INF), upper))
-            lowers.append(ca.if_else(zero, -INF, lower))
+            d = q[i] - q[j]
+            S = r[i] + r[j]
+            sd = d * ca.copysign(1.0, C)  # no branch: C's sign is data-dependent
+            inv = 1.0 / ca.fabs(C)
+            uppers.append((S + sd) * inv)
+            lowers.append((sd - S) * inv)
     # the actuators that z does not move: |base + alpha step| <= lim directly
     for j in range(m):
         a = (-lim[j] - base[j]) / step[j]
@@ -97,6 +100,24 @@ def _largest_scale_null(
     zhi = _fmin_all([ca.if_else(moved[j], centre[j] + r[j], INF) for j in range(m)])
     z = ca.if_else(zlo <= zhi, ca.fmin(ca.fmax(0.0, zlo), zhi), 0.5 * (zlo + zhi))
     return feasible, alpha, z
+
+
+def _dot(a: list[Any], b: list[Any]) -> Any:
+    out = a[0] * b[0]
+    for x, y in zip(a[1:], b[1:], strict=True):
+        out = out + x * y
+    return out
+
+
+def _forward(Lc: list[list], b: list[Any]) -> list[Any]:
+    """L^-1 b for a lower Cholesky factor (:func:`eelume.symbolic_linalg.cholesky_lower`)."""
+    y: list[Any] = []
+    for i in range(len(b)):
+        s = b[i]
+        for k in range(i):
+            s = s - Lc[i][k] * y[k]
+        y.append(s / Lc[i][i])
+    return y
 
 
 class CompiledPriorityAllocation:
@@ -119,54 +140,108 @@ class CompiledPriorityAllocation:
         return self._functions[key]
 
     def _build(self, nv: int, L: int) -> BufferedFunction:
-        n_u, lim = self.n_u, self.limits
+        f = self.symbolic(nv, L)
+        (cf,) = compile_functions([f], self.build_option, what="Allocator (priority)").functions
+        return BufferedFunction(cf)
+
+    def symbolic(self, nv: int, L: int) -> ca.Function:
+        """The step for nv DoF and L levels: (B_T (n_u x nv), levels (nv x L)) -> (u_sat,
+        B u_sat, scales (L), fallback, z, at_limit (n_u), Cholesky pivots of Bw Bw^T).
+
+        Three SX parts joined by an MX function: the solves, the closed form of one level
+        (evaluated for the L (base, step) pairs by ``Function.map``: level 0 is gravity alone
+        from zero, level l the sum of the levels above plus alpha u_l; ONE copy of its
+        generated code, which keeps the library small enough to stay in the CPU's caches next
+        to the controller's), and the choice of the scaled level."""
+        n_u = self.n_u
+        pre, level, post = self._solves(nv, L), self._level(), self._choice(nv, L)
+        BT = ca.MX.sym("B_T", n_u, nv)
+        T = ca.MX.sym("levels", nv, L)
+        U, bases, n, moved, pivots = pre(BT, T)
+        feasible, alpha, z = level.map(L, "serial")(
+            bases, U, ca.repmat(n, 1, L), ca.repmat(moved, 1, L)
+        )
+        outs = post(BT, U, n, feasible, alpha, z)
+        return ca.Function(f"priority_{nv}_{L}", [BT, T], [*outs, pivots])
+
+    def _solves(self, nv: int, L: int) -> ca.Function:
+        """(B_T, levels) -> (U: column l = u_l, bases: column l = sum_{i<l} u_i, the null
+        direction n, moved (|n_j| > 1e-12 max |n|), Cholesky pivots)."""
+        n_u = self.n_u
         BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         T = ca.SX.sym("levels", nv, L)  # column l: tau_l (buffer = the levels stacked)
         B = BT.T
-        wis = ca.DM(self.w_inv_sqrt)
-        Bw = B * ca.repmat(wis.T, nv, 1)
-        G = ca.mtimes(Bw, Bw.T)
-        with_null = self.null_space and n_u > nv
-        rhs = ca.horzcat(T, Bw) if with_null else T
-        X = cholesky_solve(G, rhs)
-        U = ca.repmat(wis, 1, L) * ca.mtimes(Bw.T, X[:, :L])  # column l: u_l
-        u_lv = [[U[j, lv] for j in range(n_u)] for lv in range(L)]
-        if with_null:
-            P = ca.SX.eye(n_u) - ca.mtimes(Bw.T, X[:, L:])
-            best, best_d = P[:, 0], P[0, 0]
+        wis = self.w_inv_sqrt
+        Bw = B * ca.repmat(ca.DM(wis).T, nv, 1)
+        # G = Bw Bw^T (lower triangle), G = Lc Lc^T; only forward solves: with Y = Lc^-1 Bw,
+        # u_l = W^-1/2 Y^T Lc^-1 tau_l and the null-space projector I - Y^T Y
+        G = ca.SX(nv, nv)
+        for i in range(nv):
+            for j in range(i + 1):
+                G[i, j] = G[j, i] = ca.dot(Bw[i, :], Bw[j, :])
+        Lc = cholesky_lower(G)
+        pivots = ca.vertcat(*[Lc[j][j] * Lc[j][j] for j in range(nv)])
+        Y = [_forward(Lc, [Bw[i, j] for i in range(nv)]) for j in range(n_u)]  # Y[j]: column j
+        u_lv = []
+        for lv in range(L):
+            zl = _forward(Lc, [T[i, lv] for i in range(nv)])
+            u_lv.append([wis[j] * _dot(Y[j], zl) for j in range(n_u)])
+        if self.null_space and n_u > nv:  # the projector's column of largest diagonal (argmax)
+            diag = [1.0 - _dot(Y[j], Y[j]) for j in range(n_u)]
+            best, best_d, best_j = Y[0], diag[0], ca.SX(0)
             for j in range(1, n_u):
-                better = P[j, j] > best_d
-                best = ca.if_else(better, P[:, j], best)
-                best_d = ca.if_else(better, P[j, j], best_d)
-            nvec = wis * best
+                better = diag[j] > best_d
+                best = [ca.if_else(better, a, b) for a, b in zip(Y[j], best, strict=True)]
+                best_d = ca.if_else(better, diag[j], best_d)
+                best_j = ca.if_else(better, j, best_j)
+            col = [(best_j == j) - _dot(Y[j], best) for j in range(n_u)]
+            nvec = ca.DM(wis) * ca.vertcat(*col)
             nvec = nvec / ca.norm_2(nvec)
-            n = [nvec[j] for j in range(n_u)]
-            nmax = _fmax_all([ca.fabs(x) for x in n])
-            moved = [ca.fabs(x) > 1e-12 * nmax for x in n]
+            nmax = _fmax_all([ca.fabs(nvec[j]) for j in range(n_u)])
+            moved = ca.fabs(nvec) > 1e-12 * nmax
         else:
-            n = [ca.SX(0.0)] * n_u
-            moved = [ca.SX(0)] * n_u
-        cumulative = [list(u_lv[0])]
-        for lv in range(1, L):
-            cumulative.append([cumulative[-1][j] + u_lv[lv][j] for j in range(n_u)])
-        levels = [
-            _largest_scale_null(cumulative[lv - 1], u_lv[lv], n, moved, lim) for lv in range(1, L)
-        ]
+            nvec, moved = ca.SX.zeros(n_u), ca.SX.zeros(n_u)
+        bases = [[ca.SX(0.0)] * n_u, list(u_lv[0])]  # gravity from zero; level l on sum_{i<l}
+        for lv in range(1, L - 1):
+            bases.append([bases[-1][j] + u_lv[lv][j] for j in range(n_u)])
+        U = ca.horzcat(*[ca.vertcat(*u) for u in u_lv])
+        Bases = ca.horzcat(*[ca.vertcat(*b) for b in bases[:L]])
+        outs = [U, Bases, nvec, moved, pivots]
+        return ca.Function(f"priority_solves_{nv}_{L}", [BT, T], [ca.densify(o) for o in outs])
+
+    def _level(self) -> ca.Function:
+        """(base, step, n, moved) -> (feasible, alpha, z) of :func:`_largest_scale_null`."""
+        n_u = self.n_u
+        base, step, n, moved = (ca.SX.sym(name, n_u) for name in ("base", "step", "n", "moved"))
+        out = _largest_scale_null(
+            [base[j] for j in range(n_u)],
+            [step[j] for j in range(n_u)],
+            [n[j] for j in range(n_u)],
+            [moved[j] for j in range(n_u)],
+            self.limits,
+        )
+        return ca.Function("priority_level", [base, step, n, moved], list(out))
+
+    def _choice(self, nv: int, L: int) -> ca.Function:
+        """(B_T, U, n, feasible, alpha, z of the L levels) -> (u_sat, B u_sat, scales,
+        fallback, z, at_limit): the lowest level with a feasible alpha is scaled (module doc)."""
+        n_u, lim = self.n_u, self.limits
+        BT = ca.SX.sym("B_T", n_u, nv)
+        U, n = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u)
+        feas, alphas, zs = (ca.SX.sym(name, 1, L) for name in ("feasible", "alpha", "z"))
         # the lowest feasible level: scanned from the top, the last one wins
         chosen: Any = ca.SX(0)
         alpha: Any = ca.SX(0.0)
         z: Any = ca.SX(0.0)
-        for lv, (feasible, a, zz) in enumerate(levels, start=1):
-            chosen = ca.if_else(feasible, lv, chosen)
-            alpha = ca.if_else(feasible, a, alpha)
-            z = ca.if_else(feasible, zz, z)
+        for lv in range(1, L):
+            chosen = ca.if_else(feas[lv], lv, chosen)
+            alpha = ca.if_else(feas[lv], alphas[lv], alpha)
+            z = ca.if_else(feas[lv], zs[lv], z)
         any_level = chosen > 0
-        # fallback: gravity alone, with the null space, else scaled as by "scale"
-        zero = [ca.SX(0.0)] * n_u
-        g_ok, beta, z_g = _largest_scale_null(zero, u_lv[0], n, moved, lim)
-        ratio = _fmin_all([ca.SX(1.0)] + [lim[j] / ca.fabs(u_lv[0][j]) for j in range(n_u)])
-        beta = ca.if_else(g_ok, beta, ratio)
-        z_g = ca.if_else(g_ok, z_g, 0.0)
+        # fallback: gravity alone (level 0), with the null space, else scaled as by "scale"
+        ratio = _fmin_all([ca.SX(1.0)] + [lim[j] / ca.fabs(U[j, 0]) for j in range(n_u)])
+        beta = ca.if_else(feas[0], alphas[0], ratio)
+        z_g = ca.if_else(feas[0], zs[0], 0.0)
         scales = [ca.if_else(any_level, 1.0, beta)]
         for lv in range(1, L):
             keep = ca.if_else(lv < chosen, 1.0, ca.if_else(lv == chosen, alpha, 0.0))
@@ -174,34 +249,14 @@ class CompiledPriorityAllocation:
         shift = ca.if_else(any_level, z, z_g)
         fallback = ca.logic_and(ca.logic_not(any_level), beta < 1.0)
         s = ca.vertcat(*scales)
-        u_sat = ca.mtimes(U, s) + shift * ca.vertcat(*n)
+        u_sat = ca.mtimes(U, s) + shift * n
         u_sat = ca.fmin(ca.fmax(u_sat, -ca.DM(lim)), ca.DM(lim))
         at_limit = ca.fabs(u_sat) >= ca.DM(lim * (1 - 1e-9))
-        out = [u_sat, ca.mtimes(B, u_sat), s, fallback, shift, at_limit, ldl_pivots(G)]
-        f = ca.Function(f"priority_{nv}_{L}", [BT, T], [ca.densify(o) for o in out])
-        (cf,) = compile_functions([f], self.build_option, what="Allocator (priority)").functions
-        return BufferedFunction(cf)
-
-    def allocate_flat(
-        self, B_T: np.ndarray, T: np.ndarray, nv: int, L: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
-        """As :meth:`allocate` from flat buffers (row-major B, the L levels stacked) when the
-        caller has accepted the Cholesky pivots of the same B (its base allocation): only the
-        finiteness of u_sat is checked here."""
-        f = self._function(nv, L)
-        f.args[0][:] = B_T
-        f.args[1][:] = T
-        f()
-        u_sat, applied, scales, fallback, z, at_limit, _ = f.res
-        if not math.isfinite(float(u_sat.sum())):
-            return None
-        return (
-            u_sat.copy(),
-            applied.copy(),
-            scales.copy(),
-            bool(fallback[0] > 0.5),
-            float(z[0]),
-            at_limit > 0.5,
+        outs = [u_sat, ca.mtimes(BT.T, u_sat), s, fallback, shift, at_limit]
+        return ca.Function(
+            f"priority_choice_{nv}_{L}",
+            [BT, U, n, feas, alphas, zs],
+            [ca.densify(o) for o in outs],
         )
 
     def allocate(

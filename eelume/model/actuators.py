@@ -365,25 +365,24 @@ class Allocator:
             )
         return self._compiled_allocation().symbolic(nv)
 
-    def priority_from_buffers(
-        self, B_T: np.ndarray, levels: np.ndarray, nv: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
-        """The compiled backend's priority-preserving saturation of a command whose base
-        allocation (:meth:`symbolic` with ``base=True``) was accepted and is saturated: (u_sat,
-        B u_sat, scales, fallback, z, at_limit) from the flat buffers ``B_T`` (row-major B) and
-        ``levels`` ([tau_g, tau_1, .., tau_r] stacked, their sum checked by the caller), or None
-        where :meth:`allocate` would take the NumPy path (a result that is not finite). For a
-        fused controller step (:class:`controllers.actuation.Actuation`); what
-        :meth:`allocate` does for such a command."""
-        if self.saturation != "priority" or self.backend != "compiled":
+    def symbolic_priority(self, nv: int, n_levels: int):
+        """The compiled backend's priority-preserving saturation for nv DoF and ``n_levels``
+        levels as an SX ``casadi.Function`` (B_T, levels (nv x n_levels)) -> (u_sat, B u_sat,
+        scales, fallback, z, at_limit, pivots): what :meth:`allocate` computes for a command
+        whose base allocation (:meth:`symbolic` with ``base=True``) was accepted and is
+        saturated, where u_sat is finite (else :meth:`allocate` takes the NumPy path). For a
+        fused controller step (:class:`controllers.actuation.Actuation`)."""
+        if self.saturation != "priority":
             raise ParameterError(
-                'priority_from_buffers: needs saturation="priority" and backend="compiled"'
+                f'symbolic_priority: needs saturation="priority", got {self.saturation!r}'
             )
-        L = levels.size // nv
+        from eelume.model._compiled_priority import CompiledPriorityAllocation
+
         if self._compiled_priority is None:
-            self.prepare(nv, L)
-        assert self._compiled_priority is not None  # built by prepare (nv <= n_u: the caller)
-        return self._compiled_priority.allocate_flat(B_T, levels, nv, L)
+            self._compiled_priority = CompiledPriorityAllocation(
+                self._w_inv_sqrt, self.limits, self.null_space, self.build
+            )
+        return self._compiled_priority.symbolic(nv, n_levels)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:

@@ -1,0 +1,219 @@
+"""The fused actuation (controllers.actuation.Actuation: controller step + allocation +
+saturation in one compiled call) equals the readable composition controller.command ->
+allocator.allocate, on random seeded states of the Eelume study, saturated or not, flagged or not.
+
+Both evaluate the same CasADi functions (the controller's step, the allocator's normal equations
+and priority step), so they agree to rounding: 1e-12 relative (a compiler may order the same
+operations differently in the two libraries). Flagged steps (Assumption-4 pivots, a badly
+conditioned B, non-finite or non-unit inputs) are handed to the readable composition, so they
+warn, fall back and raise exactly as it does.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from controllers.actuation import Actuation
+from controllers.projectors import SingularityPolicy, SingularityWarning
+from eelume.errors import ParameterError, ShapeError, StateError
+from eelume.model.actuators import Allocator
+from eelume.study.scenario import load_scenario
+from eelume.study.setup import build_setup
+
+TOL = 1e-12
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return build_setup(load_scenario())
+
+
+@pytest.fixture(scope="module")
+def states(setup):
+    """Random states around the start pose (seeded), the start state first; B of the plant."""
+    rng = np.random.default_rng(11)
+    model = setup.plant.model
+    out = [(0.0, setup.q0, setup.v0)]
+    for _ in range(24):
+        q = pin.integrate(model, setup.q0, 0.05 * rng.normal(size=model.nv))
+        out.append((float(rng.uniform(0, 60)), q, 0.1 * rng.normal(size=model.nv)))
+    return [(t, q, v, setup.plant.terms(q, v).B) for t, q, v in out]
+
+
+def _allocator(setup, mode):
+    plant = setup.plant
+    return Allocator(plant.actuator_limits, names=plant.actuator_names, saturation=mode)
+
+
+def _pair(setup, law, mode, **ctl_options):
+    """(fused, readable) actuations of two controllers with the same arguments."""
+    ctl = setup.controller(law, **ctl_options)
+    fused = Actuation(ctl, _allocator(setup, mode), fused=True)
+    readable = Actuation(ctl.replace(), _allocator(setup, mode), fused=False)
+    return fused, readable
+
+
+def _close(a, b, what):
+    if a is None or b is None:
+        assert a is None and b is None, what
+        return
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape, what
+    assert np.abs(a - b).max(initial=0.0) <= TOL * max(1.0, float(np.abs(b).max())), what
+
+
+def _assert_same_step(fused, readable, u_f, u_r):
+    _close(u_f, u_r, "u_sat returned")
+    a, b = fused.allocation(), readable.allocation()
+    for field in ("u", "u_sat", "tau_applied", "level_scale"):
+        _close(getattr(a, field), getattr(b, field), field)
+    assert np.array_equal(a.saturated, b.saturated)
+    assert a.priority_fallback == b.priority_fallback
+    assert abs(a.null_shift - b.null_shift) <= TOL * max(1.0, abs(b.null_shift))
+    assert abs(a.residual - b.residual) <= 1e-9
+    if b.at_limit is None:
+        assert a.at_limit is None
+    else:
+        assert a.at_limit is not None and np.array_equal(a.at_limit, b.at_limit)
+    _close(fused.tau, readable.tau, "tau")
+    da, db = fused.controller.diagnostics(), readable.controller.diagnostics()
+    assert da.keys() == db.keys()
+    for key in db:
+        _close(da[key], db[key], key)
+
+
+@pytest.mark.parametrize(
+    ("law", "mode"),
+    [("sliding", "scale"), ("sliding", "priority"), ("impedance", "clip")],
+)
+def test_fused_equals_readable_on_random_states(setup, states, law, mode):
+    fused, readable = _pair(setup, law, mode)
+    assert fused.fused and not fused.reason and not readable.fused
+    saturated = 0
+    for t, q, v, B in states:
+        _assert_same_step(fused, readable, fused.command(t, q, v, B), readable.command(t, q, v, B))
+        saturated += fused.allocation().any_saturated
+    assert fused.fallbacks == 0
+    assert 0 < saturated < len(states)  # both the saturated and the feasible path are exercised
+
+
+def test_priority_fused_scales_the_lowest_levels(setup, states):
+    """The fused priority path is the allocator's: limits hold, the applied force is the kept
+    levels, and it agrees with the NumPy backends of controller and allocator to 1e-8."""
+    fused, _ = _pair(setup, "sliding", "priority")
+    ctl_np = setup.controller("sliding", backend="numpy")
+    alloc_np = _allocator(setup, "priority").replace(backend="numpy")
+    lim = setup.plant.actuator_limits
+    active = 0
+    for t, q, v, B in states:
+        u = fused.command(t, q, v, B)
+        a = fused.allocation()
+        assert np.all(np.abs(u) <= lim * (1 + 1e-12))
+        tau = ctl_np.command(t, q, v)
+        d = ctl_np.diagnostics()
+        levels = [d["tau_g"]] + [d[f"tau_level_{i + 1}"] for i in range(ctl_np.r)]
+        ref = alloc_np.allocate(B, tau, levels=levels)
+        assert np.abs(a.u_sat - ref.u_sat).max() <= 1e-8 * max(1.0, np.abs(ref.u_sat).max())
+        assert a.level_scale is not None and ref.level_scale is not None
+        assert np.abs(a.level_scale - ref.level_scale).max() <= 1e-8
+        if a.any_saturated:
+            active += 1
+            s = a.level_scale
+            kept = sum(x * lv for x, lv in zip(s, levels, strict=True))
+            assert np.abs(B @ a.u_sat - kept).max() <= 1e-8 * max(1.0, np.abs(kept).max())
+        else:
+            assert np.all(a.level_scale == 1.0) and np.array_equal(a.u_sat, a.u)
+    assert active > 0
+
+
+def test_flagged_steps_are_the_readable_ones(setup, states):
+    """An Assumption-4 threshold inside the range of the states' sigma_min flags some steps:
+    those are redone by the readable composition (the controller's NumPy fallback warns there),
+    the rest are fused, and every step equals the readable one."""
+    probe = setup.controller("sliding", backend="numpy")
+    sig = []
+    for t, q, v, _ in states:
+        probe.command(t, q, v)
+        sig.append(float(probe.diagnostics()["sigma_min"].min()))
+    threshold = float(np.quantile(sig, 0.5))
+    policy = SingularityPolicy(action="warn", min_singular_value=threshold)
+    fused, readable = _pair(setup, "sliding", "priority", singularity=policy)
+    warned = []
+    for run in (fused, readable):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", SingularityWarning)
+            for t, q, v, B in states:
+                run.command(t, q, v, B)
+        warned.append(sum(issubclass(w.category, SingularityWarning) for w in caught))
+    assert 0 < fused.fallbacks < len(states)
+    assert warned[0] == warned[1] > 0
+    assert fused.controller.fallbacks == readable.controller.fallbacks
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SingularityWarning)  # counted above
+        for t, q, v, B in states:
+            u_f, u_r = fused.command(t, q, v, B), readable.command(t, q, v, B)
+            _assert_same_step(fused, readable, u_f, u_r)
+
+
+def test_badly_conditioned_B_takes_the_allocators_lstsq(setup, states):
+    """A B whose Gram matrix fails the allocator's pivot-ratio test (two equal rows): the
+    fused flag refuses it and the allocator's lstsq answers, as in the readable composition."""
+    fused, readable = _pair(setup, "sliding", "scale")
+    t, q, v, B = states[1]
+    bad = B.copy()
+    bad[1] = bad[0]
+    n0 = fused.fallbacks
+    _assert_same_step(fused, readable, fused.command(t, q, v, bad), readable.command(t, q, v, bad))
+    assert fused.fallbacks == n0 + 1
+
+
+def test_bad_inputs_raise_as_the_readable_composition(setup, states):
+    fused, _ = _pair(setup, "sliding", "scale")
+    t, q, v, B = states[2]
+    bad_q = q.copy()
+    bad_q[0] = np.nan
+    with pytest.raises(StateError, match="finite"):
+        fused.command(t, bad_q, v, B)
+    with pytest.raises(StateError, match="finite"):
+        fused.command(float("inf"), q, v, B)
+    off = q.copy()
+    off[3:7] *= 1.01  # the base quaternion off unit norm
+    with pytest.raises(StateError, match="unit norm"):
+        fused.command(t, off, v, B)
+    with pytest.raises(ShapeError, match="q must have shape"):
+        fused.command(t, q[:-1], v, B)
+    with pytest.raises(ShapeError, match="allocation: B"):
+        fused.command(t, q, v, B[:, :-1])
+    # lists are coerced by the readable path; the result is the same step
+    u = fused.command(t, list(q), list(v), B.tolist())
+    assert np.array_equal(u, fused.command(t, q, v, B))
+
+
+def test_unfusable_is_refused_with_the_reason(setup):
+    ctl = setup.controller("sliding", backend="numpy")
+    act = Actuation(ctl, _allocator(setup, "scale"))
+    assert not act.fused and "backend='numpy'" in act.reason
+    with pytest.raises(ParameterError, match="cannot fuse"):
+        Actuation(ctl, _allocator(setup, "scale"), fused=True)
+    compiled = setup.controller("sliding")
+    act = Actuation(compiled, _allocator(setup, "scale").replace(backend="numpy"))
+    assert not act.fused and "allocator's backend is 'numpy'" in act.reason
+    with pytest.raises(ParameterError, match="no command"):
+        Actuation(compiled, _allocator(setup, "scale"), fused=False).allocation()
+
+
+def test_allocation_and_diagnostics_stay_valid_after_later_steps(setup, states):
+    fused, _ = _pair(setup, "sliding", "priority")
+    t, q, v, B = states[0]
+    u = fused.command(t, q, v, B)
+    a, d = fused.allocation(), fused.controller.diagnostics()
+    kept = (u.copy(), a.u_sat.copy(), a.level_scale.copy(), d["tau"].copy())
+    for t2, q2, v2, B2 in states[1:4]:
+        fused.command(t2, q2, v2, B2)
+        fused.allocation()
+    for x, y in zip((u, a.u_sat, a.level_scale, d["tau"]), kept, strict=True):
+        assert np.array_equal(x, y)
