@@ -1,18 +1,28 @@
 """What priority-preserving saturation adds to a controller step on the Eelume (issue 12):
-``python benchmarks/priority_saturation.py [--n N] [--json OUT]``.
+``python benchmarks/priority_saturation.py [--n N] [--json OUT] [--base SRC [--rounds R]]``.
 
-Times ``Allocator.allocate`` (the allocation at the end of every controller step) in the modes
-``"scale"`` and ``"priority"`` (with and without the null-space refinement) on both backends,
-at two commands of the paper's study:
+1. ``Allocator.allocate`` alone (the allocation at the end of every controller step) in the modes
+   ``"scale"`` and ``"priority"`` (with and without the null-space refinement) on both backends,
+   at two commands of the paper's study:
 
-* active: the start state's command (sliding law; asks ~155 N of a 60 N thruster), so priority
-  saturation solves the levels, the null direction and the scales;
-* feasible: the same levels scaled by 0.01 (within every limit): priority returns it unchanged.
+   * active: the start state's command (sliding law; asks ~155 N of a 60 N thruster), so priority
+     saturation solves the levels, the null direction and the scales;
+   * feasible: the same levels scaled by 0.01 (within every limit): priority returns it unchanged.
 
-"Added" is the priority median minus the scale median of the same backend, i.e. what choosing
+2. The controller step WITH the allocation (sliding law, compiled backends, random states around
+   the start pose as ``eelume bench``): the composition ``controller.command`` ->
+   ``Allocator.allocate`` ("composition"), and the fused :class:`controllers.actuation.Actuation`
+   ("fused", -O2), in the modes ``"scale"`` and ``"priority"``, on the states whose command
+   saturates ("active") and on every state with the limits x 1000 ("feasible").
+
+"Added" is the priority median minus the scale median of the same path, i.e. what choosing
 ``saturation = "priority"`` instead of ``"scale"`` costs a controller step. Medians of
 interleaved blocks (eelume.bench.harness.time_calls), in microseconds. The issue's targets:
 <= 15 us added when active, <= 2 us when feasible.
+
+``--base SRC``: before/after in one run: SRC is a plain export of an older commit (``git archive
+<commit> | tar -x -C SRC``); this script runs ``R`` rounds alternating a process on SRC's code
+(``PYTHONPATH=SRC``; what it lacks, e.g. the fused path, is left out) and one on this tree's.
 """
 
 from __future__ import annotations
@@ -21,16 +31,20 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
-from eelume.bench.harness import stats, time_calls
+import numpy as np
+
+from eelume.bench.harness import _states, stats, time_calls
 from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
 
-def measure(n: int = 3000, warmup: int = 300) -> dict:
-    setup = build_setup(load_scenario())
+def _allocation_alone(setup, n: int, warmup: int) -> dict:
     plant = setup.plant
     ctl = setup.controller("sliding", backend="numpy")
     tau = ctl.command(0.0, setup.q0, setup.v0)
@@ -39,7 +53,7 @@ def measure(n: int = 3000, warmup: int = 300) -> dict:
     B = plant.terms(setup.q0, setup.v0).B
     small = [0.01 * x for x in levels]
     cases = {"active": (tau, levels), "feasible": (sum(small), small)}
-    out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine()}
+    out: dict = {}
     for backend in ("compiled", "numpy"):
         alloc = {
             "scale": Allocator(plant.actuator_limits, saturation="scale", backend=backend),
@@ -66,20 +80,127 @@ def measure(n: int = 3000, warmup: int = 300) -> dict:
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=3000, help="timed calls per function")
-    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
-    args = parser.parse_args()
-    res = measure(args.n)
-    print(f"load average {res['load_average']:.2f}")
-    print(f"{'backend/case':20} {'scale':>8} {'priority':>9} {'no null':>8} {'added':>7}  us")
+def _controller_step(setup, n: int, warmup: int) -> dict:
+    """The controller step with allocation, composition and (where this code has it) fused."""
+    try:
+        from controllers.actuation import FAST_FLAGS, Actuation
+    except ImportError:  # an older tree: the composition only
+        Actuation = None
+    plant = setup.plant
+    ctl = setup.controller("sliding")
+    states = _states(plant.model, setup.q0, 64, 0, setup.scenario.duration)
+    Bs = [plant.terms(q, v).B for _, q, v in states]
+    out: dict = {}
+    for case, factor in (("active", 1.0), ("feasible", 1e3)):
+        allocs = {
+            m: Allocator(plant.actuator_limits * factor, saturation=m)
+            for m in ("scale", "priority")
+        }
+        probe = allocs["scale"]
+        keep = [
+            (t, q, v, B)
+            for (t, q, v), B in zip(states, Bs, strict=True)
+            if probe.allocate(B, ctl.command(t, q, v)).any_saturated == (case == "active")
+        ]
+        k = len(keep)
+        fns = {}
+        for mode, alloc in allocs.items():
+
+            def composition(i, alloc=alloc, mode=mode, keep=keep, k=k):
+                t, q, v, B = keep[i % k]
+                tau = ctl.command(t, q, v)
+                if mode == "scale":
+                    return alloc.allocate(B, tau)
+                d = ctl.diagnostics()
+                levels = [d["tau_g"]] + [d[f"tau_level_{j + 1}"] for j in range(ctl.r)]
+                return alloc.allocate(B, tau, levels=levels)
+
+            fns[f"composition/{mode}"] = composition
+            if Actuation is not None:
+                act = Actuation(ctl, alloc.replace(), optimisation=FAST_FLAGS)
+                fns[f"fused/{mode}"] = lambda i, a=act, s=keep, k=k: a.command(*s[i % k])
+        med = {name: stats(x)["median"] for name, x in time_calls(fns, n, warmup).items()}
+        row: dict = {"states": k}
+        for path in ("composition", "fused"):
+            if f"{path}/scale" in med:
+                row[f"{path}_scale_us"] = round(med[f"{path}/scale"], 2)
+                row[f"{path}_priority_us"] = round(med[f"{path}/priority"], 2)
+                row[f"{path}_added_us"] = round(med[f"{path}/priority"] - med[f"{path}/scale"], 2)
+        out[f"step/{case}"] = row
+    return out
+
+
+def measure(n: int = 3000, warmup: int = 300) -> dict:
+    setup = build_setup(load_scenario())
+    out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine()}
+    out.update(_allocation_alone(setup, n, warmup))
+    out.update(_controller_step(setup, n, warmup))
+    out["load_average_end"] = os.getloadavg()[0]
+    return out
+
+
+def _print(res: dict, label: str = "") -> None:
+    print(f"{label}load average {res['load_average']:.2f}")
+    print(f"{'allocation alone':20} {'scale':>8} {'priority':>9} {'no null':>8} {'added':>7}  us")
     for key, row in res.items():
-        if isinstance(row, dict):
+        if isinstance(row, dict) and "scale_us" in row:
             print(
                 f"{key:20} {row['scale_us']:8.1f} {row['priority_us']:9.1f} "
                 f"{row['priority_no_null_us']:8.1f} {row['added_us']:7.1f}"
             )
+    print(f"{'controller step':20} {'path':>12} {'scale':>8} {'priority':>9} {'added':>7}  us")
+    for key, row in res.items():
+        if isinstance(row, dict) and key.startswith("step/"):
+            for path in ("composition", "fused"):
+                if f"{path}_scale_us" in row:
+                    print(
+                        f"{key:20} {path:>12} {row[f'{path}_scale_us']:8.1f} "
+                        f"{row[f'{path}_priority_us']:9.1f} {row[f'{path}_added_us']:7.1f}"
+                        f"   ({row['states']} states)"
+                    )
+
+
+def _before_after(base: Path, rounds: int, n: int) -> dict:
+    """Alternate processes on ``base``'s code and on this tree's (module doc)."""
+    here = Path(__file__).resolve()
+    runs: dict[str, list] = {"base": [], "this": []}
+    env_blas = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            for label in ("base", "this"):
+                out = Path(tmp) / f"{label}{r}.json"
+                env = dict(os.environ, **env_blas)
+                if label == "base":
+                    env["PYTHONPATH"] = str(base)
+                cmd = [sys.executable, str(here), "--n", str(n), "--json", str(out)]
+                subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+                runs[label].append(json.loads(out.read_text()))
+    summary: dict = {"rounds": rounds, "runs": runs, "median": {}}
+    for label, rs in runs.items():
+        keys = {(k, f) for r in rs for k, row in r.items() if isinstance(row, dict) for f in row}
+        summary["median"][label] = {
+            f"{k}:{f}": float(np.median([r[k][f] for r in rs if f in r.get(k, {})]))
+            for k, f in sorted(keys)
+        }
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=3000, help="timed calls per function")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
+    parser.add_argument("--base", type=Path, help="an export of an older commit (before/after)")
+    parser.add_argument("--rounds", type=int, default=2, help="--base: alternating rounds")
+    args = parser.parse_args()
+    if args.base is not None:
+        res = _before_after(args.base, args.rounds, args.n)
+        for label in ("base", "this"):
+            print(f"--- {label} (median of {args.rounds} rounds)")
+            for key, value in res["median"][label].items():
+                print(f"  {key:45} {value:9.2f}")
+    else:
+        res = measure(args.n)
+        _print(res)
     if args.json:
         args.json.write_text(json.dumps(res, indent=1) + "\n")
 

@@ -105,9 +105,12 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
     return out
 
 
-def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True):
+def _controller_scene(
+    plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None
+):
     """Time fast and reference controller steps (compute + allocation) on ``states``; the
-    fast step allocates with ``allocator`` on the compiled backend."""
+    fast step allocates with ``allocator`` on the compiled backend. ``actuation``: also time
+    this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them."""
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
     fast_allocator = allocator.replace(backend="compiled")
@@ -120,6 +123,8 @@ def _controller_scene(plant, ctrl_ref, fast, allocator, states, n, warmup, *, ph
         return f
 
     fns = {"fast": step(fast, fast_allocator), "reference": step(ctrl_ref, allocator)}
+    if actuation is not None:
+        fns["actuation"] = lambda i: actuation.command(*states[i % k], Bs[i % k])
     times = time_calls(fns, n, warmup)
     result = {name: stats(arr) for name, arr in times.items()}
     if not phases:
@@ -206,6 +211,75 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     return {"fast": fast_ph, "reference": ref_ph}
 
 
+def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dict[str, float]:
+    """The fused actuation's median split into the compiled call (inputs written, then the
+    call: minus the writes alone) and the Python glue around it (module doc)."""
+    k = len(states)
+    f = act._fn
+    a = f.args
+
+    def writes(i):
+        t, q, v = states[i % k]
+        a[0][:] = q
+        a[1][:] = v
+        a[2][0] = t
+        a[3][:] = Bs[i % k].ravel()
+
+    def call(i):
+        writes(i)
+        f()
+
+    med = {
+        name: float(np.median(x))
+        for name, x in time_calls({"writes": writes, "call": call}, n, warmup // 2).items()
+    }
+    compiled = med["call"] - med["writes"]
+    return {"compiled_call": compiled, "glue": total - compiled, "total": total}
+
+
+def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
+    """What ``saturation="priority"`` adds to the fused actuation of the sliding law (issue 12):
+    medians of Actuation(priority) - Actuation(scale), interleaved, on the states whose command
+    saturates at the plant's limits ("active") and on every state with limits x 1000 (the
+    command feasible: "feasible")."""
+    from controllers.actuation import FAST_FLAGS, Actuation
+    from eelume.model.actuators import Allocator
+
+    plant = setup.plant
+    ctl = setup.controller("sliding")
+    Bs = [plant.terms(q, v).B for _, q, v in states]
+    out: dict[str, Any] = {}
+    for case, factor in (("active", 1.0), ("feasible", 1e3)):
+        acts = {
+            mode: Actuation(
+                ctl,
+                Allocator(plant.actuator_limits * factor, saturation=mode),
+                optimisation=FAST_FLAGS,
+            )
+            for mode in ("scale", "priority")
+        }
+        probe = acts["scale"]
+        keep = []
+        for (t, q, v), B in zip(states, Bs, strict=True):
+            probe.command(t, q, v, B)
+            if probe.allocation().any_saturated == (case == "active"):
+                keep.append((t, q, v, B))
+        k = len(keep)
+        if k == 0:
+            out[case] = {"states": 0}
+            continue
+        fns = {mode: (lambda i, a=a, s=keep, k=k: a.command(*s[i % k])) for mode, a in acts.items()}
+        med = {m: stats(x)["median"] for m, x in time_calls(fns, n, warmup).items()}
+        out[case] = {
+            "scale_us": med["scale"],
+            "priority_us": med["priority"],
+            "added_us": med["priority"] - med["scale"],
+            "states": k,
+        }
+        log(f"  priority {case} ({k} states): adds {out[case]['added_us']:.1f} us")
+    return out
+
+
 def _eelume_controllers(n: int, warmup: int, log) -> dict:
     from eelume.model.actuators import Allocator
     from eelume.study.scenario import load_scenario
@@ -220,25 +294,37 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
         saturation=sc.saturation,
         backend="numpy",
     )
+    from controllers.actuation import FAST_FLAGS, Actuation
+
     out: dict[str, Any] = {
         "controller": {},
         "reference": {},
-        "phases": {"fast": {}, "reference": {}},
+        "actuation": {},
+        "phases": {"fast": {}, "reference": {}, "actuation": {}},
     }
     for law in LAWS:
         ref = setup.controller(law, backend="numpy")
         t0 = time.perf_counter()
         fast = ref.replace(backend="compiled")
-        log(f"  {law}: fast controller built in {time.perf_counter() - t0:.1f} s")
-        res, ph = _controller_scene(setup.plant, ref, fast, allocator, states, n, warmup)
+        act = Actuation(fast, allocator.replace(backend="compiled"), optimisation=FAST_FLAGS)
+        log(f"  {law}: fast controller and actuation built in {time.perf_counter() - t0:.1f} s")
+        res, ph = _controller_scene(
+            setup.plant, ref, fast, allocator, states, n, warmup, actuation=act
+        )
         out["controller"][law] = res["fast"]
         out["reference"][law] = res["reference"]
+        out["actuation"][law] = res["actuation"]
         out["phases"]["fast"][law] = ph["fast"]
         out["phases"]["reference"][law] = ph["reference"]
-        log(
-            f"  {law}: fast {res['fast']['median']:.0f} us, reference "
-            f"{res['reference']['median']:.0f} us"
+        Bs = [setup.plant.terms(q, v).B for _, q, v in states]
+        out["phases"]["actuation"][law] = _actuation_phases(
+            act, states, Bs, n, warmup, res["actuation"]["median"]
         )
+        log(
+            f"  {law}: fused actuation {res['actuation']['median']:.0f} us, fast "
+            f"{res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f} us"
+        )
+    out["priority"] = _priority_added(setup, states, n, warmup, log)
     return out
 
 
@@ -512,12 +598,15 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
         law: eel["reference"][law]["median"] / eel["controller"][law]["median"] for law in LAWS
     }
     return {
+        "actuation_step_us": eel["actuation"],
+        "priority_added_us": eel["priority"],
         "controller_step_us": eel["controller"],
         "reference_step_us": eel["reference"],
         "speedup": speedup,
         "plant_step_us": plant["fast"],
         "reference_plant_step_us": plant["reference"],
         "phases_us": {
+            "actuation": eel["phases"]["actuation"],
             "fast": eel["phases"]["fast"],
             "reference": eel["phases"]["reference"],
             "plant": {"fast": plant["fast"]["median"], "reference": plant["reference"]["median"]},
@@ -540,6 +629,8 @@ def table(res: dict) -> str:
         lines.append(f"{name:34s} {s['median']:9.1f} {s['p95']:9.1f} {s['p99']:9.1f}")
 
     for law in res["controller_step_us"]:
+        if law in res.get("actuation_step_us", {}):
+            row(f"eelume {law} fused actuation", res["actuation_step_us"][law])
         row(f"eelume {law} fast", res["controller_step_us"][law])
         row(f"eelume {law} reference", res["reference_step_us"][law])
         lines.append(f"{'':34s} speedup x{res['speedup'][law]:.1f}")
@@ -549,6 +640,17 @@ def table(res: dict) -> str:
     row(f"panda ({p['dof']} DoF) fast", p["fast"])
     row(f"panda ({p['dof']} DoF) reference", p["reference"])
     lines.append("")
+    for case, r in res.get("priority_added_us", {}).items():
+        if not r.get("states"):
+            continue
+        lines.append(
+            f"priority saturation, {case}: scale {r['scale_us']:.1f}, priority "
+            f"{r['priority_us']:.1f}, adds {r['added_us']:.1f} us ({r['states']} states)"
+        )
+    if "actuation" in res["phases_us"]:
+        lines.append("phases (median us), fused actuation:")
+        for law, ph in res["phases_us"]["actuation"].items():
+            lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
     lines.append("phases (median us), fast path:")
     for law, ph in res["phases_us"]["fast"].items():
         lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
@@ -576,6 +678,8 @@ def compare(a: dict, b: dict) -> str:
 
     def flat(res: dict) -> dict[str, float]:
         out = {}
+        for law, s in res.get("actuation_step_us", {}).items():
+            out[f"actuation {law}"] = s["median"]
         for law, s in res.get("controller_step_us", {}).items():
             out[f"controller {law}"] = s["median"]
         for law, s in res.get("reference_step_us", {}).items():

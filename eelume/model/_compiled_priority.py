@@ -7,15 +7,24 @@ tests compare it with (tests/test_priority_saturation.py: 60 random infeasible c
 study's start state, a closed loop) -- with CasADi SX, for a fixed number of actuators n_u, of
 DoF nv and of levels L (one function per (nv, L), built on first use):
 
-* the minimum-norm commands of tau and of every level by the normal equations (Cholesky of
-  Bw Bw^T, Bw = B W^-1/2), the null direction n from the largest column of the projector
-  I - Bw^T (Bw Bw^T)^-1 Bw (n_u = nv + 1 on the Eelume);
+* the minimum-norm commands of every level by the normal equations with forward solves only:
+  Bw Bw^T = L L^T (Bw = B W^-1/2), Y = L^-1 Bw, u_l = W^-1/2 Y^T L^-1 tau_l; the null direction
+  n from ONE column of the projector I - Y^T Y, the one of largest diagonal 1 - |Y_j|^2 (as
+  the NumPy oracle's argmax; n_u = nv + 1 on the Eelume);
 * per level l, the largest alpha_l in [0, 1] for which some z keeps |sum_{i<l} u_i +
   alpha_l u_l + z n| <= lim (the Fourier-Motzkin closed form of
   :func:`eelume.model.actuators._largest_scales_null`: all pairs (i, j) of actuators), and z;
+  written without data-dependent branches (they cost the generated code mispredictions on
+  changing inputs) and generated ONCE, evaluated for the L (base, step) pairs by
+  ``Function.map`` (gravity alone from zero is the first pair);
 * the lowest level with a feasible alpha, the scales (1 above, alpha, 0 below), the fallback
   (gravity alone infeasible), u_sat = sum_l scale_l u_l + z n clipped as a rounding guard, B u_sat
   and the actuators at a limit.
+
+~21 k instructions for the Eelume with its 4 levels (41.5 k when every level and the whole
+projector were written out): ~10 us per call, and a library small enough to stay in the CPU's
+caches next to the controller's when both run at every sample
+(:class:`controllers.actuation.Actuation` builds the two into one library).
 
 The caller (the allocator) calls it only for a command whose minimum-norm allocation is
 infeasible, after the same checks of the levels as the NumPy backend, and falls back to the

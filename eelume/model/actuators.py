@@ -38,6 +38,12 @@ tests/test_model_backends.py):
   :class:`eelume.model._compiled.CompiledAllocation`, built on first use for each nv). Where the
   Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
   the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
+  ``"priority"`` of a saturated command adds one compiled call
+  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ~10 us).
+
+The controller step WITH the allocation as one compiled call: :class:`controllers.actuation.
+Actuation` (the SX functions :meth:`Allocator.symbolic` and :meth:`Allocator.symbolic_priority`
+composed with the controller's step).
 """
 
 from __future__ import annotations
