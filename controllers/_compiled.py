@@ -489,16 +489,21 @@ class CompiledStep:
         layout = self._layout() if self.keep_diagnostics else [("tau", 6 * n + r, 7 * n + r, None)]
         return StepFusion(self.symbolic, tuple(layout), self.checks == "fast", adopt=self.adopt)
 
-    def adopt(self, t: float, flat: np.ndarray, *, fresh: bool = False) -> None:
+    def adopt(self, t: float, flat: np.ndarray) -> None:
         """The diagnostics of a step evaluated elsewhere (the fused closed loop, the fused
-        actuation) at time t [s]: ``flat`` is that step's ``diagnostics`` output (``fresh``: a
-        block of its own that nobody changes later, kept without a copy); afterwards
+        actuation) at time t [s]: ``flat`` is that step's ``diagnostics`` output; afterwards
         :meth:`diagnostics` is what :meth:`command` at t would have left."""
         if self.keep_diagnostics:
-            self._views(t, flat if fresh else np.array(flat, dtype=float))
+            self._views(t, np.array(flat, dtype=float))
         else:
             n, r = self.ctl.nv, self.ctl.r
             self._diag = {"t": np.array(t), "tau": np.array(flat[6 * n + r : 7 * n + r])}
+
+    def adopt_view(self, t: float, flat: np.ndarray) -> None:
+        """:meth:`adopt` of a read-only ``flat`` that nobody changes later, with
+        ``diagnostics=True`` (what the fused actuation hands over at every sample; no copy)."""
+        self._pending = (t, flat, None)  # checks="exact" is never fused
+        self._diag = None
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -104,7 +104,7 @@ class Actuation:
         self._allocation: Allocation | None = None
         self._last: tuple[Any, ...] | None = None
         if self.fused:
-            self._build(controller.build if build is None else build, optimisation)
+            self._build(build or controller.build or "auto", optimisation)
 
     # ------------------------------------------------------------------ construction
     def _unfusable(self) -> str:
@@ -122,6 +122,7 @@ class Actuation:
     def _build(self, build: str, optimisation: tuple[str, ...] | None) -> None:
         ctl, alloc = self.controller, self.allocator
         spec = ctl.fusion()
+        assert spec.function is not None  # checked by _unfusable
         nq, nv, n_u, r = self.nq, self.nv, self.n_u, ctl.r
         q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
@@ -171,10 +172,15 @@ class Actuation:
         self._fn, *rest = (BufferedFunction(g) for g in built.functions)
         self._prio = rest[0] if rest else None
         self._flags, self._block = self._fn.res
-        self._step: Any = ctl._step  # the compiled step (adopts the diagnostics)
+        self._call = self._fn
+        self._args = tuple(self._fn.args)
+        self._B_in = self._fn.args[3].reshape(nv, n_u)  # a view: row-major B = B_T's buffer
+        step: Any = ctl._step  # the compiled step: the diagnostics are its own
+        self._adopt = step.adopt_view if step.keep_diagnostics else step.adopt
         self._shapes = ((nq,), (nv,), (nv, n_u))
         s = np.cumsum([0, nv, n_u, n_u, nv, n_u, 1])  # tau, u, u_sat, applied, sat, residual
         self._slices = [slice(int(s[k]), int(s[k + 1])) for k in range(6)]
+        self._u_sat = self._slices[2]
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -190,28 +196,30 @@ class Actuation:
             or (q.shape, v.shape, B.shape) != self._shapes
         ):
             return self._readable(t, q, v, B)  # it coerces, or raises naming the argument
-        a = self._fn.args
+        a_q, a_v, a_t, _ = self._args
         try:
-            a[2][0] = t
+            a_t[0] = t
         except (TypeError, ValueError):
             return self._readable(t, q, v, B)
-        a[0][:] = q
-        a[1][:] = v
-        a[3][:] = B.ravel()
+        a_q[:] = q
+        a_v[:] = v
+        self._B_in[:] = B
         if self._python_norms:
             self.controller.stack.check_unit_norms(q)
-        self._fn()
+        self._call()
         flags = self._flags
         if flags[0] != 1.0:
             self.fallbacks += 1
             return self._readable(t, q, v, B)
         block = self._block.copy()
-        self._step.adopt(t, block[self._o_diag :], fresh=True)
+        diag = block[self._o_diag :]
+        diag.flags.writeable = False  # the controller's diagnostics: read-only views
+        self._adopt(t, diag)
         if self.priority and flags[1] > 0.5:
             return self._priority(t, q, v, B, block)
         self._last = (block, None)
         self._allocation = None
-        return block[self._slices[2]]
+        return block[self._u_sat]
 
     def _priority(
         self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray, block: np.ndarray
