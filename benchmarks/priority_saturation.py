@@ -35,6 +35,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,10 +83,13 @@ def _allocation_alone(setup, n: int, warmup: int) -> dict:
 
 def _controller_step(setup, n: int, warmup: int) -> dict:
     """The controller step with allocation, composition and (where this code has it) fused."""
-    try:
+    import controllers
+
+    Actuation: Any = None
+    # an older tree has no fused path (checked by file: an editable install of this tree would
+    # otherwise lend it its own module)
+    if (Path(controllers.__file__ or "").parent / "actuation.py").is_file():
         from controllers.actuation import FAST_FLAGS, Actuation
-    except ImportError:  # an older tree: the composition only
-        Actuation = None
     plant = setup.plant
     ctl = setup.controller("sliding")
     states = _states(plant.model, setup.q0, 64, 0, setup.scenario.duration)
@@ -130,9 +134,22 @@ def _controller_step(setup, n: int, warmup: int) -> dict:
     return out
 
 
+def _check_root() -> str:
+    """The tree this process runs on; SystemExit if it mixes trees (``--base``)."""
+    import controllers
+    import eelume
+
+    files = [Path(m.__file__ or "").resolve() for m in (eelume, controllers)]
+    want = os.environ.get("PRIORITY_BENCH_ROOT")
+    if want and not all(f.is_relative_to(Path(want).resolve()) for f in files):
+        raise SystemExit(f"mixed trees: {files} not all under {want}")
+    return str(files[0].parent.parent)
+
+
 def measure(n: int = 3000, warmup: int = 300) -> dict:
+    root = _check_root()
     setup = build_setup(load_scenario())
-    out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine()}
+    out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine(), "root": root}
     out.update(_allocation_alone(setup, n, warmup))
     out.update(_controller_step(setup, n, warmup))
     out["load_average_end"] = os.getloadavg()[0]
@@ -170,10 +187,11 @@ def _before_after(base: Path, rounds: int, n: int) -> dict:
             for label in ("base", "this"):
                 out = Path(tmp) / f"{label}{r}.json"
                 env = dict(os.environ, **env_blas)
-                if label == "base":
-                    env["PYTHONPATH"] = str(base)
+                root = base if label == "base" else here.parent.parent
+                env["PYTHONPATH"] = str(root)
+                env["PRIORITY_BENCH_ROOT"] = str(root)  # checked: no mixing of the two trees
                 cmd = [sys.executable, str(here), "--n", str(n), "--json", str(out)]
-                subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+                subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
                 runs[label].append(json.loads(out.read_text()))
     summary: dict = {"rounds": rounds, "runs": runs, "median": {}}
     for label, rs in runs.items():

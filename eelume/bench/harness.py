@@ -17,7 +17,15 @@ Scenes:
 
 * ``eelume``: the paper study (scenario file), each law: controller step = ``compute`` of the
   controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
-  to the plant's actuators (B(q) of the plant, as the simulator passes it);
+  to the plant's actuators (B(q) of the plant, as the simulator passes it); timed interleaved
+  three ways: the composition ``command`` -> ``Allocator.allocate`` on the compiled backends
+  (``controller_step_us``), the fused :class:`controllers.actuation.Actuation` (one compiled
+  call, -O2: ``actuation_step_us``, phases ``compiled_call`` = the call with its inputs written
+  minus the writes alone, ``glue`` = the step minus that: input checks and writes, the flag, the
+  copy of the block, the diagnostics handed over; the three interleaved in a run of their own)
+  and the NumPy reference; and, for the sliding law,
+  what ``saturation="priority"`` adds to the fused step (``priority_added_us``: on the states
+  whose command saturates, "active", and on every state with the limits x 1000, "feasible");
 * ``plant``: one RKMK4 step of the Eelume with full hydrodynamics, commands held;
 * ``closed loop``: the study's simulator, whole runs, fused (:mod:`eelume.sim._fused`) and step
   by step, interleaved;
@@ -28,9 +36,11 @@ Scenes:
 * ``study``: the three laws over the full duration in parallel processes (fast plant and
   controller), results saved and metrics computed: wall time.
 
-JSON (``--json FILE``): ``controller_step_us`` {law: {median, p95, p99}}, ``reference_step_us``,
+JSON (``--json FILE``): ``actuation_step_us`` {law: {median, p95, p99}}, ``priority_added_us``
+{"active" | "feasible": {scale_us, priority_us, added_us, states}}, ``controller_step_us``
+{law: {median, p95, p99}}, ``reference_step_us``,
 ``speedup`` {law: reference / fast median}, ``plant_step_us``, ``reference_plant_step_us``,
-``phases_us`` {"fast" | "reference": {law: {phase: us}}, "plant": ...}, ``panda``,
+``phases_us`` {"actuation" | "fast" | "reference": {law: {phase: us}}, "plant": ...}, ``panda``,
 ``closed_loop_step_us`` {law: {"fused" | "stepwise": {median, min}}} (one step of the study's
 simulator, logging included: wall time of whole runs / steps), ``study_wall_s``,
 ``study_realtime_factor`` (simulated seconds of one law / wall seconds, the
@@ -213,10 +223,16 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
 
 def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dict[str, float]:
     """The fused actuation's median split into the compiled call (inputs written, then the
-    call: minus the writes alone) and the Python glue around it (module doc)."""
+    call: minus the writes alone) and the Python glue around it (``step`` - the call), the
+    three timed interleaved in one run of their own (``step``: its median there; ``total``:
+    the scene's)."""
     k = len(states)
     f = act._fn
     a = f.args
+
+    def step(i):
+        t, q, v = states[i % k]
+        return act.command(t, q, v, Bs[i % k])
 
     def writes(i):
         t, q, v = states[i % k]
@@ -229,12 +245,15 @@ def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dic
         writes(i)
         f()
 
-    med = {
-        name: float(np.median(x))
-        for name, x in time_calls({"writes": writes, "call": call}, n, warmup // 2).items()
-    }
+    fns = {"writes": writes, "call": call, "step": step}
+    med = {name: float(np.median(x)) for name, x in time_calls(fns, n, warmup // 2).items()}
     compiled = med["call"] - med["writes"]
-    return {"compiled_call": compiled, "glue": total - compiled, "total": total}
+    return {
+        "compiled_call": compiled,
+        "glue": med["step"] - compiled,
+        "step": med["step"],
+        "total": total,
+    }
 
 
 def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
@@ -268,7 +287,11 @@ def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
         if k == 0:
             out[case] = {"states": 0}
             continue
-        fns = {mode: (lambda i, a=a, s=keep, k=k: a.command(*s[i % k])) for mode, a in acts.items()}
+
+        def call(act, rows=keep):
+            return lambda i: act.command(*rows[i % len(rows)])
+
+        fns = {mode: call(a) for mode, a in acts.items()}
         med = {m: stats(x)["median"] for m, x in time_calls(fns, n, warmup).items()}
         out[case] = {
             "scale_us": med["scale"],
