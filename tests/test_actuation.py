@@ -87,18 +87,28 @@ def _assert_same_step(fused, readable, u_f, u_r):
 
 
 @pytest.mark.parametrize(
-    ("law", "mode"),
-    [("sliding", "scale"), ("sliding", "priority"), ("impedance", "clip")],
+    ("law", "mode", "mixed"),
+    [
+        ("sliding", "scale", True),
+        ("sliding", "priority", True),
+        ("impedance", "clip", True),
+        ("sliding_mode", "scale", False),  # saturated at every one of these states
+    ],
 )
-def test_fused_equals_readable_on_random_states(setup, states, law, mode):
+def test_fused_equals_readable_on_random_states(setup, states, law, mode, mixed):
     fused, readable = _pair(setup, law, mode)
     assert fused.fused and not fused.reason and not readable.fused
+    reference = setup.controller(law, backend="numpy")
     saturated = 0
     for t, q, v, B in states:
         _assert_same_step(fused, readable, fused.command(t, q, v, B), readable.command(t, q, v, B))
         saturated += fused.allocation().any_saturated
+        tau_ref = reference.command(t, q, v)  # the readable NumPy step: tau to 1e-8 relative
+        assert np.abs(fused.tau - tau_ref).max() <= 1e-8 * max(1.0, np.abs(tau_ref).max())
     assert fused.fallbacks == 0
-    assert 0 < saturated < len(states)  # both the saturated and the feasible path are exercised
+    assert saturated > 0
+    if mixed:  # both the saturated and the feasible path are exercised
+        assert saturated < len(states)
 
 
 def test_priority_fused_scales_the_lowest_levels(setup, states):
