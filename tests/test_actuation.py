@@ -162,8 +162,7 @@ def test_flagged_steps_are_the_readable_ones(setup, states):
     assert 0 < fused.fallbacks < len(states)
     assert warned[0] == warned[1] > 0
     assert fused.controller.fallbacks == readable.controller.fallbacks
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", SingularityWarning)  # counted above
+    with warnings.catch_warnings(record=True):  # counted above
         for t, q, v, B in states:
             u_f, u_r = fused.command(t, q, v, B), readable.command(t, q, v, B)
             _assert_same_step(fused, readable, u_f, u_r)
