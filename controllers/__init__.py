@@ -5,6 +5,8 @@
 - :mod:`controllers.gains` -- per-level gains K_i, D_i, Lambda_i, K_S,i and their validation.
 - :mod:`controllers.laws` -- the task forces F_i: impedance (26), sliding (28), sliding mode (33).
 - :mod:`controllers.controller` -- :class:`TaskPriorityController`, the control law (19)-(20).
+- :mod:`controllers.actuation` -- :class:`~controllers.actuation.Actuation`, the controller step
+  with the allocation and saturation of its tau (one compiled call where it can be fused).
 
 Equation index (paper numbering; docs/control.md restates each one):
 

@@ -226,3 +226,12 @@ def test_allocation_and_diagnostics_stay_valid_after_later_steps(setup, states):
         fused.allocation()
     for x, y in zip((u, a.u_sat, a.level_scale, d["tau"]), kept, strict=True):
         assert np.array_equal(x, y)
+
+
+def test_without_diagnostics_the_controller_keeps_t_and_tau(setup, states):
+    fused, readable = _pair(setup, "sliding", "scale", diagnostics=False)
+    assert fused.fused
+    for t, q, v, B in states[:4]:
+        _assert_same_step(fused, readable, fused.command(t, q, v, B), readable.command(t, q, v, B))
+        d = fused.controller.diagnostics()
+        assert set(d) == {"t", "tau"} and float(d["t"]) == t
