@@ -235,3 +235,16 @@ def test_without_diagnostics_the_controller_keeps_t_and_tau(setup, states):
         _assert_same_step(fused, readable, fused.command(t, q, v, B), readable.command(t, q, v, B))
         d = fused.controller.diagnostics()
         assert set(d) == {"t", "tau"} and float(d["t"]) == t
+
+
+def test_optimisation_flags_replace_only_the_optimisation(monkeypatch):
+    """Actuation(optimisation=FAST_FLAGS) builds its one library with these flags, whatever
+    $EELUME_TPIC_CFLAGS says; the link flags stay."""
+    from controllers.actuation import FAST_FLAGS
+    from eelume.codegen import LINK_FLAGS, default_flags
+
+    monkeypatch.setenv("EELUME_TPIC_CFLAGS", "-O0")
+    flags = default_flags(None, FAST_FLAGS)
+    assert flags[0] == "-O2" and "-O0" not in flags
+    assert all(f in flags for f in LINK_FLAGS)
+    assert default_flags(None)[0] == "-O0"
