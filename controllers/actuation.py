@@ -78,6 +78,9 @@ class Actuation:
             :data:`FAST_FLAGS` (-O2: the call ~25 % faster than the default -O1, measured on
             the Eelume, but ~50 s instead of ~10 s to build on a cold cache); default the
             project's (``$EELUME_TPIC_CFLAGS`` or -O1, :mod:`eelume.codegen`).
+
+    Not re-entrant (preallocated buffers, as the controller and the allocator): one per thread.
+    ParameterError with ``fused=True`` where it cannot fuse (:attr:`reason`).
     """
 
     def __init__(
