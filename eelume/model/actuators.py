@@ -38,6 +38,12 @@ tests/test_model_backends.py):
   :class:`eelume.model._compiled.CompiledAllocation`, built on first use for each nv). Where the
   Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
   the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
+  ``"priority"`` of a saturated command adds one compiled call
+  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ~10 us).
+
+The controller step WITH the allocation as one compiled call: :class:`controllers.actuation.
+Actuation` (the SX functions :meth:`Allocator.symbolic` and :meth:`Allocator.symbolic_priority`
+composed with the controller's step).
 """
 
 from __future__ import annotations
@@ -350,18 +356,39 @@ class Allocator:
             self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
         return self._compiled
 
-    def symbolic(self, nv: int):
+    def symbolic(self, nv: int, *, base: bool = False):
         """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau)
         -> (u, u_sat, B u_sat, saturated, residual, pivots), for a compiled closed loop; a
         result is the allocator's only where u is finite and the smallest pivot exceeds
         ``MIN_PIVOT_RATIO`` of the largest (else :meth:`allocate` solves by lstsq).
-        ParameterError for ``saturation="priority"`` (levels scaled in NumPy)."""
-        if self.saturation == "priority":
+        ParameterError for ``saturation="priority"`` (levels scaled in NumPy), unless ``base``:
+        then the allocation that "priority" starts from (its ``u_sat`` the ``"scale"`` one,
+        which :meth:`priority_from_buffers` replaces when a command is saturated)."""
+        if self.saturation == "priority" and not base:
             raise ParameterError(
                 'saturation="priority" is not a single compiled function (its level scales '
                 "are computed in NumPy); use allocate()"
             )
         return self._compiled_allocation().symbolic(nv)
+
+    def symbolic_priority(self, nv: int, n_levels: int):
+        """The compiled backend's priority-preserving saturation for nv DoF and ``n_levels``
+        levels as an SX ``casadi.Function`` (B_T, levels (nv x n_levels)) -> (u_sat, B u_sat,
+        scales, fallback, z, at_limit, pivots): what :meth:`allocate` computes for a command
+        whose base allocation (:meth:`symbolic` with ``base=True``) was accepted and is
+        saturated, where u_sat is finite (else :meth:`allocate` takes the NumPy path). For a
+        fused controller step (:class:`controllers.actuation.Actuation`)."""
+        if self.saturation != "priority":
+            raise ParameterError(
+                f'symbolic_priority: needs saturation="priority", got {self.saturation!r}'
+            )
+        from eelume.model._compiled_priority import CompiledPriorityAllocation
+
+        if self._compiled_priority is None:
+            self._compiled_priority = CompiledPriorityAllocation(
+                self._w_inv_sqrt, self.limits, self.null_space, self.build
+            )
+        return self._compiled_priority.symbolic(nv, n_levels)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:
