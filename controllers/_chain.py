@@ -49,12 +49,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._numpy import NumpyStep
-from controllers.laws import LevelTerms
+from controllers._numpy import NumpyStep, level_law
 from controllers.projectors import ProjectorChain, SingularityWarning
 from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
-from eelume.ops import NUMPY
 
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
@@ -224,24 +222,7 @@ class StructuredStep:
                 gamma_d = -(Mb @ (Bd @ a + B @ b)) - h @ (B @ a)
             else:
                 gamma_d = np.zeros(ctl.dims[k])
-            level = LevelTerms(
-                Mbar=Mb,
-                h=h,
-                x_tilde=x_tilde,
-                x_tilde_dot=x_tilde_dot,
-                xd_dot=ref.xdot,
-                xd_ddot=ref.xddot,
-                gamma_d=gamma_d,
-                ops=NUMPY,
-            )
-            F_k = np.asarray(ctl.law.force(k, level), dtype=float)
-            if F_k.shape != (ctl.dims[k],):
-                raise ShapeError(
-                    f"law {ctl.law_name!r}: force of level {k + 1} ({ctl.names[k]!r}) has shape "
-                    f"{F_k.shape}, expected ({ctl.dims[k]},)"
-                )
-            s_k = ctl.law.sliding_variable(k, x_tilde, x_tilde_dot)
-            V_k = ctl.law.lyapunov(k, s_k, Mb, x_tilde)
+            F_k, s_k, V_k = level_law(ctl, k, Mb, h, ref, x_tilde, x_tilde_dot, gamma_d)
             tau_level = out["JbarT"][k](F_k + out["coupling"][k])  # (19)
             tau += tau_level
             levels.append((ref.x, x_tilde, x_tilde_dot, s_k, V_k, F_k, gamma_d, tau_level))

@@ -10,7 +10,7 @@ sum_i tau_level_i (the levels of ``Allocator(saturation="priority")``).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +24,39 @@ if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
 __all__ = ["NumpyStep"]
+
+
+def level_law(
+    ctl: TaskPriorityController,
+    k: int,
+    Mbar: np.ndarray,
+    h: np.ndarray,
+    ref: Any,
+    x_tilde: np.ndarray,
+    x_tilde_dot: np.ndarray,
+    gamma_d: np.ndarray,
+) -> tuple[np.ndarray, Any, Any]:
+    """Level k's force F_k of the law ((26), (28) or (33), its shape checked), its sliding
+    variable s_k and Lyapunov term V_k (41), from the level's Mbar_k (16), h_k = mu_kk +
+    delta_kk (17), the reference sample ``ref`` (xdot, xddot) and the errors."""
+    level = LevelTerms(
+        Mbar=Mbar,
+        h=h,
+        x_tilde=x_tilde,
+        x_tilde_dot=x_tilde_dot,
+        xd_dot=ref.xdot,
+        xd_ddot=ref.xddot,
+        gamma_d=gamma_d,
+        ops=NUMPY,
+    )
+    F_k = np.asarray(ctl.law.force(k, level), dtype=float)
+    if F_k.shape != (ctl.dims[k],):
+        raise ShapeError(
+            f"law {ctl.law_name!r}: force of level {k + 1} ({ctl.names[k]!r}) has shape "
+            f"{F_k.shape}, expected ({ctl.dims[k]},)"
+        )
+    s_k = ctl.law.sliding_variable(k, x_tilde, x_tilde_dot)
+    return F_k, s_k, ctl.law.lyapunov(k, s_k, Mbar, x_tilde)
 
 
 class NumpyStep:
@@ -83,24 +116,8 @@ class NumpyStep:
             else:
                 gamma_d = np.zeros(ctl.dims[k])
             Mbar_k = chain.Mbar_blocks[k]
-            level = LevelTerms(
-                Mbar=Mbar_k,
-                h=chain.mu_block(k, k) + chain.delta_block(k, k),
-                x_tilde=x_tilde,
-                x_tilde_dot=x_tilde_dot,
-                xd_dot=ref.xdot,
-                xd_ddot=ref.xddot,
-                gamma_d=gamma_d,
-                ops=NUMPY,
-            )
-            F_k = np.asarray(ctl.law.force(k, level), dtype=float)
-            if F_k.shape != (ctl.dims[k],):
-                raise ShapeError(
-                    f"law {ctl.law_name!r}: force of level {k + 1} ({ctl.names[k]!r}) has shape "
-                    f"{F_k.shape}, expected ({ctl.dims[k]},)"
-                )
-            s_k = ctl.law.sliding_variable(k, x_tilde, x_tilde_dot)
-            V_k = ctl.law.lyapunov(k, s_k, Mbar_k, x_tilde)
+            h_k = chain.mu_block(k, k) + chain.delta_block(k, k)
+            F_k, s_k, V_k = level_law(ctl, k, Mbar_k, h_k, ref, x_tilde, x_tilde_dot, gamma_d)
 
             # (20): off-diagonal coupling of level k with every other level j, actual v_j
             coupling = np.zeros(ctl.dims[k])
@@ -119,7 +136,7 @@ class NumpyStep:
                 prev_ddot = np.concatenate(xddot_act) if k else np.zeros(0)
                 xddot_k = level_acceleration(
                     Mbar_k,
-                    level.h,
+                    h_k,
                     chain.v_levels[k],
                     acting,
                     chain.B[k],

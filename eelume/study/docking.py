@@ -62,7 +62,14 @@ from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interact
 from eelume.sim.force_sensor import ForceTorqueSensor
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
-from eelume.study.interaction import _variant, lower_task_figure, sensor_options, top_frame
+from eelume.study.interaction import (
+    _variant,
+    lower_task_figure,
+    sensor_options,
+    simulate_variants,
+    study_inputs,
+    top_frame,
+)
 from eelume.study.rundir import RunDirectory
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup, build_setup
@@ -499,25 +506,11 @@ def run_docking(
             f"the end of the simulation ({sc.duration:g} s)"
         )
     setup = build_setup(sc) if setup is None else setup
-    inputs = {
-        "scenario": str(sc.source),
-        "scenario_name": sc.name,
-        "variants": list(spec.variants),
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "backend": backend,
-    }
     start = time.perf_counter()
-    with RunDirectory(out, inputs=inputs) as run:
-        results: dict[str, SimulationResult] = {}
-        for variant in spec.variants:
-            sim = _parts(setup, spec, variant, backend)[0]
-            result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
-            result.metadata.update(
-                {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
-            )
-            result.save(run.path(f"{variant}.npz"))
-            results[variant] = result
+    with RunDirectory(out, inputs=study_inputs(sc, spec.variants, backend)) as run:
+        results = simulate_variants(
+            run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
+        )
         metrics: dict[str, Any] = {
             "scenario": sc.name,
             "duration_s": sc.duration,

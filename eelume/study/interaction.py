@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -239,6 +240,40 @@ def ee_reference(spec: InteractionSpec, p_ref: np.ndarray) -> PiecewiseQuinticRe
     ph = spec.phases
     times = [0.0, ph["approach"][1], ph["push"][1], ph["hold"][1], ph["slide"][1], ph["retract"][1]]
     return PiecewiseQuinticReference(times, [p_ref, touch, pushed, pushed, slid, p_ref])
+
+
+def study_inputs(sc: Scenario, variants: Sequence[str], backend: str) -> dict[str, Any]:
+    """The ``inputs`` of a variant study's run directory (its manifest)."""
+    return {
+        "scenario": str(sc.source),
+        "scenario_name": sc.name,
+        "variants": list(variants),
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "backend": backend,
+    }
+
+
+def simulate_variants(
+    run: RunDirectory,
+    setup: StudySetup,
+    variants: Sequence[str],
+    simulator_of: Callable[[str], Simulator],
+    progress: bool | None,
+) -> dict[str, SimulationResult]:
+    """Run every variant's simulator (``simulator_of(variant)``, built fresh) from the setup's
+    start state; each result is saved into ``run`` as VARIANT.npz and returned."""
+    sc = setup.scenario
+    results: dict[str, SimulationResult] = {}
+    for variant in variants:
+        sim = simulator_of(variant)
+        result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
+        result.metadata.update(
+            {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
+        )
+        result.save(run.path(f"{variant}.npz"))
+        results[variant] = result
+    return results
 
 
 def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str = "numpy"):
@@ -528,25 +563,11 @@ def run_interaction(
             f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
         )
     setup = build_setup(sc) if setup is None else setup
-    inputs = {
-        "scenario": str(sc.source),
-        "scenario_name": sc.name,
-        "variants": list(spec.variants),
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "backend": backend,
-    }
     start = time.perf_counter()
-    with RunDirectory(out, inputs=inputs) as run:
-        results: dict[str, SimulationResult] = {}
-        for variant in spec.variants:
-            sim, _, _ = _parts(setup, spec, variant, backend)
-            result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
-            result.metadata.update(
-                {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
-            )
-            result.save(run.path(f"{variant}.npz"))
-            results[variant] = result
+    with RunDirectory(out, inputs=study_inputs(sc, spec.variants, backend)) as run:
+        results = simulate_variants(
+            run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
+        )
         metrics: dict[str, Any] = {
             "scenario": sc.name,
             "duration_s": sc.duration,
