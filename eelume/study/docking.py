@@ -45,7 +45,6 @@ Outputs (one run directory): ``<variant>.npz``, ``metrics.json``, ``dock_wrench.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,7 +67,9 @@ from eelume.study.interaction import (
     sensor_options,
     simulate_variants,
     study_inputs,
+    study_metrics_header,
     top_frame,
+    write_metrics_and_report,
 )
 from eelume.study.rundir import RunDirectory
 from eelume.study.scenario import Scenario
@@ -512,16 +513,10 @@ def run_docking(
             run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
         )
         metrics: dict[str, Any] = {
-            "scenario": sc.name,
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
-            "backend": backend,
-            "phases_s": spec.phases(sc),
+            **study_metrics_header(sc, backend, spec.phases(sc)),
             "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
         }
         _figure(results, spec, sc, metrics["variants"], run.staging)
-        metrics["total_wall_time_s"] = time.perf_counter() - start
-        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        run.path("report.md").write_text(render_report(sc, spec, metrics))
+        write_metrics_and_report(run, metrics, start, lambda m: render_report(sc, spec, m))
         run.commit()
     return metrics

@@ -254,6 +254,27 @@ def study_inputs(sc: Scenario, variants: Sequence[str], backend: str) -> dict[st
     }
 
 
+def study_metrics_header(sc: Scenario, backend: str, phases: Any) -> dict[str, Any]:
+    """The first keys of a variant study's ``metrics.json``."""
+    return {
+        "scenario": sc.name,
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "backend": backend,
+        "phases_s": phases,
+    }
+
+
+def write_metrics_and_report(
+    run: RunDirectory, metrics: dict, start: float, render: Callable[[dict], str]
+) -> None:
+    """``metrics.json`` (with the wall time since ``start``) and ``report.md`` (``render`` of
+    the metrics) into ``run``."""
+    metrics["total_wall_time_s"] = time.perf_counter() - start
+    run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    run.path("report.md").write_text(render(metrics))
+
+
 def simulate_variants(
     run: RunDirectory,
     setup: StudySetup,
@@ -569,17 +590,11 @@ def run_interaction(
             run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
         )
         metrics: dict[str, Any] = {
-            "scenario": sc.name,
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
-            "backend": backend,
-            "phases_s": spec.phases,
+            **study_metrics_header(sc, backend, spec.phases),
             "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
         }
         _figures(results, spec, metrics["variants"], run.staging, setup.scenario.task_order)
-        metrics["total_wall_time_s"] = time.perf_counter() - start
-        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        run.path("report.md").write_text(render_report(sc, spec, metrics))
+        write_metrics_and_report(run, metrics, start, lambda m: render_report(sc, spec, m))
         if meshcat:
             from eelume.viz.viewer import replay
 
