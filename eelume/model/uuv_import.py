@@ -444,7 +444,8 @@ def _thruster(
                 f"<joint name={joint_name!r}> <axis>", f"xyz must be 3 numbers, got {raw!r}"
             ) from exc
         norm = float(np.linalg.norm(axis)) if axis.shape == (3,) else 0.0
-        if not norm > 0 or not np.allclose(axis / norm, [1, 0, 0], atol=1e-9):
+        finite = math.isfinite(norm) and norm > 0  # (an inf or NaN entry: no unit axis)
+        if not finite or not np.allclose(axis / norm, [1, 0, 0], atol=1e-9):
             raise r.fail(
                 f"<joint name={joint_name!r}> <axis>",
                 f"thrust axis {axis.tolist()}: the sidecar's thrusters push along their frame's "
