@@ -56,11 +56,9 @@ import pinocchio as pin
 from controllers import ExternalForceFeedback, TaskPriorityController
 from controllers.references import PiecewiseQuinticReference, Reference
 from eelume.errors import ScenarioError
-from eelume.model.actuators import Allocator
 from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interaction
 from eelume.sim.force_sensor import ForceTorqueSensor
 from eelume.sim.result import SimulationResult
-from eelume.sim.simulator import Simulator
 from eelume.study.interaction import (
     _variant,
     lower_task_figure,
@@ -72,6 +70,7 @@ from eelume.study.interaction import (
     write_metrics_and_report,
 )
 from eelume.study.rundir import RunDirectory
+from eelume.study.runner import simulator
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup, build_setup
 from eelume.toml_reader import TomlReader
@@ -271,21 +270,8 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
         backend=backend,
         **options,
     )
-    sim = Simulator(
-        setup.plant,
-        controller,
-        dt=sc.dt,
-        control_period=None if sc.continuous else sc.control_period,
-        continuous=sc.continuous,
-        allocator=Allocator(
-            setup.plant.actuator_limits,
-            names=setup.plant.actuator_names,
-            saturation=sc.saturation,
-            backend=setup.plant.backend,
-        ),
-        tau_ext=env,
-        sensing=sc.sensing,
-    )
+    # the study's simulator from every scenario field (runner.simulator), with the contacts
+    sim = simulator(setup, law, plant=setup.plant, controller=controller, tau_ext=env)
     return sim, dock, env, controller
 
 

@@ -50,12 +50,12 @@ import numpy as np
 from controllers import ExternalForceFeedback, TaskPriorityController
 from controllers.references import PiecewiseQuinticReference
 from eelume.errors import ScenarioError
-from eelume.model.actuators import Allocator
 from eelume.sim.contact import Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
 from eelume.study.rundir import RunDirectory
+from eelume.study.runner import simulator
 from eelume.study.scenario import LAWS, Scenario
 from eelume.study.setup import StudySetup, build_setup
 from eelume.toml_reader import TomlReader
@@ -347,21 +347,8 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
         backend=backend,
         **options,
     )
-    sim = Simulator(
-        plant,
-        controller,
-        dt=sc.dt,
-        control_period=None if sc.continuous else sc.control_period,
-        continuous=sc.continuous,
-        allocator=Allocator(
-            plant.actuator_limits,
-            names=plant.actuator_names,
-            saturation=sc.saturation,
-            backend=plant.backend,
-        ),
-        tau_ext=env,
-        sensing=sc.sensing,
-    )
+    # the study's simulator from every scenario field (runner.simulator), with the contacts
+    sim = simulator(setup, law, plant=plant, controller=controller, tau_ext=env)
     return sim, env, controller
 
 

@@ -19,7 +19,7 @@ from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
-from eelume.sim.simulator import Controller, Simulator
+from eelume.sim.simulator import Controller, ExternalForce, Simulator
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
@@ -61,6 +61,7 @@ def simulator(
     plant: VehicleModel | None = None,
     loop: str = "auto",
     controller: Controller | None = None,
+    tau_ext: ExternalForce | None = None,
     **controller_options: Any,
 ) -> Simulator:
     """The study's :class:`~eelume.sim.simulator.Simulator` for ``law``: the scenario's plant,
@@ -69,8 +70,10 @@ def simulator(
     ``plant``: a prebuilt plant to share between runs (its backend is used); ``controller``: a
     prebuilt controller of ``law`` to share between runs (e.g. a sweep's samples that differ
     only in what the controller does not see); ``loop``: the simulator's loop (``"auto"``,
-    :class:`~eelume.sim.simulator.Simulator`); ``controller_options``: build, checks,
-    diagnostics, whole_step of the controller."""
+    :class:`~eelume.sim.simulator.Simulator`); ``tau_ext``: the study's own external force
+    (the interaction studies' contacts; default the scenario's ``[disturbance]``, and both at
+    once are a ScenarioError); ``controller_options``: build, checks, diagnostics, whole_step of
+    the controller."""
     sc = setup.scenario
     plant = plant if plant is not None else _plant(setup, backend)
     sim = Simulator(
@@ -89,7 +92,7 @@ def simulator(
         ),
         sensing=sc.sensing,
         loop=loop,
-        tau_ext=sc.disturbance.callback() if sc.disturbance and sc.disturbance.active else None,
+        tau_ext=_external_force(sc, tau_ext),
         actuator_dynamics=actuator_dynamics(setup, plant),
         log_period=sc.log_period,
     )
@@ -97,6 +100,17 @@ def simulator(
     if sim.allocator is not None and sc.saturation == "priority":  # and its saturated step
         sim.allocator.prepare(plant.nv, len(sc.task_order) + 1)
     return sim
+
+
+def _external_force(sc: Scenario, tau_ext: ExternalForce | None) -> ExternalForce | None:
+    """The simulator's external force: ``tau_ext`` or the scenario's active [disturbance]."""
+    disturbance = sc.disturbance.callback() if sc.disturbance and sc.disturbance.active else None
+    if tau_ext is not None and disturbance is not None:
+        raise ScenarioError(
+            f"{sc.source}: a [disturbance] cannot be combined with this study's own external "
+            "force (contacts)"
+        )
+    return tau_ext if tau_ext is not None else disturbance
 
 
 def run_law(
