@@ -94,10 +94,73 @@ def _local_to_world_wrench(P: Placement, w: ca.SX) -> ca.SX:
     return ca.vertcat(f, ca.cross(P.p, f) + m)
 
 
+def _rotated(R: ca.SX, A: np.ndarray) -> ca.SX:
+    """R A R^T for a constant 3x3 A; a symmetric A gives a symmetric result, each entry once."""
+    Y = ca.mtimes(R, ca.SX(ca.DM(A)))
+    if not np.array_equal(A, A.T):
+        return ca.mtimes(Y, R.T)
+    out = ca.SX.zeros(3, 3)
+    for a in range(3):
+        for b in range(a, 3):
+            out[a, b] = ca.dot(Y[a, :].T, R[b, :].T)
+            out[b, a] = out[a, b]
+    return out
+
+
+def _sym(A: ca.SX) -> ca.SX:
+    """A + A^T of a 3x3 SX, each off-diagonal entry formed once."""
+    out = ca.SX.zeros(3, 3)
+    for a in range(3):
+        for b in range(a, 3):
+            out[a, b] = A[a, b] + A[b, a]
+            out[b, a] = out[a, b]
+    return out
+
+
 def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
-    """X^-T A X^-1: a local 6x6 force-per-motion matrix (inertia, damping) in world coordinates."""
-    Xi = _inv_motion_world(P)
-    return ca.mtimes([Xi.T, ca.SX(ca.DM(A)), Xi])
+    """X^-T A X^-1: a local 6x6 force-per-motion matrix A (inertia, damping; motions [v; w],
+    forces [f; m]) in world coordinates, X = oX the motion transform of the placement P = (R, p).
+
+    Blockwise, with S = S(p) and Bab = R Aab R^T: W11 = B11, W12 = B12 - W11 S,
+    W21 = B21 + S W11, W22 = B22 + S B12 - B21 S - S W11 S. For a symmetric A, W21 = W12^T and
+    S B12 - B21 S = S B12 + (S B12)^T, so every symmetric block is formed once: the product
+    X^-T A X^-1 of 6x6 SX matrices without the repeats (tests/test_model_backends.py)."""
+    A = np.asarray(A, dtype=float)
+    R, S = P.R, skew(P.p)
+    W11 = _rotated(R, A[:3, :3])
+    B12 = _rotated(R, A[:3, 3:])
+    B22 = _rotated(R, A[3:, 3:])
+    W12 = B12 - ca.mtimes(W11, S)
+    if np.array_equal(A, A.T):
+        SW = ca.mtimes(S, W11)
+        W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
+        out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
+        for a in range(3):  # - S W11 S is symmetric: mirror its upper triangle
+            for b in range(a + 1, 3):
+                out[3 + b, 3 + a] = out[3 + a, 3 + b]
+        return out
+    B21 = _rotated(R, A[3:, :3])
+    W21 = B21 + ca.mtimes(S, W11)
+    W22 = B22 + ca.mtimes(S, B12) - ca.mtimes(B21, S) - ca.mtimes(ca.mtimes(S, W11), S)
+    return ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W21, W22))
+
+
+def _world_inertia(P: Placement, inertia: Any) -> ca.SX:
+    """A rigid body's spatial inertia (``pin.Inertia``: mass m, centre of mass c, rotational
+    inertia I_c about it, all LOCAL) in world coordinates from its world parameters,
+    c_w = R c + p and I_w = R I_c R^T, as Pinocchio's ``Inertia.se3Action``:
+    [[m 1, -m S(c_w)], [m S(c_w), I_w + m (|c_w|^2 1 - c_w c_w^T)]]."""
+    m = float(inertia.mass)
+    cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever, dtype=float))))
+    Iw = _rotated(P.R, np.asarray(inertia.inertia, dtype=float))
+    Sc = skew(m * cw)
+    cc = ca.dot(cw, cw)
+    low = ca.SX.zeros(3, 3)
+    for a in range(3):
+        for b in range(a, 3):
+            low[a, b] = Iw[a, b] + m * ((cc if a == b else 0.0) - cw[a] * cw[b])
+            low[b, a] = low[a, b]
+    return ca.vertcat(ca.horzcat(m * ca.SX.eye(3), -Sc), ca.horzcat(Sc, low))
 
 
 @dataclass(frozen=True)
@@ -195,17 +258,22 @@ class SymbolicDynamics:
         self.w_g: list[Any] = [ca.SX.zeros(6, 1)] * nj  # gravity - buoyancy wrench (world)
         self.w_n: list[Any] = [None] * nj  # -d_N contribution: drag wrench (world)
         self.w_c: list[Any] = [None] * nj  # tau_current contribution (world)
+        # linear damping as (joint, link placement, LOCAL D_L, LOCAL twist): D ov in world
+        # coordinates is X^-T (D_L nu), two vector transforms instead of a world 6x6 matrix
+        self.damping_local: list[tuple[int, Placement, np.ndarray, ca.SX]] = []
         a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
         for j in range(1, nj):
             inertia = model.inertias[j]
             if inertia.mass == 0.0 and not np.any(inertia.inertia):
                 continue
             P = kin.oMi[j]
-            Iw = _world_matrix(P, np.asarray(inertia.matrix()))
+            Iw = _world_inertia(P, inertia)
             ovj = self.ov[j]
             h = ca.mtimes(Iw, ovj)
-            X = motion_cross(ovj)
-            Brb = 0.5 * (-ca.mtimes(X.T, Iw) - ca.mtimes(Iw, X) + _force_bar(h))
+            # B_RB = 1/2 (v x* I - I v x + (I v) xbar) with v x* I = -(I v x)^T (I symmetric):
+            # one 6x6 product instead of two
+            IX = ca.mtimes(Iw, motion_cross(ovj))
+            Brb = 0.5 * (_force_bar(h) - IX - IX.T)
             self.I[j] = s * Iw
             self.Bm[j] = s * Brb
             m = float(inertia.mass)
@@ -245,6 +313,7 @@ class SymbolicDynamics:
             if vm.linear_damping:
                 DLw = _world_matrix(Pf, vm._DL[idx])
                 self.D[j] = DLw if self.D[j] is None else self.D[j] + DLw
+                self.damping_local.append((j, Pf, vm._DL[idx], nu))
                 if has_current:
                     wc = _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(vm._DL[idx])), vc))
                     self.w_c[j] = wc if self.w_c[j] is None else self.w_c[j] + wc
@@ -365,7 +434,11 @@ class SymbolicDynamics:
         accelerations a_b = sum_{k in anc(b)} cdot_k v_k, C v + D_L v = sum over joints j of
         c_j^T sum_{b in sub(j)} (I_b a_b + B_b ov_b + D_b ov_b) -- the same sums as the nv x nv
         C and D_L of :meth:`_mass_coriolis` times v, regrouped (no matrix is formed). The
-        forward dynamics needs only this vector; the controller needs the matrices."""
+        forward dynamics needs only this vector; the controller needs the matrices.
+
+        Neither B_b nor D_b is formed here: B_b ov_b = ov_b x* (I_b ov_b) for the rigid body
+        (Pinocchio's operator) and for the added mass (Fossen's, B_A v = (M_A v) xbar v -
+        M_A (v x v)) alike, and D_b ov_b = X_b^-T (D_L,b nu_b) from the link's LOCAL twist."""
         model, v = self.vm.model, self.kin.v
         nj = model.njoints
         acc: list[Any] = [ca.SX.zeros(6, 1)] * nj
@@ -375,10 +448,11 @@ class SymbolicDynamics:
             acc[j] = acc[model.parents[j]] + ca.mtimes(
                 self.dcols[j], v[jm.idx_v : jm.idx_v + jm.nv]
             )
-            w = ca.mtimes(self.I[j], acc[j]) + ca.mtimes(self.Bm[j], self.ov[j])
-            if self.D[j] is not None:
-                w = w + ca.mtimes(self.D[j], self.ov[j])
+            ovj = self.ov[j]
+            w = ca.mtimes(self.I[j], acc[j]) + ca.mtimes(_force_bar(ca.mtimes(self.I[j], ovj)), ovj)
             wrenches[j] = w
+        for j, Pf, DL, nu in self.damping_local:
+            wrenches[j] = wrenches[j] + _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(DL)), nu))
         t = self.terms
         return self._generalized(wrenches) + t.d_N + t.g - t.tau_current
 
@@ -636,20 +710,19 @@ def _drag_wrench(
     a2 = r * r + q * q
     x_min = ca.if_else(a2 > 0, -(v * r - w * q) / ca.if_else(a2 > 0, a2, 1.0), 0.0)
     x_split = ca.fmin(ca.fmax(x_min, 0.0), length)
-    fy: Any = 0
-    fz: Any = 0
-    fm: Any = 0
-    fn: Any = 0
+    # the four integrals of |v_c| v_c (x^0, x^1 moments), v_c(x) = (v + x r, w - x q), from the
+    # moments S_k = int x^k |v_c(x)| dx, k = 0, 1, 2 (three sums per node instead of four)
+    S0: Any = 0
+    S1: Any = 0
+    S2: Any = 0
     for lo, span in ((0.0, x_split), (x_split, length - x_split)):
         for xn, wn in zip(nodes, weights, strict=True):
             x = lo + span * float(xn)
-            wx = span * float(wn)
-            vy = v + x * r
-            vz = w - x * q
-            sp = ca.sqrt(vy * vy + vz * vz)
-            fy = fy + wx * sp * vy
-            fz = fz + wx * sp * vz
-            fm = fm + wx * sp * vz * x
-            fn = fn + wx * sp * vy * x
+            vy, vz = v + x * r, w - x * q
+            ws = span * float(wn) * ca.sqrt(vy * vy + vz * vz)
+            wsx = ws * x
+            S0, S1, S2 = S0 + ws, S1 + wsx, S2 + wsx * x
+    fy, fz = v * S0 + r * S1, w * S0 - q * S1
+    fm, fn = w * S1 - q * S2, v * S1 + r * S2
     c = rho * radius * shape.drag_cross
     return ca.vertcat(X, -c * fy, -c * fz, K, c * fm, -c * fn)
