@@ -24,11 +24,13 @@ The projector chain is reorganised so that no n x n projector is formed (the equ
 :mod:`controllers.projectors`, only associativity changes):
 
 * M^-1 once (Cholesky inverse); per level, with A = J^aug_{i-1}:
-  J^{M+} = M^-1 A^T L, L = (A M^-1 A^T)^-1 and its derivative (Mdot = C + C^T);
+  J^{M+} = M^-1 A^T L, L = (A M^-1 A^T)^-1 and its derivative (Mdot = C + C^T;
+  d/dt (M^-1 A^T) = M^-1 (Adot^T - Mdot M^-1 A^T), one product with M^-1);
 * B_i = J_i J^{M+}, Bdot_i = Jdot_i J^{M+} + J_i d/dt J^{M+}                           (13)
 * Jbar_i = J_i N_i^T = J_i - B_i A, Jbardot_i = Jdot_i - Bdot_i A - B_i Adot            (12)
 * Mbar_i = (Jbar_i M^-1 Jbar_i^T)^-1, Jbar^-1 column block M^-1 Jbar_i^T Mbar_i          (16)
-* only what (19)-(20) uses of mu and delta (17): with y = Jbar^-1 v (= zeta),
+* only what (19)-(20) uses of mu and delta (17), which enter only as their sum (so C + D_L is
+  formed once): with y = Jbar^-1 v (= zeta),
   (mu v)_i = Jbar^-1_i^T C y - Mbar_i (Jbardot y)_i, (delta v)_i = Jbar^-1_i^T D_L y,
   mu_ii = Jbar^-1_i^T C Jbar^-1_i - Mbar_i Jbardot_i Jbar^-1_i (Jbar^-T M Jbar^-1 = Mbar),
   so sum_{j != i} (mu_ij + delta_ij) v_j = (mu v + delta v)_i - (mu_ii + delta_ii) v_i;
@@ -149,11 +151,11 @@ def chain_step(
             W_AT = Minv @ A.T
             L = la.inv_spd(A @ W_AT)
             Jp = W_AT @ L
-            Wdot_AT = -(Minv @ (Mdot @ W_AT))
-            W_ATdot = Minv @ Ad.T
-            S_dot = Ad @ W_AT + A @ Wdot_AT + A @ W_ATdot
+            # d/dt (M^-1 A^T) = M^-1 (Adot^T - Mdot M^-1 A^T): one product with M^-1
+            dW_AT = Minv @ (Ad.T - Mdot @ W_AT)
+            S_dot = Ad @ W_AT + A @ dW_AT
             L_dot = -(L @ S_dot @ L)
-            Jp_dot = (Wdot_AT + W_ATdot) @ L + W_AT @ L_dot
+            Jp_dot = dW_AT @ L + W_AT @ L_dot
             Bk = Jk @ Jp
             Bdk = Jdk @ Jp + Jk @ Jp_dot
             Jbar_k = Jk - Bk @ A
@@ -172,7 +174,8 @@ def chain_step(
     Ji_all = la.hstack(Ji)
     vlev = Jbar_all @ zeta
     y = Ji_all @ vlev
-    Cy, Dy = C @ y, D @ y
+    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
+    CDy = CD @ y
     Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
     tau = g
@@ -193,8 +196,8 @@ def chain_step(
         sl = slice(int(off[k]), int(off[k + 1]))
         Jik, Mb = Ji[k], Mbar[k]
         v_k = vlev[sl]
-        h_kk = Jik.T @ (C @ Jik) - Mb @ (Jbard[k] @ Jik) + Jik.T @ (D @ Jik)
-        coupling = Jik.T @ (Cy + Dy) - Mb @ Jbd_y[sl] - h_kk @ v_k
+        h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
+        coupling = Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k
         xt = x_tilde[k]
         xtd = J[k] @ zeta - xd_dot[k]
         if r4 is not None:
