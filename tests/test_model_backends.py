@@ -251,3 +251,52 @@ def test_compiled_allocator_falls_back_to_lstsq(eelume):
     _same_allocation(ref.allocate(tall, tau_tall), fast.allocate(tall, tau_tall))
     with pytest.raises(ShapeError, match="allocation: B must be"):
         fast.allocate(B[:, :3], tau)
+
+
+def test_compiled_crossflow_drag_equals_numpy_near_the_kink():
+    """The compiled crossflow drag (eelume.model._compiled._drag_wrench: moments of |v_c| walked
+    from the split x_s, |v_c|^2 a quadratic in the node) equals the NumPy oracle
+    (cylinder_nonlinear_drag: |v_c| at each node) to 1e-13 of the wrench's scale, on random
+    twists and where the quadratic form could cancel: zero crossflow inside the link (the kink),
+    at either end, just outside it, pure translation, pure rotation and nearly pure translation."""
+    from eelume.model._compiled import _drag_wrench
+    from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
+    from eelume.model.hydrodynamics import (
+        crossflow_gauss_points,
+        cylinder_nonlinear_drag,
+    )
+    from eelume.model.vehicle import CROSSFLOW_POINTS
+
+    rho, cyl = 1000.0, SlenderCylinder(length=0.8, radius=0.09)
+    link = link_from_cylinder("link", cyl, rho)
+    nodes, weights = crossflow_gauss_points(CROSSFLOW_POINTS)
+    nu_s = ca.SX.sym("nu", 6)
+    f = ca.Function("drag", [nu_s], [_drag_wrench(link, nu_s, rho, nodes, weights)])
+    rng = np.random.default_rng(7)
+    cases = [rng.standard_normal(6) for _ in range(200)]
+    for x0 in (0.0, 0.4, 0.8, 1e-9, 0.8 - 1e-9, -0.3, 1.1):  # v_c(x0) = 0: rotation about x0
+        for q, r in ((0.5, 0.75), (0.0, 1.0), (1.0, 0.0), (1e-7, 2e-7)):
+            cases.append(np.array([0.1, -x0 * r, x0 * q, 0.2, q, r]))
+    cases += [
+        np.array([0.3, 0.4, -0.2, 0, 0, 0]),  # pure translation
+        np.array([0.0, 0.0, 0.0, 0.1, 0.3, -0.4]),  # rotation about the proximal end
+        np.array([0.0, 0.4, -0.2, 0, 1e-12, 1e-12]),  # nearly pure translation
+        np.zeros(6),
+    ]
+    for nu in cases:
+        expected = cylinder_nonlinear_drag(
+            nu[None],
+            np.array([cyl.length]),
+            np.array([cyl.radius]),
+            np.array([cyl.drag_surge]),
+            np.array([cyl.drag_roll]),
+            np.array([cyl.drag_cross]),
+            rho,
+            nodes,
+            weights,
+        )[0]
+        value = np.asarray(f(nu)).ravel()
+        assert np.all(np.isfinite(value)), nu
+        scale = max(1e-300, float(np.abs(expected).max()))
+        err = float(np.abs(value - expected).max())
+        assert err <= 1e-13 * scale, f"nu {nu}: error {err:.3e} (scale {scale:.3e})"

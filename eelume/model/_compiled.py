@@ -710,18 +710,30 @@ def _drag_wrench(
     a2 = r * r + q * q
     x_min = ca.if_else(a2 > 0, -(v * r - w * q) / ca.if_else(a2 > 0, a2, 1.0), 0.0)
     x_split = ca.fmin(ca.fmax(x_min, 0.0), length)
-    # the four integrals of |v_c| v_c (x^0, x^1 moments), v_c(x) = (v + x r, w - x q), from the
-    # moments S_k = int x^k |v_c(x)| dx, k = 0, 1, 2 (three sums per node instead of four)
+    # The four integrals of |v_c| v_c, v_c(x) = (v + x r, w - x q), from the moments
+    # S_k = int x^k |v_c(x)| dx, k = 0, 1, 2. Each piece is walked FROM the split x_s (the
+    # minimum of |v_c|^2, clipped to the link) by x = x_s + sigma span xi (the Gauss-Legendre
+    # nodes are symmetric on [0, 1], so the nodes are the same): there |v_c|^2 = P + Q xi + R xi^2
+    # with P = |v_c(x_s)|^2 and Q xi >= 0 up to rounding, so no cancellation near the kink.
+    A, Cz = v + x_split * r, w - x_split * q  # v_c(x_s)
+    P, G = A * A + Cz * Cz, 2 * (A * r - Cz * q)
     S0: Any = 0
     S1: Any = 0
     S2: Any = 0
-    for lo, span in ((0.0, x_split), (x_split, length - x_split)):
+    for sigma, span in ((-1.0, x_split), (1.0, length - x_split)):
+        Q, R = sigma * span * G, span * span * a2
+        T0: Any = 0
+        T1: Any = 0
+        T2: Any = 0
         for xn, wn in zip(nodes, weights, strict=True):
-            x = lo + span * float(xn)
-            vy, vz = v + x * r, w - x * q
-            ws = span * float(wn) * ca.sqrt(vy * vy + vz * vz)
-            wsx = ws * x
-            S0, S1, S2 = S0 + ws, S1 + wsx, S2 + wsx * x
+            xi = float(xn)
+            ws = float(wn) * ca.sqrt(ca.fabs(P + Q * xi + R * (xi * xi)))
+            wsx = ws * xi
+            T0, T1, T2 = T0 + ws, T1 + wsx, T2 + wsx * xi
+        ss = sigma * span
+        S0 = S0 + span * T0
+        S1 = S1 + span * (x_split * T0 + ss * T1)
+        S2 = S2 + span * (x_split * (x_split * T0 + 2 * ss * T1) + span * span * T2)
     fy, fz = v * S0 + r * S1, w * S0 - q * S1
     fm, fn = w * S1 - q * S2, v * S1 + r * S2
     c = rho * radius * shape.drag_cross
