@@ -615,7 +615,7 @@ class CompiledStep:
             return self._fallback(t, q, v)
         tau = out["tau"]
         Jbar = np.vstack(out["Jbar"])
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             return self._fallback(t, q, v)
         if self.checks == "exact" and self._assumption4(Jbar):
             return self._fallback(t, q, v)

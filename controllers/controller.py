@@ -297,7 +297,7 @@ class TaskPriorityController:
             raise ShapeError(f"q must have shape ({self.nq},), got {q.shape}")
         if v.shape != (self.nv,):
             raise ShapeError(f"v must have shape ({self.nv},), got {v.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if not (np.isfinite(q).all() and np.isfinite(v).all()):
             raise StateError("q and v must be finite")
         return t, q, v
 

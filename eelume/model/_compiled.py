@@ -688,7 +688,7 @@ class CompiledAllocation:
         f.args[1][:] = tau
         f()
         u, u_sat, applied, sat, res, piv = f.res
-        if not (np.all(np.isfinite(u)) and piv.min() > MIN_PIVOT_RATIO * piv.max()):
+        if not (np.isfinite(u).all() and piv.min() > MIN_PIVOT_RATIO * piv.max()):
             return None
         return u.copy(), u_sat.copy(), applied.copy(), sat > 0.5, float(res[0])
 

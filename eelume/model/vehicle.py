@@ -34,6 +34,7 @@ rounding, tests/test_model_backends.py):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -312,7 +313,7 @@ class VehicleModel:
         q = _vector(q, self.nq, "q", "configuration (nq)")
         v = _vector(v, self.nv, "v", "velocity zeta (nv)")
         for joint, sl in self._unit_norm_slices:
-            norm = float(np.linalg.norm(q[sl]))
+            norm = math.hypot(*q[sl].tolist())
             if abs(norm - 1.0) > QUATERNION_TOLERANCE:
                 raise StateError(
                     f"q[{sl.start}:{sl.stop}] of joint {joint!r} must have unit norm "
@@ -610,7 +611,7 @@ def _vector(x: np.ndarray, n: int, name: str, what: str) -> np.ndarray:
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n,):
         raise ShapeError(f"{name}: expected {what} of shape ({n},), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # (the method: half the time of np.all, in the hot loop)
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise StateError(f"{name}: non-finite entries at indices {bad}")
     return arr

@@ -231,7 +231,7 @@ class Simulator:
             raise ShapeError(
                 f"controller returned tau of shape {tau.shape}, expected ({self.plant.nv},)"
             )
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             raise StateError(f"controller returned non-finite tau at t = {t:.6f} s: {tau}")
         return tau
 
@@ -445,7 +445,7 @@ class Simulator:
                     q, v = self.step(t, q, v, None if self.continuous else stage, a1)
                 if dynamics is not None:
                     u_state = u_next
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                if not (np.isfinite(q).all() and np.isfinite(v).all()):
                     raise StateError(
                         f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
                         f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
