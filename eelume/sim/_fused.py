@@ -260,8 +260,8 @@ class FusedLoop:
         diag_flat = per[:p, o : o + self.n_diag]
         st = steps[:p].reshape(p * n_hold, nq + 2 * nv)
 
-        def held(x: np.ndarray) -> np.ndarray:
-            return np.repeat(x, n_hold, axis=0)
+        def held(x: np.ndarray) -> np.ndarray:  # (a view when n_hold = 1, as q and v are)
+            return x if n_hold == 1 else np.repeat(x, n_hold, axis=0)
 
         diagnostics = {"t": held(times[:p])}
         for key, lo, hi, shape in self.layout:
