@@ -226,6 +226,29 @@ class SymbolicKinematics:
             oMi.append(M.compose(self._joint_transform(jid)))
         return oMi
 
+    def root_placements(self) -> tuple[list[Placement], list[Placement]] | None:
+        """(joint placements, frame placements) relative to the free-flyer root (joint 1, child
+        of the universe), or None when the model has no such root.
+
+        They depend on the joint coordinates q[7:] only: the root's own placement is the
+        identity, so the expressions hold no product with the root's pose (the dynamics
+        :class:`eelume.model._compiled.SymbolicDynamics` is written in these coordinates).
+        Index 0 (the universe) is the world seen from the root, oMi[1]^-1."""
+        model = self.model
+        if model.njoints < 2 or model.parents[1] != 0:
+            return None
+        if _joint_kind(model.joints[1]) != "JointModelFreeFlyer":
+            return None
+        root = self.oMi[1]
+        Rt = root.R.T
+        rMi = [Placement(Rt, -ca.mtimes(Rt, root.p)), Placement(ca.SX.eye(3), ca.SX.zeros(3, 1))]
+        for jid in range(2, model.njoints):
+            parent = rMi[model.parents[jid]]
+            M = parent.compose(_const_placement(model.jointPlacements[jid]))
+            rMi.append(M.compose(self._joint_transform(jid)))
+        rMf = [rMi[f.parentJoint].compose(_const_placement(f.placement)) for f in model.frames]
+        return rMi, rMf
+
     def _velocity_map(self) -> ca.SX:
         """Q(q) with q_dot = Q(q) v: derivative of pin.integrate(q, v) at v = 0."""
         model = self.model

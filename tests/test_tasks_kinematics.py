@@ -96,3 +96,34 @@ def test_unsupported_joint_type_is_named(joint):
 def test_model_must_be_a_pinocchio_model():
     with pytest.raises(TaskError, match=r"pinocchio\.Model"):
         SymbolicKinematics("eelume")
+
+
+@pytest.mark.parametrize("robot", ["eelume", "bluevolta", "panda", "synthetic"])
+def test_root_placements_are_relative_to_the_free_flyer(robot, models):
+    """root_placements(): oMi[1]^-1 oMi and oMi[1]^-1 oMf by Pinocchio (<= 1e-12), free of the
+    root's pose (the same at a moved root); None without a free-flyer root (the Panda)."""
+    model = models[robot]
+    data = model.createData()
+    kin = SymbolicKinematics(model)
+    root = kin.root_placements()
+    is_ff = model.njoints > 1 and model.joints[1].shortname() == "JointModelFreeFlyer"
+    if not is_ff:
+        assert root is None
+        return
+    assert root is not None
+    rMi, rMf = root
+    parts = [ca.vertcat(ca.vec(P.R), P.p) for P in (*rMi, *rMf)]
+    f = ca.Function("root_fk", [kin.q], [ca.densify(ca.vertcat(*parts))])
+    worst = 0.0
+    for q in random_configurations(model, 20, seed=5):
+        pin.framesForwardKinematics(model, data, q)
+        inv = data.oMi[1].inverse()
+        ref = [inv * M for M in (*data.oMi, *data.oMf)]
+        expected = np.concatenate([np.r_[M.rotation.ravel("F"), M.translation] for M in ref])
+        worst = max(worst, float(np.abs(np.asarray(f(q)).ravel() - expected).max()))
+        moved = q.copy()  # another root pose, the same joint angles
+        moved[:7] = pin.integrate(model, q, np.r_[np.ones(6), np.zeros(model.nv - 6)])[:7]
+        if not np.allclose(moved[:7], q[:7]):
+            same = np.asarray(f(moved)).ravel()[: 12 * len(rMi)]
+            assert np.abs(same[12:] - np.asarray(f(q)).ravel()[12 : 12 * len(rMi)]).max() < 1e-12
+    assert worst <= FK_TOL, f"{robot}: max |root FK - pinocchio| = {worst:.3g}"

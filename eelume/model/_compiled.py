@@ -17,12 +17,17 @@ The ``pin`` wheel has no ``pinocchio.casadi``, so :class:`SymbolicDynamics` rebu
 placements of :class:`tasks.kinematics.SymbolicKinematics`. The result equals the NumPy model to
 rounding (tests/test_model_backends.py: ~1e-12 relative).
 
-Method: composite-body recursions in the WORLD frame (the world-frame Jacobian column c_j of
-joint j is the same for every body it moves), so that every term costs O(n^2) SX operations on
-a chain instead of the O(K n^2) of sum_k J_k^T X_k J_k:
+Method: composite-body recursions in one fixed REFERENCE frame (the Jacobian column c_j of
+joint j in it is the same for every body it moves), so that every term costs O(n^2) SX
+operations on a chain instead of the O(K n^2) of sum_k J_k^T X_k J_k. "World" below means that
+reference frame: the free-flyer root's frame at the current instant when the model has one
+(``SymbolicKinematics.root_placements``: the placements then hold no product with the root's
+pose, the root's column is the identity and its inertia a constant; only gravity, buoyancy and
+the current are rotated into it), else the world frame. M, C, D_L and the generalized forces
+are the same in any such frame (spatial cross products are frame-covariant):
 
-* c_j = oX_j S_j (6 x nv_j), ov_j = ov_parent + c_j v_j (world spatial velocity),
-  dc_j = ov_j x c_j (time derivative of the world column);
+* c_j = oX_j S_j (6 x nv_j), ov_j = ov_parent + c_j v_j (spatial velocity),
+  dc_j = ov_j x c_j (time derivative of the column in the inertial frame);
 * per body k, world 6x6 "inertias" I_k = s (I_RB,k + sum M_A,link), their Coriolis operators
   B_k (Pinocchio's computeCoriolisMatrix: B_RB(I, v) = 1/2 (v x* I - I v x + (I v) xbar); the
   added mass in Fossen's form, which in world coordinates reads B_A = (M_A v) xbar - M_A v x),
@@ -202,9 +207,23 @@ class SymbolicDynamics:
         self.nv = vm.nv
         self._rigid: tuple[ca.SX, ca.SX] | None = None
         self._functions: dict[str, ca.Function] | None = None
+        # the reference frame of every spatial quantity below (module doc): the free-flyer
+        # root's LOCAL frame if the model has one, else the world
+        root = self.kin.root_placements()
+        if root is None:
+            self.oMi, self.oMf = self.kin.oMi, self.kin.oMf
+            self._R_root: ca.SX | None = None
+        else:
+            self.oMi, self.oMf = root
+            self._R_root = self.kin.oMi[1].R
         self._joints()
         self._bodies()
         self.terms = self._assemble()
+
+    def _world_vector(self, vec: Any) -> ca.SX:
+        """A constant world vector (gravity, buoyancy, the current) in the reference frame."""
+        w = ca.SX(ca.DM(np.asarray(vec, dtype=float)))
+        return w if self._R_root is None else ca.mtimes(self._R_root.T, w)
 
     # ------------------------------------------------------------------ joints
     def _joints(self) -> None:
@@ -219,7 +238,7 @@ class SymbolicDynamics:
             joint = model.joints[j]
             kind = joint.shortname()
             iv, nvj = joint.idx_v, joint.nv
-            P = kin.oMi[j]
+            P = self.oMi[j]
             if kind == "JointModelFreeFlyer":
                 c = _motion_world(P)
             else:
@@ -248,7 +267,7 @@ class SymbolicDynamics:
 
     # ------------------------------------------------------------------ bodies
     def _bodies(self) -> None:
-        vm, model, kin = self.vm, self.vm.model, self.kin
+        vm, model = self.vm, self.vm.model
         nj = model.njoints
         s = vm.inertia_scale
         zero6 = ca.SX.zeros(6, 6)
@@ -266,7 +285,7 @@ class SymbolicDynamics:
             inertia = model.inertias[j]
             if inertia.mass == 0.0 and not np.any(inertia.inertia):
                 continue
-            P = kin.oMi[j]
+            P = self.oMi[j]
             Iw = _world_inertia(P, inertia)
             ovj = self.ov[j]
             h = ca.mtimes(Iw, ovj)
@@ -278,7 +297,7 @@ class SymbolicDynamics:
             self.Bm[j] = s * Brb
             m = float(inertia.mass)
             cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever))))
-            f = ca.SX(ca.DM(m * a0))
+            f = self._world_vector(m * a0)
             self.w_g[j] = ca.vertcat(f, ca.cross(cw, f))
         self.I_rb, self.B_rb = list(self.I), list(self.Bm)  # the rigid-body parts alone
         if vm.hydro is None:
@@ -291,9 +310,9 @@ class SymbolicDynamics:
             link = vm.hydro.links[name]
             frame = model.frames[fid]
             j = frame.parentJoint
-            Pf = kin.oMf[fid]
-            # buoyancy: rho g V upwards at the centre of buoyancy (world)
-            fb = ca.SX(ca.DM([0.0, 0.0, fluid.density * fluid.gravity * vm._volume[idx]]))
+            Pf = self.oMf[fid]
+            # buoyancy: rho g V upwards (world z) at the centre of buoyancy
+            fb = self._world_vector([0.0, 0.0, fluid.density * fluid.gravity * vm._volume[idx]])
             pb = Pf.act(ca.SX(ca.DM(vm._cob[idx])))
             self.w_g[j] = self.w_g[j] - ca.vertcat(fb, ca.cross(pb, fb))
             if not vm.hydrodynamics:
@@ -308,7 +327,7 @@ class SymbolicDynamics:
             nu = ca.mtimes(_inv_motion_world(Pf), ovj)  # LOCAL twist of the link
             vc = ca.SX.zeros(6, 1)
             if has_current:
-                vc[0:3] = ca.mtimes(Pf.R.T, ca.SX(ca.DM(current)))
+                vc[0:3] = ca.mtimes(Pf.R.T, self._world_vector(current))
             nu_r = nu - vc
             if vm.linear_damping:
                 DLw = _world_matrix(Pf, vm._DL[idx])
@@ -406,7 +425,7 @@ class SymbolicDynamics:
         zeros = ca.SX.zeros(nv, 1)
         B = ca.SX.zeros(nv, vm.n_u)
         for col, fid in enumerate(vm.thruster_frame_ids):
-            Pf = kin.oMf[fid]
+            Pf = self.oMf[fid]
             d = Pf.R[:, 0]
             w = ca.vertcat(d, ca.cross(Pf.p, d))
             j = model.frames[fid].parentJoint
@@ -467,9 +486,9 @@ class SymbolicDynamics:
     def link_twists(self) -> ca.SX:
         """(K, 6) LOCAL twists nu_k = J_k zeta = [v; w] of the hydrodynamic links, as
         ``DynamicsTerms.link_twists``."""
-        model, kin = self.vm.model, self.kin
+        model = self.vm.model
         rows = [
-            ca.mtimes(_inv_motion_world(kin.oMf[f]), self.ov[model.frames[f].parentJoint]).T
+            ca.mtimes(_inv_motion_world(self.oMf[f]), self.ov[model.frames[f].parentJoint]).T
             for f in self.vm.link_frame_ids
         ]
         return ca.vertcat(*rows) if rows else ca.SX(0, 6)
