@@ -108,6 +108,14 @@ def _inv(A: np.ndarray) -> np.ndarray:
     return 0.5 * (X + X.T)
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """slice(a, b) if idx is a, a + 1, ..., b - 1 (indexing gives the same entries, as a
+    view), else idx."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 def _eigvalsh(A: np.ndarray) -> np.ndarray:
     """Eigenvalues of a symmetric matrix (ascending)."""
     w, _, info = _syevd(A, compute_v=0, lower=1)
@@ -117,16 +125,18 @@ def _eigvalsh(A: np.ndarray) -> np.ndarray:
 
 
 def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
-    """Eigenvalues of I_n + U Phi U^T (Phi symmetric) that can differ from 1, plus 1 itself
-    when U has fewer columns than rows: U = Q R, spectrum = 1 and eig(I + R Phi R^T)."""
+    """Eigenvalues (ascending) of I_n + U Phi U^T (Phi symmetric) that can differ from 1, with
+    1 itself when U has fewer columns than rows: U = Q R, spectrum = 1 and eig(I + R Phi R^T)
+    (LAPACK reads the lower triangle of the symmetric core)."""
     n, k = U.shape
     qr, _, _, info = _geqrf(U)
     if info != 0:
         raise np.linalg.LinAlgError("QR failed")
     R = np.triu(qr[: min(n, k)])  # economic R: (min(n, k), k)
-    core = R @ Phi @ R.T
-    lam = 1.0 + _eigvalsh(0.5 * (core + core.T))
-    return np.append(lam, 1.0) if R.shape[0] < n else lam
+    lam = 1.0 + _eigvalsh(R @ Phi @ R.T)
+    if R.shape[0] < n:  # 1 is in the spectrum: keep the order
+        lam = np.array([min(lam[0], 1.0), max(lam[-1], 1.0)])
+    return lam
 
 
 class StructuredStep:
@@ -145,6 +155,9 @@ class StructuredStep:
         self._S: np.ndarray | None = None  # the selector J_r, fixed at the first step
         self._iJ = np.zeros(0, dtype=int)
         self._iB = np.zeros(0, dtype=int)
+        # the same index sets as slices where they are contiguous (views instead of copies)
+        self._sJ: slice | np.ndarray = self._iJ
+        self._sB: slice | np.ndarray = self._iB
         self._last: dict[str, Any] = {}
         self._diag: dict[str, np.ndarray] | None = {}
         # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
@@ -165,6 +178,7 @@ class StructuredStep:
                 )
             self._iJ = iJ
             self._iB = np.setdiff1d(np.arange(Jr.shape[1]), iJ)
+            self._sJ, self._sB = _as_slice(self._iJ), _as_slice(self._iB)
             self._S = Jr.copy()
         elif not np.array_equal(Jr, self._S):
             raise ControllerError(
@@ -242,26 +256,35 @@ class StructuredStep:
     def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
         """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
         numbers of every level (module doc). Two Cholesky solves in all, on 2p and p columns;
-        the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate."""
+        the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate. Written for
+        few NumPy calls (each costs ~1-3 us of Python, more than its arithmetic here)."""
         r = len(J)
         dims = [Jk.shape[0] for Jk in J]
-        ends = np.cumsum([0, *dims[:-1]])
-        p = int(ends[-1])
+        ends = [0]
+        for d in dims[:-1]:
+            ends.append(ends[-1] + d)
+        p = ends[-1]
+        sJ, sB = self._sJ, self._sB  # the selector's index sets (slices where contiguous)
         cM, info = _potrf(M, lower=1, clean=0)  # the only O(n^3) (n^3 / 3 flops)
         if info != 0:
             raise np.linalg.LinAlgError("M is not positive definite")
-        A, Ad = np.vstack(J[:-1]), np.vstack(Jd[:-1])  # J^aug_{r-1} and its rate (p, n)
-        CD = C + D
-        c = CD @ zeta
-        W_up, _ = _potrs(cM, np.hstack([A.T, Ad.T]), lower=1)  # M^-1 [A^T, Adot^T]
-        WAT, WAdT = W_up[:, :p], W_up[:, p:]
-        WdAT, _ = _potrs(cM, (C + C.T) @ WAT, lower=1)  # Mdot = C + C^T (docs/control.md)
-        WdAT = -WdAT  # d/dt(M^-1) A^T = -M^-1 Mdot M^-1 A^T
-        G = A @ WAT  # A M^-1 A^T
-        G = 0.5 * (G + G.T)
-        AdWAT = Ad @ WAT
-        Gd = AdWAT + AdWAT.T + A @ WdAT  # d/dt G
+        AAd = np.concatenate(J[:-1] + Jd[:-1])  # [J^aug_{r-1}; its rate] (2p, n)
+        A, Ad = AAd[:p], AAd[p:]
+        n = M.shape[0]
+        MCD = np.empty((2, n, n))  # [M, C + D]: their Q products in one batched call
+        MCD[0] = M
+        CD = np.add(C, D, out=MCD[1])
+        W, _ = _potrs(cM, AAd.T, lower=1)  # M^-1 [A^T, Adot^T]
+        WAT, WAdT = W[:, :p], W[:, p:]
+        Y, _ = _potrs(cM, (C + C.T) @ WAT, lower=1)  # -d/dt(M^-1) A^T (Mdot = C + C^T)
+        K = AAd @ np.concatenate((WAT, Y), axis=1)  # [[A WAT, A Y], [Ad WAT, Ad Y]]
+        G = K[:p, :p]
+        G = 0.5 * (G + G.T)  # A M^-1 A^T
+        Gd = K[p:, :p]
+        Gd = Gd + Gd.T - K[:p, p:]  # d/dt G = Ad M^-1 A^T + A M^-1 Ad^T + A d/dt(M^-1) A^T
         Gd = 0.5 * (Gd + Gd.T)
+        zz = AAd @ zeta  # [A zeta; Adot zeta]
+        Az, Adz = zz[:p], zz[p:]
         # levels k < r: B_k = G_{k,<k} G_{<k}^-1 (13), Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k})
         # G_{<k}^-1; T = I - [B_k] (unit lower block-triangular), Jbar_up = T A (12)
         T = np.eye(p)
@@ -269,7 +292,7 @@ class StructuredStep:
         Bs: list[np.ndarray] = [np.zeros((dims[0], 0))]
         Bds: list[np.ndarray] = [np.zeros((dims[0], 0))]
         for k in range(1, r - 1):
-            a, b = int(ends[k]), int(ends[k + 1])
+            a, b = ends[k], ends[k + 1]
             Li = _inv(G[:a, :a])
             B = G[a:b, :a] @ Li
             Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
@@ -279,23 +302,19 @@ class StructuredStep:
             Bds.append(Bd)
         Jbar_up = T @ A
         Jbard_up = T @ Ad + Td @ A
-        WJbT = WAT @ T.T  # M^-1 Jbar_up^T
         Gbar = T @ G @ T.T  # blockdiag(Mbar_k^-1) (16)
         Mbd = np.zeros((p, p))
         for k in range(r - 1):
-            sl = slice(int(ends[k]), int(ends[k + 1]))
-            Mbd[sl, sl] = _inv(Gbar[sl, sl])
-        Ji = WJbT @ Mbd  # the column blocks of Jbar^-1 of the higher levels
-        H = Ji.T @ (CD @ Ji) - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
-        Hbd = np.zeros((p, p))
+            a, b = ends[k], ends[k + 1]
+            Mbd[a:b, a:b] = _inv(Gbar[a:b, a:b])
+        Ji = WAT @ (T.T @ Mbd)  # the column blocks of Jbar^-1 of the higher levels
+        CDX = CD @ np.concatenate((Ji, zeta[:, None]), axis=1)  # (C + D_L) [Ji, zeta]
+        c = CDX[:, p]
+        H = Ji.T @ CDX[:, :p] - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
         Gram = Jbar_up @ Jbar_up.T
         sig = np.empty(r)
-        for k in range(r - 1):
-            sl = slice(int(ends[k]), int(ends[k + 1]))
-            Hbd[sl, sl] = H[sl, sl]
-            sig[k] = np.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
-        v_up = Jbar_up @ zeta
-        coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta) - Hbd @ v_up
+        v_up = T @ Az  # Jbar_up zeta
+        coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
         out: dict[str, list[Any]] = {
             "Mbar": [],
             "h": [],
@@ -303,42 +322,42 @@ class StructuredStep:
             "Bdot": Bds,
             "coupling": [],
             "JbarT": [],
-            "xdot": [Jk @ zeta for Jk in J],
+            "xdot": [Az[ends[k] : ends[k + 1]] for k in range(r - 1)] + [zeta[self._iJ]],
         }
         for k in range(r - 1):
-            sl = slice(int(ends[k]), int(ends[k + 1]))
+            sl = slice(ends[k], ends[k + 1])
+            Hk = H[sl, sl]
+            sig[k] = math.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
             out["Mbar"].append(Mbd[sl, sl])
-            out["h"].append(H[sl, sl])
-            out["coupling"].append(coupling_up[sl])
+            out["h"].append(Hk)
+            out["coupling"].append(coupling_up[sl] - Hk @ v_up[sl])
             out["JbarT"].append(lambda w, JbarT=Jbar_up[sl].T: JbarT @ w)
-        # the selector level r: J^{M+} of A, Q = [-A_B^-1 A_J ; I], never an m x m inverse
+        # the selector level r: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows
+        # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
         Gi = _inv(G)
-        Jp = WAT @ Gi
-        Jp_dot = (WdAT + WAdT - Jp @ Gd) @ Gi
-        iJ, iB = self._iJ, self._iB
-        B = Jp[iJ]  # S J^{M+}   (Jdot_r = 0)
-        Bd = Jp_dot[iJ]
-        A_J = A[:, iJ]
-        _, _, Rm, info = _gesv(A[:, iB], A_J)  # A_B^-1 A_J (p x m)
+        B = WAT[sJ] @ Gi
+        Bd = (WAdT[sJ] - Y[sJ] - B @ Gd) @ Gi
+        A_J = A[:, sJ]
+        _, _, Rm, info = _gesv(A[:, sB], A_J)  # A_B^-1 A_J (p x m)
         if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
             raise np.linalg.LinAlgError("A_B is singular")
-        MQ = M[:, iJ] - M[:, iB] @ Rm
-        Mbar = MQ[iJ] - Rm.T @ MQ[iB]  # Q^T M Q  (16)
-        Mbar = 0.5 * (Mbar + Mbar.T)
-        CDQ = CD[:, iJ] - CD[:, iB] @ Rm
-        AdQ = Ad[:, iJ] - Ad[:, iB] @ Rm
-        h = (CDQ[iJ] - Rm.T @ CDQ[iB]) + (Mbar @ B) @ AdQ  # (17)
-        Az = A @ zeta
-        v_r = zeta[iJ] - B @ Az
-        Jbard_z = -(Bd @ Az) - B @ (Ad @ zeta)
-        coupling = (c[iJ] - Rm.T @ c[iB]) - Mbar @ Jbard_z - h @ v_r
+        XQ = MCD[:, :, sJ] - MCD[:, :, sB] @ Rm  # [M Q, (C + D_L) Q]
+        QXQ = XQ[:, sJ] - Rm.T @ XQ[:, sB]  # [Q^T M Q, Q^T (C + D_L) Q]
+        Mbar = QXQ[0]
+        Mbar = 0.5 * (Mbar + Mbar.T)  # (16)
+        AdQ = Ad[:, sJ] - Ad[:, sB] @ Rm
+        h = QXQ[1] + (Mbar @ B) @ AdQ  # (17), Jbardot_r Q = -B_r Adot Q
+        v_r = zeta[sJ] - B @ Az
+        Jbard_z = -(Bd @ Az) - B @ Adz
+        coupling = (c[sJ] - Rm.T @ c[sB]) - Mbar @ Jbard_z - h @ v_r
+        iJ = self._iJ
 
         def JbarT_r(w: np.ndarray) -> np.ndarray:
             y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
             y[iJ] += w
             return y
 
-        sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, Jbar_up)
+        sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, T)
         for key, value in (
             ("Mbar", Mbar),
             ("h", h),
@@ -350,31 +369,31 @@ class StructuredStep:
             out[key].append(value)
         return {**out, "sigma_min": sig, "cond": cond}
 
-    def _assumption4_numbers(self, A, A_J, B, Jbar_up) -> tuple[float, float]:
-        """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices."""
+    def _assumption4_numbers(self, A, A_J, B, T) -> tuple[float, float]:
+        """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices
+        (Jbar_up = T A)."""
         p, n = A.shape
         m = B.shape[0]
+        eye = _eye(p)
         # Jbar_r Jbar_r^T = I - B A_J - A_J^T B^T + B A A^T B^T = I + U Phi U^T
         Phi = np.zeros((2 * p, 2 * p))
         Phi[:p, :p] = A @ A.T
-        Phi[:p, p:] = Phi[p:, :p] = -_eye(p)
-        lam_r = _identity_plus_lowrank_eigs(np.hstack([B, A_J.T]), Phi)
-        # Jbar^T Jbar = I - E_B E_B^T + Jbar_up^T Jbar_up - A^T B^T S - S^T B A + A^T B^T B A
-        V = np.zeros((n, 4 * p))
+        Phi[:p, p:] = Phi[p:, :p] = -eye
+        lam_r = _identity_plus_lowrank_eigs(np.concatenate((B, A_J.T), axis=1), Phi)
+        # Jbar^T Jbar = T A ... = I - E_B E_B^T + A^T (T^T T + B^T B) A - A^T B^T S - S^T B A
+        #             = I + V Psi V^T,  V = [E_B, A^T, S^T B_r]
+        V = np.zeros((n, 3 * p))
         V[self._iB, np.arange(p)] = 1.0  # E_B
         V[:, p : 2 * p] = A.T
-        V[self._iJ, 2 * p : 3 * p] = B  # S^T B_r
-        V[:, 3 * p :] = Jbar_up.T
-        Psi = np.zeros((4 * p, 4 * p))
-        eye = _eye(p)
+        V[self._sJ, 2 * p :] = B  # S^T B_r
+        Psi = np.zeros((3 * p, 3 * p))
         Psi[:p, :p] = -eye
-        Psi[p : 2 * p, p : 2 * p] = B.T @ B
-        Psi[p : 2 * p, 2 * p : 3 * p] = Psi[2 * p : 3 * p, p : 2 * p] = -eye
-        Psi[3 * p :, 3 * p :] = eye
+        Psi[p : 2 * p, p : 2 * p] = T.T @ T + B.T @ B
+        Psi[p : 2 * p, 2 * p :] = Psi[2 * p :, p : 2 * p] = -eye
         lam = _identity_plus_lowrank_eigs(V, Psi)
-        sig_r = float(np.sqrt(max(lam_r.min(), 0.0))) if m else float("inf")
-        lo, hi = max(lam.min(), 0.0), lam.max()
-        cond = float(np.sqrt(hi / lo)) if lo > 0 else float("inf")
+        sig_r = math.sqrt(max(lam_r[0], 0.0)) if m else math.inf
+        lo, hi = max(lam[0], 0.0), lam[-1]
+        cond = math.sqrt(hi / lo) if lo > 0 else math.inf
         return sig_r, cond
 
     def _flagged(self, sigma_min: np.ndarray, cond: float) -> bool:

@@ -28,7 +28,7 @@ neither changes these four); they equal :meth:`VehicleModel.terms` to rounding
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -38,7 +38,7 @@ from eelume.errors import ParameterError
 if TYPE_CHECKING:
     from eelume.model.vehicle import VehicleModel
 
-__all__ = ["CompositeTerms"]
+__all__ = ["CompiledCompositeTerms", "CompositeTerms"]
 
 
 # S(a) (a x b = S(a) b) as (row, column, component of a, sign), for one-shot batched fills
@@ -127,6 +127,15 @@ class CompositeTerms:
         self.F_b, self.Fc_b = F_b, Fc_b
         self.I_joint, self.D_joint = I_a, D_s
         self.joints = list(range(1, nj))
+        # per step in few, batched operations (the step is dominated by NumPy's per-call cost):
+        # [I_a; D_s] per joint (nj, 2, 6, 6); buoyancy f_j = Bm_j (R_j^T e_z) with the constant
+        # Bm_j = [F_b I_3; S(Fc_b)] (nj, 6, 3), as f = [F_b u, Fc_b x u]
+        self.ID_joint = np.stack([I_a, D_s], axis=1)
+        Bm = np.zeros((nj, 6, 3))
+        Bm[:, :3, :] = F_b[:, None, None] * np.eye(3)
+        Bm[:, 3:, :] = np.cross(Fc_b[:, None, :], -np.eye(3)[None, :, :])  # S(Fc_b) = -(I x Fc_b)
+        self.B_buoy = Bm
+        self._JdJ = np.zeros((12, model.nv))  # [dJ^w; J^w], filled per step
 
     def terms(
         self, q: np.ndarray, v: np.ndarray
@@ -134,48 +143,144 @@ class CompositeTerms:
         """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (module doc)."""
         model, data, vm = self.model, self.data, self.vm
         s = vm.inertia_scale
-        M_rb = pin.crba(model, data, q)
-        M_rb = np.where(self.triu, M_rb, M_rb.T)
+        M_rb = pin.crba(model, data, q)  # upper triangle (self.triu)
         C_rb = pin.computeCoriolisMatrix(model, data, q, v)
         g = pin.computeGeneralizedGravity(model, data, q).copy()
         pin.computeJointJacobiansTimeVariation(model, data, q, v)  # data.J, data.dJ
         Jw, dJw = data.J, data.dJ
-        nj = model.njoints
+        nj, n = model.njoints, model.nv
         # world <- joint: X_j = Ad(oMi_j^-1); world velocity V^w_j = sum of supporting columns
         X = np.array([oMi.actionInverse for oMi in data.oMi])  # (nj, 6, 6)
-        Vw = ((Jw * v) @ self.col_supports).T  # (nj, 6)
         XT = X.transpose(0, 2, 1)
-        Iw = XT @ self.I_joint @ X
-        Dw = XT @ self.D_joint @ X
+        Vw = ((Jw * v) @ self.col_supports).T  # (nj, 6)
+        IDw = XT[:, None] @ self.ID_joint @ X[:, None]  # [I^w_j, D^w_j] (nj, 2, 6, 6)
+        Iw = IDw[:, 0]
         # N^w = C(I^w, V^w) - I^w ad(V^w)
         h = (Iw @ Vw[:, :, None])[:, :, 0]
         Nw = _fill(_CORIOLIS, h) - Iw @ _fill(_AD, Vw)
-        # buoyancy: rho g V up (R_j^T e_z = X_j[:3, 2]) at the centre of buoyancy, joint frame
-        u = X[:, :3, 2]
-        f = np.concatenate([self.F_b[:, None] * u, np.cross(self.Fc_b, u)], axis=1)
-        fw = (XT @ f[:, :, None])[:, :, 0]  # world wrench at the origin
-        # subtree sums (composite) of all four at once, gathered per column
-        Z = self.desc @ np.concatenate(
-            [Iw.reshape(nj, 36), Nw.reshape(nj, 36), Dw.reshape(nj, 36), fw], axis=1
+        # buoyancy: rho g V up (R_j^T e_z = X_j[:3, 2]) at the centre of buoyancy, joint frame;
+        # world wrench at the origin fw = X_j^T f_j
+        fw = (XT @ (self.B_buoy @ X[:, :3, 2:3]))[:, :, 0]
+        # subtree sums (composite) of all four at once, gathered per column: rows of
+        # col_supports = Desc[col_joint]
+        Z = self.col_supports @ np.concatenate(
+            [IDw.reshape(nj, 72), Nw.reshape(nj, 36), fw], axis=1
         )
-        Z = Z[self.col_joint]
-        n = Z.shape[0]
-        Ic = Z[:, :36].reshape(n, 6, 6)
-        Nc = Z[:, 36:72].reshape(n, 6, 6)
-        Dc = Z[:, 72:108].reshape(n, 6, 6)
+        IDN = Z[:, :108].reshape(n, 3, 6, 6)  # [Ic, Dc, Nc] per column
         JwT = Jw.T  # (n, 6)
-        Jcol, dJcol = JwT[:, :, None], dJw.T[:, :, None]
+        Jcol = JwT[:, None, :, None]
         g -= np.einsum("ab,ab->a", JwT, Z[:, 108:])
-        P = JwT @ (Ic @ Jcol)[:, :, 0].T  # [a, b] = J_a^T Ic_b J_b
-        PD = JwT @ (Dc @ Jcol)[:, :, 0].T
-        PC = JwT @ (Ic @ dJcol + Nc @ Jcol)[:, :, 0].T
-        GH = np.concatenate(  # [Ic_a^T J_a, Nc_a^T J_a] (n, 12)
-            [(Ic.transpose(0, 2, 1) @ Jcol)[:, :, 0], (Nc.transpose(0, 2, 1) @ Jcol)[:, :, 0]],
-            axis=1,
+        F = (IDN @ Jcol)[:, :, :, 0]  # [Ic J, Dc J, Nc J]_b (n, 3, 6)
+        F[:, 2] += (IDN[:, 0] @ dJw.T[:, :, None])[:, :, 0]  # Ic dJ + Nc J
+        P3 = JwT @ F.reshape(3 * n, 6).T  # [a, 3 b + i] = J_a^T F_{b, i}
+        P, PD, PC = P3[:, 0::3], P3[:, 1::3], P3[:, 2::3]
+        # [Ic_a^T J_a, Nc_a^T J_a] (n, 12) @ [dJ^w; J^w]
+        GH = (IDN[:, 0::2].transpose(0, 1, 3, 2) @ Jcol)[:, :, :, 0].reshape(n, 12)
+        JdJ = self._JdJ
+        JdJ[:6], JdJ[6:] = dJw, Jw
+        PC2 = GH @ JdJ
+        # serial: the joint of b is the deeper one in the upper triangle (the free-flyer's
+        # block, one joint, is symmetric); crba fills a <= b
+        tri = self.triu
+        MP = M_rb + P
+        M = np.where(tri, MP, MP.T)
+        D_l = np.where(tri, PD, PD.T)
+        C_a = np.where(self.upper, PC, PC2)
+        C = C_rb + C_a  # a new array: Pinocchio's data.C is reused by the next call
+        if s != 1.0:
+            M *= s
+            C *= s
+        return M, C, D_l, g
+
+
+class CompiledCompositeTerms(CompositeTerms):
+    """The same M, C, D_L, g with the per-joint work compiled (``VehicleModel(backend=
+    "compiled")``): ONE generated function of (q, v) gives, per velocity column a of joint j,
+    the world column c_a, its rate dc_a and the composite products F_a = Ic_j c_a, G_a = Ic_j
+    dc_a + Bc_j c_a, H_a = Bc_j^T c_a, FD_a = Dc_j c_a, and g -- the O(n) recursion of
+    :class:`eelume.model._compiled.SymbolicDynamics` (its per-body world inertias I_k, Coriolis
+    operators B_k (rigid body as Pinocchio's computeCoriolisMatrix, added mass in Fossen's
+    form), dampings D_k and wrenches, summed over subtrees), WITHOUT its O(n^2) assembly, so the
+    generated code grows like n (n = 64: ~170 k instructions, ~0.5-1 min to compile with
+    gcc -O1, once: the library is cached by eelume.codegen). The O(n^2) assembly is two BLAS
+    products and a mask, as the NumPy class: for i an ancestor of (or the same joint as) j,
+    M_ij = c_i^T F_j, C_ij = c_i^T G_j, C_ji = F_j^T dc_i + H_j^T c_i, D_ij = c_i^T FD_j.
+    No Pinocchio call and no per-joint Python per step. Equal to :meth:`VehicleModel.terms` to
+    rounding (tests/test_long_snake.py)."""
+
+    def __init__(self, vm: VehicleModel) -> None:
+        super().__init__(vm)
+        import casadi as ca
+
+        from eelume.codegen import BufferedFunction, compile_functions
+
+        sd = _recursion_only(vm)
+        model = vm.model
+        Ic, Bc, Dc = sd._composite(sd.I), sd._composite(sd.Bm), sd._composite(sd.D)
+        cols, dcols, F, G, H, FD = [], [], [], [], [], []
+        for j in range(1, model.njoints):
+            c, dc = sd.cols[j], sd.dcols[j]
+            cols.append(c)
+            dcols.append(dc)
+            F.append(ca.mtimes(Ic[j], c))
+            G.append(ca.mtimes(Ic[j], dc) + ca.mtimes(Bc[j], c))
+            H.append(ca.mtimes(Bc[j].T, c))
+            FD.append(ca.mtimes(Dc[j], c) if Dc[j] is not None else ca.SX.zeros(6, c.shape[1]))
+        Fm, Hm, cm, dcm = (ca.horzcat(*x) for x in (F, H, cols, dcols))
+        outputs = [
+            ca.horzcat(Fm, ca.horzcat(*G), ca.horzcat(*FD)),  # (6, 3n): [F | G | FD]
+            ca.vertcat(Fm, Hm),  # (12, n)
+            ca.vertcat(dcm, cm),  # (12, n)
+            sd._generalized(sd.w_g),  # g (n,)
+        ]
+        f = ca.Function(
+            "composite_columns",
+            [sd.kin.q, sd.kin.v],
+            [ca.densify(o) for o in outputs],
+            ["q", "v"],
+            ["FGD", "FH", "dcc", "g"],
         )
-        PC2 = GH @ np.vstack([dJw, Jw])
-        up = self.upper  # serial: every other pair has the joint of a deeper
-        M_a = np.where(up, P, P.T)
-        D_l = np.where(up, PD, PD.T)
-        C_a = np.where(up, PC, PC2)
-        return s * (M_rb + M_a), s * (C_rb + C_a), D_l, g
+        compiled = compile_functions(f, vm.build, what="composite_terms")
+        self.build = compiled.build  # the build actually used ("function" if auto fell back)
+        self._call = BufferedFunction(compiled.function)
+        n = model.nv
+        res = self._call.res
+        self._FGD = res[0].reshape(3 * n, 6).T  # views of the output buffers (column-major)
+        self._FH = res[1].reshape(n, 12).T
+        self._dcc = res[2].reshape(n, 12).T
+        self._cw = self._dcc[6:]
+        self._g = res[3]
+        self._armature = vm.inertia_scale * np.asarray(model.armature, dtype=float)
+
+    def terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (class doc)."""
+        call = self._call
+        call.args[0][:] = q
+        call.args[1][:] = v
+        call()
+        n, up = self.model.nv, self.upper
+        P3 = self._cw.T @ self._FGD  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
+        P, PC, PD = P3[:, :n], P3[:, n : 2 * n], P3[:, 2 * n :]
+        M = np.where(up, P, P.T)
+        if np.any(self._armature):
+            M[np.diag_indices(n)] += self._armature
+        C = np.where(up, PC, self._FH.T @ self._dcc)
+        D = np.where(up, PD, PD.T)
+        return M, C, D, self._g.copy()
+
+
+
+def _recursion_only(vm: VehicleModel) -> Any:
+    """:class:`~eelume.model._compiled.SymbolicDynamics` of ``vm`` up to its per-body SX terms
+    (world columns, inertias, Coriolis operators, dampings, wrenches: O(n)); its O(n^2) SX
+    assembly of the nv x nv matrices is skipped (that is what makes the whole-terms code of a
+    long snake ~100x larger)."""
+    from eelume.model._compiled import SymbolicDynamics
+
+    class RecursionOnly(SymbolicDynamics):
+        def _assemble(self) -> Any:
+            return None
+
+    return RecursionOnly(vm)

@@ -364,13 +364,16 @@ class VehicleModel:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(M, C, D_L, g) of :meth:`terms` in O(n^2) by composite 6x6 inertias
         (:mod:`eelume.model.composite`; long chains, the structured controller chain); equal to
-        :meth:`terms` to rounding, on either backend."""
+        :meth:`terms` to rounding, on either backend (``"compiled"``: the per-joint recursion as
+        one generated function whose code grows like n, :class:`~eelume.model.composite.
+        CompiledCompositeTerms`; ``"numpy"``: Pinocchio + NumPy)."""
         q, v = self.check_state(q, v)
         composite = self.__dict__.get("_composite")
         if composite is None:
-            from eelume.model.composite import CompositeTerms
+            from eelume.model.composite import CompiledCompositeTerms, CompositeTerms
 
-            composite = self._composite = CompositeTerms(self)
+            kind = CompiledCompositeTerms if self.backend == "compiled" else CompositeTerms
+            composite = self._composite = kind(self)
         return composite.terms(q, v)
 
     def _numpy_terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
