@@ -1,6 +1,7 @@
 """Long snakes (issue 11, target 4): us per controller step vs the number of joints n for the
 structured chain (``projectors="structured"``, controllers._chain, with the model's
-``composite_terms``) and the NumPy reference (the literal chain), interleaved in one run.
+``composite_terms``, compiled by default: ``--structured-model``) and the NumPy reference (the
+literal chain), interleaved in one run.
 
     python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run1.json  # + .png
     python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run1.json  # re-plot
@@ -64,13 +65,24 @@ def time_interleaved(fns: dict, n: int, warmup: int, block: int = 50) -> dict:
     return {k: (wall[k] / 1e3, cpu[k] / 1e3) for k in fns}
 
 
-def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_model: str) -> dict:
+def measure_size(
+    n: int,
+    directory: Path,
+    calls: int,
+    warmup: int,
+    reference_model: str,
+    structured_model: str = "compiled",
+) -> dict:
     """One size: both steps interleaved, the structured step's phases, tau compared."""
     from eelume.bench.harness import _states, snake_setup, stats, time_calls
 
     t0 = time.perf_counter()
     plant, ref, q0 = snake_setup(n, directory, model_backend=reference_model)
-    fast = ref.replace(projectors="structured")
+    # the structured step's controller model: its composite terms compiled (one generated
+    # function whose code grows like n) or Pinocchio + NumPy
+    fast = ref.replace(
+        projectors="structured", model=ref.model.replace(backend=structured_model)
+    )
     states = _states(plant.model, q0, 64, 4, 10.0)
     worst = 0.0
     for t, q, v in states:  # warms both (builds the compiled terms on a cold cache)
@@ -112,14 +124,24 @@ def measure_size(n: int, directory: Path, calls: int, warmup: int, reference_mod
         "max_rel_diff": worst,
         "fallbacks": fast.fallbacks,
         "setup_s": build,
+        "structured_model": structured_model,
     }
 
 
-def measure(sizes, calls: int, warmup: int, reference_model: str, log=print) -> dict:
+def measure(
+    sizes,
+    calls: int,
+    warmup: int,
+    reference_model: str,
+    log=print,
+    structured_model: str = "compiled",
+) -> dict:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            row = measure_size(n, Path(tmp) / f"snake{n}", calls, warmup, reference_model)
+            row = measure_size(
+                n, Path(tmp) / f"snake{n}", calls, warmup, reference_model, structured_model
+            )
             rows.append(row)
             us = row["us"]
             log(
@@ -151,7 +173,11 @@ def plot(result: dict, out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
     labels = {
         "reference": ("NumPy reference (literal projector chain)", "s-"),
-        "structured": ('projectors="structured" (O(n^2) chain + composite terms)', "o-"),
+        "structured": (
+            f'projectors="structured" (O(n^2) chain + composite terms, '
+            f"{rows[0].get('structured_model', 'numpy')} model)",
+            "o-",
+        ),
     }
     for name, (label, style) in labels.items():
         med = np.array([r["us"][name]["median"] for r in rows])
@@ -207,6 +233,14 @@ def main(argv: list[str] | None = None) -> int:
         help="the controller model's backend for the reference (compiled: as eelume bench; "
         "numpy: Pinocchio + NumPy, nothing to build)",
     )
+    p.add_argument(
+        "--structured-model",
+        choices=("compiled", "numpy"),
+        default="compiled",
+        help="the controller model's backend for the structured step (compiled: its "
+        "composite_terms as one generated function of O(n) code, ~0.5 min to build at n = 64; "
+        "numpy: Pinocchio + NumPy)",
+    )
     args = p.parse_args(argv)
     if args.plot:
         result = json.loads(args.plot.read_text())
@@ -220,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
             args.warmup,
             args.reference_model,
             log=lambda s: print(s, file=sys.stderr),
+            structured_model=args.structured_model,
         )
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True
@@ -230,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
             "calls": args.calls,
             "warmup": args.warmup,
             "reference_model": args.reference_model,
+            "structured_model": args.structured_model,
             "load_average_end": list(os.getloadavg()),
         }
         if args.json:

@@ -98,6 +98,17 @@ def _eye(k: int) -> np.ndarray:
     return _EYE[k]
 
 
+_UPPER: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _upper(r: int, c: int) -> np.ndarray:
+    """The 0/1 mask of the upper triangle of an r x c matrix, made once per shape."""
+    if (r, c) not in _UPPER:
+        _UPPER[(r, c)] = np.triu(np.ones((r, c)))
+        _UPPER[(r, c)].flags.writeable = False
+    return _UPPER[(r, c)]
+
+
 def _inv(A: np.ndarray) -> np.ndarray:
     """A^-1 of a small (p x p) SPD matrix by Cholesky, symmetrised; LinAlgError if A is not
     positive definite (the literal chain then decides)."""
@@ -132,7 +143,8 @@ def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     qr, _, _, info = _geqrf(U)
     if info != 0:
         raise np.linalg.LinAlgError("QR failed")
-    R = np.triu(qr[: min(n, k)])  # economic R: (min(n, k), k)
+    kk = min(n, k)
+    R = qr[:kk] * _upper(kk, k)  # economic R: (min(n, k), k)
     lam = 1.0 + _eigvalsh(R @ Phi @ R.T)
     if R.shape[0] < n:  # 1 is in the spectrum: keep the order
         lam = np.array([min(lam[0], 1.0), max(lam[-1], 1.0)])
@@ -158,6 +170,7 @@ class StructuredStep:
         # the same index sets as slices where they are contiguous (views instead of copies)
         self._sJ: slice | np.ndarray = self._iJ
         self._sB: slice | np.ndarray = self._iB
+        self._a4: tuple[np.ndarray, ...] | None = None  # constant parts of the A4 matrices
         self._last: dict[str, Any] = {}
         self._diag: dict[str, np.ndarray] | None = {}
         # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
@@ -274,14 +287,13 @@ class StructuredStep:
         MCD = np.empty((2, n, n))  # [M, C + D]: their Q products in one batched call
         MCD[0] = M
         CD = np.add(C, D, out=MCD[1])
-        W, _ = _potrs(cM, AAd.T, lower=1)  # M^-1 [A^T, Adot^T]
-        WAT, WAdT = W[:, :p], W[:, p:]
-        Y, _ = _potrs(cM, (C + C.T) @ WAT, lower=1)  # -d/dt(M^-1) A^T (Mdot = C + C^T)
-        K = AAd @ np.concatenate((WAT, Y), axis=1)  # [[A WAT, A Y], [Ad WAT, Ad Y]]
+        WAT, _ = _potrs(cM, A.T, lower=1)  # M^-1 A^T
+        # Z = M^-1 Adot^T + d/dt(M^-1) A^T = M^-1 (Adot^T - Mdot M^-1 A^T), Mdot = C + C^T
+        Z, _ = _potrs(cM, Ad.T - (C + C.T) @ WAT, lower=1)
+        K = AAd @ np.concatenate((WAT, Z), axis=1)  # [[A WAT, A Z], [Ad WAT, Ad Z]]
         G = K[:p, :p]
         G = 0.5 * (G + G.T)  # A M^-1 A^T
-        Gd = K[p:, :p]
-        Gd = Gd + Gd.T - K[:p, p:]  # d/dt G = Ad M^-1 A^T + A M^-1 Ad^T + A d/dt(M^-1) A^T
+        Gd = K[p:, :p] + K[:p, p:]  # d/dt G = Ad M^-1 A^T + A Z
         Gd = 0.5 * (Gd + Gd.T)
         zz = AAd @ zeta  # [A zeta; Adot zeta]
         Az, Adz = zz[:p], zz[p:]
@@ -336,7 +348,7 @@ class StructuredStep:
         # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
         Gi = _inv(G)
         B = WAT[sJ] @ Gi
-        Bd = (WAdT[sJ] - Y[sJ] - B @ Gd) @ Gi
+        Bd = (Z[sJ] - B @ Gd) @ Gi  # S d/dt(M^-1 A^T) G^-1 - B Gdot G^-1
         A_J = A[:, sJ]
         _, _, Rm, info = _gesv(A[:, sB], A_J)  # A_B^-1 A_J (p x m)
         if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
@@ -374,22 +386,25 @@ class StructuredStep:
         (Jbar_up = T A)."""
         p, n = A.shape
         m = B.shape[0]
-        eye = _eye(p)
+        if self._a4 is None:  # the constant parts, made once
+            eye = np.eye(p)
+            Phi = np.zeros((2 * p, 2 * p))
+            Phi[:p, p:] = Phi[p:, :p] = -eye
+            V = np.zeros((n, 3 * p))
+            V[self._iB, np.arange(p)] = 1.0  # E_B
+            Psi = np.zeros((3 * p, 3 * p))
+            Psi[:p, :p] = -eye
+            Psi[p : 2 * p, 2 * p :] = Psi[2 * p :, p : 2 * p] = -eye
+            self._a4 = (Phi, V, Psi)
+        Phi, V, Psi = (X.copy() for X in self._a4)
         # Jbar_r Jbar_r^T = I - B A_J - A_J^T B^T + B A A^T B^T = I + U Phi U^T
-        Phi = np.zeros((2 * p, 2 * p))
         Phi[:p, :p] = A @ A.T
-        Phi[:p, p:] = Phi[p:, :p] = -eye
         lam_r = _identity_plus_lowrank_eigs(np.concatenate((B, A_J.T), axis=1), Phi)
-        # Jbar^T Jbar = T A ... = I - E_B E_B^T + A^T (T^T T + B^T B) A - A^T B^T S - S^T B A
+        # Jbar^T Jbar = I - E_B E_B^T + A^T (T^T T + B^T B) A - A^T B^T S - S^T B A
         #             = I + V Psi V^T,  V = [E_B, A^T, S^T B_r]
-        V = np.zeros((n, 3 * p))
-        V[self._iB, np.arange(p)] = 1.0  # E_B
         V[:, p : 2 * p] = A.T
         V[self._sJ, 2 * p :] = B  # S^T B_r
-        Psi = np.zeros((3 * p, 3 * p))
-        Psi[:p, :p] = -eye
         Psi[p : 2 * p, p : 2 * p] = T.T @ T + B.T @ B
-        Psi[p : 2 * p, 2 * p :] = Psi[2 * p :, p : 2 * p] = -eye
         lam = _identity_plus_lowrank_eigs(V, Psi)
         sig_r = math.sqrt(max(lam_r[0], 0.0)) if m else math.inf
         lo, hi = max(lam[0], 0.0), lam[-1]

@@ -184,6 +184,68 @@ def test_composite_terms_equal_the_model_terms(n, tmp_path):
             assert np.abs(T.g - g).max() < 1e-13 * scale
 
 
+@pytest.mark.parametrize("n", (8, 16))
+def test_compiled_composite_terms_equal_the_model_terms(n, tmp_path):
+    """VehicleModel(backend="compiled").composite_terms (the per-joint recursion as one
+    generated function, eelume.model.composite.CompiledCompositeTerms; here on CasADi's virtual
+    machine, build="function") == VehicleModel.terms of the NumPy backend, for the plant
+    (nonlinear drag on: not part of M, C, D_L, g) and the controller model (inertia_scale 1.1)."""
+    from eelume.model.composite import CompiledCompositeTerms
+
+    plant, ref, q0 = snake_setup(n, tmp_path, model_backend="numpy", build="function")
+    for vm in (plant, ref.model):
+        vc = vm.replace(backend="compiled", build="function")
+        for _, q, v in _states(plant.model, q0, 3, 7 + n, 10.0):
+            T = vm.terms(q, v)
+            M, C, D, g = vc.composite_terms(q, v)
+            assert isinstance(vc._composite, CompiledCompositeTerms)
+            scale = np.abs(T.M).max()
+            for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+                assert _close(want, got) < 1e-12
+            assert np.abs(T.g - g).max() < 1e-13 * scale
+        # fresh arrays: a later call does not change what an earlier one returned
+        _, q, v = _states(plant.model, q0, 1, 1, 10.0)[0]
+        first = [x.copy() for x in vc.composite_terms(q, v)]
+        again = vc.composite_terms(q, v)
+        vc.composite_terms(q0, np.zeros(vm.nv))
+        assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+
+
+def test_compiled_composite_terms_of_the_eelume_with_armature():
+    """The Eelume (its own URDF, free-flyer + 8 joints) with a joint armature (Pinocchio's CRBA
+    adds it to M; so does the compiled composite)."""
+    from eelume.model.vehicle import VehicleModel
+
+    vm = VehicleModel.eelume(backend="numpy")
+    vm.model.armature[6:] = 0.05
+    vc = vm.replace(backend="compiled", build="function")
+    rng = np.random.default_rng(5)
+    import pinocchio as pin
+
+    for _ in range(3):
+        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
+        v = rng.normal(size=vm.nv)
+        T = vm.terms(q, v)
+        M, C, D, g = vc.composite_terms(q, v)
+        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+            assert _close(want, got) < 1e-12
+        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_structured_chain_with_compiled_composite_terms(tmp_path, law):
+    """The fast path of benchmarks/long_snakes.py (projectors="structured", the controller
+    model's composite terms compiled) == the literal chain with the NumPy model, every law."""
+    plant, ref, q0 = snake_setup(8, tmp_path, model_backend="numpy", build="function")
+    dense, _ = _pair(ref, law)
+    fast = dense.replace(
+        projectors="structured", model=ref.model.replace(backend="compiled", build="function")
+    )
+    for t, q, v in _states(plant.model, q0, 3, 2, 10.0):
+        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
+    assert fast.fallbacks == 0
+
+
 def test_composite_terms_of_the_eelume():
     from eelume.model.vehicle import VehicleModel
 
@@ -214,7 +276,10 @@ def test_benchmark_script_measures_plots_and_fits(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
-    row = mod.measure_size(6, tmp_path / "snake6", calls=20, warmup=2, reference_model="numpy")
+    row = mod.measure_size(
+        6, tmp_path / "snake6", calls=20, warmup=2, reference_model="numpy", structured_model="numpy"
+    )
+    assert row["structured_model"] == "numpy"
     assert row["dof"] == 12 and row["fallbacks"] == 0 and row["max_rel_diff"] < RTOL
     assert set(row["us"]) == {"structured", "reference"} and row["ratio"] > 0
     rows = []
