@@ -184,21 +184,26 @@ def test_composite_terms_equal_the_model_terms(n, tmp_path):
             assert np.abs(T.g - g).max() < 1e-13 * scale
 
 
+@pytest.mark.parametrize("method", ("mapped", "unrolled"))
 @pytest.mark.parametrize("n", (8, 16))
-def test_compiled_composite_terms_equal_the_model_terms(n, tmp_path):
+def test_compiled_composite_terms_equal_the_model_terms(n, method, tmp_path):
     """VehicleModel(backend="compiled").composite_terms (the per-joint recursion as one
     generated function, eelume.model.composite.CompiledCompositeTerms; here on CasADi's virtual
     machine, build="function") == VehicleModel.terms of the NumPy backend, for the plant
     (nonlinear drag on: not part of M, C, D_L, g) and the controller model (inertia_scale 1.1)."""
-    from eelume.model.composite import CompiledCompositeTerms
+    from eelume.model.composite import CompiledCompositeTerms, MappedCompositeTerms
 
     plant, ref, q0 = snake_setup(n, tmp_path, model_backend="numpy", build="function")
+    kind = MappedCompositeTerms if method == "mapped" else CompiledCompositeTerms
     for vm in (plant, ref.model):
         vc = vm.replace(backend="compiled", build="function")
+        assert vc.composite_terms(q0, np.zeros(vm.nv))[0].shape == (vm.nv, vm.nv)
+        assert vc._composite.method == "mapped"  # the default for a free-flyer + revolute chain
+        vc._composite = kind(vc)
+        assert vc._composite.method == method
         for _, q, v in _states(plant.model, q0, 3, 7 + n, 10.0):
             T = vm.terms(q, v)
             M, C, D, g = vc.composite_terms(q, v)
-            assert isinstance(vc._composite, CompiledCompositeTerms)
             scale = np.abs(T.M).max()
             for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
                 assert _close(want, got) < 1e-12
@@ -211,14 +216,18 @@ def test_compiled_composite_terms_equal_the_model_terms(n, tmp_path):
         assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
 
 
-def test_compiled_composite_terms_of_the_eelume_with_armature():
+@pytest.mark.parametrize("method", ("mapped", "unrolled"))
+def test_compiled_composite_terms_of_the_eelume_with_armature(method):
     """The Eelume (its own URDF, free-flyer + 8 joints) with a joint armature (Pinocchio's CRBA
     adds it to M; so does the compiled composite)."""
+    from eelume.model.composite import CompiledCompositeTerms, MappedCompositeTerms
     from eelume.model.vehicle import VehicleModel
 
     vm = VehicleModel.eelume(backend="numpy")
     vm.model.armature[6:] = 0.05
     vc = vm.replace(backend="compiled", build="function")
+    kind = MappedCompositeTerms if method == "mapped" else CompiledCompositeTerms
+    vc._composite = kind(vc)
     rng = np.random.default_rng(5)
     import pinocchio as pin
 
@@ -230,6 +239,39 @@ def test_compiled_composite_terms_of_the_eelume_with_armature():
         for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
             assert _close(want, got) < 1e-12
         assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+
+
+def test_mapped_composite_terms_say_what_they_cannot_take():
+    """A chain that is not free-flyer + axis-aligned revolute joints: the unrolled recursion
+    is chosen (compiled_composite_terms), and MappedCompositeTerms refuses it by name."""
+    import pinocchio as pin
+
+    from eelume.errors import ParameterError
+    from eelume.model.composite import (
+        CompiledCompositeTerms,
+        MappedCompositeTerms,
+        compiled_composite_terms,
+        mapped_support,
+    )
+    from eelume.model.vehicle import VehicleModel
+
+    m = pin.Model()
+    ff = m.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
+    m.appendBodyToJoint(ff, pin.Inertia.Random(), pin.SE3.Identity())
+    j = m.addJoint(ff, pin.JointModelPX(), pin.SE3.Random(), "slide")
+    m.appendBodyToJoint(j, pin.Inertia.Random(), pin.SE3.Identity())
+    vm = VehicleModel(m, backend="compiled", build="function")
+    assert "not an axis-aligned revolute joint" in str(mapped_support(vm))
+    with pytest.raises(ParameterError, match="'slide'"):
+        MappedCompositeTerms(vm)
+    ct = compiled_composite_terms(vm)
+    assert type(ct) is CompiledCompositeTerms and ct.method == "unrolled"
+    rng = np.random.default_rng(1)
+    q = pin.integrate(m, pin.neutral(m), rng.normal(size=m.nv))
+    v = rng.normal(size=m.nv)
+    T = vm.replace(backend="numpy").terms(q, v)
+    for want, got in zip((T.M, T.C, T.D_L), ct.terms(q, v)[:3], strict=True):
+        assert _close(want, got) < 1e-12
 
 
 @pytest.mark.parametrize("law", LAWS)

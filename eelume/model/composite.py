@@ -38,7 +38,13 @@ from eelume.errors import ParameterError
 if TYPE_CHECKING:
     from eelume.model.vehicle import VehicleModel
 
-__all__ = ["CompiledCompositeTerms", "CompositeTerms"]
+__all__ = [
+    "CompiledCompositeTerms",
+    "CompositeTerms",
+    "MappedCompositeTerms",
+    "compiled_composite_terms",
+    "mapped_support",
+]
 
 
 # S(a) (a x b = S(a) b) as (row, column, component of a, sign), for one-shot batched fills
@@ -210,10 +216,14 @@ class CompiledCompositeTerms(CompositeTerms):
 
     def __init__(self, vm: VehicleModel) -> None:
         super().__init__(vm)
+        self.method = "unrolled"
+        self._build_unrolled()
+
+    def _build_unrolled(self) -> None:
+        """The per-body recursion of SymbolicDynamics, unrolled (any serial chain)."""
         import casadi as ca
 
-        from eelume.codegen import BufferedFunction, compile_functions
-
+        vm = self.vm
         sd = _recursion_only(vm)
         model = vm.model
         Ic, Bc, Dc = sd._composite(sd.I), sd._composite(sd.Bm), sd._composite(sd.D)
@@ -240,17 +250,25 @@ class CompiledCompositeTerms(CompositeTerms):
             ["q", "v"],
             ["FGD", "FH", "dcc", "g"],
         )
-        compiled = compile_functions(f, vm.build, what="composite_terms")
+        self._bind(f)
+
+    def _bind(self, f: Any) -> None:
+        """Compile ``f(q, v) -> (FGD, FH, dcc, g)`` with the model's build and view its
+        outputs."""
+        from eelume.codegen import BufferedFunction, compile_functions
+
+        compiled = compile_functions(f, self.vm.build, what="composite_terms")
         self.build = compiled.build  # the build actually used ("function" if auto fell back)
         self._call = BufferedFunction(compiled.function)
-        n = model.nv
+        n = self.model.nv
         res = self._call.res
         self._FGD = res[0].reshape(3 * n, 6).T  # views of the output buffers (column-major)
         self._FH = res[1].reshape(n, 12).T
         self._dcc = res[2].reshape(n, 12).T
         self._cw = self._dcc[6:]
         self._g = res[3]
-        self._armature = vm.inertia_scale * np.asarray(model.armature, dtype=float)
+        arm = self.vm.inertia_scale * np.asarray(self.model.armature, dtype=float)
+        self._armature = arm if np.any(arm) else None
 
     def terms(
         self, q: np.ndarray, v: np.ndarray
@@ -264,8 +282,8 @@ class CompiledCompositeTerms(CompositeTerms):
         P3 = self._cw.T @ self._FGD  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
         P, PC, PD = P3[:, :n], P3[:, n : 2 * n], P3[:, 2 * n :]
         M = np.where(up, P, P.T)
-        if np.any(self._armature):
-            M[np.diag_indices(n)] += self._armature
+        if self._armature is not None:
+            M.flat[:: n + 1] += self._armature
         C = np.where(up, PC, self._FH.T @ self._dcc)
         D = np.where(up, PD, PD.T)
         return M, C, D, self._g.copy()
@@ -284,3 +302,194 @@ def _recursion_only(vm: VehicleModel) -> Any:
             return None
 
     return RecursionOnly(vm)
+
+
+_REVOLUTE_AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+
+
+def mapped_support(vm: VehicleModel) -> str | None:
+    """Why :class:`MappedCompositeTerms` cannot take ``vm``'s model, or None if it can: a
+    free-flyer (joint 1) followed by one serial chain of axis-aligned revolute joints (joint j's
+    parent is j - 1, one angle each)."""
+    model = vm.model
+    if model.njoints < 3 or model.joints[1].shortname() != "JointModelFreeFlyer":
+        return "joint 1 is not a free-flyer followed by joints"
+    for j in range(2, model.njoints):
+        kind = model.joints[j].shortname()
+        if kind not in _REVOLUTE_AXES:
+            return f"joint {model.names[j]!r} is a {kind}, not an axis-aligned revolute joint"
+        if model.parents[j] != j - 1:
+            return f"joint {model.names[j]!r} is not the child of joint {j - 1}"
+    return None
+
+
+class MappedCompositeTerms(CompiledCompositeTerms):
+    """:class:`CompiledCompositeTerms` for a free-flyer and a serial chain of revolute joints
+    (:func:`mapped_support`) with generated code of a size INDEPENDENT of n: one per-joint SX
+    function each for the kinematics (``mapaccum`` down the chain: R_j = R_{j-1} R0_j
+    Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the world column c_j = [p_j x w_j; w_j] with
+    w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j), the joint's world
+    terms (``map``: I^w = X^-T (I_RB + M_A) X^-1, the Coriolis operators B_RB = 1/2 (-ad^T I -
+    I ad + (I ov) xbar) and B_A = (M_A ov) xbar - M_A ad, D^w, the gravity-minus-buoyancy
+    wrench), the subtree sums (``mapaccum`` up the chain) and the column products F, G, H, FD
+    of :class:`CompiledCompositeTerms` (``map``); the joint's constants (placement, axis,
+    inertias in its frame, summed over its links as :class:`CompositeTerms` does) are data of
+    the generated code. The unrolled recursion's code at n = 64 is ~170 k instructions (1-2 MB
+    of machine code, streamed from memory on every call); this one stays in the caches."""
+
+    def __init__(self, vm: VehicleModel) -> None:
+        CompositeTerms.__init__(self, vm)
+        self.method = "mapped"
+        why = mapped_support(vm)
+        if why is not None:
+            raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
+        import casadi as ca
+
+        from eelume.model._compiled import motion_cross
+        from eelume.symbolic_linalg import skew
+        from tasks.kinematics import SymbolicKinematics
+
+        model = vm.model
+        nj, n = model.njoints, model.nv
+        N = nj - 2  # the revolute joints 2 .. nj - 1
+        s = float(vm.inertia_scale)
+        a0 = -np.asarray(model.gravity.linear, dtype=float)
+        SX = ca.SX
+
+        def force_bar(f: Any) -> Any:  # v -> v x* f (Fossen's C(nu) with a = f)
+            Sl, Sa = skew(f[0:3]), skew(f[3:6])
+            Z = SX.zeros(3, 3)
+            return ca.vertcat(ca.horzcat(Z, -Sl), ca.horzcat(-Sl, -Sa))
+
+        # ---- per joint: world terms from (R, p, ov) and the joint's constants
+        R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
+        Irb, Ia, Dj = SX.sym("Irb", 6, 6), SX.sym("Ia", 6, 6), SX.sym("D", 6, 6)
+        grav = SX.sym("grav", 6)  # [m a0; m lever]
+        buoy = SX.sym("buoy", 4)  # [F_b; Fc_b]
+        Rt = R.T
+        Xi = ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, skew(p))), ca.horzcat(SX.zeros(3, 3), Rt))
+        Iw_rb = ca.mtimes([Xi.T, Irb, Xi])
+        Iw_a = ca.mtimes([Xi.T, Ia, Xi])
+        ad = motion_cross(ov)
+        B_rb = 0.5 * (-ca.mtimes(ad.T, Iw_rb) - ca.mtimes(Iw_rb, ad) + force_bar(ca.mtimes(Iw_rb, ov)))
+        B_a = force_bar(ca.mtimes(Iw_a, ov)) - ca.mtimes(Iw_a, ad)
+        Dw = ca.mtimes([Xi.T, Dj, Xi])
+        f_g = grav[0:3]  # m a0 at the centre of mass R (m lever) / m + p
+        ez = SX(ca.DM([0.0, 0.0, 1.0]))
+        w = ca.vertcat(f_g, ca.cross(ca.mtimes(R, grav[3:6]), SX(ca.DM(a0))) + ca.cross(p, f_g))
+        w = w - ca.vertcat(buoy[0] * ez, ca.cross(ca.mtimes(R, buoy[1:4]) + buoy[0] * p, ez))
+        state = ca.vertcat(ca.vec(R), p, ov)
+        consts = ca.vertcat(ca.vec(Irb), ca.vec(Ia), ca.vec(Dj), grav, buoy)
+        body = ca.Function(
+            "composite_body",
+            [state, consts],
+            [ca.vertcat(ca.vec(s * (Iw_rb + Iw_a)), ca.vec(s * (B_rb + B_a)), ca.vec(Dw), w)],
+        )
+        # ---- kinematics of a revolute joint, down the chain
+        qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
+        cq, sq = ca.cos(qv[0]), ca.sin(qv[0])
+        Rot = cq * SX.eye(3) + sq * skew(ax) + (1 - cq) * ca.mtimes(ax, ax.T)
+        RR0 = ca.mtimes(R, R0)
+        Rj, pj = ca.mtimes(RR0, Rot), p + ca.mtimes(R, t0)
+        wj = ca.mtimes(RR0, ax)
+        cj = ca.vertcat(ca.cross(pj, wj), wj)
+        ovj = ov + cj * qv[1]
+        kin_step = ca.Function(
+            "composite_kin",
+            [state, qv, ca.vertcat(ca.vec(R0), t0, ax)],
+            [ca.vertcat(ca.vec(Rj), pj, ovj), ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj))],
+        )
+        # ---- the free-flyer (joint 1)
+        kin = SymbolicKinematics(model)
+        P1 = kin.oMi[1]
+        c1 = ca.vertcat(
+            ca.horzcat(P1.R, ca.mtimes(skew(P1.p), P1.R)), ca.horzcat(SX.zeros(3, 3), P1.R)
+        )
+        ov1 = ca.mtimes(c1, kin.v[0:6])
+        root = ca.Function(
+            "composite_root",
+            [kin.q, kin.v],
+            [ca.vertcat(ca.vec(P1.R), P1.p, ov1), c1, ca.mtimes(motion_cross(ov1), c1)],
+        )
+        # ---- subtree sums (up the chain) and the column products
+        acc, x = SX.sym("acc", 114), SX.sym("x", 114)
+        suffix = ca.Function("composite_sum", [acc, x], [acc + x])
+        comp = SX.sym("comp", 114)
+        Ic, Bc, Dc = (ca.reshape(comp[36 * k : 36 * (k + 1)], 6, 6) for k in range(3))
+        Wc = comp[108:114]
+
+        def products(c: Any, dc: Any) -> list[Any]:
+            F = ca.mtimes(Ic, c)
+            return [
+                F,
+                ca.mtimes(Ic, dc) + ca.mtimes(Bc, c),
+                ca.mtimes(Bc.T, c),
+                ca.mtimes(Dc, c),
+                ca.mtimes(c.T, Wc),
+            ]
+
+        c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
+        column = ca.Function("composite_column", [comp, c6, dc6], products(c6, dc6))
+        C6, dC6 = SX.sym("C", 6, 6), SX.sym("dC", 6, 6)
+        root_column = ca.Function("composite_root_column", [comp, C6, dC6], products(C6, dC6))
+        # ---- the joints' constants (in the joint frame)
+        par = np.zeros((15, N))
+        cst = np.zeros((118, nj - 1))
+        for j in range(1, nj):
+            inertia = model.inertias[j]
+            m = float(inertia.mass)
+            cst[:, j - 1] = np.concatenate(
+                [
+                    np.asarray(inertia.matrix()).ravel("F"),
+                    self.I_joint[j].ravel("F"),
+                    self.D_joint[j].ravel("F"),
+                    m * a0,
+                    m * np.asarray(inertia.lever, dtype=float),
+                    [self.F_b[j]],
+                    self.Fc_b[j],
+                ]
+            )
+            if j >= 2:
+                M0 = model.jointPlacements[j]
+                axis = np.zeros(3)
+                axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
+                par[:, j - 2] = np.concatenate(
+                    [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
+                )
+        # ---- one MX function of (q, v)
+        qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
+        st1, C1, dC1 = root(qm, vm_)
+        U = ca.vertcat(qm[7:].T, vm_[6:].T)  # (2, N): angle and rate of joints 2..
+        X, Y = kin_step.mapaccum("composite_kin_acc", N)(st1, U, ca.DM(par))
+        states = ca.horzcat(st1, X)  # (18, N + 1)
+        terms_j = body.map("composite_body_map", "serial", N + 1, [], [])(states, ca.DM(cst))
+        rev = list(range(N, -1, -1))
+        summed = suffix.mapaccum("composite_sum_acc", N + 1)(ca.MX.zeros(114, 1), terms_j[:, rev])
+        comps = summed[:, rev]  # subtree sums, joint 1 first
+        F1, G1, H1, FD1, g1 = root_column(comps[:, 0], C1, dC1)
+        Fj, Gj, Hj, FDj, gj = column.map("composite_column_map", "serial", N, [], [])(
+            comps[:, 1:], Y[0:6, :], Y[6:12, :]
+        )
+        Fm, Gm, Hm, FDm = (ca.horzcat(a, b) for a, b in ((F1, Fj), (G1, Gj), (H1, Hj), (FD1, FDj)))
+        cm = ca.horzcat(C1, Y[0:6, :])
+        dcm = ca.horzcat(dC1, Y[6:12, :])
+        f = ca.Function(
+            "composite_columns_mapped",
+            [qm, vm_],
+            [
+                ca.densify(ca.horzcat(Fm, Gm, FDm)),
+                ca.densify(ca.vertcat(Fm, Hm)),
+                ca.densify(ca.vertcat(dcm, cm)),
+                ca.densify(ca.vertcat(g1, gj.T)),
+            ],
+            ["q", "v"],
+            ["FGD", "FH", "dcc", "g"],
+        )
+        self._bind(f)
+
+
+def compiled_composite_terms(vm: VehicleModel) -> CompiledCompositeTerms:
+    """The compiled composite terms of ``vm``: :class:`MappedCompositeTerms` (code independent
+    of n) where :func:`mapped_support` allows it, else the unrolled
+    :class:`CompiledCompositeTerms` (code ~ n); ``.method`` says which."""
+    return MappedCompositeTerms(vm) if mapped_support(vm) is None else CompiledCompositeTerms(vm)

@@ -365,15 +365,15 @@ class VehicleModel:
         """(M, C, D_L, g) of :meth:`terms` in O(n^2) by composite 6x6 inertias
         (:mod:`eelume.model.composite`; long chains, the structured controller chain); equal to
         :meth:`terms` to rounding, on either backend (``"compiled"``: the per-joint recursion as
-        one generated function whose code grows like n, :class:`~eelume.model.composite.
-        CompiledCompositeTerms`; ``"numpy"``: Pinocchio + NumPy)."""
+        one generated function, :func:`eelume.model.composite.compiled_composite_terms`;
+        ``"numpy"``: Pinocchio + NumPy)."""
         q, v = self.check_state(q, v)
         composite = self.__dict__.get("_composite")
         if composite is None:
-            from eelume.model.composite import CompiledCompositeTerms, CompositeTerms
+            from eelume.model.composite import CompositeTerms, compiled_composite_terms
 
-            kind = CompiledCompositeTerms if self.backend == "compiled" else CompositeTerms
-            composite = self._composite = kind(self)
+            make = compiled_composite_terms if self.backend == "compiled" else CompositeTerms
+            composite = self._composite = make(self)
         return composite.terms(q, v)
 
     def _numpy_terms(self, q: np.ndarray, v: np.ndarray) -> DynamicsTerms:
