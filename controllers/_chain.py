@@ -165,6 +165,7 @@ class StructuredStep:
         # no ProjectorChain is built (the oracle's, after a fallback)
         self.chain: ProjectorChain | None = None
         self._S: np.ndarray | None = None  # the selector J_r, fixed at the first step
+        self._rows = np.zeros(0, dtype=int)
         self._iJ = np.zeros(0, dtype=int)
         self._iB = np.zeros(0, dtype=int)
         # the same index sets as slices where they are contiguous (views instead of copies)
@@ -193,12 +194,15 @@ class StructuredStep:
             self._iB = np.setdiff1d(np.arange(Jr.shape[1]), iJ)
             self._sJ, self._sB = _as_slice(self._iJ), _as_slice(self._iB)
             self._S = Jr.copy()
-        elif not np.array_equal(Jr, self._S):
+            self._rows = np.arange(Jr.shape[0])
+        elif (  # J_r == S exactly: the ones of S in place and nothing else non-zero
+            np.count_nonzero(Jr) != len(self._iJ) or not np.all(Jr[self._rows, self._iJ] == 1.0)
+        ):
             raise ControllerError(
                 f"projectors='structured': the Jacobian of the last level {name!r} changed "
                 "(no longer the selector of the first step); use projectors='dense'"
             )
-        if np.any(Jdr):
+        if np.count_nonzero(Jdr):
             raise ControllerError(
                 f"projectors='structured': the last level {name!r} has Jdot != 0 (not a "
                 "constant selector); use projectors='dense'"

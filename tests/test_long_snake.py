@@ -150,6 +150,30 @@ def test_clear_errors_and_auto(scene):
     assert auto.projectors == ("structured" if ref.nv >= STRUCTURED_MIN_NV else "dense")
 
 
+def test_the_selector_is_checked_on_every_step(scene):
+    """After the first step fixes S, a last-level Jacobian that is not exactly S (a changed
+    one, a stray non-zero entry) or a Jdot_r != 0 is refused (the per-step check)."""
+    ref, states = scene
+    _, fast = _pair(ref, "sliding")
+    t, q, v = states[0]
+    fast.command(t, q, v)
+    step = fast._step
+    S = step._S.copy()
+    Z = np.zeros_like(S)
+    step._selector(S, Z)  # the same selector passes
+    scaled = S.copy()
+    scaled[0, step._iJ[0]] = 0.5
+    stray = S.copy()
+    stray[-1, 0] = 1e-300
+    for bad in (scaled, stray):
+        with pytest.raises(ControllerError, match="changed"):
+            step._selector(bad, Z)
+    Zd = Z.copy()
+    Zd[1, 2] = 1e-300
+    with pytest.raises(ControllerError, match="Jdot != 0"):
+        step._selector(S, Zd)
+
+
 def test_last_level_must_be_a_joint_selector(tmp_path):
     from tasks import FrameOrientationRPYTask, FramePositionTask, TaskStack
 
