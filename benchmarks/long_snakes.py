@@ -80,9 +80,7 @@ def measure_size(
     plant, ref, q0 = snake_setup(n, directory, model_backend=reference_model)
     # the structured step's controller model: its composite terms compiled (one generated
     # function whose code grows like n) or Pinocchio + NumPy
-    fast = ref.replace(
-        projectors="structured", model=ref.model.replace(backend=structured_model)
-    )
+    fast = ref.replace(projectors="structured", model=ref.model.replace(backend=structured_model))
     states = _states(plant.model, q0, 64, 4, 10.0)
     worst = 0.0
     for t, q, v in states:  # warms both (builds the compiled terms on a cold cache)

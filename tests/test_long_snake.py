@@ -343,7 +343,12 @@ def test_benchmark_script_measures_plots_and_fits(tmp_path):
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     row = mod.measure_size(
-        6, tmp_path / "snake6", calls=20, warmup=2, reference_model="numpy", structured_model="numpy"
+        6,
+        tmp_path / "snake6",
+        calls=20,
+        warmup=2,
+        reference_model="numpy",
+        structured_model="numpy",
     )
     assert row["structured_model"] == "numpy"
     assert row["dof"] == 12 and row["fallbacks"] == 0 and row["max_rel_diff"] < RTOL

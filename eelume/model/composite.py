@@ -289,7 +289,6 @@ class CompiledCompositeTerms(CompositeTerms):
         return M, C, D, self._g.copy()
 
 
-
 def _recursion_only(vm: VehicleModel) -> Any:
     """:class:`~eelume.model._compiled.SymbolicDynamics` of ``vm`` up to its per-body SX terms
     (world columns, inertias, Coriolis operators, dampings, wrenches: O(n)); its O(n^2) SX
@@ -371,7 +370,9 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         Iw_rb = ca.mtimes([Xi.T, Irb, Xi])
         Iw_a = ca.mtimes([Xi.T, Ia, Xi])
         ad = motion_cross(ov)
-        B_rb = 0.5 * (-ca.mtimes(ad.T, Iw_rb) - ca.mtimes(Iw_rb, ad) + force_bar(ca.mtimes(Iw_rb, ov)))
+        B_rb = 0.5 * (
+            -ca.mtimes(ad.T, Iw_rb) - ca.mtimes(Iw_rb, ad) + force_bar(ca.mtimes(Iw_rb, ov))
+        )
         B_a = force_bar(ca.mtimes(Iw_a, ov)) - ca.mtimes(Iw_a, ad)
         Dw = ca.mtimes([Xi.T, Dj, Xi])
         f_g = grav[0:3]  # m a0 at the centre of mass R (m lever) / m + p
