@@ -26,7 +26,7 @@ I_B the p velocity indices S does not select (the free-flyer's six for the Eelum
 * Assumption 4 in O(n p^2): sigma_min(Jbar_k) by SVD for k < r (m_k x n); the last level and the
   whole Jbar are the identity plus a low-rank term,
   Jbar_r Jbar_r^T = I + U Phi U^T, U = [B_r, A_J^T];
-  Jbar^T Jbar = I + V Psi V^T, V = [E_B, A^T, S^T B_r, Jbar_up^T],
+  Jbar^T Jbar = I + V Psi V^T, V = [E_B, A^T, S^T B_r] (Jbar_up = T A, docs/control.md),
   so their spectra are 1 and the eigenvalues of I + R Phi R^T for U = Q_U R (thin QR). As the
   compiled backend's ``checks="fast"``, the decision is conservative: a step whose sigma_min_i <
   2 sigma_lim, or cond(Jbar) > cond_lim / 1e3 (the Gram matrix squares the condition number),
@@ -37,7 +37,10 @@ Model terms: M, C, D_L, g from ``model.composite_terms(q, v)`` where the model o
 (:class:`~controllers.protocols.CompositeModel`; :class:`eelume.model.VehicleModel` in O(n^2),
 :mod:`eelume.model.composite`), else ``model.terms(q, v)``.
 
-Cost per step: O(n^2 p) + n^3/3 (one Cholesky of M) + the model's terms and the tasks.
+Cost per step: O(n^2 p) + n^3/3 (one Cholesky of M) + the model's terms and the tasks. At n = 64
+the arithmetic is small; what the step costs is ~60 NumPy/LAPACK calls here and ~70 more in the
+references, errors and laws (1-5 us each, by how warm the caches are), so the chain is written
+for few calls (index sets as slices where contiguous, [M, C + D_L] Q-products batched).
 """
 
 from __future__ import annotations
@@ -272,7 +275,7 @@ class StructuredStep:
 
     def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
         """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
-        numbers of every level (module doc). Two Cholesky solves in all, on 2p and p columns;
+        numbers of every level (module doc). Two Cholesky solves in all, on p columns each;
         the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate. Written for
         few NumPy calls (each costs ~1-3 us of Python, more than its arithmetic here)."""
         r = len(J)

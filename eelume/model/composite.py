@@ -21,6 +21,12 @@ n^2) = O(n^3) for a snake of K ~ n links. Here (docs/model.md, "Composite evalua
 * D_L (symmetrised, as the NumPy backend does) as M_A with sym(D_L,k); buoyancy as world
   wrenches summed over subtrees; the rigid body by Pinocchio (crba, Coriolis matrix, gravity).
 
+Two compiled variants (``VehicleModel(backend="compiled").composite_terms``, chosen by
+:func:`compiled_composite_terms`) evaluate the per-joint work as generated code and keep only the
+O(n^2) assembly (two BLAS products and a mask) in NumPy: :class:`MappedCompositeTerms` (a
+free-flyer and axis-aligned revolute joints; code independent of n) and
+:class:`CompiledCompositeTerms` (any serial chain; the recursion unrolled, code ~ n).
+
 M, C, D_L, g are what the controller uses (d_N and the current's tau_current are not computed;
 neither changes these four); they equal :meth:`VehicleModel.terms` to rounding
 (tests/test_long_snake.py).
