@@ -306,13 +306,20 @@ class StructuredStep:
         Az, Adz = zz[:p], zz[p:]
         # levels k < r: B_k = G_{k,<k} G_{<k}^-1 (13), Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k})
         # G_{<k}^-1; T = I - [B_k] (unit lower block-triangular), Jbar_up = T A (12)
+        # Linv[k] = (G_{<=k})^-1, the leading blocks up to level k; its last diagonal block is
+        # Mbar_k = (G_kk - G_{k,<k} G_{<k}^-1 G_{<k,k})^-1 (16) (T G T^T = blockdiag(Mbar_k^-1))
+        Linv = [_inv(G[: ends[k + 1], : ends[k + 1]]) for k in range(r - 1)]
         T = np.eye(p)
         Td = np.zeros((p, p))
+        Mbd = np.zeros((p, p))
         Bs: list[np.ndarray] = [np.zeros((dims[0], 0))]
         Bds: list[np.ndarray] = [np.zeros((dims[0], 0))]
-        for k in range(1, r - 1):
+        for k in range(r - 1):
             a, b = ends[k], ends[k + 1]
-            Li = _inv(G[:a, :a])
+            Mbd[a:b, a:b] = Linv[k][a:b, a:b]
+            if k == 0:
+                continue
+            Li = Linv[k - 1]
             B = G[a:b, :a] @ Li
             Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
             T[a:b, :a] = -B
@@ -321,11 +328,6 @@ class StructuredStep:
             Bds.append(Bd)
         Jbar_up = T @ A
         Jbard_up = T @ Ad + Td @ A
-        Gbar = T @ G @ T.T  # blockdiag(Mbar_k^-1) (16)
-        Mbd = np.zeros((p, p))
-        for k in range(r - 1):
-            a, b = ends[k], ends[k + 1]
-            Mbd[a:b, a:b] = _inv(Gbar[a:b, a:b])
         Ji = WAT @ (T.T @ Mbd)  # the column blocks of Jbar^-1 of the higher levels
         CDX = CD @ np.concatenate((Ji, zeta[:, None]), axis=1)  # (C + D_L) [Ji, zeta]
         c = CDX[:, p]
@@ -353,7 +355,7 @@ class StructuredStep:
             out["JbarT"].append(lambda w, JbarT=Jbar_up[sl].T: JbarT @ w)
         # the selector level r: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows
         # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
-        Gi = _inv(G)
+        Gi = Linv[-1]  # G^-1
         B = WAT[sJ] @ Gi
         Bd = (Z[sJ] - B @ Gd) @ Gi  # S d/dt(M^-1 A^T) G^-1 - B Gdot G^-1
         A_J = A[:, sJ]

@@ -174,6 +174,37 @@ def test_the_selector_is_checked_on_every_step(scene):
         step._selector(S, Zd)
 
 
+def test_four_levels_equal_the_literal_chain(tmp_path):
+    """A stack with two joint levels (EE position > EE orientation > joints 1-4 > joints 5-10):
+    p = 10 higher rows (the free-flyer and joints 1-4 are I_B), two levels k < r with B_k; tau
+    and every diagnostic equal to the literal chain."""
+    from tasks import JointTask, TaskStack
+
+    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
+    m = plant.model
+    joints = [m.names[j] for j in range(2, m.njoints)]
+    tasks = [
+        *ref.stack.tasks[:2],
+        JointTask(joints[:4], name="j1"),
+        JointTask(joints[4:], name="j2"),
+    ]
+    stack = TaskStack(m, tasks, build="function")
+    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
+    refs = [*ref.references[:2], q0[7:11], q0[11:]]
+    dense = ref.replace(stack=stack, gains=gains, references=refs)
+    fast = dense.replace(projectors="structured")
+    for t, q, v in _states(m, q0, 3, 3, 10.0):
+        tau_d = dense.command(t, q, v)
+        assert _close(tau_d, fast.command(t, q, v)) < RTOL
+        dd, ds = dense.diagnostics(), fast.diagnostics()
+        for key in dd:
+            if key == "tau_g":
+                assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
+            else:
+                assert _close(dd[key], ds[key]) < RTOL, key
+    assert fast.fallbacks == 0
+
+
 def test_last_level_must_be_a_joint_selector(tmp_path):
     from tasks import FrameOrientationRPYTask, FramePositionTask, TaskStack
 
