@@ -3,7 +3,7 @@ in the world frame, the hydrodynamic layer folded in as the rigid body is in the
 
 The NumPy backend of :class:`~eelume.model.vehicle.VehicleModel` sums the hydrodynamic layer
 over the links, M_A = sum_k J_k^T M_A,k J_k with J_k the (6 x n) LOCAL Jacobian of link k: O(K
-n^2) = O(n^3) for a snake of K ~ n links. Here (docs/model.md, "Composite evaluation"):
+n^2) = O(n^3) for a snake of K ~ n links. Here (docs/control.md, section 11):
 
 * J_k = X_k J^w S_k: X_k = Ad(oMf_k^-1) (world -> link motion transform), J^w Pinocchio's
   world-frame joint Jacobian (``data.J``, columns expressed at the world origin), S_k the
@@ -381,7 +381,9 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         )
         B_a = force_bar(ca.mtimes(Iw_a, ov)) - ca.mtimes(Iw_a, ad)
         Dw = ca.mtimes([Xi.T, Dj, Xi])
-        f_g = grav[0:3]  # m a0 at the centre of mass R (m lever) / m + p
+        # gravity f = m a0 at the centre of mass R lever + p: [f; (R m lever) x a0 + p x f];
+        # minus buoyancy [F_b e_z; (R Fc_b + F_b p) x e_z] (the joint's links summed)
+        f_g = grav[0:3]
         ez = SX(ca.DM([0.0, 0.0, 1.0]))
         w = ca.vertcat(f_g, ca.cross(ca.mtimes(R, grav[3:6]), SX(ca.DM(a0))) + ca.cross(p, f_g))
         w = w - ca.vertcat(buoy[0] * ez, ca.cross(ca.mtimes(R, buoy[1:4]) + buoy[0] * p, ez))
