@@ -150,6 +150,61 @@ def test_clear_errors_and_auto(scene):
     assert auto.projectors == ("structured" if ref.nv >= STRUCTURED_MIN_NV else "dense")
 
 
+def test_the_selector_is_checked_on_every_step(scene):
+    """After the first step fixes S, a last-level Jacobian that is not exactly S (a changed
+    one, a stray non-zero entry) or a Jdot_r != 0 is refused (the per-step check)."""
+    ref, states = scene
+    _, fast = _pair(ref, "sliding")
+    t, q, v = states[0]
+    fast.command(t, q, v)
+    step = fast._step
+    S = step._S.copy()
+    Z = np.zeros_like(S)
+    step._selector(S, Z)  # the same selector passes
+    scaled = S.copy()
+    scaled[0, step._iJ[0]] = 0.5
+    stray = S.copy()
+    stray[-1, 0] = 1e-300
+    for bad in (scaled, stray):
+        with pytest.raises(ControllerError, match="changed"):
+            step._selector(bad, Z)
+    Zd = Z.copy()
+    Zd[1, 2] = 1e-300
+    with pytest.raises(ControllerError, match="Jdot != 0"):
+        step._selector(S, Zd)
+
+
+def test_four_levels_equal_the_literal_chain(tmp_path):
+    """A stack with two joint levels (EE position > EE orientation > joints 1-4 > joints 5-10):
+    p = 10 higher rows (the free-flyer and joints 1-4 are I_B), two levels k < r with B_k; tau
+    and every diagnostic equal to the literal chain."""
+    from tasks import JointTask, TaskStack
+
+    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
+    m = plant.model
+    joints = [m.names[j] for j in range(2, m.njoints)]
+    tasks = [
+        *ref.stack.tasks[:2],
+        JointTask(joints[:4], name="j1"),
+        JointTask(joints[4:], name="j2"),
+    ]
+    stack = TaskStack(m, tasks, build="function")
+    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
+    refs = [*ref.references[:2], q0[7:11], q0[11:]]
+    dense = ref.replace(stack=stack, gains=gains, references=refs)
+    fast = dense.replace(projectors="structured")
+    for t, q, v in _states(m, q0, 3, 3, 10.0):
+        tau_d = dense.command(t, q, v)
+        assert _close(tau_d, fast.command(t, q, v)) < RTOL
+        dd, ds = dense.diagnostics(), fast.diagnostics()
+        for key in dd:
+            if key == "tau_g":
+                assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
+            else:
+                assert _close(dd[key], ds[key]) < RTOL, key
+    assert fast.fallbacks == 0
+
+
 def test_last_level_must_be_a_joint_selector(tmp_path):
     from tasks import FrameOrientationRPYTask, FramePositionTask, TaskStack
 
@@ -184,6 +239,110 @@ def test_composite_terms_equal_the_model_terms(n, tmp_path):
             assert np.abs(T.g - g).max() < 1e-13 * scale
 
 
+@pytest.mark.parametrize("method", ("mapped", "unrolled"))
+@pytest.mark.parametrize("n", (8, 16))
+def test_compiled_composite_terms_equal_the_model_terms(n, method, tmp_path):
+    """VehicleModel(backend="compiled").composite_terms (the per-joint recursion as one
+    generated function, eelume.model.composite.CompiledCompositeTerms; here on CasADi's virtual
+    machine, build="function") == VehicleModel.terms of the NumPy backend, for the plant
+    (nonlinear drag on: not part of M, C, D_L, g) and the controller model (inertia_scale 1.1)."""
+    from eelume.model.composite import CompiledCompositeTerms, MappedCompositeTerms
+
+    plant, ref, q0 = snake_setup(n, tmp_path, model_backend="numpy", build="function")
+    kind = MappedCompositeTerms if method == "mapped" else CompiledCompositeTerms
+    for vm in (plant, ref.model):
+        vc = vm.replace(backend="compiled", build="function")
+        assert vc.composite_terms(q0, np.zeros(vm.nv))[0].shape == (vm.nv, vm.nv)
+        assert vc._composite.method == "mapped"  # the default for a free-flyer + revolute chain
+        vc._composite = kind(vc)
+        assert vc._composite.method == method
+        for _, q, v in _states(plant.model, q0, 3, 7 + n, 10.0):
+            T = vm.terms(q, v)
+            M, C, D, g = vc.composite_terms(q, v)
+            scale = np.abs(T.M).max()
+            for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+                assert _close(want, got) < 1e-12
+            assert np.abs(T.g - g).max() < 1e-13 * scale
+        # fresh arrays: a later call does not change what an earlier one returned
+        _, q, v = _states(plant.model, q0, 1, 1, 10.0)[0]
+        first = [x.copy() for x in vc.composite_terms(q, v)]
+        again = vc.composite_terms(q, v)
+        vc.composite_terms(q0, np.zeros(vm.nv))
+        assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+
+
+@pytest.mark.parametrize("method", ("mapped", "unrolled"))
+def test_compiled_composite_terms_of_the_eelume_with_armature(method):
+    """The Eelume (its own URDF, free-flyer + 8 joints) with a joint armature (Pinocchio's CRBA
+    adds it to M; so does the compiled composite)."""
+    from eelume.model.composite import CompiledCompositeTerms, MappedCompositeTerms
+    from eelume.model.vehicle import VehicleModel
+
+    vm = VehicleModel.eelume(backend="numpy")
+    vm.model.armature[6:] = 0.05
+    vc = vm.replace(backend="compiled", build="function")
+    kind = MappedCompositeTerms if method == "mapped" else CompiledCompositeTerms
+    vc._composite = kind(vc)
+    rng = np.random.default_rng(5)
+    import pinocchio as pin
+
+    for _ in range(3):
+        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
+        v = rng.normal(size=vm.nv)
+        T = vm.terms(q, v)
+        M, C, D, g = vc.composite_terms(q, v)
+        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+            assert _close(want, got) < 1e-12
+        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+
+
+def test_mapped_composite_terms_say_what_they_cannot_take():
+    """A chain that is not free-flyer + axis-aligned revolute joints: the unrolled recursion
+    is chosen (compiled_composite_terms), and MappedCompositeTerms refuses it by name."""
+    import pinocchio as pin
+
+    from eelume.errors import ParameterError
+    from eelume.model.composite import (
+        CompiledCompositeTerms,
+        MappedCompositeTerms,
+        compiled_composite_terms,
+        mapped_support,
+    )
+    from eelume.model.vehicle import VehicleModel
+
+    m = pin.Model()
+    ff = m.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
+    m.appendBodyToJoint(ff, pin.Inertia.Random(), pin.SE3.Identity())
+    j = m.addJoint(ff, pin.JointModelPX(), pin.SE3.Random(), "slide")
+    m.appendBodyToJoint(j, pin.Inertia.Random(), pin.SE3.Identity())
+    vm = VehicleModel(m, backend="compiled", build="function")
+    assert "not an axis-aligned revolute joint" in str(mapped_support(vm))
+    with pytest.raises(ParameterError, match="'slide'"):
+        MappedCompositeTerms(vm)
+    ct = compiled_composite_terms(vm)
+    assert type(ct) is CompiledCompositeTerms and ct.method == "unrolled"
+    rng = np.random.default_rng(1)
+    q = pin.integrate(m, pin.neutral(m), rng.normal(size=m.nv))
+    v = rng.normal(size=m.nv)
+    T = vm.replace(backend="numpy").terms(q, v)
+    for want, got in zip((T.M, T.C, T.D_L), ct.terms(q, v)[:3], strict=True):
+        assert _close(want, got) < 1e-12
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_structured_chain_with_compiled_composite_terms(tmp_path, law):
+    """The fast path of benchmarks/long_snakes.py (projectors="structured", the controller
+    model's composite terms compiled) == the literal chain with the NumPy model, every law."""
+    plant, ref, q0 = snake_setup(8, tmp_path, model_backend="numpy", build="function")
+    dense, _ = _pair(ref, law)
+    fast = dense.replace(
+        projectors="structured", model=ref.model.replace(backend="compiled", build="function")
+    )
+    for t, q, v in _states(plant.model, q0, 3, 2, 10.0):
+        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
+    assert fast.fallbacks == 0
+
+
 def test_composite_terms_of_the_eelume():
     from eelume.model.vehicle import VehicleModel
 
@@ -214,7 +373,15 @@ def test_benchmark_script_measures_plots_and_fits(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
-    row = mod.measure_size(6, tmp_path / "snake6", calls=20, warmup=2, reference_model="numpy")
+    row = mod.measure_size(
+        6,
+        tmp_path / "snake6",
+        calls=20,
+        warmup=2,
+        reference_model="numpy",
+        structured_model="numpy",
+    )
+    assert row["structured_model"] == "numpy"
     assert row["dof"] == 12 and row["fallbacks"] == 0 and row["max_rel_diff"] < RTOL
     assert set(row["us"]) == {"structured", "reference"} and row["ratio"] > 0
     rows = []

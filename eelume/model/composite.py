@@ -3,7 +3,7 @@ in the world frame, the hydrodynamic layer folded in as the rigid body is in the
 
 The NumPy backend of :class:`~eelume.model.vehicle.VehicleModel` sums the hydrodynamic layer
 over the links, M_A = sum_k J_k^T M_A,k J_k with J_k the (6 x n) LOCAL Jacobian of link k: O(K
-n^2) = O(n^3) for a snake of K ~ n links. Here (docs/model.md, "Composite evaluation"):
+n^2) = O(n^3) for a snake of K ~ n links. Here (docs/control.md, section 11):
 
 * J_k = X_k J^w S_k: X_k = Ad(oMf_k^-1) (world -> link motion transform), J^w Pinocchio's
   world-frame joint Jacobian (``data.J``, columns expressed at the world origin), S_k the
@@ -21,6 +21,12 @@ n^2) = O(n^3) for a snake of K ~ n links. Here (docs/model.md, "Composite evalua
 * D_L (symmetrised, as the NumPy backend does) as M_A with sym(D_L,k); buoyancy as world
   wrenches summed over subtrees; the rigid body by Pinocchio (crba, Coriolis matrix, gravity).
 
+Two compiled variants (``VehicleModel(backend="compiled").composite_terms``, chosen by
+:func:`compiled_composite_terms`) evaluate the per-joint work as generated code and keep only the
+O(n^2) assembly (two BLAS products and a mask) in NumPy: :class:`MappedCompositeTerms` (a
+free-flyer and axis-aligned revolute joints; code independent of n) and
+:class:`CompiledCompositeTerms` (any serial chain; the recursion unrolled, code ~ n).
+
 M, C, D_L, g are what the controller uses (d_N and the current's tau_current are not computed;
 neither changes these four); they equal :meth:`VehicleModel.terms` to rounding
 (tests/test_long_snake.py).
@@ -28,7 +34,7 @@ neither changes these four); they equal :meth:`VehicleModel.terms` to rounding
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -38,7 +44,13 @@ from eelume.errors import ParameterError
 if TYPE_CHECKING:
     from eelume.model.vehicle import VehicleModel
 
-__all__ = ["CompositeTerms"]
+__all__ = [
+    "CompiledCompositeTerms",
+    "CompositeTerms",
+    "MappedCompositeTerms",
+    "compiled_composite_terms",
+    "mapped_support",
+]
 
 
 # S(a) (a x b = S(a) b) as (row, column, component of a, sign), for one-shot batched fills
@@ -127,6 +139,15 @@ class CompositeTerms:
         self.F_b, self.Fc_b = F_b, Fc_b
         self.I_joint, self.D_joint = I_a, D_s
         self.joints = list(range(1, nj))
+        # per step in few, batched operations (the step is dominated by NumPy's per-call cost):
+        # [I_a; D_s] per joint (nj, 2, 6, 6); buoyancy f_j = Bm_j (R_j^T e_z) with the constant
+        # Bm_j = [F_b I_3; S(Fc_b)] (nj, 6, 3), as f = [F_b u, Fc_b x u]
+        self.ID_joint = np.stack([I_a, D_s], axis=1)
+        Bm = np.zeros((nj, 6, 3))
+        Bm[:, :3, :] = F_b[:, None, None] * np.eye(3)
+        Bm[:, 3:, :] = np.cross(Fc_b[:, None, :], -np.eye(3)[None, :, :])  # S(Fc_b) = -(I x Fc_b)
+        self.B_buoy = Bm
+        self._JdJ = np.zeros((12, model.nv))  # [dJ^w; J^w], filled per step
 
     def terms(
         self, q: np.ndarray, v: np.ndarray
@@ -134,48 +155,350 @@ class CompositeTerms:
         """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (module doc)."""
         model, data, vm = self.model, self.data, self.vm
         s = vm.inertia_scale
-        M_rb = pin.crba(model, data, q)
-        M_rb = np.where(self.triu, M_rb, M_rb.T)
+        M_rb = pin.crba(model, data, q)  # upper triangle (self.triu)
         C_rb = pin.computeCoriolisMatrix(model, data, q, v)
         g = pin.computeGeneralizedGravity(model, data, q).copy()
         pin.computeJointJacobiansTimeVariation(model, data, q, v)  # data.J, data.dJ
         Jw, dJw = data.J, data.dJ
-        nj = model.njoints
+        nj, n = model.njoints, model.nv
         # world <- joint: X_j = Ad(oMi_j^-1); world velocity V^w_j = sum of supporting columns
         X = np.array([oMi.actionInverse for oMi in data.oMi])  # (nj, 6, 6)
-        Vw = ((Jw * v) @ self.col_supports).T  # (nj, 6)
         XT = X.transpose(0, 2, 1)
-        Iw = XT @ self.I_joint @ X
-        Dw = XT @ self.D_joint @ X
+        Vw = ((Jw * v) @ self.col_supports).T  # (nj, 6)
+        IDw = XT[:, None] @ self.ID_joint @ X[:, None]  # [I^w_j, D^w_j] (nj, 2, 6, 6)
+        Iw = IDw[:, 0]
         # N^w = C(I^w, V^w) - I^w ad(V^w)
         h = (Iw @ Vw[:, :, None])[:, :, 0]
         Nw = _fill(_CORIOLIS, h) - Iw @ _fill(_AD, Vw)
-        # buoyancy: rho g V up (R_j^T e_z = X_j[:3, 2]) at the centre of buoyancy, joint frame
-        u = X[:, :3, 2]
-        f = np.concatenate([self.F_b[:, None] * u, np.cross(self.Fc_b, u)], axis=1)
-        fw = (XT @ f[:, :, None])[:, :, 0]  # world wrench at the origin
-        # subtree sums (composite) of all four at once, gathered per column
-        Z = self.desc @ np.concatenate(
-            [Iw.reshape(nj, 36), Nw.reshape(nj, 36), Dw.reshape(nj, 36), fw], axis=1
+        # buoyancy: rho g V up (R_j^T e_z = X_j[:3, 2]) at the centre of buoyancy, joint frame;
+        # world wrench at the origin fw = X_j^T f_j
+        fw = (XT @ (self.B_buoy @ X[:, :3, 2:3]))[:, :, 0]
+        # subtree sums (composite) of all four at once, gathered per column: rows of
+        # col_supports = Desc[col_joint]
+        Z = self.col_supports @ np.concatenate(
+            [IDw.reshape(nj, 72), Nw.reshape(nj, 36), fw], axis=1
         )
-        Z = Z[self.col_joint]
-        n = Z.shape[0]
-        Ic = Z[:, :36].reshape(n, 6, 6)
-        Nc = Z[:, 36:72].reshape(n, 6, 6)
-        Dc = Z[:, 72:108].reshape(n, 6, 6)
+        IDN = Z[:, :108].reshape(n, 3, 6, 6)  # [Ic, Dc, Nc] per column
         JwT = Jw.T  # (n, 6)
-        Jcol, dJcol = JwT[:, :, None], dJw.T[:, :, None]
+        Jcol = JwT[:, None, :, None]
         g -= np.einsum("ab,ab->a", JwT, Z[:, 108:])
-        P = JwT @ (Ic @ Jcol)[:, :, 0].T  # [a, b] = J_a^T Ic_b J_b
-        PD = JwT @ (Dc @ Jcol)[:, :, 0].T
-        PC = JwT @ (Ic @ dJcol + Nc @ Jcol)[:, :, 0].T
-        GH = np.concatenate(  # [Ic_a^T J_a, Nc_a^T J_a] (n, 12)
-            [(Ic.transpose(0, 2, 1) @ Jcol)[:, :, 0], (Nc.transpose(0, 2, 1) @ Jcol)[:, :, 0]],
-            axis=1,
+        F = (IDN @ Jcol)[:, :, :, 0]  # [Ic J, Dc J, Nc J]_b (n, 3, 6)
+        F[:, 2] += (IDN[:, 0] @ dJw.T[:, :, None])[:, :, 0]  # Ic dJ + Nc J
+        P3 = JwT @ F.reshape(3 * n, 6).T  # [a, 3 b + i] = J_a^T F_{b, i}
+        P, PD, PC = P3[:, 0::3], P3[:, 1::3], P3[:, 2::3]
+        # [Ic_a^T J_a, Nc_a^T J_a] (n, 12) @ [dJ^w; J^w]
+        GH = (IDN[:, 0::2].transpose(0, 1, 3, 2) @ Jcol)[:, :, :, 0].reshape(n, 12)
+        JdJ = self._JdJ
+        JdJ[:6], JdJ[6:] = dJw, Jw
+        PC2 = GH @ JdJ
+        # serial: the joint of b is the deeper one in the upper triangle (the free-flyer's
+        # block, one joint, is symmetric); crba fills a <= b
+        tri = self.triu
+        MP = M_rb + P
+        M = np.where(tri, MP, MP.T)
+        D_l = np.where(tri, PD, PD.T)
+        C_a = np.where(self.upper, PC, PC2)
+        C = C_rb + C_a  # a new array: Pinocchio's data.C is reused by the next call
+        if s != 1.0:
+            M *= s
+            C *= s
+        return M, C, D_l, g
+
+
+class CompiledCompositeTerms(CompositeTerms):
+    """The same M, C, D_L, g with the per-joint work compiled (``VehicleModel(backend=
+    "compiled")``): ONE generated function of (q, v) gives, per velocity column a of joint j,
+    the world column c_a, its rate dc_a and the composite products F_a = Ic_j c_a, G_a = Ic_j
+    dc_a + Bc_j c_a, H_a = Bc_j^T c_a, FD_a = Dc_j c_a, and g -- the O(n) recursion of
+    :class:`eelume.model._compiled.SymbolicDynamics` (its per-body world inertias I_k, Coriolis
+    operators B_k (rigid body as Pinocchio's computeCoriolisMatrix, added mass in Fossen's
+    form), dampings D_k and wrenches, summed over subtrees), WITHOUT its O(n^2) assembly, so the
+    generated code grows like n (n = 64: ~170 k instructions, ~0.5-1 min to compile with
+    gcc -O1, once: the library is cached by eelume.codegen). The O(n^2) assembly is two BLAS
+    products and a mask, as the NumPy class: for i an ancestor of (or the same joint as) j,
+    M_ij = c_i^T F_j, C_ij = c_i^T G_j, C_ji = F_j^T dc_i + H_j^T c_i, D_ij = c_i^T FD_j.
+    No Pinocchio call and no per-joint Python per step. Equal to :meth:`VehicleModel.terms` to
+    rounding (tests/test_long_snake.py)."""
+
+    def __init__(self, vm: VehicleModel) -> None:
+        super().__init__(vm)
+        self.method = "unrolled"
+        self._build_unrolled()
+
+    def _build_unrolled(self) -> None:
+        """The per-body recursion of SymbolicDynamics, unrolled (any serial chain)."""
+        import casadi as ca
+
+        vm = self.vm
+        sd = _recursion_only(vm)
+        model = vm.model
+        Ic, Bc, Dc = sd._composite(sd.I), sd._composite(sd.Bm), sd._composite(sd.D)
+        cols, dcols, F, G, H, FD = [], [], [], [], [], []
+        for j in range(1, model.njoints):
+            c, dc = sd.cols[j], sd.dcols[j]
+            cols.append(c)
+            dcols.append(dc)
+            F.append(ca.mtimes(Ic[j], c))
+            G.append(ca.mtimes(Ic[j], dc) + ca.mtimes(Bc[j], c))
+            H.append(ca.mtimes(Bc[j].T, c))
+            FD.append(ca.mtimes(Dc[j], c) if Dc[j] is not None else ca.SX.zeros(6, c.shape[1]))
+        Fm, Hm, cm, dcm = (ca.horzcat(*x) for x in (F, H, cols, dcols))
+        outputs = [
+            ca.horzcat(Fm, ca.horzcat(*G), ca.horzcat(*FD)),  # (6, 3n): [F | G | FD]
+            ca.vertcat(Fm, Hm),  # (12, n)
+            ca.vertcat(dcm, cm),  # (12, n)
+            sd._generalized(sd.w_g),  # g (n,)
+        ]
+        f = ca.Function(
+            "composite_columns",
+            [sd.kin.q, sd.kin.v],
+            [ca.densify(o) for o in outputs],
+            ["q", "v"],
+            ["FGD", "FH", "dcc", "g"],
         )
-        PC2 = GH @ np.vstack([dJw, Jw])
-        up = self.upper  # serial: every other pair has the joint of a deeper
-        M_a = np.where(up, P, P.T)
-        D_l = np.where(up, PD, PD.T)
-        C_a = np.where(up, PC, PC2)
-        return s * (M_rb + M_a), s * (C_rb + C_a), D_l, g
+        self._bind(f)
+
+    def _bind(self, f: Any) -> None:
+        """Compile ``f(q, v) -> (FGD, FH, dcc, g)`` with the model's build and view its
+        outputs."""
+        from eelume.codegen import BufferedFunction, compile_functions
+
+        compiled = compile_functions(f, self.vm.build, what="composite_terms")
+        self.build = compiled.build  # the build actually used ("function" if auto fell back)
+        self._call = BufferedFunction(compiled.function)
+        n = self.model.nv
+        res = self._call.res
+        self._FGD = res[0].reshape(3 * n, 6).T  # views of the output buffers (column-major)
+        self._FH = res[1].reshape(n, 12).T
+        self._dcc = res[2].reshape(n, 12).T
+        self._cw = self._dcc[6:]
+        self._g = res[3]
+        arm = self.vm.inertia_scale * np.asarray(self.model.armature, dtype=float)
+        self._armature = arm if np.any(arm) else None
+
+    def terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (class doc)."""
+        call = self._call
+        call.args[0][:] = q
+        call.args[1][:] = v
+        call()
+        n, up = self.model.nv, self.upper
+        P3 = self._cw.T @ self._FGD  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
+        P, PC, PD = P3[:, :n], P3[:, n : 2 * n], P3[:, 2 * n :]
+        M = np.where(up, P, P.T)
+        if self._armature is not None:
+            M.flat[:: n + 1] += self._armature
+        C = np.where(up, PC, self._FH.T @ self._dcc)
+        D = np.where(up, PD, PD.T)
+        return M, C, D, self._g.copy()
+
+
+def _recursion_only(vm: VehicleModel) -> Any:
+    """:class:`~eelume.model._compiled.SymbolicDynamics` of ``vm`` up to its per-body SX terms
+    (world columns, inertias, Coriolis operators, dampings, wrenches: O(n)); its O(n^2) SX
+    assembly of the nv x nv matrices is skipped (that is what makes the whole-terms code of a
+    long snake ~100x larger)."""
+    from eelume.model._compiled import SymbolicDynamics
+
+    class RecursionOnly(SymbolicDynamics):
+        def _assemble(self) -> Any:
+            return None
+
+    return RecursionOnly(vm)
+
+
+_REVOLUTE_AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+
+
+def mapped_support(vm: VehicleModel) -> str | None:
+    """Why :class:`MappedCompositeTerms` cannot take ``vm``'s model, or None if it can: a
+    free-flyer (joint 1) followed by one serial chain of axis-aligned revolute joints (joint j's
+    parent is j - 1, one angle each)."""
+    model = vm.model
+    if model.njoints < 3 or model.joints[1].shortname() != "JointModelFreeFlyer":
+        return "joint 1 is not a free-flyer followed by joints"
+    for j in range(2, model.njoints):
+        kind = model.joints[j].shortname()
+        if kind not in _REVOLUTE_AXES:
+            return f"joint {model.names[j]!r} is a {kind}, not an axis-aligned revolute joint"
+        if model.parents[j] != j - 1:
+            return f"joint {model.names[j]!r} is not the child of joint {j - 1}"
+    return None
+
+
+class MappedCompositeTerms(CompiledCompositeTerms):
+    """:class:`CompiledCompositeTerms` for a free-flyer and a serial chain of revolute joints
+    (:func:`mapped_support`) with generated code of a size INDEPENDENT of n: one per-joint SX
+    function each for the kinematics (``mapaccum`` down the chain: R_j = R_{j-1} R0_j
+    Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the world column c_j = [p_j x w_j; w_j] with
+    w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j), the joint's world
+    terms (``map``: I^w = X^-T (I_RB + M_A) X^-1, the Coriolis operators B_RB = 1/2 (-ad^T I -
+    I ad + (I ov) xbar) and B_A = (M_A ov) xbar - M_A ad, D^w, the gravity-minus-buoyancy
+    wrench), the subtree sums (``mapaccum`` up the chain) and the column products F, G, H, FD
+    of :class:`CompiledCompositeTerms` (``map``); the joint's constants (placement, axis,
+    inertias in its frame, summed over its links as :class:`CompositeTerms` does) are data of
+    the generated code. The unrolled recursion's code at n = 64 is ~170 k instructions (1-2 MB
+    of machine code, streamed from memory on every call); this one stays in the caches."""
+
+    def __init__(self, vm: VehicleModel) -> None:
+        CompositeTerms.__init__(self, vm)
+        self.method = "mapped"
+        why = mapped_support(vm)
+        if why is not None:
+            raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
+        import casadi as ca
+
+        from eelume.model._compiled import motion_cross
+        from eelume.symbolic_linalg import skew
+        from tasks.kinematics import SymbolicKinematics
+
+        model = vm.model
+        nj, n = model.njoints, model.nv
+        N = nj - 2  # the revolute joints 2 .. nj - 1
+        s = float(vm.inertia_scale)
+        a0 = -np.asarray(model.gravity.linear, dtype=float)
+        SX = ca.SX
+
+        def force_bar(f: Any) -> Any:  # v -> v x* f (Fossen's C(nu) with a = f)
+            Sl, Sa = skew(f[0:3]), skew(f[3:6])
+            Z = SX.zeros(3, 3)
+            return ca.vertcat(ca.horzcat(Z, -Sl), ca.horzcat(-Sl, -Sa))
+
+        # ---- per joint: world terms from (R, p, ov) and the joint's constants
+        R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
+        Irb, Ia, Dj = SX.sym("Irb", 6, 6), SX.sym("Ia", 6, 6), SX.sym("D", 6, 6)
+        grav = SX.sym("grav", 6)  # [m a0; m lever]
+        buoy = SX.sym("buoy", 4)  # [F_b; Fc_b]
+        Rt = R.T
+        Xi = ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, skew(p))), ca.horzcat(SX.zeros(3, 3), Rt))
+        Iw_rb = ca.mtimes([Xi.T, Irb, Xi])
+        Iw_a = ca.mtimes([Xi.T, Ia, Xi])
+        ad = motion_cross(ov)
+        B_rb = 0.5 * (
+            -ca.mtimes(ad.T, Iw_rb) - ca.mtimes(Iw_rb, ad) + force_bar(ca.mtimes(Iw_rb, ov))
+        )
+        B_a = force_bar(ca.mtimes(Iw_a, ov)) - ca.mtimes(Iw_a, ad)
+        Dw = ca.mtimes([Xi.T, Dj, Xi])
+        # gravity f = m a0 at the centre of mass R lever + p: [f; (R m lever) x a0 + p x f];
+        # minus buoyancy [F_b e_z; (R Fc_b + F_b p) x e_z] (the joint's links summed)
+        f_g = grav[0:3]
+        ez = SX(ca.DM([0.0, 0.0, 1.0]))
+        w = ca.vertcat(f_g, ca.cross(ca.mtimes(R, grav[3:6]), SX(ca.DM(a0))) + ca.cross(p, f_g))
+        w = w - ca.vertcat(buoy[0] * ez, ca.cross(ca.mtimes(R, buoy[1:4]) + buoy[0] * p, ez))
+        state = ca.vertcat(ca.vec(R), p, ov)
+        consts = ca.vertcat(ca.vec(Irb), ca.vec(Ia), ca.vec(Dj), grav, buoy)
+        body = ca.Function(
+            "composite_body",
+            [state, consts],
+            [ca.vertcat(ca.vec(s * (Iw_rb + Iw_a)), ca.vec(s * (B_rb + B_a)), ca.vec(Dw), w)],
+        )
+        # ---- kinematics of a revolute joint, down the chain
+        qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
+        cq, sq = ca.cos(qv[0]), ca.sin(qv[0])
+        Rot = cq * SX.eye(3) + sq * skew(ax) + (1 - cq) * ca.mtimes(ax, ax.T)
+        RR0 = ca.mtimes(R, R0)
+        Rj, pj = ca.mtimes(RR0, Rot), p + ca.mtimes(R, t0)
+        wj = ca.mtimes(RR0, ax)
+        cj = ca.vertcat(ca.cross(pj, wj), wj)
+        ovj = ov + cj * qv[1]
+        kin_step = ca.Function(
+            "composite_kin",
+            [state, qv, ca.vertcat(ca.vec(R0), t0, ax)],
+            [ca.vertcat(ca.vec(Rj), pj, ovj), ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj))],
+        )
+        # ---- the free-flyer (joint 1)
+        kin = SymbolicKinematics(model)
+        P1 = kin.oMi[1]
+        c1 = ca.vertcat(
+            ca.horzcat(P1.R, ca.mtimes(skew(P1.p), P1.R)), ca.horzcat(SX.zeros(3, 3), P1.R)
+        )
+        ov1 = ca.mtimes(c1, kin.v[0:6])
+        root = ca.Function(
+            "composite_root",
+            [kin.q, kin.v],
+            [ca.vertcat(ca.vec(P1.R), P1.p, ov1), c1, ca.mtimes(motion_cross(ov1), c1)],
+        )
+        # ---- subtree sums (up the chain) and the column products
+        acc, x = SX.sym("acc", 114), SX.sym("x", 114)
+        suffix = ca.Function("composite_sum", [acc, x], [acc + x])
+        comp = SX.sym("comp", 114)
+        Ic, Bc, Dc = (ca.reshape(comp[36 * k : 36 * (k + 1)], 6, 6) for k in range(3))
+        Wc = comp[108:114]
+
+        def products(c: Any, dc: Any) -> list[Any]:
+            F = ca.mtimes(Ic, c)
+            return [
+                F,
+                ca.mtimes(Ic, dc) + ca.mtimes(Bc, c),
+                ca.mtimes(Bc.T, c),
+                ca.mtimes(Dc, c),
+                ca.mtimes(c.T, Wc),
+            ]
+
+        c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
+        column = ca.Function("composite_column", [comp, c6, dc6], products(c6, dc6))
+        C6, dC6 = SX.sym("C", 6, 6), SX.sym("dC", 6, 6)
+        root_column = ca.Function("composite_root_column", [comp, C6, dC6], products(C6, dC6))
+        # ---- the joints' constants (in the joint frame)
+        par = np.zeros((15, N))
+        cst = np.zeros((118, nj - 1))
+        for j in range(1, nj):
+            inertia = model.inertias[j]
+            m = float(inertia.mass)
+            cst[:, j - 1] = np.concatenate(
+                [
+                    np.asarray(inertia.matrix()).ravel("F"),
+                    self.I_joint[j].ravel("F"),
+                    self.D_joint[j].ravel("F"),
+                    m * a0,
+                    m * np.asarray(inertia.lever, dtype=float),
+                    [self.F_b[j]],
+                    self.Fc_b[j],
+                ]
+            )
+            if j >= 2:
+                M0 = model.jointPlacements[j]
+                axis = np.zeros(3)
+                axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
+                par[:, j - 2] = np.concatenate(
+                    [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
+                )
+        # ---- one MX function of (q, v)
+        qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
+        st1, C1, dC1 = root(qm, vm_)
+        U = ca.vertcat(qm[7:].T, vm_[6:].T)  # (2, N): angle and rate of joints 2..
+        X, Y = kin_step.mapaccum("composite_kin_acc", N)(st1, U, ca.DM(par))
+        states = ca.horzcat(st1, X)  # (18, N + 1)
+        terms_j = body.map("composite_body_map", "serial", N + 1, [], [])(states, ca.DM(cst))
+        rev = list(range(N, -1, -1))
+        summed = suffix.mapaccum("composite_sum_acc", N + 1)(ca.MX.zeros(114, 1), terms_j[:, rev])
+        comps = summed[:, rev]  # subtree sums, joint 1 first
+        F1, G1, H1, FD1, g1 = root_column(comps[:, 0], C1, dC1)
+        Fj, Gj, Hj, FDj, gj = column.map("composite_column_map", "serial", N, [], [])(
+            comps[:, 1:], Y[0:6, :], Y[6:12, :]
+        )
+        Fm, Gm, Hm, FDm = (ca.horzcat(a, b) for a, b in ((F1, Fj), (G1, Gj), (H1, Hj), (FD1, FDj)))
+        cm = ca.horzcat(C1, Y[0:6, :])
+        dcm = ca.horzcat(dC1, Y[6:12, :])
+        f = ca.Function(
+            "composite_columns_mapped",
+            [qm, vm_],
+            [
+                ca.densify(ca.horzcat(Fm, Gm, FDm)),
+                ca.densify(ca.vertcat(Fm, Hm)),
+                ca.densify(ca.vertcat(dcm, cm)),
+                ca.densify(ca.vertcat(g1, gj.T)),
+            ],
+            ["q", "v"],
+            ["FGD", "FH", "dcc", "g"],
+        )
+        self._bind(f)
+
+
+def compiled_composite_terms(vm: VehicleModel) -> CompiledCompositeTerms:
+    """The compiled composite terms of ``vm``: :class:`MappedCompositeTerms` (code independent
+    of n) where :func:`mapped_support` allows it, else the unrolled
+    :class:`CompiledCompositeTerms` (code ~ n); ``.method`` says which."""
+    return MappedCompositeTerms(vm) if mapped_support(vm) is None else CompiledCompositeTerms(vm)
