@@ -185,6 +185,33 @@ def test_the_chosen_predictor_fits_the_signal() -> None:
     assert np.array_equal(decode_array(planes, "float64", values.shape, predictors), values)
 
 
+def test_predictors_chosen_on_sampled_blocks_code_every_row() -> None:
+    """A long array (rows > CHOICE_ROWS): the predictors are chosen on spread blocks of rows
+    (_sample_rows), the choice fits the signal as on a short array, the reference column is
+    found, and every row decodes exactly (a jump and NaNs outside the sampled blocks too)."""
+    n = 4 * result_module.CHOICE_ROWS + 37
+    blocks = result_module._sample_rows(n)
+    assert len(blocks) > 1 and sum(b.stop - b.start for b in blocks) <= result_module.CHOICE_ROWS
+    assert blocks[0].start == 0 and blocks[-1].stop == n
+    k = np.arange(n)
+    smooth = np.sin(k * 1e-3)
+    alternating = np.where(k % 2 == 0, 1.0, -1.0) * (1 + 0.2 * np.sin(k * 1e-3))
+    ref = np.cos(k * 2e-3)
+    same = ref.copy()
+    outside = blocks[0].stop + 5  # a row no sampled block holds
+    assert not any(b.start <= outside < b.stop for b in blocks)
+    smooth[outside : outside + 3] = [np.nan, 1e30, -0.0]
+    values = np.column_stack([smooth, alternating, same])
+    planes, predictors = encode_array(values, {"u_cmd": np.column_stack([ref, ref, ref])})
+    assert predictors[0].startswith("d1") and len(predictors[0]) >= 4
+    assert predictors[1].startswith("d2")
+    assert predictors[2] == "ref:u_cmd"
+    back = decode_array(
+        planes, "float64", values.shape, predictors, {"u_cmd": np.column_stack([ref, ref, ref])}
+    )
+    assert np.array_equal(bits(back), bits(values))
+
+
 def test_decode_rejects_pieces_that_do_not_fit() -> None:
     planes, predictors = encode_array(np.zeros((10, 2)))
     with pytest.raises(ValueError, match="does not fit"):

@@ -176,6 +176,34 @@ def _lags(name: str) -> tuple[int, ...]:
     raise ValueError(f"unknown predictor {name!r}")
 
 
+#: Predictors are chosen on at most this many rows (:func:`_sample_rows`): the choice only
+#: decides the file's size (the coding is lossless with any predictor), and it costs every
+#: candidate's residuals; on a 60 s log at 1 ms this is 8x fewer rows.
+CHOICE_ROWS = 8192
+_CHOICE_BLOCKS = 16
+
+
+def _sample_rows(n: int) -> list[slice]:
+    """Row blocks the predictors are chosen on: all rows, or :data:`_CHOICE_BLOCKS` runs of
+    consecutive rows spread evenly over the array (differences need consecutive samples)."""
+    if n <= CHOICE_ROWS:
+        return [slice(0, n)]
+    size = CHOICE_ROWS // _CHOICE_BLOCKS
+    starts = np.linspace(0, n - size, _CHOICE_BLOCKS).astype(int)
+    return [slice(int(a), int(a) + size) for a in starts]
+
+
+def _residuals(keys: np.ndarray, predictor: tuple[int, ...] | np.ndarray) -> np.ndarray:
+    """Zigzag residuals of ``keys`` after successive differences at ``predictor``'s lags, or
+    after subtracting the reference keys (an array)."""
+    if isinstance(predictor, np.ndarray):
+        return _zigzag(keys - predictor)
+    r = keys
+    for lag in predictor:
+        r = _difference(r, lag)
+    return _zigzag(r)
+
+
 def encode_array(
     values: np.ndarray, references: dict[str, np.ndarray] | None = None
 ) -> tuple[np.ndarray, list[str]]:
@@ -184,26 +212,32 @@ def encode_array(
     ``references``: earlier arrays (name -> array of the same shape and dtype) a column may be
     coded against. Returns the uint8 byte planes (m, bytes per value, N) and, per column of
     ``values.reshape(N, -1)``, its predictor: "raw", "d1", "d11", ..., "d2", "d22", ..., or
-    "ref:NAME"."""
+    "ref:NAME". Each column's predictor is the one of smallest estimated code length on the
+    rows of :func:`_sample_rows`; only the chosen residuals are computed on every row."""
     dtype = _FLOATS[values.dtype.name]
     n = len(values)
     flat = np.ascontiguousarray(values.reshape(n, -1), dtype=dtype)
     with np.errstate(over="ignore"):
         keys = _keys(flat)
-        candidates: list[tuple[str, np.ndarray]] = []
-        for lags in _PREDICTORS:
-            r = keys
-            for lag in lags:
-                r = _difference(r, lag)
-            candidates.append((_predictor_name(lags), _zigzag(r)))
+        candidates: list[tuple[str, tuple[int, ...] | np.ndarray]] = [
+            (_predictor_name(lags), lags) for lags in _PREDICTORS
+        ]
         for name, ref in (references or {}).items():
             ref_keys = _keys(np.ascontiguousarray(ref.reshape(n, -1), dtype=dtype))
-            candidates.append((f"ref:{name}", _zigzag(keys - ref_keys)))
-    costs = np.stack([_code_length(z) for _, z in candidates])  # (candidates, m)
-    best = costs.argmin(axis=0)
-    z = np.empty(flat.shape, _UNSIGNED[dtype.itemsize])
-    for j, c in enumerate(best):
-        z[:, j] = candidates[c][1][:, j]
+            candidates.append((f"ref:{name}", ref_keys))
+        blocks = _sample_rows(n)
+        costs = np.zeros((len(candidates), flat.shape[1]))
+        for rows in blocks:
+            for c, (_, pred) in enumerate(candidates):
+                sub = pred[rows] if isinstance(pred, np.ndarray) else pred
+                costs[c] += _code_length(_residuals(keys[rows], sub))
+        best = costs.argmin(axis=0)
+        z = np.empty(flat.shape, _UNSIGNED[dtype.itemsize])
+        for c in np.unique(best):
+            cols = np.flatnonzero(best == c)
+            pred = candidates[c][1]
+            sub = pred[:, cols] if isinstance(pred, np.ndarray) else pred
+            z[:, cols] = _residuals(keys[:, cols], sub)
     return _byte_planes(z), [candidates[c][0] for c in best]
 
 
