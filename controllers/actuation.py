@@ -34,7 +34,6 @@ asked for.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -43,6 +42,7 @@ import numpy as np
 from eelume.codegen import BufferedFunction, compile_functions, default_flags
 from eelume.errors import ParameterError
 from eelume.model._compiled import MIN_PIVOT_RATIO
+from eelume.model._compiled_priority import unpack
 from eelume.model.actuators import Allocation, Allocator
 
 if TYPE_CHECKING:
@@ -154,6 +154,12 @@ class Actuation:
             T = ca.reshape(block[lev], nv, self.n_levels)
             gap = ca.mmax(ca.fabs(ca.sum2(T) - tau))
             conditions.append(gap <= 0.5e-8)  # the allocator's bound is >= 1e-8
+            # the Cholesky factor of Bw Bw^T for the priority step: the base allocation's own
+            # operations, so CSE computes it once for both (an output, read in place)
+            factor_fn, prio_step = alloc.symbolic_priority(nv, self.n_levels, factored=True)
+            extra, extra_names = [factor_fn(B_T)[0]], ["factor"]
+        else:
+            extra, extra_names, prio_step = [], [], None
         ok = conditions[0]
         for c in conditions[1:]:
             ok = ca.logic_and(ok, c)
@@ -161,20 +167,23 @@ class Actuation:
         f = ca.Function(
             f"actuation_{ctl.law_name}",
             [q, v, t, B_T],
-            ca.cse([ca.densify(flags), ca.densify(block)]),
+            ca.cse([ca.densify(flags), ca.densify(block), *extra]),
             ["q", "v", "t", "B_T"],
-            ["flags", "block"],
+            ["flags", "block", *extra_names],
         )
         self.symbolic = f
         functions = [f]
-        if self.priority:  # the allocator's own priority step, in the same library
-            functions.append(alloc.symbolic_priority(nv, self.n_levels))
+        if prio_step is not None:  # the allocator's own priority step, in the same library
+            functions.append(prio_step)
         flags = None if optimisation is None else default_flags(None, optimisation)
         built = compile_functions(functions, build, flags, what="Actuation")
         self.build = built.build
-        self._fn, *rest = (BufferedFunction(g) for g in built.functions)
-        self._prio = rest[0] if rest else None
-        self._flags, self._block = self._fn.res
+        self._fn = BufferedFunction(built.functions[0])
+        self._flags, self._block = self._fn.res[:2]
+        self._prio = None
+        if prio_step is not None:  # it reads B_T, the levels and the factor in place
+            reads = [self._fn.args[3], self._block[lev], self._fn.res[2]]
+            self._prio = BufferedFunction(built.functions[1], args=reads)
         self._call = self._fn
         self._args = tuple(self._fn.args)
         self._B_in = self._fn.args[3].reshape(nv, n_u)  # a view: row-major B = B_T's buffer
@@ -230,19 +239,17 @@ class Actuation:
         """An infeasible command: the allocator's compiled priority call on this block."""
         f = self._prio
         assert f is not None  # built with the step for "priority"
-        f.args[0][:] = self._fn.args[3]
-        f.args[1][:] = block[self._levels]
-        f()
-        u_sat, applied, scales, fallback, z, at_limit, _ = f.res
-        if not math.isfinite(float(u_sat.sum())):  # the allocator's own path (NumPy) decides
+        f()  # on the B_T, levels and factor buffers of the step just computed
+        packed = f.res[0]
+        if packed[-1] != 1.0:  # u_sat not finite: the allocator's own path (NumPy) decides
             tau = block[self._slices[0]]
             self._allocation = self.allocator.allocate(B, tau, levels=self._level_list(block))
             self._last = None
             return self._allocation.u_sat
-        out = (u_sat.copy(), applied.copy(), scales.copy(), fallback[0] > 0.5, z[0], at_limit > 0.5)
-        self._last = (block, out)
+        packed = packed.copy()
+        self._last = (block, packed)
         self._allocation = None
-        return out[0]
+        return packed[: self.n_u]
 
     def _level_list(self, block: np.ndarray) -> list[np.ndarray]:
         return list(block[self._levels].reshape(self.n_levels, self.nv))
@@ -278,7 +285,9 @@ class Actuation:
                     u, u_sat, applied, saturated, float(res[0]), ones, at_limit=saturated
                 )
             else:
-                p_sat, p_applied, scales, fallback, z, at_limit = prio
+                p_sat, p_applied, scales, fallback, z, at_limit = unpack(
+                    prio, self.nv, self.n_levels, self.n_u
+                )
                 self._allocation = Allocation(
                     u=u,
                     u_sat=p_sat,

@@ -275,9 +275,25 @@ class BufferedFunction:
     write the inputs in place, call :meth:`__call__`, read the outputs. Not re-entrant.
     """
 
-    def __init__(self, f: ca.Function) -> None:
+    def __init__(self, f: ca.Function, args: Sequence[np.ndarray] | None = None) -> None:
+        """``args``: optionally the input arrays to use (e.g. views of another function's
+        buffers, so that a call reads them without a copy): flat, contiguous float64, one
+        per input with its number of nonzeros; default zeros."""
         self.function = f
-        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        if args is None:
+            self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        else:
+            self.args = list(args)
+            if len(self.args) != f.n_in() or any(
+                a.dtype != np.float64
+                or a.shape != (f.nnz_in(i),)
+                or not a.flags.c_contiguous
+                for i, a in enumerate(self.args)
+            ):
+                raise CodegenError(
+                    f"{f.name()}: args must be {f.n_in()} contiguous float64 arrays of sizes "
+                    f"{[f.nnz_in(i) for i in range(f.n_in())]}"
+                )
         self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         for i in range(f.n_in()):
             if not f.sparsity_in(i).is_dense():

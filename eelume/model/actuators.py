@@ -371,13 +371,18 @@ class Allocator:
             )
         return self._compiled_allocation().symbolic(nv)
 
-    def symbolic_priority(self, nv: int, n_levels: int):
+    def symbolic_priority(self, nv: int, n_levels: int, *, factored: bool = False):
         """The compiled backend's priority-preserving saturation for nv DoF and ``n_levels``
-        levels as an SX ``casadi.Function`` (B_T, levels (nv x n_levels)) -> (u_sat, B u_sat,
-        scales, fallback, z, at_limit, pivots): what :meth:`allocate` computes for a command
-        whose base allocation (:meth:`symbolic` with ``base=True``) was accepted and is
-        saturated, where u_sat is finite (else :meth:`allocate` takes the NumPy path). For a
-        fused controller step (:class:`controllers.actuation.Actuation`)."""
+        levels as a ``casadi.Function`` (B_T, levels (nv x n_levels)) -> (packed, pivots):
+        what :meth:`allocate` computes for a command whose base allocation (:meth:`symbolic`
+        with ``base=True``) was accepted and is saturated, packed as
+        :func:`eelume.model._compiled_priority.unpack` reads it (u_sat, B u_sat, scales,
+        fallback, z, at_limit, and whether u_sat is finite; where it is not, :meth:`allocate`
+        takes the NumPy path). ``factored=True``: the pair (factor, step) of
+        :meth:`~eelume.model._compiled_priority.CompiledPriorityAllocation.factored` instead,
+        factor (B_T) -> (Lc packed, pivots) by the base allocation's own operations and step
+        (B_T, levels, Lc packed) -> packed, for a fused controller step
+        (:class:`controllers.actuation.Actuation`: its graph computes the factor once)."""
         if self.saturation != "priority":
             raise ParameterError(
                 f'symbolic_priority: needs saturation="priority", got {self.saturation!r}'
@@ -388,6 +393,8 @@ class Allocator:
             self._compiled_priority = CompiledPriorityAllocation(
                 self._w_inv_sqrt, self.limits, self.null_space, self.build
             )
+        if factored:
+            return self._compiled_priority.factored(nv, n_levels)
         return self._compiled_priority.symbolic(nv, n_levels)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
