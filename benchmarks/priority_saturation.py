@@ -1,5 +1,6 @@
 """What priority-preserving saturation adds to a controller step on the Eelume (issue 12):
-``python benchmarks/priority_saturation.py [--n N] [--json OUT] [--base SRC [--rounds R]]``.
+``python benchmarks/priority_saturation.py [--n N] [--laws LAW ...] [--step-only] [--json OUT]
+[--base SRC [--rounds R]]``.
 
 1. ``Allocator.allocate`` alone (the allocation at the end of every controller step) in the modes
    ``"scale"`` and ``"priority"`` (with and without the null-space refinement) on both backends,
@@ -9,11 +10,12 @@
      saturation solves the levels, the null direction and the scales;
    * feasible: the same levels scaled by 0.01 (within every limit): priority returns it unchanged.
 
-2. The controller step WITH the allocation (sliding law, compiled backends, random states around
-   the start pose as ``eelume bench``): the composition ``controller.command`` ->
-   ``Allocator.allocate`` ("composition"), and the fused :class:`controllers.actuation.Actuation`
-   ("fused", -O2), in the modes ``"scale"`` and ``"priority"``, on the states whose command
-   saturates ("active") and on every state with the limits x 1000 ("feasible").
+2. The controller step WITH the allocation (each of ``--laws``, default all three; compiled
+   backends, random states around the start pose as ``eelume bench``): the composition
+   ``controller.command`` -> ``Allocator.allocate`` ("composition"), and the fused
+   :class:`controllers.actuation.Actuation` ("fused", -O2), in the modes ``"scale"`` and
+   ``"priority"``, on the states whose command saturates ("active") and on every state with the
+   limits x 1000 ("feasible"); keys ``step/<law>/<case>``. ``--step-only``: part 2 alone.
 
 "Added" is the priority median minus the scale median of the same path, i.e. what choosing
 ``saturation = "priority"`` instead of ``"scale"`` costs a controller step. Medians of
@@ -39,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers import LAWS
 from eelume.bench.harness import _states, stats, time_calls
 from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario
@@ -81,7 +84,7 @@ def _allocation_alone(setup, n: int, warmup: int) -> dict:
     return out
 
 
-def _controller_step(setup, n: int, warmup: int) -> dict:
+def _controller_step(setup, n: int, warmup: int, law: str) -> dict:
     """The controller step with allocation, composition and (where this code has it) fused."""
     import controllers
 
@@ -91,7 +94,7 @@ def _controller_step(setup, n: int, warmup: int) -> dict:
     if (Path(controllers.__file__ or "").parent / "actuation.py").is_file():
         from controllers.actuation import FAST_FLAGS, Actuation
     plant = setup.plant
-    ctl = setup.controller("sliding")
+    ctl = setup.controller(law)
     states = _states(plant.model, setup.q0, 64, 0, setup.scenario.duration)
     Bs = [plant.terms(q, v).B for _, q, v in states]
     out: dict = {}
@@ -130,7 +133,7 @@ def _controller_step(setup, n: int, warmup: int) -> dict:
                 row[f"{path}_scale_us"] = round(med[f"{path}/scale"], 2)
                 row[f"{path}_priority_us"] = round(med[f"{path}/priority"], 2)
                 row[f"{path}_added_us"] = round(med[f"{path}/priority"] - med[f"{path}/scale"], 2)
-        out[f"step/{case}"] = row
+        out[f"step/{law}/{case}"] = row
     return out
 
 
@@ -146,12 +149,16 @@ def _check_root() -> str:
     return str(files[0].parent.parent)
 
 
-def measure(n: int = 3000, warmup: int = 300) -> dict:
+def measure(
+    n: int = 3000, warmup: int = 300, laws: tuple[str, ...] = LAWS, step_only: bool = False
+) -> dict:
     root = _check_root()
     setup = build_setup(load_scenario())
     out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine(), "root": root}
-    out.update(_allocation_alone(setup, n, warmup))
-    out.update(_controller_step(setup, n, warmup))
+    if not step_only:
+        out.update(_allocation_alone(setup, n, warmup))
+    for law in laws:
+        out.update(_controller_step(setup, n, warmup, law))
     out["load_average_end"] = os.getloadavg()[0]
     return out
 
@@ -165,7 +172,7 @@ def _print(res: dict, label: str = "") -> None:
                 f"{key:20} {row['scale_us']:8.1f} {row['priority_us']:9.1f} "
                 f"{row['priority_no_null_us']:8.1f} {row['added_us']:7.1f}"
             )
-    print(f"{'controller step':20} {'path':>12} {'scale':>8} {'priority':>9} {'added':>7}  us")
+    print(f"{'controller step':28} {'path':>12} {'scale':>8} {'priority':>9} {'added':>7}  us")
     for key, row in res.items():
         if isinstance(row, dict) and key.startswith("step/"):
             for path in ("composition", "fused"):
@@ -177,7 +184,7 @@ def _print(res: dict, label: str = "") -> None:
                     )
 
 
-def _before_after(base: Path, rounds: int, n: int) -> dict:
+def _before_after(base: Path, rounds: int, n: int, extra: list[str]) -> dict:
     """Alternate processes on ``base``'s code and on this tree's (module doc)."""
     here = Path(__file__).resolve()
     runs: dict[str, list] = {"base": [], "this": []}
@@ -190,7 +197,7 @@ def _before_after(base: Path, rounds: int, n: int) -> dict:
                 root = base if label == "base" else here.parent.parent
                 env["PYTHONPATH"] = str(root)
                 env["PRIORITY_BENCH_ROOT"] = str(root)  # checked: no mixing of the two trees
-                cmd = [sys.executable, str(here), "--n", str(n), "--json", str(out)]
+                cmd = [sys.executable, str(here), "--n", str(n), "--json", str(out), *extra]
                 subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
                 runs[label].append(json.loads(out.read_text()))
     summary: dict = {"rounds": rounds, "runs": runs, "median": {}}
@@ -209,15 +216,18 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the numbers to this file")
     parser.add_argument("--base", type=Path, help="an export of an older commit (before/after)")
     parser.add_argument("--rounds", type=int, default=2, help="--base: alternating rounds")
+    parser.add_argument("--laws", nargs="+", default=list(LAWS), choices=LAWS)
+    parser.add_argument("--step-only", action="store_true", help="the controller step alone")
     args = parser.parse_args()
+    extra = ["--laws", *args.laws] + (["--step-only"] if args.step_only else [])
     if args.base is not None:
-        res = _before_after(args.base, args.rounds, args.n)
+        res = _before_after(args.base, args.rounds, args.n, extra)
         for label in ("base", "this"):
             print(f"--- {label} (median of {args.rounds} rounds)")
             for key, value in res["median"][label].items():
                 print(f"  {key:45} {value:9.2f}")
     else:
-        res = measure(args.n)
+        res = measure(args.n, laws=tuple(args.laws), step_only=args.step_only)
         _print(res)
     if args.json:
         args.json.write_text(json.dumps(res, indent=1) + "\n")

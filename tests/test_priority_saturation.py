@@ -207,6 +207,31 @@ def test_priority_fallback_is_reported():
     assert np.allclose(a.u_sat, [1.0, 0.0])
 
 
+@pytest.mark.parametrize("null_space", [True, False])
+def test_compiled_fallback_equals_numpy(start, null_space):
+    """Gravity alone infeasible (the start state's tau_g is ~0 -- neutral buoyancy -- so the
+    gravity level here is B u with u 5x the limits, random signs): every level dropped, gravity
+    scaled, reported as the fallback -- the compiled step (which evaluates gravity's scale only
+    in this case, ``Function.if_else``) as the NumPy oracle, with and without the null space."""
+    setup, B, _, levels = start
+    lim = setup.plant.actuator_limits
+    signs = np.random.default_rng(5).choice([-1.0, 1.0], size=lim.size)
+    lv = [B @ (5.0 * lim * signs), *levels[1:]]
+    tau = sum(lv)
+    a, b = (
+        _allocator(setup, "priority", be).replace(null_space=null_space).allocate(B, tau, levels=lv)
+        for be in ("numpy", "compiled")
+    )
+    assert a.priority_fallback and b.priority_fallback
+    assert a.level_scale is not None and np.all(a.level_scale[1:] == 0.0)
+    assert 0.0 < a.level_scale[0] < 1.0
+    for field in ("u_sat", "tau_applied", "level_scale"):
+        assert _rel(getattr(b, field), getattr(a, field)) < 1e-10, field
+    assert abs(b.null_shift - a.null_shift) <= 1e-10 * max(1.0, abs(a.null_shift))
+    assert np.array_equal(a.at_limit, b.at_limit)
+    assert np.all(np.abs(b.u_sat) <= lim * (1 + 1e-12))
+
+
 def test_closed_loop_priority_run(start):
     from eelume.study.runner import run_law
     from eelume.study.scenario import load_scenario
