@@ -22,8 +22,11 @@ and :class:`Actuation` is that composition, with two ways to compute it (``fused
   readable composition, which decides and raises / warns / falls back exactly as without the
   fused call; so the two never differ by more than rounding (tests/test_actuation.py: 1e-12).
   With ``saturation="priority"`` an infeasible command adds the allocator's compiled priority
-  call (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`) on the levels of the
-  same block; a feasible one costs nothing more than ``"scale"``.
+  step (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ``factored``) from
+  the same library, which reads the step's own buffers in place: B_T, the levels of the output
+  block and the Cholesky factor of Bw Bw^T, an output of the step computed by the base
+  allocation's own operations (so CSE computes it once); its result is one packed vector,
+  copied once. A feasible command costs nothing more than ``"scale"``.
 
 Python around the fused call: the inputs written into preallocated buffers, the flag read, the
 output block copied once (so the diagnostics and the allocation of a step stay valid after later

@@ -39,7 +39,9 @@ tests/test_model_backends.py):
   Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
   the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
   ``"priority"`` of a saturated command adds one compiled call
-  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ~10 us).
+  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ~6 us at -O2: the
+  levels scanned from the lowest up, a level evaluated only when the lower ones are
+  infeasible).
 
 The controller step WITH the allocation as one compiled call: :class:`controllers.actuation.
 Actuation` (the SX functions :meth:`Allocator.symbolic` and :meth:`Allocator.symbolic_priority`
