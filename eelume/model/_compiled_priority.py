@@ -272,9 +272,10 @@ class CompiledPriorityAllocation:
             done = ca.Function(
                 f"priority_done_{lv}_{L}", [*syms, a_s, z_s], [ca.MX(float(lv)), a_s, z_s]
             )
-            below = ca.Function(f"priority_above_{lv}_{L}", [*syms, a_s, z_s], scan(*syms))
+            below = ca.Function(f"priority_above_{lv}_{L}", [*syms, a_s, z_s], scan.call(syms))
             pick = ca.Function.if_else(f"priority_pick_{lv}_{L}", done, below)
-            scan = ca.Function(f"priority_scan_{lv}_{L}", syms, pick(feasible, *syms, alpha, z))
+            outs = pick.call([feasible, *syms, alpha, z])
+            scan = ca.Function(f"priority_scan_{lv}_{L}", syms, outs)
         return scan
 
     def _gravity(self, L: int) -> ca.Function:
@@ -284,7 +285,9 @@ class CompiledPriorityAllocation:
         syms = [ca.MX.sym(name, n_u, L) for name in ("bases", "U")]
         syms += [ca.MX.sym(name, n_u) for name in ("n", "moved")]
         bases, U, n, moved = syms
-        grav = ca.Function(f"priority_gravity_{L}", syms, level(bases[:, 0], U[:, 0], n, moved))
+        grav = ca.Function(
+            f"priority_gravity_{L}", syms, level.call([bases[:, 0], U[:, 0], n, moved])
+        )
         zero = ca.MX(0.0)
         skip = ca.Function(f"priority_no_gravity_{L}", syms, [zero, zero, zero])
         return ca.Function.if_else(f"priority_fallback_{L}", grav, skip)
