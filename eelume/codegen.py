@@ -285,9 +285,7 @@ class BufferedFunction:
         else:
             self.args = list(args)
             if len(self.args) != f.n_in() or any(
-                a.dtype != np.float64
-                or a.shape != (f.nnz_in(i),)
-                or not a.flags.c_contiguous
+                a.dtype != np.float64 or a.shape != (f.nnz_in(i),) or not a.flags.c_contiguous
                 for i, a in enumerate(self.args)
             ):
                 raise CodegenError(
