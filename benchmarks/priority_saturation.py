@@ -33,9 +33,7 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +44,9 @@ from eelume.bench.harness import _states, stats, time_calls
 from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _alternate import alternate, check_root
 
 
 def _allocation_alone(setup, n: int, warmup: int) -> dict:
@@ -137,22 +138,10 @@ def _controller_step(setup, n: int, warmup: int, law: str) -> dict:
     return out
 
 
-def _check_root() -> str:
-    """The tree this process runs on; SystemExit if it mixes trees (``--base``)."""
-    import controllers
-    import eelume
-
-    files = [Path(m.__file__ or "").resolve() for m in (eelume, controllers)]
-    want = os.environ.get("PRIORITY_BENCH_ROOT")
-    if want and not all(f.is_relative_to(Path(want).resolve()) for f in files):
-        raise SystemExit(f"mixed trees: {files} not all under {want}")
-    return str(files[0].parent.parent)
-
-
 def measure(
     n: int = 3000, warmup: int = 300, laws: tuple[str, ...] = LAWS, step_only: bool = False
 ) -> dict:
-    root = _check_root()
+    root = check_root()
     setup = build_setup(load_scenario())
     out: dict = {"load_average": os.getloadavg()[0], "machine": platform.machine(), "root": root}
     if not step_only:
@@ -186,20 +175,7 @@ def _print(res: dict, label: str = "") -> None:
 
 def _before_after(base: Path, rounds: int, n: int, extra: list[str]) -> dict:
     """Alternate processes on ``base``'s code and on this tree's (module doc)."""
-    here = Path(__file__).resolve()
-    runs: dict[str, list] = {"base": [], "this": []}
-    env_blas = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    with tempfile.TemporaryDirectory() as tmp:
-        for r in range(rounds):
-            for label in ("base", "this"):
-                out = Path(tmp) / f"{label}{r}.json"
-                env = dict(os.environ, **env_blas)
-                root = base if label == "base" else here.parent.parent
-                env["PYTHONPATH"] = str(root)
-                env["PRIORITY_BENCH_ROOT"] = str(root)  # checked: no mixing of the two trees
-                cmd = [sys.executable, str(here), "--n", str(n), "--json", str(out), *extra]
-                subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
-                runs[label].append(json.loads(out.read_text()))
+    runs = alternate(Path(__file__).resolve(), base, rounds, ["--n", str(n), *extra])
     summary: dict = {"rounds": rounds, "runs": runs, "median": {}}
     for label, rs in runs.items():
         keys = {(k, f) for r in rs for k, row in r.items() if isinstance(row, dict) for f in row}

@@ -14,6 +14,7 @@ from eelume.model.hydro_params import (
     HydroParameters,
     LinkHydrodynamics,
     MatrixDrag,
+    SlenderCylinder,
 )
 
 
@@ -128,3 +129,23 @@ def text_mutations(draw: st.DrawFn, text: str, *, xml: bool = False) -> str:
                 lines.insert(i, line)
             text = "".join(lines)
     return text
+
+
+def numpy_drag(cyl: SlenderCylinder, nu: np.ndarray, rho: float = 1000.0) -> np.ndarray:
+    """The NumPy oracle's nonlinear drag wrench ON one slender cylinder at the LOCAL twist nu
+    (eelume.model.hydrodynamics.cylinder_nonlinear_drag, the model's Gauss-Legendre points)."""
+    from eelume.model.hydrodynamics import crossflow_gauss_points, cylinder_nonlinear_drag
+    from eelume.model.vehicle import CROSSFLOW_POINTS
+
+    nodes, weights = crossflow_gauss_points(CROSSFLOW_POINTS)
+    return cylinder_nonlinear_drag(
+        np.asarray(nu, dtype=float)[None],
+        np.array([cyl.length]),
+        np.array([cyl.radius]),
+        np.array([cyl.drag_surge]),
+        np.array([cyl.drag_roll]),
+        np.array([cyl.drag_cross]),
+        rho,
+        nodes,
+        weights,
+    )[0]

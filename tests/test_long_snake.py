@@ -51,6 +51,22 @@ def _close(a, b) -> float:
     return float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-300))
 
 
+def _assert_composite_equals_terms(vm, composite_model, seed: int) -> None:
+    """``composite_model.composite_terms`` equals ``vm.terms`` on 3 seeded random states: M, C,
+    D_L to 1e-12 (relative, _close) and g to 1e-13 of |M|."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
+        v = rng.normal(size=vm.nv)
+        T = vm.terms(q, v)
+        M, C, D, g = composite_model.composite_terms(q, v)
+        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+            assert _close(want, got) < 1e-12
+        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+
+
 @pytest.mark.parametrize("law", LAWS)
 def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
     ref, states = scene
@@ -283,17 +299,7 @@ def test_compiled_composite_terms_of_the_eelume_with_armature(method):
     vc = vm.replace(backend="compiled", build="function")
     kind = MappedCompositeTerms if method == "mapped" else CompiledCompositeTerms
     vc._composite = kind(vc)
-    rng = np.random.default_rng(5)
-    import pinocchio as pin
-
-    for _ in range(3):
-        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
-        v = rng.normal(size=vm.nv)
-        T = vm.terms(q, v)
-        M, C, D, g = vc.composite_terms(q, v)
-        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
-            assert _close(want, got) < 1e-12
-        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+    _assert_composite_equals_terms(vm, vc, seed=5)
 
 
 def test_mapped_composite_terms_say_what_they_cannot_take():
@@ -347,17 +353,7 @@ def test_composite_terms_of_the_eelume():
     from eelume.model.vehicle import VehicleModel
 
     vm = VehicleModel.eelume(backend="numpy")
-    rng = np.random.default_rng(3)
-    import pinocchio as pin
-
-    for _ in range(3):
-        q = pin.integrate(vm.model, vm.neutral(), 0.3 * rng.normal(size=vm.nv))
-        v = rng.normal(size=vm.nv)
-        T = vm.terms(q, v)
-        M, C, D, g = vm.composite_terms(q, v)
-        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
-            assert _close(want, got) < 1e-12
-        assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
+    _assert_composite_equals_terms(vm, vm, seed=3)
 
 
 def test_benchmark_script_measures_plots_and_fits(tmp_path):

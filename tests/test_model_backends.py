@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
-from support import random_state
+from support import numpy_drag, random_state
 
 from eelume.errors import CodegenError, ParameterError, ShapeError
 from eelume.model import BACKENDS, Allocator, VehicleModel
@@ -261,10 +261,7 @@ def test_compiled_crossflow_drag_equals_numpy_near_the_kink():
     at either end, just outside it, pure translation, pure rotation and nearly pure translation."""
     from eelume.model._compiled import _drag_wrench
     from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
-    from eelume.model.hydrodynamics import (
-        crossflow_gauss_points,
-        cylinder_nonlinear_drag,
-    )
+    from eelume.model.hydrodynamics import crossflow_gauss_points
     from eelume.model.vehicle import CROSSFLOW_POINTS
 
     rho, cyl = 1000.0, SlenderCylinder(length=0.8, radius=0.09)
@@ -284,17 +281,7 @@ def test_compiled_crossflow_drag_equals_numpy_near_the_kink():
         np.zeros(6),
     ]
     for nu in cases:
-        expected = cylinder_nonlinear_drag(
-            nu[None],
-            np.array([cyl.length]),
-            np.array([cyl.radius]),
-            np.array([cyl.drag_surge]),
-            np.array([cyl.drag_roll]),
-            np.array([cyl.drag_cross]),
-            rho,
-            nodes,
-            weights,
-        )[0]
+        expected = numpy_drag(cyl, nu, rho)
         value = np.asarray(f(nu)).ravel()
         assert np.all(np.isfinite(value)), nu
         scale = max(1e-300, float(np.abs(expected).max()))

@@ -8,10 +8,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from scipy.integrate import quad
+from support import numpy_drag
 
 from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
-from eelume.model.hydrodynamics import coriolis_6, crossflow_gauss_points, cylinder_nonlinear_drag
-from eelume.model.vehicle import CROSSFLOW_POINTS, VehicleModel
+from eelume.model.hydrodynamics import coriolis_6
+from eelume.model.vehicle import VehicleModel
 
 
 @pytest.fixture(scope="module")
@@ -25,19 +26,7 @@ LINK5 = SlenderCylinder(length=0.80, radius=0.09)
 
 
 def _drag(cyl: SlenderCylinder, nu: np.ndarray) -> np.ndarray:
-    nodes, weights = crossflow_gauss_points(CROSSFLOW_POINTS)
-    arr = {k: np.array([getattr(cyl, k)]) for k in ("length", "radius")}
-    return cylinder_nonlinear_drag(
-        nu[None],
-        arr["length"],
-        arr["radius"],
-        np.array([cyl.drag_surge]),
-        np.array([cyl.drag_roll]),
-        np.array([cyl.drag_cross]),
-        RHO,
-        nodes,
-        weights,
-    )[0]
+    return numpy_drag(cyl, nu, RHO)
 
 
 def test_added_mass_of_the_0_80_m_link() -> None:
