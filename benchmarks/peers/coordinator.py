@@ -383,6 +383,7 @@ def markdown(result: dict, baseline: str = BASELINE) -> str:
 def default_specs(placo_python_path: Path | None = None, quick: bool = False) -> list[WorkerSpec]:
     laws = ("sliding_mode",) if quick else LAWS
     project = [Subject(f"tpic_{law}", "tpic", {"law": law}) for law in laws]
+    project += [Subject(f"tpic_{law}_fused", "tpic", {"law": law, "fused": True}) for law in laws]
     project.append(
         Subject(
             "tpic_sliding_mode_command_only", "tpic", {"law": "sliding_mode", "allocate": False}

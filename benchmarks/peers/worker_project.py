@@ -7,7 +7,9 @@ Subject kinds:
   the allocation of tau to the thrusters and joint motors (B(q) of the plant precomputed per
   state, as the simulator passes it). Options: ``law`` (impedance | sliding | sliding_mode),
   ``backend`` (compiled | numpy), ``whole_step`` (compiled backend; the snakes use False as
-  ``eelume bench`` does), ``allocate`` (default true; false times ``command`` alone).
+  ``eelume bench`` does), ``allocate`` (default true; false times ``command`` alone),
+  ``fused`` (default false; true, with ``allocate`` on the compiled backend, times the ONE
+  compiled call of :class:`controllers.actuation.Actuation`, -O2 as ``eelume bench``).
   Scene ``eelume``: the paper study (scenario file); scene ``snake``: ``snake_setup(n)``.
 * ``floor``: the Pinocchio floor on the same URDF (rigid body, no hydrodynamics): ``crba`` +
   ``computeCoriolisMatrix`` + ``computeJointJacobiansTimeVariation`` (which computes the joint
@@ -55,6 +57,9 @@ def build_tpic(scene: dict, options: dict):
     law = options.get("law", "sliding_mode" if scene["name"] == "eelume" else "sliding")
     backend = options.get("backend", "compiled")
     allocate = bool(options.get("allocate", True))
+    fused = bool(options.get("fused", False))
+    if fused and not (allocate and backend == "compiled"):
+        raise ValueError("option fused = true needs allocate = true and backend = 'compiled'")
     if scene["name"] == "eelume":
         from eelume.study.scenario import load_scenario
         from eelume.study.setup import build_setup
@@ -90,7 +95,16 @@ def build_tpic(scene: dict, options: dict):
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
 
-    if allocate:
+    if fused:
+        from controllers.actuation import FAST_FLAGS, Actuation
+
+        act = Actuation(ctrl, allocator, optimisation=FAST_FLAGS)
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return act.command(t, q, v, Bs[i % k])
+
+    elif allocate:
 
         def step(i: int):
             t, q, v = states[i % k]
@@ -105,7 +119,13 @@ def build_tpic(scene: dict, options: dict):
     tau0 = np.asarray(ctrl.command(*states[0]))
     info = {
         "what": f"this project, {law}, {backend}"
-        + (", command + allocation" if allocate else ", command only"),
+        + (
+            ", command + allocation fused (one compiled call)"
+            if fused
+            else ", command + allocation"
+            if allocate
+            else ", command only"
+        ),
         "law": law,
         "backend": backend,
         "nv": m.nv,

@@ -613,7 +613,7 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     log("Plant RK4 step:")
     plant = _plant(n, warmup, log)
     log("Closed-loop step of the study's simulator (fused vs step by step):")
-    closed = _closed_loop(0.3 if quick else 2.0, 2 if quick else 3, log)
+    closed = _closed_loop(1.0 if quick else 2.0, 2 if quick else 3, log)
     log("Panda:")
     panda = _panda(n, warmup, log)
     log("Scaling:")
