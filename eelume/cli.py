@@ -346,7 +346,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the scenario's [continuous_study] (the laws in continuous time)",
     )
-    p.add_argument("--processes", type=int, help="worker processes (default: min(runs, cores))")
+    p.add_argument(
+        "--processes",
+        type=int,
+        help="worker processes (default: one per core, or one per run if that finishes "
+        "earlier: eelume.study.paper.worker_count)",
+    )
     p.add_argument(
         "--reference",
         action="store_true",

@@ -236,3 +236,20 @@ def test_configuration_sets_continuous_joints(tmp_path) -> None:
     # joint_3 (the third 1-DoF joint) is continuous: q[9:11] = (cos, sin)
     assert np.allclose(q[9:11], [np.cos(angles[2]), np.sin(angles[2])])
     assert np.allclose(np.r_[q[7:9], q[11:]], np.r_[angles[:2], angles[3:]])
+
+
+def test_worker_count_picks_the_earlier_schedule():
+    """eelume paper's default processes (eelume.study.paper.worker_count): the LPT makespan on
+    one worker per core against all runs sharing the cores, by hand on small cases."""
+    from eelume.study.paper import lpt_makespan, shared_makespan, worker_count
+
+    assert lpt_makespan([1, 1, 1], 2) == 2.0  # two on one worker
+    assert shared_makespan([1, 1, 1], 2) == pytest.approx(1.5)  # 3 jobs at rate 2/3
+    assert worker_count([1, 1, 1], 2) == 3  # the sampled study on 2 cores
+    assert worker_count([1, 1], 2) == 2 and worker_count([1, 1, 1, 1], 2) == 2  # even: per core
+    # one long run (the continuous sliding-mode run) dominates: one worker per core, it first
+    costs = [1.0, 1.0, 1.0, 4.0, 4.0, 20.0]
+    assert lpt_makespan(costs, 2) == 20.0
+    assert shared_makespan(costs, 2) == pytest.approx(23.5)  # 3 + 4.5 + 16
+    assert worker_count(costs, 2) == 2
+    assert worker_count([5.0], 8) == 1 and worker_count([1.0, 2.0], 1) == 1

@@ -105,6 +105,39 @@ def _worker_signals() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def lpt_makespan(costs: list[float], workers: int) -> float:
+    """Finish time of ``costs`` on ``workers`` one-job-at-a-time workers, the costliest first
+    (how :func:`_parallel`'s pool takes them)."""
+    loads = [0.0] * max(workers, 1)
+    for c in sorted(costs, reverse=True):
+        i = loads.index(min(loads))
+        loads[i] += c
+    return max(loads)
+
+
+def shared_makespan(costs: list[float], cores: int) -> float:
+    """Finish time of ``costs`` all started at once on ``cores`` cores shared equally (each
+    running job at rate min(1, cores / running))."""
+    left = sorted(costs)
+    t, done = 0.0, 0.0
+    for k, c in enumerate(left):
+        running = len(left) - k
+        rate = min(1.0, cores / running)
+        t += (c - done) / rate
+        done = c
+    return t
+
+
+def worker_count(costs: list[float], cores: int) -> int:
+    """Processes for the runs of ``costs`` on ``cores`` cores: one per core, the costliest run
+    first (:func:`lpt_makespan`), or one per run sharing the cores when that finishes earlier
+    (:func:`shared_makespan`; e.g. 3 equal runs on 2 cores: 1.5 instead of 2 runs' time)."""
+    m = max(1, min(len(costs), cores))
+    if len(costs) > m and shared_makespan(costs, cores) < lpt_makespan(costs, m):
+        return len(costs)
+    return m
+
+
 def _parallel(
     jobs: list[Job], out: Path, processes: int, show: bool, backend: str, final_out: Path
 ) -> dict[str, float]:
@@ -269,7 +302,7 @@ def run_paper(
     }
     with RunDirectory(out, inputs=inputs) as run:
         show = sys.stderr.isatty() if progress is None else progress
-        n = processes or min(len(jobs), os.cpu_count() or 1)
+        n = processes or worker_count([job.cost for job in jobs], os.cpu_count() or 1)
         start = time.perf_counter()
         if n > 1:
             walls = _parallel(jobs, run.staging, n, show, backend, run.out)
