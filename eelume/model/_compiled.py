@@ -60,6 +60,7 @@ __all__ = [
     "SymbolicDynamics",
     "SymbolicTerms",
     "motion_cross",
+    "weighted_gram",
 ]
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
@@ -634,6 +635,18 @@ class CompiledDynamics:
 MIN_PIVOT_RATIO = 1e-12
 
 
+def weighted_gram(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, Any]:
+    """(Bw, G): Bw = B W^-1/2 and the Gram matrix G = Bw Bw^T of the minimum-norm allocation,
+    for B_T (n_u x nv, SX). The ONE construction of both the base allocation
+    (:meth:`CompiledAllocation.symbolic`) and the priority step
+    (:func:`eelume.model._compiled_priority.gram_factor`): where they share a graph (the fused
+    actuation step), common-subexpression elimination then computes G and its Cholesky factor
+    once."""
+    nv = BT.shape[1]
+    Bw = BT.T * ca.repmat(ca.DM(w_inv_sqrt).T, nv, 1)
+    return Bw, ca.mtimes(Bw, Bw.T)
+
+
 class CompiledAllocation:
     """The compiled backend of :class:`~eelume.model.Allocator` (module doc of
     :mod:`eelume.model.actuators`).
@@ -675,8 +688,7 @@ class CompiledAllocation:
             tau = ca.SX.sym("tau", nv)
             B = BT.T
             wis = ca.DM(self.w_inv_sqrt)
-            Bw = B * ca.repmat(wis.T, nv, 1)
-            G = ca.mtimes(Bw, Bw.T)
+            Bw, G = weighted_gram(BT, self.w_inv_sqrt)
             u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau))
             lim = ca.DM(self.limits)
             if self.saturation == "clip":

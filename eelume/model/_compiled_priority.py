@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions
-from eelume.model._compiled import MIN_PIVOT_RATIO
+from eelume.model._compiled import MIN_PIVOT_RATIO, weighted_gram
 from eelume.symbolic_linalg import cholesky_lower
 
 __all__ = ["CompiledPriorityAllocation", "gram_factor", "unpack"]
@@ -117,12 +117,11 @@ def _largest_scale_null(
 
 def gram_factor(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, list[list]]:
     """(Bw, Lc): Bw = B W^-1/2 and the lower Cholesky factor of Bw Bw^T = Lc Lc^T for B_T
-    (n_u x nv, SX), by the operations of the base allocation's normal equations
-    (:class:`eelume.model._compiled.CompiledAllocation`: the same product, the same
-    :func:`eelume.symbolic_linalg.cholesky_lower`), so that CSE merges the two in one graph."""
-    nv = BT.shape[1]
-    Bw = BT.T * ca.repmat(ca.DM(w_inv_sqrt).T, nv, 1)
-    return Bw, cholesky_lower(ca.mtimes(Bw, Bw.T))
+    (n_u x nv, SX), from :func:`eelume.model._compiled.weighted_gram` and
+    :func:`eelume.symbolic_linalg.cholesky_lower` (the base allocation's own construction and
+    factorisation), so that CSE merges the two in one graph."""
+    Bw, G = weighted_gram(BT, w_inv_sqrt)
+    return Bw, cholesky_lower(G)
 
 
 def _packed_factor(Lc: list[list]) -> Any:
