@@ -350,6 +350,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
         import casadi as ca
 
+        from eelume.model._compiled import _force_bar as force_bar
         from eelume.model._compiled import motion_cross
         from eelume.symbolic_linalg import skew
         from tasks.kinematics import SymbolicKinematics
@@ -360,11 +361,6 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         s = float(vm.inertia_scale)
         a0 = -np.asarray(model.gravity.linear, dtype=float)
         SX = ca.SX
-
-        def force_bar(f: Any) -> Any:  # v -> v x* f (Fossen's C(nu) with a = f)
-            Sl, Sa = skew(f[0:3]), skew(f[3:6])
-            Z = SX.zeros(3, 3)
-            return ca.vertcat(ca.horzcat(Z, -Sl), ca.horzcat(-Sl, -Sa))
 
         # ---- per joint: world terms from (R, p, ov) and the joint's constants
         R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
