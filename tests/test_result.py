@@ -114,6 +114,26 @@ def test_full_precision_is_bitwise(tmp_path, encoding: str) -> None:
         assert back.arrays()[name].dtype == a.dtype
 
 
+@pytest.mark.parametrize("precision", ["compact", "full"])
+def test_saving_leaves_the_result_untouched(tmp_path, precision: str) -> None:
+    """The codec works in place on the arrays it owns (eelume.sim.result._to_keys): never on
+    the result's own arrays (with ``precision="full"`` they reach the coder uncast), and
+    the arrays loaded back are C-contiguous, writable and independent of each other (u is
+    decoded against u_cmd)."""
+    result = made_up(seed=2)
+    # a 1-D column (its (1, N) transpose is contiguous: the one case a view could be coded)
+    result.diagnostics["lyapunov"] = np.random.default_rng(3).normal(size=len(result))
+    before = {name: a.copy() for name, a in result.arrays().items()}
+    back = SimulationResult.load(result.save(tmp_path / "run.npz", precision=precision))
+    for name, a in result.arrays().items():
+        assert np.array_equal(bits(a), bits(before[name])), name
+    for name, a in back.arrays().items():
+        assert a.flags.c_contiguous and a.flags.writeable, name
+    u_cmd = back.u_cmd.copy()
+    back.u[:] = 0.0
+    assert np.array_equal(back.u_cmd, u_cmd)
+
+
 def test_plain_encoding_is_readable_by_numpy_alone(tmp_path) -> None:
     result = made_up(n=50)
     path = result.save(tmp_path / "run.npz", encoding="plain")

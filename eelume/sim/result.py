@@ -106,62 +106,85 @@ difference; (2,): x_k - x_{k-2}, which removes a period-2 alternation)."""
 
 
 # ----------------------------------------------------------------------------- the codec
+def _to_keys(bits: np.ndarray) -> np.ndarray:
+    """In place: the IEEE bits of floats (little-endian, viewed as signed integers of their
+    width) -> integers that increase with the float values (the magnitude bits of negative
+    numbers inverted); the map is its own inverse. Returns ``bits``, modified.
+
+    The codec's array passes work in place on arrays they own: a 60 s log at 0.1 ms has
+    columns of 600 000 samples, and every fresh temporary of that size costs its page faults."""
+    width = bits.dtype.itemsize
+    sign = bits >> (8 * width - 1)
+    sign &= np.iinfo(bits.dtype).max
+    bits ^= sign
+    return bits
+
+
 def _keys(values: np.ndarray) -> np.ndarray:
-    """Signed integers that increase with the float values (little-endian IEEE bits with the
-    magnitude bits of negative numbers inverted); the map is its own inverse on the bits."""
+    """The keys (:func:`_to_keys`) of float ``values`` (m, N), as a new C-contiguous array."""
     width = values.dtype.itemsize
-    bits = values.view(_SIGNED[width])
-    return bits ^ ((bits >> (8 * width - 1)) & np.iinfo(_SIGNED[width]).max)
+    return _to_keys(np.array(values, order="C").view(_SIGNED[width]))
 
 
 def _floats(keys: np.ndarray, dtype: np.dtype) -> np.ndarray:
-    """Inverse of :func:`_keys`."""
-    return _keys(keys.view(dtype)).view(dtype)
+    """In place: inverse of :func:`_keys` (``keys`` is modified; returns it viewed as floats)."""
+    return _to_keys(keys).view(dtype)
 
 
 def _difference(x: np.ndarray, lag: int) -> np.ndarray:
-    """y_k = x_k - x_{k-lag} along axis 0 (the first ``lag`` rows kept), wrapping integers."""
+    """y_k = x_k - x_{k-lag} along the last axis (the first ``lag`` samples kept), wrapping
+    integers; a new array."""
     y = x.copy()
-    y[lag:] -= x[:-lag]
+    y[..., lag:] -= x[..., :-lag]
     return y
 
 
-def _undifference(y: np.ndarray, lag: int) -> np.ndarray:
-    """Inverse of :func:`_difference`: cumulative sums of every lag-th row, wrapping."""
-    x = np.empty_like(y)
+def _undifference(y: np.ndarray, lag: int) -> None:
+    """In place, on one column (1-D): inverse of :func:`_difference`, cumulative sums of every
+    lag-th sample, wrapping."""
     for phase in range(lag):
-        np.cumsum(y[phase::lag], axis=0, dtype=y.dtype, out=x[phase::lag])
-    return x
+        np.cumsum(y[phase::lag], dtype=y.dtype, out=y[phase::lag])
 
 
 def _zigzag(r: np.ndarray) -> np.ndarray:
-    """Signed -> unsigned with small magnitudes small: 0, -1, 1, -2, ... -> 0, 1, 2, 3, ..."""
+    """In place: signed -> unsigned with small magnitudes small: 0, -1, 1, -2, ... -> 0, 1, 2,
+    3, ... (``r`` is modified; returns it viewed as unsigned)."""
     width = r.dtype.itemsize
-    return ((r << 1) ^ (r >> (8 * width - 1))).view(_UNSIGNED[width])
+    sign = r >> (8 * width - 1)
+    r <<= 1
+    r ^= sign
+    return r.view(_UNSIGNED[width])
 
 
 def _unzigzag(z: np.ndarray) -> np.ndarray:
+    """In place: inverse of :func:`_zigzag` (``z`` is modified; returns it viewed as signed)."""
     width = z.dtype.itemsize
-    return (z >> 1).view(_SIGNED[width]) ^ -((z & 1).view(_SIGNED[width]))
+    signed = _SIGNED[width]
+    low = (z & 1).view(signed)
+    np.negative(low, out=low)
+    z >>= 1
+    r = z.view(signed)
+    r ^= low
+    return r
 
 
 def _code_length(z: np.ndarray) -> np.ndarray:
-    """Estimated bits per column of unsigned residuals ``z`` (N, m): sum of log2(1 + z)."""
-    return np.log2(z.astype(np.float32) + np.float32(1.0)).sum(axis=0, dtype=np.float64)
+    """Estimated bits per column of unsigned residuals ``z`` (m, N): sum of log2(1 + z)."""
+    return np.log2(z.astype(np.float32) + np.float32(1.0)).sum(axis=-1, dtype=np.float64)
 
 
 def _byte_planes(z: np.ndarray) -> np.ndarray:
-    """(N, m) unsigned little-endian -> uint8 (m, bytes per value, N), least significant first."""
-    n, m = z.shape
+    """(m, N) unsigned little-endian -> uint8 (m, bytes per value, N), least significant first."""
+    m, n = z.shape
     width = z.dtype.itemsize
-    raw = np.ascontiguousarray(z.T).view(np.uint8).reshape(m, n, width)
-    return np.ascontiguousarray(raw.transpose(0, 2, 1))
+    return np.ascontiguousarray(z.view(np.uint8).reshape(m, n, width).transpose(0, 2, 1))
 
 
 def _from_byte_planes(planes: np.ndarray, width: int) -> np.ndarray:
+    """Inverse of :func:`_byte_planes`: uint8 (m, width, N) -> unsigned (m, N)."""
     m, _, n = planes.shape
     raw = np.ascontiguousarray(planes.transpose(0, 2, 1))
-    return raw.view(_UNSIGNED[width]).reshape(m, n).T
+    return raw.view(_UNSIGNED[width]).reshape(m, n)
 
 
 def _predictor_name(lags: tuple[int, ...]) -> str:
@@ -198,9 +221,11 @@ def _residuals(keys: np.ndarray, predictor: tuple[int, ...] | np.ndarray) -> np.
     after subtracting the reference keys (an array)."""
     if isinstance(predictor, np.ndarray):
         return _zigzag(keys - predictor)
-    r = keys
-    for lag in predictor:
-        r = _difference(r, lag)
+    if not predictor:
+        return _zigzag(keys.copy())
+    r = _difference(keys, predictor[0])
+    for lag in predictor[1:]:
+        r[..., lag:] -= r[..., :-lag].copy()
     return _zigzag(r)
 
 
@@ -216,28 +241,28 @@ def encode_array(
     rows of :func:`_sample_rows`; only the chosen residuals are computed on every row."""
     dtype = _FLOATS[values.dtype.name]
     n = len(values)
-    flat = np.ascontiguousarray(values.reshape(n, -1), dtype=dtype)
+    # columns as rows (m, N): every difference, residual and byte plane on contiguous samples
     with np.errstate(over="ignore"):
-        keys = _keys(flat)
+        keys = _keys(values.reshape(n, -1).T.astype(dtype, copy=False))
         candidates: list[tuple[str, tuple[int, ...] | np.ndarray]] = [
             (_predictor_name(lags), lags) for lags in _PREDICTORS
         ]
         for name, ref in (references or {}).items():
-            ref_keys = _keys(np.ascontiguousarray(ref.reshape(n, -1), dtype=dtype))
+            ref_keys = _keys(ref.reshape(n, -1).T.astype(dtype, copy=False))
             candidates.append((f"ref:{name}", ref_keys))
         blocks = _sample_rows(n)
-        costs = np.zeros((len(candidates), flat.shape[1]))
+        costs = np.zeros((len(candidates), keys.shape[0]))
         for rows in blocks:
             for c, (_, pred) in enumerate(candidates):
-                sub = pred[rows] if isinstance(pred, np.ndarray) else pred
-                costs[c] += _code_length(_residuals(keys[rows], sub))
+                sub = pred[:, rows] if isinstance(pred, np.ndarray) else pred
+                costs[c] += _code_length(_residuals(keys[:, rows], sub))
         best = costs.argmin(axis=0)
-        z = np.empty(flat.shape, _UNSIGNED[dtype.itemsize])
+        z = np.empty(keys.shape, _UNSIGNED[dtype.itemsize])
         for c in np.unique(best):
             cols = np.flatnonzero(best == c)
             pred = candidates[c][1]
-            sub = pred[:, cols] if isinstance(pred, np.ndarray) else pred
-            z[:, cols] = _residuals(keys[:, cols], sub)
+            sub = pred[cols] if isinstance(pred, np.ndarray) else pred
+            z[cols] = _residuals(keys[cols], sub)
     return _byte_planes(z), [candidates[c][0] for c in best]
 
 
@@ -262,21 +287,19 @@ def decode_array(
             f"not fit shape {tuple(shape)} of {dtype}"
         )
     with np.errstate(over="ignore"):
+        # (m, N): columns as rows; r becomes the keys, column by column, in place
         r = _unzigzag(_from_byte_planes(planes, width))
-        keys = np.empty((n, m), _SIGNED[width])
         for j, name in enumerate(predictors):
             if name.startswith("ref:"):
                 ref = (references or {}).get(name[4:])
                 if ref is None or ref.dtype != ftype or ref.shape != tuple(shape):
                     raise ValueError(f"column {j} refers to a missing or unlike array {name!r}")
-                ref_keys = _keys(np.ascontiguousarray(ref.reshape(n, -1), dtype=ftype))
-                keys[:, j] = r[:, j] + ref_keys[:, j]
+                r[j] += _keys(ref.reshape(n, -1)[:, j])
                 continue
-            col = r[:, j]
             for lag in reversed(_lags(name)):
-                col = _undifference(col, lag)
-            keys[:, j] = col
-    return _floats(keys, ftype).reshape(tuple(shape)).astype(np.dtype(dtype))
+                _undifference(r[j], lag)
+    values = np.ascontiguousarray(_floats(r, ftype).T)
+    return values.reshape(tuple(shape)).astype(np.dtype(dtype), copy=False)
 
 
 # ----------------------------------------------------------------------------- the result

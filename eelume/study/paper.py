@@ -14,6 +14,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,14 @@ from eelume.study.runner import run_law
 from eelume.study.scenario import Scenario
 from eelume.study.setup import build_setup
 
-__all__ = ["Job", "compute_metrics", "continuous_metrics", "run_paper", "study_jobs"]
+__all__ = [
+    "Job",
+    "compute_metrics",
+    "continuous_metrics",
+    "load_results",
+    "run_paper",
+    "study_jobs",
+]
 
 
 def diverged_path(out: Path, law: str) -> Path:
@@ -174,6 +182,17 @@ def _parallel(
     return walls
 
 
+def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
+    """The result files ``paths`` by file name, read in up to ``threads`` threads (inflating
+    and decoding run in zlib and NumPy without the GIL: a 60 s log at 0.1 ms takes ~2 s)."""
+    if threads < 2 or len(paths) < 2:
+        return {p.name: SimulationResult.load(p) for p in paths}
+    with ThreadPoolExecutor(min(threads, len(paths))) as pool:
+        return dict(
+            zip((p.name for p in paths), pool.map(SimulationResult.load, paths), strict=True)
+        )
+
+
 _FIGURES: list[Callable[[], Any]] = []  # what the forked figure workers draw (by index)
 
 
@@ -314,7 +333,7 @@ def run_paper(
                 )
                 result.save(run.path(job.file))
         kill_point("results")
-        results = {job.file: SimulationResult.load(run.path(job.file)) for job in jobs}
+        results = load_results([run.path(job.file) for job in jobs], n)
         sampled = {job.law: results[job.file] for job in jobs if job.study == "sampled"}
         metrics = compute_metrics(
             sc, sampled, {job.law: walls[job.file] for job in jobs if job.study == "sampled"}
