@@ -178,8 +178,8 @@ class Actuation:
         functions = [f]
         if prio_step is not None:  # the allocator's own priority step, in the same library
             functions.append(prio_step)
-        flags = None if optimisation is None else default_flags(None, optimisation)
-        built = compile_functions(functions, build, flags, what="Actuation")
+        cflags = None if optimisation is None else default_flags(None, optimisation)
+        built = compile_functions(functions, build, cflags, what="Actuation")
         self.build = built.build
         self._fn = BufferedFunction(built.functions[0])
         self._flags, self._block = self._fn.res[:2]

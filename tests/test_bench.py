@@ -87,3 +87,26 @@ def test_controller_scene_on_a_small_snake(tmp_path):
     assert {"median", "p95", "p99"} <= set(res["fast"])
     t, q, v = states[0]
     assert np.allclose(fast.command(t, q, v), ref.command(t, q, v), atol=1e-8)
+
+
+def test_study_wall_times_eelume_paper_with_its_phases(tmp_path):
+    """The study benchmark runs eelume paper itself (every output written) and reports where the
+    wall time went: the worker runs (each law's build, simulation, save), then loading the
+    results, the metrics and the figures in the main process."""
+    out = tmp_path / "paper"
+    st = bench.study_wall(duration=0.2, out=out)
+    assert st["duration_s"] == 0.2 and st["dt_s"] == 1e-3
+    assert {"fig3.png", "fig4.svg", "report.md", "metrics.json", "sliding.npz"} <= {
+        p.name for p in out.iterdir()
+    }
+    assert set(st["phases_s"]) == {"runs", "load", "metrics", "figures"}
+    assert set(st["per_law"]) == set(bench.LAWS)
+    for ph in st["per_law"].values():
+        assert set(ph) == {"build", "simulate", "save"} and min(ph.values()) > 0
+        assert sum(ph.values()) <= st["phases_s"]["runs"]  # each run fits in the runs phase
+    assert 0 < sum(st["phases_s"].values()) <= st["wall_s"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["phases_wall_s"]["per_run"]["sliding.npz"] == st["per_law"]["sliding"]
+    res = _result()
+    res["study"] = st
+    assert "study (dt 1 ms) phases [s]: runs" in bench.table(res)

@@ -33,8 +33,10 @@ Scenes:
 * ``scaling``: Eelume-like snakes with n = 8, 16, 32, 64 joints (EE position + orientation +
   joints, law ``sliding``) with the compiled backend, ``whole_step=False`` (compiled model
   terms and tasks, the reorganised chain in NumPy) and the reference;
-* ``study``: the three laws over the full duration in parallel processes (fast plant and
-  controller), results saved and metrics computed: wall time.
+* ``study``: ``eelume paper --sampled-only`` (:func:`eelume.study.paper.run_paper`): the three
+  laws over the full duration in worker processes, every output written (result files,
+  metrics, figures, report): wall time and its phases; in a full run also the same study at a
+  0.1 ms step and control period (``fine_study``).
 
 JSON (``--json FILE``): ``actuation_step_us`` {law: {median, p95, p99}}, ``priority_added_us``
 {"active" | "feasible": {scale_us, priority_us, added_us, states}}, ``controller_step_us``
@@ -44,7 +46,10 @@ JSON (``--json FILE``): ``actuation_step_us`` {law: {median, p95, p99}}, ``prior
 ``closed_loop_step_us`` {law: {"fused" | "stepwise": {median, min}}} (one step of the study's
 simulator, logging included: wall time of whole runs / steps), ``study_wall_s``,
 ``study_realtime_factor`` (simulated seconds of one law / wall seconds, the
-laws running side by side), ``scaling`` [{dof, n_joints, controller_step_us, reference_step_us,
+laws running side by side), ``study`` and ``fine_study`` {wall_s, duration_s, dt_s,
+realtime_factor, phases_s {runs, load, metrics, figures}, per_law {law: {build, simulate,
+save}}, warm_cache_s} (``fine_study`` and ``fine_study_wall_s`` in a full run), ``scaling``
+[{dof, n_joints, controller_step_us, reference_step_us,
 backend}], ``meta``.
 """
 
@@ -52,7 +57,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import subprocess
@@ -533,49 +537,33 @@ def _closed_loop(duration: float, repeats: int, log) -> dict:
     return out
 
 
-def _study_worker(args: tuple[str, float, str]) -> tuple[str, float, float]:
-    law, duration, out = args
-    import dataclasses
-
-    from eelume.study.metrics import law_metrics
-    from eelume.study.runner import run_law
-    from eelume.study.scenario import load_scenario
-    from eelume.study.setup import build_setup
-
-    start = time.perf_counter()
-    sc = load_scenario()
-    if duration != sc.duration:
-        sc = dataclasses.replace(sc, duration=duration)
-    setup = build_setup(sc)
-    result, sim_wall = run_law(setup, law, backend="compiled", progress=False)
-    result.save(Path(out) / f"{law}.npz")
-    metrics = law_metrics(result, sc, len(setup.plant.thruster_names), sim_wall)
-    (Path(out) / f"{law}.json").write_text(json.dumps(metrics))
-    return law, sim_wall, time.perf_counter() - start
-
-
-def study_wall(duration: float | None = None, out: Path | None = None) -> dict:
-    """Wall time of the three laws run side by side (one process each), outputs written."""
+def study_wall(
+    duration: float | None = None, dt: float | None = None, out: Path | None = None
+) -> dict:
+    """Wall time of ``eelume paper --sampled-only`` (:func:`eelume.study.paper.run_paper`): the
+    three laws side by side in worker processes and every output written (result files,
+    metrics, figures, report), on a warm compile cache; ``dt``: also the control period (the
+    0.1 ms study: ``dt=1e-4``). With the run's phases (``metrics["phases_wall_s"]``)."""
+    from eelume.study.paper import run_paper
     from eelume.study.runner import warm_cache
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 
-    sc = load_scenario()
-    duration = sc.duration if duration is None else duration
+    sc = load_scenario().with_overrides(duration=duration, dt=dt, control_period=dt)
     warm = warm_cache(build_setup(sc))  # compile once (a no-op on a warm cache), not timed
     with tempfile.TemporaryDirectory() as tmp:
-        target = str(out or tmp)
-        ctx = mp.get_context("fork" if sys.platform != "darwin" else "spawn")
         start = time.perf_counter()
-        with ctx.Pool(len(LAWS)) as pool:
-            rows = pool.map(_study_worker, [(law, duration, target) for law in LAWS])
+        metrics = run_paper(sc, out or Path(tmp) / "paper", progress=False, continuous_study=False)
         wall = time.perf_counter() - start
+    phases = metrics["phases_wall_s"]
     return {
-        "study_wall_s": wall,
-        "study_duration_s": duration,
-        "study_realtime_factor": duration / wall,
-        "study_per_law": {law: {"simulate_s": s, "total_s": t} for law, s, t in rows},
-        "study_warm_cache_s": warm,
+        "wall_s": wall,
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "realtime_factor": sc.duration / wall,
+        "phases_s": {k: v for k, v in phases.items() if k != "per_run"},
+        "per_law": {name.removesuffix(".npz"): ph for name, ph in phases["per_run"].items()},
+        "warm_cache_s": warm,
     }
 
 
@@ -618,9 +606,14 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     panda = _panda(n, warmup, log)
     log("Scaling:")
     scaling = _scaling(sizes, n, warmup, log)
-    log("Study (three laws side by side):")
+    log("Study (eelume paper --sampled-only: three laws side by side, every output):")
     study = study_wall(1.0 if quick else None)
-    log(f"  {study['study_wall_s']:.1f} s wall for {study['study_duration_s']:.0f} s per law")
+    log(f"  {study['wall_s']:.1f} s wall for {study['duration_s']:.0f} s per law")
+    fine = None
+    if not quick:
+        log("Study at 0.1 ms (the step and the control period):")
+        fine = study_wall(dt=1e-4)
+        log(f"  {fine['wall_s']:.1f} s wall for {fine['duration_s']:.0f} s per law")
     meta["load_average_end"] = list(os.getloadavg())
     speedup = {
         law: eel["reference"][law]["median"] / eel["controller"][law]["median"] for law in LAWS
@@ -641,7 +634,11 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
         },
         "closed_loop_step_us": closed,
         "panda": panda,
-        **study,
+        "study_wall_s": study["wall_s"],
+        "study_duration_s": study["duration_s"],
+        "study_realtime_factor": study["realtime_factor"],
+        "study": study,
+        **({"fine_study": fine, "fine_study_wall_s": fine["wall_s"]} if fine else {}),
         "scaling": scaling,
         "meta": meta,
     }
@@ -698,6 +695,15 @@ def table(res: dict) -> str:
         f"study: {res['study_wall_s']:.1f} s wall, {res['study_duration_s']:.0f} s simulated per "
         f"law (realtime factor {res['study_realtime_factor']:.2f})"
     )
+    for key in ("study", "fine_study"):
+        if key in res:
+            st = res[key]
+            lines.append(
+                f"  {key} (dt {1e3 * st['dt_s']:g} ms) phases [s]: "
+                + ", ".join(f"{k} {v:.1f}" for k, v in st["phases_s"].items())
+            )
+            for law, ph in st["per_law"].items():
+                lines.append(f"    {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
     return "\n".join(lines)
 
 
@@ -720,6 +726,8 @@ def compare(a: dict, b: dict) -> str:
             out[f"scaling n={r['n_joints']}"] = r["controller_step_us"]
         if "study_wall_s" in res:
             out["study wall [s]"] = res["study_wall_s"]
+        if "fine_study_wall_s" in res:
+            out["0.1 ms study wall [s]"] = res["fine_study_wall_s"]
         return out
 
     fa, fb = flat(a), flat(b)

@@ -90,19 +90,31 @@ def study_jobs(sc: Scenario, *, continuous_study: bool = True) -> list[Job]:
     return jobs
 
 
-def _worker(args: tuple[Job, str, Any, str, str]) -> tuple[str, str, float]:
+def _run_job(
+    job: Job, out: Path, backend: str, final_out: Path, **options: Any
+) -> dict[str, float]:
+    """Simulate ``job`` and save its result into ``out``; the wall times [s] of the run's
+    phases: ``build`` (setup, controller and loop), ``simulate`` and ``save``."""
+    start = time.perf_counter()
+    result, wall = _run_one(build_setup(job.sc), job.law, backend, final_out, **options)
+    saving = time.perf_counter()
+    result.save(out / job.file)
+    return {
+        "build": saving - start - wall,
+        "simulate": wall,
+        "save": time.perf_counter() - saving,
+    }
+
+
+def _worker(args: tuple[Job, str, Any, str, str]) -> tuple[str, dict[str, float]]:
     job, out, queue, backend, final_out = args
-    setup = build_setup(job.sc)
 
     def report(t: float) -> None:
         if queue is not None:
             queue.put((job.file, t))
 
-    result, wall = _run_one(
-        setup, job.law, backend, Path(final_out), progress=False, callback=report
-    )
-    path = result.save(Path(out) / job.file)
-    return job.file, str(path), wall
+    phases = _run_job(job, Path(out), backend, Path(final_out), progress=False, callback=report)
+    return job.file, phases
 
 
 def _worker_signals() -> None:
@@ -148,10 +160,10 @@ def worker_count(costs: list[float], cores: int) -> int:
 
 def _parallel(
     jobs: list[Job], out: Path, processes: int, show: bool, backend: str, final_out: Path
-) -> dict[str, float]:
-    """Run ``jobs`` in ``processes`` worker processes, the costliest first; the wall time of
-    each by its file name."""
-    walls: dict[str, float] = {}
+) -> dict[str, dict[str, float]]:
+    """Run ``jobs`` in ``processes`` worker processes, the costliest first; the phases of each
+    (:func:`_run_job`) by its file name."""
+    walls: dict[str, dict[str, float]] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
@@ -173,8 +185,8 @@ def _parallel(
                 )
                 sys.stderr.write(f"\r{status}")
                 sys.stderr.flush()
-        for name, _path, wall in pending.get():
-            walls[name] = wall
+        for name, phases in pending.get():
+            walls[name] = phases
     if show:
         sys.stderr.write("\n")
     if manager is not None:
@@ -324,16 +336,17 @@ def run_paper(
         n = processes or worker_count([job.cost for job in jobs], os.cpu_count() or 1)
         start = time.perf_counter()
         if n > 1:
-            walls = _parallel(jobs, run.staging, n, show, backend, run.out)
+            runs = _parallel(jobs, run.staging, n, show, backend, run.out)
         else:
-            walls = {}
-            for job in jobs:
-                result, walls[job.file] = _run_one(
-                    build_setup(job.sc), job.law, backend, run.out, progress=show
-                )
-                result.save(run.path(job.file))
+            runs = {
+                job.file: _run_job(job, run.staging, backend, run.out, progress=show)
+                for job in jobs
+            }
+        walls = {name: phases["simulate"] for name, phases in runs.items()}
+        timing = {"runs": time.perf_counter() - start}
         kill_point("results")
         results = load_results([run.path(job.file) for job in jobs], n)
+        timing["load"] = time.perf_counter() - start - sum(timing.values())
         sampled = {job.law: results[job.file] for job in jobs if job.study == "sampled"}
         metrics = compute_metrics(
             sc, sampled, {job.law: walls[job.file] for job in jobs if job.study == "sampled"}
@@ -347,9 +360,14 @@ def run_paper(
             figures += figure_jobs(
                 cont, sc, setup.ee_position_ref, n_thrusters, run.staging, suffix="-continuous"
             )
+        timing["metrics"] = time.perf_counter() - start - sum(timing.values())
         _draw(figures, n)
+        timing["figures"] = time.perf_counter() - start - sum(timing.values())
         kill_point("figures")
         metrics["total_wall_time_s"] = time.perf_counter() - start
+        # where the wall time went: the worker processes (each run's build, simulation and
+        # save), then, in this process, loading the results, the metrics and the figures
+        metrics["phases_wall_s"] = {**timing, "per_run": runs}
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         kill_point("report")
         run.path("report.md").write_text(render_report(metrics))
