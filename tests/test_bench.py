@@ -33,6 +33,13 @@ def _result(scale: float = 1.0) -> dict:
             "plant": {"fast": 50.0, "reference": 900.0},
         },
         "panda": {"fast": dict(s), "reference": dict(s), "dof": 7, "law": "sliding"},
+        "priority_added_us": {
+            law: {
+                "active": {"scale_us": 17.0, "priority_us": 24.0, "added_us": 7.0, "states": 9},
+                "feasible": {"scale_us": 17.0, "priority_us": 18.0, "added_us": 1.0, "states": 0},
+            }
+            for law in bench.LAWS
+        },
         "study_wall_s": 60.0 * scale,
         "study_duration_s": 60.0,
         "study_realtime_factor": 1.0 / scale,
@@ -54,6 +61,8 @@ def test_table_compare_and_cli(tmp_path, capsys):
     a, b = _result(1.0), _result(0.5)
     text = bench.table(a)
     assert "eelume sliding_mode fast" in text and "scaling" in text and "study" in text
+    assert "priority saturation, sliding_mode active: scale 17.0, priority 24.0" in text
+    assert "feasible" not in text  # a case without states is not a row
     pa, pb = tmp_path / "a.json", tmp_path / "b.json"
     pa.write_text(json.dumps(a))
     pb.write_text(json.dumps(b))

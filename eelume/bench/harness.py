@@ -23,7 +23,7 @@ Scenes:
   call, -O2: ``actuation_step_us``, phases ``compiled_call`` = the call with its inputs written
   minus the writes alone, ``glue`` = the step minus that: input checks and writes, the flag, the
   copy of the block, the diagnostics handed over; the three interleaved in a run of their own)
-  and the NumPy reference; and, for the sliding law,
+  and the NumPy reference; and, for each law,
   what ``saturation="priority"`` adds to the fused step (``priority_added_us``: on the states
   whose command saturates, "active", and on every state with the limits x 1000, "feasible");
 * ``plant``: one RKMK4 step of the Eelume with full hydrodynamics, commands held;
@@ -39,7 +39,7 @@ Scenes:
   0.1 ms step and control period (``fine_study``).
 
 JSON (``--json FILE``): ``actuation_step_us`` {law: {median, p95, p99}}, ``priority_added_us``
-{"active" | "feasible": {scale_us, priority_us, added_us, states}}, ``controller_step_us``
+{law: {"active" | "feasible": {scale_us, priority_us, added_us, states}}}, ``controller_step_us``
 {law: {median, p95, p99}}, ``reference_step_us``,
 ``speedup`` {law: reference / fast median}, ``plant_step_us``, ``reference_plant_step_us``,
 ``phases_us`` {"actuation" | "fast" | "reference": {law: {phase: us}}, "plant": ...}, ``panda``,
@@ -260,8 +260,8 @@ def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dic
     }
 
 
-def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
-    """What ``saturation="priority"`` adds to the fused actuation of the sliding law (issue 12):
+def _priority_added(setup, law: str, states, n: int, warmup: int, log) -> dict:
+    """What ``saturation="priority"`` adds to the fused actuation of ``law`` (issue 12):
     medians of Actuation(priority) - Actuation(scale), interleaved, on the states whose command
     saturates at the plant's limits ("active") and on every state with limits x 1000 (the
     command feasible: "feasible")."""
@@ -269,7 +269,7 @@ def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
     from eelume.model.actuators import Allocator
 
     plant = setup.plant
-    ctl = setup.controller("sliding")
+    ctl = setup.controller(law)
     Bs = [plant.terms(q, v).B for _, q, v in states]
     out: dict[str, Any] = {}
     for case, factor in (("active", 1.0), ("feasible", 1e3)):
@@ -303,7 +303,7 @@ def _priority_added(setup, states, n: int, warmup: int, log) -> dict:
             "added_us": med["priority"] - med["scale"],
             "states": k,
         }
-        log(f"  priority {case} ({k} states): adds {out[case]['added_us']:.1f} us")
+        log(f"  {law}: priority {case} ({k} states) adds {out[case]['added_us']:.1f} us")
     return out
 
 
@@ -351,7 +351,7 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
             f"  {law}: fused actuation {res['actuation']['median']:.0f} us, fast "
             f"{res['fast']['median']:.0f} us, reference {res['reference']['median']:.0f} us"
         )
-    out["priority"] = _priority_added(setup, states, n, warmup, log)
+    out["priority"] = {law: _priority_added(setup, law, states, n, warmup, log) for law in LAWS}
     return out
 
 
@@ -665,13 +665,17 @@ def table(res: dict) -> str:
     row(f"panda ({p['dof']} DoF) fast", p["fast"])
     row(f"panda ({p['dof']} DoF) reference", p["reference"])
     lines.append("")
-    for case, r in res.get("priority_added_us", {}).items():
-        if not r.get("states"):
-            continue
-        lines.append(
-            f"priority saturation, {case}: scale {r['scale_us']:.1f}, priority "
-            f"{r['priority_us']:.1f}, adds {r['added_us']:.1f} us ({r['states']} states)"
-        )
+    added = res.get("priority_added_us", {})
+    if any(case in added for case in ("active", "feasible")):  # an older run: the sliding law's
+        added = {"sliding": added}
+    for law, cases in added.items():
+        for case, r in cases.items():
+            if not r.get("states"):
+                continue
+            lines.append(
+                f"priority saturation, {law} {case}: scale {r['scale_us']:.1f}, priority "
+                f"{r['priority_us']:.1f}, adds {r['added_us']:.1f} us ({r['states']} states)"
+            )
     if "actuation" in res["phases_us"]:
         lines.append("phases (median us), fused actuation:")
         for law, ph in res["phases_us"]["actuation"].items():
