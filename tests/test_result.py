@@ -344,20 +344,20 @@ def test_writing_is_atomic(tmp_path, monkeypatch) -> None:
     there untouched), and no temporary file behind."""
     result = made_up(n=200)
     path = tmp_path / "run.npz"
-    real = np.savez_compressed
+    real = result_module._write_npz
 
-    def crash(fh, **arrays):
+    def crash(fh, members):
         fh.write(b"PK\x03\x04 half a zip")
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savez_compressed", crash)
+    monkeypatch.setattr(result_module, "_write_npz", crash)
     with pytest.raises(OSError, match="disk full"):
         result.save(path)
     assert list(tmp_path.iterdir()) == []
-    monkeypatch.setattr(np, "savez_compressed", real)
+    monkeypatch.setattr(result_module, "_write_npz", real)
     result.save(path)
     before = path.read_bytes()
-    monkeypatch.setattr(np, "savez_compressed", crash)
+    monkeypatch.setattr(result_module, "_write_npz", crash)
     with pytest.raises(OSError, match="disk full"):
         made_up(n=50).save(path)
     assert path.read_bytes() == before

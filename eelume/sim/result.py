@@ -34,21 +34,21 @@ float32 array holds ``x.astype(np.float32)``: round to nearest, a magnitude beyo
 becomes +-inf. Computed from a reloaded 60 s study, every metric of ``metrics.json`` stays
 within 1e-7 relative of the one computed from the float64 arrays (counts identical).
 
-Encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed (as
-:func:`numpy.savez_compressed`), one member per array under the array's name plus ``metadata``
-(JSON text). Float arrays are coded losslessly before deflate ("predictive"), which is what
-makes a 60 s study at 1 ms fit in 3.2, 3.4 and 13.8 MB for impedance, sliding and sliding mode
-(format 1: 75, 75 and 71 MB; ``benchmarks/result_sizes.py``): each column's values are mapped to
-integers that increase with the float value (the IEEE bits, the sign-magnitude folded over),
-replaced by their residual after a predictor (differences of order 0..5 at lag 1, or 1..4 at lag
-2 for a signal alternating every sample, or the difference to the same column of an earlier
-array of the same shape and precision, e.g. ``u`` to ``u_cmd``: identical where nothing
-saturates), zigzag-mapped to unsigned, and split into byte planes (byte k of every sample of a
-column together), so deflate sees long runs of zero bytes in the high planes. The member then
-holds the uint8 byte planes (columns, bytes per value, rows); :func:`decode_array` inverts it
-exactly. The predictor of every column is chosen at save time (the smallest estimated code
-length) and recorded in the metadata. ``encoding="plain"`` writes the arrays as they are
-(readable by ``numpy.load`` alone).
+Encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
+:func:`numpy.savez_compressed` writes them (at zlib level :data:`DEFLATE_LEVEL`), one member per
+array under the array's name plus ``metadata`` (JSON text). Float arrays are coded losslessly before
+deflate ("predictive"), which is what makes a 60 s study at 1 ms, with its diagnostics, fit in 6.0,
+6.2 and 18.7 MB for impedance, sliding and sliding mode (``precision="full", encoding="plain"``: 54,
+54 and 48 MB; ``benchmarks/result_sizes.py``): each column's values are mapped to integers that
+increase with the float value (the IEEE bits, the sign-magnitude folded over), replaced by their
+residual after a predictor (differences of order 0..5 at lag 1, or 1..4 at lag 2 for a signal
+alternating every sample, or the difference to the same column of an earlier array of the same shape
+and precision, e.g. ``u`` to ``u_cmd``: identical where nothing saturates), zigzag-mapped to
+unsigned, and split into byte planes (byte k of every sample of a column together), so deflate sees
+long runs of zero bytes in the high planes. The member then holds the uint8 byte planes (columns,
+bytes per value, rows); :func:`decode_array` inverts it exactly. The predictor of every column is
+chosen at save time (the smallest estimated code length) and recorded in the metadata.
+``encoding="plain"`` writes the arrays as they are (readable by ``numpy.load`` alone).
 
 Writing is atomic: the file is written under a temporary name in the target directory and
 renamed, so a half-written file never exists under the final name. Files of format
@@ -405,7 +405,7 @@ class SimulationResult:
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
         try:
             with tmp.open("xb") as fh:
-                np.savez_compressed(fh, **members)
+                _write_npz(fh, members)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
@@ -460,6 +460,22 @@ class SimulationResult:
             metadata=meta,
             intervals=intervals,
         )
+
+
+#: zlib level of the members: 4 deflates a coded 60 s log at 0.1 ms (681 MB of byte planes) in
+#: 2.4 s instead of 5.3 s at zlib's default 6, for files 1-8 % larger (benchmarks/README.md)
+DEFLATE_LEVEL = 4
+
+
+def _write_npz(fh: Any, members: dict[str, np.ndarray]) -> None:
+    """``members`` as the ``.npy`` members of a deflated ZIP (what :func:`numpy.savez_compressed`
+    writes, at :data:`DEFLATE_LEVEL`): readable by :func:`numpy.load`."""
+    with zipfile.ZipFile(
+        fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=DEFLATE_LEVEL
+    ) as zf:
+        for name, values in members.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(values), allow_pickle=False)
 
 
 def _alike(a: np.ndarray, shape: tuple[int, ...], dtype: np.dtype) -> bool:
