@@ -770,10 +770,12 @@ def main(argv: list[str] | None = None) -> int:
         # OpenBLAS spin-waits under load (the 38 x 38 products of the nv = 38 reference took
         # 20x longer in one measured run). The variable must be set before NumPy loads: re-run.
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        # (-c, not -m eelume.bench.harness: the package imports this module first, which
+        # runpy warns about)
         cmd = [
             sys.executable,
-            "-m",
-            "eelume.bench.harness",
+            "-c",
+            "import sys; from eelume.bench.harness import main; sys.exit(main(sys.argv[1:]))",
             *(sys.argv[1:] if argv is None else argv),
         ]
         return subprocess.run(cmd, env=env, check=False).returncode
