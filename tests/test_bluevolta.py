@@ -4,6 +4,7 @@ formulas of eelume/model/bluevolta.py (docs/model.md, "BlueVolta + Bravo 7")."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -14,13 +15,38 @@ from eelume.model.doctor import check_model
 from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import DESCRIPTION_DIR
 from eelume.model.robots import NAMED_ROBOTS, describe, load_vehicle
+from eelume.toml_reader import tomllib  # tomli on Python 3.10
 
 NAME = "bluevolta_bravo7_gripper"
 SIDECAR = DESCRIPTION_DIR / f"{NAME}.hydro.toml"
 
 
+_NUMBER = re.compile(r"-?\d+\.\d*(?:e[-+]?\d+)?|-?\d+e[-+]?\d+")
+
+
+def _same(a: object, b: object, path: str = "") -> None:
+    """a == b, floats to 1e-12 relative (the generator's sums of the URDF's masses round in the
+    last digit differently across NumPy / Pinocchio builds)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _same(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-15), (path, a, b)  # type: ignore[arg-type]
+    else:
+        assert a == b, path
+
+
 def test_committed_sidecar_is_the_generator_output() -> None:
-    assert SIDECAR.read_text() == bluevolta.hydro_toml()
+    """The shipped sidecar is what ``bluevolta.hydro_toml()`` writes: the same text (comments,
+    keys, layout) and the same numbers to 1e-12."""
+    committed, generated = SIDECAR.read_text(), bluevolta.hydro_toml()
+    assert _NUMBER.sub("#", committed) == _NUMBER.sub("#", generated)
+    _same(tomllib.loads(committed), tomllib.loads(generated))
 
 
 def test_named_robot_resolves_to_example_robot_data_and_the_shipped_sidecar() -> None:
