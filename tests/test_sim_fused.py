@@ -108,8 +108,14 @@ def test_flagged_periods_run_step_by_step(setup):
     probe = setup.controller("sliding", checks="exact")
     run = _sim(setup, "sliding", loop="stepwise", controller=probe)
     sig = run.run(setup.q0, setup.v0, 0.35, progress=False).diagnostics["sigma_min"].min(axis=1)
-    threshold = float(np.quantile(sig, 0.5))
-    assert sig.min() < threshold < sig.max()
+    # the threshold in the widest gap between the sorted samples of the middle half: no step
+    # is within rounding of it (the two loops' states differ by rounding, and a step at the
+    # threshold could warn in one and not the other)
+    s = np.sort(sig)
+    lo, hi = len(s) // 4, 3 * len(s) // 4
+    i = lo + int(np.argmax(np.diff(s[lo:hi])))
+    threshold = float(0.5 * (s[i] + s[i + 1]))
+    assert sig.min() < threshold < sig.max() and s[i + 1] - s[i] > 1e-9 * threshold
     policy = SingularityPolicy(action="warn", min_singular_value=threshold)
     results, fallbacks, warned = [], [], []
     for loop in ("fused", "stepwise"):
