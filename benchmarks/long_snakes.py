@@ -1,20 +1,22 @@
 """Long snakes (issue 11, target 4): us per controller step vs the number of joints n for the
-structured chain (``projectors="structured"``, controllers._chain, with the model's
-``composite_terms``, compiled by default: ``--structured-model``) and the NumPy reference (the
+structured chain on the compiled backend (``backend="compiled", projectors="structured"``,
+controllers._compiled_chain: ``compiled_structured``), on the NumPy backend
+(``projectors="structured"``, controllers._chain: ``structured``), both with the model's
+``composite_terms`` (compiled by default: ``--structured-model``), and the NumPy reference (the
 literal chain), interleaved in one run.
 
-    python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run1.json  # + .png
-    python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run1.json  # re-plot
+    python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run5.json  # + .png
+    python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run5.json  # re-plot
 
 Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector
 position > orientation > joints, law sliding; the controller model's M, C, D_L, g of the
 reference as ``eelume bench`` builds them: compiled, or ``--reference-model numpy``), 64 seeded
-states (seed 4, times in [0, 10] s). Per size: the reference and the structured step are timed
-call by call (``controller.command``, no allocation) in blocks of 50, after a warm-up; the
-structured step is split into its model terms (``composite_terms``), the tasks
-(``stack.evaluate``) and the rest (chain, law, checks), each timed alone on the same states. tau
-of both is compared on every state (``max_rel_diff``). The fitted log-log slope of the median
-over all sizes is reported against n (joints) and nv.
+states (seed 4, times in [0, 10] s). Per size: the three steps are timed call by call
+(``controller.command``, no allocation) in blocks of 50, after a warm-up; the structured steps
+are split into their model terms (``composite_terms``), the tasks (``stack.evaluate``) and the
+rest (chain, law, checks), the terms and tasks timed alone on the same states. tau of each is
+compared with the reference's on every state (``max_rel_diff``). The fitted log-log slope of
+the median over all sizes is reported against n (joints) and nv.
 
 BLAS single-threaded (OPENBLAS_NUM_THREADS=1 is set before NumPy is imported).
 """
@@ -82,11 +84,18 @@ def measure_size(
     # function whose code grows like n) or Pinocchio + NumPy
     fast = ref.replace(projectors="structured", model=ref.model.replace(backend=structured_model))
     states = _states(plant.model, q0, 64, 4, 10.0)
-    worst = 0.0
-    for t, q, v in states:  # warms both (builds the compiled terms on a cold cache)
-        a, b = ref.command(t, q, v), fast.command(t, q, v)
-        worst = max(worst, float(np.abs(a - b).max() / np.abs(a).max()))
+    for t, q, v in states[:1]:  # builds the compiled terms (on a cold cache)
+        fast.command(t, q, v)
     build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    comp = fast.replace(backend="compiled")  # the structured step compiled (same model)
+    build_compiled = time.perf_counter() - t0
+    worst = {"structured": 0.0, "compiled_structured": 0.0}
+    for t, q, v in states:
+        a = ref.command(t, q, v)
+        for name, c in (("structured", fast), ("compiled_structured", comp)):
+            b = c.command(t, q, v)
+            worst[name] = max(worst[name], float(np.abs(a - b).max() / np.abs(a).max()))
     k = len(states)
 
     def step(c):
@@ -96,7 +105,12 @@ def measure_size(
 
         return f
 
-    times = time_interleaved({"structured": step(fast), "reference": step(ref)}, calls, warmup)
+    subjects = {
+        "compiled_structured": step(comp),
+        "structured": step(fast),
+        "reference": step(ref),
+    }
+    times = time_interleaved(subjects, calls, warmup)
     res = {
         name: {**stats(w), "min": float(w.min()), "cpu_median": float(np.median(c))}
         for name, (w, c) in times.items()
@@ -112,16 +126,26 @@ def measure_size(
     )
     ph = {name: float(np.median(arr)) for name, arr in phases.items()}
     ph["chain_law_checks"] = res["structured"]["median"] - ph["terms"] - ph["tasks"]
+    ph_c = {**ph, "chain_law_checks": res["compiled_structured"]["median"] - ph["terms"]}
+    ph_c["chain_law_checks"] -= ph["tasks"]
+    pre, post = comp._step.symbolic
+    ref_us = res["reference"]
     return {
         "n_joints": n,
         "dof": plant.nv,
         "us": res,
         "structured_phases_us": ph,
-        "ratio": res["reference"]["median"] / res["structured"]["median"],
-        "ratio_cpu": res["reference"]["cpu_median"] / res["structured"]["cpu_median"],
-        "max_rel_diff": worst,
-        "fallbacks": fast.fallbacks,
+        "compiled_structured_phases_us": ph_c,
+        "ratio": ref_us["median"] / res["compiled_structured"]["median"],
+        "ratio_cpu": ref_us["cpu_median"] / res["compiled_structured"]["cpu_median"],
+        "ratio_structured": ref_us["median"] / res["structured"]["median"],
+        "ratio_structured_cpu": ref_us["cpu_median"] / res["structured"]["cpu_median"],
+        "max_rel_diff": max(worst.values()),
+        "max_rel_diff_by_subject": worst,
+        "fallbacks": fast.fallbacks + comp.fallbacks,
         "setup_s": build,
+        "compiled_structured_build_s": build_compiled,
+        "compiled_structured_instructions": [pre.n_instructions(), post.n_instructions()],
         "structured_model": structured_model,
     }
 
@@ -143,15 +167,17 @@ def measure(
             rows.append(row)
             us = row["us"]
             log(
-                f"n = {n} (nv {row['dof']}): structured {us['structured']['median']:.0f} us, "
-                f"reference {us['reference']['median']:.0f} us, ratio {row['ratio']:.1f} "
-                f"(CPU time {row['ratio_cpu']:.1f}), "
-                f"max rel diff {row['max_rel_diff']:.1e}, phases {row['structured_phases_us']}"
+                f"n = {n} (nv {row['dof']}): compiled structured "
+                f"{us['compiled_structured']['median']:.0f} us, structured "
+                f"{us['structured']['median']:.0f} us, reference {us['reference']['median']:.0f} "
+                f"us, ratio {row['ratio']:.1f} (CPU time {row['ratio_cpu']:.1f}; NumPy "
+                f"structured {row['ratio_structured']:.1f}), max rel diff "
+                f"{row['max_rel_diff']:.1e}, phases {row['compiled_structured_phases_us']}"
             )
     n_j = [r["n_joints"] for r in rows]
     nv = [r["dof"] for r in rows]
     fits = {}
-    for s in ("structured", "reference"):
+    for s in rows[0]["us"]:
         for key in ("median", "cpu_median"):
             y = [r["us"][s][key] for r in rows]
             if len(rows) > 1:
@@ -169,15 +195,15 @@ def plot(result: dict, out: Path) -> Path:
     rows = result["rows"]
     n = np.array([r["n_joints"] for r in rows], dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    model = rows[0].get("structured_model", "numpy")
     labels = {
         "reference": ("NumPy reference (literal projector chain)", "s-"),
-        "structured": (
-            f'projectors="structured" (O(n^2) chain + composite terms, '
-            f"{rows[0].get('structured_model', 'numpy')} model)",
-            "o-",
-        ),
+        "structured": (f'numpy, projectors="structured" (composite terms, {model} model)', "o-"),
+        "compiled_structured": ('compiled, projectors="structured" (same model)', "^-"),
     }
     for name, (label, style) in labels.items():
+        if name not in rows[0]["us"]:  # runs before the compiled structured step
+            continue
         med = np.array([r["us"][name]["median"] for r in rows])
         lo = np.array([r["us"][name]["min"] for r in rows])
         p95 = np.array([r["us"][name]["p95"] for r in rows])
@@ -187,13 +213,15 @@ def plot(result: dict, out: Path) -> Path:
         if all("cpu_median" in r["us"][name] for r in rows):
             cpu = np.array([r["us"][name]["cpu_median"] for r in rows])
             ax.loglog(n, cpu, "--", color=line.get_color(), lw=0.9, label=f"{name}, CPU time")
-    y_last = rows[-1]["us"]["structured"]["median"]
+    fastest = "compiled_structured" if "compiled_structured" in rows[0]["us"] else "structured"
+    y_last = rows[-1]["us"][fastest]["median"]
     for p, style in ((2, ":"), (3, "--")):
         ax.loglog(n, y_last * (n / n[-1]) ** p, "k" + style, lw=0.8, label=f"O(n^{p})")
     last = rows[-1]
     ax.set_title(
         f"Controller step vs joints (median; band min..p95); at n = {int(n[-1])}: "
-        f"{last['ratio']:.1f}x the reference (CPU time {last.get('ratio_cpu', float('nan')):.1f}x)",
+        f"{fastest} {last['ratio']:.1f}x the reference "
+        f"(CPU time {last.get('ratio_cpu', float('nan')):.1f}x)",
         fontsize=8,
     )
     ax.set_xlabel("joints n (Eelume-like snake, nv = n + 6)")

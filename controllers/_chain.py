@@ -168,7 +168,6 @@ class StructuredStep:
         # no ProjectorChain is built (the oracle's, after a fallback)
         self.chain: ProjectorChain | None = None
         self._S: np.ndarray | None = None  # the selector J_r, fixed at the first step
-        self._rows = np.zeros(0, dtype=int)
         self._iJ = np.zeros(0, dtype=int)
         self._iB = np.zeros(0, dtype=int)
         # the same index sets as slices where they are contiguous (views instead of copies)
@@ -197,30 +196,30 @@ class StructuredStep:
             self._iB = np.setdiff1d(np.arange(Jr.shape[1]), iJ)
             self._sJ, self._sB = _as_slice(self._iJ), _as_slice(self._iB)
             self._S = Jr.copy()
-            self._rows = np.arange(Jr.shape[0])
-        elif (  # J_r == S exactly: the ones of S in place and nothing else non-zero
-            np.count_nonzero(Jr) != len(self._iJ) or not np.all(Jr[self._rows, self._iJ] == 1.0)
-        ):
+        elif not np.array_equal(Jr, self._S):  # J_r == S exactly (S is 0 / 1)
             raise ControllerError(
                 f"projectors='structured': the Jacobian of the last level {name!r} changed "
                 "(no longer the selector of the first step); use projectors='dense'"
             )
-        if np.count_nonzero(Jdr):
+        if Jdr.any():
             raise ControllerError(
                 f"projectors='structured': the last level {name!r} has Jdot != 0 (not a "
                 "constant selector); use projectors='dense'"
             )
 
     # ------------------------------------------------------------------ one step
-    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def model_terms(
+        self, q: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """M, C, D_L (n x n) and g (n,) of the controller model as float arrays, from
+        ``composite_terms`` where the model offers it; ShapeError for a wrong shape."""
         ctl = self.ctl
         if self._composite:
             M, C, D, g = ctl.model.composite_terms(q, v)
         else:
             terms = ctl.model.terms(q, v)
             M, C, D, g = terms.M, terms.C, terms.D_L, terms.g
-        state = ctl.stack.evaluate(q, v)
-        n, r = ctl.nv, ctl.r
+        n = ctl.nv
         g = np.asarray(g, dtype=float)
         if g.shape != (n,):
             raise ShapeError(f"model g must have shape ({n},), got {g.shape}")
@@ -230,6 +229,13 @@ class StructuredStep:
         for label, X in (("M", M), ("C", C), ("D_L", D)):
             if X.shape != (n, n):
                 raise ShapeError(f"{label} must have shape {(n, n)}, got {X.shape}")
+        return M, C, D, g
+
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        ctl = self.ctl
+        M, C, D, g = self.model_terms(q, v)
+        state = ctl.stack.evaluate(q, v)
+        r = ctl.r
         J = [np.asarray(Jk, dtype=float) for Jk in state.J]
         Jd = [np.asarray(Jk, dtype=float) for Jk in state.Jdot]
         self._selector(J[-1], Jd[-1])

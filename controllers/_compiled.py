@@ -67,7 +67,14 @@ from eelume.symbolic_linalg import inv_spd, min_pivot
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
-__all__ = ["CompiledStep", "StepFusion", "chain_step"]
+__all__ = [
+    "CompiledStep",
+    "StepFusion",
+    "chain_step",
+    "check_extensions",
+    "diagnostics_layout",
+    "trace_reference",
+]
 
 #: Relative tolerance of the construction-time check traced extension == NumPy evaluation.
 TRACE_CHECK_RTOL = 1e-9
@@ -299,6 +306,67 @@ def _spd(rng: np.random.Generator, m: int) -> np.ndarray:
     return X @ X.T + m * np.eye(m)
 
 
+# --------------------------------------------------------------------------- trace checks
+def check_extensions(ctl: TaskPriorityController) -> None:
+    """Trace every law level and task error of ``ctl`` once and compare with NumPy (module
+    doc); BackendError naming what cannot be traced or differs."""
+    law = ctl.law
+    rng = np.random.default_rng(20261215)
+    hint_law = (
+        "Write force() with operations NumPy and CasADi share and terms.ops "
+        "(eelume.ops), or use backend='numpy'."
+    )
+    for k, (m, name) in enumerate(zip(ctl.dims, ctl.names, strict=True)):
+        sym = {
+            "Mbar": ca.SX.sym("Mbar", m, m),
+            "h": ca.SX.sym("h", m, m),
+            **{key: ca.SX.sym(key, m) for key in _VECTORS},
+        }
+        what = f"law {ctl.law_name!r} ({type(law).__name__}.force) at level {k + 1} ({name!r})"
+        F = _traced(what, hint_law, law.force, k, LevelTerms(**sym, ops=CASADI))
+        F = _column(F, m, what)
+        try:
+            f = ca.Function("law_check", list(sym.values()), [F])
+        except RuntimeError as exc:
+            raise BackendError(f"{what}: {exc} (does it create its own symbols?)") from exc
+        num: dict[str, Any] = {"Mbar": _spd(rng, m), "h": rng.standard_normal((m, m))}
+        num.update({key: rng.standard_normal(m) for key in _VECTORS})
+        _check_close(what, np.asarray(f(*num.values())), law.force(k, LevelTerms(**num)))
+    for task, m in zip(ctl.stack.tasks, ctl.dims, strict=True):
+        what = f"task {task.name!r} ({type(task).__name__}.error)"
+        hint = (
+            "Write error() with operations NumPy and CasADi share and eelume.ops.ops_for(x), "
+            "or use backend='numpy'."
+        )
+        x, xd = ca.SX.sym("x", m), ca.SX.sym("x_d", m)
+        e = _column(_traced(what, hint, task.error, x, xd), m, what)
+        f = ca.Function("error_check", [x, xd], [e])
+        for _ in range(3):
+            a, b = rng.uniform(-3, 3, m), rng.uniform(-3, 3, m)
+            _check_close(what, np.asarray(f(a, b)), task.error(a, b))
+
+
+def trace_reference(ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
+    """(x_d, xdot_d, xddot_d) of a traceable reference as SX of t, checked against
+    ``evaluate`` at its knots and random times; None if it is sampled in Python."""
+    if not getattr(ref, "traceable", False):
+        return None
+    what = f"the reference of task {name!r} ({type(ref).__name__}.sample)"
+    hint = "Write sample() with eelume.ops (ops.where, not if), or set traceable = False."
+    out = _traced(what, hint, ref.sample, t)
+    cols = [_column(part, ref.dim, what) for part in out]
+    f = ca.Function("reference_check", [t], cols)
+    knots = np.asarray(getattr(ref, "times", [0.0]), dtype=float)
+    span = max(1.0, float(knots[-1] - knots[0]))
+    rng = np.random.default_rng(7)
+    times = np.concatenate([knots, knots[0] + span * rng.uniform(-0.2, 1.2, 8)])
+    for tk in times:
+        sample = ref.evaluate(float(tk))
+        for traced, num in zip(f(float(tk)), sample, strict=True):
+            _check_close(what, np.asarray(traced), num)
+    return cols
+
+
 # --------------------------------------------------------------------------- the backend
 @dataclass(frozen=True)
 class StepFusion:
@@ -344,66 +412,8 @@ class CompiledStep:
         self._cond = float("nan")
         ends = np.cumsum([0, *ctl.dims])
         self.slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(ctl.r)]
-        self._check_extensions()
+        check_extensions(ctl)
         self._build(build)
-
-    # ------------------------------------------------------------------ trace checks
-    def _check_extensions(self) -> None:
-        """Trace every law level and task error once and compare with NumPy (module doc)."""
-        ctl, law = self.ctl, self.ctl.law
-        rng = np.random.default_rng(20261215)
-        hint_law = (
-            "Write force() with operations NumPy and CasADi share and terms.ops "
-            "(eelume.ops), or use backend='numpy'."
-        )
-        for k, (m, name) in enumerate(zip(ctl.dims, ctl.names, strict=True)):
-            sym = {
-                "Mbar": ca.SX.sym("Mbar", m, m),
-                "h": ca.SX.sym("h", m, m),
-                **{key: ca.SX.sym(key, m) for key in _VECTORS},
-            }
-            what = f"law {ctl.law_name!r} ({type(law).__name__}.force) at level {k + 1} ({name!r})"
-            F = _traced(what, hint_law, law.force, k, LevelTerms(**sym, ops=CASADI))
-            F = _column(F, m, what)
-            try:
-                f = ca.Function("law_check", list(sym.values()), [F])
-            except RuntimeError as exc:
-                raise BackendError(f"{what}: {exc} (does it create its own symbols?)") from exc
-            num: dict[str, Any] = {"Mbar": _spd(rng, m), "h": rng.standard_normal((m, m))}
-            num.update({key: rng.standard_normal(m) for key in _VECTORS})
-            _check_close(what, np.asarray(f(*num.values())), law.force(k, LevelTerms(**num)))
-        for task, m in zip(ctl.stack.tasks, ctl.dims, strict=True):
-            what = f"task {task.name!r} ({type(task).__name__}.error)"
-            hint = (
-                "Write error() with operations NumPy and CasADi share and eelume.ops.ops_for(x), "
-                "or use backend='numpy'."
-            )
-            x, xd = ca.SX.sym("x", m), ca.SX.sym("x_d", m)
-            e = _column(_traced(what, hint, task.error, x, xd), m, what)
-            f = ca.Function("error_check", [x, xd], [e])
-            for _ in range(3):
-                a, b = rng.uniform(-3, 3, m), rng.uniform(-3, 3, m)
-                _check_close(what, np.asarray(f(a, b)), task.error(a, b))
-
-    def _trace_reference(self, ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
-        """(x_d, xdot_d, xddot_d) of a traceable reference as SX of t, checked against
-        ``evaluate`` at its knots and random times; None if it is sampled in Python."""
-        if not getattr(ref, "traceable", False):
-            return None
-        what = f"the reference of task {name!r} ({type(ref).__name__}.sample)"
-        hint = "Write sample() with eelume.ops (ops.where, not if), or set traceable = False."
-        out = _traced(what, hint, ref.sample, t)
-        cols = [_column(part, ref.dim, what) for part in out]
-        f = ca.Function("reference_check", [t], cols)
-        knots = np.asarray(getattr(ref, "times", [0.0]), dtype=float)
-        span = max(1.0, float(knots[-1] - knots[0]))
-        rng = np.random.default_rng(7)
-        times = np.concatenate([knots, knots[0] + span * rng.uniform(-0.2, 1.2, 8)])
-        for tk in times:
-            sample = ref.evaluate(float(tk))
-            for traced, num in zip(f(float(tk)), sample, strict=True):
-                _check_close(what, np.asarray(traced), num)
-        return cols
 
     # ------------------------------------------------------------------ construction
     def _sx_checks(self, Jbar: list) -> ca.SX:
@@ -441,7 +451,7 @@ class CompiledStep:
             ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
             parts: list[list[ca.SX]] = [[], [], []]
             for ref, s_, name in zip(ctl.references, self.slices, ctl.names, strict=True):
-                sym = self._trace_reference(ref, tt, name)
+                sym = trace_reference(ref, tt, name)
                 if sym is None:
                     self._py_refs.append((s_, ref))
                     sym = [e[s_] for e in ext]
@@ -456,7 +466,7 @@ class CompiledStep:
                 for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
             ]
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore", FutureWarning)  # checked in _check_extensions
+                warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
                 out = chain_step(
                     CASADI,
                     t.M,
@@ -520,7 +530,11 @@ class CompiledStep:
         if reasons:
             return StepFusion(None, reason="; ".join(reasons))
         n, r = self.ctl.nv, self.ctl.r
-        layout = self._layout() if self.keep_diagnostics else [("tau", 6 * n + r, 7 * n + r, None)]
+        layout = (
+            diagnostics_layout(self.ctl)
+            if self.keep_diagnostics
+            else [("tau", 6 * n + r, 7 * n + r, None)]
+        )
         return StepFusion(self.symbolic, tuple(layout), self.checks == "fast", adopt=self.adopt)
 
     def adopt(self, t: float, flat: np.ndarray) -> None:
@@ -669,28 +683,6 @@ class CompiledStep:
         self._diag = diag if self.keep_diagnostics else {"t": diag["t"], "tau": diag["tau"]}
         return tau
 
-    def _layout(self) -> list[tuple[str, int, int, tuple | None]]:
-        """(key, start, stop, shape) of every diagnostic in the flat block of :meth:`_views`."""
-        n, r = self.ctl.nv, self.ctl.r
-        out: list[tuple[str, int, int, tuple | None]] = []
-        names = ("x_d", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d")
-        for k, sl in enumerate(self.slices):
-            for b, name in enumerate(names[:4]):
-                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
-            out.append((f"V_{k + 1}", 6 * n + k, 6 * n + k + 1, ()))
-            for b, name in enumerate(names[4:], start=4):
-                out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
-        out.append(("V", 6 * n, 6 * n + r, None))
-        out.append(("tau", 6 * n + r, 7 * n + r, None))
-        out.append(("tau_g", 7 * n + r, 8 * n + r, None))
-        for k in range(r):
-            out.append((f"tau_level_{k + 1}", (8 + k) * n + r, (9 + k) * n + r, None))
-        if self.ctl.force_feedback is not None:  # Remark 4: f^_ext,i after tau_level_r
-            base = (8 + r) * n + r
-            for k, sl in enumerate(self.slices):
-                out.append((f"f_ext_hat_{k + 1}", base + sl.start, base + sl.stop, None))
-        return out
-
     def _views(self, t: float, flat: np.ndarray) -> None:
         """Diagnostics as read-only views of one fresh block [x_d | x~ | x~dot | s | F |
         gamma_d | V | tau | tau_g | tau_level_1 .. tau_level_r (| f^_ext with force feedback)]
@@ -704,7 +696,7 @@ class CompiledStep:
         t, flat, exact = self._pending
         layout = self.__dict__.get("_layout_cache")
         if layout is None:
-            layout = self._layout_cache = self._layout()
+            layout = self._layout_cache = diagnostics_layout(self.ctl)
         diag: dict[str, np.ndarray] = {"t": np.array(t)}
         for key, a, b, shape in layout:
             diag[key] = flat[a:b] if shape is None else flat[a:b].reshape(shape)
@@ -722,6 +714,33 @@ class CompiledStep:
         if self._diag is None:
             self._diag = self._view_dict()
         return dict(self._diag)
+
+
+def diagnostics_layout(ctl: TaskPriorityController) -> list[tuple[str, int, int, tuple | None]]:
+    """(key, start, stop, shape) of every diagnostic in the flat ``diagnostics`` block of a
+    compiled step: [x_d | x~ | x~dot | s | F | gamma_d | V | tau | tau_g | tau_level_1 ..
+    tau_level_r (| f^_ext with force feedback)], vectors of n = nv stacked by level."""
+    n, r = ctl.nv, ctl.r
+    ends = np.cumsum([0, *ctl.dims])
+    slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(r)]
+    out: list[tuple[str, int, int, tuple | None]] = []
+    names = ("x_d", "x_tilde", "x_tilde_dot", "s", "F", "gamma_d")
+    for k, sl in enumerate(slices):
+        for b, name in enumerate(names[:4]):
+            out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+        out.append((f"V_{k + 1}", 6 * n + k, 6 * n + k + 1, ()))
+        for b, name in enumerate(names[4:], start=4):
+            out.append((f"{name}_{k + 1}", b * n + sl.start, b * n + sl.stop, None))
+    out.append(("V", 6 * n, 6 * n + r, None))
+    out.append(("tau", 6 * n + r, 7 * n + r, None))
+    out.append(("tau_g", 7 * n + r, 8 * n + r, None))
+    for k in range(r):
+        out.append((f"tau_level_{k + 1}", (8 + k) * n + r, (9 + k) * n + r, None))
+    if ctl.force_feedback is not None:  # Remark 4: f^_ext,i after tau_level_r
+        base = (8 + r) * n + r
+        for k, sl in enumerate(slices):
+            out.append((f"f_ext_hat_{k + 1}", base + sl.start, base + sl.stop, None))
+    return out
 
 
 _VECTORS = ("x_tilde", "x_tilde_dot", "xd_dot", "xd_ddot", "gamma_d")

@@ -42,6 +42,7 @@ import numpy as np
 
 from controllers._chain import StructuredStep, structured_support
 from controllers._compiled import CompiledStep, StepFusion
+from controllers._compiled_chain import CompiledStructuredStep
 from controllers._numpy import NumpyStep
 from controllers.force_feedback import ExternalForceFeedback
 from controllers.laws import make_law
@@ -204,11 +205,23 @@ class TaskPriorityController:
             "force_feedback": force_feedback,
             "projectors": projectors,
         }
-        self._step: NumpyStep | CompiledStep | StructuredStep
+        self._step: NumpyStep | CompiledStep | StructuredStep | CompiledStructuredStep
         self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
-        self.projectors = self._resolve_projectors(projectors)
-        if self.projectors == "structured":
+        self.projectors = self._resolve_projectors(projectors, whole_step)
+        if self.projectors == "structured" and backend == "numpy":
             self._step = StructuredStep(self)
+            self._oracle = self._step.oracle
+        elif self.projectors == "structured":
+            lacks = [f"stack.{a}" for a in missing(stack, SymbolicTaskStack)]
+            if lacks:
+                raise BackendError(
+                    "projectors='structured' on the compiled backend traces the stack's "
+                    f"symbolic (tasks.TaskStack); missing: {', '.join(lacks)}. Use "
+                    "backend='numpy'."
+                )
+            self._step = CompiledStructuredStep(
+                self, build=build, checks=checks, diagnostics=diagnostics
+            )
             self._oracle = self._step.oracle
         elif backend == "numpy":
             self._step = self._oracle = NumpyStep(self)
@@ -227,18 +240,15 @@ class TaskPriorityController:
             )
             self._oracle = self._step.oracle
 
-    def _resolve_projectors(self, projectors: str) -> str:
+    def _resolve_projectors(self, projectors: str, whole_step: bool) -> str:
         """``"dense"`` or ``"structured"`` (the ``projectors`` argument, resolved once)."""
         if projectors not in PROJECTORS:
             raise ControllerError(f"projectors must be one of {PROJECTORS}, got {projectors!r}")
-        if projectors == "dense" or (projectors == "auto" and self.backend != "numpy"):
+        if projectors == "dense":
             return "dense"
-        if self.backend != "numpy":
-            raise ControllerError(
-                "projectors='structured' is an option of backend='numpy' (the compiled backend "
-                "builds its own chain)"
-            )
         why = structured_support(self)
+        if self.backend != "numpy" and not whole_step:
+            why = why or "whole_step=False (the compiled backend's NumPy chain) is dense"
         if projectors == "structured":
             if why is not None:
                 raise ControllerError(f"projectors='structured' cannot take this stack: {why}")
@@ -258,7 +268,9 @@ class TaskPriorityController:
     @property
     def build(self) -> str | None:
         """How the compiled step was built ("codegen", "jit", "function"); None for numpy."""
-        return self._step.build if isinstance(self._step, CompiledStep) else None
+        if isinstance(self._step, (CompiledStep, CompiledStructuredStep)):
+            return self._step.build
+        return None
 
     def _coerce_references(self, references) -> list[Reference]:
         if isinstance(references, Mapping):
@@ -316,6 +328,9 @@ class TaskPriorityController:
         ``whole_step=False``."""
         if isinstance(self._step, CompiledStep):
             return self._step.fusion()
+        if isinstance(self._step, CompiledStructuredStep):
+            why = "projectors='structured' (LAPACK and BLAS calls between two compiled calls)"
+            return StepFusion(None, reason=why)
         return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
 
     @property
@@ -328,7 +343,7 @@ class TaskPriorityController:
     def fallbacks(self) -> int:
         """Steps the compiled backend or the structured chain handed to the literal NumPy step
         (flagged by the Assumption-4 checks, or not finite); 0 for the literal NumPy step."""
-        if isinstance(self._step, (CompiledStep, StructuredStep)):
+        if isinstance(self._step, (CompiledStep, StructuredStep, CompiledStructuredStep)):
             return self._step.fallbacks
         return 0
 

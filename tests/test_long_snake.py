@@ -160,7 +160,7 @@ def test_clear_errors_and_auto(scene):
         ref.replace(projectors="fast")
     with pytest.raises(ControllerError, match="feedforward='actual'"):
         ref.replace(projectors="structured", feedforward="actual")
-    with pytest.raises(ControllerError, match="option of backend='numpy'"):
+    with pytest.raises(ControllerError, match="whole_step=False"):
         ref.replace(projectors="structured", backend="compiled", whole_step=False)
     auto = ref.replace(projectors="auto")
     assert auto.projectors == ("structured" if ref.nv >= STRUCTURED_MIN_NV else "dense")
@@ -379,18 +379,23 @@ def test_benchmark_script_measures_plots_and_fits(tmp_path):
     )
     assert row["structured_model"] == "numpy"
     assert row["dof"] == 12 and row["fallbacks"] == 0 and row["max_rel_diff"] < RTOL
-    assert set(row["us"]) == {"structured", "reference"} and row["ratio"] > 0
+    assert set(row["us"]) == {"compiled_structured", "structured", "reference"}
+    assert row["ratio"] > 0 and row["ratio_structured"] > 0
     rows = []
     for n in (8, 16, 32, 64):
         us = {
             name: {"median": c * n**p, "p95": 2 * c * n**p, "min": 0.5 * c * n**p}
-            for name, c, p in (("structured", 1.0, 2.0), ("reference", 3.0, 3.0))
+            for name, c, p in (
+                ("compiled_structured", 0.5, 2.0),
+                ("structured", 1.0, 2.0),
+                ("reference", 3.0, 3.0),
+            )
         }
         rows.append({"n_joints": n, "dof": n + 6, "us": us, "ratio": 3.0 * n})
     out = tmp_path / "long.png"
     mod.plot({"rows": rows}, out)
     assert out.stat().st_size > 1000
-    assert mod.slope([8, 16, 32, 64], [r["us"]["structured"]["median"] for r in rows]) == (
+    assert mod.slope([8, 16, 32, 64], [r["us"]["compiled_structured"]["median"] for r in rows]) == (
         pytest.approx(2.0)
     )
 

@@ -1,0 +1,495 @@
+"""``backend="compiled", projectors="structured"``: the structured chain of
+:mod:`controllers._chain` (docs/control.md section 11) with its O(n^2 p) algebra, the
+references, the task errors, the law and the Assumption-4 tests in generated code.
+
+The SAME equations as :class:`controllers._chain.StructuredStep` (its module doc; the stack's last
+level a selector S of the joints I_J, A = J^aug_{r-1} the p higher rows, Q = [-A_B^-1 A_J; I]),
+evaluated in four stages per step, each where it is fastest at n = 70:
+
+1. NumPy/LAPACK: the model's M, C, D_L, g (``composite_terms``), the task stack (its own compiled
+   call), one Cholesky factor of M (n^3/3 flops, the only cubic term), W = M^-1 A^T and
+   Z = M^-1 (Adot^T - Mdot W) (Mdot = C + C^T): three LAPACK calls on p columns.
+2. Compiled (``pre``): everything of size p x p, p x n or m x p -- G = A W, Gdot = Adot W + A Z,
+   the levels k < r (B_k, Bdot_k (13), Mbar_k (16), T), B_r, Bdot_r, R = A_B^-1 A_J -- the
+   references, the task errors and the LAW, traced once (the same ``force``, ``error`` and
+   ``sample`` the NumPy backend evaluates, :func:`controllers._compiled.check_extensions`). The
+   last level's Mbar_r and h_r = mu_rr + delta_rr (m x m) are never formed: the law receives
+   them as operators (:class:`_Product`) whose products are
+   Mbar_r u = Q^T M (Q u), h_r u = Q^T (C + D_L)(Q u) + Mbar_r (B_r (Adot Q u))     (16)-(17)
+   so the law's ``Mbar @ u`` and ``h @ u``, the feedforward gamma_r (23)-(24), the coupling of
+   (20) and V_r (41) need only products M Y and (C + D_L) Y with n-vectors Y. ``pre`` returns
+   those right-hand sides Y (all of them: none depends on another product).
+3. NumPy/BLAS: the two products M Y_M and (C + D_L) Y_C (one matrix product each; Y_C also holds
+   zeta and W, for (C + D_L) zeta and W^T (C + D_L) W of the levels k < r).
+4. Compiled (``post``, same inputs plus the products): tau (19)-(20), the diagnostics block of
+   the compiled backend and the Assumption-4 tests.
+
+Both compiled functions are built together into one library (:mod:`eelume.codegen`); their code
+is O(n p) in size (no n x n or m x m matrix is an SX expression).
+
+Assumption 4, with the same margins as the NumPy structured step (a step whose sigma_min_i <
+2 sigma_lim or cond(Jbar) > cond_lim / 1e3 is redone by the literal chain, ``fallbacks``), in
+two tiers: ``post`` evaluates sufficient conditions -- sigma_min_k > 2 sigma_lim for k < r by the
+LDL^T pivots of Jbar_k Jbar_k^T - 4 sigma_lim^2 I; sigma_min(Jbar_r) >= 1 / ||Q||_2 >= 1 /
+sqrt(1 + ||R||_F^2) (Q is a right inverse of Jbar_r); cond(Jbar) <= ||Jbar||_F ||Jbar^-1||_F with
+Jbar^-1 = [Jbar^-1_up, Q] -- and a step that passes them is accepted; otherwise the exact
+numbers are computed as the NumPy structured step computes them (identity-plus-low-rank
+spectra) and the step is decided as there. ``checks="exact"`` always computes them; the
+diagnostics ``sigma_min_i``, ``sigma_min`` and ``cond_Jbar`` are computed when asked for. A step
+whose Cholesky factorisation fails or whose outputs are not finite is redone by the literal
+chain, which raises or warns with its own message.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from controllers._chain import COND_MARGIN, SIGMA_MARGIN, StructuredStep, _eigvalsh, _potrf, _potrs
+from controllers._compiled import (
+    _column,
+    _traced,
+    check_extensions,
+    diagnostics_layout,
+    trace_reference,
+)
+from controllers.laws import LevelTerms
+from controllers.projectors import ProjectorChain, SingularityWarning
+from eelume.codegen import BufferedFunction, compile_functions
+from eelume.errors import BackendError
+from eelume.ops import CASADI
+from eelume.symbolic_linalg import inv_spd, min_pivot
+
+if TYPE_CHECKING:
+    from controllers.controller import TaskPriorityController
+
+__all__ = ["CompiledStructuredStep"]
+
+
+class _Product:
+    """An m x m matrix known by its products only (the last level's Mbar_r and h_r): ``op @ u``
+    for a column (or the columns of a matrix) u, what the law, gamma and the coupling use."""
+
+    def __init__(self, apply: Callable[[ca.SX], ca.SX], m: int, name: str) -> None:
+        self._apply, self.shape, self.name = apply, (m, m), name
+
+    def __matmul__(self, u: Any) -> ca.SX:
+        u = ca.SX(u)
+        if u.shape[0] != self.shape[1]:
+            raise BackendError(
+                f"{self.name} @ u: u has {u.shape[0]} rows, the level has {self.shape[1]}"
+            )
+        return ca.horzcat(*[self._apply(u[:, j]) for j in range(u.shape[1])])
+
+
+class _Products:
+    """Products X Y of the n x n model matrices (X = M or C + D_L) with n-row SX expressions Y,
+    recorded while the graph is built: each returns a fresh symbol P (n x k) that ``post`` takes
+    as an input, Y is an output of ``pre``, and NumPy computes P = X Y in between."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.Y: dict[str, list[ca.SX]] = {"M": [], "CD": []}
+        self.P: dict[str, list[ca.SX]] = {"M": [], "CD": []}
+
+    def __call__(self, which: str, Y: ca.SX) -> ca.SX:
+        P = ca.SX.sym(f"P_{which}_{len(self.P[which])}", self.n, Y.shape[1])
+        self.Y[which].append(Y)
+        self.P[which].append(P)
+        return P
+
+    def columns(self, which: str) -> int:
+        return sum(int(Y.shape[1]) for Y in self.Y[which])
+
+
+class CompiledStructuredStep:
+    """tau of (19)-(20) at (t, q, v): the structured chain with its algebra, references, errors,
+    law and checks compiled (module doc)."""
+
+    def __init__(
+        self,
+        ctl: TaskPriorityController,
+        *,
+        build: str,
+        checks: str,
+        diagnostics: bool,
+    ) -> None:
+        self.ctl = ctl
+        self.structured = StructuredStep(ctl)  # selector, model terms, exact Assumption 4
+        self.oracle = self.structured.oracle  # the literal chain: decides flagged steps
+        self.chain: ProjectorChain | None = None  # the literal chain's, after a fallback
+        self.fallbacks = 0
+        self.checks = "off" if ctl.policy.action == "ignore" else checks
+        self.keep_diagnostics = bool(diagnostics)
+        self._diag: dict[str, np.ndarray] | None = {}
+        self._pending: tuple[Any, ...] | None = None
+        check_extensions(ctl)
+        self._fix_selector()
+        self._build(build)
+
+    # ------------------------------------------------------------------ construction
+    def _fix_selector(self) -> None:
+        """I_J and I_B from the last level's Jacobian (constant for a JointTask), evaluated
+        once on the stack's symbolic function."""
+        ctl = self.ctl
+        f = ctl.stack.symbolic
+        n, p = ctl.nv, ctl.nv - ctl.dims[-1]
+        _, JT, JdT, _ = f(np.zeros(f.size1_in(0)), np.zeros(n))
+        J = np.asarray(ca.DM(JT)).T
+        Jd = np.asarray(ca.DM(JdT)).T
+        self.structured._selector(J[p:], Jd[p:])
+        self.iJ = [int(i) for i in self.structured._iJ]
+        self.iB = [int(i) for i in self.structured._iB]
+
+    def _build(self, build: str) -> None:
+        ctl = self.ctl
+        n, r, dims = ctl.nv, ctl.r, ctl.dims
+        p, m = n - dims[-1], dims[-1]
+        ends = [int(e) for e in np.cumsum([0, *dims])]
+        sl = [slice(ends[k], ends[k + 1]) for k in range(r)]
+        iJ, iB = self.iJ, self.iB
+        t = ca.SX.sym("t")
+        zeta, x, g = (ca.SX.sym(name, n) for name in ("v", "x", "g"))
+        # KT = [A; Adot; W^T; Z^T]^T (n x 4p) and its Gram matrix Gm = KT^T KT (BLAS)
+        KT, Gm = ca.SX.sym("KT", n, 4 * p), ca.SX.sym("Gm", 4 * p, 4 * p)
+        AT, AdT, W, Z = (KT[:, j * p : (j + 1) * p] for j in range(4))
+        blk = {key: j * p for j, key in enumerate(("A", "Ad", "W", "Z"))}
+
+        def gram(a: str, b: str) -> ca.SX:  # e.g. gram("A", "W") = A W
+            return Gm[blk[a] : blk[a] + p, blk[b] : blk[b] + p]
+
+        ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
+        inputs = [t, zeta, x, g, KT, Gm]
+        self._py_refs: list[tuple[slice, Any]] = []
+        parts: list[list[ca.SX]] = [[], [], []]
+        for ref, s_, name in zip(ctl.references, sl, ctl.names, strict=True):
+            sym = trace_reference(ref, t, name)
+            if sym is None:
+                self._py_refs.append((s_, ref))
+                sym = [e[s_] for e in ext]
+            for part, expr in zip(parts, sym, strict=True):
+                part.append(expr)
+        if self._py_refs:
+            inputs += ext
+        A, Ad = AT.T, AdT.T
+        # ---- phase 1 (pre only): the p x p algebra of the levels k < r, B_r, R, references
+        # and errors, as StructuredStep._chain; handed to post as one vector K (the cut)
+        AW, AdW = gram("A", "W"), gram("Ad", "W")
+        G = 0.5 * (AW + AW.T)  # A M^-1 A^T
+        Gd = AdW + gram("A", "Z")
+        Gd = 0.5 * (Gd + Gd.T)  # its rate
+        Linv = [inv_spd(G[: ends[k + 1], : ends[k + 1]]) for k in range(r - 1)]
+        T, Td, Mbd = ca.SX.eye(p), ca.SX.zeros(p, p), ca.SX.zeros(p, p)
+        for k in range(r - 1):
+            a, b = ends[k], ends[k + 1]
+            Mbd[a:b, a:b] = Linv[k][a:b, a:b]  # Mbar_k (16)
+            if k:
+                Li = Linv[k - 1]
+                B = ca.mtimes(G[a:b, :a], Li)  # (13)
+                T[a:b, :a] = -B
+                Td[a:b, :a] = -ca.mtimes(Gd[a:b, :a] - ca.mtimes(B, Gd[:a, :a]), Li)
+        phase1 = {
+            "Gd": Gd,
+            "Gi": Linv[-1],  # G^-1
+            "T": T,
+            "Td": Td,
+            "Mbd": Mbd,
+            "R": ca.solve(A[:, iB], A[:, iJ]),  # A_B^-1 A_J
+            "x_d": ca.vertcat(*parts[0]),
+            "xdot_d": ca.vertcat(*parts[1]),
+            "xddot_d": ca.vertcat(*parts[2]),
+        }
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
+            phase1["x_tilde"] = ca.vertcat(
+                *[
+                    _column(task.error(x[sl[k]], phase1["x_d"][sl[k]]), task.dim, task.name)
+                    for k, task in enumerate(ctl.stack.tasks)
+                ]
+            )  # (10)
+        K_expr = ca.densify(ca.vertcat(*[ca.vec(X) for X in phase1.values()]))
+        K = ca.SX.sym("K", K_expr.shape[0])
+        cut: dict[str, ca.SX] = {}
+        start = 0
+        for key, X in phase1.items():
+            size = X.shape[0] * X.shape[1]
+            cut[key] = ca.reshape(K[start : start + size], X.shape[0], X.shape[1])
+            start += size
+        # ---- phase 2: from K (and the inputs, and post's products)
+        T, Td, Mbd, Gi, Gd = cut["T"], cut["Td"], cut["Mbd"], cut["Gi"], cut["Gd"]
+        R = cut["R"]
+        W_J, Z_J = W[iJ, :], Z[iJ, :]
+
+        def b_r(u: ca.SX) -> ca.SX:  # B_r u = S J^{M+} u = S M^-1 A^T G^-1 u (13)
+            return ca.mtimes(W_J, ca.mtimes(Gi, u))
+
+        def b_rT(w: ca.SX) -> ca.SX:  # B_r^T w
+            return ca.mtimes(Gi, ca.mtimes(W_J.T, w))
+
+        xd, xdd, xddd = cut["x_d"], cut["xdot_d"], cut["xddot_d"]
+        prod = _Products(n)
+        Az, Adz = ca.mtimes(A, zeta), ca.mtimes(Ad, zeta)
+        TM = ca.mtimes(T.T, Mbd)  # Jbar^-1_up = W TM (the higher levels' column blocks)
+        c = prod("CD", zeta)  # (C + D_L) zeta
+        CDW = prod("CD", W)  # (C + D_L) M^-1 A^T
+        # (17) of the levels k < r: Ji^T (C + D_L) Ji - Mbar Jbardot_up Ji, Jbardot_up = T Adot
+        # + Tdot A, so Jbardot_up Ji = (T Adot W + Tdot A W) TM
+        JbdJi = ca.mtimes(ca.mtimes(T, AdW) + ca.mtimes(Td, AW), TM)
+        H = ca.mtimes([TM.T, ca.mtimes(W.T, CDW), TM]) - ca.mtimes(Mbd, JbdJi)
+        Jbd_z = ca.mtimes(T, Adz) + ca.mtimes(Td, Az)  # Jbardot_up zeta
+        coupling_up = ca.mtimes(TM.T, ca.mtimes(W.T, c)) - ca.mtimes(Mbd, Jbd_z)
+        v_up = ca.mtimes(T, Az)
+
+        def bdot_r(u: ca.SX) -> ca.SX:  # Bdot_r u = (S M^-1 Z - B_r Gdot) G^-1 u
+            w = ca.mtimes(Gi, u)
+            return ca.mtimes(Z_J, w) - b_r(ca.mtimes(Gd, w))
+
+        def lift(u: ca.SX) -> ca.SX:  # Q u
+            y = ca.SX.zeros(n, 1)
+            y[iB] = -ca.mtimes(R, u)
+            y[iJ] = u
+            return y
+
+        def down(P: ca.SX) -> ca.SX:  # Q^T P
+            return P[iJ] - ca.mtimes(R.T, P[iB])
+
+        def mbar_r(u: ca.SX) -> ca.SX:  # (16): Mbar_r = Q^T M Q
+            return down(prod("M", lift(u)))
+
+        def h_r(u: ca.SX) -> ca.SX:  # (17): Q^T (C + D_L) Q + Mbar_r B_r (Adot Q)
+            y = lift(u)
+            return down(prod("CD", y)) + mbar_r(b_r(ca.mtimes(Ad, y)))
+
+        v_r = zeta[iJ] - b_r(Az)
+        Jbard_z = -bdot_r(Az) - b_r(Adz)  # Jbardot_r zeta
+        coupling_r = down(c) - mbar_r(Jbard_z) - h_r(v_r)
+        law = ctl.law
+        hint = "Write force() with + - * @ on terms.Mbar and terms.h, or use backend='numpy'."
+        tau = g
+        cols: dict[str, list[ca.SX]] = {k: [] for k in ("x_tilde", "xtd", "s", "F", "gamma")}
+        V: list[ca.SX] = []
+        tau_levels: list[ca.SX] = []
+        for k in range(r):
+            last = k == r - 1
+            xt = cut["x_tilde"][sl[k]]
+            xtd = (zeta[iJ] if last else Az[sl[k]]) - xdd[sl[k]]
+            Mb: Any = _Product(mbar_r, m, "Mbar_r") if last else Mbd[sl[k], sl[k]]
+            h: Any = _Product(h_r, m, "h_r") if last else H[sl[k], sl[k]]
+            if ctl.feedforward == "desired" and k > 0:  # gamma_i (23)-(24), desired motion
+                xa, xb = xdd[: ends[k]], xddd[: ends[k]]
+                if last:
+                    gamma = -(Mb @ (bdot_r(xa) + b_r(xb))) - h @ b_r(xa)
+                else:  # B_k = -T[k, <k], Bdot_k = -Tdot[k, <k]
+                    Bk, Bdk = -T[sl[k], : ends[k]], -Td[sl[k], : ends[k]]
+                    gamma = -(Mb @ (ca.mtimes(Bdk, xa) + ca.mtimes(Bk, xb))) - h @ ca.mtimes(Bk, xa)
+            else:
+                gamma = ca.SX.zeros(dims[k], 1)
+            level = LevelTerms(
+                Mbar=Mb,
+                h=h,
+                x_tilde=xt,
+                x_tilde_dot=xtd,
+                xd_dot=xdd[sl[k]],
+                xd_ddot=xddd[sl[k]],
+                gamma_d=gamma,
+                ops=CASADI,
+            )
+            what = f"law {ctl.law_name!r} at level {k + 1} ({ctl.names[k]!r})"
+            F = _column(_traced(what, hint, law.force, k, level), dims[k], what)
+            s = law.sliding_variable(k, xt, xtd)
+            V.append(_traced(what, hint, law.lyapunov, k, s, Mb, xt))
+            if last:  # Jbar_r^T w = S^T w - A^T B_r^T w
+                w = F + coupling_r
+                tau_level = -ca.mtimes(AT, b_rT(w))
+                tau_level[iJ] += w
+            else:  # Jbar_k^T w = A^T T_k^T w (Jbar_up = T A)
+                w = F + coupling_up[sl[k]] - ca.mtimes(H[sl[k], sl[k]], v_up[sl[k]])
+                tau_level = ca.mtimes(AT, ca.mtimes(T[sl[k], :].T, w))  # (19)
+            tau = tau + tau_level
+            tau_levels.append(tau_level)
+            for key, value in zip(cols, (xt, xtd, s, F, gamma), strict=True):
+                cols[key].append(value)
+        diag = ca.vertcat(xd, *(ca.vertcat(*cols[key]) for key in cols), *V, tau, g, *tau_levels)
+        checks, small = self._checks(gram, AT, W, cut, TM, m)
+        # one number that is not finite if anything is (the first of the checks)
+        checks = ca.vertcat(ca.sum1(tau) + ca.sum1(small) + ca.sum1(K), checks)
+        Y = [ca.horzcat(*prod.Y[key]) for key in ("M", "CD")]
+        P = [ca.horzcat(*prod.P[key]) for key in ("M", "CD")]
+        if ca.depends_on(ca.vertcat(ca.vec(Y[0]), ca.vec(Y[1])), ca.vertcat(*map(ca.vec, P))):
+            raise BackendError(
+                f"law {ctl.law_name!r}: projectors='structured' on the compiled backend needs "
+                "the law's products with terms.Mbar and terms.h to act on vectors that do not "
+                "depend on another such product; use backend='numpy'"
+            )
+        d = ca.densify
+        Y_pre = [ca.substitute(y, K, K_expr) for y in Y]
+        name = f"tpic_structured_{ctl.law_name}"
+        pre = ca.Function(
+            f"{name}_pre",
+            inputs,
+            ca.cse([d(K_expr), *(d(y) for y in Y_pre)]),
+            [f"i{i}" for i in range(len(inputs))],
+            ["K", "Y_M", "Y_CD"],
+        )
+        post = ca.Function(
+            f"{name}_post",
+            [*inputs, K, *P],
+            ca.cse([d(tau), d(diag), d(checks), d(small)]),
+            [*(f"i{i}" for i in range(len(inputs))), "K", "P_M", "P_CD"],
+            ["tau", "diagnostics", "checks", "small"],
+        )
+        self.symbolic = (pre, post)
+        built = compile_functions([pre, post], build, what="controller (structured)")
+        self.build = built.build
+        self._pre = BufferedFunction(built.functions[0])
+        self._kM, self._kC = prod.columns("M"), prod.columns("CD")
+        # post reads pre's inputs and its K in place, the products P_M, P_CD from NumPy
+        P_bufs = [np.zeros(n * self._kM), np.zeros(n * self._kC)]
+        self._post = BufferedFunction(
+            built.functions[1], [*self._pre.args, self._pre.res[0], *P_bufs]
+        )
+        self._CD = np.empty((n, n))
+        self._dims = (n, p, m)
+        self._layout = diagnostics_layout(ctl)
+
+    def _checks(self, gram, AT, W, cut, TM, m) -> tuple[ca.SX, ca.SX]:
+        """The sufficient Assumption-4 conditions (module doc; all > 0: the step passes) and
+        the small matrices of the exact numbers [T | Gram_up | G^-1], from the p x p blocks of
+        Gm (``gram``; no n-sized product)."""
+        ctl = self.ctl
+        policy = ctl.policy
+        lim2 = (SIGMA_MARGIN * policy.min_singular_value) ** 2
+        kappa2 = (policy.max_condition / COND_MARGIN) ** 2
+        T, Gi, R = cut["T"], cut["Gi"], cut["R"]
+        iB = self.iB
+        AAt, AW, WtW = gram("A", "A"), gram("A", "W"), gram("W", "W")
+        A_B, W_B = AT[iB, :].T, W[iB, :]
+        Gram = ca.mtimes([T, AAt, T.T])  # Jbar_up Jbar_up^T
+        ends = np.cumsum([0, *ctl.dims])
+        out = []
+        for k in range(ctl.r - 1):
+            a, b = int(ends[k]), int(ends[k + 1])
+            out.append(min_pivot(Gram[a:b, a:b] - lim2 * ca.SX.eye(b - a)))
+        R2 = ca.sumsqr(R)
+        out.append(1.0 / (1.0 + R2) - lim2)  # sigma_min(Jbar_r)^2 >= 1 / (1 + |R|_F^2)
+        # |Jbar_r|_F^2 = |S - B_r A|_F^2 = m - 2 tr(B_r A_J) + tr(B_r^T B_r A A^T), B_r = W_J Gi
+        WJtWJ = WtW - ca.mtimes(W_B.T, W_B)
+        AJWJ = AW - ca.mtimes(A_B, W_B)
+        BtB = ca.mtimes([Gi, WJtWJ, Gi])
+        frob_r = m - 2 * ca.trace(ca.mtimes(Gi, AJWJ)) + ca.trace(ca.mtimes(BtB, AAt))
+        frob = ca.trace(Gram) + frob_r
+        # |Jbar^-1|_F^2 = |W TM|_F^2 + |Q|_F^2 (Jbar^-1 = [W TM, Q])
+        frob_inv = ca.trace(ca.mtimes([TM.T, WtW, TM])) + m + R2
+        out.append(kappa2 - frob * frob_inv)  # cond(Jbar) <= |Jbar|_F |Jbar^-1|_F
+        return ca.vertcat(*out), ca.vertcat(ca.vec(T), ca.vec(Gram), ca.vec(Gi))
+
+    # ------------------------------------------------------------------ one step
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        ctl, st = self.ctl, self.structured
+        M, C, D, g = st.model_terms(q, v)
+        state = ctl.stack.evaluate(q, v)
+        n, p, _ = self._dims
+        J, Jd = state.J_all, state.Jdot_all
+        st._selector(J[p:], Jd[p:])
+        A, Ad = J[:p], Jd[:p]
+        # stage 1: the one Cholesky factor of M, W = M^-1 A^T, Z = M^-1 (Adot^T - Mdot W)
+        cM, info = _potrf(M.T, lower=1, clean=0)  # M.T: Fortran order, no copy of M
+        if info != 0:  # M not positive definite (or not finite): the literal chain says which
+            return self._fallback(t, q, v)
+        W, _ = _potrs(cM, A.T, lower=1)
+        Z, _ = _potrs(cM, Ad.T - (C + C.T) @ W, lower=1)
+        a = self._pre.args
+        a[0][0] = t
+        a[1][:] = v
+        a[2][:] = state.x_all
+        a[3][:] = g
+        K1 = np.concatenate((A, Ad, W.T, Z.T), out=a[4].reshape(4 * p, n))  # KT column-major
+        np.matmul(K1, K1.T, out=a[5].reshape(4 * p, 4 * p))  # Gm (the p x p products)
+        for sl, ref in self._py_refs:
+            sample = ref.evaluate(t)
+            a[6][sl], a[7][sl], a[8][sl] = sample.x, sample.xdot, sample.xddot
+        # stage 2: the small algebra, references, errors and law up to the products' vectors
+        self._pre()
+        _, YM, YC = self._pre.res
+        # stage 3: the products M Y_M and (C + D_L) Y_C (transposed: column-major outputs)
+        PM, PC = self._post.args[-2:]
+        np.matmul(YM.reshape(self._kM, n), M.T, out=PM.reshape(self._kM, n))
+        np.add(C, D, out=self._CD)
+        np.matmul(YC.reshape(self._kC, n), self._CD.T, out=PC.reshape(self._kC, n))
+        # stage 4: tau, the diagnostics and the Assumption-4 conditions
+        self._post()
+        tau, diag, chk, small = self._post.res
+        if not math.isfinite(chk[0]):  # NaN / inf anywhere: the literal chain names it
+            return self._fallback(t, q, v)
+        exact = None
+        if self.checks == "exact" or (self.checks == "fast" and chk[1:].min() <= 0.0):
+            exact = self._exact(K1, small)
+            if st._flagged(*exact):
+                return self._fallback(t, q, v)
+        if self.keep_diagnostics:
+            self._pending = (t, diag.copy(), K1.copy(), small.copy(), exact)
+            self._diag = None
+        else:
+            self._diag = {"t": np.array(t), "tau": tau.copy()}
+        return tau.copy()
+
+    def _exact(self, K1: np.ndarray, small: np.ndarray) -> tuple[np.ndarray, float]:
+        """sigma_min of every level and cond(Jbar), as the NumPy structured step computes them,
+        from K1 = [A; Adot; W^T; Z^T] and ``post``'s small output [T | Gram_up | G^-1]."""
+        ctl, st = self.ctl, self.structured
+        p = self._dims[1]
+        A, W = K1[:p], K1[2 * p : 3 * p].T
+        T = small[: p * p].reshape(p, p).T
+        Gram = small[p * p : 2 * p * p].reshape(p, p)
+        Gi = small[2 * p * p :].reshape(p, p).T
+        B = W[self.iJ] @ Gi  # B_r = S J^{M+}
+        ends = np.cumsum([0, *ctl.dims])
+        sig = np.empty(ctl.r)
+        for k in range(ctl.r - 1):
+            blk = Gram[ends[k] : ends[k + 1], ends[k] : ends[k + 1]]
+            sig[k] = math.sqrt(max(_eigvalsh(np.array(blk, order="F"))[0], 0.0))
+        sig[-1], cond = st._assumption4_numbers(A, A[:, st._sJ], B, T)
+        return sig, cond
+
+    def _fallback(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Redo the step with the literal chain (raises or warns as it does)."""
+        self.fallbacks += 1
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", SingularityWarning)
+            tau = self.oracle.command(t, q, v)
+        self.chain = self.oracle.chain
+        self._pending = None
+        diag = self.oracle.last
+        self._diag = diag if self.keep_diagnostics else {"t": diag["t"], "tau": diag["tau"]}
+        return tau
+
+    # ------------------------------------------------------------------ diagnostics
+    def _make_diag(self) -> dict[str, np.ndarray]:
+        if self._pending is None:  # before the first step
+            return {}
+        t, flat, K1, small, exact = self._pending
+        flat.flags.writeable = False
+        diag: dict[str, np.ndarray] = {"t": np.array(t)}
+        for key, a, b, shape in self._layout:
+            diag[key] = flat[a:b] if shape is None else flat[a:b].reshape(shape)
+        sig, cond = exact if exact is not None else self._exact(K1, small)
+        for k in range(self.ctl.r):
+            diag[f"sigma_min_{k + 1}"] = np.array(sig[k])
+        diag["sigma_min"] = np.array(sig, dtype=float)
+        diag["cond_Jbar"] = np.array(cond)
+        return diag
+
+    @property
+    def last(self) -> dict[str, np.ndarray]:
+        """The diagnostics of the last step (the keys of :attr:`StructuredStep.last`)."""
+        if self._diag is None:
+            self._diag = self._make_diag()
+        return self._diag
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return {key: np.array(val, copy=True) for key, val in self.last.items()}

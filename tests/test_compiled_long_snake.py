@@ -1,0 +1,219 @@
+"""Long snakes on the compiled backend: ``TaskPriorityController(backend="compiled",
+projectors="structured")`` (controllers._compiled_chain) is the SAME controller as the literal
+chain (controllers._numpy, ``projectors="dense"``): tau and every diagnostic to 1e-8 (relative)
+on seeded states for the three laws at n = 8, 16, 32 joints and on a 4-level stack; the same
+Assumption-4 errors and warnings (a flagged step is redone by the literal chain and counted);
+a step whose sufficient conditions fail but whose exact numbers pass is kept; clear errors.
+
+The scenes compile nothing (NumPy model terms; the task stack and the step on CasADi's virtual
+machine, ``build="function"``): the generated code is the same function.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from controllers import SingularityPolicy, SingularityWarning
+from controllers._compiled_chain import CompiledStructuredStep
+from controllers.controller import STRUCTURED_MIN_NV
+from eelume.bench.harness import _states, snake_setup
+from eelume.errors import ControllerError, SingularityError
+
+RTOL = 1e-8  # relative to the largest entry; the two paths agree to ~1e-13 (rounding only)
+LAWS = ("impedance", "sliding", "sliding_mode")
+
+
+@pytest.fixture(scope="module", params=(8, 16, 32))
+def scene(request, tmp_path_factory):
+    n = request.param
+    plant, ref, q0 = snake_setup(
+        n, tmp_path_factory.mktemp(f"snake{n}"), model_backend="numpy", build="function"
+    )
+    return ref, _states(plant.model, q0, 3, 17 + n, 10.0)
+
+
+def _pair(ref, law: str, **changes):
+    if law == "sliding_mode":  # the sliding-mode gain K_S on every level
+        changes["gains"] = [
+            {"K": g.K, "D": g.D, "lambda": 0.4, "K_S": np.full(len(g.K), 2.0)}
+            for g in ref.law.gains
+        ]
+    dense = ref.replace(law=law, **changes)
+    fast = dense.replace(backend="compiled", projectors="structured", build="function")
+    return dense, fast
+
+
+def _close(a, b) -> float:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-300))
+
+
+def _assert_same_step(dense, fast, t, q, v) -> None:
+    """tau and every diagnostic of the two controllers at (t, q, v) equal to RTOL."""
+    tau_d = dense.command(t, q, v)
+    assert _close(tau_d, fast.command(t, q, v)) < RTOL
+    dd, ds = dense.diagnostics(), fast.diagnostics()
+    assert set(dd) == set(ds)
+    for key in dd:
+        if key == "tau_g":  # g ~ 0 (neutral buoyancy): rounding, on the scale of tau
+            assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
+        else:
+            assert _close(dd[key], ds[key]) < RTOL, key
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
+    ref, states = scene
+    dense, fast = _pair(ref, law)
+    assert isinstance(fast._step, CompiledStructuredStep) and fast.projectors == "structured"
+    for t, q, v in states:
+        _assert_same_step(dense, fast, t, q, v)
+    assert fast.fallbacks == 0
+
+
+def test_feedforward_off_and_exact_checks_equal_the_literal_chain(scene):
+    ref, states = scene
+    dense, fast = _pair(ref, "sliding", feedforward="off")
+    exact = fast.replace(checks="exact")
+    for t, q, v in states:
+        tau_d = dense.command(t, q, v)
+        assert _close(tau_d, fast.command(t, q, v)) < RTOL
+        assert _close(tau_d, exact.command(t, q, v)) < RTOL
+    assert fast.fallbacks == exact.fallbacks == 0
+
+
+def test_four_levels_equal_the_literal_chain(tmp_path):
+    """EE position > EE orientation > joints 1-4 > joints 5-10: p = 10 higher rows (the
+    free-flyer and joints 1-4 are I_B), two levels k < r with B_k."""
+    from tasks import JointTask, TaskStack
+
+    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
+    m = plant.model
+    joints = [m.names[j] for j in range(2, m.njoints)]
+    tasks = [
+        *ref.stack.tasks[:2],
+        JointTask(joints[:4], name="j1"),
+        JointTask(joints[4:], name="j2"),
+    ]
+    stack = TaskStack(m, tasks, build="function")
+    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
+    refs = [*ref.references[:2], q0[7:11], q0[11:]]
+    dense, fast = _pair(ref.replace(stack=stack, gains=gains, references=refs), "sliding")
+    for t, q, v in _states(m, q0, 3, 3, 10.0):
+        _assert_same_step(dense, fast, t, q, v)
+    assert fast.fallbacks == 0
+
+
+def test_assumption4_flags_are_decided_by_the_literal_chain(scene):
+    ref, states = scene
+    t, q, v = states[0]
+    strict = SingularityPolicy(min_singular_value=5.0)  # every state violates it
+    dense, fast = _pair(ref, "sliding", singularity=strict)
+    with pytest.raises(SingularityError) as e_dense:
+        dense.command(t, q, v)
+    with pytest.raises(SingularityError) as e_fast:
+        fast.command(t, q, v)
+    assert str(e_fast.value) == str(e_dense.value) and fast.fallbacks == 1
+    warn = SingularityPolicy(action="warn", min_singular_value=5.0)
+    dense, fast = _pair(ref, "sliding", singularity=warn)
+    with pytest.warns(SingularityWarning):
+        tau_d = dense.command(t, q, v)
+    with pytest.warns(SingularityWarning):
+        tau_s = fast.command(t, q, v)
+    assert np.array_equal(tau_d, tau_s) and fast.fallbacks == 1
+    assert fast.chain is not None and set(fast.diagnostics()) == set(dense.diagnostics())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SingularityWarning)
+        ignore = SingularityPolicy(action="ignore", min_singular_value=5.0)
+        dense, fast = _pair(ref, "sliding", singularity=ignore)
+        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
+        assert fast.fallbacks == 0
+
+
+def test_inconclusive_bounds_are_decided_exactly(scene):
+    """A condition limit between the exact cond(Jbar) and the step's Frobenius bound (with the
+    margin 1e3): the sufficient test fails, the exact numbers pass, the compiled tau is kept; a
+    limit within the margin of the exact number hands the step to the literal chain (which
+    does not warn: cond is still below its limit)."""
+    ref, states = scene
+    t, q, v = states[0]
+    dense, fast = _pair(ref, "sliding")
+    dense.command(t, q, v)
+    fast.command(t, q, v)
+    cond = float(fast.diagnostics()["cond_Jbar"])
+    assert abs(cond - dense.chain.cond) < 1e-9 * cond
+    margin = fast._step._post.res[2][-1]  # (cond_lim / 1e3)^2 - bound^2, default policy
+    bound = np.sqrt((SingularityPolicy().max_condition / 1e3) ** 2 - margin)
+    assert bound > cond  # an upper bound
+    between = SingularityPolicy(max_condition=1e3 * 0.5 * (cond + bound))
+    d2, f2 = _pair(ref, "sliding", singularity=between)
+    assert _close(d2.command(t, q, v), f2.command(t, q, v)) < RTOL
+    assert f2._step._post.res[2][-1] <= 0.0 and f2.fallbacks == 0  # inconclusive, kept
+    within = SingularityPolicy(max_condition=1e3 * 0.9 * cond)
+    d3, f3 = _pair(ref, "sliding", singularity=within)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SingularityWarning)
+        assert np.array_equal(f3.command(t, q, v), d3.command(t, q, v))
+    assert f3.fallbacks == 1
+
+
+def test_non_finite_model_terms_fall_back(scene):
+    """A NaN in the model's C reaches the literal chain, which names it (StateError), on both
+    the NumPy terms and the composite terms the structured step reads."""
+    from dataclasses import replace
+
+    ref, states = scene
+    t, q, v = states[0]
+
+    class NanModel:
+        def __init__(self, inner):
+            self.inner, self.nq, self.nv = inner, inner.nq, inner.nv
+
+        def terms(self, q, v):
+            T = self.inner.terms(q, v)
+            C = T.C.copy()
+            C[0, 1] = np.nan
+            return replace(T, C=C)
+
+        def composite_terms(self, q, v):
+            M, C, D, g = self.inner.composite_terms(q, v)
+            C = C.copy()
+            C[0, 1] = np.nan
+            return M, C, D, g
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+    dense, fast = _pair(ref.replace(model=NanModel(ref.model)), "sliding")
+    with pytest.raises(Exception) as e_dense:
+        dense.command(t, q, v)
+    with pytest.raises(type(e_dense.value), match=str(e_dense.value)[:20]):
+        fast.command(t, q, v)
+    assert fast.fallbacks == 1
+
+
+def test_selection_errors_and_auto(scene):
+    ref, _ = scene
+    with pytest.raises(ControllerError, match="whole_step=False"):
+        ref.replace(backend="compiled", projectors="structured", whole_step=False)
+    with pytest.raises(ControllerError, match="feedforward='actual'"):
+        ref.replace(backend="compiled", projectors="structured", feedforward="actual")
+    auto = ref.replace(backend="compiled", projectors="auto", build="function")
+    want = "structured" if ref.nv >= STRUCTURED_MIN_NV else "dense"
+    assert auto.projectors == want
+    assert isinstance(auto._step, CompiledStructuredStep) == (want == "structured")
+    _, fast = _pair(ref, "sliding")
+    assert fast.build == "function" and fast.fusion().function is None
+    assert "structured" in fast.fusion().reason
+
+
+def test_diagnostics_off_keeps_t_and_tau(scene):
+    ref, states = scene
+    dense, fast = _pair(ref, "sliding", diagnostics=False)
+    t, q, v = states[0]
+    tau = fast.command(t, q, v)
+    assert _close(dense.command(t, q, v), tau) < RTOL
+    assert set(fast.diagnostics()) == {"t", "tau"}
