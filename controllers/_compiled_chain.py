@@ -134,11 +134,18 @@ class CompiledStructuredStep:
 
     # ------------------------------------------------------------------ construction
     def _fix_selector(self) -> None:
-        """I_J and I_B from the last level's Jacobian (constant for a JointTask), evaluated
-        once on the stack's symbolic function."""
+        """I_J and I_B from the last level's Jacobian, evaluated once on the stack's symbolic
+        function; where its rows of J and Jdot do not depend on (q, v) (a JointTask) the
+        selector is proven constant and not checked again at every step."""
         ctl = self.ctl
         f = ctl.stack.symbolic
         n, p = ctl.nv, ctl.nv - ctl.dims[-1]
+        q, v = ca.SX.sym("q", f.size1_in(0)), ca.SX.sym("v", n)
+        _, JT, JdT, _ = f.call([q, v])
+        qv = ca.vertcat(q, v)
+        self._check_selector = bool(
+            ca.depends_on(ca.vec(JT[:, p:]), qv) or ca.depends_on(ca.vec(JdT[:, p:]), qv)
+        )
         _, JT, JdT, _ = f(np.zeros(f.size1_in(0)), np.zeros(n))
         J = np.asarray(ca.DM(JT)).T
         Jd = np.asarray(ca.DM(JdT)).T
@@ -343,15 +350,29 @@ class CompiledStructuredStep:
             [*(f"i{i}" for i in range(len(inputs))), "K", "P_M", "P_CD"],
             ["tau", "diagnostics", "checks", "small"],
         )
+        # stage 0: the task stack's own symbolic function, in the same library: its outputs
+        # are read in place (x is pre's input buffer), no copy and no per-task views
+        qs, vs = ca.SX.sym("q", ctl.nq), ca.SX.sym("v", n)
+        xs, JTs, JdTs, _ = ctl.stack.symbolic.call([qs, vs])
+        tasks = ca.Function(
+            f"{name}_tasks",
+            [qs, vs],
+            ca.cse([d(xs), d(JTs), d(JdTs)]),
+            ["q", "v"],
+            ["x", "J_T", "Jdot_T"],
+        )
         self.symbolic = (pre, post)
-        built = compile_functions([pre, post], build, what="controller (structured)")
+        built = compile_functions([tasks, pre, post], build, what="controller (structured)")
         self.build = built.build
-        self._pre = BufferedFunction(built.functions[0])
+        self._tasks = BufferedFunction(built.functions[0])
+        pre_args = [np.zeros(pre.nnz_in(i)) for i in range(pre.n_in())]
+        pre_args[1], pre_args[2] = self._tasks.args[1], self._tasks.res[0]  # v, x in place
+        self._pre = BufferedFunction(built.functions[1], pre_args)
         self._kM, self._kC = prod.columns("M"), prod.columns("CD")
         # post reads pre's inputs and its K in place, the products P_M, P_CD from NumPy
         P_bufs = [np.zeros(n * self._kM), np.zeros(n * self._kC)]
         self._post = BufferedFunction(
-            built.functions[1], [*self._pre.args, self._pre.res[0], *P_bufs]
+            built.functions[2], [*self._pre.args, self._pre.res[0], *P_bufs]
         )
         self._CD = np.empty((n, n))
         self._dims = (n, p, m)
@@ -392,10 +413,15 @@ class CompiledStructuredStep:
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         ctl, st = self.ctl, self.structured
         M, C, D, g = st.model_terms(q, v)
-        state = ctl.stack.evaluate(q, v)
+        ctl.stack.check_unit_norms(q)  # as stack.evaluate (the rest: ctl.command)
+        s0 = self._tasks
+        s0.args[0][:] = q
+        s0.args[1][:] = v  # also pre's zeta
+        s0()  # x (pre's input), J, Jdot of the stack
         n, p, _ = self._dims
-        J, Jd = state.J_all, state.Jdot_all
-        st._selector(J[p:], Jd[p:])
+        J, Jd = s0.res[1].reshape(n, n), s0.res[2].reshape(n, n)  # row-major J = J_T
+        if self._check_selector:  # a last level whose J may change: checked (StructuredStep)
+            st._selector(J[p:], Jd[p:])
         A, Ad = J[:p], Jd[:p]
         # stage 1: the one Cholesky factor of M, W = M^-1 A^T, Z = M^-1 (Adot^T - Mdot W)
         cM, info = _potrf(M.T, lower=1, clean=0)  # M.T: Fortran order, no copy of M
@@ -405,8 +431,6 @@ class CompiledStructuredStep:
         Z, _ = _potrs(cM, Ad.T - (C + C.T) @ W, lower=1)
         a = self._pre.args
         a[0][0] = t
-        a[1][:] = v
-        a[2][:] = state.x_all
         a[3][:] = g
         K1 = np.concatenate((A, Ad, W.T, Z.T), out=a[4].reshape(4 * p, n))  # KT column-major
         np.matmul(K1, K1.T, out=a[5].reshape(4 * p, 4 * p))  # Gm (the p x p products)

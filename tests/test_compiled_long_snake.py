@@ -208,6 +208,8 @@ def test_selection_errors_and_auto(scene):
     _, fast = _pair(ref, "sliding")
     assert fast.build == "function" and fast.fusion().function is None
     assert "structured" in fast.fusion().reason
+    # the JointTask's rows of J and Jdot do not depend on (q, v): proven once, not re-checked
+    assert fast._step._check_selector is False
 
 
 def test_diagnostics_off_keeps_t_and_tau(scene):
