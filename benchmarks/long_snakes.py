@@ -219,9 +219,9 @@ def plot(result: dict, out: Path) -> Path:
         ax.loglog(n, y_last * (n / n[-1]) ** p, "k" + style, lw=0.8, label=f"O(n^{p})")
     last = rows[-1]
     ax.set_title(
-        f"Controller step vs joints (median; band min..p95); at n = {int(n[-1])}: "
-        f"{fastest} {last['ratio']:.1f}x the reference "
-        f"(CPU time {last.get('ratio_cpu', float('nan')):.1f}x)",
+        f"Controller step vs joints (median, band min..p95); n = {int(n[-1])}: "
+        f"{fastest.replace('_', ' ')} {last['ratio']:.1f}x the reference "
+        f"(CPU {last.get('ratio_cpu', float('nan')):.1f}x)",
         fontsize=8,
     )
     ax.set_xlabel("joints n (Eelume-like snake, nv = n + 6)")

@@ -61,7 +61,7 @@ __all__ = ["BACKENDS", "TaskPriorityController"]
 
 #: The implementations of the controller step (the ``backend`` argument).
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
-#: How the NumPy backend evaluates the projector chain (the ``projectors`` argument).
+#: How the projector chain is evaluated (the ``projectors`` argument).
 PROJECTORS: tuple[str, ...] = ("dense", "structured", "auto")
 #: ``projectors="auto"`` takes the structured chain from this many degrees of freedom on.
 STRUCTURED_MIN_NV = 20
@@ -105,13 +105,16 @@ class TaskPriorityController:
         whole_step: compiled backend only; ``False`` compiles the model terms and the tasks
             and runs the same chain and law in NumPy (for large n, where the generated code of
             the whole step is too big to compile).
-        projectors: NumPy backend only: ``"dense"`` (default) the literal chain of
-            :class:`~controllers.projectors.ProjectorChain`; ``"structured"`` the same
-            equations in O(n^2) per level for a stack whose last level is a
-            :class:`tasks.JointTask` (:mod:`controllers._chain`, long snakes; same checks, a
-            flagged step redone by the literal chain); ``"auto"``: structured when the stack
-            allows it and nv >= ``STRUCTURED_MIN_NV``, else dense. The choice is
-            ``self.projectors``.
+        projectors: ``"dense"`` (default) the literal chain of
+            :class:`~controllers.projectors.ProjectorChain` (NumPy backend) or the compiled
+            backend's whole step; ``"structured"`` the same equations in O(n^2) per level for a
+            stack whose last level is a :class:`tasks.JointTask` (long snakes; same checks, a
+            flagged step redone by the literal chain): on the NumPy backend
+            :mod:`controllers._chain`, on the compiled backend :mod:`controllers._compiled_chain`
+            (the model's ``composite_terms`` and LAPACK/BLAS around two compiled calls; the
+            stack must offer ``symbolic``, the model need not; not with ``whole_step=False``);
+            ``"auto"``: structured when the stack allows it and nv >= ``STRUCTURED_MIN_NV``,
+            else dense. The choice is ``self.projectors``.
 
     Raises ControllerError at construction for Assumption 2 (sum m_i != nv), an unknown law,
     feedforward, backend or option, invalid gains (naming level and gain) or references

@@ -219,3 +219,30 @@ def test_diagnostics_off_keeps_t_and_tau(scene):
     tau = fast.command(t, q, v)
     assert _close(dense.command(t, q, v), tau) < RTOL
     assert set(fast.diagnostics()) == {"t", "tau"}
+
+
+@pytest.mark.parametrize("kind", ("transpose", "nested"))
+def test_laws_it_cannot_take_are_refused_by_name(scene, monkeypatch, kind):
+    """The last level's Mbar and h are operators (products with vectors only): a law that
+    transposes Mbar, or applies Mbar to a product with h, raises BackendError naming the law;
+    the NumPy structured step takes it."""
+    from controllers.laws import LAWS, SlidingLaw
+    from eelume.errors import BackendError
+
+    class Odd(SlidingLaw):
+        name = "odd"
+
+        def force(self, k, terms):
+            F = super().force(k, terms)
+            if kind == "transpose":
+                return F + 1e-3 * (terms.Mbar.T @ terms.x_tilde)
+            return F + 1e-3 * (terms.Mbar @ (terms.h @ terms.x_tilde))
+
+    monkeypatch.setitem(LAWS, "odd", Odd)
+    ref, states = scene
+    dense = ref.replace(law="odd")
+    with pytest.raises(BackendError, match="odd"):
+        dense.replace(backend="compiled", projectors="structured", build="function")
+    t, q, v = states[0]
+    numpy_structured = dense.replace(projectors="structured")
+    assert _close(dense.command(t, q, v), numpy_structured.command(t, q, v)) < RTOL
