@@ -60,7 +60,7 @@ from eelume.errors import ControllerError, ShapeError
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
-__all__ = ["StructuredStep", "structured_support"]
+__all__ = ["LazyDiagnostics", "StructuredStep", "structured_support"]
 
 #: a step is handed to the literal chain when sigma_min_i < SIGMA_MARGIN * sigma_lim ...
 SIGMA_MARGIN = 2.0
@@ -154,7 +154,27 @@ def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     return lam
 
 
-class StructuredStep:
+class LazyDiagnostics:
+    """``last`` and ``diagnostics()`` of a step that makes its diagnostics dictionary on the
+    first request after a step (``_diag`` None; ``_make_diag`` builds it)."""
+
+    _diag: dict[str, np.ndarray] | None
+
+    def _make_diag(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    @property
+    def last(self) -> dict[str, np.ndarray]:
+        """The diagnostics of the last step (the keys of :attr:`NumpyStep.last`)."""
+        if self._diag is None:
+            self._diag = self._make_diag()
+        return self._diag
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        return {key: np.array(val, copy=True) for key, val in self.last.items()}
+
+
+class StructuredStep(LazyDiagnostics):
     """tau of (19)-(20) at (t, q, v), the chain in O(n^2) per level (module doc)."""
 
     def __init__(self, ctl: TaskPriorityController) -> None:
@@ -460,13 +480,3 @@ class StructuredStep:
         diag["tau"] = last["tau"]
         diag["tau_g"] = last["g"]  # tau = tau_g + sum_i tau_level_i
         return diag
-
-    @property
-    def last(self) -> dict[str, np.ndarray]:
-        """The diagnostics of the last step (as :attr:`NumpyStep.last`)."""
-        if self._diag is None:
-            self._diag = self._make_diag()
-        return self._diag
-
-    def diagnostics(self) -> dict[str, np.ndarray]:
-        return {key: np.array(val, copy=True) for key, val in self.last.items()}

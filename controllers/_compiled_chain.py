@@ -50,7 +50,15 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from controllers._chain import COND_MARGIN, SIGMA_MARGIN, StructuredStep, _eigvalsh, _potrf, _potrs
+from controllers._chain import (
+    COND_MARGIN,
+    SIGMA_MARGIN,
+    LazyDiagnostics,
+    StructuredStep,
+    _eigvalsh,
+    _potrf,
+    _potrs,
+)
 from controllers._compiled import (
     _column,
     _traced,
@@ -59,7 +67,7 @@ from controllers._compiled import (
     trace_reference,
 )
 from controllers.laws import LevelTerms
-from controllers.projectors import ProjectorChain, SingularityWarning
+from controllers.projectors import ProjectorChain
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import BackendError
 from eelume.ops import CASADI
@@ -107,7 +115,7 @@ class _Products:
         return sum(int(Y.shape[1]) for Y in self.Y[which])
 
 
-class CompiledStructuredStep:
+class CompiledStructuredStep(LazyDiagnostics):
     """tau of (19)-(20) at (t, q, v): the structured chain with its algebra, references, errors,
     law and checks compiled (module doc)."""
 
@@ -123,7 +131,6 @@ class CompiledStructuredStep:
         self.structured = StructuredStep(ctl)  # selector, model terms, exact Assumption 4
         self.oracle = self.structured.oracle  # the literal chain: decides flagged steps
         self.chain: ProjectorChain | None = None  # the literal chain's, after a fallback
-        self.fallbacks = 0
         self.checks = "off" if ctl.policy.action == "ignore" else checks
         self.keep_diagnostics = bool(diagnostics)
         self._diag: dict[str, np.ndarray] | None = {}
@@ -480,14 +487,16 @@ class CompiledStructuredStep:
         sig[-1], cond = st._assumption4_numbers(A, A[:, st._sJ], B, T)
         return sig, cond
 
+    @property
+    def fallbacks(self) -> int:
+        """Steps redone by the literal chain (counted by the NumPy structured step's)."""
+        return self.structured.fallbacks
+
     def _fallback(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Redo the step with the literal chain (raises or warns as it does)."""
-        self.fallbacks += 1
-        with warnings.catch_warnings():
-            warnings.simplefilter("always", SingularityWarning)
-            tau = self.oracle.command(t, q, v)
-        self.chain = self.oracle.chain
         self._pending = None
+        tau = self.structured._fallback(t, q, v)
+        self.chain = self.structured.chain
         diag = self.oracle.last
         self._diag = diag if self.keep_diagnostics else {"t": diag["t"], "tau": diag["tau"]}
         return tau
@@ -507,13 +516,3 @@ class CompiledStructuredStep:
         diag["sigma_min"] = np.array(sig, dtype=float)
         diag["cond_Jbar"] = np.array(cond)
         return diag
-
-    @property
-    def last(self) -> dict[str, np.ndarray]:
-        """The diagnostics of the last step (the keys of :attr:`StructuredStep.last`)."""
-        if self._diag is None:
-            self._diag = self._make_diag()
-        return self._diag
-
-    def diagnostics(self) -> dict[str, np.ndarray]:
-        return {key: np.array(val, copy=True) for key, val in self.last.items()}

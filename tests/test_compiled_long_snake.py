@@ -1,9 +1,10 @@
 """Long snakes on the compiled backend: ``TaskPriorityController(backend="compiled",
 projectors="structured")`` (controllers._compiled_chain) is the SAME controller as the literal
 chain (controllers._numpy, ``projectors="dense"``): tau and every diagnostic to 1e-8 (relative)
-on seeded states for the three laws at n = 8, 16, 32 joints and on a 4-level stack; the same
-Assumption-4 errors and warnings (a flagged step is redone by the literal chain and counted);
-a step whose sufficient conditions fail but whose exact numbers pass is kept; clear errors.
+on seeded states for the three laws at n = 8, 16, 32 joints and on a 4-level stack; a step whose
+sufficient Assumption-4 conditions fail but whose exact numbers pass is kept, one within the
+margin is the literal chain's; NaN terms fall back; clear errors. The same Assumption-4 errors
+and warnings as the literal chain: tests/test_long_snake.py (both backends).
 
 The scenes compile nothing (NumPy model terms; the task stack and the step on CasADi's virtual
 machine, ``build="function"``): the generated code is the same function.
@@ -15,15 +16,14 @@ import warnings
 
 import numpy as np
 import pytest
+from test_long_snake import LAWS, RTOL, _close, assert_same_step, four_level_scene
+from test_long_snake import _pair as structured_pair
 
 from controllers import SingularityPolicy, SingularityWarning
 from controllers._compiled_chain import CompiledStructuredStep
 from controllers.controller import STRUCTURED_MIN_NV
 from eelume.bench.harness import _states, snake_setup
-from eelume.errors import ControllerError, SingularityError
-
-RTOL = 1e-8  # relative to the largest entry; the two paths agree to ~1e-13 (rounding only)
-LAWS = ("impedance", "sliding", "sliding_mode")
+from eelume.errors import ControllerError
 
 
 @pytest.fixture(scope="module", params=(8, 16, 32))
@@ -36,32 +36,8 @@ def scene(request, tmp_path_factory):
 
 
 def _pair(ref, law: str, **changes):
-    if law == "sliding_mode":  # the sliding-mode gain K_S on every level
-        changes["gains"] = [
-            {"K": g.K, "D": g.D, "lambda": 0.4, "K_S": np.full(len(g.K), 2.0)}
-            for g in ref.law.gains
-        ]
-    dense = ref.replace(law=law, **changes)
-    fast = dense.replace(backend="compiled", projectors="structured", build="function")
-    return dense, fast
-
-
-def _close(a, b) -> float:
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-300))
-
-
-def _assert_same_step(dense, fast, t, q, v) -> None:
-    """tau and every diagnostic of the two controllers at (t, q, v) equal to RTOL."""
-    tau_d = dense.command(t, q, v)
-    assert _close(tau_d, fast.command(t, q, v)) < RTOL
-    dd, ds = dense.diagnostics(), fast.diagnostics()
-    assert set(dd) == set(ds)
-    for key in dd:
-        if key == "tau_g":  # g ~ 0 (neutral buoyancy): rounding, on the scale of tau
-            assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
-        else:
-            assert _close(dd[key], ds[key]) < RTOL, key
+    """The literal chain and the compiled structured step of the same configuration."""
+    return structured_pair(ref, law, "compiled", **changes)
 
 
 @pytest.mark.parametrize("law", LAWS)
@@ -70,7 +46,7 @@ def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
     dense, fast = _pair(ref, law)
     assert isinstance(fast._step, CompiledStructuredStep) and fast.projectors == "structured"
     for t, q, v in states:
-        _assert_same_step(dense, fast, t, q, v)
+        assert_same_step(dense, fast, t, q, v)
     assert fast.fallbacks == 0
 
 
@@ -86,51 +62,13 @@ def test_feedforward_off_and_exact_checks_equal_the_literal_chain(scene):
 
 
 def test_four_levels_equal_the_literal_chain(tmp_path):
-    """EE position > EE orientation > joints 1-4 > joints 5-10: p = 10 higher rows (the
-    free-flyer and joints 1-4 are I_B), two levels k < r with B_k."""
-    from tasks import JointTask, TaskStack
-
-    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
-    m = plant.model
-    joints = [m.names[j] for j in range(2, m.njoints)]
-    tasks = [
-        *ref.stack.tasks[:2],
-        JointTask(joints[:4], name="j1"),
-        JointTask(joints[4:], name="j2"),
-    ]
-    stack = TaskStack(m, tasks, build="function")
-    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
-    refs = [*ref.references[:2], q0[7:11], q0[11:]]
-    dense, fast = _pair(ref.replace(stack=stack, gains=gains, references=refs), "sliding")
-    for t, q, v in _states(m, q0, 3, 3, 10.0):
-        _assert_same_step(dense, fast, t, q, v)
+    """EE position > EE orientation > joints 1-4 > joints 5-10 (test_long_snake's
+    four_level_scene): p = 10 higher rows, two levels k < r with B_k."""
+    dense, states = four_level_scene(tmp_path)
+    fast = dense.replace(backend="compiled", projectors="structured", build="function")
+    for t, q, v in states:
+        assert_same_step(dense, fast, t, q, v)
     assert fast.fallbacks == 0
-
-
-def test_assumption4_flags_are_decided_by_the_literal_chain(scene):
-    ref, states = scene
-    t, q, v = states[0]
-    strict = SingularityPolicy(min_singular_value=5.0)  # every state violates it
-    dense, fast = _pair(ref, "sliding", singularity=strict)
-    with pytest.raises(SingularityError) as e_dense:
-        dense.command(t, q, v)
-    with pytest.raises(SingularityError) as e_fast:
-        fast.command(t, q, v)
-    assert str(e_fast.value) == str(e_dense.value) and fast.fallbacks == 1
-    warn = SingularityPolicy(action="warn", min_singular_value=5.0)
-    dense, fast = _pair(ref, "sliding", singularity=warn)
-    with pytest.warns(SingularityWarning):
-        tau_d = dense.command(t, q, v)
-    with pytest.warns(SingularityWarning):
-        tau_s = fast.command(t, q, v)
-    assert np.array_equal(tau_d, tau_s) and fast.fallbacks == 1
-    assert fast.chain is not None and set(fast.diagnostics()) == set(dense.diagnostics())
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", SingularityWarning)
-        ignore = SingularityPolicy(action="ignore", min_singular_value=5.0)
-        dense, fast = _pair(ref, "sliding", singularity=ignore)
-        assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
-        assert fast.fallbacks == 0
 
 
 def test_inconclusive_bounds_are_decided_exactly(scene):

@@ -36,14 +36,17 @@ def scene(request, tmp_path_factory):
     return ref, states
 
 
-def _pair(ref, law: str, **changes):
+def _pair(ref, law: str, backend: str = "numpy", **changes):
+    """(the literal chain, the structured step on ``backend``) of the same configuration
+    (the compiled one on CasADi's virtual machine: tests/test_compiled_long_snake.py)."""
     if law == "sliding_mode":  # the sliding-mode gain K_S on every level
         changes["gains"] = [
             {"K": g.K, "D": g.D, "lambda": 0.4, "K_S": np.full(len(g.K), 2.0)}
             for g in ref.law.gains
         ]
     dense = ref.replace(law=law, **changes)
-    return dense, dense.replace(projectors="structured")
+    extra = {"backend": "compiled", "build": "function"} if backend == "compiled" else {}
+    return dense, dense.replace(projectors="structured", **extra)
 
 
 def _close(a, b) -> float:
@@ -67,22 +70,48 @@ def _assert_composite_equals_terms(vm, composite_model, seed: int) -> None:
         assert np.abs(T.g - g).max() < 1e-13 * np.abs(T.M).max()
 
 
+def assert_same_step(dense, fast, t, q, v) -> None:
+    """tau and every diagnostic of the two controllers at (t, q, v) equal to RTOL (the same
+    keys; tau_g on the scale of tau: g ~ 0 by neutral buoyancy, its difference is rounding)."""
+    tau_d = dense.command(t, q, v)
+    assert _close(tau_d, fast.command(t, q, v)) < RTOL
+    dd, ds = dense.diagnostics(), fast.diagnostics()
+    assert set(dd) == set(ds)
+    for key in dd:
+        if key == "tau_g":
+            assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
+        else:
+            assert _close(dd[key], ds[key]) < RTOL, key
+
+
+def four_level_scene(tmp_path):
+    """(the literal-chain controller, 3 seeded states) of a stack with two joint levels: EE
+    position > EE orientation > joints 1-4 > joints 5-10 of a 10-joint snake (p = 10 higher
+    rows: the free-flyer and joints 1-4 are I_B; two levels k < r with B_k)."""
+    from tasks import JointTask, TaskStack
+
+    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
+    m = plant.model
+    joints = [m.names[j] for j in range(2, m.njoints)]
+    tasks = [
+        *ref.stack.tasks[:2],
+        JointTask(joints[:4], name="j1"),
+        JointTask(joints[4:], name="j2"),
+    ]
+    stack = TaskStack(m, tasks, build="function")
+    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
+    refs = [*ref.references[:2], q0[7:11], q0[11:]]
+    dense = ref.replace(stack=stack, gains=gains, references=refs)
+    return dense, _states(m, q0, 3, 3, 10.0)
+
+
 @pytest.mark.parametrize("law", LAWS)
 def test_tau_and_diagnostics_equal_the_literal_chain(scene, law):
     ref, states = scene
     dense, fast = _pair(ref, law)
     assert (dense.projectors, fast.projectors) == ("dense", "structured")
     for t, q, v in states:
-        tau_d = dense.command(t, q, v)
-        tau_s = fast.command(t, q, v)
-        assert _close(tau_d, tau_s) < RTOL
-        dd, ds = dense.diagnostics(), fast.diagnostics()
-        assert set(dd) == set(ds)
-        for key in dd:
-            if key == "tau_g":  # g ~ 0 (neutral buoyancy): rounding, on the scale of tau
-                assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
-            else:
-                assert _close(dd[key], ds[key]) < RTOL, key
+        assert_same_step(dense, fast, t, q, v)
     assert fast.fallbacks == 0
 
 
@@ -129,27 +158,31 @@ def test_dynamic_consistency_and_strict_priority(scene):
                 assert np.linalg.norm(S.J[j] @ acc) <= 1e-10 * scale * np.linalg.norm(S.J[j])
 
 
-def test_assumption4_flags_are_decided_by_the_literal_chain(scene):
+@pytest.mark.parametrize("backend", ("numpy", "compiled"))
+def test_assumption4_flags_are_decided_by_the_literal_chain(scene, backend):
+    """On both backends' structured steps: the literal chain's error, warning and tau for a
+    flagged step (counted in ``fallbacks``), nothing flagged with action="ignore"."""
     ref, states = scene
     t, q, v = states[0]
     strict = SingularityPolicy(min_singular_value=5.0)  # every state violates it
-    dense, fast = _pair(ref, "sliding", singularity=strict)
+    dense, fast = _pair(ref, "sliding", backend, singularity=strict)
     with pytest.raises(SingularityError) as e_dense:
         dense.command(t, q, v)
     with pytest.raises(SingularityError) as e_fast:
         fast.command(t, q, v)
-    assert str(e_fast.value) == str(e_dense.value)
+    assert str(e_fast.value) == str(e_dense.value) and fast.fallbacks == 1
     warn = SingularityPolicy(action="warn", min_singular_value=5.0)
-    dense, fast = _pair(ref, "sliding", singularity=warn)
+    dense, fast = _pair(ref, "sliding", backend, singularity=warn)
     with pytest.warns(SingularityWarning):
         tau_d = dense.command(t, q, v)
     with pytest.warns(SingularityWarning):
         tau_s = fast.command(t, q, v)
     assert np.array_equal(tau_d, tau_s) and fast.fallbacks == 1
+    assert fast.chain is not None and set(fast.diagnostics()) == set(dense.diagnostics())
     with warnings.catch_warnings():
         warnings.simplefilter("error", SingularityWarning)
         ignore = SingularityPolicy(action="ignore", min_singular_value=5.0)
-        dense, fast = _pair(ref, "sliding", singularity=ignore)
+        dense, fast = _pair(ref, "sliding", backend, singularity=ignore)
         assert _close(dense.command(t, q, v), fast.command(t, q, v)) < RTOL
         assert fast.fallbacks == 0
 
@@ -191,33 +224,12 @@ def test_the_selector_is_checked_on_every_step(scene):
 
 
 def test_four_levels_equal_the_literal_chain(tmp_path):
-    """A stack with two joint levels (EE position > EE orientation > joints 1-4 > joints 5-10):
-    p = 10 higher rows (the free-flyer and joints 1-4 are I_B), two levels k < r with B_k; tau
-    and every diagnostic equal to the literal chain."""
-    from tasks import JointTask, TaskStack
-
-    plant, ref, q0 = snake_setup(10, tmp_path, model_backend="numpy", build="function")
-    m = plant.model
-    joints = [m.names[j] for j in range(2, m.njoints)]
-    tasks = [
-        *ref.stack.tasks[:2],
-        JointTask(joints[:4], name="j1"),
-        JointTask(joints[4:], name="j2"),
-    ]
-    stack = TaskStack(m, tasks, build="function")
-    gains = [{"K": np.full(d, 10.0), "D": np.full(d, 5.0), "lambda": 0.4} for d in (3, 3, 4, 6)]
-    refs = [*ref.references[:2], q0[7:11], q0[11:]]
-    dense = ref.replace(stack=stack, gains=gains, references=refs)
+    """The 4-level stack (four_level_scene): tau and every diagnostic equal to the literal
+    chain."""
+    dense, states = four_level_scene(tmp_path)
     fast = dense.replace(projectors="structured")
-    for t, q, v in _states(m, q0, 3, 3, 10.0):
-        tau_d = dense.command(t, q, v)
-        assert _close(tau_d, fast.command(t, q, v)) < RTOL
-        dd, ds = dense.diagnostics(), fast.diagnostics()
-        for key in dd:
-            if key == "tau_g":
-                assert np.abs(dd[key] - ds[key]).max() < RTOL * np.abs(tau_d).max()
-            else:
-                assert _close(dd[key], ds[key]) < RTOL, key
+    for t, q, v in states:
+        assert_same_step(dense, fast, t, q, v)
     assert fast.fallbacks == 0
 
 
