@@ -6,9 +6,11 @@ The SAME equations as :class:`controllers._chain.StructuredStep` (its module doc
 level a selector S of the joints I_J, A = J^aug_{r-1} the p higher rows, Q = [-A_B^-1 A_J; I]),
 evaluated in four stages per step, each where it is fastest at n = 70:
 
-1. NumPy/LAPACK: the model's M, C, D_L, g (``composite_terms``), the task stack (its own compiled
-   call), one Cholesky factor of M (n^3/3 flops, the only cubic term), W = M^-1 A^T and
-   Z = M^-1 (Adot^T - Mdot W) (Mdot = C + C^T): three LAPACK calls on p columns.
+1. The model's M, C, D_L, g (``composite_terms``); the task stack's x, J, Jdot (its symbolic
+   function compiled into this step's library and read in place); NumPy/LAPACK: one Cholesky
+   factor of M (n^3/3 flops, the only cubic term), W = M^-1 A^T and Z = M^-1 (Adot^T - Mdot W)
+   (Mdot = C + C^T), and in one BLAS call the Gram matrix of [A; Adot; W^T; Z^T], which holds
+   every p x p product the chain needs (G = A W, Gdot = Adot W + A Z, A A^T, W^T W).
 2. Compiled (``pre``): everything of size p x p, p x n or m x p -- G = A W, Gdot = Adot W + A Z,
    the levels k < r (B_k, Bdot_k (13), Mbar_k (16), T), B_r, Bdot_r, R = A_B^-1 A_J -- the
    references, the task errors and the LAW, traced once (the same ``force``, ``error`` and
@@ -24,8 +26,15 @@ evaluated in four stages per step, each where it is fastest at n = 70:
 4. Compiled (``post``, same inputs plus the products): tau (19)-(20), the diagnostics block of
    the compiled backend and the Assumption-4 tests.
 
-Both compiled functions are built together into one library (:mod:`eelume.codegen`); their code
-is O(n p) in size (no n x n or m x m matrix is an SX expression).
+The three compiled functions (tasks, ``pre``, ``post``) are built together into one library
+(:mod:`eelume.codegen`); the code of ``pre`` and ``post`` is O(n p) in size (no n x n or m x m
+matrix is an SX expression; 25 k + 33 k instructions at n = 64). ``post`` reads ``pre``'s inputs
+and its vector K of the p x p quantities in place (nothing is computed twice). A law that uses
+the last level's Mbar or h otherwise than ``@ u``, or applies one to a product with the other,
+is refused (BackendError naming it; the NumPy structured step takes it). The last level's
+selector is proven constant once (its rows of J and Jdot do not depend on (q, v)), else
+checked every step as by the NumPy structured step. Speed: benchmarks/README.md, "Long snakes"
+(run 5: 194 us at n = 64, 10.6x the NumPy reference).
 
 Assumption 4, with the same margins as the NumPy structured step (a step whose sigma_min_i <
 2 sigma_lim or cond(Jbar) > cond_lim / 1e3 is redone by the literal chain, ``fallbacks``), in
