@@ -184,3 +184,30 @@ def test_laws_it_cannot_take_are_refused_by_name(scene, monkeypatch, kind):
     t, q, v = states[0]
     numpy_structured = dense.replace(projectors="structured")
     assert _close(dense.command(t, q, v), numpy_structured.command(t, q, v)) < RTOL
+
+
+def test_references_sampled_in_python(scene):
+    """A callable reference (not traceable) for the joints and the orientation: sampled in
+    Python at every step and written into the compiled call's inputs; the same tau and
+    diagnostics as the literal chain, with the feedforward of the higher level's motion."""
+    ref, states = scene
+    m = ref.dims[-1]
+    q_ref = np.asarray(ref.references[-1].evaluate(0.0).x)
+
+    def joints(t):
+        w = np.linspace(0.5, 1.5, m)
+        return q_ref + 0.1 * np.sin(w * t), 0.1 * w * np.cos(w * t), -0.1 * w**2 * np.sin(w * t)
+
+    def orientation(t):
+        return (
+            0.05 * np.sin([t, 2 * t, 3 * t]),
+            0.05 * np.array([1.0, 2.0, 3.0]) * np.cos([t, 2 * t, 3 * t]),
+            -0.05 * np.array([1.0, 4.0, 9.0]) * np.sin([t, 2 * t, 3 * t]),
+        )
+
+    refs = [ref.references[0], orientation, joints]
+    dense, fast = _pair(ref, "sliding", references=refs)
+    assert len(fast._step._py_refs) == 2
+    for t, q, v in states:
+        assert_same_step(dense, fast, t, q, v)
+    assert fast.fallbacks == 0
