@@ -28,7 +28,7 @@ evaluated in four stages per step, each where it is fastest at n = 70:
 
 The three compiled functions (tasks, ``pre``, ``post``) are built together into one library
 (:mod:`eelume.codegen`); the code of ``pre`` and ``post`` is O(n p) in size (no n x n or m x m
-matrix is an SX expression; 25 k + 33 k instructions at n = 64). ``post`` reads ``pre``'s inputs
+matrix is an SX expression; 24.5 k + 28.5 k instructions at n = 64). ``post`` reads ``pre``'s inputs
 and its vector K of the p x p quantities in place (nothing is computed twice). A law that uses
 the last level's Mbar or h otherwise than ``@ u``, or applies one to a product with the other,
 is refused (BackendError naming it; the NumPy structured step takes it). The last level's
@@ -281,16 +281,24 @@ class CompiledStructuredStep(LazyDiagnostics):
         def down(P: ca.SX) -> ca.SX:  # Q^T P
             return P[iJ] - ca.mtimes(R.T, P[iB])
 
-        def mbar_r(u: ca.SX) -> ca.SX:  # (16): Mbar_r = Q^T M Q
-            return down(prod("M", lift(u)))
+        def mbar_h(u: ca.SX, w: ca.SX | None = None, extra: ca.SX | None = None) -> ca.SX:
+            """Mbar_r u + h_r w (+ Q^T extra) with one product of M, one of C + D_L and one
+            Q^T: (16) Mbar_r = Q^T M Q; (17) h_r = Q^T (C + D_L) Q + Mbar_r B_r (Adot Q)."""
+            if w is None:
+                return down(prod("M", lift(u)) + (0 if extra is None else extra))
+            y = lift(w)
+            P = prod("M", lift(u + b_r(ca.mtimes(Ad, y)))) + prod("CD", y)
+            return down(P + (0 if extra is None else extra))
 
-        def h_r(u: ca.SX) -> ca.SX:  # (17): Q^T (C + D_L) Q + Mbar_r B_r (Adot Q)
-            y = lift(u)
-            return down(prod("CD", y)) + mbar_r(b_r(ca.mtimes(Ad, y)))
+        def mbar_r(u: ca.SX) -> ca.SX:
+            return mbar_h(u)
+
+        def h_r(w: ca.SX) -> ca.SX:
+            return mbar_h(0 * w, w)
 
         v_r = zeta[iJ] - b_r(Az)
         Jbard_z = -bdot_r(Az) - b_r(Adz)  # Jbardot_r zeta
-        coupling_r = down(c) - mbar_r(Jbard_z) - h_r(v_r)
+        coupling_r = -mbar_h(Jbard_z, v_r, -c)  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
         law = ctl.law
         hint = "Write force() with + - * @ on terms.Mbar and terms.h, or use backend='numpy'."
         tau = g
@@ -306,7 +314,7 @@ class CompiledStructuredStep(LazyDiagnostics):
             if ctl.feedforward == "desired" and k > 0:  # gamma_i (23)-(24), desired motion
                 xa, xb = xdd[: ends[k]], xddd[: ends[k]]
                 if last:
-                    gamma = -(Mb @ (bdot_r(xa) + b_r(xb))) - h @ b_r(xa)
+                    gamma = -mbar_h(bdot_r(xa) + b_r(xb), b_r(xa))
                 else:  # B_k = -T[k, <k], Bdot_k = -Tdot[k, <k]
                     Bk, Bdk = -T[sl[k], : ends[k]], -Td[sl[k], : ends[k]]
                     gamma = -(Mb @ (ca.mtimes(Bdk, xa) + ca.mtimes(Bk, xb))) - h @ ca.mtimes(Bk, xa)
