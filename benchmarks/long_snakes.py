@@ -222,7 +222,7 @@ def plot(result: dict, out: Path) -> Path:
         f"Controller step vs joints (median, band min..p95); n = {int(n[-1])}: "
         f"{fastest.replace('_', ' ')} {last['ratio']:.1f}x the reference "
         f"(CPU {last.get('ratio_cpu', float('nan')):.1f}x)",
-        fontsize=8,
+        fontsize=7.5,
     )
     ax.set_xlabel("joints n (Eelume-like snake, nv = n + 6)")
     ax.set_ylabel("controller.command, us per step")
