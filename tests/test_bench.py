@@ -15,6 +15,7 @@ def _row(d: int, scale: float) -> dict:
         "dof": d,
         "n_joints": d - 6,
         "controller_step_us": d**2 * scale,
+        "structured_step_us": 4.0 * (d - 6) * scale,
         "reference_step_us": 10.0 * d**2,
     }
 
@@ -63,6 +64,11 @@ def test_table_compare_and_cli(tmp_path, capsys):
     assert "eelume sliding_mode fast" in text and "scaling" in text and "study" in text
     assert "priority saturation, sliding_mode active: scale 17.0, priority 24.0" in text
     assert "feasible" not in text  # a case without states is not a row
+    a["scaling_summary"] = bench.scaling_summary(a["scaling"])
+    summary = a["scaling_summary"]
+    assert summary["n_joints"] == 64 and abs(summary["slope_structured_step"] - 1.0) < 1e-12
+    assert summary["ratio_structured_step"] == 10.0 * 70**2 / (4.0 * 64)
+    assert "structured 1.00" in bench.table(a)
     pa, pb = tmp_path / "a.json", tmp_path / "b.json"
     pa.write_text(json.dumps(a))
     pb.write_text(json.dumps(b))

@@ -32,7 +32,10 @@ Scenes:
 * ``panda``: the Panda arm (7 DoF, dry) with EE position > EE orientation > joint 3;
 * ``scaling``: Eelume-like snakes with n = 8, 16, 32, 64 joints (EE position + orientation +
   joints, law ``sliding``) with the compiled backend, ``whole_step=False`` (compiled model
-  terms and tasks, the reorganised chain in NumPy) and the reference;
+  terms and tasks, the reorganised chain in NumPy), the compiled backend with the structured
+  chain (``projectors="structured"``, :mod:`controllers._compiled_chain`; its tau checked
+  against the reference's on every state) and the reference, interleaved; the fitted slopes and
+  the ratios at the largest size in ``scaling_summary``;
 * ``study``: ``eelume paper --sampled-only`` (:func:`eelume.study.paper.run_paper`): the three
   laws over the full duration in worker processes, every output written (result files,
   metrics, figures, report): wall time and its phases; in a full run also the same study at a
@@ -49,8 +52,9 @@ simulator, logging included: wall time of whole runs / steps), ``study_wall_s``,
 laws running side by side), ``study`` and ``fine_study`` {wall_s, duration_s, dt_s,
 realtime_factor, phases_s {runs, load, metrics, figures}, per_law {law: {build, simulate,
 save}}, warm_cache_s} (``fine_study`` and ``fine_study_wall_s`` in a full run), ``scaling``
-[{dof, n_joints, controller_step_us, reference_step_us,
-backend}], ``meta``.
+[{dof, n_joints, controller_step_us, structured_step_us, structured_max_rel_diff,
+reference_step_us, backend}], ``scaling_summary`` {slope_controller_step, slope_structured_step,
+slope_reference_step, ratio_controller_step, ratio_structured_step, n_joints}, ``meta``.
 """
 
 from __future__ import annotations
@@ -120,11 +124,12 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 
 
 def _controller_scene(
-    plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None
+    plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None, more=None
 ):
     """Time fast and reference controller steps (compute + allocation) on ``states``; the
     fast step allocates with ``allocator`` on the compiled backend. ``actuation``: also time
-    this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them."""
+    this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them;
+    ``more``: {name: controller} timed as the fast step, interleaved too."""
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
     fast_allocator = allocator.replace(backend="compiled")
@@ -137,6 +142,8 @@ def _controller_scene(
         return f
 
     fns = {"fast": step(fast, fast_allocator), "reference": step(ctrl_ref, allocator)}
+    for name, ctl in (more or {}).items():
+        fns[name] = step(ctl, fast_allocator)
     if actuation is not None:
         fns["actuation"] = lambda i: actuation.command(*states[i % k], Bs[i % k])
     times = time_calls(fns, n, warmup)
@@ -470,6 +477,9 @@ def snake_setup(
 
 
 def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
+    """Per snake size: the compiled backend with the dense chain (``whole_step=False``), with
+    the structured chain (``projectors="structured"``, long snakes: issue 11 target 4) and the
+    NumPy reference, interleaved; tau of the structured step checked against the reference."""
     from eelume.model.actuators import Allocator
 
     rows = []
@@ -478,14 +488,27 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
             t0 = time.perf_counter()
             plant, ref, q0 = snake_setup(n_joints, Path(tmp))
             fast = ref.replace(backend="compiled", whole_step=False)
+            structured = ref.replace(backend="compiled", projectors="structured")
             build = time.perf_counter() - t0
             allocator = Allocator(
                 plant.actuator_limits, names=plant.actuator_names, backend="numpy"
             )
             states = _states(plant.model, q0, 64, 4, 10.0)
+            worst = 0.0
+            for t, q, v in states:
+                a, b = ref.command(t, q, v), structured.command(t, q, v)
+                worst = max(worst, float(np.abs(a - b).max() / np.abs(a).max()))
             m = n
             res, _ = _controller_scene(
-                plant, ref, fast, allocator, states, m, warmup // 2, phases=False
+                plant,
+                ref,
+                fast,
+                allocator,
+                states,
+                m,
+                warmup // 2,
+                phases=False,
+                more={"structured": structured},
             )
             rows.append(
                 {
@@ -493,6 +516,9 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
                     "n_joints": n_joints,
                     "controller_step_us": res["fast"]["median"],
                     "controller_step_p95_us": res["fast"]["p95"],
+                    "structured_step_us": res["structured"]["median"],
+                    "structured_step_p95_us": res["structured"]["p95"],
+                    "structured_max_rel_diff": worst,
                     "reference_step_us": res["reference"]["median"],
                     "backend": "compiled, whole_step=False",
                     "samples": m,
@@ -501,9 +527,27 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
             )
             log(
                 f"  snake n={n_joints} (nv {plant.nv}): fast {res['fast']['median']:.0f} us, "
+                f"structured {res['structured']['median']:.0f} us, "
                 f"reference {res['reference']['median']:.0f} us (built in {build:.0f} s)"
             )
     return rows
+
+
+def scaling_summary(rows: list[dict]) -> dict:
+    """Fitted log-log slopes of the scaling rows' medians against the number of joints, and the
+    reference / step ratios at the largest size (issue 11 target 4: structured slope <= 2.2,
+    >= 10x at 64 joints)."""
+    if len(rows) < 2:
+        return {}
+    n = np.log([r["n_joints"] for r in rows])
+    out: dict[str, Any] = {"n_joints": rows[-1]["n_joints"]}
+    for key in ("controller_step_us", "structured_step_us", "reference_step_us"):
+        if all(key in r for r in rows):
+            name = key.removesuffix("_us")
+            out[f"slope_{name}"] = float(np.polyfit(n, np.log([r[key] for r in rows]), 1)[0])
+            if key != "reference_step_us":
+                out[f"ratio_{name}"] = rows[-1]["reference_step_us"] / rows[-1][key]
+    return out
 
 
 # --------------------------------------------------------------------------- study
@@ -640,6 +684,7 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
         "study": study,
         **({"fine_study": fine, "fine_study_wall_s": fine["wall_s"]} if fine else {}),
         "scaling": scaling,
+        "scaling_summary": scaling_summary(scaling),
         "meta": meta,
     }
 
@@ -687,12 +732,28 @@ def table(res: dict) -> str:
     for law, ph in res["phases_us"]["reference"].items():
         lines.append(f"  {law:13s} " + ", ".join(f"{k} {v:.1f}" for k, v in ph.items()))
     lines.append("")
-    lines.append("scaling (law sliding, fast = compiled backend, whole_step=False):")
-    lines.append(f"  {'n_joints':>8s} {'dof':>4s} {'fast us':>9s} {'reference us':>13s}")
+    lines.append(
+        "scaling (law sliding, fast = compiled backend, whole_step=False; structured = compiled "
+        'backend, projectors="structured"):'
+    )
+    lines.append(
+        f"  {'n_joints':>8s} {'dof':>4s} {'fast us':>9s} {'structured us':>14s} "
+        f"{'reference us':>13s}"
+    )
     for r in res["scaling"]:
+        st = r.get("structured_step_us", float("nan"))
         lines.append(
-            f"  {r['n_joints']:8d} {r['dof']:4d} {r['controller_step_us']:9.1f} "
+            f"  {r['n_joints']:8d} {r['dof']:4d} {r['controller_step_us']:9.1f} {st:14.1f} "
             f"{r['reference_step_us']:13.1f}"
+        )
+    summary = res.get("scaling_summary", {})
+    if "slope_structured_step" in summary:
+        lines.append(
+            f"  slopes vs n: fast {summary['slope_controller_step']:.2f}, structured "
+            f"{summary['slope_structured_step']:.2f}, reference "
+            f"{summary['slope_reference_step']:.2f}; at n = {summary['n_joints']}: structured "
+            f"{summary['ratio_structured_step']:.1f}x, fast "
+            f"{summary['ratio_controller_step']:.1f}x the reference"
         )
     lines.append("")
     lines.append(
@@ -728,6 +789,8 @@ def compare(a: dict, b: dict) -> str:
             out["reference plant step"] = res["reference_plant_step_us"]["median"]
         for r in res.get("scaling", []):
             out[f"scaling n={r['n_joints']}"] = r["controller_step_us"]
+            if "structured_step_us" in r:
+                out[f"structured n={r['n_joints']}"] = r["structured_step_us"]
         if "study_wall_s" in res:
             out["study wall [s]"] = res["study_wall_s"]
         if "fine_study_wall_s" in res:
