@@ -46,3 +46,10 @@ def alternate(script: Path, base: Path, rounds: int, args: list[str]) -> dict[st
                 subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, cwd=tmp)
                 runs[label].append(json.loads(out.read_text()))
     return runs
+
+
+def write_json(path: Path, res: dict) -> None:
+    """``res`` as indented JSON at ``path``, atomically (a temporary name, then renamed)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(res, indent=1) + "\n")
+    os.replace(tmp, path)

@@ -31,7 +31,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _alternate import alternate, check_root
+from _alternate import alternate, check_root, write_json
 
 LAWS = ("impedance", "sliding", "sliding_mode")
 
@@ -105,9 +105,7 @@ def main() -> None:
         res = measure(args.n, args.duration)
         print(json.dumps(res, indent=1))
     if args.json:
-        tmp = args.json.with_name(f".{args.json.name}.tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        os.replace(tmp, args.json)
+        write_json(args.json, res)
 
 
 if __name__ == "__main__":

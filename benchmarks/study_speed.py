@@ -28,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _alternate import alternate, check_root
+from _alternate import alternate, check_root, write_json
 
 
 def measure(dt: float | None) -> dict:
@@ -75,9 +75,7 @@ def main() -> None:
         res = measure(args.dt)
         print(json.dumps(res, indent=1))
     if args.json:
-        tmp = args.json.with_name(f".{args.json.name}.tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        os.replace(tmp, args.json)
+        write_json(args.json, res)
 
 
 if __name__ == "__main__":
