@@ -7,7 +7,7 @@ processes, every output written: result files, metrics, figures, report) into a 
 directory, at the scenario's step (1 ms) or at ``--dt`` (step and control period; the 0.1 ms
 study: ``--dt 1e-4``), after one untimed build of every law's compiled code
 (:func:`eelume.study.runner.warm_cache`, a no-op on a warm cache). Reported: ``wall_s`` and,
-where the tree records them (``metrics["phases_wall_s"]``), its phases.
+where the tree records them (``metrics["phases_wall_time_s"]``), its phases.
 
 ``--base BASE``: ``--rounds`` rounds alternating a process on BASE's code (an older commit,
 e.g. ``git worktree add ../base <commit>``) and one on this tree's (benchmarks/_alternate.py).
@@ -47,7 +47,7 @@ def measure(dt: float | None) -> dict:
         metrics = run_paper(sc, Path(tmp) / "paper", progress=False, continuous_study=False)
         out["wall_s"] = round(time.perf_counter() - start, 3)
     out["dt_s"] = sc.dt
-    phases = metrics.get("phases_wall_s")
+    phases = metrics.get("phases_wall_time_s")
     if phases:
         out["phases_s"] = {k: round(v, 3) for k, v in phases.items() if k != "per_run"}
         out["per_run"] = phases["per_run"]

@@ -121,7 +121,7 @@ def test_study_wall_times_eelume_paper_with_its_phases(tmp_path):
         assert sum(ph.values()) <= st["phases_s"]["runs"]  # each run fits in the runs phase
     assert 0 < sum(st["phases_s"].values()) <= st["wall_s"]
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["phases_wall_s"]["per_run"]["sliding.npz"] == st["per_law"]["sliding"]
+    assert metrics["phases_wall_time_s"]["per_run"]["sliding.npz"] == st["per_law"]["sliding"]
     res = _result()
     res["study"] = st
     assert "study (dt 1 ms) phases [s]: runs" in bench.table(res)

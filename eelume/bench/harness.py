@@ -587,7 +587,7 @@ def study_wall(
     """Wall time of ``eelume paper --sampled-only`` (:func:`eelume.study.paper.run_paper`): the
     three laws side by side in worker processes and every output written (result files,
     metrics, figures, report), on a warm compile cache; ``dt``: also the control period (the
-    0.1 ms study: ``dt=1e-4``). With the run's phases (``metrics["phases_wall_s"]``)."""
+    0.1 ms study: ``dt=1e-4``). With the run's phases (``metrics["phases_wall_time_s"]``)."""
     from eelume.study.paper import run_paper
     from eelume.study.runner import warm_cache
     from eelume.study.scenario import load_scenario
@@ -599,7 +599,7 @@ def study_wall(
         start = time.perf_counter()
         metrics = run_paper(sc, out or Path(tmp) / "paper", progress=False, continuous_study=False)
         wall = time.perf_counter() - start
-    phases = metrics["phases_wall_s"]
+    phases = metrics["phases_wall_time_s"]
     return {
         "wall_s": wall,
         "duration_s": sc.duration,

@@ -367,7 +367,7 @@ def run_paper(
         metrics["total_wall_time_s"] = time.perf_counter() - start
         # where the wall time went: the worker processes (each run's build, simulation and
         # save), then, in this process, loading the results, the metrics and the figures
-        metrics["phases_wall_s"] = {**timing, "per_run": runs}
+        metrics["phases_wall_time_s"] = {**timing, "per_run": runs}
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         kill_point("report")
         run.path("report.md").write_text(render_report(metrics))
