@@ -31,7 +31,10 @@ are the same in any such frame (spatial cross products are frame-covariant):
 * per body k, world 6x6 "inertias" I_k = s (I_RB,k + sum M_A,link), their Coriolis operators
   B_k (Pinocchio's computeCoriolisMatrix: B_RB(I, v) = 1/2 (v x* I - I v x + (I v) xbar); the
   added mass in Fossen's form, which in world coordinates reads B_A = (M_A v) xbar - M_A v x),
-  linear damping D_k and world wrenches (gravity - buoyancy, -d_N, tau_current, thrusters);
+  linear damping D_k and world wrenches (gravity - buoyancy, -d_N, tau_current, thrusters).
+  The first four are :func:`body_terms` of the body's placement, spatial velocity and constants
+  (:func:`joint_bodies`: the links of a joint summed in its frame), the one implementation that
+  :class:`eelume.model.composite.MappedCompositeTerms` maps over long chains;
 * composites over subtrees Ic_j, Bc_j, Dc_j, W_j; then for i an ancestor of (or equal to) j:
   M_ij = c_i^T Ic_j c_j, C_ij = c_i^T (Ic_j dc_j + Bc_j c_j), C_ji = c_j^T (Ic_j dc_i + Bc_j c_i),
   D_ij = c_i^T Dc_j c_j, and a generalized force sum_k J_k^T w_k = [c_j^T W_j]_j.
@@ -55,10 +58,15 @@ from eelume.symbolic_linalg import cholesky_solve, ldl_pivots, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
 __all__ = [
+    "BodyTerms",
     "CompiledAllocation",
     "CompiledDynamics",
+    "JointBody",
     "SymbolicDynamics",
     "SymbolicTerms",
+    "body_terms",
+    "joint_bodies",
+    "joint_hydrodynamics",
     "motion_cross",
     "weighted_gram",
 ]
@@ -100,10 +108,18 @@ def _local_to_world_wrench(P: Placement, w: ca.SX) -> ca.SX:
     return ca.vertcat(f, ca.cross(P.p, f) + m)
 
 
-def _rotated(R: ca.SX, A: np.ndarray) -> ca.SX:
-    """R A R^T for a constant 3x3 A; a symmetric A gives a symmetric result, each entry once."""
-    Y = ca.mtimes(R, ca.SX(ca.DM(A)))
-    if not np.array_equal(A, A.T):
+def _sx(x: Any) -> ca.SX:
+    """An SX of ``x``: SX expressions as they are, numbers as constants (folded into the code)."""
+    return x if isinstance(x, ca.SX) else ca.SX(ca.DM(np.asarray(x, dtype=float)))
+
+
+def _rotated(R: ca.SX, A: Any, symmetric: bool | None = None) -> ca.SX:
+    """R A R^T for a 3x3 A (numbers: constants of the code; or SX); a symmetric A gives a
+    symmetric result, each entry once. ``symmetric``: whether A is (None: checked, numbers)."""
+    if symmetric is None:
+        symmetric = bool(np.array_equal(A, A.T))
+    Y = ca.mtimes(R, _sx(A))
+    if not symmetric:
         return ca.mtimes(Y, R.T)
     out = ca.SX.zeros(3, 3)
     for a in range(3):
@@ -123,21 +139,30 @@ def _sym(A: ca.SX) -> ca.SX:
     return out
 
 
-def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
+def _world_matrix(P: Placement, A: Any, symmetric: bool | None = None) -> ca.SX:
     """X^-T A X^-1: a local 6x6 force-per-motion matrix A (inertia, damping; motions [v; w],
     forces [f; m]) in world coordinates, X = oX the motion transform of the placement P = (R, p).
 
     Blockwise, with S = S(p) and Bab = R Aab R^T: W11 = B11, W12 = B12 - W11 S,
     W21 = B21 + S W11, W22 = B22 + S B12 - B21 S - S W11 S. For a symmetric A, W21 = W12^T and
     S B12 - B21 S = S B12 + (S B12)^T, so every symmetric block is formed once: the product
-    X^-T A X^-1 of 6x6 SX matrices without the repeats (tests/test_model_backends.py)."""
-    A = np.asarray(A, dtype=float)
+    X^-T A X^-1 of 6x6 SX matrices without the repeats (tests/test_model_backends.py).
+
+    A: numbers (constants of the generated code: their zeros vanish from it) or SX (data of a
+    mapped per-joint function; ``symmetric`` then says whether A is, None: checked, numbers)."""
+    if isinstance(A, ca.SX):
+        sym_diag: bool | None = bool(symmetric)
+        sym_off: bool | None = False
+    else:
+        A = np.asarray(A, dtype=float)
+        symmetric = bool(np.array_equal(A, A.T)) if symmetric is None else symmetric
+        sym_diag = sym_off = None  # each constant block checked
     R, S = P.R, skew(P.p)
-    W11 = _rotated(R, A[:3, :3])
-    B12 = _rotated(R, A[:3, 3:])
-    B22 = _rotated(R, A[3:, 3:])
+    W11 = _rotated(R, A[:3, :3], sym_diag)
+    B12 = _rotated(R, A[:3, 3:], sym_off)
+    B22 = _rotated(R, A[3:, 3:], sym_diag)
     W12 = B12 - ca.mtimes(W11, S)
-    if np.array_equal(A, A.T):
+    if symmetric:
         SW = ca.mtimes(S, W11)
         W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
         out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
@@ -145,20 +170,20 @@ def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
             for b in range(a + 1, 3):
                 out[3 + b, 3 + a] = out[3 + a, 3 + b]
         return out
-    B21 = _rotated(R, A[3:, :3])
+    B21 = _rotated(R, A[3:, :3], sym_off)
     W21 = B21 + ca.mtimes(S, W11)
     W22 = B22 + ca.mtimes(S, B12) - ca.mtimes(B21, S) - ca.mtimes(ca.mtimes(S, W11), S)
     return ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W21, W22))
 
 
-def _world_inertia(P: Placement, inertia: Any) -> ca.SX:
-    """A rigid body's spatial inertia (``pin.Inertia``: mass m, centre of mass c, rotational
-    inertia I_c about it, all LOCAL) in world coordinates from its world parameters,
-    c_w = R c + p and I_w = R I_c R^T, as Pinocchio's ``Inertia.se3Action``:
+def _world_inertia(P: Placement, mass: Any, lever: Any, inertia: Any) -> ca.SX:
+    """A rigid body's spatial inertia (Pinocchio's parameters: mass m, centre of mass c,
+    rotational inertia I_c about it, all LOCAL; numbers or SX) in world coordinates from its
+    world parameters, c_w = R c + p and I_w = R I_c R^T, as Pinocchio's ``Inertia.se3Action``:
     [[m 1, -m S(c_w)], [m S(c_w), I_w + m (|c_w|^2 1 - c_w c_w^T)]]."""
-    m = float(inertia.mass)
-    cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever, dtype=float))))
-    Iw = _rotated(P.R, np.asarray(inertia.inertia, dtype=float))
+    m = mass
+    cw = P.act(_sx(lever))
+    Iw = _rotated(P.R, inertia, symmetric=True)
     Sc = skew(m * cw)
     cc = ca.dot(cw, cw)
     low = ca.SX.zeros(3, 3)
@@ -167,6 +192,205 @@ def _world_inertia(P: Placement, inertia: Any) -> ca.SX:
             low[a, b] = Iw[a, b] + m * ((cc if a == b else 0.0) - cw[a] * cw[b])
             low[b, a] = low[a, b]
     return ca.vertcat(ca.horzcat(m * ca.SX.eye(3), -Sc), ca.horzcat(Sc, low))
+
+
+def _symmetric(x: Any, n: int) -> Any:
+    """The symmetric n x n matrix whose upper triangle (column by column) is ``x``."""
+    out = ca.SX.zeros(n, n) if isinstance(x, ca.SX) else np.zeros((n, n))
+    k = 0
+    for b in range(n):
+        for a in range(b + 1):
+            out[a, b] = x[k]
+            out[b, a] = x[k]
+            k += 1
+    return out
+
+
+def _upper(A: np.ndarray) -> np.ndarray:
+    """The upper triangle of A, column by column (the order of :func:`_symmetric`)."""
+    return np.concatenate([A[: b + 1, b] for b in range(A.shape[0])])
+
+
+@dataclass(frozen=True)
+class JointBody:
+    """The constants of the body carried by one joint, in the joint's LOCAL frame (motions
+    [v; w], forces [f; m]), as :func:`body_terms` takes them: numbers (``joint_bodies``:
+    :class:`SymbolicDynamics` folds them into its code) or SX symbols of the same layout
+    (:meth:`symbols`: the data of a per-joint function mapped over a chain,
+    :class:`eelume.model.composite.MappedCompositeTerms`).
+
+    ``mass``, ``lever``, ``inertia``: Pinocchio's (m [kg], c [m], I_c [kg m^2] about c);
+    ``added_mass``, ``damping``: the hydrodynamic links' M_A and D_L summed in the joint frame
+    (sum X^T A X, X the joint -> link motion transform), None where the model has none;
+    ``loads``: point forces of fixed world directions (``joint_bodies``' directions), each as
+    (F, F c): the force F u [N] at the point c [m] (gravity and buoyancy, summed)."""
+
+    mass: Any
+    lever: Any
+    inertia: Any
+    added_mass: Any | None
+    damping: Any | None
+    loads: tuple[tuple[Any, Any], ...]
+    added_mass_symmetric: bool = True
+    damping_symmetric: bool = True
+
+    def vector(self) -> np.ndarray:
+        """The numbers of a numeric body, in the order of :meth:`symbols`."""
+        parts = [[self.mass], self.lever, _upper(np.asarray(self.inertia))]
+        for A, sym in (
+            (self.added_mass, self.added_mass_symmetric),
+            (self.damping, self.damping_symmetric),
+        ):
+            if A is not None:
+                parts.append(_upper(A) if sym else np.asarray(A).ravel("F"))
+        for F, Fc in self.loads:
+            parts += [[F], Fc]
+        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in parts])
+
+    def symbols(self) -> tuple[JointBody, ca.SX]:
+        """(a body of SX symbols laid out as this one, the vector of its symbols)."""
+        x = ca.SX.sym("body", self.vector().size)
+        k = 0
+
+        def take(n: int) -> ca.SX:
+            nonlocal k
+            k += n
+            return x[k - n : k]
+
+        mass, lever, inertia = take(1), take(3), _symmetric(take(6), 3)
+        mats: list[Any] = []
+        for A, sym in (
+            (self.added_mass, self.added_mass_symmetric),
+            (self.damping, self.damping_symmetric),
+        ):
+            if A is None:
+                mats.append(None)
+            else:
+                mats.append(_symmetric(take(21), 6) if sym else ca.reshape(take(36), 6, 6))
+        loads = tuple((take(1), take(3)) for _ in self.loads)
+        body = JointBody(
+            mass,
+            lever,
+            inertia,
+            mats[0],
+            mats[1],
+            loads,
+            self.added_mass_symmetric,
+            self.damping_symmetric,
+        )
+        return body, x
+
+
+def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(M_A, D_L, F_b, F_b c_b) per joint (index = joint id), the hydrodynamic links of each
+    joint summed in its LOCAL frame: added mass and linear damping sum X^T A X (X the joint ->
+    link motion transform; zeros where ``hydrodynamics`` / ``linear_damping`` is off; exactly
+    symmetric where the link's matrix is), the buoyancy rho g V [N] and its moment arm
+    sum rho g V_k c_k [N m] (c_k the centre of buoyancy in the joint frame)."""
+    model = vm.model
+    nj = model.njoints
+    MA, DL = np.zeros((nj, 6, 6)), np.zeros((nj, 6, 6))
+    F_b, Fc_b = np.zeros(nj), np.zeros((nj, 3))
+    if vm.hydro is None:
+        return MA, DL, F_b, Fc_b
+    fluid = vm.hydro.fluid
+    for k, fid in enumerate(vm.link_frame_ids):
+        frame = model.frames[fid]
+        X = frame.placement.inverse().action  # joint -> link motion transform
+        j = frame.parentJoint
+        for out, A, on in (
+            (MA, vm._MA[k], vm.hydrodynamics),
+            (DL, vm._DL[k], vm.hydrodynamics and vm.linear_damping),
+        ):
+            if on:
+                W = X.T @ A @ X
+                out[j] += 0.5 * (W + W.T) if np.array_equal(A, A.T) else W
+        F = fluid.density * fluid.gravity * vm._volume[k]
+        F_b[j] += F
+        Fc_b[j] += F * frame.placement.act(vm._cob[k])
+    return MA, DL, F_b, Fc_b
+
+
+def joint_bodies(vm: Any) -> tuple[list[JointBody], list[np.ndarray]]:
+    """(the :class:`JointBody` of joints 1, 2, ... (item j - 1: joint j), the world directions
+    of their loads). Gravity m a_0 (a_0 = -``model.gravity``) at the centre of mass and buoyancy
+    rho g V up (world z) at the centres of buoyancy; when a_0 is vertical (the usual case) the
+    two are ONE load per joint along z, F = m a_0z - rho g V (the net weight)."""
+    model = vm.model
+    MA, DL, F_b, Fc_b = joint_hydrodynamics(vm)
+    a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
+    up = np.array([0.0, 0.0, 1.0])
+    vertical = a0[0] == 0.0 and a0[1] == 0.0
+    directions = [up] if vertical else [a0, up]
+    added = vm.hydro is not None and vm.hydrodynamics
+    damped = added and vm.linear_damping
+    bodies: list[JointBody] = []
+    for j in range(1, model.njoints):
+        inertia = model.inertias[j]
+        m, c = float(inertia.mass), np.asarray(inertia.lever, dtype=float)
+        if vertical:
+            loads: tuple[tuple[Any, Any], ...] = ((m * a0[2] - F_b[j], m * a0[2] * c - Fc_b[j]),)
+        else:
+            loads = ((m, m * c), (-F_b[j], -Fc_b[j]))
+        bodies.append(
+            JointBody(
+                m,
+                c,
+                np.asarray(inertia.inertia, dtype=float),
+                MA[j] if added else None,
+                DL[j] if damped else None,
+                loads,
+                bool(np.array_equal(MA[j], MA[j].T)),
+                bool(np.array_equal(DL[j], DL[j].T)),
+            )
+        )
+    return bodies, directions
+
+
+@dataclass(frozen=True)
+class BodyTerms:
+    """The per-body terms of :func:`body_terms` (reference-frame SX)."""
+
+    I_rb: Any  # s I_RB
+    B_rb: Any  # s B_RB
+    I: Any  # s (I_RB + M_A)
+    B: Any  # s (B_RB + B_A)
+    D: Any | None  # D_L or None
+    w: Any  # the loads' wrench (gravity - buoyancy)
+
+
+def body_terms(
+    P: Placement, ov: Any, body: JointBody, directions: list[Any], scale: float
+) -> BodyTerms:
+    """The terms of eq. (1) of one body in the reference frame (module doc), from its placement
+    P, its spatial velocity ov and its constants (numbers or SX symbols, :class:`JointBody`):
+    the inertia s (I_RB + M_A), the Coriolis operator s (B_RB + B_A) with Pinocchio's B_RB(I, v)
+    = 1/2 (v x* I - I v x + (I v) xbar) and Fossen's B_A = (M_A v) xbar - M_A v x, the damping
+    D_L and the wrench of the loads [sum F u; sum (R F c + F p) x u] at the origin (``directions``:
+    the loads' directions u in the reference frame). THE one implementation of these formulas:
+    :class:`SymbolicDynamics` (per joint, constants folded into the code) and
+    :class:`eelume.model.composite.MappedCompositeTerms` (one per-joint function, mapped)."""
+    X = motion_cross(ov)
+    Iw = _world_inertia(P, body.mass, body.lever, body.inertia)
+    # B_RB with v x* I = -(I v x)^T (I symmetric): one 6x6 product instead of two
+    IX = ca.mtimes(Iw, X)
+    I_rb = scale * Iw
+    B_rb = scale * (0.5 * (_force_bar(ca.mtimes(Iw, ov)) - IX - IX.T))
+    I, B = I_rb, B_rb
+    if body.added_mass is not None:
+        MAw = _world_matrix(P, body.added_mass, body.added_mass_symmetric)
+        BA = _force_bar(ca.mtimes(MAw, ov)) - ca.mtimes(MAw, X)
+        I = I + scale * MAw
+        B = B + scale * BA
+    D = None
+    if body.damping is not None:
+        D = _world_matrix(P, body.damping, body.damping_symmetric)
+    f: Any = ca.SX.zeros(3, 1)
+    moment: Any = ca.SX.zeros(3, 1)
+    for (F, Fc), u in zip(body.loads, directions, strict=True):
+        f = f + F * u
+        moment = moment + ca.cross(ca.mtimes(P.R, _sx(Fc)) + F * P.p, u)
+    return BodyTerms(I_rb, B_rb, I, B, D, ca.vertcat(f, moment))
 
 
 @dataclass(frozen=True)
@@ -281,27 +505,14 @@ class SymbolicDynamics:
         # linear damping as (joint, link placement, LOCAL D_L, LOCAL twist): D ov in world
         # coordinates is X^-T (D_L nu), two vector transforms instead of a world 6x6 matrix
         self.damping_local: list[tuple[int, Placement, np.ndarray, ca.SX]] = []
-        a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
-        for j in range(1, nj):
-            inertia = model.inertias[j]
-            if inertia.mass == 0.0 and not np.any(inertia.inertia):
-                continue
-            P = self.oMi[j]
-            Iw = _world_inertia(P, inertia)
-            ovj = self.ov[j]
-            h = ca.mtimes(Iw, ovj)
-            # B_RB = 1/2 (v x* I - I v x + (I v) xbar) with v x* I = -(I v x)^T (I symmetric):
-            # one 6x6 product instead of two
-            IX = ca.mtimes(Iw, motion_cross(ovj))
-            Brb = 0.5 * (_force_bar(h) - IX - IX.T)
-            self.I[j] = s * Iw
-            self.Bm[j] = s * Brb
-            m = float(inertia.mass)
-            cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever))))
-            f = self._world_vector(m * a0)
-            self.w_g[j] = ca.vertcat(f, ca.cross(cw, f))
+        bodies, directions = joint_bodies(vm)
+        dirs = [self._world_vector(u) for u in directions]
         self.I_rb, self.B_rb = list(self.I), list(self.Bm)  # the rigid-body parts alone
-        if vm.hydro is None:
+        for j, body in enumerate(bodies, start=1):
+            t = body_terms(self.oMi[j], self.ov[j], body, dirs, s)
+            self.I_rb[j], self.B_rb[j], self.I[j], self.Bm[j] = t.I_rb, t.B_rb, t.I, t.B
+            self.D[j], self.w_g[j] = t.D, t.w
+        if vm.hydro is None or not vm.hydrodynamics:
             return
         fluid = vm.hydro.fluid
         current = np.asarray(fluid.current, dtype=float)
@@ -312,27 +523,13 @@ class SymbolicDynamics:
             frame = model.frames[fid]
             j = frame.parentJoint
             Pf = self.oMf[fid]
-            # buoyancy: rho g V upwards (world z) at the centre of buoyancy
-            fb = self._world_vector([0.0, 0.0, fluid.density * fluid.gravity * vm._volume[idx]])
-            pb = Pf.act(ca.SX(ca.DM(vm._cob[idx])))
-            self.w_g[j] = self.w_g[j] - ca.vertcat(fb, ca.cross(pb, fb))
-            if not vm.hydrodynamics:
-                continue
             MA = vm._MA[idx]
-            MAw = _world_matrix(Pf, MA)
-            ovj = self.ov[j]
-            X = motion_cross(ovj)
-            BA = _force_bar(ca.mtimes(MAw, ovj)) - ca.mtimes(MAw, X)
-            self.I[j] = self.I[j] + s * MAw
-            self.Bm[j] = self.Bm[j] + s * BA
-            nu = ca.mtimes(_inv_motion_world(Pf), ovj)  # LOCAL twist of the link
+            nu = ca.mtimes(_inv_motion_world(Pf), self.ov[j])  # LOCAL twist of the link
             vc = ca.SX.zeros(6, 1)
             if has_current:
                 vc[0:3] = ca.mtimes(Pf.R.T, self._world_vector(current))
             nu_r = nu - vc
             if vm.linear_damping:
-                DLw = _world_matrix(Pf, vm._DL[idx])
-                self.D[j] = DLw if self.D[j] is None else self.D[j] + DLw
                 self.damping_local.append((j, Pf, vm._DL[idx], nu))
                 if has_current:
                     wc = _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(vm._DL[idx])), vc))

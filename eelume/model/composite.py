@@ -116,26 +116,10 @@ class CompositeTerms:
                 "chain of joints) -- use VehicleModel.terms"
             )
         self.triu = np.triu(np.ones((model.nv, model.nv), dtype=bool))  # crba fills a <= b
-        # per joint, in its frame: added mass, symmetrised linear damping, buoyancy wrench data
-        I_a = np.zeros((nj, 6, 6))
-        D_s = np.zeros((nj, 6, 6))
-        # buoyancy per joint: sum of rho g V_k and of rho g V_k c_k (c_k in the joint frame)
-        F_b = np.zeros(nj)
-        Fc_b = np.zeros((nj, 3))
-        if vm.hydro is not None:
-            fluid = vm.hydro.fluid
-            for k, f in enumerate(vm.link_frame_ids):
-                frame = model.frames[f]
-                X = frame.placement.inverse().action  # joint -> link motion transform
-                j = frame.parentJoint
-                if vm.hydrodynamics:
-                    I_a[j] += X.T @ vm._MA[k] @ X
-                    if vm.linear_damping:
-                        DL = vm._DL[k]
-                        D_s[j] += X.T @ (0.5 * (DL + DL.T)) @ X
-                F = fluid.density * fluid.gravity * vm._volume[k]
-                F_b[j] += F
-                Fc_b[j] += F * frame.placement.act(vm._cob[k])
+        # per joint, in its frame (the links summed): added mass, linear damping, buoyancy
+        from eelume.model._compiled import joint_hydrodynamics
+
+        I_a, D_s, F_b, Fc_b = joint_hydrodynamics(vm)
         self.F_b, self.Fc_b = F_b, Fc_b
         self.I_joint, self.D_joint = I_a, D_s
         self.joints = list(range(1, nj))
@@ -268,30 +252,38 @@ class CompiledCompositeTerms(CompositeTerms):
         self._call = BufferedFunction(compiled.function)
         n = self.model.nv
         res = self._call.res
-        self._FGD = res[0].reshape(3 * n, 6).T  # views of the output buffers (column-major)
-        self._FH = res[1].reshape(n, 12).T
+        # views of the output buffers (column-major): [F | G | FD] as (3, 6, n), the columns
+        # c^T (n, 6), [F; H]^T (n, 12) and [dc; c] (12, n)
+        self._FGD3 = res[0].reshape(3, n, 6).transpose(0, 2, 1)
+        self._FHT = res[1].reshape(n, 12)
         self._dcc = res[2].reshape(n, 12).T
-        self._cw = self._dcc[6:]
+        self._cwT = self._dcc[6:].T
         self._g = res[3]
+        self._lower = ~self.upper  # the joint of row a is the deeper one
+        self._other = np.empty((3, n, n))  # the lower triangles' sources, per call
         arm = self.vm.inertia_scale * np.asarray(self.model.armature, dtype=float)
         self._armature = arm if np.any(arm) else None
 
     def terms(
         self, q: np.ndarray, v: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (class doc)."""
+        """(M, C, D_L, g) at (q, v), as ``VehicleModel.terms`` (class doc). The assembly: one
+        batched product c^T [F | G | FD] into a fresh (3, n, n) array (its upper triangles are
+        M, C, D_L), one product [F; H]^T [dc; c] (the lower triangle of C) and one masked copy
+        of the lower triangles (M and D_L: the transposes); M, C, D_L are its three slices."""
         call = self._call
         call.args[0][:] = q
         call.args[1][:] = v
         call()
-        n, up = self.model.nv, self.upper
-        P3 = self._cw.T @ self._FGD  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
-        P, PC, PD = P3[:, :n], P3[:, n : 2 * n], P3[:, 2 * n :]
-        M = np.where(up, P, P.T)
+        out = np.matmul(self._cwT, self._FGD3)  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
+        other = self._other
+        np.matmul(self._FHT, self._dcc, out=other[1])
+        other[0] = out[0].T
+        other[2] = out[2].T
+        np.copyto(out, other, where=self._lower)
+        M, C, D = out
         if self._armature is not None:
-            M.flat[:: n + 1] += self._armature
-        C = np.where(up, PC, self._FH.T @ self._dcc)
-        D = np.where(up, PD, PD.T)
+            M.flat[:: M.shape[0] + 1] += self._armature
         return M, C, D, self._g.copy()
 
 
@@ -330,17 +322,20 @@ def mapped_support(vm: VehicleModel) -> str | None:
 
 class MappedCompositeTerms(CompiledCompositeTerms):
     """:class:`CompiledCompositeTerms` for a free-flyer and a serial chain of revolute joints
-    (:func:`mapped_support`) with generated code of a size INDEPENDENT of n: one per-joint SX
-    function each for the kinematics (``mapaccum`` down the chain: R_j = R_{j-1} R0_j
-    Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the world column c_j = [p_j x w_j; w_j] with
-    w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j), the joint's world
-    terms (``map``: I^w = X^-T (I_RB + M_A) X^-1, the Coriolis operators B_RB = 1/2 (-ad^T I -
-    I ad + (I ov) xbar) and B_A = (M_A ov) xbar - M_A ad, D^w, the gravity-minus-buoyancy
-    wrench), the subtree sums (``mapaccum`` up the chain) and the column products F, G, H, FD
-    of :class:`CompiledCompositeTerms` (``map``); the joint's constants (placement, axis,
-    inertias in its frame, summed over its links as :class:`CompositeTerms` does) are data of
-    the generated code. The unrolled recursion's code at n = 64 is ~170 k instructions (1-2 MB
-    of machine code, streamed from memory on every call); this one stays in the caches."""
+    (:func:`mapped_support`) with generated code of a size INDEPENDENT of n, in the free-flyer
+    root's frame (as :class:`eelume.model._compiled.SymbolicDynamics`: the root's placement is
+    the identity, its column c_1 = 1 and dc_1 = ov_1 x with ov_1 = zeta; only the loads'
+    directions are rotated into it; M, C, D_L, g are the same in any such frame). One per-joint
+    SX function each for the kinematics (``mapaccum`` down the chain: R_j = R_{j-1} R0_j
+    Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the column c_j = [p_j x w_j; w_j] with
+    w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j), the body's terms
+    (``map`` of :func:`eelume.model._compiled.body_terms`, the one implementation that
+    SymbolicDynamics also calls: the inertia, Coriolis operator, damping and loads' wrench of
+    the joint's body, its constants -- :func:`eelume.model._compiled.joint_bodies`, links summed
+    in the joint frame -- the data of the map), the subtree sums (``mapaccum`` up the chain) and
+    the column products F, G, H, FD of :class:`CompiledCompositeTerms` (``map``). The unrolled
+    recursion's code at n = 64 is ~170 k instructions (1-2 MB of machine code, streamed from
+    memory on every call); this one stays in the caches."""
 
     def __init__(self, vm: VehicleModel) -> None:
         CompositeTerms.__init__(self, vm)
@@ -348,47 +343,38 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         why = mapped_support(vm)
         if why is not None:
             raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
+        import dataclasses
+
         import casadi as ca
 
-        from eelume.model._compiled import _force_bar as force_bar
-        from eelume.model._compiled import motion_cross
-        from eelume.symbolic_linalg import skew
-        from tasks.kinematics import SymbolicKinematics
+        from eelume.model._compiled import body_terms, joint_bodies, motion_cross
+        from eelume.symbolic_linalg import quat_to_rotation, skew
+        from tasks.kinematics import Placement
 
         model = vm.model
         nj, n = model.njoints, model.nv
         N = nj - 2  # the revolute joints 2 .. nj - 1
-        s = float(vm.inertia_scale)
-        a0 = -np.asarray(model.gravity.linear, dtype=float)
         SX = ca.SX
 
-        # ---- per joint: world terms from (R, p, ov) and the joint's constants
+        # ---- per joint: the body's terms, its constants as data (one layout for all joints)
+        bodies, directions = joint_bodies(vm)
+        sym_a = all(b.added_mass_symmetric for b in bodies)
+        sym_d = all(b.damping_symmetric for b in bodies)
+        bodies = [
+            dataclasses.replace(b, added_mass_symmetric=sym_a, damping_symmetric=sym_d)
+            for b in bodies
+        ]
+        body, consts = bodies[0].symbols()
         R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
-        Irb, Ia, Dj = SX.sym("Irb", 6, 6), SX.sym("Ia", 6, 6), SX.sym("D", 6, 6)
-        grav = SX.sym("grav", 6)  # [m a0; m lever]
-        buoy = SX.sym("buoy", 4)  # [F_b; Fc_b]
-        Rt = R.T
-        Xi = ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, skew(p))), ca.horzcat(SX.zeros(3, 3), Rt))
-        Iw_rb = ca.mtimes([Xi.T, Irb, Xi])
-        Iw_a = ca.mtimes([Xi.T, Ia, Xi])
-        ad = motion_cross(ov)
-        B_rb = 0.5 * (
-            -ca.mtimes(ad.T, Iw_rb) - ca.mtimes(Iw_rb, ad) + force_bar(ca.mtimes(Iw_rb, ov))
-        )
-        B_a = force_bar(ca.mtimes(Iw_a, ov)) - ca.mtimes(Iw_a, ad)
-        Dw = ca.mtimes([Xi.T, Dj, Xi])
-        # gravity f = m a0 at the centre of mass R lever + p: [f; (R m lever) x a0 + p x f];
-        # minus buoyancy [F_b e_z; (R Fc_b + F_b p) x e_z] (the joint's links summed)
-        f_g = grav[0:3]
-        ez = SX(ca.DM([0.0, 0.0, 1.0]))
-        w = ca.vertcat(f_g, ca.cross(ca.mtimes(R, grav[3:6]), SX(ca.DM(a0))) + ca.cross(p, f_g))
-        w = w - ca.vertcat(buoy[0] * ez, ca.cross(ca.mtimes(R, buoy[1:4]) + buoy[0] * p, ez))
+        nd = len(directions)
+        u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
+        t = body_terms(Placement(R, p), ov, body, [u[:, k] for k in range(nd)], vm.inertia_scale)
+        D = t.D if t.D is not None else SX.zeros(6, 6)
         state = ca.vertcat(ca.vec(R), p, ov)
-        consts = ca.vertcat(ca.vec(Irb), ca.vec(Ia), ca.vec(Dj), grav, buoy)
-        body = ca.Function(
+        body_fn = ca.Function(
             "composite_body",
-            [state, consts],
-            [ca.vertcat(ca.vec(s * (Iw_rb + Iw_a)), ca.vec(s * (B_rb + B_a)), ca.vec(Dw), w)],
+            [state, ca.vec(u), consts],
+            [ca.vertcat(ca.vec(t.I), ca.vec(t.B), ca.vec(D), t.w)],
         )
         # ---- kinematics of a revolute joint, down the chain
         qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
@@ -404,17 +390,17 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             [state, qv, ca.vertcat(ca.vec(R0), t0, ax)],
             [ca.vertcat(ca.vec(Rj), pj, ovj), ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj))],
         )
-        # ---- the free-flyer (joint 1)
-        kin = SymbolicKinematics(model)
-        P1 = kin.oMi[1]
-        c1 = ca.vertcat(
-            ca.horzcat(P1.R, ca.mtimes(skew(P1.p), P1.R)), ca.horzcat(SX.zeros(3, 3), P1.R)
-        )
-        ov1 = ca.mtimes(c1, kin.v[0:6])
+        # ---- the free-flyer (joint 1): the identity placement, ov_1 = zeta, the directions
+        quat, v1 = SX.sym("quat", 4), SX.sym("v1", 6)
+        Rt = quat_to_rotation(quat[0], quat[1], quat[2], quat[3]).T
         root = ca.Function(
             "composite_root",
-            [kin.q, kin.v],
-            [ca.vertcat(ca.vec(P1.R), P1.p, ov1), c1, ca.mtimes(motion_cross(ov1), c1)],
+            [quat, v1],
+            [
+                ca.vertcat(ca.vec(SX.eye(3)), SX.zeros(3), v1),
+                ca.densify(motion_cross(v1)),
+                ca.vertcat(*[ca.mtimes(Rt, SX(ca.DM(d))) for d in directions]),
+            ],
         )
         # ---- subtree sums (up the chain) and the column products
         acc, x = SX.sym("acc", 114), SX.sym("x", 114)
@@ -424,9 +410,8 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         Wc = comp[108:114]
 
         def products(c: Any, dc: Any) -> list[Any]:
-            F = ca.mtimes(Ic, c)
             return [
-                F,
+                ca.mtimes(Ic, c),
                 ca.mtimes(Ic, dc) + ca.mtimes(Bc, c),
                 ca.mtimes(Bc.T, c),
                 ca.mtimes(Dc, c),
@@ -435,48 +420,39 @@ class MappedCompositeTerms(CompiledCompositeTerms):
 
         c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
         column = ca.Function("composite_column", [comp, c6, dc6], products(c6, dc6))
-        C6, dC6 = SX.sym("C", 6, 6), SX.sym("dC", 6, 6)
-        root_column = ca.Function("composite_root_column", [comp, C6, dC6], products(C6, dC6))
-        # ---- the joints' constants (in the joint frame)
+        root_column = ca.Function(
+            "composite_root_column",
+            [comp, v1],
+            [ca.densify(x) for x in products(SX.eye(6), motion_cross(v1))],
+        )
+        # ---- the joints' constants: placements and axes of the revolute joints, the bodies
         par = np.zeros((15, N))
-        cst = np.zeros((118, nj - 1))
-        for j in range(1, nj):
-            inertia = model.inertias[j]
-            m = float(inertia.mass)
-            cst[:, j - 1] = np.concatenate(
-                [
-                    np.asarray(inertia.matrix()).ravel("F"),
-                    self.I_joint[j].ravel("F"),
-                    self.D_joint[j].ravel("F"),
-                    m * a0,
-                    m * np.asarray(inertia.lever, dtype=float),
-                    [self.F_b[j]],
-                    self.Fc_b[j],
-                ]
+        for j in range(2, nj):
+            M0 = model.jointPlacements[j]
+            axis = np.zeros(3)
+            axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
+            par[:, j - 2] = np.concatenate(
+                [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
             )
-            if j >= 2:
-                M0 = model.jointPlacements[j]
-                axis = np.zeros(3)
-                axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
-                par[:, j - 2] = np.concatenate(
-                    [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
-                )
+        cst = np.stack([b.vector() for b in bodies], axis=1)
         # ---- one MX function of (q, v)
         qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
-        st1, C1, dC1 = root(qm, vm_)
-        U = ca.vertcat(qm[7:].T, vm_[6:].T)  # (2, N): angle and rate of joints 2..
-        X, Y = kin_step.mapaccum("composite_kin_acc", N)(st1, U, ca.DM(par))
+        st1, dC1, U = root(qm[3:7], vm_[0:6])
+        QV = ca.vertcat(qm[7:].T, vm_[6:].T)  # (2, N): angle and rate of joints 2..
+        X, Y = kin_step.mapaccum("composite_kin_acc", N)(st1, QV, ca.DM(par))
         states = ca.horzcat(st1, X)  # (18, N + 1)
-        terms_j = body.map("composite_body_map", "serial", N + 1, [], [])(states, ca.DM(cst))
+        terms_j = body_fn.map("composite_body_map", "serial", N + 1, [], [])(
+            states, ca.repmat(U, 1, N + 1), ca.DM(cst)
+        )
         rev = list(range(N, -1, -1))
         summed = suffix.mapaccum("composite_sum_acc", N + 1)(ca.MX.zeros(114, 1), terms_j[:, rev])
         comps = summed[:, rev]  # subtree sums, joint 1 first
-        F1, G1, H1, FD1, g1 = root_column(comps[:, 0], C1, dC1)
+        F1, G1, H1, FD1, g1 = root_column(comps[:, 0], vm_[0:6])
         Fj, Gj, Hj, FDj, gj = column.map("composite_column_map", "serial", N, [], [])(
             comps[:, 1:], Y[0:6, :], Y[6:12, :]
         )
         Fm, Gm, Hm, FDm = (ca.horzcat(a, b) for a, b in ((F1, Fj), (G1, Gj), (H1, Hj), (FD1, FDj)))
-        cm = ca.horzcat(C1, Y[0:6, :])
+        cm = ca.horzcat(ca.DM.eye(6), Y[0:6, :])
         dcm = ca.horzcat(dC1, Y[6:12, :])
         f = ca.Function(
             "composite_columns_mapped",
