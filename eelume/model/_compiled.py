@@ -374,14 +374,21 @@ def body_terms(
     Iw = _world_inertia(P, body.mass, body.lever, body.inertia)
     # B_RB with v x* I = -(I v x)^T (I symmetric): one 6x6 product instead of two
     IX = ca.mtimes(Iw, X)
+    h = ca.mtimes(Iw, ov)
     I_rb = scale * Iw
-    B_rb = scale * (0.5 * (_force_bar(ca.mtimes(Iw, ov)) - IX - IX.T))
+    B_rb = scale * (0.5 * (_force_bar(h) - IX - IX.T))
     I, B = I_rb, B_rb
     if body.added_mass is not None:
+        # B_RB + B_A = (h / 2 + M_A v) xbar - 1/2 (I v x + (I v x)^T) - M_A v x, the symmetric
+        # part formed entry by entry once
         MAw = _world_matrix(P, body.added_mass, body.added_mass_symmetric)
-        BA = _force_bar(ca.mtimes(MAw, ov)) - ca.mtimes(MAw, X)
-        I = I + scale * MAw
-        B = B + scale * BA
+        half = ca.SX.zeros(6, 6)
+        for a in range(6):
+            for b in range(a, 6):
+                half[a, b] = 0.5 * (IX[a, b] + IX[b, a])
+                half[b, a] = half[a, b]
+        I = scale * (Iw + MAw)
+        B = scale * (_force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X))
     D = None
     if body.damping is not None:
         D = _world_matrix(P, body.damping, body.damping_symmetric)

@@ -347,7 +347,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
 
         import casadi as ca
 
-        from eelume.model._compiled import body_terms, joint_bodies, motion_cross
+        from eelume.model._compiled import _symmetric, body_terms, joint_bodies, motion_cross
         from eelume.symbolic_linalg import quat_to_rotation, skew
         from tasks.kinematics import Placement
 
@@ -356,7 +356,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         N = nj - 2  # the revolute joints 2 .. nj - 1
         SX = ca.SX
 
-        # ---- per joint: the body's terms, its constants as data (one layout for all joints)
+        # ---- the bodies' constants: data of the map, one layout for all joints
         bodies, directions = joint_bodies(vm)
         sym_a = all(b.added_mass_symmetric for b in bodies)
         sym_d = all(b.damping_symmetric for b in bodies)
@@ -365,18 +365,13 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             for b in bodies
         ]
         body, consts = bodies[0].symbols()
-        R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
         nd = len(directions)
         u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
-        t = body_terms(Placement(R, p), ov, body, [u[:, k] for k in range(nd)], vm.inertia_scale)
-        D = t.D if t.D is not None else SX.zeros(6, 6)
-        state = ca.vertcat(ca.vec(R), p, ov)
-        body_fn = ca.Function(
-            "composite_body",
-            [state, ca.vec(u), consts],
-            [ca.vertcat(ca.vec(t.I), ca.vec(t.B), ca.vec(D), t.w)],
-        )
-        # ---- kinematics of a revolute joint, down the chain
+        # ---- one step down the chain: a revolute joint's kinematics, then its body's terms.
+        # R_j = R_{j-1} R0_j Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, c_j = [p_j x w_j; w_j]
+        # with w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j; the root
+        # is a step of axis 0 (R0 = 1, t0 = 0: its placement and velocity pass unchanged)
+        R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
         qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
         cq, sq = ca.cos(qv[0]), ca.sin(qv[0])
         Rot = cq * SX.eye(3) + sq * skew(ax) + (1 - cq) * ca.mtimes(ax, ax.T)
@@ -385,10 +380,18 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         wj = ca.mtimes(RR0, ax)
         cj = ca.vertcat(ca.cross(pj, wj), wj)
         ovj = ov + cj * qv[1]
-        kin_step = ca.Function(
-            "composite_kin",
-            [state, qv, ca.vertcat(ca.vec(R0), t0, ax)],
-            [ca.vertcat(ca.vec(Rj), pj, ovj), ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj))],
+        t = body_terms(Placement(Rj, pj), ovj, body, [u[:, k] for k in range(nd)], vm.inertia_scale)
+        D = t.D if t.D is not None else SX.zeros(6, 6)
+        down = ca.Function(
+            "composite_down",
+            [ca.vertcat(ca.vec(R), p, ov), qv, ca.vertcat(ca.vec(R0), t0, ax), ca.vec(u), consts],
+            ca.cse(
+                [
+                    ca.vertcat(ca.vec(Rj), pj, ovj),
+                    ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj)),
+                    ca.vertcat(_triangle(t.I), ca.vec(t.B), _triangle(D), t.w),  # (84,)
+                ]
+            ),
         )
         # ---- the free-flyer (joint 1): the identity placement, ov_1 = zeta, the directions
         quat, v1 = SX.sym("quat", 4), SX.sym("v1", 6)
@@ -402,12 +405,11 @@ class MappedCompositeTerms(CompiledCompositeTerms):
                 ca.vertcat(*[ca.mtimes(Rt, SX(ca.DM(d))) for d in directions]),
             ],
         )
-        # ---- subtree sums (up the chain) and the column products
-        acc, x = SX.sym("acc", 114), SX.sym("x", 114)
-        suffix = ca.Function("composite_sum", [acc, x], [acc + x])
-        comp = SX.sym("comp", 114)
-        Ic, Bc, Dc = (ca.reshape(comp[36 * k : 36 * (k + 1)], 6, 6) for k in range(3))
-        Wc = comp[108:114]
+        # ---- one step up the chain: the subtree sum, then the column products
+        acc, x = SX.sym("acc", 84), SX.sym("x", 84)
+        comp = acc + x
+        Ic, Bc = _symmetric(comp[0:21], 6), ca.reshape(comp[21:57], 6, 6)
+        Dc, Wc = _symmetric(comp[57:78], 6), comp[78:84]
 
         def products(c: Any, dc: Any) -> list[Any]:
             return [
@@ -419,41 +421,41 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             ]
 
         c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
-        column = ca.Function("composite_column", [comp, c6, dc6], products(c6, dc6))
+        up = ca.Function("composite_up", [acc, x, c6, dc6], ca.cse([comp, *products(c6, dc6)]))
         root_column = ca.Function(
             "composite_root_column",
-            [comp, v1],
-            [ca.densify(x) for x in products(SX.eye(6), motion_cross(v1))],
+            [acc, x, v1],
+            [ca.densify(y) for y in products(SX.eye(6), motion_cross(v1))],
         )
-        # ---- the joints' constants: placements and axes of the revolute joints, the bodies
-        par = np.zeros((15, N))
+        # ---- the joints' constants: placements and axes (the root's: 1, 0, 0), the bodies
+        par = np.zeros((15, N + 1))
+        par[0:9, 0] = np.eye(3).ravel()
         for j in range(2, nj):
             M0 = model.jointPlacements[j]
             axis = np.zeros(3)
             axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
-            par[:, j - 2] = np.concatenate(
+            par[:, j - 1] = np.concatenate(
                 [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
             )
         cst = np.stack([b.vector() for b in bodies], axis=1)
         # ---- one MX function of (q, v)
         qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
-        st1, dC1, U = root(qm[3:7], vm_[0:6])
-        QV = ca.vertcat(qm[7:].T, vm_[6:].T)  # (2, N): angle and rate of joints 2..
-        X, Y = kin_step.mapaccum("composite_kin_acc", N)(st1, QV, ca.DM(par))
-        states = ca.horzcat(st1, X)  # (18, N + 1)
-        terms_j = body_fn.map("composite_body_map", "serial", N + 1, [], [])(
-            states, ca.repmat(U, 1, N + 1), ca.DM(cst)
+        st0, dC1, U = root(qm[3:7], vm_[0:6])
+        QV = ca.horzcat(ca.MX.zeros(2, 1), ca.vertcat(qm[7:].T, vm_[6:].T))  # (2, N + 1)
+        _, Y, T = down.mapaccum("composite_down_acc", N + 1)(
+            st0, QV, ca.DM(par), ca.repmat(U, 1, N + 1), ca.DM(cst)
         )
-        rev = list(range(N, -1, -1))
-        summed = suffix.mapaccum("composite_sum_acc", N + 1)(ca.MX.zeros(114, 1), terms_j[:, rev])
-        comps = summed[:, rev]  # subtree sums, joint 1 first
-        F1, G1, H1, FD1, g1 = root_column(comps[:, 0], vm_[0:6])
-        Fj, Gj, Hj, FDj, gj = column.map("composite_column_map", "serial", N, [], [])(
-            comps[:, 1:], Y[0:6, :], Y[6:12, :]
+        rev = list(range(N, 0, -1))  # the revolute joints, deepest first
+        back = list(range(N - 1, -1, -1))
+        sums, Fj, Gj, Hj, FDj, gj = up.mapaccum("composite_up_acc", N)(
+            ca.MX.zeros(84, 1), T[:, rev], Y[0:6, rev], Y[6:12, rev]
         )
-        Fm, Gm, Hm, FDm = (ca.horzcat(a, b) for a, b in ((F1, Fj), (G1, Gj), (H1, Hj), (FD1, FDj)))
-        cm = ca.horzcat(ca.DM.eye(6), Y[0:6, :])
-        dcm = ca.horzcat(dC1, Y[6:12, :])
+        F1, G1, H1, FD1, g1 = root_column(sums[:, N - 1], T[:, 0], vm_[0:6])
+        Fm, Gm, Hm, FDm = (
+            ca.horzcat(a, b[:, back]) for a, b in ((F1, Fj), (G1, Gj), (H1, Hj), (FD1, FDj))
+        )
+        cm = ca.horzcat(ca.DM.eye(6), Y[0:6, 1:])
+        dcm = ca.horzcat(dC1, Y[6:12, 1:])
         f = ca.Function(
             "composite_columns_mapped",
             [qm, vm_],
@@ -461,12 +463,20 @@ class MappedCompositeTerms(CompiledCompositeTerms):
                 ca.densify(ca.horzcat(Fm, Gm, FDm)),
                 ca.densify(ca.vertcat(Fm, Hm)),
                 ca.densify(ca.vertcat(dcm, cm)),
-                ca.densify(ca.vertcat(g1, gj.T)),
+                ca.densify(ca.vertcat(g1, gj[:, back].T)),
             ],
             ["q", "v"],
             ["FGD", "FH", "dcc", "g"],
         )
         self._bind(f)
+
+
+def _triangle(A: Any) -> Any:
+    """The upper triangle of a symmetric 6x6 SX, column by column (as
+    :func:`eelume.model._compiled._symmetric` reads it)."""
+    import casadi as ca
+
+    return ca.vertcat(*[A[: b + 1, b] for b in range(6)])
 
 
 def compiled_composite_terms(vm: VehicleModel) -> CompiledCompositeTerms:
