@@ -278,8 +278,7 @@ class CompiledCompositeTerms(CompositeTerms):
         out = np.matmul(self._cwT, self._FGD3)  # [c_a^T F_b | c_a^T G_b | c_a^T FD_b]
         other = self._other
         np.matmul(self._FHT, self._dcc, out=other[1])
-        other[0] = out[0].T
-        other[2] = out[2].T
+        other[0::2] = out[0::2].transpose(0, 2, 1)  # M, D_L: symmetric
         np.copyto(out, other, where=self._lower)
         M, C, D = out
         if self._armature is not None:
@@ -325,17 +324,18 @@ class MappedCompositeTerms(CompiledCompositeTerms):
     (:func:`mapped_support`) with generated code of a size INDEPENDENT of n, in the free-flyer
     root's frame (as :class:`eelume.model._compiled.SymbolicDynamics`: the root's placement is
     the identity, its column c_1 = 1 and dc_1 = ov_1 x with ov_1 = zeta; only the loads'
-    directions are rotated into it; M, C, D_L, g are the same in any such frame). One per-joint
-    SX function each for the kinematics (``mapaccum`` down the chain: R_j = R_{j-1} R0_j
-    Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the column c_j = [p_j x w_j; w_j] with
-    w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j), the body's terms
-    (``map`` of :func:`eelume.model._compiled.body_terms`, the one implementation that
-    SymbolicDynamics also calls: the inertia, Coriolis operator, damping and loads' wrench of
-    the joint's body, its constants -- :func:`eelume.model._compiled.joint_bodies`, links summed
-    in the joint frame -- the data of the map), the subtree sums (``mapaccum`` up the chain) and
-    the column products F, G, H, FD of :class:`CompiledCompositeTerms` (``map``). The unrolled
+    directions are rotated into it; M, C, D_L, g are the same in any such frame). Two passes of
+    one per-joint SX function each (CasADi ``mapaccum``): down the chain, the joint's
+    kinematics (R_j = R_{j-1} R0_j Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, the column
+    c_j = [p_j x w_j; w_j] with w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j,
+    dc_j = ov_j x c_j; the root a step of axis 0) and then its body's terms
+    (:func:`eelume.model._compiled.body_terms`, the one implementation SymbolicDynamics also
+    calls: inertia, Coriolis operator, damping, loads' wrench; the constants of
+    :func:`eelume.model._compiled.joint_bodies`, links summed in the joint frame, are data of
+    the map); up the chain, the subtree sum (symmetric inertia and damping as triangles) and
+    the column products F, G, H, FD of :class:`CompiledCompositeTerms`. The unrolled
     recursion's code at n = 64 is ~170 k instructions (1-2 MB of machine code, streamed from
-    memory on every call); this one stays in the caches."""
+    memory on every call); this one (~2.5 k instructions a joint) stays in the caches."""
 
     def __init__(self, vm: VehicleModel) -> None:
         CompositeTerms.__init__(self, vm)
