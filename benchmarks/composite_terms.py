@@ -12,8 +12,9 @@ default build; :class:`eelume.model.composite.MappedCompositeTerms` at these siz
 * ``instructions/<n>``: ``n_instructions()`` of the generated function and of each SX function
   it calls (the per-joint blocks of the map);
 * ``eelume/<function>``: ``n_instructions()`` of the Eelume's compiled model functions
-  (``SymbolicDynamics.functions()`` of the plant and of the controller model, and the
-  controller model's M, C, D_L, g alone), as benchmarks/README.md "Smaller generated code".
+  (``SymbolicDynamics.functions()`` of the plant and of the controller model, the controller
+  model's M, C, D_L, g alone, and the paper study's whole compiled controller step, impedance
+  law), as benchmarks/README.md "Smaller generated code".
 
 The two timed subjects are interleaved in blocks (eelume.bench.harness.time_calls). ``--base
 BASE``: ``--rounds`` rounds alternating a process on BASE's code (an older commit, e.g. ``git
@@ -59,6 +60,11 @@ def eelume_instructions() -> dict[str, int]:
             "mcdg", [t.q, t.v], ca.cse([ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)])
         )
         out[f"eelume/{label}/M_C_DL_g"] = int(mcdg.n_instructions())
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
+
+    ctl = build_setup(load_scenario()).controller("impedance", backend="compiled", build="function")
+    out["eelume/controller_step/impedance"] = int(ctl._step.symbolic.n_instructions())
     return out
 
 
