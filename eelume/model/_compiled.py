@@ -68,6 +68,7 @@ __all__ = [
     "joint_bodies",
     "joint_hydrodynamics",
     "motion_cross",
+    "symbolic_bodies",
     "weighted_gram",
 ]
 
@@ -206,17 +207,12 @@ def _symmetric(x: Any, n: int) -> Any:
     return out
 
 
-def _upper(A: np.ndarray) -> np.ndarray:
-    """The upper triangle of A, column by column (the order of :func:`_symmetric`)."""
-    return np.concatenate([A[: b + 1, b] for b in range(A.shape[0])])
-
-
 @dataclass(frozen=True)
 class JointBody:
     """The constants of the body carried by one joint, in the joint's LOCAL frame (motions
     [v; w], forces [f; m]), as :func:`body_terms` takes them: numbers (``joint_bodies``:
     :class:`SymbolicDynamics` folds them into its code) or SX symbols of the same layout
-    (:meth:`symbols`: the data of a per-joint function mapped over a chain,
+    (:func:`symbolic_bodies`: the data of a per-joint function mapped over a chain,
     :class:`eelume.model.composite.MappedCompositeTerms`).
 
     ``mass``, ``lever``, ``inertia``: Pinocchio's (m [kg], c [m], I_c [kg m^2] about c);
@@ -234,51 +230,65 @@ class JointBody:
     added_mass_symmetric: bool = True
     damping_symmetric: bool = True
 
-    def vector(self) -> np.ndarray:
-        """The numbers of a numeric body, in the order of :meth:`symbols`."""
-        parts = [[self.mass], self.lever, _upper(np.asarray(self.inertia))]
-        for A, sym in (
-            (self.added_mass, self.added_mass_symmetric),
-            (self.damping, self.damping_symmetric),
-        ):
-            if A is not None:
-                parts.append(_upper(A) if sym else np.asarray(A).ravel("F"))
-        for F, Fc in self.loads:
-            parts += [[F], Fc]
-        return np.concatenate([np.asarray(x, dtype=float).ravel() for x in parts])
 
-    def symbols(self) -> tuple[JointBody, ca.SX]:
-        """(a body of SX symbols laid out as this one, the vector of its symbols)."""
-        x = ca.SX.sym("body", self.vector().size)
-        k = 0
+def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarray]:
+    """(one :class:`JointBody` of SX symbols standing for each of ``bodies``, the vector x of
+    its symbols, the data: column k the values of x for ``bodies[k]``). An entry that is zero
+    in every body is a structural zero of the symbolic body (so the generated code of a function
+    of it -- mapped over the bodies -- omits what it multiplies); a symmetric matrix is stored
+    as its upper triangle. The bodies must have the same layout (None fields, load count)."""
+    first = bodies[0]
+    symbols: list[ca.SX] = []  # the entries of x
+    values: list[np.ndarray] = []  # their values, one per body
+    counter = [0]
 
-        def take(n: int) -> ca.SX:
-            nonlocal k
-            k += n
-            return x[k - n : k]
+    def field(get: Any, symmetric: bool = False) -> Any:
+        """The symbolic field of ``get(body)`` (numbers of the same shape in every body)."""
+        vals = np.stack([np.asarray(get(b), dtype=float) for b in bodies])  # (K, *shape)
+        shape = vals.shape[1:]
+        mask = (vals != 0.0).any(axis=0)
+        if symmetric:
+            mask = np.triu(mask | mask.T)
+        idx = list(zip(*np.nonzero(mask), strict=True)) if shape else ([()] if mask else [])
+        values.extend(vals[(slice(None),) + tuple(i)] for i in idx)
+        syms = [ca.SX.sym(f"body_{counter[0] + k}") for k in range(len(idx))]
+        counter[0] += len(idx)
+        symbols.extend(syms)
+        if not shape:
+            return syms[0] if syms else 0.0
+        out = ca.SX.zeros(*shape) if len(shape) == 2 else ca.SX.zeros(shape[0], 1)
+        for i, x in zip(idx, syms, strict=True):
+            out[i if len(shape) == 2 else i[0]] = x
+            if symmetric:
+                out[i[1], i[0]] = x
+        return out
 
-        mass, lever, inertia = take(1), take(3), _symmetric(take(6), 3)
-        mats: list[Any] = []
-        for A, sym in (
-            (self.added_mass, self.added_mass_symmetric),
-            (self.damping, self.damping_symmetric),
-        ):
-            if A is None:
-                mats.append(None)
-            else:
-                mats.append(_symmetric(take(21), 6) if sym else ca.reshape(take(36), 6, 6))
-        loads = tuple((take(1), take(3)) for _ in self.loads)
-        body = JointBody(
-            mass,
-            lever,
-            inertia,
-            mats[0],
-            mats[1],
-            loads,
-            self.added_mass_symmetric,
-            self.damping_symmetric,
-        )
-        return body, x
+    mass = field(lambda b: b.mass)
+    lever = field(lambda b: b.lever)
+    inertia = field(lambda b: b.inertia, symmetric=True)
+    added = None
+    if first.added_mass is not None:
+        added = field(lambda b: b.added_mass, symmetric=first.added_mass_symmetric)
+    damping = None
+    if first.damping is not None:
+        damping = field(lambda b: b.damping, symmetric=first.damping_symmetric)
+    loads = tuple(
+        (field(lambda b, k=k: b.loads[k][0]), field(lambda b, k=k: b.loads[k][1]))
+        for k in range(len(first.loads))
+    )
+    body = JointBody(
+        mass,
+        lever,
+        inertia,
+        added,
+        damping,
+        loads,
+        first.added_mass_symmetric,
+        first.damping_symmetric,
+    )
+    x = ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
+    data = np.array(values).reshape(len(values), len(bodies))
+    return body, x, data
 
 
 def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -347,7 +347,13 @@ class MappedCompositeTerms(CompiledCompositeTerms):
 
         import casadi as ca
 
-        from eelume.model._compiled import _symmetric, body_terms, joint_bodies, motion_cross
+        from eelume.model._compiled import (
+            _symmetric,
+            body_terms,
+            joint_bodies,
+            motion_cross,
+            symbolic_bodies,
+        )
         from eelume.symbolic_linalg import quat_to_rotation, skew
         from tasks.kinematics import Placement
 
@@ -364,7 +370,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             dataclasses.replace(b, added_mass_symmetric=sym_a, damping_symmetric=sym_d)
             for b in bodies
         ]
-        body, consts = bodies[0].symbols()
+        body, consts, cst = symbolic_bodies(bodies)
         nd = len(directions)
         u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
         # ---- one step down the chain: a revolute joint's kinematics, then its body's terms.
@@ -437,7 +443,6 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             par[:, j - 1] = np.concatenate(
                 [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
             )
-        cst = np.stack([b.vector() for b in bodies], axis=1)
         # ---- one MX function of (q, v)
         qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
         st0, dC1, U = root(qm[3:7], vm_[0:6])
