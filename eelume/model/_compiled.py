@@ -240,7 +240,6 @@ def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarr
     first = bodies[0]
     symbols: list[ca.SX] = []  # the entries of x
     values: list[np.ndarray] = []  # their values, one per body
-    counter = [0]
 
     def field(get: Any, symmetric: bool = False) -> Any:
         """The symbolic field of ``get(body)`` (numbers of the same shape in every body)."""
@@ -249,18 +248,19 @@ def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarr
         mask = (vals != 0.0).any(axis=0)
         if symmetric:
             mask = np.triu(mask | mask.T)
-        idx = list(zip(*np.nonzero(mask), strict=True)) if shape else ([()] if mask else [])
-        values.extend(vals[(slice(None),) + tuple(i)] for i in idx)
-        syms = [ca.SX.sym(f"body_{counter[0] + k}") for k in range(len(idx))]
-        counter[0] += len(idx)
+        flat = vals.reshape(len(bodies), -1)
+        positions = np.flatnonzero(mask)
+        values.extend(flat[:, k] for k in positions)
+        syms = [ca.SX.sym(f"body_{len(symbols) + k}") for k in range(positions.size)]
         symbols.extend(syms)
         if not shape:
             return syms[0] if syms else 0.0
-        out = ca.SX.zeros(*shape) if len(shape) == 2 else ca.SX.zeros(shape[0], 1)
-        for i, x in zip(idx, syms, strict=True):
-            out[i if len(shape) == 2 else i[0]] = x
+        out = ca.SX.zeros(shape[0], shape[1] if len(shape) == 2 else 1)
+        for k, x in zip(positions, syms, strict=True):
+            a, b = divmod(int(k), shape[1]) if len(shape) == 2 else (int(k), 0)
+            out[a, b] = x
             if symmetric:
-                out[i[1], i[0]] = x
+                out[b, a] = x
         return out
 
     mass = field(lambda b: b.mass)
