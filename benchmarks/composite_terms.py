@@ -80,41 +80,46 @@ def measure(sizes: tuple[int, ...], n: int) -> dict:
         bind(self, f)
 
     CompiledCompositeTerms._bind = keep
-    out: dict = {"root": check_root(), "load_average": os.getloadavg()[0]}
-    out.update(eelume_instructions())
-    for size in sizes:
-        with tempfile.TemporaryDirectory() as tmp:
-            plant, ref, q0 = snake_setup(size, Path(tmp), model_backend="numpy", build="function")
-            vc = ref.model.replace(backend="compiled")
-            vc.composite_terms(q0, np.zeros(vc.nv))
-            ct = vc._composite
-            f = built[-1]
-            out[f"instructions/{size}"] = {
-                "top": int(f.n_instructions()),
-                **{
-                    g.name(): int(g.n_instructions())
-                    for g in f.find_functions()
-                    if g.is_a("SXFunction") or g.is_a("MXFunction")
-                },
-            }
-            out[f"method/{size}"] = ct.method
-            states = _states(plant.model, q0, 64, 3 + size, 10.0)
-            k = len(states)
-            call = ct._call
+    try:
+        out: dict = {"root": check_root(), "load_average": os.getloadavg()[0]}
+        out.update(eelume_instructions())
+        for size in sizes:
+            with tempfile.TemporaryDirectory() as tmp:
+                plant, ref, q0 = snake_setup(
+                    size, Path(tmp), model_backend="numpy", build="function"
+                )
+                vc = ref.model.replace(backend="compiled")
+                vc.composite_terms(q0, np.zeros(vc.nv))
+                ct = vc._composite
+                f = built[-1]
+                out[f"instructions/{size}"] = {
+                    "top": int(f.n_instructions()),
+                    **{
+                        g.name(): int(g.n_instructions())
+                        for g in f.find_functions()
+                        if g.is_a("SXFunction") or g.is_a("MXFunction")
+                    },
+                }
+                out[f"method/{size}"] = ct.method
+                states = _states(plant.model, q0, 64, 3 + size, 10.0)
+                k = len(states)
+                call = ct._call
 
-            def terms(i: int, ct=ct, states=states, k=k) -> None:
-                ct.terms(states[i % k][1], states[i % k][2])
+                def terms(i: int, ct=ct, states=states, k=k) -> None:
+                    ct.terms(states[i % k][1], states[i % k][2])
 
-            def raw(i: int, call=call, states=states, k=k) -> None:
-                call.args[0][:] = states[i % k][1]
-                call.args[1][:] = states[i % k][2]
-                call()
+                def raw(i: int, call=call, states=states, k=k) -> None:
+                    call.args[0][:] = states[i % k][1]
+                    call.args[1][:] = states[i % k][2]
+                    call()
 
-            times = time_calls({"terms": terms, "call": raw}, n, max(n // 10, 1))
-            med = {name: float(np.median(x)) for name, x in times.items()}
-            out[f"terms/{size}"] = round(med["terms"], 2)
-            out[f"call/{size}"] = round(med["call"], 2)
-            out[f"assembly/{size}"] = round(med["terms"] - med["call"], 2)
+                times = time_calls({"terms": terms, "call": raw}, n, max(n // 10, 1))
+                med = {name: float(np.median(x)) for name, x in times.items()}
+                out[f"terms/{size}"] = round(med["terms"], 2)
+                out[f"call/{size}"] = round(med["call"], 2)
+                out[f"assembly/{size}"] = round(med["terms"] - med["call"], 2)
+    finally:
+        CompiledCompositeTerms._bind = bind
     out["load_average_end"] = os.getloadavg()[0]
     return out
 

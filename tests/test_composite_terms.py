@@ -125,3 +125,26 @@ def test_one_body_terms_for_both_paths(monkeypatch):
         C_sd = np.asarray(sd(q, v))
         assert _close(C_oracle, C_mapped) > 1e-4
         assert _close(C_sd, C_mapped) < 1e-12
+
+
+def test_benchmark_script_measures(tmp_path):
+    """benchmarks/composite_terms.py on the smallest snake (6 joints): times, phases and
+    instruction counts."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "composite_terms.py"
+    sys.path.insert(0, str(path.parent))
+    try:
+        spec = importlib.util.spec_from_file_location("composite_terms_bench", path)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        res = mod.measure((6,), 20)
+    finally:
+        sys.path.remove(str(path.parent))
+    assert res["method/6"] == "mapped"
+    assert res["terms/6"] > 0 and res["call/6"] > 0
+    assert res["instructions/6"]["composite_down"] > 0
+    assert res["eelume/controller/M_C_DL_g"] > 0
