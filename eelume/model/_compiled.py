@@ -217,7 +217,8 @@ class JointBody:
 
     ``mass``, ``lever``, ``inertia``: Pinocchio's (m [kg], c [m], I_c [kg m^2] about c);
     ``added_mass``, ``damping``: the hydrodynamic links' M_A and D_L summed in the joint frame
-    (sum X^T A X, X the joint -> link motion transform), None where the model has none;
+    (sum X^T A X, X the joint -> link motion transform; symmetric), None where the model has
+    none;
     ``loads``: point forces of fixed world directions (``joint_bodies``' directions), each as
     (F, F c): the force F u [N] at the point c [m] (gravity and buoyancy, summed)."""
 
@@ -227,8 +228,6 @@ class JointBody:
     added_mass: Any | None
     damping: Any | None
     loads: tuple[tuple[Any, Any], ...]
-    added_mass_symmetric: bool = True
-    damping_symmetric: bool = True
 
 
 def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarray]:
@@ -268,24 +267,15 @@ def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarr
     inertia = field(lambda b: b.inertia, symmetric=True)
     added = None
     if first.added_mass is not None:
-        added = field(lambda b: b.added_mass, symmetric=first.added_mass_symmetric)
+        added = field(lambda b: b.added_mass, symmetric=True)
     damping = None
     if first.damping is not None:
-        damping = field(lambda b: b.damping, symmetric=first.damping_symmetric)
+        damping = field(lambda b: b.damping, symmetric=True)
     loads = tuple(
         (field(lambda b, k=k: b.loads[k][0]), field(lambda b, k=k: b.loads[k][1]))
         for k in range(len(first.loads))
     )
-    body = JointBody(
-        mass,
-        lever,
-        inertia,
-        added,
-        damping,
-        loads,
-        first.added_mass_symmetric,
-        first.damping_symmetric,
-    )
+    body = JointBody(mass, lever, inertia, added, damping, loads)
     x = ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
     data = np.array(values).reshape(len(values), len(bodies))
     return body, x, data
@@ -294,8 +284,9 @@ def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarr
 def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(M_A, D_L, F_b, F_b c_b) per joint (index = joint id), the hydrodynamic links of each
     joint summed in its LOCAL frame: added mass and linear damping sum X^T A X (X the joint ->
-    link motion transform; zeros where ``hydrodynamics`` / ``linear_damping`` is off; exactly
-    symmetric where the link's matrix is), the buoyancy rho g V [N] and its moment arm
+    link motion transform; zeros where ``hydrodynamics`` / ``linear_damping`` is off;
+    symmetrised exactly, as the NumPy model symmetrises its sums J^T A J), the buoyancy
+    rho g V [N] and its moment arm
     sum rho g V_k c_k [N m] (c_k the centre of buoyancy in the joint frame)."""
     model = vm.model
     nj = model.njoints
@@ -314,7 +305,7 @@ def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
         ):
             if on:
                 W = X.T @ A @ X
-                out[j] += 0.5 * (W + W.T) if np.array_equal(A, A.T) else W
+                out[j] += 0.5 * (W + W.T)  # as the NumPy model's sym(J^T A J)
         F = fluid.density * fluid.gravity * vm._volume[k]
         F_b[j] += F
         Fc_b[j] += F * frame.placement.act(vm._cob[k])
@@ -350,8 +341,6 @@ def joint_bodies(vm: Any) -> tuple[list[JointBody], list[np.ndarray]]:
                 MA[j] if added else None,
                 DL[j] if damped else None,
                 loads,
-                bool(np.array_equal(MA[j], MA[j].T)),
-                bool(np.array_equal(DL[j], DL[j].T)),
             )
         )
     return bodies, directions
@@ -391,7 +380,7 @@ def body_terms(
     if body.added_mass is not None:
         # B_RB + B_A = (h / 2 + M_A v) xbar - 1/2 (I v x + (I v x)^T) - M_A v x, the symmetric
         # part formed entry by entry once
-        MAw = _world_matrix(P, body.added_mass, body.added_mass_symmetric)
+        MAw = _world_matrix(P, body.added_mass, symmetric=True)
         half = ca.SX.zeros(6, 6)
         for a in range(6):
             for b in range(a, 6):
@@ -401,7 +390,7 @@ def body_terms(
         B = scale * (_force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X))
     D = None
     if body.damping is not None:
-        D = _world_matrix(P, body.damping, body.damping_symmetric)
+        D = _world_matrix(P, body.damping, symmetric=True)
     f: Any = ca.SX.zeros(3, 1)
     moment: Any = ca.SX.zeros(3, 1)
     for (F, Fc), u in zip(body.loads, directions, strict=True):

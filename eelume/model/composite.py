@@ -343,8 +343,6 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         why = mapped_support(vm)
         if why is not None:
             raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
-        import dataclasses
-
         import casadi as ca
 
         from eelume.model._compiled import (
@@ -364,12 +362,6 @@ class MappedCompositeTerms(CompiledCompositeTerms):
 
         # ---- the bodies' constants: data of the map, one layout for all joints
         bodies, directions = joint_bodies(vm)
-        sym_a = all(b.added_mass_symmetric for b in bodies)
-        sym_d = all(b.damping_symmetric for b in bodies)
-        bodies = [
-            dataclasses.replace(b, added_mass_symmetric=sym_a, damping_symmetric=sym_d)
-            for b in bodies
-        ]
         body, consts, cst = symbolic_bodies(bodies)
         nd = len(directions)
         u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
