@@ -140,41 +140,33 @@ def _sym(A: ca.SX) -> ca.SX:
     return out
 
 
-def _world_matrix(P: Placement, A: Any, symmetric: bool | None = None) -> ca.SX:
-    """X^-T A X^-1: a local 6x6 force-per-motion matrix A (inertia, damping; motions [v; w],
-    forces [f; m]) in world coordinates, X = oX the motion transform of the placement P = (R, p).
+def _world_matrix(P: Placement, A: Any) -> ca.SX:
+    """X^-T A X^-1: a local symmetric 6x6 force-per-motion matrix A (added mass, damping;
+    motions [v; w], forces [f; m]) in world coordinates, X = oX the motion transform of the
+    placement P = (R, p).
 
     Blockwise, with S = S(p) and Bab = R Aab R^T: W11 = B11, W12 = B12 - W11 S,
-    W21 = B21 + S W11, W22 = B22 + S B12 - B21 S - S W11 S. For a symmetric A, W21 = W12^T and
-    S B12 - B21 S = S B12 + (S B12)^T, so every symmetric block is formed once: the product
-    X^-T A X^-1 of 6x6 SX matrices without the repeats (tests/test_model_backends.py).
-
-    A: numbers (constants of the generated code: their zeros vanish from it) or SX (data of a
-    mapped per-joint function; ``symmetric`` then says whether A is, None: checked, numbers)."""
+    W21 = W12^T, W22 = B22 + S B12 + (S B12)^T - S W11 S, so every symmetric block is formed
+    once: the product X^-T A X^-1 of 6x6 SX matrices without the repeats
+    (tests/test_model_backends.py). A: numbers (constants of the generated code: their zeros
+    vanish from it) or SX (the data of a mapped per-joint function)."""
     if isinstance(A, ca.SX):
-        sym_diag: bool | None = bool(symmetric)
         sym_off: bool | None = False
     else:
         A = np.asarray(A, dtype=float)
-        symmetric = bool(np.array_equal(A, A.T)) if symmetric is None else symmetric
-        sym_diag = sym_off = None  # each constant block checked
+        sym_off = None  # the constant block checked
     R, S = P.R, skew(P.p)
-    W11 = _rotated(R, A[:3, :3], sym_diag)
+    W11 = _rotated(R, A[:3, :3], True)
     B12 = _rotated(R, A[:3, 3:], sym_off)
-    B22 = _rotated(R, A[3:, 3:], sym_diag)
+    B22 = _rotated(R, A[3:, 3:], True)
     W12 = B12 - ca.mtimes(W11, S)
-    if symmetric:
-        SW = ca.mtimes(S, W11)
-        W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
-        out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
-        for a in range(3):  # - S W11 S is symmetric: mirror its upper triangle
-            for b in range(a + 1, 3):
-                out[3 + b, 3 + a] = out[3 + a, 3 + b]
-        return out
-    B21 = _rotated(R, A[3:, :3], sym_off)
-    W21 = B21 + ca.mtimes(S, W11)
-    W22 = B22 + ca.mtimes(S, B12) - ca.mtimes(B21, S) - ca.mtimes(ca.mtimes(S, W11), S)
-    return ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W21, W22))
+    SW = ca.mtimes(S, W11)
+    W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
+    out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
+    for a in range(3):  # - S W11 S is symmetric: mirror its upper triangle
+        for b in range(a + 1, 3):
+            out[3 + b, 3 + a] = out[3 + a, 3 + b]
+    return out
 
 
 def _world_inertia(P: Placement, mass: Any, lever: Any, inertia: Any) -> ca.SX:
@@ -380,7 +372,7 @@ def body_terms(
     if body.added_mass is not None:
         # B_RB + B_A = (h / 2 + M_A v) xbar - 1/2 (I v x + (I v x)^T) - M_A v x, the symmetric
         # part formed entry by entry once
-        MAw = _world_matrix(P, body.added_mass, symmetric=True)
+        MAw = _world_matrix(P, body.added_mass)
         half = ca.SX.zeros(6, 6)
         for a in range(6):
             for b in range(a, 6):
@@ -390,7 +382,7 @@ def body_terms(
         B = scale * (_force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X))
     D = None
     if body.damping is not None:
-        D = _world_matrix(P, body.damping, symmetric=True)
+        D = _world_matrix(P, body.damping)
     f: Any = ca.SX.zeros(3, 1)
     moment: Any = ca.SX.zeros(3, 1)
     for (F, Fc), u in zip(body.loads, directions, strict=True):
