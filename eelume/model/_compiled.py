@@ -45,6 +45,7 @@ w x m_w]; (v x*) = -(v x)^T; (f xbar) v = v x* f.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,6 +113,11 @@ def _local_to_world_wrench(P: Placement, w: ca.SX) -> ca.SX:
 def _sx(x: Any) -> ca.SX:
     """An SX of ``x``: SX expressions as they are, numbers as constants (folded into the code)."""
     return x if isinstance(x, ca.SX) else ca.SX(ca.DM(np.asarray(x, dtype=float)))
+
+
+def _scaled(A: Any, s: float) -> Any:
+    """s A: SX as SX, numbers as numbers (so that they stay constants of the code)."""
+    return s * A if isinstance(A, ca.SX) else s * np.asarray(A, dtype=float)
 
 
 def _rotated(R: ca.SX, A: Any, symmetric: bool | None = None) -> ca.SX:
@@ -220,6 +226,16 @@ class JointBody:
     added_mass: Any | None
     damping: Any | None
     loads: tuple[tuple[Any, Any], ...]
+
+    def scaled(self, s: float) -> JointBody:
+        """The body with its inertia scaled by s (``inertia_scale``: mass, rotational inertia
+        and added mass; not the damping or the loads, as the NumPy model)."""
+        if s == 1.0:
+            return self
+        added = None if self.added_mass is None else _scaled(self.added_mass, s)
+        return dataclasses.replace(
+            self, mass=s * self.mass, inertia=_scaled(self.inertia, s), added_mass=added
+        )
 
 
 def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarray]:
@@ -361,13 +377,16 @@ def body_terms(
     the loads' directions u in the reference frame). THE one implementation of these formulas:
     :class:`SymbolicDynamics` (per joint, constants folded into the code) and
     :class:`eelume.model.composite.MappedCompositeTerms` (one per-joint function, mapped)."""
+    # s scales the constants (JointBody.scaled), not the results: I and B are linear in them,
+    # and numbers are scaled before they enter the code
+    body = body.scaled(scale)
     X = motion_cross(ov)
     Iw = _world_inertia(P, body.mass, body.lever, body.inertia)
     # B_RB with v x* I = -(I v x)^T (I symmetric): one 6x6 product instead of two
     IX = ca.mtimes(Iw, X)
     h = ca.mtimes(Iw, ov)
-    I_rb = scale * Iw
-    B_rb = scale * (0.5 * (_force_bar(h) - IX - IX.T))
+    I_rb = Iw
+    B_rb = 0.5 * (_force_bar(h) - IX - IX.T)
     I, B = I_rb, B_rb
     if body.added_mass is not None:
         # B_RB + B_A = (h / 2 + M_A v) xbar - 1/2 (I v x + (I v x)^T) - M_A v x, the symmetric
@@ -378,8 +397,8 @@ def body_terms(
             for b in range(a, 6):
                 half[a, b] = 0.5 * (IX[a, b] + IX[b, a])
                 half[b, a] = half[a, b]
-        I = scale * (Iw + MAw)
-        B = scale * (_force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X))
+        I = Iw + MAw
+        B = _force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X)
     D = None
     if body.damping is not None:
         D = _world_matrix(P, body.damping)

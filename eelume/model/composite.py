@@ -361,7 +361,9 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         SX = ca.SX
 
         # ---- the bodies' constants: data of the map, one layout for all joints
+        # the inertia scale applied to the numbers (no multiplication in the map)
         bodies, directions = joint_bodies(vm)
+        bodies = [b.scaled(vm.inertia_scale) for b in bodies]
         body, consts, cst = symbolic_bodies(bodies)
         nd = len(directions)
         u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
@@ -378,7 +380,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         wj = ca.mtimes(RR0, ax)
         cj = ca.vertcat(ca.cross(pj, wj), wj)
         ovj = ov + cj * qv[1]
-        t = body_terms(Placement(Rj, pj), ovj, body, [u[:, k] for k in range(nd)], vm.inertia_scale)
+        t = body_terms(Placement(Rj, pj), ovj, body, [u[:, k] for k in range(nd)], 1.0)
         D = t.D if t.D is not None else SX.zeros(6, 6)
         down = ca.Function(
             "composite_down",
