@@ -148,3 +148,22 @@ def test_benchmark_script_measures(tmp_path):
     assert res["terms/6"] > 0 and res["call/6"] > 0
     assert res["instructions/6"]["composite_down"] > 0
     assert res["eelume/controller/M_C_DL_g"] > 0
+
+
+def test_generated_library_equals_the_oracle():
+    """The mapped composite terms as the C library they are in use (-O3, MAPPED_FLAGS) equal
+    the NumPy oracle as the virtual machine's do."""
+    from eelume.codegen import find_compiler
+    from eelume.model.composite import MAPPED_FLAGS, MappedCompositeTerms
+
+    vm = VehicleModel.eelume(backend="numpy")
+    mapped = MappedCompositeTerms(vm.replace(backend="compiled", build="auto"))
+    assert mapped.optimisation == MAPPED_FLAGS
+    if find_compiler() is not None:
+        assert mapped.build == "codegen"
+    for q, v in _states(vm, seed=15):
+        T = vm.terms(q, v)
+        M, C, D, g = mapped.terms(q, v)
+        for want, got in ((T.M, M), (T.C, C), (T.D_L, D)):
+            assert _close(want, got) < 1e-12
+        assert np.abs(T.g - g).max() < 1e-12 * np.abs(T.M).max()

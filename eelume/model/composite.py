@@ -204,6 +204,10 @@ class CompiledCompositeTerms(CompositeTerms):
     No Pinocchio call and no per-joint Python per step. Equal to :meth:`VehicleModel.terms` to
     rounding (tests/test_long_snake.py)."""
 
+    #: the C compiler's optimisation flags of the generated library (None: the default, -O1
+    #: or ``$EELUME_TPIC_CFLAGS``; the unrolled code is ~n long and compiles slowly at -O2)
+    optimisation: tuple[str, ...] | None = None
+
     def __init__(self, vm: VehicleModel) -> None:
         super().__init__(vm)
         self.method = "unrolled"
@@ -245,9 +249,11 @@ class CompiledCompositeTerms(CompositeTerms):
     def _bind(self, f: Any) -> None:
         """Compile ``f(q, v) -> (FGD, FH, dcc, g)`` with the model's build and view its
         outputs."""
-        from eelume.codegen import BufferedFunction, compile_functions
+        from eelume.codegen import BufferedFunction, compile_functions, default_flags
 
-        compiled = compile_functions(f, self.vm.build, what="composite_terms")
+        opt = self.optimisation
+        flags = None if opt is None else default_flags(None, opt)
+        compiled = compile_functions(f, self.vm.build, flags, what="composite_terms")
         self.build = compiled.build  # the build actually used ("function" if auto fell back)
         self._call = BufferedFunction(compiled.function)
         n = self.model.nv
@@ -300,6 +306,9 @@ def _recursion_only(vm: VehicleModel) -> Any:
     return RecursionOnly(vm)
 
 
+#: The optimisation flags of :class:`MappedCompositeTerms`' library (its ``optimisation``).
+MAPPED_FLAGS: tuple[str, ...] = ("-O3", "-march=native")
+
 _REVOLUTE_AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
 
@@ -336,6 +345,11 @@ class MappedCompositeTerms(CompiledCompositeTerms):
     the column products F, G, H, FD of :class:`CompiledCompositeTerms`. The unrolled
     recursion's code at n = 64 is ~170 k instructions (1-2 MB of machine code, streamed from
     memory on every call); this one (~2.5 k instructions a joint) stays in the caches."""
+
+    #: -O3: the mapped code is small (~5 k instructions at any n) and compiles in ~1 s; its
+    #: call at n = 64 is ~1/3 faster than at the default -O1 (benchmarks/README.md, "Composite
+    #: terms, session 6")
+    optimisation: tuple[str, ...] | None = MAPPED_FLAGS
 
     def __init__(self, vm: VehicleModel) -> None:
         CompositeTerms.__init__(self, vm)
