@@ -294,8 +294,8 @@ def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     joint summed in its LOCAL frame: added mass and linear damping sum X^T A X (X the joint ->
     link motion transform; zeros where ``hydrodynamics`` / ``linear_damping`` is off;
     symmetrised exactly, as the NumPy model symmetrises its sums J^T A J), the buoyancy
-    rho g V [N] and its moment arm
-    sum rho g V_k c_k [N m] (c_k the centre of buoyancy in the joint frame)."""
+    rho g V [N] and its moment arm sum rho g V_k c_k [N m] (c_k the centre of buoyancy in the
+    joint frame)."""
     model = vm.model
     nj = model.njoints
     MA, DL = np.zeros((nj, 6, 6)), np.zeros((nj, 6, 6))

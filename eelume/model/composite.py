@@ -344,9 +344,9 @@ class MappedCompositeTerms(CompiledCompositeTerms):
     the map); up the chain, the subtree sum (symmetric inertia and damping as triangles) and
     the column products F, G, H, FD of :class:`CompiledCompositeTerms`. The unrolled
     recursion's code at n = 64 is ~170 k instructions (1-2 MB of machine code, streamed from
-    memory on every call); this one (~2.5 k instructions a joint) stays in the caches."""
+    memory on every call); this one (~2 k instructions a joint) stays in the caches."""
 
-    #: -O3: the mapped code is small (~5 k instructions at any n) and compiles in ~1 s; its
+    #: -O3: the mapped code is small (~3 k instructions at any n) and compiles in ~1 s; its
     #: call at n = 64 is ~1/3 faster than at the default -O1 (benchmarks/README.md, "Composite
     #: terms, session 6")
     optimisation: tuple[str, ...] | None = MAPPED_FLAGS
