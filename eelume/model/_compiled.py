@@ -31,7 +31,10 @@ are the same in any such frame (spatial cross products are frame-covariant):
 * per body k, world 6x6 "inertias" I_k = s (I_RB,k + sum M_A,link), their Coriolis operators
   B_k (Pinocchio's computeCoriolisMatrix: B_RB(I, v) = 1/2 (v x* I - I v x + (I v) xbar); the
   added mass in Fossen's form, which in world coordinates reads B_A = (M_A v) xbar - M_A v x),
-  linear damping D_k and world wrenches (gravity - buoyancy, -d_N, tau_current, thrusters);
+  linear damping D_k and world wrenches (gravity - buoyancy, -d_N, tau_current, thrusters).
+  The first four are :func:`body_terms` of the body's placement, spatial velocity and constants
+  (:func:`joint_bodies`: the links of a joint summed in its frame), the one implementation that
+  :class:`eelume.model.composite.MappedCompositeTerms` maps over long chains;
 * composites over subtrees Ic_j, Bc_j, Dc_j, W_j; then for i an ancestor of (or equal to) j:
   M_ij = c_i^T Ic_j c_j, C_ij = c_i^T (Ic_j dc_j + Bc_j c_j), C_ji = c_j^T (Ic_j dc_i + Bc_j c_i),
   D_ij = c_i^T Dc_j c_j, and a generalized force sum_k J_k^T w_k = [c_j^T W_j]_j.
@@ -42,6 +45,7 @@ w x m_w]; (v x*) = -(v x)^T; (f xbar) v = v x* f.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,11 +59,17 @@ from eelume.symbolic_linalg import cholesky_solve, ldl_pivots, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
 __all__ = [
+    "BodyTerms",
     "CompiledAllocation",
     "CompiledDynamics",
+    "JointBody",
     "SymbolicDynamics",
     "SymbolicTerms",
+    "body_terms",
+    "joint_bodies",
+    "joint_hydrodynamics",
     "motion_cross",
+    "symbolic_bodies",
     "weighted_gram",
 ]
 
@@ -100,10 +110,23 @@ def _local_to_world_wrench(P: Placement, w: ca.SX) -> ca.SX:
     return ca.vertcat(f, ca.cross(P.p, f) + m)
 
 
-def _rotated(R: ca.SX, A: np.ndarray) -> ca.SX:
-    """R A R^T for a constant 3x3 A; a symmetric A gives a symmetric result, each entry once."""
-    Y = ca.mtimes(R, ca.SX(ca.DM(A)))
-    if not np.array_equal(A, A.T):
+def _sx(x: Any) -> ca.SX:
+    """An SX of ``x``: SX expressions as they are, numbers as constants (folded into the code)."""
+    return x if isinstance(x, ca.SX) else ca.SX(ca.DM(np.asarray(x, dtype=float)))
+
+
+def _scaled(A: Any, s: float) -> Any:
+    """s A: SX as SX, numbers as numbers (so that they stay constants of the code)."""
+    return s * A if isinstance(A, ca.SX) else s * np.asarray(A, dtype=float)
+
+
+def _rotated(R: ca.SX, A: Any, symmetric: bool | None = None) -> ca.SX:
+    """R A R^T for a 3x3 A (numbers: constants of the code; or SX); a symmetric A gives a
+    symmetric result, each entry once. ``symmetric``: whether A is (None: checked, numbers)."""
+    if symmetric is None:
+        symmetric = bool(np.array_equal(A, A.T))
+    Y = ca.mtimes(R, _sx(A))
+    if not symmetric:
         return ca.mtimes(Y, R.T)
     out = ca.SX.zeros(3, 3)
     for a in range(3):
@@ -123,42 +146,43 @@ def _sym(A: ca.SX) -> ca.SX:
     return out
 
 
-def _world_matrix(P: Placement, A: np.ndarray) -> ca.SX:
-    """X^-T A X^-1: a local 6x6 force-per-motion matrix A (inertia, damping; motions [v; w],
-    forces [f; m]) in world coordinates, X = oX the motion transform of the placement P = (R, p).
+def _world_matrix(P: Placement, A: Any) -> ca.SX:
+    """X^-T A X^-1: a local symmetric 6x6 force-per-motion matrix A (added mass, damping;
+    motions [v; w], forces [f; m]) in world coordinates, X = oX the motion transform of the
+    placement P = (R, p).
 
     Blockwise, with S = S(p) and Bab = R Aab R^T: W11 = B11, W12 = B12 - W11 S,
-    W21 = B21 + S W11, W22 = B22 + S B12 - B21 S - S W11 S. For a symmetric A, W21 = W12^T and
-    S B12 - B21 S = S B12 + (S B12)^T, so every symmetric block is formed once: the product
-    X^-T A X^-1 of 6x6 SX matrices without the repeats (tests/test_model_backends.py)."""
-    A = np.asarray(A, dtype=float)
+    W21 = W12^T, W22 = B22 + S B12 + (S B12)^T - S W11 S, so every symmetric block is formed
+    once: the product X^-T A X^-1 of 6x6 SX matrices without the repeats
+    (tests/test_model_backends.py). A: numbers (constants of the generated code: their zeros
+    vanish from it) or SX (the data of a mapped per-joint function)."""
+    if isinstance(A, ca.SX):
+        sym_off: bool | None = False
+    else:
+        A = np.asarray(A, dtype=float)
+        sym_off = None  # the constant block checked
     R, S = P.R, skew(P.p)
-    W11 = _rotated(R, A[:3, :3])
-    B12 = _rotated(R, A[:3, 3:])
-    B22 = _rotated(R, A[3:, 3:])
+    W11 = _rotated(R, A[:3, :3], True)
+    B12 = _rotated(R, A[:3, 3:], sym_off)
+    B22 = _rotated(R, A[3:, 3:], True)
     W12 = B12 - ca.mtimes(W11, S)
-    if np.array_equal(A, A.T):
-        SW = ca.mtimes(S, W11)
-        W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
-        out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
-        for a in range(3):  # - S W11 S is symmetric: mirror its upper triangle
-            for b in range(a + 1, 3):
-                out[3 + b, 3 + a] = out[3 + a, 3 + b]
-        return out
-    B21 = _rotated(R, A[3:, :3])
-    W21 = B21 + ca.mtimes(S, W11)
-    W22 = B22 + ca.mtimes(S, B12) - ca.mtimes(B21, S) - ca.mtimes(ca.mtimes(S, W11), S)
-    return ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W21, W22))
+    SW = ca.mtimes(S, W11)
+    W22 = B22 + _sym(ca.mtimes(S, B12)) - ca.mtimes(SW, S)
+    out = ca.vertcat(ca.horzcat(W11, W12), ca.horzcat(W12.T, W22))
+    for a in range(3):  # - S W11 S is symmetric: mirror its upper triangle
+        for b in range(a + 1, 3):
+            out[3 + b, 3 + a] = out[3 + a, 3 + b]
+    return out
 
 
-def _world_inertia(P: Placement, inertia: Any) -> ca.SX:
-    """A rigid body's spatial inertia (``pin.Inertia``: mass m, centre of mass c, rotational
-    inertia I_c about it, all LOCAL) in world coordinates from its world parameters,
-    c_w = R c + p and I_w = R I_c R^T, as Pinocchio's ``Inertia.se3Action``:
+def _world_inertia(P: Placement, mass: Any, lever: Any, inertia: Any) -> ca.SX:
+    """A rigid body's spatial inertia (Pinocchio's parameters: mass m, centre of mass c,
+    rotational inertia I_c about it, all LOCAL; numbers or SX) in world coordinates from its
+    world parameters, c_w = R c + p and I_w = R I_c R^T, as Pinocchio's ``Inertia.se3Action``:
     [[m 1, -m S(c_w)], [m S(c_w), I_w + m (|c_w|^2 1 - c_w c_w^T)]]."""
-    m = float(inertia.mass)
-    cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever, dtype=float))))
-    Iw = _rotated(P.R, np.asarray(inertia.inertia, dtype=float))
+    m = mass
+    cw = P.act(_sx(lever))
+    Iw = _rotated(P.R, inertia, symmetric=True)
     Sc = skew(m * cw)
     cc = ca.dot(cw, cw)
     low = ca.SX.zeros(3, 3)
@@ -167,6 +191,223 @@ def _world_inertia(P: Placement, inertia: Any) -> ca.SX:
             low[a, b] = Iw[a, b] + m * ((cc if a == b else 0.0) - cw[a] * cw[b])
             low[b, a] = low[a, b]
     return ca.vertcat(ca.horzcat(m * ca.SX.eye(3), -Sc), ca.horzcat(Sc, low))
+
+
+def _symmetric(x: Any, n: int) -> Any:
+    """The symmetric n x n matrix whose upper triangle (column by column) is ``x``."""
+    out = ca.SX.zeros(n, n) if isinstance(x, ca.SX) else np.zeros((n, n))
+    k = 0
+    for b in range(n):
+        for a in range(b + 1):
+            out[a, b] = x[k]
+            out[b, a] = x[k]
+            k += 1
+    return out
+
+
+@dataclass(frozen=True)
+class JointBody:
+    """The constants of the body carried by one joint, in the joint's LOCAL frame (motions
+    [v; w], forces [f; m]), as :func:`body_terms` takes them: numbers (``joint_bodies``:
+    :class:`SymbolicDynamics` folds them into its code) or SX symbols of the same layout
+    (:func:`symbolic_bodies`: the data of a per-joint function mapped over a chain,
+    :class:`eelume.model.composite.MappedCompositeTerms`).
+
+    ``mass``, ``lever``, ``inertia``: Pinocchio's (m [kg], c [m], I_c [kg m^2] about c);
+    ``added_mass``, ``damping``: the hydrodynamic links' M_A and D_L summed in the joint frame
+    (sum X^T A X, X the joint -> link motion transform; symmetric), None where the model has
+    none;
+    ``loads``: point forces of fixed world directions (``joint_bodies``' directions), each as
+    (F, F c): the force F u [N] at the point c [m] (gravity and buoyancy, summed)."""
+
+    mass: Any
+    lever: Any
+    inertia: Any
+    added_mass: Any | None
+    damping: Any | None
+    loads: tuple[tuple[Any, Any], ...]
+
+    def scaled(self, s: float) -> JointBody:
+        """The body with its inertia scaled by s (``inertia_scale``: mass, rotational inertia
+        and added mass; not the damping or the loads, as the NumPy model)."""
+        if s == 1.0:
+            return self
+        added = None if self.added_mass is None else _scaled(self.added_mass, s)
+        return dataclasses.replace(
+            self, mass=s * self.mass, inertia=_scaled(self.inertia, s), added_mass=added
+        )
+
+
+def symbolic_bodies(bodies: list[JointBody]) -> tuple[JointBody, ca.SX, np.ndarray]:
+    """(one :class:`JointBody` of SX symbols standing for each of ``bodies``, the vector x of
+    its symbols, the data: column k the values of x for ``bodies[k]``). An entry that is zero
+    in every body is a structural zero of the symbolic body (so the generated code of a function
+    of it -- mapped over the bodies -- omits what it multiplies); a symmetric matrix is stored
+    as its upper triangle. The bodies must have the same layout (None fields, load count)."""
+    first = bodies[0]
+    symbols: list[ca.SX] = []  # the entries of x
+    values: list[np.ndarray] = []  # their values, one per body
+
+    def field(get: Any, symmetric: bool = False) -> Any:
+        """The symbolic field of ``get(body)`` (numbers of the same shape in every body)."""
+        vals = np.stack([np.asarray(get(b), dtype=float) for b in bodies])  # (K, *shape)
+        shape = vals.shape[1:]
+        mask = (vals != 0.0).any(axis=0)
+        if symmetric:
+            mask = np.triu(mask | mask.T)
+        flat = vals.reshape(len(bodies), -1)
+        positions = np.flatnonzero(mask)
+        values.extend(flat[:, k] for k in positions)
+        syms = [ca.SX.sym(f"body_{len(symbols) + k}") for k in range(positions.size)]
+        symbols.extend(syms)
+        if not shape:
+            return syms[0] if syms else 0.0
+        out = ca.SX.zeros(shape[0], shape[1] if len(shape) == 2 else 1)
+        for k, x in zip(positions, syms, strict=True):
+            a, b = divmod(int(k), shape[1]) if len(shape) == 2 else (int(k), 0)
+            out[a, b] = x
+            if symmetric:
+                out[b, a] = x
+        return out
+
+    mass = field(lambda b: b.mass)
+    lever = field(lambda b: b.lever)
+    inertia = field(lambda b: b.inertia, symmetric=True)
+    added = None
+    if first.added_mass is not None:
+        added = field(lambda b: b.added_mass, symmetric=True)
+    damping = None
+    if first.damping is not None:
+        damping = field(lambda b: b.damping, symmetric=True)
+    loads = tuple(
+        (field(lambda b, k=k: b.loads[k][0]), field(lambda b, k=k: b.loads[k][1]))
+        for k in range(len(first.loads))
+    )
+    body = JointBody(mass, lever, inertia, added, damping, loads)
+    x = ca.vertcat(*symbols) if symbols else ca.SX(0, 1)
+    data = np.array(values).reshape(len(values), len(bodies))
+    return body, x, data
+
+
+def joint_hydrodynamics(vm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(M_A, D_L, F_b, F_b c_b) per joint (index = joint id), the hydrodynamic links of each
+    joint summed in its LOCAL frame: added mass and linear damping sum X^T A X (X the joint ->
+    link motion transform; zeros where ``hydrodynamics`` / ``linear_damping`` is off;
+    symmetrised exactly, as the NumPy model symmetrises its sums J^T A J), the buoyancy
+    rho g V [N] and its moment arm sum rho g V_k c_k [N m] (c_k the centre of buoyancy in the
+    joint frame)."""
+    model = vm.model
+    nj = model.njoints
+    MA, DL = np.zeros((nj, 6, 6)), np.zeros((nj, 6, 6))
+    F_b, Fc_b = np.zeros(nj), np.zeros((nj, 3))
+    if vm.hydro is None:
+        return MA, DL, F_b, Fc_b
+    fluid = vm.hydro.fluid
+    for k, fid in enumerate(vm.link_frame_ids):
+        frame = model.frames[fid]
+        X = frame.placement.inverse().action  # joint -> link motion transform
+        j = frame.parentJoint
+        for out, A, on in (
+            (MA, vm._MA[k], vm.hydrodynamics),
+            (DL, vm._DL[k], vm.hydrodynamics and vm.linear_damping),
+        ):
+            if on:
+                W = X.T @ A @ X
+                out[j] += 0.5 * (W + W.T)  # as the NumPy model's sym(J^T A J)
+        F = fluid.density * fluid.gravity * vm._volume[k]
+        F_b[j] += F
+        Fc_b[j] += F * frame.placement.act(vm._cob[k])
+    return MA, DL, F_b, Fc_b
+
+
+def joint_bodies(vm: Any) -> tuple[list[JointBody], list[np.ndarray]]:
+    """(the :class:`JointBody` of joints 1, 2, ... (item j - 1: joint j), the world directions
+    of their loads). Gravity m a_0 (a_0 = -``model.gravity``) at the centre of mass and buoyancy
+    rho g V up (world z) at the centres of buoyancy; when a_0 is vertical (the usual case) the
+    two are ONE load per joint along z, F = m a_0z - rho g V (the net weight)."""
+    model = vm.model
+    MA, DL, F_b, Fc_b = joint_hydrodynamics(vm)
+    a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
+    up = np.array([0.0, 0.0, 1.0])
+    vertical = a0[0] == 0.0 and a0[1] == 0.0
+    directions = [up] if vertical else [a0, up]
+    added = vm.hydro is not None and vm.hydrodynamics
+    damped = added and vm.linear_damping
+    bodies: list[JointBody] = []
+    for j in range(1, model.njoints):
+        inertia = model.inertias[j]
+        m, c = float(inertia.mass), np.asarray(inertia.lever, dtype=float)
+        if vertical:
+            loads: tuple[tuple[Any, Any], ...] = ((m * a0[2] - F_b[j], m * a0[2] * c - Fc_b[j]),)
+        else:
+            loads = ((m, m * c), (-F_b[j], -Fc_b[j]))
+        bodies.append(
+            JointBody(
+                m,
+                c,
+                np.asarray(inertia.inertia, dtype=float),
+                MA[j] if added else None,
+                DL[j] if damped else None,
+                loads,
+            )
+        )
+    return bodies, directions
+
+
+@dataclass(frozen=True)
+class BodyTerms:
+    """The per-body terms of :func:`body_terms` (reference-frame SX)."""
+
+    I_rb: Any  # s I_RB
+    B_rb: Any  # s B_RB
+    I: Any  # s (I_RB + M_A)
+    B: Any  # s (B_RB + B_A)
+    D: Any | None  # D_L or None
+    w: Any  # the loads' wrench (gravity - buoyancy)
+
+
+def body_terms(
+    P: Placement, ov: Any, body: JointBody, directions: list[Any], scale: float
+) -> BodyTerms:
+    """The terms of eq. (1) of one body in the reference frame (module doc), from its placement
+    P, its spatial velocity ov and its constants (numbers or SX symbols, :class:`JointBody`):
+    the inertia s (I_RB + M_A), the Coriolis operator s (B_RB + B_A) with Pinocchio's B_RB(I, v)
+    = 1/2 (v x* I - I v x + (I v) xbar) and Fossen's B_A = (M_A v) xbar - M_A v x, the damping
+    D_L and the wrench of the loads [sum F u; sum (R F c + F p) x u] at the origin (``directions``:
+    the loads' directions u in the reference frame). THE one implementation of these formulas:
+    :class:`SymbolicDynamics` (per joint, constants folded into the code) and
+    :class:`eelume.model.composite.MappedCompositeTerms` (one per-joint function, mapped)."""
+    # s scales the constants (JointBody.scaled), not the results: I and B are linear in them,
+    # and numbers are scaled before they enter the code
+    body = body.scaled(scale)
+    X = motion_cross(ov)
+    Iw = _world_inertia(P, body.mass, body.lever, body.inertia)
+    # B_RB with v x* I = -(I v x)^T (I symmetric): one 6x6 product instead of two
+    IX = ca.mtimes(Iw, X)
+    h = ca.mtimes(Iw, ov)
+    I_rb = Iw
+    B_rb = 0.5 * (_force_bar(h) - IX - IX.T)
+    I, B = I_rb, B_rb
+    if body.added_mass is not None:
+        # B_RB + B_A = (h / 2 + M_A v) xbar - 1/2 (I v x + (I v x)^T) - M_A v x, the symmetric
+        # part formed entry by entry once
+        MAw = _world_matrix(P, body.added_mass)
+        half = ca.SX.zeros(6, 6)
+        for a in range(6):
+            for b in range(a, 6):
+                half[a, b] = 0.5 * (IX[a, b] + IX[b, a])
+                half[b, a] = half[a, b]
+        I = Iw + MAw
+        B = _force_bar(0.5 * h + ca.mtimes(MAw, ov)) - half - ca.mtimes(MAw, X)
+    D = None
+    if body.damping is not None:
+        D = _world_matrix(P, body.damping)
+    f: Any = ca.SX.zeros(3, 1)
+    moment: Any = ca.SX.zeros(3, 1)
+    for (F, Fc), u in zip(body.loads, directions, strict=True):
+        f = f + F * u
+        moment = moment + ca.cross(ca.mtimes(P.R, _sx(Fc)) + F * P.p, u)
+    return BodyTerms(I_rb, B_rb, I, B, D, ca.vertcat(f, moment))
 
 
 @dataclass(frozen=True)
@@ -281,27 +522,14 @@ class SymbolicDynamics:
         # linear damping as (joint, link placement, LOCAL D_L, LOCAL twist): D ov in world
         # coordinates is X^-T (D_L nu), two vector transforms instead of a world 6x6 matrix
         self.damping_local: list[tuple[int, Placement, np.ndarray, ca.SX]] = []
-        a0 = -np.asarray(model.gravity.linear, dtype=float)  # Pinocchio's a_0 = -gravity
-        for j in range(1, nj):
-            inertia = model.inertias[j]
-            if inertia.mass == 0.0 and not np.any(inertia.inertia):
-                continue
-            P = self.oMi[j]
-            Iw = _world_inertia(P, inertia)
-            ovj = self.ov[j]
-            h = ca.mtimes(Iw, ovj)
-            # B_RB = 1/2 (v x* I - I v x + (I v) xbar) with v x* I = -(I v x)^T (I symmetric):
-            # one 6x6 product instead of two
-            IX = ca.mtimes(Iw, motion_cross(ovj))
-            Brb = 0.5 * (_force_bar(h) - IX - IX.T)
-            self.I[j] = s * Iw
-            self.Bm[j] = s * Brb
-            m = float(inertia.mass)
-            cw = P.act(ca.SX(ca.DM(np.asarray(inertia.lever))))
-            f = self._world_vector(m * a0)
-            self.w_g[j] = ca.vertcat(f, ca.cross(cw, f))
+        bodies, directions = joint_bodies(vm)
+        dirs = [self._world_vector(u) for u in directions]
         self.I_rb, self.B_rb = list(self.I), list(self.Bm)  # the rigid-body parts alone
-        if vm.hydro is None:
+        for j, body in enumerate(bodies, start=1):
+            t = body_terms(self.oMi[j], self.ov[j], body, dirs, s)
+            self.I_rb[j], self.B_rb[j], self.I[j], self.Bm[j] = t.I_rb, t.B_rb, t.I, t.B
+            self.D[j], self.w_g[j] = t.D, t.w
+        if vm.hydro is None or not vm.hydrodynamics:
             return
         fluid = vm.hydro.fluid
         current = np.asarray(fluid.current, dtype=float)
@@ -312,27 +540,13 @@ class SymbolicDynamics:
             frame = model.frames[fid]
             j = frame.parentJoint
             Pf = self.oMf[fid]
-            # buoyancy: rho g V upwards (world z) at the centre of buoyancy
-            fb = self._world_vector([0.0, 0.0, fluid.density * fluid.gravity * vm._volume[idx]])
-            pb = Pf.act(ca.SX(ca.DM(vm._cob[idx])))
-            self.w_g[j] = self.w_g[j] - ca.vertcat(fb, ca.cross(pb, fb))
-            if not vm.hydrodynamics:
-                continue
             MA = vm._MA[idx]
-            MAw = _world_matrix(Pf, MA)
-            ovj = self.ov[j]
-            X = motion_cross(ovj)
-            BA = _force_bar(ca.mtimes(MAw, ovj)) - ca.mtimes(MAw, X)
-            self.I[j] = self.I[j] + s * MAw
-            self.Bm[j] = self.Bm[j] + s * BA
-            nu = ca.mtimes(_inv_motion_world(Pf), ovj)  # LOCAL twist of the link
+            nu = ca.mtimes(_inv_motion_world(Pf), self.ov[j])  # LOCAL twist of the link
             vc = ca.SX.zeros(6, 1)
             if has_current:
                 vc[0:3] = ca.mtimes(Pf.R.T, self._world_vector(current))
             nu_r = nu - vc
             if vm.linear_damping:
-                DLw = _world_matrix(Pf, vm._DL[idx])
-                self.D[j] = DLw if self.D[j] is None else self.D[j] + DLw
                 self.damping_local.append((j, Pf, vm._DL[idx], nu))
                 if has_current:
                     wc = _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(vm._DL[idx])), vc))
