@@ -23,7 +23,7 @@ n^2) = O(n^3) for a snake of K ~ n links. Here (docs/control.md, section 11):
 
 Two compiled variants (``VehicleModel(backend="compiled").composite_terms``, chosen by
 :func:`compiled_composite_terms`) evaluate the per-joint work as generated code and keep only the
-O(n^2) assembly (two BLAS products and a mask) in NumPy: :class:`MappedCompositeTerms` (a
+O(n^2) assembly (two BLAS products and a masked copy) in NumPy: :class:`MappedCompositeTerms` (a
 free-flyer and axis-aligned revolute joints; code independent of n) and
 :class:`CompiledCompositeTerms` (any serial chain; the recursion unrolled, code ~ n).
 
