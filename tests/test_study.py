@@ -6,10 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eelume.cli import main
 from eelume.errors import ScenarioError
+from eelume.study.metrics import local_maxima
 from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, load_scenario
 
 DATA = Path(__file__).parent / "data"
@@ -253,3 +255,19 @@ def test_worker_count_picks_the_earlier_schedule():
     assert shared_makespan(costs, 2) == pytest.approx(23.5)  # 3 + 4.5 + 16
     assert worker_count(costs, 2) == 2
     assert worker_count([5.0], 8) == 1 and worker_count([1.0, 2.0], 1) == 1
+
+
+def test_local_maxima_count_oscillations_not_quantisation_steps() -> None:
+    """The transient's oscillation count of the report: a plateau is one sample, so a rise
+    quantised into float32 steps (the stored diagnostics at 0.1 ms) is no maximum, a flat peak
+    is one, and resampling the same oscillation 10x finer gives the same count."""
+    rise = np.repeat(np.linspace(0.01, 0.02, 50), 7).astype(np.float32)  # a staircase
+    assert local_maxima(rise, floor=1e-3) == 0
+    assert local_maxima(np.array([0.0, 1.0, 1.0, 1.0, 0.0]), floor=1e-3) == 1
+    assert local_maxima(np.array([0.0, 1.0, 1.0, 2.0, 0.0]), floor=1e-3) == 1
+    assert local_maxima(np.array([0.5, 0.2, 0.5, 0.2]), floor=0.3) == 1
+    assert local_maxima(np.array([0.5, 0.2, 0.5, 0.2]), floor=0.6) == 0
+    for step in (1e-3, 1e-4):
+        t = np.arange(0.0, 10.0, step)
+        x = (0.1 * np.exp(-0.3 * t) * (1.5 + np.cos(2.0 * t))).astype(np.float32)
+        assert local_maxima(x, floor=1e-3) == 3  # peaks at t = pi, 2 pi, 3 pi

@@ -10,7 +10,7 @@ from eelume.study.continuous import start_inertias
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
-__all__ = ["chattering", "law_metrics", "sliding_mode_stiffness", "task_errors"]
+__all__ = ["chattering", "law_metrics", "local_maxima", "sliding_mode_stiffness", "task_errors"]
 
 
 def task_errors(result: SimulationResult, task_order: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -21,12 +21,40 @@ def task_errors(result: SimulationResult, task_order: tuple[str, ...]) -> dict[s
     }
 
 
-def _local_maxima(x: np.ndarray, floor: float) -> int:
-    """Number of interior local maxima of x above ``floor`` (oscillations of an error norm)."""
-    if x.size < 3:
+#: A maximum of :func:`local_maxima` must rise and fall by this fraction of the signal's largest
+#: magnitude: far above the float32 resolution of the stored diagnostics (6e-8), far below any
+#: oscillation the report counts.
+MAXIMA_TOLERANCE = 1e-6
+
+
+def local_maxima(x: np.ndarray, floor: float, tolerance: float = MAXIMA_TOLERANCE) -> int:
+    """Number of interior local maxima of x above ``floor`` (oscillations of an error norm).
+
+    A maximum counts when the signal has risen to it and then falls from it by more than
+    ``tolerance`` x max |x| (hysteresis): the wiggles of a norm of float32 diagnostics near a
+    flat peak -- at 0.1 ms the components change by one float32 step every few samples -- are
+    not oscillations, and the count does not grow with the sampling rate."""
+    y = np.asarray(x, dtype=float)
+    y = y[np.isfinite(y)]
+    if y.size < 3:
         return 0
-    peaks = (x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]) & (x[1:-1] > floor)
-    return int(peaks.sum())
+    tol = tolerance * float(np.abs(y).max())
+    count, rising, ext = 0, None, float(y[0])
+    for v in y.tolist():
+        if rising is not False:  # rising, or not yet known
+            if v > ext:
+                if rising is None and v - float(y[0]) > tol:
+                    rising = True
+                ext = v
+            elif ext - v > tol:
+                if rising and ext > floor:
+                    count += 1
+                rising, ext = False, v
+        elif v < ext:
+            ext = v
+        elif v - ext > tol:
+            rising, ext = True, v
+    return count
 
 
 def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
@@ -60,7 +88,7 @@ def law_metrics(
             # beyond the issue's schema: the transient itself
             "max_transient": float(head.max()),
             "at_motion_start": float(err[np.argmax(after)]),
-            "local_maxima_transient": _local_maxima(head, floor=1e-3),
+            "local_maxima_transient": local_maxima(head, floor=1e-3),
         }
     # the commanded (allocated, before saturation) extremes: of every step, also between the
     # rows of a decimated log (its intervals' min / max)
