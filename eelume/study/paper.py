@@ -163,7 +163,7 @@ def _parallel(
 ) -> dict[str, dict[str, float]]:
     """Run ``jobs`` in ``processes`` worker processes, the costliest first; the phases of each
     (:func:`_run_job`) by its file name."""
-    walls: dict[str, dict[str, float]] = {}
+    phases: dict[str, dict[str, float]] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
@@ -185,13 +185,13 @@ def _parallel(
                 )
                 sys.stderr.write(f"\r{status}")
                 sys.stderr.flush()
-        for name, phases in pending.get():
-            walls[name] = phases
+        for name, run_phases in pending.get():
+            phases[name] = run_phases
     if show:
         sys.stderr.write("\n")
     if manager is not None:
         manager.shutdown()
-    return walls
+    return phases
 
 
 def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
