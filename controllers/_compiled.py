@@ -388,6 +388,12 @@ class StepFusion:
     adopt: Callable[[float, np.ndarray], None] | None = None
 
 
+def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
+    """The Assumption-4 checks a compiled step runs: ``checks`` ("fast" | "exact"), or "off"
+    where the controller's singularity policy ignores singular steps (nothing to decide)."""
+    return "off" if ctl.policy.action == "ignore" else checks
+
+
 class CompiledStep:
     """The compiled step of a :class:`~controllers.controller.TaskPriorityController`."""
 
@@ -402,7 +408,7 @@ class CompiledStep:
     ) -> None:
         self.ctl = ctl
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
-        self.checks = "off" if ctl.policy.action == "ignore" else checks
+        self.checks = effective_checks(ctl, checks)
         self.keep_diagnostics = bool(diagnostics)
         self.whole_step = bool(whole_step)
         self.fallbacks = 0

@@ -73,6 +73,7 @@ from controllers._compiled import (
     _traced,
     check_extensions,
     diagnostics_layout,
+    effective_checks,
     trace_reference,
 )
 from controllers.laws import LevelTerms
@@ -140,7 +141,7 @@ class CompiledStructuredStep(LazyDiagnostics):
         self.structured = StructuredStep(ctl)  # selector, model terms, exact Assumption 4
         self.oracle = self.structured.oracle  # the literal chain: decides flagged steps
         self.chain: ProjectorChain | None = None  # the literal chain's, after a fallback
-        self.checks = "off" if ctl.policy.action == "ignore" else checks
+        self.checks = effective_checks(ctl, checks)
         self.keep_diagnostics = bool(diagnostics)
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[Any, ...] | None = None
