@@ -57,7 +57,7 @@ def eelume_instructions() -> dict[str, int]:
                 out[f"eelume/{label}/{name}"] = int(f.n_instructions())
         t = sd.terms
         mcdg = ca.Function(
-            "mcdg", [t.q, t.v], ca.cse([ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)])
+            "mcdg", [t.q, t.v, t.p], ca.cse([ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)])
         )
         out[f"eelume/{label}/M_C_DL_g"] = int(mcdg.n_instructions())
     from eelume.study.scenario import load_scenario
@@ -75,9 +75,9 @@ def measure(sizes: tuple[int, ...], n: int) -> dict:
     built: list = []  # the symbolic function of each build (its instructions are counted)
     bind = CompiledCompositeTerms._bind
 
-    def keep(self, f):
+    def keep(self, f, p):
         built.append(f)
-        bind(self, f)
+        bind(self, f, p)
 
     CompiledCompositeTerms._bind = keep
     try:

@@ -58,10 +58,17 @@ import numpy as np
 from controllers._numpy import NumpyStep
 from controllers.force_feedback import Remark4Terms
 from controllers.laws import LevelTerms
+from controllers.parameters import (
+    controller_parameters,
+    controller_structure,
+    symbolic_parameters,
+    traced_law,
+)
 from controllers.projectors import SingularityWarning
-from eelume.codegen import BufferedFunction, compile_functions
+from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.errors import BackendError
 from eelume.ops import CASADI, NUMPY, ArrayOps
+from eelume.parameters import Parameters
 from eelume.symbolic_linalg import inv_spd, min_pivot
 
 if TYPE_CHECKING:
@@ -373,11 +380,11 @@ class StepFusion:
     """What a compiled closed loop (:mod:`eelume.sim._fused`) needs to evaluate this controller's
     step inside its own generated code, or why it cannot (``function`` None, ``reason``).
 
-    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d) -> (tau, diagnostics, Jbar_T,
-    pivots), the same function this backend compiles; ``layout``: (key, start, stop, shape) of
-    every logged diagnostic in its ``diagnostics`` output (``tau`` always); ``check_pivots``:
-    a step whose pivots are not all > 0 must be redone by :meth:`CompiledStep.command` (which
-    hands it to the NumPy backend, ``checks="fast"``)."""
+    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d, p) -> (tau, diagnostics, Jbar_T,
+    pivots), the same function this backend compiles (``p``: :attr:`parameters`); ``layout``:
+    (key, start, stop, shape) of every logged diagnostic in its ``diagnostics`` output (``tau``
+    always); ``check_pivots``: a step whose pivots are not all > 0 must be redone by
+    :meth:`CompiledStep.command` (which hands it to the NumPy backend, ``checks="fast"``)."""
 
     function: ca.Function | None
     layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
@@ -386,6 +393,26 @@ class StepFusion:
     #: ``adopt(t, diagnostics)``: make the ``diagnostics`` output of the step at t the
     #: controller's last diagnostics (what a call of ``command`` at t would have left)
     adopt: Callable[[float, np.ndarray], None] | None = None
+    #: the value of ``function``'s last input ``p`` (the controller's numbers,
+    #: :func:`step_parameters`)
+    parameters: np.ndarray | None = None
+    #: the digest of ``function``'s structure (:func:`controllers.parameters.
+    #: controller_structure`): steps of one structure share ``function``
+    structure: str = ""
+
+
+def step_parameters(ctl: TaskPriorityController, whole_step: bool = True) -> np.ndarray:
+    """The parameter input ``p`` of the compiled step of ``ctl``: the controller model's numbers
+    (:meth:`eelume.model.VehicleModel.parameter_vector`) then, for the whole step, the
+    controller's (:func:`controllers.parameters.controller_parameters`)."""
+    p_model = ctl.model.parameter_vector()
+    if not whole_step:
+        return p_model
+    params = Parameters("layout")
+    blocks = controller_parameters(ctl)
+    for name, value, symmetric in blocks:
+        params.add(name, value, symmetric=symmetric)
+    return np.concatenate([p_model, params.values])
 
 
 def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
@@ -418,26 +445,39 @@ class CompiledStep:
         self._cond = float("nan")
         ends = np.cumsum([0, *ctl.dims])
         self.slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(ctl.r)]
-        check_extensions(ctl)
-        self._build(build)
+        # traced and compiled once per structure (controllers.parameters): the numbers are p
+        options = (build, self.checks, self.keep_diagnostics, self.whole_step)
+        self.structure = controller_structure(ctl, options)
+        key = ("TaskPriorityController", self.structure)
+        self.symbolic, compiled, self.build, py_refs = memo(key, lambda: self._build(build))
+        self._py_refs: list[tuple[slice, Any]] = [
+            (self.slices[k], ctl.references[k]) for k in py_refs
+        ]
+        self._fn = BufferedFunction(compiled)
+        #: the step's parameter input: the controller model's numbers, then the controller's
+        self.parameters = step_parameters(ctl, self.whole_step)
+        self._fn.args[-1][:] = self.parameters
 
     # ------------------------------------------------------------------ construction
-    def _sx_checks(self, Jbar: list) -> ca.SX:
+    def _sx_checks(self, Jbar: list, sym: dict[str, Any]) -> ca.SX:
         """Pivots that are all > 0 when Assumption 4 holds with margin (module doc)."""
-        policy = self.ctl.policy
-        lim = policy.min_singular_value
+        lim2 = sym["singularity.sigma_min_squared"]
+        inv_cond2 = sym["singularity.inverse_condition_squared"]
         piv = []
         for Jk in Jbar:
             G = ca.mtimes(Jk, Jk.T)
-            piv.append(min_pivot(G - lim**2 * ca.SX.eye(G.shape[0])))
+            piv.append(min_pivot(G - lim2 * ca.SX.eye(G.shape[0])))
         Jb = ca.vertcat(*Jbar)
         G = ca.mtimes(Jb, Jb.T)
         frob2 = ca.sum1(ca.diag(G))
-        piv.append(min_pivot(G - frob2 / policy.max_condition**2 * ca.SX.eye(self.ctl.nv)))
+        piv.append(min_pivot(G - frob2 * inv_cond2 * ca.SX.eye(self.ctl.nv)))
         return ca.vertcat(*piv)
 
-    def _build(self, build: str) -> None:
+    def _build(self, build: str) -> tuple[ca.Function, ca.Function, str, list[int]]:
+        """(the SX step, its compiled evaluator, the build used, the levels whose references
+        are sampled in Python): the trace of this structure."""
         ctl = self.ctl
+        check_extensions(ctl)
         sd = ctl.model.symbolic()
         t = sd.terms
         q, v = t.q, t.v
@@ -445,21 +485,23 @@ class CompiledStep:
         J_all, Jd_all = JT.T, JdT.T
         n = ctl.nv
         d = ca.densify
-        self._py_refs: list[tuple[slice, Any]] = []
+        py_refs: list[int] = []
         if not self.whole_step:
             f = ca.Function(
                 "tpic_terms",
-                [q, v],
+                [q, v, sd.params.sx],
                 ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
         else:
             tt = ca.SX.sym("t")
             ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
             parts: list[list[ca.SX]] = [[], [], []]
-            for ref, s_, name in zip(ctl.references, self.slices, ctl.names, strict=True):
+            for k, (ref, s_, name) in enumerate(
+                zip(ctl.references, self.slices, ctl.names, strict=True)
+            ):
                 sym = trace_reference(ref, tt, name)
                 if sym is None:
-                    self._py_refs.append((s_, ref))
+                    py_refs.append(k)
                     sym = [e[s_] for e in ext]
                 for part, expr in zip(parts, sym, strict=True):
                     part.append(expr)
@@ -471,6 +513,7 @@ class CompiledStep:
                 _column(task.error(x[s_], xd[s_]), task.dim, task.name)
                 for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
             ]
+            params, psym = symbolic_parameters(ctl)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
                 out = chain_step(
@@ -485,7 +528,7 @@ class CompiledStep:
                     x_tilde,
                     [xdd[s_] for s_ in sl],
                     [xddd[s_] for s_ in sl],
-                    ctl.law,
+                    traced_law(ctl, psym),
                     ctl.feedforward,
                     tau_ext=tau_hat[0] if tau_hat else None,
                     compliant=ctl.compliant,
@@ -507,19 +550,19 @@ class CompiledStep:
                 out["tau"],
                 diag,
                 ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
-                self._sx_checks(out["Jbar"]),
+                self._sx_checks(out["Jbar"], psym),
             ]
             f = ca.Function(
                 f"tpic_{ctl.law_name}",
-                [q, v, tt, *ext, *tau_hat],
+                [q, v, tt, *ext, *tau_hat, ca.vertcat(sd.params.sx, params.sx)],
                 ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
-                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"] + ["tau_ext_hat"] * len(tau_hat),
+                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"]
+                + ["tau_ext_hat"] * len(tau_hat)
+                + ["p"],
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
-        self.symbolic = f
         built = compile_functions([f], build, what="controller")
-        self.build = built.build
-        self._fn = BufferedFunction(built.function)
+        return f, built.function, built.build, py_refs
 
     def fusion(self) -> StepFusion:
         """This step for a compiled closed loop (:class:`StepFusion`)."""
@@ -541,7 +584,14 @@ class CompiledStep:
             if self.keep_diagnostics
             else [("tau", 6 * n + r, 7 * n + r, None)]
         )
-        return StepFusion(self.symbolic, tuple(layout), self.checks == "fast", adopt=self.adopt)
+        return StepFusion(
+            self.symbolic,
+            tuple(layout),
+            self.checks == "fast",
+            adopt=self.adopt,
+            parameters=self.parameters.copy(),
+            structure=self.structure,
+        )
 
     def adopt(self, t: float, flat: np.ndarray) -> None:
         """The diagnostics of a step evaluated elsewhere (the fused closed loop, the fused

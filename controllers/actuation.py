@@ -133,7 +133,8 @@ class Actuation:
         q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         zero = ca.SX.zeros(nv)
-        tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero)
+        p = ca.SX.sym("p", spec.function.size1_in(6))  # the controller's numbers
+        tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero, p)
         f_alloc = alloc.symbolic(nv, base=True)  # "priority": the "scale" base it replaces
         u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau)
         # the flag: every check of the readable composition, conservatively (module doc)
@@ -169,9 +170,9 @@ class Actuation:
         flags = ca.vertcat(ok, ca.mmax(sat))
         f = ca.Function(
             f"actuation_{ctl.law_name}",
-            [q, v, t, B_T],
+            [q, v, t, B_T, p],
             ca.cse([ca.densify(flags), ca.densify(block), *extra]),
-            ["q", "v", "t", "B_T"],
+            ["q", "v", "t", "B_T", "p"],
             ["flags", "block", *extra_names],
         )
         self.symbolic = f
@@ -182,6 +183,7 @@ class Actuation:
         built = compile_functions(functions, build, cflags, what="Actuation")
         self.build = built.build
         self._fn = BufferedFunction(built.functions[0])
+        self._fn.args[4][:] = spec.parameters  # written once
         self._flags, self._block = self._fn.res[:2]
         self._prio = None
         if prio_step is not None:  # it reads B_T, the levels and the factor in place
@@ -211,7 +213,7 @@ class Actuation:
             or (q.shape, v.shape, B.shape) != self._shapes
         ):
             return self._readable(t, q, v, B)  # it coerces, or raises naming the argument
-        a_q, a_v, a_t, _ = self._args
+        a_q, a_v, a_t, _, _ = self._args
         try:
             a_t[0] = t
         except (TypeError, ValueError):

@@ -54,6 +54,8 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +68,7 @@ from eelume.errors import CodegenError
 
 __all__ = [
     "BUILDS",
+    "COUNTERS",
     "DEFAULT_FLAGS",
     "LINK_FLAGS",
     "OPT_FLAGS",
@@ -73,9 +76,11 @@ __all__ = [
     "Compiled",
     "cache_dir",
     "cached_library",
+    "clear_memo",
     "compile_functions",
     "default_flags",
     "find_compiler",
+    "memo",
 ]
 
 log = logging.getLogger("eelume.codegen")
@@ -90,6 +95,46 @@ LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
 #: ``None``: :func:`default_flags` at build time (the environment read then).
 DEFAULT_FLAGS: tuple[str, ...] | None = None
 _CASADI_VERSION: str = ca.__version__  # type: ignore[attr-defined]  # not in casadi's stubs
+
+#: What this layer did in this process: ``"compiler_runs"`` (C compiler invocations: libraries
+#: that were not in the disk cache), ``"compilations"`` (calls of :func:`compile_functions`:
+#: code generated and a library loaded, from the disk cache or just built), ``"memo_hits"`` /
+#: ``"memo_misses"`` (:func:`memo`). Tests count them ("a changed number builds nothing").
+COUNTERS: Counter[str] = Counter()
+
+#: How many structures :func:`memo` keeps per process (least recently used dropped first).
+MEMO_SIZE = 64
+_memo: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+_memo_lock = threading.Lock()
+
+
+def clear_memo() -> None:
+    """Forget every structure :func:`memo` holds (the next object of each is traced again; the
+    disk cache still holds its library)."""
+    with _memo_lock:
+        _memo.clear()
+
+
+def memo(key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+    """``make()`` once per ``key`` in this process (at most :data:`MEMO_SIZE` keys, least
+    recently used dropped): the compiled functions of one STRUCTURE (the key names it: a
+    digest of everything the generated code depends on, never the numbers, which are the
+    functions' parameter input, :mod:`eelume.parameters`). A second object of the same structure
+    -- ``replace`` of a gain, a sweep's next sample -- takes the compiled functions as they are:
+    no tracing, no code generation, no compiler."""
+    with _memo_lock:
+        if key in _memo:
+            _memo.move_to_end(key)
+            COUNTERS["memo_hits"] += 1
+            return _memo[key]
+    log.info("tracing and compiling %s: no compiled code of this structure yet", key[0])
+    value = make()
+    with _memo_lock:
+        COUNTERS["memo_misses"] += 1
+        _memo[key] = value
+        while len(_memo) > MEMO_SIZE:
+            _memo.popitem(last=False)
+    return value
 
 
 @dataclass(frozen=True)
@@ -189,6 +234,7 @@ def cached_library(
             c_file.write_text(source(prefix))
             tmp_lib = Path(tmp) / f"{prefix}.so"
             cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
+            COUNTERS["compiler_runs"] += 1
             proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
             if proc.returncode != 0:
                 raise RuntimeError(
@@ -248,6 +294,7 @@ def compile_functions(
     names = [f.name() for f in functions]
     if len(set(names)) != len(names):
         raise CodegenError(f"function names must be unique, got {names}")
+    COUNTERS["compilations"] += 1
     if build == "function":
         return Compiled(functions, "function")
     wanted = "codegen" if build == "auto" else build

@@ -23,6 +23,11 @@ class ParameterError(EelumeError, ValueError):
     """A physical parameter is out of range (non-positive density, volume, limit, ...)."""
 
 
+class StructureError(ParameterError):
+    """New numbers do not fit a compiled function's structure (a nonzero where its code has a
+    structural zero, :mod:`eelume.parameters`): they need other generated code."""
+
+
 class ShapeError(EelumeError, ValueError):
     """An array has the wrong shape; the message states the expected shape."""
 

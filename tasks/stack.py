@@ -13,6 +13,7 @@ is the linear part of Pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -153,6 +154,16 @@ class TaskStack:
     def function(self) -> ca.Function:
         """The evaluated casadi.Function (q, v) -> (x, J^T, Jdot^T, Jdot_v)."""
         return self._compiled.function
+
+    def structure(self) -> str:
+        """A digest of the stack's symbolic function (its serialised expression graph): two
+        stacks with the same digest compute the same x, J, Jdot, so compiled controllers share
+        their code (:mod:`controllers.parameters`)."""
+        key = self.__dict__.get("_structure")
+        if key is None:
+            digest = hashlib.sha256(self.symbolic.serialize().encode()).hexdigest()[:24]
+            key = self._structure = digest
+        return key
 
     def __repr__(self) -> str:
         listing = ", ".join(f"{n} ({d})" for n, d in zip(self.names, self.dims, strict=True))

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from eelume.model._compiled import SymbolicDynamics
 from eelume.model.vehicle import VehicleModel
 
 
@@ -43,8 +44,13 @@ def _errors(vm: VehicleModel, seed: int) -> tuple[float, float]:
     from eelume.model.composite import MappedCompositeTerms
 
     mapped = MappedCompositeTerms(vm.replace(backend="compiled", build="function"))
-    t = vm.replace().symbolic().terms  # a fresh copy: its own SymbolicDynamics
-    sd = ca.Function("terms", [t.q, t.v], [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)])
+    t = SymbolicDynamics(vm).terms  # a fresh trace
+    f = ca.Function("terms", [t.q, t.v, t.p], [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)])
+    p = vm.parameter_vector()
+
+    def sd(q, v):
+        return f(q, v, p)
+
     worst = [0.0, 0.0]
     for q, v in _states(vm, seed):
         T = vm.terms(q, v)
@@ -117,8 +123,13 @@ def test_one_body_terms_for_both_paths(monkeypatch):
 
     monkeypatch.setattr(_compiled, "body_terms", perturbed)
     mapped = MappedCompositeTerms(vm.replace(backend="compiled", build="function"))
-    t = vm.replace().symbolic().terms
-    sd = ca.Function("C", [t.q, t.v], [ca.densify(t.C)])
+    t = SymbolicDynamics(vm).terms  # a fresh trace, with the perturbed body_terms
+    sd_C = ca.Function("C", [t.q, t.v, t.p], [ca.densify(t.C)])
+    p = vm.parameter_vector()
+
+    def sd(q, v):
+        return sd_C(q, v, p)
+
     for q, v in _states(vm, seed=13, count=2):
         C_oracle = vm.terms(q, v).C
         C_mapped = mapped.terms(q, v)[1]

@@ -31,9 +31,12 @@ def bluevolta(bluevolta: VehicleModel) -> VehicleModel:
     return bluevolta.replace(backend="numpy")
 
 
-def _function(vm: VehicleModel) -> ca.Function:
+def _function(vm: VehicleModel):
+    """The symbolic terms of ``vm`` as a function of (q, v), its numbers as the parameter p."""
     t = vm.symbolic().terms
-    return ca.Function("terms", [t.q, t.v], [ca.densify(getattr(t, k)) for k in NAMES])
+    f = ca.Function("terms", [t.q, t.v, t.p], [ca.densify(getattr(t, k)) for k in NAMES])
+    p = vm.parameter_vector()
+    return lambda q, v: f(q, v, p)
 
 
 def _check(vm: VehicleModel, seed: int, count: int = 4, tol: float = 1e-10) -> None:
@@ -96,7 +99,9 @@ def test_symbolic_is_public_and_cached(eelume):
     assert isinstance(t.q, ca.SX) and t.q.shape == (eelume.nq, 1) and t.v.shape == (eelume.nv, 1)
     for name in ("M", "C", "D_L", "g"):
         assert getattr(t, name).shape[0] == eelume.nv
-    assert eelume.replace(backend="compiled").symbolic() is not sd  # one per model object
+    # one per structure: the numbers are the parameter p (tests/test_numbers_are_data.py)
+    assert eelume.replace(inertia_scale=1.3).symbolic() is sd
+    assert eelume.replace(nonlinear_drag=False).symbolic() is not sd
 
 
 # ----------------------------------------------------------------------------- compiled backend
@@ -260,15 +265,22 @@ def test_compiled_crossflow_drag_equals_numpy_near_the_kink():
     twists and where the quadratic form could cancel: zero crossflow inside the link (the kink),
     at either end, just outside it, pure translation, pure rotation and nearly pure translation."""
     from eelume.model._compiled import _drag_wrench
-    from eelume.model.hydro_params import SlenderCylinder, link_from_cylinder
+    from eelume.model.hydro_params import SlenderCylinder
     from eelume.model.hydrodynamics import crossflow_gauss_points
     from eelume.model.vehicle import CROSSFLOW_POINTS
 
     rho, cyl = 1000.0, SlenderCylinder(length=0.8, radius=0.09)
-    link = link_from_cylinder("link", cyl, rho)
     nodes, weights = crossflow_gauss_points(CROSSFLOW_POINTS)
     nu_s = ca.SX.sym("nu", 6)
-    f = ca.Function("drag", [nu_s], [_drag_wrench(link, nu_s, rho, nodes, weights)])
+    coef = ca.DM(
+        [
+            -0.5 * rho * np.pi * cyl.radius**2 * cyl.drag_surge,
+            -0.5 * rho * np.pi * cyl.length * cyl.radius**4 * cyl.drag_roll,
+            rho * cyl.radius * cyl.drag_cross,
+            cyl.length,
+        ]
+    )  # the link's drag parameter (eelume.model._compiled.model_parameters)
+    f = ca.Function("drag", [nu_s], [_drag_wrench(cyl, coef, nu_s, nodes, weights)])
     rng = np.random.default_rng(7)
     cases = [rng.standard_normal(6) for _ in range(200)]
     for x0 in (0.0, 0.4, 0.8, 1e-9, 0.8 - 1e-9, -0.3, 1.1):  # v_c(x0) = 0: rotation about x0

@@ -20,6 +20,7 @@ pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 psutil = pytest.importorskip("psutil")
 
+from eelume import codegen  # noqa: E402
 from eelume.cli import main  # noqa: E402
 from eelume.errors import OutputError, ScenarioError  # noqa: E402
 from eelume.study import sweep  # noqa: E402
@@ -81,8 +82,7 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     assert [r["simulation.control_period_s"] for r in rows] == [0.001, 0.002] * 3
     assert len({r["initial_state.base_position_offset_m[0]"] for r in rows}) == 6
     for r in rows:
-        sweep._plants.clear()  # each in-process sample built from scratch
-        sweep._controllers.clear()
+        codegen.clear_memo()  # each in-process sample traced from scratch
         ref = sweep.run_sample(spec, r["sample"], r["law"])
         for name in (*sweep.METRICS, "status", "error", "success", "simulated_s"):
             assert _same(r[name], ref[name]), (r["sample"], name, r[name], ref[name])

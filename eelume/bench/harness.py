@@ -175,10 +175,13 @@ def _phases(plant, ref, fast, allocator, fast_allocator, states, Bs, n, warmup, 
     import casadi as ca
 
     f_terms = ca.Function(
-        "bench_terms", [t.q, t.v], [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)]
+        "bench_terms",
+        [t.q, t.v, model.symbolic().params.sx],
+        [ca.densify(x) for x in (t.M, t.C, t.D_L, t.g)],
     )
     (cf,) = compile_functions([f_terms]).functions
     bt = BufferedFunction(cf)
+    bt.args[2][:] = model.parameter_vector()
     fcall = fast._step._fn  # the compiled backend's one buffered call (timed alone)
 
     def fill_terms(i):

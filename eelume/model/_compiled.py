@@ -46,15 +46,17 @@ w x m_w]; (v x*) = -(v x)^T; (f xbar) v = v x* f.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions
+from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.errors import ModelFileError
-from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag, SlenderCylinder
+from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
+from eelume.parameters import Parameters
 from eelume.symbolic_linalg import cholesky_solve, ldl_pivots, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
@@ -68,6 +70,8 @@ __all__ = [
     "body_terms",
     "joint_bodies",
     "joint_hydrodynamics",
+    "model_parameters",
+    "model_structure",
     "motion_cross",
     "symbolic_bodies",
     "weighted_gram",
@@ -354,6 +358,112 @@ def joint_bodies(vm: Any) -> tuple[list[JointBody], list[np.ndarray]]:
     return bodies, directions
 
 
+def model_parameters(vm: Any) -> list[tuple[str, Any, bool, bool]]:
+    """Every number of the compiled model ``vm`` (a VehicleModel), as blocks (name, value,
+    symmetric, dense) of its parameter vector (:mod:`eelume.parameters`): THE numbers
+    :class:`SymbolicDynamics` traces with (it reads no other), so a model with other numbers of
+    the same structure (:func:`model_structure`) uses the same generated code.
+
+    * ``joint<j>.mass``, ``.lever``, ``.inertia``, ``.added_mass``, ``.damping``,
+      ``.load<k>.force``, ``.load<k>.moment`` -- the :class:`JointBody` of joint j
+      (:func:`joint_bodies`) with ``inertia_scale`` applied (mass, rotational inertia, added
+      mass), in the joint's LOCAL frame [kg, m, kg m^2, N s/m, N, N m];
+    * ``armature`` -- the scaled joint armature (nv,) [kg m^2], when the model has one;
+    * ``current`` -- the fluid current (world, [m/s]), when it is nonzero;
+    * ``link.<name>.linear_damping`` -- D_L,k (LOCAL 6x6) where the damping or the current uses
+      it; ``link.<name>.added_mass`` -- s M_A,k where the current uses it;
+      ``link.<name>.drag`` -- the nonlinear drag coefficients (:func:`_drag_wrench`): a slender
+      cylinder's (-1/2 rho pi r^2 C_d,surge [kg/m], -1/2 rho pi L r^4 C_d,roll [kg m^2],
+      rho r C_d,cross [kg/m^3], L [m]), a matrix drag's d (6,)."""
+    model = vm.model
+    s = vm.inertia_scale
+    out: list[tuple[str, Any, bool, bool]] = []
+    bodies, _ = joint_bodies(vm)
+    for j, body in enumerate(bodies, start=1):
+        b = body.scaled(s)
+        out += [
+            (f"joint{j}.mass", b.mass, False, False),
+            (f"joint{j}.lever", b.lever, False, False),
+            (f"joint{j}.inertia", b.inertia, True, False),
+        ]
+        if b.added_mass is not None:
+            out.append((f"joint{j}.added_mass", b.added_mass, True, False))
+        if b.damping is not None:
+            out.append((f"joint{j}.damping", b.damping, True, False))
+        for k, (F, Fc) in enumerate(b.loads):
+            out += [(f"joint{j}.load{k}.force", F, False, False)]
+            out += [(f"joint{j}.load{k}.moment", Fc, False, False)]
+    arm = np.asarray(model.armature, dtype=float)
+    if np.any(arm):
+        out.append(("armature", s * arm, False, False))
+    if vm.hydro is None or not vm.hydrodynamics:
+        return out
+    fluid = vm.hydro.fluid
+    current = np.asarray(fluid.current, dtype=float)
+    has_current = bool(np.any(current))
+    if has_current:
+        out.append(("current", current, False, True))
+    rho = float(fluid.density)
+    for idx, name in enumerate(vm.link_names):
+        if vm.linear_damping or has_current:
+            out.append((f"link.{name}.linear_damping", vm._DL[idx], False, False))
+        if has_current:
+            out.append((f"link.{name}.added_mass", s * vm._MA[idx], False, False))
+        if vm.nonlinear_drag:
+            shape = vm.hydro.links[name].shape
+            if isinstance(shape, MatrixDrag):
+                coef = np.asarray(shape.quadratic_damping, dtype=float)
+            else:
+                L, r = float(shape.length), float(shape.radius)
+                coef = np.array(
+                    [
+                        -0.5 * rho * np.pi * r**2 * shape.drag_surge,
+                        -0.5 * rho * np.pi * L * r**4 * shape.drag_roll,
+                        rho * r * shape.drag_cross,
+                        L,
+                    ]
+                )
+            out.append((f"link.{name}.drag", coef, False, True))
+    return out
+
+
+def model_structure(vm: Any) -> str:
+    """A digest of everything the compiled model's generated code depends on besides its
+    numbers (:func:`model_parameters`): the kinematic tree (joint types, parents, placements,
+    frames), the links and thrusters, the switches, the crossflow points, the direction of
+    gravity when it is not vertical, and the layout (names, shapes, sparsity) of the numbers.
+    Two models with the same digest share their compiled functions (:func:`eelume.codegen.memo`)."""
+    model = vm.model
+    h = hashlib.sha256()
+
+    def put(*items: Any) -> None:
+        for x in items:
+            h.update(np.asarray(x).tobytes() if isinstance(x, np.ndarray) else repr(x).encode())
+            h.update(b"\0")
+
+    put(model.nq, model.nv, model.njoints, list(model.parents))
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        kind = joint.shortname()
+        put(kind, joint.idx_q, joint.idx_v, np.asarray(model.jointPlacements[j].homogeneous))
+        if kind in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+            put(np.asarray(joint.extract().axis, dtype=float))
+    for frame in model.frames:
+        put(frame.name, frame.parentJoint, str(frame.type), np.asarray(frame.placement.homogeneous))
+    a0 = -np.asarray(model.gravity.linear, dtype=float)
+    put("vertical" if a0[0] == 0.0 and a0[1] == 0.0 else a0)
+    put(vm.hydro is not None, vm.hydrodynamics, vm.linear_damping, vm.nonlinear_drag)
+    put(list(vm.link_frame_ids), list(vm.thruster_frame_ids), vm.joint_actuator_v, vm.n_u)
+    if vm.hydro is not None:
+        put([type(vm.hydro.links[name].shape).__name__ for name in vm.link_names])
+        put(vm._gl_nodes, vm._gl_weights)
+    layout = Parameters("layout")
+    for name, value, symmetric, dense in model_parameters(vm):
+        layout.add(name, value, symmetric=symmetric, dense=dense)
+    put(layout.layout.key())
+    return h.hexdigest()[:24]
+
+
 @dataclass(frozen=True)
 class BodyTerms:
     """The per-body terms of :func:`body_terms` (reference-frame SX)."""
@@ -423,6 +533,8 @@ class SymbolicTerms:
     g: ca.SX
     tau_current: ca.SX
     B: ca.SX
+    #: the parameter input: every number of the expressions (``VehicleModel.parameter_vector``)
+    p: ca.SX
 
     @property
     def bias(self) -> ca.SX:
@@ -449,6 +561,12 @@ class SymbolicDynamics:
         self.nv = vm.nv
         self._rigid: tuple[ca.SX, ca.SX] | None = None
         self._functions: dict[str, ca.Function] | None = None
+        # every number of the code is a parameter (model_parameters): the input p
+        self.params = Parameters(f"VehicleModel {vm.name!r}")
+        self.p: dict[str, Any] = {
+            name: self.params.add(name, value, symmetric=symmetric, dense=dense)
+            for name, value, symmetric, dense in model_parameters(vm)
+        }
         # the reference frame of every spatial quantity below (module doc): the free-flyer
         # root's LOCAL frame if the model has one, else the world
         root = self.kin.root_placements()
@@ -463,8 +581,8 @@ class SymbolicDynamics:
         self.terms = self._assemble()
 
     def _world_vector(self, vec: Any) -> ca.SX:
-        """A constant world vector (gravity, buoyancy, the current) in the reference frame."""
-        w = ca.SX(ca.DM(np.asarray(vec, dtype=float)))
+        """A world vector (a load's direction, the current) in the reference frame."""
+        w = _sx(vec)
         return w if self._R_root is None else ca.mtimes(self._R_root.T, w)
 
     # ------------------------------------------------------------------ joints
@@ -511,7 +629,6 @@ class SymbolicDynamics:
     def _bodies(self) -> None:
         vm, model = self.vm, self.vm.model
         nj = model.njoints
-        s = vm.inertia_scale
         zero6 = ca.SX.zeros(6, 6)
         self.I: list[Any] = [zero6] * nj  # s (I_RB + M_A) per body (world)
         self.Bm: list[Any] = [zero6] * nj  # s (B_RB + B_A)
@@ -521,47 +638,57 @@ class SymbolicDynamics:
         self.w_c: list[Any] = [None] * nj  # tau_current contribution (world)
         # linear damping as (joint, link placement, LOCAL D_L, LOCAL twist): D ov in world
         # coordinates is X^-T (D_L nu), two vector transforms instead of a world 6x6 matrix
-        self.damping_local: list[tuple[int, Placement, np.ndarray, ca.SX]] = []
+        self.damping_local: list[tuple[int, Placement, ca.SX, ca.SX]] = []
         bodies, directions = joint_bodies(vm)
         dirs = [self._world_vector(u) for u in directions]
         self.I_rb, self.B_rb = list(self.I), list(self.Bm)  # the rigid-body parts alone
+        p = self.p
         for j, body in enumerate(bodies, start=1):
-            t = body_terms(self.oMi[j], self.ov[j], body, dirs, s)
+            sym = JointBody(  # the body's numbers as parameters (model_parameters)
+                p[f"joint{j}.mass"],
+                p[f"joint{j}.lever"],
+                p[f"joint{j}.inertia"],
+                p.get(f"joint{j}.added_mass") if body.added_mass is not None else None,
+                p.get(f"joint{j}.damping") if body.damping is not None else None,
+                tuple(
+                    (p[f"joint{j}.load{k}.force"], p[f"joint{j}.load{k}.moment"])
+                    for k in range(len(body.loads))
+                ),
+            )
+            t = body_terms(self.oMi[j], self.ov[j], sym, dirs, 1.0)  # scaled in the numbers
             self.I_rb[j], self.B_rb[j], self.I[j], self.Bm[j] = t.I_rb, t.B_rb, t.I, t.B
             self.D[j], self.w_g[j] = t.D, t.w
         if vm.hydro is None or not vm.hydrodynamics:
             return
-        fluid = vm.hydro.fluid
-        current = np.asarray(fluid.current, dtype=float)
-        has_current = bool(np.any(current))
+        has_current = "current" in p
         nodes, weights = vm._gl_nodes, vm._gl_weights  # the NumPy model's crossflow points
-        for idx, (name, fid) in enumerate(zip(vm.link_names, vm.link_frame_ids, strict=True)):
-            link = vm.hydro.links[name]
+        for name, fid in zip(vm.link_names, vm.link_frame_ids, strict=True):
+            shape = vm.hydro.links[name].shape
             frame = model.frames[fid]
             j = frame.parentJoint
             Pf = self.oMf[fid]
-            MA = vm._MA[idx]
             nu = ca.mtimes(_inv_motion_world(Pf), self.ov[j])  # LOCAL twist of the link
             vc = ca.SX.zeros(6, 1)
             if has_current:
-                vc[0:3] = ca.mtimes(Pf.R.T, self._world_vector(current))
+                vc[0:3] = ca.mtimes(Pf.R.T, self._world_vector(p["current"]))
             nu_r = nu - vc
             if vm.linear_damping:
-                self.damping_local.append((j, Pf, vm._DL[idx], nu))
+                DL = p[f"link.{name}.linear_damping"]
+                self.damping_local.append((j, Pf, DL, nu))
                 if has_current:
-                    wc = _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(vm._DL[idx])), vc))
+                    wc = _local_to_world_wrench(Pf, ca.mtimes(DL, vc))
                     self.w_c[j] = wc if self.w_c[j] is None else self.w_c[j] + wc
             if vm.nonlinear_drag:
-                fn = _drag_wrench(link, nu_r, fluid.density, nodes, weights)
+                fn = _drag_wrench(shape, p[f"link.{name}.drag"], nu_r, nodes, weights)
                 wn = _local_to_world_wrench(Pf, fn)
                 self.w_n[j] = wn if self.w_n[j] is None else self.w_n[j] + wn
             if has_current:
-                MAs = ca.SX(ca.DM(MA))
+                MAs = p[f"link.{name}.added_mass"]  # s M_A,k
                 acc = ca.vertcat(ca.cross(nu[3:6], vc[0:3]), ca.SX.zeros(3))
                 ca_r = ca.mtimes(_force_bar(ca.mtimes(MAs, nu_r)), nu_r)
                 ca_0 = ca.mtimes(_force_bar(ca.mtimes(MAs, nu)), nu)
                 added = ca.mtimes(MAs, acc) + ca_r - ca_0
-                wc = -s * _local_to_world_wrench(Pf, added)
+                wc = -_local_to_world_wrench(Pf, added)
                 self.w_c[j] = wc if self.w_c[j] is None else self.w_c[j] + wc
 
     # ------------------------------------------------------------------ assembly
@@ -624,10 +751,8 @@ class SymbolicDynamics:
 
     def _armature(self, M: ca.SX) -> ca.SX:
         """M plus the (scaled) joint armature of the Pinocchio model, as Pinocchio's CRBA."""
-        arm = np.asarray(self.vm.model.armature, dtype=float)
-        if np.any(arm):
-            M = M + self.vm.inertia_scale * ca.SX(ca.DM(np.diag(arm)))
-        return M
+        arm = self.p.get("armature")  # scaled (model_parameters)
+        return M if arm is None else M + ca.diag(arm)
 
     def _assemble(self) -> SymbolicTerms:
         vm, model, kin = self.vm, self.vm.model, self.kin
@@ -660,6 +785,7 @@ class SymbolicDynamics:
             g=g,
             tau_current=zeros if tau_c is None else tau_c,
             B=B,
+            p=self.params.sx,
         )
 
     def recursive_bias(self) -> ca.SX:
@@ -686,7 +812,7 @@ class SymbolicDynamics:
             w = ca.mtimes(self.I[j], acc[j]) + ca.mtimes(_force_bar(ca.mtimes(self.I[j], ovj)), ovj)
             wrenches[j] = w
         for j, Pf, DL, nu in self.damping_local:
-            wrenches[j] = wrenches[j] + _local_to_world_wrench(Pf, ca.mtimes(ca.SX(ca.DM(DL)), nu))
+            wrenches[j] = wrenches[j] + _local_to_world_wrench(Pf, ca.mtimes(DL, nu))
         t = self.terms
         return self._generalized(wrenches) + t.d_N + t.g - t.tau_current
 
@@ -724,7 +850,7 @@ class SymbolicDynamics:
         Larger graphs call these blocks (MX), so that their generated code holds them once.
         """
         if self._functions is None:
-            t, nv = self.terms, self.nv
+            t, nv, p = self.terms, self.nv, self.params.sx
             B = t.B if self.vm.n_u else ca.SX.zeros(nv, 1)
             d = ca.densify
             M_RB, C_RB = self.rigid_body()
@@ -732,18 +858,18 @@ class SymbolicDynamics:
             self._functions = {
                 "terms": ca.Function(
                     "plant_terms",
-                    [t.q, t.v],
+                    [t.q, t.v, p],
                     ca.cse(
                         [d(x) for x in (t.M, t.C, t.D_L, t.d_N, t.g, t.tau_current, B.T, t.bias)]
                     ),
-                    ["q", "v"],
+                    ["q", "v", "p"],
                     ["M", "C", "D_L", "d_N", "g", "tau_current", "B_T", "h"],
                 ),
                 "rigid_body_and_twists": ca.Function(
                     "plant_rigid_body_and_twists",
-                    [t.q, t.v],
+                    [t.q, t.v, p],
                     ca.cse([d(M_RB), d(C_RB), d(self.link_twists().T)]),
-                    ["q", "v"],
+                    ["q", "v", "p"],
                     ["M_RB", "C_RB", "link_twists_T"],
                 ),
                 "chol_solve": ca.Function("chol_solve", [Ms, rhs], [cholesky_solve(Ms, rhs)]),
@@ -752,19 +878,20 @@ class SymbolicDynamics:
                 ),
                 "forward_terms": ca.Function(
                     "plant_forward_terms",
-                    [t.q, t.v],
+                    [t.q, t.v, p],
                     ca.cse([d(t.M), d(B.T), d(self.recursive_bias())]),
-                    ["q", "v"],
+                    ["q", "v", "p"],
                     ["M", "B_T", "h"],
                 ),
             }
         return self._functions
 
-    def call_zeta_dot(self, q: Any, v: Any, u: Any, tau: Any) -> Any:
+    def call_zeta_dot(self, q: Any, v: Any, u: Any, tau: Any, p: Any) -> Any:
         """M^-1 (B u + tau - h) (eq. 1) at symbolic (MX or SX) arguments through the blocks of
-        :meth:`functions` (``u``: max(n_u, 1) entries, ``tau``: nv)."""
+        :meth:`functions` (``u``: max(n_u, 1) entries, ``tau``: nv, ``p``: the parameter
+        vector, :meth:`VehicleModel.parameter_vector`)."""
         blocks = self.functions()
-        M, B_T, h = blocks["forward_terms"](q, v)
+        M, B_T, h = blocks["forward_terms"](q, v, p)
         return blocks["chol_solve"](M, ca.mtimes(B_T.T, u) - h + tau)
 
     def zeta_dot(self, u: ca.SX, tau_ext: ca.SX | None = None) -> ca.SX:
@@ -788,22 +915,36 @@ class CompiledDynamics:
     per thread.
     """
 
-    def __init__(self, sd: SymbolicDynamics, build: str = "auto") -> None:
-        nv, n_u = sd.vm.nv, sd.vm.n_u
+    def __init__(self, vm: Any, build: str = "auto") -> None:
+        nv, n_u = vm.nv, vm.n_u
         self.nv, self.n_u = nv, n_u
+        self.n_links = len(vm.link_frame_ids)
+        functions, self.build = memo(
+            ("VehicleModel", vm.structure(), build), lambda: self._make(vm, build)
+        )
+        self._terms, self._zeta, self._B = (BufferedFunction(f) for f in functions)
+        p = vm.parameter_vector()
+        self._terms.args[2][:] = p  # the model's numbers: written once
+        self._zeta.args[4][:] = p
+
+    @staticmethod
+    def _make(vm: Any, build: str) -> tuple[tuple[ca.Function, ...], str]:
+        sd = vm.symbolic()
+        nv, n_u = vm.nv, vm.n_u
         blocks = sd.functions()
-        self.n_links = len(sd.vm.link_frame_ids)
-        q, v = ca.MX.sym("q", sd.vm.nq), ca.MX.sym("v", nv)
+        q, v = ca.MX.sym("q", vm.nq), ca.MX.sym("v", nv)
         u, tau = ca.MX.sym("u", max(n_u, 1)), ca.MX.sym("tau", nv)
-        core = blocks["terms"](q, v)
-        extras = blocks["rigid_body_and_twists"](q, v)
-        terms = ca.Function("vehicle_terms", [q, v], [*core[:7], *extras])
-        zeta = ca.Function("vehicle_zeta_dot", [q, v, u, tau], [sd.call_zeta_dot(q, v, u, tau)])
+        p = ca.MX.sym("p", sd.params.layout.size)
+        core = blocks["terms"](q, v, p)
+        extras = blocks["rigid_body_and_twists"](q, v, p)
+        terms = ca.Function("vehicle_terms", [q, v, p], [*core[:7], *extras])
+        zeta = ca.Function(
+            "vehicle_zeta_dot", [q, v, u, tau, p], [sd.call_zeta_dot(q, v, u, tau, p)]
+        )
         built = compile_functions(
             [terms, zeta, blocks["actuator_matrix"]], build, what="VehicleModel"
         )
-        self.build = built.build
-        self._terms, self._zeta, self._B = (BufferedFunction(f) for f in built.functions)
+        return built.functions, built.build
 
     def terms(self, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
         """The fields of ``DynamicsTerms`` at (q, v) as fresh arrays (``q``, ``v`` excepted)."""
@@ -938,20 +1079,18 @@ class CompiledAllocation:
         return u.copy(), u_sat.copy(), applied.copy(), sat > 0.5, float(res[0])
 
 
-def _drag_wrench(
-    link: LinkHydrodynamics, nu: ca.SX, rho: float, nodes: np.ndarray, weights: np.ndarray
-) -> ca.SX:
-    """Nonlinear drag wrench ON one link at relative LOCAL twist nu (eelume.model.hydrodynamics)."""
-    shape = link.shape
+def _drag_wrench(shape: Any, coef: Any, nu: ca.SX, nodes: np.ndarray, weights: np.ndarray) -> ca.SX:
+    """Nonlinear drag wrench ON one link at relative LOCAL twist nu (eelume.model.hydrodynamics)
+    from its coefficients ``coef`` (SX: the ``link.<name>.drag`` parameter of
+    :func:`model_parameters`); ``shape`` says which drag model."""
     if isinstance(shape, MatrixDrag):
-        d = np.asarray(shape.quadratic_damping, dtype=float)
-        return ca.vertcat(*[-d[i] * ca.fabs(nu[i]) * nu[i] for i in range(6)])
+        return ca.vertcat(*[-coef[i] * ca.fabs(nu[i]) * nu[i] for i in range(6)])
     if not isinstance(shape, SlenderCylinder):  # pragma: no cover - guarded by hydro_params
-        raise ModelFileError(f"link {link.name!r}: unknown drag model {type(shape).__name__}")
-    length, radius = float(shape.length), float(shape.radius)
+        raise ModelFileError(f"unknown drag model {type(shape).__name__}")
+    k_surge, k_roll, c, length = (coef[i] for i in range(4))
     u, v, w, p, q, r = (nu[i] for i in range(6))
-    X = -0.5 * rho * np.pi * radius**2 * shape.drag_surge * ca.fabs(u) * u
-    K = -0.5 * rho * np.pi * length * radius**4 * shape.drag_roll * ca.fabs(p) * p
+    X = k_surge * ca.fabs(u) * u
+    K = k_roll * ca.fabs(p) * p
     a2 = r * r + q * q
     x_min = ca.if_else(a2 > 0, -(v * r - w * q) / ca.if_else(a2 > 0, a2, 1.0), 0.0)
     x_split = ca.fmin(ca.fmax(x_min, 0.0), length)
@@ -981,5 +1120,4 @@ def _drag_wrench(
         S2 = S2 + span * (x_split * (x_split * T0 + 2 * ss * T1) + span * span * T2)
     fy, fz = v * S0 + r * S1, w * S0 - q * S1
     fm, fn = w * S1 - q * S2, v * S1 + r * S2
-    c = rho * radius * shape.drag_cross
     return ca.vertcat(X, -c * fy, -c * fz, K, c * fm, -c * fn)

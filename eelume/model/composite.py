@@ -239,16 +239,16 @@ class CompiledCompositeTerms(CompositeTerms):
         ]
         f = ca.Function(
             "composite_columns",
-            [sd.kin.q, sd.kin.v],
+            [sd.kin.q, sd.kin.v, sd.params.sx],
             [ca.densify(o) for o in outputs],
-            ["q", "v"],
+            ["q", "v", "p"],
             ["FGD", "FH", "dcc", "g"],
         )
-        self._bind(f)
+        self._bind(f, sd.params.values)
 
-    def _bind(self, f: Any) -> None:
-        """Compile ``f(q, v) -> (FGD, FH, dcc, g)`` with the model's build and view its
-        outputs."""
+    def _bind(self, f: Any, p: np.ndarray) -> None:
+        """Compile ``f(q, v, p) -> (FGD, FH, dcc, g)`` with the model's build, write its
+        parameter input ``p`` (the model's numbers) once and view its outputs."""
         from eelume.codegen import BufferedFunction, compile_functions, default_flags
 
         opt = self.optimisation
@@ -256,6 +256,7 @@ class CompiledCompositeTerms(CompositeTerms):
         compiled = compile_functions(f, self.vm.build, flags, what="composite_terms")
         self.build = compiled.build  # the build actually used ("function" if auto fell back)
         self._call = BufferedFunction(compiled.function)
+        self._call.args[2][:] = p
         n = self.model.nv
         res = self._call.res
         # views of the output buffers (column-major): [F | G | FD] as (3, 6, n), the columns
@@ -455,8 +456,9 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
         st0, dC1, U = root(qm[3:7], vm_[0:6])
         QV = ca.horzcat(ca.MX.zeros(2, 1), ca.vertcat(qm[7:].T, vm_[6:].T))  # (2, N + 1)
+        data = ca.MX.sym("p", *cst.shape)  # the bodies' numbers: an input, not code
         _, Y, T = down.mapaccum("composite_down_acc", N + 1)(
-            st0, QV, ca.DM(par), ca.repmat(U, 1, N + 1), ca.DM(cst)
+            st0, QV, ca.DM(par), ca.repmat(U, 1, N + 1), data
         )
         rev = list(range(N, 0, -1))  # the revolute joints, deepest first
         back = list(range(N - 1, -1, -1))
@@ -471,17 +473,17 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         dcm = ca.horzcat(dC1, Y[6:12, 1:])
         f = ca.Function(
             "composite_columns_mapped",
-            [qm, vm_],
+            [qm, vm_, data],
             [
                 ca.densify(ca.horzcat(Fm, Gm, FDm)),
                 ca.densify(ca.vertcat(Fm, Hm)),
                 ca.densify(ca.vertcat(dcm, cm)),
                 ca.densify(ca.vertcat(g1, gj[:, back].T)),
             ],
-            ["q", "v"],
+            ["q", "v", "p"],
             ["FGD", "FH", "dcc", "g"],
         )
-        self._bind(f)
+        self._bind(f, np.asarray(cst, dtype=float).ravel(order="F"))
 
 
 def _triangle(A: Any) -> Any:

@@ -332,24 +332,52 @@ class VehicleModel:
         ``v`` and ``M``, ``C``, ``D_L``, ``d_N``, ``g``, ``tau_current``, ``B``, ``bias``. For
         either backend; the compiled backends (model, controller, RKMK4 step) trace it."""
         if self._symbolic is None:
+            from eelume.codegen import memo
             from eelume.model._compiled import SymbolicDynamics
 
-            self._symbolic = SymbolicDynamics(self)
+            # traced once per structure: its numbers are the parameter p (parameter_vector)
+            self._symbolic = memo(
+                ("SymbolicDynamics", self.structure()), lambda: SymbolicDynamics(self)
+            )
         return self._symbolic
 
+    def structure(self) -> str:
+        """A digest of what the compiled code of this model depends on besides its numbers
+        (:func:`eelume.model._compiled.model_structure`): models with the same structure share
+        their generated code and differ only in :meth:`parameter_vector`."""
+        key = self.__dict__.get("_structure")
+        if key is None:
+            from eelume.model._compiled import model_structure
+
+            key = self._structure = model_structure(self)
+        return key
+
+    def parameter_vector(self) -> np.ndarray:
+        """The numbers of this model as the input ``p`` of its compiled functions (the layout of
+        ``symbolic().params``; :func:`eelume.model._compiled.model_parameters` names the
+        blocks). A fresh array."""
+        p = self.__dict__.get("_parameter_vector")
+        if p is None:
+            from eelume.model._compiled import model_parameters
+
+            blocks = [(name, value) for name, value, _, _ in model_parameters(self)]
+            p = self._parameter_vector = self.symbolic().params.layout.vector(blocks)
+        return p.copy()
+
     def _compiled_backend(self) -> CompiledDynamics:
-        """The compiled functions (built on first use; see the module doc)."""
+        """The compiled functions (built once per structure; see the module doc)."""
         if self._compiled is None:
             from eelume.model._compiled import CompiledDynamics
 
-            self._compiled = CompiledDynamics(self.symbolic(), self.build)
+            self._compiled = CompiledDynamics(self, self.build)
         return self._compiled
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickled without the symbolic and compiled caches (rebuilt on first use)."""
         state = self.__dict__.copy()
         state["_symbolic"] = state["_compiled"] = None
-        state.pop("_composite", None)
+        for key in ("_composite", "_structure", "_parameter_vector"):
+            state.pop(key, None)
         return state
 
     # ------------------------------------------------------------------ dynamics

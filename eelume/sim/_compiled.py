@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from eelume.codegen import BufferedFunction, compile_functions
+from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.errors import ModelFileError
 from eelume.model.vehicle import VehicleModel
 from eelume.symbolic_linalg import exp6, quat_mul, quat_to_rotation, solve3
@@ -118,19 +118,31 @@ class CompiledStep:
 
     def __init__(self, plant: VehicleModel, scheme: Scheme) -> None:
         self.nq, self.nv, self.n_u = plant.nq, plant.nv, plant.n_u
-        nq, nv, n_w = self.nq, self.nv, max(self.n_u, 1)
+        key = ("RKMK4", plant.structure(), plant.build, scheme.__module__, scheme.__qualname__)
+        self.symbolic, functions, self.build = memo(key, lambda: self._make(plant, scheme))
+        self._step, self._B = (BufferedFunction(f) for f in functions)
+        #: the plant's numbers, the step's input ``p`` (written once)
+        self.parameters = plant.parameter_vector()
+        self._step.args[5][:] = self.parameters
+
+    @staticmethod
+    def _make(
+        plant: VehicleModel, scheme: Scheme
+    ) -> tuple[dict[str, ca.Function], tuple[ca.Function, ...], str]:
+        nq, nv, n_w = plant.nq, plant.nv, max(plant.n_u, 1)
         pm = plant.model
         sd = plant.symbolic()
         q0s, ths, vs = ca.SX.sym("q0", nq), ca.SX.sym("th", nv), ca.SX.sym("v", nv)
         integ = ca.Function("integrate", [q0s, ths], [symbolic_integrate(pm, q0s, ths)])
         rate = ca.Function("tangent_rate", [ths, vs], [symbolic_tangent_rate(pm, ths, vs)])
-        self.symbolic = {"integrate": integ, "tangent_rate": rate}
+        symbolic = {"integrate": integ, "tangent_rate": rate}
         q, v = ca.MX.sym("q", nq), ca.MX.sym("v", nv)
         u, tau, dt = ca.MX.sym("u", n_w), ca.MX.sym("tau", nv), ca.MX.sym("dt")
+        p = ca.MX.sym("p", sd.params.layout.size)
         q_next, v_next = scheme(
             lambda q0, theta: integ(q0, theta),
             lambda q0, theta, vel: rate(theta, vel),
-            lambda s, qs, vs_: sd.call_zeta_dot(qs, vs_, u, tau),
+            lambda s, qs, vs_: sd.call_zeta_dot(qs, vs_, u, tau, p),
             q,
             v,
             dt,
@@ -138,15 +150,14 @@ class CompiledStep:
         B_fun = sd.functions()["actuator_matrix"]
         step = ca.Function(
             "rkmk4_step",
-            [q, v, u, tau, dt],
+            [q, v, u, tau, dt, p],
             [q_next, v_next, B_fun(q_next)],
-            ["q", "v", "u", "tau", "dt"],
+            ["q", "v", "u", "tau", "dt", "p"],
             ["q_next", "v_next", "B_T_next"],
         )
-        self.symbolic["step"] = step
+        symbolic["step"] = step
         built = compile_functions([step, B_fun], plant.build, what="RKMK4")
-        self.build = built.build
-        self._step, self._B = (BufferedFunction(f) for f in built.functions)
+        return symbolic, built.functions, built.build
 
     def step(
         self,

@@ -39,8 +39,9 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions
+from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.model._compiled import MIN_PIVOT_RATIO
+from eelume.parameters import fingerprint
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -57,6 +58,15 @@ class _Fusion(Protocol):
     check_pivots: bool
     reason: str
     adopt: Any
+    parameters: Any
+    structure: str
+
+
+def _allocator_structure(alloc: Any) -> Any:
+    """What the allocation's generated code depends on (its weights and limits are folded)."""
+    return fingerprint(
+        (alloc.backend, alloc.saturation, alloc.limits, alloc.weights, alloc.null_space)
+    )
 
 
 @dataclass
@@ -110,13 +120,9 @@ class FusedLoop:
     """The compiled closed loop of a simulator that :func:`unfusable` accepts (module doc)."""
 
     def __init__(self, sim: Any, chunk: int = CHUNK) -> None:
-        from eelume.sim._compiled import compiled_step
-        from eelume.sim.integrator import rkmk4_step
-
         plant = sim.plant
         spec: _Fusion = sim.controller.fusion()
-        step_fn = spec.function
-        if step_fn is None:  # pragma: no cover - unfusable() is asked first
+        if spec.function is None:  # pragma: no cover - unfusable() is asked first
             raise ValueError(spec.reason)
         self.nq, self.nv = plant.nq, plant.nv
         self.allocate = sim.actuation == "allocate"
@@ -126,9 +132,40 @@ class FusedLoop:
         self.layout = spec.layout
         self.check_pivots = spec.check_pivots
         self.adopt = spec.adopt  # the controller's last diagnostics = the last fused command
+        # the numbers of the controller and of the plant are inputs (written once)
+        self.parameters = (np.asarray(spec.parameters, dtype=float), plant.parameter_vector())
+        key = (
+            "FusedLoop",
+            spec.structure,
+            plant.structure(),
+            plant.build,
+            _allocator_structure(sim.allocator) if self.allocate else None,
+            self.n_hold,
+            self.dt,
+            chunk,
+            self.continuous,
+        )
+        functions, self.build, sizes = memo(key, lambda: self._make(sim, spec, chunk))
+        self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
+        self._roll, self._one = (BufferedFunction(f) for f in functions)
+        for f in (self._roll, self._one):
+            f.args[4][:], f.args[5][:] = self.parameters
+
+    def _make(
+        self, sim: Any, spec: _Fusion, chunk: int
+    ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int]]:
+        """The traced and compiled loop of this structure: (the chunk and the one-period
+        functions, the build used, (n_diag, n_piv, n_apiv, n_stages))."""
+        from eelume.sim._compiled import compiled_step
+        from eelume.sim.integrator import rkmk4_step
+
+        plant = sim.plant
+        step_fn = spec.function
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
         plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
+        p_ctl = ca.MX.sym("p_controller", self.parameters[0].size)
+        p_plant = ca.MX.sym("p_plant", self.parameters[1].size)
 
         q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
         B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
@@ -137,7 +174,7 @@ class FusedLoop:
 
         def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
             """The controller and the allocation at one sample (or stage)."""
-            tau, diag, _, pivots = step_fn(qs, vs, ts, zero, zero, zero)
+            tau, diag, _, pivots = step_fn(qs, vs, ts, zero, zero, zero, p_ctl)
             if f_alloc is None:
                 return {
                     "tau": tau,
@@ -174,7 +211,7 @@ class FusedLoop:
             def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
                 c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
                 stages.append(c)
-                return sd.call_zeta_dot(qs, vs, *inputs(c))
+                return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
 
             q_next, v_next = rkmk4_step(
                 lambda q0, th: step_fns["integrate"](q0, th),
@@ -189,7 +226,7 @@ class FusedLoop:
             B_next = B_T  # unused: B comes with every stage
             piv = ca.vertcat(*[c["piv"] for c in stages])
             a_piv = ca.vertcat(*[c["a_piv"] for c in stages])
-            self.n_stages = len(stages)
+            n_stages = len(stages)
         else:
             first = control(t, q, v, B_T)
             steps = []
@@ -201,29 +238,35 @@ class FusedLoop:
                     else first["tau"]
                 )
                 steps += [qj, vj, applied]
-                qj, vj, Bj = plant_step(qj, vj, *inputs(first), self.dt)
+                qj, vj, Bj = plant_step(qj, vj, *inputs(first), self.dt, p_plant)
                 Bj = ca.reshape(Bj, -1, 1)
             q_next, v_next, B_next = qj, vj, Bj
             piv, a_piv = first["piv"], first["a_piv"]
-            self.n_stages = 1
+            n_stages = 1
         diag = first["diag"]
         per_period = ca.vertcat(
             first["tau"], first["u"], first["u_sat"], first["sat"], diag, piv, a_piv
         )
         period = ca.Function(
             "fused_period",
-            [q, v, B_T, t],
+            [q, v, B_T, t, p_ctl, p_plant],
             [q_next, v_next, B_next, ca.vertcat(*steps), per_period],
-            ["q", "v", "B_T", "t"],
+            ["q", "v", "B_T", "t", "p_controller", "p_plant"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
-        roll = period.mapaccum("fused_chunk", chunk, [0, 1, 2], [0, 1, 2])
-        built = compile_functions([roll, period], plant.build, what="fused closed loop")
-        self.build = built.build
-        self._roll, self._one = (BufferedFunction(f) for f in built.functions)
-        self.n_diag = int(diag.shape[0])
-        self.n_piv = int(piv.shape[0])  # all stages
-        self.n_apiv = int(a_piv.shape[0])
+        roll = period.mapaccum("fused_roll", chunk, [0, 1, 2], [0, 1, 2])
+        ts = ca.MX.sym("t", 1, chunk)
+        # the parameters once per chunk call (broadcast to every period inside the code)
+        chunk_fn = ca.Function(
+            "fused_chunk",
+            [q, v, B_T, ts, p_ctl, p_plant],
+            roll(q, v, B_T, ts, p_ctl, p_plant),
+            ["q", "v", "B_T", "t", "p_controller", "p_plant"],
+            ["q_next", "v_next", "B_T_next", "steps", "period"],
+        )
+        built = compile_functions([chunk_fn, period], plant.build, what="fused closed loop")
+        sizes = (int(diag.shape[0]), int(piv.shape[0]), int(a_piv.shape[0]), n_stages)
+        return built.functions, built.build, sizes
 
     # ------------------------------------------------------------------ evaluation
     def advance(self, k0: int, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int) -> Block:

@@ -31,7 +31,6 @@ and the law (the scenario's seeds; no shared state), so 1 worker, 2 workers and 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -123,109 +122,12 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     return row
 
 
-#: Scenario fields the compiled controller does not depend on, and those the plant does not
-#: depend on: samples that differ only in these share one built controller / plant in a worker
-#: process (a field not listed, e.g. one added later, is part of the key: never a false share).
-_NOT_CONTROLLER = frozenset(
-    {
-        "source",
-        "name",
-        "description",
-        "duration",
-        "dt",
-        "control_period",
-        "continuous",
-        "motion_start",
-        "base_position_offset",
-        "joint_offset",
-        "laws",
-        "thrust_limit",
-        "joint_torque_limit",
-        "saturation",
-        "sensing",
-        "plant",
-        "disturbance",
-    }
-)
-_NOT_PLANT = frozenset(
-    {
-        "source",
-        "name",
-        "description",
-        "duration",
-        "dt",
-        "control_period",
-        "continuous",
-        "motion_start",
-        "base_position_offset",
-        "joint_offset",
-        "laws",
-        "sign_epsilon",
-        "feedforward",
-        "gains",
-        "inertia_scale",
-        "controller_nonlinear_drag",
-        "model_errors",
-        "sensing",
-        "disturbance",
-        "saturation",
-        "task_order",
-        "end_effector_frame",
-        "hold",
-        "forward",
-        "back",
-        "ee_displacement",
-        "c_shape_joints",
-        "base_position",
-        "base_rpy",
-        "joints",
-    }
-)
-_CACHE_SIZE = 8
-_plants: dict[Any, Any] = {}
-_controllers: dict[Any, Any] = {}
-
-
-def _freeze(x: Any) -> Any:
-    """A hashable, exact image of a scenario value (arrays by their bytes)."""
-    import numpy as np
-
-    if isinstance(x, np.ndarray):
-        return (x.dtype.str, x.shape, x.tobytes())
-    if isinstance(x, dict):
-        return tuple(sorted((k, _freeze(v)) for k, v in x.items()))
-    if isinstance(x, (list, tuple)):
-        return tuple(_freeze(v) for v in x)
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return (type(x).__name__, *(_freeze(getattr(x, f.name)) for f in dataclasses.fields(x)))
-    return x
-
-
-def _key(sc: Any, exclude: frozenset[str]) -> Any:
-    return tuple(
-        (f.name, _freeze(getattr(sc, f.name)))
-        for f in dataclasses.fields(sc)
-        if f.name not in exclude
-    )
-
-
-def _cached(cache: dict[Any, Any], key: Any, build: Callable[[], Any]) -> Any:
-    if key not in cache:
-        if len(cache) >= _CACHE_SIZE:
-            cache.pop(next(iter(cache)))
-        cache[key] = build()
-    return cache[key]
-
-
 def _simulator(setup: Any, law: str) -> Any:
-    """The study's simulator of ``law``, its compiled plant and controller shared with earlier
-    samples of this process that differ only in what they do not depend on."""
-    sc = setup.scenario
-    plant = _cached(_plants, _key(sc, _NOT_PLANT), lambda: setup.plant)
-    controller = _cached(
-        _controllers, (law, _key(sc, _NOT_CONTROLLER)), lambda: setup.controller(law)
-    )
-    return simulator(setup, law, plant=plant, controller=controller)
+    """The study's simulator of ``law``. Its compiled plant, controller and closed loop are
+    shared with every earlier sample of this process of the same structure, by construction:
+    numbers are inputs of the compiled code (:mod:`eelume.parameters`), and the code of a
+    structure is traced and compiled once per process (:func:`eelume.codegen.memo`)."""
+    return simulator(setup, law)
 
 
 def _schema(spec: SweepSpec) -> Any:

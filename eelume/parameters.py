@@ -1,0 +1,255 @@
+"""Numbers are data: the parameter vector ``p`` of a compiled function.
+
+Generated code depends on structure only (the kinematic tree, task kinds, the law's formula, the
+sparsity of the constants); every number a user changes between runs -- masses, inertias, added
+mass, damping, buoyancy, scales, the current, gains, eps, thresholds -- is an entry of ONE input
+vector ``p`` of the compiled function, filled from the objects that own the numbers. Changing a
+number therefore changes ``p``, never the C code: no compiler run, and the disk cache of
+:mod:`eelume.codegen` (keyed by the generated source) shares one library between every object
+of the same structure by construction.
+
+While a function is traced, its owner registers each number as a named block
+(:meth:`Parameters.add`) and gets back a CasADi SX expression of the same shape whose nonzero
+entries are symbols. An entry that is zero stays a structural zero of the code (so a diagonal
+inertia or a sparse added-mass matrix costs no more than when it was folded into the code); a
+symmetric block has one symbol per pair. The blocks' names, shapes and sparsity are the
+:class:`ParameterLayout`, part of the structure: :meth:`ParameterLayout.vector` turns new numbers
+into a ``p`` of the same layout and raises :class:`~eelume.errors.StructureError` for a number
+that would make a structural zero nonzero (the owner then builds new code and logs why).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from eelume.errors import ParameterError, StructureError
+
+__all__ = [
+    "ParameterBlock",
+    "ParameterLayout",
+    "Parameters",
+    "check_parameter_vector",
+    "fingerprint",
+]
+
+
+@dataclass(frozen=True)
+class ParameterBlock:
+    """One named number (scalar, vector or matrix) of a parameter vector.
+
+    ``shape``: the number's shape; ``support``: the flat (row-major) indices of its entries that
+    are symbols (for a symmetric matrix: of the upper triangle, each standing for itself and its
+    mirror); ``symmetric``: whether the matrix is symmetric; ``offset``: the index of its first
+    symbol in ``p``."""
+
+    name: str
+    shape: tuple[int, ...]
+    support: tuple[int, ...]
+    symmetric: bool
+    offset: int
+
+    @property
+    def size(self) -> int:
+        """How many entries of ``p`` the block takes."""
+        return len(self.support)
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """The blocks of a parameter vector in order (hashable: part of a compiled function's
+    structure). ``owner`` names what the numbers belong to, in error messages."""
+
+    owner: str
+    blocks: tuple[ParameterBlock, ...]
+
+    @property
+    def size(self) -> int:
+        """Length of ``p``."""
+        return sum(b.size for b in self.blocks)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(b.name for b in self.blocks)
+
+    def key(self) -> str:
+        """A short digest of the layout (names, shapes, sparsity)."""
+        text = repr((self.owner, [(b.name, b.shape, b.support, b.symmetric) for b in self.blocks]))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def vector(self, values: Mapping[str, Any] | Iterable[tuple[str, Any]]) -> np.ndarray:
+        """``p`` of this layout from the numbers of every block (a mapping name -> number, or
+        (name, number) pairs as :meth:`Parameters.add` took them).
+
+        ParameterError for a missing or unknown block, a wrong shape or a non-finite number;
+        StructureError for a nonzero where the layout has a structural zero (or an asymmetric
+        number for a symmetric block): the numbers need other code."""
+        given = dict(values.items() if isinstance(values, Mapping) else values)
+        unknown = sorted(set(given) - set(self.names))
+        missing = [name for name in self.names if name not in given]
+        if unknown or missing:
+            raise ParameterError(
+                f"{self.owner}: parameter blocks unknown {unknown}, missing {missing}"
+            )
+        out = np.empty(self.size)
+        for block in self.blocks:
+            value = _as_float(given[block.name], f"{self.owner}: parameter {block.name!r}")
+            if value.shape != block.shape:
+                raise ParameterError(
+                    f"{self.owner}: parameter {block.name!r} must have shape {block.shape}, "
+                    f"got {value.shape}"
+                )
+            support, extra = _support(value, block.symmetric)
+            if extra:
+                raise StructureError(
+                    f"{self.owner}: parameter {block.name!r} {extra}; the compiled code has "
+                    "it as a structural property"
+                )
+            outside = sorted(set(support) - set(block.support))
+            if outside:
+                raise StructureError(
+                    f"{self.owner}: parameter {block.name!r} is nonzero at flat index "
+                    f"{outside[:5]} where the compiled code has a structural zero"
+                )
+            flat = value.reshape(-1)
+            out[block.offset : block.offset + block.size] = flat[list(block.support)]
+        return out
+
+
+def _as_float(value: Any, what: str) -> np.ndarray:
+    if np.iscomplexobj(value):
+        raise ParameterError(f"{what} must be real, got a complex value")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{what} must be a real number or array, got {value!r}") from exc
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{what} must be finite, got {arr}")
+    return arr
+
+
+def _support(value: np.ndarray, symmetric: bool) -> tuple[tuple[int, ...], str]:
+    """(flat indices of the nonzero entries -- of the upper triangle if symmetric, why the value
+    does not fit a symmetric block or "")."""
+    if symmetric:
+        if value.ndim != 2 or value.shape[0] != value.shape[1]:
+            return (), f"must be a square matrix, got shape {value.shape}"
+        if not np.array_equal(value, value.T):
+            return (), "must be exactly symmetric"
+        mask = np.triu(value != 0.0)
+    else:
+        mask = value != 0.0
+    return tuple(int(k) for k in np.flatnonzero(mask)), ""
+
+
+class Parameters:
+    """The parameter vector of one traced function, collected while it is traced.
+
+    ``Parameters("VehicleModel")``; :meth:`add` registers a number and returns its symbolic
+    stand-in; afterwards :attr:`sx` is the input ``p`` of the function (an SX column),
+    :attr:`values` its numbers and :attr:`layout` its structure."""
+
+    def __init__(self, owner: str) -> None:
+        self.owner = owner
+        self._blocks: list[ParameterBlock] = []
+        self._symbols: list[ca.SX] = []
+        self._values: list[float] = []
+
+    def add(self, name: str, value: Any, *, symmetric: bool = False, dense: bool = False) -> Any:
+        """The symbolic stand-in (CasADi SX of ``value``'s shape; a scalar is an SX scalar, or
+        0.0 when the value is zero and not ``dense``) of the number ``value``, registered as the
+        block ``name``.
+
+        Zero entries stay structural zeros unless ``dense`` (for numbers whose zeros are not
+        structural, e.g. a current's components); ``symmetric``: a symmetric matrix, one symbol
+        per pair (ParameterError if the value is not exactly symmetric)."""
+        if name in {b.name for b in self._blocks}:
+            raise ParameterError(f"{self.owner}: parameter block {name!r} registered twice")
+        arr = _as_float(value, f"{self.owner}: parameter {name!r}")
+        if arr.ndim > 2:
+            raise ParameterError(f"{self.owner}: parameter {name!r} has {arr.ndim} dimensions")
+        if dense:
+            if symmetric:
+                support = tuple(int(k) for k in np.flatnonzero(np.triu(np.ones(arr.shape))))
+            else:
+                support = tuple(range(arr.size))
+        else:
+            support, why = _support(arr, symmetric)
+            if why:
+                raise ParameterError(f"{self.owner}: parameter {name!r} {why}")
+        block = ParameterBlock(name, arr.shape, support, symmetric, len(self._values))
+        self._blocks.append(block)
+        flat = arr.reshape(-1)
+        syms = [ca.SX.sym(f"p_{len(self._values) + i}") for i in range(len(support))]
+        self._symbols.extend(syms)
+        self._values.extend(float(flat[k]) for k in support)
+        if arr.ndim == 0:
+            return syms[0] if syms else 0.0
+        rows = arr.shape[0]
+        cols = arr.shape[1] if arr.ndim == 2 else 1
+        out = ca.SX.zeros(rows, cols)
+        for k, x in zip(support, syms, strict=True):
+            a, b = divmod(k, cols) if arr.ndim == 2 else (k, 0)
+            out[a, b] = x
+            if symmetric:
+                out[b, a] = x
+        return out
+
+    @property
+    def sx(self) -> ca.SX:
+        """The function's input ``p`` (an SX column of every symbol, in block order)."""
+        return ca.vertcat(*self._symbols) if self._symbols else ca.SX(0, 1)
+
+    @property
+    def values(self) -> np.ndarray:
+        """The numbers of :attr:`sx` (a fresh array)."""
+        return np.array(self._values, dtype=float)
+
+    @property
+    def layout(self) -> ParameterLayout:
+        return ParameterLayout(self.owner, tuple(self._blocks))
+
+
+def check_parameter_vector(p: Any, size: int, owner: str) -> np.ndarray:
+    """``p`` as a float (size,) array; ParameterError naming ``owner`` for a wrong size, a
+    complex or a non-finite entry."""
+    arr = _as_float(p, f"{owner}: the parameter vector")
+    if arr.shape != (size,):
+        raise ParameterError(
+            f"{owner}: the parameter vector must have shape ({size},), got {arr.shape}"
+        )
+    return arr
+
+
+def fingerprint(obj: Any, depth: int = 0) -> Any:
+    """A hashable, exact image of ``obj`` for structure keys: arrays by dtype, shape and bytes,
+    containers and dataclass-like objects recursively (type name + attributes), callables by
+    their qualified name; at depth 8 the type name alone."""
+    if isinstance(obj, np.ndarray):
+        return ("ndarray", obj.dtype.str, obj.shape, obj.tobytes())
+    if obj is None or isinstance(obj, (bool, int, float, str, bytes)):
+        return obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if depth >= 8:
+        return type(obj).__qualname__
+    if isinstance(obj, dict):
+        return tuple(sorted((str(k), fingerprint(v, depth + 1)) for k, v in obj.items()))
+    if isinstance(obj, (list, tuple)):
+        return tuple(fingerprint(v, depth + 1) for v in obj)
+    if isinstance(obj, (set, frozenset)):
+        return tuple(sorted(repr(fingerprint(v, depth + 1)) for v in obj))
+    state = getattr(obj, "__dict__", None)
+    if state is None and hasattr(obj, "__slots__"):
+        state = {k: getattr(obj, k, None) for k in obj.__slots__}
+    name = f"{type(obj).__module__}.{type(obj).__qualname__}"
+    if callable(obj) and state is None:
+        return ("callable", getattr(obj, "__module__", ""), getattr(obj, "__qualname__", name))
+    if state is None:
+        return (name, repr(obj))
+    return (name, fingerprint(state, depth + 1))

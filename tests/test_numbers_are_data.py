@@ -1,0 +1,240 @@
+"""Numbers are data: a changed number is a new parameter vector, never new generated code.
+
+For the model, the controller (every law and a user law) and the fused closed loop, a changed
+number gives the same result as a fresh build (memo cleared: traced again from scratch) to
+1e-12, while the process compiles nothing (eelume.codegen.COUNTERS: no compile_functions call,
+no compiler run); bad parameter input gets a clear error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers import TaskPriorityController
+from controllers.laws import LAWS, SlidingLaw
+from eelume import codegen
+from eelume.errors import ParameterError, StructureError
+from eelume.model.hydro_params import scale_hydrodynamics
+from eelume.model.vehicle import VehicleModel
+from eelume.parameters import Parameters, check_parameter_vector
+from eelume.study.scenario import load_scenario
+from eelume.study.setup import build_setup
+
+RTOL = 1e-12  # same code, same inputs: only the order of evaluation may differ (none here)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return build_setup(load_scenario())
+
+
+def _state(vm, seed):
+    rng = np.random.default_rng(seed)
+    q = vm.neutral()
+    q[7:] = rng.uniform(-0.6, 0.6, vm.nv - 6)
+    return q, rng.uniform(-0.5, 0.5, vm.nv)
+
+
+def _rel(a, b):
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / max(1.0, np.abs(b).max()))
+
+
+def _builds():
+    return codegen.COUNTERS["compilations"], codegen.COUNTERS["compiler_runs"]
+
+
+def _fresh(make):
+    """``make()`` traced from scratch (no structure remembered; the disk cache may serve the
+    library of the same generated source, which is the point)."""
+    codegen.clear_memo()
+    return make()
+
+
+# ----------------------------------------------------------------------------- the vector
+def test_parameters_keep_structural_zeros_and_symmetry():
+    P = Parameters("test")
+    K = P.add("K", np.diag([1.0, 2.0, 0.0]), symmetric=True)
+    A = P.add("A", np.array([[0.0, 3.0], [4.0, 0.0]]))
+    c = P.add("c", [0.0, 0.0], dense=True)
+    z = P.add("z", 0.0)
+    assert P.layout.size == 2 + 2 + 2
+
+    def symbols(x):
+        return sum(not x[k].is_zero() for k in range(x.numel()))
+
+    assert symbols(K) == 2 and symbols(A) == 2 and symbols(c) == 2 and z == 0.0
+    np.testing.assert_array_equal(P.values, [1.0, 2.0, 3.0, 4.0, 0.0, 0.0])
+    layout = P.layout
+    p = layout.vector(
+        {"K": np.diag([5.0, 6.0, 0.0]), "A": [[0, 7.0], [8.0, 0]], "c": [1, 2], "z": 0}
+    )
+    np.testing.assert_array_equal(p, [5.0, 6.0, 7.0, 8.0, 1.0, 2.0])
+    with pytest.raises(StructureError, match=r"'K' is nonzero .* structural zero"):
+        layout.vector({"K": np.ones((3, 3)), "A": np.eye(2) * 0, "c": [0, 0], "z": 0})
+    with pytest.raises(StructureError, match="exactly symmetric"):
+        layout.vector({"K": np.triu(np.ones((3, 3))), "A": 0 * np.eye(2), "c": [0, 0], "z": 0})
+    with pytest.raises(ParameterError, match=r"'A' must have shape \(2, 2\)"):
+        layout.vector({"K": np.diag([1.0, 1, 0]), "A": np.eye(3), "c": [0, 0], "z": 0})
+    with pytest.raises(ParameterError, match="missing"):
+        layout.vector({"K": np.diag([1.0, 1, 0])})
+    with pytest.raises(ParameterError, match="'c' must be finite"):
+        layout.vector({"K": np.diag([1.0, 1, 0]), "A": 0 * np.eye(2), "c": [np.nan, 0], "z": 0})
+    with pytest.raises(ParameterError, match="complex"):
+        P.add("w", np.array([1j]))
+    with pytest.raises(ParameterError, match="registered twice"):
+        P.add("K", 1.0)
+
+
+def test_parameter_vector_checks_size_and_values():
+    with pytest.raises(ParameterError, match=r"ctl: the parameter vector must have shape \(3,\)"):
+        check_parameter_vector(np.zeros(4), 3, "ctl")
+    with pytest.raises(ParameterError, match="must be finite"):
+        check_parameter_vector([0.0, np.inf, 0.0], 3, "ctl")
+    with pytest.raises(ParameterError, match="complex"):
+        check_parameter_vector(np.zeros(3, complex), 3, "ctl")
+
+
+# ----------------------------------------------------------------------------- the model
+def test_model_numbers_change_without_a_build(setup):
+    plant = setup.plant
+    q, v = _state(plant, 1)
+    plant.terms(q, v)  # built (or loaded) once
+    before = _builds()
+    variants = [
+        plant.replace(inertia_scale=1.23),
+        plant.replace(hydro=scale_hydrodynamics(plant.hydro, added_mass=0.7, nonlinear_drag=2.5)),
+        plant.replace(hydro=scale_hydrodynamics(plant.hydro, linear_damping=1.4)),
+    ]
+    got = [vm.terms(q, v) for vm in variants]
+    assert _builds() == before, "a changed number compiled something"
+    assert all(vm.structure() == plant.structure() for vm in variants)
+    for vm, T in zip(variants, got, strict=True):
+        fresh = _fresh(lambda vm=vm: vm.replace()).terms(q, v)
+        numpy = vm.replace(backend="numpy").terms(q, v)
+        for name in ("M", "C", "D_L", "d_N", "g", "tau_current"):
+            assert _rel(getattr(T, name), getattr(fresh, name)) <= RTOL, name
+            assert _rel(getattr(T, name), getattr(numpy, name)) <= 1e-10, name
+        assert not np.allclose(T.M, got[0].M) or vm is variants[0]
+
+
+def test_a_new_sparsity_is_a_new_structure(setup):
+    """A number that breaks a structural zero (an off-diagonal rotational inertia where the
+    description's is diagonal) gets other code: another structure digest, and the terms still
+    equal the oracle; the layout of the first refuses the number."""
+    import pinocchio as pin
+
+    plant = setup.plant
+    model = plant.model.copy()
+    I0 = model.inertias[3]
+    assert I0.inertia[0, 1] == 0.0  # the Eelume's links: principal axes along the link frame
+    I = I0.inertia.copy()
+    I[0, 1] = I[1, 0] = 0.1 * I[0, 0]
+    model.inertias[3] = pin.Inertia(I0.mass, I0.lever, I)
+    other = VehicleModel(model, plant.hydro, build="function")
+    assert other.structure() != plant.structure()
+    q, v = _state(plant, 2)
+    T, N = other.terms(q, v), other.replace(backend="numpy").terms(q, v)
+    assert _rel(T.M, N.M) <= 1e-10 and _rel(T.C, N.C) <= 1e-10
+    from eelume.model._compiled import model_parameters
+
+    blocks = [(name, value) for name, value, _, _ in model_parameters(other)]
+    with pytest.raises(StructureError, match="'joint3.inertia' is nonzero"):
+        plant.symbolic().params.layout.vector(blocks)
+
+
+# ----------------------------------------------------------------------------- the controller
+class DoubledDamping(SlidingLaw):
+    """A user law: the sliding law with twice the damping term (written once, traced)."""
+
+    name = "doubled_damping"
+
+    def force(self, k, terms):
+        g = self.gains[k]
+        s = terms.x_tilde_dot + g.Lambda * terms.x_tilde
+        return super().force(k, terms) - g.D @ s
+
+
+def _gains(ctl, factor):
+    return [
+        {
+            "K": factor * g.K,
+            "D": factor * g.D,
+            **({"Lambda": factor * g.Lambda} if g.Lambda is not None else {}),
+            **({"K_S": factor * g.K_S} if g.K_S is not None else {}),
+        }
+        for g in ctl.law.gains
+    ]
+
+
+@pytest.mark.parametrize("law", [*sorted(LAWS), "user"])
+def test_controller_numbers_change_without_a_build(setup, law, monkeypatch):
+    if law == "user":
+        monkeypatch.setitem(LAWS, "doubled_damping", DoubledDamping)
+        law = "doubled_damping"
+    ctl = setup.controller(law)
+    q, v = _state(setup.plant, 3)
+    ctl.command(0.5, q, v)
+    before = _builds()
+    changed = [
+        ctl.replace(gains=_gains(ctl, 1.7)),
+        ctl.replace(model=ctl.model.replace(inertia_scale=1.3)),
+        ctl.replace(eps=0.05, gains=_gains(ctl, 0.6)),
+    ]
+    taus = [c.command(0.5, q, v) for c in changed]
+    assert _builds() == before, "a changed number compiled something"
+    for c, tau in zip(changed, taus, strict=True):
+        fresh = _fresh(lambda c=c: c.replace())
+        assert _rel(tau, fresh.command(0.5, q, v)) <= RTOL
+        assert _rel(tau, c.replace(backend="numpy").command(0.5, q, v)) <= 1e-8
+    assert _rel(taus[0], ctl.command(0.5, q, v)) > 1e-3  # the numbers did change the step
+
+
+def test_controller_parameter_layout_names_every_number(setup):
+    from controllers.parameters import controller_parameters
+
+    ctl = setup.controller("sliding_mode")
+    names = [name for name, _, _ in controller_parameters(ctl)]
+    for task in ctl.names:
+        assert {f"gains.{task}.{g}" for g in ("K", "D", "Lambda", "K_S")} <= set(names)
+    assert {"law.eps", "singularity.sigma_min_squared"} <= set(names)
+    p = ctl._step.parameters
+    assert p.size == ctl.model.parameter_vector().size + ctl._step.symbolic.size1_in(6) - (
+        ctl.model.parameter_vector().size
+    )
+    assert np.isfinite(p).all()
+
+
+# ----------------------------------------------------------------------------- the closed loop
+def test_fused_loop_numbers_change_without_a_build(setup):
+    from eelume.study.runner import simulator
+
+    def run(st, law="sliding"):
+        sim = simulator(st, law, loop="fused")
+        return sim.run(setup.q0, setup.v0, 0.2, progress=False)
+
+    run(setup)
+    before = _builds()
+    sc = setup.scenario
+    import dataclasses
+
+    other = build_setup(dataclasses.replace(sc, inertia_scale=1.25, sign_epsilon=0.02))
+    res = run(other)
+    assert _builds()[1] == before[1], "a changed number ran the compiler"
+    fresh = _fresh(lambda: run(other))
+    np.testing.assert_allclose(res.q, fresh.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.tau_cmd, fresh.tau_cmd, rtol=1e-12, atol=1e-9)
+
+
+def test_controllers_of_one_structure_share_the_compiled_step(setup):
+    a = setup.controller("impedance")
+    b = TaskPriorityController(
+        a.model.replace(inertia_scale=0.9),
+        a.stack,
+        _gains(a, 2.0),
+        a.references,
+        law="impedance",
+    )
+    assert a._step.structure == b._step.structure
+    assert a._step.symbolic is b._step.symbolic
+    assert not np.array_equal(a._step.parameters, b._step.parameters)
