@@ -136,7 +136,10 @@ class Actuation:
         p = ca.SX.sym("p", spec.function.size1_in(6))  # the controller's numbers
         tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero, p)
         f_alloc = alloc.symbolic(nv, base=True)  # "priority": the "scale" base it replaces
-        u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau)
+        # the allocation's numbers folded here, so that CSE shares the Gram factor with the
+        # priority step's (which folds them too)
+        p_alloc = ca.DM(alloc.parameter_vector())
+        u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
         # the flag: every check of the readable composition, conservatively (module doc)
         finite = _sum_abs(q) + _sum_abs(v) + ca.fabs(t) + _sum_abs(diag) + _sum_abs(u)
         finite = finite + _sum_abs(u_sat) + _sum_abs(applied) + _sum_abs(piv) + _sum_abs(a_piv)

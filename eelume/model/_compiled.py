@@ -990,7 +990,7 @@ class CompiledDynamics:
 MIN_PIVOT_RATIO = 1e-12
 
 
-def weighted_gram(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, Any]:
+def weighted_gram(BT: Any, w_inv_sqrt: Any) -> tuple[Any, Any]:
     """(Bw, G): Bw = B W^-1/2 and the Gram matrix G = Bw Bw^T of the minimum-norm allocation,
     for B_T (n_u x nv, SX). The ONE construction of both the base allocation
     (:meth:`CompiledAllocation.symbolic`) and the priority step
@@ -998,7 +998,8 @@ def weighted_gram(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, Any]:
     actuation step), common-subexpression elimination then computes G and its Cholesky factor
     once."""
     nv = BT.shape[1]
-    Bw = BT.T * ca.repmat(ca.DM(w_inv_sqrt).T, nv, 1)
+    w = w_inv_sqrt if isinstance(w_inv_sqrt, ca.SX) else ca.DM(w_inv_sqrt)
+    Bw = BT.T * ca.repmat(w.T, nv, 1)
     return Bw, ca.mtimes(Bw, Bw.T)
 
 
@@ -1026,26 +1027,46 @@ class CompiledAllocation:
         self._functions: dict[int, BufferedFunction] = {}
         self._symbolic: dict[int, ca.Function] = {}
 
+    def structure(self) -> tuple[Any, ...]:
+        """What the generated allocation depends on besides its numbers (:attr:`parameters`):
+        the saturation mode, the number of actuators and which limits are infinite."""
+        return ("allocation", self.saturation, self.n_u, tuple(np.isinf(self.limits)))
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """The allocation's input ``p``: W^-1/2 (n_u) then the finite limits [N | N m]."""
+        return np.concatenate([self.w_inv_sqrt, self.limits[np.isfinite(self.limits)]])
+
     def _function(self, nv: int) -> BufferedFunction:
         if nv not in self._functions:
-            f = self.symbolic(nv)
-            (cf,) = compile_functions([f], self.build_option, what="Allocator").functions
-            self._functions[nv] = BufferedFunction(cf)
+            f = memo(("Allocator", self.structure(), nv, self.build_option), lambda: self._make(nv))
+            self._functions[nv] = BufferedFunction(f)
+            self._functions[nv].args[2][:] = self.parameters
         return self._functions[nv]
 
+    def _make(self, nv: int) -> ca.Function:
+        (cf,) = compile_functions(
+            [self.symbolic(nv)], self.build_option, what="Allocator"
+        ).functions
+        return cf
+
     def symbolic(self, nv: int) -> ca.Function:
-        """The SX allocation for nv: (B_T (n_u x nv), tau) -> (u, u_sat, B u_sat, saturated,
-        residual, LDL^T pivots of the Gram matrix); :meth:`allocate` accepts a result only if
-        u is finite and the smallest pivot exceeds :data:`MIN_PIVOT_RATIO` of the largest."""
+        """The SX allocation for nv: (B_T (n_u x nv), tau, p) -> (u, u_sat, B u_sat, saturated,
+        residual, LDL^T pivots of the Gram matrix), ``p`` = :attr:`parameters`; :meth:`allocate`
+        accepts a result only if u is finite and the smallest pivot exceeds
+        :data:`MIN_PIVOT_RATIO` of the largest."""
         if nv not in self._symbolic:
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
             tau = ca.SX.sym("tau", nv)
+            finite = np.isfinite(self.limits)
+            p = ca.SX.sym("p", n_u + int(finite.sum()))
             B = BT.T
-            wis = ca.DM(self.w_inv_sqrt)
-            Bw, G = weighted_gram(BT, self.w_inv_sqrt)
+            wis = p[:n_u]
+            Bw, G = weighted_gram(BT, wis)
             u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau))
-            lim = ca.DM(self.limits)
+            lim = ca.SX(ca.DM(self.limits))  # infinite limits: structure
+            lim[np.flatnonzero(finite).tolist()] = p[n_u:]
             if self.saturation == "clip":
                 u_sat = ca.fmin(ca.fmax(u, -lim), lim)
             else:
@@ -1058,7 +1079,7 @@ class CompiledAllocation:
             residual = ca.norm_2(ca.mtimes(B, u) - tau)
             out = [u, u_sat, ca.mtimes(B, u_sat), sat, residual, ldl_pivots(G)]
             self._symbolic[nv] = ca.Function(
-                f"allocate_{nv}", [BT, tau], [ca.densify(o) for o in out]
+                f"allocate_{nv}", [BT, tau, p], [ca.densify(o) for o in out]
             )
         return self._symbolic[nv]
 

@@ -358,9 +358,19 @@ class Allocator:
             self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
         return self._compiled
 
+    def parameter_vector(self) -> np.ndarray:
+        """The numbers of the compiled allocation, its input ``p`` (:meth:`symbolic`): the
+        weights' W^-1/2 then the finite limits."""
+        return self._compiled_allocation().parameters
+
+    def structure(self) -> tuple[Any, ...]:
+        """What the compiled allocation's generated code depends on besides its numbers."""
+        return self._compiled_allocation().structure()
+
     def symbolic(self, nv: int, *, base: bool = False):
-        """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau)
-        -> (u, u_sat, B u_sat, saturated, residual, pivots), for a compiled closed loop; a
+        """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau,
+        p) -> (u, u_sat, B u_sat, saturated, residual, pivots), ``p`` the numbers
+        (:meth:`parameter_vector`), for a compiled closed loop; a
         result is the allocator's only where u is finite and the smallest pivot exceeds
         ``MIN_PIVOT_RATIO`` of the largest (else :meth:`allocate` solves by lstsq).
         ParameterError for ``saturation="priority"`` (levels scaled in NumPy), unless ``base``:

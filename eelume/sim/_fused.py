@@ -41,7 +41,6 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.model._compiled import MIN_PIVOT_RATIO
-from eelume.parameters import fingerprint
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -60,13 +59,6 @@ class _Fusion(Protocol):
     adopt: Any
     parameters: Any
     structure: str
-
-
-def _allocator_structure(alloc: Any) -> Any:
-    """What the allocation's generated code depends on (its weights and limits are folded)."""
-    return fingerprint(
-        (alloc.backend, alloc.saturation, alloc.limits, alloc.weights, alloc.null_space)
-    )
 
 
 @dataclass
@@ -133,13 +125,18 @@ class FusedLoop:
         self.check_pivots = spec.check_pivots
         self.adopt = spec.adopt  # the controller's last diagnostics = the last fused command
         # the numbers of the controller and of the plant are inputs (written once)
-        self.parameters = (np.asarray(spec.parameters, dtype=float), plant.parameter_vector())
+        alloc_p = sim.allocator.parameter_vector() if self.allocate else np.zeros(0)
+        self.parameters = (
+            np.asarray(spec.parameters, dtype=float),
+            plant.parameter_vector(),
+            alloc_p,
+        )
         key = (
             "FusedLoop",
             spec.structure,
             plant.structure(),
             plant.build,
-            _allocator_structure(sim.allocator) if self.allocate else None,
+            sim.allocator.structure() if self.allocate else None,
             self.n_hold,
             self.dt,
             chunk,
@@ -149,7 +146,7 @@ class FusedLoop:
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
         self._roll, self._one = (BufferedFunction(f) for f in functions)
         for f in (self._roll, self._one):
-            f.args[4][:], f.args[5][:] = self.parameters
+            f.args[4][:], f.args[5][:], f.args[6][:] = self.parameters
 
     def _make(
         self, sim: Any, spec: _Fusion, chunk: int
@@ -166,6 +163,7 @@ class FusedLoop:
         plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
         p_ctl = ca.MX.sym("p_controller", self.parameters[0].size)
         p_plant = ca.MX.sym("p_plant", self.parameters[1].size)
+        p_alloc = ca.MX.sym("p_allocation", self.parameters[2].size)
 
         q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
         B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
@@ -186,7 +184,7 @@ class FusedLoop:
                     "a_piv": ca.MX.ones(1),
                     "applied": tau,
                 }
-            u, u_sat, applied, sat, _, a_piv = f_alloc(ca.reshape(B_Ts, n_w, nv), tau)
+            u, u_sat, applied, sat, _, a_piv = f_alloc(ca.reshape(B_Ts, n_w, nv), tau, p_alloc)
             return {
                 "tau": tau,
                 "diag": diag,
@@ -249,9 +247,9 @@ class FusedLoop:
         )
         period = ca.Function(
             "fused_period",
-            [q, v, B_T, t, p_ctl, p_plant],
+            [q, v, B_T, t, p_ctl, p_plant, p_alloc],
             [q_next, v_next, B_next, ca.vertcat(*steps), per_period],
-            ["q", "v", "B_T", "t", "p_controller", "p_plant"],
+            ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
         roll = period.mapaccum("fused_roll", chunk, [0, 1, 2], [0, 1, 2])
@@ -259,9 +257,9 @@ class FusedLoop:
         # the parameters once per chunk call (broadcast to every period inside the code)
         chunk_fn = ca.Function(
             "fused_chunk",
-            [q, v, B_T, ts, p_ctl, p_plant],
-            roll(q, v, B_T, ts, p_ctl, p_plant),
-            ["q", "v", "B_T", "t", "p_controller", "p_plant"],
+            [q, v, B_T, ts, p_ctl, p_plant, p_alloc],
+            roll(q, v, B_T, ts, p_ctl, p_plant, p_alloc),
+            ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
         built = compile_functions([chunk_fn, period], plant.build, what="fused closed loop")
