@@ -1,17 +1,17 @@
-"""Sweep throughput (issue 13): samples per minute per worker for the paper scenario at 60 s,
-1 ms: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 2] [--json FILE]``.
+"""Sweep throughput: wall time per (sample, law) of the paper scenario, for samples that differ in
+the initial offset only ("grid") and for samples that draw the model's numbers at random
+("model"), side by side: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 3]
+[--json FILE]``.
 
 Runs what one Dask worker runs for each (sample, law) of a sweep (:func:`eelume.study.sweep.
-run_sample`, in this process, single-threaded) on a sweep of the paper scenario whose samples
-differ in the initial base offset only (so they share one compiled plant and controller per law,
-as grid samples do), and reports per law and overall:
-
-* the wall time of the first sample (the plant and controller built, from the disk cache if
-  warm, else compiled) and of the following ones (built objects shared);
-* samples per minute per worker = 60 / (median wall time of the shared-build samples).
-
-A sample whose model parameters are new also pays one compile (about 10 s per law on an idle
-machine for the controller, then cached on disk for every worker).
+run_sample`, in this process, single-threaded): build (or reuse) the plant, the controller and
+the closed loop, simulate, compute the metrics, make the row. The kinds alternate sample by
+sample, so a drift of the machine's load affects both alike. Since every number is an input of
+the compiled code (:mod:`eelume.parameters`), a "model" sample (new controller-model inertia,
+added-mass and damping errors, plant drag, current speed and heading, thrust limit) reuses the
+code of the first sample of its law exactly as a "grid" sample does: the two medians should
+agree. The first sample of each law pays the trace and the disk-cache load (or the compile on an
+empty cache); it is reported apart.
 """
 
 from __future__ import annotations
@@ -23,49 +23,97 @@ import statistics
 import tempfile
 from pathlib import Path
 
+from eelume import codegen
 from eelume.study import sweep
 from eelume.study.sweep_spec import load_sweep_spec
 
-SPEC = """format = "eelume-sweep/1"
-name = "rate"
+HEAD = """format = "eelume-sweep/1"
+name = "rate_{kind}"
 laws = ["impedance", "sliding", "sliding_mode"]
 samples = {samples}
+seed = 11
 [set]
 "simulation.duration_s" = {duration}
-[parameters."initial_state.base_position_offset_m[0]"]
+"""
+GRID = """[parameters."initial_state.base_position_offset_m[0]"]
 distribution = "uniform"
 low = 0.2
 high = 0.3
 """
+MODEL = """[parameters."controller_model.inertia_scale"]
+distribution = "uniform"
+low = 0.8
+high = 1.4
+[parameters."model_errors.added_mass_scale"]
+distribution = "uniform"
+low = 0.7
+high = 1.3
+[parameters."model_errors.linear_damping_scale"]
+distribution = "uniform"
+low = 0.7
+high = 1.3
+[parameters."plant.drag_scale"]
+distribution = "uniform"
+low = 0.5
+high = 2.0
+[parameters."plant.current_speed_m_s"]
+distribution = "uniform"
+low = 0.01
+high = 0.3
+[parameters."plant.current_heading_deg"]
+distribution = "uniform"
+low = -180.0
+high = 180.0
+[parameters."actuators.thrust_limit_N"]
+distribution = "uniform"
+low = 40.0
+high = 80.0
+"""
+
+
+def specs(samples: int, duration: float, tmp: Path) -> dict:
+    out = {}
+    for kind, body in (("grid", GRID), ("model", MODEL)):
+        path = tmp / f"{kind}.toml"
+        path.write_text(HEAD.format(kind=kind, samples=samples, duration=duration) + body)
+        out[kind] = load_sweep_spec(path)
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
-    parser.add_argument("--samples", type=int, default=2, help="per law (>= 2)")
+    parser.add_argument("--samples", type=int, default=3, help="per law and kind (>= 2)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "rate.toml"
-        path.write_text(SPEC.format(samples=args.samples, duration=args.duration))
-        spec = load_sweep_spec(path)
-    report: dict[str, object] = {"duration_s": args.duration, "load_average": os.getloadavg()}
-    shared_all = []
-    for law in spec.laws:
-        walls = []
-        for i in range(spec.samples):
-            row = sweep.run_sample(spec, i, law)
-            assert row["status"] == "ok", row["error"]
-            walls.append(row["wall_time_s"])
-            print(f"{law:>13} sample {i}: {row['wall_time_s']:.1f} s", flush=True)
-        shared_all += walls[1:]
-        report[law] = {"first_s": walls[0], "shared_s": walls[1:]}
-    rate = 60.0 / statistics.median(shared_all)
-    report["samples_per_minute_per_worker"] = rate
+        spec = specs(args.samples, args.duration, Path(tmp))
+    report: dict[str, object] = {
+        "duration_s": args.duration,
+        "load_average_start": os.getloadavg()[0],
+    }
+    later: dict[str, list[float]] = {"grid": [], "model": []}
+    for law in spec["grid"].laws:
+        for i in range(args.samples):
+            for kind in ("grid", "model"):
+                before = codegen.COUNTERS["compiler_runs"]
+                row = sweep.run_sample(spec[kind], i, law)
+                assert row["status"] == "ok", row["error"]
+                runs = codegen.COUNTERS["compiler_runs"] - before
+                wall = float(row["wall_time_s"])
+                first = i == 0  # the trace (and a compile on an empty cache)
+                if not first:
+                    later[kind].append(wall)
+                report[f"{law}/{kind}/{i}"] = {"wall_s": wall, "compiler_runs": runs}
+                print(f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s, {runs} compiler runs")
+    for kind, walls in later.items():
+        report[f"{kind}_median_s"] = statistics.median(walls)
+    report["load_average_end"] = os.getloadavg()[0]
+    report["counters"] = dict(codegen.COUNTERS)
     print(
-        f"{args.duration:g} s at 1 ms: {rate:.2f} samples per minute per worker (median of "
-        f"{len(shared_all)} runs with the built plant and controller shared; load average "
-        f"{os.getloadavg()[0]:.1f})"
+        f"{args.duration:g} s at 1 ms, per (sample, law): grid {report['grid_median_s']:.2f} s, "
+        f"random model draws {report['model_median_s']:.2f} s (medians after each law's first "
+        f"sample; load {report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
     )
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))

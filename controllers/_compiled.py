@@ -65,7 +65,7 @@ from controllers.parameters import (
     traced_law,
 )
 from controllers.projectors import SingularityWarning
-from eelume.codegen import BufferedFunction, compile_functions, memo
+from eelume.codegen import BufferedFunction, LazyLibrary, memo
 from eelume.errors import BackendError
 from eelume.ops import CASADI, NUMPY, ArrayOps
 from eelume.parameters import Parameters
@@ -449,14 +449,29 @@ class CompiledStep:
         options = (build, self.checks, self.keep_diagnostics, self.whole_step)
         self.structure = controller_structure(ctl, options)
         key = ("TaskPriorityController", self.structure)
-        self.symbolic, compiled, self.build, py_refs = memo(key, lambda: self._build(build))
+        self.symbolic, self._library, py_refs = memo(key, lambda: self._build(build))
         self._py_refs: list[tuple[slice, Any]] = [
             (self.slices[k], ctl.references[k]) for k in py_refs
         ]
-        self._fn = BufferedFunction(compiled)
         #: the step's parameter input: the controller model's numbers, then the controller's
         self.parameters = step_parameters(ctl, self.whole_step)
-        self._fn.args[-1][:] = self.parameters
+        self._buffered: BufferedFunction | None = None
+
+    @property
+    def build(self) -> str:
+        """The build of the compiled step ("codegen", "jit", "function"; compiled now if not
+        yet)."""
+        return self._library.get().build
+
+    @property
+    def _fn(self) -> BufferedFunction:
+        """The compiled step on this controller's buffers (compiled on first use: a step that
+        only runs inside a fused closed loop never needs its own library)."""
+        if self._buffered is None:
+            f = BufferedFunction(self._library.get().function)
+            f.args[-1][:] = self.parameters
+            self._buffered = f
+        return self._buffered
 
     # ------------------------------------------------------------------ construction
     def _sx_checks(self, Jbar: list, sym: dict[str, Any]) -> ca.SX:
@@ -473,9 +488,9 @@ class CompiledStep:
         piv.append(min_pivot(G - frob2 * inv_cond2 * ca.SX.eye(self.ctl.nv)))
         return ca.vertcat(*piv)
 
-    def _build(self, build: str) -> tuple[ca.Function, ca.Function, str, list[int]]:
-        """(the SX step, its compiled evaluator, the build used, the levels whose references
-        are sampled in Python): the trace of this structure."""
+    def _build(self, build: str) -> tuple[ca.Function, LazyLibrary, list[int]]:
+        """(the SX step, its library (compiled on first use), the levels whose references are
+        sampled in Python): the trace of this structure."""
         ctl = self.ctl
         check_extensions(ctl)
         sd = ctl.model.symbolic()
@@ -561,8 +576,7 @@ class CompiledStep:
                 + ["p"],
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
-        built = compile_functions([f], build, what="controller")
-        return f, built.function, built.build, py_refs
+        return f, LazyLibrary([f], build, what="controller"), py_refs
 
     def fusion(self) -> StepFusion:
         """This step for a compiled closed loop (:class:`StepFusion`)."""

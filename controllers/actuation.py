@@ -110,7 +110,7 @@ class Actuation:
         self._allocation: Allocation | None = None
         self._last: tuple[Any, ...] | None = None
         if self.fused:
-            self._build(build or controller.build or "auto", optimisation)
+            self._build(build or controller.build_option, optimisation)
 
     # ------------------------------------------------------------------ construction
     def _unfusable(self) -> str:

@@ -269,6 +269,11 @@ class TaskPriorityController:
         return TaskPriorityController(**{**self._arguments, **changes})
 
     @property
+    def build_option(self) -> str:
+        """The ``build`` argument ("auto", "codegen", "jit", "function") as given."""
+        return str(self._arguments["build"])
+
+    @property
     def build(self) -> str | None:
         """How the compiled step was built ("codegen", "jit", "function"); None for numpy."""
         if isinstance(self._step, (CompiledStep, CompiledStructuredStep)):

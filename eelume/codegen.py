@@ -74,6 +74,7 @@ __all__ = [
     "OPT_FLAGS",
     "BufferedFunction",
     "Compiled",
+    "LazyLibrary",
     "cache_dir",
     "cached_library",
     "clear_memo",
@@ -313,6 +314,28 @@ def compile_functions(
     label = f"{what}: " if what else ""
     log.warning("%sfalling back to the plain casadi.Function (virtual machine): %s", label, reason)
     return Compiled(functions, "function", reason)
+
+
+class LazyLibrary:
+    """:func:`compile_functions` of ``functions`` on first use (:meth:`get`), once: an object
+    whose compiled code is often not needed (a controller step that only ever runs inside a
+    fused closed loop, which compiles it into its own library) costs no compiler run."""
+
+    def __init__(
+        self, functions: Sequence[ca.Function], build: str, flags=DEFAULT_FLAGS, *, what: str = ""
+    ) -> None:
+        self.functions = tuple(functions)
+        self._args = (build, flags, what)
+        self._compiled: Compiled | None = None
+        self._lock = threading.Lock()
+
+    def get(self) -> Compiled:
+        """The compiled functions (compiled now if not yet)."""
+        with self._lock:
+            if self._compiled is None:
+                build, flags, what = self._args
+                self._compiled = compile_functions(self.functions, build, flags, what=what)
+            return self._compiled
 
 
 class BufferedFunction:

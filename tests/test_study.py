@@ -136,11 +136,19 @@ def test_scenario_loader_rejects_malformed_files(
 
 
 def test_scenario_limits_must_match_the_robot(tmp_path) -> None:
+    """The joint torque limit is the robot description's; the thrust limit is the scenario's
+    (a sweep axis: a number of the compiled allocation)."""
     from eelume.study.setup import build_setup
 
-    sc = load_scenario(_scenario_with(tmp_path, "thrust_limit_N = 60.0", "thrust_limit_N = 80.0"))
-    with pytest.raises(ScenarioError, match="disagree with the robot description"):
+    sc = load_scenario(
+        _scenario_with(tmp_path, "joint_torque_limit_Nm = 16.0", "joint_torque_limit_Nm = 20.0")
+    )
+    with pytest.raises(ScenarioError, match="disagrees with the robot description"):
         build_setup(sc)
+    sc = load_scenario(_scenario_with(tmp_path, "thrust_limit_N = 60.0", "thrust_limit_N = 80.0"))
+    plant = build_setup(sc).plant
+    n_t = len(plant.thruster_names)
+    assert plant.actuator_limits[:n_t].tolist() == [80.0] * n_t
 
 
 def test_default_scenario_holds_the_papers_numbers() -> None:

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from eelume.codegen import BufferedFunction, compile_functions, memo
+from eelume.codegen import BufferedFunction, LazyLibrary, memo
 from eelume.errors import ModelFileError
 from eelume.model.vehicle import VehicleModel
 from eelume.symbolic_linalg import exp6, quat_mul, quat_to_rotation, solve3
@@ -119,16 +119,27 @@ class CompiledStep:
     def __init__(self, plant: VehicleModel, scheme: Scheme) -> None:
         self.nq, self.nv, self.n_u = plant.nq, plant.nv, plant.n_u
         key = ("RKMK4", plant.structure(), plant.build, scheme.__module__, scheme.__qualname__)
-        self.symbolic, functions, self.build = memo(key, lambda: self._make(plant, scheme))
-        self._step, self._B = (BufferedFunction(f) for f in functions)
+        self.symbolic, self._library = memo(key, lambda: self._make(plant, scheme))
         #: the plant's numbers, the step's input ``p`` (written once)
         self.parameters = plant.parameter_vector()
-        self._step.args[5][:] = self.parameters
+        self._buffers: tuple[BufferedFunction, BufferedFunction] | None = None
+
+    @property
+    def build(self) -> str:
+        """The build used ("codegen", "jit", "function"; compiled now if not yet)."""
+        return self._library.get().build
+
+    def _calls(self) -> tuple[BufferedFunction, BufferedFunction]:
+        """The step and B(q) on this object's buffers (compiled on first use: a fused closed
+        loop traces ``symbolic`` into its own library and never needs this one)."""
+        if self._buffers is None:
+            step, B = (BufferedFunction(f) for f in self._library.get().functions)
+            step.args[5][:] = self.parameters
+            self._buffers = (step, B)
+        return self._buffers
 
     @staticmethod
-    def _make(
-        plant: VehicleModel, scheme: Scheme
-    ) -> tuple[dict[str, ca.Function], tuple[ca.Function, ...], str]:
+    def _make(plant: VehicleModel, scheme: Scheme) -> tuple[dict[str, ca.Function], LazyLibrary]:
         nq, nv, n_w = plant.nq, plant.nv, max(plant.n_u, 1)
         pm = plant.model
         sd = plant.symbolic()
@@ -156,8 +167,7 @@ class CompiledStep:
             ["q_next", "v_next", "B_T_next"],
         )
         symbolic["step"] = step
-        built = compile_functions([step, B_fun], plant.build, what="RKMK4")
-        return symbolic, built.functions, built.build
+        return symbolic, LazyLibrary([step, B_fun], plant.build, what="RKMK4")
 
     def step(
         self,
@@ -168,7 +178,7 @@ class CompiledStep:
         dt: float,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One RKMK4 step with u and tau held: (q_next, v_next, B(q_next)) as fresh arrays."""
-        f = self._step
+        f = self._calls()[0]
         a = f.args
         a[0][:] = q
         a[1][:] = v
@@ -181,7 +191,7 @@ class CompiledStep:
 
     def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
         """B(q) (nv, n_u)."""
-        f = self._B
+        f = self._calls()[1]
         f.args[0][:] = q
         f()
         return f.res[0].reshape(self.nv, -1)[:, : self.n_u].copy()

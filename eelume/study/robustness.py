@@ -352,6 +352,41 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
             + ", ".join(f"{law} in {best[law]}" for law in laws)
             + f" of {len(samples)} samples.",
         ]
+    lines += ["", "## Worst cases", ""]
+    lines.append(
+        "The largest end-effector errors after the transient per law (a failed run first), with "
+        f"the sample's parameters; `eelume.study.sweep.run_sample(spec, sample, law)` reproduces "
+        f"one (the draws are numpy.random.default_rng([{spec.seed}, sample]))."
+    )
+    lines += [
+        "",
+        "| law | sample | max abs(x~1) [mm] | "
+        + " | ".join(f"`{_label(p.path)}`" for p in params)
+        + " |",
+    ]
+    lines.append("|---|---|---|" + "---|" * len(params))
+    for law in laws:
+        idx = np.flatnonzero(cols["law"] == law)
+        err = np.where(np.isfinite(cols[ERROR][idx]), cols[ERROR][idx], np.inf)
+        for k in idx[np.argsort(-err, kind="stable")][:5]:
+            e = float(cols[ERROR][k])
+            lines.append(
+                f"| {law} | {int(cols['sample'][k])} | "
+                + (_fmt(1e3 * e) if math.isfinite(e) else str(cols["status"][k]))
+                + " | "
+                + " | ".join(f"{float(cols[p.path][k]):.4g}" for p in params)
+                + " |"
+            )
+    per_run = float(np.median(wall))
+    lines += [
+        "",
+        "## Cost",
+        "",
+        f"Median wall time per run {per_run:.2f} s (one worker process, everything included: "
+        f"build or reuse of the compiled code, simulation, metrics, row). At that rate 10^5 "
+        f"samples x {len(laws)} laws on a 100-core Dask cluster (one single-threaded worker per "
+        f"core) take about {1e5 * len(laws) * per_run / 100 / 3600:.1f} h.",
+    ]
     failures = [k for k in range(n) if cols["status"][k] != "ok"]
     lines += ["", "## Failures", ""]
     if not failures:

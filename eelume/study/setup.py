@@ -14,6 +14,7 @@ it and :mod:`eelume.study.metrics` reduces the result to the numbers of ``metric
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,13 +118,16 @@ def build_setup(sc: Scenario) -> StudySetup:
         raise ScenarioError(f"the study needs a floating-base vehicle; {plant.name!r} is fixed")
     limits = plant.actuator_limits
     n_t = len(plant.thruster_names)
-    if not (
-        np.allclose(limits[:n_t], sc.thrust_limit)
-        and np.allclose(limits[n_t:], sc.joint_torque_limit)
-    ):
+    if n_t and plant.hydro is not None and not np.allclose(limits[:n_t], sc.thrust_limit):
+        # the scenario's thrust limit is the run's (a sweep axis; a number of the allocation)
+        plant = plant.replace(
+            hydro=dataclasses.replace(plant.hydro, thrust_limit=float(sc.thrust_limit))
+        )
+        limits = plant.actuator_limits
+    if not np.allclose(limits[n_t:], sc.joint_torque_limit):
         raise ScenarioError(
-            f"{sc.source}: [actuators] limits ({sc.thrust_limit} N, {sc.joint_torque_limit} N m) "
-            f"disagree with the robot description ({limits.tolist()})"
+            f"{sc.source}: [actuators] joint_torque_limit_Nm ({sc.joint_torque_limit} N m) "
+            f"disagrees with the robot description ({limits[n_t:].tolist()})"
         )
     controller_model = _controller_model(  # of the nominal robot: no current, nominal drag
         nominal, sc.inertia_scale, sc.controller_nonlinear_drag, sc.model_errors
