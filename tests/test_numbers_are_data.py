@@ -238,3 +238,33 @@ def test_controllers_of_one_structure_share_the_compiled_step(setup):
     assert a._step.structure == b._step.structure
     assert a._step.symbolic is b._step.symbolic
     assert not np.array_equal(a._step.parameters, b._step.parameters)
+
+
+# ----------------------------------------------------------------------------- the allocator
+@pytest.mark.parametrize("saturation", ["clip", "scale"])
+def test_allocator_numbers_change_without_a_build(setup, saturation):
+    from eelume.model.actuators import Allocator
+
+    plant = setup.plant
+    q, v = _state(plant, 4)
+    B = plant.terms(q, v).B
+    tau = np.random.default_rng(5).uniform(-150, 150, plant.nv)  # beyond the limits
+    limits = plant.actuator_limits
+
+    def allocator(lim, w=None):
+        return Allocator(lim, w, saturation=saturation)
+
+    allocator(limits).allocate(B, tau)
+    before = _builds()
+    rng = np.random.default_rng(6)
+    cases = [(limits * 0.7, None), (limits * 1.3, rng.uniform(0.5, 2.0, limits.size))]
+    got = [allocator(lim, w).allocate(B, tau) for lim, w in cases]
+    assert _builds() == before, "a changed limit or weight compiled something"
+    for (lim, w), a in zip(cases, got, strict=True):
+        fresh = _fresh(lambda lim=lim, w=w: allocator(lim, w)).allocate(B, tau)
+        numpy = Allocator(lim, w, saturation=saturation, backend="numpy").allocate(B, tau)
+        for name in ("u", "u_sat", "tau_applied"):
+            assert _rel(getattr(a, name), getattr(fresh, name)) <= RTOL, name
+            assert _rel(getattr(a, name), getattr(numpy, name)) <= 1e-9, name
+        assert a.saturated.any()
+    assert not np.allclose(got[0].u_sat, got[1].u_sat)

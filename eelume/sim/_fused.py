@@ -157,7 +157,7 @@ class FusedLoop:
         from eelume.sim.integrator import rkmk4_step
 
         plant = sim.plant
-        step_fn = spec.function
+        step_fn: Any = spec.function  # not None: checked by the caller
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
         plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
@@ -258,7 +258,7 @@ class FusedLoop:
         chunk_fn = ca.Function(
             "fused_chunk",
             [q, v, B_T, ts, p_ctl, p_plant, p_alloc],
-            roll(q, v, B_T, ts, p_ctl, p_plant, p_alloc),
+            list(roll(q, v, B_T, ts, p_ctl, p_plant, p_alloc)),
             ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
