@@ -264,12 +264,23 @@ def _check(args: argparse.Namespace) -> int:
 def _import_uuv(args: argparse.Namespace) -> int:
     from eelume.model.uuv_import import import_uuv
 
-    result = import_uuv(args.file, args.out)
+    result = import_uuv(
+        args.file,
+        args.out,
+        urdf_out=args.urdf,
+        package_paths=args.package_path or (),
+        default_thrust_limit=args.thrust_limit,
+    )
+    for warning in result.warnings:
+        print(f"eelume import-uuv: warning: {warning}", file=sys.stderr)
     for note in result.notes:
         print(f"eelume import-uuv: note: {note}", file=sys.stderr)
+    urdf = result.urdf or args.file
+    if result.urdf is not None:
+        print(f"wrote {result.urdf}: the prepared URDF (the notes say what changed)")
     print(
         f"wrote {args.out}: {len(result.links)} links, {len(result.thrusters)} thrusters "
-        f"(check it: eelume check {args.file} {args.out})"
+        f"(check it: eelume check {urdf} {args.out})"
     )
     return 0
 
@@ -401,8 +412,29 @@ def build_parser() -> argparse.ArgumentParser:
     u = sub.add_parser(
         "import-uuv", help="uuv_simulator / DAVE hydrodynamic and thruster plugins -> sidecar"
     )
-    u.add_argument("file", help="an expanded URDF or SDF file with the Gazebo plugin blocks")
+    u.add_argument(
+        "file", help="a .xacro, URDF or SDF description with the Gazebo plugin blocks, unchanged"
+    )
     u.add_argument("-o", "--out", required=True, help="the sidecar to write (.hydro.toml)")
+    u.add_argument(
+        "--package-path",
+        action="append",
+        metavar="DIR|PKG=DIR",
+        help="where $(find PKG) of a xacro file looks: a directory searched for package.xml "
+        "(as ROS_PACKAGE_PATH), or PKG=DIR; repeatable",
+    )
+    u.add_argument(
+        "--urdf",
+        help="where to write the prepared URDF when the source is xacro or needs edits "
+        "(default: beside the sidecar, NAME.urdf)",
+    )
+    u.add_argument(
+        "--thrust-limit",
+        type=float,
+        default=2000.0,
+        help="N, for thrusters without <thrustMin>/<thrustMax> (default 2000, the max_thrust "
+        "of uuv_simulator's RexROV thruster manager)",
+    )
     u.set_defaults(func=_import_uuv)
     g = sub.add_parser("run", help="run a scenario file (any robot, any task stack)")
     g.add_argument("file", help="scenario TOML file (eelume/study/scenarios/*.toml or yours)")

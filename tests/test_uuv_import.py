@@ -174,9 +174,9 @@ THRUSTER = """<gazebo><plugin name="t0_model" filename="libuuv_thruster_ros_plug
         ),
         (
             GOOD.format(am=DIAG),
-            THRUSTER.format(gain=1).replace("<thrustMax>50</thrustMax>", ""),
+            THRUSTER.format(gain=1).replace("<thrustMax>50</thrustMax>", "<thrustMax>-1</thrustMax>"),
             "<plugin name='t0_model'>",
-            "<thrustMax> is missing",
+            "needs thrustMin < 0 < thrustMax, got -50.0, -1.0",
         ),
         (
             GOOD.format(am=DIAG),

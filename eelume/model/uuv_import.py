@@ -1,7 +1,16 @@
 """uuv_simulator / DAVE hydrodynamics in: ``eelume import-uuv FILE -o SIDECAR``.
 
-Reads the Gazebo plugin blocks of an (expanded, xacro-free) URDF or SDF file and writes the
-sidecar of :mod:`eelume.model.hydro_params` (``model = "matrices"`` links):
+Takes the published files unchanged: a xacro source (``.xacro``, or any file with xacro
+elements or ``${...}`` / ``$(...)`` outside its comments) is expanded with the ``xacro`` package,
+``$(find PKG)`` resolved from ``package_paths`` (``--package-path``;
+:mod:`eelume.model.uuv_xacro`); an expanded URDF or an SDF file is read as it is. A URDF whose
+thruster joints are continuous, whose sensor mounts are zero-range revolute joints or whose
+thrusters are point masses on fixed joints (uuv's own snippets) is prepared for Pinocchio
+(:func:`~eelume.model.uuv_xacro.prepare_urdf`, every edit noted) and written beside the sidecar;
+the sidecar then names that URDF.
+
+Reads the Gazebo plugin blocks and writes the sidecar of :mod:`eelume.model.hydro_params`
+(``model = "matrices"`` links):
 
 * the underwater-object plugin (``filename`` containing ``underwater_object``, uuv_simulator's
   ``libuuv_underwater_object_ros_plugin.so``, also used by DAVE): ``<fluid_density>`` and per
@@ -14,7 +23,8 @@ sidecar of :mod:`eelume.model.hydro_params` (``model = "matrices"`` links):
   their diagonal entries);
 * the thruster plugins (``filename`` containing ``thruster``): ``<linkName>``,
   ``<jointName>`` (its ``<axis>`` is the thrust direction in the thruster link's frame),
-  ``<thrustMin>`` / ``<thrustMax>``, ``<gain>``.
+  ``<thrustMin>`` / ``<thrustMax>`` (optional, as in uuv; a missing one is taken as
+  ``default_thrust_limit``, with a warning: see below), ``<gain>``.
 
 Frame and sign conventions. uuv_simulator (>= 0.6) evaluates the model in the link frame with
 y and z flipped ("NED convention": ``ToNEDConvention`` negates y, z of the linear and the
@@ -31,7 +41,10 @@ Published matrices are often not exactly symmetric in their last digit (RexROV's
 10.774 vs 10.775); asymmetry up to ``symmetry_tolerance`` of the largest entry is removed,
 (A + A^T) / 2, and noted; more is an error (the sidecar holds symmetric matrices).
 
-Not representable, hence errors: a nonzero ``<linear_damping_forward_speed>``, a thruster axis
+Not representable, hence errors: a nonzero ``<linear_damping_forward_speed>`` (DAVE's and
+uuv's D_fs: uuv adds u D_fs nu to the damping force, u the forward speed; that couples the
+forward speed with every axis and changes sign with u, while the sidecar's damping is
+D_L nu + diag(d) |nu| nu: no choice of D_L and d reproduces it), a thruster axis
 other than the link's +x (the sidecar's thrusters push along their frame's +x), a negative
 thruster gain. uuv_simulator evaluates the velocity at the link origin and applies the force at
 the link's centre of mass (Gazebo's ``AddRelativeForce``); the sidecar applies both at the link
@@ -42,7 +55,12 @@ the box's drag into a vector its damping matrix no longer reads (``quadDampCoef`
 computes (0.5 rho Cd A). A ``neutrally_buoyant`` link gets V = m / rho with the CoB at its
 centre of mass (uuv's ``SetNeutrallyBuoyant``: buoyancy cancels gravity). The thrust limit is
 the smallest min(thrustMax, -thrustMin) of the thrusters (the sidecar has one symmetric
-limit); thruster dynamics (``<dynamics>``) are not modelled and are noted.
+limit). uuv's thruster plugin leaves a missing ``<thrustMin>`` / ``<thrustMax>`` unbounded, the
+sidecar needs a finite limit: a missing one is ``default_thrust_limit`` (``--thrust-limit``;
+default :data:`DEFAULT_THRUST_LIMIT`, 2000 N, the ``max_thrust`` of uuv_simulator's thruster
+manager for the RexROV, uuv_thruster_manager/config/rexrov/thruster_manager.yaml), said so in a
+warning and in the sidecar; thruster dynamics (``<dynamics>``) are not modelled
+and are noted.
 
 Every error is a :class:`~eelume.errors.ModelFileError` naming the file and the element.
 """
@@ -51,26 +69,34 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from eelume.errors import ModelFileError, ParameterError
+from eelume.errors import ModelFileError, OutputError, ParameterError
 from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag
 from eelume.model.sidecar_writer import MatrixLink, sidecar_toml
+from eelume.model.uuv_xacro import expand_xacro, is_xacro, prepare_urdf
 
-__all__ = ["NED_FLIP", "UuvImport", "import_uuv", "read_uuv"]
+__all__ = ["DEFAULT_THRUST_LIMIT", "NED_FLIP", "UuvImport", "import_uuv", "read_uuv"]
 
 NED_FLIP = np.diag([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 """T of the module doc: uuv_simulator's ``ToNEDConvention`` on a twist or a wrench."""
 
 SYMMETRY_TOLERANCE = 1e-3
 
+DEFAULT_THRUST_LIMIT = 2000.0
+"""N: the limit taken for a missing ``<thrustMin>`` / ``<thrustMax>`` (module doc)."""
+
 
 @dataclass
 class UuvImport:
-    """What :func:`read_uuv` found: the sidecar's contents and the notes about the conversion."""
+    """What :func:`read_uuv` found: the sidecar's contents, the notes and warnings about the
+    conversion, and ``urdf_text``: the prepared URDF when the source was expanded from xacro or
+    edited (:func:`~eelume.model.uuv_xacro.prepare_urdf`), else None (the source loads as it
+    is). ``urdf``: the URDF the sidecar names (set by :func:`import_uuv` when it writes one)."""
 
     source: Path
     density: float
@@ -78,26 +104,34 @@ class UuvImport:
     thrusters: list[str]
     thrust_limit: float
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    urdf_text: str | None = None
+    urdf: Path | None = None
 
     def toml(self) -> str:
         """The sidecar text."""
+        urdf = self.urdf or self.source
         header = [
             f"Hydrodynamic and actuator parameters imported from {self.source.name} by",
             "`eelume import-uuv` (uuv_simulator / DAVE plugin blocks; conventions:",
             "eelume/model/uuv_import.py): M_A = T Ma T, D_L = -T DLin T, d = -diag(DNonLin),",
             "T = diag(1, -1, -1, 1, -1, -1). Units: SI.",
+            *(f"Warning: {w}" for w in self.warnings),
             *self.notes,
         ]
+        thrust_note = "min over the thrusters of min(thrustMax, -thrustMin)"
+        if self.warnings:
+            thrust_note += "; a missing one: the default, see the warning above"
         return sidecar_toml(
             header=header,
-            urdf=self.source.name,
+            urdf=urdf.name,
             density=self.density,
             gravity=9.81,
             thrust_limit=self.thrust_limit,
             thrusters=self.thrusters,
             links=self.links,
             density_note="(<fluid_density>)",
-            thrust_note="min over the thrusters of min(thrustMax, -thrustMin)",
+            thrust_note=thrust_note,
         )
 
 
@@ -133,20 +167,40 @@ class _Reader:
         return float(self.numbers(el, f"{where} <{tag}>", (1,))[0])
 
 
-def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE) -> UuvImport:
-    """Parse the plugin blocks of ``path`` (module doc) into a :class:`UuvImport`."""
+def read_uuv(
+    path: str | Path,
+    *,
+    package_paths: Sequence[str | Path] = (),
+    default_thrust_limit: float = DEFAULT_THRUST_LIMIT,
+    symmetry_tolerance: float = SYMMETRY_TOLERANCE,
+) -> UuvImport:
+    """Parse the plugin blocks of ``path`` (module doc) into a :class:`UuvImport`, expanding a
+    xacro source first (``package_paths``: :func:`~eelume.model.uuv_xacro.find_packages`);
+    ``default_thrust_limit`` [N]: a missing ``<thrustMin>`` / ``<thrustMax>``."""
+    if not (math.isfinite(default_thrust_limit) and default_thrust_limit > 0):
+        raise ParameterError(
+            f"default thrust limit (--thrust-limit) must be a finite number > 0 N, got "
+            f"{default_thrust_limit}"
+        )
     path = Path(path)
     if not path.is_file():
         raise ModelFileError(f"uuv_simulator description not found: {path}")
     text = path.read_text(encoding="utf-8", errors="replace")
-    if "xmlns:xacro" in text or "<xacro:" in text or "${" in text:
-        raise ModelFileError(
-            f"{path}: is a xacro file; expand it first (`xacro {path.name} > robot.urdf`)"
-        )
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise ModelFileError(f"{path} is not well-formed XML: {exc}") from exc
+    notes: list[str] = []
+    expanded = path.suffix == ".xacro" or is_xacro(root)
+    if expanded:
+        text = expand_xacro(path, package_paths)
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise ModelFileError(f"{path}: xacro's output is not well-formed XML: {exc}") from exc
+        if is_xacro(root):
+            raise ModelFileError(f"{path}: xacro's output still holds xacro elements or ${{...}}")
+        notes.append(f"Expanded from {path.name} with xacro.")
     r = _Reader(path)
     inertials = _inertials(root)
     joints = {j.get("name"): j for j in root.iter("joint")}
@@ -161,7 +215,6 @@ def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE
         raise ModelFileError(
             f"{path}: no underwater-object plugin (<plugin filename='..underwater_object..'>)"
         )
-    notes: list[str] = []
     links: dict[str, MatrixLink] = {}
     density = math.nan
     for plugin in hydro_plugins:
@@ -177,11 +230,14 @@ def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE
             if name in links:
                 raise r.fail(lw, "given twice")
             links[name] = _link(r, link_el, lw, name, density, inertials, symmetry_tolerance, notes)
-    thrusters, limits = [], []
+    thrusters, limits, thruster_joints, unbounded = [], [], [], []
     for plugin in thruster_plugins:
-        name, limit = _thruster(r, plugin, joints, notes)
+        name, joint_name, limit, missing = _thruster(r, plugin, joints, default_thrust_limit)
         thrusters.append(name)
         limits.append(limit)
+        thruster_joints.append(joint_name)
+        if missing:
+            unbounded.append(name if len(missing) == 2 else f"{name} ({missing[0]})")
     if len(set(thrusters)) != len(thrusters):
         raise ModelFileError(f"{path}: a thruster link is named by two thruster plugins")
     lagged = [
@@ -192,20 +248,83 @@ def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE
     if lagged:
         notes.append(f"Thruster <dynamics> not modelled (thrust = command): {', '.join(lagged)}.")
     thrust_limit = min(limits) if limits else math.inf
+    warnings = []
+    if unbounded:
+        warnings.append(
+            f"{len(unbounded)} thrusters without <thrustMin>/<thrustMax> (uuv_simulator leaves "
+            f"them unbounded): taken as {default_thrust_limit:g} N (--thrust-limit; the default "
+            "is uuv's RexROV thruster manager's max_thrust); give the real limit: "
+            + ", ".join(unbounded)
+            + "."
+        )
     if not thrusters:
         notes.append("No thruster plugin found: no thrusters.")
-    return UuvImport(path, density, links, thrusters, thrust_limit, notes)
+    urdf_text = None
+    if root.tag == "robot":
+        changed = prepare_urdf(root, [j for j in thruster_joints if j], notes)
+        if changed or expanded:
+            ET.indent(root, space="  ")
+            urdf_text = (
+                '<?xml version="1.0"?>\n'
+                f"<!-- prepared by eelume import-uuv from {path.name} (notes: the sidecar) -->\n"
+                + ET.tostring(root, encoding="unicode")
+                + "\n"
+            )
+    elif expanded:
+        raise ModelFileError(f"{path}: xacro's output is no URDF (root <{root.tag}>)")
+    return UuvImport(
+        path, density, links, thrusters, thrust_limit, notes, warnings, urdf_text=urdf_text
+    )
 
 
-def import_uuv(path: str | Path, out: str | Path, **options: float) -> UuvImport:
+def import_uuv(
+    path: str | Path,
+    out: str | Path,
+    *,
+    urdf_out: str | Path | None = None,
+    package_paths: Sequence[str | Path] = (),
+    default_thrust_limit: float = DEFAULT_THRUST_LIMIT,
+    symmetry_tolerance: float = SYMMETRY_TOLERANCE,
+) -> UuvImport:
     """:func:`read_uuv` and write the sidecar to ``out`` (written whole: a temporary file
-    renamed); returns what was imported."""
-    result = read_uuv(path, **options)
+    renamed); returns what was imported. When the source needed preparing
+    (``UuvImport.urdf_text``), the prepared URDF is written to ``urdf_out`` (default: beside
+    ``out``, ``NAME.urdf`` for ``NAME.hydro.toml``; ``NAME.imported.urdf`` if that is the
+    source itself) and the sidecar names it; the source is never written."""
+    result = read_uuv(
+        path,
+        package_paths=package_paths,
+        default_thrust_limit=default_thrust_limit,
+        symmetry_tolerance=symmetry_tolerance,
+    )
     out = Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(result.toml())
-    tmp.replace(out)
+    if result.urdf_text is not None:
+        target = Path(urdf_out) if urdf_out is not None else _urdf_beside(out, result.source)
+        if target.resolve() == result.source.resolve():
+            raise ModelFileError(
+                f"{target}: is the source description; give another file for the prepared URDF"
+            )
+        _write_whole(target, result.urdf_text)
+        result.urdf = target
+    _write_whole(out, result.toml())
     return result
+
+
+def _urdf_beside(out: Path, source: Path) -> Path:
+    stem = out.name.removesuffix(".toml").removesuffix(".hydro")
+    target = out.with_name(stem + ".urdf")
+    if target.resolve() == source.resolve():
+        target = out.with_name(stem + ".imported.urdf")
+    return target
+
+
+def _write_whole(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot be written ({exc.strerror or exc})") from exc
 
 
 def _inertials(root: ET.Element) -> dict[str, tuple[float, np.ndarray]]:
@@ -303,7 +422,13 @@ def _link(
     if forward is not None:
         tag = f"{mw} <linear_damping_forward_speed>"
         if np.any(r.numbers(forward, tag, (6, 36))):
-            raise r.fail(tag, "speed-dependent linear damping has no place in the sidecar")
+            raise r.fail(
+                tag,
+                "not representable: uuv adds u D_fs nu (u the forward speed) to the damping "
+                "force, coupling u with every axis and changing sign with u; the sidecar's "
+                "damping is D_L nu + diag(d) |nu| nu. Fold it into <linear_damping> at your "
+                "cruise speed (DLin + u0 D_fs) and remove it",
+            )
     if kind == "sphere":
         radius = _positive(r, model, "radius", mw)
         Ma[[0, 1, 2], [0, 1, 2]] = 2.0 / 3.0 * rho * math.pi * radius**3
@@ -410,8 +535,10 @@ def _cylinder(
 
 
 def _thruster(
-    r: _Reader, plugin: ET.Element, joints: dict[str | None, ET.Element], notes: list[str]
-) -> tuple[str, float]:
+    r: _Reader, plugin: ET.Element, joints: dict[str | None, ET.Element], default: float
+) -> tuple[str, str, float, list[str]]:
+    """(link, joint name or "", the symmetric limit min(thrustMax, -thrustMin), the limit
+    tags missing)."""
     where = f"<plugin name={plugin.get('name')!r}>"
     link_el = plugin.find("linkName")
     link = (link_el.text or "").strip() if link_el is not None else ""
@@ -422,8 +549,9 @@ def _thruster(
         raise r.fail(
             f"{where} <gain>", f"must be > 0 (a reversed thruster: flip its frame), got {gain}"
         )
-    lo = r.scalar(plugin, "thrustMin", where, None)
-    hi = r.scalar(plugin, "thrustMax", where, None)
+    lo = r.scalar(plugin, "thrustMin", where, -default)
+    hi = r.scalar(plugin, "thrustMax", where, default)
+    missing = [tag for tag in ("thrustMin", "thrustMax") if plugin.find(tag) is None]
     if not (lo < 0 < hi):
         raise r.fail(where, f"needs thrustMin < 0 < thrustMax, got {lo}, {hi}")
     joint_el = plugin.find("jointName")
@@ -451,9 +579,4 @@ def _thruster(
                 f"thrust axis {axis.tolist()}: the sidecar's thrusters push along their frame's "
                 "+x; rotate the thruster link so that its x is the thrust axis",
             )
-        if joint.get("type") not in (None, "fixed"):
-            notes.append(
-                f"{link}: joint {joint_name!r} is {joint.get('type')}; the toolkit models a "
-                "thruster as a fixed frame: make it fixed in the URDF."
-            )
-    return link, min(hi, -lo)
+    return link, joint_name, min(hi, -lo), missing
