@@ -269,7 +269,7 @@ def _import_uuv(args: argparse.Namespace) -> int:
         args.out,
         urdf_out=args.urdf,
         package_paths=args.package_path or (),
-        default_thrust_limit=args.thrust_limit,
+        **({} if args.thrust_limit is None else {"default_thrust_limit": args.thrust_limit}),
     )
     for warning in result.warnings:
         print(f"eelume import-uuv: warning: {warning}", file=sys.stderr)
@@ -431,7 +431,6 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument(
         "--thrust-limit",
         type=float,
-        default=2000.0,
         help="N, for thrusters without <thrustMin>/<thrustMax> (default 2000, the max_thrust "
         "of uuv_simulator's RexROV thruster manager)",
     )

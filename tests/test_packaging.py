@@ -48,6 +48,7 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "dask": ("dask",),
     "distributed": ("distributed",),
     "pyarrow": ("pyarrow",),
+    "xacro": ("xacro",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),

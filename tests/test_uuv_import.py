@@ -1,11 +1,14 @@
 """eelume import-uuv: uuv_simulator / DAVE plugin blocks to a sidecar, against hand-computed
 matrices (tests/data/rexrov_uuv.urdf: the RexROV numbers published with uuv_simulator / DAVE),
-malformed blocks named by file and element, and the round trip through eelume check."""
+malformed blocks named by file and element, and the round trip through eelume check; the
+published layout taken unchanged (tests/data/uuv_packages: a xacro package tree written with
+the structure of uuv_simulator's RexROV description)."""
 
 from __future__ import annotations
 
 import math
 import tempfile
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +20,14 @@ from eelume.cli import main
 from eelume.errors import ModelFileError
 from eelume.model.doctor import check_model
 from eelume.model.hydro_params import load_hydro_parameters
+from eelume.model.robot import load_urdf_model
 from eelume.model.uuv_import import import_uuv, read_uuv
+from eelume.model.uuv_xacro import expand_xacro
 
 DATA = Path(__file__).parent / "data"
 REXROV = DATA / "rexrov_uuv.urdf"
+PACKAGES = DATA / "uuv_packages"
+TESTROV = PACKAGES / "uuv_descriptions" / "robots" / "testrov_default.xacro"
 BASE = "rexrov/base_link"
 
 # T Ma T by hand: entry (i, j) changes sign when exactly one of i, j is in {v, w, q, r}; the
@@ -174,7 +181,9 @@ THRUSTER = """<gazebo><plugin name="t0_model" filename="libuuv_thruster_ros_plug
         ),
         (
             GOOD.format(am=DIAG),
-            THRUSTER.format(gain=1).replace("<thrustMax>50</thrustMax>", "<thrustMax>-1</thrustMax>"),
+            THRUSTER.format(gain=1).replace(
+                "<thrustMax>50</thrustMax>", "<thrustMax>-1</thrustMax>"
+            ),
             "<plugin name='t0_model'>",
             "needs thrustMin < 0 < thrustMax, got -50.0, -1.0",
         ),
@@ -204,10 +213,7 @@ def test_a_thruster_axis_other_than_x_is_refused(tmp_path: Path) -> None:
         read_uuv(_write(tmp_path, text))
 
 
-def test_xacro_and_missing_plugin_are_refused(tmp_path: Path) -> None:
-    xacro = _write(tmp_path, '<robot xmlns:xacro="http://www.ros.org/wiki/xacro"/>')
-    with pytest.raises(ModelFileError, match="is a xacro file; expand it first"):
-        read_uuv(xacro)
+def test_missing_plugin_is_refused(tmp_path: Path) -> None:
     bare = _write(tmp_path, "<robot name='r'><link name='b'/></robot>")
     with pytest.raises(ModelFileError, match="no underwater-object plugin"):
         read_uuv(bare)
@@ -260,3 +266,174 @@ def test_sdf_plugin_blocks_are_read(tmp_path: Path) -> None:
     assert link.volume == 0.01 and link.cob.tolist() == [0.0, 0.0, 0.1]  # CoB = CoG
     assert any("not the link origin" in n for n in result.notes)
     assert result.thrusters == ["t0"] and result.thrust_limit == 50.0
+
+
+# ----------------------------------------------------------- published files, unchanged
+def _assert_rexrov_numbers(hydro, link_name: str) -> None:
+    link = hydro.links[link_name]
+    np.testing.assert_allclose(link.added_mass, EXPECTED_ADDED_MASS, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(link.linear_damping, EXPECTED_LINEAR, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        link.shape.quadratic_damping,  # type: ignore[union-attr]
+        EXPECTED_QUADRATIC,
+        rtol=0,
+        atol=1e-12,
+    )
+    assert link.volume == 1.83826
+    assert link.center_of_buoyancy.tolist() == [0.0, 0.0, 0.3]
+
+
+def test_a_xacro_package_tree_imports_unchanged(tmp_path: Path) -> None:
+    """The .xacro robot file (includes via $(find PKG), macros, plugin blocks as macro
+    parameters, continuous thruster joints with point-mass links, zero-range revolute sensor
+    joints, no thrust limits) imports as it is, the numbers exact, and the prepared URDF
+    passes the model doctor."""
+    before = {p: p.read_bytes() for p in PACKAGES.rglob("*") if p.is_file()}
+    out = tmp_path / "testrov.hydro.toml"
+    result = import_uuv(TESTROV, out, package_paths=[PACKAGES])
+    assert {p: p.read_bytes() for p in PACKAGES.rglob("*") if p.is_file()} == before
+    assert result.urdf == tmp_path / "testrov.urdf"
+    hydro = load_hydro_parameters(out)
+    _assert_rexrov_numbers(hydro, "testrov/base_link")
+    assert hydro.fluid.density == 1028.0
+    assert hydro.thrusters == tuple(f"testrov/thruster_{k}" for k in range(8))
+    assert hydro.thrust_limit == 2000.0  # no <thrustMin>/<thrustMax>: the stated default
+    assert 'urdf = "testrov.urdf"' in out.read_text()
+    (warning,) = result.warnings
+    assert "8 thrusters without <thrustMin>/<thrustMax>" in warning and "2000 N" in warning
+    notes = " ".join(result.notes)
+    assert "Expanded from testrov_default.xacro with xacro" in notes
+    assert "8 thruster joints made fixed" in notes
+    assert "3 revolute/prismatic joints with lower = upper (sensor mounts) made fixed" in notes
+    assert "8 links on fixed joints" in notes
+    report = check_model(result.urdf, out)
+    assert report.ok, report.table()
+    assert "8 thrusters, rank 6" in report.row("thrusters (neutral)").value
+    # the total mass is kept: the base, 8 thrusters of 1 g, sensors of 15 + 15 + 1 g
+    assert "1863 kg" in report.row("mass").value
+    model = load_urdf_model(result.urdf)
+    assert model.nv == 6
+    assert abs(sum(i.mass for i in model.inertias) - (1862.87 + 0.008 + 0.031)) < 1e-9
+
+
+def test_the_merged_inertia_is_the_sum_of_the_parts(tmp_path: Path) -> None:
+    """A point-mass link on a fixed joint gives its mass to the parent: the parent's spatial
+    inertia in the prepared URDF is the sum (parallel-axis theorem, by hand)."""
+    thruster = THRUSTER.format(gain=1).replace("<thrustMin>-50</thrustMin>", "")
+    text = _block(GOOD.format(am=DIAG), thruster)
+    text = text.replace(
+        '<link name="t0"/>',
+        '<link name="t0"><inertial><mass value="2"/><origin xyz="0 0 0"/>'
+        '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>',
+    ).replace(
+        '<joint name="t0_joint" type="fixed">',
+        '<joint name="t0_joint" type="continuous"><origin xyz="0 0 3"/>',
+    )
+    source = _write(tmp_path, text)
+    result = import_uuv(source, tmp_path / "robot.hydro.toml")
+    assert result.urdf == tmp_path / "robot.imported.urdf"  # never the source itself
+    assert source.read_text() == text
+    root = ET.parse(result.urdf).getroot()
+    links = {link.get("name"): link for link in root.findall("link")}
+    assert links["t0"].find("inertial") is None
+    inertial = links["b"].find("inertial")
+    assert float(inertial.find("mass").get("value")) == 12.0
+    com = [float(x) for x in inertial.find("origin").get("xyz").split()]
+    assert com == pytest.approx([0, 0, 0.5], abs=1e-15)  # 2 kg at 3 m, 10 kg at 0
+    # about the CoM: 1 + 10 * 0.5^2 + 2 * 2.5^2 = 16 in x and y, 1 in z
+    tensor = inertial.find("inertia")
+    assert float(tensor.get("ixx")) == pytest.approx(16.0, rel=1e-14)
+    assert float(tensor.get("iyy")) == pytest.approx(16.0, rel=1e-14)
+    assert float(tensor.get("izz")) == pytest.approx(1.0, rel=1e-14)
+    assert {j.get("name"): j.get("type") for j in root.iter("joint")} == {"t0_joint": "fixed"}
+    # one side given: 50 N from thrustMax, the default for the missing thrustMin
+    assert result.thrust_limit == 50.0
+    assert "t0 (thrustMin)" in result.warnings[0]
+    assert check_model(result.urdf, tmp_path / "robot.hydro.toml").row("load").status == "ok"
+
+
+def test_an_expanded_file_with_xacro_text_in_a_comment_is_read_as_it_is(tmp_path: Path) -> None:
+    """xacro keeps comments: an expanded file with ``${namespace}`` in a comment is no xacro
+    file (it was refused as one)."""
+    expanded = read_uuv(TESTROV, package_paths=[PACKAGES]).urdf_text
+    assert expanded is not None
+    raw = expand_xacro(TESTROV, [PACKAGES])
+    assert "${namespace}_test_plugin" in raw  # the commented-out block of testrov_base.xacro
+    source = tmp_path / "testrov_expanded.urdf"
+    source.write_text(raw)
+    result = read_uuv(source)
+    assert not any("Expanded" in n for n in result.notes)
+    out = tmp_path / "expanded.hydro.toml"
+    import_uuv(source, out)
+    _assert_rexrov_numbers(load_hydro_parameters(out), "testrov/base_link")
+    comment_only = _write(
+        tmp_path,
+        _block(GOOD.format(am=DIAG)).replace("<gazebo>", "<!-- ${ns} $(arg x) --><gazebo>"),
+    )
+    assert read_uuv(comment_only).urdf_text is None  # nothing to expand, nothing to edit
+
+
+def test_xacro_in_a_urdf_named_file_is_expanded(tmp_path: Path) -> None:
+    text = (
+        _block(GOOD.format(am=DIAG))
+        .replace(
+            '<robot name="t">',
+            '<robot name="t" xmlns:xacro="http://www.ros.org/wiki/xacro">'
+            '<xacro:property name="rho" value="1000"/>',
+        )
+        .replace("<fluid_density>1000</fluid_density>", "<fluid_density>${rho}</fluid_density>")
+    )
+    result = read_uuv(_write(tmp_path, text))
+    assert result.density == 1000.0 and result.urdf_text is not None
+    assert "xacro" not in result.urdf_text.split("-->", 1)[1]
+
+
+def test_package_path_errors_name_the_package_and_the_file(tmp_path: Path) -> None:
+    with pytest.raises(ModelFileError) as info:
+        read_uuv(TESTROV)  # no package path
+    text = str(info.value)
+    assert str(TESTROV) in text and "$(find uuv_descriptions)" in text
+    assert "--package-path" in text
+    with pytest.raises(ModelFileError, match="not a directory"):
+        read_uuv(TESTROV, package_paths=[tmp_path / "nope"])
+    # PKG=DIR entries, one per package
+    explicit = [
+        f"uuv_descriptions={PACKAGES / 'uuv_descriptions'}",
+        f"uuv_gazebo_ros_plugins={PACKAGES / 'plugins' / 'uuv_gazebo_ros_plugins'}",
+        f"uuv_sensor_ros_plugins={PACKAGES / 'plugins' / 'uuv_sensor_ros_plugins'}",
+    ]
+    assert read_uuv(TESTROV, package_paths=explicit).thrusters[0] == "testrov/thruster_0"
+    broken = tmp_path / "broken.xacro"
+    broken.write_text(
+        '<robot xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:nosuchmacro/></robot>'
+    )
+    with pytest.raises(ModelFileError, match=r"broken.xacro: xacro could not expand it"):
+        read_uuv(broken)
+
+
+def test_cli_imports_a_xacro_file(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "testrov.hydro.toml"
+    urdf = tmp_path / "prepared.urdf"
+    args = ["import-uuv", str(TESTROV), "-o", str(out), "--package-path", str(PACKAGES)]
+    assert main([*args, "--urdf", str(urdf), "--thrust-limit", "750"]) == 0
+    captured = capsys.readouterr()
+    assert f"eelume check {urdf} {out}" in captured.out
+    assert "warning: 8 thrusters without <thrustMin>/<thrustMax>" in captured.err
+    assert "taken as 750 N" in captured.err
+    assert load_hydro_parameters(out).thrust_limit == 750.0
+    assert main(["check", str(urdf), str(out)]) == 0
+
+
+def test_forward_speed_damping_is_refused_with_the_reason(tmp_path: Path) -> None:
+    body = GOOD.format(am=DIAG).replace(
+        "</hydrodynamic_model>",
+        "<linear_damping_forward_speed>-1 0 0 0 0 0</linear_damping_forward_speed>"
+        "</hydrodynamic_model>",
+    )
+    with pytest.raises(ModelFileError) as info:
+        read_uuv(_write(tmp_path, _block(body)))
+    text = str(info.value)
+    assert "<linear_damping_forward_speed>" in text and "u D_fs nu" in text
+    assert "D_L nu + diag(d) |nu| nu" in text
+    zero = body.replace("-1 0 0 0 0 0", "0 0 0 0 0 0")  # all zero: nothing lost
+    assert read_uuv(_write(tmp_path, _block(zero))).links["b"].volume == 0.01
