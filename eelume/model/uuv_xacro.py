@@ -260,13 +260,13 @@ def _merge_degenerate_inertials(root: ET.Element, joints: list[ET.Element]) -> l
 
     merged = []
     for name in sorted(links, key=lambda n: -level(n)):  # leaves first
-        joint = parent_joint.get(name)
+        mount = parent_joint.get(name)
         link = links[name]
-        if joint is None or joint.get("type") != "fixed" or not _degenerate(link):
+        if mount is None or mount.get("type") != "fixed" or not _degenerate(link):
             continue
-        parent_el = joint.find("parent")
+        parent_el = mount.find("parent")
         parent = links.get(parent_el.get("link") if parent_el is not None else None)
-        placement = _origin(joint.find("origin"))
+        placement = _origin(mount.find("origin"))
         child = _inertia(link)
         if parent is None or placement is None or child is None:
             continue
