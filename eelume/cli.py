@@ -21,9 +21,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from eelume import __version__
 from eelume.errors import EelumeError, ParameterError
 
 __all__ = ["main"]
+
+
+def share_percent(fraction: float) -> str:
+    """``fraction`` (of the samples, in [0, 1]) as a percentage that never hides a non-zero
+    share: ``"0.0 %"`` only for zero, two significant digits below 0.1 % (``"0.02 %"``),
+    ``"<0.01 %"`` below that, ``">99.9 %"`` for a share that would round to 100 % without
+    being all."""
+    p = 100.0 * fraction
+    if p == 0.0 or p >= 0.1:
+        text = f"{p:.1f} %"
+        return ">99.9 %" if text == "100.0 %" and p < 100.0 else text
+    return "<0.01 %" if p < 0.01 else f"{p:.2g} %"
 
 
 def _paper(args: argparse.Namespace) -> int:
@@ -67,7 +80,7 @@ def _paper(args: argparse.Namespace) -> int:
             f"{1e3 * t['ee_position']['max_after_transient']:.2f} mm, RMS |x~2| = "
             f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
             f"{1e3 * t['joints']['rms_after_transient']:.2f} mrad; max thrust "
-            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
@@ -323,7 +336,7 @@ def _run(args: argparse.Namespace) -> int:
         )
         print(
             f"{law:>13}: {when} max |x~| = {errors} (m | rad); max thrust "
-            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s)"
         )
     print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
@@ -334,6 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--debug", action="store_true", help="show the traceback of an unexpected error"
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {__version__} (eelume-tpic)",
+        help="print the installed version (eelume.__version__) and exit",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
