@@ -33,8 +33,13 @@ arrays in the result's diagnostics: ``contact_<name>`` (6,) the wrench W of each
 meshcat replay draws the contact forces as arrows (:mod:`eelume.viz.viewer`).
 
 With the impedance law (26) the level-1 closed loop (38) settles at K_1 x~_1 = F, so pushing a
-reference ``delta`` metres into a frictionless plane gives |F| = k K_n delta / (k + K_n),
-K_n = n^T K_1 n (the series spring; tests/test_contact.py).
+reference ``delta`` metres into a frictionless plane of normal n gives |F| = k K_n delta /
+(k + K_n) with K_n = 1 / (n^T K_1^-1 n): the wall's spring k in series with the stiffness the
+law shows along n, the inverse of the compliance K_1^-1 reduced to n (the force is along n, the
+displacement K_1^-1 F is not). It equals n^T K_1 n only when n is an eigenvector of K_1; at a
+wall tilted 45 deg between axes of gains 40 and 30 N/m the two are 2.1 % apart
+(tests/test_contact.py, tests/test_contact_stiffness.py; the same K_n as
+:mod:`eelume.study.interaction`'s prediction).
 """
 
 from __future__ import annotations
