@@ -49,6 +49,7 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "distributed": ("distributed",),
     "pyarrow": ("pyarrow",),
     "xacro": ("xacro",),
+    "yaml": ("pyyaml",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),
@@ -171,7 +172,7 @@ def test_runtime_imports_are_declared() -> None:
 
 
 def test_test_imports_are_declared() -> None:
-    problems = undeclared(["tests", "benchmarks", "notebooks"], declared("test"))
+    problems = undeclared(["tests", "benchmarks", "notebooks", "examples"], declared("test"))
     assert not problems, "\n".join(problems)
 
 
