@@ -281,7 +281,17 @@ def test_version_fallback_outside_an_install(monkeypatch: pytest.MonkeyPatch) ->
 
 
 # ----------------------------------------------------------------------------- cited documents
-CITING = ["eelume", "tasks", "controllers", "urdf", "tests", "notebooks", "benchmarks", "docs"]
+CITING = [
+    "eelume",
+    "tasks",
+    "controllers",
+    "urdf",
+    "tests",
+    "notebooks",
+    "benchmarks",
+    "docs",
+    "examples",
+]
 OUTSIDE = re.compile(r"\b(?:shared/)?(?:CONTROL|MODEL|ARCHITECTURE)\.md\b|\bpaper\.txt\b")
 DOC_PATH = re.compile(r"\bdocs/[\w./-]*\w")
 MD_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
