@@ -440,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         metavar="DIR|PKG=DIR",
         help="where $(find PKG) of a xacro file looks: a directory searched for package.xml "
-        "(as ROS_PACKAGE_PATH), or PKG=DIR; repeatable",
+        "(as ROS_PACKAGE_PATH), or PKG=DIR; repeatable (default: $ROS_PACKAGE_PATH)",
     )
     u.add_argument(
         "--urdf",

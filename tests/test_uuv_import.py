@@ -388,7 +388,10 @@ def test_xacro_in_a_urdf_named_file_is_expanded(tmp_path: Path) -> None:
     assert "xacro" not in result.urdf_text.split("-->", 1)[1]
 
 
-def test_package_path_errors_name_the_package_and_the_file(tmp_path: Path) -> None:
+def test_package_path_errors_name_the_package_and_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
     with pytest.raises(ModelFileError) as info:
         read_uuv(TESTROV)  # no package path
     text = str(info.value)
@@ -403,6 +406,8 @@ def test_package_path_errors_name_the_package_and_the_file(tmp_path: Path) -> No
         f"uuv_sensor_ros_plugins={PACKAGES / 'plugins' / 'uuv_sensor_ros_plugins'}",
     ]
     assert read_uuv(TESTROV, package_paths=explicit).thrusters[0] == "testrov/thruster_0"
+    monkeypatch.setenv("ROS_PACKAGE_PATH", f"{tmp_path}:{PACKAGES}")  # ROS's own variable
+    assert read_uuv(TESTROV).thrusters[-1] == "testrov/thruster_7"
     broken = tmp_path / "broken.xacro"
     broken.write_text(
         '<robot xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:nosuchmacro/></robot>'

@@ -4,9 +4,11 @@ toolkit loads.
 * :func:`is_xacro` tells a xacro source from an expanded file by its elements, attributes and
   text, never by its comments (an expanded RexROV keeps ``${namespace}`` in a comment).
 * :func:`expand_xacro` runs the ``xacro`` package (PyPI, no ROS needed) with ``$(find PKG)``
-  resolved from package directories given by the caller (:func:`find_packages`) instead of the
-  ROS package index, and ``$(arg NAME)`` from the file's ``<xacro:arg default=...>`` or
-  ``args``.
+  resolved from package directories given by the caller (:func:`find_packages`; none given: the
+  directories of the environment variable ``ROS_PACKAGE_PATH``) instead of the ROS package
+  index, and ``$(arg NAME)`` from the file's ``<xacro:arg default=...>`` or ``args``. The
+  resolver is swapped into the ``xacro`` module for the call and restored after it (xacro keeps
+  it in module state: one expansion at a time per process).
 * :func:`prepare_urdf` makes the edits uuv's descriptions need before Pinocchio can build a
   vehicle model, each reported as a note:
 
@@ -104,7 +106,7 @@ def expand_xacro(
     args: Mapping[str, str] | None = None,
 ) -> str:
     """The URDF text that ``xacro path`` gives, with ``$(find PKG)`` resolved from
-    ``package_paths`` (:func:`find_packages`)."""
+    ``package_paths`` (:func:`find_packages`; empty: ``ROS_PACKAGE_PATH``)."""
     try:
         import xacro
         from xacro import substitution_args
@@ -113,6 +115,8 @@ def expand_xacro(
             f"{path}: is a xacro file and the 'xacro' package is not installed "
             "(pip install xacro), or expand it first (`xacro FILE > robot.urdf`)"
         ) from exc
+    if not package_paths:
+        package_paths = [p for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
     packages = find_packages(package_paths)
 
     def find(pkg: str) -> str:
