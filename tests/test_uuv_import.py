@@ -442,3 +442,11 @@ def test_forward_speed_damping_is_refused_with_the_reason(tmp_path: Path) -> Non
     assert "D_L nu + diag(d) |nu| nu" in text
     zero = body.replace("-1 0 0 0 0 0", "0 0 0 0 0 0")  # all zero: nothing lost
     assert read_uuv(_write(tmp_path, _block(zero))).links["b"].volume == 0.01
+
+
+def test_a_bad_default_thrust_limit_is_refused(tmp_path: Path, capsys) -> None:
+    args = ["import-uuv", str(REXROV), "-o", str(tmp_path / "o.toml"), "--thrust-limit"]
+    assert main([*args, "-1"]) == 2
+    assert "--thrust-limit) must be a finite number > 0 N, got -1.0" in capsys.readouterr().err
+    assert main([*args, "inf"]) == 2
+    assert not (tmp_path / "o.toml").exists()
