@@ -62,7 +62,9 @@ manager for the RexROV, uuv_thruster_manager/config/rexrov/thruster_manager.yaml
 warning and in the sidecar; thruster dynamics (``<dynamics>``) are not modelled
 and are noted.
 
-Every error is a :class:`~eelume.errors.ModelFileError` naming the file and the element.
+Every error about the description is a :class:`~eelume.errors.ModelFileError` naming the file
+and the element; a bad ``default_thrust_limit`` is a :class:`~eelume.errors.ParameterError`, an
+output that cannot be written an :class:`~eelume.errors.OutputError` naming it.
 """
 
 from __future__ import annotations
