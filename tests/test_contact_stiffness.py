@@ -25,7 +25,7 @@ def test_the_module_doc_states_the_series_stiffness() -> None:
 def test_a_tilted_wall_feels_the_series_stiffness() -> None:
     """K_1 = diag(40, 30, 30) N/m, the wall's normal at 45 deg between x and y: the series
     stiffness 34.29 N/m and n^T K_1 n = 35 N/m are 2.1 % apart; the steady contact force after
-    15 s (exact model, continuous control, ideal actuators) is within 0.5 % of the first."""
+    8 s (exact model, continuous control, ideal actuators) is within 0.5 % of the first."""
     sc = load_scenario()
     setup = build_setup(sc)
     plant = setup.plant.replace(nonlinear_drag=False)
@@ -39,7 +39,7 @@ def test_a_tilted_wall_feels_the_series_stiffness() -> None:
     wall = PlaneContact(plant.model, "end_effector", p_ref - 0.02 * n, n, stiffness, damping=20.0)
     controller = setup.controller("impedance")
     sim = Simulator(plant, controller, dt=4e-3, continuous=True, actuation="direct", tau_ext=wall)
-    result = sim.run(setup.q_ref, np.zeros(plant.nv), 15.0)
+    result = sim.run(setup.q_ref, np.zeros(plant.nv), 8.0)
     F, _ = wall.force(result.q[-1], result.v[-1])
     K = np.diag(sc.gains["ee_position"].K)
     assert np.diag(K).tolist() == [40.0, 30.0, 30.0]
@@ -48,6 +48,7 @@ def test_a_tilted_wall_feels_the_series_stiffness() -> None:
     assert abs(naive - series) / series > 0.02
     delta = 0.03
     expected = stiffness * series * delta / (stiffness + series)
+    print(f"\nnormal force {float(F[:3] @ n):.5f} N, series spring {expected:.5f} N")
     assert float(F[:3] @ n) == pytest.approx(expected, rel=5e-3)
     wrong = stiffness * naive * delta / (stiffness + naive)
     assert float(F[:3] @ n) != pytest.approx(wrong, rel=1e-2)
