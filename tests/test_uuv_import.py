@@ -391,9 +391,13 @@ def test_xacro_in_a_urdf_named_file_is_expanded(tmp_path: Path) -> None:
 def test_package_path_errors_name_the_package_and_the_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from xacro import substitution_args
+
+    original = substitution_args._eval_find
     monkeypatch.delenv("ROS_PACKAGE_PATH", raising=False)
     with pytest.raises(ModelFileError) as info:
         read_uuv(TESTROV)  # no package path
+    assert substitution_args._eval_find is original  # xacro's resolver restored
     text = str(info.value)
     assert str(TESTROV) in text and "$(find uuv_descriptions)" in text
     assert "--package-path" in text
