@@ -454,3 +454,15 @@ def test_a_bad_default_thrust_limit_is_refused(tmp_path: Path, capsys) -> None:
     assert "--thrust-limit) must be a finite number > 0 N, got -1.0" in capsys.readouterr().err
     assert main([*args, "inf"]) == 2
     assert not (tmp_path / "o.toml").exists()
+
+
+def test_a_xacro_giving_sdf_is_refused_with_what_to_do(tmp_path: Path) -> None:
+    source = tmp_path / "model.sdf.xacro"
+    source.write_text(
+        '<sdf version="1.6" xmlns:xacro="http://www.ros.org/wiki/xacro">'
+        '<xacro:property name="rho" value="1000"/><model name="m">'
+        '<plugin name="p" filename="libuuv_underwater_object_ros_plugin.so">'
+        "<fluid_density>${rho}</fluid_density></plugin></model></sdf>"
+    )
+    with pytest.raises(ModelFileError, match=r"xacro's output is no URDF \(root <sdf>\)"):
+        read_uuv(source)

@@ -273,7 +273,11 @@ def read_uuv(
                 + "\n"
             )
     elif expanded:
-        raise ModelFileError(f"{path}: xacro's output is no URDF (root <{root.tag}>)")
+        raise ModelFileError(
+            f"{path}: xacro's output is no URDF (root <{root.tag}>), and only a URDF is "
+            "prepared for the toolkit; for the sidecar alone, expand it to a file "
+            f"(`xacro {path.name} > model.sdf`) and import that"
+        )
     return UuvImport(
         path, density, links, thrusters, thrust_limit, notes, warnings, urdf_text=urdf_text
     )
