@@ -282,6 +282,7 @@ def _import_uuv(args: argparse.Namespace) -> int:
         args.out,
         urdf_out=args.urdf,
         package_paths=args.package_path or (),
+        xacro_args=_xacro_args(args.xacro_arg or ()),
         **({} if args.thrust_limit is None else {"default_thrust_limit": args.thrust_limit}),
     )
     for warning in result.warnings:
@@ -296,6 +297,17 @@ def _import_uuv(args: argparse.Namespace) -> int:
         f"(check it: eelume check {urdf} {args.out})"
     )
     return 0
+
+
+def _xacro_args(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """``NAME:=VALUE`` pairs (roslaunch's form) as a mapping."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition(":=")
+        if not sep or not name:
+            raise ParameterError(f"--xacro-arg {pair!r}: expected NAME:=VALUE")
+        out[name] = value
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -441,6 +453,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR|PKG=DIR",
         help="where $(find PKG) of a xacro file looks: a directory searched for package.xml "
         "(as ROS_PACKAGE_PATH), or PKG=DIR; repeatable (default: $ROS_PACKAGE_PATH)",
+    )
+    u.add_argument(
+        "--xacro-arg",
+        action="append",
+        metavar="NAME:=VALUE",
+        help="the value of a <xacro:arg> of a xacro file (e.g. namespace:=rov); repeatable",
     )
     u.add_argument(
         "--urdf",

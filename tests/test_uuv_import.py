@@ -466,3 +466,16 @@ def test_a_xacro_giving_sdf_is_refused_with_what_to_do(tmp_path: Path) -> None:
     )
     with pytest.raises(ModelFileError, match=r"xacro's output is no URDF \(root <sdf>\)"):
         read_uuv(source)
+
+
+def test_xacro_args_as_roslaunch_passes_them(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "rov.hydro.toml"
+    argv = ["import-uuv", str(TESTROV), "-o", str(out), "--package-path", str(PACKAGES)]
+    assert main([*argv, "--xacro-arg", "namespace:=rov", "--xacro-arg", "debug:=1"]) == 0
+    hydro = load_hydro_parameters(out)
+    _assert_rexrov_numbers(hydro, "rov/base_link")
+    assert hydro.thrusters[0] == "rov/thruster_0"
+    assert "<debug>1</debug>" in (tmp_path / "rov.urdf").read_text()
+    capsys.readouterr()
+    assert main([*argv, "--xacro-arg", "namespace=rov"]) == 2
+    assert "expected NAME:=VALUE" in capsys.readouterr().err

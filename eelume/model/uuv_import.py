@@ -3,9 +3,11 @@
 Takes the published files unchanged: a xacro source (``.xacro``, or any file with xacro
 elements or ``${...}`` / ``$(...)`` outside its comments) is expanded with the ``xacro`` package,
 ``$(find PKG)`` resolved from ``package_paths`` (``--package-path``;
-:mod:`eelume.model.uuv_xacro`); an expanded URDF or an SDF file is read as it is. A URDF whose
-thruster joints are continuous, whose sensor mounts are zero-range revolute joints or whose
-thrusters are point masses on fixed joints (uuv's own snippets) is prepared for Pinocchio
+:mod:`eelume.model.uuv_xacro`) and ``$(arg NAME)`` from ``xacro_args`` (``--xacro-arg
+NAME:=VALUE``, as ``roslaunch`` passes them; else the file's defaults); an expanded URDF or
+an SDF file is read as it is. A URDF whose thruster joints are continuous, whose sensor mounts
+are zero-range revolute joints or whose thrusters are point masses on fixed joints (uuv's own
+snippets) is prepared for Pinocchio
 (:func:`~eelume.model.uuv_xacro.prepare_urdf`, every edit noted) and written beside the sidecar;
 the sidecar then names that URDF.
 
@@ -71,7 +73,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -173,11 +175,13 @@ def read_uuv(
     path: str | Path,
     *,
     package_paths: Sequence[str | Path] = (),
+    xacro_args: Mapping[str, str] | None = None,
     default_thrust_limit: float = DEFAULT_THRUST_LIMIT,
     symmetry_tolerance: float = SYMMETRY_TOLERANCE,
 ) -> UuvImport:
     """Parse the plugin blocks of ``path`` (module doc) into a :class:`UuvImport`, expanding a
-    xacro source first (``package_paths``: :func:`~eelume.model.uuv_xacro.find_packages`);
+    xacro source first (``package_paths``: :func:`~eelume.model.uuv_xacro.find_packages`;
+    ``xacro_args``: the values of its ``<xacro:arg>``);
     ``default_thrust_limit`` [N]: a missing ``<thrustMin>`` / ``<thrustMax>``."""
     if not (math.isfinite(default_thrust_limit) and default_thrust_limit > 0):
         raise ParameterError(
@@ -195,7 +199,7 @@ def read_uuv(
     notes: list[str] = []
     expanded = path.suffix == ".xacro" or is_xacro(root)
     if expanded:
-        text = expand_xacro(path, package_paths)
+        text = expand_xacro(path, package_paths, xacro_args)
         try:
             root = ET.fromstring(text)
         except ET.ParseError as exc:
@@ -289,6 +293,7 @@ def import_uuv(
     *,
     urdf_out: str | Path | None = None,
     package_paths: Sequence[str | Path] = (),
+    xacro_args: Mapping[str, str] | None = None,
     default_thrust_limit: float = DEFAULT_THRUST_LIMIT,
     symmetry_tolerance: float = SYMMETRY_TOLERANCE,
 ) -> UuvImport:
@@ -300,6 +305,7 @@ def import_uuv(
     result = read_uuv(
         path,
         package_paths=package_paths,
+        xacro_args=xacro_args,
         default_thrust_limit=default_thrust_limit,
         symmetry_tolerance=symmetry_tolerance,
     )
