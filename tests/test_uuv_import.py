@@ -316,9 +316,11 @@ def test_a_xacro_package_tree_imports_unchanged(tmp_path: Path) -> None:
     assert abs(sum(i.mass for i in model.inertias) - (1862.87 + 0.008 + 0.031)) < 1e-9
 
 
-def test_the_merged_inertia_is_the_sum_of_the_parts(tmp_path: Path) -> None:
-    """A point-mass link on a fixed joint gives its mass to the parent: the parent's spatial
-    inertia in the prepared URDF is the sum (parallel-axis theorem, by hand)."""
+@pytest.mark.parametrize("joint_type", ["continuous", "fixed"])
+def test_the_merged_inertia_is_the_sum_of_the_parts(tmp_path: Path, joint_type: str) -> None:
+    """A point-mass link on a fixed joint (fixed in the file, or a thruster's continuous joint
+    made fixed) gives its mass to the parent: the parent's spatial inertia in the prepared URDF
+    is the sum (parallel-axis theorem, by hand)."""
     thruster = THRUSTER.format(gain=1).replace("<thrustMin>-50</thrustMin>", "")
     text = _block(GOOD.format(am=DIAG), thruster)
     text = text.replace(
@@ -327,7 +329,7 @@ def test_the_merged_inertia_is_the_sum_of_the_parts(tmp_path: Path) -> None:
         '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>',
     ).replace(
         '<joint name="t0_joint" type="fixed">',
-        '<joint name="t0_joint" type="continuous"><origin xyz="0 0 3"/>',
+        f'<joint name="t0_joint" type="{joint_type}"><origin xyz="0 0 3"/>',
     )
     source = _write(tmp_path, text)
     result = import_uuv(source, tmp_path / "robot.hydro.toml")
@@ -350,6 +352,9 @@ def test_the_merged_inertia_is_the_sum_of_the_parts(tmp_path: Path) -> None:
     assert result.thrust_limit == 50.0
     assert "t0 (thrustMin)" in result.warnings[0]
     assert check_model(result.urdf, tmp_path / "robot.hydro.toml").row("load").status == "ok"
+    assert any("thruster joints made fixed" in n for n in result.notes) == (
+        joint_type == "continuous"
+    )
 
 
 def test_an_expanded_file_with_xacro_text_in_a_comment_is_read_as_it_is(tmp_path: Path) -> None:
