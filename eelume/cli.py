@@ -21,9 +21,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from eelume import __version__
 from eelume.errors import EelumeError, ParameterError
 
 __all__ = ["main"]
+
+
+def share_percent(fraction: float) -> str:
+    """``fraction`` (of the samples, in [0, 1]) as a percentage that never hides a non-zero
+    share: ``"0.0 %"`` only for zero, two significant digits below 0.1 % (``"0.02 %"``),
+    ``"<0.01 %"`` below that, ``">99.9 %"`` for a share that would round to 100 % without
+    being all."""
+    p = 100.0 * fraction
+    if p == 0.0 or p >= 0.1:
+        text = f"{p:.1f} %"
+        return ">99.9 %" if text == "100.0 %" and p < 100.0 else text
+    return "<0.01 %" if p < 0.01 else f"{p:.2g} %"
 
 
 def _paper(args: argparse.Namespace) -> int:
@@ -67,7 +80,7 @@ def _paper(args: argparse.Namespace) -> int:
             f"{1e3 * t['ee_position']['max_after_transient']:.2f} mm, RMS |x~2| = "
             f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
             f"{1e3 * t['joints']['rms_after_transient']:.2f} mrad; max thrust "
-            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
@@ -264,14 +277,37 @@ def _check(args: argparse.Namespace) -> int:
 def _import_uuv(args: argparse.Namespace) -> int:
     from eelume.model.uuv_import import import_uuv
 
-    result = import_uuv(args.file, args.out)
+    result = import_uuv(
+        args.file,
+        args.out,
+        urdf_out=args.urdf,
+        package_paths=args.package_path or (),
+        xacro_args=_xacro_args(args.xacro_arg or ()),
+        **({} if args.thrust_limit is None else {"default_thrust_limit": args.thrust_limit}),
+    )
+    for warning in result.warnings:
+        print(f"eelume import-uuv: warning: {warning}", file=sys.stderr)
     for note in result.notes:
         print(f"eelume import-uuv: note: {note}", file=sys.stderr)
+    urdf = result.urdf or args.file
+    if result.urdf is not None:
+        print(f"wrote {result.urdf}: the prepared URDF (the notes say what changed)")
     print(
         f"wrote {args.out}: {len(result.links)} links, {len(result.thrusters)} thrusters "
-        f"(check it: eelume check {args.file} {args.out})"
+        f"(check it: eelume check {urdf} {args.out})"
     )
     return 0
+
+
+def _xacro_args(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """``NAME:=VALUE`` pairs (roslaunch's form) as a mapping."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition(":=")
+        if not sep or not name:
+            raise ParameterError(f"--xacro-arg {pair!r}: expected NAME:=VALUE")
+        out[name] = value
+    return out
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -312,7 +348,7 @@ def _run(args: argparse.Namespace) -> int:
         )
         print(
             f"{law:>13}: {when} max |x~| = {errors} (m | rad); max thrust "
-            f"{m['max_thrust_N']:.1f} N, saturated {100 * m['saturated_fraction']:.1f} % "
+            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s)"
         )
     print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
@@ -323,6 +359,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--debug", action="store_true", help="show the traceback of an unexpected error"
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {__version__} (eelume-tpic)",
+        help="print the installed version (eelume.__version__) and exit",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
@@ -401,8 +443,34 @@ def build_parser() -> argparse.ArgumentParser:
     u = sub.add_parser(
         "import-uuv", help="uuv_simulator / DAVE hydrodynamic and thruster plugins -> sidecar"
     )
-    u.add_argument("file", help="an expanded URDF or SDF file with the Gazebo plugin blocks")
+    u.add_argument(
+        "file", help="a .xacro, URDF or SDF description with the Gazebo plugin blocks, unchanged"
+    )
     u.add_argument("-o", "--out", required=True, help="the sidecar to write (.hydro.toml)")
+    u.add_argument(
+        "--package-path",
+        action="append",
+        metavar="DIR|PKG=DIR",
+        help="where $(find PKG) of a xacro file looks: a directory searched for package.xml "
+        "(as ROS_PACKAGE_PATH), or PKG=DIR; repeatable (default: $ROS_PACKAGE_PATH)",
+    )
+    u.add_argument(
+        "--xacro-arg",
+        action="append",
+        metavar="NAME:=VALUE",
+        help="the value of a <xacro:arg> of a xacro file (e.g. namespace:=rov); repeatable",
+    )
+    u.add_argument(
+        "--urdf",
+        help="where to write the prepared URDF when the source is xacro or needs edits "
+        "(default: beside the sidecar, NAME.urdf)",
+    )
+    u.add_argument(
+        "--thrust-limit",
+        type=float,
+        help="N, for thrusters without <thrustMin>/<thrustMax> (default 2000, the max_thrust "
+        "of uuv_simulator's RexROV thruster manager)",
+    )
     u.set_defaults(func=_import_uuv)
     g = sub.add_parser("run", help="run a scenario file (any robot, any task stack)")
     g.add_argument("file", help="scenario TOML file (eelume/study/scenarios/*.toml or yours)")

@@ -48,6 +48,8 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "dask": ("dask",),
     "distributed": ("distributed",),
     "pyarrow": ("pyarrow",),
+    "xacro": ("xacro",),
+    "yaml": ("pyyaml",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),
@@ -170,7 +172,7 @@ def test_runtime_imports_are_declared() -> None:
 
 
 def test_test_imports_are_declared() -> None:
-    problems = undeclared(["tests", "benchmarks", "notebooks"], declared("test"))
+    problems = undeclared(["tests", "benchmarks", "notebooks", "examples"], declared("test"))
     assert not problems, "\n".join(problems)
 
 
@@ -279,7 +281,17 @@ def test_version_fallback_outside_an_install(monkeypatch: pytest.MonkeyPatch) ->
 
 
 # ----------------------------------------------------------------------------- cited documents
-CITING = ["eelume", "tasks", "controllers", "urdf", "tests", "notebooks", "benchmarks", "docs"]
+CITING = [
+    "eelume",
+    "tasks",
+    "controllers",
+    "urdf",
+    "tests",
+    "notebooks",
+    "benchmarks",
+    "docs",
+    "examples",
+]
 OUTSIDE = re.compile(r"\b(?:shared/)?(?:CONTROL|MODEL|ARCHITECTURE)\.md\b|\bpaper\.txt\b")
 DOC_PATH = re.compile(r"\bdocs/[\w./-]*\w")
 MD_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
