@@ -252,13 +252,21 @@ class FusedLoop:
             ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
-        roll = period.mapaccum("fused_roll", chunk, [0, 1, 2], [0, 1, 2])
+        # the chunk: ``chunk`` calls of the one period function (one copy of its code), the
+        # state passed from call to call and the parameters read in place by every call (a
+        # mapaccum would copy them once per period: ~5 kB each, evicting the caches)
         ts = ca.MX.sym("t", 1, chunk)
-        # the parameters once per chunk call (broadcast to every period inside the code)
+        state = (q, v, B_T)
+        cols: list[list[Any]] = [[] for _ in range(5)]
+        for k in range(chunk):
+            outs = period(*state, ts[0, k], p_ctl, p_plant, p_alloc)
+            state = (outs[0], outs[1], outs[2])
+            for col, out in zip(cols, outs, strict=True):
+                col.append(out)
         chunk_fn = ca.Function(
             "fused_chunk",
             [q, v, B_T, ts, p_ctl, p_plant, p_alloc],
-            list(roll(q, v, B_T, ts, p_ctl, p_plant, p_alloc)),
+            [ca.horzcat(*col) for col in cols],
             ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
