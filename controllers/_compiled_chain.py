@@ -77,6 +77,7 @@ from controllers._compiled import (
     trace_reference,
 )
 from controllers.laws import LevelTerms
+from controllers.parameters import symbolic_parameters, traced_law
 from controllers.projectors import ProjectorChain
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import BackendError
@@ -200,6 +201,10 @@ class CompiledStructuredStep(LazyDiagnostics):
                 part.append(expr)
         if self._py_refs:
             inputs += ext
+        # the controller's numbers (gains, eps, thresholds) are the last input, p
+        params, psym = symbolic_parameters(ctl)
+        inputs.append(params.sx)
+        self.parameters = params.values
         A, Ad = AT.T, AdT.T
         # ---- phase 1 (pre only): the p x p algebra of the levels k < r, B_r, R, references
         # and errors, as StructuredStep._chain; handed to post as one vector K (the cut)
@@ -300,7 +305,7 @@ class CompiledStructuredStep(LazyDiagnostics):
         v_r = zeta[iJ] - b_r(Az)
         Jbard_z = -bdot_r(Az) - b_r(Adz)  # Jbardot_r zeta
         coupling_r = -mbar_h(Jbard_z, v_r, -c)  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
-        law = ctl.law
+        law = traced_law(ctl, psym)
         hint = "Write force() with + - * @ on terms.Mbar and terms.h, or use backend='numpy'."
         tau = g
         cols: dict[str, list[ca.SX]] = {k: [] for k in ("x_tilde", "xtd", "s", "F", "gamma")}
@@ -347,7 +352,7 @@ class CompiledStructuredStep(LazyDiagnostics):
             for key, value in zip(cols, (xt, xtd, s, F, gamma), strict=True):
                 cols[key].append(value)
         diag = ca.vertcat(xd, *(ca.vertcat(*cols[key]) for key in cols), *V, tau, g, *tau_levels)
-        checks, small = self._checks(gram, AT, W, cut, TM, m)
+        checks, small = self._checks(gram, AT, W, cut, TM, m, psym)
         # one number that is not finite if anything is (the first of the checks)
         checks = ca.vertcat(ca.sum1(tau) + ca.sum1(small) + ca.sum1(K), checks)
         Y = [ca.horzcat(*prod.Y[key]) for key in ("M", "CD")]
@@ -392,6 +397,7 @@ class CompiledStructuredStep(LazyDiagnostics):
         self._tasks = BufferedFunction(built.functions[0])
         pre_args = [np.zeros(pre.nnz_in(i)) for i in range(pre.n_in())]
         pre_args[1], pre_args[2] = self._tasks.args[1], self._tasks.res[0]  # v, x in place
+        pre_args[-1][:] = self.parameters  # the controller's numbers, written once
         self._pre = BufferedFunction(built.functions[1], pre_args)
         self._kM, self._kC = prod.columns("M"), prod.columns("CD")
         # post reads pre's inputs and its K in place, the products P_M, P_CD from NumPy
@@ -403,14 +409,13 @@ class CompiledStructuredStep(LazyDiagnostics):
         self._dims = (n, p, m)
         self._layout = diagnostics_layout(ctl)
 
-    def _checks(self, gram, AT, W, cut, TM, m) -> tuple[ca.SX, ca.SX]:
+    def _checks(self, gram, AT, W, cut, TM, m, psym) -> tuple[ca.SX, ca.SX]:
         """The sufficient Assumption-4 conditions (module doc; all > 0: the step passes) and
         the small matrices of the exact numbers [T | Gram_up | G^-1], from the p x p blocks of
         Gm (``gram``; no n-sized product)."""
         ctl = self.ctl
-        policy = ctl.policy
-        lim2 = (SIGMA_MARGIN * policy.min_singular_value) ** 2
-        kappa2 = (policy.max_condition / COND_MARGIN) ** 2
+        lim2 = SIGMA_MARGIN**2 * psym["singularity.sigma_min_squared"]
+        kappa2 = 1.0 / (COND_MARGIN**2 * psym["singularity.inverse_condition_squared"])
         T, Gi, R = cut["T"], cut["Gi"], cut["R"]
         iB = self.iB
         AAt, AW, WtW = gram("A", "A"), gram("A", "W"), gram("W", "W")

@@ -268,3 +268,24 @@ def test_allocator_numbers_change_without_a_build(setup, saturation):
             assert _rel(getattr(a, name), getattr(numpy, name)) <= 1e-9, name
         assert a.saturated.any()
     assert not np.allclose(got[0].u_sat, got[1].u_sat)
+
+
+# ----------------------------------------------------------------------------- long snakes
+def test_structured_step_gains_change_without_a_compiler_run(tmp_path):
+    """projectors="structured" on the compiled backend: other gains are another parameter
+    vector of the same generated code (traced again, never compiled again)."""
+    from eelume.bench.harness import _states, snake_setup
+
+    plant, ref, q0 = snake_setup(8, tmp_path, model_backend="numpy", build="function")
+    (t, q, v), *_ = _states(plant.model, q0, 1, 3, 5.0)
+    ctl = ref.replace(law="sliding", backend="compiled", projectors="structured", build="auto")
+    ctl.command(t, q, v)
+    runs = codegen.COUNTERS["compiler_runs"]
+    other = ctl.replace(gains=_gains(ctl, 1.9))
+    tau = other.command(t, q, v)
+    assert codegen.COUNTERS["compiler_runs"] == runs, "other gains ran the compiler"
+    if ctl.build == "codegen":  # one library (its name holds the digest of its source)
+        assert other._step._pre.function.name() == ctl._step._pre.function.name()
+    oracle = other.replace(backend="numpy", projectors="dense").command(t, q, v)
+    assert _rel(tau, oracle) <= 1e-8
+    assert _rel(tau, ctl.command(t, q, v)) > 1e-3
