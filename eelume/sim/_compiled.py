@@ -119,27 +119,37 @@ class CompiledStep:
     def __init__(self, plant: VehicleModel, scheme: Scheme) -> None:
         self.nq, self.nv, self.n_u = plant.nq, plant.nv, plant.n_u
         key = ("RKMK4", plant.structure(), plant.build, scheme.__module__, scheme.__qualname__)
-        self.symbolic, self._library = memo(key, lambda: self._make(plant, scheme))
+        self.symbolic, self._step_library, self._B_library = memo(
+            key, lambda: self._make(plant, scheme)
+        )
         #: the plant's numbers, the step's input ``p`` (written once)
         self.parameters = plant.parameter_vector()
-        self._buffers: tuple[BufferedFunction, BufferedFunction] | None = None
+        self._step_call: BufferedFunction | None = None
+        self._B_call: BufferedFunction | None = None
 
     @property
     def build(self) -> str:
         """The build used ("codegen", "jit", "function"; compiled now if not yet)."""
-        return self._library.get().build
+        return self._step_library.get().build
 
     def _calls(self) -> tuple[BufferedFunction, BufferedFunction]:
-        """The step and B(q) on this object's buffers (compiled on first use: a fused closed
-        loop traces ``symbolic`` into its own library and never needs this one)."""
-        if self._buffers is None:
-            step, B = (BufferedFunction(f) for f in self._library.get().functions)
-            step.args[5][:] = self.parameters
-            self._buffers = (step, B)
-        return self._buffers
+        """The step and B(q) on this object's buffers, each compiled on first use (a fused
+        closed loop traces ``symbolic`` into its own library and needs only B(q0), a small
+        library of its own)."""
+        if self._step_call is None:
+            self._step_call = BufferedFunction(self._step_library.get().function)
+            self._step_call.args[5][:] = self.parameters
+        return self._step_call, self._B()
+
+    def _B(self) -> BufferedFunction:
+        if self._B_call is None:
+            self._B_call = BufferedFunction(self._B_library.get().function)
+        return self._B_call
 
     @staticmethod
-    def _make(plant: VehicleModel, scheme: Scheme) -> tuple[dict[str, ca.Function], LazyLibrary]:
+    def _make(
+        plant: VehicleModel, scheme: Scheme
+    ) -> tuple[dict[str, ca.Function], LazyLibrary, LazyLibrary]:
         nq, nv, n_w = plant.nq, plant.nv, max(plant.n_u, 1)
         pm = plant.model
         sd = plant.symbolic()
@@ -167,7 +177,11 @@ class CompiledStep:
             ["q_next", "v_next", "B_T_next"],
         )
         symbolic["step"] = step
-        return symbolic, LazyLibrary([step, B_fun], plant.build, what="RKMK4")
+        return (
+            symbolic,
+            LazyLibrary([step], plant.build, what="RKMK4"),
+            LazyLibrary([B_fun], plant.build, what="actuator matrix"),
+        )
 
     def step(
         self,
@@ -191,7 +205,7 @@ class CompiledStep:
 
     def actuator_matrix(self, q: np.ndarray) -> np.ndarray:
         """B(q) (nv, n_u)."""
-        f = self._calls()[1]
+        f = self._B()
         f.args[0][:] = q
         f()
         return f.res[0].reshape(self.nv, -1)[:, : self.n_u].copy()

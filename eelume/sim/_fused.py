@@ -78,6 +78,25 @@ class Block:
     v_next: np.ndarray
     B_next: np.ndarray  # B(q_next) (nv, n_u)
 
+    def first_step(self) -> Block:
+        """The logs of this block's first step alone (the last sample of a run: its state and
+        command, nothing advanced)."""
+        one = slice(0, 1)
+        return Block(
+            periods=0,
+            q=self.q[one],
+            v=self.v[one],
+            tau_applied=self.tau_applied[one],
+            tau_cmd=self.tau_cmd[one],
+            u_cmd=self.u_cmd[one],
+            u=self.u[one],
+            saturated=self.saturated[one],
+            diagnostics={key: value[one] for key, value in self.diagnostics.items()},
+            q_next=self.q[0],
+            v_next=self.v[0],
+            B_next=self.B_next,
+        )
+
 
 def unfusable(sim: Any) -> str:
     """Why the simulator ``sim`` cannot run as a fused loop ("" if it can)."""

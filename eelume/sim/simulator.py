@@ -371,8 +371,13 @@ class Simulator:
             while k <= n_steps:
                 t = k * self.dt
                 periods = (n_steps - k) // self.n_hold  # whole periods before the last sample
-                if fused is not None and k % self.n_hold == 0 and periods > 0:
-                    block = fused.advance(k, q, v, B, periods)
+                if fused is not None and k % self.n_hold == 0 and (periods > 0 or k == n_steps):
+                    block = fused.advance(k, q, v, B, max(periods, 1))
+                    if block.periods and periods == 0:  # the last sample: logged, not advanced
+                        self._log_block(k, block.first_step(), log)
+                        k += 1
+                        bar.update(n_steps * self.dt)
+                        continue
                     if block.periods:  # else: the flagged period runs step by step below
                         k_new = k + block.periods * self.n_hold
                         self._log_block(k, block, log)
