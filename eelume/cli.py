@@ -172,13 +172,13 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from eelume.errors import OutputError
+    from eelume.outputs import check_output
     from eelume.study.rundir import MANIFEST, verify
     from eelume.viz.viewer import replay
 
     result = Path(args.result)
-    if args.html and Path(args.html).resolve() == result.resolve():
-        raise OutputError(f"--html {args.html}: is the result file itself; choose another path")
+    if args.html:  # never the result itself (any link to it), never into a finished run
+        check_output(args.html, inputs=[result], option="--html", create_parents=True)
     if (result.parent / MANIFEST).is_file() or (result.parent / "metrics.json").is_file():
         for problem in verify(result.parent):  # a run directory of eelume paper
             print(f"eelume replay: warning: {problem}", file=sys.stderr)

@@ -125,7 +125,7 @@ def test_replay_refuses_to_overwrite_its_input(complete_run, tmp_path, capsys):
     npz = out / "impedance.npz"
     size = npz.stat().st_size
     assert main(["replay", str(npz), "--html", str(npz)]) == 2
-    assert "is the result file itself" in capsys.readouterr().err
+    assert "is the input" in capsys.readouterr().err
     assert npz.stat().st_size == size
 
 

@@ -59,6 +59,7 @@ import numpy as np
 from eelume.errors import ModelFileError, ParameterError
 from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag
 from eelume.model.sidecar_writer import MatrixLink, sidecar_toml
+from eelume.outputs import check_output, write_text_atomic
 
 __all__ = ["NED_FLIP", "UuvImport", "import_uuv", "read_uuv"]
 
@@ -199,12 +200,12 @@ def read_uuv(path: str | Path, *, symmetry_tolerance: float = SYMMETRY_TOLERANCE
 
 def import_uuv(path: str | Path, out: str | Path, **options: float) -> UuvImport:
     """:func:`read_uuv` and write the sidecar to ``out`` (written whole: a temporary file
-    renamed); returns what was imported."""
+    renamed); returns what was imported. ``out`` is checked first
+    (:func:`eelume.outputs.check_output`: never the input file, never in a finished run
+    directory, its directory must exist): OutputError otherwise."""
+    out = check_output(out, inputs=[path], option="-o")
     result = read_uuv(path, **options)
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(result.toml())
-    tmp.replace(out)
+    write_text_atomic(out, result.toml())
     return result
 
 

@@ -48,9 +48,10 @@ from meshcat.animation import Animation, AnimationClip, AnimationTrack
 from meshcat.servers.tree import SceneTree, find_node, walk
 from pinocchio.visualize import MeshcatVisualizer
 
-from eelume.errors import EelumeError, ResultFileError, ShapeError, StateError
+from eelume.errors import EelumeError, OutputError, ResultFileError, ShapeError, StateError
 from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
+from eelume.outputs import check_output, write_text_atomic
 from eelume.sim.result import SimulationResult
 
 __all__ = [
@@ -843,13 +844,15 @@ class RobotViewer:
         return self.recorder.static_html(title or self.name, note=self.replay_note)
 
     def save_html(self, path: str | Path, title: str | None = None) -> Path:
-        """Write :meth:`html` to ``path`` (parents created); returns the path."""
-        path = Path(path)
-        if path.is_dir():
-            raise VisualizationError(f"HTML output {path} is a directory; give a file name")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.html(title), encoding="utf-8")
-        return path
+        """Write :meth:`html` to ``path`` (parents created; written whole, a temporary file
+        renamed); returns the path. OutputError for a path that
+        :func:`eelume.outputs.check_output` refuses (a directory, a file of a finished run)."""
+        path = check_output(path, option="HTML output", create_parents=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"HTML output {path}: cannot create {path.parent}: {exc}") from exc
+        return write_text_atomic(path, self.html(title))
 
     def show(self, height: int = 420):
         """Inline display in Jupyter: the static page in an iframe (works without a server)."""
@@ -1031,6 +1034,8 @@ def replay(
     :class:`~eelume.errors.ResultFileError` naming the file.
     """
     path = Path(result_path)
+    if html is not None:  # never over the result itself, nor into a finished run directory
+        check_output(html, inputs=[path], option="HTML output", create_parents=True)
     result = SimulationResult.load(path)  # ResultFileError: missing / unreadable / inconsistent
     robot = _model_for(result, path, model)
     nq = robot.nq
