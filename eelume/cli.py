@@ -8,8 +8,8 @@
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
 * ``eelume run SCENARIO``: any scenario; a paper-format file runs as ``eelume paper``, a file
   with a ``[stack]`` table runs its own robot and task stack (eelume.study.general);
-* ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N]``: a Monte-Carlo
-  sweep on Dask (exit code 1 when some samples failed or diverged).
+* ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
+  HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
 """
 
 from __future__ import annotations
@@ -202,7 +202,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
     spec = load_sweep_spec(args.spec)
     out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
-    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
+    dashboard = {} if args.dashboard is None else {"dashboard": args.dashboard}
+    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, **dashboard)
     print(
         f"eelume sweep: {out}: {s.ok} ok, {s.diverged} diverged, {s.failed} failed of "
         f"{s.total} runs ({s.computed} computed now, {s.skipped} already there) in "
@@ -376,6 +377,12 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", help="output directory (default results/sweeps/<name>)")
     w.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://host:8786)")
     w.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    w.add_argument(
+        "--dashboard",
+        metavar="HOST:PORT",
+        help="where the local cluster's Dask dashboard listens (default 127.0.0.1, any free "
+        "port: this machine only; 0.0.0.0:8787 opens it to the network)",
+    )
     w.set_defaults(func=_sweep)
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)

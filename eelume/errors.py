@@ -69,6 +69,11 @@ class OutputError(EelumeError, OSError):
     locked by another run, equal to an input); the message names the path."""
 
 
+class ServerError(EelumeError, OSError):
+    """A server or cluster named by the user (a Dask scheduler, a meshcat server) is not a
+    valid address or does not answer; the message names the option and the address."""
+
+
 class ResultFileError(EelumeError):
     """A saved simulation result is missing or corrupt."""
 

@@ -133,3 +133,165 @@ def test_check_output_accepts_a_plain_new_file(tmp_path):
         tmp_path / "a.html"
     )
     assert check_output(tmp_path / "new" / "a.html", create_parents=True)
+
+
+# ----------------------------------------------------------------------------- sweeps
+SWEEP = """format = "eelume-sweep/1"
+name = {name}
+laws = ["sliding"]
+samples = 2
+[set]
+"simulation.duration_s" = 0.2
+[parameters."initial_state.joint_offset_deg"]
+distribution = "normal"
+mean = 1.0
+std = 0.5
+"""
+
+
+def _sweep_spec(tmp_path: Path, name: str = '"tiny"') -> Path:
+    path = tmp_path / "spec.toml"
+    path.write_text(SWEEP.format(name=name), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("name", ['"../../x"', '"/tmp/abs"', '"a/b"', '""', '"x\\n"', '".."'])
+def test_a_sweep_name_is_an_identifier(tmp_path, capsys, name):
+    from eelume.errors import ScenarioError
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    path = _sweep_spec(tmp_path, name)
+    with pytest.raises(ScenarioError, match="key 'name' must be an identifier") as err:
+        load_sweep_spec(path)
+    assert str(path) in str(err.value)
+    before = sorted(tmp_path.parent.iterdir())
+    assert main(["sweep", str(path)]) == 2
+    _one_line(capsys, "key 'name'")
+    assert sorted(tmp_path.parent.iterdir()) == before
+
+
+def test_a_second_sweep_into_one_directory_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    from eelume.study.sweep import run_sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(_sweep_spec(tmp_path))
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (tmp_path / ".out.lock").write_text(f"{other.pid}\n")
+        with pytest.raises(OutputError, match=rf"another run \(pid {other.pid}\)"):
+            run_sweep(spec, tmp_path / "out", progress=False)
+    finally:
+        other.kill()
+        other.wait()
+    assert not (tmp_path / "out").exists()  # refused before the directory was created
+
+
+@pytest.mark.parametrize(
+    ("scheduler", "message"),
+    [("not a url", "must be a Dask scheduler address"), ("tcp://127.0.0.1:1", "no Dask sch")],
+)
+def test_a_bad_scheduler_is_one_error_and_leaves_no_directory(tmp_path, scheduler, message):
+    from eelume.errors import ServerError
+    from eelume.study.sweep import run_sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(_sweep_spec(tmp_path))
+    with pytest.raises(ServerError, match=message):
+        run_sweep(spec, tmp_path / "out" / "s", scheduler=scheduler, connect_timeout=1.0)
+    assert not (tmp_path / "out").exists()
+
+
+def test_sweep_out_a_file_and_a_bad_dashboard_are_clear(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    path = _sweep_spec(tmp_path)
+    assert main(["sweep", str(path), "--out", str(a_file)]) == 2
+    _one_line(capsys, "--out", "is a file")
+    assert main(["sweep", str(path), "--out", str(a_file / "x")]) == 2
+    _one_line(capsys, "lies under the file")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--dashboard", "8787"]) == 2
+    _one_line(capsys, "--dashboard must be HOST:PORT")
+    assert a_file.read_text() == "x" and not (tmp_path / "o").exists()
+
+
+def test_unreadable_parts_are_recomputed_and_foreign_parts_named(tmp_path):
+    import pyarrow as pa
+
+    from eelume.study import sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(_sweep_spec(tmp_path))
+    out = tmp_path / "out"
+    assert sweep._prepare(spec, out, print) == set()
+    sweep._write_row(spec, out, sweep._row(spec, 0, "sliding"))
+    sweep._write_row(spec, out, sweep._row(spec, 1, "sliding"))
+    good = sweep._part(out, 0, "sliding")
+    bad = sweep._part(out, 1, "sliding")
+    bad.write_bytes(bad.read_bytes()[:40])  # truncated
+    said: list[str] = []
+    assert sweep._prepare(spec, out, said.append) == {(0, "sliding")}
+    assert len(said) == 1 and str(bad) in said[0] and "recomputed" in said[0]
+    assert not bad.exists() and good.exists()
+    bad.write_bytes(b"garbage, no Parquet" * 10)
+    assert sweep._prepare(spec, out, said.append) == {(0, "sliding")}
+    # a row of another spec under this sweep's name of a part: named, never replaced
+    row = sweep._row(spec, 1, "sliding") | {"spec_hash": "0" * 64}
+    sweep._write_atomic(pa.Table.from_pylist([row], schema=sweep._schema(spec)), bad)
+    with pytest.raises(OutputError, match="not the row") as err:
+        sweep._prepare(spec, out, said.append)
+    assert str(bad) in str(err.value)
+    bad.unlink()
+    (out / sweep.PARTS / "notes.parquet").write_text("x")
+    with pytest.raises(OutputError, match="not a part of this sweep") as err:
+        sweep._prepare(spec, out, said.append)
+    assert "notes.parquet" in str(err.value)
+
+
+def _listening(pids: list[int]) -> list[tuple[str, int]]:
+    import psutil
+
+    out = []
+    for conn in psutil.net_connections(kind="inet"):
+        if conn.status == psutil.CONN_LISTEN and conn.pid in pids:
+            out.append((conn.laddr.ip, conn.laddr.port))
+    return out
+
+
+def test_the_local_cluster_and_its_dashboard_listen_on_loopback_only(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    from eelume.study.sweep import run_sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(_sweep_spec(tmp_path))
+    seen: list[list[tuple[str, int]]] = []
+    said: list[str] = []
+
+    def log(text: str) -> None:
+        said.append(text)
+        if "dashboard" in text:  # the cluster is up: every socket it listens on
+            me = psutil.Process()
+            pids = [me.pid, *(p.pid for p in me.children(recursive=True))]
+            seen.append(_listening(pids))
+
+    summary = run_sweep(spec, tmp_path / "out", workers=1, progress=False, log=log)
+    assert summary.ok == 2
+    assert any("http://127.0.0.1:" in text for text in said), said
+    assert len(seen) == 1 and seen[0], said  # the scheduler, its dashboard, the worker
+    assert {ip for ip, _ in seen[0]} == {"127.0.0.1"}, seen
+
+
+def test_a_run_never_replaces_the_directory_holding_its_input(tmp_path):
+    from eelume.study.rundir import RunDirectory
+
+    with RunDirectory(tmp_path / "run") as run:
+        run.path("metrics.json").write_text("{}")
+        run.commit()
+    scenario = tmp_path / "run" / "my.toml"  # a scenario kept in the run directory by hand
+    scenario.write_text("name = 'mine'\n")
+    with pytest.raises(OutputError, match="holds the input"):
+        RunDirectory(tmp_path / "run", inputs={"scenario": str(scenario), "laws": ["x"]})
+    assert scenario.read_text() == "name = 'mine'\n"
+    RunDirectory(tmp_path / "run", inputs={"scenario": str(tmp_path / "elsewhere.toml")})

@@ -5,8 +5,10 @@
 1. **Checked first**, before anything is simulated: ``out`` must not be a file, and an existing
    ``out`` must be a run directory of this program (it has a ``manifest.json``) or empty; its
    parent must be writable (the staging directory is created there at once).
-2. **Locked**: ``.<name>.lock`` beside ``out`` (created exclusively, holding the pid) keeps a
-   second run from writing into the same directory; a lock whose process is gone is taken over.
+2. **Locked**: ``.<name>.lock`` beside ``out`` (:class:`DirectoryLock`: created exclusively,
+   holding the pid) keeps a second run from writing into the same directory; a lock whose
+   process is gone is taken over. An input file (a path among ``inputs``, e.g. the scenario)
+   inside ``out`` is refused: the run replaces the whole directory.
 3. **Staged**: every file of the run is written into ``.<name>.partial-<pid>/`` beside ``out``
    (:meth:`RunDirectory.path`).
 4. **Committed last**: :meth:`RunDirectory.commit` writes ``manifest.json`` (inputs, versions,
@@ -37,7 +39,7 @@ from typing import Any
 
 from eelume.errors import OutputError
 
-__all__ = ["MANIFEST", "RunDirectory", "kill_point", "verify"]
+__all__ = ["MANIFEST", "DirectoryLock", "RunDirectory", "kill_point", "verify"]
 
 MANIFEST = "manifest.json"
 #: Environment variable naming a point at which the process SIGKILLs itself (for the tests of
@@ -110,6 +112,75 @@ def verify(directory: Path) -> list[str]:
     return problems
 
 
+def _inputs_inside(out: Path, inputs: Mapping[str, Any]) -> Path | None:
+    """The first input file (a path among the values of ``inputs``) inside ``out``, or None."""
+    if not out.is_dir():
+        return None
+    root = out.resolve()
+    for value in inputs.values():
+        if not isinstance(value, (str, Path)) or not str(value):
+            continue
+        path = Path(value)
+        try:
+            if path.is_file() and path.resolve().is_relative_to(root):
+                return path
+        except OSError:
+            continue
+    return None
+
+
+class DirectoryLock:
+    """``.<name>.lock`` beside ``directory``, created exclusively and holding the pid: while
+    held, a second writer of the same directory is refused (OutputError naming the pid); a lock
+    whose process is gone is taken over. A context manager; :class:`RunDirectory` and
+    ``eelume sweep`` lock their output directory with it. ``option`` names the directory in
+    the messages."""
+
+    def __init__(self, directory: Path, option: str = "--out") -> None:
+        self.directory = Path(directory).absolute()
+        self.option = option
+        self.path = self.directory.parent / f".{self.directory.name}.lock"
+        self._locked = False
+
+    def __enter__(self) -> DirectoryLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def acquire(self) -> None:
+        where = f"{self.option} {self.directory}"
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    pid = int(self.path.read_text().strip() or 0)
+                except (OSError, ValueError):
+                    pid = 0
+                if pid and _pid_alive(pid) and pid != os.getpid():
+                    raise OutputError(
+                        f"{where}: another run (pid {pid}) is writing it (lock {self.path})"
+                    ) from None
+                with contextlib.suppress(FileNotFoundError):
+                    self.path.unlink()  # stale: its process is gone
+                continue
+            except OSError as exc:
+                raise OutputError(f"{where}: cannot lock ({exc})") from exc
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+            self._locked = True
+            return
+        raise OutputError(f"{where}: cannot take the lock {self.path}")
+
+    def release(self) -> None:
+        if self._locked:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+            self._locked = False
+
+
 class RunDirectory:
     """Write a run into ``out`` atomically (module docstring). Use as a context manager::
 
@@ -129,10 +200,16 @@ class RunDirectory:
                 f"--out {self.out}: the directory is not empty and is no run directory of "
                 f"eelume paper (no {MANIFEST}); choose another directory or empty it"
             )
+        inside = _inputs_inside(self.out, self.inputs)
+        if inside:
+            raise OutputError(
+                f"--out {self.out}: holds the input {inside}; the run replaces the whole "
+                "directory and would remove it: choose another --out or move the input"
+            )
         self.parent = self.out.parent
-        self.lock = self.parent / f".{self.out.name}.lock"
+        self._lock = DirectoryLock(self.out)
+        self.lock = self._lock.path
         self.staging = self.parent / f".{self.out.name}.partial-{os.getpid()}"
-        self._locked = False
         self.committed = False
 
     # ------------------------------------------------------------------ lock and staging
@@ -164,35 +241,10 @@ class RunDirectory:
         self._release()
 
     def _acquire(self) -> None:
-        for _ in range(2):
-            try:
-                fd = os.open(self.lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    pid = int(self.lock.read_text().strip() or 0)
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and _pid_alive(pid) and pid != os.getpid():
-                    raise OutputError(
-                        f"--out {self.out}: another run (pid {pid}) is writing it "
-                        f"(lock {self.lock})"
-                    ) from None
-                with contextlib.suppress(FileNotFoundError):
-                    self.lock.unlink()  # stale: its process is gone
-                continue
-            except OSError as exc:
-                raise OutputError(f"--out {self.out}: cannot lock ({exc})") from exc
-            with os.fdopen(fd, "w") as f:
-                f.write(f"{os.getpid()}\n")
-            self._locked = True
-            return
-        raise OutputError(f"--out {self.out}: cannot take the lock {self.lock}")
+        self._lock.acquire()
 
     def _release(self) -> None:
-        if self._locked:
-            with contextlib.suppress(FileNotFoundError):
-                self.lock.unlink()
-            self._locked = False
+        self._lock.release()
 
     def _recover(self) -> None:
         """Clean up after killed runs into the same ``out`` (their pid is gone): remove their

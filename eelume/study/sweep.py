@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import sys
 import time
 import uuid
@@ -43,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from eelume.errors import DivergenceError, OutputError, ScenarioError
+from eelume.errors import DivergenceError, OutputError, ScenarioError, ServerError
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law, simulator
 from eelume.study.scenario import TASKS
@@ -78,6 +79,13 @@ METRICS: tuple[str, ...] = (
     "chattering_N_per_step",
 )
 _FLAGS = ("transient_over", "diverged", "success")
+#: Where the local cluster's dashboard listens: loopback only, any free port
+#: (``eelume sweep --dashboard HOST:PORT`` opens it).
+DASHBOARD = "127.0.0.1:0"
+#: A Dask scheduler address: [PROTOCOL://]HOST[:PORT].
+_ADDRESS = re.compile(
+    r"(?:(?:tcp|tls|ws|wss|ucx)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)(?::\d{1,5})?"
+)
 _STATUS = ("ok", "diverged", "failed")
 
 
@@ -281,12 +289,50 @@ def read_results(out: str | Path) -> Any:
     files = sorted((out / PARTS).glob("*.parquet"))
     if not files:
         raise OutputError(f"{out}: no finished sample (no {PARTS}/*.parquet)")
-    table = pa.concat_tables([pq.read_table(f) for f in files])
+    tables = []
+    for f in files:
+        try:
+            tables.append(pq.read_table(f))
+        except (OSError, pa.ArrowException) as exc:
+            raise OutputError(f"{f}: not a readable Parquet part ({exc})") from exc
+    try:
+        table = pa.concat_tables(tables)
+    except pa.ArrowException as exc:
+        raise OutputError(f"{out}/{PARTS}: parts of different sweeps ({exc})") from exc
     return table.sort_by([("sample", "ascending"), ("law", "ascending")])
 
 
-def _prepare(spec: SweepSpec, out: Path) -> set[tuple[int, str]]:
-    """Create or check the directory; the (sample, law) rows already finished."""
+def _check_part(spec: SweepSpec, path: Path, index: int, law: str) -> bool:
+    """Whether the part ``path`` is the finished row (index, law) of ``spec``: False if it does
+    not read (truncated, garbage: to be recomputed); OutputError naming the file if it is a
+    row of another spec or of another sample (it is never silently replaced)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+        rows = table.select(list(KEY)).to_pylist()
+    except (OSError, pa.ArrowException, KeyError):
+        return False
+    if rows != [{"spec_hash": spec.hash, "sample": index, "law": law}]:
+        found = rows[0] if len(rows) == 1 else f"{len(rows)} rows"
+        raise OutputError(
+            f"{path}: not the row (sample {index}, {law}) of this sweep spec (hash "
+            f"{spec.hash[:12]}): holds {found}; remove the file or choose another --out"
+        )
+    if table.schema.remove_metadata() != _schema(spec).remove_metadata():
+        raise OutputError(
+            f"{path}: its columns are not those of this sweep spec; remove the file or choose "
+            "another --out"
+        )
+    return True
+
+
+def _prepare(
+    spec: SweepSpec, out: Path, say: Callable[[str], None] = print
+) -> set[tuple[int, str]]:
+    """Create or check the directory; the (sample, law) rows already finished (a part that
+    does not read is removed, said, and computed again)."""
     manifest = out / MANIFEST
     if manifest.is_file():
         try:
@@ -303,7 +349,10 @@ def _prepare(spec: SweepSpec, out: Path) -> set[tuple[int, str]]:
         raise OutputError(
             f"{out} exists and is no sweep directory (no {MANIFEST}); choose another --out"
         )
-    (out / PARTS).mkdir(parents=True, exist_ok=True)
+    try:
+        (out / PARTS).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot create {out / PARTS}: {exc}") from exc
     if not manifest.is_file():
         text = json.dumps(
             {
@@ -324,8 +373,16 @@ def _prepare(spec: SweepSpec, out: Path) -> set[tuple[int, str]]:
     done = set()
     for f in (out / PARTS).glob("*.parquet"):
         index, _, law = f.stem.partition("-")
-        if index.isdigit() and law in spec.laws and int(index) < spec.samples:
+        if not (index.isdigit() and law in spec.laws and int(index) < spec.samples):
+            raise OutputError(
+                f"{f}: not a part of this sweep (no sample {index!r} of law {law!r}); remove "
+                "the file or choose another --out"
+            )
+        if _check_part(spec, f, int(index), law):
             done.add((int(index), law))
+        else:
+            say(f"eelume sweep: {f} does not read (truncated or corrupt): removed, recomputed")
+            f.unlink(missing_ok=True)
     return done
 
 
@@ -381,10 +438,19 @@ def run_sweep(
     workers: int | None = None,
     progress: bool = True,
     log: Callable[[str], None] | None = None,
+    dashboard: str = DASHBOARD,
+    connect_timeout: float = 10.0,
 ) -> SweepSummary:
     """Run every unfinished (sample, law) of ``spec`` on Dask, appending each finished row to
     ``out`` (module doc). ``scheduler``: the address of an existing cluster (default: a
-    ``LocalCluster`` of ``workers`` single-threaded processes, default one per core)."""
+    ``LocalCluster`` of ``workers`` single-threaded processes, default one per core, whose
+    scheduler, workers and dashboard listen on 127.0.0.1; ``dashboard``: HOST:PORT of the
+    dashboard, e.g. ``0.0.0.0:8787`` to open it to the network). ``out`` is locked while the
+    sweep runs (:class:`~eelume.study.rundir.DirectoryLock`): a second sweep into it is
+    refused. A scheduler that does not answer within ``connect_timeout`` seconds is a
+    ServerError, raised before the directory is created."""
+    from eelume.study.rundir import DirectoryLock
+
     say = log or (lambda text: print(text, file=sys.stderr))
     out = Path(out)
     start = time.perf_counter()
@@ -392,15 +458,82 @@ def run_sweep(
         raise ScenarioError(f"--workers must be a positive integer, got {workers}")
     if scheduler is not None and workers is not None:
         raise ScenarioError("--workers starts a local cluster: it takes no --scheduler")
-    done = _prepare(spec, out)
-    todo = [(i, law) for i in range(spec.samples) for law in spec.laws if (i, law) not in done]
-    total = spec.samples * len(spec.laws)
-    say(
-        f"eelume sweep: {spec.name!r} ({spec.hash[:12]}), {spec.samples} samples x "
-        f"{len(spec.laws)} laws = {total} runs; {len(done)} finished before, {len(todo)} to run"
-    )
-    if todo:
-        _compute(spec, out, todo, scheduler, workers, _Bar(total, len(done), progress), say)
+    if scheduler is not None and dashboard != DASHBOARD:
+        raise ScenarioError("--dashboard is the local cluster's: it takes no --scheduler")
+    _check_out(out)
+    _check_dashboard(dashboard)
+    client = None if scheduler is None else _connect(scheduler, connect_timeout)
+    try:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"--out {out}: cannot create {out.parent}: {exc}") from exc
+        with DirectoryLock(out):
+            done = _prepare(spec, out, say)
+            todo = [
+                (i, law) for i in range(spec.samples) for law in spec.laws if (i, law) not in done
+            ]
+            total = spec.samples * len(spec.laws)
+            say(
+                f"eelume sweep: {spec.name!r} ({spec.hash[:12]}), {spec.samples} samples x "
+                f"{len(spec.laws)} laws = {total} runs; {len(done)} finished before, "
+                f"{len(todo)} to run"
+            )
+            if todo:
+                bar = _Bar(total, len(done), progress)
+                _compute(spec, out, todo, client, workers, dashboard, bar, say)
+            return _finish(spec, out, total, todo, done, start)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _check_out(out: Path) -> None:
+    """OutputError if ``out`` is a file or lies under one."""
+    ancestor = out.absolute()
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        what = "is a file" if ancestor == out.absolute() else f"lies under the file {ancestor}"
+        raise OutputError(f"--out {out}: {what}, not a directory")
+
+
+def _check_dashboard(address: str) -> None:
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or int(port) > 65535 or any(c.isspace() for c in host):
+        raise ScenarioError(
+            f"--dashboard must be HOST:PORT (e.g. 127.0.0.1:8787, or 0.0.0.0:8787 to open it "
+            f"to the network; port 0: any free port), got {address!r}"
+        )
+
+
+def _connect(scheduler: str, timeout: float) -> Any:
+    """A client of the Dask scheduler at ``scheduler`` (ServerError: not an address, or no
+    answer within ``timeout`` seconds)."""
+    if not _ADDRESS.fullmatch(scheduler):
+        raise ServerError(
+            f"--scheduler must be a Dask scheduler address such as tcp://HOST:8786, got "
+            f"{scheduler!r}"
+        )
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ServerError(
+            f"--scheduler {scheduler}: no Dask scheduler answers there within {timeout:g} s "
+            f"({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+def _finish(
+    spec: SweepSpec,
+    out: Path,
+    total: int,
+    todo: list[tuple[int, str]],
+    done: set[tuple[int, str]],
+    start: float,
+) -> SweepSummary:
     table = read_results(out)
     status = table.column("status").to_pylist()
     summary = SweepSummary(
@@ -426,24 +559,29 @@ def _compute(
     spec: SweepSpec,
     out: Path,
     todo: list[tuple[int, str]],
-    scheduler: str | None,
+    remote: Any,
     workers: int | None,
+    dashboard: str,
     bar: _Bar,
     say: Callable[[str], None],
 ) -> None:
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
-    if scheduler is None:
+    if remote is None:
         n = workers or os.cpu_count() or 1
         cluster = LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0"
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=dashboard,
         )
         client = Client(cluster)
         say(f"eelume sweep: local cluster of {n} worker processes")
     else:
-        client = Client(scheduler)
-        say(f"eelume sweep: cluster at {scheduler}")
+        client = remote
+        say(f"eelume sweep: cluster at {client.scheduler.address}")
     try:
         link = (
             client.dashboard_link
@@ -478,6 +616,6 @@ def _compute(
             future.release()
     finally:
         bar.close()
-        client.close()
         if cluster is not None:
+            client.close()
             cluster.close()

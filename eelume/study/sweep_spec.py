@@ -4,7 +4,7 @@ many samples (issue 13, item 2). :mod:`eelume.study.sweep` runs them.
 ::
 
     format = "eelume-sweep/1"
-    name = "robustness"
+    name = "robustness"         # an identifier: the default output is results/sweeps/<name>
     scenario = "paper"          # the built-in paper scenario, or a path (relative to this file)
     laws = ["impedance", "sliding", "sliding_mode"]   # optional: default the scenario's laws
     samples = 24                # optional with grids only (default: the grid's size)
@@ -61,6 +61,7 @@ DISTRIBUTIONS: dict[str, tuple[str, str]] = {
     "log_uniform": ("low", "high"),
 }
 MAX_SAMPLES = 1_000_000
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\[(\d+|:)\])?$")
 
 
@@ -250,6 +251,11 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
     name = r.get(doc, "name", str)
+    if not _NAME.fullmatch(name):
+        raise r.fail(
+            f"key 'name' must be an identifier (letters, digits, '_' and '-', starting with a "
+            f"letter or '_', at most 64 characters; it names results/sweeps/<name>), got {name!r}"
+        )
     if "description" in doc:
         r.get(doc, "description", str)
     scenario = r.get(doc, "scenario", str) if "scenario" in doc else "paper"
@@ -261,7 +267,11 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     laws: tuple[str, ...] | None = None
     if "laws" in doc:
         laws = tuple(r.get(doc, "laws", list))
-        if not laws or any(law not in LAWS for law in laws) or len(set(laws)) != len(laws):
+        if (
+            not laws
+            or any(not isinstance(law, str) or law not in LAWS for law in laws)
+            or len(set(laws)) != len(laws)
+        ):
             raise r.fail(f"key 'laws' must list distinct laws from {list(LAWS)}, got {list(laws)}")
     seed = r.get(doc, "seed", int) if "seed" in doc else 0
     if isinstance(seed, bool) or seed < 0:
