@@ -185,7 +185,10 @@ def _replay(args: argparse.Namespace) -> int:
     if args.html:
         print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
         return 0
-    viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open)
+    if args.zmq_url is not None and args.host is not None:
+        raise ParameterError("--host is the address of the server replay starts: no --zmq-url")
+    host = {} if args.host is None else {"host": args.host}
+    viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open, **host)
     print(f"meshcat replay of {args.result} at {viewer.url()}; Ctrl-C to stop", file=sys.stderr)
     try:
         viewer.serve_forever()
@@ -369,6 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
+    r.add_argument(
+        "--host",
+        help="address the started meshcat server's web page listens on (default 127.0.0.1: "
+        "this machine only; 0.0.0.0 opens it to the network)",
+    )
     r.set_defaults(func=_replay)
     # `eelume bench ...` is handed to eelume.bench.harness.main whole (see main below)
     sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")

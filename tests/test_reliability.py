@@ -295,3 +295,37 @@ def test_a_run_never_replaces_the_directory_holding_its_input(tmp_path):
         RunDirectory(tmp_path / "run", inputs={"scenario": str(scenario), "laws": ["x"]})
     assert scenario.read_text() == "name = 'mine'\n"
     RunDirectory(tmp_path / "run", inputs={"scenario": str(tmp_path / "elsewhere.toml")})
+
+
+# ----------------------------------------------------------------------------- servers
+def test_the_live_replay_server_listens_on_loopback_only(model, tmp_path):
+    from eelume.viz.viewer import replay
+
+    viewer = replay(small_result(model).save(tmp_path / "x.npz"))
+    try:
+        proc = viewer.window.server_proc
+        listening = _listening([proc.pid])
+        assert viewer.url().startswith("http://127.0.0.1:")
+        assert len(listening) == 2, listening  # the web page and the ZMQ socket
+        assert {ip for ip, _ in listening} == {"127.0.0.1"}, listening
+        assert "<!DOCTYPE html>" in viewer.window.get_scene()  # the scene got there
+    finally:
+        viewer.close()
+    assert proc.poll() is not None
+
+
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        ("not a url", "--zmq-url must be the ZMQ address of a meshcat server"),
+        ("tcp://127.0.0.1", "--zmq-url must be"),
+        ("tcp://127.0.0.1:1", "no meshcat server answers there within 0.3 s"),
+    ],
+)
+def test_a_bad_zmq_url_is_one_clear_error(model, tmp_path, capsys, monkeypatch, url, message):
+    import eelume.viz.viewer as viewer
+
+    monkeypatch.setattr(viewer, "ZMQ_TIMEOUT", 0.3)
+    npz = small_result(model).save(tmp_path / "x.npz")
+    assert main(["replay", str(npz), "--zmq-url", url]) == 2
+    _one_line(capsys, message)

@@ -34,6 +34,7 @@ import html as html_lib
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -48,11 +49,19 @@ from meshcat.animation import Animation, AnimationClip, AnimationTrack
 from meshcat.servers.tree import SceneTree, find_node, walk
 from pinocchio.visualize import MeshcatVisualizer
 
-from eelume.errors import EelumeError, OutputError, ResultFileError, ShapeError, StateError
+from eelume.errors import (
+    EelumeError,
+    OutputError,
+    ResultFileError,
+    ServerError,
+    ShapeError,
+    StateError,
+)
 from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
 from eelume.outputs import check_output, write_text_atomic
 from eelume.sim.result import SimulationResult
+from eelume.viz.meshcat_server import LOOPBACK
 
 __all__ = [
     "ARROW_SCALE",
@@ -501,14 +510,16 @@ class RobotViewer:
         *,
         zmq_url: str | None = None,
         open: bool = False,
+        host: str = LOOPBACK,
         **kw,
     ) -> RobotViewer:
         """A viewer mirrored to a meshcat server for a live browser tab: ``zmq_url`` of a running
-        ``meshcat-server``, or None to start a local one (127.0.0.1, killed by :meth:`close` or at
-        exit). ``open``: open the page in the default browser. The scene stays exportable."""
-        window = meshcat.visualizer.ViewerWindow(
-            zmq_url=zmq_url, start_server=zmq_url is None, server_args=[]
-        )
+        ``meshcat-server`` (ServerError if it is no ``tcp://HOST:PORT`` or no server answers
+        within :data:`ZMQ_TIMEOUT`), or None to start a local one
+        (:mod:`eelume.viz.meshcat_server`: its web page on ``host``, default 127.0.0.1, this
+        machine only; killed by :meth:`close` or at exit). ``open``: open the page in the
+        default browser. The scene stays exportable."""
+        window = _window(zmq_url, host)
         try:
             viewer = cls(model, window=window, **kw)
         except BaseException:
@@ -866,6 +877,50 @@ class RobotViewer:
         )
 
 
+#: Seconds to wait for a meshcat server given by ``zmq_url`` to answer.
+ZMQ_TIMEOUT = 5.0
+_ZMQ_URL = re.compile(r"tcp://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):\d{1,5}")
+
+
+def _window(zmq_url: str | None, host: str) -> Any:
+    """A meshcat ViewerWindow: of the server at ``zmq_url`` (checked to answer), or of a
+    server started here with its web page on ``host``."""
+    import zmq
+
+    from eelume.viz import meshcat_server
+
+    window = meshcat.visualizer.ViewerWindow.__new__(meshcat.visualizer.ViewerWindow)
+    if zmq_url is None:
+        try:
+            window.server_proc, window.zmq_url, window.web_url = meshcat_server.start(host)
+        except RuntimeError as exc:
+            raise ServerError(f"--host {host}: {exc}") from exc
+    else:
+        if not _ZMQ_URL.fullmatch(zmq_url):
+            raise ServerError(
+                f"--zmq-url must be the ZMQ address of a meshcat server, tcp://HOST:PORT (e.g. "
+                f"tcp://127.0.0.1:6000), got {zmq_url!r}"
+            )
+        probe = window.context.socket(zmq.REQ)
+        probe.setsockopt(zmq.LINGER, 0)
+        try:
+            probe.connect(zmq_url)
+            probe.send(b"url")
+            if not probe.poll(int(ZMQ_TIMEOUT * 1000)):
+                raise ServerError(
+                    f"--zmq-url {zmq_url}: no meshcat server answers there within "
+                    f"{ZMQ_TIMEOUT:g} s (start one with meshcat-server, or omit --zmq-url)"
+                )
+            window.web_url = probe.recv().decode("utf-8", "replace")
+        except zmq.ZMQError as exc:
+            raise ServerError(f"--zmq-url {zmq_url}: {exc}") from exc
+        finally:
+            probe.close(linger=0)
+        window.server_proc, window.zmq_url = None, zmq_url
+    window.connect_zmq()
+    return window
+
+
 def _close_window(window: Any) -> None:
     """Close a meshcat ViewerWindow's socket and kill the server it started (if any)."""
     socket = getattr(window, "zmq_socket", None)
@@ -991,6 +1046,7 @@ def replay(
     html: str | Path,
     zmq_url: str | None = ...,
     open: bool = ...,
+    host: str = ...,
     fps: float | None = ...,
     model: VehicleModel | pin.Model | None = ...,
     visual_model: Any = ...,
@@ -1005,6 +1061,7 @@ def replay(
     html: None = ...,
     zmq_url: str | None = ...,
     open: bool = ...,
+    host: str = ...,
     fps: float | None = ...,
     model: VehicleModel | pin.Model | None = ...,
     visual_model: Any = ...,
@@ -1018,6 +1075,7 @@ def replay(
     html: str | Path | None = None,
     zmq_url: str | None = None,
     open: bool = False,
+    host: str = LOOPBACK,
     fps: float | None = DEFAULT_FPS,
     model: VehicleModel | pin.Model | None = None,
     visual_model: Any = None,
@@ -1027,8 +1085,9 @@ def replay(
 
     ``html``: write a self-contained offline HTML file there and return its path (no server is
     started). Otherwise the replay goes to a meshcat server (``zmq_url``, or a local one that is
-    started) and the live :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep
-    the server up (``open``: also open the page in the browser), or ``close()``.
+    started, its web page on ``host``: default 127.0.0.1, this machine only) and the live
+    :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep the server up
+    (``open``: also open the page in the browser), or ``close()``.
 
     A missing or corrupt file, or a result that does not fit the model, raises
     :class:`~eelume.errors.ResultFileError` naming the file.
@@ -1054,7 +1113,7 @@ def replay(
     if html is not None:
         viewer = RobotViewer(robot, **kw)
     else:
-        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, **kw)
+        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, host=host, **kw)
     try:
         viewer.play(result, fps=fps)
     except (ShapeError, StateError) as exc:
