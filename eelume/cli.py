@@ -239,26 +239,44 @@ def _info(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import math
 
-    from eelume.model.doctor import check_model
+    from eelume.errors import ModelFileError
+    from eelume.model.doctor import MAX_SAMPLES, check_model
 
     pose = None
     if args.pose is not None:
         try:
-            pose = [math.radians(float(x)) for x in args.pose.split(",") if x.strip()]
+            degrees = [float(x) for x in args.pose.split(",") if x.strip()]
         except ValueError as exc:
             raise ParameterError(
                 f"--pose must be comma-separated joint angles in degrees: {exc}"
             ) from exc
-    if args.samples < 1:
-        raise ParameterError(f"--samples must be a positive integer, got {args.samples}")
-    report = check_model(
-        args.robot,
-        args.sidecar,
-        pose=pose,
-        samples=args.samples,
-        seed=args.seed,
-        buoyancy_tolerance=args.buoyancy_tolerance,
-    )
+        if not all(math.isfinite(x) for x in degrees):
+            raise ParameterError(f"--pose: joint angles must be finite degrees, got {args.pose!r}")
+        pose = [math.radians(x) for x in degrees]
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        raise ParameterError(
+            f"--samples must be an integer in [1, {MAX_SAMPLES}], got {args.samples}"
+        )
+    if args.seed < 0:
+        raise ParameterError(f"--seed must be an integer >= 0, got {args.seed}")
+    if not args.buoyancy_tolerance >= 0:  # NaN too
+        raise ParameterError(
+            f"--buoyancy-tolerance must be a number >= 0 (the largest accepted |B/W - 1|), got "
+            f"{args.buoyancy_tolerance}"
+        )
+    try:
+        report = check_model(
+            args.robot,
+            args.sidecar,
+            pose=pose,
+            samples=args.samples,
+            seed=args.seed,
+            buoyancy_tolerance=args.buoyancy_tolerance,
+        )
+    except (ParameterError, ModelFileError) as exc:
+        if str(exc).startswith("pose: "):  # the angles do not fit the model: name the option
+            raise ParameterError(f"--pose {args.pose}: {str(exc)[6:]}") from exc
+        raise
     print(report.table())
     for failure in report.failures:
         print(f"eelume check: FAIL {failure.name}: {failure.reason}", file=sys.stderr)

@@ -1,5 +1,8 @@
 """Typed access to TOML documents with errors naming the file and the full key.
 
+A document nested deeper than :data:`MAX_DEPTH` levels is refused when it is read (the parser
+and the code walking the document recurse).
+
 Used by the hydrodynamic sidecar (:mod:`eelume.model.hydro_params`, errors: ModelFileError) and the
 scenario files (:mod:`eelume.study.scenario`, errors: ScenarioError).
 """
@@ -20,7 +23,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["TomlReader"]
+__all__ = ["MAX_DEPTH", "TomlReader"]
+
+#: Deepest nesting of arrays and tables accepted in a file (a scenario needs 4).
+MAX_DEPTH = 32
 
 
 class TomlReader:
@@ -48,6 +54,16 @@ class TomlReader:
             self.doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise error(f"{self.path}: not valid TOML: {exc}") from exc
+        except RecursionError:
+            raise error(
+                f"{self.path}: nested deeper than the TOML parser can read (arrays or inline "
+                f"tables within each other); at most {MAX_DEPTH} levels are accepted"
+            ) from None
+        if _depth(self.doc) > MAX_DEPTH:
+            raise error(
+                f"{self.path}: nested more than {MAX_DEPTH} levels deep (arrays or tables "
+                "within each other)"
+            )
 
     @classmethod
     def from_document(
@@ -117,6 +133,21 @@ class TomlReader:
         unknown = sorted(set(tbl) - known)
         if unknown:
             raise self.fail(f"unknown key(s) {unknown} in [{where}]; expected {sorted(known)}")
+
+
+def _depth(doc: object) -> int:
+    """How deeply lists and dicts nest in ``doc`` (without recursion: any depth is measured)."""
+    deepest, stack = 0, [(doc, 0)]
+    while stack:
+        node, level = stack.pop()
+        if isinstance(node, dict):
+            node = list(node.values())
+        if isinstance(node, list):
+            deepest = max(deepest, level + 1)
+            if deepest > MAX_DEPTH:
+                return deepest
+            stack.extend((child, level + 1) for child in node)
+    return deepest
 
 
 def _is_finite_number(x: object) -> bool:

@@ -329,3 +329,116 @@ def test_a_bad_zmq_url_is_one_clear_error(model, tmp_path, capsys, monkeypatch, 
     npz = small_result(model).save(tmp_path / "x.npz")
     assert main(["replay", str(npz), "--zmq-url", url]) == 2
     _one_line(capsys, message)
+
+
+# ----------------------------------------------------------------------------- scenario files
+SCENARIOS = Path(__file__).parents[1] / "eelume" / "study" / "scenarios"
+STACK = (SCENARIOS / "bluevolta_intervention.toml").read_text(encoding="utf-8")
+
+
+def test_duplicated_laws_in_a_scenario_file_are_refused(tmp_path):
+    from eelume.errors import ScenarioError
+    from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+
+    text = DEFAULT_SCENARIO.read_text(encoding="utf-8")
+    start = text.index("laws = [")
+    end = text.index("]", start) + 1
+    path = tmp_path / "twice.toml"
+    path.write_text(text[:start] + 'laws = ["impedance", "impedance"]' + text[end:])
+    with pytest.raises(ScenarioError, match=r"'controller.laws': law\(s\) \['impedance'\] given"):
+        load_scenario(path)
+    path.write_text(text[:start] + "laws = [[1]]" + text[end:])
+    with pytest.raises(ScenarioError, match="'controller.laws' must list laws"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("loader", ["scenario", "stack", "sidecar", "sweep"])
+def test_deeply_nested_toml_is_one_error_in_every_loader(tmp_path, loader):
+    from eelume.errors import EelumeError
+    from eelume.model.hydro_params import load_hydro_parameters
+    from eelume.study.general import load_stack_scenario
+    from eelume.study.scenario import load_scenario
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    load = {
+        "scenario": load_scenario,
+        "stack": load_stack_scenario,
+        "sidecar": load_hydro_parameters,
+        "sweep": load_sweep_spec,
+    }[loader]
+    path = tmp_path / "deep.toml"
+    for depth, needle in ((20_000, "deeper than the TOML parser"), (40, "more than 32 levels")):
+        path.write_text("x = " + "[" * depth + "]" * depth + "\n")
+        with pytest.raises(EelumeError, match=needle) as err:
+            load(path)
+        assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        ("times_s = [5.0, 15.0]", "times_s = 5.0", "stack.task[1].times_s' must be a list"),
+        (
+            "times_s = [5.0, 15.0]\noffsets_m = [[0.0, 0.0, 0.0], [0.0, 0.15, 0.0]]",
+            "times_s = []\noffsets_m = []",
+            "stack.task[1].times_s' must list at least one",
+        ),
+        (
+            'frame = "grasping_poing"\nK = [20.0',
+            'frame = ""\nK = [20.0',
+            "stack.task[2].frame' must name a frame",
+        ),
+        (
+            "joints_deg = [0.0, 60.0, 90.0, 0.0, 90.0, 0.0, 20.0, 20.0]",
+            "joints_deg = [0.0, 60.0]",
+            "key 'reference_configuration.joints_deg' gives 2 joint angles",
+        ),
+    ],
+)
+def test_stack_file_errors_name_the_file_and_key(tmp_path, old, new, needle):
+    from eelume.errors import ScenarioError
+    from eelume.study.general import build_stack_setup, load_stack_scenario
+
+    assert old in STACK
+    path = tmp_path / "stack.toml"
+    path.write_text(STACK.replace(old, new, 1), encoding="utf-8")
+    with pytest.raises(ScenarioError) as err:
+        build_stack_setup(load_stack_scenario(path))
+    assert needle in str(err.value) and str(path) in str(err.value)
+
+
+# ----------------------------------------------------------------------------- eelume check
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--pose", "1e300,0,0,0,0,0,0,0"], "--pose 1e300,0,0,0,0,0,0,0: joint 'joint_1'"),
+        (["--pose", "170,0,0,0,0,0,0,0"], "(170 deg) is outside its limits [-1.5708, 1.5708]"),
+        (["--pose", "nan,0,0,0,0,0,0,0"], "--pose: joint angles must be finite"),
+        (["--pose", "1,2"], "--pose 1,2: model 'eelume' has 8 joint velocities"),
+        (["--seed", "-1"], "--seed must be an integer >= 0"),
+        (["--samples", "100000000000"], "--samples must be an integer in [1, 10000]"),
+        (["--buoyancy-tolerance", "nan"], "--buoyancy-tolerance must be a number >= 0"),
+        (["--buoyancy-tolerance", "-1"], "--buoyancy-tolerance must be a number >= 0"),
+    ],
+)
+def test_check_options_out_of_range_are_one_error_naming_the_option(capsys, args, needle):
+    assert main(["check", "eelume", *args]) == 2
+    err = _one_line(capsys, needle)
+    assert len(err.splitlines()) == 1
+
+
+def test_check_model_refuses_out_of_range_arguments():
+    import math
+
+    from eelume.errors import ParameterError
+    from eelume.model.doctor import check_model
+
+    for kw in (
+        {"pose": [math.radians(170.0)] + [0.0] * 7},
+        {"pose": [math.nan] * 8},
+        {"seed": -1},
+        {"samples": 0},
+        {"buoyancy_tolerance": math.nan},
+    ):
+        with pytest.raises(ParameterError):
+            check_model("eelume", **kw)

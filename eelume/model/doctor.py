@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from eelume.errors import EelumeError, ModelFileError
+from eelume.errors import EelumeError, ModelFileError, ParameterError
 from eelume.model.hydro_params import HydroParameters, load_hydro_parameters
 from eelume.model.robot import load_urdf_model
 from eelume.model.robots import describe
@@ -54,6 +54,7 @@ BASE_DIRECTIONS = ("x", "y", "z", "roll", "pitch", "yaw")
 SKEW_TOLERANCE = 1e-6
 SPD_TOLERANCE = 1e-12
 FD_STEP = 1e-6
+MAX_SAMPLES = 10_000  # random states of the M and Mdot - 2C checks
 ILL_CONDITIONED = 0.05  # sigma_min of the base thruster block [N or N m per N]: warn below
 
 
@@ -121,8 +122,20 @@ def pose_configuration(model: pin.Model, joint_angles: Sequence[float]) -> np.nd
             f"pose: model {model.name!r} has {model.nv - n_base} joint velocities, "
             f"got {angles.size} angles"
         )
+    if not np.all(np.isfinite(angles)):
+        bad = np.flatnonzero(~np.isfinite(angles)).tolist()
+        raise ParameterError(f"pose: joint angle(s) at indices {bad} are not finite: {angles}")
     v = np.concatenate([np.zeros(n_base), angles])
-    return pin.integrate(model, pin.neutral(model), v)
+    q = pin.integrate(model, pin.neutral(model), v)
+    for j in range(2 if floating else 1, model.njoints):
+        i, lo, hi = model.idx_qs[j], model.lowerPositionLimit, model.upperPositionLimit
+        if model.nqs[j] == 1 and not lo[i] - 1e-9 <= q[i] <= hi[i] + 1e-9:
+            raise ParameterError(
+                f"pose: joint {model.names[j]!r} at {q[i]:.6g} rad ({math.degrees(q[i]):.6g} deg) "
+                f"is outside its limits [{lo[i]:.6g}, {hi[i]:.6g}] rad ([{math.degrees(lo[i]):.4g}"
+                f", {math.degrees(hi[i]):.4g}] deg)"
+            )
+    return q
 
 
 def check_model(
@@ -135,8 +148,18 @@ def check_model(
     buoyancy_tolerance: float = 0.05,
 ) -> DoctorReport:
     """Run every check of the module doc; ``pose``: joint angles [rad] of the second pose of
-    the thruster check (:func:`pose_configuration`); ``samples`` random states (seeded by
-    ``seed``) for M and Mdot - 2C."""
+    the thruster check (:func:`pose_configuration`: finite, within the joint limits);
+    ``samples`` random states (at most :data:`MAX_SAMPLES`, seeded by ``seed`` >= 0) for M
+    and Mdot - 2C. ParameterError for an argument out of range (before any check)."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or not 1 <= samples <= MAX_SAMPLES:
+        raise ParameterError(f"samples must be an integer in [1, {MAX_SAMPLES}], got {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if not (isinstance(buoyancy_tolerance, (int, float)) and buoyancy_tolerance >= 0):
+        raise ParameterError(
+            f"buoyancy_tolerance must be a number >= 0 (the largest accepted |B/W - 1|), got "
+            f"{buoyancy_tolerance!r}"
+        )
     report = DoctorReport(str(urdf_or_name), "" if sidecar is None else str(sidecar))
     try:
         urdf, hydro_path = describe(urdf_or_name, sidecar)
@@ -147,6 +170,7 @@ def check_model(
         report.add("load", "FAIL", "not loaded", str(exc))
         return report
     report.add("load", "ok", f"nq = {model.nq}, nv = {model.nv}, {len(hydro.links)} links")
+    q_pose = None if pose is None else pose_configuration(model, pose)  # ParameterError
     _mass_and_buoyancy(report, model, hydro, buoyancy_tolerance)
     if not _coverage(report, model, hydro):
         return report
@@ -159,7 +183,7 @@ def check_model(
     states = [_random_state(model, rng) for _ in range(samples)]
     _spd(report, vehicle, states)
     _skew(report, vehicle, states)
-    _thrusters(report, vehicle, pose)
+    _thrusters(report, vehicle, q_pose)
     _limits(report, vehicle, hydro)
     return report
 
@@ -300,11 +324,11 @@ def _skew(report: DoctorReport, vehicle: VehicleModel, states: list) -> None:
     )
 
 
-def _thrusters(report: DoctorReport, vehicle: VehicleModel, pose: Sequence[float] | None) -> None:
+def _thrusters(report: DoctorReport, vehicle: VehicleModel, q_pose: np.ndarray | None) -> None:
     n_t = len(vehicle.thruster_names)
     poses = [("neutral", vehicle.neutral())]
-    if pose is not None:
-        poses.append(("pose", pose_configuration(vehicle.model, pose)))
+    if q_pose is not None:
+        poses.append(("pose", q_pose))
     for label, q in poses:
         name = f"thrusters ({label})"
         if not vehicle.floating:

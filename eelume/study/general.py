@@ -218,6 +218,8 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         frame = ""
         if kind.startswith("frame_"):
             frame = r.get(e, "frame", str, f"{where}.frame")
+            if not frame:
+                raise r.fail(f"key '{where}.frame' must name a frame of the robot, got ''")
         elif "frame" in e:
             raise r.fail(f"key '{where}.frame': a {kind} task has no frame")
         joints: tuple[str, ...] = ()
@@ -241,7 +243,10 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         if ("times_s" in e) != (unit in e):
             raise r.fail(f"{where}: give both 'times_s' and '{unit}' (or neither: hold)")
         if "times_s" in e:
-            times = tuple(r.vector(e, "times_s", len(e["times_s"]), f"{where}.times_s"))
+            n_times = len(r.get(e, "times_s", list, f"{where}.times_s"))
+            times = tuple(r.vector(e, "times_s", n_times, f"{where}.times_s"))
+            if not times:
+                raise r.fail(f"key '{where}.times_s' must list at least one time [s]")
             rows = r.get(e, unit, list, f"{where}.{unit}")
             if len(rows) != len(times):
                 raise r.fail(f"key '{where}.{unit}' needs one row per time ({len(times)})")
@@ -288,6 +293,11 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
     if not plant.floating:
         raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
+    if sc.joints.shape != (plant.nv - 6,):
+        raise ScenarioError(
+            f"{sc.source}: key 'reference_configuration.joints_deg' gives {sc.joints.size} "
+            f"joint angles, robot {plant.name!r} has {plant.nv - 6} joints"
+        )
     q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
     model = plant.model
     data = model.createData()

@@ -434,8 +434,11 @@ def parse_control(r: TomlReader, doc: dict) -> dict[str, Any]:
     ctrl = r.table(doc, "controller")
     r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
     laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
-    if not laws or any(law not in LAWS for law in laws):
+    if not laws or any(not isinstance(law, str) or law not in LAWS for law in laws):
         raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
+    twice = sorted({law for law in laws if laws.count(law) > 1})
+    if twice:
+        raise r.fail(f"key 'controller.laws': law(s) {twice} given more than once")
     feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
     if feedforward not in ("desired", "off"):
         raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
