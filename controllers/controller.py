@@ -306,8 +306,11 @@ class TaskPriorityController:
             raise StateError(f"time t must be a real number, got {t!r}") from exc
         if not math.isfinite(t):
             raise StateError(f"time t must be finite, got {t}")
-        q = np.asarray(q, dtype=float)
-        v = np.asarray(v, dtype=float)
+        q, v = np.asarray(q), np.asarray(v)
+        for name, x in (("q", q), ("v", v)):
+            if x.dtype.kind not in "biuf":  # complex, strings, objects: never cast silently
+                raise StateError(f"{name} must be real numbers, got dtype {x.dtype}")
+        q, v = q.astype(float, copy=False), v.astype(float, copy=False)
         if q.shape != (self.nq,):
             raise ShapeError(f"q must have shape ({self.nq},), got {q.shape}")
         if v.shape != (self.nv,):

@@ -442,3 +442,112 @@ def test_check_model_refuses_out_of_range_arguments():
     ):
         with pytest.raises(ParameterError):
             check_model("eelume", **kw)
+
+
+# ----------------------------------------------------------------------------- Python API
+@pytest.fixture(scope="module")
+def study():
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
+
+    return build_setup(load_scenario())
+
+
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+@pytest.mark.parametrize("which", ["q", "v"])
+@pytest.mark.parametrize("bad", ["complex", "string"])
+def test_complex_and_string_states_are_refused_on_both_backends(study, backend, which, bad):
+    import warnings
+
+    from eelume.errors import StateError
+
+    plant = study.plant.replace(backend=backend)
+    q, v = plant.neutral(), np.zeros(plant.nv)
+    state = {"q": q, "v": v}
+    x = state[which]
+    state[which] = x + 1e-3j if bad == "complex" else np.array([str(e) for e in x])
+    controller = study.controller("impedance", backend=backend)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: a refusal
+        with pytest.raises(StateError, match=rf"{which}\b.*(real numbers)"):
+            plant.terms(state["q"], state["v"])
+        with pytest.raises(StateError, match=rf"{which} must be real numbers"):
+            controller.command(0.0, state["q"], state["v"])
+    with pytest.raises(StateError, match="tau: expected real numbers"):
+        plant.check_tau(np.array(["1"] * plant.nv))
+
+
+def test_simulator_arguments_of_the_wrong_type_name_the_argument(model):
+    from eelume.errors import ParameterError
+    from eelume.sim.simulator import Simulator
+
+    for kw, needle in (
+        ({"log_period": "x"}, "log_period must be a number of seconds, got 'x'"),
+        ({"control_period": 1j}, "control_period must be a number of seconds"),
+        ({"dt": "0.001"}, "time step dt must be a number of seconds"),
+    ):
+        with pytest.raises(ParameterError, match=needle):
+            Simulator(model, **kw)
+    sim = Simulator(model, actuation="direct")
+    with pytest.raises(ParameterError, match="duration must be a number of seconds, got '1'"):
+        sim.run(model.neutral(), np.zeros(model.nv), "1")
+
+
+# ----------------------------------------------------------------------------- result files
+@pytest.mark.parametrize("content", [b"\x80\x04K\x01.", b"hello, not an archive", b""])
+def test_a_file_that_is_no_archive_is_named_without_the_pickle_hint(tmp_path, capsys, content):
+    from eelume.errors import ResultFileError
+
+    path = tmp_path / "x.npz"
+    path.write_bytes(content)
+    with pytest.raises(ResultFileError, match="no ZIP archive") as err:
+        SimulationResult.load(path)
+    assert "pickle" not in str(err.value) and str(path) in str(err.value)
+    assert main(["replay", str(path), "--html", str(tmp_path / "x.html")]) == 2
+    err_text = _one_line(capsys, "no ZIP archive")
+    assert "allow_pickle" not in err_text
+    np.save(tmp_path / "plain.npy", np.zeros(3))  # a .npy is no result archive either
+    with pytest.raises(ResultFileError, match="no ZIP archive"):
+        SimulationResult.load(tmp_path / "plain.npy")
+
+
+def _with_member(path: Path, name: str, data: bytes, out: Path) -> Path:
+    import zipfile
+
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename, data if info.filename == name else src.read(info))
+    return out
+
+
+def test_a_header_claiming_a_huge_shape_is_refused_before_allocating(model, tmp_path):
+    import io
+
+    from eelume.errors import ResultFileError
+
+    good = small_result(model).save(tmp_path / "good.npz", encoding="plain")
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10**11,)}
+    )
+    bad = _with_member(good, "t.npy", header.getvalue() + b"\0" * 64, tmp_path / "bad.npz")
+    with pytest.raises(ResultFileError, match=r"claims shape \(100000000000,\)") as err:
+        SimulationResult.load(bad)
+    assert "'t.npy'" in str(err.value) and str(bad) in str(err.value)
+    objects = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        objects, {"descr": "|O", "fortran_order": False, "shape": (1,)}
+    )
+    pickled = _with_member(good, "t.npy", objects.getvalue() + b"\0" * 8, tmp_path / "obj.npz")
+    with pytest.raises(ResultFileError, match="holds Python objects"):
+        SimulationResult.load(pickled)
+    assert len(SimulationResult.load(good)) == 11
+
+
+def test_replay_refuses_quaternions_not_of_unit_norm(model, tmp_path, capsys):
+    result = small_result(model)
+    result.q[5, 3:7] *= 1.5
+    path = result.save(tmp_path / "x.npz")
+    assert main(["replay", str(path), "--html", str(tmp_path / "x.html")]) == 2
+    _one_line(capsys, str(path), "q[3:7] of joint", "must have unit norm", "sample 5", "1.5")
+    assert not (tmp_path / "x.html").exists()

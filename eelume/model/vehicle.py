@@ -611,7 +611,10 @@ def _unit_norm_slices(model: pin.Model) -> list[tuple[str, slice]]:
 
 
 def _vector(x: np.ndarray, n: int, name: str, what: str) -> np.ndarray:
-    arr = np.asarray(x, dtype=float)
+    arr = np.asarray(x)
+    if arr.dtype.kind not in "biuf":  # complex, strings, objects: never converted silently
+        raise StateError(f"{name}: expected real numbers ({what}), got dtype {arr.dtype}")
+    arr = arr.astype(float, copy=False)
     if arr.shape != (n,):
         raise ShapeError(f"{name}: expected {what} of shape ({n},), got shape {arr.shape}")
     if not np.isfinite(arr).all():  # (the method: half the time of np.all, in the hot loop)

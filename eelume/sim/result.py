@@ -59,6 +59,7 @@ unchanged.
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
 import zipfile
@@ -421,6 +422,7 @@ class SimulationResult:
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(f"simulation result file not found: {path}")
+        _check_archive(path)  # before NumPy allocates or reads anything
         try:
             with np.load(path, allow_pickle=False) as npz:
                 data = {k: npz[k] for k in npz.files}
@@ -460,6 +462,54 @@ class SimulationResult:
             metadata=meta,
             intervals=intervals,
         )
+
+
+#: Largest ratio of a member's size to its compressed size accepted on reading (deflate cannot
+#: exceed about 1032): bounds what a crafted archive can make the reader allocate.
+_MAX_RATIO = 1100
+
+
+def _check_archive(path: Path) -> None:
+    """ResultFileError unless ``path`` is a ZIP of ``.npy`` members whose headers are sane: a
+    plain (never an object, i.e. pickled) dtype, and no more bytes than the member holds, which
+    is bounded by its compressed size. Checked from the headers alone, so that neither a file
+    that is no archive (NumPy would suggest loading it as a pickle) nor a header that claims a
+    huge shape makes :func:`numpy.load` misbehave."""
+    where = f"{path}: not a readable result file (NPZ)"
+    if not zipfile.is_zipfile(path):
+        raise ResultFileError(f"{where}: no ZIP archive (result files are NPZ archives of .npy)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                name = info.filename
+                if not name.endswith(".npy"):
+                    raise ResultFileError(f"{where}: member {name!r} is no .npy array")
+                if info.file_size > _MAX_RATIO * info.compress_size + 4096:
+                    raise ResultFileError(
+                        f"{where}: member {name!r} claims {info.file_size} bytes from "
+                        f"{info.compress_size} compressed (more than deflate can give)"
+                    )
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                    elif version in ((2, 0), (3, 0)):
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+                    else:
+                        raise ValueError(f"member {name!r}: unknown .npy version {version}")
+                if dtype.hasobject:
+                    raise ResultFileError(
+                        f"{where}: member {name!r} holds Python objects (pickled data); result "
+                        "files never do, and they are never unpickled"
+                    )
+                nbytes = math.prod(shape) * dtype.itemsize
+                if nbytes > info.file_size:
+                    raise ResultFileError(
+                        f"{where}: member {name!r} claims shape {shape} of {dtype} ({nbytes} "
+                        f"bytes), the archive holds {info.file_size} bytes for it"
+                    )
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        raise ResultFileError(f"{where}: {exc}") from exc
 
 
 #: zlib level of the members: 4 deflates a coded 60 s log at 0.1 ms (681 MB of byte planes) in

@@ -161,6 +161,7 @@ class Simulator:
         log_period: float | None = None,
         log_diagnostics: Collection[str] | None = None,
     ) -> None:
+        dt = _seconds(dt, "time step dt")
         if not (math.isfinite(dt) and dt > 0):
             raise ParameterError(f"time step dt must be a positive number of seconds, got {dt}")
         n_hold = _steps(control_period, dt, "control_period")
@@ -316,6 +317,7 @@ class Simulator:
         100 steps with the simulated time (e.g. to report progress from a worker process).
         """
         q, v = self.plant.check_state(q0, v0)
+        duration = _seconds(duration, "duration")
         self._sensor = None if self.sensing.ideal else self.sensing.sensor(self.plant.model)
         if not (math.isfinite(duration) and duration > 0):
             raise ParameterError(f"duration must be a positive number of seconds, got {duration}")
@@ -531,9 +533,20 @@ class Simulator:
         return dict(get()) if callable(get) else {}
 
 
+def _seconds(value: object, name: str) -> float:
+    """``value`` as a float number of seconds; ParameterError naming ``name`` for anything that
+    is no real number (a string, a complex number, None, a bool)."""
+    real = (int, float, np.integer, np.floating)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, real):
+        raise ParameterError(
+            f"{name} must be a number of seconds, got {value!r} ({type(value).__name__})"
+        )
+    return float(value)
+
+
 def _steps(period: float | None, dt: float, name: str) -> int:
     """A period [s] (None: dt) as a whole number of steps dt; ParameterError otherwise."""
-    period = dt if period is None else float(period)
+    period = dt if period is None else _seconds(period, name)
     n = round(period / dt) if math.isfinite(period) else 0
     if n < 1 or abs(n * dt - period) > 1e-9 * period:
         raise ParameterError(

@@ -1027,6 +1027,25 @@ def open_viewer(
 
 
 # ----------------------------------------------------------------------------- replay
+#: Largest |norm - 1| of a quaternion (or (cos, sin) pair) in a replayed configuration.
+REPLAY_NORM_TOLERANCE = 1e-3
+
+
+def _unit_norm_columns(model: pin.Model) -> list[tuple[str, slice]]:
+    """The configuration entries of ``model`` that have unit norm: the quaternions of
+    free-flyer and spherical joints, the (cos, sin) of continuous joints."""
+    out = []
+    for j in range(1, model.njoints):
+        kind, i = model.joints[j].shortname(), model.idx_qs[j]
+        if kind == "JointModelFreeFlyer":
+            out.append((model.names[j], slice(i + 3, i + 7)))
+        elif kind == "JointModelSpherical":
+            out.append((model.names[j], slice(i, i + 4)))
+        elif kind.startswith("JointModelRUB"):
+            out.append((model.names[j], slice(i, i + 2)))
+    return out
+
+
 def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel | pin.Model:
     if model is not None:
         return model
@@ -1109,6 +1128,16 @@ def replay(
         raise ResultFileError(
             f"{path}: non-finite configuration at sample {bad} (t = {result.t[bad]})"
         )
+    pm = robot.model if isinstance(robot, VehicleModel) else robot
+    for joint, columns in _unit_norm_columns(pm):
+        deviation = np.abs(np.linalg.norm(q[:, columns], axis=1) - 1.0)
+        if not np.all(deviation <= REPLAY_NORM_TOLERANCE):
+            bad = int(np.flatnonzero(~(deviation <= REPLAY_NORM_TOLERANCE))[0])
+            raise ResultFileError(
+                f"{path}: q[{columns.start}:{columns.stop}] of joint {joint!r} must have unit norm "
+                f"(|norm - 1| <= {REPLAY_NORM_TOLERANCE:g}); at sample {bad} (t = "
+                f"{result.t[bad]}) its norm is {np.linalg.norm(q[bad, columns]):.9g}"
+            )
     kw = dict(visual_model=visual_model, arrow_scale=arrow_scale)
     if html is not None:
         viewer = RobotViewer(robot, **kw)
