@@ -129,6 +129,24 @@ class TomlReader:
                     )
         return np.array(rows, dtype=float)
 
+    def file_path(self, tbl: dict, key: str, full: str) -> Path:
+        """The path that the string key names, relative to this file's directory, resolved
+        (it may not exist); a string that names no path (a NUL byte, a name too long for the
+        file system) is refused."""
+        value = self.get(tbl, key, str, full)
+        if "\0" in value:
+            raise self.fail(f"key '{full}' must be a file path, got a string with a NUL byte")
+        path = (self.path.parent / value).resolve()
+        try:
+            path.stat()
+        except (FileNotFoundError, NotADirectoryError):
+            pass
+        except OSError as exc:
+            raise self.fail(
+                f"key '{full}' is no usable file path ({exc.strerror or exc}): {value[:80]!r}"
+            ) from None
+        return path
+
     def no_unknown(self, tbl: dict, known: set[str], where: str) -> None:
         unknown = sorted(set(tbl) - known)
         if unknown:

@@ -551,3 +551,69 @@ def test_replay_refuses_quaternions_not_of_unit_norm(model, tmp_path, capsys):
     assert main(["replay", str(path), "--html", str(tmp_path / "x.html")]) == 2
     _one_line(capsys, str(path), "q[3:7] of joint", "must have unit norm", "sample 5", "1.5")
     assert not (tmp_path / "x.html").exists()
+
+
+# ----------------------------------------------------------------------------- found by fuzzing
+@pytest.mark.parametrize("urdf", ["x" * 5000, "a\x00b"])
+def test_a_path_the_system_cannot_name_is_a_scenario_error(tmp_path, urdf):
+    from eelume.errors import ScenarioError
+    from eelume.study.general import load_stack_scenario
+    from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+
+    text = DEFAULT_SCENARIO.read_text(encoding="utf-8")
+    start = text.index('urdf = "')
+    end = text.index("\n", start)
+    path = tmp_path / "s.toml"
+    path.write_text(text[:start] + f"urdf = {json.dumps(urdf)}" + text[end:], encoding="utf-8")
+    with pytest.raises(ScenarioError, match="robot.urdf") as err:
+        load_scenario(path)
+    assert str(path) in str(err.value)
+    path.write_text(STACK.replace('"bluevolta_bravo7_gripper"', json.dumps(urdf), 1))
+    with pytest.raises(ScenarioError, match="robot.urdf"):
+        load_stack_scenario(path)
+
+
+def test_an_archive_of_an_unknown_zip_version_is_a_result_file_error(model, tmp_path):
+    from eelume.errors import ResultFileError
+
+    data = bytearray(small_result(model).save(tmp_path / "x.npz").read_bytes())
+    at = data.index(b"PK\x03\x04")
+    data[at + 4 : at + 6] = (64).to_bytes(2, "little")  # "version needed to extract" 6.4
+    at = data.index(b"PK\x01\x02")
+    data[at + 6 : at + 8] = (64).to_bytes(2, "little")
+    (tmp_path / "v.npz").write_bytes(bytes(data))
+    with pytest.raises(ResultFileError, match="not a readable result file"):
+        SimulationResult.load(tmp_path / "v.npz")
+
+
+def test_grids_of_too_many_points_are_refused_at_once(tmp_path):
+    from eelume.errors import ScenarioError
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    text = SWEEP.format(name='"big"').replace("samples = 2\n", "")
+    text = text.replace(
+        'distribution = "normal"\nmean = 1.0\nstd = 0.5',
+        f"grid = {list(range(2000))}\n"
+        f'[parameters."initial_state.base_position_offset_m[0]"]\ngrid = {list(range(2000))}',
+    )
+    path = tmp_path / "big.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ScenarioError, match="4000000 points together, more than 1000000"):
+        load_sweep_spec(path)
+
+
+def test_a_part_with_bytes_that_are_no_utf8_is_recomputed(tmp_path):
+    from eelume.study import sweep
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(_sweep_spec(tmp_path))
+    out = tmp_path / "out"
+    sweep._prepare(spec, out, print)
+    sweep._write_row(spec, out, sweep._row(spec, 0, "sliding"))
+    part = sweep._part(out, 0, "sliding")
+    data = part.read_bytes()
+    at = data.index(b"sliding")  # the first copy: the law column's data page
+    part.write_bytes(data[:at] + b"\x80" + data[at + 1 :])
+    said: list[str] = []
+    assert sweep._prepare(spec, out, said.append) == set()
+    assert said and "recomputed" in said[0]

@@ -510,6 +510,8 @@ def _check_archive(path: Path) -> None:
                     )
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
         raise ResultFileError(f"{where}: {exc}") from exc
+    except NotImplementedError as exc:  # a ZIP feature zipfile lacks (a version, a compression)
+        raise ResultFileError(f"{where}: {exc}") from exc
 
 
 #: zlib level of the members: 4 deflates a coded 60 s log at 0.1 ms (681 MB of byte planes) in

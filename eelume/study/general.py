@@ -150,10 +150,10 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     r.no_unknown(robot_t, {"urdf", "sidecar"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
     if robot not in NAMED_ROBOTS:
-        robot = str((r.path.parent / robot).resolve())
+        robot = str(r.file_path(robot_t, "urdf", "robot.urdf"))
     sidecar = None
     if "sidecar" in robot_t:
-        sidecar = str((r.path.parent / r.get(robot_t, "sidecar", str, "robot.sidecar")).resolve())
+        sidecar = str(r.file_path(robot_t, "sidecar", "robot.sidecar"))
 
     sim = r.table(doc, "simulation")
     r.no_unknown(

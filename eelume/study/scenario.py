@@ -253,7 +253,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     r.no_unknown(robot_t, {"urdf"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
     if robot != "eelume":
-        urdf = (r.path.parent / robot).resolve()
+        urdf = r.file_path(robot_t, "urdf", "robot.urdf")
         if not urdf.is_file():
             raise r.fail(f"key 'robot.urdf': no URDF file at {urdf}")
         robot = str(urdf)

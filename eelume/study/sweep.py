@@ -293,7 +293,7 @@ def read_results(out: str | Path) -> Any:
     for f in files:
         try:
             tables.append(pq.read_table(f))
-        except (OSError, pa.ArrowException) as exc:
+        except (OSError, ValueError, pa.ArrowException) as exc:
             raise OutputError(f"{f}: not a readable Parquet part ({exc})") from exc
     try:
         table = pa.concat_tables(tables)
@@ -312,7 +312,7 @@ def _check_part(spec: SweepSpec, path: Path, index: int, law: str) -> bool:
     try:
         table = pq.read_table(path)
         rows = table.select(list(KEY)).to_pylist()
-    except (OSError, pa.ArrowException, KeyError):
+    except (OSError, ValueError, pa.ArrowException, KeyError):  # ValueError: bad UTF-8 too
         return False
     if rows != [{"spec_hash": spec.hash, "sample": index, "law": law}]:
         found = rows[0] if len(rows) == 1 else f"{len(rows)} rows"

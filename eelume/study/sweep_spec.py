@@ -122,11 +122,22 @@ class SweepSpec:
         grids = [p.grid for p in self.parameters if p.grid is not None]
         return list(itertools.product(*grids)) if grids else [()]
 
+    def _grid_point(self, index: int) -> tuple[float, ...]:
+        """Entry ``index mod G`` of :attr:`grid_points`, without building the product (the
+        first parameter varies slowest)."""
+        grids = [p.grid for p in self.parameters if p.grid is not None]
+        rest = index % math.prod(len(g) for g in grids)
+        point = []
+        for g in reversed(grids):
+            rest, i = divmod(rest, len(g))
+            point.append(g[i])
+        return tuple(reversed(point))
+
     def values(self, index: int) -> dict[str, float]:
         """The parameter values of sample ``index`` (module doc: deterministic)."""
         if not 0 <= index < self.samples:
             raise ScenarioError(f"{self.source}: sample {index} outside [0, {self.samples})")
-        point = iter(self.grid_points[index % len(self.grid_points)])
+        point = iter(self._grid_point(index))
         rng = np.random.default_rng([self.seed, index])
         out = {}
         for p in self.parameters:
@@ -260,7 +271,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         r.get(doc, "description", str)
     scenario = r.get(doc, "scenario", str) if "scenario" in doc else "paper"
     scenario_path = (
-        DEFAULT_SCENARIO if scenario == "paper" else (r.path.parent / scenario).resolve()
+        DEFAULT_SCENARIO if scenario == "paper" else r.file_path(doc, "scenario", "scenario")
     )
     if not scenario_path.is_file():
         raise r.fail(f"key 'scenario': no scenario file at {scenario_path}")
@@ -288,6 +299,10 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         if p.path in fixed:
             raise r.fail(f"{p.path!r} is both in [set] and in [parameters]")
     n_grid = math.prod(len(p.grid) for p in parameters if p.grid is not None)
+    if n_grid > MAX_SAMPLES:
+        raise r.fail(
+            f"the grids of [parameters] have {n_grid} points together, more than {MAX_SAMPLES}"
+        )
     random = any(p.distribution is not None for p in parameters)
     if "samples" in doc:
         samples = r.get(doc, "samples", int)
