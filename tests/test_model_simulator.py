@@ -178,7 +178,7 @@ def test_divergence_carries_the_partial_result() -> None:
 
 
 def test_a_run_whose_logs_do_not_fit_is_refused_before_allocating() -> None:
-    import time
+    import tracemalloc
 
     from eelume.errors import ParameterError
     from eelume.model import VehicleModel
@@ -186,10 +186,14 @@ def test_a_run_whose_logs_do_not_fit_is_refused_before_allocating() -> None:
 
     plant = VehicleModel.eelume(backend="numpy")
     sim = Simulator(plant, None, dt=1e-3, actuation="direct")
-    start = time.perf_counter()
-    with pytest.raises(ParameterError, match=r"would need 6\.54e\+05 GiB .*max_log_bytes"):
-        sim.run(plant.neutral(), np.zeros(plant.nv), 1e9)  # 1e12 steps
-    assert time.perf_counter() - start < 1.0
+    tracemalloc.start()
+    try:
+        with pytest.raises(ParameterError, match=r"would need 6\.54e\+05 GiB .*max_log_bytes"):
+            sim.run(plant.neutral(), np.zeros(plant.nv), 1e9)  # 1e12 steps
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6  # nothing of the logs' size was allocated (NumPy reports to tracemalloc)
 
     class Chatty:  # 80 kB of diagnostics per sample
         def command(self, t, q, v):

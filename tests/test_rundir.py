@@ -86,10 +86,16 @@ def test_an_interrupted_run_leaves_the_previous_run_intact(complete_run, tmp_pat
     assert verify(out) == [] and not list(tmp_path.glob(".paper.*"))
 
 
-def test_bad_output_paths_fail_before_simulating(tmp_path, capsys):
+def test_bad_output_paths_fail_before_simulating(tmp_path, capsys, monkeypatch):
+    import eelume.study.paper as paper
+
+    def simulate(*args, **kwargs):
+        raise AssertionError("a run was simulated")
+
+    monkeypatch.setattr(paper, "_parallel", simulate)
+    monkeypatch.setattr(paper, "_run_job", simulate)
     a_file = tmp_path / "file"
     a_file.write_text("x")
-    start = time.perf_counter()
     assert main(["paper", *SHORT, "--out", str(a_file)]) == 2
     assert "is a file, not a directory" in capsys.readouterr().err
     assert main(["paper", *SHORT, "--out", str(a_file / "sub")]) == 2
@@ -100,7 +106,6 @@ def test_bad_output_paths_fail_before_simulating(tmp_path, capsys):
     assert main(["paper", *SHORT, "--out", str(foreign)]) == 2
     assert "is no run directory of eelume paper" in capsys.readouterr().err
     assert (foreign / "thesis.tex").read_text() == "x"
-    assert time.perf_counter() - start < 5.0  # nothing was simulated
 
 
 def test_a_second_run_into_the_same_directory_is_refused(tmp_path):
