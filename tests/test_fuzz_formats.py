@@ -215,15 +215,27 @@ def test_fuzz_urdf_import(data: bytes) -> None:
     assert result is None or result.density > 0
 
 
-SCENARIO = (SCENARIOS / "paper.toml").read_text(encoding="utf-8")
+SCENARIO_FILES = {
+    name: (SCENARIOS / name).read_text(encoding="utf-8")
+    for name in ("paper.toml", "wall_contact.toml", "docking.toml")
+}
 
 
 @FUZZ
-@given(_mutated(SCENARIO))
+@given(st.sampled_from(sorted(SCENARIO_FILES)).flatmap(lambda n: _mutated(SCENARIO_FILES[n])))
 def test_fuzz_scenario(data: bytes) -> None:
+    """The paper's format and its [interaction] studies (wall contact, docking)."""
+    from eelume.study.docking import load_docking
+    from eelume.study.interaction import load_interaction
     from eelume.study.scenario import load_scenario
 
-    sc = _read_or_refuse(data, "scenario.toml", load_scenario)
+    def read(path: Path) -> Any:
+        sc = load_scenario(path)
+        load_interaction(path)
+        load_docking(path)
+        return sc
+
+    sc = _read_or_refuse(data, "scenario.toml", read)
     assert sc is None or (sc.duration > 0 and sc.dt > 0 and len(set(sc.laws)) == len(sc.laws))
 
 

@@ -617,3 +617,16 @@ def test_a_part_with_bytes_that_are_no_utf8_is_recomputed(tmp_path):
     said: list[str] = []
     assert sweep._prepare(spec, out, said.append) == set()
     assert said and "recomputed" in said[0]
+
+
+def test_a_task_order_of_other_types_is_a_scenario_error(tmp_path):
+    from eelume.errors import ScenarioError
+    from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+
+    text = DEFAULT_SCENARIO.read_text(encoding="utf-8")
+    start = text.index("order = ")
+    end = text.index("\n", start)
+    path = tmp_path / "s.toml"
+    path.write_text(text[:start] + 'order = [["ee_position"], "joints", 1.0]' + text[end:])
+    with pytest.raises(ScenarioError, match="'tasks.order' must be a permutation"):
+        load_scenario(path)

@@ -304,7 +304,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     tasks_t = r.table(doc, "tasks")
     r.no_unknown(tasks_t, {"order", "end_effector_frame"}, "tasks")
     order = tuple(r.get(tasks_t, "order", list, "tasks.order"))
-    if sorted(order) != sorted(TASKS):
+    if not all(isinstance(task, str) for task in order) or sorted(order) != sorted(TASKS):
         raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
     ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
 
