@@ -37,6 +37,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "eelume.symbolic_linalg",
             "eelume.toml_reader",
             "eelume.ops",
+            "eelume.outputs",
             "eelume.urdf",
         ),
     ),

@@ -40,6 +40,7 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "example_robot_data": ("example-robot-data-loaders",),
     "yourdfpy": ("yourdfpy",),
     "meshcat": ("meshcat",),
+    "zmq": ("pyzmq",),
     "umsgpack": ("u-msgpack-python",),
     "matplotlib": ("matplotlib",),
     "IPython": ("ipython",),
