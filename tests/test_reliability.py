@@ -630,3 +630,51 @@ def test_a_task_order_of_other_types_is_a_scenario_error(tmp_path):
     path.write_text(text[:start] + 'order = [["ee_position"], "joints", 1.0]' + text[end:])
     with pytest.raises(ScenarioError, match="'tasks.order' must be a permutation"):
         load_scenario(path)
+
+
+# ----------------------------------------------------------------------------- every subcommand
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["paper", "--dt", "nan"],
+        ["paper", "--duration", "-1"],
+        ["paper", "--scenario", "{missing}"],
+        ["paper", "--scenario", "{dir}"],
+        ["run", "{missing}"],
+        ["run", "{dir}"],
+        ["run", "{binary}"],
+        ["check", "{missing}"],
+        ["check", "eelume", "{missing}"],
+        ["check", "{binary}"],
+        ["import-uuv", "{missing}", "-o", "{dir}/o.toml"],
+        ["import-uuv", "{dir}", "-o", "{dir}/o.toml"],
+        ["import-uuv", "{binary}", "-o", "{dir}/o.toml"],
+        ["replay", "{missing}"],
+        ["replay", "{dir}", "--html", "{dir}/x.html"],
+        ["replay", "{binary}", "--html", "{dir}/x.html"],
+        ["sweep", "{missing}"],
+        ["sweep", "{dir}"],
+        ["sweep", "{binary}", "--out", "{dir}/s"],
+        ["sweep", "{deep}", "--out", "{dir}/s"],
+        ["bench", "--compare", "{binary}", "{binary}"],
+    ],
+)
+def test_no_subcommand_prints_an_unexpected_error(tmp_path, capsys, argv):
+    (tmp_path / "d").mkdir()
+    (tmp_path / "b.toml").write_bytes(b"\x00\xff" * 64)
+    (tmp_path / "deep.toml").write_text("x = " + "[" * 5000 + "]" * 5000)
+    names = {
+        "missing": tmp_path / "missing.toml",
+        "dir": tmp_path / "d",
+        "binary": tmp_path / "b.toml",
+        "deep": tmp_path / "deep.toml",
+    }
+    args = [a.format(**names) for a in argv]
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse: a value of the wrong type
+        code = exc.code
+    assert code == (1 if args[0] == "check" else 2), args  # check: a model that fails "load"
+    err = _one_line(capsys)
+    assert err.startswith(("eelume", "usage:")), err
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == []  # nothing written
