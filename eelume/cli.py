@@ -177,6 +177,10 @@ def _replay(args: argparse.Namespace) -> int:
     from eelume.viz.viewer import replay
 
     result = Path(args.result)
+    if args.html and (args.host is not None or args.zmq_url is not None):
+        raise ParameterError("--host and --zmq-url are for a live replay: --html starts no server")
+    if args.zmq_url is not None and args.host is not None:
+        raise ParameterError("--host is the address of the server replay starts: no --zmq-url")
     if args.html:  # never the result itself (any link to it), never into a finished run
         check_output(args.html, inputs=[result], option="--html", create_parents=True)
     if (result.parent / MANIFEST).is_file() or (result.parent / "metrics.json").is_file():
@@ -185,8 +189,6 @@ def _replay(args: argparse.Namespace) -> int:
     if args.html:
         print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
         return 0
-    if args.zmq_url is not None and args.host is not None:
-        raise ParameterError("--host is the address of the server replay starts: no --zmq-url")
     host = {} if args.host is None else {"host": args.host}
     viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open, **host)
     print(f"meshcat replay of {args.result} at {viewer.url()}; Ctrl-C to stop", file=sys.stderr)

@@ -678,3 +678,20 @@ def test_no_subcommand_prints_an_unexpected_error(tmp_path, capsys, argv):
     err = _one_line(capsys)
     assert err.startswith(("eelume", "usage:")), err
     assert sorted(p.name for p in (tmp_path / "d").iterdir()) == []  # nothing written
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--html", "{out}", "--host", "0.0.0.0"], "--html starts no server"),
+        (["--zmq-url", "tcp://127.0.0.1:6000", "--host", "0.0.0.0"], "no --zmq-url"),
+    ],
+)
+def test_replay_server_options_that_do_not_apply_are_refused(
+    model, tmp_path, capsys, extra, needle
+):
+    npz = small_result(model).save(tmp_path / "x.npz")
+    args = [a.format(out=tmp_path / "x.html") for a in extra]
+    assert main(["replay", str(npz), *args]) == 2
+    _one_line(capsys, needle)
+    assert not (tmp_path / "x.html").exists()
