@@ -695,3 +695,10 @@ def test_replay_server_options_that_do_not_apply_are_refused(
     assert main(["replay", str(npz), *args]) == 2
     _one_line(capsys, needle)
     assert not (tmp_path / "x.html").exists()
+
+
+def test_bench_json_is_refused_in_a_finished_run_before_benchmarking(tmp_path, capsys):
+    (tmp_path / "manifest.json").write_text("{}")
+    assert main(["bench", "--json", str(tmp_path / "bench.json")]) == 2
+    _one_line(capsys, "--json", "finished run directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]

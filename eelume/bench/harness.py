@@ -75,6 +75,7 @@ import numpy as np
 import pinocchio as pin
 
 from eelume.errors import EelumeError, OutputError, ParameterError
+from eelume.outputs import check_output
 
 __all__ = ["compare", "main", "run_benchmarks", "stats"]
 
@@ -866,7 +867,8 @@ def _load_run(path: Path) -> dict:
 
 
 def _check_writable(path: Path) -> None:
-    """OutputError unless ``path`` can be written (its directory created if need be)."""
+    """OutputError unless ``path`` can be written (its directory created if need be) and lies
+    outside a finished run directory (:func:`eelume.outputs.check_output`)."""
     if path.is_dir():
         raise OutputError(f"--json {path}: is a directory")
     try:
@@ -876,6 +878,7 @@ def _check_writable(path: Path) -> None:
         probe.unlink()
     except OSError as exc:
         raise OutputError(f"--json {path}: cannot be written ({exc})") from exc
+    check_output(path, option="--json")  # never into a finished run or sweep directory
 
 
 if __name__ == "__main__":  # pragma: no cover
