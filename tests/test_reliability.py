@@ -702,3 +702,15 @@ def test_bench_json_is_refused_in_a_finished_run_before_benchmarking(tmp_path, c
     assert main(["bench", "--json", str(tmp_path / "bench.json")]) == 2
     _one_line(capsys, "--json", "finished run directory")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]
+
+
+def test_an_integer_beyond_the_float_range_in_a_stack_file_is_named(tmp_path):
+    from eelume.errors import ScenarioError
+    from eelume.study.general import load_stack_scenario
+
+    old = "offsets_m = [[0.0, 0.0, 0.0], [0.0, 0.15, 0.0]]"
+    assert old in STACK
+    path = tmp_path / "stack.toml"
+    path.write_text(STACK.replace(old, f"offsets_m = [[0.0, 0.0, 0.0], [0.0, 1{'0' * 400}, 0.0]]"))
+    with pytest.raises(ScenarioError, match=r"stack.task\[1\].offsets_m' must be rows of 3"):
+        load_stack_scenario(path)

@@ -262,7 +262,7 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
 def _rows(r: TomlReader, rows: list, n: int, key: str) -> np.ndarray:
     try:
         arr = np.array(rows, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise r.fail(f"key '{key}' must be rows of {n} numbers ({exc})") from exc
     if arr.ndim != 2 or arr.shape[1] != n or not np.all(np.isfinite(arr)):
         raise r.fail(f"key '{key}' must be rows of {n} finite numbers, got shape {arr.shape}")
