@@ -22,7 +22,13 @@ Nothing is lost (the output directory, :func:`run_sweep`):
   of a remote cluster need the directory on a shared file system).
 
 Re-running the same command resumes: a row whose key (spec hash, sample index, law) is present
-is not recomputed. A sample that raises or diverges is a row with its message, never dropped.
+is not recomputed; a part that does not read (truncated, garbage) is removed and computed again,
+and the log says so; a part that holds another row, or a file in ``parts/`` that is no part of
+this sweep, is an OutputError naming the file. The directory is locked while a sweep runs
+(:class:`~eelume.study.rundir.DirectoryLock`, as ``eelume paper`` locks its run directory): a
+second sweep into it is refused. The local cluster (its scheduler, workers and dashboard)
+listens on 127.0.0.1 only unless ``dashboard=`` opens the dashboard. A sample that raises or
+diverges is a row with its message, never dropped.
 A worker that is lost takes its running task with it; the scheduler gives it to another worker
 (Dask's ``allowed-failures``). Deterministic: a row depends only on the spec, the sample index
 and the law (the scenario's seeds; no shared state), so 1 worker, 2 workers and an in-process
