@@ -8,8 +8,8 @@
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
 * ``eelume run SCENARIO``: any scenario; a paper-format file runs as ``eelume paper``, a file
   with a ``[stack]`` table runs its own robot and task stack (eelume.study.general);
-* ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N]``: a Monte-Carlo
-  sweep on Dask (exit code 1 when some samples failed or diverged).
+* ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
+  HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
 """
 
 from __future__ import annotations
@@ -185,20 +185,25 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from eelume.errors import OutputError
+    from eelume.outputs import check_output
     from eelume.study.rundir import MANIFEST, verify
     from eelume.viz.viewer import replay
 
     result = Path(args.result)
-    if args.html and Path(args.html).resolve() == result.resolve():
-        raise OutputError(f"--html {args.html}: is the result file itself; choose another path")
+    if args.html and (args.host is not None or args.zmq_url is not None):
+        raise ParameterError("--host and --zmq-url are for a live replay: --html starts no server")
+    if args.zmq_url is not None and args.host is not None:
+        raise ParameterError("--host is the address of the server replay starts: no --zmq-url")
+    if args.html:  # never the result itself (any link to it), never into a finished run
+        check_output(args.html, inputs=[result], option="--html", create_parents=True)
     if (result.parent / MANIFEST).is_file() or (result.parent / "metrics.json").is_file():
         for problem in verify(result.parent):  # a run directory of eelume paper
             print(f"eelume replay: warning: {problem}", file=sys.stderr)
     if args.html:
         print(f"wrote {replay(Path(args.result), html=Path(args.html))}")
         return 0
-    viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open)
+    host = {} if args.host is None else {"host": args.host}
+    viewer = replay(Path(args.result), zmq_url=args.zmq_url, open=args.open, **host)
     print(f"meshcat replay of {args.result} at {viewer.url()}; Ctrl-C to stop", file=sys.stderr)
     try:
         viewer.serve_forever()
@@ -215,7 +220,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
     spec = load_sweep_spec(args.spec)
     out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
-    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
+    dashboard = {} if args.dashboard is None else {"dashboard": args.dashboard}
+    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, **dashboard)
     print(
         f"eelume sweep: {out}: {s.ok} ok, {s.diverged} diverged, {s.failed} failed of "
         f"{s.total} runs ({s.computed} computed now, {s.skipped} already there) in "
@@ -248,26 +254,44 @@ def _info(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import math
 
-    from eelume.model.doctor import check_model
+    from eelume.errors import ModelFileError
+    from eelume.model.doctor import MAX_SAMPLES, check_model
 
     pose = None
     if args.pose is not None:
         try:
-            pose = [math.radians(float(x)) for x in args.pose.split(",") if x.strip()]
+            degrees = [float(x) for x in args.pose.split(",") if x.strip()]
         except ValueError as exc:
             raise ParameterError(
                 f"--pose must be comma-separated joint angles in degrees: {exc}"
             ) from exc
-    if args.samples < 1:
-        raise ParameterError(f"--samples must be a positive integer, got {args.samples}")
-    report = check_model(
-        args.robot,
-        args.sidecar,
-        pose=pose,
-        samples=args.samples,
-        seed=args.seed,
-        buoyancy_tolerance=args.buoyancy_tolerance,
-    )
+        if not all(math.isfinite(x) for x in degrees):
+            raise ParameterError(f"--pose: joint angles must be finite degrees, got {args.pose!r}")
+        pose = [math.radians(x) for x in degrees]
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        raise ParameterError(
+            f"--samples must be an integer in [1, {MAX_SAMPLES}], got {args.samples}"
+        )
+    if args.seed < 0:
+        raise ParameterError(f"--seed must be an integer >= 0, got {args.seed}")
+    if not args.buoyancy_tolerance >= 0:  # NaN too
+        raise ParameterError(
+            f"--buoyancy-tolerance must be a number >= 0 (the largest accepted |B/W - 1|), got "
+            f"{args.buoyancy_tolerance}"
+        )
+    try:
+        report = check_model(
+            args.robot,
+            args.sidecar,
+            pose=pose,
+            samples=args.samples,
+            seed=args.seed,
+            buoyancy_tolerance=args.buoyancy_tolerance,
+        )
+    except (ParameterError, ModelFileError) as exc:
+        if str(exc).startswith("pose: "):  # the angles do not fit the model: name the option
+            raise ParameterError(f"--pose {args.pose}: {str(exc)[6:]}") from exc
+        raise
     print(report.table())
     for failure in report.failures:
         print(f"eelume check: FAIL {failure.name}: {failure.reason}", file=sys.stderr)
@@ -410,6 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
+    r.add_argument(
+        "--host",
+        help="address the started meshcat server's web page listens on (default 127.0.0.1: "
+        "this machine only; 0.0.0.0 opens it to the network)",
+    )
     r.set_defaults(func=_replay)
     # `eelume bench ...` is handed to eelume.bench.harness.main whole (see main below)
     sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
@@ -418,6 +447,12 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", help="output directory (default results/sweeps/<name>)")
     w.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://host:8786)")
     w.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    w.add_argument(
+        "--dashboard",
+        metavar="HOST:PORT",
+        help="where the local cluster's Dask dashboard listens (default 127.0.0.1, any free "
+        "port: this machine only; 0.0.0.0:8787 opens it to the network)",
+    )
     w.set_defaults(func=_sweep)
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)

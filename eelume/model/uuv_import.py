@@ -79,10 +79,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eelume.errors import ModelFileError, OutputError, ParameterError
+from eelume.errors import ModelFileError, ParameterError
 from eelume.model.hydro_params import LinkHydrodynamics, MatrixDrag
 from eelume.model.sidecar_writer import MatrixLink, sidecar_toml
 from eelume.model.uuv_xacro import expand_xacro, is_xacro, prepare_urdf
+from eelume.outputs import check_output, write_text_atomic
 
 __all__ = ["DEFAULT_THRUST_LIMIT", "NED_FLIP", "UuvImport", "import_uuv", "read_uuv"]
 
@@ -298,10 +299,13 @@ def import_uuv(
     symmetry_tolerance: float = SYMMETRY_TOLERANCE,
 ) -> UuvImport:
     """:func:`read_uuv` and write the sidecar to ``out`` (written whole: a temporary file
-    renamed); returns what was imported. When the source needed preparing
-    (``UuvImport.urdf_text``), the prepared URDF is written to ``urdf_out`` (default: beside
-    ``out``, ``NAME.urdf`` for ``NAME.hydro.toml``; ``NAME.imported.urdf`` if that is the
-    source itself) and the sidecar names it; the source is never written."""
+    renamed); returns what was imported. Every output is checked first
+    (:func:`eelume.outputs.check_output`: never an input file, never in a finished run
+    directory, its directory must exist): OutputError otherwise. When the source needed
+    preparing (``UuvImport.urdf_text``), the prepared URDF is written to ``urdf_out``
+    (default: beside ``out``, ``NAME.urdf`` for ``NAME.hydro.toml``; ``NAME.imported.urdf`` if
+    that is the source itself) and the sidecar names it; the source is never written."""
+    out = check_output(out, inputs=[path], option="-o")
     result = read_uuv(
         path,
         package_paths=package_paths,
@@ -309,16 +313,12 @@ def import_uuv(
         default_thrust_limit=default_thrust_limit,
         symmetry_tolerance=symmetry_tolerance,
     )
-    out = Path(out)
     if result.urdf_text is not None:
         target = Path(urdf_out) if urdf_out is not None else _urdf_beside(out, result.source)
-        if target.resolve() == result.source.resolve():
-            raise ModelFileError(
-                f"{target}: is the source description; give another file for the prepared URDF"
-            )
-        _write_whole(target, result.urdf_text)
+        target = check_output(target, inputs=[path, out], option="--urdf")
+        write_text_atomic(target, result.urdf_text)
         result.urdf = target
-    _write_whole(out, result.toml())
+    write_text_atomic(out, result.toml())
     return result
 
 
@@ -328,15 +328,6 @@ def _urdf_beside(out: Path, source: Path) -> Path:
     if target.resolve() == source.resolve():
         target = out.with_name(stem + ".imported.urdf")
     return target
-
-
-def _write_whole(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot be written ({exc.strerror or exc})") from exc
 
 
 def _inertials(root: ET.Element) -> dict[str, tuple[float, np.ndarray]]:

@@ -150,10 +150,10 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     r.no_unknown(robot_t, {"urdf", "sidecar"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
     if robot not in NAMED_ROBOTS:
-        robot = str((r.path.parent / robot).resolve())
+        robot = str(r.file_path(robot_t, "urdf", "robot.urdf"))
     sidecar = None
     if "sidecar" in robot_t:
-        sidecar = str((r.path.parent / r.get(robot_t, "sidecar", str, "robot.sidecar")).resolve())
+        sidecar = str(r.file_path(robot_t, "sidecar", "robot.sidecar"))
 
     sim = r.table(doc, "simulation")
     r.no_unknown(
@@ -218,6 +218,8 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         frame = ""
         if kind.startswith("frame_"):
             frame = r.get(e, "frame", str, f"{where}.frame")
+            if not frame:
+                raise r.fail(f"key '{where}.frame' must name a frame of the robot, got ''")
         elif "frame" in e:
             raise r.fail(f"key '{where}.frame': a {kind} task has no frame")
         joints: tuple[str, ...] = ()
@@ -241,7 +243,10 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         if ("times_s" in e) != (unit in e):
             raise r.fail(f"{where}: give both 'times_s' and '{unit}' (or neither: hold)")
         if "times_s" in e:
-            times = tuple(r.vector(e, "times_s", len(e["times_s"]), f"{where}.times_s"))
+            n_times = len(r.get(e, "times_s", list, f"{where}.times_s"))
+            times = tuple(r.vector(e, "times_s", n_times, f"{where}.times_s"))
+            if not times:
+                raise r.fail(f"key '{where}.times_s' must list at least one time [s]")
             rows = r.get(e, unit, list, f"{where}.{unit}")
             if len(rows) != len(times):
                 raise r.fail(f"key '{where}.{unit}' needs one row per time ({len(times)})")
@@ -257,7 +262,7 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
 def _rows(r: TomlReader, rows: list, n: int, key: str) -> np.ndarray:
     try:
         arr = np.array(rows, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise r.fail(f"key '{key}' must be rows of {n} numbers ({exc})") from exc
     if arr.ndim != 2 or arr.shape[1] != n or not np.all(np.isfinite(arr)):
         raise r.fail(f"key '{key}' must be rows of {n} finite numbers, got shape {arr.shape}")
@@ -288,6 +293,11 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
     if not plant.floating:
         raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
+    if sc.joints.shape != (plant.nv - 6,):
+        raise ScenarioError(
+            f"{sc.source}: key 'reference_configuration.joints_deg' gives {sc.joints.size} "
+            f"joint angles, robot {plant.name!r} has {plant.nv - 6} joints"
+        )
     q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
     model = plant.model
     data = model.createData()

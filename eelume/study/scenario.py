@@ -253,7 +253,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     r.no_unknown(robot_t, {"urdf"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
     if robot != "eelume":
-        urdf = (r.path.parent / robot).resolve()
+        urdf = r.file_path(robot_t, "urdf", "robot.urdf")
         if not urdf.is_file():
             raise r.fail(f"key 'robot.urdf': no URDF file at {urdf}")
         robot = str(urdf)
@@ -304,7 +304,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     tasks_t = r.table(doc, "tasks")
     r.no_unknown(tasks_t, {"order", "end_effector_frame"}, "tasks")
     order = tuple(r.get(tasks_t, "order", list, "tasks.order"))
-    if sorted(order) != sorted(TASKS):
+    if not all(isinstance(task, str) for task in order) or sorted(order) != sorted(TASKS):
         raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
     ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
 
@@ -434,8 +434,11 @@ def parse_control(r: TomlReader, doc: dict) -> dict[str, Any]:
     ctrl = r.table(doc, "controller")
     r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
     laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
-    if not laws or any(law not in LAWS for law in laws):
+    if not laws or any(not isinstance(law, str) or law not in LAWS for law in laws):
         raise r.fail(f"key 'controller.laws' must list laws from {list(LAWS)}, got {list(laws)}")
+    twice = sorted({law for law in laws if laws.count(law) > 1})
+    if twice:
+        raise r.fail(f"key 'controller.laws': law(s) {twice} given more than once")
     feedforward = r.get(ctrl, "feedforward", str, "controller.feedforward")
     if feedforward not in ("desired", "off"):
         raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")

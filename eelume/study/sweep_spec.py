@@ -4,7 +4,7 @@ many samples (issue 13, item 2). :mod:`eelume.study.sweep` runs them.
 ::
 
     format = "eelume-sweep/1"
-    name = "robustness"
+    name = "robustness"         # an identifier: the default output is results/sweeps/<name>
     scenario = "paper"          # the built-in paper scenario, or a path (relative to this file)
     laws = ["impedance", "sliding", "sliding_mode"]   # optional: default the scenario's laws
     samples = 24                # optional with grids only (default: the grid's size)
@@ -61,6 +61,7 @@ DISTRIBUTIONS: dict[str, tuple[str, str]] = {
     "log_uniform": ("low", "high"),
 }
 MAX_SAMPLES = 1_000_000
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\[(\d+|:)\])?$")
 
 
@@ -121,11 +122,22 @@ class SweepSpec:
         grids = [p.grid for p in self.parameters if p.grid is not None]
         return list(itertools.product(*grids)) if grids else [()]
 
+    def _grid_point(self, index: int) -> tuple[float, ...]:
+        """Entry ``index mod G`` of :attr:`grid_points`, without building the product (the
+        first parameter varies slowest)."""
+        grids = [p.grid for p in self.parameters if p.grid is not None]
+        rest = index % math.prod(len(g) for g in grids)
+        point = []
+        for g in reversed(grids):
+            rest, i = divmod(rest, len(g))
+            point.append(g[i])
+        return tuple(reversed(point))
+
     def values(self, index: int) -> dict[str, float]:
         """The parameter values of sample ``index`` (module doc: deterministic)."""
         if not 0 <= index < self.samples:
             raise ScenarioError(f"{self.source}: sample {index} outside [0, {self.samples})")
-        point = iter(self.grid_points[index % len(self.grid_points)])
+        point = iter(self._grid_point(index))
         rng = np.random.default_rng([self.seed, index])
         out = {}
         for p in self.parameters:
@@ -250,18 +262,27 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
     name = r.get(doc, "name", str)
+    if not _NAME.fullmatch(name):
+        raise r.fail(
+            f"key 'name' must be an identifier (letters, digits, '_' and '-', starting with a "
+            f"letter or '_', at most 64 characters; it names results/sweeps/<name>), got {name!r}"
+        )
     if "description" in doc:
         r.get(doc, "description", str)
     scenario = r.get(doc, "scenario", str) if "scenario" in doc else "paper"
     scenario_path = (
-        DEFAULT_SCENARIO if scenario == "paper" else (r.path.parent / scenario).resolve()
+        DEFAULT_SCENARIO if scenario == "paper" else r.file_path(doc, "scenario", "scenario")
     )
     if not scenario_path.is_file():
         raise r.fail(f"key 'scenario': no scenario file at {scenario_path}")
     laws: tuple[str, ...] | None = None
     if "laws" in doc:
         laws = tuple(r.get(doc, "laws", list))
-        if not laws or any(law not in LAWS for law in laws) or len(set(laws)) != len(laws):
+        if (
+            not laws
+            or any(not isinstance(law, str) or law not in LAWS for law in laws)
+            or len(set(laws)) != len(laws)
+        ):
             raise r.fail(f"key 'laws' must list distinct laws from {list(LAWS)}, got {list(laws)}")
     seed = r.get(doc, "seed", int) if "seed" in doc else 0
     if isinstance(seed, bool) or seed < 0:
@@ -278,6 +299,10 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         if p.path in fixed:
             raise r.fail(f"{p.path!r} is both in [set] and in [parameters]")
     n_grid = math.prod(len(p.grid) for p in parameters if p.grid is not None)
+    if n_grid > MAX_SAMPLES:
+        raise r.fail(
+            f"the grids of [parameters] have {n_grid} points together, more than {MAX_SAMPLES}"
+        )
     random = any(p.distribution is not None for p in parameters)
     if "samples" in doc:
         samples = r.get(doc, "samples", int)

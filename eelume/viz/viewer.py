@@ -34,6 +34,7 @@ import html as html_lib
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -48,10 +49,19 @@ from meshcat.animation import Animation, AnimationClip, AnimationTrack
 from meshcat.servers.tree import SceneTree, find_node, walk
 from pinocchio.visualize import MeshcatVisualizer
 
-from eelume.errors import EelumeError, ResultFileError, ShapeError, StateError
+from eelume.errors import (
+    EelumeError,
+    OutputError,
+    ResultFileError,
+    ServerError,
+    ShapeError,
+    StateError,
+)
 from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
+from eelume.outputs import check_output, write_text_atomic
 from eelume.sim.result import SimulationResult
+from eelume.viz.meshcat_server import LOOPBACK
 
 __all__ = [
     "ARROW_SCALE",
@@ -500,14 +510,16 @@ class RobotViewer:
         *,
         zmq_url: str | None = None,
         open: bool = False,
+        host: str = LOOPBACK,
         **kw,
     ) -> RobotViewer:
         """A viewer mirrored to a meshcat server for a live browser tab: ``zmq_url`` of a running
-        ``meshcat-server``, or None to start a local one (127.0.0.1, killed by :meth:`close` or at
-        exit). ``open``: open the page in the default browser. The scene stays exportable."""
-        window = meshcat.visualizer.ViewerWindow(
-            zmq_url=zmq_url, start_server=zmq_url is None, server_args=[]
-        )
+        ``meshcat-server`` (ServerError if it is no ``tcp://HOST:PORT`` or no server answers
+        within :data:`ZMQ_TIMEOUT`), or None to start a local one
+        (:mod:`eelume.viz.meshcat_server`: its web page on ``host``, default 127.0.0.1, this
+        machine only; killed by :meth:`close` or at exit). ``open``: open the page in the
+        default browser. The scene stays exportable."""
+        window = _window(zmq_url, host)
         try:
             viewer = cls(model, window=window, **kw)
         except BaseException:
@@ -843,13 +855,15 @@ class RobotViewer:
         return self.recorder.static_html(title or self.name, note=self.replay_note)
 
     def save_html(self, path: str | Path, title: str | None = None) -> Path:
-        """Write :meth:`html` to ``path`` (parents created); returns the path."""
-        path = Path(path)
-        if path.is_dir():
-            raise VisualizationError(f"HTML output {path} is a directory; give a file name")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.html(title), encoding="utf-8")
-        return path
+        """Write :meth:`html` to ``path`` (parents created; written whole, a temporary file
+        renamed); returns the path. OutputError for a path that
+        :func:`eelume.outputs.check_output` refuses (a directory, a file of a finished run)."""
+        path = check_output(path, option="HTML output", create_parents=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"HTML output {path}: cannot create {path.parent}: {exc}") from exc
+        return write_text_atomic(path, self.html(title))
 
     def show(self, height: int = 420):
         """Inline display in Jupyter: the static page in an iframe (works without a server)."""
@@ -861,6 +875,50 @@ class RobotViewer:
             f'overflow: hidden"><iframe srcdoc="{doc}" style="width: 100%; height: 100%; '
             'border: none"></iframe></div>'
         )
+
+
+#: Seconds to wait for a meshcat server given by ``zmq_url`` to answer.
+ZMQ_TIMEOUT = 5.0
+_ZMQ_URL = re.compile(r"tcp://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):\d{1,5}")
+
+
+def _window(zmq_url: str | None, host: str) -> Any:
+    """A meshcat ViewerWindow: of the server at ``zmq_url`` (checked to answer), or of a
+    server started here with its web page on ``host``."""
+    import zmq
+
+    from eelume.viz import meshcat_server
+
+    window = meshcat.visualizer.ViewerWindow.__new__(meshcat.visualizer.ViewerWindow)
+    if zmq_url is None:
+        try:
+            window.server_proc, window.zmq_url, window.web_url = meshcat_server.start(host)
+        except RuntimeError as exc:
+            raise ServerError(f"--host {host}: {exc}") from exc
+    else:
+        if not _ZMQ_URL.fullmatch(zmq_url):
+            raise ServerError(
+                f"--zmq-url must be the ZMQ address of a meshcat server, tcp://HOST:PORT (e.g. "
+                f"tcp://127.0.0.1:6000), got {zmq_url!r}"
+            )
+        probe = window.context.socket(zmq.REQ)
+        probe.setsockopt(zmq.LINGER, 0)
+        try:
+            probe.connect(zmq_url)
+            probe.send(b"url")
+            if not probe.poll(int(ZMQ_TIMEOUT * 1000)):
+                raise ServerError(
+                    f"--zmq-url {zmq_url}: no meshcat server answers there within "
+                    f"{ZMQ_TIMEOUT:g} s (start one with meshcat-server, or omit --zmq-url)"
+                )
+            window.web_url = probe.recv().decode("utf-8", "replace")
+        except zmq.ZMQError as exc:
+            raise ServerError(f"--zmq-url {zmq_url}: {exc}") from exc
+        finally:
+            probe.close(linger=0)
+        window.server_proc, window.zmq_url = None, zmq_url
+    window.connect_zmq()
+    return window
 
 
 def _close_window(window: Any) -> None:
@@ -969,6 +1027,25 @@ def open_viewer(
 
 
 # ----------------------------------------------------------------------------- replay
+#: Largest |norm - 1| of a quaternion (or (cos, sin) pair) in a replayed configuration.
+REPLAY_NORM_TOLERANCE = 1e-3
+
+
+def _unit_norm_columns(model: pin.Model) -> list[tuple[str, slice]]:
+    """The configuration entries of ``model`` that have unit norm: the quaternions of
+    free-flyer and spherical joints, the (cos, sin) of continuous joints."""
+    out = []
+    for j in range(1, model.njoints):
+        kind, i = model.joints[j].shortname(), model.idx_qs[j]
+        if kind == "JointModelFreeFlyer":
+            out.append((model.names[j], slice(i + 3, i + 7)))
+        elif kind == "JointModelSpherical":
+            out.append((model.names[j], slice(i, i + 4)))
+        elif kind.startswith("JointModelRUB"):
+            out.append((model.names[j], slice(i, i + 2)))
+    return out
+
+
 def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel | pin.Model:
     if model is not None:
         return model
@@ -988,6 +1065,7 @@ def replay(
     html: str | Path,
     zmq_url: str | None = ...,
     open: bool = ...,
+    host: str = ...,
     fps: float | None = ...,
     model: VehicleModel | pin.Model | None = ...,
     visual_model: Any = ...,
@@ -1002,6 +1080,7 @@ def replay(
     html: None = ...,
     zmq_url: str | None = ...,
     open: bool = ...,
+    host: str = ...,
     fps: float | None = ...,
     model: VehicleModel | pin.Model | None = ...,
     visual_model: Any = ...,
@@ -1015,6 +1094,7 @@ def replay(
     html: str | Path | None = None,
     zmq_url: str | None = None,
     open: bool = False,
+    host: str = LOOPBACK,
     fps: float | None = DEFAULT_FPS,
     model: VehicleModel | pin.Model | None = None,
     visual_model: Any = None,
@@ -1024,13 +1104,16 @@ def replay(
 
     ``html``: write a self-contained offline HTML file there and return its path (no server is
     started). Otherwise the replay goes to a meshcat server (``zmq_url``, or a local one that is
-    started) and the live :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep
-    the server up (``open``: also open the page in the browser), or ``close()``.
+    started, its web page on ``host``: default 127.0.0.1, this machine only) and the live
+    :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep the server up
+    (``open``: also open the page in the browser), or ``close()``.
 
     A missing or corrupt file, or a result that does not fit the model, raises
     :class:`~eelume.errors.ResultFileError` naming the file.
     """
     path = Path(result_path)
+    if html is not None:  # never over the result itself, nor into a finished run directory
+        check_output(html, inputs=[path], option="HTML output", create_parents=True)
     result = SimulationResult.load(path)  # ResultFileError: missing / unreadable / inconsistent
     robot = _model_for(result, path, model)
     nq = robot.nq
@@ -1045,11 +1128,21 @@ def replay(
         raise ResultFileError(
             f"{path}: non-finite configuration at sample {bad} (t = {result.t[bad]})"
         )
+    pm = robot.model if isinstance(robot, VehicleModel) else robot
+    for joint, columns in _unit_norm_columns(pm):
+        deviation = np.abs(np.linalg.norm(q[:, columns], axis=1) - 1.0)
+        if not np.all(deviation <= REPLAY_NORM_TOLERANCE):
+            bad = int(np.flatnonzero(~(deviation <= REPLAY_NORM_TOLERANCE))[0])
+            raise ResultFileError(
+                f"{path}: q[{columns.start}:{columns.stop}] of joint {joint!r} must have unit norm "
+                f"(|norm - 1| <= {REPLAY_NORM_TOLERANCE:g}); at sample {bad} (t = "
+                f"{result.t[bad]}) its norm is {np.linalg.norm(q[bad, columns]):.9g}"
+            )
     kw = dict(visual_model=visual_model, arrow_scale=arrow_scale)
     if html is not None:
         viewer = RobotViewer(robot, **kw)
     else:
-        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, **kw)
+        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, host=host, **kw)
     try:
         viewer.play(result, fps=fps)
     except (ShapeError, StateError) as exc:
