@@ -31,7 +31,8 @@ codegen, warm cache    0.03-0.05  0.7-1.2         12-17 us
 jit (shell, gcc)       0.59-0.70  0.7-1.2         12-17 us
 =====================  =========  ==============  ====================
 
-Compiler flags: ``-O1 -march=native -fPIC -shared`` by default (:func:`default_flags`;
+Compiler flags: ``-O1 -fstrict-aliasing -march=native -fPIC -shared`` by default
+(:func:`default_flags`;
 ``-march=native`` only where the compiler accepts it, and the CPU it resolves to is part of the
 cache key). ``$EELUME_TPIC_CFLAGS`` replaces the optimisation part, e.g. ``"-O2 -march=native"``:
 on the Eelume's closed-loop step (controller + allocation + plant RKMK4 step, one library) that
@@ -88,9 +89,13 @@ log = logging.getLogger("eelume.codegen")
 
 BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
 #: Optimisation of the generated C code unless ``$EELUME_TPIC_CFLAGS`` says otherwise (module
-#: doc, "Compiler flags"): -O1 compiles this straight-line code in seconds; -march=native (dropped
+#: doc, "Compiler flags"): -O1 compiles this straight-line code in seconds; -fstrict-aliasing
+#: (part of -O2, no extra pass) lets the compiler keep the input pointers of the generated code in
+#: registers across its stores, so that the parameter input p, read throughout the code, costs
+#: nothing (without it the controller step is ~8 % slower with p than with folded numbers; with
+#: it ~10 % faster than folded numbers at plain -O1); -march=native (dropped
 #: where the compiler refuses it) lets it use the CPU's vector and FMA instructions.
-OPT_FLAGS: tuple[str, ...] = ("-O1", "-march=native")
+OPT_FLAGS: tuple[str, ...] = ("-O1", "-fstrict-aliasing", "-march=native")
 #: What every build needs: position-independent code in a shared library.
 LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
 #: ``None``: :func:`default_flags` at build time (the environment read then).
