@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ControllerError
+from eelume.parameters import finite_real
 
 __all__ = ["LevelGains", "validate_gains"]
 
@@ -59,13 +60,7 @@ class LevelGains:
 
 
 def _as_array(value: Any, label: str, gain: str) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ControllerError(f"{label}: gain {gain} must be numeric, got {value!r}") from exc
-    if not np.all(np.isfinite(arr)):
-        raise ControllerError(f"{label}: gain {gain} must be finite, got {arr}")
-    return arr
+    return finite_real(value, f"{label}: gain {gain}", ControllerError)
 
 
 def _square(value: Any, dim: int, label: str, gain: str) -> np.ndarray:

@@ -36,6 +36,7 @@ __all__ = [
     "Parameters",
     "check_parameter_vector",
     "fingerprint",
+    "finite_real",
 ]
 
 
@@ -98,7 +99,7 @@ class ParameterLayout:
             )
         out = np.empty(self.size)
         for block in self.blocks:
-            value = _as_float(given[block.name], f"{self.owner}: parameter {block.name!r}")
+            value = finite_real(given[block.name], f"{self.owner}: parameter {block.name!r}")
             if value.shape != block.shape:
                 raise ParameterError(
                     f"{self.owner}: parameter {block.name!r} must have shape {block.shape}, "
@@ -121,15 +122,17 @@ class ParameterLayout:
         return out
 
 
-def _as_float(value: Any, what: str) -> np.ndarray:
+def finite_real(value: Any, what: str, error: type[Exception] = ParameterError) -> np.ndarray:
+    """``value`` as a float array, or ``error`` naming ``what`` for a complex, non-numeric or
+    non-finite value (the one check of every number given as a parameter)."""
     if np.iscomplexobj(value):
-        raise ParameterError(f"{what} must be real, got a complex value")
+        raise error(f"{what} must be real, got a complex value")
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{what} must be a real number or array, got {value!r}") from exc
+        raise error(f"{what} must be numeric (a real number or array), got {value!r}") from exc
     if not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{what} must be finite, got {arr}")
+        raise error(f"{what} must be finite, got {arr}")
     return arr
 
 
@@ -170,7 +173,7 @@ class Parameters:
         per pair (ParameterError if the value is not exactly symmetric)."""
         if name in {b.name for b in self._blocks}:
             raise ParameterError(f"{self.owner}: parameter block {name!r} registered twice")
-        arr = _as_float(value, f"{self.owner}: parameter {name!r}")
+        arr = finite_real(value, f"{self.owner}: parameter {name!r}")
         if arr.ndim > 2:
             raise ParameterError(f"{self.owner}: parameter {name!r} has {arr.ndim} dimensions")
         if dense:
@@ -218,7 +221,7 @@ class Parameters:
 def check_parameter_vector(p: Any, size: int, owner: str) -> np.ndarray:
     """``p`` as a float (size,) array; ParameterError naming ``owner`` for a wrong size, a
     complex or a non-finite entry."""
-    arr = _as_float(p, f"{owner}: the parameter vector")
+    arr = finite_real(p, f"{owner}: the parameter vector")
     if arr.shape != (size,):
         raise ParameterError(
             f"{owner}: the parameter vector must have shape ({size},), got {arr.shape}"
