@@ -408,7 +408,7 @@ def step_parameters(ctl: TaskPriorityController, whole_step: bool = True) -> np.
     p_model = ctl.model.parameter_vector()
     if not whole_step:
         return p_model
-    params = Parameters("layout")
+    params = Parameters("layout", symbolic=False)
     blocks = controller_parameters(ctl)
     for name, value, symmetric in blocks:
         params.add(name, value, symmetric=symmetric)

@@ -106,7 +106,7 @@ def _law_fingerprint(law: ControlLaw) -> Any:
 def controller_structure(ctl: TaskPriorityController, options: Any) -> str:
     """A digest of everything the compiled step's code depends on besides its numbers (module
     doc); ``options``: the build options (build, checks, diagnostics, ...)."""
-    params = Parameters("layout")
+    params = Parameters("layout", symbolic=False)
     for name, value, symmetric in controller_parameters(ctl):
         params.add(name, value, symmetric=symmetric)
     refs = [

@@ -155,10 +155,13 @@ class Parameters:
 
     ``Parameters("VehicleModel")``; :meth:`add` registers a number and returns its symbolic
     stand-in; afterwards :attr:`sx` is the input ``p`` of the function (an SX column),
-    :attr:`values` its numbers and :attr:`layout` its structure."""
+    :attr:`values` its numbers and :attr:`layout` its structure. ``symbolic=False``: the
+    layout and the numbers only (no symbols made; :meth:`add` returns None), for a structure
+    key or a parameter vector without a trace."""
 
-    def __init__(self, owner: str) -> None:
+    def __init__(self, owner: str, *, symbolic: bool = True) -> None:
         self.owner = owner
+        self.symbolic = symbolic
         self._blocks: list[ParameterBlock] = []
         self._symbols: list[ca.SX] = []
         self._values: list[float] = []
@@ -188,9 +191,12 @@ class Parameters:
         block = ParameterBlock(name, arr.shape, support, symmetric, len(self._values))
         self._blocks.append(block)
         flat = arr.reshape(-1)
-        syms = [ca.SX.sym(f"p_{len(self._values) + i}") for i in range(len(support))]
-        self._symbols.extend(syms)
+        offset = len(self._values)
         self._values.extend(float(flat[k]) for k in support)
+        if not self.symbolic:
+            return None
+        syms = [ca.SX.sym(f"p_{offset + i}") for i in range(len(support))]
+        self._symbols.extend(syms)
         if arr.ndim == 0:
             return syms[0] if syms else 0.0
         rows = arr.shape[0]

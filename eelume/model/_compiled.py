@@ -457,7 +457,7 @@ def model_structure(vm: Any) -> str:
     if vm.hydro is not None:
         put([type(vm.hydro.links[name].shape).__name__ for name in vm.link_names])
         put(vm._gl_nodes, vm._gl_weights)
-    layout = Parameters("layout")
+    layout = Parameters("layout", symbolic=False)
     for name, value, symmetric, dense in model_parameters(vm):
         layout.add(name, value, symmetric=symmetric, dense=dense)
     put(layout.layout.key())

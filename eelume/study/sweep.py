@@ -113,7 +113,7 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     try:
         sc = spec.scenario(index)
         setup = build_setup(sc)
-        result, wall = run_law(setup, law, progress=False, sim=_simulator(setup, law))
+        result, wall = run_law(setup, law, progress=False, sim=simulator(setup, law))
         row["simulated_s"] = float(result.t[-1])
         if out is not None and index in spec.timeseries:
             result.save(Path(out) / TIMESERIES / f"{index:06d}-{law}.npz")
@@ -134,14 +134,6 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
         row |= {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
     row["wall_time_s"] = time.perf_counter() - start
     return row
-
-
-def _simulator(setup: Any, law: str) -> Any:
-    """The study's simulator of ``law``. Its compiled plant, controller and closed loop are
-    shared with every earlier sample of this process of the same structure, by construction:
-    numbers are inputs of the compiled code (:mod:`eelume.parameters`), and the code of a
-    structure is traced and compiled once per process (:func:`eelume.codegen.memo`)."""
-    return simulator(setup, law)
 
 
 def _schema(spec: SweepSpec) -> Any:
