@@ -61,6 +61,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import uuid
 import zipfile
 import zlib
@@ -76,6 +77,7 @@ from eelume.errors import ParameterError, ResultFileError
 __all__ = ["PRECISION", "SimulationResult", "decode_array", "encode_array"]
 
 _ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
+_NPZ_READ_LOCK = threading.Lock()
 _FORMAT = "eelume-result/2"
 _OLD_FORMATS = ("eelume-result/1",)
 _RESERVED = ("format", "storage")
@@ -422,10 +424,15 @@ class SimulationResult:
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(f"simulation result file not found: {path}")
-        _check_archive(path)  # before NumPy allocates or reads anything
         try:
-            with np.load(path, allow_pickle=False) as npz:
-                data = {k: npz[k] for k in npz.files}
+            # one archive read at a time: NumPy parses member headers with ast.literal_eval,
+            # which CPython 3.11 does not run safely in concurrent threads (SystemError "AST
+            # constructor recursion depth mismatch"; load_results reads files in threads). The
+            # decoding below, the larger part, still runs in parallel.
+            with _NPZ_READ_LOCK:
+                _check_archive(path)  # before NumPy allocates or reads anything
+                with np.load(path, allow_pickle=False) as npz:
+                    data = {k: npz[k] for k in npz.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
             raise ResultFileError(f"{path}: not a readable result file (NPZ): {exc}") from exc
         if "metadata" not in data:
