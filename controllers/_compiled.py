@@ -46,6 +46,7 @@ NumPy backend, which decides exactly and raises / warns with its own message.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -68,7 +69,7 @@ from controllers.projectors import SingularityWarning
 from eelume.codegen import BufferedFunction, LazyLibrary, memo
 from eelume.errors import BackendError
 from eelume.ops import CASADI, NUMPY, ArrayOps
-from eelume.parameters import Parameters
+from eelume.parameters import ParameterLayout, Parameters
 from eelume.symbolic_linalg import inv_spd, min_pivot
 
 if TYPE_CHECKING:
@@ -80,6 +81,7 @@ __all__ = [
     "chain_step",
     "check_extensions",
     "diagnostics_layout",
+    "step_layout",
     "trace_reference",
 ]
 
@@ -399,6 +401,17 @@ class StepFusion:
     #: the digest of ``function``'s structure (:func:`controllers.parameters.
     #: controller_structure`): steps of one structure share ``function``
     structure: str = ""
+    #: the names, shapes and sparsity of :attr:`parameters` (:func:`step_layout`)
+    parameter_layout: ParameterLayout | None = None
+
+
+def _controller_blocks(ctl: TaskPriorityController) -> Parameters:
+    """The controller's own blocks (:func:`controllers.parameters.controller_parameters`),
+    collected without symbols."""
+    params = Parameters(f"TaskPriorityController ({ctl.law_name})", symbolic=False)
+    for name, value, symmetric in controller_parameters(ctl):
+        params.add(name, value, symmetric=symmetric)
+    return params
 
 
 def step_parameters(ctl: TaskPriorityController, whole_step: bool = True) -> np.ndarray:
@@ -408,11 +421,17 @@ def step_parameters(ctl: TaskPriorityController, whole_step: bool = True) -> np.
     p_model = ctl.model.parameter_vector()
     if not whole_step:
         return p_model
-    params = Parameters("layout", symbolic=False)
-    blocks = controller_parameters(ctl)
-    for name, value, symmetric in blocks:
-        params.add(name, value, symmetric=symmetric)
-    return np.concatenate([p_model, params.values])
+    return np.concatenate([p_model, _controller_blocks(ctl).values])
+
+
+def step_layout(ctl: TaskPriorityController) -> ParameterLayout:
+    """The layout of :func:`step_parameters` of the whole step: the controller model's blocks
+    (``symbolic().params``, named as :func:`eelume.model._compiled.model_parameters`) then the
+    controller's, their offsets those of the concatenated ``p``."""
+    model = ctl.model.symbolic().params.layout
+    own = _controller_blocks(ctl).layout
+    shifted = [dataclasses.replace(b, offset=b.offset + model.size) for b in own.blocks]
+    return ParameterLayout(f"{own.owner} step", model.blocks + tuple(shifted))
 
 
 def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
@@ -605,6 +624,7 @@ class CompiledStep:
             adopt=self.adopt,
             parameters=self.parameters.copy(),
             structure=self.structure,
+            parameter_layout=step_layout(self.ctl),
         )
 
     def adopt(self, t: float, flat: np.ndarray) -> None:

@@ -144,14 +144,19 @@ class Actuation:
         finite = _sum_abs(q) + _sum_abs(v) + ca.fabs(t) + _sum_abs(diag) + _sum_abs(u)
         finite = finite + _sum_abs(u_sat) + _sum_abs(applied) + _sum_abs(piv) + _sum_abs(a_piv)
         conditions = [finite < INF, ca.mmin(a_piv) > MIN_PIVOT_RATIO * ca.mmax(a_piv)]
+        checks = {"finite": conditions[0], "allocation": conditions[1]}
+        checks["assumption4"] = ca.mmin(piv) > 0.0 if spec.check_pivots else ca.SX(1.0)
         if spec.check_pivots:
-            conditions.append(ca.mmin(piv) > 0.0)
+            conditions.append(checks["assumption4"])
+        unit = ca.SX(1.0)
         blocks = getattr(ctl.stack, "unit_norm_blocks", None)
         self._python_norms = blocks is None  # a stack without them: checked in Python
         tol = float(getattr(ctl.stack, "unit_norm_tol", 0.0))
         for lo, hi, _name in blocks or ():
             norm = ca.sqrt(ca.sumsqr(q[lo:hi]))
             conditions.append(ca.fabs(norm - 1.0) <= tol * (1 - 1e-9))
+            unit = ca.logic_and(unit, conditions[-1])
+        checks["unit_norm"] = unit
         n = nv
         self._o_diag = o = 2 * nv + 3 * n_u + 1  # the block: [tau|u|u_sat|applied|sat|res|diag]
         lev = slice(o + 7 * n + r, o + (8 + r) * n + r)  # diag: tau_g, tau_level_1..r
@@ -161,6 +166,7 @@ class Actuation:
             T = ca.reshape(block[lev], nv, self.n_levels)
             gap = ca.mmax(ca.fabs(ca.sum2(T) - tau))
             conditions.append(gap <= 0.5e-8)  # the allocator's bound is >= 1e-8
+            checks["allocation"] = ca.logic_and(checks["allocation"], conditions[-1])
             # the Cholesky factor of Bw Bw^T for the priority step: the base allocation's own
             # operations, so CSE computes it once for both (an output, read in place)
             factor_fn, prio_step = alloc.symbolic_priority(nv, self.n_levels, factored=True)
@@ -179,6 +185,22 @@ class Actuation:
             ["flags", "block", *extra_names],
         )
         self.symbolic = f
+        #: the conditions of the flag one by one, each 1.0 when it holds, as a function of
+        #: ``symbolic``'s inputs (for a caller that reports which failed, e.g. an exported
+        #: library; not compiled here): ``finite`` (inputs and outputs), ``allocation`` (the
+        #: allocator's pivot ratio, and for "priority" the levels summing to tau),
+        #: ``assumption4`` (the fast pivots > 0; 1.0 where not checked), ``unit_norm``
+        self.checks = ca.Function(
+            f"actuation_checks_{ctl.law_name}",
+            [q, v, t, B_T, p],
+            [ca.densify(ca.vertcat(*checks.values()))],
+            ["q", "v", "t", "B_T", "p"],
+            ["checks"],
+        )
+        self.check_names: tuple[str, ...] = tuple(checks)
+        #: the allocator's priority step (B_T, levels, factor) -> packed for "priority", else
+        #: None (module doc)
+        self.priority_step = prio_step
         functions = [f]
         if prio_step is not None:  # the allocator's own priority step, in the same library
             functions.append(prio_step)
@@ -201,6 +223,13 @@ class Actuation:
         s = np.cumsum([0, nv, n_u, n_u, nv, n_u, 1])  # tau, u, u_sat, applied, sat, residual
         self._slices = [slice(int(s[k]), int(s[k + 1])) for k in range(6)]
         self._u_sat = self._slices[2]
+        #: where each part of ``symbolic``'s output ``block`` lies: tau, u, u_sat, tau_applied,
+        #: saturated, residual, diagnostics (the controller's, :attr:`StepFusion.layout`) and
+        #: levels ([tau_g, tau_level_1 .. r] inside the diagnostics)
+        names = ("tau", "u", "u_sat", "tau_applied", "saturated", "residual")
+        self.block_layout: dict[str, slice] = dict(zip(names, self._slices, strict=True))
+        self.block_layout["diagnostics"] = slice(self._o_diag, self._block.size)
+        self.block_layout["levels"] = lev
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> np.ndarray:
