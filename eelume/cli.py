@@ -10,6 +10,9 @@
   with a ``[stack]`` table runs its own robot and task stack (eelume.study.general);
 * ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
   HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
+* ``eelume export SCENARIO --law LAW --out DIR [--prefix P] [--samples N] [--verify]``: the
+  scenario's control sample as a standalone C library (eelume.export, docs/export.md; exit code
+  1 when ``--verify`` finds a failure).
 """
 
 from __future__ import annotations
@@ -379,6 +382,30 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from eelume.export import export_library, verify_library
+
+    lib = export_library(args.file, args.law, args.out, prefix=args.prefix, samples=args.samples)
+    print(
+        f"eelume export: {lib.scenario!r} law {lib.law!r} ({lib.saturation}) -> {lib.directory}/ "
+        f"(prefix {lib.prefix}, nq {lib.nq}, nv {lib.nv}, n_u {lib.n_u}, {lib.n_p} parameters; "
+        f"{lib.n_samples} recorded states, {lib.n_saturated} saturated)"
+    )
+    if not args.verify:
+        print(f"build and check it: make -C {lib.directory} check")
+        return 0
+    report = verify_library(lib.directory, optimisation=args.opt)
+    t = report.timing_us
+    print(
+        f"make check (OPT={args.opt}): max relative error u {report.max_rel_u:.2e}, tau "
+        f"{report.max_rel_tau:.2e}; step median {t['median']:.2f} us, p99 {t['p99']:.2f}, "
+        f"p99.9 {t['p99.9']:.2f}, max {t['max']:.1f}; bad input "
+        f"{sum(ok for _, ok in report.bad_input.values())}/{len(report.bad_input)} as documented: "
+        f"{'PASSED' if report.passed else 'FAILED'}"
+    )
+    return 0 if report.passed else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -526,6 +553,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--reference", action="store_true", help="the NumPy controller and plant")
     g.add_argument("--meshcat", action="store_true", help="HTML replays (paper-format files)")
     g.set_defaults(func=_run)
+    x = sub.add_parser("export", help="a scenario's control sample as a standalone C library")
+    x.add_argument("file", help="scenario TOML file (paper format or a [stack] file)")
+    x.add_argument("--law", required=True, help="impedance, sliding, sliding_mode or yours")
+    x.add_argument("--out", required=True, help="the directory to write (new or empty)")
+    x.add_argument("--prefix", help="prefix of every C name (default tpic_<law>)")
+    x.add_argument("--samples", type=int, default=1000, help="recorded control samples (>= 1000)")
+    x.add_argument(
+        "--verify",
+        action="store_true",
+        help="build a copy with make and run its test program (1e-12, timing, bad input)",
+    )
+    x.add_argument("--opt", default="-O2 -march=native", help="OPT of make for --verify")
+    x.set_defaults(func=_export)
     return parser
 
 

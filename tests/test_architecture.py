@@ -46,7 +46,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("model", ("eelume.model",)),
     ("control+sim", ("controllers", "eelume.sim")),
     ("study+viz", ("eelume.study", "eelume.viz")),
-    ("top", ("eelume.bench", "eelume.cli")),
+    ("top", ("eelume.bench", "eelume.cli", "eelume.export")),
 ]
 # Siblings of one layer that must not import each other.
 SIBLINGS_APART = [("controllers", "eelume.sim")]

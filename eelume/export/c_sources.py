@@ -151,7 +151,7 @@ def _entries(shape: tuple[int, ...], support: tuple[int, ...]) -> str:
     cols = shape[1]
     pairs = [f"({k // cols},{k % cols})" for k in support]
     if len(pairs) > 12:
-        pairs = pairs[:12] + ["..."]
+        pairs = [*pairs[:12], "..."]
     return "entries (row,col) " + " ".join(pairs)
 
 
@@ -187,9 +187,7 @@ def header(spec: LibrarySpec) -> str:
             f"{_entries(block.shape, block.support)} */"
         )
     field_text = "\n".join(lines)
-    statuses = "\n".join(
-        f"#define {P}_{name} {value} /* {text} */" for name, value, text in STATUS
-    )
+    statuses = "\n".join(f"#define {P}_{name} {value} /* {text} */" for name, value, text in STATUS)
     blocks = "\n".join(
         f"#define {P}_OUT_{c_identifier(name).upper()} {a} /* .. {b}: {name} */"
         for name, a, b in spec.block
@@ -336,7 +334,9 @@ def wrapper(spec: LibrarySpec) -> str:
             f"/* {name} */"
         )
     values = textwrap.fill(
-        ", ".join(_double(x) for x in spec.values), width=96, initial_indent="    ",
+        ", ".join(_double(x) for x in spec.values),
+        width=96,
+        initial_indent="    ",
         subsequent_indent="    ",
     )
     norms = "\n".join(
@@ -350,13 +350,13 @@ def wrapper(spec: LibrarySpec) -> str:
     if spec.priority:
         priority = f"""\
     if (saturated) {{ /* the priority-preserving saturation of the allocator */
-        const double* parg[3];
-        double* pres[1];
-        parg[0] = work->B_T;
-        parg[1] = work->out + {o_lev}; /* [tau_g, tau_level_1 .. r] */
-        parg[2] = work->factor;
-        pres[0] = work->packed;
-        if (@p@_priority(parg, pres, work->iw, work->w, 0) != 0 || work->packed[{spec.n_packed - 1}] != 1.0) {{
+        /* the whole arg / res arrays: the generated code uses them beyond its inputs */
+        arg[0] = work->B_T;
+        arg[1] = work->out + {o_lev}; /* [tau_g, tau_level_1 .. r] */
+        arg[2] = work->factor;
+        res[0] = work->packed;
+        if (@p@_priority(arg, res, work->iw, work->w, 0) != 0
+            || work->packed[{spec.n_packed - 1}] != 1.0) {{ /* u_sat not finite */
             return unusable(u_out, diagnostics_out, {P}_NUMERICAL);
         }}
         copy(work->packed, {spec.n_u}, work->out + {o_usat}); /* u_sat */
@@ -464,7 +464,9 @@ int @p@_step(const @p@_params* params, @p@_work* work, double t, const double* q
 {res_factor}    if (@p@_sample(arg, res, work->iw, work->w, 0) != 0) {{
         return unusable(u_out, diagnostics_out, {P}_NUMERICAL);
     }}
-    if (work->checks[{checks["unit_norm"]}] != 1.0) return unusable(u_out, diagnostics_out, {P}_STATE_REJECTED);
+    if (work->checks[{checks["unit_norm"]}] != 1.0) {{
+        return unusable(u_out, diagnostics_out, {P}_STATE_REJECTED);
+    }}
     if (work->checks[{checks["finite"]}] != 1.0 || work->checks[{checks["allocation"]}] != 1.0) {{
         return unusable(u_out, diagnostics_out, {P}_NUMERICAL);
     }}
@@ -615,7 +617,8 @@ static void bad_input(const record* r, @p@_work* work) {{
     }}
     bad = params;
     bad.version += 1;
-    expect("params_version", @p@_step(&bad, work, r->t, q, v, u, out), {P}_PARAMS_REJECTED, 0, u, out);
+    expect("params_version", @p@_step(&bad, work, r->t, q, v, u, out), {P}_PARAMS_REJECTED, 0, u,
+        out);
     bad = params;
     bad.size -= 1;
     expect("params_size", @p@_step(&bad, work, r->t, q, v, u, out), {P}_PARAMS_REJECTED, 0, u, out);

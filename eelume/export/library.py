@@ -104,7 +104,7 @@ class Verification:
         """The timing as a Markdown table (with the flags and the machine)."""
         t = self.timing_us
         return (
-            f"Measured by `make check` (OPT=\"{self.flags}\", {os.cpu_count()} cores, "
+            f'Measured by `make check` (OPT="{self.flags}", {os.cpu_count()} cores, '
             f"{_cpu_name()}), {int(t['calls'])} calls over the {self.samples} recorded states:\n\n"
             "| median (us) | p99 (us) | p99.9 (us) | max (us) |\n|---|---|---|---|\n"
             f"| {t['median']:.2f} | {t['p99']:.2f} | {t['p99.9']:.2f} | {t['max']:.1f} |\n"
@@ -189,7 +189,9 @@ def export_setup(
         raise ScenarioError(f"{sc.source}: the robot has no actuators to allocate to")
     act = Actuation(sim.controller, allocator, fused=None)
     if not act.fused:
-        raise CodegenError(f"eelume export: the control sample cannot be one function: {act.reason}")
+        raise CodegenError(
+            f"eelume export: the control sample cannot be one function: {act.reason}"
+        )
     fusion = act.controller.fusion()
     layout = fusion.parameter_layout
     assert layout is not None and fusion.parameters is not None  # a fused controller has them
@@ -326,9 +328,7 @@ def _spec(
 
 
 # --------------------------------------------------------------------------- the recording
-def _record(
-    setup: StudySetup, sim: Any, act: Actuation, samples: int
-) -> tuple[str, int, int]:
+def _record(setup: StudySetup, sim: Any, act: Actuation, samples: int) -> tuple[str, int, int]:
     """The states file: ``samples`` logged states of a study run from the scenario's initial
     state, with the Python toolkit's u (``Actuation.command``) and tau at each; returns (text,
     saturated samples, samples the fused Python call handed to the readable composition)."""

@@ -1,0 +1,178 @@
+"""``eelume export``: the exported C library reproduces the Python controller and handles bad input.
+
+Each export (the paper's study under its three laws, the BlueVolta intervention, the paper's
+scenario with ``saturation="priority"``) is built with ``make`` from its directory alone and its
+test program replays >= 1,000 recorded control samples from the scenario's start (the saturated
+start included): u and tau equal the Python toolkit's (``Actuation.command``) to 1e-12 relative,
+every bad input gives its documented status with finite outputs. The libraries are built at -O1
+(the cheapest build; the timing of docs/export.md is measured at -O2); the Python side reuses the
+compiled libraries of the disk cache.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eelume.cli import main
+from eelume.errors import ParameterError, ScenarioError
+from eelume.export import MIN_SAMPLES, export_library, verify_library
+from eelume.export.c_sources import STATES_FORMAT, STATUS
+from eelume.export.library import load_setup
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "eelume" / "study" / "scenarios"
+CASES = [
+    ("paper.toml", "impedance"),
+    ("paper.toml", "sliding"),
+    ("paper.toml", "sliding_mode"),
+    ("bluevolta_intervention.toml", "impedance"),
+    ("paper_actuators_priority.toml", "impedance"),
+]
+BITS = {name: value for name, value, _ in STATUS}
+#: the status each bad input of the test program must give (Assumption 4: with a saturated
+#: first sample, SATURATED too)
+EXPECTED = {
+    "nan_q": BITS["STATE_REJECTED"],
+    "nan_v": BITS["STATE_REJECTED"],
+    "inf_v": BITS["STATE_REJECTED"],
+    "nan_t": BITS["STATE_REJECTED"],
+    "non_unit_quaternion": BITS["STATE_REJECTED"],
+    "params_version": BITS["PARAMS_REJECTED"],
+    "params_size": BITS["PARAMS_REJECTED"],
+    "params_hash": BITS["PARAMS_REJECTED"],
+    "params_null": BITS["PARAMS_REJECTED"],
+    "params_check_nan": BITS["PARAMS_REJECTED"],
+    "params_nan": BITS["NUMERICAL"],
+}
+OPT = "-O1"
+
+needs_compiler = pytest.mark.skipif(
+    shutil.which("make") is None or shutil.which("cc") is None and shutil.which("gcc") is None,
+    reason="needs make and a C compiler",
+)
+
+
+@pytest.fixture(scope="module", params=CASES, ids=lambda c: f"{c[0][:-5]}-{c[1]}")
+def exported(request, tmp_path_factory):
+    """(the export, its verification, the build directory) of one case; the paper's impedance
+    export runs through the command line."""
+    scenario, law = request.param
+    out = tmp_path_factory.mktemp("export") / "lib"
+    build = tmp_path_factory.mktemp("build")
+    source = SCENARIOS / scenario
+    if (scenario, law) == CASES[0]:
+        assert main(["export", str(source), "--law", law, "--out", str(out)]) == 0
+        prefix = f"tpic_{law}"
+    else:
+        lib = export_library(source, law, out, prefix=f"x_{law}")
+        prefix = lib.prefix
+    report = verify_library(out, optimisation=OPT, build_dir=build)
+    return scenario, law, prefix, out, report, build
+
+
+@needs_compiler
+def test_export_reproduces_python_to_1e12(exported):
+    scenario, _, prefix, out, report, _ = exported
+    assert report.passed, report.output
+    assert report.samples >= MIN_SAMPLES
+    assert report.max_rel_u <= 1e-12
+    assert report.max_rel_tau <= 1e-12
+    assert report.saturated > 0, "the recorded run must include the saturated start"
+    t = report.timing_us
+    assert 0 < t["median"] <= t["p99"] <= t["p99.9"] <= t["max"]
+    # the states file: the run from t = 0 at the scenario's initial state, read independently
+    lines = (out / f"{prefix}_states.txt").read_text().splitlines()
+    head = lines[0].split()
+    assert " ".join(head[:2]) == STATES_FORMAT and int(head[2]) == len(lines) - 1
+    nq, nv, n_u = (int(x) for x in head[3:6])
+    first = np.array(lines[1].split(), dtype=float)
+    setup = load_setup(SCENARIOS / scenario)
+    assert first[0] == 0.0
+    np.testing.assert_array_equal(first[1 : 1 + nq], setup.q0)
+    assert first.size == 1 + nq + nv + n_u + nv + 1
+
+
+@needs_compiler
+def test_export_bad_input_statuses(exported):
+    _, _, _, _, report, _ = exported
+    for case, status in EXPECTED.items():
+        assert report.bad_input[case] == (status, True), case
+    status, ok = report.bad_input["assumption4"]
+    assert ok and status & BITS["ASSUMPTION4"]
+    assert not status & (BITS["STATE_REJECTED"] | BITS["PARAMS_REJECTED"] | BITS["NUMERICAL"])
+
+
+@needs_compiler
+def test_export_test_program_detects_a_difference(exported):
+    """The 1e-12 comparison can fail: a recorded u changed by 1e-9 relative is reported."""
+    _, _, prefix, out, _, build = exported
+    lines = (out / f"{prefix}_states.txt").read_text().splitlines()
+    head = lines[0].split()
+    nq, nv = int(head[3]), int(head[4])
+    row = lines[10].split()
+    k = 1 + nq + nv  # u[0] of sample 9
+    row[k] = repr(float(row[k]) * (1 + 1e-9) + 1e-9)
+    lines[10] = " ".join(row)
+    tampered = build / "tampered.txt"
+    tampered.write_text("\n".join(lines) + "\n")
+    proc = subprocess.run(
+        [str(build / f"{prefix}_test"), str(tampered), "1e-12", "1"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 1
+    assert re.search(r"max_rel_u \S+ at 9 ", proc.stdout), proc.stdout
+
+
+def test_export_sources_are_standalone(exported):
+    """No CasADi or Python header, no allocation, no while/goto in the step's code; the loops
+    of the generated code are CasADi's helpers, called with literal sizes."""
+    _, _, prefix, out, _, _ = exported
+    allowed = {"math.h", "stdint.h", "stddef.h", "stdio.h", "stdlib.h", "string.h", "time.h"}
+    allowed |= {f"{prefix}.h", f"{prefix}_casadi.h"}
+    for name in (f"{prefix}_casadi.c", f"{prefix}.c", f"{prefix}.h", f"{prefix}_test.c"):
+        text = (out / name).read_text()
+        included = set(re.findall(r'#include\s*[<"]([^>"]+)[>"]', text))
+        assert included <= allowed, (name, included - allowed)
+    for name in (f"{prefix}_casadi.c", f"{prefix}.c"):
+        code = re.sub(r"/\*.*?\*/", "", (out / name).read_text(), flags=re.S)
+        for word in ("malloc", "calloc", "realloc", "free", "while", "goto", "alloca"):
+            assert re.search(rf"\b{word}\b", code) is None, (name, word)
+    generated = (out / f"{prefix}_casadi.c").read_text()
+    # every for loop of the generated code is in a helper (casadi_copy, casadi_fill, ...)
+    # whose count is an argument; every call of a helper passes a literal count
+    bodies = re.findall(r"\n(\w[\w\s\*]*?\b(casadi_\w+)\([^)]*\)\s*\{.*?\n\})", generated, re.S)
+    helpers = {name for body, name in bodies if re.search(r"\bfor\s*\(", body)}
+    loops = len(re.findall(r"\bfor\s*\(", generated))
+    in_helpers = sum(
+        len(re.findall(r"\bfor\s*\(", body)) for body, name in bodies if name in helpers
+    )
+    assert loops == in_helpers
+    for helper in helpers:
+        for call in re.findall(rf"\b{helper}\(([^;]*)\);", generated):
+            args = [a.strip() for a in call.split(",")]
+            assert any(re.fullmatch(r"\d+", a) for a in args), (helper, call)
+
+
+def test_export_refuses_bad_arguments(tmp_path):
+    paper = SCENARIOS / "paper.toml"
+    with pytest.raises(ParameterError, match="law must be one of"):
+        export_library(paper, "pid", tmp_path / "a")
+    with pytest.raises(ParameterError, match="samples must be an integer >= 1000"):
+        export_library(paper, "impedance", tmp_path / "b", samples=999)
+    with pytest.raises(ParameterError, match="prefix must be a lower-case C identifier"):
+        export_library(paper, "impedance", tmp_path / "c", prefix="9lives")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("")
+    with pytest.raises(ParameterError, match="not an empty directory"):
+        export_library(paper, "impedance", tmp_path / "full")
+    with pytest.raises(ScenarioError, match="no scenario file"):
+        export_library(tmp_path / "missing.toml", "impedance", tmp_path / "d")
+    with pytest.raises(ParameterError, match="not an export directory"):
+        verify_library(tmp_path)
