@@ -383,7 +383,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from eelume.export import export_library, verify_library
+    from eelume.export import export_library, verify_library, write_timing
 
     lib = export_library(args.file, args.law, args.out, prefix=args.prefix, samples=args.samples)
     print(
@@ -395,6 +395,7 @@ def _export(args: argparse.Namespace) -> int:
         print(f"build and check it: make -C {lib.directory} check")
         return 0
     report = verify_library(lib.directory, optimisation=args.opt)
+    write_timing(lib.directory, report)
     t = report.timing_us
     print(
         f"make check (OPT={args.opt}): max relative error u {report.max_rel_u:.2e}, tau "

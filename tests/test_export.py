@@ -52,7 +52,7 @@ EXPECTED = {
 OPT = "-O1"
 
 needs_compiler = pytest.mark.skipif(
-    shutil.which("make") is None or shutil.which("cc") is None and shutil.which("gcc") is None,
+    shutil.which("make") is None or (shutil.which("cc") is None and shutil.which("gcc") is None),
     reason="needs make and a C compiler",
 )
 
@@ -82,7 +82,8 @@ def test_export_reproduces_python_to_1e12(exported):
     assert report.samples >= MIN_SAMPLES
     assert report.max_rel_u <= 1e-12
     assert report.max_rel_tau <= 1e-12
-    assert report.saturated > 0, "the recorded run must include the saturated start"
+    if scenario.startswith("paper"):  # the BlueVolta's start is not saturated
+        assert report.saturated > 0, "the recorded run must include the saturated start"
     t = report.timing_us
     assert 0 < t["median"] <= t["p99"] <= t["p99.9"] <= t["max"]
     # the states file: the run from t = 0 at the scenario's initial state, read independently
@@ -130,6 +131,7 @@ def test_export_test_program_detects_a_difference(exported):
     assert re.search(r"max_rel_u \S+ at 9 ", proc.stdout), proc.stdout
 
 
+@needs_compiler
 def test_export_sources_are_standalone(exported):
     """No CasADi or Python header, no allocation, no while/goto in the step's code; the loops
     of the generated code are CasADi's helpers, called with literal sizes."""
@@ -144,6 +146,17 @@ def test_export_sources_are_standalone(exported):
         code = re.sub(r"/\*.*?\*/", "", (out / name).read_text(), flags=re.S)
         for word in ("malloc", "calloc", "realloc", "free", "while", "goto", "alloca"):
             assert re.search(rf"\b{word}\b", code) is None, (name, word)
+    # the wrapper's loops run to a size macro, a literal, or the n of a static helper that is
+    # called with one
+    wrapper = re.sub(r"/\*.*?\*/", "", (out / f"{prefix}.c").read_text(), flags=re.S)
+    for bound in re.findall(r"for \(k = 0; k < ([^;]+);", wrapper):
+        assert re.fullmatch(r"[A-Z][A-Z0-9_]*|\d+|n", bound), bound
+    for helper in ("copy", "finite", "unit_norm"):
+        for call in re.findall(rf"\b{helper}\(([^;{{]*?)\)[;)\s]", wrapper):
+            if call.startswith(("const", "double")):
+                continue  # the definition
+            size = call.split(",")[1].strip()
+            assert re.fullmatch(r"[A-Z][A-Z0-9_]*|\d+", size), (helper, call)
     generated = (out / f"{prefix}_casadi.c").read_text()
     # every for loop of the generated code is in a helper (casadi_copy, casadi_fill, ...)
     # whose count is an argument; every call of a helper passes a literal count

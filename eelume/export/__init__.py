@@ -9,6 +9,7 @@ from eelume.export.library import (
     export_setup,
     load_setup,
     verify_library,
+    write_timing,
 )
 
 __all__ = [
@@ -19,4 +20,5 @@ __all__ = [
     "export_setup",
     "load_setup",
     "verify_library",
+    "write_timing",
 ]

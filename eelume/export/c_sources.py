@@ -22,6 +22,8 @@ from eelume.parameters import ParameterLayout
 __all__ = [
     "STATES_FORMAT",
     "STATUS",
+    "TIMING_BEGIN",
+    "TIMING_END",
     "LibrarySpec",
     "c_identifier",
     "header",
@@ -30,6 +32,9 @@ __all__ = [
     "test_program",
     "wrapper",
 ]
+
+#: The markers of the timing section of an export's README.md (:func:`readme`).
+TIMING_BEGIN, TIMING_END = "<!-- timing -->", "<!-- /timing -->"
 
 #: The first word of a recorded-states file (``<prefix>_states.txt``) and its version.
 STATES_FORMAT = "eelume-tpic-states 1"
@@ -149,10 +154,7 @@ def _entries(shape: tuple[int, ...], support: tuple[int, ...]) -> str:
             return "all entries"
         return "entries " + ", ".join(str(k) for k in support)
     cols = shape[1]
-    pairs = [f"({k // cols},{k % cols})" for k in support]
-    if len(pairs) > 12:
-        pairs = [*pairs[:12], "..."]
-    return "entries (row,col) " + " ".join(pairs)
+    return "entries (row,col) " + " ".join(f"({k // cols},{k % cols})" for k in support)
 
 
 def _field_names(spec: LibrarySpec) -> list[str]:
@@ -182,10 +184,10 @@ def header(spec: LibrarySpec) -> str:
     for name, block in zip(fields, spec.layout.blocks, strict=True):
         shape = "x".join(str(s) for s in block.shape) or "scalar"
         sym = ", symmetric (upper triangle)" if block.symmetric else ""
-        lines.append(
-            f"    double {name}[{block.size}]; /* {block.name}: {shape}{sym}; "
-            f"{_entries(block.shape, block.support)} */"
-        )
+        about = f"{block.name}: {shape}{sym}; {_entries(block.shape, block.support)}"
+        comment = textwrap.wrap(about, width=90)
+        lines.append("    /* " + "\n     * ".join(comment) + " */")
+        lines.append(f"    double {name}[{block.size}];")
     field_text = "\n".join(lines)
     statuses = "\n".join(f"#define {P}_{name} {value} /* {text} */" for name, value, text in STATUS)
     blocks = "\n".join(
@@ -496,7 +498,7 @@ def test_program(spec: LibrarySpec) -> str:
  * 1. every recorded state: u_out and tau (diagnostics) against the Python toolkit's u and tau,
  *    relative max |c - python| / max(max |python|, 1e-300) per sample, and the SATURATED bit;
  * 2. the step timed over the recorded states (repetitions passes, clock_gettime per call):
- *    median, p99, p99.9, max in microseconds;
+ *    median, p99, p99.9, max (and min) in microseconds;
  * 3. bad input: NaN in q, v, t, a non-unit quaternion, a parameter block of the wrong
  *    version, size or hash, a NaN parameter, an Assumption-4 violation (sigma_lim above every
  *    singular value): the documented status and finite outputs, never a crash or a NaN.
@@ -689,9 +691,9 @@ int main(int argc, char** argv) {{
     qsort(times, (size_t)n * (size_t)reps, sizeof(double), cmp);
     {{
         size_t m = (size_t)n * (size_t)reps;
-        printf("RESULT timing_us median %.3f p99 %.3f p99.9 %.3f max %.3f calls %lu\\n",
+        printf("RESULT timing_us median %.3f p99 %.3f p99.9 %.3f max %.3f min %.3f calls %lu\\n",
             times[m / 2], times[(size_t)(0.99 * (double)(m - 1))],
-            times[(size_t)(0.999 * (double)(m - 1))], times[m - 1], (unsigned long)m);
+            times[(size_t)(0.999 * (double)(m - 1))], times[m - 1], times[0], (unsigned long)m);
     }}
     if (!isfinite(total)) ++failures;
     bad_input(&r[0], &work); /* 3. bad input */
@@ -749,7 +751,10 @@ clean:
 def readme(spec: LibrarySpec, n_samples: int, n_saturated: int, timing: str = "") -> str:
     """``README.md`` of the export directory; ``timing``: a measured table to include."""
     P = spec.prefix.upper()
-    status = "\n".join(f"| `{P}_{name}` | {value} | {text} |" for name, value, text in STATUS)
+    status = "\n".join(
+        f"| `{P}_{name}` | {value} | {text.replace('|', chr(92) + '|')} |"
+        for name, value, text in STATUS
+    )
     tasks = "\n".join(
         f"{k + 1}. `{n}` ({m} rows)"
         for k, (n, m) in enumerate(zip(spec.task_names, spec.task_dims, strict=True))
@@ -762,7 +767,7 @@ def readme(spec: LibrarySpec, n_samples: int, n_saturated: int, timing: str = ""
     )
     timing = timing or (
         "Not measured at export: run `make check` (it prints the median, p99, p99.9 and max "
-        "of the step in microseconds over the recorded states)."
+        "of the step in microseconds over the recorded states), or export with `--verify`."
     )
     text = f"""\
 # `@p@`: the task-priority controller of `{spec.scenario}` as a C library
@@ -850,6 +855,8 @@ wrapper call no allocator (no malloc, calloc, realloc or free) and have no `whil
 their `for` loops run over the sizes of this header (tests/test_export.py greps for these).
 The saturated step of "priority" takes branches (which level is scaled), each of fixed length.
 
-{timing}
+{TIMING_BEGIN}
+{timing.strip()}
+{TIMING_END}
 """
     return _sub(text, spec)

@@ -19,8 +19,9 @@ law into a directory that builds with the C compiler alone:
   (``Actuation.command``);
 * ``<prefix>_test.c``, ``Makefile``, ``README.md``.
 
-:func:`verify_library` builds the directory with ``make`` and runs the test program
-(bit-compatibility to 1e-12, timing, bad input) and returns what it printed, parsed.
+:func:`verify_library` builds a copy of the directory with ``make`` and runs the test program
+(bit-compatibility to 1e-12, timing, bad input) and returns what it printed, parsed;
+:func:`write_timing` puts its timing table into the export's README.md.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from controllers.laws import LAWS
 from eelume.codegen import find_compiler
 from eelume.errors import CodegenError, ParameterError, ScenarioError
 from eelume.export import c_sources
-from eelume.export.c_sources import STATES_FORMAT, LibrarySpec
+from eelume.export.c_sources import STATES_FORMAT, TIMING_BEGIN, TIMING_END, LibrarySpec
 from eelume.study.setup import StudySetup
 
 __all__ = [
@@ -54,6 +55,7 @@ __all__ = [
     "export_setup",
     "load_setup",
     "verify_library",
+    "write_timing",
 ]
 
 #: The fewest recorded control samples of an export (the bit-compatibility replay).
@@ -106,8 +108,10 @@ class Verification:
         return (
             f'Measured by `make check` (OPT="{self.flags}", {os.cpu_count()} cores, '
             f"{_cpu_name()}), {int(t['calls'])} calls over the {self.samples} recorded states:\n\n"
-            "| median (us) | p99 (us) | p99.9 (us) | max (us) |\n|---|---|---|---|\n"
-            f"| {t['median']:.2f} | {t['p99']:.2f} | {t['p99.9']:.2f} | {t['max']:.1f} |\n"
+            "| median (us) | p99 (us) | p99.9 (us) | max (us) | min (us) |\n"
+            "|---|---|---|---|---|\n"
+            f"| {t['median']:.2f} | {t['p99']:.2f} | {t['p99.9']:.2f} | {t['max']:.1f} "
+            f"| {t['min']:.2f} |\n"
         )
 
 
@@ -407,6 +411,18 @@ def verify_library(
     return _parse(run.stdout + run.stderr, run.returncode, optimisation)
 
 
+def write_timing(directory: str | Path, report: Verification) -> None:
+    """Put ``report``'s timing table into the timing section of an export's README.md (the
+    export's own file, replaced atomically)."""
+    path = Path(directory) / "README.md"
+    text = path.read_text()
+    a, b = text.find(TIMING_BEGIN), text.find(TIMING_END)
+    if a < 0 or b < a:
+        raise ParameterError(f"write_timing: {str(path)!r} has no timing section")
+    new = text[: a + len(TIMING_BEGIN)] + "\n" + report.timing_table() + text[b:]
+    _write_directory(Path(directory), {"README.md": new})
+
+
 def _export_prefix(directory: Path) -> str:
     found = sorted(directory.glob("*_states.txt"))
     if len(found) != 1:
@@ -429,7 +445,7 @@ def _parse(output: str, returncode: int, flags: str) -> Verification:
         elif words[1] == "max_rel_u":
             fields["max_rel_u"], fields["max_rel_tau"] = float(words[2]), float(words[6])
         elif words[1] == "timing_us":
-            fields["timing_us"] = {words[k]: float(words[k + 1]) for k in range(2, 11, 2)}
+            fields["timing_us"] = {words[k]: float(words[k + 1]) for k in range(2, 13, 2)}
         elif words[1] == "bad_input":
             fields["bad_input"][words[2]] = (int(words[4]), words[5] == "ok")
     missing = [k for k in ("samples", "max_rel_u", "timing_us") if k not in fields]
