@@ -189,3 +189,29 @@ def test_export_refuses_bad_arguments(tmp_path):
         export_library(tmp_path / "missing.toml", "impedance", tmp_path / "d")
     with pytest.raises(ParameterError, match="not an export directory"):
         verify_library(tmp_path)
+
+
+def test_step_layout_names_the_parameter_vector():
+    """The layout of the exported parameter block: the controller's blocks at their offsets
+    hold the scenario's gains, eps and the Assumption-4 thresholds; every block tiles p."""
+    setup = load_setup(SCENARIOS / "paper.toml")
+    ctl = setup.controller("sliding_mode")
+    fusion = ctl.fusion()
+    layout, p = fusion.parameter_layout, fusion.parameters
+    assert layout is not None and p is not None
+    ends = [b.offset + b.size for b in layout.blocks]
+    assert [b.offset for b in layout.blocks] == [0, *ends[:-1]] and ends[-1] == p.size
+    block = {b.name: p[b.offset : b.offset + b.size] for b in layout.blocks}
+    gains = setup.scenario.gains
+    for task in setup.scenario.task_order:
+        # K and D are diagonal: their symbols are the diagonal of the upper triangle
+        np.testing.assert_array_equal(block[f"gains.{task}.K"], gains[task].K)
+        np.testing.assert_array_equal(block[f"gains.{task}.D"], gains[task].D)
+        np.testing.assert_array_equal(block[f"gains.{task}.K_S"], gains[task].K_S)
+    assert block["law.eps"][0] == setup.scenario.sign_epsilon
+    policy = ctl.policy
+    assert block["singularity.sigma_min_squared"][0] == policy.min_singular_value**2
+    assert block["singularity.inverse_condition_squared"][0] == policy.max_condition**-2.0
+    model = ctl.model.symbolic().params.layout
+    assert layout.blocks[: len(model.blocks)] == model.blocks
+    np.testing.assert_array_equal(p[: model.size], ctl.model.parameter_vector())

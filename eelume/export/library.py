@@ -199,6 +199,11 @@ def export_setup(
     fusion = act.controller.fusion()
     layout = fusion.parameter_layout
     assert layout is not None and fusion.parameters is not None  # a fused controller has them
+    if layout.size != fusion.parameters.size:
+        raise CodegenError(
+            f"eelume export: the step's parameter layout has {layout.size} entries, its "
+            f"parameter vector {fusion.parameters.size}"
+        )
     functions, sizes = _functions(act, setup, prefix)
     source_c, header_c = _generate(functions, f"{prefix}_casadi")
     states, n_saturated, fallbacks = _record(setup, sim, act, samples)
