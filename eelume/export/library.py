@@ -39,6 +39,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from controllers import TaskPriorityController
 from controllers.actuation import Actuation
 from controllers.laws import LAWS
 from eelume.codegen import find_compiler
@@ -191,7 +192,10 @@ def export_setup(
     allocator = sim.allocator
     if allocator is None:
         raise ScenarioError(f"{sc.source}: the robot has no actuators to allocate to")
-    act = Actuation(sim.controller, allocator, fused=None)
+    controller = sim.controller
+    if not isinstance(controller, TaskPriorityController):
+        raise CodegenError(f"eelume export: the study's controller is {controller!r}")
+    act = Actuation(controller, allocator, fused=None)
     if not act.fused:
         raise CodegenError(
             f"eelume export: the control sample cannot be one function: {act.reason}"
@@ -271,7 +275,11 @@ def _functions(
 
 def _generate(functions: list[ca.Function], name: str) -> tuple[str, str]:
     """(C source, header) of CasADi's code generation of ``functions`` into ``name``.c."""
-    options = {"with_header": True, "casadi_int": "long long int", "casadi_real": "double"}
+    options: dict[str, Any] = {
+        "with_header": True,
+        "casadi_int": "long long int",
+        "casadi_real": "double",
+    }
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{name}.c", options)
         for fn in functions:
