@@ -215,3 +215,26 @@ def test_step_layout_names_the_parameter_vector():
     model = ctl.model.symbolic().params.layout
     assert layout.blocks[: len(model.blocks)] == model.blocks
     np.testing.assert_array_equal(p[: model.size], ctl.model.parameter_vector())
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++")
+def test_docs_cpp_sketch_compiles_and_runs(exported):
+    """docs/export.md's C++ control-loop sketch builds against the paper's impedance export
+    (C++17) and one sample of it runs (a state at the origin: a status, no crash)."""
+    scenario, law, prefix, _, _, build = exported
+    if (scenario, law) != CASES[0]:
+        pytest.skip("the sketch is written for the paper's impedance export")
+    docs = (Path(__file__).resolve().parent.parent / "docs" / "export.md").read_text()
+    match = re.search(r"```cpp\n(.*?)```", docs, re.S)
+    assert match is not None
+    main_cpp = (
+        "int main() { TpicController c; double q[TPIC_IMPEDANCE_NQ] = {0}; q[6] = 1.0;\n"
+        "  double v[TPIC_IMPEDANCE_NV] = {0}; c.on_state(q, v); c.on_timer(); return 0; }\n"
+    )
+    source = build / "sketch.cpp"
+    source.write_text(match.group(1) + main_cpp)
+    cmd = ["g++", "-std=c++17", "-Wall", "-Werror", f"-I{build}", "-o", str(build / "sketch")]
+    cmd += [str(source), str(build / f"lib{prefix}.a"), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert subprocess.run([str(build / "sketch")], check=False).returncode == 0
