@@ -238,3 +238,24 @@ def test_docs_cpp_sketch_compiles_and_runs(exported):
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     assert subprocess.run([str(build / "sketch")], check=False).returncode == 0
+
+
+def test_write_timing_fills_the_readme_section(tmp_path):
+    """`eelume export --verify` puts the measured table between the README's timing markers
+    and keeps the rest of the file."""
+    from eelume.export import Verification, write_timing
+    from eelume.export.c_sources import TIMING_BEGIN, TIMING_END
+
+    (tmp_path / "README.md").write_text(
+        f"# x\n\nbefore\n{TIMING_BEGIN}\nold\n{TIMING_END}\nafter\n"
+    )
+    timing = {"median": 1.5, "p99": 2.0, "p99.9": 3.0, "max": 40.0, "min": 1.25, "calls": 20.0}
+    report = Verification(0.0, 0.0, 10, 2, timing, {}, True, "-O2", "")
+    write_timing(tmp_path, report)
+    text = (tmp_path / "README.md").read_text()
+    assert text.startswith("# x\n\nbefore\n") and text.endswith(f"{TIMING_END}\nafter\n")
+    assert "old" not in text and "| 1.50 | 2.00 | 3.00 | 40.0 | 1.25 |" in text
+    assert 'OPT="-O2"' in text
+    (tmp_path / "README.md").write_text("# no section\n")
+    with pytest.raises(ParameterError, match="no timing section"):
+        write_timing(tmp_path, report)
