@@ -1,4 +1,4 @@
-"""Theorem 3 checked on a run: the lumped disturbance f_i of (46a), Assumption 5 and the bound on s_i.
+"""Theorem 3 checked on a run: the lumped disturbance f_i of (46a), Assumption 5, the bound on s_i.
 
 From the logged state and commands of a run (:class:`~eelume.sim.result.SimulationResult`:
 ``q``, ``v``, ``tau_cmd``, ``tau_applied`` and the controller's diagnostics ``s_i``,
