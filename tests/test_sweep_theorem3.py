@@ -11,6 +11,8 @@ Assumption 5 with K_S, size 1.5 violates it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_theorem3 import DIRECTIONS, EPS, _chain, _run, _setup
@@ -19,6 +21,8 @@ from controllers import ConstantReference, TaskPriorityController
 from eelume.errors import ParameterError, ShapeError
 from eelume.study.theorem3 import check_theorem3, decoupling, lumped_disturbance, ultimate_bound
 from eelume.study.variations import Disturbance
+
+SPEC = Path(__file__).resolve().parent.parent / "eelume" / "sweeps" / "robustness.toml"
 
 
 def _controller(law: str) -> TaskPriorityController:
@@ -114,6 +118,7 @@ def test_premise_fails_when_K_S_is_below_the_injected_disturbance() -> None:
         assert not c.premise
         assert c.margin == pytest.approx(float(np.min(c.K_S - c.L)))
         assert c.margin < -0.3 * K_S[i]
+        assert c.ratio == pytest.approx(float(np.max(c.L / c.K_S))) and c.ratio > 1.3
         assert np.isnan(c.bound) and not c.within
 
 
@@ -129,6 +134,7 @@ def test_premise_holds_and_s_stays_within_the_bound() -> None:
     checks = check_theorem3(res, ctl, plant, start=1.0, tau_ext=ext)
     for i, c in enumerate(checks):
         assert c.premise and c.margin > 0.05 * K_S[i]
+        assert c.ratio == pytest.approx(float(np.max(c.L / c.K_S))) and c.ratio < 1
         assert c.within
         assert 0.005 * c.bound < c.observed <= c.bound
         assert np.all(c.bound_axes <= c.bound * (1 + 1e-12))
@@ -144,3 +150,35 @@ def test_premise_holds_and_s_stays_within_the_bound() -> None:
     res_s, ctl_s, ext_s, _, _ = _check("sliding", 0.5)
     for c in check_theorem3(res_s, ctl_s, plant, start=1.0, tau_ext=ext_s):
         assert not c.premise and not c.within and np.all(c.K_S == 0.0)
+        assert c.ratio == np.inf and np.isnan(c.bound)
+
+
+def test_report_counts_the_premise_and_the_bound() -> None:
+    """The report's Theorem 3 section counts, per law and level, the rows whose premise holds and
+    among them those within the bound; a run that failed counts in neither."""
+    from eelume.study.robustness import _theorem3_section
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    spec = load_sweep_spec(SPEC)
+    laws = np.array(["sliding_mode"] * 4 + ["sliding"] * 4)
+    cols: dict[str, np.ndarray] = {
+        "law": laws,
+        "status": np.array(["ok"] * 7 + ["failed"]),
+        "theorem3_wall_time_s": np.full(8, 0.5),
+    }
+    premise = np.array([True, True, True, False, False, False, False, False])
+    within = np.array([True, False, True, False, False, False, False, False])
+    for k, task in enumerate(("ee_position", "ee_orientation", "joints")):
+        cols[f"{task}.theorem3_premise"] = premise if k else np.ones(8, dtype=bool)
+        cols[f"{task}.theorem3_within"] = within
+        for name in ("L", "L_plant", "ratio", "margin", "bound", "observed"):
+            cols[f"{task}.theorem3_{name}"] = np.linspace(1.0, 2.0, 8)
+    text = "\n".join(_theorem3_section(spec, cols, ["ee_position", "ee_orientation", "joints"]))
+    assert "| sliding_mode | 2 ee_orientation | 3 of 4 | 2 of 3 |" in text
+    assert "| sliding | 1 ee_position | 3 of 3 | 0 of 3 |" in text  # the failed run: not counted
+    assert (
+        "premise holds on every level in 3 of 7 runs (impedance: 0, sliding: 0, sliding_mode: 3)"
+        in text
+    )
+    assert "s stays within the bound on every level in 2 of 3" in text
+    assert "Not in this table" in "\n".join(_theorem3_section(spec, cols, []))

@@ -10,10 +10,16 @@ From the results table (:func:`eelume.study.sweep.read_results`), per law:
   against each parameter: every row is drawn, nothing is averaged away;
 * ``map_<a>__<b>.png`` -- for each pair of parameters, one panel per law: every sample at
   (a, b), coloured by its end-effector error (log), a ring around the samples that fail;
+* ``theorem3.png`` -- Theorem 3 per level (one column per task, in priority order): top,
+  every sample's Assumption-5 ratio max_j L_i,j / K_S,i,j against the sample index (premise
+  holds below 1; laws without K_S have none); bottom, where the premise holds, the largest
+  ||s_i|| after the transient against the ultimate bound (inside: below the diagonal);
 * ``report.md`` -- the sweep's size and cost, the success rates, the interval of each
   parameter around its nominal value that each law tolerates (every sample inside it succeeds,
-  whatever the other parameters), the ordering of the laws per sample, and the failures with
-  their messages.
+  whatever the other parameters), the ordering of the laws per sample, Theorem 3 (in how many
+  samples the premise holds per law and level, and where it holds, in how many s_i stays
+  within the bound: :data:`eelume.study.sweep.THEOREM3_METRICS`), and the failures with their
+  messages.
 
 All of it is written atomically (temporary file, then rename).
 """
@@ -36,6 +42,7 @@ import numpy as np
 from matplotlib.colors import LogNorm
 
 from eelume.study.figures import LAW_COLORS, LAW_LABELS
+from eelume.study.scenario import TASKS
 from eelume.study.sweep_spec import SweepSpec
 
 __all__ = ["REPORT", "success_rates", "tolerated", "write_maps"]
@@ -215,6 +222,116 @@ def _pair_figure(spec: SweepSpec, cols: dict[str, np.ndarray], a: str, b: str, p
     plt.close(fig)
 
 
+def _theorem3_levels(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """The tasks of the sweep's rows in priority order (of the base scenario) whose Theorem 3
+    columns the table has; [] for a table written before they existed."""
+    order = spec.base_doc.get("tasks", {}).get("order", list(TASKS))
+    return [task for task in order if f"{task}.theorem3_premise" in cols]
+
+
+def _theorem3_figure(
+    spec: SweepSpec, cols: dict[str, np.ndarray], levels: list[str], path: Path
+) -> None:
+    fig, axes = plt.subplots(2, len(levels), figsize=(4.2 * len(levels), 6.4), squeeze=False)
+    for j, task in enumerate(levels):
+        top, bottom = axes[0][j], axes[1][j]
+        ratio = cols[f"{task}.theorem3_ratio"]
+        bound, observed = cols[f"{task}.theorem3_bound"], cols[f"{task}.theorem3_observed"]
+        premise, within = cols[f"{task}.theorem3_premise"], cols[f"{task}.theorem3_within"]
+        for law in spec.laws:
+            m = (cols["law"] == law) & np.isfinite(ratio)
+            if m.any():
+                top.scatter(
+                    cols["sample"][m], ratio[m], s=14, color=LAW_COLORS[law], label=LAW_LABELS[law]
+                )
+            h = (cols["law"] == law) & premise
+            for inside, marker in ((True, "o"), (False, "x")):
+                k = h & (within == inside)
+                if k.any():
+                    bottom.scatter(
+                        bound[k], observed[k], s=18, marker=marker, color=LAW_COLORS[law]
+                    )
+        top.axhline(1.0, color="k", ls="--", lw=0.8)
+        top.set_title(f"level {j + 1}: {task}", fontsize=9)
+        top.set_xlabel("sample")
+        finite = np.concatenate([bound[premise], observed[premise]])
+        finite = finite[np.isfinite(finite) & (finite > 0)]
+        if finite.size:
+            lo, hi = float(finite.min()) / 2, float(finite.max()) * 2
+            bottom.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+            bottom.set_xscale("log")
+            bottom.set_yscale("log")
+        else:
+            bottom.text(0.5, 0.5, "premise holds nowhere", ha="center", transform=bottom.transAxes)
+        bottom.set_xlabel("ultimate bound on ||s_i|| [m/s, rad/s]")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("Assumption 5: max_j L_i,j / K_S,i,j\n(premise holds below 1)")
+    axes[1][0].set_ylabel("max ||s_i|| after the transient\n(o inside the bound, x outside)")
+    if any(np.isfinite(cols[f"{t}.theorem3_ratio"]).any() for t in levels):
+        axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"sweep {spec.name!r}: Theorem 3 on every sample", fontsize=10)
+    fig.tight_layout()
+    _write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _theorem3_section(spec: SweepSpec, cols: dict[str, np.ndarray], levels: list[str]) -> list[str]:
+    """The report's Theorem 3 section (module doc)."""
+    lines = ["", "## Theorem 3: Assumption 5 and the bound on s_i", ""]
+    if not levels:
+        return [*lines, "Not in this table (written before the Theorem 3 columns existed)."]
+    lines.append(
+        "Per level, the lumped disturbance f_i of (46a), estimated at every logged row after the "
+        "transient from the plant's true acceleration, the controller's model and its command "
+        '(docs/control.md, "Theorem 3 checked on a run"): L = max_t |f_i,j| against the '
+        "sliding-mode gain K_S,i,j (premise: K_S > L on every axis); where it holds, the largest "
+        "||s_i|| after the transient against the bound of V_i (41) with the smoothed sign. "
+        "L_plant: the same without the actuation shortfall (saturation): model error and "
+        "current only. Laws without K_S (impedance, sliding) fall outside the theorem: their "
+        "premise fails wherever f_i is not zero."
+    )
+    lines += [
+        "",
+        "| law | level | premise holds | s within bound, where it holds | median L [N, N m] | "
+        "median L_plant [N, N m] | median margin [N, N m] | median observed / bound |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    ran = cols["status"] == "ok"
+    for law in spec.laws:
+        mine = (cols["law"] == law) & ran
+        for j, task in enumerate(levels):
+            premise = cols[f"{task}.theorem3_premise"] & mine
+            within = cols[f"{task}.theorem3_within"] & premise
+            L = cols[f"{task}.theorem3_L"][mine]
+            Lp = cols[f"{task}.theorem3_L_plant"][mine]
+            margin = cols[f"{task}.theorem3_margin"][mine]
+            share = (
+                cols[f"{task}.theorem3_observed"][premise] / cols[f"{task}.theorem3_bound"][premise]
+            )
+            med = [float(np.median(x)) if x.size else math.nan for x in (L, Lp, margin, share)]
+            lines.append(
+                f"| {law} | {j + 1} {task} | {int(premise.sum())} of {int(mine.sum())} | "
+                f"{int(within.sum())} of {int(premise.sum())} | "
+                + " | ".join(_fmt(x) for x in med)
+                + " |"
+            )
+    every_p = np.logical_and.reduce([cols[f"{t}.theorem3_premise"] for t in levels]) & ran
+    every_w = np.logical_and.reduce([cols[f"{t}.theorem3_within"] for t in levels]) & every_p
+    per_law = ", ".join(
+        f"{law}: {int((every_p & (cols['law'] == law)).sum())}" for law in spec.laws
+    )
+    cost = float(np.median(cols["theorem3_wall_time_s"][ran])) if ran.any() else math.nan
+    lines += [
+        "",
+        f"The premise holds on every level in {int(every_p.sum())} of {int(ran.sum())} runs "
+        f"({per_law}); where it holds, s stays within the bound on every level in "
+        f"{int(every_w.sum())} of {int(every_p.sum())}. Estimating f_i took {_fmt(cost)} s "
+        "median per run (included in the wall times above).",
+    ]
+    return lines
+
+
 def _nominal(spec: SweepSpec, path: str) -> float:
     """The parameter's value in the spec's base scenario (plus [set]), for :func:`tolerated`."""
     defaults = {
@@ -377,6 +494,8 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
                 + " | ".join(f"{float(cols[p.path][k]):.4g}" for p in params)
                 + " |"
             )
+    levels = _theorem3_levels(spec, cols)
+    lines += _theorem3_section(spec, cols, levels)
     per_run = float(np.median(wall))
     lines += [
         "",
@@ -420,6 +539,10 @@ def write_maps(spec: SweepSpec, out: str | Path) -> list[Path]:
                 target = out / f"map_{_slug(_label(a))}__{_slug(_label(b))}.png"
                 _pair_figure(spec, cols, a, b, target)
                 written.append(target)
+    levels = _theorem3_levels(spec, cols)
+    if levels:
+        _theorem3_figure(spec, cols, levels, out / "theorem3.png")
+        written.append(out / "theorem3.png")
     text = _report(spec, cols, [p.name for p in written])
 
     def report(tmp: Path) -> None:

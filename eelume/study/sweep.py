@@ -3,9 +3,12 @@
 Each (sample, law) of a :class:`~eelume.study.sweep_spec.SweepSpec` is one closed-loop
 simulation on the compiled backend (:func:`run_sample`), reduced to one row of parameters and
 metrics (:data:`METRICS`, the study's metrics plus ``status`` ok | diverged | failed, the
-``error`` message, ``success``). The rows are computed as ``dask.distributed`` tasks: on a
-``LocalCluster`` of one single-threaded worker process per core (default), or on an existing
-cluster (``scheduler=`` address, started with ``dask scheduler`` and ``dask worker``).
+``error`` message, ``success``) and Theorem 3 checked on the run per level after the transient
+(:data:`THEOREM3_METRICS`, :data:`THEOREM3_FLAGS`; :func:`eelume.study.theorem3.check_theorem3`:
+Assumption 5's premise, its margin, the bound on s_i and the observed s_i). The rows are
+computed as ``dask.distributed`` tasks: on a ``LocalCluster`` of one single-threaded worker
+process per core (default), or on an existing cluster (``scheduler=`` address, started with
+``dask scheduler`` and ``dask worker``).
 
 Nothing is lost (the output directory, :func:`run_sweep`):
 
@@ -55,10 +58,13 @@ from eelume.study.runner import run_law, simulator
 from eelume.study.scenario import TASKS
 from eelume.study.setup import build_setup
 from eelume.study.sweep_spec import SweepSpec
+from eelume.study.theorem3 import check_theorem3
 
 __all__ = [
     "KEY",
     "METRICS",
+    "THEOREM3_FLAGS",
+    "THEOREM3_METRICS",
     "SweepSummary",
     "read_results",
     "run_sample",
@@ -83,7 +89,25 @@ METRICS: tuple[str, ...] = (
     "saturated_fraction",
     "chattering_N_per_step",
 )
-_FLAGS = ("transient_over", "diverged", "success")
+#: Theorem 3 on every level after the transient (:func:`eelume.study.theorem3.check_theorem3`,
+#: NaN for a task the scenario does not have or a sample that failed or diverged): ``L`` the
+#: largest |f_i,j| of the lumped disturbance of (46a) [N or N m], ``L_plant`` the same without
+#: the actuation shortfall (model error and external force only), ``ratio`` max_j L_i,j /
+#: K_S,i,j (inf for a law without K_S), ``margin`` min_j (K_S,i,j - L_i,j) [N or N m],
+#: ``bound`` the ultimate bound on ||s_i|| and ``observed`` the largest ||s_i|| after the
+#: transient [m/s or rad/s].
+THEOREM3_METRICS: tuple[str, ...] = tuple(
+    f"{task}.theorem3_{name}"
+    for task in TASKS
+    for name in ("L", "L_plant", "ratio", "margin", "bound", "observed")
+)
+#: Per level: ``premise`` (K_S,i,j > L_i,j on every axis: Assumption 5 holds with K_S) and
+#: ``within`` (every logged s_i after the transient inside the bound; False where the premise
+#: fails).
+THEOREM3_FLAGS: tuple[str, ...] = tuple(
+    f"{task}.theorem3_{name}" for task in TASKS for name in ("premise", "within")
+)
+_FLAGS = ("transient_over", "diverged", "success", *THEOREM3_FLAGS)
 #: Where the local cluster's dashboard listens: loopback only, any free port
 #: (``eelume sweep --dashboard HOST:PORT`` opens it).
 DASHBOARD = "127.0.0.1:0"
@@ -98,10 +122,10 @@ def _row(spec: SweepSpec, index: int, law: str, error: str = "") -> dict[str, An
     """A row without metrics (status "failed" if ``error`` is given, else "ok")."""
     row: dict[str, Any] = {"spec_hash": spec.hash, "sample": index, "law": law}
     row |= spec.values(index)
-    row |= {name: math.nan for name in METRICS}
-    row |= {"transient_over": False, "diverged": False, "success": False}
+    row |= {name: math.nan for name in (*METRICS, *THEOREM3_METRICS)}
+    row |= {name: False for name in _FLAGS}
     row |= {"status": "failed" if error else "ok", "error": error}
-    return row | {"simulated_s": 0.0, "wall_time_s": 0.0}
+    return row | {"simulated_s": 0.0, "wall_time_s": 0.0, "theorem3_wall_time_s": 0.0}
 
 
 def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) -> dict[str, Any]:
@@ -113,7 +137,8 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     try:
         sc = spec.scenario(index)
         setup = build_setup(sc)
-        result, wall = run_law(setup, law, progress=False, sim=simulator(setup, law))
+        sim = simulator(setup, law)
+        result, wall = run_law(setup, law, progress=False, sim=sim)
         row["simulated_s"] = float(result.t[-1])
         if out is not None and index in spec.timeseries:
             result.save(Path(out) / TIMESERIES / f"{index:06d}-{law}.npz")
@@ -125,6 +150,9 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
             row[name] = float(m[name])
         row["transient_over"] = bool(m["transient_over"])
         row["success"] = bool(row["ee_position.max_after_transient"] < spec.tolerance)
+        check_start = time.perf_counter()
+        row |= _theorem3(result, sim, min(sc.motion_start, float(result.t[-1])))
+        row["theorem3_wall_time_s"] = time.perf_counter() - check_start
     except DivergenceError as exc:
         row |= {"status": "diverged", "diverged": True, "error": str(exc)}
         partial: Any = exc.result
@@ -136,6 +164,25 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     return row
 
 
+def _theorem3(result: Any, sim: Any, start: float) -> dict[str, Any]:
+    """The THEOREM3 columns of a run from ``start`` [s] on (the end of the transient, or the
+    last sample of a shorter run)."""
+    checks = check_theorem3(result, sim.controller, sim.plant, start=start, tau_ext=sim.tau_ext)
+    out: dict[str, Any] = {}
+    for c in checks:
+        out |= {
+            f"{c.name}.theorem3_L": float(c.L.max()),
+            f"{c.name}.theorem3_L_plant": float(c.L_plant.max()),
+            f"{c.name}.theorem3_ratio": c.ratio,
+            f"{c.name}.theorem3_margin": c.margin,
+            f"{c.name}.theorem3_bound": c.bound,
+            f"{c.name}.theorem3_observed": c.observed,
+            f"{c.name}.theorem3_premise": c.premise,
+            f"{c.name}.theorem3_within": c.within,
+        }
+    return out
+
+
 def _schema(spec: SweepSpec) -> Any:
     import pyarrow as pa
 
@@ -144,12 +191,13 @@ def _schema(spec: SweepSpec) -> Any:
         pa.field("sample", pa.int64()),
         pa.field("law", pa.string()),
         *(pa.field(p.path, pa.float64()) for p in spec.parameters),
-        *(pa.field(name, pa.float64()) for name in METRICS),
+        *(pa.field(name, pa.float64()) for name in (*METRICS, *THEOREM3_METRICS)),
         *(pa.field(name, pa.bool_()) for name in _FLAGS),
         pa.field("status", pa.string()),
         pa.field("error", pa.string()),
         pa.field("simulated_s", pa.float64()),
         pa.field("wall_time_s", pa.float64()),
+        pa.field("theorem3_wall_time_s", pa.float64()),
     ]
     return pa.schema(fields, metadata={"eelume_sweep": spec.name, "spec_hash": spec.hash})
 

@@ -188,18 +188,19 @@ def ultimate_bound(K_S: np.ndarray, L: np.ndarray, eps: float) -> float:
 @dataclass(frozen=True)
 class LevelCheck:
     """Theorem 3 on one level of a run (module doc). ``L``, ``K_S`` (m_i,) [N or N m];
-    ``L_plant``: L of ``f_plant``; ``premise``: K_S,j > L_j for every j; ``margin``:
-    min_j (K_S,j - L_j); ``alpha`` [1/s] and ``C`` [W] of the bound; ``bound``: the ultimate
-    bound on ||s_i|| [m/s or rad/s], ``bound_axes`` (m_i,) on |s_i,j| (nan where the premise
-    fails); ``observed``: max ||s_i|| over the rows; ``within``: every row inside the bound
-    (norm and every axis, with the decay of V_i from the first row), False where the premise
-    fails."""
+    ``L_plant``: L of ``f_plant``; ``premise``: K_S,j > L_j for every j; ``ratio``:
+    max_j L_j / K_S,j (inf where a K_S,j is 0 and L_j is not); ``margin``: min_j (K_S,j - L_j);
+    ``alpha`` [1/s] and ``C`` [W] of the bound; ``bound``: the ultimate bound on ||s_i|| [m/s
+    or rad/s], ``bound_axes`` (m_i,) on |s_i,j| (nan where the premise fails); ``observed``:
+    max ||s_i|| over the rows; ``within``: every row inside the bound (norm and every axis,
+    with the decay of V_i from the first row), False where the premise fails."""
 
     name: str
     L: np.ndarray
     L_plant: np.ndarray
     K_S: np.ndarray
     premise: bool
+    ratio: float
     margin: float
     alpha: float
     C: float
@@ -207,6 +208,13 @@ class LevelCheck:
     bound_axes: np.ndarray
     observed: float
     within: bool
+
+
+def _ratio(L: np.ndarray, K_S: np.ndarray) -> float:
+    """max_j L_j / K_S,j: inf where K_S,j = 0 < L_j, 0 where both are 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(L > 0, L / K_S, 0.0)
+    return float(r.max())
 
 
 def _sym_eigs(A: np.ndarray) -> np.ndarray:
@@ -273,6 +281,7 @@ def check_theorem3(
                 L_plant=L_plant,
                 K_S=K_S,
                 premise=premise,
+                ratio=_ratio(L, K_S),
                 margin=float(np.min(K_S - L)),
                 alpha=alpha,
                 C=C,
