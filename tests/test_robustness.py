@@ -56,5 +56,11 @@ def test_committed_results_belong_to_the_committed_spec() -> None:
     assert set(table.column("spec_hash").to_pylist()) == {spec.hash}
     report = (RESULTS / "report.md").read_text(encoding="utf-8")
     assert spec.hash[:12] in report
-    for name in ("success.png", "metrics.png"):
+    for name in ("success.png", "metrics.png", "theorem3.png"):
         assert (RESULTS / name).stat().st_size > 5000
+    # Theorem 3 in every row and in the report
+    from eelume.study.sweep import THEOREM3_FLAGS, THEOREM3_METRICS
+
+    assert set(THEOREM3_METRICS) | set(THEOREM3_FLAGS) <= set(table.column_names)
+    assert "## Theorem 3: Assumption 5 and the bound on s_i" in report
+    assert "The premise holds on every level in" in report

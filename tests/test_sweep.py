@@ -84,9 +84,16 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     for r in rows:
         codegen.clear_memo()  # each in-process sample traced from scratch
         ref = sweep.run_sample(spec, r["sample"], r["law"])
-        for name in (*sweep.METRICS, "status", "error", "success", "simulated_s"):
+        names = (*sweep.METRICS, *sweep.THEOREM3_METRICS, *sweep.THEOREM3_FLAGS)
+        for name in (*names, "status", "error", "success", "simulated_s"):
             assert _same(r[name], ref[name]), (r["sample"], name, r[name], ref[name])
         assert r["status"] == "ok" and r["simulated_s"] == 0.5
+        # Theorem 3 on the last row (the run ends before the transient): the sliding law has
+        # no K_S, so the premise fails with a negative margin; s_i is observed
+        for task in ("ee_position", "ee_orientation", "joints"):
+            assert r[f"{task}.theorem3_L"] > 0 and r[f"{task}.theorem3_margin"] < 0
+            assert not r[f"{task}.theorem3_premise"] and math.isnan(r[f"{task}.theorem3_bound"])
+            assert r[f"{task}.theorem3_observed"] > 0
     # the samples differ (the offsets are drawn): the metrics do too
     assert len({r["ee_position.max_transient"] for r in rows}) == 6
     # the full time series of the sample asked for, and of no other
@@ -100,10 +107,11 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     from eelume.study.robustness import write_maps
 
     written = {p.name for p in write_maps(spec, out)}
-    assert {"success.png", "metrics.png", "report.md"} <= written
+    assert {"success.png", "metrics.png", "theorem3.png", "report.md"} <= written
     assert any(name.startswith("map_") for name in written)  # the pairs' 2-D maps
     report = (out / "report.md").read_text(encoding="utf-8")
     assert "6 samples x 1 laws = 6 closed-loop runs" in report
+    assert "The premise holds on every level in 0 of 6 runs (sliding: 0)" in report
     # running again computes nothing
     again = sweep.run_sweep(spec, out, workers=2, progress=False)
     assert (again.computed, again.skipped) == (0, 6)
