@@ -182,3 +182,23 @@ def test_report_counts_the_premise_and_the_bound() -> None:
     )
     assert "s stays within the bound on every level in 2 of 3" in text
     assert "Not in this table" in "\n".join(_theorem3_section(spec, cols, []))
+
+
+def test_compiled_rows_equal_the_numpy_oracle() -> None:
+    """The compiled row function (both models compiled) against the models' NumPy evaluation,
+    on the paper's scenario with a current the controller does not model (0.3 s, every row)."""
+    from eelume.study.runner import run_law, simulator
+    from eelume.study.setup import build_setup
+    from eelume.study.sweep_spec import load_sweep_spec
+
+    sc = load_sweep_spec(SPEC).scenario(9).with_overrides(duration=0.3)  # 1.1, 0.1 m/s
+    setup = build_setup(sc)
+    sim = simulator(setup, "sliding_mode")
+    res, _ = run_law(setup, "sliding_mode", progress=False, sim=sim)
+    compiled = lumped_disturbance(res, sim.controller, sim.plant)
+    numpy_ctl = setup.controller("sliding_mode", backend="numpy")
+    oracle = lumped_disturbance(res, numpy_ctl, sim.plant.replace(backend="numpy"))
+    assert compiled.rows.size == 301
+    for name in ("f", "f_plant", "Mbar", "delta"):
+        for a, b in zip(getattr(compiled, name), getattr(oracle, name), strict=True):
+            assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max(), name

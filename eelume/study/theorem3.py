@@ -32,9 +32,10 @@ transient, ``motion_start_s``):
   ultimate bound with V = C_i / alpha_i. ``within``: every logged row of the window satisfies
   both (norm and per axis) with the row's Mbar_i.
 
-Cost: three compiled calls per logged row (the plant's acceleration, the controller model's
-terms, the stack's Jacobians) and the decoupling vectorised over the rows with NumPy; for the
-study's 10 s window logged at 1 ms (10^4 rows) about 1 s on one core. The estimate is as fine
+Cost: one compiled call per logged row (the plant's acceleration, the controller model's terms
+and the stack's Jacobians in one generated function, compiled once per structure) and the
+decoupling vectorised over the rows with NumPy; for the study's 10 s window logged at 1 ms
+(10^4 rows) ~1 s on one idle core (measured 0.8-1.0 s). The estimate is as fine
 as the log: a decimated log (``log_period_s``) sees f only at its rows, so L is the largest
 value at the rows (a peak between two rows is missed; with every step logged nothing is).
 """
@@ -153,17 +154,13 @@ def lumped_disturbance(
     J = np.empty((R, nv, nv))
     rhs_cmd = np.empty((R, nv))
     rhs_app = np.empty((R, nv))
+    evaluate = _row_evaluator(plant, model, stack)
     for k, row in enumerate(rows.tolist()):
         t, q, v = float(result.t[row]), result.q[row], result.v[row]
-        ext = None if tau_ext is None else np.asarray(tau_ext(t, q, v), dtype=float)
-        tau_app = np.asarray(result.tau_applied[row], dtype=float)
-        a = plant.forward_dynamics(q, v, tau_app, ext)  # the plant's true zeta_dot (1)
-        hat = model.terms(q, v)  # what the controller's law (19) assumes
-        predicted = hat.M @ a + hat.C @ v + hat.D_L @ v + hat.g
-        rhs_cmd[k] = np.asarray(result.tau_cmd[row], dtype=float) - predicted
-        rhs_app[k] = tau_app - predicted
-        M[k], D_L[k] = hat.M, hat.D_L
-        J[k] = np.concatenate(stack.evaluate(q, v).J, axis=0)
+        ext = np.zeros(nv) if tau_ext is None else np.asarray(tau_ext(t, q, v), dtype=float)
+        evaluate(
+            q, v, result.tau_cmd[row], result.tau_applied[row], ext, k, rhs_cmd, rhs_app, M, D_L, J
+        )
     dims = [int(m) for m in stack.dims]
     Mbar, W = decoupling(M, J, dims)
     f = [np.einsum("rmn,rn->rm", Wi, rhs_cmd) for Wi in W]
@@ -173,6 +170,80 @@ def lumped_disturbance(
     return LumpedDisturbance(
         rows=rows, t=result.t[rows].astype(float), f=f, f_plant=f_plant, Mbar=Mbar, delta=delta
     )
+
+
+_Evaluator = Callable[..., None]
+
+
+def _row_evaluator(plant: Any, model: Any, stack: Any) -> _Evaluator:
+    """The per-row terms of :func:`lumped_disturbance`, written into row ``k`` of its arrays:
+    tau_cmd - (Mhat a + Chat v + Dhat_L v + ghat), the same with tau_applied, Mhat, Dhat_L and
+    the stacked J, with a = zeta_dot of the plant under tau_applied + tau_ext (eq. 1).
+
+    Both models on the compiled backend: one compiled function of the row (the plant's forward
+    dynamics, the controller model's terms and the stack's Jacobians; traced and compiled once
+    per structure of the three, :func:`eelume.codegen.memo`, the numbers its parameter inputs),
+    about 25 us a row. Otherwise the models' and the stack's own evaluation (the NumPy oracle)."""
+    nv = plant.nv
+    if plant.backend == "compiled" and model.backend == "compiled":
+        from eelume.codegen import BufferedFunction, memo
+
+        key = ("theorem3_rows", plant.structure(), model.structure(), stack.structure())
+        fn = BufferedFunction(memo(key, lambda: _rows_function(plant, model, stack)))
+        fn.args[5][:] = plant.parameter_vector()
+        fn.args[6][:] = model.parameter_vector()
+        args, res = fn.args, fn.res
+
+        def compiled(q, v, tau_cmd, tau_app, ext, k, rhs_cmd, rhs_app, M, D_L, J) -> None:
+            args[0][:] = q
+            args[1][:] = v
+            args[2][:] = tau_cmd
+            args[3][:] = tau_app
+            args[4][:] = ext
+            fn()
+            rhs_cmd[k], rhs_app[k] = res[0], res[1]
+            M[k] = res[2].reshape(nv, nv).T  # column-major buffers
+            D_L[k] = res[3].reshape(nv, nv).T
+            J[k] = res[4].reshape(nv, nv)  # the buffer of J^T is J row-major
+
+        return compiled
+
+    def oracle(q, v, tau_cmd, tau_app, ext, k, rhs_cmd, rhs_app, M, D_L, J) -> None:
+        tau_app = np.asarray(tau_app, dtype=float)
+        a = plant.forward_dynamics(q, v, tau_app, ext)  # the plant's true zeta_dot (1)
+        hat = model.terms(q, v)  # what the controller's law (19) assumes
+        predicted = hat.M @ a + hat.C @ v + hat.D_L @ v + hat.g
+        rhs_cmd[k] = np.asarray(tau_cmd, dtype=float) - predicted
+        rhs_app[k] = tau_app - predicted
+        M[k], D_L[k] = hat.M, hat.D_L
+        J[k] = np.concatenate(stack.evaluate(q, v).J, axis=0)
+
+    return oracle
+
+
+def _rows_function(plant: Any, model: Any, stack: Any) -> Any:
+    """The compiled row function of :func:`_row_evaluator`: (q, v, tau_cmd, tau_applied,
+    tau_ext, p_plant, p_model) -> (rhs_cmd, rhs_applied, Mhat, Dhat_L, J^T)."""
+    import casadi as ca
+
+    from eelume.codegen import compile_functions
+
+    sp, sm = plant.symbolic(), model.symbolic()
+    nv = plant.nv
+    q, v = ca.MX.sym("q", plant.nq), ca.MX.sym("v", nv)
+    tau_cmd, tau_app, tau_ext = (ca.MX.sym(n, nv) for n in ("tau_cmd", "tau_applied", "tau_ext"))
+    p_plant = ca.MX.sym("p_plant", plant.parameter_vector().size)
+    p_model = ca.MX.sym("p_model", model.parameter_vector().size)
+    a = sp.call_zeta_dot(q, v, ca.MX.zeros(max(plant.n_u, 1)), tau_app + tau_ext, p_plant)
+    M, C, D_L, _, g, *_ = sm.functions()["terms"](q, v, p_model)
+    predicted = ca.mtimes(M, a) + ca.mtimes(C, v) + ca.mtimes(D_L, v) + g
+    J_T = stack.symbolic(q, v)[1]
+    f = ca.Function(
+        "theorem3_rows",
+        [q, v, tau_cmd, tau_app, tau_ext, p_plant, p_model],
+        [tau_cmd - predicted, tau_app - predicted, M, D_L, J_T],
+    )
+    return compile_functions([f], "auto", what="theorem3").function
 
 
 def ultimate_bound(K_S: np.ndarray, L: np.ndarray, eps: float) -> float:
