@@ -119,15 +119,16 @@ def test_premise_fails_when_K_S_is_below_the_injected_disturbance() -> None:
         assert c.margin == pytest.approx(float(np.min(c.K_S - c.L)))
         assert c.margin < -0.3 * K_S[i]
         assert c.ratio == pytest.approx(float(np.max(c.L / c.K_S))) and c.ratio > 1.3
-        assert np.isnan(c.bound) and not c.within
+        assert np.isnan(c.bound) and not c.within and not c.within_envelope
 
 
 def test_premise_holds_and_s_stays_within_the_bound() -> None:
     """Size 0.5: the premise holds on every level and, after the transient (1 s), every logged
     s_i stays inside the bound of V_i (its decay from t0 = 1 s towards C_i / alpha_i) and below
-    the ultimate bound. From t = 0 only level 1 does: the step of tau_d at t = 0 moves level 1,
-    whose motion reaches the lower levels through the top-down coupling gamma_i that (46a)
-    leaves out (it holds for y in A_(i-1), Remark 9) -- the check tells the two apart. The
+    the ultimate bound. From t = 0 all stay below the ultimate bound, but only level 1 inside
+    the time-resolved one: the step of tau_d at t = 0 moves level 1, whose motion reaches the
+    lower levels through the top-down coupling gamma_i that (46a) leaves out (it holds for y in
+    A_(i-1), Remark 9) -- the check tells the two apart. The
     sliding law at the same disturbance has no K_S: its premise fails."""
     plant, *_ = _setup()
     res, ctl, ext, _, K_S = _check("sliding_mode", 0.5)
@@ -135,7 +136,7 @@ def test_premise_holds_and_s_stays_within_the_bound() -> None:
     for i, c in enumerate(checks):
         assert c.premise and c.margin > 0.05 * K_S[i]
         assert c.ratio == pytest.approx(float(np.max(c.L / c.K_S))) and c.ratio < 1
-        assert c.within
+        assert c.within and c.within_envelope
         assert 0.005 * c.bound < c.observed <= c.bound
         assert np.all(c.bound_axes <= c.bound * (1 + 1e-12))
         s_last = np.abs(res.diagnostics[f"s_{i + 1}"][-1])
@@ -146,7 +147,8 @@ def test_premise_holds_and_s_stays_within_the_bound() -> None:
         )
     from_start = check_theorem3(res, ctl, plant, start=0.0, tau_ext=ext)
     assert [c.premise for c in from_start] == [True, True, True]
-    assert [c.within for c in from_start] == [True, False, False]
+    assert [c.within_envelope for c in from_start] == [True, False, False]
+    assert [c.within for c in from_start] == [True, True, True]  # V_2, V_3 < C_i / alpha_i
     res_s, ctl_s, ext_s, _, _ = _check("sliding", 0.5)
     for c in check_theorem3(res_s, ctl_s, plant, start=1.0, tau_ext=ext_s):
         assert not c.premise and not c.within and np.all(c.K_S == 0.0)
@@ -171,16 +173,18 @@ def test_report_counts_the_premise_and_the_bound() -> None:
     for k, task in enumerate(("ee_position", "ee_orientation", "joints")):
         cols[f"{task}.theorem3_premise"] = premise if k else np.ones(8, dtype=bool)
         cols[f"{task}.theorem3_within"] = within
+        cols[f"{task}.theorem3_within_envelope"] = within & (np.arange(8) > 0)
         for name in ("L", "L_plant", "ratio", "margin", "bound", "observed"):
             cols[f"{task}.theorem3_{name}"] = np.linspace(1.0, 2.0, 8)
     text = "\n".join(_theorem3_section(spec, cols, ["ee_position", "ee_orientation", "joints"]))
-    assert "| sliding_mode | 2 ee_orientation | 3 of 4 | 2 of 3 |" in text
-    assert "| sliding | 1 ee_position | 3 of 3 | 0 of 3 |" in text  # the failed run: not counted
+    assert "| sliding_mode | 2 ee_orientation | 3 of 4 | 2 of 3 | 1 of 3 |" in text
+    assert "| sliding | 1 ee_position | 3 of 3 | 0 of 3 | 0 of 3 |" in text  # failed: not counted
     assert (
         "premise holds on every level in 3 of 7 runs (impedance: 0, sliding: 0, sliding_mode: 3)"
         in text
     )
-    assert "s stays within the bound on every level in 2 of 3" in text
+    assert "s stays within the bound on every level in 2 of 3 (within the time-resolved" in text
+    assert "bound in 1)" in text
     assert "Not in this table" in "\n".join(_theorem3_section(spec, cols, []))
 
 

@@ -13,7 +13,8 @@ From the results table (:func:`eelume.study.sweep.read_results`), per law:
 * ``theorem3.png`` -- Theorem 3 per level (one column per task, in priority order): top,
   every sample's Assumption-5 ratio max_j L_i,j / K_S,i,j against the sample index (premise
   holds below 1; laws without K_S have none); bottom, where the premise holds, the largest
-  ||s_i|| after the transient against the ultimate bound (inside: below the diagonal);
+  ||s_i|| after the transient against the ultimate bound (inside: below the diagonal; a cross
+  where some axis or row is outside);
 * ``report.md`` -- the sweep's size and cost, the success rates, the interval of each
   parameter around its nominal value that each law tolerates (every sample inside it succeeds,
   whatever the other parameters), the ordering of the laws per sample, Theorem 3 (in how many
@@ -285,17 +286,19 @@ def _theorem3_section(spec: SweepSpec, cols: dict[str, np.ndarray], levels: list
         "Per level, the lumped disturbance f_i of (46a), estimated at every logged row after the "
         "transient from the plant's true acceleration, the controller's model and its command "
         '(docs/control.md, "Theorem 3 checked on a run"): L = max_t |f_i,j| against the '
-        "sliding-mode gain K_S,i,j (premise: K_S > L on every axis); where it holds, the largest "
-        "||s_i|| after the transient against the bound of V_i (41) with the smoothed sign. "
-        "L_plant: the same without the actuation shortfall (saturation): model error and "
-        "current only. Laws without K_S (impedance, sliding) fall outside the theorem: their "
-        "premise fails wherever f_i is not zero."
+        "sliding-mode gain K_S,i,j (premise: K_S > L on every axis); where it holds, every "
+        "logged s_i after the transient against the ultimate bound of V_i (41) with the "
+        "smoothed sign, in norm and per axis ('within'), and against the time-resolved bound "
+        "that decays from V_i at the end of the transient ('envelope': stricter at the start of "
+        "the window). L_plant: the same without the actuation shortfall (saturation): model "
+        "error and current only. Laws without K_S (impedance, sliding) fall outside the "
+        "theorem: their premise fails wherever f_i is not zero."
     )
     lines += [
         "",
-        "| law | level | premise holds | s within bound, where it holds | median L [N, N m] | "
-        "median L_plant [N, N m] | median margin [N, N m] | median observed / bound |",
-        "|---|---|---|---|---|---|---|---|",
+        "| law | level | premise holds | where it holds: within | envelope | median L [N, N m] "
+        "| median L_plant [N, N m] | median margin [N, N m] | median max abs(s_i) / bound |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     ran = cols["status"] == "ok"
     for law in spec.laws:
@@ -303,6 +306,7 @@ def _theorem3_section(spec: SweepSpec, cols: dict[str, np.ndarray], levels: list
         for j, task in enumerate(levels):
             premise = cols[f"{task}.theorem3_premise"] & mine
             within = cols[f"{task}.theorem3_within"] & premise
+            envelope = cols[f"{task}.theorem3_within_envelope"] & premise
             L = cols[f"{task}.theorem3_L"][mine]
             Lp = cols[f"{task}.theorem3_L_plant"][mine]
             margin = cols[f"{task}.theorem3_margin"][mine]
@@ -313,11 +317,15 @@ def _theorem3_section(spec: SweepSpec, cols: dict[str, np.ndarray], levels: list
             lines.append(
                 f"| {law} | {j + 1} {task} | {int(premise.sum())} of {int(mine.sum())} | "
                 f"{int(within.sum())} of {int(premise.sum())} | "
+                f"{int(envelope.sum())} of {int(premise.sum())} | "
                 + " | ".join(_fmt(x) for x in med)
                 + " |"
             )
     every_p = np.logical_and.reduce([cols[f"{t}.theorem3_premise"] for t in levels]) & ran
     every_w = np.logical_and.reduce([cols[f"{t}.theorem3_within"] for t in levels]) & every_p
+    every_e = every_p & np.logical_and.reduce(
+        [cols[f"{t}.theorem3_within_envelope"] for t in levels]
+    )
     per_law = ", ".join(
         f"{law}: {int((every_p & (cols['law'] == law)).sum())}" for law in spec.laws
     )
@@ -326,8 +334,9 @@ def _theorem3_section(spec: SweepSpec, cols: dict[str, np.ndarray], levels: list
         "",
         f"The premise holds on every level in {int(every_p.sum())} of {int(ran.sum())} runs "
         f"({per_law}); where it holds, s stays within the bound on every level in "
-        f"{int(every_w.sum())} of {int(every_p.sum())}. Estimating f_i took {_fmt(cost)} s "
-        "median per run (included in the wall times above).",
+        f"{int(every_w.sum())} of {int(every_p.sum())} (within the time-resolved bound in "
+        f"{int(every_e.sum())}). Estimating f_i took {_fmt(cost)} s median per run (included "
+        "in the wall times above).",
     ]
     return lines
 

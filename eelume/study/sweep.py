@@ -101,11 +101,12 @@ THEOREM3_METRICS: tuple[str, ...] = tuple(
     for task in TASKS
     for name in ("L", "L_plant", "ratio", "margin", "bound", "observed")
 )
-#: Per level: ``premise`` (K_S,i,j > L_i,j on every axis: Assumption 5 holds with K_S) and
-#: ``within`` (every logged s_i after the transient inside the bound; False where the premise
-#: fails).
+#: Per level: ``premise`` (K_S,i,j > L_i,j on every axis: Assumption 5 holds with K_S),
+#: ``within`` (every logged s_i after the transient inside the ultimate bound, in norm and per
+#: axis) and ``within_envelope`` (inside the time-resolved bound from V_i at the end of the
+#: transient); both False where the premise fails.
 THEOREM3_FLAGS: tuple[str, ...] = tuple(
-    f"{task}.theorem3_{name}" for task in TASKS for name in ("premise", "within")
+    f"{task}.theorem3_{name}" for task in TASKS for name in ("premise", "within", "within_envelope")
 )
 _FLAGS = ("transient_over", "diverged", "success", *THEOREM3_FLAGS)
 #: Where the local cluster's dashboard listens: loopback only, any free port
@@ -179,6 +180,7 @@ def _theorem3(result: Any, sim: Any, start: float) -> dict[str, Any]:
             f"{c.name}.theorem3_observed": c.observed,
             f"{c.name}.theorem3_premise": c.premise,
             f"{c.name}.theorem3_within": c.within,
+            f"{c.name}.theorem3_within_envelope": c.within_envelope,
         }
     return out
 

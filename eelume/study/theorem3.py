@@ -29,8 +29,11 @@ transient, ``motion_start_s``):
   + (C_i / alpha_i) (1 - e^(-alpha (t - t0))), C_i = sum_j eps K_S,i,j (1 - sqrt(1 - L_i,j /
   K_S,i,j))^2, alpha_i = 2 min(lambda_min(D_i + delta_ii) / lambda_max(Mbar_i), lambda_i); hence
   ||s_i|| <= sqrt(2 V / lambda_min(Mbar_i)) and |s_i,j| <= sqrt(2 V (Mbar_i^-1)_jj), and the
-  ultimate bound with V = C_i / alpha_i. ``within``: every logged row of the window satisfies
-  both (norm and per axis) with the row's Mbar_i.
+  ultimate bound with V = C_i / alpha_i. ``within``: every logged s_i of the window inside the
+  ultimate bound (norm and every axis); ``within_envelope``: every row inside the time-resolved
+  bound (V_i's decay from its value at the first row, with the row's Mbar_i) -- stricter early
+  in the window, where a sampled loop's step-to-step chattering or the top-down coupling of
+  levels not yet converged shows.
 
 Cost: one compiled call per logged row (the plant's acceleration, the controller model's terms
 and the stack's Jacobians in one generated function, compiled once per structure) and the
@@ -263,8 +266,9 @@ class LevelCheck:
     max_j L_j / K_S,j (inf where a K_S,j is 0 and L_j is not); ``margin``: min_j (K_S,j - L_j);
     ``alpha`` [1/s] and ``C`` [W] of the bound; ``bound``: the ultimate bound on ||s_i|| [m/s
     or rad/s], ``bound_axes`` (m_i,) on |s_i,j| (nan where the premise fails); ``observed``:
-    max ||s_i|| over the rows; ``within``: every row inside the bound (norm and every axis,
-    with the decay of V_i from the first row), False where the premise fails."""
+    max ||s_i|| over the rows; ``within``: every row inside the ultimate bound (norm and every
+    axis); ``within_envelope``: every row inside the time-resolved bound (the decay of V_i from
+    the first row); both False where the premise fails."""
 
     name: str
     L: np.ndarray
@@ -279,6 +283,7 @@ class LevelCheck:
     bound_axes: np.ndarray
     observed: float
     within: bool
+    within_envelope: bool
 
 
 def _ratio(L: np.ndarray, K_S: np.ndarray) -> float:
@@ -325,7 +330,8 @@ def check_theorem3(
         norm = np.linalg.norm(s, axis=1)
         observed = float(norm.max())
         C = ultimate_bound(K_S, L, eps)
-        alpha, bound, axes, within = math.nan, math.nan, np.full(m, math.nan), False
+        alpha, bound, axes = math.nan, math.nan, np.full(m, math.nan)
+        within = within_envelope = False
         if premise and g.Lambda is not None and math.isfinite(C):
             Mbar = est.Mbar[i]
             m_eigs = _sym_eigs(Mbar)
@@ -341,7 +347,8 @@ def check_theorem3(
             decay = np.exp(-alpha * dt)
             V_env = V0 * decay + V_bar * (1.0 - decay)
             slack = 1.0 + WITHIN_TOLERANCE
-            within = bool(
+            within = bool(np.all(norm <= slack * bound) and np.all(np.abs(s) <= slack * axes))
+            within_envelope = bool(
                 np.all(norm <= slack * np.sqrt(2.0 * V_env / m_eigs[:, 0]))
                 and np.all(np.abs(s) <= slack * np.sqrt(2.0 * V_env[:, None] * Minv_diag))
             )
@@ -360,6 +367,7 @@ def check_theorem3(
                 bound_axes=axes,
                 observed=observed,
                 within=within,
+                within_envelope=within_envelope,
             )
         )
     return out
