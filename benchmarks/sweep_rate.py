@@ -93,6 +93,7 @@ def main() -> None:
         "load_average_start": os.getloadavg()[0],
     }
     later: dict[str, list[float]] = {"grid": [], "model": []}
+    checks: list[float] = []
     for law in spec["grid"].laws:
         for i in range(args.samples):
             for kind in ("grid", "model"):
@@ -101,19 +102,30 @@ def main() -> None:
                 assert row["status"] == "ok", row["error"]
                 runs = codegen.COUNTERS["compiler_runs"] - before
                 wall = float(row["wall_time_s"])
+                check = float(row["theorem3_wall_time_s"])
                 first = i == 0  # the trace (and a compile on an empty cache)
                 if not first:
                     later[kind].append(wall)
-                report[f"{law}/{kind}/{i}"] = {"wall_s": wall, "compiler_runs": runs}
-                print(f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s, {runs} compiler runs")
+                    checks.append(check)
+                report[f"{law}/{kind}/{i}"] = {
+                    "wall_s": wall,
+                    "theorem3_s": check,
+                    "compiler_runs": runs,
+                }
+                print(
+                    f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s ({check:.2f} s Theorem 3), "
+                    f"{runs} compiler runs"
+                )
     for kind, walls in later.items():
         report[f"{kind}_median_s"] = statistics.median(walls)
+    report["theorem3_median_s"] = statistics.median(checks)
     report["load_average_end"] = os.getloadavg()[0]
     report["counters"] = dict(codegen.COUNTERS)
     print(
         f"{args.duration:g} s at 1 ms, per (sample, law): grid {report['grid_median_s']:.2f} s, "
-        f"random model draws {report['model_median_s']:.2f} s (medians after each law's first "
-        f"sample; load {report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
+        f"random model draws {report['model_median_s']:.2f} s, of which the Theorem 3 check "
+        f"{report['theorem3_median_s']:.2f} s (medians after each law's first sample; load "
+        f"{report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
     )
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))

@@ -37,9 +37,10 @@ transient, ``motion_start_s``):
 
 Cost: one compiled call per logged row (the plant's acceleration, the controller model's terms
 and the stack's Jacobians in one generated function, compiled once per structure) and the
-decoupling vectorised over the rows with NumPy: for the study's 10 s window logged at 1 ms
-(10^4 rows) 1.3 s measured on this project's 2-core machine at load average 13 (half in the
-row calls, half in the decoupling), against 3.6 s for the 20 s run itself. The estimate is as
+decoupling vectorised over the rows with NumPy (about half each): for the study's 10 s window
+logged at 1 ms (10^4 rows) 0.68 s of a 2.3 s sweep row of a 20 s run (medians,
+``benchmarks/sweep_rate.py --duration 20 --samples 2`` on this project's 2-core machine at load
+average 8). The estimate is as
 fine as the log: L is the largest value at the logged rows. Within a step the held command and
 the moving state make f vary, which no log sees; a decimated log (``log_period_s``) misses the
 peaks between its rows too (e.g. the step-to-step chattering of the sliding-mode law against
