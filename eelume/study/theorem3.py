@@ -165,8 +165,8 @@ def lumped_disturbance(
     for k, row in enumerate(rows.tolist()):
         t, q, v = float(result.t[row]), result.q[row], result.v[row]
         ext = np.zeros(nv) if tau_ext is None else np.asarray(tau_ext(t, q, v), dtype=float)
-        evaluate(
-            q, v, result.tau_cmd[row], result.tau_applied[row], ext, k, rhs_cmd, rhs_app, M, D_L, J
+        rhs_cmd[k], rhs_app[k], M[k], D_L[k], J[k] = evaluate(
+            q, v, result.tau_cmd[row], result.tau_applied[row], ext
         )
     dims = [int(m) for m in stack.dims]
     Mbar, W = decoupling(M, J, dims)
@@ -179,13 +179,17 @@ def lumped_disturbance(
     )
 
 
-_Evaluator = Callable[..., None]
+#: (q, v, tau_cmd, tau_applied, tau_ext) -> (rhs_cmd, rhs_applied, Mhat, Dhat_L, J) of one row.
+_Evaluator = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+]
 
 
 def _row_evaluator(plant: Any, model: Any, stack: Any) -> _Evaluator:
-    """The per-row terms of :func:`lumped_disturbance`, written into row ``k`` of its arrays:
-    tau_cmd - (Mhat a + Chat v + Dhat_L v + ghat), the same with tau_applied, Mhat, Dhat_L and
-    the stacked J, with a = zeta_dot of the plant under tau_applied + tau_ext (eq. 1).
+    """The per-row terms of :func:`lumped_disturbance`: tau_cmd - (Mhat a + Chat v + Dhat_L v +
+    ghat), the same with tau_applied, Mhat, Dhat_L and the stacked J (views of buffers that the
+    next call overwrites), with a = zeta_dot of the plant under tau_applied + tau_ext (eq. 1).
 
     Both models on the compiled backend: one compiled function of the row (the plant's forward
     dynamics, the controller model's terms and the stack's Jacobians; traced and compiled once
@@ -201,29 +205,31 @@ def _row_evaluator(plant: Any, model: Any, stack: Any) -> _Evaluator:
         fn.args[6][:] = model.parameter_vector()
         args, res = fn.args, fn.res
 
-        def compiled(q, v, tau_cmd, tau_app, ext, k, rhs_cmd, rhs_app, M, D_L, J) -> None:
+        M, D_L = res[2].reshape(nv, nv).T, res[3].reshape(nv, nv).T  # column-major buffers
+        J = res[4].reshape(nv, nv)  # the buffer of J^T is J row-major
+
+        def compiled(
+            q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, tau_app: np.ndarray, ext: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             args[0][:] = q
             args[1][:] = v
             args[2][:] = tau_cmd
             args[3][:] = tau_app
             args[4][:] = ext
             fn()
-            rhs_cmd[k], rhs_app[k] = res[0], res[1]
-            M[k] = res[2].reshape(nv, nv).T  # column-major buffers
-            D_L[k] = res[3].reshape(nv, nv).T
-            J[k] = res[4].reshape(nv, nv)  # the buffer of J^T is J row-major
+            return res[0], res[1], M, D_L, J
 
         return compiled
 
-    def oracle(q, v, tau_cmd, tau_app, ext, k, rhs_cmd, rhs_app, M, D_L, J) -> None:
+    def oracle(
+        q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, tau_app: np.ndarray, ext: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         tau_app = np.asarray(tau_app, dtype=float)
         a = plant.forward_dynamics(q, v, tau_app, ext)  # the plant's true zeta_dot (1)
         hat = model.terms(q, v)  # what the controller's law (19) assumes
         predicted = hat.M @ a + hat.C @ v + hat.D_L @ v + hat.g
-        rhs_cmd[k] = np.asarray(tau_cmd, dtype=float) - predicted
-        rhs_app[k] = tau_app - predicted
-        M[k], D_L[k] = hat.M, hat.D_L
-        J[k] = np.concatenate(stack.evaluate(q, v).J, axis=0)
+        J = np.concatenate(stack.evaluate(q, v).J, axis=0)
+        return np.asarray(tau_cmd, dtype=float) - predicted, tau_app - predicted, hat.M, hat.D_L, J
 
     return oracle
 
