@@ -52,12 +52,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
 from eelume.sim.result import SimulationResult
+
+if TYPE_CHECKING:
+    from controllers import TaskPriorityController
+    from eelume.model.vehicle import VehicleModel
+    from tasks import TaskStack
 
 __all__ = [
     "LevelCheck",
@@ -134,8 +139,8 @@ ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 def lumped_disturbance(
     result: SimulationResult,
-    controller: Any,
-    plant: Any,
+    controller: TaskPriorityController,
+    plant: VehicleModel,
     *,
     start: float = 0.0,
     tau_ext: ExternalForce | None = None,
@@ -186,7 +191,7 @@ _Evaluator = Callable[
 ]
 
 
-def _row_evaluator(plant: Any, model: Any, stack: Any) -> _Evaluator:
+def _row_evaluator(plant: VehicleModel, model: VehicleModel, stack: TaskStack) -> _Evaluator:
     """The per-row terms of :func:`lumped_disturbance`: tau_cmd - (Mhat a + Chat v + Dhat_L v +
     ghat), the same with tau_applied, Mhat, Dhat_L and the stacked J (views of buffers that the
     next call overwrites), with a = zeta_dot of the plant under tau_applied + tau_ext (eq. 1).
@@ -234,7 +239,7 @@ def _row_evaluator(plant: Any, model: Any, stack: Any) -> _Evaluator:
     return oracle
 
 
-def _rows_function(plant: Any, model: Any, stack: Any) -> Any:
+def _rows_function(plant: VehicleModel, model: VehicleModel, stack: TaskStack) -> Any:
     """The compiled row function of :func:`_row_evaluator`: (q, v, tau_cmd, tau_applied,
     tau_ext, p_plant, p_model) -> (rhs_cmd, rhs_applied, Mhat, Dhat_L, J^T)."""
     import casadi as ca
@@ -309,8 +314,8 @@ def _sym_eigs(A: np.ndarray) -> np.ndarray:
 
 def check_theorem3(
     result: SimulationResult,
-    controller: Any,
-    plant: Any,
+    controller: TaskPriorityController,
+    plant: VehicleModel,
     *,
     start: float = 0.0,
     tau_ext: ExternalForce | None = None,
