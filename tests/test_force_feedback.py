@@ -102,7 +102,7 @@ def test_lower_levels_undisturbed_in_contact(law: str, feedback: bool) -> None:
     wall = PlaneContact(
         sc.model, "end_effector", p + np.array([0.01, 0, 0]), [-1, 0, 0], 2e3, 200.0
     )
-    sensor = ForceTorqueSensor(sc.model, "end_effector", [wall], name="wrist")
+    sensor = ForceTorqueSensor(sc.plant, "end_effector", [wall], name="wrist")
     env = Interaction([wall], [sensor])
     options = (
         {"feedforward": "actual", "force_feedback": ExternalForceFeedback(sensor.generalized_force)}
@@ -182,7 +182,7 @@ def test_noisy_band_limited_sensor_stays_stable() -> None:
             if kind == "noisy"
             else {}
         )
-        sensor = ForceTorqueSensor(sc.model, "end_effector", [wall], **kw)
+        sensor = ForceTorqueSensor(sc.plant, "end_effector", [wall], **kw)
         ctl = sc.controller(
             "impedance",
             _push(p),
@@ -339,7 +339,7 @@ def test_bias_tare_removes_a_sensor_bias() -> None:
     for kind in ("unbiased", "untared", "tared"):
         wall = PlaneContact(sc.model, "end_effector", point, [-1, 0, 0], 2e3, 200.0)
         sensor = ForceTorqueSensor(
-            sc.model,
+            sc.plant,
             "end_effector",
             [wall],
             bias=None if kind == "unbiased" else bias,
@@ -385,6 +385,6 @@ def test_bias_tare_validation() -> None:
         free_of_plane(sc.model, "end_effector", sc.p_ref, [-1, 0, 0], -1.0)
     with pytest.raises(ParameterError, match="sensor must be a ForceTorqueSensor"):
         BiasTare(wall, lambda t, q, v: True)  # type: ignore[arg-type]
-    sensor = ForceTorqueSensor(sc.model, "end_effector", [wall])
+    sensor = ForceTorqueSensor(sc.plant, "end_effector", [wall])
     with pytest.raises(ParameterError, match="free must be a callable"):
         BiasTare(sensor, True)  # type: ignore[arg-type]

@@ -431,10 +431,7 @@ class VehicleModel:
             nu = J @ v
             assert self.hydro is not None  # the links come from it
             fluid = self.hydro.fluid
-            # buoyancy: rho g V upwards at the centre of buoyancy, in link coordinates
-            f_b = (fluid.density * fluid.gravity * self._volume)[:, None] * R[:, 2, :]
-            w_b = np.concatenate([f_b, np.cross(self._cob, f_b)], axis=1)
-            g -= J_flat_T @ w_b.ravel()
+            g -= J_flat_T @ self._buoyancy_wrenches(R).ravel()
             if self.hydrodynamics:
                 dJ = np.array(
                     [pin.getFrameJacobianTimeVariation(model, data, f, pin.LOCAL) for f in ids]
@@ -443,9 +440,7 @@ class VehicleModel:
                 M_a = 0.5 * (M_a + M_a.T)  # exact symmetry despite rounding
                 C_a = J_flat_T @ (self._MA @ dJ + coriolis_6(self._MA, nu) @ J).reshape(6 * k, nv)
                 current = np.asarray(fluid.current)
-                v_c = np.zeros((k, 6))
-                if np.any(current):
-                    v_c[:, :3] = np.einsum("kji,j->ki", R, current)  # R_k^T v_c
+                v_c = self._current_twists(R)
                 nu_r = nu - v_c
                 if self.linear_damping:
                     D_l = J_flat_T @ (self._DL @ J).reshape(6 * k, nv)
@@ -501,6 +496,68 @@ class VehicleModel:
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
         return self._numpy_actuator_matrix()
+
+    def _buoyancy_wrenches(self, R: np.ndarray) -> np.ndarray:
+        """Buoyancy ON the K hydrodynamic links (K, 6) [N; N m], LOCAL axes about the link
+        origins, for their rotations R (K, 3, 3) (world <- link): rho g V upwards at the centre
+        of buoyancy, f_b = rho g V R^T e_z, m_b = r_B x f_b."""
+        assert self.hydro is not None  # the links come from it
+        fluid = self.hydro.fluid
+        f_b = (fluid.density * fluid.gravity * self._volume)[:, None] * R[:, 2, :]
+        return np.concatenate([f_b, np.cross(self._cob, f_b)], axis=1)
+
+    def _current_twists(self, R: np.ndarray) -> np.ndarray:
+        """The ocean current as LOCAL twists of the K links (K, 6): [R_k^T v_c; 0] [m/s]."""
+        assert self.hydro is not None  # the links come from it
+        v_c = np.zeros((len(R), 6))
+        current = np.asarray(self.hydro.fluid.current, dtype=float)
+        if np.any(current):
+            v_c[:, :3] = np.einsum("kji,j->ki", R, current)  # R_k^T v_c
+        return v_c
+
+    def link_wrenches(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """The hydrostatic and hydrodynamic wrench ON each hydrodynamic link (K, 6) [N; N m]
+        at the state (q, v) moving with the acceleration ``a`` = zeta_dot: [f; m] in the link's
+        LOCAL frame about its origin, in the order of :attr:`link_names`,
+
+            w_k = w_B,k - s (M_A,k nudot_r,k + C_A,k(nu_r,k) nu_r,k) - D_L,k nu_r,k
+                  + f_N,k(nu_r,k),
+
+        nu_k = J_k zeta and nudot_k = J_k a + Jdot_k zeta the link's LOCAL twist and spatial
+        acceleration, nu_r = nu - [R^T v_c; 0], nudot_r = nudot + [omega x R^T v_c; 0] (the
+        current v_c), w_B the buoyancy (rho g V at the centre of buoyancy), f_N the nonlinear
+        drag, s = ``inertia_scale``; the switches (``hydrodynamics``, ``linear_damping``,
+        ``nonlinear_drag``) as in :meth:`terms`. sum_k J_k^T w_k is minus the hydrodynamic and
+        buoyancy part of eq. (1): M_A a + C_A zeta + D_L zeta + d_N - g_B - tau_current (scaled
+        as there); a force sensor's distal loads (:mod:`eelume.sim.force_sensor`). Pinocchio +
+        NumPy on either backend."""
+        q, v = self.check_state(q, v)
+        a = _vector(a, self.nv, "a", "acceleration zeta_dot (nv)")
+        ids = self.link_frame_ids
+        if not ids:
+            return np.zeros((0, 6))
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v, a)
+        pin.updateFramePlacements(model, data)
+        R = np.array([data.oMf[f].rotation for f in ids])
+        w = self._buoyancy_wrenches(R)
+        if not self.hydrodynamics:
+            return w
+        nu = np.array([pin.getFrameVelocity(model, data, f, pin.LOCAL).vector for f in ids])
+        nudot = np.array([pin.getFrameAcceleration(model, data, f, pin.LOCAL).vector for f in ids])
+        v_c = self._current_twists(R)
+        nu_r = nu - v_c
+        nudot_r = nudot.copy()
+        nudot_r[:, :3] += np.cross(nu[:, 3:], v_c[:, :3])
+        added = np.einsum("kab,kb->ka", self._MA, nudot_r) + np.einsum(
+            "kab,kb->ka", coriolis_6(self._MA, nu_r), nu_r
+        )
+        w -= self.inertia_scale * added
+        if self.linear_damping:
+            w -= np.einsum("kab,kb->ka", self._DL, nu_r)
+        if self.nonlinear_drag:
+            w += self._nonlinear_drag(nu_r)
+        return w
 
     def _nonlinear_drag(self, nu_r: np.ndarray) -> np.ndarray:
         """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6)."""

@@ -328,16 +328,29 @@ class Interaction:
         for s in self.sensors:
             s.reset()
 
-    def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+    def record(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        *,
+        u: np.ndarray | None = None,
+        tau: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
         """Advance every contact's and sensor's state to the accepted sample (t, q, v) and
         return what to log: ``contact_<name>`` W (6,) world axes, ``contact_<name>_point`` its
         point of application (3,) [m, world], ``ft_<name>`` the sensor's measured wrench (6,) in
-        its LOCAL frame."""
+        its LOCAL frame. ``u`` (n_u,) the actuator commands or else ``tau`` (nv,) the direct
+        generalized force held until t: with the contacts' tau_ext they give the plant's
+        acceleration, hence the sensors' inertial loads
+        (:meth:`eelume.sim.force_sensor.ForceTorqueSensor.sample`)."""
         logs: dict[str, np.ndarray] = {}
         for c in self.contacts:
             c.advance(t, q, v)
             logs[f"contact_{c.name}"] = c.wrench(t, q, v)[0]
             logs[f"contact_{c.name}_point"] = c.data.oMf[c.frame_id].translation.copy()
-        for s in self.sensors:
-            logs[f"ft_{s.name}"] = s.sample(t, q, v)
+        if self.sensors:
+            ext = self(t, q, v)
+            for s in self.sensors:
+                logs[f"ft_{s.name}"] = s.sample(t, q, v, u=u, tau=tau, tau_ext=ext)
         return logs

@@ -1,33 +1,60 @@
-"""A six-axis force/torque sensor at a frame (e.g. the end-effector's wrist), measuring contacts.
+"""A six-axis force/torque sensor at a frame (e.g. the end-effector's wrist): the internal wrench
+that the robot's distal part puts on its mount.
 
-The sensor at frame S measures the wrench that the given contacts exert on the robot, reduced
-to S's origin and expressed in S's LOCAL axes (as a real F/T sensor reports it):
+The sensor at frame S is mounted on the joint j that moves S (``model.frames[S].parentJoint``):
+everything that joint moves -- the body of S's link, with the fixed links merged into it, and
+every joint and body beyond (Pinocchio's subtree of j) -- is DISTAL. It reports the wrench the
+distal part exerts on the proximal side, reduced to S's origin and expressed in S's LOCAL axes
+(as a real F/T sensor does):
 
-    f_S = R_S^T sum_c f_c,    m_S = R_S^T sum_c (m_c + (p_c - p_S) x f_c)     [N; N m]
+    W_S = -X_S^*(f_j),   f_j = sum_{k distal} ( s (I_k a_k + v_k x* I_k v_k) - I_k a_g
+                                                - w_k - f_c,k - f_t,k )          [N; N m]
 
-with the contacts' world-axes wrenches W_c = [f_c; m_c] at their frames' origins p_c
-(:mod:`eelume.sim.contact`). The contacts must act on the part of the robot the sensor carries
-rigidly (its link or a frame fixed to it, e.g. the end-effector frame of the sensor's link): then
-the generalized force they exert is exactly
+f_j the spatial force that joint j transmits from its parent into the subtree (the backward
+pass of Pinocchio's RNEA, :func:`pinocchio.rnea` with external forces, in the joint's frame;
+X_S^* moves it to S). Per distal body k: v_k, a_k its spatial velocity and acceleration at the
+plant's acceleration a = zeta_dot, I_k its rigid-body inertia, s the plant's ``inertia_scale``,
+a_g gravity; w_k the hydrostatic and hydrodynamic wrench of its links
+(:meth:`~eelume.model.vehicle.VehicleModel.link_wrenches`: buoyancy, added mass, linear
+damping, nonlinear drag, current), f_c,k the wrenches of the sensor's contacts on it
+(:mod:`eelume.sim.contact`) and f_t,k the thrust of its thrusters. So
 
-    tau_ext = J_S^T W_S,    J_S the sensor frame's LOCAL Jacobian (6 x nv),
+    W_S = R_S^T sum_c [f_c; m_c + (p_c - p_S) x f_c]  +  W_distal,
 
-which is what :meth:`ForceTorqueSensor.generalized_force` returns from the MEASURED wrench, for
-the controller's external-force feedback (Remark 4, docs/control.md section 10).
+the contacts' wrench at S plus the weight in water, hydrodynamic loads and minus the inertial
+forces of the distal links; the joint torques inside the subtree are internal and cancel, the
+torque of joint j itself is transmitted (it is part of f_j). :meth:`ForceTorqueSensor.wrench`
+computes it at a given acceleration; :meth:`ForceTorqueSensor.contact_wrench` is the first
+term alone.
 
-Measurement model, per component, seeded (``seed``):
+A contact the sensor is to measure must act on the distal part: a sensor whose mount is not on
+the path from the root to a contact's link is refused by name (ParameterError). The generalized
+force of the MEASURED wrench,
+
+    tau^_ext = J_S^T W_meas,    J_S the sensor frame's LOCAL Jacobian (6 x nv),
+
+(:meth:`ForceTorqueSensor.generalized_force`, the controller's external-force feedback of
+Remark 4, docs/control.md section 10) is J_c^T W_c + J_S^T W_distal: the contacts' exact
+generalized force plus that of the distal loads, provided the contacts act on the sensor's own
+body; with a joint between S and a contact J_S^T has no component on it, and
+:meth:`~ForceTorqueSensor.generalized_force` refuses by name.
+
+The acceleration: the sensor is SAMPLED once per simulation step at the true state, before the
+controller is (:class:`~eelume.sim.contact.Interaction`, the simulator's ``tau_ext``, whose
+``record`` passes the actuators' input held until then, see :meth:`ForceTorqueSensor.sample`);
+a = zeta_dot(q, v) of the plant under that input and the interaction's whole tau_ext, so the
+reading at t_k is that of t_k^-, before the command computed at t_k acts (zero-order hold; with
+``continuous=True`` control the command of the previous sample; at t = 0, before any command,
+zero acceleration unless actuator dynamics give the actuators' state). Every reading the controller
+sees is the latest sample (:meth:`ForceTorqueSensor.measure`; zero-order hold).
+
+Measurement model of a sample, per component, seeded (``seed``):
 
     W_meas = y + bias + n,   n ~ N(0, std^2)   (``force_std`` [N], ``torque_std`` [N m])
     y: first-order low-pass T ydot = W - y of the true wrench, time constant
        T = 1 / (2 pi ``bandwidth``) [s], discretised exactly for the input held between samples
        (zero-order hold): y_k = y_{k-1} + (1 - exp(-(t_k - t_{k-1}) / T)) (W_{k-1} - y_{k-1});
-       the sensor is at steady state before its first sample (y_0 = W_0).
-
-An ideal sensor (no noise, no bandwidth) is evaluated at the state it is asked about, so a
-controller evaluated at every integrator stage sees the exact wrench (plus ``bias``). Otherwise
-the sensor is SAMPLED: :meth:`sample` is called once per simulation step with the true state (by
-:class:`~eelume.sim.contact.Interaction`, the simulator's ``tau_ext``) and the controller reads
-the latest sample (zero-order hold).
+       the sensor is at steady state before its first sample (y_0 = W_0); no bandwidth: y = W.
 """
 
 from __future__ import annotations
@@ -39,17 +66,11 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from eelume.errors import ModelFileError, ParameterError
+from eelume.errors import ModelFileError, ParameterError, ShapeError
+from eelume.model.vehicle import VehicleModel
 from eelume.sim.contact import Contact
 
 __all__ = ["BiasTare", "ForceTorqueSensor", "free_of_plane"]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs ~10x more for one pair)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
 
 
 def _check(name: str, value: Any, unit: str, *, allow_none: bool = False) -> float | None:
@@ -64,17 +85,31 @@ def _check(name: str, value: Any, unit: str, *, allow_none: bool = False) -> flo
     return float(value)
 
 
+def joint_link(model: pin.Model, joint: int) -> str:
+    """The name of the link that joint ``joint`` moves (the BODY frame it carries, the first one
+    attached directly to the joint if several links are merged into its body)."""
+    bodies = [
+        f for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == joint
+    ]
+    direct = [f for f in bodies if model.frames[f.parentFrame].type == pin.FrameType.JOINT]
+    chosen = direct or bodies
+    return chosen[0].name if chosen else model.names[joint]
+
+
 class ForceTorqueSensor:
-    """Six-axis F/T sensor at ``frame`` of ``model`` measuring ``contacts`` (module docstring).
+    """Six-axis F/T sensor at ``frame`` of ``plant`` measuring ``contacts`` and the distal
+    links' loads (module docstring).
 
     ``bias`` (6,) [N; N m] in the sensor's axes; ``force_std`` [N], ``torque_std`` [N m];
     ``bandwidth`` [Hz] (None: unfiltered); ``seed`` of the noise; ``name`` labels the log
-    ``ft_<name>``.
+    ``ft_<name>``. Attributes: ``joint`` (the mount, the index of the joint that moves the
+    frame), ``link`` (the name of the link that joint moves), ``distal_joints`` (the subtree),
+    ``joints_between`` (the joints between the mount and a contact's link).
     """
 
     def __init__(
         self,
-        model: pin.Model,
+        plant: VehicleModel,
         frame: str,
         contacts: Sequence[Contact],
         *,
@@ -85,6 +120,12 @@ class ForceTorqueSensor:
         seed: int = 0,
         name: str = "sensor",
     ) -> None:
+        if not isinstance(plant, VehicleModel):
+            raise ParameterError(
+                "ForceTorqueSensor: plant must be an eelume.model.vehicle.VehicleModel (its "
+                f"dynamics give the distal links' loads), got {type(plant).__name__}"
+            )
+        model = plant.model
         if not isinstance(frame, str) or not model.existFrame(frame):
             raise ModelFileError(f"ForceTorqueSensor: model {model.name!r} has no frame {frame!r}")
         self.contacts = list(contacts)
@@ -99,9 +140,26 @@ class ForceTorqueSensor:
                     f"ForceTorqueSensor: contact {c.name!r} belongs to another model "
                     f"({c.model.name!r})"
                 )
-        self.model, self.frame, self.name = model, frame, str(name)
+        self.plant, self.model, self.frame, self.name = plant, model, frame, str(name)
         self.frame_id = model.getFrameId(frame)
         self.data = model.createData()
+        self.joint = int(model.frames[self.frame_id].parentJoint)
+        self.link = joint_link(model, self.joint)
+        self.distal_joints = tuple(int(j) for j in model.subtrees[self.joint])
+        between: dict[str, list[str]] = {}
+        for c in self.contacts:
+            jc = int(model.frames[c.frame_id].parentJoint)
+            if jc not in self.distal_joints:
+                raise ParameterError(
+                    f"ForceTorqueSensor {self.name!r} on link {self.link!r} (frame {frame!r}, "
+                    f"mounted on joint {model.names[self.joint]!r}) cannot measure contact "
+                    f"{c.name!r} on link {joint_link(model, jc)!r} (frame {c.frame!r}): the "
+                    "sensor's mount is not on the path from the root to that link, so the "
+                    "contact's load does not pass through it"
+                )
+            path = [int(j) for j in model.supports[jc]]
+            between[c.name] = [model.names[j] for j in path[path.index(self.joint) + 1 :]]
+        self.joints_between = between
         b = np.zeros(6) if bias is None else np.asarray(bias, dtype=float).reshape(-1)
         if b.shape != (6,) or not np.all(np.isfinite(b)):
             raise ParameterError(f"ForceTorqueSensor: bias must be 6 finite numbers, got {bias!r}")
@@ -116,12 +174,33 @@ class ForceTorqueSensor:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ParameterError(f"ForceTorqueSensor: seed must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
+        self._setup_distal()
         self.reset()
 
-    @property
-    def sampled(self) -> bool:
-        """True if the sensor has noise or a bandwidth (then it is sampled, see the module doc)."""
-        return self.time_constant is not None or bool(self.std.any())
+    def _setup_distal(self) -> None:
+        """The RNEA model (inertias scaled by s, gravity by 1/s: its RNEA is s (I a + v x* I v)
+        - I a_g) and the distal links and thrusters with their placements in their joints."""
+        plant, model = self.plant, self.model
+        s = plant.inertia_scale
+        rnea = model.copy()
+        for j in range(model.njoints):
+            inertia = model.inertias[j]
+            rnea.inertias[j] = pin.Inertia(s * inertia.mass, inertia.lever, s * inertia.inertia)
+        rnea.gravity = pin.Motion(model.gravity.vector / s)
+        self._rnea_model, self._rnea_data = rnea, rnea.createData()
+        distal = set(self.distal_joints)
+
+        def placed(frame_ids: Sequence[int]) -> list[tuple[int, int, pin.SE3]]:
+            out = []
+            for k, f in enumerate(frame_ids):
+                j = int(model.frames[f].parentJoint)
+                if j in distal:
+                    out.append((k, j, model.frames[f].placement))
+            return out
+
+        self._links = placed(plant.link_frame_ids)
+        self._thrusters = placed(plant.thruster_frame_ids)
+        self._placement = model.frames[self.frame_id].placement  # jMs
 
     def reset(self) -> None:
         """A fresh run: the generator re-seeded, the filter and the last sample forgotten."""
@@ -131,23 +210,102 @@ class ForceTorqueSensor:
         self._t: float | None = None
         self.last: np.ndarray | None = None
 
-    def true_wrench(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The contacts' wrench at the sensor's origin in its LOCAL axes (6,) [N; N m]."""
+    def contact_wrench(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The sensor's contacts' wrench reduced to its origin, in its LOCAL axes (6,) [N; N m]:
+        R_S^T [sum f_c; sum m_c + (p_c - p_S) x f_c] (the first term of the module's W_S)."""
         pin.framesForwardKinematics(self.model, self.data, q)
         oMs = self.data.oMf[self.frame_id]
-        f, m = np.zeros(3), np.zeros(3)
+        total = pin.Force.Zero()
         for c in self.contacts:
-            W, _ = c.wrench(t, q, v)
+            W, _ = c.wrench(t, q, v)  # world axes at the contact frame's origin
             p_c = c.data.oMf[c.frame_id].translation  # the contact's kinematics at q (just run)
-            f += W[:3]
-            m += W[3:] + _cross(p_c - oMs.translation, W[:3])
-        R = oMs.rotation
-        return np.concatenate([R.T @ f, R.T @ m])
+            total += pin.Force(W[:3], W[3:] + np.cross(p_c, W[:3]))  # about the world origin
+        return oMs.actInv(total).vector
 
-    def sample(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Take one sample at the true state (t, q, v): filter, bias, noise; stored as
-        :attr:`last` and returned (6,). Called once per simulation step."""
-        w = self.true_wrench(t, q, v)
+    def wrench(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        a: np.ndarray,
+        u: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The true reading W_S (6,) [N; N m], S's LOCAL axes (module docstring), at the state
+        (q, v) with the plant's acceleration ``a`` (nv,) and the actuator commands ``u`` (n_u,;
+        the thrusters' part pushes the distal links; None: no thrust). One RNEA pass."""
+        plant, model = self.plant, self.model
+        a = np.asarray(a, dtype=float)
+        if a.shape != (model.nv,):
+            raise ShapeError(
+                f"ForceTorqueSensor {self.name!r}: acceleration a of shape {a.shape}, expected "
+                f"({model.nv},)"
+            )
+        fext = [pin.Force.Zero() for _ in range(model.njoints)]
+        if self._links:
+            w = plant.link_wrenches(q, v, a)
+            for k, j, jMf in self._links:
+                fext[j] += jMf.act(pin.Force(w[k]))
+        if u is not None and self._thrusters:
+            u = np.asarray(u, dtype=float)
+            if u.shape != (plant.n_u,):
+                raise ShapeError(
+                    f"ForceTorqueSensor {self.name!r}: actuator commands u of shape {u.shape}, "
+                    f"expected ({plant.n_u},)"
+                )
+            for k, j, jMf in self._thrusters:  # thrust u_k along the thruster frame's x axis
+                fext[j] += jMf.act(pin.Force(np.array([u[k], 0.0, 0.0]), np.zeros(3)))
+        for c in self.contacts:
+            W, _ = c.wrench(t, q, v)  # world axes at the contact frame's origin
+            oMc = c.data.oMf[c.frame_id]
+            j = model.frames[c.frame_id].parentJoint
+            R = oMc.rotation
+            fext[j] += model.frames[c.frame_id].placement.act(pin.Force(R.T @ W[:3], R.T @ W[3:]))
+        pin.rnea(self._rnea_model, self._rnea_data, q, v, a, fext)
+        return -self._placement.actInv(self._rnea_data.f[self.joint]).vector
+
+    def acceleration(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        *,
+        u: np.ndarray | None = None,
+        tau: np.ndarray | None = None,
+        tau_ext: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The plant's zeta_dot (nv,) under the actuator commands ``u`` (n_u,; allocated, tau =
+        B(q) u) or else the generalized force ``tau`` (nv,; direct actuation; None: zero), and
+        the external generalized force ``tau_ext`` (nv,; None: none), eq. (1)."""
+        plant = self.plant
+        if u is not None:
+            return plant.zeta_dot(q, v, u, tau_ext)
+        return plant.forward_dynamics(q, v, np.zeros(plant.nv) if tau is None else tau, tau_ext)
+
+    def sample(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        *,
+        u: np.ndarray | None = None,
+        tau: np.ndarray | None = None,
+        tau_ext: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Take one sample at the true state (t, q, v) with the actuators' input held until t
+        (``u`` or ``tau``, as :meth:`acceleration`) and the whole external generalized force
+        ``tau_ext`` on the robot (for the acceleration): :meth:`wrench` at that acceleration,
+        then :meth:`measurement`. Without ``u`` and ``tau`` (the first sample of a run, the
+        input before it unknown) the acceleration is taken as zero. Called once per simulation
+        step (by :meth:`eelume.sim.contact.Interaction.record`); returns the reading (6,)."""
+        if u is None and tau is None:
+            a = np.zeros(self.model.nv)
+        else:
+            a = self.acceleration(q, v, u=u, tau=tau, tau_ext=tau_ext)
+        return self.measurement(t, self.wrench(t, q, v, a, u))
+
+    def measurement(self, t: float, w: np.ndarray) -> np.ndarray:
+        """The reading of the true wrench ``w`` (6,) sampled at time ``t``: low-pass, bias,
+        noise (the module's measurement model); stored as :attr:`last` and returned (6,)."""
+        w = np.asarray(w, dtype=float)
         if self._y is None or self._w is None or self.time_constant is None:
             y = w
         else:  # the input held over [t_{k-1}, t_k) is the previous sample's wrench
@@ -160,22 +318,33 @@ class ForceTorqueSensor:
         return self.last.copy()
 
     def measure(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The measured wrench (6,) a controller sees at (t, q, v): exact (+ bias) for an ideal
-        sensor, else the latest :meth:`sample` (a sampled sensor must have been sampled)."""
-        if not self.sampled:
-            return self.true_wrench(t, q, v) + self.bias
+        """The measured wrench (6,) a controller sees at (t, q, v): the latest :meth:`sample`
+        (zero-order hold; the sensor must have been sampled)."""
         if self.last is None:
             raise ParameterError(
-                f"ForceTorqueSensor {self.name!r} has noise or a bandwidth and is sampled by the "
-                "simulation: put it in the simulator's tau_ext Interaction(contacts, sensors=[...])"
+                f"ForceTorqueSensor {self.name!r} has not been sampled: it is sampled by the "
+                "simulation, put it in the simulator's tau_ext Interaction(contacts, sensors=[...])"
             )
         return self.last.copy()
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J_S (6, nv), the sensor frame's LOCAL Jacobian at q; ParameterError naming the joints
+        if one lies between the mount and a contact's link (J_S^T W_S would have no component
+        on it: the measured generalized force would be wrong there)."""
+        between = {c: j for c, j in self.joints_between.items() if j}
+        if between:
+            raise ParameterError(
+                f"ForceTorqueSensor {self.name!r} on link {self.link!r}: joints {between} lie "
+                "between its mount and the contacts' links, where J_S^T W_S has no component; "
+                "its measured generalized force would be wrong there (mount the sensor on the "
+                "contact's link)"
+            )
+        return pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
 
     def generalized_force(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """tau^_ext = J_S(q)^T W_meas (nv,) [N, N m], J_S the sensor frame's LOCAL Jacobian:
         the measured external generalized force, for ``controllers.ExternalForceFeedback``."""
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, pin.LOCAL)
-        return J.T @ self.measure(t, q, v)
+        return self.jacobian(q).T @ self.measure(t, q, v)
 
 
 FreePredicate = Callable[[float, np.ndarray, np.ndarray], bool]
@@ -247,6 +416,4 @@ class BiasTare:
 
     def generalized_force(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """tau^_ext = J_S(q)^T (W_meas - b^) (nv,) [N, N m]."""
-        s = self.sensor
-        J = pin.computeFrameJacobian(s.model, s.data, q, s.frame_id, pin.LOCAL)
-        return J.T @ self.measure(t, q, v)
+        return self.sensor.jacobian(q).T @ self.measure(t, q, v)

@@ -92,13 +92,23 @@ class RecordedExternalForce(Protocol):
     """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
     ``reset()`` at the start of a run; ``record(t, q, v)`` once per logged sample, with the
     true state, before the controller is sampled there; it advances the force's state (friction
-    anchors, sensor filters) and returns arrays logged in the result's diagnostics."""
+    anchors, sensor filters) and returns arrays logged in the result's diagnostics. It is told
+    the actuators' input held until t (:meth:`Simulator.held_input`: ``u`` the actuator outputs
+    when allocating, else ``tau``), which a force sensor's inertial loads need."""
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
-    def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]: ...
+    def record(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        *,
+        u: np.ndarray | None = None,
+        tau: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]: ...
 
 
 @runtime_checkable
@@ -266,6 +276,20 @@ class Simulator:
             np.asarray(diag[f"tau_level_{i + 1}"], dtype=float) for i in range(r)
         ]
 
+    def held_input(self, held: Allocation | None, u_state: np.ndarray) -> dict[str, np.ndarray]:
+        """The actuators' input held until a sample, for a recorded ``tau_ext``'s sensors: ``u``
+        (n_u,) when allocating (the actuator outputs: with actuator dynamics their state
+        ``u_state``, at rest at t = 0; else the previous period's commands ``held``), else
+        ``tau`` (nv,) applied directly; nothing before the first command (``held`` None)
+        without actuator dynamics: the input before t = 0 is unknown."""
+        if self.actuation == "allocate" and self.actuator_dynamics is not None:
+            return {"u": u_state}
+        if held is None:
+            return {}
+        if self.actuation == "allocate":
+            return {"u": held.u_sat}
+        return {"tau": held.tau_applied}
+
     def _external(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         if self.tau_ext is None:
             return None
@@ -390,7 +414,11 @@ class Simulator:
                             rows_called = k // 100
                             callback(k * self.dt)
                         continue
-                extra = {} if recorder is None else recorder.record(t, q, v)  # contacts, sensors
+                extra = (  # contacts, sensors
+                    {}
+                    if recorder is None
+                    else recorder.record(t, q, v, **self.held_input(held if k else None, u_state))
+                )
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B

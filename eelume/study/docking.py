@@ -226,7 +226,7 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
         name="dock",
     )
     sensor = ForceTorqueSensor(
-        model,
+        setup.plant,
         spec.sensor_frame or frame,
         [dock],
         bias=spec.bias,

@@ -315,7 +315,7 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
         name="wall",
     )
     sensor = ForceTorqueSensor(
-        plant.model,
+        plant,
         spec.sensor_frame or frame,
         [wall],
         bias=spec.bias,
