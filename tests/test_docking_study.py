@@ -103,7 +103,8 @@ def test_the_bluevolta_wall_scenario() -> None:
     """The BlueVolta + Bravo 7 wall study is a stack scenario with ``[interaction]``: its top
     task is the grasping point's position, its feedback sensor the URDF's
     ``force_torque_sensor`` link, which is on the same body (joint 6's) as the grasping point,
-    so J_S^T W_S of the sensor is the contact's generalized force J_c^T W exactly."""
+    so J_S^T of the contact's wrench at the sensor is the contact's generalized force J_c^T W
+    exactly (its reading adds the loads of joint 6's body and the fingers)."""
     stack = load_stack_scenario(BLUEVOLTA)
     spec = load_interaction(BLUEVOLTA)
     assert spec is not None and spec.sensor_frame == "force_torque_sensor"
@@ -114,9 +115,10 @@ def test_the_bluevolta_wall_scenario() -> None:
     rng = np.random.default_rng(4)
     q = pin.integrate(model, setup.q_ref, 0.2 * rng.standard_normal(model.nv))
     load = ConstantWrench(model, "grasping_poing", [3.0, -2.0, 5.0, 0.4, -0.7, 0.2])
-    sensor = ForceTorqueSensor(model, "force_torque_sensor", [load])
-    tau = load(0.0, q, np.zeros(model.nv))
-    assert np.abs(sensor.generalized_force(0.0, q, np.zeros(model.nv)) - tau).max() < 1e-10
+    sensor = ForceTorqueSensor(setup.plant, "force_torque_sensor", [load])
+    v = np.zeros(model.nv)
+    tau = load(0.0, q, v)
+    assert np.abs(sensor.jacobian(q).T @ sensor.contact_wrench(0.0, q, v) - tau).max() < 1e-10
 
 
 def test_cli_dispatches_the_docking_and_the_stack_interaction_studies(

@@ -90,24 +90,24 @@ def _loop_residuals(sc, ctl, env, result, law, compliant, every=5):
 )
 def test_lower_levels_undisturbed_in_contact(law: str, feedback: bool) -> None:
     """Wall push (frictionless plane, k = 2000 N/m; the robot starts with a random velocity so
-    that every level's loop is excited). With the exact wrist sensor and Remark 4 (a) + (b)
-    (``force_feedback``, ``feedforward="actual"``) levels 2 and 3 obey their undisturbed loops to
-    1e-3 of their largest term (issue; measured 6e-12: the exact model makes it an identity up
-    to rounding, asserted at 1e-8); without the feedback (the study's feedforward of the DESIRED
-    motion) the residual is O(1) (measured 1.0 and 1.45): the top level is pushed off its
-    reference by the wall, and gamma_i of its desired motion is wrong. The top level obeys its
-    compliant loop with F_ext,1 in both cases (measured 2e-14: strict priority unchanged)."""
+    that every level's loop is excited). With the exact external force (the contact's tau_ext,
+    what a sensor would measure that carries nothing but the contact; a real wrist sensor also
+    measures its distal link's loads, see test_noisy_band_limited_sensor_stays_stable) and
+    Remark 4 (a) + (b) (``force_feedback``, ``feedforward="actual"``) levels 2 and 3 obey their
+    undisturbed loops to 1e-3 of their largest term (issue; measured 6e-12: the exact model
+    makes it an identity up to rounding, asserted at 1e-8); without the feedback (the study's
+    feedforward of the DESIRED motion) the residual is O(1) (measured 1.0 and 1.45): the top
+    level is pushed off its reference by the wall, and gamma_i of its desired motion is wrong.
+    The top level obeys its compliant loop with F_ext,1 in both cases (measured 2e-14: strict
+    priority unchanged)."""
     sc = scene()
     p = sc.p_ref
     wall = PlaneContact(
         sc.model, "end_effector", p + np.array([0.01, 0, 0]), [-1, 0, 0], 2e3, 200.0
     )
-    sensor = ForceTorqueSensor(sc.plant, "end_effector", [wall], name="wrist")
-    env = Interaction([wall], [sensor])
+    env = Interaction([wall])
     options = (
-        {"feedforward": "actual", "force_feedback": ExternalForceFeedback(sensor.generalized_force)}
-        if feedback
-        else {}
+        {"feedforward": "actual", "force_feedback": ExternalForceFeedback(env)} if feedback else {}
     )
     ctl = sc.controller(law, _push(p), backend="numpy", **options)
     v0 = 0.05 * np.random.default_rng(0).standard_normal(sc.plant.nv)
@@ -163,17 +163,20 @@ def test_wrench_acts_only_on_the_compliant_levels(compliant: tuple[str, ...] | N
 
 
 def test_noisy_band_limited_sensor_stays_stable() -> None:
-    """The same push with a realistic wrist sensor (0.5 N / 0.05 N m noise, 20 Hz bandwidth,
-    sampled every 4 ms) and a sampled controller (zero-order hold): the contact stays stable (no
-    divergence, the contact force settles to the exact-sensing value within 5 %); the price is a
-    lower-level error, reported. Measured over 4 s: max |x~_3| 0.12 rad (exact sensing 2e-3),
-    max |x~_2| 5e-3 rad (exact 1e-4); over 12 s |x~_3| stays below 0.17 rad. A sensor BIAS is
-    worse: (b) turns it into a permanent error of the predicted accelerations (0.2 N: |x~_3|
-    2.4 rad after 11 s), so the sensor must be tared (docs/control.md section 10)."""
+    """The same push, a sampled controller (zero-order hold, 4 ms), fed back from: the exact
+    contact tau_ext ("exact"); the wrist sensor without noise ("sensor": it also measures
+    link_9's weight in water, drag and inertia, up to ~3 N here, which the feedback takes for an
+    external force although the controller's model holds them); the sensor with 0.5 N / 0.05 N m
+    noise and a 20 Hz bandwidth ("noisy"). The contact stays stable (no divergence, the contact
+    force settles to the exact value within 5 %); the price is a lower-level error, reported.
+    Measured over 4 s, max |x~_3| after 0.5 s: 2e-3 rad exact, 1.6e-2 sensor, 0.12 noisy; max
+    |x~_2|: 1e-4, 4e-3, 8e-3 rad. A sensor BIAS is worse: (b) turns it into a permanent error of
+    the predicted accelerations (0.2 N: |x~_3| 2.4 rad after 11 s), so the sensor must be tared
+    (docs/control.md section 10)."""
     sc = scene()
     p = sc.p_ref
     runs = {}
-    for kind in ("exact", "noisy"):
+    for kind in ("exact", "sensor", "noisy"):
         wall = PlaneContact(
             sc.model, "end_effector", p + np.array([0.01, 0, 0]), [-1, 0, 0], 2e3, 200.0
         )
@@ -183,26 +186,33 @@ def test_noisy_band_limited_sensor_stays_stable() -> None:
             else {}
         )
         sensor = ForceTorqueSensor(sc.plant, "end_effector", [wall], **kw)
+        env = Interaction([wall], [sensor])
         ctl = sc.controller(
             "impedance",
             _push(p),
             backend="numpy",
             feedforward="actual",
-            force_feedback=ExternalForceFeedback(sensor.generalized_force),
+            force_feedback=ExternalForceFeedback(env if kind == "exact" else sensor.generalized_force),
         )
-        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 4.0, continuous=False)
+        runs[kind] = sc.run(ctl, env, 4.0, continuous=False)
+        if kind == "sensor":  # the reading minus the contact's wrench at the sensor
+            r = runs[kind]
+            at_S = [sensor.contact_wrench(*x) for x in zip(r.t, r.q, r.v, strict=True)]
+            distal = np.linalg.norm((r.diagnostics["ft_sensor"] - at_S)[:, :3], axis=1).max()
     F = {k: -r.diagnostics["contact_plane"][-1, 0] for k, r in runs.items()}
     e3 = {k: np.abs(r.diagnostics["x_tilde_3"][r.t > 0.5]).max() for k, r in runs.items()}
     e2 = {k: np.abs(r.diagnostics["x_tilde_2"][r.t > 0.5]).max() for k, r in runs.items()}
     print(
-        f"\nnoisy sensor: contact force {F['noisy']:.3f} N (exact {F['exact']:.3f} N); after 0.5 s "
-        f"max|x~_2| {e2['noisy']:.2e} rad (exact {e2['exact']:.2e}), max|x~_3| {e3['noisy']:.2e} "
-        f"rad (exact {e3['exact']:.2e})"
+        f"\ncontact force {F}; after 0.5 s max|x~_2| {e2}, max|x~_3| {e3} [rad]; "
+        f"the distal link's force up to {distal:.2f} N"
     )
     assert F["exact"] > 1.0
     assert F["noisy"] == pytest.approx(F["exact"], rel=0.05)
+    assert F["sensor"] == pytest.approx(F["exact"], rel=0.05)
     assert e3["noisy"] < 0.2 and e2["noisy"] < 0.02  # stable: bounded lower-level errors
-    assert e3["exact"] < 1e-2
+    assert e3["exact"] < 5e-3 and e2["exact"] < 5e-4
+    assert e3["exact"] < e3["sensor"] < 0.05 and e2["sensor"] < 0.01
+    assert 1.0 < distal < 10.0
 
 
 def test_force_feedback_validation() -> None:
@@ -328,14 +338,18 @@ def test_bias_tare_removes_a_sensor_bias() -> None:
     sampled every 4 ms, zero-order hold): untared, the bias becomes a permanent error of the
     predicted accelerations and the joints drift (measured max |x~_3| over the last second of
     3 s: 1.8 rad); :class:`BiasTare` with the controller's map of the wall (free while the tip
-    is > 5 mm in front of it) estimates the bias during the approach (96 samples; error 1.6e-2
-    N, 1.6 sigma / sqrt(N) of the noise) and removes it: |x~_3| 0.028 rad, 60 times smaller,
-    within a factor 5 of the unbiased run (7e-3 rad); what is left is the estimate's noise."""
+    is > 5 mm in front of it) averages what the sensor reads in free motion (96 samples): the
+    bias plus the distal link's loads there, which include its inertia while the tip
+    accelerates towards the wall (about 1 N along the push). The estimate equals bias + the
+    mean of the noise-free reading over those samples to 5 sigma / sqrt(N) of the noise
+    (measured 1.6 sigma), and removing it makes |x~_3| 7 times smaller (0.26 rad); the unbiased
+    sensor without a tare: 0.018 rad (what the tare took for bias, the approach's inertial load,
+    is then an error in contact: tare at rest, not on the move)."""
     sc = scene()
     p = sc.p_ref
     bias = np.array([0.5, -0.5, 0.5, 0.05, -0.05, 0.05])
     point = p + np.array([0.01, 0, 0])
-    runs, tares = {}, {}
+    runs, tares, sensors = {}, {}, {}
     for kind in ("unbiased", "untared", "tared"):
         wall = PlaneContact(sc.model, "end_effector", point, [-1, 0, 0], 2e3, 200.0)
         sensor = ForceTorqueSensor(
@@ -347,6 +361,7 @@ def test_bias_tare_removes_a_sensor_bias() -> None:
             torque_std=0.01,
             seed=3,
         )
+        sensors[kind] = sensor
         source = sensor.generalized_force
         if kind == "tared":
             free = free_of_plane(sc.model, "end_effector", point, [-1, 0, 0], 0.005)
@@ -359,19 +374,35 @@ def test_bias_tare_removes_a_sensor_bias() -> None:
             feedforward="actual",
             force_feedback=ExternalForceFeedback(source),
         )
-        runs[kind] = sc.run(ctl, Interaction([wall], [sensor]), 3.0, continuous=False)
+        env = Interaction([wall], [sensor])
+        runs[kind] = sc.run(ctl, env, 3.0, continuous=False)
     e3 = {k: np.abs(r.diagnostics["x_tilde_3"][r.t > 2.0]).max() for k, r in runs.items()}
-    tare = tares["tared"]
-    err = np.abs(tare.estimate - bias)
+    tare, r, sensor = tares["tared"], runs["tared"], sensors["tared"]
+    # the noise-free reading at the free samples: the acceleration under the input held until
+    # each (none before t = 0)
+    free_k = [k for k in range(len(r.t)) if tare.free(r.t[k], r.q[k], r.v[k])]
+    assert len(free_k) == tare.samples
+    true = []
+    for k in free_k:
+        q, v = r.q[k], r.v[k]
+        a = (
+            sensor.acceleration(q, v, tau=r.tau_applied[k - 1], tau_ext=env(r.t[k], q, v))
+            if k
+            else np.zeros(sc.plant.nv)
+        )
+        true.append(sensor.wrench(r.t[k], q, v, a))
+    loads = np.mean(true, axis=0)
+    err = np.abs(tare.estimate - bias - loads)
     print(
-        f"\nbias: max|x~_3| over the last second {e3}; {tare.samples} free samples, "
-        f"estimate error {err.max():.1e}"
+        f"\nbias: max|x~_3| over the last second {e3}; {tare.samples} free samples, distal "
+        f"loads there {np.round(loads, 3)}, estimate error {err.max():.1e}"
     )
-    assert tare.samples > 50 and runs["tared"].diagnostics["contact_plane"][-1, 0] < -1.0
+    assert tare.samples > 50 and r.diagnostics["contact_plane"][-1, 0] < -1.0
     assert err[:3].max() < 5 * 0.1 / np.sqrt(tare.samples)  # 5 sigma of the mean
     assert err[3:].max() < 5 * 0.01 / np.sqrt(tare.samples)
-    assert e3["untared"] > 30 * e3["tared"]
-    assert e3["tared"] < 5 * e3["unbiased"]  # what is left: the estimate's noise
+    assert np.abs(loads[:3]).max() > 0.5  # what a tare on the move takes for bias
+    assert e3["untared"] > 5 * e3["tared"]
+    assert e3["unbiased"] < e3["tared"] < 0.5
 
 
 def test_bias_tare_validation() -> None:
