@@ -192,7 +192,9 @@ def test_noisy_band_limited_sensor_stays_stable() -> None:
             _push(p),
             backend="numpy",
             feedforward="actual",
-            force_feedback=ExternalForceFeedback(env if kind == "exact" else sensor.generalized_force),
+            force_feedback=ExternalForceFeedback(
+                env if kind == "exact" else sensor.generalized_force
+            ),
         )
         runs[kind] = sc.run(ctl, env, 4.0, continuous=False)
         if kind == "sensor":  # the reading minus the contact's wrench at the sensor

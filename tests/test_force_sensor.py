@@ -109,8 +109,10 @@ def test_link_wrenches_are_the_hydrodynamic_part_of_eq_1(eelume) -> None:
             g_rb = pin.computeGeneralizedGravity(pin_model, data, q)
             hydro = terms.M @ a + terms.bias - terms.M_RB @ a - terms.C_RB @ v - g_rb
             w = model.link_wrenches(q, v, a)
-            J = [pin.computeFrameJacobian(pin_model, data, q, f, pin.LOCAL)
-                 for f in model.link_frame_ids]
+            J = [
+                pin.computeFrameJacobian(pin_model, data, q, f, pin.LOCAL)
+                for f in model.link_frame_ids
+            ]
             generalized = sum(Jk.T @ wk for Jk, wk in zip(J, w, strict=True))
             worst = max(worst, np.abs(generalized + hydro).max() / np.abs(hydro).max())
     print(f"\nlink wrenches vs eq. (1): {worst:.1e}")
@@ -143,7 +145,9 @@ def test_reading_is_the_distal_newton_euler_plus_the_contact(eelume, frame, touc
         distal = max(distal, np.abs(W - sensor.contact_wrench(2.0, q, v)).max())
         if not touching:
             assert not sensor.contact_wrench(2.0, q, v).any()
-    print(f"\n{frame}, contact {touching}: reading vs Newton-Euler {worst:.1e}, distal {distal:.1f}")
+    print(
+        f"\n{frame}, contact {touching}: reading vs Newton-Euler {worst:.1e}, distal {distal:.1f}"
+    )
     assert worst < 1e-9
     assert distal > 1.0
 
@@ -276,9 +280,9 @@ def test_sensor_in_a_simulation_sees_the_held_input(eelume, actuation) -> None:
     """In the simulator's ``tau_ext`` Interaction the sensor is sampled once per step at the true
     state, before the controller, and logged as ``ft_<name>``: each logged reading at t_k is
     :meth:`wrench` at the plant's acceleration under the input held until t_k (the commands
-    logged at t_{k-1}; at t = 0 zero acceleration) and the whole tau_ext (the load on the tip and a push on
-    the vehicle, which the sensor does not carry), to 1e-12. A constant command drives the
-    vehicle and the joints; the sensor at link_7 carries two thrusters."""
+    logged at t_{k-1}; at t = 0 zero acceleration) and the whole tau_ext (the load on the tip
+    and a push on the vehicle, which the sensor does not carry), to 1e-12. A constant command
+    drives the vehicle and the joints; the sensor at link_7 carries two thrusters."""
     plant, q = eelume
     model = plant.model
     load = ConstantWrench(model, "end_effector", WRENCH, name="load")

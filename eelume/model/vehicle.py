@@ -35,6 +35,7 @@ rounding, tests/test_model_backends.py):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -497,14 +498,16 @@ class VehicleModel:
         pin.updateFramePlacements(self.model, self.data)
         return self._numpy_actuator_matrix()
 
-    def _buoyancy_wrenches(self, R: np.ndarray) -> np.ndarray:
-        """Buoyancy ON the K hydrodynamic links (K, 6) [N; N m], LOCAL axes about the link
+    def _buoyancy_wrenches(self, R: np.ndarray, links: Sequence[int] | None = None) -> np.ndarray:
+        """Buoyancy ON the hydrodynamic links (K, 6) [N; N m], LOCAL axes about the link
         origins, for their rotations R (K, 3, 3) (world <- link): rho g V upwards at the centre
-        of buoyancy, f_b = rho g V R^T e_z, m_b = r_B x f_b."""
+        of buoyancy, f_b = rho g V R^T e_z, m_b = r_B x f_b; ``links``: the indices (into
+        :attr:`link_names`) of R's rows (default: all)."""
         assert self.hydro is not None  # the links come from it
         fluid = self.hydro.fluid
-        f_b = (fluid.density * fluid.gravity * self._volume)[:, None] * R[:, 2, :]
-        return np.concatenate([f_b, np.cross(self._cob, f_b)], axis=1)
+        rows = slice(None) if links is None else list(links)
+        f_b = (fluid.density * fluid.gravity * self._volume[rows])[:, None] * R[:, 2, :]
+        return np.concatenate([f_b, _cross_rows(self._cob[rows], f_b)], axis=1)
 
     def _current_twists(self, R: np.ndarray) -> np.ndarray:
         """The ocean current as LOCAL twists of the K links (K, 6): [R_k^T v_c; 0] [m/s]."""
@@ -515,10 +518,17 @@ class VehicleModel:
             v_c[:, :3] = np.einsum("kji,j->ki", R, current)  # R_k^T v_c
         return v_c
 
-    def link_wrenches(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    def link_wrenches(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        a: np.ndarray,
+        links: Sequence[int] | None = None,
+    ) -> np.ndarray:
         """The hydrostatic and hydrodynamic wrench ON each hydrodynamic link (K, 6) [N; N m]
         at the state (q, v) moving with the acceleration ``a`` = zeta_dot: [f; m] in the link's
-        LOCAL frame about its origin, in the order of :attr:`link_names`,
+        LOCAL frame about its origin, in the order of :attr:`link_names` (``links``: only those,
+        indices into :attr:`link_names`, in that order),
 
             w_k = w_B,k - s (M_A,k nudot_r,k + C_A,k(nu_r,k) nu_r,k) - D_L,k nu_r,k
                   + f_N,k(nu_r,k),
@@ -533,14 +543,15 @@ class VehicleModel:
         NumPy on either backend."""
         q, v = self.check_state(q, v)
         a = _vector(a, self.nv, "a", "acceleration zeta_dot (nv)")
-        ids = self.link_frame_ids
+        chosen = list(range(len(self.link_frame_ids))) if links is None else list(links)
+        ids = [self.link_frame_ids[k] for k in chosen]
         if not ids:
             return np.zeros((0, 6))
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v, a)
         pin.updateFramePlacements(model, data)
         R = np.array([data.oMf[f].rotation for f in ids])
-        w = self._buoyancy_wrenches(R)
+        w = self._buoyancy_wrenches(R, chosen)
         if not self.hydrodynamics:
             return w
         nu = np.array([pin.getFrameVelocity(model, data, f, pin.LOCAL).vector for f in ids])
@@ -548,25 +559,49 @@ class VehicleModel:
         v_c = self._current_twists(R)
         nu_r = nu - v_c
         nudot_r = nudot.copy()
-        nudot_r[:, :3] += np.cross(nu[:, 3:], v_c[:, :3])
-        added = np.einsum("kab,kb->ka", self._MA, nudot_r) + np.einsum(
-            "kab,kb->ka", coriolis_6(self._MA, nu_r), nu_r
+        if np.any(v_c):
+            nudot_r[:, :3] += _cross_rows(nu[:, 3:], v_c[:, :3])
+        M_A = self._MA[chosen]
+        added = np.einsum("kab,kb->ka", M_A, nudot_r) + np.einsum(
+            "kab,kb->ka", coriolis_6(M_A, nu_r), nu_r
         )
         w -= self.inertia_scale * added
         if self.linear_damping:
-            w -= np.einsum("kab,kb->ka", self._DL, nu_r)
+            w -= np.einsum("kab,kb->ka", self._DL[chosen], nu_r)
         if self.nonlinear_drag:
-            w += self._nonlinear_drag(nu_r)
+            w += self._nonlinear_drag(nu_r, chosen)
         return w
 
-    def _nonlinear_drag(self, nu_r: np.ndarray) -> np.ndarray:
-        """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6)."""
+    def _drag_rows(self, links: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+        """For rows ``links`` (indices into :attr:`link_names`): (rows of the slender cylinders,
+        their positions among the cylinders, the same for the matrix drags), cached."""
+        cache = self.__dict__.setdefault("_drag_rows_cache", {})
+        if links not in cache:
+            row = {k: r for r, k in enumerate(links)}
+            cyl_pos = np.array([i for i, k in enumerate(self._cyl_index) if k in row], dtype=int)
+            mat_pos = np.array([i for i, k in enumerate(self._mat_index) if k in row], dtype=int)
+            cache[links] = (
+                np.array([row[k] for k in self._cyl_index[cyl_pos]], dtype=int),
+                cyl_pos,
+                np.array([row[k] for k in self._mat_index[mat_pos]], dtype=int),
+                mat_pos,
+            )
+        return cache[links]
+
+    def _nonlinear_drag(self, nu_r: np.ndarray, links: Sequence[int] | None = None) -> np.ndarray:
+        """Drag wrenches ON the hydrodynamic links at relative twists nu_r, (K, 6); ``links``:
+        the indices (into :attr:`link_names`) of nu_r's rows (default: all K links)."""
         f = np.zeros_like(nu_r)
-        if self._cyl_index.size:
+        if links is None:
+            cyl_rows, cyl_pos = self._cyl_index, np.arange(self._cyl_index.size)
+            mat_rows, mat_pos = self._mat_index, np.arange(self._mat_index.size)
+        else:
+            cyl_rows, cyl_pos, mat_rows, mat_pos = self._drag_rows(tuple(links))
+        if cyl_rows.size:
             assert self.hydro is not None  # the links come from it
-            c = self._cyl
-            f[self._cyl_index] = cylinder_nonlinear_drag(
-                nu_r[self._cyl_index],
+            c = {name: value[cyl_pos] for name, value in self._cyl.items()}
+            f[cyl_rows] = cylinder_nonlinear_drag(
+                nu_r[cyl_rows],
                 c["length"],
                 c["radius"],
                 c["drag_surge"],
@@ -576,8 +611,8 @@ class VehicleModel:
                 self._gl_nodes,
                 self._gl_weights,
             )
-        if self._mat_index.size:
-            f[self._mat_index] = quadratic_drag(self._mat_quad, nu_r[self._mat_index])
+        if mat_rows.size:
+            f[mat_rows] = quadratic_drag(self._mat_quad[mat_pos], nu_r[mat_rows])
         return f
 
     def forward_dynamics(
@@ -674,6 +709,18 @@ def check_build(build: object, owner: str) -> str:
     if not isinstance(build, str) or build not in BUILDS:
         raise CodegenError(f"{owner}: build must be one of {', '.join(BUILDS)}, got {build!r}")
     return build
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (K, 3) arrays (np.cross costs ~10x more for a few rows)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def _is_free_flyer(model: pin.Model) -> bool:

@@ -88,9 +88,7 @@ def _check(name: str, value: Any, unit: str, *, allow_none: bool = False) -> flo
 def joint_link(model: pin.Model, joint: int) -> str:
     """The name of the link that joint ``joint`` moves (the BODY frame it carries, the first one
     attached directly to the joint if several links are merged into its body)."""
-    bodies = [
-        f for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == joint
-    ]
+    bodies = [f for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == joint]
     direct = [f for f in bodies if model.frames[f.parentFrame].type == pin.FrameType.JOINT]
     chosen = direct or bodies
     return chosen[0].name if chosen else model.names[joint]
@@ -199,6 +197,7 @@ class ForceTorqueSensor:
             return out
 
         self._links = placed(plant.link_frame_ids)
+        self._link_indices = [k for k, _, _ in self._links]
         self._thrusters = placed(plant.thruster_frame_ids)
         self._placement = model.frames[self.frame_id].placement  # jMs
 
@@ -213,14 +212,24 @@ class ForceTorqueSensor:
     def contact_wrench(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The sensor's contacts' wrench reduced to its origin, in its LOCAL axes (6,) [N; N m]:
         R_S^T [sum f_c; sum m_c + (p_c - p_S) x f_c] (the first term of the module's W_S)."""
-        pin.framesForwardKinematics(self.model, self.data, q)
-        oMs = self.data.oMf[self.frame_id]
-        total = pin.Force.Zero()
+        wrenches, points = [], []
         for c in self.contacts:
             W, _ = c.wrench(t, q, v)  # world axes at the contact frame's origin
-            p_c = c.data.oMf[c.frame_id].translation  # the contact's kinematics at q (just run)
-            total += pin.Force(W[:3], W[3:] + np.cross(p_c, W[:3]))  # about the world origin
-        return oMs.actInv(total).vector
+            wrenches.append(W)
+            points.append(c.data.oMf[c.frame_id].translation)  # (kinematics at q, just run)
+        return self.at_sensor(q, wrenches, points)
+
+    def at_sensor(
+        self, q: np.ndarray, wrenches: Sequence[np.ndarray], points: Sequence[np.ndarray]
+    ) -> np.ndarray:
+        """World-axes wrenches [f; m] (6,) acting at world ``points`` (3,) [m], summed and
+        reduced to the sensor's origin in its LOCAL axes at q (6,) [N; N m] (e.g. the logged
+        ``contact_<name>`` at ``contact_<name>_point``)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        total = pin.Force.Zero()
+        for W, p in zip(wrenches, points, strict=True):
+            total += pin.Force(W[:3], W[3:] + pin.skew(p) @ W[:3])  # about the world origin
+        return self.data.oMf[self.frame_id].actInv(total).vector
 
     def wrench(
         self,
@@ -242,9 +251,9 @@ class ForceTorqueSensor:
             )
         fext = [pin.Force.Zero() for _ in range(model.njoints)]
         if self._links:
-            w = plant.link_wrenches(q, v, a)
-            for k, j, jMf in self._links:
-                fext[j] += jMf.act(pin.Force(w[k]))
+            w = plant.link_wrenches(q, v, a, self._link_indices)
+            for row, (_, j, jMf) in enumerate(self._links):
+                fext[j] += jMf.act(pin.Force(w[row]))
         if u is not None and self._thrusters:
             u = np.asarray(u, dtype=float)
             if u.shape != (plant.n_u,):

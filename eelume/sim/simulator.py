@@ -382,6 +382,7 @@ class Simulator:
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
         held: Allocation  # sampled at k = 0
+        applied: Allocation | None = None  # the commands held until this sample (none at k = 0)
         tau_cmd = np.zeros(nv)
         held_steps, integrator = self._held_steps, self.integrator
         rows_called = 0  # callback: the last multiple of 100 steps reported
@@ -417,14 +418,14 @@ class Simulator:
                 extra = (  # contacts, sensors
                     {}
                     if recorder is None
-                    else recorder.record(t, q, v, **self.held_input(held if k else None, u_state))
+                    else recorder.record(t, q, v, **self.held_input(applied, u_state))
                 )
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B
                 if k % self.n_hold == 0 or self.continuous:
                     tau_cmd = self._command(t, q, v)
-                    held = self._actuate(B, tau_cmd)
+                    held = applied = self._actuate(B, tau_cmd)
                     diag = self._diagnostics()
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale

@@ -61,6 +61,8 @@ from eelume.sim.force_sensor import ForceTorqueSensor
 from eelume.sim.result import SimulationResult
 from eelume.study.interaction import (
     _variant,
+    distal_load_lines,
+    distal_load_metrics,
     lower_task_figure,
     sensor_options,
     simulate_variants,
@@ -349,6 +351,12 @@ def variant_metrics(
     out["lower_task_errors"] = errors
     flags = np.asarray(result.saturated, dtype=bool).reshape(len(t), -1)
     out["saturated_fraction"] = float(flags.any(axis=1).mean())
+    (sensor,) = _parts(setup, spec, variant)[2].sensors
+    out["sensor_distal_load"] = distal_load_metrics(
+        result,
+        sensor,
+        {name: _window(t, phases[name]) for name in ("preload", "pushed") if name in phases},
+    )
     out["wall_time_s"] = float(result.metadata.get("wall_time_s", 0.0))
     return out
 
@@ -459,6 +467,7 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
         "with c = 0 (docs/control.md section 10). Force and torque: the mean over the last 20 % "
         "of the phase; lower-task errors: the same mean. +feedback: Remark 4 (a) + (b) with the "
         "wrist F/T sensor (it measures the dock only, not the disturbance).",
+        *distal_load_lines(metrics, [w for w in ("preload", "pushed") if w in phases]),
         "",
         "![docking wrench](dock_wrench.png)",
         "",

@@ -401,6 +401,11 @@ def variant_metrics(
         }
     flags = np.asarray(result.saturated, dtype=bool).reshape(len(t), -1)
     saturated: np.ndarray = np.asarray(flags.any(axis=1), dtype=bool)
+    (sensor,) = _parts(setup, spec, variant)[1].sensors
+    a0, a1 = ph["approach"]
+    distal = distal_load_metrics(
+        result, sensor, {"approach": (t >= a0) & (t < a1) & ~contact, "hold": hold}
+    )
     return {
         "law": law,
         "feedback": "+feedback" in variant,
@@ -418,8 +423,70 @@ def variant_metrics(
         "saturated_fraction_retract": float(saturated[after].mean()),
         "contact_fraction": float(contact.mean()),
         "lower_task_errors": errors,
+        "sensor_distal_load": distal,
         "wall_time_s": float(result.metadata.get("wall_time_s", 0.0)),
     }
+
+
+def distal_load_metrics(
+    result: SimulationResult, sensor: ForceTorqueSensor, windows: dict[str, np.ndarray]
+) -> dict[str, Any]:
+    """What the wrist sensor reads beyond its contacts: ``ft_<name>`` minus its bias and the
+    logged contacts' wrench reduced to the sensor, i.e. its distal links' weight in water,
+    hydrodynamic and inertial loads (plus the noise, if any; eelume.sim.force_sensor) -- what
+    Remark 4's feedback takes for an external force although the controller's model holds it.
+    ``max_force_N`` / ``max_torque_Nm`` over the run, and per window (name -> sample mask) the
+    mean of |f| and |m| there; the sensor's mount."""
+    d = result.diagnostics
+    at_S = np.array(
+        [
+            sensor.at_sensor(
+                q,
+                [d[f"contact_{c.name}"][k] for c in sensor.contacts],
+                [d[f"contact_{c.name}_point"][k] for c in sensor.contacts],
+            )
+            for k, q in enumerate(result.q)
+        ]
+    )
+    distal = d[f"ft_{sensor.name}"] - sensor.bias - at_S
+    f, m = np.linalg.norm(distal[:, :3], axis=1), np.linalg.norm(distal[:, 3:], axis=1)
+    out: dict[str, Any] = {
+        "frame": sensor.frame,
+        "mount": sensor.model.names[sensor.joint],
+        "distal_joints": [sensor.model.names[j] for j in sensor.distal_joints],
+        "max_force_N": float(f.max()),
+        "max_torque_Nm": float(m.max()),
+    }
+    for name, mask in windows.items():
+        out[f"{name}_force_N"] = float(f[mask].mean()) if mask.any() else 0.0
+        out[f"{name}_torque_Nm"] = float(m[mask].mean()) if mask.any() else 0.0
+    return out
+
+
+def distal_load_lines(metrics: dict[str, Any], windows: Sequence[str]) -> list[str]:
+    """The report's table of :func:`distal_load_metrics` per variant (``metrics["variants"]``)."""
+    first = next(iter(metrics["variants"].values()))["sensor_distal_load"]
+    lines = [
+        "",
+        f"The wrist sensor (frame {first['frame']!r}, mounted on joint {first['mount']!r}; "
+        f"distal: {', '.join(first['distal_joints'])}) reads, beyond the contact, the distal "
+        "links' weight in water, hydrodynamic and inertial loads (and its noise): the reading "
+        "minus its bias and the contact's wrench at the sensor. Remark 4's feedback takes it "
+        "for an external force although the controller's model holds it.",
+        "",
+        "| variant | max \\|f\\| [N] | max \\|m\\| [N m] | "
+        + " | ".join(f"mean \\|f\\| {w} [N] | mean \\|m\\| {w} [N m]" for w in windows)
+        + " |",
+        "|---|---|---|" + "---|---|" * len(windows),
+    ]
+    for v, m in metrics["variants"].items():
+        s = m["sensor_distal_load"]
+        lines.append(
+            f"| {v} | {s['max_force_N']:.3f} | {s['max_torque_Nm']:.3f} | "
+            + " | ".join(f"{s[f'{w}_force_N']:.3f} | {s[f'{w}_torque_Nm']:.3f}" for w in windows)
+            + " |"
+        )
+    return lines
 
 
 def _figures(
@@ -540,6 +607,7 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
         "Saturated: the fraction of samples with a thruster or joint motor at its limit "
         "(allocation by scaling). +feedback: Remark 4 (a) + (b) with the wrist F/T sensor; "
         "+tare: its bias estimated while the tool is in front of the wall (BiasTare).",
+        *distal_load_lines(metrics, ("approach", "hold")),
         "",
         "![contact force](contact_force.png)",
         "",

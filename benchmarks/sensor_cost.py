@@ -1,0 +1,68 @@
+"""The wrist sensor's cost in the closed loop: microseconds per sample of the real sensor
+(the plant's acceleration under the held input + one RNEA pass with the distal links' loads,
+:meth:`eelume.sim.force_sensor.ForceTorqueSensor.sample`) against its contact part alone
+(:meth:`~eelume.sim.force_sensor.ForceTorqueSensor.contact_wrench`, what the sensor computed
+before it measured the distal links), and against one closed-loop step of the interaction
+study's ``impedance+feedback`` variant (eelume/study/scenarios/wall_contact.toml, compiled
+controller and plant); interleaved, best of ``--repeats``, in CPU time of this process
+(``time.process_time``: on a shared machine the wall time measures the other processes too).
+
+    python benchmarks/sensor_cost.py [--scenario PATH] [--duration 0.5] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from eelume.study.interaction import _parts, load_interaction
+from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
+from eelume.study.setup import build_setup
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO.parent / "wall_contact.toml"))
+    parser.add_argument("--duration", type=float, default=0.5)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--calls", type=int, default=2000)
+    args = parser.parse_args()
+    sc = load_scenario(args.scenario)
+    spec = load_interaction(args.scenario)
+    if spec is None:
+        raise SystemExit(f"{args.scenario} has no [interaction] table")
+    setup = build_setup(sc)
+    variant = next(v for v in spec.variants if v.endswith("+feedback"))
+    sim, env, _ = _parts(setup, spec, variant, "compiled")
+    (sensor,) = env.sensors
+    q, v = setup.q0, setup.v0
+    u = np.zeros(setup.plant.n_u)
+    ext = env(0.0, q, v)
+    sim.run(q, v, 0.01, progress=False)  # warm: loads the compiled libraries
+    best = {"sample_us": np.inf, "contact_only_us": np.inf, "step_us": np.inf}
+    for _ in range(args.repeats):
+        start = time.process_time()
+        for _ in range(args.calls):
+            sensor.sample(0.0, q, v, u=u, tau_ext=ext)
+        best["sample_us"] = min(best["sample_us"], (time.process_time() - start) / args.calls)
+        start = time.process_time()
+        for _ in range(args.calls):
+            sensor.contact_wrench(0.0, q, v)
+        elapsed = (time.process_time() - start) / args.calls
+        best["contact_only_us"] = min(best["contact_only_us"], elapsed)
+        start = time.process_time()
+        sim.run(q, v, args.duration, progress=False)
+        steps = round(args.duration / sc.dt) + 1
+        best["step_us"] = min(best["step_us"], (time.process_time() - start) / steps)
+    out = {k: 1e6 * x for k, x in best.items()}
+    out["sensor_share_of_step"] = out["sample_us"] / out["step_us"]
+    out["extra_over_contact_only_us"] = out["sample_us"] - out["contact_only_us"]
+    out["variant"], out["dt_s"] = variant, sc.dt
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
