@@ -15,6 +15,7 @@ import pinocchio as pin
 import pytest
 
 from eelume.errors import ModelFileError, ParameterError, ShapeError
+from eelume.model.actuator_dynamics import ActuatorDynamicsParameters
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.contact import ConstantWrench, DockingContact, Interaction, PlaneContact
 from eelume.sim.force_sensor import ForceTorqueSensor
@@ -275,14 +276,16 @@ class _Constant:
         return self.tau
 
 
-@pytest.mark.parametrize("actuation", ["allocate", "direct"])
+@pytest.mark.parametrize("actuation", ["allocate", "direct", "lag"])
 def test_sensor_in_a_simulation_sees_the_held_input(eelume, actuation) -> None:
     """In the simulator's ``tau_ext`` Interaction the sensor is sampled once per step at the true
     state, before the controller, and logged as ``ft_<name>``: each logged reading at t_k is
     :meth:`wrench` at the plant's acceleration under the input held until t_k (the commands
     logged at t_{k-1}; at t = 0 zero acceleration) and the whole tau_ext (the load on the tip
     and a push on the vehicle, which the sensor does not carry), to 1e-12. A constant command
-    drives the vehicle and the joints; the sensor at link_7 carries two thrusters."""
+    drives the vehicle and the joints; the sensor at link_7 carries two thrusters. With
+    actuator lags ("lag": allocated, 50 ms thrusters, 20 ms joints) the input at t_k is the
+    actuators' output then (logged u at t_k; at rest at t = 0)."""
     plant, q = eelume
     model = plant.model
     load = ConstantWrench(model, "end_effector", WRENCH, name="load")
@@ -290,14 +293,27 @@ def test_sensor_in_a_simulation_sees_the_held_input(eelume, actuation) -> None:
     sensor = ForceTorqueSensor(plant, "link_7", [load], name="elbow")
     env = Interaction([load, push], [sensor])
     tau = np.random.default_rng(8).standard_normal(model.nv) * 5.0
-    sim = Simulator(plant, _Constant(tau), dt=1e-2, actuation=actuation, tau_ext=env)
+    lag = plant.actuator_dynamics_of(
+        ActuatorDynamicsParameters(thruster_time_constant=0.05, joint_time_constant=0.02)
+    )
+    sim = Simulator(
+        plant,
+        _Constant(tau),
+        dt=1e-2,
+        actuation="allocate" if actuation == "lag" else actuation,
+        tau_ext=env,
+        actuator_dynamics=lag if actuation == "lag" else None,
+    )
     result = sim.run(q, np.zeros(model.nv), 0.2, progress=False)
     logged = result.diagnostics["ft_elbow"]
     assert logged.shape == (21, 6)
     worst = 0.0
     for k, (tk, qk, vk) in enumerate(zip(result.t, result.q, result.v, strict=True)):
         u = result.u[k - 1] if k and actuation == "allocate" else None
-        if k == 0:  # no input before t = 0: zero acceleration
+        if actuation == "lag":  # the actuators' output at t_k
+            u = result.u[k]
+            a = plant.zeta_dot(qk, vk, u, env(tk, qk, vk))
+        elif k == 0:  # no input before t = 0: zero acceleration
             a = np.zeros(model.nv)
         elif actuation == "allocate":
             a = plant.zeta_dot(qk, vk, u, env(tk, qk, vk))
@@ -308,8 +324,10 @@ def test_sensor_in_a_simulation_sees_the_held_input(eelume, actuation) -> None:
     print(f"\n{actuation}: logged reading vs the held input's {worst:.1e}")
     assert worst < 1e-12
     assert np.abs(result.q[-1] - result.q[0]).max() > 1e-3  # it did move
-    if actuation == "allocate":
+    if actuation != "direct":
         assert np.abs(result.u[:, :7]).max() > 1.0  # the thrusters pushed
+    if actuation == "lag":
+        assert not result.u[0].any()  # at rest at t = 0
 
 
 def test_sensor_validation(eelume) -> None:
