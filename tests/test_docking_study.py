@@ -84,7 +84,10 @@ def test_a_short_docking_run(tmp_path: Path) -> None:
     expected |= {f"{f}.{e}" for f in ("dock_wrench", "lower_tasks") for e in ("png", "svg")}
     assert expected | {"manifest.json"} <= names
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
-    assert "| impedance+feedback | preload |" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "| impedance+feedback | preload |" in report
+    assert "mean \\|f\\| preload [N]" in report  # the sensor's distal loads, tabulated
+    assert 0.0 < metrics["variants"]["impedance"]["sensor_distal_load"]["preload_force_N"] < 50.0
     m, f = metrics["variants"]["impedance"], metrics["variants"]["impedance+feedback"]
     for v in (m, f):
         ratio = np.linalg.norm(v["preload"]["force_N"]) / np.linalg.norm(
@@ -104,10 +107,14 @@ def test_the_bluevolta_wall_scenario() -> None:
     task is the grasping point's position, its feedback sensor the URDF's
     ``force_torque_sensor`` link, which is on the same body (joint 6's) as the grasping point,
     so J_S^T of the contact's wrench at the sensor is the contact's generalized force J_c^T W
-    exactly (its reading adds the loads of joint 6's body and the fingers)."""
+    exactly. Its reading adds the loads of joint 6's body and the fingers, at rest a torque of
+    1.85 N m (their buoyancy and weight about different points), so the feedback variants tare
+    it in the approach."""
     stack = load_stack_scenario(BLUEVOLTA)
     spec = load_interaction(BLUEVOLTA)
     assert spec is not None and spec.sensor_frame == "force_torque_sensor"
+    assert spec.tare_margin == 0.005
+    assert all(v.endswith("+feedback+tare") for v in spec.variants if "feedback" in v)
     setup = build_stack_setup(stack)
     assert top_frame(setup) == "grasping_poing"
     assert spec.phases["retract"][1] <= stack.scenario.duration
@@ -119,6 +126,10 @@ def test_the_bluevolta_wall_scenario() -> None:
     v = np.zeros(model.nv)
     tau = load(0.0, q, v)
     assert np.abs(sensor.jacobian(q).T @ sensor.contact_wrench(0.0, q, v) - tau).max() < 1e-10
+    at_rest = sensor.wrench(0.0, setup.q_ref, v, np.zeros(model.nv)) - sensor.contact_wrench(
+        0.0, setup.q_ref, v
+    )
+    assert np.linalg.norm(at_rest[3:]) == pytest.approx(1.85, abs=0.01)
 
 
 def test_cli_dispatches_the_docking_and_the_stack_interaction_studies(

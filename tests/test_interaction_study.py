@@ -84,12 +84,16 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
     report = (out / "report.md").read_text()
     assert "| impedance+feedback |" in report and "![contact force](contact_force.png)" in report
+    assert "mounted on joint 'joint_8'; distal: joint_8)" in report  # what the sensor carries
     m, f = metrics["variants"]["impedance"], metrics["variants"]["impedance+feedback"]
     for v in (m, f):
         assert v["max_normal_force_N"] > 1.0 and 0 < v["contact_fraction"] < 1
         # the push is not quasi-static in this short run (its compliance is tested in
         # tests/test_contact.py); the wall is pushed, with a force of the predicted order
         assert 0.2 < v["push_force_N"] / v["push_force_predicted_N"] < 1.5
+        # the sensor reads link_9's loads besides the wall: a few newtons here
+        distal = v["sensor_distal_load"]
+        assert 0.1 < distal["max_force_N"] < 50.0 and distal["hold_force_N"] > 0.0
     assert (
         f["lower_task_errors"]["joints"]["max_in_contact"]
         < m["lower_task_errors"]["joints"]["max_in_contact"]

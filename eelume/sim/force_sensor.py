@@ -28,7 +28,8 @@ computes it at a given acceleration; :meth:`ForceTorqueSensor.contact_wrench` is
 term alone.
 
 A contact the sensor is to measure must act on the distal part: a sensor whose mount is not on
-the path from the root to a contact's link is refused by name (ParameterError). The generalized
+the path from the root to a contact's link is refused by name (ParameterError). The sensor
+measures the contacts it is given: list every contact on the distal part. The generalized
 force of the MEASURED wrench,
 
     tau^_ext = J_S^T W_meas,    J_S the sensor frame's LOCAL Jacobian (6 x nv),
@@ -388,8 +389,10 @@ class BiasTare:
 
     While ``free(t, q, v)`` (the controller's belief that the tool touches nothing, e.g.
     :func:`free_of_plane`) every new measurement (one per distinct, increasing t) enters the
-    running mean b^ of the measured wrench, so b^ -> bias (+ the mean of the noise, zero); in
-    contact b^ is frozen (an automatic tare before contact). The corrected wrench is W_meas - b^
+    running mean b^ of the measured wrench, so b^ -> bias + the mean of the distal links' loads
+    over those samples (their weight in water, drag and inertia, :class:`ForceTorqueSensor`:
+    constant only at rest) + the mean of the noise (zero); in contact b^ is frozen (an
+    automatic tare before contact). The corrected wrench is W_meas - b^
     (nothing subtracted before the first free sample). A time that goes back (a new run) starts
     the estimate afresh. :meth:`generalized_force` is ``J_S^T (W_meas - b^)`` [N, N m], the
     source for ``controllers.ExternalForceFeedback``.
