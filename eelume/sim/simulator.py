@@ -90,11 +90,12 @@ ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 @runtime_checkable
 class RecordedExternalForce(Protocol):
     """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
-    ``reset()`` at the start of a run; ``record(t, q, v)`` once per logged sample, with the
+    ``reset()`` at the start of a run; ``record(t, q, v, **held)`` once per step, with the
     true state, before the controller is sampled there; it advances the force's state (friction
-    anchors, sensor filters) and returns arrays logged in the result's diagnostics. It is told
+    anchors, sensor filters) and returns arrays logged in the result's diagnostics. ``held`` is
     the actuators' input held until t (:meth:`Simulator.held_input`: ``u`` the actuator outputs
-    when allocating, else ``tau``), which a force sensor's inertial loads need."""
+    when allocating, else ``tau``; nothing before the first command), which a force sensor's
+    inertial loads need."""
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
@@ -129,7 +130,7 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v)``
+    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v, **held)``
     (:class:`RecordedExternalForce`, e.g. :class:`eelume.sim.contact.Interaction`) is also
     advanced and logged once per sample; ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
