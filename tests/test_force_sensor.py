@@ -16,6 +16,7 @@ import pytest
 
 from eelume.errors import ModelFileError, ParameterError, ShapeError
 from eelume.model.actuator_dynamics import ActuatorDynamicsParameters
+from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.contact import ConstantWrench, DockingContact, Interaction, PlaneContact
 from eelume.sim.force_sensor import ForceTorqueSensor
@@ -353,6 +354,9 @@ def test_sensor_validation(eelume) -> None:
         sensor.measure(0.0, q, np.zeros(model.nv))
     with pytest.raises(ShapeError, match=r"acceleration a of shape \(3,\), expected \(14,\)"):
         sensor.wrench(0.0, q, np.zeros(model.nv), np.zeros(3))
+    fixed = VehicleModel.from_urdf(EELUME_URDF, None, floating=False, backend="numpy")
+    with pytest.raises(ParameterError, match="frame 'link_1' is fixed to the world"):
+        ForceTorqueSensor(fixed, "link_1", [ConstantWrench(fixed.model, "end_effector", WRENCH)])
     elbow = ForceTorqueSensor(plant, "link_7", [load])
     with pytest.raises(ShapeError, match=r"actuator commands u of shape \(2,\), expected \(15,\)"):
         elbow.wrench(0.0, q, np.zeros(model.nv), np.zeros(model.nv), np.zeros(2))

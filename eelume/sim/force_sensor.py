@@ -143,6 +143,12 @@ class ForceTorqueSensor:
         self.frame_id = model.getFrameId(frame)
         self.data = model.createData()
         self.joint = int(model.frames[self.frame_id].parentJoint)
+        if self.joint == 0:
+            raise ParameterError(
+                f"ForceTorqueSensor {self.name!r}: frame {frame!r} is fixed to the world (the "
+                f"fixed base of model {model.name!r}): a sensor there would carry the whole "
+                "robot's reaction, which is not modelled; mount it on a moving link"
+            )
         self.link = joint_link(model, self.joint)
         self.distal_joints = tuple(int(j) for j in model.subtrees[self.joint])
         between: dict[str, list[str]] = {}
