@@ -90,15 +90,26 @@ ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 @runtime_checkable
 class RecordedExternalForce(Protocol):
     """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
-    ``reset()`` at the start of a run; ``record(t, q, v)`` once per logged sample, with the
+    ``reset()`` at the start of a run; ``record(t, q, v, **held)`` once per step, with the
     true state, before the controller is sampled there; it advances the force's state (friction
-    anchors, sensor filters) and returns arrays logged in the result's diagnostics."""
+    anchors, sensor filters) and returns arrays logged in the result's diagnostics. ``held`` is
+    the actuators' input held until t (:meth:`Simulator.held_input`: ``u`` the actuator outputs
+    when allocating, else ``tau``; nothing before the first command), which a force sensor's
+    inertial loads need."""
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
-    def record(self, t: float, q: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]: ...
+    def record(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        *,
+        u: np.ndarray | None = None,
+        tau: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]: ...
 
 
 @runtime_checkable
@@ -119,7 +130,7 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v)``
+    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v, **held)``
     (:class:`RecordedExternalForce`, e.g. :class:`eelume.sim.contact.Interaction`) is also
     advanced and logged once per sample; ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
@@ -266,6 +277,20 @@ class Simulator:
             np.asarray(diag[f"tau_level_{i + 1}"], dtype=float) for i in range(r)
         ]
 
+    def held_input(self, held: Allocation | None, u_state: np.ndarray) -> dict[str, np.ndarray]:
+        """The actuators' input held until a sample, for a recorded ``tau_ext``'s sensors: ``u``
+        (n_u,) when allocating (the actuator outputs: with actuator dynamics their state
+        ``u_state``, at rest at t = 0; else the previous period's commands ``held``), else
+        ``tau`` (nv,) applied directly; nothing before the first command (``held`` None)
+        without actuator dynamics: the input before t = 0 is unknown."""
+        if self.actuation == "allocate" and self.actuator_dynamics is not None:
+            return {"u": u_state}
+        if held is None:
+            return {}
+        if self.actuation == "allocate":
+            return {"u": held.u_sat}
+        return {"tau": held.tau_applied}
+
     def _external(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray | None:
         if self.tau_ext is None:
             return None
@@ -358,6 +383,7 @@ class Simulator:
         bar = Progress(n_steps * self.dt, label, enabled=progress)
         wall = time.perf_counter()
         held: Allocation  # sampled at k = 0
+        applied: Allocation | None = None  # the commands held until this sample (none at k = 0)
         tau_cmd = np.zeros(nv)
         held_steps, integrator = self._held_steps, self.integrator
         rows_called = 0  # callback: the last multiple of 100 steps reported
@@ -390,13 +416,17 @@ class Simulator:
                             rows_called = k // 100
                             callback(k * self.dt)
                         continue
-                extra = {} if recorder is None else recorder.record(t, q, v)  # contacts, sensors
+                extra = (  # contacts, sensors
+                    {}
+                    if recorder is None
+                    else recorder.record(t, q, v, **self.held_input(applied, u_state))
+                )
                 if not held_steps:  # a held-input step returns B at the new state
                     terms = self.plant.terms(q, v)
                     B = terms.B
                 if k % self.n_hold == 0 or self.continuous:
                     tau_cmd = self._command(t, q, v)
-                    held = self._actuate(B, tau_cmd)
+                    held = applied = self._actuate(B, tau_cmd)
                     diag = self._diagnostics()
                     if held.level_scale is not None:  # "priority": which levels were scaled
                         diag["level_scale"] = held.level_scale
