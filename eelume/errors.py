@@ -85,3 +85,9 @@ class ResultFileError(EelumeError):
 
 class ScenarioError(EelumeError, ValueError):
     """A scenario file is malformed; the message names the key."""
+
+
+class MissingExtraError(EelumeError, ImportError):
+    """A command or module needs an optional dependency that is not installed; the message names
+    the missing module, what needs it and the extra that installs it
+    (``pip install 'eelume-tpic[EXTRA]'``); raised by :func:`eelume.extras.require_extra`."""

@@ -72,8 +72,12 @@ SEPARATE_ENVIRONMENT: dict[str, tuple[tuple[str, ...], str]] = {
     "placo": (("benchmarks/peers/worker_placo.py",), "placo"),
 }
 
-# The packages of the user's design card: they stay declared whatever the code imports today.
+# The packages of the user's design card: they stay declared whatever the code imports today
+# (meshcat as the viewer's optional extra).
 DESIGN_CARD = ("pin", "example-robot-data", "yourdfpy", "numpy", "casadi", "meshcat")
+
+# The extras that runtime code may import from (each import site checks it, eelume.extras).
+RUNTIME_EXTRAS = ("sweep", "viz")
 
 
 def normalize(name: str) -> str:
@@ -87,10 +91,17 @@ def requirement_name(requirement: str) -> str:
 
 
 def declared(*extras: str) -> set[str]:
+    """The distributions of the dependencies and of ``extras`` (an extra that includes others,
+    ``eelume-tpic[a,b]``, brings theirs)."""
     project = PYPROJECT["project"]
     names = {requirement_name(r) for r in project["dependencies"]}
     for extra in extras:
-        names |= {requirement_name(r) for r in project["optional-dependencies"][extra]}
+        for requirement in project["optional-dependencies"][extra]:
+            if requirement_name(requirement) == "eelume-tpic":
+                included = re.findall(r"\[([^\]]*)\]", requirement)[0].split(",")
+                names |= declared(*(e.strip() for e in included))
+            else:
+                names.add(requirement_name(requirement))
     return names
 
 
@@ -168,8 +179,23 @@ def test_imports_are_parsed() -> None:
 
 
 def test_runtime_imports_are_declared() -> None:
-    problems = undeclared(RUNTIME_PACKAGES, declared())
+    """The runtime packages import only dependencies and the modules of the runtime extras
+    (which a core install lacks: tests/test_extras.py checks that only the viewer needs them)."""
+    problems = undeclared(RUNTIME_PACKAGES, declared(*RUNTIME_EXTRAS))
     assert not problems, "\n".join(problems)
+
+
+def test_extras_modules_match_pyproject() -> None:
+    """eelume.extras.EXTRAS (what require_extra checks) names, per extra, modules whose
+    distributions that extra declares, and no runtime dependency."""
+    from eelume.extras import EXTRAS
+
+    assert set(EXTRAS) == set(RUNTIME_EXTRAS)
+    for extra, modules in EXTRAS.items():
+        in_extra = declared(extra) - declared()
+        for module in modules:
+            dists = {normalize(d) for d in MODULE_TO_DISTRIBUTIONS[module]}
+            assert dists & in_extra, (extra, module, sorted(in_extra))
 
 
 def test_test_imports_are_declared() -> None:
@@ -239,16 +265,24 @@ def top_level_names(dist: metadata.Distribution) -> set[str]:
 
 
 def test_design_card_packages_kept() -> None:
-    runtime = declared()
+    runtime = declared(*RUNTIME_EXTRAS)
     missing = [d for d in DESIGN_CARD if normalize(d) not in runtime]
     assert not missing, f"design-card packages missing from dependencies: {missing}"
-    assert "pytest" in declared("test") - runtime
+    assert "pytest" in declared("test") - declared()
 
 
 def test_extras() -> None:
+    """``[test]`` is everything (README's test command runs the whole suite): the test tools
+    and every other extra but ``dev``; ``[dev]`` adds to ``[test]``."""
     extras = PYPROJECT["project"]["optional-dependencies"]
     test = {requirement_name(r) for r in extras["test"]}
     assert {"pytest", "hypothesis", "ruff", "mypy", "nbclient", "ipykernel"} <= test
+    (self_ref,) = [r for r in extras["test"] if requirement_name(r) == "eelume-tpic"]
+    included = set(re.findall(r"\[([^\]]*)\]", self_ref)[0].split(","))
+    assert included == set(extras) - {"test", "dev"}, included
+    assert {"sweep", "viz", "docs"} <= set(extras)
+    assert {"dask", "distributed", "pyarrow", "bokeh"} <= declared("sweep") - declared()
+    assert "meshcat" in declared("viz") - declared()
     dev = extras["dev"]
     assert any(requirement_name(r) == "eelume-tpic" and "[test]" in r for r in dev), dev
 

@@ -21,12 +21,15 @@ import sys
 import time
 from typing import Any
 
+from eelume.extras import require_extra
+
 __all__ = ["LOOPBACK", "start"]
 
 LOOPBACK = "127.0.0.1"
 
 
 def _bridge_class() -> Any:
+    require_extra("viz", "a meshcat server", ("meshcat",))
     from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
     class Bridge(ZMQWebSocketBridge):

@@ -40,14 +40,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, overload
 
-import meshcat
-import meshcat.geometry as mg
 import numpy as np
 import pinocchio as pin
-import umsgpack
-from meshcat.animation import Animation, AnimationClip, AnimationTrack
-from meshcat.servers.tree import SceneTree, find_node, walk
-from pinocchio.visualize import MeshcatVisualizer
 
 from eelume.errors import (
     EelumeError,
@@ -57,11 +51,21 @@ from eelume.errors import (
     ShapeError,
     StateError,
 )
+from eelume.extras import require_extra
 from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
 from eelume.outputs import check_output, write_text_atomic
 from eelume.sim.result import SimulationResult
 from eelume.viz.meshcat_server import LOOPBACK
+
+require_extra("viz", "the meshcat viewer (eelume.viz.viewer)", ("meshcat", "umsgpack"))
+
+import meshcat  # noqa: E402
+import meshcat.geometry as mg  # noqa: E402
+import umsgpack  # noqa: E402
+from meshcat.animation import Animation, AnimationClip, AnimationTrack  # noqa: E402
+from meshcat.servers.tree import SceneTree, find_node, walk  # noqa: E402
+from pinocchio.visualize import MeshcatVisualizer  # noqa: E402
 
 __all__ = [
     "ARROW_SCALE",
@@ -867,6 +871,7 @@ class RobotViewer:
 
     def show(self, height: int = 420):
         """Inline display in Jupyter: the static page in an iframe (works without a server)."""
+        require_extra("viz", "RobotViewer.show (inline display in Jupyter)", ("IPython",))
         from IPython.display import HTML
 
         doc = html_lib.escape(self.html(), quote=True)
@@ -885,6 +890,7 @@ _ZMQ_URL = re.compile(r"tcp://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):\d{1,5}")
 def _window(zmq_url: str | None, host: str) -> Any:
     """A meshcat ViewerWindow: of the server at ``zmq_url`` (checked to answer), or of a
     server started here with its web page on ``host``."""
+    require_extra("viz", "a live meshcat window", ("zmq",))
     import zmq
 
     from eelume.viz import meshcat_server
