@@ -24,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 from eelume import codegen
+from eelume.bench.harness import run_metadata
 from eelume.study import sweep
 from eelume.study.sweep_spec import load_sweep_spec
 
@@ -89,6 +90,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         spec = specs(args.samples, args.duration, Path(tmp))
     report: dict[str, object] = {
+        "meta": run_metadata(),
         "duration_s": args.duration,
         "load_average_start": os.getloadavg()[0],
     }

@@ -616,7 +616,10 @@ def study_wall(
 
 
 # --------------------------------------------------------------------------- driver
-def _meta() -> dict:
+def run_metadata() -> dict:
+    """What a recorded benchmark run says about itself (docs/performance.md shows it): the UTC
+    date, the commit of the tree measured, Python, the machine and its CPU count, the load
+    average at the start and the BLAS threads."""
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
@@ -628,7 +631,7 @@ def _meta() -> dict:
     except OSError:
         commit = ""
     return {
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
         "commit": commit,
         "python": platform.python_version(),
         "machine": platform.machine(),
@@ -642,7 +645,7 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     """Every benchmark of the module doc; returns the JSON dictionary."""
     n, warmup = (300, 50) if quick else (2000, 200)
     sizes = (8, 16) if quick else (8, 16, 32, 64)
-    meta = _meta()
+    meta = run_metadata()
     meta.update({"quick": quick, "timed_steps": n, "warmup": warmup})
     log("Eelume study stack, controller step (compute + allocation):")
     eel = _eelume_controllers(n, warmup, log)
