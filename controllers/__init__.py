@@ -1,4 +1,7 @@
-"""Task-priority impedance control of the paper (Sections III-IV), NumPy reference implementation.
+"""Task-priority impedance control of the paper (Sections III-IV), on two backends.
+
+One :class:`TaskPriorityController` computes the control law with ``backend="compiled"``
+(generated C) or ``backend="numpy"`` (the readable oracle of the tests).
 
 - :mod:`controllers.projectors` -- the projector chain (11)-(18), (23)-(24), Assumption 4 checks.
 - :mod:`controllers.references` -- desired task trajectories x_d, xdot_d, xddot_d.

@@ -11,6 +11,7 @@ ITS OWN model (which may differ from the plant's: +10 % inertia, no d_N in the s
 quantity above comes from ``model.terms(q, v)`` and ``stack.evaluate(q, v)``.
 
 Top-down feedforward (docs/control.md, option ``feedforward``):
+
 - ``"desired"`` (default): every F_i contains gamma_i(xdot^aug_{i-1,d}, xddot^aug_{i-1,d}) of
   (23)-(24) built from the DESIRED motion of the higher levels (as in Dietrich & Ott's
   hierarchical tracking controller, the paper's ref. [13]); the top-down disturbance left in the

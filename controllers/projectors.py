@@ -124,6 +124,7 @@ class ProjectorChain:
         ``xdot[k]``         task velocity J_{k+1} zeta                        (8)    (m_k,)
         ``Gamma[k]``, ``Psi[k]`` the two matrices of gamma_{k+1}            (23)-(24) (m_k, p_k)
         ``sigma_min[k]``    smallest singular value of Jbar_{k+1} (Assumption 4)
+
     where p_k = m_1 + ... + m_k (p_0 = 0: level 1 has zero-width B, Gamma, Psi).
 
     Whole chain: ``Jbar``, ``Jbar_inv``, ``Jbardot`` (n, n); ``Mbar`` = blockdiag(Mbar_i) (n, n);

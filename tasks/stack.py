@@ -60,16 +60,17 @@ class StackState:
 class TaskStack:
     """Ordered priority list of tasks (index 0 = highest priority, paper level 1).
 
-    Parameters
-    ----------
-    model : pin.Model of the robot.
-    tasks : the tasks in priority order; names must be unique.
-    require_full_rank_dims : check sum m_i == nv (paper Assumption 2); TaskError listing every
-        task's name and size otherwise.
-    build : "auto" (default: generated C code if a compiler works, else plain function, logged),
-        "function", "codegen" or "jit"; see :mod:`eelume.codegen`.
-    flags : C compiler flags of the codegen/jit builds (None: :func:`eelume.codegen.default_flags`).
-    unit_norm_tol : tolerance of :meth:`evaluate` on the norm of quaternions and (cos, sin) pairs.
+    Args:
+        model: ``pin.Model`` of the robot.
+        tasks: the tasks in priority order; names must be unique.
+        require_full_rank_dims: check sum m_i == nv (paper Assumption 2); TaskError listing
+            every task's name and size otherwise.
+        build: "auto" (default: generated C code if a compiler works, else plain function,
+            logged), "function", "codegen" or "jit"; see :mod:`eelume.codegen`.
+        flags: C compiler flags of the codegen/jit builds (None:
+            :func:`eelume.codegen.default_flags`).
+        unit_norm_tol: tolerance of :meth:`evaluate` on the norm of quaternions and (cos, sin)
+            pairs.
 
     :meth:`evaluate` reuses preallocated input/output buffers: a stack is not re-entrant (use
     one stack per thread).

@@ -18,6 +18,7 @@ the controller's external-force feedback (Remark 4, docs/control.md section 10).
 Measurement model, per component, seeded (``seed``):
 
     W_meas = y + bias + n,   n ~ N(0, std^2)   (``force_std`` [N], ``torque_std`` [N m])
+
     y: first-order low-pass T ydot = W - y of the true wrench, time constant
        T = 1 / (2 pi ``bandwidth``) [s], discretised exactly for the input held between samples
        (zero-order hold): y_k = y_{k-1} + (1 - exp(-(t_k - t_{k-1}) / T)) (W_{k-1} - y_{k-1});

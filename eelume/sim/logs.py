@@ -167,7 +167,7 @@ class RunLog:
         diag: Mapping[str, np.ndarray],
         t: float,
     ) -> None:
-        """Steps k0 .. k0 + rows - 1 (``values[name]``, ``diag[name]``: (rows, *shape))."""
+        """Steps k0 .. k0 + rows - 1 (``values[name]``, ``diag[name]``: ``(rows, *shape)``)."""
         diag = self._diagnostics(diag, t, block=True)
         rows = len(next(iter(values.values())))
         if self.every == 1:

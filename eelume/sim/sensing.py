@@ -8,7 +8,7 @@ it; only the controller's input goes through the sensor.
   Gaussian tangent increment delta in Pinocchio's LOCAL convention: for the free flyer the body
   position ``position_std`` [m] and attitude ``orientation_std`` [rad] (a rotation of the body
   frame by a random angle-axis vector), for every other joint ``joint_std`` [rad or m]. Velocity
-  noise: zeta + N(0, ``velocity_std``^2) on every component [m/s, rad/s].
+  noise: zeta + N(0, ``velocity_std ** 2``) on every component [m/s, rad/s].
 * Delay: the controller evaluated at control sample n sees the measurement of sample
   n - ``delay_samples`` (the first measurement before that: the sensor was on before t = 0).
   It is told the current time (it does not know its measurement is old).

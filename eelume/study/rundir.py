@@ -182,12 +182,14 @@ class DirectoryLock:
 
 
 class RunDirectory:
-    """Write a run into ``out`` atomically (module docstring). Use as a context manager::
+    """Write a run into ``out`` atomically (module docstring).
 
-    with RunDirectory(out, inputs={...}) as run:
-        result.save(run.path("impedance.npz"))
-        ...
-        run.commit()
+    Use as a context manager::
+
+        with RunDirectory(out, inputs={...}) as run:
+            result.save(run.path("impedance.npz"))
+            ...
+            run.commit()
     """
 
     def __init__(self, out: Path, *, inputs: Mapping[str, Any] | None = None) -> None:
