@@ -360,7 +360,7 @@ class TaskPriorityController:
         return 0
 
     def diagnostics(self) -> dict[str, np.ndarray]:
-        """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper:
+        """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper.
 
         ``x_d_i``, ``x_tilde_i`` (10), ``x_tilde_dot_i``, ``s_i`` (29), ``V_i`` (41), ``F_i``,
         ``gamma_d_i`` (the feedforward gamma), ``sigma_min_i`` (smallest singular value of

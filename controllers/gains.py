@@ -44,6 +44,7 @@ class LevelGains:
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any], *, label: str = "level") -> LevelGains:
+        """The gains of one level from a scenario's table (keys K, D, Lambda or lambda, K_S)."""
         allowed = {"K", "D", "Lambda", "lambda", "K_S"}
         unknown = set(mapping) - allowed
         if unknown:

@@ -127,6 +127,7 @@ class ImpedanceLaw(ControlLaw):
     name = "impedance"
 
     def force(self, k: int, terms: LevelTerms) -> np.ndarray:
+        """F_i of the impedance law (26)."""
         g = self.gains[k]
         return (
             terms.Mbar @ terms.xd_ddot
@@ -144,6 +145,7 @@ class SlidingLaw(ControlLaw):
     needs_lambda = True
 
     def force(self, k: int, terms: LevelTerms) -> np.ndarray:
+        """F_i of the sliding-variable law (28), with xdot_r, xddot_r of (30)."""
         g = self.gains[k]
         xr_dot = terms.xd_dot - g.Lambda * terms.x_tilde  # (30)
         xr_ddot = terms.xd_ddot - g.Lambda * terms.x_tilde_dot  # (30), differentiated
@@ -175,6 +177,7 @@ class SlidingModeLaw(SlidingLaw):
         super().__init__(gains, dims, names)
 
     def force(self, k: int, terms: LevelTerms) -> np.ndarray:
+        """F_i of the sliding-mode law (33): (28) minus K_S,i sgn(s_i), the sign smoothed."""
         s = self.sliding_variable(k, terms.x_tilde, terms.x_tilde_dot)
         return super().force(k, terms) - self.gains[k].K_S * smooth_sign(s, self.eps)  # (33)
 

@@ -39,42 +39,60 @@ __all__ = [
 
 @runtime_checkable
 class ControllerModel(Protocol):
+    """What the controller asks of its model: nq, nv and ``terms(q, v)`` of eq. (1)."""
+
     nq: int
     nv: int
 
-    def terms(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+    def terms(self, q: np.ndarray, v: np.ndarray) -> Any:
+        """The terms of eq. (1) at (q, v)."""
 
 
 @runtime_checkable
 class SymbolicModel(ControllerModel, Protocol):
-    def symbolic(self) -> Any: ...
+    """A model the compiled backend can trace: its symbolic terms and its parameter vector."""
 
-    def parameter_vector(self) -> np.ndarray: ...
+    def symbolic(self) -> Any:
+        """The model's terms as CasADi expressions."""
 
-    def structure(self) -> str: ...
+    def parameter_vector(self) -> np.ndarray:
+        """The numbers of the compiled model (its input ``p``)."""
+
+    def structure(self) -> str:
+        """The digest of what the generated code depends on."""
 
 
 @runtime_checkable
 class CompositeModel(ControllerModel, Protocol):
-    def composite_terms(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+    """A model with the O(n^2) composite terms the structured projectors use."""
+
+    def composite_terms(self, q: np.ndarray, v: np.ndarray) -> Any:
+        """M, C, D_L, g at (q, v) by composite 6x6 inertias."""
 
 
 @runtime_checkable
 class TaskStackLike(Protocol):
+    """What the controller asks of its task stack: the tasks, their sizes and names."""
+
     tasks: Any
     dims: Any
     names: Any
 
-    def evaluate(self, q: np.ndarray, v: np.ndarray) -> Any: ...
+    def evaluate(self, q: np.ndarray, v: np.ndarray) -> Any:
+        """x_i, J_i, Jdot_i of every level at (q, v)."""
 
 
 @runtime_checkable
 class SymbolicTaskStack(TaskStackLike, Protocol):
+    """A task stack the compiled backend can trace."""
+
     symbolic: Any
 
-    def check_unit_norms(self, q: np.ndarray) -> None: ...
+    def check_unit_norms(self, q: np.ndarray) -> None:
+        """Raise if q's quaternions or (cos, sin) pairs are not of unit norm."""
 
-    def structure(self) -> str: ...
+    def structure(self) -> str:
+        """The digest of what the generated code depends on."""
 
 
 _MEMBERS: dict[Any, tuple[str, ...]] = {

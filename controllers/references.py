@@ -162,6 +162,7 @@ class Reference(ABC):
         return self.sample(_time(t))
 
     def __call__(self, t: float) -> ReferenceSample:
+        """The sample at ``t`` (as :meth:`evaluate`)."""
         return self.evaluate(t)
 
 
@@ -173,6 +174,7 @@ class ConstantReference(Reference):
         self.dim = self.x.size
 
     def sample(self, t: Any) -> ReferenceSample:
+        """The constant, with zero velocity and acceleration."""
         ops = ops_for(t)
         return ReferenceSample(ops.constant(self.x), ops.zeros(self.dim), ops.zeros(self.dim))
 
@@ -314,6 +316,7 @@ class SampledReference(Reference):
             self._spline = CubicSpline(self.times, self.x, axis=0, bc_type="not-a-knot")
 
     def sample(self, t: Any) -> ReferenceSample:
+        """x_d, xdot_d, xddot_d at ``t`` on the piecewise quintic."""
         if t < self.times[0] or t > self.times[-1]:
             if self.extrapolate == "error":
                 raise ControllerError(
@@ -345,6 +348,7 @@ class CallableReference(Reference):
         self.f, self.dim, self.name = f, int(dim), name
 
     def sample(self, t: Any) -> ReferenceSample:
+        """The callable's (x_d, xdot_d, xddot_d) at ``t``, checked."""
         out = self.f(t)
         if not (isinstance(out, (tuple, list)) and len(out) == 3):
             raise ControllerError(

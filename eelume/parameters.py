@@ -76,6 +76,7 @@ class ParameterLayout:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The blocks' names, in order."""
         return tuple(b.name for b in self.blocks)
 
     def key(self) -> str:
@@ -221,6 +222,7 @@ class Parameters:
 
     @property
     def layout(self) -> ParameterLayout:
+        """The layout of the blocks added so far."""
         return ParameterLayout(self.owner, tuple(self._blocks))
 
 

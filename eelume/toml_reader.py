@@ -78,9 +78,11 @@ class TomlReader:
         return self
 
     def fail(self, message: str) -> EelumeError:
+        """The reader's error for ``message``, prefixed with the file."""
         return self.error(f"{self.label or self.path}: {message}")
 
     def table(self, parent: dict, key: str, full: str | None = None) -> dict:
+        """The sub-table ``parent[key]`` ({} if absent); an error if it is not a table."""
         tbl = parent.get(key)
         if key in parent and not isinstance(tbl, dict):
             raise self.fail(f"key '{full or key}' must be a table [{full or key}], got {tbl!r}")
@@ -89,6 +91,7 @@ class TomlReader:
         return tbl
 
     def get(self, tbl: dict, key: str, kind: type, full: str | None = None) -> Any:
+        """``tbl[key]``, which must exist and be a ``kind``."""
         full = full or key
         if key not in tbl:
             raise self.fail(f"missing key '{full}'")
@@ -111,12 +114,14 @@ class TomlReader:
         return value
 
     def vector(self, tbl: dict, key: str, n: int, full: str) -> np.ndarray:
+        """``tbl[key]`` as n finite numbers."""
         value = self.get(tbl, key, list, full)
         if len(value) != n or not all(_is_finite_number(x) for x in value):
             raise self.fail(f"key '{full}' must be {n} finite numbers, got {value!r}")
         return np.array(value, dtype=float)
 
     def matrix(self, tbl: dict, key: str, n: int, full: str) -> np.ndarray:
+        """``tbl[key]`` as an n x n matrix of finite numbers."""
         rows = self.get(tbl, key, list, full)
         if len(rows) != n or not all(isinstance(row, list) and len(row) == n for row in rows):
             raise self.fail(f"key '{full}' must be a {n}x{n} list of lists")
@@ -148,6 +153,7 @@ class TomlReader:
         return path
 
     def no_unknown(self, tbl: dict, known: set[str], where: str) -> None:
+        """Raise if ``tbl`` has a key outside ``known``."""
         unknown = sorted(set(tbl) - known)
         if unknown:
             raise self.fail(f"unknown key(s) {unknown} in [{where}]; expected {sorted(known)}")

@@ -95,6 +95,7 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
         return rpy_sx(self._relative(self._placement(kin)))
 
     def error(self, x: Any, x_d: Any) -> Any:
+        """x - x_d with the angles wrapped to (-pi, pi]."""
         return wrap_angle(super().error(x, x_d))
 
 
@@ -156,5 +157,6 @@ class BaseOrientationTask(_OrientationMixin, Task):
         return rpy_sx(R) if self.representation == "rpy" else log3_sx(R)
 
     def error(self, x: Any, x_d: Any) -> Any:
+        """x - x_d, the angles wrapped for the rpy representation."""
         e = super().error(x, x_d)
         return wrap_angle(e) if self.representation == "rpy" else e

@@ -109,15 +109,14 @@ def _joint_kind(joint: pin.JointModel) -> str:
 class SymbolicKinematics:
     """CasADi forward kinematics of a Pinocchio model (see the module docstring).
 
-    Attributes
-    ----------
-    model : the Pinocchio model.
-    q : SX (nq x 1), symbolic configuration.
-    v : SX (nv x 1), symbolic generalised velocity zeta (LOCAL twist for a free-flyer).
-    Q : SX (nq x nv), ``q_dot = Q(q) v``.
-    oMi : list of :class:`Placement`, world placement of every joint (index 0 = universe).
-    oMf : list of :class:`Placement`, world placement of every frame.
-    com : SX (3 x 1), world centre of mass (m).
+    Attributes:
+        model: the Pinocchio model.
+        q: SX (nq x 1), symbolic configuration.
+        v: SX (nv x 1), symbolic generalised velocity zeta (LOCAL twist for a free-flyer).
+        Q: SX (nq x nv), ``q_dot = Q(q) v``.
+        oMi: list of :class:`Placement`, world placement of every joint (index 0 = universe).
+        oMf: list of :class:`Placement`, world placement of every frame.
+        com: SX (3 x 1), world centre of mass (m).
     """
 
     def __init__(self, model: pin.Model) -> None:
@@ -147,10 +146,12 @@ class SymbolicKinematics:
     # ------------------------------------------------------------------ name lookup
     @property
     def frame_names(self) -> list[str]:
+        """The names of the model's frames."""
         return [f.name for f in self.model.frames]
 
     @property
     def joint_names(self) -> list[str]:
+        """The names of the model's joints."""
         return list(self.model.names)
 
     def frame_id(self, name: str, *, task: str = "") -> int:
@@ -187,6 +188,7 @@ class SymbolicKinematics:
         return self.frame_placement(name, task=task).R
 
     def joint_type(self, jid: int) -> str:
+        """The kind of joint ``jid`` (free flyer, revolute, ...)."""
         return _joint_kind(self.model.joints[jid])
 
     # ------------------------------------------------------------------ construction

@@ -836,7 +836,7 @@ class SymbolicDynamics:
 
     # ------------------------------------------------------------------ functions
     def functions(self) -> dict[str, ca.Function]:
-        """The SX building blocks of the compiled backends (built once, then cached):
+        """The SX building blocks of the compiled backends (built once, then cached).
 
         * ``terms(q, v) -> (M, C, D_L, d_N, g, tau_current, B_T, h)``;
         * ``rigid_body_and_twists(q, v) -> (M_RB, C_RB, link_twists^T)``;

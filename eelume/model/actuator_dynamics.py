@@ -357,6 +357,7 @@ class ActuatorDynamics:
 
     @property
     def n_u(self) -> int:
+        """The number of actuators."""
         return int(self.time_constant.size)
 
     @property

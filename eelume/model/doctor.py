@@ -78,13 +78,16 @@ class DoctorReport:
 
     @property
     def failures(self) -> list[Check]:
+        """The checks that failed."""
         return [c for c in self.checks if c.status == "FAIL"]
 
     @property
     def ok(self) -> bool:
+        """True if no check failed."""
         return not self.failures
 
     def add(self, name: str, status: str, value: str, reason: str = "") -> None:
+        """Record one check."""
         self.checks.append(Check(name, status, value, reason))
 
     def row(self, name: str) -> Check:

@@ -37,6 +37,7 @@ def number(x: float) -> str:
 
 
 def vector(v: Sequence[float] | np.ndarray) -> str:
+    """A TOML array of the numbers, each as :func:`number` writes it."""
     return "[" + ", ".join(number(x) for x in v) + "]"
 
 

@@ -118,6 +118,7 @@ class Contact(ABC):
         """Forget the state of an earlier run (default: stateless)."""
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The generalized force J^T W of the contact at (t, q, v)."""
         W, J = self.wrench(t, q, v)
         return J.T @ W
 
@@ -190,6 +191,7 @@ class PlaneContact(Contact):
         return trial * (limit / size), True
 
     def wrench_world(self, t: float, pose: pin.SE3, twist: np.ndarray) -> np.ndarray:
+        """The wall's normal and friction force on the point (world frame), as a wrench."""
         x, xdot = pose.translation, twist[:3]
         F_n = self.normal_force(x, xdot)
         F_t, _ = self._tangential(x, xdot, F_n)
@@ -219,6 +221,7 @@ class PlaneContact(Contact):
             self.anchor = x + F_t / self.tangential_stiffness
 
     def reset(self) -> None:
+        """Forget the stick anchor (a new run)."""
         self.anchor = None
 
 
@@ -257,6 +260,7 @@ class DockingContact(Contact):
         )
 
     def wrench_world(self, t: float, pose: pin.SE3, twist: np.ndarray) -> np.ndarray:
+        """The docking spring-damper's wrench towards the handle (world frame)."""
         f = (
             -self.stiffness * (pose.translation - self.handle.translation)
             - self.damping * twist[:3]
@@ -288,6 +292,7 @@ class ConstantWrench(Contact):
         self.start = float(start)
 
     def wrench_world(self, t: float, pose: pin.SE3, twist: np.ndarray) -> np.ndarray:
+        """The constant wrench from ``start`` on, zero before."""
         return self.value.copy() if t >= self.start else np.zeros(6)
 
 
@@ -320,9 +325,11 @@ class Interaction:
                 )
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The sum of the contacts' generalized forces at (t, q, v)."""
         return sum((c(t, q, v) for c in self.contacts), np.zeros(self.contacts[0].model.nv))
 
     def reset(self) -> None:
+        """Reset every contact and sensor (a new run)."""
         for c in self.contacts:
             c.reset()
         for s in self.sensors:

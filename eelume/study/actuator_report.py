@@ -1,9 +1,10 @@
-"""The actuator study of issue 12 ("Real actuators keep the hierarchy"): a comparison of runs of
-``eelume paper --scenario eelume/study/scenarios/paper_actuators*.toml`` (saturation modes at the
-paper's limits, thruster lag, sensor noise and delay), as ``metrics.json``, ``report.md`` and
-figures::
+r"""The actuator study ("Real actuators keep the hierarchy"): runs compared.
 
-    python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \\
+A comparison of runs of ``eelume paper --scenario eelume/study/scenarios/paper_actuators*.toml``
+(saturation modes at the paper's limits, thruster lag, sensor noise and delay), as
+``metrics.json``, ``report.md`` and figures::
+
+    python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \
         --out docs/results/actuators
 
 ``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``) or one
@@ -258,6 +259,7 @@ def write_report(
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line of the module docstring; returns the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", action="append", required=True, help="LABEL=PATH (repeatable)")
     parser.add_argument("--out", type=Path, required=True, help="output directory")

@@ -19,6 +19,8 @@ NOTABLY = 1.2  # "notably higher": at least 20 % higher
 
 @dataclass(frozen=True)
 class Check:
+    """One check of one of the paper's claims: what is measured and whether it holds."""
+
     claim: int
     text: str
     measured: str

@@ -150,6 +150,7 @@ class DirectoryLock:
         self.release()
 
     def acquire(self) -> None:
+        """Take the lock, or raise OutputError naming the directory and its holder."""
         where = f"{self.option} {self.directory}"
         for _ in range(2):
             try:
@@ -175,6 +176,7 @@ class DirectoryLock:
         raise OutputError(f"{where}: cannot take the lock {self.path}")
 
     def release(self) -> None:
+        """Give the lock back (if this process holds it)."""
         if self._locked:
             with contextlib.suppress(FileNotFoundError):
                 self.path.unlink()

@@ -75,6 +75,7 @@ class Parameter:
     arguments: tuple[float, float] = (0.0, 0.0)
 
     def draw(self, rng: np.random.Generator) -> float:
+        """One draw of this parameter's distribution from ``rng``."""
         a, b = self.arguments
         if self.distribution == "uniform":
             return float(rng.uniform(a, b))
@@ -119,6 +120,7 @@ class SweepSpec:
 
     @property
     def grid_points(self) -> list[tuple[float, ...]]:
+        """The Cartesian product of the grid parameters' values."""
         grids = [p.grid for p in self.parameters if p.grid is not None]
         return list(itertools.product(*grids)) if grids else [()]
 

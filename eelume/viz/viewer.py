@@ -128,9 +128,11 @@ class SceneRecorder:
     # the attributes meshcat.Visualizer and pinocchio read from a window
     @property
     def web_url(self) -> str | None:
+        """The web page of the mirrored meshcat server (None offline)."""
         return getattr(self.tee, "web_url", None)
 
     def send(self, command: Any) -> None:
+        """Record a meshcat command (and forward it to a server, if connected)."""
         data = command.lower()
         kind = data["type"]
         packed = umsgpack.packb(data)
@@ -158,9 +160,11 @@ class SceneRecorder:
             self.tee.send(command)
 
     def get_scene(self) -> str:  # meshcat.Visualizer.static_html() asks the window for this
+        """The scene as one static HTML page."""
         return self.static_html()
 
     def get_image(self):  # pinocchio checks that the window can capture images
+        """A screenshot from the connected server (an offline scene has none)."""
         if self.tee is None:
             raise VisualizationError("an offline scene cannot capture images; export HTML")
         return self.tee.get_image()
