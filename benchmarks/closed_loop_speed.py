@@ -1,4 +1,4 @@
-"""The closed loop and its parts on the Eelume, before/after in one run (issue 11, targets 1-2):
+"""The closed loop and its parts on the Eelume, before/after in one run:
 ``python benchmarks/closed_loop_speed.py [--n N] [--json OUT] [--base BASE [--rounds R]]``.
 
 Measured in one process, on the paper scenario:

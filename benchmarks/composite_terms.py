@@ -14,7 +14,7 @@ default build; :class:`eelume.model.composite.MappedCompositeTerms` at these siz
 * ``eelume/<function>``: ``n_instructions()`` of the Eelume's compiled model functions
   (``SymbolicDynamics.functions()`` of the plant and of the controller model, the controller
   model's M, C, D_L, g alone, and the paper study's whole compiled controller step, impedance
-  law), as benchmarks/README.md "Smaller generated code".
+  law), as recorded in benchmarks/runs/composite-terms-*.json.
 
 The two timed subjects are interleaved in blocks (eelume.bench.harness.time_calls). ``--base
 BASE``: ``--rounds`` rounds alternating a process on BASE's code (an older commit, e.g. ``git

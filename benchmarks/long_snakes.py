@@ -1,4 +1,4 @@
-"""Long snakes (issue 11, target 4): us per controller step vs the number of joints n for the
+"""Long snakes: us per controller step vs the number of joints n for the
 structured chain on the compiled backend (``backend="compiled", projectors="structured"``,
 controllers._compiled_chain: ``compiled_structured``), on the NumPy backend
 (``projectors="structured"``, controllers._chain: ``structured``), both with the model's

@@ -1,4 +1,4 @@
-"""What priority-preserving saturation adds to a controller step on the Eelume (issue 12):
+"""What priority-preserving saturation adds to a controller step on the Eelume:
 ``python benchmarks/priority_saturation.py [--n N] [--laws LAW ...] [--step-only] [--json OUT]
 [--base SRC [--rounds R]]``.
 

@@ -1,4 +1,4 @@
-"""File sizes of the default study's results (issue 16 item 2):
+"""File sizes of the default study's results:
 ``python benchmarks/result_sizes.py [--duration 60] [--laws impedance sliding] [--json FILE]``.
 
 Runs every law of the default scenario (1 ms RK4, sampled control) for ``--duration`` simulated
@@ -36,7 +36,7 @@ from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
 TARGET_MB = 40.0
-"""Issue 16: the default study's three files together at most this size [MB] for 60 s."""
+"""The target: the default study's three files together at most this size [MB] for 60 s."""
 
 VARIANTS = ("format-1", "full", "plain", "default")
 

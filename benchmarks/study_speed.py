@@ -1,4 +1,4 @@
-"""The paper study's wall time, before/after in one run (issue 11, target 3):
+"""The paper study's wall time, before/after in one run:
 ``python benchmarks/study_speed.py [--dt DT] [--json OUT] [--base BASE [--rounds R]]``.
 
 Measured in one process: ``eelume paper --sampled-only`` as the command runs it

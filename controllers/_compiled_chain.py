@@ -33,8 +33,7 @@ and its vector K of the p x p quantities in place (nothing is computed twice). A
 the last level's Mbar or h otherwise than ``@ u``, or applies one to a product with the other,
 is refused (BackendError naming it; the NumPy structured step takes it). The last level's
 selector is proven constant once (its rows of J and Jdot do not depend on (q, v)), else
-checked every step as by the NumPy structured step. Speed: benchmarks/README.md, "Long snakes"
-(run 5: 175 us at n = 64, 10.5x the NumPy reference).
+checked every step as by the NumPy structured step. Speed: docs/performance.md, "Long snakes".
 
 Assumption 4, with the same margins as the NumPy structured step (a step whose sigma_min_i <
 2 sigma_lim or cond(Jbar) > cond_lim / 1e3 is redone by the literal chain, ``fallbacks``), in

@@ -1,4 +1,4 @@
-"""Actuator dynamics (issue 12 item 2, eelume.model.actuator_dynamics): the exact first-order lag
+"""Actuator dynamics (eelume.model.actuator_dynamics): the exact first-order lag
 with rate limits, its sidecar data, the simulator's actuator state on both plant backends, and
 that with the dynamics off the simulation is unchanged."""
 

@@ -1,4 +1,4 @@
-"""Actuator dynamics beyond the lag (issue 12 item 2, eelume.model.actuator_dynamics): the
+"""Actuator dynamics beyond the lag (eelume.model.actuator_dynamics): the
 quadratic thrust-propeller speed map with its dead-band (the lag and the rate limit act on the
 propeller speed), and the joint motors' torque-speed line up to their speed limits; their
 sidecar and scenario data; and that whatever is not switched on changes nothing, bit for bit."""

@@ -1,4 +1,4 @@
-"""The actuator study (issue 12 item 4): the scenario files eelume/study/scenarios/
+"""The actuator study: the scenario files eelume/study/scenarios/
 paper_actuators*.toml, and the closed-loop claims at the paper's limits (60 N / 16 N m):
 priority-preserving saturation keeps the top task better than scaling during the first 2 s,
 and per-actuator clipping loses the top task, reported as a clear error."""
@@ -19,6 +19,8 @@ from eelume.study.metrics import task_errors
 from eelume.study.runner import run_law
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 from eelume.study.setup import build_setup
+
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 SCENARIOS = Path(DEFAULT_SCENARIO).parent
 FILES = sorted(SCENARIOS.glob("paper_actuators*.toml"))

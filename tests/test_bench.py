@@ -6,8 +6,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from eelume.bench import harness as bench
+
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 
 def _row(d: int, scale: float) -> dict:

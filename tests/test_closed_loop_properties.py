@@ -1,7 +1,7 @@
-"""Closed-loop simulation tests of issue 4: items (a)-(e) of "Closed loop, exact controller model,
+"""Closed-loop simulation tests: items (a)-(e) of "Closed loop, exact controller model,
 ...", the decoupled dynamics (18) along the simulated motion, and the same on the Panda.
 
-Common setup of every run (issue 4):
+Common setup of every run:
 - continuous-time control: ``Simulator(continuous=True)``, the controller at every RK4 stage;
 - exact controller model: the controller gets the plant object itself, nonlinear drag off
   (``VehicleModel.eelume(nonlinear_drag=False)``; the Panda is dry: no hydrodynamics at all);

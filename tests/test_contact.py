@@ -1,4 +1,4 @@
-"""Interaction (the paper's future work, issue 15): the end-effector against its environment.
+"""Interaction (the paper's future work): the end-effector against its environment.
 
 With the impedance law (26), level 1's closed loop (38) settles at K_1 x~_1 = F_ext, so a
 reference delta metres behind a wall of stiffness k gives the contact force

@@ -14,6 +14,8 @@ from eelume.study.paper import study_jobs
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.fixture(scope="module")
 def setup():

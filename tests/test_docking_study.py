@@ -21,6 +21,8 @@ from eelume.study.interaction import load_interaction, top_frame
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 DOCK = DEFAULT_SCENARIO.parent / "docking.toml"
 BLUEVOLTA = DEFAULT_SCENARIO.parent / "bluevolta_wall.toml"
 

@@ -16,6 +16,8 @@ from eelume.sim.result import SimulationResult
 from eelume.study.figures import BINS, draw_fig2, draw_fig3, draw_fig4, envelope, write_figures
 from eelume.study.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 N_THRUSTERS, N_JOINTS = 7, 8
 A = 43.0  # amplitude of the period-2 limit cycle [N]
 

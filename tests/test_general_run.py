@@ -15,6 +15,8 @@ from eelume.errors import EelumeError, ScenarioError
 from eelume.study.general import build_stack_setup, is_stack_scenario, load_stack_scenario
 from eelume.study.scenario import DEFAULT_SCENARIO
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 SCENARIOS = DEFAULT_SCENARIO.parent
 BLUEVOLTA = SCENARIOS / "bluevolta_intervention.toml"
 

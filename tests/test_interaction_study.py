@@ -15,6 +15,8 @@ from eelume.study.interaction import ee_reference, load_interaction, run_interac
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 WALL = DEFAULT_SCENARIO.parent / "wall_contact.toml"
 
 

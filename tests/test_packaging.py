@@ -23,6 +23,8 @@ else:  # pragma: no cover - Python 3.10
 
 import eelume
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 ROOT = Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
 RUNTIME_PACKAGES = ("eelume", "tasks", "controllers")

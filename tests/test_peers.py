@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 PEERS = Path(__file__).resolve().parent.parent / "benchmarks" / "peers"
 
 

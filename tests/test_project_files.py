@@ -62,3 +62,19 @@ def test_citation_file_is_cff_1_2_0_for_the_toolkit_and_the_paper() -> None:
     assert len(papers) == 1
     (paper,) = papers
     assert paper["type"] == "article" and _authors_ok(paper["authors"])
+
+
+def test_changelog_follows_keep_a_changelog_with_the_version() -> None:
+    """CHANGELOG.md: an Unreleased section first, then one section per released version, the
+    newest being pyproject.toml's version (semantic: MAJOR.MINOR.PATCH)."""
+    import re
+
+    version = PYPROJECT["project"]["version"]
+    assert re.fullmatch(r"\d+\.\d+\.\d+", version), version
+    text = (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    assert "keepachangelog.com" in text and "semver.org" in text
+    sections = re.findall(r"^## \[([^\]]+)\]", text, re.M)
+    assert sections[0] == "Unreleased", sections
+    assert sections[1] == version, sections
+    for heading in re.findall(r"^### (.+)$", text, re.M):
+        assert heading in {"Added", "Changed", "Deprecated", "Removed", "Fixed", "Security"}

@@ -13,6 +13,8 @@ import pytest
 from eelume.study.robustness import success_rates, tolerated
 from eelume.study.sweep_spec import load_sweep_spec
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "eelume" / "sweeps" / "robustness.toml"
 RESULTS = ROOT / "docs" / "results" / "robustness"

@@ -1,4 +1,4 @@
-"""The scenario keys a robustness sweep varies (issue 13, item 1): [plant] (drag error, ocean
+"""The scenario keys a robustness sweep varies: [plant] (drag error, ocean
 current), [model_errors] (per-term errors of the controller's model), [disturbance]; their
 physics (the current against a hand computation on both model backends, each model error on
 its own term) and their validation (errors naming the key)."""

@@ -14,6 +14,8 @@ from eelume.errors import ScenarioError
 from eelume.study.metrics import local_maxima
 from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, load_scenario
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 DATA = Path(__file__).parent / "data"
 TASKS = ("ee_position", "ee_orientation", "joints")
 LAW_KEYS = {"max_thrust_N", "max_joint_torque_Nm", "saturated_fraction", "wall_time_s"}

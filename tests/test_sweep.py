@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 psutil = pytest.importorskip("psutil")

@@ -33,6 +33,8 @@ from eelume.sim.simulator import Simulator
 from eelume.study.variations import Disturbance
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 EPS = 0.01
 KAPPA = 2.0
 SHAPES = ((4.0, 16.0, 4.0), (4.0, 16.0, 4.0), (4.0, 16.0, 4.0))  # (d_i, k_i, lambda_i)

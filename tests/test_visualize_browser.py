@@ -19,6 +19,8 @@ from eelume.model.vehicle import VehicleModel
 from eelume.viz.browser import find_chromium, foreground_mask, screenshot
 from eelume.viz.viewer import RobotViewer, replay
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 if find_chromium() is None:
     if os.environ.get("EELUME_REQUIRE_BROWSER") == "1":
         pytest.fail("EELUME_REQUIRE_BROWSER=1 but no chromium found", pytrace=False)

@@ -272,7 +272,7 @@ def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dic
 
 
 def _priority_added(setup, law: str, states, n: int, warmup: int, log) -> dict:
-    """What ``saturation="priority"`` adds to the fused actuation of ``law`` (issue 12):
+    """What ``saturation="priority"`` adds to the fused actuation of ``law``:
     medians of Actuation(priority) - Actuation(scale), interleaved, on the states whose command
     saturates at the plant's limits ("active") and on every state with limits x 1000 (the
     command feasible: "feasible")."""
@@ -482,7 +482,7 @@ def snake_setup(
 
 def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
     """Per snake size: the compiled backend with the dense chain (``whole_step=False``), with
-    the structured chain (``projectors="structured"``, long snakes: issue 11 target 4) and the
+    the structured chain (``projectors="structured"``, long snakes) and the
     NumPy reference, interleaved; tau of the structured step checked against the reference."""
     from eelume.model.actuators import Allocator
 
@@ -539,7 +539,7 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
 
 def scaling_summary(rows: list[dict]) -> dict:
     """Fitted log-log slopes of the scaling rows' medians against the number of joints, and the
-    reference / step ratios at the largest size (issue 11 target 4: structured slope <= 2.2,
+    reference / step ratios at the largest size (the targets: structured slope <= 2.2,
     >= 10x at 64 joints)."""
     if len(rows) < 2:
         return {}

@@ -1,4 +1,4 @@
-"""Actuator dynamics of the plant: first-order lag and rate limits (issue 12, item 2).
+"""Actuator dynamics of the plant: first-order lag and rate limits .
 
 The paper assumes that every actuator produces its command at once ("the spike would be less
 prevalent in the real system"). A real thruster's propeller and a real joint motor follow their

@@ -348,8 +348,7 @@ class MappedCompositeTerms(CompiledCompositeTerms):
     memory on every call); this one (~2 k instructions a joint) stays in the caches."""
 
     #: -O3: the mapped code is small (~3 k instructions at any n) and compiles in ~1 s; its
-    #: call at n = 64 is ~1/3 faster than at the default -O1 (benchmarks/README.md, "Composite
-    #: terms, session 6")
+    #: call at n = 64 is ~1/3 faster than at the default -O1 (docs/performance.md)
     optimisation: tuple[str, ...] | None = MAPPED_FLAGS
 
     def __init__(self, vm: VehicleModel) -> None:

@@ -2,8 +2,11 @@
 ``model = "matrices"`` links: one writer for the generated BlueVolta sidecar
 (:mod:`eelume.model.bluevolta`) and the uuv_simulator importer (:mod:`eelume.model.uuv_import`).
 
-Numbers are written with ``repr`` (shortest round-trip text), so the file reads back to the
-same floats bit for bit.
+Numbers are written with :data:`DIGITS` significant digits (:func:`number`): far more than any
+physical parameter is known to, and few enough that a last-bit difference of the arithmetic that
+computed them (another NumPy, libm or BLAS) leaves the text unchanged, so a generated file is
+reproducible to the byte. The Eelume generator (:mod:`eelume.model.snake`) writes its URDF and
+sidecar with the same :func:`number`.
 """
 
 from __future__ import annotations
@@ -14,7 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MatrixLink", "key", "link_toml", "number", "sidecar_toml", "vector"]
+__all__ = ["DIGITS", "TINY", "MatrixLink", "key", "link_toml", "number", "sidecar_toml", "vector"]
+
+#: Significant digits of every number a generator writes (:func:`number`).
+DIGITS = 12
+#: Magnitudes below this are written as 0.0: a zero computed by cancellation may come out as
+#: 1e-17 on another platform; no parameter of these files is that small in SI units.
+TINY = 1e-12
 
 
 @dataclass(frozen=True)
@@ -32,8 +41,16 @@ class MatrixLink:
 
 
 def number(x: float) -> str:
-    """A TOML float that reads back to ``x`` exactly (``-0.0`` written as ``0.0``)."""
-    return repr(float(x) + 0.0)
+    """``x`` rounded to :data:`DIGITS` significant digits, as a TOML (and URDF) float.
+
+    Always a float literal (``2.0``, not ``2``); a magnitude below :data:`TINY` and ``-0.0`` are
+    written as ``0.0``; ``inf`` and ``nan`` as TOML writes them.
+    """
+    x = float(x)
+    text = "0.0" if abs(x) < TINY else f"{x:.{DIGITS}g}"
+    if text.lstrip("-") in ("inf", "nan") or any(c in text for c in ".e"):
+        return text
+    return text + ".0"
 
 
 def vector(v: Sequence[float] | np.ndarray) -> str:

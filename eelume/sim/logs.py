@@ -5,7 +5,7 @@ period m dt) the log keeps the samples k = 0, m, 2m, ..., N (N a multiple of m),
 instantaneous value at t_k, and for the quantities in ``enveloped`` (the state's velocity and
 the actuator signals) also the smallest and the largest value over the samples of its
 *interval* [k, k + m) -- so a signal that oscillates faster than the logging rate keeps the band
-it covers (issue 16: a period-2 thrust limit cycle is not decimated into a constant). The
+it covers (a period-2 thrust limit cycle is not decimated into a constant). The
 saturation flags keep, per interval, the number of steps in which an actuator was saturated, so
 the saturated fraction of a decimated run is exact. The last sample's interval is [N, N + 1).
 With m = 1 the samples are every step and there are no intervals.

@@ -1,9 +1,9 @@
 """Scenario files (TOML, format ``eelume-scenario/1``): every number of a simulation study.
 
-The paper's study (Section VI, docs/control.md) ships as ``eelume/scenarios/paper.toml`` and is
-the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are in the
-key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in the
-wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
+The paper's study (Section VI, docs/control.md) ships as ``eelume/study/scenarios/paper.toml``
+and is the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are
+in the key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in
+the wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
 file and the key.
 """
 
@@ -111,11 +111,11 @@ class Scenario:
     saturation: str
     #: what the controller sees (optional table [sensing]; default: the true state)
     sensing: Sensing = field(default_factory=Sensing)
-    #: the true plant's drag error and ocean current (optional table [plant], issue 13)
+    #: the true plant's drag error and ocean current (optional table [plant])
     plant: PlantVariation = field(default_factory=PlantVariation)
-    #: per-term errors of the controller's model (optional table [model_errors], issue 13)
+    #: per-term errors of the controller's model (optional table [model_errors])
     model_errors: ModelErrors = field(default_factory=ModelErrors)
-    #: a generalized force added in the plant (optional table [disturbance], issue 13)
+    #: a generalized force added in the plant (optional table [disturbance])
     disturbance: Disturbance | None = None
     #: actuator dynamics of the plant (optional table [actuator_dynamics]): None = off (the
     #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of

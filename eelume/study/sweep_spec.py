@@ -1,5 +1,5 @@
 """Sweep specifications (TOML, format ``eelume-sweep/1``): which scenario, which parameters, how
-many samples (issue 13, item 2). :mod:`eelume.study.sweep` runs them.
+many samples. :mod:`eelume.study.sweep` runs them.
 
 ::
 

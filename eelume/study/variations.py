@@ -1,4 +1,4 @@
-"""What a robustness study varies beyond the paper's scenario (issue 13): three optional tables.
+"""What a robustness study varies beyond the paper's scenario: three optional tables.
 
 ``[plant]`` -- the true vehicle differs from its description::
 
