@@ -102,7 +102,8 @@ def test_vehicle_numbers_are_the_scaled_bluerov2_heavy() -> None:
         ),
         rtol=1e-13,
     )
-    assert vehicle.center_of_buoyancy == pytest.approx([0, 0, 0.01 * lam], abs=1e-15)
+    # the sidecar's numbers have 12 significant digits (eelume.model.sidecar_writer.DIGITS)
+    assert vehicle.center_of_buoyancy == pytest.approx([0, 0, 0.01 * lam], rel=1e-11, abs=1e-15)
     assert lam == pytest.approx(2.455, abs=1e-3)
 
 
@@ -112,7 +113,7 @@ def test_whole_system_is_half_a_percent_positively_buoyant() -> None:
     assert hydro is not None
     volume = sum(link.volume for link in hydro.links.values())
     mass = sum(model.model.inertias[j].mass for j in range(1, model.model.njoints))
-    assert 1025.0 * volume / mass == pytest.approx(1.005, rel=1e-12)
+    assert 1025.0 * volume / mass == pytest.approx(1.005, rel=1e-11)  # 12 digits written
     # at rest, level: the net vertical force is the 0.5 % excess buoyancy, upwards
     g = model.terms(model.neutral(), np.zeros(model.nv)).g
     assert -g[2] == pytest.approx(0.005 * mass * 9.81, rel=1e-9)

@@ -1,9 +1,15 @@
 """Generators of committed files are reproducible to the byte: ``python -m eelume.model.snake``
 and ``python -m eelume.model.bluevolta`` write, into a temporary directory, exactly the committed
-files, and every number in those files survives a last-bit change of the arithmetic that computed
-it (another NumPy, libm or BLAS), because :func:`eelume.model.sidecar_writer.number` rounds to
-12 significant digits
-(and writes a magnitude below 1e-12 as 0.0)."""
+files.
+
+The BlueVolta sidecar is computed with NumPy and Pinocchio from example-robot-data's URDF, so its
+last bits may differ with their versions: every number in it survives a last-bit change, because
+:func:`eelume.model.sidecar_writer.number` rounds to 12 significant digits (and writes a
+magnitude below 1e-12 as 0.0). The Eelume's files keep the exact shortest text (``repr``): they
+are products of Python floats of the parameters of docs/model.md (IEEE 754 operations, the same
+on every platform) and angles of axis-aligned directions (``atan2`` of exact 0 and 1), which
+the regeneration test checks as bytes.
+"""
 
 from __future__ import annotations
 
@@ -20,11 +26,7 @@ from eelume.model.sidecar_writer import DIGITS, number
 
 ROOT = Path(__file__).resolve().parent.parent
 URDF = ROOT / "urdf"
-COMMITTED = [
-    URDF / "eelume.urdf",
-    URDF / "eelume.hydro.toml",
-    URDF / "bluevolta_bravo7_gripper.hydro.toml",
-]
+ROUNDED = [URDF / "bluevolta_bravo7_gripper.hydro.toml"]
 FLOAT = re.compile(r"(?<![\w.])-?\d+\.\d+(?:e[-+]?\d+)?(?![\w.])")
 
 
@@ -46,7 +48,7 @@ def test_the_bluevolta_generator_writes_the_committed_sidecar(tmp_path: Path) ->
     assert out.read_bytes() == (URDF / "bluevolta_bravo7_gripper.hydro.toml").read_bytes()
 
 
-@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", ROUNDED, ids=lambda p: p.name)
 def test_committed_numbers_survive_a_last_bit_change(path: Path) -> None:
     """Each number written, recomputed one ulp up or down, is written the same."""
     lines = path.read_text(encoding="utf-8").splitlines()

@@ -5,144 +5,144 @@
   <link name="link_1">
     <inertial>
       <origin xyz="0.31 0.0 0.0" rpy="0 0 0"/>
-      <mass value="15.7770783063"/>
-      <inertia ixx="0.0638971671406" ixy="0" ixz="0" iyy="0.537340991983" iyz="0" izz="0.537340991983"/>
+      <mass value="15.77707830632794"/>
+      <inertia ixx="0.06389716714062815" ixy="0" ixz="0" iyy="0.5373409919830191" iyz="0" izz="0.5373409919830191"/>
     </inertial>
     <visual>
-      <origin xyz="0.31 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.31 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.62"/></geometry>
       <material name="shade_1"><color rgba="0.95 0.75 0.1 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.31 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.31 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.62"/></geometry>
     </collision>
   </link>
   <link name="link_2">
     <inertial>
       <origin xyz="0.05 0.0 0.0" rpy="0 0 0"/>
-      <mass value="2.54469004941"/>
-      <inertia ixx="0.0103059947001" ixy="0" ixz="0" iyy="0.00727357239122" iyz="0" izz="0.00727357239122"/>
+      <mass value="2.5446900494077322"/>
+      <inertia ixx="0.010305994700101314" ixy="0" ixz="0" iyy="0.007273572391223768" iyz="0" izz="0.007273572391223768"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
       <material name="shade_0"><color rgba="0.2 0.2 0.2 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
     </collision>
   </link>
   <link name="link_3">
     <inertial>
       <origin xyz="0.295 0.0 0.0" rpy="0 0 0"/>
-      <mass value="15.0136712915"/>
-      <inertia ixx="0.0608053687306" ixy="0" ixz="0" iyy="0.465924265746" iyz="0" izz="0.465924265746"/>
+      <mass value="15.01367129150562"/>
+      <inertia ixx="0.06080536873059776" ixy="0" ixz="0" iyy="0.46592426574639106" iyz="0" izz="0.46592426574639106"/>
     </inertial>
     <visual>
-      <origin xyz="0.295 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.295 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.59"/></geometry>
       <material name="shade_1"><color rgba="0.95 0.75 0.1 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.295 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.295 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.59"/></geometry>
     </collision>
   </link>
   <link name="link_4">
     <inertial>
       <origin xyz="0.05 0.0 0.0" rpy="0 0 0"/>
-      <mass value="2.54469004941"/>
-      <inertia ixx="0.0103059947001" ixy="0" ixz="0" iyy="0.00727357239122" iyz="0" izz="0.00727357239122"/>
+      <mass value="2.5446900494077322"/>
+      <inertia ixx="0.010305994700101314" ixy="0" ixz="0" iyy="0.007273572391223768" iyz="0" izz="0.007273572391223768"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
       <material name="shade_0"><color rgba="0.2 0.2 0.2 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
     </collision>
   </link>
   <link name="link_5">
     <inertial>
       <origin xyz="0.4 0.0 0.0" rpy="0 0 0"/>
-      <mass value="20.3575203953"/>
-      <inertia ixx="0.0824479576008" ixy="0" ixz="0" iyy="1.12695839988" iyz="0" izz="1.12695839988"/>
+      <mass value="20.357520395261858"/>
+      <inertia ixx="0.08244795760081051" ixy="0" ixz="0" iyy="1.126958399881038" iyz="0" izz="1.126958399881038"/>
     </inertial>
     <visual>
-      <origin xyz="0.4 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.4 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.8"/></geometry>
       <material name="shade_1"><color rgba="0.95 0.75 0.1 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.4 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.4 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.8"/></geometry>
     </collision>
   </link>
   <link name="link_6">
     <inertial>
       <origin xyz="0.05 0.0 0.0" rpy="0 0 0"/>
-      <mass value="2.54469004941"/>
-      <inertia ixx="0.0103059947001" ixy="0" ixz="0" iyy="0.00727357239122" iyz="0" izz="0.00727357239122"/>
+      <mass value="2.5446900494077322"/>
+      <inertia ixx="0.010305994700101314" ixy="0" ixz="0" iyy="0.007273572391223768" iyz="0" izz="0.007273572391223768"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
       <material name="shade_0"><color rgba="0.2 0.2 0.2 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
     </collision>
   </link>
   <link name="link_7">
     <inertial>
       <origin xyz="0.295 0.0 0.0" rpy="0 0 0"/>
-      <mass value="15.0136712915"/>
-      <inertia ixx="0.0608053687306" ixy="0" ixz="0" iyy="0.465924265746" iyz="0" izz="0.465924265746"/>
+      <mass value="15.01367129150562"/>
+      <inertia ixx="0.06080536873059776" ixy="0" ixz="0" iyy="0.46592426574639106" iyz="0" izz="0.46592426574639106"/>
     </inertial>
     <visual>
-      <origin xyz="0.295 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.295 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.59"/></geometry>
       <material name="shade_1"><color rgba="0.95 0.75 0.1 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.295 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.295 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.59"/></geometry>
     </collision>
   </link>
   <link name="link_8">
     <inertial>
       <origin xyz="0.05 0.0 0.0" rpy="0 0 0"/>
-      <mass value="2.54469004941"/>
-      <inertia ixx="0.0103059947001" ixy="0" ixz="0" iyy="0.00727357239122" iyz="0" izz="0.00727357239122"/>
+      <mass value="2.5446900494077322"/>
+      <inertia ixx="0.010305994700101314" ixy="0" ixz="0" iyy="0.007273572391223768" iyz="0" izz="0.007273572391223768"/>
     </inertial>
     <visual>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
       <material name="shade_0"><color rgba="0.2 0.2 0.2 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.05 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.05 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.1"/></geometry>
     </collision>
   </link>
   <link name="link_9">
     <inertial>
       <origin xyz="0.185 0.0 0.0" rpy="0 0 0"/>
-      <mass value="9.41535318281"/>
-      <inertia ixx="0.0381321803904" ixy="0" ixz="0" iyy="0.126479577756" iyz="0" izz="0.126479577756"/>
+      <mass value="9.415353182808609"/>
+      <inertia ixx="0.038132180390374866" ixy="0" ixz="0" iyy="0.12647957775572896" iyz="0" izz="0.12647957775572896"/>
     </inertial>
     <visual>
-      <origin xyz="0.185 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.185 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.37"/></geometry>
       <material name="shade_1"><color rgba="0.95 0.75 0.1 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0.185 0.0 0.0" rpy="0 1.57079632679 0"/>
+      <origin xyz="0.185 0.0 0.0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.09" length="0.37"/></geometry>
     </collision>
   </link>
@@ -151,74 +151,74 @@
     <child link="link_2"/>
     <origin xyz="0.62 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_2" type="revolute">
     <parent link="link_2"/>
     <child link="link_3"/>
     <origin xyz="0.1 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_3" type="revolute">
     <parent link="link_3"/>
     <child link="link_4"/>
     <origin xyz="0.59 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_4" type="revolute">
     <parent link="link_4"/>
     <child link="link_5"/>
     <origin xyz="0.1 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_5" type="revolute">
     <parent link="link_5"/>
     <child link="link_6"/>
     <origin xyz="0.8 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_6" type="revolute">
     <parent link="link_6"/>
     <child link="link_7"/>
     <origin xyz="0.1 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_7" type="revolute">
     <parent link="link_7"/>
     <child link="link_8"/>
     <origin xyz="0.59 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <joint name="joint_8" type="revolute">
     <parent link="link_8"/>
     <child link="link_9"/>
     <origin xyz="0.1 0.0 0.0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" effort="16.0" velocity="2.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="16.0" velocity="2.0"/>
   </joint>
   <link name="thruster_1"/>
   <joint name="thruster_1_joint" type="fixed">
     <parent link="link_3"/>
     <child link="thruster_1"/>
-    <origin xyz="0.24 0.0 0.0" rpy="0.0 -1.57079632679 0.0"/>
+    <origin xyz="0.24 0.0 0.0" rpy="0.0 -1.5707963267948966 0.0"/>
   </joint>
   <link name="thruster_2"/>
   <joint name="thruster_2_joint" type="fixed">
     <parent link="link_3"/>
     <child link="thruster_2"/>
-    <origin xyz="0.35 0.0 0.0" rpy="0.0 0.0 1.57079632679"/>
+    <origin xyz="0.35 0.0 0.0" rpy="0.0 0.0 1.5707963267948966"/>
   </joint>
   <link name="thruster_3"/>
   <joint name="thruster_3_joint" type="fixed">
     <parent link="link_5"/>
     <child link="thruster_3"/>
-    <origin xyz="0.24 0.0 0.0" rpy="0.0 -1.57079632679 0.0"/>
+    <origin xyz="0.24 0.0 0.0" rpy="0.0 -1.5707963267948966 0.0"/>
   </joint>
   <link name="thruster_4"/>
   <joint name="thruster_4_joint" type="fixed">
@@ -236,13 +236,13 @@
   <joint name="thruster_6_joint" type="fixed">
     <parent link="link_7"/>
     <child link="thruster_6"/>
-    <origin xyz="0.24 0.1 0.0" rpy="0.0 0.0 1.57079632679"/>
+    <origin xyz="0.24 0.1 0.0" rpy="0.0 0.0 1.5707963267948966"/>
   </joint>
   <link name="thruster_7"/>
   <joint name="thruster_7_joint" type="fixed">
     <parent link="link_7"/>
     <child link="thruster_7"/>
-    <origin xyz="0.35 0.1 0.0" rpy="0.0 -1.57079632679 0.0"/>
+    <origin xyz="0.35 0.1 0.0" rpy="0.0 -1.5707963267948966 0.0"/>
   </joint>
   <link name="end_effector"/>
   <joint name="end_effector_joint" type="fixed">

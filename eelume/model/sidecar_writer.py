@@ -5,8 +5,8 @@
 Numbers are written with :data:`DIGITS` significant digits (:func:`number`): far more than any
 physical parameter is known to, and few enough that a last-bit difference of the arithmetic that
 computed them (another NumPy, libm or BLAS) leaves the text unchanged, so a generated file is
-reproducible to the byte. The Eelume generator (:mod:`eelume.model.snake`) writes its URDF and
-sidecar with the same :func:`number`.
+reproducible to the byte (the BlueVolta sidecar is computed with NumPy and Pinocchio from
+example-robot-data's URDF).
 """
 
 from __future__ import annotations

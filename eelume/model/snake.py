@@ -23,7 +23,6 @@ from typing import cast
 import numpy as np
 
 from eelume.model.hydro_params import SlenderCylinder
-from eelume.model.sidecar_writer import number
 
 __all__ = ["EELUME", "SnakeSpec", "Thruster", "eelume_like", "hydro_toml", "urdf_xml"]
 
@@ -166,7 +165,8 @@ def _clean(x: float) -> float:
     return 0.0 if abs(x) < 1e-15 else x
 
 
-_f = number  # every float as the sidecar writer writes it (reproducible to the byte)
+def _f(x: float) -> str:
+    return repr(float(x))
 
 
 def _vec(v: tuple[float, ...] | np.ndarray) -> str:
