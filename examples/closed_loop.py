@@ -4,7 +4,7 @@ with the plot of the task errors and the thrusts saved to the file you name.
 The scenario is the paper's (``eelume/study/scenarios/paper.toml``: the reference pose, the
 initial offsets, the quintic moves, the gains of Tables I and II, the +10 % inertia error of the
 controller's model), shortened to ``--duration`` seconds at a 5 ms step. The controller and the
-plant run compiled (generated C, cached in ``~/.cache/eelume_tpic``; the first run compiles).
+plant run compiled (generated C, cached in ``~/.cache/eelume_tpic/casadi``; the first run compiles).
 
 Run: ``python examples/closed_loop.py closed_loop.png [--law sliding] [--duration 10]``
 (``EELUME_EXAMPLE_QUICK=1`` makes the default duration 1 s, as the tests run it).
