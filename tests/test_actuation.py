@@ -24,6 +24,8 @@ from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 TOL = 1e-12
 
 

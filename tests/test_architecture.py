@@ -33,6 +33,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         (
             "eelume",  # the package __init__ only (exact match, see layer_of)
             "eelume.errors",
+            "eelume.extras",
             "eelume.codegen",
             "eelume.symbolic_linalg",
             "eelume.toml_reader",

@@ -6,6 +6,8 @@ import pytest
 
 from eelume.cli import main
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.mark.parametrize(
     ("argv", "message"),

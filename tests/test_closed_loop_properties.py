@@ -61,6 +61,8 @@ from eelume.model.vehicle import VehicleModel
 from eelume.sim.simulator import Simulator
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 LAWS = ("impedance", "sliding", "sliding_mode")
 ROBOTS = ("eelume", "panda")
 LOWER_SETS = ("overdamped", "underdamped")

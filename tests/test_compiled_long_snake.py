@@ -25,6 +25,8 @@ from controllers.controller import STRUCTURED_MIN_NV
 from eelume.bench.harness import _states, snake_setup
 from eelume.errors import ControllerError
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.fixture(scope="module", params=(8, 16, 32))
 def scene(request, tmp_path_factory):

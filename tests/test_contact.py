@@ -27,6 +27,8 @@ from eelume.sim.simulator import Simulator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.mark.parametrize("stiffness", [200.0, 2000.0])
 def test_impedance_contact_force_is_the_series_spring(stiffness: float) -> None:

@@ -35,6 +35,8 @@ from eelume.errors import (
 from eelume.sim.contact import DockingContact, Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 TASKS = ("ee_position", "ee_orientation", "joints")
 
 

@@ -21,6 +21,8 @@ from controllers.projectors import ProjectorChain
 from eelume.bench.harness import _states, snake_setup
 from eelume.errors import ControllerError, SingularityError
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 RTOL = 1e-8  # relative to the largest entry; both paths agree to ~1e-13 (rounding only)
 SIZES = (8, 16, 32)
 LAWS = ("impedance", "sliding", "sliding_mode")

@@ -21,6 +21,8 @@ from eelume.parameters import Parameters, check_parameter_vector
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 RTOL = 1e-12  # same code, same inputs: only the order of evaluation may differ (none here)
 
 

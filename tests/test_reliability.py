@@ -16,6 +16,8 @@ from eelume.model.vehicle import VehicleModel
 from eelume.outputs import check_output
 from eelume.sim.result import SimulationResult
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 DATA = Path(__file__).parent / "data"
 REXROV = DATA / "rexrov_uuv.urdf"
 

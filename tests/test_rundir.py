@@ -19,6 +19,8 @@ from eelume.cli import main
 from eelume.errors import OutputError
 from eelume.study.rundir import KILL_POINT_VARIABLE, MANIFEST, RunDirectory, verify
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 SHORT = ["--duration", "0.05", "--processes", "1"]
 
 
