@@ -17,6 +17,8 @@ from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import EELUME_HYDRO
 from eelume.sim.simulator import Simulator
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 DT = 1e-3
 
 

@@ -18,6 +18,8 @@ from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import EELUME_HYDRO
 from eelume.sim.simulator import Simulator
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 DT = 1e-3
 K_T, N_0 = 0.024, 5.0  # the sidecar's propeller: N/(rev/s)^2, rev/s
 T_0 = K_T * N_0**2  # 0.6 N: the thrust at the dead-band's edge

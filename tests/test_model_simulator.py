@@ -12,6 +12,8 @@ from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
 from eelume.sim.simulator import Simulator
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.fixture(scope="module")
 def eelume(eelume: VehicleModel) -> VehicleModel:

@@ -13,6 +13,8 @@ from eelume.errors import ParameterError
 from eelume.model.actuators import SATURATION_MODES, Allocator, priority_scales
 from eelume.sim.simulator import Simulator
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 
 @pytest.fixture(scope="module")
 def start():

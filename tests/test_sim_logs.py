@@ -19,6 +19,8 @@ from eelume.sim.simulator import Simulator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 BASE = {"v": ((2,), float), "u": ((3,), float), "saturated": ((3,), bool)}
 
 
