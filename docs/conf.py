@@ -40,7 +40,7 @@ extensions = [
     "myst_nb",
 ]
 
-root_doc = "docs/index"
+root_doc = "docs/index.md".removesuffix(".md")  # the document name of docs/index.md
 include_patterns = [
     "README.md",
     "CHANGELOG.md",
