@@ -15,7 +15,7 @@ BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``; :func:`main` re-runs itse
 
 Scenes:
 
-* ``eelume``: the paper study (scenario file), each law: controller step = ``compute`` of the
+* ``eelume``: the paper study (scenario file), each law: controller step = ``command`` of the
   controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
   to the plant's actuators (B(q) of the plant, as the simulator passes it); timed interleaved
   three ways: the composition ``command`` -> ``Allocator.allocate`` on the compiled backends
@@ -127,7 +127,7 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 def _controller_scene(
     plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None, more=None
 ):
-    """Time fast and reference controller steps (compute + allocation) on ``states``; the
+    """Time fast and reference controller steps (command + allocation) on ``states``; the
     fast step allocates with ``allocator`` on the compiled backend. ``actuation``: also time
     this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them;
     ``more``: {name: controller} timed as the fast step, interleaved too."""
@@ -647,7 +647,7 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     sizes = (8, 16) if quick else (8, 16, 32, 64)
     meta = run_metadata()
     meta.update({"quick": quick, "timed_steps": n, "warmup": warmup})
-    log("Eelume study stack, controller step (compute + allocation):")
+    log("Eelume study stack, controller step (command + allocation):")
     eel = _eelume_controllers(n, warmup, log)
     log("Plant RK4 step:")
     plant = _plant(n, warmup, log)
