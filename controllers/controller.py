@@ -11,6 +11,7 @@ ITS OWN model (which may differ from the plant's: +10 % inertia, no d_N in the s
 quantity above comes from ``model.terms(q, v)`` and ``stack.evaluate(q, v)``.
 
 Top-down feedforward (docs/control.md, option ``feedforward``):
+
 - ``"desired"`` (default): every F_i contains gamma_i(xdot^aug_{i-1,d}, xddot^aug_{i-1,d}) of
   (23)-(24) built from the DESIRED motion of the higher levels (as in Dietrich & Ott's
   hierarchical tracking controller, the paper's ref. [13]); the top-down disturbance left in the
@@ -359,7 +360,7 @@ class TaskPriorityController:
         return 0
 
     def diagnostics(self) -> dict[str, np.ndarray]:
-        """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper:
+        """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper.
 
         ``x_d_i``, ``x_tilde_i`` (10), ``x_tilde_dot_i``, ``s_i`` (29), ``V_i`` (41), ``F_i``,
         ``gamma_d_i`` (the feedforward gamma), ``sigma_min_i`` (smallest singular value of

@@ -1,4 +1,4 @@
-"""Actuator dynamics (issue 12 item 2, eelume.model.actuator_dynamics): the exact first-order lag
+"""Actuator dynamics (eelume.model.actuator_dynamics): the exact first-order lag
 with rate limits, its sidecar data, the simulator's actuator state on both plant backends, and
 that with the dynamics off the simulation is unchanged."""
 
@@ -16,6 +16,8 @@ from eelume.model.actuator_dynamics import ActuatorDynamics, ActuatorDynamicsPar
 from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import EELUME_HYDRO
 from eelume.sim.simulator import Simulator
+
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 DT = 1e-3
 

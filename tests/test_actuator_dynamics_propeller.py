@@ -1,4 +1,4 @@
-"""Actuator dynamics beyond the lag (issue 12 item 2, eelume.model.actuator_dynamics): the
+"""Actuator dynamics beyond the lag (eelume.model.actuator_dynamics): the
 quadratic thrust-propeller speed map with its dead-band (the lag and the rate limit act on the
 propeller speed), and the joint motors' torque-speed line up to their speed limits; their
 sidecar and scenario data; and that whatever is not switched on changes nothing, bit for bit."""
@@ -17,6 +17,8 @@ from eelume.model.actuator_dynamics import ActuatorDynamics, ActuatorDynamicsPar
 from eelume.model.hydro_params import load_hydro_parameters
 from eelume.model.robot import EELUME_HYDRO
 from eelume.sim.simulator import Simulator
+
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 DT = 1e-3
 K_T, N_0 = 0.024, 5.0  # the sidecar's propeller: N/(rev/s)^2, rev/s

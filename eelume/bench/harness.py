@@ -15,7 +15,7 @@ BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1``; :func:`main` re-runs itse
 
 Scenes:
 
-* ``eelume``: the paper study (scenario file), each law: controller step = ``compute`` of the
+* ``eelume``: the paper study (scenario file), each law: controller step = ``command`` of the
   controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
   to the plant's actuators (B(q) of the plant, as the simulator passes it); timed interleaved
   three ways: the composition ``command`` -> ``Allocator.allocate`` on the compiled backends
@@ -127,7 +127,7 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 def _controller_scene(
     plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None, more=None
 ):
-    """Time fast and reference controller steps (compute + allocation) on ``states``; the
+    """Time fast and reference controller steps (command + allocation) on ``states``; the
     fast step allocates with ``allocator`` on the compiled backend. ``actuation``: also time
     this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them;
     ``more``: {name: controller} timed as the fast step, interleaved too."""
@@ -272,7 +272,7 @@ def _actuation_phases(act, states, Bs, n: int, warmup: int, total: float) -> dic
 
 
 def _priority_added(setup, law: str, states, n: int, warmup: int, log) -> dict:
-    """What ``saturation="priority"`` adds to the fused actuation of ``law`` (issue 12):
+    """What ``saturation="priority"`` adds to the fused actuation of ``law``:
     medians of Actuation(priority) - Actuation(scale), interleaved, on the states whose command
     saturates at the plant's limits ("active") and on every state with limits x 1000 (the
     command feasible: "feasible")."""
@@ -482,7 +482,7 @@ def snake_setup(
 
 def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
     """Per snake size: the compiled backend with the dense chain (``whole_step=False``), with
-    the structured chain (``projectors="structured"``, long snakes: issue 11 target 4) and the
+    the structured chain (``projectors="structured"``, long snakes) and the
     NumPy reference, interleaved; tau of the structured step checked against the reference."""
     from eelume.model.actuators import Allocator
 
@@ -539,7 +539,7 @@ def _scaling(sizes: tuple[int, ...], n: int, warmup: int, log) -> list[dict]:
 
 def scaling_summary(rows: list[dict]) -> dict:
     """Fitted log-log slopes of the scaling rows' medians against the number of joints, and the
-    reference / step ratios at the largest size (issue 11 target 4: structured slope <= 2.2,
+    reference / step ratios at the largest size (the targets: structured slope <= 2.2,
     >= 10x at 64 joints)."""
     if len(rows) < 2:
         return {}
@@ -616,7 +616,10 @@ def study_wall(
 
 
 # --------------------------------------------------------------------------- driver
-def _meta() -> dict:
+def run_metadata() -> dict:
+    """What a recorded benchmark run says about itself (docs/performance.md shows it): the UTC
+    date, the commit of the tree measured, Python, the machine and its CPU count, the load
+    average at the start and the BLAS threads."""
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
@@ -628,7 +631,7 @@ def _meta() -> dict:
     except OSError:
         commit = ""
     return {
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
         "commit": commit,
         "python": platform.python_version(),
         "machine": platform.machine(),
@@ -642,9 +645,9 @@ def run_benchmarks(quick: bool = False, log: Callable[[str], None] = print) -> d
     """Every benchmark of the module doc; returns the JSON dictionary."""
     n, warmup = (300, 50) if quick else (2000, 200)
     sizes = (8, 16) if quick else (8, 16, 32, 64)
-    meta = _meta()
+    meta = run_metadata()
     meta.update({"quick": quick, "timed_steps": n, "warmup": warmup})
-    log("Eelume study stack, controller step (compute + allocation):")
+    log("Eelume study stack, controller step (command + allocation):")
     eel = _eelume_controllers(n, warmup, log)
     log("Plant RK4 step:")
     plant = _plant(n, warmup, log)

@@ -150,6 +150,7 @@ class DirectoryLock:
         self.release()
 
     def acquire(self) -> None:
+        """Take the lock, or raise OutputError naming the directory and its holder."""
         where = f"{self.option} {self.directory}"
         for _ in range(2):
             try:
@@ -175,6 +176,7 @@ class DirectoryLock:
         raise OutputError(f"{where}: cannot take the lock {self.path}")
 
     def release(self) -> None:
+        """Give the lock back (if this process holds it)."""
         if self._locked:
             with contextlib.suppress(FileNotFoundError):
                 self.path.unlink()
@@ -182,12 +184,14 @@ class DirectoryLock:
 
 
 class RunDirectory:
-    """Write a run into ``out`` atomically (module docstring). Use as a context manager::
+    """Write a run into ``out`` atomically (module docstring).
 
-    with RunDirectory(out, inputs={...}) as run:
-        result.save(run.path("impedance.npz"))
-        ...
-        run.commit()
+    Use as a context manager::
+
+        with RunDirectory(out, inputs={...}) as run:
+            result.save(run.path("impedance.npz"))
+            ...
+            run.commit()
     """
 
     def __init__(self, out: Path, *, inputs: Mapping[str, Any] | None = None) -> None:
