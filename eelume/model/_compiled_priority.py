@@ -1,11 +1,12 @@
 """The compiled backend of priority-preserving saturation (``Allocator(saturation="priority",
-backend="compiled")``): the whole saturated step as ONE generated C call.
+backend="compiled")``): the whole saturated step as ONE generated C call, exact.
 
-It evaluates what :meth:`eelume.model.actuators.Allocator._solve_levels` and
-:func:`eelume.model.actuators.priority_allocation` do in NumPy -- the readable oracle, which the
-tests compare it with (tests/test_priority_saturation.py: 60 random infeasible commands, the
-study's start state, a closed loop) -- with CasADi, for a fixed number of actuators n_u, of
-DoF nv and of levels L (one function per (nv, L), built on first use):
+It computes what :func:`eelume.model.actuators.priority_allocation` computes with HiGHS -- the
+lexicographic optimum of the level scales s (docs/control.md, "Actuator saturation"): s_0
+maximal over the whole feasible set, then s_1, ..., s_r, the null-space shift z free -- by a
+method of fixed size that stays plain C (no solver plugin, no allocation, no loop whose count
+depends on the data), for a fixed number of actuators n_u, of DoF nv and of levels L (one
+function per (nv, L), built on first use):
 
 * the Cholesky factor Bw Bw^T = Lc Lc^T (Bw = B W^-1/2) by the SAME operations as the base
   allocation's normal equations (:class:`eelume.model._compiled.CompiledAllocation`:
@@ -14,21 +15,38 @@ DoF nv and of levels L (one function per (nv, L), built on first use):
   and the step takes it as an input (:meth:`CompiledPriorityAllocation.factored`);
 * the minimum-norm commands of every level by forward solves only: Y = Lc^-1 Bw,
   u_l = W^-1/2 Y^T Lc^-1 tau_l; the null direction n from ONE column of the projector
-  I - Y^T Y, the one of largest diagonal 1 - |Y_j|^2 (as the NumPy oracle's argmax; n_u = nv + 1
-  on the Eelume);
-* per level l, the largest alpha_l in [0, 1] for which some z keeps |sum_{i<l} u_i +
-  alpha_l u_l + z n| <= lim (the Fourier-Motzkin closed form of
-  :func:`eelume.model.actuators._largest_scales_null`: all pairs (i, j) of actuators), and z;
-  written without data-dependent branches (they cost the generated code mispredictions on
-  changing inputs) and generated ONCE;
-* the scan for the lowest level with a feasible alpha, from level L-1 up, as a chain of CasADi
-  ``Function.if_else`` switches: the generated code evaluates a level only when every lower one
-  was infeasible (level 1 is the one scaled at most saturated states of the study, so most
-  calls evaluate 3 of the 4 levels), and gravity alone (level 0 from zero) only when no level is
-  feasible (the fallback);
-* the scales (1 above, alpha, 0 below), the fallback (gravity alone infeasible), u_sat =
-  sum_l scale_l u_l + z n clipped as a rounding guard, B u_sat, the actuators at a limit and
-  whether u_sat is finite, packed into ONE output (:data:`PACKED` layout).
+  I - Y^T Y, the one of largest diagonal 1 - |Y_j|^2 (as the NumPy path; n_u = nv + 1 on the
+  Eelume and the BlueVolta);
+* the linear programme in x = (s_0 .. s_{L-1}, z) (d = L + 1 variables; d = L without a null
+  space): rows a_j x <= 1 and -a_j x <= 1 per actuator j with a finite limit (a_j = [u_0j ..
+  u_{L-1}j, n_j] / lim_j), s_l <= 1, -s_l <= 0; solved by a primal active-set (simplex) method
+  on the vertices of that polytope, which carries the inverse D of the d x d matrix of the
+  active rows (product-form updates) and the values a_j x:
+
+  - start: the vertex s = 0, z = 1 / max_j |n_j / lim_j| (feasible: every |u_j| = |z n_j| <=
+    lim_j; active: the L rows s_l >= 0 and the actuator row reaching its limit);
+  - the lexicographic test: at a vertex the multiplier of active row p for the objective s_l
+    is D[l, p] (A_B^T lambda = e_l); the vertex is lexicographically optimal iff every column
+    (D[0, p], .., D[L-1, p]) is lexicographically >= 0, its first entry above ``TOL_MULT`` in
+    magnitude positive. Leaving active row p (direction -D[:, p]) raises the first such level
+    without lowering any before it;
+  - a pivot: the active row to leave is the one of the best level (the first component that
+    is negative), most negative multiplier there (Dantzig's rule); the ratio test over every
+    row the direction moves towards (a_j dir > ``TOL_RATIO`` |dir|_inf) gives the step and the
+    row to enter; D, x and a_j x are updated (Sherman-Morrison);
+  - at most ``N_PIVOTS`` pivots of ONE pivot function, unrolled as a chain of
+    ``Function.if_else`` switches ("optimal: return the vertex, else pivot and go on"): a fixed
+    count, no loop, and the generated code stops at the optimal vertex. The method is exact
+    there (x solves the active rows, to rounding; the tests compare HiGHS to 1e-9). Dantzig's
+    rule can cycle on degenerate vertices; the step reports ``ok`` = 0 where the pivots did not
+    reach the optimum (never seen: at most 13 pivots, median 5, on 600 random infeasible
+    states of the Eelume and the BlueVolta), and the caller takes the NumPy path then;
+* z: the feasible shift closest to 0 at the optimal s (the closed form of
+  :func:`eelume.model.actuators.null_shift_closest_to_zero`), u_sat = sum_l s_l u_l + z n clipped
+  as a rounding guard, B u_sat, the actuators at a limit, fallback (s_0 < 1), packed into ONE
+  output (:func:`unpack` layout) whose last entry says whether the result is the optimum
+  (u_sat finite, the iterations converged, the null space at most one-dimensional: with
+  n_u > nv + 1 the exact optimum over the whole null space is the NumPy path's).
 
 The caller (the allocator) calls it only for a command whose minimum-norm allocation is
 infeasible, after the same checks of the levels as the NumPy backend, and falls back to the
@@ -42,13 +60,23 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions
+from eelume.codegen import BufferedFunction, compile_functions, default_flags
 from eelume.model._compiled import MIN_PIVOT_RATIO, weighted_gram
+from eelume.model.actuators import SCALE_SNAP
 from eelume.symbolic_linalg import cholesky_lower
 
-__all__ = ["CompiledPriorityAllocation", "gram_factor", "unpack"]
+__all__ = ["N_PIVOTS", "CompiledPriorityAllocation", "gram_factor", "unpack"]
 
 INF = float("inf")
+#: iterations of the active-set method (the most pivots seen: 13; module doc)
+N_PIVOTS = 24
+#: a multiplier D[l, p] of magnitude below this counts as zero (rows scaled by 1 / lim)
+TOL_MULT = 1e-9
+#: a row enters the ratio test when a_j dir > TOL_RATIO |dir|_inf (active rows give ~1e-16)
+TOL_RATIO = 1e-11
+#: the C compiler's optimisation of the allocator's priority library: measured on the Eelume's
+#: saturated step (300 random infeasible commands, median): 12.2 us at -O1, 10.4 us at -O2
+OPTIMISATION: tuple[str, ...] = ("-O2", "-march=native")
 
 
 def _fmin_all(xs: list[Any]) -> Any:
@@ -63,56 +91,6 @@ def _fmax_all(xs: list[Any]) -> Any:
     for x in xs[1:]:
         out = ca.fmax(out, x)
     return out
-
-
-def _largest_scale_null(
-    base: list[Any], step: list[Any], n: list[Any], moved: list[Any], lim: np.ndarray
-) -> tuple[Any, Any, Any]:
-    """(feasible, alpha, z) of one level: the symbolic twin of
-    ``eelume.model.actuators._largest_scales_null`` for one row (``moved``: |n_j| above the
-    threshold, as SX booleans).
-
-    Per unordered pair (i, j), with C = p_j - p_i, S = r_i + r_j, d = q_i - q_j, the two bounds
-    alpha C <= S + d and -alpha C <= S - d are alpha <= (S + d sgn C) / |C| and alpha >=
-    -(S - d sgn C) / |C| (sgn C = copysign(1, C), also for C = +-0: both signs give the same
-    pair of bounds then): for C = 0 they are +-inf by the sign of S +- d, i.e. the pair holds
-    for every alpha or for none, as the NumPy oracle decides (the same IEEE quotients: D / C
-    there, D / |C| with the sign moved here). Written without a data-dependent branch (the
-    sign by copysign), which costs the generated code mispredictions on changing inputs."""
-    m = len(base)
-    w = [ca.if_else(moved[j], 1.0 / n[j], 0.0) for j in range(m)]
-    p = [step[j] * w[j] for j in range(m)]
-    q = [base[j] * w[j] for j in range(m)]
-    r = [ca.if_else(moved[j], lim[j] * ca.fabs(w[j]), INF) for j in range(m)]
-    uppers, lowers = [ca.SX(1.0)], [ca.SX(0.0)]
-    for i in range(m):  # each unordered pair once: (i, j) and (j, i) bound alpha both ways
-        for j in range(i + 1, m):
-            C = p[j] - p[i]
-            d = q[i] - q[j]
-            S = r[i] + r[j]
-            sd = d * ca.copysign(1.0, C)  # no branch: C's sign is data-dependent
-            inv = 1.0 / ca.fabs(C)
-            uppers.append((S + sd) * inv)
-            lowers.append((sd - S) * inv)
-    # the actuators that z does not move: |base + alpha step| <= lim directly
-    for j in range(m):
-        a = (-lim[j] - base[j]) / step[j]
-        b = (lim[j] - base[j]) / step[j]
-        zero = step[j] == 0
-        inside = ca.fabs(base[j]) <= lim[j]
-        lo = ca.if_else(zero, ca.if_else(inside, -INF, INF), ca.fmin(a, b))
-        hi = ca.if_else(zero, ca.if_else(inside, INF, -INF), ca.fmax(a, b))
-        uppers.append(ca.if_else(moved[j], INF, hi))
-        lowers.append(ca.if_else(moved[j], -INF, lo))
-    alpha_hi = _fmin_all(uppers)
-    alpha_lo = _fmax_all(lowers)
-    feasible = alpha_hi >= alpha_lo
-    alpha = ca.if_else(feasible, alpha_hi, 0.0)
-    centre = [-(q[j] + p[j] * alpha) for j in range(m)]
-    zlo = _fmax_all([ca.if_else(moved[j], centre[j] - r[j], -INF) for j in range(m)])
-    zhi = _fmin_all([ca.if_else(moved[j], centre[j] + r[j], INF) for j in range(m)])
-    z = ca.if_else(zlo <= zhi, ca.fmin(ca.fmax(0.0, zlo), zhi), 0.5 * (zlo + zhi))
-    return feasible, alpha, z
 
 
 def gram_factor(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, list[list]]:
@@ -174,6 +152,14 @@ def _forward(Lc: list[list], b: list[Any]) -> list[Any]:
     return y
 
 
+def _select(flags: list[Any], rows: list[list[Any]]) -> list[Any]:
+    """sum_i flags_i rows_i (flags: 0/1, exactly one 1): a row chosen by the data, no branch."""
+    out = [flags[0] * x for x in rows[0]]
+    for f, row in zip(flags[1:], rows[1:], strict=True):
+        out = [o + f * x for o, x in zip(out, row, strict=True)]
+    return out
+
+
 class CompiledPriorityAllocation:
     """``saturation="priority"`` of an infeasible command as one compiled call (module doc)."""
 
@@ -185,8 +171,8 @@ class CompiledPriorityAllocation:
         self.null_space = bool(null_space)
         self.build_option = build
         self.n_u = self.limits.size
+        self._rows = [int(j) for j in np.flatnonzero(np.isfinite(self.limits))]
         self._functions: dict[tuple[int, int], BufferedFunction] = {}
-        self._level_fn: ca.Function | None = None
 
     def _function(self, nv: int, L: int) -> BufferedFunction:
         key = (nv, L)
@@ -196,16 +182,25 @@ class CompiledPriorityAllocation:
 
     def _build(self, nv: int, L: int) -> BufferedFunction:
         f = self.symbolic(nv, L)
-        (cf,) = compile_functions([f], self.build_option, what="Allocator (priority)").functions
+        flags = default_flags(None, OPTIMISATION)
+        built = compile_functions([f], self.build_option, flags, what="Allocator (priority)")
+        (cf,) = built.functions
         return BufferedFunction(cf)
 
     def packed_size(self, nv: int, L: int) -> int:
         """The length of the step's packed output (:func:`unpack`)."""
         return 2 * self.n_u + nv + L + 3
 
+    def _shift_dims(self, nv: int) -> tuple[int, bool]:
+        """(k, exact): k = 1 where the step shifts along one null direction (``null_space``,
+        n_u > nv and some finite limit), else 0; exact = False where the null space has more
+        than one dimension (the step's ``ok`` is then 0: the NumPy path decides)."""
+        moves = self.null_space and self.n_u > nv and bool(self._rows)
+        return int(moves), not (self.null_space and self.n_u > nv + 1)
+
     def symbolic(self, nv: int, L: int) -> ca.Function:
         """The step for nv DoF and L levels: (B_T (n_u x nv), levels (nv x L)) -> (packed
-        (:func:`unpack`: u_sat, B u_sat, scales, fallback, z, at_limit, finite), Cholesky pivots
+        (:func:`unpack`: u_sat, B u_sat, scales, fallback, z, at_limit, ok), Cholesky pivots
         of Bw Bw^T): :func:`gram_factor` then the step of :meth:`factored`."""
         factor, step = self.factored(nv, L)
         BT = ca.MX.sym("B_T", self.n_u, nv)
@@ -217,10 +212,9 @@ class CompiledPriorityAllocation:
         """(factor, step): factor: SX (B_T) -> (Lc packed row by row, pivots Lc_jj^2) by
         :func:`gram_factor`; step: (B_T, levels, Lc packed) -> packed (:func:`unpack`).
 
-        The step joins SX parts by MX: the solves, the closed form of one level (ONE copy of
-        its generated code, called per level), the scan of the levels from the lowest up by
-        ``Function.if_else`` (a level is evaluated only when every lower one is infeasible,
-        gravity alone only when none is feasible), and the choice of the scaled level."""
+        The step joins SX parts by MX: the solves, the start vertex, at most ``N_PIVOTS``
+        pivots (:meth:`_iterations`: they stop at the optimal vertex) and the result (module
+        doc)."""
         n_u = self.n_u
         BTs = ca.SX.sym("B_T", n_u, nv)
         _, Lc = gram_factor(BTs, self.w_inv_sqrt)
@@ -228,72 +222,143 @@ class CompiledPriorityAllocation:
         factor = ca.Function(
             f"priority_factor_{nv}", [BTs], [ca.densify(_packed_factor(Lc)), ca.densify(pivots)]
         )
-        pre, post = self._solves(nv, L), self._choice(nv, L)
+        k, exact = self._shift_dims(nv)
         BT = ca.MX.sym("B_T", n_u, nv)
         T = ca.MX.sym("levels", nv, L)
         F = ca.MX.sym("factor", nv * (nv + 1) // 2)
-        U, bases, n, moved = pre(BT, T, F)
-        chosen, alpha, z = self._scan(L)(bases, U, n, moved)
-        gravity = self._gravity(L)(chosen == 0, bases, U, n, moved)
-        out = post(BT, U, n, chosen, alpha, z, *gravity)
+        U, n, moved = self._solves(nv, L)(BT, T, F)
+        A1, state = self._start(L, k)(U, n)
+        state = self._iterations(L, k)(A1, state)
+        out = self._finish(nv, L, k, exact)(BT, U, n, moved, state)
         step = ca.Function(f"priority_step_{nv}_{L}", [BT, T, F], [out])
         return factor, step
 
-    def _level(self) -> ca.Function:
-        """(base, step, n, moved) -> (feasible, alpha, z) of :func:`_largest_scale_null` (one
-        Function object: one copy of its code in a library)."""
-        if self._level_fn is None:
-            n_u = self.n_u
-            base, step, n, moved = (ca.SX.sym(name, n_u) for name in ("base", "step", "n", "moved"))
-            out = _largest_scale_null(
-                [base[j] for j in range(n_u)],
-                [step[j] for j in range(n_u)],
-                [n[j] for j in range(n_u)],
-                [moved[j] for j in range(n_u)],
-                self.limits,
-            )
-            self._level_fn = ca.Function("priority_level", [base, step, n, moved], list(out))
-        return self._level_fn
+    # ---------------------------------------------------------------- the active-set state
+    def _state_size(self, L: int, k: int) -> int:
+        d = L + k
+        return d * d + d + len(self._rows) + 2
 
-    def _scan(self, L: int) -> ca.Function:
-        """(bases, U, n, moved) -> (chosen, alpha, z): the lowest level l in 1..L-1 with a
-        feasible alpha (chosen = 0: none), its alpha and z; level l is evaluated only if the
-        levels below it are infeasible (``Function.if_else`` in the generated code)."""
-        n_u, level = self.n_u, self._level()
-        syms = [ca.MX.sym(name, n_u, L) for name in ("bases", "U")]
-        syms += [ca.MX.sym(name, n_u) for name in ("n", "moved")]
-        bases, U, n, moved = syms
-        a_s, z_s = ca.MX.sym("alpha"), ca.MX.sym("z")
-        zero = ca.MX(0.0)
-        scan = ca.Function(f"priority_scan_0_{L}", syms, [zero, zero, zero])  # no level (L = 1)
-        for lv in range(1, L):
-            feasible, alpha, z = level(bases[:, lv], U[:, lv], n, moved)
-            done = ca.Function(
-                f"priority_done_{lv}_{L}", [*syms, a_s, z_s], [ca.MX(float(lv)), a_s, z_s]
-            )
-            below = ca.Function(f"priority_above_{lv}_{L}", [*syms, a_s, z_s], scan.call(syms))
-            pick = ca.Function.if_else(f"priority_pick_{lv}_{L}", done, below)
-            outs = pick.call([feasible, *syms, alpha, z])
-            scan = ca.Function(f"priority_scan_{lv}_{L}", syms, outs)
-        return scan
+    def _split(self, st: Any, L: int, k: int) -> tuple[list, list, list, Any, Any]:
+        """(D (d x d), x (d), g = A1 x (m), done, fail) of a state vector."""
+        m, d = len(self._rows), L + k
+        it = iter(range(self._state_size(L, k)))
+        D = [[st[next(it)] for _ in range(d)] for _ in range(d)]
+        x = [st[next(it)] for _ in range(d)]
+        g = [st[next(it)] for _ in range(m)]
+        return D, x, g, st[next(it)], st[next(it)]
 
-    def _gravity(self, L: int) -> ca.Function:
-        """(when, bases, U, n, moved) -> (feasible, alpha, z) of gravity alone (level 0 from
-        zero) when ``when`` (no level feasible), else zeros (not evaluated)."""
-        n_u, level = self.n_u, self._level()
-        syms = [ca.MX.sym(name, n_u, L) for name in ("bases", "U")]
-        syms += [ca.MX.sym(name, n_u) for name in ("n", "moved")]
-        bases, U, n, moved = syms
-        grav = ca.Function(
-            f"priority_gravity_{L}", syms, level.call([bases[:, 0], U[:, 0], n, moved])
-        )
-        zero = ca.MX(0.0)
-        skip = ca.Function(f"priority_no_gravity_{L}", syms, [zero, zero, zero])
-        return ca.Function.if_else(f"priority_fallback_{L}", grav, skip)
+    @staticmethod
+    def _join(D: list, x: list, g: list, done: Any, fail: Any) -> Any:
+        return ca.vertcat(*[a for row in D for a in row], *x, *g, done, fail)
+
+    def _rows_of(self, U: Any, n: Any, L: int, k: int) -> list[list[Any]]:
+        """A1: per actuator j with a finite limit the row [u_0j .. u_{L-1}j, n_j] / lim_j."""
+        lim = self.limits
+        return [[U[j, lv] / lim[j] for lv in range(L)] + [n[j] / lim[j]] * k for j in self._rows]
+
+    def _start(self, L: int, k: int) -> ca.Function:
+        """(U (n_u x L), n) -> (A1 (m x d, flat by rows: :meth:`_rows_of`), the state at the
+        start vertex s = 0, z = 1 / max_j |n_j / lim_j|) (module doc): D = A_B^-1 for the
+        active rows [-e_l (l < L); the actuator row at its limit] in closed form,
+        [[-I, 0], [a_s / a_z, 1 / a_z]]; fail (and done) where no finite-limit actuator moves
+        with n."""
+        n_u = self.n_u
+        U, n = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u)
+        A1 = self._rows_of(U, n, L, k)
+        D = [[ca.SX(-1.0 if i == p else 0.0) for p in range(L + k)] for i in range(L + k)]
+        x = [ca.SX(0.0)] * (L + k)
+        g = [ca.SX(0.0)] * len(A1)
+        fail = ca.SX(0.0)
+        if k:
+            nf = [row[L] for row in A1]
+            amax = _fmax_all([ca.fabs(a) for a in nf])
+            first = [ca.SX(0.0)] * len(nf)  # one-hot: the first actuator of largest |n_j / lim_j|
+            taken = ca.SX(0.0)
+            for i, a in enumerate(nf):
+                hit = ca.logic_and(ca.fabs(a) == amax, ca.logic_not(taken))
+                first[i], taken = hit, ca.logic_or(taken, hit)
+            sign = ca.sign(_select(first, [[a] for a in nf])[0])
+            row = [sign * a for a in _select(first, A1)]  # its row at the limit: row . x = 1
+            z0 = 1.0 / amax
+            D[L] = [row[p] / row[L] for p in range(L)] + [1.0 / row[L]]
+            x = [ca.SX(0.0)] * L + [z0]
+            g = [a * z0 for a in nf]
+            fail = ca.logic_not(amax > 0.0)
+        st = self._join(D, x, g, fail, fail)
+        rows = ca.vertcat(*[a for row in A1 for a in row])
+        return ca.Function(f"priority_start_{L}_{k}", [U, n], [ca.densify(rows), ca.densify(st)])
+
+    def _pivot(self, L: int, k: int) -> ca.Function:
+        """(A1, state) -> state after one pivot of the active-set method (module doc); an
+        optimal vertex (no lexicographically negative multiplier) or an unbounded direction
+        (fail) is kept and marked done."""
+        d, m = L + k, len(self._rows)
+        flat = ca.SX.sym("A1", m * d)
+        A1 = [[flat[i * d + q] for q in range(d)] for i in range(m)]
+        st = ca.SX.sym("state", self._state_size(L, k))
+        D, x, g, _, _ = self._split(st, L, k)
+        # the active row to leave: its multipliers' first entry above TOL_MULT is negative
+        found, best_lev, best_val, best_p = ca.SX(0.0), ca.SX(L), ca.SX(0.0), ca.SX(-1.0)
+        for p in range(d):
+            lev, val = ca.SX(L), ca.SX(0.0)
+            for lv in reversed(range(L)):
+                big = ca.fabs(D[lv][p]) > TOL_MULT
+                lev, val = ca.if_else(big, lv, lev), ca.if_else(big, D[lv][p], val)
+            cand = val < 0.0
+            earlier = ca.logic_or(lev < best_lev, ca.logic_and(lev == best_lev, val < best_val))
+            better = ca.logic_and(cand, ca.logic_or(ca.logic_not(found), earlier))
+            best_lev = ca.if_else(better, lev, best_lev)
+            best_val = ca.if_else(better, val, best_val)
+            best_p = ca.if_else(better, p, best_p)
+            found = ca.logic_or(found, cand)
+        w = [best_p == q for q in range(d)]
+        direction = [-a for a in _select(w, [[D[i][q] for i in range(d)] for q in range(d)])]
+        scale = _fmax_all([ca.fabs(a) for a in direction])
+        Ad = [_dot(row, direction) for row in A1]
+        # the ratio test over the rows: (a . dir, slack 1 - a . x or x_l, a)
+        unit = [[ca.SX(1.0 if i == lv else 0.0) for i in range(d)] for lv in range(L)]
+        rows = [(Ad[i], 1.0 - g[i], A1[i]) for i in range(len(A1))]
+        rows += [(-Ad[i], 1.0 + g[i], [-a for a in A1[i]]) for i in range(len(A1))]
+        rows += [(direction[lv], 1.0 - x[lv], unit[lv]) for lv in range(L)]
+        rows += [(-direction[lv], x[lv], [-a for a in unit[lv]]) for lv in range(L)]
+        best_t, best_den, best_a = ca.SX(INF), ca.SX(1.0), [ca.SX(0.0)] * d
+        for den, slack, a in rows:
+            t = ca.if_else(den > TOL_RATIO * scale, ca.fmax(slack, 0.0) / den, INF)
+            better = t < best_t
+            best_t, best_den = ca.if_else(better, t, best_t), ca.if_else(better, den, best_den)
+            best_a = [ca.if_else(better, u, v) for u, v in zip(a, best_a, strict=True)]
+        unbounded = ca.logic_not(best_t < INF)
+        stop = ca.logic_or(ca.logic_not(found), unbounded)
+        t = ca.if_else(stop, 0.0, best_t)
+        # Sherman-Morrison: row p of A_B replaced by a, D' = D + dir (a^T D - e_p^T) / (a . D_p)
+        gv = [_dot(best_a, [D[i][q] for i in range(d)]) for q in range(d)]
+        inv = ca.if_else(stop, 0.0, -1.0 / best_den)  # a . D[:, p] = -a . dir
+        D = [[D[i][q] + direction[i] * (gv[q] - w[q]) * inv for q in range(d)] for i in range(d)]
+        x = [a + t * b for a, b in zip(x, direction, strict=True)]
+        g = [a + t * b for a, b in zip(g, Ad, strict=True)]
+        fail = ca.logic_and(found, unbounded)
+        out = self._join(D, x, g, stop, fail)
+        return ca.Function(f"priority_pivot_{L}_{k}", [flat, st], [ca.densify(out)])
+
+    def _iterations(self, L: int, k: int) -> ca.Function:
+        """(A1, state) -> state after at most ``N_PIVOTS`` pivots: a chain of
+        ``Function.if_else`` switches, "done: return the state, else pivot and go on", so the
+        generated code stops at the optimal vertex (a fixed, unrolled count: no loop)."""
+        m, d = len(self._rows), L + k
+        A1 = ca.MX.sym("A1", m * d)
+        st = ca.MX.sym("state", self._state_size(L, k))
+        pivot, done = self._pivot(L, k), st[self._state_size(L, k) - 2]
+        keep = ca.Function(f"priority_keep_{L}_{k}", [A1, st], [st])
+        chain = keep  # after the last pivot: the state as it is (ok = done)
+        for i in reversed(range(N_PIVOTS)):
+            go_on = ca.Function(f"priority_pivot_{i}_{L}_{k}", [A1, st], [chain(A1, pivot(A1, st))])
+            either = ca.Function.if_else(f"priority_if_{i}_{L}_{k}", keep, go_on)
+            chain = ca.Function(f"priority_from_{i}_{L}_{k}", [A1, st], [either(done, A1, st)])
+        return chain
 
     def _solves(self, nv: int, L: int) -> ca.Function:
-        """(B_T, levels, Lc packed) -> (U: column l = u_l, bases: column l = sum_{i<l} u_i
-        (column 0: zero), the null direction n, moved (|n_j| > 1e-12 max |n|))."""
+        """(B_T, levels, Lc packed) -> (U: column l = u_l, the null direction n (zeros without
+        one), moved (|n_j| > 1e-12 max |n|))."""
         n_u = self.n_u
         BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         T = ca.SX.sym("levels", nv, L)  # column l: tau_l (buffer = the levels stacked)
@@ -308,7 +373,7 @@ class CompiledPriorityAllocation:
         for lv in range(L):
             zl = _forward(Lc, [T[i, lv] for i in range(nv)])
             u_lv.append([wis[j] * _dot(Y[j], zl) for j in range(n_u)])
-        if self.null_space and n_u > nv:  # the projector's column of largest diagonal (argmax)
+        if self._shift_dims(nv)[0]:  # the projector's column of largest diagonal (argmax)
             diag = [1.0 - _dot(Y[j], Y[j]) for j in range(n_u)]
             best, best_d, best_j = Y[0], diag[0], ca.SX(0)
             for j in range(1, n_u):
@@ -323,52 +388,52 @@ class CompiledPriorityAllocation:
             moved = ca.fabs(nvec) > 1e-12 * nmax
         else:
             nvec, moved = ca.SX.zeros(n_u), ca.SX.zeros(n_u)
-        bases = [[ca.SX(0.0)] * n_u, list(u_lv[0])]  # gravity from zero; level l on sum_{i<l}
-        for lv in range(1, L - 1):
-            bases.append([bases[-1][j] + u_lv[lv][j] for j in range(n_u)])
         U = ca.horzcat(*[ca.vertcat(*u) for u in u_lv])
-        Bases = ca.horzcat(*[ca.vertcat(*b) for b in bases[:L]])
-        outs = [U, Bases, nvec, moved]
+        outs = [U, nvec, moved]
         return ca.Function(f"priority_solves_{nv}_{L}", [BT, T, F], [ca.densify(o) for o in outs])
 
-    def _choice(self, nv: int, L: int) -> ca.Function:
-        """(B_T, U, n, chosen, alpha, z, and gravity's feasible, alpha, z) -> packed
-        (:func:`unpack`): levels above ``chosen`` kept, ``chosen`` scaled by alpha, the rest
-        dropped; chosen = 0: gravity alone, scaled if infeasible (the fallback)."""
+    def _finish(self, nv: int, L: int, k: int, exact: bool) -> ca.Function:
+        """(B_T, U, n, moved, state) -> packed (:func:`unpack`): the scales x[:L] (clipped to
+        [0, 1], within ``SCALE_SNAP`` of 0 or 1 set to it), z closest to 0 at them, u_sat,
+        B u_sat, fallback (s_0 < 1), at_limit and ok (module doc)."""
         n_u, lim = self.n_u, self.limits
         BT = ca.SX.sym("B_T", n_u, nv)
-        U, n = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u)
-        chosen, alpha, z, feas0, alpha0, z0 = (
-            ca.SX.sym(name) for name in ("chosen", "alpha", "z", "feas0", "alpha0", "z0")
-        )
-        any_level = chosen > 0
-        # fallback: gravity alone (level 0), with the null space, else scaled as by "scale"
-        ratio = _fmin_all([ca.SX(1.0)] + [lim[j] / ca.fabs(U[j, 0]) for j in range(n_u)])
-        beta = ca.if_else(feas0, alpha0, ratio)
-        z_g = ca.if_else(feas0, z0, 0.0)
-        scales = [ca.if_else(any_level, 1.0, beta)]
-        for lv in range(1, L):
-            keep = ca.if_else(lv < chosen, 1.0, ca.if_else(lv == chosen, alpha, 0.0))
-            scales.append(ca.if_else(any_level, keep, 0.0))
-        shift = ca.if_else(any_level, z, z_g)
-        fallback = ca.logic_and(ca.logic_not(any_level), beta < 1.0)
+        U, n, moved = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u), ca.SX.sym("moved", n_u)
+        st = ca.SX.sym("state", self._state_size(L, k))
+        _, x, _, done, fail = self._split(st, L, k)
+        scales = []
+        for lv in range(L):
+            s = ca.fmin(ca.fmax(x[lv], 0.0), 1.0)
+            scales.append(ca.if_else(s <= SCALE_SNAP, 0.0, ca.if_else(s >= 1 - SCALE_SNAP, 1.0, s)))
         s = ca.vertcat(*scales)
-        u_sat = ca.mtimes(U, s) + shift * n
-        u_sat = ca.fmin(ca.fmax(u_sat, -ca.DM(lim)), ca.DM(lim))
+        base = ca.mtimes(U, s)
+        if k:  # the feasible shift closest to 0 (null_shift_closest_to_zero)
+            w = [ca.if_else(moved[j], 1.0 / n[j], 0.0) for j in range(n_u)]
+            centre = [-base[j] * w[j] for j in range(n_u)]
+            radius = [ca.if_else(moved[j], lim[j] * ca.fabs(w[j]), INF) for j in range(n_u)]
+            lo = _fmax_all([c - r for c, r in zip(centre, radius, strict=True)])
+            hi = _fmin_all([c + r for c, r in zip(centre, radius, strict=True)])
+            z = ca.if_else(lo <= hi, ca.fmin(ca.fmax(0.0, lo), hi), 0.5 * (lo + hi))
+        else:
+            z = ca.SX(0.0)
+        u_sat = base + z * n
+        u_sat = ca.fmin(ca.fmax(u_sat, -ca.DM(lim)), ca.DM(lim))  # a rounding guard
         at_limit = ca.fabs(u_sat) >= ca.DM(lim * (1 - 1e-9))
         finite = ca.sum1(ca.fabs(u_sat)) < INF
-        out = ca.vertcat(u_sat, ca.mtimes(BT.T, u_sat), s, fallback, shift, at_limit, finite)
+        ok = ca.logic_and(ca.logic_and(done, ca.logic_not(fail)), finite)
+        ok = ok if exact else ca.SX(0.0)
+        fallback = scales[0] < 1.0
+        out = ca.vertcat(u_sat, ca.mtimes(BT.T, u_sat), s, fallback, z, at_limit, ok)
         return ca.Function(
-            f"priority_choice_{nv}_{L}",
-            [BT, U, n, chosen, alpha, z, feas0, alpha0, z0],
-            [ca.densify(out)],
+            f"priority_finish_{nv}_{L}_{k}", [BT, U, n, moved, st], [ca.densify(out)]
         )
 
     def allocate(
         self, B: np.ndarray, T: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
         """(u_sat, B u_sat, scales, fallback, z, at_limit) for B (nv, n_u) and the levels T
-        (L, nv), or None where the solve is left to the NumPy path."""
+        (L, nv), or None where the solve is left to the NumPy path (a factorisation that is
+        not safe, or ``ok`` = 0: module doc)."""
         nv, n_u = B.shape
         if nv > n_u:
             return None

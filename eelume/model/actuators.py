@@ -14,16 +14,24 @@ of B. Saturation, chosen per allocator:
   few thrusters turns the applied tau far away from the commanded one;
 * ``"scale"``: the whole command vector is scaled by the largest alpha <= 1 that respects every
   limit, so tau_applied = alpha tau keeps the direction of the command (and so the strict task
-  priorities); only its magnitude is lost while saturated;
-* ``"priority"``: keep as much of the higher priority levels as the limits allow and give up the
-  lowest levels first. Needs the levels of the command, ``allocate(B, tau, levels=[tau_g,
-  tau_1, ..., tau_r])`` with tau = tau_g + sum_i tau_i (the controller's diagnostics ``tau_g``,
-  ``tau_level_i``: tau_i = Jbar_i^T (F_i + coupling_i) of (19)-(20)); see
-  :func:`priority_allocation`. Before any level is scaled, the allocation null space (u + z n,
-  B n = 0: 15 actuators for 14 DoF on the Eelume) pulls the actuators away from their limits;
-  only what it cannot fix is scaled. A feasible command is returned unchanged, as by every
-  mode. The allocation reports the level scales, the null-space shift and the actuators at a
-  limit (``level_scale``, ``null_shift``, ``at_limit``).
+  priorities); only its magnitude is lost while saturated. ONE alpha for every actuator: a
+  single joint motor at its torque limit shrinks the thrusters' commands (and every other
+  joint's) by the same factor, even where they have room. That is what keeping the direction
+  takes -- scaling thrusters and joint motors apart would turn tau_applied away from tau and
+  mix the levels -- so it stays one factor; ``"priority"`` is the mode that gives up only what
+  the limits force;
+* ``"priority"``: the lexicographic optimum of the level scales (docs/control.md, "Actuator
+  saturation"). Needs the levels of the command, ``allocate(B, tau, levels=[tau_g, tau_1, ...,
+  tau_r])`` with tau = tau_g + sum_i tau_i (the controller's diagnostics ``tau_g``,
+  ``tau_level_i``: tau_i = Jbar_i^T (F_i + coupling_i) of (19)-(20)); applies
+  tau = sum_l s_l tau_l with s_0 (gravity) as large as any feasible command allows, then s_1
+  as large as the limits allow with that s_0, and so on (:func:`priority_allocation`), the
+  allocation null space (u + z n, B n = 0: 15 actuators for 14 DoF on the Eelume and the
+  BlueVolta) free throughout. A lower level is kept wherever it costs the higher ones nothing,
+  and may help them (its command can pull a saturated actuator back). A feasible command is
+  returned unchanged, as by every mode. The allocation reports the level scales, the
+  null-space shift and the actuators at a limit (``level_scale``, ``null_shift``,
+  ``at_limit``).
 
 The applied force is tau = B u_sat and the result says which actuators saturated.
 
@@ -39,9 +47,10 @@ tests/test_model_backends.py):
   Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
   the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
   ``"priority"`` of a saturated command adds one compiled call
-  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ~6 us at -O2: the
-  levels scanned from the lowest up, a level evaluated only when the lower ones are
-  infeasible).
+  (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`: an active-set method of
+  fixed size on the linear programme of the scales, ~10 us at -O2), where the NumPy backend
+  solves one HiGHS linear programme per level (``scipy.optimize.linprog``, ~5 ms per
+  saturated call on the Eelume).
 
 The controller step WITH the allocation as one compiled call: :class:`controllers.actuation.
 Actuation` (the SX functions :meth:`Allocator.symbolic` and :meth:`Allocator.symbolic_priority`
@@ -72,58 +81,45 @@ __all__ = [
 
 SATURATION_MODES = ("clip", "scale", "priority")
 
-
-def _largest_scales(base: np.ndarray, step: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """Per row l, the largest alpha in [0, 1] with |base_l + alpha step_l| <= limits
-    elementwise, or NaN where no alpha in [0, 1] is feasible (rows: (L, n_u)).
-
-    Per actuator the feasible alphas are one interval (linear in alpha); their intersection
-    with [0, 1] is an interval whose upper end is the answer when it is not empty."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = (-limits - base) / step
-        b = (limits - base) / step
-    zero = step == 0  # feasible for every alpha or for none
-    inside = np.abs(base) <= limits
-    lo = np.where(zero, np.where(inside, -np.inf, np.inf), np.minimum(a, b))
-    hi = np.where(zero, np.where(inside, np.inf, -np.inf), np.maximum(a, b))
-    alpha_hi = np.minimum(1.0, hi.min(axis=1))
-    alpha_lo = np.maximum(0.0, lo.max(axis=1))
-    return np.where(alpha_hi >= alpha_lo, alpha_hi, np.nan)
+#: level scales within this of 0 or 1 are set to 0 or 1 (the LP solutions' rounding)
+SCALE_SNAP = 1e-12
 
 
-def _largest_scales_null(
-    base: np.ndarray, step: np.ndarray, null: np.ndarray, limits: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per row l, the largest alpha in [0, 1] for which SOME z makes
-    |base_l + alpha step_l + z null| <= limits elementwise (NaN where none), and that z (the
-    one closest to 0); ``null`` (n_u,): a direction with B null = 0.
+#: HiGHS's options, tried in order until one solves a level's programme: the tightest
+#: feasibility tolerances (its defaults are 1e-7), the same without presolve (which can call a
+#: programme infeasible whose feasible set is the single point that rounding of the scales
+#: fixed before it left, ~1e-12 away), then the defaults
+HIGHS_OPTIONS: tuple[dict[str, Any], ...] = (
+    {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
+    {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10, "presolve": False},
+    {},
+)
 
-    Closed form (Fourier-Motzkin elimination of z): actuator j bounds z to
-    [lo_j(alpha), hi_j(alpha)] = -(c_j + a_j alpha) w_j -+ lim_j |w_j| (w_j = 1 / null_j), so
-    a z exists iff lo_i <= hi_j for all pairs (i, j): alpha (p_j - p_i) <= r_i + r_j + q_i - q_j
-    with p = a w, q = c w, r = lim |w|, each a linear bound on alpha. Actuators that the null
-    direction does not move (|null_j| <= 1e-12 max |null|) bound alpha directly."""
+
+def _highs(c: np.ndarray, **problem: Any) -> Any:
+    """``scipy.optimize.linprog(c, method="highs", **problem)`` with the first of
+    :data:`HIGHS_OPTIONS` that finds an optimum (the last result if none does)."""
+    from scipy.optimize import linprog
+
+    for options in HIGHS_OPTIONS:
+        res = linprog(c, method="highs", options=options, **problem)
+        if res.status == 0:
+            break
+    return res
+
+
+def null_shift_closest_to_zero(base: np.ndarray, null: np.ndarray, limits: np.ndarray) -> float:
+    """The z closest to 0 with |base + z null| <= limits elementwise (all (n_u,)).
+
+    Actuator j with |null_j| > 1e-12 max |null| bounds z to the interval of centre
+    -base_j / null_j and half-width lim_j / |null_j|; z = clip(0, lo, hi) over their
+    intersection [lo, hi], or its midpoint where rounding left it empty (lo > hi by ulps)."""
     moved = np.abs(null) > 1e-12 * np.abs(null).max()
     w = 1.0 / null[moved]
-    p, q, r = step[:, moved] * w, base[:, moved] * w, limits[moved] * np.abs(w)
-    C = p[:, None, :] - p[:, :, None]  # C[l, i, j] = p_j - p_i
-    D = (r[:, None] + r[None, :])[None] + q[:, :, None] - q[:, None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = D / C
-    upper = np.where(C > 0, bound, np.inf).min(axis=(1, 2))
-    lower = np.where(C < 0, bound, -np.inf).max(axis=(1, 2))
-    never = np.any((C == 0) & (D < 0), axis=(1, 2))
-    alpha_hi = np.minimum(1.0, upper)
-    alpha_lo = np.maximum(0.0, lower)
-    if not moved.all():  # the actuators z cannot move: their own interval
-        fixed = _largest_scales(base[:, ~moved], step[:, ~moved], limits[~moved])
-        alpha_hi = np.minimum(alpha_hi, np.where(np.isnan(fixed), -np.inf, fixed))
-    alphas = np.where((alpha_hi >= alpha_lo) & ~never, alpha_hi, np.nan)
-    a = np.where(np.isnan(alphas), 0.0, alphas)
-    centre = -(q + p * a[:, None])  # the z bounds at the chosen alpha
-    lo, hi = (centre - r).max(axis=1), (centre + r).min(axis=1)
-    z = np.where(lo <= hi, np.clip(0.0, lo, hi), 0.5 * (lo + hi))  # lo > hi: rounding only
-    return alphas, z
+    centre, radius = -base[moved] * w, limits[moved] * np.abs(w)
+    lo = float((centre - radius).max(initial=-np.inf))
+    hi = float((centre + radius).min(initial=np.inf))
+    return float(np.clip(0.0, lo, hi)) if lo <= hi else 0.5 * (lo + hi)
 
 
 def priority_scales(
@@ -132,9 +128,9 @@ def priority_scales(
     """Per-level scales of priority-preserving saturation (``saturation="priority"``).
 
     ``u_levels`` (L, n_u): the minimum-norm commands P tau_l of the levels l = 0 (g), 1 .. r
-    (priority order, level r the lowest); ``limits`` (n_u,); ``null``: optionally a direction of
-    the allocation null space (B null = 0). Returns (scales (L,), fallback);
-    :func:`priority_allocation` also gives the null-space shift.
+    (priority order, level r the lowest); ``limits`` (n_u,); ``null``: optionally a basis of
+    the allocation null space (B null = 0), (n_u,) or (n_u, k). Returns (scales (L,),
+    fallback); :func:`priority_allocation` also gives the null-space shift.
     """
     scales, fallback, _ = priority_allocation(u_levels, limits, null)
     return scales, fallback
@@ -142,47 +138,69 @@ def priority_scales(
 
 def priority_allocation(
     u_levels: np.ndarray, limits: np.ndarray, null: np.ndarray | None = None
-) -> tuple[np.ndarray, bool, float]:
-    """(scales (L,), fallback, z) of priority-preserving saturation; the commands are
-    u_sat = sum_l scales_l u_l + z null.
+) -> tuple[np.ndarray, bool, np.ndarray]:
+    """(scales s (L,), fallback, z (k,)) of priority-preserving saturation: the lexicographic
+    optimum (docs/control.md, "Actuator saturation"); the commands are
+    u_sat = sum_l s_l u_l + null z, the applied force B u_sat = sum_l s_l tau_l.
 
-    Level r is scaled first: u(alpha_r) = sum_{l<r} u_l + alpha_r u_r + z null with the largest
-    alpha_r in [0, 1] for which some z keeps |u_j| <= lim_j for every actuator j (closed form:
-    :func:`_largest_scales_null`; without ``null``, z = 0: :func:`_largest_scales`); if no
-    alpha_r in [0, 1] is feasible, alpha_r = 0 and level r-1 is scaled the same way, and so on
-    up to level 1. The levels above the scaled one are kept WHOLE (scale 1), the levels below it
-    are dropped (scale 0). So the null space (``null``, e.g. 15 actuators for 14 DoF on the
-    Eelume) first pulls actuators away from their limits (alpha_r = 1 with z != 0: nothing is
-    scaled, B u_sat = tau), and only what it cannot fix is scaled; since B null = 0 the applied
-    force is sum_l scales_l tau_l whatever z is. z is the feasible shift closest to 0 (the least
-    change of the minimum-norm allocation). If even u_0 (gravity alone) is infeasible for every
-    z, every level 1..r is dropped and u_0 is scaled (with its own z): scales = [beta, 0, ...,
-    0] and ``fallback`` = True.
+    The feasible set is every (s, z) with s in [0, 1]^L and |sum_l s_l u_l + null z| <= lim
+    elementwise (actuators without a finite limit unconstrained); ``null`` (n_u,) or (n_u, k),
+    B null = 0, or None (z absent, k = 0). Maximised in priority order: s_0 (gravity and
+    buoyancy) over the whole set, then s_1 over the (s, z) that keep that s_0, and so on to
+    s_r: one linear programme per level, solved by HiGHS (``scipy.optimize.linprog``,
+    :data:`HIGHS_OPTIONS`) with the scales already chosen fixed as bounds. So a lower level is
+    kept as far as it costs a higher one nothing, and may HELP a higher one (its command pulls
+    a saturated actuator back). Then z: for k = 1 the feasible shift closest to 0
+    (:func:`null_shift_closest_to_zero`, the least change of the minimum-norm allocation), for
+    k > 1 the one of least max |z_i| (one more linear programme). Scales within
+    :data:`SCALE_SNAP` of 0 or 1 are set to it. ``fallback``: s_0 < 1 (even gravity alone
+    could not be kept whole). EelumeError if HiGHS finds no optimum (the programme always has
+    one: s = 0, z = 0 is feasible and s is bounded).
     """
-    L = u_levels.shape[0]
-    scales = np.ones(L)
-    cumulative = np.cumsum(u_levels, axis=0)  # cumulative[l] = sum_{i<=l} u_i
-    if null is None:
-        alphas = _largest_scales(cumulative[:-1], u_levels[1:], limits)  # alphas[l-1]: level l
-        shifts = np.zeros(L - 1)
+    from eelume.errors import EelumeError
+
+    L, n_u = u_levels.shape
+    N = np.zeros((n_u, 0)) if null is None else np.asarray(null, dtype=float).reshape(n_u, -1)
+    k = N.shape[1]
+    finite = np.isfinite(limits)
+    A = np.hstack([u_levels.T, N])[finite]
+    A_ub, b_ub = np.vstack([A, -A]), np.concatenate([limits[finite], limits[finite]])
+    bounds: list[tuple[float | None, float | None]] = [(0.0, 1.0)] * L + [(None, None)] * k
+    scales = np.zeros(L)
+    x = np.zeros(L + k)
+    for lv in range(L):
+        c = np.zeros(L + k)
+        c[lv] = -1.0
+        res = _highs(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds)
+        if res.status != 0:
+            raise EelumeError(
+                f"priority saturation: HiGHS found no optimum for the scale of level {lv} "
+                f"({res.message})"
+            )
+        x = res.x
+        s = float(np.clip(x[lv], 0.0, 1.0))
+        s = 0.0 if s <= SCALE_SNAP else (1.0 if s >= 1.0 - SCALE_SNAP else s)
+        scales[lv] = s
+        bounds[lv] = (s, s)
+    base = scales @ u_levels
+    if k == 1:
+        z = np.array([null_shift_closest_to_zero(base, N[:, 0], limits)])
+    elif k > 1:  # the shift of least max |z_i|: variables (z, t), |z_i| <= t
+        Az = np.hstack([N[finite], np.zeros((int(finite.sum()), 1))])
+        cap = np.hstack([np.eye(k), -np.ones((k, 1))])
+        flip = np.hstack([-np.eye(k), -np.ones((k, 1))])
+        res = _highs(
+            np.r_[np.zeros(k), 1.0],
+            A_ub=np.vstack([Az, -Az, cap, flip]),
+            b_ub=np.concatenate(
+                [limits[finite] - base[finite], limits[finite] + base[finite], np.zeros(2 * k)]
+            ),
+            bounds=[(None, None)] * k + [(0.0, None)],
+        )
+        z = res.x[:k] if res.status == 0 else x[L:]
     else:
-        alphas, shifts = _largest_scales_null(cumulative[:-1], u_levels[1:], null, limits)
-    feasible = np.flatnonzero(~np.isnan(alphas))
-    if feasible.size:
-        level = int(feasible[-1]) + 1  # the lowest level that can be kept in part
-        scales[level] = alphas[level - 1]
-        scales[level + 1 :] = 0.0
-        return scales, False, float(shifts[level - 1])
-    scales[1:] = 0.0
-    if null is not None:
-        beta, z = _largest_scales_null(np.zeros((1, u_levels.shape[1])), u_levels[:1], null, limits)
-        if not np.isnan(beta[0]):
-            scales[0] = beta[0]
-            return scales, bool(beta[0] < 1.0), float(z[0])
-    u0 = np.abs(u_levels[0])
-    over = u0 > limits
-    scales[0] = float(np.min(limits[over] / u0[over])) if over.any() else 1.0
-    return scales, bool(over.any()), 0.0
+        z = np.zeros(0)
+    return scales, bool(scales[0] < 1.0), z
 
 
 @dataclass(frozen=True)
@@ -197,10 +215,11 @@ class Allocation:
     # "priority" only: the scale of each level [tau_g, tau_1, .., tau_r] (1.0 = kept whole),
     # u_sat = sum_l level_scale[l] P tau_l; None for the other modes
     level_scale: np.ndarray | None = None
-    # "priority" only: True when even tau_g alone was infeasible and was scaled as by "scale"
+    # "priority" only: True when even tau_g could not be kept whole (level_scale[0] < 1)
     priority_fallback: bool = False
     # "priority" only: the shift z along the allocation null space (u_sat = sum_l level_scale[l]
-    # P tau_l + z n, B n = 0, |n| = 1), 0.0 without a null space or when feasible
+    # P tau_l + z n, B n = 0, |n| = 1), 0.0 without a null space or when feasible; with a null
+    # space of more than one dimension the length of the shift |u_sat - sum_l ... P tau_l|
     null_shift: float = 0.0
     # "priority" only: bool (n_u,), the applied commands at their limit (to 1e-9 relative; all
     # False for a feasible command)
@@ -218,9 +237,9 @@ class Allocator:
     cost sum w_k u_k^2 (default 1: plain minimum norm). ``saturation``: ``"clip"``,
     ``"scale"`` or ``"priority"`` (:meth:`allocate` then needs ``levels``).
     ``backend``: ``"compiled"`` (default) or ``"numpy"``; ``build``: how the compiled backend
-    builds (:func:`eelume.codegen.compile_functions`). ``null_space``: ``"priority"`` uses the
-    allocation null space (B n = 0, when n_u > nv) before it scales a level (default True;
-    False: the scales of the minimum-norm commands alone). See the module doc.
+    builds (:func:`eelume.codegen.compile_functions`). ``null_space``: ``"priority"`` optimises
+    over the allocation null space too (B n = 0, when n_u > nv; default True; False: the
+    scales of the minimum-norm commands alone). See the module doc.
     The compiled backend is not re-entrant (preallocated buffers): one allocator per thread.
     """
 
@@ -437,34 +456,37 @@ class Allocator:
     def _solve_levels(
         self, B: np.ndarray, T: np.ndarray, normal: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u), and a unit
-        direction n of the allocation null space (B n = 0; None if B has none, or with
-        ``null_space=False``). By the normal equations where the compiled backend could use
-        them (``normal``; the same solve as its compiled function, here for several right-hand
-        sides, the null space from the projector I - Bw^T (Bw Bw^T)^-1 Bw), else lstsq and
-        the SVD of Bw. With a null space of more than one dimension n is one of its
-        directions (the projector's largest column, or the SVD's first)."""
+        """The minimum-norm commands P tau_l of every level (rows of T): (L, n_u), and a basis
+        N (n_u, k) of the allocation null space (B N = 0, unit columns; None if B has none, or
+        with ``null_space=False``). By the normal equations where the compiled backend could
+        use them (``normal``; the same solve as its compiled function, here for several
+        right-hand sides), else lstsq. A one-dimensional null space (n_u = nv + 1 with
+        ``normal``) is the column of largest diagonal of the projector I - Bw^T (Bw Bw^T)^-1 Bw
+        (as the compiled step); otherwise the basis comes from the SVD of Bw = B W^-1/2 (its
+        right singular vectors beyond the rank), mapped back by W^-1/2."""
         wis = self._w_inv_sqrt
         Bw = B * wis
         nv, n_u, L = B.shape[0], B.shape[1], T.shape[0]
         want_null = self.null_space and n_u > nv
         if normal:
-            rhs = np.concatenate([T.T, Bw], axis=1) if want_null else T.T
+            one = want_null and n_u == nv + 1
+            rhs = np.concatenate([T.T, Bw], axis=1) if one else T.T
             X = np.linalg.solve(Bw @ Bw.T, rhs)
             u_levels = (wis[:, None] * (Bw.T @ X[:, :L])).T
-            if not want_null:
-                return u_levels, None
-            projector = np.eye(n_u) - Bw.T @ X[:, L:]
-            n_y = projector[:, int(np.argmax(np.diag(projector)))]
+            if one:
+                projector = np.eye(n_u) - Bw.T @ X[:, L:]
+                n = wis * projector[:, int(np.argmax(np.diag(projector)))]
+                return u_levels, (n / np.linalg.norm(n))[:, None]
         else:
             u_levels = self._solve_lstsq(B, T.T).T
-            if not want_null:
-                return u_levels, None
-            _, sv, Vt = np.linalg.svd(Bw)
-            rank = int(np.sum(sv > sv.max() * max(Bw.shape) * np.finfo(float).eps))
-            n_y = Vt[rank]
-        n = wis * n_y
-        return u_levels, n / np.linalg.norm(n)
+        if not want_null:
+            return u_levels, None
+        _, sv, Vt = np.linalg.svd(Bw)
+        rank = int(np.sum(sv > sv.max() * max(Bw.shape) * np.finfo(float).eps))
+        if rank == n_u:
+            return u_levels, None
+        N = wis[:, None] * Vt[rank:].T
+        return u_levels, N / np.linalg.norm(N, axis=0)
 
     def _allocate_priority(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> Allocation:
         """``"priority"``: :func:`priority_scales` of the levels' commands (both backends; the
@@ -502,8 +524,12 @@ class Allocator:
         u_levels, null = self._solve_levels(B, T, normal)
         scales, fallback, z = priority_allocation(u_levels, self.limits, null)
         u_sat = scales @ u_levels
+        shift = 0.0
         if null is not None:
-            u_sat = u_sat + z * null
+            step = null @ z
+            u_sat = u_sat + step
+            # signed along n for a 1-D null space; its length for a larger one
+            shift = float(z[0]) if z.size == 1 else float(np.linalg.norm(step))
         # clip: a rounding guard only (the scales keep |u_sat| <= limits up to rounding)
         u_sat = np.clip(u_sat, -self.limits, self.limits)
         return Allocation(
@@ -514,7 +540,7 @@ class Allocator:
             residual=base.residual,
             level_scale=scales,
             priority_fallback=fallback,
-            null_shift=z,
+            null_shift=shift,
             at_limit=np.abs(u_sat) >= self.limits * (1 - 1e-9),
         )
 
