@@ -1,14 +1,18 @@
-"""What priority-preserving saturation adds to a controller step on the Eelume (issue 12):
+"""What priority-preserving saturation adds to a controller step on the Eelume:
 ``python benchmarks/priority_saturation.py [--n N] [--laws LAW ...] [--step-only] [--json OUT]
 [--base SRC [--rounds R]]``.
 
 1. ``Allocator.allocate`` alone (the allocation at the end of every controller step) in the modes
-   ``"scale"`` and ``"priority"`` (with and without the null-space refinement) on both backends,
-   at two commands of the paper's study:
+   ``"scale"`` and ``"priority"`` (with and without the null space) on both backends, at two
+   commands of the paper's study:
 
    * active: the start state's command (sliding law; asks ~155 N of a 60 N thruster), so priority
-     saturation solves the levels, the null direction and the scales;
+     saturation solves the levels, the null direction and the lexicographic programme of the
+     scales;
    * feasible: the same levels scaled by 0.01 (within every limit): priority returns it unchanged.
+
+   The NumPy backend's priority path solves one HiGHS programme per level (milliseconds): it is
+   timed on ``N // 50`` calls (at least 20) after 5 warm-up calls.
 
 2. The controller step WITH the allocation (each of ``--laws``, default all three; compiled
    backends, random states around the start pose as ``eelume bench``): the composition
@@ -17,10 +21,10 @@
    ``"priority"``, on the states whose command saturates ("active") and on every state with the
    limits x 1000 ("feasible"); keys ``step/<law>/<case>``. ``--step-only``: part 2 alone.
 
-"Added" is the priority median minus the scale median of the same path, i.e. what choosing
-``saturation = "priority"`` instead of ``"scale"`` costs a controller step. Medians of
-interleaved blocks (eelume.bench.harness.time_calls), in microseconds. The issue's targets:
-<= 15 us added when active, <= 2 us when feasible.
+"Added" is the priority median minus the scale median of the same path and "ratio" their
+quotient, i.e. what choosing ``saturation = "priority"`` instead of ``"scale"`` costs a controller
+step. Medians of interleaved blocks (eelume.bench.harness.time_calls), in microseconds. The
+targets: <= 15 us added when active, <= 2 us when feasible (the compiled step).
 
 ``--base SRC``: before/after in one run: SRC is a plain export of an older commit (``git archive
 <commit> | tar -x -C SRC``); this script runs ``R`` rounds alternating a process on SRC's code
@@ -30,7 +34,6 @@ interleaved blocks (eelume.bench.harness.time_calls), in microseconds. The issue
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -46,7 +49,7 @@ from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _alternate import alternate, check_root
+from _alternate import alternate, check_root, write_json
 
 
 def _allocation_alone(setup, n: int, warmup: int) -> dict:
@@ -75,12 +78,14 @@ def _allocation_alone(setup, n: int, warmup: int) -> dict:
                     B, t, levels=lv
                 ),
             }
-            times = time_calls(fns, n, warmup)
+            slow = backend == "numpy" and case == "active"  # HiGHS: milliseconds per call
+            times = time_calls(fns, max(20, n // 50), 5) if slow else time_calls(fns, n, warmup)
             med = {k: stats(v)["median"] for k, v in times.items()}
             out[f"{backend}/{case}"] = {
                 **{f"{k}_us": round(v, 2) for k, v in med.items()},
                 "added_us": round(med["priority"] - med["scale"], 2),
                 "added_no_null_us": round(med["priority_no_null"] - med["scale"], 2),
+                "ratio": round(med["priority"] / med["scale"], 3),
             }
     return out
 
@@ -134,6 +139,7 @@ def _controller_step(setup, n: int, warmup: int, law: str) -> dict:
                 row[f"{path}_scale_us"] = round(med[f"{path}/scale"], 2)
                 row[f"{path}_priority_us"] = round(med[f"{path}/priority"], 2)
                 row[f"{path}_added_us"] = round(med[f"{path}/priority"] - med[f"{path}/scale"], 2)
+                row[f"{path}_ratio"] = round(med[f"{path}/priority"] / med[f"{path}/scale"], 3)
         out[f"step/{law}/{case}"] = row
     return out
 
@@ -154,22 +160,28 @@ def measure(
 
 def _print(res: dict, label: str = "") -> None:
     print(f"{label}load average {res['load_average']:.2f}")
-    print(f"{'allocation alone':20} {'scale':>8} {'priority':>9} {'no null':>8} {'added':>7}  us")
+    print(
+        f"{'allocation alone':20} {'scale':>8} {'priority':>9} {'no null':>8} {'added':>7} "
+        f"{'ratio':>6}  us"
+    )
     for key, row in res.items():
         if isinstance(row, dict) and "scale_us" in row:
             print(
                 f"{key:20} {row['scale_us']:8.1f} {row['priority_us']:9.1f} "
-                f"{row['priority_no_null_us']:8.1f} {row['added_us']:7.1f}"
+                f"{row['priority_no_null_us']:8.1f} {row['added_us']:7.1f} {row['ratio']:6.2f}"
             )
-    print(f"{'controller step':28} {'path':>12} {'scale':>8} {'priority':>9} {'added':>7}  us")
+    print(
+        f"{'controller step':28} {'path':>12} {'scale':>8} {'priority':>9} {'added':>7} "
+        f"{'ratio':>6}  us"
+    )
     for key, row in res.items():
         if isinstance(row, dict) and key.startswith("step/"):
             for path in ("composition", "fused"):
                 if f"{path}_scale_us" in row:
                     print(
                         f"{key:20} {path:>12} {row[f'{path}_scale_us']:8.1f} "
-                        f"{row[f'{path}_priority_us']:9.1f} {row[f'{path}_added_us']:7.1f}"
-                        f"   ({row['states']} states)"
+                        f"{row[f'{path}_priority_us']:9.1f} {row[f'{path}_added_us']:7.1f} "
+                        f"{row[f'{path}_ratio']:6.2f}   ({row['states']} states)"
                     )
 
 
@@ -183,6 +195,12 @@ def _before_after(base: Path, rounds: int, n: int, extra: list[str]) -> dict:
             f"{k}:{f}": float(np.median([r[k][f] for r in rs if f in r.get(k, {})]))
             for k, f in sorted(keys)
         }
+    base_med, this_med = summary["median"]["base"], summary["median"]["this"]
+    summary["this_over_base"] = {  # the ratio of the medians, per timing both trees have
+        key: round(this_med[key] / value, 3)
+        for key, value in base_med.items()
+        if key in this_med and key.endswith("_us") and value > 0
+    }
     return summary
 
 
@@ -202,11 +220,14 @@ def main() -> None:
             print(f"--- {label} (median of {args.rounds} rounds)")
             for key, value in res["median"][label].items():
                 print(f"  {key:45} {value:9.2f}")
+        print("--- this / base (ratio of the medians)")
+        for key, value in res["this_over_base"].items():
+            print(f"  {key:45} {value:9.3f}")
     else:
         res = measure(args.n, laws=tuple(args.laws), step_only=args.step_only)
         _print(res)
     if args.json:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
+        write_json(args.json, res)
 
 
 if __name__ == "__main__":

@@ -315,18 +315,22 @@ class CompiledPriorityAllocation:
         direction = [-a for a in _select(w, [[D[i][q] for i in range(d)] for q in range(d)])]
         scale = _fmax_all([ca.fabs(a) for a in direction])
         Ad = [_dot(row, direction) for row in A1]
-        # the ratio test over the rows: (a . dir, slack 1 - a . x or x_l, a)
-        unit = [[ca.SX(1.0 if i == lv else 0.0) for i in range(d)] for lv in range(L)]
-        rows = [(Ad[i], 1.0 - g[i], A1[i]) for i in range(len(A1))]
-        rows += [(-Ad[i], 1.0 + g[i], [-a for a in A1[i]]) for i in range(len(A1))]
-        rows += [(direction[lv], 1.0 - x[lv], unit[lv]) for lv in range(L)]
-        rows += [(-direction[lv], x[lv], [-a for a in unit[lv]]) for lv in range(L)]
-        best_t, best_den, best_a = ca.SX(INF), ca.SX(1.0), [ca.SX(0.0)] * d
-        for den, slack, a in rows:
-            t = ca.if_else(den > TOL_RATIO * scale, ca.fmax(slack, 0.0) / den, INF)
+        # the ratio test over the rows [a_i <= 1 | -a_i <= 1 | s_l <= 1 | -s_l <= 0]:
+        # (a . dir, slack); the row that enters is found by its index and rebuilt after
+        m = len(A1)
+        rows = [(Ad[i], 1.0 - g[i]) for i in range(m)] + [(-Ad[i], 1.0 + g[i]) for i in range(m)]
+        rows += [(direction[lv], 1.0 - x[lv]) for lv in range(L)]
+        rows += [(-direction[lv], x[lv]) for lv in range(L)]
+        threshold = TOL_RATIO * scale
+        best_t, best_r = ca.SX(INF), ca.SX(-1.0)
+        for r, (den, slack) in enumerate(rows):
+            t = ca.if_else(den > threshold, ca.fmax(slack, 0.0) / den, INF)
             better = t < best_t
-            best_t, best_den = ca.if_else(better, t, best_t), ca.if_else(better, den, best_den)
-            best_a = [ca.if_else(better, u, v) for u, v in zip(a, best_a, strict=True)]
+            best_t, best_r = ca.fmin(t, best_t), ca.if_else(better, r, best_r)
+        up = [(best_r == i) - (best_r == m + i) for i in range(m)]
+        bound = [(best_r == 2 * m + lv) - (best_r == 2 * m + L + lv) for lv in range(L)]
+        best_a = [a + b for a, b in zip(_select(up, A1), bound + [ca.SX(0.0)] * k, strict=True)]
+        best_den = _dot(best_a, direction)
         unbounded = ca.logic_not(best_t < INF)
         stop = ca.logic_or(ca.logic_not(found), unbounded)
         t = ca.if_else(stop, 0.0, best_t)
