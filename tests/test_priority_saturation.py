@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from eelume.errors import ParameterError
+from eelume.model._compiled_priority import unpack
 from eelume.model.actuators import SATURATION_MODES, Allocator, priority_scales
 from eelume.sim.simulator import Simulator
 
@@ -244,6 +245,20 @@ def test_a_larger_null_space_is_the_numpy_paths():
         assert _rel(b.u_sat, a.u_sat) <= 1e-9
         shift = a.u_sat - a.level_scale @ (T @ np.linalg.pinv(B).T)  # B^+: the minimum norm
         assert a.null_shift == pytest.approx(float(np.linalg.norm(shift)), abs=1e-9)
+
+
+def test_priority_step_without_finite_limits_is_built():
+    """No finite limit (nothing ever saturates): the compiled step still builds and, called
+    anyway, keeps every level whole."""
+    alloc = Allocator(np.full(3, np.inf), saturation="priority", build="function")
+    factor, step = alloc.symbolic_priority(2, 2, factored=True)
+    B = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    T = np.array([[1.0, 2.0], [3.0, -4.0]])  # columns: the levels
+    packed = np.asarray(step(B.T, T, factor(B.T)[0])).ravel()
+    u_sat, applied, scales, fallback, _, _ = unpack(packed, 2, 2, 3)
+    assert np.array_equal(scales, [1.0, 1.0]) and not fallback and packed[-1] == 1.0
+    assert np.allclose(applied, T.sum(axis=1), atol=1e-12)
+    assert np.allclose(u_sat, np.linalg.pinv(B) @ T.sum(axis=1), atol=1e-12)
 
 
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])

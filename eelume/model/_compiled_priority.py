@@ -329,7 +329,8 @@ class CompiledPriorityAllocation:
             best_t, best_r = ca.fmin(t, best_t), ca.if_else(better, r, best_r)
         up = [(best_r == i) - (best_r == m + i) for i in range(m)]
         bound = [(best_r == 2 * m + lv) - (best_r == 2 * m + L + lv) for lv in range(L)]
-        best_a = [a + b for a, b in zip(_select(up, A1), bound + [ca.SX(0.0)] * k, strict=True)]
+        picked = _select(up, A1) if m else [ca.SX(0.0)] * d  # m = 0: no finite limit
+        best_a = [a + b for a, b in zip(picked, bound + [ca.SX(0.0)] * k, strict=True)]
         best_den = _dot(best_a, direction)
         unbounded = ca.logic_not(best_t < INF)
         stop = ca.logic_or(ca.logic_not(found), unbounded)
