@@ -483,14 +483,13 @@ class Allocator:
             return u_levels, None
         _, sv, Vt = np.linalg.svd(Bw)
         rank = int(np.sum(sv > sv.max() * max(Bw.shape) * np.finfo(float).eps))
-        if rank == n_u:
-            return u_levels, None
-        N = wis[:, None] * Vt[rank:].T
+        N = wis[:, None] * Vt[rank:].T  # rank <= nv < n_u: at least one column
         return u_levels, N / np.linalg.norm(N, axis=0)
 
     def _allocate_priority(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> Allocation:
-        """``"priority"``: :func:`priority_scales` of the levels' commands (both backends; the
-        backend only solves u_l = P tau_l)."""
+        """``"priority"``: the lexicographic optimum of the level scales (module doc): the
+        compiled step where it applies (it reports whether it reached the optimum), else
+        :func:`priority_allocation` of the levels' commands (HiGHS)."""
         T = self._check_levels(B, tau, levels)
         base, normal = self._allocate_by_backend(B, tau)
         if not base.any_saturated:  # feasible: unchanged, as by every mode
@@ -509,17 +508,17 @@ class Allocator:
         if priority is not None:  # the compiled backend: the whole saturated step in one call
             out = priority.allocate(B, T)
             if out is not None:
-                u_sat, applied, scales, fallback, z, at_limit = out
+                c_sat, c_applied, c_scales, c_fallback, c_shift, c_limit = out
                 return Allocation(
                     u=base.u,
-                    u_sat=u_sat,
-                    tau_applied=applied,
+                    u_sat=c_sat,
+                    tau_applied=c_applied,
                     saturated=base.saturated,
                     residual=base.residual,
-                    level_scale=scales,
-                    priority_fallback=fallback,
-                    null_shift=z,
-                    at_limit=at_limit,
+                    level_scale=c_scales,
+                    priority_fallback=c_fallback,
+                    null_shift=c_shift,
+                    at_limit=c_limit,
                 )
         u_levels, null = self._solve_levels(B, T, normal)
         scales, fallback, z = priority_allocation(u_levels, self.limits, null)
