@@ -62,7 +62,6 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, default_flags
 from eelume.model._compiled import MIN_PIVOT_RATIO, weighted_gram
-from eelume.model.actuators import SCALE_SNAP
 from eelume.symbolic_linalg import cholesky_lower
 
 __all__ = ["N_PIVOTS", "CompiledPriorityAllocation", "gram_factor", "unpack"]
@@ -164,8 +163,17 @@ class CompiledPriorityAllocation:
     """``saturation="priority"`` of an infeasible command as one compiled call (module doc)."""
 
     def __init__(
-        self, w_inv_sqrt: np.ndarray, limits: np.ndarray, null_space: bool, build: str = "auto"
+        self,
+        w_inv_sqrt: np.ndarray,
+        limits: np.ndarray,
+        null_space: bool,
+        build: str = "auto",
+        *,
+        snap: float,
     ) -> None:
+        """``snap``: scales within it of 0 or 1 are set to 0 or 1 (the allocator passes
+        :data:`eelume.model.actuators.SCALE_SNAP`, the NumPy path's)."""
+        self.snap = float(snap)
         self.w_inv_sqrt = np.asarray(w_inv_sqrt, dtype=float)
         self.limits = np.asarray(limits, dtype=float)
         self.null_space = bool(null_space)
@@ -399,7 +407,7 @@ class CompiledPriorityAllocation:
 
     def _finish(self, nv: int, L: int, k: int, exact: bool) -> ca.Function:
         """(B_T, U, n, moved, state) -> packed (:func:`unpack`): the scales x[:L] (clipped to
-        [0, 1], within ``SCALE_SNAP`` of 0 or 1 set to it), z closest to 0 at them, u_sat,
+        [0, 1], within ``snap`` of 0 or 1 set to it), z closest to 0 at them, u_sat,
         B u_sat, fallback (s_0 < 1), at_limit and ok (module doc)."""
         n_u, lim = self.n_u, self.limits
         BT = ca.SX.sym("B_T", n_u, nv)
@@ -409,7 +417,8 @@ class CompiledPriorityAllocation:
         scales = []
         for lv in range(L):
             s = ca.fmin(ca.fmax(x[lv], 0.0), 1.0)
-            scales.append(ca.if_else(s <= SCALE_SNAP, 0.0, ca.if_else(s >= 1 - SCALE_SNAP, 1.0, s)))
+            snapped = ca.if_else(s >= 1 - self.snap, 1.0, s)
+            scales.append(ca.if_else(s <= self.snap, 0.0, snapped))
         s = ca.vertcat(*scales)
         base = ca.mtimes(U, s)
         if k:  # the feasible shift closest to 0 (null_shift_closest_to_zero)

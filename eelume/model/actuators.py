@@ -304,13 +304,17 @@ class Allocator:
         B = np.zeros((nv, self.n_u))
         self._allocate_by_backend(B, np.zeros(nv))  # builds (a zero B: lstsq answers)
         if self.saturation == "priority" and n_levels > 0 and nv <= self.n_u:
-            if self._compiled_priority is None:
-                from eelume.model._compiled_priority import CompiledPriorityAllocation
+            self._priority_step()._function(nv, n_levels)
 
-                self._compiled_priority = CompiledPriorityAllocation(
-                    self._w_inv_sqrt, self.limits, self.null_space, self.build
-                )
-            self._compiled_priority._function(nv, n_levels)
+    def _priority_step(self) -> CompiledPriorityAllocation:
+        """The compiled priority step (created on first use; its functions built per (nv, L))."""
+        if self._compiled_priority is None:
+            from eelume.model._compiled_priority import CompiledPriorityAllocation
+
+            self._compiled_priority = CompiledPriorityAllocation(
+                self._w_inv_sqrt, self.limits, self.null_space, self.build, snap=SCALE_SNAP
+            )
+        return self._compiled_priority
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickled without the compiled functions (rebuilt on first use)."""
@@ -418,15 +422,8 @@ class Allocator:
             raise ParameterError(
                 f'symbolic_priority: needs saturation="priority", got {self.saturation!r}'
             )
-        from eelume.model._compiled_priority import CompiledPriorityAllocation
-
-        if self._compiled_priority is None:
-            self._compiled_priority = CompiledPriorityAllocation(
-                self._w_inv_sqrt, self.limits, self.null_space, self.build
-            )
-        if factored:
-            return self._compiled_priority.factored(nv, n_levels)
-        return self._compiled_priority.symbolic(nv, n_levels)
+        step = self._priority_step()
+        return step.factored(nv, n_levels) if factored else step.symbolic(nv, n_levels)
 
     def _check_levels(self, B: np.ndarray, tau: np.ndarray, levels: Any) -> np.ndarray:
         if levels is None:
