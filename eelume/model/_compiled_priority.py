@@ -39,8 +39,9 @@ function per (nv, L), built on first use):
     count, no loop, and the generated code stops at the optimal vertex. The method is exact
     there (x solves the active rows, to rounding; the tests compare HiGHS to 1e-9). Dantzig's
     rule can cycle on degenerate vertices; the step reports ``ok`` = 0 where the pivots did not
-    reach the optimum (never seen: at most 13 pivots, median 5, on 600 random infeasible
-    states of the Eelume and the BlueVolta), and the caller takes the NumPy path then;
+    reach the optimum (never seen: at most 13 pivots, median 5 on 300 random infeasible
+    states of the Eelume and 6 on 300 of the BlueVolta), and the caller takes the NumPy path
+    then;
 * z: the feasible shift closest to 0 at the optimal s (the closed form of
   :func:`eelume.model.actuators.null_shift_closest_to_zero`), u_sat = sum_l s_l u_l + z n clipped
   as a rounding guard, B u_sat, the actuators at a limit, fallback (s_0 < 1), packed into ONE

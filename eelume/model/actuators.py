@@ -49,7 +49,7 @@ tests/test_model_backends.py):
   ``"priority"`` of a saturated command adds one compiled call
   (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`: an active-set method of
   fixed size on the linear programme of the scales, ~10 us at -O2), where the NumPy backend
-  solves one HiGHS linear programme per level (``scipy.optimize.linprog``, ~5 ms per
+  solves one HiGHS linear programme per level (``scipy.optimize.linprog``, 5-13 ms per
   saturated call on the Eelume).
 
 The controller step WITH the allocation as one compiled call: :class:`controllers.actuation.
