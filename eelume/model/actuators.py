@@ -396,13 +396,14 @@ class Allocator:
         (:meth:`parameter_vector`), for a compiled closed loop; a
         result is the allocator's only where u is finite and the smallest pivot exceeds
         ``MIN_PIVOT_RATIO`` of the largest (else :meth:`allocate` solves by lstsq).
-        ParameterError for ``saturation="priority"`` (levels scaled in NumPy), unless ``base``:
-        then the allocation that "priority" starts from (its ``u_sat`` the ``"scale"`` one,
-        which :meth:`priority_from_buffers` replaces when a command is saturated)."""
+        ParameterError for ``saturation="priority"`` (its scales need the levels of the
+        command: :meth:`symbolic_priority`), unless ``base``: then the allocation that
+        "priority" starts from (its ``u_sat`` the ``"scale"`` one, which the priority step
+        replaces when a command is saturated)."""
         if self.saturation == "priority" and not base:
             raise ParameterError(
-                'saturation="priority" is not a single compiled function (its level scales '
-                "are computed in NumPy); use allocate()"
+                'saturation="priority" is not this function (its level scales need the levels '
+                "of the command): use symbolic_priority() or allocate()"
             )
         return self._compiled_allocation().symbolic(nv)
 
