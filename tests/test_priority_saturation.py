@@ -261,6 +261,37 @@ def test_priority_step_without_finite_limits_is_built():
     assert np.allclose(u_sat, np.linalg.pinv(B) @ T.sum(axis=1), atol=1e-12)
 
 
+def test_compiled_step_is_standalone_c(tmp_path):
+    """The compiled step (factor and step, Eelume sizes) generates C that includes only
+    <math.h> and, compiled on its own, needs nothing but libm/libc symbols: no solver library,
+    exportable without CasADi."""
+    import shutil
+    import subprocess
+
+    import casadi as ca
+
+    from eelume.codegen import find_compiler
+
+    compiler = find_compiler()
+    if compiler is None:
+        pytest.skip("no C compiler")
+    alloc = Allocator(np.array([60.0] * 7 + [16.0] * 8), saturation="priority")
+    cg = ca.CodeGenerator("priority_step.c")
+    for f in alloc.symbolic_priority(14, 4, factored=True):
+        cg.add(f)
+    cg.generate(str(tmp_path) + "/")
+    src = tmp_path / "priority_step.c"
+    includes = {line for line in src.read_text().splitlines() if line.startswith("#include")}
+    assert includes == {"#include <math.h>"}
+    obj = tmp_path / "priority_step.o"
+    subprocess.run([compiler, "-std=c99", "-O0", "-c", str(src), "-o", str(obj)], check=True)
+    nm = shutil.which("nm")
+    if nm is not None:
+        out = subprocess.run([nm, "-u", str(obj)], check=True, capture_output=True, text=True)
+        undefined = {line.split()[-1] for line in out.stdout.splitlines() if line.strip()}
+        assert undefined <= {"fabs", "fmax", "fmin", "sqrt", "copysign", "memset", "memcpy"}
+
+
 @pytest.mark.parametrize("backend", ["numpy", "compiled"])
 def test_priority_at_the_start_state(start, backend):
     """The study's start state (~155 N asked of a 60 N thruster): the limits hold, the applied
