@@ -110,6 +110,12 @@ COMMANDS: dict[str, Run | Help | Long] = {
         "60 closed loops of 20 s on a Dask cluster; tests/test_sweep.py runs small sweeps "
         "through the same command"
     ),
+    "eelume export": Help("eelume export --help"),
+    "eelume export --verify": Help("eelume export --help"),
+    "eelume export ... --verify": Long(
+        "an export, its C build and its test program (minutes of compiling); tests/test_export.py "
+        "exports, builds and runs it for the paper study's three laws and the BlueVolta"
+    ),
     "eelume replay": Help("eelume replay --help"),
     "eelume replay RESULT": Help("eelume replay --help"),
     "eelume check": Help("eelume check --help"),

@@ -34,7 +34,7 @@ FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
 SPAN = re.compile(r"(?<!`)`([^`\n]+)`(?!`)")
 DOTTED = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+")
 NOT_A_NAME = re.compile(
-    r"\.(md|py|toml|png|svg|json|npz|urdf|txt|parquet|ipynb|cff|html|sh|so|xml|typed)$"
+    r"\.(md|py|toml|png|svg|json|npz|h5|urdf|txt|parquet|ipynb|cff|html|sh|so|a|c|h|xml|typed)$"
 )
 
 
