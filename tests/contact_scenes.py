@@ -1,4 +1,4 @@
-"""Test helpers: the Eelume of the paper's study pushing against its environment (issue 15).
+"""Test helpers: the Eelume of the paper's study pushing against its environment.
 
 An exact model (no d_N on either side, the controller's model = the plant), continuous control
 (the controller at every RK stage), ideal actuators: what the closed-loop claims (38)/(40) are

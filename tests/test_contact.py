@@ -239,7 +239,7 @@ def test_friction_sticks_below_the_coulomb_limit() -> None:
 def test_friction_slides_at_the_coulomb_force() -> None:
     """Above it the end-effector slides: in steady sliding (t in [8, 9] s) the tip moves with the
     reference (5 cm/s within 1 %) and the friction force the CONTROLLER balances,
-    |K_t x~_t| / (K_n |x~_n|) of (38), is mu within 1 % (issue; measured <= 1.8e-3)."""
+    |K_t x~_t| / (K_n |x~_n|) of (38), is mu within 1 % (measured <= 1.8e-3)."""
     sc, result = _friction_scene(slide=True)
     _, vel = sc.tip(result)
     late = result.t >= 8.0

@@ -1,4 +1,4 @@
-"""The docking variant of the interaction study (issue 15): eelume/study/scenarios/docking.toml,
+"""The docking variant of the interaction study: eelume/study/scenarios/docking.toml,
 its ``[interaction.dock]`` table, and a shortened run; the BlueVolta + Bravo 7 wall scenario
 (a stack scenario with ``[interaction]``) and its wrist sensor frame."""
 

@@ -1,4 +1,4 @@
-"""External-force feedback, the paper's Remark 4 (issue 15, item 3; docs/control.md section 10).
+"""External-force feedback, the paper's Remark 4 (docs/control.md section 10).
 
 The Eelume of the study (exact model, continuous control, ideal actuators; the BlueVolta is on
 another branch) in contact, its end-effector measured by a wrist force/torque sensor. At states
@@ -96,7 +96,7 @@ def test_lower_levels_undisturbed_in_contact(law: str, feedback: bool) -> None:
     what a sensor would measure that carries nothing but the contact; a real wrist sensor also
     measures its distal link's loads, see test_noisy_band_limited_sensor_stays_stable) and
     Remark 4 (a) + (b) (``force_feedback``, ``feedforward="actual"``) levels 2 and 3 obey their
-    undisturbed loops to 1e-3 of their largest term (issue; measured 6e-12: the exact model
+    undisturbed loops to 1e-3 of their largest term (measured 6e-12: the exact model
     makes it an identity up to rounding, asserted at 1e-8); without the feedback (the study's
     feedforward of the DESIRED motion) the residual is O(1) (measured 1.0 and 1.45): the top
     level is pushed off its reference by the wall, and gamma_i of its desired motion is wrong.

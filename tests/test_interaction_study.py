@@ -1,4 +1,4 @@
-"""The interaction study (issue 15, item 4): eelume/study/scenarios/wall_contact.toml, its
+"""The interaction study: eelume/study/scenarios/wall_contact.toml, its
 ``[interaction]`` table, and a shortened run through ``eelume paper --scenario``'s code path."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Robustness maps (issue 13, item 4): what the report computes from a results table, and that
+"""Robustness maps: what the report computes from a results table, and that
 the committed default sweep's results belong to the committed spec."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``eelume sweep`` on dask.distributed (issue 13, items 2-3): a sweep on a LocalCluster of 2
+"""``eelume sweep`` on dask.distributed: a sweep on a LocalCluster of 2
 worker processes equals the same samples run one by one in-process, bit for bit; a worker
 killed mid-sweep loses nothing; an interrupted sweep resumes without recomputing or
 duplicating; a failing sample is a row with its error and the exit code says so; bad specs

@@ -1,4 +1,4 @@
-"""Theorem 3 made visible (issue 13, item 5): a constant generalized force injected in the plant
+"""Theorem 3 made visible: a constant generalized force injected in the plant
 (the scenario's ``[disturbance]``, :class:`eelume.study.variations.Disturbance`), exact model
 otherwise, continuous control. At steady state (at rest, constant references, so mu_ii = 0,
 gamma_i = 0 and s_i = lambda_i x~_i) the closed loop (34) of every level i reads

@@ -1,4 +1,4 @@
-"""What the controller sees: the state measured with noise, and a delay (issue 12, item 3).
+"""What the controller sees: the state measured with noise, and a delay.
 
 :class:`Sensing` describes the sensors; :class:`Sensor` is its state during one run (a seeded
 random generator and the buffer of the delay). The simulator integrates the TRUE state and logs

@@ -1,4 +1,4 @@
-"""The docking variant of the interaction study (issue 15, item 4): the end-effector is docked to
+"""The docking variant of the interaction study: the end-effector is docked to
 a handle (:class:`~eelume.sim.contact.DockingContact`, a 6-D spring-damper) while the robot moves
 its lower tasks and, later, the vehicle is pushed by a constant disturbance wrench; each variant
 (law, with or without Remark 4's external-force feedback) is one simulation.

@@ -1,4 +1,4 @@
-"""The interaction study (issue 15, item 4): the end-effector approaches a wall, pushes into it
+"""The interaction study: the end-effector approaches a wall, pushes into it
 along a quintic, slides along it, retracts; each variant (law, with or without Remark 4's
 external-force feedback) is one simulation.
 

@@ -71,7 +71,7 @@ def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
 def law_metrics(
     result: SimulationResult, sc: Scenario, n_thrusters: int, wall_time: float
 ) -> dict[str, object]:
-    """The per-law block of ``metrics.json`` (see issue 5 / README)."""
+    """The per-law block of ``metrics.json`` (docs/study.md)."""
     after = result.t >= sc.motion_start - 1e-12
     reached = bool(after.any())
     if not reached:  # run shorter than the transient: the last sample (flagged, and reported)

@@ -1,4 +1,4 @@
-"""Robustness maps of a finished sweep (issue 13, item 4): figures and ``report.md``.
+"""Robustness maps of a finished sweep: figures and ``report.md``.
 
 From the results table (:func:`eelume.study.sweep.read_results`), per law:
 
