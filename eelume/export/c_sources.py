@@ -125,13 +125,16 @@ class LibrarySpec:
 
     @property
     def priority(self) -> bool:
+        """Whether the exported saturation mode is "priority" (a second generated step)."""
         return self.saturation == "priority"
 
     @property
     def n_p(self) -> int:
+        """The length of the parameter vector p of the exported step."""
         return self.layout.size
 
     def offset(self, part: str) -> int:
+        """Where the part ``part`` of the step's output block starts."""
         return next(a for name, a, _ in self.block if name == part)
 
 

@@ -525,8 +525,9 @@ class VehicleModel:
         a: np.ndarray,
         links: Sequence[int] | None = None,
     ) -> np.ndarray:
-        """The hydrostatic and hydrodynamic wrench ON each hydrodynamic link (K, 6) [N; N m]
-        at the state (q, v) moving with the acceleration ``a`` = zeta_dot: [f; m] in the link's
+        """The hydrostatic and hydrodynamic wrench ON each hydrodynamic link (K, 6) [N; N m].
+
+        At the state (q, v) moving with the acceleration ``a`` = zeta_dot: [f; m] in the link's
         LOCAL frame about its origin, in the order of :attr:`link_names` (``links``: only those,
         indices into :attr:`link_names`, in that order),
 
