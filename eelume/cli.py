@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -384,6 +385,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--debug", action="store_true", help="show the traceback of an unexpected error"
     )
+    talk = parser.add_mutually_exclusive_group()
+    talk.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="also the debug lines (logger eelume at DEBUG): every traced structure, fallbacks",
+    )
+    talk.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress display and no phase lines; warnings and errors only",
+    )
     parser.add_argument(
         "--version",
         action="version",
@@ -551,6 +565,33 @@ def _terminate_cleanly() -> Callable[[], None]:
     return restore
 
 
+class _StderrHandler(logging.StreamHandler):
+    """A log handler writing to whatever ``sys.stderr`` is at each record: the progress
+    display (:mod:`eelume.progress`, rich) redirects stderr while it is live, so a log line is
+    printed above it instead of through it."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.setStream(sys.stderr)
+        super().emit(record)
+
+
+def configure_output(*, verbose: bool = False, quiet: bool = False) -> None:
+    """What the command says on stderr: the logger ``eelume`` at INFO (its phase lines, with
+    their time of day; :mod:`eelume.progress`), at DEBUG with ``verbose``, at WARNING and no
+    progress display with ``quiet``. One handler, set once (a second call replaces it)."""
+    from eelume import progress
+
+    logger = logging.getLogger("eelume")
+    for old in [h for h in logger.handlers if isinstance(h, _StderrHandler)]:
+        logger.removeHandler(old)
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
+    logger.addHandler(handler)
+    logger.propagate = False
+    logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
+    progress.set_mode("off" if quiet else "auto")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bench"]:
@@ -558,6 +599,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
+    configure_output(verbose=args.verbose, quiet=args.quiet)
     restore = _terminate_cleanly()
     try:
         return args.func(args)

@@ -65,6 +65,7 @@ from typing import Any, cast
 import casadi as ca
 import numpy as np
 
+from eelume import progress
 from eelume.errors import CodegenError
 
 __all__ = [
@@ -133,14 +134,43 @@ def memo(key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
             _memo.move_to_end(key)
             COUNTERS["memo_hits"] += 1
             return _memo[key]
-    log.info("tracing and compiling %s: no compiled code of this structure yet", key[0])
-    value = make()
+    what = _WHAT.get(str(key[0]), str(key[0]))
+    log.debug("tracing and compiling %s: no compiled code of this structure yet", key[0])
+    with progress.phase(f"building {what} (tracing, code generation)", done=f"built {what}"):
+        value = make()
     with _memo_lock:
         COUNTERS["memo_misses"] += 1
         _memo[key] = value
         while len(_memo) > MEMO_SIZE:
             _memo.popitem(last=False)
     return value
+
+
+#: How the progress display names what :func:`memo` builds (its key's first element).
+_WHAT: dict[str, str] = {
+    "SymbolicDynamics": "the symbolic vehicle dynamics",
+    "VehicleModel": "the compiled vehicle model",
+    "RKMK4": "the plant step (RKMK4)",
+    "TaskPriorityController": "the controller",
+    "FusedLoop": "the fused closed loop",
+    "Allocator": "the thrust allocator",
+}
+
+#: Seconds of compiler time per kB of generated C at -O1 (gcc 12, this 2-core machine shared
+#: with other jobs: the closed loop's 2.2 MB took 24 s), and how much longer -O2/-O3 take
+#: (the module doc's ~5x). Only the estimate the progress display shows.
+COMPILE_S_PER_KB = 0.011
+_OPT_FACTOR = {"-O0": 0.5, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
+
+
+_ANNOUNCED: set[str] = set()
+
+
+def compile_estimate(source_bytes: int, flags: Sequence[str]) -> float:
+    """Estimated compiler time [s] of ``source_bytes`` of generated C with ``flags``
+    (:data:`COMPILE_S_PER_KB`, scaled by the optimisation level)."""
+    factor = max((_OPT_FACTOR.get(f, 1.0) for f in flags if f.startswith("-O")), default=0.5)
+    return COMPILE_S_PER_KB * factor * source_bytes / 1e3
 
 
 @dataclass(frozen=True)
@@ -218,13 +248,15 @@ def cache_dir() -> Path:
 
 
 def cached_library(
-    source: Callable[[str], str], compiler: str, flags: tuple[str, ...]
+    source: Callable[[str], str], compiler: str, flags: tuple[str, ...], what: str = ""
 ) -> tuple[Path, str]:
     """Build (once) the shared library of the C code ``source(prefix)`` in :func:`cache_dir`.
 
     The prefix, and so the file name, is a SHA-256 of the generated source, the flags and the
     CasADi version; the build is atomic (temporary name, then rename). Returns (library path,
-    prefix). RuntimeError (with the compiler's message) if the build fails.
+    prefix). RuntimeError (with the compiler's message) if the build fails. ``what`` names
+    the library on the progress display (:mod:`eelume.progress`): a compile is a phase
+    with its size and estimate, a library found in the cache a "cached" line.
     """
     arch = (_native_arch(compiler) or "") if "-march=native" in flags else ""
     digest = hashlib.sha256(
@@ -233,15 +265,27 @@ def cached_library(
     prefix = f"tpic_{digest}"
     directory = cache_dir()
     lib = directory / f"{prefix}.so"
-    if not lib.is_file():
+    name = what or prefix
+    if lib.is_file():
+        if lib.name not in _ANNOUNCED:  # once per library and process
+            _ANNOUNCED.add(lib.name)
+            progress.note(f"{name}: compiled library cached ({lib.name})")
+    else:
         directory.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=directory) as tmp:
             c_file = Path(tmp) / f"{prefix}.c"
-            c_file.write_text(source(prefix))
+            code = source(prefix)
+            c_file.write_text(code)
             tmp_lib = Path(tmp) / f"{prefix}.so"
             cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
             COUNTERS["compiler_runs"] += 1
-            proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            opt = " ".join(f for f in flags if f not in LINK_FLAGS)
+            with progress.phase(
+                f"compiling {name}: {len(code) / 1e3:.0f} kB of C, {Path(compiler).name} {opt}",
+                estimate=compile_estimate(len(code), flags),
+                done=f"compiled {name} ({lib.name})",
+            ):
+                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
             if proc.returncode != 0:
                 raise RuntimeError(
                     f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
@@ -268,12 +312,14 @@ def _source(functions: Sequence[ca.Function], prefix: str) -> str:
         return (Path(tmp) / f"{prefix}.c").read_text()
 
 
-def _codegen(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...]):
-    lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags)
+def _codegen(
+    functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""
+):
+    lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags, what)
     return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
 
 
-def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...]):
+def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""):
     opts = {
         "jit": True,
         "compiler": "shell",
@@ -311,7 +357,7 @@ def compile_functions(
         try:
             maker = _codegen if wanted == "codegen" else _jit
             used = default_flags(compiler) if flags is None else flags
-            return Compiled(maker(functions, compiler, used), wanted)
+            return Compiled(maker(functions, compiler, used, what), wanted)
         except Exception as exc:  # any build/load failure -> explicit fallback or error
             reason = f"{wanted} build failed: {exc}"
     if build != "auto":

@@ -38,6 +38,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "eelume.toml_reader",
             "eelume.ops",
             "eelume.outputs",
+            "eelume.progress",
             "eelume.parameters",
             "eelume.urdf",
         ),

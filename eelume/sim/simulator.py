@@ -68,10 +68,10 @@ from eelume.errors import (
 from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
+from eelume.progress import Progress
 from eelume.sim._fused import FusedLoop, unfusable
 from eelume.sim.integrator import RKMK4
 from eelume.sim.logs import RunLog
-from eelume.sim.progress import Progress
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
 

@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from eelume import progress as display
 from eelume.errors import DivergenceError, ScenarioError
+from eelume.progress import duration_text
 from eelume.sim.result import SimulationResult
 from eelume.study.continuous import continuous_scenario, law_rates, start_inertias
 from eelume.study.metrics import law_metrics, sliding_mode_stiffness
@@ -96,9 +98,12 @@ def _run_job(
     """Simulate ``job`` and save its result into ``out``; the wall times [s] of the run's
     phases: ``build`` (setup, controller and loop), ``simulate`` and ``save``."""
     start = time.perf_counter()
-    result, wall = _run_one(build_setup(job.sc), job.law, backend, final_out, **options)
+    with display.phase(f"{job.file}: setting up {job.law} ({job.study})"):
+        setup = build_setup(job.sc)
+    result, wall = _run_one(setup, job.law, backend, final_out, **options)
     saving = time.perf_counter()
-    result.save(out / job.file)
+    with display.phase(f"{job.file}: saving {len(result)} samples"):
+        result.save(out / job.file)
     return {
         "build": saving - start - wall,
         "simulate": wall,
@@ -107,13 +112,23 @@ def _run_job(
 
 
 def _worker(args: tuple[Job, str, Any, str, str]) -> tuple[str, dict[str, float]]:
+    """One run in a worker process: its phases and simulated time go to the parent through
+    ``queue`` (the parent shows them, :func:`_parallel`)."""
     job, out, queue, backend, final_out = args
 
     def report(t: float) -> None:
         if queue is not None:
-            queue.put((job.file, t))
+            queue.put((job.file, "t", t))
 
-    phases = _run_job(job, Path(out), backend, Path(final_out), progress=False, callback=report)
+    def event(kind: str, text: str) -> None:
+        if queue is not None:
+            queue.put((job.file, kind, text))
+
+    display.set_reporter(event)
+    try:
+        phases = _run_job(job, Path(out), backend, Path(final_out), progress=False, callback=report)
+    finally:
+        display.set_reporter(None)
     return job.file, phases
 
 
@@ -162,36 +177,64 @@ def _parallel(
     jobs: list[Job], out: Path, processes: int, show: bool, backend: str, final_out: Path
 ) -> dict[str, dict[str, float]]:
     """Run ``jobs`` in ``processes`` worker processes, the costliest first; the phases of each
-    (:func:`_run_job`) by its file name."""
+    (:func:`_run_job`) by its file name. With ``show``, a line per run (:mod:`eelume.progress`):
+    its current phase (building, compiling with an estimate, simulating with ETA, saving)."""
     phases: dict[str, dict[str, float]] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
     queue = manager.Queue() if manager else None
-    done: dict[str, float] = {job.file: 0.0 for job in jobs}
-    duration = {job.file: job.sc.duration for job in jobs}
     order = sorted(jobs, key=lambda job: -job.cost)
-    with ctx.Pool(processes, initializer=_worker_signals) as pool:
-        args = [(job, str(out), queue, backend, str(final_out)) for job in order]
-        pending = pool.map_async(_worker, args, chunksize=1)
-        while not pending.ready():
-            pending.wait(0.5)
-            if queue is not None:
-                while not queue.empty():
-                    name, t = queue.get()
-                    done[name] = t
-                status = "  ".join(
-                    f"{name.removesuffix('.npz')} {100 * t / duration[name]:5.1f}%"
-                    for name, t in done.items()
-                )
-                sys.stderr.write(f"\r{status}")
-                sys.stderr.flush()
-        for name, run_phases in pending.get():
-            phases[name] = run_phases
-    if show:
-        sys.stderr.write("\n")
-    if manager is not None:
-        manager.shutdown()
+    tasks = (
+        {job.file: display.Task(f"{job.file}: waiting", job.sc.duration) for job in order}
+        if show
+        else {}
+    )
+    try:
+        with ctx.Pool(processes, initializer=_worker_signals) as pool:
+            args = [(job, str(out), queue, backend, str(final_out)) for job in order]
+            pending = pool.imap_unordered(_worker, args, chunksize=1)
+            while len(phases) < len(jobs):
+                try:
+                    name, run_phases = pending.next(timeout=0.5)
+                except mp.TimeoutError:
+                    pass
+                else:
+                    phases[name] = run_phases
+                    if name in tasks:
+                        _show_events(queue, tasks)
+                        done = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
+                        tasks.pop(name).close(f"{name}: done ({done})")
+                if queue is not None:
+                    _show_events(queue, tasks)
+    finally:
+        for task in tasks.values():
+            task.close()
+        if manager is not None:
+            manager.shutdown()
     return phases
+
+
+def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
+    """Show what the workers reported: (file, "t", simulated time) or (file, kind, text)."""
+    while not queue.empty():
+        name, kind, value = queue.get()
+        task = tasks.get(name)
+        if task is None:
+            continue
+        if kind == "t":
+            if task.stage != "simulating":
+                task.stage = "simulating"
+                task.describe(f"{name}: simulating {task.total:g} s ...")
+            task.update(value, " s simulated")
+            continue
+        text = value if value.startswith(name) else f"{name}: {value}"
+        if kind == "start":
+            task.stage = kind
+            task.describe(f"{text} ...")
+        elif kind == "quick":
+            display.log.debug("%s", text)
+        elif task.mode == "plain":  # the end of a phase, a note: lines of the log
+            task.describe(text)
 
 
 def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
@@ -299,6 +342,32 @@ def continuous_metrics(
     }
 
 
+def _metrics_and_figures(
+    sc: Scenario,
+    jobs: list[Job],
+    results: dict[str, SimulationResult],
+    walls: dict[str, float],
+    out: Path,
+) -> tuple[dict[str, Any], list[Callable[[], Any]]]:
+    """``metrics.json`` of the runs and the figure jobs that draw them into ``out``."""
+    from eelume.study.figures import figure_jobs
+
+    sampled = {job.law: results[job.file] for job in jobs if job.study == "sampled"}
+    metrics = compute_metrics(
+        sc, sampled, {job.law: walls[job.file] for job in jobs if job.study == "sampled"}
+    )
+    setup = build_setup(sc)
+    n_thrusters = len(setup.plant.thruster_names)
+    figures = figure_jobs(sampled, sc, setup.ee_position_ref, n_thrusters, out)
+    cont = {job.law: results[job.file] for job in jobs if job.study == "continuous"}
+    if cont:
+        metrics["continuous"] = continuous_metrics(sc, jobs, results, walls)
+        figures += figure_jobs(
+            cont, sc, setup.ee_position_ref, n_thrusters, out, suffix="-continuous"
+        )
+    return metrics, figures
+
+
 def run_paper(
     sc: Scenario,
     out: Path,
@@ -318,7 +387,6 @@ def run_paper(
     figures ``fig3-continuous`` and ``fig4-continuous``, ``metrics["continuous"]`` and its
     column in the report. OutputError (before simulating) if ``out`` cannot be written (module
     docstring)."""
-    from eelume.study.figures import figure_jobs
     from eelume.study.report import render_report
 
     jobs = study_jobs(sc, continuous_study=continuous_study)
@@ -332,7 +400,7 @@ def run_paper(
         "continuous_study": any(job.study == "continuous" for job in jobs),
     }
     with RunDirectory(out, inputs=inputs) as run:
-        show = sys.stderr.isatty() if progress is None else progress
+        show = display.mode() != "off" if progress is None else progress
         n = processes or worker_count([job.cost for job in jobs], os.cpu_count() or 1)
         start = time.perf_counter()
         if n > 1:
@@ -345,23 +413,14 @@ def run_paper(
         walls = {name: phases["simulate"] for name, phases in runs.items()}
         timing = {"runs": time.perf_counter() - start}
         kill_point("results")
-        results = load_results([run.path(job.file) for job in jobs], n)
+        with display.phase(f"loading {len(jobs)} results"):
+            results = load_results([run.path(job.file) for job in jobs], n)
         timing["load"] = time.perf_counter() - start - sum(timing.values())
-        sampled = {job.law: results[job.file] for job in jobs if job.study == "sampled"}
-        metrics = compute_metrics(
-            sc, sampled, {job.law: walls[job.file] for job in jobs if job.study == "sampled"}
-        )
-        setup = build_setup(sc)
-        n_thrusters = len(setup.plant.thruster_names)
-        figures = figure_jobs(sampled, sc, setup.ee_position_ref, n_thrusters, run.staging)
-        cont = {job.law: results[job.file] for job in jobs if job.study == "continuous"}
-        if cont:
-            metrics["continuous"] = continuous_metrics(sc, jobs, results, walls)
-            figures += figure_jobs(
-                cont, sc, setup.ee_position_ref, n_thrusters, run.staging, suffix="-continuous"
-            )
+        with display.phase("computing the metrics"):
+            metrics, figures = _metrics_and_figures(sc, jobs, results, walls, run.staging)
         timing["metrics"] = time.perf_counter() - start - sum(timing.values())
-        _draw(figures, n)
+        with display.phase(f"drawing {len(figures)} figures"):
+            _draw(figures, n)
         timing["figures"] = time.perf_counter() - start - sum(timing.values())
         kill_point("figures")
         metrics["total_wall_time_s"] = time.perf_counter() - start
