@@ -5,9 +5,11 @@ Runs every law of the default scenario (1 ms RK4, sampled control) for ``--durat
 seconds, writes each result
 
 * the way format 1 did (``numpy.savez_compressed`` of the float64 arrays: the old writer),
-* with ``SimulationResult.save`` as ``precision="full"`` (float64, predictive coding),
-* as ``encoding="plain"`` (the default precision, float32 + deflate only),
-* with the default ``SimulationResult.save`` (float32 where it suffices + predictive coding),
+* as the NPZ of format 2 with ``precision="full"`` (float64, predictive coding: "full"),
+* as that NPZ with ``encoding="plain"`` (the default precision, float32 + deflate only),
+* as that NPZ with its defaults (float32 where it suffices + predictive coding: "npz"),
+* as what the studies write, ``SimulationResult.save("LAW.h5")`` (HDF5, the default precision,
+  shuffle + gzip: "default"),
 
 and prints bytes per simulated second and the size projected to the scenario's 60 s (a short
 run projects its start, the transient; the chattering of the sliding-mode law grows later, so
@@ -15,9 +17,9 @@ run the full 60 s for the real numbers). It also checks that the default file lo
 stored precision, and times saving and loading.
 
 ``python benchmarks/result_sizes.py --run-dir results/paper`` instead lists the result files of
-a finished ``eelume paper`` run -- the sampled study's ``LAW.npz`` and the continuous-time
-study's ``LAW-continuous.npz`` (logged every 1 ms with interval envelopes) -- with their sizes,
-rows and log periods, and the total against the target.
+a finished ``eelume paper`` run -- the sampled study's ``LAW.h5`` and the continuous-time
+study's ``LAW-continuous.h5`` (logged every 1 ms with interval envelopes; ``.npz`` of earlier
+runs too) -- with their sizes, rows and log periods, and the total against the target.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from eelume.study.setup import build_setup
 TARGET_MB = 40.0
 """Issue 16: the default study's three files together at most this size [MB] for 60 s."""
 
-VARIANTS = ("format-1", "full", "plain", "default")
+VARIANTS = ("format-1", "full", "plain", "npz", "default")
+SUFFIX = {"default": ".h5"}
 
 
 def _old_writer(result: SimulationResult, path: Path) -> Path:
@@ -57,7 +60,7 @@ def _write(result: SimulationResult, variant: str, path: Path) -> Path:
         return result.save(path, precision="full")
     if variant == "plain":
         return result.save(path, encoding="plain")
-    return result.save(path)
+    return result.save(path)  # "npz" or "default": as the suffix says
 
 
 def _check_round_trip(result: SimulationResult, path: Path) -> float:
@@ -78,7 +81,7 @@ def _check_round_trip(result: SimulationResult, path: Path) -> float:
 def run_dir_sizes(run: Path) -> dict[str, dict[str, float]]:
     """Bytes, rows and steps per row of every result file of an ``eelume paper`` run."""
     rows: dict[str, dict[str, float]] = {}
-    for path in sorted(run.glob("*.npz")):
+    for path in sorted([*run.glob("*.h5"), *run.glob("*.npz")]):
         result = SimulationResult.load(path)
         rows[path.name] = {
             "bytes": float(path.stat().st_size),
@@ -99,8 +102,8 @@ def _print_run_dir(run: Path, json_out: Path | None) -> None:
             f"{row['log_every']:>11.0f} st"
         )
     groups = {
-        "sampled": [r for n, r in rows.items() if not n.endswith("-continuous.npz")],
-        "continuous": [r for n, r in rows.items() if n.endswith("-continuous.npz")],
+        "sampled": [r for n, r in rows.items() if "-continuous." not in n],
+        "continuous": [r for n, r in rows.items() if "-continuous." in n],
     }
     totals = {k: sum(r["bytes"] for r in v) / 1e6 for k, v in groups.items()}
     for k, mb in totals.items():
@@ -134,10 +137,11 @@ def main() -> None:
             row: dict[str, float] = {"samples": float(len(result)), "simulate_s": wall}
             for variant in VARIANTS:
                 start = time.perf_counter()
-                path = _write(result, variant, Path(tmp) / f"{law}-{variant}.npz")
+                name = f"{law}-{variant}{SUFFIX.get(variant, '.npz')}"
+                path = _write(result, variant, Path(tmp) / name)
                 row[f"{variant}_save_s"] = time.perf_counter() - start
                 row[f"{variant}_bytes"] = float(path.stat().st_size)
-            row["default_load_s"] = _check_round_trip(result, Path(tmp) / f"{law}-default.npz")
+            row["default_load_s"] = _check_round_trip(result, Path(tmp) / f"{law}-default.h5")
             rows[law] = row
 
     print(

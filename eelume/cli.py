@@ -85,9 +85,9 @@ def _paper(args: argparse.Namespace) -> int:
             f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
-    cont = ", fig3/4-continuous, <law>-continuous.npz" if "continuous" in metrics else ""
+    cont = ", fig3/4-continuous, <law>-continuous.h5" if "continuous" in metrics else ""
     print(
-        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{cont}{html}, "
+        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.h5{cont}{html}, "
         "manifest.json"
     )
     return 0
@@ -444,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_paper)
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
-    r.add_argument("result", help="a result file (.npz) written by a simulation")
+    r.add_argument("result", help="a result file (.h5, or .npz) written by a simulation")
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")

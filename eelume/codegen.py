@@ -50,12 +50,14 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import logging
 import os
 import shutil
 import subprocess
 import tempfile
 import threading
+import time
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -156,21 +158,52 @@ _WHAT: dict[str, str] = {
     "Allocator": "the thrust allocator",
 }
 
-#: Seconds of compiler time per kB of generated C at -O1 (gcc 12, this 2-core machine shared
-#: with other jobs: the closed loop's 2.2 MB took 24 s), and how much longer -O2/-O3 take
-#: (the module doc's ~5x). Only the estimate the progress display shows.
-COMPILE_S_PER_KB = 0.011
+#: Seconds of compiler time per kB of generated C at -O1 before this cache has measured any
+#: (gcc 12 on an idle 2-core machine: the closed loop's 2.2 MB in ~12 s), and how much longer
+#: -O2/-O3 take (the module doc's ~5x). Only the estimate the progress display shows.
+COMPILE_S_PER_KB = 0.0055
 _OPT_FACTOR = {"-O0": 0.5, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
-
-
+#: Where the compiles of this cache are timed (``s_per_kB``, the last few, at -O1 terms):
+#: the estimate of the next compile follows the machine's speed and load.
+_RATES = "compile_rates.json"
 _ANNOUNCED: set[str] = set()
 
 
+def _opt_factor(flags: Sequence[str]) -> float:
+    return max((_OPT_FACTOR.get(f, 1.0) for f in flags if f.startswith("-O")), default=0.5)
+
+
 def compile_estimate(source_bytes: int, flags: Sequence[str]) -> float:
-    """Estimated compiler time [s] of ``source_bytes`` of generated C with ``flags``
-    (:data:`COMPILE_S_PER_KB`, scaled by the optimisation level)."""
-    factor = max((_OPT_FACTOR.get(f, 1.0) for f in flags if f.startswith("-O")), default=0.5)
-    return COMPILE_S_PER_KB * factor * source_bytes / 1e3
+    """Estimated compiler time [s] of ``source_bytes`` of generated C with ``flags``: the
+    median rate of the last compiles into :func:`cache_dir` (or :data:`COMPILE_S_PER_KB`),
+    scaled by the optimisation level."""
+    rate = COMPILE_S_PER_KB
+    try:
+        rates = json.loads((cache_dir() / _RATES).read_text())["s_per_kB"]
+        if rates:
+            rate = float(np.median(np.asarray(rates, dtype=float)))
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return rate * _opt_factor(flags) * source_bytes / 1e3
+
+
+def _record_rate(source_bytes: int, flags: Sequence[str], seconds: float) -> None:
+    """Keep the rate of a compile that took ``seconds`` for :func:`compile_estimate` (the
+    last 8, written atomically; a failure to write only costs the estimate)."""
+    if source_bytes < 50_000:  # small files: the compiler's start-up, not its rate
+        return
+    path = cache_dir() / _RATES
+    try:
+        rates = list(json.loads(path.read_text())["s_per_kB"])
+    except (OSError, ValueError, KeyError, TypeError):
+        rates = []
+    rates = [*rates, seconds / _opt_factor(flags) / (source_bytes / 1e3)][-8:]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps({"s_per_kB": rates}))
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -285,7 +318,10 @@ def cached_library(
                 estimate=compile_estimate(len(code), flags),
                 done=f"compiled {name} ({lib.name})",
             ):
+                started = time.perf_counter()
                 proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if proc.returncode == 0:
+                _record_rate(len(code), flags, time.perf_counter() - started)
             if proc.returncode != 0:
                 raise RuntimeError(
                     f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"

@@ -150,6 +150,7 @@ class Task:
         self.mode = shown or mode()
         self.start = time.perf_counter()
         self._last_line = self.start
+        self._first: tuple[float, float] | None = None
         self.stage = ""  # what the line shows now (its owner's business, e.g. "simulating")
         self._bar: Any = None
         self._id: Any = None
@@ -170,13 +171,16 @@ class Task:
             self._bar.update(self._id, completed=done)
             return
         now = time.perf_counter()
+        if self._first is None:  # the rate (so the ETA) counts from the first update
+            self._first = (now, done)
         if self.mode != "plain" or now - self._last_line < PLAIN_INTERVAL or not self.total:
             return
         self._last_line = now
         frac = min(1.0, done / self.total)
         elapsed = now - self.start
-        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
-        left = duration_text(eta) if frac > 0 else "unknown"
+        t0, done0 = self._first
+        rate = (done - done0) / (now - t0) if now > t0 and done > done0 else 0.0
+        left = duration_text((self.total - done) / rate) if rate > 0 else "unknown"
         log.info(
             "%s: %.4g/%.4g%s (%.0f %%), elapsed %s, ETA %s",
             self.label,
@@ -208,6 +212,16 @@ class Task:
         return elapsed
 
 
+_threads = threading.local()
+
+
+def _open_phases() -> list[Callable[[], None]]:
+    """The announcers of this thread's running phases, outermost first."""
+    if not hasattr(_threads, "phases"):
+        _threads.phases = []
+    return _threads.phases
+
+
 @contextmanager
 def phase(label: str, *, estimate: float | None = None, done: str | None = None) -> Iterator[None]:
     """Show ``label`` (e.g. "compiling the closed loop") while the block runs, with its elapsed
@@ -225,13 +239,19 @@ def phase(label: str, *, estimate: float | None = None, done: str | None = None)
     start = time.perf_counter()
     task = Task(f"{label}{guess}", shown="rich") if shown == "rich" else None
     announced = threading.Event()
+    outer = list(_open_phases())  # the enclosing phases of this thread, outermost first
 
     def announce() -> None:
-        announced.set()
-        if shown == "report":
-            reporter("start", f"{label}{guess}")
-        elif shown == "plain":
-            log.info("%s%s ...", label, guess)
+        with _lock:
+            if announced.is_set():
+                return
+            for enclosing in outer:  # an inner phase's line never comes before its parent's
+                enclosing()
+            announced.set()
+            if shown == "report":
+                reporter("start", f"{label}{guess}")
+            elif shown == "plain":
+                log.info("%s%s ...", label, guess)
 
     timer = None
     if estimate is not None:
@@ -240,9 +260,11 @@ def phase(label: str, *, estimate: float | None = None, done: str | None = None)
         timer = threading.Timer(QUIET_PHASE, announce)
         timer.daemon = True
         timer.start()
+    _open_phases().append(announce)
     try:
         yield
     finally:
+        _open_phases().remove(announce)
         if timer is not None:
             timer.cancel()
         elapsed = time.perf_counter() - start
@@ -307,7 +329,7 @@ class Progress:
             shown = "off"  # a worker: the parent shows the run's progress (its callback)
         self.enabled = shown != "off"
         self._last = -float("inf")
-        self._task = Task(f"{self.label} ({self.total:g} s simulated)", self.total, shown=shown)
+        self._task = Task(self.label, self.total, shown=shown)
         if shown == "plain":
             log.info("%s: %g s to simulate ...", self.label, self.total)
 

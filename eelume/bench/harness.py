@@ -610,7 +610,7 @@ def study_wall(
         "dt_s": sc.dt,
         "realtime_factor": sc.duration / wall,
         "phases_s": {k: v for k, v in phases.items() if k != "per_run"},
-        "per_law": {name.removesuffix(".npz"): ph for name, ph in phases["per_run"].items()},
+        "per_law": {Path(name).stem: ph for name, ph in phases["per_run"].items()},
         "warm_cache_s": warm,
     }
 

@@ -1,4 +1,6 @@
-"""Simulation results: the logged time series, saved to and loaded from compact NPZ files.
+"""Simulation results: the logged time series, saved to and loaded from HDF5 files that
+standard tools open (h5py, h5netcdf / xarray, HDFView, ``h5dump``), or the compact NPZ files of
+format 2 that earlier runs wrote.
 
 Arrays have one row per logged time t_k (k = 0..N): ``t`` (N+1,) [s], ``q`` (N+1, nq),
 ``v`` (N+1, nv), ``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u_cmd`` (N+1, n_u) the
@@ -34,7 +36,27 @@ float32 array holds ``x.astype(np.float32)``: round to nearest, a magnitude beyo
 becomes +-inf. Computed from a reloaded 60 s study, every metric of ``metrics.json`` stays
 within 1e-7 relative of the one computed from the float64 arrays (counts identical).
 
-Encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
+HDF5 (format ``eelume-result/3``, suffix ``.h5`` = :data:`RESULT_SUFFIX`, what the studies
+write): one dataset per array under its name (``t``, ``q``, ..., ``diag/NAME`` and
+``interval/KEY`` in groups ``diag`` and ``interval``), at the stored precision above (t, q, v
+float64, exact), compressed with HDF5's built-in shuffle (the byte-plane transform) and gzip
+filters in chunks of one column and up to :data:`CHUNK_ROWS` rows, so any HDF5 library reads it;
+each dataset carries ``units`` and ``long_name`` attributes (:data:`DESCRIPTIONS`) and, when it
+is stored at a narrower dtype than logged, ``logged_dtype``; ``t`` is an HDF5 dimension scale
+attached to the first axis of every array; the file's attributes hold ``format`` and the
+``metadata`` (JSON text). Reading a dataset needs nothing of this package::
+
+    import h5py
+    with h5py.File("results/paper/impedance.h5") as f:
+        t, q = f["t"][:], f["q"][:]          # float64, as simulated
+        f["u"].attrs["units"]                # "N | N m"
+
+Compactness: shuffle + gzip cannot predict a signal from its past samples, which the NPZ
+coding below does; a 60 s study at 1 ms is 34, 34 and 34 MB for impedance, sliding and
+sliding mode as HDF5, against 4.7, 4.9 and 17.8 MB as format-2 NPZ and 54, 54 and 48 MB
+uncompressed (``benchmarks/result_sizes.py``). ``save("x.npz")`` still writes the compact NPZ.
+
+NPZ encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
 :func:`numpy.savez_compressed` writes them (at zlib level :data:`DEFLATE_LEVEL`), one member per
 array under the array's name plus ``metadata`` (JSON text). Float arrays are coded losslessly before
 deflate ("predictive"), which is what makes a 60 s study at 1 ms, with its diagnostics, fit in 6.0,
@@ -51,9 +73,10 @@ chosen at save time (the smallest estimated code length) and recorded in the met
 ``encoding="plain"`` writes the arrays as they are (readable by ``numpy.load`` alone).
 
 Writing is atomic: the file is written under a temporary name in the target directory and
-renamed, so a half-written file never exists under the final name. Files of format
-``eelume-result/1`` (uncompressed or compressed float64 arrays, the earlier writer) load
-unchanged.
+renamed, so a half-written file never exists under the final name. :meth:`SimulationResult.load`
+reads every format (it tells HDF5 from NPZ by the file's first bytes): HDF5 of format 3, NPZ of
+format 2 and of ``eelume-result/1`` (uncompressed or compressed float64 arrays, the earliest
+writer).
 """
 
 from __future__ import annotations
@@ -61,6 +84,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import threading
 import uuid
 import zipfile
@@ -74,7 +98,15 @@ import numpy as np
 
 from eelume.errors import ParameterError, ResultFileError
 
-__all__ = ["PRECISION", "SimulationResult", "decode_array", "encode_array"]
+__all__ = [
+    "DESCRIPTIONS",
+    "PRECISION",
+    "RESULT_SUFFIX",
+    "SimulationResult",
+    "decode_array",
+    "describe",
+    "encode_array",
+]
 
 _ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
 _NPZ_READ_LOCK = threading.Lock()
@@ -365,23 +397,51 @@ class SimulationResult:
         return np.dtype(PRECISION.get(name, _DEFAULT_FLOAT))
 
     def save(
-        self, path: str | Path, *, precision: str = "compact", encoding: str = "predictive"
+        self,
+        path: str | Path,
+        *,
+        precision: str = "compact",
+        encoding: str | None = None,
     ) -> Path:
-        """Write the result as a compressed NPZ file, atomically; returns the path.
+        """Write the result atomically; returns the path. The format follows the suffix:
+
+        * ``.h5`` / ``.hdf5`` (:data:`RESULT_SUFFIX`, what the studies write): HDF5, one
+          labelled dataset per array (module doc, "HDF5"); ``encoding`` "shuffle-gzip"
+          (default) or "plain" (uncompressed);
+        * ``.npz``: the NPZ of format ``eelume-result/2``; ``encoding`` "predictive" (default:
+          the lossless coding of the module doc, several times smaller, read back by
+          :meth:`load` only) or "plain" (arrays as they are, for ``numpy.load``).
 
         ``precision``: "compact" (the module doc's table: state and time float64, the rest
-        float32) or "full" (every array at its logged dtype). ``encoding``: "predictive" (the
-        lossless coding of the module doc, several times smaller) or "plain" (arrays as they
-        are, for ``numpy.load``). The stored dtype, shape and coding of every array are
-        recorded in the metadata under ``"storage"``."""
+        float32) or "full" (every array at its logged dtype). ParameterError for another
+        suffix, precision or encoding, or reserved metadata keys."""
         if precision not in ("compact", "full"):
             raise ParameterError(f"precision must be 'compact' or 'full', got {precision!r}")
-        if encoding not in ("predictive", "plain"):
-            raise ParameterError(f"encoding must be 'predictive' or 'plain', got {encoding!r}")
         clash = [k for k in _RESERVED if k in self.metadata]
         if clash:
             raise ParameterError(f"metadata keys {clash} are reserved for the file format")
         path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in _ENCODINGS:
+            raise ParameterError(
+                f"result file {path}: suffix must be one of {', '.join(_ENCODINGS)} (HDF5 or "
+                f"NPZ), got {path.suffix!r}"
+            )
+        encoding = encoding or _ENCODINGS[suffix][0]
+        if encoding not in _ENCODINGS[suffix]:
+            choices = " or ".join(repr(e) for e in _ENCODINGS[suffix])
+            raise ParameterError(f"encoding of a {suffix} file must be {choices}, got {encoding!r}")
+        if suffix == ".npz":
+            return self._save_npz(path, precision, encoding)
+        stored = {}
+        for name, values in self.arrays().items():
+            with np.errstate(over="ignore"):  # beyond float32's range: +-inf, as astype
+                stored[name] = values.astype(self.stored_dtype(name, values, precision), copy=False)
+        logged = {name: values.dtype.name for name, values in self.arrays().items()}
+        return _atomic(path, lambda tmp: _write_hdf5(tmp, stored, logged, self.metadata, encoding))
+
+    def _save_npz(self, path: Path, precision: str, encoding: str) -> Path:
+        """:meth:`save` of a ``.npz`` file (format ``eelume-result/2``)."""
         members: dict[str, Any] = {}  # name -> the array written
         storage: list[dict[str, Any]] = []
         stored: dict[str, np.ndarray] = {}
@@ -404,17 +464,12 @@ class SimulationResult:
             storage.append(entry)
         meta = {**self.metadata, "format": _FORMAT, "storage": storage}
         members["metadata"] = np.array(json.dumps(meta))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-        try:
+
+        def write(tmp: Path) -> None:
             with tmp.open("xb") as fh:
                 _write_npz(fh, members)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return path
+
+        return _atomic(path, write)
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
@@ -424,6 +479,9 @@ class SimulationResult:
         path = Path(path)
         if not path.is_file():
             raise ResultFileError(f"simulation result file not found: {path}")
+        if _is_hdf5(path):
+            data, meta = _read_hdf5(path)
+            return cls._from_arrays(path, data, meta)
         try:
             # one archive read at a time: NumPy parses member headers with ast.literal_eval,
             # which CPython 3.11 does not run safely in concurrent threads (SystemError "AST
@@ -449,6 +507,14 @@ class SimulationResult:
                 f"{path}: metadata format must be {_FORMAT!r} (or the older "
                 f"{', '.join(map(repr, _OLD_FORMATS))}), got {fmt!r}"
             )
+        return cls._from_arrays(path, data, meta)
+
+    @classmethod
+    def _from_arrays(
+        cls, path: Path, data: dict[str, np.ndarray], meta: dict[str, Any]
+    ) -> SimulationResult:
+        """The result of the stored arrays ``data`` (by stored name) and the metadata, checked:
+        every array of a result present, rows as many as ``t``, ``t`` increasing."""
         odd = [k for k, a in data.items() if not isinstance(a, np.ndarray)]
         if odd:
             raise ResultFileError(f"{path}: member(s) {odd} are not arrays (.npy)")
@@ -575,3 +641,189 @@ def _decode_members(path: Path, data: dict[str, np.ndarray], storage: Any) -> di
             )
         out[name] = values
     return out
+
+
+# ----------------------------------------------------------------------------- HDF5
+#: The suffix of the result files the studies write (HDF5, format ``eelume-result/3``).
+RESULT_SUFFIX = ".h5"
+_FORMAT_HDF5 = "eelume-result/3"
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_ENCODINGS: dict[str, tuple[str, ...]] = {
+    ".h5": ("shuffle-gzip", "plain"),
+    ".hdf5": ("shuffle-gzip", "plain"),
+    ".npz": ("predictive", "plain"),
+}
+#: Rows per HDF5 chunk (one column per chunk): 512 kB of float64.
+CHUNK_ROWS = 65536
+
+_TASK = "task {i}'s coordinates (m for a position task, rad for an angle task, per row)"
+#: (pattern, units, description) of every array by its stored name; ``{i}`` is a level.
+DESCRIPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("t", "s", "time of the logged sample"),
+    (
+        "q",
+        "m | 1 | rad",
+        "configuration (Pinocchio q): base position [m] in the world frame, base orientation "
+        "as a unit quaternion (x, y, z, w) [1], joint angles [rad]",
+    ),
+    (
+        "v",
+        "m/s | rad/s",
+        "velocity (Pinocchio v): base linear [m/s] and angular [rad/s] velocity in the base "
+        "frame (LOCAL), joint rates [rad/s]",
+    ),
+    ("tau_cmd", "N | N m", "commanded generalized force tau (17): base force, moment, joints"),
+    ("tau_applied", "N | N m", "generalized force B(q) u the actuators applied"),
+    ("u_cmd", "N | N m", "allocated actuator commands before saturation: thrusts, joints"),
+    ("u", "N | N m", "actuator commands after saturation: thrusts [N], joint torques [N m]"),
+    ("saturated", "1", "whether each actuator saturated at the sample"),
+    ("diag/t", "s", "time of the controller's diagnostics"),
+    ("diag/x_d_{i}", _TASK, "desired value x_d of task {i}"),
+    ("diag/x_tilde_{i}", _TASK, "task error x~_{i} of task {i} (10)"),
+    ("diag/x_tilde_dot_{i}", f"{_TASK} per s", "rate of the task error x~_{i} of task {i}"),
+    ("diag/s_{i}", f"{_TASK} per s", "sliding variable s_{i} of task {i} (29)"),
+    ("diag/F_{i}", "N | N m", "task-space force F_{i} of task {i}'s law"),
+    ("diag/gamma_d_{i}", "N | N m", "robustifying term gamma_d of task {i} (23)-(24)"),
+    ("diag/V_{i}", "J", "Lyapunov function V_{i} of task {i} (41)"),
+    ("diag/V", "J", "Lyapunov functions V_i of every task (41)"),
+    ("diag/sigma_min_{i}", "1", "smallest singular value of task {i}'s projected Jacobian"),
+    ("diag/sigma_min", "1", "smallest singular values of every level"),
+    ("diag/cond_Jbar", "1", "condition numbers of the projected Jacobians"),
+    ("diag/tau_level_{i}", "N | N m", "generalized force of level {i}, Jbar_{i}^T F_{i} (19)"),
+    ("diag/tau_g", "N | N m", "restoring-force compensation g(q): tau = tau_g + sum of levels"),
+    ("diag/tau", "N | N m", "the controller's generalized force tau (17)"),
+    ("diag/f_ext_hat_{i}", "N | N m", "estimated external force on task {i} (Remark 4)"),
+    ("interval/min/{name}", "", "smallest value of {name} over the row's steps"),
+    ("interval/max/{name}", "", "largest value of {name} over the row's steps"),
+    ("interval/steps", "1", "simulation steps in the row's interval"),
+    ("interval/saturated_steps", "1", "steps of the interval with a saturated actuator"),
+)
+
+
+def describe(name: str) -> tuple[str, str]:
+    """(units, description) of the array stored as ``name`` (:data:`DESCRIPTIONS`;
+    ("", "") for a diagnostic the table does not know)."""
+    for pattern, units, text in DESCRIPTIONS:
+        regex = re.escape(pattern).replace(r"\{i\}", r"(?P<i>\d+)")
+        regex = regex.replace(r"\{name\}", r"(?P<name>.+)")
+        m = re.fullmatch(regex, name)
+        if m is None:
+            continue
+        if "name" in m.groupdict():  # an interval extreme: the units of the array it bounds
+            inner = m["name"]
+            return describe(inner)[0] or "", text.format(name=inner)
+        if "i" in m.groupdict():
+            return units.format(i=m["i"]), text.format(i=m["i"])
+        return units, text
+    return "", ""
+
+
+def _atomic(path: Path, write: Any) -> Path:
+    """``write(tmp)`` a temporary file beside ``path``, flush it to disk, rename it to
+    ``path``: a half-written file never exists under the final name."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        write(tmp)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _is_hdf5(path: Path) -> bool:
+    with path.open("rb") as fh:
+        return fh.read(len(_HDF5_MAGIC)) == _HDF5_MAGIC
+
+
+def _write_hdf5(
+    path: Path,
+    arrays: dict[str, np.ndarray],
+    logged: dict[str, str],
+    metadata: dict[str, Any],
+    encoding: str,
+) -> None:
+    """The HDF5 file of format ``eelume-result/3`` (module doc, "HDF5")."""
+    import h5py
+
+    with h5py.File(path, "w-", track_order=True) as f:
+        f.attrs["format"] = _FORMAT_HDF5
+        f.attrs["metadata"] = json.dumps(metadata)
+        f.attrs["title"] = "eelume-tpic simulation result"
+        time_axis = None
+        for name, values in arrays.items():
+            options: dict[str, Any] = {}
+            if encoding == "shuffle-gzip" and values.size:
+                rows = max(1, min(len(values), CHUNK_ROWS))
+                options = {
+                    "chunks": (rows, *(1,) * (values.ndim - 1)),
+                    "shuffle": True,
+                    "compression": "gzip",
+                    "compression_opts": DEFLATE_LEVEL,
+                }
+            ds = f.create_dataset(name, data=values, **options)
+            units, text = describe(name)
+            ds.attrs["units"] = units
+            ds.attrs["long_name"] = text
+            if logged.get(name, values.dtype.name) != values.dtype.name:
+                ds.attrs["logged_dtype"] = logged[name]
+            if name == "t":
+                ds.make_scale("t")
+                time_axis = ds
+        if time_axis is not None:
+            for name in arrays:
+                ds = f[name]
+                if name != "t" and ds.ndim and ds.shape[0] == time_axis.shape[0]:
+                    ds.dims[0].attach_scale(time_axis)
+
+
+def _read_hdf5(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays (by stored name) and the metadata of a format-3 HDF5 file; ResultFileError
+    if it is not one (a dataset of Python objects or strings, one claiming more bytes than its
+    compressed storage can give, a corrupt file)."""
+    import h5py
+
+    where = f"{path}: not a readable result file (HDF5)"
+    data: dict[str, np.ndarray] = {}
+    try:
+        with h5py.File(path, "r") as f:
+            fmt = f.attrs.get("format")
+            fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+            if fmt != _FORMAT_HDF5:
+                raise ResultFileError(
+                    f"{path}: HDF5 attribute format must be {_FORMAT_HDF5!r}, got {fmt!r}"
+                )
+            try:
+                meta = json.loads(f.attrs["metadata"])
+            except (KeyError, TypeError, json.JSONDecodeError) as exc:
+                raise ResultFileError(f"{path}: missing or corrupt metadata: {exc}") from exc
+            if not isinstance(meta, dict):
+                raise ResultFileError(f"{path}: metadata must be a JSON object")
+            datasets: list[tuple[str, Any]] = []
+            f.visititems(
+                lambda name, obj: (
+                    datasets.append((name, obj)) if isinstance(obj, h5py.Dataset) else None
+                )
+            )
+            for name, ds in datasets:
+                if ds.dtype.kind not in "biuf":
+                    raise ResultFileError(
+                        f"{where}: dataset {name!r} is of type {ds.dtype}, not numbers"
+                    )
+                nbytes = math.prod(ds.shape) * ds.dtype.itemsize
+                if nbytes > _MAX_RATIO * ds.id.get_storage_size() + 4096:
+                    raise ResultFileError(
+                        f"{where}: dataset {name!r} claims shape {ds.shape} of {ds.dtype} "
+                        f"({nbytes} bytes) from {ds.id.get_storage_size()} stored bytes"
+                    )
+                data[name] = ds[()]
+    except ResultFileError:
+        raise
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        raise ResultFileError(f"{where}: {exc}") from exc
+    return data, meta

@@ -24,7 +24,7 @@ import numpy as np
 from eelume import progress as display
 from eelume.errors import DivergenceError, ScenarioError
 from eelume.progress import duration_text
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.continuous import continuous_scenario, law_rates, start_inertias
 from eelume.study.metrics import law_metrics, sliding_mode_stiffness
 from eelume.study.rundir import RunDirectory, kill_point
@@ -44,7 +44,7 @@ __all__ = [
 
 def diverged_path(out: Path, law: str) -> Path:
     """Where the partial result of a diverged law is kept: beside the run directory ``out``."""
-    return out.parent / f"{out.name}-{law}-diverged.npz"
+    return out.parent / f"{out.name}-{law}-diverged{RESULT_SUFFIX}"
 
 
 def _run_one(setup: Any, law: str, backend: str, final_out: Path, **options: Any) -> Any:
@@ -78,16 +78,22 @@ class Job:
 
 def study_jobs(sc: Scenario, *, continuous_study: bool = True) -> list[Job]:
     """The simulations of ``eelume paper`` for ``sc``: every law as written ("sampled", files
-    ``LAW.npz``) and, if ``sc`` has a ``[continuous_study]`` (and is not itself continuous),
-    every law in continuous time (:mod:`eelume.study.continuous`, ``LAW-continuous.npz``)."""
-    jobs = [Job("sampled", law, sc, f"{law}.npz") for law in sc.laws]
+    ``LAW.h5``, :data:`~eelume.sim.result.RESULT_SUFFIX`) and, if ``sc`` has a
+    ``[continuous_study]`` (and is not itself continuous), every law in continuous time
+    (:mod:`eelume.study.continuous`, ``LAW-continuous.h5``)."""
+    jobs = [Job("sampled", law, sc, f"{law}{RESULT_SUFFIX}") for law in sc.laws]
     if continuous_study and sc.continuous_study is not None and not sc.continuous:
         setup = build_setup(sc)
         inertias = start_inertias(setup)
         for law in sc.laws:
             rate = max(law_rates(setup, law, inertias))
             jobs.append(
-                Job("continuous", law, continuous_scenario(sc, rate), f"{law}-continuous.npz")
+                Job(
+                    "continuous",
+                    law,
+                    continuous_scenario(sc, rate),
+                    f"{law}-continuous{RESULT_SUFFIX}",
+                )
             )
     return jobs
 
@@ -224,6 +230,7 @@ def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
         if kind == "t":
             if task.stage != "simulating":
                 task.stage = "simulating"
+                task.label = f"{name}: simulating"
                 task.describe(f"{name}: simulating {task.total:g} s ...")
             task.update(value, " s simulated")
             continue
@@ -238,8 +245,10 @@ def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
 
 
 def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
-    """The result files ``paths`` by file name, read in up to ``threads`` threads (inflating
-    and decoding run in zlib and NumPy without the GIL: a 60 s log at 0.1 ms takes ~2 s)."""
+    """The result files ``paths`` (HDF5, or the NPZ files of earlier runs) by file name, read in
+    up to ``threads`` threads: an NPZ file inflates and decodes in zlib and NumPy without the
+    GIL (a 60 s log at 0.1 ms takes ~2 s); h5py runs one HDF5 call at a time, so HDF5 files
+    read one after the other (~0.5 s for a 60 s log at 1 ms)."""
     if threads < 2 or len(paths) < 2:
         return {p.name: SimulationResult.load(p) for p in paths}
     with ThreadPoolExecutor(min(threads, len(paths))) as pool:
@@ -383,7 +392,7 @@ def run_paper(
     ``backend``: "compiled" (default) or "numpy" (the readable implementations) for the
     controller, the plant and the allocation (:mod:`eelume.study.runner`). ``meshcat``: also a
     self-contained HTML replay per law. ``continuous_study``: also run the scenario's
-    ``[continuous_study]`` (if it has one; :func:`study_jobs`): results ``LAW-continuous.npz``,
+    ``[continuous_study]`` (if it has one; :func:`study_jobs`): results ``LAW-continuous.h5``,
     figures ``fig3-continuous`` and ``fig4-continuous``, ``metrics["continuous"]`` and its
     column in the report. OutputError (before simulating) if ``out`` cannot be written (module
     docstring)."""
@@ -434,7 +443,7 @@ def run_paper(
             from eelume.viz.viewer import replay
 
             for job in jobs:
-                html = job.file.removesuffix(".npz") + ".html"
+                html = job.file.removesuffix(RESULT_SUFFIX) + ".html"
                 replay(run.path(job.file), html=run.path(html))
         run.commit()
     return metrics

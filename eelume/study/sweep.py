@@ -49,7 +49,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from eelume.errors import DivergenceError, OutputError, ScenarioError, ServerError
+from eelume import progress as display
+from eelume.errors import (
+    DivergenceError,
+    OutputError,
+    ParameterError,
+    ScenarioError,
+    ServerError,
+)
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law, simulator
 from eelume.study.scenario import TASKS
@@ -179,9 +186,13 @@ def _write_row(spec: SweepSpec, out: Path, row: dict[str, Any]) -> None:
     )
 
 
-def read_results(out: str | Path) -> Any:
-    """The results table of a sweep directory (every finished row, sorted by sample and law)
-    as a ``pyarrow.Table``; complete or not."""
+def read_results(out: str | Path, *, as_: str = "arrow") -> Any:
+    """The results table of a sweep directory (every finished row, sorted by sample and law),
+    complete or not: ``as_="arrow"`` a ``pyarrow.Table``, ``as_="pandas"`` a
+    ``pandas.DataFrame`` (one column per parameter and metric, ``sample`` and ``law`` as
+    columns; needs pandas). ParameterError for another ``as_`` or pandas missing."""
+    if as_ not in ("arrow", "pandas"):
+        raise ParameterError(f"read_results: as_ must be 'arrow' or 'pandas', got {as_!r}")
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -199,7 +210,16 @@ def read_results(out: str | Path) -> Any:
         table = pa.concat_tables(tables)
     except pa.ArrowException as exc:
         raise OutputError(f"{out}/{PARTS}: parts of different sweeps ({exc})") from exc
-    return table.sort_by([("sample", "ascending"), ("law", "ascending")])
+    table = table.sort_by([("sample", "ascending"), ("law", "ascending")])
+    if as_ == "arrow":
+        return table
+    try:
+        import pandas  # noqa: F401  (to_pandas needs it)
+    except ImportError as exc:
+        raise ParameterError(
+            "read_results(..., as_='pandas') needs pandas (pip install pandas)"
+        ) from exc
+    return table.to_pandas()
 
 
 def _check_part(spec: SweepSpec, path: Path, index: int, law: str) -> bool:
@@ -304,30 +324,57 @@ class SweepSummary:
 
 
 class _Bar:
-    """One line of progress on stderr ("[####  ] 12/36 ..."), a line per row when not a tty."""
+    """The sweep's progress from its first second: runs done / running on a worker / queued
+    (:mod:`eelume.progress`: a live bar on a terminal; otherwise a line per finished row and a
+    status line every :data:`~eelume.progress.PLAIN_INTERVAL` seconds)."""
 
     def __init__(self, total: int, done: int, enabled: bool) -> None:
-        self.total, self.done, self.enabled = total, done, enabled
-        self.tty = sys.stderr.isatty()
+        self.total, self.done, self.before = total, done, done
+        self.enabled = enabled and display.mode() != "off"
+        self.submitted = self.running = 0
+        self.task = display.Task("eelume sweep", total) if self.enabled else None
+        self._said = time.perf_counter()
+        self._text = ""
 
-    def update(self, row: dict[str, Any]) -> None:
-        self.done += 1
-        if not self.enabled:
-            return
-        width = 30
-        fill = round(width * self.done / max(self.total, 1))
-        what = f"sample {row['sample']} {row['law']}: {row['status']} ({row['wall_time_s']:.1f} s)"
-        line = f"[{'#' * fill}{' ' * (width - fill)}] {self.done}/{self.total} {what}"
-        print(
-            ("\r" + line.ljust(100)) if self.tty else line,
-            end="" if self.tty else "\n",
-            file=sys.stderr,
-            flush=True,
+    def counts(self) -> str:
+        queued = max(self.submitted - self.running - (self.done - self.before), 0)
+        return (
+            f"{self.done}/{self.total} done, {self.running} running, {queued} queued "
+            f"({self.submitted} submitted)"
         )
 
+    def status(self, submitted: int, running: int) -> None:
+        """The runs submitted so far and those running on a worker now."""
+        self.submitted, self.running = submitted, running
+        if self.task is None:
+            return
+        text = f"eelume sweep: {self.counts()}"
+        if self.task.mode == "rich":
+            if text != self._text:
+                self.task.describe(text)
+                self._text = text
+            self.task.update(self.done)
+        elif time.perf_counter() - self._said >= display.PLAIN_INTERVAL or not self._text:
+            self._said = time.perf_counter()
+            self._text = text
+            elapsed = display.duration_text(self._said - self.task.start)
+            display.log.info("%s, elapsed %s", text, elapsed)
+
+    def update(self, row: dict[str, Any]) -> None:
+        """One row finished."""
+        self.done += 1
+        if self.task is None:
+            return
+        what = f"sample {row['sample']} {row['law']}: {row['status']} ({row['wall_time_s']:.1f} s)"
+        if self.task.mode == "rich":
+            self.task.update(self.done)
+            self.task.describe(f"eelume sweep: {self.counts()}; last: {what}")
+        else:
+            display.log.info("%d/%d %s", self.done, self.total, what)
+
     def close(self) -> None:
-        if self.enabled and self.tty:
-            print(file=sys.stderr)
+        if self.task is not None:
+            self.task.close(f"eelume sweep: {self.counts()}")
 
 
 def run_sweep(
@@ -455,6 +502,20 @@ def _finish(
     return summary
 
 
+#: Seconds between two looks at the cluster while no row finishes (the progress counts).
+STATUS_PERIOD = 1.0
+
+
+def _running(client: Any, keys: set[str]) -> int:
+    """How many of the tasks ``keys`` a worker is processing now (0 if the scheduler does not
+    say: the counts are for the display only)."""
+    try:
+        processing = client.processing()
+    except Exception:  # a scheduler going away mid-sweep: the next row says what happened
+        return 0
+    return sum(1 for tasks in processing.values() for key in tasks if key in keys)
+
+
 def _compute(
     spec: SweepSpec,
     out: Path,
@@ -505,15 +566,24 @@ def _compute(
             ): (i, law)
             for i, law in todo
         }
-        for future in as_completed(futures):
-            try:
-                row = future.result()
-            except Exception as exc:  # the task itself was lost, e.g. it crashed its workers
-                i, law = futures[future]  # more often than Dask's allowed-failures: a row too
-                row = _row(spec, i, law, f"{type(exc).__name__}: {exc}")
-            _write_row(spec, out, row)
-            bar.update(row)
-            future.release()
+        keys = {future.key for future in futures}
+        finished = as_completed(futures)
+        while not finished.is_empty():
+            # the counts every second, the rows as they come (not blocking on the first)
+            bar.status(len(futures), _running(client, keys))
+            ready = finished.next_batch(block=False)
+            if not ready:
+                time.sleep(STATUS_PERIOD)
+            for future in ready:
+                try:
+                    row = future.result()
+                except Exception as exc:  # the task itself was lost, e.g. it crashed its
+                    i, law = futures[future]  # workers more often than Dask allows: a row too
+                    row = _row(spec, i, law, f"{type(exc).__name__}: {exc}")
+                _write_row(spec, out, row)
+                keys.discard(future.key)
+                bar.update(row)
+                future.release()
     finally:
         bar.close()
         if cluster is not None:
