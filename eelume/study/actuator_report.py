@@ -29,7 +29,7 @@ import numpy as np
 
 from eelume.errors import ParameterError
 from eelume.sim.result import SimulationResult
-from eelume.study.figures import LAW_LABELS, envelope
+from eelume.study.figures import LAW_LABELS, envelope, legend_beside, task_title
 from eelume.study.rundir import RunDirectory
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import StudySetup, build_setup
@@ -230,7 +230,8 @@ def write_report(
                 for law in ("impedance", "sliding", "sliding_mode")
                 if any(law in results[x] for x in present)
             ]
-            fig, axes = plt.subplots(1, len(laws), figsize=(4.2 * len(laws), 3.4), sharey=True)
+            size = (4.2 * len(laws) + 1.5, 3.4)
+            fig, axes = plt.subplots(1, len(laws), figsize=size, sharey=True, layout="constrained")
             axes = np.atleast_1d(axes)
             for ax, law in zip(axes, laws, strict=True):
                 for label in present:
@@ -244,10 +245,10 @@ def write_report(
                 ax.set_title(LAW_LABELS.get(law, law))
                 ax.set_xlabel("t [s]")
                 ax.grid(alpha=0.3)
-            unit = "m" if task == 1 else "rad"
-            axes[0].set_ylabel(f"task {task} error ||x~{task}|| [{unit}]")
-            axes[-1].legend(fontsize=8)
-            fig.tight_layout()
+            title, unit = task_title(TASKS[task - 1])
+            axes[0].set_ylabel(f"$\\|\\tilde x_{task}\\|$ [{unit}]")
+            fig.suptitle(f"Task {task}: {title} error", fontsize=10)
+            legend_beside(axes[-1], fontsize=8)
             for ext in ("png", "svg"):
                 fig.savefig(run.path(f"{stem}.{ext}"), dpi=110)
             plt.close(fig)

@@ -365,7 +365,9 @@ def _figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    from eelume.study.figures import legend_beside
+
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
     for v, r in results.items():
         W = r.diagnostics["contact_dock"]
         (line,) = ax[0].plot(r.t, np.linalg.norm(W[:, :3], axis=1), label=v, lw=0.8)
@@ -380,8 +382,8 @@ def _figure(
     for a in ax:
         for t0, _ in spec.phases(sc).values():
             a.axvline(t0, color="0.8", lw=0.5)
-        a.legend(fontsize=7)
-    ax[0].set_title("docking wrench (dotted: the predicted quasi-static force of each phase)")
+    legend_beside(ax[0])
+    ax[0].set_title("Docking wrench (dotted: the predicted quasi-static force of each phase)")
     names = []
     for ext in ("png", "svg"):
         fig.savefig(out / f"dock_wrench.{ext}", dpi=120)

@@ -4,13 +4,21 @@
 * fig3: absolute errors ||x~_i|| of the three tasks, one panel per task, laws overlaid, log scale;
 * fig4: applied thruster forces [N] and joint torques [N m] per law, limits dashed.
 
+Legends sit outside the panels (below them, or beside the figure), so they never hide a curve;
+tick labels are thinned so that they never overlap (``tests/test_figure_layout.py`` checks
+both with matplotlib's renderer extents on the figures of a short study). A task's panel is
+titled by its kind (:func:`task_title`): "Position of frame grasping_point [m]", not its
+identifier.
+
 Each is written as PNG and SVG. Every time series is drawn through :func:`envelope`: a signal
 longer than :data:`BINS` samples is drawn as the min and the max sample of each bin (in the order
 they occur), so an oscillation faster than the drawn resolution shows as the band it covers
 (a period-2 limit cycle +-A every sample is a solid band from -A to +A, not a constant); a
 shorter signal is drawn sample by sample. The actuator signals of a decimated log (a row every
 m steps) are drawn with the min and max of each row's interval (``result.low`` / ``high``), so
-an oscillation between the logged rows shows too.
+an oscillation between the logged rows shows too. fig4 draws each actuator as that band, light
+(:func:`bands`), with the mean of each bin on top as a line: a chattering thruster (the sliding
+mode law) is a light band around its readable mean instead of a solid block hiding the others.
 """
 
 from __future__ import annotations
@@ -35,11 +43,15 @@ from eelume.study.scenario import Scenario
 __all__ = [
     "BINS",
     "LAW_LABELS",
+    "bands",
     "draw_fig2",
     "draw_fig3",
     "draw_fig4",
     "envelope",
     "figure_jobs",
+    "legend_below",
+    "legend_beside",
+    "task_title",
     "write_figures",
 ]
 
@@ -54,6 +66,54 @@ TASK_TITLES = {
     "ee_orientation": ("End-effector orientation", "rad"),
     "joints": ("Joint angles", "rad"),
 }
+#: Title and unit of a task by its kind (a stack scenario's ``type``, eelume.study.general).
+KIND_TITLES = {
+    "frame_position": ("Position of {frame}", "m"),
+    "frame_orientation": ("Orientation of {frame}", "rad"),
+    "joints": ("Joint angles", "rad"),
+    "com": ("Centre of mass", "m"),
+    "base_position": ("Vehicle position", "m"),
+    "base_orientation": ("Vehicle attitude", "rad"),
+}
+
+
+def task_title(name: str, kind: str | None = None, frame: str | None = None) -> tuple[str, str]:
+    """(title, unit) of the task ``name``: the paper study's tasks by name
+    (:data:`TASK_TITLES`), a stack scenario's by its ``kind`` and ``frame``
+    (:data:`KIND_TITLES`); otherwise the name in words, with the unit its words say (an
+    orientation, attitude, angle, posture or joint task in rad, else m)."""
+    if kind in KIND_TITLES:
+        title, unit = KIND_TITLES[kind]
+        words = name.replace("_", " ")
+        where = f"frame {frame}" if frame else words
+        return f"{title.format(frame=where)} ({words})", unit
+    if name in TASK_TITLES:
+        return TASK_TITLES[name]
+    words = name.replace("_", " ")
+    angular = any(w in words for w in ("orientation", "attitude", "angle", "posture", "joint"))
+    return words[:1].upper() + words[1:], "rad" if angular else "m"
+
+
+def legend_beside(ax: Axes, fontsize: float = 7, **kw: Any) -> Any:
+    """The legend of ``ax`` to the right of the panel, top-aligned: outside the data (the
+    figure needs the constrained layout, which makes room for it)."""
+    return ax.legend(
+        loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=fontsize, frameon=False, **kw
+    )
+
+
+def legend_below(ax: Axes, ncol: int, fontsize: float = 7, **kw: Any) -> Any:
+    """The legend of ``ax`` below the panel (its tick labels and x label), centred, in
+    ``ncol`` columns: outside the data, so it hides nothing; the figure's constrained layout
+    makes room for it."""
+    return ax.legend(
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.22),
+        ncol=ncol,
+        fontsize=fontsize,
+        frameon=False,
+        **kw,
+    )
 
 
 BINS = 3000
@@ -116,6 +176,30 @@ def envelope(
     return t[idx.ravel()], vals.ravel()
 
 
+def bands(
+    t: np.ndarray,
+    y: np.ndarray,
+    bins: int = BINS,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per bin of :func:`envelope`'s binning (k = ceil(N / ``bins``) consecutive samples; one
+    sample per bin when N <= ``bins``): its first time stamp, its smallest and largest value
+    (of ``low`` / ``high`` when given, the interval extremes of a decimated log) and the mean
+    of its samples y. Returns (t_b, lo, hi, mean), each (number of bins,)."""
+    t, y = np.asarray(t), np.asarray(y)
+    if y.ndim != 1 or t.shape != y.shape:
+        raise ValueError(f"bands needs t and y of one shape (N,), got {t.shape}, {y.shape}")
+    lo = y if low is None else np.asarray(low)
+    hi = y if high is None else np.asarray(high)
+    n = len(y)
+    k = max(1, -(-n // bins))
+    starts = np.arange(0, n, k)
+    counts = np.diff(np.append(starts, n))
+    mean = np.add.reduceat(y.astype(float), starts) / counts
+    return t[starts], np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts), mean
+
+
 def _plot(
     ax: Axes,
     t: np.ndarray,
@@ -153,7 +237,7 @@ def draw_fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarra
     displacement from ``ee_position_ref`` (3,) [m], orientation [rad], joints [deg]."""
     t = result.t
     level = {name: i + 1 for i, name in enumerate(sc.task_order)}
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), layout="constrained")
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), layout="constrained")
     disp = result.diagnostics[f"x_d_{level['ee_position']}"] - ee_position_ref
     for k, axis in enumerate("xyz"):
         _plot(axes[0], t, disp[:, k], label=f"${axis}_d - {axis}_{{ref}}$")
@@ -168,9 +252,9 @@ def draw_fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarra
     for k in range(joints.shape[1]):
         _plot(axes[2], t, joints[:, k], label=f"joint {k + 1}")
     axes[2].set(title="Joint angles", xlabel="t [s]", ylabel="deg")
-    for ax in axes:
+    for ax, ncol in zip(axes, (3, 3, 4), strict=True):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=2, loc="upper right")
+        legend_below(ax, ncol)
     fig.suptitle("Fig. 2: desired task trajectories")
     return fig
 
@@ -182,11 +266,23 @@ def fig2(
     return _save(draw_fig2(result, sc, ee_position_ref), out, "fig2")
 
 
-def draw_fig3(results: dict[str, SimulationResult], sc: Scenario, note: str = "") -> Figure:
-    """Absolute task errors [m | rad], laws overlaid, log scale; the motion start is marked;
-    ``note`` is added to the title."""
+def draw_fig3(
+    results: dict[str, SimulationResult],
+    sc: Scenario,
+    note: str = "",
+    kinds: dict[str, tuple[str, str | None]] | None = None,
+) -> Figure:
+    """Absolute task errors, laws overlaid, log scale, one panel per task titled with its
+    unit (:func:`task_title`; ``kinds``: task name -> (kind, frame) of a stack scenario); the
+    motion start is marked; ``note`` is added to the title."""
+    n_tasks = len(sc.task_order)
     fig, axes = plt.subplots(
-        len(sc.task_order), 1, figsize=(9, 8), sharex=True, squeeze=False, layout="constrained"
+        n_tasks,
+        1,
+        figsize=(9, 1.2 + 2.3 * n_tasks),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
     )
     axes = axes[:, 0]
     for law, result in results.items():
@@ -201,34 +297,40 @@ def draw_fig3(results: dict[str, SimulationResult], sc: Scenario, note: str = ""
                 lw=1,
             )
             ax.set_yscale("log")
-    for ax, name in zip(axes, sc.task_order, strict=True):
-        title, unit = TASK_TITLES.get(name, (name, "m | rad"))
+    for level, (ax, name) in enumerate(zip(axes, sc.task_order, strict=True), start=1):
+        title, unit = task_title(name, *(kinds or {}).get(name, (None, None)))
         ax.axvline(sc.motion_start, color="k", ls=":", lw=0.8)
-        ax.set(title=title, ylabel=f"$\\|\\tilde x\\|$ [{unit}]")
+        ax.set(title=f"Task {level}: {title}", ylabel=f"$\\|\\tilde x_{level}\\|$ [{unit}]")
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t [s]  (dotted: start of the motion)")
+    legend_below(axes[-1], len(results), fontsize=8)
     fig.suptitle(f"Fig. 3: absolute errors of the tasks{note}")
     return fig
 
 
 def fig3(
-    results: dict[str, SimulationResult], sc: Scenario, out: Path, suffix: str = "", note: str = ""
+    results: dict[str, SimulationResult],
+    sc: Scenario,
+    out: Path,
+    suffix: str = "",
+    note: str = "",
+    kinds: dict[str, tuple[str, str | None]] | None = None,
 ) -> list[Path]:
     """Write :func:`draw_fig3` as ``out``/fig3``suffix``.png and .svg; returns the paths."""
-    return _save(draw_fig3(results, sc, note), out, f"fig3{suffix}")
+    return _save(draw_fig3(results, sc, note, kinds), out, f"fig3{suffix}")
 
 
 def draw_fig4(
     results: dict[str, SimulationResult], sc: Scenario, n_thrusters: int, note: str = ""
 ) -> Figure:
     """Applied thruster forces [N] (the first ``n_thrusters`` columns of u) and joint torques
-    [N m] per law, with the actuator limits dashed; ``note`` is added to the title."""
+    [N m] per law, with the actuator limits dashed; ``note`` is added to the title. Each
+    actuator is its band of :func:`bands` (light) and its bin means (a line)."""
     laws = list(results)
     fig, axes = plt.subplots(
         len(laws),
         2,
-        figsize=(12, 2.8 * len(laws)),
+        figsize=(12, 1.2 + 2.8 * len(laws)),
         sharex=True,
         squeeze=False,
         layout="constrained",
@@ -237,11 +339,13 @@ def draw_fig4(
         r = results[law]
         ax_t, ax_j = axes[row]
         u = r.u
-        for k in range(n_thrusters):
-            _plot(ax_t, r.t, u[:, k], *_band(r, "u", k), lw=0.8, label=f"T{k + 1}")
-        for j in range(n_thrusters, u.shape[1]):
-            label = f"joint {j - n_thrusters + 1}"
-            _plot(ax_j, r.t, u[:, j], *_band(r, "u", j), lw=0.8, label=label)
+        for k in range(u.shape[1]):
+            ax = ax_t if k < n_thrusters else ax_j
+            label = f"T{k + 1}" if k < n_thrusters else f"joint {k - n_thrusters + 1}"
+            color = f"C{k if k < n_thrusters else k - n_thrusters}"
+            t_b, lo, hi, mean = bands(r.t, u[:, k], BINS, *_band(r, "u", k))
+            ax.fill_between(t_b, lo, hi, color=color, alpha=0.18, lw=0, step="post")
+            ax.plot(t_b, mean, color=color, lw=0.9, label=label)
         for ax, limit, unit in ((ax_t, sc.thrust_limit, "N"), (ax_j, sc.joint_torque_limit, "N m")):
             ax.axhline(limit, color="k", ls="--", lw=0.8)
             ax.axhline(-limit, color="k", ls="--", lw=0.8)
@@ -249,12 +353,24 @@ def draw_fig4(
             ax.grid(alpha=0.3)
         ax_t.set_title(f"{LAW_LABELS.get(law, law)}: thruster forces")
         ax_j.set_title(f"{LAW_LABELS.get(law, law)}: joint torques")
-    axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
-    axes[0, 1].legend(fontsize=7, ncol=4, loc="upper right")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(f"Fig. 4: applied thruster forces and joint torques (dashed: limits){note}")
+        legend_below(ax, 8 if ax is axes[-1, 1] else max(n_thrusters, 1))
+    fig.suptitle(
+        "Fig. 4: applied thruster forces and joint torques (lines: mean over "
+        f"{_bin_text(results)}; light bands: min to max; dashed: limits){note}",
+        fontsize=10,
+    )
     return fig
+
+
+def _bin_text(results: dict[str, SimulationResult]) -> str:
+    """How long a drawn bin of fig4 is, e.g. "20 ms" (the longest run's)."""
+    longest = max(results.values(), key=len)
+    n = len(longest)
+    k = max(1, -(-n // BINS))
+    dt = float(np.median(np.diff(longest.t))) if n > 1 else 0.0
+    return f"{1e3 * k * dt:.3g} ms" if k > 1 else "each sample"
 
 
 def fig4(

@@ -412,7 +412,8 @@ def run_stack(
             "total_wall_time_s": time.perf_counter() - start,
         }
         plot_sc = _with_limits(sc, float(limits[:n_t].max()) if n_t else 1.0, finite)
-        fig3(results, plot_sc, run.staging)
+        kinds = {t.name: (t.type, t.frame) for t in spec.tasks}  # the panels' titles and units
+        fig3(results, plot_sc, run.staging, kinds=kinds)
         fig4(results, plot_sc, n_t, run.staging)
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         run.path("report.md").write_text(render_stack_report(metrics))

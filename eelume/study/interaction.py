@@ -434,8 +434,10 @@ def _figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eelume.study.figures import legend_beside
+
     names = []
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
     for v, r in results.items():
         W = r.diagnostics["contact_wall"][:, :3]
         F_n = W @ spec.normal
@@ -449,8 +451,8 @@ def _figures(
     for a in ax:
         for t0, _ in spec.phases.values():
             a.axvline(t0, color="0.8", lw=0.5)
-        a.legend(fontsize=7)
-    ax[0].set_title("contact force (dotted: predicted quasi-static push force)")
+    legend_beside(ax[0])
+    ax[0].set_title("Contact force (dotted: predicted quasi-static push force)")
     for ext in ("png", "svg"):
         fig.savefig(out / f"contact_force.{ext}", dpi=120)
         names.append(f"contact_force.{ext}")
@@ -468,8 +470,12 @@ def lower_task_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eelume.study.figures import legend_beside, task_title
+
     lower = tasks[1:]
-    fig, axes = plt.subplots(len(lower), 1, figsize=(8, 2 + 2 * len(lower)), sharex=True)
+    fig, axes = plt.subplots(
+        len(lower), 1, figsize=(9, 2 + 2 * len(lower)), sharex=True, layout="constrained"
+    )
     ax = np.atleast_1d(axes)
     for v, r in results.items():
         for a, i in zip(ax, range(2, len(tasks) + 1), strict=True):
@@ -477,10 +483,12 @@ def lower_task_figure(
                 r.t, np.linalg.norm(r.diagnostics[f"x_tilde_{i}"], axis=1) + 1e-12, label=v, lw=0.8
             )
     for a, i, name in zip(ax, range(2, len(tasks) + 1), lower, strict=True):
-        a.set_ylabel(f"|x~_{i}| {name}")
-        a.legend(fontsize=7)
+        title, unit = task_title(name)
+        a.set_title(f"Task {i}: {title}", fontsize=10)
+        a.set_ylabel(f"$\\|\\tilde x_{i}\\|$ [{unit}]")
+    legend_beside(ax[0])
     ax[-1].set_xlabel("t [s]")
-    ax[0].set_title("lower-task errors (the top-down disturbance of contact)")
+    fig.suptitle("Lower-task errors (the top-down disturbance of contact)")
     names = []
     for ext in ("png", "svg"):
         fig.savefig(out / f"lower_tasks.{ext}", dpi=120)

@@ -34,6 +34,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
+from matplotlib.ticker import MaxNLocator
 
 from eelume.study.figures import LAW_COLORS, LAW_LABELS
 from eelume.study.sweep_spec import SweepSpec
@@ -169,6 +170,9 @@ def _metrics_figure(spec: SweepSpec, cols: dict[str, np.ndarray], path: Path) ->
         axes[1][j].set_xlabel(_label(p.path))
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
+            # a few values, slanted: the tick labels of a small sweep never run together
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=4))
+            ax.tick_params(axis="x", labelrotation=30)
     axes[0][0].set_ylabel("max |x~1| after transient [m]\n(x: failed / diverged)")
     axes[1][0].set_ylabel("saturated samples [%]")
     axes[0][0].legend(fontsize=7)
