@@ -58,6 +58,16 @@ def lines(fig: Figure) -> list[np.ndarray]:
     return out
 
 
+def band_outlines(fig: Figure) -> list[np.ndarray]:
+    """The (x, y) outline of every filled band of ``fig`` (fig4's min-to-max envelopes)."""
+    return [
+        np.asarray(path.vertices, dtype=float)
+        for ax in fig.axes
+        for band in ax.collections
+        for path in band.get_paths()
+    ]
+
+
 def covers_band(xy: np.ndarray, lo: float, hi: float, t_end: float, windows: int = 10) -> None:
     """In every one of ``windows`` equal parts of [0, t_end] the line reaches lo and hi."""
     edges = np.linspace(0.0, t_end, windows + 1)
@@ -81,10 +91,10 @@ def test_period_two_signal_is_drawn_as_its_band(scenario) -> None:
     result = synthetic(60_000, chatter=True)
     t_end = float(result.t[-1])
     fig = draw_fig4({"sliding_mode": result}, scenario, N_THRUSTERS)
-    drawn = lines(fig)
+    drawn = band_outlines(fig)  # fig4: each actuator's band (its mean line on top)
     assert len(drawn) == N_THRUSTERS + N_JOINTS
     for xy in drawn:
-        assert len(xy) <= 2 * BINS
+        assert len(xy) <= 4 * BINS + 8
         covers_band(xy, -A, A, t_end)
     fig = draw_fig3({"sliding_mode": result, "impedance": result}, scenario)
     drawn = lines(fig)
@@ -118,10 +128,10 @@ def test_a_decimated_log_draws_the_band_between_its_rows(scenario) -> None:
             metadata={"model": "eelume", "log_every": 4},
             intervals=intervals,
         )
-        drawn = lines(draw_fig4({"sliding_mode": result}, scenario, N_THRUSTERS))
+        drawn = band_outlines(draw_fig4({"sliding_mode": result}, scenario, N_THRUSTERS))
         assert len(drawn) == N_THRUSTERS + N_JOINTS
         for xy in drawn:
-            assert len(xy) <= 2 * max(BINS, len(result.t))
+            assert len(xy) <= 4 * max(BINS, len(result.t)) + 8
             covers_band(xy, -A, A, float(result.t[-1]))
 
 

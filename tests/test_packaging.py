@@ -50,7 +50,10 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "distributed": ("distributed",),
     "pyarrow": ("pyarrow",),
     "xacro": ("xacro",),
+    "h5py": ("h5py",),
+    "rich": ("rich",),
     "yaml": ("pyyaml",),
+    "pandas": ("pandas",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),

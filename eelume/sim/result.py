@@ -52,9 +52,10 @@ attached to the first axis of every array; the file's attributes hold ``format``
         f["u"].attrs["units"]                # "N | N m"
 
 Compactness: shuffle + gzip cannot predict a signal from its past samples, which the NPZ
-coding below does; a 60 s study at 1 ms is 34, 34 and 34 MB for impedance, sliding and
-sliding mode as HDF5, against 4.7, 4.9 and 17.8 MB as format-2 NPZ and 54, 54 and 48 MB
-uncompressed (``benchmarks/result_sizes.py``). ``save("x.npz")`` still writes the compact NPZ.
+coding below does; the default study's 60 s at 1 ms is 33.1, 33.2 and 34.2 MB for impedance,
+sliding and sliding mode as HDF5 (its continuous-time runs 33.1, 33.2 and 48.7 MB), against
+4.7, 4.9 and 17.8 MB (4.6, 4.8, 8.0 MB) as format-2 NPZ (the same arrays, bit for bit).
+``save("x.npz")`` still writes the compact NPZ.
 
 NPZ encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
 :func:`numpy.savez_compressed` writes them (at zlib level :data:`DEFLATE_LEVEL`), one member per

@@ -214,12 +214,11 @@ def read_results(out: str | Path, *, as_: str = "arrow") -> Any:
     if as_ == "arrow":
         return table
     try:
-        import pandas  # noqa: F401  (to_pandas needs it)
-    except ImportError as exc:
+        return table.to_pandas()
+    except ImportError as exc:  # pyarrow imports pandas here
         raise ParameterError(
             "read_results(..., as_='pandas') needs pandas (pip install pandas)"
         ) from exc
-    return table.to_pandas()
 
 
 def _check_part(spec: SweepSpec, path: Path, index: int, law: str) -> bool:
