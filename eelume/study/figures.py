@@ -23,7 +23,7 @@ mode law) is a light band around its readable mean instead of a solid block hidi
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -270,7 +270,7 @@ def draw_fig3(
     results: dict[str, SimulationResult],
     sc: Scenario,
     note: str = "",
-    kinds: dict[str, tuple[str, str | None]] | None = None,
+    kinds: Mapping[str, tuple[str, str | None]] | None = None,
 ) -> Figure:
     """Absolute task errors, laws overlaid, log scale, one panel per task titled with its
     unit (:func:`task_title`; ``kinds``: task name -> (kind, frame) of a stack scenario); the
@@ -314,7 +314,7 @@ def fig3(
     out: Path,
     suffix: str = "",
     note: str = "",
-    kinds: dict[str, tuple[str, str | None]] | None = None,
+    kinds: Mapping[str, tuple[str, str | None]] | None = None,
 ) -> list[Path]:
     """Write :func:`draw_fig3` as ``out``/fig3``suffix``.png and .svg; returns the paths."""
     return _save(draw_fig3(results, sc, note, kinds), out, f"fig3{suffix}")

@@ -505,7 +505,7 @@ def _finish(
 STATUS_PERIOD = 1.0
 
 
-def _running(client: Any, keys: set[str]) -> int:
+def _running(client: Any, keys: set[Any]) -> int:
     """How many of the tasks ``keys`` a worker is processing now (0 if the scheduler does not
     say: the counts are for the display only)."""
     try:
