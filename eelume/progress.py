@@ -171,8 +171,9 @@ class Task:
             self._bar.update(self._id, completed=done)
             return
         now = time.perf_counter()
-        if self._first is None:  # the rate (so the ETA) counts from the first update
+        if self._first is None:  # the rate (so the ETA) and the lines count from here
             self._first = (now, done)
+            self._last_line = now
         if self.mode != "plain" or now - self._last_line < PLAIN_INTERVAL or not self.total:
             return
         self._last_line = now

@@ -344,7 +344,10 @@ def draw_fig4(
             label = f"T{k + 1}" if k < n_thrusters else f"joint {k - n_thrusters + 1}"
             color = f"C{k if k < n_thrusters else k - n_thrusters}"
             t_b, lo, hi, mean = bands(r.t, u[:, k], BINS, *_band(r, "u", k))
-            ax.fill_between(t_b, lo, hi, color=color, alpha=0.18, lw=0, step="post")
+            # rasterized: 3000 bins x 2 edges per actuator would make the SVG ~14 MB
+            ax.fill_between(
+                t_b, lo, hi, color=color, alpha=0.18, lw=0, step="post", rasterized=True
+            )
             ax.plot(t_b, mean, color=color, lw=0.9, label=label)
         for ax, limit, unit in ((ax_t, sc.thrust_limit, "N"), (ax_j, sc.joint_torque_limit, "N m")):
             ax.axhline(limit, color="k", ls="--", lw=0.8)
