@@ -571,25 +571,36 @@ class _StderrHandler(logging.StreamHandler):
     printed above it instead of through it."""
 
     def emit(self, record: logging.LogRecord) -> None:
-        self.setStream(sys.stderr)
+        self.stream = sys.stderr  # not setStream: it would flush the previous stream first
         super().emit(record)
 
 
 def configure_output(*, verbose: bool = False, quiet: bool = False) -> None:
     """What the command says on stderr: the logger ``eelume`` at INFO (its phase lines, with
     their time of day; :mod:`eelume.progress`), at DEBUG with ``verbose``, at WARNING and no
-    progress display with ``quiet``. One handler, set once (a second call replaces it)."""
+    progress display with ``quiet``. One handler (a second call replaces it); :func:`main`
+    removes it again (:func:`reset_output`) when the command ends."""
+    from eelume import progress
+
+    reset_output()
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
+    logger = logging.getLogger("eelume")
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
+    progress.set_mode("off" if quiet else "auto")
+
+
+def reset_output() -> None:
+    """Undo :func:`configure_output`: no handler of the command on the logger ``eelume``, its
+    level unset, the progress display ``"auto"``."""
     from eelume import progress
 
     logger = logging.getLogger("eelume")
     for old in [h for h in logger.handlers if isinstance(h, _StderrHandler)]:
         logger.removeHandler(old)
-    handler = _StderrHandler()
-    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
-    logger.addHandler(handler)
-    logger.propagate = False
-    logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
-    progress.set_mode("off" if quiet else "auto")
+    logger.setLevel(logging.NOTSET)
+    progress.set_mode("auto")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -620,6 +631,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         restore()
+        reset_output()
 
 
 if __name__ == "__main__":  # pragma: no cover

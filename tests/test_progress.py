@@ -15,7 +15,7 @@ import casadi as ca
 import pytest
 
 from eelume import codegen, progress
-from eelume.cli import configure_output, main
+from eelume.cli import configure_output, main, reset_output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -170,10 +170,34 @@ def test_verbose_and_quiet(monkeypatch) -> None:
         assert logger.level == logging.INFO
         assert len([h for h in logger.handlers if type(h).__name__ == "_StderrHandler"]) == 1
     finally:
-        configure_output()
-        progress.set_mode("auto")
+        reset_output()
+    assert logger.level == logging.NOTSET and progress.mode() in ("rich", "plain")
+    assert not [h for h in logger.handlers if type(h).__name__ == "_StderrHandler"]
     with pytest.raises(SystemExit):
         main(["-v", "-q", "info"])
+
+
+def test_the_command_leaves_no_handler_behind_and_survives_a_closed_stderr(
+    monkeypatch, capsys
+) -> None:
+    """``main`` removes its log handler when it returns; a handler whose stderr was closed
+    (a test's captured stream) writes to the current one without failing."""
+    import io
+
+    logger = logging.getLogger("eelume")
+    assert main(["info"]) == 0
+    assert not [h for h in logger.handlers if type(h).__name__ == "_StderrHandler"]
+    closed = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", closed)
+    configure_output()
+    try:
+        closed.close()
+        now = io.StringIO()
+        monkeypatch.setattr(sys, "stderr", now)
+        progress.note("a line")
+        assert now.getvalue().endswith(" a line\n")
+    finally:
+        reset_output()
 
 
 def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:

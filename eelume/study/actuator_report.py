@@ -3,11 +3,12 @@
 paper's limits, thruster lag, sensor noise and delay), as ``metrics.json``, ``report.md`` and
 figures::
 
-    python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \\
+    python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.h5 ... \\
         --out docs/results/actuators
 
-``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``) or one
-result file (a law's ``.npz``, e.g. the ``...-diverged.npz`` that ``eelume paper`` keeps of a
+``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.h5``, or the
+``.npz`` of earlier runs) or one result file (a law's ``.h5``,
+e.g. the ``...-diverged.h5`` that ``eelume paper`` keeps of a
 law that lost its top task); several PATHs may share a LABEL. The output directory is written
 through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed with an older
 report). The numbers are computed here from the logged time series (the controller's
@@ -45,9 +46,9 @@ def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationR
     """{label: {law: result}} from ``(label, path)`` pairs (module doc)."""
     out: dict[str, dict[str, SimulationResult]] = {}
     for label, path in runs:
-        files = sorted(path.glob("*.npz")) if path.is_dir() else [path]
+        files = sorted([*path.glob("*.h5"), *path.glob("*.npz")]) if path.is_dir() else [path]
         if not files:
-            raise ParameterError(f"--run {label}={path}: no result files (.npz) there")
+            raise ParameterError(f"--run {label}={path}: no result files (.h5, .npz) there")
         for f in files:
             result = SimulationResult.load(f)
             law = str(result.metadata.get("law", f.stem))
