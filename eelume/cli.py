@@ -129,7 +129,7 @@ def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) ->
         )
     print(
         f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
-        "<variant>.npz, manifest.json"
+        "<variant>.h5, manifest.json"
     )
     return True
 
@@ -180,7 +180,7 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
     html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
         f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
-        f"<variant>.npz{html}, manifest.json"
+        f"<variant>.h5{html}, manifest.json"
     )
     return True
 
@@ -376,7 +376,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s)"
         )
-    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
+    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.h5, manifest.json")
     return 0
 
 

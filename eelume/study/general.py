@@ -23,7 +23,7 @@ The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (the paper
 hold neutral values: they are not read by a stack run) and a
 :class:`~eelume.study.setup.StudySetup`, so the simulation, the laws, the allocator and the
 per-law metrics are those of the study (:mod:`eelume.study.runner`,
-:func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
+:func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.h5``, ``metrics.json``,
 ``fig3`` (task errors), ``fig4`` (actuators) and ``report.md`` into one run directory
 (:class:`eelume.study.rundir.RunDirectory`).
 """
@@ -45,7 +45,7 @@ from eelume.errors import EelumeError, ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.metrics import law_metrics
 from eelume.study.rundir import RunDirectory
 from eelume.study.runner import run_law
@@ -380,7 +380,7 @@ def run_stack(
         laws: dict[str, Any] = {}
         for law in sc.laws:
             result, wall = run_law(setup, law, backend=backend, progress=progress)
-            result.save(run.path(f"{law}.npz"))
+            result.save(run.path(f"{law}{RESULT_SUFFIX}"))
             results[law] = result
             laws[law] = law_metrics(result, sc, n_t, wall)
         B0 = plant.actuator_matrix(setup.q0)

@@ -32,7 +32,7 @@ dispatches to :func:`run_interaction` when it is present)::
 Every variant's controller runs on the compiled backend (``backend="numpy"``, ``eelume paper
 --reference``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
 plant, controller model, time stepping and allocation. Outputs (one run directory,
-:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
+:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.h5``, ``metrics.json``,
 ``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
 """
 
@@ -52,7 +52,7 @@ from controllers.references import PiecewiseQuinticReference
 from eelume.errors import ScenarioError
 from eelume.sim.contact import Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.sim.simulator import Simulator
 from eelume.study.rundir import RunDirectory
 from eelume.study.runner import simulator
@@ -283,7 +283,7 @@ def simulate_variants(
     progress: bool | None,
 ) -> dict[str, SimulationResult]:
     """Run every variant's simulator (``simulator_of(variant)``, built fresh) from the setup's
-    start state; each result is saved into ``run`` as VARIANT.npz and returned."""
+    start state; each result is saved into ``run`` as VARIANT.h5 and returned."""
     sc = setup.scenario
     results: dict[str, SimulationResult] = {}
     for variant in variants:
@@ -292,7 +292,7 @@ def simulate_variants(
         result.metadata.update(
             {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
         )
-        result.save(run.path(f"{variant}.npz"))
+        result.save(run.path(f"{variant}{RESULT_SUFFIX}"))
         results[variant] = result
     return results
 
@@ -594,6 +594,6 @@ def run_interaction(
             from eelume.viz.viewer import replay
 
             for variant in spec.variants:
-                replay(run.path(f"{variant}.npz"), html=run.path(f"{variant}.html"))
+                replay(run.path(f"{variant}{RESULT_SUFFIX}"), html=run.path(f"{variant}.html"))
         run.commit()
     return metrics

@@ -185,7 +185,7 @@ class RunDirectory:
     """Write a run into ``out`` atomically (module docstring). Use as a context manager::
 
     with RunDirectory(out, inputs={...}) as run:
-        result.save(run.path("impedance.npz"))
+        result.save(run.path("impedance.h5"))
         ...
         run.commit()
     """

@@ -17,7 +17,7 @@ Nothing is lost (the output directory, :func:`run_sweep`):
   (:func:`read_results`);
 * ``results.parquet`` -- the whole table sorted by (sample, law), written when the sweep is
   complete;
-* ``timeseries/<sample>-<law>.npz`` -- the full time series of the spec's ``timeseries``
+* ``timeseries/<sample>-<law>.h5`` -- the full time series of the spec's ``timeseries``
   samples (:class:`~eelume.sim.result.SimulationResult`; written by the worker, so the workers
   of a remote cluster need the directory on a shared file system).
 
@@ -57,6 +57,7 @@ from eelume.errors import (
     ScenarioError,
     ServerError,
 )
+from eelume.sim.result import RESULT_SUFFIX
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law, simulator
 from eelume.study.scenario import TASKS
@@ -123,7 +124,7 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
         result, wall = run_law(setup, law, progress=False, sim=simulator(setup, law))
         row["simulated_s"] = float(result.t[-1])
         if out is not None and index in spec.timeseries:
-            result.save(Path(out) / TIMESERIES / f"{index:06d}-{law}.npz")
+            result.save(Path(out) / TIMESERIES / f"{index:06d}-{law}{RESULT_SUFFIX}")
         m: dict[str, Any] = law_metrics(result, sc, len(setup.plant.thruster_names), wall)
         for task, block in m["tasks"].items():
             for name in _TASK_METRICS:
