@@ -149,10 +149,8 @@ def test_task_titles_are_words_with_units() -> None:
         "Orientation of frame grasping_poing (ee orientation)",
         "rad",
     )
-    assert figures.task_title("vehicle_attitude", "base_orientation") == (
-        "Vehicle attitude (vehicle attitude)",
-        "rad",
-    )
+    assert figures.task_title("vehicle_attitude", "base_orientation") == ("Vehicle attitude", "rad")
+    assert figures.task_title("arm_posture", "joints") == ("Joint angles (arm posture)", "rad")
     assert figures.task_title("arm_posture") == ("Arm posture", "rad")
     assert figures.task_title("grasp_point") == ("Grasp point", "m")
 

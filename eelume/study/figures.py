@@ -86,7 +86,8 @@ def task_title(name: str, kind: str | None = None, frame: str | None = None) -> 
         title, unit = KIND_TITLES[kind]
         words = name.replace("_", " ")
         where = f"frame {frame}" if frame else words
-        return f"{title.format(frame=where)} ({words})", unit
+        text = title.format(frame=where)
+        return (text if text.lower() == words.lower() else f"{text} ({words})"), unit
     if name in TASK_TITLES:
         return TASK_TITLES[name]
     words = name.replace("_", " ")
@@ -360,20 +361,23 @@ def draw_fig4(
         ax.set_xlabel("t [s]")
         legend_below(ax, 8 if ax is axes[-1, 1] else max(n_thrusters, 1))
     fig.suptitle(
-        "Fig. 4: applied thruster forces and joint torques (lines: mean over "
-        f"{_bin_text(results)}; light bands: min to max; dashed: limits){note}",
+        f"Fig. 4: applied thruster forces and joint torques ({_bin_text(results)}dashed: "
+        f"limits){note}",
         fontsize=10,
     )
     return fig
 
 
 def _bin_text(results: dict[str, SimulationResult]) -> str:
-    """How long a drawn bin of fig4 is, e.g. "20 ms" (the longest run's)."""
+    """What fig4's lines and bands are when the longest run is binned, e.g. "lines: mean over
+    21 ms; light bands: min to max; " (nothing when every sample is drawn)."""
     longest = max(results.values(), key=len)
     n = len(longest)
     k = max(1, -(-n // BINS))
+    if k == 1 and not longest.intervals:
+        return ""
     dt = float(np.median(np.diff(longest.t))) if n > 1 else 0.0
-    return f"{1e3 * k * dt:.3g} ms" if k > 1 else "each sample"
+    return f"lines: mean over {1e3 * k * dt:.3g} ms; light bands: min to max; "
 
 
 def fig4(
