@@ -213,8 +213,8 @@ def _parallel(
                 if queue is not None:
                     _show_events(queue, tasks)
     finally:
-        for task in tasks.values():
-            task.close()
+        for name, task in tasks.items():  # an error or an interruption: not finished
+            task.close(f"{name}: not finished")
         if manager is not None:
             manager.shutdown()
     return phases
