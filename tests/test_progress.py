@@ -36,15 +36,16 @@ def _lines(caplog, level: int = logging.INFO) -> list[str]:
 
 def test_a_long_phase_has_a_start_and_a_timed_end_line(plain) -> None:
     with progress.phase("drawing 5 figures"):
-        time.sleep(0.2)
-    assert _lines(plain) == [
-        "drawing 5 figures ...",
-        _lines(plain)[1],
-    ]
-    assert re.fullmatch(r"drawing 5 figures: done in 0\.[2-9] s", _lines(plain)[1])
+        deadline = time.monotonic() + 30
+        while not _lines(plain) and time.monotonic() < deadline:  # QUIET_PHASE: 50 ms
+            time.sleep(0.01)
+    got = _lines(plain)
+    assert got[0] == "drawing 5 figures ..."
+    assert re.fullmatch(r"drawing 5 figures: done in \d+\.\d s", got[1]) and len(got) == 2
 
 
-def test_a_short_phase_says_its_end_at_debug_only(plain) -> None:
+def test_a_short_phase_says_its_end_at_debug_only(plain, monkeypatch) -> None:
+    monkeypatch.setattr(progress, "QUIET_PHASE", 60.0)
     with progress.phase("loading"):
         pass
     assert _lines(plain) == []
@@ -98,7 +99,8 @@ def test_off_and_disabled_say_nothing(monkeypatch, caplog) -> None:
     assert caplog.records == []
 
 
-def test_a_worker_reports_its_phases_instead_of_showing_them(plain) -> None:
+def test_a_worker_reports_its_phases_instead_of_showing_them(plain, monkeypatch) -> None:
+    monkeypatch.setattr(progress, "QUIET_PHASE", 60.0)  # "tracing" is short, whatever the load
     events: list[tuple[str, str]] = []
     progress.set_reporter(lambda kind, text: events.append((kind, text)))
     try:
@@ -201,11 +203,13 @@ def test_the_command_leaves_no_handler_behind_and_survives_a_closed_stderr(
 
 
 def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:
-    """``eelume paper`` with stderr redirected to a file (CI, nohup): a timed line per phase --
-    the run, its simulation (simulated time, rate), saving, loading, metrics, figures -- and
-    nothing but the first line with ``-q``. The NumPy backend: nothing to compile."""
+    """``eelume -v paper`` with stderr redirected to a file (CI, nohup): a timed line per
+    phase -- the run's setup, its simulation (simulated time, rate), saving, loading, metrics,
+    figures (``-v``: the phases shorter than QUIET_PHASE too, so that the test does not depend
+    on how fast they ran) -- and nothing but the first line with ``-q``. The NumPy backend:
+    nothing to compile."""
     log = tmp_path / "paper.log"
-    cmd = [sys.executable, "-m", "eelume.cli", "paper", "--duration", "0.1"]
+    cmd = [sys.executable, "-m", "eelume.cli", "-v", "paper", "--duration", "0.1"]
     args = ["--laws", "impedance", "--sampled-only", "--reference", "--processes", "1"]
     env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
     with log.open("w") as fh:
@@ -222,10 +226,17 @@ def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:
     said = "\n".join(lines)
     assert "impedance: 0.1 s to simulate ..." in said
     assert re.search(r"impedance: 0.1 s simulated in \S+ s", said)
-    assert re.search(r"drawing 3 figures: done in \S+ s", said)
+    for done in (
+        "impedance.h5: setting up impedance (sampled)",
+        "impedance.h5: saving 101 samples",
+        "loading 1 results",
+        "computing the metrics",
+        "drawing 3 figures",
+    ):
+        assert re.search(rf"\d\d:\d\d:\d\d {re.escape(done)}: done in \S+ s", said), done
     assert "\r" not in text and "\x1b[" not in text  # no terminal control codes in a file
     quiet = subprocess.run(
-        [sys.executable, "-m", "eelume.cli", "-q", *cmd[3:], *args, "--out", str(tmp_path / "q")],
+        [sys.executable, "-m", "eelume.cli", "-q", *cmd[4:], *args, "--out", str(tmp_path / "q")],
         capture_output=True,
         text=True,
         env=env,
