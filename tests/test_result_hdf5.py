@@ -5,6 +5,7 @@ of the NPZ formats 1 and 2 still load; sweep tables come back as pandas DataFram
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -110,7 +111,7 @@ def test_the_paper_study_writes_hdf5() -> None:
 
     jobs = study_jobs(load_scenario(), continuous_study=False)
     assert [job.file for job in jobs] == [f"{law}.h5" for law in load_scenario().laws]
-    assert diverged_path(__import__("pathlib").Path("out/paper"), "sliding").suffix == ".h5"
+    assert diverged_path(Path("out/paper"), "sliding").suffix == ".h5"
 
 
 def test_bad_hdf5_files_and_options_are_clear_errors(tmp_path) -> None:
