@@ -7,8 +7,9 @@ A comparison of runs of ``eelume paper --scenario eelume/study/scenarios/paper_a
     python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \
         --out docs/results/actuators
 
-``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``) or one
-result file (a law's ``.npz``, e.g. the ``...-diverged.npz`` that ``eelume paper`` keeps of a
+``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.h5``, or the
+``.npz`` of earlier runs) or one result file (a law's ``.h5``,
+e.g. the ``...-diverged.h5`` that ``eelume paper`` keeps of a
 law that lost its top task); several PATHs may share a LABEL. The output directory is written
 through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed with an older
 report). The numbers are computed here from the logged time series (the controller's
@@ -30,7 +31,7 @@ import numpy as np
 
 from eelume.errors import ParameterError
 from eelume.sim.result import SimulationResult
-from eelume.study.figures import LAW_LABELS, envelope
+from eelume.study.figures import LAW_LABELS, envelope, legend_beside, task_title
 from eelume.study.rundir import RunDirectory
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import StudySetup, build_setup
@@ -46,9 +47,9 @@ def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationR
     """{label: {law: result}} from ``(label, path)`` pairs (module doc)."""
     out: dict[str, dict[str, SimulationResult]] = {}
     for label, path in runs:
-        files = sorted(path.glob("*.npz")) if path.is_dir() else [path]
+        files = sorted([*path.glob("*.h5"), *path.glob("*.npz")]) if path.is_dir() else [path]
         if not files:
-            raise ParameterError(f"--run {label}={path}: no result files (.npz) there")
+            raise ParameterError(f"--run {label}={path}: no result files (.h5, .npz) there")
         for f in files:
             result = SimulationResult.load(f)
             law = str(result.metadata.get("law", f.stem))
@@ -231,7 +232,8 @@ def write_report(
                 for law in ("impedance", "sliding", "sliding_mode")
                 if any(law in results[x] for x in present)
             ]
-            fig, axes = plt.subplots(1, len(laws), figsize=(4.2 * len(laws), 3.4), sharey=True)
+            size = (4.2 * len(laws) + 1.5, 3.4)
+            fig, axes = plt.subplots(1, len(laws), figsize=size, sharey=True, layout="constrained")
             axes = np.atleast_1d(axes)
             for ax, law in zip(axes, laws, strict=True):
                 for label in present:
@@ -245,10 +247,10 @@ def write_report(
                 ax.set_title(LAW_LABELS.get(law, law))
                 ax.set_xlabel("t [s]")
                 ax.grid(alpha=0.3)
-            unit = "m" if task == 1 else "rad"
-            axes[0].set_ylabel(f"task {task} error ||x~{task}|| [{unit}]")
-            axes[-1].legend(fontsize=8)
-            fig.tight_layout()
+            title, unit = task_title(TASKS[task - 1])
+            axes[0].set_ylabel(f"$\\|\\tilde x_{task}\\|$ [{unit}]")
+            fig.suptitle(f"Task {task}: {title} error", fontsize=10)
+            legend_beside(axes[-1], fontsize=8)
             for ext in ("png", "svg"):
                 fig.savefig(run.path(f"{stem}.{ext}"), dpi=110)
             plt.close(fig)

@@ -32,7 +32,7 @@ dispatches to :func:`run_interaction` when it is present)::
 Every variant's controller runs on the compiled backend (``backend="numpy"``, ``eelume paper
 --reference``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
 plant, controller model, time stepping and allocation. Outputs (one run directory,
-:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
+:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.h5``, ``metrics.json``,
 ``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
 """
 
@@ -52,7 +52,7 @@ from controllers.references import PiecewiseQuinticReference
 from eelume.errors import ScenarioError
 from eelume.sim.contact import Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.sim.simulator import Simulator
 from eelume.study.rundir import RunDirectory
 from eelume.study.runner import simulator
@@ -283,7 +283,7 @@ def simulate_variants(
     progress: bool | None,
 ) -> dict[str, SimulationResult]:
     """Run every variant's simulator (``simulator_of(variant)``, built fresh) from the setup's
-    start state; each result is saved into ``run`` as VARIANT.npz and returned."""
+    start state; each result is saved into ``run`` as VARIANT.h5 and returned."""
     sc = setup.scenario
     results: dict[str, SimulationResult] = {}
     for variant in variants:
@@ -292,7 +292,7 @@ def simulate_variants(
         result.metadata.update(
             {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
         )
-        result.save(run.path(f"{variant}.npz"))
+        result.save(run.path(f"{variant}{RESULT_SUFFIX}"))
         results[variant] = result
     return results
 
@@ -501,8 +501,10 @@ def _figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eelume.study.figures import legend_beside
+
     names = []
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
     for v, r in results.items():
         W = r.diagnostics["contact_wall"][:, :3]
         F_n = W @ spec.normal
@@ -516,8 +518,8 @@ def _figures(
     for a in ax:
         for t0, _ in spec.phases.values():
             a.axvline(t0, color="0.8", lw=0.5)
-        a.legend(fontsize=7)
-    ax[0].set_title("contact force (dotted: predicted quasi-static push force)")
+    legend_beside(ax[0])
+    ax[0].set_title("Contact force (dotted: predicted quasi-static push force)")
     for ext in ("png", "svg"):
         fig.savefig(out / f"contact_force.{ext}", dpi=120)
         names.append(f"contact_force.{ext}")
@@ -535,8 +537,12 @@ def lower_task_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from eelume.study.figures import legend_beside, task_title
+
     lower = tasks[1:]
-    fig, axes = plt.subplots(len(lower), 1, figsize=(8, 2 + 2 * len(lower)), sharex=True)
+    fig, axes = plt.subplots(
+        len(lower), 1, figsize=(9, 2 + 2 * len(lower)), sharex=True, layout="constrained"
+    )
     ax = np.atleast_1d(axes)
     for v, r in results.items():
         for a, i in zip(ax, range(2, len(tasks) + 1), strict=True):
@@ -544,10 +550,12 @@ def lower_task_figure(
                 r.t, np.linalg.norm(r.diagnostics[f"x_tilde_{i}"], axis=1) + 1e-12, label=v, lw=0.8
             )
     for a, i, name in zip(ax, range(2, len(tasks) + 1), lower, strict=True):
-        a.set_ylabel(f"|x~_{i}| {name}")
-        a.legend(fontsize=7)
+        title, unit = task_title(name)
+        a.set_title(f"Task {i}: {title}", fontsize=10)
+        a.set_ylabel(f"$\\|\\tilde x_{i}\\|$ [{unit}]")
+    legend_beside(ax[0])
     ax[-1].set_xlabel("t [s]")
-    ax[0].set_title("lower-task errors (the top-down disturbance of contact)")
+    fig.suptitle("Lower-task errors (the top-down disturbance of contact)")
     names = []
     for ext in ("png", "svg"):
         fig.savefig(out / f"lower_tasks.{ext}", dpi=120)
@@ -654,6 +662,6 @@ def run_interaction(
             from eelume.viz.viewer import replay
 
             for variant in spec.variants:
-                replay(run.path(f"{variant}.npz"), html=run.path(f"{variant}.html"))
+                replay(run.path(f"{variant}{RESULT_SUFFIX}"), html=run.path(f"{variant}.html"))
         run.commit()
     return metrics
