@@ -8,7 +8,7 @@ The source directory is the repository root so that the pages in docs/, README.m
 notebooks and benchmarks/README.md keep the relative links they have on GitHub; only the files of
 ``include_patterns`` are read. The notebooks are rendered with their committed outputs (myst-nb,
 not executed). The API reference (docs/api/) is generated from the docstrings (autodoc and
-autosummary, Google style through napoleon) into docs/api/generated/, which is not committed.
+autosummary, Google style through napoleon) into the ignored folder "generated" beside it.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
+* ``eelume convert RESULT [OUT]``: a result in the other format (the studies' compact ``.npz``
+  to HDF5 ``.h5``, labelled arrays with units that h5py and xarray open, or back);
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
@@ -186,6 +188,23 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
         f"<variant>.h5{html}, manifest.json"
     )
     return True
+
+
+def _convert(args: argparse.Namespace) -> int:
+    """``eelume convert RESULT [OUT]``: a result file in the other format (module doc)."""
+    from eelume.outputs import check_output
+    from eelume.sim.result import SimulationResult
+
+    source = Path(args.result)
+    other = ".h5" if source.suffix == ".npz" else ".npz"
+    # default: here, not beside the input (a finished run directory is never written into)
+    target = Path(args.out) if args.out is not None else Path(source.stem + other)
+    if target.exists() and not args.force:
+        raise ParameterError(f"OUT {target} exists (--force replaces it)")
+    check_output(target, inputs=[source], option="OUT")
+    path = SimulationResult.load(source).save(target, precision=args.precision)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) from {source}")
+    return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -471,6 +490,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="after the run, export a meshcat replay (HTML) of every law",
     )
     p.set_defaults(func=_paper)
+    c = sub.add_parser(
+        "convert",
+        help="a result file in the other format: the studies' compact .npz to HDF5 (.h5: "
+        "labelled arrays with units, for h5py, xarray, HDFView), or back",
+    )
+    c.add_argument("result", help="a result file (.npz or .h5) written by a simulation")
+    c.add_argument(
+        "out",
+        nargs="?",
+        help="the file to write (default: RESULT's name with the other suffix, here)",
+    )
+    c.add_argument(
+        "--precision",
+        choices=("compact", "full"),
+        default="compact",
+        help="compact: t, q, v float64 and the rest float32 (as the studies save); full: every "
+        "array at its logged dtype",
+    )
+    c.add_argument("--force", action="store_true", help="replace an existing OUT")
+    c.set_defaults(func=_convert)
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
     r.add_argument("result", help="a result file (.h5, or .npz) written by a simulation")
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")

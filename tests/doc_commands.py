@@ -116,6 +116,9 @@ COMMANDS: dict[str, Run | Help | Long] = {
         "an export, its C build and its test program (minutes of compiling); tests/test_export.py "
         "exports, builds and runs it for the paper study's three laws and the BlueVolta"
     ),
+    "eelume convert RESULT [OUT]": Help("eelume convert --help"),
+    "eelume export SCENARIO --law LAW --out DIR": Help("eelume export --help"),
+    "eelume -v": Help("eelume --help"),
     "eelume replay": Help("eelume replay --help"),
     "eelume replay RESULT": Help("eelume replay --help"),
     "eelume check": Help("eelume check --help"),

@@ -114,7 +114,7 @@ def test_study_wall_times_eelume_paper_with_its_phases(tmp_path):
     out = tmp_path / "paper"
     st = bench.study_wall(duration=0.2, out=out)
     assert st["duration_s"] == 0.2 and st["dt_s"] == 1e-3
-    assert {"fig3.png", "fig4.svg", "report.md", "metrics.json", "sliding.h5"} <= {
+    assert {"fig3.png", "fig4.svg", "report.md", "metrics.json", "sliding.npz"} <= {
         p.name for p in out.iterdir()
     }
     assert set(st["phases_s"]) == {"runs", "load", "metrics", "figures"}
@@ -124,7 +124,7 @@ def test_study_wall_times_eelume_paper_with_its_phases(tmp_path):
         assert sum(ph.values()) <= st["phases_s"]["runs"]  # each run fits in the runs phase
     assert 0 < sum(st["phases_s"].values()) <= st["wall_s"]
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["phases_wall_time_s"]["per_run"]["sliding.h5"] == st["per_law"]["sliding"]
+    assert metrics["phases_wall_time_s"]["per_run"]["sliding.npz"] == st["per_law"]["sliding"]
     res = _result()
     res["study"] = st
     assert "study (dt 1 ms) phases [s]: runs" in bench.table(res)

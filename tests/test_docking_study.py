@@ -82,7 +82,7 @@ def test_a_short_docking_run(tmp_path: Path) -> None:
     out = tmp_path / "docking"
     metrics = run_docking(sc, spec, out, progress=False, backend="numpy")
     names = {p.name for p in out.iterdir()}
-    expected = {"impedance.h5", "impedance+feedback.h5", "metrics.json", "report.md"}
+    expected = {"impedance.npz", "impedance+feedback.npz", "metrics.json", "report.md"}
     expected |= {f"{f}.{e}" for f in ("dock_wrench", "lower_tasks") for e in ("png", "svg")}
     assert expected | {"manifest.json"} <= names
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))

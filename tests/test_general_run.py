@@ -57,7 +57,7 @@ def test_bluevolta_intervention_holds_the_end_effector_within_1_cm(tmp_path: Pat
         "vehicle_attitude",
         "arm_posture",
     ]
-    for name in ("report.md", "fig3.png", "fig4.png", "impedance.h5", "manifest.json"):
+    for name in ("report.md", "fig3.png", "fig4.png", "impedance.npz", "manifest.json"):
         assert (out / name).is_file()
     assert "| impedance | ee_position |" in (out / "report.md").read_text()
 

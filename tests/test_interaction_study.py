@@ -80,7 +80,7 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
     out = tmp_path / "interaction"
     metrics = run_interaction(sc, spec, out, progress=False, backend="numpy")  # no compile in CI
     names = {p.name for p in out.iterdir()}
-    expected = {"impedance.h5", "impedance+feedback.h5", "metrics.json", "report.md"}
+    expected = {"impedance.npz", "impedance+feedback.npz", "metrics.json", "report.md"}
     expected |= {f"{f}.{e}" for f in ("contact_force", "lower_tasks") for e in ("png", "svg")}
     assert expected | {"manifest.json"} <= names
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))

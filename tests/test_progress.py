@@ -227,8 +227,8 @@ def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:
     assert "impedance: 0.1 s to simulate ..." in said
     assert re.search(r"impedance: 0.1 s simulated in \S+ s", said)
     for done in (
-        "impedance.h5: setting up impedance (sampled)",
-        "impedance.h5: saving 101 samples",
+        "impedance.npz: setting up impedance (sampled)",
+        "impedance.npz: saving 101 samples",
         "loading 1 results",
         "computing the metrics",
         "drawing 3 figures",

@@ -13,7 +13,7 @@ import pytest
 from test_result import assert_stored_exactly, bits, made_up
 
 from eelume.errors import ParameterError, ResultFileError
-from eelume.sim.result import RESULT_SUFFIX, SimulationResult, describe
+from eelume.sim.result import SimulationResult, describe
 
 
 @pytest.mark.parametrize("precision", ["compact", "full"])
@@ -21,7 +21,7 @@ def test_hdf5_round_trip_is_exact_at_the_stored_precision(tmp_path, precision: s
     """Every array (float64/float32, bool, int, 3-D, empty, inf/NaN/-0.0/subnormals) loads
     back bit for bit at its stored dtype; metadata and the saturation count too."""
     result = made_up(seed=4)
-    path = result.save(tmp_path / f"run{RESULT_SUFFIX}", precision=precision)
+    path = result.save(tmp_path / "run.h5", precision=precision)
     assert path.read_bytes()[:8] == b"\x89HDF\r\n\x1a\n"
     back = SimulationResult.load(path)
     assert_stored_exactly(back, result, precision)
@@ -105,13 +105,36 @@ def test_old_npz_files_still_load(tmp_path) -> None:
         assert np.array_equal(bits(a), bits(old2.arrays()[name])), name
 
 
-def test_the_paper_study_writes_hdf5() -> None:
+def test_the_studies_write_the_compact_npz_and_convert_makes_hdf5(tmp_path) -> None:
+    """The studies keep the compact NPZ (5x smaller, module doc); ``eelume convert`` turns a
+    result into HDF5 that h5py reads alone, t, q, v bit for bit, and back; it refuses to write
+    over its input or an existing file without --force."""
+    import h5py
+
+    from eelume.cli import main
     from eelume.study.paper import diverged_path, study_jobs
     from eelume.study.scenario import load_scenario
 
     jobs = study_jobs(load_scenario(), continuous_study=False)
-    assert [job.file for job in jobs] == [f"{law}.h5" for law in load_scenario().laws]
-    assert diverged_path(Path("out/paper"), "sliding").suffix == ".h5"
+    assert [job.file for job in jobs] == [f"{law}.npz" for law in load_scenario().laws]
+    assert diverged_path(Path("out/paper"), "sliding").suffix == ".npz"
+
+    result = made_up(seed=5)
+    source = result.save(tmp_path / "run.npz")
+    target = tmp_path / "run.h5"
+    assert main(["convert", str(source), str(target)]) == 0
+    with h5py.File(target, "r") as f:
+        for name in ("t", "q", "v"):
+            assert np.array_equal(f[name][:], getattr(result, name)), name
+        assert f["q"].attrs["units"]
+    back = tmp_path / "back.npz"
+    assert main(["convert", str(target), str(back)]) == 0
+    first = SimulationResult.load(source).arrays()
+    for name, a in SimulationResult.load(back).arrays().items():
+        assert np.array_equal(bits(a), bits(first[name])), name  # NaN, -0.0: bit for bit
+    assert main(["convert", str(source), str(source)]) != 0  # never over its input
+    assert main(["convert", str(source), str(target)]) != 0  # exists, no --force
+    assert main(["convert", str(source), str(target), "--force"]) == 0
 
 
 def test_bad_hdf5_files_and_options_are_clear_errors(tmp_path) -> None:

@@ -47,7 +47,7 @@ def test_a_run_is_complete_and_listed(complete_run):
     m = _manifest(complete_run)
     assert m["complete"] is True and m["format"] == "eelume-run/1"
     names = set(m["files"])
-    assert {"impedance.h5", "sliding.h5", "metrics.json", "report.md", "fig3.png"} <= names
+    assert {"impedance.npz", "sliding.npz", "metrics.json", "report.md", "fig3.png"} <= names
     assert m["inputs"]["laws"] == ["impedance", "sliding"]
     assert {"eelume-tpic", "pin", "casadi", "numpy", "python"} <= set(m["versions"])
     assert not list(complete_run.parent.glob(".paper.*"))  # no staging, lock or old run left
@@ -56,7 +56,7 @@ def test_a_run_is_complete_and_listed(complete_run):
 def test_a_later_run_replaces_the_whole_directory(complete_run, tmp_path):
     out = _copy(complete_run, tmp_path)
     assert main(["paper", *SHORT, "--laws", "impedance", "--out", str(out)]) == 0
-    assert not (out / "sliding.h5").exists()  # the older run's file is not mixed in
+    assert not (out / "sliding.npz").exists()  # the older run's file is not mixed in
     assert verify(out) == []
     assert list(_manifest(out)["inputs"]["laws"]) == ["impedance"]
 
@@ -129,7 +129,7 @@ def test_a_second_run_into_the_same_directory_is_refused(tmp_path):
 
 def test_replay_refuses_to_overwrite_its_input(complete_run, tmp_path, capsys):
     out = _copy(complete_run, tmp_path)
-    npz = out / "impedance.h5"
+    npz = out / "impedance.npz"
     size = npz.stat().st_size
     assert main(["replay", str(npz), "--html", str(npz)]) == 2
     assert "is the input" in capsys.readouterr().err
@@ -175,7 +175,7 @@ def test_a_diverging_law_keeps_its_partial_result(tmp_path, monkeypatch, capsys)
     out = tmp_path / "paper"
     assert main(["paper", *SHORT, "--laws", "impedance", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "law 'impedance'" in err and "non-finite tau" in err and "diverged.h5" in err
+    assert "law 'impedance'" in err and "non-finite tau" in err and "diverged.npz" in err
     saved = SimulationResult.load(paper.diverged_path(out, "impedance"))
     assert 20 <= len(saved) <= 22 and np.all(np.isfinite(saved.q))
     assert saved.metadata["law"] == "impedance"
@@ -214,7 +214,7 @@ def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_
     only); SIGTERM closes the viewer, which stops that server: no process is left behind."""
     import psutil
 
-    npz = _copy(complete_run, tmp_path) / "impedance.h5"
+    npz = _copy(complete_run, tmp_path) / "impedance.npz"
     cmd = [sys.executable, "-m", "eelume.cli", "replay", str(npz)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -64,17 +64,17 @@ def test_cli_short_study_writes_every_file(tmp_path) -> None:
     from eelume.sim.result import SimulationResult
 
     for law in LAWS:
-        result = SimulationResult.load(out / f"{law}.h5")
+        result = SimulationResult.load(out / f"{law}.npz")
         assert len(result) == 301
         assert result.metadata["law"] == law
-        continuous = SimulationResult.load(out / f"{law}-continuous.h5")
+        continuous = SimulationResult.load(out / f"{law}-continuous.npz")
         assert len(continuous) == 301 and continuous.metadata["continuous"] is True
         every = round(1e-3 / cont["dt_s"][law])
         assert continuous.metadata["log_every"] == every
         assert bool(continuous.intervals) == (every > 1)  # envelopes only when decimated
     assert main(["paper", "--duration", "0.05", "--sampled-only", "--out", str(out)]) == 0
     assert "continuous" not in json.loads((out / "metrics.json").read_text())
-    assert not (out / "sliding-continuous.h5").exists()
+    assert not (out / "sliding-continuous.npz").exists()
 
 
 def test_cli_reports_bad_arguments(tmp_path, capsys) -> None:

@@ -102,7 +102,7 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     from eelume.sim.result import SimulationResult
 
     saved = sorted(p.name for p in (out / sweep.TIMESERIES).iterdir())
-    assert saved == ["000001-sliding.h5"]
+    assert saved == ["000001-sliding.npz"]
     series = SimulationResult.load(out / sweep.TIMESERIES / saved[0])
     assert len(series) == 501 and series.metadata["law"] == "sliding"
     # the robustness maps and the report of the complete sweep

@@ -36,8 +36,9 @@ float32 array holds ``x.astype(np.float32)``: round to nearest, a magnitude beyo
 becomes +-inf. Computed from a reloaded 60 s study, every metric of ``metrics.json`` stays
 within 1e-7 relative of the one computed from the float64 arrays (counts identical).
 
-HDF5 (format ``eelume-result/3``, suffix ``.h5`` = :data:`RESULT_SUFFIX`, what the studies
-write): one dataset per array under its name (``t``, ``q``, ..., ``diag/NAME`` and
+HDF5 (format ``eelume-result/3``, suffix ``.h5``; ``eelume convert RESULT.npz OUT.h5`` writes it
+from a study's result, ``save("x.h5")`` directly): one dataset per array under its name (``t``,
+``q``, ..., ``diag/NAME`` and
 ``interval/KEY`` in groups ``diag`` and ``interval``), at the stored precision above (t, q, v
 float64, exact), compressed with HDF5's built-in shuffle (the byte-plane transform) and gzip
 filters in chunks of one column and up to :data:`CHUNK_ROWS` rows, so any HDF5 library reads it;
@@ -54,8 +55,9 @@ attached to the first axis of every array; the file's attributes hold ``format``
 Compactness: shuffle + gzip cannot predict a signal from its past samples, which the NPZ
 coding below does; the default study's 60 s at 1 ms is 33.1, 33.2 and 34.2 MB for impedance,
 sliding and sliding mode as HDF5 (its continuous-time runs 33.1, 33.2 and 48.7 MB), against
-4.7, 4.9 and 17.8 MB (4.6, 4.8, 8.0 MB) as format-2 NPZ (the same arrays, bit for bit).
-``save("x.npz")`` still writes the compact NPZ.
+4.7, 4.9 and 17.8 MB (4.6, 4.8, 8.0 MB) as format-2 NPZ (the same arrays, bit for bit). So the
+studies write the compact NPZ (:data:`RESULT_SUFFIX`) and HDF5 is the conversion at the edge,
+for the tools of the ecosystem (h5py, xarray, HDFView, MATLAB).
 
 NPZ encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
 :func:`numpy.savez_compressed` writes them (at zlib level :data:`DEFLATE_LEVEL`), one member per
@@ -404,12 +406,15 @@ class SimulationResult:
         precision: str = "compact",
         encoding: str | None = None,
     ) -> Path:
-        """Write the result atomically; returns the path. The format follows the suffix:
+        """Write the result atomically; returns the path.
 
-        * ``.h5`` / ``.hdf5`` (:data:`RESULT_SUFFIX`, what the studies write): HDF5, one
+        The format follows the suffix:
+
+        * ``.h5`` / ``.hdf5`` (what ``eelume convert`` writes): HDF5, one
           labelled dataset per array (module doc, "HDF5"); ``encoding`` "shuffle-gzip"
           (default) or "plain" (uncompressed);
-        * ``.npz``: the NPZ of format ``eelume-result/2``; ``encoding`` "predictive" (default:
+        * ``.npz`` (:data:`RESULT_SUFFIX`, what the studies write): the NPZ of format
+          ``eelume-result/2``; ``encoding`` "predictive" (default:
           the lossless coding of the module doc, several times smaller, read back by
           :meth:`load` only) or "plain" (arrays as they are, for ``numpy.load``).
 
@@ -645,8 +650,9 @@ def _decode_members(path: Path, data: dict[str, np.ndarray], storage: Any) -> di
 
 
 # ----------------------------------------------------------------------------- HDF5
-#: The suffix of the result files the studies write (HDF5, format ``eelume-result/3``).
-RESULT_SUFFIX = ".h5"
+#: The suffix of the result files the studies write (the compact NPZ of format
+#: ``eelume-result/2``; ``eelume convert`` makes the HDF5 of format ``eelume-result/3``).
+RESULT_SUFFIX = ".npz"
 _FORMAT_HDF5 = "eelume-result/3"
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _ENCODINGS: dict[str, tuple[str, ...]] = {

@@ -7,9 +7,9 @@ A comparison of runs of ``eelume paper --scenario eelume/study/scenarios/paper_a
     python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \
         --out docs/results/actuators
 
-``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.h5``, or the
-``.npz`` of earlier runs) or one result file (a law's ``.h5``,
-e.g. the ``...-diverged.h5`` that ``eelume paper`` keeps of a
+``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``, or ``.h5``
+converted ones) or one result file (a law's ``.npz``,
+e.g. the ``...-diverged.npz`` that ``eelume paper`` keeps of a
 law that lost its top task); several PATHs may share a LABEL. The output directory is written
 through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed with an older
 report). The numbers are computed here from the logged time series (the controller's

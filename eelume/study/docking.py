@@ -39,7 +39,7 @@ and of the disturbance on level 1 (measured at the state); with the handle's spr
 p_H) this gives f = -k (A + k I)^-1 (A (x_d - p_H) + c) [N]; without torque and disturbance the
 series spring f = -k (A + k I)^-1 A (x_d - p_H).
 
-Outputs (one run directory): ``<variant>.h5``, ``metrics.json``, ``dock_wrench.png/svg``,
+Outputs (one run directory): ``<variant>.npz``, ``metrics.json``, ``dock_wrench.png/svg``,
 ``lower_tasks.png/svg``, ``report.md``.
 """
 

@@ -23,7 +23,7 @@ The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (the paper
 hold neutral values: they are not read by a stack run) and a
 :class:`~eelume.study.setup.StudySetup`, so the simulation, the laws, the allocator and the
 per-law metrics are those of the study (:mod:`eelume.study.runner`,
-:func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.h5``, ``metrics.json``,
+:func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
 ``fig3`` (task errors), ``fig4`` (actuators) and ``report.md`` into one run directory
 (:class:`eelume.study.rundir.RunDirectory`).
 """

@@ -32,7 +32,7 @@ dispatches to :func:`run_interaction` when it is present)::
 Every variant's controller runs on the compiled backend (``backend="numpy"``, ``eelume paper
 --reference``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
 plant, controller model, time stepping and allocation. Outputs (one run directory,
-:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.h5``, ``metrics.json``,
+:class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
 ``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
 """
 
@@ -283,7 +283,7 @@ def simulate_variants(
     progress: bool | None,
 ) -> dict[str, SimulationResult]:
     """Run every variant's simulator (``simulator_of(variant)``, built fresh) from the setup's
-    start state; each result is saved into ``run`` as VARIANT.h5 and returned."""
+    start state; each result is saved into ``run`` as VARIANT.npz and returned."""
     sc = setup.scenario
     results: dict[str, SimulationResult] = {}
     for variant in variants:

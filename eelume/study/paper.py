@@ -78,9 +78,9 @@ class Job:
 
 def study_jobs(sc: Scenario, *, continuous_study: bool = True) -> list[Job]:
     """The simulations of ``eelume paper`` for ``sc``: every law as written ("sampled", files
-    ``LAW.h5``, :data:`~eelume.sim.result.RESULT_SUFFIX`) and, if ``sc`` has a
+    ``LAW.npz``, :data:`~eelume.sim.result.RESULT_SUFFIX`) and, if ``sc`` has a
     ``[continuous_study]`` (and is not itself continuous), every law in continuous time
-    (:mod:`eelume.study.continuous`, ``LAW-continuous.h5``)."""
+    (:mod:`eelume.study.continuous`, ``LAW-continuous.npz``)."""
     jobs = [Job("sampled", law, sc, f"{law}{RESULT_SUFFIX}") for law in sc.laws]
     if continuous_study and sc.continuous_study is not None and not sc.continuous:
         setup = build_setup(sc)
@@ -245,7 +245,7 @@ def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
 
 
 def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
-    """The result files ``paths`` (HDF5, or the NPZ files of earlier runs) by file name, read in
+    """The result files ``paths`` (NPZ, or converted HDF5) by file name, read in
     up to ``threads`` threads: an NPZ file inflates and decodes in zlib and NumPy without the
     GIL (a 60 s log at 0.1 ms takes ~2 s); h5py runs one HDF5 call at a time, so HDF5 files
     read one after the other (~0.5 s for a 60 s log at 1 ms)."""
@@ -392,7 +392,7 @@ def run_paper(
     ``backend``: "compiled" (default) or "numpy" (the readable implementations) for the
     controller, the plant and the allocation (:mod:`eelume.study.runner`). ``meshcat``: also a
     self-contained HTML replay per law. ``continuous_study``: also run the scenario's
-    ``[continuous_study]`` (if it has one; :func:`study_jobs`): results ``LAW-continuous.h5``,
+    ``[continuous_study]`` (if it has one; :func:`study_jobs`): results ``LAW-continuous.npz``,
     figures ``fig3-continuous`` and ``fig4-continuous``, ``metrics["continuous"]`` and its
     column in the report. OutputError (before simulating) if ``out`` cannot be written (module
     docstring)."""

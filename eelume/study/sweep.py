@@ -20,7 +20,7 @@ Nothing is lost (the output directory, :func:`run_sweep`):
   (:func:`read_results`);
 * ``results.parquet`` -- the whole table sorted by (sample, law), written when the sweep is
   complete;
-* ``timeseries/<sample>-<law>.h5`` -- the full time series of the spec's ``timeseries``
+* ``timeseries/<sample>-<law>.npz`` -- the full time series of the spec's ``timeseries``
   samples (:class:`~eelume.sim.result.SimulationResult`; written by the worker, so the workers
   of a remote cluster need the directory on a shared file system).
 
