@@ -132,6 +132,19 @@ def test_export_test_program_detects_a_difference(exported):
 
 
 @needs_compiler
+def _functions(code: str) -> list[tuple[str, str]]:
+    """(text, name) of every top-level ``casadi_*`` function definition of generated C, each
+    cut at its matching closing brace (a one-line body ends on its own line)."""
+    out = []
+    for m in re.finditer(r"\n\w[\w\s\*]*?\b(casadi_\w+)\([^)]*\)\s*\{", code):
+        depth, k = 1, m.end()
+        while depth:
+            depth += {"{": 1, "}": -1}.get(code[k], 0)
+            k += 1
+        out.append((code[m.start() : k], m.group(1)))
+    return out
+
+
 def test_export_sources_are_standalone(exported):
     """No CasADi or Python header, no allocation, no while/goto in the step's code; the loops
     of the generated code are CasADi's helpers, called with literal sizes."""
@@ -160,7 +173,7 @@ def test_export_sources_are_standalone(exported):
     generated = (out / f"{prefix}_casadi.c").read_text()
     # every for loop of the generated code is in a helper (casadi_copy, casadi_fill, ...)
     # whose count is an argument; every call of a helper passes a literal count
-    bodies = re.findall(r"\n(\w[\w\s\*]*?\b(casadi_\w+)\([^)]*\)\s*\{.*?\n\})", generated, re.S)
+    bodies = _functions(generated)
     helpers = {name for body, name in bodies if re.search(r"\bfor\s*\(", body)}
     loops = len(re.findall(r"\bfor\s*\(", generated))
     in_helpers = sum(
