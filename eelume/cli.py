@@ -238,6 +238,9 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    from eelume.extras import require_extra
+
+    require_extra("sweep", "eelume sweep")
     from eelume.study.sweep import run_sweep
     from eelume.study.sweep_spec import load_sweep_spec
 

@@ -116,3 +116,23 @@ def _run(code: str) -> str:
         check=True,
         timeout=300,
     ).stdout
+
+
+def test_eelume_sweep_and_the_results_reader_name_the_sweep_extra(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``eelume sweep`` without Dask, and reading a sweep's results without pyarrow: the error
+    names the extra, not a bare ModuleNotFoundError."""
+    from eelume.cli import main
+    from eelume.study.sweep import read_results
+
+    with monkeypatch.context() as patch:
+        patch.setitem(sys.modules, "dask", None)
+        assert main(["sweep", str(ROOT / "eelume" / "sweeps" / "robustness.toml")]) != 0
+    err = capsys.readouterr().err
+    assert "eelume sweep needs the optional module 'dask'" in err
+    assert "pip install 'eelume-tpic[sweep]'" in err
+    with monkeypatch.context() as patch:
+        patch.setitem(sys.modules, "pyarrow", None)
+        with pytest.raises(MissingExtraError, match="'pyarrow'.*eelume-tpic\\[sweep\\]"):
+            read_results(tmp_path)

@@ -60,6 +60,7 @@ from eelume.errors import (
     ScenarioError,
     ServerError,
 )
+from eelume.extras import require_extra
 from eelume.sim.result import RESULT_SUFFIX
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law, simulator
@@ -194,6 +195,7 @@ def _theorem3(result: Any, sim: Any, start: float) -> dict[str, Any]:
 
 
 def _schema(spec: SweepSpec) -> Any:
+    require_extra("sweep", "a sweep's results and cluster", ("pyarrow",))
     import pyarrow as pa
 
     fields = [
@@ -217,6 +219,7 @@ def _part(out: Path, index: int, law: str) -> Path:
 
 
 def _write_atomic(table: Any, path: Path) -> None:
+    require_extra("sweep", "a sweep's results and cluster", ("pyarrow",))
     import pyarrow.parquet as pq
 
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
@@ -230,6 +233,7 @@ def _write_atomic(table: Any, path: Path) -> None:
 
 
 def _write_row(spec: SweepSpec, out: Path, row: dict[str, Any]) -> None:
+    require_extra("sweep", "a sweep's results and cluster", ("pyarrow",))
     import pyarrow as pa
 
     _write_atomic(
@@ -244,6 +248,7 @@ def read_results(out: str | Path, *, as_: str = "arrow") -> Any:
     columns; needs pandas). ParameterError for another ``as_`` or pandas missing."""
     if as_ not in ("arrow", "pandas"):
         raise ParameterError(f"read_results: as_ must be 'arrow' or 'pandas', got {as_!r}")
+    require_extra("sweep", "a sweep's results and cluster", ("pyarrow",))
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -276,6 +281,7 @@ def _check_part(spec: SweepSpec, path: Path, index: int, law: str) -> bool:
     """Whether the part ``path`` is the finished row (index, law) of ``spec``: False if it does
     not read (truncated, garbage: to be recomputed); OutputError naming the file if it is a
     row of another spec or of another sample (it is never silently replaced)."""
+    require_extra("sweep", "a sweep's results and cluster", ("pyarrow",))
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -512,6 +518,7 @@ def _connect(scheduler: str, timeout: float) -> Any:
             f"--scheduler must be a Dask scheduler address such as tcp://HOST:8786, got "
             f"{scheduler!r}"
         )
+    require_extra("sweep", "a sweep's results and cluster", ("distributed",))
     from distributed import Client
 
     try:
@@ -576,6 +583,7 @@ def _compute(
     bar: _Bar,
     say: Callable[[str], None],
 ) -> None:
+    require_extra("sweep", "a sweep's results and cluster", ("distributed",))
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
