@@ -143,6 +143,20 @@ def _study_speed_rows(d: dict) -> Iterator[Row]:
     yield what, d["median"]["this"], "s wall"
 
 
+def _priority_rows(d: dict) -> Iterator[Row]:
+    this = d["median"]["this"]
+    for law in ("sliding", "sliding_mode"):
+        for case in ("active", "feasible"):
+            added = this[f"step/{law}/{case}:fused_added_us"]
+            state = "saturated" if case == "active" else "feasible"
+            yield f'what saturation = "priority" adds to the fused {law} step, {state}', added, "us"
+    yield (
+        "the compiled priority allocation alone, saturated",
+        this["compiled/active:priority_us"],
+        "us",
+    )
+
+
 def _is_study_speed(dt: float) -> Callable[[dict], bool]:
     def matches(d: dict) -> bool:
         runs = d.get("runs")
@@ -190,6 +204,17 @@ KINDS = (
         "on an empty cache, the compiler).",
         lambda d: "grid_median_s" in d,
         _sweep_rows,
+    ),
+    Kind(
+        "Priority saturation (`benchmarks/priority_saturation.py`)",
+        "python benchmarks/priority_saturation.py --base BASE --json benchmarks/runs/NAME.json",
+        'The exact lexicographic priority saturation against "scale" on the study\'s states '
+        "(saturated: the start; feasible: a state inside every limit), alternating processes "
+        "with a base tree; medians of the rounds.",
+        lambda d: (
+            "this_over_base" in d and "step/sliding/active:fused_added_us" in d["this_over_base"]
+        ),
+        _priority_rows,
     ),
     Kind(
         "The study's wall time (`benchmarks/study_speed.py`)",

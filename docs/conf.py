@@ -6,8 +6,8 @@ Build from the repository root, warnings as errors (what CI runs)::
 
 The source directory is the repository root so that the pages in docs/, README.md, the
 notebooks and benchmarks/README.md keep the relative links they have on GitHub; only the files of
-``include_patterns`` are read. The notebooks are rendered with their committed outputs (myst-nb,
-not executed). The API reference (docs/api/) is generated from the docstrings (autodoc and
+``include_patterns`` are read. The notebooks are executed by the build and rendered
+with their outputs (myst-nb). The API reference (docs/api/) is generated from the docstrings (autodoc and
 autosummary, Google style through napoleon) into the ignored folder "generated" beside it.
 """
 
@@ -61,7 +61,13 @@ suppress_warnings = ["myst.header"]
 # get anchors so that ``page.md#section`` links resolve.
 myst_enable_extensions = ["colon_fence"]
 myst_heading_anchors = 3
-nb_execution_mode = "off"
+# the notebooks are executed by the build (in a temporary directory: nothing is written beside
+# them), so the pages show their outputs; an error in a cell fails the build
+nb_execution_mode = "force"
+nb_execution_in_temp = True
+nb_execution_timeout = 900
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 
 autosummary_generate = True
 autosummary_imported_members = False

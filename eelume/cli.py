@@ -148,7 +148,7 @@ def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
 
 
 def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
-    """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
+    """A scenario with an ``[interaction]`` table is the interaction study: run it
     (eelume.study.interaction) and return True; False for any other scenario."""
     from eelume.study.interaction import load_interaction, run_interaction
 

@@ -300,7 +300,7 @@ def compute_metrics(
         "motion_start_s": sc.motion_start,
         "implementation": _implementation(results),
         "saturation": sc.saturation,
-        # issue 12: the plant's actuator dynamics (None: ideal actuators, as in the paper; else
+        # the plant's actuator dynamics (None: ideal actuators, as in the paper; else
         # the values replacing the sidecar's), what the controller sees, the divergence bound
         "actuator_dynamics": sc.actuator_dynamics,
         "sensing": dataclasses.asdict(sc.sensing),

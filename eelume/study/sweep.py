@@ -1,4 +1,4 @@
-"""Monte-Carlo sweeps of the study on Dask (``eelume sweep SPEC.toml``, issue 13 items 2-3).
+"""Monte-Carlo sweeps of the study on Dask (``eelume sweep SPEC.toml``).
 
 Each (sample, law) of a :class:`~eelume.study.sweep_spec.SweepSpec` is one closed-loop
 simulation on the compiled backend (:func:`run_sample`), reduced to one row of parameters and
