@@ -90,9 +90,9 @@ def _paper(args: argparse.Namespace) -> int:
             f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
-    cont = ", fig3/4-continuous, <law>-continuous.h5" if "continuous" in metrics else ""
+    cont = ", fig3/4-continuous, <law>-continuous.npz" if "continuous" in metrics else ""
     print(
-        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.h5{cont}{html}, "
+        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{cont}{html}, "
         "manifest.json"
     )
     return 0
@@ -134,7 +134,7 @@ def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) ->
         )
     print(
         f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
-        "<variant>.h5, manifest.json"
+        "<variant>.npz, manifest.json"
     )
     return True
 
@@ -185,7 +185,7 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
     html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
         f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
-        f"<variant>.h5{html}, manifest.json"
+        f"<variant>.npz{html}, manifest.json"
     )
     return True
 
@@ -401,7 +401,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s)"
         )
-    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.h5, manifest.json")
+    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
     return 0
 
 
@@ -514,7 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true", help="replace an existing OUT")
     c.set_defaults(func=_convert)
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
-    r.add_argument("result", help="a result file (.h5, or .npz) written by a simulation")
+    r.add_argument(
+        "result", help="a result file (.npz, or a converted .h5) written by a simulation"
+    )
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
