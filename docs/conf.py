@@ -6,8 +6,8 @@ Build from the repository root, warnings as errors (what CI runs)::
 
 The source directory is the repository root so that the pages in docs/, README.md, the
 notebooks and benchmarks/README.md keep the relative links they have on GitHub; only the files of
-``include_patterns`` are read. The notebooks are executed by the build and rendered
-with their outputs (myst-nb). The API reference (docs/api/) is generated from the docstrings (autodoc and
+``include_patterns`` are read. The notebooks are executed by the build and rendered with their
+outputs (myst-nb). The API reference (docs/api/) is generated from the docstrings (autodoc and
 autosummary, Google style through napoleon) into the ignored folder "generated" beside it.
 """
 
@@ -48,6 +48,7 @@ include_patterns = [
     "docs/api/**",
     "docs/results/**/*.md",
     "docs/results/*.md",
+    "docs/logs/README.md",
     "notebooks/*.ipynb",
     "benchmarks/README.md",
 ]

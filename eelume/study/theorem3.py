@@ -27,8 +27,8 @@ transient, ``motion_start_s``):
 * the bound of docs/control.md ("Theorem 3 checked on a run"), from V_i of (41) and (47)-(48)
   with the smoothed sign s / (|s| + eps) of the simulation: V_i(t) <= V_i(t0) e^(-alpha (t - t0))
   + (C_i / alpha_i) (1 - e^(-alpha (t - t0))), C_i = sum_j eps K_S,i,j (1 - sqrt(1 - L_i,j /
-  K_S,i,j))^2, alpha_i = 2 min(lambda_min(D_i + delta_ii) / lambda_max(Mbar_i), lambda_i); hence
-  ||s_i|| <= sqrt(2 V / lambda_min(Mbar_i)) and |s_i,j| <= sqrt(2 V (Mbar_i^-1)_jj), and the
+  K_S,i,j))^2, alpha_i = 2 min(lambda_min(D_i + delta_ii) / lambda_max(Mbar_i), lambda_i);
+  hence ||s_i|| <= sqrt(2 V / lambda_min(Mbar_i)) and |s_i,j| <= sqrt(2 V (Mbar_i^-1)_jj), and the
   ultimate bound with V = C_i / alpha_i. ``within``: every logged s_i of the window inside the
   ultimate bound (norm and every axis); ``within_envelope``: every row inside the time-resolved
   bound (V_i's decay from its value at the first row, with the row's Mbar_i) -- stricter early
