@@ -134,11 +134,12 @@ class Actuation:
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         zero = ca.SX.zeros(nv)
         p = ca.SX.sym("p", spec.function.size1_in(6))  # the controller's numbers
+        # the allocator's numbers (W^-1/2, the finite limits): an input of their own, as they
+        # have their own owner (Allocator.parameter_vector) and the priority step reads the
+        # same buffer in place
+        p_alloc = ca.SX.sym("p_alloc", alloc.parameter_vector().size)
         tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero, p)
         f_alloc = alloc.symbolic(nv, base=True)  # "priority": the "scale" base it replaces
-        # the allocation's numbers folded here, so that CSE shares the Gram factor with the
-        # priority step's (which folds them too)
-        p_alloc = ca.DM(alloc.parameter_vector())
         u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
         # the flag: every check of the readable composition, conservatively (module doc)
         finite = _sum_abs(q) + _sum_abs(v) + ca.fabs(t) + _sum_abs(diag) + _sum_abs(u)
@@ -168,9 +169,10 @@ class Actuation:
             conditions.append(gap <= 0.5e-8)  # the allocator's bound is >= 1e-8
             checks["allocation"] = ca.logic_and(checks["allocation"], conditions[-1])
             # the Cholesky factor of Bw Bw^T for the priority step: the base allocation's own
-            # operations, so CSE computes it once for both (an output, read in place)
+            # operations on the same symbols p_alloc, so CSE computes it once for both (an
+            # output, read in place)
             factor_fn, prio_step = alloc.symbolic_priority(nv, self.n_levels, factored=True)
-            extra, extra_names = [factor_fn(B_T)[0]], ["factor"]
+            extra, extra_names = [factor_fn(B_T, p_alloc)[0]], ["factor"]
         else:
             extra, extra_names, prio_step = [], [], None
         ok = conditions[0]
@@ -179,9 +181,9 @@ class Actuation:
         flags = ca.vertcat(ok, ca.mmax(sat))
         f = ca.Function(
             f"actuation_{ctl.law_name}",
-            [q, v, t, B_T, p],
+            [q, v, t, B_T, p, p_alloc],
             ca.cse([ca.densify(flags), ca.densify(block), *extra]),
-            ["q", "v", "t", "B_T", "p"],
+            ["q", "v", "t", "B_T", "p", "p_alloc"],
             ["flags", "block", *extra_names],
         )
         self.symbolic = f
@@ -192,14 +194,14 @@ class Actuation:
         #: ``assumption4`` (the fast pivots > 0; 1.0 where not checked), ``unit_norm``
         self.checks = ca.Function(
             f"actuation_checks_{ctl.law_name}",
-            [q, v, t, B_T, p],
+            [q, v, t, B_T, p, p_alloc],
             [ca.densify(ca.vertcat(*checks.values()))],
-            ["q", "v", "t", "B_T", "p"],
+            ["q", "v", "t", "B_T", "p", "p_alloc"],
             ["checks"],
         )
         self.check_names: tuple[str, ...] = tuple(checks)
-        #: the allocator's priority step (B_T, levels, factor) -> packed for "priority", else
-        #: None (module doc)
+        #: the allocator's priority step (B_T, levels, factor, p_alloc) -> packed for
+        #: "priority", else None (module doc)
         self.priority_step = prio_step
         functions = [f]
         if prio_step is not None:  # the allocator's own priority step, in the same library
@@ -209,10 +211,11 @@ class Actuation:
         self.build = built.build
         self._fn = BufferedFunction(built.functions[0])
         self._fn.args[4][:] = spec.parameters  # written once
+        self._fn.args[5][:] = alloc.parameter_vector()  # written once
         self._flags, self._block = self._fn.res[:2]
         self._prio = None
-        if prio_step is not None:  # it reads B_T, the levels and the factor in place
-            reads = [self._fn.args[3], self._block[lev], self._fn.res[2]]
+        if prio_step is not None:  # it reads B_T, the levels, the factor and p_alloc in place
+            reads = [self._fn.args[3], self._block[lev], self._fn.res[2], self._fn.args[5]]
             self._prio = BufferedFunction(built.functions[1], args=reads)
         self._call = self._fn
         self._args = tuple(self._fn.args)
@@ -245,7 +248,7 @@ class Actuation:
             or (q.shape, v.shape, B.shape) != self._shapes
         ):
             return self._readable(t, q, v, B)  # it coerces, or raises naming the argument
-        a_q, a_v, a_t, _, _ = self._args
+        a_q, a_v, a_t = self._args[:3]
         try:
             a_t[0] = t
         except (TypeError, ValueError):

@@ -142,6 +142,51 @@ def test_priority_fused_scales_the_lowest_levels(setup, states):
     assert active > 0
 
 
+@pytest.mark.parametrize("mode", ["scale", "clip", "priority"])
+def test_changed_limit_and_weights_need_no_compiler_run(setup, states, mode):
+    """The allocation's numbers (W^-1/2, the finite limits) are an input of the fused step and
+    of its priority step: an allocator with a lower thrust limit and other weights is new
+    numbers of the same code (no compiler run), equal to a fresh build (traced again from
+    scratch, the memo cleared) and to the readable composition to 1e-12, to the NumPy backends
+    to 1e-8, and it differs from the step with the original limits."""
+    from eelume import codegen
+
+    plant = setup.plant
+    law = "sliding"
+    Actuation(setup.controller(law), _allocator(setup, mode), fused=True)  # this structure
+    thrusters = np.arange(plant.n_u) < len(plant.thruster_names)  # u = [thrusts; torques]
+    assert 0 < thrusters.sum() < plant.n_u
+    limits = np.where(thrusters, 0.6 * plant.actuator_limits, plant.actuator_limits)
+    weights = np.random.default_rng(21).uniform(0.5, 2.0, plant.n_u)
+
+    def allocator(**options):
+        return Allocator(limits, weights, plant.actuator_names, saturation=mode, **options)
+
+    runs = codegen.COUNTERS["compiler_runs"]
+    changed = Actuation(setup.controller(law), allocator(), fused=True)
+    assert codegen.COUNTERS["compiler_runs"] == runs, "a changed limit ran the compiler"
+    original = Actuation(setup.controller(law), _allocator(setup, mode), fused=True)
+    codegen.clear_memo()
+    fresh = Actuation(setup.controller(law), allocator(), fused=True)
+    readable = Actuation(setup.controller(law), allocator(), fused=False)
+    ctl_np = setup.controller(law, backend="numpy")
+    alloc_np = allocator(backend="numpy")
+    differ = 0
+    for t, q, v, B in states:
+        u = changed.command(t, q, v, B)
+        assert np.all(np.abs(u) <= limits * (1 + 1e-12))
+        _assert_same_step(changed, fresh, u, fresh.command(t, q, v, B))
+        _assert_same_step(changed, readable, u, readable.command(t, q, v, B))
+        tau = ctl_np.command(t, q, v)
+        d = ctl_np.diagnostics()
+        levels = [d["tau_g"]] + [d[f"tau_level_{i + 1}"] for i in range(ctl_np.r)]
+        ref = alloc_np.allocate(B, tau, levels=levels).u_sat
+        assert np.abs(u - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
+        differ += not np.allclose(u, original.command(t, q, v, B), rtol=1e-6, atol=1e-9)
+    assert changed.fallbacks == 0
+    assert differ > 0
+
+
 def test_flagged_steps_are_the_readable_ones(setup, states):
     """An Assumption-4 threshold inside the range of the states' sigma_min flags some steps:
     those are redone by the readable composition (the controller's NumPy fallback warns there),

@@ -47,6 +47,7 @@ EXPECTED = {
     "params_hash": BITS["PARAMS_REJECTED"],
     "params_null": BITS["PARAMS_REJECTED"],
     "params_check_nan": BITS["PARAMS_REJECTED"],
+    "params_check_allocation": BITS["PARAMS_REJECTED"],
     "params_nan": BITS["NUMERICAL"],
 }
 OPT = "-O1"
@@ -171,6 +172,80 @@ def test_export_sources_are_standalone(exported):
         for call in re.findall(rf"\b{helper}\(([^;]*)\);", generated):
             args = [a.strip() for a in call.split(",")]
             assert any(re.fullmatch(r"\d+", a) for a in args), (helper, call)
+
+
+RETUNE_C = r"""
+#include "@p@.h"
+#include <stdio.h>
+#include <stdlib.h>
+/* argv[1]: the factor of the first argv[2] entries of allocation_limits; then on stdin lines
+ * of t, q, v; prints the status and u of each, all digits */
+int main(int argc, char** argv) {
+    @p@_params params;
+    static @p@_work work;
+    double t, q[@P@_NQ], v[@P@_NV], u[@P@_NU];
+    int k, status;
+    if (argc < 3) return 2;
+    @p@_params_init(&params);
+    for (k = 0; k < atoi(argv[2]); ++k) params.values.f.allocation_limits[k] *= atof(argv[1]);
+    if (@p@_params_check(&params) != @P@_OK) return 3;
+    while (scanf("%lf", &t) == 1) {
+        for (k = 0; k < @P@_NQ; ++k) if (scanf("%lf", &q[k]) != 1) return 4;
+        for (k = 0; k < @P@_NV; ++k) if (scanf("%lf", &v[k]) != 1) return 4;
+        status = @p@_step(&params, &work, t, q, v, u, NULL);
+        printf("%d", status);
+        for (k = 0; k < @P@_NU; ++k) printf(" %.17g", u[k]);
+        printf("\n");
+    }
+    return 0;
+}
+"""
+
+
+@needs_compiler
+def test_retuned_thrust_limit_in_the_parameter_block(exported):
+    """The thrust limits are fields of the exported parameter block: the library with them
+    lowered (``params.values.f.allocation_limits``, no new export) gives the u of the Python
+    toolkit's Actuation with an allocator of those limits, to 1e-12 relative, on recorded
+    states from the saturated start on; and that u differs from the exported limits' u."""
+    from controllers.actuation import Actuation
+    from eelume.study.runner import simulator
+
+    scenario, law, prefix, out, _, build = exported
+    setup = load_setup(SCENARIOS / scenario)
+    sim = simulator(setup, law)
+    plant, alloc = setup.plant, sim.allocator
+    n_thr = len(plant.thruster_names)
+    assert alloc.finite_limit_names[:n_thr] == plant.thruster_names
+    factor = 0.55
+    limits = alloc.limits.copy()
+    limits[:n_thr] *= factor
+    lines = (out / f"{prefix}_states.txt").read_text().splitlines()[1:]
+    nq, nv, n_u = plant.nq, plant.nv, plant.n_u
+    rows = [np.array(line.split(), dtype=float) for line in lines[:400:4]]
+    source = build / "retune.c"
+    source.write_text(RETUNE_C.replace("@p@", prefix).replace("@P@", prefix.upper()))
+    exe = build / "retune"
+    cmd = ["cc", "-std=c99", "-O1", f"-I{build}", "-o", str(exe), str(source)]
+    subprocess.run([*cmd, str(build / f"lib{prefix}.a"), "-lm"], check=True)
+    stdin = "\n".join(" ".join(repr(float(x)) for x in r[: 1 + nq + nv]) for r in rows)
+    run = subprocess.run(
+        [str(exe), repr(factor), str(n_thr)], input=stdin, capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stderr
+    c_out = [np.array(line.split(), dtype=float) for line in run.stdout.splitlines()]
+    assert len(c_out) == len(rows)
+    act = Actuation(sim.controller, alloc.replace(limits=limits), fused=True)
+    differ = 0
+    for r, c in zip(rows, c_out, strict=True):
+        t, q, v = float(r[0]), r[1 : 1 + nq], r[1 + nq : 1 + nq + nv]
+        u = act.command(t, q, v, plant.actuator_matrix(q))
+        assert not int(c[0]) & (BITS["STATE_REJECTED"] | BITS["PARAMS_REJECTED"])
+        assert np.abs(c[1:] - u).max() <= 1e-12 * max(float(np.abs(u).max()), 1e-300)
+        assert np.all(np.abs(c[1:]) <= limits * (1 + 1e-12))
+        u_exported = r[1 + nq + nv : 1 + nq + nv + n_u]
+        differ += not np.allclose(c[1:], u_exported, rtol=1e-9, atol=0.0)
+    assert differ > 0, "the lowered thrust limit changed no command"
 
 
 def test_export_refuses_bad_arguments(tmp_path):

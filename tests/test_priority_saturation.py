@@ -256,7 +256,8 @@ def test_priority_step_without_finite_limits_is_built():
     factor, step = alloc.symbolic_priority(2, 2, factored=True)
     B = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
     T = np.array([[1.0, 2.0], [3.0, -4.0]])  # columns: the levels
-    packed = np.asarray(step(B.T, T, factor(B.T)[0])).ravel()
+    p = alloc.parameter_vector()
+    packed = np.asarray(step(B.T, T, factor(B.T, p)[0], p)).ravel()
     u_sat, applied, scales, fallback, _, _ = unpack(packed, 2, 2, 3)
     assert np.array_equal(scales, [1.0, 1.0]) and not fallback and packed[-1] == 1.0
     assert np.allclose(applied, T.sum(axis=1), atol=1e-12)

@@ -93,7 +93,11 @@ class LibrarySpec:
     tau_applied, saturated, residual, diagnostics, levels); ``diagnostics``: (key, start, stop)
     of the controller's diagnostics inside the block (offsets in the block); ``checks``: the
     names of the step's checks output in order; ``unit_norm``: (start, stop, joint) of q's
-    unit-norm blocks; ``work``: (sz_arg, sz_res, sz_iw, sz_w) of each CasADi function."""
+    unit-norm blocks; ``work``: (sz_arg, sz_res, sz_iw, sz_w) of each CasADi function;
+    ``limits``: the exported limits of every actuator; ``limit_names``: the actuators with a
+    finite limit, in the order of the block ``allocation.limits``; ``allocation_offset``: the
+    first index of the allocation's numbers (``allocation.w_inv_sqrt``, then
+    ``allocation.limits``) in the parameter vector."""
 
     prefix: str
     scenario: str
@@ -109,6 +113,8 @@ class LibrarySpec:
     task_dims: tuple[int, ...]
     actuator_names: tuple[str, ...]
     limits: tuple[float, ...]
+    limit_names: tuple[str, ...]
+    allocation_offset: int
     layout: ParameterLayout
     values: tuple[float, ...]
     params_hash: str
@@ -185,6 +191,10 @@ def header(spec: LibrarySpec) -> str:
         shape = "x".join(str(s) for s in block.shape) or "scalar"
         sym = ", symmetric (upper triangle)" if block.symmetric else ""
         about = f"{block.name}: {shape}{sym}; {_entries(block.shape, block.support)}"
+        if block.name == "allocation.limits":
+            about += " [N | N m], of " + ", ".join(spec.limit_names)
+        elif block.name == "allocation.w_inv_sqrt":
+            about += " (1 / sqrt(weight) of each actuator, in u's order)"
         comment = textwrap.wrap(about, width=90)
         lines.append("    /* " + "\n     * ".join(comment) + " */")
         lines.append(f"    double {name}[{block.size}];")
@@ -211,7 +221,7 @@ def header(spec: LibrarySpec) -> str:
  *
  * Scenario {spec.scenario!r} ({spec.source}), robot {spec.robot}, law {spec.law!r},
  * saturation {spec.saturation!r}. Tasks in priority order (dimension): {tasks}.
- * Actuators (limit, N | N m): {actuators}.
+ * Actuators (exported limit, N | N m): {actuators}.
  *
  * One call of @p@_step is one control sample: the state checks, the controller step
  * (19)-(20) of the paper for this law with its traced references x_d(t), the allocation
@@ -248,10 +258,12 @@ extern "C" {{
 
 /* ---- the parameter block: the numbers of the compiled step (gains, eps, Assumption-4
  * thresholds, the controller model's masses, inertias, added mass, damping), the parameter
- * vector p of the toolkit ("Numbers are data", eelume.parameters) with its layout names.
+ * vector p of the toolkit ("Numbers are data", eelume.parameters) with its layout names, then
+ * the allocation's (from {P}_P_ALLOCATION_W_INV_SQRT): the weights' W^-1/2 and the finite
+ * actuator limits [N | N m] (allocation_limits: retune a thrust limit there, no new export).
  * A matrix block holds its nonzero entries only (the zeros are structural: setting one nonzero
- * needs a new export); a symmetric one its upper triangle. The actuator limits and allocation
- * weights are constants of this export (the allocator folds them into its code). */
+ * needs a new export); a symmetric one its upper triangle. Which actuators have a finite limit
+ * is structural. A limit or weight must stay > 0 (@p@_params_check tests it). */
 #define {P}_PARAMS_VERSION 1u
 #define {P}_PARAMS_HASH 0x{spec.params_hash}ull /* layout and generated code */
 {offsets}
@@ -284,7 +296,8 @@ extern const int @p@_param_count;
 
 /* the exported numbers (the scenario's) with the version, size and hash fields */
 void @p@_params_init(@p@_params* params);
-/* {P}_OK, or {P}_PARAMS_REJECTED for a wrong version, size, hash or a non-finite number */
+/* {P}_OK, or {P}_PARAMS_REJECTED for a wrong version, size, hash, a non-finite number or an
+ * allocation number (weight's W^-1/2, limit) that is not positive */
 int @p@_params_check(const @p@_params* params);
 
 /* ---- the workspace: owned by the caller (static, stack or heap), one per thread; the step
@@ -356,6 +369,7 @@ def wrapper(spec: LibrarySpec) -> str:
         arg[0] = work->B_T;
         arg[1] = work->out + {o_lev}; /* [tau_g, tau_level_1 .. r] */
         arg[2] = work->factor;
+        arg[3] = params->values.p + {spec.allocation_offset}; /* the allocation's numbers */
         res[0] = work->packed;
         if (@p@_priority(arg, res, work->iw, work->w, 0) != 0
             || work->packed[{spec.n_packed - 1}] != 1.0) {{ /* u_sat not finite */
@@ -406,6 +420,9 @@ int @p@_params_check(const @p@_params* params) {{
     if (!header_ok(params)) return {P}_PARAMS_REJECTED;
     for (k = 0; k < {P}_NP; ++k) {{
         if (!isfinite(params->values.p[k])) return {P}_PARAMS_REJECTED;
+    }}
+    for (k = {spec.allocation_offset}; k < {P}_NP; ++k) {{ /* allocation: W^-1/2, limits > 0 */
+        if (!(params->values.p[k] > 0.0)) return {P}_PARAMS_REJECTED;
     }}
     return {P}_OK;
 }}
@@ -500,8 +517,9 @@ def test_program(spec: LibrarySpec) -> str:
  * 2. the step timed over the recorded states (repetitions passes, clock_gettime per call):
  *    median, p99, p99.9, max (and min) in microseconds;
  * 3. bad input: NaN in q, v, t, a non-unit quaternion, a parameter block of the wrong
- *    version, size or hash, a NaN parameter, an Assumption-4 violation (sigma_lim above every
- *    singular value): the documented status and finite outputs, never a crash or a NaN.
+ *    version, size or hash, a NaN parameter, a zero allocation number (limit or weight), an
+ *    Assumption-4 violation (sigma_lim above every singular value): the documented status
+ *    and finite outputs, never a crash or a NaN.
  * Exit code 0 when all pass. Lines starting with "RESULT" are for tools (tests/test_export.py).
  */
 #define _POSIX_C_SOURCE 199309L
@@ -635,6 +653,12 @@ static void bad_input(const record* r, @p@_work* work) {{
         k == {P}_PARAMS_REJECTED ? "ok" : "FAILED");
     if (k != {P}_PARAMS_REJECTED) ++failures;
     expect("params_nan", @p@_step(&bad, work, r->t, q, v, u, out), {P}_NUMERICAL, 0, u, out);
+    bad = params;
+    bad.values.p[{P}_NP - 1] = 0.0; /* the last allocation number (a limit or W^-1/2) */
+    k = @p@_params_check(&bad);
+    printf("RESULT bad_input params_check_allocation status %d %s\n", k,
+        k == {P}_PARAMS_REJECTED ? "ok" : "FAILED");
+    if (k != {P}_PARAMS_REJECTED) ++failures;
     /* Assumption 4: sigma_lim above every singular value of Jbar_i (the fast test's threshold
      * sigma_min_squared raised to 1e12) must be flagged; the command stays finite */
     bad = params;
@@ -806,7 +830,8 @@ int status = @p@_step(&params, &work, t, q, v, u, diagnostics_or_NULL);
 * `v` ({spec.nv}) = the paper's zeta: the base twist in the BASE frame (body-fixed, LOCAL:
   linear [m/s] then angular [rad/s]), then the joint rates [rad/s].
 * `u` ({spec.n_u}): the actuator commands to send, thrusters first [N] then joint torques
-  [N m]: {actuators} (the limits, constants of this export).
+  [N m]: {actuators} (the exported limits: the parameter block's field
+  `allocation_limits`, one entry per actuator with a finite limit, retunes them).
 * `diagnostics_out` ({P}_NOUT doubles, may be NULL): the step's output block,
 
 | offset macro | offset | size |
@@ -821,7 +846,11 @@ data") with its layout names (`@p@_param_table`: name, offset, size, shape), the
 `version` = `{P}_PARAMS_VERSION`, `size` = `{P}_NP` and `hash` = `{P}_PARAMS_HASH` (a digest of
 the layout and the generated code: a block made for another export is refused). A matrix block
 holds its nonzero entries (its zeros are structural; a nonzero there needs a new export), a
-symmetric one its upper triangle. `@p@_params_check` also refuses a non-finite number.
+symmetric one its upper triangle. `@p@_params_check` also refuses a non-finite number. The
+last two blocks are the allocation's: `allocation_w_inv_sqrt` ({spec.n_u}: 1 / sqrt(weight) of
+each actuator) and `allocation_limits` [N | N m] (the actuators with a finite limit:
+{", ".join(f"`{n}`" for n in spec.limit_names)}); `@p@_params_check` refuses one that is not
+positive.
 
 ## Calling it at the control rate
 

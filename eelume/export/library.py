@@ -9,11 +9,13 @@ law into a directory that builds with the C compiler alone:
   toolkit compiles for one sample, :class:`controllers.actuation.Actuation` (the controller step
   (19)-(20) with its traced references, the allocation and the saturation of the scenario), and
   its checks one by one (``Actuation.checks``); for ``saturation="priority"`` also
-  ``<prefix>_priority``, the allocator's priority-preserving step;
+  ``<prefix>_priority(B_T, levels, factor, p_allocation)``, the allocator's
+  priority-preserving step (p_allocation: the allocation's part of p);
 * ``<prefix>.h`` / ``<prefix>.c`` -- the hand-written API (:mod:`eelume.export.c_sources`):
   the versioned parameter block (the step's parameter vector p, :func:`controllers._compiled`'s
-  ``step_layout``, with its layout names as fields), the caller-owned workspace, the state
-  checks and ``<prefix>_step`` with its status bits;
+  ``step_layout``, then the allocation's numbers, ``Allocator.parameter_layout``: the weights'
+  W^-1/2 and the finite actuator limits; the layout names as fields), the caller-owned
+  workspace, the state checks and ``<prefix>_step`` with its status bits;
 * ``<prefix>_states.txt`` -- recorded states of a study run of the scenario from its start (the
   saturated start included) with the Python controller's u and tau at each
   (``Actuation.command``);
@@ -26,6 +28,7 @@ law into a directory that builds with the C compiler alone:
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import re
@@ -46,6 +49,7 @@ from eelume.codegen import find_compiler
 from eelume.errors import CodegenError, ParameterError, ScenarioError
 from eelume.export import c_sources
 from eelume.export.c_sources import STATES_FORMAT, TIMING_BEGIN, TIMING_END, LibrarySpec
+from eelume.parameters import ParameterLayout
 from eelume.study.setup import StudySetup
 
 __all__ = [
@@ -211,7 +215,10 @@ def export_setup(
     functions, sizes = _functions(act, setup, prefix)
     source_c, header_c = _generate(functions, f"{prefix}_casadi")
     states, n_saturated, fallbacks = _record(setup, sim, act, samples)
-    spec = _spec(setup, act, law, prefix, functions, sizes, layout, fusion.parameters, source_c)
+    # the parameter block: the controller's numbers, then the allocation's
+    layout = _joined(layout, allocator.parameter_layout())
+    values = np.concatenate([fusion.parameters, allocator.parameter_vector()])
+    spec = _spec(setup, act, law, prefix, functions, sizes, layout, values, source_c)
     files = {
         f"{prefix}_casadi.c": source_c,
         f"{prefix}_casadi.h": header_c,
@@ -241,6 +248,13 @@ def export_setup(
 
 
 # --------------------------------------------------------------------------- the functions
+def _joined(first: ParameterLayout, second: ParameterLayout) -> ParameterLayout:
+    """The layout of the vector [p_first; p_second] (``second``'s blocks after ``first``'s)."""
+    n = first.size
+    moved = tuple(dataclasses.replace(b, offset=b.offset + n) for b in second.blocks)
+    return ParameterLayout(first.owner, first.blocks + moved)
+
+
 def _renamed(f: ca.Function, name: str) -> ca.Function:
     args = [f.mx_in(i) for i in range(f.n_in())]
     return ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
@@ -253,11 +267,14 @@ def _functions(
     f = act.symbolic
     nq, nv = act.nq, act.nv
     q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
-    p = ca.SX.sym("p", f.size1_in(4))
+    n_ctl = f.size1_in(4)
+    # p = [the controller's numbers; the allocation's (W^-1/2, the finite limits)]
+    p = ca.SX.sym("p", n_ctl + f.size1_in(5))
+    p_ctl, p_alloc = p[:n_ctl], p[n_ctl:]
     # B(q) of the plant (depends on the kinematics only: the thrusters' LOCAL Jacobians)
     (B_T,) = setup.plant.symbolic().functions()["actuator_matrix"].call([q])
-    outs = f.call([q, v, t, B_T, p])
-    (checks,) = act.checks.call([q, v, t, B_T, p])
+    outs = f.call([q, v, t, B_T, p_ctl, p_alloc])
+    (checks,) = act.checks.call([q, v, t, B_T, p_ctl, p_alloc])
     results = [outs[0], outs[1], checks, ca.densify(B_T), *outs[2:]]
     names = ["flags", "out", "checks", "B_T", *(["factor"] if len(outs) > 2 else [])]
     sample = ca.Function(
@@ -328,6 +345,8 @@ def _spec(
         task_dims=tuple(int(m) for m in ctl.dims),
         actuator_names=tuple(plant.actuator_names),
         limits=tuple(float(x) for x in alloc.limits),
+        limit_names=alloc.finite_limit_names,
+        allocation_offset=int(fusion.parameters.size),
         layout=layout,
         values=tuple(float(x) for x in values),
         params_hash=digest,

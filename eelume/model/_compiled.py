@@ -1003,6 +1003,31 @@ def weighted_gram(BT: Any, w_inv_sqrt: Any) -> tuple[Any, Any]:
     return Bw, ca.mtimes(Bw, Bw.T)
 
 
+def allocation_parameter_size(limits: np.ndarray) -> int:
+    """The length of the allocation's parameter vector for these limits: n_u entries of W^-1/2,
+    then one per finite limit (:attr:`CompiledAllocation.parameters`)."""
+    return int(limits.size + np.isfinite(limits).sum())
+
+
+def allocation_parameters(w_inv_sqrt: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """The allocation's parameter vector: W^-1/2 (n_u) then the finite limits [N | N m] (the
+    input ``p`` of the base allocation and of the priority step)."""
+    return np.concatenate([w_inv_sqrt, limits[np.isfinite(limits)]])
+
+
+def allocation_numbers(p: Any, limits: np.ndarray) -> tuple[Any, Any]:
+    """(W^-1/2 (n_u,), lim (n_u,)) as SX of the allocation's parameter vector ``p`` (SX,
+    :attr:`CompiledAllocation.parameters`: W^-1/2 then the finite limits [N | N m]): the ONE
+    reading of ``p`` by the base allocation and the priority step
+    (:mod:`eelume.model._compiled_priority`). Which limits are infinite is structure (their
+    entries of lim are the constant inf); the numbers of the finite ones are p's."""
+    n_u = limits.size
+    finite = np.isfinite(limits)
+    lim = ca.SX(ca.DM(np.where(finite, 0.0, limits)))  # infinite limits: structure
+    lim[np.flatnonzero(finite).tolist()] = p[n_u:]
+    return p[:n_u], lim
+
+
 class CompiledAllocation:
     """The compiled backend of :class:`~eelume.model.Allocator` (module doc of
     :mod:`eelume.model.actuators`).
@@ -1035,7 +1060,7 @@ class CompiledAllocation:
     @property
     def parameters(self) -> np.ndarray:
         """The allocation's input ``p``: W^-1/2 (n_u) then the finite limits [N | N m]."""
-        return np.concatenate([self.w_inv_sqrt, self.limits[np.isfinite(self.limits)]])
+        return allocation_parameters(self.w_inv_sqrt, self.limits)
 
     def _function(self, nv: int) -> BufferedFunction:
         if nv not in self._functions:
@@ -1059,14 +1084,11 @@ class CompiledAllocation:
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
             tau = ca.SX.sym("tau", nv)
-            finite = np.isfinite(self.limits)
-            p = ca.SX.sym("p", n_u + int(finite.sum()))
+            p = ca.SX.sym("p", allocation_parameter_size(self.limits))
             B = BT.T
-            wis = p[:n_u]
+            wis, lim = allocation_numbers(p, self.limits)
             Bw, G = weighted_gram(BT, wis)
             u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau))
-            lim = ca.SX(ca.DM(self.limits))  # infinite limits: structure
-            lim[np.flatnonzero(finite).tolist()] = p[n_u:]
             if self.saturation == "clip":
                 u_sat = ca.fmin(ca.fmax(u, -lim), lim)
             else:

@@ -61,8 +61,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, default_flags
-from eelume.model._compiled import MIN_PIVOT_RATIO, weighted_gram
+from eelume.codegen import BufferedFunction, compile_functions, default_flags, memo
+from eelume.model._compiled import (
+    MIN_PIVOT_RATIO,
+    allocation_numbers,
+    allocation_parameter_size,
+    allocation_parameters,
+    weighted_gram,
+)
 from eelume.symbolic_linalg import cholesky_lower
 
 __all__ = ["N_PIVOTS", "CompiledPriorityAllocation", "gram_factor", "unpack"]
@@ -93,9 +99,10 @@ def _fmax_all(xs: list[Any]) -> Any:
     return out
 
 
-def gram_factor(BT: Any, w_inv_sqrt: np.ndarray) -> tuple[Any, list[list]]:
+def gram_factor(BT: Any, w_inv_sqrt: Any) -> tuple[Any, list[list]]:
     """(Bw, Lc): Bw = B W^-1/2 and the lower Cholesky factor of Bw Bw^T = Lc Lc^T for B_T
-    (n_u x nv, SX), from :func:`eelume.model._compiled.weighted_gram` and
+    (n_u x nv, SX) and W^-1/2 (SX: the allocation's parameters, or numbers), from
+    :func:`eelume.model._compiled.weighted_gram` and
     :func:`eelume.symbolic_linalg.cholesky_lower` (the base allocation's own construction and
     factorisation), so that CSE merges the two in one graph."""
     Bw, G = weighted_gram(BT, w_inv_sqrt)
@@ -175,26 +182,44 @@ class CompiledPriorityAllocation:
         """``snap``: scales within it of 0 or 1 are set to 0 or 1 (the allocator passes
         :data:`eelume.model.actuators.SCALE_SNAP`, the NumPy path's)."""
         self.snap = float(snap)
-        self.w_inv_sqrt = np.asarray(w_inv_sqrt, dtype=float)
         self.limits = np.asarray(limits, dtype=float)
         self.null_space = bool(null_space)
         self.build_option = build
         self.n_u = self.limits.size
+        #: the step's input ``p``: W^-1/2 then the finite limits (the base allocation's, so a
+        #: changed limit or weight is new numbers of the same code)
+        self.parameters = allocation_parameters(np.asarray(w_inv_sqrt, dtype=float), self.limits)
         self._rows = [int(j) for j in np.flatnonzero(np.isfinite(self.limits))]
         self._functions: dict[tuple[int, int], BufferedFunction] = {}
+
+    def structure(self) -> tuple[Any, ...]:
+        """What the generated step depends on besides its numbers (:attr:`parameters`): the
+        number of actuators, which limits are infinite, ``null_space`` and ``snap``."""
+        n_inf = tuple(bool(x) for x in np.isinf(self.limits))
+        return ("allocation priority", self.n_u, n_inf, self.null_space, self.snap)
 
     def _function(self, nv: int, L: int) -> BufferedFunction:
         key = (nv, L)
         if key not in self._functions:
-            self._functions[key] = self._build(nv, L)
+            cf = memo(
+                ("Allocator (priority)", self.structure(), nv, L, self.build_option),
+                lambda: self._build(nv, L),
+            )
+            self._functions[key] = BufferedFunction(cf)
+            self._functions[key].args[2][:] = self.parameters
         return self._functions[key]
 
-    def _build(self, nv: int, L: int) -> BufferedFunction:
+    def _build(self, nv: int, L: int) -> ca.Function:
         f = self.symbolic(nv, L)
         flags = default_flags(None, OPTIMISATION)
         built = compile_functions([f], self.build_option, flags, what="Allocator (priority)")
         (cf,) = built.functions
-        return BufferedFunction(cf)
+        return cf
+
+    @property
+    def n_p(self) -> int:
+        """The length of the step's input ``p`` (:attr:`parameters`)."""
+        return allocation_parameter_size(self.limits)
 
     def packed_size(self, nv: int, L: int) -> int:
         """The length of the step's packed output (:func:`unpack`)."""
@@ -208,38 +233,46 @@ class CompiledPriorityAllocation:
         return int(moves), not (self.null_space and self.n_u > nv + 1)
 
     def symbolic(self, nv: int, L: int) -> ca.Function:
-        """The step for nv DoF and L levels: (B_T (n_u x nv), levels (nv x L)) -> (packed
+        """The step for nv DoF and L levels: (B_T (n_u x nv), levels (nv x L), p) -> (packed
         (:func:`unpack`: u_sat, B u_sat, scales, fallback, z, at_limit, ok), Cholesky pivots
-        of Bw Bw^T): :func:`gram_factor` then the step of :meth:`factored`."""
+        of Bw Bw^T), ``p`` = :attr:`parameters`: :func:`gram_factor` then the step of
+        :meth:`factored`."""
         factor, step = self.factored(nv, L)
         BT = ca.MX.sym("B_T", self.n_u, nv)
         T = ca.MX.sym("levels", nv, L)
-        Lc, pivots = factor(BT)
-        return ca.Function(f"priority_{nv}_{L}", [BT, T], [step(BT, T, Lc), pivots])
+        p = ca.MX.sym("p", self.n_p)
+        Lc, pivots = factor(BT, p)
+        return ca.Function(f"priority_{nv}_{L}", [BT, T, p], [step(BT, T, Lc, p), pivots])
 
     def factored(self, nv: int, L: int) -> tuple[ca.Function, ca.Function]:
-        """(factor, step): factor: SX (B_T) -> (Lc packed row by row, pivots Lc_jj^2) by
-        :func:`gram_factor`; step: (B_T, levels, Lc packed) -> packed (:func:`unpack`).
+        """(factor, step): factor: SX (B_T, p) -> (Lc packed row by row, pivots Lc_jj^2) by
+        :func:`gram_factor`; step: (B_T, levels, Lc packed, p) -> packed (:func:`unpack`);
+        ``p`` = :attr:`parameters` (W^-1/2, the finite limits), read by
+        :func:`eelume.model._compiled.allocation_numbers` as the base allocation reads it.
 
         The step joins SX parts by MX: the solves, the start vertex, at most ``N_PIVOTS``
         pivots (:meth:`_iterations`: they stop at the optimal vertex) and the result (module
         doc)."""
         n_u = self.n_u
         BTs = ca.SX.sym("B_T", n_u, nv)
-        _, Lc = gram_factor(BTs, self.w_inv_sqrt)
+        ps = ca.SX.sym("p", self.n_p)
+        _, Lc = gram_factor(BTs, allocation_numbers(ps, self.limits)[0])
         pivots = ca.vertcat(*[Lc[j][j] * Lc[j][j] for j in range(nv)])
         factor = ca.Function(
-            f"priority_factor_{nv}", [BTs], [ca.densify(_packed_factor(Lc)), ca.densify(pivots)]
+            f"priority_factor_{nv}",
+            [BTs, ps],
+            [ca.densify(_packed_factor(Lc)), ca.densify(pivots)],
         )
         k, exact = self._shift_dims(nv)
         BT = ca.MX.sym("B_T", n_u, nv)
         T = ca.MX.sym("levels", nv, L)
         F = ca.MX.sym("factor", nv * (nv + 1) // 2)
-        U, n, moved = self._solves(nv, L)(BT, T, F)
-        A1, state = self._start(L, k)(U, n)
+        p = ca.MX.sym("p", self.n_p)
+        U, n, moved = self._solves(nv, L)(BT, T, F, p)
+        A1, state = self._start(L, k)(U, n, p)
         state = self._iterations(L, k)(A1, state)
-        out = self._finish(nv, L, k, exact)(BT, U, n, moved, state)
-        step = ca.Function(f"priority_step_{nv}_{L}", [BT, T, F], [out])
+        out = self._finish(nv, L, k, exact)(BT, U, n, moved, state, p)
+        step = ca.Function(f"priority_step_{nv}_{L}", [BT, T, F, p], [out])
         return factor, step
 
     # ---------------------------------------------------------------- the active-set state
@@ -260,20 +293,21 @@ class CompiledPriorityAllocation:
     def _join(D: list, x: list, g: list, done: Any, fail: Any) -> Any:
         return ca.vertcat(*[a for row in D for a in row], *x, *g, done, fail)
 
-    def _rows_of(self, U: Any, n: Any, L: int, k: int) -> list[list[Any]]:
-        """A1: per actuator j with a finite limit the row [u_0j .. u_{L-1}j, n_j] / lim_j."""
-        lim = self.limits
+    def _rows_of(self, U: Any, n: Any, lim: Any, L: int, k: int) -> list[list[Any]]:
+        """A1: per actuator j with a finite limit the row [u_0j .. u_{L-1}j, n_j] / lim_j
+        (``lim``: SX, :func:`eelume.model._compiled.allocation_numbers`)."""
         return [[U[j, lv] / lim[j] for lv in range(L)] + [n[j] / lim[j]] * k for j in self._rows]
 
     def _start(self, L: int, k: int) -> ca.Function:
-        """(U (n_u x L), n) -> (A1 (m x d, flat by rows: :meth:`_rows_of`), the state at the
+        """(U (n_u x L), n, p) -> (A1 (m x d, flat by rows: :meth:`_rows_of`), the state at the
         start vertex s = 0, z = 1 / max_j |n_j / lim_j|) (module doc): D = A_B^-1 for the
         active rows [-e_l (l < L); the actuator row at its limit] in closed form,
         [[-I, 0], [a_s / a_z, 1 / a_z]]; fail (and done) where no finite-limit actuator moves
         with n."""
         n_u = self.n_u
         U, n = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u)
-        A1 = self._rows_of(U, n, L, k)
+        p = ca.SX.sym("p", self.n_p)
+        A1 = self._rows_of(U, n, allocation_numbers(p, self.limits)[1], L, k)
         D = [[ca.SX(-1.0 if i == p else 0.0) for p in range(L + k)] for i in range(L + k)]
         x = [ca.SX(0.0)] * (L + k)
         g = [ca.SX(0.0)] * len(A1)
@@ -295,7 +329,8 @@ class CompiledPriorityAllocation:
             fail = ca.logic_not(amax > 0.0)
         st = self._join(D, x, g, fail, fail)
         rows = ca.vertcat(*[a for row in A1 for a in row])
-        return ca.Function(f"priority_start_{L}_{k}", [U, n], [ca.densify(rows), ca.densify(st)])
+        outs = [ca.densify(rows), ca.densify(st)]
+        return ca.Function(f"priority_start_{L}_{k}", [U, n, p], outs)
 
     def _pivot(self, L: int, k: int) -> ca.Function:
         """(A1, state) -> state after one pivot of the active-set method (module doc); an
@@ -371,14 +406,15 @@ class CompiledPriorityAllocation:
         return chain
 
     def _solves(self, nv: int, L: int) -> ca.Function:
-        """(B_T, levels, Lc packed) -> (U: column l = u_l, the null direction n (zeros without
+        """(B_T, levels, Lc packed, p) -> (U: column l = u_l, the null direction n (zeros without
         one), moved (|n_j| > 1e-12 max |n|))."""
         n_u = self.n_u
         BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         T = ca.SX.sym("levels", nv, L)  # column l: tau_l (buffer = the levels stacked)
         F = ca.SX.sym("factor", nv * (nv + 1) // 2)
-        wis = self.w_inv_sqrt
-        Bw = BT.T * ca.repmat(ca.DM(wis).T, nv, 1)
+        p = ca.SX.sym("p", self.n_p)
+        wis = allocation_numbers(p, self.limits)[0]
+        Bw = BT.T * ca.repmat(wis.T, nv, 1)
         Lc = _unpacked_factor(F, nv)
         # only forward solves: with Y = Lc^-1 Bw, u_l = W^-1/2 Y^T Lc^-1 tau_l and the
         # null-space projector I - Y^T Y
@@ -396,7 +432,7 @@ class CompiledPriorityAllocation:
                 best_d = ca.if_else(better, diag[j], best_d)
                 best_j = ca.if_else(better, j, best_j)
             col = [(best_j == j) - _dot(Y[j], best) for j in range(n_u)]
-            nvec = ca.DM(wis) * ca.vertcat(*col)
+            nvec = wis * ca.vertcat(*col)
             nvec = nvec / ca.norm_2(nvec)
             nmax = _fmax_all([ca.fabs(nvec[j]) for j in range(n_u)])
             moved = ca.fabs(nvec) > 1e-12 * nmax
@@ -404,13 +440,17 @@ class CompiledPriorityAllocation:
             nvec, moved = ca.SX.zeros(n_u), ca.SX.zeros(n_u)
         U = ca.horzcat(*[ca.vertcat(*u) for u in u_lv])
         outs = [U, nvec, moved]
-        return ca.Function(f"priority_solves_{nv}_{L}", [BT, T, F], [ca.densify(o) for o in outs])
+        return ca.Function(
+            f"priority_solves_{nv}_{L}", [BT, T, F, p], [ca.densify(o) for o in outs]
+        )
 
     def _finish(self, nv: int, L: int, k: int, exact: bool) -> ca.Function:
-        """(B_T, U, n, moved, state) -> packed (:func:`unpack`): the scales x[:L] (clipped to
+        """(B_T, U, n, moved, state, p) -> packed (:func:`unpack`): the scales x[:L] (clipped to
         [0, 1], within ``snap`` of 0 or 1 set to it), z closest to 0 at them, u_sat,
         B u_sat, fallback (s_0 < 1), at_limit and ok (module doc)."""
-        n_u, lim = self.n_u, self.limits
+        n_u = self.n_u
+        p = ca.SX.sym("p", self.n_p)
+        lim = allocation_numbers(p, self.limits)[1]
         BT = ca.SX.sym("B_T", n_u, nv)
         U, n, moved = ca.SX.sym("U", n_u, L), ca.SX.sym("n", n_u), ca.SX.sym("moved", n_u)
         st = ca.SX.sym("state", self._state_size(L, k))
@@ -432,15 +472,15 @@ class CompiledPriorityAllocation:
         else:
             z = ca.SX(0.0)
         u_sat = base + z * n
-        u_sat = ca.fmin(ca.fmax(u_sat, -ca.DM(lim)), ca.DM(lim))  # a rounding guard
-        at_limit = ca.fabs(u_sat) >= ca.DM(lim * (1 - 1e-9))
+        u_sat = ca.fmin(ca.fmax(u_sat, -lim), lim)  # a rounding guard
+        at_limit = ca.fabs(u_sat) >= lim * (1 - 1e-9)
         finite = ca.sum1(ca.fabs(u_sat)) < INF
         ok = ca.logic_and(ca.logic_and(done, ca.logic_not(fail)), finite)
         ok = ok if exact else ca.SX(0.0)
         fallback = scales[0] < 1.0
         out = ca.vertcat(u_sat, ca.mtimes(BT.T, u_sat), s, fallback, z, at_limit, ok)
         return ca.Function(
-            f"priority_finish_{nv}_{L}_{k}", [BT, U, n, moved, st], [ca.densify(out)]
+            f"priority_finish_{nv}_{L}_{k}", [BT, U, n, moved, st, p], [ca.densify(out)]
         )
 
     def allocate(

@@ -66,6 +66,7 @@ import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
 from eelume.model.vehicle import check_backend, check_build
+from eelume.parameters import ParameterLayout, Parameters
 
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledAllocation
@@ -382,13 +383,43 @@ class Allocator:
         return self._compiled
 
     def parameter_vector(self) -> np.ndarray:
-        """The numbers of the compiled allocation, its input ``p`` (:meth:`symbolic`): the
-        weights' W^-1/2 then the finite limits."""
+        """The numbers of the compiled allocation, the input ``p`` of :meth:`symbolic` and of
+        :meth:`symbolic_priority` (the same vector): the weights' W^-1/2 (n_u) then the finite
+        limits [N | N m] in actuator order (:meth:`parameter_layout` names them)."""
         return self._compiled_allocation().parameters
 
+    def parameter_layout(self) -> ParameterLayout:
+        """The named blocks of :meth:`parameter_vector`: ``allocation.w_inv_sqrt`` (n_u,), the
+        weights' W^-1/2 = 1 / sqrt(w), and ``allocation.limits`` (one entry per actuator with
+        a finite limit, in actuator order: :attr:`finite_limit_names`; absent without one)
+        [N | N m]."""
+        layout = Parameters("Allocator", symbolic=False)
+        layout.add("allocation.w_inv_sqrt", self._w_inv_sqrt, dense=True)
+        finite = self.limits[np.isfinite(self.limits)]
+        if finite.size:
+            layout.add("allocation.limits", finite, dense=True)
+        return layout.layout
+
+    @property
+    def finite_limit_names(self) -> tuple[str, ...]:
+        """The actuators with a finite limit, in the order of ``allocation.limits`` (their
+        :attr:`names`, or ``u[k]`` where the allocator has none)."""
+        names = self.names if len(self.names) == self.n_u else ()
+        return tuple(
+            names[k] if names else f"u[{k}]" for k in np.flatnonzero(np.isfinite(self.limits))
+        )
+
     def structure(self) -> tuple[Any, ...]:
-        """What the compiled allocation's generated code depends on besides its numbers."""
-        return self._compiled_allocation().structure()
+        """What the compiled allocation's generated code depends on besides its numbers
+        (:meth:`parameter_vector`): the saturation mode, the number of actuators and which
+        limits are infinite (an infinite limit is a constant of the code: making it finite, or
+        a finite one infinite, is another structure); for ``"priority"`` also its step's
+        (``null_space`` and the scales' snap). The weights are all positive and finite, so
+        none is structural."""
+        base = self._compiled_allocation().structure()
+        if self.saturation != "priority":
+            return base
+        return (*base, self._priority_step().structure())
 
     def symbolic(self, nv: int, *, base: bool = False):
         """The compiled backend's allocation for nv DoF as an SX ``casadi.Function`` (B_T, tau,
@@ -409,15 +440,16 @@ class Allocator:
 
     def symbolic_priority(self, nv: int, n_levels: int, *, factored: bool = False):
         """The compiled backend's priority-preserving saturation for nv DoF and ``n_levels``
-        levels as a ``casadi.Function`` (B_T, levels (nv x n_levels)) -> (packed, pivots):
+        levels as a ``casadi.Function`` (B_T, levels (nv x n_levels), p) -> (packed, pivots),
+        ``p`` the numbers (:meth:`parameter_vector`, the same as :meth:`symbolic`'s):
         what :meth:`allocate` computes for a command whose base allocation (:meth:`symbolic`
         with ``base=True``) was accepted and is saturated, packed as
         :func:`eelume.model._compiled_priority.unpack` reads it (u_sat, B u_sat, scales,
         fallback, z, at_limit, and whether u_sat is finite; where it is not, :meth:`allocate`
         takes the NumPy path). ``factored=True``: the pair (factor, step) of
         :meth:`~eelume.model._compiled_priority.CompiledPriorityAllocation.factored` instead,
-        factor (B_T) -> (Lc packed, pivots) by the base allocation's own operations and step
-        (B_T, levels, Lc packed) -> packed, for a fused controller step
+        factor (B_T, p) -> (Lc packed, pivots) by the base allocation's own operations and
+        step (B_T, levels, Lc packed, p) -> packed, for a fused controller step
         (:class:`controllers.actuation.Actuation`: its graph computes the factor once)."""
         if self.saturation != "priority":
             raise ParameterError(
