@@ -24,9 +24,22 @@ and :class:`Actuation` is that composition, with two ways to compute it (``fused
   With ``saturation="priority"`` an infeasible command adds the allocator's compiled priority
   step (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ``factored``) from
   the same library, which reads the step's own buffers in place: B_T, the levels of the output
-  block and the Cholesky factor of Bw Bw^T, an output of the step computed by the base
-  allocation's own operations (so CSE computes it once); its result is one packed vector,
-  copied once. A feasible command costs nothing more than ``"scale"``.
+  block, the Cholesky factor of Bw Bw^T, an output of the step computed by the base
+  allocation's own operations on the same symbols (so CSE computes it once), and the
+  allocation's numbers; its result is one packed vector, copied once. A feasible command costs
+  nothing more than ``"scale"``.
+
+The numbers are inputs of the fused call (``symbolic``: (q, v, t, B_T, p, p_alloc)): ``p`` the
+controller's (:attr:`StepFusion.parameters`), ``p_alloc`` the allocator's
+(:meth:`~eelume.model.actuators.Allocator.parameter_vector`: W^-1/2 of the weights, then the
+finite limits [N | N m]), both written once. So an allocator with another thrust limit or other
+weights is the same generated code (no compiler run: the disk cache of :mod:`eelume.codegen`
+has it); which limits are infinite is structure (``Allocator.structure()``). ``p_alloc`` is an
+input of its own, not appended to ``p``, because it has its own owner and because the priority
+step takes the same vector as its input and reads that buffer in place (as the fused closed loop
+of :mod:`eelume.sim._fused` has ``p_allocation``). Its cost: the weights' and limits'
+multiplications and divisions that constants let CasADi fold (~250 more SX operations of ~74,000
+on the Eelume, +0.3 %; the shared Gram factor is still computed once).
 
 Python around the fused call: the inputs written into preallocated buffers, the flag read, the
 output block copied once (so the diagnostics and the allocation of a step stay valid after later

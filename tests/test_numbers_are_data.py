@@ -272,6 +272,70 @@ def test_allocator_numbers_change_without_a_build(setup, saturation):
     assert not np.allclose(got[0].u_sat, got[1].u_sat)
 
 
+def test_priority_allocator_numbers_change_without_a_build(setup):
+    """The compiled priority step takes the allocation's numbers as its input p: other limits
+    and weights are no compiler run, equal a fresh build to 1e-12 and HiGHS to 1e-8."""
+    from eelume.model.actuators import Allocator
+
+    plant = setup.plant
+    q, v = _state(plant, 4)
+    B = plant.terms(q, v).B
+    rng = np.random.default_rng(7)
+    levels = [rng.uniform(-60, 60, plant.nv) for _ in range(3)]  # beyond the limits
+    tau = np.sum(levels, axis=0)
+    limits = plant.actuator_limits
+
+    def allocator(lim, w=None, backend="compiled"):
+        return Allocator(lim, w, saturation="priority", backend=backend)
+
+    allocator(limits).allocate(B, tau, levels=levels)
+    before = _builds()[1]
+    cases = [(limits * 0.7, None), (limits * 1.3, rng.uniform(0.5, 2.0, limits.size))]
+    got = [allocator(lim, w).allocate(B, tau, levels=levels) for lim, w in cases]
+    assert _builds()[1] == before, "a changed limit or weight ran the compiler"
+    for (lim, w), a in zip(cases, got, strict=True):
+        fresh = _fresh(lambda lim=lim, w=w: allocator(lim, w)).allocate(B, tau, levels=levels)
+        highs = allocator(lim, w, backend="numpy").allocate(B, tau, levels=levels)
+        assert a.any_saturated and a.level_scale is not None
+        for name in ("u_sat", "tau_applied", "level_scale"):
+            assert _rel(getattr(a, name), getattr(fresh, name)) <= RTOL, name
+            assert _rel(getattr(a, name), getattr(highs, name)) <= 1e-8, name
+        assert np.all(np.abs(a.u_sat) <= lim * (1 + 1e-12))
+    assert not np.allclose(got[0].u_sat, got[1].u_sat)
+
+
+def test_allocator_structure_is_what_the_code_depends_on():
+    """Allocator.structure(): the same for other finite limits and weights; another for an
+    infinite limit made finite, another mode or (for "priority") another null_space option;
+    the parameter layout names W^-1/2 and the finite limits."""
+    from eelume.model.actuators import Allocator
+
+    lim = np.array([60.0, 60.0, np.inf, 16.0])
+    for mode in ("clip", "scale", "priority"):
+        a = Allocator(lim, saturation=mode)
+        b = Allocator(lim * 0.5, np.array([1.0, 2.0, 3.0, 4.0]), saturation=mode)
+        assert a.structure() == b.structure()
+        assert a.structure() != Allocator(np.full(4, 60.0), saturation=mode).structure()
+        assert a.parameter_vector().size == b.parameter_vector().size == 4 + 3
+    assert (
+        Allocator(lim, saturation="clip").structure()
+        != Allocator(lim).replace(saturation="scale").structure()
+    )
+    prio = Allocator(lim, saturation="priority")
+    assert prio.structure() != prio.replace(null_space=False).structure()
+    w = np.array([1.0, 4.0, 0.25, 1.0])
+    alloc = Allocator(lim, w, ("a", "b", "c", "d"))
+    layout = alloc.parameter_layout()
+    assert layout.names == ("allocation.w_inv_sqrt", "allocation.limits")
+    assert alloc.finite_limit_names == ("a", "b", "d")
+    np.testing.assert_array_equal(
+        layout.vector(
+            {"allocation.w_inv_sqrt": 1 / np.sqrt(w), "allocation.limits": lim[[0, 1, 3]]}
+        ),
+        alloc.parameter_vector(),
+    )
+
+
 # ----------------------------------------------------------------------------- long snakes
 def test_structured_step_gains_change_without_a_compiler_run(tmp_path):
     """projectors="structured" on the compiled backend: other gains are another parameter
