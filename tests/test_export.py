@@ -217,12 +217,14 @@ def test_retuned_thrust_limit_in_the_parameter_block(exported):
     plant, alloc = setup.plant, sim.allocator
     n_thr = len(plant.thruster_names)
     assert alloc.finite_limit_names[:n_thr] == plant.thruster_names
-    factor = 0.55
-    limits = alloc.limits.copy()
-    limits[:n_thr] *= factor
     lines = (out / f"{prefix}_states.txt").read_text().splitlines()[1:]
     nq, nv, n_u = plant.nq, plant.nv, plant.n_u
     rows = [np.array(line.split(), dtype=float) for line in lines[:400:4]]
+    # low enough that some recorded thrust exceeds it (the BlueVolta's start is not saturated)
+    thrust = max(float(np.abs(r[1 + nq + nv : 1 + nq + nv + n_thr]).max()) for r in rows)
+    factor = min(0.55, 0.5 * thrust / float(alloc.limits[:n_thr].max()))
+    limits = alloc.limits.copy()
+    limits[:n_thr] *= factor
     source = build / "retune.c"
     source.write_text(RETUNE_C.replace("@p@", prefix).replace("@P@", prefix.upper()))
     exe = build / "retune"

@@ -656,7 +656,7 @@ static void bad_input(const record* r, @p@_work* work) {{
     bad = params;
     bad.values.p[{P}_NP - 1] = 0.0; /* the last allocation number (a limit or W^-1/2) */
     k = @p@_params_check(&bad);
-    printf("RESULT bad_input params_check_allocation status %d %s\n", k,
+    printf("RESULT bad_input params_check_allocation status %d %s\\n", k,
         k == {P}_PARAMS_REJECTED ? "ok" : "FAILED");
     if (k != {P}_PARAMS_REJECTED) ++failures;
     /* Assumption 4: sigma_lim above every singular value of Jbar_i (the fast test's threshold
@@ -847,7 +847,7 @@ data") with its layout names (`@p@_param_table`: name, offset, size, shape), the
 the layout and the generated code: a block made for another export is refused). A matrix block
 holds its nonzero entries (its zeros are structural; a nonzero there needs a new export), a
 symmetric one its upper triangle. `@p@_params_check` also refuses a non-finite number. The
-last two blocks are the allocation's: `allocation_w_inv_sqrt` ({spec.n_u}: 1 / sqrt(weight) of
+last blocks are the allocation's: `allocation_w_inv_sqrt` ({spec.n_u}: 1 / sqrt(weight) of
 each actuator) and `allocation_limits` [N | N m] (the actuators with a finite limit:
 {", ".join(f"`{n}`" for n in spec.limit_names)}); `@p@_params_check` refuses one that is not
 positive.
