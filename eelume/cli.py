@@ -2,6 +2,8 @@
 
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
+* ``eelume convert RESULT [OUT]``: a result in the other format (the studies' compact ``.npz``
+  to HDF5 ``.h5``, labelled arrays with units that h5py and xarray open, or back);
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -87,9 +90,9 @@ def _paper(args: argparse.Namespace) -> int:
             f"({m['wall_time_s']:.0f} s){label}"
         )
     html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
-    cont = ", fig3/4-continuous, <law>-continuous.npz" if "continuous" in metrics else ""
+    cont = ", fig3/4-continuous, <law>-continuous.h5" if "continuous" in metrics else ""
     print(
-        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{cont}{html}, "
+        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.h5{cont}{html}, "
         "manifest.json"
     )
     return 0
@@ -131,7 +134,7 @@ def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) ->
         )
     print(
         f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
-        "<variant>.npz, manifest.json"
+        "<variant>.h5, manifest.json"
     )
     return True
 
@@ -145,7 +148,7 @@ def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
 
 
 def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
-    """A scenario with an ``[interaction]`` table is the interaction study (issue 15): run it
+    """A scenario with an ``[interaction]`` table is the interaction study: run it
     (eelume.study.interaction) and return True; False for any other scenario."""
     from eelume.study.interaction import load_interaction, run_interaction
 
@@ -182,9 +185,26 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
     html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
     print(
         f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
-        f"<variant>.npz{html}, manifest.json"
+        f"<variant>.h5{html}, manifest.json"
     )
     return True
+
+
+def _convert(args: argparse.Namespace) -> int:
+    """``eelume convert RESULT [OUT]``: a result file in the other format (module doc)."""
+    from eelume.outputs import check_output
+    from eelume.sim.result import SimulationResult
+
+    source = Path(args.result)
+    other = ".h5" if source.suffix == ".npz" else ".npz"
+    # default: here, not beside the input (a finished run directory is never written into)
+    target = Path(args.out) if args.out is not None else Path(source.stem + other)
+    if target.exists() and not args.force:
+        raise ParameterError(f"OUT {target} exists (--force replaces it)")
+    check_output(target, inputs=[source], option="OUT")
+    path = SimulationResult.load(source).save(target, precision=args.precision)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) from {source}")
+    return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -218,6 +238,9 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    from eelume.extras import require_extra
+
+    require_extra("sweep", "eelume sweep")
     from eelume.study.sweep import run_sweep
     from eelume.study.sweep_spec import load_sweep_spec
 
@@ -378,7 +401,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s)"
         )
-    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
+    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.h5, manifest.json")
     return 0
 
 
@@ -411,6 +434,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="eelume", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--debug", action="store_true", help="show the traceback of an unexpected error"
+    )
+    talk = parser.add_mutually_exclusive_group()
+    talk.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="also the debug lines (logger eelume at DEBUG): every traced structure, fallbacks",
+    )
+    talk.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress display and no phase lines; warnings and errors only",
     )
     parser.add_argument(
         "--version",
@@ -457,8 +493,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="after the run, export a meshcat replay (HTML) of every law",
     )
     p.set_defaults(func=_paper)
+    c = sub.add_parser(
+        "convert",
+        help="a result file in the other format: the studies' compact .npz to HDF5 (.h5: "
+        "labelled arrays with units, for h5py, xarray, HDFView), or back",
+    )
+    c.add_argument("result", help="a result file (.npz or .h5) written by a simulation")
+    c.add_argument(
+        "out",
+        nargs="?",
+        help="the file to write (default: RESULT's name with the other suffix, here)",
+    )
+    c.add_argument(
+        "--precision",
+        choices=("compact", "full"),
+        default="compact",
+        help="compact: t, q, v float64 and the rest float32 (as the studies save); full: every "
+        "array at its logged dtype",
+    )
+    c.add_argument("--force", action="store_true", help="replace an existing OUT")
+    c.set_defaults(func=_convert)
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
-    r.add_argument("result", help="a result file (.npz) written by a simulation")
+    r.add_argument("result", help="a result file (.h5, or .npz) written by a simulation")
     r.add_argument("--html", help="write a self-contained HTML replay instead of serving it")
     r.add_argument("--zmq-url", help="an already running meshcat server (default: start one)")
     r.add_argument("--open", action="store_true", help="open the replay in the web browser")
@@ -592,6 +648,44 @@ def _terminate_cleanly() -> Callable[[], None]:
     return restore
 
 
+class _StderrHandler(logging.StreamHandler):
+    """A log handler writing to whatever ``sys.stderr`` is at each record: the progress
+    display (:mod:`eelume.progress`, rich) redirects stderr while it is live, so a log line is
+    printed above it instead of through it."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.stream = sys.stderr  # not setStream: it would flush the previous stream first
+        super().emit(record)
+
+
+def configure_output(*, verbose: bool = False, quiet: bool = False) -> None:
+    """What the command says on stderr: the logger ``eelume`` at INFO (its phase lines, with
+    their time of day; :mod:`eelume.progress`), at DEBUG with ``verbose``, at WARNING and no
+    progress display with ``quiet``. One handler (a second call replaces it); :func:`main`
+    removes it again (:func:`reset_output`) when the command ends."""
+    from eelume import progress
+
+    reset_output()
+    handler = _StderrHandler()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
+    logger = logging.getLogger("eelume")
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
+    progress.set_mode("off" if quiet else "auto")
+
+
+def reset_output() -> None:
+    """Undo :func:`configure_output`: no handler of the command on the logger ``eelume``, its
+    level unset, the progress display ``"auto"``."""
+    from eelume import progress
+
+    logger = logging.getLogger("eelume")
+    for old in [h for h in logger.handlers if isinstance(h, _StderrHandler)]:
+        logger.removeHandler(old)
+    logger.setLevel(logging.NOTSET)
+    progress.set_mode("auto")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bench"]:
@@ -599,6 +693,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
+    configure_output(verbose=args.verbose, quiet=args.quiet)
     restore = _terminate_cleanly()
     try:
         return args.func(args)
@@ -619,6 +714,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         restore()
+        reset_output()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -39,6 +39,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "eelume.toml_reader",
             "eelume.ops",
             "eelume.outputs",
+            "eelume.progress",
             "eelume.parameters",
             "eelume.urdf",
         ),

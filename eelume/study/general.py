@@ -45,7 +45,7 @@ from eelume.errors import EelumeError, ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.metrics import law_metrics
 from eelume.study.rundir import RunDirectory
 from eelume.study.runner import run_law
@@ -380,7 +380,7 @@ def run_stack(
         laws: dict[str, Any] = {}
         for law in sc.laws:
             result, wall = run_law(setup, law, backend=backend, progress=progress)
-            result.save(run.path(f"{law}.npz"))
+            result.save(run.path(f"{law}{RESULT_SUFFIX}"))
             results[law] = result
             laws[law] = law_metrics(result, sc, n_t, wall)
         B0 = plant.actuator_matrix(setup.q0)
@@ -412,7 +412,8 @@ def run_stack(
             "total_wall_time_s": time.perf_counter() - start,
         }
         plot_sc = _with_limits(sc, float(limits[:n_t].max()) if n_t else 1.0, finite)
-        fig3(results, plot_sc, run.staging)
+        kinds = {t.name: (t.type, t.frame) for t in spec.tasks}  # the panels' titles and units
+        fig3(results, plot_sc, run.staging, kinds=kinds)
         fig4(results, plot_sc, n_t, run.staging)
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         run.path("report.md").write_text(render_stack_report(metrics))
