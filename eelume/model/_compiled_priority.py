@@ -49,6 +49,17 @@ function per (nv, L), built on first use):
   (u_sat finite, the iterations converged, the null space at most one-dimensional: with
   n_u > nv + 1 the exact optimum over the whole null space is the NumPy path's).
 
+The allocation's numbers are the step's input ``p``, the base allocation's vector
+(:meth:`eelume.model.actuators.Allocator.parameter_vector`: W^-1/2 of the weights, then the
+finite limits [N | N m]), read by the same :func:`eelume.model._compiled.allocation_numbers`:
+an allocator with another thrust limit or other weights runs the same generated code (one
+compiled function per :meth:`CompiledPriorityAllocation.structure` and (nv, L) in a process,
+:func:`eelume.codegen.memo`; the disk cache across processes). What stays structural: n_u,
+which limits are infinite (their rows are absent from the programme), ``null_space``, ``snap``.
+Reading them from ``p`` costs what folding saved (the scaling of the rows by 1 / lim and of Bw
+by W^-1/2): on the Eelume (nv = 14, L = 4) the solves 7,684 -> 7,984 SX operations, the start
+582 -> 595, the finish 1,336 -> 1,376, a pivot unchanged (1,711; its rows come scaled).
+
 The caller (the allocator) calls it only for a command whose minimum-norm allocation is
 infeasible, after the same checks of the levels as the NumPy backend, and falls back to the
 NumPy path where the Cholesky factorisation is not safe (as :class:`CompiledAllocation`).
