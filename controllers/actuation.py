@@ -38,8 +38,8 @@ has it); which limits are infinite is structure (``Allocator.structure()``). ``p
 input of its own, not appended to ``p``, because it has its own owner and because the priority
 step takes the same vector as its input and reads that buffer in place (as the fused closed loop
 of :mod:`eelume.sim._fused` has ``p_allocation``). Its cost: the weights' and limits'
-multiplications and divisions that constants let CasADi fold (~250 more SX operations of ~74,000
-on the Eelume, +0.3 %; the shared Gram factor is still computed once).
+multiplications and divisions that constants would let CasADi fold (on the Eelume ~250 of the
+step's ~74,000 SX operations); the shared Gram factor is computed once.
 
 Python around the fused call: the inputs written into preallocated buffers, the flag read, the
 output block copied once (so the diagnostics and the allocation of a step stay valid after later

@@ -56,9 +56,10 @@ an allocator with another thrust limit or other weights runs the same generated 
 compiled function per :meth:`CompiledPriorityAllocation.structure` and (nv, L) in a process,
 :func:`eelume.codegen.memo`; the disk cache across processes). What stays structural: n_u,
 which limits are infinite (their rows are absent from the programme), ``null_space``, ``snap``.
-Reading them from ``p`` costs what folding saved (the scaling of the rows by 1 / lim and of Bw
-by W^-1/2): on the Eelume (nv = 14, L = 4) the solves 7,684 -> 7,984 SX operations, the start
-582 -> 595, the finish 1,336 -> 1,376, a pivot unchanged (1,711; its rows come scaled).
+Reading them from ``p`` costs the operations that constants would let CasADi fold (the
+scaling of Bw by W^-1/2 and of the rows by 1 / lim: on the Eelume, nv = 14, L = 4, about 350 of
+the ~10,000 SX operations of the solves, the start and the finish); a pivot reads none (its rows
+come scaled).
 
 The caller (the allocator) calls it only for a command whose minimum-norm allocation is
 infeasible, after the same checks of the levels as the NumPy backend, and falls back to the
