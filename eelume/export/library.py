@@ -206,7 +206,8 @@ def export_setup(
         )
     fusion = act.controller.fusion()
     layout = fusion.parameter_layout
-    assert layout is not None and fusion.parameters is not None  # a fused controller has them
+    if layout is None or fusion.parameters is None:  # a fused controller has both
+        raise CodegenError("eelume export: the controller's step has no parameter layout")
     if layout.size != fusion.parameters.size:
         raise CodegenError(
             f"eelume export: the step's parameter layout has {layout.size} entries, its "
@@ -323,6 +324,8 @@ def _spec(
     ).hexdigest()[:16]
     o = act.block_layout["diagnostics"].start
     fusion = ctl.fusion()
+    if fusion.parameters is None:  # checked by the caller's build: a fused step has them
+        raise CodegenError(f"{ctl.law_name}: the controller's step has no parameter vector")
     diagnostics = tuple(
         (key, o + a, o + b) for key, a, b, _ in fusion.layout if not key.startswith("V_")
     )
