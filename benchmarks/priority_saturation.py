@@ -190,7 +190,14 @@ def _before_after(base: Path, rounds: int, n: int, extra: list[str]) -> dict:
     runs = alternate(Path(__file__).resolve(), base, rounds, ["--n", str(n), *extra])
     summary: dict = {"rounds": rounds, "runs": runs, "median": {}}
     for label, rs in runs.items():
-        keys = {(k, f) for r in rs for k, row in r.items() if isinstance(row, dict) for f in row}
+        keys = {  # the numeric fields (a run's meta holds text)
+            (k, f)
+            for r in rs
+            for k, row in r.items()
+            if isinstance(row, dict)
+            for f, x in row.items()
+            if isinstance(x, (int, float)) and not isinstance(x, bool)
+        }
         summary["median"][label] = {
             f"{k}:{f}": float(np.median([r[k][f] for r in rs if f in r.get(k, {})]))
             for k, f in sorted(keys)

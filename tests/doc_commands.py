@@ -152,6 +152,9 @@ COMMANDS: dict[str, Run | Help | Long] = {
     "python benchmarks/study_speed.py --dt 1e-4 --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/study_speed.py --help"
     ),
+    "python benchmarks/priority_saturation.py --base BASE --json benchmarks/runs/NAME.json": Help(
+        "python benchmarks/priority_saturation.py --help"
+    ),
     "python benchmarks/sweep_rate.py --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/sweep_rate.py --help"
     ),
