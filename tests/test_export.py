@@ -25,6 +25,8 @@ from eelume.export import MIN_SAMPLES, export_library, verify_library
 from eelume.export.c_sources import STATES_FORMAT, STATUS
 from eelume.export.library import load_setup
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 SCENARIOS = Path(__file__).resolve().parent.parent / "eelume" / "study" / "scenarios"
 CASES = [
     ("paper.toml", "impedance"),

@@ -18,6 +18,8 @@ from matplotlib.transforms import Bbox
 
 from eelume.study import figures
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

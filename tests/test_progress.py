@@ -202,6 +202,7 @@ def test_the_command_leaves_no_handler_behind_and_survives_a_closed_stderr(
         reset_output()
 
 
+@pytest.mark.slow
 def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:
     """``eelume -v paper`` with stderr redirected to a file (CI, nohup): a timed line per
     phase -- the run's setup, its simulation (simulated time, rate), saving, loading, metrics,

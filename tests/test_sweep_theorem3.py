@@ -22,6 +22,8 @@ from eelume.errors import ParameterError, ShapeError
 from eelume.study.theorem3 import check_theorem3, decoupling, lumped_disturbance, ultimate_bound
 from eelume.study.variations import Disturbance
 
+pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
+
 SPEC = Path(__file__).resolve().parent.parent / "eelume" / "sweeps" / "robustness.toml"
 
 
