@@ -32,7 +32,7 @@ CASES = [
     ("paper.toml", "impedance"),
     ("paper.toml", "sliding"),
     ("paper.toml", "sliding_mode"),
-    ("bluevolta_intervention.toml", "impedance"),
+    ("bluevolta_intervention.toml", "sliding"),  # saturated in its first milliseconds
     ("paper_actuators_priority.toml", "impedance"),
 ]
 BITS = {name: value for name, value, _ in STATUS}
@@ -85,8 +85,7 @@ def test_export_reproduces_python_to_1e12(exported):
     assert report.samples >= MIN_SAMPLES
     assert report.max_rel_u <= 1e-12
     assert report.max_rel_tau <= 1e-12
-    if scenario.startswith("paper"):  # the BlueVolta's start is not saturated
-        assert report.saturated > 0, "the recorded run must include the saturated start"
+    assert report.saturated > 0, "the recorded run must include the saturated start"
     t = report.timing_us
     assert 0 < t["median"] <= t["p99"] <= t["p99.9"] <= t["max"]
     # the states file: the run from t = 0 at the scenario's initial state, read independently
@@ -235,7 +234,7 @@ def test_retuned_thrust_limit_in_the_parameter_block(exported):
     lines = (out / f"{prefix}_states.txt").read_text().splitlines()[1:]
     nq, nv, n_u = plant.nq, plant.nv, plant.n_u
     rows = [np.array(line.split(), dtype=float) for line in lines[:400:4]]
-    # low enough that some recorded thrust exceeds it (the BlueVolta's start is not saturated)
+    # low enough that some recorded thrust exceeds it (the BlueVolta's thrusters never saturate)
     thrust = max(float(np.abs(r[1 + nq + nv : 1 + nq + nv + n_thr]).max()) for r in rows)
     factor = min(0.55, 0.5 * thrust / float(alloc.limits[:n_thr].max()))
     limits = alloc.limits.copy()
