@@ -234,7 +234,7 @@ def test_retuned_thrust_limit_in_the_parameter_block(exported):
     lines = (out / f"{prefix}_states.txt").read_text().splitlines()[1:]
     nq, nv, n_u = plant.nq, plant.nv, plant.n_u
     rows = [np.array(line.split(), dtype=float) for line in lines[:400:4]]
-    # low enough that some recorded thrust exceeds it (the BlueVolta's thrusters never saturate)
+    # low enough that some recorded thrust exceeds it, whatever the scenario's own limits
     thrust = max(float(np.abs(r[1 + nq + nv : 1 + nq + nv + n_thr]).max()) for r in rows)
     factor = min(0.55, 0.5 * thrust / float(alloc.limits[:n_thr].max()))
     limits = alloc.limits.copy()
