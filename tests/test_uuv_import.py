@@ -50,17 +50,7 @@ def test_rexrov_matrices_after_frame_conversion(tmp_path: Path) -> None:
     out = tmp_path / "rexrov.hydro.toml"
     result = import_uuv(REXROV, out)
     hydro = load_hydro_parameters(out)
-    link = hydro.links[BASE]
-    np.testing.assert_allclose(link.added_mass, EXPECTED_ADDED_MASS, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(link.linear_damping, EXPECTED_LINEAR, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(
-        link.shape.quadratic_damping,  # type: ignore[union-attr]
-        EXPECTED_QUADRATIC,
-        rtol=0,
-        atol=1e-12,
-    )
-    assert link.volume == 1.83826
-    assert link.center_of_buoyancy.tolist() == [0.0, 0.0, 0.3]
+    _assert_rexrov_numbers(hydro, BASE)
     assert hydro.fluid.density == 1028.0
     assert hydro.thrusters == tuple(f"rexrov/thruster_{k}" for k in range(8))
     assert hydro.thrust_limit == 240.0  # thruster 0 allows 300 N forward, all 240 N reverse
