@@ -10,9 +10,12 @@ binary.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -49,6 +52,7 @@ CHROMIUM_FLAGS = (
 """Flags of every screenshot; the call adds ``--user-data-dir`` (a fresh temporary profile),
 ``--window-size``, ``--virtual-time-budget`` and ``--screenshot``, then the ``file://`` URL."""
 
+_log = logging.getLogger(__name__)
 _CONSOLE = re.compile(r"CONSOLE[^\]]*\]\s*(.*)$")
 
 
@@ -89,16 +93,22 @@ def screenshot(
     *,
     size: tuple[int, int] = (800, 600),
     budget_ms: int = 10000,
-    timeout: float = 120.0,
+    timeout: float = 60.0,
+    attempts: int = 3,
     chromium: str | None = None,
 ) -> Screenshot:
     """Render ``html`` (a local file) and save a ``size`` = (width, height) PNG at ``png``.
 
     ``budget_ms``: virtual time the page gets before the picture is taken (the scene is built
-    synchronously; animations advance in virtual time).
+    synchronously; animations advance in virtual time). Headless Chromium's virtual clock now and
+    then never reaches its budget (the process idles forever); an attempt that has not finished
+    within ``timeout`` seconds is killed with its whole process group and the page is rendered
+    again in a fresh profile, ``attempts`` times in all, before :class:`BrowserError` is raised.
     """
     from PIL import Image
 
+    if attempts < 1:
+        raise BrowserError(f"attempts must be >= 1, got {attempts}")
     binary = chromium or find_chromium()
     if binary is None:
         raise BrowserError("no Chromium found (install Debian's chromium; see .ci/browser.sh)")
@@ -106,32 +116,63 @@ def screenshot(
     if not html.is_file():
         raise BrowserError(f"page to render not found: {html}")
     png.parent.mkdir(parents=True, exist_ok=True)
-    png.unlink(missing_ok=True)
-    with tempfile.TemporaryDirectory(prefix="eelume-chromium-") as profile:
-        command = (
-            binary,
-            *CHROMIUM_FLAGS,
-            f"--user-data-dir={profile}",
-            f"--window-size={size[0]},{size[1]}",
-            f"--virtual-time-budget={int(budget_ms)}",
-            f"--screenshot={png}",
-            html.as_uri(),
-        )
-        try:
-            proc = subprocess.run(
-                command, capture_output=True, text=True, timeout=timeout, check=False
+    finished: tuple[int, str] | None = None
+    for attempt in range(1, attempts + 1):
+        png.unlink(missing_ok=True)
+        with tempfile.TemporaryDirectory(prefix="eelume-chromium-") as profile:
+            command = (
+                binary,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={profile}",
+                f"--window-size={size[0]},{size[1]}",
+                f"--virtual-time-budget={int(budget_ms)}",
+                f"--screenshot={png}",
+                html.as_uri(),
             )
-        except subprocess.TimeoutExpired as exc:
-            raise BrowserError(f"chromium did not finish within {timeout} s: {html}") from exc
+            finished = _run_process_group(command, timeout)
+        if finished is not None:
+            break
+        _log.warning(
+            "chromium did not finish within %s s (attempt %d of %d): %s",
+            timeout,
+            attempt,
+            attempts,
+            html,
+        )
+    if finished is None:
+        raise BrowserError(
+            f"chromium did not finish within {timeout} s in any of {attempts} attempts: {html}"
+        )
+    returncode, stderr = finished
     if not png.is_file():
         raise BrowserError(
-            f"chromium wrote no screenshot (exit code {proc.returncode}); stderr tail:\n"
-            + "\n".join(proc.stderr.splitlines()[-15:])
+            f"chromium wrote no screenshot (exit code {returncode}); stderr tail:\n"
+            + "\n".join(stderr.splitlines()[-15:])
         )
-    console = tuple(m.group(1) for line in proc.stderr.splitlines() if (m := _CONSOLE.search(line)))
+    console = tuple(m.group(1) for line in stderr.splitlines() if (m := _CONSOLE.search(line)))
     with Image.open(png) as img:
         pixels = np.asarray(img.convert("RGB"))
     return Screenshot(png, pixels, console, command)
+
+
+def _run_process_group(command: tuple[str, ...], timeout: float) -> tuple[int, str] | None:
+    """Run ``command`` in a new session; (exit code, stderr), or None after killing the whole
+    process group (Chromium's renderer and GPU children too) when ``timeout`` s have passed."""
+    with subprocess.Popen(
+        command,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    ) as proc:
+        try:
+            _, stderr = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            return None
+    return proc.returncode, stderr
 
 
 def foreground_mask(image: np.ndarray, background: np.ndarray, threshold: int = 40) -> np.ndarray:
