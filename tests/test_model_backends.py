@@ -14,7 +14,8 @@ from support import numpy_drag, random_state
 
 from eelume.errors import CodegenError, ParameterError, ShapeError
 from eelume.model import BACKENDS, Allocator, VehicleModel
-from eelume.model._compiled import MIN_PIVOT_RATIO, SymbolicDynamics
+from eelume.model._compiled import SymbolicDynamics
+from eelume.model._compiled_allocation import MIN_PIVOT_RATIO
 
 NAMES = ("M", "C", "D_L", "d_N", "g", "tau_current", "B")
 FIELDS = (*NAMES, "M_RB", "C_RB", "link_twists", "bias")

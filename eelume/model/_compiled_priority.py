@@ -9,7 +9,7 @@ depends on the data), for a fixed number of actuators n_u, of DoF nv and of leve
 function per (nv, L), built on first use):
 
 * the Cholesky factor Bw Bw^T = Lc Lc^T (Bw = B W^-1/2) by the SAME operations as the base
-  allocation's normal equations (:class:`eelume.model._compiled.CompiledAllocation`:
+  allocation's normal equations (:class:`eelume.model._compiled_allocation.CompiledAllocation`:
   :func:`gram_factor`), so that where both are in one SX graph (the fused step of
   :class:`controllers.actuation.Actuation`) common-subexpression elimination computes it once
   and the step takes it as an input (:meth:`CompiledPriorityAllocation.factored`);
@@ -51,9 +51,10 @@ function per (nv, L), built on first use):
 
 The allocation's numbers are the step's input ``p``, the base allocation's vector
 (:meth:`eelume.model.actuators.Allocator.parameter_vector`: W^-1/2 of the weights, then the
-finite limits [N | N m]), read by the same :func:`eelume.model._compiled.allocation_numbers`:
-an allocator with another thrust limit or other weights runs the same generated code (one
-compiled function per :meth:`CompiledPriorityAllocation.structure` and (nv, L) in a process,
+finite limits [N | N m]), read by the same
+:func:`eelume.model._compiled_allocation.allocation_numbers`: an allocator with another
+thrust limit or other weights runs the same generated code (one compiled function per
+:meth:`CompiledPriorityAllocation.structure` and (nv, L) in a process,
 :func:`eelume.codegen.memo`; the disk cache across processes). What stays structural: n_u,
 which limits are infinite (their rows are absent from the programme), ``null_space``, ``snap``.
 Reading them from ``p`` costs the operations that constants would let CasADi fold (the
@@ -74,7 +75,7 @@ import casadi as ca
 import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, default_flags, memo
-from eelume.model._compiled import (
+from eelume.model._compiled_allocation import (
     MIN_PIVOT_RATIO,
     allocation_numbers,
     allocation_parameter_size,
@@ -114,7 +115,7 @@ def _fmax_all(xs: list[Any]) -> Any:
 def gram_factor(BT: Any, w_inv_sqrt: Any) -> tuple[Any, list[list]]:
     """(Bw, Lc): Bw = B W^-1/2 and the lower Cholesky factor of Bw Bw^T = Lc Lc^T for B_T
     (n_u x nv, SX) and W^-1/2 (SX: the allocation's parameters, or numbers), from
-    :func:`eelume.model._compiled.weighted_gram` and
+    :func:`eelume.model._compiled_allocation.weighted_gram` and
     :func:`eelume.symbolic_linalg.cholesky_lower` (the base allocation's own construction and
     factorisation), so that CSE merges the two in one graph."""
     Bw, G = weighted_gram(BT, w_inv_sqrt)
@@ -260,7 +261,8 @@ class CompiledPriorityAllocation:
         """(factor, step): factor: SX (B_T, p) -> (Lc packed row by row, pivots Lc_jj^2) by
         :func:`gram_factor`; step: (B_T, levels, Lc packed, p) -> packed (:func:`unpack`);
         ``p`` = :attr:`parameters` (W^-1/2, the finite limits), read by
-        :func:`eelume.model._compiled.allocation_numbers` as the base allocation reads it.
+        :func:`eelume.model._compiled_allocation.allocation_numbers` as the base allocation
+        reads it.
 
         The step joins SX parts by MX: the solves, the start vertex, at most ``N_PIVOTS``
         pivots (:meth:`_iterations`: they stop at the optimal vertex) and the result (module
@@ -307,7 +309,7 @@ class CompiledPriorityAllocation:
 
     def _rows_of(self, U: Any, n: Any, lim: Any, L: int, k: int) -> list[list[Any]]:
         """A1: per actuator j with a finite limit the row [u_0j .. u_{L-1}j, n_j] / lim_j
-        (``lim``: SX, :func:`eelume.model._compiled.allocation_numbers`)."""
+        (``lim``: SX, :func:`eelume.model._compiled_allocation.allocation_numbers`)."""
         return [[U[j, lv] / lim[j] for lv in range(L)] + [n[j] / lim[j]] * k for j in self._rows]
 
     def _start(self, L: int, k: int) -> ca.Function:

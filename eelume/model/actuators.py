@@ -43,9 +43,10 @@ tests/test_model_backends.py):
 * ``"compiled"`` (default): where B W^-1/2 has full row rank (nv <= n_u, the usual case) the same
   u follows from the normal equations, u = W^-1/2 Bw^T (Bw Bw^T)^-1 tau, evaluated with the
   saturation and the residual in ONE compiled call (~10 us,
-  :class:`eelume.model._compiled.CompiledAllocation`, built on first use for each nv). Where the
-  Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest pivot below 1e-12 of
-  the largest: rank deficient or badly conditioned B) that allocation falls back to ``lstsq``.
+  :class:`eelume.model._compiled_allocation.CompiledAllocation`, built on first use for each
+  nv). Where the Cholesky factorisation of Bw Bw^T is not safe (nv > n_u, or its smallest
+  pivot below 1e-12 of the largest: rank deficient or badly conditioned B) that allocation
+  falls back to ``lstsq``.
   ``"priority"`` of a saturated command adds one compiled call
   (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`: an active-set method of
   fixed size on the linear programme of the scales, ~10 us at -O2), where the NumPy backend
@@ -69,7 +70,7 @@ from eelume.model.vehicle import check_backend, check_build
 from eelume.parameters import ParameterLayout, Parameters
 
 if TYPE_CHECKING:
-    from eelume.model._compiled import CompiledAllocation
+    from eelume.model._compiled_allocation import CompiledAllocation
     from eelume.model._compiled_priority import CompiledPriorityAllocation
 
 __all__ = [
@@ -376,7 +377,7 @@ class Allocator:
 
     def _compiled_allocation(self) -> CompiledAllocation:
         if self._compiled is None:
-            from eelume.model._compiled import CompiledAllocation
+            from eelume.model._compiled_allocation import CompiledAllocation
 
             mode = "scale" if self.saturation == "priority" else self.saturation
             self._compiled = CompiledAllocation(self._w_inv_sqrt, self.limits, mode, self.build)
