@@ -31,8 +31,9 @@ def _check_name(name: object, kind: str) -> str:
 class Task(abc.ABC):
     """A task of dimension ``dim`` (m_i) with a unit string per component (e.g. ``("m",) * 3``).
 
-    Subclasses implement :meth:`_expression`; the public :meth:`expression` checks the shape
-    (m_i x 1) and that the expression depends on q.
+    Subclasses implement :meth:`expression` (the extension point of a task, eq. (4)) and may
+    override :meth:`error` (eq. (10)); :class:`~tasks.stack.TaskStack` checks the expression
+    with :func:`check_expression` (shape m_i x 1, a function of q alone, no constant component).
     """
 
     def __init__(self, name: str, dim: int, units: Sequence[str]) -> None:
@@ -53,13 +54,13 @@ class Task(abc.ABC):
         return f"{type(self).__name__}(name={self.name!r}, dim={self.dim})"
 
     @abc.abstractmethod
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
-        """x_i = f_i(kin.q) as an SX column (m_i x 1)."""
-
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
-        """The checked task expression x_i(q) (SX, m_i x 1; units :attr:`units`)."""
-        x = self._expression(kin)
-        return check_expression(x, kin, self.dim, self.name)
+        """x_i = f_i(kin.q) (4) as an SX column (m_i x 1; units :attr:`units`) of the symbolic
+        kinematics ``kin`` (:class:`~tasks.kinematics.SymbolicKinematics`)."""
+
+    def checked_expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """:meth:`expression`, checked by :func:`check_expression` (TaskError naming the task)."""
+        return check_expression(self.expression(kin), kin, self.dim, self.name)
 
     def error(self, x: Any, x_d: Any) -> Any:
         """Task error x~ = x - x_d (10) in physical units (:attr:`units`).

@@ -74,7 +74,7 @@ class FramePositionTask(_FrameTask):
     def __init__(self, frame: str, name: str | None = None) -> None:
         super().__init__(frame, name, 3, ("m", "m", "m"))
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         return self._placement(kin).p
 
 
@@ -91,7 +91,7 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
         super().__init__(frame, name, 3, ("rad", "rad", "rad"))
         self._set_reference(R_ref)
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         return rpy_sx(self._relative(self._placement(kin)))
 
     def error(self, x: Any, x_d: Any) -> Any:
@@ -111,7 +111,7 @@ class FrameOrientationLogTask(_OrientationMixin, _FrameTask):
         super().__init__(frame, name, 3, ("rad", "rad", "rad"))
         self._set_reference(R_ref)
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         return log3_sx(self._relative(self._placement(kin)))
 
 
@@ -127,7 +127,7 @@ class BasePositionTask(Task):
     def __init__(self, name: str = "base_position") -> None:
         super().__init__(name, 3, ("m", "m", "m"))
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         return _root_placement(kin, self.name).p
 
 
@@ -152,7 +152,7 @@ class BaseOrientationTask(_OrientationMixin, Task):
         self.representation = representation
         self._set_reference(R_ref)
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         R = self._relative(_root_placement(kin, self.name))
         return rpy_sx(R) if self.representation == "rpy" else log3_sx(R)
 

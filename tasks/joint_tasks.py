@@ -65,7 +65,7 @@ class JointTask(Task):
         ]
         return cls(names, name=name)
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         rows = []
         units = []
         for k, jname in enumerate(self.joints):

@@ -27,7 +27,7 @@ class CenterOfMassTask(Task):
     def __init__(self, name: str = "com") -> None:
         super().__init__(name, 3, ("m", "m", "m"))
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         if kin.total_mass <= 0.0:
             raise TaskError(
                 f"task {self.name!r}: model {kin.model.name!r} has zero total mass, "
@@ -63,5 +63,5 @@ class CustomTask(Task):
         super().__init__(name, dim, "-" if units is None else units)
         self.function = function
 
-    def _expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
         return self.function(kin)

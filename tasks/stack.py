@@ -122,7 +122,7 @@ class TaskStack:
         self.nq, self.nv = int(model.nq), int(model.nv)
 
         self.kinematics = kin = SymbolicKinematics(model)
-        parts = [task_derivatives(kin, t.expression(kin)) for t in tasks]
+        parts = [task_derivatives(kin, t.checked_expression(kin)) for t in tasks]
         x = ca.vertcat(*[p.x for p in parts])
         J = ca.vertcat(*[p.J for p in parts])
         Jdot = ca.vertcat(*[p.Jdot for p in parts])
