@@ -91,3 +91,8 @@ class MissingExtraError(EelumeError, ImportError):
     """A command or module needs an optional dependency that is not installed; the message names
     the missing module, what needs it and the extra that installs it
     (``pip install 'eelume-tpic[EXTRA]'``); raised by :func:`eelume.extras.require_extra`."""
+
+
+class VisualizationError(EelumeError, ValueError):
+    """The visualisation cannot show what it was given (a model without geometry, a frame it
+    does not have, wrong sizes); raised by :mod:`eelume.viz.viewer`."""

@@ -325,7 +325,7 @@ def test_the_live_replay_server_listens_on_loopback_only(model, tmp_path):
     ],
 )
 def test_a_bad_zmq_url_is_one_clear_error(model, tmp_path, capsys, monkeypatch, url, message):
-    import eelume.viz.viewer as viewer
+    import eelume.viz.viewer.live as viewer
 
     monkeypatch.setattr(viewer, "ZMQ_TIMEOUT", 0.3)
     npz = small_result(model).save(tmp_path / "x.npz")

@@ -1,84 +1,53 @@
-"""Meshcat browser visualisation on Pinocchio's ``MeshcatVisualizer`` and the URDF's own geometry.
+"""The meshcat scene of one robot: :class:`RobotViewer` (configurations, replays, thrust and
+contact arrows, paths, task frames) and the helpers it draws with.
 
-What it shows (the Eelume's URDF has cylinders only: no mesh files, no network):
-
-* a configuration q (:meth:`RobotViewer.display`);
-* a saved :class:`~eelume.sim.result.SimulationResult` played back as a meshcat animation whose key
-  frames sit at the result's own time stamps (scrubbable with the viewer's "Animations" controls,
-  :meth:`RobotViewer.play`);
-* each thruster's force as an arrow along the thruster frame's x axis (the thrust direction),
-  of length ``arrow_scale * u_j`` metres (signed: a negative thrust points backwards);
-* each contact force a result logged (``contact_<name>`` and ``contact_<name>_point``, from
-  :class:`eelume.sim.contact.Interaction`) as an arrow at its point of application, along the
-  force on the robot, ``CONTACT_ARROW_SCALE`` metres per newton (:func:`contact_forces`);
-* the end-effector's desired path (the ``x_d`` the controller logged for the position level) and
-  actual path, a marker on the desired point, and axis triads on the task frames;
-* a replay is decimated to about ``fps`` key frames per second; its page then says so, and by
-  how much the thrusts varied between key frames, which the arrows (the thrust of the sample
-  shown) cannot show (:func:`decimation_note`);
-* optionally a running simulation, live (:class:`LiveView`).
-
-Offline first: a :class:`RobotViewer` records every meshcat command in memory
-(:class:`SceneRecorder`), so a scene or a replay is exported as ONE self-contained HTML file
-(meshcat's viewer JavaScript embedded, the scene decoded synchronously in the page) without any
-server (:meth:`RobotViewer.save_html`). :meth:`RobotViewer.connect` additionally mirrors the scene
-to a meshcat server (a local one it starts, or ``zmq_url``) for a live browser tab.
-
-:func:`replay` is what ``eelume replay RESULT [--html OUT]`` runs.
+Every scene is recorded offline (:class:`~eelume.viz.viewer.recorder.SceneRecorder`) and may be
+mirrored to a live meshcat server (:meth:`RobotViewer.connect`,
+:mod:`eelume.viz.viewer.live`). A replay (:meth:`RobotViewer.play`) is a meshcat animation
+whose key frames sit at the result's own time stamps, about ``fps`` per second; a decimated
+replay's page says what the key frames hide (:func:`decimation_note`).
 """
 
 from __future__ import annotations
 
-import base64
 import html as html_lib
-import json
 import logging
 import math
-import re
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, overload
+from typing import Any
 
+import meshcat
+import meshcat.geometry as mg
 import numpy as np
 import pinocchio as pin
+from meshcat.animation import Animation, AnimationClip, AnimationTrack
+from pinocchio.visualize import MeshcatVisualizer
 
-from eelume.errors import (
-    EelumeError,
-    OutputError,
-    ResultFileError,
-    ServerError,
-    ShapeError,
-    StateError,
-)
+from eelume.errors import OutputError, ShapeError, StateError, VisualizationError
 from eelume.extras import require_extra
 from eelume.model.robot import EELUME_URDF
 from eelume.model.vehicle import VehicleModel
 from eelume.outputs import check_output, write_text_atomic
 from eelume.sim.result import SimulationResult
 from eelume.viz.meshcat_server import LOOPBACK
-
-require_extra("viz", "the meshcat viewer (eelume.viz.viewer)", ("meshcat", "umsgpack"))
-
-import meshcat  # noqa: E402
-import meshcat.geometry as mg  # noqa: E402
-import umsgpack  # noqa: E402
-from meshcat.animation import Animation, AnimationClip, AnimationTrack  # noqa: E402
-from meshcat.servers.tree import SceneTree, find_node, walk  # noqa: E402
-from pinocchio.visualize import MeshcatVisualizer  # noqa: E402
+from eelume.viz.viewer.live import close_window, open_window
+from eelume.viz.viewer.recorder import SceneRecorder
 
 __all__ = [
+    "ACTUAL_COLOR",
     "ARROW_SCALE",
+    "CONTACT_ARROW_SCALE",
+    "CONTACT_COLOR",
     "DEFAULT_FPS",
-    "LiveView",
+    "DESIRED_COLOR",
+    "THRUST_COLOR",
     "RobotViewer",
-    "SceneRecorder",
-    "VisualizationError",
     "contact_forces",
     "decimation_note",
     "open_viewer",
     "playback_indices",
-    "replay",
     "skeleton_geometry",
     "task_frames",
 ]
@@ -89,8 +58,6 @@ ARROW_SCALE = 0.01
 DEFAULT_FPS = 30.0
 """Default key-frame rate of a replay [1/s] (the result is sampled at about this rate; every key
 frame keeps the exact time stamp of the sample it shows)."""
-
-VIEWER_JS = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
 
 CONTACT_ARROW_SCALE = 0.05
 """Contact-force arrow length per newton [m/N] (a 10 N push draws a 0.5 m arrow)."""
@@ -105,132 +72,6 @@ ARROW_FULL_WIDTH = 0.15  # arrows shorter than this [m] are drawn thinner
 _log = logging.getLogger(__name__)
 
 
-class VisualizationError(EelumeError, ValueError):
-    """The visualisation cannot show what it was given (model without geometry, wrong sizes)."""
-
-
-# ----------------------------------------------------------------------------- offline window
-class SceneRecorder:
-    """A meshcat "window" that keeps the scene tree in memory instead of talking to a server.
-
-    It implements the ``send(command)`` interface of ``meshcat.visualizer.ViewerWindow`` and stores
-    the commands exactly like meshcat's own server does (last object / transform / animation per
-    node, properties in order), so :meth:`static_html` reproduces what a browser connected to a
-    server would show. ``tee``: another window (a live server connection) to forward to.
-    """
-
-    def __init__(self, tee: Any = None) -> None:
-        self.tree = SceneTree()
-        self.animation: dict | None = None  # the last set_animation command, lowered
-        self.tee = tee
-        self.n_commands = 0
-
-    # the attributes meshcat.Visualizer and pinocchio read from a window
-    @property
-    def web_url(self) -> str | None:
-        """The web page of the mirrored meshcat server (None offline)."""
-        return getattr(self.tee, "web_url", None)
-
-    def send(self, command: Any) -> None:
-        """Record a meshcat command (and forward it to a server, if connected)."""
-        data = command.lower()
-        kind = data["type"]
-        packed = umsgpack.packb(data)
-        path = [p for p in str(data.get("path", "")).split("/") if p]
-        if kind == "set_animation":
-            path = []
-        node = find_node(self.tree, path)
-        if kind == "set_object":
-            node.object = packed
-            node.properties = []
-        elif kind == "set_transform":
-            node.transform = packed
-        elif kind == "set_property":
-            node.properties.append(packed)
-        elif kind == "set_animation":
-            node.animation = packed
-            self.animation = data
-        elif kind == "delete":
-            if path:
-                find_node(self.tree, path[:-1]).pop(path[-1], None)
-            else:
-                self.tree = SceneTree()
-        self.n_commands += 1
-        if self.tee is not None:
-            self.tee.send(command)
-
-    def get_scene(self) -> str:  # meshcat.Visualizer.static_html() asks the window for this
-        """The scene as one static HTML page."""
-        return self.static_html()
-
-    def get_image(self):  # pinocchio checks that the window can capture images
-        """A screenshot from the connected server (an offline scene has none)."""
-        if self.tee is None:
-            raise VisualizationError("an offline scene cannot capture images; export HTML")
-        return self.tee.get_image()
-
-    def blobs(self) -> list[bytes]:
-        """The scene as msgpack command blobs, in the order a server replays them."""
-        out: list[bytes] = []
-        for node in walk(self.tree):
-            if node.object is not None:
-                out.append(node.object)
-            out.extend(node.properties)
-            if node.transform is not None:
-                out.append(node.transform)
-            if node.animation is not None:
-                out.append(node.animation)
-        return out
-
-    def static_html(self, title: str = "eelume", note: str | None = None) -> str:
-        """One self-contained HTML page: meshcat's viewer JS and the scene, no network needed;
-        ``note``: a line of text shown over the scene (bottom left)."""
-        js = VIEWER_JS.read_text(encoding="utf-8")
-        blobs = [base64.b64encode(b).decode("ascii") for b in self.blobs()]
-        return _PAGE.format(
-            title=html_lib.escape(title),
-            note=f'<div id="eelume-note">{html_lib.escape(note)}</div>' if note else "",
-            viewer_js=js.replace("</script", "<\\/script"),
-            commands=json.dumps(blobs),
-        )
-
-
-_PAGE = """<!DOCTYPE html>
-<html>
-<head>
-<meta charset="utf-8">
-<title>{title}</title>
-<style>
-body {{ margin: 0; }}
-#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-#eelume-note {{ position: absolute; left: 8px; bottom: 8px; max-width: 60vw; padding: 4px 8px;
-  font: 13px sans-serif; background: rgba(255, 255, 255, 0.85); border-radius: 4px; }}
-</style>
-</head>
-<body>
-<div id="meshcat-pane"></div>
-{note}
-<script>
-{viewer_js}
-</script>
-<script>
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-(function () {{
-  var commands = {commands};
-  for (var k = 0; k < commands.length; k++) {{
-    var raw = atob(commands[k]);
-    var bytes = new Uint8Array(raw.length);
-    for (var i = 0; i < raw.length; i++) bytes[i] = raw.charCodeAt(i);
-    viewer.handle_command_bytearray(bytes);
-  }}
-}})();
-</script>
-</body>
-</html>
-"""
-
-
-# ----------------------------------------------------------------------------- geometry
 def skeleton_geometry(model: pin.Model, radius: float = 0.03) -> pin.GeometryModel:
     """A light stick figure of any model: a cylinder from every joint to its parent joint, a
     sphere on every joint, and a stick from every leaf joint to the farthest frame it carries
@@ -412,7 +253,6 @@ def _arrow_scale(u: float, scale: float) -> list[float]:
     return [length, width, width]
 
 
-# ----------------------------------------------------------------------------- the viewer
 class RobotViewer:
     """A meshcat scene of one robot with thrust arrows, paths and task frames.
 
@@ -527,11 +367,11 @@ class RobotViewer:
         (:mod:`eelume.viz.meshcat_server`: its web page on ``host``, default 127.0.0.1, this
         machine only; killed by :meth:`close` or at exit). ``open``: open the page in the
         default browser. The scene stays exportable."""
-        window = _window(zmq_url, host)
+        window = open_window(zmq_url, host)
         try:
             viewer = cls(model, window=window, **kw)
         except BaseException:
-            _close_window(window)
+            close_window(window)
             raise
         if open:
             window.open()
@@ -546,7 +386,7 @@ class RobotViewer:
         """Disconnect from the server and stop it if this viewer started it."""
         window, self.window, self.recorder.tee = self.window, None, None
         if window is not None:
-            _close_window(window)
+            close_window(window)
 
     def __enter__(self) -> RobotViewer:
         return self
@@ -886,140 +726,10 @@ class RobotViewer:
         )
 
 
-#: Seconds to wait for a meshcat server given by ``zmq_url`` to answer.
-ZMQ_TIMEOUT = 5.0
-_ZMQ_URL = re.compile(r"tcp://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):\d{1,5}")
-
-
-def _window(zmq_url: str | None, host: str) -> Any:
-    """A meshcat ViewerWindow: of the server at ``zmq_url`` (checked to answer), or of a
-    server started here with its web page on ``host``."""
-    require_extra("viz", "a live meshcat window", ("zmq",))
-    import zmq
-
-    from eelume.viz import meshcat_server
-
-    window = meshcat.visualizer.ViewerWindow.__new__(meshcat.visualizer.ViewerWindow)
-    if zmq_url is None:
-        try:
-            window.server_proc, window.zmq_url, window.web_url = meshcat_server.start(host)
-        except RuntimeError as exc:
-            raise ServerError(f"--host {host}: {exc}") from exc
-    else:
-        if not _ZMQ_URL.fullmatch(zmq_url):
-            raise ServerError(
-                f"--zmq-url must be the ZMQ address of a meshcat server, tcp://HOST:PORT (e.g. "
-                f"tcp://127.0.0.1:6000), got {zmq_url!r}"
-            )
-        probe = window.context.socket(zmq.REQ)
-        probe.setsockopt(zmq.LINGER, 0)
-        try:
-            probe.connect(zmq_url)
-            probe.send(b"url")
-            if not probe.poll(int(ZMQ_TIMEOUT * 1000)):
-                raise ServerError(
-                    f"--zmq-url {zmq_url}: no meshcat server answers there within "
-                    f"{ZMQ_TIMEOUT:g} s (start one with meshcat-server, or omit --zmq-url)"
-                )
-            window.web_url = probe.recv().decode("utf-8", "replace")
-        except zmq.ZMQError as exc:
-            raise ServerError(f"--zmq-url {zmq_url}: {exc}") from exc
-        finally:
-            probe.close(linger=0)
-        window.server_proc, window.zmq_url = None, zmq_url
-    window.connect_zmq()
-    return window
-
-
-def _close_window(window: Any) -> None:
-    """Close a meshcat ViewerWindow's socket and kill the server it started (if any)."""
-    socket = getattr(window, "zmq_socket", None)
-    if socket is not None:
-        socket.close(linger=0)
-    proc = getattr(window, "server_proc", None)
-    if proc is not None and proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
 def _median_rate(t: np.ndarray) -> float:
     if len(t) < 2:
         return DEFAULT_FPS
     return float(1.0 / np.median(np.diff(t)))
-
-
-# ----------------------------------------------------------------------------- live
-class LiveView:
-    """Follow a running simulation in a (live) viewer: wrap its controller.
-
-    ``sim = Simulator(plant, LiveView(viewer).wrap(controller), ...)``: every ``period`` seconds
-    of simulated time the wrapper shows the state the controller is called with. ``allocator``
-    (e.g. ``sim.allocator``) also draws the thrusts it allocates for the controller's tau;
-    ``realtime``: slow the simulation down to ``realtime`` x wall-clock speed (None: as fast as
-    it runs).
-    """
-
-    def __init__(
-        self,
-        viewer: RobotViewer,
-        *,
-        period: float = 0.04,
-        realtime: float | None = None,
-        allocator: Any = None,
-    ) -> None:
-        if not (math.isfinite(period) and period > 0):
-            raise VisualizationError(f"period must be a positive number of seconds, got {period}")
-        self.viewer = viewer
-        self.period = float(period)
-        self.realtime = realtime
-        self.allocator = allocator
-        self.frames = 0
-        self._next = -math.inf
-        self._wall0: float | None = None
-        self._t0 = 0.0
-
-    def update(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray | None = None) -> bool:
-        """Show (q, thrusts of tau) if ``period`` has elapsed since the last frame; returns
-        whether it drew."""
-        if t + 1e-9 < self._next:
-            return False
-        self._next = t + self.period
-        u = None
-        vehicle = self.viewer.vehicle
-        if self.allocator is not None and tau is not None and vehicle is not None:
-            u = self.allocator.allocate(vehicle.terms(q, v).B, np.asarray(tau)).u_sat
-        self.viewer.display(q, u, fit=self.frames == 0)
-        self.frames += 1
-        if self.realtime:
-            now = time.perf_counter()
-            if self._wall0 is None:
-                self._wall0, self._t0 = now, t
-            ahead = (t - self._t0) / self.realtime - (now - self._wall0)
-            if ahead > 0:
-                time.sleep(ahead)
-        return True
-
-    def wrap(self, controller: Any) -> _LiveController:
-        """The controller, drawing the states it is evaluated at (diagnostics passed through)."""
-        return _LiveController(controller, self)
-
-
-class _LiveController:
-    def __init__(self, controller: Any, live: LiveView) -> None:
-        self.controller = controller
-        self.live = live
-
-    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        tau = self.controller.command(t, q, v)
-        self.live.update(t, q, v, tau)
-        return tau
-
-    def diagnostics(self) -> dict[str, np.ndarray]:
-        get = getattr(self.controller, "diagnostics", None)
-        return dict(get()) if callable(get) else {}
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.controller, name)
 
 
 def open_viewer(
@@ -1034,131 +744,3 @@ def open_viewer(
     return RobotViewer.connect(
         model if model is not None else VehicleModel.eelume(), zmq_url=zmq_url, open=open, **kw
     )
-
-
-# ----------------------------------------------------------------------------- replay
-#: Largest |norm - 1| of a quaternion (or (cos, sin) pair) in a replayed configuration.
-REPLAY_NORM_TOLERANCE = 1e-3
-
-
-def _unit_norm_columns(model: pin.Model) -> list[tuple[str, slice]]:
-    """The configuration entries of ``model`` that have unit norm: the quaternions of
-    free-flyer and spherical joints, the (cos, sin) of continuous joints."""
-    out = []
-    for j in range(1, model.njoints):
-        kind, i = model.joints[j].shortname(), model.idx_qs[j]
-        if kind == "JointModelFreeFlyer":
-            out.append((model.names[j], slice(i + 3, i + 7)))
-        elif kind == "JointModelSpherical":
-            out.append((model.names[j], slice(i, i + 4)))
-        elif kind.startswith("JointModelRUB"):
-            out.append((model.names[j], slice(i, i + 2)))
-    return out
-
-
-def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel | pin.Model:
-    if model is not None:
-        return model
-    name = result.metadata.get("model")
-    if name != "eelume":
-        raise ResultFileError(
-            f"{path}: the result is of model {name!r}; replay knows the built-in 'eelume' only "
-            "(pass model= and visual_model= from Python)"
-        )
-    return VehicleModel.eelume()
-
-
-@overload
-def replay(
-    result_path: str | Path,
-    *,
-    html: str | Path,
-    zmq_url: str | None = ...,
-    open: bool = ...,
-    host: str = ...,
-    fps: float | None = ...,
-    model: VehicleModel | pin.Model | None = ...,
-    visual_model: Any = ...,
-    arrow_scale: float = ...,
-) -> Path: ...
-
-
-@overload
-def replay(
-    result_path: str | Path,
-    *,
-    html: None = ...,
-    zmq_url: str | None = ...,
-    open: bool = ...,
-    host: str = ...,
-    fps: float | None = ...,
-    model: VehicleModel | pin.Model | None = ...,
-    visual_model: Any = ...,
-    arrow_scale: float = ...,
-) -> RobotViewer: ...
-
-
-def replay(
-    result_path: str | Path,
-    *,
-    html: str | Path | None = None,
-    zmq_url: str | None = None,
-    open: bool = False,
-    host: str = LOOPBACK,
-    fps: float | None = DEFAULT_FPS,
-    model: VehicleModel | pin.Model | None = None,
-    visual_model: Any = None,
-    arrow_scale: float = ARROW_SCALE,
-) -> Path | RobotViewer:
-    """Play back a saved simulation result (``eelume replay RESULT [--html OUT]``).
-
-    ``html``: write a self-contained offline HTML file there and return its path (no server is
-    started). Otherwise the replay goes to a meshcat server (``zmq_url``, or a local one that is
-    started, its web page on ``host``: default 127.0.0.1, this machine only) and the live
-    :class:`RobotViewer` is returned; call its ``serve_forever()`` to keep the server up
-    (``open``: also open the page in the browser), or ``close()``.
-
-    A missing or corrupt file, or a result that does not fit the model, raises
-    :class:`~eelume.errors.ResultFileError` naming the file.
-    """
-    path = Path(result_path)
-    if html is not None:  # never over the result itself, nor into a finished run directory
-        check_output(html, inputs=[path], option="HTML output", create_parents=True)
-    result = SimulationResult.load(path)  # ResultFileError: missing / unreadable / inconsistent
-    robot = _model_for(result, path, model)
-    nq = robot.nq
-    q = np.asarray(result.q)
-    if q.ndim != 2 or q.shape[1] != nq:
-        raise ResultFileError(
-            f"{path}: configurations q have shape {q.shape}, model "
-            f"{result.metadata.get('model')!r} has nq = {nq}"
-        )
-    if not np.all(np.isfinite(q)):
-        bad = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
-        raise ResultFileError(
-            f"{path}: non-finite configuration at sample {bad} (t = {result.t[bad]})"
-        )
-    pm = robot.model if isinstance(robot, VehicleModel) else robot
-    for joint, columns in _unit_norm_columns(pm):
-        deviation = np.abs(np.linalg.norm(q[:, columns], axis=1) - 1.0)
-        if not np.all(deviation <= REPLAY_NORM_TOLERANCE):
-            bad = int(np.flatnonzero(~(deviation <= REPLAY_NORM_TOLERANCE))[0])
-            raise ResultFileError(
-                f"{path}: q[{columns.start}:{columns.stop}] of joint {joint!r} must have unit norm "
-                f"(|norm - 1| <= {REPLAY_NORM_TOLERANCE:g}); at sample {bad} (t = "
-                f"{result.t[bad]}) its norm is {np.linalg.norm(q[bad, columns]):.9g}"
-            )
-    kw = dict(visual_model=visual_model, arrow_scale=arrow_scale)
-    if html is not None:
-        viewer = RobotViewer(robot, **kw)
-    else:
-        viewer = RobotViewer.connect(robot, zmq_url=zmq_url, open=open, host=host, **kw)
-    try:
-        viewer.play(result, fps=fps)
-    except (ShapeError, StateError) as exc:
-        viewer.close()
-        raise ResultFileError(f"{path}: {exc}") from exc
-    if html is None:
-        return viewer
-    title = f"{path.name} ({result.metadata.get('law', result.metadata.get('model', ''))})"
-    return viewer.save_html(html, title=title)
