@@ -5,7 +5,7 @@
 * :class:`FrameOrientationRPYTask` x = rpy(R_ref^T R(q)) (rad), R(q) = world <- frame.
   Its Jacobian is E_W(x)^-1 R_ref^T J_ang, with J_ang the angular part of the
   LOCAL_WORLD_ALIGNED (= WORLD) frame Jacobian and E_W = pin.rpy.computeRpyJacobian(x, WORLD).
-  With R_ref = the tip orientation of the reference configuration x_d = 0 and the task
+  With R_ref = the tip orientation of the configuration where x_d = 0 the task
   stays away from wrap-around and gimbal lock (docs/control.md, "Orientation task").
 * :class:`FrameOrientationLogTask` x = log3(R_ref^T R(q)) (angle-axis, rad), valid for
   rotation angles below pi.
@@ -55,11 +55,11 @@ class _FrameTask(Task):
 
 
 class _OrientationMixin:
-    """Reference rotation handling shared by the orientation tasks."""
+    """The offset rotation R_ref shared by the orientation tasks."""
 
     name: str
 
-    def _set_reference(self, R_ref: object | None) -> None:
+    def _set_offset(self, R_ref: object | None) -> None:
         self.R_ref = np.eye(3) if R_ref is None else as_rotation(R_ref, "R_ref", self.name)
 
     def _relative(self, P: Placement) -> ca.SX:
@@ -75,13 +75,15 @@ class FramePositionTask(_FrameTask):
         super().__init__(frame, name, 3, ("m", "m", "m"))
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """p_frame(q), world coordinates (3 x 1, m)."""
         return self._placement(kin).p
 
 
 class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
     """Roll-pitch-yaw angles (3, rad) of R_ref^T R(q), R(q) = world <- frame.
 
-    ``R_ref``: reference rotation (world <- reference, 3x3, default identity); a non-rotation
+    ``R_ref``: the offset rotation the orientation is measured from (world <- offset frame,
+    3x3, default identity); a non-rotation
     raises TaskError. :meth:`error` wraps each angle difference to (-pi, pi].
     """
 
@@ -89,9 +91,10 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
 
     def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
         super().__init__(frame, name, 3, ("rad", "rad", "rad"))
-        self._set_reference(R_ref)
+        self._set_offset(R_ref)
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """rpy(R_ref^T R(q)) (3 x 1, rad)."""
         return rpy_sx(self._relative(self._placement(kin)))
 
     def error(self, x: Any, x_d: Any) -> Any:
@@ -102,16 +105,17 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
 class FrameOrientationLogTask(_OrientationMixin, _FrameTask):
     """Angle-axis vector log3(R_ref^T R(q)) (3, rad), R(q) = world <- frame.
 
-    The vector is expressed in the reference frame (rotation angle < pi). Error: x - x_d.
+    The vector is expressed in the offset frame of R_ref (rotation angle < pi). Error: x - x_d.
     """
 
     _suffix = "orientation_log"
 
     def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
         super().__init__(frame, name, 3, ("rad", "rad", "rad"))
-        self._set_reference(R_ref)
+        self._set_offset(R_ref)
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """log3(R_ref^T R(q)) (3 x 1, rad)."""
         return log3_sx(self._relative(self._placement(kin)))
 
 
@@ -128,6 +132,7 @@ class BasePositionTask(Task):
         super().__init__(name, 3, ("m", "m", "m"))
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """The root joint's world position (3 x 1, m)."""
         return _root_placement(kin, self.name).p
 
 
@@ -150,9 +155,10 @@ class BaseOrientationTask(_OrientationMixin, Task):
                 f"task {name!r}: representation must be 'rpy' or 'log', got {representation!r}"
             )
         self.representation = representation
-        self._set_reference(R_ref)
+        self._set_offset(R_ref)
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """rpy or log3 of R_ref^T R_root(q) (3 x 1, rad)."""
         R = self._relative(_root_placement(kin, self.name))
         return rpy_sx(R) if self.representation == "rpy" else log3_sx(R)
 

@@ -66,6 +66,7 @@ class JointTask(Task):
         return cls(names, name=name)
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """The selected joint coordinates (m_i x 1; rad or m per joint)."""
         rows = []
         units = []
         for k, jname in enumerate(self.joints):

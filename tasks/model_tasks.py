@@ -28,6 +28,7 @@ class CenterOfMassTask(Task):
         super().__init__(name, 3, ("m", "m", "m"))
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """The world centre of mass (3 x 1, m); TaskError for a massless model."""
         if kin.total_mass <= 0.0:
             raise TaskError(
                 f"task {self.name!r}: model {kin.model.name!r} has zero total mass, "
@@ -64,4 +65,5 @@ class CustomTask(Task):
         self.function = function
 
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """The user's ``function(kin)`` (checked by the stack)."""
         return self.function(kin)

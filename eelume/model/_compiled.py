@@ -15,10 +15,10 @@ The ``pin`` wheel has no ``pinocchio.casadi``, so :class:`SymbolicDynamics` rebu
 placements of :class:`tasks.kinematics.SymbolicKinematics`. The result equals the NumPy model to
 rounding (tests/test_model_backends.py: ~1e-12 relative).
 
-Method: composite-body recursions in one fixed REFERENCE frame (the Jacobian column c_j of
+Method: composite-body recursions in one fixed COMMON frame (the Jacobian column c_j of
 joint j in it is the same for every body it moves), so that every term costs O(n^2) SX
 operations on a chain instead of the O(K n^2) of sum_k J_k^T X_k J_k. "World" below means that
-reference frame: the free-flyer root's frame at the current instant when the model has one
+common frame: the free-flyer root's frame at the current instant when the model has one
 (``SymbolicKinematics.root_placements``: the placements then hold no product with the root's
 pose, the root's column is the identity and its inertia a constant; only gravity, buoyancy and
 the current are rotated into it), else the world frame. M, C, D_L and the generalized forces
@@ -467,7 +467,7 @@ def model_structure(vm: Any) -> str:
 
 @dataclass(frozen=True)
 class BodyTerms:
-    """The per-body terms of :func:`body_terms` (reference-frame SX)."""
+    """The per-body terms of :func:`body_terms` (common-frame SX)."""
 
     I_rb: Any  # s I_RB
     B_rb: Any  # s B_RB
@@ -480,12 +480,12 @@ class BodyTerms:
 def body_terms(
     P: Placement, ov: Any, body: JointBody, directions: list[Any], scale: float
 ) -> BodyTerms:
-    """The terms of eq. (1) of one body in the reference frame (module doc), from its placement
+    """The terms of eq. (1) of one body in the common frame (module doc), from its placement
     P, its spatial velocity ov and its constants (numbers or SX symbols, :class:`JointBody`):
     the inertia s (I_RB + M_A), the Coriolis operator s (B_RB + B_A) with Pinocchio's B_RB(I, v)
     = 1/2 (v x* I - I v x + (I v) xbar) and Fossen's B_A = (M_A v) xbar - M_A v x, the damping
     D_L and the wrench of the loads [sum F u; sum (R F c + F p) x u] at the origin (``directions``:
-    the loads' directions u in the reference frame). THE one implementation of these formulas:
+    the loads' directions u in the common frame). THE one implementation of these formulas:
     :class:`SymbolicDynamics` (per joint, constants folded into the code) and
     :class:`eelume.model.composite.MappedCompositeTerms` (one per-joint function, mapped)."""
     # s scales the constants (JointBody.scaled), not the results: I and B are linear in them,
@@ -568,7 +568,7 @@ class SymbolicDynamics:
             name: self.params.add(name, value, symmetric=symmetric, dense=dense)
             for name, value, symmetric, dense in model_parameters(vm)
         }
-        # the reference frame of every spatial quantity below (module doc): the free-flyer
+        # the common frame of every spatial quantity below (module doc): the free-flyer
         # root's LOCAL frame if the model has one, else the world
         root = self.kin.root_placements()
         if root is None:
@@ -582,7 +582,7 @@ class SymbolicDynamics:
         self.terms = self._assemble()
 
     def _world_vector(self, vec: Any) -> ca.SX:
-        """A world vector (a load's direction, the current) in the reference frame."""
+        """A world vector (a load's direction, the current) in the common frame."""
         w = _sx(vec)
         return w if self._R_root is None else ca.mtimes(self._R_root.T, w)
 

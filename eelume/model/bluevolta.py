@@ -8,7 +8,7 @@ below; docs/model.md ("BlueVolta + Bravo 7") restates the formulas.
 Vehicle (frame ``bluevolta_base_link``: origin at the vehicle's CoG, x starboard, y forward --
 the arm reaches out along +y, the hull is 1.51 m long in y --, z up):
 
-* reference vehicle: the BlueROV2 Heavy as identified by Wu (2018, "6-DoF modelling and control
+* source vehicle: the BlueROV2 Heavy as identified by Wu (2018, "6-DoF modelling and control
   of a remotely operated vehicle", Flinders University) and published in von Benzon et al. (2022,
   "An open-source benchmark simulator: control of a BlueROV2 underwater robot", J. Mar. Sci.
   Eng. 10, 1898, Table 1): displaced volume V_ref = 0.0134 m^3 in fresh water (rho_ref =
@@ -59,7 +59,14 @@ from eelume.model.robot import load_urdf_model
 from eelume.model.robots import example_robot_data_urdf
 from eelume.model.sidecar_writer import MatrixLink, sidecar_toml, vector
 
-__all__ = ["ARM_CYLINDERS", "REFERENCE", "arm_link", "hydro_toml", "vehicle_link"]
+__all__ = [
+    "ARM_CYLINDERS",
+    "BLUEROV2_HEAVY",
+    "BlueROV2Heavy",
+    "arm_link",
+    "hydro_toml",
+    "vehicle_link",
+]
 
 NAME = "bluevolta_bravo7_gripper"
 DENSITY = 1025.0  # kg/m^3, seawater
@@ -73,8 +80,9 @@ VEHICLE_FRAME = "bluevolta_base_link"
 
 
 @dataclass(frozen=True)
-class Reference:
-    """The BlueROV2 Heavy (von Benzon et al. 2022, Table 1; Wu 2018), body axes [u v w p q r]."""
+class BlueROV2Heavy:
+    """The source vehicle of the Froude scaling (module doc): the BlueROV2 Heavy (von Benzon
+    et al. 2022, Table 1; Wu 2018), body axes [u v w p q r]."""
 
     volume: float = 0.0134  # m^3
     density: float = 1000.0  # kg/m^3
@@ -84,8 +92,8 @@ class Reference:
     quadratic_damping: tuple[float, ...] = (141.0, 217.0, 190.0, 1.19, 0.47, 1.5)
 
 
-REFERENCE = Reference()
-#: base axis i takes the reference's axis _AXES[i]: [sway, surge, heave, pitch, roll, yaw]
+BLUEROV2_HEAVY = BlueROV2Heavy()
+#: base axis i takes the source vehicle's axis _AXES[i]: [sway, surge, heave, pitch, roll, yaw]
 _AXES = (1, 0, 2, 4, 3, 5)
 #: Froude-similarity exponents of lambda (translation, rotation)
 EXPONENTS = {
@@ -148,7 +156,7 @@ def arm_link(model: pin.Model, data: pin.Data, frame: str, end: str, radius: flo
 
 def vehicle_link(arm_volume: float, total_mass: float) -> tuple[MatrixLink, float]:
     """The vehicle's parameters in the base frame and lambda (module doc)."""
-    ref = REFERENCE
+    ref = BLUEROV2_HEAVY
     volume = (1 + BUOYANCY_MARGIN) * total_mass / DENSITY - arm_volume
     lam = (volume / ref.volume) ** (1 / 3)
     ratio = DENSITY / ref.density
