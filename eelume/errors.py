@@ -7,6 +7,27 @@ anything the toolkit raises on purpose.
 
 from __future__ import annotations
 
+__all__ = [
+    "BackendError",
+    "CodegenError",
+    "ControllerError",
+    "DivergenceError",
+    "EelumeError",
+    "MissingExtraError",
+    "ModelFileError",
+    "OutputError",
+    "ParameterError",
+    "ResultFileError",
+    "ScenarioError",
+    "ServerError",
+    "ShapeError",
+    "SingularityError",
+    "StateError",
+    "StructureError",
+    "TaskError",
+    "VisualizationError",
+]
+
 
 class EelumeError(Exception):
     """Base class of every error raised on purpose by the toolkit."""

@@ -34,7 +34,7 @@ __all__ = [
     "PLAIN_INTERVAL",
     "QUIET_PHASE",
     "Progress",
-    "Task",
+    "ProgressTask",
     "duration_text",
     "mode",
     "note",
@@ -141,7 +141,7 @@ def _release(bar: Any) -> None:
             _live["progress"], _live["tasks"] = None, 0
 
 
-class Task:
+class ProgressTask:
     """One line of the display: a phase (``total=None``) or a bar over ``total`` units. The
     parent of ``eelume paper``'s workers keeps one per run and updates its text and progress."""
 
@@ -213,6 +213,11 @@ class Task:
         return elapsed
 
 
+#: Deprecated alias of :class:`ProgressTask` for the callers that still name it ``Task``
+#: (eelume/study/paper.py, eelume/study/sweep.py); "task" is a control task (tasks.Task).
+Task = ProgressTask
+
+
 _threads = threading.local()
 
 
@@ -238,7 +243,7 @@ def phase(label: str, *, estimate: float | None = None, done: str | None = None)
     reporter = _state["reporter"]
     shown = "report" if reporter is not None else mode()
     start = time.perf_counter()
-    task = Task(f"{label}{guess}", shown="rich") if shown == "rich" else None
+    task = ProgressTask(f"{label}{guess}", shown="rich") if shown == "rich" else None
     announced = threading.Event()
     outer = list(_open_phases())  # the enclosing phases of this thread, outermost first
 
@@ -330,7 +335,7 @@ class Progress:
             shown = "off"  # a worker: the parent shows the run's progress (its callback)
         self.enabled = shown != "off"
         self._last = -float("inf")
-        self._task = Task(self.label, self.total, shown=shown)
+        self._task = ProgressTask(self.label, self.total, shown=shown)
         if shown == "plain":
             log.info("%s: %g s to simulate ...", self.label, self.total)
 

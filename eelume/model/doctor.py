@@ -48,7 +48,7 @@ from eelume.model.robot import load_urdf_model
 from eelume.model.robots import describe
 from eelume.model.vehicle import VehicleModel
 
-__all__ = ["BASE_DIRECTIONS", "Check", "DoctorReport", "check_model", "pose_configuration"]
+__all__ = ["BASE_DIRECTIONS", "DoctorCheck", "DoctorReport", "check_model", "pose_configuration"]
 
 BASE_DIRECTIONS = ("x", "y", "z", "roll", "pitch", "yaw")
 SKEW_TOLERANCE = 1e-6
@@ -59,7 +59,7 @@ ILL_CONDITIONED = 0.05  # sigma_min of the base thruster block [N or N m per N]:
 
 
 @dataclass(frozen=True)
-class Check:
+class DoctorCheck:
     """One row of the doctor's table: ``status`` is "ok", "warn" or "FAIL"."""
 
     name: str
@@ -74,10 +74,10 @@ class DoctorReport:
 
     urdf: str
     sidecar: str
-    checks: list[Check] = field(default_factory=list)
+    checks: list[DoctorCheck] = field(default_factory=list)
 
     @property
-    def failures(self) -> list[Check]:
+    def failures(self) -> list[DoctorCheck]:
         """The checks that failed."""
         return [c for c in self.checks if c.status == "FAIL"]
 
@@ -88,9 +88,9 @@ class DoctorReport:
 
     def add(self, name: str, status: str, value: str, reason: str = "") -> None:
         """Record one check."""
-        self.checks.append(Check(name, status, value, reason))
+        self.checks.append(DoctorCheck(name, status, value, reason))
 
-    def row(self, name: str) -> Check:
+    def row(self, name: str) -> DoctorCheck:
         """The (first) row called ``name``; KeyError if there is none."""
         for c in self.checks:
             if c.name == name:
