@@ -10,6 +10,7 @@ replay's page says what the key frames hide (:func:`decimation_note`).
 
 from __future__ import annotations
 
+import functools
 import html as html_lib
 import logging
 import math
@@ -241,6 +242,15 @@ def contact_forces(result: SimulationResult) -> dict[str, tuple[np.ndarray, np.n
             if W.ndim == 2 and W.shape[1] == 6 and P.shape == (len(W), 3):
                 out[key.removeprefix("contact_")] = (W[:, :3], P)
     return out
+
+
+#: Animation tracks being built: node -> property -> (JS type, one value per key frame).
+Tracks = dict[str, dict[str, tuple[str, list]]]
+
+
+def _append_key(tracks: Tracks, node: str, prop: str, jstype: str, value: list[float]) -> None:
+    """Append one key frame's ``value`` of ``node``'s ``prop`` to ``tracks``."""
+    tracks.setdefault(node, {}).setdefault(prop, (jstype, []))[1].append(value)
 
 
 def _arrow_scale(u: float, scale: float) -> list[float]:
@@ -559,60 +569,17 @@ class RobotViewer:
         whose path is drawn (``"auto"``: ``end_effector`` if present). Thrust arrows follow
         the applied commands ``result.u``. Returns the meshcat Animation (also ``.animation``).
         """
-        q_all = np.asarray(result.q, dtype=float)
-        t = np.asarray(result.t, dtype=float)
-        if q_all.ndim != 2 or q_all.shape[1] != self.model.nq:
-            raise ShapeError(
-                f"result q has shape {q_all.shape}, model {self.model.name!r} needs (N, "
-                f"{self.model.nq})"
-            )
-        if len(t) != len(q_all):
-            raise ShapeError(f"result has {len(t)} time stamps and {len(q_all)} configurations")
-        if not np.all(np.isfinite(q_all)) or not np.all(np.isfinite(t)):
-            raise StateError("result has non-finite time stamps or configurations")
+        t, q_all = self._checked_motion(result)
         idx = playback_indices(t, fps)
         rate = float(fps) if fps is not None else _median_rate(t)
         keys = [float(k) for k in (t[idx] - t[0]) * rate]
         thrust = self._result_thrusts(result)
         desired = self._desired_path(result, desired)
         frame = self._actual_frame(actual_frame)
-        contacts = contact_forces(result)
-        contact_nodes = {}
-        for name in contacts:
-            node = contact_nodes[name] = f"{self.name}/contacts/{name}"
-            self._make_arrow(node, CONTACT_COLOR)
-
+        tracks, actual, points = self._key_frames(q_all, idx, thrust, contact_forces(result), frame)
         anim = Animation(default_framerate=rate)
-        tracks: dict[str, dict[str, tuple[str, list]]] = {}
 
-        def key(node: str, prop: str, jstype: str, value: list[float]) -> None:
-            tracks.setdefault(node, {}).setdefault(prop, (jstype, []))[1].append(value)
-
-        actual, points = [], []
-        for k in idx:
-            self._kinematics(q_all[k])
-            for node, M in zip(self.visual_nodes, self.visual_data.oMg, strict=True):
-                key(node, "position", "vector3", [float(x) for x in M.translation])
-                key(node, "quaternion", "quaternion", _quat(M.rotation))
-            for node, f in zip(self.frame_nodes, self.frame_ids, strict=True):
-                M = self.data.oMf[f]
-                key(node, "position", "vector3", [float(x) for x in M.translation])
-                key(node, "quaternion", "quaternion", _quat(M.rotation))
-            for j, (node, f) in enumerate(zip(self.arrow_nodes, self.thruster_ids, strict=True)):
-                M = self.data.oMf[f]
-                value = 0.0 if thrust is None else thrust[k, j]
-                key(node, "position", "vector3", [float(x) for x in M.translation])
-                key(node, "quaternion", "quaternion", _quat(M.rotation))
-                key(node, "scale", "vector3", _arrow_scale(value, self.arrow_scale))
-            for name, (F, P) in contacts.items():  # the force on the robot, at its point
-                node = contact_nodes[name]
-                key(node, "position", "vector3", [float(x) for x in P[k]])
-                key(node, "quaternion", "quaternion", _quat(_x_to(F[k])))
-                magnitude = float(np.linalg.norm(F[k]))
-                key(node, "scale", "vector3", _arrow_scale(magnitude, CONTACT_ARROW_SCALE))
-            if frame is not None:
-                actual.append(self.data.oMf[frame].translation.copy())
-            points.append(self.geometry_points())
+        key = functools.partial(_append_key, tracks)
 
         if desired is not None:
             node = self.add_marker("desired", desired[idx[0]])
@@ -641,6 +608,69 @@ class RobotViewer:
         if self.replay_note:
             _log.info("%s", self.replay_note)
         return anim
+
+    def _checked_motion(self, result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
+        """(t (N,), q (N, nq)) of ``result``: ShapeError for sizes that do not fit the model,
+        StateError for non-finite values."""
+        q_all = np.asarray(result.q, dtype=float)
+        t = np.asarray(result.t, dtype=float)
+        if q_all.ndim != 2 or q_all.shape[1] != self.model.nq:
+            raise ShapeError(
+                f"result q has shape {q_all.shape}, model {self.model.name!r} needs (N, "
+                f"{self.model.nq})"
+            )
+        if len(t) != len(q_all):
+            raise ShapeError(f"result has {len(t)} time stamps and {len(q_all)} configurations")
+        if not np.all(np.isfinite(q_all)) or not np.all(np.isfinite(t)):
+            raise StateError("result has non-finite time stamps or configurations")
+        return t, q_all
+
+    def _key_frames(
+        self,
+        q_all: np.ndarray,
+        idx: np.ndarray,
+        thrust: np.ndarray | None,
+        contacts: dict[str, tuple[np.ndarray, np.ndarray]],
+        frame: int | None,
+    ) -> tuple[Tracks, list[np.ndarray], list[np.ndarray]]:
+        """The animation tracks of the samples ``idx`` (node -> property -> (JS type, values)):
+        the visuals, the task frames, the thrust arrows (``thrust``: (N, n_thrusters), N) and
+        the contact arrows (created here; ``contacts``: :func:`contact_forces`); with the world
+        positions of ``frame`` (the actual path) and the geometry points of every key frame."""
+        contact_nodes = {}
+        for name in contacts:
+            node = contact_nodes[name] = f"{self.name}/contacts/{name}"
+            self._make_arrow(node, CONTACT_COLOR)
+        tracks: dict[str, dict[str, tuple[str, list]]] = {}
+
+        key = functools.partial(_append_key, tracks)
+
+        actual, points = [], []
+        for k in idx:
+            self._kinematics(q_all[k])
+            for node, M in zip(self.visual_nodes, self.visual_data.oMg, strict=True):
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+            for node, f in zip(self.frame_nodes, self.frame_ids, strict=True):
+                M = self.data.oMf[f]
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+            for j, (node, f) in enumerate(zip(self.arrow_nodes, self.thruster_ids, strict=True)):
+                M = self.data.oMf[f]
+                value = 0.0 if thrust is None else thrust[k, j]
+                key(node, "position", "vector3", [float(x) for x in M.translation])
+                key(node, "quaternion", "quaternion", _quat(M.rotation))
+                key(node, "scale", "vector3", _arrow_scale(value, self.arrow_scale))
+            for name, (F, P) in contacts.items():  # the force on the robot, at its point
+                node = contact_nodes[name]
+                key(node, "position", "vector3", [float(x) for x in P[k]])
+                key(node, "quaternion", "quaternion", _quat(_x_to(F[k])))
+                magnitude = float(np.linalg.norm(F[k]))
+                key(node, "scale", "vector3", _arrow_scale(magnitude, CONTACT_ARROW_SCALE))
+            if frame is not None:
+                actual.append(self.data.oMf[frame].translation.copy())
+            points.append(self.geometry_points())
+        return tracks, actual, points
 
     def _result_thrusts(self, result: SimulationResult) -> np.ndarray | None:
         cols = self._thrust_columns(result)
