@@ -359,20 +359,11 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             raise ParameterError(f"MappedCompositeTerms: model {vm.model.name!r}: {why}")
         import casadi as ca
 
-        from eelume.model._compiled import (
-            _symmetric,
-            body_terms,
-            joint_bodies,
-            motion_cross,
-            symbolic_bodies,
-        )
-        from eelume.symbolic_linalg import quat_to_rotation, skew
-        from tasks.kinematics import Placement
+        from eelume.model._compiled import joint_bodies, symbolic_bodies
 
         model = vm.model
         nj, n = model.njoints, model.nv
         N = nj - 2  # the revolute joints 2 .. nj - 1
-        SX = ca.SX
 
         # ---- the bodies' constants: data of the map, one layout for all joints
         # the inertia scale applied to the numbers (no multiplication in the map)
@@ -380,77 +371,10 @@ class MappedCompositeTerms(CompiledCompositeTerms):
         bodies = [b.scaled(vm.inertia_scale) for b in bodies]
         body, consts, cst = symbolic_bodies(bodies)
         nd = len(directions)
-        u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
-        # ---- one step down the chain: a revolute joint's kinematics, then its body's terms.
-        # R_j = R_{j-1} R0_j Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, c_j = [p_j x w_j; w_j]
-        # with w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j; the root
-        # is a step of axis 0 (R0 = 1, t0 = 0: its placement and velocity pass unchanged)
-        R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
-        qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
-        cq, sq = ca.cos(qv[0]), ca.sin(qv[0])
-        Rot = cq * SX.eye(3) + sq * skew(ax) + (1 - cq) * ca.mtimes(ax, ax.T)
-        RR0 = ca.mtimes(R, R0)
-        Rj, pj = ca.mtimes(RR0, Rot), p + ca.mtimes(R, t0)
-        wj = ca.mtimes(RR0, ax)
-        cj = ca.vertcat(ca.cross(pj, wj), wj)
-        ovj = ov + cj * qv[1]
-        t = body_terms(Placement(Rj, pj), ovj, body, [u[:, k] for k in range(nd)], 1.0)
-        D = t.D if t.D is not None else SX.zeros(6, 6)
-        down = ca.Function(
-            "composite_down",
-            [ca.vertcat(ca.vec(R), p, ov), qv, ca.vertcat(ca.vec(R0), t0, ax), ca.vec(u), consts],
-            ca.cse(
-                [
-                    ca.vertcat(ca.vec(Rj), pj, ovj),
-                    ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj)),
-                    ca.vertcat(_triangle(t.I), ca.vec(t.B), _triangle(D), t.w),  # (84,)
-                ]
-            ),
-        )
-        # ---- the free-flyer (joint 1): the identity placement, ov_1 = zeta, the directions
-        quat, v1 = SX.sym("quat", 4), SX.sym("v1", 6)
-        Rt = quat_to_rotation(quat[0], quat[1], quat[2], quat[3]).T
-        root = ca.Function(
-            "composite_root",
-            [quat, v1],
-            [
-                ca.vertcat(ca.vec(SX.eye(3)), SX.zeros(3), v1),
-                ca.densify(motion_cross(v1)),
-                ca.vertcat(*[ca.mtimes(Rt, SX(ca.DM(d))) for d in directions]),
-            ],
-        )
-        # ---- one step up the chain: the subtree sum, then the column products
-        acc, x = SX.sym("acc", 84), SX.sym("x", 84)
-        comp = acc + x
-        Ic, Bc = _symmetric(comp[0:21], 6), ca.reshape(comp[21:57], 6, 6)
-        Dc, Wc = _symmetric(comp[57:78], 6), comp[78:84]
-
-        def products(c: Any, dc: Any) -> list[Any]:
-            return [
-                ca.mtimes(Ic, c),
-                ca.mtimes(Ic, dc) + ca.mtimes(Bc, c),
-                ca.mtimes(Bc.T, c),
-                ca.mtimes(Dc, c),
-                ca.mtimes(c.T, Wc),
-            ]
-
-        c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
-        up = ca.Function("composite_up", [acc, x, c6, dc6], ca.cse([comp, *products(c6, dc6)]))
-        root_column = ca.Function(
-            "composite_root_column",
-            [acc, x, v1],
-            [ca.densify(y) for y in products(SX.eye(6), motion_cross(v1))],
-        )
-        # ---- the joints' constants: placements and axes (the root's: 1, 0, 0), the bodies
-        par = np.zeros((15, N + 1))
-        par[0:9, 0] = np.eye(3).ravel()
-        for j in range(2, nj):
-            M0 = model.jointPlacements[j]
-            axis = np.zeros(3)
-            axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
-            par[:, j - 1] = np.concatenate(
-                [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
-            )
+        down = _mapped_down(body, consts, nd)
+        root, v1 = _mapped_root(directions)
+        up, root_column = _mapped_up(v1)
+        par = _joint_constants(model)
         # ---- one MX function of (q, v)
         qm, vm_ = ca.MX.sym("q", model.nq), ca.MX.sym("v", n)
         st0, dC1, U = root(qm[3:7], vm_[0:6])
@@ -483,6 +407,122 @@ class MappedCompositeTerms(CompiledCompositeTerms):
             ["FGD", "FH", "dcc", "g"],
         )
         self._bind(f, np.asarray(cst, dtype=float).ravel(order="F"))
+
+
+# The four parts of MappedCompositeTerms' generated function (its class doc), built in this order.
+def _mapped_down(body: Any, consts: Any, nd: int) -> Any:
+    """The SX function of one step down the chain: a revolute joint's kinematics, then its
+    body's terms (:func:`eelume.model._compiled.body_terms` of the symbolic ``body`` and its
+    numbers ``consts``; the ``nd`` loads' directions u in the root's frame an input)."""
+    import casadi as ca
+
+    from eelume.model._compiled import body_terms, motion_cross
+    from eelume.symbolic_linalg import skew
+    from tasks.kinematics import Placement
+
+    SX = ca.SX
+    u = SX.sym("u", 3, nd)  # the loads' directions in the root's frame
+    # ---- one step down the chain: a revolute joint's kinematics, then its body's terms.
+    # R_j = R_{j-1} R0_j Rot(a_j, q_j), p_j = p_{j-1} + R_{j-1} t0_j, c_j = [p_j x w_j; w_j]
+    # with w_j = R_{j-1} R0_j a_j, ov_j = ov_{j-1} + c_j v_j, dc_j = ov_j x c_j; the root
+    # is a step of axis 0 (R0 = 1, t0 = 0: its placement and velocity pass unchanged)
+    R, p, ov = SX.sym("R", 3, 3), SX.sym("p", 3), SX.sym("ov", 6)
+    qv, R0, t0, ax = SX.sym("qv", 2), SX.sym("R0", 3, 3), SX.sym("t0", 3), SX.sym("a", 3)
+    cq, sq = ca.cos(qv[0]), ca.sin(qv[0])
+    Rot = cq * SX.eye(3) + sq * skew(ax) + (1 - cq) * ca.mtimes(ax, ax.T)
+    RR0 = ca.mtimes(R, R0)
+    Rj, pj = ca.mtimes(RR0, Rot), p + ca.mtimes(R, t0)
+    wj = ca.mtimes(RR0, ax)
+    cj = ca.vertcat(ca.cross(pj, wj), wj)
+    ovj = ov + cj * qv[1]
+    t = body_terms(Placement(Rj, pj), ovj, body, [u[:, k] for k in range(nd)], 1.0)
+    D = t.D if t.D is not None else SX.zeros(6, 6)
+    down = ca.Function(
+        "composite_down",
+        [ca.vertcat(ca.vec(R), p, ov), qv, ca.vertcat(ca.vec(R0), t0, ax), ca.vec(u), consts],
+        ca.cse(
+            [
+                ca.vertcat(ca.vec(Rj), pj, ovj),
+                ca.vertcat(cj, ca.mtimes(motion_cross(ovj), cj)),
+                ca.vertcat(_triangle(t.I), ca.vec(t.B), _triangle(D), t.w),  # (84,)
+            ]
+        ),
+    )
+    return down
+
+
+def _mapped_root(directions: list[np.ndarray]) -> tuple[Any, Any]:
+    """(root, v1): the SX function of the free-flyer (joint 1: the identity placement,
+    ov_1 = zeta, the loads' world ``directions`` rotated into the root's frame) and its
+    symbolic twist v1 (the root column's input too)."""
+    import casadi as ca
+
+    from eelume.model._compiled import motion_cross
+    from eelume.symbolic_linalg import quat_to_rotation
+
+    SX = ca.SX
+    quat, v1 = SX.sym("quat", 4), SX.sym("v1", 6)
+    Rt = quat_to_rotation(quat[0], quat[1], quat[2], quat[3]).T
+    root = ca.Function(
+        "composite_root",
+        [quat, v1],
+        [
+            ca.vertcat(ca.vec(SX.eye(3)), SX.zeros(3), v1),
+            ca.densify(motion_cross(v1)),
+            ca.vertcat(*[ca.mtimes(Rt, SX(ca.DM(d))) for d in directions]),
+        ],
+    )
+    return root, v1
+
+
+def _mapped_up(v1: Any) -> tuple[Any, Any]:
+    """(up, root_column): the SX functions of one step up the chain (the subtree sum, then the
+    column products F, G, H, FD and the generalized load) and of the root's six columns at the
+    root's twist ``v1``."""
+    import casadi as ca
+
+    from eelume.model._compiled import _symmetric, motion_cross
+
+    SX = ca.SX
+    acc, x = SX.sym("acc", 84), SX.sym("x", 84)
+    comp = acc + x
+    Ic, Bc = _symmetric(comp[0:21], 6), ca.reshape(comp[21:57], 6, 6)
+    Dc, Wc = _symmetric(comp[57:78], 6), comp[78:84]
+
+    def products(c: Any, dc: Any) -> list[Any]:
+        return [
+            ca.mtimes(Ic, c),
+            ca.mtimes(Ic, dc) + ca.mtimes(Bc, c),
+            ca.mtimes(Bc.T, c),
+            ca.mtimes(Dc, c),
+            ca.mtimes(c.T, Wc),
+        ]
+
+    c6, dc6 = SX.sym("c", 6), SX.sym("dc", 6)
+    up = ca.Function("composite_up", [acc, x, c6, dc6], ca.cse([comp, *products(c6, dc6)]))
+    root_column = ca.Function(
+        "composite_root_column",
+        [acc, x, v1],
+        [ca.densify(y) for y in products(SX.eye(6), motion_cross(v1))],
+    )
+    return up, root_column
+
+
+def _joint_constants(model: Any) -> np.ndarray:
+    """(15, N + 1) per joint: R0 (column-major), t0 and the axis; the root's column is
+    (1, 0, 0)."""
+    nj = model.njoints
+    N = nj - 2
+    par = np.zeros((15, N + 1))
+    par[0:9, 0] = np.eye(3).ravel()
+    for j in range(2, nj):
+        M0 = model.jointPlacements[j]
+        axis = np.zeros(3)
+        axis[_REVOLUTE_AXES[model.joints[j].shortname()]] = 1.0
+        par[:, j - 1] = np.concatenate(
+            [np.asarray(M0.rotation).ravel("F"), np.asarray(M0.translation), axis]
+        )
+    return par
 
 
 def _triangle(A: Any) -> Any:

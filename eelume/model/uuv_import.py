@@ -190,24 +190,8 @@ def read_uuv(
             f"{default_thrust_limit}"
         )
     path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"uuv_simulator description not found: {path}")
-    text = path.read_text(encoding="utf-8", errors="replace")
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise ModelFileError(f"{path} is not well-formed XML: {exc}") from exc
     notes: list[str] = []
-    expanded = path.suffix == ".xacro" or is_xacro(root)
-    if expanded:
-        text = expand_xacro(path, package_paths, xacro_args)
-        try:
-            root = ET.fromstring(text)
-        except ET.ParseError as exc:
-            raise ModelFileError(f"{path}: xacro's output is not well-formed XML: {exc}") from exc
-        if is_xacro(root):
-            raise ModelFileError(f"{path}: xacro's output still holds xacro elements or ${{...}}")
-        notes.append(f"Expanded from {path.name} with xacro.")
+    root, expanded = _parse_description(path, package_paths, xacro_args, notes)
     r = _Reader(path)
     inertials = _inertials(root)
     joints = {j.get("name"): j for j in root.iter("joint")}
@@ -222,21 +206,7 @@ def read_uuv(
         raise ModelFileError(
             f"{path}: no underwater-object plugin (<plugin filename='..underwater_object..'>)"
         )
-    links: dict[str, MatrixLink] = {}
-    density = math.nan
-    for plugin in hydro_plugins:
-        where = f"<plugin name={plugin.get('name')!r}>"
-        density = r.scalar(plugin, "fluid_density", where, None)
-        if not density > 0:
-            raise r.fail(f"{where} <fluid_density>", f"must be > 0 kg/m^3, got {density}")
-        for link_el in plugin.findall("link"):
-            name = link_el.get("name")
-            lw = f"{where} <link name={name!r}>"
-            if not name:
-                raise r.fail(f"{where} <link>", "a link needs a name attribute")
-            if name in links:
-                raise r.fail(lw, "given twice")
-            links[name] = _link(r, link_el, lw, name, density, inertials, symmetry_tolerance, notes)
+    density, links = _hydro_links(r, hydro_plugins, inertials, symmetry_tolerance, notes)
     thrusters, limits, thruster_joints, unbounded = [], [], [], []
     for plugin in thruster_plugins:
         name, joint_name, limit, missing = _thruster(r, plugin, joints, default_thrust_limit)
@@ -266,26 +236,90 @@ def read_uuv(
         )
     if not thrusters:
         notes.append("No thruster plugin found: no thrusters.")
-    urdf_text = None
+    urdf_text = _prepared_urdf(root, path, [j for j in thruster_joints if j], expanded, notes)
+    return UuvImport(
+        path, density, links, thrusters, thrust_limit, notes, warnings, urdf_text=urdf_text
+    )
+
+
+def _parse_description(
+    path: Path,
+    package_paths: Sequence[str | Path],
+    xacro_args: Mapping[str, str] | None,
+    notes: list[str],
+) -> tuple[ET.Element, bool]:
+    """(root element, expanded by xacro?) of the description at ``path``; ModelFileError for a
+    missing file or XML that is not well formed (before or after xacro)."""
+    if not path.is_file():
+        raise ModelFileError(f"uuv_simulator description not found: {path}")
+    text = path.read_text(encoding="utf-8", errors="replace")
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelFileError(f"{path} is not well-formed XML: {exc}") from exc
+    expanded = path.suffix == ".xacro" or is_xacro(root)
+    if expanded:
+        text = expand_xacro(path, package_paths, xacro_args)
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise ModelFileError(f"{path}: xacro's output is not well-formed XML: {exc}") from exc
+        if is_xacro(root):
+            raise ModelFileError(f"{path}: xacro's output still holds xacro elements or ${{...}}")
+        notes.append(f"Expanded from {path.name} with xacro.")
+    return root, expanded
+
+
+def _hydro_links(
+    r: _Reader,
+    plugins: list[ET.Element],
+    inertials: dict[str, tuple[float, np.ndarray]],
+    symmetry_tolerance: float,
+    notes: list[str],
+) -> tuple[float, dict[str, MatrixLink]]:
+    """(fluid density [kg/m^3], the sidecar's links by name) of the underwater-object
+    ``plugins`` (:func:`_link` per ``<link>``; a link named twice is an error)."""
+    links: dict[str, MatrixLink] = {}
+    density = math.nan
+    for plugin in plugins:
+        where = f"<plugin name={plugin.get('name')!r}>"
+        density = r.scalar(plugin, "fluid_density", where, None)
+        if not density > 0:
+            raise r.fail(f"{where} <fluid_density>", f"must be > 0 kg/m^3, got {density}")
+        for link_el in plugin.findall("link"):
+            name = link_el.get("name")
+            lw = f"{where} <link name={name!r}>"
+            if not name:
+                raise r.fail(f"{where} <link>", "a link needs a name attribute")
+            if name in links:
+                raise r.fail(lw, "given twice")
+            links[name] = _link(r, link_el, lw, name, density, inertials, symmetry_tolerance, notes)
+    return density, links
+
+
+def _prepared_urdf(
+    root: ET.Element, path: Path, thruster_joints: list[str], expanded: bool, notes: list[str]
+) -> str | None:
+    """The URDF prepared for Pinocchio (:func:`~eelume.model.uuv_xacro.prepare_urdf`), or None
+    where the source needs no change; ModelFileError for a xacro source that is no URDF."""
     if root.tag == "robot":
-        changed = prepare_urdf(root, [j for j in thruster_joints if j], notes)
+        changed = prepare_urdf(root, thruster_joints, notes)
         if changed or expanded:
             ET.indent(root, space="  ")
-            urdf_text = (
+            return (
                 '<?xml version="1.0"?>\n'
                 f"<!-- prepared by eelume import-uuv from {path.name} (notes: the sidecar) -->\n"
                 + ET.tostring(root, encoding="unicode")
                 + "\n"
             )
-    elif expanded:
+        return None
+    if expanded:
         raise ModelFileError(
             f"{path}: xacro's output is no URDF (root <{root.tag}>), and only a URDF is "
             "prepared for the toolkit; for the sidecar alone, expand it to a file "
             f"(`xacro {path.name} > model.sdf`) and import that"
         )
-    return UuvImport(
-        path, density, links, thrusters, thrust_limit, notes, warnings, urdf_text=urdf_text
-    )
+    return None
 
 
 def import_uuv(
@@ -385,6 +419,8 @@ def _link(
     tolerance: float,
     notes: list[str],
 ) -> MatrixLink:
+    """The sidecar link of one plugin ``<link>``: its Fossen, shape and buoyancy terms
+    converted from uuv_simulator's NED / SNAME conventions (module doc) and validated."""
     model = el.find("hydrodynamic_model")
     if model is None:
         raise r.fail(where, "<hydrodynamic_model> is missing")
@@ -395,7 +431,42 @@ def _link(
         raise r.fail(
             f"{mw} <type>", f"must be fossen, sphere, cylinder or box, got {kind or 'nothing'!r}"
         )
-    # the fossen elements (every shape model starts from them)
+    Ma, DLin, DNonLin = _fossen_terms(r, model, mw, name, tolerance, notes)
+    _shape_terms(r, model, mw, kind, rho, Ma, DNonLin)
+    volume, cob = _buoyancy(r, el, where, name, rho, inertials, notes)
+    T = NED_FLIP
+    added = T @ Ma @ T
+    linear = -(T @ DLin @ T)
+    quad = -DNonLin
+    try:
+        LinkHydrodynamics(
+            name,
+            volume,
+            np.asarray(cob, dtype=float),
+            added,
+            linear,
+            MatrixDrag(added, linear, quad),
+        )
+    except ParameterError as exc:
+        raise r.fail(mw, f"after conversion: {exc}") from exc
+    if np.any(quad < 0):
+        raise r.fail(f"{mw} <quadratic_damping>", "SNAME-signed coefficients must be <= 0")
+    return MatrixLink(
+        volume=float(volume),
+        cob=np.asarray(cob, dtype=float),
+        added_mass=added,
+        linear_damping=linear,
+        quadratic_damping=quad,
+        note=f"uuv_simulator {kind} model of link {name!r}",
+    )
+
+
+def _fossen_terms(
+    r: _Reader, model: ET.Element, mw: str, name: str, tolerance: float, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Ma, DLin (6 x 6), DNonLin (6,)) of a ``<hydrodynamic_model>``'s Fossen elements, in
+    uuv_simulator's frame and signs (every shape model starts from them); a forward-speed
+    damping is refused (not representable in the sidecar)."""
     Ma = np.zeros((6, 6))
     DLin = np.zeros((6, 6))
     DNonLin = np.zeros(6)
@@ -432,6 +503,20 @@ def _link(
                 "damping is D_L nu + diag(d) |nu| nu. Fold it into <linear_damping> at your "
                 "cruise speed (DLin + u0 D_fs) and remove it",
             )
+    return Ma, DLin, DNonLin
+
+
+def _shape_terms(
+    r: _Reader,
+    model: ET.Element,
+    mw: str,
+    kind: str,
+    rho: float,
+    Ma: np.ndarray,
+    DNonLin: np.ndarray,
+) -> None:
+    """Add a sphere's, cylinder's or box's added mass and quadratic drag (uuv_simulator's
+    formulas, fluid density ``rho`` [kg/m^3]) to ``Ma`` and ``DNonLin``, in place."""
     if kind == "sphere":
         radius = _positive(r, model, "radius", mw)
         Ma[[0, 1, 2], [0, 1, 2]] = 2.0 / 3.0 * rho * math.pi * radius**3
@@ -444,6 +529,20 @@ def _link(
         height = _positive(r, model, "height", mw)
         cd = r.scalar(model, "cd", mw, 1.0)
         DNonLin[:3] = -0.5 * cd * rho * np.array([width * height, length * height, width * length])
+
+
+def _buoyancy(
+    r: _Reader,
+    el: ET.Element,
+    where: str,
+    name: str,
+    rho: float,
+    inertials: dict[str, tuple[float, np.ndarray]],
+    notes: list[str],
+) -> tuple[float, np.ndarray]:
+    """(displaced volume [m^3], centre of buoyancy [m], link frame) of one ``<link>``: from
+    ``<volume>`` and ``<center_of_buoyancy>``, or V = m / rho at the CoG where it is
+    ``<neutrally_buoyant>``."""
     mass, cog = inertials.get(name, (math.nan, np.zeros(3)))
     neutral_el = el.find("neutrally_buoyant")
     neutral = neutral_el is not None and (neutral_el.text or "").strip().lower() in ("1", "true")
@@ -467,31 +566,7 @@ def _link(
             f"{name}: CoG {cog.tolist()} m is not the link origin; uuv applies the force at the "
             "CoG, the sidecar at the origin."
         )
-    T = NED_FLIP
-    added = T @ Ma @ T
-    linear = -(T @ DLin @ T)
-    quad = -DNonLin
-    try:
-        LinkHydrodynamics(
-            name,
-            volume,
-            np.asarray(cob, dtype=float),
-            added,
-            linear,
-            MatrixDrag(added, linear, quad),
-        )
-    except ParameterError as exc:
-        raise r.fail(mw, f"after conversion: {exc}") from exc
-    if np.any(quad < 0):
-        raise r.fail(f"{mw} <quadratic_damping>", "SNAME-signed coefficients must be <= 0")
-    return MatrixLink(
-        volume=float(volume),
-        cob=np.asarray(cob, dtype=float),
-        added_mass=added,
-        linear_damping=linear,
-        quadratic_damping=quad,
-        note=f"uuv_simulator {kind} model of link {name!r}",
-    )
+    return volume, cob
 
 
 def _positive(r: _Reader, model: ET.Element, tag: str, where: str) -> float:
