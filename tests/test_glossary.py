@@ -7,6 +7,7 @@
   ``backend=`` string (an argument, a default) and every comparison of a ``backend`` with a
   string, anywhere in the runtime packages, read with :mod:`ast`;
 - distinct classes have distinct names across the runtime packages;
+- a private module (``_name``) is imported only from inside its own package;
 - every module of tasks/, eelume/model/ and eelume/viz/ (and the package ``eelume``) curates an
   ``__all__`` whose entries all exist;
 - the layer table of docs/architecture.md names each package in the layer
@@ -24,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from test_architecture import LAYERS, MODULES, layer_of
+from test_architecture import GRAPH, LAYERS, MODULES, layer_of
 from test_docs import SPAN, _short_names, resolve
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,6 +59,15 @@ KNOWN_DUPLICATE_CLASSES: dict[str, tuple[tuple[str, ...], str]] = {
         "the compiled controller step and the compiled RKMK4 step: renamed by the rework of "
         "controllers/ and eelume/sim/",
     ),
+}
+# Explicit, visible exceptions to "private modules are not imported across packages":
+# (importer, private module) -> what replaces it. A stale entry fails the test.
+KNOWN_PRIVATE_IMPORTS: dict[tuple[str, str], str] = {
+    ("controllers.actuation", "eelume.model._compiled"): "eelume.model.actuators.MIN_PIVOT_RATIO",
+    ("controllers.actuation", "eelume.model._compiled_priority"): (
+        "eelume.model.actuators.unpack_priority"
+    ),
+    ("eelume.sim._fused", "eelume.model._compiled"): "eelume.model.actuators.MIN_PIVOT_RATIO",
 }
 
 
@@ -285,3 +295,33 @@ def test_the_layer_table_matches_the_architecture_test() -> None:
     listed = {m for _, modules in rows for m in modules}
     prefixes = {p for _, group in LAYERS for p in group if p != "eelume"}
     assert not prefixes - listed, f"layers' packages the table leaves out: {prefixes - listed}"
+
+
+# ----------------------------------------------------------------------------- private modules
+def private_imports() -> dict[tuple[str, str], int]:
+    """(importer, private module) -> line, for every import of a private module from outside
+    the package that holds it (TYPE_CHECKING imports included: naming a type is depending)."""
+    out = {}
+    for importer, edges in GRAPH.items():
+        for target, line in edges.items():
+            last = target.rsplit(".", 1)[-1]
+            if not last.startswith("_") or last.startswith("__"):
+                continue
+            package = target.rpartition(".")[0]
+            if importer != package and not importer.startswith(package + "."):
+                out[importer, target] = line
+    return out
+
+
+def test_private_modules_stay_inside_their_package() -> None:
+    found = private_imports()
+    unexplained = [
+        f"{importer} (line {line}) imports {private}"
+        for (importer, private), line in sorted(found.items())
+        if (importer, private) not in KNOWN_PRIVATE_IMPORTS
+    ]
+    assert not unexplained, "private modules imported across packages:\n" + "\n".join(unexplained)
+    stale = [key for key in KNOWN_PRIVATE_IMPORTS if key not in found]
+    assert not stale, f"KNOWN_PRIVATE_IMPORTS entries that no longer hold: {stale}"
+    index = _short_names()  # the public names that replace them exist
+    assert all(resolve(name, index) for name in KNOWN_PRIVATE_IMPORTS.values())

@@ -66,6 +66,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
+
+# the public names of two facts of the compiled backends, for the callers outside this package
+# that compose the allocation's SX functions themselves (the fused actuation step, the fused
+# loop): the accepted pivot ratio of the Cholesky factorisation and the priority step's layout
+from eelume.model._compiled_allocation import MIN_PIVOT_RATIO
+from eelume.model._compiled_priority import unpack as unpack_priority
 from eelume.model.vehicle import check_backend, check_build
 from eelume.parameters import ParameterLayout, Parameters
 
@@ -74,11 +80,13 @@ if TYPE_CHECKING:
     from eelume.model._compiled_priority import CompiledPriorityAllocation
 
 __all__ = [
+    "MIN_PIVOT_RATIO",
     "SATURATION_MODES",
     "Allocation",
     "Allocator",
     "priority_allocation",
     "priority_scales",
+    "unpack_priority",
 ]
 
 SATURATION_MODES = ("clip", "scale", "priority")
