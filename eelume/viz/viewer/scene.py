@@ -373,7 +373,7 @@ class RobotViewer:
     ) -> RobotViewer:
         """A viewer mirrored to a meshcat server for a live browser tab: ``zmq_url`` of a running
         ``meshcat-server`` (ServerError if it is no ``tcp://HOST:PORT`` or no server answers
-        within :data:`ZMQ_TIMEOUT`), or None to start a local one
+        within :data:`~eelume.viz.viewer.live.ZMQ_TIMEOUT`), or None to start a local one
         (:mod:`eelume.viz.meshcat_server`: its web page on ``host``, default 127.0.0.1, this
         machine only; killed by :meth:`close` or at exit). ``open``: open the page in the
         default browser. The scene stays exportable."""
