@@ -10,8 +10,8 @@
 - a private module (``_name``) is imported only from inside its own package;
 - every module of tasks/, eelume/model/ and eelume/viz/ (and the package ``eelume``) curates an
   ``__all__`` whose entries all exist;
-- the layer table of docs/architecture.md names each package in the layer
-  tests/test_architecture.py puts it in, and names every layer.
+- the layer picture and the layer table of docs/architecture.md name each package in the layer
+  tests/test_architecture.py puts it in, and name every layer.
 """
 
 from __future__ import annotations
@@ -325,3 +325,37 @@ def test_private_modules_stay_inside_their_package() -> None:
     assert not stale, f"KNOWN_PRIVATE_IMPORTS entries that no longer hold: {stale}"
     index = _short_names()  # the public names that replace them exist
     assert all(resolve(name, index) for name in KNOWN_PRIVATE_IMPORTS.values())
+
+
+def layer_picture() -> list[tuple[str, list[str]]]:
+    """(layer, the modules its lines name) of the picture (the first fenced block under
+    "## Layers"): a line that starts with a layer's name opens that layer; every path in it
+    (``eelume/sim/``, ``eelume/errors.py``, ``tasks/``, ``eelume.urdf``) names a module."""
+    block = _section("Layers").split("```")[1]
+    names = [name for name, _ in LAYERS]
+    rows: list[tuple[str, list[str]]] = []
+    path = re.compile(r"(?<![\w.`/])((?:eelume|tasks|controllers)(?:/\w+)*(?:/|\.py)|eelume\.urdf)")
+    for line in block.splitlines():
+        head = line.split()[0] if line.strip() else ""
+        if head in names:
+            rows.append((head, []))
+        for token in path.findall(line):
+            module = token.removesuffix(".py").rstrip("/").replace("/", ".")
+            rows[-1][1].append(module.removesuffix(".__init__"))
+    return rows
+
+
+def test_the_layer_picture_matches_the_architecture_test() -> None:
+    names = [name for name, _ in LAYERS]
+    rows = layer_picture()
+    assert [layer for layer, _ in rows] == names[::-1]  # top first
+    wrong = [
+        f"{module}: the picture says {layer!r}"
+        for layer, modules in rows
+        for module in modules
+        if module not in MODULES or names[layer_of(module) or 0] != layer
+    ]
+    assert not wrong, "\n".join(wrong)
+    shown = {m for _, modules in rows for m in modules}
+    prefixes = {p for _, group in LAYERS for p in group}
+    assert not prefixes - shown, f"layers' modules the picture leaves out: {prefixes - shown}"
