@@ -106,3 +106,40 @@ def test_custom_task_constructor_errors():
         CustomTask("", lambda kin: kin.q[0], 1)
     with pytest.raises(TaskError, match=r"unknown frame 'nope'.*valid frame names: universe"):
         _compile(CustomTask("c", lambda kin: kin.frame_position("nope"), 3))
+
+
+def test_a_task_subclass_implements_the_public_expression():
+    """The extension point of a task is ``Task.expression(kin)``: a subclass that writes it
+    gets the library task's values (Pinocchio's frame position), one without it cannot be
+    built, and an expression of the wrong shape is the stack's TaskError naming the task."""
+    from tasks import Task
+
+    class Height(Task):
+        def __init__(self, frame: str) -> None:
+            super().__init__("height", 1, "m")
+            self.frame = frame
+
+        def expression(self, kin):
+            return kin.frame_position(self.frame)[2]
+
+    class Unwritten(Task):
+        pass
+
+    class Wrong(Height):
+        def expression(self, kin):
+            return kin.frame_position(self.frame)  # 3 x 1 for a task of dimension 1
+
+    model = load_test_models()["eelume"]
+    data = model.createData()
+    fid = model.getFrameId("end_effector")
+    stack = TaskStack(
+        model, [Height("end_effector")], require_full_rank_dims=False, build="function"
+    )
+    for q in random_configurations(model, 5, seed=8):
+        pin.framesForwardKinematics(model, data, q)
+        x = stack.evaluate(q, np.zeros(model.nv)).x_all
+        np.testing.assert_allclose(x, data.oMf[fid].translation[2:], rtol=0, atol=1e-12)
+    with pytest.raises(TypeError, match="abstract"):
+        Unwritten("u", 1, "m")
+    with pytest.raises(TaskError, match=r"task 'height': expression has shape \(3, 1\)"):
+        TaskStack(model, [Wrong("end_effector")], require_full_rank_dims=False, build="function")
