@@ -15,7 +15,7 @@ function per (nv, L), built on first use):
   and the step takes it as an input (:meth:`CompiledPriorityAllocation.factored`);
 * the minimum-norm commands of every level by forward solves only: Y = Lc^-1 Bw,
   u_l = W^-1/2 Y^T Lc^-1 tau_l; the null direction n from ONE column of the projector
-  I - Y^T Y, the one of largest diagonal 1 - |Y_j|^2 (as the NumPy path; n_u = nv + 1 on the
+  I - Y^T Y, the one of largest diagonal 1 - |Y_j|^2 (as the NumPy backend; n_u = nv + 1 on the
   Eelume and the BlueVolta);
 * the linear programme in x = (s_0 .. s_{L-1}, z) (d = L + 1 variables; d = L without a null
   space): rows a_j x <= 1 and -a_j x <= 1 per actuator j with a finite limit (a_j = [u_0j ..
@@ -40,14 +40,14 @@ function per (nv, L), built on first use):
     there (x solves the active rows, to rounding; the tests compare HiGHS to 1e-9). Dantzig's
     rule can cycle on degenerate vertices; the step reports ``ok`` = 0 where the pivots did not
     reach the optimum (never seen: at most 13 pivots, median 5 on 300 random infeasible
-    states of the Eelume and 6 on 300 of the BlueVolta), and the caller takes the NumPy path
+    states of the Eelume and 6 on 300 of the BlueVolta), and the caller takes the NumPy backend
     then;
 * z: the feasible shift closest to 0 at the optimal s (the closed form of
   :func:`eelume.model.actuators.null_shift_closest_to_zero`), u_sat = sum_l s_l u_l + z n clipped
   as a rounding guard, B u_sat, the actuators at a limit, fallback (s_0 < 1), packed into ONE
   output (:func:`unpack` layout) whose last entry says whether the result is the optimum
   (u_sat finite, the iterations converged, the null space at most one-dimensional: with
-  n_u > nv + 1 the exact optimum over the whole null space is the NumPy path's).
+  n_u > nv + 1 the exact optimum over the whole null space is the NumPy backend's).
 
 The allocation's numbers are the step's input ``p``, the base allocation's vector
 (:meth:`eelume.model.actuators.Allocator.parameter_vector`: W^-1/2 of the weights, then the
@@ -64,7 +64,7 @@ come scaled).
 
 The caller (the allocator) calls it only for a command whose minimum-norm allocation is
 infeasible, after the same checks of the levels as the NumPy backend, and falls back to the
-NumPy path where the Cholesky factorisation is not safe (as :class:`CompiledAllocation`).
+NumPy backend where the Cholesky factorisation is not safe (as :class:`CompiledAllocation`).
 """
 
 from __future__ import annotations
@@ -193,7 +193,7 @@ class CompiledPriorityAllocation:
         snap: float,
     ) -> None:
         """``snap``: scales within it of 0 or 1 are set to 0 or 1 (the allocator passes
-        :data:`eelume.model.actuators.SCALE_SNAP`, the NumPy path's)."""
+        :data:`eelume.model.actuators.SCALE_SNAP`, the NumPy backend's)."""
         self.snap = float(snap)
         self.limits = np.asarray(limits, dtype=float)
         self.null_space = bool(null_space)
@@ -241,7 +241,7 @@ class CompiledPriorityAllocation:
     def _shift_dims(self, nv: int) -> tuple[int, bool]:
         """(k, exact): k = 1 where the step shifts along one null direction (``null_space``,
         n_u > nv and some finite limit), else 0; exact = False where the null space has more
-        than one dimension (the step's ``ok`` is then 0: the NumPy path decides)."""
+        than one dimension (the step's ``ok`` is then 0: the NumPy backend decides)."""
         moves = self.null_space and self.n_u > nv and bool(self._rows)
         return int(moves), not (self.null_space and self.n_u > nv + 1)
 
@@ -501,7 +501,7 @@ class CompiledPriorityAllocation:
         self, B: np.ndarray, T: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray] | None:
         """(u_sat, B u_sat, scales, fallback, z, at_limit) for B (nv, n_u) and the levels T
-        (L, nv), or None where the solve is left to the NumPy path (a factorisation that is
+        (L, nv), or None where the solve is left to the NumPy backend (a factorisation that is
         not safe, or ``ok`` = 0: module doc)."""
         nv, n_u = B.shape
         if nv > n_u:

@@ -455,7 +455,7 @@ class Allocator:
         with ``base=True``) was accepted and is saturated, packed as
         :func:`eelume.model._compiled_priority.unpack` reads it (u_sat, B u_sat, scales,
         fallback, z, at_limit, and whether u_sat is finite; where it is not, :meth:`allocate`
-        takes the NumPy path). ``factored=True``: the pair (factor, step) of
+        takes the NumPy backend). ``factored=True``: the pair (factor, step) of
         :meth:`~eelume.model._compiled_priority.CompiledPriorityAllocation.factored` instead,
         factor (B_T, p) -> (Lc packed, pivots) by the base allocation's own operations and
         step (B_T, levels, Lc packed, p) -> packed, for a fused controller step
