@@ -2,8 +2,9 @@
 
 * ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
-* ``eelume convert RESULT [OUT]``: a result in the other format (the studies' compact ``.npz``
-  to HDF5 ``.h5``, labelled arrays with units that h5py and xarray open, or back);
+* ``eelume convert RESULT [OUT]``: a result in another format (the studies' compact ``.npz``
+  to Zarr ``.zarr.zip`` or HDF5 ``.h5``, labelled arrays with units that zarr, xarray or h5py
+  open, or back);
 * ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
@@ -193,12 +194,12 @@ def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None
 def _convert(args: argparse.Namespace) -> int:
     """``eelume convert RESULT [OUT]``: a result file in the other format (module doc)."""
     from eelume.outputs import check_output
-    from eelume.sim.result import SimulationResult
+    from eelume.sim.result import ZARR_SUFFIX, SimulationResult, result_stem, result_suffix
 
     source = Path(args.result)
-    other = ".h5" if source.suffix == ".npz" else ".npz"
+    other = ".npz" if result_suffix(source) == ZARR_SUFFIX else ZARR_SUFFIX
     # default: here, not beside the input (a finished run directory is never written into)
-    target = Path(args.out) if args.out is not None else Path(source.stem + other)
+    target = Path(args.out) if args.out is not None else Path(result_stem(source) + other)
     if target.exists() and not args.force:
         raise ParameterError(f"OUT {target} exists (--force replaces it)")
     check_output(target, inputs=[source], option="OUT")
@@ -495,14 +496,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_paper)
     c = sub.add_parser(
         "convert",
-        help="a result file in the other format: the studies' compact .npz to HDF5 (.h5: "
-        "labelled arrays with units, for h5py, xarray, HDFView), or back",
+        help="a result file in another format: the studies' compact .npz to Zarr (.zarr.zip, "
+        "the default: labelled arrays with units for zarr and xarray, as compact) or HDF5 (.h5, "
+        "for h5py, HDFView, MATLAB; 5x larger), or back",
     )
-    c.add_argument("result", help="a result file (.npz or .h5) written by a simulation")
+    c.add_argument("result", help="a result file (.npz, .zarr.zip or .h5) written by a simulation")
     c.add_argument(
         "out",
         nargs="?",
-        help="the file to write (default: RESULT's name with the other suffix, here)",
+        help="the file to write, its suffix the format (default: RESULT's name as .zarr.zip, "
+        "or as .npz for a .zarr.zip RESULT; here)",
     )
     c.add_argument(
         "--precision",

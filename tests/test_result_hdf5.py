@@ -1,6 +1,6 @@
-"""Result files in a standard format: the studies write HDF5 (one labelled dataset per array,
-shuffle + gzip) that h5py reads without this package, exactly at the stored precision; files
-of the NPZ formats 1 and 2 still load; sweep tables come back as pandas DataFrames."""
+"""Result files as HDF5 (``save("x.h5")``, ``eelume convert R x.h5``: one labelled dataset per
+array, shuffle + gzip) that h5py reads without this package, exactly at the stored precision;
+files of the NPZ formats 1 and 2 still load; sweep tables come back as pandas DataFrames."""
 
 from __future__ import annotations
 
@@ -106,9 +106,9 @@ def test_old_npz_files_still_load(tmp_path) -> None:
 
 
 def test_the_studies_write_the_compact_npz_and_convert_makes_hdf5(tmp_path) -> None:
-    """The studies keep the compact NPZ (5x smaller, module doc); ``eelume convert`` turns a
-    result into HDF5 that h5py reads alone, t, q, v bit for bit, and back; it refuses to write
-    over its input or an existing file without --force."""
+    """The studies keep the compact NPZ (5x smaller than HDF5, module doc); ``eelume convert
+    R OUT.h5`` turns a result into HDF5 that h5py reads alone, t, q, v bit for bit, and back; it
+    refuses to write over its input or an existing file without --force."""
     import h5py
 
     from eelume.cli import main
@@ -139,7 +139,7 @@ def test_the_studies_write_the_compact_npz_and_convert_makes_hdf5(tmp_path) -> N
 
 def test_bad_hdf5_files_and_options_are_clear_errors(tmp_path) -> None:
     result = made_up(n=20)
-    with pytest.raises(ParameterError, match=r"suffix must be one of .h5, .hdf5, .npz"):
+    with pytest.raises(ParameterError, match=r"suffix must be one of .zarr.zip, .h5, .hdf5, .npz"):
         result.save(tmp_path / "x.mat")
     with pytest.raises(ParameterError, match="encoding of a .h5 file"):
         result.save(tmp_path / "x.h5", encoding="predictive")

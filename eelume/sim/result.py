@@ -100,15 +100,19 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ParameterError, ResultFileError
+from eelume.sim import _zarr
 
 __all__ = [
     "DESCRIPTIONS",
     "PRECISION",
     "RESULT_SUFFIX",
+    "ZARR_SUFFIX",
     "SimulationResult",
     "decode_array",
     "describe",
     "encode_array",
+    "result_stem",
+    "result_suffix",
 ]
 
 _ARRAYS = ("t", "q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
@@ -427,11 +431,11 @@ class SimulationResult:
         if clash:
             raise ParameterError(f"metadata keys {clash} are reserved for the file format")
         path = Path(path)
-        suffix = path.suffix.lower()
+        suffix = result_suffix(path)
         if suffix not in _ENCODINGS:
             raise ParameterError(
-                f"result file {path}: suffix must be one of {', '.join(_ENCODINGS)} (HDF5 or "
-                f"NPZ), got {path.suffix!r}"
+                f"result file {path}: suffix must be one of {', '.join(_ENCODINGS)} (Zarr, "
+                f"HDF5 or NPZ), got {path.suffix!r}"
             )
         encoding = encoding or _ENCODINGS[suffix][0]
         if encoding not in _ENCODINGS[suffix]:
@@ -444,6 +448,13 @@ class SimulationResult:
             with np.errstate(over="ignore"):  # beyond float32's range: +-inf, as astype
                 stored[name] = values.astype(self.stored_dtype(name, values, precision), copy=False)
         logged = {name: values.dtype.name for name, values in self.arrays().items()}
+        if suffix == _zarr.SUFFIX:
+            attrs = {
+                name: _attributes(name, a.dtype.name, logged[name]) for name, a in stored.items()
+            }
+            return _atomic(
+                path, lambda tmp: _zarr.write(tmp, stored, attrs, self.metadata, encoding)
+            )
         return _atomic(path, lambda tmp: _write_hdf5(tmp, stored, logged, self.metadata, encoding))
 
     def _save_npz(self, path: Path, precision: str, encoding: str) -> Path:
@@ -487,6 +498,9 @@ class SimulationResult:
             raise ResultFileError(f"simulation result file not found: {path}")
         if _is_hdf5(path):
             data, meta = _read_hdf5(path)
+            return cls._from_arrays(path, data, meta)
+        if _zarr.is_zarr(path):
+            data, meta = _zarr.read(path)
             return cls._from_arrays(path, data, meta)
         try:
             # one archive read at a time: NumPy parses member headers with ast.literal_eval,
@@ -653,9 +667,12 @@ def _decode_members(path: Path, data: dict[str, np.ndarray], storage: Any) -> di
 #: The suffix of the result files the studies write (the compact NPZ of format
 #: ``eelume-result/2``; ``eelume convert`` makes the HDF5 of format ``eelume-result/3``).
 RESULT_SUFFIX = ".npz"
+#: The suffix of the Zarr result file (format ``eelume-result/4``, module doc "Zarr").
+ZARR_SUFFIX = _zarr.SUFFIX
 _FORMAT_HDF5 = "eelume-result/3"
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _ENCODINGS: dict[str, tuple[str, ...]] = {
+    _zarr.SUFFIX: ("pcodec", "plain"),
     ".h5": ("shuffle-gzip", "plain"),
     ".hdf5": ("shuffle-gzip", "plain"),
     ".npz": ("predictive", "plain"),
@@ -725,6 +742,29 @@ def describe(name: str) -> tuple[str, str]:
     return "", ""
 
 
+def result_suffix(path: str | Path) -> str:
+    """The format suffix of a result file's name, lower case: ``.zarr.zip`` (two dots) or the
+    last suffix (``.npz``, ``.h5``, ...)."""
+    name = Path(path).name.lower()
+    return _zarr.SUFFIX if name.endswith(_zarr.SUFFIX) else Path(name).suffix
+
+
+def result_stem(path: str | Path) -> str:
+    """A result file's name without its format suffix (:func:`result_suffix`)."""
+    name = Path(path).name
+    return name[: len(name) - len(result_suffix(name))]
+
+
+def _attributes(name: str, stored: str, logged: str) -> dict[str, str]:
+    """The attributes of array ``name`` in a labelled file: ``units``, ``long_name``
+    (:func:`describe`) and, when stored narrower than logged, ``logged_dtype``."""
+    units, text = describe(name)
+    out = {"units": units, "long_name": text}
+    if logged != stored:
+        out["logged_dtype"] = logged
+    return out
+
+
 def _atomic(path: Path, write: Any) -> Path:
     """``write(tmp)`` a temporary file beside ``path``, flush it to disk, rename it to
     ``path``: a half-written file never exists under the final name."""
@@ -774,11 +814,9 @@ def _write_hdf5(
                     "compression_opts": DEFLATE_LEVEL,
                 }
             ds = f.create_dataset(name, data=values, **options)
-            units, text = describe(name)
-            ds.attrs["units"] = units
-            ds.attrs["long_name"] = text
-            if logged.get(name, values.dtype.name) != values.dtype.name:
-                ds.attrs["logged_dtype"] = logged[name]
+            attributes = _attributes(name, values.dtype.name, logged.get(name, values.dtype.name))
+            for key, value in attributes.items():
+                ds.attrs[key] = value
             if name == "t":
                 ds.make_scale("t")
                 time_axis = ds
