@@ -28,6 +28,10 @@ CHUNK_ROWS = 262144
 #: pcodec's compression level (0..12): 12 is 0.8 % smaller on the default study's sliding-mode
 #: result for 5x the time (benchmarks/result_sizes.py).
 PCODEC_LEVEL = 8
+#: Candidate pcodec page sizes [rows] of an array (:func:`_page_rows`): pcodec picks its delta
+#: order and bins per page, so short pages follow a log whose character changes (a chattering
+#: law's transient, then its limit cycle), long ones cost less per page on a steady signal.
+PAGE_ROWS = (4096, 16384, CHUNK_ROWS)
 #: The reader refuses a file whose arrays claim more bytes than this many times the file's size
 #: plus :data:`_FLOOR`: pcodec codes a constant column in a few bytes, so the bound is far above
 #: any ratio of a real result (a 60 s study: 3-20), yet it bounds what a crafted file allocates.
@@ -58,6 +62,34 @@ def _dimensions(name: str, ndim: int) -> tuple[str, ...]:
     if ndim == 2:
         return ("t", f"{stem}_column")
     return ("t", *(f"{stem}_axis{k}" for k in range(1, ndim)))
+
+
+def _page_rows(values: np.ndarray) -> int:
+    """The page size of :data:`PAGE_ROWS` that codes ``values`` (N, ...) smallest, judged on
+    its first chunk's first, middle and last column (the coding is lossless with any page
+    size; the choice decides only the file's size)."""
+    from pcodec import ChunkConfig, PagingSpec, standalone
+
+    m = values.reshape(len(values), -1)[:CHUNK_ROWS]
+    if len(m) <= PAGE_ROWS[0] or not m.shape[1]:
+        return CHUNK_ROWS
+    columns = [np.ascontiguousarray(m[:, j]) for j in sorted({0, m.shape[1] // 2, m.shape[1] - 1})]
+    sizes = [
+        sum(
+            len(
+                standalone.simple_compress(
+                    c,
+                    ChunkConfig(
+                        compression_level=PCODEC_LEVEL,
+                        paging_spec=PagingSpec.equal_pages_up_to(rows),
+                    ),
+                )
+            )
+            for c in columns
+        )
+        for rows in PAGE_ROWS
+    ]
+    return PAGE_ROWS[int(np.argmin(sizes))]
 
 
 def write(
@@ -98,7 +130,8 @@ def write(
             options: dict[str, Any] = {"compressors": None}
             if encoding == "pcodec":
                 if values.dtype.str in _PCODEC_DTYPES:
-                    options["serializer"] = PCodec(level=PCODEC_LEVEL)
+                    pages = _page_rows(values)
+                    options["serializer"] = PCodec(level=PCODEC_LEVEL, equal_pages_up_to=pages)
                 else:
                     options = {}  # zarr's default: bytes + zstd
             array = group.create_array(
