@@ -70,9 +70,9 @@ def _page_rows(values: np.ndarray) -> int:
     size; the choice decides only the file's size)."""
     from pcodec import ChunkConfig, PagingSpec, standalone
 
-    m = values.reshape(len(values), -1)[:CHUNK_ROWS]
-    if len(m) <= PAGE_ROWS[0] or not m.shape[1]:
+    if len(values) <= PAGE_ROWS[0] or not values.size:
         return CHUNK_ROWS
+    m = values.reshape(len(values), -1)[:CHUNK_ROWS]
     columns = [np.ascontiguousarray(m[:, j]) for j in sorted({0, m.shape[1] // 2, m.shape[1] - 1})]
     sizes = [
         sum(
