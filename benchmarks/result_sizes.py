@@ -1,25 +1,29 @@
-"""File sizes of the default study's results:
+"""File sizes of the default study's results by format:
 ``python benchmarks/result_sizes.py [--duration 60] [--laws impedance sliding] [--json FILE]``.
 
 Runs every law of the default scenario (1 ms RK4, sampled control) for ``--duration`` simulated
-seconds, writes each result
+seconds (or, with ``--formats-of RUN``, takes the result files of a finished ``eelume paper``
+run, nothing simulated: their arrays are at the stored precision already, so "full" is "npz"
+there and "format-1" and "plain" store float32), writes each result
 
 * the way format 1 did (``numpy.savez_compressed`` of the float64 arrays: the old writer),
 * as the NPZ of format 2 with ``precision="full"`` (float64, predictive coding: "full"),
 * as that NPZ with ``encoding="plain"`` (the default precision, float32 + deflate only),
-* as that NPZ with its defaults (float32 where it suffices + predictive coding: "npz"),
-* as what the studies write, ``SimulationResult.save("LAW.h5")`` (HDF5, the default precision,
-  shuffle + gzip: "default"),
+* as that NPZ with its defaults (float32 where it suffices + predictive coding: "npz", what the
+  studies write),
+* as HDF5, ``SimulationResult.save("LAW.h5")`` (the default precision, shuffle + gzip: "h5"),
+* as Zarr, ``SimulationResult.save("LAW.zarr.zip")`` (the default precision, pcodec: "zarr"),
 
-and prints bytes per simulated second and the size projected to the scenario's 60 s (a short
-run projects its start, the transient; the chattering of the sliding-mode law grows later, so
-run the full 60 s for the real numbers). It also checks that the default file loads back to the
-stored precision, and times saving and loading.
+and prints the sizes projected to the scenario's 60 s (a short run projects its start, the
+transient; the chattering of the sliding-mode law grows later, so run the full 60 s for the real
+numbers) and the Zarr file's size over the NPZ's. It also checks that the NPZ and the Zarr file
+load back to the stored precision, and times saving and loading them.
 
 ``python benchmarks/result_sizes.py --run-dir results/paper`` instead lists the result files of
-a finished ``eelume paper`` run -- the sampled study's ``LAW.h5`` and the continuous-time
-study's ``LAW-continuous.h5`` (logged every 1 ms with interval envelopes; ``.npz`` of earlier
-runs too) -- with their sizes, rows and log periods, and the total against the target.
+a finished ``eelume paper`` run -- the sampled study's ``LAW.npz`` and the continuous-time
+study's ``LAW-continuous.npz`` (logged every 1 ms with interval envelopes; ``.zarr.zip`` and
+``.h5`` converted ones too) -- with their sizes, rows and log periods, and the total against the
+target.
 """
 
 from __future__ import annotations
@@ -40,8 +44,10 @@ from eelume.study.setup import build_setup
 TARGET_MB = 40.0
 """The target: the default study's three files together at most this size [MB] for 60 s."""
 
-VARIANTS = ("format-1", "full", "plain", "npz", "default")
-SUFFIX = {"default": ".h5"}
+VARIANTS = ("format-1", "full", "plain", "npz", "h5", "zarr")
+SUFFIX = {"h5": ".h5", "zarr": ".zarr.zip"}
+#: The variants loaded back and timed: what the studies write, and the standard compact one.
+CHECKED = ("npz", "zarr")
 
 
 def _old_writer(result: SimulationResult, path: Path) -> Path:
@@ -60,12 +66,12 @@ def _write(result: SimulationResult, variant: str, path: Path) -> Path:
         return result.save(path, precision="full")
     if variant == "plain":
         return result.save(path, encoding="plain")
-    return result.save(path)  # "npz" or "default": as the suffix says
+    return result.save(path)  # "npz", "h5", "zarr": as the suffix says
 
 
 def _check_round_trip(result: SimulationResult, path: Path) -> float:
-    """Load ``path`` (the default file) and compare it to ``result`` at the stored precision;
-    returns the load time [s]."""
+    """Load ``path`` (a file of the default precision) and compare it to ``result`` at the
+    stored precision; returns the load time [s]."""
     start = time.perf_counter()
     back = SimulationResult.load(path)
     wall = time.perf_counter() - start
@@ -78,10 +84,28 @@ def _check_round_trip(result: SimulationResult, path: Path) -> float:
     return wall
 
 
+def _result_files(run: Path) -> list[Path]:
+    return sorted([*run.glob("*.h5"), *run.glob("*.npz"), *run.glob("*.zarr.zip")])
+
+
+def measure(result: SimulationResult, law: str, tmp: Path) -> dict[str, float]:
+    """Bytes and save times of ``result`` in every variant, load times of :data:`CHECKED`."""
+    row: dict[str, float] = {"samples": float(len(result))}
+    for variant in VARIANTS:
+        start = time.perf_counter()
+        path = _write(result, variant, tmp / f"{law}-{variant}{SUFFIX.get(variant, '.npz')}")
+        row[f"{variant}_save_s"] = time.perf_counter() - start
+        row[f"{variant}_bytes"] = float(path.stat().st_size)
+        if variant in CHECKED:
+            row[f"{variant}_load_s"] = _check_round_trip(result, path)
+        path.unlink()
+    return row
+
+
 def run_dir_sizes(run: Path) -> dict[str, dict[str, float]]:
     """Bytes, rows and steps per row of every result file of an ``eelume paper`` run."""
     rows: dict[str, dict[str, float]] = {}
-    for path in sorted([*run.glob("*.h5"), *run.glob("*.npz")]):
+    for path in _result_files(run):
         result = SimulationResult.load(path)
         rows[path.name] = {
             "bytes": float(path.stat().st_size),
@@ -117,6 +141,9 @@ def _print_run_dir(run: Path, json_out: Path | None) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--run-dir", type=Path, help="list the files of an eelume paper run")
+    parser.add_argument(
+        "--formats-of", type=Path, help="measure the formats on the result files of this run"
+    )
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds per law")
     parser.add_argument("--laws", nargs="*", help="laws (default: the scenario's)")
     parser.add_argument("--json", type=Path, help="also write the numbers to this file")
@@ -125,52 +152,50 @@ def main() -> None:
         _print_run_dir(args.run_dir, args.json)
         return
 
-    base = load_scenario()
-    sc = base.with_overrides(duration=args.duration)
-    laws = tuple(args.laws) if args.laws else sc.laws
-    setup = build_setup(sc)
-    scale = base.duration / sc.duration
     rows: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for law in laws:
-            result, wall = run_law(setup, law, progress=False)
-            row: dict[str, float] = {"samples": float(len(result)), "simulate_s": wall}
-            for variant in VARIANTS:
-                start = time.perf_counter()
-                name = f"{law}-{variant}{SUFFIX.get(variant, '.npz')}"
-                path = _write(result, variant, Path(tmp) / name)
-                row[f"{variant}_save_s"] = time.perf_counter() - start
-                row[f"{variant}_bytes"] = float(path.stat().st_size)
-            row["default_load_s"] = _check_round_trip(result, Path(tmp) / f"{law}-default.h5")
-            rows[law] = row
-
-    print(
-        f"default scenario, dt = {sc.dt * 1e3:g} ms, {sc.duration:g} s simulated per law; "
-        f"sizes projected to {base.duration:g} s (x {scale:g}) [MB]"
-    )
-    head = f"{'law':<14}" + "".join(f"{v:>12}" for v in VARIANTS) + f"{'kB/sim s':>11}"
-    head += f"{'save s':>8}{'load s':>8}"
+        if args.formats_of is not None:
+            scale, duration = 1.0, None
+            for path in _result_files(args.formats_of):
+                name = path.name.split(".")[0]
+                rows[name] = measure(SimulationResult.load(path), name, Path(tmp))
+            print(f"result files of {args.formats_of} in every format [MB]")
+        else:
+            base = load_scenario()
+            sc = base.with_overrides(duration=args.duration)
+            setup = build_setup(sc)
+            scale, duration = base.duration / sc.duration, sc.duration
+            for law in tuple(args.laws) if args.laws else sc.laws:
+                result, wall = run_law(setup, law, progress=False)
+                rows[law] = {**measure(result, law, Path(tmp)), "simulate_s": wall}
+            print(
+                f"default scenario, dt = {sc.dt * 1e3:g} ms, {sc.duration:g} s simulated per "
+                f"law; sizes projected to {base.duration:g} s (x {scale:g}) [MB]"
+            )
+    head = f"{'result':<26}" + "".join(f"{v:>10}" for v in VARIANTS) + f"{'zarr/npz':>10}"
+    head += "".join(f"{v + ' save/load s':>20}" for v in CHECKED)
     print(head)
     totals = dict.fromkeys(VARIANTS, 0.0)
-    for law, row in rows.items():
-        line = f"{law:<14}"
+    for name, row in rows.items():
+        line = f"{name:<26}"
         for variant in VARIANTS:
             mb = row[f"{variant}_bytes"] * scale / 1e6
             totals[variant] += mb
-            line += f"{mb:>12.2f}"
-        line += f"{row['default_bytes'] / sc.duration / 1e3:>11.1f}"
-        line += f"{row['default_save_s']:>8.2f}{row['default_load_s']:>8.2f}"
+            line += f"{mb:>10.2f}"
+        line += f"{row['zarr_bytes'] / row['npz_bytes']:>10.2f}"
+        for v in CHECKED:
+            line += f"{row[f'{v}_save_s']:>14.2f}{row[f'{v}_load_s']:>6.2f}"
         print(line)
-    print(f"{'total':<14}" + "".join(f"{totals[v]:>12.2f}" for v in VARIANTS))
-    verdict = "meets" if totals["default"] <= TARGET_MB else "MISSES"
-    total = totals["default"]
-    print(f"default files together: {total:.1f} MB, {verdict} the {TARGET_MB:g} MB target")
+    line = f"{'total':<26}" + "".join(f"{totals[v]:>10.2f}" for v in VARIANTS)
+    print(line + f"{totals['zarr'] / totals['npz']:>10.2f}")
+    for v in CHECKED:
+        verdict = "meets" if totals[v] <= TARGET_MB else "MISSES"
+        print(f"{v} files together: {totals[v]:.1f} MB ({verdict} the {TARGET_MB:g} MB target)")
     if args.json:
         out = {
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
-            "projected_to_s": base.duration,
-            "laws": rows,
+            "duration_s": duration,
+            "projected_scale": scale,
+            "results": rows,
             "projected_total_MB": totals,
         }
         args.json.write_text(json.dumps(out, indent=2) + "\n")
