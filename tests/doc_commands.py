@@ -52,6 +52,7 @@ COMMANDS: dict[str, Run | Help | Long] = {
     'pytest -q -m "not slow"': Long("the quick tier of this suite: a part of what CI runs"),
     "pip install .": Long("an install; CI installs the project into a fresh environment"),
     "pip install '.[sweep]'": Long("an install; the test extra that CI installs contains it"),
+    "pip install '.[zarr]'": Long("an install; the test extra that CI installs contains it"),
     "pip install -e '.[dev]'": Long("an editable install with JupyterLab, for development"),
     "pip install '.[docs]' && sphinx-build -W -b html -c docs . build/docs": Long(
         "the documentation build, its own step of .ci/run with warnings as errors"
@@ -139,6 +140,9 @@ COMMANDS: dict[str, Run | Help | Long] = {
     # benchmarks
     "python benchmarks/performance_page.py": Run(
         ("python benchmarks/performance_page.py --check",)
+    ),
+    "python benchmarks/result_sizes.py --formats-of RUN": Help(
+        "python benchmarks/result_sizes.py --help"
     ),
     "python benchmarks/result_sizes.py --run-dir results/paper": Run(
         (PAPER_SHORT, "python benchmarks/result_sizes.py --run-dir TMP/paper")

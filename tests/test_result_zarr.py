@@ -219,3 +219,43 @@ def test_bad_zarr_files_and_options_are_clear_errors(tmp_path) -> None:
     _rewrite(good, garbage, lambda n, b: b"\x00" * 17 if n == "q/c/0/0" else b)
     with pytest.raises(ResultFileError, match="garbage.zarr.zip"):
         SimulationResult.load(garbage)
+
+
+def test_actuator_columns_are_named(tmp_path) -> None:
+    """``u``, ``u_cmd``, ``saturated`` carry the metadata's actuator names as ``columns`` (Zarr
+    and HDF5); an array of another width, or metadata without names, gets none."""
+    import h5py
+
+    result = smooth(n=100)
+    names = [f"thruster_{k}" for k in range(1, 8)] + [f"joint_{k}" for k in range(1, 9)]
+    result.metadata["actuator_names"] = names
+    zpath, hpath = result.save(tmp_path / "r.zarr.zip"), result.save(tmp_path / "r.h5")
+    with warnings.catch_warnings(), h5py.File(hpath, "r") as f:
+        warnings.simplefilter("ignore")
+        root = open_plain(zpath)
+        for name in ("u", "u_cmd", "saturated"):
+            assert root[name].attrs["columns"] == names, name
+            assert [
+                c.decode() if isinstance(c, bytes) else c for c in f[name].attrs["columns"]
+            ] == names
+        assert "columns" not in root["tau_cmd"].attrs and "columns" not in f["q"].attrs
+    result.metadata["actuator_names"] = names[:3]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert "columns" not in open_plain(result.save(tmp_path / "s.zarr.zip"))["u"].attrs
+
+
+def test_the_page_size_follows_the_signal() -> None:
+    """A steady signal (ramps, as a time axis) gets the longest pages, whose overhead is the
+    smallest; one whose character changes every 4096 rows (the ramps, then white noise,
+    alternately) the shortest, each page coded for its own statistics."""
+    from eelume.sim._zarr import PAGE_ROWS, _page_rows
+
+    n = 65536
+    t = np.arange(n) * 1e-3
+    steady = np.outer(t, [1.0, 2.0, 3.0])
+    assert _page_rows(steady) == PAGE_ROWS[-1]
+    rng = np.random.default_rng(1)
+    noisy = ((np.arange(n) // 4096) % 2 == 1)[:, None] * rng.normal(size=(n, 3))
+    assert _page_rows(steady + noisy) == PAGE_ROWS[0]
+    assert _page_rows(steady[:100]) == PAGE_ROWS[-1]  # too short to choose

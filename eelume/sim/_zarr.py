@@ -95,13 +95,13 @@ def _page_rows(values: np.ndarray) -> int:
 def write(
     path: Path,
     arrays: dict[str, np.ndarray],
-    attributes: dict[str, dict[str, str]],
+    attributes: dict[str, dict[str, Any]],
     metadata: dict[str, Any],
     encoding: str,
 ) -> None:
     """Write ``arrays`` (stored name -> array at its stored dtype) with their ``attributes``
-    (name -> units, long_name, ...) and ``metadata`` as the Zarr ZIP ``path`` (a new file).
-    ``encoding``: "pcodec" (numbers) or "plain" (every chunk uncompressed)."""
+    (name -> units, long_name, columns, ...) and ``metadata`` as the Zarr ZIP ``path`` (a new
+    file). ``encoding``: "pcodec" (numbers) or "plain" (every chunk uncompressed)."""
     zarr = _zarr()
     from zarr.codecs.numcodecs import PCodec
     from zarr.storage import MemoryStore

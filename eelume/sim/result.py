@@ -450,7 +450,8 @@ class SimulationResult:
         logged = {name: values.dtype.name for name, values in self.arrays().items()}
         if suffix == _zarr.SUFFIX:
             attrs = {
-                name: _attributes(name, a.dtype.name, logged[name]) for name, a in stored.items()
+                name: _attributes(name, a, logged[name], self.metadata)
+                for name, a in stored.items()
             }
             return _atomic(
                 path, lambda tmp: _zarr.write(tmp, stored, attrs, self.metadata, encoding)
@@ -755,13 +756,30 @@ def result_stem(path: str | Path) -> str:
     return name[: len(name) - len(result_suffix(name))]
 
 
-def _attributes(name: str, stored: str, logged: str) -> dict[str, str]:
-    """The attributes of array ``name`` in a labelled file: ``units``, ``long_name``
-    (:func:`describe`) and, when stored narrower than logged, ``logged_dtype``."""
+#: The arrays with one column per actuator (named in ``metadata["actuator_names"]``).
+_PER_ACTUATOR = ("u_cmd", "u", "saturated")
+
+
+def _attributes(
+    name: str, values: np.ndarray, logged: str, metadata: dict[str, Any]
+) -> dict[str, Any]:
+    """The attributes of array ``name`` (stored as ``values``) in a labelled file: ``units``,
+    ``long_name`` (:func:`describe`), when stored narrower than logged ``logged_dtype``, and
+    for an array per actuator (``u``, ``u_cmd``, ``saturated`` and their interval envelopes)
+    ``columns``, the actuator names of the metadata, when it has one per column."""
     units, text = describe(name)
-    out = {"units": units, "long_name": text}
-    if logged != stored:
+    out: dict[str, Any] = {"units": units, "long_name": text}
+    if logged != values.dtype.name:
         out["logged_dtype"] = logged
+    names = metadata.get("actuator_names")
+    if (
+        name.rpartition("/")[2] in _PER_ACTUATOR
+        and values.ndim == 2
+        and isinstance(names, list)
+        and len(names) == values.shape[1]
+        and all(isinstance(n, str) for n in names)
+    ):
+        out["columns"] = list(names)
     return out
 
 
@@ -814,7 +832,7 @@ def _write_hdf5(
                     "compression_opts": DEFLATE_LEVEL,
                 }
             ds = f.create_dataset(name, data=values, **options)
-            attributes = _attributes(name, values.dtype.name, logged.get(name, values.dtype.name))
+            attributes = _attributes(name, values, logged.get(name, values.dtype.name), metadata)
             for key, value in attributes.items():
                 ds.attrs[key] = value
             if name == "t":
