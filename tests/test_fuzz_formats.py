@@ -358,6 +358,57 @@ def test_fuzz_result_archive(archive: bytes, data: st.DataObject) -> None:
 
 
 @pytest.fixture(scope="module")
+def zarr_archive(archive: bytes, tmp_path_factory) -> bytes:
+    """The result of :func:`archive` as a Zarr ZIP (format 4)."""
+    pytest.importorskip("zarr")
+    pytest.importorskip("pcodec")
+    from eelume.sim.result import SimulationResult
+
+    tmp = tmp_path_factory.mktemp("zarr")
+    (tmp / "r.npz").write_bytes(archive)
+    return SimulationResult.load(tmp / "r.npz").save(tmp / "r.zarr.zip").read_bytes()
+
+
+@st.composite
+def zarr_mutations(draw: st.DrawFn, data: bytes) -> bytes:
+    """Bytes of the Zarr ZIP mutated, or one member replaced: a chunk or a ``zarr.json`` of
+    random bytes, or a ``zarr.json`` with a hostile value at one of its keys (a shape, a dtype,
+    the codecs, the attributes)."""
+    import io
+    import zipfile
+
+    if draw(st.booleans()):
+        return draw(byte_mutations(data))
+    src = zipfile.ZipFile(io.BytesIO(data))
+    names = src.namelist()
+    target = draw(st.sampled_from(names))
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as dst:
+        for name in names:
+            body = src.read(name)
+            if name == target:
+                if name.endswith("zarr.json") and draw(st.booleans()):
+                    doc = json.loads(body)
+                    key = draw(st.sampled_from(sorted(doc)))
+                    doc[key] = draw(HOSTILE.filter(lambda v: not isinstance(v, str) or len(v) < 99))
+                    body = json.dumps(doc, allow_nan=True).encode()
+                else:
+                    body = draw(st.binary(max_size=200))
+            dst.writestr(name, body)
+    return out.getvalue()
+
+
+@FUZZ
+@given(data=st.data())
+def test_fuzz_result_zarr(zarr_archive: bytes, data: st.DataObject) -> None:
+    from eelume.sim.result import SimulationResult
+
+    mutated = data.draw(zarr_mutations(zarr_archive))
+    result = _read_or_refuse(mutated, "r.zarr.zip", SimulationResult.load)
+    assert result is None or len(result.t) == len(result.q)
+
+
+@pytest.fixture(scope="module")
 def sweep_part(tmp_path_factory) -> tuple[Any, bytes]:
     from eelume.study import sweep
     from eelume.study.sweep_spec import load_sweep_spec
