@@ -1,6 +1,6 @@
-"""Simulation results: the logged time series, saved to and loaded from HDF5 files that
-standard tools open (h5py, h5netcdf / xarray, HDFView, ``h5dump``), or the compact NPZ files of
-format 2 that earlier runs wrote.
+"""Simulation results: the logged time series, saved to and loaded from the compact NPZ files
+the studies write, Zarr files that zarr and xarray open as labelled arrays (as compact, within
+1.3-1.6x), or HDF5 files that any HDF5 library opens (h5py, HDFView, ``h5dump``; 5x larger).
 
 Arrays have one row per logged time t_k (k = 0..N): ``t`` (N+1,) [s], ``q`` (N+1, nq),
 ``v`` (N+1, nv), ``tau_cmd`` / ``tau_applied`` (N+1, nv) [N, N m], ``u_cmd`` (N+1, n_u) the
@@ -36,14 +36,42 @@ float32 array holds ``x.astype(np.float32)``: round to nearest, a magnitude beyo
 becomes +-inf. Computed from a reloaded 60 s study, every metric of ``metrics.json`` stays
 within 1e-7 relative of the one computed from the float64 arrays (counts identical).
 
+Zarr (format ``eelume-result/4``, suffix ``.zarr.zip``, :data:`ZARR_SUFFIX`; what ``eelume
+convert RESULT.npz`` writes by default, ``save("x.zarr.zip")`` directly; module
+:mod:`eelume.sim._zarr`): one ZIP, its members stored, holding a Zarr v3 group with one array
+per array under its name (``diag`` and ``interval`` groups as in HDF5 below), at the stored
+precision above, one column per chunk of up to ``_zarr.CHUNK_ROWS`` rows, every number coded by
+pcodec (``numcodecs.pcodec``: order-preserving integer keys of the floats, consecutive
+differences of an order it picks per page, entropy coding; lossless, the page size chosen per
+array), booleans by zstd. Each array carries ``units``, ``long_name``, ``logged_dtype`` (as in
+HDF5), ``columns`` (the actuator names, for ``u``, ``u_cmd``, ``saturated``) and the
+dimension names ``t``, ``NAME_column`` (``NAME_axisK`` beyond), so xarray takes ``t`` as the
+coordinate of every array; the root's attributes hold ``format``, ``title`` and ``metadata``
+(JSON text). Reading needs zarr >= 3.1.3 and pcodec (the ``zarr`` extra), nothing of this
+package::
+
+    import zarr
+    from zarr.storage import ZipStore
+    root = zarr.open_group(ZipStore("impedance.zarr.zip", mode="r"), mode="r")
+    t, q = root["t"][:], root["q"][:]        # float64, as simulated
+    import xarray as xr
+    ds = xr.open_zarr(ZipStore("impedance.zarr.zip", mode="r"))
+
+The default study's files (``benchmarks/result_sizes.py --formats-of RUN``, docs/result-files.md)
+are 6.1, 6.3 and 27.7 MB for impedance, sliding and sliding mode (continuous time 6.0, 6.2,
+11.0 MB): 1.28-1.56x the NPZ (63.4 MB for the whole study against 44.8 MB), which also predicts
+a column from an earlier array (``u`` from ``u_cmd``, ``diag/tau`` from ``tau_cmd``) and at lag 2
+(the sliding-mode law's period-2 chattering).
+
 HDF5 (format ``eelume-result/3``, suffix ``.h5``; ``eelume convert RESULT.npz OUT.h5`` writes it
 from a study's result, ``save("x.h5")`` directly): one dataset per array under its name (``t``,
 ``q``, ..., ``diag/NAME`` and
 ``interval/KEY`` in groups ``diag`` and ``interval``), at the stored precision above (t, q, v
 float64, exact), compressed with HDF5's built-in shuffle (the byte-plane transform) and gzip
 filters in chunks of one column and up to :data:`CHUNK_ROWS` rows, so any HDF5 library reads it;
-each dataset carries ``units`` and ``long_name`` attributes (:data:`DESCRIPTIONS`) and, when it
-is stored at a narrower dtype than logged, ``logged_dtype``; ``t`` is an HDF5 dimension scale
+each dataset carries ``units`` and ``long_name`` attributes (:data:`DESCRIPTIONS`), when it
+is stored at a narrower dtype than logged ``logged_dtype``, and the actuator names as
+``columns`` (as in Zarr); ``t`` is an HDF5 dimension scale
 attached to the first axis of every array; the file's attributes hold ``format`` and the
 ``metadata`` (JSON text). Reading a dataset needs nothing of this package::
 
@@ -56,8 +84,8 @@ Compactness: shuffle + gzip cannot predict a signal from its past samples, which
 coding below does; the default study's 60 s at 1 ms is 33.1, 33.2 and 34.2 MB for impedance,
 sliding and sliding mode as HDF5 (its continuous-time runs 33.1, 33.2 and 48.7 MB), against
 4.7, 4.9 and 17.8 MB (4.6, 4.8, 8.0 MB) as format-2 NPZ (the same arrays, bit for bit). So the
-studies write the compact NPZ (:data:`RESULT_SUFFIX`) and HDF5 is the conversion at the edge,
-for the tools of the ecosystem (h5py, xarray, HDFView, MATLAB).
+studies write the compact NPZ (:data:`RESULT_SUFFIX`); Zarr (as compact) and HDF5 (for tools
+that read only HDF5: HDFView, MATLAB) are the conversions at the edge.
 
 NPZ encoding (format ``eelume-result/2``): a ZIP of ``.npy`` members, deflate-compressed as
 :func:`numpy.savez_compressed` writes them (at zlib level :data:`DEFLATE_LEVEL`), one member per
@@ -77,9 +105,9 @@ chosen at save time (the smallest estimated code length) and recorded in the met
 
 Writing is atomic: the file is written under a temporary name in the target directory and
 renamed, so a half-written file never exists under the final name. :meth:`SimulationResult.load`
-reads every format (it tells HDF5 from NPZ by the file's first bytes): HDF5 of format 3, NPZ of
-format 2 and of ``eelume-result/1`` (uncompressed or compressed float64 arrays, the earliest
-writer).
+reads every format (it tells them by the file's bytes: the HDF5 signature, a ZIP with a root
+``zarr.json``, else an NPZ): Zarr of format 4, HDF5 of format 3, NPZ of format 2 and of
+``eelume-result/1`` (uncompressed or compressed float64 arrays, the earliest writer).
 """
 
 from __future__ import annotations
@@ -414,7 +442,10 @@ class SimulationResult:
 
         The format follows the suffix:
 
-        * ``.h5`` / ``.hdf5`` (what ``eelume convert`` writes): HDF5, one
+        * ``.zarr.zip`` (what ``eelume convert`` writes by default): Zarr, one labelled,
+          pcodec-coded array per array (module doc, "Zarr"); ``encoding`` "pcodec" (default)
+          or "plain" (uncompressed);
+        * ``.h5`` / ``.hdf5`` (``eelume convert R OUT.h5``): HDF5, one
           labelled dataset per array (module doc, "HDF5"); ``encoding`` "shuffle-gzip"
           (default) or "plain" (uncompressed);
         * ``.npz`` (:data:`RESULT_SUFFIX`, what the studies write): the NPZ of format
@@ -666,7 +697,8 @@ def _decode_members(path: Path, data: dict[str, np.ndarray], storage: Any) -> di
 
 # ----------------------------------------------------------------------------- HDF5
 #: The suffix of the result files the studies write (the compact NPZ of format
-#: ``eelume-result/2``; ``eelume convert`` makes the HDF5 of format ``eelume-result/3``).
+#: ``eelume-result/2``; ``eelume convert`` makes the Zarr of format ``eelume-result/4`` or the
+#: HDF5 of format ``eelume-result/3``).
 RESULT_SUFFIX = ".npz"
 #: The suffix of the Zarr result file (format ``eelume-result/4``, module doc "Zarr").
 ZARR_SUFFIX = _zarr.SUFFIX
