@@ -259,3 +259,34 @@ def test_the_page_size_follows_the_signal() -> None:
     noisy = ((np.arange(n) // 4096) % 2 == 1)[:, None] * rng.normal(size=(n, 3))
     assert _page_rows(steady + noisy) == PAGE_ROWS[0]
     assert _page_rows(steady[:100]) == PAGE_ROWS[-1]  # too short to choose
+
+
+@pytest.mark.slow
+def test_a_study_result_converted_opens_with_zarr_alone(tmp_path, monkeypatch) -> None:
+    """What a user does with a study's output: ``eelume paper`` (short) writes ``impedance.npz``,
+    ``eelume convert`` makes ``impedance.zarr.zip``; zarr alone gives t, q, v bit for bit as the
+    package loads them, units and a description for every array the controller logged, the
+    actuator names on u, and xarray the labelled Dataset."""
+    xr = pytest.importorskip("xarray")
+    from eelume.cli import main
+
+    out = tmp_path / "paper"
+    args = ["paper", "--duration", "0.05", "--processes", "1", "--laws", "impedance"]
+    assert main([*args, "--sampled-only", "--out", str(out)]) == 0
+    study = SimulationResult.load(out / "impedance.npz")
+    monkeypatch.chdir(tmp_path)
+    assert main(["convert", str(out / "impedance.npz")]) == 0
+    path = tmp_path / "impedance.zarr.zip"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        root = open_plain(path)
+        for name in ("t", "q", "v"):
+            assert root[name].dtype == np.float64
+            assert np.array_equal(bits(root[name][...]), bits(getattr(study, name))), name
+        names = [n for n, a in root.members(max_depth=None) if isinstance(a, zarr.Array)]
+        assert set(names) == set(study.arrays()) and len(study.diagnostics) > 10
+        for name in names:
+            assert root[name].attrs["units"] and root[name].attrs["long_name"], name
+        assert root["u"].attrs["columns"] == study.metadata["actuator_names"]
+        ds = xr.open_zarr(ZipStore(path, mode="r"))
+        assert ds["u"].dims == ("t", "u_column") and ds["u"].attrs["units"] == "N | N m"
