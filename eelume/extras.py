@@ -6,7 +6,9 @@
   Parquet result files (``pyarrow``): ``eelume sweep``, :mod:`eelume.study.sweep`;
 * ``viz``: the meshcat viewer, replays and offline HTML pages (``meshcat``, with ``pyzmq`` and
   ``u-msgpack-python``) and notebook display (``IPython``): ``eelume replay``,
-  ``eelume paper --meshcat``, :mod:`eelume.viz.viewer`.
+  ``eelume paper --meshcat``, :mod:`eelume.viz.viewer`;
+* ``zarr``: result files as Zarr (``.zarr.zip``: ``zarr`` with ``numcodecs``' ``pcodec``
+  codec): ``eelume convert``'s default, ``SimulationResult.save("x.zarr.zip")`` and ``load``.
 
 Every place that imports one of these modules calls :func:`require_extra` first, so a missing
 module is reported as a :class:`~eelume.errors.MissingExtraError` that says which extra to
@@ -26,6 +28,7 @@ __all__ = ["EXTRAS", "require_extra"]
 EXTRAS: dict[str, tuple[str, ...]] = {
     "sweep": ("dask", "distributed", "pyarrow"),
     "viz": ("meshcat", "zmq", "umsgpack", "IPython"),
+    "zarr": ("zarr", "numcodecs", "pcodec"),
 }
 
 
@@ -33,7 +36,7 @@ def require_extra(extra: str, needed_for: str, modules: Sequence[str] | None = N
     """Import the modules of an extra, or raise one error that names the extra to install.
 
     Args:
-        extra: A key of :data:`EXTRAS` (``"sweep"``, ``"viz"``).
+        extra: A key of :data:`EXTRAS` (``"sweep"``, ``"viz"``, ``"zarr"``).
         needed_for: What needs them, for the message (``"eelume sweep"``).
         modules: The modules to check (each one of the extra's); all of the extra's if None.
 

@@ -56,6 +56,10 @@ MODULE_TO_DISTRIBUTIONS: dict[str, tuple[str, ...]] = {
     "rich": ("rich",),
     "yaml": ("pyyaml",),
     "pandas": ("pandas",),
+    "zarr": ("zarr",),
+    "numcodecs": ("numcodecs",),
+    "pcodec": ("pcodec",),
+    "xarray": ("xarray",),
     # tests, benchmarks, notebooks
     "pytest": ("pytest",),
     "hypothesis": ("hypothesis",),
@@ -82,7 +86,7 @@ SEPARATE_ENVIRONMENT: dict[str, tuple[tuple[str, ...], str]] = {
 DESIGN_CARD = ("pin", "example-robot-data", "yourdfpy", "numpy", "casadi", "meshcat")
 
 # The extras that runtime code may import from (each import site checks it, eelume.extras).
-RUNTIME_EXTRAS = ("sweep", "viz")
+RUNTIME_EXTRAS = ("sweep", "viz", "zarr")
 
 
 def normalize(name: str) -> str:

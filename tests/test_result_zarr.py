@@ -290,3 +290,23 @@ def test_a_study_result_converted_opens_with_zarr_alone(tmp_path, monkeypatch) -
         assert root["u"].attrs["columns"] == study.metadata["actuator_names"]
         ds = xr.open_zarr(ZipStore(path, mode="r"))
         assert ds["u"].dims == ("t", "u_column") and ds["u"].attrs["units"] == "N | N m"
+
+
+def test_without_the_zarr_extra_saving_and_loading_name_it(tmp_path, monkeypatch) -> None:
+    """pcodec (or zarr) absent: a MissingExtraError names the extra; NPZ still works."""
+    import sys
+
+    from eelume.errors import MissingExtraError
+
+    result = made_up(n=50)
+    good = result.save(tmp_path / "good.zarr.zip")
+    with monkeypatch.context() as patch:
+        patch.setitem(sys.modules, "pcodec", None)
+        with pytest.raises(MissingExtraError, match=r"pip install 'eelume-tpic\[zarr\]'"):
+            result.save(tmp_path / "x.zarr.zip")
+        with pytest.raises(MissingExtraError, match="'pcodec'"):
+            SimulationResult.load(good)
+        assert not (tmp_path / "x.zarr.zip").exists()
+        assert_stored_exactly(
+            SimulationResult.load(result.save(tmp_path / "x.npz")), result, "compact"
+        )

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from eelume.errors import ParameterError, ResultFileError
+from eelume.errors import ResultFileError
+from eelume.extras import require_extra
 
 FORMAT = "eelume-result/4"
 SUFFIX = ".zarr.zip"
@@ -41,15 +42,10 @@ _PCODEC_DTYPES = frozenset("<f4 <f8 <i2 <i4 <i8 <u2 <u4 <u8".split())
 
 
 def _zarr() -> Any:
-    try:
-        import pcodec  # noqa: F401
-        import zarr
-        from zarr.codecs.numcodecs import PCodec  # noqa: F401  (needs pcodec too)
-    except ImportError as exc:
-        raise ParameterError(
-            f"Zarr result files ({SUFFIX}) need zarr >= 3.1.3 and pcodec: "
-            "pip install 'eelume-tpic[zarr]'"
-        ) from exc
+    """The zarr module, after the ``zarr`` extra's modules are checked (MissingExtraError)."""
+    require_extra("zarr", f"a Zarr result file ({SUFFIX})")
+    import zarr
+
     return zarr
 
 
