@@ -95,9 +95,13 @@ def test_zarr_alone_reads_labelled_arrays(tmp_path) -> None:
 
 def test_xarray_opens_the_file_as_labelled_datasets(tmp_path) -> None:
     """xarray: the root as a Dataset with ``t`` the coordinate, units in attrs; the groups
-    (diag, interval) as a DataTree."""
+    (diag, interval) as a DataTree, also when the controller's time stamps ``diag/t`` differ
+    from ``t`` by rounding (a decimated log's are sums of steps)."""
     xr = pytest.importorskip("xarray")
-    path = smooth(n=500).save(tmp_path / "run.zarr.zip")
+    result = smooth(n=500)
+    result.diagnostics["t"] = np.cumsum(np.full(500, 1e-3)) - 1e-3
+    assert not np.array_equal(result.diagnostics["t"], result.t)
+    path = result.save(tmp_path / "run.zarr.zip")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ds = xr.open_zarr(ZipStore(path, mode="r"))
@@ -106,6 +110,10 @@ def test_xarray_opens_the_file_as_labelled_datasets(tmp_path) -> None:
         assert np.array_equal(bits(ds["q"].values), bits(smooth(n=500).q))
         tree = xr.open_datatree(ZipStore(path, mode="r"), engine="zarr")
         assert tree["diag"]["x_tilde_1"].attrs["long_name"].startswith("task error")
+        assert tree["diag"]["x_tilde_1"].dims == ("t", "diag_x_tilde_1_column")
+        assert tree["diag"]["t"].dims == ("diag_t",)
+        assert np.array_equal(bits(tree["diag"]["t"].values), bits(result.diagnostics["t"]))
+        assert np.array_equal(bits(tree["t"].values), bits(result.t))
 
 
 def test_zarr_is_as_compact_as_the_predictive_npz(tmp_path) -> None:

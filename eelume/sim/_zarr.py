@@ -51,8 +51,13 @@ def _zarr() -> Any:
 
 def _dimensions(name: str, ndim: int) -> tuple[str, ...]:
     """``t`` for the first axis, ``NAME_column`` (``/`` as ``_``) for the second, ``NAME_axisK``
-    beyond: unique per array, so xarray never aligns the columns of two arrays."""
+    beyond: unique per array, so xarray never aligns the columns of two arrays. ``diag/t``, the
+    controller's own time stamps (equal to ``t`` to rounding: a decimated log sums its steps),
+    is on the axis ``diag_t``: named ``t`` it would be an index that xarray's DataTree
+    requires to equal the root's ``t`` exactly."""
     stem = name.replace("/", "_")
+    if name == "diag/t":
+        return ("diag_t",)
     if ndim == 1:
         return ("t",)
     if ndim == 2:

@@ -46,9 +46,10 @@ differences of an order it picks per page, entropy coding; lossless, the page si
 array), booleans by zstd. Each array carries ``units``, ``long_name``, ``logged_dtype`` (as in
 HDF5), ``columns`` (the actuator names, for ``u``, ``u_cmd``, ``saturated``) and the
 dimension names ``t``, ``NAME_column`` (``NAME_axisK`` beyond), so xarray takes ``t`` as the
-coordinate of every array; the root's attributes hold ``format``, ``title`` and ``metadata``
-(JSON text). Reading needs zarr >= 3.1.3 and pcodec (the ``zarr`` extra), nothing of this
-package::
+coordinate of every array (``diag/t``, equal to ``t`` to rounding, on its own axis ``diag_t``,
+so that xarray's DataTree opens the file); the root's attributes hold ``format``, ``title``
+and ``metadata`` (JSON text). Reading needs zarr >= 3.1.3 and pcodec (the ``zarr`` extra),
+nothing of this package::
 
     import zarr
     from zarr.storage import ZipStore
