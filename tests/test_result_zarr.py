@@ -49,6 +49,9 @@ def test_zarr_round_trip_is_exact_at_the_stored_precision(tmp_path, precision, e
     """Every array (float64/float32, bool, int, 3-D, empty, inf/NaN/-0.0/subnormals) loads
     back bit for bit at its stored dtype; metadata and the saturation count too."""
     result = made_up(seed=4)
+    # whole chunks equal to zarr's fill value 0.0 as numbers (-0.0) or not written (+0.0)
+    result.diagnostics["zeros"] = np.zeros((len(result), 2))
+    result.diagnostics["zeros"][:, 1] = -0.0
     path = result.save(tmp_path / "run.zarr.zip", precision=precision, encoding=encoding)
     assert zipfile.is_zipfile(path) and "zarr.json" in zipfile.ZipFile(path).namelist()
     back = SimulationResult.load(path)
