@@ -1,6 +1,6 @@
 """The compiled backend of :class:`eelume.sim.integrator.RKMK4`: a whole RKMK4 step as ONE call.
 
-:class:`CompiledStep` traces the scheme it is given -- the integrator's one
+:class:`CompiledPlantStep` traces the scheme it is given -- the integrator's one
 :func:`eelume.sim.integrator.rkmk4_step` (passed in, so that this module does not import the
 integrator that imports it) -- with CasADi MX: the stage configurations are
 :func:`symbolic_integrate` (q_k, theta), the tangent rates :func:`symbolic_tangent_rate`
@@ -32,7 +32,12 @@ from eelume.errors import ModelFileError
 from eelume.model.vehicle import VehicleModel
 from eelume.symbolic_linalg import exp6, quat_mul, quat_to_rotation, solve3
 
-__all__ = ["CompiledStep", "compiled_step", "symbolic_integrate", "symbolic_tangent_rate"]
+__all__ = [
+    "CompiledPlantStep",
+    "compiled_plant_step",
+    "symbolic_integrate",
+    "symbolic_tangent_rate",
+]
 
 Scheme = Callable[..., tuple[Any, Any]]
 """``scheme(integrate, tangent_rate, acceleration, q, v, dt) -> (q_next, v_next)``."""
@@ -106,13 +111,13 @@ def symbolic_tangent_rate(model: pin.Model, theta: ca.SX, v: ca.SX) -> ca.SX:
     return out
 
 
-class CompiledStep:
+class CompiledPlantStep:
     """The RKMK4 step of a compiled-backend ``plant`` as one compiled call (module doc).
 
     ``step(q, v, u, tau, dt) -> (q_next, v_next, B(q_next))`` with u (n_u,) and tau (nv,) held
     (None: zero); ``actuator_matrix(q)``. ``scheme``: the integrator's
     :func:`~eelume.sim.integrator.rkmk4_step`, traced once. Built with the plant's ``build``;
-    the build used is :attr:`build`. Obtain it with :func:`compiled_step` (one per plant
+    the build used is :attr:`build`. Obtain it with :func:`compiled_plant_step` (one per plant
     object). Not re-entrant.
     """
 
@@ -211,13 +216,13 @@ class CompiledStep:
         return f.res[0].reshape(self.nv, -1)[:, : self.n_u].copy()
 
 
-_STEPS: weakref.WeakKeyDictionary[VehicleModel, CompiledStep] = weakref.WeakKeyDictionary()
+_STEPS: weakref.WeakKeyDictionary[VehicleModel, CompiledPlantStep] = weakref.WeakKeyDictionary()
 
 
-def compiled_step(plant: VehicleModel, scheme: Scheme) -> CompiledStep:
-    """The :class:`CompiledStep` of ``plant`` and ``scheme``, built once per plant object (then
+def compiled_plant_step(plant: VehicleModel, scheme: Scheme) -> CompiledPlantStep:
+    """The :class:`CompiledPlantStep` of ``plant`` and ``scheme``, built once per plant object (then
     shared by every integrator and simulator of it)."""
     step = _STEPS.get(plant)
     if step is None:
-        step = _STEPS[plant] = CompiledStep(plant, scheme)
+        step = _STEPS[plant] = CompiledPlantStep(plant, scheme)
     return step

@@ -8,8 +8,9 @@ A control period of the zero-order-hold loop is, in the step-by-step loop of the
 
 with Python around each call. :class:`FusedLoop` writes exactly these three functions -- the SAME
 CasADi functions the controller, the allocator and the plant compile for themselves
-(``controller.fusion()``, ``Allocator.symbolic``, the plant's ``CompiledStep.symbolic["step"]``)
--- into one function of a control period, maps it over ``chunk`` periods with
+(``controller.fusion()``, ``Allocator.symbolic``, the plant's
+``CompiledPlantStep.symbolic["step"]``) -- into one function of a control period, maps it over
+``chunk`` periods with
 ``Function.mapaccum`` (the state and B(q) carried from period to period, the sample times an
 input) and builds both into ONE shared library (:func:`eelume.codegen.compile_functions`, the
 plant's ``build``). A call advances ``chunk`` periods and returns every logged quantity of every
@@ -172,14 +173,14 @@ class FusedLoop:
     ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int]]:
         """The traced and compiled loop of this structure: (the chunk and the one-period
         functions, the build used, (n_diag, n_piv, n_apiv, n_stages))."""
-        from eelume.sim._compiled import compiled_step
+        from eelume.sim._compiled import compiled_plant_step
         from eelume.sim.integrator import rkmk4_step
 
         plant = sim.plant
         step_fn: Any = spec.function  # not None: checked by the caller
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
-        plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
+        plant_step = compiled_plant_step(plant, rkmk4_step).symbolic["step"]
         p_ctl = ca.MX.sym("p_controller", self.parameters[0].size)
         p_plant = ca.MX.sym("p_plant", self.parameters[1].size)
         p_alloc = ca.MX.sym("p_allocation", self.parameters[2].size)
@@ -222,7 +223,7 @@ class FusedLoop:
         if sim.continuous:  # the controller at every stage of the one scheme (n_hold = 1)
             sd = plant.symbolic()
             B_fun = sd.functions()["actuator_matrix"]
-            step_fns = compiled_step(plant, rkmk4_step).symbolic
+            step_fns = compiled_plant_step(plant, rkmk4_step).symbolic
             stages: list[dict[str, Any]] = []
 
             def acceleration(s_: Any, qs: Any, vs: Any) -> Any:

@@ -21,7 +21,7 @@ arrays and CasADi matrices share. It is evaluated
 * with numbers: :class:`PinocchioLieGroup` (``pin.integrate`` and a solve of ``pin.dIntegrate``
   ARG1) and the model's ``zeta_dot`` / ``forward_dynamics`` (or the simulator's stage callback,
   which may evaluate the controller), and
-* traced with CasADi MX (:class:`eelume.sim._compiled.CompiledStep`: the symbolic integrate,
+* traced with CasADi MX (:class:`eelume.sim._compiled.CompiledPlantStep`: the symbolic integrate,
   tangent rate and zeta_dot) into ONE compiled function per plant.
 
 :class:`RKMK4` is the integrator of one plant with its inputs held over the step, by the plant's
@@ -41,7 +41,9 @@ from eelume.errors import StateError
 from eelume.model.vehicle import DynamicsTerms, VehicleModel
 
 if TYPE_CHECKING:
-    from eelume.sim._compiled import CompiledStep  # the compiled backend (it imports nothing here)
+    from eelume.sim._compiled import (
+        CompiledPlantStep,
+    )  # the compiled backend (it imports nothing here)
 
 __all__ = ["RKMK4", "PinocchioLieGroup", "rkmk4_step"]
 
@@ -138,16 +140,16 @@ class RKMK4:
     def __init__(self, plant: VehicleModel) -> None:
         self.plant = plant
         self.lie_group = PinocchioLieGroup(plant.model)
-        self._compiled_step: CompiledStep | None = None
+        self._compiled_step: CompiledPlantStep | None = None
         # NumPy backend: the terms at the state the last step returned, so that the next step
         # from that state starts without recomputing them (its a_1 and B come from them)
         self._last: tuple[np.ndarray, np.ndarray, DynamicsTerms] | None = None
 
-    def _compiled(self) -> CompiledStep:
+    def _compiled(self) -> CompiledPlantStep:
         if self._compiled_step is None:
-            from eelume.sim._compiled import compiled_step
+            from eelume.sim._compiled import compiled_plant_step
 
-            self._compiled_step = compiled_step(self.plant, rkmk4_step)
+            self._compiled_step = compiled_plant_step(self.plant, rkmk4_step)
         return self._compiled_step
 
     def stages(
