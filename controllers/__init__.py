@@ -8,8 +8,9 @@ One :class:`TaskPriorityController` computes the control law with ``backend="com
 - :mod:`controllers.gains` -- per-level gains K_i, D_i, Lambda_i, K_S,i and their validation.
 - :mod:`controllers.laws` -- the task forces F_i: impedance (26), sliding (28), sliding mode (33).
 - :mod:`controllers.controller` -- :class:`TaskPriorityController`, the control law (19)-(20).
-- :mod:`controllers.actuation` -- :class:`~controllers.actuation.Actuation`, the controller step
-  with the allocation and saturation of its tau (one compiled call where it can be fused).
+- :mod:`controllers.actuation` -- :class:`~controllers.actuation.Actuation`, the control sample:
+  the controller step with the allocation and saturation of its tau (one compiled call where it
+  can be fused), used by every loop of the simulator and by the benchmarks.
 
 Equation index (paper numbering; docs/control.md restates each one):
 
@@ -32,6 +33,7 @@ Ass. 4     ``projectors.SingularityPolicy``       sigma_min(Jbar_i), cond(Jbar)
 =========  ==========================================================================
 """
 
+from controllers.actuation import Actuation
 from controllers.controller import TaskPriorityController
 from controllers.force_feedback import ExternalForceFeedback
 from controllers.gains import LevelGains
@@ -50,6 +52,7 @@ from controllers.references import (
 
 __all__ = [
     "LAWS",
+    "Actuation",
     "CallableReference",
     "ConstantReference",
     "ExternalForceFeedback",

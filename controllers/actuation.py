@@ -1,28 +1,38 @@
-"""The controller step WITH allocation and saturation: tau of (19)-(20), u = B^+ tau, u_sat.
+"""The control sample: the controller step WITH allocation and saturation, tau of (19)-(20),
+u = B^+ tau, u_sat.
 
 One control sample of a vehicle with actuators is
 
     tau = controller.command(t, q, v)                      (19)-(20)
     a = allocator.allocate(B, tau[, levels])               u = B^+ tau, saturation at the limits
 
-and :class:`Actuation` is that composition, with two ways to compute it (``fused``):
+and :class:`Actuation` is that composition, the one the simulator's loops (step by step and
+fused, :mod:`eelume.sim.simulator`) and the benchmarks use. A controller is anything with
+``command(t, q, v) -> tau`` (:class:`Controller`; ``diagnostics()`` optional); without a
+controller tau = 0; without an allocator (``None``: direct actuation, ideal actuators) tau is
+applied as it is. Three ways to compute it:
 
-* the readable one: exactly the two calls above (``levels`` = the controller's diagnostics
-  ``tau_g``, ``tau_level_1..r`` for ``saturation="priority"``), whatever the backends;
+* the readable one (:meth:`Actuation.command` with ``fused=False``, and every step the fused
+  call does not accept): exactly the two calls above (``levels`` = the controller's diagnostics
+  ``tau_g``, ``tau_level_1..r`` for ``saturation="priority"``), whatever the backends; tau is
+  checked for its shape (nv,) and finiteness (ShapeError / StateError naming the time);
+* the traced one (:meth:`Actuation.trace`): the same two steps as CasADi expressions, the SAME
+  two functions the controller and the allocator compile for themselves (``fusion().function``
+  and ``Allocator.symbolic(nv)``), for a graph that holds more than one sample (the fused
+  closed loop of :mod:`eelume.sim._fused` composes it with the plant's step);
 * the fused one, where the controller runs on the compiled backend with a fusable step
   (:meth:`~controllers.controller.TaskPriorityController.fusion`) and the allocator on the
-  compiled backend: ONE compiled call of the SAME two CasADi functions the controller and the
-  allocator compile for themselves (``fusion().function`` and ``Allocator.symbolic(nv)``, as the
-  fused closed loop of :mod:`eelume.sim._fused` composes them), whose checks are folded into one
+  compiled backend: ONE compiled call of :meth:`Actuation.trace`, whose checks are folded into one
   flag computed inside the call: q, v, t and every output finite; the unit norms of q's
   quaternions (conservatively: |norm - 1| <= tol (1 - 1e-9)); the Assumption-4 pivots all > 0
-  (``checks="fast"``); the allocator's Cholesky pivot ratio above ``MIN_PIVOT_RATIO``; for
+  (``checks="fast"``); the allocator's Cholesky pivot ratio above
+  :attr:`~eelume.model.actuators.Allocator.min_pivot_ratio`; for
   ``"priority"`` the levels summing to tau (conservatively: within half the allocator's bound).
   A step the flag does not accept, or an argument of another type or shape, is computed by the
   readable composition, which decides and raises / warns / falls back exactly as without the
   fused call; so the two never differ by more than rounding (tests/test_actuation.py: 1e-12).
   With ``saturation="priority"`` an infeasible command adds the allocator's compiled priority
-  step (:class:`eelume.model._compiled_priority.CompiledPriorityAllocation`, ``factored``) from
+  step (:meth:`~eelume.model.actuators.Allocator.symbolic_priority`, ``factored``) from
   the same library, which reads the step's own buffers in place: B_T, the levels of the output
   block, the Cholesky factor of Bw Bw^T, an output of the step computed by the base
   allocation's own operations on the same symbols (so CSE computes it once), and the
@@ -50,21 +60,16 @@ asked for.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, default_flags
-from eelume.errors import ParameterError
-from eelume.model._compiled import MIN_PIVOT_RATIO
-from eelume.model._compiled_priority import unpack
+from eelume.errors import ParameterError, ShapeError, StateError
 from eelume.model.actuators import Allocation, Allocator
 
-if TYPE_CHECKING:
-    from controllers.controller import TaskPriorityController
-
-__all__ = ["FAST_FLAGS", "Actuation"]
+__all__ = ["FAST_FLAGS", "Actuation", "Controller"]
 
 INF = float("inf")
 
@@ -73,18 +78,37 @@ INF = float("inf")
 FAST_FLAGS: tuple[str, ...] = ("-O2", "-march=native")
 
 
+@runtime_checkable
+class Controller(Protocol):
+    """What a control sample needs of a controller: tau (nv,) [N, N m] at (t [s], q, v).
+
+    A controller may also offer ``diagnostics() -> dict[str, np.ndarray]`` describing its
+    last ``command`` (the simulator logs it at every sample; ``saturation="priority"`` reads the
+    levels ``tau_g``, ``tau_level_i`` there) and ``fusion()`` (a
+    :class:`~controllers._compiled.StepFusion`: its step as a CasADi function, for
+    :meth:`Actuation.trace`), as :class:`~controllers.controller.TaskPriorityController` does.
+    """
+
+    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Tau (nv,) at time t [s] and state (q, v = zeta)."""
+        ...
+
+
 def _sum_abs(x: ca.SX) -> ca.SX:
     """sum |x_i| (inf or NaN if any entry is not finite)."""
     return ca.sum1(ca.fabs(ca.vec(x)))
 
 
 class Actuation:
-    """Controller step + allocation + saturation at one sample (module doc).
+    """The control sample: controller step + allocation + saturation (module doc).
 
     Args:
-        controller: a :class:`~controllers.controller.TaskPriorityController` (its own model
-            gives tau; ``B`` is the plant's, passed at every call).
-        allocator: an :class:`~eelume.model.actuators.Allocator`.
+        controller: a :class:`Controller`, e.g. a
+            :class:`~controllers.controller.TaskPriorityController` (its own model gives tau;
+            ``B`` is the plant's, passed at every call), or None: tau = 0.
+        allocator: an :class:`~eelume.model.actuators.Allocator`, or None: tau applied
+            directly (ideal actuators, no limits).
+        nv: the DoF of tau; default the controller's ``nv`` (needed without a controller).
         fused: ``None`` (default): the fused compiled call where possible, else the readable
             composition (:attr:`reason` says why); ``True``: ParameterError with the reason if it
             cannot be fused; ``False``: the readable composition.
@@ -101,19 +125,24 @@ class Actuation:
 
     def __init__(
         self,
-        controller: TaskPriorityController,
-        allocator: Allocator,
+        controller: Controller | None,
+        allocator: Allocator | None,
         *,
+        nv: int | None = None,
         fused: bool | None = None,
         build: str | None = None,
         optimisation: tuple[str, ...] | None = None,
     ) -> None:
-        if not isinstance(allocator, Allocator):
+        if allocator is not None and not isinstance(allocator, Allocator):
             raise ParameterError(f"allocator must be an eelume.model.Allocator, got {allocator!r}")
+        if nv is None and controller is None:
+            raise ParameterError("Actuation without a controller needs nv (the DoF of tau)")
         self.controller, self.allocator = controller, allocator
-        self.nq, self.nv, self.n_u = controller.nq, controller.nv, allocator.n_u
-        self.priority = allocator.saturation == "priority"
-        self.n_levels = controller.r + 1  # [tau_g, tau_1, .., tau_r]
+        self.nv = int(nv if nv is not None else controller.nv)  # type: ignore[union-attr]
+        self.n_u = self.nv if allocator is None else allocator.n_u
+        self.priority = allocator is not None and allocator.saturation == "priority"
+        #: why :meth:`trace` cannot compose this controller and allocator ("" if it can)
+        self.trace_reason = "; ".join(self._untraceable())
         #: why the readable composition runs ("" when fused)
         self.reason = "fused=False" if fused is False else self._unfusable()
         if fused is True and self.reason:
@@ -122,42 +151,96 @@ class Actuation:
         self.fallbacks = 0  # fused steps the flag handed to the readable composition
         self._allocation: Allocation | None = None
         self._last: tuple[Any, ...] | None = None
+        self._tau = np.zeros(self.nv)  # the readable composition's last tau
         if self.fused:
-            self._build(build or controller.build_option, optimisation)
+            ctl: Any = controller
+            self._build(build or ctl.build_option, optimisation)
 
     # ------------------------------------------------------------------ construction
-    def _unfusable(self) -> str:
+    def _untraceable(self) -> list[str]:
+        """Why the controller and the allocator have no CasADi form (module doc)."""
         reasons = []
-        spec = self.controller.fusion()
-        if spec.function is None:
-            reasons.append(f"the controller: {spec.reason}")
-        alloc = self.allocator
-        if alloc.backend != "compiled":
+        ctl, alloc = self.controller, self.allocator
+        if ctl is None:
+            reasons.append("no controller")
+        elif not callable(getattr(ctl, "fusion", None)):
+            reasons.append(f"the controller ({type(ctl).__name__}) offers no fusion()")
+        else:
+            spec = ctl.fusion()  # type: ignore[attr-defined]
+            if spec.function is None:
+                reasons.append(f"the controller: {spec.reason}")
+        if alloc is not None and alloc.backend != "compiled":
             reasons.append(f"the allocator's backend is {alloc.backend!r}")
-        if self.n_u < self.nv:
+        return reasons
+
+    def _unfusable(self) -> str:
+        reasons = [self.trace_reason] if self.trace_reason else []
+        if self.allocator is None:
+            reasons.append("direct actuation (no allocator)")
+        elif self.n_u < self.nv:
             reasons.append(f"{self.n_u} actuators for {self.nv} DoF (the allocator uses lstsq)")
         return "; ".join(reasons)
 
+    def trace(self, q: Any, v: Any, t: Any, B_T: Any, p: Any, p_alloc: Any) -> dict[str, Any]:
+        """The sample as CasADi expressions of the symbols (SX or MX) q (nq), v (nv), t,
+        B_T (n_u x nv: B transposed), the controller's numbers p
+        (:attr:`StepFusion.parameters`) and the allocator's ``p_alloc``
+        (:meth:`~eelume.model.actuators.Allocator.parameter_vector`; unused without an
+        allocator): ``tau``, ``diag`` (the controller's diagnostics block), ``piv`` (its
+        Assumption-4 pivots), ``u``, ``u_sat``, ``applied`` (B u_sat), ``sat`` (1.0 where
+        saturated), ``residual`` and ``a_piv`` (the allocator's Cholesky pivots); without an
+        allocator u = u_sat = applied = tau, sat = 0, residual = 0, a_piv = 1. For
+        ``"priority"`` the ``"scale"`` allocation its priority step starts from.
+        ParameterError where :attr:`trace_reason` says it cannot."""
+        if self.trace_reason:
+            raise ParameterError(f"Actuation.trace: {self.trace_reason}")
+        sym = ca.MX if isinstance(q, ca.MX) else ca.SX
+        zero = sym.zeros(self.nv)
+        step_fn = self.controller.fusion().function  # type: ignore[union-attr]
+        tau, diag, _, piv = step_fn(q, v, t, zero, zero, zero, p)
+        out = {"tau": tau, "diag": diag, "piv": piv}
+        if self.allocator is None:
+            return {**out, "u": tau, "u_sat": tau, "applied": tau, "sat": sym.zeros(self.nv)}
+        f_alloc = self.allocator.symbolic(self.nv, base=self.priority)
+        u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
+        return {
+            **out,
+            "u": u,
+            "u_sat": u_sat,
+            "applied": applied,
+            "sat": sat,
+            "residual": residual,
+            "a_piv": a_piv,
+        }
+
     def _build(self, build: str, optimisation: tuple[str, ...] | None) -> None:
-        ctl, alloc = self.controller, self.allocator
+        """The fused call: :meth:`trace` on SX symbols, its flag, and for "priority" the
+        allocator's priority step, in one library (module doc).
+
+        Over 80 lines: one graph, its checks and the layout of its outputs, which only make
+        sense together.
+        """
+        ctl: Any = self.controller
+        alloc = self.allocator
+        assert alloc is not None  # checked by _unfusable
         spec = ctl.fusion()
-        assert spec.function is not None  # checked by _unfusable
-        nq, nv, n_u, r = self.nq, self.nv, self.n_u, ctl.r
+        self.n_levels = ctl.r + 1  # [tau_g, tau_1, .., tau_r]
+        nq, nv, n_u, r = ctl.nq, self.nv, self.n_u, ctl.r
         q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
-        zero = ca.SX.zeros(nv)
         p = ca.SX.sym("p", spec.function.size1_in(6))  # the controller's numbers
         # the allocator's numbers (W^-1/2, the finite limits): an input of their own, as they
         # have their own owner (Allocator.parameter_vector) and the priority step reads the
         # same buffer in place
         p_alloc = ca.SX.sym("p_alloc", alloc.parameter_vector().size)
-        tau, diag, _, piv = spec.function(q, v, t, zero, zero, zero, p)
-        f_alloc = alloc.symbolic(nv, base=True)  # "priority": the "scale" base it replaces
-        u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
+        c = self.trace(q, v, t, B_T, p, p_alloc)
+        tau, diag, piv, u, u_sat = c["tau"], c["diag"], c["piv"], c["u"], c["u_sat"]
+        applied, sat, residual, a_piv = c["applied"], c["sat"], c["residual"], c["a_piv"]
         # the flag: every check of the readable composition, conservatively (module doc)
         finite = _sum_abs(q) + _sum_abs(v) + ca.fabs(t) + _sum_abs(diag) + _sum_abs(u)
         finite = finite + _sum_abs(u_sat) + _sum_abs(applied) + _sum_abs(piv) + _sum_abs(a_piv)
-        conditions = [finite < INF, ca.mmin(a_piv) > MIN_PIVOT_RATIO * ca.mmax(a_piv)]
+        pivot_ratio = ca.mmin(a_piv) > alloc.min_pivot_ratio * ca.mmax(a_piv)
+        conditions = [finite < INF, pivot_ratio]
         checks = {"finite": conditions[0], "allocation": conditions[1]}
         checks["assumption4"] = ca.mmin(piv) > 0.0 if spec.check_pivots else ca.SX(1.0)
         if spec.check_pivots:
@@ -189,14 +272,15 @@ class Actuation:
         else:
             extra, extra_names, prio_step = [], [], None
         ok = conditions[0]
-        for c in conditions[1:]:
-            ok = ca.logic_and(ok, c)
+        for cond in conditions[1:]:
+            ok = ca.logic_and(ok, cond)
         flags = ca.vertcat(ok, ca.mmax(sat))
+        names = ["q", "v", "t", "B_T", "p", "p_alloc"]
         f = ca.Function(
             f"actuation_{ctl.law_name}",
             [q, v, t, B_T, p, p_alloc],
             ca.cse([ca.densify(flags), ca.densify(block), *extra]),
-            ["q", "v", "t", "B_T", "p", "p_alloc"],
+            names,
             ["flags", "block", *extra_names],
         )
         self.symbolic = f
@@ -209,13 +293,29 @@ class Actuation:
             f"actuation_checks_{ctl.law_name}",
             [q, v, t, B_T, p, p_alloc],
             [ca.densify(ca.vertcat(*checks.values()))],
-            ["q", "v", "t", "B_T", "p", "p_alloc"],
+            names,
             ["checks"],
         )
         self.check_names: tuple[str, ...] = tuple(checks)
         #: the allocator's priority step (B_T, levels, factor, p_alloc) -> packed for
         #: "priority", else None (module doc)
         self.priority_step = prio_step
+        self._load(f, prio_step, build, optimisation, spec.parameters, lev)
+
+    def _load(
+        self,
+        f: ca.Function,
+        prio_step: ca.Function | None,
+        build: str,
+        optimisation: tuple[str, ...] | None,
+        parameters: np.ndarray,
+        lev: slice,
+    ) -> None:
+        """Compile the fused call (and the priority step) into one library and lay out its
+        buffers."""
+        alloc: Any = self.allocator
+        ctl: Any = self.controller
+        nq, nv, n_u = ctl.nq, self.nv, self.n_u
         functions = [f]
         if prio_step is not None:  # the allocator's own priority step, in the same library
             functions.append(prio_step)
@@ -223,7 +323,7 @@ class Actuation:
         built = compile_functions(functions, build, cflags, what="Actuation")
         self.build = built.build
         self._fn = BufferedFunction(built.functions[0])
-        self._fn.args[4][:] = spec.parameters  # written once
+        self._fn.args[4][:] = parameters  # written once
         self._fn.args[5][:] = alloc.parameter_vector()  # written once
         self._flags, self._block = self._fn.res[:2]
         self._prio = None
@@ -249,9 +349,10 @@ class Actuation:
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """The saturated actuator commands u_sat (n_u,) [N | N m] for the state (q, v = zeta) at
-        time t [s] with the plant's actuator matrix B (nv, n_u); afterwards
-        ``controller.diagnostics()`` and :meth:`allocation` describe this step."""
+        """The saturated actuator commands u_sat (n_u,) [N | N m] (without an allocator: tau
+        (nv,) [N, N m], applied as it is) for the state (q, v = zeta) at time t [s] with the
+        plant's actuator matrix B (nv, n_u); afterwards :meth:`allocation`, :attr:`tau` and
+        :meth:`diagnostics` describe this step."""
         if not self.fused:
             return self._readable(t, q, v, B)
         if (
@@ -270,7 +371,7 @@ class Actuation:
         a_v[:] = v
         self._B_in[:] = B
         if self._python_norms:
-            self.controller.stack.check_unit_norms(q)
+            self.controller.stack.check_unit_norms(q)  # type: ignore[union-attr]
         self._call()
         flags = self._flags
         if flags[0] != 1.0:
@@ -296,30 +397,80 @@ class Actuation:
         packed = f.res[0]
         if packed[-1] != 1.0:  # u_sat not finite: the allocator's own path (NumPy) decides
             tau = block[self._slices[0]]
-            self._allocation = self.allocator.allocate(B, tau, levels=self._level_list(block))
+            levels = list(block[self._levels].reshape(self.n_levels, self.nv))
+            alloc: Any = self.allocator
+            self._allocation = alloc.allocate(B, tau, levels=levels)
             self._last = None
+            self._tau = tau
             return self._allocation.u_sat
         packed = packed.copy()
         self._last = (block, packed)
         self._allocation = None
         return packed[: self.n_u]
 
-    def _level_list(self, block: np.ndarray) -> list[np.ndarray]:
-        return list(block[self._levels].reshape(self.n_levels, self.nv))
-
     def _readable(self, t: float, q: Any, v: Any, B: Any) -> np.ndarray:
         """The readable composition: controller.command, then allocator.allocate."""
         ctl = self.controller
-        tau = ctl.command(t, q, v)
+        if ctl is None:
+            tau = np.zeros(self.nv)
+        else:
+            tau = np.asarray(ctl.command(t, q, v), dtype=float)
+            if tau.shape != (self.nv,):
+                raise ShapeError(
+                    f"controller returned tau of shape {tau.shape}, expected ({self.nv},)"
+                )
+            if not np.isfinite(tau).all():
+                raise StateError(f"controller returned non-finite tau at t = {t:.6f} s: {tau}")
         B = np.asarray(B, dtype=float)
+        if self.allocator is None:  # direct: tau applied as it is
+            n_u = B.shape[1]
+            a = Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)
+            self._allocation, self._last, self._tau = a, None, tau
+            return tau
         if self.priority:
-            d = ctl.diagnostics()
-            levels = [d["tau_g"]] + [d[f"tau_level_{i + 1}"] for i in range(ctl.r)]
-            a = self.allocator.allocate(B, tau, levels=levels)
+            a = self.allocator.allocate(B, tau, levels=self._level_list(tau))
         else:
             a = self.allocator.allocate(B, tau)
-        self._allocation, self._last = a, None
+        self._allocation, self._last, self._tau = a, None, tau
         return a.u_sat
+
+    def _level_list(self, tau: np.ndarray) -> list[np.ndarray]:
+        """[tau_g, tau_level_1, ..., tau_level_r] of the controller's last command (its
+        diagnostics), for ``Allocator(saturation="priority")``; [tau] without a controller."""
+        if self.controller is None:
+            return [tau]
+        diag = self._controller_diagnostics()
+        r = 0
+        while f"tau_level_{r + 1}" in diag:
+            r += 1
+        lacking = [key for key in ("tau_g", "tau_level_1") if key not in diag]
+        if lacking:
+            raise ParameterError(
+                'saturation="priority" needs the priority levels of the command in the '
+                f"controller's diagnostics(): missing {lacking} (tau = tau_g + sum_i tau_level_i; "
+                "a TaskPriorityController gives them, except with diagnostics=False)"
+            )
+        return [np.asarray(diag["tau_g"], dtype=float)] + [
+            np.asarray(diag[f"tau_level_{i + 1}"], dtype=float) for i in range(r)
+        ]
+
+    def _controller_diagnostics(self) -> dict[str, np.ndarray]:
+        get = getattr(self.controller, "diagnostics", None)
+        return dict(get()) if callable(get) else {}
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """The last :meth:`command`'s diagnostics: the controller's (``diagnostics()``, if it
+        has one) and, for ``"priority"``, the allocation's ``level_scale`` (r + 1,) (1.0 = the
+        level kept whole), ``null_shift`` (1,) and ``at_limit`` (n_u,)."""
+        diag = self._controller_diagnostics()
+        if self.priority:
+            a = self.allocation()
+            if a.level_scale is not None:  # which levels were scaled
+                diag["level_scale"] = a.level_scale
+                diag["null_shift"] = np.array([a.null_shift])
+                if a.at_limit is not None:
+                    diag["at_limit"] = a.at_limit
+        return diag
 
     def allocation(self) -> Allocation:
         """The :class:`~eelume.model.actuators.Allocation` of the last :meth:`command` (built
@@ -338,9 +489,9 @@ class Actuation:
                     u, u_sat, applied, saturated, float(res[0]), ones, at_limit=saturated
                 )
             else:
-                p_sat, p_applied, scales, fallback, z, at_limit = unpack(
-                    prio, self.nv, self.n_levels, self.n_u
-                )
+                alloc: Any = self.allocator
+                unpacked = alloc.unpack_priority(prio, self.nv, self.n_levels)
+                p_sat, p_applied, scales, fallback, z, at_limit = unpacked
                 self._allocation = Allocation(
                     u=u,
                     u_sat=p_sat,
@@ -356,7 +507,7 @@ class Actuation:
 
     @property
     def tau(self) -> np.ndarray:
-        """tau (nv,) of the last command (the controller's)."""
+        """tau (nv,) [N, N m] of the last command (the controller's; zeros without one)."""
         if self._last is not None:
             return self._last[0][self._slices[0]]
-        return self.controller.diagnostics()["tau"]
+        return self._tau

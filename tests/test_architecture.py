@@ -46,12 +46,13 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ),
     ("tasks", ("tasks",)),
     ("model", ("eelume.model",)),
-    ("control+sim", ("controllers", "eelume.sim")),
+    ("control", ("controllers",)),
+    # the simulator's loops run the control sample of controllers.actuation (Actuation): the
+    # simulation layer sits above the controller's, which never imports it
+    ("sim", ("eelume.sim",)),
     ("study+viz", ("eelume.study", "eelume.viz")),
     ("top", ("eelume.bench", "eelume.cli", "eelume.export")),
 ]
-# Siblings of one layer that must not import each other.
-SIBLINGS_APART = [("controllers", "eelume.sim")]
 # Directories whose code must never be imported by the runtime packages.
 NOT_RUNTIME = ("tests", "benchmarks")
 
@@ -225,14 +226,6 @@ def layer_of(module: str) -> int | None:
     return None if best is None else best[1]
 
 
-def sibling_group(module: str) -> str | None:
-    for group in SIBLINGS_APART:
-        for prefix in group:
-            if module == prefix or module.startswith(prefix + "."):
-                return prefix
-    return None
-
-
 def where(module: str, target: str) -> str:
     return f"{module} -> {target} ({MODULES[module].relative_to(ROOT)}:{GRAPH[module][target]})"
 
@@ -282,15 +275,40 @@ def test_lower_layers_never_import_higher() -> None:
     assert not stale, f"allow-list entries no longer needed (remove them): {sorted(stale)}"
 
 
-def test_controllers_and_simulation_stay_apart() -> None:
-    violations = []
-    for module, edges in GRAPH.items():
-        mine = sibling_group(module)
+def private_violations(graph: dict[str, dict[str, int]]) -> list[tuple[str, str]]:
+    """(importer, imported) for every import of a private module (a name part starting with
+    one underscore, e.g. ``eelume.model._compiled``) by a module outside the package that holds
+    it (``eelume.sim.simulator`` may import ``eelume.sim._fused``; ``controllers.actuation`` may
+    not import ``eelume.model._compiled``)."""
+    out = []
+    for module, edges in graph.items():
+        package = module if module in MODULES and is_package(module) else module.rpartition(".")[0]
         for target in edges:
-            theirs = sibling_group(target)
-            if mine and theirs and mine != theirs:
-                violations.append(where(module, target))
-    assert not violations, "siblings import each other:\n" + "\n".join(sorted(violations))
+            parts = target.split(".")
+            private = [k for k, part in enumerate(parts) if part.startswith("_")]
+            private = [k for k in private if not parts[k].startswith("__")]
+            if not private:
+                continue
+            owner = ".".join(parts[: private[0]])  # the package the private part lies in
+            if package != owner and not package.startswith(owner + "."):
+                out.append((module, target))
+    return out
+
+
+def test_no_private_module_imported_across_packages() -> None:
+    violations = [where(a, b) for a, b in private_violations(GRAPH)]
+    assert not violations, "private modules imported across packages:\n" + "\n".join(
+        sorted(violations)
+    )
+
+
+def test_private_import_finder_reports_one() -> None:
+    graph = {
+        "eelume.sim.simulator": {"eelume.sim._fused": 1, "eelume.model._compiled": 2},
+        "eelume.model._compiled_priority": {"eelume.model._compiled": 3},
+        "controllers.actuation": {"eelume.model.actuators": 4},
+    }
+    assert private_violations(graph) == [("eelume.sim.simulator", "eelume.model._compiled")]
 
 
 def test_runtime_packages_never_import_tests_or_benchmarks() -> None:

@@ -438,6 +438,24 @@ class Allocator:
             )
         return self._compiled_allocation().symbolic(nv)
 
+    @property
+    def min_pivot_ratio(self) -> float:
+        """The compiled allocation's acceptance test (:meth:`symbolic`'s ``pivots``): its result
+        stands where the smallest Cholesky pivot of Bw Bw^T exceeds this fraction of the
+        largest, else :meth:`allocate` solves by lstsq."""
+        from eelume.model._compiled import MIN_PIVOT_RATIO
+
+        return MIN_PIVOT_RATIO
+
+    def unpack_priority(
+        self, packed: np.ndarray, nv: int, n_levels: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float, np.ndarray]:
+        """(u_sat, B u_sat, level scales, fallback, null-space shift z, at_limit) of the packed
+        output of :meth:`symbolic_priority`'s step (views of ``packed``)."""
+        from eelume.model._compiled_priority import unpack
+
+        return unpack(packed, nv, n_levels, self.n_u)
+
     def symbolic_priority(self, nv: int, n_levels: int, *, factored: bool = False):
         """The compiled backend's priority-preserving saturation for nv DoF and ``n_levels``
         levels as a ``casadi.Function`` (B_T, levels (nv x n_levels), p) -> (packed, pivots),
