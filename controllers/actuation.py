@@ -152,6 +152,7 @@ class Actuation:
         self._allocation: Allocation | None = None
         self._last: tuple[Any, ...] | None = None
         self._tau = np.zeros(self.nv)  # the readable composition's last tau
+        self._zeros: dict[type, Any] = {}
         if self.fused:
             ctl: Any = controller
             self._build(build or ctl.build_option, optimisation)
@@ -191,17 +192,21 @@ class Actuation:
         saturated), ``residual`` and ``a_piv`` (the allocator's Cholesky pivots); without an
         allocator u = u_sat = applied = tau, sat = 0, residual = 0, a_piv = 1. For
         ``"priority"`` the ``"scale"`` allocation its priority step starts from.
-        ParameterError where :attr:`trace_reason` says it cannot."""
+        ParameterError where :attr:`trace_reason` says it cannot. With MX symbols the graph
+        may hold several samples, e.g. the four stages of an RKMK4 step.
+        """
         if self.trace_reason:
             raise ParameterError(f"Actuation.trace: {self.trace_reason}")
         sym = ca.MX if isinstance(q, ca.MX) else ca.SX
-        zero = sym.zeros(self.nv)
+        zero = self.zero(sym)
         step_fn = self.controller.fusion().function  # type: ignore[union-attr]
         tau, diag, _, piv = step_fn(q, v, t, zero, zero, zero, p)
         out = {"tau": tau, "diag": diag, "piv": piv}
         if self.allocator is None:
-            return {**out, "u": tau, "u_sat": tau, "applied": tau, "sat": sym.zeros(self.nv)}
+            none = {"u": tau, "u_sat": tau, "applied": tau, "sat": sym.zeros(self.nv)}
+            return {**out, **none, "residual": sym.zeros(1), "a_piv": sym.ones(1)}
         f_alloc = self.allocator.symbolic(self.nv, base=self.priority)
+        B_T = ca.reshape(B_T, self.n_u, self.nv)  # (a column of its n_u nv entries too)
         u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
         return {
             **out,
@@ -212,6 +217,14 @@ class Actuation:
             "residual": residual,
             "a_piv": a_piv,
         }
+
+    def zero(self, sym: type) -> Any:
+        """The zero (nv,) that :meth:`trace` passes as the step's x_d inputs (its references
+        are traced inside the step), one node per symbol type ``ca.SX`` | ``ca.MX``, so that a
+        graph reusing it for other zero inputs holds one constant."""
+        if sym not in self._zeros:
+            self._zeros[sym] = sym.zeros(self.nv)
+        return self._zeros[sym]
 
     def _build(self, build: str, optimisation: tuple[str, ...] | None) -> None:
         """The fused call: :meth:`trace` on SX symbols, its flag, and for "priority" the

@@ -138,6 +138,7 @@ def test_accepted_periods_stop_at_the_first_flag(setup):
     loop = FusedLoop.__new__(FusedLoop)  # only the rule, no compiled function needed
     loop.nv, loop.n_u, loop.n_diag, loop.n_piv = 2, 3, 1, 2
     loop.check_pivots, loop.allocate, loop.n_stages = True, True, 1
+    loop.min_pivot_ratio = Allocator(np.ones(3)).min_pivot_ratio  # the allocator's bound
     m = 5
     per = np.ones((m, 2 + 3 * 3 + 1 + 2 + 2))
     steps, q_out, v_out = np.ones((m, 1, 4)), np.ones((m, 3)), np.ones((m, 2))

@@ -41,7 +41,6 @@ import casadi as ca
 import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, memo
-from eelume.model._compiled import MIN_PIVOT_RATIO
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -102,7 +101,7 @@ class Block:
 def unfusable(sim: Any) -> str:
     """Why the simulator ``sim`` cannot run as a fused loop ("" if it can)."""
     reasons = []
-    plant, ctl = sim.plant, sim.controller
+    plant = sim.plant
     if plant.backend != "compiled":
         reasons.append(f"the plant's backend is {plant.backend!r}")
     if sim.tau_ext is not None:
@@ -111,20 +110,10 @@ def unfusable(sim: Any) -> str:
         reasons.append("sensing noise or delay")
     if getattr(sim, "actuator_dynamics", None) is not None:
         reasons.append("actuator dynamics (their state is advanced step by step)")
-    if ctl is None:
-        reasons.append("no controller")
-    elif not callable(getattr(ctl, "fusion", None)):
-        reasons.append(f"the controller ({type(ctl).__name__}) offers no fusion()")
-    else:
-        spec = ctl.fusion()
-        if spec.function is None:
-            reasons.append(f"the controller: {spec.reason}")
-    if sim.actuation == "allocate":
-        alloc = sim.allocator
-        if alloc.backend != "compiled":
-            reasons.append(f"the allocator's backend is {alloc.backend!r}")
-        if alloc.saturation == "priority":
-            reasons.append('saturation="priority" (level scales in NumPy)')
+    if sim.control.trace_reason:  # the controller and the allocator (Actuation.trace)
+        reasons.append(sim.control.trace_reason)
+    if sim.actuation == "allocate" and sim.allocator.saturation == "priority":
+        reasons.append('saturation="priority" (level scales in NumPy)')
     return "; ".join(reasons)
 
 
@@ -146,6 +135,8 @@ class FusedLoop:
         self.adopt = spec.adopt  # the controller's last diagnostics = the last fused command
         # the numbers of the controller and of the plant are inputs (written once)
         alloc_p = sim.allocator.parameter_vector() if self.allocate else np.zeros(0)
+        #: the allocator's acceptance bound on its Cholesky pivots (Allocator.min_pivot_ratio)
+        self.min_pivot_ratio = sim.allocator.min_pivot_ratio if self.allocate else 0.0
         self.parameters = (
             np.asarray(spec.parameters, dtype=float),
             plant.parameter_vector(),
@@ -162,14 +153,14 @@ class FusedLoop:
             chunk,
             self.continuous,
         )
-        functions, self.build, sizes = memo(key, lambda: self._make(sim, spec, chunk))
+        functions, self.build, sizes = memo(key, lambda: self._make(sim, chunk))
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
         self._roll, self._one = (BufferedFunction(f) for f in functions)
         for f in (self._roll, self._one):
             f.args[4][:], f.args[5][:], f.args[6][:] = self.parameters
 
     def _make(
-        self, sim: Any, spec: _Fusion, chunk: int
+        self, sim: Any, chunk: int
     ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int]]:
         """The traced and compiled loop of this structure: (the chunk and the one-period
         functions, the build used, (n_diag, n_piv, n_apiv, n_stages))."""
@@ -177,7 +168,6 @@ class FusedLoop:
         from eelume.sim.integrator import rkmk4_step
 
         plant = sim.plant
-        step_fn: Any = spec.function  # not None: checked by the caller
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
         plant_step = compiled_plant_step(plant, rkmk4_step).symbolic["step"]
@@ -187,34 +177,12 @@ class FusedLoop:
 
         q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
         B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
-        zero = ca.MX.zeros(nv)
-        f_alloc = sim.allocator.symbolic(nv) if self.allocate else None
+        zero = sim.control.zero(ca.MX)  # the one zero of the graph
 
         def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
-            """The controller and the allocation at one sample (or stage)."""
-            tau, diag, _, pivots = step_fn(qs, vs, ts, zero, zero, zero, p_ctl)
-            if f_alloc is None:
-                return {
-                    "tau": tau,
-                    "diag": diag,
-                    "piv": pivots,
-                    "u": tau,
-                    "u_sat": tau,
-                    "sat": ca.MX.zeros(nv),
-                    "a_piv": ca.MX.ones(1),
-                    "applied": tau,
-                }
-            u, u_sat, applied, sat, _, a_piv = f_alloc(ca.reshape(B_Ts, n_w, nv), tau, p_alloc)
-            return {
-                "tau": tau,
-                "diag": diag,
-                "piv": pivots,
-                "u": u,
-                "u_sat": u_sat,
-                "sat": sat,
-                "a_piv": a_piv,
-                "applied": applied,
-            }
+            """The controller and the allocation at one sample (or stage): the simulator's
+            control sample, traced (:meth:`controllers.actuation.Actuation.trace`)."""
+            return sim.control.trace(qs, vs, ts, B_Ts, p_ctl, p_alloc)
 
         def inputs(c: dict[str, Any]) -> tuple[Any, Any]:
             """(u, tau) of the plant: the saturated commands, or tau applied directly."""
@@ -378,7 +346,7 @@ class FusedLoop:
         if self.allocate:  # per stage: the allocator's own test of each allocation
             ok &= np.isfinite(u).all(axis=1)
             stage = a_piv.reshape(len(a_piv), self.n_stages, -1)
-            ok &= (stage.min(axis=2) > MIN_PIVOT_RATIO * stage.max(axis=2)).all(axis=1)
+            ok &= (stage.min(axis=2) > self.min_pivot_ratio * stage.max(axis=2)).all(axis=1)
         ok &= np.isfinite(steps).all(axis=(1, 2))
         ok &= np.isfinite(q_out).all(axis=1) & np.isfinite(v_out).all(axis=1)
         # a period is accepted only if every period before it is

@@ -54,10 +54,11 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Collection
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from controllers.actuation import Actuation, Controller
 from eelume.errors import (
     DivergenceError,
     ParameterError,
@@ -69,13 +70,13 @@ from eelume.model.actuator_dynamics import ActuatorDynamics
 from eelume.model.actuators import Allocation, Allocator
 from eelume.model.vehicle import VehicleModel
 from eelume.progress import Progress
-from eelume.sim._fused import FusedLoop, unfusable
+from eelume.sim._fused import Block, FusedLoop, unfusable
 from eelume.sim.integrator import RKMK4
 from eelume.sim.logs import RunLog
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
 
-__all__ = ["FUSE_MIN_STEPS", "LOOPS", "Controller", "Simulator"]
+__all__ = ["BASE_COLUMNS", "FUSE_MIN_STEPS", "LOOPS", "Controller", "Simulator"]
 
 #: How :meth:`Simulator.run` advances (module doc, "Loop").
 LOOPS: tuple[str, ...] = ("auto", "fused", "stepwise")
@@ -83,6 +84,9 @@ LOOPS: tuple[str, ...] = ("auto", "fused", "stepwise")
 #: building the fused library takes ~10-20 s on a cold cache (then it is loaded from the disk
 #: cache in ~1 s), saving ~80 us of Python per step of the Eelume study.
 FUSE_MIN_STEPS = 10_000
+
+#: The quantities logged at every step besides the diagnostics, in :class:`RunLog` order.
+BASE_COLUMNS: tuple[str, ...] = ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
 
 ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -110,17 +114,6 @@ class RecordedExternalForce(Protocol):
         u: np.ndarray | None = None,
         tau: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]: ...
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """What the simulator needs of a controller: tau (nv,) [N, N m] at (t, q, v).
-
-    A controller may also offer ``diagnostics() -> dict[str, np.ndarray]`` describing its
-    last ``command``; the simulator logs it at every sample.
-    """
-
-    def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
 
 class Simulator:
@@ -204,12 +197,11 @@ class Simulator:
             actuator_dynamics, plant, actuation, continuous
         )
         self.plant = plant
-        self.controller = controller
         self.dt = float(dt)
         self.n_hold = n_hold
         self.continuous = bool(continuous)
         self.actuation = actuation
-        self.allocator = allocator or (
+        self._allocator = allocator or (
             Allocator(plant.actuator_limits, names=plant.actuator_names, backend=plant.backend)
             if plant.n_u
             else None
@@ -223,59 +215,56 @@ class Simulator:
         if loop not in LOOPS:
             raise ParameterError(f"loop must be one of {LOOPS}, got {loop!r}")
         self.loop = loop
-        #: why this simulator runs step by step ("" if it runs as a fused loop)
-        self.unfused_reason = "loop='stepwise'" if loop == "stepwise" else unfusable(self)
+        self._controller = controller
+        self._configure()
         if loop == "fused" and self.unfused_reason:
             raise ParameterError(
                 f"loop='fused' cannot compile this closed loop: {self.unfused_reason} "
                 "(loop='auto' runs it step by step)"
             )
-        self._fused: FusedLoop | None = None  # built on the first run that uses it
 
     # ---------------------------------------------------------------- actuation
-    def _command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        if self.controller is None:
-            return np.zeros(self.plant.nv)
-        if self._sensor is not None:  # the controller sees the measured state
+    @property
+    def controller(self) -> Controller | None:
+        """The controller (None: tau = 0); setting it rebuilds :attr:`control`."""
+        return self._controller
+
+    @controller.setter
+    def controller(self, controller: Controller | None) -> None:
+        self._controller = controller
+        self._configure()
+
+    @property
+    def allocator(self) -> Allocator | None:
+        """The allocator of ``actuation="allocate"`` (None without actuators); setting it
+        rebuilds :attr:`control`."""
+        return self._allocator
+
+    @allocator.setter
+    def allocator(self, allocator: Allocator | None) -> None:
+        self._allocator = allocator
+        self._configure()
+
+    def _configure(self) -> None:
+        """The control sample of the controller and the allocator, and whether the loop fuses."""
+        allocate = self.actuation == "allocate"
+        #: the control sample (:class:`controllers.actuation.Actuation`): controller step,
+        #: allocation and saturation; its readable composition at every sample of the
+        #: step-by-step loop, traced into the fused loop
+        self.control = Actuation(
+            self._controller, self._allocator if allocate else None, nv=self.plant.nv, fused=False
+        )
+        #: why this simulator runs step by step ("" if it runs as a fused loop)
+        self.unfused_reason = "loop='stepwise'" if self.loop == "stepwise" else unfusable(self)
+        self._fused: FusedLoop | None = None  # built on the first run that uses it
+
+    def _sample(self, t: float, q: np.ndarray, v: np.ndarray, B: np.ndarray) -> Allocation:
+        """The control sample at (t, q, v) with B = B(q): the controller sees the measured
+        state (sensing), the allocation of its tau (or tau itself, ``"direct"``)."""
+        if self._sensor is not None and self._controller is not None:
             q, v = self._sensor.measure(q, v)
-        tau = np.asarray(self.controller.command(t, q, v), dtype=float)
-        if tau.shape != (self.plant.nv,):
-            raise ShapeError(
-                f"controller returned tau of shape {tau.shape}, expected ({self.plant.nv},)"
-            )
-        if not np.isfinite(tau).all():
-            raise StateError(f"controller returned non-finite tau at t = {t:.6f} s: {tau}")
-        return tau
-
-    def _actuate(self, B: np.ndarray, tau: np.ndarray) -> Allocation:
-        if self.actuation == "direct":
-            n_u = B.shape[1]
-            return Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)
-        assert self.allocator is not None  # "allocate" was checked to have actuators
-        if self.allocator.saturation == "priority":
-            return self.allocator.allocate(B, tau, levels=self._levels(tau))
-        return self.allocator.allocate(B, tau)
-
-    def _levels(self, tau: np.ndarray) -> list[np.ndarray]:
-        """[tau_g, tau_level_1, ..., tau_level_r] of the controller's last command (its
-        diagnostics), for ``Allocator(saturation="priority")``; [tau] without a controller."""
-        if self.controller is None:
-            return [tau]
-        get = getattr(self.controller, "diagnostics", None)
-        diag = dict(get()) if callable(get) else {}
-        r = 0
-        while f"tau_level_{r + 1}" in diag:
-            r += 1
-        lacking = [key for key in ("tau_g", "tau_level_1") if key not in diag]
-        if lacking:
-            raise ParameterError(
-                'saturation="priority" needs the priority levels of the command in the '
-                f"controller's diagnostics(): missing {lacking} (tau = tau_g + sum_i tau_level_i; "
-                "a TaskPriorityController gives them, except with diagnostics=False)"
-            )
-        return [np.asarray(diag["tau_g"], dtype=float)] + [
-            np.asarray(diag[f"tau_level_{i + 1}"], dtype=float) for i in range(r)
-        ]
+        self.control.command(t, q, v, B)
+        return self.control.allocation()
 
     def held_input(self, held: Allocation | None, u_state: np.ndarray) -> dict[str, np.ndarray]:
         """The actuators' input held until a sample, for a recorded ``tau_ext``'s sensors: ``u``
@@ -308,7 +297,7 @@ class Simulator:
                 return plant.zeta_dot(q, v, held.u_sat, ext)
             return plant.forward_dynamics(q, v, held.tau_applied, ext)
         terms = plant.terms(q, v)
-        alloc = self._actuate(terms.B, self._command(t, q, v))
+        alloc = self._sample(t, q, v, terms.B)
         tau = terms.B @ alloc.u_sat if self.actuation == "allocate" else alloc.tau_applied
         return plant.forward_dynamics(q, v, tau, self._external(t, q, v), terms=terms)
 
@@ -340,6 +329,8 @@ class Simulator:
 
         ``progress``: show a bar (None: only on a terminal); ``callback(t)`` is called every
         100 steps with the simulated time (e.g. to report progress from a worker process).
+        The fused loop (:meth:`_run_fused`) or the step-by-step loop (:meth:`_run_stepwise`)
+        advances the run; both write to its one log (:class:`~eelume.sim.logs.RunLog`).
         """
         q, v = self.plant.check_state(q0, v0)
         duration = _seconds(duration, "duration")
@@ -349,159 +340,195 @@ class Simulator:
         n_steps = round(duration / self.dt)
         if n_steps < 1:
             raise ParameterError(f"duration {duration} s is shorter than one step dt = {self.dt}")
-        nv, n_u = self.plant.nv, self.plant.n_u if self.actuation == "allocate" else self.plant.nv
         if n_steps % self.log_every:
             raise ParameterError(
                 f"duration {duration} s is not a whole number of logging periods "
                 f"{self.log_every * self.dt:g} s (log_period)"
             )
-        base = {
-            "q": ((self.plant.nq,), float),
-            "v": ((nv,), float),
-            "tau_cmd": ((nv,), float),
-            "tau_applied": ((nv,), float),
-            "u_cmd": ((n_u,), float),
-            "u": ((n_u,), float),
-            "saturated": ((n_u,), bool),
-        }
+        log = self._new_log(n_steps)
+        loop_reason = self._loop_reason(n_steps)
+        fused = None if loop_reason else self._fused_loop()
+        recorder = self.tau_ext if isinstance(self.tau_ext, RecordedExternalForce) else None
+        # B at the current state: from the held-input step, else from the terms in the loop
+        B = self.integrator.actuator_matrix(q) if self._held_steps else np.empty((self.plant.nv, 0))
+        n_u = self.plant.n_u if self.actuation == "allocate" else self.plant.nv
+        state = _Run(
+            n_steps=n_steps,
+            log=log,
+            bar=Progress(n_steps * self.dt, label, enabled=progress),
+            callback=callback,
+            recorder=recorder,
+            q=q,
+            v=v,
+            B=B,
+            u_state=np.zeros(self.plant.n_u),  # with dynamics: at rest at t = 0
+            no_saturation=np.zeros(n_u, dtype=bool),  # direct actuation
+        )
+        if recorder is not None:
+            recorder.reset()
+        wall = time.perf_counter()
+        try:
+            if fused is None:
+                self._run_stepwise(state, n_steps)
+            else:
+                self._run_fused(fused, state)
+        except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
+            state.bar.close()
+            partial = self._result(log, time.perf_counter() - wall, loop_reason)
+            rows = state.rows
+            last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
+            raise DivergenceError(
+                f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
+                partial,
+            ) from exc
+        state.bar.close()
+        return self._result(log, time.perf_counter() - wall, loop_reason)
+
+    def _new_log(self, n_steps: int) -> RunLog:
+        """The run's one log: the base columns (:data:`BASE_COLUMNS`) and the diagnostics,
+        refused before anything is allocated if it would exceed :attr:`max_log_bytes`."""
+        nq, nv = self.plant.nq, self.plant.nv
+        n_u = self.plant.n_u if self.actuation == "allocate" else nv
+        sizes = {"q": nq, "v": nv, "tau_cmd": nv, "tau_applied": nv, "u_cmd": n_u, "u": n_u}
+        base = {name: ((sizes.get(name, n_u),), float) for name in BASE_COLUMNS}
+        base["saturated"] = ((n_u,), bool)
         need = [0]  # bytes reserved so far
 
         def reserve(size: int) -> None:
             need[0] += size
             self._check_log_size(need[0], "the logs")
 
-        log = RunLog(n_steps, self.log_every, base, reserve, self.log_diagnostics)
-        no_saturation = np.zeros(n_u, dtype=bool)  # direct actuation
-        loop_reason = self.unfused_reason
-        if not loop_reason and self.loop == "auto" and self._fused is None:
-            if n_steps < FUSE_MIN_STEPS:
-                loop_reason = (
-                    f"loop='auto': {n_steps} steps < FUSE_MIN_STEPS = {FUSE_MIN_STEPS} and not "
-                    "prepare()d (building the fused library would cost more than it saves)"
-                )
-        fused = None if loop_reason else self._fused_loop()
-        bar = Progress(n_steps * self.dt, label, enabled=progress)
-        wall = time.perf_counter()
-        held: Allocation  # sampled at k = 0
-        applied: Allocation | None = None  # the commands held until this sample (none at k = 0)
-        tau_cmd = np.zeros(nv)
-        held_steps, integrator = self._held_steps, self.integrator
-        rows_called = 0  # callback: the last multiple of 100 steps reported
-        # B at the current state: from the held-input step, else from the terms in the loop
-        B = integrator.actuator_matrix(q) if held_steps else np.empty((nv, 0))
+        return RunLog(n_steps, self.log_every, base, reserve, self.log_diagnostics)
+
+    def _loop_reason(self, n_steps: int) -> str:
+        """Why this run goes step by step ("" if it runs fused): the simulator's reason, or
+        for ``loop="auto"`` a run too short to pay for building the fused library."""
+        if self.unfused_reason or self.loop != "auto" or self._fused is not None:
+            return self.unfused_reason
+        if n_steps < FUSE_MIN_STEPS:
+            return (
+                f"loop='auto': {n_steps} steps < FUSE_MIN_STEPS = {FUSE_MIN_STEPS} and not "
+                "prepare()d (building the fused library would cost more than it saves)"
+            )
+        return ""
+
+    # ---------------------------------------------------------------- the two loops
+    def _run_fused(self, fused: FusedLoop, s: _Run) -> None:
+        """The fused loop from step ``s.k``: up to :data:`~eelume.sim._fused.CHUNK` control
+        periods per compiled call from each sampling instant, written to the log as blocks; a
+        flagged period, and a tail shorter than a period, run step by step."""
+        n_steps, n_hold, dt = s.n_steps, self.n_hold, self.dt
+        while not s.done:
+            periods = (n_steps - s.k) // n_hold  # whole periods before the last sample
+            stop = n_steps  # the tail shorter than a period: step by step to the end
+            if periods > 0 or s.k == n_steps:
+                block = fused.advance(s.k, s.q, s.v, s.B, max(periods, 1))
+                if block.periods and periods == 0:  # the last sample: logged, not advanced
+                    self._log_block(s.k, block.first_step(), s.log)
+                    s.bar.update(n_steps * dt)
+                    s.done = True
+                    return
+                if block.periods:
+                    self._log_block(s.k, block, s.log)
+                    s.q, s.v, s.B = block.q_next, block.v_next, block.B_next
+                    s.rows = s.k = s.k + block.periods * n_hold
+                    s.bar.update(s.k * dt)
+                    if s.callback is not None and s.k // 100 > s.reported:
+                        s.reported = s.k // 100
+                        s.callback(s.k * dt)
+                    continue
+                stop = min(s.k + n_hold - 1, n_steps)  # the flagged period
+            self._run_stepwise(s, stop)
+
+    def _run_stepwise(self, s: _Run, stop: int) -> None:
+        """The step-by-step loop from step ``s.k`` through step ``stop`` (then advanced to
+        ``stop + 1``), or through the run's last sample (``s.done``): each step's sample
+        (:meth:`_write_step`), then the RKMK4 step (:meth:`_advance`)."""
+        dt = self.dt
+        while True:
+            t = s.k * dt
+            self._write_step(s, t)
+            s.rows = s.k + 1
+            if s.k == s.n_steps:
+                s.done = True
+                return
+            self._advance(s, t)
+            s.bar.update((s.k + 1) * dt)
+            if s.callback is not None and (s.k + 1) % 100 == 0:
+                s.reported = (s.k + 1) // 100
+                s.callback((s.k + 1) * dt)
+            s.k += 1
+            if s.k > stop:
+                return
+
+    def _write_step(self, s: _Run, t: float) -> None:
+        """Step ``s.k`` at time t: the recorded force's logs (contacts, sensors), the control
+        sample at a sampling instant (or every step with ``continuous=True``), the actuators'
+        outputs; one row of the log."""
+        extra = (
+            {}
+            if s.recorder is None
+            else s.recorder.record(t, s.q, s.v, **self.held_input(s.held, s.u_state))
+        )
+        if not self._held_steps:  # a held-input step returns B at the new state
+            s.terms = self.plant.terms(s.q, s.v)
+            s.B = s.terms.B
         dynamics = self.actuator_dynamics
-        u_state = np.zeros(self.plant.n_u)  # with dynamics: the actuator state (at rest at t=0)
-        k = rows = 0  # rows: samples logged so far (all finite)
-        recorder = self.tau_ext if isinstance(self.tau_ext, RecordedExternalForce) else None
-        if recorder is not None:
-            recorder.reset()
-        try:
-            while k <= n_steps:
-                t = k * self.dt
-                periods = (n_steps - k) // self.n_hold  # whole periods before the last sample
-                if fused is not None and k % self.n_hold == 0 and (periods > 0 or k == n_steps):
-                    block = fused.advance(k, q, v, B, max(periods, 1))
-                    if block.periods and periods == 0:  # the last sample: logged, not advanced
-                        self._log_block(k, block.first_step(), log)
-                        k += 1
-                        bar.update(n_steps * self.dt)
-                        continue
-                    if block.periods:  # else: the flagged period runs step by step below
-                        k_new = k + block.periods * self.n_hold
-                        self._log_block(k, block, log)
-                        q, v, B = block.q_next, block.v_next, block.B_next
-                        rows = k = k_new
-                        bar.update(k * self.dt)
-                        if callback is not None and k // 100 > rows_called:
-                            rows_called = k // 100
-                            callback(k * self.dt)
-                        continue
-                extra = (  # contacts, sensors
-                    {}
-                    if recorder is None
-                    else recorder.record(t, q, v, **self.held_input(applied, u_state))
-                )
-                if not held_steps:  # a held-input step returns B at the new state
-                    terms = self.plant.terms(q, v)
-                    B = terms.B
-                if k % self.n_hold == 0 or self.continuous:
-                    tau_cmd = self._command(t, q, v)
-                    held = applied = self._actuate(B, tau_cmd)
-                    diag = self._diagnostics()
-                    if held.level_scale is not None:  # "priority": which levels were scaled
-                        diag["level_scale"] = held.level_scale
-                        diag["null_shift"] = np.array([held.null_shift])
-                        if held.at_limit is not None:
-                            diag["at_limit"] = held.at_limit
-                    if dynamics is not None:  # what the actuators follow
-                        diag["u_setpoint"] = held.u_sat
-                if dynamics is None:
-                    u_out = u_step = held.u_sat
-                else:  # the outputs now, and their mean over the coming step
-                    # the actuator speeds B^T v (joint motor j's column selects its velocity)
-                    speed = B.T @ v if dynamics.speed_limited else None
-                    act = dynamics.sample(u_state, held.u_sat, self.dt, speed)
-                    u_out, u_next, u_step = act.u, act.state_next, act.u_mean
-                    if act.diagnostics:  # propeller speeds, torque cut by the speed limits
-                        extra = {**extra, **act.diagnostics}
-                if self.actuation == "allocate":
-                    tau = B @ u_out
-                    u_log, u_cmd_log, sat_log = u_out, held.u, held.saturated
-                else:
-                    tau = u_log = u_cmd_log = held.tau_applied
-                    sat_log = no_saturation
-                # with the controller's diagnostics (and the contacts' and sensors'), every step
-                log.write(
-                    k,
-                    {
-                        "q": q,
-                        "v": v,
-                        "tau_cmd": tau_cmd,
-                        "tau_applied": tau,
-                        "u_cmd": u_cmd_log,
-                        "u": u_log,
-                        "saturated": sat_log,
-                    },
-                    {**diag, **extra} if extra else diag,
-                    t,
-                )
-                rows = k + 1
-                if k == n_steps:
-                    break
-                if held_steps and self.actuation == "allocate":
-                    q, v, B = integrator.step(q, v, u_step, self.dt)
-                elif held_steps:
-                    q, v = integrator.step_tau(q, v, held.tau_applied, self.dt)
-                else:
-                    ext = self._external(t, q, v)
-                    stage = held  # the stages hold the outputs' mean over the step (the
-                    if dynamics is not None:  # setpoint, held.u_sat, stays for the period)
-                        stage = dataclasses.replace(held, u_sat=u_step)
-                        tau = terms.B @ u_step
-                    a1 = self.plant.forward_dynamics(q, v, tau, ext, terms=terms)
-                    q, v = self.step(t, q, v, None if self.continuous else stage, a1)
-                if dynamics is not None:
-                    u_state = u_next
-                if not (np.isfinite(q).all() and np.isfinite(v).all()):
-                    raise StateError(
-                        f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
-                        f"(step {k + 1} of {n_steps}, dt = {self.dt} s)"
-                    )
-                bar.update((k + 1) * self.dt)
-                if callback is not None and (k + 1) % 100 == 0:
-                    rows_called = (k + 1) // 100
-                    callback((k + 1) * self.dt)
-                k += 1
-        except (StateError, SingularityError, np.linalg.LinAlgError, FloatingPointError) as exc:
-            bar.close()
-            partial = self._result(log, time.perf_counter() - wall, loop_reason)
-            last = f"up to t = {(rows - 1) * self.dt:.6f} s" if rows else "(empty)"
-            raise DivergenceError(
-                f"{exc} -- the result {last} is in the error's `result` ({rows} samples)",
-                partial,
-            ) from exc
-        bar.close()
-        return self._result(log, time.perf_counter() - wall, loop_reason)
+        if s.k % self.n_hold == 0 or self.continuous:
+            s.held = self._sample(t, s.q, s.v, s.B)
+            s.tau_cmd = self.control.tau
+            s.diag = self.control.diagnostics()
+            if dynamics is not None:  # what the actuators follow
+                s.diag["u_setpoint"] = s.held.u_sat
+        held = s.held
+        assert held is not None  # sampled at k = 0
+        if dynamics is None:
+            u_out = s.u_step = held.u_sat
+        else:  # the outputs now, and their mean over the coming step
+            # the actuator speeds B^T v (joint motor j's column selects its velocity)
+            speed = s.B.T @ s.v if dynamics.speed_limited else None
+            act = dynamics.sample(s.u_state, held.u_sat, self.dt, speed)
+            u_out, s.u_next, s.u_step = act.u, act.state_next, act.u_mean
+            if act.diagnostics:  # propeller speeds, torque cut by the speed limits
+                extra = {**extra, **act.diagnostics}
+        if self.actuation == "allocate":
+            s.tau = s.B @ u_out
+            u_log, u_cmd_log, sat_log = u_out, held.u, held.saturated
+        else:
+            s.tau = u_log = u_cmd_log = held.tau_applied
+            sat_log = s.no_saturation
+        values = (s.q, s.v, s.tau_cmd, s.tau, u_cmd_log, u_log, sat_log)
+        # with the controller's diagnostics (and the contacts' and sensors'), every step
+        diag = {**s.diag, **extra} if extra else s.diag
+        s.log.write(s.k, dict(zip(BASE_COLUMNS, values, strict=True)), diag, t)
+
+    def _advance(self, s: _Run, t: float) -> None:
+        """The RKMK4 step from (s.q, s.v) at time t with the commands held (one compiled or
+        NumPy step), or its stages evaluated here (an external force, continuous control);
+        StateError if the new state is not finite."""
+        held = s.held
+        assert held is not None
+        dynamics = self.actuator_dynamics
+        if self._held_steps and self.actuation == "allocate":
+            s.q, s.v, s.B = self.integrator.step(s.q, s.v, s.u_step, self.dt)
+        elif self._held_steps:
+            s.q, s.v = self.integrator.step_tau(s.q, s.v, held.tau_applied, self.dt)
+        else:
+            terms: Any = s.terms
+            ext = self._external(t, s.q, s.v)
+            stage, tau = held, s.tau  # the stages hold the outputs' mean over the step (the
+            if dynamics is not None:  # setpoint, held.u_sat, stays for the period)
+                stage = dataclasses.replace(held, u_sat=s.u_step)
+                tau = terms.B @ s.u_step
+            a1 = self.plant.forward_dynamics(s.q, s.v, tau, ext, terms=terms)
+            s.q, s.v = self.step(t, s.q, s.v, None if self.continuous else stage, a1)
+        if dynamics is not None:
+            s.u_state = s.u_next
+        if not (np.isfinite(s.q).all() and np.isfinite(s.v).all()):
+            raise StateError(
+                f"simulation diverged: non-finite state at t = {t + self.dt:.6f} s "
+                f"(step {s.k + 1} of {s.n_steps}, dt = {self.dt} s)"
+            )
 
     def prepare(self) -> Simulator:
         """Build now what :meth:`run` would build on first use (the fused loop's library:
@@ -517,12 +544,9 @@ class Simulator:
             self._fused = FusedLoop(self)
         return self._fused
 
-    def _log_block(self, k0: int, block, log: RunLog) -> None:
+    def _log_block(self, k0: int, block: Block, log: RunLog) -> None:
         """The steps of a fused block, from step k0 on."""
-        values = {
-            name: getattr(block, name)
-            for name in ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u", "saturated")
-        }
+        values = {name: getattr(block, name) for name in BASE_COLUMNS}
         log.write_block(k0, values, block.diagnostics, k0 * self.dt)
 
     def _result(self, log: RunLog, wall: float, loop_reason: str) -> SimulationResult:
@@ -563,9 +587,35 @@ class Simulator:
                 "duration, enlarge dt or the log_period"
             )
 
-    def _diagnostics(self) -> dict[str, np.ndarray]:
-        get = getattr(self.controller, "diagnostics", None)
-        return dict(get()) if callable(get) else {}
+
+@dataclasses.dataclass
+class _Run:
+    """A run between the loops of :meth:`Simulator.run`: the step ``k`` and the state at it
+    (q, v, B(q)), the commands held, and what one step hands to the next."""
+
+    n_steps: int
+    log: RunLog  # the one log both loops write
+    bar: Progress
+    callback: Callable[[float], None] | None
+    recorder: RecordedExternalForce | None
+    q: np.ndarray
+    v: np.ndarray
+    B: np.ndarray  # B(q) (nv, n_u): from the held-input step, else the terms of each step
+    u_state: np.ndarray  # with actuator dynamics: their state (at rest at t = 0)
+    no_saturation: np.ndarray  # the saturation flags of direct actuation
+    k: int = 0
+    rows: int = 0  # samples logged so far (all finite)
+    reported: int = 0  # callback: the last multiple of 100 steps reported
+    done: bool = False  # the last sample is logged
+    held: Allocation | None = None  # the commands held since the last sampling instant
+    tau_cmd: np.ndarray | None = None  # the controller's tau at the last sampling instant
+    diag: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    # one step to the next: the terms at (q, v) (stages evaluated here), the applied force,
+    # the actuators' mean output over the step and their next state
+    terms: Any = None
+    tau: np.ndarray | None = None
+    u_step: np.ndarray | None = None
+    u_next: np.ndarray | None = None
 
 
 def _seconds(value: object, name: str) -> float:
