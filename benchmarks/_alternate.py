@@ -50,8 +50,8 @@ def alternate(script: Path, base: Path, rounds: int, args: list[str]) -> dict[st
 
 def write_json(path: Path, res: dict) -> None:
     """``res`` as indented JSON at ``path``, atomically (a temporary name, then renamed), with
-    the run's ``meta`` (:func:`eelume.bench.harness.run_metadata`) unless it has one."""
-    from eelume.bench.harness import run_metadata
+    the run's ``meta`` (:func:`harness.run_metadata`) unless it has one."""
+    from harness import run_metadata
 
     res = res if "meta" in res else {"meta": run_metadata(), **res}
     tmp = path.with_name(f".{path.name}.tmp")

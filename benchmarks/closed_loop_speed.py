@@ -11,7 +11,7 @@ Measured in one process, on the paper scenario:
 * ``actuation/<law>``: the fused controller step with allocation and saturation
   (:class:`controllers.actuation.Actuation`, -O2 as ``eelume bench``) on the same states.
 
-Medians of ``--n`` interleaved calls (eelume.bench.harness.time_calls), in microseconds.
+Medians of ``--n`` interleaved calls (harness.time_calls), in microseconds.
 ``--base BASE``: ``--rounds`` rounds alternating a process on BASE's code (an older commit,
 e.g. ``git worktree add ../base <commit>``) and one on this tree's (benchmarks/_alternate.py);
 the per-round numbers and their medians are printed and saved.
@@ -37,8 +37,9 @@ LAWS = ("impedance", "sliding", "sliding_mode")
 
 
 def measure(n: int, duration: float) -> dict:
+    from harness import _states, time_calls
+
     from controllers.actuation import FAST_FLAGS, Actuation
-    from eelume.bench.harness import _states, time_calls
     from eelume.model.actuators import Allocator
     from eelume.sim.integrator import RKMK4
     from eelume.study.runner import simulator

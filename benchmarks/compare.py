@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from eelume.bench.harness import main
+from harness import main
 
 if __name__ == "__main__":
     if len(sys.argv) != 3:

@@ -16,7 +16,7 @@ default build; :class:`eelume.model.composite.MappedCompositeTerms` at these siz
   model's M, C, D_L, g alone, and the paper study's whole compiled controller step, impedance
   law), as recorded in benchmarks/runs/composite-terms-*.json.
 
-The two timed subjects are interleaved in blocks (eelume.bench.harness.time_calls). ``--base
+The two timed subjects are interleaved in blocks (harness.time_calls). ``--base
 BASE``: ``--rounds`` rounds alternating a process on BASE's code (an older commit, e.g. ``git
 worktree add ../base <commit>``) and one on this tree's (benchmarks/_alternate.py).
 """
@@ -69,7 +69,8 @@ def eelume_instructions() -> dict[str, int]:
 
 
 def measure(sizes: tuple[int, ...], n: int) -> dict:
-    from eelume.bench.harness import _states, snake_setup, time_calls
+    from harness import _states, snake_setup, time_calls
+
     from eelume.model.composite import CompiledCompositeTerms
 
     built: list = []  # the symbolic function of each build (its instructions are counted)

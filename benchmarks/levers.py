@@ -29,8 +29,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-from eelume.bench.harness import _states, stats, time_calls  # noqa: E402
+from harness import _states, stats, time_calls  # noqa: E402
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ literal chain), interleaved in one run.
     python benchmarks/long_snakes.py --json benchmarks/runs/long-snakes-run5.json  # + .png
     python benchmarks/long_snakes.py --plot benchmarks/runs/long-snakes-run5.json  # re-plot
 
-Scenes: ``eelume.bench.harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector
+Scenes: ``harness.snake_setup(n)`` (Eelume-like snake, tasks end-effector
 position > orientation > joints, law sliding; the controller model's M, C, D_L, g of the
 reference as ``eelume bench`` builds them: compiled, or ``--reference-model numpy``), 64 seeded
 states (seed 4, times in [0, 10] s). Per size: the three steps are timed call by call
@@ -48,7 +48,7 @@ def slope(x, y) -> float:
 
 def time_interleaved(fns: dict, n: int, warmup: int, block: int = 50) -> dict:
     """Per-call wall time and CPU time of this process [us] of each fn(i), interleaved in
-    blocks (as ``eelume.bench.harness.time_calls``); CPU time is less sensitive to the other
+    blocks (as ``harness.time_calls``); CPU time is less sensitive to the other
     processes of a loaded machine (it does not count the time spent waiting for a core)."""
     for fn in fns.values():
         for i in range(warmup):
@@ -76,7 +76,7 @@ def measure_size(
     structured_model: str = "compiled",
 ) -> dict:
     """One size: both steps interleaved, the structured step's phases, tau compared."""
-    from eelume.bench.harness import _states, snake_setup, stats, time_calls
+    from harness import _states, snake_setup, stats, time_calls
 
     t0 = time.perf_counter()
     plant, ref, q0 = snake_setup(n, directory, model_backend=reference_model)

@@ -23,7 +23,7 @@
 
 "Added" is the priority median minus the scale median of the same path and "ratio" their
 quotient, i.e. what choosing ``saturation = "priority"`` instead of ``"scale"`` costs a controller
-step. Medians of interleaved blocks (eelume.bench.harness.time_calls), in microseconds. The
+step. Medians of interleaved blocks (harness.time_calls), in microseconds. The
 targets: <= 15 us added when active, <= 2 us when feasible (the compiled step).
 
 ``--base SRC``: before/after in one run: SRC is a plain export of an older commit (``git archive
@@ -41,9 +41,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from harness import _states, stats, time_calls
 
 from controllers import LAWS
-from eelume.bench.harness import _states, stats, time_calls
 from eelume.model.actuators import Allocator
 from eelume.study.scenario import load_scenario
 from eelume.study.setup import build_setup

@@ -1,6 +1,6 @@
 """Run the benchmark suite and save it: ``python benchmarks/run.py [--quick] [--json FILE]``.
 
-Thin wrapper of ``eelume bench`` (eelume/bench/harness.py); the default JSON file is
+Thin wrapper of ``eelume bench`` (benchmarks/harness.py); the default JSON file is
 ``benchmarks/runs/<date>-<host>.json``.
 """
 
@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from eelume.bench.harness import main
+from harness import main
 
 if __name__ == "__main__":
     argv = sys.argv[1:]

@@ -23,8 +23,9 @@ import statistics
 import tempfile
 from pathlib import Path
 
+from harness import run_metadata
+
 from eelume import codegen
-from eelume.bench.harness import run_metadata
 from eelume.study import sweep
 from eelume.study.sweep_spec import load_sweep_spec
 

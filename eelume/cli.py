@@ -4,7 +4,8 @@
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume convert RESULT [OUT]``: a result in the other format (the studies' compact ``.npz``
   to HDF5 ``.h5``, labelled arrays with units that h5py and xarray open, or back);
-* ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md;
+* ``eelume bench [--json FILE] [--quick]``: the benchmarks of benchmarks/README.md (the
+  harness benchmarks/harness.py of a source checkout);
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
@@ -526,8 +527,11 @@ def build_parser() -> argparse.ArgumentParser:
         "this machine only; 0.0.0.0 opens it to the network)",
     )
     r.set_defaults(func=_replay)
-    # `eelume bench ...` is handed to eelume.bench.harness.main whole (see main below)
-    sub.add_parser("bench", help="controller, plant and study benchmarks (eelume bench --help)")
+    # `eelume bench ...` is handed to the harness of benchmarks/ whole (_bench, main below)
+    sub.add_parser(
+        "bench",
+        help="controller, plant and study benchmarks of a source checkout (eelume bench --help)",
+    )
     w = sub.add_parser("sweep", help="a Monte-Carlo sweep of the study on Dask")
     w.add_argument("spec", help="sweep spec TOML file (e.g. eelume/sweeps/robustness.toml)")
     w.add_argument("--out", help="output directory (default results/sweeps/<name>)")
@@ -688,12 +692,39 @@ def reset_output() -> None:
     progress.set_mode("auto")
 
 
+#: Where ``eelume bench`` finds its harness: benchmarks/ of the source checkout this package runs
+#: from (the benchmarks are not part of the installed package).
+BENCH_HARNESS = Path(__file__).resolve().parent.parent / "benchmarks" / "harness.py"
+
+
+def _bench(argv: list[str]) -> int:
+    """``eelume bench ARGS``: ``main(ARGS)`` of the benchmark harness, benchmarks/harness.py of
+    the source checkout (loaded by path: benchmark code is no part of the runtime packages), or
+    exit code 2 saying where the benchmarks are (an installed wheel has no benchmarks/)."""
+    import importlib.util
+
+    path = BENCH_HARNESS
+    if not path.is_file():
+        print(
+            "eelume bench: error: the benchmarks ship with the source checkout, not with the "
+            f"installed package ({path} does not exist): clone the repository, install it "
+            "with `pip install -e .` and run `eelume bench` (or `python benchmarks/run.py`) "
+            "there",
+            file=sys.stderr,
+        )
+        return 2
+    spec = importlib.util.spec_from_file_location("harness", path)
+    assert spec is not None and spec.loader is not None
+    harness = importlib.util.module_from_spec(spec)
+    sys.modules["harness"] = harness  # the name the benchmark scripts import it by
+    spec.loader.exec_module(harness)
+    return harness.main(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bench"]:
-        from eelume.bench.harness import main as bench_main
-
-        return bench_main(argv[1:])
+        return _bench(argv[1:])
     args = build_parser().parse_args(argv)
     configure_output(verbose=args.verbose, quiet=args.quiet)
     restore = _terminate_cleanly()

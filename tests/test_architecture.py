@@ -51,7 +51,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # simulation layer sits above the controller's, which never imports it
     ("sim", ("eelume.sim",)),
     ("study+viz", ("eelume.study", "eelume.viz")),
-    ("top", ("eelume.bench", "eelume.cli", "eelume.export")),
+    ("top", ("eelume.cli", "eelume.export")),
 ]
 # Directories whose code must never be imported by the runtime packages.
 NOT_RUNTIME = ("tests", "benchmarks")

@@ -1,14 +1,17 @@
-"""The benchmark harness (eelume.bench.harness, benchmarks/): statistics, JSON, A/B compare, scenes.
-No timing assertions: benchmarks are not timed tests."""
+"""The benchmark harness (benchmarks/harness.py, behind ``eelume bench``): statistics, JSON, A/B
+compare, scenes, the command's entry point. No timing assertions: benchmarks are not timed tests."""
 
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from eelume.bench import harness as bench
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+import harness as bench
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
@@ -78,6 +81,24 @@ def test_table_compare_and_cli(tmp_path, capsys):
     assert bench.main(["--compare", str(pa), str(pb)]) == 0
     out = capsys.readouterr().out
     assert "controller sliding" in out and "0.50" in out
+
+
+def test_eelume_bench_runs_the_checkouts_harness(tmp_path, capsys, monkeypatch):
+    """``eelume bench`` loads benchmarks/harness.py of this checkout and hands it its arguments;
+    where that file is absent (an installed wheel) it says that the benchmarks ship with the
+    source checkout, and exits with 2."""
+    import eelume.cli as cli
+
+    assert cli.BENCH_HARNESS.resolve() == Path(bench.__file__).resolve()
+    pa, pb = tmp_path / "a.json", tmp_path / "b.json"
+    pa.write_text(json.dumps(_result(1.0)))
+    pb.write_text(json.dumps(_result(0.5)))
+    assert cli.main(["bench", "--compare", str(pa), str(pb)]) == 0
+    assert "controller sliding" in capsys.readouterr().out
+    monkeypatch.setattr(cli, "BENCH_HARNESS", tmp_path / "site-packages" / "harness.py")
+    assert cli.main(["bench", "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert "ship with the source checkout" in err and "site-packages" in err
 
 
 def test_scaling_plot(tmp_path):

@@ -12,7 +12,9 @@ machine, ``build="function"``): the generated code is the same function.
 
 from __future__ import annotations
 
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +24,11 @@ from test_long_snake import _pair as structured_pair
 from controllers import SingularityPolicy, SingularityWarning
 from controllers._compiled_chain import CompiledStructuredStep
 from controllers.controller import STRUCTURED_MIN_NV
-from eelume.bench.harness import _states, snake_setup
 from eelume.errors import ControllerError
+
+# the benchmark scenes live with the harness in benchmarks/ (benchmarks/harness.py)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+from harness import _states, snake_setup
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 

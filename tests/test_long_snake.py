@@ -10,7 +10,9 @@ The scenes compile nothing (NumPy model terms, the task stack on CasADi's virtua
 
 from __future__ import annotations
 
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +20,11 @@ import pytest
 from controllers import SingularityPolicy, SingularityWarning
 from controllers.controller import STRUCTURED_MIN_NV
 from controllers.projectors import ProjectorChain
-from eelume.bench.harness import _states, snake_setup
 from eelume.errors import ControllerError, SingularityError
+
+# the benchmark scenes live with the harness in benchmarks/ (benchmarks/harness.py)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+from harness import _states, snake_setup
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 

@@ -8,6 +8,9 @@ no compiler run); bad parameter input gets a clear error.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -340,7 +343,8 @@ def test_allocator_structure_is_what_the_code_depends_on():
 def test_structured_step_gains_change_without_a_compiler_run(tmp_path):
     """projectors="structured" on the compiled backend: other gains are another parameter
     vector of the same generated code (traced again, never compiled again)."""
-    from eelume.bench.harness import _states, snake_setup
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from harness import _states, snake_setup  # the benchmark scenes (benchmarks/harness.py)
 
     plant, ref, q0 = snake_setup(8, tmp_path, model_backend="numpy", build="function")
     (t, q, v), *_ = _states(plant.model, q0, 1, 3, 5.0)

@@ -35,7 +35,8 @@ def scene():
 
 
 def test_scene_is_the_study_start_pose(scene):
-    from eelume.bench.harness import _states
+    from harness import _states  # benchmarks/ (the coordinator puts it on sys.path)
+
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 

@@ -4,7 +4,7 @@
     python benchmarks/peers/coordinator.py --json benchmarks/runs/peers-run1.json
 
 The coordinator (this process, in the project's environment) builds the scene -- the Eelume
-URDF, 256 seeded states around the study's start pose (eelume/bench/harness.py ``_states``,
+URDF, 256 seeded states around the study's start pose (benchmarks/harness.py ``_states``,
 seed 0, times in [0, 60] s) and the study's references sampled at those times -- and starts
 one worker process per environment (protocol.py): this project's (worker_project.py: this
 project's controller step with allocation, as ``eelume bench`` times it, and the Pinocchio
@@ -38,6 +38,9 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+# benchmarks/: the harness's scenes (``from harness import ...``), which the scenes below use
+if str(HERE.parent) not in sys.path:
+    sys.path.insert(0, str(HERE.parent))
 PEERS_ROOT = Path(
     os.environ.get("EELUME_TPIC_PEERS", Path.home() / ".cache" / "eelume_tpic" / "peers")
 )
@@ -189,7 +192,8 @@ def _targets(ctrl, states, R_ref, joint_names) -> dict:
 
 def eelume_scene(count: int = 256) -> dict:
     """The paper study's robot, seeded states around its start pose and its references."""
-    from eelume.bench.harness import _states
+    from harness import _states
+
     from eelume.model.robot import EELUME_URDF
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
@@ -212,8 +216,7 @@ def snake_scene(n_joints: int, directory: Path, count: int = 64) -> dict:
     """An Eelume-like snake of ``eelume.model.snake.eelume_like(n_joints)`` as ``eelume bench``
     times it (``snake_setup``, states seed 4, times in [0, 10] s)."""
     import pinocchio as pin
-
-    from eelume.bench.harness import _states, snake_setup
+    from harness import _states, snake_setup
 
     directory.mkdir(parents=True, exist_ok=True)
     plant, ctrl, q0 = snake_setup(n_joints, directory)

@@ -3,7 +3,7 @@
 Subject kinds:
 
 * ``tpic``: this project's controller step as ``eelume bench`` times it
-  (eelume/bench/harness.py ``_controller_scene``): ``controller.command(t, q, v)`` followed by
+  (benchmarks/harness.py ``_controller_scene``): ``controller.command(t, q, v)`` followed by
   the allocation of tau to the thrusters and joint motors (B(q) of the plant precomputed per
   state, as the simulator passes it). Options: ``law`` (impedance | sliding | sliding_mode),
   ``backend`` (compiled | numpy), ``whole_step`` (compiled backend; the snakes use False as
@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parent.parent))  # benchmarks/: the harness
 
 from protocol import serve, state_arrays
 
@@ -71,7 +72,7 @@ def build_tpic(scene: dict, options: dict):
         saturation = sc.saturation
         extra = {}
     elif scene["name"] == "snake":
-        from eelume.bench.harness import snake_setup
+        from harness import snake_setup
 
         plant, ctrl, _ = snake_setup(int(scene["n_joints"]), Path(scene["directory"]))
         if law != ctrl.law_name:

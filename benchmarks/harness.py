@@ -19,9 +19,10 @@ Scenes:
   controller (model terms of the controller's model, tasks, chain, law) + allocation of its tau
   to the plant's actuators (B(q) of the plant, as the simulator passes it); timed interleaved
   three ways: the composition ``command`` -> ``Allocator.allocate`` on the compiled backends
-  (``controller_step_us``), the fused :class:`controllers.actuation.Actuation` (one compiled
-  call, -O2: ``actuation_step_us``, phases ``compiled_call`` = the call with its inputs written
-  minus the writes alone, ``glue`` = the step minus that: input checks and writes, the flag, the
+  (the readable :class:`controllers.actuation.Actuation`, ``fused=False``, as the simulator's
+  step-by-step loop runs it: ``controller_step_us``), the fused one (one compiled call, -O2:
+  ``actuation_step_us``, phases ``compiled_call`` = the call with its inputs written minus the
+  writes alone, ``glue`` = the step minus that: input checks and writes, the flag, the
   copy of the block, the diagnostics handed over; the three interleaved in a run of their own)
   and the NumPy reference; and, for each law,
   what ``saturation="priority"`` adds to the fused step (``priority_added_us``: on the states
@@ -127,18 +128,23 @@ def _states(model: pin.Model, q0: np.ndarray, count: int, seed: int, t_max: floa
 def _controller_scene(
     plant, ctrl_ref, fast, allocator, states, n, warmup, *, phases=True, actuation=None, more=None
 ):
-    """Time fast and reference controller steps (command + allocation) on ``states``; the
-    fast step allocates with ``allocator`` on the compiled backend. ``actuation``: also time
-    this :class:`controllers.actuation.Actuation` (the fused step), interleaved with them;
-    ``more``: {name: controller} timed as the fast step, interleaved too."""
+    """Time fast and reference controller steps (command + allocation: the readable
+    :class:`controllers.actuation.Actuation`, as the simulator's step-by-step loop runs it) on
+    ``states``; the fast step allocates with ``allocator`` on the compiled backend.
+    ``actuation``: also time this :class:`controllers.actuation.Actuation` (the fused step),
+    interleaved with them; ``more``: {name: controller} timed as the fast step, interleaved too."""
+    from controllers.actuation import Actuation
+
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
     fast_allocator = allocator.replace(backend="compiled")
 
     def step(c, alloc):
+        sample = Actuation(c, alloc, fused=False)  # the readable control sample
+
         def f(i):
             t, q, v = states[i % k]
-            return alloc.allocate(Bs[i % k], c.command(t, q, v))
+            return sample.command(t, q, v, Bs[i % k])
 
         return f
 
@@ -840,12 +846,9 @@ def main(argv: list[str] | None = None) -> int:
         # OpenBLAS spin-waits under load (the 38 x 38 products of the nv = 38 reference took
         # 20x longer in one measured run). The variable must be set before NumPy loads: re-run.
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        # (-c, not -m eelume.bench.harness: the package imports this module first, which
-        # runpy warns about)
         cmd = [
             sys.executable,
-            "-c",
-            "import sys; from eelume.bench.harness import main; sys.exit(main(sys.argv[1:]))",
+            str(Path(__file__).resolve()),
             *(sys.argv[1:] if argv is None else argv),
         ]
         return subprocess.run(cmd, env=env, check=False).returncode
