@@ -189,24 +189,8 @@ class FusedLoop:
             return (c["u_sat"], zero) if self.allocate else (ca.MX.zeros(n_w), c["tau"])
 
         if sim.continuous:  # the controller at every stage of the one scheme (n_hold = 1)
-            sd = plant.symbolic()
-            B_fun = sd.functions()["actuator_matrix"]
-            step_fns = compiled_plant_step(plant, rkmk4_step).symbolic
-            stages: list[dict[str, Any]] = []
-
-            def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
-                c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
-                stages.append(c)
-                return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
-
-            q_next, v_next = rkmk4_step(
-                lambda q0, th: step_fns["integrate"](q0, th),
-                lambda q0, th, vel: step_fns["tangent_rate"](th, vel),
-                acceleration,
-                q,
-                v,
-                self.dt,
-            )
+            stages = self._stages(plant, control, inputs, q, v, t, p_plant)
+            q_next, v_next = stages.pop()
             first = stages[0]
             steps = [q, v, first["applied"]]
             B_next = B_T  # unused: B comes with every stage
@@ -240,27 +224,39 @@ class FusedLoop:
             ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
-        # the chunk: ``chunk`` calls of the one period function (one copy of its code), the
-        # state passed from call to call and the parameters read in place by every call (a
-        # mapaccum would copy them once per period: ~5 kB each, evicting the caches)
-        ts = ca.MX.sym("t", 1, chunk)
-        state = (q, v, B_T)
-        cols: list[list[Any]] = [[] for _ in range(5)]
-        for k in range(chunk):
-            outs = period(*state, ts[0, k], p_ctl, p_plant, p_alloc)
-            state = (outs[0], outs[1], outs[2])
-            for col, out in zip(cols, outs, strict=True):
-                col.append(out)
-        chunk_fn = ca.Function(
-            "fused_chunk",
-            [q, v, B_T, ts, p_ctl, p_plant, p_alloc],
-            [ca.horzcat(*col) for col in cols],
-            ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
-            ["q_next", "v_next", "B_T_next", "steps", "period"],
-        )
+        chunk_fn = _chunk_function(period, (q, v, B_T), (p_ctl, p_plant, p_alloc), chunk)
         built = compile_functions([chunk_fn, period], plant.build, what="fused closed loop")
         sizes = (int(diag.shape[0]), int(piv.shape[0]), int(a_piv.shape[0]), n_stages)
         return built.functions, built.build, sizes
+
+    def _stages(
+        self, plant: Any, control: Any, inputs: Any, q: Any, v: Any, t: Any, p_plant: Any
+    ) -> list[Any]:
+        """``continuous=True``: one RKMK4 step with the control sample at each of its stages
+        (B(q) of each stage from the plant's actuator matrix): the stages' samples, then
+        (q_next, v_next) last."""
+        from eelume.sim._compiled import compiled_plant_step
+        from eelume.sim.integrator import rkmk4_step
+
+        sd = plant.symbolic()
+        B_fun = sd.functions()["actuator_matrix"]
+        step_fns = compiled_plant_step(plant, rkmk4_step).symbolic
+        stages: list[Any] = []
+
+        def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
+            c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
+            stages.append(c)
+            return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
+
+        q_next, v_next = rkmk4_step(
+            lambda q0, th: step_fns["integrate"](q0, th),
+            lambda q0, th, vel: step_fns["tangent_rate"](th, vel),
+            acceleration,
+            q,
+            v,
+            self.dt,
+        )
+        return [*stages, (q_next, v_next)]
 
     # ------------------------------------------------------------------ evaluation
     def advance(self, k0: int, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int) -> Block:
@@ -351,3 +347,26 @@ class FusedLoop:
         ok &= np.isfinite(q_out).all(axis=1) & np.isfinite(v_out).all(axis=1)
         # a period is accepted only if every period before it is
         return np.logical_and.accumulate(ok)
+
+
+def _chunk_function(
+    period: ca.Function, state: tuple[Any, Any, Any], params: tuple[Any, Any, Any], chunk: int
+) -> ca.Function:
+    """``chunk`` calls of the one ``period`` function (one copy of its code), the state
+    (q, v, B_T) passed from call to call and the parameters read in place by every call (a
+    mapaccum would copy them once per period: ~5 kB each, evicting the caches)."""
+    q, v, B_T = state
+    ts = ca.MX.sym("t", 1, chunk)
+    cols: list[list[Any]] = [[] for _ in range(5)]
+    for k in range(chunk):
+        outs = period(*state, ts[0, k], *params)
+        state = (outs[0], outs[1], outs[2])
+        for col, out in zip(cols, outs, strict=True):
+            col.append(out)
+    return ca.Function(
+        "fused_chunk",
+        [q, v, B_T, ts, *params],
+        [ca.horzcat(*col) for col in cols],
+        ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
+        ["q_next", "v_next", "B_T_next", "steps", "period"],
+    )
