@@ -3,6 +3,9 @@
 
 Measured in one process, on the paper scenario:
 
+* ``stepwise/<law>``: CPU us per step of the study's simulator step by step (``loop="stepwise"``:
+  the readable control sample, the RKMK4 plant step, logging included), the min of three runs
+  of min(``--duration``, 0.5) s each (``--stepwise-only``: only these);
 * ``loop/<law>``: us per step of the study's fused simulator (``loop="fused"``: controller,
   allocation and the RKMK4 plant step, logging included), the min of three runs of
   ``--duration`` s (default 2) each, after ``prepare()``;
@@ -36,7 +39,23 @@ from _alternate import alternate, check_root, write_json
 LAWS = ("impedance", "sliding", "sliding_mode")
 
 
-def measure(n: int, duration: float) -> dict:
+def stepwise(setup, law: str, duration: float) -> float:
+    """CPU us per step of the study's simulator step by step (``loop="stepwise"``: the control
+    sample's readable composition, the plant's compiled RKMK4 step, logging), the min of three
+    runs of ``duration`` s."""
+    from eelume.study.runner import simulator
+
+    sim = simulator(setup, law, loop="stepwise")
+    sim.run(setup.q0, setup.v0, 0.01, progress=False)  # warm: every library loaded
+    per = []
+    for _ in range(3):
+        start = time.process_time()  # CPU time: less sensitive to the other processes' load
+        res = sim.run(setup.q0, setup.v0, duration, progress=False)
+        per.append((time.process_time() - start) / len(res.t) * 1e6)
+    return round(min(per), 2)
+
+
+def measure(n: int, duration: float, stepwise_only: bool = False) -> dict:
     from harness import _states, time_calls
 
     from controllers.actuation import FAST_FLAGS, Actuation
@@ -49,6 +68,10 @@ def measure(n: int, duration: float) -> dict:
     out: dict = {"root": check_root(), "load_average": os.getloadavg()[0]}
     sc = load_scenario()
     setup = build_setup(sc)
+    for law in LAWS:
+        out[f"stepwise/{law}"] = stepwise(setup, law, min(duration, 0.5))
+    if stepwise_only:
+        return out
     for law in LAWS:
         sim = simulator(setup, law, loop="fused")
         sim.prepare()
@@ -87,13 +110,18 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the numbers to this file")
     parser.add_argument("--base", type=Path, help="a tree of an older commit (before/after)")
     parser.add_argument("--rounds", type=int, default=3, help="--base: alternating rounds")
+    parser.add_argument(
+        "--stepwise-only", action="store_true", help="only the step-by-step loop (stepwise/<law>)"
+    )
     args = parser.parse_args()
     if args.base is not None:
         extra = ["--n", str(args.n), "--duration", str(args.duration)]
+        extra += ["--stepwise-only"] if args.stepwise_only else []
         runs = alternate(Path(__file__).resolve(), args.base, args.rounds, extra)
         res: dict = {"rounds": args.rounds, "runs": runs, "median": {}}
         keys = [k for k, x in runs["this"][0].items() if isinstance(x, float) and "/" in k]
-        keys.insert(keys.index("actuation/impedance"), "rk4")
+        if "actuation/impedance" in keys:
+            keys.insert(keys.index("actuation/impedance"), "rk4")
         print(f"{'us':24} {'before (rounds)':>30} {'after (rounds)':>30}")
         for key in keys:
             cols = []
@@ -103,7 +131,7 @@ def main() -> None:
                 cols.append(" / ".join(f"{x:.1f}" for x in vals))
             print(f"{key:24} {cols[0]:>30} {cols[1]:>30}")
     else:
-        res = measure(args.n, args.duration)
+        res = measure(args.n, args.duration, args.stepwise_only)
         print(json.dumps(res, indent=1))
     if args.json:
         write_json(args.json, res)

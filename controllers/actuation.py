@@ -434,7 +434,8 @@ class Actuation:
                 )
             if not np.isfinite(tau).all():
                 raise StateError(f"controller returned non-finite tau at t = {t:.6f} s: {tau}")
-        B = np.asarray(B, dtype=float)
+        if type(B) is not np.ndarray or B.dtype != float:
+            B = np.asarray(B, dtype=float)
         if self.allocator is None:  # direct: tau applied as it is
             n_u = B.shape[1]
             a = Allocation(tau, np.zeros(n_u), tau, np.zeros(n_u, dtype=bool), 0.0)

@@ -497,10 +497,17 @@ class Simulator:
         else:
             s.tau = u_log = u_cmd_log = held.tau_applied
             sat_log = s.no_saturation
-        values = (s.q, s.v, s.tau_cmd, s.tau, u_cmd_log, u_log, sat_log)
+        values = {  # BASE_COLUMNS
+            "q": s.q,
+            "v": s.v,
+            "tau_cmd": s.tau_cmd,
+            "tau_applied": s.tau,
+            "u_cmd": u_cmd_log,
+            "u": u_log,
+            "saturated": sat_log,
+        }
         # with the controller's diagnostics (and the contacts' and sensors'), every step
-        diag = {**s.diag, **extra} if extra else s.diag
-        s.log.write(s.k, dict(zip(BASE_COLUMNS, values, strict=True)), diag, t)
+        s.log.write(s.k, values, {**s.diag, **extra} if extra else s.diag, t)
 
     def _advance(self, s: _Run, t: float) -> None:
         """The RKMK4 step from (s.q, s.v) at time t with the commands held (one compiled or
