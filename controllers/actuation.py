@@ -108,7 +108,8 @@ class Actuation:
             ``B`` is the plant's, passed at every call), or None: tau = 0.
         allocator: an :class:`~eelume.model.actuators.Allocator`, or None: tau applied
             directly (ideal actuators, no limits).
-        nv: the DoF of tau; default the controller's ``nv`` (needed without a controller).
+        nv: the DoF of tau; default the controller's ``nv`` (needed for a controller without
+            one, and without a controller).
         fused: ``None`` (default): the fused compiled call where possible, else the readable
             composition (:attr:`reason` says why); ``True``: ParameterError with the reason if it
             cannot be fused; ``False``: the readable composition.
@@ -135,10 +136,14 @@ class Actuation:
     ) -> None:
         if allocator is not None and not isinstance(allocator, Allocator):
             raise ParameterError(f"allocator must be an eelume.model.Allocator, got {allocator!r}")
-        if nv is None and controller is None:
-            raise ParameterError("Actuation without a controller needs nv (the DoF of tau)")
+        nv = nv if nv is not None else getattr(controller, "nv", None)
+        if nv is None:
+            raise ParameterError(
+                "Actuation needs nv (the DoF of tau) without a controller that has one, got "
+                f"controller {controller!r}"
+            )
         self.controller, self.allocator = controller, allocator
-        self.nv = int(nv if nv is not None else controller.nv)  # type: ignore[union-attr]
+        self.nv = int(nv)
         self.n_u = self.nv if allocator is None else allocator.n_u
         self.priority = allocator is not None and allocator.saturation == "priority"
         #: why :meth:`trace` cannot compose this controller and allocator ("" if it can)

@@ -295,3 +295,94 @@ def test_optimisation_flags_replace_only_the_optimisation(monkeypatch):
     assert flags[0] == "-O2" and "-O0" not in flags
     assert all(f in flags for f in LINK_FLAGS)
     assert default_flags(None)[0] == "-O0"
+
+
+class _Plain:
+    """A controller with ``command`` only (no diagnostics, no fusion)."""
+
+    def __init__(self, tau):
+        self.tau = np.asarray(tau, dtype=float)
+
+    def command(self, t, q, v):
+        return self.tau
+
+
+def test_readable_sample_of_any_controller_is_the_composition(setup, states):
+    """A plain controller: the sample is exactly allocate(B, command(t, q, v)); no fusion,
+    with the reason; "priority" needs the levels in the diagnostics and says which are
+    missing; a tau of the wrong shape or not finite is refused naming it and the time."""
+    t, q, v, B = states[1]
+    nv = setup.plant.nv
+    tau = np.random.default_rng(5).normal(size=nv) * 50.0
+    alloc = _allocator(setup, "scale")
+    act = Actuation(_Plain(tau), alloc, nv=nv)
+    assert not act.fused and "offers no fusion()" in act.reason and act.trace_reason
+    u = act.command(t, q, v, B)
+    ref = alloc.allocate(B, tau)
+    assert np.array_equal(u, ref.u_sat) and np.array_equal(act.allocation().u, ref.u)
+    assert np.array_equal(act.tau, tau) and act.diagnostics() == {}
+    with pytest.raises(ParameterError, match=r"missing \['tau_g', 'tau_level_1'\]"):
+        Actuation(_Plain(tau), _allocator(setup, "priority"), nv=nv).command(t, q, v, B)
+    with pytest.raises(ShapeError, match=rf"tau of shape \({nv - 1},\), expected \({nv},\)"):
+        Actuation(_Plain(tau[:-1]), alloc, nv=nv).command(t, q, v, B)
+    with pytest.raises(StateError, match="non-finite tau at t = "):
+        Actuation(_Plain(tau * np.nan), alloc, nv=nv).command(t, q, v, B)
+    for controller in (None, _Plain(tau)):
+        with pytest.raises(ParameterError, match="needs nv"):
+            Actuation(controller, alloc)
+    with pytest.raises(ParameterError, match="trace: the controller"):
+        act.trace(*(ca_sym(n) for n in (setup.plant.nq, nv, 1, 1, 1, 1)))
+
+
+def ca_sym(n):
+    import casadi as ca
+
+    return ca.SX.sym("x", n)
+
+
+def test_no_controller_and_direct_actuation(setup, states):
+    """Without a controller tau = 0 (allocated as such, levels [tau] for "priority");
+    without an allocator tau is applied as it is (the allocation: u = tau_applied = tau)."""
+    t, q, v, B = states[1]
+    nv, n_u = setup.plant.nv, setup.plant.n_u
+    none = Actuation(None, _allocator(setup, "priority"), nv=nv)
+    assert not none.fused and "no controller" in none.reason
+    assert np.array_equal(none.command(t, q, v, B), np.zeros(n_u))
+    assert np.array_equal(none.tau, np.zeros(nv))
+    assert np.array_equal(none.diagnostics()["level_scale"], [1.0])
+    ctl = setup.controller("sliding")
+    direct = Actuation(ctl, None)
+    assert not direct.fused and "direct actuation" in direct.reason
+    assert not direct.trace_reason  # the fused loop traces it (u = u_sat = tau)
+    tau = direct.command(t, q, v, B)
+    a = direct.allocation()
+    assert np.array_equal(tau, ctl.command(t, q, v)) and np.array_equal(a.tau_applied, tau)
+    assert a.u_sat.shape == (n_u,) and not a.saturated.any()
+
+
+@pytest.mark.parametrize("mode", ["scale", "priority"])
+def test_trace_is_the_readable_composition(setup, states, mode):
+    """Actuation.trace on SX symbols, evaluated by CasADi's virtual machine (nothing
+    compiled), gives the readable composition's tau, u and the base allocation's u_sat
+    ("priority": the "scale" allocation its priority step starts from) to 1e-12 relative."""
+    import casadi as ca
+
+    ctl = setup.controller("sliding")
+    act = Actuation(ctl, _allocator(setup, mode), fused=False)
+    nq, nv, n_u = setup.plant.nq, setup.plant.nv, setup.plant.n_u
+    spec = ctl.fusion()
+    syms = [ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t"), ca.SX.sym("B_T", n_u, nv)]
+    syms += [ca.SX.sym("p", spec.parameters.size)]
+    syms += [ca.SX.sym("pa", act.allocator.parameter_vector().size)]
+    c = act.trace(*syms)
+    f = ca.Function("f", syms, [c["tau"], c["u"], c["u_sat"], c["applied"]])
+    base = _allocator(setup, "scale").replace(backend="numpy")
+    for t, q, v, B in states[:3]:
+        out = f(q, v, t, B.T, spec.parameters, act.allocator.parameter_vector())
+        tau, u, u_sat, applied = (np.asarray(x).ravel() for x in out)
+        act.command(t, q, v, B)
+        ref = base.allocate(B, act.tau)
+        _close(tau, act.tau, "tau")
+        _close(u, act.allocation().u, "u")
+        _close(u_sat, ref.u_sat, "u_sat (scale)")
+        _close(applied, ref.tau_applied, "B u_sat")

@@ -6,15 +6,17 @@ A control period of the zero-order-hold loop is, in the step-by-step loop of the
     u, u_sat = allocator.allocate(B(q_k), tau)                   normal equations + saturation
     (q, v, B) <- RKMK4 step(q, v, u_sat, dt)   n_hold times      the plant's compiled step
 
-with Python around each call. :class:`FusedLoop` writes exactly these three functions -- the SAME
-CasADi functions the controller, the allocator and the plant compile for themselves
-(``controller.fusion()``, ``Allocator.symbolic``, the plant's
-``CompiledPlantStep.symbolic["step"]``) -- into one function of a control period, maps it over
-``chunk`` periods with
-``Function.mapaccum`` (the state and B(q) carried from period to period, the sample times an
-input) and builds both into ONE shared library (:func:`eelume.codegen.compile_functions`, the
-plant's ``build``). A call advances ``chunk`` periods and returns every logged quantity of every
-step: q, v, the applied tau, the commands, the saturation flags and the controller's diagnostics.
+with Python around each call (the first two lines are the simulator's control sample,
+:class:`controllers.actuation.Actuation`). :class:`FusedLoop` writes exactly these three
+functions -- the SAME CasADi functions the controller, the allocator and the plant compile for
+themselves (``controller.fusion()`` and ``Allocator.symbolic`` composed by
+:meth:`Actuation.trace <controllers.actuation.Actuation.trace>`, the plant's
+``CompiledPlantStep.symbolic["step"]``) -- into one function of a control period, calls it
+``chunk`` times in one function (the state and B(q) carried from period to period, the sample
+times an input) and builds both into ONE shared library
+(:func:`eelume.codegen.compile_functions`, the plant's ``build``). A call advances ``chunk``
+periods and returns every logged quantity of every step: q, v, the applied tau, the commands,
+the saturation flags and the controller's diagnostics.
 
 Same checks as the step-by-step loop, after every call, on the returned blocks: a period whose
 controller pivots are not all > 0 (``checks="fast"``), whose tau is not finite, or whose

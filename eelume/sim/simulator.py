@@ -13,7 +13,10 @@ Control, chosen per simulation:
 
 Actuation: ``"allocate"`` (default when the plant has actuators) maps the controller's tau to
 thrusts and joint torques by least squares and saturates them; ``"direct"`` applies tau as is
-(ideal actuators, no limits). With ``Allocator(saturation="priority")`` the levels of the
+(ideal actuators, no limits). Each sample is the control sample
+:class:`controllers.actuation.Actuation` of the controller and the allocator
+(:attr:`Simulator.control`): its readable composition in the step-by-step loop, traced into
+the fused loop. With ``Allocator(saturation="priority")`` the levels of the
 command are the controller's diagnostics ``tau_g``, ``tau_level_1..r`` and the per-level scales
 are logged as the diagnostic ``level_scale`` (r + 1,) (1.0 = kept whole), with the null-space
 shift ``null_shift`` (1,) and the actuators at a limit ``at_limit`` (n_u,).
@@ -46,6 +49,9 @@ nothing in the loop is Python (no ``tau_ext``, ideal sensing, saturation ``"clip
 (:mod:`eelume.sim._fused`: the same three compiled functions, the same checks; a flagged period
 is redone step by step here). Same results as the step-by-step loop to rounding
 (tests/test_sim_fused.py); ``result.metadata["loop"]`` and ``["loop_reason"]`` say which ran.
+The two loops are :meth:`Simulator._run_fused` and :meth:`Simulator._run_stepwise`; both write
+the run's one log (:class:`~eelume.sim.logs.RunLog`: :data:`BASE_COLUMNS` and the
+diagnostics).
 """
 
 from __future__ import annotations
