@@ -142,8 +142,12 @@ class Actuation:
                 "Actuation needs nv (the DoF of tau) without a controller that has one, got "
                 f"controller {controller!r}"
             )
-        self.controller, self.allocator = controller, allocator
+        # (Any: callers that built it from a TaskPriorityController use its whole interface)
+        self.controller: Any = controller
+        self.allocator: Any = allocator
         self.nv = int(nv)
+        #: the controller's configuration size (q), None for a controller without ``nq``
+        self.nq: Any = getattr(controller, "nq", None)
         self.n_u = self.nv if allocator is None else allocator.n_u
         self.priority = allocator is not None and allocator.saturation == "priority"
         #: why :meth:`trace` cannot compose this controller and allocator ("" if it can)
@@ -157,7 +161,7 @@ class Actuation:
         self._allocation: Allocation | None = None
         self._last: tuple[Any, ...] | None = None
         self._tau = np.zeros(self.nv)  # the readable composition's last tau
-        self._zeros: dict[type, Any] = {}
+        self._zeros: dict[Any, Any] = {}
         if self.fused:
             ctl: Any = controller
             self._build(build or ctl.build_option, optimisation)
@@ -223,7 +227,7 @@ class Actuation:
             "a_piv": a_piv,
         }
 
-    def zero(self, sym: type) -> Any:
+    def zero(self, sym: Any) -> Any:
         """The zero (nv,) that :meth:`trace` passes as the step's x_d inputs (its references
         are traced inside the step), one node per symbol type ``ca.SX`` | ``ca.MX``, so that a
         graph reusing it for other zero inputs holds one constant."""

@@ -519,23 +519,27 @@ class Simulator:
         """The RKMK4 step from (s.q, s.v) at time t with the commands held (one compiled or
         NumPy step), or its stages evaluated here (an external force, continuous control);
         StateError if the new state is not finite."""
-        held = s.held
-        assert held is not None
+        held, u_step = s.held, s.u_step
+        assert held is not None and u_step is not None  # written by _write_step
         dynamics = self.actuator_dynamics
         if self._held_steps and self.actuation == "allocate":
-            s.q, s.v, s.B = self.integrator.step(s.q, s.v, s.u_step, self.dt)
+            s.q, s.v, s.B = self.integrator.step(s.q, s.v, u_step, self.dt)
         elif self._held_steps:
             s.q, s.v = self.integrator.step_tau(s.q, s.v, held.tau_applied, self.dt)
         else:
             terms: Any = s.terms
             ext = self._external(t, s.q, s.v)
-            stage, tau = held, s.tau  # the stages hold the outputs' mean over the step (the
-            if dynamics is not None:  # setpoint, held.u_sat, stays for the period)
-                stage = dataclasses.replace(held, u_sat=s.u_step)
-                tau = terms.B @ s.u_step
+            stage, tau = held, s.tau  # tau: the force applied at this step, from _write_step
+            assert tau is not None
+            # the stages hold the outputs' mean over the step (the setpoint, held.u_sat, stays
+            # for the period)
+            if dynamics is not None:
+                stage = dataclasses.replace(held, u_sat=u_step)
+                tau = terms.B @ u_step
             a1 = self.plant.forward_dynamics(s.q, s.v, tau, ext, terms=terms)
             s.q, s.v = self.step(t, s.q, s.v, None if self.continuous else stage, a1)
         if dynamics is not None:
+            assert s.u_next is not None  # the actuators' next state, from _write_step
             s.u_state = s.u_next
         if not (np.isfinite(s.q).all() and np.isfinite(s.v).all()):
             raise StateError(
