@@ -700,11 +700,12 @@ BENCH_HARNESS = Path(__file__).resolve().parent.parent / "benchmarks" / "harness
 def _bench(argv: list[str]) -> int:
     """``eelume bench ARGS``: ``main(ARGS)`` of the benchmark harness, benchmarks/harness.py of
     the source checkout (loaded by path: benchmark code is no part of the runtime packages), or
-    exit code 2 saying where the benchmarks are (an installed wheel has no benchmarks/)."""
+    exit code 2 saying where the benchmarks are (an installed wheel has no benchmarks/ beside a
+    pyproject.toml)."""
     import importlib.util
 
     path = BENCH_HARNESS
-    if not path.is_file():
+    if not (path.is_file() and (path.parent.parent / "pyproject.toml").is_file()):
         print(
             "eelume bench: error: the benchmarks ship with the source checkout, not with the "
             f"installed package ({path} does not exist): clone the repository, install it "

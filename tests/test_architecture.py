@@ -1,5 +1,6 @@
-"""The layout keeps the architecture of docs/architecture.md: no import cycle between modules, and
-a lower layer never imports a higher one.
+"""The layout keeps the architecture of docs/architecture.md: no import cycle between modules, a
+lower layer never imports a higher one, and a private module (``_name``) is imported only inside
+the package that holds it.
 
 The import graph is read from the source with :mod:`ast` (nothing is imported): every ``import``
 statement anywhere in a module (module level and in functions) is an edge to the most specific
