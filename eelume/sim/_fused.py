@@ -6,14 +6,17 @@ A control period of the zero-order-hold loop is, in the step-by-step loop of the
     u, u_sat = allocator.allocate(B(q_k), tau)                   normal equations + saturation
     (q, v, B) <- RKMK4 step(q, v, u_sat, dt)   n_hold times      the plant's compiled step
 
-with Python around each call. :class:`FusedLoop` writes exactly these three functions -- the SAME
-CasADi functions the controller, the allocator and the plant compile for themselves
-(``controller.fusion()``, ``Allocator.symbolic``, the plant's ``CompiledStep.symbolic["step"]``)
--- into one function of a control period, maps it over ``chunk`` periods with
-``Function.mapaccum`` (the state and B(q) carried from period to period, the sample times an
-input) and builds both into ONE shared library (:func:`eelume.codegen.compile_functions`, the
-plant's ``build``). A call advances ``chunk`` periods and returns every logged quantity of every
-step: q, v, the applied tau, the commands, the saturation flags and the controller's diagnostics.
+with Python around each call (the first two lines are the simulator's control sample,
+:class:`controllers.actuation.Actuation`). :class:`FusedLoop` writes exactly these three
+functions -- the SAME CasADi functions the controller, the allocator and the plant compile for
+themselves (``controller.fusion()`` and ``Allocator.symbolic`` composed by
+:meth:`Actuation.trace <controllers.actuation.Actuation.trace>`, the plant's
+``CompiledPlantStep.symbolic["step"]``) -- into one function of a control period, calls it
+``chunk`` times in one function (the state and B(q) carried from period to period, the sample
+times an input) and builds both into ONE shared library
+(:func:`eelume.codegen.compile_functions`, the plant's ``build``). A call advances ``chunk``
+periods and returns every logged quantity of every step: q, v, the applied tau, the commands,
+the saturation flags and the controller's diagnostics.
 
 Same checks as the step-by-step loop, after every call, on the returned blocks: a period whose
 controller pivots are not all > 0 (``checks="fast"``), whose tau is not finite, or whose
@@ -40,7 +43,6 @@ import casadi as ca
 import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, memo
-from eelume.model._compiled import MIN_PIVOT_RATIO
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -101,7 +103,7 @@ class Block:
 def unfusable(sim: Any) -> str:
     """Why the simulator ``sim`` cannot run as a fused loop ("" if it can)."""
     reasons = []
-    plant, ctl = sim.plant, sim.controller
+    plant = sim.plant
     if plant.backend != "compiled":
         reasons.append(f"the plant's backend is {plant.backend!r}")
     if sim.tau_ext is not None:
@@ -110,20 +112,10 @@ def unfusable(sim: Any) -> str:
         reasons.append("sensing noise or delay")
     if getattr(sim, "actuator_dynamics", None) is not None:
         reasons.append("actuator dynamics (their state is advanced step by step)")
-    if ctl is None:
-        reasons.append("no controller")
-    elif not callable(getattr(ctl, "fusion", None)):
-        reasons.append(f"the controller ({type(ctl).__name__}) offers no fusion()")
-    else:
-        spec = ctl.fusion()
-        if spec.function is None:
-            reasons.append(f"the controller: {spec.reason}")
-    if sim.actuation == "allocate":
-        alloc = sim.allocator
-        if alloc.backend != "compiled":
-            reasons.append(f"the allocator's backend is {alloc.backend!r}")
-        if alloc.saturation == "priority":
-            reasons.append('saturation="priority" (level scales in NumPy)')
+    if sim.control.trace_reason:  # the controller and the allocator (Actuation.trace)
+        reasons.append(sim.control.trace_reason)
+    if sim.actuation == "allocate" and sim.allocator.saturation == "priority":
+        reasons.append('saturation="priority" (level scales in NumPy)')
     return "; ".join(reasons)
 
 
@@ -145,6 +137,8 @@ class FusedLoop:
         self.adopt = spec.adopt  # the controller's last diagnostics = the last fused command
         # the numbers of the controller and of the plant are inputs (written once)
         alloc_p = sim.allocator.parameter_vector() if self.allocate else np.zeros(0)
+        #: the allocator's acceptance bound on its Cholesky pivots (Allocator.min_pivot_ratio)
+        self.min_pivot_ratio = sim.allocator.min_pivot_ratio if self.allocate else 0.0
         self.parameters = (
             np.asarray(spec.parameters, dtype=float),
             plant.parameter_vector(),
@@ -161,83 +155,44 @@ class FusedLoop:
             chunk,
             self.continuous,
         )
-        functions, self.build, sizes = memo(key, lambda: self._make(sim, spec, chunk))
+        functions, self.build, sizes = memo(key, lambda: self._make(sim, chunk))
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
         self._roll, self._one = (BufferedFunction(f) for f in functions)
         for f in (self._roll, self._one):
             f.args[4][:], f.args[5][:], f.args[6][:] = self.parameters
 
     def _make(
-        self, sim: Any, spec: _Fusion, chunk: int
+        self, sim: Any, chunk: int
     ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int]]:
         """The traced and compiled loop of this structure: (the chunk and the one-period
         functions, the build used, (n_diag, n_piv, n_apiv, n_stages))."""
-        from eelume.sim._compiled import compiled_step
+        from eelume.sim._compiled import compiled_plant_step
         from eelume.sim.integrator import rkmk4_step
 
         plant = sim.plant
-        step_fn: Any = spec.function  # not None: checked by the caller
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
-        plant_step = compiled_step(plant, rkmk4_step).symbolic["step"]
+        plant_step = compiled_plant_step(plant, rkmk4_step).symbolic["step"]
         p_ctl = ca.MX.sym("p_controller", self.parameters[0].size)
         p_plant = ca.MX.sym("p_plant", self.parameters[1].size)
         p_alloc = ca.MX.sym("p_allocation", self.parameters[2].size)
 
         q, v, t = ca.MX.sym("q", nq), ca.MX.sym("v", nv), ca.MX.sym("t")
         B_T = ca.MX.sym("B_T", n_w * nv)  # column-major (n_w, nv) = row-major B
-        zero = ca.MX.zeros(nv)
-        f_alloc = sim.allocator.symbolic(nv) if self.allocate else None
+        zero = sim.control.zero(ca.MX)  # the one zero of the graph
 
         def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
-            """The controller and the allocation at one sample (or stage)."""
-            tau, diag, _, pivots = step_fn(qs, vs, ts, zero, zero, zero, p_ctl)
-            if f_alloc is None:
-                return {
-                    "tau": tau,
-                    "diag": diag,
-                    "piv": pivots,
-                    "u": tau,
-                    "u_sat": tau,
-                    "sat": ca.MX.zeros(nv),
-                    "a_piv": ca.MX.ones(1),
-                    "applied": tau,
-                }
-            u, u_sat, applied, sat, _, a_piv = f_alloc(ca.reshape(B_Ts, n_w, nv), tau, p_alloc)
-            return {
-                "tau": tau,
-                "diag": diag,
-                "piv": pivots,
-                "u": u,
-                "u_sat": u_sat,
-                "sat": sat,
-                "a_piv": a_piv,
-                "applied": applied,
-            }
+            """The controller and the allocation at one sample (or stage): the simulator's
+            control sample, traced (:meth:`controllers.actuation.Actuation.trace`)."""
+            return sim.control.trace(qs, vs, ts, B_Ts, p_ctl, p_alloc)
 
         def inputs(c: dict[str, Any]) -> tuple[Any, Any]:
             """(u, tau) of the plant: the saturated commands, or tau applied directly."""
             return (c["u_sat"], zero) if self.allocate else (ca.MX.zeros(n_w), c["tau"])
 
         if sim.continuous:  # the controller at every stage of the one scheme (n_hold = 1)
-            sd = plant.symbolic()
-            B_fun = sd.functions()["actuator_matrix"]
-            step_fns = compiled_step(plant, rkmk4_step).symbolic
-            stages: list[dict[str, Any]] = []
-
-            def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
-                c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
-                stages.append(c)
-                return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
-
-            q_next, v_next = rkmk4_step(
-                lambda q0, th: step_fns["integrate"](q0, th),
-                lambda q0, th, vel: step_fns["tangent_rate"](th, vel),
-                acceleration,
-                q,
-                v,
-                self.dt,
-            )
+            stages = self._stages(plant, control, inputs, q, v, t, p_plant)
+            q_next, v_next = stages.pop()
             first = stages[0]
             steps = [q, v, first["applied"]]
             B_next = B_T  # unused: B comes with every stage
@@ -271,27 +226,39 @@ class FusedLoop:
             ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
-        # the chunk: ``chunk`` calls of the one period function (one copy of its code), the
-        # state passed from call to call and the parameters read in place by every call (a
-        # mapaccum would copy them once per period: ~5 kB each, evicting the caches)
-        ts = ca.MX.sym("t", 1, chunk)
-        state = (q, v, B_T)
-        cols: list[list[Any]] = [[] for _ in range(5)]
-        for k in range(chunk):
-            outs = period(*state, ts[0, k], p_ctl, p_plant, p_alloc)
-            state = (outs[0], outs[1], outs[2])
-            for col, out in zip(cols, outs, strict=True):
-                col.append(out)
-        chunk_fn = ca.Function(
-            "fused_chunk",
-            [q, v, B_T, ts, p_ctl, p_plant, p_alloc],
-            [ca.horzcat(*col) for col in cols],
-            ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
-            ["q_next", "v_next", "B_T_next", "steps", "period"],
-        )
+        chunk_fn = _chunk_function(period, (q, v, B_T), (p_ctl, p_plant, p_alloc), chunk)
         built = compile_functions([chunk_fn, period], plant.build, what="fused closed loop")
         sizes = (int(diag.shape[0]), int(piv.shape[0]), int(a_piv.shape[0]), n_stages)
         return built.functions, built.build, sizes
+
+    def _stages(
+        self, plant: Any, control: Any, inputs: Any, q: Any, v: Any, t: Any, p_plant: Any
+    ) -> list[Any]:
+        """``continuous=True``: one RKMK4 step with the control sample at each of its stages
+        (B(q) of each stage from the plant's actuator matrix): the stages' samples, then
+        (q_next, v_next) last."""
+        from eelume.sim._compiled import compiled_plant_step
+        from eelume.sim.integrator import rkmk4_step
+
+        sd = plant.symbolic()
+        B_fun = sd.functions()["actuator_matrix"]
+        step_fns = compiled_plant_step(plant, rkmk4_step).symbolic
+        stages: list[Any] = []
+
+        def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
+            c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
+            stages.append(c)
+            return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
+
+        q_next, v_next = rkmk4_step(
+            lambda q0, th: step_fns["integrate"](q0, th),
+            lambda q0, th, vel: step_fns["tangent_rate"](th, vel),
+            acceleration,
+            q,
+            v,
+            self.dt,
+        )
+        return [*stages, (q_next, v_next)]
 
     # ------------------------------------------------------------------ evaluation
     def advance(self, k0: int, q: np.ndarray, v: np.ndarray, B: np.ndarray, periods: int) -> Block:
@@ -377,8 +344,31 @@ class FusedLoop:
         if self.allocate:  # per stage: the allocator's own test of each allocation
             ok &= np.isfinite(u).all(axis=1)
             stage = a_piv.reshape(len(a_piv), self.n_stages, -1)
-            ok &= (stage.min(axis=2) > MIN_PIVOT_RATIO * stage.max(axis=2)).all(axis=1)
+            ok &= (stage.min(axis=2) > self.min_pivot_ratio * stage.max(axis=2)).all(axis=1)
         ok &= np.isfinite(steps).all(axis=(1, 2))
         ok &= np.isfinite(q_out).all(axis=1) & np.isfinite(v_out).all(axis=1)
         # a period is accepted only if every period before it is
         return np.logical_and.accumulate(ok)
+
+
+def _chunk_function(
+    period: ca.Function, state: tuple[Any, Any, Any], params: tuple[Any, Any, Any], chunk: int
+) -> ca.Function:
+    """``chunk`` calls of the one ``period`` function (one copy of its code), the state
+    (q, v, B_T) passed from call to call and the parameters read in place by every call (a
+    mapaccum would copy them once per period: ~5 kB each, evicting the caches)."""
+    q, v, B_T = state
+    ts = ca.MX.sym("t", 1, chunk)
+    cols: list[list[Any]] = [[] for _ in range(5)]
+    for k in range(chunk):
+        outs = period(*state, ts[0, k], *params)
+        state = (outs[0], outs[1], outs[2])
+        for col, out in zip(cols, outs, strict=True):
+            col.append(out)
+    return ca.Function(
+        "fused_chunk",
+        [q, v, B_T, ts, *params],
+        [ca.horzcat(*col) for col in cols],
+        ["q", "v", "B_T", "t", "p_controller", "p_plant", "p_allocation"],
+        ["q_next", "v_next", "B_T_next", "steps", "period"],
+    )
