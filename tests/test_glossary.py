@@ -53,22 +53,10 @@ REQUIRED_TERMS = {
 # Explicit, visible exceptions to "distinct classes have distinct names": class name -> the
 # modules that define it and why it is still there. An entry is a rename waiting to be done,
 # not a permission; a stale entry (the duplicate gone) fails the test.
-KNOWN_DUPLICATE_CLASSES: dict[str, tuple[tuple[str, ...], str]] = {
-    "CompiledStep": (
-        ("controllers._compiled", "eelume.sim._compiled"),
-        "the compiled controller step and the compiled RKMK4 step: renamed by the rework of "
-        "controllers/ and eelume/sim/",
-    ),
-}
+KNOWN_DUPLICATE_CLASSES: dict[str, tuple[tuple[str, ...], str]] = {}
 # Explicit, visible exceptions to "private modules are not imported across packages":
 # (importer, private module) -> what replaces it. A stale entry fails the test.
-KNOWN_PRIVATE_IMPORTS: dict[tuple[str, str], str] = {
-    ("controllers.actuation", "eelume.model._compiled"): "eelume.model.actuators.MIN_PIVOT_RATIO",
-    ("controllers.actuation", "eelume.model._compiled_priority"): (
-        "eelume.model.actuators.unpack_priority"
-    ),
-    ("eelume.sim._fused", "eelume.model._compiled"): "eelume.model.actuators.MIN_PIVOT_RATIO",
-}
+KNOWN_PRIVATE_IMPORTS: dict[tuple[str, str], str] = {}
 
 
 # ----------------------------------------------------------------------------- the page

@@ -53,7 +53,6 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.errors import ModelFileError
-from eelume.model._compiled_allocation import MIN_PIVOT_RATIO  # noqa: F401  (see below)
 from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
 from eelume.parameters import Parameters
 from eelume.symbolic_linalg import cholesky_solve, skew
@@ -73,10 +72,6 @@ __all__ = [
     "motion_cross",
     "symbolic_bodies",
 ]
-
-# MIN_PIVOT_RATIO is re-exported here for the importers that still name this module
-# (controllers/actuation.py, eelume/sim/_fused.py): a deprecated alias; its home is
-# eelume.model._compiled_allocation.
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 

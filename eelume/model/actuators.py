@@ -67,11 +67,9 @@ import numpy as np
 
 from eelume.errors import ParameterError, ShapeError
 
-# the public names of two facts of the compiled backends, for the callers outside this package
-# that compose the allocation's SX functions themselves (the fused actuation step, the fused
-# loop): the accepted pivot ratio of the Cholesky factorisation and the priority step's layout
+# the compiled allocation's accepted pivot ratio, public for the callers outside this package
+# that compose the allocation's SX functions themselves (also Allocator.min_pivot_ratio)
 from eelume.model._compiled_allocation import MIN_PIVOT_RATIO
-from eelume.model._compiled_priority import unpack as unpack_priority
 from eelume.model.vehicle import check_backend, check_build
 from eelume.parameters import ParameterLayout, Parameters
 
@@ -86,7 +84,6 @@ __all__ = [
     "Allocator",
     "priority_allocation",
     "priority_scales",
-    "unpack_priority",
 ]
 
 SATURATION_MODES = ("clip", "scale", "priority")
@@ -452,8 +449,6 @@ class Allocator:
         """The compiled allocation's acceptance test (:meth:`symbolic`'s ``pivots``): its result
         stands where the smallest Cholesky pivot of Bw Bw^T exceeds this fraction of the
         largest, else :meth:`allocate` solves by lstsq."""
-        from eelume.model._compiled import MIN_PIVOT_RATIO
-
         return MIN_PIVOT_RATIO
 
     def unpack_priority(
