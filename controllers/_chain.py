@@ -2,11 +2,12 @@
 last level is a joint selector (long snakes, docs/control.md section 11).
 
 The SAME controller as :mod:`controllers._numpy` (same model terms, tasks, references, law,
-errors, feedforward "desired" / "off"), the projector chain evaluated with the structure of the
-stack instead of n x n projectors. Paper levels 1..r (list index k = level - 1); the last level
-r is a selector J_r = S (rows of the identity, Jdot_r = 0: a :class:`tasks.JointTask`) of the
-index set I_J (m = n - p entries); the higher levels J^aug_{r-1} = A (p x n) are arbitrary, with
-I_B the p velocity indices S does not select (the free-flyer's six for the Eelume stack).
+errors, feedforward and Remark 4: the one level loop of :mod:`controllers._levels`), the
+projector chain evaluated with the structure of the stack instead of n x n projectors. Paper
+levels 1..r (list index k = level - 1); the last level r is a selector J_r = S (rows of the
+identity, Jdot_r = 0: a :class:`tasks.JointTask`) of the index set I_J (m = n - p entries); the
+higher levels J^aug_{r-1} = A (p x n) are arbitrary, with I_B the p velocity indices S does not
+select (the free-flyer's six for the Eelume stack).
 
 * Levels k < r (p rows in all): as the reorganised chain of :mod:`controllers._compiled`, with
   every M^-1 X a Cholesky solve on p columns (one factorisation of M, n^3/3 flops, the only
@@ -52,10 +53,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._numpy import NumpyStep, level_law
+from controllers._levels import Level, Operator, level_loop
+from controllers._numpy import NumpyStep, checked_law, level_diagnostics
 from controllers.projectors import ProjectorChain, SingularityWarning
 from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
+from eelume.ops import NUMPY
 
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
@@ -74,10 +77,6 @@ def structured_support(ctl: TaskPriorityController) -> str | None:
 
     if ctl.r < 2:
         return "it needs at least two levels (higher levels above a joint selector)"
-    if ctl.feedforward == "actual":
-        return "feedforward='actual' (Remark 4 (b)) is computed by projectors='dense' only"
-    if ctl.force_feedback is not None:
-        return "force_feedback (Remark 4 (a)) is computed by projectors='dense' only"
     last = ctl.stack.tasks[-1]
     if not isinstance(last, JointTask):
         return (
@@ -120,6 +119,11 @@ def _inv(A: np.ndarray) -> np.ndarray:
         raise np.linalg.LinAlgError("not positive definite")
     X, info = _potrs(c, _eye(A.shape[0]), lower=1)
     return 0.5 * (X + X.T)
+
+
+def _solver(A: np.ndarray, name: str) -> Operator:
+    """A^-1 of a small square matrix as an :class:`Operator` (``@ u`` solves A x = u)."""
+    return Operator(lambda u: np.linalg.solve(A, u), A.shape, name)
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
@@ -194,7 +198,8 @@ class StructuredStep(LazyDiagnostics):
         self._sJ: slice | np.ndarray = self._iJ
         self._sB: slice | np.ndarray = self._iB
         self._a4: tuple[np.ndarray, ...] | None = None  # constant parts of the A4 matrices
-        self._last: dict[str, Any] = {}
+        self._law = checked_law(ctl)
+        self._last: tuple[Any, ...] = ()
         self._diag: dict[str, np.ndarray] | None = {}
         # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
         self._composite = not missing(ctl.model, CompositeModel)
@@ -255,55 +260,48 @@ class StructuredStep(LazyDiagnostics):
         ctl = self.ctl
         M, C, D, g = self.model_terms(q, v)
         state = ctl.stack.evaluate(q, v)
-        r = ctl.r
         J = [np.asarray(Jk, dtype=float) for Jk in state.J]
         Jd = [np.asarray(Jk, dtype=float) for Jk in state.Jdot]
         self._selector(J[-1], Jd[-1])
         if not math.isfinite(float(M.sum() + C.sum() + D.sum())):
             return self._fallback(t, q, v)  # the literal chain names the non-finite term
         try:
-            out = self._chain(M, C, D, J, Jd, v)
+            levels, sigma_min, cond = self._chain(M, C, D, J, Jd, v)
         except np.linalg.LinAlgError:  # M not PD, or Assumption 4 lost: the oracle says which
             return self._fallback(t, q, v)
-        if self.checks and self._flagged(out["sigma_min"], out["cond"]):
+        if self.checks and self._flagged(sigma_min, cond):
             return self._fallback(t, q, v)
-
         samples = [ref.evaluate(t) for ref in ctl.references]
-        tau = g.copy()
-        levels = []
-        for k in range(r):
-            task, ref = ctl.stack.tasks[k], samples[k]
-            x_tilde = np.asarray(task.error(np.asarray(state.x[k], dtype=float), ref.x))  # (10)
-            x_tilde_dot = out["xdot"][k] - ref.xdot
-            Mb, h, B, Bd = out["Mbar"][k], out["h"][k], out["B"][k], out["Bdot"][k]
-            if ctl.feedforward == "desired" and k > 0:  # gamma_i of (23)-(24), desired motion
-                a = np.concatenate([s.xdot for s in samples[:k]])
-                b = np.concatenate([s.xddot for s in samples[:k]])
-                gamma_d = -(Mb @ (Bd @ a + B @ b)) - h @ (B @ a)
-            else:
-                gamma_d = np.zeros(ctl.dims[k])
-            F_k, s_k, V_k = level_law(ctl, k, Mb, h, ref, x_tilde, x_tilde_dot, gamma_d)
-            tau_level = out["JbarT"][k](F_k + out["coupling"][k])  # (19)
-            tau += tau_level
-            levels.append((ref.x, x_tilde, x_tilde_dot, s_k, V_k, F_k, gamma_d, tau_level))
-        if not np.all(np.isfinite(tau)):
+        x_tilde = [  # (10)
+            np.asarray(task.error(np.asarray(x, dtype=float), s.x), dtype=float)
+            for task, x, s in zip(ctl.stack.tasks, state.x, samples, strict=True)
+        ]
+        fb = ctl.force_feedback  # Remark 4 (controllers.force_feedback)
+        out = level_loop(
+            NUMPY,
+            levels,
+            self._law,
+            g.copy(),
+            x_tilde,
+            [s.xdot for s in samples],
+            [s.xddot for s in samples],
+            ctl.feedforward,
+            None if fb is None else fb.measure(t, q, v, ctl.nv),
+            ctl.compliant,
+        )
+        if not np.all(np.isfinite(out.tau)):
             return self._fallback(t, q, v)
-        self._last = {
-            "t": t,
-            "levels": levels,
-            "sigma_min": out["sigma_min"],
-            "cond": out["cond"],
-            "tau": tau.copy(),
-            "g": g.copy(),
-        }
+        self._last = (t, [s.x for s in samples], x_tilde, out, g.copy(), sigma_min, cond)
         self._diag = None  # the dictionary is made when asked for
-        return tau
+        return out.tau.copy()
 
-    def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
-        """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
-        numbers of every level (module doc). Two Cholesky solves in all, on p columns each;
-        the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate. Written for
-        few NumPy calls (each costs ~1-3 us of Python, more than its arithmetic here)."""
+    def _chain(self, M, C, D, J, Jd, zeta) -> tuple[list[Level], np.ndarray, float]:
+        """The levels of the structured chain (Mbar_i, h_ii, B_i, Bdot_i, coupling_i,
+        Jbar_i^T, xdot_i, v_i, the Jbar^-1 blocks and Mbar_i^-1 as products, module doc) for
+        the level loop, sigma_min(Jbar_i) per level and cond(Jbar). Two Cholesky solves in
+        all, on p columns each; the higher levels from the p x p Gram matrix G = A M^-1 A^T and
+        its rate. Written for few NumPy calls (each costs ~1-3 us of Python, more than its
+        arithmetic here)."""
         r = len(J)
         dims = [Jk.shape[0] for Jk in J]
         ends = [0]
@@ -362,23 +360,25 @@ class StructuredStep(LazyDiagnostics):
         sig = np.empty(r)
         v_up = T @ Az  # Jbar_up zeta
         coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
-        out: dict[str, list[Any]] = {
-            "Mbar": [],
-            "h": [],
-            "B": Bs,
-            "Bdot": Bds,
-            "coupling": [],
-            "JbarT": [],
-            "xdot": [Az[ends[k] : ends[k + 1]] for k in range(r - 1)] + [zeta[self._iJ]],
-        }
+        levels = []
         for k in range(r - 1):
             sl = slice(ends[k], ends[k + 1])
-            Hk = H[sl, sl]
+            Hk, Mbk = H[sl, sl], Mbd[sl, sl]
             sig[k] = math.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
-            out["Mbar"].append(Mbd[sl, sl])
-            out["h"].append(Hk)
-            out["coupling"].append(coupling_up[sl] - Hk @ v_up[sl])
-            out["JbarT"].append(lambda w, JbarT=Jbar_up[sl].T: JbarT @ w)
+            levels.append(
+                Level(
+                    Mbar=Mbk,
+                    h=Hk,
+                    B=Bs[k],
+                    Bdot=Bds[k],
+                    xdot=Az[sl],
+                    v=v_up[sl],
+                    coupling=coupling_up[sl] - Hk @ v_up[sl],
+                    JbarT=Jbar_up[sl].T.__matmul__,
+                    Jbar_inv_T=Ji[:, sl].T.__matmul__,
+                    Mbar_inv=lambda Mbk=Mbk: _solver(Mbk, "Mbar^-1"),
+                )
+            )
         # the selector level r: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows
         # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
         Gi = Linv[-1]  # G^-1
@@ -405,16 +405,21 @@ class StructuredStep(LazyDiagnostics):
             return y
 
         sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, T)
-        for key, value in (
-            ("Mbar", Mbar),
-            ("h", h),
-            ("B", B),
-            ("Bdot", Bd),
-            ("coupling", coupling),
-            ("JbarT", JbarT_r),
-        ):
-            out[key].append(value)
-        return {**out, "sigma_min": sig, "cond": cond}
+        levels.append(
+            Level(
+                Mbar=Mbar,
+                h=h,
+                B=B,
+                Bdot=Bd,
+                xdot=zeta[sJ],
+                v=v_r,
+                coupling=coupling,
+                JbarT=JbarT_r,
+                Jbar_inv_T=lambda tau: tau[sJ] - Rm.T @ tau[sB],  # Q^T tau (Jbar^-1_r = Q)
+                Mbar_inv=None,  # the last level's acceleration is never needed
+            )
+        )
+        return levels, sig, cond
 
     def _assumption4_numbers(self, A, A_J, B, T) -> tuple[float, float]:
         """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices
@@ -461,22 +466,10 @@ class StructuredStep(LazyDiagnostics):
             warnings.simplefilter("always", SingularityWarning)
             tau = self.oracle.command(t, q, v)
         self.chain = self.oracle.chain
-        self._last = {}
+        self._last = ()
         self._diag = self.oracle.last
         return tau
 
     # ------------------------------------------------------------------ diagnostics
     def _make_diag(self) -> dict[str, np.ndarray]:
-        last = self._last
-        diag: dict[str, np.ndarray] = {"t": np.array(last["t"])}
-        keys = ("x_d", "x_tilde", "x_tilde_dot", "s", "V", "F", "gamma_d", "tau_level")
-        for k, values in enumerate(last["levels"]):
-            for key, value in zip(keys, values, strict=True):
-                diag[f"{key}_{k + 1}"] = np.array(value, dtype=float)
-            diag[f"sigma_min_{k + 1}"] = np.array(last["sigma_min"][k])
-        diag["V"] = np.array([lv[4] for lv in last["levels"]], dtype=float)
-        diag["sigma_min"] = last["sigma_min"].copy()
-        diag["cond_Jbar"] = np.array(last["cond"])
-        diag["tau"] = last["tau"]
-        diag["tau_g"] = last["g"]  # tau = tau_g + sum_i tau_level_i
-        return diag
+        return level_diagnostics(*self._last)

@@ -56,8 +56,8 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
-from controllers.force_feedback import Remark4Terms
 from controllers.laws import LevelTerms
 from controllers.parameters import (
     controller_parameters,
@@ -115,36 +115,13 @@ class _Linalg:
             self.hstack = np.hstack
 
 
-# --------------------------------------------------------------------------- the chain + law
-def chain_step(
-    ops: ArrayOps,
-    M: Any,
-    C: Any,
-    D: Any,
-    g: Any,
-    J: list,
-    Jd: list,
-    zeta: Any,
-    x_tilde: list,
-    xd_dot: list,
-    xd_ddot: list,
-    law: Any,
-    feedforward: str,
-    tau_ext: Any = None,
-    compliant: Sequence[bool] | None = None,
-) -> dict[str, Any]:
-    """tau of (19)-(20) with the reorganised chain (module doc), for NumPy arrays or SX.
-
-    ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
-    ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
-    arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
-    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
-    coupling_i), tau = g + sum_i tau_level_i).
-
-    Remark 4 (:class:`~controllers.force_feedback.Remark4Terms`): ``tau_ext`` the measured
-    tau^_ext (None: no external-force feedback), ``compliant`` per level (default all), and
-    ``feedforward="actual"``; then the output also has ``f_ext`` (per level f^_ext,i).
-    """
+# --------------------------------------------------------------------------- the chain
+def reorganised_chain(
+    ops: ArrayOps, M: Any, C: Any, D: Any, J: list, Jd: list, zeta: Any
+) -> tuple[list[Level], list[Any]]:
+    """The levels of the reorganised chain (module doc) for :func:`controllers._levels.
+    level_loop`, and Jbar_i per level (for the Assumption-4 checks); NumPy arrays or SX
+    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n)."""
     la = _Linalg(ops)
     r = len(J)
     dims = [Jk.shape[0] for Jk in J]
@@ -186,76 +163,68 @@ def chain_step(
         Bds.append(Bdk)
         A = Jk if k == 0 else la.vstack([A, Jk])
         Ad = Jdk if k == 0 else la.vstack([Ad, Jdk])
-    Jbar_all = la.vstack(Jbar)
-    Ji_all = la.hstack(Ji)
-    vlev = Jbar_all @ zeta
-    y = Ji_all @ vlev
+    vlev = la.vstack(Jbar) @ zeta
+    y = la.hstack(Ji) @ vlev
     CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
     CDy = CD @ y
     Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
-    tau = g
-    r4 = (
-        Remark4Terms(ops, tau_ext, compliant or (True,) * r, feedforward == "actual")
-        if feedforward == "actual" or tau_ext is not None
-        else None
-    )
-    out: dict[str, Any] = {
-        "F": [],
-        "s": [],
-        "V": [],
-        "gamma_d": [],
-        "x_tilde_dot": [],
-        "tau_level": [],
-    }
+    levels = []
     for k in range(r):
         sl = slice(int(off[k]), int(off[k + 1]))
-        Jik, Mb = Ji[k], Mbar[k]
+        Jik, Mb, Jbar_k = Ji[k], Mbar[k], Jbar[k]
         v_k = vlev[sl]
         h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
-        coupling = Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k
-        xt = x_tilde[k]
-        xtd = J[k] @ zeta - xd_dot[k]
-        if r4 is not None:
-            r4.external(Jik)  # f^_ext,k (25)
-        if feedforward in ("desired", "actual") and k > 0:
-            if r4 is not None and r4.actual:  # Remark 4 (b): the actual higher-level motion
-                a, b = r4.higher_motion()
-            else:
-                a = ops.concat(xd_dot[:k])
-                b = ops.concat(xd_ddot[:k])
-            gamma = -(Mb @ (Bds[k] @ a + Bs[k] @ b)) - h_kk @ (Bs[k] @ a)
-        else:
-            gamma = 0 * xt
-        level = LevelTerms(
-            Mbar=Mb,
-            h=h_kk,
-            x_tilde=xt,
-            x_tilde_dot=xtd,
-            xd_dot=xd_dot[k],
-            xd_ddot=xd_ddot[k],
-            gamma_d=gamma,
-            ops=ops,
+        levels.append(
+            Level(
+                Mbar=Mb,
+                h=h_kk,
+                B=Bs[k],
+                Bdot=Bds[k],
+                xdot=J[k] @ zeta,
+                v=v_k,
+                coupling=Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k,
+                JbarT=lambda w, Jbar_k=Jbar_k: Jbar_k.T @ w,
+                Jbar_inv_T=lambda tau, Jik=Jik: Jik.T @ tau,
+                # Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)
+                Mbar_inv=lambda Jbar_k=Jbar_k: Jbar_k @ (Minv @ Jbar_k.T),
+            )
         )
-        F = law.force(k, level)
-        s = law.sliding_variable(k, xt, xtd)
-        V = law.lyapunov(k, s, Mb, xt)
-        F_fb = F if r4 is None else r4.feedback(k, F)  # Remark 4 (a)
-        tau_level = Jbar[k].T @ (F_fb + coupling)
-        tau = tau + tau_level
-        if r4 is not None and r4.actual:  # Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)
-            Mbar_inv = Jbar[k] @ (Minv @ Jbar[k].T)
-            r4.record(k, Mbar_inv, h_kk, v_k, F, Bs[k], Bds[k], J[k] @ zeta)
-        out["tau_level"].append(tau_level)
-        out["F"].append(F)
-        out["s"].append(s)
-        out["V"].append(V)
-        out["gamma_d"].append(gamma)
-        out["x_tilde_dot"].append(xtd)
-    out["tau"] = tau
-    out["Jbar"] = Jbar
-    out["f_ext"] = [] if r4 is None or tau_ext is None else r4.f_ext
-    return out
+    return levels, Jbar
+
+
+def chain_step(
+    ops: ArrayOps,
+    M: Any,
+    C: Any,
+    D: Any,
+    g: Any,
+    J: list,
+    Jd: list,
+    zeta: Any,
+    x_tilde: list,
+    xd_dot: list,
+    xd_ddot: list,
+    law: Any,
+    feedforward: str,
+    tau_ext: Any = None,
+    compliant: Sequence[bool] | None = None,
+) -> dict[str, Any]:
+    """tau of (19)-(20) with the reorganised chain (module doc) and the one level loop
+    (:func:`controllers._levels.level_loop`), for NumPy arrays or SX.
+
+    ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
+    ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
+    arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
+    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
+    coupling_i), tau = g + sum_i tau_level_i), and ``f_ext`` (per level f^_ext,i of Remark 4
+    (a) with a measured ``tau_ext``, else empty; ``compliant`` per level, default all).
+    """
+    levels, Jbar = reorganised_chain(ops, M, C, D, J, Jd, zeta)
+    out = level_loop(
+        ops, levels, plain_law(law), g, x_tilde, xd_dot, xd_ddot, feedforward, tau_ext, compliant
+    )
+    return {**vars(out), "Jbar": Jbar}
 
 
 # --------------------------------------------------------------------------- tracing helpers

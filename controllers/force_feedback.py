@@ -22,11 +22,10 @@ tau^_ext = J_S^T W_meas) the controller can
     computed from the top: F_j of level j needs only the levels above it (no algebraic loop).
 
 :class:`ExternalForceFeedback` is the controller option (``TaskPriorityController(...,
-force_feedback=...)``); :func:`decoupled_forces` and :func:`level_acceleration` are the two
-formulas above, used by the NumPy step (:mod:`controllers._numpy`, the literal projector chain).
-:class:`Remark4Terms` is the same per-level bookkeeping written once for NumPy arrays and CasADi
-SX (:mod:`eelume.ops`), used by the reorganised chain of the compiled backend
-(:func:`controllers._compiled.chain_step`), where tau^_ext is an input of the compiled step.
+force_feedback=...)``); :class:`Remark4Terms` is the per-level bookkeeping of (a) and (b), written
+once for NumPy arrays and CasADi SX (:mod:`eelume.ops`) and used by the controller's one level
+loop (:func:`controllers._levels.level_loop`) on every projector chain and both backends (the
+compiled step takes tau^_ext as one more input).
 """
 
 from __future__ import annotations
@@ -40,7 +39,7 @@ import numpy as np
 from eelume.errors import ControllerError, ShapeError, StateError
 from eelume.ops import ArrayOps
 
-__all__ = ["ExternalForceFeedback", "Remark4Terms", "decoupled_forces", "level_acceleration"]
+__all__ = ["ExternalForceFeedback", "Remark4Terms"]
 
 ExternalForceSource = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -99,30 +98,6 @@ class ExternalForceFeedback:
         return tau
 
 
-def decoupled_forces(
-    Jbar_inv_blocks: Sequence[np.ndarray], tau_ext: np.ndarray
-) -> list[np.ndarray]:
-    """f^_ext,i = (Jbar^-1)_i^T tau_ext per level (25); ``Jbar_inv_blocks[k]`` (n, m_k)."""
-    return [block.T @ tau_ext for block in Jbar_inv_blocks]
-
-
-def level_acceleration(
-    Mbar: np.ndarray,
-    h: np.ndarray,
-    v_level: np.ndarray,
-    force: np.ndarray,
-    B: np.ndarray,
-    Bdot: np.ndarray,
-    xdot_aug_prev: np.ndarray,
-    xddot_aug_prev: np.ndarray,
-) -> np.ndarray:
-    """xddot_i of level i from its decoupled closed loop (22) with the total force ``force``
-    (F_i plus the external force left on it): vdot_i = Mbar_i^-1 (force - h_i v_i), then
-    xddot_i = vdot_i + B_i xddot^aug_{i-1} + Bdot_i xdot^aug_{i-1} (13)."""
-    vdot = np.linalg.solve(Mbar, force - h @ v_level)
-    return vdot + B @ xddot_aug_prev + Bdot @ xdot_aug_prev
-
-
 @dataclass
 class Remark4Terms:
     """Remark 4 inside one controller step, level by level from the top, for NumPy arrays or
@@ -134,8 +109,7 @@ class Remark4Terms:
     k > 0 and (b), :meth:`higher_motion` (xdot^aug_{k-1}, xddot^aug_{k-1} of the ACTUAL motion,
     the arguments of gamma_k (23)-(24)), :meth:`feedback` (the term -f^_ext,k added to F_k in
     (19) when k is not in C) and :meth:`record` (xdot_k, and xddot_k by (22) with the force
-    left on level k, from Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)). The same equations as
-    :func:`decoupled_forces` and :func:`level_acceleration` (module docstring)."""
+    left on level k, from Mbar_k^-1 (16)): the equations of the module docstring."""
 
     ops: ArrayOps
     tau_ext: Any
@@ -145,9 +119,10 @@ class Remark4Terms:
     xdot: list[Any] = field(default_factory=list)
     xddot: list[Any] = field(default_factory=list)
 
-    def external(self, Jbar_inv_k: Any) -> Any:
-        """f^_ext,k = (Jbar^-1)_k^T tau^_ext (m_k) [task force units]; None without (a)."""
-        f = None if self.tau_ext is None else Jbar_inv_k.T @ self.tau_ext
+    def external(self, Jbar_inv_T: Callable[[Any], Any]) -> Any:
+        """f^_ext,k = (Jbar^-1)_k^T tau^_ext (m_k) [task force units], ``Jbar_inv_T(tau)`` the
+        chain's product with level k's column block of Jbar^-1; None without (a)."""
+        f = None if self.tau_ext is None else Jbar_inv_T(self.tau_ext)
         self.f_ext.append(f)
         return f
 

@@ -43,6 +43,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg as sla
 
+from controllers._levels import Level, Operator, top_down
 from eelume.errors import ControllerError, ShapeError, SingularityError, StateError
 
 __all__ = ["ProjectorChain", "SingularityPolicy", "SingularityWarning"]
@@ -359,13 +360,16 @@ class ProjectorChain:
         self.v_levels = [self.v[s] for s in self.slices]
         self.xdot = [Jk @ self.zeta for Jk in self.J]
 
-        # (23)-(24) top-down coupling: gamma_i(a, b) = Gamma_i a + Psi_i b
+        # (23)-(24) top-down coupling: gamma_i(a, b) = Gamma_i a + Psi_i b, the matrices of
+        # controllers._levels.top_down (gamma_i(I, 0) = Gamma_i, gamma_i(0, I) = Psi_i)
         self.Gamma: list[np.ndarray] = []
         self.Psi: list[np.ndarray] = []
         for k in range(self.r):
             h_kk = self.mu_block(k, k) + self.delta_block(k, k)
-            self.Gamma.append(-(self.Mbar_blocks[k] @ self.Bdot[k] + h_kk @ self.B[k]))
-            self.Psi.append(-self.Mbar_blocks[k] @ self.B[k])
+            p = self.B[k].shape[1]
+            I, O = np.eye(p), np.zeros((p, p))
+            self.Gamma.append(top_down(self.Mbar_blocks[k], h_kk, self.B[k], self.Bdot[k], I, O))
+            self.Psi.append(top_down(self.Mbar_blocks[k], h_kk, self.B[k], self.Bdot[k], O, I))
 
     # ------------------------------------------------------------------ accessors
     def mu_block(self, i: int, j: int) -> np.ndarray:
@@ -391,6 +395,36 @@ class ProjectorChain:
                 f"accelerations of shape ({p},), got {a.shape} and {b.shape}"
             )
         return self.Gamma[k] @ a + self.Psi[k] @ b
+
+    def levels(self) -> list[Level]:
+        """The chain's levels for the controller's level loop (:func:`controllers._levels.
+        level_loop`), read off the literal matrices: Mbar_i (16), h_i = mu_ii + delta_ii and
+        the coupling sum_{j != i} (mu_ij + delta_ij) v_j of (17), (20), B_i, Bdot_i (13),
+        Jbar_i^T, the column block of Jbar^-1 and Mbar_i^-1 by a solve."""
+        out = []
+        for k in range(self.r):
+            Mbar_k = self.Mbar_blocks[k]
+            coupling = np.zeros(self.dims[k])
+            for j in range(self.r):
+                if j != k:
+                    coupling += (self.mu_block(k, j) + self.delta_block(k, j)) @ self.v_levels[j]
+            out.append(
+                Level(
+                    Mbar=Mbar_k,
+                    h=self.mu_block(k, k) + self.delta_block(k, k),
+                    B=self.B[k],
+                    Bdot=self.Bdot[k],
+                    xdot=self.xdot[k],
+                    v=self.v_levels[k],
+                    coupling=coupling,
+                    JbarT=self.Jbar_levels[k].T.__matmul__,
+                    Jbar_inv_T=self.Jbar_inv_blocks[k].T.__matmul__,
+                    Mbar_inv=lambda Mbar_k=Mbar_k: Operator(
+                        lambda u: np.linalg.solve(Mbar_k, u), Mbar_k.shape, "Mbar^-1"
+                    ),
+                )
+            )
+        return out
 
     def Mbar_from_definition(self) -> np.ndarray:
         """Mbar = Jbar^-T M Jbar^-1 as written in (16) (full matrix, for inspection/tests)."""
