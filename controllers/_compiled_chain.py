@@ -75,6 +75,7 @@ from controllers._compiled import (
     effective_checks,
     trace_reference,
 )
+from controllers._levels import Level, Operator, level_loop
 from controllers.laws import LevelTerms
 from controllers.parameters import symbolic_parameters, traced_law
 from controllers.projectors import ProjectorChain
@@ -89,12 +90,9 @@ if TYPE_CHECKING:
 __all__ = ["CompiledStructuredStep"]
 
 
-class _Product:
+class _Product(Operator):
     """An m x m matrix known by its products only (the last level's Mbar_r and h_r): ``op @ u``
     for a column (or the columns of a matrix) u, what the law, gamma and the coupling use."""
-
-    def __init__(self, apply: Callable[[ca.SX], ca.SX], m: int, name: str) -> None:
-        self._apply, self.shape, self.name = apply, (m, m), name
 
     def __matmul__(self, u: Any) -> ca.SX:
         u = ca.SX(u)
@@ -145,6 +143,8 @@ class CompiledStructuredStep(LazyDiagnostics):
         self.keep_diagnostics = bool(diagnostics)
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[Any, ...] | None = None
+        ends = [int(e) for e in np.cumsum([0, *ctl.dims])]
+        self._slices = [slice(ends[k], ends[k + 1]) for k in range(ctl.r)]
         check_extensions(ctl)
         self._fix_selector()
         self._build(build)
@@ -171,45 +171,96 @@ class CompiledStructuredStep(LazyDiagnostics):
         self.iB = [int(i) for i in self.structured._iB]
 
     def _build(self, build: str) -> None:
+        """Trace the structured chain, the one level loop and the checks into ``pre`` and
+        ``post`` (module doc) and build them with the stack's function into one library."""
         ctl = self.ctl
-        n, r, dims = ctl.nv, ctl.r, ctl.dims
-        p, m = n - dims[-1], dims[-1]
-        ends = [int(e) for e in np.cumsum([0, *dims])]
-        sl = [slice(ends[k], ends[k + 1]) for k in range(r)]
-        iJ, iB = self.iJ, self.iB
-        t = ca.SX.sym("t")
-        zeta, x, g = (ca.SX.sym(name, n) for name in ("v", "x", "g"))
-        # KT = [A; Adot; W^T; Z^T]^T (n x 4p) and its Gram matrix Gm = KT^T KT (BLAS)
-        KT, Gm = ca.SX.sym("KT", n, 4 * p), ca.SX.sym("Gm", 4 * p, 4 * p)
-        AT, AdT, W, Z = (KT[:, j * p : (j + 1) * p] for j in range(4))
-        blk = {key: j * p for j, key in enumerate(("A", "Ad", "W", "Z"))}
+        s = self._inputs()
+        K, K_expr, cut = self._cut(s)
+        levels, prod = self._chain_levels(s, cut)
+        sl = self._slices
+        out = level_loop(
+            CASADI,
+            levels,
+            self._law_terms(traced_law(ctl, s["psym"])),
+            s["g"],
+            [cut["x_tilde"][k] for k in sl],
+            [cut["xdot_d"][k] for k in sl],
+            [cut["xddot_d"][k] for k in sl],
+            ctl.feedforward,
+            s["tau_ext"],
+            ctl.compliant,
+        )
+        diag = ca.vertcat(
+            cut["x_d"],
+            cut["x_tilde"],
+            *(ca.vertcat(*x) for x in (out.x_tilde_dot, out.s, out.F, out.gamma_d)),
+            *out.V,
+            out.tau,
+            s["g"],
+            *out.tau_level,
+            *out.f_ext,
+        )
+        checks, small = self._checks(s, cut)
+        # one number that is not finite if anything is (the first of the checks)
+        checks = ca.vertcat(ca.sum1(out.tau) + ca.sum1(small) + ca.sum1(K), checks)
+        self._compile(build, s, K, K_expr, prod, [out.tau, diag, checks, small])
 
-        def gram(a: str, b: str) -> ca.SX:  # e.g. gram("A", "W") = A W
-            return Gm[blk[a] : blk[a] + p, blk[b] : blk[b] + p]
-
+    def _inputs(self) -> dict[str, Any]:
+        """The symbols of ``pre``'s and ``post``'s inputs (``inputs``, in order: t, zeta, x, g,
+        KT = [A; Adot; W^T; Z^T]^T, its Gram matrix Gm, CDW = (C + D_L) W, the references
+        sampled in Python, tau^_ext with Remark 4 (a), the controller's numbers p) and the
+        traced references."""
+        ctl = self.ctl
+        n, p = ctl.nv, ctl.nv - ctl.dims[-1]
+        s: dict[str, Any] = {"t": ca.SX.sym("t")}
+        s.update({name: ca.SX.sym(name, n) for name in ("v", "x", "g")})
+        # KT (n x 4p) and its Gram matrix Gm = KT^T KT (BLAS), (C + D_L) W (n x p, BLAS)
+        s["KT"], s["Gm"] = ca.SX.sym("KT", n, 4 * p), ca.SX.sym("Gm", 4 * p, 4 * p)
+        s["CDW"] = ca.SX.sym("CDW", n, p)
+        inputs = [s[key] for key in ("t", "v", "x", "g", "KT", "Gm", "CDW")]
         ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
-        inputs = [t, zeta, x, g, KT, Gm]
         self._py_refs: list[tuple[slice, Any]] = []
         parts: list[list[ca.SX]] = [[], [], []]
-        for ref, s_, name in zip(ctl.references, sl, ctl.names, strict=True):
-            sym = trace_reference(ref, t, name)
+        for ref, s_, name in zip(ctl.references, self._slices, ctl.names, strict=True):
+            sym = trace_reference(ref, s["t"], name)
             if sym is None:
                 self._py_refs.append((s_, ref))
                 sym = [e[s_] for e in ext]
             for part, expr in zip(parts, sym, strict=True):
                 part.append(expr)
+        s["refs"] = [ca.vertcat(*part) for part in parts]
+        self._i_ext = len(inputs)
         if self._py_refs:
             inputs += ext
+        # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
+        s["tau_ext"] = ca.SX.sym("tau_ext_hat", n) if ctl.force_feedback is not None else None
+        self._i_tau_ext = len(inputs)
+        if s["tau_ext"] is not None:
+            inputs.append(s["tau_ext"])
         # the controller's numbers (gains, eps, thresholds) are the last input, p
-        params, psym = symbolic_parameters(ctl)
+        params, s["psym"] = symbolic_parameters(ctl)
         inputs.append(params.sx)
         self.parameters = params.values
-        A, Ad = AT.T, AdT.T
-        # ---- phase 1 (pre only): the p x p algebra of the levels k < r, B_r, R, references
-        # and errors, as StructuredStep._chain; handed to post as one vector K (the cut)
-        AW, AdW = gram("A", "W"), gram("Ad", "W")
+        s["inputs"] = inputs
+        return s
+
+    def _gram(self, s: dict[str, Any], a: str, b: str) -> ca.SX:
+        """A p x p block of Gm, e.g. ``_gram(s, "A", "W")`` = A W = A M^-1 A^T."""
+        p = self.ctl.nv - self.ctl.dims[-1]
+        blk = {key: j * p for j, key in enumerate(("A", "Ad", "W", "Z"))}
+        return s["Gm"][blk[a] : blk[a] + p, blk[b] : blk[b] + p]
+
+    def _cut(self, s: dict[str, Any]) -> tuple[ca.SX, ca.SX, dict[str, ca.SX]]:
+        """Phase 1 (``pre`` only): the p x p algebra of the levels k < r, B_r, R, the
+        references and the task errors (10), as StructuredStep._chain; handed to ``post`` as
+        one vector K (the symbol, its expression in ``pre`` and its named pieces)."""
+        ctl = self.ctl
+        ends = [sl.start for sl in self._slices]
+        r, p = ctl.r, ctl.nv - ctl.dims[-1]
+        A = s["KT"][:, :p].T
+        AW = self._gram(s, "A", "W")
         G = 0.5 * (AW + AW.T)  # A M^-1 A^T
-        Gd = AdW + gram("A", "Z")
+        Gd = self._gram(s, "Ad", "W") + self._gram(s, "A", "Z")
         Gd = 0.5 * (Gd + Gd.T)  # its rate
         Linv = [inv_spd(G[: ends[k + 1], : ends[k + 1]]) for k in range(r - 1)]
         T, Td, Mbd = ca.SX.eye(p), ca.SX.zeros(p, p), ca.SX.zeros(p, p)
@@ -221,23 +272,24 @@ class CompiledStructuredStep(LazyDiagnostics):
                 B = ca.mtimes(G[a:b, :a], Li)  # (13)
                 T[a:b, :a] = -B
                 Td[a:b, :a] = -ca.mtimes(Gd[a:b, :a] - ca.mtimes(B, Gd[:a, :a]), Li)
+        xd, xdd, xddd = s["refs"]
         phase1 = {
             "Gd": Gd,
             "Gi": Linv[-1],  # G^-1
             "T": T,
             "Td": Td,
             "Mbd": Mbd,
-            "R": ca.solve(A[:, iB], A[:, iJ]),  # A_B^-1 A_J
-            "x_d": ca.vertcat(*parts[0]),
-            "xdot_d": ca.vertcat(*parts[1]),
-            "xddot_d": ca.vertcat(*parts[2]),
+            "R": ca.solve(A[:, self.iB], A[:, self.iJ]),  # A_B^-1 A_J
+            "x_d": xd,
+            "xdot_d": xdd,
+            "xddot_d": xddd,
         }
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
             phase1["x_tilde"] = ca.vertcat(
                 *[
-                    _column(task.error(x[sl[k]], phase1["x_d"][sl[k]]), task.dim, task.name)
-                    for k, task in enumerate(ctl.stack.tasks)
+                    _column(task.error(s["x"][sl], xd[sl]), task.dim, task.name)
+                    for task, sl in zip(ctl.stack.tasks, self._slices, strict=True)
                 ]
             )  # (10)
         K_expr = ca.densify(ca.vertcat(*[ca.vec(X) for X in phase1.values()]))
@@ -248,30 +300,53 @@ class CompiledStructuredStep(LazyDiagnostics):
             size = X.shape[0] * X.shape[1]
             cut[key] = ca.reshape(K[start : start + size], X.shape[0], X.shape[1])
             start += size
-        # ---- phase 2: from K (and the inputs, and post's products)
-        T, Td, Mbd, Gi, Gd = cut["T"], cut["Td"], cut["Mbd"], cut["Gi"], cut["Gd"]
-        R = cut["R"]
+        return K, K_expr, cut
+
+    def _chain_levels(self, s: dict[str, Any], cut: dict[str, ca.SX]) -> tuple[list, _Products]:
+        """Phase 2: the levels of the structured chain for the level loop, from K, the inputs
+        and the products M Y, (C + D_L) Y recorded in :class:`_Products` (module doc)."""
+        n, p = self.ctl.nv, self.ctl.nv - self.ctl.dims[-1]
+        iJ, iB = self.iJ, self.iB
+        zeta, KT = s["v"], s["KT"]
+        AT, W, Z = KT[:, :p], KT[:, 2 * p : 3 * p], KT[:, 3 * p :]
+        A, Ad = AT.T, KT[:, p : 2 * p].T
+        T, Td, Mbd, Gi, Gd, R = (cut[key] for key in ("T", "Td", "Mbd", "Gi", "Gd", "R"))
         W_J, Z_J = W[iJ, :], Z[iJ, :]
-
-        def b_r(u: ca.SX) -> ca.SX:  # B_r u = S J^{M+} u = S M^-1 A^T G^-1 u (13)
-            return ca.mtimes(W_J, ca.mtimes(Gi, u))
-
-        def b_rT(w: ca.SX) -> ca.SX:  # B_r^T w
-            return ca.mtimes(Gi, ca.mtimes(W_J.T, w))
-
-        xd, xdd, xddd = cut["x_d"], cut["xdot_d"], cut["xddot_d"]
         prod = _Products(n)
         Az, Adz = ca.mtimes(A, zeta), ca.mtimes(Ad, zeta)
         TM = ca.mtimes(T.T, Mbd)  # Jbar^-1_up = W TM (the higher levels' column blocks)
         c = prod("CD", zeta)  # (C + D_L) zeta
-        CDW = prod("CD", W)  # (C + D_L) M^-1 A^T
         # (17) of the levels k < r: Ji^T (C + D_L) Ji - Mbar Jbardot_up Ji, Jbardot_up = T Adot
         # + Tdot A, so Jbardot_up Ji = (T Adot W + Tdot A W) TM
+        AW, AdW = self._gram(s, "A", "W"), self._gram(s, "Ad", "W")
         JbdJi = ca.mtimes(ca.mtimes(T, AdW) + ca.mtimes(Td, AW), TM)
-        H = ca.mtimes([TM.T, ca.mtimes(W.T, CDW), TM]) - ca.mtimes(Mbd, JbdJi)
+        H = ca.mtimes([TM.T, ca.mtimes(W.T, s["CDW"]), TM]) - ca.mtimes(Mbd, JbdJi)
         Jbd_z = ca.mtimes(T, Adz) + ca.mtimes(Td, Az)  # Jbardot_up zeta
         coupling_up = ca.mtimes(TM.T, ca.mtimes(W.T, c)) - ca.mtimes(Mbd, Jbd_z)
         v_up = ca.mtimes(T, Az)
+        G = 0.5 * (AW + AW.T)
+        levels = []
+        for sl in self._slices[:-1]:
+            Hk, a = H[sl, sl], sl.start
+            levels.append(
+                Level(
+                    Mbar=Mbd[sl, sl],
+                    h=Hk,
+                    B=-T[sl, :a],  # B_k = -T[k, <k], Bdot_k = -Tdot[k, <k]
+                    Bdot=-Td[sl, :a],
+                    xdot=Az[sl],
+                    v=v_up[sl],
+                    coupling=coupling_up[sl] - ca.mtimes(Hk, v_up[sl]),
+                    # Jbar_k^T w = A^T T_k^T w (Jbar_up = T A)
+                    JbarT=lambda w, sl=sl: ca.mtimes(AT, ca.mtimes(T[sl, :].T, w)),
+                    Jbar_inv_T=lambda tau, sl=sl: ca.mtimes(TM[:, sl].T, ca.mtimes(W.T, tau)),
+                    # Mbar_k^-1 = (T G T^T)_kk (16)
+                    Mbar_inv=lambda sl=sl: ca.mtimes([T[sl, :], G, T[sl, :].T]),
+                )
+            )
+
+        def b_r(u: ca.SX) -> ca.SX:  # B_r u = S J^{M+} u = S M^-1 A^T G^-1 u (13)
+            return ca.mtimes(W_J, ca.mtimes(Gi, u))
 
         def bdot_r(u: ca.SX) -> ca.SX:  # Bdot_r u = (S M^-1 Z - B_r Gdot) G^-1 u
             w = ca.mtimes(Gi, u)
@@ -295,65 +370,50 @@ class CompiledStructuredStep(LazyDiagnostics):
             P = prod("M", lift(u + b_r(ca.mtimes(Ad, y)))) + prod("CD", y)
             return down(P + (0 if extra is None else extra))
 
-        def mbar_r(u: ca.SX) -> ca.SX:
-            return mbar_h(u)
+        def JbarT_r(w: ca.SX) -> ca.SX:  # Jbar_r^T w = S^T w - A^T B_r^T w
+            y = -ca.mtimes(AT, ca.mtimes(Gi, ca.mtimes(W_J.T, w)))
+            y[iJ] += w
+            return y
 
-        def h_r(w: ca.SX) -> ca.SX:
-            return mbar_h(0 * w, w)
-
+        m = self.ctl.dims[-1]
         v_r = zeta[iJ] - b_r(Az)
         Jbard_z = -bdot_r(Az) - b_r(Adz)  # Jbardot_r zeta
-        coupling_r = -mbar_h(Jbard_z, v_r, -c)  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
-        law = traced_law(ctl, psym)
-        hint = "Write force() with + - * @ on terms.Mbar and terms.h, or use backend='numpy'."
-        tau = g
-        cols: dict[str, list[ca.SX]] = {k: [] for k in ("x_tilde", "xtd", "s", "F", "gamma")}
-        V: list[ca.SX] = []
-        tau_levels: list[ca.SX] = []
-        for k in range(r):
-            last = k == r - 1
-            xt = cut["x_tilde"][sl[k]]
-            xtd = (zeta[iJ] if last else Az[sl[k]]) - xdd[sl[k]]
-            Mb: Any = _Product(mbar_r, m, "Mbar_r") if last else Mbd[sl[k], sl[k]]
-            h: Any = _Product(h_r, m, "h_r") if last else H[sl[k], sl[k]]
-            if ctl.feedforward == "desired" and k > 0:  # gamma_i (23)-(24), desired motion
-                xa, xb = xdd[: ends[k]], xddd[: ends[k]]
-                if last:
-                    gamma = -mbar_h(bdot_r(xa) + b_r(xb), b_r(xa))
-                else:  # B_k = -T[k, <k], Bdot_k = -Tdot[k, <k]
-                    Bk, Bdk = -T[sl[k], : ends[k]], -Td[sl[k], : ends[k]]
-                    gamma = -(Mb @ (ca.mtimes(Bdk, xa) + ca.mtimes(Bk, xb))) - h @ ca.mtimes(Bk, xa)
-            else:
-                gamma = ca.SX.zeros(dims[k], 1)
-            level = LevelTerms(
-                Mbar=Mb,
-                h=h,
-                x_tilde=xt,
-                x_tilde_dot=xtd,
-                xd_dot=xdd[sl[k]],
-                xd_ddot=xddd[sl[k]],
-                gamma_d=gamma,
-                ops=CASADI,
+        levels.append(
+            Level(
+                Mbar=_Product(mbar_h, (m, m), "Mbar_r"),
+                h=_Product(lambda w: mbar_h(0 * w, w), (m, m), "h_r"),
+                B=Operator(b_r, (m, p), "B_r"),
+                Bdot=Operator(bdot_r, (m, p), "Bdot_r"),
+                xdot=zeta[iJ],
+                v=v_r,
+                coupling=-mbar_h(Jbard_z, v_r, -c),  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
+                JbarT=JbarT_r,
+                Jbar_inv_T=down,  # Jbar^-1_r = Q
+                Mbar_inv=None,  # the last level's acceleration is never needed
             )
+        )
+        return levels, prod
+
+    def _law_terms(self, law: Any) -> Callable[[int, LevelTerms], tuple[Any, Any, Any]]:
+        """(F_k, s_k, V_k) of the traced ``law``; BackendError naming the law and the level
+        if it cannot be traced with the last level's Mbar_r and h_r as products."""
+        ctl = self.ctl
+        hint = "Write force() with + - * @ on terms.Mbar and terms.h, or use backend='numpy'."
+
+        def terms(k: int, level: LevelTerms) -> tuple[Any, Any, Any]:
             what = f"law {ctl.law_name!r} at level {k + 1} ({ctl.names[k]!r})"
-            F = _column(_traced(what, hint, law.force, k, level), dims[k], what)
-            s = law.sliding_variable(k, xt, xtd)
-            V.append(_traced(what, hint, law.lyapunov, k, s, Mb, xt))
-            if last:  # Jbar_r^T w = S^T w - A^T B_r^T w
-                w = F + coupling_r
-                tau_level = -ca.mtimes(AT, b_rT(w))
-                tau_level[iJ] += w
-            else:  # Jbar_k^T w = A^T T_k^T w (Jbar_up = T A)
-                w = F + coupling_up[sl[k]] - ca.mtimes(H[sl[k], sl[k]], v_up[sl[k]])
-                tau_level = ca.mtimes(AT, ca.mtimes(T[sl[k], :].T, w))  # (19)
-            tau = tau + tau_level
-            tau_levels.append(tau_level)
-            for key, value in zip(cols, (xt, xtd, s, F, gamma), strict=True):
-                cols[key].append(value)
-        diag = ca.vertcat(xd, *(ca.vertcat(*cols[key]) for key in cols), *V, tau, g, *tau_levels)
-        checks, small = self._checks(gram, AT, W, cut, TM, m, psym)
-        # one number that is not finite if anything is (the first of the checks)
-        checks = ca.vertcat(ca.sum1(tau) + ca.sum1(small) + ca.sum1(K), checks)
+            F = _column(_traced(what, hint, law.force, k, level), ctl.dims[k], what)
+            s = law.sliding_variable(k, level.x_tilde, level.x_tilde_dot)
+            return F, s, _traced(what, hint, law.lyapunov, k, s, level.Mbar, level.x_tilde)
+
+        return terms
+
+    def _compile(self, build: str, s: dict, K, K_expr, prod: _Products, outputs: list) -> None:
+        """``pre`` (K and the products' right-hand sides Y) and ``post`` (``outputs``: tau,
+        diagnostics, checks, small) with the stack's function, built into one library, and
+        their buffers (``post`` reads ``pre``'s inputs and K in place)."""
+        ctl = self.ctl
+        n, inputs = ctl.nv, s["inputs"]
         Y = [ca.horzcat(*prod.Y[key]) for key in ("M", "CD")]
         P = [ca.horzcat(*prod.P[key]) for key in ("M", "CD")]
         if ca.depends_on(ca.vertcat(ca.vec(Y[0]), ca.vec(Y[1])), ca.vertcat(*map(ca.vec, P))):
@@ -375,7 +435,7 @@ class CompiledStructuredStep(LazyDiagnostics):
         post = ca.Function(
             f"{name}_post",
             [*inputs, K, *P],
-            ca.cse([d(tau), d(diag), d(checks), d(small)]),
+            ca.cse([d(o) for o in outputs]),
             [*(f"i{i}" for i in range(len(inputs))), "K", "P_M", "P_CD"],
             ["tau", "diagnostics", "checks", "small"],
         )
@@ -405,19 +465,23 @@ class CompiledStructuredStep(LazyDiagnostics):
             built.functions[2], [*self._pre.args, self._pre.res[0], *P_bufs]
         )
         self._CD = np.empty((n, n))
-        self._dims = (n, p, m)
+        p = n - ctl.dims[-1]
+        self._dims = (n, p, ctl.dims[-1])
         self._layout = diagnostics_layout(ctl)
 
-    def _checks(self, gram, AT, W, cut, TM, m, psym) -> tuple[ca.SX, ca.SX]:
+    def _checks(self, s: dict[str, Any], cut: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX]:
         """The sufficient Assumption-4 conditions (module doc; all > 0: the step passes) and
         the small matrices of the exact numbers [T | Gram_up | G^-1], from the p x p blocks of
-        Gm (``gram``; no n-sized product)."""
+        Gm (no n-sized product)."""
         ctl = self.ctl
+        psym, m, p = s["psym"], ctl.dims[-1], ctl.nv - ctl.dims[-1]
         lim2 = SIGMA_MARGIN**2 * psym["singularity.sigma_min_squared"]
         kappa2 = 1.0 / (COND_MARGIN**2 * psym["singularity.inverse_condition_squared"])
-        T, Gi, R = cut["T"], cut["Gi"], cut["R"]
+        T, Gi, R, Mbd = cut["T"], cut["Gi"], cut["R"], cut["Mbd"]
+        TM = ca.mtimes(T.T, Mbd)
+        AT, W = s["KT"][:, :p], s["KT"][:, 2 * p : 3 * p]
         iB = self.iB
-        AAt, AW, WtW = gram("A", "A"), gram("A", "W"), gram("W", "W")
+        AAt, AW, WtW = (self._gram(s, a, b) for a, b in (("A", "A"), ("A", "W"), ("W", "W")))
         A_B, W_B = AT[iB, :].T, W[iB, :]
         Gram = ca.mtimes([T, AAt, T.T])  # Jbar_up Jbar_up^T
         ends = np.cumsum([0, *ctl.dims])
@@ -463,16 +527,20 @@ class CompiledStructuredStep(LazyDiagnostics):
         a[3][:] = g
         K1 = np.concatenate((A, Ad, W.T, Z.T), out=a[4].reshape(4 * p, n))  # KT column-major
         np.matmul(K1, K1.T, out=a[5].reshape(4 * p, 4 * p))  # Gm (the p x p products)
+        np.add(C, D, out=self._CD)
+        np.matmul(K1[2 * p : 3 * p], self._CD.T, out=a[6].reshape(p, n))  # ((C + D_L) W)^T
+        e = self._i_ext
         for sl, ref in self._py_refs:
             sample = ref.evaluate(t)
-            a[6][sl], a[7][sl], a[8][sl] = sample.x, sample.xdot, sample.xddot
+            a[e][sl], a[e + 1][sl], a[e + 2][sl] = sample.x, sample.xdot, sample.xddot
+        if ctl.force_feedback is not None:  # Remark 4 (a): tau^_ext, checked
+            a[self._i_tau_ext][:] = ctl.force_feedback.measure(t, q, v, n)
         # stage 2: the small algebra, references, errors and law up to the products' vectors
         self._pre()
         _, YM, YC = self._pre.res
         # stage 3: the products M Y_M and (C + D_L) Y_C (transposed: column-major outputs)
         PM, PC = self._post.args[-2:]
         np.matmul(YM.reshape(self._kM, n), M.T, out=PM.reshape(self._kM, n))
-        np.add(C, D, out=self._CD)
         np.matmul(YC.reshape(self._kC, n), self._CD.T, out=PC.reshape(self._kC, n))
         # stage 4: tau, the diagnostics and the Assumption-4 conditions
         self._post()

@@ -16,7 +16,14 @@ import warnings
 
 import numpy as np
 import pytest
-from test_long_snake import LAWS, RTOL, _close, assert_same_step, four_level_scene
+from test_long_snake import (
+    LAWS,
+    RTOL,
+    _close,
+    assert_remark4_equals_the_literal_chain,
+    assert_same_step,
+    four_level_scene,
+)
 from test_long_snake import _pair as structured_pair
 
 from controllers import SingularityPolicy, SingularityWarning
@@ -135,12 +142,16 @@ def test_non_finite_model_terms_fall_back(scene):
     assert fast.fallbacks == 1
 
 
+def test_remark4_equals_the_literal_chain(scene):
+    """Remark 4 (a) and (b) on the compiled structured chain (tau^_ext one more input)."""
+    ref, states = scene
+    assert_remark4_equals_the_literal_chain(ref, states, "compiled")
+
+
 def test_selection_errors_and_auto(scene):
     ref, _ = scene
     with pytest.raises(ControllerError, match="whole_step=False"):
         ref.replace(backend="compiled", projectors="structured", whole_step=False)
-    with pytest.raises(ControllerError, match="feedforward='actual'"):
-        ref.replace(backend="compiled", projectors="structured", feedforward="actual")
     auto = ref.replace(backend="compiled", projectors="auto", build="function")
     want = "structured" if ref.nv >= STRUCTURED_MIN_NV else "dense"
     assert auto.projectors == want

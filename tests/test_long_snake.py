@@ -189,12 +189,46 @@ def test_assumption4_flags_are_decided_by_the_literal_chain(scene, backend):
         assert fast.fallbacks == 0
 
 
+REMARK4_RTOL = 1e-10  # both chains agree to ~1e-13 (rounding only)
+
+
+def assert_remark4_equals_the_literal_chain(ref, states, backend: str) -> None:
+    """Remark 4 on the structured chain (``backend``'s evaluator): with a measured tau^_ext
+    (seeded, ~10 N) removed from the non-compliant levels (a), for the default compliant set
+    (the top level) and for the top and last levels, and feedforward "desired" and "actual"
+    (b, the higher levels' actual motion in gamma_i), tau and every diagnostic (f_ext_hat_i
+    among them) equal the literal chain's to REMARK4_RTOL (relative to the largest entry)."""
+    from controllers import ExternalForceFeedback
+
+    tau_ext = 10.0 * np.random.default_rng(41).normal(size=ref.nv)
+    for compliant in (None, (ref.names[0], ref.names[-1])):
+        fb = ExternalForceFeedback(lambda t, q, v: tau_ext, compliant=compliant)
+        for feedforward in ("desired", "actual"):
+            dense, fast = _pair(ref, "sliding", backend, force_feedback=fb, feedforward=feedforward)
+            assert fast.projectors == "structured"
+            for t, q, v in states:
+                tau_d = dense.command(t, q, v)
+                assert _close(tau_d, fast.command(t, q, v)) < REMARK4_RTOL
+                dd, ds = dense.diagnostics(), fast.diagnostics()
+                assert set(dd) == set(ds) and "f_ext_hat_1" in ds
+                for key in dd:
+                    scale = np.abs(tau_d).max() if key == "tau_g" else None
+                    if scale is None:
+                        assert _close(dd[key], ds[key]) < REMARK4_RTOL, key
+                    else:  # g ~ 0 by neutral buoyancy: on the scale of tau
+                        assert np.abs(dd[key] - ds[key]).max() < REMARK4_RTOL * scale
+            assert fast.fallbacks == 0
+
+
+def test_remark4_equals_the_literal_chain(scene):
+    ref, states = scene
+    assert_remark4_equals_the_literal_chain(ref, states, "numpy")
+
+
 def test_clear_errors_and_auto(scene):
     ref, _ = scene
     with pytest.raises(ControllerError, match="projectors must be one of"):
         ref.replace(projectors="fast")
-    with pytest.raises(ControllerError, match="feedforward='actual'"):
-        ref.replace(projectors="structured", feedforward="actual")
     with pytest.raises(ControllerError, match="whole_step=False"):
         ref.replace(projectors="structured", backend="compiled", whole_step=False)
     auto = ref.replace(projectors="auto")
