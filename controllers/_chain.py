@@ -55,6 +55,7 @@ import scipy.linalg as sla
 
 from controllers._levels import Level, Operator, level_loop
 from controllers._numpy import NumpyStep, checked_law, level_diagnostics
+from controllers._step import StepFusion
 from controllers.projectors import ProjectorChain, SingularityWarning
 from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
@@ -188,6 +189,7 @@ class StructuredStep(LazyDiagnostics):
         self.ctl = ctl
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
         self.fallbacks = 0
+        self.build: str | None = None  # nothing is compiled
         self.checks = ctl.policy.action != "ignore"
         # no ProjectorChain is built (the oracle's, after a fallback)
         self.chain: ProjectorChain | None = None
@@ -203,6 +205,10 @@ class StructuredStep(LazyDiagnostics):
         self._diag: dict[str, np.ndarray] | None = {}
         # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
         self._composite = not missing(ctl.model, CompositeModel)
+
+    def fusion(self) -> StepFusion:
+        """Not fused: the structured chain runs in NumPy."""
+        return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
 
     # ------------------------------------------------------------------ the selector
     def _selector(self, Jr: np.ndarray, Jdr: np.ndarray) -> None:

@@ -50,7 +50,6 @@ import dataclasses
 import math
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -58,6 +57,7 @@ import numpy as np
 
 from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
+from controllers._step import StepFusion
 from controllers.laws import LevelTerms
 from controllers.parameters import (
     controller_parameters,
@@ -73,6 +73,7 @@ from eelume.parameters import ParameterLayout, Parameters
 from eelume.symbolic_linalg import inv_spd, min_pivot
 
 if TYPE_CHECKING:
+    from controllers._step import StepOptions
     from controllers.controller import TaskPriorityController
 
 __all__ = [
@@ -346,34 +347,6 @@ def trace_reference(ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
 
 
 # --------------------------------------------------------------------------- the backend
-@dataclass(frozen=True)
-class StepFusion:
-    """What a compiled closed loop (:mod:`eelume.sim._fused`) needs to evaluate this controller's
-    step inside its own generated code, or why it cannot (``function`` None, ``reason``).
-
-    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d, p) -> (tau, diagnostics, Jbar_T,
-    pivots), the same function this backend compiles (``p``: :attr:`parameters`); ``layout``:
-    (key, start, stop, shape) of every logged diagnostic in its ``diagnostics`` output (``tau``
-    always); ``check_pivots``: a step whose pivots are not all > 0 must be redone by
-    :meth:`CompiledStep.command` (which hands it to the NumPy backend, ``checks="fast"``)."""
-
-    function: ca.Function | None
-    layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
-    check_pivots: bool = False
-    reason: str = ""
-    #: ``adopt(t, diagnostics)``: make the ``diagnostics`` output of the step at t the
-    #: controller's last diagnostics (what a call of ``command`` at t would have left)
-    adopt: Callable[[float, np.ndarray], None] | None = None
-    #: the value of ``function``'s last input ``p`` (the controller's numbers,
-    #: :func:`step_parameters`)
-    parameters: np.ndarray | None = None
-    #: the digest of ``function``'s structure (:func:`controllers.parameters.
-    #: controller_structure`): steps of one structure share ``function``
-    structure: str = ""
-    #: the names, shapes and sparsity of :attr:`parameters` (:func:`step_layout`)
-    parameter_layout: ParameterLayout | None = None
-
-
 def _controller_blocks(ctl: TaskPriorityController) -> Parameters:
     """The controller's own blocks (:func:`controllers.parameters.controller_parameters`),
     collected without symbols."""
@@ -412,20 +385,13 @@ def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
 class CompiledStep:
     """The compiled step of a :class:`~controllers.controller.TaskPriorityController`."""
 
-    def __init__(
-        self,
-        ctl: TaskPriorityController,
-        *,
-        build: str,
-        checks: str,
-        diagnostics: bool,
-        whole_step: bool,
-    ) -> None:
+    def __init__(self, ctl: TaskPriorityController, options: StepOptions) -> None:
         self.ctl = ctl
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
-        self.checks = effective_checks(ctl, checks)
-        self.keep_diagnostics = bool(diagnostics)
-        self.whole_step = bool(whole_step)
+        build = options.build
+        self.checks = effective_checks(ctl, options.checks)
+        self.keep_diagnostics = bool(options.diagnostics)
+        self.whole_step = bool(options.whole_step)
         self.fallbacks = 0
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[float, np.ndarray, tuple[np.ndarray, float] | None]

@@ -68,6 +68,7 @@ from controllers._chain import (
     _potrs,
 )
 from controllers._compiled import (
+    StepFusion,
     _column,
     _traced,
     check_extensions,
@@ -85,6 +86,7 @@ from eelume.ops import CASADI
 from eelume.symbolic_linalg import inv_spd, min_pivot
 
 if TYPE_CHECKING:
+    from controllers._step import StepOptions
     from controllers.controller import TaskPriorityController
 
 __all__ = ["CompiledStructuredStep"]
@@ -127,20 +129,14 @@ class CompiledStructuredStep(LazyDiagnostics):
     """tau of (19)-(20) at (t, q, v): the structured chain with its algebra, references, errors,
     law and checks compiled (module doc)."""
 
-    def __init__(
-        self,
-        ctl: TaskPriorityController,
-        *,
-        build: str,
-        checks: str,
-        diagnostics: bool,
-    ) -> None:
+    def __init__(self, ctl: TaskPriorityController, options: StepOptions) -> None:
         self.ctl = ctl
         self.structured = StructuredStep(ctl)  # selector, model terms, exact Assumption 4
         self.oracle = self.structured.oracle  # the literal chain: decides flagged steps
         self.chain: ProjectorChain | None = None  # the literal chain's, after a fallback
-        self.checks = effective_checks(ctl, checks)
-        self.keep_diagnostics = bool(diagnostics)
+        self.checks = effective_checks(ctl, options.checks)
+        self.keep_diagnostics = bool(options.diagnostics)
+        build = options.build
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[Any, ...] | None = None
         ends = [int(e) for e in np.cumsum([0, *ctl.dims])]
@@ -150,6 +146,11 @@ class CompiledStructuredStep(LazyDiagnostics):
         self._build(build)
 
     # ------------------------------------------------------------------ construction
+    def fusion(self) -> StepFusion:
+        """Not fused: LAPACK and BLAS calls run between the compiled calls."""
+        why = "projectors='structured' (LAPACK and BLAS calls between two compiled calls)"
+        return StepFusion(None, reason=why)
+
     def _fix_selector(self) -> None:
         """I_J and I_B from the last level's Jacobian, evaluated once on the stack's symbolic
         function; where its rows of J and Jdot do not depend on (q, v) (a JointTask) the

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controllers._levels import LawTerms, LevelLoop, level_loop
+from controllers._step import StepFusion
 from controllers.laws import LevelTerms
 from controllers.projectors import ProjectorChain
 from eelume.errors import ShapeError
@@ -92,6 +93,15 @@ class NumpyStep:
         self.fallbacks = 0  # the literal chain is the oracle: nothing is handed on
         self.build: str | None = None  # nothing is compiled
         self._law = checked_law(ctl)
+
+    @property
+    def oracle(self) -> NumpyStep:
+        """The literal step is its own oracle."""
+        return self
+
+    def fusion(self) -> StepFusion:
+        """Not fused: the readable step runs in Python."""
+        return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
 
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         ctl = self.ctl

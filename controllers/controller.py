@@ -36,15 +36,17 @@ Mbar_i vdot_i + (mu_ii + delta_ii) v_i = F_i  (18)/(22).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from controllers._chain import StructuredStep, structured_support
-from controllers._compiled import CompiledStep, StepFusion
+from controllers._compiled import CompiledStep
 from controllers._compiled_chain import CompiledStructuredStep
+from controllers._levels import FEEDFORWARDS
 from controllers._numpy import NumpyStep
+from controllers._step import Step, StepFusion, StepOptions
 from controllers.force_feedback import ExternalForceFeedback
 from controllers.laws import make_law
 from controllers.projectors import ProjectorChain, SingularityPolicy
@@ -58,7 +60,7 @@ from controllers.protocols import (
 from controllers.references import Reference, as_reference
 from eelume.errors import BackendError, ControllerError, ShapeError, StateError
 
-__all__ = ["BACKENDS", "TaskPriorityController"]
+__all__ = ["BACKENDS", "StepOptions", "TaskPriorityController"]
 
 #: The implementations of the controller step (the ``backend`` argument).
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
@@ -94,18 +96,11 @@ class TaskPriorityController:
             :mod:`controllers.protocols`). ``"numpy"``: the readable NumPy step
             (:mod:`controllers._numpy`), the oracle of the tests. Both evaluate the SAME law,
             task errors and references (written once, :mod:`eelume.ops`); they agree to 1e-8.
-        build: ``"auto"`` / ``"codegen"`` / ``"jit"`` / ``"function"``: how the compiled
-            backend's CasADi function is built (:mod:`eelume.codegen`; ``"auto"`` falls back to
-            CasADi's virtual machine, logged, without a C compiler).
-        checks: Assumption 4 on the compiled backend: ``"fast"`` (a conservative test inside
-            the compiled call; a flagged step is redone by the NumPy backend, which decides
-            exactly and raises / warns), ``"exact"`` (SVD per step, as the NumPy backend, also
-            logged as ``sigma_min*`` / ``cond_Jbar``) or ``"off"``. The NumPy backend always
-            checks exactly.
-        diagnostics: ``False``: the compiled backend keeps only ``t`` and ``tau``.
-        whole_step: compiled backend only; ``False`` compiles the model terms and the tasks
-            and runs the same chain and law in NumPy (for large n, where the generated code of
-            the whole step is too big to compile).
+        options: a :class:`~controllers._step.StepOptions`: what only tunes how the step is
+            computed -- ``build`` (how the compiled functions are built), ``checks``
+            (Assumption 4 on the compiled backend: ``"fast"``, ``"exact"``, ``"off"``),
+            ``diagnostics`` and ``whole_step`` (see there). ``build=``, ``checks=``,
+            ``diagnostics=``, ``whole_step=`` given as keywords override its fields.
         projectors: ``"dense"`` (default) the literal chain of
             :class:`~controllers.projectors.ProjectorChain` (NumPy backend) or the compiled
             backend's whole step; ``"structured"`` the same equations in O(n^2) per level for a
@@ -135,12 +130,13 @@ class TaskPriorityController:
         eps: float = 0.01,
         singularity: SingularityPolicy | None = None,
         backend: str = "compiled",
-        build: str = "auto",
-        checks: str = "fast",
-        diagnostics: bool = True,
-        whole_step: bool = True,
+        build: str | None = None,
+        checks: str | None = None,
+        diagnostics: bool | None = None,
+        whole_step: bool | None = None,
         force_feedback: ExternalForceFeedback | None = None,
         projectors: str = "dense",
+        options: StepOptions | None = None,
     ) -> None:
         for attr in missing(model, ControllerModel):
             raise ControllerError(f"the controller model has no attribute {attr!r}")
@@ -148,8 +144,9 @@ class TaskPriorityController:
             raise ControllerError(f"the task stack has no attribute {attr!r}")
         if backend not in BACKENDS:
             raise ControllerError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if checks not in ("fast", "exact", "off"):
-            raise ControllerError(f"checks must be 'fast', 'exact' or 'off', got {checks!r}")
+        self.options = StepOptions.merged(
+            options, build=build, checks=checks, diagnostics=diagnostics, whole_step=whole_step
+        )
         self.model, self.stack = model, stack
         self.nq, self.nv = int(model.nq), int(model.nv)
         self.dims = tuple(int(m) for m in stack.dims)
@@ -167,7 +164,7 @@ class TaskPriorityController:
                 f"Assumption 2: the task dimensions {dict(zip(self.names, self.dims, strict=True))}"
                 f" sum to {sum(self.dims)}, the model has nv = {self.nv} degrees of freedom"
             )
-        if feedforward not in ("desired", "off", "actual"):
+        if feedforward not in FEEDFORWARDS:
             raise ControllerError(
                 f"feedforward must be 'desired', 'off' or 'actual', got {feedforward!r}"
             )
@@ -202,47 +199,13 @@ class TaskPriorityController:
             "eps": eps,
             "singularity": self.policy,
             "backend": backend,
-            "build": build,
-            "checks": checks,
-            "diagnostics": diagnostics,
-            "whole_step": whole_step,
             "force_feedback": force_feedback,
             "projectors": projectors,
+            "options": self.options,
         }
-        self._step: NumpyStep | CompiledStep | StructuredStep | CompiledStructuredStep
-        self._oracle: NumpyStep  # the readable step (the compiled backend's fallback)
-        self.projectors = self._resolve_projectors(projectors, whole_step)
-        if self.projectors == "structured" and backend == "numpy":
-            self._step = StructuredStep(self)
-            self._oracle = self._step.oracle
-        elif self.projectors == "structured":
-            lacks = [f"stack.{a}" for a in missing(stack, SymbolicTaskStack)]
-            if lacks:
-                raise BackendError(
-                    "projectors='structured' on the compiled backend traces the stack's "
-                    f"symbolic (tasks.TaskStack); missing: {', '.join(lacks)}. Use "
-                    "backend='numpy'."
-                )
-            self._step = CompiledStructuredStep(
-                self, build=build, checks=checks, diagnostics=diagnostics
-            )
-            self._oracle = self._step.oracle
-        elif backend == "numpy":
-            self._step = self._oracle = NumpyStep(self)
-        else:
-            lacks = missing(model, SymbolicModel) + [
-                f"stack.{a}" for a in missing(stack, SymbolicTaskStack)
-            ]
-            if lacks:
-                raise BackendError(
-                    f"the compiled backend builds its CasADi twin from a model with symbolic() "
-                    f"(eelume.model.VehicleModel) and a stack with symbolic (tasks.TaskStack); "
-                    f"missing: {', '.join(lacks)}. Use backend='numpy' for other models."
-                )
-            self._step = CompiledStep(
-                self, build=build, checks=checks, diagnostics=diagnostics, whole_step=whole_step
-            )
-            self._oracle = self._step.oracle
+        self.projectors = self._resolve_projectors(projectors, self.options.whole_step)
+        self._step: Step = _STEPS[(self.projectors, backend)](self)
+        self._oracle: NumpyStep = self._step.oracle  # the literal step (every fallback's)
 
     def _resolve_projectors(self, projectors: str, whole_step: bool) -> str:
         """``"dense"`` or ``"structured"`` (the ``projectors`` argument, resolved once)."""
@@ -261,25 +224,23 @@ class TaskPriorityController:
 
     def replace(self, **changes: Any) -> TaskPriorityController:
         """A new controller with the same arguments except ``changes`` (e.g.
-        ``ctl.replace(backend="numpy")`` for the oracle of the same configuration)."""
-        unknown = sorted(set(changes) - set(self._arguments))
+        ``ctl.replace(backend="numpy")`` for the oracle of the same configuration; the
+        :class:`StepOptions` fields may be given by name, ``ctl.replace(build="function")``)."""
+        valid = set(self._arguments) | set(_OPTION_FIELDS)
+        unknown = sorted(set(changes) - valid)
         if unknown:
-            raise ControllerError(
-                f"replace: unknown argument(s) {unknown}; valid: {sorted(self._arguments)}"
-            )
+            raise ControllerError(f"replace: unknown argument(s) {unknown}; valid: {sorted(valid)}")
         return TaskPriorityController(**{**self._arguments, **changes})
 
     @property
     def build_option(self) -> str:
-        """The ``build`` argument ("auto", "codegen", "jit", "function") as given."""
-        return str(self._arguments["build"])
+        """The ``build`` option ("auto", "codegen", "jit", "function") as given."""
+        return self.options.build
 
     @property
     def build(self) -> str | None:
         """How the compiled step was built ("codegen", "jit", "function"); None for numpy."""
-        if isinstance(self._step, (CompiledStep, CompiledStructuredStep)):
-            return self._step.build
-        return None
+        return self._step.build
 
     def _coerce_references(self, references) -> list[Reference]:
         if isinstance(references, Mapping):
@@ -338,12 +299,7 @@ class TaskPriorityController:
         compiled backend's SX step with its diagnostics layout, or (``function`` None) why it
         cannot be fused -- the NumPy backend, Python-sampled references, ``checks="exact"``,
         ``whole_step=False``."""
-        if isinstance(self._step, CompiledStep):
-            return self._step.fusion()
-        if isinstance(self._step, CompiledStructuredStep):
-            why = "projectors='structured' (LAPACK and BLAS calls between two compiled calls)"
-            return StepFusion(None, reason=why)
-        return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
+        return self._step.fusion()
 
     @property
     def chain(self) -> ProjectorChain | None:
@@ -355,9 +311,7 @@ class TaskPriorityController:
     def fallbacks(self) -> int:
         """Steps the compiled backend or the structured chain handed to the literal NumPy step
         (flagged by the Assumption-4 checks, or not finite); 0 for the literal NumPy step."""
-        if isinstance(self._step, (CompiledStep, StructuredStep, CompiledStructuredStep)):
-            return self._step.fallbacks
-        return 0
+        return self._step.fallbacks
 
     def diagnostics(self) -> dict[str, np.ndarray]:
         """Quantities of the last :meth:`command`, levels numbered 1..r as in the paper.
@@ -373,3 +327,41 @@ class TaskPriorityController:
         The arrays are never changed by later steps (copies, or views of a per-step block).
         """
         return self._step.diagnostics()
+
+
+_OPTION_FIELDS = tuple(StepOptions.__dataclass_fields__)
+
+
+def _compiled_dense(ctl: TaskPriorityController) -> Step:
+    """The compiled backend's whole step (or, ``whole_step=False``, its compiled terms)."""
+    lacks = missing(ctl.model, SymbolicModel) + [
+        f"stack.{a}" for a in missing(ctl.stack, SymbolicTaskStack)
+    ]
+    if lacks:
+        raise BackendError(
+            f"the compiled backend builds its CasADi twin from a model with symbolic() "
+            f"(eelume.model.VehicleModel) and a stack with symbolic (tasks.TaskStack); "
+            f"missing: {', '.join(lacks)}. Use backend='numpy' for other models."
+        )
+    return CompiledStep(ctl, ctl.options)
+
+
+def _compiled_structured(ctl: TaskPriorityController) -> Step:
+    """The structured chain with its algebra, law and checks compiled."""
+    lacks = [f"stack.{a}" for a in missing(ctl.stack, SymbolicTaskStack)]
+    if lacks:
+        raise BackendError(
+            "projectors='structured' on the compiled backend traces the stack's "
+            f"symbolic (tasks.TaskStack); missing: {', '.join(lacks)}. Use "
+            "backend='numpy'."
+        )
+    return CompiledStructuredStep(ctl, ctl.options)
+
+
+#: The step of each (chain, evaluator): ``projectors`` (resolved) and ``backend``.
+_STEPS: dict[tuple[str, str], Callable[[TaskPriorityController], Step]] = {
+    ("dense", "numpy"): NumpyStep,
+    ("dense", "compiled"): _compiled_dense,
+    ("structured", "numpy"): StructuredStep,
+    ("structured", "compiled"): _compiled_structured,
+}
