@@ -190,6 +190,7 @@ class StructuredStep(LazyDiagnostics):
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
         self.fallbacks = 0
         self.build: str | None = None  # nothing is compiled
+        self.checks_state = False  # the controller checks the state first
         self.checks = ctl.policy.action != "ignore"
         # no ProjectorChain is built (the oracle's, after a fallback)
         self.chain: ProjectorChain | None = None

@@ -403,10 +403,15 @@ class CompiledStep:
         options = (build, self.checks, self.keep_diagnostics, self.whole_step)
         self.structure = controller_structure(ctl, options)
         key = ("TaskPriorityController", self.structure)
+        #: the unit-norm blocks of q checked inside the compiled call (None: in Python)
+        self._unit_blocks = getattr(ctl.stack, "unit_norm_blocks", None)
+        self._python_norms = self._unit_blocks is None
         self.symbolic, self._library, py_refs = memo(key, lambda: self._build(build))
         self._py_refs: list[tuple[slice, Any]] = [
             (self.slices[k], ctl.references[k]) for k in py_refs
         ]
+        #: ``command`` checks the state's finiteness and unit norms itself (inside the call)
+        self.checks_state = self.whole_step
         #: the step's parameter input: the controller model's numbers, then the controller's
         self.parameters = step_parameters(ctl, self.whole_step)
         self._buffered: BufferedFunction | None = None
@@ -461,6 +466,7 @@ class CompiledStep:
                 [q, v, sd.params.sx],
                 ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
+            f_own = f
         else:
             tt = ca.SX.sym("t")
             ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
@@ -530,7 +536,31 @@ class CompiledStep:
                 + ["p"],
                 ["tau", "diagnostics", "Jbar_T", "pivots"],
             )
-        return f, LazyLibrary([f], build, what="controller"), py_refs
+            f_own = self._checked(f)  # the step this controller calls itself
+        return f, LazyLibrary([f_own], build, what="controller"), py_refs
+
+    def _checked(self, f: ca.Function) -> ca.Function:
+        """The whole step ``f`` with one more output ``ok``: 1.0 when its result may be taken
+        as computed -- q, v, t, the diagnostics (tau among them) and the pivots finite, the
+        pivots all > 0 (``checks="fast"``) and every unit-norm block of q (quaternions,
+        (cos, sin) pairs, ``stack.unit_norm_blocks``) of norm 1 within the stack's tolerance
+        (conservatively, tol (1 - 1e-9)) -- else 0.0: the state is then checked in Python
+        (raising as ``ctl.command`` does) and the step redone by the NumPy backend."""
+        args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        tau, diag, JbT, piv = f.call(args)
+        q, v, t = args[:3]
+        finite = sum(ca.sum1(ca.fabs(ca.vec(x))) for x in (q, v, t, diag, piv))
+        ok = finite < math.inf
+        if self.checks == "fast":
+            ok = ca.logic_and(ok, ca.mmin(piv) > 0.0)
+        tol = float(getattr(self.ctl.stack, "unit_norm_tol", 0.0))
+        for lo, hi, _name in self._unit_blocks or ():
+            ok = ca.logic_and(ok, ca.fabs(ca.sqrt(ca.sumsqr(q[lo:hi])) - 1.0) <= tol * (1 - 1e-9))
+        names_in = [f.name_in(i) for i in range(f.n_in())]
+        names_out = [f.name_out(i) for i in range(f.n_out())] + ["ok"]
+        return ca.Function(
+            f"{f.name()}_checked", args, [tau, diag, JbT, piv, ok], names_in, names_out
+        )
 
     def fusion(self) -> StepFusion:
         """This step for a compiled closed loop (:class:`StepFusion`)."""
@@ -580,9 +610,14 @@ class CompiledStep:
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self.ctl.stack.check_unit_norms(q)  # as stack.evaluate (numpy); the rest: ctl.command
+        """tau at (t, q, v), float arrays of the right shapes; with the whole step compiled,
+        finiteness and unit norms are checked inside the call (:meth:`_checked`)."""
+        ctl = self.ctl
         if not self.whole_step:
+            ctl.stack.check_unit_norms(q)  # as stack.evaluate (numpy); the rest: ctl.command
             return self._command_numpy_chain(t, q, v)
+        if self._python_norms:  # a stack without unit_norm_blocks
+            ctl.stack.check_unit_norms(q)
         f = self._fn
         a = f.args
         a[0][:] = q
@@ -591,16 +626,15 @@ class CompiledStep:
         for sl, ref in self._py_refs:
             sample = ref.evaluate(t)
             a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
-        if self.ctl.force_feedback is not None:  # Remark 4: tau^_ext, checked
-            a[6][:] = self.ctl.force_feedback.measure(t, q, v, self.ctl.nv)
+        if ctl.force_feedback is not None:  # Remark 4: tau^_ext, checked
+            a[6][:] = ctl.force_feedback.measure(t, q, v, ctl.nv)
         f()
-        tau, diag, JbT, piv = f.res
-        if not math.isfinite(float(tau.sum()) + float(piv.sum())):  # NaN / inf anywhere
+        tau, diag, JbT, _, ok = f.res
+        if ok[0] != 1.0:  # a state or a result to look at closely (the NumPy backend's)
+            t, q, v = ctl._check_state(t, q, v)  # raises naming a non-finite input
+            ctl.stack.check_unit_norms(q)  # raises naming a quaternion off unit norm
             return self._fallback(t, q, v)
-        if self.checks == "exact":
-            if self._assumption4(JbT.reshape(self.ctl.nv, self.ctl.nv)):
-                return self._fallback(t, q, v)
-        elif self.checks == "fast" and piv.min() <= 0.0:
+        if self.checks == "exact" and self._assumption4(JbT.reshape(ctl.nv, ctl.nv)):
             return self._fallback(t, q, v)
         if self.keep_diagnostics:
             self._views(t, diag.copy())

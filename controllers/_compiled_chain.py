@@ -136,6 +136,7 @@ class CompiledStructuredStep(LazyDiagnostics):
         self.chain: ProjectorChain | None = None  # the literal chain's, after a fallback
         self.checks = effective_checks(ctl, options.checks)
         self.keep_diagnostics = bool(options.diagnostics)
+        self.checks_state = False  # the controller checks the state first
         build = options.build
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[Any, ...] | None = None

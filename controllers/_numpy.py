@@ -91,6 +91,7 @@ class NumpyStep:
         self.chain: ProjectorChain | None = None
         self.last: dict[str, np.ndarray] = {}
         self.fallbacks = 0  # the literal chain is the oracle: nothing is handed on
+        self.checks_state = False  # the controller checks the state first
         self.build: str | None = None  # nothing is compiled
         self._law = checked_law(ctl)
 

@@ -34,9 +34,12 @@ class Step(Protocol):
     checks, or not finite); ``build``: how the compiled code was built ("codegen", "jit",
     "function"), None for a step that compiles nothing; ``oracle``: the literal NumPy step
     (the step itself for ``backend="numpy", projectors="dense"``), whose ``chain`` is the
-    last :class:`~controllers.projectors.ProjectorChain` it evaluated."""
+    last :class:`~controllers.projectors.ProjectorChain` it evaluated; ``checks_state``: True
+    if :meth:`command` checks the finiteness and unit norms of the state itself (it is then
+    given float64 arrays of the right shapes unchecked), False if it needs them checked."""
 
     fallbacks: int
+    checks_state: bool
 
     @property
     def build(self) -> str | None: ...

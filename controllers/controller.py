@@ -149,6 +149,7 @@ class TaskPriorityController:
         )
         self.model, self.stack = model, stack
         self.nq, self.nv = int(model.nq), int(model.nv)
+        self._q_shape, self._v_shape = (self.nq,), (self.nv,)
         self.dims = tuple(int(m) for m in stack.dims)
         self.names = tuple(str(name) for name in stack.names)
         self.r = len(self.dims)
@@ -290,7 +291,20 @@ class TaskPriorityController:
         """Generalized control force tau (nv,) [N, N m] of (19) at time t [s], state (q, v = zeta).
 
         Deterministic (no internal state besides the diagnostics of the last call). ShapeError /
-        StateError for a wrong shape or a non-finite input, on both backends."""
+        StateError for a wrong shape or a non-finite input, on both backends. A step that checks
+        the state itself (``checks_state``: the compiled whole step, inside its call) gets
+        float64 arrays of the right shapes as they are; anything else is checked here first."""
+        if (
+            self._step.checks_state
+            and type(q) is np.ndarray
+            and type(v) is np.ndarray
+            and q.shape == self._q_shape
+            and v.shape == self._v_shape
+            and q.dtype.char == "d"
+            and v.dtype.char == "d"
+            and isinstance(t, float)
+        ):
+            return self._step.command(t, q, v)
         t, q, v = self._check_state(t, q, v)
         return self._step.command(t, q, v)
 
