@@ -46,6 +46,7 @@ for few calls (index sets as slices where contiguous, [M, C + D_L] Q-products ba
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from typing import TYPE_CHECKING, Any
@@ -315,7 +316,6 @@ class StructuredStep(LazyDiagnostics):
         for d in dims[:-1]:
             ends.append(ends[-1] + d)
         p = ends[-1]
-        sJ, sB = self._sJ, self._sB  # the selector's index sets (slices where contiguous)
         cM, info = _potrf(M, lower=1, clean=0)  # the only O(n^3) (n^3 / 3 flops)
         if info != 0:
             raise np.linalg.LinAlgError("M is not positive definite")
@@ -334,7 +334,7 @@ class StructuredStep(LazyDiagnostics):
         Gd = K[p:, :p] + K[:p, p:]  # d/dt G = Ad M^-1 A^T + A Z
         Gd = 0.5 * (Gd + Gd.T)
         zz = AAd @ zeta  # [A zeta; Adot zeta]
-        Az, Adz = zz[:p], zz[p:]
+        Az = zz[:p]
         # levels k < r: B_k = G_{k,<k} G_{<k}^-1 (13), Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k})
         # G_{<k}^-1; T = I - [B_k] (unit lower block-triangular), Jbar_up = T A (12)
         # Linv[k] = (G_{<=k})^-1, the leading blocks up to level k; its last diagonal block is
@@ -363,15 +363,13 @@ class StructuredStep(LazyDiagnostics):
         CDX = CD @ np.concatenate((Ji, zeta[:, None]), axis=1)  # (C + D_L) [Ji, zeta]
         c = CDX[:, p]
         H = Ji.T @ CDX[:, :p] - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
-        Gram = Jbar_up @ Jbar_up.T
-        sig = np.empty(r)
         v_up = T @ Az  # Jbar_up zeta
         coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
+        sig = np.empty(r)
         levels = []
         for k in range(r - 1):
             sl = slice(ends[k], ends[k + 1])
             Hk, Mbk = H[sl, sl], Mbd[sl, sl]
-            sig[k] = math.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
             levels.append(
                 Level(
                     Mbar=Mbk,
@@ -386,13 +384,32 @@ class StructuredStep(LazyDiagnostics):
                     Mbar_inv=lambda Mbk=Mbk: _solver(Mbk, "Mbar^-1"),
                 )
             )
-        # the selector level r: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows
-        # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
-        Gi = Linv[-1]  # G^-1
+        sig[: r - 1] = self._upper_sigma_min(Jbar_up, ends)
+        last, B_r = self._selector_level(A, Ad, WAT, Z, Linv[-1], Gd, MCD, c, zeta, zz)
+        levels.append(last)
+        sig[r - 1], cond = self._assumption4_numbers(A, A[:, self._sJ], B_r, T)
+        return levels, sig, cond
+
+    @staticmethod
+    def _upper_sigma_min(Jbar_up: np.ndarray, ends: list[int]) -> list[float]:
+        """sigma_min(Jbar_k) of the levels k < r from the Gram matrix Jbar_up Jbar_up^T."""
+        Gram = Jbar_up @ Jbar_up.T
+        out = []
+        for a, b in itertools.pairwise(ends):
+            out.append(math.sqrt(max(_eigvalsh(Gram[a:b, a:b])[0], 0.0)))
+        return out
+
+    def _selector_level(self, A, Ad, WAT, Z, Gi, Gd, MCD, c, zeta, zz) -> tuple[Level, Any]:
+        """The selector level r of the structured chain (module doc) and its B_r, from the
+        higher levels' A, Adot, W = M^-1 A^T, Z, G^-1, Gdot, [M, C + D_L], (C + D_L) zeta and
+        [A zeta; Adot zeta]: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows I_B ;
+        I_J), never an m x m inverse; S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)."""
+        sJ, sB, iJ = self._sJ, self._sB, self._iJ
+        p = A.shape[0]
+        Az, Adz = zz[:p], zz[p:]
         B = WAT[sJ] @ Gi
         Bd = (Z[sJ] - B @ Gd) @ Gi  # S d/dt(M^-1 A^T) G^-1 - B Gdot G^-1
-        A_J = A[:, sJ]
-        _, _, Rm, info = _gesv(A[:, sB], A_J)  # A_B^-1 A_J (p x m)
+        _, _, Rm, info = _gesv(A[:, sB], A[:, sJ])  # A_B^-1 A_J (p x m)
         if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
             raise np.linalg.LinAlgError("A_B is singular")
         XQ = MCD[:, :, sJ] - MCD[:, :, sB] @ Rm  # [M Q, (C + D_L) Q]
@@ -403,30 +420,25 @@ class StructuredStep(LazyDiagnostics):
         h = QXQ[1] + (Mbar @ B) @ AdQ  # (17), Jbardot_r Q = -B_r Adot Q
         v_r = zeta[sJ] - B @ Az
         Jbard_z = -(Bd @ Az) - B @ Adz
-        coupling = (c[sJ] - Rm.T @ c[sB]) - Mbar @ Jbard_z - h @ v_r
-        iJ = self._iJ
 
         def JbarT_r(w: np.ndarray) -> np.ndarray:
             y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
             y[iJ] += w
             return y
 
-        sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, T)
-        levels.append(
-            Level(
-                Mbar=Mbar,
-                h=h,
-                B=B,
-                Bdot=Bd,
-                xdot=zeta[sJ],
-                v=v_r,
-                coupling=coupling,
-                JbarT=JbarT_r,
-                Jbar_inv_T=lambda tau: tau[sJ] - Rm.T @ tau[sB],  # Q^T tau (Jbar^-1_r = Q)
-                Mbar_inv=None,  # the last level's acceleration is never needed
-            )
+        level = Level(
+            Mbar=Mbar,
+            h=h,
+            B=B,
+            Bdot=Bd,
+            xdot=zeta[sJ],
+            v=v_r,
+            coupling=(c[sJ] - Rm.T @ c[sB]) - Mbar @ Jbard_z - h @ v_r,
+            JbarT=JbarT_r,
+            Jbar_inv_T=lambda tau: tau[sJ] - Rm.T @ tau[sB],  # Q^T tau (Jbar^-1_r = Q)
+            Mbar_inv=None,  # the last level's acceleration is never needed
         )
-        return levels, sig, cond
+        return level, B
 
     def _assumption4_numbers(self, A, A_J, B, T) -> tuple[float, float]:
         """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices

@@ -456,88 +456,97 @@ class CompiledStep:
         t = sd.terms
         q, v = t.q, t.v
         x, JT, JdT, _ = ctl.stack.symbolic.call([q, v])
-        J_all, Jd_all = JT.T, JdT.T
-        n = ctl.nv
         d = ca.densify
-        py_refs: list[int] = []
         if not self.whole_step:
             f = ca.Function(
                 "tpic_terms",
                 [q, v, sd.params.sx],
                 ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
-            f_own = f
-        else:
-            tt = ca.SX.sym("t")
-            ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
-            parts: list[list[ca.SX]] = [[], [], []]
-            for k, (ref, s_, name) in enumerate(
-                zip(ctl.references, self.slices, ctl.names, strict=True)
-            ):
-                sym = trace_reference(ref, tt, name)
-                if sym is None:
-                    py_refs.append(k)
-                    sym = [e[s_] for e in ext]
-                for part, expr in zip(parts, sym, strict=True):
-                    part.append(expr)
-            xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
-            # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
-            tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
-            sl = self.slices
-            x_tilde = [
-                _column(task.error(x[s_], xd[s_]), task.dim, task.name)
-                for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
-            ]
-            params, psym = symbolic_parameters(ctl)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
-                out = chain_step(
-                    CASADI,
-                    t.M,
-                    t.C,
-                    t.D_L,
-                    t.g,
-                    [J_all[s_, :] for s_ in sl],
-                    [Jd_all[s_, :] for s_ in sl],
-                    v,
-                    x_tilde,
-                    [xdd[s_] for s_ in sl],
-                    [xddd[s_] for s_ in sl],
-                    traced_law(ctl, psym),
-                    ctl.feedforward,
-                    tau_ext=tau_hat[0] if tau_hat else None,
-                    compliant=ctl.compliant,
-                )
-            diag = ca.vertcat(
-                xd,
-                *x_tilde,
-                *out["x_tilde_dot"],
-                *out["s"],
-                *out["F"],
-                *out["gamma_d"],
-                *out["V"],
-                out["tau"],
-                t.g,
-                *out["tau_level"],
-                *out["f_ext"],
-            )
-            outputs = [
-                out["tau"],
-                diag,
-                ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
-                self._sx_checks(out["Jbar"], psym),
-            ]
-            f = ca.Function(
-                f"tpic_{ctl.law_name}",
-                [q, v, tt, *ext, *tau_hat, ca.vertcat(sd.params.sx, params.sx)],
-                ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
-                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"]
-                + ["tau_ext_hat"] * len(tau_hat)
-                + ["p"],
-                ["tau", "diagnostics", "Jbar_T", "pivots"],
-            )
-            f_own = self._checked(f)  # the step this controller calls itself
+            return f, LazyLibrary([f], build, what="controller"), []
+        f, py_refs = self._trace_whole_step(sd, x, JT.T, JdT.T)
+        f_own = self._checked(f)  # the step this controller calls itself
         return f, LazyLibrary([f_own], build, what="controller"), py_refs
+
+    def _trace_whole_step(
+        self, sd: Any, x: ca.SX, J_all: ca.SX, Jd_all: ca.SX
+    ) -> tuple[ca.Function, list[int]]:
+        """The whole step as one SX function of (q, v, t, x_d, xdot_d, xddot_d(, tau_ext_hat),
+        p) -> (tau, diagnostics, Jbar_T, pivots) from the model's symbolic terms ``sd`` and
+        the stack's x, J, Jdot; and the levels whose references are sampled in Python."""
+        ctl = self.ctl
+        t = sd.terms
+        q, v = t.q, t.v
+        n = ctl.nv
+        d = ca.densify
+        py_refs: list[int] = []
+        tt = ca.SX.sym("t")
+        ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
+        parts: list[list[ca.SX]] = [[], [], []]
+        for k, (ref, s_, name) in enumerate(
+            zip(ctl.references, self.slices, ctl.names, strict=True)
+        ):
+            sym = trace_reference(ref, tt, name)
+            if sym is None:
+                py_refs.append(k)
+                sym = [e[s_] for e in ext]
+            for part, expr in zip(parts, sym, strict=True):
+                part.append(expr)
+        xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
+        # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
+        tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
+        sl = self.slices
+        x_tilde = [
+            _column(task.error(x[s_], xd[s_]), task.dim, task.name)
+            for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
+        ]
+        params, psym = symbolic_parameters(ctl)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
+            out = chain_step(
+                CASADI,
+                t.M,
+                t.C,
+                t.D_L,
+                t.g,
+                [J_all[s_, :] for s_ in sl],
+                [Jd_all[s_, :] for s_ in sl],
+                v,
+                x_tilde,
+                [xdd[s_] for s_ in sl],
+                [xddd[s_] for s_ in sl],
+                traced_law(ctl, psym),
+                ctl.feedforward,
+                tau_ext=tau_hat[0] if tau_hat else None,
+                compliant=ctl.compliant,
+            )
+        diag = ca.vertcat(
+            xd,
+            *x_tilde,
+            *out["x_tilde_dot"],
+            *out["s"],
+            *out["F"],
+            *out["gamma_d"],
+            *out["V"],
+            out["tau"],
+            t.g,
+            *out["tau_level"],
+            *out["f_ext"],
+        )
+        outputs = [
+            out["tau"],
+            diag,
+            ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
+            self._sx_checks(out["Jbar"], psym),
+        ]
+        f = ca.Function(
+            f"tpic_{ctl.law_name}",
+            [q, v, tt, *ext, *tau_hat, ca.vertcat(sd.params.sx, params.sx)],
+            ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
+            ["q", "v", "t", "x_d", "xdot_d", "xddot_d"] + ["tau_ext_hat"] * len(tau_hat) + ["p"],
+            ["tau", "diagnostics", "Jbar_T", "pivots"],
+        )
+        return f, py_refs
 
     def _checked(self, f: ca.Function) -> ca.Function:
         """The whole step ``f`` with one more output ``ok``: 1.0 when its result may be taken

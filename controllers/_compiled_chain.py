@@ -307,17 +307,19 @@ class CompiledStructuredStep(LazyDiagnostics):
     def _chain_levels(self, s: dict[str, Any], cut: dict[str, ca.SX]) -> tuple[list, _Products]:
         """Phase 2: the levels of the structured chain for the level loop, from K, the inputs
         and the products M Y, (C + D_L) Y recorded in :class:`_Products` (module doc)."""
-        n, p = self.ctl.nv, self.ctl.nv - self.ctl.dims[-1]
-        iJ, iB = self.iJ, self.iB
+        prod = _Products(self.ctl.nv)
+        c = prod("CD", s["v"])  # (C + D_L) zeta
+        return [*self._upper_levels(s, cut, c), self._last_level(s, cut, prod, c)], prod
+
+    def _upper_levels(self, s: dict[str, Any], cut: dict[str, ca.SX], c: ca.SX) -> list[Level]:
+        """The levels k < r (p x p blocks, as StructuredStep._chain), ``c`` = (C + D_L) zeta."""
+        p = self.ctl.nv - self.ctl.dims[-1]
         zeta, KT = s["v"], s["KT"]
-        AT, W, Z = KT[:, :p], KT[:, 2 * p : 3 * p], KT[:, 3 * p :]
+        AT, W = KT[:, :p], KT[:, 2 * p : 3 * p]
         A, Ad = AT.T, KT[:, p : 2 * p].T
-        T, Td, Mbd, Gi, Gd, R = (cut[key] for key in ("T", "Td", "Mbd", "Gi", "Gd", "R"))
-        W_J, Z_J = W[iJ, :], Z[iJ, :]
-        prod = _Products(n)
+        T, Td, Mbd = cut["T"], cut["Td"], cut["Mbd"]
         Az, Adz = ca.mtimes(A, zeta), ca.mtimes(Ad, zeta)
         TM = ca.mtimes(T.T, Mbd)  # Jbar^-1_up = W TM (the higher levels' column blocks)
-        c = prod("CD", zeta)  # (C + D_L) zeta
         # (17) of the levels k < r: Ji^T (C + D_L) Ji - Mbar Jbardot_up Ji, Jbardot_up = T Adot
         # + Tdot A, so Jbardot_up Ji = (T Adot W + Tdot A W) TM
         AW, AdW = self._gram(s, "A", "W"), self._gram(s, "Ad", "W")
@@ -346,6 +348,21 @@ class CompiledStructuredStep(LazyDiagnostics):
                     Mbar_inv=lambda sl=sl: ca.mtimes([T[sl, :], G, T[sl, :].T]),
                 )
             )
+        return levels
+
+    def _last_level(
+        self, s: dict[str, Any], cut: dict[str, ca.SX], prod: _Products, c: ca.SX
+    ) -> Level:
+        """The selector level r, its Mbar_r and h_r as products (module doc)."""
+        n, m = self.ctl.nv, self.ctl.dims[-1]
+        p = n - m
+        iJ, iB = self.iJ, self.iB
+        zeta, KT = s["v"], s["KT"]
+        AT, W, Z = KT[:, :p], KT[:, 2 * p : 3 * p], KT[:, 3 * p :]
+        A, Ad = AT.T, KT[:, p : 2 * p].T
+        Gi, Gd, R = cut["Gi"], cut["Gd"], cut["R"]
+        W_J, Z_J = W[iJ, :], Z[iJ, :]
+        Az, Adz = ca.mtimes(A, zeta), ca.mtimes(Ad, zeta)
 
         def b_r(u: ca.SX) -> ca.SX:  # B_r u = S J^{M+} u = S M^-1 A^T G^-1 u (13)
             return ca.mtimes(W_J, ca.mtimes(Gi, u))
@@ -377,24 +394,20 @@ class CompiledStructuredStep(LazyDiagnostics):
             y[iJ] += w
             return y
 
-        m = self.ctl.dims[-1]
         v_r = zeta[iJ] - b_r(Az)
         Jbard_z = -bdot_r(Az) - b_r(Adz)  # Jbardot_r zeta
-        levels.append(
-            Level(
-                Mbar=_Product(mbar_h, (m, m), "Mbar_r"),
-                h=_Product(lambda w: mbar_h(0 * w, w), (m, m), "h_r"),
-                B=Operator(b_r, (m, p), "B_r"),
-                Bdot=Operator(bdot_r, (m, p), "Bdot_r"),
-                xdot=zeta[iJ],
-                v=v_r,
-                coupling=-mbar_h(Jbard_z, v_r, -c),  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
-                JbarT=JbarT_r,
-                Jbar_inv_T=down,  # Jbar^-1_r = Q
-                Mbar_inv=None,  # the last level's acceleration is never needed
-            )
+        return Level(
+            Mbar=_Product(mbar_h, (m, m), "Mbar_r"),
+            h=_Product(lambda w: mbar_h(0 * w, w), (m, m), "h_r"),
+            B=Operator(b_r, (m, p), "B_r"),
+            Bdot=Operator(bdot_r, (m, p), "Bdot_r"),
+            xdot=zeta[iJ],
+            v=v_r,
+            coupling=-mbar_h(Jbard_z, v_r, -c),  # Q^T c - Mbar_r Jbardot_r zeta - h_r v_r
+            JbarT=JbarT_r,
+            Jbar_inv_T=down,  # Jbar^-1_r = Q
+            Mbar_inv=None,  # the last level's acceleration is never needed
         )
-        return levels, prod
 
     def _law_terms(self, law: Any) -> Callable[[int, LevelTerms], tuple[Any, Any, Any]]:
         """(F_k, s_k, V_k) of the traced ``law``; BackendError naming the law and the level

@@ -150,21 +150,8 @@ class TaskPriorityController:
         self.model, self.stack = model, stack
         self.nq, self.nv = int(model.nq), int(model.nv)
         self._q_shape, self._v_shape = (self.nq,), (self.nv,)
-        self.dims = tuple(int(m) for m in stack.dims)
-        self.names = tuple(str(name) for name in stack.names)
+        self.dims, self.names = _levels_of(stack, self.nv)
         self.r = len(self.dims)
-        if self.r == 0:
-            raise ControllerError("the task stack is empty")
-        if len(self.names) != self.r or len(stack.tasks) != self.r:
-            raise ControllerError(
-                f"the task stack is inconsistent: dims {self.dims}, names {self.names}, "
-                f"{len(stack.tasks)} tasks"
-            )
-        if sum(self.dims) != self.nv:
-            raise ControllerError(
-                f"Assumption 2: the task dimensions {dict(zip(self.names, self.dims, strict=True))}"
-                f" sum to {sum(self.dims)}, the model has nv = {self.nv} degrees of freedom"
-            )
         if feedforward not in FEEDFORWARDS:
             raise ControllerError(
                 f"feedforward must be 'desired', 'off' or 'actual', got {feedforward!r}"
@@ -344,6 +331,25 @@ class TaskPriorityController:
 
 
 _OPTION_FIELDS = tuple(StepOptions.__dataclass_fields__)
+
+
+def _levels_of(stack: Any, nv: int) -> tuple[tuple[int, ...], tuple[str, ...]]:
+    """The task dimensions m_i and names of ``stack`` in priority order; ControllerError for
+    an empty or inconsistent stack and for Assumption 2 (sum m_i != nv)."""
+    dims = tuple(int(m) for m in stack.dims)
+    names = tuple(str(name) for name in stack.names)
+    if not dims:
+        raise ControllerError("the task stack is empty")
+    if len(names) != len(dims) or len(stack.tasks) != len(dims):
+        raise ControllerError(
+            f"the task stack is inconsistent: dims {dims}, names {names}, {len(stack.tasks)} tasks"
+        )
+    if sum(dims) != nv:
+        raise ControllerError(
+            f"Assumption 2: the task dimensions {dict(zip(names, dims, strict=True))}"
+            f" sum to {sum(dims)}, the model has nv = {nv} degrees of freedom"
+        )
+    return dims, names
 
 
 def _compiled_dense(ctl: TaskPriorityController) -> Step:

@@ -132,7 +132,9 @@ def test_level_quantities_equal_the_projector_chain(scene):
         fast.command(t, q, v)  # fixes the selector
         T, S = ref.model.terms(q, v), ref.stack.evaluate(q, v)
         chain = ProjectorChain(T.M, T.C, T.D_L, S.J, S.Jdot, v, policy=ref.policy)
-        out = step._chain(T.M, T.C, T.D_L, list(S.J), list(S.Jdot), v)
+        levels, sigma_min, cond = step._chain(T.M, T.C, T.D_L, list(S.J), list(S.Jdot), v)
+        out = {key: [getattr(lv, key) for lv in levels] for key in ("Mbar", "h", "B", "Bdot")}
+        out.update(sigma_min=sigma_min, cond=cond)
         for k in range(ref.r):
             h_kk = chain.mu_block(k, k) + chain.delta_block(k, k)
             assert _close(chain.Mbar_blocks[k], out["Mbar"][k]) < RTOL
