@@ -36,12 +36,21 @@ The projector chain is reorganised so that no n x n projector is formed (the equ
   so sum_{j != i} (mu_ij + delta_ij) v_j = (mu v + delta v)_i - (mu_ii + delta_ii) v_i;
 * gamma_i(a, b) = -Mbar_i (Bdot_i a + B_i b) - (mu_ii + delta_ii) B_i a.              (23)-(24)
 
+:func:`reorganised_chain` computes these per level; the law, the feedforward, Remark 4 and tau
+are the controller's one level loop (:func:`controllers._levels.level_loop`), traced
+(:func:`chain_step` is the two together).
+
 O(n^2 r) per level plus one O(n^3) inverse, against ~30 dense n x n products of the literal
 chain. Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
 and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
 positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
 as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the
-NumPy backend, which decides exactly and raises / warns with its own message.
+NumPy backend, which decides exactly and raises / warns with its own message. The call this
+controller makes itself returns one flag more (:meth:`CompiledStep._checked`): the state and
+the results finite, the fast pivots positive, the unit-norm blocks of q of unit norm; a flagged
+call has its state checked in Python (the errors of ``TaskPriorityController.command``) before
+the NumPy backend redoes it. The closed loops that fuse this step (``fusion()``) use the step
+without the flag and check for themselves.
 """
 
 from __future__ import annotations
@@ -84,6 +93,7 @@ __all__ = [
     "diagnostics_layout",
     "step_layout",
     "trace_reference",
+    "traced_references",
 ]
 
 #: Relative tolerance of the construction-time check traced extension == NumPy evaluation.
@@ -346,6 +356,24 @@ def trace_reference(ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
     return cols
 
 
+def traced_references(
+    ctl: TaskPriorityController, t: ca.SX, ext: list[ca.SX], slices: list[slice]
+) -> tuple[list[ca.SX], list[int]]:
+    """(x_d, xdot_d, xddot_d) of all levels stacked, as SX of t where the reference is
+    traceable (:func:`trace_reference`) and else the level's rows of the inputs ``ext`` (sampled
+    in Python), and the levels sampled in Python."""
+    py_refs: list[int] = []
+    parts: list[list[ca.SX]] = [[], [], []]
+    for k, (ref, sl, name) in enumerate(zip(ctl.references, slices, ctl.names, strict=True)):
+        sym = trace_reference(ref, t, name)
+        if sym is None:
+            py_refs.append(k)
+            sym = [e[sl] for e in ext]
+        for part, expr in zip(parts, sym, strict=True):
+            part.append(expr)
+    return [ca.vertcat(*part) for part in parts], py_refs
+
+
 # --------------------------------------------------------------------------- the backend
 def _controller_blocks(ctl: TaskPriorityController) -> Parameters:
     """The controller's own blocks (:func:`controllers.parameters.controller_parameters`),
@@ -479,20 +507,9 @@ class CompiledStep:
         q, v = t.q, t.v
         n = ctl.nv
         d = ca.densify
-        py_refs: list[int] = []
         tt = ca.SX.sym("t")
         ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
-        parts: list[list[ca.SX]] = [[], [], []]
-        for k, (ref, s_, name) in enumerate(
-            zip(ctl.references, self.slices, ctl.names, strict=True)
-        ):
-            sym = trace_reference(ref, tt, name)
-            if sym is None:
-                py_refs.append(k)
-                sym = [e[s_] for e in ext]
-            for part, expr in zip(parts, sym, strict=True):
-                part.append(expr)
-        xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
+        (xd, xdd, xddd), py_refs = traced_references(ctl, tt, ext, self.slices)
         # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
         tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
         sl = self.slices

@@ -9,31 +9,37 @@ evaluated in four stages per step, each where it is fastest at n = 70:
 1. The model's M, C, D_L, g (``composite_terms``); the task stack's x, J, Jdot (its symbolic
    function compiled into this step's library and read in place); NumPy/LAPACK: one Cholesky
    factor of M (n^3/3 flops, the only cubic term), W = M^-1 A^T and Z = M^-1 (Adot^T - Mdot W)
-   (Mdot = C + C^T), and in one BLAS call the Gram matrix of [A; Adot; W^T; Z^T], which holds
-   every p x p product the chain needs (G = A W, Gdot = Adot W + A Z, A A^T, W^T W).
+   (Mdot = C + C^T), in one BLAS call the Gram matrix of [A; Adot; W^T; Z^T], which holds
+   every p x p product the chain needs (G = A W, Gdot = Adot W + A Z, A A^T, W^T W), and
+   (C + D_L) W (n x p, for h_k = mu_kk + delta_kk of the levels k < r (17)).
 2. Compiled (``pre``): everything of size p x p, p x n or m x p -- G = A W, Gdot = Adot W + A Z,
    the levels k < r (B_k, Bdot_k (13), Mbar_k (16), T), B_r, Bdot_r, R = A_B^-1 A_J -- the
-   references, the task errors and the LAW, traced once (the same ``force``, ``error`` and
-   ``sample`` the NumPy backend evaluates, :func:`controllers._compiled.check_extensions`). The
+   references, the task errors and the controller's one level loop
+   (:func:`controllers._levels.level_loop`: the LAW, gamma (23)-(24), Remark 4), traced once
+   (the same ``force``, ``error`` and ``sample`` the NumPy backend evaluates,
+   :func:`controllers._compiled.check_extensions`). The
    last level's Mbar_r and h_r = mu_rr + delta_rr (m x m) are never formed: the law receives
    them as operators (:class:`_Product`) whose products are
    Mbar_r u = Q^T M (Q u), h_r u = Q^T (C + D_L)(Q u) + Mbar_r (B_r (Adot Q u))     (16)-(17)
    so the law's ``Mbar @ u`` and ``h @ u``, the feedforward gamma_r (23)-(24), the coupling of
    (20) and V_r (41) need only products M Y and (C + D_L) Y with n-vectors Y. ``pre`` returns
-   those right-hand sides Y (all of them: none depends on another product).
+   those right-hand sides Y (all of them: none depends on another product; the higher levels'
+   forces and, for ``feedforward="actual"``, their predicted accelerations need none).
 3. NumPy/BLAS: the two products M Y_M and (C + D_L) Y_C (one matrix product each; Y_C also holds
-   zeta and W, for (C + D_L) zeta and W^T (C + D_L) W of the levels k < r).
+   zeta, for (C + D_L) zeta).
 4. Compiled (``post``, same inputs plus the products): tau (19)-(20), the diagnostics block of
-   the compiled backend and the Assumption-4 tests.
+   the compiled backend and the Assumption-4 tests. With ``force_feedback`` (Remark 4 (a)) the
+   measured tau^_ext is one more input of ``pre`` and ``post``: f^_ext,k = (Jbar^-1_k)^T tau^_ext
+   from Jbar^-1_up = W T^T Mbar_up and Jbar^-1_r = Q.
 
 The three compiled functions (tasks, ``pre``, ``post``) are built together into one library
 (:mod:`eelume.codegen`); the code of ``pre`` and ``post`` is O(n p) in size (no n x n or m x m
-matrix is an SX expression; 24.5 k + 28.5 k instructions at n = 64). ``post`` reads ``pre``'s inputs
-and its vector K of the p x p quantities in place (nothing is computed twice). A law that uses
-the last level's Mbar or h otherwise than ``@ u``, or applies one to a product with the other,
-is refused (BackendError naming it; the NumPy structured step takes it). The last level's
-selector is proven constant once (its rows of J and Jdot do not depend on (q, v)), else
-checked every step as by the NumPy structured step. Speed: docs/performance.md, "Long snakes".
+matrix is an SX expression). ``post`` reads ``pre``'s inputs and its vector K of the p x p
+quantities in place (nothing is computed twice). A law that uses the last level's Mbar or h
+otherwise than ``@ u``, or applies one to a product with the other, is refused (BackendError
+naming it; the NumPy structured step takes it). The last level's selector is proven constant
+once (its rows of J and Jdot do not depend on (q, v)), else checked every step as by the NumPy
+structured step. Speed: docs/performance.md, "Long snakes".
 
 Assumption 4, with the same margins as the NumPy structured step (a step whose sigma_min_i <
 2 sigma_lim or cond(Jbar) > cond_lim / 1e3 is redone by the literal chain, ``fallbacks``), in
@@ -74,7 +80,7 @@ from controllers._compiled import (
     check_extensions,
     diagnostics_layout,
     effective_checks,
-    trace_reference,
+    traced_references,
 )
 from controllers._levels import Level, Operator, level_loop
 from controllers.laws import LevelTerms
@@ -221,16 +227,8 @@ class CompiledStructuredStep(LazyDiagnostics):
         s["CDW"] = ca.SX.sym("CDW", n, p)
         inputs = [s[key] for key in ("t", "v", "x", "g", "KT", "Gm", "CDW")]
         ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
-        self._py_refs: list[tuple[slice, Any]] = []
-        parts: list[list[ca.SX]] = [[], [], []]
-        for ref, s_, name in zip(ctl.references, self._slices, ctl.names, strict=True):
-            sym = trace_reference(ref, s["t"], name)
-            if sym is None:
-                self._py_refs.append((s_, ref))
-                sym = [e[s_] for e in ext]
-            for part, expr in zip(parts, sym, strict=True):
-                part.append(expr)
-        s["refs"] = [ca.vertcat(*part) for part in parts]
+        s["refs"], py_refs = traced_references(ctl, s["t"], ext, self._slices)
+        self._py_refs = [(self._slices[k], ctl.references[k]) for k in py_refs]
         self._i_ext = len(inputs)
         if self._py_refs:
             inputs += ext

@@ -28,6 +28,7 @@ from typing import Any
 
 from controllers.force_feedback import Remark4Terms
 from controllers.laws import LevelTerms
+from eelume.errors import ControllerError
 from eelume.ops import ArrayOps
 
 __all__ = [
@@ -186,8 +187,13 @@ def level_loop(
         F_fb = F if r4 is None else r4.feedback(k, F)  # Remark 4 (a)
         tau_level = lv.JbarT(F_fb + lv.coupling)  # (19)
         tau = tau + tau_level
-        if r4 is not None and r4.actual and lv.Mbar_inv is not None and k < r - 1:
+        if r4 is not None and r4.actual and k < r - 1:
             # the predicted acceleration of this level by its loop (22): the levels below read it
+            if lv.Mbar_inv is None:
+                raise ControllerError(
+                    f"level {k + 1}: the projector chain gives no Mbar_{k + 1}^-1, which "
+                    "feedforward='actual' needs for every level but the last"
+                )
             r4.record(k, lv.Mbar_inv(), lv.h, lv.v, F, lv.B, lv.Bdot, lv.xdot)
         out.tau_level.append(tau_level)
         out.F.append(F)

@@ -86,8 +86,10 @@ class TaskPriorityController:
         feedforward: ``"desired"``, ``"off"`` or ``"actual"`` (see the module docstring).
         force_feedback: an :class:`~controllers.force_feedback.ExternalForceFeedback` (Remark 4:
             the measured external force removed from the non-compliant levels), or None.
-            Both backends compute ``"actual"`` and ``force_feedback`` (the compiled step with
-            tau^_ext as one more input; such a step is not fused into a compiled loop).
+            Both backends and both projector chains compute ``"actual"`` and
+            ``force_feedback`` (the one level loop, :func:`controllers._levels.level_loop`; the
+            compiled steps with tau^_ext as one more input; such a step is not fused into a
+            compiled loop).
         eps: smoothing of sgn(s) ~ s / (|s| + eps) for ``"sliding_mode"`` (default 0.01).
         singularity: :class:`~controllers.projectors.SingularityPolicy` for Assumption 4.
         backend: how the step is computed, resolved once here. ``"compiled"`` (default): the
