@@ -10,6 +10,7 @@ import pytest
 from test_controller_support import CASES, PinStack
 
 from controllers import LevelGains, SingularityPolicy, TaskPriorityController
+from controllers.controller import StepOptions
 from controllers.gains import validate_gains
 from controllers.laws import make_law
 from eelume.errors import ControllerError, ShapeError, SingularityError, StateError
@@ -125,6 +126,53 @@ def test_invalid_options(panda, kwargs, match):
     case, gains, refs = panda
     with pytest.raises(ControllerError, match=match):
         TaskPriorityController(case.model, case.stack, gains, refs, **kwargs, backend="numpy")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"build": "gcc"}, "build must be one of"),
+        ({"checks": "sometimes"}, "checks must be 'fast', 'exact' or 'off'"),
+        ({"diagnostics": "yes"}, "diagnostics must be True or False"),
+        ({"whole_step": 1}, "whole_step must be True or False"),
+        ({"options": {"build": "function"}}, "options must be a StepOptions"),
+    ],
+)
+def test_invalid_step_options(panda, kwargs, match):
+    """The options that only tune the compiled step are validated once, by name, whichever
+    way they are given (StepOptions or the controller's keywords)."""
+    case, gains, refs = panda
+    with pytest.raises(ControllerError, match=match):
+        TaskPriorityController(case.model, case.stack, gains, refs, **kwargs, backend="numpy")
+    fields = {k: v for k, v in kwargs.items() if k != "options"}
+    if fields:
+        with pytest.raises(ControllerError, match=match):
+            StepOptions(**fields)
+
+
+def test_step_options_and_keywords(panda):
+    """``options=StepOptions(...)`` and the keywords give the same options; a keyword
+    overrides the field of ``options``; ``replace`` takes a field by name and keeps the rest."""
+    case, gains, refs = panda
+    opts = StepOptions(build="function", checks="exact", diagnostics=False, whole_step=False)
+    a = TaskPriorityController(case.model, case.stack, gains, refs, backend="numpy", options=opts)
+    b = TaskPriorityController(
+        case.model, case.stack, gains, refs, backend="numpy", build="function", checks="exact",
+        diagnostics=False, whole_step=False,
+    )  # fmt: skip
+    assert a.options == b.options == opts
+    c = a.replace(checks="off")
+    assert c.options == StepOptions(
+        build="function", checks="off", diagnostics=False, whole_step=False
+    )
+    assert c.build_option == "function" and a.replace().options == opts
+    d = TaskPriorityController(
+        case.model, case.stack, gains, refs, backend="numpy", options=opts, build="auto"
+    )
+    assert d.options.build == "auto" and d.options.checks == "exact"
+    assert TaskPriorityController(case.model, case.stack, gains, refs, backend="numpy").options == (
+        StepOptions()
+    )
 
 
 def test_invalid_references_and_collaborators(panda):
