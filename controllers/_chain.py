@@ -46,6 +46,7 @@ for few calls (index sets as slices where contiguous, [M, C + D_L] Q-products ba
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import warnings
@@ -54,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._levels import Level, Operator, level_loop
+from controllers._levels import Level, level_loop, solver
 from controllers._numpy import NumpyStep, checked_law, level_diagnostics
 from controllers._step import StepFusion
 from controllers.projectors import ProjectorChain, SingularityWarning
@@ -121,11 +122,6 @@ def _inv(A: np.ndarray) -> np.ndarray:
         raise np.linalg.LinAlgError("not positive definite")
     X, info = _potrs(c, _eye(A.shape[0]), lower=1)
     return 0.5 * (X + X.T)
-
-
-def _solver(A: np.ndarray, name: str) -> Operator:
-    """A^-1 of a small square matrix as an :class:`Operator` (``@ u`` solves A x = u)."""
-    return Operator(lambda u: np.linalg.solve(A, u), A.shape, name)
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
@@ -381,7 +377,7 @@ class StructuredStep(LazyDiagnostics):
                     coupling=coupling_up[sl] - Hk @ v_up[sl],
                     JbarT=Jbar_up[sl].T.__matmul__,
                     Jbar_inv_T=Ji[:, sl].T.__matmul__,
-                    Mbar_inv=lambda Mbk=Mbk: _solver(Mbk, "Mbar^-1"),
+                    Mbar_inv=functools.partial(solver, Mbk, "Mbar^-1"),
                 )
             )
         sig[: r - 1] = self._upper_sigma_min(Jbar_up, ends)

@@ -56,6 +56,7 @@ without the flag and check for themselves.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -195,13 +196,17 @@ def reorganised_chain(
                 xdot=J[k] @ zeta,
                 v=v_k,
                 coupling=Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k,
-                JbarT=lambda w, Jbar_k=Jbar_k: Jbar_k.T @ w,
-                Jbar_inv_T=lambda tau, Jik=Jik: Jik.T @ tau,
-                # Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)
-                Mbar_inv=lambda Jbar_k=Jbar_k: Jbar_k @ (Minv @ Jbar_k.T),
+                JbarT=Jbar_k.T.__matmul__,
+                Jbar_inv_T=Jik.T.__matmul__,
+                Mbar_inv=functools.partial(_gram, Jbar_k, Minv),
             )
         )
     return levels, Jbar
+
+
+def _gram(Jbar_k: Any, Minv: Any) -> Any:
+    """Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)."""
+    return Jbar_k @ (Minv @ Jbar_k.T)
 
 
 def chain_step(
@@ -428,8 +433,8 @@ class CompiledStep:
         ends = np.cumsum([0, *ctl.dims])
         self.slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(ctl.r)]
         # traced and compiled once per structure (controllers.parameters): the numbers are p
-        options = (build, self.checks, self.keep_diagnostics, self.whole_step)
-        self.structure = controller_structure(ctl, options)
+        built_as = (build, self.checks, self.keep_diagnostics, self.whole_step)
+        self.structure = controller_structure(ctl, built_as)
         key = ("TaskPriorityController", self.structure)
         #: the unit-norm blocks of q checked inside the compiled call (None: in Python)
         self._unit_blocks = getattr(ctl.stack, "unit_norm_blocks", None)

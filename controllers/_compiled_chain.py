@@ -56,6 +56,7 @@ chain, which raises or warns with its own message.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable
@@ -96,6 +97,11 @@ if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
 __all__ = ["CompiledStructuredStep"]
+
+
+def _two_products(X: ca.SX, Y: ca.SX, w: ca.SX) -> ca.SX:
+    """X (Y w), the product with Y first."""
+    return ca.mtimes(X, ca.mtimes(Y, w))
 
 
 class _Product(Operator):
@@ -340,10 +346,11 @@ class CompiledStructuredStep(LazyDiagnostics):
                     v=v_up[sl],
                     coupling=coupling_up[sl] - ca.mtimes(Hk, v_up[sl]),
                     # Jbar_k^T w = A^T T_k^T w (Jbar_up = T A)
-                    JbarT=lambda w, sl=sl: ca.mtimes(AT, ca.mtimes(T[sl, :].T, w)),
-                    Jbar_inv_T=lambda tau, sl=sl: ca.mtimes(TM[:, sl].T, ca.mtimes(W.T, tau)),
+                    JbarT=functools.partial(_two_products, AT, T[sl, :].T),
+                    # (Jbar^-1_k)^T tau = (W TM)_k^T tau
+                    Jbar_inv_T=functools.partial(_two_products, TM[:, sl].T, W.T),
                     # Mbar_k^-1 = (T G T^T)_kk (16)
-                    Mbar_inv=lambda sl=sl: ca.mtimes([T[sl, :], G, T[sl, :].T]),
+                    Mbar_inv=functools.partial(ca.mtimes, [T[sl, :], G, T[sl, :].T]),
                 )
             )
         return levels

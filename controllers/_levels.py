@@ -22,9 +22,12 @@ Bdot_i as matrices or as :class:`Operator` objects known by their products only.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from controllers.force_feedback import Remark4Terms
 from controllers.laws import LevelTerms
@@ -38,6 +41,7 @@ __all__ = [
     "Operator",
     "level_loop",
     "plain_law",
+    "solver",
     "top_down",
 ]
 
@@ -88,6 +92,11 @@ class Level:
     JbarT: Callable[[Any], Any]
     Jbar_inv_T: Callable[[Any], Any]
     Mbar_inv: Callable[[], Any] | None
+
+
+def solver(A: Any, name: str) -> Operator:
+    """A^-1 of a small square NumPy matrix as an :class:`Operator` (``@ u`` solves A x = u)."""
+    return Operator(functools.partial(np.linalg.solve, A), A.shape, name)
 
 
 def top_down(Mbar: Any, h: Any, B: Any, Bdot: Any, a: Any, b: Any) -> Any:

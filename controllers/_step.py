@@ -38,8 +38,10 @@ class Step(Protocol):
     if :meth:`command` checks the finiteness and unit norms of the state itself (it is then
     given float64 arrays of the right shapes unchecked), False if it needs them checked."""
 
-    fallbacks: int
     checks_state: bool
+
+    @property
+    def fallbacks(self) -> int: ...
 
     @property
     def build(self) -> str | None: ...

@@ -35,6 +35,7 @@ singular value of each Jbar_i and cond(Jbar) are compared with a :class:`Singula
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._levels import Level, Operator, top_down
+from controllers._levels import Level, solver, top_down
 from eelume.errors import ControllerError, ShapeError, SingularityError, StateError
 
 __all__ = ["ProjectorChain", "SingularityPolicy", "SingularityWarning"]
@@ -419,9 +420,7 @@ class ProjectorChain:
                     coupling=coupling,
                     JbarT=self.Jbar_levels[k].T.__matmul__,
                     Jbar_inv_T=self.Jbar_inv_blocks[k].T.__matmul__,
-                    Mbar_inv=lambda Mbar_k=Mbar_k: Operator(
-                        lambda u: np.linalg.solve(Mbar_k, u), Mbar_k.shape, "Mbar^-1"
-                    ),
+                    Mbar_inv=functools.partial(solver, Mbar_k, "Mbar^-1"),
                 )
             )
         return out
