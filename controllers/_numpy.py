@@ -2,8 +2,10 @@
 readable step, the oracle of every test.
 
 One step = the controller model's terms (one pass), the task stack's x, J, Jdot (one call),
-the literal projector chain of :mod:`controllers.projectors` (11)-(18), (23)-(24), then per level
-the law's F_i (26)/(28)/(33) and the coupling of (20), summed into tau of (19); the diagnostics
+the literal projector chain of :mod:`controllers.projectors` (11)-(18), (23)-(24), then the
+controller's one level loop (:func:`controllers._levels.level_loop`, the same code every chain
+and the compiled backend use): per level the law's F_i (26)/(28)/(33), the feedforward gamma_i,
+Remark 4 and the coupling of (20), summed into tau of (19); the diagnostics
 ``tau_g`` (= g) and ``tau_level_i`` (= Jbar_i^T (F_i + coupling_i)) are its terms, tau = tau_g +
 sum_i tau_level_i (the levels of ``Allocator(saturation="priority")``).
 """
