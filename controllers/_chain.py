@@ -2,11 +2,12 @@
 last level is a joint selector (long snakes, docs/control.md section 11).
 
 The SAME controller as :mod:`controllers._numpy` (same model terms, tasks, references, law,
-errors, feedforward "desired" / "off"), the projector chain evaluated with the structure of the
-stack instead of n x n projectors. Paper levels 1..r (list index k = level - 1); the last level
-r is a selector J_r = S (rows of the identity, Jdot_r = 0: a :class:`tasks.JointTask`) of the
-index set I_J (m = n - p entries); the higher levels J^aug_{r-1} = A (p x n) are arbitrary, with
-I_B the p velocity indices S does not select (the free-flyer's six for the Eelume stack).
+errors, feedforward and Remark 4: the one level loop of :mod:`controllers._levels`), the
+projector chain evaluated with the structure of the stack instead of n x n projectors. Paper
+levels 1..r (list index k = level - 1); the last level r is a selector J_r = S (rows of the
+identity, Jdot_r = 0: a :class:`tasks.JointTask`) of the index set I_J (m = n - p entries); the
+higher levels J^aug_{r-1} = A (p x n) are arbitrary, with I_B the p velocity indices S does not
+select (the free-flyer's six for the Eelume stack).
 
 * Levels k < r (p rows in all): as the reorganised chain of :mod:`controllers._compiled`, with
   every M^-1 X a Cholesky solve on p columns (one factorisation of M, n^3/3 flops, the only
@@ -45,6 +46,8 @@ for few calls (index sets as slices where contiguous, [M, C + D_L] Q-products ba
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 import warnings
 from typing import TYPE_CHECKING, Any
@@ -52,10 +55,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._numpy import NumpyStep, level_law
+from controllers._levels import Level, level_loop, solver
+from controllers._numpy import NumpyStep, checked_law, level_diagnostics
+from controllers._step import StepFusion
 from controllers.projectors import ProjectorChain, SingularityWarning
 from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
+from eelume.ops import NUMPY
 
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
@@ -74,10 +80,6 @@ def structured_support(ctl: TaskPriorityController) -> str | None:
 
     if ctl.r < 2:
         return "it needs at least two levels (higher levels above a joint selector)"
-    if ctl.feedforward == "actual":
-        return "feedforward='actual' (Remark 4 (b)) is computed by projectors='dense' only"
-    if ctl.force_feedback is not None:
-        return "force_feedback (Remark 4 (a)) is computed by projectors='dense' only"
     last = ctl.stack.tasks[-1]
     if not isinstance(last, JointTask):
         return (
@@ -184,6 +186,8 @@ class StructuredStep(LazyDiagnostics):
         self.ctl = ctl
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
         self.fallbacks = 0
+        self.build: str | None = None  # nothing is compiled
+        self.checks_state = False  # the controller checks the state first
         self.checks = ctl.policy.action != "ignore"
         # no ProjectorChain is built (the oracle's, after a fallback)
         self.chain: ProjectorChain | None = None
@@ -194,10 +198,15 @@ class StructuredStep(LazyDiagnostics):
         self._sJ: slice | np.ndarray = self._iJ
         self._sB: slice | np.ndarray = self._iB
         self._a4: tuple[np.ndarray, ...] | None = None  # constant parts of the A4 matrices
-        self._last: dict[str, Any] = {}
+        self._law = checked_law(ctl)
+        self._last: tuple[Any, ...] = ()
         self._diag: dict[str, np.ndarray] | None = {}
         # M, C, D_L, g in O(n^2) where the model offers it (protocols.CompositeModel)
         self._composite = not missing(ctl.model, CompositeModel)
+
+    def fusion(self) -> StepFusion:
+        """Not fused: the structured chain runs in NumPy."""
+        return StepFusion(None, reason="backend='numpy' (the readable step runs in Python)")
 
     # ------------------------------------------------------------------ the selector
     def _selector(self, Jr: np.ndarray, Jdr: np.ndarray) -> None:
@@ -255,62 +264,54 @@ class StructuredStep(LazyDiagnostics):
         ctl = self.ctl
         M, C, D, g = self.model_terms(q, v)
         state = ctl.stack.evaluate(q, v)
-        r = ctl.r
         J = [np.asarray(Jk, dtype=float) for Jk in state.J]
         Jd = [np.asarray(Jk, dtype=float) for Jk in state.Jdot]
         self._selector(J[-1], Jd[-1])
         if not math.isfinite(float(M.sum() + C.sum() + D.sum())):
             return self._fallback(t, q, v)  # the literal chain names the non-finite term
         try:
-            out = self._chain(M, C, D, J, Jd, v)
+            levels, sigma_min, cond = self._chain(M, C, D, J, Jd, v)
         except np.linalg.LinAlgError:  # M not PD, or Assumption 4 lost: the oracle says which
             return self._fallback(t, q, v)
-        if self.checks and self._flagged(out["sigma_min"], out["cond"]):
+        if self.checks and self._flagged(sigma_min, cond):
             return self._fallback(t, q, v)
-
         samples = [ref.evaluate(t) for ref in ctl.references]
-        tau = g.copy()
-        levels = []
-        for k in range(r):
-            task, ref = ctl.stack.tasks[k], samples[k]
-            x_tilde = np.asarray(task.error(np.asarray(state.x[k], dtype=float), ref.x))  # (10)
-            x_tilde_dot = out["xdot"][k] - ref.xdot
-            Mb, h, B, Bd = out["Mbar"][k], out["h"][k], out["B"][k], out["Bdot"][k]
-            if ctl.feedforward == "desired" and k > 0:  # gamma_i of (23)-(24), desired motion
-                a = np.concatenate([s.xdot for s in samples[:k]])
-                b = np.concatenate([s.xddot for s in samples[:k]])
-                gamma_d = -(Mb @ (Bd @ a + B @ b)) - h @ (B @ a)
-            else:
-                gamma_d = np.zeros(ctl.dims[k])
-            F_k, s_k, V_k = level_law(ctl, k, Mb, h, ref, x_tilde, x_tilde_dot, gamma_d)
-            tau_level = out["JbarT"][k](F_k + out["coupling"][k])  # (19)
-            tau += tau_level
-            levels.append((ref.x, x_tilde, x_tilde_dot, s_k, V_k, F_k, gamma_d, tau_level))
-        if not np.all(np.isfinite(tau)):
+        x_tilde = [  # (10)
+            np.asarray(task.error(np.asarray(x, dtype=float), s.x), dtype=float)
+            for task, x, s in zip(ctl.stack.tasks, state.x, samples, strict=True)
+        ]
+        fb = ctl.force_feedback  # Remark 4 (controllers.force_feedback)
+        out = level_loop(
+            NUMPY,
+            levels,
+            self._law,
+            g.copy(),
+            x_tilde,
+            [s.xdot for s in samples],
+            [s.xddot for s in samples],
+            ctl.feedforward,
+            None if fb is None else fb.measure(t, q, v, ctl.nv),
+            ctl.compliant,
+        )
+        if not np.all(np.isfinite(out.tau)):
             return self._fallback(t, q, v)
-        self._last = {
-            "t": t,
-            "levels": levels,
-            "sigma_min": out["sigma_min"],
-            "cond": out["cond"],
-            "tau": tau.copy(),
-            "g": g.copy(),
-        }
+        self._last = (t, [s.x for s in samples], x_tilde, out, g.copy(), sigma_min, cond)
         self._diag = None  # the dictionary is made when asked for
-        return tau
+        return out.tau.copy()
 
-    def _chain(self, M, C, D, J, Jd, zeta) -> dict[str, Any]:
-        """Mbar_i, h_ii, B_i, Bdot_i, coupling_i, Jbar_i^T, xdot_i and the Assumption-4
-        numbers of every level (module doc). Two Cholesky solves in all, on p columns each;
-        the higher levels from the p x p Gram matrix G = A M^-1 A^T and its rate. Written for
-        few NumPy calls (each costs ~1-3 us of Python, more than its arithmetic here)."""
+    def _chain(self, M, C, D, J, Jd, zeta) -> tuple[list[Level], np.ndarray, float]:
+        """The levels of the structured chain (Mbar_i, h_ii, B_i, Bdot_i, coupling_i,
+        Jbar_i^T, xdot_i, v_i, the Jbar^-1 blocks and Mbar_i^-1 as products, module doc) for
+        the level loop, sigma_min(Jbar_i) per level and cond(Jbar). Two Cholesky solves in
+        all, on p columns each; the higher levels from the p x p Gram matrix G = A M^-1 A^T and
+        its rate. Written for few NumPy calls (each costs ~1-3 us of Python, more than its
+        arithmetic here)."""
         r = len(J)
         dims = [Jk.shape[0] for Jk in J]
         ends = [0]
         for d in dims[:-1]:
             ends.append(ends[-1] + d)
         p = ends[-1]
-        sJ, sB = self._sJ, self._sB  # the selector's index sets (slices where contiguous)
         cM, info = _potrf(M, lower=1, clean=0)  # the only O(n^3) (n^3 / 3 flops)
         if info != 0:
             raise np.linalg.LinAlgError("M is not positive definite")
@@ -329,7 +330,7 @@ class StructuredStep(LazyDiagnostics):
         Gd = K[p:, :p] + K[:p, p:]  # d/dt G = Ad M^-1 A^T + A Z
         Gd = 0.5 * (Gd + Gd.T)
         zz = AAd @ zeta  # [A zeta; Adot zeta]
-        Az, Adz = zz[:p], zz[p:]
+        Az = zz[:p]
         # levels k < r: B_k = G_{k,<k} G_{<k}^-1 (13), Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k})
         # G_{<k}^-1; T = I - [B_k] (unit lower block-triangular), Jbar_up = T A (12)
         # Linv[k] = (G_{<=k})^-1, the leading blocks up to level k; its last diagonal block is
@@ -358,34 +359,53 @@ class StructuredStep(LazyDiagnostics):
         CDX = CD @ np.concatenate((Ji, zeta[:, None]), axis=1)  # (C + D_L) [Ji, zeta]
         c = CDX[:, p]
         H = Ji.T @ CDX[:, :p] - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
-        Gram = Jbar_up @ Jbar_up.T
-        sig = np.empty(r)
         v_up = T @ Az  # Jbar_up zeta
         coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
-        out: dict[str, list[Any]] = {
-            "Mbar": [],
-            "h": [],
-            "B": Bs,
-            "Bdot": Bds,
-            "coupling": [],
-            "JbarT": [],
-            "xdot": [Az[ends[k] : ends[k + 1]] for k in range(r - 1)] + [zeta[self._iJ]],
-        }
+        sig = np.empty(r)
+        levels = []
         for k in range(r - 1):
             sl = slice(ends[k], ends[k + 1])
-            Hk = H[sl, sl]
-            sig[k] = math.sqrt(max(_eigvalsh(Gram[sl, sl])[0], 0.0))
-            out["Mbar"].append(Mbd[sl, sl])
-            out["h"].append(Hk)
-            out["coupling"].append(coupling_up[sl] - Hk @ v_up[sl])
-            out["JbarT"].append(lambda w, JbarT=Jbar_up[sl].T: JbarT @ w)
-        # the selector level r: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows
-        # I_B ; I_J), never an m x m inverse. S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)
-        Gi = Linv[-1]  # G^-1
+            Hk, Mbk = H[sl, sl], Mbd[sl, sl]
+            levels.append(
+                Level(
+                    Mbar=Mbk,
+                    h=Hk,
+                    B=Bs[k],
+                    Bdot=Bds[k],
+                    xdot=Az[sl],
+                    v=v_up[sl],
+                    coupling=coupling_up[sl] - Hk @ v_up[sl],
+                    JbarT=Jbar_up[sl].T.__matmul__,
+                    Jbar_inv_T=Ji[:, sl].T.__matmul__,
+                    Mbar_inv=functools.partial(solver, Mbk, "Mbar^-1"),
+                )
+            )
+        sig[: r - 1] = self._upper_sigma_min(Jbar_up, ends)
+        last, B_r = self._selector_level(A, Ad, WAT, Z, Linv[-1], Gd, MCD, c, zeta, zz)
+        levels.append(last)
+        sig[r - 1], cond = self._assumption4_numbers(A, A[:, self._sJ], B_r, T)
+        return levels, sig, cond
+
+    @staticmethod
+    def _upper_sigma_min(Jbar_up: np.ndarray, ends: list[int]) -> list[float]:
+        """sigma_min(Jbar_k) of the levels k < r from the Gram matrix Jbar_up Jbar_up^T."""
+        Gram = Jbar_up @ Jbar_up.T
+        out = []
+        for a, b in itertools.pairwise(ends):
+            out.append(math.sqrt(max(_eigvalsh(Gram[a:b, a:b])[0], 0.0)))
+        return out
+
+    def _selector_level(self, A, Ad, WAT, Z, Gi, Gd, MCD, c, zeta, zz) -> tuple[Level, Any]:
+        """The selector level r of the structured chain (module doc) and its B_r, from the
+        higher levels' A, Adot, W = M^-1 A^T, Z, G^-1, Gdot, [M, C + D_L], (C + D_L) zeta and
+        [A zeta; Adot zeta]: J^{M+} = M^-1 A^T G^-1 of A, Q = [-A_B^-1 A_J ; I] (rows I_B ;
+        I_J), never an m x m inverse; S J^{M+} and S d/dt J^{M+} (Jdot_r = 0)."""
+        sJ, sB, iJ = self._sJ, self._sB, self._iJ
+        p = A.shape[0]
+        Az, Adz = zz[:p], zz[p:]
         B = WAT[sJ] @ Gi
         Bd = (Z[sJ] - B @ Gd) @ Gi  # S d/dt(M^-1 A^T) G^-1 - B Gdot G^-1
-        A_J = A[:, sJ]
-        _, _, Rm, info = _gesv(A[:, sB], A_J)  # A_B^-1 A_J (p x m)
+        _, _, Rm, info = _gesv(A[:, sB], A[:, sJ])  # A_B^-1 A_J (p x m)
         if info != 0:  # J^aug_r singular (Assumption 4): the literal chain says how
             raise np.linalg.LinAlgError("A_B is singular")
         XQ = MCD[:, :, sJ] - MCD[:, :, sB] @ Rm  # [M Q, (C + D_L) Q]
@@ -396,25 +416,25 @@ class StructuredStep(LazyDiagnostics):
         h = QXQ[1] + (Mbar @ B) @ AdQ  # (17), Jbardot_r Q = -B_r Adot Q
         v_r = zeta[sJ] - B @ Az
         Jbard_z = -(Bd @ Az) - B @ Adz
-        coupling = (c[sJ] - Rm.T @ c[sB]) - Mbar @ Jbard_z - h @ v_r
-        iJ = self._iJ
 
         def JbarT_r(w: np.ndarray) -> np.ndarray:
             y = -(A.T @ (B.T @ w))  # Jbar_r^T w = S^T w - A^T B_r^T w
             y[iJ] += w
             return y
 
-        sig[r - 1], cond = self._assumption4_numbers(A, A_J, B, T)
-        for key, value in (
-            ("Mbar", Mbar),
-            ("h", h),
-            ("B", B),
-            ("Bdot", Bd),
-            ("coupling", coupling),
-            ("JbarT", JbarT_r),
-        ):
-            out[key].append(value)
-        return {**out, "sigma_min": sig, "cond": cond}
+        level = Level(
+            Mbar=Mbar,
+            h=h,
+            B=B,
+            Bdot=Bd,
+            xdot=zeta[sJ],
+            v=v_r,
+            coupling=(c[sJ] - Rm.T @ c[sB]) - Mbar @ Jbard_z - h @ v_r,
+            JbarT=JbarT_r,
+            Jbar_inv_T=lambda tau: tau[sJ] - Rm.T @ tau[sB],  # Q^T tau (Jbar^-1_r = Q)
+            Mbar_inv=None,  # the last level's acceleration is never needed
+        )
+        return level, B
 
     def _assumption4_numbers(self, A, A_J, B, T) -> tuple[float, float]:
         """sigma_min(Jbar_r) and cond(Jbar) from identity-plus-low-rank Gram matrices
@@ -461,22 +481,10 @@ class StructuredStep(LazyDiagnostics):
             warnings.simplefilter("always", SingularityWarning)
             tau = self.oracle.command(t, q, v)
         self.chain = self.oracle.chain
-        self._last = {}
+        self._last = ()
         self._diag = self.oracle.last
         return tau
 
     # ------------------------------------------------------------------ diagnostics
     def _make_diag(self) -> dict[str, np.ndarray]:
-        last = self._last
-        diag: dict[str, np.ndarray] = {"t": np.array(last["t"])}
-        keys = ("x_d", "x_tilde", "x_tilde_dot", "s", "V", "F", "gamma_d", "tau_level")
-        for k, values in enumerate(last["levels"]):
-            for key, value in zip(keys, values, strict=True):
-                diag[f"{key}_{k + 1}"] = np.array(value, dtype=float)
-            diag[f"sigma_min_{k + 1}"] = np.array(last["sigma_min"][k])
-        diag["V"] = np.array([lv[4] for lv in last["levels"]], dtype=float)
-        diag["sigma_min"] = last["sigma_min"].copy()
-        diag["cond_Jbar"] = np.array(last["cond"])
-        diag["tau"] = last["tau"]
-        diag["tau_g"] = last["g"]  # tau = tau_g + sum_i tau_level_i
-        return diag
+        return level_diagnostics(*self._last)

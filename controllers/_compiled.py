@@ -36,28 +36,38 @@ The projector chain is reorganised so that no n x n projector is formed (the equ
   so sum_{j != i} (mu_ij + delta_ij) v_j = (mu v + delta v)_i - (mu_ii + delta_ii) v_i;
 * gamma_i(a, b) = -Mbar_i (Bdot_i a + B_i b) - (mu_ii + delta_ii) B_i a.              (23)-(24)
 
+:func:`reorganised_chain` computes these per level; the law, the feedforward, Remark 4 and tau
+are the controller's one level loop (:func:`controllers._levels.level_loop`), traced
+(:func:`chain_step` is the two together).
+
 O(n^2 r) per level plus one O(n^3) inverse, against ~30 dense n x n products of the literal
 chain. Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
 and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
 positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
 as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the
-NumPy backend, which decides exactly and raises / warns with its own message.
+NumPy backend, which decides exactly and raises / warns with its own message. The call this
+controller makes itself returns one flag more (:meth:`CompiledStep._checked`): the state and
+the results finite, the fast pivots positive, the unit-norm blocks of q of unit norm; a flagged
+call has its state checked in Python (the errors of ``TaskPriorityController.command``) before
+the NumPy backend redoes it. The closed loops that fuse this step (``fusion()``) use the step
+without the flag and check for themselves.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
+from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
-from controllers.force_feedback import Remark4Terms
+from controllers._step import StepFusion
 from controllers.laws import LevelTerms
 from controllers.parameters import (
     controller_parameters,
@@ -73,6 +83,7 @@ from eelume.parameters import ParameterLayout, Parameters
 from eelume.symbolic_linalg import inv_spd, min_pivot
 
 if TYPE_CHECKING:
+    from controllers._step import StepOptions
     from controllers.controller import TaskPriorityController
 
 __all__ = [
@@ -83,6 +94,7 @@ __all__ = [
     "diagnostics_layout",
     "step_layout",
     "trace_reference",
+    "traced_references",
 ]
 
 #: Relative tolerance of the construction-time check traced extension == NumPy evaluation.
@@ -115,36 +127,13 @@ class _Linalg:
             self.hstack = np.hstack
 
 
-# --------------------------------------------------------------------------- the chain + law
-def chain_step(
-    ops: ArrayOps,
-    M: Any,
-    C: Any,
-    D: Any,
-    g: Any,
-    J: list,
-    Jd: list,
-    zeta: Any,
-    x_tilde: list,
-    xd_dot: list,
-    xd_ddot: list,
-    law: Any,
-    feedforward: str,
-    tau_ext: Any = None,
-    compliant: Sequence[bool] | None = None,
-) -> dict[str, Any]:
-    """tau of (19)-(20) with the reorganised chain (module doc), for NumPy arrays or SX.
-
-    ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
-    ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
-    arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
-    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
-    coupling_i), tau = g + sum_i tau_level_i).
-
-    Remark 4 (:class:`~controllers.force_feedback.Remark4Terms`): ``tau_ext`` the measured
-    tau^_ext (None: no external-force feedback), ``compliant`` per level (default all), and
-    ``feedforward="actual"``; then the output also has ``f_ext`` (per level f^_ext,i).
-    """
+# --------------------------------------------------------------------------- the chain
+def reorganised_chain(
+    ops: ArrayOps, M: Any, C: Any, D: Any, J: list, Jd: list, zeta: Any
+) -> tuple[list[Level], list[Any]]:
+    """The levels of the reorganised chain (module doc) for :func:`controllers._levels.
+    level_loop`, and Jbar_i per level (for the Assumption-4 checks); NumPy arrays or SX
+    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n)."""
     la = _Linalg(ops)
     r = len(J)
     dims = [Jk.shape[0] for Jk in J]
@@ -186,76 +175,72 @@ def chain_step(
         Bds.append(Bdk)
         A = Jk if k == 0 else la.vstack([A, Jk])
         Ad = Jdk if k == 0 else la.vstack([Ad, Jdk])
-    Jbar_all = la.vstack(Jbar)
-    Ji_all = la.hstack(Ji)
-    vlev = Jbar_all @ zeta
-    y = Ji_all @ vlev
+    vlev = la.vstack(Jbar) @ zeta
+    y = la.hstack(Ji) @ vlev
     CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
     CDy = CD @ y
     Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
-    tau = g
-    r4 = (
-        Remark4Terms(ops, tau_ext, compliant or (True,) * r, feedforward == "actual")
-        if feedforward == "actual" or tau_ext is not None
-        else None
-    )
-    out: dict[str, Any] = {
-        "F": [],
-        "s": [],
-        "V": [],
-        "gamma_d": [],
-        "x_tilde_dot": [],
-        "tau_level": [],
-    }
+    levels = []
     for k in range(r):
         sl = slice(int(off[k]), int(off[k + 1]))
-        Jik, Mb = Ji[k], Mbar[k]
+        Jik, Mb, Jbar_k = Ji[k], Mbar[k], Jbar[k]
         v_k = vlev[sl]
         h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
-        coupling = Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k
-        xt = x_tilde[k]
-        xtd = J[k] @ zeta - xd_dot[k]
-        if r4 is not None:
-            r4.external(Jik)  # f^_ext,k (25)
-        if feedforward in ("desired", "actual") and k > 0:
-            if r4 is not None and r4.actual:  # Remark 4 (b): the actual higher-level motion
-                a, b = r4.higher_motion()
-            else:
-                a = ops.concat(xd_dot[:k])
-                b = ops.concat(xd_ddot[:k])
-            gamma = -(Mb @ (Bds[k] @ a + Bs[k] @ b)) - h_kk @ (Bs[k] @ a)
-        else:
-            gamma = 0 * xt
-        level = LevelTerms(
-            Mbar=Mb,
-            h=h_kk,
-            x_tilde=xt,
-            x_tilde_dot=xtd,
-            xd_dot=xd_dot[k],
-            xd_ddot=xd_ddot[k],
-            gamma_d=gamma,
-            ops=ops,
+        levels.append(
+            Level(
+                Mbar=Mb,
+                h=h_kk,
+                B=Bs[k],
+                Bdot=Bds[k],
+                xdot=J[k] @ zeta,
+                v=v_k,
+                coupling=Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k,
+                JbarT=Jbar_k.T.__matmul__,
+                Jbar_inv_T=Jik.T.__matmul__,
+                Mbar_inv=functools.partial(_gram, Jbar_k, Minv),
+            )
         )
-        F = law.force(k, level)
-        s = law.sliding_variable(k, xt, xtd)
-        V = law.lyapunov(k, s, Mb, xt)
-        F_fb = F if r4 is None else r4.feedback(k, F)  # Remark 4 (a)
-        tau_level = Jbar[k].T @ (F_fb + coupling)
-        tau = tau + tau_level
-        if r4 is not None and r4.actual:  # Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)
-            Mbar_inv = Jbar[k] @ (Minv @ Jbar[k].T)
-            r4.record(k, Mbar_inv, h_kk, v_k, F, Bs[k], Bds[k], J[k] @ zeta)
-        out["tau_level"].append(tau_level)
-        out["F"].append(F)
-        out["s"].append(s)
-        out["V"].append(V)
-        out["gamma_d"].append(gamma)
-        out["x_tilde_dot"].append(xtd)
-    out["tau"] = tau
-    out["Jbar"] = Jbar
-    out["f_ext"] = [] if r4 is None or tau_ext is None else r4.f_ext
-    return out
+    return levels, Jbar
+
+
+def _gram(Jbar_k: Any, Minv: Any) -> Any:
+    """Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)."""
+    return Jbar_k @ (Minv @ Jbar_k.T)
+
+
+def chain_step(
+    ops: ArrayOps,
+    M: Any,
+    C: Any,
+    D: Any,
+    g: Any,
+    J: list,
+    Jd: list,
+    zeta: Any,
+    x_tilde: list,
+    xd_dot: list,
+    xd_ddot: list,
+    law: Any,
+    feedforward: str,
+    tau_ext: Any = None,
+    compliant: Sequence[bool] | None = None,
+) -> dict[str, Any]:
+    """tau of (19)-(20) with the reorganised chain (module doc) and the one level loop
+    (:func:`controllers._levels.level_loop`), for NumPy arrays or SX.
+
+    ``law`` is the controller's :class:`~controllers.laws.ControlLaw` (its ``force``,
+    ``sliding_variable`` and ``lyapunov`` are called with ``ops``' arrays). Vectors are 1-D
+    arrays (NumPy) or columns (SX). Returns a dict with ``tau`` and per level lists ``F``,
+    ``s``, ``V``, ``gamma_d``, ``x_tilde_dot``, ``Jbar`` and ``tau_level`` (Jbar_i^T (F_i +
+    coupling_i), tau = g + sum_i tau_level_i), and ``f_ext`` (per level f^_ext,i of Remark 4
+    (a) with a measured ``tau_ext``, else empty; ``compliant`` per level, default all).
+    """
+    levels, Jbar = reorganised_chain(ops, M, C, D, J, Jd, zeta)
+    out = level_loop(
+        ops, levels, plain_law(law), g, x_tilde, xd_dot, xd_ddot, feedforward, tau_ext, compliant
+    )
+    return {**vars(out), "Jbar": Jbar}
 
 
 # --------------------------------------------------------------------------- tracing helpers
@@ -376,35 +361,25 @@ def trace_reference(ref: Any, t: ca.SX, name: str) -> list[ca.SX] | None:
     return cols
 
 
+def traced_references(
+    ctl: TaskPriorityController, t: ca.SX, ext: list[ca.SX], slices: list[slice]
+) -> tuple[list[ca.SX], list[int]]:
+    """(x_d, xdot_d, xddot_d) of all levels stacked, as SX of t where the reference is
+    traceable (:func:`trace_reference`) and else the level's rows of the inputs ``ext`` (sampled
+    in Python), and the levels sampled in Python."""
+    py_refs: list[int] = []
+    parts: list[list[ca.SX]] = [[], [], []]
+    for k, (ref, sl, name) in enumerate(zip(ctl.references, slices, ctl.names, strict=True)):
+        sym = trace_reference(ref, t, name)
+        if sym is None:
+            py_refs.append(k)
+            sym = [e[sl] for e in ext]
+        for part, expr in zip(parts, sym, strict=True):
+            part.append(expr)
+    return [ca.vertcat(*part) for part in parts], py_refs
+
+
 # --------------------------------------------------------------------------- the backend
-@dataclass(frozen=True)
-class StepFusion:
-    """What a compiled closed loop (:mod:`eelume.sim._fused`) needs to evaluate this controller's
-    step inside its own generated code, or why it cannot (``function`` None, ``reason``).
-
-    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d, p) -> (tau, diagnostics, Jbar_T,
-    pivots), the same function this backend compiles (``p``: :attr:`parameters`); ``layout``:
-    (key, start, stop, shape) of every logged diagnostic in its ``diagnostics`` output (``tau``
-    always); ``check_pivots``: a step whose pivots are not all > 0 must be redone by
-    :meth:`CompiledStep.command` (which hands it to the NumPy backend, ``checks="fast"``)."""
-
-    function: ca.Function | None
-    layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
-    check_pivots: bool = False
-    reason: str = ""
-    #: ``adopt(t, diagnostics)``: make the ``diagnostics`` output of the step at t the
-    #: controller's last diagnostics (what a call of ``command`` at t would have left)
-    adopt: Callable[[float, np.ndarray], None] | None = None
-    #: the value of ``function``'s last input ``p`` (the controller's numbers,
-    #: :func:`step_parameters`)
-    parameters: np.ndarray | None = None
-    #: the digest of ``function``'s structure (:func:`controllers.parameters.
-    #: controller_structure`): steps of one structure share ``function``
-    structure: str = ""
-    #: the names, shapes and sparsity of :attr:`parameters` (:func:`step_layout`)
-    parameter_layout: ParameterLayout | None = None
-
-
 def _controller_blocks(ctl: TaskPriorityController) -> Parameters:
     """The controller's own blocks (:func:`controllers.parameters.controller_parameters`),
     collected without symbols."""
@@ -443,20 +418,13 @@ def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
 class CompiledStep:
     """The compiled step of a :class:`~controllers.controller.TaskPriorityController`."""
 
-    def __init__(
-        self,
-        ctl: TaskPriorityController,
-        *,
-        build: str,
-        checks: str,
-        diagnostics: bool,
-        whole_step: bool,
-    ) -> None:
+    def __init__(self, ctl: TaskPriorityController, options: StepOptions) -> None:
         self.ctl = ctl
         self.oracle = NumpyStep(ctl)  # decides flagged steps exactly (and raises / warns)
-        self.checks = effective_checks(ctl, checks)
-        self.keep_diagnostics = bool(diagnostics)
-        self.whole_step = bool(whole_step)
+        build = options.build
+        self.checks = effective_checks(ctl, options.checks)
+        self.keep_diagnostics = bool(options.diagnostics)
+        self.whole_step = bool(options.whole_step)
         self.fallbacks = 0
         self._diag: dict[str, np.ndarray] | None = {}
         self._pending: tuple[float, np.ndarray, tuple[np.ndarray, float] | None]
@@ -465,13 +433,18 @@ class CompiledStep:
         ends = np.cumsum([0, *ctl.dims])
         self.slices = [slice(int(ends[k]), int(ends[k + 1])) for k in range(ctl.r)]
         # traced and compiled once per structure (controllers.parameters): the numbers are p
-        options = (build, self.checks, self.keep_diagnostics, self.whole_step)
-        self.structure = controller_structure(ctl, options)
+        built_as = (build, self.checks, self.keep_diagnostics, self.whole_step)
+        self.structure = controller_structure(ctl, built_as)
         key = ("TaskPriorityController", self.structure)
+        #: the unit-norm blocks of q checked inside the compiled call (None: in Python)
+        self._unit_blocks = getattr(ctl.stack, "unit_norm_blocks", None)
+        self._python_norms = self._unit_blocks is None
         self.symbolic, self._library, py_refs = memo(key, lambda: self._build(build))
         self._py_refs: list[tuple[slice, Any]] = [
             (self.slices[k], ctl.references[k]) for k in py_refs
         ]
+        #: ``command`` checks the state's finiteness and unit norms itself (inside the call)
+        self.checks_state = self.whole_step
         #: the step's parameter input: the controller model's numbers, then the controller's
         self.parameters = step_parameters(ctl, self.whole_step)
         self._buffered: BufferedFunction | None = None
@@ -516,86 +489,109 @@ class CompiledStep:
         t = sd.terms
         q, v = t.q, t.v
         x, JT, JdT, _ = ctl.stack.symbolic.call([q, v])
-        J_all, Jd_all = JT.T, JdT.T
-        n = ctl.nv
         d = ca.densify
-        py_refs: list[int] = []
         if not self.whole_step:
             f = ca.Function(
                 "tpic_terms",
                 [q, v, sd.params.sx],
                 ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
-        else:
-            tt = ca.SX.sym("t")
-            ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
-            parts: list[list[ca.SX]] = [[], [], []]
-            for k, (ref, s_, name) in enumerate(
-                zip(ctl.references, self.slices, ctl.names, strict=True)
-            ):
-                sym = trace_reference(ref, tt, name)
-                if sym is None:
-                    py_refs.append(k)
-                    sym = [e[s_] for e in ext]
-                for part, expr in zip(parts, sym, strict=True):
-                    part.append(expr)
-            xd, xdd, xddd = (ca.vertcat(*p) for p in parts)
-            # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
-            tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
-            sl = self.slices
-            x_tilde = [
-                _column(task.error(x[s_], xd[s_]), task.dim, task.name)
-                for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
-            ]
-            params, psym = symbolic_parameters(ctl)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
-                out = chain_step(
-                    CASADI,
-                    t.M,
-                    t.C,
-                    t.D_L,
-                    t.g,
-                    [J_all[s_, :] for s_ in sl],
-                    [Jd_all[s_, :] for s_ in sl],
-                    v,
-                    x_tilde,
-                    [xdd[s_] for s_ in sl],
-                    [xddd[s_] for s_ in sl],
-                    traced_law(ctl, psym),
-                    ctl.feedforward,
-                    tau_ext=tau_hat[0] if tau_hat else None,
-                    compliant=ctl.compliant,
-                )
-            diag = ca.vertcat(
-                xd,
-                *x_tilde,
-                *out["x_tilde_dot"],
-                *out["s"],
-                *out["F"],
-                *out["gamma_d"],
-                *out["V"],
-                out["tau"],
+            return f, LazyLibrary([f], build, what="controller"), []
+        f, py_refs = self._trace_whole_step(sd, x, JT.T, JdT.T)
+        f_own = self._checked(f)  # the step this controller calls itself
+        return f, LazyLibrary([f_own], build, what="controller"), py_refs
+
+    def _trace_whole_step(
+        self, sd: Any, x: ca.SX, J_all: ca.SX, Jd_all: ca.SX
+    ) -> tuple[ca.Function, list[int]]:
+        """The whole step as one SX function of (q, v, t, x_d, xdot_d, xddot_d(, tau_ext_hat),
+        p) -> (tau, diagnostics, Jbar_T, pivots) from the model's symbolic terms ``sd`` and
+        the stack's x, J, Jdot; and the levels whose references are sampled in Python."""
+        ctl = self.ctl
+        t = sd.terms
+        q, v = t.q, t.v
+        n = ctl.nv
+        d = ca.densify
+        tt = ca.SX.sym("t")
+        ext = [ca.SX.sym(name, n) for name in ("x_d", "xdot_d", "xddot_d")]
+        (xd, xdd, xddd), py_refs = traced_references(ctl, tt, ext, self.slices)
+        # Remark 4 (a): the measured tau^_ext is one more input (controllers.force_feedback)
+        tau_hat = [ca.SX.sym("tau_ext_hat", n)] if ctl.force_feedback is not None else []
+        sl = self.slices
+        x_tilde = [
+            _column(task.error(x[s_], xd[s_]), task.dim, task.name)
+            for task, s_ in zip(ctl.stack.tasks, sl, strict=True)
+        ]
+        params, psym = symbolic_parameters(ctl)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # checked in check_extensions
+            out = chain_step(
+                CASADI,
+                t.M,
+                t.C,
+                t.D_L,
                 t.g,
-                *out["tau_level"],
-                *out["f_ext"],
+                [J_all[s_, :] for s_ in sl],
+                [Jd_all[s_, :] for s_ in sl],
+                v,
+                x_tilde,
+                [xdd[s_] for s_ in sl],
+                [xddd[s_] for s_ in sl],
+                traced_law(ctl, psym),
+                ctl.feedforward,
+                tau_ext=tau_hat[0] if tau_hat else None,
+                compliant=ctl.compliant,
             )
-            outputs = [
-                out["tau"],
-                diag,
-                ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
-                self._sx_checks(out["Jbar"], psym),
-            ]
-            f = ca.Function(
-                f"tpic_{ctl.law_name}",
-                [q, v, tt, *ext, *tau_hat, ca.vertcat(sd.params.sx, params.sx)],
-                ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
-                ["q", "v", "t", "x_d", "xdot_d", "xddot_d"]
-                + ["tau_ext_hat"] * len(tau_hat)
-                + ["p"],
-                ["tau", "diagnostics", "Jbar_T", "pivots"],
-            )
-        return f, LazyLibrary([f], build, what="controller"), py_refs
+        diag = ca.vertcat(
+            xd,
+            *x_tilde,
+            *out["x_tilde_dot"],
+            *out["s"],
+            *out["F"],
+            *out["gamma_d"],
+            *out["V"],
+            out["tau"],
+            t.g,
+            *out["tau_level"],
+            *out["f_ext"],
+        )
+        outputs = [
+            out["tau"],
+            diag,
+            ca.vertcat(*out["Jbar"]).T,  # column-major buffer = row-major Jbar
+            self._sx_checks(out["Jbar"], psym),
+        ]
+        f = ca.Function(
+            f"tpic_{ctl.law_name}",
+            [q, v, tt, *ext, *tau_hat, ca.vertcat(sd.params.sx, params.sx)],
+            ca.cse([d(o) for o in outputs]),  # merge the two kinematics passes
+            ["q", "v", "t", "x_d", "xdot_d", "xddot_d"] + ["tau_ext_hat"] * len(tau_hat) + ["p"],
+            ["tau", "diagnostics", "Jbar_T", "pivots"],
+        )
+        return f, py_refs
+
+    def _checked(self, f: ca.Function) -> ca.Function:
+        """The whole step ``f`` with one more output ``ok``: 1.0 when its result may be taken
+        as computed -- q, v, t, the diagnostics (tau among them) and the pivots finite, the
+        pivots all > 0 (``checks="fast"``) and every unit-norm block of q (quaternions,
+        (cos, sin) pairs, ``stack.unit_norm_blocks``) of norm 1 within the stack's tolerance
+        (conservatively, tol (1 - 1e-9)) -- else 0.0: the state is then checked in Python
+        (raising as ``ctl.command`` does) and the step redone by the NumPy backend."""
+        args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        tau, diag, JbT, piv = f.call(args)
+        q, v, t = args[:3]
+        finite = sum(ca.sum1(ca.fabs(ca.vec(x))) for x in (q, v, t, diag, piv))
+        ok = finite < math.inf
+        if self.checks == "fast":
+            ok = ca.logic_and(ok, ca.mmin(piv) > 0.0)
+        tol = float(getattr(self.ctl.stack, "unit_norm_tol", 0.0))
+        for lo, hi, _name in self._unit_blocks or ():
+            ok = ca.logic_and(ok, ca.fabs(ca.sqrt(ca.sumsqr(q[lo:hi])) - 1.0) <= tol * (1 - 1e-9))
+        names_in = [f.name_in(i) for i in range(f.n_in())]
+        names_out = [f.name_out(i) for i in range(f.n_out())] + ["ok"]
+        return ca.Function(
+            f"{f.name()}_checked", args, [tau, diag, JbT, piv, ok], names_in, names_out
+        )
 
     def fusion(self) -> StepFusion:
         """This step for a compiled closed loop (:class:`StepFusion`)."""
@@ -645,9 +641,14 @@ class CompiledStep:
 
     # ------------------------------------------------------------------ evaluation
     def command(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        self.ctl.stack.check_unit_norms(q)  # as stack.evaluate (numpy); the rest: ctl.command
+        """tau at (t, q, v), float arrays of the right shapes; with the whole step compiled,
+        finiteness and unit norms are checked inside the call (:meth:`_checked`)."""
+        ctl = self.ctl
         if not self.whole_step:
+            ctl.stack.check_unit_norms(q)  # as stack.evaluate (numpy); the rest: ctl.command
             return self._command_numpy_chain(t, q, v)
+        if self._python_norms:  # a stack without unit_norm_blocks
+            ctl.stack.check_unit_norms(q)
         f = self._fn
         a = f.args
         a[0][:] = q
@@ -656,16 +657,15 @@ class CompiledStep:
         for sl, ref in self._py_refs:
             sample = ref.evaluate(t)
             a[3][sl], a[4][sl], a[5][sl] = sample.x, sample.xdot, sample.xddot
-        if self.ctl.force_feedback is not None:  # Remark 4: tau^_ext, checked
-            a[6][:] = self.ctl.force_feedback.measure(t, q, v, self.ctl.nv)
+        if ctl.force_feedback is not None:  # Remark 4: tau^_ext, checked
+            a[6][:] = ctl.force_feedback.measure(t, q, v, ctl.nv)
         f()
-        tau, diag, JbT, piv = f.res
-        if not math.isfinite(float(tau.sum()) + float(piv.sum())):  # NaN / inf anywhere
+        tau, diag, JbT, _, ok = f.res
+        if ok[0] != 1.0:  # a state or a result to look at closely (the NumPy backend's)
+            t, q, v = ctl._check_state(t, q, v)  # raises naming a non-finite input
+            ctl.stack.check_unit_norms(q)  # raises naming a quaternion off unit norm
             return self._fallback(t, q, v)
-        if self.checks == "exact":
-            if self._assumption4(JbT.reshape(self.ctl.nv, self.ctl.nv)):
-                return self._fallback(t, q, v)
-        elif self.checks == "fast" and piv.min() <= 0.0:
+        if self.checks == "exact" and self._assumption4(JbT.reshape(ctl.nv, ctl.nv)):
             return self._fallback(t, q, v)
         if self.keep_diagnostics:
             self._views(t, diag.copy())
