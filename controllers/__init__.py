@@ -7,7 +7,9 @@ One :class:`TaskPriorityController` computes the control law with ``backend="com
 - :mod:`controllers.references` -- desired task trajectories x_d, xdot_d, xddot_d.
 - :mod:`controllers.gains` -- per-level gains K_i, D_i, Lambda_i, K_S,i and their validation.
 - :mod:`controllers.laws` -- the task forces F_i: impedance (26), sliding (28), sliding mode (33).
-- :mod:`controllers.controller` -- :class:`TaskPriorityController`, the control law (19)-(20).
+- :mod:`controllers.controller` -- :class:`TaskPriorityController`, the control law (19)-(20):
+  a chain (``projectors=``) hands per level its terms to the one level loop
+  (``controllers._levels``), evaluated by NumPy or traced (``backend=``).
 - :mod:`controllers.actuation` -- :class:`~controllers.actuation.Actuation`, the control sample:
   the controller step with the allocation and saturation of its tau (one compiled call where it
   can be fused), used by every loop of the simulator and by the benchmarks.
@@ -22,8 +24,8 @@ Equation index (paper numbering; docs/control.md restates each one):
 (14)       ``ProjectorChain.Jbar``, ``.Jbardot``  v = Jbar zeta, vdot = Jbardot zeta + Jbar zetadot
 (16)       ``ProjectorChain.Mbar_blocks``         Mbar_i = (Jbar_i M^-1 Jbar_i^T)^-1
 (17)       ``ProjectorChain.mu``, ``.delta``      transformed Coriolis and linear damping
-(23)-(24)  ``ProjectorChain.Gamma``, ``.Psi``     top-down coupling gamma_i = Gamma_i a + Psi_i b
-(19)-(20)  ``TaskPriorityController.command``     tau = g + tau_mu + tau_delta + sum Jbar_i^T F_i
+(23)-(24)  ``_levels.top_down``                  top-down coupling gamma_i = Gamma_i a + Psi_i b
+(19)-(20)  ``_levels.level_loop``                tau = g + tau_mu + tau_delta + sum Jbar_i^T F_i
 (26)       ``laws.ImpedanceLaw``                  impedance / compliance force
 (28)-(31)  ``laws.SlidingLaw``                    sliding-variable force, s_i, xdot_{i,r}
 (33)       ``laws.SlidingModeLaw``                sliding mode, sgn(s) ~ s / (|s| + eps)
@@ -34,7 +36,7 @@ Ass. 4     ``projectors.SingularityPolicy``       sigma_min(Jbar_i), cond(Jbar)
 """
 
 from controllers.actuation import Actuation
-from controllers.controller import TaskPriorityController
+from controllers.controller import StepOptions, TaskPriorityController
 from controllers.force_feedback import ExternalForceFeedback
 from controllers.gains import LevelGains
 from controllers.laws import LAWS, smooth_sign
@@ -65,6 +67,7 @@ __all__ = [
     "SampledReference",
     "SingularityPolicy",
     "SingularityWarning",
+    "StepOptions",
     "TaskPriorityController",
     "as_reference",
     "smooth_sign",
