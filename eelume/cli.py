@@ -8,8 +8,8 @@
 * ``eelume info``: a summary of the Eelume model;
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
-* ``eelume run SCENARIO``: any scenario; a paper-format file runs as ``eelume paper``, a file
-  with a ``[stack]`` table runs its own robot and task stack (eelume.study.general);
+* ``eelume run SCENARIO``: the study of any scenario file, chosen by its ``kind`` key
+  (eelume.study.registry: paper, stack, interaction, docking);
 * ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
   HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
 * ``eelume export SCENARIO --law LAW --out DIR [--prefix P] [--samples N] [--verify]``: the
@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 from collections.abc import Callable
@@ -46,42 +45,87 @@ def share_percent(fraction: float) -> str:
 
 
 def _paper(args: argparse.Namespace) -> int:
-    from eelume.study.paper import run_paper
-    from eelume.study.scenario import load_scenario
+    """``eelume paper``: the paper study (kind "paper"), the committed scenario by default."""
+    from eelume.study.paper import PaperStudy
+    from eelume.study.registry import read_kind
 
-    sc = load_scenario(args.scenario).with_overrides(
+    if args.scenario is not None:
+        kind = read_kind(args.scenario)
+        if kind != "paper":
+            raise ParameterError(
+                f"--scenario {args.scenario}: the file's kind is {kind!r}, not 'paper' (eelume "
+                f"paper runs the paper study): run it with `eelume run {args.scenario}`"
+            )
+    return _run_study(PaperStudy.load(args.scenario), args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``eelume run FILE``: the study of any scenario file, by its ``kind``."""
+    from eelume.study.registry import load_study
+
+    return _run_study(load_study(args.file), args)
+
+
+#: the options of `eelume paper` / `eelume run` that only some kinds of study take
+_LAW_KINDS = ("paper", "stack")  # the others run the variants of their [interaction] table
+
+
+def _run_study(study: Any, args: argparse.Namespace) -> int:
+    """Apply the command line to ``study``, run it (:func:`eelume.study.study.run_study`) and
+    print its summary."""
+    from eelume.study.study import run_study
+
+    where = f"{study.scenario.source} is a study of kind {study.kind!r}"
+    if args.laws and study.kind not in _LAW_KINDS:
+        raise ParameterError(
+            f"{where}: --laws does not apply (its variants are [interaction].variants)"
+        )
+    if args.sampled_only and study.kind != "paper":
+        raise ParameterError(f"{where}: --sampled-only applies to the paper study only")
+    if args.meshcat and not study.replays():
+        raise ParameterError(f"{where}: it writes no replays (--meshcat)")
+    if args.processes is not None and args.processes < 1:
+        raise ParameterError(f"--processes must be a positive integer, got {args.processes}")
+    if study.kind == "paper":
+        study.continuous_study = not args.sampled_only
+    study = study.with_overrides(
         duration=args.duration,
         dt=args.dt,
         laws=None if args.laws is None else tuple(args.laws.split(",")),
         continuous=True if args.continuous else None,
         control_period=args.control_period,
     )
-    if args.processes is not None and args.processes < 1:
-        raise ParameterError(f"--processes must be a positive integer, got {args.processes}")
-    out = Path(args.out)
-    if args.scenario is not None and _interaction(sc, out, args):
-        return 0
+    sc, out = study.scenario, Path(args.out)
+    names = ", ".join(v.name for v in study.variants() if v.group != "continuous")
     print(
-        f"eelume paper: scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at dt = "
-        f"{1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
+        f"eelume {args.command}: {study.kind} study {sc.name!r} ({sc.source}), "
+        f"{sc.duration:g} s at dt = {1e3 * sc.dt:g} ms, {names} -> {out}/",
         file=sys.stderr,
     )
-    backend = "numpy" if args.reference else "compiled"
-    metrics = run_paper(
-        sc,
+    metrics = run_study(
+        study,
         out,
+        executor="processes" if args.processes is not None else None,
         processes=args.processes,
-        backend=backend,
+        backend="numpy" if args.reference else "compiled",  # --reference: the readable one
         meshcat=args.meshcat,
-        continuous_study=not args.sampled_only,
     )
+    for line in _SUMMARIES[study.kind](study, metrics):
+        print(line)
+    html = ", <name>.html (meshcat replays, offline)" if args.meshcat else ""
+    print(f"wrote {out}/metrics.json, report.md, {_FILES[study.kind]}{html}, manifest.json")
+    return 0
+
+
+def _paper_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
     studies = [("", metrics["laws"])]
     if "continuous" in metrics:
         studies.append((" (continuous time)", metrics["continuous"]["laws"]))
+    lines = []
     for label, law, m in ((label, law, m) for label, laws in studies for law, m in laws.items()):
         t = m["tasks"]
         when = "after the transient" if m.get("transient_over", True) else "at the last sample"
-        print(
+        lines.append(
             f"{law:>13}: {when} max |x~1| = "
             f"{1e3 * t['ee_position']['max_after_transient']:.2f} mm, RMS |x~2| = "
             f"{1e3 * t['ee_orientation']['rms_after_transient']:.2f} mrad, RMS |x~3| = "
@@ -89,105 +133,59 @@ def _paper(args: argparse.Namespace) -> int:
             f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
             f"({m['wall_time_s']:.0f} s){label}"
         )
-    html = ", <law>.html (meshcat replays, offline)" if args.meshcat else ""
-    cont = ", fig3/4-continuous, <law>-continuous.npz" if "continuous" in metrics else ""
-    print(
-        f"wrote {out}/metrics.json, report.md, fig2-4 (.png, .svg), <law>.npz{cont}{html}, "
-        "manifest.json"
-    )
-    return 0
+    return lines
 
 
-def _docking(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
-    """A scenario whose ``[interaction]`` has a ``dock`` table is the docking study: run it
-    (eelume.study.docking) and return True; False for any other scenario."""
+def _stack_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
+    lines = []
+    for law, m in metrics["laws"].items():
+        when = "after the transient" if m.get("transient_over", True) else "at the last sample"
+        errors = ", ".join(
+            f"{name} {t['max_after_transient']:.3g}" for name, t in m["tasks"].items()
+        )
+        lines.append(
+            f"{law:>13}: {when} max |x~| = {errors} (m | rad); max thrust "
+            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
+            f"({m['wall_time_s']:.0f} s)"
+        )
+    return lines
+
+
+def _interaction_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
+    order = study.scenario.task_order
+    return [
+        f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
+        f"{m['push_force_predicted_N']:.3f} N), contact losses "
+        f"{m['contact_losses_before_retract']}, max |x~{len(order)}| in contact "
+        f"{m['lower_task_errors'][order[-1]]['max_in_contact']:.2e}"
+        for variant, m in metrics["variants"].items()
+    ]
+
+
+def _docking_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
     import numpy as np
 
-    from eelume.study.docking import load_docking, run_docking
-
-    spec = load_docking(sc.source)
-    if spec is None:
-        return False
-    if setup is not None:
-        raise ParameterError(
-            f"{sc.source}: the docking study ([interaction.dock]) reads its phases from the paper "
-            "format's [trajectory]; a [stack] scenario cannot be one"
-        )
-    if args.laws or args.processes:
-        raise ParameterError(
-            f"{sc.source} is a docking study ([interaction.dock]): --laws / --processes do not "
-            "apply (its variants are [interaction].variants)"
-        )
-    print(
-        f"eelume paper: docking scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
-        f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
-        file=sys.stderr,
-    )
-    backend = "numpy" if args.reference else "compiled"
-    metrics = run_docking(sc, spec, out, backend=backend, setup=setup)
-    for variant, m in metrics["variants"].items():
-        p = m["preload"]
-        print(
-            f"{variant:>20}: preload force {np.linalg.norm(p['force_N']):.3f} N (predicted "
-            f"{np.linalg.norm(p['force_predicted_N']):.3f} N), max change in the move "
-            f"{m['move']['max_force_change_N']:.3f} N"
-        )
-    print(
-        f"wrote {out}/metrics.json, report.md, dock_wrench, lower_tasks (.png, .svg), "
-        "<variant>.npz, manifest.json"
-    )
-    return True
-
-
-def _stack_interaction(spec: Any, out: Path, args: argparse.Namespace) -> bool:
-    """A stack scenario with an ``[interaction]`` table (e.g. the BlueVolta + Bravo 7's wall
-    push) is the interaction study on its stack: run it and return True; False otherwise."""
-    from eelume.study.general import build_stack_setup
-
-    return _interaction(spec.scenario, out, args, setup=build_stack_setup(spec))
-
-
-def _interaction(sc: Any, out: Path, args: argparse.Namespace, setup: Any = None) -> bool:
-    """A scenario with an ``[interaction]`` table is the interaction study: run it
-    (eelume.study.interaction) and return True; False for any other scenario."""
-    from eelume.study.interaction import load_interaction, run_interaction
-
-    spec = load_interaction(sc.source)
-    if spec is None:
-        return _docking(sc, out, args, setup)
-    unused = [
-        flag
-        for flag, value in (
-            ("--laws", args.laws),
-            ("--processes", args.processes),
-        )
-        if value
+    return [
+        f"{variant:>20}: preload force {np.linalg.norm(m['preload']['force_N']):.3f} N "
+        f"(predicted {np.linalg.norm(m['preload']['force_predicted_N']):.3f} N), max change "
+        f"in the move {m['move']['max_force_change_N']:.3f} N"
+        for variant, m in metrics["variants"].items()
     ]
-    if unused:
-        raise ParameterError(
-            f"{sc.source} is an interaction study ([interaction]): {', '.join(unused)} do not "
-            "apply (its variants are [interaction].variants)"
-        )
-    print(
-        f"eelume paper: interaction scenario {sc.name!r} ({sc.source}), {sc.duration:g} s at "
-        f"dt = {1e3 * sc.dt:g} ms, variants {', '.join(spec.variants)} -> {out}/",
-        file=sys.stderr,
-    )
-    backend = "numpy" if args.reference else "compiled"  # --reference: the readable backend
-    metrics = run_interaction(sc, spec, out, meshcat=args.meshcat, backend=backend, setup=setup)
-    for variant, m in metrics["variants"].items():
-        print(
-            f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
-            f"{m['push_force_predicted_N']:.3f} N), contact losses "
-            f"{m['contact_losses_before_retract']}, max |x~{len(sc.task_order)}| in contact "
-            f"{m['lower_task_errors'][sc.task_order[-1]]['max_in_contact']:.2e}"
-        )
-    html = ", <variant>.html (meshcat replays with the contact forces)" if args.meshcat else ""
-    print(
-        f"wrote {out}/metrics.json, report.md, contact_force, lower_tasks (.png, .svg), "
-        f"<variant>.npz{html}, manifest.json"
-    )
-    return True
+
+
+#: what `eelume paper` / `eelume run` print per kind of study, and the files it names
+_SUMMARIES: dict[str, Callable[[Any, dict[str, Any]], list[str]]] = {
+    "paper": _paper_lines,
+    "stack": _stack_lines,
+    "interaction": _interaction_lines,
+    "docking": _docking_lines,
+}
+_FILES = {
+    "paper": "fig2-4 (.png, .svg), <law>.npz (and -continuous)",
+    "stack": "fig3-4 (.png, .svg), <law>.npz",
+    "interaction": "contact_force, lower_tasks (.png, .svg), <variant>.npz",
+    "docking": "dock_wrench, lower_tasks (.png, .svg), <variant>.npz",
+}
 
 
 def _convert(args: argparse.Namespace) -> int:
@@ -241,8 +239,16 @@ def _sweep(args: argparse.Namespace) -> int:
     from eelume.extras import require_extra
 
     require_extra("sweep", "eelume sweep")
+    from eelume.study.registry import read_kind
     from eelume.study.sweep import run_sweep
     from eelume.study.sweep_spec import load_sweep_spec
+
+    kind = read_kind(args.spec)
+    if kind != "sweep":
+        raise ParameterError(
+            f"{args.spec}: the file's kind is {kind!r}, not 'sweep': run it with "
+            f"`eelume run {args.spec}`"
+        )
 
     spec = load_sweep_spec(args.spec)
     out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
@@ -360,51 +366,6 @@ def _xacro_args(pairs: list[str] | tuple[str, ...]) -> dict[str, str]:
     return out
 
 
-def _run(args: argparse.Namespace) -> int:
-    from eelume.study.general import is_stack_scenario, load_stack_scenario, run_stack
-
-    path = Path(args.file)
-    if not is_stack_scenario(path):  # the paper's format: exactly `eelume paper --scenario`
-        args.scenario = str(path)
-        return _paper(args)
-    if args.processes is not None or args.meshcat:
-        raise ParameterError(
-            "--processes and --meshcat apply to paper-format scenarios; a [stack] scenario runs "
-            "its laws one after the other and writes no replays"
-        )
-    spec = load_stack_scenario(path)
-    sc = spec.scenario.with_overrides(
-        duration=args.duration,
-        dt=args.dt,
-        laws=None if args.laws is None else tuple(args.laws.split(",")),
-        continuous=True if args.continuous else None,
-        control_period=args.control_period,
-    )
-    spec = dataclasses.replace(spec, scenario=sc)
-    out = Path(args.out)
-    if _stack_interaction(spec, out, args):
-        return 0
-    print(
-        f"eelume run: scenario {sc.name!r} ({sc.source}), robot {spec.robot}, {sc.duration:g} s "
-        f"at dt = {1e3 * sc.dt:g} ms, laws {', '.join(sc.laws)} -> {out}/",
-        file=sys.stderr,
-    )
-    backend = "numpy" if args.reference else "compiled"
-    metrics = run_stack(spec, out, backend=backend)
-    for law, m in metrics["laws"].items():
-        when = "after the transient" if m.get("transient_over", True) else "at the last sample"
-        errors = ", ".join(
-            f"{name} {t['max_after_transient']:.3g}" for name, t in m["tasks"].items()
-        )
-        print(
-            f"{law:>13}: {when} max |x~| = {errors} (m | rad); max thrust "
-            f"{m['max_thrust_N']:.1f} N, saturated {share_percent(m['saturated_fraction'])} "
-            f"({m['wall_time_s']:.0f} s)"
-        )
-    print(f"wrote {out}/metrics.json, report.md, fig3-4 (.png, .svg), <law>.npz, manifest.json")
-    return 0
-
-
 def _export(args: argparse.Namespace) -> int:
     from eelume.export import export_library, verify_library, write_timing
 
@@ -456,7 +417,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
-    p.add_argument("--scenario", help="scenario TOML file (default: the paper's study)")
+    p.add_argument(
+        "--scenario",
+        help="a scenario TOML file of kind 'paper' (default: the paper's study; other kinds: "
+        "eelume run FILE)",
+    )
     p.add_argument("--duration", type=float, help="simulated time [s]")
     p.add_argument("--dt", type=float, help="RK4 step [s]")
     p.add_argument(
@@ -480,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--processes",
         type=int,
         help="worker processes (default: one per core, or one per run if that finishes "
-        "earlier: eelume.study.paper.worker_count)",
+        "earlier: eelume.study.study.worker_count)",
     )
     p.add_argument(
         "--reference",
@@ -593,24 +558,38 @@ def build_parser() -> argparse.ArgumentParser:
         "of uuv_simulator's RexROV thruster manager)",
     )
     u.set_defaults(func=_import_uuv)
-    g = sub.add_parser("run", help="run a scenario file (any robot, any task stack)")
-    g.add_argument("file", help="scenario TOML file (eelume/study/scenarios/*.toml or yours)")
+    g = sub.add_parser("run", help="run the study of a scenario file, chosen by its kind")
+    g.add_argument(
+        "file",
+        help="scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
+        "names the study: paper, stack, interaction or docking",
+    )
     g.add_argument("--duration", type=float, help="simulated time [s]")
     g.add_argument("--dt", type=float, help="RK4 step [s]")
     g.add_argument("--control-period", type=float, help="controller sampling period [s]")
     g.add_argument("--out", default="results/run", help="output directory")
     g.add_argument(
-        "--laws", "--law", dest="laws", help="comma-separated laws (default: the file's)"
+        "--laws",
+        "--law",
+        dest="laws",
+        help="comma-separated laws (default: the file's; paper and stack studies)",
     )
     g.add_argument("--continuous", action="store_true", help="controller at every RK4 stage")
     g.add_argument(
         "--sampled-only",
         action="store_true",
-        help="skip the file's [continuous_study] (paper-format files)",
+        help="skip the file's [continuous_study] (paper studies)",
     )
-    g.add_argument("--processes", type=int, help="worker processes (paper-format files)")
+    g.add_argument(
+        "--processes",
+        type=int,
+        help="run the variants in this many worker processes (default: the paper study one "
+        "per core, the others one after the other)",
+    )
     g.add_argument("--reference", action="store_true", help="the NumPy controller and plant")
-    g.add_argument("--meshcat", action="store_true", help="HTML replays (paper-format files)")
+    g.add_argument(
+        "--meshcat", action="store_true", help="HTML replays (paper, interaction, docking)"
+    )
     g.set_defaults(func=_run)
     x = sub.add_parser("export", help="a scenario's control sample as a standalone C library")
     x.add_argument("file", help="scenario TOML file (paper format or a [stack] file)")

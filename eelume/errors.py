@@ -91,3 +91,8 @@ class MissingExtraError(EelumeError, ImportError):
     """A command or module needs an optional dependency that is not installed; the message names
     the missing module, what needs it and the extra that installs it
     (``pip install 'eelume-tpic[EXTRA]'``); raised by :func:`eelume.extras.require_extra`."""
+
+
+class StudyKindError(ScenarioError):
+    """A study file (scenario or sweep spec) has no ``kind`` key or one that no study is
+    registered for; the message names the file and the known kinds."""

@@ -58,9 +58,10 @@ def test_run_prints_a_small_saturated_share(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
     """`eelume run` prints the metrics' saturated_fraction 0.0002 as 0.02 % (it printed 0.0 %)."""
-    import eelume.study.general as general
+    import eelume.study.study as study
 
-    def fake_run_stack(spec, out, backend):  # the metrics' keys the command prints
+    def fake_run_study(stack_study, out, **options):  # the metrics' keys the command prints
+        assert stack_study.kind == "stack"
         law = {
             "transient_over": True,
             "tasks": {"ee_position": {"max_after_transient": 0.001}},
@@ -70,7 +71,7 @@ def test_run_prints_a_small_saturated_share(
         }
         return {"laws": {"sliding": law}}
 
-    monkeypatch.setattr(general, "run_stack", fake_run_stack)
+    monkeypatch.setattr(study, "run_study", fake_run_study)
     scenario = ROOT / "eelume" / "study" / "scenarios" / "bluevolta_intervention.toml"
     assert main(["run", str(scenario), "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out

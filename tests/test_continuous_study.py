@@ -46,7 +46,7 @@ def test_each_law_gets_the_largest_step_its_rate_allows(setup):
     sc = setup.scenario
     study = sc.continuous_study
     assert study is not None and (study.dt, study.max_rate_dt) == (1e-3, 2.5)
-    jobs = {j.law: j for j in study_jobs(sc) if j.study == "continuous"}
+    jobs = {j.name: j for j in study_jobs(sc) if j.group == "continuous"}
     assert {law: j.sc.dt for law, j in jobs.items()} == {
         "impedance": 1e-3,
         "sliding": 1e-3,
@@ -76,7 +76,7 @@ def test_bad_continuous_tables_are_clear_errors(tmp_path):
     off = tmp_path / "off.toml"
     off.write_text(text.replace("enabled = true", "enabled = false"))
     assert load_scenario(off).continuous_study is None
-    assert [j.study for j in study_jobs(load_scenario(off))] == ["sampled"] * 3
+    assert [j.group for j in study_jobs(load_scenario(off))] == ["sampled"] * 3
     sc = load_scenario()
     odd = dataclasses.replace(
         sc, continuous_study=dataclasses.replace(sc.continuous_study, log_period=1e-3, dt=3e-3)

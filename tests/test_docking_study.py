@@ -29,7 +29,7 @@ BLUEVOLTA = DEFAULT_SCENARIO.parent / "bluevolta_wall.toml"
 
 def test_the_shipped_docking_scenario_parses() -> None:
     spec = load_docking(DOCK)
-    assert spec is not None and load_interaction(DOCK) is None  # dispatched by its dock table
+    assert spec is not None and load_interaction(DOCK) is None  # by its kind, "docking"
     assert load_docking(DEFAULT_SCENARIO.parent / "wall_contact.toml") is None
     assert spec.variants == ("impedance", "impedance+feedback", "sliding", "sliding+feedback")
     assert np.allclose(spec.preload, [0.02, 0, 0]) and spec.stiffness == 2000.0
@@ -137,16 +137,16 @@ def test_the_bluevolta_wall_scenario() -> None:
 def test_cli_dispatches_the_docking_and_the_stack_interaction_studies(
     tmp_path: Path, capsys
 ) -> None:
-    """``eelume paper --scenario docking.toml`` is the docking study and ``eelume run
-    bluevolta_wall.toml`` the BlueVolta's wall study: options that do not apply are refused with
-    a one-line error (exit 2) before anything is simulated or written."""
+    """``eelume run docking.toml`` is the docking study and ``eelume run bluevolta_wall.toml``
+    the BlueVolta's wall study, by their kind: options that do not apply are refused with a
+    one-line error (exit 2) before anything is simulated or written."""
     from eelume.cli import main
 
     out = tmp_path / "o"
-    assert main(["paper", "--scenario", str(DOCK), "--laws", "impedance", "--out", str(out)]) == 2
+    assert main(["run", str(DOCK), "--laws", "impedance", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "is a docking study ([interaction.dock]): --laws / --processes do not apply" in err
+    assert "is a study of kind 'docking': --laws does not apply" in err
     assert main(["run", str(BLUEVOLTA), "--laws", "impedance", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "is an interaction study ([interaction]): --laws do not apply" in err
+    assert "is a study of kind 'interaction': --laws does not apply" in err
     assert len(err.splitlines()) == 1 and not out.exists()

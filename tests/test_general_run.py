@@ -12,7 +12,8 @@ import pytest
 
 from eelume.cli import main
 from eelume.errors import EelumeError, ScenarioError
-from eelume.study.general import build_stack_setup, is_stack_scenario, load_stack_scenario
+from eelume.study.general import build_stack_setup, load_stack_scenario
+from eelume.study.registry import read_kind
 from eelume.study.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
@@ -63,7 +64,7 @@ def test_bluevolta_intervention_holds_the_end_effector_within_1_cm(tmp_path: Pat
 
 
 def test_the_stack_scenario_declares_a_full_rank_stack() -> None:
-    assert is_stack_scenario(BLUEVOLTA) and not is_stack_scenario(DEFAULT_SCENARIO)
+    assert read_kind(BLUEVOLTA) == "stack" and read_kind(DEFAULT_SCENARIO) == "paper"
     spec = load_stack_scenario(BLUEVOLTA)
     setup = build_stack_setup(spec)
     assert [t.dim for t in setup.stack.tasks] == [3, 3, 3, 5]
@@ -115,7 +116,14 @@ def test_bad_stack_declarations_name_the_file_and_the_key(tmp_path, old, new, me
         assert isinstance(info.value, ScenarioError) and str(path) in str(info.value)
 
 
-def test_paper_only_options_are_refused_for_a_stack_scenario(tmp_path: Path, capsys) -> None:
-    assert main(["run", str(BLUEVOLTA), "--processes", "2", "--out", str(tmp_path / "o")]) == 2
-    assert "apply to paper-format scenarios" in capsys.readouterr().err
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [("--meshcat", "writes no replays"), ("--sampled-only", "applies to the paper study only")],
+)
+def test_paper_only_options_are_refused_for_a_stack_scenario(
+    tmp_path: Path, capsys, option: str, message: str
+) -> None:
+    assert main(["run", str(BLUEVOLTA), option, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "is a study of kind 'stack'" in err and message in err
     assert not (tmp_path / "o").exists()

@@ -103,17 +103,22 @@ def test_a_short_run_writes_the_study(tmp_path: Path) -> None:
 
 
 def test_paper_options_that_do_not_apply_are_refused(tmp_path: Path, capsys) -> None:
-    """``eelume paper --scenario wall_contact.toml`` runs the interaction study; the paper
-    study's --laws / --processes do not apply to it: a one-line error, exit 2,
-    before anything is simulated or written."""
+    """``eelume paper --scenario wall_contact.toml`` is refused (its kind is 'interaction': the
+    error points to ``eelume run``); ``eelume run wall_contact.toml`` takes no --laws (its
+    variants are [interaction].variants) and no duration shorter than its phases: one-line
+    errors, exit 2, before anything is simulated or written."""
     from eelume.cli import main
 
     out = tmp_path / "o"
-    assert main(["paper", "--scenario", str(WALL), "--laws", "impedance", "--out", str(out)]) == 2
+    assert main(["paper", "--scenario", str(WALL), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "is an interaction study ([interaction]): --laws do not apply" in err
+    assert "kind is 'interaction', not 'paper'" in err and f"eelume run {WALL}" in err
     assert len(err.splitlines()) == 1 and not out.exists()
-    assert main(["paper", "--scenario", str(WALL), "--duration", "5", "--out", str(out)]) == 2
+    assert main(["run", str(WALL), "--laws", "impedance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a study of kind 'interaction': --laws does not apply" in err
+    assert len(err.splitlines()) == 1 and not out.exists()
+    assert main(["run", str(WALL), "--duration", "5", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "phases end at 15 s, after the simulation (5 s" in err and not out.exists()
 

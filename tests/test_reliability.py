@@ -139,6 +139,7 @@ def test_check_output_accepts_a_plain_new_file(tmp_path):
 
 # ----------------------------------------------------------------------------- sweeps
 SWEEP = """format = "eelume-sweep/1"
+kind = "sweep"
 name = {name}
 laws = ["sliding"]
 samples = 2

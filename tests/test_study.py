@@ -251,9 +251,9 @@ def test_configuration_sets_continuous_joints(tmp_path) -> None:
 
 
 def test_worker_count_picks_the_earlier_schedule():
-    """eelume paper's default processes (eelume.study.paper.worker_count): the LPT makespan on
+    """run_study's default processes (eelume.study.study.worker_count): the LPT makespan on
     one worker per core against all runs sharing the cores, by hand on small cases."""
-    from eelume.study.paper import lpt_makespan, shared_makespan, worker_count
+    from eelume.study.study import lpt_makespan, shared_makespan, worker_count
 
     assert lpt_makespan([1, 1, 1], 2) == 2.0  # two on one worker
     assert shared_makespan([1, 1, 1], 2) == pytest.approx(1.5)  # 3 jobs at rate 2/3

@@ -29,6 +29,7 @@ from eelume.study import sweep  # noqa: E402
 from eelume.study.sweep_spec import load_sweep_spec  # noqa: E402
 
 SPEC = """format = "eelume-sweep/1"
+kind = "sweep"
 name = "tiny"
 laws = ["sliding"]
 seed = 3
@@ -192,6 +193,7 @@ def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path) -> None:
 
 
 FAILING = """format = "eelume-sweep/1"
+kind = "sweep"
 name = "failing"
 laws = ["impedance"]
 [set]
@@ -261,6 +263,7 @@ def test_gains_saturation_and_sensing_are_sweepable(tmp_path: Path) -> None:
     """Existing scenario keys through the same paths: a gain on every entry, the saturation
     mode, a sensing delay (an integer key) and noise."""
     text = """format = "eelume-sweep/1"
+kind = "sweep"
 name = "keys"
 samples = 2
 [set]

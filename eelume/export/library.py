@@ -132,18 +132,14 @@ def _cpu_name() -> str:
 
 # --------------------------------------------------------------------------- the study
 def load_setup(path: str | Path) -> StudySetup:
-    """The :class:`~eelume.study.setup.StudySetup` of a scenario file: a ``[stack]`` file
-    (:mod:`eelume.study.general`) or the paper's format (:mod:`eelume.study.setup`)."""
-    from eelume.study.general import build_stack_setup, is_stack_scenario, load_stack_scenario
-    from eelume.study.scenario import load_scenario
-    from eelume.study.setup import build_setup
+    """The :class:`~eelume.study.setup.StudySetup` of a scenario file: that of its study, by
+    the file's ``kind`` (:func:`eelume.study.registry.load_study`)."""
+    from eelume.study.registry import load_study
 
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"eelume export: no scenario file {str(path)!r}")
-    if is_stack_scenario(path):
-        return build_stack_setup(load_stack_scenario(path))
-    return build_setup(load_scenario(path))
+    return load_study(path).setup
 
 
 def export_library(

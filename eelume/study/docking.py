@@ -3,9 +3,9 @@ a handle (:class:`~eelume.sim.contact.DockingContact`, a 6-D spring-damper) whil
 its lower tasks and, later, the vehicle is pushed by a constant disturbance wrench; each variant
 (law, with or without Remark 4's external-force feedback) is one simulation.
 
-A paper-format scenario file becomes a docking study by an ``[interaction]`` table with a
-``dock`` sub-table (read by :func:`load_docking`; ``eelume paper --scenario`` / ``eelume run``
-dispatch to :func:`run_docking`)::
+A paper-format scenario file with ``kind = "docking"`` is a docking study
+(:class:`DockingStudy`, run by ``eelume run FILE``); its ``[interaction]`` table with a ``dock``
+sub-table (read by :func:`load_docking`)::
 
     [interaction]
     variants = ["impedance", "impedance+feedback"]
@@ -45,7 +45,7 @@ Outputs (one run directory): ``<variant>.npz``, ``metrics.json``, ``dock_wrench.
 
 from __future__ import annotations
 
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,26 +58,24 @@ from controllers.references import PiecewiseQuinticReference, Reference
 from eelume.errors import ScenarioError
 from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interaction
 from eelume.sim.force_sensor import ForceTorqueSensor
-from eelume.sim.result import SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.interaction import (
     _variant,
     distal_load_lines,
     distal_load_metrics,
     lower_task_figure,
     sensor_options,
-    simulate_variants,
-    study_inputs,
-    study_metrics_header,
+    simulate_variant,
     top_frame,
-    write_metrics_and_report,
+    variant_study_header,
 )
-from eelume.study.rundir import RunDirectory
 from eelume.study.runner import simulator
-from eelume.study.scenario import Scenario
+from eelume.study.scenario import Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
+from eelume.study.study import Study, Variant, run_study
 from eelume.toml_reader import TomlReader
 
-__all__ = ["DockingSpec", "load_docking", "run_docking"]
+__all__ = ["DockingSpec", "DockingStudy", "load_docking", "run_docking"]
 
 _DOCK_KEYS = {
     "preload_m",
@@ -129,14 +127,13 @@ class DockingSpec:
 
 
 def load_docking(path: str | Path) -> DockingSpec | None:
-    """The docking ``[interaction]`` table of the scenario file ``path`` (one with a ``dock``
-    sub-table), or None. ScenarioError naming the file and the key for a bad value."""
+    """The docking ``[interaction]`` table of the scenario file ``path`` if the file is a
+    docking study (``kind = "docking"``), else None. ScenarioError naming the file and the key
+    for a bad value."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
-    if "interaction" not in r.doc:
+    if r.doc.get("kind") != "docking":
         return None
     tbl = r.table(r.doc, "interaction")
-    if "dock" not in tbl:
-        return None
     r.no_unknown(tbl, {"variants", "dock", "disturbance", "sensor"}, "interaction")
     raw = r.get(tbl, "variants", list, "interaction.variants")
     variants = tuple(_variant(r, v) for v in raw)
@@ -479,6 +476,85 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
     return "\n".join(lines)
 
 
+class DockingStudy(Study):
+    """The docking study of a paper-format scenario (``kind = "docking"``): every variant of
+    its ``[interaction]`` table, serially (module doc)."""
+
+    kind = "docking"
+
+    def __init__(self, scenario: Scenario, spec: DockingSpec) -> None:
+        super().__init__(scenario)
+        self.spec = spec
+
+    @classmethod
+    def load(cls, path: str | Path) -> DockingStudy:
+        """The study of the scenario file ``path`` (its ``[interaction]`` and ``dock`` tables)."""
+        spec = load_docking(path)
+        if spec is None:
+            raise ScenarioError(f"{path}: a docking study needs kind = 'docking'")
+        return cls(load_scenario(path), spec)
+
+    def with_scenario(self, sc: Scenario) -> DockingStudy:
+        """The same study on scenario ``sc``."""
+        return DockingStudy(sc, self.spec)
+
+    def build_setup(self) -> StudySetup:
+        """The scenario's :class:`~eelume.study.setup.StudySetup`."""
+        return build_setup(self.scenario)
+
+    def check(self) -> None:
+        """Refuse phases that do not fit the simulated time (ScenarioError)."""
+        sc, spec = self.scenario, self.spec
+        if spec.disturbance is not None and not (
+            sc.hold + sc.forward < spec.disturbance_start < sc.duration
+        ):
+            raise ScenarioError(
+                f"{sc.source}: key 'interaction.disturbance.start_s' = "
+                f"{spec.disturbance_start:g} s must lie after the lower tasks' move "
+                f"({sc.hold + sc.forward:g} s) and before the end ({sc.duration:g} s)"
+            )
+        if not sc.hold + sc.forward < sc.duration:
+            raise ScenarioError(
+                f"{sc.source}: the lower tasks' move ends at {sc.hold + sc.forward:g} s, not "
+                f"before the end of the simulation ({sc.duration:g} s)"
+            )
+
+    def variants(self) -> list[Variant]:
+        """One variant per entry of the study's list, saved as ``<variant>.npz``."""
+        return [Variant(v, self.scenario, f"{v}{RESULT_SUFFIX}") for v in self.spec.variants]
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """Simulate one variant on ``backend`` (module doc)."""
+        sim = _parts(self.setup, self.spec, variant.name, backend)[0]
+        return simulate_variant(self.setup, sim, variant.name, **options)
+
+    def metrics(
+        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
+    ) -> dict[str, Any]:
+        """``metrics.json`` (module doc)."""
+        sc, spec = self.scenario, self.spec
+        return {
+            **variant_study_header(sc, backend, spec.phases(sc)),
+            "variants": {
+                v.name: variant_metrics(results[v.file], self.setup, spec, v.name)
+                for v in self.variants()
+            },
+        }
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """The figure jobs (module doc)."""
+        by_variant = {v.name: results[v.file] for v in self.variants()}
+        return [lambda: _figure(by_variant, self.spec, self.scenario, metrics["variants"], out)]
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics."""
+        return render_report(self.scenario, self.spec, metrics)
+
+
 def run_docking(
     sc: Scenario,
     spec: DockingSpec,
@@ -486,34 +562,8 @@ def run_docking(
     *,
     progress: bool | None = None,
     backend: str = "compiled",
-    setup: StudySetup | None = None,
 ) -> dict[str, Any]:
-    """Run every variant of the docking study ``spec`` on scenario ``sc`` with the controller
-    ``backend``; write all outputs into ``out`` (one run directory)."""
-    if spec.disturbance is not None and not (
-        sc.hold + sc.forward < spec.disturbance_start < sc.duration
-    ):
-        raise ScenarioError(
-            f"{sc.source}: key 'interaction.disturbance.start_s' = {spec.disturbance_start:g} s "
-            f"must lie after the lower tasks' move ({sc.hold + sc.forward:g} s) and before the "
-            f"end ({sc.duration:g} s)"
-        )
-    if not sc.hold + sc.forward < sc.duration:
-        raise ScenarioError(
-            f"{sc.source}: the lower tasks' move ends at {sc.hold + sc.forward:g} s, not before "
-            f"the end of the simulation ({sc.duration:g} s)"
-        )
-    setup = build_setup(sc) if setup is None else setup
-    start = time.perf_counter()
-    with RunDirectory(out, inputs=study_inputs(sc, spec.variants, backend)) as run:
-        results = simulate_variants(
-            run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
-        )
-        metrics: dict[str, Any] = {
-            **study_metrics_header(sc, backend, spec.phases(sc)),
-            "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
-        }
-        _figure(results, spec, sc, metrics["variants"], run.staging)
-        write_metrics_and_report(run, metrics, start, lambda m: render_report(sc, spec, m))
-        run.commit()
-    return metrics
+    """Run every variant of the docking study ``spec`` on scenario ``sc``
+    (:class:`DockingStudy`) into ``out`` with :func:`~eelume.study.study.run_study`; returns
+    the metrics."""
+    return run_study(DockingStudy(sc, spec), out, progress=progress, backend=backend)

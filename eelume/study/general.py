@@ -30,9 +30,8 @@ per-law metrics are those of the study (:mod:`eelume.study.runner`,
 
 from __future__ import annotations
 
-import json
 import math
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -47,7 +46,7 @@ from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.metrics import law_metrics
-from eelume.study.rundir import RunDirectory
+from eelume.study.registry import check_kind
 from eelume.study.runner import run_law
 from eelume.study.scenario import (
     FORMAT,
@@ -60,6 +59,7 @@ from eelume.study.scenario import (
     parse_timing,
 )
 from eelume.study.setup import StudySetup, configuration
+from eelume.study.study import Study, Variant, run_study
 from eelume.toml_reader import TomlReader
 from tasks import (
     BaseOrientationTask,
@@ -75,9 +75,9 @@ from tasks import (
 __all__ = [
     "TASK_TYPES",
     "StackScenario",
+    "StackStudy",
     "TaskSpec",
     "build_stack_setup",
-    "is_stack_scenario",
     "load_stack_scenario",
     "run_stack",
 ]
@@ -90,9 +90,12 @@ TASK_TYPES = (
     "base_position",
     "base_orientation",
 )
+#: the kinds of study a stack scenario file may name (its ``kind`` key)
+STACK_KINDS = ("stack", "interaction")
 _ANGULAR = ("frame_orientation", "base_orientation", "joints")
 _TOP = {
     "format",
+    "kind",
     "name",
     "description",
     "robot",
@@ -133,12 +136,6 @@ class StackScenario:
     tasks: tuple[TaskSpec, ...]
 
 
-def is_stack_scenario(path: str | Path) -> bool:
-    """True if the scenario file has a ``[stack]`` table (else it is paper-format)."""
-    r = TomlReader(Path(path), ScenarioError, "scenario")
-    return "stack" in r.doc
-
-
 def load_stack_scenario(path: str | Path) -> StackScenario:
     """Read and validate a stack scenario (module doc); errors name the file and the key."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
@@ -146,6 +143,7 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     r.no_unknown(doc, _TOP, "top level")
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
+    check_kind(r, STACK_KINDS)
     robot_t = r.table(doc, "robot")
     r.no_unknown(robot_t, {"urdf", "sidecar"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
@@ -354,40 +352,63 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     )
 
 
-def run_stack(
-    spec: StackScenario, out: Path, *, backend: str = "compiled", progress: bool | None = None
-) -> dict[str, Any]:
-    """Run every law of a stack scenario, write the results, metrics, figures and report into
-    ``out`` (a :class:`RunDirectory`); returns the metrics."""
-    from eelume.study.figures import fig3, fig4
+class StackStudy(Study):
+    """A stack scenario's study: every law on its robot and task stack, serially; results
+    ``<law>.npz``, ``metrics.json``, ``fig3`` (task errors), ``fig4`` (actuators) and
+    ``report.md`` (module doc)."""
 
-    sc = spec.scenario
-    inputs = {
-        "scenario": sc.source,
-        "scenario_name": sc.name,
-        "robot": spec.robot,
-        "laws": list(sc.laws),
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "backend": backend,
-    }
-    with RunDirectory(out, inputs=inputs) as run:
-        setup = build_stack_setup(spec)
-        plant = setup.plant
+    kind = "stack"
+
+    def __init__(self, spec: StackScenario) -> None:
+        super().__init__(spec.scenario)
+        self.spec = spec
+
+    @classmethod
+    def load(cls, path: str | Path) -> StackStudy:
+        """The study of the stack scenario file ``path``."""
+        return cls(load_stack_scenario(path))
+
+    def with_scenario(self, sc: Scenario) -> StackStudy:
+        """The same study on scenario ``sc``."""
+        return StackStudy(replace(self.spec, scenario=sc))
+
+    def build_setup(self) -> StudySetup:
+        """The scenario's :class:`~eelume.study.setup.StudySetup`."""
+        return build_stack_setup(replace(self.spec, scenario=self.scenario))
+
+    def variants(self) -> list[Variant]:
+        """One variant per entry of the study's list, saved as ``<variant>.npz``."""
+        return [Variant(law, self.scenario, f"{law}{RESULT_SUFFIX}") for law in self.scenario.laws]
+
+    def inputs(self, backend: str) -> dict[str, Any]:
+        """The manifest's inputs: the scenario, the laws, the time stepping, the backend."""
+        sc = self.scenario
+        return {
+            "scenario": sc.source,
+            "scenario_name": sc.name,
+            "kind": self.kind,
+            "robot": self.spec.robot,
+            "laws": list(sc.laws),
+            "duration_s": sc.duration,
+            "dt_s": sc.dt,
+            "backend": backend,
+        }
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """Simulate one variant on ``backend`` (module doc)."""
+        return run_law(self.setup, variant.name, backend=backend, **options)
+
+    def metrics(
+        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
+    ) -> dict[str, Any]:
+        """``metrics.json`` (module doc)."""
+        sc, plant = self.scenario, self.setup.plant
         n_t = len(plant.thruster_names)
-        start = time.perf_counter()
-        results: dict[str, SimulationResult] = {}
-        laws: dict[str, Any] = {}
-        for law in sc.laws:
-            result, wall = run_law(setup, law, backend=backend, progress=progress)
-            result.save(run.path(f"{law}{RESULT_SUFFIX}"))
-            results[law] = result
-            laws[law] = law_metrics(result, sc, n_t, wall)
-        B0 = plant.actuator_matrix(setup.q0)
-        limits = plant.actuator_limits
-        joint_limits = limits[n_t:]
-        finite = joint_limits[np.isfinite(joint_limits)]
-        metrics = {
+        B0 = plant.actuator_matrix(self.setup.q0)
+        joint_limits = plant.actuator_limits[n_t:]
+        return {
             "scenario": sc.name,
             "robot": plant.name,
             "duration_s": sc.duration,
@@ -395,30 +416,61 @@ def run_stack(
             "motion_start_s": sc.motion_start,
             "saturation": sc.saturation,
             "tasks": [
-                {"name": t.name, "type": t.type, "dim": int(t.gains.K.size)} for t in spec.tasks
+                {"name": t.name, "type": t.type, "dim": int(t.gains.K.size)}
+                for t in self.spec.tasks
             ],
             "limits": {
-                "thrust_N": float(limits[:n_t].max()) if n_t else None,
+                "thrust_N": float(plant.actuator_limits[:n_t].max()) if n_t else None,
                 "joint_torque_Nm": [
                     None if not math.isfinite(x) else float(x) for x in joint_limits
                 ],
             },
-            "laws": laws,
+            "laws": {
+                v.name: law_metrics(results[v.file], sc, n_t, walls[v.file])
+                for v in self.variants()
+            },
             "numerics": {
                 "sigma_min_B_base": float(np.linalg.svd(B0[:6, :n_t], compute_uv=False).min())
                 if n_t
                 else 0.0,
             },
-            "total_wall_time_s": time.perf_counter() - start,
         }
-        plot_sc = _with_limits(sc, float(limits[:n_t].max()) if n_t else 1.0, finite)
-        kinds = {t.name: (t.type, t.frame) for t in spec.tasks}  # the panels' titles and units
-        fig3(results, plot_sc, run.staging, kinds=kinds)
-        fig4(results, plot_sc, n_t, run.staging)
-        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        run.path("report.md").write_text(render_stack_report(metrics))
-        run.commit()
-    return metrics
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """The figure jobs (module doc)."""
+        from eelume.study.figures import fig3, fig4
+
+        plant = self.setup.plant
+        n_t = len(plant.thruster_names)
+        limits = plant.actuator_limits
+        joint = limits[n_t:]
+        plot_sc = _with_limits(
+            self.scenario, float(limits[:n_t].max()) if n_t else 1.0, joint[np.isfinite(joint)]
+        )
+        kinds = {t.name: (t.type, t.frame) for t in self.spec.tasks}  # panels' titles, units
+        by_law = {v.name: results[v.file] for v in self.variants()}
+        return [
+            lambda: fig3(by_law, plot_sc, out, kinds=kinds),
+            lambda: fig4(by_law, plot_sc, n_t, out),
+        ]
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics."""
+        return render_stack_report(metrics)
+
+    def replays(self) -> list[str]:
+        """None: a stack study writes no replays (``eelume run --meshcat`` refuses it)."""
+        return []
+
+
+def run_stack(
+    spec: StackScenario, out: Path, *, backend: str = "compiled", progress: bool | None = None
+) -> dict[str, Any]:
+    """Run every law of a stack scenario (:class:`StackStudy`) into ``out`` with
+    :func:`~eelume.study.study.run_study`; returns the metrics."""
+    return run_study(StackStudy(spec), out, backend=backend, progress=progress)
 
 
 def _with_limits(sc: Scenario, thrust: float, joint: np.ndarray) -> Scenario:

@@ -2,9 +2,9 @@
 along a quintic, slides along it, retracts; each variant (law, with or without Remark 4's
 external-force feedback) is one simulation.
 
-A scenario file (``eelume-scenario/1``) becomes an interaction study by its optional
-``[interaction]`` table (read here, by :func:`load_interaction`; ``eelume paper --scenario``
-dispatches to :func:`run_interaction` when it is present)::
+A scenario file (``eelume-scenario/1``) with ``kind = "interaction"`` is an interaction study
+(:class:`InteractionStudy`, run by ``eelume run FILE``); its ``[interaction]`` table (read by
+:func:`load_interaction`)::
 
     [interaction]
     variants = ["impedance", "impedance+feedback", "sliding", "sliding+feedback"]
@@ -38,12 +38,11 @@ plant, controller model, time stepping and allocation. Outputs (one run director
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -54,13 +53,22 @@ from eelume.sim.contact import Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.sim.simulator import Simulator
-from eelume.study.rundir import RunDirectory
 from eelume.study.runner import simulator
-from eelume.study.scenario import LAWS, Scenario
+from eelume.study.scenario import LAWS, Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
+from eelume.study.study import Study, Variant, run_study
 from eelume.toml_reader import TomlReader
 
-__all__ = ["TARE_MARGIN", "InteractionSpec", "load_interaction", "run_interaction"]
+if TYPE_CHECKING:
+    from eelume.study.general import StackScenario
+
+__all__ = [
+    "TARE_MARGIN",
+    "InteractionSpec",
+    "InteractionStudy",
+    "load_interaction",
+    "run_interaction",
+]
 
 #: [m] the ``+tare`` variants estimate the sensor bias while the tool is this far in front of
 #: the wall (``[interaction.sensor] tare_margin_m`` overrides it)
@@ -127,15 +135,13 @@ def _variant(r: TomlReader, name: Any, extras: tuple[str, ...] = ("", "feedback"
 
 
 def load_interaction(path: str | Path) -> InteractionSpec | None:
-    """The ``[interaction]`` table of the scenario file ``path``, or None if it has none (or
-    it is a docking study, :func:`eelume.study.docking.load_docking`).
-    ScenarioError naming the file and the key for a bad value."""
+    """The ``[interaction]`` table of the scenario file ``path`` if the file is an
+    interaction study (``kind = "interaction"``), else None. ScenarioError naming the file and
+    the key for a bad value."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
-    if "interaction" not in r.doc:
+    if r.doc.get("kind") != "interaction":
         return None
     tbl = r.table(r.doc, "interaction")
-    if "dock" in tbl:  # a docking study: eelume.study.docking
-        return None
     r.no_unknown(tbl, {"variants", "wall", "motion", "sensor"}, "interaction")
     raw = r.get(tbl, "variants", list, "interaction.variants")
     variants = tuple(_variant(r, v, ("", "feedback", "feedback+tare")) for v in raw)
@@ -240,61 +246,6 @@ def ee_reference(spec: InteractionSpec, p_ref: np.ndarray) -> PiecewiseQuinticRe
     ph = spec.phases
     times = [0.0, ph["approach"][1], ph["push"][1], ph["hold"][1], ph["slide"][1], ph["retract"][1]]
     return PiecewiseQuinticReference(times, [p_ref, touch, pushed, pushed, slid, p_ref])
-
-
-def study_inputs(sc: Scenario, variants: Sequence[str], backend: str) -> dict[str, Any]:
-    """The ``inputs`` of a variant study's run directory (its manifest)."""
-    return {
-        "scenario": str(sc.source),
-        "scenario_name": sc.name,
-        "variants": list(variants),
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "backend": backend,
-    }
-
-
-def study_metrics_header(sc: Scenario, backend: str, phases: Any) -> dict[str, Any]:
-    """The first keys of a variant study's ``metrics.json``."""
-    return {
-        "scenario": sc.name,
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "backend": backend,
-        "phases_s": phases,
-    }
-
-
-def write_metrics_and_report(
-    run: RunDirectory, metrics: dict, start: float, render: Callable[[dict], str]
-) -> None:
-    """``metrics.json`` (with the wall time since ``start``) and ``report.md`` (``render`` of
-    the metrics) into ``run``."""
-    metrics["total_wall_time_s"] = time.perf_counter() - start
-    run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    run.path("report.md").write_text(render(metrics))
-
-
-def simulate_variants(
-    run: RunDirectory,
-    setup: StudySetup,
-    variants: Sequence[str],
-    simulator_of: Callable[[str], Simulator],
-    progress: bool | None,
-) -> dict[str, SimulationResult]:
-    """Run every variant's simulator (``simulator_of(variant)``, built fresh) from the setup's
-    start state; each result is saved into ``run`` as VARIANT.npz and returned."""
-    sc = setup.scenario
-    results: dict[str, SimulationResult] = {}
-    for variant in variants:
-        sim = simulator_of(variant)
-        result = sim.run(setup.q0, setup.v0, sc.duration, progress=progress, label=variant)
-        result.metadata.update(
-            {"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)}
-        )
-        result.save(run.path(f"{variant}{RESULT_SUFFIX}"))
-        results[variant] = result
-    return results
 
 
 def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str = "numpy"):
@@ -625,6 +576,121 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
     return "\n".join(lines)
 
 
+class InteractionStudy(Study):
+    """The interaction study of a scenario (``kind = "interaction"``): every variant of its
+    ``[interaction]`` table on the scenario's plant, controller model, time stepping and
+    allocation, serially. The scenario is a paper-format file or, with a ``[stack]`` table, a
+    stack scenario (:mod:`eelume.study.general`): the two forms of its task stack."""
+
+    kind = "interaction"
+
+    def __init__(
+        self, scenario: Scenario, spec: InteractionSpec, stack: StackScenario | None = None
+    ) -> None:
+        super().__init__(scenario)
+        self.spec = spec
+        self.stack = stack
+
+    @classmethod
+    def load(cls, path: str | Path) -> InteractionStudy:
+        """The study of the scenario file ``path`` (its ``[interaction]`` table)."""
+        from eelume.study.general import load_stack_scenario
+
+        r = TomlReader(Path(path), ScenarioError, "scenario")
+        stack = load_stack_scenario(path) if "stack" in r.doc else None
+        sc = stack.scenario if stack is not None else load_scenario(path)
+        spec = load_interaction(path)
+        if spec is None:
+            raise r.fail("an interaction study (kind = 'interaction') needs an [interaction] table")
+        return cls(sc, spec, stack)
+
+    def with_scenario(self, sc: Scenario) -> InteractionStudy:
+        """The same study on scenario ``sc``."""
+        return InteractionStudy(sc, self.spec, self.stack)
+
+    def build_setup(self) -> StudySetup:
+        """The scenario's :class:`~eelume.study.setup.StudySetup`."""
+        if self.stack is None:
+            return build_setup(self.scenario)
+        from eelume.study.general import build_stack_setup
+
+        return build_stack_setup(replace(self.stack, scenario=self.scenario))
+
+    def check(self) -> None:
+        """Refuse phases that do not fit the simulated time (ScenarioError)."""
+        sc = self.scenario
+        end = self.spec.phases["retract"][1]
+        if end > sc.duration + 1e-9:
+            raise ScenarioError(
+                f"{sc.source}: the [interaction.motion] phases end at {end:g} s, after the "
+                f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
+            )
+
+    def variants(self) -> list[Variant]:
+        """One variant per entry of the study's list, saved as ``<variant>.npz``."""
+        return [Variant(v, self.scenario, f"{v}{RESULT_SUFFIX}") for v in self.spec.variants]
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """Simulate one variant on ``backend`` (module doc)."""
+        return simulate_variant(
+            self.setup,
+            _parts(self.setup, self.spec, variant.name, backend)[0],
+            variant.name,
+            **options,
+        )
+
+    def metrics(
+        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
+    ) -> dict[str, Any]:
+        """``metrics.json`` (module doc)."""
+        return {
+            **variant_study_header(self.scenario, backend, self.spec.phases),
+            "variants": {
+                v.name: variant_metrics(results[v.file], self.setup, self.spec, v.name)
+                for v in self.variants()
+            },
+        }
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """The figure jobs (module doc)."""
+        by_variant = {v.name: results[v.file] for v in self.variants()}
+        order = self.scenario.task_order
+        return [lambda: _figures(by_variant, self.spec, metrics["variants"], out, order)]
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics."""
+        return render_report(self.scenario, self.spec, metrics)
+
+
+def simulate_variant(
+    setup: StudySetup, sim: Simulator, variant: str, **options: Any
+) -> tuple[SimulationResult, float]:
+    """Run a variant study's simulator ``sim`` from the setup's start state (``options``:
+    progress, callback of :meth:`~eelume.sim.simulator.Simulator.run`); the result, its
+    metadata naming the variant, the scenario and the task order, and the wall time [s]."""
+    sc = setup.scenario
+    start = time.perf_counter()
+    result = sim.run(setup.q0, setup.v0, sc.duration, label=variant, **options)
+    wall = time.perf_counter() - start
+    result.metadata.update({"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)})
+    return result, wall
+
+
+def variant_study_header(sc: Scenario, backend: str, phases: Any) -> dict[str, Any]:
+    """The first keys of a variant study's ``metrics.json``."""
+    return {
+        "scenario": sc.name,
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "backend": backend,
+        "phases_s": phases,
+    }
+
+
 def run_interaction(
     sc: Scenario,
     spec: InteractionSpec,
@@ -633,35 +699,11 @@ def run_interaction(
     progress: bool | None = None,
     meshcat: bool = False,
     backend: str = "compiled",
-    setup: StudySetup | None = None,
 ) -> dict[str, Any]:
-    """Run every variant of ``spec`` on scenario ``sc`` with the controller ``backend``; write
-    all outputs into ``out`` (``meshcat``: also an offline HTML replay per variant, contact
-    forces drawn as arrows). ``setup``: the scenario's study setup (default
-    :func:`~eelume.study.setup.build_setup` of a paper-format ``sc``; a stack scenario's from
-    :func:`eelume.study.general.build_stack_setup`)."""
-    end = spec.phases["retract"][1]
-    if end > sc.duration + 1e-9:
-        raise ScenarioError(
-            f"{sc.source}: the [interaction.motion] phases end at {end:g} s, after the "
-            f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
-        )
-    setup = build_setup(sc) if setup is None else setup
-    start = time.perf_counter()
-    with RunDirectory(out, inputs=study_inputs(sc, spec.variants, backend)) as run:
-        results = simulate_variants(
-            run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
-        )
-        metrics: dict[str, Any] = {
-            **study_metrics_header(sc, backend, spec.phases),
-            "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
-        }
-        _figures(results, spec, metrics["variants"], run.staging, setup.scenario.task_order)
-        write_metrics_and_report(run, metrics, start, lambda m: render_report(sc, spec, m))
-        if meshcat:
-            from eelume.viz.viewer import replay
-
-            for variant in spec.variants:
-                replay(run.path(f"{variant}{RESULT_SUFFIX}"), html=run.path(f"{variant}.html"))
-        run.commit()
-    return metrics
+    """Run every variant of ``spec`` on the paper-format scenario ``sc``
+    (:class:`InteractionStudy`) into ``out`` with :func:`~eelume.study.study.run_study`
+    (``meshcat``: also an offline HTML replay per variant, contact forces drawn as arrows);
+    returns the metrics."""
+    return run_study(
+        InteractionStudy(sc, spec), out, progress=progress, meshcat=meshcat, backend=backend
+    )

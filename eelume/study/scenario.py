@@ -19,6 +19,7 @@ import numpy as np
 from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.sim.sensing import Sensing
+from eelume.study.registry import check_kind
 from eelume.study.variations import (
     Disturbance,
     ModelErrors,
@@ -42,6 +43,8 @@ FORMAT = "eelume-scenario/1"
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 LAWS = ("impedance", "sliding", "sliding_mode")
 TASKS = ("ee_position", "ee_orientation", "joints")
+#: the kinds of study a paper-format file may name (its ``kind`` key, eelume.study.registry)
+PAPER_FORMAT_KINDS = ("paper", "interaction", "docking")
 
 
 @dataclass(frozen=True)
@@ -224,6 +227,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
         doc,
         {
             "format",
+            "kind",
             "name",
             "description",
             "robot",
@@ -248,6 +252,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     )
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
+    check_kind(r, PAPER_FORMAT_KINDS)
 
     robot_t = r.table(doc, "robot")
     r.no_unknown(robot_t, {"urdf"}, "robot")

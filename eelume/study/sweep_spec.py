@@ -49,12 +49,15 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ScenarioError
+from eelume.study.registry import check_kind
 from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, Scenario, parse_scenario
 from eelume.toml_reader import TomlReader
 
 __all__ = ["FORMAT", "Parameter", "SweepSpec", "load_sweep_spec"]
 
 FORMAT = "eelume-sweep/1"
+#: a top-level ``kind = "..."`` line of a scenario file (left out of :attr:`SweepSpec.hash`)
+_KIND_LINE = re.compile(r'^kind\s*=\s*"[^"\n]*"[ \t]*\n', re.MULTILINE)
 DISTRIBUTIONS: dict[str, tuple[str, str]] = {
     "uniform": ("low", "high"),
     "normal": ("mean", "std"),
@@ -104,10 +107,11 @@ class SweepSpec:
     @property
     def hash(self) -> str:
         """SHA-256 of everything that decides the results: the parsed spec and the base
-        scenario's text (not the code version)."""
+        scenario's text (not the code version) without its ``kind`` line (the study that
+        reads the file, not a number of its runs)."""
         payload = {
             "name": self.name,
-            "scenario": self.scenario_text,
+            "scenario": _KIND_LINE.sub("", self.scenario_text, count=1),
             "laws": self.laws,
             "samples": self.samples,
             "seed": self.seed,
@@ -248,6 +252,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         doc,
         {
             "format",
+            "kind",
             "name",
             "description",
             "scenario",
@@ -263,6 +268,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     )
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
+    check_kind(r, ("sweep",))
     name = r.get(doc, "name", str)
     if not _NAME.fullmatch(name):
         raise r.fail(
@@ -323,6 +329,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     if bad:
         raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
     base = TomlReader(scenario_path, ScenarioError, "scenario")
+    check_kind(base, ("paper",))  # a sweep samples the paper study
     base_laws = laws if laws is not None else parse_scenario(base).laws
     spec = SweepSpec(
         source=str(r.path),

@@ -1,0 +1,518 @@
+"""One study runner: a :class:`Study` says what to simulate and how to reduce it; one
+:func:`run_study` owns the run directory, the executor, saving, the manifest and the replays.
+
+A study (the paper's, a stack scenario's, the interaction and docking studies) is built from a
+scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
+
+* ``scenario``: the parsed :class:`~eelume.study.scenario.Scenario`;
+* :meth:`Study.variants`: the simulations, each a :class:`Variant` (a name, its result file, a
+  relative cost, its scenario);
+* :meth:`Study.simulate`: one variant's :class:`~eelume.sim.result.SimulationResult` and
+  simulated wall time [s];
+* :meth:`Study.metrics`, :meth:`Study.figures`, :meth:`Study.report`: ``metrics.json``, the
+  figure jobs, ``report.md`` from the results.
+
+:func:`run_study` then
+
+1. checks the study (:meth:`Study.check`) and opens ``out`` as a
+   :class:`~eelume.study.rundir.RunDirectory` (checked and locked before anything runs, every
+   file staged, the manifest written last);
+2. runs the variants on the executor: ``"processes"`` (worker processes, the costliest first,
+   :func:`worker_count` of them), ``"serial"`` (in this process, one after the other) or
+   ``"dask"`` (a local Dask cluster, or ``scheduler=``; the ``sweep`` extra); each variant's
+   result is saved into the run directory where it was simulated; a variant that lost its top
+   task (a :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
+   (:func:`diverged_path`);
+3. loads the results, computes the metrics, draws the figures (forked processes), writes
+   ``metrics.json`` (with ``total_wall_time_s`` and ``phases_wall_time_s``: where the wall time
+   went) and ``report.md``, with ``meshcat`` an offline HTML replay per variant, and commits.
+
+A sweep (:mod:`eelume.study.sweep`) runs many samples of the paper study on Dask into its own
+resumable table instead of one run directory.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from eelume import progress as display
+from eelume.errors import DivergenceError, ParameterError
+from eelume.progress import duration_text
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.study.rundir import RunDirectory, kill_point
+from eelume.study.scenario import Scenario
+from eelume.study.setup import StudySetup
+
+__all__ = [
+    "EXECUTORS",
+    "Study",
+    "Variant",
+    "diverged_path",
+    "load_results",
+    "lpt_makespan",
+    "run_study",
+    "shared_makespan",
+    "worker_count",
+]
+
+EXECUTORS = ("processes", "serial", "dask")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One simulation of a study: ``name`` (a law, or a law with options such as
+    ``"sliding+feedback"``) on scenario ``sc``, saved as ``file`` in the run directory;
+    ``group`` tells variants of one name apart (the paper's ``"sampled"`` and
+    ``"continuous"`` runs of a law)."""
+
+    name: str
+    sc: Scenario
+    file: str
+    group: str = ""
+
+    @property
+    def cost(self) -> float:
+        """Relative cost (steps x controller evaluations per step): the longest run first."""
+        return self.sc.duration / self.sc.dt * (4 if self.sc.continuous else 1)
+
+
+class Study:
+    """What a study simulates and how its results are reduced (module doc). Subclasses set
+    :attr:`kind` and implement :meth:`variants`, :meth:`build_setup`, :meth:`simulate`,
+    :meth:`metrics`, :meth:`figures`, :meth:`report`. A study is pickled to the worker
+    processes: it holds its scenario and specs; its setup is built where it is used
+    (:attr:`setup`, not pickled)."""
+
+    kind: ClassVar[str] = ""
+    #: the executor of :func:`run_study` when none is given
+    default_executor: ClassVar[str] = "serial"
+    #: True: the metrics and figures read the saved result files (their stored precision:
+    #: float32 beyond t, q, v) whatever the executor; False: the in-memory results of runs in
+    #: this process ("serial"; those of "processes" and "dask" are read from their files)
+    reduce_saved: ClassVar[bool] = False
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self._setup: StudySetup | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_setup"] = None  # built again in the process that uses it
+        return state
+
+    # ------------------------------------------------------------------ to implement
+    def build_setup(self) -> StudySetup:
+        """Plant, controller model, task stack, references and initial state of the study."""
+        raise NotImplementedError
+
+    def variants(self) -> list[Variant]:
+        """The simulations of the study, in the order of the outputs."""
+        raise NotImplementedError
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """One variant's result and its simulated wall time [s]; ``options``: progress and
+        callback of :meth:`eelume.sim.simulator.Simulator.run`."""
+        raise NotImplementedError
+
+    def metrics(
+        self,
+        results: dict[str, SimulationResult],
+        walls: dict[str, float],
+        backend: str,
+    ) -> dict[str, Any]:
+        """``metrics.json`` of the results (by file name) and their wall times [s]."""
+        raise NotImplementedError
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """The figure jobs drawing the results into ``out`` (run in forked processes)."""
+        raise NotImplementedError
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ shared
+    @property
+    def setup(self) -> StudySetup:
+        """The study's setup, built once per process (:meth:`build_setup`)."""
+        if self._setup is None:
+            self._setup = self.build_setup()
+        return self._setup
+
+    def check(self) -> None:
+        """Refuse a study that cannot run (before anything is written); a ScenarioError."""
+
+    def with_scenario(self, sc: Scenario) -> Study:
+        """A copy of the study on scenario ``sc`` (e.g. with command-line overrides)."""
+        out = self.__class__.__new__(self.__class__)
+        out.__dict__.update(self.__getstate__())
+        out.scenario = sc
+        return out
+
+    def with_overrides(self, **overrides: Any) -> Study:
+        """A copy with :meth:`Scenario.with_overrides` applied."""
+        return self.with_scenario(self.scenario.with_overrides(**overrides))
+
+    def inputs(self, backend: str) -> dict[str, Any]:
+        """The ``inputs`` of the run directory's manifest."""
+        sc = self.scenario
+        return {
+            "scenario": str(sc.source),
+            "scenario_name": sc.name,
+            "kind": self.kind,
+            "variants": [v.file.removesuffix(RESULT_SUFFIX) for v in self.variants()],
+            "duration_s": sc.duration,
+            "dt_s": sc.dt,
+            "backend": backend,
+        }
+
+    def replays(self) -> list[str]:
+        """The result files that ``meshcat=True`` replays as HTML (default: every variant's)."""
+        return [v.file for v in self.variants()]
+
+
+def diverged_path(out: Path, name: str) -> Path:
+    """Where the partial result of a diverged variant is kept: beside the run directory."""
+    return out.parent / f"{out.name}-{name}-diverged{RESULT_SUFFIX}"
+
+
+def _run_variant(
+    study: Study, variant: Variant, out: Path, backend: str, final_out: Path, **options: Any
+) -> tuple[dict[str, float], SimulationResult]:
+    """Simulate ``variant`` and save its result into ``out``; the wall times [s] of the run's
+    phases (``build``: setup, controller and loop; ``simulate``; ``save``) and the result
+    (in memory, at full precision). A diverged
+    variant's partial result is saved beside ``final_out`` and the error says where."""
+    start = time.perf_counter()
+    try:
+        result, wall = study.simulate(variant, backend, final_out, **options)
+    except DivergenceError as exc:
+        partial = exc.result
+        if not isinstance(partial, SimulationResult) or not len(partial):
+            raise
+        partial.metadata.update({"law": variant.name, "diverged": str(exc)})
+        path = partial.save(diverged_path(final_out, variant.name))
+        raise DivergenceError(f"law {variant.name!r}: {exc}; saved to {path}", exc.result) from exc
+    saving = time.perf_counter()
+    with display.phase(f"{variant.file}: saving {len(result)} samples"):
+        result.save(out / variant.file)
+    phases = {
+        "build": saving - start - wall,
+        "simulate": wall,
+        "save": time.perf_counter() - saving,
+    }
+    return phases, result
+
+
+# ---------------------------------------------------------------------- executor: processes
+def _worker(args: tuple[Study, Variant, str, Any, str, str]) -> tuple[str, dict[str, float]]:
+    """One run in a worker process: its phases and simulated time go to the parent through
+    ``queue`` (the parent shows them, :func:`_parallel`)."""
+    study, variant, out, queue, backend, final_out = args
+
+    def report(t: float) -> None:
+        if queue is not None:
+            queue.put((variant.file, "t", t))
+
+    def event(kind: str, text: str) -> None:
+        if queue is not None:
+            queue.put((variant.file, kind, text))
+
+    display.set_reporter(event)
+    try:
+        phases, _ = _run_variant(
+            study, variant, Path(out), backend, Path(final_out), progress=False, callback=report
+        )
+    finally:
+        display.set_reporter(None)
+    return variant.file, phases
+
+
+def _worker_signals() -> None:
+    """In a worker: SIGTERM kills it at once (the pool's terminate), Ctrl-C is the parent's."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def lpt_makespan(costs: list[float], workers: int) -> float:
+    """Finish time of ``costs`` on ``workers`` one-job-at-a-time workers, the costliest first
+    (how :func:`_parallel`'s pool takes them)."""
+    loads = [0.0] * max(workers, 1)
+    for c in sorted(costs, reverse=True):
+        i = loads.index(min(loads))
+        loads[i] += c
+    return max(loads)
+
+
+def shared_makespan(costs: list[float], cores: int) -> float:
+    """Finish time of ``costs`` all started at once on ``cores`` cores shared equally (each
+    running job at rate min(1, cores / running))."""
+    left = sorted(costs)
+    t, done = 0.0, 0.0
+    for k, c in enumerate(left):
+        running = len(left) - k
+        rate = min(1.0, cores / running)
+        t += (c - done) / rate
+        done = c
+    return t
+
+
+def worker_count(costs: list[float], cores: int) -> int:
+    """Processes for the runs of ``costs`` on ``cores`` cores: one per core, the costliest run
+    first (:func:`lpt_makespan`), or one per run sharing the cores when that finishes earlier
+    (:func:`shared_makespan`; e.g. 3 equal runs on 2 cores: 1.5 instead of 2 runs' time)."""
+    m = max(1, min(len(costs), cores))
+    if len(costs) > m and shared_makespan(costs, cores) < lpt_makespan(costs, m):
+        return len(costs)
+    return m
+
+
+def _parallel(
+    study: Study,
+    variants: list[Variant],
+    out: Path,
+    processes: int,
+    show: bool,
+    backend: str,
+    final_out: Path,
+) -> dict[str, dict[str, float]]:
+    """Run ``variants`` in ``processes`` worker processes, the costliest first; the phases of
+    each (:func:`_run_variant`) by its file name. With ``show``, a line per run
+    (:mod:`eelume.progress`): its current phase (building, compiling with an estimate,
+    simulating with ETA, saving)."""
+    phases: dict[str, dict[str, float]] = {}
+    ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+    manager = ctx.Manager() if show else None
+    queue = manager.Queue() if manager else None
+    order = sorted(variants, key=lambda v: -v.cost)
+    tasks = (
+        {v.file: display.Task(f"{v.file}: waiting", v.sc.duration) for v in order} if show else {}
+    )
+    try:
+        with ctx.Pool(processes, initializer=_worker_signals) as pool:
+            args = [(study, v, str(out), queue, backend, str(final_out)) for v in order]
+            pending = pool.imap_unordered(_worker, args, chunksize=1)
+            while len(phases) < len(variants):
+                try:
+                    name, run_phases = pending.next(timeout=0.5)
+                except mp.TimeoutError:
+                    pass
+                else:
+                    phases[name] = run_phases
+                    if name in tasks:
+                        _show_events(queue, tasks)
+                        done = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
+                        tasks.pop(name).close(f"{name}: done ({done})")
+                if queue is not None:
+                    _show_events(queue, tasks)
+    finally:
+        for name, task in tasks.items():  # an error or an interruption: not finished
+            task.close(f"{name}: not finished")
+        if manager is not None:
+            manager.shutdown()
+    return phases
+
+
+def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
+    """Show what the workers reported: (file, "t", simulated time) or (file, kind, text)."""
+    while not queue.empty():
+        name, kind, value = queue.get()
+        task = tasks.get(name)
+        if task is None:
+            continue
+        if kind == "t":
+            if task.stage != "simulating":
+                task.stage = "simulating"
+                task.label = f"{name}: simulating"
+                task.describe(f"{name}: simulating {task.total:g} s ...")
+            task.update(value, " s simulated")
+            continue
+        text = value if value.startswith(name) else f"{name}: {value}"
+        if kind == "start":
+            task.stage = kind
+            task.describe(f"{text} ...")
+        elif kind == "quick":
+            display.log.debug("%s", text)
+        elif task.mode == "plain":  # the end of a phase, a note: lines of the log
+            task.describe(text)
+
+
+# ---------------------------------------------------------------------- executor: dask
+def _dask_variant(
+    study: Study, variant: Variant, out: str, backend: str, final_out: str
+) -> tuple[str, dict[str, float]]:
+    phases, _ = _run_variant(study, variant, Path(out), backend, Path(final_out), progress=False)
+    return variant.file, phases
+
+
+def _dask(
+    study: Study,
+    variants: list[Variant],
+    out: Path,
+    workers: int,
+    backend: str,
+    final_out: Path,
+    scheduler: str | None,
+) -> dict[str, dict[str, float]]:
+    """Run ``variants`` on Dask: a local cluster of ``workers`` processes on 127.0.0.1, or the
+    scheduler at ``scheduler`` (its workers must see ``out``)."""
+    from eelume.extras import require_extra
+
+    require_extra("sweep", "run_study(executor='dask')")
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        futures = [
+            client.submit(
+                _dask_variant, study, v, str(out), backend, str(final_out), pure=False, key=v.file
+            )
+            for v in sorted(variants, key=lambda v: -v.cost)
+        ]
+        return dict(client.gather(futures))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ---------------------------------------------------------------------- results, figures
+def load_results(paths: list[Path], threads: int) -> dict[str, SimulationResult]:
+    """The result files ``paths`` (NPZ, or converted HDF5) by file name, read in
+    up to ``threads`` threads: an NPZ file inflates and decodes in zlib and NumPy without the
+    GIL (a 60 s log at 0.1 ms takes ~2 s); h5py runs one HDF5 call at a time, so HDF5 files
+    read one after the other (~0.5 s for a 60 s log at 1 ms)."""
+    if threads < 2 or len(paths) < 2:
+        return {p.name: SimulationResult.load(p) for p in paths}
+    with ThreadPoolExecutor(min(threads, len(paths))) as pool:
+        return dict(
+            zip((p.name for p in paths), pool.map(SimulationResult.load, paths), strict=True)
+        )
+
+
+_FIGURES: list[Callable[[], Any]] = []  # what the forked figure workers draw (by index)
+
+
+def _draw_one(i: int) -> None:
+    _FIGURES[i]()
+
+
+def _draw(figures: Sequence[Callable[[], Any]], processes: int) -> None:
+    """Draw every figure job, in up to ``processes`` forked processes (matplotlib's Agg
+    rendering is single-threaded and takes seconds per figure of a 60 s run); the jobs reach
+    the children by fork, not by pickling the results."""
+    if processes < 2 or len(figures) < 2 or "fork" not in mp.get_all_start_methods():
+        for job in figures:
+            job()
+        return
+    _FIGURES[:] = figures
+    try:
+        with mp.get_context("fork").Pool(
+            min(processes, len(figures)), initializer=_worker_signals
+        ) as pool:
+            pool.map(_draw_one, range(len(figures)), chunksize=1)
+    finally:
+        _FIGURES.clear()
+
+
+# ---------------------------------------------------------------------- the runner
+def run_study(
+    study: Study,
+    out: Path,
+    *,
+    executor: str | None = None,
+    backend: str = "compiled",
+    processes: int | None = None,
+    progress: bool | None = None,
+    meshcat: bool = False,
+    scheduler: str | None = None,
+) -> dict[str, Any]:
+    """Run every variant of ``study`` and write all outputs into ``out`` (module doc); returns
+    the metrics.
+
+    ``executor``: "processes", "serial" or "dask" (default: the study's
+    :attr:`Study.default_executor`); ``backend``: "compiled" (default) or "numpy" (the
+    readable implementations) for the controller, the plant and the allocation
+    (:mod:`eelume.study.runner`); ``processes``: worker processes of "processes" and "dask"
+    (default :func:`worker_count`); ``meshcat``: also a self-contained HTML replay per
+    variant; ``scheduler``: the address of a running Dask scheduler ("dask"). OutputError
+    (before simulating) if ``out`` cannot be written."""
+    executor = study.default_executor if executor is None else executor
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if processes is not None and processes < 1:
+        raise ParameterError(f"processes must be a positive integer, got {processes}")
+    study.check()
+    variants = study.variants()
+    with RunDirectory(out, inputs=study.inputs(backend)) as run:
+        show = display.mode() != "off" if progress is None else progress
+        n = processes or worker_count([v.cost for v in variants], os.cpu_count() or 1)
+        start = time.perf_counter()
+        kept: dict[str, SimulationResult] = {}
+        if executor == "dask":
+            runs = _dask(study, variants, run.staging, n, backend, run.out, scheduler)
+        elif executor == "processes" and n > 1:
+            runs = _parallel(study, variants, run.staging, n, show, backend, run.out)
+        else:
+            runs = {}
+            for v in variants:
+                runs[v.file], result = _run_variant(
+                    study, v, run.staging, backend, run.out, progress=show
+                )
+                if not study.reduce_saved:
+                    kept[v.file] = result
+        walls = {name: phases["simulate"] for name, phases in runs.items()}
+        timing = {"runs": time.perf_counter() - start}
+        kill_point("results")
+        saved = [run.path(v.file) for v in variants if v.file not in kept]
+        with display.phase(f"loading {len(saved)} results"):
+            loaded = load_results(saved, n)
+        results = {v.file: kept[v.file] if v.file in kept else loaded[v.file] for v in variants}
+        timing["load"] = time.perf_counter() - start - sum(timing.values())
+        with display.phase("computing the metrics"):
+            metrics = study.metrics(results, walls, backend)
+            figures = study.figures(results, metrics, run.staging)
+        timing["metrics"] = time.perf_counter() - start - sum(timing.values())
+        with display.phase(f"drawing {len(figures)} figures"):
+            _draw(figures, n)
+        timing["figures"] = time.perf_counter() - start - sum(timing.values())
+        kill_point("figures")
+        metrics["total_wall_time_s"] = time.perf_counter() - start
+        # where the wall time went: the runs (each one's build, simulation and save), then,
+        # in this process, loading the results, the metrics and the figures
+        metrics["phases_wall_time_s"] = {**timing, "per_run": runs}
+        run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        kill_point("report")
+        run.path("report.md").write_text(study.report(metrics))
+        if meshcat:
+            from eelume.viz.viewer import replay
+
+            for file in study.replays():
+                html = file.removesuffix(RESULT_SUFFIX) + ".html"
+                replay(run.path(file), html=run.path(html))
+        run.commit()
+    return metrics
