@@ -46,8 +46,8 @@ def share_percent(fraction: float) -> str:
 
 def _paper(args: argparse.Namespace) -> int:
     """``eelume paper``: the paper study (kind "paper"), the committed scenario by default."""
+    from eelume.study.kinds import read_kind
     from eelume.study.paper import PaperStudy
-    from eelume.study.registry import read_kind
 
     if args.scenario is not None:
         kind = read_kind(args.scenario)
@@ -239,7 +239,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from eelume.extras import require_extra
 
     require_extra("sweep", "eelume sweep")
-    from eelume.study.registry import read_kind
+    from eelume.study.kinds import read_kind
     from eelume.study.sweep import run_sweep
     from eelume.study.sweep_spec import load_sweep_spec
 

@@ -13,7 +13,7 @@ import pytest
 from eelume.cli import main
 from eelume.errors import EelumeError, ScenarioError
 from eelume.study.general import build_stack_setup, load_stack_scenario
-from eelume.study.registry import read_kind
+from eelume.study.kinds import read_kind
 from eelume.study.scenario import DEFAULT_SCENARIO
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)

@@ -12,7 +12,8 @@ import pytest
 
 from eelume.cli import main
 from eelume.errors import StudyKindError
-from eelume.study.registry import KINDS, load_study, read_kind
+from eelume.study.kinds import KINDS, read_kind
+from eelume.study.registry import load_study
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

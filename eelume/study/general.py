@@ -45,8 +45,8 @@ from eelume.model.actuators import SATURATION_MODES
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.study.kinds import check_kind
 from eelume.study.metrics import law_metrics
-from eelume.study.registry import check_kind
 from eelume.study.runner import run_law
 from eelume.study.scenario import (
     FORMAT,

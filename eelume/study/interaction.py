@@ -42,7 +42,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -53,14 +53,12 @@ from eelume.sim.contact import Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.sim.simulator import Simulator
+from eelume.study.general import StackScenario, build_stack_setup, load_stack_scenario
 from eelume.study.runner import simulator
 from eelume.study.scenario import LAWS, Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
 from eelume.study.study import Study, Variant, run_study
 from eelume.toml_reader import TomlReader
-
-if TYPE_CHECKING:
-    from eelume.study.general import StackScenario
 
 __all__ = [
     "TARE_MARGIN",
@@ -594,8 +592,6 @@ class InteractionStudy(Study):
     @classmethod
     def load(cls, path: str | Path) -> InteractionStudy:
         """The study of the scenario file ``path`` (its ``[interaction]`` table)."""
-        from eelume.study.general import load_stack_scenario
-
         r = TomlReader(Path(path), ScenarioError, "scenario")
         stack = load_stack_scenario(path) if "stack" in r.doc else None
         sc = stack.scenario if stack is not None else load_scenario(path)
@@ -612,8 +608,6 @@ class InteractionStudy(Study):
         """The scenario's :class:`~eelume.study.setup.StudySetup`."""
         if self.stack is None:
             return build_setup(self.scenario)
-        from eelume.study.general import build_stack_setup
-
         return build_stack_setup(replace(self.stack, scenario=self.scenario))
 
     def check(self) -> None:

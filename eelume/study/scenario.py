@@ -19,7 +19,7 @@ import numpy as np
 from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.sim.sensing import Sensing
-from eelume.study.registry import check_kind
+from eelume.study.kinds import check_kind
 from eelume.study.variations import (
     Disturbance,
     ModelErrors,

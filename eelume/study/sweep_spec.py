@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from eelume.errors import ScenarioError
-from eelume.study.registry import check_kind
+from eelume.study.kinds import check_kind
 from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, Scenario, parse_scenario
 from eelume.toml_reader import TomlReader
 
