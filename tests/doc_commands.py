@@ -74,23 +74,23 @@ COMMANDS: dict[str, Run | Help | Long] = {
         ("eelume paper --meshcat --sampled-only --duration 0.2 --laws sliding --out TMP/mc",)
     ),
     "eelume paper --scenario FILE": Help("eelume paper --help"),
-    "eelume paper --scenario eelume/study/scenarios/wall_contact.toml --out "
-    "docs/results/interaction/wall": Long(
+    "eelume run eelume/study/scenarios/wall_contact.toml --out docs/results/interaction/wall": Long(
         "four variants over the scenario's contact phases (15 s and more, checked by the "
         "scenario); tests/test_interaction_study.py runs the study through the same code"
     ),
-    "eelume paper --scenario eelume/study/scenarios/wall_contact_bias.toml --out "
+    "eelume run eelume/study/scenarios/wall_contact_bias.toml --out "
     "docs/results/interaction/bias": Long(
         "four variants over the scenario's contact phases (15 s and more, checked by the "
         "scenario); tests/test_interaction_study.py runs the study through the same code"
     ),
-    "eelume paper --scenario eelume/study/scenarios/docking.toml --out "
-    "docs/results/interaction/docking": Long(
+    "eelume run eelume/study/scenarios/docking.toml --out docs/results/interaction/docking": Long(
         "four variants of 20 s whose phases (preload, move, push from 12 s) the scenario "
         "checks; tests/test_docking_study.py runs the study through the same code"
     ),
     "eelume run": Help("eelume run --help"),
     "eelume run SCENARIO": Help("eelume run --help"),
+    "eelume run FILE": Help("eelume run --help"),
+    "eelume run --processes N": Help("eelume run --help"),
     "eelume run SCENARIO [--out DIR] [--laws ...] [--duration S]": Help("eelume run --help"),
     "eelume run eelume/study/scenarios/bluevolta_intervention.toml --out results/bluevolta "
     "--duration 5": Run(

@@ -1,8 +1,8 @@
-"""``eelume run SCENARIO``: the general runner -- any robot, any task stack declared in the file.
+"""The stack study (``kind = "stack"``, ``eelume run SCENARIO``): any robot, any task stack
+declared in the file.
 
-A scenario file without a ``[stack]`` table is a paper-format file (:mod:`eelume.study.scenario`)
-and runs exactly as ``eelume paper`` (:func:`eelume.study.paper.run_paper`). A file with one is a
-*stack scenario* (same ``format = "eelume-scenario/1"``), which holds these tables:
+A *stack scenario* (``format = "eelume-scenario/1"``, ``kind = "stack"``, or ``"interaction"``
+for the interaction study on its stack, :mod:`eelume.study.interaction`) holds these tables:
 
 * ``[robot]``: ``urdf`` = a named robot (:data:`eelume.model.robots.NAMED_ROBOTS`) or a URDF path
   (relative to the file), optional ``sidecar`` (default: the shipped one or
@@ -25,7 +25,7 @@ hold neutral values: they are not read by a stack run) and a
 per-law metrics are those of the study (:mod:`eelume.study.runner`,
 :func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
 ``fig3`` (task errors), ``fig4`` (actuators) and ``report.md`` into one run directory
-(:class:`eelume.study.rundir.RunDirectory`).
+(:class:`StackStudy` through :func:`eelume.study.study.run_study`).
 """
 
 from __future__ import annotations

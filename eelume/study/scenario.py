@@ -1,7 +1,9 @@
 """Scenario files (TOML, format ``eelume-scenario/1``): every number of a simulation study.
 
 The paper's study (Section VI, docs/control.md) ships as ``eelume/study/scenarios/paper.toml``
-and is the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are
+and is the default of ``eelume paper``; users pass their own file with ``--scenario``. A file
+names its study with ``kind`` (:mod:`eelume.study.kinds`): the paper format serves the kinds
+:data:`PAPER_FORMAT_KINDS` (``eelume run FILE`` runs any of them). Units are
 in the key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in
 the wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
 file and the key.

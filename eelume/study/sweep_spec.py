@@ -4,8 +4,9 @@ many samples. :mod:`eelume.study.sweep` runs them.
 ::
 
     format = "eelume-sweep/1"
+    kind = "sweep"              # the study kind (eelume.study.kinds); eelume sweep needs it
     name = "robustness"         # an identifier: the default output is results/sweeps/<name>
-    scenario = "paper"          # the built-in paper scenario, or a path (relative to this file)
+    scenario = "paper"          # the built-in paper scenario, or a path (of kind "paper")
     laws = ["impedance", "sliding", "sliding_mode"]   # optional: default the scenario's laws
     samples = 24                # optional with grids only (default: the grid's size)
     seed = 1                    # of the random distributions
