@@ -49,6 +49,7 @@ from eelume.study.kinds import check_kind
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law
 from eelume.study.scenario import (
+    COMMON_TABLES,
     FORMAT,
     LevelGainsSpec,
     Scenario,
@@ -58,7 +59,7 @@ from eelume.study.scenario import (
     parse_start,
     parse_timing,
 )
-from eelume.study.setup import StudySetup, configuration
+from eelume.study.setup import StudySetup, at_rest, configuration
 from eelume.study.study import Study, Variant, run_study
 from eelume.toml_reader import TomlReader
 from tasks import (
@@ -93,22 +94,7 @@ TASK_TYPES = (
 #: the kinds of study a stack scenario file may name (its ``kind`` key)
 STACK_KINDS = ("stack", "interaction")
 _ANGULAR = ("frame_orientation", "base_orientation", "joints")
-_TOP = {
-    "format",
-    "kind",
-    "name",
-    "description",
-    "robot",
-    "simulation",
-    "reference_configuration",
-    "initial_state",
-    "controller",
-    "controller_model",
-    "actuators",
-    "sensing",
-    "stack",
-    "interaction",  # an interaction study (eelume.study.interaction), run by `eelume run`
-}
+_TOP = COMMON_TABLES | {"stack"}
 _TASK_KEYS = {"name", "type", "frame", "joints", "K", "D", "lambda", "K_S", "times_s"}
 
 
@@ -332,24 +318,10 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     controller_model = plant.replace(
         inertia_scale=sc.inertia_scale, nonlinear_drag=sc.controller_nonlinear_drag
     )
-    q0 = configuration(
-        plant, sc.base_position + sc.base_position_offset, sc.base_rpy, sc.joints + sc.joint_offset
-    )
     first_frame = next((t.frame for t in spec.tasks if t.frame), "")
     p_ref = data.oMf[model.getFrameId(first_frame)].translation.copy() if first_frame else q_ref[:3]
     R_ref = data.oMf[model.getFrameId(first_frame)].rotation.copy() if first_frame else np.eye(3)
-    return StudySetup(
-        scenario=sc,
-        plant=plant,
-        controller_model=controller_model,
-        stack=stack,
-        references=references,
-        q_ref=q_ref,
-        q0=q0,
-        v0=np.zeros(plant.nv),
-        ee_position_ref=p_ref,
-        R_ref=R_ref,
-    )
+    return at_rest(sc, plant, controller_model, stack, references, q_ref, p_ref, R_ref)
 
 
 class StackStudy(Study):

@@ -45,6 +45,37 @@ FORMAT = "eelume-scenario/1"
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 LAWS = ("impedance", "sliding", "sliding_mode")
 TASKS = ("ee_position", "ee_orientation", "joints")
+#: the top-level keys of every scenario format (paper and stack, eelume.study.general)
+COMMON_TABLES = frozenset(
+    {
+        "format",
+        "kind",
+        "name",
+        "description",
+        "robot",
+        "simulation",
+        "reference_configuration",
+        "initial_state",
+        "controller",
+        "controller_model",
+        "actuators",
+        "sensing",
+        "interaction",  # the interaction studies' table (eelume.study.interaction, .docking)
+    }
+)
+#: the paper format's own top-level keys
+PAPER_TABLES = frozenset(
+    {
+        "trajectory",
+        "tasks",
+        "gains",
+        "plant",
+        "model_errors",
+        "disturbance",
+        "actuator_dynamics",
+        "continuous_study",
+    }
+)
 #: the kinds of study a paper-format file may name (its ``kind`` key, eelume.study.registry)
 PAPER_FORMAT_KINDS = ("paper", "interaction", "docking")
 
@@ -225,33 +256,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     """Validate the scenario document of ``r`` (a file, or a document derived from one, as a
     sweep's samples: :meth:`TomlReader.from_document`)."""
     doc = r.doc
-    r.no_unknown(
-        doc,
-        {
-            "format",
-            "kind",
-            "name",
-            "description",
-            "robot",
-            "simulation",
-            "reference_configuration",
-            "initial_state",
-            "trajectory",
-            "tasks",
-            "controller",
-            "controller_model",
-            "gains",
-            "actuators",
-            "sensing",
-            "plant",
-            "model_errors",
-            "disturbance",
-            "interaction",  # the interaction study's table, read by eelume.study.interaction
-            "actuator_dynamics",
-            "continuous_study",
-        },
-        "top level",
-    )
+    r.no_unknown(doc, COMMON_TABLES | PAPER_TABLES, "top level")
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
     check_kind(r, PAPER_FORMAT_KINDS)

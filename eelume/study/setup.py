@@ -31,7 +31,7 @@ from eelume.study.variations import controller_model as _controller_model
 from eelume.study.variations import plant_model
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
 
-__all__ = ["StudySetup", "build_setup", "configuration"]
+__all__ = ["StudySetup", "at_rest", "build_setup", "configuration"]
 
 
 @dataclass
@@ -163,6 +163,22 @@ def build_setup(sc: Scenario) -> StudySetup:
             [0.0, t1, t2], [sc.joints, sc.joints, sc.c_shape_joints]
         ),
     }
+    return at_rest(sc, plant, controller_model, stack, references, q_ref, p_ref, R_ref)
+
+
+def at_rest(
+    sc: Scenario,
+    plant: VehicleModel,
+    controller_model: VehicleModel,
+    stack: TaskStack,
+    references: dict[str, Reference],
+    q_ref: np.ndarray,
+    ee_position_ref: np.ndarray,
+    R_ref: np.ndarray,
+) -> StudySetup:
+    """The :class:`StudySetup` of every scenario format: the parts built from the file and the
+    initial state, the reference configuration with the scenario's base position offset [m]
+    and joint offset [rad], at rest (v0 = 0)."""
     q0 = configuration(
         plant, sc.base_position + sc.base_position_offset, sc.base_rpy, sc.joints + sc.joint_offset
     )
@@ -175,6 +191,6 @@ def build_setup(sc: Scenario) -> StudySetup:
         q_ref=q_ref,
         q0=q0,
         v0=np.zeros(plant.nv),
-        ee_position_ref=p_ref,
+        ee_position_ref=ee_position_ref,
         R_ref=R_ref,
     )
