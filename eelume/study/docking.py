@@ -58,21 +58,21 @@ from controllers.references import PiecewiseQuinticReference, Reference
 from eelume.errors import ScenarioError
 from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interaction
 from eelume.sim.force_sensor import ForceTorqueSensor
-from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
 from eelume.study.interaction import (
-    _variant,
+    VariantStudy,
     distal_load_lines,
     distal_load_metrics,
     lower_task_figure,
+    parse_variants,
     sensor_options,
-    simulate_variant,
     top_frame,
-    variant_study_header,
 )
 from eelume.study.runner import simulator
 from eelume.study.scenario import Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
-from eelume.study.study import Study, Variant, run_study
+from eelume.study.study import run_study
 from eelume.toml_reader import TomlReader
 
 __all__ = ["DockingSpec", "DockingStudy", "load_docking", "run_docking"]
@@ -135,10 +135,7 @@ def load_docking(path: str | Path) -> DockingSpec | None:
         return None
     tbl = r.table(r.doc, "interaction")
     r.no_unknown(tbl, {"variants", "dock", "disturbance", "sensor"}, "interaction")
-    raw = r.get(tbl, "variants", list, "interaction.variants")
-    variants = tuple(_variant(r, v) for v in raw)
-    if not variants or len(set(variants)) != len(variants):
-        raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
+    variants = parse_variants(r, tbl, ("", "feedback"))
     dock = r.table(tbl, "dock", "interaction.dock")
     r.no_unknown(dock, _DOCK_KEYS, "interaction.dock")
 
@@ -476,15 +473,11 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
     return "\n".join(lines)
 
 
-class DockingStudy(Study):
+class DockingStudy(VariantStudy):
     """The docking study of a paper-format scenario (``kind = "docking"``): every variant of
-    its ``[interaction]`` table, serially (module doc)."""
+    its ``[interaction]`` table, docked to the handle (module doc)."""
 
     kind = "docking"
-
-    def __init__(self, scenario: Scenario, spec: DockingSpec) -> None:
-        super().__init__(scenario)
-        self.spec = spec
 
     @classmethod
     def load(cls, path: str | Path) -> DockingStudy:
@@ -503,7 +496,7 @@ class DockingStudy(Study):
         return build_setup(self.scenario)
 
     def check(self) -> None:
-        """Refuse phases that do not fit the simulated time (ScenarioError)."""
+        """Refuse a disturbance or a move that does not fit the simulated time (ScenarioError)."""
         sc, spec = self.scenario, self.spec
         if spec.disturbance is not None and not (
             sc.hold + sc.forward < spec.disturbance_start < sc.duration
@@ -519,34 +512,22 @@ class DockingStudy(Study):
                 f"before the end of the simulation ({sc.duration:g} s)"
             )
 
-    def variants(self) -> list[Variant]:
-        """One variant per entry of the study's list, saved as ``<variant>.npz``."""
-        return [Variant(v, self.scenario, f"{v}{RESULT_SUFFIX}") for v in self.spec.variants]
+    def simulator(self, variant: str, backend: str) -> Simulator:
+        """The variant's simulator with the dock, the push and the wrist sensor (``_parts``)."""
+        return _parts(self.setup, self.spec, variant, backend)[0]
 
-    def simulate(
-        self, variant: Variant, backend: str, final_out: Path, **options: Any
-    ) -> tuple[SimulationResult, float]:
-        """Simulate one variant on ``backend`` (module doc)."""
-        sim = _parts(self.setup, self.spec, variant.name, backend)[0]
-        return simulate_variant(self.setup, sim, variant.name, **options)
+    def phases(self) -> dict[str, tuple[float, float]]:
+        """Preload, move, rest and (with a disturbance) pushed."""
+        return self.spec.phases(self.scenario)
 
-    def metrics(
-        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
-    ) -> dict[str, Any]:
-        """``metrics.json`` (module doc)."""
-        sc, spec = self.scenario, self.spec
-        return {
-            **variant_study_header(sc, backend, spec.phases(sc)),
-            "variants": {
-                v.name: variant_metrics(results[v.file], self.setup, spec, v.name)
-                for v in self.variants()
-            },
-        }
+    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
+        """The docking wrench against its prediction per phase (:func:`variant_metrics`)."""
+        return variant_metrics(result, self.setup, self.spec, variant)
 
     def figures(
         self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
     ) -> list[Callable[[], Any]]:
-        """The figure jobs (module doc)."""
+        """``dock_wrench`` and ``lower_tasks`` (PNG, SVG)."""
         by_variant = {v.name: results[v.file] for v in self.variants()}
         return [lambda: _figure(by_variant, self.spec, self.scenario, metrics["variants"], out)]
 

@@ -64,7 +64,9 @@ __all__ = [
     "TARE_MARGIN",
     "InteractionSpec",
     "InteractionStudy",
+    "VariantStudy",
     "load_interaction",
+    "parse_variants",
     "run_interaction",
 ]
 
@@ -120,7 +122,17 @@ class InteractionSpec:
         return {n: (float(edges[k]), float(edges[k + 1])) for k, n in enumerate(names)}
 
 
-def _variant(r: TomlReader, name: Any, extras: tuple[str, ...] = ("", "feedback")) -> str:
+def parse_variants(r: TomlReader, tbl: dict, extras: tuple[str, ...]) -> tuple[str, ...]:
+    """``[interaction] variants``: distinct ``<law>`` or ``<law>+<extra>`` names (``extras``:
+    the forms after the law this study takes, "" the law alone)."""
+    raw = r.get(tbl, "variants", list, "interaction.variants")
+    variants = tuple(_variant(r, v, extras) for v in raw)
+    if not variants or len(set(variants)) != len(variants):
+        raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
+    return variants
+
+
+def _variant(r: TomlReader, name: Any, extras: tuple[str, ...]) -> str:
     if not isinstance(name, str):
         raise r.fail(f"key 'interaction.variants' entries must be strings, got {name!r}")
     law, _, extra = name.partition("+")
@@ -141,10 +153,7 @@ def load_interaction(path: str | Path) -> InteractionSpec | None:
         return None
     tbl = r.table(r.doc, "interaction")
     r.no_unknown(tbl, {"variants", "wall", "motion", "sensor"}, "interaction")
-    raw = r.get(tbl, "variants", list, "interaction.variants")
-    variants = tuple(_variant(r, v, ("", "feedback", "feedback+tare")) for v in raw)
-    if not variants or len(set(variants)) != len(variants):
-        raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
+    variants = parse_variants(r, tbl, ("", "feedback", "feedback+tare"))
     wall = r.table(tbl, "wall", "interaction.wall")
     r.no_unknown(wall, _WALL_KEYS, "interaction.wall")
     normal = r.vector(wall, "normal", 3, "interaction.wall.normal")
@@ -574,19 +583,63 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
     return "\n".join(lines)
 
 
-class InteractionStudy(Study):
+class VariantStudy(Study):
+    """A study of the variants of a scenario's ``[interaction]`` table (a law, with or without
+    Remark 4's external-force feedback), each one simulation from the setup's start state,
+    serially; subclasses give a variant's simulator, the phases, a variant's metrics, the
+    figures and the report."""
+
+    def __init__(self, scenario: Scenario, spec: Any) -> None:
+        super().__init__(scenario)
+        self.spec = spec
+
+    def simulator(self, variant: str, backend: str) -> Simulator:
+        """The simulator of ``variant`` on the controller ``backend``, built fresh."""
+        raise NotImplementedError
+
+    def phases(self) -> dict[str, tuple[float, float]]:
+        """(start, end) [s] of the study's phases."""
+        raise NotImplementedError
+
+    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
+        """The metrics of one variant's result."""
+        raise NotImplementedError
+
+    def variants(self) -> list[Variant]:
+        """One variant per entry of ``[interaction] variants``, saved as ``<variant>.npz``."""
+        return [Variant(v, self.scenario, f"{v}{RESULT_SUFFIX}") for v in self.spec.variants]
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """Run the variant's simulator (:meth:`simulator`), :func:`simulate_variant`."""
+        sim = self.simulator(variant.name, backend)
+        return simulate_variant(self.setup, sim, variant.name, **options)
+
+    def metrics(
+        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
+    ) -> dict[str, Any]:
+        """The header (scenario, time stepping, backend, phases) and every variant's metrics."""
+        return {
+            **variant_study_header(self.scenario, backend, self.phases()),
+            "variants": {
+                v.name: self.variant_metrics(results[v.file], v.name) for v in self.variants()
+            },
+        }
+
+
+class InteractionStudy(VariantStudy):
     """The interaction study of a scenario (``kind = "interaction"``): every variant of its
     ``[interaction]`` table on the scenario's plant, controller model, time stepping and
-    allocation, serially. The scenario is a paper-format file or, with a ``[stack]`` table, a
-    stack scenario (:mod:`eelume.study.general`): the two forms of its task stack."""
+    allocation, against the wall. The scenario is a paper-format file or, with a ``[stack]``
+    table, a stack scenario (:mod:`eelume.study.general`): the two forms of its task stack."""
 
     kind = "interaction"
 
     def __init__(
         self, scenario: Scenario, spec: InteractionSpec, stack: StackScenario | None = None
     ) -> None:
-        super().__init__(scenario)
-        self.spec = spec
+        super().__init__(scenario, spec)
         self.stack = stack
 
     @classmethod
@@ -605,7 +658,7 @@ class InteractionStudy(Study):
         return InteractionStudy(sc, self.spec, self.stack)
 
     def build_setup(self) -> StudySetup:
-        """The scenario's :class:`~eelume.study.setup.StudySetup`."""
+        """The scenario's :class:`~eelume.study.setup.StudySetup` (of either form)."""
         if self.stack is None:
             return build_setup(self.scenario)
         return build_stack_setup(replace(self.stack, scenario=self.scenario))
@@ -620,37 +673,22 @@ class InteractionStudy(Study):
                 f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
             )
 
-    def variants(self) -> list[Variant]:
-        """One variant per entry of the study's list, saved as ``<variant>.npz``."""
-        return [Variant(v, self.scenario, f"{v}{RESULT_SUFFIX}") for v in self.spec.variants]
+    def simulator(self, variant: str, backend: str) -> Simulator:
+        """The variant's simulator with the wall and the wrist sensor (:func:`_parts`)."""
+        return _parts(self.setup, self.spec, variant, backend)[0]
 
-    def simulate(
-        self, variant: Variant, backend: str, final_out: Path, **options: Any
-    ) -> tuple[SimulationResult, float]:
-        """Simulate one variant on ``backend`` (module doc)."""
-        return simulate_variant(
-            self.setup,
-            _parts(self.setup, self.spec, variant.name, backend)[0],
-            variant.name,
-            **options,
-        )
+    def phases(self) -> dict[str, tuple[float, float]]:
+        """Approach, push, hold, slide, retract."""
+        return self.spec.phases
 
-    def metrics(
-        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
-    ) -> dict[str, Any]:
-        """``metrics.json`` (module doc)."""
-        return {
-            **variant_study_header(self.scenario, backend, self.spec.phases),
-            "variants": {
-                v.name: variant_metrics(results[v.file], self.setup, self.spec, v.name)
-                for v in self.variants()
-            },
-        }
+    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
+        """Contact force against its prediction, friction, losses (:func:`variant_metrics`)."""
+        return variant_metrics(result, self.setup, self.spec, variant)
 
     def figures(
         self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
     ) -> list[Callable[[], Any]]:
-        """The figure jobs (module doc)."""
+        """``contact_force`` and ``lower_tasks`` (PNG, SVG)."""
         by_variant = {v.name: results[v.file] for v in self.variants()}
         order = self.scenario.task_order
         return [lambda: _figures(by_variant, self.spec, metrics["variants"], out, order)]
