@@ -1,6 +1,7 @@
 """A run's output directory, written so that it is never half-written or mixed with an older run.
 
-:class:`RunDirectory` (a context manager) is how ``eelume paper`` writes ``out/``:
+:class:`RunDirectory` (a context manager) is how every study writes ``out/``
+(:func:`eelume.study.study.run_study`; ``eelume paper``, ``eelume run``):
 
 1. **Checked first**, before anything is simulated: ``out`` must not be a file, and an existing
    ``out`` must be a run directory of this program (it has a ``manifest.json``) or empty; its

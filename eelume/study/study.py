@@ -23,7 +23,9 @@ scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
    result is saved into the run directory where it was simulated; a variant that lost its top
    task (a :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
    (:func:`diverged_path`);
-3. loads the results, computes the metrics, draws the figures (forked processes), writes
+3. reduces the results (those of a serial run in memory, unless the study reads its saved
+   files, :attr:`Study.reduce_saved`; the others read back): computes the metrics, draws the
+   figures (forked processes), writes
    ``metrics.json`` (with ``total_wall_time_s`` and ``phases_wall_time_s``: where the wall time
    went) and ``report.md``, with ``meshcat`` an offline HTML replay per variant, and commits.
 
@@ -38,6 +40,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -386,10 +389,18 @@ def _dask(
             dashboard_address=None,
         )
     client = Client(cluster if cluster is not None else scheduler)
+    run = uuid.uuid4().hex[:12]  # task keys of this run only (a scheduler outlives runs)
     try:
         futures = [
             client.submit(
-                _dask_variant, study, v, str(out), backend, str(final_out), pure=False, key=v.file
+                _dask_variant,
+                study,
+                v,
+                str(out),
+                backend,
+                str(final_out),
+                pure=False,
+                key=f"eelume-study-{run}-{v.file}",
             )
             for v in sorted(variants, key=lambda v: -v.cost)
         ]
