@@ -89,13 +89,13 @@ def test_an_interrupted_run_leaves_the_previous_run_intact(complete_run, tmp_pat
 
 
 def test_bad_output_paths_fail_before_simulating(tmp_path, capsys, monkeypatch):
-    import eelume.study.paper as paper
+    import eelume.study.study as study
 
     def simulate(*args, **kwargs):
         raise AssertionError("a run was simulated")
 
-    monkeypatch.setattr(paper, "_parallel", simulate)
-    monkeypatch.setattr(paper, "_run_job", simulate)
+    monkeypatch.setattr(study, "_parallel", simulate)
+    monkeypatch.setattr(study, "_run_variant", simulate)
     a_file = tmp_path / "file"
     a_file.write_text("x")
     assert main(["paper", *SHORT, "--out", str(a_file)]) == 2

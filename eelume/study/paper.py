@@ -82,9 +82,6 @@ class PaperStudy(Study):
         """The same study on scenario ``sc``."""
         return PaperStudy(sc, continuous_study=self.continuous_study)
 
-    def __getstate__(self) -> dict[str, Any]:
-        return {**super().__getstate__(), "_variants": self._variants}
-
     def build_setup(self) -> StudySetup:
         """The scenario's :class:`~eelume.study.setup.StudySetup`."""
         return build_setup(self.scenario)
