@@ -24,6 +24,7 @@ __all__ = [
     "SingularityError",
     "StateError",
     "StructureError",
+    "StudyKindError",
     "TaskError",
     "VisualizationError",
 ]
@@ -117,3 +118,8 @@ class MissingExtraError(EelumeError, ImportError):
 class VisualizationError(EelumeError, ValueError):
     """The visualisation cannot show what it was given (a model without geometry, a frame it
     does not have, wrong sizes); raised by :mod:`eelume.viz.viewer`."""
+
+
+class StudyKindError(ScenarioError):
+    """A study file (scenario or sweep spec) has no ``kind`` key or one that no study is
+    registered for; the message names the file and the known kinds."""

@@ -3,9 +3,9 @@ a handle (:class:`~eelume.sim.contact.DockingContact`, a 6-D spring-damper) whil
 its lower tasks and, later, the vehicle is pushed by a constant disturbance wrench; each variant
 (law, with or without Remark 4's external-force feedback) is one simulation.
 
-A paper-format scenario file becomes a docking study by an ``[interaction]`` table with a
-``dock`` sub-table (read by :func:`load_docking`; ``eelume paper --scenario`` / ``eelume run``
-dispatch to :func:`run_docking`)::
+A paper-format scenario file with ``kind = "docking"`` is a docking study
+(:class:`DockingStudy`, run by ``eelume run FILE``); its ``[interaction]`` table with a ``dock``
+sub-table (read by :func:`load_docking`)::
 
     [interaction]
     variants = ["impedance", "impedance+feedback"]
@@ -45,7 +45,7 @@ Outputs (one run directory): ``<variant>.npz``, ``metrics.json``, ``dock_wrench.
 
 from __future__ import annotations
 
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,25 +59,23 @@ from eelume.errors import ScenarioError
 from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interaction
 from eelume.sim.force_sensor import ForceTorqueSensor
 from eelume.sim.result import SimulationResult
+from eelume.sim.simulator import Simulator
 from eelume.study.interaction import (
-    _variant,
+    VariantStudy,
     distal_load_lines,
     distal_load_metrics,
     lower_task_figure,
+    parse_variants,
     sensor_options,
-    simulate_variants,
-    study_inputs,
-    study_metrics_header,
     top_frame,
-    write_metrics_and_report,
 )
-from eelume.study.rundir import RunDirectory
 from eelume.study.runner import simulator
-from eelume.study.scenario import Scenario
+from eelume.study.scenario import Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
+from eelume.study.study import run_study
 from eelume.toml_reader import TomlReader
 
-__all__ = ["DockingSpec", "load_docking", "run_docking"]
+__all__ = ["DockingSpec", "DockingStudy", "load_docking", "run_docking"]
 
 _DOCK_KEYS = {
     "preload_m",
@@ -129,19 +127,15 @@ class DockingSpec:
 
 
 def load_docking(path: str | Path) -> DockingSpec | None:
-    """The docking ``[interaction]`` table of the scenario file ``path`` (one with a ``dock``
-    sub-table), or None. ScenarioError naming the file and the key for a bad value."""
+    """The docking ``[interaction]`` table of the scenario file ``path`` if the file is a
+    docking study (``kind = "docking"``), else None. ScenarioError naming the file and the key
+    for a bad value."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
-    if "interaction" not in r.doc:
+    if r.doc.get("kind") != "docking":
         return None
     tbl = r.table(r.doc, "interaction")
-    if "dock" not in tbl:
-        return None
     r.no_unknown(tbl, {"variants", "dock", "disturbance", "sensor"}, "interaction")
-    raw = r.get(tbl, "variants", list, "interaction.variants")
-    variants = tuple(_variant(r, v) for v in raw)
-    if not variants or len(set(variants)) != len(variants):
-        raise r.fail(f"key 'interaction.variants' must list distinct variants, got {raw!r}")
+    variants = parse_variants(r, tbl, ("", "feedback"))
     dock = r.table(tbl, "dock", "interaction.dock")
     r.no_unknown(dock, _DOCK_KEYS, "interaction.dock")
 
@@ -479,6 +473,69 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
     return "\n".join(lines)
 
 
+class DockingStudy(VariantStudy):
+    """The docking study of a paper-format scenario (``kind = "docking"``): every variant of
+    its ``[interaction]`` table, docked to the handle (module doc)."""
+
+    kind = "docking"
+
+    @classmethod
+    def load(cls, path: str | Path) -> DockingStudy:
+        """The study of the scenario file ``path`` (its ``[interaction]`` and ``dock`` tables)."""
+        spec = load_docking(path)
+        if spec is None:
+            raise ScenarioError(f"{path}: a docking study needs kind = 'docking'")
+        return cls(load_scenario(path), spec)
+
+    def with_scenario(self, sc: Scenario) -> DockingStudy:
+        """The same study on scenario ``sc``."""
+        return DockingStudy(sc, self.spec)
+
+    def build_setup(self) -> StudySetup:
+        """The scenario's :class:`~eelume.study.setup.StudySetup`."""
+        return build_setup(self.scenario)
+
+    def check(self) -> None:
+        """Refuse a disturbance or a move that does not fit the simulated time (ScenarioError)."""
+        sc, spec = self.scenario, self.spec
+        if spec.disturbance is not None and not (
+            sc.hold + sc.forward < spec.disturbance_start < sc.duration
+        ):
+            raise ScenarioError(
+                f"{sc.source}: key 'interaction.disturbance.start_s' = "
+                f"{spec.disturbance_start:g} s must lie after the lower tasks' move "
+                f"({sc.hold + sc.forward:g} s) and before the end ({sc.duration:g} s)"
+            )
+        if not sc.hold + sc.forward < sc.duration:
+            raise ScenarioError(
+                f"{sc.source}: the lower tasks' move ends at {sc.hold + sc.forward:g} s, not "
+                f"before the end of the simulation ({sc.duration:g} s)"
+            )
+
+    def simulator(self, variant: str, backend: str) -> Simulator:
+        """The variant's simulator with the dock, the push and the wrist sensor (``_parts``)."""
+        return _parts(self.setup, self.spec, variant, backend)[0]
+
+    def phases(self) -> dict[str, tuple[float, float]]:
+        """Preload, move, rest and (with a disturbance) pushed."""
+        return self.spec.phases(self.scenario)
+
+    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
+        """The docking wrench against its prediction per phase (:func:`variant_metrics`)."""
+        return variant_metrics(result, self.setup, self.spec, variant)
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """``dock_wrench`` and ``lower_tasks`` (PNG, SVG)."""
+        by_variant = {v.name: results[v.file] for v in self.variants()}
+        return [lambda: _figure(by_variant, self.spec, self.scenario, metrics["variants"], out)]
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics."""
+        return render_report(self.scenario, self.spec, metrics)
+
+
 def run_docking(
     sc: Scenario,
     spec: DockingSpec,
@@ -486,34 +543,8 @@ def run_docking(
     *,
     progress: bool | None = None,
     backend: str = "compiled",
-    setup: StudySetup | None = None,
 ) -> dict[str, Any]:
-    """Run every variant of the docking study ``spec`` on scenario ``sc`` with the controller
-    ``backend``; write all outputs into ``out`` (one run directory)."""
-    if spec.disturbance is not None and not (
-        sc.hold + sc.forward < spec.disturbance_start < sc.duration
-    ):
-        raise ScenarioError(
-            f"{sc.source}: key 'interaction.disturbance.start_s' = {spec.disturbance_start:g} s "
-            f"must lie after the lower tasks' move ({sc.hold + sc.forward:g} s) and before the "
-            f"end ({sc.duration:g} s)"
-        )
-    if not sc.hold + sc.forward < sc.duration:
-        raise ScenarioError(
-            f"{sc.source}: the lower tasks' move ends at {sc.hold + sc.forward:g} s, not before "
-            f"the end of the simulation ({sc.duration:g} s)"
-        )
-    setup = build_setup(sc) if setup is None else setup
-    start = time.perf_counter()
-    with RunDirectory(out, inputs=study_inputs(sc, spec.variants, backend)) as run:
-        results = simulate_variants(
-            run, setup, spec.variants, lambda v: _parts(setup, spec, v, backend)[0], progress
-        )
-        metrics: dict[str, Any] = {
-            **study_metrics_header(sc, backend, spec.phases(sc)),
-            "variants": {v: variant_metrics(r, setup, spec, v) for v, r in results.items()},
-        }
-        _figure(results, spec, sc, metrics["variants"], run.staging)
-        write_metrics_and_report(run, metrics, start, lambda m: render_report(sc, spec, m))
-        run.commit()
-    return metrics
+    """Run every variant of the docking study ``spec`` on scenario ``sc``
+    (:class:`DockingStudy`) into ``out`` with :func:`~eelume.study.study.run_study`; returns
+    the metrics."""
+    return run_study(DockingStudy(sc, spec), out, progress=progress, backend=backend)

@@ -1,7 +1,9 @@
 """Scenario files (TOML, format ``eelume-scenario/1``): every number of a simulation study.
 
 The paper's study (Section VI, docs/control.md) ships as ``eelume/study/scenarios/paper.toml``
-and is the default of ``eelume paper``; users pass their own file with ``--scenario``. Units are
+and is the default of ``eelume paper``; users pass their own file with ``--scenario``. A file
+names its study with ``kind`` (:mod:`eelume.study.kinds`): the paper format serves the kinds
+:data:`PAPER_FORMAT_KINDS` (``eelume run FILE`` runs any of them). Units are
 in the key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in
 the wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
 file and the key.
@@ -19,6 +21,7 @@ import numpy as np
 from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.sim.sensing import Sensing
+from eelume.study.kinds import check_kind
 from eelume.study.variations import (
     Disturbance,
     ModelErrors,
@@ -42,6 +45,39 @@ FORMAT = "eelume-scenario/1"
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 LAWS = ("impedance", "sliding", "sliding_mode")
 TASKS = ("ee_position", "ee_orientation", "joints")
+#: the top-level keys of every scenario format (paper and stack, eelume.study.general)
+COMMON_TABLES = frozenset(
+    {
+        "format",
+        "kind",
+        "name",
+        "description",
+        "robot",
+        "simulation",
+        "reference_configuration",
+        "initial_state",
+        "controller",
+        "controller_model",
+        "actuators",
+        "sensing",
+        "interaction",  # the interaction studies' table (eelume.study.interaction, .docking)
+    }
+)
+#: the paper format's own top-level keys
+PAPER_TABLES = frozenset(
+    {
+        "trajectory",
+        "tasks",
+        "gains",
+        "plant",
+        "model_errors",
+        "disturbance",
+        "actuator_dynamics",
+        "continuous_study",
+    }
+)
+#: the kinds of study a paper-format file may name (its ``kind`` key, eelume.study.registry)
+PAPER_FORMAT_KINDS = ("paper", "interaction", "docking")
 
 
 @dataclass(frozen=True)
@@ -220,34 +256,10 @@ def parse_scenario(r: TomlReader) -> Scenario:
     """Validate the scenario document of ``r`` (a file, or a document derived from one, as a
     sweep's samples: :meth:`TomlReader.from_document`)."""
     doc = r.doc
-    r.no_unknown(
-        doc,
-        {
-            "format",
-            "name",
-            "description",
-            "robot",
-            "simulation",
-            "reference_configuration",
-            "initial_state",
-            "trajectory",
-            "tasks",
-            "controller",
-            "controller_model",
-            "gains",
-            "actuators",
-            "sensing",
-            "plant",
-            "model_errors",
-            "disturbance",
-            "interaction",  # the interaction study's table, read by eelume.study.interaction
-            "actuator_dynamics",
-            "continuous_study",
-        },
-        "top level",
-    )
+    r.no_unknown(doc, COMMON_TABLES | PAPER_TABLES, "top level")
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
+    check_kind(r, PAPER_FORMAT_KINDS)
 
     robot_t = r.table(doc, "robot")
     r.no_unknown(robot_t, {"urdf"}, "robot")
