@@ -12,15 +12,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
+from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import _states, time_calls
+
 
 def main() -> None:
     from controllers.actuation import Actuation
-    from eelume.bench.harness import _states, time_calls
     from eelume.model.actuators import Allocator
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup

@@ -213,10 +213,6 @@ class ProgressTask:
         return elapsed
 
 
-#: Deprecated alias of :class:`ProgressTask` for the callers that still name it ``Task``
-#: (eelume/study/paper.py, eelume/study/sweep.py); "task" is a control task (tasks.Task).
-Task = ProgressTask
-
 
 _threads = threading.local()
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Set
 from pathlib import Path
 from typing import Any
 
@@ -152,7 +153,7 @@ class TomlReader:
             ) from None
         return path
 
-    def no_unknown(self, tbl: dict, known: set[str], where: str) -> None:
+    def no_unknown(self, tbl: dict, known: Set[str], where: str) -> None:
         """Raise if ``tbl`` has a key outside ``known``."""
         unknown = sorted(set(tbl) - known)
         if unknown:

@@ -304,7 +304,9 @@ def _parallel(
     queue = manager.Queue() if manager else None
     order = sorted(variants, key=lambda v: -v.cost)
     tasks = (
-        {v.file: display.Task(f"{v.file}: waiting", v.sc.duration) for v in order} if show else {}
+        {v.file: display.ProgressTask(f"{v.file}: waiting", v.sc.duration) for v in order}
+        if show
+        else {}
     )
     try:
         with ctx.Pool(processes, initializer=_worker_signals) as pool:
@@ -331,7 +333,7 @@ def _parallel(
     return phases
 
 
-def _show_events(queue: Any, tasks: dict[str, display.Task]) -> None:
+def _show_events(queue: Any, tasks: dict[str, display.ProgressTask]) -> None:
     """Show what the workers reported: (file, "t", simulated time) or (file, kind, text)."""
     while not queue.empty():
         name, kind, value = queue.get()

@@ -388,7 +388,7 @@ class _Bar:
         self.total, self.done, self.before = total, done, done
         self.enabled = enabled and display.mode() != "off"
         self.submitted = self.running = 0
-        self.task = display.Task("eelume sweep", total) if self.enabled else None
+        self.task = display.ProgressTask("eelume sweep", total) if self.enabled else None
         self._said = time.perf_counter()
         self._text = ""
 
