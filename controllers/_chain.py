@@ -55,13 +55,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.linalg as sla
 
-from controllers._levels import Level, level_loop, solver
-from controllers._numpy import NumpyStep, checked_law, level_diagnostics
+from controllers._levels import Level, solver
+from controllers._numpy import NumpyStep, checked_law, level_diagnostics, run_levels
 from controllers._step import StepFusion
 from controllers.projectors import ProjectorChain, SingularityWarning
 from controllers.protocols import CompositeModel, missing
 from eelume.errors import ControllerError, ShapeError
-from eelume.ops import NUMPY
 
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
@@ -275,27 +274,10 @@ class StructuredStep(LazyDiagnostics):
             return self._fallback(t, q, v)
         if self.checks and self._flagged(sigma_min, cond):
             return self._fallback(t, q, v)
-        samples = [ref.evaluate(t) for ref in ctl.references]
-        x_tilde = [  # (10)
-            np.asarray(task.error(np.asarray(x, dtype=float), s.x), dtype=float)
-            for task, x, s in zip(ctl.stack.tasks, state.x, samples, strict=True)
-        ]
-        fb = ctl.force_feedback  # Remark 4 (controllers.force_feedback)
-        out = level_loop(
-            NUMPY,
-            levels,
-            self._law,
-            g.copy(),
-            x_tilde,
-            [s.xdot for s in samples],
-            [s.xddot for s in samples],
-            ctl.feedforward,
-            None if fb is None else fb.measure(t, q, v, ctl.nv),
-            ctl.compliant,
-        )
+        x_d, x_tilde, out = run_levels(ctl, self._law, levels, g, state.x, t, q, v)
         if not np.all(np.isfinite(out.tau)):
             return self._fallback(t, q, v)
-        self._last = (t, [s.x for s in samples], x_tilde, out, g.copy(), sigma_min, cond)
+        self._last = (t, x_d, x_tilde, out, g.copy(), sigma_min, cond)
         self._diag = None  # the dictionary is made when asked for
         return out.tau.copy()
 

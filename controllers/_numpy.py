@@ -12,11 +12,12 @@ sum_i tau_level_i (the levels of ``Allocator(saturation="priority")``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controllers._levels import LawTerms, LevelLoop, level_loop
+from controllers._levels import LawTerms, Level, LevelLoop, level_loop
 from controllers._step import StepFusion
 from controllers.laws import LevelTerms
 from controllers.projectors import ProjectorChain
@@ -26,7 +27,7 @@ from eelume.ops import NUMPY
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
-__all__ = ["NumpyStep", "checked_law", "level_diagnostics"]
+__all__ = ["NumpyStep", "checked_law", "level_diagnostics", "run_levels"]
 
 
 def checked_law(ctl: TaskPriorityController) -> LawTerms:
@@ -82,6 +83,43 @@ def level_diagnostics(
     return diag
 
 
+def run_levels(
+    ctl: TaskPriorityController,
+    law: LawTerms,
+    levels: Sequence[Level],
+    g: np.ndarray,
+    x: Sequence[np.ndarray],
+    t: float,
+    q: np.ndarray,
+    v: np.ndarray,
+) -> tuple[list[np.ndarray], list[np.ndarray], LevelLoop]:
+    """The controller's level loop on NumPy arrays at time ``t`` [s] for the chain's ``levels``:
+    the references sampled at t, the task errors x~_i = x_i (-) x_d,i of (10) from the stack's
+    task values ``x``, the feedforward, and Remark 4's measured wrench when the controller has
+    force feedback (at (q, v), q of size nq, v of size nv in the model's frames). ``g`` is the
+    model's gravity/buoyancy term (nv,) and is copied, not written. Returns (x_d, x~, the loop's
+    output), the NumPy chains' shared step (literal and structured)."""
+    samples = [ref.evaluate(t) for ref in ctl.references]
+    x_tilde = [  # (10)
+        np.asarray(task.error(np.asarray(x_k, dtype=float), s.x), dtype=float)
+        for task, x_k, s in zip(ctl.stack.tasks, x, samples, strict=True)
+    ]
+    fb = ctl.force_feedback  # Remark 4 (controllers.force_feedback)
+    out = level_loop(
+        NUMPY,
+        levels,
+        law,
+        g.copy(),
+        x_tilde,
+        [s.xdot for s in samples],
+        [s.xddot for s in samples],
+        ctl.feedforward,
+        None if fb is None else fb.measure(t, q, v, ctl.nv),
+        ctl.compliant,
+    )
+    return [s.x for s in samples], x_tilde, out
+
+
 class NumpyStep:
     """tau of (19)-(20) at (t, q, v) with NumPy + the model's and the stack's own evaluation:
     the literal chain's levels (:meth:`ProjectorChain.levels`) through the one level loop."""
@@ -123,25 +161,7 @@ class NumpyStep:
         g = np.asarray(terms.g, dtype=float)
         if g.shape != (ctl.nv,):
             raise ShapeError(f"model g must have shape ({ctl.nv},), got {g.shape}")
-        samples = [ref.evaluate(t) for ref in ctl.references]
-        x_tilde = [  # (10)
-            np.asarray(task.error(np.asarray(x, dtype=float), s.x), dtype=float)
-            for task, x, s in zip(ctl.stack.tasks, state.x, samples, strict=True)
-        ]
-        fb = ctl.force_feedback  # Remark 4 (controllers.force_feedback)
-        out = level_loop(
-            NUMPY,
-            chain.levels(),
-            self._law,
-            g.copy(),
-            x_tilde,
-            [s.xdot for s in samples],
-            [s.xddot for s in samples],
-            ctl.feedforward,
-            None if fb is None else fb.measure(t, q, v, ctl.nv),
-            ctl.compliant,
-        )
-        x_d = [s.x for s in samples]
+        x_d, x_tilde, out = run_levels(ctl, self._law, chain.levels(), g, state.x, t, q, v)
         diag = level_diagnostics(t, x_d, x_tilde, out, g, chain.singular_values_min, chain.cond)
         self.chain = chain
         self.last = diag

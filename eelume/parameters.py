@@ -37,6 +37,7 @@ __all__ = [
     "check_parameter_vector",
     "fingerprint",
     "finite_real",
+    "replace_options",
 ]
 
 
@@ -121,6 +122,18 @@ class ParameterLayout:
             flat = value.reshape(-1)
             out[block.offset : block.offset + block.size] = flat[list(block.support)]
         return out
+
+
+def replace_options(
+    options: Mapping[str, Any], changes: Mapping[str, Any], owner: str
+) -> dict[str, Any]:
+    """A copy of an object's constructor ``options`` with ``changes`` applied, for its
+    ``replace(**changes)``; ParameterError naming ``owner`` (e.g. ``"Allocator.replace"``) and
+    the sorted unknown names for a change that is not one of the options."""
+    unknown = set(changes) - set(options)
+    if unknown:
+        raise ParameterError(f"{owner}: unknown option(s) {sorted(unknown)}")
+    return {**options, **changes}
 
 
 def finite_real(value: Any, what: str, error: type[Exception] = ParameterError) -> np.ndarray:

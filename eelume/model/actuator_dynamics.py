@@ -81,14 +81,6 @@ from eelume.errors import ParameterError, ShapeError
 __all__ = ["ActuatorDynamics", "ActuatorDynamicsParameters", "ActuatorSample"]
 
 
-def _check_time_constant(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-        raise ParameterError(f"{what} must be a number of seconds >= 0, got {value!r}")
-    if not (math.isfinite(value) and value >= 0):
-        raise ParameterError(f"{what} must be a finite number of seconds >= 0, got {value!r}")
-    return float(value)
-
-
 def _check_rate_limit(value: Any, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
         raise ParameterError(f"{what} must be a number > 0 (inf: none), got {value!r}")
@@ -154,11 +146,11 @@ class ActuatorDynamicsParameters:
     joint_speed_limits: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("thruster_time_constant", "joint_time_constant"):
-            object.__setattr__(self, name, _check_time_constant(getattr(self, name), name))
         for name in ("thruster_rate_limit", "joint_rate_limit", "propeller_speed_rate_limit"):
             object.__setattr__(self, name, _check_rate_limit(getattr(self, name), name))
         for name, unit in (
+            ("thruster_time_constant", "s"),
+            ("joint_time_constant", "s"),
             ("propeller_thrust_coefficient", "N/(rev/s)^2"),
             ("propeller_dead_band", "rev/s"),
         ):

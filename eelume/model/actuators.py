@@ -71,7 +71,7 @@ from eelume.errors import ParameterError, ShapeError
 # that compose the allocation's SX functions themselves (also Allocator.min_pivot_ratio)
 from eelume.model._compiled_allocation import MIN_PIVOT_RATIO
 from eelume.model.vehicle import check_backend, check_build
-from eelume.parameters import ParameterLayout, Parameters
+from eelume.parameters import ParameterLayout, Parameters, replace_options
 
 if TYPE_CHECKING:
     from eelume.model._compiled_allocation import CompiledAllocation
@@ -296,10 +296,7 @@ class Allocator:
             "build": self.build,
             "null_space": self.null_space,
         }
-        unknown = set(changes) - set(options)
-        if unknown:
-            raise ParameterError(f"Allocator.replace: unknown option(s) {sorted(unknown)}")
-        options.update(changes)
+        options = replace_options(options, changes, "Allocator.replace")
         return Allocator(**options)
 
     def prepare(self, nv: int, n_levels: int = 0) -> None:

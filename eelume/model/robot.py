@@ -240,30 +240,32 @@ class _UrdfChecker:
             raise self.bad(f"{where}<color>", "rgba", raw, "must be 4 numbers in [0, 1]")
 
     # -- the document
+    def named(
+        self, root: ET.Element, tag: str, found: dict[str, ET.Element]
+    ) -> Iterator[tuple[str, ET.Element]]:
+        """The ``<tag>`` children of ``root`` with their name attribute, in document order,
+        each entered in ``found`` (name -> element) before it is yielded; ModelFileError if one
+        has no name or two share one (raised when the loop reaches it)."""
+        for el in root.findall(tag):
+            name = el.get("name")
+            if not name:
+                raise self.fail(f"a <{tag}> element", "has no name attribute")
+            if name in found:
+                raise self.fail(f"{tag} {name!r}", f"the name is used by another <{tag}>")
+            found[name] = el
+            yield name, el
+
     def check(self, root: ET.Element) -> None:
         if not root.get("name"):
             raise self.bad("<robot>", "name", root.get("name"), "the robot needs a name")
         for material in root.findall("material"):
             self.material(material, f"<material name={material.get('name')!r}>")
         links: dict[str, ET.Element] = {}
-        for link in root.findall("link"):
-            name = link.get("name")
-            if not name:
-                raise self.fail("a <link> element", "has no name attribute")
-            if name in links:
-                raise self.fail(f"link {name!r}", "the name is used by another <link>")
-            links[name] = link
+        for name, link in self.named(root, "link", links):
             self.link(name, link)
-        joints: dict[str, ET.Element] = {}
         parent_of: dict[str, str] = {}
         children: dict[str, list[str]] = {}
-        for joint in root.findall("joint"):
-            name = joint.get("name")
-            if not name:
-                raise self.fail("a <joint> element", "has no name attribute")
-            if name in joints:
-                raise self.fail(f"joint {name!r}", "the name is used by another <joint>")
-            joints[name] = joint
+        for name, joint in self.named(root, "joint", {}):
             ends = []
             for tag in ("parent", "child"):
                 el = joint.find(tag)

@@ -61,6 +61,7 @@ from eelume.model.hydrodynamics import (
     quadratic_drag,
 )
 from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
+from eelume.parameters import replace_options
 
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledDynamics, SymbolicDynamics
@@ -204,10 +205,7 @@ class VehicleModel:
             "backend": self.backend,
             "build": self.build,
         }
-        unknown = set(changes) - set(options)
-        if unknown:
-            raise ParameterError(f"VehicleModel.replace: unknown option(s) {sorted(unknown)}")
-        options.update(changes)
+        options = replace_options(options, changes, "VehicleModel.replace")
         return VehicleModel(self.model.copy(), options.pop("hydro"), **options)
 
     def _setup_links(self, hydro: HydroParameters | None) -> None:

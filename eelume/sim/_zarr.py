@@ -164,6 +164,26 @@ def is_zarr(path: Path) -> bool:
         return False
 
 
+def read_header(path: Path, container: str, attrs: Any, expected: str) -> dict[str, Any]:
+    """The metadata of a result file from its root attributes ``attrs`` (a mapping: the Zarr
+    group's or the HDF5 file's): ``attrs["format"]`` must be ``expected`` (bytes are decoded)
+    and ``attrs["metadata"]`` a JSON object; ResultFileError naming ``path`` and the
+    ``container`` ("Zarr", "HDF5") otherwise. Shared by this reader and the HDF5 one."""
+    fmt = attrs.get("format")
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    if fmt != expected:
+        raise ResultFileError(
+            f"{path}: {container} attribute format must be {expected!r}, got {fmt!r}"
+        )
+    try:
+        meta = json.loads(attrs["metadata"])
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ResultFileError(f"{path}: missing or corrupt metadata: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ResultFileError(f"{path}: metadata must be a JSON object")
+    return meta
+
+
 def read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The arrays (by stored name) and the metadata of a file of format ``eelume-result/4``;
     ResultFileError if it is none (another format, arrays of strings or objects, arrays that
@@ -179,17 +199,7 @@ def read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", module=r"zarr\.")
                 root = zarr.open_group(store, mode="r", use_consolidated=False)
-                fmt = root.attrs.get("format")
-                if fmt != FORMAT:
-                    raise ResultFileError(
-                        f"{path}: Zarr attribute format must be {FORMAT!r}, got {fmt!r}"
-                    )
-                try:
-                    meta = json.loads(root.attrs["metadata"])
-                except (KeyError, TypeError, json.JSONDecodeError) as exc:
-                    raise ResultFileError(f"{path}: missing or corrupt metadata: {exc}") from exc
-                if not isinstance(meta, dict):
-                    raise ResultFileError(f"{path}: metadata must be a JSON object")
+                meta = read_header(path, "Zarr", root.attrs, FORMAT)
                 found = [
                     (name, a)
                     for name, a in root.members(max_depth=None)

@@ -888,18 +888,7 @@ def _read_hdf5(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     data: dict[str, np.ndarray] = {}
     try:
         with h5py.File(path, "r") as f:
-            fmt = f.attrs.get("format")
-            fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-            if fmt != _FORMAT_HDF5:
-                raise ResultFileError(
-                    f"{path}: HDF5 attribute format must be {_FORMAT_HDF5!r}, got {fmt!r}"
-                )
-            try:
-                meta = json.loads(f.attrs["metadata"])
-            except (KeyError, TypeError, json.JSONDecodeError) as exc:
-                raise ResultFileError(f"{path}: missing or corrupt metadata: {exc}") from exc
-            if not isinstance(meta, dict):
-                raise ResultFileError(f"{path}: metadata must be a JSON object")
+            meta = _zarr.read_header(path, "HDF5", f.attrs, _FORMAT_HDF5)
             datasets: list[tuple[str, Any]] = []
             f.visititems(
                 lambda name, obj: (
