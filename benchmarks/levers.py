@@ -33,6 +33,10 @@ from harness import _states, stats, time_calls  # noqa: E402
 
 
 def main() -> None:
+    """The six rows of the module doc, measured in order on one scene.
+
+    Over 80 lines: one script over one scene (setup, states, terms, allocator, plant) that
+    every row reads; split, each row would take that scene's dozen objects as arguments."""
     parser = argparse.ArgumentParser()
     parser.add_argument("--n", type=int, default=2000)
     parser.add_argument("--json", type=Path)

@@ -57,7 +57,7 @@ from controllers.protocols import (
     TaskStackLike,
     missing,
 )
-from controllers.references import Reference, as_reference
+from controllers.references import Reference, as_reference, finite_time
 from eelume.errors import BackendError, ControllerError, ShapeError, StateError
 
 __all__ = ["BACKENDS", "StepOptions", "TaskPriorityController"]
@@ -257,12 +257,7 @@ class TaskPriorityController:
         ]
 
     def _check_state(self, t, q, v) -> tuple[float, np.ndarray, np.ndarray]:
-        try:
-            t = float(t)
-        except (TypeError, ValueError) as exc:
-            raise StateError(f"time t must be a real number, got {t!r}") from exc
-        if not math.isfinite(t):
-            raise StateError(f"time t must be finite, got {t}")
+        t = finite_time(t, "time t", StateError)
         q, v = np.asarray(q), np.asarray(v)
         for name, x in (("q", q), ("v", v)):
             if x.dtype.kind not in "biuf":  # complex, strings, objects: never cast silently

@@ -19,9 +19,9 @@ Everything invalid raises :class:`~eelume.errors.ControllerError` naming the lev
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -58,6 +58,9 @@ class LevelGains:
             raise ControllerError(f"{label}: give either Lambda or lambda, not both")
         lam = mapping.get("Lambda", mapping.get("lambda"))
         return cls(K=mapping["K"], D=mapping["D"], Lambda=lam, K_S=mapping.get("K_S"))
+
+
+_T = TypeVar("_T")
 
 
 def _as_array(value: Any, label: str, gain: str) -> np.ndarray:
@@ -122,6 +125,19 @@ def _diag_positive(value: Any, dim: int, label: str) -> np.ndarray:
     return diag
 
 
+def _optional(
+    value: Any, check: Callable[[Any, int, str], _T], dim: int, label: str, missing: str | None
+) -> _T | None:
+    """An optional gain of one level: ``check(value, dim, label)``, or None when it is not
+    given; ControllerError with the message ``missing`` when it is not given but the law needs
+    it (``missing`` None: the law does without)."""
+    if value is None:
+        if missing is not None:
+            raise ControllerError(missing)
+        return None
+    return check(value, dim, label)
+
+
 def validate_gains(
     gains: Sequence[LevelGains | Mapping[str, Any]] | Mapping[str, LevelGains | Mapping[str, Any]],
     dims: Sequence[int],
@@ -163,17 +179,20 @@ def validate_gains(
             )
         K = _spd(entry.K, dim, label, "K")
         D = _spd(entry.D, dim, label, "D")
-        if entry.Lambda is None:
-            if need_lambda:
-                raise ControllerError(f"{label}: law {law!r} needs the sliding gain Lambda")
-            lam = None
-        else:
-            lam = _lambda(entry.Lambda, dim, label)
-        if entry.K_S is None:
-            if need_sliding_gain:
-                raise ControllerError(f"{label}: law {law!r} needs the sliding-mode gain K_S")
-            K_S = None
-        else:
-            K_S = _diag_positive(entry.K_S, dim, label)
+        needs = f"{label}: law {law!r} needs the"
+        lam = _optional(
+            entry.Lambda,
+            _lambda,
+            dim,
+            label,
+            f"{needs} sliding gain Lambda" if need_lambda else None,
+        )
+        K_S = _optional(
+            entry.K_S,
+            _diag_positive,
+            dim,
+            label,
+            f"{needs} sliding-mode gain K_S" if need_sliding_gain else None,
+        )
         out.append(LevelGains(K=K, D=D, Lambda=lam, K_S=K_S))
     return out

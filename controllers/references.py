@@ -49,6 +49,7 @@ __all__ = [
     "ReferenceSample",
     "SampledReference",
     "as_reference",
+    "finite_time",
     "quintic_coefficients",
 ]
 
@@ -78,13 +79,15 @@ def _vector(value, what: str, dim: int | None = None) -> np.ndarray:
     return arr
 
 
-def _time(t, what: str = "time t") -> float:
+def finite_time(t: Any, what: str = "time t", error: type[Exception] = ControllerError) -> float:
+    """``t`` [s] as a finite float; ``error`` naming ``what`` for a value that is not a real
+    number or not finite (the one check of a time given to a reference or the controller)."""
     try:
         tf = float(t)
     except (TypeError, ValueError) as exc:
-        raise ControllerError(f"{what} must be a real number, got {t!r}") from exc
+        raise error(f"{what} must be a real number, got {t!r}") from exc
     if not math.isfinite(tf):
-        raise ControllerError(f"{what} must be finite, got {t!r}")
+        raise error(f"{what} must be finite, got {t!r}")
     return tf
 
 
@@ -159,7 +162,7 @@ class Reference(ABC):
 
     def evaluate(self, t: float) -> ReferenceSample:
         """(x_d, xdot_d, xddot_d) at time ``t`` [s]; raises ControllerError for a non-finite t."""
-        return self.sample(_time(t))
+        return self.sample(finite_time(t))
 
     def __call__(self, t: float) -> ReferenceSample:
         """The sample at ``t`` (as :meth:`evaluate`)."""
@@ -211,13 +214,13 @@ class PiecewiseQuinticReference(Reference):
         """Start at ``x0`` at time ``t0`` and perform each ``(duration, target)`` in turn; a move
         whose target equals the current point is a hold. Durations must be positive."""
         x0 = _vector(x0, "initial point x0", dim)
-        times, points = [_time(t0, "start time t0")], [x0]
+        times, points = [finite_time(t0, "start time t0")], [x0]
         for k, move in enumerate(moves):
             try:
                 duration, target = move
             except (TypeError, ValueError) as exc:
                 raise ControllerError(f"move {k} must be a (duration, target) pair") from exc
-            duration = _time(duration, f"move {k} duration")
+            duration = finite_time(duration, f"move {k} duration")
             if duration <= 0:
                 raise ControllerError(f"move {k} duration must be positive, got {duration}")
             times.append(times[-1] + duration)
@@ -254,7 +257,7 @@ class QuinticReference(PiecewiseQuinticReference):
     def __init__(self, x0, x1, t0: float, t1: float, *, dim: int | None = None) -> None:
         x0 = _vector(x0, "start point x0", dim)
         x1 = _vector(x1, "end point x1", x0.size)
-        t0, t1 = _time(t0, "start time t0"), _time(t1, "end time t1")
+        t0, t1 = finite_time(t0, "start time t0"), finite_time(t1, "end time t1")
         if not t1 > t0:
             raise ControllerError(f"end time t1 = {t1} must be after start time t0 = {t0}")
         super().__init__([t0, t1], [x0, x1])

@@ -79,7 +79,19 @@ class FramePositionTask(_FrameTask):
         return self._placement(kin).p
 
 
-class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
+class _FrameOrientationTask(_OrientationMixin, _FrameTask):
+    """An orientation of one frame relative to the offset R_ref (3, rad)."""
+
+    def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
+        super().__init__(frame, name, 3, ("rad", "rad", "rad"))
+        self._set_offset(R_ref)
+
+    def _relative_rotation(self, kin: SymbolicKinematics) -> ca.SX:
+        """R_ref^T R(q), R(q) = world <- frame (3 x 3)."""
+        return self._relative(self._placement(kin))
+
+
+class FrameOrientationRPYTask(_FrameOrientationTask):
     """Roll-pitch-yaw angles (3, rad) of R_ref^T R(q), R(q) = world <- frame.
 
     ``R_ref``: the offset rotation the orientation is measured from (world <- offset frame,
@@ -89,20 +101,16 @@ class FrameOrientationRPYTask(_OrientationMixin, _FrameTask):
 
     _suffix = "orientation_rpy"
 
-    def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
-        super().__init__(frame, name, 3, ("rad", "rad", "rad"))
-        self._set_offset(R_ref)
-
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
         """rpy(R_ref^T R(q)) (3 x 1, rad)."""
-        return rpy_sx(self._relative(self._placement(kin)))
+        return rpy_sx(self._relative_rotation(kin))
 
     def error(self, x: Any, x_d: Any) -> Any:
         """x - x_d with the angles wrapped to (-pi, pi]."""
         return wrap_angle(super().error(x, x_d))
 
 
-class FrameOrientationLogTask(_OrientationMixin, _FrameTask):
+class FrameOrientationLogTask(_FrameOrientationTask):
     """Angle-axis vector log3(R_ref^T R(q)) (3, rad), R(q) = world <- frame.
 
     The vector is expressed in the offset frame of R_ref (rotation angle < pi). Error: x - x_d.
@@ -110,13 +118,9 @@ class FrameOrientationLogTask(_OrientationMixin, _FrameTask):
 
     _suffix = "orientation_log"
 
-    def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
-        super().__init__(frame, name, 3, ("rad", "rad", "rad"))
-        self._set_offset(R_ref)
-
     def expression(self, kin: SymbolicKinematics) -> ca.SX:
         """log3(R_ref^T R(q)) (3 x 1, rad)."""
-        return log3_sx(self._relative(self._placement(kin)))
+        return log3_sx(self._relative_rotation(kin))
 
 
 def _root_placement(kin: SymbolicKinematics, task: str) -> Placement:

@@ -50,6 +50,11 @@ def _versions() -> dict[str, str]:
 
 
 def build_placo(scene: dict, options: dict):
+    """PlaCo's DynamicsSolver on the scene's robot, tasks and gains: the timed step of state i,
+    what it is and the probe of state 0 (the worker protocol of :mod:`protocol`).
+
+    Over 80 lines: the solver's tasks are set up and used by the step closure in one scope;
+    it runs only in PlaCo's own environment (setup_venvs.sh placo), not in this project's."""
     import numpy as np
     import placo
 

@@ -50,6 +50,35 @@ def _ee_position(model, q) -> list[float]:
     return data.oMf[model.getFrameId("end_effector")].translation.tolist()
 
 
+def _timed_step(ctrl, allocator, states: list, Bs: list, *, fused: bool, allocate: bool):
+    """The timed call on state i (cycling over ``states`` (t, q, v) and their B(q) ``Bs``):
+    the fused controller + allocation (one compiled call, -O2 flags), the controller's command
+    then the allocation, or the command only."""
+    k = len(states)
+    if fused:
+        from controllers.actuation import FAST_FLAGS, Actuation
+
+        act = Actuation(ctrl, allocator, optimisation=FAST_FLAGS)
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return act.command(t, q, v, Bs[i % k])
+
+    elif allocate:
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return allocator.allocate(Bs[i % k], ctrl.command(t, q, v))
+
+    else:
+
+        def step(i: int):
+            t, q, v = states[i % k]
+            return ctrl.command(t, q, v)
+
+    return step
+
+
 def build_tpic(scene: dict, options: dict):
     import numpy as np
 
@@ -96,27 +125,7 @@ def build_tpic(scene: dict, options: dict):
     Bs = [plant.terms(q, v).B for _, q, v in states]
     k = len(states)
 
-    if fused:
-        from controllers.actuation import FAST_FLAGS, Actuation
-
-        act = Actuation(ctrl, allocator, optimisation=FAST_FLAGS)
-
-        def step(i: int):
-            t, q, v = states[i % k]
-            return act.command(t, q, v, Bs[i % k])
-
-    elif allocate:
-
-        def step(i: int):
-            t, q, v = states[i % k]
-            return allocator.allocate(Bs[i % k], ctrl.command(t, q, v))
-
-    else:
-
-        def step(i: int):
-            t, q, v = states[i % k]
-            return ctrl.command(t, q, v)
-
+    step = _timed_step(ctrl, allocator, states, Bs, fused=fused, allocate=allocate)
     tau0 = np.asarray(ctrl.command(*states[0]))
     info = {
         "what": f"this project, {law}, {backend}"

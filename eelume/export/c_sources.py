@@ -185,7 +185,10 @@ def _work_sizes(spec: LibrarySpec) -> tuple[int, int, int, int]:
 
 # --------------------------------------------------------------------------- header
 def header(spec: LibrarySpec) -> str:
-    """``<prefix>.h``: the documented API (sizes, parameter block, workspace, status, step)."""
+    """``<prefix>.h``: the documented API (sizes, parameter block, workspace, status, step).
+
+    Over 80 lines: the header's text in file order, one template (split, the C file would be
+    read in pieces)."""
     P = spec.prefix.upper()
     arg, res, iw, w = _work_sizes(spec)
     fields = _field_names(spec)
@@ -341,7 +344,10 @@ int @p@_step(const @p@_params* params, @p@_work* work, double t, const double* q
 
 # --------------------------------------------------------------------------- wrapper
 def wrapper(spec: LibrarySpec) -> str:
-    """``<prefix>.c``: the parameter table and defaults, the checks and the step."""
+    """``<prefix>.c``: the parameter table and defaults, the checks and the step.
+
+    Over 80 lines: the C file's text in file order, one template (split, the C file would be
+    read in pieces)."""
     fields = _field_names(spec)
     table = []
     for name, b in zip(fields, spec.layout.blocks, strict=True):
@@ -505,7 +511,10 @@ int @p@_step(const @p@_params* params, @p@_work* work, double t, const double* q
 
 # --------------------------------------------------------------------------- test program
 def test_program(spec: LibrarySpec) -> str:
-    """``<prefix>_test.c``: replay of the recorded states (1e-12), timing, bad input."""
+    """``<prefix>_test.c``: replay of the recorded states (1e-12), timing, bad input.
+
+    Over 80 lines: the test program's text in file order, one template (split, the C file
+    would be read in pieces)."""
     P = spec.prefix.upper()
     o_tau = spec.offset("tau")
     a4 = next(b for b in spec.layout.blocks if b.name == "singularity.sigma_min_squared")
@@ -776,7 +785,9 @@ clean:
 
 # --------------------------------------------------------------------------- README
 def readme(spec: LibrarySpec, n_samples: int, n_saturated: int, timing: str = "") -> str:
-    """``README.md`` of the export directory; ``timing``: a measured table to include."""
+    """``README.md`` of the export directory; ``timing``: a measured table to include.
+
+    Over 80 lines: the README's text in file order, one template."""
     P = spec.prefix.upper()
     status = "\n".join(
         f"| `{P}_{name}` | {value} | {text.replace('|', chr(92) + '|')} |"

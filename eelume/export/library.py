@@ -49,6 +49,7 @@ from eelume.codegen import find_compiler
 from eelume.errors import CodegenError, ParameterError, ScenarioError
 from eelume.export import c_sources
 from eelume.export.c_sources import STATES_FORMAT, TIMING_BEGIN, TIMING_END, LibrarySpec
+from eelume.model.actuators import Allocator
 from eelume.parameters import ParameterLayout
 from eelume.study.setup import StudySetup
 
@@ -168,18 +169,7 @@ def export_setup(
     from eelume.study.runner import simulator
 
     sc = setup.scenario
-    if law not in LAWS:
-        raise ParameterError(f"eelume export: law must be one of {sorted(LAWS)}, got {law!r}")
-    prefix = prefix if prefix is not None else f"tpic_{law}"
-    if not isinstance(prefix, str) or _PREFIX.fullmatch(prefix) is None:
-        raise ParameterError(
-            f"eelume export: prefix must be a lower-case C identifier of at most 41 characters "
-            f"(letters, digits, underscores, starting with a letter), got {prefix!r}"
-        )
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < MIN_SAMPLES:
-        raise ParameterError(
-            f"eelume export: samples must be an integer >= {MIN_SAMPLES}, got {samples!r}"
-        )
+    prefix = _checked_options(law, prefix, samples)
     if sc.continuous:
         raise ScenarioError(
             f"{sc.source}: continuous_control = true evaluates the controller at every RK4 "
@@ -192,29 +182,13 @@ def export_setup(
     allocator = sim.allocator
     if allocator is None:
         raise ScenarioError(f"{sc.source}: the robot has no actuators to allocate to")
-    controller = sim.controller
-    if not isinstance(controller, TaskPriorityController):
-        raise CodegenError(f"eelume export: the study's controller is {controller!r}")
-    act = Actuation(controller, allocator, fused=None)
-    if not act.fused:
-        raise CodegenError(
-            f"eelume export: the control sample cannot be one function: {act.reason}"
-        )
-    fusion = act.controller.fusion()
-    layout = fusion.parameter_layout
-    if layout is None or fusion.parameters is None:  # a fused controller has both
-        raise CodegenError("eelume export: the controller's step has no parameter layout")
-    if layout.size != fusion.parameters.size:
-        raise CodegenError(
-            f"eelume export: the step's parameter layout has {layout.size} entries, its "
-            f"parameter vector {fusion.parameters.size}"
-        )
+    act, layout, parameters = _fused_actuation(sim.controller, allocator)
     functions, sizes = _functions(act, setup, prefix)
     source_c, header_c = _generate(functions, f"{prefix}_casadi")
     states, n_saturated, fallbacks = _record(setup, sim, act, samples)
     # the parameter block: the controller's numbers, then the allocation's
     layout = _joined(layout, allocator.parameter_layout())
-    values = np.concatenate([fusion.parameters, allocator.parameter_vector()])
+    values = np.concatenate([parameters, allocator.parameter_vector()])
     spec = _spec(setup, act, law, prefix, functions, sizes, layout, values, source_c)
     files = {
         f"{prefix}_casadi.c": source_c,
@@ -242,6 +216,51 @@ def export_setup(
         n_saturated=n_saturated,
         python_fallbacks=fallbacks,
     )
+
+
+def _checked_options(law: str, prefix: str | None, samples: int) -> str:
+    """The library's prefix (default ``tpic_<law>``) after the checks of :func:`export_setup`'s
+    options: ParameterError for an unknown law, a prefix that is not a lower-case C identifier
+    of at most 41 characters, or fewer than :data:`MIN_SAMPLES` samples."""
+    if law not in LAWS:
+        raise ParameterError(f"eelume export: law must be one of {sorted(LAWS)}, got {law!r}")
+    prefix = prefix if prefix is not None else f"tpic_{law}"
+    if not isinstance(prefix, str) or _PREFIX.fullmatch(prefix) is None:
+        raise ParameterError(
+            f"eelume export: prefix must be a lower-case C identifier of at most 41 characters "
+            f"(letters, digits, underscores, starting with a letter), got {prefix!r}"
+        )
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < MIN_SAMPLES:
+        raise ParameterError(
+            f"eelume export: samples must be an integer >= {MIN_SAMPLES}, got {samples!r}"
+        )
+    return prefix
+
+
+def _fused_actuation(
+    controller: Any, allocator: Allocator
+) -> tuple[Actuation, ParameterLayout, np.ndarray]:
+    """The fused control sample of the study's simulator (controller + allocation as one
+    function), the layout of the controller's numbers and their vector p; CodegenError when the
+    controller is not a :class:`TaskPriorityController`, the sample cannot be fused, or the
+    step's parameter layout is missing or does not match its parameter vector."""
+    if not isinstance(controller, TaskPriorityController):
+        raise CodegenError(f"eelume export: the study's controller is {controller!r}")
+    act = Actuation(controller, allocator, fused=None)
+    if not act.fused:
+        raise CodegenError(
+            f"eelume export: the control sample cannot be one function: {act.reason}"
+        )
+    fusion = act.controller.fusion()
+    layout = fusion.parameter_layout
+    if layout is None or fusion.parameters is None:  # a fused controller has both
+        raise CodegenError("eelume export: the controller's step has no parameter layout")
+    if layout.size != fusion.parameters.size:
+        raise CodegenError(
+            f"eelume export: the step's parameter layout has {layout.size} entries, its "
+            f"parameter vector {fusion.parameters.size}"
+        )
+    return act, layout, fusion.parameters
 
 
 # --------------------------------------------------------------------------- the functions
