@@ -115,6 +115,15 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     report = (out / "report.md").read_text(encoding="utf-8")
     assert "6 samples x 1 laws = 6 closed-loop runs" in report
     assert "The premise holds on every level in 0 of 6 runs (sliding: 0)" in report
+    # the same rows on the runner's serial executor (in this process, no cluster)
+    here = tmp_path / "serial"
+    serial = sweep.run_sweep(spec, here, executor="serial", progress=False)
+    assert (serial.computed, serial.ok) == (6, 6)
+    names = (*sweep.METRICS, *sweep.THEOREM3_METRICS, *sweep.THEOREM3_FLAGS, "status")
+    for a, b in zip(rows, _rows(here), strict=True):
+        assert all(_same(a[k], b[k]) for k in (*sweep.KEY, *names)), a["sample"]
+    with pytest.raises(ScenarioError, match="takes no scheduler"):
+        sweep.run_sweep(spec, here, executor="serial", scheduler="tcp://127.0.0.1:1")
     # running again computes nothing
     again = sweep.run_sweep(spec, out, workers=2, progress=False)
     assert (again.computed, again.skipped) == (0, 6)

@@ -35,13 +35,15 @@ resumable table instead of one run directory.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import multiprocessing as mp
 import os
 import sys
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,9 +59,12 @@ from eelume.study.setup import StudySetup
 
 __all__ = [
     "EXECUTORS",
+    "Job",
     "Study",
     "Variant",
+    "dask_client",
     "diverged_path",
+    "execute",
     "load_results",
     "lpt_makespan",
     "run_study",
@@ -220,6 +225,148 @@ def _run_variant(
     return phases, result
 
 
+# ---------------------------------------------------------------------- the executor layer
+@dataclass(frozen=True)
+class Job:
+    """One unit of work of an executor: ``fn(*args)`` (module-level and picklable for the
+    "processes" and "dask" executors), named ``key`` (unique among the jobs of one call)."""
+
+    key: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+
+
+def _call(job: Job) -> tuple[str, Any]:
+    return job.key, job.fn(*job.args)
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: Any = None, dashboard: str | None = None) -> Iterator[Any]:
+    """A ``distributed.Client``: of ``scheduler`` (an address, or a connected client that is
+    used as it is and left open), else of a local cluster of ``workers`` single-threaded
+    worker processes whose scheduler and workers listen on 127.0.0.1 (``dashboard``: HOST:PORT
+    of its dashboard, None for none). The clients and clusters made here are closed on exit."""
+    from eelume.extras import require_extra
+
+    require_extra("sweep", "the Dask executor", ("distributed",))
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None and not isinstance(scheduler, str):
+        yield scheduler
+        return
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=dashboard,
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _running(client: Any, keys: set[str]) -> int | None:
+    """How many of the tasks ``keys`` a Dask worker is processing now (None if the scheduler
+    does not say: the counts are for the display only)."""
+    try:
+        processing = client.processing()
+    except Exception:  # a scheduler going away mid-run: the next result says what happened
+        return None
+    return sum(1 for tasks in processing.values() for key in tasks if key in keys)
+
+
+def execute(
+    jobs: Sequence[Job],
+    executor: str,
+    on_done: Callable[[Job, Any], None],
+    *,
+    workers: int = 1,
+    client: Any = None,
+    on_error: Callable[[Job, Exception], Any] | None = None,
+    on_wait: Callable[[int | None], None] | None = None,
+    poll: float = 0.5,
+) -> None:
+    """Run ``jobs`` on ``executor`` (one of :data:`EXECUTORS`), in the order given.
+
+    ``on_done(job, value)`` is called in this process as each one finishes (in the order they
+    finish). The executors:
+
+    * ``"serial"``: one after the other in this process;
+    * ``"processes"``: a pool of ``workers`` forked worker processes (spawned on macOS) that
+      take one job at a time; SIGTERM ends a worker at once, Ctrl-C is this process's;
+    * ``"dask"``: tasks of ``client`` (:func:`dask_client`), keyed ``eelume-<run>-<key>`` (a
+      scheduler outlives runs); a lost worker's task goes to another worker (Dask's
+      ``allowed-failures``).
+
+    A job that raises: ``on_error(job, exc)`` is its value if given (the run goes on), else
+    the exception propagates. ``on_wait(running)`` is called every ``poll`` seconds while
+    nothing finishes ("processes" and "dask"; ``running``: the jobs a worker is processing,
+    None where not known)."""
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+
+    def fail(job: Job, exc: Exception) -> Any:
+        if on_error is None:
+            raise exc
+        return on_error(job, exc)
+
+    if executor == "serial":
+        for job in jobs:
+            try:
+                value = job.fn(*job.args)
+            except Exception as exc:
+                value = fail(job, exc)
+            on_done(job, value)
+        return
+    by_key = {job.key: job for job in jobs}
+    if executor == "processes":
+        ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ctx.Pool(max(workers, 1), initializer=_worker_signals) as pool:
+            pending = pool.imap_unordered(_call, jobs, chunksize=1)
+            left = len(jobs)
+            while left:
+                try:
+                    key, value = pending.next(timeout=poll)
+                except mp.TimeoutError:
+                    if on_wait is not None:
+                        on_wait(None)
+                    continue
+                left -= 1
+                on_done(by_key[key], value)
+        return
+    from distributed import as_completed
+
+    run = uuid.uuid4().hex[:12]
+    futures = {
+        client.submit(job.fn, *job.args, key=f"eelume-{run}-{job.key}", pure=False): job
+        for job in jobs
+    }
+    keys = {future.key for future in futures}
+    finished = as_completed(futures)
+    while not finished.is_empty():
+        ready = finished.next_batch(block=False)
+        if not ready:
+            if on_wait is not None:
+                on_wait(_running(client, keys))
+            time.sleep(poll)
+        for future in ready:
+            job = futures[future]
+            try:
+                value = future.result()
+            except Exception as exc:  # the job raised, or its task was lost
+                value = fail(job, exc)
+            keys.discard(future.key)
+            future.release()
+            on_done(job, value)
+
+
 # ---------------------------------------------------------------------- executor: processes
 def _worker(args: tuple[Study, Variant, str, Any, str, str]) -> tuple[str, dict[str, float]]:
     """One run in a worker process: its phases and simulated time go to the parent through
@@ -294,10 +441,10 @@ def _parallel(
     backend: str,
     final_out: Path,
 ) -> dict[str, dict[str, float]]:
-    """Run ``variants`` in ``processes`` worker processes, the costliest first; the phases of
-    each (:func:`_run_variant`) by its file name. With ``show``, a line per run
-    (:mod:`eelume.progress`): its current phase (building, compiling with an estimate,
-    simulating with ETA, saving)."""
+    """Run ``variants`` on the "processes" executor (:func:`execute`) in ``processes`` worker
+    processes, the costliest first; the phases of each (:func:`_run_variant`) by its file
+    name. With ``show``, a line per run (:mod:`eelume.progress`): its current phase
+    (building, compiling with an estimate, simulating with ETA, saving)."""
     phases: dict[str, dict[str, float]] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
@@ -308,23 +455,24 @@ def _parallel(
         if show
         else {}
     )
+
+    def done(job: Job, value: tuple[str, dict[str, float]]) -> None:
+        name, run_phases = value
+        phases[name] = run_phases
+        if name in tasks:
+            _show_events(queue, tasks)
+            text = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
+            tasks.pop(name).close(f"{name}: done ({text})")
+
+    def wait(running: int | None) -> None:
+        if queue is not None:
+            _show_events(queue, tasks)
+
+    jobs = [
+        Job(v.file, _worker, ((study, v, str(out), queue, backend, str(final_out)),)) for v in order
+    ]
     try:
-        with ctx.Pool(processes, initializer=_worker_signals) as pool:
-            args = [(study, v, str(out), queue, backend, str(final_out)) for v in order]
-            pending = pool.imap_unordered(_worker, args, chunksize=1)
-            while len(phases) < len(variants):
-                try:
-                    name, run_phases = pending.next(timeout=0.5)
-                except mp.TimeoutError:
-                    pass
-                else:
-                    phases[name] = run_phases
-                    if name in tasks:
-                        _show_events(queue, tasks)
-                        done = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
-                        tasks.pop(name).close(f"{name}: done ({done})")
-                if queue is not None:
-                    _show_events(queue, tasks)
+        execute(jobs, "processes", done, workers=processes, on_wait=wait)
     finally:
         for name, task in tasks.items():  # an error or an interruption: not finished
             task.close(f"{name}: not finished")
@@ -374,43 +522,21 @@ def _dask(
     final_out: Path,
     scheduler: str | None,
 ) -> dict[str, dict[str, float]]:
-    """Run ``variants`` on Dask: a local cluster of ``workers`` processes on 127.0.0.1, or the
-    scheduler at ``scheduler`` (its workers must see ``out``)."""
-    from eelume.extras import require_extra
+    """Run ``variants`` on the "dask" executor (:func:`execute`): a local cluster of
+    ``workers`` processes on 127.0.0.1, or the scheduler at ``scheduler`` (its workers must
+    see ``out``), the costliest first."""
+    phases: dict[str, dict[str, float]] = {}
 
-    require_extra("sweep", "run_study(executor='dask')")
-    from dask.distributed import Client, LocalCluster
+    def done(job: Job, value: tuple[str, dict[str, float]]) -> None:
+        phases[value[0]] = value[1]
 
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        )
-    client = Client(cluster if cluster is not None else scheduler)
-    run = uuid.uuid4().hex[:12]  # task keys of this run only (a scheduler outlives runs)
-    try:
-        futures = [
-            client.submit(
-                _dask_variant,
-                study,
-                v,
-                str(out),
-                backend,
-                str(final_out),
-                pure=False,
-                key=f"eelume-study-{run}-{v.file}",
-            )
-            for v in sorted(variants, key=lambda v: -v.cost)
-        ]
-        return dict(client.gather(futures))
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    jobs = [
+        Job(v.file, _dask_variant, (study, v, str(out), backend, str(final_out)))
+        for v in sorted(variants, key=lambda v: -v.cost)
+    ]
+    with dask_client(workers, scheduler) as client:
+        execute(jobs, "dask", done, client=client)
+    return phases
 
 
 # ---------------------------------------------------------------------- results, figures
@@ -492,12 +618,18 @@ def run_study(
             runs = _parallel(study, variants, run.staging, n, show, backend, run.out)
         else:
             runs = {}
-            for v in variants:
-                runs[v.file], result = _run_variant(
-                    study, v, run.staging, backend, run.out, progress=show
-                )
+
+            def done(job: Job, value: tuple[dict[str, float], SimulationResult]) -> None:
+                runs[job.key] = value[0]
                 if not study.reduce_saved:
-                    kept[v.file] = result
+                    kept[job.key] = value[1]
+
+            # in this process: the simulator shows its own progress
+            run_here = functools.partial(_run_variant, progress=show)
+            jobs = [
+                Job(v.file, run_here, (study, v, run.staging, backend, run.out)) for v in variants
+            ]
+            execute(jobs, "serial", done)
         walls = {name: phases["simulate"] for name, phases in runs.items()}
         timing = {"runs": time.perf_counter() - start}
         kill_point("results")

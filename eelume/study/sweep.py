@@ -6,9 +6,23 @@ metrics (:data:`METRICS`, the study's metrics plus ``status`` ok | diverged | fa
 ``error`` message, ``success``) and Theorem 3 checked on the run per level after the transient
 (:data:`THEOREM3_METRICS`, :data:`THEOREM3_FLAGS`; :func:`eelume.study.theorem3.check_theorem3`:
 Assumption 5's premise, its margin, the bound on s_i and the observed s_i). The rows are
-computed as ``dask.distributed`` tasks: on a ``LocalCluster`` of one single-threaded worker
-process per core (default), or on an existing cluster (``scheduler=`` address, started with
-``dask scheduler`` and ``dask worker``).
+computed by the study runner's executor layer (:func:`eelume.study.study.execute`, the one
+that runs the variants of :func:`~eelume.study.study.run_study`): ``"dask"`` (default) as
+``dask.distributed`` tasks on a ``LocalCluster`` of one single-threaded worker process per core,
+or on an existing cluster (``scheduler=`` address, started with ``dask scheduler`` and
+``dask worker``); ``"processes"`` or ``"serial"`` on this machine without Dask's cluster.
+Every run's setup goes through :func:`~eelume.study.setup.build_setup` and
+:func:`~eelume.study.runner.simulator`, so samples that differ in numbers only share one
+compiled library (the disk cache is keyed by structure).
+
+Design: one executor layer, two directory disciplines. A study's run directory
+(:class:`~eelume.study.rundir.RunDirectory`) is replaced as a whole, its manifest written last,
+because its metrics, figures and report are computed from all variants together; a sweep's
+directory is append-only, because its product is the row of each sample and a sweep of
+thousands of samples must resume after any interruption without recomputing a finished row.
+Both are locked by :class:`~eelume.study.rundir.DirectoryLock` and write every file under a
+temporary name first; the sweep's manifest (the spec's hash) is written first instead of last,
+so a directory never mixes the rows of two specs.
 
 Nothing is lost (the output directory, :func:`run_sweep`):
 
@@ -66,6 +80,7 @@ from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law, simulator
 from eelume.study.scenario import TASKS
 from eelume.study.setup import build_setup
+from eelume.study.study import EXECUTORS, Job, dask_client, execute
 from eelume.study.sweep_spec import SweepSpec
 from eelume.study.theorem3 import check_theorem3
 
@@ -443,6 +458,7 @@ def run_sweep(
     log: Callable[[str], None] | None = None,
     dashboard: str = DASHBOARD,
     connect_timeout: float = 10.0,
+    executor: str = "dask",
 ) -> SweepSummary:
     """Run every unfinished (sample, law) of ``spec`` on Dask, appending each finished row to
     ``out`` (module doc). ``scheduler``: the address of an existing cluster (default: a
@@ -451,7 +467,10 @@ def run_sweep(
     dashboard, e.g. ``0.0.0.0:8787`` to open it to the network). ``out`` is locked while the
     sweep runs (:class:`~eelume.study.rundir.DirectoryLock`): a second sweep into it is
     refused. A scheduler that does not answer within ``connect_timeout`` seconds is a
-    ServerError, raised before the directory is created."""
+    ServerError, raised before the directory is created. ``executor``: "dask" (default),
+    "processes" (``workers`` forked processes) or "serial" (this process), the executors of
+    :func:`eelume.study.study.execute`; the last two take no ``scheduler`` or
+    ``dashboard``."""
     from eelume.study.rundir import DirectoryLock
 
     say = log or (lambda text: print(text, file=sys.stderr))
@@ -463,6 +482,10 @@ def run_sweep(
         raise ScenarioError("--workers starts a local cluster: it takes no --scheduler")
     if scheduler is not None and dashboard != DASHBOARD:
         raise ScenarioError("--dashboard is the local cluster's: it takes no --scheduler")
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if executor != "dask" and (scheduler is not None or dashboard != DASHBOARD):
+        raise ScenarioError(f"executor {executor!r} runs here: it takes no scheduler or dashboard")
     _check_out(out)
     _check_dashboard(dashboard)
     client = None if scheduler is None else _connect(scheduler, connect_timeout)
@@ -484,7 +507,7 @@ def run_sweep(
             )
             if todo:
                 bar = _Bar(total, len(done), progress)
-                _compute(spec, out, todo, client, workers, dashboard, bar, say)
+                _compute(spec, out, todo, client, workers, dashboard, bar, say, executor)
             return _finish(spec, out, total, todo, done, start)
     finally:
         if client is not None:
@@ -563,16 +586,6 @@ def _finish(
 STATUS_PERIOD = 1.0
 
 
-def _running(client: Any, keys: set[Any]) -> int:
-    """How many of the tasks ``keys`` a worker is processing now (0 if the scheduler does not
-    say: the counts are for the display only)."""
-    try:
-        processing = client.processing()
-    except Exception:  # a scheduler going away mid-sweep: the next row says what happened
-        return 0
-    return sum(1 for tasks in processing.values() for key in tasks if key in keys)
-
-
 def _compute(
     spec: SweepSpec,
     out: Path,
@@ -582,68 +595,60 @@ def _compute(
     dashboard: str,
     bar: _Bar,
     say: Callable[[str], None],
+    executor: str = "dask",
 ) -> None:
-    require_extra("sweep", "a sweep's results and cluster", ("distributed",))
-    from distributed import Client, LocalCluster, as_completed
+    """Compute the rows ``todo`` on the study runner's ``executor``
+    (:func:`eelume.study.study.execute`) and write each one as it finishes."""
+    n = workers or os.cpu_count() or 1
+    where = str(out.resolve())
+    jobs = [
+        Job(f"sweep-{spec.hash[:12]}-{i}-{law}", run_sample, (spec, i, law, where))
+        for i, law in todo
+    ]
 
-    cluster = None
-    if remote is None:
-        n = workers or os.cpu_count() or 1
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=dashboard,
-        )
-        client = Client(cluster)
-        say(f"eelume sweep: local cluster of {n} worker processes")
-    else:
-        client = remote
-        say(f"eelume sweep: cluster at {client.scheduler.address}")
+    def done(job: Job, row: dict[str, Any]) -> None:
+        _write_row(spec, out, row)
+        bar.update(row)
+
+    def lost(job: Job, exc: Exception) -> dict[str, Any]:
+        # the task itself was lost, e.g. it crashed its workers more often than Dask allows
+        # (run_sample never raises): a row too
+        _, i, law, _ = job.args
+        return _row(spec, i, law, f"{type(exc).__name__}: {exc}")
+
+    def wait(running: int | None) -> None:
+        bar.status(len(jobs), running or 0)
+
     try:
-        link = (
-            client.dashboard_link
-            if "dashboard" in client.scheduler_info().get("services", {})
-            else None
-        )
-        say(
-            f"eelume sweep: Dask dashboard {link}"
-            if link
-            else "eelume sweep: no Dask dashboard (pip install bokeh)"
-        )
-        futures = {
-            client.submit(
-                run_sample,
-                spec,
-                i,
-                law,
-                str(out.resolve()),
-                key=f"eelume-sweep-{spec.hash[:12]}-{i}-{law}",
-                pure=False,
-            ): (i, law)
-            for i, law in todo
-        }
-        keys = {future.key for future in futures}
-        finished = as_completed(futures)
-        while not finished.is_empty():
-            # the counts every second, the rows as they come (not blocking on the first)
-            bar.status(len(futures), _running(client, keys))
-            ready = finished.next_batch(block=False)
-            if not ready:
-                time.sleep(STATUS_PERIOD)
-            for future in ready:
-                try:
-                    row = future.result()
-                except Exception as exc:  # the task itself was lost, e.g. it crashed its
-                    i, law = futures[future]  # workers more often than Dask allows: a row too
-                    row = _row(spec, i, law, f"{type(exc).__name__}: {exc}")
-                _write_row(spec, out, row)
-                keys.discard(future.key)
-                bar.update(row)
-                future.release()
+        if executor != "dask":
+            say(
+                f"eelume sweep: {executor} executor"
+                + (f", {n} processes" if executor == "processes" else "")
+            )
+            bar.status(len(jobs), 0)
+            execute(
+                jobs, executor, done, workers=n, on_error=lost, on_wait=wait, poll=STATUS_PERIOD
+            )
+            return
+        with dask_client(n, remote, dashboard) as client:
+            say(
+                f"eelume sweep: local cluster of {n} worker processes"
+                if remote is None
+                else f"eelume sweep: cluster at {client.scheduler.address}"
+            )
+            link = (
+                client.dashboard_link
+                if "dashboard" in client.scheduler_info().get("services", {})
+                else None
+            )
+            say(
+                f"eelume sweep: Dask dashboard {link}"
+                if link
+                else "eelume sweep: no Dask dashboard (pip install bokeh)"
+            )
+            bar.status(len(jobs), 0)
+            execute(
+                jobs, "dask", done, client=client, on_error=lost, on_wait=wait, poll=STATUS_PERIOD
+            )
     finally:
         bar.close()
-        if cluster is not None:
-            client.close()
-            cluster.close()
