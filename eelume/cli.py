@@ -69,7 +69,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 #: the options of `eelume paper` / `eelume run` that only some kinds of study take
-_LAW_KINDS = ("paper", "stack")  # the others run the variants of their [interaction] table
+_LAW_KINDS = (
+    "paper",
+    "stack",
+    "actuators",
+)  # the others run the variants of their [interaction] table
 
 
 def _run_study(study: Any, args: argparse.Namespace) -> int:
@@ -176,13 +180,26 @@ def _docking_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
 
 
 #: what `eelume paper` / `eelume run` print per kind of study, and the files it names
+def _actuator_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
+    lines = []
+    for label, run in metrics["runs"].items():
+        for law, m in run["laws"].items():
+            kept = f"lost at {m['diverged_at_s']:.1f} s" if m["diverged"] else "kept"
+            e1 = m["tasks"]["ee_position"]["max_0.2_2s"]
+            peak = "-" if e1 is None else f"{1e3 * e1:.1f} mm"
+            lines.append(f"  {label:>16} {law:<13} max x~1 0.2-2 s {peak}, top task {kept}")
+    return lines
+
+
 _SUMMARIES: dict[str, Callable[[Any, dict[str, Any]], list[str]]] = {
+    "actuators": _actuator_lines,
     "paper": _paper_lines,
     "stack": _stack_lines,
     "interaction": _interaction_lines,
     "docking": _docking_lines,
 }
 _FILES = {
+    "actuators": "saturation, lag, sensing, propeller figures (.png, .svg), <label>-<law>.npz",
     "paper": "fig2-4 (.png, .svg), <law>.npz (and -continuous)",
     "stack": "fig3-4 (.png, .svg), <law>.npz",
     "interaction": "contact_force, lower_tasks (.png, .svg), <variant>.npz",

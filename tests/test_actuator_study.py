@@ -158,3 +158,44 @@ def test_the_comparison_report_is_computed_from_the_results(tmp_path):
     assert (out / "saturation_task1.png").is_file() and (out / "manifest.json").is_file()
     with pytest.raises(ParameterError, match="LABEL=PATH"):
         main(["--run", "nolabel", "--out", str(out)])
+
+
+def test_the_study_runs_on_run_study_with_the_reports_metrics(tmp_path):
+    """The committed study file as one Study on run_study (two labels, 0.4 s, one law): its
+    metrics are those of the comparison of the same result files (``--run``), the same code;
+    a law that loses its top task is a result of the study, marked diverged."""
+    from eelume.study.actuator_report import ActuatorStudy
+    from eelume.study.registry import load_study
+    from eelume.study.study import run_study
+
+    path = Path(DEFAULT_SCENARIO).parents[1] / "studies" / "actuators.toml"
+    full = load_study(path)
+    assert isinstance(full, ActuatorStudy) and len(full.variants()) == 8 * 3
+    assert sorted(str(sc.source) for sc in full.scenarios.values()) == [str(p) for p in FILES]
+    study = ActuatorStudy(
+        {label: full.scenarios[label] for label in ("scale", "priority")}, notes="notes."
+    ).with_overrides(duration=0.4, laws=("sliding",))
+    out = tmp_path / "actuators"
+    m = run_study(study, out, executor="serial", progress=False)
+    assert sorted(p.name for p in out.glob("*.npz")) == [
+        "priority-sliding.npz",
+        "scale-sliding.npz",
+    ]
+    assert (out / "saturation_task1.png").is_file() and (out / "report.md").read_text().endswith(
+        "notes."
+    )
+    again = tmp_path / "again"
+    argv = [
+        "--run",
+        f"scale={out / 'scale-sliding.npz'}",
+        "--run",
+        f"priority={out / 'priority-sliding.npz'}",
+    ]
+    assert main([*argv, "--out", str(again)]) == 0
+    assert json.loads((again / "metrics.json").read_text())["runs"] == m["runs"]
+    # a run that loses its top task is kept as the study's result, marked diverged
+    clip = dataclasses.replace(full.scenarios["clip"], duration=5.0, laws=("sliding",))
+    result, _ = ActuatorStudy({"clip": clip}).simulate(
+        ActuatorStudy({"clip": clip}).variants()[0], "compiled", tmp_path, progress=False
+    )
+    assert "lost its top task" in result.metadata["diverged"] and result.t[-1] < 5.0

@@ -1,42 +1,65 @@
 r"""The actuator study ("Real actuators keep the hierarchy"): runs compared.
 
-A comparison of runs of ``eelume paper --scenario eelume/study/scenarios/paper_actuators*.toml``
-(saturation modes at the paper's limits, thruster lag, sensor noise and delay), as
-``metrics.json``, ``report.md`` and figures::
+The study of the scenario files ``eelume/study/scenarios/paper_actuators*.toml`` (saturation
+modes at the paper's limits, thruster lag, sensor noise and delay, the propeller map), each a
+paper study with only its actuators or sensing changed. :class:`ActuatorStudy` is a
+:class:`~eelume.study.study.Study` (kind ``"actuators"``): its study file
+(``eelume/study/studies/actuators.toml``) labels the scenario files, and
+:func:`~eelume.study.study.run_study` runs every (label, law) as one variant into one run
+directory (``eelume run eelume/study/studies/actuators.toml --out docs/results/actuators``):
+``<label>-<law>.npz`` per run (a run that lost its top task keeps its partial result there,
+marked ``diverged``), ``metrics.json``, ``report.md`` and the figures.
+
+Runs made before (run directories of ``eelume paper`` or single result files) are compared
+with the same metrics, report and figures by::
 
     python -m eelume.study.actuator_report --run scale=RUNDIR --run clip=DIVERGED.npz ... \
         --out docs/results/actuators
 
-``--run LABEL=PATH``: PATH is a run directory of ``eelume paper`` (its ``<law>.npz``, or ``.h5``
-converted ones) or one result file (a law's ``.npz``,
-e.g. the ``...-diverged.npz`` that ``eelume paper`` keeps of a
-law that lost its top task); several PATHs may share a LABEL. The output directory is written
-through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed with an older
-report). The numbers are computed here from the logged time series (the controller's
-diagnostics ``x_tilde_i``, ``level_scale``; the actuator logs), not copied.
+``--run LABEL=PATH``: PATH is a run directory (its result files, ``.npz``, ``.zarr.zip`` or
+converted ``.h5``) or one result file (e.g. the ``...-diverged.npz`` that ``eelume paper``
+keeps of a law that lost its top task); several PATHs may share a LABEL. The output directory
+is written through :class:`~eelume.study.rundir.RunDirectory` (never half-written or mixed
+with an older report). The numbers are computed here from the logged time series (the true
+state, the controller's diagnostics ``level_scale``, the actuator logs), not copied.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import re
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from eelume.errors import ParameterError
-from eelume.sim.result import SimulationResult
+from eelume.errors import DivergenceError, ParameterError, ScenarioError
+from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.study.figures import LAW_LABELS, envelope, legend_beside, task_title
+from eelume.study.kinds import check_kind
 from eelume.study.rundir import RunDirectory
-from eelume.study.scenario import load_scenario
+from eelume.study.scenario import Scenario, load_scenario
 from eelume.study.setup import StudySetup, build_setup
+from eelume.study.study import Study, Variant
+from eelume.toml_reader import TomlReader
 
-__all__ = ["collect", "law_metrics", "main", "metrics", "render", "write_report"]
+__all__ = [
+    "ActuatorStudy",
+    "collect",
+    "errors_of",
+    "figure_jobs",
+    "law_metrics",
+    "main",
+    "metrics",
+    "render",
+    "write_report",
+]
 
 TASKS = ("ee_position", "ee_orientation", "joints")
 EARLY = (0.2, 2.0)  # s: the initial transient's window of the comparison (after the first 0.2 s)
@@ -210,54 +233,226 @@ FIGURES = (
 )
 
 
-def write_report(
-    results: dict[str, dict[str, SimulationResult]], out: Path, notes: str = ""
-) -> dict[str, Any]:
-    """Write metrics.json, report.md and the figures into ``out`` (atomically)."""
-    import matplotlib.pyplot as plt
-
-    setup = build_setup(load_scenario())  # the tasks and references of every run (tested)
-    errors = {
+def errors_of(
+    results: dict[str, dict[str, SimulationResult]], setup: StudySetup | None = None
+) -> Errors:
+    """The true task errors (:func:`true_errors`) of every run, with the tasks and references
+    of ``setup`` (default: the paper's study, whose tasks and references every actuator
+    scenario keeps; tested)."""
+    setup = setup if setup is not None else build_setup(load_scenario())
+    return {
         label: {law: true_errors(r, setup) for law, r in laws.items()}
         for label, laws in results.items()
     }
+
+
+def figure_jobs(
+    results: dict[str, dict[str, SimulationResult]], errors: Errors, out: Path
+) -> list[Callable[[], None]]:
+    """The figure jobs of :data:`FIGURES` whose runs are present (at least two of them),
+    each drawing ``<stem>.png`` and ``<stem>.svg`` into ``out``."""
+    jobs: list[Callable[[], None]] = []
+    for stem, labels, task, t_max in FIGURES:
+        present = [x for x in labels if x in results]
+        if len(present) >= 2:
+            jobs.append(
+                functools.partial(_figure, results, errors, out, stem, present, task, t_max)
+            )
+    return jobs
+
+
+def _figure(
+    results: dict[str, dict[str, SimulationResult]],
+    errors: Errors,
+    out: Path,
+    stem: str,
+    present: list[str],
+    task: int,
+    t_max: float,
+) -> None:
+    """One figure of :data:`FIGURES`: ||x~_task|| of the runs ``present``, one panel per law,
+    min/max envelopes (:func:`~eelume.study.figures.envelope`) up to ``t_max`` [s]."""
+    import matplotlib.pyplot as plt
+
+    laws = [
+        law
+        for law in ("impedance", "sliding", "sliding_mode")
+        if any(law in results[x] for x in present)
+    ]
+    size = (4.2 * len(laws) + 1.5, 3.4)
+    fig, axes = plt.subplots(1, len(laws), figsize=size, sharey=True, layout="constrained")
+    axes = np.atleast_1d(axes)
+    for ax, law in zip(axes, laws, strict=True):
+        for label in present:
+            r = results[label].get(law)
+            if r is None:
+                continue
+            e = errors[label][law][TASKS[task - 1]]
+            keep = r.t[: e.size] <= t_max + 1e-12
+            t, y = envelope(r.t[: e.size][keep], e[keep])
+            ax.plot(t, y, lw=1.0, label=label)
+        ax.set_title(LAW_LABELS.get(law, law))
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+    title, unit = task_title(TASKS[task - 1])
+    axes[0].set_ylabel(f"$\\|\\tilde x_{task}\\|$ [{unit}]")
+    fig.suptitle(f"Task {task}: {title} error", fontsize=10)
+    legend_beside(axes[-1], fontsize=8)
+    for ext in ("png", "svg"):
+        fig.savefig(out / f"{stem}.{ext}", dpi=110)
+    plt.close(fig)
+
+
+def write_report(
+    results: dict[str, dict[str, SimulationResult]], out: Path, notes: str = ""
+) -> dict[str, Any]:
+    """Write metrics.json, report.md and the figures of runs made before into ``out``
+    (atomically; the same metrics, figures and report as :class:`ActuatorStudy`)."""
+    errors = errors_of(results)
     m = metrics(results, errors)
     with RunDirectory(out, inputs={"runs": sorted(results)}) as run:
-        for stem, labels, task, t_max in FIGURES:
-            present = [x for x in labels if x in results]
-            if len(present) < 2:
-                continue
-            laws = [
-                law
-                for law in ("impedance", "sliding", "sliding_mode")
-                if any(law in results[x] for x in present)
-            ]
-            size = (4.2 * len(laws) + 1.5, 3.4)
-            fig, axes = plt.subplots(1, len(laws), figsize=size, sharey=True, layout="constrained")
-            axes = np.atleast_1d(axes)
-            for ax, law in zip(axes, laws, strict=True):
-                for label in present:
-                    r = results[label].get(law)
-                    if r is None:
-                        continue
-                    e = errors[label][law][TASKS[task - 1]]
-                    keep = r.t[: e.size] <= t_max + 1e-12
-                    t, y = envelope(r.t[: e.size][keep], e[keep])
-                    ax.plot(t, y, lw=1.0, label=label)
-                ax.set_title(LAW_LABELS.get(law, law))
-                ax.set_xlabel("t [s]")
-                ax.grid(alpha=0.3)
-            title, unit = task_title(TASKS[task - 1])
-            axes[0].set_ylabel(f"$\\|\\tilde x_{task}\\|$ [{unit}]")
-            fig.suptitle(f"Task {task}: {title} error", fontsize=10)
-            legend_beside(axes[-1], fontsize=8)
-            for ext in ("png", "svg"):
-                fig.savefig(run.path(f"{stem}.{ext}"), dpi=110)
-            plt.close(fig)
+        for job in figure_jobs(results, errors, run.staging):
+            job()
         run.path("metrics.json").write_text(json.dumps(m, indent=1) + "\n")
         run.path("report.md").write_text(render(m, notes))
         run.commit()
     return m
+
+
+def _slug(label: str) -> str:
+    """A label as part of a file name ("lag 0.1 s" -> "lag_0.1_s")."""
+    return re.sub(r"[^A-Za-z0-9.+]+", "_", label).strip("_")
+
+
+class ActuatorStudy(Study):
+    """The actuator study (module doc): ``scenarios`` {label: scenario} (each a paper-format
+    scenario, its laws as written); ``base``: the scenario whose tasks and references the
+    true errors use (the paper's); ``notes``: markdown appended to ``report.md``. Every run
+    is one :class:`~eelume.study.study.Variant` of group ``label``; one that loses its top task
+    (a DivergenceError) is a result too, its partial log marked ``diverged``."""
+
+    kind = "actuators"
+    default_executor: ClassVar[str] = "processes"
+    #: the reduction reads the saved files (their stored precision), whatever the executor
+    reduce_saved: ClassVar[bool] = True
+
+    def __init__(
+        self, scenarios: dict[str, Scenario], base: Scenario | None = None, notes: str = ""
+    ) -> None:
+        super().__init__(base if base is not None else load_scenario())
+        if not scenarios:
+            raise ScenarioError("the actuator study needs at least one labelled scenario")
+        self.scenarios = dict(scenarios)
+        self.notes = notes
+        self.source = ""
+        self._errors: Errors | None = None
+
+    @classmethod
+    def load(cls, path: str | Path) -> ActuatorStudy:
+        """The study of an ``actuators`` study file: ``[runs]`` label = scenario file (relative
+        to the study file), optional ``notes`` (a markdown file appended to the report)."""
+        r = TomlReader(Path(path), ScenarioError, "study file")
+        check_kind(r, ("actuators",), required=True)
+        r.no_unknown(r.doc, {"format", "kind", "name", "description", "runs", "notes"}, "top level")
+        if r.doc.get("format") != "eelume-study/1":
+            raise r.fail(f"key 'format' must be 'eelume-study/1', got {r.doc.get('format')!r}")
+        runs = r.table(r.doc, "runs")
+        if not runs:
+            raise r.fail("table [runs] is empty: name at least one label = scenario file")
+        scenarios = {
+            label: load_scenario(r.file_path(runs, label, f"runs.{label}")) for label in runs
+        }
+        notes = r.file_path(r.doc, "notes", "notes").read_text() if "notes" in r.doc else ""
+        study = cls(scenarios, notes=notes)
+        study.source = str(path)
+        return study
+
+    def with_scenario(self, sc: Scenario) -> ActuatorStudy:
+        """The same study with base scenario ``sc`` (the labelled scenarios unchanged)."""
+        out = ActuatorStudy(self.scenarios, sc, self.notes)
+        out.source = self.source
+        return out
+
+    def with_overrides(self, **overrides: Any) -> ActuatorStudy:
+        """Command-line overrides (duration, dt, laws, ...) applied to every scenario."""
+        out = ActuatorStudy(
+            {k: sc.with_overrides(**overrides) for k, sc in self.scenarios.items()},
+            self.scenario.with_overrides(**overrides),
+            self.notes,
+        )
+        out.source = self.source
+        return out
+
+    def build_setup(self) -> StudySetup:
+        """The base scenario's setup (the tasks and references of the true errors)."""
+        return build_setup(self.scenario)
+
+    def variants(self) -> list[Variant]:
+        """Every law of every labelled scenario, ``<label>-<law>.npz``."""
+        return [
+            Variant(law, sc, f"{_slug(label)}-{law}{RESULT_SUFFIX}", label)
+            for label, sc in self.scenarios.items()
+            for law in sc.laws
+        ]
+
+    def inputs(self, backend: str) -> dict[str, Any]:
+        """The manifest's inputs: the study file, each label's scenario file, the backend."""
+        return {
+            "study": self.source,
+            "kind": self.kind,
+            "runs": {label: str(sc.source) for label, sc in self.scenarios.items()},
+            "variants": [v.file.removesuffix(RESULT_SUFFIX) for v in self.variants()],
+            "backend": backend,
+        }
+
+    def simulate(
+        self, variant: Variant, backend: str, final_out: Path, **options: Any
+    ) -> tuple[SimulationResult, float]:
+        """One run; a run that lost its top task returns its partial result, its metadata's
+        ``diverged`` the error (as ``eelume paper`` keeps it beside its run directory)."""
+        from eelume.study.runner import run_law
+
+        start = time.perf_counter()
+        try:
+            return run_law(build_setup(variant.sc), variant.name, backend=backend, **options)
+        except DivergenceError as exc:
+            partial = exc.result
+            if not isinstance(partial, SimulationResult) or not len(partial):
+                raise
+            partial.metadata.update({"law": variant.name, "diverged": str(exc)})
+            return partial, time.perf_counter() - start
+
+    def _grouped(
+        self, results: dict[str, SimulationResult]
+    ) -> dict[str, dict[str, SimulationResult]]:
+        out: dict[str, dict[str, SimulationResult]] = {}
+        for v in self.variants():
+            out.setdefault(v.group, {})[v.name] = results[v.file]
+        return out
+
+    def metrics(
+        self, results: dict[str, SimulationResult], walls: dict[str, float], backend: str
+    ) -> dict[str, Any]:
+        """``metrics.json``: :func:`metrics` of the runs by label and law."""
+        grouped = self._grouped(results)
+        self._errors = errors_of(grouped, self.setup)
+        return metrics(grouped, self._errors)
+
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """:data:`FIGURES` (:func:`figure_jobs`) of the runs present."""
+        grouped = self._grouped(results)
+        errors = self._errors if self._errors is not None else errors_of(grouped, self.setup)
+        return list(figure_jobs(grouped, errors, out))
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md``: :func:`render` with the study's notes."""
+        return render(metrics, self.notes)
+
+    def replays(self) -> list[str]:
+        """Every run's result file."""
+        return [v.file for v in self.variants()]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,6 +28,7 @@ KINDS: dict[str, str] = {
     "stack": "any robot and task stack ([stack]): eelume.study.general",
     "interaction": "a wall contact ([interaction]): eelume.study.interaction",
     "docking": "a docked end-effector ([interaction.dock]): eelume.study.docking",
+    "actuators": "labelled actuator scenarios ([runs]): eelume.study.actuator_report",
     "sweep": "a Monte-Carlo sweep spec: eelume sweep",
 }
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from eelume.errors import StudyKindError
+from eelume.study.actuator_report import ActuatorStudy
 from eelume.study.docking import DockingStudy
 from eelume.study.general import StackStudy
 from eelume.study.interaction import InteractionStudy
@@ -29,6 +30,7 @@ LOADERS: dict[str, Callable[[Path], Study]] = {
     "stack": StackStudy.load,
     "interaction": InteractionStudy.load,
     "docking": DockingStudy.load,
+    "actuators": ActuatorStudy.load,
 }
 
 
