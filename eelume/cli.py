@@ -1,6 +1,8 @@
 """The ``eelume`` command line.
 
-* ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
+* ``eelume paper``: the paper's simulation study (Section VI) for the three control laws
+  (``--format zarr``: its result files as ``.zarr.zip`` instead of the compact ``.npz``; as
+  ``eelume run``);
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume convert RESULT [OUT]``: a result in another format (the studies' compact ``.npz``
   to Zarr ``.zarr.zip`` or HDF5 ``.h5``, labelled arrays with units that zarr, xarray or h5py
@@ -11,7 +13,7 @@
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
 * ``eelume run SCENARIO``: the study of any scenario file, chosen by its ``kind`` key
-  (eelume.study.registry: paper, stack, interaction, docking);
+  (eelume.study.registry: paper, stack, interaction, docking, actuators);
 * ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
   HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
 * ``eelume export SCENARIO --law LAW --out DIR [--prefix P] [--samples N] [--verify]``: the
@@ -79,7 +81,7 @@ _LAW_KINDS = (
 def _run_study(study: Any, args: argparse.Namespace) -> int:
     """Apply the command line to ``study``, run it (:func:`eelume.study.study.run_study`) and
     print its summary."""
-    from eelume.study.study import run_study
+    from eelume.study.study import FORMATS, run_study
 
     where = f"{study.scenario.source} is a study of kind {study.kind!r}"
     if args.laws and study.kind not in _LAW_KINDS:
@@ -115,12 +117,25 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
         processes=args.processes,
         backend="numpy" if args.reference else "compiled",  # --reference: the readable one
         meshcat=args.meshcat,
+        format=args.format,
     )
     for line in _SUMMARIES[study.kind](study, metrics):
         print(line)
     html = ", <name>.html (meshcat replays, offline)" if args.meshcat else ""
-    print(f"wrote {out}/metrics.json, report.md, {_FILES[study.kind]}{html}, manifest.json")
+    files = _FILES[study.kind].replace(".npz", FORMATS[args.format])
+    print(f"wrote {out}/metrics.json, report.md, {files}{html}, manifest.json")
     return 0
+
+
+def _format_option(parser: argparse.ArgumentParser) -> None:
+    """``--format {npz,zarr}`` of the studies' result files (eelume.study.study.FORMATS)."""
+    parser.add_argument(
+        "--format",
+        choices=("npz", "zarr"),
+        default="npz",
+        help="result files: npz (default, the compact format of this package) or zarr "
+        "(.zarr.zip: labelled arrays that zarr and xarray open without it; the zarr extra)",
+    )
 
 
 def _paper_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
@@ -449,6 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="controller sampling period [s], a multiple of the step",
     )
     p.add_argument("--out", default="results/paper", help="output directory")
+    _format_option(p)
     p.add_argument("--laws", help="comma-separated: impedance,sliding,sliding_mode")
     p.add_argument(
         "--continuous",
@@ -586,12 +602,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "file",
         help="scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
-        "names the study: paper, stack, interaction or docking",
+        "names the study: paper, stack, interaction, docking or actuators",
     )
     g.add_argument("--duration", type=float, help="simulated time [s]")
     g.add_argument("--dt", type=float, help="RK4 step [s]")
     g.add_argument("--control-period", type=float, help="controller sampling period [s]")
     g.add_argument("--out", default="results/run", help="output directory")
+    _format_option(g)
     g.add_argument(
         "--laws",
         "--law",

@@ -13,10 +13,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eelume.cli import main
 from eelume.errors import OutputError
+from eelume.sim.result import SimulationResult
 from eelume.study.rundir import KILL_POINT_VARIABLE, MANIFEST, RunDirectory, verify
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
@@ -232,3 +234,33 @@ def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_
         proc.kill()
     _, alive = psutil.wait_procs(servers, timeout=10)
     assert not alive, f"meshcat server left running: {alive}"
+
+
+def test_a_zarr_run_directory_opens_with_plain_zarr(tmp_path):
+    """``--format zarr``: the run's result files are .zarr.zip (the manifest says so), plain
+    zarr opens them (no eelume), and the study's metrics are those of the same run in NPZ
+    (the results at the same stored precision)."""
+    zarr = pytest.importorskip("zarr")
+    pytest.importorskip("numcodecs")
+    from zarr.storage import ZipStore
+
+    args = ["paper", "--duration", "0.05", "--laws", "impedance", "--sampled-only"]
+    out = tmp_path / "zarr"
+    assert main([*args, "--format", "zarr", "--out", str(out)]) == 0
+    assert verify(out) == []
+    assert sorted(p.name for p in out.glob("impedance*")) == ["impedance.zarr.zip"]
+    assert _manifest(out)["inputs"]["format"] == "zarr"
+    root = zarr.open_group(ZipStore(out / "impedance.zarr.zip", mode="r"), mode="r")
+    t, q = root["t"][:], root["q"][:]
+    saved = SimulationResult.load(out / "impedance.zarr.zip")
+    assert np.array_equal(t, saved.t) and np.array_equal(q, saved.q) and t[-1] == 0.05
+    npz = tmp_path / "npz"
+    assert main([*args, "--out", str(npz)]) == 0
+    assert _manifest(npz)["inputs"]["format"] == "npz" and (npz / "impedance.npz").is_file()
+
+    def laws(path: Path) -> dict:
+        return json.loads((path / "metrics.json").read_text())["laws"]
+
+    a, b = laws(out)["impedance"], laws(npz)["impedance"]
+    a.pop("wall_time_s"), b.pop("wall_time_s")
+    assert a == b

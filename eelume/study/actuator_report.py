@@ -40,7 +40,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from eelume.errors import DivergenceError, ParameterError, ScenarioError
-from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.sim.result import RESULT_SUFFIX, ZARR_SUFFIX, SimulationResult, result_suffix
 from eelume.study.figures import LAW_LABELS, envelope, legend_beside, task_title
 from eelume.study.kinds import check_kind
 from eelume.study.rundir import RunDirectory
@@ -63,6 +63,8 @@ __all__ = [
 
 TASKS = ("ee_position", "ee_orientation", "joints")
 EARLY = (0.2, 2.0)  # s: the initial transient's window of the comparison (after the first 0.2 s)
+#: the result files of a run directory that :func:`collect` reads
+READ_SUFFIXES = (RESULT_SUFFIX, ZARR_SUFFIX, ".h5")
 AFTER = (10.0, 20.0)  # s: after the transient (motion_start_s), the part every run simulates
 
 
@@ -70,9 +72,15 @@ def collect(runs: Sequence[tuple[str, Path]]) -> dict[str, dict[str, SimulationR
     """{label: {law: result}} from ``(label, path)`` pairs (module doc)."""
     out: dict[str, dict[str, SimulationResult]] = {}
     for label, path in runs:
-        files = sorted([*path.glob("*.h5"), *path.glob("*.npz")]) if path.is_dir() else [path]
+        files = (
+            sorted(f for f in path.iterdir() if result_suffix(f) in READ_SUFFIXES)
+            if path.is_dir()
+            else [path]
+        )
         if not files:
-            raise ParameterError(f"--run {label}={path}: no result files (.h5, .npz) there")
+            raise ParameterError(
+                f"--run {label}={path}: no result files ({', '.join(READ_SUFFIXES)}) there"
+            )
         for f in files:
             result = SimulationResult.load(f)
             law = str(result.metadata.get("law", f.stem))

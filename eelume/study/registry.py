@@ -2,9 +2,12 @@
 builds (the kinds and how a file names one: :mod:`eelume.study.kinds`).
 
 :func:`load_study` reads a scenario file's ``kind`` and builds its study with the loader
-registered for it; :func:`eelume.study.study.run_study` runs it. A sweep (``kind = "sweep"``)
-is not a single study: ``eelume sweep`` runs it (:mod:`eelume.study.sweep`), each sample a
-paper study. A new kind is one call of :func:`register`.
+registered for it; :func:`eelume.study.study.run_study` runs it. The ``actuators`` kind is a
+study file that labels paper-format scenarios
+(:class:`~eelume.study.actuator_report.ActuatorStudy`). A sweep (``kind = "sweep"``) is not a
+single study: ``eelume sweep`` runs it (:mod:`eelume.study.sweep`), each sample a paper study,
+on the same executor layer (:func:`eelume.study.study.execute`). A new kind is one call of
+:func:`register`.
 """
 
 from __future__ import annotations

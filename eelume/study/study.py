@@ -17,11 +17,13 @@ scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
 1. checks the study (:meth:`Study.check`) and opens ``out`` as a
    :class:`~eelume.study.rundir.RunDirectory` (checked and locked before anything runs, every
    file staged, the manifest written last);
-2. runs the variants on the executor: ``"processes"`` (worker processes, the costliest first,
-   :func:`worker_count` of them), ``"serial"`` (in this process, one after the other) or
-   ``"dask"`` (a local Dask cluster, or ``scheduler=``; the ``sweep`` extra); each variant's
-   result is saved into the run directory where it was simulated; a variant that lost its top
-   task (a :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
+2. runs the variants on the executor (:func:`execute`): ``"processes"`` (worker processes,
+   the costliest first, :func:`worker_count` of them), ``"serial"`` (in this process, one
+   after the other) or ``"dask"`` (a local Dask cluster, or ``scheduler=``; the ``sweep``
+   extra); each variant's result is saved into the run directory where it was simulated, in
+   the run's ``format`` (:data:`FORMATS`: the compact ``.npz``, or ``.zarr.zip`` that zarr and
+   xarray open; :func:`stored_name`); a variant that lost its top task (a
+   :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
    (:func:`diverged_path`);
 3. reduces the results (those of a serial run in memory, unless the study reads its saved
    files, :attr:`Study.reduce_saved`; the others read back): computes the metrics, draws the
@@ -29,13 +31,17 @@ scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
    ``metrics.json`` (with ``total_wall_time_s`` and ``phases_wall_time_s``: where the wall time
    went) and ``report.md``, with ``meshcat`` an offline HTML replay per variant, and commits.
 
-A sweep (:mod:`eelume.study.sweep`) runs many samples of the paper study on Dask into its own
-resumable table instead of one run directory.
+The executor layer (:func:`execute`, :func:`dask_client`) is the one place that runs jobs in
+this process, in worker processes or on Dask and hands each finished one back to the caller:
+:func:`run_study` runs its variants on it, and a sweep (:mod:`eelume.study.sweep`) its samples,
+each sample's row appended to a resumable table instead of one run directory replaced as a
+whole (why: :mod:`eelume.study.sweep`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import json
 import multiprocessing as mp
@@ -52,13 +58,20 @@ from typing import Any, ClassVar
 from eelume import progress as display
 from eelume.errors import DivergenceError, ParameterError
 from eelume.progress import duration_text
-from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.sim.result import (
+    RESULT_SUFFIX,
+    ZARR_SUFFIX,
+    SimulationResult,
+    result_stem,
+    result_suffix,
+)
 from eelume.study.rundir import RunDirectory, kill_point
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
 __all__ = [
     "EXECUTORS",
+    "FORMATS",
     "Job",
     "Study",
     "Variant",
@@ -69,10 +82,16 @@ __all__ = [
     "lpt_makespan",
     "run_study",
     "shared_makespan",
+    "stored_name",
     "worker_count",
 ]
 
 EXECUTORS = ("processes", "serial", "dask")
+#: The result file formats of a run directory: format -> suffix. "npz" (default) is the
+#: compact format of this package (read back by :meth:`SimulationResult.load`); "zarr" a Zarr
+#: v3 group in one ZIP of labelled arrays that zarr and xarray open without this package
+#: (:mod:`eelume.sim.result`).
+FORMATS = {"npz": RESULT_SUFFIX, "zarr": ZARR_SUFFIX}
 
 
 @dataclass(frozen=True)
@@ -192,9 +211,18 @@ class Study:
         return [v.file for v in self.variants()]
 
 
-def diverged_path(out: Path, name: str) -> Path:
-    """Where the partial result of a diverged variant is kept: beside the run directory."""
-    return out.parent / f"{out.name}-{name}-diverged{RESULT_SUFFIX}"
+def diverged_path(out: Path, name: str, suffix: str = RESULT_SUFFIX) -> Path:
+    """Where the partial result of a diverged variant is kept: beside the run directory, in
+    the run's format (``suffix``, :data:`FORMATS`)."""
+    return out.parent / f"{out.name}-{name}-diverged{suffix}"
+
+
+def stored_name(file: str, format: str) -> str:
+    """The name under which a variant's result ``file`` (``<name>.npz``) is saved in the
+    result ``format`` (:data:`FORMATS`: ``<name>.npz`` or ``<name>.zarr.zip``)."""
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    return result_stem(file) + FORMATS[format]
 
 
 def _run_variant(
@@ -212,7 +240,8 @@ def _run_variant(
         if not isinstance(partial, SimulationResult) or not len(partial):
             raise
         partial.metadata.update({"law": variant.name, "diverged": str(exc)})
-        path = partial.save(diverged_path(final_out, variant.name))
+        where = diverged_path(final_out, variant.name, result_suffix(variant.file))
+        path = partial.save(where)
         raise DivergenceError(f"law {variant.name!r}: {exc}; saved to {path}", exc.result) from exc
     saving = time.perf_counter()
     with display.phase(f"{variant.file}: saving {len(result)} samples"):
@@ -589,6 +618,7 @@ def run_study(
     progress: bool | None = None,
     meshcat: bool = False,
     scheduler: str | None = None,
+    format: str = "npz",
 ) -> dict[str, Any]:
     """Run every variant of ``study`` and write all outputs into ``out`` (module doc); returns
     the metrics.
@@ -598,16 +628,28 @@ def run_study(
     readable implementations) for the controller, the plant and the allocation
     (:mod:`eelume.study.runner`); ``processes``: worker processes of "processes" and "dask"
     (default :func:`worker_count`); ``meshcat``: also a self-contained HTML replay per
-    variant; ``scheduler``: the address of a running Dask scheduler ("dask"). OutputError
+    variant; ``scheduler``: the address of a running Dask scheduler ("dask"); ``format``:
+    the result files' format, "npz" (default) or "zarr" (:data:`FORMATS`, names by
+    :func:`stored_name`; the study's metrics, figures and report see the same results by the
+    variants' names whatever the format; the manifest's inputs say which). OutputError
     (before simulating) if ``out`` cannot be written."""
     executor = study.default_executor if executor is None else executor
     if executor not in EXECUTORS:
         raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     if processes is not None and processes < 1:
         raise ParameterError(f"processes must be a positive integer, got {processes}")
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    if format == "zarr":  # before anything is simulated
+        from eelume.extras import require_extra
+
+        require_extra("zarr", f"run_study(format='zarr'): {ZARR_SUFFIX} result files")
     study.check()
-    variants = study.variants()
-    with RunDirectory(out, inputs=study.inputs(backend)) as run:
+    # the variants as saved: the same variants, their files in the run's format
+    names = {v.file: stored_name(v.file, format) for v in study.variants()}
+    variants = [dataclasses.replace(v, file=names[v.file]) for v in study.variants()]
+    inputs = {**study.inputs(backend), "format": format}
+    with RunDirectory(out, inputs=inputs) as run:
         show = display.mode() != "off" if progress is None else progress
         n = processes or worker_count([v.cost for v in variants], os.cpu_count() or 1)
         start = time.perf_counter()
@@ -630,13 +672,14 @@ def run_study(
                 Job(v.file, run_here, (study, v, run.staging, backend, run.out)) for v in variants
             ]
             execute(jobs, "serial", done)
-        walls = {name: phases["simulate"] for name, phases in runs.items()}
         timing = {"runs": time.perf_counter() - start}
         kill_point("results")
         saved = [run.path(v.file) for v in variants if v.file not in kept]
         with display.phase(f"loading {len(saved)} results"):
-            loaded = load_results(saved, n)
-        results = {v.file: kept[v.file] if v.file in kept else loaded[v.file] for v in variants}
+            loaded = {**load_results(saved, n), **kept}
+        # the study sees its variants' results and wall times by their own names
+        results = {name: loaded[disk] for name, disk in names.items()}
+        walls = {name: runs[disk]["simulate"] for name, disk in names.items()}
         timing["load"] = time.perf_counter() - start - sum(timing.values())
         with display.phase("computing the metrics"):
             metrics = study.metrics(results, walls, backend)
@@ -657,7 +700,7 @@ def run_study(
             from eelume.viz.viewer import replay
 
             for file in study.replays():
-                html = file.removesuffix(RESULT_SUFFIX) + ".html"
-                replay(run.path(file), html=run.path(html))
+                disk = names.get(file, file)
+                replay(run.path(disk), html=run.path(result_stem(disk) + ".html"))
         run.commit()
     return metrics
