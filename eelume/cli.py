@@ -15,7 +15,8 @@
 * ``eelume run SCENARIO``: the study of any scenario file, chosen by its ``kind`` key
   (eelume.study.registry: paper, stack, interaction, docking, actuators);
 * ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
-  HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
+  HOST:PORT] [--executor dask|processes|serial]``: a Monte-Carlo sweep, on Dask by default
+  (exit code 1 when some samples failed or diverged).
 * ``eelume export SCENARIO --law LAW --out DIR [--prefix P] [--samples N] [--verify]``: the
   scenario's control sample as a standalone C library (eelume.export, docs/export.md; exit code
   1 when ``--verify`` finds a failure).
@@ -287,7 +288,14 @@ def _sweep(args: argparse.Namespace) -> int:
     spec = load_sweep_spec(args.spec)
     out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
     dashboard = {} if args.dashboard is None else {"dashboard": args.dashboard}
-    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, **dashboard)
+    s = run_sweep(
+        spec,
+        out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        executor=args.executor,
+        **dashboard,
+    )
     print(
         f"eelume sweep: {out}: {s.ok} ok, {s.diverged} diverged, {s.failed} failed of "
         f"{s.total} runs ({s.computed} computed now, {s.skipped} already there) in "
@@ -543,6 +551,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where the local cluster's Dask dashboard listens (default 127.0.0.1, any free "
         "port: this machine only; 0.0.0.0:8787 opens it to the network)",
+    )
+    w.add_argument(
+        "--executor",
+        choices=("dask", "processes", "serial"),
+        default="dask",
+        help="where the samples run (eelume.study.study.execute): dask (default), processes "
+        "(--workers local processes, no cluster) or serial (this process)",
     )
     w.set_defaults(func=_sweep)
     i = sub.add_parser("info", help="summary of the Eelume model")

@@ -199,3 +199,24 @@ def test_the_study_runs_on_run_study_with_the_reports_metrics(tmp_path):
         ActuatorStudy({"clip": clip}).variants()[0], "compiled", tmp_path, progress=False
     )
     assert "lost its top task" in result.metadata["diverged"] and result.t[-1] < 5.0
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('format = "eelume-study/1"\nkind = "actuators"\n', "missing table [runs]"),
+        ('format = "eelume-study/1"\nkind = "actuators"\n[runs]\n', "table [runs] is empty"),
+        ('format = "eelume-study/2"\nkind = "actuators"\n[runs]\na = "x.toml"\n', "'format'"),
+        ('format = "eelume-study/1"\nkind = "actuators"\nruns = 1\n', "key 'runs'"),
+        ('format = "eelume-study/1"\nkind = "actuators"\nextra = 1\n[runs]\n', "['extra']"),
+        ('format = "eelume-study/1"\nkind = "actuators"\n[runs]\na = "x.toml"\n', "x.toml"),
+    ],
+)
+def test_a_bad_actuator_study_file_names_the_file_and_key(tmp_path, text, needle):
+    from eelume.study.registry import load_study
+
+    path = tmp_path / "study.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ScenarioError) as info:
+        load_study(path)
+    assert needle in str(info.value) and str(path.parent) in str(info.value)

@@ -305,3 +305,17 @@ def test_cli_reports_a_bad_spec(tmp_path: Path, capsys) -> None:
     assert main(["sweep", str(path), "--out", str(tmp_path / "x")]) == 2
     assert "key 'samples'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_runs_a_sweep_on_local_processes_without_a_cluster(tmp_path: Path) -> None:
+    """``--executor processes``: the study runner's process pool, the same rows as run here."""
+    spec_path = _spec(tmp_path, samples=2)
+    out = tmp_path / "processes"
+    cmd = ["sweep", str(spec_path), "--out", str(out), "--executor", "processes"]
+    assert main([*cmd, "--workers", "2"]) == 0
+    spec = load_sweep_spec(spec_path)
+    names = (*sweep.METRICS, *sweep.THEOREM3_METRICS, *sweep.THEOREM3_FLAGS, "status")
+    for r in _rows(out):
+        ref = sweep.run_sample(spec, r["sample"], r["law"])
+        assert all(_same(r[k], ref[k]) for k in names), r["sample"]
+    assert main([*cmd, "--scheduler", "tcp://127.0.0.1:1"]) == 2
