@@ -1,6 +1,8 @@
 """The ``eelume`` command line.
 
-* ``eelume paper``: the paper's simulation study (Section VI) for the three control laws;
+* ``eelume paper``: the paper's simulation study (Section VI) for the three control laws
+  (``--format zarr``: its result files as ``.zarr.zip`` instead of the compact ``.npz``; as
+  ``eelume run``);
 * ``eelume replay RESULT``: play a saved simulation in meshcat, or export it as HTML;
 * ``eelume convert RESULT [OUT]``: a result in another format (the studies' compact ``.npz``
   to Zarr ``.zarr.zip`` or HDF5 ``.h5``, labelled arrays with units that zarr, xarray or h5py
@@ -11,9 +13,10 @@
 * ``eelume check URDF_OR_NAME [SIDECAR]``: the model doctor (exit 1 when a check fails);
 * ``eelume import-uuv FILE -o SIDECAR``: uuv_simulator / DAVE plugin blocks to a sidecar;
 * ``eelume run SCENARIO``: the study of any scenario file, chosen by its ``kind`` key
-  (eelume.study.registry: paper, stack, interaction, docking);
+  (eelume.study.registry: paper, stack, interaction, docking, actuators);
 * ``eelume sweep SPEC.toml [--out DIR] [--scheduler ADDRESS] [--workers N] [--dashboard
-  HOST:PORT]``: a Monte-Carlo sweep on Dask (exit code 1 when some samples failed or diverged).
+  HOST:PORT] [--executor dask|processes|serial]``: a Monte-Carlo sweep, on Dask by default
+  (exit code 1 when some samples failed or diverged).
 * ``eelume export SCENARIO --law LAW --out DIR [--prefix P] [--samples N] [--verify]``: the
   scenario's control sample as a standalone C library (eelume.export, docs/export.md; exit code
   1 when ``--verify`` finds a failure).
@@ -69,13 +72,17 @@ def _run(args: argparse.Namespace) -> int:
 
 
 #: the options of `eelume paper` / `eelume run` that only some kinds of study take
-_LAW_KINDS = ("paper", "stack")  # the others run the variants of their [interaction] table
+_LAW_KINDS = (
+    "paper",
+    "stack",
+    "actuators",
+)  # the others run the variants of their [interaction] table
 
 
 def _run_study(study: Any, args: argparse.Namespace) -> int:
     """Apply the command line to ``study``, run it (:func:`eelume.study.study.run_study`) and
     print its summary."""
-    from eelume.study.study import run_study
+    from eelume.study.study import FORMATS, run_study
 
     where = f"{study.scenario.source} is a study of kind {study.kind!r}"
     if args.laws and study.kind not in _LAW_KINDS:
@@ -111,12 +118,25 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
         processes=args.processes,
         backend="numpy" if args.reference else "compiled",  # --reference: the readable one
         meshcat=args.meshcat,
+        format=args.format,
     )
     for line in _SUMMARIES[study.kind](study, metrics):
         print(line)
     html = ", <name>.html (meshcat replays, offline)" if args.meshcat else ""
-    print(f"wrote {out}/metrics.json, report.md, {_FILES[study.kind]}{html}, manifest.json")
+    files = _FILES[study.kind].replace(".npz", FORMATS[args.format])
+    print(f"wrote {out}/metrics.json, report.md, {files}{html}, manifest.json")
     return 0
+
+
+def _format_option(parser: argparse.ArgumentParser) -> None:
+    """``--format {npz,zarr}`` of the studies' result files (eelume.study.study.FORMATS)."""
+    parser.add_argument(
+        "--format",
+        choices=("npz", "zarr"),
+        default="npz",
+        help="result files: npz (default, the compact format of this package) or zarr "
+        "(.zarr.zip: labelled arrays that zarr and xarray open without it; the zarr extra)",
+    )
 
 
 def _paper_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
@@ -176,13 +196,26 @@ def _docking_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
 
 
 #: what `eelume paper` / `eelume run` print per kind of study, and the files it names
+def _actuator_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
+    lines = []
+    for label, run in metrics["runs"].items():
+        for law, m in run["laws"].items():
+            kept = f"lost at {m['diverged_at_s']:.1f} s" if m["diverged"] else "kept"
+            e1 = m["tasks"]["ee_position"]["max_0.2_2s"]
+            peak = "-" if e1 is None else f"{1e3 * e1:.1f} mm"
+            lines.append(f"  {label:>16} {law:<13} max x~1 0.2-2 s {peak}, top task {kept}")
+    return lines
+
+
 _SUMMARIES: dict[str, Callable[[Any, dict[str, Any]], list[str]]] = {
+    "actuators": _actuator_lines,
     "paper": _paper_lines,
     "stack": _stack_lines,
     "interaction": _interaction_lines,
     "docking": _docking_lines,
 }
 _FILES = {
+    "actuators": "saturation, lag, sensing, propeller figures (.png, .svg), <label>-<law>.npz",
     "paper": "fig2-4 (.png, .svg), <law>.npz (and -continuous)",
     "stack": "fig3-4 (.png, .svg), <law>.npz",
     "interaction": "contact_force, lower_tasks (.png, .svg), <variant>.npz",
@@ -255,7 +288,14 @@ def _sweep(args: argparse.Namespace) -> int:
     spec = load_sweep_spec(args.spec)
     out = Path(args.out) if args.out else Path("results") / "sweeps" / spec.name
     dashboard = {} if args.dashboard is None else {"dashboard": args.dashboard}
-    s = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, **dashboard)
+    s = run_sweep(
+        spec,
+        out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        executor=args.executor,
+        **dashboard,
+    )
     print(
         f"eelume sweep: {out}: {s.ok} ok, {s.diverged} diverged, {s.failed} failed of "
         f"{s.total} runs ({s.computed} computed now, {s.skipped} already there) in "
@@ -432,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="controller sampling period [s], a multiple of the step",
     )
     p.add_argument("--out", default="results/paper", help="output directory")
+    _format_option(p)
     p.add_argument("--laws", help="comma-separated: impedance,sliding,sliding_mode")
     p.add_argument(
         "--continuous",
@@ -511,6 +552,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="where the local cluster's Dask dashboard listens (default 127.0.0.1, any free "
         "port: this machine only; 0.0.0.0:8787 opens it to the network)",
     )
+    w.add_argument(
+        "--executor",
+        choices=("dask", "processes", "serial"),
+        default="dask",
+        help="where the samples run (eelume.study.study.execute): dask (default), processes "
+        "(--workers local processes, no cluster) or serial (this process)",
+    )
     w.set_defaults(func=_sweep)
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
@@ -569,12 +617,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "file",
         help="scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
-        "names the study: paper, stack, interaction or docking",
+        "names the study: paper, stack, interaction, docking or actuators",
     )
     g.add_argument("--duration", type=float, help="simulated time [s]")
     g.add_argument("--dt", type=float, help="RK4 step [s]")
     g.add_argument("--control-period", type=float, help="controller sampling period [s]")
     g.add_argument("--out", default="results/run", help="output directory")
+    _format_option(g)
     g.add_argument(
         "--laws",
         "--law",

@@ -17,11 +17,13 @@ scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
 1. checks the study (:meth:`Study.check`) and opens ``out`` as a
    :class:`~eelume.study.rundir.RunDirectory` (checked and locked before anything runs, every
    file staged, the manifest written last);
-2. runs the variants on the executor: ``"processes"`` (worker processes, the costliest first,
-   :func:`worker_count` of them), ``"serial"`` (in this process, one after the other) or
-   ``"dask"`` (a local Dask cluster, or ``scheduler=``; the ``sweep`` extra); each variant's
-   result is saved into the run directory where it was simulated; a variant that lost its top
-   task (a :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
+2. runs the variants on the executor (:func:`execute`): ``"processes"`` (worker processes,
+   the costliest first, :func:`worker_count` of them), ``"serial"`` (in this process, one
+   after the other) or ``"dask"`` (a local Dask cluster, or ``scheduler=``; the ``sweep``
+   extra); each variant's result is saved into the run directory where it was simulated, in
+   the run's ``format`` (:data:`FORMATS`: the compact ``.npz``, or ``.zarr.zip`` that zarr and
+   xarray open; :func:`stored_name`); a variant that lost its top task (a
+   :class:`~eelume.errors.DivergenceError`) keeps its partial result beside ``out``
    (:func:`diverged_path`);
 3. reduces the results (those of a serial run in memory, unless the study reads its saved
    files, :attr:`Study.reduce_saved`; the others read back): computes the metrics, draws the
@@ -29,19 +31,25 @@ scenario file by its ``kind`` (:mod:`eelume.study.registry`) and provides
    ``metrics.json`` (with ``total_wall_time_s`` and ``phases_wall_time_s``: where the wall time
    went) and ``report.md``, with ``meshcat`` an offline HTML replay per variant, and commits.
 
-A sweep (:mod:`eelume.study.sweep`) runs many samples of the paper study on Dask into its own
-resumable table instead of one run directory.
+The executor layer (:func:`execute`, :func:`dask_client`) is the one place that runs jobs in
+this process, in worker processes or on Dask and hands each finished one back to the caller:
+:func:`run_study` runs its variants on it, and a sweep (:mod:`eelume.study.sweep`) its samples,
+each sample's row appended to a resumable table instead of one run directory replaced as a
+whole (why: :mod:`eelume.study.sweep`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import functools
 import json
 import multiprocessing as mp
 import os
 import sys
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,24 +58,40 @@ from typing import Any, ClassVar
 from eelume import progress as display
 from eelume.errors import DivergenceError, ParameterError
 from eelume.progress import duration_text
-from eelume.sim.result import RESULT_SUFFIX, SimulationResult
+from eelume.sim.result import (
+    RESULT_SUFFIX,
+    ZARR_SUFFIX,
+    SimulationResult,
+    result_stem,
+    result_suffix,
+)
 from eelume.study.rundir import RunDirectory, kill_point
 from eelume.study.scenario import Scenario
 from eelume.study.setup import StudySetup
 
 __all__ = [
     "EXECUTORS",
+    "FORMATS",
+    "Job",
     "Study",
     "Variant",
+    "dask_client",
     "diverged_path",
+    "execute",
     "load_results",
     "lpt_makespan",
     "run_study",
     "shared_makespan",
+    "stored_name",
     "worker_count",
 ]
 
 EXECUTORS = ("processes", "serial", "dask")
+#: The result file formats of a run directory: format -> suffix. "npz" (default) is the
+#: compact format of this package (read back by :meth:`SimulationResult.load`); "zarr" a Zarr
+#: v3 group in one ZIP of labelled arrays that zarr and xarray open without this package
+#: (:mod:`eelume.sim.result`).
+FORMATS = {"npz": RESULT_SUFFIX, "zarr": ZARR_SUFFIX}
 
 
 @dataclass(frozen=True)
@@ -187,9 +211,18 @@ class Study:
         return [v.file for v in self.variants()]
 
 
-def diverged_path(out: Path, name: str) -> Path:
-    """Where the partial result of a diverged variant is kept: beside the run directory."""
-    return out.parent / f"{out.name}-{name}-diverged{RESULT_SUFFIX}"
+def diverged_path(out: Path, name: str, suffix: str = RESULT_SUFFIX) -> Path:
+    """Where the partial result of a diverged variant is kept: beside the run directory, in
+    the run's format (``suffix``, :data:`FORMATS`)."""
+    return out.parent / f"{out.name}-{name}-diverged{suffix}"
+
+
+def stored_name(file: str, format: str) -> str:
+    """The name under which a variant's result ``file`` (``<name>.npz``) is saved in the
+    result ``format`` (:data:`FORMATS`: ``<name>.npz`` or ``<name>.zarr.zip``)."""
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    return result_stem(file) + FORMATS[format]
 
 
 def _run_variant(
@@ -207,7 +240,8 @@ def _run_variant(
         if not isinstance(partial, SimulationResult) or not len(partial):
             raise
         partial.metadata.update({"law": variant.name, "diverged": str(exc)})
-        path = partial.save(diverged_path(final_out, variant.name))
+        where = diverged_path(final_out, variant.name, result_suffix(variant.file))
+        path = partial.save(where)
         raise DivergenceError(f"law {variant.name!r}: {exc}; saved to {path}", exc.result) from exc
     saving = time.perf_counter()
     with display.phase(f"{variant.file}: saving {len(result)} samples"):
@@ -218,6 +252,148 @@ def _run_variant(
         "save": time.perf_counter() - saving,
     }
     return phases, result
+
+
+# ---------------------------------------------------------------------- the executor layer
+@dataclass(frozen=True)
+class Job:
+    """One unit of work of an executor: ``fn(*args)`` (module-level and picklable for the
+    "processes" and "dask" executors), named ``key`` (unique among the jobs of one call)."""
+
+    key: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+
+
+def _call(job: Job) -> tuple[str, Any]:
+    return job.key, job.fn(*job.args)
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: Any = None, dashboard: str | None = None) -> Iterator[Any]:
+    """A ``distributed.Client``: of ``scheduler`` (an address, or a connected client that is
+    used as it is and left open), else of a local cluster of ``workers`` single-threaded
+    worker processes whose scheduler and workers listen on 127.0.0.1 (``dashboard``: HOST:PORT
+    of its dashboard, None for none). The clients and clusters made here are closed on exit."""
+    from eelume.extras import require_extra
+
+    require_extra("sweep", "the Dask executor", ("distributed",))
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None and not isinstance(scheduler, str):
+        yield scheduler
+        return
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=dashboard,
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _running(client: Any, keys: set[str]) -> int | None:
+    """How many of the tasks ``keys`` a Dask worker is processing now (None if the scheduler
+    does not say: the counts are for the display only)."""
+    try:
+        processing = client.processing()
+    except Exception:  # a scheduler going away mid-run: the next result says what happened
+        return None
+    return sum(1 for tasks in processing.values() for key in tasks if key in keys)
+
+
+def execute(
+    jobs: Sequence[Job],
+    executor: str,
+    on_done: Callable[[Job, Any], None],
+    *,
+    workers: int = 1,
+    client: Any = None,
+    on_error: Callable[[Job, Exception], Any] | None = None,
+    on_wait: Callable[[int | None], None] | None = None,
+    poll: float = 0.5,
+) -> None:
+    """Run ``jobs`` on ``executor`` (one of :data:`EXECUTORS`), in the order given.
+
+    ``on_done(job, value)`` is called in this process as each one finishes (in the order they
+    finish). The executors:
+
+    * ``"serial"``: one after the other in this process;
+    * ``"processes"``: a pool of ``workers`` forked worker processes (spawned on macOS) that
+      take one job at a time; SIGTERM ends a worker at once, Ctrl-C is this process's;
+    * ``"dask"``: tasks of ``client`` (:func:`dask_client`), keyed ``eelume-<run>-<key>`` (a
+      scheduler outlives runs); a lost worker's task goes to another worker (Dask's
+      ``allowed-failures``).
+
+    A job that raises: ``on_error(job, exc)`` is its value if given (the run goes on), else
+    the exception propagates. ``on_wait(running)`` is called every ``poll`` seconds while
+    nothing finishes ("processes" and "dask"; ``running``: the jobs a worker is processing,
+    None where not known)."""
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+
+    def fail(job: Job, exc: Exception) -> Any:
+        if on_error is None:
+            raise exc
+        return on_error(job, exc)
+
+    if executor == "serial":
+        for job in jobs:
+            try:
+                value = job.fn(*job.args)
+            except Exception as exc:
+                value = fail(job, exc)
+            on_done(job, value)
+        return
+    by_key = {job.key: job for job in jobs}
+    if executor == "processes":
+        ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ctx.Pool(max(workers, 1), initializer=_worker_signals) as pool:
+            pending = pool.imap_unordered(_call, jobs, chunksize=1)
+            left = len(jobs)
+            while left:
+                try:
+                    key, value = pending.next(timeout=poll)
+                except mp.TimeoutError:
+                    if on_wait is not None:
+                        on_wait(None)
+                    continue
+                left -= 1
+                on_done(by_key[key], value)
+        return
+    from distributed import as_completed
+
+    run = uuid.uuid4().hex[:12]
+    futures = {
+        client.submit(job.fn, *job.args, key=f"eelume-{run}-{job.key}", pure=False): job
+        for job in jobs
+    }
+    keys = {future.key for future in futures}
+    finished = as_completed(futures)
+    while not finished.is_empty():
+        ready = finished.next_batch(block=False)
+        if not ready:
+            if on_wait is not None:
+                on_wait(_running(client, keys))
+            time.sleep(poll)
+        for future in ready:
+            job = futures[future]
+            try:
+                value = future.result()
+            except Exception as exc:  # the job raised, or its task was lost
+                value = fail(job, exc)
+            keys.discard(future.key)
+            future.release()
+            on_done(job, value)
 
 
 # ---------------------------------------------------------------------- executor: processes
@@ -294,10 +470,10 @@ def _parallel(
     backend: str,
     final_out: Path,
 ) -> dict[str, dict[str, float]]:
-    """Run ``variants`` in ``processes`` worker processes, the costliest first; the phases of
-    each (:func:`_run_variant`) by its file name. With ``show``, a line per run
-    (:mod:`eelume.progress`): its current phase (building, compiling with an estimate,
-    simulating with ETA, saving)."""
+    """Run ``variants`` on the "processes" executor (:func:`execute`) in ``processes`` worker
+    processes, the costliest first; the phases of each (:func:`_run_variant`) by its file
+    name. With ``show``, a line per run (:mod:`eelume.progress`): its current phase
+    (building, compiling with an estimate, simulating with ETA, saving)."""
     phases: dict[str, dict[str, float]] = {}
     ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
     manager = ctx.Manager() if show else None
@@ -308,23 +484,24 @@ def _parallel(
         if show
         else {}
     )
+
+    def done(job: Job, value: tuple[str, dict[str, float]]) -> None:
+        name, run_phases = value
+        phases[name] = run_phases
+        if name in tasks:
+            _show_events(queue, tasks)
+            text = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
+            tasks.pop(name).close(f"{name}: done ({text})")
+
+    def wait(running: int | None) -> None:
+        if queue is not None:
+            _show_events(queue, tasks)
+
+    jobs = [
+        Job(v.file, _worker, ((study, v, str(out), queue, backend, str(final_out)),)) for v in order
+    ]
     try:
-        with ctx.Pool(processes, initializer=_worker_signals) as pool:
-            args = [(study, v, str(out), queue, backend, str(final_out)) for v in order]
-            pending = pool.imap_unordered(_worker, args, chunksize=1)
-            while len(phases) < len(variants):
-                try:
-                    name, run_phases = pending.next(timeout=0.5)
-                except mp.TimeoutError:
-                    pass
-                else:
-                    phases[name] = run_phases
-                    if name in tasks:
-                        _show_events(queue, tasks)
-                        done = ", ".join(f"{k} {duration_text(v)}" for k, v in run_phases.items())
-                        tasks.pop(name).close(f"{name}: done ({done})")
-                if queue is not None:
-                    _show_events(queue, tasks)
+        execute(jobs, "processes", done, workers=processes, on_wait=wait)
     finally:
         for name, task in tasks.items():  # an error or an interruption: not finished
             task.close(f"{name}: not finished")
@@ -374,43 +551,21 @@ def _dask(
     final_out: Path,
     scheduler: str | None,
 ) -> dict[str, dict[str, float]]:
-    """Run ``variants`` on Dask: a local cluster of ``workers`` processes on 127.0.0.1, or the
-    scheduler at ``scheduler`` (its workers must see ``out``)."""
-    from eelume.extras import require_extra
+    """Run ``variants`` on the "dask" executor (:func:`execute`): a local cluster of
+    ``workers`` processes on 127.0.0.1, or the scheduler at ``scheduler`` (its workers must
+    see ``out``), the costliest first."""
+    phases: dict[str, dict[str, float]] = {}
 
-    require_extra("sweep", "run_study(executor='dask')")
-    from dask.distributed import Client, LocalCluster
+    def done(job: Job, value: tuple[str, dict[str, float]]) -> None:
+        phases[value[0]] = value[1]
 
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        )
-    client = Client(cluster if cluster is not None else scheduler)
-    run = uuid.uuid4().hex[:12]  # task keys of this run only (a scheduler outlives runs)
-    try:
-        futures = [
-            client.submit(
-                _dask_variant,
-                study,
-                v,
-                str(out),
-                backend,
-                str(final_out),
-                pure=False,
-                key=f"eelume-study-{run}-{v.file}",
-            )
-            for v in sorted(variants, key=lambda v: -v.cost)
-        ]
-        return dict(client.gather(futures))
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    jobs = [
+        Job(v.file, _dask_variant, (study, v, str(out), backend, str(final_out)))
+        for v in sorted(variants, key=lambda v: -v.cost)
+    ]
+    with dask_client(workers, scheduler) as client:
+        execute(jobs, "dask", done, client=client)
+    return phases
 
 
 # ---------------------------------------------------------------------- results, figures
@@ -463,6 +618,7 @@ def run_study(
     progress: bool | None = None,
     meshcat: bool = False,
     scheduler: str | None = None,
+    format: str = "npz",
 ) -> dict[str, Any]:
     """Run every variant of ``study`` and write all outputs into ``out`` (module doc); returns
     the metrics.
@@ -472,16 +628,28 @@ def run_study(
     readable implementations) for the controller, the plant and the allocation
     (:mod:`eelume.study.runner`); ``processes``: worker processes of "processes" and "dask"
     (default :func:`worker_count`); ``meshcat``: also a self-contained HTML replay per
-    variant; ``scheduler``: the address of a running Dask scheduler ("dask"). OutputError
+    variant; ``scheduler``: the address of a running Dask scheduler ("dask"); ``format``:
+    the result files' format, "npz" (default) or "zarr" (:data:`FORMATS`, names by
+    :func:`stored_name`; the study's metrics, figures and report see the same results by the
+    variants' names whatever the format; the manifest's inputs say which). OutputError
     (before simulating) if ``out`` cannot be written."""
     executor = study.default_executor if executor is None else executor
     if executor not in EXECUTORS:
         raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     if processes is not None and processes < 1:
         raise ParameterError(f"processes must be a positive integer, got {processes}")
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    if format == "zarr":  # before anything is simulated
+        from eelume.extras import require_extra
+
+        require_extra("zarr", f"run_study(format='zarr'): {ZARR_SUFFIX} result files")
     study.check()
-    variants = study.variants()
-    with RunDirectory(out, inputs=study.inputs(backend)) as run:
+    # the variants as saved: the same variants, their files in the run's format
+    names = {v.file: stored_name(v.file, format) for v in study.variants()}
+    variants = [dataclasses.replace(v, file=names[v.file]) for v in study.variants()]
+    inputs = {**study.inputs(backend), "format": format}
+    with RunDirectory(out, inputs=inputs) as run:
         show = display.mode() != "off" if progress is None else progress
         n = processes or worker_count([v.cost for v in variants], os.cpu_count() or 1)
         start = time.perf_counter()
@@ -492,19 +660,26 @@ def run_study(
             runs = _parallel(study, variants, run.staging, n, show, backend, run.out)
         else:
             runs = {}
-            for v in variants:
-                runs[v.file], result = _run_variant(
-                    study, v, run.staging, backend, run.out, progress=show
-                )
+
+            def done(job: Job, value: tuple[dict[str, float], SimulationResult]) -> None:
+                runs[job.key] = value[0]
                 if not study.reduce_saved:
-                    kept[v.file] = result
-        walls = {name: phases["simulate"] for name, phases in runs.items()}
+                    kept[job.key] = value[1]
+
+            # in this process: the simulator shows its own progress
+            run_here = functools.partial(_run_variant, progress=show)
+            jobs = [
+                Job(v.file, run_here, (study, v, run.staging, backend, run.out)) for v in variants
+            ]
+            execute(jobs, "serial", done)
         timing = {"runs": time.perf_counter() - start}
         kill_point("results")
         saved = [run.path(v.file) for v in variants if v.file not in kept]
         with display.phase(f"loading {len(saved)} results"):
-            loaded = load_results(saved, n)
-        results = {v.file: kept[v.file] if v.file in kept else loaded[v.file] for v in variants}
+            loaded = {**load_results(saved, n), **kept}
+        # the study sees its variants' results and wall times by their own names
+        results = {name: loaded[disk] for name, disk in names.items()}
+        walls = {name: runs[disk]["simulate"] for name, disk in names.items()}
         timing["load"] = time.perf_counter() - start - sum(timing.values())
         with display.phase("computing the metrics"):
             metrics = study.metrics(results, walls, backend)
@@ -525,7 +700,7 @@ def run_study(
             from eelume.viz.viewer import replay
 
             for file in study.replays():
-                html = file.removesuffix(RESULT_SUFFIX) + ".html"
-                replay(run.path(file), html=run.path(html))
+                disk = names.get(file, file)
+                replay(run.path(disk), html=run.path(result_stem(disk) + ".html"))
         run.commit()
     return metrics
