@@ -213,7 +213,6 @@ class ProgressTask:
         return elapsed
 
 
-
 _threads = threading.local()
 
 
