@@ -19,8 +19,9 @@ for the interaction study on its stack, :mod:`eelume.study.interaction`) holds t
   offset. Orientation tasks are RPY of R_ref^T R (R_ref: the reference configuration's), so
   their reference value is 0.
 
-The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (the paper-only fields
-hold neutral values: they are not read by a stack run) and a
+The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (its paper-only tables,
+``trajectory`` and the limits of ``actuators``, are None; ``tasks.order`` names the
+``[[stack.task]]`` entries) and a
 :class:`~eelume.study.setup.StudySetup`, so the simulation, the laws, the allocator and the
 per-law metrics are those of the study (:mod:`eelume.study.runner`,
 :func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
@@ -41,7 +42,6 @@ import pinocchio as pin
 
 from controllers.references import ConstantReference, PiecewiseQuinticReference, Reference
 from eelume.errors import EelumeError, ScenarioError
-from eelume.model.actuators import SATURATION_MODES
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
@@ -53,11 +53,13 @@ from eelume.study.scenario import (
     FORMAT,
     LevelGainsSpec,
     Scenario,
-    _positive,
-    _sensing,
+    Tasks,
+    parse_actuators,
     parse_control,
+    parse_level_gains,
+    parse_sensing,
+    parse_simulation,
     parse_start,
-    parse_timing,
 )
 from eelume.study.setup import StudySetup, at_rest, configuration
 from eelume.study.study import Study, Variant, run_study
@@ -139,20 +141,10 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     if "sidecar" in robot_t:
         sidecar = str(r.file_path(robot_t, "sidecar", "robot.sidecar"))
 
-    sim = r.table(doc, "simulation")
-    r.no_unknown(
-        sim,
-        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
-        "simulation",
-    )
-    timing = parse_timing(r, sim)
-    start = parse_start(r, doc, joint_bound_deg=360)
-    control = parse_control(r, doc)
-    act = r.table(doc, "actuators")
-    r.no_unknown(act, {"saturation"}, "actuators")
-    saturation = r.get(act, "saturation", str, "actuators.saturation")
-    if saturation not in SATURATION_MODES:
-        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
+    simulation = parse_simulation(r, doc)
+    reference, initial = parse_start(r, doc, joint_bound_deg=360)
+    controller, controller_model = parse_control(r, doc)
+    actuators = parse_actuators(r, doc, limits=False)
 
     tasks = load_stack(r, doc)
     sc = Scenario(
@@ -160,22 +152,15 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
         name=r.get(doc, "name", str),
         description=r.get(doc, "description", str),
         robot=robot,
-        **timing,
-        **start,
-        # paper-only fields: not read by a stack run
-        hold=0.0,
-        forward=1.0,
-        back=1.0,
-        ee_displacement=np.zeros(3),
-        c_shape_joints=start["joints"],
-        task_order=tuple(t.name for t in tasks),
-        end_effector_frame="",
-        **control,
+        simulation=simulation,
+        reference_configuration=reference,
+        initial_state=initial,
+        tasks=Tasks(order=tuple(t.name for t in tasks)),
+        controller=controller,
+        controller_model=controller_model,
         gains={t.name: t.gains for t in tasks},
-        thrust_limit=math.nan,
-        joint_torque_limit=math.nan,
-        saturation=saturation,
-        sensing=_sensing(r, doc),
+        actuators=actuators,
+        sensing=parse_sensing(r, doc),
     )
     return StackScenario(sc, robot, sidecar, tasks)
 
@@ -216,12 +201,7 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         dim = len(joints) if kind == "joints" and joints else (3 if kind != "joints" else None)
         K_raw = r.get(e, "K", list, f"{where}.K")
         n = dim if dim is not None else len(K_raw)
-        gains = LevelGainsSpec(
-            K=_positive(r, e, "K", n, f"{where}.K"),
-            D=_positive(r, e, "D", n, f"{where}.D"),
-            lam=r.number(e, "lambda", f"{where}.lambda", low=1e-9, high=1e6),
-            K_S=_positive(r, e, "K_S", n, f"{where}.K_S"),
-        )
+        gains = parse_level_gains(r, e, n, where)
         times: tuple[float, ...] = ()
         offsets = np.zeros((0, n))
         if ("times_s" in e) != (unit in e):

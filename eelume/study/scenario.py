@@ -11,8 +11,10 @@ file and the key.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping, Set
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +37,17 @@ from eelume.toml_reader import TomlReader
 __all__ = [
     "DEFAULT_SCENARIO",
     "LAWS",
+    "Actuators",
     "ContinuousStudy",
+    "Controller",
+    "ControllerModel",
+    "InitialState",
+    "LevelGainsSpec",
+    "ReferenceConfiguration",
     "Scenario",
+    "Simulation",
+    "Tasks",
+    "Trajectory",
     "load_scenario",
     "parse_scenario",
 ]
@@ -90,6 +101,7 @@ class LevelGainsSpec:
     K_S: np.ndarray
 
     def as_mapping(self) -> dict[str, object]:
+        """The gains by their file names (``K``, ``D``, ``lambda``, ``K_S``)."""
         return {"K": self.K, "D": self.D, "lambda": self.lam, "K_S": self.K_S}
 
 
@@ -112,39 +124,135 @@ class ContinuousStudy:
 
 
 @dataclass(frozen=True)
+class Simulation:
+    """The table ``[simulation]`` (times in seconds)."""
+
+    #: ``duration_s``: simulated time [s]
+    duration: float
+    #: ``dt_s``: the RK4 step [s]
+    dt: float
+    #: ``control_period_s``: the sampled controller's period [s] (a multiple of dt)
+    control_period: float
+    #: ``continuous_control``: the controller evaluated at every RK4 stage
+    continuous: bool
+    #: ``motion_start_s``: start of the reference motion [s] (metrics are taken after it)
+    motion_start: float
+    #: optional ``divergence_error_m``: a run whose top-task error exceeds it [m] has lost the
+    #: top task and stops with a DivergenceError (None: no such check; paper format only)
+    divergence_error: float | None = None
+    #: optional ``log_period_s``: the logging period [s] (None: every step; paper format only)
+    log_period: float | None = None
+
+
+@dataclass(frozen=True)
+class ReferenceConfiguration:
+    """The table ``[reference_configuration]``: the configuration the references start from."""
+
+    #: ``base_position_m``: base position in the world frame [m]
+    base_position: np.ndarray
+    #: ``base_rpy_deg``: base roll, pitch, yaw [rad here, degrees in the file]
+    base_rpy: np.ndarray
+    #: ``joints_deg``: joint angles [rad here, degrees in the file]
+    joints: np.ndarray
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """The table ``[initial_state]``: the start's offset from the reference configuration."""
+
+    #: ``base_position_offset_m`` [m]
+    base_position_offset: np.ndarray
+    #: ``joint_offset_deg``: added to every joint [rad here, degrees in the file]
+    joint_offset: float
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The paper format's table ``[trajectory]`` (Section VI): the end effector moves by
+    ``ee_displacement`` and back, the joints to the C shape (quintic rest-to-rest moves)."""
+
+    #: ``hold_s``: rest before the motion [s]
+    hold: float
+    #: ``forward_s``: duration of the move out [s]
+    forward: float
+    #: ``back_s``: duration of the move back [s]
+    back: float
+    #: ``ee_displacement_m``: the end effector's displacement in the world frame [m]
+    ee_displacement: np.ndarray
+    #: ``c_shape_joints_deg``: the joints' target [rad here, degrees in the file]
+    c_shape_joints: np.ndarray
+
+
+@dataclass(frozen=True)
+class Tasks:
+    """The task stack's priority order, highest first: the paper format's table ``[tasks]``,
+    or the names of a stack file's ``[[stack.task]]`` entries."""
+
+    #: ``order``: the task names, highest priority first
+    order: tuple[str, ...]
+    #: ``end_effector_frame``: the paper's end-effector frame (None: a stack file, whose frame
+    #: tasks name their own frames)
+    end_effector_frame: str | None = None
+
+
+@dataclass(frozen=True)
+class Controller:
+    """The table ``[controller]``."""
+
+    #: ``laws``: the laws run, in order (from :data:`LAWS`)
+    laws: tuple[str, ...]
+    #: ``sign_epsilon``: the sgn smoothing eps of the sliding laws (docs/control.md)
+    sign_epsilon: float
+    #: ``feedforward``: ``"desired"`` or ``"off"``
+    feedforward: str
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """The table ``[controller_model]``: the controller's model of the vehicle."""
+
+    #: ``inertia_scale``: factor on the controller model's inertia
+    inertia_scale: float
+    #: ``nonlinear_drag``: the controller model has the quadratic drag
+    nonlinear_drag: bool
+
+
+@dataclass(frozen=True)
+class Actuators:
+    """The table ``[actuators]``: the allocator's saturation mode and, in the paper format,
+    the actuator limits the robot description must agree with (None in a stack file: the
+    limits are the robot description's)."""
+
+    #: ``saturation``: one of :data:`eelume.model.actuators.SATURATION_MODES`
+    saturation: str
+    #: ``thrust_limit_N`` [N]
+    thrust_limit: float | None = None
+    #: ``joint_torque_limit_Nm`` [N m]
+    joint_torque_limit: float | None = None
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """A parsed, validated scenario. Angles here are in radians, times in seconds."""
+    """A parsed, validated scenario; its fields mirror the file's tables (angles here are in
+    radians, times in seconds). The paper-only tables (``trajectory``, the limits of
+    ``actuators``) are None for a stack file (eelume.study.general)."""
 
     source: str
     name: str
     description: str
-    robot: str  # "eelume" or a URDF path
-    duration: float
-    dt: float
-    control_period: float
-    continuous: bool
-    motion_start: float
-    base_position: np.ndarray
-    base_rpy: np.ndarray
-    joints: np.ndarray
-    base_position_offset: np.ndarray
-    joint_offset: float
-    hold: float
-    forward: float
-    back: float
-    ee_displacement: np.ndarray
-    c_shape_joints: np.ndarray
-    task_order: tuple[str, ...]
-    end_effector_frame: str
-    laws: tuple[str, ...]
-    sign_epsilon: float
-    feedforward: str
-    inertia_scale: float
-    controller_nonlinear_drag: bool
+    #: ``[robot] urdf``: "eelume" or a URDF path
+    robot: str
+    simulation: Simulation
+    reference_configuration: ReferenceConfiguration
+    initial_state: InitialState
+    tasks: Tasks
+    controller: Controller
+    controller_model: ControllerModel
+    #: per task name: its gains (``[gains.<task>]`` or a ``[[stack.task]]`` entry)
     gains: dict[str, LevelGainsSpec]
-    thrust_limit: float
-    joint_torque_limit: float
-    saturation: str
+    actuators: Actuators
+    #: ``[trajectory]`` (the paper format; None: a stack file)
+    trajectory: Trajectory | None = None
     #: what the controller sees (optional table [sensing]; default: the true state)
     sensing: Sensing = field(default_factory=Sensing)
     #: the true plant's drag error and ocean current (optional table [plant])
@@ -157,13 +265,20 @@ class Scenario:
     #: paper); else the values that replace the sidecar's [actuators.dynamics] ones (names of
     #: eelume.model.actuator_dynamics.ActuatorDynamicsParameters; {} = the sidecar's values)
     actuator_dynamics: dict[str, float | bool] | None = None
-    #: optional [simulation] divergence_error_m: a run whose top-task error exceeds it [m] has
-    #: lost the top task and stops with a DivergenceError (None: no such check)
-    divergence_error: float | None = None
-    #: optional [simulation] log_period_s: the logging period [s] (None: every step)
-    log_period: float | None = None
     #: optional [continuous_study]: the continuous-time study beside the sampled one (None: none)
     continuous_study: ContinuousStudy | None = None
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with fields replaced, not validated (:meth:`with_overrides` validates). A
+        table's field given a mapping has only those of its fields replaced:
+        ``sc.replace(simulation={"duration": 0.3}, actuators={"saturation": "priority"})``."""
+        out: dict[str, Any] = {}
+        for key, value in changes.items():
+            current = getattr(self, key) if key in _FIELDS else None
+            if isinstance(value, Mapping) and is_dataclass(current):
+                value = dataclasses.replace(current, **value)  # type: ignore[type-var]
+            out[key] = value
+        return dataclasses.replace(self, **out)
 
     def with_overrides(
         self,
@@ -176,6 +291,7 @@ class Scenario:
     ) -> Scenario:
         """A copy with command-line overrides applied and validated. A new ``dt`` keeps the
         control period if it is a multiple of it, else the controller runs every step."""
+        sim = self.simulation
         changes: dict[str, Any] = {}
         if duration is not None:
             if not (math.isfinite(duration) and duration > 0):
@@ -185,16 +301,17 @@ class Scenario:
             if not (math.isfinite(dt) and 0 < dt <= 0.1):
                 raise ScenarioError(f"--dt must be in (0, 0.1] s, got {dt}")
             changes["dt"] = dt
-            if self.control_period < dt or not _multiple(self.control_period, dt):
+            if sim.control_period < dt or not _multiple(sim.control_period, dt):
                 changes["control_period"] = dt
         if control_period is not None:
-            step = changes.get("dt", self.dt)
+            step = changes.get("dt", sim.dt)
             if not (math.isfinite(control_period) and _multiple(control_period, step)):
                 raise ScenarioError(
                     f"--control-period must be an integer multiple of dt = {step} s, "
                     f"got {control_period}"
                 )
             changes["control_period"] = control_period
+        controller = self.controller
         if laws is not None:
             bad = [law for law in laws if law not in LAWS]
             if bad or not laws:
@@ -202,7 +319,7 @@ class Scenario:
             twice = sorted({law for law in laws if laws.count(law) > 1})
             if twice:
                 raise ScenarioError(f"--laws: law(s) {twice} given more than once")
-            changes["laws"] = tuple(laws)
+            controller = dataclasses.replace(controller, laws=tuple(laws))
         if continuous is not None:
             if continuous and control_period is not None:
                 raise ScenarioError(
@@ -210,30 +327,80 @@ class Scenario:
                     "--control-period"
                 )
             changes["continuous"] = continuous
-        out = replace(self, **changes)
-        if out.log_period is not None and not _multiple(out.log_period, out.dt):
+        sim = dataclasses.replace(sim, **changes)
+        if sim.log_period is not None and not _multiple(sim.log_period, sim.dt):
             raise ScenarioError(
-                f"the scenario's log_period_s = {out.log_period} s is not a multiple of "
-                f"dt = {out.dt} s"
+                f"the scenario's log_period_s = {sim.log_period} s is not a multiple of "
+                f"dt = {sim.dt} s"
             )
-        if out.log_period is not None and not _multiple(out.duration, out.log_period):
+        if sim.log_period is not None and not _multiple(sim.duration, sim.log_period):
             raise ScenarioError(
-                f"duration {out.duration} s is not a whole number of logging periods "
-                f"log_period_s = {out.log_period} s"
+                f"duration {sim.duration} s is not a whole number of logging periods "
+                f"log_period_s = {sim.log_period} s"
             )
-        steps = out.duration / out.dt
+        steps = sim.duration / sim.dt
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
             raise ScenarioError(
-                f"duration {out.duration} s is not a whole number of steps dt = {out.dt} s "
+                f"duration {sim.duration} s is not a whole number of steps dt = {sim.dt} s "
                 f"({steps:.6g} steps); the run would simulate "
-                f"{math.ceil(steps) * out.dt:g} s"
+                f"{math.ceil(steps) * sim.dt:g} s"
             )
         if steps > MAX_STEPS:
             raise ScenarioError(
-                f"duration {out.duration} s at dt = {out.dt} s is {steps:.3g} steps, above the "
+                f"duration {sim.duration} s at dt = {sim.dt} s is {steps:.3g} steps, above the "
                 f"limit of {MAX_STEPS:.0e} (the logs of one law take ~0.1 MB per 100 steps)"
             )
-        return out
+        return dataclasses.replace(self, simulation=sim, controller=controller)
+
+
+_FIELDS = frozenset(f.name for f in fields(Scenario))
+
+# --- transition aliases -------------------------------------------------------------------
+#: The flat names of the former 38-field Scenario -> the nested attribute they read. Read-only,
+#: kept while these modules still use the flat names: eelume/study/study.py, sweep.py,
+#: sweep_spec.py, robustness.py, actuator_report.py, registry.py, kinds.py, paper.py,
+#: rundir.py and eelume/cli.py. New code reads the nested form (``sc.simulation.dt``).
+_FLAT_ALIASES = {
+    "duration": "simulation.duration",
+    "dt": "simulation.dt",
+    "control_period": "simulation.control_period",
+    "continuous": "simulation.continuous",
+    "motion_start": "simulation.motion_start",
+    "divergence_error": "simulation.divergence_error",
+    "log_period": "simulation.log_period",
+    "base_position": "reference_configuration.base_position",
+    "base_rpy": "reference_configuration.base_rpy",
+    "joints": "reference_configuration.joints",
+    "base_position_offset": "initial_state.base_position_offset",
+    "joint_offset": "initial_state.joint_offset",
+    "hold": "trajectory.hold",
+    "forward": "trajectory.forward",
+    "back": "trajectory.back",
+    "ee_displacement": "trajectory.ee_displacement",
+    "c_shape_joints": "trajectory.c_shape_joints",
+    "task_order": "tasks.order",
+    "end_effector_frame": "tasks.end_effector_frame",
+    "laws": "controller.laws",
+    "sign_epsilon": "controller.sign_epsilon",
+    "feedforward": "controller.feedforward",
+    "inertia_scale": "controller_model.inertia_scale",
+    "controller_nonlinear_drag": "controller_model.nonlinear_drag",
+    "thrust_limit": "actuators.thrust_limit",
+    "joint_torque_limit": "actuators.joint_torque_limit",
+    "saturation": "actuators.saturation",
+}
+
+
+def _flat_alias(path: str) -> property:
+    table, key = path.split(".")
+    return property(
+        lambda sc: getattr(getattr(sc, table), key), doc=f"Transition alias of ``{path}``."
+    )
+
+
+for _name, _path in _FLAT_ALIASES.items():
+    setattr(Scenario, _name, _flat_alias(_path))
+# --- end of the transition aliases ----------------------------------------------------------
 
 
 #: The most RK4 steps a run may take (1e8 steps = 28 h simulated at 1 ms; its logs would take
@@ -270,34 +437,9 @@ def parse_scenario(r: TomlReader) -> Scenario:
             raise r.fail(f"key 'robot.urdf': no URDF file at {urdf}")
         robot = str(urdf)
 
-    sim = r.table(doc, "simulation")
-    r.no_unknown(
-        sim,
-        {
-            "duration_s",
-            "dt_s",
-            "control_period_s",
-            "continuous_control",
-            "motion_start_s",
-            "divergence_error_m",
-            "log_period_s",
-        },
-        "simulation",
-    )
-    timing = parse_timing(r, sim)
-    log_period = None
-    if "log_period_s" in sim:
-        log_period = r.number(sim, "log_period_s", "simulation.log_period_s", low=1e-6, high=10)
-        if not _multiple(log_period, timing["dt"]):
-            raise r.fail("key 'simulation.log_period_s' must be an integer multiple of dt_s")
-    divergence = (
-        r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
-        if "divergence_error_m" in sim
-        else None
-    )
-
-    start = parse_start(r, doc, joint_bound_deg=180)
-    n_joints = len(start["joints"])
+    simulation = parse_simulation(r, doc, _SIMULATION_KEYS | {"divergence_error_m", "log_period_s"})
+    reference, initial = parse_start(r, doc, joint_bound_deg=180)
+    n_joints = len(reference.joints)
 
     traj = r.table(doc, "trajectory")
     r.no_unknown(
@@ -305,12 +447,14 @@ def parse_scenario(r: TomlReader) -> Scenario:
         {"hold_s", "forward_s", "back_s", "ee_displacement_m", "c_shape_joints_deg"},
         "trajectory",
     )
-    hold = r.number(traj, "hold_s", "trajectory.hold_s", low=0, high=1e5)
-    forward = r.number(traj, "forward_s", "trajectory.forward_s", low=1e-3, high=1e5)
-    back = r.number(traj, "back_s", "trajectory.back_s", low=1e-3, high=1e5)
-    displacement = r.vector(traj, "ee_displacement_m", 3, "trajectory.ee_displacement_m")
-    c_shape = _degrees(
-        r, traj, "c_shape_joints_deg", n_joints, "trajectory.c_shape_joints_deg", 180
+    trajectory = Trajectory(
+        hold=r.number(traj, "hold_s", "trajectory.hold_s", low=0, high=1e5),
+        forward=r.number(traj, "forward_s", "trajectory.forward_s", low=1e-3, high=1e5),
+        back=r.number(traj, "back_s", "trajectory.back_s", low=1e-3, high=1e5),
+        ee_displacement=r.vector(traj, "ee_displacement_m", 3, "trajectory.ee_displacement_m"),
+        c_shape_joints=_degrees(
+            r, traj, "c_shape_joints_deg", n_joints, "trajectory.c_shape_joints_deg", 180
+        ),
     )
 
     tasks_t = r.table(doc, "tasks")
@@ -320,7 +464,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
         raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
     ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
 
-    control = parse_control(r, doc)
+    controller, controller_model = parse_control(r, doc)
 
     gains_t = r.table(doc, "gains")
     r.no_unknown(gains_t, set(TASKS), "gains")
@@ -329,51 +473,30 @@ def parse_scenario(r: TomlReader) -> Scenario:
     for task in TASKS:
         g = r.table(gains_t, task, f"gains.{task}")
         r.no_unknown(g, {"K", "D", "lambda", "K_S"}, f"gains.{task}")
-        n = dims[task]
-        gains[task] = LevelGainsSpec(
-            K=_positive(r, g, "K", n, f"gains.{task}.K"),
-            D=_positive(r, g, "D", n, f"gains.{task}.D"),
-            lam=r.number(g, "lambda", f"gains.{task}.lambda", low=1e-9, high=1e6),
-            K_S=_positive(r, g, "K_S", n, f"gains.{task}.K_S"),
-        )
+        gains[task] = parse_level_gains(r, g, dims[task], f"gains.{task}")
 
-    act = r.table(doc, "actuators")
-    r.no_unknown(act, {"thrust_limit_N", "joint_torque_limit_Nm", "saturation"}, "actuators")
-    saturation = r.get(act, "saturation", str, "actuators.saturation")
-    if saturation not in SATURATION_MODES:
-        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
-    thrust = r.number(act, "thrust_limit_N", "actuators.thrust_limit_N", low=1e-6, high=1e6)
-    torque = r.number(
-        act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
-    )
-    sensing = _sensing(r, doc)
+    actuators = parse_actuators(r, doc, limits=True)
+    sensing = parse_sensing(r, doc)
     actuator_dynamics = _actuator_dynamics(r, doc)
     return Scenario(
         source=str(r.path),
         name=r.get(doc, "name", str),
         description=r.get(doc, "description", str),
         robot=robot,
-        **timing,
-        **start,
-        hold=hold,
-        forward=forward,
-        back=back,
-        ee_displacement=displacement,
-        c_shape_joints=c_shape,
-        task_order=order,
-        end_effector_frame=ee_frame,
-        **control,
+        simulation=simulation,
+        reference_configuration=reference,
+        initial_state=initial,
+        trajectory=trajectory,
+        tasks=Tasks(order=order, end_effector_frame=ee_frame),
+        controller=controller,
+        controller_model=controller_model,
         gains=gains,
-        thrust_limit=thrust,
-        joint_torque_limit=torque,
-        saturation=saturation,
+        actuators=actuators,
         sensing=sensing,
         plant=parse_plant(r, doc),
         model_errors=parse_model_errors(r, doc),
         disturbance=parse_disturbance(r, doc, 6 + n_joints),
         actuator_dynamics=actuator_dynamics,
-        divergence_error=divergence,
-        log_period=log_period,
         continuous_study=_continuous_study(r, doc),
     )
 
@@ -397,52 +520,77 @@ def _continuous_study(r: TomlReader, doc: dict) -> ContinuousStudy | None:
     )
 
 
-def parse_timing(r: TomlReader, sim: dict) -> dict[str, Any]:
-    """The [simulation] keys of every scenario format (the caller lists the allowed keys):
-    duration [s], RK4 step dt [s], control period [s] (a multiple of dt), continuous control,
-    start of the motion [s]; as :class:`Scenario` fields."""
+#: the [simulation] keys of every scenario format (the paper format adds divergence_error_m
+#: and log_period_s)
+_SIMULATION_KEYS = frozenset(
+    {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"}
+)
+
+
+def parse_simulation(r: TomlReader, doc: dict, keys: Set[str] = _SIMULATION_KEYS) -> Simulation:
+    """The [simulation] table with the allowed ``keys``: duration [s], RK4 step dt [s],
+    control period [s] (a multiple of dt), continuous control, start of the motion [s]; the
+    optional divergence bound [m] and logging period [s] (a multiple of dt) when present."""
+    sim = r.table(doc, "simulation")
+    r.no_unknown(sim, keys, "simulation")
     duration = r.number(sim, "duration_s", "simulation.duration_s", low=1e-6, high=1e5)
     dt = r.number(sim, "dt_s", "simulation.dt_s", low=1e-6, high=0.1)
     period = r.number(sim, "control_period_s", "simulation.control_period_s", low=1e-6, high=1.0)
     if not _multiple(period, dt):
         raise r.fail("key 'simulation.control_period_s' must be an integer multiple of dt_s")
-    return {
-        "duration": duration,
-        "dt": dt,
-        "control_period": period,
-        "continuous": r.get(sim, "continuous_control", bool, "simulation.continuous_control"),
-        "motion_start": r.number(
-            sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5
-        ),
-    }
+    continuous = r.get(sim, "continuous_control", bool, "simulation.continuous_control")
+    motion_start = r.number(sim, "motion_start_s", "simulation.motion_start_s", low=0, high=1e5)
+    log_period = None
+    if "log_period_s" in sim:
+        log_period = r.number(sim, "log_period_s", "simulation.log_period_s", low=1e-6, high=10)
+        if not _multiple(log_period, dt):
+            raise r.fail("key 'simulation.log_period_s' must be an integer multiple of dt_s")
+    divergence = (
+        r.number(sim, "divergence_error_m", "simulation.divergence_error_m", low=1e-6, high=1e3)
+        if "divergence_error_m" in sim
+        else None
+    )
+    return Simulation(
+        duration=duration,
+        dt=dt,
+        control_period=period,
+        continuous=continuous,
+        motion_start=motion_start,
+        divergence_error=divergence,
+        log_period=log_period,
+    )
 
 
-def parse_start(r: TomlReader, doc: dict, joint_bound_deg: float) -> dict[str, Any]:
+def parse_start(
+    r: TomlReader, doc: dict, joint_bound_deg: float
+) -> tuple[ReferenceConfiguration, InitialState]:
     """[reference_configuration] and [initial_state]: base position [m] and RPY [deg -> rad],
-    joint angles [deg -> rad] (|angle| <= ``joint_bound_deg``), the initial offsets; as
-    :class:`Scenario` fields."""
+    joint angles [deg -> rad] (|angle| <= ``joint_bound_deg``), the initial offsets."""
     ref = r.table(doc, "reference_configuration")
     r.no_unknown(ref, {"base_position_m", "base_rpy_deg", "joints_deg"}, "reference_configuration")
     n_joints = len(r.get(ref, "joints_deg", list, "reference_configuration.joints_deg"))
     init = r.table(doc, "initial_state")
     r.no_unknown(init, {"base_position_offset_m", "joint_offset_deg"}, "initial_state")
     where = "reference_configuration"
-    return {
-        "base_position": r.vector(ref, "base_position_m", 3, f"{where}.base_position_m"),
-        "base_rpy": _degrees(r, ref, "base_rpy_deg", 3, f"{where}.base_rpy_deg", 180),
-        "joints": _degrees(r, ref, "joints_deg", n_joints, f"{where}.joints_deg", joint_bound_deg),
-        "base_position_offset": r.vector(
+    reference = ReferenceConfiguration(
+        base_position=r.vector(ref, "base_position_m", 3, f"{where}.base_position_m"),
+        base_rpy=_degrees(r, ref, "base_rpy_deg", 3, f"{where}.base_rpy_deg", 180),
+        joints=_degrees(r, ref, "joints_deg", n_joints, f"{where}.joints_deg", joint_bound_deg),
+    )
+    initial = InitialState(
+        base_position_offset=r.vector(
             init, "base_position_offset_m", 3, "initial_state.base_position_offset_m"
         ),
-        "joint_offset": math.radians(
+        joint_offset=math.radians(
             r.number(init, "joint_offset_deg", "initial_state.joint_offset_deg", low=-90, high=90)
         ),
-    }
+    )
+    return reference, initial
 
 
-def parse_control(r: TomlReader, doc: dict) -> dict[str, Any]:
+def parse_control(r: TomlReader, doc: dict) -> tuple[Controller, ControllerModel]:
     """[controller] (laws, sgn smoothing eps, feedforward) and [controller_model] (inertia
-    scale, nonlinear drag); as :class:`Scenario` fields."""
+    scale, nonlinear drag)."""
     ctrl = r.table(doc, "controller")
     r.no_unknown(ctrl, {"laws", "sign_epsilon", "feedforward"}, "controller")
     laws = tuple(r.get(ctrl, "laws", list, "controller.laws"))
@@ -456,19 +604,51 @@ def parse_control(r: TomlReader, doc: dict) -> dict[str, Any]:
         raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
     cm = r.table(doc, "controller_model")
     r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
-    return {
-        "laws": laws,
-        "sign_epsilon": r.number(
-            ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10
-        ),
-        "feedforward": feedforward,
-        "inertia_scale": r.number(
+    controller = Controller(
+        laws=laws,
+        sign_epsilon=r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10),
+        feedforward=feedforward,
+    )
+    model = ControllerModel(
+        inertia_scale=r.number(
             cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
         ),
-        "controller_nonlinear_drag": r.get(
-            cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag"
+        nonlinear_drag=r.get(cm, "nonlinear_drag", bool, "controller_model.nonlinear_drag"),
+    )
+    return controller, model
+
+
+def parse_actuators(r: TomlReader, doc: dict, *, limits: bool) -> Actuators:
+    """[actuators]: ``saturation`` and, with ``limits`` (the paper format), the thrust [N] and
+    joint torque [N m] limits."""
+    act = r.table(doc, "actuators")
+    keys = {"thrust_limit_N", "joint_torque_limit_Nm", "saturation"} if limits else {"saturation"}
+    r.no_unknown(act, keys, "actuators")
+    saturation = r.get(act, "saturation", str, "actuators.saturation")
+    if saturation not in SATURATION_MODES:
+        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
+    if not limits:
+        return Actuators(saturation=saturation)
+    return Actuators(
+        saturation=saturation,
+        thrust_limit=r.number(
+            act, "thrust_limit_N", "actuators.thrust_limit_N", low=1e-6, high=1e6
         ),
-    }
+        joint_torque_limit=r.number(
+            act, "joint_torque_limit_Nm", "actuators.joint_torque_limit_Nm", low=1e-6, high=1e6
+        ),
+    )
+
+
+def parse_level_gains(r: TomlReader, tbl: dict, n: int, where: str) -> LevelGainsSpec:
+    """One level's gains ``K``, ``D``, ``K_S`` (``n`` positive numbers each: diagonals) and
+    ``lambda`` (a positive scalar) from the table at ``where``."""
+    return LevelGainsSpec(
+        K=_positive(r, tbl, "K", n, f"{where}.K"),
+        D=_positive(r, tbl, "D", n, f"{where}.D"),
+        lam=r.number(tbl, "lambda", f"{where}.lambda", low=1e-9, high=1e6),
+        K_S=_positive(r, tbl, "K_S", n, f"{where}.K_S"),
+    )
 
 
 #: Keys of the optional [sensing] table -> field of eelume.sim.sensing.Sensing (units in names).
@@ -482,7 +662,7 @@ _SENSING_KEYS = {
 }
 
 
-def _sensing(r: TomlReader, doc: dict) -> Sensing:
+def parse_sensing(r: TomlReader, doc: dict) -> Sensing:
     """The optional [sensing] table: noise standard deviations [m, rad, m/s or rad/s] and a
     delay of whole control samples (eelume.sim.sensing)."""
     if "sensing" not in doc:
