@@ -83,7 +83,7 @@ def measure(n: int, duration: float, stepwise_only: bool = False) -> dict:
         out[f"loop/{law}"] = round(min(per), 2)
     plant = setup.plant.replace(backend="compiled")
     integ = RKMK4(plant)
-    states = _states(plant.model, setup.q0, 256, 0, sc.duration)
+    states = _states(plant.model, setup.q0, 256, 0, sc.simulation.duration)
     k = len(states)
     u = np.full(plant.n_u, 5.0)
     Bs = [setup.plant.terms(q, v).B for _, q, v in states]
@@ -91,7 +91,7 @@ def measure(n: int, duration: float, stepwise_only: bool = False) -> dict:
     alloc = Allocator(
         setup.plant.actuator_limits,
         names=setup.plant.actuator_names,
-        saturation=sc.saturation,
+        saturation=sc.actuators.saturation,
         backend="compiled",
     )
     for law in LAWS:

@@ -34,13 +34,13 @@ def main() -> None:
     args = parser.parse_args()
     sc = load_scenario()
     setup = build_setup(sc)
-    states = _states(setup.plant.model, setup.q0, 256, 0, sc.duration)
+    states = _states(setup.plant.model, setup.q0, 256, 0, sc.simulation.duration)
     k = len(states)
     Bs = [setup.plant.terms(q, v).B for _, q, v in states]
     alloc = Allocator(
         setup.plant.actuator_limits,
         names=setup.plant.actuator_names,
-        saturation=sc.saturation,
+        saturation=sc.actuators.saturation,
         backend="compiled",
     )
     ctl = setup.controller("sliding", backend="compiled")

@@ -331,11 +331,11 @@ def _eelume_controllers(n: int, warmup: int, log) -> dict:
 
     sc = load_scenario()
     setup = build_setup(sc)
-    states = _states(setup.plant.model, setup.q0, 256, 0, sc.duration)
+    states = _states(setup.plant.model, setup.q0, 256, 0, sc.simulation.duration)
     allocator = Allocator(
         setup.plant.actuator_limits,
         names=setup.plant.actuator_names,
-        saturation=sc.saturation,
+        saturation=sc.actuators.saturation,
         backend="numpy",
     )
     from controllers.actuation import FAST_FLAGS, Actuation
@@ -612,9 +612,9 @@ def study_wall(
     phases = metrics["phases_wall_time_s"]
     return {
         "wall_s": wall,
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
-        "realtime_factor": sc.duration / wall,
+        "duration_s": sc.simulation.duration,
+        "dt_s": sc.simulation.dt,
+        "realtime_factor": sc.simulation.duration / wall,
         "phases_s": {k: v for k, v in phases.items() if k != "per_run"},
         "per_law": {Path(name).stem: ph for name, ph in phases["per_run"].items()},
         "warm_cache_s": warm,

@@ -45,7 +45,12 @@ def main() -> None:
             sim.run(setup.q0, setup.v0, args.duration, progress=False)
             times[f"{variant} {backend}"].append((time.perf_counter() - start) / args.duration)
     best = {k: min(v) for k, v in times.items()}
-    out = {"duration_s": args.duration, "dt_s": sc.dt, "build_s": build, "s_per_sim_s": best}
+    out = {
+        "duration_s": args.duration,
+        "dt_s": sc.simulation.dt,
+        "build_s": build,
+        "s_per_sim_s": best,
+    }
     out["speedup"] = {v: best[f"{v} numpy"] / best[f"{v} compiled"] for v in spec.variants}
     print(json.dumps(out, indent=2))
 

@@ -54,7 +54,7 @@ def main() -> None:
     ref = setup.controller(law, backend="numpy")
     fast = ref.replace(backend="compiled")
     fast_np = ref.replace(backend="compiled", whole_step=False)
-    states = _states(setup.plant.model, setup.q0, 128, 0, sc.duration)
+    states = _states(setup.plant.model, setup.q0, 128, 0, sc.simulation.duration)
     k = len(states)
     cm = setup.controller_model.replace(backend="numpy")
     cm_compiled = cm.replace(backend="compiled")  # compiled terms of the controller model
@@ -107,7 +107,7 @@ def main() -> None:
     alloc = Allocator(
         setup.plant.actuator_limits,
         names=setup.plant.actuator_names,
-        saturation=sc.saturation,
+        saturation=sc.actuators.saturation,
         backend="numpy",
     )
     falloc = alloc.replace(backend="compiled")
@@ -152,7 +152,7 @@ def main() -> None:
         ("fast plant", fp, falloc, ref),
         ("fast plant + fast controller", fp, falloc, fast),
     ):
-        sim = Simulator(sim_plant, ctrl, dt=sc.dt, allocator=sim_alloc)
+        sim = Simulator(sim_plant, ctrl, dt=sc.simulation.dt, allocator=sim_alloc)
         sim.run(setup.q0, setup.v0, 0.02, progress=False)  # warm-up (lazy builds)
         t0 = time.perf_counter()
         sim.run(setup.q0, setup.v0, 1.0, progress=False)

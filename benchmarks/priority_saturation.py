@@ -101,7 +101,7 @@ def _controller_step(setup, n: int, warmup: int, law: str) -> dict:
         from controllers.actuation import FAST_FLAGS, Actuation
     plant = setup.plant
     ctl = setup.controller(law)
-    states = _states(plant.model, setup.q0, 64, 0, setup.scenario.duration)
+    states = _states(plant.model, setup.q0, 64, 0, setup.scenario.simulation.duration)
     Bs = [plant.terms(q, v).B for _, q, v in states]
     out: dict = {}
     for case, factor in (("active", 1.0), ("feasible", 1e3)):

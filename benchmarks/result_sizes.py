@@ -164,13 +164,17 @@ def main() -> None:
             base = load_scenario()
             sc = base.with_overrides(duration=args.duration)
             setup = build_setup(sc)
-            scale, duration = base.duration / sc.duration, sc.duration
-            for law in tuple(args.laws) if args.laws else sc.laws:
+            scale, duration = (
+                base.simulation.duration / sc.simulation.duration,
+                sc.simulation.duration,
+            )
+            for law in tuple(args.laws) if args.laws else sc.controller.laws:
                 result, wall = run_law(setup, law, progress=False)
                 rows[law] = {**measure(result, law, Path(tmp)), "simulate_s": wall}
             print(
-                f"default scenario, dt = {sc.dt * 1e3:g} ms, {sc.duration:g} s simulated per "
-                f"law; sizes projected to {base.duration:g} s (x {scale:g}) [MB]"
+                f"default scenario, dt = {sc.simulation.dt * 1e3:g} ms, "
+                f"{sc.simulation.duration:g} s simulated per law; sizes projected to "
+                f"{base.simulation.duration:g} s (x {scale:g}) [MB]"
             )
     head = f"{'result':<26}" + "".join(f"{v:>10}" for v in VARIANTS) + f"{'zarr/npz':>10}"
     head += "".join(f"{v + ' save/load s':>20}" for v in CHECKED)

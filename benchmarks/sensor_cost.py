@@ -55,12 +55,12 @@ def main() -> None:
         best["contact_only_us"] = min(best["contact_only_us"], elapsed)
         start = time.process_time()
         sim.run(q, v, args.duration, progress=False)
-        steps = round(args.duration / sc.dt) + 1
+        steps = round(args.duration / sc.simulation.dt) + 1
         best["step_us"] = min(best["step_us"], (time.process_time() - start) / steps)
     out = {k: 1e6 * x for k, x in best.items()}
     out["sensor_share_of_step"] = out["sample_us"] / out["step_us"]
     out["extra_over_contact_only_us"] = out["sample_us"] - out["contact_only_us"]
-    out["variant"], out["dt_s"] = variant, sc.dt
+    out["variant"], out["dt_s"] = variant, sc.simulation.dt
     print(json.dumps(out, indent=2))
 
 

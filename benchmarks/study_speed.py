@@ -46,7 +46,7 @@ def measure(dt: float | None) -> dict:
         start = time.perf_counter()
         metrics = run_paper(sc, Path(tmp) / "paper", progress=False, continuous_study=False)
         out["wall_s"] = round(time.perf_counter() - start, 3)
-    out["dt_s"] = sc.dt
+    out["dt_s"] = sc.simulation.dt
     phases = metrics.get("phases_wall_time_s")
     if phases:
         out["phases_s"] = {k: round(v, 3) for k, v in phases.items() if k != "per_run"}

@@ -54,10 +54,14 @@ class Scene:
         setup, sc = self.setup, self.setup.scenario
         references = dict(setup.references)
         references["ee_position"] = CallableReference(ee_reference, 3)
-        references["joints"] = ConstantReference(sc.joints)
+        references["joints"] = ConstantReference(sc.reference_configuration.joints)
         model = setup.controller_model.replace(backend=backend)
-        options = {"feedforward": sc.feedforward, "eps": sc.sign_epsilon, **options}
-        gains = {name: sc.gains[name].as_mapping() for name in sc.task_order}
+        options = {
+            "feedforward": sc.controller.feedforward,
+            "eps": sc.controller.sign_epsilon,
+            **options,
+        }
+        gains = {name: sc.gains[name].as_mapping() for name in sc.tasks.order}
         return TaskPriorityController(
             model, setup.stack, gains, references, law=law, backend=backend, **options
         )

@@ -60,12 +60,12 @@ def test_the_study_files_are_the_paper_with_only_the_stated_changes():
     for path in FILES:
         sc = load_scenario(path)
         saturation, dynamics, delay = EXPECTED[path.name]
-        assert (sc.saturation, sc.actuator_dynamics, sc.sensing.delay_samples) == (
+        assert (sc.actuators.saturation, sc.actuator_dynamics, sc.sensing.delay_samples) == (
             saturation,
             dynamics,
             delay,
         ), path.name
-        assert sc.divergence_error == 0.75
+        assert sc.simulation.divergence_error == 0.75
         assert sc.sensing.noisy == (delay > 0)
         assert sc.continuous_study is None  # the variants are sampled studies only
         for f in dataclasses.fields(sc):
@@ -85,9 +85,11 @@ def test_divergence_bound_is_validated(tmp_path):
 
 
 def _first_seconds(saturation: str, law: str, duration: float = 2.0):
-    sc = dataclasses.replace(load_scenario(FILES[0]), saturation=saturation, duration=duration)
+    sc = load_scenario(FILES[0]).replace(
+        actuators={"saturation": saturation}, simulation={"duration": duration}
+    )
     result, _ = run_law(build_setup(sc), law)
-    return result, task_errors(result, sc.task_order)
+    return result, task_errors(result, sc.tasks.order)
 
 
 @pytest.mark.parametrize("law", ["impedance", "sliding"])
@@ -110,21 +112,23 @@ def test_priority_keeps_the_top_task_better_than_scaling_in_the_first_2_s(law):
 
 
 def test_clipping_loses_the_top_task_as_a_clear_error():
-    sc = dataclasses.replace(load_scenario(SCENARIOS / "paper_actuators_clip.toml"), duration=5.0)
+    sc = load_scenario(SCENARIOS / "paper_actuators_clip.toml").replace(
+        simulation={"duration": 5.0}
+    )
     lost = r"the loop lost its top task 'ee_position'.*'clip'"
     with pytest.raises(DivergenceError, match=lost) as info:
         run_law(build_setup(sc), "sliding")
     partial = info.value.result
     assert partial is not None and 0.3 < partial.t[-1] < 5.0  # stopped when it happened
     assert np.all(np.isfinite(partial.q))  # a clear error, not a NaN
-    err = task_errors(partial, sc.task_order)["ee_position"]
+    err = task_errors(partial, sc.tasks.order)["ee_position"]
     assert err[-1] > 0.75 - 0.2 and err.max() > 0.6
 
 
 def test_the_comparison_report_is_computed_from_the_results(tmp_path):
     paths = {}
     for mode in ("scale", "priority"):
-        sc = dataclasses.replace(load_scenario(), saturation=mode, duration=0.4)
+        sc = load_scenario().replace(actuators={"saturation": mode}, simulation={"duration": 0.4})
         result, _ = run_law(build_setup(sc), "sliding")
         paths[mode] = result.save(tmp_path / mode / "sliding.npz")
     out = tmp_path / "report"

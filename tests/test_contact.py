@@ -42,7 +42,7 @@ def test_impedance_contact_force_is_the_series_spring(stiffness: float) -> None:
     p_ref = setup.ee_position_ref
     setup.references = dict(setup.references)
     setup.references["ee_position"] = ConstantReference(p_ref + np.array([0.05, 0, 0]))
-    setup.references["joints"] = ConstantReference(sc.joints)
+    setup.references["joints"] = ConstantReference(sc.reference_configuration.joints)
     wall = PlaneContact(
         plant.model,
         "end_effector",

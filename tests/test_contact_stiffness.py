@@ -34,7 +34,7 @@ def test_a_tilted_wall_feels_the_series_stiffness() -> None:
     n = np.array([-1.0, -1.0, 0.0]) / np.sqrt(2.0)  # the wall's normal, towards the robot
     setup.references = dict(setup.references)
     setup.references["ee_position"] = ConstantReference(p_ref - 0.05 * n)  # 5 cm behind
-    setup.references["joints"] = ConstantReference(sc.joints)
+    setup.references["joints"] = ConstantReference(sc.reference_configuration.joints)
     stiffness = 2000.0
     wall = PlaneContact(plant.model, "end_effector", p_ref - 0.02 * n, n, stiffness, damping=20.0)
     controller = setup.controller("impedance")

@@ -27,13 +27,13 @@ def test_rates_are_the_damping_eigenvalues_and_the_sign_slope(setup):
     Cholesky form of the module), plus K_S/(eps lambda_min(Mbar_i)) for the sliding mode."""
     sc = setup.scenario
     inertias = start_inertias(setup)
-    for law in sc.laws:
+    for law in sc.controller.laws:
         got = law_rates(setup, law, inertias)
-        for name, Mbar, rate in zip(sc.task_order, inertias, got, strict=True):
+        for name, Mbar, rate in zip(sc.tasks.order, inertias, got, strict=True):
             g = sc.gains[name]
             damping = np.linalg.eigvals(np.linalg.solve(Mbar, np.diag(g.D))).real.max()
             want = damping + (
-                g.K_S.max() / (sc.sign_epsilon * np.linalg.eigvalsh(Mbar).min())
+                g.K_S.max() / (sc.controller.sign_epsilon * np.linalg.eigvalsh(Mbar).min())
                 if law == "sliding_mode"
                 else 0.0
             )
@@ -47,16 +47,16 @@ def test_each_law_gets_the_largest_step_its_rate_allows(setup):
     study = sc.continuous_study
     assert study is not None and (study.dt, study.max_rate_dt) == (1e-3, 2.5)
     jobs = {j.name: j for j in study_jobs(sc) if j.group == "continuous"}
-    assert {law: j.sc.dt for law, j in jobs.items()} == {
+    assert {law: j.sc.simulation.dt for law, j in jobs.items()} == {
         "impedance": 1e-3,
         "sliding": 1e-3,
         "sliding_mode": 2e-4,
     }
     for law, job in jobs.items():
         rate = max(law_rates(setup, law))
-        n = round(study.dt / job.sc.dt)
-        assert rate * job.sc.dt <= study.max_rate_dt < rate * study.dt / max(n - 1, 1e-9)
-        assert job.sc.continuous and job.sc.log_period == 1e-3
+        n = round(study.dt / job.sc.simulation.dt)
+        assert rate * job.sc.simulation.dt <= study.max_rate_dt < rate * study.dt / max(n - 1, 1e-9)
+        assert job.sc.simulation.continuous and job.sc.simulation.log_period == 1e-3
     assert continuous_scenario(sc, 1.0).dt == 1e-3
     assert continuous_scenario(sc, 2.5 / 1e-4).dt == pytest.approx(1e-4)
 

@@ -90,7 +90,7 @@ def test_every_registered_law_same_tau_on_both_backends(setup, law):
 
 def _study_tasks(setup, joint_task_class):
     """The study's three tasks with the joint task of the given class."""
-    frame = setup.scenario.end_effector_frame
+    frame = setup.scenario.tasks.end_effector_frame
     return [
         FramePositionTask(frame, name="ee_position"),
         FrameOrientationRPYTask(frame, R_ref=setup.R_ref, name="ee_orientation"),
@@ -157,7 +157,7 @@ def _other_stacks(setup):
         FrameOrientationLogTask,
     )
 
-    frame = setup.scenario.end_effector_frame
+    frame = setup.scenario.tasks.end_effector_frame
     joints = list(setup.stack.tasks[2].joints)
     return {
         "base rpy": [BasePositionTask(), BaseOrientationTask(), JointTask(joints)],
@@ -274,7 +274,7 @@ def test_numpy_chain_variant_and_exact_checks(setup):
 
 def test_feedforward_off(setup):
     sc = setup.scenario
-    gains = {name: sc.gains[name].as_mapping() for name in sc.task_order}
+    gains = {name: sc.gains[name].as_mapping() for name in sc.tasks.order}
     args = (setup.controller_model, setup.stack, gains, setup.references)
     ref = TaskPriorityController(*args, law="sliding", feedforward="off", backend="numpy")
     fast = TaskPriorityController(*args, law="sliding", feedforward="off", build="function")

@@ -74,10 +74,10 @@ def test_a_short_docking_run(tmp_path: Path) -> None:
     spec = dataclasses.replace(
         spec, variants=("impedance", "impedance+feedback"), disturbance_start=1.9, preload_time=1.0
     )
-    sc = dataclasses.replace(
-        load_scenario(DOCK).with_overrides(duration=2.0),
-        hold=1.6,
-        forward=0.2,
+    sc = (
+        load_scenario(DOCK)
+        .with_overrides(duration=2.0)
+        .replace(trajectory={"hold": 1.6, "forward": 0.2})
     )
     out = tmp_path / "docking"
     metrics = run_docking(sc, spec, out, progress=False, backend="numpy")
@@ -119,7 +119,7 @@ def test_the_bluevolta_wall_scenario() -> None:
     assert all(v.endswith("+feedback+tare") for v in spec.variants if "feedback" in v)
     setup = build_stack_setup(stack)
     assert top_frame(setup) == "grasping_poing"
-    assert spec.phases["retract"][1] <= stack.scenario.duration
+    assert spec.phases["retract"][1] <= stack.scenario.simulation.duration
     model = setup.plant.model
     rng = np.random.default_rng(4)
     q = pin.integrate(model, setup.q_ref, 0.2 * rng.standard_normal(model.nv))

@@ -294,12 +294,12 @@ def test_step_layout_names_the_parameter_vector():
     assert [b.offset for b in layout.blocks] == [0, *ends[:-1]] and ends[-1] == p.size
     block = {b.name: p[b.offset : b.offset + b.size] for b in layout.blocks}
     gains = setup.scenario.gains
-    for task in setup.scenario.task_order:
+    for task in setup.scenario.tasks.order:
         # K and D are diagonal: their symbols are the diagonal of the upper triangle
         np.testing.assert_array_equal(block[f"gains.{task}.K"], gains[task].K)
         np.testing.assert_array_equal(block[f"gains.{task}.D"], gains[task].D)
         np.testing.assert_array_equal(block[f"gains.{task}.K_S"], gains[task].K_S)
-    assert block["law.eps"][0] == setup.scenario.sign_epsilon
+    assert block["law.eps"][0] == setup.scenario.controller.sign_epsilon
     policy = ctl.policy
     assert block["singularity.sigma_min_squared"][0] == policy.min_singular_value**2
     assert block["singularity.inverse_condition_squared"][0] == policy.max_condition**-2.0

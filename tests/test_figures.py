@@ -100,7 +100,7 @@ def test_period_two_signal_is_drawn_as_its_band(scenario) -> None:
         covers_band(xy, -A, A, t_end)
     fig = draw_fig3({"sliding_mode": result, "impedance": result}, scenario)
     drawn = lines(fig)
-    assert len(drawn) == 2 * len(scenario.task_order)
+    assert len(drawn) == 2 * len(scenario.tasks.order)
     for xy in drawn:
         covers_band(xy, 0.1, 1.9, t_end)
 
@@ -186,15 +186,17 @@ def test_envelope_keeps_nan_and_rejects_bad_input() -> None:
 
 # ----------------------------------------------------------------------------- the figures
 def test_study_figures_from_a_small_synthetic_result(tmp_path, scenario) -> None:
-    results = {law: synthetic(2500, chatter=law == "sliding_mode") for law in scenario.laws}
+    results = {
+        law: synthetic(2500, chatter=law == "sliding_mode") for law in scenario.controller.laws
+    }
     paths = write_figures(results, scenario, np.zeros(3), N_THRUSTERS, tmp_path)
     assert sorted(p.name for p in paths) == sorted(
         f"fig{k}.{ext}" for k in (2, 3, 4) for ext in ("png", "svg")
     )
     assert all(p.stat().st_size > 5000 for p in paths)
     fig = draw_fig4(results, scenario, N_THRUSTERS)
-    assert len(fig.axes) == 2 * len(scenario.laws)
-    assert len(lines(fig)) == len(scenario.laws) * (N_THRUSTERS + N_JOINTS)
+    assert len(fig.axes) == 2 * len(scenario.controller.laws)
+    assert len(lines(fig)) == len(scenario.controller.laws) * (N_THRUSTERS + N_JOINTS)
 
 
 # ----------------------------------------------------------------------------- meshcat replay

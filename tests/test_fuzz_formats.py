@@ -236,7 +236,11 @@ def test_fuzz_scenario(data: bytes) -> None:
         return sc
 
     sc = _read_or_refuse(data, "scenario.toml", read)
-    assert sc is None or (sc.duration > 0 and sc.dt > 0 and len(set(sc.laws)) == len(sc.laws))
+    assert sc is None or (
+        sc.simulation.duration > 0
+        and sc.simulation.dt > 0
+        and len(set(sc.controller.laws)) == len(sc.controller.laws)
+    )
 
 
 STACK = (SCENARIOS / "bluevolta_intervention.toml").read_text(encoding="utf-8")

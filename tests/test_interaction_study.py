@@ -26,7 +26,7 @@ def test_the_shipped_scenario_parses() -> None:
     assert spec is not None and load_interaction(DEFAULT_SCENARIO) is None
     assert spec.variants == ("impedance", "impedance+feedback", "sliding", "sliding+feedback")
     assert spec.stiffness == 2000.0 and spec.friction == 0.4 and spec.bandwidth is None
-    assert spec.phases["retract"][1] <= sc.duration
+    assert spec.phases["retract"][1] <= sc.simulation.duration
     # the reference: at the wall at the end of the approach, push_m behind it after the push,
     # slid along it, back at the start
     p = build_setup(sc).ee_position_ref
@@ -37,7 +37,7 @@ def test_the_shipped_scenario_parses() -> None:
     pushed = ref.evaluate(ph["hold"][1]).x
     assert float(spec.normal @ (pushed - wall)) == pytest.approx(-0.1)
     assert np.allclose(ref.evaluate(ph["slide"][1]).x - pushed, spec.slide)
-    assert np.allclose(ref.evaluate(sc.duration).x, p)
+    assert np.allclose(ref.evaluate(sc.simulation.duration).x, p)
 
 
 @pytest.mark.parametrize(

@@ -221,9 +221,10 @@ def test_fused_loop_numbers_change_without_a_build(setup):
     run(setup)
     before = _builds()
     sc = setup.scenario
-    import dataclasses
 
-    other = build_setup(dataclasses.replace(sc, inertia_scale=1.25, sign_epsilon=0.02))
+    other = build_setup(
+        sc.replace(controller_model={"inertia_scale": 1.25}, controller={"sign_epsilon": 0.02})
+    )
     res = run(other)
     assert _builds()[1] == before[1], "a changed number ran the compiler"
     fresh = _fresh(lambda: run(other))

@@ -6,8 +6,6 @@ diagnostics, both allocator backends, the simulator and the errors."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -416,7 +414,7 @@ def test_closed_loop_priority_run(start):
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 
-    sc = dataclasses.replace(load_scenario(), saturation="priority", duration=0.3)
+    sc = load_scenario().replace(actuators={"saturation": "priority"}, simulation={"duration": 0.3})
     setup = build_setup(sc)
     result, _ = run_law(setup, "sliding", backend="numpy")
     lim = setup.plant.actuator_limits

@@ -30,4 +30,4 @@ def test_fuzz_mutated_scenarios_load_or_raise_eelume_errors(text: str) -> None:
         except EelumeError:
             return
         assert setup.q0.shape == (setup.plant.nq,)
-        assert sc.duration > 0 and sc.dt > 0
+        assert sc.simulation.duration > 0 and sc.simulation.dt > 0

@@ -172,7 +172,7 @@ def test_short_closed_loop_simulation_matches_reference():
         sim = Simulator(
             plant,
             ctrl,
-            dt=sc.dt,
+            dt=sc.simulation.dt,
             allocator=Allocator(
                 plant.actuator_limits,
                 names=plant.actuator_names,
@@ -236,13 +236,12 @@ def test_simulator_takes_no_backend_switch(eelume):
 
 def test_run_law_is_one_runner_for_both_backends(tmp_path):
     """eelume.study.runner.run_law: the compiled and the numpy backends (short run)."""
-    import dataclasses
 
     from eelume.study.runner import run_law, simulator
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
 
-    sc = dataclasses.replace(load_scenario(), duration=0.05)
+    sc = load_scenario().replace(simulation={"duration": 0.05})
     setup = build_setup(sc)
     plant = setup.plant.replace(backend="compiled", build="function")
     sim = simulator(setup, "sliding", plant=plant, build="function")

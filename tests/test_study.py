@@ -159,7 +159,12 @@ def test_default_scenario_holds_the_papers_numbers() -> None:
     assert sc.gains["ee_orientation"].D.tolist() == [40, 40, 60]
     assert sc.gains["joints"].K.tolist() == [10] * 8
     assert all(g.lam == 0.4 and set(g.K_S) == {20.0} for g in sc.gains.values())
-    assert (sc.inertia_scale, sc.sign_epsilon, sc.duration, sc.dt) == (1.1, 0.01, 60.0, 0.001)
+    assert (
+        sc.controller_model.inertia_scale,
+        sc.controller.sign_epsilon,
+        sc.simulation.duration,
+        sc.simulation.dt,
+    ) == (1.1, 0.01, 60.0, 0.001)
 
 
 REGRESSION = DATA / "paper_3s_metrics.json"

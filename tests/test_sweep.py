@@ -284,7 +284,7 @@ high = 1e-2
     sc = spec.scenario(1)
     assert sc.gains["ee_position"].K_S.tolist() == [30.0] * 3
     assert sc.gains["joints"].K[2] == 12.5 and sc.gains["joints"].K[1] == 10.0
-    assert sc.saturation == "priority"
+    assert sc.actuators.saturation == "priority"
     assert sc.sensing.delay_samples == 2
     assert 1e-4 <= sc.sensing.position_std <= 1e-2
     assert sc.sensing.position_std == spec.values(1)["sensing.position_std_m"]

@@ -201,7 +201,7 @@ def eelume_scene(count: int = 256) -> dict:
     sc = load_scenario()
     setup = build_setup(sc)
     m = setup.plant.model
-    states = _states(m, setup.q0, count, 0, sc.duration)
+    states = _states(m, setup.q0, count, 0, sc.simulation.duration)
     ctrl = setup.controller("sliding_mode", backend="numpy")
     names = [str(m.names[j]) for j in range(2, m.njoints)]
     return {

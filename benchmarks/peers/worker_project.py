@@ -69,7 +69,7 @@ def build_tpic(scene: dict, options: dict):
         setup = build_setup(sc)
         plant = setup.plant
         ctrl = setup.controller(law, backend="numpy")
-        saturation = sc.saturation
+        saturation = sc.actuators.saturation
         extra = {}
     elif scene["name"] == "snake":
         from harness import snake_setup

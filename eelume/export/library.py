@@ -180,7 +180,7 @@ def export_setup(
         raise ParameterError(
             f"eelume export: samples must be an integer >= {MIN_SAMPLES}, got {samples!r}"
         )
-    if sc.continuous:
+    if sc.simulation.continuous:
         raise ScenarioError(
             f"{sc.source}: continuous_control = true evaluates the controller at every RK4 "
             "stage; an exported library runs at a control rate (set it false)"
@@ -232,7 +232,7 @@ def export_setup(
         prefix=prefix,
         law=law,
         scenario=sc.name,
-        saturation=sc.saturation,
+        saturation=sc.actuators.saturation,
         files=tuple(files),
         nq=spec.nq,
         nv=spec.nv,
@@ -358,7 +358,7 @@ def _spec(
         n_factor=n_factor,
         n_packed=n_packed,
         work=sizes,
-        control_period=float(sc.control_period),
+        control_period=float(sc.simulation.control_period),
     )
 
 
@@ -368,7 +368,9 @@ def _record(setup: StudySetup, sim: Any, act: Actuation, samples: int) -> tuple[
     state, with the Python toolkit's u (``Actuation.command``) and tau at each; returns (text,
     saturated samples, samples the fused Python call handed to the readable composition)."""
     sc = setup.scenario
-    period = float(sc.log_period) if sc.log_period else float(sc.dt)
+    period = (
+        float(sc.simulation.log_period) if sc.simulation.log_period else float(sc.simulation.dt)
+    )
     duration = (samples - 1) * period  # t_0 .. t_N: N + 1 logged states
     result = sim.run(setup.q0, setup.v0, duration, progress=False, label="export")
     if len(result) < samples:

@@ -23,7 +23,6 @@ axis and a law with a fine step still has compact files.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
@@ -48,13 +47,15 @@ def law_rates(setup: StudySetup, law: str, inertias: list[np.ndarray] | None = N
     """Per level, the fastest rate [1/s] of ``law``'s closed loop at the start (module doc)."""
     sc = setup.scenario
     rates = []
-    for name, Mbar in zip(sc.task_order, inertias or start_inertias(setup), strict=True):
+    for name, Mbar in zip(sc.tasks.order, inertias or start_inertias(setup), strict=True):
         g = sc.gains[name]
         L_inv = np.linalg.inv(np.linalg.cholesky(Mbar))
         damping = float(np.linalg.eigvalsh(L_inv @ np.diag(g.D) @ L_inv.T).max())
         rate = damping
         if law == "sliding_mode":
-            rate += float(g.K_S.max() / (sc.sign_epsilon * np.linalg.eigvalsh(Mbar).min()))
+            rate += float(
+                g.K_S.max() / (sc.controller.sign_epsilon * np.linalg.eigvalsh(Mbar).min())
+            )
         rates.append(rate)
     return rates
 
@@ -75,6 +76,11 @@ def continuous_scenario(sc: Scenario, rate: float) -> Scenario:
             f"multiple of the step {dt:g} s chosen for the rate {rate:.0f} 1/s "
             f"(dt_s / {n}); choose a log period that is a multiple of dt_s / n for every law"
         )
-    return replace(
-        sc, dt=dt, control_period=dt, continuous=True, log_period=study.log_period
+    return sc.replace(
+        simulation={
+            "dt": dt,
+            "control_period": dt,
+            "continuous": True,
+            "log_period": study.log_period,
+        }
     ).with_overrides()

@@ -114,15 +114,17 @@ class DockingSpec:
 
     def phases(self, sc: Scenario) -> dict[str, tuple[float, float]]:
         """(start, end) [s] of preload, move, rest and (with a disturbance) pushed."""
-        move_end = sc.hold + sc.forward
-        rest_end = self.disturbance_start if self.disturbance is not None else sc.duration
+        move_end = sc.trajectory.hold + sc.trajectory.forward
+        rest_end = (
+            self.disturbance_start if self.disturbance is not None else sc.simulation.duration
+        )
         out = {
-            "preload": (0.0, sc.hold),
-            "move": (sc.hold, move_end),
+            "preload": (0.0, sc.trajectory.hold),
+            "move": (sc.trajectory.hold, move_end),
             "rest": (move_end, rest_end),
         }
         if self.disturbance is not None:
-            out["pushed"] = (self.disturbance_start, sc.duration)
+            out["pushed"] = (self.disturbance_start, sc.simulation.duration)
         return out
 
 
@@ -193,7 +195,7 @@ def references(setup: StudySetup, spec: DockingSpec) -> dict[str, Reference]:
     sc = setup.scenario
     refs = dict(setup.references)
     p, T = setup.ee_position_ref, spec.preload_time
-    refs[sc.task_order[0]] = PiecewiseQuinticReference([0.0, T], [p, p + spec.preload])
+    refs[sc.tasks.order[0]] = PiecewiseQuinticReference([0.0, T], [p, p + spec.preload])
     if np.any(spec.preload_rotation):
         if "ee_orientation" not in refs:
             raise ScenarioError(
@@ -249,7 +251,7 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
             )
         )
     env = Interaction(contacts, [sensor])
-    options: dict[str, Any] = {"feedforward": sc.feedforward}
+    options: dict[str, Any] = {"feedforward": sc.controller.feedforward}
     if extra == "feedback":
         options = {
             "feedforward": "actual",
@@ -259,10 +261,10 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
     controller = TaskPriorityController(
         cmodel if cmodel.backend == backend else cmodel.replace(backend=backend),
         setup.stack,
-        {name: sc.gains[name].as_mapping() for name in sc.task_order},
+        {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
         references(setup, spec),
         law=law,
-        eps=sc.sign_epsilon,
+        eps=sc.controller.sign_epsilon,
         backend=backend,
         **options,
     )
@@ -288,7 +290,7 @@ def predicted_force(
     ctl.command(t, q, v)
     chain = ctl.chain
     assert chain is not None  # the NumPy step sets it
-    g = sc.gains[sc.task_order[0]]
+    g = sc.gains[sc.tasks.order[0]]
     A = np.diag(g.K)
     if law != "impedance":
         A = A + (np.diag(g.D) + chain.delta_block(0, 0)) * g.lam
@@ -337,7 +339,7 @@ def variant_metrics(
         ),
     }
     errors: dict[str, Any] = {}
-    for i, task in enumerate(sc.task_order[1:], start=2):
+    for i, task in enumerate(sc.tasks.order[1:], start=2):
         x = np.linalg.norm(result.diagnostics[f"x_tilde_{i}"], axis=1)
         entry = {f"max_{p}": float(x[(t >= a) & (t <= b)].max()) for p, (a, b) in phases.items()}
         entry.update({f"final_{p}": float(x[_window(t, ab)].mean()) for p, ab in phases.items()})
@@ -391,7 +393,7 @@ def _figure(
         fig.savefig(out / f"dock_wrench.{ext}", dpi=120)
         names.append(f"dock_wrench.{ext}")
     plt.close(fig)
-    return names + lower_task_figure(results, sc.task_order, out)
+    return names + lower_task_figure(results, sc.tasks.order, out)
 
 
 def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> str:
@@ -406,23 +408,24 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
     lines = [
         f"# Interaction study: {sc.name}",
         "",
-        f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.task_order)}. "
+        f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.tasks.order)}. "
         f"Handle latched at the start pose; preload (the references' move into it in "
         f"{spec.preload_time:g} s) {1e3 * spec.preload} mm and "
         f"{np.rad2deg(spec.preload_rotation)} deg (RPY); k = {spec.stiffness:g} N/m, "
         f"c = {spec.damping:g} N s/m, k_r = "
         f"{spec.rotational_stiffness:g} N m/rad, c_r = {spec.rotational_damping:g} N m s/rad; "
-        f"{dist}. {sc.duration:g} s at dt = {1e3 * sc.dt:g} ms; controller model inertia x "
-        f"{sc.inertia_scale:g}; {metrics['backend']} controller backend, wall time "
+        f"{dist}. {sc.simulation.duration:g} s at dt = {1e3 * sc.simulation.dt:g} ms; "
+        f"controller model inertia x {sc.controller_model.inertia_scale:g}; "
+        f"{metrics['backend']} controller backend, wall time "
         f"{metrics['total_wall_time_s']:.0f} s.",
         "",
         "Phases [s]: " + ", ".join(f"{k} {a:g}-{b:g}" for k, (a, b) in phases.items()) + ".",
         "",
         "| variant | phase | \\|f\\| [N] | predicted [N] | rel. error | series spring [N] | "
         "\\|m\\| [N m] | "
-        + " | ".join(f"\\|x~_{i}\\| [end of phase]" for i in range(2, len(sc.task_order) + 1))
+        + " | ".join(f"\\|x~_{i}\\| [end of phase]" for i in range(2, len(sc.tasks.order) + 1))
         + " |",
-        "|---|---|---|---|---|---|---|" + "---|" * (len(sc.task_order) - 1),
+        "|---|---|---|---|---|---|---|" + "---|" * (len(sc.tasks.order) - 1),
     ]
     for v, m in metrics["variants"].items():
         for name in ("preload", "pushed"):
@@ -443,9 +446,9 @@ def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> s
         "from its preload value, and the largest lower-task errors.",
         "",
         "| variant | max \\|f - f_preload\\| [N] | max \\|m - m_preload\\| [N m] | "
-        + " | ".join(f"max \\|x~_{i}\\| in the move" for i in range(2, len(sc.task_order) + 1))
+        + " | ".join(f"max \\|x~_{i}\\| in the move" for i in range(2, len(sc.tasks.order) + 1))
         + " | saturated |",
-        "|---|---|---|" + "---|" * (len(sc.task_order) - 1) + "---|",
+        "|---|---|---|" + "---|" * (len(sc.tasks.order) - 1) + "---|",
     ]
     for v, m in metrics["variants"].items():
         errs = " | ".join(f"{e['max_move']:.2e}" for e in m["lower_task_errors"].values())
@@ -498,18 +501,18 @@ class DockingStudy(VariantStudy):
     def check(self) -> None:
         """Refuse a disturbance or a move that does not fit the simulated time (ScenarioError)."""
         sc, spec = self.scenario, self.spec
-        if spec.disturbance is not None and not (
-            sc.hold + sc.forward < spec.disturbance_start < sc.duration
-        ):
+        assert sc.trajectory is not None  # the paper format (load_scenario) has one
+        move_end, duration = sc.trajectory.hold + sc.trajectory.forward, sc.simulation.duration
+        if spec.disturbance is not None and not (move_end < spec.disturbance_start < duration):
             raise ScenarioError(
                 f"{sc.source}: key 'interaction.disturbance.start_s' = "
                 f"{spec.disturbance_start:g} s must lie after the lower tasks' move "
-                f"({sc.hold + sc.forward:g} s) and before the end ({sc.duration:g} s)"
+                f"({move_end:g} s) and before the end ({duration:g} s)"
             )
-        if not sc.hold + sc.forward < sc.duration:
+        if not move_end < duration:
             raise ScenarioError(
-                f"{sc.source}: the lower tasks' move ends at {sc.hold + sc.forward:g} s, not "
-                f"before the end of the simulation ({sc.duration:g} s)"
+                f"{sc.source}: the lower tasks' move ends at {move_end:g} s, not "
+                f"before the end of the simulation ({duration:g} s)"
             )
 
     def simulator(self, variant: str, backend: str) -> Simulator:

@@ -237,7 +237,7 @@ def draw_fig2(result: SimulationResult, sc: Scenario, ee_position_ref: np.ndarra
     """Desired trajectories, from the controller's logged x_d of every level: end-effector
     displacement from ``ee_position_ref`` (3,) [m], orientation [rad], joints [deg]."""
     t = result.t
-    level = {name: i + 1 for i, name in enumerate(sc.task_order)}
+    level = {name: i + 1 for i, name in enumerate(sc.tasks.order)}
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), layout="constrained")
     disp = result.diagnostics[f"x_d_{level['ee_position']}"] - ee_position_ref
     for k, axis in enumerate("xyz"):
@@ -276,7 +276,7 @@ def draw_fig3(
     """Absolute task errors, laws overlaid, log scale, one panel per task titled with its
     unit (:func:`task_title`; ``kinds``: task name -> (kind, frame) of a stack scenario); the
     motion start is marked; ``note`` is added to the title."""
-    n_tasks = len(sc.task_order)
+    n_tasks = len(sc.tasks.order)
     fig, axes = plt.subplots(
         n_tasks,
         1,
@@ -287,8 +287,8 @@ def draw_fig3(
     )
     axes = axes[:, 0]
     for law, result in results.items():
-        errors = task_errors(result, sc.task_order)
-        for ax, name in zip(axes, sc.task_order, strict=True):
+        errors = task_errors(result, sc.tasks.order)
+        for ax, name in zip(axes, sc.tasks.order, strict=True):
             _plot(
                 ax,
                 result.t,
@@ -298,9 +298,9 @@ def draw_fig3(
                 lw=1,
             )
             ax.set_yscale("log")
-    for level, (ax, name) in enumerate(zip(axes, sc.task_order, strict=True), start=1):
+    for level, (ax, name) in enumerate(zip(axes, sc.tasks.order, strict=True), start=1):
         title, unit = task_title(name, *(kinds or {}).get(name, (None, None)))
-        ax.axvline(sc.motion_start, color="k", ls=":", lw=0.8)
+        ax.axvline(sc.simulation.motion_start, color="k", ls=":", lw=0.8)
         ax.set(title=f"Task {level}: {title}", ylabel=f"$\\|\\tilde x_{level}\\|$ [{unit}]")
         ax.grid(alpha=0.3, which="both")
     axes[-1].set_xlabel("t [s]  (dotted: start of the motion)")
@@ -350,9 +350,13 @@ def draw_fig4(
                 t_b, lo, hi, color=color, alpha=0.18, lw=0, step="post", rasterized=True
             )
             ax.plot(t_b, mean, color=color, lw=0.9, label=label)
-        for ax, limit, unit in ((ax_t, sc.thrust_limit, "N"), (ax_j, sc.joint_torque_limit, "N m")):
-            ax.axhline(limit, color="k", ls="--", lw=0.8)
-            ax.axhline(-limit, color="k", ls="--", lw=0.8)
+        for ax, limit, unit in (
+            (ax_t, sc.actuators.thrust_limit, "N"),
+            (ax_j, sc.actuators.joint_torque_limit, "N m"),
+        ):
+            if limit is not None:  # a stack file's limits are the robot's: no line drawn
+                ax.axhline(limit, color="k", ls="--", lw=0.8)
+                ax.axhline(-limit, color="k", ls="--", lw=0.8)
             ax.set_ylabel(unit)
             ax.grid(alpha=0.3)
         ax_t.set_title(f"{LAW_LABELS.get(law, law)}: thruster forces")

@@ -257,12 +257,18 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
     if not plant.floating:
         raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
-    if sc.joints.shape != (plant.nv - 6,):
+    joints = sc.reference_configuration.joints
+    if joints.shape != (plant.nv - 6,):
         raise ScenarioError(
-            f"{sc.source}: key 'reference_configuration.joints_deg' gives {sc.joints.size} "
+            f"{sc.source}: key 'reference_configuration.joints_deg' gives {joints.size} "
             f"joint angles, robot {plant.name!r} has {plant.nv - 6} joints"
         )
-    q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
+    q_ref = configuration(
+        plant,
+        sc.reference_configuration.base_position,
+        sc.reference_configuration.base_rpy,
+        sc.reference_configuration.joints,
+    )
     model = plant.model
     data = model.createData()
     pin.framesForwardKinematics(model, data, q_ref)
@@ -279,7 +285,7 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     dims = [task.dim for task in stack.tasks]
     if sum(dims) != plant.nv:
         raise ScenarioError(
-            f"{sc.source}: [stack] dimensions {dict(zip(sc.task_order, dims, strict=True))} sum "
+            f"{sc.source}: [stack] dimensions {dict(zip(sc.tasks.order, dims, strict=True))} sum "
             f"to {sum(dims)}, the robot has nv = {plant.nv} (Assumption 2: sum m_i = n)"
         )
     x_ref = stack.evaluate(q_ref, np.zeros(plant.nv)).x
@@ -296,7 +302,8 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
         else:
             references[t.name] = ConstantReference(x0)
     controller_model = plant.replace(
-        inertia_scale=sc.inertia_scale, nonlinear_drag=sc.controller_nonlinear_drag
+        inertia_scale=sc.controller_model.inertia_scale,
+        nonlinear_drag=sc.controller_model.nonlinear_drag,
     )
     first_frame = next((t.frame for t in spec.tasks if t.frame), "")
     p_ref = data.oMf[model.getFrameId(first_frame)].translation.copy() if first_frame else q_ref[:3]
@@ -330,7 +337,10 @@ class StackStudy(Study):
 
     def variants(self) -> list[Variant]:
         """One variant per entry of the study's list, saved as ``<variant>.npz``."""
-        return [Variant(law, self.scenario, f"{law}{RESULT_SUFFIX}") for law in self.scenario.laws]
+        return [
+            Variant(law, self.scenario, f"{law}{RESULT_SUFFIX}")
+            for law in self.scenario.controller.laws
+        ]
 
     def inputs(self, backend: str) -> dict[str, Any]:
         """The manifest's inputs: the scenario, the laws, the time stepping, the backend."""
@@ -340,9 +350,9 @@ class StackStudy(Study):
             "scenario_name": sc.name,
             "kind": self.kind,
             "robot": self.spec.robot,
-            "laws": list(sc.laws),
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
+            "laws": list(sc.controller.laws),
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
             "backend": backend,
         }
 
@@ -363,10 +373,10 @@ class StackStudy(Study):
         return {
             "scenario": sc.name,
             "robot": plant.name,
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
-            "motion_start_s": sc.motion_start,
-            "saturation": sc.saturation,
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
+            "motion_start_s": sc.simulation.motion_start,
+            "saturation": sc.actuators.saturation,
             "tasks": [
                 {"name": t.name, "type": t.type, "dim": int(t.gains.K.size)}
                 for t in self.spec.tasks

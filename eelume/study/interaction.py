@@ -285,8 +285,8 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
     )
     env = Interaction([wall], [sensor])
     references = dict(setup.references)
-    references[sc.task_order[0]] = ee_reference(spec, setup.ee_position_ref)
-    options: dict[str, Any] = {"feedforward": sc.feedforward}
+    references[sc.tasks.order[0]] = ee_reference(spec, setup.ee_position_ref)
+    options: dict[str, Any] = {"feedforward": sc.controller.feedforward}
     if extra.startswith("feedback"):
         source = sensor.generalized_force
         if extra == "feedback+tare":  # the bias estimated in free motion, by the wall map
@@ -298,10 +298,10 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
     controller = TaskPriorityController(
         model if model.backend == backend else model.replace(backend=backend),
         setup.stack,
-        {name: sc.gains[name].as_mapping() for name in sc.task_order},
+        {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
         references,
         law=law,
-        eps=sc.sign_epsilon,
+        eps=sc.controller.sign_epsilon,
         backend=backend,
         **options,
     )
@@ -330,7 +330,7 @@ def variant_metrics(
     oracle_ctl = _parts(setup, spec, law)[2]
     oracle_ctl.command(t[k_hold], result.q[k_hold], result.v[k_hold])
     chain = oracle_ctl.chain
-    g = sc.gains[sc.task_order[0]]
+    g = sc.gains[sc.tasks.order[0]]
     K, D = np.diag(g.K), np.diag(g.D)
     if law == "impedance":
         A = K
@@ -350,7 +350,7 @@ def variant_metrics(
     retouch = int(np.count_nonzero(np.diff(contact[after].astype(int)) > 0))
     before = contact & (t < ph["retract"][0])
     errors = {}
-    for i, task in enumerate(sc.task_order[1:], start=2):
+    for i, task in enumerate(sc.tasks.order[1:], start=2):
         x = np.linalg.norm(result.diagnostics[f"x_tilde_{i}"], axis=1)
         errors[task] = {
             "max_in_contact": float(x[contact].max()) if contact.any() else 0.0,
@@ -527,16 +527,16 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
     lines = [
         f"# Interaction study: {sc.name}",
         "",
-        f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.task_order)}. "
+        f"{sc.description}. Robot: {Path(sc.robot).stem}; tasks {', '.join(sc.tasks.order)}. "
         f"Wall: k = {spec.stiffness:g} N/m, c = {spec.damping:g} N s/m, mu = {spec.friction:g}; "
         f"push {1e3 * spec.push:g} mm behind it, slide {1e3 * np.linalg.norm(spec.slide):g} mm. "
-        f"{sc.duration:g} s at dt = {1e3 * sc.dt:g} ms, controller "
+        f"{sc.simulation.duration:g} s at dt = {1e3 * sc.simulation.dt:g} ms, controller "
         + (
             "at every RK4 stage"
-            if sc.continuous
-            else f"sampled every {1e3 * sc.control_period:g} ms"
+            if sc.simulation.continuous
+            else f"sampled every {1e3 * sc.simulation.control_period:g} ms"
         )
-        + f"; controller model inertia x {sc.inertia_scale:g}; "
+        + f"; controller model inertia x {sc.controller_model.inertia_scale:g}; "
         + f"{metrics.get('backend', 'numpy')} controller backend, wall time "
         + f"{metrics.get('total_wall_time_s', 0.0):.0f} s.",
         "",
@@ -544,10 +544,10 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
         "",
         "| variant | push force [N] | predicted [N] | rel. error | mu_eff sliding | contact "
         "losses | max F_n [N] | "
-        + "".join(f"max \\|x~_{i}\\| in contact | " for i in range(2, len(sc.task_order) + 1))
-        + f"max \\|x~_{len(sc.task_order)}\\| before the retraction | touches in "
+        + "".join(f"max \\|x~_{i}\\| in contact | " for i in range(2, len(sc.tasks.order) + 1))
+        + f"max \\|x~_{len(sc.tasks.order)}\\| before the retraction | touches in "
         "the retraction | saturated (before / in the retraction) |",
-        "|---|---|---|---|---|---|---|" + "---|" * len(sc.task_order) + "---|---|",
+        "|---|---|---|---|---|---|---|" + "---|" * len(sc.tasks.order) + "---|---|",
     ]
     for v, m in metrics["variants"].items():
         e = m["lower_task_errors"]
@@ -556,8 +556,8 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
             f"| {v} | {m['push_force_N']:.3f} | {m['push_force_predicted_N']:.3f} | "
             f"{m['push_force_relative_error']:.1e} | {'-' if mu is None else f'{mu:.3f}'} | "
             f"{m['contact_losses_before_retract']} | {m['max_normal_force_N']:.2f} | "
-            + "".join(f"{e[name]['max_in_contact']:.2e} | " for name in sc.task_order[1:])
-            + f"{e[sc.task_order[-1]]['max_in_contact_before_retract']:.2e} | "
+            + "".join(f"{e[name]['max_in_contact']:.2e} | " for name in sc.tasks.order[1:])
+            + f"{e[sc.tasks.order[-1]]['max_in_contact_before_retract']:.2e} | "
             f"{m['touches_during_retract']} | "
             f"{100 * m['saturated_fraction_before_retract']:.1f} % / "
             f"{100 * m['saturated_fraction_retract']:.1f} % |"
@@ -667,10 +667,10 @@ class InteractionStudy(VariantStudy):
         """Refuse phases that do not fit the simulated time (ScenarioError)."""
         sc = self.scenario
         end = self.spec.phases["retract"][1]
-        if end > sc.duration + 1e-9:
+        if end > sc.simulation.duration + 1e-9:
             raise ScenarioError(
                 f"{sc.source}: the [interaction.motion] phases end at {end:g} s, after the "
-                f"simulation ({sc.duration:g} s, simulation.duration_s or --duration)"
+                f"simulation ({sc.simulation.duration:g} s, simulation.duration_s or --duration)"
             )
 
     def simulator(self, variant: str, backend: str) -> Simulator:
@@ -690,7 +690,7 @@ class InteractionStudy(VariantStudy):
     ) -> list[Callable[[], Any]]:
         """``contact_force`` and ``lower_tasks`` (PNG, SVG)."""
         by_variant = {v.name: results[v.file] for v in self.variants()}
-        order = self.scenario.task_order
+        order = self.scenario.tasks.order
         return [lambda: _figures(by_variant, self.spec, metrics["variants"], out, order)]
 
     def report(self, metrics: dict[str, Any]) -> str:
@@ -706,9 +706,9 @@ def simulate_variant(
     metadata naming the variant, the scenario and the task order, and the wall time [s]."""
     sc = setup.scenario
     start = time.perf_counter()
-    result = sim.run(setup.q0, setup.v0, sc.duration, label=variant, **options)
+    result = sim.run(setup.q0, setup.v0, sc.simulation.duration, label=variant, **options)
     wall = time.perf_counter() - start
-    result.metadata.update({"variant": variant, "scenario": sc.name, "tasks": list(sc.task_order)})
+    result.metadata.update({"variant": variant, "scenario": sc.name, "tasks": list(sc.tasks.order)})
     return result, wall
 
 
@@ -716,8 +716,8 @@ def variant_study_header(sc: Scenario, backend: str, phases: Any) -> dict[str, A
     """The first keys of a variant study's ``metrics.json``."""
     return {
         "scenario": sc.name,
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
+        "duration_s": sc.simulation.duration,
+        "dt_s": sc.simulation.dt,
         "backend": backend,
         "phases_s": phases,
     }

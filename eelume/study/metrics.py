@@ -63,8 +63,10 @@ def sliding_mode_stiffness(setup: StudySetup) -> list[float]:
     the level's smallest task-space inertia. A sampled loop is stable only if rate * dt < 2."""
     sc = setup.scenario
     return [
-        float(sc.gains[name].K_S.max() / (sc.sign_epsilon * np.linalg.eigvalsh(Mbar).min()))
-        for name, Mbar in zip(sc.task_order, start_inertias(setup), strict=True)
+        float(
+            sc.gains[name].K_S.max() / (sc.controller.sign_epsilon * np.linalg.eigvalsh(Mbar).min())
+        )
+        for name, Mbar in zip(sc.tasks.order, start_inertias(setup), strict=True)
     ]
 
 
@@ -72,11 +74,11 @@ def law_metrics(
     result: SimulationResult, sc: Scenario, n_thrusters: int, wall_time: float
 ) -> dict[str, object]:
     """The per-law block of ``metrics.json`` (docs/study.md)."""
-    after = result.t >= sc.motion_start - 1e-12
+    after = result.t >= sc.simulation.motion_start - 1e-12
     reached = bool(after.any())
     if not reached:  # run shorter than the transient: the last sample (flagged, and reported)
         after[-1] = True
-    errors = task_errors(result, sc.task_order)
+    errors = task_errors(result, sc.tasks.order)
     tasks = {}
     for name, err in errors.items():
         tail = err[after]

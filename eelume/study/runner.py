@@ -81,24 +81,26 @@ def simulator(
         controller
         if controller is not None
         else setup.controller(law, backend=backend, **controller_options),
-        dt=sc.dt,
-        control_period=None if sc.continuous else sc.control_period,
-        continuous=sc.continuous,
+        dt=sc.simulation.dt,
+        control_period=None if sc.simulation.continuous else sc.simulation.control_period,
+        continuous=sc.simulation.continuous,
         allocator=Allocator(
             plant.actuator_limits,
             names=plant.actuator_names,
-            saturation=sc.saturation,
+            saturation=sc.actuators.saturation,
             backend=plant.backend,
         ),
         sensing=sc.sensing,
         loop=loop,
         tau_ext=_external_force(sc, tau_ext),
         actuator_dynamics=actuator_dynamics(setup, plant),
-        log_period=sc.log_period,
+        log_period=sc.simulation.log_period,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
-    if sim.allocator is not None and sc.saturation == "priority":  # and its saturated step
-        sim.allocator.prepare(plant.nv, len(sc.task_order) + 1)
+    if (
+        sim.allocator is not None and sc.actuators.saturation == "priority"
+    ):  # and its saturated step
+        sim.allocator.prepare(plant.nv, len(sc.tasks.order) + 1)
     return sim
 
 
@@ -134,7 +136,7 @@ def run_law(
     result = sim.run(
         setup.q0,
         setup.v0,
-        sc.duration,
+        sc.simulation.duration,
         progress=progress,
         label=f"{law:>12}",
         callback=_watch_divergence(sc, sim, callback),
@@ -145,7 +147,7 @@ def run_law(
         {
             "law": law,
             "scenario": sc.name,
-            "tasks": list(sc.task_order),
+            "tasks": list(sc.tasks.order),
             "backend": {"controller": controller_backend, "plant": sim.plant.backend},
         }
     )
@@ -159,7 +161,7 @@ def _watch_divergence(
     where the simulator calls back) that the top task's error ||x~_1|| of the controller's last
     command stays below it: else a StateError, which the simulator reports as a DivergenceError
     with the result up to there (a loop that lost its top task, not a NaN)."""
-    bound = sc.divergence_error
+    bound = sc.simulation.divergence_error
     if bound is None:
         return callback
     get = getattr(sim.controller, "diagnostics", None)
@@ -167,7 +169,7 @@ def _watch_divergence(
         raise ParameterError(
             f"{sc.source}: divergence_error_m needs a controller with diagnostics (x_tilde_1)"
         )
-    task = sc.task_order[0]
+    task = sc.tasks.order[0]
 
     def check(t: float) -> None:
         if callback is not None:
@@ -177,7 +179,7 @@ def _watch_divergence(
             raise StateError(
                 f"the loop lost its top task {task!r}: ||x~_1|| = {error:.3g} m at "
                 f"t = {t:.2f} s exceeds the scenario's divergence_error_m = {bound:g} m "
-                f"(saturation {sc.saturation!r})"
+                f"(saturation {sc.actuators.saturation!r})"
             )
 
     return check
@@ -187,7 +189,7 @@ def warm_cache(setup: StudySetup, laws: Sequence[str] | None = None) -> float:
     """Build the compiled plant step and every law's compiled controller once (compiling on a
     cold cache, e.g. in the parent process before per-law workers fork); returns the seconds."""
     start = time.perf_counter()
-    for law in laws or setup.scenario.laws:
+    for law in laws or setup.scenario.controller.laws:
         # the law's compiled controller, the plant's step and the fused closed loop
         simulator(setup, law).prepare()
     return time.perf_counter() - start

@@ -63,11 +63,11 @@ class StudySetup:
         return TaskPriorityController(
             model,
             self.stack,
-            {name: sc.gains[name].as_mapping() for name in sc.task_order},
+            {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
             self.references,
             law=law,
-            feedforward=sc.feedforward,
-            eps=sc.sign_epsilon,
+            feedforward=sc.controller.feedforward,
+            eps=sc.controller.sign_epsilon,
             backend=backend,
             **options,
         )
@@ -118,49 +118,63 @@ def build_setup(sc: Scenario) -> StudySetup:
         raise ScenarioError(f"the study needs a floating-base vehicle; {plant.name!r} is fixed")
     limits = plant.actuator_limits
     n_t = len(plant.thruster_names)
-    if n_t and plant.hydro is not None and not np.allclose(limits[:n_t], sc.thrust_limit):
+    if n_t and plant.hydro is not None and not np.allclose(limits[:n_t], sc.actuators.thrust_limit):
         # the scenario's thrust limit is the run's (a sweep axis; a number of the allocation)
         plant = plant.replace(
-            hydro=dataclasses.replace(plant.hydro, thrust_limit=float(sc.thrust_limit))
+            hydro=dataclasses.replace(plant.hydro, thrust_limit=float(sc.actuators.thrust_limit))
         )
         limits = plant.actuator_limits
-    if not np.allclose(limits[n_t:], sc.joint_torque_limit):
+    if not np.allclose(limits[n_t:], sc.actuators.joint_torque_limit):
         raise ScenarioError(
-            f"{sc.source}: [actuators] joint_torque_limit_Nm ({sc.joint_torque_limit} N m) "
+            f"{sc.source}: [actuators] joint_torque_limit_Nm "
+            f"({sc.actuators.joint_torque_limit} N m) "
             f"disagrees with the robot description ({limits[n_t:].tolist()})"
         )
     controller_model = _controller_model(  # of the nominal robot: no current, nominal drag
-        nominal, sc.inertia_scale, sc.controller_nonlinear_drag, sc.model_errors
+        nominal,
+        sc.controller_model.inertia_scale,
+        sc.controller_model.nonlinear_drag,
+        sc.model_errors,
     )
-    q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
+    q_ref = configuration(
+        plant,
+        sc.reference_configuration.base_position,
+        sc.reference_configuration.base_rpy,
+        sc.reference_configuration.joints,
+    )
     model, data = plant.model, plant.model.createData()
-    if not model.existFrame(sc.end_effector_frame):
+    if not model.existFrame(sc.tasks.end_effector_frame):
         raise ScenarioError(
-            f"{sc.source}: tasks.end_effector_frame {sc.end_effector_frame!r} is no frame of "
+            f"{sc.source}: tasks.end_effector_frame {sc.tasks.end_effector_frame!r} is no frame of "
             f"{plant.name!r}"
         )
     pin.framesForwardKinematics(model, data, q_ref)
-    tip = data.oMf[model.getFrameId(sc.end_effector_frame)]
+    tip = data.oMf[model.getFrameId(sc.tasks.end_effector_frame)]
     p_ref, R_ref = tip.translation.copy(), tip.rotation.copy()
     joint_names = [model.names[j] for j in range(2, model.njoints)]
     tasks = {
-        "ee_position": FramePositionTask(sc.end_effector_frame, name="ee_position"),
+        "ee_position": FramePositionTask(sc.tasks.end_effector_frame, name="ee_position"),
         "ee_orientation": FrameOrientationRPYTask(
-            sc.end_effector_frame, R_ref=R_ref, name="ee_orientation"
+            sc.tasks.end_effector_frame, R_ref=R_ref, name="ee_orientation"
         ),
         "joints": JointTask(joint_names, name="joints"),
     }
-    stack = TaskStack(model, [tasks[name] for name in sc.task_order])
-    t1 = sc.hold
-    t2 = t1 + sc.forward
-    t3 = t2 + sc.back
+    stack = TaskStack(model, [tasks[name] for name in sc.tasks.order])
+    t1 = sc.trajectory.hold
+    t2 = t1 + sc.trajectory.forward
+    t3 = t2 + sc.trajectory.back
     references: dict[str, Reference] = {
         "ee_position": PiecewiseQuinticReference(
-            [0.0, t1, t2, t3], [p_ref, p_ref, p_ref + sc.ee_displacement, p_ref]
+            [0.0, t1, t2, t3], [p_ref, p_ref, p_ref + sc.trajectory.ee_displacement, p_ref]
         ),
         "ee_orientation": ConstantReference(np.zeros(3)),
         "joints": PiecewiseQuinticReference(
-            [0.0, t1, t2], [sc.joints, sc.joints, sc.c_shape_joints]
+            [0.0, t1, t2],
+            [
+                sc.reference_configuration.joints,
+                sc.reference_configuration.joints,
+                sc.trajectory.c_shape_joints,
+            ],
         ),
     }
     return at_rest(sc, plant, controller_model, stack, references, q_ref, p_ref, R_ref)
@@ -180,7 +194,10 @@ def at_rest(
     initial state, the reference configuration with the scenario's base position offset [m]
     and joint offset [rad], at rest (v0 = 0)."""
     q0 = configuration(
-        plant, sc.base_position + sc.base_position_offset, sc.base_rpy, sc.joints + sc.joint_offset
+        plant,
+        sc.reference_configuration.base_position + sc.initial_state.base_position_offset,
+        sc.reference_configuration.base_rpy,
+        sc.reference_configuration.joints + sc.initial_state.joint_offset,
     )
     return StudySetup(
         scenario=sc,
