@@ -40,7 +40,6 @@ EXPECTED = {
     "paper_actuators_sensing_delay_1.toml": ("priority", None, 1),
     "paper_actuators_sensing_delay_2.toml": ("priority", None, 2),
 }
-VARIED = {"source", "name", "description", "saturation", "actuator_dynamics", "sensing"}
 
 
 def _same(a: object, b: object) -> bool:
@@ -56,7 +55,7 @@ def _same(a: object, b: object) -> bool:
 def test_the_study_files_are_the_paper_with_only_the_stated_changes():
     assert [p.name for p in FILES] == sorted(EXPECTED)
     paper = load_scenario()
-    assert paper.divergence_error is None and paper.actuator_dynamics is None
+    assert paper.simulation.divergence_error is None and paper.actuator_dynamics is None
     for path in FILES:
         sc = load_scenario(path)
         saturation, dynamics, delay = EXPECTED[path.name]
@@ -68,10 +67,20 @@ def test_the_study_files_are_the_paper_with_only_the_stated_changes():
         assert sc.simulation.divergence_error == 0.75
         assert sc.sensing.noisy == (delay > 0)
         assert sc.continuous_study is None  # the variants are sampled studies only
+        # the paper with the stated changes: names, saturation, actuator dynamics, sensing and
+        # the divergence bound (the continuous study is asserted None above)
+        stated = paper.replace(
+            source=sc.source,
+            name=sc.name,
+            description=sc.description,
+            actuators={"saturation": sc.actuators.saturation},
+            actuator_dynamics=sc.actuator_dynamics,
+            sensing=sc.sensing,
+            simulation={"divergence_error": sc.simulation.divergence_error},
+            continuous_study=sc.continuous_study,
+        )
         for f in dataclasses.fields(sc):
-            if f.name in VARIED or f.name in ("divergence_error", "continuous_study"):
-                continue
-            assert _same(getattr(sc, f.name), getattr(paper, f.name)), (path.name, f.name)
+            assert _same(getattr(sc, f.name), getattr(stated, f.name)), (path.name, f.name)
 
 
 def test_divergence_bound_is_validated(tmp_path):

@@ -116,7 +116,7 @@ def test_the_studies_write_the_compact_npz_and_convert_makes_hdf5(tmp_path) -> N
     from eelume.study.scenario import load_scenario
 
     jobs = study_jobs(load_scenario(), continuous_study=False)
-    assert [job.file for job in jobs] == [f"{law}.npz" for law in load_scenario().laws]
+    assert [job.file for job in jobs] == [f"{law}.npz" for law in load_scenario().controller.laws]
     assert diverged_path(Path("out/paper"), "sliding").suffix == ".npz"
 
     result = made_up(seed=5)

@@ -257,18 +257,13 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
     if not plant.floating:
         raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
-    joints = sc.reference_configuration.joints
-    if joints.shape != (plant.nv - 6,):
+    ref = sc.reference_configuration
+    if ref.joints.shape != (plant.nv - 6,):
         raise ScenarioError(
-            f"{sc.source}: key 'reference_configuration.joints_deg' gives {joints.size} "
+            f"{sc.source}: key 'reference_configuration.joints_deg' gives {ref.joints.size} "
             f"joint angles, robot {plant.name!r} has {plant.nv - 6} joints"
         )
-    q_ref = configuration(
-        plant,
-        sc.reference_configuration.base_position,
-        sc.reference_configuration.base_rpy,
-        sc.reference_configuration.joints,
-    )
+    q_ref = configuration(plant, ref.base_position, ref.base_rpy, ref.joints)
     model = plant.model
     data = model.createData()
     pin.framesForwardKinematics(model, data, q_ref)
@@ -437,9 +432,8 @@ def run_stack(
 
 def _with_limits(sc: Scenario, thrust: float, joint: np.ndarray) -> Scenario:
     """The scenario with the limits fig4 draws (the largest finite joint limit)."""
-    return replace(
-        sc, thrust_limit=thrust, joint_torque_limit=float(joint.max()) if joint.size else 1.0
-    )
+    torque = float(joint.max()) if joint.size else 1.0
+    return sc.replace(actuators={"thrust_limit": thrust, "joint_torque_limit": torque})
 
 
 def render_stack_report(metrics: dict[str, Any]) -> str:

@@ -7,6 +7,14 @@ names its study with ``kind`` (:mod:`eelume.study.kinds`): the paper format serv
 in the key names (``_s``, ``_m``, ``_deg``, ``_N``, ``_Nm``); ranges are checked so that a value in
 the wrong unit (milliseconds for seconds, radians for degrees) is caught, and every error names the
 file and the key.
+
+The parsed :class:`Scenario` is nested like the file: one frozen dataclass per table
+(:class:`Simulation` for ``[simulation]``, :class:`ReferenceConfiguration`,
+:class:`InitialState`, :class:`Trajectory`, :class:`Tasks`, :class:`ControllerSpec`,
+:class:`ControllerModelSpec`, :class:`Actuators`, ...), its fields the table's keys without
+their unit suffix (``sc.simulation.dt`` is ``[simulation] dt_s``). A stack file
+(:mod:`eelume.study.general`) shares the reader of the common tables and leaves the paper-only
+parts None.
 """
 
 from __future__ import annotations
@@ -39,8 +47,8 @@ __all__ = [
     "LAWS",
     "Actuators",
     "ContinuousStudy",
-    "Controller",
-    "ControllerModel",
+    "ControllerModelSpec",
+    "ControllerSpec",
     "InitialState",
     "LevelGainsSpec",
     "ReferenceConfiguration",
@@ -196,7 +204,7 @@ class Tasks:
 
 
 @dataclass(frozen=True)
-class Controller:
+class ControllerSpec:
     """The table ``[controller]``."""
 
     #: ``laws``: the laws run, in order (from :data:`LAWS`)
@@ -208,7 +216,7 @@ class Controller:
 
 
 @dataclass(frozen=True)
-class ControllerModel:
+class ControllerModelSpec:
     """The table ``[controller_model]``: the controller's model of the vehicle."""
 
     #: ``inertia_scale``: factor on the controller model's inertia
@@ -246,8 +254,8 @@ class Scenario:
     reference_configuration: ReferenceConfiguration
     initial_state: InitialState
     tasks: Tasks
-    controller: Controller
-    controller_model: ControllerModel
+    controller: ControllerSpec
+    controller_model: ControllerModelSpec
     #: per task name: its gains (``[gains.<task>]`` or a ``[[stack.task]]`` entry)
     gains: dict[str, LevelGainsSpec]
     actuators: Actuators
@@ -588,7 +596,7 @@ def parse_start(
     return reference, initial
 
 
-def parse_control(r: TomlReader, doc: dict) -> tuple[Controller, ControllerModel]:
+def parse_control(r: TomlReader, doc: dict) -> tuple[ControllerSpec, ControllerModelSpec]:
     """[controller] (laws, sgn smoothing eps, feedforward) and [controller_model] (inertia
     scale, nonlinear drag)."""
     ctrl = r.table(doc, "controller")
@@ -604,12 +612,12 @@ def parse_control(r: TomlReader, doc: dict) -> tuple[Controller, ControllerModel
         raise r.fail("key 'controller.feedforward' must be 'desired' or 'off'")
     cm = r.table(doc, "controller_model")
     r.no_unknown(cm, {"inertia_scale", "nonlinear_drag"}, "controller_model")
-    controller = Controller(
+    controller = ControllerSpec(
         laws=laws,
         sign_epsilon=r.number(ctrl, "sign_epsilon", "controller.sign_epsilon", low=1e-9, high=10),
         feedforward=feedforward,
     )
-    model = ControllerModel(
+    model = ControllerModelSpec(
         inertia_scale=r.number(
             cm, "inertia_scale", "controller_model.inertia_scale", low=0.1, high=10
         ),

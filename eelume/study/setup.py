@@ -111,23 +111,31 @@ def configuration(
 
 
 def build_setup(sc: Scenario) -> StudySetup:
-    """Plant, controller model, task stack, references and initial state of the study."""
+    """Plant, controller model, task stack, references and initial state of the study (the
+    paper format: a stack file's scenario is built by
+    :func:`eelume.study.general.build_stack_setup`)."""
+    traj, act, ref = sc.trajectory, sc.actuators, sc.reference_configuration
+    frame = sc.tasks.end_effector_frame
+    if traj is None or frame is None or act.thrust_limit is None or act.joint_torque_limit is None:
+        raise ScenarioError(
+            f"{sc.source}: the paper's study needs [trajectory], [tasks] end_effector_frame and "
+            "the [actuators] limits (a stack scenario is built by build_stack_setup)"
+        )
     nominal = _plant(sc)
     plant = plant_model(nominal, sc.plant)  # [plant]: drag error, ocean current
     if not plant.floating:
         raise ScenarioError(f"the study needs a floating-base vehicle; {plant.name!r} is fixed")
     limits = plant.actuator_limits
     n_t = len(plant.thruster_names)
-    if n_t and plant.hydro is not None and not np.allclose(limits[:n_t], sc.actuators.thrust_limit):
+    if n_t and plant.hydro is not None and not np.allclose(limits[:n_t], act.thrust_limit):
         # the scenario's thrust limit is the run's (a sweep axis; a number of the allocation)
         plant = plant.replace(
-            hydro=dataclasses.replace(plant.hydro, thrust_limit=float(sc.actuators.thrust_limit))
+            hydro=dataclasses.replace(plant.hydro, thrust_limit=float(act.thrust_limit))
         )
         limits = plant.actuator_limits
-    if not np.allclose(limits[n_t:], sc.actuators.joint_torque_limit):
+    if not np.allclose(limits[n_t:], act.joint_torque_limit):
         raise ScenarioError(
-            f"{sc.source}: [actuators] joint_torque_limit_Nm "
-            f"({sc.actuators.joint_torque_limit} N m) "
+            f"{sc.source}: [actuators] joint_torque_limit_Nm ({act.joint_torque_limit} N m) "
             f"disagrees with the robot description ({limits[n_t:].tolist()})"
         )
     controller_model = _controller_model(  # of the nominal robot: no current, nominal drag
@@ -136,45 +144,32 @@ def build_setup(sc: Scenario) -> StudySetup:
         sc.controller_model.nonlinear_drag,
         sc.model_errors,
     )
-    q_ref = configuration(
-        plant,
-        sc.reference_configuration.base_position,
-        sc.reference_configuration.base_rpy,
-        sc.reference_configuration.joints,
-    )
+    q_ref = configuration(plant, ref.base_position, ref.base_rpy, ref.joints)
     model, data = plant.model, plant.model.createData()
-    if not model.existFrame(sc.tasks.end_effector_frame):
+    if not model.existFrame(frame):
         raise ScenarioError(
-            f"{sc.source}: tasks.end_effector_frame {sc.tasks.end_effector_frame!r} is no frame of "
-            f"{plant.name!r}"
+            f"{sc.source}: tasks.end_effector_frame {frame!r} is no frame of {plant.name!r}"
         )
     pin.framesForwardKinematics(model, data, q_ref)
-    tip = data.oMf[model.getFrameId(sc.tasks.end_effector_frame)]
+    tip = data.oMf[model.getFrameId(frame)]
     p_ref, R_ref = tip.translation.copy(), tip.rotation.copy()
     joint_names = [model.names[j] for j in range(2, model.njoints)]
     tasks = {
-        "ee_position": FramePositionTask(sc.tasks.end_effector_frame, name="ee_position"),
-        "ee_orientation": FrameOrientationRPYTask(
-            sc.tasks.end_effector_frame, R_ref=R_ref, name="ee_orientation"
-        ),
+        "ee_position": FramePositionTask(frame, name="ee_position"),
+        "ee_orientation": FrameOrientationRPYTask(frame, R_ref=R_ref, name="ee_orientation"),
         "joints": JointTask(joint_names, name="joints"),
     }
     stack = TaskStack(model, [tasks[name] for name in sc.tasks.order])
-    t1 = sc.trajectory.hold
-    t2 = t1 + sc.trajectory.forward
-    t3 = t2 + sc.trajectory.back
+    t1 = traj.hold
+    t2 = t1 + traj.forward
+    t3 = t2 + traj.back
     references: dict[str, Reference] = {
         "ee_position": PiecewiseQuinticReference(
-            [0.0, t1, t2, t3], [p_ref, p_ref, p_ref + sc.trajectory.ee_displacement, p_ref]
+            [0.0, t1, t2, t3], [p_ref, p_ref, p_ref + traj.ee_displacement, p_ref]
         ),
         "ee_orientation": ConstantReference(np.zeros(3)),
         "joints": PiecewiseQuinticReference(
-            [0.0, t1, t2],
-            [
-                sc.reference_configuration.joints,
-                sc.reference_configuration.joints,
-                sc.trajectory.c_shape_joints,
-            ],
+            [0.0, t1, t2], [ref.joints, ref.joints, traj.c_shape_joints]
         ),
     }
     return at_rest(sc, plant, controller_model, stack, references, q_ref, p_ref, R_ref)
@@ -193,11 +188,12 @@ def at_rest(
     """The :class:`StudySetup` of every scenario format: the parts built from the file and the
     initial state, the reference configuration with the scenario's base position offset [m]
     and joint offset [rad], at rest (v0 = 0)."""
+    ref, initial = sc.reference_configuration, sc.initial_state
     q0 = configuration(
         plant,
-        sc.reference_configuration.base_position + sc.initial_state.base_position_offset,
-        sc.reference_configuration.base_rpy,
-        sc.reference_configuration.joints + sc.initial_state.joint_offset,
+        ref.base_position + initial.base_position_offset,
+        ref.base_rpy,
+        ref.joints + initial.joint_offset,
     )
     return StudySetup(
         scenario=sc,
