@@ -40,7 +40,6 @@ EXPECTED = {
     "paper_actuators_sensing_delay_1.toml": ("priority", None, 1),
     "paper_actuators_sensing_delay_2.toml": ("priority", None, 2),
 }
-VARIED = {"source", "name", "description", "saturation", "actuator_dynamics", "sensing"}
 
 
 def _same(a: object, b: object) -> bool:
@@ -56,22 +55,32 @@ def _same(a: object, b: object) -> bool:
 def test_the_study_files_are_the_paper_with_only_the_stated_changes():
     assert [p.name for p in FILES] == sorted(EXPECTED)
     paper = load_scenario()
-    assert paper.divergence_error is None and paper.actuator_dynamics is None
+    assert paper.simulation.divergence_error is None and paper.actuator_dynamics is None
     for path in FILES:
         sc = load_scenario(path)
         saturation, dynamics, delay = EXPECTED[path.name]
-        assert (sc.saturation, sc.actuator_dynamics, sc.sensing.delay_samples) == (
+        assert (sc.actuators.saturation, sc.actuator_dynamics, sc.sensing.delay_samples) == (
             saturation,
             dynamics,
             delay,
         ), path.name
-        assert sc.divergence_error == 0.75
+        assert sc.simulation.divergence_error == 0.75
         assert sc.sensing.noisy == (delay > 0)
         assert sc.continuous_study is None  # the variants are sampled studies only
+        # the paper with the stated changes: names, saturation, actuator dynamics, sensing and
+        # the divergence bound (the continuous study is asserted None above)
+        stated = paper.replace(
+            source=sc.source,
+            name=sc.name,
+            description=sc.description,
+            actuators={"saturation": sc.actuators.saturation},
+            actuator_dynamics=sc.actuator_dynamics,
+            sensing=sc.sensing,
+            simulation={"divergence_error": sc.simulation.divergence_error},
+            continuous_study=sc.continuous_study,
+        )
         for f in dataclasses.fields(sc):
-            if f.name in VARIED or f.name in ("divergence_error", "continuous_study"):
-                continue
-            assert _same(getattr(sc, f.name), getattr(paper, f.name)), (path.name, f.name)
+            assert _same(getattr(sc, f.name), getattr(stated, f.name)), (path.name, f.name)
 
 
 def test_divergence_bound_is_validated(tmp_path):
@@ -85,9 +94,11 @@ def test_divergence_bound_is_validated(tmp_path):
 
 
 def _first_seconds(saturation: str, law: str, duration: float = 2.0):
-    sc = dataclasses.replace(load_scenario(FILES[0]), saturation=saturation, duration=duration)
+    sc = load_scenario(FILES[0]).replace(
+        actuators={"saturation": saturation}, simulation={"duration": duration}
+    )
     result, _ = run_law(build_setup(sc), law)
-    return result, task_errors(result, sc.task_order)
+    return result, task_errors(result, sc.tasks.order)
 
 
 @pytest.mark.parametrize("law", ["impedance", "sliding"])
@@ -110,21 +121,23 @@ def test_priority_keeps_the_top_task_better_than_scaling_in_the_first_2_s(law):
 
 
 def test_clipping_loses_the_top_task_as_a_clear_error():
-    sc = dataclasses.replace(load_scenario(SCENARIOS / "paper_actuators_clip.toml"), duration=5.0)
+    sc = load_scenario(SCENARIOS / "paper_actuators_clip.toml").replace(
+        simulation={"duration": 5.0}
+    )
     lost = r"the loop lost its top task 'ee_position'.*'clip'"
     with pytest.raises(DivergenceError, match=lost) as info:
         run_law(build_setup(sc), "sliding")
     partial = info.value.result
     assert partial is not None and 0.3 < partial.t[-1] < 5.0  # stopped when it happened
     assert np.all(np.isfinite(partial.q))  # a clear error, not a NaN
-    err = task_errors(partial, sc.task_order)["ee_position"]
+    err = task_errors(partial, sc.tasks.order)["ee_position"]
     assert err[-1] > 0.75 - 0.2 and err.max() > 0.6
 
 
 def test_the_comparison_report_is_computed_from_the_results(tmp_path):
     paths = {}
     for mode in ("scale", "priority"):
-        sc = dataclasses.replace(load_scenario(), saturation=mode, duration=0.4)
+        sc = load_scenario().replace(actuators={"saturation": mode}, simulation={"duration": 0.4})
         result, _ = run_law(build_setup(sc), "sliding")
         paths[mode] = result.save(tmp_path / mode / "sliding.npz")
     out = tmp_path / "report"

@@ -19,8 +19,9 @@ for the interaction study on its stack, :mod:`eelume.study.interaction`) holds t
   offset. Orientation tasks are RPY of R_ref^T R (R_ref: the reference configuration's), so
   their reference value is 0.
 
-The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (the paper-only fields
-hold neutral values: they are not read by a stack run) and a
+The stack scenario becomes a :class:`~eelume.study.scenario.Scenario` (its paper-only tables,
+``trajectory`` and the limits of ``actuators``, are None; ``tasks.order`` names the
+``[[stack.task]]`` entries) and a
 :class:`~eelume.study.setup.StudySetup`, so the simulation, the laws, the allocator and the
 per-law metrics are those of the study (:mod:`eelume.study.runner`,
 :func:`eelume.study.metrics.law_metrics`). A run writes ``<law>.npz``, ``metrics.json``,
@@ -41,7 +42,6 @@ import pinocchio as pin
 
 from controllers.references import ConstantReference, PiecewiseQuinticReference, Reference
 from eelume.errors import EelumeError, ScenarioError
-from eelume.model.actuators import SATURATION_MODES
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
@@ -53,11 +53,13 @@ from eelume.study.scenario import (
     FORMAT,
     LevelGainsSpec,
     Scenario,
-    _positive,
-    _sensing,
+    Tasks,
+    parse_actuators,
     parse_control,
+    parse_level_gains,
+    parse_sensing,
+    parse_simulation,
     parse_start,
-    parse_timing,
 )
 from eelume.study.setup import StudySetup, at_rest, configuration
 from eelume.study.study import Study, Variant, run_study
@@ -139,20 +141,10 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     if "sidecar" in robot_t:
         sidecar = str(r.file_path(robot_t, "sidecar", "robot.sidecar"))
 
-    sim = r.table(doc, "simulation")
-    r.no_unknown(
-        sim,
-        {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"},
-        "simulation",
-    )
-    timing = parse_timing(r, sim)
-    start = parse_start(r, doc, joint_bound_deg=360)
-    control = parse_control(r, doc)
-    act = r.table(doc, "actuators")
-    r.no_unknown(act, {"saturation"}, "actuators")
-    saturation = r.get(act, "saturation", str, "actuators.saturation")
-    if saturation not in SATURATION_MODES:
-        raise r.fail(f"key 'actuators.saturation' must be one of {list(SATURATION_MODES)}")
+    simulation = parse_simulation(r, doc)
+    reference, initial = parse_start(r, doc, joint_bound_deg=360)
+    controller, controller_model = parse_control(r, doc)
+    actuators = parse_actuators(r, doc, limits=False)
 
     tasks = load_stack(r, doc)
     sc = Scenario(
@@ -160,22 +152,15 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
         name=r.get(doc, "name", str),
         description=r.get(doc, "description", str),
         robot=robot,
-        **timing,
-        **start,
-        # paper-only fields: not read by a stack run
-        hold=0.0,
-        forward=1.0,
-        back=1.0,
-        ee_displacement=np.zeros(3),
-        c_shape_joints=start["joints"],
-        task_order=tuple(t.name for t in tasks),
-        end_effector_frame="",
-        **control,
+        simulation=simulation,
+        reference_configuration=reference,
+        initial_state=initial,
+        tasks=Tasks(order=tuple(t.name for t in tasks)),
+        controller=controller,
+        controller_model=controller_model,
         gains={t.name: t.gains for t in tasks},
-        thrust_limit=math.nan,
-        joint_torque_limit=math.nan,
-        saturation=saturation,
-        sensing=_sensing(r, doc),
+        actuators=actuators,
+        sensing=parse_sensing(r, doc),
     )
     return StackScenario(sc, robot, sidecar, tasks)
 
@@ -216,12 +201,7 @@ def load_stack(r: TomlReader, doc: dict) -> tuple[TaskSpec, ...]:
         dim = len(joints) if kind == "joints" and joints else (3 if kind != "joints" else None)
         K_raw = r.get(e, "K", list, f"{where}.K")
         n = dim if dim is not None else len(K_raw)
-        gains = LevelGainsSpec(
-            K=_positive(r, e, "K", n, f"{where}.K"),
-            D=_positive(r, e, "D", n, f"{where}.D"),
-            lam=r.number(e, "lambda", f"{where}.lambda", low=1e-9, high=1e6),
-            K_S=_positive(r, e, "K_S", n, f"{where}.K_S"),
-        )
+        gains = parse_level_gains(r, e, n, where)
         times: tuple[float, ...] = ()
         offsets = np.zeros((0, n))
         if ("times_s" in e) != (unit in e):
@@ -277,12 +257,13 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     plant = plant if plant is not None else load_vehicle(spec.robot, spec.sidecar)
     if not plant.floating:
         raise ScenarioError(f"{sc.source}: the runner needs a floating-base vehicle")
-    if sc.joints.shape != (plant.nv - 6,):
+    ref = sc.reference_configuration
+    if ref.joints.shape != (plant.nv - 6,):
         raise ScenarioError(
-            f"{sc.source}: key 'reference_configuration.joints_deg' gives {sc.joints.size} "
+            f"{sc.source}: key 'reference_configuration.joints_deg' gives {ref.joints.size} "
             f"joint angles, robot {plant.name!r} has {plant.nv - 6} joints"
         )
-    q_ref = configuration(plant, sc.base_position, sc.base_rpy, sc.joints)
+    q_ref = configuration(plant, ref.base_position, ref.base_rpy, ref.joints)
     model = plant.model
     data = model.createData()
     pin.framesForwardKinematics(model, data, q_ref)
@@ -299,7 +280,7 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
     dims = [task.dim for task in stack.tasks]
     if sum(dims) != plant.nv:
         raise ScenarioError(
-            f"{sc.source}: [stack] dimensions {dict(zip(sc.task_order, dims, strict=True))} sum "
+            f"{sc.source}: [stack] dimensions {dict(zip(sc.tasks.order, dims, strict=True))} sum "
             f"to {sum(dims)}, the robot has nv = {plant.nv} (Assumption 2: sum m_i = n)"
         )
     x_ref = stack.evaluate(q_ref, np.zeros(plant.nv)).x
@@ -316,7 +297,8 @@ def build_stack_setup(spec: StackScenario, plant: VehicleModel | None = None) ->
         else:
             references[t.name] = ConstantReference(x0)
     controller_model = plant.replace(
-        inertia_scale=sc.inertia_scale, nonlinear_drag=sc.controller_nonlinear_drag
+        inertia_scale=sc.controller_model.inertia_scale,
+        nonlinear_drag=sc.controller_model.nonlinear_drag,
     )
     first_frame = next((t.frame for t in spec.tasks if t.frame), "")
     p_ref = data.oMf[model.getFrameId(first_frame)].translation.copy() if first_frame else q_ref[:3]
@@ -350,7 +332,10 @@ class StackStudy(Study):
 
     def variants(self) -> list[Variant]:
         """One variant per entry of the study's list, saved as ``<variant>.npz``."""
-        return [Variant(law, self.scenario, f"{law}{RESULT_SUFFIX}") for law in self.scenario.laws]
+        return [
+            Variant(law, self.scenario, f"{law}{RESULT_SUFFIX}")
+            for law in self.scenario.controller.laws
+        ]
 
     def inputs(self, backend: str) -> dict[str, Any]:
         """The manifest's inputs: the scenario, the laws, the time stepping, the backend."""
@@ -360,9 +345,9 @@ class StackStudy(Study):
             "scenario_name": sc.name,
             "kind": self.kind,
             "robot": self.spec.robot,
-            "laws": list(sc.laws),
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
+            "laws": list(sc.controller.laws),
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
             "backend": backend,
         }
 
@@ -383,10 +368,10 @@ class StackStudy(Study):
         return {
             "scenario": sc.name,
             "robot": plant.name,
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
-            "motion_start_s": sc.motion_start,
-            "saturation": sc.saturation,
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
+            "motion_start_s": sc.simulation.motion_start,
+            "saturation": sc.actuators.saturation,
             "tasks": [
                 {"name": t.name, "type": t.type, "dim": int(t.gains.K.size)}
                 for t in self.spec.tasks
@@ -447,9 +432,8 @@ def run_stack(
 
 def _with_limits(sc: Scenario, thrust: float, joint: np.ndarray) -> Scenario:
     """The scenario with the limits fig4 draws (the largest finite joint limit)."""
-    return replace(
-        sc, thrust_limit=thrust, joint_torque_limit=float(joint.max()) if joint.size else 1.0
-    )
+    torque = float(joint.max()) if joint.size else 1.0
+    return sc.replace(actuators={"thrust_limit": thrust, "joint_torque_limit": torque})
 
 
 def render_stack_report(metrics: dict[str, Any]) -> str:
