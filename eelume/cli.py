@@ -108,7 +108,7 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
     names = ", ".join(v.name for v in study.variants() if v.group != "continuous")
     print(
         f"eelume {args.command}: {study.kind} study {sc.name!r} ({sc.source}), "
-        f"{sc.duration:g} s at dt = {1e3 * sc.dt:g} ms, {names} -> {out}/",
+        f"{sc.simulation.duration:g} s at dt = {1e3 * sc.simulation.dt:g} ms, {names} -> {out}/",
         file=sys.stderr,
     )
     metrics = run_study(
@@ -174,7 +174,7 @@ def _stack_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
 
 
 def _interaction_lines(study: Any, metrics: dict[str, Any]) -> list[str]:
-    order = study.scenario.task_order
+    order = study.scenario.tasks.order
     return [
         f"{variant:>20}: push force {m['push_force_N']:.3f} N (predicted "
         f"{m['push_force_predicted_N']:.3f} N), contact losses "

@@ -1,8 +1,8 @@
 """The scenario schema: a parsed Scenario is nested like its file (one object per table, the
 keys without their unit suffix, degrees read as radians), a stack file leaves the paper-only
-tables None, ``Scenario.replace`` merges a table's mapping, and the transition aliases read the
-nested values. Expected values are read from the files with tomllib, independently of the
-scenario reader."""
+tables None, ``Scenario.replace`` merges a table's mapping, and the former flat field names are
+gone (every reader uses the nested form). Expected values are read from the files with
+tomllib, independently of the scenario reader."""
 
 from __future__ import annotations
 
@@ -16,7 +16,6 @@ import tomllib
 from eelume.errors import ScenarioError
 from eelume.study.general import load_stack_scenario
 from eelume.study.scenario import (
-    _FLAT_ALIASES,
     DEFAULT_SCENARIO,
     Actuators,
     Scenario,
@@ -139,13 +138,36 @@ def test_with_overrides_changes_only_the_tables_it_names() -> None:
         assert getattr(out, name) is getattr(sc, name)
 
 
+#: The former flat fields of Scenario and the nested attribute that holds each now.
+FORMER_FLAT = {
+    "duration": "simulation.duration",
+    "dt": "simulation.dt",
+    "control_period": "simulation.control_period",
+    "continuous": "simulation.continuous",
+    "motion_start": "simulation.motion_start",
+    "divergence_error": "simulation.divergence_error",
+    "log_period": "simulation.log_period",
+    "base_position": "reference_configuration.base_position",
+    "joints": "reference_configuration.joints",
+    "joint_offset": "initial_state.joint_offset",
+    "hold": "trajectory.hold",
+    "ee_displacement": "trajectory.ee_displacement",
+    "task_order": "tasks.order",
+    "end_effector_frame": "tasks.end_effector_frame",
+    "laws": "controller.laws",
+    "sign_epsilon": "controller.sign_epsilon",
+    "inertia_scale": "controller_model.inertia_scale",
+    "controller_nonlinear_drag": "controller_model.nonlinear_drag",
+    "thrust_limit": "actuators.thrust_limit",
+    "saturation": "actuators.saturation",
+}
+
+
 @pytest.mark.parametrize("path", [DEFAULT_SCENARIO, STACK_FORMAT[0]], ids=lambda p: p.name)
-def test_the_transition_aliases_read_the_nested_values(path: Path) -> None:
+def test_the_former_flat_fields_live_in_their_tables_only(path: Path) -> None:
     sc = load_scenario(path) if path == DEFAULT_SCENARIO else load_stack_scenario(path).scenario
-    for flat, nested in _FLAT_ALIASES.items():
+    for flat, nested in FORMER_FLAT.items():
+        assert not hasattr(sc, flat), f"Scenario.{flat} still exists (now {nested})"
         table, key = nested.split(".")
-        if getattr(sc, table) is None:  # a stack file's trajectory
-            with pytest.raises(AttributeError):
-                getattr(sc, flat)
-            continue
-        assert getattr(sc, flat) is getattr(getattr(sc, table), key), flat
+        if getattr(sc, table) is not None:  # a stack file has no trajectory
+            assert hasattr(getattr(sc, table), key), nested

@@ -99,7 +99,7 @@ def true_errors(result: SimulationResult, setup: StudySetup, t_max: float = AFTE
     controller's diagnostics, which with sensor noise and delay are what it saw), up to t_max,
     with the study's task stack, references and task errors."""
     n = int(np.searchsorted(result.t, t_max + 1e-9))
-    stack, refs, order = setup.stack, setup.references, setup.scenario.task_order
+    stack, refs, order = setup.stack, setup.references, setup.scenario.tasks.order
     out = np.empty((n, len(order)))
     for k in range(n):
         state = stack.evaluate(result.q[k], result.v[k])
@@ -400,7 +400,7 @@ class ActuatorStudy(Study):
         return [
             Variant(law, sc, f"{_slug(label)}-{law}{RESULT_SUFFIX}", label)
             for label, sc in self.scenarios.items()
-            for law in sc.laws
+            for law in sc.controller.laws
         ]
 
     def inputs(self, backend: str) -> dict[str, Any]:

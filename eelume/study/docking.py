@@ -114,13 +114,16 @@ class DockingSpec:
 
     def phases(self, sc: Scenario) -> dict[str, tuple[float, float]]:
         """(start, end) [s] of preload, move, rest and (with a disturbance) pushed."""
-        move_end = sc.trajectory.hold + sc.trajectory.forward
+        traj = sc.trajectory
+        if traj is None:
+            raise ScenarioError(f"{sc.source}: the docking study needs a [trajectory] table")
+        move_end = traj.hold + traj.forward
         rest_end = (
             self.disturbance_start if self.disturbance is not None else sc.simulation.duration
         )
         out = {
-            "preload": (0.0, sc.trajectory.hold),
-            "move": (sc.trajectory.hold, move_end),
+            "preload": (0.0, traj.hold),
+            "move": (traj.hold, move_end),
             "rest": (move_end, rest_end),
         }
         if self.disturbance is not None:

@@ -41,11 +41,11 @@ def study_jobs(sc: Scenario, *, continuous_study: bool = True) -> list[Variant]:
     ``"sampled"``, files ``LAW.npz``, :data:`~eelume.sim.result.RESULT_SUFFIX`) and, if ``sc``
     has a ``[continuous_study]`` (and is not itself continuous), every law in continuous time
     (group ``"continuous"``, :mod:`eelume.study.continuous`, ``LAW-continuous.npz``)."""
-    jobs = [Variant(law, sc, f"{law}{RESULT_SUFFIX}", "sampled") for law in sc.laws]
-    if continuous_study and sc.continuous_study is not None and not sc.continuous:
+    jobs = [Variant(law, sc, f"{law}{RESULT_SUFFIX}", "sampled") for law in sc.controller.laws]
+    if continuous_study and sc.continuous_study is not None and not sc.simulation.continuous:
         setup = build_setup(sc)
         inertias = start_inertias(setup)
-        for law in sc.laws:
+        for law in sc.controller.laws:
             rate = max(law_rates(setup, law, inertias))
             jobs.append(
                 Variant(
@@ -99,9 +99,9 @@ class PaperStudy(Study):
             "scenario": str(sc.source),
             "scenario_name": sc.name,
             "kind": self.kind,
-            "laws": list(sc.laws),
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
+            "laws": list(sc.controller.laws),
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
             "backend": backend,
             "continuous_study": any(v.group == "continuous" for v in self.variants()),
         }
@@ -165,20 +165,23 @@ def compute_metrics(
     B0 = setup.plant.replace(backend="numpy").actuator_matrix(setup.q0)
     return {
         "scenario": sc.name,
-        "duration_s": sc.duration,
-        "dt_s": sc.dt,
+        "duration_s": sc.simulation.duration,
+        "dt_s": sc.simulation.dt,
         "control": "evaluated at every RK4 stage (continuous)"
-        if sc.continuous
-        else f"sampled every {1e3 * sc.control_period:g} ms, zero-order hold",
-        "motion_start_s": sc.motion_start,
+        if sc.simulation.continuous
+        else f"sampled every {1e3 * sc.simulation.control_period:g} ms, zero-order hold",
+        "motion_start_s": sc.simulation.motion_start,
         "implementation": _implementation(results),
-        "saturation": sc.saturation,
+        "saturation": sc.actuators.saturation,
         # the plant's actuator dynamics (None: ideal actuators, as in the paper; else
         # the values replacing the sidecar's), what the controller sees, the divergence bound
         "actuator_dynamics": sc.actuator_dynamics,
         "sensing": dataclasses.asdict(sc.sensing),
-        "divergence_error_m": sc.divergence_error,
-        "limits": {"thrust_N": sc.thrust_limit, "joint_torque_Nm": sc.joint_torque_limit},
+        "divergence_error_m": sc.simulation.divergence_error,
+        "limits": {
+            "thrust_N": sc.actuators.thrust_limit,
+            "joint_torque_Nm": sc.actuators.joint_torque_limit,
+        },
         "laws": {law: law_metrics(results[law], sc, n_t, walls[law]) for law in results},
         "numerics": {
             "sigma_min_B_base": float(np.linalg.svd(B0[:6, :n_t], compute_uv=False).min()),
@@ -217,7 +220,7 @@ def continuous_metrics(
     return {
         "control": "evaluated at every RK4 stage (continuous)",
         "implementation": _implementation({law: results[j.file] for law, j in cont.items()}),
-        "dt_s": {law: j.sc.dt for law, j in cont.items()},
+        "dt_s": {law: j.sc.simulation.dt for law, j in cont.items()},
         "max_rate_dt": study.max_rate_dt,
         "log_period_s": study.log_period,
         "rates_per_s": {law: law_rates(setup, law, inertias) for law in cont},

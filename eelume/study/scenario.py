@@ -363,53 +363,6 @@ class Scenario:
 
 _FIELDS = frozenset(f.name for f in fields(Scenario))
 
-# --- transition aliases -------------------------------------------------------------------
-#: The flat names of the former 38-field Scenario -> the nested attribute they read. Read-only,
-#: kept while these modules still use the flat names: eelume/study/study.py, sweep.py,
-#: sweep_spec.py, robustness.py, actuator_report.py, registry.py, kinds.py, paper.py,
-#: rundir.py and eelume/cli.py. New code reads the nested form (``sc.simulation.dt``).
-_FLAT_ALIASES = {
-    "duration": "simulation.duration",
-    "dt": "simulation.dt",
-    "control_period": "simulation.control_period",
-    "continuous": "simulation.continuous",
-    "motion_start": "simulation.motion_start",
-    "divergence_error": "simulation.divergence_error",
-    "log_period": "simulation.log_period",
-    "base_position": "reference_configuration.base_position",
-    "base_rpy": "reference_configuration.base_rpy",
-    "joints": "reference_configuration.joints",
-    "base_position_offset": "initial_state.base_position_offset",
-    "joint_offset": "initial_state.joint_offset",
-    "hold": "trajectory.hold",
-    "forward": "trajectory.forward",
-    "back": "trajectory.back",
-    "ee_displacement": "trajectory.ee_displacement",
-    "c_shape_joints": "trajectory.c_shape_joints",
-    "task_order": "tasks.order",
-    "end_effector_frame": "tasks.end_effector_frame",
-    "laws": "controller.laws",
-    "sign_epsilon": "controller.sign_epsilon",
-    "feedforward": "controller.feedforward",
-    "inertia_scale": "controller_model.inertia_scale",
-    "controller_nonlinear_drag": "controller_model.nonlinear_drag",
-    "thrust_limit": "actuators.thrust_limit",
-    "joint_torque_limit": "actuators.joint_torque_limit",
-    "saturation": "actuators.saturation",
-}
-
-
-def _flat_alias(path: str) -> property:
-    table, key = path.split(".")
-    return property(
-        lambda sc: getattr(getattr(sc, table), key), doc=f"Transition alias of ``{path}``."
-    )
-
-
-for _name, _path in _FLAT_ALIASES.items():
-    setattr(Scenario, _name, _flat_alias(_path))
-# --- end of the transition aliases ----------------------------------------------------------
-
 
 #: The most RK4 steps a run may take (1e8 steps = 28 h simulated at 1 ms; its logs would take
 #: ~100 GB): a larger duration is refused before anything is allocated.

@@ -109,7 +109,11 @@ class Variant:
     @property
     def cost(self) -> float:
         """Relative cost (steps x controller evaluations per step): the longest run first."""
-        return self.sc.duration / self.sc.dt * (4 if self.sc.continuous else 1)
+        return (
+            self.sc.simulation.duration
+            / self.sc.simulation.dt
+            * (4 if self.sc.simulation.continuous else 1)
+        )
 
 
 class Study:
@@ -201,8 +205,8 @@ class Study:
             "scenario_name": sc.name,
             "kind": self.kind,
             "variants": [v.file.removesuffix(RESULT_SUFFIX) for v in self.variants()],
-            "duration_s": sc.duration,
-            "dt_s": sc.dt,
+            "duration_s": sc.simulation.duration,
+            "dt_s": sc.simulation.dt,
             "backend": backend,
         }
 
@@ -480,7 +484,10 @@ def _parallel(
     queue = manager.Queue() if manager else None
     order = sorted(variants, key=lambda v: -v.cost)
     tasks = (
-        {v.file: display.ProgressTask(f"{v.file}: waiting", v.sc.duration) for v in order}
+        {
+            v.file: display.ProgressTask(f"{v.file}: waiting", v.sc.simulation.duration)
+            for v in order
+        }
         if show
         else {}
     )

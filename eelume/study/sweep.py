@@ -176,7 +176,7 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
         row["transient_over"] = bool(m["transient_over"])
         row["success"] = bool(row["ee_position.max_after_transient"] < spec.tolerance)
         check_start = time.perf_counter()
-        row |= _theorem3(result, sim, min(sc.motion_start, float(result.t[-1])))
+        row |= _theorem3(result, sim, min(sc.simulation.motion_start, float(result.t[-1])))
         row["theorem3_wall_time_s"] = time.perf_counter() - check_start
     except DivergenceError as exc:
         row |= {"status": "diverged", "diverged": True, "error": str(exc)}

@@ -331,7 +331,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
     base = TomlReader(scenario_path, ScenarioError, "scenario")
     check_kind(base, ("paper",))  # a sweep samples the paper study
-    base_laws = laws if laws is not None else parse_scenario(base).laws
+    base_laws = laws if laws is not None else parse_scenario(base).controller.laws
     spec = SweepSpec(
         source=str(r.path),
         name=name,
