@@ -116,7 +116,7 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
         out,
         executor="processes" if args.processes is not None else None,
         processes=args.processes,
-        backend="numpy" if args.reference else "compiled",  # --reference: the readable one
+        backend=args.backend,
         meshcat=args.meshcat,
         format=args.format,
     )
@@ -129,7 +129,15 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
 
 
 def _format_option(parser: argparse.ArgumentParser) -> None:
-    """``--format {npz,zarr}`` of the studies' result files (eelume.study.study.FORMATS)."""
+    """``--format {npz,zarr}`` of the studies' result files (eelume.study.study.FORMATS) and
+    ``--backend {compiled,numpy}`` of their controller and plant."""
+    parser.add_argument(
+        "--backend",
+        choices=("compiled", "numpy"),
+        default="compiled",
+        help="how the controller and the plant compute: compiled (default, generated C) or "
+        "numpy (the readable NumPy + Pinocchio oracle)",
+    )
     parser.add_argument(
         "--format",
         choices=("npz", "zarr"),
@@ -458,6 +466,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="print the installed version (eelume.__version__) and exit",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_paper(sub)
+    _add_convert(sub)
+    _add_replay(sub)
+    _add_bench(sub)
+    _add_sweep(sub)
+    _add_info(sub)
+    _add_check(sub)
+    _add_import_uuv(sub)
+    _add_run(sub)
+    _add_export(sub)
+    return parser
+
+
+def _add_paper(sub: Any) -> None:
+    """The ``eelume paper`` subcommand."""
     p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
     p.add_argument(
         "--scenario",
@@ -491,16 +514,15 @@ def build_parser() -> argparse.ArgumentParser:
         "earlier: eelume.study.study.worker_count)",
     )
     p.add_argument(
-        "--reference",
-        action="store_true",
-        help="use the readable NumPy controller and plant instead of the compiled ones",
-    )
-    p.add_argument(
         "--meshcat",
         action="store_true",
         help="after the run, export a meshcat replay (HTML) of every law",
     )
     p.set_defaults(func=_paper)
+
+
+def _add_convert(sub: Any) -> None:
+    """The ``eelume convert`` subcommand."""
     c = sub.add_parser(
         "convert",
         help="a result file in another format: the studies' compact .npz to Zarr (.zarr.zip, "
@@ -523,6 +545,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--force", action="store_true", help="replace an existing OUT")
     c.set_defaults(func=_convert)
+
+
+def _add_replay(sub: Any) -> None:
+    """The ``eelume replay`` subcommand."""
     r = sub.add_parser("replay", help="replay a saved simulation result in meshcat")
     r.add_argument(
         "result", help="a result file (.npz, or a converted .h5) written by a simulation"
@@ -536,11 +562,19 @@ def build_parser() -> argparse.ArgumentParser:
         "this machine only; 0.0.0.0 opens it to the network)",
     )
     r.set_defaults(func=_replay)
+
+
+def _add_bench(sub: Any) -> None:
+    """The ``eelume bench`` subcommand."""
     # `eelume bench ...` is handed to the harness of benchmarks/ whole (_bench, main below)
     sub.add_parser(
         "bench",
         help="controller, plant and study benchmarks of a source checkout (eelume bench --help)",
     )
+
+
+def _add_sweep(sub: Any) -> None:
+    """The ``eelume sweep`` subcommand."""
     w = sub.add_parser("sweep", help="a Monte-Carlo sweep of the study on Dask")
     w.add_argument("spec", help="sweep spec TOML file (e.g. eelume/sweeps/robustness.toml)")
     w.add_argument("--out", help="output directory (default results/sweeps/<name>)")
@@ -560,8 +594,16 @@ def build_parser() -> argparse.ArgumentParser:
         "(--workers local processes, no cluster) or serial (this process)",
     )
     w.set_defaults(func=_sweep)
+
+
+def _add_info(sub: Any) -> None:
+    """The ``eelume info`` subcommand."""
     i = sub.add_parser("info", help="summary of the Eelume model")
     i.set_defaults(func=_info)
+
+
+def _add_check(sub: Any) -> None:
+    """The ``eelume check`` subcommand."""
     c = sub.add_parser("check", help="the model doctor: is a robot description sane?")
     c.add_argument("robot", help="a URDF file or a named robot (eelume, bluevolta_bravo7_gripper)")
     c.add_argument(
@@ -581,6 +623,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="largest accepted |B/W - 1| (default 0.05)",
     )
     c.set_defaults(func=_check)
+
+
+def _add_import_uuv(sub: Any) -> None:
+    """The ``eelume import-uuv`` subcommand."""
     u = sub.add_parser(
         "import-uuv", help="uuv_simulator / DAVE hydrodynamic and thruster plugins -> sidecar"
     )
@@ -613,6 +659,10 @@ def build_parser() -> argparse.ArgumentParser:
         "of uuv_simulator's RexROV thruster manager)",
     )
     u.set_defaults(func=_import_uuv)
+
+
+def _add_run(sub: Any) -> None:
+    """The ``eelume run`` subcommand."""
     g = sub.add_parser("run", help="run the study of a scenario file, chosen by its kind")
     g.add_argument(
         "file",
@@ -642,11 +692,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the variants in this many worker processes (default: the paper study one "
         "per core, the others one after the other)",
     )
-    g.add_argument("--reference", action="store_true", help="the NumPy controller and plant")
     g.add_argument(
         "--meshcat", action="store_true", help="HTML replays (paper, interaction, docking)"
     )
     g.set_defaults(func=_run)
+
+
+def _add_export(sub: Any) -> None:
+    """The ``eelume export`` subcommand."""
     x = sub.add_parser("export", help="a scenario's control sample as a standalone C library")
     x.add_argument("file", help="scenario TOML file (paper format or a [stack] file)")
     x.add_argument("--law", required=True, help="impedance, sliding, sliding_mode or yours")
@@ -660,7 +713,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     x.add_argument("--opt", default="-O2 -march=native", help="OPT of make for --verify")
     x.set_defaults(func=_export)
-    return parser
 
 
 def _terminate_cleanly() -> Callable[[], None]:

@@ -68,8 +68,11 @@ COMMANDS: dict[str, Run | Help | Long] = {
     "eelume paper --sampled-only": Run(
         ("eelume paper --sampled-only --duration 0.2 --out TMP/paper",)
     ),
-    "eelume paper --reference": Run(
-        ("eelume paper --reference --sampled-only --duration 0.02 --laws sliding --out TMP/ref",)
+    "eelume paper --backend numpy": Run(
+        (
+            "eelume paper --backend numpy --sampled-only --duration 0.02 --laws sliding "
+            "--out TMP/ref",
+        )
     ),
     "eelume paper --meshcat": Run(
         ("eelume paper --meshcat --sampled-only --duration 0.2 --laws sliding --out TMP/mc",)

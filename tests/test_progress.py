@@ -211,7 +211,7 @@ def test_the_paper_study_logs_every_phase_to_a_file(tmp_path) -> None:
     nothing to compile."""
     log = tmp_path / "paper.log"
     cmd = [sys.executable, "-m", "eelume.cli", "-v", "paper", "--duration", "0.1"]
-    args = ["--laws", "impedance", "--sampled-only", "--reference", "--processes", "1"]
+    args = ["--laws", "impedance", "--sampled-only", "--backend", "numpy", "--processes", "1"]
     env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
     with log.open("w") as fh:
         proc = subprocess.run(

@@ -30,7 +30,7 @@ A scenario file (``eelume-scenario/1``) with ``kind = "interaction"`` is an inte
     seed = 0
 
 Every variant's controller runs on the compiled backend (``backend="numpy"``, ``eelume paper
---reference``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
+--backend numpy``: the readable one; both compute Remark 4 and agree to 1e-8), with the scenario's
 plant, controller model, time stepping and allocation. Outputs (one run directory,
 :class:`~eelume.study.rundir.RunDirectory`): ``<variant>.npz``, ``metrics.json``,
 ``contact_force.png/svg``, ``lower_tasks.png/svg``, ``report.md``.
