@@ -339,17 +339,8 @@ class StackStudy(Study):
 
     def inputs(self, backend: str) -> dict[str, Any]:
         """The manifest's inputs: the scenario, the laws, the time stepping, the backend."""
-        sc = self.scenario
-        return {
-            "scenario": sc.source,
-            "scenario_name": sc.name,
-            "kind": self.kind,
-            "robot": self.spec.robot,
-            "laws": list(sc.controller.laws),
-            "duration_s": sc.simulation.duration,
-            "dt_s": sc.simulation.dt,
-            "backend": backend,
-        }
+        laws = list(self.scenario.controller.laws)
+        return self.manifest_inputs(backend, robot=self.spec.robot, laws=laws)
 
     def simulate(
         self, variant: Variant, backend: str, final_out: Path, **options: Any

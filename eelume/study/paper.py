@@ -94,15 +94,8 @@ class PaperStudy(Study):
 
     def inputs(self, backend: str) -> dict[str, Any]:
         """The manifest's inputs: the scenario, the laws, the time stepping, the backend."""
-        sc = self.scenario
         return {
-            "scenario": str(sc.source),
-            "scenario_name": sc.name,
-            "kind": self.kind,
-            "laws": list(sc.controller.laws),
-            "duration_s": sc.simulation.duration,
-            "dt_s": sc.simulation.dt,
-            "backend": backend,
+            **self.manifest_inputs(backend, laws=list(self.scenario.controller.laws)),
             "continuous_study": any(v.group == "continuous" for v in self.variants()),
         }
 

@@ -199,12 +199,18 @@ class Study:
 
     def inputs(self, backend: str) -> dict[str, Any]:
         """The ``inputs`` of the run directory's manifest."""
+        variants = [v.file.removesuffix(RESULT_SUFFIX) for v in self.variants()]
+        return self.manifest_inputs(backend, variants=variants)
+
+    def manifest_inputs(self, backend: str, **what: Any) -> dict[str, Any]:
+        """The manifest's inputs every study records: the scenario file and name, the kind,
+        ``what`` runs (e.g. ``variants=[...]``), the time stepping [s] and the backend."""
         sc = self.scenario
         return {
             "scenario": str(sc.source),
             "scenario_name": sc.name,
             "kind": self.kind,
-            "variants": [v.file.removesuffix(RESULT_SUFFIX) for v in self.variants()],
+            **what,
             "duration_s": sc.simulation.duration,
             "dt_s": sc.simulation.dt,
             "backend": backend,
