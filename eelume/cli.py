@@ -775,25 +775,36 @@ def reset_output() -> None:
     progress.set_mode("auto")
 
 
-#: Where ``eelume bench`` finds its harness: benchmarks/ of the source checkout this package runs
-#: from (the benchmarks are not part of the installed package).
+#: Where ``eelume bench`` looks for its harness first: benchmarks/ of the source checkout this
+#: package runs from (an editable install); the benchmarks are not part of the installed package.
 BENCH_HARNESS = Path(__file__).resolve().parent.parent / "benchmarks" / "harness.py"
+
+
+def bench_harness(cwd: Path | None = None) -> Path | None:
+    """benchmarks/harness.py of a source checkout (a directory with a pyproject.toml beside
+    it): the one this package runs from (:data:`BENCH_HARNESS`), else the one of the current
+    directory or of its nearest parent that has one (a checkout installed with ``pip install
+    .``), else None."""
+    here = (cwd or Path.cwd()).resolve()
+    for path in (BENCH_HARNESS, *(d / "benchmarks" / "harness.py" for d in (here, *here.parents))):
+        if path.is_file() and (path.parent.parent / "pyproject.toml").is_file():
+            return path
+    return None
 
 
 def _bench(argv: list[str]) -> int:
     """``eelume bench ARGS``: ``main(ARGS)`` of the benchmark harness, benchmarks/harness.py of
-    the source checkout (loaded by path: benchmark code is no part of the runtime packages), or
-    exit code 2 saying where the benchmarks are (an installed wheel has no benchmarks/ beside a
-    pyproject.toml)."""
+    the source checkout (:func:`bench_harness`; loaded by path: benchmark code is no part of the
+    runtime packages), or exit code 2 saying where the benchmarks are (an installed wheel has no
+    benchmarks/ beside a pyproject.toml)."""
     import importlib.util
 
-    path = BENCH_HARNESS
-    if not (path.is_file() and (path.parent.parent / "pyproject.toml").is_file()):
+    path = bench_harness()
+    if path is None:
         print(
             "eelume bench: error: the benchmarks ship with the source checkout, not with the "
-            f"installed package ({path} does not exist): clone the repository, install it "
-            "with `pip install -e .` and run `eelume bench` (or `python benchmarks/run.py`) "
-            "there",
+            f"installed package (no {BENCH_HARNESS}, and none in this directory or above it): "
+            "clone the repository and run `eelume bench` (or `python benchmarks/run.py`) in it",
             file=sys.stderr,
         )
         return 2

@@ -207,7 +207,9 @@ def test_the_study_runs_on_run_study_with_the_reports_metrics(tmp_path):
     assert main([*argv, "--out", str(again)]) == 0
     assert json.loads((again / "metrics.json").read_text())["runs"] == m["runs"]
     # a run that loses its top task is kept as the study's result, marked diverged
-    clip = dataclasses.replace(full.scenarios["clip"], duration=5.0, laws=("sliding",))
+    clip = full.scenarios["clip"].replace(
+        simulation={"duration": 5.0}, controller={"laws": ("sliding",)}
+    )
     result, _ = ActuatorStudy({"clip": clip}).simulate(
         ActuatorStudy({"clip": clip}).variants()[0], "compiled", tmp_path, progress=False
     )

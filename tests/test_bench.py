@@ -89,13 +89,19 @@ def test_eelume_bench_runs_the_checkouts_harness(tmp_path, capsys, monkeypatch):
     source checkout, and exits with 2."""
     import eelume.cli as cli
 
-    assert cli.BENCH_HARNESS.resolve() == Path(bench.__file__).resolve()
+    checkout = Path(bench.__file__).resolve().parent.parent
+    assert cli.bench_harness(checkout) == Path(bench.__file__).resolve()
     pa, pb = tmp_path / "a.json", tmp_path / "b.json"
     pa.write_text(json.dumps(_result(1.0)))
     pb.write_text(json.dumps(_result(0.5)))
     assert cli.main(["bench", "--compare", str(pa), str(pb)]) == 0
     assert "controller sliding" in capsys.readouterr().out
+    # installed with `pip install .`: no harness beside the package, found in the checkout
     monkeypatch.setattr(cli, "BENCH_HARNESS", tmp_path / "site-packages" / "harness.py")
+    assert cli.bench_harness(checkout / "tests") == Path(bench.__file__).resolve()
+    # neither beside the package nor in the current directory or above it
+    monkeypatch.chdir(tmp_path)
+    assert cli.bench_harness() is None
     assert cli.main(["bench", "--quick"]) == 2
     err = capsys.readouterr().err
     assert "ship with the source checkout" in err and "site-packages" in err

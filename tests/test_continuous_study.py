@@ -57,8 +57,8 @@ def test_each_law_gets_the_largest_step_its_rate_allows(setup):
         n = round(study.dt / job.sc.simulation.dt)
         assert rate * job.sc.simulation.dt <= study.max_rate_dt < rate * study.dt / max(n - 1, 1e-9)
         assert job.sc.simulation.continuous and job.sc.simulation.log_period == 1e-3
-    assert continuous_scenario(sc, 1.0).dt == 1e-3
-    assert continuous_scenario(sc, 2.5 / 1e-4).dt == pytest.approx(1e-4)
+    assert continuous_scenario(sc, 1.0).simulation.dt == 1e-3
+    assert continuous_scenario(sc, 2.5 / 1e-4).simulation.dt == pytest.approx(1e-4)
 
 
 def test_bad_continuous_tables_are_clear_errors(tmp_path):
@@ -81,7 +81,7 @@ def test_bad_continuous_tables_are_clear_errors(tmp_path):
     odd = dataclasses.replace(
         sc, continuous_study=dataclasses.replace(sc.continuous_study, log_period=1e-3, dt=3e-3)
     )
-    assert continuous_scenario(odd, 2.5 / 1e-3).dt == pytest.approx(1e-3)  # 3 ms / 3
+    assert continuous_scenario(odd, 2.5 / 1e-3).simulation.dt == pytest.approx(1e-3)  # 3 ms / 3
     with pytest.raises(ScenarioError, match="not a multiple of the step"):
         continuous_scenario(odd, 2.5 / 1.5e-3)  # 3 ms / 2 = 1.5 ms: 1 ms is no multiple
     with pytest.raises(ScenarioError, match="no \\[continuous_study\\]"):

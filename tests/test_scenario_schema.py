@@ -124,7 +124,7 @@ def test_replace_merges_a_table_mapping_and_keeps_the_original() -> None:
     with pytest.raises(TypeError, match="duration"):
         sc.replace(simulation={"duration_s": 0.3})
     with pytest.raises(TypeError, match="dt"):
-        sc.replace(dt=0.01)  # a flat alias is read-only: the nested table is replaced
+        sc.replace(dt=0.01)  # no flat fields: dt lives in the simulation table
 
 
 def test_with_overrides_changes_only_the_tables_it_names() -> None:
