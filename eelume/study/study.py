@@ -321,6 +321,11 @@ def _running(client: Any, keys: set[str]) -> int | None:
     return sum(1 for tasks in processing.values() for key in tasks if key in keys)
 
 
+#: Seconds between two looks for finished Dask jobs: a finished job's ``on_done`` (its row
+#: written) follows within this, whatever the status period ``poll`` is.
+DASK_LATENCY = 0.05
+
+
 def execute(
     jobs: Sequence[Job],
     executor: str,
@@ -389,12 +394,15 @@ def execute(
     }
     keys = {future.key for future in futures}
     finished = as_completed(futures)
+    waited = time.monotonic()
     while not finished.is_empty():
         ready = finished.next_batch(block=False)
         if not ready:
-            if on_wait is not None:
+            # a finished job is handed on within DASK_LATENCY s; on_wait every poll s
+            if on_wait is not None and time.monotonic() - waited >= poll:
                 on_wait(_running(client, keys))
-            time.sleep(poll)
+                waited = time.monotonic()
+            time.sleep(min(poll, DASK_LATENCY))
         for future in ready:
             job = futures[future]
             try:
