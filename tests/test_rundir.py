@@ -195,7 +195,10 @@ def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
     try:
         deadline = time.monotonic() + 120
         children: list = []
-        while time.monotonic() < deadline and len(children) < 2:
+        # the workers and the staging directory both exist (the pool may start first)
+        while time.monotonic() < deadline and (
+            len(children) < 2 or not list(tmp_path.glob(".paper.partial-*"))
+        ):
             time.sleep(0.2)
             children = [
                 c for c in psutil.Process(proc.pid).children(recursive=True) if c.is_running()
