@@ -45,7 +45,6 @@ Outputs (one run directory): ``<variant>.npz``, ``metrics.json``, ``dock_wrench.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,21 +52,20 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from controllers import ExternalForceFeedback, TaskPriorityController
+from controllers import ExternalForceFeedback
 from controllers.references import PiecewiseQuinticReference, Reference
 from eelume.errors import ScenarioError
 from eelume.sim.contact import ConstantWrench, Contact, DockingContact, Interaction
-from eelume.sim.force_sensor import ForceTorqueSensor
 from eelume.sim.result import SimulationResult
-from eelume.sim.simulator import Simulator
 from eelume.study.interaction import (
+    VariantFunctions,
     VariantStudy,
     distal_load_lines,
     distal_load_metrics,
-    lower_task_figure,
     parse_variants,
     sensor_options,
     top_frame,
+    wrist_sensor,
 )
 from eelume.study.runner import simulator
 from eelume.study.scenario import Scenario, load_scenario
@@ -226,17 +224,7 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
         spec.rotational_damping,
         name="dock",
     )
-    sensor = ForceTorqueSensor(
-        setup.plant,
-        spec.sensor_frame or frame,
-        [dock],
-        bias=spec.bias,
-        force_std=spec.force_std,
-        torque_std=spec.torque_std,
-        bandwidth=spec.bandwidth,
-        seed=spec.seed,
-        name="wrist",
-    )
+    sensor = wrist_sensor(setup, spec, frame, [dock])
     contacts: list[Contact] = [dock]
     if spec.disturbance is not None and spec.disturbance_frame is not None:
         if not model.existFrame(spec.disturbance_frame):
@@ -254,22 +242,14 @@ def _parts(setup: StudySetup, spec: DockingSpec, variant: str, backend: str = "n
             )
         )
     env = Interaction(contacts, [sensor])
-    options: dict[str, Any] = {"feedforward": sc.controller.feedforward}
+    options: dict[str, Any] = {}
     if extra == "feedback":
         options = {
             "feedforward": "actual",
             "force_feedback": ExternalForceFeedback(sensor.generalized_force),
         }
-    cmodel = setup.controller_model
-    controller = TaskPriorityController(
-        cmodel if cmodel.backend == backend else cmodel.replace(backend=backend),
-        setup.stack,
-        {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
-        references(setup, spec),
-        law=law,
-        eps=sc.controller.sign_epsilon,
-        backend=backend,
-        **options,
+    controller = setup.controller(
+        law, backend=backend, references=references(setup, spec), **options
     )
     # the study's simulator from every scenario field (runner.simulator), with the contacts
     sim = simulator(setup, law, plant=setup.plant, controller=controller, tau_ext=env)
@@ -360,45 +340,6 @@ def variant_metrics(
     return out
 
 
-def _figure(
-    results: dict[str, SimulationResult],
-    spec: DockingSpec,
-    sc: Scenario,
-    metrics: dict[str, Any],
-    out: Path,
-) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from eelume.study.figures import legend_beside
-
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
-    for v, r in results.items():
-        W = r.diagnostics["contact_dock"]
-        (line,) = ax[0].plot(r.t, np.linalg.norm(W[:, :3], axis=1), label=v, lw=0.8)
-        ax[1].plot(r.t, np.linalg.norm(W[:, 3:], axis=1), label=v, lw=0.8, color=line.get_color())
-        for name, (a, b) in spec.phases(sc).items():
-            if name in ("preload", "pushed"):
-                pred = np.linalg.norm(metrics[v][name]["force_predicted_N"])
-                ax[0].hlines(pred, a, b, colors=line.get_color(), linestyles=":", lw=1.0)
-    ax[0].set_ylabel("|f| docking force [N]")
-    ax[1].set_ylabel("|m| docking torque [N m]")
-    ax[1].set_xlabel("t [s]")
-    for a in ax:
-        for t0, _ in spec.phases(sc).values():
-            a.axvline(t0, color="0.8", lw=0.5)
-    legend_beside(ax[0])
-    ax[0].set_title("Docking wrench (dotted: the predicted quasi-static force of each phase)")
-    names = []
-    for ext in ("png", "svg"):
-        fig.savefig(out / f"dock_wrench.{ext}", dpi=120)
-        names.append(f"dock_wrench.{ext}")
-    plt.close(fig)
-    return names + lower_task_figure(results, sc.tasks.order, out)
-
-
 def render_report(sc: Scenario, spec: DockingSpec, metrics: dict[str, Any]) -> str:
     """``report.md`` of the docking study, from its metrics."""
     phases = spec.phases(sc)
@@ -484,6 +425,13 @@ class DockingStudy(VariantStudy):
     its ``[interaction]`` table, docked to the handle (module doc)."""
 
     kind = "docking"
+    #: the dock, the push and the wrist sensor (:func:`_parts`); the docking wrench against
+    #: its prediction per phase (:func:`variant_metrics`)
+    functions = VariantFunctions(_parts, variant_metrics, render_report)
+    figure = (
+        "dock_wrench",
+        "Docking wrench (dotted: the predicted quasi-static force of each phase)",
+    )
 
     @classmethod
     def load(cls, path: str | Path) -> DockingStudy:
@@ -492,10 +440,6 @@ class DockingStudy(VariantStudy):
         if spec is None:
             raise ScenarioError(f"{path}: a docking study needs kind = 'docking'")
         return cls(load_scenario(path), spec)
-
-    def with_scenario(self, sc: Scenario) -> DockingStudy:
-        """The same study on scenario ``sc``."""
-        return DockingStudy(sc, self.spec)
 
     def build_setup(self) -> StudySetup:
         """The scenario's :class:`~eelume.study.setup.StudySetup`."""
@@ -518,28 +462,26 @@ class DockingStudy(VariantStudy):
                 f"before the end of the simulation ({duration:g} s)"
             )
 
-    def simulator(self, variant: str, backend: str) -> Simulator:
-        """The variant's simulator with the dock, the push and the wrist sensor (``_parts``)."""
-        return _parts(self.setup, self.spec, variant, backend)[0]
-
     def phases(self) -> dict[str, tuple[float, float]]:
         """Preload, move, rest and (with a disturbance) pushed."""
         return self.spec.phases(self.scenario)
 
-    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
-        """The docking wrench against its prediction per phase (:func:`variant_metrics`)."""
-        return variant_metrics(result, self.setup, self.spec, variant)
-
-    def figures(
-        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
-    ) -> list[Callable[[], Any]]:
-        """``dock_wrench`` and ``lower_tasks`` (PNG, SVG)."""
-        by_variant = {v.name: results[v.file] for v in self.variants()}
-        return [lambda: _figure(by_variant, self.spec, self.scenario, metrics["variants"], out)]
-
-    def report(self, metrics: dict[str, Any]) -> str:
-        """``report.md`` from the metrics."""
-        return render_report(self.scenario, self.spec, metrics)
+    def draw_panels(
+        self, ax: Any, results: dict[str, SimulationResult], metrics: dict[str, Any]
+    ) -> None:
+        """The docking force and torque, each phase's predicted force dotted."""
+        phases = self.phases()
+        for v, r in results.items():
+            W = r.diagnostics["contact_dock"]
+            (line,) = ax[0].plot(r.t, np.linalg.norm(W[:, :3], axis=1), label=v, lw=0.8)
+            color = line.get_color()
+            ax[1].plot(r.t, np.linalg.norm(W[:, 3:], axis=1), label=v, lw=0.8, color=color)
+            for name, (a, b) in phases.items():
+                if name in ("preload", "pushed"):
+                    pred = np.linalg.norm(metrics[v][name]["force_predicted_N"])
+                    ax[0].hlines(pred, a, b, colors=color, linestyles=":", lw=1.0)
+        ax[0].set_ylabel("|f| docking force [N]")
+        ax[1].set_ylabel("|m| docking torque [N m]")
 
 
 def run_docking(

@@ -42,14 +42,14 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from controllers import ExternalForceFeedback, TaskPriorityController
+from controllers import ExternalForceFeedback
 from controllers.references import PiecewiseQuinticReference
 from eelume.errors import ScenarioError
-from eelume.sim.contact import Interaction, PlaneContact
+from eelume.sim.contact import Contact, Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
 from eelume.sim.simulator import Simulator
@@ -64,6 +64,7 @@ __all__ = [
     "TARE_MARGIN",
     "InteractionSpec",
     "InteractionStudy",
+    "VariantFunctions",
     "VariantStudy",
     "load_interaction",
     "parse_variants",
@@ -272,21 +273,11 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
         friction=spec.friction,
         name="wall",
     )
-    sensor = ForceTorqueSensor(
-        plant,
-        spec.sensor_frame or frame,
-        [wall],
-        bias=spec.bias,
-        force_std=spec.force_std,
-        torque_std=spec.torque_std,
-        bandwidth=spec.bandwidth,
-        seed=spec.seed,
-        name="wrist",
-    )
+    sensor = wrist_sensor(setup, spec, frame, [wall])
     env = Interaction([wall], [sensor])
     references = dict(setup.references)
     references[sc.tasks.order[0]] = ee_reference(spec, setup.ee_position_ref)
-    options: dict[str, Any] = {"feedforward": sc.controller.feedforward}
+    options: dict[str, Any] = {}
     if extra.startswith("feedback"):
         source = sensor.generalized_force
         if extra == "feedback+tare":  # the bias estimated in free motion, by the wall map
@@ -294,20 +285,29 @@ def _parts(setup: StudySetup, spec: InteractionSpec, variant: str, backend: str 
             free = free_of_plane(plant.model, frame, wall.point, spec.normal, margin)
             source = BiasTare(sensor, free).generalized_force
         options = {"feedforward": "actual", "force_feedback": ExternalForceFeedback(source)}
-    model = setup.controller_model
-    controller = TaskPriorityController(
-        model if model.backend == backend else model.replace(backend=backend),
-        setup.stack,
-        {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
-        references,
-        law=law,
-        eps=sc.controller.sign_epsilon,
-        backend=backend,
-        **options,
-    )
+    controller = setup.controller(law, backend=backend, references=references, **options)
     # the study's simulator from every scenario field (runner.simulator), with the contacts
     sim = simulator(setup, law, plant=plant, controller=controller, tau_ext=env)
     return sim, env, controller
+
+
+def wrist_sensor(
+    setup: StudySetup, spec: Any, frame: str, contacts: Sequence[Contact]
+) -> ForceTorqueSensor:
+    """The wrist F/T sensor of a variant study: at ``spec.sensor_frame`` (default ``frame``,
+    the top task's), measuring ``contacts``, with the noise, bias, bandwidth and seed of the
+    spec's ``[interaction.sensor]`` table (:func:`sensor_options`)."""
+    return ForceTorqueSensor(
+        setup.plant,
+        spec.sensor_frame or frame,
+        list(contacts),
+        bias=spec.bias,
+        force_std=spec.force_std,
+        torque_std=spec.torque_std,
+        bandwidth=spec.bandwidth,
+        seed=spec.seed,
+        name="wrist",
+    )
 
 
 def variant_metrics(
@@ -447,42 +447,17 @@ def distal_load_lines(metrics: dict[str, Any], windows: Sequence[str]) -> list[s
     return lines
 
 
-def _figures(
-    results: dict[str, SimulationResult],
-    spec: InteractionSpec,
-    metrics: dict[str, Any],
-    out: Path,
-    tasks: tuple[str, ...],
-) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def save_figure(fig: Any, out: Path, stem: str) -> list[str]:
+    """Write ``fig`` into ``out`` as ``<stem>.png`` and ``<stem>.svg`` and close it; the file
+    names written."""
     import matplotlib.pyplot as plt
 
-    from eelume.study.figures import legend_beside
-
     names = []
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
-    for v, r in results.items():
-        W = r.diagnostics["contact_wall"][:, :3]
-        F_n = W @ spec.normal
-        ax[0].plot(r.t, F_n, label=v, lw=0.8)
-        ax[1].plot(r.t, np.linalg.norm(W - np.outer(F_n, spec.normal), axis=1), label=v, lw=0.8)
-    for m in metrics.values():
-        ax[0].axhline(m["push_force_predicted_N"], ls=":", lw=0.8, color="k")
-    ax[0].set_ylabel("normal force F_n [N]")
-    ax[1].set_ylabel("tangential force |F_t| [N]")
-    ax[1].set_xlabel("t [s]")
-    for a in ax:
-        for t0, _ in spec.phases.values():
-            a.axvline(t0, color="0.8", lw=0.5)
-    legend_beside(ax[0])
-    ax[0].set_title("Contact force (dotted: predicted quasi-static push force)")
     for ext in ("png", "svg"):
-        fig.savefig(out / f"contact_force.{ext}", dpi=120)
-        names.append(f"contact_force.{ext}")
+        fig.savefig(out / f"{stem}.{ext}", dpi=120)
+        names.append(f"{stem}.{ext}")
     plt.close(fig)
-    return names + lower_task_figure(results, tasks, out)
+    return names
 
 
 def lower_task_figure(
@@ -514,12 +489,7 @@ def lower_task_figure(
     legend_beside(ax[0])
     ax[-1].set_xlabel("t [s]")
     fig.suptitle("Lower-task errors (the top-down disturbance of contact)")
-    names = []
-    for ext in ("png", "svg"):
-        fig.savefig(out / f"lower_tasks.{ext}", dpi=120)
-        names.append(f"lower_tasks.{ext}")
-    plt.close(fig)
-    return names
+    return save_figure(fig, out, "lower_tasks")
 
 
 def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) -> str:
@@ -583,27 +553,54 @@ def render_report(sc: Scenario, spec: InteractionSpec, metrics: dict[str, Any]) 
     return "\n".join(lines)
 
 
+@dataclass(frozen=True)
+class VariantFunctions:
+    """What differs between the kinds of variant study: the module functions a
+    :class:`VariantStudy` calls (``spec`` is the kind's spec, e.g. :class:`InteractionSpec`)."""
+
+    #: (setup, spec, variant, backend) -> (simulator, ...): one variant's parts, built fresh
+    parts: Callable[[StudySetup, Any, str, str], tuple[Any, ...]]
+    #: (result, setup, spec, variant) -> the metrics of one variant's result
+    metrics: Callable[[SimulationResult, StudySetup, Any, str], dict[str, Any]]
+    #: (scenario, spec, metrics) -> ``report.md``
+    report: Callable[[Scenario, Any, dict[str, Any]], str]
+
+
 class VariantStudy(Study):
     """A study of the variants of a scenario's ``[interaction]`` table (a law, with or without
     Remark 4's external-force feedback), each one simulation from the setup's start state,
-    serially; subclasses give a variant's simulator, the phases, a variant's metrics, the
-    figures and the report."""
+    serially; subclasses give the phases, their kind's :attr:`functions` (the simulator of a
+    variant, its metrics, the report) and the two panels of their figure
+    (:meth:`draw_panels`)."""
+
+    #: the kind's functions
+    functions: ClassVar[VariantFunctions]
+    #: the file stem and the title of the figure of :meth:`draw_panels`
+    figure: ClassVar[tuple[str, str]]
 
     def __init__(self, scenario: Scenario, spec: Any) -> None:
         super().__init__(scenario)
         self.spec = spec
 
-    def simulator(self, variant: str, backend: str) -> Simulator:
-        """The simulator of ``variant`` on the controller ``backend``, built fresh."""
-        raise NotImplementedError
-
     def phases(self) -> dict[str, tuple[float, float]]:
         """(start, end) [s] of the study's phases."""
         raise NotImplementedError
 
-    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
-        """The metrics of one variant's result."""
+    def draw_panels(
+        self, ax: Any, results: dict[str, SimulationResult], metrics: dict[str, Any]
+    ) -> None:
+        """Draw the results (by variant) and their metrics (by variant) into the two panels
+        ``ax`` (one time axis) of :meth:`draw`, with the panels' y labels."""
         raise NotImplementedError
+
+    def simulator(self, variant: str, backend: str) -> Simulator:
+        """The simulator of ``variant`` on the controller ``backend``, built fresh (its
+        contacts and the wrist sensor: ``functions.parts``)."""
+        return self.functions.parts(self.setup, self.spec, variant, backend)[0]
+
+    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
+        """The metrics of one variant's result (``functions.metrics``)."""
+        return self.functions.metrics(result, self.setup, self.spec, variant)
 
     def variants(self) -> list[Variant]:
         """One variant per entry of ``[interaction] variants``, saved as ``<variant>.npz``."""
@@ -627,6 +624,42 @@ class VariantStudy(Study):
             },
         }
 
+    def figures(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[Callable[[], Any]]:
+        """One job drawing every variant (:meth:`draw`)."""
+        by_variant = {v.name: results[v.file] for v in self.variants()}
+        return [lambda: self.draw(by_variant, metrics["variants"], out)]
+
+    def draw(
+        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
+    ) -> list[str]:
+        """The study's figure (:attr:`figure`: two panels of :meth:`draw_panels` over t [s], a
+        grey line at the start of every phase) and ``lower_tasks`` (:func:`lower_task_figure`)
+        of the results and metrics by variant into ``out`` (PNG, SVG); the file names."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from eelume.study.figures import legend_beside
+
+        stem, title = self.figure
+        fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
+        self.draw_panels(ax, results, metrics)
+        ax[1].set_xlabel("t [s]")
+        for a in ax:
+            for t0, _ in self.phases().values():
+                a.axvline(t0, color="0.8", lw=0.5)
+        legend_beside(ax[0])
+        ax[0].set_title(title)
+        names = save_figure(fig, out, stem)
+        return names + lower_task_figure(results, self.scenario.tasks.order, out)
+
+    def report(self, metrics: dict[str, Any]) -> str:
+        """``report.md`` from the metrics (``functions.report``)."""
+        return self.functions.report(self.scenario, self.spec, metrics)
+
 
 class InteractionStudy(VariantStudy):
     """The interaction study of a scenario (``kind = "interaction"``): every variant of its
@@ -635,6 +668,10 @@ class InteractionStudy(VariantStudy):
     table, a stack scenario (:mod:`eelume.study.general`): the two forms of its task stack."""
 
     kind = "interaction"
+    #: the wall and the wrist sensor (:func:`_parts`); contact force against its prediction,
+    #: friction, losses (:func:`variant_metrics`)
+    functions = VariantFunctions(_parts, variant_metrics, render_report)
+    figure = ("contact_force", "Contact force (dotted: predicted quasi-static push force)")
 
     def __init__(
         self, scenario: Scenario, spec: InteractionSpec, stack: StackScenario | None = None
@@ -653,10 +690,6 @@ class InteractionStudy(VariantStudy):
             raise r.fail("an interaction study (kind = 'interaction') needs an [interaction] table")
         return cls(sc, spec, stack)
 
-    def with_scenario(self, sc: Scenario) -> InteractionStudy:
-        """The same study on scenario ``sc``."""
-        return InteractionStudy(sc, self.spec, self.stack)
-
     def build_setup(self) -> StudySetup:
         """The scenario's :class:`~eelume.study.setup.StudySetup` (of either form)."""
         if self.stack is None:
@@ -673,29 +706,24 @@ class InteractionStudy(VariantStudy):
                 f"simulation ({sc.simulation.duration:g} s, simulation.duration_s or --duration)"
             )
 
-    def simulator(self, variant: str, backend: str) -> Simulator:
-        """The variant's simulator with the wall and the wrist sensor (:func:`_parts`)."""
-        return _parts(self.setup, self.spec, variant, backend)[0]
-
     def phases(self) -> dict[str, tuple[float, float]]:
         """Approach, push, hold, slide, retract."""
         return self.spec.phases
 
-    def variant_metrics(self, result: SimulationResult, variant: str) -> dict[str, Any]:
-        """Contact force against its prediction, friction, losses (:func:`variant_metrics`)."""
-        return variant_metrics(result, self.setup, self.spec, variant)
-
-    def figures(
-        self, results: dict[str, SimulationResult], metrics: dict[str, Any], out: Path
-    ) -> list[Callable[[], Any]]:
-        """``contact_force`` and ``lower_tasks`` (PNG, SVG)."""
-        by_variant = {v.name: results[v.file] for v in self.variants()}
-        order = self.scenario.tasks.order
-        return [lambda: _figures(by_variant, self.spec, metrics["variants"], out, order)]
-
-    def report(self, metrics: dict[str, Any]) -> str:
-        """``report.md`` from the metrics."""
-        return render_report(self.scenario, self.spec, metrics)
+    def draw_panels(
+        self, ax: Any, results: dict[str, SimulationResult], metrics: dict[str, Any]
+    ) -> None:
+        """The normal and the tangential contact force, the predicted push force dotted."""
+        n = self.spec.normal
+        for v, r in results.items():
+            W = r.diagnostics["contact_wall"][:, :3]
+            F_n = W @ n
+            ax[0].plot(r.t, F_n, label=v, lw=0.8)
+            ax[1].plot(r.t, np.linalg.norm(W - np.outer(F_n, n), axis=1), label=v, lw=0.8)
+        for m in metrics.values():
+            ax[0].axhline(m["push_force_predicted_N"], ls=":", lw=0.8, color="k")
+        ax[0].set_ylabel("normal force F_n [N]")
+        ax[1].set_ylabel("tangential force |F_t| [N]")
 
 
 def simulate_variant(

@@ -50,11 +50,19 @@ class StudySetup:
     R_ref: np.ndarray
 
     def controller(
-        self, law: str, *, backend: str = "compiled", **options: Any
+        self,
+        law: str,
+        *,
+        backend: str = "compiled",
+        references: dict[str, Reference] | None = None,
+        feedforward: str | None = None,
+        **options: Any,
     ) -> TaskPriorityController:
         """The controller of ``law`` on the scenario's gains, references, feedforward and eps;
-        ``backend`` and ``options`` (build, checks, diagnostics, whole_step) as
-        :class:`~controllers.TaskPriorityController`. Its model computes on the same backend
+        ``references`` and ``feedforward`` replace the setup's references and the scenario's
+        feedforward when given (the interaction studies' contact motion and force feedback);
+        ``backend`` and ``options`` (build, checks, diagnostics, whole_step, force_feedback)
+        as :class:`~controllers.TaskPriorityController`. Its model computes on the same backend
         (so ``backend="numpy"`` is the readable implementation end to end)."""
         sc = self.scenario
         model = self.controller_model
@@ -64,9 +72,9 @@ class StudySetup:
             model,
             self.stack,
             {name: sc.gains[name].as_mapping() for name in sc.tasks.order},
-            self.references,
+            self.references if references is None else references,
             law=law,
-            feedforward=sc.controller.feedforward,
+            feedforward=sc.controller.feedforward if feedforward is None else feedforward,
             eps=sc.controller.sign_epsilon,
             backend=backend,
             **options,
