@@ -45,21 +45,17 @@ from eelume.errors import EelumeError, ScenarioError
 from eelume.model.robots import NAMED_ROBOTS, load_vehicle
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import RESULT_SUFFIX, SimulationResult
-from eelume.study.kinds import check_kind
 from eelume.study.metrics import law_metrics
 from eelume.study.runner import run_law
 from eelume.study.scenario import (
     COMMON_TABLES,
-    FORMAT,
+    SIMULATION_KEYS,
     LevelGainsSpec,
     Scenario,
     Tasks,
-    parse_actuators,
-    parse_control,
+    check_format,
+    parse_common,
     parse_level_gains,
-    parse_sensing,
-    parse_simulation,
-    parse_start,
 )
 from eelume.study.setup import StudySetup, at_rest, configuration
 from eelume.study.study import Study, Variant, run_study
@@ -128,10 +124,7 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     """Read and validate a stack scenario (module doc); errors name the file and the key."""
     r = TomlReader(Path(path), ScenarioError, "scenario")
     doc = r.doc
-    r.no_unknown(doc, _TOP, "top level")
-    if r.get(doc, "format", str) != FORMAT:
-        raise r.fail(f"key 'format' must be {FORMAT!r}")
-    check_kind(r, STACK_KINDS)
+    check_format(r, doc, _TOP, STACK_KINDS)
     robot_t = r.table(doc, "robot")
     r.no_unknown(robot_t, {"urdf", "sidecar"}, "robot")
     robot = r.get(robot_t, "urdf", str, "robot.urdf")
@@ -141,26 +134,15 @@ def load_stack_scenario(path: str | Path) -> StackScenario:
     if "sidecar" in robot_t:
         sidecar = str(r.file_path(robot_t, "sidecar", "robot.sidecar"))
 
-    simulation = parse_simulation(r, doc)
-    reference, initial = parse_start(r, doc, joint_bound_deg=360)
-    controller, controller_model = parse_control(r, doc)
-    actuators = parse_actuators(r, doc, limits=False)
-
+    common = parse_common(
+        r, doc, simulation_keys=SIMULATION_KEYS, joint_bound_deg=360, limits=False
+    )
     tasks = load_stack(r, doc)
     sc = Scenario(
-        source=str(r.path),
-        name=r.get(doc, "name", str),
-        description=r.get(doc, "description", str),
+        **common,
         robot=robot,
-        simulation=simulation,
-        reference_configuration=reference,
-        initial_state=initial,
         tasks=Tasks(order=tuple(t.name for t in tasks)),
-        controller=controller,
-        controller_model=controller_model,
         gains={t.name: t.gains for t in tasks},
-        actuators=actuators,
-        sensing=parse_sensing(r, doc),
     )
     return StackScenario(sc, robot, sidecar, tasks)
 

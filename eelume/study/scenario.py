@@ -32,6 +32,7 @@ from eelume.errors import ScenarioError
 from eelume.model.actuators import SATURATION_MODES
 from eelume.sim.sensing import Sensing
 from eelume.study.kinds import check_kind
+from eelume.study.variations import TABLES as VARIATION_TABLES
 from eelume.study.variations import (
     Disturbance,
     ModelErrors,
@@ -82,18 +83,10 @@ COMMON_TABLES = frozenset(
         "interaction",  # the interaction studies' table (eelume.study.interaction, .docking)
     }
 )
-#: the paper format's own top-level keys
+#: the paper format's own top-level keys (with the variation tables of
+#: :mod:`eelume.study.variations`)
 PAPER_TABLES = frozenset(
-    {
-        "trajectory",
-        "tasks",
-        "gains",
-        "plant",
-        "model_errors",
-        "disturbance",
-        "actuator_dynamics",
-        "continuous_study",
-    }
+    {"trajectory", "tasks", "gains", *VARIATION_TABLES, "actuator_dynamics", "continuous_study"}
 )
 #: the kinds of study a paper-format file may name (its ``kind`` key, eelume.study.registry)
 PAPER_FORMAT_KINDS = ("paper", "interaction", "docking")
@@ -384,10 +377,7 @@ def parse_scenario(r: TomlReader) -> Scenario:
     """Validate the scenario document of ``r`` (a file, or a document derived from one, as a
     sweep's samples: :meth:`TomlReader.from_document`)."""
     doc = r.doc
-    r.no_unknown(doc, COMMON_TABLES | PAPER_TABLES, "top level")
-    if r.get(doc, "format", str) != FORMAT:
-        raise r.fail(f"key 'format' must be {FORMAT!r}")
-    check_kind(r, PAPER_FORMAT_KINDS)
+    check_format(r, doc, COMMON_TABLES | PAPER_TABLES, PAPER_FORMAT_KINDS)
 
     robot_t = r.table(doc, "robot")
     r.no_unknown(robot_t, {"urdf"}, "robot")
@@ -398,9 +388,14 @@ def parse_scenario(r: TomlReader) -> Scenario:
             raise r.fail(f"key 'robot.urdf': no URDF file at {urdf}")
         robot = str(urdf)
 
-    simulation = parse_simulation(r, doc, _SIMULATION_KEYS | {"divergence_error_m", "log_period_s"})
-    reference, initial = parse_start(r, doc, joint_bound_deg=180)
-    n_joints = len(reference.joints)
+    common = parse_common(
+        r,
+        doc,
+        simulation_keys=SIMULATION_KEYS | {"divergence_error_m", "log_period_s"},
+        joint_bound_deg=180,
+        limits=True,
+    )
+    n_joints = len(common["reference_configuration"].joints)
 
     traj = r.table(doc, "trajectory")
     r.no_unknown(
@@ -425,8 +420,6 @@ def parse_scenario(r: TomlReader) -> Scenario:
         raise r.fail(f"key 'tasks.order' must be a permutation of {list(TASKS)}, got {list(order)}")
     ee_frame = r.get(tasks_t, "end_effector_frame", str, "tasks.end_effector_frame")
 
-    controller, controller_model = parse_control(r, doc)
-
     gains_t = r.table(doc, "gains")
     r.no_unknown(gains_t, set(TASKS), "gains")
     dims = {"ee_position": 3, "ee_orientation": 3, "joints": n_joints}
@@ -436,30 +429,54 @@ def parse_scenario(r: TomlReader) -> Scenario:
         r.no_unknown(g, {"K", "D", "lambda", "K_S"}, f"gains.{task}")
         gains[task] = parse_level_gains(r, g, dims[task], f"gains.{task}")
 
-    actuators = parse_actuators(r, doc, limits=True)
-    sensing = parse_sensing(r, doc)
     actuator_dynamics = _actuator_dynamics(r, doc)
     return Scenario(
-        source=str(r.path),
-        name=r.get(doc, "name", str),
-        description=r.get(doc, "description", str),
+        **common,
         robot=robot,
-        simulation=simulation,
-        reference_configuration=reference,
-        initial_state=initial,
         trajectory=trajectory,
         tasks=Tasks(order=order, end_effector_frame=ee_frame),
-        controller=controller,
-        controller_model=controller_model,
         gains=gains,
-        actuators=actuators,
-        sensing=sensing,
         plant=parse_plant(r, doc),
         model_errors=parse_model_errors(r, doc),
         disturbance=parse_disturbance(r, doc, 6 + n_joints),
         actuator_dynamics=actuator_dynamics,
         continuous_study=_continuous_study(r, doc),
     )
+
+
+def check_format(r: TomlReader, doc: dict, tables: Set[str], kinds: tuple[str, ...]) -> None:
+    """The top level of a scenario document: no key but ``tables``, ``format`` =
+    :data:`FORMAT`, a ``kind`` from ``kinds``."""
+    r.no_unknown(doc, tables, "top level")
+    if r.get(doc, "format", str) != FORMAT:
+        raise r.fail(f"key 'format' must be {FORMAT!r}")
+    check_kind(r, kinds)
+
+
+def parse_common(
+    r: TomlReader, doc: dict, *, simulation_keys: Set[str], joint_bound_deg: float, limits: bool
+) -> dict[str, Any]:
+    """The :class:`Scenario` fields every scenario format reads alike, by field name: the
+    source, ``name`` and ``description``, the tables [simulation] (its keys
+    ``simulation_keys``, :func:`parse_simulation`), [reference_configuration] and
+    [initial_state] (:func:`parse_start`), [controller] and [controller_model]
+    (:func:`parse_control`), [actuators] (with the paper format's ``limits``,
+    :func:`parse_actuators`) and [sensing] (:func:`parse_sensing`)."""
+    simulation = parse_simulation(r, doc, simulation_keys)
+    reference, initial = parse_start(r, doc, joint_bound_deg=joint_bound_deg)
+    controller, controller_model = parse_control(r, doc)
+    return {
+        "source": str(r.path),
+        "name": r.get(doc, "name", str),
+        "description": r.get(doc, "description", str),
+        "simulation": simulation,
+        "reference_configuration": reference,
+        "initial_state": initial,
+        "controller": controller,
+        "controller_model": controller_model,
+        "actuators": parse_actuators(r, doc, limits=limits),
+        "sensing": parse_sensing(r, doc),
+    }
 
 
 def _continuous_study(r: TomlReader, doc: dict) -> ContinuousStudy | None:
@@ -483,12 +500,12 @@ def _continuous_study(r: TomlReader, doc: dict) -> ContinuousStudy | None:
 
 #: the [simulation] keys of every scenario format (the paper format adds divergence_error_m
 #: and log_period_s)
-_SIMULATION_KEYS = frozenset(
+SIMULATION_KEYS = frozenset(
     {"duration_s", "dt_s", "control_period_s", "continuous_control", "motion_start_s"}
 )
 
 
-def parse_simulation(r: TomlReader, doc: dict, keys: Set[str] = _SIMULATION_KEYS) -> Simulation:
+def parse_simulation(r: TomlReader, doc: dict, keys: Set[str] = SIMULATION_KEYS) -> Simulation:
     """The [simulation] table with the allowed ``keys``: duration [s], RK4 step dt [s],
     control period [s] (a multiple of dt), continuous control, start of the motion [s]; the
     optional divergence bound [m] and logging period [s] (a multiple of dt) when present."""

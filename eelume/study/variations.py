@@ -113,32 +113,40 @@ class Disturbance:
         return bool(self.scale != 0.0 and (np.any(self.force) or np.any(self.amplitude)))
 
 
+#: the keys of the optional [plant] table -> their (low, high) range
+_PLANT_RANGES = {
+    "drag_scale": (0.0, 10.0),
+    "current_speed_m_s": (0.0, 5.0),
+    "current_heading_deg": (-360.0, 360.0),
+    "current_elevation_deg": (-90.0, 90.0),
+}
+#: the keys of the optional [model_errors] table -> their (low, high) range
+_MODEL_ERRORS_RANGES = {
+    "rigid_body_inertia_scale": (0.1, 10.0),
+    "added_mass_scale": (0.0, 10.0),
+    "linear_damping_scale": (0.0, 10.0),
+}
+
+
 def _numbers(
-    r: TomlReader, tbl: dict, table: str, spec: dict[str, tuple[float, float]]
+    r: TomlReader, doc: dict, table: str, ranges: dict[str, tuple[float, float]]
 ) -> dict[str, float]:
-    r.no_unknown(tbl, set(spec), table)
+    """The numbers of the optional table ``table`` of ``doc`` by key, each within its
+    (low, high) of ``ranges`` (the only keys allowed); {} when the table is absent."""
+    if table not in doc:
+        return {}
+    tbl = r.table(doc, table)
+    r.no_unknown(tbl, set(ranges), table)
     return {
         key: r.number(tbl, key, f"{table}.{key}", low=low, high=high)
-        for key, (low, high) in spec.items()
+        for key, (low, high) in ranges.items()
         if key in tbl
     }
 
 
 def parse_plant(r: TomlReader, doc: dict) -> PlantVariation:
     """The optional ``[plant]`` table (module doc)."""
-    if "plant" not in doc:
-        return PlantVariation()
-    values = _numbers(
-        r,
-        r.table(doc, "plant"),
-        "plant",
-        {
-            "drag_scale": (0.0, 10.0),
-            "current_speed_m_s": (0.0, 5.0),
-            "current_heading_deg": (-360.0, 360.0),
-            "current_elevation_deg": (-90.0, 90.0),
-        },
-    )
+    values = _numbers(r, doc, "plant", _PLANT_RANGES)
     return PlantVariation(
         drag_scale=values.get("drag_scale", 1.0),
         current_speed=values.get("current_speed_m_s", 0.0),
@@ -149,19 +157,7 @@ def parse_plant(r: TomlReader, doc: dict) -> PlantVariation:
 
 def parse_model_errors(r: TomlReader, doc: dict) -> ModelErrors:
     """The optional ``[model_errors]`` table (module doc)."""
-    if "model_errors" not in doc:
-        return ModelErrors()
-    values = _numbers(
-        r,
-        r.table(doc, "model_errors"),
-        "model_errors",
-        {
-            "rigid_body_inertia_scale": (0.1, 10.0),
-            "added_mass_scale": (0.0, 10.0),
-            "linear_damping_scale": (0.0, 10.0),
-        },
-    )
-    return ModelErrors(**values)
+    return ModelErrors(**_numbers(r, doc, "model_errors", _MODEL_ERRORS_RANGES))
 
 
 def parse_disturbance(r: TomlReader, doc: dict, nv: int) -> Disturbance | None:
