@@ -31,7 +31,7 @@ file, non-UTF-8 text, TOML syntax with its line and column, wrong type, out of r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -72,36 +72,34 @@ class FluidParameters:
         )
 
 
+def _coefficient(default: float) -> Any:
+    """A dimensionless coefficient of :class:`SlenderCylinder` (a finite number >= 0, checked
+    by its ``__post_init__``) with its ``default``."""
+    return field(default=default, metadata={"coefficient": True})
+
+
 @dataclass(frozen=True)
 class SlenderCylinder:
     """Strip-theory slender cylinder of docs/model.md (link frame at the proximal end)."""
 
     length: float
     radius: float
-    added_mass_coefficient: float = 1.0
-    surge_added_mass_ratio: float = 0.2
-    drag_surge: float = 0.2
-    drag_roll: float = 0.1
-    drag_cross: float = 0.5
-    linear_drag: float = 0.1
-    linear_surge_ratio: float = 0.1
-    linear_roll_ratio: float = 0.1
+    added_mass_coefficient: float = _coefficient(1.0)
+    surge_added_mass_ratio: float = _coefficient(0.2)
+    drag_surge: float = _coefficient(0.2)
+    drag_roll: float = _coefficient(0.1)
+    drag_cross: float = _coefficient(0.5)
+    linear_drag: float = _coefficient(0.1)
+    linear_surge_ratio: float = _coefficient(0.1)
+    linear_roll_ratio: float = _coefficient(0.1)
 
     def __post_init__(self) -> None:
         _require(self.length > 0, f"cylinder length must be > 0 m, got {self.length}")
         _require(self.radius > 0, f"cylinder radius must be > 0 m, got {self.radius}")
-        for name in (
-            "added_mass_coefficient",
-            "surge_added_mass_ratio",
-            "drag_surge",
-            "drag_roll",
-            "drag_cross",
-            "linear_drag",
-            "linear_surge_ratio",
-            "linear_roll_ratio",
-        ):
-            value = getattr(self, name)
-            _require(value >= 0 and math.isfinite(value), f"{name} must be >= 0, got {value}")
+        for f in fields(self):
+            if f.metadata.get("coefficient"):
+                value = getattr(self, f.name)
+                _require(value >= 0 and math.isfinite(value), f"{f.name} must be >= 0, got {value}")
 
     def added_mass(self, rho: float) -> np.ndarray:
         """M_A [kg, kg m, kg m^2] about the proximal end (docs/model.md, strip theory)."""
