@@ -43,6 +43,7 @@ from eelume.study.scenario import Scenario
 __all__ = [
     "BINS",
     "LAW_LABELS",
+    "Band",
     "bands",
     "draw_fig2",
     "draw_fig3",
@@ -122,12 +123,32 @@ BINS = 3000
 20 per bin; a panel is about 700 pixels wide, so a bin is narrower than a pixel."""
 
 
+#: (low, high) of a decimated log's samples: the smallest and the largest value over each
+#: sample's interval of steps (:meth:`SimulationResult.low
+#: <eelume.sim.result.SimulationResult.low>`, ``high``)
+Band = tuple[np.ndarray, np.ndarray]
+
+
+def _binned_samples(
+    what: str, t: np.ndarray, y: np.ndarray, bins: int, band: Band | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The checked samples of :func:`envelope` and :func:`bands` (``what``: which one, for
+    the error messages): t, y, the lows and highs (``band``, else y) and the number of
+    samples k = ceil(N / ``bins``) per bin."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    if y.ndim != 1 or t.shape != y.shape:
+        raise ValueError(f"{what} needs t and y of one shape (N,), got {t.shape}, {y.shape}")
+    if bins < 1:
+        raise ValueError(f"bins must be positive, got {bins}")
+    lo, hi = (y, y) if band is None else (np.asarray(band[0]), np.asarray(band[1]))
+    if lo.shape != y.shape or hi.shape != y.shape:
+        raise ValueError(f"low and high must have the shape of y {y.shape}")
+    return t, y, lo, hi, max(1, -(-len(y) // bins))
+
+
 def envelope(
-    t: np.ndarray,
-    y: np.ndarray,
-    bins: int = BINS,
-    low: np.ndarray | None = None,
-    high: np.ndarray | None = None,
+    t: np.ndarray, y: np.ndarray, bins: int = BINS, band: Band | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The vertices (t', y') of a line that covers every oscillation of the samples y(t).
 
@@ -138,28 +159,15 @@ def envelope(
     them spans [min, max] of every bin (the classic min/max decimation), so nothing that varies
     faster than a bin is hidden. NaN samples stay NaN (a gap in the line).
 
-    ``low`` / ``high`` (N,): of a decimated log (:meth:`SimulationResult.low
-    <eelume.sim.result.SimulationResult.low>`), the smallest and largest value over each
-    sample's interval of steps. The bins then span the intervals' extremes -- each bin's
-    smallest ``low`` and largest ``high``, at the time stamps of their samples -- so what
-    varied between the logged samples is drawn as well (with N <= ``bins``: bins of one
-    sample, drawn as the vertical band [low, high] at its time)."""
-    t = np.asarray(t)
-    y = np.asarray(y)
-    if y.ndim != 1 or t.shape != y.shape:
-        raise ValueError(f"envelope needs t and y of one shape (N,), got {t.shape}, {y.shape}")
-    if bins < 1:
-        raise ValueError(f"bins must be positive, got {bins}")
-    if (low is None) != (high is None):
-        raise ValueError("envelope needs both low and high, or neither")
-    lo = y if low is None else np.asarray(low)
-    hi = y if high is None else np.asarray(high)
-    if lo.shape != y.shape or hi.shape != y.shape:
-        raise ValueError(f"low and high must have the shape of y {y.shape}")
+    ``band`` (:data:`Band`, each (N,)): of a decimated log, the smallest and largest value over
+    each sample's interval of steps. The bins then span the intervals' extremes -- each bin's
+    smallest low and largest high, at the time stamps of their samples -- so what varied
+    between the logged samples is drawn as well (with N <= ``bins``: bins of one sample, drawn
+    as the vertical band [low, high] at its time)."""
+    t, y, lo, hi, k = _binned_samples("envelope", t, y, bins, band)
     n = len(y)
-    if n <= bins and low is None:
+    if n <= bins and band is None:
         return t, y
-    k = max(1, -(-n // bins))  # samples per bin
     n_bins = -(-n // k)
 
     def binned(x: np.ndarray) -> np.ndarray:
@@ -178,46 +186,30 @@ def envelope(
 
 
 def bands(
-    t: np.ndarray,
-    y: np.ndarray,
-    bins: int = BINS,
-    low: np.ndarray | None = None,
-    high: np.ndarray | None = None,
+    t: np.ndarray, y: np.ndarray, bins: int = BINS, band: Band | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per bin of :func:`envelope`'s binning (k = ceil(N / ``bins``) consecutive samples; one
     sample per bin when N <= ``bins``): its first time stamp, its smallest and largest value
-    (of ``low`` / ``high`` when given, the interval extremes of a decimated log) and the mean
-    of its samples y. Returns (t_b, lo, hi, mean), each (number of bins,)."""
-    t, y = np.asarray(t), np.asarray(y)
-    if y.ndim != 1 or t.shape != y.shape:
-        raise ValueError(f"bands needs t and y of one shape (N,), got {t.shape}, {y.shape}")
-    lo = y if low is None else np.asarray(low)
-    hi = y if high is None else np.asarray(high)
+    (of ``band``'s low / high when given, the interval extremes of a decimated log) and the
+    mean of its samples y. Returns (t_b, lo, hi, mean), each (number of bins,)."""
+    t, y, lo, hi, k = _binned_samples("bands", t, y, bins, band)
     n = len(y)
-    k = max(1, -(-n // bins))
     starts = np.arange(0, n, k)
     counts = np.diff(np.append(starts, n))
     mean = np.add.reduceat(y.astype(float), starts) / counts
     return t[starts], np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts), mean
 
 
-def _plot(
-    ax: Axes,
-    t: np.ndarray,
-    y: np.ndarray,
-    low: np.ndarray | None = None,
-    high: np.ndarray | None = None,
-    **kw: Any,
-) -> None:
+def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
     """Draw y(t) through :func:`envelope` (``ax.plot`` keywords)."""
-    ax.plot(*envelope(t, y, low=low, high=high), **kw)
+    ax.plot(*envelope(t, y), **kw)
 
 
-def _band(r: SimulationResult, name: str, column: int) -> tuple[Any, Any]:
+def _band(r: SimulationResult, name: str, column: int) -> Band | None:
     """(low, high) of column ``column`` of array ``name`` over each row's interval for a
-    decimated log, else (None, None): the rows are every step."""
+    decimated log, else None: the rows are every step."""
     if f"min/{name}" not in r.intervals:
-        return None, None
+        return None
     return r.low(name)[:, column], r.high(name)[:, column]
 
 
@@ -344,7 +336,7 @@ def draw_fig4(
             ax = ax_t if k < n_thrusters else ax_j
             label = f"T{k + 1}" if k < n_thrusters else f"joint {k - n_thrusters + 1}"
             color = f"C{k if k < n_thrusters else k - n_thrusters}"
-            t_b, lo, hi, mean = bands(r.t, u[:, k], BINS, *_band(r, "u", k))
+            t_b, lo, hi, mean = bands(r.t, u[:, k], BINS, _band(r, "u", k))
             # rasterized: 3000 bins x 2 edges per actuator would make the SVG ~14 MB
             ax.fill_between(
                 t_b, lo, hi, color=color, alpha=0.18, lw=0, step="post", rasterized=True
