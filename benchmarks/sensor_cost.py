@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from eelume.sim.simulator import PlantState
 from eelume.study.interaction import _parts, load_interaction
 from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
 from eelume.study.setup import build_setup
@@ -41,12 +42,13 @@ def main() -> None:
     q, v = setup.q0, setup.v0
     u = np.zeros(setup.plant.n_u)
     ext = env(0.0, q, v)
+    state = PlantState(0.0, q, v, u=u)
     sim.run(q, v, 0.01, progress=False)  # warm: loads the compiled libraries
     best = {"sample_us": np.inf, "contact_only_us": np.inf, "step_us": np.inf}
     for _ in range(args.repeats):
         start = time.process_time()
         for _ in range(args.calls):
-            sensor.sample(0.0, q, v, u=u, tau_ext=ext)
+            sensor.sample(state, ext)
         best["sample_us"] = min(best["sample_us"], (time.process_time() - start) / args.calls)
         start = time.process_time()
         for _ in range(args.calls):

@@ -34,6 +34,7 @@ from eelume.errors import (
 )
 from eelume.sim.contact import DockingContact, Interaction, PlaneContact
 from eelume.sim.force_sensor import BiasTare, ForceTorqueSensor, free_of_plane
+from eelume.sim.simulator import PlantState
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
@@ -390,7 +391,9 @@ def test_bias_tare_removes_a_sensor_bias() -> None:
     for k in free_k:
         q, v = r.q[k], r.v[k]
         a = (
-            sensor.acceleration(q, v, tau=r.tau_applied[k - 1], tau_ext=env(r.t[k], q, v))
+            sensor.acceleration(
+                PlantState(r.t[k], q, v, tau=r.tau_applied[k - 1]), env(r.t[k], q, v)
+            )
             if k
             else np.zeros(sc.plant.nv)
         )

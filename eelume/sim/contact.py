@@ -47,12 +47,15 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
 from eelume.errors import ModelFileError, ParameterError
+
+if TYPE_CHECKING:
+    from eelume.sim.simulator import PlantState
 
 __all__ = ["ConstantWrench", "Contact", "DockingContact", "Interaction", "PlaneContact"]
 
@@ -335,22 +338,15 @@ class Interaction:
         for s in self.sensors:
             s.reset()
 
-    def record(
-        self,
-        t: float,
-        q: np.ndarray,
-        v: np.ndarray,
-        *,
-        u: np.ndarray | None = None,
-        tau: np.ndarray | None = None,
-    ) -> dict[str, np.ndarray]:
-        """Advance every contact's and sensor's state to the accepted sample (t, q, v) and
-        return what to log: ``contact_<name>`` W (6,) world axes, ``contact_<name>_point`` its
-        point of application (3,) [m, world], ``ft_<name>`` the sensor's measured wrench (6,) in
-        its LOCAL frame. ``u`` (n_u,) the actuator commands or else ``tau`` (nv,) the direct
-        generalized force held until t: with the contacts' tau_ext they give the plant's
+    def record(self, state: PlantState) -> dict[str, np.ndarray]:
+        """Advance every contact's and sensor's state to the accepted sample ``state`` (the
+        true (t, q, v) and the actuators' input held until t) and return what to log:
+        ``contact_<name>`` W (6,) world axes, ``contact_<name>_point`` its point of application
+        (3,) [m, world], ``ft_<name>`` the sensor's measured wrench (6,) in its LOCAL frame. The
+        held input (``state.u`` or ``state.tau``) with the contacts' tau_ext gives the plant's
         acceleration, hence the sensors' inertial loads
         (:meth:`eelume.sim.force_sensor.ForceTorqueSensor.sample`)."""
+        t, q, v = state.t, state.q, state.v
         logs: dict[str, np.ndarray] = {}
         for c in self.contacts:
             c.advance(t, q, v)
@@ -359,5 +355,5 @@ class Interaction:
         if self.sensors:
             ext = self(t, q, v)
             for s in self.sensors:
-                logs[f"ft_{s.name}"] = s.sample(t, q, v, u=u, tau=tau, tau_ext=ext)
+                logs[f"ft_{s.name}"] = s.sample(state, tau_ext=ext)
         return logs

@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -71,6 +71,9 @@ import pinocchio as pin
 from eelume.errors import ModelFileError, ParameterError, ShapeError
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.contact import Contact
+
+if TYPE_CHECKING:
+    from eelume.sim.simulator import PlantState
 
 __all__ = ["BiasTare", "ForceTorqueSensor", "free_of_plane"]
 
@@ -280,44 +283,30 @@ class ForceTorqueSensor:
         pin.rnea(self._rnea_model, self._rnea_data, q, v, a, fext)
         return -self._placement.actInv(self._rnea_data.f[self.joint]).vector
 
-    def acceleration(
-        self,
-        q: np.ndarray,
-        v: np.ndarray,
-        *,
-        u: np.ndarray | None = None,
-        tau: np.ndarray | None = None,
-        tau_ext: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """The plant's zeta_dot (nv,) under the actuator commands ``u`` (n_u,; allocated, tau =
-        B(q) u) or else the generalized force ``tau`` (nv,; direct actuation; None: zero), and
-        the external generalized force ``tau_ext`` (nv,; None: none), eq. (1)."""
-        plant = self.plant
+    def acceleration(self, state: PlantState, tau_ext: np.ndarray | None = None) -> np.ndarray:
+        """The plant's zeta_dot (nv,) at ``state`` (its q, v) under the actuator commands
+        ``state.u`` (n_u,; allocated, tau = B(q) u) or else the generalized force ``state.tau``
+        (nv,; direct actuation; None: zero), and the external generalized force ``tau_ext``
+        (nv,; None: none), eq. (1)."""
+        plant, q, v, u, tau = self.plant, state.q, state.v, state.u, state.tau
         if u is not None:
             return plant.zeta_dot(q, v, u, tau_ext)
         return plant.forward_dynamics(q, v, np.zeros(plant.nv) if tau is None else tau, tau_ext)
 
-    def sample(
-        self,
-        t: float,
-        q: np.ndarray,
-        v: np.ndarray,
-        *,
-        u: np.ndarray | None = None,
-        tau: np.ndarray | None = None,
-        tau_ext: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Take one sample at the true state (t, q, v) with the actuators' input held until t
-        (``u`` or ``tau``, as :meth:`acceleration`) and the whole external generalized force
-        ``tau_ext`` on the robot (for the acceleration): :meth:`wrench` at that acceleration,
-        then :meth:`measurement`. Without ``u`` and ``tau`` (the first sample of a run, the
-        input before it unknown) the acceleration is taken as zero. Called once per simulation
-        step (by :meth:`eelume.sim.contact.Interaction.record`); returns the reading (6,)."""
-        if u is None and tau is None:
+    def sample(self, state: PlantState, tau_ext: np.ndarray | None = None) -> np.ndarray:
+        """Take one sample at ``state``: the true (t, q, v) with the actuators' input held
+        until t (``state.u`` or ``state.tau``, as :meth:`acceleration`), and the whole external
+        generalized force ``tau_ext`` on the robot (for the acceleration): :meth:`wrench` at
+        that acceleration, then :meth:`measurement`. Without ``u`` and ``tau`` (the first sample
+        of a run, the input before it unknown) the acceleration is taken as zero. Called once
+        per simulation step (by :meth:`eelume.sim.contact.Interaction.record`); returns the
+        reading (6,)."""
+        if state.u is None and state.tau is None:
             a = np.zeros(self.model.nv)
         else:
-            a = self.acceleration(q, v, u=u, tau=tau, tau_ext=tau_ext)
-        return self.measurement(t, self.wrench(t, q, v, a, u))
+            a = self.acceleration(state, tau_ext)
+        t, q, v = state.t, state.q, state.v
+        return self.measurement(t, self.wrench(t, q, v, a, state.u))
 
     def measurement(self, t: float, w: np.ndarray) -> np.ndarray:
         """The reading of the true wrench ``w`` (6,) sampled at time ``t``: low-pass, bias,

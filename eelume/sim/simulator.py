@@ -82,7 +82,7 @@ from eelume.sim.logs import RunLog
 from eelume.sim.result import SimulationResult
 from eelume.sim.sensing import Sensing, Sensor
 
-__all__ = ["BASE_COLUMNS", "FUSE_MIN_STEPS", "LOOPS", "Controller", "Simulator"]
+__all__ = ["BASE_COLUMNS", "FUSE_MIN_STEPS", "LOOPS", "Controller", "PlantState", "Simulator"]
 
 #: How :meth:`Simulator.run` advances (module doc, "Loop").
 LOOPS: tuple[str, ...] = ("auto", "fused", "stepwise")
@@ -97,29 +97,35 @@ BASE_COLUMNS: tuple[str, ...] = ("q", "v", "tau_cmd", "tau_applied", "u_cmd", "u
 ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
+@dataclasses.dataclass(frozen=True)
+class PlantState:
+    """The plant at one step, as a recorded ``tau_ext`` is given it: the TRUE time ``t`` [s],
+    configuration ``q`` (nq,) and velocity ``v`` (nv,), and the actuators' input held until t
+    (:meth:`Simulator.held_input`): ``u`` (n_u,) the actuator outputs when allocating, else
+    ``tau`` (nv,) the generalized force applied directly; neither before the first command
+    (the input before t = 0 is unknown). A force sensor's inertial loads need that input
+    (:meth:`eelume.sim.force_sensor.ForceTorqueSensor.sample`)."""
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray | None = None
+    tau: np.ndarray | None = None
+
+
 @runtime_checkable
 class RecordedExternalForce(Protocol):
     """A ``tau_ext`` with a state and logs (e.g. :class:`eelume.sim.contact.Interaction`):
-    ``reset()`` at the start of a run; ``record(t, q, v, **held)`` once per step, with the
-    true state, before the controller is sampled there; it advances the force's state (friction
-    anchors, sensor filters) and returns arrays logged in the result's diagnostics. ``held`` is
-    the actuators' input held until t (:meth:`Simulator.held_input`: ``u`` the actuator outputs
-    when allocating, else ``tau``; nothing before the first command), which a force sensor's
-    inertial loads need."""
+    ``reset()`` at the start of a run; ``record(state)`` once per step with the plant's
+    :class:`PlantState` (the true state and the actuators' held input), before the controller
+    is sampled there; it advances the force's state (friction anchors, sensor filters) and
+    returns arrays logged in the result's diagnostics."""
 
     def __call__(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray: ...
 
     def reset(self) -> None: ...
 
-    def record(
-        self,
-        t: float,
-        q: np.ndarray,
-        v: np.ndarray,
-        *,
-        u: np.ndarray | None = None,
-        tau: np.ndarray | None = None,
-    ) -> dict[str, np.ndarray]: ...
+    def record(self, state: PlantState) -> dict[str, np.ndarray]: ...
 
 
 class Simulator:
@@ -129,7 +135,7 @@ class Simulator:
     ``continuous``: evaluate the controller at every stage instead; ``actuation``:
     ``"allocate"`` or ``"direct"``; ``allocator``: default ``Allocator(plant.actuator_limits,
     names=plant.actuator_names, backend=plant.backend)``; ``tau_ext(t, q, v)``: an external
-    generalized force (nv,) -- one with ``reset()`` and ``record(t, q, v, **held)``
+    generalized force (nv,) -- one with ``reset()`` and ``record(state)``
     (:class:`RecordedExternalForce`, e.g. :class:`eelume.sim.contact.Interaction`) is also
     advanced and logged once per sample; ``sensing``: what the controller sees
     (:class:`~eelume.sim.sensing.Sensing`: noise and delay; default the true state; the logs
@@ -474,7 +480,7 @@ class Simulator:
         extra = (
             {}
             if s.recorder is None
-            else s.recorder.record(t, s.q, s.v, **self.held_input(s.held, s.u_state))
+            else s.recorder.record(PlantState(t, s.q, s.v, **self.held_input(s.held, s.u_state)))
         )
         if not self._held_steps:  # a held-input step returns B at the new state
             s.terms = self.plant.terms(s.q, s.v)
