@@ -293,7 +293,8 @@ def _hydro_links(
                 raise r.fail(f"{where} <link>", "a link needs a name attribute")
             if name in links:
                 raise r.fail(lw, "given twice")
-            links[name] = _link(r, link_el, lw, name, density, inertials, symmetry_tolerance, notes)
+            link = _PluginLink(link_el, lw, name, density, inertials, notes)
+            links[name] = _link(r, link, symmetry_tolerance)
     return density, links
 
 
@@ -409,19 +410,25 @@ def _matrix(
     return 0.5 * (m + m.T)
 
 
-def _link(
-    r: _Reader,
-    el: ET.Element,
-    where: str,
-    name: str,
-    rho: float,
-    inertials: dict[str, tuple[float, np.ndarray]],
-    tolerance: float,
-    notes: list[str],
-) -> MatrixLink:
+@dataclass(frozen=True)
+class _PluginLink:
+    """One ``<link>`` element ``el`` of an underwater-object plugin, as it is read: ``where`` it
+    stands (for the errors), the link's ``name``, the plugin's fluid density ``rho``
+    [kg/m^3], the URDF links' (mass, CoG) ``inertials`` and the import's ``notes``."""
+
+    el: ET.Element
+    where: str
+    name: str
+    rho: float
+    inertials: dict[str, tuple[float, np.ndarray]]
+    notes: list[str]
+
+
+def _link(r: _Reader, link: _PluginLink, tolerance: float) -> MatrixLink:
     """The sidecar link of one plugin ``<link>``: its Fossen, shape and buoyancy terms
     converted from uuv_simulator's NED / SNAME conventions (module doc) and validated."""
-    model = el.find("hydrodynamic_model")
+    where, name, rho = link.where, link.name, link.rho
+    model = link.el.find("hydrodynamic_model")
     if model is None:
         raise r.fail(where, "<hydrodynamic_model> is missing")
     mw = f"{where} <hydrodynamic_model>"
@@ -431,9 +438,9 @@ def _link(
         raise r.fail(
             f"{mw} <type>", f"must be fossen, sphere, cylinder or box, got {kind or 'nothing'!r}"
         )
-    Ma, DLin, DNonLin = _fossen_terms(r, model, mw, name, tolerance, notes)
+    Ma, DLin, DNonLin = _fossen_terms(r, model, mw, name, tolerance, link.notes)
     _shape_terms(r, model, mw, kind, rho, Ma, DNonLin)
-    volume, cob = _buoyancy(r, el, where, name, rho, inertials, notes)
+    volume, cob = _buoyancy(r, link)
     T = NED_FLIP
     added = T @ Ma @ T
     linear = -(T @ DLin @ T)
@@ -531,19 +538,12 @@ def _shape_terms(
         DNonLin[:3] = -0.5 * cd * rho * np.array([width * height, length * height, width * length])
 
 
-def _buoyancy(
-    r: _Reader,
-    el: ET.Element,
-    where: str,
-    name: str,
-    rho: float,
-    inertials: dict[str, tuple[float, np.ndarray]],
-    notes: list[str],
-) -> tuple[float, np.ndarray]:
+def _buoyancy(r: _Reader, link: _PluginLink) -> tuple[float, np.ndarray]:
     """(displaced volume [m^3], centre of buoyancy [m], link frame) of one ``<link>``: from
     ``<volume>`` and ``<center_of_buoyancy>``, or V = m / rho at the CoG where it is
     ``<neutrally_buoyant>``."""
-    mass, cog = inertials.get(name, (math.nan, np.zeros(3)))
+    el, where, name, rho, notes = link.el, link.where, link.name, link.rho, link.notes
+    mass, cog = link.inertials.get(name, (math.nan, np.zeros(3)))
     neutral_el = el.find("neutrally_buoyant")
     neutral = neutral_el is not None and (neutral_el.text or "").strip().lower() in ("1", "true")
     if neutral:
