@@ -23,7 +23,7 @@ instead of a branch).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
@@ -69,22 +69,44 @@ class ArrayOps:
         return f"<ArrayOps {self.name}>"
 
 
+#: The elementwise functions of :class:`ArrayOps` that NumPy and CasADi both have, taken from
+#: the library by name (:func:`_from_library`; ``mod`` and ``where`` differ in more than a name).
+_ELEMENTWISE: tuple[str, ...] = (
+    "abs",
+    "sqrt",
+    "sin",
+    "cos",
+    "tan",
+    "tanh",
+    "exp",
+    "log",
+    "atan2",
+    "floor",
+    "sign",
+    "fmin",
+    "fmax",
+)
+
+_Ops = TypeVar("_Ops", bound=type[ArrayOps])
+
+
+def _from_library(library: Any, **spelled: str) -> Callable[[_Ops], _Ops]:
+    """A class decorator: the functions ``_ELEMENTWISE`` of ``library`` (``numpy`` or
+    ``casadi``) as static methods of the namespace; ``spelled`` maps an :class:`ArrayOps` name
+    to the library's where the two differ (NumPy's ``arctan2``, CasADi's ``fabs``)."""
+
+    def take(cls: _Ops) -> _Ops:
+        for name in _ELEMENTWISE:
+            setattr(cls, name, staticmethod(getattr(library, spelled.get(name, name))))
+        return cls
+
+    return take
+
+
+@_from_library(np, atan2="arctan2")
 class _NumpyOps(ArrayOps):
     name = "numpy"
     symbolic = False
-    abs = staticmethod(np.abs)
-    sqrt = staticmethod(np.sqrt)
-    sin = staticmethod(np.sin)
-    cos = staticmethod(np.cos)
-    tan = staticmethod(np.tan)
-    tanh = staticmethod(np.tanh)
-    exp = staticmethod(np.exp)
-    log = staticmethod(np.log)
-    atan2 = staticmethod(np.arctan2)
-    floor = staticmethod(np.floor)
-    sign = staticmethod(np.sign)
-    fmin = staticmethod(np.fmin)
-    fmax = staticmethod(np.fmax)
     mod = staticmethod(np.mod)
 
     @staticmethod
@@ -118,22 +140,10 @@ def _ca_where(cond: Any, a: Any, b: Any) -> Any:
     return ca.if_else(c, a, b)
 
 
+@_from_library(ca, abs="fabs")
 class _CasadiOps(ArrayOps):
     name = "casadi"
     symbolic = True
-    abs = staticmethod(ca.fabs)
-    sqrt = staticmethod(ca.sqrt)
-    sin = staticmethod(ca.sin)
-    cos = staticmethod(ca.cos)
-    tan = staticmethod(ca.tan)
-    tanh = staticmethod(ca.tanh)
-    exp = staticmethod(ca.exp)
-    log = staticmethod(ca.log)
-    atan2 = staticmethod(ca.atan2)
-    floor = staticmethod(ca.floor)
-    sign = staticmethod(ca.sign)
-    fmin = staticmethod(ca.fmin)
-    fmax = staticmethod(ca.fmax)
     mod = staticmethod(_ca_mod)
     where = staticmethod(_ca_where)
 

@@ -9,7 +9,7 @@ written as one offline HTML page, or sent to a meshcat server.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, overload
+from typing import TYPE_CHECKING, Any, TypedDict, overload
 
 import numpy as np
 import pinocchio as pin
@@ -20,6 +20,9 @@ from eelume.outputs import check_output
 from eelume.sim.result import SimulationResult
 from eelume.viz.meshcat_server import LOOPBACK
 from eelume.viz.viewer.scene import ARROW_SCALE, DEFAULT_FPS, RobotViewer
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
 
 __all__ = ["REPLAY_NORM_TOLERANCE", "replay"]
 
@@ -54,33 +57,27 @@ def _model_for(result: SimulationResult, path: Path, model: Any) -> VehicleModel
     return VehicleModel.eelume()
 
 
+class _ReplayOptions(TypedDict, total=False):
+    """The keyword options of :func:`replay` besides ``html`` (its overloads' types)."""
+
+    zmq_url: str | None
+    open: bool
+    host: str
+    fps: float | None
+    model: VehicleModel | pin.Model | None
+    visual_model: Any
+    arrow_scale: float
+
+
 @overload
 def replay(
-    result_path: str | Path,
-    *,
-    html: str | Path,
-    zmq_url: str | None = ...,
-    open: bool = ...,
-    host: str = ...,
-    fps: float | None = ...,
-    model: VehicleModel | pin.Model | None = ...,
-    visual_model: Any = ...,
-    arrow_scale: float = ...,
+    result_path: str | Path, *, html: str | Path, **options: Unpack[_ReplayOptions]
 ) -> Path: ...
 
 
 @overload
 def replay(
-    result_path: str | Path,
-    *,
-    html: None = ...,
-    zmq_url: str | None = ...,
-    open: bool = ...,
-    host: str = ...,
-    fps: float | None = ...,
-    model: VehicleModel | pin.Model | None = ...,
-    visual_model: Any = ...,
-    arrow_scale: float = ...,
+    result_path: str | Path, *, html: None = ..., **options: Unpack[_ReplayOptions]
 ) -> RobotViewer: ...
 
 
