@@ -1,7 +1,7 @@
 """Sweep throughput: wall time per (sample, law) of the paper scenario, for samples that differ in
 the initial offset only ("grid") and for samples that draw the model's numbers at random
 ("model"), side by side: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 3]
-[--json FILE]``.
+[--optimisation fast|default] [--json FILE]``.
 
 Runs what one Dask worker runs for each (sample, law) of a sweep (:func:`eelume.study.sweep.
 run_sample`, in this process, single-threaded): build (or reuse) the plant, the controller and
@@ -27,13 +27,14 @@ from harness import run_metadata
 
 from eelume import codegen
 from eelume.study import sweep
-from eelume.study.sweep_spec import load_sweep_spec
+from eelume.study.sweep_spec import OPTIMISATIONS, load_sweep_spec
 
 HEAD = """format = "eelume-sweep/1"
 name = "rate_{kind}"
 laws = ["impedance", "sliding", "sliding_mode"]
 samples = {samples}
 seed = 11
+optimisation = "{optimisation}"
 [set]
 "simulation.duration_s" = {duration}
 """
@@ -73,11 +74,12 @@ high = 80.0
 """
 
 
-def specs(samples: int, duration: float, tmp: Path) -> dict:
+def specs(samples: int, duration: float, tmp: Path, optimisation: str = "default") -> dict:
     out = {}
     for kind, body in (("grid", GRID), ("model", MODEL)):
         path = tmp / f"{kind}.toml"
-        path.write_text(HEAD.format(kind=kind, samples=samples, duration=duration) + body)
+        head = HEAD.format(kind=kind, samples=samples, duration=duration, optimisation=optimisation)
+        path.write_text(head + body)
         out[kind] = load_sweep_spec(path)
     return out
 
@@ -86,13 +88,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--samples", type=int, default=3, help="per law and kind (>= 2)")
+    parser.add_argument(
+        "--optimisation",
+        choices=sorted(OPTIMISATIONS),
+        default="fast",
+        help="the sweep spec's optimisation key (default: fast, as eelume/sweeps/atlas.toml)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        spec = specs(args.samples, args.duration, Path(tmp))
+        spec = specs(args.samples, args.duration, Path(tmp), args.optimisation)
     report: dict[str, object] = {
         "meta": run_metadata(),
         "duration_s": args.duration,
+        "optimisation": args.optimisation,
         "load_average_start": os.getloadavg()[0],
     }
     later: dict[str, list[float]] = {"grid": [], "model": []}

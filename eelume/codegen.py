@@ -68,7 +68,7 @@ import casadi as ca
 import numpy as np
 
 from eelume import progress
-from eelume.errors import CodegenError
+from eelume.errors import CodegenError, ParameterError
 
 __all__ = [
     "BUILDS",
@@ -81,6 +81,7 @@ __all__ = [
     "LazyLibrary",
     "cache_dir",
     "cached_library",
+    "check_optimisation",
     "clear_memo",
     "compile_functions",
     "default_flags",
@@ -272,6 +273,22 @@ def default_flags(
     if "-march=native" in opt and (compiler is None or _native_arch(compiler) is None):
         opt = tuple(f for f in opt if f != "-march=native")
     return opt + tuple(f for f in LINK_FLAGS if f not in opt)
+
+
+def check_optimisation(optimisation: Sequence[str] | None, what: str) -> tuple[str, ...] | None:
+    """``optimisation`` (the optimisation part of :func:`default_flags`: ``("-O2",
+    "-march=native")`` or the string ``"-O2 -march=native"``) as a tuple, None for the default;
+    ParameterError naming ``what`` unless it is compiler flags (words starting with "-")."""
+    if optimisation is None:
+        return None
+    flags = tuple(optimisation.split()) if isinstance(optimisation, str) else tuple(optimisation)
+    if not flags or not all(
+        isinstance(f, str) and f.startswith("-") and f.split() == [f] for f in flags
+    ):
+        raise ParameterError(
+            f"{what} must be compiler flags such as ('-O2', '-march=native'), got {optimisation!r}"
+        )
+    return flags
 
 
 def cache_dir() -> Path:

@@ -77,6 +77,38 @@ def test_decoupling_equals_the_projector_chain() -> None:
         decoupling(np.array(Ms), np.array(Js)[:, :, :5], stack.dims)
 
 
+def test_decoupling_terms_equal_the_batched_decoupling() -> None:
+    """The SX decoupling of the compiled row function (block LDL^T of J M^-1 J^T) against
+    the batched NumPy decoupling, at random symmetric positive definite M, random full-rank J
+    and a random D_L, for the Eelume stack's levels (CasADi's virtual machine: no compile)."""
+    import casadi as ca
+
+    from eelume.study.theorem3 import decoupling_terms
+
+    n, dims = 14, [3, 3, 8]
+    Ms, Js, Ds = ca.SX.sym("M", n, n), ca.SX.sym("J", n, n), ca.SX.sym("D", n, n)
+    rhs = ca.SX.sym("r", n)
+    Mbar_s, delta_s, (f_s,) = decoupling_terms(Ms, Js, Ds, [rhs], dims)
+    fn = ca.Function("d", [Ms, Js, Ds, rhs], [*Mbar_s, *delta_s, *f_s])
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        A = rng.normal(size=(n, n))
+        M = A @ A.T + n * np.eye(n)
+        J = rng.normal(size=(n, n))
+        D = rng.normal(size=(n, n))
+        D = D @ D.T
+        r = rng.normal(size=n)
+        out = [np.array(x) for x in fn(M, J, D, r)]
+        Mbar, W = decoupling(M[None], J[None], dims)
+        for i in range(len(dims)):
+            scale = np.abs(Mbar[i][0]).max()
+            assert np.abs(out[i] - Mbar[i][0]).max() < 1e-10 * scale
+            delta = W[i][0] @ D @ W[i][0].T
+            assert np.abs(out[len(dims) + i] - delta).max() < 1e-10 * np.abs(delta).max()
+            f = W[i][0] @ r
+            assert np.abs(out[2 * len(dims) + i].ravel() - f).max() < 1e-10 * np.abs(f).max()
+
+
 def test_ultimate_bound_is_the_largest_disturbance_share_of_48() -> None:
     """C = sum_j eps K_j (1 - sqrt(1 - L_j/K_j))^2 is the maximum over |s_j| >= 0 of
     sum_j |s_j| (L_j - K_j |s_j| / (|s_j| + eps)), found here on a fine grid."""

@@ -42,7 +42,7 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, memo
+from eelume.codegen import BufferedFunction, compile_functions, default_flags, memo
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -154,6 +154,7 @@ class FusedLoop:
             self.dt,
             chunk,
             self.continuous,
+            sim.optimisation,
         )
         functions, self.build, sizes = memo(key, lambda: self._make(sim, chunk))
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
@@ -227,7 +228,8 @@ class FusedLoop:
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
         chunk_fn = _chunk_function(period, (q, v, B_T), (p_ctl, p_plant, p_alloc), chunk)
-        built = compile_functions([chunk_fn, period], plant.build, what="fused closed loop")
+        flags = None if sim.optimisation is None else default_flags(None, sim.optimisation)
+        built = compile_functions([chunk_fn, period], plant.build, flags, what="fused closed loop")
         sizes = (int(diag.shape[0]), int(piv.shape[0]), int(a_piv.shape[0]), n_stages)
         return built.functions, built.build, sizes
 

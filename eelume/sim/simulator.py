@@ -59,12 +59,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from controllers.actuation import Actuation, Controller
+from eelume.codegen import check_optimisation
 from eelume.errors import (
     DivergenceError,
     ParameterError,
@@ -148,6 +149,12 @@ class Simulator:
     ``result.intervals``); a run's duration must then be a whole number of logging periods.
     ``log_diagnostics``: the names of the controller's diagnostics to log (default None: all).
 
+    ``optimisation``: the C compiler's optimisation flags of the fused closed loop's library
+    (default None: the project's, :func:`eelume.codegen.default_flags`; e.g.
+    :data:`controllers.actuation.FAST_FLAGS`, -O2: a step about a quarter faster for a first
+    compile about five times as long -- for sweeps of many runs of one structure). Rounding may
+    differ between flags (-O2 forms fused multiply-adds), nothing else.
+
     ``max_log_bytes``: the most memory a run's logs may take (default 8 GiB); a longer run is
     refused before anything is allocated.
     """
@@ -170,6 +177,7 @@ class Simulator:
         actuator_dynamics: ActuatorDynamics | None = None,
         log_period: float | None = None,
         log_diagnostics: Collection[str] | None = None,
+        optimisation: Sequence[str] | None = None,
     ) -> None:
         dt = _seconds(dt, "time step dt")
         if not (math.isfinite(dt) and dt > 0):
@@ -184,6 +192,7 @@ class Simulator:
                 f"log_diagnostics must be a collection of diagnostic names, got {log_diagnostics!r}"
             )
         self.log_diagnostics = None if log_diagnostics is None else tuple(log_diagnostics)
+        self.optimisation = check_optimisation(optimisation, "Simulator optimisation")
         if continuous and n_hold != 1:
             raise ParameterError("continuous control evaluates every stage: no control_period")
         if sensing is not None and not isinstance(sensing, Sensing):

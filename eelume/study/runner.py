@@ -62,6 +62,7 @@ def simulator(
     loop: str = "auto",
     controller: Controller | None = None,
     tau_ext: ExternalForce | None = None,
+    optimisation: Sequence[str] | None = None,
     **controller_options: Any,
 ) -> Simulator:
     """The study's :class:`~eelume.sim.simulator.Simulator` for ``law``: the scenario's plant,
@@ -72,8 +73,9 @@ def simulator(
     only in what the controller does not see); ``loop``: the simulator's loop (``"auto"``,
     :class:`~eelume.sim.simulator.Simulator`); ``tau_ext``: the study's own external force
     (the interaction studies' contacts; default the scenario's ``[disturbance]``, and both at
-    once are a ScenarioError); ``controller_options``: build, checks, diagnostics, whole_step of
-    the controller."""
+    once are a ScenarioError); ``optimisation``: the compiler flags of the fused closed loop
+    (:class:`~eelume.sim.simulator.Simulator`; default the project's); ``controller_options``:
+    build, checks, diagnostics, whole_step of the controller."""
     sc = setup.scenario
     plant = plant if plant is not None else _plant(setup, backend)
     sim = Simulator(
@@ -95,6 +97,7 @@ def simulator(
         tau_ext=_external_force(sc, tau_ext),
         actuator_dynamics=actuator_dynamics(setup, plant),
         log_period=sc.simulation.log_period,
+        optimisation=optimisation,
     )
     sim.integrator.actuator_matrix(setup.q0)  # builds a compiled plant step now, not in run()
     if (

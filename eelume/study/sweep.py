@@ -162,7 +162,7 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     try:
         sc = spec.scenario(index)
         setup = build_setup(sc)
-        sim = simulator(setup, law)
+        sim = simulator(setup, law, optimisation=spec.flags)
         result, wall = run_law(setup, law, progress=False, sim=sim)
         row["simulated_s"] = float(result.t[-1])
         if out is not None and index in spec.timeseries:
@@ -176,7 +176,8 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
         row["transient_over"] = bool(m["transient_over"])
         row["success"] = bool(row["ee_position.max_after_transient"] < spec.tolerance)
         check_start = time.perf_counter()
-        row |= _theorem3(result, sim, min(sc.simulation.motion_start, float(result.t[-1])))
+        start_s = min(sc.simulation.motion_start, float(result.t[-1]))
+        row |= _theorem3(result, sim, start_s, spec.flags)
         row["theorem3_wall_time_s"] = time.perf_counter() - check_start
     except DivergenceError as exc:
         row |= {"status": "diverged", "diverged": True, "error": str(exc)}
@@ -189,10 +190,12 @@ def run_sample(spec: SweepSpec, index: int, law: str, out: str | None = None) ->
     return row
 
 
-def _theorem3(result: Any, sim: Any, start: float) -> dict[str, Any]:
+def _theorem3(result: Any, sim: Any, start: float, flags: tuple[str, ...] | None) -> dict[str, Any]:
     """The THEOREM3 columns of a run from ``start`` [s] on (the end of the transient, or the
-    last sample of a shorter run)."""
-    checks = check_theorem3(result, sim.controller, sim.plant, start=start, tau_ext=sim.tau_ext)
+    last sample of a shorter run), its row function compiled with ``flags``."""
+    checks = check_theorem3(
+        result, sim.controller, sim.plant, start=start, tau_ext=sim.tau_ext, optimisation=flags
+    )
     out: dict[str, Any] = {}
     for c in checks:
         out |= {

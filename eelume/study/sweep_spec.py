@@ -12,6 +12,9 @@ many samples. :mod:`eelume.study.sweep` runs them.
     seed = 1                    # of the random distributions
     tolerance_m = 0.01          # success: max end-effector error after the transient below it
     timeseries = [0]            # optional: samples whose full time series are saved
+    optimisation = "fast"       # optional: "default" or "fast" (the fused closed loop and the
+                                # Theorem 3 check compiled at -O2: runs ~1/4 faster, a first
+                                # compile per law ~5x longer; rounding differs from "default")
 
     [set]                       # scenario keys set in every sample
     "simulation.duration_s" = 20.0
@@ -49,14 +52,18 @@ from typing import Any
 
 import numpy as np
 
+from controllers.actuation import FAST_FLAGS
 from eelume.errors import ScenarioError
 from eelume.study.kinds import check_kind
 from eelume.study.scenario import DEFAULT_SCENARIO, LAWS, Scenario, parse_scenario
 from eelume.toml_reader import TomlReader
 
-__all__ = ["FORMAT", "Parameter", "SweepSpec", "load_sweep_spec"]
+__all__ = ["FORMAT", "OPTIMISATIONS", "Parameter", "SweepSpec", "load_sweep_spec"]
 
 FORMAT = "eelume-sweep/1"
+#: The ``optimisation`` key's choices: the compiler flags of the runs' fused closed loop and
+#: Theorem 3 check (None: the project's default, -O1; "fast": -O2, controllers.actuation).
+OPTIMISATIONS: dict[str, tuple[str, ...] | None] = {"default": None, "fast": FAST_FLAGS}
 #: a top-level ``kind = "..."`` line of a scenario file (left out of :attr:`SweepSpec.hash`)
 _KIND_LINE = re.compile(r'^kind\s*=\s*"[^"\n]*"[ \t]*\n', re.MULTILINE)
 DISTRIBUTIONS: dict[str, tuple[str, str]] = {
@@ -104,6 +111,13 @@ class SweepSpec:
     fixed: dict[str, Any]
     parameters: tuple[Parameter, ...]
     base_doc: dict = field(repr=False, compare=False, default_factory=dict)
+    optimisation: str = "default"
+
+    @property
+    def flags(self) -> tuple[str, ...] | None:
+        """The compiler's optimisation flags of the runs' fused loop and Theorem 3 check (None:
+        the project's default, :func:`eelume.codegen.default_flags`)."""
+        return OPTIMISATIONS[self.optimisation]
 
     @property
     def hash(self) -> str:
@@ -120,6 +134,8 @@ class SweepSpec:
             "fixed": self.fixed,
             "parameters": [p.__dict__ for p in self.parameters],
         }
+        if self.optimisation != "default":  # rounding: the default keeps the hashes it had
+            payload["optimisation"] = self.optimisation
         text = json.dumps(payload, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -262,6 +278,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
             "seed",
             "tolerance_m",
             "timeseries",
+            "optimisation",
             "set",
             "parameters",
         },
@@ -329,6 +346,11 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     ]
     if bad:
         raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
+    optimisation = r.get(doc, "optimisation", str) if "optimisation" in doc else "default"
+    if optimisation not in OPTIMISATIONS:
+        raise r.fail(
+            f"key 'optimisation' must be one of {list(OPTIMISATIONS)}, got {optimisation!r}"
+        )
     base = TomlReader(scenario_path, ScenarioError, "scenario")
     check_kind(base, ("paper",))  # a sweep samples the paper study
     base_laws = laws if laws is not None else parse_scenario(base).controller.laws
@@ -345,6 +367,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         fixed=dict(fixed),
         parameters=parameters,
         base_doc=base.doc,
+        optimisation=optimisation,
     )
     for i in range(samples):  # every sample's scenario is valid before anything runs
         spec.scenario(i)

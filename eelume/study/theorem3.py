@@ -35,20 +35,19 @@ transient, ``motion_start_s``):
   in the window, where a sampled loop's step-to-step chattering or the top-down coupling of
   levels not yet converged shows.
 
-Cost: one compiled call per logged row (the plant's acceleration, the controller model's terms
-and the stack's Jacobians in one generated function, compiled once per structure) and the
-decoupling vectorised over the rows with NumPy (about half each): for the study's 10 s window
-logged at 1 ms (10^4 rows) 0.68 s of a 2.3 s sweep row of a 20 s run (medians,
-``benchmarks/sweep_rate.py --duration 20 --samples 2`` on this project's 2-core machine at load
-average 8). The estimate is as
-fine as the log: L is the largest value at the logged rows. Within a step the held command and
-the moving state make f vary, which no log sees; a decimated log (``log_period_s``) misses the
-peaks between its rows too (e.g. the step-to-step chattering of the sliding-mode law against
-the limits), so L can only be underestimated.
+Cost: on the compiled backend one generated function evaluates the logged rows in batches
+(the plant's acceleration, the controller model's terms, the stack's Jacobians and the
+decoupling written out by :func:`decoupling_terms`: about 51,000 operations a row for the paper's
+Eelume), no Python per row; the sweep compiles it with its fused loop's optimisation flags.
+The estimate is as fine as the log: L is the largest value at the logged rows. Within a step
+the held command and the moving state make f vary, which no log sees; a decimated log
+(``log_period_s``) misses the peaks between its rows too (e.g. the step-to-step chattering of
+the sliding-mode law against the limits), so L can only be underestimated.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -144,6 +143,7 @@ def lumped_disturbance(
     *,
     start: float = 0.0,
     tau_ext: ExternalForce | None = None,
+    optimisation: Sequence[str] | None = None,
 ) -> LumpedDisturbance:
     """f_i of (46a) at every logged row with t >= ``start`` (module doc).
 
@@ -151,103 +151,183 @@ def lumped_disturbance(
     controller's model, its ``stack`` the tasks); ``plant``: the run's
     :class:`~eelume.model.vehicle.VehicleModel` (the true model); ``tau_ext``: the run's external
     generalized force (t, q, v) -> (nv,) [N, N m] (the scenario's ``[disturbance]``), None if
-    there was none. ParameterError if no row is at or after ``start``."""
+    there was none; ``optimisation``: the compiler flags of the compiled row function (default
+    the project's, :func:`eelume.codegen.default_flags`). ParameterError if no row is at or
+    after ``start``."""
     rows = np.flatnonzero(result.t >= start - 1e-12)
     if not rows.size:
         raise ParameterError(
             f"lumped_disturbance: no logged row at or after start = {start} s (the run ends at "
             f"{float(result.t[-1])} s)"
         )
-    model, stack = controller.model, controller.stack
-    nv = plant.nv
-    R = rows.size
-    M = np.empty((R, nv, nv))
-    D_L = np.empty((R, nv, nv))
-    J = np.empty((R, nv, nv))
-    rhs_cmd = np.empty((R, nv))
-    rhs_app = np.empty((R, nv))
-    evaluate = _row_evaluator(plant, model, stack)
-    for k, row in enumerate(rows.tolist()):
-        t, q, v = float(result.t[row]), result.q[row], result.v[row]
-        ext = np.zeros(nv) if tau_ext is None else np.asarray(tau_ext(t, q, v), dtype=float)
-        rhs_cmd[k], rhs_app[k], M[k], D_L[k], J[k] = evaluate(
-            q, v, result.tau_cmd[row], result.tau_applied[row], ext
-        )
-    dims = [int(m) for m in stack.dims]
-    Mbar, W = decoupling(M, J, dims)
-    f = [np.einsum("rmn,rn->rm", Wi, rhs_cmd) for Wi in W]
-    f_plant = [np.einsum("rmn,rn->rm", Wi, rhs_app) for Wi in W]
-    delta = [Wi @ D_L @ Wi.transpose(0, 2, 1) for Wi in W]
-    delta = [0.5 * (d + d.transpose(0, 2, 1)) for d in delta]
+    dims = [int(m) for m in controller.stack.dims]
+    ext = _external_forces(result, rows, plant.nv, tau_ext)
+    terms = _level_terms(plant, controller.model, controller.stack, optimisation)
+    f, f_plant, Mbar, delta = terms(result, rows, ext, dims)
     return LumpedDisturbance(
         rows=rows, t=result.t[rows].astype(float), f=f, f_plant=f_plant, Mbar=Mbar, delta=delta
     )
 
 
-#: (q, v, tau_cmd, tau_applied, tau_ext) -> (rhs_cmd, rhs_applied, Mhat, Dhat_L, J) of one row.
-_Evaluator = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+def _external_forces(
+    result: SimulationResult, rows: np.ndarray, nv: int, tau_ext: ExternalForce | None
+) -> np.ndarray | None:
+    """tau_ext at the rows (R, nv) [N, N m], None without an external force."""
+    if tau_ext is None:
+        return None
+    out = np.empty((rows.size, nv))
+    for k, row in enumerate(rows.tolist()):
+        out[k] = np.asarray(tau_ext(float(result.t[row]), result.q[row], result.v[row]), float)
+    return out
+
+
+#: (result, rows, tau_ext at the rows or None, dims) -> per level (f_i, f_plant_i, Mbar_i,
+#: delta_ii), each (R, m_i) or (R, m_i, m_i).
+_LevelTerms = Callable[
+    [SimulationResult, np.ndarray, "np.ndarray | None", Sequence[int]],
+    tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]],
 ]
 
+#: Rows per call of the compiled batch function (a CasADi serial map: one copy of the row's
+#: code in a loop; the last batch is padded with copies of its last row).
+BATCH_ROWS = 512
 
-def _row_evaluator(plant: VehicleModel, model: VehicleModel, stack: TaskStack) -> _Evaluator:
-    """The per-row terms of :func:`lumped_disturbance`: tau_cmd - (Mhat a + Chat v + Dhat_L v +
-    ghat), the same with tau_applied, Mhat, Dhat_L and the stacked J (views of buffers that the
-    next call overwrites), with a = zeta_dot of the plant under tau_applied + tau_ext (eq. 1).
 
-    Both models on the compiled backend: one compiled function of the row (the plant's forward
-    dynamics, the controller model's terms and the stack's Jacobians; traced and compiled once
-    per structure of the three, :func:`eelume.codegen.memo`, the numbers its parameter inputs),
-    about 25 us a row. Otherwise the models' and the stack's own evaluation (the NumPy oracle)."""
-    nv = plant.nv
+def _level_terms(
+    plant: VehicleModel, model: VehicleModel, stack: TaskStack, optimisation: Sequence[str] | None
+) -> _LevelTerms:
+    """The per-level terms of :func:`lumped_disturbance` at the rows of a result.
+
+    Both models on the compiled backend: ONE compiled function of a batch of rows (the plant's
+    forward dynamics, the controller model's terms, the stack's Jacobians and the decoupling
+    of :func:`decoupling_terms`; traced and compiled once per structure of the three,
+    :func:`eelume.codegen.memo`, the numbers its parameter inputs), no Python per row.
+    Otherwise the models' and the stack's own evaluation row by row and the batched NumPy
+    :func:`decoupling` (the oracle)."""
     if plant.backend == "compiled" and model.backend == "compiled":
-        from eelume.codegen import BufferedFunction, memo
-
-        key = ("theorem3_rows", plant.structure(), model.structure(), stack.structure())
-        fn = BufferedFunction(memo(key, lambda: _rows_function(plant, model, stack)))
-        fn.args[5][:] = plant.parameter_vector()
-        fn.args[6][:] = model.parameter_vector()
-        args, res = fn.args, fn.res
-
-        M, D_L = res[2].reshape(nv, nv).T, res[3].reshape(nv, nv).T  # column-major buffers
-        J = res[4].reshape(nv, nv)  # the buffer of J^T is J row-major
-
-        def compiled(
-            q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, tau_app: np.ndarray, ext: np.ndarray
-        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-            args[0][:] = q
-            args[1][:] = v
-            args[2][:] = tau_cmd
-            args[3][:] = tau_app
-            args[4][:] = ext
-            fn()
-            return res[0], res[1], M, D_L, J
-
-        return compiled
+        return _compiled_level_terms(plant, model, stack, optimisation)
 
     def oracle(
-        q: np.ndarray, v: np.ndarray, tau_cmd: np.ndarray, tau_app: np.ndarray, ext: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        tau_app = np.asarray(tau_app, dtype=float)
-        a = plant.forward_dynamics(q, v, tau_app, ext)  # the plant's true zeta_dot (1)
-        hat = model.terms(q, v)  # what the controller's law (19) assumes
-        predicted = hat.M @ a + hat.C @ v + hat.D_L @ v + hat.g
-        J = np.concatenate(stack.evaluate(q, v).J, axis=0)
-        return np.asarray(tau_cmd, dtype=float) - predicted, tau_app - predicted, hat.M, hat.D_L, J
+        result: SimulationResult, rows: np.ndarray, ext: np.ndarray | None, dims: Sequence[int]
+    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+        nv, R = plant.nv, rows.size
+        M, D_L, J = (np.empty((R, nv, nv)) for _ in range(3))
+        rhs_cmd, rhs_app = np.empty((R, nv)), np.empty((R, nv))
+        for k, row in enumerate(rows.tolist()):
+            q, v = result.q[row], result.v[row]
+            tau_app = np.asarray(result.tau_applied[row], dtype=float)
+            a = plant.forward_dynamics(q, v, tau_app, np.zeros(nv) if ext is None else ext[k])
+            hat = model.terms(q, v)  # what the controller's law (19) assumes
+            predicted = hat.M @ a + hat.C @ v + hat.D_L @ v + hat.g
+            rhs_cmd[k] = np.asarray(result.tau_cmd[row], dtype=float) - predicted
+            rhs_app[k], M[k], D_L[k] = tau_app - predicted, hat.M, hat.D_L
+            J[k] = np.concatenate(stack.evaluate(q, v).J, axis=0)
+        Mbar, W = decoupling(M, J, dims)
+        f = [np.einsum("rmn,rn->rm", Wi, rhs_cmd) for Wi in W]
+        f_plant = [np.einsum("rmn,rn->rm", Wi, rhs_app) for Wi in W]
+        delta = [Wi @ D_L @ Wi.transpose(0, 2, 1) for Wi in W]
+        return f, f_plant, Mbar, [0.5 * (d + d.transpose(0, 2, 1)) for d in delta]
 
     return oracle
 
 
-def _rows_function(plant: VehicleModel, model: VehicleModel, stack: TaskStack) -> Any:
-    """The compiled row function of :func:`_row_evaluator`: (q, v, tau_cmd, tau_applied,
-    tau_ext, p_plant, p_model) -> (rhs_cmd, rhs_applied, Mhat, Dhat_L, J^T)."""
+def _compiled_level_terms(
+    plant: VehicleModel, model: VehicleModel, stack: TaskStack, optimisation: Sequence[str] | None
+) -> _LevelTerms:
+    """:func:`_level_terms` on the compiled backend (its docstring)."""
+    from eelume.codegen import BufferedFunction, check_optimisation, memo
+
+    flags = check_optimisation(optimisation, "Theorem 3 optimisation")
+    key = ("theorem3_rows", plant.structure(), model.structure(), stack.structure(), flags)
+    fn = BufferedFunction(memo(key, lambda: _rows_function(plant, model, stack, flags)))
+    fn.args[5][:], fn.args[6][:] = plant.parameter_vector(), model.parameter_vector()
+    n_out = len(fn.res)
+
+    def compiled(
+        result: SimulationResult, rows: np.ndarray, ext: np.ndarray | None, dims: Sequence[int]
+    ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+        R = rows.size
+        logged = (result.q, result.v, result.tau_cmd, result.tau_applied)
+        # one buffer column (row-major (batch, size) = CasADi's column-major (size, batch)) per row
+        ins = [a.reshape(BATCH_ROWS, -1) for a in fn.args[:5]]
+        outs = [np.empty((R, r.size // BATCH_ROWS)) for r in fn.res]
+        for b in range(0, R, BATCH_ROWS):
+            idx = rows[b : b + BATCH_ROWS]
+            k = idx.size
+            for buf, x in zip(ins, logged, strict=False):
+                buf[:k] = x[idx]
+                buf[k:] = buf[k - 1]  # the last batch padded with its last row
+            ins[4][:k] = 0.0 if ext is None else ext[b : b + k]
+            ins[4][k:] = ins[4][k - 1]
+            fn()
+            for out, r in zip(outs, fn.res, strict=True):
+                out[b : b + k] = r.reshape(BATCH_ROWS, -1)[:k]
+        n = n_out // 4
+        f, f_plant = outs[:n], outs[n : 2 * n]
+        Mbar = [c.reshape(R, m, m) for c, m in zip(outs[2 * n : 3 * n], dims, strict=True)]
+        delta = [c.reshape(R, m, m) for c, m in zip(outs[3 * n :], dims, strict=True)]
+        return f, f_plant, Mbar, delta
+
+    return compiled
+
+
+def decoupling_terms(
+    M: Any, J: Any, D_L: Any, rhs: Sequence[Any], dims: Sequence[int]
+) -> tuple[list[Any], list[Any], list[Any]]:
+    """The decoupling of :func:`decoupling` written out in CasADi SX for one state: per level
+    i, Mbar_i (16), delta_ii = W_i D_L W_i^T (17) and W_i r for each r of ``rhs``.
+
+    By the block LDL^T factorisation of the stacked task-space inverse inertia
+    G = J M^-1 J^T = L_b D_b L_b^T (blocks by level): D_i is the Schur complement
+    G_ii - G_ia G_aa^-1 G_ai of the higher levels a, i.e. Jbar_i M^-1 Jbar_i^T, so
+    Mbar_i = D_i^-1; and with Z = L_b^-1 J M^-1 (block forward substitution),
+    Z_i = J_i M^-1 - G_ia G_aa^-1 J_a M^-1 = Jbar_i M^-1, so W_i = D_i^-1 Z_i: the rows of
+    Jbar^-T of (12)-(16) without forming any projector (tests: equal to :func:`decoupling`)."""
     import casadi as ca
 
-    from eelume.codegen import compile_functions
+    from eelume.symbolic_linalg import cholesky_solve, inv_spd
+
+    E = cholesky_solve(M, J.T).T  # J M^-1 (n, n)
+    G = ca.mtimes(E, J.T)
+    G = 0.5 * (G + G.T)
+    ends = np.cumsum([0, *dims])
+    blocks = [slice(int(a), int(b)) for a, b in itertools.pairwise(ends)]
+    L: dict[tuple[int, int], Any] = {}
+    D: list[Any] = []
+    Dinv: list[Any] = []
+    Z: list[Any] = []
+    for i, bi in enumerate(blocks):
+        for j in range(i):
+            S = G[bi, blocks[j]]
+            for k in range(j):
+                S = S - ca.mtimes(ca.mtimes(L[i, k], D[k]), L[j, k].T)
+            L[i, j] = ca.mtimes(S, Dinv[j])
+        Di = G[bi, bi]
+        Zi = E[bi, :]
+        for k in range(i):
+            Di = Di - ca.mtimes(ca.mtimes(L[i, k], D[k]), L[i, k].T)
+            Zi = Zi - ca.mtimes(L[i, k], Z[k])
+        D.append(0.5 * (Di + Di.T))
+        Dinv.append(inv_spd(D[i]))
+        Z.append(Zi)
+    W = [ca.mtimes(Dinv[i], Z[i]) for i in range(len(blocks))]
+    delta = [ca.mtimes(ca.mtimes(Wi, D_L), Wi.T) for Wi in W]
+    forces = [[ca.mtimes(Wi, r) for Wi in W] for r in rhs]
+    return Dinv, [0.5 * (d + d.T) for d in delta], forces
+
+
+def _rows_function(
+    plant: VehicleModel, model: VehicleModel, stack: TaskStack, flags: tuple[str, ...] | None
+) -> Any:
+    """The compiled batch function of :func:`_compiled_level_terms`: (q, v, tau_cmd,
+    tau_applied, tau_ext) of :data:`BATCH_ROWS` rows as columns, p_plant, p_model -> per level
+    f_i, then f_plant_i, then Mbar_i and delta_ii (column-major), each a column per row."""
+    import casadi as ca
+
+    from eelume.codegen import compile_functions, default_flags
 
     sp, sm = plant.symbolic(), model.symbolic()
-    nv = plant.nv
+    nv, dims = plant.nv, [int(m) for m in stack.dims]
     q, v = ca.MX.sym("q", plant.nq), ca.MX.sym("v", nv)
     tau_cmd, tau_app, tau_ext = (ca.MX.sym(n, nv) for n in ("tau_cmd", "tau_applied", "tau_ext"))
     p_plant = ca.MX.sym("p_plant", plant.parameter_vector().size)
@@ -256,12 +336,19 @@ def _rows_function(plant: VehicleModel, model: VehicleModel, stack: TaskStack) -
     M, C, D_L, _, g, *_ = sm.functions()["terms"](q, v, p_model)
     predicted = ca.mtimes(M, a) + ca.mtimes(C, v) + ca.mtimes(D_L, v) + g
     J_T = stack.symbolic(q, v)[1]
-    f = ca.Function(
-        "theorem3_rows",
-        [q, v, tau_cmd, tau_app, tau_ext, p_plant, p_model],
-        [tau_cmd - predicted, tau_app - predicted, M, D_L, J_T],
+    # the decoupling as one SX function of (M, J, D_L, rhs_cmd, rhs_applied)
+    Ms, Js, Ds = ca.SX.sym("M", nv, nv), ca.SX.sym("J", nv, nv), ca.SX.sym("D_L", nv, nv)
+    rc, ra = ca.SX.sym("rhs_cmd", nv), ca.SX.sym("rhs_applied", nv)
+    Mbar, delta, (f, f_app) = decoupling_terms(Ms, Js, Ds, [rc, ra], dims)
+    vec = [ca.reshape(X, -1, 1) for X in (*f, *f_app, *Mbar, *delta)]
+    decouple = ca.Function("theorem3_decoupling", [Ms, Js, Ds, rc, ra], vec)
+    outs = decouple(M, J_T.T, D_L, tau_cmd - predicted, tau_app - predicted)
+    row = ca.Function(
+        "theorem3_row", [q, v, tau_cmd, tau_app, tau_ext, p_plant, p_model], list(outs)
     )
-    return compile_functions([f], "auto", what="theorem3").function
+    batch_fn = row.map("theorem3_rows", "serial", BATCH_ROWS, [5, 6], [])
+    cflags = None if flags is None else default_flags(None, flags)
+    return compile_functions([batch_fn], "auto", cflags, what="theorem3").function
 
 
 def ultimate_bound(K_S: np.ndarray, L: np.ndarray, eps: float) -> float:
@@ -319,11 +406,14 @@ def check_theorem3(
     *,
     start: float = 0.0,
     tau_ext: ExternalForce | None = None,
+    optimisation: Sequence[str] | None = None,
 ) -> list[LevelCheck]:
     """Assumption 5 and the bound on s_i of every level of a run after ``start`` (module doc;
     arguments as :func:`lumped_disturbance`). A law without a sliding-mode gain (impedance,
     sliding) has K_S = 0: its premise fails wherever f_i is not zero."""
-    est = lumped_disturbance(result, controller, plant, start=start, tau_ext=tau_ext)
+    est = lumped_disturbance(
+        result, controller, plant, start=start, tau_ext=tau_ext, optimisation=optimisation
+    )
     law = controller.law
     eps = float(getattr(law, "eps", 0.0))
     dt = est.t - est.t[0]
