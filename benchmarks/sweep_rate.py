@@ -21,6 +21,7 @@ import json
 import os
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 from harness import run_metadata
@@ -105,12 +106,15 @@ def main() -> None:
         "load_average_start": os.getloadavg()[0],
     }
     later: dict[str, list[float]] = {"grid": [], "model": []}
+    later_cpu: dict[str, list[float]] = {"grid": [], "model": []}
     checks: list[float] = []
     for law in spec["grid"].laws:
         for i in range(args.samples):
             for kind in ("grid", "model"):
                 before = codegen.COUNTERS["compiler_runs"]
+                cpu = time.process_time()
                 row = sweep.run_sample(spec[kind], i, law)
+                cpu = time.process_time() - cpu
                 assert row["status"] == "ok", row["error"]
                 runs = codegen.COUNTERS["compiler_runs"] - before
                 wall = float(row["wall_time_s"])
@@ -118,24 +122,29 @@ def main() -> None:
                 first = i == 0  # the trace (and a compile on an empty cache)
                 if not first:
                     later[kind].append(wall)
+                    later_cpu[kind].append(cpu)
                     checks.append(check)
                 report[f"{law}/{kind}/{i}"] = {
                     "wall_s": wall,
+                    "cpu_s": cpu,
                     "theorem3_s": check,
                     "compiler_runs": runs,
                 }
                 print(
-                    f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s ({check:.2f} s Theorem 3), "
-                    f"{runs} compiler runs"
+                    f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s wall, {cpu:5.2f} s CPU "
+                    f"({check:.2f} s Theorem 3), {runs} compiler runs"
                 )
     for kind, walls in later.items():
         report[f"{kind}_median_s"] = statistics.median(walls)
+        report[f"{kind}_median_cpu_s"] = statistics.median(later_cpu[kind])
     report["theorem3_median_s"] = statistics.median(checks)
     report["load_average_end"] = os.getloadavg()[0]
     report["counters"] = dict(codegen.COUNTERS)
     print(
         f"{args.duration:g} s at 1 ms, per (sample, law): grid {report['grid_median_s']:.2f} s, "
-        f"random model draws {report['model_median_s']:.2f} s, of which the Theorem 3 check "
+        f"random model draws {report['model_median_s']:.2f} s (CPU: grid "
+        f"{report['grid_median_cpu_s']:.2f} s, model {report['model_median_cpu_s']:.2f} s), "
+        "of which the Theorem 3 check "
         f"{report['theorem3_median_s']:.2f} s (medians after each law's first sample; load "
         f"{report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
     )
