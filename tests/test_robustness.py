@@ -1,5 +1,6 @@
 """Robustness maps: what the report computes from a results table, and that
-the committed default sweep's results belong to the committed spec."""
+the committed sweeps' results (the default sweep and the atlas) belong to their committed
+specs."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ from eelume.study.sweep_spec import load_sweep_spec
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 ROOT = Path(__file__).resolve().parent.parent
-SPEC = ROOT / "eelume" / "sweeps" / "robustness.toml"
-RESULTS = ROOT / "docs" / "results" / "robustness"
+#: the committed sweeps and their results: the default sweep and the atlas
+COMMITTED = ("robustness", "atlas")
 
 
 def _cols(x: list[float], ok: list[bool], law: str = "sliding") -> dict[str, np.ndarray]:
@@ -45,21 +46,23 @@ def test_success_rates_per_grid_value_and_per_quantile_bin() -> None:
     assert rates[0][1] == 1.0 and rates[-1][1] == 0.0
 
 
-def test_committed_results_belong_to_the_committed_spec() -> None:
+@pytest.mark.parametrize("name", COMMITTED)
+def test_committed_results_belong_to_the_committed_spec(name: str) -> None:
     pq = pytest.importorskip("pyarrow.parquet")
-    spec = load_sweep_spec(SPEC)
-    manifest = json.loads((RESULTS / "sweep.json").read_text(encoding="utf-8"))
-    assert manifest["spec_hash"] == spec.hash, "re-run the default sweep (README) and commit it"
-    table = pq.read_table(RESULTS / "results.parquet")
+    spec = load_sweep_spec(ROOT / "eelume" / "sweeps" / f"{name}.toml")
+    results = ROOT / "docs" / "results" / name
+    manifest = json.loads((results / "sweep.json").read_text(encoding="utf-8"))
+    assert manifest["spec_hash"] == spec.hash, f"re-run eelume/sweeps/{name}.toml and commit it"
+    table = pq.read_table(results / "results.parquet")
     keys = list(
         zip(table.column("sample").to_pylist(), table.column("law").to_pylist(), strict=True)
     )
     assert sorted(keys) == sorted((i, law) for i in range(spec.samples) for law in spec.laws)
     assert set(table.column("spec_hash").to_pylist()) == {spec.hash}
-    report = (RESULTS / "report.md").read_text(encoding="utf-8")
+    report = (results / "report.md").read_text(encoding="utf-8")
     assert spec.hash[:12] in report
     for name in ("success.png", "metrics.png", "theorem3.png"):
-        assert (RESULTS / name).stat().st_size > 5000
+        assert (results / name).stat().st_size > 5000
     # Theorem 3 in every row and in the report
     from eelume.study.sweep import THEOREM3_FLAGS, THEOREM3_METRICS
 
