@@ -61,8 +61,8 @@ def test_committed_results_belong_to_the_committed_spec(name: str) -> None:
     assert set(table.column("spec_hash").to_pylist()) == {spec.hash}
     report = (results / "report.md").read_text(encoding="utf-8")
     assert spec.hash[:12] in report
-    for name in ("success.png", "metrics.png", "theorem3.png"):
-        assert (results / name).stat().st_size > 5000
+    for figure in ("success.png", "metrics.png", "theorem3.png"):
+        assert (results / figure).stat().st_size > 5000
     # Theorem 3 in every row and in the report
     from eelume.study.sweep import THEOREM3_FLAGS, THEOREM3_METRICS
 
