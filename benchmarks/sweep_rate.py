@@ -1,7 +1,7 @@
 """Sweep throughput: wall time per (sample, law) of the paper scenario, for samples that differ in
 the initial offset only ("grid") and for samples that draw the model's numbers at random
 ("model"), side by side: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 3]
-[--json FILE]``.
+[--optimisation fast|default] [--json FILE]``.
 
 Runs what one Dask worker runs for each (sample, law) of a sweep (:func:`eelume.study.sweep.
 run_sample`, in this process, single-threaded): build (or reuse) the plant, the controller and
@@ -21,19 +21,21 @@ import json
 import os
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 from harness import run_metadata
 
 from eelume import codegen
 from eelume.study import sweep
-from eelume.study.sweep_spec import load_sweep_spec
+from eelume.study.sweep_spec import OPTIMISATIONS, load_sweep_spec
 
 HEAD = """format = "eelume-sweep/1"
 name = "rate_{kind}"
 laws = ["impedance", "sliding", "sliding_mode"]
 samples = {samples}
 seed = 11
+optimisation = "{optimisation}"
 [set]
 "simulation.duration_s" = {duration}
 """
@@ -73,11 +75,12 @@ high = 80.0
 """
 
 
-def specs(samples: int, duration: float, tmp: Path) -> dict:
+def specs(samples: int, duration: float, tmp: Path, optimisation: str = "default") -> dict:
     out = {}
     for kind, body in (("grid", GRID), ("model", MODEL)):
         path = tmp / f"{kind}.toml"
-        path.write_text(HEAD.format(kind=kind, samples=samples, duration=duration) + body)
+        head = HEAD.format(kind=kind, samples=samples, duration=duration, optimisation=optimisation)
+        path.write_text(head + body)
         out[kind] = load_sweep_spec(path)
     return out
 
@@ -86,22 +89,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--samples", type=int, default=3, help="per law and kind (>= 2)")
+    parser.add_argument(
+        "--optimisation",
+        choices=sorted(OPTIMISATIONS),
+        default="fast",
+        help="the sweep spec's optimisation key (default: fast, as eelume/sweeps/atlas.toml)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        spec = specs(args.samples, args.duration, Path(tmp))
+        spec = specs(args.samples, args.duration, Path(tmp), args.optimisation)
     report: dict[str, object] = {
         "meta": run_metadata(),
         "duration_s": args.duration,
+        "optimisation": args.optimisation,
         "load_average_start": os.getloadavg()[0],
     }
     later: dict[str, list[float]] = {"grid": [], "model": []}
+    later_cpu: dict[str, list[float]] = {"grid": [], "model": []}
     checks: list[float] = []
     for law in spec["grid"].laws:
         for i in range(args.samples):
             for kind in ("grid", "model"):
                 before = codegen.COUNTERS["compiler_runs"]
+                cpu = time.process_time()
                 row = sweep.run_sample(spec[kind], i, law)
+                cpu = time.process_time() - cpu
                 assert row["status"] == "ok", row["error"]
                 runs = codegen.COUNTERS["compiler_runs"] - before
                 wall = float(row["wall_time_s"])
@@ -109,24 +122,29 @@ def main() -> None:
                 first = i == 0  # the trace (and a compile on an empty cache)
                 if not first:
                     later[kind].append(wall)
+                    later_cpu[kind].append(cpu)
                     checks.append(check)
                 report[f"{law}/{kind}/{i}"] = {
                     "wall_s": wall,
+                    "cpu_s": cpu,
                     "theorem3_s": check,
                     "compiler_runs": runs,
                 }
                 print(
-                    f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s ({check:.2f} s Theorem 3), "
-                    f"{runs} compiler runs"
+                    f"{law:>13} {kind:>5} sample {i}: {wall:5.2f} s wall, {cpu:5.2f} s CPU "
+                    f"({check:.2f} s Theorem 3), {runs} compiler runs"
                 )
     for kind, walls in later.items():
         report[f"{kind}_median_s"] = statistics.median(walls)
+        report[f"{kind}_median_cpu_s"] = statistics.median(later_cpu[kind])
     report["theorem3_median_s"] = statistics.median(checks)
     report["load_average_end"] = os.getloadavg()[0]
     report["counters"] = dict(codegen.COUNTERS)
     print(
         f"{args.duration:g} s at 1 ms, per (sample, law): grid {report['grid_median_s']:.2f} s, "
-        f"random model draws {report['model_median_s']:.2f} s, of which the Theorem 3 check "
+        f"random model draws {report['model_median_s']:.2f} s (CPU: grid "
+        f"{report['grid_median_cpu_s']:.2f} s, model {report['model_median_cpu_s']:.2f} s), "
+        "of which the Theorem 3 check "
         f"{report['theorem3_median_s']:.2f} s (medians after each law's first sample; load "
         f"{report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
     )
