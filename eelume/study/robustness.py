@@ -372,42 +372,63 @@ def _fmt(x: float) -> str:
 
 
 def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) -> str:
-    laws, params = spec.laws, spec.parameters
-    n = len(cols["law"])
-    wall = cols["wall_time_s"]
-    simulated = cols["simulated_s"]
+    """``report.md`` of the sweep (module doc), section by section."""
     lines = [
+        *_summary_section(spec, cols),
+        *_success_section(spec, cols),
+        *_tolerance_section(spec, cols),
+        *_ordering_section(spec, cols),
+        *_worst_cases_section(spec, cols),
+        *_theorem3_section(spec, cols, _theorem3_levels(spec, cols)),
+        *_cost_section(spec, cols),
+        *_failures_section(cols),
+        *["", "## Figures", ""],
+        *[f"![{f}]({f})" for f in figures],
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _summary_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """The title, the sweep's size and cost, its success criterion and what it sweeps."""
+    wall, simulated = cols["wall_time_s"], cols["simulated_s"]
+    swept = "; ".join(
+        f"`{p.path}` "
+        + (
+            f"grid {list(p.grid)}"
+            if p.grid is not None
+            else f"{p.distribution}{tuple(p.arguments)}"
+        )
+        for p in spec.parameters
+    )
+    fixed = (
+        f"; fixed: {', '.join(f'`{k}` = {v}' for k, v in spec.fixed.items())}" if spec.fixed else ""
+    )
+    return [
         f"# Robustness sweep `{spec.name}`",
         "",
         f"Spec `{Path(spec.source).name}` (hash `{spec.hash[:12]}`), base scenario "
-        f"`{spec.scenario_path.name}`; {spec.samples} samples x {len(laws)} laws = {n} closed-loop "
-        f"runs, {float(np.nanmax(simulated)):g} s simulated each; {float(wall.sum()) / 60:.1f} "
-        f"worker-minutes in all ({float(np.median(wall)):.1f} s median per run, compile and model "
-        "build included). Success: no failure or divergence and the largest end-effector error "
-        f"after the transient below {1e3 * spec.tolerance:g} mm.",
+        f"`{spec.scenario_path.name}`; {spec.samples} samples x {len(spec.laws)} laws = "
+        f"{len(cols['law'])} closed-loop runs, {float(np.nanmax(simulated)):g} s simulated each; "
+        f"{float(wall.sum()) / 60:.1f} worker-minutes in all ({float(np.median(wall)):.1f} s "
+        "median per run, compile and model build included). Success: no failure or divergence "
+        f"and the largest end-effector error after the transient below {1e3 * spec.tolerance:g} "
+        "mm.",
         "",
-        "Swept: "
-        + "; ".join(
-            f"`{p.path}` "
-            + (
-                f"grid {list(p.grid)}"
-                if p.grid is not None
-                else f"{p.distribution}{tuple(p.arguments)}"
-            )
-            for p in params
-        )
-        + (
-            f"; fixed: {', '.join(f'`{k}` = {v}' for k, v in spec.fixed.items())}"
-            if spec.fixed
-            else ""
-        ),
+        "Swept: " + swept + fixed,
+    ]
+
+
+def _success_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """Per law: its successes, its failed runs, its median error and saturated share."""
+    lines = [
         "",
         "## Success rate",
         "",
         "| law | success | failed / diverged | median max abs(x~1) [mm] | median saturated [%] |",
         "|---|---|---|---|---|",
     ]
-    for law in laws:
+    for law in spec.laws:
         m = cols["law"] == law
         e, sat = cols[ERROR][m], cols["saturated_fraction"][m]
         ran = np.isfinite(e)
@@ -417,13 +438,20 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
             f"| {law} | {int(cols['success'][m].sum())} / {int(m.sum())} | "
             f"{int((cols['status'][m] != 'ok').sum())} | {_fmt(med_e)} | {_fmt(med_sat)} |"
         )
-    lines += ["", "## What each law tolerates", ""]
-    lines.append(
+    return lines
+
+
+def _tolerance_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """The interval of each parameter every law tolerates (:func:`tolerated`), then each law's
+    success rate against each parameter (:func:`success_rates`)."""
+    laws, params = spec.laws, spec.parameters
+    lines = [
+        "",
+        "## What each law tolerates",
+        "",
         "The interval of each parameter around its nominal value within which every sample of "
         "the law succeeds, the other grid parameters at their nominal values (where their grid "
-        "holds it; else over all their values); '-' where none does."
-    )
-    lines += [
+        "holds it; else over all their values); '-' where none does.",
         "",
         "| parameter (nominal) | " + " | ".join(laws) + " |",
         "|---|" + "---|" * len(laws),
@@ -451,51 +479,61 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
                 + " | ".join(f"{rates[law][k][1]:.0%} of {count}" for law in laws)
                 + " |"
             )
-    lines += ["", "## Ordering of the laws", ""]
+    return lines
+
+
+def _ordering_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """How often each ordering of the laws by their end-effector error occurs, how often every
+    law succeeds, and which law has the smallest error how often."""
+    laws = spec.laws
+    lines = ["", "## Ordering of the laws", ""]
     if len(laws) == 1:
-        lines.append("One law only.")
-    else:
-        best = {law: 0 for law in laws}
-        rankings: dict[tuple[str, ...], int] = {}
-        samples = np.unique(cols["sample"])
-        for i in samples:
-            m = cols["sample"] == i
-            e = {law: float(cols[ERROR][m & (cols["law"] == law)][0]) for law in laws}
-            order = tuple(
-                sorted(laws, key=lambda law: e[law] if math.isfinite(e[law]) else math.inf)
-            )
-            rankings[order] = rankings.get(order, 0) + 1
-            best[order[0]] += 1
-        lines.append(
-            "Ranked by the largest end-effector error after the transient (smallest first), per "
-            "sample:"
-        )
-        lines += ["", "| ordering | samples |", "|---|---|"]
-        for order, count in sorted(rankings.items(), key=lambda kv: -kv[1]):
-            lines.append(f"| {' < '.join(order)} | {count} of {len(samples)} |")
-        every = sum(bool(cols["success"][(cols["sample"] == i)].all()) for i in samples)
-        lines += [
-            "",
-            f"Every law succeeds in {every} of {len(samples)} samples (the paper's claim 1: all "
-            "three track the end-effector position to millimetres after the transient). The law "
-            "with the smallest error: "
-            + ", ".join(f"{law} in {best[law]}" for law in laws)
-            + f" of {len(samples)} samples.",
-        ]
-    lines += ["", "## Worst cases", ""]
+        return [*lines, "One law only."]
+    best = {law: 0 for law in laws}
+    rankings: dict[tuple[str, ...], int] = {}
+    samples = np.unique(cols["sample"])
+    for i in samples:
+        m = cols["sample"] == i
+        e = {law: float(cols[ERROR][m & (cols["law"] == law)][0]) for law in laws}
+        order = tuple(sorted(laws, key=lambda law: e[law] if math.isfinite(e[law]) else math.inf))
+        rankings[order] = rankings.get(order, 0) + 1
+        best[order[0]] += 1
     lines.append(
+        "Ranked by the largest end-effector error after the transient (smallest first), per sample:"
+    )
+    lines += ["", "| ordering | samples |", "|---|---|"]
+    for order, count in sorted(rankings.items(), key=lambda kv: -kv[1]):
+        lines.append(f"| {' < '.join(order)} | {count} of {len(samples)} |")
+    every = sum(bool(cols["success"][(cols["sample"] == i)].all()) for i in samples)
+    return [
+        *lines,
+        "",
+        f"Every law succeeds in {every} of {len(samples)} samples (the paper's claim 1: all "
+        "three track the end-effector position to millimetres after the transient). The law "
+        "with the smallest error: "
+        + ", ".join(f"{law} in {best[law]}" for law in laws)
+        + f" of {len(samples)} samples.",
+    ]
+
+
+def _worst_cases_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """The five largest end-effector errors of each law (a failed run first), with the
+    sample's parameters."""
+    params = spec.parameters
+    lines = [
+        "",
+        "## Worst cases",
+        "",
         "The largest end-effector errors after the transient per law (a failed run first), with "
         f"the sample's parameters; `eelume.study.sweep.run_sample(spec, sample, law)` reproduces "
-        f"one (the draws are numpy.random.default_rng([{spec.seed}, sample]))."
-    )
-    lines += [
+        f"one (the draws are numpy.random.default_rng([{spec.seed}, sample])).",
         "",
         "| law | sample | max abs(x~1) [mm] | "
         + " | ".join(f"`{_label(p.path)}`" for p in params)
         + " |",
+        "|---|---|---|" + "---|" * len(params),
     ]
-    lines.append("|---|---|---|" + "---|" * len(params))
-    for law in laws:
+    for law in spec.laws:
         idx = np.flatnonzero(cols["law"] == law)
         err = np.where(np.isfinite(cols[ERROR][idx]), cols[ERROR][idx], np.inf)
         for k in idx[np.argsort(-err, kind="stable")][:5]:
@@ -507,20 +545,28 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
                 + " | ".join(f"{float(cols[p.path][k]):.4g}" for p in params)
                 + " |"
             )
-    levels = _theorem3_levels(spec, cols)
-    lines += _theorem3_section(spec, cols, levels)
-    per_run = float(np.median(wall))
-    lines += [
+    return lines
+
+
+def _cost_section(spec: SweepSpec, cols: dict[str, np.ndarray]) -> list[str]:
+    """The median wall time per run, and what 10^5 samples would take on 100 cores."""
+    per_run = float(np.median(cols["wall_time_s"]))
+    n_laws = len(spec.laws)
+    return [
         "",
         "## Cost",
         "",
         f"Median wall time per run {per_run:.2f} s (one worker process, everything included: "
         f"build or reuse of the compiled code, simulation, metrics, row). At that rate 10^5 "
-        f"samples x {len(laws)} laws on a 100-core Dask cluster (one single-threaded worker per "
-        f"core) take about {1e5 * len(laws) * per_run / 100 / 3600:.1f} h.",
+        f"samples x {n_laws} laws on a 100-core Dask cluster (one single-threaded worker per "
+        f"core) take about {1e5 * n_laws * per_run / 100 / 3600:.1f} h.",
     ]
-    failures = [k for k in range(n) if cols["status"][k] != "ok"]
-    lines += ["", "## Failures", ""]
+
+
+def _failures_section(cols: dict[str, np.ndarray]) -> list[str]:
+    """The first 20 runs that did not finish, with their messages."""
+    failures = [k for k in range(len(cols["law"])) if cols["status"][k] != "ok"]
+    lines = ["", "## Failures", ""]
     if not failures:
         lines.append("None: every run finished.")
     for k in failures[:20]:
@@ -530,8 +576,7 @@ def _report(spec: SweepSpec, cols: dict[str, np.ndarray], figures: list[str]) ->
         )
     if len(failures) > 20:
         lines.append(f"- ... and {len(failures) - 20} more (column `error` of the table)")
-    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
-    return "\n".join(lines)
+    return lines
 
 
 def write_maps(spec: SweepSpec, out: str | Path) -> list[Path]:
