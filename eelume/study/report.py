@@ -32,159 +32,33 @@ def _t(m: dict, law: str, task: str, key: str) -> float:
     return m["laws"][law]["tasks"][task][key]
 
 
+IMP, SLI, SMC = "impedance", "sliding", "sliding_mode"  # the paper's alternatives 1, 2 and 3
+
+
+def _per_task(metrics: dict[str, Any], task: str, key: str) -> dict[str, float]:
+    """The metric ``key`` of ``task`` for every law."""
+    return {law: _t(metrics, law, task, key) for law in metrics["laws"]}
+
+
+def _per_law(values: dict[str, Any], text: str, scale: float = 1) -> str:
+    """The measured values of a check, ``"<law>: <text>"`` per law, ``text`` a format string
+    of the law's value times ``scale``."""
+    return ", ".join(f"{law}: {text.format(scale * v)}" for law, v in values.items())
+
+
 def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
     """The checks of the four claims, from ``metrics.json`` (all three laws needed): of its
     sampled study, or -- given :func:`continuous_view` -- of its continuous-time study."""
-    laws = metrics["laws"]
-    sampled = not metrics.get("continuous_time", False)
-    if set(laws) != {"impedance", "sliding", "sliding_mode"}:
+    if set(metrics["laws"]) != {IMP, SLI, SMC}:
         return []
-    numerics = metrics.get("numerics", {})
-    imp, sli, smc = "impedance", "sliding", "sliding_mode"
-    checks: list[Check] = []
-
-    # Claim 1: main task tracked to millimetres after the transient; 1 and 2 oscillate first.
-    worst = {law: _t(metrics, law, "ee_position", "max_after_transient") for law in laws}
-    checks.append(
-        Check(
-            1,
-            "all three laws track the end-effector position to millimetres after the transient",
-            ", ".join(f"{law}: max {1e3 * v:.2f} mm" for law, v in worst.items()),
-            all(v < MM_ORDER for v in worst.values()),
-        )
-    )
-    peaks = {law: _t(metrics, law, "ee_position", "local_maxima_transient") for law in laws}
-    checks.append(
-        Check(
-            1,
-            "alternatives 1 and 2 oscillate before settling (more local maxima of the task-1 "
-            "error in the transient than alternative 3)",
-            ", ".join(f"{law}: {n}" for law, n in peaks.items()),
-            peaks[imp] > peaks[smc] and peaks[sli] > peaks[smc],
-        )
-    )
-
-    # Claim 2: task 2.
-    start = {law: _t(metrics, law, "ee_orientation", "at_motion_start") for law in laws}
-    rms2 = {law: _t(metrics, law, "ee_orientation", "rms_after_transient") for law in laws}
-    checks.append(
-        Check(
-            2,
-            "alternative 1 has not removed the initial task-2 error when the motion starts",
-            ", ".join(f"{law}: {1e3 * v:.2f} mrad at t0" for law, v in start.items()),
-            start[imp] > start[sli] and start[imp] > start[smc],
-        )
-    )
-    checks.append(
-        Check(
-            2,
-            "alternative 1 keeps fairly large task-2 errors throughout (largest RMS after the "
-            "transient)",
-            ", ".join(f"{law}: RMS {1e3 * v:.2f} mrad" for law, v in rms2.items()),
-            rms2[imp] > rms2[sli] and rms2[imp] > rms2[smc],
-        )
-    )
-    checks.append(
-        Check(
-            2,
-            "alternative 2 performs better than alternative 3 on task 2 (lower RMS after the "
-            "transient)",
-            f"sliding {1e3 * rms2[sli]:.2f} mrad vs sliding_mode {1e3 * rms2[smc]:.2f} mrad",
-            rms2[sli] < rms2[smc],
-            ""
-            if sampled or rms2[sli] < rms2[smc]
-            else "in continuous time the smoothed sign term of alternative 3 acts as the "
-            "high-gain feedback on s_i of the analysis (slope K_S/eps per level) and does not "
-            f"chatter, and alternative 3 has the lowest task-2 error ({1e3 * rms2[smc]:.2f} "
-            f"mrad RMS against {1e3 * rms2[sli]:.2f}); the ordering the paper reports is the "
-            "one of the sampled loop, where alternative 3 chatters.",
-        )
-    )
-
-    # Claim 3: task 3.
-    tr3 = {law: _t(metrics, law, "joints", "max_transient") for law in laws}
-    rms3 = {law: _t(metrics, law, "joints", "rms_after_transient") for law in laws}
-    checks.append(
-        Check(
-            3,
-            f"alternative 3 is much better (>= {MUCH_BETTER:g}x) than 1 and 2 in the task-3 "
-            "transient",
-            ", ".join(f"{law}: max {1e3 * v:.1f} mrad" for law, v in tr3.items()),
-            tr3[imp] >= MUCH_BETTER * tr3[smc] and tr3[sli] >= MUCH_BETTER * tr3[smc],
-        )
-    )
-    checks.append(
-        Check(
-            3,
-            "alternative 3 is slightly better throughout (lowest task-3 RMS after the transient)",
-            ", ".join(f"{law}: RMS {1e3 * v:.2f} mrad" for law, v in rms3.items()),
-            rms3[smc] <= rms3[imp] and rms3[smc] <= rms3[sli],
-        )
-    )
-
-    # Claim 4: forces.
-    rms = {law: laws[law]["rms_thrust_after_transient_N"] for law in laws}
-    notably = rms[imp] >= NOTABLY * rms[sli] and rms[imp] >= NOTABLY * rms[smc]
-    spread = max(rms.values()) / min(rms.values()) - 1
-    checks.append(
-        Check(
-            4,
-            f"after the initial spike alternative 1 applies notably (>= {NOTABLY:g}x) higher "
-            "forces than 2 and 3 (RMS thrust after the transient)",
-            ", ".join(f"{law}: RMS {v:.2f} N" for law, v in rms.items()),
-            notably,
-            ""
-            if notably or spread > NOTABLY - 1
-            else "after the transient the thrusts are set by the motion itself (drag and "
-            "inertia of the 1 m move and the C-shape), which the three laws track alike: their "
-            f"RMS thrusts differ by {100 * spread:.0f} % only.",
-        )
-    )
-    limits = metrics.get("limits", {"thrust_N": 60.0, "joint_torque_Nm": 16.0})
-    within = {law: (laws[law]["max_thrust_N"], laws[law]["max_joint_torque_Nm"]) for law in laws}
-    ok = all(
-        f <= limits["thrust_N"] + 1e-9 and m <= limits["joint_torque_Nm"] + 1e-9
-        for f, m in within.values()
-    )
-    why = ""
-    if not ok:
-        sat = ", ".join(f"{law} {100 * laws[law]['saturated_fraction']:.1f} %" for law in laws)
-        chattering = [
-            law for law, m in laws.items() if m.get("chattering_N_per_step", 0.0) > CHATTER
-        ]
-        sustained = (
-            f" (for {', '.join(chattering)} not a spike: its thrusts chatter after the "
-            "transient, so it stays saturated)"
-            if chattering
-            else ""
-        )
-        why = (
-            "The commanded (allocated, unsaturated) actuator forces exceed the limits in the "
-            f"initial spike{sustained}; the allocator saturates them (fraction of saturated "
-            f"steps: {sat}). The start pose's thruster matrix is ill-conditioned "
-            "(smallest singular value of its base block "
-            f"{numerics.get('sigma_min_B_base', 0):.3f}), so the base wrench asked by the "
-            "0.25 m offset needs large thrusts."
-        )
-        rates = numerics.get("sliding_mode_rate_per_s")
-        if sampled and rates and max(rates) * metrics["dt_s"] > 2:
-            why += (
-                " For alternative 3 the smoothed sign term is also stiff: its slope "
-                "K_S/(eps lambda_min(Mbar_i)) is "
-                + ", ".join(f"{r:.0f}" for r in rates)
-                + f" 1/s per level against 2/dt = {2 / metrics['dt_s']:.0f} 1/s of the "
-                "sampled loop, so the sampled sliding-mode term chatters."
-            )
-    checks.append(
-        Check(
-            4,
-            f"all three stay within the actuator limits ({limits['thrust_N']:g} N, "
-            f"{limits['joint_torque_Nm']:g} N m), commanded forces",
-            ", ".join(f"{law}: {f:.1f} N / {m:.1f} N m" for law, (f, m) in within.items()),
-            ok,
-            why,
-        )
-    )
+    sampled = not metrics.get("continuous_time", False)
+    checks = [
+        *_claim1_checks(metrics),
+        *_claim2_checks(metrics, sampled),
+        *_claim3_checks(metrics),
+        _forces_check(metrics),
+        _limits_check(metrics, sampled),
+    ]
     chatter = _chattering_explanation(metrics) if sampled else ""
     if chatter:
         checks = [
@@ -192,6 +66,156 @@ def evaluate_claims(metrics: dict[str, Any]) -> list[Check]:
             for c in checks
         ]
     return checks
+
+
+def _claim1_checks(metrics: dict[str, Any]) -> list[Check]:
+    """Claim 1: the main task tracked to millimetres after the transient; alternatives 1 and 2
+    oscillate first."""
+    worst = _per_task(metrics, "ee_position", "max_after_transient")
+    peaks = _per_task(metrics, "ee_position", "local_maxima_transient")
+    return [
+        Check(
+            1,
+            "all three laws track the end-effector position to millimetres after the transient",
+            _per_law(worst, "max {:.2f} mm", 1e3),
+            all(v < MM_ORDER for v in worst.values()),
+        ),
+        Check(
+            1,
+            "alternatives 1 and 2 oscillate before settling (more local maxima of the task-1 "
+            "error in the transient than alternative 3)",
+            _per_law(peaks, "{}"),
+            peaks[IMP] > peaks[SMC] and peaks[SLI] > peaks[SMC],
+        ),
+    ]
+
+
+def _claim2_checks(metrics: dict[str, Any], sampled: bool) -> list[Check]:
+    """Claim 2: task 2 (the end-effector orientation)."""
+    start = _per_task(metrics, "ee_orientation", "at_motion_start")
+    rms2 = _per_task(metrics, "ee_orientation", "rms_after_transient")
+    return [
+        Check(
+            2,
+            "alternative 1 has not removed the initial task-2 error when the motion starts",
+            _per_law(start, "{:.2f} mrad at t0", 1e3),
+            start[IMP] > start[SLI] and start[IMP] > start[SMC],
+        ),
+        Check(
+            2,
+            "alternative 1 keeps fairly large task-2 errors throughout (largest RMS after the "
+            "transient)",
+            _per_law(rms2, "RMS {:.2f} mrad", 1e3),
+            rms2[IMP] > rms2[SLI] and rms2[IMP] > rms2[SMC],
+        ),
+        Check(
+            2,
+            "alternative 2 performs better than alternative 3 on task 2 (lower RMS after the "
+            "transient)",
+            f"sliding {1e3 * rms2[SLI]:.2f} mrad vs sliding_mode {1e3 * rms2[SMC]:.2f} mrad",
+            rms2[SLI] < rms2[SMC],
+            ""
+            if sampled or rms2[SLI] < rms2[SMC]
+            else "in continuous time the smoothed sign term of alternative 3 acts as the "
+            "high-gain feedback on s_i of the analysis (slope K_S/eps per level) and does not "
+            f"chatter, and alternative 3 has the lowest task-2 error ({1e3 * rms2[SMC]:.2f} "
+            f"mrad RMS against {1e3 * rms2[SLI]:.2f}); the ordering the paper reports is the "
+            "one of the sampled loop, where alternative 3 chatters.",
+        ),
+    ]
+
+
+def _claim3_checks(metrics: dict[str, Any]) -> list[Check]:
+    """Claim 3: task 3 (the joint angles)."""
+    tr3 = _per_task(metrics, "joints", "max_transient")
+    rms3 = _per_task(metrics, "joints", "rms_after_transient")
+    return [
+        Check(
+            3,
+            f"alternative 3 is much better (>= {MUCH_BETTER:g}x) than 1 and 2 in the task-3 "
+            "transient",
+            _per_law(tr3, "max {:.1f} mrad", 1e3),
+            tr3[IMP] >= MUCH_BETTER * tr3[SMC] and tr3[SLI] >= MUCH_BETTER * tr3[SMC],
+        ),
+        Check(
+            3,
+            "alternative 3 is slightly better throughout (lowest task-3 RMS after the transient)",
+            _per_law(rms3, "RMS {:.2f} mrad", 1e3),
+            rms3[SMC] <= rms3[IMP] and rms3[SMC] <= rms3[SLI],
+        ),
+    ]
+
+
+def _forces_check(metrics: dict[str, Any]) -> Check:
+    """Claim 4, the forces: alternative 1 applies notably higher forces after the spike."""
+    laws = metrics["laws"]
+    rms = {law: laws[law]["rms_thrust_after_transient_N"] for law in laws}
+    notably = rms[IMP] >= NOTABLY * rms[SLI] and rms[IMP] >= NOTABLY * rms[SMC]
+    spread = max(rms.values()) / min(rms.values()) - 1
+    return Check(
+        4,
+        f"after the initial spike alternative 1 applies notably (>= {NOTABLY:g}x) higher "
+        "forces than 2 and 3 (RMS thrust after the transient)",
+        _per_law(rms, "RMS {:.2f} N"),
+        notably,
+        ""
+        if notably or spread > NOTABLY - 1
+        else "after the transient the thrusts are set by the motion itself (drag and "
+        "inertia of the 1 m move and the C-shape), which the three laws track alike: their "
+        f"RMS thrusts differ by {100 * spread:.0f} % only.",
+    )
+
+
+def _limits_check(metrics: dict[str, Any], sampled: bool) -> Check:
+    """Claim 4, the limits: all three laws stay within the actuator limits (commanded
+    forces); where they do not, why, from the saturation and the start pose's numerics."""
+    laws = metrics["laws"]
+    limits = metrics.get("limits", {"thrust_N": 60.0, "joint_torque_Nm": 16.0})
+    within = {law: (laws[law]["max_thrust_N"], laws[law]["max_joint_torque_Nm"]) for law in laws}
+    ok = all(
+        f <= limits["thrust_N"] + 1e-9 and m <= limits["joint_torque_Nm"] + 1e-9
+        for f, m in within.values()
+    )
+    return Check(
+        4,
+        f"all three stay within the actuator limits ({limits['thrust_N']:g} N, "
+        f"{limits['joint_torque_Nm']:g} N m), commanded forces",
+        ", ".join(f"{law}: {f:.1f} N / {m:.1f} N m" for law, (f, m) in within.items()),
+        ok,
+        "" if ok else _saturation_explanation(metrics, sampled),
+    )
+
+
+def _saturation_explanation(metrics: dict[str, Any], sampled: bool) -> str:
+    """Why the commanded forces exceed the actuator limits, from the measured numbers."""
+    laws = metrics["laws"]
+    numerics = metrics.get("numerics", {})
+    sat = ", ".join(f"{law} {100 * laws[law]['saturated_fraction']:.1f} %" for law in laws)
+    chattering = [law for law, m in laws.items() if m.get("chattering_N_per_step", 0.0) > CHATTER]
+    sustained = (
+        f" (for {', '.join(chattering)} not a spike: its thrusts chatter after the "
+        "transient, so it stays saturated)"
+        if chattering
+        else ""
+    )
+    why = (
+        "The commanded (allocated, unsaturated) actuator forces exceed the limits in the "
+        f"initial spike{sustained}; the allocator saturates them (fraction of saturated "
+        f"steps: {sat}). The start pose's thruster matrix is ill-conditioned "
+        "(smallest singular value of its base block "
+        f"{numerics.get('sigma_min_B_base', 0):.3f}), so the base wrench asked by the "
+        "0.25 m offset needs large thrusts."
+    )
+    rates = numerics.get("sliding_mode_rate_per_s")
+    if sampled and rates and max(rates) * metrics["dt_s"] > 2:
+        why += (
+            " For alternative 3 the smoothed sign term is also stiff: its slope "
+            "K_S/(eps lambda_min(Mbar_i)) is "
+            + ", ".join(f"{r:.0f}" for r in rates)
+            + f" 1/s per level against 2/dt = {2 / metrics['dt_s']:.0f} 1/s of the "
+            "sampled loop, so the sampled sliding-mode term chatters."
+        )
+    return why
 
 
 def _with_why(c: Check, why: str) -> Check:
