@@ -67,6 +67,21 @@ DISTRIBUTIONS: dict[str, tuple[str, str]] = {
 MAX_SAMPLES = 1_000_000
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\[(\d+|:)\])?$")
+#: the top-level keys of a sweep spec (module doc)
+_KEYS = {
+    "format",
+    "kind",
+    "name",
+    "description",
+    "scenario",
+    "laws",
+    "samples",
+    "seed",
+    "tolerance_m",
+    "timeseries",
+    "set",
+    "parameters",
+}
 
 
 @dataclass(frozen=True)
@@ -249,50 +264,15 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     """Read a sweep spec, and build and validate the scenario of every sample (module doc)."""
     r = TomlReader(Path(path), ScenarioError, "sweep spec")
     doc = r.doc
-    r.no_unknown(
-        doc,
-        {
-            "format",
-            "kind",
-            "name",
-            "description",
-            "scenario",
-            "laws",
-            "samples",
-            "seed",
-            "tolerance_m",
-            "timeseries",
-            "set",
-            "parameters",
-        },
-        "top level",
-    )
+    r.no_unknown(doc, _KEYS, "top level")
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
     check_kind(r, ("sweep",))
-    name = r.get(doc, "name", str)
-    if not _NAME.fullmatch(name):
-        raise r.fail(
-            f"key 'name' must be an identifier (letters, digits, '_' and '-', starting with a "
-            f"letter or '_', at most 64 characters; it names results/sweeps/<name>), got {name!r}"
-        )
+    name = _read_name(r)
     if "description" in doc:
         r.get(doc, "description", str)
-    scenario = r.get(doc, "scenario", str) if "scenario" in doc else "paper"
-    scenario_path = (
-        DEFAULT_SCENARIO if scenario == "paper" else r.file_path(doc, "scenario", "scenario")
-    )
-    if not scenario_path.is_file():
-        raise r.fail(f"key 'scenario': no scenario file at {scenario_path}")
-    laws: tuple[str, ...] | None = None
-    if "laws" in doc:
-        laws = tuple(r.get(doc, "laws", list))
-        if (
-            not laws
-            or any(not isinstance(law, str) or law not in LAWS for law in laws)
-            or len(set(laws)) != len(laws)
-        ):
-            raise r.fail(f"key 'laws' must list distinct laws from {list(LAWS)}, got {list(laws)}")
+    scenario_path = _read_scenario_path(r)
+    laws = _read_laws(r)
     seed = r.get(doc, "seed", int) if "seed" in doc else 0
     if isinstance(seed, bool) or seed < 0:
         raise r.fail(f"key 'seed' must be an integer >= 0, got {seed!r}")
@@ -301,34 +281,9 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         if "tolerance_m" in doc
         else 0.01
     )
-    fixed = r.table(doc, "set") if "set" in doc else {}
-    params_t = r.table(doc, "parameters") if "parameters" in doc else {}
-    parameters = tuple(_parameter(r, p, tbl) for p, tbl in params_t.items())
-    for p in parameters:
-        if p.path in fixed:
-            raise r.fail(f"{p.path!r} is both in [set] and in [parameters]")
-    n_grid = math.prod(len(p.grid) for p in parameters if p.grid is not None)
-    if n_grid > MAX_SAMPLES:
-        raise r.fail(
-            f"the grids of [parameters] have {n_grid} points together, more than {MAX_SAMPLES}"
-        )
-    random = any(p.distribution is not None for p in parameters)
-    if "samples" in doc:
-        samples = r.get(doc, "samples", int)
-        if isinstance(samples, bool) or not 1 <= samples <= MAX_SAMPLES:
-            raise r.fail(f"key 'samples' must be an integer in [1, {MAX_SAMPLES}], got {samples!r}")
-    elif random:
-        raise r.fail("key 'samples' is required when a parameter has a random distribution")
-    else:
-        samples = n_grid
-    timeseries = tuple(r.get(doc, "timeseries", list)) if "timeseries" in doc else ()
-    bad = [
-        i
-        for i in timeseries
-        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < samples
-    ]
-    if bad:
-        raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
+    fixed, parameters = _read_parameters(r)
+    samples = _read_samples(r, parameters)
+    timeseries = _read_timeseries(r, samples)
     base = TomlReader(scenario_path, ScenarioError, "scenario")
     check_kind(base, ("paper",))  # a sweep samples the paper study
     base_laws = laws if laws is not None else parse_scenario(base).controller.laws
@@ -342,10 +297,94 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         seed=seed,
         tolerance=tolerance,
         timeseries=timeseries,
-        fixed=dict(fixed),
+        fixed=fixed,
         parameters=parameters,
         base_doc=base.doc,
     )
     for i in range(samples):  # every sample's scenario is valid before anything runs
         spec.scenario(i)
     return spec
+
+
+def _read_name(r: TomlReader) -> str:
+    """The key ``name``: an identifier (it names results/sweeps/<name>)."""
+    name = r.get(r.doc, "name", str)
+    if not _NAME.fullmatch(name):
+        raise r.fail(
+            f"key 'name' must be an identifier (letters, digits, '_' and '-', starting with a "
+            f"letter or '_', at most 64 characters; it names results/sweeps/<name>), got {name!r}"
+        )
+    return name
+
+
+def _read_scenario_path(r: TomlReader) -> Path:
+    """The base scenario's file: the key ``scenario``, "paper" (the default) or a path."""
+    scenario = r.get(r.doc, "scenario", str) if "scenario" in r.doc else "paper"
+    scenario_path = (
+        DEFAULT_SCENARIO if scenario == "paper" else r.file_path(r.doc, "scenario", "scenario")
+    )
+    if not scenario_path.is_file():
+        raise r.fail(f"key 'scenario': no scenario file at {scenario_path}")
+    return scenario_path
+
+
+def _read_laws(r: TomlReader) -> tuple[str, ...] | None:
+    """The key ``laws``: distinct registered laws; None without it (the scenario's laws)."""
+    if "laws" not in r.doc:
+        return None
+    laws = tuple(r.get(r.doc, "laws", list))
+    if (
+        not laws
+        or any(not isinstance(law, str) or law not in LAWS for law in laws)
+        or len(set(laws)) != len(laws)
+    ):
+        raise r.fail(f"key 'laws' must list distinct laws from {list(LAWS)}, got {list(laws)}")
+    return laws
+
+
+def _read_parameters(r: TomlReader) -> tuple[dict[str, Any], tuple[Parameter, ...]]:
+    """The tables ``[set]`` and ``[parameters]``: no key in both, at most
+    :data:`MAX_SAMPLES` grid points."""
+    fixed = dict(r.table(r.doc, "set")) if "set" in r.doc else {}
+    params_t = r.table(r.doc, "parameters") if "parameters" in r.doc else {}
+    parameters = tuple(_parameter(r, p, tbl) for p, tbl in params_t.items())
+    for p in parameters:
+        if p.path in fixed:
+            raise r.fail(f"{p.path!r} is both in [set] and in [parameters]")
+    n_grid = _grid_size(parameters)
+    if n_grid > MAX_SAMPLES:
+        raise r.fail(
+            f"the grids of [parameters] have {n_grid} points together, more than {MAX_SAMPLES}"
+        )
+    return fixed, parameters
+
+
+def _grid_size(parameters: tuple[Parameter, ...]) -> int:
+    """The number of points of the Cartesian product of the grid parameters."""
+    return math.prod(len(p.grid) for p in parameters if p.grid is not None)
+
+
+def _read_samples(r: TomlReader, parameters: tuple[Parameter, ...]) -> int:
+    """The key ``samples``: required with a random parameter, else the grid's size by
+    default."""
+    if "samples" in r.doc:
+        samples = r.get(r.doc, "samples", int)
+        if isinstance(samples, bool) or not 1 <= samples <= MAX_SAMPLES:
+            raise r.fail(f"key 'samples' must be an integer in [1, {MAX_SAMPLES}], got {samples!r}")
+        return samples
+    if any(p.distribution is not None for p in parameters):
+        raise r.fail("key 'samples' is required when a parameter has a random distribution")
+    return _grid_size(parameters)
+
+
+def _read_timeseries(r: TomlReader, samples: int) -> tuple[int, ...]:
+    """The key ``timeseries``: sample indices in [0, samples)."""
+    timeseries = tuple(r.get(r.doc, "timeseries", list)) if "timeseries" in r.doc else ()
+    bad = [
+        i
+        for i in timeseries
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < samples
+    ]
+    if bad:
+        raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
+    return timeseries
