@@ -362,29 +362,62 @@ def execute(
         return on_error(job, exc)
 
     if executor == "serial":
-        for job in jobs:
-            try:
-                value = job.fn(*job.args)
-            except Exception as exc:
-                value = fail(job, exc)
-            on_done(job, value)
-        return
+        _execute_serial(jobs, on_done, fail)
+    elif executor == "processes":
+        _execute_processes(jobs, on_done, workers, on_wait, poll)
+    else:
+        _execute_dask(jobs, on_done, client, fail, on_wait, poll)
+
+
+def _execute_serial(
+    jobs: Sequence[Job],
+    on_done: Callable[[Job, Any], None],
+    fail: Callable[[Job, Exception], Any],
+) -> None:
+    """:func:`execute` in this process, one job after the other."""
+    for job in jobs:
+        try:
+            value = job.fn(*job.args)
+        except Exception as exc:
+            value = fail(job, exc)
+        on_done(job, value)
+
+
+def _execute_processes(
+    jobs: Sequence[Job],
+    on_done: Callable[[Job, Any], None],
+    workers: int,
+    on_wait: Callable[[int | None], None] | None,
+    poll: float,
+) -> None:
+    """:func:`execute` on a pool of ``workers`` worker processes, one job at a time each; the
+    exception of a job that raises propagates from here (``on_error`` is not called)."""
     by_key = {job.key: job for job in jobs}
-    if executor == "processes":
-        ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
-        with ctx.Pool(max(workers, 1), initializer=_worker_signals) as pool:
-            pending = pool.imap_unordered(_call, jobs, chunksize=1)
-            left = len(jobs)
-            while left:
-                try:
-                    key, value = pending.next(timeout=poll)
-                except mp.TimeoutError:
-                    if on_wait is not None:
-                        on_wait(None)
-                    continue
-                left -= 1
-                on_done(by_key[key], value)
-        return
+    ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+    with ctx.Pool(max(workers, 1), initializer=_worker_signals) as pool:
+        pending = pool.imap_unordered(_call, jobs, chunksize=1)
+        left = len(jobs)
+        while left:
+            try:
+                key, value = pending.next(timeout=poll)
+            except mp.TimeoutError:
+                if on_wait is not None:
+                    on_wait(None)
+                continue
+            left -= 1
+            on_done(by_key[key], value)
+
+
+def _execute_dask(
+    jobs: Sequence[Job],
+    on_done: Callable[[Job, Any], None],
+    client: Any,
+    fail: Callable[[Job, Exception], Any],
+    on_wait: Callable[[int | None], None] | None,
+    poll: float,
+) -> None:
+    """:func:`execute` as tasks of the Dask ``client``, each finished one handed on within
+    :data:`DASK_LATENCY` s."""
     from distributed import as_completed
 
     run = uuid.uuid4().hex[:12]
@@ -655,16 +688,7 @@ def run_study(
     variants' names whatever the format; the manifest's inputs say which). OutputError
     (before simulating) if ``out`` cannot be written."""
     executor = study.default_executor if executor is None else executor
-    if executor not in EXECUTORS:
-        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
-    if processes is not None and processes < 1:
-        raise ParameterError(f"processes must be a positive integer, got {processes}")
-    if format not in FORMATS:
-        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
-    if format == "zarr":  # before anything is simulated
-        from eelume.extras import require_extra
-
-        require_extra("zarr", f"run_study(format='zarr'): {ZARR_SUFFIX} result files")
+    _check_run_options(executor, processes, format)
     study.check()
     # the variants as saved: the same variants, their files in the run's format
     names = {v.file: stored_name(v.file, format) for v in study.variants()}
@@ -673,27 +697,9 @@ def run_study(
     with RunDirectory(out, inputs=inputs) as run:
         show = display.mode() != "off" if progress is None else progress
         n = processes or worker_count([v.cost for v in variants], os.cpu_count() or 1)
-        start = time.perf_counter()
-        kept: dict[str, SimulationResult] = {}
-        if executor == "dask":
-            runs = _dask(study, variants, run.staging, n, backend, run.out, scheduler)
-        elif executor == "processes" and n > 1:
-            runs = _parallel(study, variants, run.staging, n, show, backend, run.out)
-        else:
-            runs = {}
-
-            def done(job: Job, value: tuple[dict[str, float], SimulationResult]) -> None:
-                runs[job.key] = value[0]
-                if not study.reduce_saved:
-                    kept[job.key] = value[1]
-
-            # in this process: the simulator shows its own progress
-            run_here = functools.partial(_run_variant, progress=show)
-            jobs = [
-                Job(v.file, run_here, (study, v, run.staging, backend, run.out)) for v in variants
-            ]
-            execute(jobs, "serial", done)
-        timing = {"runs": time.perf_counter() - start}
+        watch = _Stopwatch()
+        runs, kept = _simulate_variants(study, variants, run, executor, n, show, backend, scheduler)
+        watch.lap("runs")
         kill_point("results")
         saved = [run.path(v.file) for v in variants if v.file not in kept]
         with display.phase(f"loading {len(saved)} results"):
@@ -701,27 +707,96 @@ def run_study(
         # the study sees its variants' results and wall times by their own names
         results = {name: loaded[disk] for name, disk in names.items()}
         walls = {name: runs[disk]["simulate"] for name, disk in names.items()}
-        timing["load"] = time.perf_counter() - start - sum(timing.values())
+        watch.lap("load")
         with display.phase("computing the metrics"):
             metrics = study.metrics(results, walls, backend)
             figures = study.figures(results, metrics, run.staging)
-        timing["metrics"] = time.perf_counter() - start - sum(timing.values())
+        watch.lap("metrics")
         with display.phase(f"drawing {len(figures)} figures"):
             _draw(figures, n)
-        timing["figures"] = time.perf_counter() - start - sum(timing.values())
+        watch.lap("figures")
         kill_point("figures")
-        metrics["total_wall_time_s"] = time.perf_counter() - start
+        metrics["total_wall_time_s"] = watch.total()
         # where the wall time went: the runs (each one's build, simulation and save), then,
         # in this process, loading the results, the metrics and the figures
-        metrics["phases_wall_time_s"] = {**timing, "per_run": runs}
+        metrics["phases_wall_time_s"] = {**watch.phases, "per_run": runs}
         run.path("metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         kill_point("report")
         run.path("report.md").write_text(study.report(metrics))
         if meshcat:
-            from eelume.viz.viewer import replay
-
-            for file in study.replays():
-                disk = names.get(file, file)
-                replay(run.path(disk), html=run.path(result_stem(disk) + ".html"))
+            _write_replays(study, names, run)
         run.commit()
     return metrics
+
+
+def _check_run_options(executor: str, processes: int | None, format: str) -> None:
+    """ParameterError for an unknown executor or format or a bad ``processes``; the zarr
+    extra's error for ``format="zarr"`` without it (before anything is simulated)."""
+    if executor not in EXECUTORS:
+        raise ParameterError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if processes is not None and processes < 1:
+        raise ParameterError(f"processes must be a positive integer, got {processes}")
+    if format not in FORMATS:
+        raise ParameterError(f"format must be one of {tuple(FORMATS)}, got {format!r}")
+    if format == "zarr":
+        from eelume.extras import require_extra
+
+        require_extra("zarr", f"run_study(format='zarr'): {ZARR_SUFFIX} result files")
+
+
+class _Stopwatch:
+    """The wall time [s] of each phase of a run (:attr:`phases`, in the order they ended),
+    from its creation."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+        self.phases: dict[str, float] = {}
+
+    def lap(self, phase: str) -> None:
+        """End ``phase``: its time is what passed since the previous phase ended."""
+        self.phases[phase] = time.perf_counter() - self.start - sum(self.phases.values())
+
+    def total(self) -> float:
+        """The wall time since the stopwatch was created."""
+        return time.perf_counter() - self.start
+
+
+def _simulate_variants(
+    study: Study,
+    variants: list[Variant],
+    run: RunDirectory,
+    executor: str,
+    n: int,
+    show: bool,
+    backend: str,
+    scheduler: str | None,
+) -> tuple[dict[str, dict[str, float]], dict[str, SimulationResult]]:
+    """Simulate ``variants`` on ``executor`` with ``n`` workers, each result saved into the
+    run directory: each variant's wall times by file, and the results kept in memory (a
+    serial run whose study reduces what it simulated, not its saved files)."""
+    if executor == "dask":
+        return _dask(study, variants, run.staging, n, backend, run.out, scheduler), {}
+    if executor == "processes" and n > 1:
+        return _parallel(study, variants, run.staging, n, show, backend, run.out), {}
+    runs: dict[str, dict[str, float]] = {}
+    kept: dict[str, SimulationResult] = {}
+
+    def done(job: Job, value: tuple[dict[str, float], SimulationResult]) -> None:
+        runs[job.key] = value[0]
+        if not study.reduce_saved:
+            kept[job.key] = value[1]
+
+    # in this process: the simulator shows its own progress
+    run_here = functools.partial(_run_variant, progress=show)
+    jobs = [Job(v.file, run_here, (study, v, run.staging, backend, run.out)) for v in variants]
+    execute(jobs, "serial", done)
+    return runs, kept
+
+
+def _write_replays(study: Study, names: dict[str, str], run: RunDirectory) -> None:
+    """A self-contained HTML meshcat replay of each of the study's replays (by stored name)."""
+    from eelume.viz.viewer import replay
+
+    for file in study.replays():
+        disk = names.get(file, file)
+        replay(run.path(disk), html=run.path(result_stem(disk) + ".html"))
