@@ -128,9 +128,17 @@ def _run_study(study: Any, args: argparse.Namespace) -> int:
     return 0
 
 
-def _format_option(parser: argparse.ArgumentParser) -> None:
-    """``--format {npz,zarr}`` of the studies' result files (eelume.study.study.FORMATS) and
-    ``--backend {compiled,numpy}`` of their controller and plant."""
+def _run_options(parser: argparse.ArgumentParser, *, out: str) -> None:
+    """The options of ``eelume paper`` and ``eelume run``, which both run one study
+    (:func:`_run_study`); ``out``: the default output directory."""
+    parser.add_argument("--duration", type=float, help="simulated time [s]")
+    parser.add_argument("--dt", type=float, help="RK4 step [s]")
+    parser.add_argument(
+        "--control-period",
+        type=float,
+        help="controller sampling period [s], a multiple of the step",
+    )
+    parser.add_argument("--out", default=out, help="output directory")
     parser.add_argument(
         "--backend",
         choices=("compiled", "numpy"),
@@ -144,6 +152,36 @@ def _format_option(parser: argparse.ArgumentParser) -> None:
         default="npz",
         help="result files: npz (default, the compact format of this package) or zarr "
         "(.zarr.zip: labelled arrays that zarr and xarray open without it; the zarr extra)",
+    )
+    parser.add_argument(
+        "--laws",
+        "--law",
+        dest="laws",
+        help="comma-separated laws, e.g. impedance,sliding,sliding_mode (default: the "
+        "scenario's; paper, stack and actuator studies)",
+    )
+    parser.add_argument(
+        "--continuous",
+        action="store_true",
+        help="evaluate the controller at every RK4 stage (no zero-order hold)",
+    )
+    parser.add_argument(
+        "--sampled-only",
+        action="store_true",
+        help="skip the scenario's [continuous_study] (the laws in continuous time; paper studies)",
+    )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        help="run the variants in this many worker processes (default: the paper study one "
+        "per core, or one per run if that finishes earlier, eelume.study.study.worker_count; "
+        "the other studies one after the other)",
+    )
+    parser.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="after the run, a self-contained HTML meshcat replay of every variant (paper, "
+        "interaction and docking studies)",
     )
 
 
@@ -487,37 +525,7 @@ def _add_paper(sub: Any) -> None:
         help="a scenario TOML file of kind 'paper' (default: the paper's study; other kinds: "
         "eelume run FILE)",
     )
-    p.add_argument("--duration", type=float, help="simulated time [s]")
-    p.add_argument("--dt", type=float, help="RK4 step [s]")
-    p.add_argument(
-        "--control-period",
-        type=float,
-        help="controller sampling period [s], a multiple of the step",
-    )
-    p.add_argument("--out", default="results/paper", help="output directory")
-    _format_option(p)
-    p.add_argument("--laws", help="comma-separated: impedance,sliding,sliding_mode")
-    p.add_argument(
-        "--continuous",
-        action="store_true",
-        help="evaluate the controller at every RK4 stage (no zero-order hold)",
-    )
-    p.add_argument(
-        "--sampled-only",
-        action="store_true",
-        help="skip the scenario's [continuous_study] (the laws in continuous time)",
-    )
-    p.add_argument(
-        "--processes",
-        type=int,
-        help="worker processes (default: one per core, or one per run if that finishes "
-        "earlier: eelume.study.study.worker_count)",
-    )
-    p.add_argument(
-        "--meshcat",
-        action="store_true",
-        help="after the run, export a meshcat replay (HTML) of every law",
-    )
+    _run_options(p, out="results/paper")
     p.set_defaults(func=_paper)
 
 
@@ -669,32 +677,7 @@ def _add_run(sub: Any) -> None:
         help="scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
         "names the study: paper, stack, interaction, docking or actuators",
     )
-    g.add_argument("--duration", type=float, help="simulated time [s]")
-    g.add_argument("--dt", type=float, help="RK4 step [s]")
-    g.add_argument("--control-period", type=float, help="controller sampling period [s]")
-    g.add_argument("--out", default="results/run", help="output directory")
-    _format_option(g)
-    g.add_argument(
-        "--laws",
-        "--law",
-        dest="laws",
-        help="comma-separated laws (default: the file's; paper and stack studies)",
-    )
-    g.add_argument("--continuous", action="store_true", help="controller at every RK4 stage")
-    g.add_argument(
-        "--sampled-only",
-        action="store_true",
-        help="skip the file's [continuous_study] (paper studies)",
-    )
-    g.add_argument(
-        "--processes",
-        type=int,
-        help="run the variants in this many worker processes (default: the paper study one "
-        "per core, the others one after the other)",
-    )
-    g.add_argument(
-        "--meshcat", action="store_true", help="HTML replays (paper, interaction, docking)"
-    )
+    _run_options(g, out="results/run")
     g.set_defaults(func=_run)
 
 
