@@ -12,26 +12,18 @@ first (their build time is printed: a cold cache compiles each for about a minut
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
-from eelume.study.interaction import _parts, load_interaction
-from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
-from eelume.study.setup import build_setup
+from interaction_scene import interaction_scene, scene_options
+
+from eelume.study.interaction import _parts
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO.parent / "wall_contact.toml"))
-    parser.add_argument("--duration", type=float, default=1.0)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser = scene_options(__doc__, duration=1.0, repeats=2)
     args = parser.parse_args()
-    sc = load_scenario(args.scenario)
-    spec = load_interaction(args.scenario)
-    if spec is None:
-        raise SystemExit(f"{args.scenario} has no [interaction] table")
-    setup = build_setup(sc)
+    sc, spec, setup = interaction_scene(args.scenario)
     sims, build = {}, {}
     for variant in spec.variants:
         for backend in ("numpy", "compiled"):

@@ -12,29 +12,20 @@ controller and plant); interleaved, best of ``--repeats``, in CPU time of this p
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
+from interaction_scene import interaction_scene, scene_options
 
-from eelume.study.interaction import _parts, load_interaction
-from eelume.study.scenario import DEFAULT_SCENARIO, load_scenario
-from eelume.study.setup import build_setup
+from eelume.study.interaction import _parts
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO.parent / "wall_contact.toml"))
-    parser.add_argument("--duration", type=float, default=0.5)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = scene_options(__doc__, duration=0.5, repeats=3)
     parser.add_argument("--calls", type=int, default=2000)
     args = parser.parse_args()
-    sc = load_scenario(args.scenario)
-    spec = load_interaction(args.scenario)
-    if spec is None:
-        raise SystemExit(f"{args.scenario} has no [interaction] table")
-    setup = build_setup(sc)
+    sc, spec, setup = interaction_scene(args.scenario)
     variant = next(v for v in spec.variants if v.endswith("+feedback"))
     sim, env, _ = _parts(setup, spec, variant, "compiled")
     (sensor,) = env.sensors

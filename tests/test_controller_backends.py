@@ -4,6 +4,9 @@ what the compiled backend cannot take is refused by name (BackendError)."""
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -18,7 +21,7 @@ from controllers import (
     TaskPriorityController,
 )
 from controllers._compiled import chain_step
-from controllers.laws import ControlLaw, LevelTerms
+from controllers.laws import ControlLaw
 from eelume.errors import BackendError, ControllerError, ShapeError, SingularityError, StateError
 from eelume.ops import NUMPY, ops_for
 from tasks import FrameOrientationRPYTask, FramePositionTask, JointTask, TaskStack
@@ -98,20 +101,24 @@ def _study_tasks(setup, joint_task_class):
     ]
 
 
-class TanhImpedanceLaw(ControlLaw):
-    """A user law: impedance (26) with a saturating damper, D tanh(x~dot), via terms.ops."""
+def _example_law() -> type[ControlLaw]:
+    """The user law of examples/custom_task_and_law.py, impedance (26) with a saturating
+    damper, D tanh(x~dot), via terms.ops; loaded without the registration in LAWS that the
+    example's import does (a test that needs it registers it with monkeypatch)."""
+    path = Path(__file__).resolve().parent.parent / "examples" / "custom_task_and_law.py"
+    spec = importlib.util.spec_from_file_location("custom_task_and_law", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    registered = dict(LAWS)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        LAWS.clear()
+        LAWS.update(registered)
+    return module.TanhImpedance
 
-    name = "tanh_impedance"
 
-    def force(self, k: int, terms: LevelTerms):
-        g = self.gains[k]
-        return (
-            terms.Mbar @ terms.xd_ddot
-            + terms.h @ terms.xd_dot
-            - g.D @ terms.ops.tanh(terms.x_tilde_dot)
-            - g.K @ terms.x_tilde
-            + terms.gamma_d
-        )
+TanhImpedanceLaw = _example_law()
 
 
 class SineJointTask(JointTask):

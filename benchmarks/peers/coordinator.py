@@ -269,14 +269,11 @@ def check_probes(probes: dict[str, dict], tol_position: float = 1e-9, tol_mass: 
 
 
 def stats(ns: Sequence[int]) -> dict[str, float]:
+    """The harness's statistics [us] of per-call times ``ns`` [ns], and their minimum."""
+    from harness import stats as call_stats
+
     us = np.asarray(ns, dtype=float) / 1e3
-    return {
-        "median": float(np.median(us)),
-        "p95": float(np.percentile(us, 95)),
-        "p99": float(np.percentile(us, 99)),
-        "min": float(us.min()),
-        "n": int(us.size),
-    }
+    return {**call_stats(us), "min": float(us.min())}
 
 
 def run(

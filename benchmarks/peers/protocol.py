@@ -25,13 +25,14 @@ prints cannot corrupt the protocol stream.
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import json
 import os
 import platform
 import sys
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 PROTOCOL = "eelume-peers/1"
@@ -52,6 +53,17 @@ def time_block(step: Step, start: int, count: int) -> list[int]:
     return out
 
 
+def versions(dists: Sequence[str]) -> dict[str, str]:
+    """The installed version of each distribution of ``dists`` ("absent" where it is not)."""
+    out = {}
+    for dist in dists:
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            out[dist] = "absent"
+    return out
+
+
 def environment(versions: dict[str, str]) -> dict[str, Any]:
     return {
         "python": platform.python_version(),
@@ -62,8 +74,9 @@ def environment(versions: dict[str, str]) -> dict[str, Any]:
     }
 
 
-def serve(builders: dict[str, Builder], versions: Callable[[], dict[str, str]]) -> int:
-    """Run the worker loop on stdin / stdout until ``quit`` or end of input."""
+def serve(builders: dict[str, Builder], dists: Sequence[str]) -> int:
+    """Run the worker loop on stdin / stdout until ``quit`` or end of input; ``dists``: the
+    distributions whose versions the ``hello`` reply names (:func:`versions`)."""
     out = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # anything printed by a library goes to stderr, not into the protocol
     sys.stdout = sys.stderr
@@ -80,7 +93,9 @@ def serve(builders: dict[str, Builder], versions: Callable[[], dict[str, str]]) 
             msg = json.loads(line)
             op = msg.get("op")
             if op == "hello":
-                reply({"ok": True, "protocol": PROTOCOL, "environment": environment(versions())})
+                reply(
+                    {"ok": True, "protocol": PROTOCOL, "environment": environment(versions(dists))}
+                )
             elif op == "setup":
                 kind = msg["kind"]
                 if kind not in builders:

@@ -29,7 +29,6 @@ Run by the coordinator (coordinator.py) with the venv's python; not for direct u
 
 from __future__ import annotations
 
-import importlib.metadata as md
 import os
 import sys
 from pathlib import Path
@@ -37,16 +36,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from protocol import serve, state_arrays
-
-
-def _versions() -> dict[str, str]:
-    out = {}
-    for dist in ("placo", "pin", "numpy"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[dist] = "absent"
-    return out
 
 
 def build_placo(scene: dict, options: dict):
@@ -146,4 +135,4 @@ def build_placo(scene: dict, options: dict):
 
 if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    raise SystemExit(serve({"placo": build_placo}, _versions))
+    raise SystemExit(serve({"placo": build_placo}, ("placo", "pin", "numpy")))

@@ -21,7 +21,6 @@ Run by the coordinator (coordinator.py) as ``python worker_project.py``; not for
 
 from __future__ import annotations
 
-import importlib.metadata as md
 import os
 import sys
 from pathlib import Path
@@ -30,16 +29,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(1, str(Path(__file__).resolve().parent.parent))  # benchmarks/: the harness
 
 from protocol import serve, state_arrays
-
-
-def _versions() -> dict[str, str]:
-    out = {}
-    for dist in ("eelume-tpic", "pin", "casadi", "numpy"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[dist] = "absent"
-    return out
 
 
 def _ee_position(model, q) -> list[float]:
@@ -187,4 +176,6 @@ def build_floor(scene: dict, options: dict):
 
 if __name__ == "__main__":
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    raise SystemExit(serve({"tpic": build_tpic, "floor": build_floor}, _versions))
+    raise SystemExit(
+        serve({"tpic": build_tpic, "floor": build_floor}, ("eelume-tpic", "pin", "casadi", "numpy"))
+    )

@@ -53,17 +53,6 @@ from eelume.model.actuators import Allocator
 from eelume.parameters import ParameterLayout
 from eelume.study.setup import StudySetup
 
-__all__ = [
-    "MIN_SAMPLES",
-    "ExportedLibrary",
-    "Verification",
-    "export_library",
-    "export_setup",
-    "load_setup",
-    "verify_library",
-    "write_timing",
-]
-
 #: The fewest recorded control samples of an export (the bit-compatibility replay).
 MIN_SAMPLES = 1000
 
