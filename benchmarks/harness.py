@@ -560,6 +560,23 @@ def scaling_summary(rows: list[dict]) -> dict:
     return out
 
 
+def scaling_options(
+    doc: str, *, figure: Path, sizes: tuple[int, ...], calls: int
+) -> argparse.ArgumentParser:
+    """The options of a benchmark against the snake's size (long_snakes.py, peers/dof.py),
+    described by the first line of ``doc``: ``--json`` (write the results), ``--plot`` (only
+    re-plot a saved run), ``--out`` (the figure, default ``figure``), ``--sizes``, ``--calls``
+    (timed calls per subject and size) and ``--warmup``."""
+    p = argparse.ArgumentParser(description=doc.split("\n")[0])
+    p.add_argument("--json", type=Path, help="write the results to this JSON file")
+    p.add_argument("--plot", type=Path, metavar="RESULT.json", help="only re-plot a saved run")
+    p.add_argument("--out", type=Path, default=figure)
+    p.add_argument("--sizes", type=int, nargs="+", default=list(sizes))
+    p.add_argument("--calls", type=int, default=calls)
+    p.add_argument("--warmup", type=int, default=50)
+    return p
+
+
 # --------------------------------------------------------------------------- study
 def _closed_loop(duration: float, repeats: int, log) -> dict:
     """us per closed-loop step (controller + allocation + RKMK4 plant step + logging) of the

@@ -28,7 +28,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse
 import json
 import sys
 import tempfile
@@ -245,13 +244,9 @@ def write_json(path: Path, data: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--json", type=Path, help="write the results to this JSON file")
-    p.add_argument("--plot", type=Path, metavar="RESULT.json", help="only re-plot a saved run")
-    p.add_argument("--out", type=Path, default=HERE / "long_snakes.png")
-    p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
-    p.add_argument("--calls", type=int, default=1000)
-    p.add_argument("--warmup", type=int, default=50)
+    from harness import scaling_options
+
+    p = scaling_options(__doc__, figure=HERE / "long_snakes.png", sizes=SIZES, calls=1000)
     p.add_argument(
         "--reference-model",
         choices=("compiled", "numpy"),

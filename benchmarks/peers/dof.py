@@ -23,7 +23,6 @@ size after 50 warm-up calls; ``--calls`` to change).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -154,14 +153,10 @@ def plot(result: dict, out: Path, eelume: dict | None = None) -> dict[str, float
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--json", type=Path, help="write the results to this JSON file")
-    p.add_argument("--plot", type=Path, metavar="RESULT.json", help="only re-plot a saved run")
-    p.add_argument("--out", type=Path, default=HERE / "dof.png")
-    p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
-    p.add_argument("--calls", type=int, default=500)
+    from harness import scaling_options  # benchmarks/ (the coordinator puts it on sys.path)
+
+    p = scaling_options(__doc__, figure=HERE / "dof.png", sizes=SIZES, calls=500)
     p.add_argument("--block", type=int, default=50)
-    p.add_argument("--warmup", type=int, default=50)
     p.add_argument("--placo-python", type=Path)
     p.add_argument(
         "--eelume",
