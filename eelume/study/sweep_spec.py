@@ -67,21 +67,6 @@ DISTRIBUTIONS: dict[str, tuple[str, str]] = {
 MAX_SAMPLES = 1_000_000
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\[(\d+|:)\])?$")
-#: the top-level keys of a sweep spec (module doc)
-_KEYS = {
-    "format",
-    "kind",
-    "name",
-    "description",
-    "scenario",
-    "laws",
-    "samples",
-    "seed",
-    "tolerance_m",
-    "timeseries",
-    "set",
-    "parameters",
-}
 
 
 @dataclass(frozen=True)
@@ -264,7 +249,24 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     """Read a sweep spec, and build and validate the scenario of every sample (module doc)."""
     r = TomlReader(Path(path), ScenarioError, "sweep spec")
     doc = r.doc
-    r.no_unknown(doc, _KEYS, "top level")
+    r.no_unknown(
+        doc,
+        {
+            "format",
+            "kind",
+            "name",
+            "description",
+            "scenario",
+            "laws",
+            "samples",
+            "seed",
+            "tolerance_m",
+            "timeseries",
+            "set",
+            "parameters",
+        },
+        "top level",
+    )
     if r.get(doc, "format", str) != FORMAT:
         raise r.fail(f"key 'format' must be {FORMAT!r}")
     check_kind(r, ("sweep",))
@@ -297,7 +299,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         seed=seed,
         tolerance=tolerance,
         timeseries=timeseries,
-        fixed=fixed,
+        fixed=dict(fixed),
         parameters=parameters,
         base_doc=base.doc,
     )
@@ -345,7 +347,7 @@ def _read_laws(r: TomlReader) -> tuple[str, ...] | None:
 def _read_parameters(r: TomlReader) -> tuple[dict[str, Any], tuple[Parameter, ...]]:
     """The tables ``[set]`` and ``[parameters]``: no key in both, at most
     :data:`MAX_SAMPLES` grid points."""
-    fixed = dict(r.table(r.doc, "set")) if "set" in r.doc else {}
+    fixed = r.table(r.doc, "set") if "set" in r.doc else {}
     params_t = r.table(r.doc, "parameters") if "parameters" in r.doc else {}
     parameters = tuple(_parameter(r, p, tbl) for p, tbl in params_t.items())
     for p in parameters:
