@@ -285,7 +285,14 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     )
     fixed, parameters = _read_parameters(r)
     samples = _read_samples(r, parameters)
-    timeseries = _read_timeseries(r, samples)
+    timeseries = tuple(r.get(doc, "timeseries", list)) if "timeseries" in doc else ()
+    bad = [
+        i
+        for i in timeseries
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < samples
+    ]
+    if bad:
+        raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
     base = TomlReader(scenario_path, ScenarioError, "scenario")
     check_kind(base, ("paper",))  # a sweep samples the paper study
     base_laws = laws if laws is not None else parse_scenario(base).controller.laws
@@ -377,16 +384,3 @@ def _read_samples(r: TomlReader, parameters: tuple[Parameter, ...]) -> int:
     if any(p.distribution is not None for p in parameters):
         raise r.fail("key 'samples' is required when a parameter has a random distribution")
     return _grid_size(parameters)
-
-
-def _read_timeseries(r: TomlReader, samples: int) -> tuple[int, ...]:
-    """The key ``timeseries``: sample indices in [0, samples)."""
-    timeseries = tuple(r.get(r.doc, "timeseries", list)) if "timeseries" in r.doc else ()
-    bad = [
-        i
-        for i in timeseries
-        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < samples
-    ]
-    if bad:
-        raise r.fail(f"key 'timeseries' must list sample indices in [0, {samples}), got {bad}")
-    return timeseries
