@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from eelume.model.vehicle import VehicleModel
 from eelume.sim.result import SimulationResult
-from eelume.study.figures import BINS, draw_fig2, draw_fig3, draw_fig4, envelope, write_figures
+from eelume.study.figures import BINS, draw_fig2, draw_fig3, draw_fig4, envelope, figure_jobs
 from eelume.study.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
@@ -189,7 +189,8 @@ def test_study_figures_from_a_small_synthetic_result(tmp_path, scenario) -> None
     results = {
         law: synthetic(2500, chatter=law == "sliding_mode") for law in scenario.controller.laws
     }
-    paths = write_figures(results, scenario, np.zeros(3), N_THRUSTERS, tmp_path)
+    jobs = figure_jobs(results, scenario, np.zeros(3), N_THRUSTERS, tmp_path)
+    paths = [path for job in jobs for path in job()]
     assert sorted(p.name for p in paths) == sorted(
         f"fig{k}.{ext}" for k in (2, 3, 4) for ext in ("png", "svg")
     )

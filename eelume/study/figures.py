@@ -53,7 +53,6 @@ __all__ = [
     "legend_below",
     "legend_beside",
     "task_title",
-    "write_figures",
 ]
 
 LAW_LABELS = {
@@ -396,8 +395,12 @@ def figure_jobs(
     out: Path,
     suffix: str = "",
 ) -> list[Callable[[], list[Path]]]:
-    """The figures of :func:`write_figures` as independent calls (each writes its PNG and SVG
-    and returns the paths), e.g. to draw them in parallel processes."""
+    """fig2, fig3 and fig4 as independent calls, each writing its PNG and SVG into ``out``
+    (created here) and returning the paths, e.g. to draw them in parallel processes. With a
+    ``suffix`` (the continuous-time study: ``"-continuous"``) fig3 and fig4 are written as
+    fig3``suffix`` and fig4``suffix``, titled with it, and fig2 (the desired trajectories, the
+    same in every study) is not written again."""
+    out.mkdir(parents=True, exist_ok=True)
     if suffix:
         note = f" ({suffix.strip('-').replace('-', ' ')} time)"
         return [
@@ -410,20 +413,3 @@ def figure_jobs(
         partial(fig3, results, sc, out),
         partial(fig4, results, sc, n_thrusters, out),
     ]
-
-
-def write_figures(
-    results: dict[str, SimulationResult],
-    sc: Scenario,
-    ee_position_ref: np.ndarray,
-    n_thrusters: int,
-    out: Path,
-    suffix: str = "",
-) -> list[Path]:
-    """Write fig2, fig3 and fig4 (PNG and SVG) into ``out``; returns the paths. With a
-    ``suffix`` (the continuous-time study: ``"-continuous"``) fig3 and fig4 are written as
-    fig3``suffix`` and fig4``suffix``, titled with it, and fig2 (the desired trajectories,
-    the same in every study) is not written again."""
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = figure_jobs(results, sc, ee_position_ref, n_thrusters, out, suffix)
-    return [path for job in jobs for path in job()]

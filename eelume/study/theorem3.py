@@ -51,7 +51,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -59,6 +59,8 @@ from eelume.errors import ParameterError, ShapeError
 from eelume.sim.result import SimulationResult
 
 if TYPE_CHECKING:
+    from typing_extensions import Unpack
+
     from controllers import TaskPriorityController
     from eelume.model.vehicle import VehicleModel
     from tasks import TaskStack
@@ -66,6 +68,7 @@ if TYPE_CHECKING:
 __all__ = [
     "LevelCheck",
     "LumpedDisturbance",
+    "RunWindow",
     "check_theorem3",
     "decoupling",
     "lumped_disturbance",
@@ -136,24 +139,35 @@ class LumpedDisturbance:
 ExternalForce = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 
+class RunWindow(TypedDict, total=False):
+    """What :func:`lumped_disturbance` and :func:`check_theorem3` read of a run besides its
+    result, controller and plant (every key optional).
+
+    ``start`` [s]: the first logged row used (default 0: every row); ``tau_ext``: the run's
+    external generalized force (t, q, v) -> (nv,) [N, N m] (the scenario's ``[disturbance]``;
+    default None: there was none); ``optimisation``: the compiler flags of the compiled row
+    function (default None: the project's, :func:`eelume.codegen.default_flags`)."""
+
+    start: float
+    tau_ext: ExternalForce | None
+    optimisation: Sequence[str] | None
+
+
 def lumped_disturbance(
     result: SimulationResult,
     controller: TaskPriorityController,
     plant: VehicleModel,
-    *,
-    start: float = 0.0,
-    tau_ext: ExternalForce | None = None,
-    optimisation: Sequence[str] | None = None,
+    **window: Unpack[RunWindow],
 ) -> LumpedDisturbance:
-    """f_i of (46a) at every logged row with t >= ``start`` (module doc).
+    """f_i of (46a) at every logged row with t >= ``start`` (module doc; ``window``:
+    :class:`RunWindow`).
 
     ``controller``: the run's :class:`~controllers.TaskPriorityController` (its ``model`` is the
     controller's model, its ``stack`` the tasks); ``plant``: the run's
-    :class:`~eelume.model.vehicle.VehicleModel` (the true model); ``tau_ext``: the run's external
-    generalized force (t, q, v) -> (nv,) [N, N m] (the scenario's ``[disturbance]``), None if
-    there was none; ``optimisation``: the compiler flags of the compiled row function (default
-    the project's, :func:`eelume.codegen.default_flags`). ParameterError if no row is at or
-    after ``start``."""
+    :class:`~eelume.model.vehicle.VehicleModel` (the true model). ParameterError if no row is
+    at or after ``start``."""
+    start = window.get("start", 0.0)
+    tau_ext = window.get("tau_ext")
     rows = np.flatnonzero(result.t >= start - 1e-12)
     if not rows.size:
         raise ParameterError(
@@ -162,7 +176,7 @@ def lumped_disturbance(
         )
     dims = [int(m) for m in controller.stack.dims]
     ext = _external_forces(result, rows, plant.nv, tau_ext)
-    terms = _level_terms(plant, controller.model, controller.stack, optimisation)
+    terms = _level_terms(plant, controller.model, controller.stack, window.get("optimisation"))
     f, f_plant, Mbar, delta = terms(result, rows, ext, dims)
     return LumpedDisturbance(
         rows=rows, t=result.t[rows].astype(float), f=f, f_plant=f_plant, Mbar=Mbar, delta=delta
@@ -403,17 +417,12 @@ def check_theorem3(
     result: SimulationResult,
     controller: TaskPriorityController,
     plant: VehicleModel,
-    *,
-    start: float = 0.0,
-    tau_ext: ExternalForce | None = None,
-    optimisation: Sequence[str] | None = None,
+    **window: Unpack[RunWindow],
 ) -> list[LevelCheck]:
     """Assumption 5 and the bound on s_i of every level of a run after ``start`` (module doc;
     arguments as :func:`lumped_disturbance`). A law without a sliding-mode gain (impedance,
     sliding) has K_S = 0: its premise fails wherever f_i is not zero."""
-    est = lumped_disturbance(
-        result, controller, plant, start=start, tau_ext=tau_ext, optimisation=optimisation
-    )
+    est = lumped_disturbance(result, controller, plant, **window)
     law = controller.law
     eps = float(getattr(law, "eps", 0.0))
     dt = est.t - est.t[0]
