@@ -517,16 +517,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_study_command(
+    sub: Any, name: str, summary: str, source: tuple[str, str], out: str, func: Any
+) -> None:
+    """A subcommand that runs one study: its input (``source``: the argument's name or flag
+    and help), the run options (:func:`_run_options`, output by default in ``out``) and the
+    function it calls."""
+    p = sub.add_parser(name, help=summary)
+    p.add_argument(source[0], help=source[1])
+    _run_options(p, out=out)
+    p.set_defaults(func=func)
+
+
 def _add_paper(sub: Any) -> None:
     """The ``eelume paper`` subcommand."""
-    p = sub.add_parser("paper", help="the paper's simulation study (Section VI)")
-    p.add_argument(
-        "--scenario",
-        help="a scenario TOML file of kind 'paper' (default: the paper's study; other kinds: "
-        "eelume run FILE)",
+    _add_study_command(
+        sub,
+        "paper",
+        "the paper's simulation study (Section VI)",
+        (
+            "--scenario",
+            "a scenario TOML file of kind 'paper' (default: the paper's study; other kinds: "
+            "eelume run FILE)",
+        ),
+        "results/paper",
+        _paper,
     )
-    _run_options(p, out="results/paper")
-    p.set_defaults(func=_paper)
 
 
 def _add_convert(sub: Any) -> None:
@@ -671,14 +687,18 @@ def _add_import_uuv(sub: Any) -> None:
 
 def _add_run(sub: Any) -> None:
     """The ``eelume run`` subcommand."""
-    g = sub.add_parser("run", help="run the study of a scenario file, chosen by its kind")
-    g.add_argument(
-        "file",
-        help="scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
-        "names the study: paper, stack, interaction, docking or actuators",
+    _add_study_command(
+        sub,
+        "run",
+        "run the study of a scenario file, chosen by its kind",
+        (
+            "file",
+            "scenario TOML file (eelume/study/scenarios/*.toml or yours); its key 'kind' "
+            "names the study: paper, stack, interaction, docking or actuators",
+        ),
+        "results/run",
+        _run,
     )
-    _run_options(g, out="results/run")
-    g.set_defaults(func=_run)
 
 
 def _add_export(sub: Any) -> None:
