@@ -1,7 +1,7 @@
-"""Sweep throughput: wall time per (sample, law) of the paper scenario, for samples that differ in
-the initial offset only ("grid") and for samples that draw the model's numbers at random
-("model"), side by side: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 3]
-[--optimisation fast|default] [--json FILE]``.
+"""Sweep throughput: wall and CPU time per (sample, law) of the paper scenario, for samples that
+differ in the initial offset only ("grid") and for samples that draw the model's numbers at
+random ("model"), side by side: ``python benchmarks/sweep_rate.py [--duration 60] [--samples 3]
+[--optimisation fast|default] [--log-period S] [--json FILE]``.
 
 Runs what one Dask worker runs for each (sample, law) of a sweep (:func:`eelume.study.sweep.
 run_sample`, in this process, single-threaded): build (or reuse) the plant, the controller and
@@ -11,7 +11,8 @@ the compiled code (:mod:`eelume.parameters`), a "model" sample (new controller-m
 added-mass and damping errors, plant drag, current speed and heading, thrust limit) reuses the
 code of the first sample of its law exactly as a "grid" sample does: the two medians should
 agree. The first sample of each law pays the trace and the disk-cache load (or the compile on an
-empty cache); it is reported apart.
+empty cache); it is reported apart. CPU time (``time.process_time``) is the steadier figure on
+a shared machine; wall time is the target's.
 """
 
 from __future__ import annotations
@@ -75,11 +76,19 @@ high = 80.0
 """
 
 
-def specs(samples: int, duration: float, tmp: Path, optimisation: str = "default") -> dict:
+def specs(
+    samples: int,
+    duration: float,
+    tmp: Path,
+    optimisation: str = "default",
+    log_period: float | None = None,
+) -> dict:
     out = {}
     for kind, body in (("grid", GRID), ("model", MODEL)):
         path = tmp / f"{kind}.toml"
         head = HEAD.format(kind=kind, samples=samples, duration=duration, optimisation=optimisation)
+        if log_period is not None:
+            head += f'"simulation.log_period_s" = {log_period}\n'
         path.write_text(head + body)
         out[kind] = load_sweep_spec(path)
     return out
@@ -95,14 +104,20 @@ def main() -> None:
         default="fast",
         help="the sweep spec's optimisation key (default: fast, as eelume/sweeps/atlas.toml)",
     )
+    parser.add_argument(
+        "--log-period",
+        type=float,
+        help="the runs' logging period [s] (default: every step; the atlas logs every 0.005 s)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        spec = specs(args.samples, args.duration, Path(tmp), args.optimisation)
+        spec = specs(args.samples, args.duration, Path(tmp), args.optimisation, args.log_period)
     report: dict[str, object] = {
         "meta": run_metadata(),
         "duration_s": args.duration,
         "optimisation": args.optimisation,
+        "log_period_s": args.log_period,
         "load_average_start": os.getloadavg()[0],
     }
     later: dict[str, list[float]] = {"grid": [], "model": []}
