@@ -112,6 +112,7 @@ class _Linalg:
     """What the chain needs beyond :mod:`eelume.ops`, per backend."""
 
     inv_spd: Callable[[Any], Any]
+    solve: Callable[[Any, Any], Any]
     vstack: Callable[[Sequence[Any]], Any]
     hstack: Callable[[Sequence[Any]], Any]
 
@@ -119,12 +120,76 @@ class _Linalg:
         self.ops = ops
         if ops.symbolic:
             self.inv_spd = inv_spd
+            self.solve = ca.solve
             self.vstack = lambda xs: ca.vertcat(*xs)
             self.hstack = lambda xs: ca.horzcat(*xs)
         else:
             self.inv_spd = _np_inv_spd
+            self.solve = np.linalg.solve
             self.vstack = np.vstack
             self.hstack = np.hstack
+
+
+def selector_rows(J: Any, Jd: Any) -> list[int] | None:
+    """The indices I_J of the velocity entries J selects when J is a constant selector (distinct
+    rows of the identity) with Jdot = 0 -- entry by entry constants of the SX, or the values of
+    a NumPy array -- else None."""
+    if isinstance(J, ca.SX):
+        if not (J.is_constant() and Jd.is_constant()):
+            return None
+        J, Jd = np.array(ca.DM(J)), np.array(ca.DM(Jd))
+    J, Jd = np.asarray(J), np.asarray(Jd)
+    if J.ndim != 2 or Jd.any() or not np.all((J == 0.0) | (J == 1.0)):
+        return None
+    rows = [int(i) for i in np.argmax(J, axis=1)]
+    if not np.all(J.sum(axis=1) == 1.0) or len(set(rows)) != len(rows):
+        return None
+    return rows
+
+
+@dataclasses.dataclass
+class _SelectorLevel:
+    """The last level r when J_r = S is a constant selector of the velocity entries I_J (Jdot_r
+    = 0) below higher levels A = J^aug_{r-1} (p x n), I_B the p entries S does not select: its
+    column block of Jbar^-1 is Q = [-A_B^-1 A_J ; I] (rows I_B ; I_J), since A Q = 0 and
+    S Q = I; so (16) Mbar_r = Q^T M Q and (17) mu_rr + delta_rr = Q^T (C + D_L) Q +
+    Mbar_r B_r (Adot Q) (Jbardot_r Q = -B_r Adot Q), without M^-1 Jbar_r^T or an m x m
+    inverse."""
+
+    iJ: list[int]
+    iB: list[int]
+    R: Any  # A_B^-1 A_J (p x m)
+    Mbar: Any
+    h: Any
+    Jbard_zeta: Any  # Jbardot_r zeta = -Bdot_r A zeta - B_r Adot zeta
+
+    @classmethod
+    def make(
+        cls,
+        la: _Linalg,
+        iJ: list[int],
+        A: Any,
+        Ad: Any,
+        M: Any,
+        CD: Any,
+        B: Any,
+        Bd: Any,
+        zeta: Any,
+    ) -> _SelectorLevel:
+        """The level from A, Adot, M, C + D_L, B_r, Bdot_r and zeta."""
+        iB = [i for i in range(A.shape[1]) if i not in set(iJ)]
+        R = la.solve(A[:, iB], A[:, iJ])
+        MQ = M[:, iJ] - M[:, iB] @ R
+        CDQ = CD[:, iJ] - CD[:, iB] @ R
+        Mbar = MQ[iJ, :] - R.T @ MQ[iB, :]
+        Mbar = 0.5 * (Mbar + Mbar.T)
+        AdQ = Ad[:, iJ] - Ad[:, iB] @ R
+        h = CDQ[iJ, :] - R.T @ CDQ[iB, :] + (Mbar @ B) @ AdQ
+        return cls(iJ, iB, R, Mbar, h, -(Bd @ (A @ zeta)) - B @ (Ad @ zeta))
+
+    def Jbar_inv_T(self, tau: Any) -> Any:
+        """Q^T tau, the level's part of Jbar^-T tau."""
+        return tau[self.iJ] - self.R.T @ tau[self.iB]
 
 
 # --------------------------------------------------------------------------- the chain
@@ -133,12 +198,16 @@ def reorganised_chain(
 ) -> tuple[list[Level], list[Any]]:
     """The levels of the reorganised chain (module doc) for :func:`controllers._levels.
     level_loop`, and Jbar_i per level (for the Assumption-4 checks); NumPy arrays or SX
-    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n)."""
+    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n).
+    A last level r > 1 that is a constant selector (:func:`selector_rows`) is computed from
+    Q = Jbar^-1_r (:class:`_SelectorLevel`)."""
     la = _Linalg(ops)
     r = len(J)
     dims = [Jk.shape[0] for Jk in J]
+    rows = selector_rows(J[-1], Jd[-1]) if r > 1 else None
     Minv = la.inv_spd(M)
     Mdot = C + C.T
+    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
     Jbar: list[Any] = []
     Jbard: list[Any] = []
     Ji: list[Any] = []
@@ -147,10 +216,11 @@ def reorganised_chain(
     Bds: list[Any] = []
     A: Any = None
     Ad: Any = None
+    sel: _SelectorLevel | None = None
     for k in range(r):
         Jk, Jdk = J[k], Jd[k]
         if k == 0:
-            Jbar_k, Jbard_k = Jk, Jdk
+            Jbar_k = Jk
             Bk = Bdk = None
         else:
             W_AT = Minv @ A.T
@@ -161,32 +231,46 @@ def reorganised_chain(
             S_dot = Ad @ W_AT + A @ dW_AT
             L_dot = -(L @ S_dot @ L)
             Jp_dot = dW_AT @ L + W_AT @ L_dot
-            Bk = Jk @ Jp
-            Bdk = Jdk @ Jp + Jk @ Jp_dot
+            if k == r - 1 and rows is not None:  # B_r = S J^{M+}, Bdot_r = S d/dt J^{M+}
+                Bk, Bdk = Jp[rows, :], Jp_dot[rows, :]
+                sel = _SelectorLevel.make(la, rows, A, Ad, M, CD, Bk, Bdk, zeta)
+            else:
+                Bk = Jk @ Jp
+                Bdk = Jdk @ Jp + Jk @ Jp_dot
             Jbar_k = Jk - Bk @ A
-            Jbard_k = Jdk - Bdk @ A - Bk @ Ad
-        Minv_JbarT = Minv @ Jbar_k.T
-        Mbar_k = la.inv_spd(Jbar_k @ Minv_JbarT)
         Jbar.append(Jbar_k)
-        Jbard.append(Jbard_k)
-        Ji.append(Minv_JbarT @ Mbar_k)
-        Mbar.append(Mbar_k)
         Bs.append(Bk)
         Bds.append(Bdk)
+        if sel is None:
+            Jbard_k = Jdk if k == 0 else Jdk - Bdk @ A - Bk @ Ad
+            Minv_JbarT = Minv @ Jbar_k.T
+            Mbar_k = la.inv_spd(Jbar_k @ Minv_JbarT)
+            Jbard.append(Jbard_k)
+            Ji.append(Minv_JbarT @ Mbar_k)
+            Mbar.append(Mbar_k)
         A = Jk if k == 0 else la.vstack([A, Jk])
         Ad = Jdk if k == 0 else la.vstack([Ad, Jdk])
     vlev = la.vstack(Jbar) @ zeta
-    y = la.hstack(Ji) @ vlev
-    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
+    if sel is None:
+        y = la.hstack(Ji) @ vlev
+        Jbd_y = la.vstack(Jbard) @ y
+    else:  # y = Jbar^-1 Jbar zeta = zeta
+        y = zeta
+        Jbd_y = ops.concat([*(Jbard_k @ y for Jbard_k in Jbard), sel.Jbard_zeta])
     CDy = CD @ y
-    Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
     levels = []
     for k in range(r):
         sl = slice(int(off[k]), int(off[k + 1]))
-        Jik, Mb, Jbar_k = Ji[k], Mbar[k], Jbar[k]
+        Jbar_k = Jbar[k]
         v_k = vlev[sl]
-        h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
+        if sel is not None and k == r - 1:
+            Mb, h_kk, Jbar_inv_T, Mbar_inv = sel.Mbar, sel.h, sel.Jbar_inv_T, None
+        else:
+            Jik, Mb = Ji[k], Mbar[k]
+            h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
+            Jbar_inv_T = Jik.T.__matmul__
+            Mbar_inv = functools.partial(_gram, Jbar_k, Minv)
         levels.append(
             Level(
                 Mbar=Mb,
@@ -195,10 +279,10 @@ def reorganised_chain(
                 Bdot=Bds[k],
                 xdot=J[k] @ zeta,
                 v=v_k,
-                coupling=Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k,
+                coupling=Jbar_inv_T(CDy) - Mb @ Jbd_y[sl] - h_kk @ v_k,
                 JbarT=Jbar_k.T.__matmul__,
-                Jbar_inv_T=Jik.T.__matmul__,
-                Mbar_inv=functools.partial(_gram, Jbar_k, Minv),
+                Jbar_inv_T=Jbar_inv_T,
+                Mbar_inv=Mbar_inv,
             )
         )
     return levels, Jbar
