@@ -64,6 +64,7 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 
 from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
@@ -80,7 +81,7 @@ from eelume.codegen import BufferedFunction, LazyLibrary, memo
 from eelume.errors import BackendError
 from eelume.ops import CASADI, NUMPY, ArrayOps
 from eelume.parameters import ParameterLayout, Parameters
-from eelume.symbolic_linalg import inv_spd, min_pivot
+from eelume.symbolic_linalg import cholesky_solve, inv_spd, min_pivot
 
 if TYPE_CHECKING:
     from controllers._step import StepOptions
@@ -108,11 +109,19 @@ def _np_inv_spd(A: np.ndarray) -> np.ndarray:
     return Li.T @ Li
 
 
+def _np_cholesky_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A^-1 B by a Cholesky factorisation of A; LinAlgError if A is not positive definite."""
+    return sla.cho_solve(sla.cho_factor(A, lower=True), B)
+
+
 class _Linalg:
     """What the chain needs beyond :mod:`eelume.ops`, per backend."""
 
     inv_spd: Callable[[Any], Any]
+    cholesky_solve: Callable[[Any, Any], Any]
     solve: Callable[[Any, Any], Any]
+    eye: Callable[[int], Any]
+    zeros: Callable[[int, int], Any]
     vstack: Callable[[Sequence[Any]], Any]
     hstack: Callable[[Sequence[Any]], Any]
 
@@ -120,14 +129,20 @@ class _Linalg:
         self.ops = ops
         if ops.symbolic:
             self.inv_spd = inv_spd
+            self.cholesky_solve = cholesky_solve
             self.solve = ca.solve
             self.vstack = lambda xs: ca.vertcat(*xs)
             self.hstack = lambda xs: ca.horzcat(*xs)
+            self.eye = ca.SX.eye
+            self.zeros = ca.SX.zeros
         else:
             self.inv_spd = _np_inv_spd
+            self.cholesky_solve = _np_cholesky_solve
             self.solve = np.linalg.solve
             self.vstack = np.vstack
             self.hstack = np.hstack
+            self.eye = np.eye
+            self.zeros = lambda r, c: np.zeros((r, c))
 
 
 def selector_rows(J: Any, Jd: Any) -> list[int] | None:
@@ -199,15 +214,16 @@ def reorganised_chain(
     """The levels of the reorganised chain (module doc) for :func:`controllers._levels.
     level_loop`, and Jbar_i per level (for the Assumption-4 checks); NumPy arrays or SX
     (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n).
-    A last level r > 1 that is a constant selector (:func:`selector_rows`) is computed from
-    Q = Jbar^-1_r (:class:`_SelectorLevel`)."""
+    A stack whose last level r > 1 is a constant selector (:func:`selector_rows`) takes
+    :func:`selector_chain` instead."""
     la = _Linalg(ops)
     r = len(J)
-    dims = [Jk.shape[0] for Jk in J]
     rows = selector_rows(J[-1], Jd[-1]) if r > 1 else None
+    if rows is not None:
+        return selector_chain(la, M, C, D, J, Jd, zeta, rows)
+    dims = [Jk.shape[0] for Jk in J]
     Minv = la.inv_spd(M)
     Mdot = C + C.T
-    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
     Jbar: list[Any] = []
     Jbard: list[Any] = []
     Ji: list[Any] = []
@@ -216,11 +232,10 @@ def reorganised_chain(
     Bds: list[Any] = []
     A: Any = None
     Ad: Any = None
-    sel: _SelectorLevel | None = None
     for k in range(r):
         Jk, Jdk = J[k], Jd[k]
         if k == 0:
-            Jbar_k = Jk
+            Jbar_k, Jbard_k = Jk, Jdk
             Bk = Bdk = None
         else:
             W_AT = Minv @ A.T
@@ -231,46 +246,32 @@ def reorganised_chain(
             S_dot = Ad @ W_AT + A @ dW_AT
             L_dot = -(L @ S_dot @ L)
             Jp_dot = dW_AT @ L + W_AT @ L_dot
-            if k == r - 1 and rows is not None:  # B_r = S J^{M+}, Bdot_r = S d/dt J^{M+}
-                Bk, Bdk = Jp[rows, :], Jp_dot[rows, :]
-                sel = _SelectorLevel.make(la, rows, A, Ad, M, CD, Bk, Bdk, zeta)
-            else:
-                Bk = Jk @ Jp
-                Bdk = Jdk @ Jp + Jk @ Jp_dot
+            Bk = Jk @ Jp
+            Bdk = Jdk @ Jp + Jk @ Jp_dot
             Jbar_k = Jk - Bk @ A
+            Jbard_k = Jdk - Bdk @ A - Bk @ Ad
+        Minv_JbarT = Minv @ Jbar_k.T
+        Mbar_k = la.inv_spd(Jbar_k @ Minv_JbarT)
         Jbar.append(Jbar_k)
+        Jbard.append(Jbard_k)
+        Ji.append(Minv_JbarT @ Mbar_k)
+        Mbar.append(Mbar_k)
         Bs.append(Bk)
         Bds.append(Bdk)
-        if sel is None:
-            Jbard_k = Jdk if k == 0 else Jdk - Bdk @ A - Bk @ Ad
-            Minv_JbarT = Minv @ Jbar_k.T
-            Mbar_k = la.inv_spd(Jbar_k @ Minv_JbarT)
-            Jbard.append(Jbard_k)
-            Ji.append(Minv_JbarT @ Mbar_k)
-            Mbar.append(Mbar_k)
         A = Jk if k == 0 else la.vstack([A, Jk])
         Ad = Jdk if k == 0 else la.vstack([Ad, Jdk])
     vlev = la.vstack(Jbar) @ zeta
-    if sel is None:
-        y = la.hstack(Ji) @ vlev
-        Jbd_y = la.vstack(Jbard) @ y
-    else:  # y = Jbar^-1 Jbar zeta = zeta
-        y = zeta
-        Jbd_y = ops.concat([*(Jbard_k @ y for Jbard_k in Jbard), sel.Jbard_zeta])
+    y = la.hstack(Ji) @ vlev
+    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
     CDy = CD @ y
+    Jbd_y = la.vstack(Jbard) @ y
     off = np.cumsum([0, *dims])
     levels = []
     for k in range(r):
         sl = slice(int(off[k]), int(off[k + 1]))
-        Jbar_k = Jbar[k]
+        Jik, Mb, Jbar_k = Ji[k], Mbar[k], Jbar[k]
         v_k = vlev[sl]
-        if sel is not None and k == r - 1:
-            Mb, h_kk, Jbar_inv_T, Mbar_inv = sel.Mbar, sel.h, sel.Jbar_inv_T, None
-        else:
-            Jik, Mb = Ji[k], Mbar[k]
-            h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
-            Jbar_inv_T = Jik.T.__matmul__
-            Mbar_inv = functools.partial(_gram, Jbar_k, Minv)
+        h_kk = Jik.T @ (CD @ Jik) - Mb @ (Jbard[k] @ Jik)  # mu_kk + delta_kk
         levels.append(
             Level(
                 Mbar=Mb,
@@ -279,18 +280,115 @@ def reorganised_chain(
                 Bdot=Bds[k],
                 xdot=J[k] @ zeta,
                 v=v_k,
-                coupling=Jbar_inv_T(CDy) - Mb @ Jbd_y[sl] - h_kk @ v_k,
+                coupling=Jik.T @ CDy - Mb @ Jbd_y[sl] - h_kk @ v_k,
                 JbarT=Jbar_k.T.__matmul__,
-                Jbar_inv_T=Jbar_inv_T,
-                Mbar_inv=Mbar_inv,
+                Jbar_inv_T=Jik.T.__matmul__,
+                Mbar_inv=functools.partial(_gram, Jbar_k, Minv),
             )
         )
     return levels, Jbar
 
 
-def _gram(Jbar_k: Any, Minv: Any) -> Any:
-    """Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)."""
-    return Jbar_k @ (Minv @ Jbar_k.T)
+def selector_chain(
+    la: _Linalg, M: Any, C: Any, D: Any, J: list, Jd: list, zeta: Any, rows: list[int]
+) -> tuple[list[Level], list[Any]]:
+    """:func:`reorganised_chain` of a stack whose last level r selects the velocity entries rows.
+
+    The last level is the constant selector S of ``rows`` (I_J); the higher levels A =
+    J^aug_{r-1} (p x n) come from the Gram matrix G = A M^-1 A^T and its rate, the last level
+    from Q (:class:`_SelectorLevel`). Two Cholesky solves with M on p columns, W = M^-1 A^T
+    and Z = M^-1 (Adot^T - Mdot W) (d/dt (M^-1 A^T) = Z, Mdot = C + C^T), and no n x n
+    inverse:
+
+    * Gdot = Adot W + A Z; the leading blocks G_{<=k}^-1, whose last diagonal block is Mbar_k
+      (16); B_k = G_{k,<k} G_{<k}^-1 and Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k}) G_{<k}^-1 (13);
+      T = I - [B_k] (unit lower block-triangular), Jbar_up = T A and its rate T Adot + Tdot A
+      (12); the higher levels' column blocks of Jbar^-1 are W T^T blockdiag(Mbar_k);
+    * B_r = S W G^-1, Bdot_r = (S Z - B_r Gdot) G^-1, Jbar_r = S - B_r A.
+
+    Then, with y = Jbar^-1 v = zeta, the terms of (19)-(20) as in :func:`reorganised_chain`."""
+    r = len(J)
+    ends = [0]
+    for Jk in J[:-1]:
+        ends.append(ends[-1] + Jk.shape[0])
+    p = ends[-1]
+    A, Ad = la.vstack(J[:-1]), la.vstack(Jd[:-1])
+    W = la.cholesky_solve(M, A.T)
+    Z = la.cholesky_solve(M, Ad.T - (C + C.T) @ W)
+    G = A @ W
+    G = 0.5 * (G + G.T)
+    Gd = Ad @ W + A @ Z
+    Gd = 0.5 * (Gd + Gd.T)
+    Linv = [la.inv_spd(G[:e, :e]) for e in ends[1:]]
+    T, Td, Mbd = la.eye(p), la.zeros(p, p), la.zeros(p, p)
+    Bs: list[Any] = [None]
+    Bds: list[Any] = [None]
+    for k in range(r - 1):
+        a, b = ends[k], ends[k + 1]
+        Mbd[a:b, a:b] = Linv[k][a:b, a:b]
+        if k > 0:
+            Li = Linv[k - 1]
+            B = G[a:b, :a] @ Li
+            Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
+            T[a:b, :a] = -B
+            Td[a:b, :a] = -Bd
+            Bs.append(B)
+            Bds.append(Bd)
+    Jbar_up = T @ A
+    Jbard_up = T @ Ad + Td @ A
+    Ji = W @ (T.T @ Mbd)
+    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
+    c = CD @ zeta
+    H = Ji.T @ (CD @ Ji) - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
+    Az = A @ zeta
+    v_up = T @ Az
+    coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
+    levels = []
+    Jbar: list[Any] = []
+    for k in range(r - 1):
+        sl = slice(ends[k], ends[k + 1])
+        Hk = H[sl, sl]
+        Jbar.append(Jbar_up[sl, :])
+        levels.append(
+            Level(
+                Mbar=Mbd[sl, sl],
+                h=Hk,
+                B=Bs[k],
+                Bdot=Bds[k],
+                xdot=Az[sl],
+                v=v_up[sl],
+                coupling=coupling_up[sl] - Hk @ v_up[sl],
+                JbarT=Jbar_up[sl, :].T.__matmul__,
+                Jbar_inv_T=Ji[:, sl].T.__matmul__,
+                Mbar_inv=functools.partial(_gram, T[sl, :], G),  # (T G T^T)_kk (16)
+            )
+        )
+    Gi = Linv[-1]
+    B_r = W[rows, :] @ Gi
+    Bd_r = (Z[rows, :] - B_r @ Gd) @ Gi
+    sel = _SelectorLevel.make(la, rows, A, Ad, M, CD, B_r, Bd_r, zeta)
+    Jbar.append(J[-1] - B_r @ A)
+    v_r = zeta[rows] - B_r @ Az
+    levels.append(
+        Level(
+            Mbar=sel.Mbar,
+            h=sel.h,
+            B=B_r,
+            Bdot=Bd_r,
+            xdot=zeta[rows],
+            v=v_r,
+            coupling=sel.Jbar_inv_T(c) - sel.Mbar @ sel.Jbard_zeta - sel.h @ v_r,
+            JbarT=Jbar[-1].T.__matmul__,
+            Jbar_inv_T=sel.Jbar_inv_T,
+            Mbar_inv=None,  # the last level's acceleration is never needed
+        )
+    )
+    return levels, Jbar
+
+
+def _gram(X: Any, Y: Any) -> Any:
+    """X Y X^T: Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16), or (T G T^T)_kk."""
+    return X @ (Y @ X.T)
 
 
 def chain_step(
