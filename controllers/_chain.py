@@ -50,6 +50,7 @@ import functools
 import itertools
 import math
 import warnings
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -65,7 +66,13 @@ from eelume.errors import ControllerError, ShapeError
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
 
-__all__ = ["LazyDiagnostics", "StructuredStep", "structured_support"]
+__all__ = [
+    "LazyDiagnostics",
+    "StructuredStep",
+    "higher_level_blocks",
+    "higher_levels",
+    "structured_support",
+]
 
 #: a step is handed to the literal chain when sigma_min_i < SIGMA_MARGIN * sigma_lim ...
 SIGMA_MARGIN = 2.0
@@ -153,6 +160,67 @@ def _identity_plus_lowrank_eigs(U: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     if R.shape[0] < n:  # 1 is in the spectrum: keep the order
         lam = np.array([min(lam[0], 1.0), max(lam[-1], 1.0)])
     return lam
+
+
+def higher_level_blocks(
+    G: Any, Gd: Any, Linv: list, ends: list[int], out: tuple[Any, Any, Any], Bs: list, Bds: list
+) -> None:
+    """The higher levels k < r of a structured chain from the Gram matrix G = A M^-1 A^T of
+    A = J^aug_{r-1}, its rate Gd and the inverses Linv[k] = (G_{<=k})^-1 of its leading blocks
+    up to level k (``ends``: the levels' row offsets): ``out`` = (T, Tdot, blockdiag(Mbar_k))
+    filled in place (T = I, Tdot = 0, Mbar = 0 on entry) -- Mbar_k the last diagonal block
+    of Linv[k] (16), T = I - [B_k] below the diagonal (Jbar_up = T A (12)) -- and B_k =
+    G_{k,<k} G_{<k}^-1, Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k}) G_{<k}^-1 (13) of the levels
+    k > 1 appended to ``Bs``, ``Bds``. NumPy arrays or CasADi SX."""
+    T, Td, Mbd = out
+    for k, Lk in enumerate(Linv):
+        a, b = ends[k], ends[k + 1]
+        Mbd[a:b, a:b] = Lk[a:b, a:b]
+        if k == 0:
+            continue
+        Li = Linv[k - 1]
+        B = G[a:b, :a] @ Li
+        Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
+        T[a:b, :a] = -B
+        Td[a:b, :a] = -Bd
+        Bs.append(B)
+        Bds.append(Bd)
+
+
+def higher_levels(
+    ends: list[int],
+    blocks: tuple[Any, Any, list, list],
+    vectors: tuple[Any, Any, Any],
+    maps: tuple[Any, Any],
+    mbar_inv: Callable[[slice], Callable[[], Any]],
+) -> list[Level]:
+    """The :class:`Level` of every higher level k < r of a structured chain (rows
+    ``ends[k]:ends[k + 1]`` of the stacked higher levels): ``blocks`` = (blockdiag(Mbar_k),
+    H (its diagonal blocks mu_kk + delta_kk), B_k, Bdot_k per level), ``vectors`` = (A zeta,
+    Jbar_up zeta, Jbar^-1_up^T (C + D_L) zeta - Mbar Jbardot_up zeta), ``maps`` = (Jbar_up,
+    the column blocks of Jbar^-1), ``mbar_inv(rows)`` the level's Mbar_k^-1. NumPy or SX."""
+    Mbd, H, Bs, Bds = blocks
+    Az, v_up, coupling_up = vectors
+    Jbar_up, Ji = maps
+    levels = []
+    for k in range(len(ends) - 1):
+        sl = slice(ends[k], ends[k + 1])
+        Hk = H[sl, sl]
+        levels.append(
+            Level(
+                Mbar=Mbd[sl, sl],
+                h=Hk,
+                B=Bs[k],
+                Bdot=Bds[k],
+                xdot=Az[sl],
+                v=v_up[sl],
+                coupling=coupling_up[sl] - Hk @ v_up[sl],
+                JbarT=Jbar_up[sl, :].T.__matmul__,
+                Jbar_inv_T=Ji[:, sl].T.__matmul__,
+                Mbar_inv=mbar_inv(sl),
+            )
+        )
+    return levels
 
 
 class LazyDiagnostics:
@@ -323,18 +391,7 @@ class StructuredStep(LazyDiagnostics):
         Mbd = np.zeros((p, p))
         Bs: list[np.ndarray] = [np.zeros((dims[0], 0))]
         Bds: list[np.ndarray] = [np.zeros((dims[0], 0))]
-        for k in range(r - 1):
-            a, b = ends[k], ends[k + 1]
-            Mbd[a:b, a:b] = Linv[k][a:b, a:b]
-            if k == 0:
-                continue
-            Li = Linv[k - 1]
-            B = G[a:b, :a] @ Li
-            Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
-            T[a:b, :a] = -B
-            Td[a:b, :a] = -Bd
-            Bs.append(B)
-            Bds.append(Bd)
+        higher_level_blocks(G, Gd, Linv, ends, (T, Td, Mbd), Bs, Bds)
         Jbar_up = T @ A
         Jbard_up = T @ Ad + Td @ A
         Ji = WAT @ (T.T @ Mbd)  # the column blocks of Jbar^-1 of the higher levels
@@ -344,24 +401,13 @@ class StructuredStep(LazyDiagnostics):
         v_up = T @ Az  # Jbar_up zeta
         coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
         sig = np.empty(r)
-        levels = []
-        for k in range(r - 1):
-            sl = slice(ends[k], ends[k + 1])
-            Hk, Mbk = H[sl, sl], Mbd[sl, sl]
-            levels.append(
-                Level(
-                    Mbar=Mbk,
-                    h=Hk,
-                    B=Bs[k],
-                    Bdot=Bds[k],
-                    xdot=Az[sl],
-                    v=v_up[sl],
-                    coupling=coupling_up[sl] - Hk @ v_up[sl],
-                    JbarT=Jbar_up[sl].T.__matmul__,
-                    Jbar_inv_T=Ji[:, sl].T.__matmul__,
-                    Mbar_inv=functools.partial(solver, Mbk, "Mbar^-1"),
-                )
-            )
+        levels = higher_levels(
+            ends,
+            (Mbd, H, Bs, Bds),
+            (Az, v_up, coupling_up),
+            (Jbar_up, Ji),
+            lambda sl: functools.partial(solver, Mbd[sl, sl], "Mbar^-1"),
+        )
         sig[: r - 1] = self._upper_sigma_min(Jbar_up, ends)
         last, B_r = self._selector_level(A, Ad, WAT, Z, Linv[-1], Gd, MCD, c, zeta, zz)
         levels.append(last)

@@ -66,6 +66,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
+from controllers._chain import higher_level_blocks, higher_levels
 from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
 from controllers._step import StepFusion
@@ -323,17 +324,7 @@ def selector_chain(
     T, Td, Mbd = la.eye(p), la.zeros(p, p), la.zeros(p, p)
     Bs: list[Any] = [None]
     Bds: list[Any] = [None]
-    for k in range(r - 1):
-        a, b = ends[k], ends[k + 1]
-        Mbd[a:b, a:b] = Linv[k][a:b, a:b]
-        if k > 0:
-            Li = Linv[k - 1]
-            B = G[a:b, :a] @ Li
-            Bd = (Gd[a:b, :a] - B @ Gd[:a, :a]) @ Li
-            T[a:b, :a] = -B
-            Td[a:b, :a] = -Bd
-            Bs.append(B)
-            Bds.append(Bd)
+    higher_level_blocks(G, Gd, Linv, ends, (T, Td, Mbd), Bs, Bds)
     Jbar_up = T @ A
     Jbard_up = T @ Ad + Td @ A
     Ji = W @ (T.T @ Mbd)
@@ -343,26 +334,14 @@ def selector_chain(
     Az = A @ zeta
     v_up = T @ Az
     coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
-    levels = []
-    Jbar: list[Any] = []
-    for k in range(r - 1):
-        sl = slice(ends[k], ends[k + 1])
-        Hk = H[sl, sl]
-        Jbar.append(Jbar_up[sl, :])
-        levels.append(
-            Level(
-                Mbar=Mbd[sl, sl],
-                h=Hk,
-                B=Bs[k],
-                Bdot=Bds[k],
-                xdot=Az[sl],
-                v=v_up[sl],
-                coupling=coupling_up[sl] - Hk @ v_up[sl],
-                JbarT=Jbar_up[sl, :].T.__matmul__,
-                Jbar_inv_T=Ji[:, sl].T.__matmul__,
-                Mbar_inv=functools.partial(_gram, T[sl, :], G),  # (T G T^T)_kk (16)
-            )
-        )
+    levels = higher_levels(
+        ends,
+        (Mbd, H, Bs, Bds),
+        (Az, v_up, coupling_up),
+        (Jbar_up, Ji),
+        lambda sl: functools.partial(_gram, T[sl, :], G),  # (T G T^T)_kk (16)
+    )
+    Jbar = [Jbar_up[ends[k] : ends[k + 1], :] for k in range(r - 1)]
     Gi = Linv[-1]
     B_r = W[rows, :] @ Gi
     Bd_r = (Z[rows, :] - B_r @ Gd) @ Gi
