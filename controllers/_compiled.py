@@ -41,7 +41,14 @@ are the controller's one level loop (:func:`controllers._levels.level_loop`), tr
 (:func:`chain_step` is the two together).
 
 O(n^2 r) per level plus one O(n^3) inverse, against ~30 dense n x n products of the literal
-chain. Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
+chain. A stack whose last level is a constant selector S (a :class:`tasks.JointTask`: rows of
+the identity, Jdot = 0) takes :func:`selector_chain`, the same equations in the structure of
+``projectors="structured"`` (:mod:`controllers._chain`): no n x n inverse (two Cholesky solves
+with M on the p columns of the higher levels), the higher levels from their p x p Gram matrix,
+and the last level's column block of Jbar^-1 Q = [-A_B^-1 A_J ; I], so Mbar_r = Q^T M Q without
+an m x m inverse (the paper's Eelume: 15,000 fewer operations in tau, a quarter).
+
+Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
 and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
 positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
 as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the
