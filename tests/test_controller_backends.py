@@ -353,6 +353,36 @@ def test_chain_step_numpy_matches_projector_chain(setup):
         assert np.allclose(out["x_tilde_dot"][k], chain.xdot[k], atol=1e-10)
 
 
+@pytest.mark.parametrize("order", [(0, 1, 2), (2, 0, 1)], ids=["selector_last", "general"])
+def test_reorganised_chain_levels_match_projector_chain(setup, order):
+    """Every level's Mbar_i, mu_ii + delta_ii, B_i, Bdot_i, v_i, coupling and Jbar^-1_i^T of the
+    reorganised chain on NumPy arrays against the literal ProjectorChain's: the study's stack,
+    whose last level is the joint selector (selector_chain), and the joints first (the
+    general chain), on random states."""
+    from controllers._compiled import reorganised_chain, selector_rows
+    from controllers.projectors import ProjectorChain
+
+    rng = np.random.default_rng(11)
+    for _, q, v in _random_states(setup.plant.model, setup.q0, 3, seed=12):
+        T = setup.controller_model.terms(q, v)
+        S = setup.stack.evaluate(q, v)
+        J, Jd = [S.J[k] for k in order], [S.Jdot[k] for k in order]
+        assert (selector_rows(J[-1], Jd[-1]) is not None) == (order[-1] == 2)
+        levels, Jbar = reorganised_chain(NUMPY, T.M, T.C, T.D_L, J, Jd, v)
+        literal = ProjectorChain(T.M, T.C, T.D_L, J, Jd, v).levels()
+        tau = rng.normal(size=v.size)
+        for k, (got, ref) in enumerate(zip(levels, literal, strict=True)):
+            pairs = [(got.Mbar, ref.Mbar), (got.h, ref.h), (got.v, ref.v)]
+            pairs += [(got.coupling, ref.coupling), (got.Jbar_inv_T(tau), ref.Jbar_inv_T(tau))]
+            w = rng.normal(size=ref.v.size)
+            pairs += [(got.JbarT(w), ref.JbarT(w)), (Jbar[k].T @ w, ref.JbarT(w))]
+            if k > 0:
+                pairs += [(got.B, ref.B), (got.Bdot, ref.Bdot)]
+            for a, b in pairs:
+                scale = max(1.0, float(np.abs(b).max()))
+                assert np.abs(np.asarray(a) - b).max() <= 1e-9 * scale, (order, k)
+
+
 def test_both_backends_refuse_the_same_states(setup):
     """One set of state checks for both backends (shape, finiteness, time, unit quaternion)."""
     ref = setup.controller("sliding", backend="numpy")
