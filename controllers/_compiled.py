@@ -41,7 +41,14 @@ are the controller's one level loop (:func:`controllers._levels.level_loop`), tr
 (:func:`chain_step` is the two together).
 
 O(n^2 r) per level plus one O(n^3) inverse, against ~30 dense n x n products of the literal
-chain. Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
+chain. A stack whose last level is a constant selector S (a :class:`tasks.JointTask`: rows of
+the identity, Jdot = 0) takes :func:`selector_chain`, the same equations in the structure of
+``projectors="structured"`` (:mod:`controllers._chain`): no n x n inverse (two Cholesky solves
+with M on the p columns of the higher levels), the higher levels from their p x p Gram matrix,
+and the last level's column block of Jbar^-1 Q = [-A_B^-1 A_J ; I], so Mbar_r = Q^T M Q without
+an m x m inverse (the paper's Eelume: 15,000 fewer operations in tau, a quarter).
+
+Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
 and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
 positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
 as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the
@@ -64,7 +71,9 @@ from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 
+from controllers._chain import higher_level_blocks, higher_levels
 from controllers._levels import Level, level_loop, plain_law
 from controllers._numpy import NumpyStep
 from controllers._step import StepFusion
@@ -80,7 +89,7 @@ from eelume.codegen import BufferedFunction, LazyLibrary, memo
 from eelume.errors import BackendError
 from eelume.ops import CASADI, NUMPY, ArrayOps
 from eelume.parameters import ParameterLayout, Parameters
-from eelume.symbolic_linalg import inv_spd, min_pivot
+from eelume.symbolic_linalg import cholesky_solve, inv_spd, min_pivot
 
 if TYPE_CHECKING:
     from controllers._step import StepOptions
@@ -108,10 +117,19 @@ def _np_inv_spd(A: np.ndarray) -> np.ndarray:
     return Li.T @ Li
 
 
+def _np_cholesky_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A^-1 B by a Cholesky factorisation of A; LinAlgError if A is not positive definite."""
+    return sla.cho_solve(sla.cho_factor(A, lower=True), B)
+
+
 class _Linalg:
     """What the chain needs beyond :mod:`eelume.ops`, per backend."""
 
     inv_spd: Callable[[Any], Any]
+    cholesky_solve: Callable[[Any, Any], Any]
+    solve: Callable[[Any, Any], Any]
+    eye: Callable[[int], Any]
+    zeros: Callable[[int, int], Any]
     vstack: Callable[[Sequence[Any]], Any]
     hstack: Callable[[Sequence[Any]], Any]
 
@@ -119,12 +137,82 @@ class _Linalg:
         self.ops = ops
         if ops.symbolic:
             self.inv_spd = inv_spd
+            self.cholesky_solve = cholesky_solve
+            self.solve = ca.solve
             self.vstack = lambda xs: ca.vertcat(*xs)
             self.hstack = lambda xs: ca.horzcat(*xs)
+            self.eye = ca.SX.eye
+            self.zeros = ca.SX.zeros
         else:
             self.inv_spd = _np_inv_spd
+            self.cholesky_solve = _np_cholesky_solve
+            self.solve = np.linalg.solve
             self.vstack = np.vstack
             self.hstack = np.hstack
+            self.eye = np.eye
+            self.zeros = lambda r, c: np.zeros((r, c))
+
+
+def selector_rows(J: Any, Jd: Any) -> list[int] | None:
+    """The indices I_J of the velocity entries J selects when J is a constant selector (distinct
+    rows of the identity) with Jdot = 0 -- entry by entry constants of the SX, or the values of
+    a NumPy array -- else None."""
+    if isinstance(J, ca.SX):
+        if not (J.is_constant() and Jd.is_constant()):
+            return None
+        J, Jd = np.array(ca.DM(J)), np.array(ca.DM(Jd))
+    J, Jd = np.asarray(J), np.asarray(Jd)
+    if J.ndim != 2 or Jd.any() or not np.all((J == 0.0) | (J == 1.0)):
+        return None
+    rows = [int(i) for i in np.argmax(J, axis=1)]
+    if not np.all(J.sum(axis=1) == 1.0) or len(set(rows)) != len(rows):
+        return None
+    return rows
+
+
+@dataclasses.dataclass
+class _SelectorLevel:
+    """The last level r when J_r = S is a constant selector of the velocity entries I_J (Jdot_r
+    = 0) below higher levels A = J^aug_{r-1} (p x n), I_B the p entries S does not select: its
+    column block of Jbar^-1 is Q = [-A_B^-1 A_J ; I] (rows I_B ; I_J), since A Q = 0 and
+    S Q = I; so (16) Mbar_r = Q^T M Q and (17) mu_rr + delta_rr = Q^T (C + D_L) Q +
+    Mbar_r B_r (Adot Q) (Jbardot_r Q = -B_r Adot Q), without M^-1 Jbar_r^T or an m x m
+    inverse."""
+
+    iJ: list[int]
+    iB: list[int]
+    R: Any  # A_B^-1 A_J (p x m)
+    Mbar: Any
+    h: Any
+    Jbard_zeta: Any  # Jbardot_r zeta = -Bdot_r A zeta - B_r Adot zeta
+
+    @classmethod
+    def make(
+        cls,
+        la: _Linalg,
+        iJ: list[int],
+        A: Any,
+        Ad: Any,
+        M: Any,
+        CD: Any,
+        B: Any,
+        Bd: Any,
+        zeta: Any,
+    ) -> _SelectorLevel:
+        """The level from A, Adot, M, C + D_L, B_r, Bdot_r and zeta."""
+        iB = [i for i in range(A.shape[1]) if i not in set(iJ)]
+        R = la.solve(A[:, iB], A[:, iJ])
+        MQ = M[:, iJ] - M[:, iB] @ R
+        CDQ = CD[:, iJ] - CD[:, iB] @ R
+        Mbar = MQ[iJ, :] - R.T @ MQ[iB, :]
+        Mbar = 0.5 * (Mbar + Mbar.T)
+        AdQ = Ad[:, iJ] - Ad[:, iB] @ R
+        h = CDQ[iJ, :] - R.T @ CDQ[iB, :] + (Mbar @ B) @ AdQ
+        return cls(iJ, iB, R, Mbar, h, -(Bd @ (A @ zeta)) - B @ (Ad @ zeta))
+
+    def Jbar_inv_T(self, tau: Any) -> Any:
+        """Q^T tau, the level's part of Jbar^-T tau."""
+        return tau[self.iJ] - self.R.T @ tau[self.iB]
 
 
 # --------------------------------------------------------------------------- the chain
@@ -133,9 +221,14 @@ def reorganised_chain(
 ) -> tuple[list[Level], list[Any]]:
     """The levels of the reorganised chain (module doc) for :func:`controllers._levels.
     level_loop`, and Jbar_i per level (for the Assumption-4 checks); NumPy arrays or SX
-    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n)."""
+    (``ops``), M, C, D = D_L (n x n) of the controller model, J[k], Jd[k] (m_k x n), zeta (n).
+    A stack whose last level r > 1 is a constant selector (:func:`selector_rows`) takes
+    :func:`selector_chain` instead."""
     la = _Linalg(ops)
     r = len(J)
+    rows = selector_rows(J[-1], Jd[-1]) if r > 1 else None
+    if rows is not None:
+        return selector_chain(la, M, C, D, J, Jd, zeta, rows)
     dims = [Jk.shape[0] for Jk in J]
     Minv = la.inv_spd(M)
     Mdot = C + C.T
@@ -204,9 +297,84 @@ def reorganised_chain(
     return levels, Jbar
 
 
-def _gram(Jbar_k: Any, Minv: Any) -> Any:
-    """Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16)."""
-    return Jbar_k @ (Minv @ Jbar_k.T)
+def selector_chain(
+    la: _Linalg, M: Any, C: Any, D: Any, J: list, Jd: list, zeta: Any, rows: list[int]
+) -> tuple[list[Level], list[Any]]:
+    """:func:`reorganised_chain` of a stack whose last level r selects the velocity entries rows.
+
+    The last level is the constant selector S of ``rows`` (I_J); the higher levels A =
+    J^aug_{r-1} (p x n) come from the Gram matrix G = A M^-1 A^T and its rate, the last level
+    from Q (:class:`_SelectorLevel`). Two Cholesky solves with M on p columns, W = M^-1 A^T
+    and Z = M^-1 (Adot^T - Mdot W) (d/dt (M^-1 A^T) = Z, Mdot = C + C^T), and no n x n
+    inverse:
+
+    * Gdot = Adot W + A Z; the leading blocks G_{<=k}^-1, whose last diagonal block is Mbar_k
+      (16); B_k = G_{k,<k} G_{<k}^-1 and Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k}) G_{<k}^-1 (13);
+      T = I - [B_k] (unit lower block-triangular), Jbar_up = T A and its rate T Adot + Tdot A
+      (12); the higher levels' column blocks of Jbar^-1 are W T^T blockdiag(Mbar_k);
+    * B_r = S W G^-1, Bdot_r = (S Z - B_r Gdot) G^-1, Jbar_r = S - B_r A.
+
+    Then, with y = Jbar^-1 v = zeta, the terms of (19)-(20) as in :func:`reorganised_chain`."""
+    r = len(J)
+    ends = [0]
+    for Jk in J[:-1]:
+        ends.append(ends[-1] + Jk.shape[0])
+    p = ends[-1]
+    A, Ad = la.vstack(J[:-1]), la.vstack(Jd[:-1])
+    W = la.cholesky_solve(M, A.T)
+    Z = la.cholesky_solve(M, Ad.T - (C + C.T) @ W)
+    G = A @ W
+    G = 0.5 * (G + G.T)
+    Gd = Ad @ W + A @ Z
+    Gd = 0.5 * (Gd + Gd.T)
+    Linv = [la.inv_spd(G[:e, :e]) for e in ends[1:]]
+    T, Td, Mbd = la.eye(p), la.zeros(p, p), la.zeros(p, p)
+    Bs: list[Any] = [None]
+    Bds: list[Any] = [None]
+    higher_level_blocks(G, Gd, Linv, ends, (T, Td, Mbd), Bs, Bds)
+    Jbar_up = T @ A
+    Jbard_up = T @ Ad + Td @ A
+    Ji = W @ (T.T @ Mbd)
+    CD = C + D  # mu and delta of (17) enter (19)-(20) only as their sum
+    c = CD @ zeta
+    H = Ji.T @ (CD @ Ji) - Mbd @ (Jbard_up @ Ji)  # diagonal blocks: mu_kk + delta_kk (17)
+    Az = A @ zeta
+    v_up = T @ Az
+    coupling_up = Ji.T @ c - Mbd @ (Jbard_up @ zeta)
+    levels = higher_levels(
+        ends,
+        (Mbd, H, Bs, Bds),
+        (Az, v_up, coupling_up),
+        (Jbar_up, Ji),
+        lambda sl: functools.partial(_gram, T[sl, :], G),  # (T G T^T)_kk (16)
+    )
+    Jbar = [Jbar_up[ends[k] : ends[k + 1], :] for k in range(r - 1)]
+    Gi = Linv[-1]
+    B_r = W[rows, :] @ Gi
+    Bd_r = (Z[rows, :] - B_r @ Gd) @ Gi
+    sel = _SelectorLevel.make(la, rows, A, Ad, M, CD, B_r, Bd_r, zeta)
+    Jbar.append(J[-1] - B_r @ A)
+    v_r = zeta[rows] - B_r @ Az
+    levels.append(
+        Level(
+            Mbar=sel.Mbar,
+            h=sel.h,
+            B=B_r,
+            Bdot=Bd_r,
+            xdot=zeta[rows],
+            v=v_r,
+            coupling=sel.Jbar_inv_T(c) - sel.Mbar @ sel.Jbard_zeta - sel.h @ v_r,
+            JbarT=Jbar[-1].T.__matmul__,
+            Jbar_inv_T=sel.Jbar_inv_T,
+            Mbar_inv=None,  # the last level's acceleration is never needed
+        )
+    )
+    return levels, Jbar
+
+
+def _gram(X: Any, Y: Any) -> Any:
+    """X Y X^T: Mbar_k^-1 = Jbar_k M^-1 Jbar_k^T (16), or (T G T^T)_kk."""
+    return X @ (Y @ X.T)
 
 
 def chain_step(
