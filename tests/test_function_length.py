@@ -16,10 +16,7 @@ REASON = "Over 80 lines:"
 # Explicit, visible exceptions: (file, qualified name) -> why it still stands. An entry is a
 # split waiting to be done, not a permission; a stale entry (the function split, or its reason
 # written in its docstring) fails the test.
-KNOWN_LONG: dict[tuple[str, str], str] = {
-    ("controllers/_chain.py", "StructuredStep._chain"): "the structured chain's levels in one "
-    "scope, written for few NumPy calls: to be split or given its reason",
-}
+KNOWN_LONG: dict[tuple[str, str], str] = {}
 
 
 def long_functions(tree: ast.Module) -> Iterator[tuple[str, int, bool]]:
