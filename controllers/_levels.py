@@ -170,7 +170,7 @@ def level_loop(
         if feedforward == "actual" or tau_ext is not None
         else None
     )
-    out = LevelLoop(g, [], [], [], [], [], [], [])
+    per_level: list[tuple[Any, ...]] = []  # (F, s, V, gamma_d, x_tilde_dot, tau_level) of each
     tau = g
     for k, lv in enumerate(levels):
         xt = x_tilde[k]
@@ -204,12 +204,7 @@ def level_loop(
                     "feedforward='actual' needs for every level but the last"
                 )
             r4.record(k, lv.Mbar_inv(), lv.h, lv.v, F, lv.B, lv.Bdot, lv.xdot)
-        out.tau_level.append(tau_level)
-        out.F.append(F)
-        out.s.append(s)
-        out.V.append(V)
-        out.gamma_d.append(gamma)
-        out.x_tilde_dot.append(xtd)
-    out.tau = tau
-    out.f_ext = [] if r4 is None or tau_ext is None else r4.f_ext
-    return out
+        per_level.append((F, s, V, gamma, xtd, tau_level))
+    columns = [list(column) for column in zip(*per_level, strict=True)]  # a stack has a level
+    f_ext = [] if r4 is None or tau_ext is None else r4.f_ext
+    return LevelLoop(tau, *columns, f_ext=f_ext)
