@@ -205,6 +205,6 @@ def level_loop(
                 )
             r4.record(k, lv.Mbar_inv(), lv.h, lv.v, F, lv.B, lv.Bdot, lv.xdot)
         per_level.append((F, s, V, gamma, xtd, tau_level))
-    columns = [list(column) for column in zip(*per_level, strict=True)]  # a stack has a level
+    F, s, V, gamma_d, x_tilde_dot, tau_level = (list(c) for c in zip(*per_level, strict=True))
     f_ext = [] if r4 is None or tau_ext is None else r4.f_ext
-    return LevelLoop(tau, *columns, f_ext=f_ext)
+    return LevelLoop(tau, F, s, V, gamma_d, x_tilde_dot, tau_level, f_ext)
