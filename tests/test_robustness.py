@@ -1,6 +1,5 @@
 """Robustness maps: what the report computes from a results table, and that
-the committed sweeps' results (the default sweep and the atlas) belong to their committed
-specs."""
+the committed sweeps' results belong to their committed specs."""
 
 from __future__ import annotations
 
@@ -17,8 +16,8 @@ from eelume.study.sweep_spec import load_sweep_spec
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 ROOT = Path(__file__).resolve().parent.parent
-#: the committed sweeps and their results: the default sweep and the atlas
-COMMITTED = ("robustness", "atlas")
+#: the committed sweeps whose results are committed in docs/results/<name>
+COMMITTED = ("robustness",)
 
 
 def _cols(x: list[float], ok: list[bool], law: str = "sliding") -> dict[str, np.ndarray]:
