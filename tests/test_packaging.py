@@ -115,10 +115,26 @@ def declared(*extras: str) -> set[str]:
 
 
 # ----------------------------------------------------------------------------- imports
+def _runtime_nodes(tree: ast.AST) -> Iterator[ast.AST]:
+    """Every node of ``tree`` except those inside ``if TYPE_CHECKING:`` (imports for the type
+    checker only, which never run)."""
+    for node in ast.iter_child_nodes(tree):
+        if isinstance(node, ast.If) and (
+            (isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING")
+            or (isinstance(node.test, ast.Attribute) and node.test.attr == "TYPE_CHECKING")
+        ):
+            for other in node.orelse:
+                yield other
+                yield from _runtime_nodes(other)
+            continue
+        yield node
+        yield from _runtime_nodes(node)
+
+
 def imported_modules(source: str, filename: str) -> Iterator[tuple[str, int]]:
-    """(top-level module, line) of every absolute import in ``source`` (anywhere in the file),
-    and of ``pytest.importorskip("name")``."""
-    for node in ast.walk(ast.parse(source, filename)):
+    """(top-level module, line) of every absolute import in ``source`` (anywhere in the file but
+    under ``if TYPE_CHECKING:``), and of ``pytest.importorskip("name")``."""
+    for node in _runtime_nodes(ast.parse(source, filename)):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name.split(".")[0], node.lineno
@@ -184,7 +200,9 @@ def undeclared(directories: Iterable[str], allowed: set[str]) -> list[str]:
 def test_imports_are_parsed() -> None:
     source = "import a.b\nfrom c.d import e\nfrom . import f\ndef g():\n    import h\n"
     source += "x = pytest.importorskip('i.j')\n"
-    assert [m for m, _ in imported_modules(source, "<test>")] == ["a", "c", "h", "i"]
+    source += "if TYPE_CHECKING:\n    import k\nelse:\n    import m\n"
+    source += "if typing.TYPE_CHECKING:\n    from n import o\n"
+    assert [m for m, _ in imported_modules(source, "<test>")] == ["a", "c", "h", "i", "m"]
 
 
 def test_runtime_imports_are_declared() -> None:
