@@ -79,7 +79,9 @@ def _lexicographic_lp(B, levels, lim, shift: bool = True) -> np.ndarray:
     """Independent oracle of the optimality criterion (docs/control.md, "Actuator
     saturation"), with SciPy's HiGHS in the actuator space: variables (s (L), u (n_u)),
     B u = sum_l s_l tau_l, |u| <= lim, s in [0, 1]; maximise s_0, fix it, maximise s_1, ...
-    (no minimum-norm commands, no null direction; HiGHS's default options). ``shift=False``:
+    (no minimum-norm commands, no null direction; HiGHS's default options). A scale comes back
+    within HiGHS's feasibility tolerance of its bounds (e.g. -1.9e-9 for s in [0, 1]): it is
+    taken clipped to [0, 1], the value the criterion defines. ``shift=False``:
     u = sum_l s_l B^+ tau_l (variables s only)."""
     from scipy.optimize import linprog
 
@@ -102,7 +104,7 @@ def _lexicographic_lp(B, levels, lim, shift: bool = True) -> np.ndarray:
         c[lv] = -1.0
         res = linprog(c, A_ub, b_ub, A_eq, b_eq, bounds=bounds, method="highs")
         assert res.status == 0, res.message
-        s[lv] = res.x[lv]
+        s[lv] = min(max(res.x[lv], 0.0), 1.0)
         bounds[lv] = (s[lv], s[lv])
     return s
 
