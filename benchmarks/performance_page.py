@@ -133,8 +133,14 @@ def _peer_rows(d: dict) -> Iterator[Row]:
 def _sweep_rows(d: dict) -> Iterator[Row]:
     duration = d["duration_s"]
     what = f"one (sample, law) of a sweep, {duration:g} s at 1 ms, everything included"
-    yield f"{what}: samples of a grid", d["grid_median_s"], "s wall"
-    yield f"{what}: random model draws", d["model_median_s"], "s wall"
+    if "optimisation" in d:  # the spec's optimisation key and the logging period
+        logged = d.get("log_period_s")
+        log = "every step" if logged is None else f"every {logged * 1e3:g} ms"
+        what += f' (optimisation "{d["optimisation"]}", logged {log})'
+    for kind, label in (("grid", "samples of a grid"), ("model", "random model draws")):
+        yield f"{what}: {label}", d[f"{kind}_median_s"], "s wall"
+        if f"{kind}_median_cpu_s" in d:
+            yield f"{what}: {label}", d[f"{kind}_median_cpu_s"], "s CPU"
 
 
 def _study_speed_rows(d: dict) -> Iterator[Row]:

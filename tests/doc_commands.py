@@ -114,6 +114,10 @@ COMMANDS: dict[str, Run | Help | Long] = {
         "60 closed loops of 20 s on a Dask cluster; tests/test_sweep.py runs small sweeps "
         "through the same command"
     ),
+    "eelume sweep eelume/sweeps/atlas.toml": Long(
+        "3,000 closed loops of 60 s (about 1.5 h on two cores); tests/test_robustness.py checks "
+        "the committed results belong to the spec, tests/test_sweep.py runs small sweeps"
+    ),
     "eelume export": Help("eelume export --help"),
     "eelume export --verify": Help("eelume export --help"),
     "eelume export ... --verify": Long(
