@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
 ROOT = Path(__file__).resolve().parent.parent
 #: the committed sweeps whose results are committed in docs/results/<name>
-COMMITTED = ("robustness",)
+COMMITTED = ("robustness", "atlas")
 
 
 def _cols(x: list[float], ok: list[bool], law: str = "sliding") -> dict[str, np.ndarray]:
