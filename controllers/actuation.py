@@ -60,6 +60,7 @@ asked for.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
@@ -191,7 +192,16 @@ class Actuation:
             reasons.append(f"{self.n_u} actuators for {self.nv} DoF (the allocator uses lstsq)")
         return "; ".join(reasons)
 
-    def trace(self, q: Any, v: Any, t: Any, B_T: Any, p: Any, p_alloc: Any) -> dict[str, Any]:
+    def trace(
+        self,
+        q: Any,
+        v: Any,
+        t: Any,
+        B_T: Any,
+        p: Any,
+        p_alloc: Any,
+        link: Callable[[ca.Function, str], ca.Function] | None = None,
+    ) -> dict[str, Any]:
         """The sample as CasADi expressions of the symbols (SX or MX) q (nq), v (nv), t,
         B_T (n_u x nv: B transposed), the controller's numbers p
         (:attr:`StepFusion.parameters`) and the allocator's ``p_alloc``
@@ -202,19 +212,25 @@ class Actuation:
         allocator u = u_sat = applied = tau, sat = 0, residual = 0, a_piv = 1. For
         ``"priority"`` the ``"scale"`` allocation its priority step starts from.
         ParameterError where :attr:`trace_reason` says it cannot. With MX symbols the graph
-        may hold several samples, e.g. the four stages of an RKMK4 step.
+        may hold several samples, e.g. the four stages of an RKMK4 step. ``link``: what the
+        controller step and the allocation are called through (MX symbols only), e.g.
+        :func:`eelume.codegen.part_linker`'s compiled parts; default themselves.
         """
         if self.trace_reason:
             raise ParameterError(f"Actuation.trace: {self.trace_reason}")
         sym = ca.MX if isinstance(q, ca.MX) else ca.SX
         zero = self.zero(sym)
         step_fn = self.controller.fusion().function  # type: ignore[union-attr]
+        if link is not None:
+            step_fn = link(step_fn, f"the controller step ({step_fn.name()})")
         tau, diag, _, piv = step_fn(q, v, t, zero, zero, zero, p)
         out = {"tau": tau, "diag": diag, "piv": piv}
         if self.allocator is None:
             none = {"u": tau, "u_sat": tau, "applied": tau, "sat": sym.zeros(self.nv)}
             return {**out, **none, "residual": sym.zeros(1), "a_piv": sym.ones(1)}
         f_alloc = self.allocator.symbolic(self.nv, base=self.priority)
+        if link is not None:
+            f_alloc = link(f_alloc, "the allocation")
         B_T = ca.reshape(B_T, self.n_u, self.nv)  # (a column of its n_u nv entries too)
         u, u_sat, applied, sat, residual, a_piv = f_alloc(B_T, tau, p_alloc)
         return {

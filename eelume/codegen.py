@@ -48,6 +48,8 @@ conversion costs 58-98 us).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import json
@@ -59,7 +61,7 @@ import tempfile
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -81,12 +83,15 @@ __all__ = [
     "LazyLibrary",
     "cache_dir",
     "cached_library",
+    "called_parts",
     "check_optimisation",
     "clear_memo",
     "compile_functions",
     "default_flags",
     "find_compiler",
+    "linked_part",
     "memo",
+    "part_linker",
 ]
 
 log = logging.getLogger("eelume.codegen")
@@ -298,15 +303,28 @@ def cache_dir() -> Path:
 
 
 def cached_library(
-    source: Callable[[str], str], compiler: str, flags: tuple[str, ...], what: str = ""
+    source: Callable[[str], str],
+    compiler: str,
+    flags: tuple[str, ...],
+    what: str = "",
+    *,
+    objects: Sequence[Path] = (),
+    part: bool = False,
 ) -> tuple[Path, str]:
     """Build (once) the shared library of the C code ``source(prefix)`` in :func:`cache_dir`.
 
     The prefix, and so the file name, is a SHA-256 of the generated source, the flags and the
-    CasADi version; the build is atomic (temporary name, then rename). Returns (library path,
-    prefix). RuntimeError (with the compiler's message) if the build fails. ``what`` names
-    the library on the progress display (:mod:`eelume.progress`): a compile is a phase
-    with its size and estimate, a library found in the cache a "cached" line.
+    CasADi version; the build is atomic (temporary name, then rename) and, across processes,
+    done once: a builder holds the lock file of its prefix while it compiles, and a second one
+    waits for it and then loads the library. Returns (library path, prefix). RuntimeError
+    (with the compiler's message) if the build fails. ``what`` names the library on the
+    progress display (:mod:`eelume.progress`): a compile is a phase with its size and
+    estimate, a library found in the cache a "cached" line.
+
+    ``objects``: object files of parts (:func:`linked_part`) that the code calls, linked into
+    the library (with ``-Wl,-Bsymbolic``: its calls bind to its own copies). ``part``: also
+    keep the object file ``prefix.o`` of the code, compiled with ``flags`` but ``-c`` (the
+    library is then linked from it), for libraries that call this code to link.
     """
     arch = (_native_arch(compiler) or "") if "-march=native" in flags else ""
     digest = hashlib.sha256(
@@ -315,36 +333,77 @@ def cached_library(
     prefix = f"tpic_{digest}"
     directory = cache_dir()
     lib = directory / f"{prefix}.so"
-    name = what or prefix
-    if lib.is_file():
-        if lib.name not in _ANNOUNCED:  # once per library and process
-            _ANNOUNCED.add(lib.name)
-            progress.note(f"{name}: compiled library cached ({lib.name})")
-    else:
+    wanted = [lib, lib.with_suffix(".o")] if part else [lib]
+    if not all(f.is_file() for f in wanted):
         directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            c_file = Path(tmp) / f"{prefix}.c"
-            code = source(prefix)
-            c_file.write_text(code)
-            tmp_lib = Path(tmp) / f"{prefix}.so"
-            cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
-            COUNTERS["compiler_runs"] += 1
-            opt = " ".join(f for f in flags if f not in LINK_FLAGS)
-            with progress.phase(
-                f"compiling {name}: {len(code) / 1e3:.0f} kB of C, {Path(compiler).name} {opt}",
-                estimate=compile_estimate(len(code), flags),
-                done=f"compiled {name} ({lib.name})",
-            ):
-                started = time.perf_counter()
-                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if proc.returncode == 0:
-                _record_rate(len(code), flags, time.perf_counter() - started)
-            if proc.returncode != 0:
-                raise RuntimeError(
-                    f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
-                )
-            os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
+        with _build_lock(directory / f".{prefix}.lock"):
+            if not all(f.is_file() for f in wanted):  # not built while this waited
+                _build(source(prefix), lib, compiler, flags, what or prefix, objects, part)
+                return lib, prefix
+    if lib.name not in _ANNOUNCED:  # once per library and process
+        _ANNOUNCED.add(lib.name)
+        progress.note(f"{what or prefix}: compiled library cached ({lib.name})")
     return lib, prefix
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path) -> Iterator[None]:
+    """Hold the exclusive lock of ``path`` (created if missing) while the block runs: the
+    builds of one prefix in concurrent processes happen one after the other."""
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _build(
+    code: str,
+    lib: Path,
+    compiler: str,
+    flags: tuple[str, ...],
+    name: str,
+    objects: Sequence[Path],
+    part: bool,
+) -> None:
+    """Compile ``code`` into ``lib`` (and, for a ``part``, its object file beside it) in a
+    temporary directory, then rename (:func:`cached_library`)."""
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        c_file = Path(tmp) / f"{lib.stem}.c"
+        c_file.write_text(code)
+        tmp_lib = Path(tmp) / lib.name
+        tmp_obj = tmp_lib.with_suffix(".o")
+        linked = [str(o) for o in objects]
+        if part:  # the object file, then the library of it alone
+            compile_flags = [f for f in flags if f != "-shared"]
+            cmds = [
+                [compiler, *compile_flags, "-c", "-o", str(tmp_obj), str(c_file)],
+                [compiler, *flags, "-o", str(tmp_lib), str(tmp_obj), "-lm"],
+            ]
+        else:
+            bind = ["-Wl,-Bsymbolic"] if linked else []
+            cmds = [[compiler, *flags, *bind, "-o", str(tmp_lib), str(c_file), *linked, "-lm"]]
+        COUNTERS["compiler_runs"] += 1
+        opt = " ".join(f for f in flags if f not in LINK_FLAGS)
+        with_parts = f" + {len(linked)} compiled parts" if linked else ""
+        with progress.phase(
+            f"compiling {name}: {len(code) / 1e3:.0f} kB of C{with_parts}, "
+            f"{Path(compiler).name} {opt}",
+            estimate=compile_estimate(len(code), flags),
+            done=f"compiled {name} ({lib.name})",
+        ):
+            started = time.perf_counter()
+            for cmd in cmds:
+                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+                if proc.returncode != 0:
+                    raise RuntimeError(
+                        f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
+                    )
+        _record_rate(len(code), flags, time.perf_counter() - started)
+        if part:
+            os.replace(tmp_obj, lib.with_suffix(".o"))
+        os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
 
 
 def _renamed(f: ca.Function, name: str, options: dict | None = None) -> ca.Function:
@@ -368,8 +427,76 @@ def _source(functions: Sequence[ca.Function], prefix: str) -> str:
 def _codegen(
     functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""
 ):
-    lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags, what)
+    objects = sorted({_PARTS[name] for name in called_parts(functions)})
+    lib, prefix = cached_library(
+        lambda p: _source(functions, p), compiler, flags, what, objects=objects
+    )
     return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
+
+
+#: The object file of every part of this process (:func:`linked_part`), by the name its code
+#: exports: what :func:`compile_functions` links into a library whose functions call it.
+_PARTS: dict[str, Path] = {}
+
+
+def linked_part(
+    f: ca.Function, flags: tuple[str, ...] | None = DEFAULT_FLAGS, *, what: str = ""
+) -> ca.Function:
+    """``f`` compiled once, on its own, as a PART of the libraries that call it: returns the
+    compiled function (a ``casadi.external`` of the same inputs and outputs) to call inside the
+    CasADi graphs of other functions. Their library (:func:`compile_functions`, build
+    "codegen") holds a call of it and links its object file instead of compiling its code
+    again, so that the closed loops of one controller -- sampled and continuous, plain and
+    fused -- compile the controller's code once between them (cached on disk like every
+    library, keyed by ``f``'s code and ``flags``, default :func:`default_flags`).
+
+    The numbers are the same as with ``f`` itself in the graph: the same operations in the same
+    order, behind a function call. CodegenError if there is no C compiler or the build fails
+    (the caller falls back to ``f``: :func:`part_linker`)."""
+    compiler = find_compiler()
+    if compiler is None:
+        raise CodegenError("a compiled part needs a C compiler ($CC, gcc, cc not on PATH)")
+    used = default_flags(compiler) if flags is None else flags
+    try:
+        lib, prefix = cached_library(
+            lambda p: _source([f], p), compiler, used, what or f.name(), part=True
+        )
+        name = f"{prefix}_{f.name()}"
+        compiled = ca.external(name, str(lib))
+    except Exception as exc:  # the compiler's or the loader's message
+        raise CodegenError(f"compiled part {what or f.name()!r}: {exc}") from exc
+    _PARTS[name] = lib.with_suffix(".o")
+    return compiled
+
+
+def called_parts(functions: Sequence[ca.Function]) -> tuple[str, ...]:
+    """The names of the parts (:func:`linked_part`) that ``functions`` call, sorted: what
+    their library links."""
+    called = {g.name() for f in functions for g in f.find_functions()}
+    return tuple(sorted(called & _PARTS.keys()))
+
+
+def part_linker(
+    build: str, flags: tuple[str, ...] | None = DEFAULT_FLAGS
+) -> Callable[[ca.Function, str], ca.Function]:
+    """``link(f, what)`` for the graph of a library built with ``build`` and ``flags``:
+    :func:`linked_part` of ``f`` where that library is generated C ("codegen", "auto" with a
+    compiler), ``f`` itself otherwise (the plain virtual machine, the JIT) or where the part
+    cannot be built under "auto" (logged)."""
+    inline = build not in ("codegen", "auto") or find_compiler() is None
+
+    def link(f: ca.Function, what: str = "") -> ca.Function:
+        if inline:
+            return f
+        try:
+            return linked_part(f, flags, what=what)
+        except CodegenError as exc:
+            if build != "auto":
+                raise
+            log.warning("%s: compiled into the calling library instead: %s", what, exc)
+            return f
+
+    return link
 
 
 def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""):

@@ -18,6 +18,14 @@ times an input) and builds both into ONE shared library
 periods and returns every logged quantity of every step: q, v, the applied tau, the commands,
 the saturation flags and the controller's diagnostics.
 
+The big functions the period calls -- the controller step, the allocation, the plant step (or,
+in continuous time, the acceleration of eq. (1) and B(q)) -- are compiled parts
+(:func:`eelume.codegen.linked_part`): each compiled once on its own and linked into every
+loop that calls it, so that the sampled and the continuous loop of one controller, and the
+sampled loops of all the laws on one plant, compile the controller's and the plant's code once
+between them; the loop's own code is the glue around the calls (:attr:`FusedLoop.parts`
+names what it links). The numbers are the same as with the functions compiled into the loop.
+
 Same checks as the step-by-step loop, after every call, on the returned blocks: a period whose
 controller pivots are not all > 0 (``checks="fast"``), whose tau is not finite, or whose
 allocation the allocator would have handed to ``lstsq`` (Cholesky pivot ratio below
@@ -36,13 +44,21 @@ step, or raises for ``loop="fused"``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, default_flags, memo
+from eelume.codegen import (
+    BufferedFunction,
+    called_parts,
+    compile_functions,
+    default_flags,
+    memo,
+    part_linker,
+)
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -120,7 +136,10 @@ def unfusable(sim: Any) -> str:
 
 
 class FusedLoop:
-    """The compiled closed loop of a simulator that :func:`unfusable` accepts (module doc)."""
+    """The compiled closed loop of a simulator that :func:`unfusable` accepts (module doc).
+
+    :attr:`parts`: the names of the compiled parts its library links (empty where the build
+    is not generated C)."""
 
     def __init__(self, sim: Any, chunk: int = CHUNK) -> None:
         plant = sim.plant
@@ -156,7 +175,7 @@ class FusedLoop:
             self.continuous,
             sim.optimisation,
         )
-        functions, self.build, sizes = memo(key, lambda: self._make(sim, chunk))
+        functions, self.build, sizes, self.parts = memo(key, lambda: self._make(sim, chunk))
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
         self._roll, self._one = (BufferedFunction(f) for f in functions)
         for f in (self._roll, self._one):
@@ -164,15 +183,18 @@ class FusedLoop:
 
     def _make(
         self, sim: Any, chunk: int
-    ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int]]:
+    ) -> tuple[tuple[ca.Function, ...], str, tuple[int, int, int, int], tuple[str, ...]]:
         """The traced and compiled loop of this structure: (the chunk and the one-period
-        functions, the build used, (n_diag, n_piv, n_apiv, n_stages))."""
+        functions, the build used, (n_diag, n_piv, n_apiv, n_stages), the compiled parts its
+        library links)."""
         from eelume.sim._compiled import compiled_plant_step
         from eelume.sim.integrator import rkmk4_step
 
         plant = sim.plant
         nq, nv, n_hold = self.nq, self.nv, self.n_hold
         n_w = max(plant.n_u, 1)  # the plant step's actuator input (one zero without actuators)
+        flags = None if sim.optimisation is None else default_flags(None, sim.optimisation)
+        link = part_linker(plant.build, flags)  # the big functions: compiled once, linked
         plant_step = compiled_plant_step(plant, rkmk4_step).symbolic["step"]
         p_ctl = ca.MX.sym("p_controller", self.parameters[0].size)
         p_plant = ca.MX.sym("p_plant", self.parameters[1].size)
@@ -185,14 +207,14 @@ class FusedLoop:
         def control(ts: Any, qs: Any, vs: Any, B_Ts: Any) -> dict[str, Any]:
             """The controller and the allocation at one sample (or stage): the simulator's
             control sample, traced (:meth:`controllers.actuation.Actuation.trace`)."""
-            return sim.control.trace(qs, vs, ts, B_Ts, p_ctl, p_alloc)
+            return sim.control.trace(qs, vs, ts, B_Ts, p_ctl, p_alloc, link)
 
         def inputs(c: dict[str, Any]) -> tuple[Any, Any]:
             """(u, tau) of the plant: the saturated commands, or tau applied directly."""
             return (c["u_sat"], zero) if self.allocate else (ca.MX.zeros(n_w), c["tau"])
 
         if sim.continuous:  # the controller at every stage of the one scheme (n_hold = 1)
-            stages = self._stages(plant, control, inputs, q, v, t, p_plant)
+            stages = self._stages(plant, control, inputs, q, v, t, p_plant, link)
             q_next, v_next = stages.pop()
             first = stages[0]
             steps = [q, v, first["applied"]]
@@ -204,6 +226,7 @@ class FusedLoop:
             first = control(t, q, v, B_T)
             steps = []
             qj, vj, Bj = q, v, B_T
+            plant_step = link(plant_step, "the plant step (RKMK4)")
             for _ in range(n_hold):
                 applied = (
                     ca.mtimes(ca.reshape(Bj, n_w, nv).T, first["u_sat"])
@@ -228,29 +251,47 @@ class FusedLoop:
             ["q_next", "v_next", "B_T_next", "steps", "period"],
         )
         chunk_fn = _chunk_function(period, (q, v, B_T), (p_ctl, p_plant, p_alloc), chunk)
-        flags = None if sim.optimisation is None else default_flags(None, sim.optimisation)
         built = compile_functions([chunk_fn, period], plant.build, flags, what="fused closed loop")
         sizes = (int(diag.shape[0]), int(piv.shape[0]), int(a_piv.shape[0]), n_stages)
-        return built.functions, built.build, sizes
+        return built.functions, built.build, sizes, called_parts([chunk_fn])
 
     def _stages(
-        self, plant: Any, control: Any, inputs: Any, q: Any, v: Any, t: Any, p_plant: Any
+        self,
+        plant: Any,
+        control: Any,
+        inputs: Any,
+        q: Any,
+        v: Any,
+        t: Any,
+        p_plant: Any,
+        link: Callable[[ca.Function, str], ca.Function],
     ) -> list[Any]:
         """``continuous=True``: one RKMK4 step with the control sample at each of its stages
-        (B(q) of each stage from the plant's actuator matrix): the stages' samples, then
-        (q_next, v_next) last."""
+        (B(q) of each stage from the plant's actuator matrix, the acceleration of eq. (1)
+        called through ``link``): the stages' samples, then (q_next, v_next) last."""
         from eelume.sim._compiled import compiled_plant_step
         from eelume.sim.integrator import rkmk4_step
 
         sd = plant.symbolic()
-        B_fun = sd.functions()["actuator_matrix"]
+        B_fun = link(sd.functions()["actuator_matrix"], "the actuator matrix B(q)")
         step_fns = compiled_plant_step(plant, rkmk4_step).symbolic
+        args = [
+            ca.MX.sym("q", plant.nq),
+            ca.MX.sym("v", plant.nv),
+            ca.MX.sym("u", max(plant.n_u, 1)),
+            ca.MX.sym("tau", plant.nv),
+            ca.MX.sym("p", p_plant.shape[0]),
+        ]
+        zeta_dot = link(
+            ca.Function("zeta_dot", args, [sd.call_zeta_dot(*args)]),
+            "the plant's acceleration, eq. (1)",
+        )
         stages: list[Any] = []
 
         def acceleration(s_: Any, qs: Any, vs: Any) -> Any:
             c = control(t + s_, qs, vs, ca.reshape(B_fun(qs), -1, 1))
             stages.append(c)
-            return sd.call_zeta_dot(qs, vs, *inputs(c), p_plant)
+            return zeta_dot(qs, vs, *inputs(c), p_plant)
 
         q_next, v_next = rkmk4_step(
             lambda q0, th: step_fns["integrate"](q0, th),
