@@ -666,8 +666,12 @@ class CompiledStep:
             )
             return f, LazyLibrary([f], build, what="controller"), []
         f, py_refs = self._trace_whole_step(sd, x, JT.T, JdT.T)
-        f_own = self._checked(f)  # the step this controller calls itself
-        return f, LazyLibrary([f_own], build, what="controller"), py_refs
+
+        def own(link: Any) -> list[ca.Function]:
+            """The step this controller calls itself: ``f`` as a compiled part, checked."""
+            return [self._checked(link(f, f"the controller step ({f.name()})"))]
+
+        return f, LazyLibrary(own, build, what="controller"), py_refs
 
     def _trace_whole_step(
         self, sd: Any, x: ca.SX, J_all: ca.SX, Jd_all: ca.SX
@@ -739,13 +743,15 @@ class CompiledStep:
         return f, py_refs
 
     def _checked(self, f: ca.Function) -> ca.Function:
-        """The whole step ``f`` with one more output ``ok``: 1.0 when its result may be taken
-        as computed -- q, v, t, the diagnostics (tau among them) and the pivots finite, the
-        pivots all > 0 (``checks="fast"``) and every unit-norm block of q (quaternions,
-        (cos, sin) pairs, ``stack.unit_norm_blocks``) of norm 1 within the stack's tolerance
-        (conservatively, tol (1 - 1e-9)) -- else 0.0: the state is then checked in Python
-        (raising as ``ctl.command`` does) and the step redone by the NumPy backend."""
-        args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        """The whole step ``f`` (SX, or its compiled part) with one more output ``ok``: 1.0 when
+        its result may be taken as computed -- q, v, t, the diagnostics (tau among them) and the
+        pivots finite, the pivots all > 0 (``checks="fast"``) and every unit-norm block of q
+        (quaternions, (cos, sin) pairs, ``stack.unit_norm_blocks``) of norm 1 within the
+        stack's tolerance (conservatively, tol (1 - 1e-9)) -- else 0.0: the state is then
+        checked in Python (raising as ``ctl.command`` does) and the step redone by the NumPy
+        backend."""
+        sym: Any = ca.SX if f.is_a("SXFunction") else ca.MX  # MX: the step's compiled part
+        args = [sym.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
         tau, diag, JbT, piv = f.call(args)
         q, v, t = args[:3]
         finite = sum(ca.sum1(ca.fabs(ca.vec(x))) for x in (q, v, t, diag, piv))

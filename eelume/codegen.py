@@ -550,12 +550,23 @@ def compile_functions(
 class LazyLibrary:
     """:func:`compile_functions` of ``functions`` on first use (:meth:`get`), once: an object
     whose compiled code is often not needed (a controller step that only ever runs inside a
-    fused closed loop, which compiles it into its own library) costs no compiler run."""
+    fused closed loop, which compiles it into its own library) costs no compiler run.
+
+    ``functions``: the functions, or ``make(link)`` returning them, ``link`` the
+    :func:`part_linker` of this build: their big sub-functions are then compiled parts, shared
+    with every other library that calls them (the controller's own step and the closed loops
+    of that controller compile the step's code once)."""
 
     def __init__(
-        self, functions: Sequence[ca.Function], build: str, flags=DEFAULT_FLAGS, *, what: str = ""
+        self,
+        functions: Sequence[ca.Function]
+        | Callable[[Callable[[ca.Function, str], ca.Function]], Sequence[ca.Function]],
+        build: str,
+        flags=DEFAULT_FLAGS,
+        *,
+        what: str = "",
     ) -> None:
-        self.functions = tuple(functions)
+        self.functions = functions if callable(functions) else tuple(functions)
         self._args = (build, flags, what)
         self._compiled: Compiled | None = None
         self._lock = threading.Lock()
@@ -565,7 +576,10 @@ class LazyLibrary:
         with self._lock:
             if self._compiled is None:
                 build, flags, what = self._args
-                self._compiled = compile_functions(self.functions, build, flags, what=what)
+                functions: Any = self.functions
+                if callable(functions):
+                    functions = functions(part_linker(build, flags))
+                self._compiled = compile_functions(functions, build, flags, what=what)
             return self._compiled
 
 

@@ -6,7 +6,7 @@ The claims: a graph calling a part gives the same numbers as the graph with the 
 fused multiply-adds); a second library calling the part compiles only its own code; concurrent
 builders of one library compile it once; without generated C the part is the function itself,
 and a part that cannot be built falls back (logged) under "auto" and raises under "codegen";
-the sampled and the continuous closed loop of one controller link the same controller part.
+the controller's own step and its sampled and continuous closed loops link one controller part.
 """
 
 from __future__ import annotations
@@ -110,19 +110,24 @@ def test_part_linker_without_generated_c_or_without_a_compiler(private_cache, mo
 
 
 @pytest.mark.slow
-def test_sampled_and_continuous_loops_link_one_controller_part():
-    """Both loops of the sliding-mode law call the same compiled controller step (the
-    controller's code, compiled once), the continuous one the plant's acceleration of eq. (1)
-    at its stages, the sampled one the plant step."""
+def test_one_controller_step_compiled_for_its_own_call_and_both_loops(private_cache):
+    """The controller's own compiled step (``command``), its sampled and its continuous closed
+    loop all call one compiled part of the step: compiled once, in an empty cache; the
+    continuous loop links the plant's acceleration of eq. (1), the sampled one the plant step."""
+    codegen.clear_memo()  # no structure traced before this test: everything compiles here
     setup = build_setup(load_scenario())
     plant, ctl = setup.plant, setup.controller("sliding_mode")
+    ctl.command(0.0, setup.q0, setup.v0)
+    (step_object,) = private_cache.glob("*.o")  # the step's part, the only one so far
     allocator = Allocator(plant.actuator_limits, names=plant.actuator_names, saturation="scale")
     sampled, continuous = (
         FusedLoop(Simulator(plant, ctl, dt=1e-3, allocator=allocator, continuous=c, loop="fused"))
         for c in (False, True)
     )
-    step = [name for name in sampled.parts if name.endswith("_tpic_sliding_mode")]
-    assert len(step) == 1 and step[0] in continuous.parts
+    (step,) = (name for name in sampled.parts if name.endswith("_tpic_sliding_mode"))
+    assert step.startswith(step_object.stem) and step in continuous.parts
+    assert len(sampled.parts) == 3  # the controller step, the allocation, the plant step
     assert any(name.endswith("_zeta_dot") for name in continuous.parts)
     assert not any(name.endswith("_zeta_dot") for name in sampled.parts)
-    assert len(sampled.parts) == 3  # the controller step, the allocation, the plant step
+    objects = {o.stem for o in private_cache.glob("*.o")}
+    assert {name[: len(step_object.stem)] for name in sampled.parts + continuous.parts} == objects
