@@ -19,6 +19,17 @@ the plant step) goes through :func:`compile_functions`. ``build`` chooses how:
 
 An explicit ``"codegen"`` / ``"jit"`` that cannot be built raises :class:`CodegenError`.
 
+**Compiled parts.** A function that several libraries call -- a controller's step, called by its
+own library and by its sampled and continuous closed loops; the plant step, called by the closed
+loops of every law -- is compiled once as a part (:func:`linked_part`): its own object file in
+the cache, keyed like a library by its code and flags. A graph calls the part's
+``casadi.external``; the library of that graph compiles only its own code and links the part's
+object file (``-Wl,-Bsymbolic``: each library calls its own copy). The numbers are the ones of
+the function compiled into the graph: the same operations in the same order, behind a call.
+:func:`part_linker` makes parts where the build is generated C and leaves the function as it is
+otherwise. Concurrent builders of one library or part (the worker processes of a study) compile
+it once: each build holds a lock file of its prefix in the cache.
+
 Measured on the Eelume study task stack (3 + 3 + 8 = 14 rows, 5329 SX instructions; 2-core
 machine, gcc 12, ``python benchmarks/task_backends.py``), per call:
 
