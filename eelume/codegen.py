@@ -52,6 +52,15 @@ is ~30 % faster than -O1 but takes ~5x as long to compile (40-90 s instead of 8-
 changes floating-point semantics (-ffast-math) is ever used: the NaN checks of the compiled
 paths rely on IEEE arithmetic.
 
+Big functions compile at -Og instead of -O1 (:data:`BIG_FUNCTION`, :func:`level_for`): gcc's
+register allocation at -O1 grows faster than the code, and on the Eelume's controller step
+(one SX function of 51,600 instructions, 1.2 MB of C) -O1 takes 18.7 s and -Og 1.9 s, and the
+-Og code runs ~10 % faster (11.7 against 12.0 us a call, the two alternately). On smaller
+functions -O1's code is the faster one (the model's terms, 19,400 instructions: 5.6 against
+6.2 us; the plant step 20.6 against 25.5 us) and compiles in seconds, so they keep it. Neither
+level contracts a*b + c into fused multiply-adds, so both give the same numbers, bit for bit
+(the paper's six runs are identical either way).
+
 :class:`BufferedFunction` calls a function through ``Function.buffer()`` on preallocated NumPy
 arrays: ~1-3 us of Python per call plus the compiled code (the naive ``f(q, v)`` call through DM
 conversion costs 58-98 us).
@@ -84,6 +93,7 @@ from eelume import progress
 from eelume.errors import CodegenError, ParameterError
 
 __all__ = [
+    "BIG_FUNCTION",
     "BUILDS",
     "COUNTERS",
     "DEFAULT_FLAGS",
@@ -100,6 +110,7 @@ __all__ = [
     "compile_functions",
     "default_flags",
     "find_compiler",
+    "level_for",
     "linked_part",
     "memo",
     "part_linker",
@@ -116,6 +127,10 @@ BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
 #: it ~10 % faster than folded numbers at plain -O1); -march=native (dropped
 #: where the compiler refuses it) lets it use the CPU's vector and FMA instructions.
 OPT_FLAGS: tuple[str, ...] = ("-O1", "-fstrict-aliasing", "-march=native")
+#: SX functions of more instructions than this compile at -Og where the flags say -O1 (module
+#: doc, "Big functions"): the controller steps of the Eelume (51,600) and the BlueVolta; not the
+#: model's terms (19,400) nor anything smaller.
+BIG_FUNCTION = 30_000
 #: What every build needs: position-independent code in a shared library.
 LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
 #: ``None``: :func:`default_flags` at build time (the environment read then).
@@ -179,7 +194,7 @@ _WHAT: dict[str, str] = {
 #: (gcc 12 on an idle 2-core machine: the closed loop's 2.2 MB in ~12 s), and how much longer
 #: -O2/-O3 take (the module doc's ~5x). Only the estimate the progress display shows.
 COMPILE_S_PER_KB = 0.0055
-_OPT_FACTOR = {"-O0": 0.5, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
+_OPT_FACTOR = {"-O0": 0.5, "-Og": 0.15, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
 #: Where the compiles of this cache are timed (``s_per_kB``, the last few, at -O1 terms):
 #: the estimate of the next compile follows the machine's speed and load.
 _RATES = "compile_rates.json"
@@ -289,6 +304,23 @@ def default_flags(
     if "-march=native" in opt and (compiler is None or _native_arch(compiler) is None):
         opt = tuple(f for f in opt if f != "-march=native")
     return opt + tuple(f for f in LINK_FLAGS if f not in opt)
+
+
+def level_for(functions: Sequence[ca.Function], flags: tuple[str, ...]) -> tuple[str, ...]:
+    """``flags`` for a library of ``functions``: -O1 replaced by -Og where one of them (or a
+    function they call in the same library) is an SX function of more than
+    :data:`BIG_FUNCTION` instructions (module doc, "Big functions"); other flags as given."""
+    if "-O1" not in flags:
+        return flags
+    sizes = (
+        g.n_instructions()
+        for f in functions
+        for g in (f, *f.find_functions())
+        if g.is_a("SXFunction")
+    )
+    if max(sizes, default=0) <= BIG_FUNCTION:
+        return flags
+    return tuple("-Og" if flag == "-O1" else flag for flag in flags)
 
 
 def check_optimisation(optimisation: Sequence[str] | None, what: str) -> tuple[str, ...] | None:
@@ -440,7 +472,11 @@ def _codegen(
 ):
     objects = sorted({_PARTS[name] for name in called_parts(functions)})
     lib, prefix = cached_library(
-        lambda p: _source(functions, p), compiler, flags, what, objects=objects
+        lambda p: _source(functions, p),
+        compiler,
+        level_for(functions, flags),
+        what,
+        objects=objects,
     )
     return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
 
@@ -470,7 +506,7 @@ def linked_part(
     used = default_flags(compiler) if flags is None else flags
     try:
         lib, prefix = cached_library(
-            lambda p: _source([f], p), compiler, used, what or f.name(), part=True
+            lambda p: _source([f], p), compiler, level_for([f], used), what or f.name(), part=True
         )
         name = f"{prefix}_{f.name()}"
         compiled = ca.external(name, str(lib))

@@ -131,3 +131,26 @@ def test_one_controller_step_compiled_for_its_own_call_and_both_loops(private_ca
     assert not any(name.endswith("_zeta_dot") for name in sampled.parts)
     objects = {o.stem for o in private_cache.glob("*.o")}
     assert {name[: len(step_object.stem)] for name in sampled.parts + continuous.parts} == objects
+
+
+def _sized(n_terms: int) -> ca.Function:
+    """An SX function of about 3 n_terms instructions."""
+    x = ca.SX.sym("x", 3)
+    y = x
+    for k in range(n_terms):
+        y = ca.sin(y) * (1.0 + 1e-3 * k)
+    return ca.Function(f"sized_{n_terms}", [x], [y])
+
+
+def test_big_functions_compile_at_og_and_small_ones_keep_o1():
+    default = ("-O1", "-fstrict-aliasing", "-march=native", "-fPIC", "-shared")
+    small, big = _sized(100), _sized(codegen.BIG_FUNCTION // 6 + 10)
+    assert small.n_instructions() <= codegen.BIG_FUNCTION < big.n_instructions()
+    assert codegen.level_for([small], default) == default
+    assert codegen.level_for([small, big], default)[0] == "-Og"
+    assert codegen.level_for([small, big], default)[1:] == default[1:]
+    x = ca.MX.sym("x", 3)
+    wrapper = ca.Function("wrapper", [x], [big(x) + 1])  # the big function called in MX
+    assert codegen.level_for([wrapper], default)[0] == "-Og"
+    fast = ("-O2", "-march=native", "-fPIC", "-shared")  # a chosen level is kept
+    assert codegen.level_for([big], fast) == fast
