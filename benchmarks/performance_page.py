@@ -149,6 +149,16 @@ def _study_speed_rows(d: dict) -> Iterator[Row]:
     yield what, d["median"]["this"], "s wall"
 
 
+def _cold_start_rows(d: dict) -> Iterator[Row]:
+    what = "`eelume paper` on an empty compile cache (sampled and continuous, 3 laws x 60 s)"
+    runs = d["runs"] if "runs" in d else {"this": [d]}
+    for label, name in (("base", "before"), ("this", "")):
+        for run in runs.get(label, []):
+            tag = f", {name}" if name else ""
+            yield f"{what}{tag}", run["wall_s"], "s wall"
+            yield f"{what}{tag}: libraries compiled", run["libraries"], ""
+
+
 def _priority_rows(d: dict) -> Iterator[Row]:
     this = d["median"]["this"]
     for law in ("sliding", "sliding_mode"):
@@ -161,6 +171,12 @@ def _priority_rows(d: dict) -> Iterator[Row]:
         this["compiled/active:priority_us"],
         "us",
     )
+
+
+def _is_cold_start(d: dict) -> bool:
+    runs = d.get("runs")
+    first = runs.get("this", [{}])[0] if isinstance(runs, dict) else d
+    return isinstance(first, dict) and {"wall_s", "libraries", "phases_s"} <= first.keys()
 
 
 def _is_study_speed(dt: float) -> Callable[[dict], bool]:
@@ -210,6 +226,14 @@ KINDS = (
         "on an empty cache, the compiler).",
         lambda d: "grid_median_s" in d,
         _sweep_rows,
+    ),
+    Kind(
+        "Cold start (`benchmarks/cold_start.py`)",
+        "python benchmarks/cold_start.py --base BASE --json benchmarks/runs/NAME.json",
+        "README's main job in a fresh process with an empty compile cache (every library traced "
+        "and compiled), without `pip install .`; with `--base`, alternating with an older tree.",
+        _is_cold_start,
+        _cold_start_rows,
     ),
     Kind(
         "Priority saturation (`benchmarks/priority_saturation.py`)",
