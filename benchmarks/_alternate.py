@@ -10,11 +10,13 @@ an older commit (``git archive <commit> | tar -x -C BASE`` or ``git worktree add
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 THIS_TREE = Path(__file__).resolve().parent.parent
@@ -57,3 +59,31 @@ def write_json(path: Path, res: dict) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(res, indent=1) + "\n")
     os.replace(tmp, path)
+
+
+def before_after_options(parser: argparse.ArgumentParser, rounds: int) -> None:
+    """The options of a benchmark that runs here or before/after: ``--json OUT``, ``--base BASE``
+    and ``--rounds R`` (default ``rounds``)."""
+    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
+    parser.add_argument("--base", type=Path, help="a tree of an older commit (before/after)")
+    parser.add_argument("--rounds", type=int, default=rounds, help="--base: alternating rounds")
+
+
+def run_before_after(
+    args: argparse.Namespace,
+    script: str,
+    extra: list[str],
+    measure: Callable[[], dict],
+    summarise: Callable[[dict[str, list]], dict],
+) -> None:
+    """What such a benchmark does (:func:`before_after_options`): with ``--base``, ``--rounds``
+    rounds of ``script`` with ``extra`` alternating BASE's tree and this one (:func:`alternate`),
+    then ``summarise(runs)`` prints the comparison and returns the run file's contents; without,
+    ``measure()`` here, printed. Either is written to ``--json``."""
+    if args.base is not None:
+        res = summarise(alternate(Path(script).resolve(), args.base, args.rounds, extra))
+    else:
+        res = measure()
+        print(json.dumps(res, indent=1))
+    if args.json:
+        write_json(args.json, res)

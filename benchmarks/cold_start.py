@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _alternate import alternate, check_root, write_json
+from _alternate import before_after_options, check_root, run_before_after
 
 
 def measure(sampled_only: bool) -> dict:
@@ -46,7 +46,11 @@ def measure(sampled_only: bool) -> dict:
         phases = json.loads((out / "metrics.json").read_text())["phases_wall_time_s"]
         libraries = len(list(cache.glob("*.so")))
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    commit = subprocess.run(
+        ["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
     return {
+        "commit": commit,
         "wall_s": round(wall, 2),
         "cpu_s": round(cpu, 2),
         "libraries": libraries,
@@ -55,26 +59,22 @@ def measure(sampled_only: bool) -> dict:
     }
 
 
+def summarise(runs: dict[str, list]) -> dict:
+    """The before/after table of ``runs`` (:func:`_alternate.run_before_after`), printed."""
+    print(f"{'cold eelume paper':20} {'before (rounds)':>30} {'after (rounds)':>30}")
+    for key in ("wall_s", "cpu_s", "libraries"):
+        cols = [" / ".join(f"{r[key]:.1f}" for r in runs[label]) for label in ("base", "this")]
+        print(f"{key:20} {cols[0]:>30} {cols[1]:>30}")
+    return {"rounds": len(runs["this"]), "runs": runs}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
-    parser.add_argument("--base", type=Path, help="a tree of an older commit (before/after)")
-    parser.add_argument("--rounds", type=int, default=1, help="--base: alternating rounds")
+    before_after_options(parser, rounds=1)
     parser.add_argument("--sampled-only", action="store_true", help="skip the continuous study")
     args = parser.parse_args()
-    if args.base is not None:
-        extra = ["--sampled-only"] if args.sampled_only else []
-        runs = alternate(Path(__file__).resolve(), args.base, args.rounds, extra)
-        res: dict = {"rounds": args.rounds, "runs": runs}
-        print(f"{'cold eelume paper':20} {'before (rounds)':>30} {'after (rounds)':>30}")
-        for key in ("wall_s", "cpu_s", "libraries"):
-            cols = [" / ".join(f"{r[key]:.1f}" for r in runs[label]) for label in ("base", "this")]
-            print(f"{key:20} {cols[0]:>30} {cols[1]:>30}")
-    else:
-        res = measure(args.sampled_only)
-        print(json.dumps(res, indent=1))
-    if args.json:
-        write_json(args.json, res)
+    extra = ["--sampled-only"] if args.sampled_only else []
+    run_before_after(args, __file__, extra, lambda: measure(args.sampled_only), summarise)
 
 
 if __name__ == "__main__":

@@ -48,7 +48,10 @@ class Kind:
 
 
 def _fmt(x: float) -> str:
-    """Three significant digits at most, no exponent (37.6, 837, 0.62, 1725)."""
+    """Three significant digits at most, no exponent (37.6, 837, 0.62, 1725); a count (an
+    int) as it is."""
+    if isinstance(x, int):
+        return str(x)
     ax = abs(x)
     if ax >= 100:
         return f"{x:.0f}"
@@ -152,11 +155,12 @@ def _study_speed_rows(d: dict) -> Iterator[Row]:
 def _cold_start_rows(d: dict) -> Iterator[Row]:
     what = "`eelume paper` on an empty compile cache (sampled and continuous, 3 laws x 60 s)"
     runs = d["runs"] if "runs" in d else {"this": [d]}
-    for label, name in (("base", "before"), ("this", "")):
+    for label in ("base", "this"):
         for run in runs.get(label, []):
-            tag = f", {name}" if name else ""
-            yield f"{what}{tag}", run["wall_s"], "s wall"
-            yield f"{what}{tag}: libraries compiled", run["libraries"], ""
+            tree = f" ({label}: {run['commit']})" if "commit" in run and "base" in runs else ""
+            yield f"{what}{tree}", run["wall_s"], "s wall"
+            yield f"{what}{tree}", run["cpu_s"], "s CPU (with its workers and compilers)"
+            yield f"{what}{tree}: libraries compiled", int(run["libraries"]), ""
 
 
 def _priority_rows(d: dict) -> Iterator[Row]:

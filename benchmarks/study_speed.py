@@ -16,7 +16,6 @@ e.g. ``git worktree add ../base <commit>``) and one on this tree's (benchmarks/_
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -28,7 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _alternate import alternate, check_root, write_json
+from _alternate import before_after_options, check_root, run_before_after
 
 
 def measure(dt: float | None) -> dict:
@@ -55,27 +54,24 @@ def measure(dt: float | None) -> dict:
     return out
 
 
+def summarise(runs: dict[str, list]) -> dict:
+    """The before/after wall times of ``runs`` (:func:`_alternate.run_before_after`), printed."""
+    res: dict = {"rounds": len(runs["this"]), "runs": runs, "median": {}}
+    for label in ("base", "this"):
+        walls = [r["wall_s"] for r in runs[label]]
+        res["median"][label] = float(np.median(walls))
+        print(f"{label:5} wall [s]: " + " / ".join(f"{w:.1f}" for w in walls))
+    print(f"after / before (medians): {res['median']['this'] / res['median']['base']:.2f}")
+    return res
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dt", type=float, help="step and control period [s] (default 1 ms)")
-    parser.add_argument("--json", type=Path, help="also write the numbers to this file")
-    parser.add_argument("--base", type=Path, help="a tree of an older commit (before/after)")
-    parser.add_argument("--rounds", type=int, default=3, help="--base: alternating rounds")
+    before_after_options(parser, rounds=3)
     args = parser.parse_args()
-    if args.base is not None:
-        extra = [] if args.dt is None else ["--dt", str(args.dt)]
-        runs = alternate(Path(__file__).resolve(), args.base, args.rounds, extra)
-        res: dict = {"rounds": args.rounds, "runs": runs, "median": {}}
-        for label in ("base", "this"):
-            walls = [r["wall_s"] for r in runs[label]]
-            res["median"][label] = float(np.median(walls))
-            print(f"{label:5} wall [s]: " + " / ".join(f"{w:.1f}" for w in walls))
-        print(f"after / before (medians): {res['median']['this'] / res['median']['base']:.2f}")
-    else:
-        res = measure(args.dt)
-        print(json.dumps(res, indent=1))
-    if args.json:
-        write_json(args.json, res)
+    extra = [] if args.dt is None else ["--dt", str(args.dt)]
+    run_before_after(args, __file__, extra, lambda: measure(args.dt), summarise)
 
 
 if __name__ == "__main__":

@@ -166,6 +166,9 @@ COMMANDS: dict[str, Run | Help | Long] = {
     "python benchmarks/priority_saturation.py --base BASE --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/priority_saturation.py --help"
     ),
+    "python benchmarks/cold_start.py --base BASE --json benchmarks/runs/NAME.json": Help(
+        "python benchmarks/cold_start.py --help"
+    ),
     "python benchmarks/sweep_rate.py --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/sweep_rate.py --help"
     ),
