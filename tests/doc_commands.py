@@ -166,6 +166,7 @@ COMMANDS: dict[str, Run | Help | Long] = {
     "python benchmarks/priority_saturation.py --base BASE --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/priority_saturation.py --help"
     ),
+    "python benchmarks/cold_start.py": Help("python benchmarks/cold_start.py --help"),
     "python benchmarks/cold_start.py --base BASE --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/cold_start.py --help"
     ),
