@@ -17,6 +17,7 @@ import numpy as np
 
 from eelume.errors import ShapeError, TaskError
 from eelume.ops import is_symbolic
+from tasks.derivatives import TaskDerivatives, task_derivatives
 from tasks.kinematics import SymbolicKinematics
 
 __all__ = ["Task", "check_expression"]
@@ -61,6 +62,13 @@ class Task(abc.ABC):
     def checked_expression(self, kin: SymbolicKinematics) -> ca.SX:
         """:meth:`expression`, checked by :func:`check_expression` (TaskError naming the task)."""
         return check_expression(self.expression(kin), kin, self.dim, self.name)
+
+    def derivatives(self, kin: SymbolicKinematics) -> TaskDerivatives:
+        """x_i, J_i (5), Jdot_i (6) and Jdot_i zeta as SX of (kin.q, kin.v): by default CasADi's
+        AD of :meth:`checked_expression` (:func:`~tasks.derivatives.task_derivatives`). A task
+        whose Jacobian is known by construction may override it, so that a structural constant
+        stays a constant in the generated code (:class:`~tasks.joint_tasks.JointTask`)."""
+        return task_derivatives(kin, self.checked_expression(kin))
 
     def error(self, x: Any, x_d: Any) -> Any:
         """Task error x~ = x - x_d (10) in physical units (:attr:`units`).

@@ -2,7 +2,10 @@
 
 x_k = theta_k (rad for revolute, m for prismatic). For a continuous joint (RUB*, stored as
 (cos, sin)) x_k = atan2(sin, cos) in (-pi, pi] and :meth:`JointTask.error` wraps its difference
-to (-pi, pi]. The Jacobian is the joint selector (rows of the identity in v coordinates).
+to (-pi, pi]. The Jacobian is the joint selector (rows of the identity in v coordinates) and its
+time derivative zero, by construction (:meth:`JointTask.derivatives`): for a continuous joint
+d/dt atan2(s, c) = (c sdot - s cdot) / (c^2 + s^2) = theta_dot along (cdot, sdot) = (-s, c)
+theta_dot, which CasADi's AD would leave as the entry (c^2 + s^2) / (c^2 + s^2), not a constant.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import pinocchio as pin
 from eelume.errors import TaskError
 from eelume.ops import ops_for
 from tasks.base import Task
+from tasks.derivatives import TaskDerivatives
 from tasks.kinematics import SymbolicKinematics
 from tasks.rotations import wrap_angle
 
@@ -87,6 +91,16 @@ class JointTask(Task):
             units.append("m" if kind in _PRISMATIC else "rad")
         self.units = tuple(units)
         return ca.vertcat(*rows)
+
+    def derivatives(self, kin: SymbolicKinematics) -> TaskDerivatives:
+        """x (:meth:`checked_expression`), J = the selector of the joints' velocity entries
+        (constant 1.0 entries), Jdot = 0 and Jdot zeta = 0 (module doc): a constant selector
+        lets the controller take its selector chain (``controllers._compiled.selector_rows``)."""
+        x = self.checked_expression(kin)
+        J = ca.SX(self.dim, kin.nv)
+        for k, jname in enumerate(self.joints):
+            J[k, kin.model.joints[kin.joint_id(jname, task=self.name)].idx_v] = 1.0
+        return TaskDerivatives(x, J, ca.SX(self.dim, kin.nv), ca.SX(self.dim, 1))
 
     def error(self, x: Any, x_d: Any) -> Any:
         """x - x_d, wrapped to (-pi, pi] for continuous joints (both backends, eelume.ops)."""

@@ -27,7 +27,6 @@ import pinocchio as pin
 from eelume.codegen import DEFAULT_FLAGS, Compiled, compile_functions
 from eelume.errors import ShapeError, StateError, TaskError
 from tasks.base import Task
-from tasks.derivatives import task_derivatives
 from tasks.kinematics import SymbolicKinematics
 
 __all__ = ["StackState", "TaskStack"]
@@ -122,7 +121,7 @@ class TaskStack:
         self.nq, self.nv = int(model.nq), int(model.nv)
 
         self.kinematics = kin = SymbolicKinematics(model)
-        parts = [task_derivatives(kin, t.checked_expression(kin)) for t in tasks]
+        parts = [t.derivatives(kin) for t in tasks]
         x = ca.vertcat(*[p.x for p in parts])
         J = ca.vertcat(*[p.J for p in parts])
         Jdot = ca.vertcat(*[p.Jdot for p in parts])
