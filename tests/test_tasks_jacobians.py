@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -25,7 +26,9 @@ from tasks import (
     JointTask,
     TaskStack,
 )
+from tasks.derivatives import task_derivatives
 from tasks.finite_differences import fd_jacobian, fd_time_derivative, random_configurations
+from tasks.kinematics import SymbolicKinematics
 
 N_CONFIGS = 50
 VALUE_TOL = 1e-12
@@ -242,3 +245,28 @@ def test_log_task_is_smooth_at_identity():
             np.testing.assert_allclose(s.x_all, pin.log3(Rrel), atol=1e-14)
             J_loc = pin.getFrameJacobian(model, data, fid, pin.LOCAL)[3:]
             np.testing.assert_allclose(s.J_all, pin.Jlog3(Rrel) @ J_loc, atol=1e-9)
+
+
+@pytest.mark.parametrize("robot", ["bluevolta", "synthetic"])
+def test_joint_task_selector_is_the_ad_of_its_expression(robot):
+    """JointTask.derivatives (J = the joint selector, Jdot = 0 by construction) against CasADi's
+    AD of the same expression (task_derivatives), continuous joints included: equal to 1e-15 at
+    random configurations and velocities (the AD entry (c^2 + s^2) / (c^2 + s^2) is 1 up to one
+    rounding of a quotient; its derivative vanishes up to rounding), and J, Jdot are constants
+    of the SX (what selector_rows needs)."""
+    model = load_test_models()[robot]
+    task = JointTask.all_joints(model)
+    kin = SymbolicKinematics(model)
+    own, ad = task.derivatives(kin), task_derivatives(kin, task.checked_expression(kin))
+    assert own.J.is_constant() and own.Jdot.is_constant()
+    assert any(
+        model.joints[j].shortname().startswith("JointModelRUB")
+        for j in map(model.getJointId, task.joints)
+    )
+    assert not ad.J.is_constant()  # the AD of atan2(s, c) along (-s, c) is no structural constant
+    f = ca.Function("d", [kin.q, kin.v], [ca.densify(e) for e in (*own, *ad)])
+    rng = np.random.default_rng(3)
+    for q in random_configurations(model, 20, seed=4):
+        vals = [np.array(o) for o in f(q, rng.uniform(-1.0, 1.0, model.nv))]
+        for mine, theirs in zip(vals[:4], vals[4:], strict=True):
+            assert _max_err(mine, theirs) <= 1e-15
