@@ -74,7 +74,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from controllers._chain import higher_level_blocks, higher_levels
-from controllers._levels import Level, level_loop, plain_law
+from controllers._levels import Level, Operator, level_loop, plain_law
 from controllers._numpy import NumpyStep
 from controllers._step import StepFusion
 from controllers.laws import LevelTerms
@@ -177,13 +177,17 @@ class _SelectorLevel:
     column block of Jbar^-1 is Q = [-A_B^-1 A_J ; I] (rows I_B ; I_J), since A Q = 0 and
     S Q = I; so (16) Mbar_r = Q^T M Q and (17) mu_rr + delta_rr = Q^T (C + D_L) Q +
     Mbar_r B_r (Adot Q) (Jbardot_r Q = -B_r Adot Q), without M^-1 Jbar_r^T or an m x m
-    inverse."""
+    inverse. The level loop reads mu_rr + delta_rr by its products only (:attr:`h`, an
+    :class:`~controllers._levels.Operator`): each is a few matrix-vector products with C + D_L,
+    Adot and R instead of the m x m matrix's n x m x m products."""
 
     iJ: list[int]
     iB: list[int]
     R: Any  # A_B^-1 A_J (p x m)
     Mbar: Any
-    h: Any
+    CD: Any  # C + D_L
+    Ad: Any  # Adot
+    B: Any  # B_r
     Jbard_zeta: Any  # Jbardot_r zeta = -Bdot_r A zeta - B_r Adot zeta
 
     @classmethod
@@ -203,12 +207,21 @@ class _SelectorLevel:
         iB = [i for i in range(A.shape[1]) if i not in set(iJ)]
         R = la.solve(A[:, iB], A[:, iJ])
         MQ = M[:, iJ] - M[:, iB] @ R
-        CDQ = CD[:, iJ] - CD[:, iB] @ R
         Mbar = MQ[iJ, :] - R.T @ MQ[iB, :]
         Mbar = 0.5 * (Mbar + Mbar.T)
-        AdQ = Ad[:, iJ] - Ad[:, iB] @ R
-        h = CDQ[iJ, :] - R.T @ CDQ[iB, :] + (Mbar @ B) @ AdQ
-        return cls(iJ, iB, R, Mbar, h, -(Bd @ (A @ zeta)) - B @ (Ad @ zeta))
+        return cls(iJ, iB, R, Mbar, CD, Ad, B, -(Bd @ (A @ zeta)) - B @ (Ad @ zeta))
+
+    @property
+    def h(self) -> Operator:
+        """mu_rr + delta_rr (17) as an :class:`~controllers._levels.Operator`: u -> Q^T (C +
+        D_L) Q u + Mbar_r B_r (Adot Q u), with Q u = [-R u ; u] (rows I_B ; I_J)."""
+        return Operator(self._h_times, self.Mbar.shape, "mu_rr + delta_rr")
+
+    def _h_times(self, u: Any) -> Any:
+        Ru = self.R @ u
+        CDQu = self.CD[:, self.iJ] @ u - self.CD[:, self.iB] @ Ru
+        AdQu = self.Ad[:, self.iJ] @ u - self.Ad[:, self.iB] @ Ru
+        return self.Jbar_inv_T(CDQu) + self.Mbar @ (self.B @ AdQu)
 
     def Jbar_inv_T(self, tau: Any) -> Any:
         """Q^T tau, the level's part of Jbar^-T tau."""
@@ -353,17 +366,18 @@ def selector_chain(
     B_r = W[rows, :] @ Gi
     Bd_r = (Z[rows, :] - B_r @ Gd) @ Gi
     sel = _SelectorLevel.make(la, rows, A, Ad, M, CD, B_r, Bd_r, zeta)
+    h_r = sel.h
     Jbar.append(J[-1] - B_r @ A)
     v_r = zeta[rows] - B_r @ Az
     levels.append(
         Level(
             Mbar=sel.Mbar,
-            h=sel.h,
+            h=h_r,
             B=B_r,
             Bdot=Bd_r,
             xdot=zeta[rows],
             v=v_r,
-            coupling=sel.Jbar_inv_T(c) - sel.Mbar @ sel.Jbard_zeta - sel.h @ v_r,
+            coupling=sel.Jbar_inv_T(c) - sel.Mbar @ sel.Jbard_zeta - h_r @ v_r,
             JbarT=Jbar[-1].T.__matmul__,
             Jbar_inv_T=sel.Jbar_inv_T,
             Mbar_inv=None,  # the last level's acceleration is never needed

@@ -65,6 +65,10 @@ class Operator:
     def __matmul__(self, u: Any) -> Any:
         return self._apply(u)
 
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        """The matrix itself, ``op @ I``, for an operator that also applies to NumPy matrices."""
+        return np.asarray(self._apply(np.eye(self.shape[1])), dtype=dtype)
+
     def __repr__(self) -> str:
         return f"<Operator {self.name} {self.shape}>"
 
