@@ -321,10 +321,11 @@ def selector_chain(
     and Z = M^-1 (Adot^T - Mdot W) (d/dt (M^-1 A^T) = Z, Mdot = C + C^T), and no n x n
     inverse:
 
-    * Gdot = Adot W + A Z; the leading blocks G_{<=k}^-1, whose last diagonal block is Mbar_k
-      (16); B_k = G_{k,<k} G_{<k}^-1 and Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k}) G_{<k}^-1 (13);
-      T = I - [B_k] (unit lower block-triangular), Jbar_up = T A and its rate T Adot + Tdot A
-      (12); the higher levels' column blocks of Jbar^-1 are W T^T blockdiag(Mbar_k);
+    * Gdot = Adot W + A Z = Adot W + W^T (Adot^T - Mdot W) (A M^-1 = W^T); the leading blocks
+      G_{<=k}^-1, whose last diagonal block is Mbar_k (16); B_k = G_{k,<k} G_{<k}^-1 and
+      Bdot_k = (Gdot_{k,<k} - B_k Gdot_{<k}) G_{<k}^-1 (13); T = I - [B_k] (unit lower
+      block-triangular), Jbar_up = T A and its rate T Adot + Tdot A (12); the higher levels'
+      column blocks of Jbar^-1 are W T^T blockdiag(Mbar_k);
     * B_r = S W G^-1, Bdot_r = (S Z - B_r Gdot) G^-1, Jbar_r = S - B_r A.
 
     Then, with y = Jbar^-1 v = zeta, the terms of (19)-(20) as in :func:`reorganised_chain`."""
@@ -335,10 +336,11 @@ def selector_chain(
     p = ends[-1]
     A, Ad = la.vstack(J[:-1]), la.vstack(Jd[:-1])
     W = la.cholesky_solve(M, A.T)
-    Z = la.cholesky_solve(M, Ad.T - (C + C.T) @ W)
+    Y = Ad.T - (C + C.T) @ W
+    Z = la.cholesky_solve(M, Y)  # only its rows I_J are read (B_r's rate)
     G = A @ W
     G = 0.5 * (G + G.T)
-    Gd = Ad @ W + A @ Z
+    Gd = Ad @ W + W.T @ Y  # A Z = W^T Y (A M^-1 = W^T): Z's rows I_B are never formed
     Gd = 0.5 * (Gd + Gd.T)
     Linv = [la.inv_spd(G[:e, :e]) for e in ends[1:]]
     T, Td, Mbd = la.eye(p), la.zeros(p, p), la.zeros(p, p)
