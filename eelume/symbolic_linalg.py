@@ -9,6 +9,8 @@ LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay 
   positive definite): the cheap definiteness test of the compiled Assumption-4 and allocation
   checks;
 * :func:`solve3` -- a 3x3 solve by the adjugate;
+* :func:`motion_cross`, :func:`motion_world` -- the spatial motion cross product and the
+  placement's action on motions;
 * :func:`skew`, :func:`quat_mul`, :func:`quat_to_rotation`, :func:`exp6` -- the SO(3)/SE(3)
   maps of Pinocchio's conventions: quaternions stored (x, y, z, w), motions [v; w].
 """
@@ -25,6 +27,8 @@ __all__ = [
     "inv_spd",
     "ldl_pivots",
     "min_pivot",
+    "motion_cross",
+    "motion_world",
     "quat_mul",
     "quat_to_rotation",
     "skew",
@@ -42,6 +46,19 @@ def skew(a: ca.SX) -> ca.SX:
         ca.horzcat(a[2], 0, -a[0]),
         ca.horzcat(-a[1], a[0], 0),
     )
+
+
+def motion_cross(v: ca.SX) -> ca.SX:
+    """6x6 matrix of m -> v x m for a motion v = [lin; ang]."""
+    Sw, Sl = skew(v[3:6]), skew(v[0:3])
+    Z = ca.SX.zeros(3, 3)
+    return ca.vertcat(ca.horzcat(Sw, Sl), ca.horzcat(Z, Sw))
+
+
+def motion_world(R: ca.SX, p: ca.SX) -> ca.SX:
+    """oX (6x6) of the placement (R, p): local motion [v; w] -> world [R v + p x R w; R w]."""
+    Z = ca.SX.zeros(3, 3)
+    return ca.vertcat(ca.horzcat(R, ca.mtimes(skew(p), R)), ca.horzcat(Z, R))
 
 
 def cholesky_lower(A: ca.SX) -> list[list]:

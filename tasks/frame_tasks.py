@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import abc
 from typing import Any
 
 import casadi as ca
@@ -22,6 +23,7 @@ import numpy as np
 
 from eelume.errors import TaskError
 from tasks.base import Task
+from tasks.derivatives import TaskDerivatives, placement_derivatives
 from tasks.kinematics import Placement, SymbolicKinematics
 from tasks.rotations import as_rotation, log3_sx, rpy_sx, wrap_angle
 
@@ -41,7 +43,8 @@ def _check_frame_name(frame: object, kind: str) -> str:
 
 
 class _FrameTask(Task):
-    """A task on the world placement of one frame (resolved by name when compiled)."""
+    """A task x = phi(P) on the world placement P of one frame (resolved by name when
+    compiled): subclasses implement :meth:`of_placement` (phi)."""
 
     def __init__(self, frame: str, name: str | None, dim: int, units: tuple[str, ...]) -> None:
         kind = type(self).__name__
@@ -52,6 +55,14 @@ class _FrameTask(Task):
 
     def _placement(self, kin: SymbolicKinematics) -> Placement:
         return kin.frame_placement(self.frame, task=self.name)
+
+    @abc.abstractmethod
+    def of_placement(self, P: Placement) -> ca.SX:
+        """phi(P): the task of the frame's world placement P (m_i x 1)."""
+
+    def expression(self, kin: SymbolicKinematics) -> ca.SX:
+        """:meth:`of_placement` of the frame's world placement (m_i x 1)."""
+        return self.of_placement(self._placement(kin))
 
 
 class _OrientationMixin:
@@ -74,21 +85,31 @@ class FramePositionTask(_FrameTask):
     def __init__(self, frame: str, name: str | None = None) -> None:
         super().__init__(frame, name, 3, ("m", "m", "m"))
 
-    def expression(self, kin: SymbolicKinematics) -> ca.SX:
+    def of_placement(self, P: Placement) -> ca.SX:
         """p_frame(q), world coordinates (3 x 1, m)."""
-        return self._placement(kin).p
+        return P.p
 
 
 class _FrameOrientationTask(_OrientationMixin, _FrameTask):
-    """An orientation of one frame relative to the offset R_ref (3, rad)."""
+    """An orientation of one frame relative to the offset R_ref (3, rad); J and Jdot follow
+    from the frame's Jacobians by the chain rule (:func:`tasks.derivatives.
+    placement_derivatives`: the AD of phi alone, on a symbolic rotation)."""
 
     def __init__(self, frame: str, R_ref: object | None = None, name: str | None = None) -> None:
         super().__init__(frame, name, 3, ("rad", "rad", "rad"))
         self._set_offset(R_ref)
 
-    def _relative_rotation(self, kin: SymbolicKinematics) -> ca.SX:
-        """R_ref^T R(q), R(q) = world <- frame (3 x 3)."""
-        return self._relative(self._placement(kin))
+    def derivatives(self, kin: SymbolicKinematics) -> TaskDerivatives:
+        """x, J = Phi J_frame and Jdot = Phidot J_frame + Phi Jdot_frame from the frame's
+        LOCAL_WORLD_ALIGNED Jacobians (:meth:`~tasks.kinematics.SymbolicKinematics.
+        frame_jacobians`; :func:`~tasks.derivatives.placement_derivatives`)."""
+        return placement_derivatives(
+            kin,
+            self._placement(kin),
+            kin.frame_jacobians(self.frame, task=self.name),
+            self.of_placement,
+            self.checked_expression(kin),
+        )
 
 
 class FrameOrientationRPYTask(_FrameOrientationTask):
@@ -101,9 +122,9 @@ class FrameOrientationRPYTask(_FrameOrientationTask):
 
     _suffix = "orientation_rpy"
 
-    def expression(self, kin: SymbolicKinematics) -> ca.SX:
-        """rpy(R_ref^T R(q)) (3 x 1, rad)."""
-        return rpy_sx(self._relative_rotation(kin))
+    def of_placement(self, P: Placement) -> ca.SX:
+        """rpy(R_ref^T R(q)) (3 x 1, rad), R(q) = world <- frame."""
+        return rpy_sx(self._relative(P))
 
     def error(self, x: Any, x_d: Any) -> Any:
         """x - x_d with the angles wrapped to (-pi, pi]."""
@@ -118,9 +139,9 @@ class FrameOrientationLogTask(_FrameOrientationTask):
 
     _suffix = "orientation_log"
 
-    def expression(self, kin: SymbolicKinematics) -> ca.SX:
-        """log3(R_ref^T R(q)) (3 x 1, rad)."""
-        return log3_sx(self._relative_rotation(kin))
+    def of_placement(self, P: Placement) -> ca.SX:
+        """log3(R_ref^T R(q)) (3 x 1, rad), R(q) = world <- frame."""
+        return log3_sx(self._relative(P))
 
 
 def _root_placement(kin: SymbolicKinematics, task: str) -> Placement:

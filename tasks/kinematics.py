@@ -29,16 +29,16 @@ joint and its type): free-flyer, revolute R{X,Y,Z}, RevoluteUnaligned, revolute 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 
 from eelume.errors import TaskError
-from eelume.symbolic_linalg import quat_to_rotation
+from eelume.symbolic_linalg import motion_cross, motion_world, quat_to_rotation, skew
 
-__all__ = ["SUPPORTED_JOINT_TYPES", "Placement", "SymbolicKinematics"]
+__all__ = ["SUPPORTED_JOINT_TYPES", "MotionColumns", "Placement", "SymbolicKinematics"]
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
@@ -74,6 +74,29 @@ class Placement(NamedTuple):
     def act(self, point: ca.SX) -> ca.SX:
         """Image of a point given in the local frame: ``R point + p``."""
         return ca.mtimes(self.R, point) + self.p
+
+
+class MotionColumns(NamedTuple):
+    """The velocity kinematics in one COMMON frame: the free-flyer root's frame at the current
+    instant when the model has one (its placements hold no product with the root's pose),
+    else the world.
+
+    ``oMi`` / ``oMf``: the joint and frame placements in the common frame; ``R_root``: the
+    root's world rotation (None: no root, the common frame is the world); per joint j (None /
+    zero for the universe, index 0) ``cols[j]`` = c_j = X_j S_j (6 x nv_j), the joint's
+    Jacobian column of every body it moves, ``ov[j]`` = ov_parent + c_j v_j the body's spatial
+    velocity, ``dcols[j]`` = ov_j x c_j the column's rate in the inertial frame that coincides
+    with the common frame now, and ``ancestors[j]`` the joints from the root to j. Motions are
+    [v; w] at the common frame's origin (Pinocchio's order); the free-flyer's column is the
+    identity (its LOCAL twist)."""
+
+    oMi: list[Placement]
+    oMf: list[Placement]
+    R_root: ca.SX | None
+    cols: list[Any]
+    dcols: list[Any]
+    ov: list[ca.SX]
+    ancestors: list[list[int]]
 
 
 def _const_placement(M: pin.SE3) -> Placement:
@@ -142,6 +165,7 @@ class SymbolicKinematics:
             self.oMi[f.parentJoint].compose(_const_placement(f.placement)) for f in model.frames
         ]
         self.com = self._center_of_mass()
+        self._motion: MotionColumns | None = None
 
     # ------------------------------------------------------------------ name lookup
     @property
@@ -250,6 +274,87 @@ class SymbolicKinematics:
             rMi.append(M.compose(self._joint_transform(jid)))
         rMf = [rMi[f.parentJoint].compose(_const_placement(f.placement)) for f in model.frames]
         return rMi, rMf
+
+    def motion_columns(self) -> MotionColumns:
+        """The joints' columns, the bodies' spatial velocities and the columns' rates in the
+        common frame (:class:`MotionColumns`; built on first call): what the dynamics of
+        :class:`eelume.model._compiled.SymbolicDynamics` and the frame Jacobians of
+        :meth:`frame_jacobians` share."""
+        if self._motion is None:
+            self._motion = self._motion_columns()
+        return self._motion
+
+    def _motion_columns(self) -> MotionColumns:
+        model, v = self.model, self.v
+        root = self.root_placements()
+        oMi, oMf = root if root is not None else (self.oMi, self.oMf)
+        nj = model.njoints
+        cols: list[Any] = [None] * nj
+        dcols: list[Any] = [None] * nj
+        ov: list[ca.SX] = [ca.SX.zeros(6, 1)] * nj
+        ancestors: list[list[int]] = [[] for _ in range(nj)]
+        for j in range(1, nj):
+            joint = model.joints[j]
+            kind = _joint_kind(joint)
+            iv, nvj = joint.idx_v, joint.nv
+            P = oMi[j]
+            if kind == "JointModelFreeFlyer":
+                c = motion_world(P.R, P.p)
+            else:
+                revolute = kind.startswith(("JointModelR", "JointModelRevolute"))
+                if kind.endswith("Unaligned"):
+                    axis = np.asarray(joint.extract().axis, dtype=float)
+                else:
+                    axis = np.array(_AXES[kind[-1]])
+                a = ca.mtimes(P.R, ca.SX(ca.DM(axis)))
+                c = ca.vertcat(ca.cross(P.p, a), a) if revolute else ca.vertcat(a, ca.SX.zeros(3))
+            parent = model.parents[j]
+            ov[j] = ov[parent] + ca.mtimes(c, v[iv : iv + nvj])
+            cols[j] = c
+            dcols[j] = ca.mtimes(motion_cross(ov[j]), c)
+            ancestors[j] = [*ancestors[parent], j] if parent > 0 else [j]
+        R_root = self.oMi[1].R if root is not None else None
+        return MotionColumns(oMi, oMf, R_root, cols, dcols, ov, ancestors)
+
+    def frame_jacobians(self, name: str, *, task: str = "") -> tuple[ca.SX, ca.SX]:
+        """(J, Jdot) of the frame ``name`` in LOCAL_WORLD_ALIGNED from the common frame's columns.
+
+        J and Jdot are 6 x nv, rows [v; w] (the world velocity of the frame's origin and the
+        world angular velocity), as ``pin.getFrameJacobian`` and
+        ``pin.getFrameJacobianTimeVariation``; from :meth:`motion_columns`, with r the frame's
+        origin in the common frame, column c = [c_v; c_w] of an ancestor joint and dc = [dc_v;
+        dc_w] its rate:
+
+            J_k = R_root [c_v - r x c_w ; c_w],
+            Jdot_k = R_root [dc_v - rdot x c_w - r x dc_w ; dc_w],  rdot = J_v,common zeta,
+
+        the rates taken in the inertial frame that coincides with the common frame now, whose
+        rotation to the world, R_root, is constant (the identity without a root)."""
+        fid = self.frame_id(name, task=task)
+        mc = self.motion_columns()
+        r = mc.oMf[fid].p
+        lin = ca.SX.zeros(3, self.nv)
+        ang = ca.SX.zeros(3, self.nv)
+        dang = ca.SX.zeros(3, self.nv)
+        dc_v = ca.SX.zeros(3, self.nv)
+        for j in mc.ancestors[self.model.frames[fid].parentJoint]:
+            jm = self.model.joints[j]
+            sj = slice(jm.idx_v, jm.idx_v + jm.nv)
+            c, dc = mc.cols[j], mc.dcols[j]
+            lin[:, sj] = c[0:3, :] - ca.mtimes(skew(r), c[3:6, :])
+            ang[:, sj] = c[3:6, :]
+            dc_v[:, sj] = dc[0:3, :] - ca.mtimes(skew(r), dc[3:6, :])
+            dang[:, sj] = dc[3:6, :]
+        rdot = ca.mtimes(lin, self.v)
+        dlin = dc_v - ca.mtimes(skew(rdot), ang)
+        J, Jdot = ca.vertcat(lin, ang), ca.vertcat(dlin, dang)
+        if mc.R_root is None:
+            return J, Jdot
+        R = mc.R_root
+        return (
+            ca.vertcat(ca.mtimes(R, lin), ca.mtimes(R, ang)),
+            ca.vertcat(ca.mtimes(R, dlin), ca.mtimes(R, dang)),
+        )
 
     def _velocity_map(self) -> ca.SX:
         """Q(q) with q_dot = Q(q) v: derivative of pin.integrate(q, v) at v = 0."""

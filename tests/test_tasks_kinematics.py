@@ -127,3 +127,31 @@ def test_root_placements_are_relative_to_the_free_flyer(robot, models):
             same = np.asarray(f(moved)).ravel()[: 12 * len(rMi)]
             assert np.abs(same[12:] - np.asarray(f(q)).ravel()[12 : 12 * len(rMi)]).max() < 1e-12
     assert worst <= FK_TOL, f"{robot}: max |root FK - pinocchio| = {worst:.3g}"
+
+
+@pytest.mark.parametrize("robot", ["eelume", "panda", "bluevolta", "synthetic"])
+def test_frame_jacobians_match_pinocchio(robot, models):
+    """SymbolicKinematics.frame_jacobians (from the common frame's columns) against Pinocchio's
+    LOCAL_WORLD_ALIGNED frame Jacobian and its time variation, every frame, random states: to
+    1e-10 (both are a few products of unit rotations with lever arms of a few metres)."""
+    model = models[robot]
+    data = model.createData()
+    kin = SymbolicKinematics(model)
+    frames = [f.name for f in model.frames]
+    f = ca.Function(
+        "frame_jacobians",
+        [kin.q, kin.v],
+        [ca.densify(m) for n in frames for m in kin.frame_jacobians(n)],
+    )
+    rng = np.random.default_rng(5)
+    for q in random_configurations(model, 5, seed=6):
+        v = rng.uniform(-1.0, 1.0, model.nv)
+        out = f(q, v)
+        pin.computeJointJacobiansTimeVariation(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        for k, name in enumerate(frames):
+            fid = model.getFrameId(name)
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            dJ = pin.getFrameJacobianTimeVariation(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            assert np.abs(np.array(out[2 * k]) - J).max() <= 1e-10, name
+            assert np.abs(np.array(out[2 * k + 1]) - dJ).max() <= 1e-10, name

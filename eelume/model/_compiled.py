@@ -55,7 +55,7 @@ from eelume.codegen import BufferedFunction, compile_functions, memo
 from eelume.errors import ModelFileError
 from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
 from eelume.parameters import Parameters
-from eelume.symbolic_linalg import cholesky_solve, skew
+from eelume.symbolic_linalg import cholesky_solve, motion_cross, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
 __all__ = [
@@ -73,28 +73,12 @@ __all__ = [
     "symbolic_bodies",
 ]
 
-_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
-
-
-def motion_cross(v: ca.SX) -> ca.SX:
-    """6x6 matrix of m -> v x m for a motion v = [lin; ang]."""
-    Sw, Sl = skew(v[3:6]), skew(v[0:3])
-    Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(Sw, Sl), ca.horzcat(Z, Sw))
-
 
 def _force_bar(f: ca.SX) -> ca.SX:
     """6x6 matrix of v -> v x* f (Fossen's C(nu) with a = f)."""
     Sl, Sa = skew(f[0:3]), skew(f[3:6])
     Z = ca.SX.zeros(3, 3)
     return ca.vertcat(ca.horzcat(Z, -Sl), ca.horzcat(-Sl, -Sa))
-
-
-def _motion_world(P: Placement) -> ca.SX:
-    """oX (6x6): local motion [v; w] -> world [R v + p x R w; R w]."""
-    R, p = P.R, P.p
-    Z = ca.SX.zeros(3, 3)
-    return ca.vertcat(ca.horzcat(R, ca.mtimes(skew(p), R)), ca.horzcat(Z, R))
 
 
 def _inv_motion_world(P: Placement) -> ca.SX:
@@ -564,15 +548,11 @@ class SymbolicDynamics:
             for name, value, symmetric, dense in model_parameters(vm)
         }
         # the common frame of every spatial quantity below (module doc): the free-flyer
-        # root's LOCAL frame if the model has one, else the world
-        root = self.kin.root_placements()
-        if root is None:
-            self.oMi, self.oMf = self.kin.oMi, self.kin.oMf
-            self._R_root: ca.SX | None = None
-        else:
-            self.oMi, self.oMf = root
-            self._R_root = self.kin.oMi[1].R
-        self._joints()
+        # root's LOCAL frame if the model has one, else the world; its joint columns, body
+        # velocities and column rates are the kinematics' (shared with the frame Jacobians)
+        mc = self.kin.motion_columns()
+        self.oMi, self.oMf, self._R_root = mc.oMi, mc.oMf, mc.R_root
+        self.cols, self.dcols, self.ov, self.ancestors = mc.cols, mc.dcols, mc.ov, mc.ancestors
         self._bodies()
         self.terms = self._assemble()
 
@@ -580,46 +560,6 @@ class SymbolicDynamics:
         """A world vector (a load's direction, the current) in the common frame."""
         w = _sx(vec)
         return w if self._R_root is None else ca.mtimes(self._R_root.T, w)
-
-    # ------------------------------------------------------------------ joints
-    def _joints(self) -> None:
-        model, kin = self.vm.model, self.kin
-        v = kin.v
-        nj = model.njoints
-        self.cols: list[Any] = [None] * nj  # SX per joint (None for the universe)
-        self.dcols: list[Any] = [None] * nj
-        self.ov: list[ca.SX] = [ca.SX.zeros(6, 1)] * nj
-        self.ancestors: list[list[int]] = [[] for _ in range(nj)]
-        for j in range(1, nj):
-            joint = model.joints[j]
-            kind = joint.shortname()
-            iv, nvj = joint.idx_v, joint.nv
-            P = self.oMi[j]
-            if kind == "JointModelFreeFlyer":
-                c = _motion_world(P)
-            else:
-                if kind in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-                    axis, revolute = np.array(_AXES[kind[-1]]), True
-                elif kind in ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ"):
-                    axis, revolute = np.array(_AXES[kind[-1]]), True
-                elif kind == "JointModelRevoluteUnaligned":
-                    axis, revolute = np.asarray(joint.extract().axis, float), True
-                elif kind in ("JointModelPX", "JointModelPY", "JointModelPZ"):
-                    axis, revolute = np.array(_AXES[kind[-1]]), False
-                elif kind == "JointModelPrismaticUnaligned":
-                    axis, revolute = np.asarray(joint.extract().axis, float), False
-                else:
-                    raise ModelFileError(
-                        f"symbolic dynamics: joint {model.names[j]!r} has the unsupported type "
-                        f"{kind}"
-                    )
-                a = ca.mtimes(P.R, ca.SX(ca.DM(axis)))
-                c = ca.vertcat(ca.cross(P.p, a), a) if revolute else ca.vertcat(a, ca.SX.zeros(3))
-            parent = model.parents[j]
-            self.ov[j] = self.ov[parent] + ca.mtimes(c, v[iv : iv + nvj])
-            self.cols[j] = c
-            self.dcols[j] = ca.mtimes(motion_cross(self.ov[j]), c)
-            self.ancestors[j] = [*self.ancestors[parent], j] if parent > 0 else [j]
 
     # ------------------------------------------------------------------ bodies
     def _bodies(self) -> None:
