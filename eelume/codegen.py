@@ -19,6 +19,17 @@ the plant step) goes through :func:`compile_functions`. ``build`` chooses how:
 
 An explicit ``"codegen"`` / ``"jit"`` that cannot be built raises :class:`CodegenError`.
 
+**Compiled parts.** A function that several libraries call -- a controller's step, called by its
+own library and by its sampled and continuous closed loops; the plant step, called by the closed
+loops of every law -- is compiled once as a part (:func:`linked_part`): its own object file in
+the cache, keyed like a library by its code and flags. A graph calls the part's
+``casadi.external``; the library of that graph compiles only its own code and links the part's
+object file (``-Wl,-Bsymbolic``: each library calls its own copy). The numbers are the ones of
+the function compiled into the graph: the same operations in the same order, behind a call.
+:func:`part_linker` makes parts where the build is generated C and leaves the function as it is
+otherwise. Concurrent builders of one library or part (the worker processes of a study) compile
+it once: each build holds a lock file of its prefix in the cache.
+
 Measured on the Eelume study task stack (3 + 3 + 8 = 14 rows, 5329 SX instructions; 2-core
 machine, gcc 12, ``python benchmarks/task_backends.py``), per call:
 
@@ -41,6 +52,15 @@ is ~30 % faster than -O1 but takes ~5x as long to compile (40-90 s instead of 8-
 changes floating-point semantics (-ffast-math) is ever used: the NaN checks of the compiled
 paths rely on IEEE arithmetic.
 
+Big functions compile at -Og instead of -O1 (:data:`BIG_FUNCTION`, :func:`level_for`): gcc's
+register allocation at -O1 grows faster than the code, and on the Eelume's controller step
+(one SX function of 51,600 instructions, 1.2 MB of C) -O1 takes 18.7 s and -Og 1.9 s, and the
+-Og code runs ~10 % faster (11.7 against 12.0 us a call, the two alternately). On smaller
+functions -O1's code is the faster one (the model's terms, 19,400 instructions: 5.6 against
+6.2 us; the plant step 20.6 against 25.5 us) and compiles in seconds, so they keep it. Neither
+level contracts a*b + c into fused multiply-adds, so both give the same numbers, bit for bit
+(the paper's six runs are identical either way).
+
 :class:`BufferedFunction` calls a function through ``Function.buffer()`` on preallocated NumPy
 arrays: ~1-3 us of Python per call plus the compiled code (the naive ``f(q, v)`` call through DM
 conversion costs 58-98 us).
@@ -48,6 +68,8 @@ conversion costs 58-98 us).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import json
@@ -59,7 +81,7 @@ import tempfile
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -71,6 +93,7 @@ from eelume import progress
 from eelume.errors import CodegenError, ParameterError
 
 __all__ = [
+    "BIG_FUNCTION",
     "BUILDS",
     "COUNTERS",
     "DEFAULT_FLAGS",
@@ -81,12 +104,16 @@ __all__ = [
     "LazyLibrary",
     "cache_dir",
     "cached_library",
+    "called_parts",
     "check_optimisation",
     "clear_memo",
     "compile_functions",
     "default_flags",
     "find_compiler",
+    "level_for",
+    "linked_part",
     "memo",
+    "part_linker",
 ]
 
 log = logging.getLogger("eelume.codegen")
@@ -100,6 +127,10 @@ BUILDS: tuple[str, ...] = ("auto", "function", "codegen", "jit")
 #: it ~10 % faster than folded numbers at plain -O1); -march=native (dropped
 #: where the compiler refuses it) lets it use the CPU's vector and FMA instructions.
 OPT_FLAGS: tuple[str, ...] = ("-O1", "-fstrict-aliasing", "-march=native")
+#: SX functions of more instructions than this compile at -Og where the flags say -O1 (module
+#: doc, "Big functions"): the controller steps of the Eelume (51,600) and the BlueVolta; not the
+#: model's terms (19,400) nor anything smaller.
+BIG_FUNCTION = 30_000
 #: What every build needs: position-independent code in a shared library.
 LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
 #: ``None``: :func:`default_flags` at build time (the environment read then).
@@ -163,7 +194,7 @@ _WHAT: dict[str, str] = {
 #: (gcc 12 on an idle 2-core machine: the closed loop's 2.2 MB in ~12 s), and how much longer
 #: -O2/-O3 take (the module doc's ~5x). Only the estimate the progress display shows.
 COMPILE_S_PER_KB = 0.0055
-_OPT_FACTOR = {"-O0": 0.5, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
+_OPT_FACTOR = {"-O0": 0.5, "-Og": 0.15, "-O1": 1.0, "-O2": 5.0, "-O3": 6.0, "-Os": 4.0}
 #: Where the compiles of this cache are timed (``s_per_kB``, the last few, at -O1 terms):
 #: the estimate of the next compile follows the machine's speed and load.
 _RATES = "compile_rates.json"
@@ -275,6 +306,23 @@ def default_flags(
     return opt + tuple(f for f in LINK_FLAGS if f not in opt)
 
 
+def level_for(functions: Sequence[ca.Function], flags: tuple[str, ...]) -> tuple[str, ...]:
+    """``flags`` for a library of ``functions``: -O1 replaced by -Og where one of them (or a
+    function they call in the same library) is an SX function of more than
+    :data:`BIG_FUNCTION` instructions (module doc, "Big functions"); other flags as given."""
+    if "-O1" not in flags:
+        return flags
+    sizes = (
+        g.n_instructions()
+        for f in functions
+        for g in (f, *f.find_functions())
+        if g.is_a("SXFunction")
+    )
+    if max(sizes, default=0) <= BIG_FUNCTION:
+        return flags
+    return tuple("-Og" if flag == "-O1" else flag for flag in flags)
+
+
 def check_optimisation(optimisation: Sequence[str] | None, what: str) -> tuple[str, ...] | None:
     """``optimisation`` (the optimisation part of :func:`default_flags`: ``("-O2",
     "-march=native")`` or the string ``"-O2 -march=native"``) as a tuple, None for the default;
@@ -298,15 +346,28 @@ def cache_dir() -> Path:
 
 
 def cached_library(
-    source: Callable[[str], str], compiler: str, flags: tuple[str, ...], what: str = ""
+    source: Callable[[str], str],
+    compiler: str,
+    flags: tuple[str, ...],
+    what: str = "",
+    *,
+    objects: Sequence[Path] = (),
+    part: bool = False,
 ) -> tuple[Path, str]:
     """Build (once) the shared library of the C code ``source(prefix)`` in :func:`cache_dir`.
 
     The prefix, and so the file name, is a SHA-256 of the generated source, the flags and the
-    CasADi version; the build is atomic (temporary name, then rename). Returns (library path,
-    prefix). RuntimeError (with the compiler's message) if the build fails. ``what`` names
-    the library on the progress display (:mod:`eelume.progress`): a compile is a phase
-    with its size and estimate, a library found in the cache a "cached" line.
+    CasADi version; the build is atomic (temporary name, then rename) and, across processes,
+    done once: a builder holds the lock file of its prefix while it compiles, and a second one
+    waits for it and then loads the library. Returns (library path, prefix). RuntimeError
+    (with the compiler's message) if the build fails. ``what`` names the library on the
+    progress display (:mod:`eelume.progress`): a compile is a phase with its size and
+    estimate, a library found in the cache a "cached" line.
+
+    ``objects``: object files of parts (:func:`linked_part`) that the code calls, linked into
+    the library (with ``-Wl,-Bsymbolic``: its calls bind to its own copies). ``part``: also
+    keep the object file ``prefix.o`` of the code, compiled with ``flags`` but ``-c`` (the
+    library is then linked from it), for libraries that call this code to link.
     """
     arch = (_native_arch(compiler) or "") if "-march=native" in flags else ""
     digest = hashlib.sha256(
@@ -315,36 +376,77 @@ def cached_library(
     prefix = f"tpic_{digest}"
     directory = cache_dir()
     lib = directory / f"{prefix}.so"
-    name = what or prefix
-    if lib.is_file():
-        if lib.name not in _ANNOUNCED:  # once per library and process
-            _ANNOUNCED.add(lib.name)
-            progress.note(f"{name}: compiled library cached ({lib.name})")
-    else:
+    wanted = [lib, lib.with_suffix(".o")] if part else [lib]
+    if not all(f.is_file() for f in wanted):
         directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            c_file = Path(tmp) / f"{prefix}.c"
-            code = source(prefix)
-            c_file.write_text(code)
-            tmp_lib = Path(tmp) / f"{prefix}.so"
-            cmd = [compiler, *flags, "-o", str(tmp_lib), str(c_file), "-lm"]
-            COUNTERS["compiler_runs"] += 1
-            opt = " ".join(f for f in flags if f not in LINK_FLAGS)
-            with progress.phase(
-                f"compiling {name}: {len(code) / 1e3:.0f} kB of C, {Path(compiler).name} {opt}",
-                estimate=compile_estimate(len(code), flags),
-                done=f"compiled {name} ({lib.name})",
-            ):
-                started = time.perf_counter()
-                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if proc.returncode == 0:
-                _record_rate(len(code), flags, time.perf_counter() - started)
-            if proc.returncode != 0:
-                raise RuntimeError(
-                    f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
-                )
-            os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
+        with _build_lock(directory / f".{prefix}.lock"):
+            if not all(f.is_file() for f in wanted):  # not built while this waited
+                _build(source(prefix), lib, compiler, flags, what or prefix, objects, part)
+                return lib, prefix
+    if lib.name not in _ANNOUNCED:  # once per library and process
+        _ANNOUNCED.add(lib.name)
+        progress.note(f"{what or prefix}: compiled library cached ({lib.name})")
     return lib, prefix
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path) -> Iterator[None]:
+    """Hold the exclusive lock of ``path`` (created if missing) while the block runs: the
+    builds of one prefix in concurrent processes happen one after the other."""
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _build(
+    code: str,
+    lib: Path,
+    compiler: str,
+    flags: tuple[str, ...],
+    name: str,
+    objects: Sequence[Path],
+    part: bool,
+) -> None:
+    """Compile ``code`` into ``lib`` (and, for a ``part``, its object file beside it) in a
+    temporary directory, then rename (:func:`cached_library`)."""
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        c_file = Path(tmp) / f"{lib.stem}.c"
+        c_file.write_text(code)
+        tmp_lib = Path(tmp) / lib.name
+        tmp_obj = tmp_lib.with_suffix(".o")
+        linked = [str(o) for o in objects]
+        if part:  # the object file, then the library of it alone
+            compile_flags = [f for f in flags if f != "-shared"]
+            cmds = [
+                [compiler, *compile_flags, "-c", "-o", str(tmp_obj), str(c_file)],
+                [compiler, *flags, "-o", str(tmp_lib), str(tmp_obj), "-lm"],
+            ]
+        else:
+            bind = ["-Wl,-Bsymbolic"] if linked else []
+            cmds = [[compiler, *flags, *bind, "-o", str(tmp_lib), str(c_file), *linked, "-lm"]]
+        COUNTERS["compiler_runs"] += 1
+        opt = " ".join(f for f in flags if f not in LINK_FLAGS)
+        with_parts = f" + {len(linked)} compiled parts" if linked else ""
+        with progress.phase(
+            f"compiling {name}: {len(code) / 1e3:.0f} kB of C{with_parts}, "
+            f"{Path(compiler).name} {opt}",
+            estimate=compile_estimate(len(code), flags),
+            done=f"compiled {name} ({lib.name})",
+        ):
+            started = time.perf_counter()
+            for cmd in cmds:
+                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+                if proc.returncode != 0:
+                    raise RuntimeError(
+                        f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}"
+                    )
+        _record_rate(len(code), flags, time.perf_counter() - started)
+        if part:
+            os.replace(tmp_obj, lib.with_suffix(".o"))
+        os.replace(tmp_lib, lib)  # atomic: concurrent builders agree on the result
 
 
 def _renamed(f: ca.Function, name: str, options: dict | None = None) -> ca.Function:
@@ -368,8 +470,80 @@ def _source(functions: Sequence[ca.Function], prefix: str) -> str:
 def _codegen(
     functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""
 ):
-    lib, prefix = cached_library(lambda p: _source(functions, p), compiler, flags, what)
+    objects = sorted({_PARTS[name] for name in called_parts(functions)})
+    lib, prefix = cached_library(
+        lambda p: _source(functions, p),
+        compiler,
+        level_for(functions, flags),
+        what,
+        objects=objects,
+    )
     return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
+
+
+#: The object file of every part of this process (:func:`linked_part`), by the name its code
+#: exports: what :func:`compile_functions` links into a library whose functions call it.
+_PARTS: dict[str, Path] = {}
+
+
+def linked_part(
+    f: ca.Function, flags: tuple[str, ...] | None = DEFAULT_FLAGS, *, what: str = ""
+) -> ca.Function:
+    """``f`` compiled once, on its own, as a PART of the libraries that call it: returns the
+    compiled function (a ``casadi.external`` of the same inputs and outputs) to call inside the
+    CasADi graphs of other functions. Their library (:func:`compile_functions`, build
+    "codegen") holds a call of it and links its object file instead of compiling its code
+    again, so that the closed loops of one controller -- sampled and continuous, plain and
+    fused -- compile the controller's code once between them (cached on disk like every
+    library, keyed by ``f``'s code and ``flags``, default :func:`default_flags`).
+
+    The numbers are the same as with ``f`` itself in the graph: the same operations in the same
+    order, behind a function call. CodegenError if there is no C compiler or the build fails
+    (the caller falls back to ``f``: :func:`part_linker`)."""
+    compiler = find_compiler()
+    if compiler is None:
+        raise CodegenError("a compiled part needs a C compiler ($CC, gcc, cc not on PATH)")
+    used = default_flags(compiler) if flags is None else flags
+    try:
+        lib, prefix = cached_library(
+            lambda p: _source([f], p), compiler, level_for([f], used), what or f.name(), part=True
+        )
+        name = f"{prefix}_{f.name()}"
+        compiled = ca.external(name, str(lib))
+    except Exception as exc:  # the compiler's or the loader's message
+        raise CodegenError(f"compiled part {what or f.name()!r}: {exc}") from exc
+    _PARTS[name] = lib.with_suffix(".o")
+    return compiled
+
+
+def called_parts(functions: Sequence[ca.Function]) -> tuple[str, ...]:
+    """The names of the parts (:func:`linked_part`) that ``functions`` call, sorted: what
+    their library links."""
+    called = {g.name() for f in functions for g in f.find_functions()}
+    return tuple(sorted(called & _PARTS.keys()))
+
+
+def part_linker(
+    build: str, flags: tuple[str, ...] | None = DEFAULT_FLAGS
+) -> Callable[[ca.Function, str], ca.Function]:
+    """``link(f, what)`` for the graph of a library built with ``build`` and ``flags``:
+    :func:`linked_part` of ``f`` where that library is generated C ("codegen", "auto" with a
+    compiler), ``f`` itself otherwise (the plain virtual machine, the JIT) or where the part
+    cannot be built under "auto" (logged)."""
+    inline = build not in ("codegen", "auto") or find_compiler() is None
+
+    def link(f: ca.Function, what: str = "") -> ca.Function:
+        if inline:
+            return f
+        try:
+            return linked_part(f, flags, what=what)
+        except CodegenError as exc:
+            if build != "auto":
+                raise
+            log.warning("%s: compiled into the calling library instead: %s", what, exc)
+            return f
+
+    return link
 
 
 def _jit(functions: Sequence[ca.Function], compiler: str, flags: tuple[str, ...], what: str = ""):
@@ -423,12 +597,23 @@ def compile_functions(
 class LazyLibrary:
     """:func:`compile_functions` of ``functions`` on first use (:meth:`get`), once: an object
     whose compiled code is often not needed (a controller step that only ever runs inside a
-    fused closed loop, which compiles it into its own library) costs no compiler run."""
+    fused closed loop, which compiles it into its own library) costs no compiler run.
+
+    ``functions``: the functions, or ``make(link)`` returning them, ``link`` the
+    :func:`part_linker` of this build: their big sub-functions are then compiled parts, shared
+    with every other library that calls them (the controller's own step and the closed loops
+    of that controller compile the step's code once)."""
 
     def __init__(
-        self, functions: Sequence[ca.Function], build: str, flags=DEFAULT_FLAGS, *, what: str = ""
+        self,
+        functions: Sequence[ca.Function]
+        | Callable[[Callable[[ca.Function, str], ca.Function]], Sequence[ca.Function]],
+        build: str,
+        flags=DEFAULT_FLAGS,
+        *,
+        what: str = "",
     ) -> None:
-        self.functions = tuple(functions)
+        self.functions = functions if callable(functions) else tuple(functions)
         self._args = (build, flags, what)
         self._compiled: Compiled | None = None
         self._lock = threading.Lock()
@@ -438,7 +623,10 @@ class LazyLibrary:
         with self._lock:
             if self._compiled is None:
                 build, flags, what = self._args
-                self._compiled = compile_functions(self.functions, build, flags, what=what)
+                functions: Any = self.functions
+                if callable(functions):
+                    functions = functions(part_linker(build, flags))
+                self._compiled = compile_functions(functions, build, flags, what=what)
             return self._compiled
 
 
