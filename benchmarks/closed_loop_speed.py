@@ -9,6 +9,8 @@ Measured in one process, on the paper scenario:
 * ``loop/<law>``: us per step of the study's fused simulator (``loop="fused"``: controller,
   allocation and the RKMK4 plant step, logging included), the min of three runs of
   ``--duration`` s (default 2) each, after ``prepare()``;
+* ``loop_continuous/<law>``: the same in continuous time (the controller and the allocation at
+  every RKMK4 stage, ``continuous=True``), at the scenario's step;
 * ``rk4``: ``RKMK4.step`` of the compiled plant (Python included), 256 seeded states around the
   start pose (as ``eelume bench``);
 * ``actuation/<law>``: the fused controller step with allocation and saturation
@@ -61,6 +63,7 @@ def measure(n: int, duration: float, stepwise_only: bool = False) -> dict:
     from controllers.actuation import FAST_FLAGS, Actuation
     from eelume.model.actuators import Allocator
     from eelume.sim.integrator import RKMK4
+    from eelume.study.continuous import continuous_scenario
     from eelume.study.runner import simulator
     from eelume.study.scenario import load_scenario
     from eelume.study.setup import build_setup
@@ -72,15 +75,17 @@ def measure(n: int, duration: float, stepwise_only: bool = False) -> dict:
         out[f"stepwise/{law}"] = stepwise(setup, law, min(duration, 0.5))
     if stepwise_only:
         return out
-    for law in LAWS:
-        sim = simulator(setup, law, loop="fused")
-        sim.prepare()
-        per = []
-        for _ in range(3):
-            start = time.perf_counter()
-            res = sim.run(setup.q0, setup.v0, duration, progress=False)
-            per.append((time.perf_counter() - start) / len(res.t) * 1e6)
-        out[f"loop/{law}"] = round(min(per), 2)
+    continuous = build_setup(continuous_scenario(sc, 1.0))  # the controller at every stage
+    for kind, where in (("loop", setup), ("loop_continuous", continuous)):
+        for law in LAWS:
+            sim = simulator(where, law, loop="fused")
+            sim.prepare()
+            per = []
+            for _ in range(3):
+                start = time.perf_counter()
+                res = sim.run(where.q0, where.v0, duration, progress=False)
+                per.append((time.perf_counter() - start) / len(res.t) * 1e6)
+            out[f"{kind}/{law}"] = round(min(per), 2)
     plant = setup.plant.replace(backend="compiled")
     integ = RKMK4(plant)
     states = _states(plant.model, setup.q0, 256, 0, sc.simulation.duration)
