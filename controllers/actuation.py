@@ -60,13 +60,12 @@ asked for.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, default_flags
+from eelume.codegen import BufferedFunction, Link, compile_functions, default_flags
 from eelume.errors import ParameterError, ShapeError, StateError
 from eelume.model.actuators import Allocation, Allocator
 
@@ -200,7 +199,7 @@ class Actuation:
         B_T: Any,
         p: Any,
         p_alloc: Any,
-        link: Callable[[ca.Function, str], ca.Function] | None = None,
+        link: Link | None = None,
     ) -> dict[str, Any]:
         """The sample as CasADi expressions of the symbols (SX or MX) q (nq), v (nv), t,
         B_T (n_u x nv: B transposed), the controller's numbers p

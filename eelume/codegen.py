@@ -102,6 +102,7 @@ __all__ = [
     "BufferedFunction",
     "Compiled",
     "LazyLibrary",
+    "Link",
     "cache_dir",
     "cached_library",
     "called_parts",
@@ -481,6 +482,10 @@ def _codegen(
     return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
 
 
+#: ``link(f, what)``: ``f`` as a compiled part of the calling library, or ``f`` itself
+#: (:func:`part_linker`); ``what`` names it on the progress display.
+Link = Callable[[ca.Function, str], ca.Function]
+
 #: The object file of every part of this process (:func:`linked_part`), by the name its code
 #: exports: what :func:`compile_functions` links into a library whose functions call it.
 _PARTS: dict[str, Path] = {}
@@ -523,9 +528,7 @@ def called_parts(functions: Sequence[ca.Function]) -> tuple[str, ...]:
     return tuple(sorted(called & _PARTS.keys()))
 
 
-def part_linker(
-    build: str, flags: tuple[str, ...] | None = DEFAULT_FLAGS
-) -> Callable[[ca.Function, str], ca.Function]:
+def part_linker(build: str, flags: tuple[str, ...] | None = DEFAULT_FLAGS) -> Link:
     """``link(f, what)`` for the graph of a library built with ``build`` and ``flags``:
     :func:`linked_part` of ``f`` where that library is generated C ("codegen", "auto" with a
     compiler), ``f`` itself otherwise (the plain virtual machine, the JIT) or where the part
@@ -606,8 +609,7 @@ class LazyLibrary:
 
     def __init__(
         self,
-        functions: Sequence[ca.Function]
-        | Callable[[Callable[[ca.Function, str], ca.Function]], Sequence[ca.Function]],
+        functions: Sequence[ca.Function] | Callable[[Link], Sequence[ca.Function]],
         build: str,
         flags=DEFAULT_FLAGS,
         *,

@@ -44,7 +44,6 @@ step, or raises for ``loop="fused"``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -53,6 +52,7 @@ import numpy as np
 
 from eelume.codegen import (
     BufferedFunction,
+    Link,
     called_parts,
     compile_functions,
     default_flags,
@@ -264,7 +264,7 @@ class FusedLoop:
         v: Any,
         t: Any,
         p_plant: Any,
-        link: Callable[[ca.Function, str], ca.Function],
+        link: Link,
     ) -> list[Any]:
         """``continuous=True``: one RKMK4 step with the control sample at each of its stages
         (B(q) of each stage from the plant's actuator matrix, the acceleration of eq. (1)
