@@ -1,11 +1,23 @@
-"""Shared fixtures: the Eelume model and a floating UVMS from example-robot-data."""
+"""Shared fixtures: the Eelume model and a floating UVMS from example-robot-data.
+
+BLAS runs single-threaded in the test processes and their children (studies, sweeps'
+workers, notebook kernels): the matrices are at most a few tens of rows, and the suite runs one
+worker per core (pyproject.toml's addopts), so BLAS threads would only compete for the cores.
+OpenBLAS reads the variable when NumPy is first imported: pyproject.toml's addopts leave out
+zarr's pytest plugin, which would import NumPy before this file.
+"""
 
 from __future__ import annotations
 
-import pytest
-from support import bluevolta_hydro
+import os
 
-from eelume.model.vehicle import VehicleModel
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+from support import bluevolta_hydro  # noqa: E402
+
+from eelume.model.vehicle import VehicleModel  # noqa: E402
 
 
 @pytest.fixture(scope="session")
