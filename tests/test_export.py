@@ -4,9 +4,11 @@ Each export (the paper's study under its three laws, the BlueVolta intervention,
 scenario with ``saturation="priority"``) is built with ``make`` from its directory alone and its
 test program replays >= 1,000 recorded control samples from the scenario's start (the saturated
 start included): u and tau equal the Python toolkit's (``Actuation.command``) to 1e-12 relative,
-every bad input gives its documented status with finite outputs. The libraries are built at -O1
-(the cheapest build; the timing of docs/export.md is measured at -O2); the Python side reuses the
-compiled libraries of the disk cache.
+every bad input gives its documented status with finite outputs. The libraries are built at -O0
+(the cheapest build: 2.6 s for the paper's step against 6.5 s at -O1; like -O1 and -O2 under
+``-std=c99`` it forms no fused multiply-add, so the replay is as exact; the timing of
+docs/export.md is measured at -O2); the Python side reuses the compiled libraries of the disk
+cache.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ EXPECTED = {
     "params_check_allocation": BITS["PARAMS_REJECTED"],
     "params_nan": BITS["NUMERICAL"],
 }
-OPT = "-O1"
+OPT = "-O0"
 
 needs_compiler = pytest.mark.skipif(
     shutil.which("make") is None or (shutil.which("cc") is None and shutil.which("gcc") is None),
@@ -242,7 +244,7 @@ def test_retuned_thrust_limit_in_the_parameter_block(exported):
     source = build / "retune.c"
     source.write_text(RETUNE_C.replace("@p@", prefix).replace("@P@", prefix.upper()))
     exe = build / "retune"
-    cmd = ["cc", "-std=c99", "-O1", f"-I{build}", "-o", str(exe), str(source)]
+    cmd = ["cc", "-std=c99", OPT, f"-I{build}", "-o", str(exe), str(source)]
     subprocess.run([*cmd, str(build / f"lib{prefix}.a"), "-lm"], check=True)
     stdin = "\n".join(" ".join(repr(float(x)) for x in r[: 1 + nq + nv]) for r in rows)
     run = subprocess.run(
