@@ -23,7 +23,9 @@ from eelume.study.rundir import KILL_POINT_VARIABLE, MANIFEST, RunDirectory, ver
 
 pytestmark = pytest.mark.slow  # the slow tier (pytest -m 'not slow' skips it)
 
-SHORT = ["--duration", "0.05", "--processes", "1"]
+# what is tested is how a run directory is written, not the simulation: short sampled runs on
+# the NumPy backend (nothing to trace or compile in the child processes)
+SHORT = ["--duration", "0.05", "--processes", "1", "--sampled-only", "--backend", "numpy"]
 
 
 def _manifest(out: Path) -> dict:
@@ -247,7 +249,16 @@ def test_a_zarr_run_directory_opens_with_plain_zarr(tmp_path):
     pytest.importorskip("numcodecs")
     from zarr.storage import ZipStore
 
-    args = ["paper", "--duration", "0.05", "--laws", "impedance", "--sampled-only"]
+    args = [
+        "paper",
+        "--duration",
+        "0.05",
+        "--laws",
+        "impedance",
+        "--sampled-only",
+        "--backend",
+        "numpy",
+    ]
     out = tmp_path / "zarr"
     assert main([*args, "--format", "zarr", "--out", str(out)]) == 0
     assert verify(out) == []
