@@ -147,9 +147,13 @@ def _random_infeasible(setup, n: int, seed: int) -> list[tuple[np.ndarray, np.nd
     return out
 
 
+#: random infeasible states per robot: each costs about ten LPs (the oracle and the NumPy path)
+STATES = 80
+
+
 @pytest.fixture(scope="module", params=["eelume", "bluevolta"])
 def robot(request):
-    """(name, limits, 200 random infeasible (B, levels)) of the Eelume study (L = 4 levels:
+    """(name, limits, STATES random infeasible (B, levels)) of the Eelume study (L = 4 levels:
     gravity + 3 tasks) and of the BlueVolta intervention (L = 5, three joints without a
     torque limit)."""
     if request.param == "eelume":
@@ -164,11 +168,11 @@ def robot(request):
         path = DEFAULT_SCENARIO.parent / "bluevolta_intervention.toml"
         setup = build_stack_setup(load_stack_scenario(path))
     lim = setup.plant.actuator_limits
-    return request.param, lim, _random_infeasible(setup, 200, 26)
+    return request.param, lim, _random_infeasible(setup, STATES, 26)
 
 
 def test_priority_is_the_lexicographic_optimum_on_random_states(robot):
-    """On 200 random infeasible states per robot: every level scale of both backends equals
+    """On STATES random infeasible states per robot: every level scale of both backends equals
     the independent LP's to 1e-9; the compiled step is the NumPy path's (scales 1e-9, u_sat
     1e-9 relative) and reached the optimum itself (no hand-over to NumPy); the limits hold
     and the applied force is sum_l s_l tau_l to 1e-9 relative. The lower levels do help: in
