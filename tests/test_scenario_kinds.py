@@ -131,20 +131,19 @@ def _metrics(path: Path) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("executor", ["processes", "dask"])
-def test_the_executors_give_the_same_metrics(tmp_path: Path, executor: str) -> None:
+def test_the_executors_give_the_same_metrics(tmp_path: Path) -> None:
     """The paper study (two laws, 0.05 s) on worker processes and on Dask: the metrics of
     the serial run, and the same files in the run directory."""
     from eelume.study.paper import PaperStudy
     from eelume.study.study import run_study
 
-    if executor == "dask":
-        pytest.importorskip("distributed")
+    pytest.importorskip("distributed")
     study = PaperStudy.load().with_overrides(duration=0.05, laws=("impedance", "sliding"))
     run_study(study, tmp_path / "serial", executor="serial", progress=False)
-    run_study(study, tmp_path / executor, executor=executor, processes=2, progress=False)
-    assert _metrics(tmp_path / executor) == _metrics(tmp_path / "serial")
     names = sorted(p.name for p in (tmp_path / "serial").iterdir())
-    assert names == sorted(p.name for p in (tmp_path / executor).iterdir())
-    manifest = json.loads((tmp_path / executor / "manifest.json").read_text())
-    assert manifest["inputs"]["kind"] == "paper" and manifest["complete"] is True
+    for executor in ("processes", "dask"):
+        run_study(study, tmp_path / executor, executor=executor, processes=2, progress=False)
+        assert _metrics(tmp_path / executor) == _metrics(tmp_path / "serial"), executor
+        assert names == sorted(p.name for p in (tmp_path / executor).iterdir()), executor
+        manifest = json.loads((tmp_path / executor / "manifest.json").read_text())
+        assert manifest["inputs"]["kind"] == "paper" and manifest["complete"] is True
