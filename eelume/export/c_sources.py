@@ -749,9 +749,11 @@ def makefile(spec: LibrarySpec) -> str:
 # The exported control sample: `make` builds lib@p@.a, lib@p@.so and @p@_test with the C
 # compiler alone (no Python, no CasADi); `make check` runs the test program on the recorded
 # states. OPT: the optimisation flags (default -O2 -march=native; never -ffast-math: the
-# checks of the step rely on IEEE NaN and infinity).
+# checks of the step rely on IEEE NaN and infinity). -fno-semantic-interposition lets the
+# compiler inline CasADi's helpers (casadi_sq, casadi_fabs: external functions, which -fPIC
+# code otherwise calls, each call spilling the live floating-point registers).
 OPT ?= -O2 -march=native
-CFLAGS ?= $(OPT) -std=c99 -fPIC
+CFLAGS ?= $(OPT) -std=c99 -fPIC -fno-semantic-interposition
 WARN ?= -Wall -Wextra
 LDLIBS ?= -lm
 
