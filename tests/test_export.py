@@ -134,6 +134,24 @@ def test_export_test_program_detects_a_difference(exported):
 
 
 @needs_compiler
+@pytest.mark.skipif(shutil.which("objdump") is None, reason="needs objdump")
+def test_export_inlines_casadi_helpers(exported):
+    """The Makefile's -fno-semantic-interposition: the step's object calls none of CasADi's
+    one-line helpers (casadi_sq, casadi_fabs), which -fPIC code would otherwise call, each
+    call spilling the live registers (docs/export.md, "Where the time goes")."""
+    _, _, prefix, _, _, build = exported
+    dump = subprocess.run(
+        ["objdump", "-dr", str(build / f"{prefix}_casadi.o")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert re.search(r"\s(call|jmp)\s", dump), "objdump printed no calls: the check is blind"
+    calls = re.findall(rf"R_\w+\s+{prefix}_casadi_(sq|fabs)\b", dump)
+    assert not calls, f"{len(calls)} calls of CasADi's helpers in the step"
+
+
+@needs_compiler
 def _functions(code: str) -> list[tuple[str, str]]:
     """(text, name) of every top-level ``casadi_*`` function definition of generated C, each
     cut at its matching closing brace (a one-line body ends on its own line)."""
