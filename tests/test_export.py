@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from eelume.cli import main
+from eelume.codegen import find_compiler
 from eelume.errors import ParameterError, ScenarioError
 from eelume.export import MIN_SAMPLES, export_library, verify_library
 from eelume.export.c_sources import STATES_FORMAT, STATUS
@@ -137,20 +138,31 @@ def test_export_test_program_detects_a_difference(exported):
 
 @needs_compiler
 @pytest.mark.skipif(shutil.which("objdump") is None, reason="needs objdump")
-def test_export_inlines_casadi_helpers(exported):
-    """The Makefile's -fno-semantic-interposition: the step's object calls none of CasADi's
-    one-line helpers (casadi_sq, casadi_fabs), which -fPIC code would otherwise call, each
-    call spilling the live registers (docs/export.md, "Where the time goes")."""
-    _, _, prefix, _, _, build = exported
+def test_export_inlines_casadi_helpers(exported, tmp_path):
+    """The Makefile's CFLAGS let the compiler inline CasADi's one-line helpers (casadi_sq,
+    casadi_fabs) into the -fPIC step, which would otherwise call them, each call spilling the
+    live registers (docs/export.md, "Where the time goes"): the export's own helper
+    definitions and a caller, compiled with those CFLAGS at -O2, call neither (libm's sin, an
+    external function, stays a call: the check sees calls)."""
+    _, _, prefix, out, _, _ = exported
+    code = (out / f"{prefix}_casadi.c").read_text()
+    cflags = re.search(r"^CFLAGS \?= (.*)$", (out / "Makefile").read_text(), re.M)
+    assert cflags is not None
+    probe = tmp_path / "probe.c"
+    probe.write_text(
+        code[: code.index("static int casadi_f0(")]
+        + "double probe(double x) { return casadi_sq(x) + casadi_fabs(x) + sin(x); }\n"
+    )
+    flags = cflags.group(1).replace("$(OPT)", "-O2").split()
+    compiler = find_compiler()
+    assert compiler is not None
+    obj = tmp_path / "probe.o"
+    subprocess.run([compiler, *flags, "-c", "-o", str(obj), str(probe)], check=True)
     dump = subprocess.run(
-        ["objdump", "-dr", str(build / f"{prefix}_casadi.o")],
-        capture_output=True,
-        text=True,
-        check=True,
+        ["objdump", "-dr", str(obj)], capture_output=True, text=True, check=True
     ).stdout
-    assert re.search(r"\s(call|jmp)\s", dump), "objdump printed no calls: the check is blind"
-    calls = re.findall(rf"R_\w+\s+{prefix}_casadi_(sq|fabs)\b", dump)
-    assert not calls, f"{len(calls)} calls of CasADi's helpers in the step"
+    assert re.search(r"R_\w+\s+sin\b", dump), dump
+    assert not re.search(rf"R_\w+\s+{prefix}_casadi_(sq|fabs)\b", dump), dump
 
 
 @needs_compiler
