@@ -66,7 +66,7 @@ COMMANDS: dict[str, Run | Help | Long] = {
     "eelume info": Run(("eelume info",)),
     "eelume paper": Run((PAPER_SHORT,)),
     "eelume paper --sampled-only": Run(
-        ("eelume paper --sampled-only --duration 0.2 --out TMP/paper",)
+        ("eelume paper --sampled-only --duration 0.1 --laws impedance --out TMP/paper",)
     ),
     "eelume paper --backend numpy": Run(
         (
@@ -152,7 +152,12 @@ COMMANDS: dict[str, Run | Help | Long] = {
         "python benchmarks/result_sizes.py --help"
     ),
     "python benchmarks/result_sizes.py --run-dir results/paper": Run(
-        (PAPER_SHORT, "python benchmarks/result_sizes.py --run-dir TMP/paper")
+        (
+            # any complete run directory: a short one of one law
+            "eelume paper --backend numpy --sampled-only --duration 0.05 --laws impedance "
+            "--out TMP/paper",
+            "python benchmarks/result_sizes.py --run-dir TMP/paper",
+        )
     ),
     "python benchmarks/long_snakes.py --json benchmarks/runs/NAME.json": Help(
         "python benchmarks/long_snakes.py --help"
