@@ -42,8 +42,8 @@ codegen, warm cache    0.03-0.05  0.7-1.2         12-17 us
 jit (shell, gcc)       0.59-0.70  0.7-1.2         12-17 us
 =====================  =========  ==============  ====================
 
-Compiler flags: ``-O1 -fstrict-aliasing -march=native -fPIC -shared`` by default
-(:func:`default_flags`;
+Compiler flags: ``-O1 -fstrict-aliasing -march=native -fPIC -shared
+-fno-semantic-interposition`` by default (:func:`default_flags`, :data:`LINK_FLAGS`;
 ``-march=native`` only where the compiler accepts it, and the CPU it resolves to is part of the
 cache key). ``$EELUME_TPIC_CFLAGS`` replaces the optimisation part, e.g. ``"-O2 -march=native"``:
 on the Eelume's closed-loop step (controller + allocation + plant RKMK4 step, one library) that
@@ -132,8 +132,12 @@ OPT_FLAGS: tuple[str, ...] = ("-O1", "-fstrict-aliasing", "-march=native")
 #: doc, "Big functions"): the controller steps of the Eelume (51,600) and the BlueVolta; not the
 #: model's terms (19,400) nor anything smaller.
 BIG_FUNCTION = 30_000
-#: What every build needs: position-independent code in a shared library.
-LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared")
+#: What every build needs: position-independent code in a shared library; and
+#: -fno-semantic-interposition, without which gcc does not inline CasADi's helpers (casadi_sq,
+#: casadi_fabs, ...: external functions of the generated file) into -fPIC code, so that the
+#: controller step makes about 1,000 calls, each spilling the live floating-point registers
+#: (the same numbers: inlining changes no operation).
+LINK_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-fno-semantic-interposition")
 #: ``None``: :func:`default_flags` at build time (the environment read then).
 DEFAULT_FLAGS: tuple[str, ...] | None = None
 _CASADI_VERSION: str = ca.__version__  # type: ignore[attr-defined]  # not in casadi's stubs
