@@ -193,7 +193,16 @@ def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
 
     out = tmp_path / "paper"
     cmd = [sys.executable, "-m", "eelume.cli", "paper", "--duration", "20", "--processes", "2"]
-    proc = subprocess.Popen([*cmd, "--laws", "impedance,sliding", "--out", str(out)])
+    log = tmp_path / "child.log"
+    # a child that does not end: SIGABRT makes faulthandler write its threads' stacks to log
+    env = dict(os.environ, PYTHONFAULTHANDLER="1")
+    with log.open("w") as fh:
+        proc = subprocess.Popen(
+            [*cmd, "--laws", "impedance,sliding", "--out", str(out)],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
     try:
         deadline = time.monotonic() + 120
         children: list = []
@@ -208,7 +217,13 @@ def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
         assert len(children) >= 2, "the workers did not start"
         assert list(tmp_path.glob(".paper.partial-*"))
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=60) == 130
+        try:
+            rc = proc.wait(timeout=120)  # a hang guard, not a time budget
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            proc.wait(timeout=30)
+            pytest.fail(f"no exit 120 s after SIGTERM:\n{log.read_text()[-6000:]}")
+        assert rc == 130, log.read_text()[-3000:]
     finally:
         proc.kill()
     _, alive = psutil.wait_procs(children, timeout=10)
