@@ -85,8 +85,9 @@ from controllers.parameters import (
     traced_law,
 )
 from controllers.projectors import SingularityWarning
-from eelume.codegen import BufferedFunction, LazyLibrary, memo
+from eelume.codegen import BufferedFunction, memo
 from eelume.errors import BackendError
+from eelume.library_index import LazyLibrary
 from eelume.ops import CASADI, NUMPY, ArrayOps
 from eelume.parameters import ParameterLayout, Parameters
 from eelume.symbolic_linalg import cholesky_solve, inv_spd, min_pivot
@@ -585,9 +586,9 @@ def step_parameters(ctl: TaskPriorityController, whole_step: bool = True) -> np.
 
 def step_layout(ctl: TaskPriorityController) -> ParameterLayout:
     """The layout of :func:`step_parameters` of the whole step: the controller model's blocks
-    (``symbolic().params``, named as :func:`eelume.model._compiled.model_parameters`) then the
-    controller's, their offsets those of the concatenated ``p``."""
-    model = ctl.model.symbolic().params.layout
+    (:meth:`~eelume.model.VehicleModel.parameter_layout`) then the controller's, their offsets
+    those of the concatenated ``p``."""
+    model = ctl.model.parameter_layout()
     own = _controller_blocks(ctl).layout
     shifted = [dataclasses.replace(b, offset=b.offset + model.size) for b in own.blocks]
     return ParameterLayout(f"{own.owner} step", model.blocks + tuple(shifted))
@@ -597,6 +598,11 @@ def effective_checks(ctl: TaskPriorityController, checks: str) -> str:
     """The Assumption-4 checks a compiled step runs: ``checks`` ("fast" | "exact"), or "off"
     where the controller's singularity policy ignores singular steps (nothing to decide)."""
     return "off" if ctl.policy.action == "ignore" else checks
+
+
+#: The structures whose laws and tasks (:func:`check_extensions`) and traceable references
+#: (:func:`trace_reference`) were accepted in this process.
+_CHECKED: set[str] = set()
 
 
 class CompiledStep:
@@ -623,9 +629,21 @@ class CompiledStep:
         #: the unit-norm blocks of q checked inside the compiled call (None: in Python)
         self._unit_blocks = getattr(ctl.stack, "unit_norm_blocks", None)
         self._python_norms = self._unit_blocks is None
-        self.symbolic, self._library, py_refs = memo(key, lambda: self._build(build))
+        self._key = key
+        if self.structure not in _CHECKED:  # laws, tasks, references: once per structure
+            check_extensions(ctl)
+            if self.whole_step:
+                t = ca.SX.sym("t")
+                for ref, name in zip(ctl.references, ctl.names, strict=True):
+                    trace_reference(ref, t, name)
+            _CHECKED.add(self.structure)
+        # the library of this structure, found without a trace where a process compiled it
+        self._library = LazyLibrary(self._own, build, what="controller", key=key)
+        #: the levels whose references are sampled in Python (not traceable) and passed in
         self._py_refs: list[tuple[slice, Any]] = [
-            (self.slices[k], ctl.references[k]) for k in py_refs
+            (self.slices[k], ref)
+            for k, ref in enumerate(ctl.references)
+            if self.whole_step and not getattr(ref, "traceable", False)
         ]
         #: ``command`` checks the state's finiteness and unit norms itself (inside the call)
         self.checks_state = self.whole_step
@@ -664,30 +682,39 @@ class CompiledStep:
         piv.append(min_pivot(G - frob2 * inv_cond2 * ca.SX.eye(self.ctl.nv)))
         return ca.vertcat(*piv)
 
-    def _build(self, build: str) -> tuple[ca.Function, LazyLibrary, list[int]]:
-        """(the SX step, its library (compiled on first use), the levels whose references are
-        sampled in Python): the trace of this structure."""
+    @property
+    def symbolic(self) -> ca.Function:
+        """The SX step of this structure (traced on first use, once per structure and
+        process): the whole step (:meth:`_trace_whole_step`), or for ``whole_step=False`` the
+        terms (q, v, p) -> (M, C, D_L, g, x, J^T, Jdot^T)."""
+        return memo(self._key, self._trace)
+
+    def _trace(self) -> ca.Function:
         ctl = self.ctl
-        check_extensions(ctl)
         sd = ctl.model.symbolic()
         t = sd.terms
         q, v = t.q, t.v
         x, JT, JdT, _ = ctl.stack.symbolic.call([q, v])
         d = ca.densify
         if not self.whole_step:
-            f = ca.Function(
+            return ca.Function(
                 "tpic_terms",
                 [q, v, sd.params.sx],
                 ca.cse([d(t.M), d(t.C), d(t.D_L), d(t.g), d(x), d(JT), d(JdT)]),
             )
-            return f, LazyLibrary([f], build, what="controller"), []
         f, py_refs = self._trace_whole_step(sd, x, JT.T, JdT.T)
+        sampled = [self.slices.index(sl) for sl, _ in self._py_refs]
+        if py_refs != sampled:  # pragma: no cover - trace_reference decides as traceable says
+            raise BackendError(f"references sampled in Python: traced {py_refs}, not {sampled}")
+        return f
 
-        def own(link: Any) -> list[ca.Function]:
-            """The step this controller calls itself: ``f`` as a compiled part, checked."""
-            return [self._checked(link(f, f"the controller step ({f.name()})"))]
-
-        return f, LazyLibrary(own, build, what="controller"), py_refs
+    def _own(self, link: Any) -> list[ca.Function]:
+        """The functions of this controller's own library: the step (the whole step as a
+        compiled part, checked)."""
+        if not self.whole_step:
+            return [self.symbolic]
+        f = self.symbolic
+        return [self._checked(link(f, f"the controller step ({f.name()})"))]
 
     def _trace_whole_step(
         self, sd: Any, x: ca.SX, J_all: ca.SX, Jd_all: ca.SX
@@ -804,7 +831,7 @@ class CompiledStep:
             else [("tau", 6 * n + r, 7 * n + r, None)]
         )
         return StepFusion(
-            self.symbolic,
+            lambda: self.symbolic,
             tuple(layout),
             self.checks == "fast",
             adopt=self.adopt,

@@ -104,16 +104,17 @@ class StepOptions:
 @dataclass(frozen=True)
 class StepFusion:
     """What a compiled closed loop (:mod:`eelume.sim._fused`) needs to evaluate this controller's
-    step inside its own generated code, or why it cannot (``function`` None, ``reason``).
+    step inside its own generated code, or why it cannot (``trace`` None, ``reason``).
 
-    ``function``: the SX step (q, v, t, x_d, xdot_d, xddot_d, p) -> (tau, diagnostics, Jbar_T,
-    pivots), the same function this backend compiles (``p``: :attr:`parameters`); ``layout``:
-    (key, start, stop, shape) of every logged diagnostic in its ``diagnostics`` output (``tau``
-    always); ``check_pivots``: a step whose pivots are not all > 0 must be redone by
-    :meth:`controllers._compiled.CompiledStep.command` (which hands it to the NumPy backend,
-    ``checks="fast"``)."""
+    ``trace()``: the SX step (q, v, t, x_d, xdot_d, xddot_d, p) -> (tau, diagnostics, Jbar_T,
+    pivots), the same function this backend compiles (``p``: :attr:`parameters`), traced when
+    first asked for (:attr:`function`): a closed loop whose library is already compiled never
+    traces it; ``layout``: (key, start, stop, shape) of every logged diagnostic in its
+    ``diagnostics`` output (``tau`` always); ``check_pivots``: a step whose pivots are not all
+    > 0 must be redone by :meth:`controllers._compiled.CompiledStep.command` (which hands it to
+    the NumPy backend, ``checks="fast"``)."""
 
-    function: ca.Function | None
+    trace: Callable[[], ca.Function] | None
     layout: tuple[tuple[str, int, int, tuple | None], ...] = ()
     check_pivots: bool = False
     reason: str = ""
@@ -128,3 +129,13 @@ class StepFusion:
     structure: str = ""
     #: the names, shapes and sparsity of :attr:`parameters` (:func:`step_layout`)
     parameter_layout: ParameterLayout | None = None
+
+    @property
+    def fusable(self) -> bool:
+        """Whether a compiled closed loop can hold this step (else :attr:`reason` says why)."""
+        return self.trace is not None
+
+    @property
+    def function(self) -> ca.Function | None:
+        """The SX step (``trace()``, traced now if not yet), None where not fusable."""
+        return None if self.trace is None else self.trace()

@@ -177,7 +177,7 @@ class Actuation:
             reasons.append(f"the controller ({type(ctl).__name__}) offers no fusion()")
         else:
             spec = ctl.fusion()  # type: ignore[attr-defined]
-            if spec.function is None:
+            if not spec.fusable:
                 reasons.append(f"the controller: {spec.reason}")
         if alloc is not None and alloc.backend != "compiled":
             reasons.append(f"the allocator's backend is {alloc.backend!r}")
@@ -265,7 +265,7 @@ class Actuation:
         nq, nv, n_u, r = ctl.nq, self.nv, self.n_u, ctl.r
         q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
-        p = ca.SX.sym("p", spec.function.size1_in(6))  # the controller's numbers
+        p = ca.SX.sym("p", spec.parameters.size)  # the controller's numbers
         # the allocator's numbers (W^-1/2, the finite limits): an input of their own, as they
         # have their own owner (Allocator.parameter_vector) and the priority step reads the
         # same buffer in place

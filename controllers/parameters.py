@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controllers.gains import LevelGains
-from eelume.parameters import Parameters, fingerprint
+from eelume.parameters import Parameters, fingerprint, type_identity
 
 if TYPE_CHECKING:
     from controllers.controller import TaskPriorityController
@@ -100,7 +100,7 @@ def traced_law(ctl: TaskPriorityController, sym: dict[str, Any]) -> ControlLaw:
 
 def _law_fingerprint(law: ControlLaw) -> Any:
     state = {k: v for k, v in vars(law).items() if k not in LAW_PARAMETERS}
-    return (type(law).__module__, type(law).__qualname__, fingerprint(state))
+    return (*type_identity(type(law)), fingerprint(state))
 
 
 def controller_structure(ctl: TaskPriorityController, options: Any) -> str:
@@ -116,7 +116,7 @@ def controller_structure(ctl: TaskPriorityController, options: Any) -> str:
     parts = (
         ctl.model.structure(),
         ctl.stack.structure(),
-        [(type(t).__module__, type(t).__qualname__, fingerprint(vars(t))) for t in ctl.stack.tasks],
+        [(*type_identity(type(t)), fingerprint(vars(t))) for t in ctl.stack.tasks],
         _law_fingerprint(ctl.law),
         ctl.law_name,
         refs,

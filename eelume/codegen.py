@@ -101,7 +101,6 @@ __all__ = [
     "OPT_FLAGS",
     "BufferedFunction",
     "Compiled",
-    "LazyLibrary",
     "Link",
     "cache_dir",
     "cached_library",
@@ -112,7 +111,9 @@ __all__ = [
     "default_flags",
     "find_compiler",
     "level_for",
+    "library_of",
     "linked_part",
+    "load_external",
     "memo",
     "part_linker",
 ]
@@ -161,22 +162,36 @@ def clear_memo() -> None:
         _memo.clear()
 
 
-def memo(key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+def memo(
+    key: tuple[Any, ...],
+    make: Callable[[], Any],
+    *,
+    find: Callable[[], Any] | None = None,
+    keep: Callable[[Any], None] | None = None,
+) -> Any:
     """``make()`` once per ``key`` in this process (at most :data:`MEMO_SIZE` keys, least
     recently used dropped): the compiled functions of one STRUCTURE (the key names it: a
     digest of everything the generated code depends on, never the numbers, which are the
     functions' parameter input, :mod:`eelume.parameters`). A second object of the same structure
     -- ``replace`` of a gain, a sweep's next sample -- takes the compiled functions as they are:
-    no tracing, no code generation, no compiler."""
+    no tracing, no code generation, no compiler.
+
+    ``find()``: the value found elsewhere (None: not found), asked before ``make``; ``keep(value)``
+    is called with what ``make`` returned (:func:`eelume.library_index.stored`: the index of
+    the disk cache)."""
     with _memo_lock:
         if key in _memo:
             _memo.move_to_end(key)
             COUNTERS["memo_hits"] += 1
             return _memo[key]
-    what = _WHAT.get(str(key[0]), str(key[0]))
-    log.debug("tracing and compiling %s: no compiled code of this structure yet", key[0])
-    with progress.phase(f"building {what} (tracing, code generation)", done=f"built {what}"):
-        value = make()
+    value = find() if find is not None else None
+    if value is None:
+        what = _WHAT.get(str(key[0]), str(key[0]))
+        log.debug("tracing and compiling %s: no compiled code of this structure yet", key[0])
+        with progress.phase(f"building {what} (tracing, code generation)", done=f"built {what}"):
+            value = make()
+        if keep is not None:
+            keep(value)
     with _memo_lock:
         COUNTERS["memo_misses"] += 1
         _memo[key] = value
@@ -463,6 +478,36 @@ def _renamed(f: ca.Function, name: str, options: dict | None = None) -> ca.Funct
     return ca.Function(name, args, f.call(args), f.name_in(), f.name_out(), options or {})
 
 
+#: The library of every ``casadi.external`` this layer loaded in this process, by function name
+#: (the names are unique: they start with the library's digest), for :func:`library_of`.
+_LIBRARY_OF: dict[str, Path] = {}
+
+
+def _external(name: str, lib: Path) -> ca.Function:
+    """``casadi.external(name, lib)``, its library remembered (:func:`library_of`)."""
+    f = ca.external(name, str(lib))
+    _LIBRARY_OF[name] = lib
+    return f
+
+
+def library_of(f: ca.Function) -> Path | None:
+    """The cached library that ``f`` was loaded from by this layer, or None (``f`` is not a
+    compiled function of this layer: a plain ``casadi.Function``, a JIT build)."""
+    lib = _LIBRARY_OF.get(f.name())
+    return lib if lib is not None and f.is_a("External") else None
+
+
+def load_external(name: str, lib: Path) -> ca.Function:
+    """The function ``name`` of the cached library ``lib`` (what :func:`library_of` named), as
+    a ``casadi.external``; CodegenError if the library is gone or does not hold it."""
+    if not lib.is_file():
+        raise CodegenError(f"{name}: library {lib} is not in the cache")
+    try:
+        return _external(name, lib)
+    except RuntimeError as exc:  # CasADi's message: symbol not found, bad file
+        raise CodegenError(f"{name}: cannot be loaded from {lib}: {exc}") from exc
+
+
 def _source(functions: Sequence[ca.Function], prefix: str) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
@@ -483,7 +528,7 @@ def _codegen(
         what,
         objects=objects,
     )
-    return tuple(ca.external(f"{prefix}_{f.name()}", str(lib)) for f in functions)
+    return tuple(_external(f"{prefix}_{f.name()}", lib) for f in functions)
 
 
 #: ``link(f, what)``: ``f`` as a compiled part of the calling library, or ``f`` itself
@@ -518,7 +563,7 @@ def linked_part(
             lambda p: _source([f], p), compiler, level_for([f], used), what or f.name(), part=True
         )
         name = f"{prefix}_{f.name()}"
-        compiled = ca.external(name, str(lib))
+        compiled = _external(name, lib)
     except Exception as exc:  # the compiler's or the loader's message
         raise CodegenError(f"compiled part {what or f.name()!r}: {exc}") from exc
     _PARTS[name] = lib.with_suffix(".o")
@@ -599,41 +644,6 @@ def compile_functions(
     label = f"{what}: " if what else ""
     log.warning("%sfalling back to the plain casadi.Function (virtual machine): %s", label, reason)
     return Compiled(functions, "function", reason)
-
-
-class LazyLibrary:
-    """:func:`compile_functions` of ``functions`` on first use (:meth:`get`), once: an object
-    whose compiled code is often not needed (a controller step that only ever runs inside a
-    fused closed loop, which compiles it into its own library) costs no compiler run.
-
-    ``functions``: the functions, or ``make(link)`` returning them, ``link`` the
-    :func:`part_linker` of this build: their big sub-functions are then compiled parts, shared
-    with every other library that calls them (the controller's own step and the closed loops
-    of that controller compile the step's code once)."""
-
-    def __init__(
-        self,
-        functions: Sequence[ca.Function] | Callable[[Link], Sequence[ca.Function]],
-        build: str,
-        flags=DEFAULT_FLAGS,
-        *,
-        what: str = "",
-    ) -> None:
-        self.functions = functions if callable(functions) else tuple(functions)
-        self._args = (build, flags, what)
-        self._compiled: Compiled | None = None
-        self._lock = threading.Lock()
-
-    def get(self) -> Compiled:
-        """The compiled functions (compiled now if not yet)."""
-        with self._lock:
-            if self._compiled is None:
-                build, flags, what = self._args
-                functions: Any = self.functions
-                if callable(functions):
-                    functions = functions(part_linker(build, flags))
-                self._compiled = compile_functions(functions, build, flags, what=what)
-            return self._compiled
 
 
 class BufferedFunction:

@@ -20,7 +20,9 @@ that would make a structural zero nonzero (the owner then builds new code and lo
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import types
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +40,7 @@ __all__ = [
     "fingerprint",
     "finite_real",
     "replace_options",
+    "type_identity",
 ]
 
 
@@ -252,8 +255,9 @@ def check_parameter_vector(p: Any, size: int, owner: str) -> np.ndarray:
 
 def fingerprint(obj: Any, depth: int = 0) -> Any:
     """A hashable, exact image of ``obj`` for structure keys: arrays by dtype, shape and bytes,
-    containers and dataclass-like objects recursively (type name + attributes), callables by
-    their qualified name; at depth 8 the type name alone."""
+    containers and dataclass-like objects recursively (their type by :func:`type_identity`, and
+    their attributes), Python functions by :func:`type_identity` and the values they close
+    over, other callables by their qualified name; at depth 8 the type name alone."""
     if isinstance(obj, np.ndarray):
         return ("ndarray", obj.dtype.str, obj.shape, obj.tobytes())
     if obj is None or isinstance(obj, (bool, int, float, str, bytes)):
@@ -268,12 +272,77 @@ def fingerprint(obj: Any, depth: int = 0) -> Any:
         return tuple(fingerprint(v, depth + 1) for v in obj)
     if isinstance(obj, (set, frozenset)):
         return tuple(sorted(repr(fingerprint(v, depth + 1)) for v in obj))
+    if isinstance(obj, types.FunctionType):  # its code, and the values it closes over
+        cells = tuple(c.cell_contents for c in obj.__closure__ or ())
+        captured = fingerprint((cells, obj.__defaults__, obj.__kwdefaults__), depth + 1)
+        return ("callable", *type_identity(obj), captured)
     state = getattr(obj, "__dict__", None)
     if state is None and hasattr(obj, "__slots__"):
         state = {k: getattr(obj, k, None) for k in obj.__slots__}
-    name = f"{type(obj).__module__}.{type(obj).__qualname__}"
+    name = type_identity(type(obj))
     if callable(obj) and state is None:
-        return ("callable", getattr(obj, "__module__", ""), getattr(obj, "__qualname__", name))
+        return ("callable", *type_identity(obj))
     if state is None:
         return (name, repr(obj))
     return (name, fingerprint(state, depth + 1))
+
+
+#: The toolkit's own packages, whose code the structure index covers by its source digest
+#: (:func:`eelume.library_index.source_digest`); a structure key names their classes by name.
+OWN_PACKAGES: tuple[str, ...] = ("eelume", "controllers", "tasks")
+
+
+def type_identity(kind: Any) -> tuple[str, ...]:
+    """How a structure key names a class or function ``kind``: its module and qualified name,
+    and for code outside the toolkit (:data:`OWN_PACKAGES`: a user's law, task, reference or
+    scheme) also a digest of its code (every method's bytecode, constants and names, not its
+    file or line numbers), so that an edited class is a new structure and never meets the
+    compiled code of the old one."""
+    module = str(getattr(kind, "__module__", None) or "")
+    qualname = str(getattr(kind, "__qualname__", None) or type(kind).__qualname__)
+    if module.partition(".")[0] in OWN_PACKAGES:
+        return (module, qualname)
+    try:
+        return (module, qualname, _cached_code_digest(kind))
+    except TypeError:  # unhashable
+        return (module, qualname, _code_digest(kind))
+
+
+@functools.lru_cache(maxsize=1024)
+def _cached_code_digest(kind: Any) -> str:
+    return _code_digest(kind)
+
+
+def _code_digest(kind: Any) -> str:
+    """SHA-256 (24 hex digits) of the code of a class (its MRO below ``object``) or function."""
+    h = hashlib.sha256()
+    klasses = kind.__mro__[:-1] if isinstance(kind, type) else (kind,)
+    for klass in klasses:
+        functions = vars(klass).items() if isinstance(klass, type) else [("", klass)]
+        for attr, value in sorted(functions, key=lambda item: item[0]):
+            for f in _functions_of(value):
+                h.update(f"{klass.__qualname__}.{attr}\0".encode())
+                _hash_code(h, f.__code__)
+    return h.hexdigest()[:24]
+
+
+def _functions_of(value: Any) -> list[Any]:
+    """The Python functions behind a class attribute (methods, static and class methods,
+    properties' accessors, functools.partial's function)."""
+    if isinstance(value, (staticmethod, classmethod)):
+        value = value.__func__
+    if isinstance(value, property):
+        return [f for f in (value.fget, value.fset, value.fdel) if f is not None]
+    if isinstance(value, functools.partial):
+        value = value.func
+    return [value] if hasattr(value, "__code__") else []
+
+
+def _hash_code(h: Any, code: types.CodeType) -> None:
+    h.update(code.co_code)
+    h.update(repr((code.co_names, code.co_varnames, code.co_freevars)).encode())
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            _hash_code(h, const)
+        else:
+            h.update(repr(const).encode())

@@ -36,6 +36,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "eelume.errors",
             "eelume.extras",
             "eelume.codegen",
+            "eelume.library_index",
             "eelume.symbolic_linalg",
             "eelume.toml_reader",
             "eelume.ops",

@@ -49,6 +49,13 @@ def _builds():
     return codegen.COUNTERS["compilations"], codegen.COUNTERS["compiler_runs"]
 
 
+@pytest.fixture(autouse=True)
+def _no_structure_index(monkeypatch):
+    """Every build of these tests traces its structure (the structure index is off): a fresh
+    build is a new trace, not a library found by its structure key."""
+    monkeypatch.setenv("EELUME_TPIC_STRUCTURE_INDEX", "off")
+
+
 def _fresh(make):
     """``make()`` traced from scratch (no structure remembered; the disk cache may serve the
     library of the same generated source, which is the point)."""

@@ -84,6 +84,7 @@ def test_fast_flags_reach_the_fused_loop_and_the_theorem3_builds(
     from eelume.study import sweep
 
     monkeypatch.setattr(simulator_module, "FUSE_MIN_STEPS", 100)  # this short run fused too
+    monkeypatch.setenv("EELUME_TPIC_STRUCTURE_INDEX", "off")  # every build traced and seen
     seen: list[tuple[str, tuple[str, ...] | None]] = []
 
     def spy(module):

@@ -84,7 +84,7 @@ def test_six_samples_on_two_workers_equal_in_process_runs(tmp_path: Path) -> Non
     # the grid (slowest: first parameter) and the seeded draws are in the rows
     assert [r["simulation.control_period_s"] for r in rows] == [0.001, 0.002] * 3
     assert len({r["initial_state.base_position_offset_m[0]"] for r in rows}) == 6
-    codegen.clear_memo()  # traced from scratch in this process, then reused as a worker does
+    codegen.clear_memo()  # forgotten in this process: found again as a new worker finds it
     for r in rows:
         ref = sweep.run_sample(spec, r["sample"], r["law"])
         names = (*sweep.METRICS, *sweep.THEOREM3_METRICS, *sweep.THEOREM3_FLAGS)

@@ -51,10 +51,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, memo
+from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import ModelFileError
+from eelume.library_index import stored
 from eelume.model.hydro_params import MatrixDrag, SlenderCylinder
-from eelume.parameters import Parameters
+from eelume.parameters import ParameterLayout, Parameters
 from eelume.symbolic_linalg import cholesky_solve, motion_cross, skew
 from tasks.kinematics import Placement, SymbolicKinematics
 
@@ -437,11 +438,18 @@ def model_structure(vm: Any) -> str:
     if vm.hydro is not None:
         put([type(vm.hydro.links[name].shape).__name__ for name in vm.link_names])
         put(vm._gl_nodes, vm._gl_weights)
-    layout = Parameters("layout", symbolic=False)
-    for name, value, symmetric, dense in model_parameters(vm):
-        layout.add(name, value, symmetric=symmetric, dense=dense)
-    put(layout.layout.key())
+    put(model_layout(vm).key())
     return h.hexdigest()[:24]
+
+
+def model_layout(vm: Any) -> ParameterLayout:
+    """The layout (names, shapes, sparsity) of the numbers of ``vm`` (:func:`model_parameters`),
+    collected without symbols: the layout of ``SymbolicDynamics(vm).params``, without the
+    trace."""
+    params = Parameters(f"VehicleModel {vm.name!r}", symbolic=False)
+    for name, value, symmetric, dense in model_parameters(vm):
+        params.add(name, value, symmetric=symmetric, dense=dense)
+    return params.layout
 
 
 @dataclass(frozen=True)
@@ -855,7 +863,7 @@ class CompiledDynamics:
         nv, n_u = vm.nv, vm.n_u
         self.nv, self.n_u = nv, n_u
         self.n_links = len(vm.link_frame_ids)
-        functions, self.build = memo(
+        functions, self.build = stored(
             ("VehicleModel", vm.structure(), build), lambda: self._make(vm, build)
         )
         self._terms, self._zeta, self._B = (BufferedFunction(f) for f in functions)

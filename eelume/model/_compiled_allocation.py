@@ -17,7 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, memo
+from eelume.codegen import BufferedFunction, compile_functions
+from eelume.library_index import stored
 from eelume.symbolic_linalg import cholesky_solve, ldl_pivots
 
 __all__ = [
@@ -110,7 +111,9 @@ class CompiledAllocation:
 
     def _function(self, nv: int) -> BufferedFunction:
         if nv not in self._functions:
-            f = memo(("Allocator", self.structure(), nv, self.build_option), lambda: self._make(nv))
+            f = stored(
+                ("Allocator", self.structure(), nv, self.build_option), lambda: self._make(nv)
+            )
             self._functions[nv] = BufferedFunction(f)
             self._functions[nv].args[2][:] = self.parameters
         return self._functions[nv]

@@ -74,7 +74,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, compile_functions, default_flags, memo
+from eelume.codegen import BufferedFunction, compile_functions, default_flags
+from eelume.library_index import stored
 from eelume.model._compiled_allocation import (
     MIN_PIVOT_RATIO,
     allocation_numbers,
@@ -214,7 +215,7 @@ class CompiledPriorityAllocation:
     def _function(self, nv: int, L: int) -> BufferedFunction:
         key = (nv, L)
         if key not in self._functions:
-            cf = memo(
+            cf = stored(
                 ("Allocator (priority)", self.structure(), nv, L, self.build_option),
                 lambda: self._build(nv, L),
             )

@@ -61,7 +61,7 @@ from eelume.model.hydrodynamics import (
     quadratic_drag,
 )
 from eelume.model.robot import EELUME_HYDRO, EELUME_URDF, load_urdf_model
-from eelume.parameters import replace_options
+from eelume.parameters import ParameterLayout, replace_options
 
 if TYPE_CHECKING:
     from eelume.model._compiled import CompiledDynamics, SymbolicDynamics
@@ -360,8 +360,15 @@ class VehicleModel:
             from eelume.model._compiled import model_parameters
 
             blocks = [(name, value) for name, value, _, _ in model_parameters(self)]
-            p = self._parameter_vector = self.symbolic().params.layout.vector(blocks)
+            p = self._parameter_vector = self.parameter_layout().vector(blocks)
         return p.copy()
+
+    def parameter_layout(self) -> ParameterLayout:
+        """The names, shapes and sparsity of :meth:`parameter_vector` (the layout of
+        ``symbolic().params``, collected without tracing)."""
+        from eelume.model._compiled import model_layout
+
+        return model_layout(self)
 
     def _compiled_backend(self) -> CompiledDynamics:
         """The compiled functions (built once per structure; see the module doc)."""

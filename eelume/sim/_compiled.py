@@ -27,9 +27,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from eelume.codegen import BufferedFunction, LazyLibrary, memo
+from eelume.codegen import BufferedFunction, memo
 from eelume.errors import ModelFileError
+from eelume.library_index import LazyLibrary
 from eelume.model.vehicle import VehicleModel
+from eelume.parameters import type_identity
 from eelume.symbolic_linalg import exp6, quat_mul, quat_to_rotation, solve3
 
 __all__ = [
@@ -123,9 +125,19 @@ class CompiledPlantStep:
 
     def __init__(self, plant: VehicleModel, scheme: Scheme) -> None:
         self.nq, self.nv, self.n_u = plant.nq, plant.nv, plant.n_u
-        key = ("RKMK4", plant.structure(), plant.build, scheme.__module__, scheme.__qualname__)
-        self.symbolic, self._step_library, self._B_library = memo(
-            key, lambda: self._make(plant, scheme)
+        key = ("RKMK4", plant.structure(), plant.build, *type_identity(scheme))
+        self._key = key
+        self._plant = weakref.ref(plant)  # plant -> this step is a weak map (_STEPS)
+        self._scheme = scheme
+        # the libraries of this structure, found without a trace where a process compiled them
+        self._step_library = LazyLibrary(
+            lambda link: [self.symbolic["step"]], plant.build, what="RKMK4", key=key
+        )
+        self._B_library = LazyLibrary(
+            lambda link: [self._traced_plant().symbolic().functions()["actuator_matrix"]],
+            plant.build,
+            what="actuator matrix",
+            key=("actuator matrix", plant.structure(), plant.build),
         )
         #: the plant's numbers, the step's input ``p`` (written once)
         self.parameters = plant.parameter_vector()
@@ -136,6 +148,18 @@ class CompiledPlantStep:
     def build(self) -> str:
         """The build used ("codegen", "jit", "function"; compiled now if not yet)."""
         return self._step_library.get().build
+
+    @property
+    def symbolic(self) -> dict[str, ca.Function]:
+        """The traced step: ``"step"`` (q, v, u, tau, dt, p) -> (q_next, v_next, B_T_next),
+        ``"integrate"``, ``"tangent_rate"`` (traced on first use, once per structure)."""
+        return memo(self._key, lambda: self._make(self._traced_plant(), self._scheme))
+
+    def _traced_plant(self) -> VehicleModel:
+        plant = self._plant()
+        if plant is None:  # pragma: no cover - the plant holds this step (_STEPS)
+            raise ModelFileError("the plant of this RKMK4 step no longer exists")
+        return plant
 
     def _calls(self) -> tuple[BufferedFunction, BufferedFunction]:
         """The step and B(q) on this object's buffers, each compiled on first use (a fused
@@ -152,9 +176,7 @@ class CompiledPlantStep:
         return self._B_call
 
     @staticmethod
-    def _make(
-        plant: VehicleModel, scheme: Scheme
-    ) -> tuple[dict[str, ca.Function], LazyLibrary, LazyLibrary]:
+    def _make(plant: VehicleModel, scheme: Scheme) -> dict[str, ca.Function]:
         nq, nv, n_w = plant.nq, plant.nv, max(plant.n_u, 1)
         pm = plant.model
         sd = plant.symbolic()
@@ -182,11 +204,7 @@ class CompiledPlantStep:
             ["q_next", "v_next", "B_T_next"],
         )
         symbolic["step"] = step
-        return (
-            symbolic,
-            LazyLibrary([step], plant.build, what="RKMK4"),
-            LazyLibrary([B_fun], plant.build, what="actuator matrix"),
-        )
+        return symbolic
 
     def step(
         self,

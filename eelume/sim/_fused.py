@@ -56,9 +56,9 @@ from eelume.codegen import (
     called_parts,
     compile_functions,
     default_flags,
-    memo,
     part_linker,
 )
+from eelume.library_index import stored
 
 __all__ = ["FusedLoop", "unfusable"]
 
@@ -70,7 +70,7 @@ CHUNK = 100
 class _Fusion(Protocol):
     """What ``controller.fusion()`` returns (:class:`controllers._compiled.StepFusion`)."""
 
-    function: ca.Function | None
+    fusable: bool
     layout: tuple[tuple[str, int, int, tuple | None], ...]
     check_pivots: bool
     reason: str
@@ -144,7 +144,7 @@ class FusedLoop:
     def __init__(self, sim: Any, chunk: int = CHUNK) -> None:
         plant = sim.plant
         spec: _Fusion = sim.controller.fusion()
-        if spec.function is None:  # pragma: no cover - unfusable() is asked first
+        if not spec.fusable:  # pragma: no cover - unfusable() is asked first
             raise ValueError(spec.reason)
         self.nq, self.nv = plant.nq, plant.nv
         self.allocate = sim.actuation == "allocate"
@@ -175,7 +175,7 @@ class FusedLoop:
             self.continuous,
             sim.optimisation,
         )
-        functions, self.build, sizes, self.parts = memo(key, lambda: self._make(sim, chunk))
+        functions, self.build, sizes, self.parts = stored(key, lambda: self._make(sim, chunk))
         self.n_diag, self.n_piv, self.n_apiv, self.n_stages = sizes
         self._roll, self._one = (BufferedFunction(f) for f in functions)
         for f in (self._roll, self._one):

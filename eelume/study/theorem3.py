@@ -249,11 +249,12 @@ def _compiled_level_terms(
     plant: VehicleModel, model: VehicleModel, stack: TaskStack, optimisation: Sequence[str] | None
 ) -> _LevelTerms:
     """:func:`_level_terms` on the compiled backend (its docstring)."""
-    from eelume.codegen import BufferedFunction, check_optimisation, memo
+    from eelume.codegen import BufferedFunction, check_optimisation
+    from eelume.library_index import stored
 
     flags = check_optimisation(optimisation, "Theorem 3 optimisation")
     key = ("theorem3_rows", plant.structure(), model.structure(), stack.structure(), flags)
-    fn = BufferedFunction(memo(key, lambda: _rows_function(plant, model, stack, flags)))
+    fn = BufferedFunction(stored(key, lambda: _rows_function(plant, model, stack, flags)))
     fn.args[5][:], fn.args[6][:] = plant.parameter_vector(), model.parameter_vector()
     n_out = len(fn.res)
 
