@@ -144,6 +144,8 @@ def _sweep_rows(d: dict) -> Iterator[Row]:
         yield f"{what}: {label}", d[f"{kind}_median_s"], "s wall"
         if f"{kind}_median_cpu_s" in d:
             yield f"{what}: {label}", d[f"{kind}_median_cpu_s"], "s CPU"
+    if "first_max_s" in d:  # the first sample of each law and kind, the largest
+        yield f"{what}: a law's first sample in a process (largest)", d["first_max_s"], "s wall"
 
 
 def _study_speed_rows(d: dict) -> Iterator[Row]:
@@ -226,8 +228,9 @@ KINDS = (
     Kind(
         "Sweeps (`benchmarks/sweep_rate.py`)",
         "python benchmarks/sweep_rate.py --json benchmarks/runs/NAME.json",
-        "Per (sample, law), medians after each law's first sample (which pays the trace and, "
-        "on an empty cache, the compiler).",
+        "Per (sample, law), medians after each law's first sample, and the largest first "
+        "sample (which loads the libraries: through the structure index without a trace, "
+        "and on an empty cache traces and compiles).",
         lambda d: "grid_median_s" in d,
         _sweep_rows,
     ),

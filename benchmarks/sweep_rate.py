@@ -10,8 +10,10 @@ sample, so a drift of the machine's load affects both alike. Since every number 
 the compiled code (:mod:`eelume.parameters`), a "model" sample (new controller-model inertia,
 added-mass and damping errors, plant drag, current speed and heading, thrust limit) reuses the
 code of the first sample of its law exactly as a "grid" sample does: the two medians should
-agree. The first sample of each law pays the trace and the disk-cache load (or the compile on an
-empty cache); it is reported apart. CPU time (``time.process_time``) is the steadier figure on
+agree. The first sample of each law in this process loads its libraries: found through the
+structure index (:mod:`eelume.library_index`) without a trace where a process built them
+before, traced (and on an empty cache compiled) otherwise; it is reported apart (its largest:
+``first_max_s``). CPU time (``time.process_time``) is the steadier figure on
 a shared machine; wall time is the target's.
 """
 
@@ -123,6 +125,7 @@ def main() -> None:
     later: dict[str, list[float]] = {"grid": [], "model": []}
     later_cpu: dict[str, list[float]] = {"grid": [], "model": []}
     checks: list[float] = []
+    firsts: list[tuple[float, float]] = []  # (wall, CPU) of each law's first samples
     for law in spec["grid"].laws:
         for i in range(args.samples):
             for kind in ("grid", "model"):
@@ -135,7 +138,9 @@ def main() -> None:
                 wall = float(row["wall_time_s"])
                 check = float(row["theorem3_wall_time_s"])
                 first = i == 0  # the trace (and a compile on an empty cache)
-                if not first:
+                if first:
+                    firsts.append((wall, cpu))
+                else:
                     later[kind].append(wall)
                     later_cpu[kind].append(cpu)
                     checks.append(check)
@@ -153,6 +158,8 @@ def main() -> None:
         report[f"{kind}_median_s"] = statistics.median(walls)
         report[f"{kind}_median_cpu_s"] = statistics.median(later_cpu[kind])
     report["theorem3_median_s"] = statistics.median(checks)
+    report["first_max_s"] = max(w for w, _ in firsts)
+    report["first_max_cpu_s"] = max(c for _, c in firsts)
     report["load_average_end"] = os.getloadavg()[0]
     report["counters"] = dict(codegen.COUNTERS)
     print(
@@ -160,7 +167,8 @@ def main() -> None:
         f"random model draws {report['model_median_s']:.2f} s (CPU: grid "
         f"{report['grid_median_cpu_s']:.2f} s, model {report['model_median_cpu_s']:.2f} s), "
         "of which the Theorem 3 check "
-        f"{report['theorem3_median_s']:.2f} s (medians after each law's first sample; load "
+        f"{report['theorem3_median_s']:.2f} s (medians after each law's first sample; the "
+        f"first samples: at most {report['first_max_s']:.2f} s; load "
         f"{report['load_average_start']:.1f} -> {report['load_average_end']:.1f})"
     )
     if args.json:

@@ -65,8 +65,9 @@ from typing import Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from eelume.codegen import BufferedFunction, Link, compile_functions, default_flags
+from eelume.codegen import BufferedFunction, Compiled, Link, default_flags, memo
 from eelume.errors import ParameterError, ShapeError, StateError
+from eelume.library_index import LazyLibrary
 from eelume.model.actuators import Allocation, Allocator
 
 __all__ = ["FAST_FLAGS", "Actuation", "Controller"]
@@ -162,6 +163,7 @@ class Actuation:
         self._last: tuple[Any, ...] | None = None
         self._tau = np.zeros(self.nv)  # the readable composition's last tau
         self._zeros: dict[Any, Any] = {}
+        self._own_trace: dict[str, Any] | None = None
         if self.fused:
             ctl: Any = controller
             self._build(build or ctl.build_option, optimisation)
@@ -250,9 +252,92 @@ class Actuation:
             self._zeros[sym] = sym.zeros(self.nv)
         return self._zeros[sym]
 
+    #: The conditions of the fused call's flag, in the order of :attr:`checks`' output.
+    CHECK_NAMES: tuple[str, ...] = ("finite", "allocation", "assumption4", "unit_norm")
+
     def _build(self, build: str, optimisation: tuple[str, ...] | None) -> None:
-        """The fused call: :meth:`trace` on SX symbols, its flag, and for "priority" the
-        allocator's priority step, in one library (module doc).
+        """The fused call and for "priority" the allocator's priority step, in one library
+        (module doc), found by its structure (:func:`eelume.library_index.stored`: traced and
+        compiled once per structure; a new process loads it without tracing)."""
+        ctl: Any = self.controller
+        alloc = self.allocator
+        assert alloc is not None  # checked by _unfusable
+        spec = ctl.fusion()
+        nv, n_u, r = self.nv, self.n_u, ctl.r
+        self.n_levels = r + 1  # [tau_g, tau_1, .., tau_r]
+        n = nv
+        self._o_diag = o = 2 * nv + 3 * n_u + 1  # the block: [tau|u|u_sat|applied|sat|res|diag]
+        self._levels = lev = slice(o + 7 * n + r, o + (8 + r) * n + r)  # diag: tau_g, levels
+        blocks = getattr(ctl.stack, "unit_norm_blocks", None)
+        self._python_norms = blocks is None  # a stack without them: checked in Python
+        tol = float(getattr(ctl.stack, "unit_norm_tol", 0.0))
+        #: what the generated code depends on besides its numbers (p, p_alloc)
+        self.structure = (
+            "Actuation",
+            spec.structure,
+            spec.check_pivots,
+            ctl.law_name,
+            ctl.nq,
+            alloc.structure(),
+            alloc.min_pivot_ratio,
+            tuple(tuple(b[:2]) for b in blocks or ()),
+            tol,
+            build,
+            optimisation,
+        )
+        cflags = None if optimisation is None else default_flags(None, optimisation)
+        # a controller whose fusion() names no structure is traced and built for itself
+        key = self.structure if spec.structure else None
+        library = LazyLibrary(
+            lambda link: self._functions(), build, cflags, what="Actuation", key=key
+        )
+        self._load(library.get(), spec.parameters, lev)
+
+    def _functions(self) -> list[ca.Function]:
+        """The functions of the fused library: the call, and for "priority" the allocator's
+        priority step."""
+        traced = self._traced()
+        return [traced["symbolic"]] + ([traced["priority_step"]] if self.priority else [])
+
+    @property
+    def symbolic(self) -> ca.Function:
+        """The fused call as one SX function (q, v, t, B_T, p, p_alloc) -> (flags, block[,
+        factor]) (traced on first use, once per structure): ``flags`` = (1.0 where every check
+        holds, 1.0 where saturated), ``block`` = [tau | u | u_sat | applied | sat | residual |
+        diagnostics] (:attr:`block_layout`), for "priority" the Cholesky factor its priority
+        step reads."""
+        return self._traced()["symbolic"]
+
+    @property
+    def checks(self) -> ca.Function:
+        """The conditions of the flag one by one (:attr:`CHECK_NAMES`), each 1.0 when it holds,
+        as a function of :attr:`symbolic`'s inputs (for a caller that reports which failed,
+        e.g. an exported library; not compiled here): ``finite`` (inputs and outputs),
+        ``allocation`` (the allocator's pivot ratio, and for "priority" the levels summing to
+        tau), ``assumption4`` (the fast pivots > 0; 1.0 where not checked), ``unit_norm``."""
+        return self._traced()["checks"]
+
+    @property
+    def check_names(self) -> tuple[str, ...]:
+        """The names of :attr:`checks`' entries, in order."""
+        return self.CHECK_NAMES
+
+    @property
+    def priority_step(self) -> ca.Function | None:
+        """The allocator's priority step (B_T, levels, factor, p_alloc) -> packed for
+        "priority", else None (module doc)."""
+        return self._traced()["priority_step"] if self.priority else None
+
+    def _traced(self) -> dict[str, Any]:
+        if not self.structure[1]:  # no structure named: this object's own trace
+            if self._own_trace is None:
+                self._own_trace = self._trace()
+            return self._own_trace
+        return memo(("Actuation trace", *self.structure[1:]), self._trace)
+
+    def _trace(self) -> dict[str, Any]:
+        """:meth:`trace` on SX symbols, its flag, and for "priority" the allocator's priority
+        step: the graph of :attr:`symbolic`, :attr:`checks` and :attr:`priority_step`.
 
         Over 80 lines: one graph, its checks and the layout of its outputs, which only make
         sense together.
@@ -261,8 +346,7 @@ class Actuation:
         alloc = self.allocator
         assert alloc is not None  # checked by _unfusable
         spec = ctl.fusion()
-        self.n_levels = ctl.r + 1  # [tau_g, tau_1, .., tau_r]
-        nq, nv, n_u, r = ctl.nq, self.nv, self.n_u, ctl.r
+        nq, nv, n_u = ctl.nq, self.nv, self.n_u
         q, v, t = ca.SX.sym("q", nq), ca.SX.sym("v", nv), ca.SX.sym("t")
         B_T = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
         p = ca.SX.sym("p", spec.parameters.size)  # the controller's numbers
@@ -284,17 +368,13 @@ class Actuation:
             conditions.append(checks["assumption4"])
         unit = ca.SX(1.0)
         blocks = getattr(ctl.stack, "unit_norm_blocks", None)
-        self._python_norms = blocks is None  # a stack without them: checked in Python
         tol = float(getattr(ctl.stack, "unit_norm_tol", 0.0))
         for lo, hi, _name in blocks or ():
             norm = ca.sqrt(ca.sumsqr(q[lo:hi]))
             conditions.append(ca.fabs(norm - 1.0) <= tol * (1 - 1e-9))
             unit = ca.logic_and(unit, conditions[-1])
         checks["unit_norm"] = unit
-        n = nv
-        self._o_diag = o = 2 * nv + 3 * n_u + 1  # the block: [tau|u|u_sat|applied|sat|res|diag]
-        lev = slice(o + 7 * n + r, o + (8 + r) * n + r)  # diag: tau_g, tau_level_1..r
-        self._levels = lev
+        lev = self._levels
         block = ca.vertcat(tau, u, u_sat, applied, sat, residual, diag)
         if self.priority:
             T = ca.reshape(block[lev], nv, self.n_levels)
@@ -320,51 +400,29 @@ class Actuation:
             names,
             ["flags", "block", *extra_names],
         )
-        self.symbolic = f
-        #: the conditions of the flag one by one, each 1.0 when it holds, as a function of
-        #: ``symbolic``'s inputs (for a caller that reports which failed, e.g. an exported
-        #: library; not compiled here): ``finite`` (inputs and outputs), ``allocation`` (the
-        #: allocator's pivot ratio, and for "priority" the levels summing to tau),
-        #: ``assumption4`` (the fast pivots > 0; 1.0 where not checked), ``unit_norm``
-        self.checks = ca.Function(
+        checks_fn = ca.Function(
             f"actuation_checks_{ctl.law_name}",
             [q, v, t, B_T, p, p_alloc],
             [ca.densify(ca.vertcat(*checks.values()))],
             names,
             ["checks"],
         )
-        self.check_names: tuple[str, ...] = tuple(checks)
-        #: the allocator's priority step (B_T, levels, factor, p_alloc) -> packed for
-        #: "priority", else None (module doc)
-        self.priority_step = prio_step
-        self._load(f, prio_step, build, optimisation, spec.parameters, lev)
+        if tuple(checks) != self.CHECK_NAMES:  # pragma: no cover - the order above
+            raise ParameterError(f"Actuation: checks {tuple(checks)} != {self.CHECK_NAMES}")
+        return {"symbolic": f, "checks": checks_fn, "priority_step": prio_step}
 
-    def _load(
-        self,
-        f: ca.Function,
-        prio_step: ca.Function | None,
-        build: str,
-        optimisation: tuple[str, ...] | None,
-        parameters: np.ndarray,
-        lev: slice,
-    ) -> None:
-        """Compile the fused call (and the priority step) into one library and lay out its
-        buffers."""
+    def _load(self, built: Compiled, parameters: np.ndarray, lev: slice) -> None:
+        """Lay out the buffers of the fused call (and the priority step) of ``built``."""
         alloc: Any = self.allocator
         ctl: Any = self.controller
         nq, nv, n_u = ctl.nq, self.nv, self.n_u
-        functions = [f]
-        if prio_step is not None:  # the allocator's own priority step, in the same library
-            functions.append(prio_step)
-        cflags = None if optimisation is None else default_flags(None, optimisation)
-        built = compile_functions(functions, build, cflags, what="Actuation")
         self.build = built.build
         self._fn = BufferedFunction(built.functions[0])
         self._fn.args[4][:] = parameters  # written once
         self._fn.args[5][:] = alloc.parameter_vector()  # written once
         self._flags, self._block = self._fn.res[:2]
         self._prio = None
-        if prio_step is not None:  # it reads B_T, the levels, the factor and p_alloc in place
+        if self.priority:  # it reads B_T, the levels, the factor and p_alloc in place
             reads = [self._fn.args[3], self._block[lev], self._fn.res[2], self._fn.args[5]]
             self._prio = BufferedFunction(built.functions[1], args=reads)
         self._call = self._fn

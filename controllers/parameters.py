@@ -123,6 +123,7 @@ def controller_structure(ctl: TaskPriorityController, options: Any) -> str:
         ctl.feedforward,
         ctl.compliant,
         ctl.force_feedback is not None,
+        getattr(ctl.stack, "unit_norm_tol", None),  # a constant of the step's checks
         params.layout.key(),
         fingerprint(options),
     )
