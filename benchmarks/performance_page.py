@@ -144,8 +144,9 @@ def _sweep_rows(d: dict) -> Iterator[Row]:
         yield f"{what}: {label}", d[f"{kind}_median_s"], "s wall"
         if f"{kind}_median_cpu_s" in d:
             yield f"{what}: {label}", d[f"{kind}_median_cpu_s"], "s CPU"
-    if "first_max_s" in d:  # the first sample of each law and kind, the largest
-        yield f"{what}: a law's first sample in a process (largest)", d["first_max_s"], "s wall"
+    firsts = [v["wall_s"] for k, v in d.items() if k.endswith("/0") and isinstance(v, dict)]
+    if firsts:  # the first sample of each law and kind in the process, the largest
+        yield f"{what}: a law's first sample in a process (largest)", max(firsts), "s wall"
 
 
 def _study_speed_rows(d: dict) -> Iterator[Row]:
