@@ -18,7 +18,8 @@ An entry is keyed by the SHA-256 of
 * :func:`source_digest`: the source of the toolkit's packages (``eelume``, ``controllers``,
   ``tasks``), so an edited tracer never meets an entry of the old code; code of the user's own
   classes and functions that a structure depends on (a law, a task, a reference, a scheme) is
-  part of the key itself (:func:`eelume.parameters.type_identity`);
+  part of the key itself, with the plain class attributes and module globals it reads
+  (:func:`eelume.parameters.type_identity`);
 * the CasADi version, the compiler, its default flags (``$EELUME_TPIC_CFLAGS``) and the CPU
   that ``-march=native`` resolves to.
 

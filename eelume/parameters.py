@@ -297,15 +297,18 @@ def type_identity(kind: Any) -> tuple[str, ...]:
     and for code outside the toolkit (:data:`OWN_PACKAGES`: a user's law, task, reference or
     scheme) also a digest of its code (every method's bytecode, constants and names, not its
     file or line numbers), so that an edited class is a new structure and never meets the
-    compiled code of the old one."""
+    compiled code of the old one. The values its code reads that are not arguments -- plain
+    class attributes (numbers, strings, arrays, ...) and the module globals its methods name --
+    count too: they may be constants of the traced code."""
     module = str(getattr(kind, "__module__", None) or "")
     qualname = str(getattr(kind, "__qualname__", None) or type(kind).__qualname__)
     if module.partition(".")[0] in OWN_PACKAGES:
         return (module, qualname)
     try:
-        return (module, qualname, _cached_code_digest(kind))
+        code = _cached_code_digest(kind)
     except TypeError:  # unhashable
-        return (module, qualname, _code_digest(kind))
+        code = _code_digest(kind)
+    return (module, qualname, code, _values_digest(kind))
 
 
 @functools.lru_cache(maxsize=1024)
@@ -324,6 +327,40 @@ def _code_digest(kind: Any) -> str:
                 h.update(f"{klass.__qualname__}.{attr}\0".encode())
                 _hash_code(h, f.__code__)
     return h.hexdigest()[:24]
+
+
+#: Values that :func:`_values_digest` records (others -- modules, functions, classes -- are
+#: code, or not constants of a trace).
+_PLAIN = (bool, int, float, complex, str, bytes, type(None), np.ndarray, np.generic, tuple, list)
+
+
+def _values_digest(kind: Any) -> str:
+    """SHA-256 (24 hex digits) of the plain class attributes of a class outside the toolkit
+    (its MRO below ``object``) and of the plain module globals its functions name, now (not
+    cached: both can change after the class is defined)."""
+    h = hashlib.sha256()
+    klasses = kind.__mro__[:-1] if isinstance(kind, type) else (kind,)
+    for klass in klasses:
+        items = sorted(vars(klass).items()) if isinstance(klass, type) else [("", klass)]
+        for attr, value in items:
+            if isinstance(klass, type) and not attr.startswith("__") and isinstance(value, _PLAIN):
+                h.update(repr((klass.__qualname__, attr, fingerprint(value))).encode())
+            for f in _functions_of(value):
+                module_globals = getattr(f, "__globals__", {})
+                for name in sorted(_names(f.__code__)):
+                    seen = module_globals.get(name)
+                    if name in module_globals and isinstance(seen, _PLAIN):
+                        h.update(repr((name, fingerprint(seen))).encode())
+    return h.hexdigest()[:24]
+
+
+def _names(code: types.CodeType) -> set[str]:
+    """The global names that ``code`` and the code nested in it read."""
+    out = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            out |= _names(const)
+    return out
 
 
 def _functions_of(value: Any) -> list[Any]:

@@ -121,6 +121,18 @@ def test_a_user_class_is_keyed_by_its_code():
     edited = _user_law("class UserLaw:\n    def force(self, k, t):\n        return -2 * t.x\n")
     assert type_identity(one) == type_identity(same) != type_identity(edited)
     assert fingerprint(one()) == fingerprint(same()) != fingerprint(edited())
+    # the values its code reads besides its arguments: a module global, a class attribute
+    ns: dict = {"__name__": "__main__"}
+    exec(
+        "K = 2.0\nclass Gain:\n    G = 1.0\n"
+        "    def force(self, x):\n        return K * self.G * x\n",
+        ns,
+    )
+    before = type_identity(ns["Gain"])
+    ns["K"] = 3.0
+    other_global = type_identity(ns["Gain"])
+    ns["Gain"].G = 5.0
+    assert len({before, other_global, type_identity(ns["Gain"])}) == 3
     from controllers.laws import SlidingLaw
 
     assert type_identity(SlidingLaw) == ("controllers.laws", "SlidingLaw")  # the source digest's
