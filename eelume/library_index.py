@@ -194,7 +194,7 @@ def _write(path: Path, value: Any) -> None:
         log.debug("structure index: not stored (%s)", exc)
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
         tmp.write_text(json.dumps(data))
         os.replace(tmp, path)
