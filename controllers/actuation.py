@@ -164,6 +164,7 @@ class Actuation:
         self._tau = np.zeros(self.nv)  # the readable composition's last tau
         self._zeros: dict[Any, Any] = {}
         self._own_trace: dict[str, Any] | None = None
+        self._trace_key: tuple[Any, ...] | None = None  # the memo key of the trace (_build)
         if self.fused:
             ctl: Any = controller
             self._build(build or ctl.build_option, optimisation)
@@ -288,6 +289,7 @@ class Actuation:
         cflags = None if optimisation is None else default_flags(None, optimisation)
         # a controller whose fusion() names no structure is traced and built for itself
         key = self.structure if spec.structure else None
+        self._trace_key = None if key is None else ("Actuation trace", *key[1:])
         library = LazyLibrary(
             lambda link: self._functions(), build, cflags, what="Actuation", key=key
         )
@@ -329,11 +331,11 @@ class Actuation:
         return self._traced()["priority_step"] if self.priority else None
 
     def _traced(self) -> dict[str, Any]:
-        if not self.structure[1]:  # no structure named: this object's own trace
-            if self._own_trace is None:
-                self._own_trace = self._trace()
-            return self._own_trace
-        return memo(("Actuation trace", *self.structure[1:]), self._trace)
+        if self._trace_key is not None:  # once per structure
+            return memo(self._trace_key, self._trace)
+        if self._own_trace is None:  # no structure named: this object's own trace
+            self._own_trace = self._trace()
+        return self._own_trace
 
     def _trace(self) -> dict[str, Any]:
         """:meth:`trace` on SX symbols, its flag, and for "priority" the allocator's priority

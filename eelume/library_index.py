@@ -208,22 +208,28 @@ def stored(key: tuple[Any, ...], make: Callable[[], Any]) -> Any:
     """:func:`eelume.codegen.memo` of ``make`` under ``key`` that, in a process that has not
     built the structure yet, first looks for its entry in the index (module doc): found, the
     value is loaded from the cached libraries and ``make`` (the trace) never runs; else
-    ``make()``, and its value is stored for the next process where it can be."""
+    ``make()``, and its value is stored for the next process where it can be. A structure this
+    process already holds costs a memo lookup, nothing more."""
     if not _enabled():
         return codegen.memo(key, make)
-    try:
-        path = _entry_path(key)
-    except _NotStorable as exc:
-        log.debug("structure index: key of %s not stored (%s)", key[0], exc)
-        return codegen.memo(key, make)
+    path: list[Path] = []  # the entry's path, found on a miss (find runs before keep)
 
     def find() -> Any:
-        value = _load(path, str(key[0]))
+        try:
+            path.append(_entry_path(key))
+        except _NotStorable as exc:
+            log.debug("structure index: key of %s not stored (%s)", key[0], exc)
+            return None
+        value = _load(path[0], str(key[0]))
         if value is not None:
             codegen.COUNTERS["index_hits"] += 1
         return value
 
-    return codegen.memo(key, make, find=find, keep=lambda value: _write(path, value))
+    def keep(value: Any) -> None:
+        if path:
+            _write(path[0], value)
+
+    return codegen.memo(key, make, find=find, keep=keep)
 
 
 class LazyLibrary:

@@ -279,9 +279,9 @@ def fingerprint(obj: Any, depth: int = 0) -> Any:
     state = getattr(obj, "__dict__", None)
     if state is None and hasattr(obj, "__slots__"):
         state = {k: getattr(obj, k, None) for k in obj.__slots__}
-    name = type_identity(type(obj))
     if callable(obj) and state is None:
         return ("callable", *type_identity(obj))
+    name = type_identity(type(obj))
     if state is None:
         return (name, repr(obj))
     return (name, fingerprint(state, depth + 1))
@@ -319,14 +319,23 @@ def _cached_code_digest(kind: Any) -> str:
 def _code_digest(kind: Any) -> str:
     """SHA-256 (24 hex digits) of the code of a class (its MRO below ``object``) or function."""
     h = hashlib.sha256()
-    klasses = kind.__mro__[:-1] if isinstance(kind, type) else (kind,)
-    for klass in klasses:
-        functions = vars(klass).items() if isinstance(klass, type) else [("", klass)]
-        for attr, value in sorted(functions, key=lambda item: item[0]):
-            for f in _functions_of(value):
-                h.update(f"{klass.__qualname__}.{attr}\0".encode())
-                _hash_code(h, f.__code__)
+    for owner, attr, value in _members(kind):
+        for f in _functions_of(value):
+            h.update(f"{owner}.{attr}\0".encode())
+            _hash_code(h, f.__code__)
     return h.hexdigest()[:24]
+
+
+def _members(kind: Any) -> list[tuple[str, str, Any]]:
+    """(owner's qualified name, attribute, value) of every attribute of a class's MRO below
+    ``object``, sorted by attribute in each class; for a function, the function itself."""
+    if not isinstance(kind, type):
+        return [(str(getattr(kind, "__qualname__", "")), "", kind)]
+    return [
+        (klass.__qualname__, attr, value)
+        for klass in kind.__mro__[:-1]
+        for attr, value in sorted(vars(klass).items(), key=lambda item: item[0])
+    ]
 
 
 #: Values that :func:`_values_digest` records (others -- modules, functions, classes -- are
@@ -339,18 +348,15 @@ def _values_digest(kind: Any) -> str:
     (its MRO below ``object``) and of the plain module globals its functions name, now (not
     cached: both can change after the class is defined)."""
     h = hashlib.sha256()
-    klasses = kind.__mro__[:-1] if isinstance(kind, type) else (kind,)
-    for klass in klasses:
-        items = sorted(vars(klass).items()) if isinstance(klass, type) else [("", klass)]
-        for attr, value in items:
-            if isinstance(klass, type) and not attr.startswith("__") and isinstance(value, _PLAIN):
-                h.update(repr((klass.__qualname__, attr, fingerprint(value))).encode())
-            for f in _functions_of(value):
-                module_globals = getattr(f, "__globals__", {})
-                for name in sorted(_names(f.__code__)):
-                    seen = module_globals.get(name)
-                    if name in module_globals and isinstance(seen, _PLAIN):
-                        h.update(repr((name, fingerprint(seen))).encode())
+    for owner, attr, value in _members(kind):
+        if attr and not attr.startswith("__") and isinstance(value, _PLAIN):
+            h.update(repr((owner, attr, fingerprint(value))).encode())
+        for f in _functions_of(value):
+            module_globals = getattr(f, "__globals__", {})
+            for name in sorted(_names(f.__code__)):
+                seen = module_globals.get(name)
+                if name in module_globals and isinstance(seen, _PLAIN):
+                    h.update(repr((name, fingerprint(seen))).encode())
     return h.hexdigest()[:24]
 
 
