@@ -152,17 +152,22 @@ def _wait_for_parts(proc: subprocess.Popen, out: Path, n: int, log: Path) -> Non
         time.sleep(0.05)
 
 
+def _workers(proc: subprocess.Popen) -> list[psutil.Process]:
+    """The Dask worker processes of the sweep ``proc`` (spawned by its nannies)."""
+    return [
+        p
+        for p in psutil.Process(proc.pid).children(recursive=True)
+        if "spawn_main" in " ".join(p.cmdline())
+    ]
+
+
 def test_killed_worker_loses_no_sample(tmp_path: Path) -> None:
     spec = _spec(tmp_path, samples=8, duration=1.0)
     out = tmp_path / "killed"
     proc, log = _start(tmp_path, spec, out)
     try:
         _wait_for_parts(proc, out, 1, log)
-        workers = [
-            p
-            for p in psutil.Process(proc.pid).children(recursive=True)
-            if "spawn_main" in " ".join(p.cmdline())
-        ]
+        workers = _workers(proc)
         assert len(workers) == 2, [p.cmdline() for p in workers]
         os.kill(workers[0].pid, signal.SIGKILL)
         rc = proc.wait(timeout=300)
@@ -177,28 +182,37 @@ def test_killed_worker_loses_no_sample(tmp_path: Path) -> None:
 
 
 def test_interrupted_sweep_resumes_without_recomputing(tmp_path: Path) -> None:
-    spec_path = _spec(tmp_path, samples=6, duration=1.0)
+    samples = 8
+    spec_path = _spec(tmp_path, samples=samples, duration=1.0)
     out = tmp_path / "interrupted"
     proc, log = _start(tmp_path, spec_path, out)
     try:
-        _wait_for_parts(proc, out, 2, log)
+        _wait_for_parts(proc, out, 1, log)
+        # the workers are held while Ctrl-C reaches the sweep, so that it cannot finish all
+        # samples first however fast this machine is; they go on once it has stopped writing
+        workers = _workers(proc)
+        for p in workers:
+            p.suspend()
         proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        for p in workers:
+            p.resume()
         rc = proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert rc == 130, log.read_text()
     parts = {p.name: p.stat() for p in (out / sweep.PARTS).iterdir()}
-    assert 2 <= len(parts) < 6, sorted(parts)  # interrupted, no temporary file left
+    assert 1 <= len(parts) < samples, sorted(parts)  # interrupted, no temporary file left
     assert not (out / sweep.RESULTS).exists()
     summary = sweep.run_sweep(load_sweep_spec(spec_path), out, workers=1, progress=False)
-    assert (summary.skipped, summary.computed) == (len(parts), 6 - len(parts))
+    assert (summary.skipped, summary.computed) == (len(parts), samples - len(parts))
     for name, st in parts.items():  # finished rows untouched
         now = (out / sweep.PARTS / name).stat()
         assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
     rows = _rows(out)
-    assert [r["sample"] for r in rows] == list(range(6))  # complete, no duplicate
-    assert len(sweep.read_results(out)) == 6
+    assert [r["sample"] for r in rows] == list(range(samples))  # complete, no duplicate
+    assert len(sweep.read_results(out)) == samples
 
 
 FAILING = """format = "eelume-sweep/1"
