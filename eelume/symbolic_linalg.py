@@ -3,11 +3,13 @@
 Everything is written out entry by entry, so that generated C code is straight-line (no
 LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay exact:
 
-* :func:`cholesky_lower`, :func:`cholesky_solve`, :func:`inv_spd` -- unpivoted Cholesky
-  A = L L^T of a symmetric positive definite matrix, solves and the (symmetric) inverse;
-* :func:`ldl_pivots`, :func:`min_pivot` -- the pivots d_j of A = L D L^T (all > 0 iff A is
-  positive definite): the cheap definiteness test of the compiled Assumption-4 and allocation
-  checks;
+* :func:`cholesky_factor`, :func:`cholesky_lower`, :func:`cholesky_solve`, :func:`inv_spd` --
+  unpivoted Cholesky A = L L^T of a symmetric positive definite matrix (one division per
+  column: the other entries are multiplied by 1 / L_jj), its pivots, solves and the
+  (symmetric) inverse;
+* :func:`min_pivot` -- the smallest pivot d_j = L_jj^2 of the Cholesky factorisation (> 0 iff A
+  is positive definite): the cheap definiteness test of the compiled Assumption-4 checks (the
+  allocation's test reads the pivots of its own factorisation);
 * :func:`solve3` -- a 3x3 solve by the adjugate;
 * :func:`motion_cross`, :func:`motion_world` -- the spatial motion cross product and the
   placement's action on motions;
@@ -20,15 +22,16 @@ from __future__ import annotations
 import casadi as ca
 
 __all__ = [
+    "cholesky_factor",
     "cholesky_lower",
     "cholesky_solve",
     "exp6",
     "exp_coefficients",
     "inv_spd",
-    "ldl_pivots",
     "min_pivot",
     "motion_cross",
     "motion_world",
+    "positive_reciprocal",
     "quat_mul",
     "quat_to_rotation",
     "skew",
@@ -61,29 +64,52 @@ def motion_world(R: ca.SX, p: ca.SX) -> ca.SX:
     return ca.vertcat(ca.horzcat(R, ca.mtimes(skew(p), R)), ca.horzcat(Z, R))
 
 
-def cholesky_lower(A: ca.SX) -> list[list]:
-    """The unpivoted Cholesky factor L (A = L L^T) of a symmetric positive definite SX matrix,
-    written out entry by entry (lower triangle of a list of lists; None above it)."""
+def positive_reciprocal(x: ca.SX) -> ca.SX:
+    """1 / x of an SX x >= 0 (or NaN), as a node that a product keeps: CasADi rewrites
+    s * (1 / x) to s / x on construction, one division per use; |1 / x| is the same number
+    (1 / x >= 0; NaN stays NaN) and costs one AND, so that a column scaled by it takes one
+    division and a multiplication per entry."""
+    return ca.fabs(1 / x)
+
+
+def cholesky_factor(A: ca.SX) -> tuple[list[list], list, list]:
+    """(L, r, d) of the unpivoted Cholesky factorisation A = L L^T of a symmetric positive
+    definite SX matrix, written out entry by entry: L lower (a list of lists, None above the
+    diagonal), r_j = 1 / L_jj (each column is scaled by one multiplication per entry, one
+    division per column) and the pivots d_j = L_jj^2 before the square root (those of
+    A = L D L^T: all > 0 iff A is positive definite; after a pivot <= 0 the later ones are NaN)."""
     n = A.shape[0]
     L: list[list] = [[None] * n for _ in range(n)]
+    r: list = [None] * n
+    d: list = [None] * n
     for j in range(n):
         s = A[j, j]
         for k in range(j):
             s = s - L[j][k] * L[j][k]
+        d[j] = s
         L[j][j] = ca.sqrt(s)
+        r[j] = positive_reciprocal(L[j][j])
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s = s - L[i][k] * L[j][k]
-            L[i][j] = s / L[j][j]
-    return L
+            L[i][j] = s * r[j]
+    return L, r, d
 
 
-def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
+def cholesky_lower(A: ca.SX) -> list[list]:
+    """The lower Cholesky factor L of :func:`cholesky_factor` (A = L L^T)."""
+    return cholesky_factor(A)[0]
+
+
+def cholesky_solve(
+    A: ca.SX, b: ca.SX, factor: tuple[list[list], list, list] | None = None
+) -> ca.SX:
     """A^-1 b for a symmetric positive definite SX matrix A by an unpivoted Cholesky A = L L^T
-    written out (as a Cholesky solve with SciPy, up to rounding)."""
+    written out (as a Cholesky solve with SciPy, up to rounding); ``factor``:
+    :func:`cholesky_factor` of A where the caller has it (its pivots, say), else computed."""
     n = A.shape[0]
-    L = cholesky_lower(A)
+    L, r, _ = cholesky_factor(A) if factor is None else factor
     cols = []
     for c in range(b.shape[1]):
         y: list = [None] * n
@@ -91,13 +117,13 @@ def cholesky_solve(A: ca.SX, b: ca.SX) -> ca.SX:
             s = b[i, c]
             for k in range(i):
                 s = s - L[i][k] * y[k]
-            y[i] = s / L[i][i]
+            y[i] = s * r[i]
         x: list = [None] * n
         for i in reversed(range(n)):
             s = y[i]
             for k in range(i + 1, n):
                 s = s - L[k][i] * x[k]
-            x[i] = s / L[i][i]
+            x[i] = s * r[i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
 
@@ -106,15 +132,15 @@ def inv_spd(A: ca.SX) -> ca.SX:
     """Inverse of a symmetric positive definite SX matrix by Cholesky, symmetric by
     construction (X = L^-T L^-1 with L^-1 written out; A is symmetrised first)."""
     n = A.shape[0]
-    L = cholesky_lower(0.5 * (A + A.T))
+    L, r, _ = cholesky_factor(0.5 * (A + A.T))
     Li: list[list] = [[0] * n for _ in range(n)]
     for j in range(n):
-        Li[j][j] = 1 / L[j][j]
+        Li[j][j] = r[j]
         for i in range(j + 1, n):
             s = 0
             for k in range(j, i):
                 s = s - L[i][k] * Li[k][j]
-            Li[i][j] = s / L[i][i]
+            Li[i][j] = s * r[i]
     X = ca.SX.zeros(n, n)
     for i in range(n):
         for j in range(i + 1):
@@ -126,30 +152,14 @@ def inv_spd(A: ca.SX) -> ca.SX:
     return X
 
 
-def ldl_pivots(A: ca.SX) -> ca.SX:
-    """The pivots d_j of A = L D L^T (column, n x 1) of a symmetric SX matrix."""
-    n = A.shape[0]
-    L: list[list] = [[None] * n for _ in range(n)]
-    d: list = []
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k] * d[k]
-        d.append(s)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * d[k]
-            L[i][j] = s / d[j]
-    return ca.vertcat(*d)
-
-
 def min_pivot(A: ca.SX) -> ca.SX:
-    """Smallest pivot of the L D L^T factorisation of a symmetric SX matrix (> 0 iff A is PD)."""
-    d = ldl_pivots(A)
+    """The smallest pivot of :func:`cholesky_factor` of a symmetric SX matrix: > 0 iff A is
+    positive definite. Where it is not, the first pivot <= 0 is exact and the later ones NaN,
+    which ``fmin`` passes over, so the smallest is <= 0 (and NaN only for a NaN entry of A)."""
+    d = cholesky_factor(A)[2]
     out = d[0]
-    for j in range(1, d.shape[0]):
-        out = ca.fmin(out, d[j])
+    for x in d[1:]:
+        out = ca.fmin(out, x)
     return out
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.library_index import stored
-from eelume.symbolic_linalg import cholesky_solve, ldl_pivots
+from eelume.symbolic_linalg import cholesky_factor, cholesky_solve
 
 __all__ = [
     "MIN_PIVOT_RATIO",
@@ -126,9 +126,9 @@ class CompiledAllocation:
 
     def symbolic(self, nv: int) -> ca.Function:
         """The SX allocation for nv: (B_T (n_u x nv), tau, p) -> (u, u_sat, B u_sat, saturated,
-        residual, LDL^T pivots of the Gram matrix), ``p`` = :attr:`parameters`; :meth:`allocate`
-        accepts a result only if u is finite and the smallest pivot exceeds
-        :data:`MIN_PIVOT_RATIO` of the largest."""
+        residual, the Cholesky pivots L_jj^2 of the Gram matrix, before the square root),
+        ``p`` = :attr:`parameters`; :meth:`allocate` accepts a result only if u is finite and
+        the smallest pivot exceeds :data:`MIN_PIVOT_RATIO` of the largest."""
         if nv not in self._symbolic:
             n_u = self.n_u
             BT = ca.SX.sym("B_T", n_u, nv)  # column-major buffer = row-major B
@@ -137,7 +137,8 @@ class CompiledAllocation:
             B = BT.T
             wis, lim = allocation_numbers(p, self.limits)
             Bw, G = weighted_gram(BT, wis)
-            u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau))
+            factor = cholesky_factor(G)  # its pivots are the acceptance test's
+            u = wis * ca.mtimes(Bw.T, cholesky_solve(G, tau, factor))
             if self.saturation == "clip":
                 u_sat = ca.fmin(ca.fmax(u, -lim), lim)
             else:
@@ -148,7 +149,7 @@ class CompiledAllocation:
                 u_sat = u * alpha
             sat = ca.fabs(u) > lim
             residual = ca.norm_2(ca.mtimes(B, u) - tau)
-            out = [u, u_sat, ca.mtimes(B, u_sat), sat, residual, ldl_pivots(G)]
+            out = [u, u_sat, ca.mtimes(B, u_sat), sat, residual, ca.vertcat(*factor[2])]
             self._symbolic[nv] = ca.Function(
                 f"allocate_{nv}", [BT, tau, p], [ca.densify(o) for o in out]
             )

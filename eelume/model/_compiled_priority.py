@@ -83,7 +83,7 @@ from eelume.model._compiled_allocation import (
     allocation_parameters,
     weighted_gram,
 )
-from eelume.symbolic_linalg import cholesky_lower
+from eelume.symbolic_linalg import cholesky_factor, positive_reciprocal
 
 __all__ = ["N_PIVOTS", "CompiledPriorityAllocation", "gram_factor", "unpack"]
 
@@ -113,14 +113,15 @@ def _fmax_all(xs: list[Any]) -> Any:
     return out
 
 
-def gram_factor(BT: Any, w_inv_sqrt: Any) -> tuple[Any, list[list]]:
-    """(Bw, Lc): Bw = B W^-1/2 and the lower Cholesky factor of Bw Bw^T = Lc Lc^T for B_T
-    (n_u x nv, SX) and W^-1/2 (SX: the allocation's parameters, or numbers), from
-    :func:`eelume.model._compiled_allocation.weighted_gram` and
-    :func:`eelume.symbolic_linalg.cholesky_lower` (the base allocation's own construction and
+def gram_factor(BT: Any, w_inv_sqrt: Any) -> tuple[Any, list[list], list]:
+    """(Bw, Lc, d): Bw = B W^-1/2, the lower Cholesky factor of Bw Bw^T = Lc Lc^T and its
+    pivots d for B_T (n_u x nv, SX) and W^-1/2 (SX: the allocation's parameters, or numbers),
+    from :func:`eelume.model._compiled_allocation.weighted_gram` and
+    :func:`eelume.symbolic_linalg.cholesky_factor` (the base allocation's own construction and
     factorisation), so that CSE merges the two in one graph."""
     Bw, G = weighted_gram(BT, w_inv_sqrt)
-    return Bw, cholesky_lower(G)
+    Lc, _, d = cholesky_factor(G)
+    return Bw, Lc, d
 
 
 def _packed_factor(Lc: list[list]) -> Any:
@@ -162,14 +163,15 @@ def _dot(a: list[Any], b: list[Any]) -> Any:
     return out
 
 
-def _forward(Lc: list[list], b: list[Any]) -> list[Any]:
-    """L^-1 b for a lower Cholesky factor (:func:`eelume.symbolic_linalg.cholesky_lower`)."""
+def _forward(Lc: list[list], r: list[Any], b: list[Any]) -> list[Any]:
+    """L^-1 b for a lower Cholesky factor (:func:`eelume.symbolic_linalg.cholesky_factor`) and
+    the reciprocals r_i = 1 / L_ii of its diagonal."""
     y: list[Any] = []
     for i in range(len(b)):
         s = b[i]
         for k in range(i):
             s = s - Lc[i][k] * y[k]
-        y.append(s / Lc[i][i])
+        y.append(s * r[i])
     return y
 
 
@@ -259,8 +261,9 @@ class CompiledPriorityAllocation:
         return ca.Function(f"priority_{nv}_{L}", [BT, T, p], [step(BT, T, Lc, p), pivots])
 
     def factored(self, nv: int, L: int) -> tuple[ca.Function, ca.Function]:
-        """(factor, step): factor: SX (B_T, p) -> (Lc packed row by row, pivots Lc_jj^2) by
-        :func:`gram_factor`; step: (B_T, levels, Lc packed, p) -> packed (:func:`unpack`);
+        """(factor, step): factor: SX (B_T, p) -> (Lc packed row by row, its pivots Lc_jj^2
+        before the square root) by :func:`gram_factor`; step: (B_T, levels, Lc packed, p) ->
+        packed (:func:`unpack`);
         ``p`` = :attr:`parameters` (W^-1/2, the finite limits), read by
         :func:`eelume.model._compiled_allocation.allocation_numbers` as the base allocation
         reads it.
@@ -271,8 +274,8 @@ class CompiledPriorityAllocation:
         n_u = self.n_u
         BTs = ca.SX.sym("B_T", n_u, nv)
         ps = ca.SX.sym("p", self.n_p)
-        _, Lc = gram_factor(BTs, allocation_numbers(ps, self.limits)[0])
-        pivots = ca.vertcat(*[Lc[j][j] * Lc[j][j] for j in range(nv)])
+        _, Lc, d = gram_factor(BTs, allocation_numbers(ps, self.limits)[0])
+        pivots = ca.vertcat(*d)
         factor = ca.Function(
             f"priority_factor_{nv}",
             [BTs, ps],
@@ -431,12 +434,13 @@ class CompiledPriorityAllocation:
         wis = allocation_numbers(p, self.limits)[0]
         Bw = BT.T * ca.repmat(wis.T, nv, 1)
         Lc = _unpacked_factor(F, nv)
+        r = [positive_reciprocal(Lc[i][i]) for i in range(nv)]
         # only forward solves: with Y = Lc^-1 Bw, u_l = W^-1/2 Y^T Lc^-1 tau_l and the
         # null-space projector I - Y^T Y
-        Y = [_forward(Lc, [Bw[i, j] for i in range(nv)]) for j in range(n_u)]  # Y[j]: column j
+        Y = [_forward(Lc, r, [Bw[i, j] for i in range(nv)]) for j in range(n_u)]  # Y[j]: column j
         u_lv = []
         for lv in range(L):
-            zl = _forward(Lc, [T[i, lv] for i in range(nv)])
+            zl = _forward(Lc, r, [T[i, lv] for i in range(nv)])
             u_lv.append([wis[j] * _dot(Y[j], zl) for j in range(n_u)])
         if self._shift_dims(nv)[0]:  # the projector's column of largest diagonal (argmax)
             diag = [1.0 - _dot(Y[j], Y[j]) for j in range(n_u)]
