@@ -186,8 +186,11 @@ def test_envelope_keeps_nan_and_rejects_bad_input() -> None:
 
 # ----------------------------------------------------------------------------- the figures
 def test_study_figures_from_a_small_synthetic_result(tmp_path, scenario) -> None:
+    """figure_jobs writes fig2-4 as PNG and SVG, and fig4 has a row per law and a line per
+    actuator. 300 samples, fewer than BINS as in any shorter run: each is drawn, and the
+    sliding-mode law's chatter (a sign change at every sample) makes them a dense zigzag."""
     results = {
-        law: synthetic(2500, chatter=law == "sliding_mode") for law in scenario.controller.laws
+        law: synthetic(300, chatter=law == "sliding_mode") for law in scenario.controller.laws
     }
     jobs = figure_jobs(results, scenario, np.zeros(3), N_THRUSTERS, tmp_path)
     paths = [path for job in jobs for path in job()]
