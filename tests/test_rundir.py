@@ -256,26 +256,19 @@ def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_
     assert not alive, f"meshcat server left running: {alive}"
 
 
-def test_a_zarr_run_directory_opens_with_plain_zarr(tmp_path):
+def test_a_zarr_run_directory_opens_with_plain_zarr(complete_run, tmp_path):
     """``--format zarr``: the run's result files are .zarr.zip (the manifest says so), plain
     zarr opens them (no eelume), and the study's metrics are those of the same run in NPZ
-    (the results at the same stored precision)."""
+    (the results at the same stored precision): the impedance law of ``complete_run``, the
+    same sampled 0.05 s run on the NumPy backend (a law's metrics are its own run's)."""
     zarr = pytest.importorskip("zarr")
     pytest.importorskip("numcodecs")
     from zarr.storage import ZipStore
 
-    args = [
-        "paper",
-        "--duration",
-        "0.05",
-        "--laws",
-        "impedance",
-        "--sampled-only",
-        "--backend",
-        "numpy",
-    ]
     out = tmp_path / "zarr"
-    assert main([*args, "--format", "zarr", "--out", str(out)]) == 0
+    assert (
+        main(["paper", *SHORT, "--laws", "impedance", "--format", "zarr", "--out", str(out)]) == 0
+    )
     assert verify(out) == []
     assert sorted(p.name for p in out.glob("impedance*")) == ["impedance.zarr.zip"]
     assert _manifest(out)["inputs"]["format"] == "zarr"
@@ -283,8 +276,7 @@ def test_a_zarr_run_directory_opens_with_plain_zarr(tmp_path):
     t, q = root["t"][:], root["q"][:]
     saved = SimulationResult.load(out / "impedance.zarr.zip")
     assert np.array_equal(t, saved.t) and np.array_equal(q, saved.q) and t[-1] == 0.05
-    npz = tmp_path / "npz"
-    assert main([*args, "--out", str(npz)]) == 0
+    npz = complete_run
     assert _manifest(npz)["inputs"]["format"] == "npz" and (npz / "impedance.npz").is_file()
 
     def laws(path: Path) -> dict:
