@@ -103,12 +103,15 @@ def ticks_checked(monkeypatch):
 
 
 def test_the_paper_study_figures_are_readable(checked, tmp_path) -> None:
-    """A short paper study (NumPy backend, nothing to compile) writes fig2-4: each passes."""
+    """A short paper study writes fig2-4: each passes. The compiled backend, whose sampled
+    closed loops of the three laws are those of tests/test_study.py's medium run (the same
+    structures: nothing compiled for this test alone), simulates the 0.3 s a tenth as fast as
+    the NumPy one, to the same results."""
     from eelume.study.paper import run_paper
     from eelume.study.scenario import load_scenario
 
     sc = load_scenario().with_overrides(duration=0.3)
-    run_paper(sc, tmp_path / "paper", processes=1, backend="numpy", continuous_study=False)
+    run_paper(sc, tmp_path / "paper", processes=1, continuous_study=False)
     assert sorted(checked) == ["fig2.png", "fig3.png", "fig4.png"]
 
 
