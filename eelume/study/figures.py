@@ -220,6 +220,9 @@ def _save(fig: Figure, out: Path, name: str) -> list[Path]:
         # bbox_inches="tight" (it draws the whole figure once more per file)
         fig.savefig(path, dpi=130 if ext == "png" else None)
         paths.append(path)
+        # the layout (in figure coordinates) of the first file holds for the second: the
+        # engine would measure every text again for the SVG
+        fig.set_layout_engine("none")
     plt.close(fig)
     return paths
 
