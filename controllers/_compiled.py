@@ -90,7 +90,7 @@ from eelume.errors import BackendError
 from eelume.library_index import LazyLibrary
 from eelume.ops import CASADI, NUMPY, ArrayOps
 from eelume.parameters import ParameterLayout, Parameters
-from eelume.symbolic_linalg import cholesky_solve, inv_spd, min_pivot
+from eelume.symbolic_linalg import cholesky_solve, inv_spd, min_pivot, solve_qr
 
 if TYPE_CHECKING:
     from controllers._step import StepOptions
@@ -139,7 +139,7 @@ class _Linalg:
         if ops.symbolic:
             self.inv_spd = inv_spd
             self.cholesky_solve = cholesky_solve
-            self.solve = ca.solve
+            self.solve = solve_qr
             self.vstack = lambda xs: ca.vertcat(*xs)
             self.hstack = lambda xs: ca.horzcat(*xs)
             self.eye = ca.SX.eye

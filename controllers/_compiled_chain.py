@@ -90,7 +90,7 @@ from controllers.projectors import ProjectorChain
 from eelume.codegen import BufferedFunction, compile_functions
 from eelume.errors import BackendError
 from eelume.ops import CASADI
-from eelume.symbolic_linalg import inv_spd, min_pivot
+from eelume.symbolic_linalg import inv_spd, min_pivot, solve_qr
 
 if TYPE_CHECKING:
     from controllers._step import StepOptions
@@ -285,7 +285,7 @@ class CompiledStructuredStep(LazyDiagnostics):
             "T": T,
             "Td": Td,
             "Mbd": Mbd,
-            "R": ca.solve(A[:, self.iB], A[:, self.iJ]),  # A_B^-1 A_J
+            "R": solve_qr(A[:, self.iB], A[:, self.iJ]),  # A_B^-1 A_J
             "x_d": xd,
             "xdot_d": xdd,
             "xddot_d": xddd,

@@ -10,7 +10,8 @@ LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay 
 * :func:`min_pivot` -- the smallest pivot d_j = L_jj^2 of the Cholesky factorisation (> 0 iff A
   is positive definite): the cheap definiteness test of the compiled Assumption-4 checks (the
   allocation's test reads the pivots of its own factorisation);
-* :func:`solve3` -- a 3x3 solve by the adjugate;
+* :func:`solve_qr` -- a square solve by QR (modified Gram-Schmidt); :func:`solve3` -- a 3x3
+  solve by the adjugate;
 * :func:`motion_cross`, :func:`motion_world` -- the spatial motion cross product and the
   placement's action on motions;
 * :func:`skew`, :func:`quat_mul`, :func:`quat_to_rotation`, :func:`exp6` -- the SO(3)/SE(3)
@@ -36,6 +37,7 @@ __all__ = [
     "quat_to_rotation",
     "skew",
     "solve3",
+    "solve_qr",
 ]
 
 #: theta^2 below which the exp-map coefficients use their Taylor series.
@@ -160,6 +162,42 @@ def min_pivot(A: ca.SX) -> ca.SX:
     out = d[0]
     for x in d[1:]:
         out = ca.fmin(out, x)
+    return out
+
+
+def solve_qr(A: ca.SX, B: ca.SX) -> ca.SX:
+    """A^-1 B for a square invertible SX matrix A by its QR factorisation A = Q R (modified
+    Gram-Schmidt, R with a positive diagonal), x = R^-1 (Q^T B): one division per column of A
+    (:func:`positive_reciprocal` of R_jj), no pivoting branch."""
+    n = A.shape[0]
+    cols = [[A[i, j] for i in range(n)] for j in range(n)]
+    Q: list[list] = []
+    R: list[list] = [[None] * n for _ in range(n)]
+    r: list = [None] * n
+    for j in range(n):
+        v = cols[j]
+        for k, q in enumerate(Q):  # v minus its components along the earlier columns (MGS)
+            R[k][j] = _dot(q, v)
+            v = [vi - R[k][j] * qi for vi, qi in zip(v, q, strict=True)]
+        r[j] = positive_reciprocal(ca.sqrt(_dot(v, v)))
+        Q.append([vi * r[j] for vi in v])
+    out = []
+    for c in range(B.shape[1]):
+        y = [_dot(q, [B[i, c] for i in range(n)]) for q in Q]
+        x: list = [None] * n
+        for i in reversed(range(n)):
+            t = y[i]
+            for k in range(i + 1, n):
+                t = t - R[i][k] * x[k]
+            x[i] = t * r[i]
+        out.append(ca.vertcat(*x))
+    return ca.horzcat(*out)
+
+
+def _dot(a: list, b: list) -> ca.SX:
+    out = a[0] * b[0]
+    for x, y in zip(a[1:], b[1:], strict=True):
+        out = out + x * y
     return out
 
 
