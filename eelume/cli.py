@@ -721,21 +721,27 @@ def _add_export(sub: Any) -> None:
 def _terminate_cleanly() -> Callable[[], None]:
     """SIGTERM ends the command like Ctrl-C: the with-blocks and finally clauses run, so that
     worker processes are terminated, a staged run directory is removed and a meshcat server is
-    closed (the default action would kill this process alone). Main thread only; returns the
-    function that restores the previous handler."""
+    closed (the default action would kill this process alone). The request is also recorded
+    (:mod:`eelume.interrupt`), so that the next loop ends the command where Python dropped the
+    exception (raised inside a finalizer). Main thread only; returns the function that
+    restores the previous handler and forgets the request."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
 
+    from eelume import interrupt
+
     def handler(signum: int, frame: object) -> None:
+        interrupt.request(f"signal {signum}")  # raised again by the loops if this one is lost
         raise KeyboardInterrupt(f"signal {signum}")
 
     previous = signal.signal(signal.SIGTERM, handler)
 
     def restore() -> None:
         signal.signal(signal.SIGTERM, previous)
+        interrupt.clear()
 
     return restore
 

@@ -37,6 +37,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "eelume.extras",
             "eelume.codegen",
             "eelume.library_index",
+            "eelume.interrupt",
             "eelume.symbolic_linalg",
             "eelume.toml_reader",
             "eelume.ops",

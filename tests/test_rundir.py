@@ -231,6 +231,46 @@ def test_sigterm_ends_workers_and_leaves_no_staging(tmp_path):
     assert not out.exists() and not list(tmp_path.glob(".paper.*"))
 
 
+class _SignalledInFinalizer:
+    """SIGTERM to this process from a ``__del__`` method, where Python drops the exception
+    that the handler raises (it prints "Exception ignored in ...")."""
+
+    def __del__(self) -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.5)  # the handler runs here, within the sleep
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_sigterm_whose_exception_python_dropped_ends_the_next_loop():
+    """The SIGTERM handler of `eelume` also records the request (eelume.interrupt): where
+    Python drops its KeyboardInterrupt, the executors and the simulator's loops raise it again
+    before their next job or block, and the restored handler forgets it."""
+    from eelume import interrupt
+    from eelume.cli import _terminate_cleanly
+    from eelume.study.runner import simulator
+    from eelume.study.scenario import load_scenario
+    from eelume.study.setup import build_setup
+    from eelume.study.study import Job, execute
+
+    setup = build_setup(load_scenario())
+    sims = [simulator(setup, "impedance", loop=loop) for loop in ("fused", "stepwise")]
+    restore = _terminate_cleanly()
+    try:
+        _SignalledInFinalizer()  # collected at once: its __del__ runs here and raises nothing
+        assert interrupt.requested()
+        ran: list[int] = []
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):
+            execute([Job("a", ran.append, (1,))], "serial", lambda job, value: None)
+        assert ran == []
+        for sim in sims:
+            with pytest.raises(KeyboardInterrupt, match="signal 15"):
+                sim.run(setup.q0, setup.v0, 0.01)
+    finally:
+        restore()
+    assert not interrupt.requested()
+    interrupt.check()  # nothing requested: returns
+
+
 def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_path):
     """`eelume replay R.npz` serves a live viewer from a meshcat server it started (loopback
     only); SIGTERM closes the viewer, which stops that server: no process is left behind."""

@@ -65,6 +65,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from controllers.actuation import Actuation, Controller
+from eelume import interrupt
 from eelume.codegen import check_optimisation
 from eelume.errors import (
     DivergenceError,
@@ -440,6 +441,7 @@ class Simulator:
         flagged period, and a tail shorter than a period, run step by step."""
         n_steps, n_hold, dt = s.n_steps, self.n_hold, self.dt
         while not s.done:
+            interrupt.check()
             periods = (n_steps - s.k) // n_hold  # whole periods before the last sample
             stop = n_steps  # the tail shorter than a period: step by step to the end
             if periods > 0 or s.k == n_steps:
@@ -467,6 +469,8 @@ class Simulator:
         (:meth:`_write_step`), then the RKMK4 step (:meth:`_advance`)."""
         dt = self.dt
         while True:
+            if s.k % 256 == 0:
+                interrupt.check()
             t = s.k * dt
             self._write_step(s, t)
             s.rows = s.k + 1

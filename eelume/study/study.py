@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+from eelume import interrupt
 from eelume import progress as display
 from eelume.errors import DivergenceError, ParameterError
 from eelume.progress import duration_text
@@ -376,6 +377,7 @@ def _execute_serial(
 ) -> None:
     """:func:`execute` in this process, one job after the other."""
     for job in jobs:
+        interrupt.check()
         try:
             value = job.fn(*job.args)
         except Exception as exc:
@@ -398,6 +400,7 @@ def _execute_processes(
         pending = pool.imap_unordered(_call, jobs, chunksize=1)
         left = len(jobs)
         while left:
+            interrupt.check()
             try:
                 key, value = pending.next(timeout=poll)
             except mp.TimeoutError:
@@ -429,6 +432,7 @@ def _execute_dask(
     finished = as_completed(futures)
     waited = time.monotonic()
     while not finished.is_empty():
+        interrupt.check()
         ready = finished.next_batch(block=False)
         if not ready:
             # a finished job is handed on within DASK_LATENCY s; on_wait every poll s
