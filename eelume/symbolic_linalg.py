@@ -20,6 +20,9 @@ LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import casadi as ca
 
 __all__ = [
@@ -120,14 +123,21 @@ def cholesky_solve(
             for k in range(i):
                 s = s - L[i][k] * y[k]
             y[i] = s * r[i]
-        x: list = [None] * n
-        for i in reversed(range(n)):
-            s = y[i]
-            for k in range(i + 1, n):
-                s = s - L[k][i] * x[k]
-            x[i] = s * r[i]
-        cols.append(ca.vertcat(*x))
+        cols.append(ca.vertcat(*_back_substitute(lambda i, k: L[k][i], y, r)))
     return ca.horzcat(*cols)
+
+
+def _back_substitute(U: Callable[[int, int], Any], y: list, r: list) -> list:
+    """x with U x = y for an upper triangular U given by its entries U(i, k), k > i, and the
+    reciprocals r_i = 1 / U_ii of its diagonal."""
+    n = len(y)
+    x: list = [None] * n
+    for i in reversed(range(n)):
+        s = y[i]
+        for k in range(i + 1, n):
+            s = s - U(i, k) * x[k]
+        x[i] = s * r[i]
+    return x
 
 
 def inv_spd(A: ca.SX) -> ca.SX:
@@ -184,13 +194,7 @@ def solve_qr(A: ca.SX, B: ca.SX) -> ca.SX:
     out = []
     for c in range(B.shape[1]):
         y = [_dot(q, [B[i, c] for i in range(n)]) for q in Q]
-        x: list = [None] * n
-        for i in reversed(range(n)):
-            t = y[i]
-            for k in range(i + 1, n):
-                t = t - R[i][k] * x[k]
-            x[i] = t * r[i]
-        out.append(ca.vertcat(*x))
+        out.append(ca.vertcat(*_back_substitute(lambda i, k: R[i][k], y, r)))
     return ca.horzcat(*out)
 
 
