@@ -48,7 +48,7 @@ with M on the p columns of the higher levels), the higher levels from their p x 
 and the last level's column block of Jbar^-1 Q = [-A_B^-1 A_J ; I], so Mbar_r = Q^T M Q without
 an m x m inverse (the paper's Eelume: 15,000 fewer operations in tau, a quarter).
 
-Assumption 4 (``checks``): ``"fast"`` -- LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
+Assumption 4 (``checks``): ``"fast"`` -- the Cholesky pivots of Jbar_i Jbar_i^T - sigma_lim^2 I
 and of Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I computed inside the compiled call must be
 positive (a conservative test); ``"exact"`` -- sigma_min of every Jbar_i and cond(Jbar) by SVD
 as the NumPy backend, also logged; ``"off"``. A flagged or non-finite step is redone by the

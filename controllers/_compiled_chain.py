@@ -44,7 +44,7 @@ structured step. Speed: docs/performance.md, "Long snakes".
 Assumption 4, with the same margins as the NumPy structured step (a step whose sigma_min_i <
 2 sigma_lim or cond(Jbar) > cond_lim / 1e3 is redone by the literal chain, ``fallbacks``), in
 two tiers: ``post`` evaluates sufficient conditions -- sigma_min_k > 2 sigma_lim for k < r by the
-LDL^T pivots of Jbar_k Jbar_k^T - 4 sigma_lim^2 I; sigma_min(Jbar_r) >= 1 / ||Q||_2 >= 1 /
+Cholesky pivots of Jbar_k Jbar_k^T - 4 sigma_lim^2 I; sigma_min(Jbar_r) >= 1 / ||Q||_2 >= 1 /
 sqrt(1 + ||R||_F^2) (Q is a right inverse of Jbar_r); cond(Jbar) <= ||Jbar||_F ||Jbar^-1||_F with
 Jbar^-1 = [Jbar^-1_up, Q] -- and a step that passes them is accepted; otherwise the exact
 numbers are computed as the NumPy structured step computes them (identity-plus-low-rank

@@ -833,7 +833,11 @@ def main(argv: list[str] | None = None) -> int:
     configure_output(verbose=args.verbose, quiet=args.quiet)
     restore = _terminate_cleanly()
     try:
-        return args.func(args)
+        status = args.func(args)
+        from eelume import interrupt
+
+        interrupt.check()  # a SIGTERM whose exception Python dropped after the last loop
+        return status
     except EelumeError as exc:
         print(f"eelume {args.command}: error: {exc}", file=sys.stderr)
         return 2

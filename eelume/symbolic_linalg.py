@@ -82,7 +82,8 @@ def cholesky_factor(A: ca.SX) -> tuple[list[list], list, list]:
     definite SX matrix, written out entry by entry: L lower (a list of lists, None above the
     diagonal), r_j = 1 / L_jj (each column is scaled by one multiplication per entry, one
     division per column) and the pivots d_j = L_jj^2 before the square root (those of
-    A = L D L^T: all > 0 iff A is positive definite; after a pivot <= 0 the later ones are NaN)."""
+    A = L D L^T: all > 0 iff A is positive definite; after a pivot < 0 the later ones are NaN,
+    after a pivot 0 they are -inf or NaN)."""
     n = A.shape[0]
     L: list[list] = [[None] * n for _ in range(n)]
     r: list = [None] * n
@@ -166,19 +167,23 @@ def inv_spd(A: ca.SX) -> ca.SX:
 
 def min_pivot(A: ca.SX) -> ca.SX:
     """The smallest pivot of :func:`cholesky_factor` of a symmetric SX matrix: > 0 iff A is
-    positive definite. Where it is not, the first pivot <= 0 is exact and the later ones NaN,
-    which ``fmin`` passes over, so the smallest is <= 0 (and NaN only for a NaN entry of A)."""
+    positive definite. Where it is not, the first pivot <= 0 is exact and the later ones NaN
+    (or -inf after a pivot 0), which ``fmin`` passes over, so the smallest is <= 0 (NaN where
+    the first pivot is). Each ``fmin`` takes the new pivot first: C compiled before C99 has no
+    ``fmin``, and CasADi's fallback ``x < y ? x : y`` then keeps the earlier finite value."""
     d = cholesky_factor(A)[2]
     out = d[0]
     for x in d[1:]:
-        out = ca.fmin(out, x)
+        out = ca.fmin(x, out)
     return out
 
 
 def solve_qr(A: ca.SX, B: ca.SX) -> ca.SX:
     """A^-1 B for a square invertible SX matrix A by its QR factorisation A = Q R (modified
-    Gram-Schmidt, R with a positive diagonal), x = R^-1 (Q^T B): one division per column of A
-    (:func:`positive_reciprocal` of R_jj), no pivoting branch."""
+    Gram-Schmidt, R with a positive diagonal), x = R^-1 y: one division per column of A
+    (:func:`positive_reciprocal` of R_jj), no pivoting branch. y = Q^T B is formed as the
+    factorisation treats A's columns, one projection after the other on what is left of each
+    column of B (the error then grows with cond(A), not with cond(A)^2 as with the final Q)."""
     n = A.shape[0]
     cols = [[A[i, j] for i in range(n)] for j in range(n)]
     Q: list[list] = []
@@ -193,7 +198,11 @@ def solve_qr(A: ca.SX, B: ca.SX) -> ca.SX:
         Q.append([vi * r[j] for vi in v])
     out = []
     for c in range(B.shape[1]):
-        y = [_dot(q, [B[i, c] for i in range(n)]) for q in Q]
+        b = [B[i, c] for i in range(n)]
+        y: list = []
+        for q in Q:
+            y.append(_dot(q, b))
+            b = [bi - y[-1] * qi for bi, qi in zip(b, q, strict=True)]
         out.append(ca.vertcat(*_back_substitute(lambda i, k: R[i][k], y, r)))
     return ca.horzcat(*out)
 

@@ -271,6 +271,21 @@ def test_a_sigterm_whose_exception_python_dropped_ends_the_next_loop():
     interrupt.check()  # nothing requested: returns
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_sigterm_dropped_after_the_last_loop_still_exits_130(monkeypatch, capsys):
+    """A command whose SIGTERM exception Python dropped after its last loop (in a finalizer at
+    the end of the command) ends with status 130, not 0."""
+    import eelume.cli as cli
+
+    def finished_command(args) -> int:
+        _SignalledInFinalizer()  # the handler's KeyboardInterrupt is dropped here
+        return 0
+
+    monkeypatch.setattr(cli, "_info", finished_command)
+    assert main(["info"]) == 130
+    assert "eelume info: interrupted" in capsys.readouterr().err
+
+
 def test_sigterm_on_a_serving_replay_stops_its_meshcat_server(complete_run, tmp_path):
     """`eelume replay R.npz` serves a live viewer from a meshcat server it started (loopback
     only); SIGTERM closes the viewer, which stops that server: no process is left behind."""

@@ -51,7 +51,7 @@ STATUS: tuple[tuple[str, int, str], ...] = (
     (
         "ASSUMPTION4",
         2,
-        "the fast Assumption-4 test (LDL^T pivots of Jbar_i Jbar_i^T - sigma_lim^2 I and of "
+        "the fast Assumption-4 test (Cholesky pivots of Jbar_i Jbar_i^T - sigma_lim^2 I and of "
         "Jbar Jbar^T - (|Jbar|_F / cond_lim)^2 I) did not pass: near a singular configuration; "
         "u_out is still the computed, finite command (the caller's policy decides)",
     ),

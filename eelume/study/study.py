@@ -481,6 +481,7 @@ def _worker_signals() -> None:
 
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    interrupt.clear()  # the parent's request, if one was pending at the fork, is the parent's
 
 
 def lpt_makespan(costs: list[float], workers: int) -> float:
