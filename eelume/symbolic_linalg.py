@@ -3,10 +3,10 @@
 Everything is written out entry by entry, so that generated C code is straight-line (no
 LAPACK calls, no pivoting branches) and the derivatives CasADi takes of it stay exact:
 
-* :func:`cholesky_factor`, :func:`cholesky_lower`, :func:`cholesky_solve`, :func:`inv_spd` --
-  unpivoted Cholesky A = L L^T of a symmetric positive definite matrix (one division per
-  column: the other entries are multiplied by 1 / L_jj), its pivots, solves and the
-  (symmetric) inverse;
+* :func:`cholesky_factor`, :func:`cholesky_solve`, :func:`forward_substitute`,
+  :func:`inv_spd` -- unpivoted Cholesky A = L L^T of a symmetric positive definite matrix (one
+  division per column: the other entries are multiplied by 1 / L_jj), its pivots, solves and
+  the (symmetric) inverse; :func:`dot` of two lists;
 * :func:`min_pivot` -- the smallest pivot d_j = L_jj^2 of the Cholesky factorisation (> 0 iff A
   is positive definite): the cheap definiteness test of the compiled Assumption-4 checks (the
   allocation's test reads the pivots of its own factorisation);
@@ -27,10 +27,11 @@ import casadi as ca
 
 __all__ = [
     "cholesky_factor",
-    "cholesky_lower",
     "cholesky_solve",
+    "dot",
     "exp6",
     "exp_coefficients",
+    "forward_substitute",
     "inv_spd",
     "min_pivot",
     "motion_cross",
@@ -103,11 +104,6 @@ def cholesky_factor(A: ca.SX) -> tuple[list[list], list, list]:
     return L, r, d
 
 
-def cholesky_lower(A: ca.SX) -> list[list]:
-    """The lower Cholesky factor L of :func:`cholesky_factor` (A = L L^T)."""
-    return cholesky_factor(A)[0]
-
-
 def cholesky_solve(
     A: ca.SX, b: ca.SX, factor: tuple[list[list], list, list] | None = None
 ) -> ca.SX:
@@ -118,14 +114,21 @@ def cholesky_solve(
     L, r, _ = cholesky_factor(A) if factor is None else factor
     cols = []
     for c in range(b.shape[1]):
-        y: list = [None] * n
-        for i in range(n):
-            s = b[i, c]
-            for k in range(i):
-                s = s - L[i][k] * y[k]
-            y[i] = s * r[i]
+        y = forward_substitute(L, r, [b[i, c] for i in range(n)])
         cols.append(ca.vertcat(*_back_substitute(lambda i, k: L[k][i], y, r)))
     return ca.horzcat(*cols)
+
+
+def forward_substitute(L: list[list], r: list, b: list) -> list:
+    """L^-1 b for a lower triangular L (a list of lists, as :func:`cholesky_factor` gives it)
+    and the reciprocals r_i = 1 / L_ii of its diagonal; b and the result are lists."""
+    y: list = []
+    for i in range(len(b)):
+        s = b[i]
+        for k in range(i):
+            s = s - L[i][k] * y[k]
+        y.append(s * r[i])
+    return y
 
 
 def _back_substitute(U: Callable[[int, int], Any], y: list, r: list) -> list:
@@ -192,22 +195,23 @@ def solve_qr(A: ca.SX, B: ca.SX) -> ca.SX:
     for j in range(n):
         v = cols[j]
         for k, q in enumerate(Q):  # v minus its components along the earlier columns (MGS)
-            R[k][j] = _dot(q, v)
+            R[k][j] = dot(q, v)
             v = [vi - R[k][j] * qi for vi, qi in zip(v, q, strict=True)]
-        r[j] = positive_reciprocal(ca.sqrt(_dot(v, v)))
+        r[j] = positive_reciprocal(ca.sqrt(dot(v, v)))
         Q.append([vi * r[j] for vi in v])
     out = []
     for c in range(B.shape[1]):
         b = [B[i, c] for i in range(n)]
         y: list = []
         for q in Q:
-            y.append(_dot(q, b))
+            y.append(dot(q, b))
             b = [bi - y[-1] * qi for bi, qi in zip(b, q, strict=True)]
         out.append(ca.vertcat(*_back_substitute(lambda i, k: R[i][k], y, r)))
     return ca.horzcat(*out)
 
 
-def _dot(a: list, b: list) -> ca.SX:
+def dot(a: list, b: list) -> ca.SX:
+    """sum_i a_i b_i of two lists of SX (or numbers), summed in order."""
     out = a[0] * b[0]
     for x, y in zip(a[1:], b[1:], strict=True):
         out = out + x * y

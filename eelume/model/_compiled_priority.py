@@ -83,7 +83,7 @@ from eelume.model._compiled_allocation import (
     allocation_parameters,
     weighted_gram,
 )
-from eelume.symbolic_linalg import cholesky_factor, positive_reciprocal
+from eelume.symbolic_linalg import cholesky_factor, dot, forward_substitute, positive_reciprocal
 
 __all__ = ["N_PIVOTS", "CompiledPriorityAllocation", "gram_factor", "unpack"]
 
@@ -154,25 +154,6 @@ def unpack(
         float(out[b + 1]),
         out[b + 2 : b + 2 + n_u] > 0.5,
     )
-
-
-def _dot(a: list[Any], b: list[Any]) -> Any:
-    out = a[0] * b[0]
-    for x, y in zip(a[1:], b[1:], strict=True):
-        out = out + x * y
-    return out
-
-
-def _forward(Lc: list[list], r: list[Any], b: list[Any]) -> list[Any]:
-    """L^-1 b for a lower Cholesky factor (:func:`eelume.symbolic_linalg.cholesky_factor`) and
-    the reciprocals r_i = 1 / L_ii of its diagonal."""
-    y: list[Any] = []
-    for i in range(len(b)):
-        s = b[i]
-        for k in range(i):
-            s = s - Lc[i][k] * y[k]
-        y.append(s * r[i])
-    return y
 
 
 def _select(flags: list[Any], rows: list[list[Any]]) -> list[Any]:
@@ -376,7 +357,7 @@ class CompiledPriorityAllocation:
         w = [best_p == q for q in range(d)]
         direction = [-a for a in _select(w, [[D[i][q] for i in range(d)] for q in range(d)])]
         scale = _fmax_all([ca.fabs(a) for a in direction])
-        Ad = [_dot(row, direction) for row in A1]
+        Ad = [dot(row, direction) for row in A1]
         # the ratio test over the rows [a_i <= 1 | -a_i <= 1 | s_l <= 1 | -s_l <= 0]:
         # (a . dir, slack); the row that enters is found by its index and rebuilt after
         m = len(A1)
@@ -393,12 +374,12 @@ class CompiledPriorityAllocation:
         bound = [(best_r == 2 * m + lv) - (best_r == 2 * m + L + lv) for lv in range(L)]
         picked = _select(up, A1) if m else [ca.SX(0.0)] * d  # m = 0: no finite limit
         best_a = [a + b for a, b in zip(picked, bound + [ca.SX(0.0)] * k, strict=True)]
-        best_den = _dot(best_a, direction)
+        best_den = dot(best_a, direction)
         unbounded = ca.logic_not(best_t < INF)
         stop = ca.logic_or(ca.logic_not(found), unbounded)
         t = ca.if_else(stop, 0.0, best_t)
         # Sherman-Morrison: row p of A_B replaced by a, D' = D + dir (a^T D - e_p^T) / (a . D_p)
-        gv = [_dot(best_a, [D[i][q] for i in range(d)]) for q in range(d)]
+        gv = [dot(best_a, [D[i][q] for i in range(d)]) for q in range(d)]
         inv = ca.if_else(stop, 0.0, -1.0 / best_den)  # a . D[:, p] = -a . dir
         D = [[D[i][q] + direction[i] * (gv[q] - w[q]) * inv for q in range(d)] for i in range(d)]
         x = [a + t * b for a, b in zip(x, direction, strict=True)]
@@ -437,20 +418,22 @@ class CompiledPriorityAllocation:
         r = [positive_reciprocal(Lc[i][i]) for i in range(nv)]
         # only forward solves: with Y = Lc^-1 Bw, u_l = W^-1/2 Y^T Lc^-1 tau_l and the
         # null-space projector I - Y^T Y
-        Y = [_forward(Lc, r, [Bw[i, j] for i in range(nv)]) for j in range(n_u)]  # Y[j]: column j
+        Y = [
+            forward_substitute(Lc, r, [Bw[i, j] for i in range(nv)]) for j in range(n_u)
+        ]  # Y[j]: column j
         u_lv = []
         for lv in range(L):
-            zl = _forward(Lc, r, [T[i, lv] for i in range(nv)])
-            u_lv.append([wis[j] * _dot(Y[j], zl) for j in range(n_u)])
+            zl = forward_substitute(Lc, r, [T[i, lv] for i in range(nv)])
+            u_lv.append([wis[j] * dot(Y[j], zl) for j in range(n_u)])
         if self._shift_dims(nv)[0]:  # the projector's column of largest diagonal (argmax)
-            diag = [1.0 - _dot(Y[j], Y[j]) for j in range(n_u)]
+            diag = [1.0 - dot(Y[j], Y[j]) for j in range(n_u)]
             best, best_d, best_j = Y[0], diag[0], ca.SX(0)
             for j in range(1, n_u):
                 better = diag[j] > best_d
                 best = [ca.if_else(better, a, b) for a, b in zip(Y[j], best, strict=True)]
                 best_d = ca.if_else(better, diag[j], best_d)
                 best_j = ca.if_else(better, j, best_j)
-            col = [(best_j == j) - _dot(Y[j], best) for j in range(n_u)]
+            col = [(best_j == j) - dot(Y[j], best) for j in range(n_u)]
             nvec = wis * ca.vertcat(*col)
             nvec = nvec / ca.norm_2(nvec)
             nmax = _fmax_all([ca.fabs(nvec[j]) for j in range(n_u)])
